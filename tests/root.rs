@@ -1,6 +1,7 @@
 //! End-to-end tests of mrdome, in one binary so they link once. Each starts the server
 //! in-process on port 0 with the demo scene and drives it with the protocol crate's client.
 
+mod color;
 mod errors;
 mod golden;
 mod scenes;

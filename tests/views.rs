@@ -3,7 +3,8 @@
 
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
-    CameraFrameHeader, Hello, Intrinsics, KeyColor, OutputFormat, PixelFormat, Pose,
+    CameraFrameHeader, ClientMessage, ColorTransferUpdate, Hello, Intrinsics, KeyColor,
+    OutputFormat, PixelFormat, Pose, ServerMessage,
 };
 use mrdome_server::config::Config;
 use mrdome_tests::{changed_bbox, demo_scene, start_server};
@@ -63,9 +64,24 @@ async fn three_users_each_receive_their_own_view() {
     for i in 0..poses.len() {
         let hello = Hello::new("demo", format!("viewer-{i}"), KeyColor::new(0, 200, 60))
             .with_output(OutputFormat::Rgba8);
-        let (client, _welcome) = Client::connect(&server.ws_url(), hello)
+        let (mut client, _welcome) = Client::connect(&server.ws_url(), hello)
             .await
             .expect("join");
+        // Geometry only: colour transfer toward the black frame would darken the bunny to black.
+        let off = ColorTransferUpdate {
+            enabled: Some(false),
+            ..Default::default()
+        };
+        client
+            .send(&ClientMessage::SetColorTransfer(off))
+            .await
+            .expect("send");
+        match client.next_event().await.expect("event") {
+            ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer }) => {
+                assert!(!color_transfer.enabled)
+            }
+            other => panic!("client {i}: expected the colour-transfer answer, got {other:?}"),
+        }
         clients.push(client);
     }
     let black = [0u8, 0, 0, 255].repeat((W * H) as usize);

@@ -35,6 +35,7 @@
 //! ```
 
 pub mod client;
+mod color_transfer;
 pub mod error;
 pub mod frame;
 mod hello;
@@ -54,6 +55,10 @@ mod wire_tests;
 pub use client::{
     Client, ClientConfig, ClientError, ClientReceiver, ClientSender, OwnedRenderedFrame,
     ServerEvent,
+};
+pub use color_transfer::{
+    ColorTransferMode, ColorTransferSettings, ColorTransferUpdate, DEFAULT_MEAN_BLEND,
+    DEFAULT_VARIANCE_BLEND, MAX_STATS_STRIDE,
 };
 pub use error::{ErrorCode, Phase, ProtocolError, close};
 pub use frame::{

@@ -9,6 +9,7 @@
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+use crate::color_transfer::{ColorTransferSettings, ColorTransferUpdate};
 use crate::error::{ErrorCode, Phase, ProtocolError};
 use crate::frame::{CameraFrame, FrameError};
 use crate::hello::check_hello_version;
@@ -37,6 +38,9 @@ pub enum ClientMessage {
     SetOutput {
         output: OutputFormat,
     },
+    /// Override some of the scene's colour-transfer knobs for this user's frames; answered by
+    /// [`ServerMessage::ColorTransfer`] with the settings now in force.
+    SetColorTransfer(ColorTransferUpdate),
     /// Answered by [`ServerMessage::Pong`] with the same nonce, so a client can measure the
     /// round trip through the server's message handling.
     Ping {
@@ -84,10 +88,22 @@ pub enum ServerMessage {
     Output {
         output: OutputFormat,
     },
+    /// Acknowledges `set_color_transfer`: frames sent from now on use these settings. Only
+    /// ever sent in answer to `set_color_transfer`, so clients that never send it never see it.
+    ColorTransfer {
+        color_transfer: ColorTransferSettings,
+    },
 }
 
-const CLIENT_TYPES: [&str; 5] = ["hello", "pose", "set_output", "ping", "bye"];
-const SERVER_TYPES: [&str; 4] = ["welcome", "error", "pong", "output"];
+const CLIENT_TYPES: [&str; 6] = [
+    "hello",
+    "pose",
+    "set_output",
+    "set_color_transfer",
+    "ping",
+    "bye",
+];
+const SERVER_TYPES: [&str; 5] = ["welcome", "error", "pong", "output", "color_transfer"];
 
 impl ClientMessage {
     /// Parses and validates one text message from a client.
@@ -141,6 +157,7 @@ impl ClientMessage {
                 Ok(()) => Ok(self),
                 Err(e) => Err(ProtocolError::new(ErrorCode::BadMessage, e.message())),
             },
+            Self::SetColorTransfer(update) => update.validate().map(|()| self),
             Self::Ping { .. } | Self::Bye => Ok(self),
         }
     }
@@ -155,6 +172,7 @@ impl ClientMessage {
             Self::Hello(_) => "hello",
             Self::Pose { .. } => "pose",
             Self::SetOutput { .. } => "set_output",
+            Self::SetColorTransfer(_) => "set_color_transfer",
             Self::Ping { .. } => "ping",
             Self::Bye => "bye",
         }
@@ -360,6 +378,37 @@ mod tests {
                     .contains(&format!(r#""type":"{}""#, message.kind()))
             );
         }
+    }
+
+    #[test]
+    fn set_color_transfer_is_strict_and_validated() {
+        let Ok(ClientMessage::SetColorTransfer(update)) = ClientMessage::from_json(
+            r#"{"type":"set_color_transfer","variance_blend":0.25,"stride":4}"#,
+        ) else {
+            panic!("a valid partial update");
+        };
+        assert_eq!(
+            (update.variance_blend, update.stride),
+            (Some(0.25), Some(4))
+        );
+        assert_eq!(update.mean_blend, None);
+        for bad in [
+            r#"{"type":"set_color_transfer","variance_blend":1.5}"#,
+            r#"{"type":"set_color_transfer","mean_blend":-0.1}"#,
+            r#"{"type":"set_color_transfer","stride":0}"#,
+            r#"{"type":"set_color_transfer","stride":65}"#,
+            r#"{"type":"set_color_transfer","smoothing_half_life_s":-2}"#,
+            r#"{"type":"set_color_transfer","smoothing_half_life_s":1e39}"#,
+            r#"{"type":"set_color_transfer","mode":"video_to_render"}"#,
+            r#"{"type":"set_color_transfer","stride":"2"}"#,
+        ] {
+            assert_eq!(code_of(bad), ErrorCode::BadMessage, "{bad}");
+        }
+        assert!(
+            ClientMessage::SetColorTransfer(update)
+                .to_json()
+                .contains(r#""type":"set_color_transfer""#)
+        );
     }
 
     #[test]

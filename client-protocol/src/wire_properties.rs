@@ -4,6 +4,9 @@
 
 use proptest::prelude::*;
 
+use crate::color_transfer::{
+    ColorTransferMode, ColorTransferSettings, ColorTransferUpdate, MAX_STATS_STRIDE,
+};
 use crate::error::ErrorCode;
 use crate::frame::{
     CameraFrame, CameraFrameHeader, PixelFormat, RenderedFrame, RenderedFrameHeader,
@@ -37,6 +40,41 @@ fn arb_output() -> impl Strategy<Value = OutputFormat> {
         (1u8..=100).prop_map(|quality| OutputFormat::Jpeg { quality }),
         Just(OutputFormat::Rgba8)
     ]
+}
+
+fn arb_color_update() -> impl Strategy<Value = ColorTransferUpdate> {
+    (
+        prop::option::of(any::<bool>()),
+        prop::option::of(0.0f32..=1.0),
+        prop::option::of(0.0f32..=1.0),
+        prop::option::of(1u32..=MAX_STATS_STRIDE),
+        prop::option::of(0.0f32..1e6),
+    )
+        .prop_map(
+            |(enabled, variance_blend, mean_blend, stride, smoothing_half_life_s)| {
+                ColorTransferUpdate {
+                    enabled,
+                    variance_blend,
+                    mean_blend,
+                    stride,
+                    smoothing_half_life_s,
+                }
+            },
+        )
+}
+
+fn arb_color_settings() -> impl Strategy<Value = ColorTransferSettings> {
+    let mode = prop_oneof![
+        Just(ColorTransferMode::RenderToVideo),
+        Just(ColorTransferMode::VideoToRender)
+    ];
+    (arb_color_update(), mode).prop_map(|(update, mode)| {
+        ColorTransferSettings {
+            mode,
+            ..Default::default()
+        }
+        .with(&update)
+    })
 }
 
 fn arb_format() -> impl Strategy<Value = PixelFormat> {
@@ -136,6 +174,7 @@ fn arb_client_message() -> impl Strategy<Value = ClientMessage> {
             capture_time_us
         }),
         arb_output().prop_map(|output| ClientMessage::SetOutput { output }),
+        arb_color_update().prop_map(ClientMessage::SetColorTransfer),
         any::<u64>().prop_map(|nonce| ClientMessage::Ping { nonce }),
         Just(ClientMessage::Bye),
     ]
@@ -188,6 +227,8 @@ fn arb_server_message() -> impl Strategy<Value = ServerMessage> {
         error,
         any::<u64>().prop_map(|nonce| ServerMessage::Pong { nonce }),
         arb_output().prop_map(|output| ServerMessage::Output { output }),
+        arb_color_settings()
+            .prop_map(|color_transfer| ServerMessage::ColorTransfer { color_transfer }),
     ]
 }
 

@@ -3,6 +3,7 @@
 //! `PROTOCOL.md`, which must be exactly what this crate writes and accepts. Property-based
 //! tests of the same formats are in `wire_properties.rs`.
 
+use crate::color_transfer::{ColorTransferMode, ColorTransferSettings, ColorTransferUpdate};
 use crate::error::ErrorCode;
 use crate::frame::{CameraFrameHeader, PixelFormat, RenderedFrameHeader};
 use crate::messages::{
@@ -46,6 +47,13 @@ fn snapshot_client_messages() {
         output: OutputFormat::Jpeg { quality: 70 },
     };
     insta::assert_snapshot!("client_set_output", output.to_json());
+    let color = ClientMessage::SetColorTransfer(ColorTransferUpdate {
+        variance_blend: Some(0.6),
+        stride: Some(4),
+        smoothing_half_life_s: Some(0.25),
+        ..Default::default()
+    });
+    insta::assert_snapshot!("client_set_color_transfer", color.to_json());
     insta::assert_snapshot!("client_ping", ClientMessage::Ping { nonce: 42 }.to_json());
     insta::assert_snapshot!("client_bye", ClientMessage::Bye.to_json());
 }
@@ -79,6 +87,16 @@ fn snapshot_server_messages() {
         output: OutputFormat::Jpeg { quality: 70 },
     };
     insta::assert_snapshot!("server_output", output.to_json());
+    let color = ServerMessage::ColorTransfer {
+        color_transfer: ColorTransferSettings {
+            variance_blend: 0.6,
+            stride: 4,
+            smoothing_half_life_s: 0.25,
+            mode: ColorTransferMode::RenderToVideo,
+            ..Default::default()
+        },
+    };
+    insta::assert_snapshot!("server_color_transfer", color.to_json());
 }
 
 /// The camera header whose bytes `PROTOCOL.md` shows, annotated.
@@ -153,5 +171,5 @@ fn protocol_md_json_examples_parse() {
         );
         seen += 1;
     }
-    assert!(seen >= 11, "only {seen} JSON examples found");
+    assert!(seen >= 13, "only {seen} JSON examples found");
 }

@@ -280,16 +280,31 @@ pub fn encode_png(path: &Path, rgba: &[u8], width: u32, height: u32) -> Result<(
     })
 }
 
-/// Reads an image file (PNG) as tightly packed RGBA8; returns the pixels, width and height.
+/// Reads an image file (PNG, or JPEG through TurboJPEG: camera frames are JPEG) as tightly
+/// packed RGBA8; returns the pixels, width and height.
 ///
 /// # Errors
-/// [`CodecError::Image`] when the file cannot be read or decoded.
+/// [`CodecError::Image`] when the file cannot be read or decoded; for JPEG files the
+/// [`JpegCodec::decode_rgba`] errors.
 pub fn load_image_rgba(path: &Path) -> Result<(Vec<u8>, u32, u32), CodecError> {
-    let image = image::open(path)
-        .map_err(|source| CodecError::Image {
-            path: path.display().to_string(),
-            source,
-        })?
+    let image_error = |source| CodecError::Image {
+        path: path.display().to_string(),
+        source,
+    };
+    let bytes = std::fs::read(path).map_err(|e| image_error(image::ImageError::IoError(e)))?;
+    if bytes.starts_with(&[0xff, 0xd8]) {
+        let header = turbojpeg::Decompressor::new()
+            .map_err(CodecError::Init)?
+            .read_header(&bytes)
+            .map_err(CodecError::Header)?;
+        let size = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
+        let (width, height) = (size(header.width), size(header.height));
+        let mut rgba = Vec::new();
+        JpegCodec::new()?.decode_rgba(&bytes, width, height, &mut rgba)?;
+        return Ok((rgba, width, height));
+    }
+    let image = image::load_from_memory(&bytes)
+        .map_err(image_error)?
         .to_rgba8();
     let (width, height) = image.dimensions();
     Ok((image.into_raw(), width, height))
@@ -447,6 +462,25 @@ mod tests {
             load_image_rgba(&dir.join("missing.png")),
             Err(CodecError::Image { .. })
         ));
+        std::fs::remove_dir_all(&dir).expect("clean up");
+    }
+
+    #[test]
+    fn jpeg_files_load_by_their_magic() {
+        let dir = std::env::temp_dir().join(format!("mrdome-codec-jpeg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let rgba = frame(48, 20);
+        let mut jpeg = Vec::new();
+        JpegCodec::new()
+            .expect("codec")
+            .encode_rgba(&rgba, 48, 20, 95, &mut jpeg)
+            .expect("encode");
+        let path = dir.join("frame.png.jpg");
+        std::fs::write(&path, &jpeg).expect("write jpeg");
+        let (back, w, h) = load_image_rgba(&path).expect("read jpeg");
+        assert_eq!((w, h, back.len()), (48, 20, 48 * 20 * 4));
+        std::fs::write(&path, &jpeg[..40]).expect("write truncated jpeg");
+        assert!(load_image_rgba(&path).is_err());
         std::fs::remove_dir_all(&dir).expect("clean up");
     }
 }

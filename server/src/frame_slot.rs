@@ -11,7 +11,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::time::Instant;
 
 use axum::body::Bytes;
-use mrdome_protocol::CameraFrameHeader;
+use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings};
 use tokio::sync::mpsc;
 
 use crate::render_thread::RenderOutcome;
@@ -25,6 +25,8 @@ pub struct PendingFrame {
     /// The encoded (JPEG) or raw (RGBA8) pixels, as the header describes them.
     pub payload: Bytes,
     pub received_at: Instant,
+    /// The user's colour-transfer settings when the frame arrived.
+    pub color_transfer: ColorTransferSettings,
 }
 
 /// What the render thread needs of one user: their frame slot and where to send results.
@@ -183,6 +185,7 @@ mod tests {
             },
             payload: Bytes::from(vec![0u8; 64]),
             received_at: Instant::now(),
+            color_transfer: ColorTransferSettings::default(),
         }
     }
 

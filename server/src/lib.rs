@@ -9,12 +9,14 @@
 pub mod bench;
 pub mod chroma_key;
 pub mod codec;
+pub mod color_transfer;
 pub mod config;
 pub mod frame_slot;
 pub mod gpu;
 pub mod http;
 pub mod load;
 pub mod metrics;
+pub mod plot;
 pub mod render_cmd;
 pub mod render_thread;
 pub mod scene;

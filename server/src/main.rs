@@ -34,6 +34,8 @@ enum Command {
     Key(mrdome_server::chroma_key::cli::KeyArgs),
     /// Spherical harmonics of an environment probe: coefficients, irradiance, error.
     Sh(mrdome_server::sh::cli::ShArgs),
+    /// Reinhard colour transfer of a render onto a video frame, offline, GPU or f64 reference.
+    ColorTransfer(mrdome_server::color_transfer::tool::ColorTransferArgs),
     /// Benchmarks: time against error for each knob.
     Bench {
         #[command(subcommand)]
@@ -49,6 +51,8 @@ enum BenchCommand {
     Key(mrdome_server::chroma_key::bench::KeyBenchArgs),
     /// SH projection, windowing and transfer: time against error.
     Sh(mrdome_server::sh::bench::ShBenchArgs),
+    /// Colour transfer: time and error against the f64 reference per size and stride.
+    Color(mrdome_server::color_transfer::bench::ColorBenchArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -76,6 +80,10 @@ fn main() -> ExitCode {
             which: BenchCommand::Key(args),
         } => mrdome_server::chroma_key::bench::run(&args),
         Command::Sh(args) => mrdome_server::sh::cli::run(&args),
+        Command::ColorTransfer(args) => mrdome_server::color_transfer::tool::run(&args),
+        Command::Bench {
+            which: BenchCommand::Color(args),
+        } => mrdome_server::color_transfer::bench::run(&args),
         Command::Bench {
             which: BenchCommand::Sh(args),
         } => mrdome_server::sh::bench::run(&args),

@@ -17,6 +17,7 @@ use mrdome_protocol::{CameraFrameHeader, ErrorCode, PixelFormat};
 use tokio::sync::mpsc::error::TrySendError;
 
 use crate::codec::JpegCodec;
+use crate::color_transfer::smoothing::{FrameTime, Smoothing};
 use crate::frame_slot::{FrameQueue, Job, PendingFrame, UserFrames, UserId};
 use crate::gpu::{FrameTargets, Gpu, Renderer};
 use crate::metrics::{DropReason, Metrics};
@@ -162,11 +163,13 @@ impl Drop for RenderService {
 }
 
 /// What the render thread keeps per user: GPU targets for the current frame size and the
-/// decoder with its output buffer, all reused from frame to frame.
+/// decoder with its output buffer, all reused from frame to frame, and the user's smoothed
+/// colour statistics.
 struct UserGpu {
     targets: Option<FrameTargets>,
     jpeg: JpegCodec,
     decoded: Vec<u8>,
+    color: Smoothing,
 }
 
 struct RenderLoop {
@@ -231,6 +234,7 @@ impl RenderLoop {
             header,
             payload,
             received_at,
+            color_transfer,
         } = frame;
         let sequence = header.sequence;
         let failed = |code, message: String| RenderOutcome::Failed {
@@ -250,6 +254,7 @@ impl RenderLoop {
                     targets: None,
                     jpeg,
                     decoded: Vec::new(),
+                    color: Smoothing::default(),
                 }),
                 Err(err) => {
                     return failed(ErrorCode::Internal, format!("codec unavailable: {err}"));
@@ -291,11 +296,18 @@ impl RenderLoop {
             return failed(ErrorCode::Internal, "no frame targets".into());
         };
         let mut rgba = frames.take_spare();
+        let time = FrameTime {
+            capture_us: header.capture_time_us,
+            arrival: received_at,
+        };
+        let transfer = state.color.request(&color_transfer, time);
         match self
             .renderer
-            .render(targets, Some(camera), &header.pose, &mut rgba)
+            .render_frame(targets, Some(camera), &header.pose, &transfer, &mut rgba)
         {
-            Ok(t) => {
+            Ok(report) => {
+                state.color.record(report.transfer.as_ref());
+                let t = report.timings;
                 stages.upload = t.upload;
                 stages.render = t.render;
                 stages.readback = t.readback;

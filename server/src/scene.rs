@@ -26,13 +26,19 @@
 //!               "info": "free text"}],                                      ([])
 //!   "viewpoint": {"position": [0, 1.3, 2.6], "target": [0, 0.35, 0], "fov_y_degrees": 60,
 //!                 "width": 1280, "height": 720}          (from [0, 1.6, 3] at [0, 1, 0], 60, 1280x720)
+//!   "color_transfer": {"enabled": true, "variance_blend": 0.4, "mean_blend": 1.0,
+//!                      "stride": 1, "smoothing_half_life_s": 0.0,
+//!                      "mode": "render_to_video" or "video_to_render"}   (each field as shown)
 //! }
 //! ```
+//!
+//! `color_transfer` is Reinhard's colour matching of the render to the camera frame
+//! (`crate::color_transfer`); users may override all but `mode` with `set_color_transfer`.
 
 use std::path::{Path, PathBuf};
 
 use glam::{DMat4, DQuat, DVec3};
-use mrdome_protocol::{Intrinsics, Pose};
+use mrdome_protocol::{ColorTransferSettings, Intrinsics, Pose};
 
 mod file;
 mod obj;
@@ -173,6 +179,8 @@ pub struct Scene {
     pub light: Option<Light>,
     pub meshes: Vec<Mesh>,
     pub viewpoint: Viewpoint,
+    /// The colour transfer every user's frames get unless they override it.
+    pub color_transfer: ColorTransferSettings,
 }
 
 impl Scene {

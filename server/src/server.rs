@@ -8,7 +8,7 @@ use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 
-use mrdome_protocol::{KeyColor, Pose};
+use mrdome_protocol::{ColorTransferSettings, KeyColor, Pose};
 use tokio::net::TcpListener;
 use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
@@ -37,6 +37,9 @@ pub struct ServerState {
     pub metrics: Metrics,
     /// Set once the render thread is up; `/readyz` and new sessions wait for it.
     render: OnceLock<(Arc<FrameQueue>, DeviceSummary)>,
+    /// The scene's colour transfer, each new session's starting settings; set when serving
+    /// starts.
+    scene_color_transfer: OnceLock<ColorTransferSettings>,
     pub user_permits: Arc<Semaphore>,
     next_user: AtomicU64,
     users: Mutex<BTreeMap<UserId, UserInfo>>,
@@ -55,6 +58,7 @@ impl ServerState {
             config,
             metrics,
             render: OnceLock::new(),
+            scene_color_transfer: OnceLock::new(),
             next_user: AtomicU64::new(1),
             users: Mutex::new(BTreeMap::new()),
             stop: CancellationToken::new(),
@@ -74,6 +78,11 @@ impl ServerState {
 
     pub fn render_queue(&self) -> Option<Arc<FrameQueue>> {
         self.render.get().map(|(q, _)| Arc::clone(q))
+    }
+
+    /// The scene's colour-transfer settings (the defaults before serving starts).
+    pub fn scene_color_transfer(&self) -> ColorTransferSettings {
+        self.scene_color_transfer.get().copied().unwrap_or_default()
     }
 
     pub fn device(&self) -> Option<&DeviceSummary> {
@@ -145,6 +154,13 @@ pub async fn run_with_state(
     scene: Arc<Scene>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
+    if state
+        .scene_color_transfer
+        .set(scene.color_transfer)
+        .is_err()
+    {
+        tracing::warn!("serving the same state twice: keeping the first scene's colour transfer");
+    }
     let app = crate::http::app(Arc::clone(&state));
     let stop = state.stop.clone();
     let serve = tokio::spawn(

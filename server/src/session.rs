@@ -10,8 +10,9 @@ use std::time::{Duration, Instant};
 use axum::body::Bytes;
 use axum::extract::ws::{CloseFrame, Message, WebSocket};
 use mrdome_protocol::{
-    CameraFrame, ClientMessage, ErrorCode, ErrorMessage, Hello, OutputFormat, PROTOCOL_VERSION,
-    Phase, PixelFormat, RenderedFrameHeader, ServerMessage, Welcome,
+    CameraFrame, ClientMessage, ColorTransferSettings, ErrorCode, ErrorMessage, Hello,
+    OutputFormat, PROTOCOL_VERSION, Phase, PixelFormat, RenderedFrameHeader, ServerMessage,
+    Welcome,
 };
 use tokio::sync::mpsc;
 
@@ -65,6 +66,7 @@ pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
         bucket: TokenBucket::new(state.config.limits.max_fps),
         codec: None,
         jpeg: Vec::new(),
+        color_transfer: state.scene_color_transfer(),
     };
     let reason = session.serve(&mut socket, outcomes_rx).await;
     tracing::info!(user = id, reason, "user left");
@@ -153,6 +155,9 @@ struct Session {
     codec: Option<JpegCodec>,
     /// The JPEG output buffer, reused from frame to frame likewise.
     jpeg: Vec<u8>,
+    /// The scene's colour transfer with this user's `set_color_transfer` overrides; every
+    /// frame carries the settings in force when it arrived.
+    color_transfer: ColorTransferSettings,
 }
 
 impl Session {
@@ -218,6 +223,7 @@ impl Session {
             header,
             payload,
             received_at,
+            color_transfer: self.color_transfer,
         };
         if self.queue.submit(&self.frames, frame).is_some() {
             self.state.metrics.dropped(DropReason::Replaced);
@@ -239,6 +245,12 @@ impl Session {
             ClientMessage::SetOutput { output } => {
                 self.output = output;
                 send_json(socket, &ServerMessage::Output { output }).await?;
+            }
+            ClientMessage::SetColorTransfer(update) => {
+                // Already range-checked by the parse; only this session's copy changes.
+                self.color_transfer = self.color_transfer.with(&update);
+                let color_transfer = self.color_transfer;
+                send_json(socket, &ServerMessage::ColorTransfer { color_transfer }).await?;
             }
             ClientMessage::Ping { nonce } => {
                 send_json(socket, &ServerMessage::Pong { nonce }).await?

@@ -1,5 +1,7 @@
 // Composite pass: blends the linear-light render over the user's camera frame and writes the
-// finished frame as packed sRGB RGBA8, one invocation per pixel.
+// finished frame as packed sRGB RGBA8, one invocation per pixel. With colour transfer on it
+// first moves the render (or the video) in l-alpha-beta by the per-channel map that
+// `color_reduce.wgsl` left in `transfer`.
 //
 // Buffers hold one pixel per u32, bytes R, G, B, A from the lowest address (little-endian),
 // rows top to bottom with no padding, so the output can be mapped and handed to the JPEG
@@ -22,14 +24,67 @@ struct Params {
 const FLAG_RENDER: u32 = 1u;
 const FLAG_CAMERA: u32 = 2u;
 
+// Which colour transfer this pipeline applies: 0 none, 1 the render moves toward the video's
+// statistics, 2 the video's real pixels move toward the render's. A pipeline constant, not a
+// uniform: a CPU rasteriser runs both sides of an `if` (and one pass of any loop) under a mask
+// whether or not a lane needs them, so only code compiled out costs nothing. Even then the
+// transfer applies only where `transfer.counts.z` says the statistics allow it.
+override TRANSFER: u32 = 0u;
+const TRANSFER_RENDER: u32 = 1u;
+const TRANSFER_VIDEO: u32 = 2u;
+
+// The l-alpha-beta matrices, row-major entries `<matrix>_<row><column>`, are pipeline
+// constants set from `color_transfer::Matrices` (the inverses computed from the forward
+// matrices in f64): compiled into the code, they cost a CPU rasteriser nothing per
+// invocation, where a uniform matrix is nine loads and broadcasts per SIMD chunk.
+// Linear RGB to LMS (Reinhard et al. 2001).
+override lms_from_rgb_00: f32; override lms_from_rgb_01: f32; override lms_from_rgb_02: f32;
+override lms_from_rgb_10: f32; override lms_from_rgb_11: f32; override lms_from_rgb_12: f32;
+override lms_from_rgb_20: f32; override lms_from_rgb_21: f32; override lms_from_rgb_22: f32;
+// Its inverse.
+override rgb_from_lms_00: f32; override rgb_from_lms_01: f32; override rgb_from_lms_02: f32;
+override rgb_from_lms_10: f32; override rgb_from_lms_11: f32; override rgb_from_lms_12: f32;
+override rgb_from_lms_20: f32; override rgb_from_lms_21: f32; override rgb_from_lms_22: f32;
+// LMS values are floored here before the logarithm.
+override lms_floor: f32;
+
+fn lms_from_rgb() -> mat3x3<f32> {
+    return mat3x3<f32>(
+        vec3<f32>(lms_from_rgb_00, lms_from_rgb_10, lms_from_rgb_20),
+        vec3<f32>(lms_from_rgb_01, lms_from_rgb_11, lms_from_rgb_21),
+        vec3<f32>(lms_from_rgb_02, lms_from_rgb_12, lms_from_rgb_22),
+    );
+}
+
+fn rgb_from_lms() -> mat3x3<f32> {
+    return mat3x3<f32>(
+        vec3<f32>(rgb_from_lms_00, rgb_from_lms_10, rgb_from_lms_20),
+        vec3<f32>(rgb_from_lms_01, rgb_from_lms_11, rgb_from_lms_21),
+        vec3<f32>(rgb_from_lms_02, rgb_from_lms_12, rgb_from_lms_22),
+    );
+}
+
+// Written by `color_reduce.wgsl`; only the fields the composite uses are named.
+struct Transfer {
+    counts: vec4<u32>,
+    _statistics: array<vec4<f32>, 10>,
+    // The transfer as an affine map of log2 LMS: log_matrix * log2 LMS + log_offset.
+    log_matrix: mat3x3<f32>,
+    log_offset: vec4<f32>,
+}
+
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> camera: array<u32>;
 // Rgba16Float: rgb = linear radiance (straight, not premultiplied), a = coverage in [0, 1].
 @group(0) @binding(2) var render: texture_2d<f32>;
 @group(0) @binding(3) var<storage, read_write> output: array<u32>;
-// srgb_to_linear[i] is the exact IEC 61966-2-1 decode of the 8-bit code i, computed in f64 on
-// the CPU: exact, and cheaper than three pow() calls per pixel.
-@group(0) @binding(4) var<storage, read> srgb_to_linear: array<f32, 256>;
+// srgb_to_linear[i / 4][i % 4] is the exact IEC 61966-2-1 decode of the 8-bit code i, computed
+// in f64 on the CPU: exact, and cheaper than three pow() calls per pixel. A uniform, not a
+// storage buffer: CPU rasterisers (lavapipe) gather from uniforms in SIMD but load storage
+// buffers one lane at a time.
+@group(0) @binding(4) var<uniform> srgb_to_linear: array<vec4<f32>, 64>;
+// Written as storage by `color_reduce.wgsl`, read here as a uniform for the reason above.
+@group(0) @binding(5) var<uniform> transfer: Transfer;
 
 // Exact IEC 61966-2-1 encode of a linear value already clamped to [0, 1].
 fn linear_to_srgb(c: vec3<f32>) -> vec3<f32> {
@@ -38,11 +93,57 @@ fn linear_to_srgb(c: vec3<f32>) -> vec3<f32> {
     return select(high, low, c <= vec3<f32>(0.0031308));
 }
 
+// log2 of positive, finite, normal x, as in `color_stats.wgsl` (exact to f32 rounding and
+// cheaper than a CPU rasteriser's own): exponent plus 2 atanh(s) / ln 2 of the mantissa.
+fn log2_positive(x: vec3<f32>) -> vec3<f32> {
+    let bits = bitcast<vec3<u32>>(x);
+    var e = vec3<f32>((bits >> vec3<u32>(23u)) & vec3<u32>(0xffu)) - 127.0;
+    var m = bitcast<vec3<f32>>((bits & vec3<u32>(0x7fffffu)) | vec3<u32>(0x3f800000u));
+    let high = m > vec3<f32>(1.4142135);
+    m = select(m, m * 0.5, high);
+    e = select(e, e + 1.0, high);
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let series = 2.8853900817779268 + z * (0.9617966939259756 + z * (0.5770780163555854
+        + z * (0.4121985831111324 + z * 0.3205988979753252)));
+    return e + s * series;
+}
+
+// 2^x for x in [-126, 126] (clamped there): 2^round(x) from the exponent bits times 2^f,
+// f in [-0.5, 0.5], by its Taylor series to f^7 (error below 3e-10).
+fn exp2_clamped(x: vec3<f32>) -> vec3<f32> {
+    let xc = clamp(x, vec3<f32>(-126.0), vec3<f32>(126.0));
+    let n = round(xc);
+    let t = (xc - n) * 0.6931471805599453;
+    let p = 1.0 + t * (1.0 + t * (0.5 + t * (0.16666666666666666 + t * (0.041666666666666664
+        + t * (0.008333333333333333 + t * (0.001388888888888889 + t * 0.0001984126984126984))))));
+    return bitcast<vec3<f32>>(vec3<u32>(vec3<i32>(n) + 127) << vec3<u32>(23u)) * p;
+}
+
+// Reinhard's transfer of one linear colour, clamped to [0, 1]: to log2 LMS (floored at 1e-6),
+// the per-frame affine map that moves l-alpha-beta to x' = mu_t + (x - mu_s) * scale, and back.
+fn transfer_colour(rgb: vec3<f32>) -> vec3<f32> {
+    let lms = max(lms_from_rgb() * rgb, vec3<f32>(lms_floor));
+    let moved = transfer.log_matrix * log2_positive(lms) + transfer.log_offset.xyz;
+    let back = rgb_from_lms() * exp2_clamped(moved);
+    return clamp(back, vec3<f32>(0.0), vec3<f32>(1.0));
+}
+
+// Whether a camera pixel is real (not the key colour); see `color_stats.wgsl`. Until chroma
+// keying writes a matte every pixel is.
+fn is_real_pixel(packed: u32) -> bool {
+    return true;
+}
+
+fn decode_code(code: u32) -> f32 {
+    return srgb_to_linear[code >> 2u][code & 3u];
+}
+
 fn decode_video(packed: u32) -> vec3<f32> {
     return vec3<f32>(
-        srgb_to_linear[packed & 0xffu],
-        srgb_to_linear[(packed >> 8u) & 0xffu],
-        srgb_to_linear[(packed >> 16u) & 0xffu],
+        decode_code(packed & 0xffu),
+        decode_code((packed >> 8u) & 0xffu),
+        decode_code((packed >> 16u) & 0xffu),
     );
 }
 
@@ -65,18 +166,28 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
         render_px = textureLoad(render, vec2<i32>(pixel), 0);
     }
     let coverage = clamp(render_px.a, 0.0, 1.0);
+    let transfer_on = TRANSFER != 0u && transfer.counts.z != 0u;
+    let adjust_video = TRANSFER == TRANSFER_VIDEO && transfer_on
+        && (params.flags & FLAG_CAMERA) != 0u && is_real_pixel(video_packed);
     // Nothing rendered here: hand the video back byte for byte rather than through a
     // decode/encode round trip. (Phantom relighting will also have to leave the pixel alone.)
-    if (!(coverage > 0.0)) {
+    if (!(coverage > 0.0) && !adjust_video) {
         output[index] = video_packed;
         return;
     }
 
-    let video = decode_video(video_packed);
+    let decoded = decode_video(video_packed);
+    // `select`s, not `if`s, around the transfer: lavapipe (Mesa 22.3) crashes compiling the
+    // `if` form of this shader, and a masked `if` would cost the same there anyway.
+    let video = select(decoded, transfer_colour(decoded), adjust_video);
     let video_alpha = f32(video_packed >> 24u) / 255.0;
-    // Reinhard colour transfer goes here: shift and scale the render's l-alpha-beta values
-    // toward the camera frame's statistics, then clamp to [0, 1] linear, before the blend.
-    let rendered = clamp(render_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0));
+    let adjust_render = TRANSFER == TRANSFER_RENDER && transfer_on && coverage > 0.0;
+    // The unclamped render goes in: its statistics were taken before any clamp.
+    let rendered = select(
+        clamp(render_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)),
+        transfer_colour(render_px.rgb),
+        adjust_render,
+    );
     // Chroma keying will scale `coverage` by the matte (key colour = 0 = virtual world shows).
     let rgb = clamp(coverage * rendered + (1.0 - coverage) * video, vec3<f32>(0.0), vec3<f32>(1.0));
     let alpha = coverage + (1.0 - coverage) * video_alpha;

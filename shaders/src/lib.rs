@@ -8,18 +8,29 @@
 /// linear-light colour and coverage out. Entry points `vs_main`, `fs_main`.
 pub const SCENE: &str = include_str!("scene.wgsl");
 
-/// Composite compute pass: linear-light blend of the render over the camera frame, exact sRGB
-/// encode with rounding, packed RGBA8 out. Entry point `cs_main`, workgroup 8x8.
+/// Composite compute pass: Reinhard colour transfer of the render (or the video), linear-light
+/// blend of the render over the camera frame, exact sRGB encode with rounding, packed RGBA8
+/// out. Entry point `cs_main`, workgroup 16x16.
 pub const COMPOSITE: &str = include_str!("composite.wgsl");
 
-/// Every shader as (file name, source).
+/// Colour statistics, stage 1: per-invocation Welford l-alpha-beta moments of the camera frame
+/// and the render over a strided grid. Entry point `cs_main`, workgroup 64.
+pub const COLOR_STATS: &str = include_str!("color_stats.wgsl");
+
+/// Colour statistics, stage 2: Chan merge of the partials, temporal smoothing, and the
+/// transfer's per-channel coefficients. Entry point `cs_main`, one workgroup of 256.
+pub const COLOR_REDUCE: &str = include_str!("color_reduce.wgsl");
+
 /// Chroma key compute pass: soft matte on normalised chroma with dark and bright guards,
 /// spill suppression, speck clean-up; packed RGBA8 (despilled colour, matte in alpha) out.
 /// Entry points `cs_matte` and `cs_specks`, workgroup 64, 32 pixels of a row per invocation.
 pub const KEY: &str = include_str!("key.wgsl");
 
+/// Every shader as (file name, source).
 pub const ALL: &[(&str, &str)] = &[
     ("scene.wgsl", SCENE),
     ("composite.wgsl", COMPOSITE),
+    ("color_stats.wgsl", COLOR_STATS),
+    ("color_reduce.wgsl", COLOR_REDUCE),
     ("key.wgsl", KEY),
 ];

@@ -20,6 +20,17 @@ pub(super) const FLAG_RENDER: u32 = 1;
 /// `Params::flags` bit: the camera buffer holds this frame's video.
 pub(super) const FLAG_CAMERA: u32 = 2;
 
+/// Which colour transfer a composite applies; each is its own pipeline (the shader's
+/// `TRANSFER` constant), so frames without a transfer run none of its code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Transfer {
+    None = 0,
+    /// The render moves toward the video's statistics.
+    Render = 1,
+    /// The video's real pixels move toward the render's statistics.
+    Video = 2,
+}
+
 /// `Params` of `composite.wgsl`.
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
@@ -43,9 +54,24 @@ pub(super) fn workgroups(width: u32, height: u32) -> (u32, u32) {
     )
 }
 
+/// What one user's composite bind group binds.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct CompositeInputs<'a> {
+    /// The params live at `params_offset` in `uniforms`.
+    pub uniforms: &'a wgpu::Buffer,
+    pub params_offset: u64,
+    pub camera: &'a wgpu::Buffer,
+    /// The mesh pass's colour target, a preloaded render, or [`CompositePass::no_render`].
+    pub render: &'a wgpu::TextureView,
+    pub output: &'a wgpu::Buffer,
+    /// The user's colour-transfer block.
+    pub transfer: &'a wgpu::Buffer,
+}
+
 #[derive(Debug)]
 pub(super) struct CompositePass {
-    pipeline: wgpu::ComputePipeline,
+    /// One pipeline per [`Transfer`], in its order.
+    pipelines: [wgpu::ComputePipeline; 3],
     layout: wgpu::BindGroupLayout,
     srgb_to_linear: wgpu::Buffer,
     /// Bound in place of the render for scenes without a mesh pass (`FLAG_RENDER` clear), so
@@ -91,7 +117,21 @@ impl CompositePass {
                     count: None,
                 },
                 storage(3, false, 4),
-                storage(4, true, 256 * 4),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 4,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: super::color_stats::buffer_type(wgpu::BufferBindingType::Uniform, 256 * 4),
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 5,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: super::color_stats::buffer_type(
+                        wgpu::BufferBindingType::Uniform,
+                        super::color_stats::TRANSFER_BYTES,
+                    ),
+                    count: None,
+                },
             ],
         });
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -103,13 +143,22 @@ impl CompositePass {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("composite"),
-            layout: Some(&pipeline_layout),
-            module: &module,
-            entry_point: Some("cs_main"),
-            compilation_options: Default::default(),
-            cache: None,
+        let lab = super::color_stats::lab_constants(&["lms_from_rgb", "rgb_from_lms", "lms_floor"]);
+        let pipelines = [Transfer::None, Transfer::Render, Transfer::Video].map(|t| {
+            let mut constants: Vec<(&str, f64)> =
+                lab.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+            constants.push(("TRANSFER", f64::from(t as u32)));
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some("composite"),
+                layout: Some(&pipeline_layout),
+                module: &module,
+                entry_point: Some("cs_main"),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &constants,
+                    ..Default::default()
+                },
+                cache: None,
+            })
         });
         let table: Vec<f32> = (0..=255u8)
             .map(|code| reference::decode_srgb8(code) as f32)
@@ -117,7 +166,7 @@ impl CompositePass {
         let srgb_to_linear = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("srgb to linear"),
             contents: bytemuck::cast_slice(&table),
-            usage: wgpu::BufferUsages::STORAGE,
+            usage: wgpu::BufferUsages::UNIFORM,
         });
         let no_render = device
             .create_texture(&wgpu::TextureDescriptor {
@@ -136,24 +185,37 @@ impl CompositePass {
             })
             .create_view(&Default::default());
         Self {
-            pipeline,
+            pipelines,
             layout,
             srgb_to_linear,
             no_render,
         }
     }
 
-    /// One user's bind group: `params` lives at `params_offset` in `uniforms`; `render` is the
-    /// mesh pass's colour target, or `None` for scenes without one.
+    /// The 1x1 texture bound where a user has no render.
+    pub fn no_render(&self) -> &wgpu::TextureView {
+        &self.no_render
+    }
+
+    /// The exact sRGB decode table, which the colour statistics read too.
+    pub fn srgb_to_linear(&self) -> &wgpu::Buffer {
+        &self.srgb_to_linear
+    }
+
+    /// One user's bind group.
     pub fn bind_group(
         &self,
         device: &wgpu::Device,
-        uniforms: &wgpu::Buffer,
-        params_offset: u64,
-        camera: &wgpu::Buffer,
-        render: Option<&wgpu::TextureView>,
-        output: &wgpu::Buffer,
+        inputs: &CompositeInputs<'_>,
     ) -> wgpu::BindGroup {
+        let CompositeInputs {
+            uniforms,
+            params_offset,
+            camera,
+            render,
+            output,
+            transfer,
+        } = *inputs;
         device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("composite"),
             layout: &self.layout,
@@ -172,7 +234,7 @@ impl CompositePass {
                 },
                 wgpu::BindGroupEntry {
                     binding: 2,
-                    resource: wgpu::BindingResource::TextureView(render.unwrap_or(&self.no_render)),
+                    resource: wgpu::BindingResource::TextureView(render),
                 },
                 wgpu::BindGroupEntry {
                     binding: 3,
@@ -181,6 +243,10 @@ impl CompositePass {
                 wgpu::BindGroupEntry {
                     binding: 4,
                     resource: self.srgb_to_linear.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 5,
+                    resource: transfer.as_entire_binding(),
                 },
             ],
         })
@@ -191,12 +257,13 @@ impl CompositePass {
         encoder: &mut wgpu::CommandEncoder,
         bind_group: &wgpu::BindGroup,
         region: PixelRect,
+        transfer: Transfer,
     ) {
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some("composite"),
             timestamp_writes: None,
         });
-        pass.set_pipeline(&self.pipeline);
+        pass.set_pipeline(&self.pipelines[transfer as usize]);
         pass.set_bind_group(0, bind_group, &[]);
         let (x, y) = workgroups(region.width, region.height);
         pass.dispatch_workgroups(x, y, 1);

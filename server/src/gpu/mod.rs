@@ -9,29 +9,46 @@
 //!
 //! - chroma keying: a compute pass before the composite writes a matte that the composite reads
 //!   as a second coverage factor (see `shaders/src/composite.wgsl`);
-//! - Reinhard colour transfer: a statistics pass after the mesh pass, applied inside the
-//!   composite pass before the blend;
+//! - Reinhard colour transfer (`color_stats`): two statistics dispatches after the mesh pass
+//!   reduce the video's and the render's l-alpha-beta statistics into a transfer block that
+//!   the composite applies before the blend, in the same submission;
 //! - lights, shadows and SH environment light: scene-level bindings in the mesh pass's group 1
 //!   (`scene_pass::LightingUniforms`), with shadow-map passes recorded before the mesh pass.
 //!
 //! [`reference`](mod@reference) is the f64 CPU implementation that the GPU output is tested
-//! against.
+//! against (`crate::color_transfer` for the colour transfer); `preloaded` composites a render
+//! the caller supplies, through the same passes.
 
+mod camera_texture;
+#[cfg(test)]
+mod color_hard_cases;
+mod color_stats;
+mod color_targets;
+#[cfg(test)]
+mod color_tests;
 mod composite;
 mod device;
+mod frame;
 pub mod key_pass;
+mod preloaded;
 pub mod projection;
 pub mod reference;
 mod renderer;
 mod scene_pass;
 mod staging;
+mod statistics;
 mod targets;
 #[cfg(test)]
 mod tests;
+mod transfer;
 
 pub use device::Gpu;
-pub use renderer::{RenderTimings, Renderer};
+pub use frame::{FrameReport, RenderTimings};
+pub use preloaded::as_stored;
+pub use renderer::Renderer;
+pub use statistics::StatisticsTargets;
 pub use targets::FrameTargets;
+pub use transfer::{History, TransferReport, TransferRequest};
 
 use std::time::Duration;
 
@@ -88,6 +105,17 @@ pub enum RenderError {
     MappedRange(#[from] wgpu::MapRangeError),
     #[error("the GPU did not finish mapping a staging buffer")]
     MapIncomplete,
+    #[error("render has {actual} pixels; a {width}x{height} frame has {expected}")]
+    RenderSize {
+        width: u32,
+        height: u32,
+        expected: usize,
+        actual: usize,
+    },
+    #[error("render pixel {index} has a value that is not a finite number within +-65504 (f16)")]
+    NonFiniteRender { index: usize },
+    #[error("these targets have no texture for a caller's render")]
+    NoRenderTarget,
 }
 
 /// Error scopes around a block of GPU calls, so a validation or out-of-memory error becomes a

@@ -1,60 +1,48 @@
 //! The renderer: pipelines and scene buffers made once, and one frame rendered per call.
 //!
-//! [`Renderer::render`] runs three timed phases: *upload* (uniforms and camera pixels into the
-//! user's mapped upload buffer), *render* (one command buffer: copies in, mesh pass, composite,
-//! copy out; submitted, then waited on together with the re-mapping of both staging buffers)
-//! and *readback* (the mapped result copied into the caller's reused `Vec`). Every GPU call of a
-//! frame runs inside error scopes, so a bad frame is a returned error and never a panic.
+//! [`Renderer::render_frame`] runs three timed phases: *upload* (uniforms and camera pixels into
+//! the user's mapped upload buffer), *render* (one command buffer: copies in, mesh pass, colour
+//! statistics, composite, copy out; submitted, then waited on together with the re-mapping of
+//! both staging buffers) and *readback* (the mapped result copied into the caller's reused
+//! `Vec`, the colour statistics with it). Every GPU call of a frame runs inside error scopes, so
+//! a bad frame is a returned error and never a panic.
+//!
+//! Colour transfer runs only where it can mean something: a camera frame to match and a render
+//! in view. In render-to-video mode the composite stays inside the drawn region; moving the
+//! video toward the render touches every pixel, so that mode composites the whole frame.
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use mrdome_protocol::Pose;
+use mrdome_protocol::{ColorTransferMode, Pose};
 
+use super::color_stats::{self, ColorStatsPass, Plan};
+use super::color_targets::ColorStatsTargets;
 use super::composite::{self, CompositeParams, CompositePass};
+use super::frame::{Frame, FrameReport, RenderSource, RenderTimings};
 use super::projection::{self, PixelRect};
 use super::scene_pass::{FrameUniforms, ScenePass};
-use super::targets::{CAMERA_OFFSET, COMPOSITE_PARAMS_OFFSET, SCENE_FRAME_OFFSET, UNIFORM_BYTES};
+use super::targets::{
+    CAMERA_OFFSET, COLOR_PARAMS_OFFSET, COMPOSITE_PARAMS_OFFSET, SCENE_FRAME_OFFSET, UNIFORM_BYTES,
+    padded_camera_offset,
+};
+use super::transfer::{TransferReport, TransferRequest};
 use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderError};
 use crate::scene::{Aabb, Scene};
-
-/// Where the time of one frame went, measured on the CPU around each phase.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct RenderTimings {
-    /// Writing uniforms and the camera frame into the mapped upload buffer.
-    pub upload: Duration,
-    /// Recording and submitting the frame, and waiting until the GPU has finished it.
-    pub render: Duration,
-    /// Copying the finished frame out of the mapped readback buffer.
-    pub readback: Duration,
-}
-
-impl RenderTimings {
-    pub fn total(&self) -> Duration {
-        self.upload + self.render + self.readback
-    }
-}
-
-/// What the composite blends over the video.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) enum RenderSource {
-    /// Draw the scene with the mesh pass (when the scene has meshes).
-    Scene,
-    /// Use whatever the colour target already holds (tests preload it to test the composite).
-    #[cfg(test)]
-    Preloaded,
-}
 
 /// Draws the shared scene for any number of users; one per device.
 #[derive(Debug)]
 pub struct Renderer {
-    device: wgpu::Device,
-    queue: wgpu::Queue,
-    scene_pass: Option<ScenePass>,
-    composite: CompositePass,
+    pub(super) device: wgpu::Device,
+    pub(super) queue: wgpu::Queue,
+    pub(super) scene_pass: Option<ScenePass>,
+    pub(super) composite: CompositePass,
+    pub(super) color: ColorStatsPass,
     /// Packed sRGB RGBA8 of the scene's backdrop, shown where there is no camera frame.
     backdrop: u32,
     /// World bounds of every mesh, for the screen region a frame has to draw and composite.
     mesh_bounds: Vec<Aabb>,
+    /// The scene's colour transfer, for frames that do not bring their own.
+    scene_transfer: TransferRequest,
 }
 
 impl Renderer {
@@ -67,6 +55,7 @@ impl Renderer {
         let scopes = ErrorScopes::push(&device);
         let scene_pass = ScenePass::new(&device, scene);
         let composite = CompositePass::new(&device, super::scene_pass::COLOR_FORMAT);
+        let color = ColorStatsPass::new(&device);
         scopes.pop().map_err(|source| GpuError::Wgpu {
             context: "building pipelines and scene buffers",
             source,
@@ -77,8 +66,10 @@ impl Renderer {
             queue: gpu.queue().clone(),
             scene_pass: scene_pass?,
             composite,
+            color,
             backdrop: u32::from_le_bytes([r, g, b, 255]),
             mesh_bounds: scene.meshes.iter().map(|m| m.world_bounds).collect(),
+            scene_transfer: TransferRequest::from_settings(&scene.color_transfer),
         })
     }
 
@@ -97,10 +88,10 @@ impl Renderer {
         let scopes = ErrorScopes::push(&self.device);
         let targets = FrameTargets::new(
             &self.device,
-            self.scene_pass.as_ref(),
-            &self.composite,
+            (self.scene_pass.as_ref(), &self.composite, &self.color),
             width,
             height,
+            false,
         );
         scopes.pop().map_err(|source| GpuError::Wgpu {
             context: "allocating frame targets",
@@ -110,8 +101,9 @@ impl Renderer {
     }
 
     /// Renders the scene from `pose` over `camera_rgba` (tightly packed sRGB RGBA8, row 0 at the
-    /// top, `targets.size()` pixels; `None` shows the scene's backdrop instead) and leaves the
-    /// finished frame in `out`, resized to width x height x 4 bytes in the same layout.
+    /// top, `targets.size()` pixels; `None` shows the scene's backdrop instead) with the scene's
+    /// colour transfer, and leaves the finished frame in `out`, resized to width x height x 4
+    /// bytes in the same layout.
     ///
     /// # Errors
     /// A [`RenderError`] for a camera frame of the wrong length, an invalid pose, or a GPU
@@ -123,17 +115,43 @@ impl Renderer {
         pose: &Pose,
         out: &mut Vec<u8>,
     ) -> Result<RenderTimings, RenderError> {
-        self.render_from(RenderSource::Scene, targets, camera_rgba, pose, out)
+        self.render_frame(targets, camera_rgba, pose, &self.scene_transfer, out)
+            .map(|report| report.timings)
+    }
+
+    /// [`render`](Self::render) with the colour transfer `transfer` (a user's settings and
+    /// history) instead of the scene's, reporting the statistics it used.
+    ///
+    /// # Errors
+    /// As [`render`](Self::render).
+    pub fn render_frame(
+        &self,
+        targets: &mut FrameTargets,
+        camera_rgba: Option<&[u8]>,
+        pose: &Pose,
+        transfer: &TransferRequest,
+        out: &mut Vec<u8>,
+    ) -> Result<FrameReport, RenderError> {
+        let frame = Frame {
+            camera_rgba,
+            pose,
+            transfer,
+        };
+        self.render_from(RenderSource::Scene, targets, &frame, out)
     }
 
     pub(super) fn render_from(
         &self,
         source: RenderSource,
         targets: &mut FrameTargets,
-        camera_rgba: Option<&[u8]>,
-        pose: &Pose,
+        frame: &Frame<'_>,
         out: &mut Vec<u8>,
-    ) -> Result<RenderTimings, RenderError> {
+    ) -> Result<FrameReport, RenderError> {
+        let Frame {
+            camera_rgba,
+            pose,
+            transfer,
+        } = *frame;
         let (width, height) = targets.size();
         let pixel_bytes = targets.frame_bytes();
         if let Some(camera) = camera_rgba
@@ -149,8 +167,7 @@ impl Renderer {
         let pose = pose.validated()?;
         let draw_scene = match source {
             RenderSource::Scene => self.scene_pass.is_some(),
-            #[cfg(test)]
-            RenderSource::Preloaded => false,
+            RenderSource::Preloaded(_) => false,
         };
         let full = PixelRect::full(width, height);
         // Where the meshes can land; nothing outside it is drawn or composited.
@@ -159,14 +176,17 @@ impl Renderer {
                 projection::screen_bounds(&pose, width, height, &self.mesh_bounds)
             }
             RenderSource::Scene => None,
-            #[cfg(test)]
-            RenderSource::Preloaded => targets.scene.is_some().then_some(full),
+            RenderSource::Preloaded(rect) => rect.filter(|_| targets.has_render()),
         };
         let draw_scene = draw_scene && drawn.is_some();
         let render_present = drawn.is_some();
+        // Colour transfer needs a camera frame to match and a render in view.
+        let color = (transfer.enabled && camera_rgba.is_some() && render_present)
+            .then(|| color_stats::plan(width, height, transfer.stride, drawn));
+        let moves_video = color.is_some() && transfer.mode == ColorTransferMode::VideoToRender;
         // With a camera frame, pixels outside the drawn region are the video, copied on the GPU
         // byte for byte; without one, the composite paints the backdrop over the whole frame.
-        let region = if camera_rgba.is_some() {
+        let region = if camera_rgba.is_some() && !moves_video {
             drawn
         } else {
             Some(full)
@@ -176,10 +196,14 @@ impl Renderer {
         let started = Instant::now();
         self.upload(
             targets,
-            camera_rgba,
-            &pose,
+            &Frame {
+                camera_rgba,
+                pose: &pose,
+                transfer,
+            },
             render_present,
             region.unwrap_or(full),
+            color.as_ref(),
         )?;
         let upload = started.elapsed();
 
@@ -225,9 +249,23 @@ impl Renderer {
                 rect,
             );
         }
+        if let Some(plan) = &color {
+            targets.color.camera.record_copy(
+                &mut encoder,
+                targets.upload.buffer(),
+                CAMERA_OFFSET,
+                padded_camera_offset(width, height),
+            );
+            targets.color.record(&self.color, &mut encoder, plan);
+        }
         if let Some(region) = region {
+            let variant = match (&color, transfer.mode) {
+                (None, _) => composite::Transfer::None,
+                (Some(_), ColorTransferMode::RenderToVideo) => composite::Transfer::Render,
+                (Some(_), ColorTransferMode::VideoToRender) => composite::Transfer::Video,
+            };
             self.composite
-                .record(&mut encoder, &targets.composite, region);
+                .record(&mut encoder, &targets.composite, region, variant);
         }
         encoder.copy_buffer_to_buffer(
             &targets.output,
@@ -236,6 +274,15 @@ impl Renderer {
             0,
             pixel_bytes as u64,
         );
+        if color.is_some() {
+            encoder.copy_buffer_to_buffer(
+                &targets.color.transfer,
+                0,
+                targets.readback.buffer(),
+                pixel_bytes as u64,
+                color_stats::TRANSFER_BYTES,
+            );
+        }
         let submission = self.queue.submit([encoder.finish()]);
         // Validation errors are known once the submit returns; stop before waiting on work
         // that the GPU has refused.
@@ -249,12 +296,19 @@ impl Renderer {
         let render = started.elapsed();
 
         let started = Instant::now();
-        targets.readback.read_into(pixel_bytes as u64, out)?;
+        let mut tail = [0u8; color_stats::TRANSFER_BYTES as usize];
+        let tail_len = if color.is_some() { tail.len() } else { 0 };
+        targets
+            .readback
+            .read_into(pixel_bytes as u64, out, &mut tail[..tail_len])?;
         let readback = started.elapsed();
-        Ok(RenderTimings {
-            upload,
-            render,
-            readback,
+        Ok(FrameReport {
+            timings: RenderTimings {
+                upload,
+                render,
+                readback,
+            },
+            transfer: color.map(|_| TransferReport::from_bytes(&tail, transfer.mode)),
         })
     }
 
@@ -262,11 +316,12 @@ impl Renderer {
     fn upload(
         &self,
         targets: &FrameTargets,
-        camera_rgba: Option<&[u8]>,
-        pose: &Pose,
+        frame: &Frame<'_>,
         render_present: bool,
         region: PixelRect,
+        color: Option<&Plan>,
     ) -> Result<(), RenderError> {
+        let (camera_rgba, pose) = (frame.camera_rgba, frame.pose);
         let (width, height) = targets.size();
         targets.readback.reset(&self.device)?;
         targets.upload.ensure_mapped(&self.device)?;
@@ -285,19 +340,38 @@ impl Renderer {
             region_size: [region.width, region.height],
         };
         let mut block = [0u8; UNIFORM_BYTES as usize];
-        let frame = FrameUniforms::new(pose, width, height);
+        let frame_uniforms = FrameUniforms::new(pose, width, height);
         let put = |block: &mut [u8], offset: u64, bytes: &[u8]| {
             block[offset as usize..offset as usize + bytes.len()].copy_from_slice(bytes)
         };
-        put(&mut block, SCENE_FRAME_OFFSET, bytemuck::bytes_of(&frame));
+        put(
+            &mut block,
+            SCENE_FRAME_OFFSET,
+            bytemuck::bytes_of(&frame_uniforms),
+        );
         put(
             &mut block,
             COMPOSITE_PARAMS_OFFSET,
             bytemuck::bytes_of(&params),
         );
+        if let Some(plan) = color {
+            let reduce = super::transfer::reduce_params(frame.transfer, plan.partial_count);
+            ColorStatsTargets::write_params(
+                &mut block[COLOR_PARAMS_OFFSET as usize..],
+                plan,
+                &reduce,
+            );
+        }
         targets.upload.write(0, &block)?;
         if let Some(camera) = camera_rgba {
             targets.upload.write(CAMERA_OFFSET, camera)?;
+            if color.is_some() {
+                let padded = padded_camera_offset(width, height);
+                targets
+                    .color
+                    .camera
+                    .write_padded(&targets.upload, padded, camera)?;
+            }
         }
         targets.upload.unmap();
         Ok(())

@@ -120,6 +120,25 @@ impl StagingBuffer {
         Ok(())
     }
 
+    /// Copies `data`, rows of `row_bytes`, into the mapped buffer at `offset` with rows `pitch`
+    /// bytes apart (the padding between rows is left as it was).
+    pub fn write_rows(
+        &self,
+        offset: u64,
+        data: &[u8],
+        row_bytes: u32,
+        pitch: u32,
+    ) -> Result<(), RenderError> {
+        let rows = data.len() / row_bytes.max(1) as usize;
+        let end = offset + rows as u64 * u64::from(pitch);
+        let mut view = self.buffer.slice(offset..end).get_mapped_range_mut()?;
+        for (row, src) in data.chunks_exact(row_bytes as usize).enumerate() {
+            let at = row * pitch as usize;
+            view.slice(at..at + src.len()).copy_from_slice(src);
+        }
+        Ok(())
+    }
+
     /// Hands a mapped buffer back to the GPU (and forgets a failed mapping).
     pub fn unmap(&self) {
         match self.state.load(Ordering::Acquire) {
@@ -133,12 +152,19 @@ impl StagingBuffer {
     }
 
     /// Copies the first `len` bytes of the mapped buffer into `out` (replacing its contents,
-    /// reusing its allocation) and unmaps.
-    pub fn read_into(&self, len: u64, out: &mut Vec<u8>) -> Result<(), RenderError> {
+    /// reusing its allocation) and the `tail.len()` bytes after them into `tail`, then unmaps.
+    pub fn read_into(
+        &self,
+        len: u64,
+        out: &mut Vec<u8>,
+        tail: &mut [u8],
+    ) -> Result<(), RenderError> {
         self.check_mapped()?;
-        let copied = self.buffer.slice(..len).get_mapped_range().map(|view| {
+        let end = len + tail.len() as u64;
+        let copied = self.buffer.slice(..end).get_mapped_range().map(|view| {
             out.clear();
-            out.extend_from_slice(&view);
+            out.extend_from_slice(&view[..len as usize]);
+            tail.copy_from_slice(&view[len as usize..]);
         });
         self.unmap();
         Ok(copied?)

@@ -1,31 +1,39 @@
 //! Everything one user's frames need at one size, made once and reused for every frame.
 //!
 //! Upload buffer layout (mapped, written by the CPU each frame):
-//! `[0, 256)` mesh-pass frame uniforms, `[256, 512)` composite params, `[512, ..)` camera
-//! pixels. The first 512 bytes copy to the uniform buffer in one command (256 is the largest
-//! uniform offset alignment WebGPU allows, so both bindings are aligned on every adapter); the
-//! pixels copy to the camera storage buffer. The composite writes the output storage buffer,
-//! which is copied to the readback buffer and mapped.
+//! `[0, 256)` mesh-pass frame uniforms, `[256, 512)` composite params, `[512, 768)` colour
+//! reduce params, `[768, 1024)` colour statistics params, `[1024, ..)` camera pixels. The first
+//! 1024 bytes copy to the uniform buffer in one command (256 is the largest uniform offset
+//! alignment WebGPU allows, so every binding is aligned on every adapter); the pixels copy to
+//! the camera storage buffer (and, for colour statistics, to a camera texture, from a
+//! row-padded copy after the pixels where the width needs one: texture copies take rows of a
+//! multiple of 256 bytes). The composite writes the output storage buffer, which is copied
+//! to the readback buffer and mapped; with colour transfer on, the transfer block follows the
+//! pixels there, so the statistics come back in the same mapping.
 
 use super::GpuError;
-use super::composite::{self, CompositePass};
+use super::camera_texture::CameraTexture;
+use super::color_stats::{self, ColorStatsPass};
+use super::color_targets::{ColorStatsTargets, StatsInputs};
+use super::composite::{self, CompositeInputs, CompositePass};
 use super::scene_pass::{self, ScenePass};
 use super::staging::StagingBuffer;
 
 pub(super) const SCENE_FRAME_OFFSET: u64 = 0;
 pub(super) const COMPOSITE_PARAMS_OFFSET: u64 = 256;
-pub(super) const UNIFORM_BYTES: u64 = 512;
+pub(super) const COLOR_PARAMS_OFFSET: u64 = 512;
+pub(super) const UNIFORM_BYTES: u64 = 1024;
 pub(super) const CAMERA_OFFSET: u64 = UNIFORM_BYTES;
+
+/// Format of a preloaded render ([`Renderer::composite`](super::Renderer::composite)): the
+/// mesh pass's, so a preloaded frame costs and rounds what a rendered one does.
+pub(super) const PRELOADED_FORMAT: wgpu::TextureFormat = scene_pass::COLOR_FORMAT;
 
 /// A texture together with the one view every pass uses.
 #[derive(Debug)]
 pub(super) struct Target {
     /// Views keep their texture alive on their own; the texture itself is for copies
-    /// (tests read the linear render back through it).
-    #[cfg_attr(
-        not(test),
-        expect(dead_code, reason = "only copies use it, and only tests copy")
-    )]
+    /// (preloaded renders are written through it, tests read the render back through it).
     pub texture: wgpu::Texture,
     pub view: wgpu::TextureView,
 }
@@ -49,9 +57,13 @@ pub struct FrameTargets {
     pub(super) uniforms: wgpu::Buffer,
     pub(super) camera: wgpu::Buffer,
     pub(super) scene: Option<SceneTargets>,
+    /// A render the caller supplies instead of the mesh pass's, and the bounds of its coverage.
+    pub(super) preloaded: Option<Target>,
+    pub(super) preloaded_bounds: Option<super::projection::PixelRect>,
     pub(super) output: wgpu::Buffer,
     pub(super) readback: StagingBuffer,
     pub(super) composite: wgpu::BindGroup,
+    pub(super) color: ColorStatsTargets,
 }
 
 impl FrameTargets {
@@ -65,13 +77,19 @@ impl FrameTargets {
         self.width as usize * self.height as usize * 4
     }
 
+    /// Whether a render (the mesh pass's or a preloaded one) is bound.
+    pub(super) fn has_render(&self) -> bool {
+        self.scene.is_some() || self.preloaded.is_some()
+    }
+
     pub(super) fn new(
         device: &wgpu::Device,
-        scene_pass: Option<&ScenePass>,
-        composite: &CompositePass,
+        passes: (Option<&ScenePass>, &CompositePass, &ColorStatsPass),
         width: u32,
         height: u32,
+        preload: bool,
     ) -> Result<Self, GpuError> {
+        let (scene_pass, composite, color_pass) = passes;
         check_size(&device.limits(), width, height)?;
         let pixel_bytes = u64::from(width) * u64::from(height) * 4;
         let buffer = |label, size, usage| {
@@ -82,7 +100,11 @@ impl FrameTargets {
                 mapped_at_creation: false,
             })
         };
-        let upload = StagingBuffer::upload(device, "frame upload", CAMERA_OFFSET + pixel_bytes);
+        let upload = StagingBuffer::upload(
+            device,
+            "frame upload",
+            padded_camera_offset(width, height) + CameraTexture::padded_bytes(width, height),
+        );
         let uniforms = buffer(
             "frame uniforms",
             UNIFORM_BYTES,
@@ -100,7 +122,11 @@ impl FrameTargets {
                 | wgpu::BufferUsages::COPY_SRC
                 | wgpu::BufferUsages::COPY_DST,
         );
-        let readback = StagingBuffer::readback(device, "frame readback", pixel_bytes);
+        let readback = StagingBuffer::readback(
+            device,
+            "frame readback",
+            pixel_bytes + color_stats::TRANSFER_BYTES,
+        );
 
         let size = wgpu::Extent3d {
             width,
@@ -139,14 +165,40 @@ impl FrameTargets {
             ),
             frame: pass.frame_bind_group(device, &uniforms, SCENE_FRAME_OFFSET),
         });
-        let render_view = scene.as_ref().map(|s| &s.colour.view);
+        let preloaded = preload.then(|| {
+            target(
+                "preloaded render",
+                PRELOADED_FORMAT,
+                wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            )
+        });
+        let render_view = scene
+            .as_ref()
+            .map(|s| &s.colour.view)
+            .or(preloaded.as_ref().map(|p| &p.view))
+            .unwrap_or(composite.no_render());
+        let color = ColorStatsTargets::new(
+            device,
+            color_pass,
+            &StatsInputs {
+                uniforms: &uniforms,
+                params_offset: COLOR_PARAMS_OFFSET,
+                render: render_view,
+                srgb_to_linear: composite.srgb_to_linear(),
+            },
+            width,
+            height,
+        );
         let composite = composite.bind_group(
             device,
-            &uniforms,
-            COMPOSITE_PARAMS_OFFSET,
-            &camera,
-            render_view,
-            &output,
+            &CompositeInputs {
+                uniforms: &uniforms,
+                params_offset: COMPOSITE_PARAMS_OFFSET,
+                camera: &camera,
+                render: render_view,
+                output: &output,
+                transfer: &color.transfer,
+            },
         );
         Ok(Self {
             width,
@@ -155,11 +207,21 @@ impl FrameTargets {
             uniforms,
             camera,
             scene,
+            preloaded,
+            preloaded_bounds: None,
             output,
             readback,
             composite,
+            color,
         })
     }
+}
+
+/// Where in the upload buffer the row-padded camera copy for the colour statistics goes:
+/// after the tightly packed pixels, on a 256-byte boundary.
+pub(super) fn padded_camera_offset(width: u32, height: u32) -> u64 {
+    (CAMERA_OFFSET + u64::from(width) * u64::from(height) * 4)
+        .next_multiple_of(u64::from(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT))
 }
 
 /// Refuses sizes that the device cannot hold or dispatch, before anything is allocated.
@@ -187,7 +249,8 @@ fn check_size(limits: &wgpu::Limits, width: u32, height: u32) -> Result<(), GpuE
             limits.max_storage_buffer_binding_size
         ));
     }
-    if bytes + CAMERA_OFFSET > limits.max_buffer_size {
+    let upload = padded_camera_offset(width, height) + CameraTexture::padded_bytes(width, height);
+    if upload > limits.max_buffer_size {
         return refuse(format!(
             "{bytes} bytes per frame exceed the largest buffer, {}",
             limits.max_buffer_size

@@ -5,9 +5,10 @@ use std::path::{Path, PathBuf};
 
 use mrdome_protocol::{Intrinsics, Pose};
 
+use super::frame::{Frame, RenderSource};
+use super::projection::PixelRect;
 use super::reference::composite_pixel;
-use super::renderer::RenderSource;
-use super::{FrameTargets, Gpu, RenderError, Renderer};
+use super::{FrameTargets, Gpu, RenderError, Renderer, TransferRequest};
 use crate::scene::Scene;
 
 fn scenes_dir() -> PathBuf {
@@ -57,7 +58,7 @@ fn f16_to_f64(bits: u16) -> f64 {
 
 /// Reads the mesh pass's Rgba16Float colour target back, through a buffer whose rows are
 /// padded to wgpu's 256-byte copy alignment.
-fn read_render(renderer: &Renderer, targets: &FrameTargets) -> Vec<[f64; 4]> {
+pub(super) fn read_render(renderer: &Renderer, targets: &FrameTargets) -> Vec<[f64; 4]> {
     let (device, queue) = (renderer.device(), renderer.queue());
     let colour = &targets
         .scene
@@ -175,12 +176,16 @@ fn composite_matches_f64_reference_on_random_frames() {
         let video = rng.bytes(pixels * 4);
         let pose = demo_scene().default_pose(w, h);
         let mut out = Vec::new();
+        let frame = Frame {
+            camera_rgba: Some(&video),
+            pose: &pose,
+            transfer: &TransferRequest::OFF,
+        };
         renderer
             .render_from(
-                RenderSource::Preloaded,
+                RenderSource::Preloaded(Some(PixelRect::full(w, h))),
                 &mut targets,
-                Some(&video),
-                &pose,
+                &frame,
                 &mut out,
             )
             .expect("composite");
@@ -238,8 +243,15 @@ fn demo_bunny_lands_where_the_pose_projects_it() {
     let pose = Pose::look_at([1.6, 1.45, 2.0], [0.0, 0.35, 0.0], intrinsics).expect("pose");
     let video: Vec<u8> = [0, 0, 0, 255].repeat((w * h) as usize);
     let mut out = Vec::new();
+    // Geometry and the plain composite; colour transfer has its own tests (`color_tests`).
     renderer
-        .render(&mut targets, Some(&video), &pose, &mut out)
+        .render_frame(
+            &mut targets,
+            Some(&video),
+            &pose,
+            &TransferRequest::OFF,
+            &mut out,
+        )
         .expect("render");
     let render = read_render(&renderer, &targets);
     assert!(

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use glam::DVec3;
-use mrdome_protocol::{Intrinsics, Pose};
+use mrdome_protocol::{ColorTransferMode, ColorTransferSettings, Intrinsics, Pose};
 use serde::Deserialize;
 
 use super::{Aabb, Light, MAX_FRAME_DIMENSION, Mesh, Scene, SceneError, Transform, Viewpoint, obj};
@@ -27,6 +27,26 @@ struct SceneFile {
     meshes: Vec<MeshFile>,
     #[serde(default)]
     viewpoint: Option<ViewpointFile>,
+    #[serde(default)]
+    color_transfer: Option<ColorTransferFile>,
+}
+
+/// Every field optional; the defaults are [`ColorTransferSettings::default`]'s.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ColorTransferFile {
+    #[serde(default)]
+    enabled: Option<bool>,
+    #[serde(default)]
+    variance_blend: Option<f32>,
+    #[serde(default)]
+    mean_blend: Option<f32>,
+    #[serde(default)]
+    stride: Option<u32>,
+    #[serde(default)]
+    smoothing_half_life_s: Option<f32>,
+    #[serde(default)]
+    mode: Option<ColorTransferMode>,
 }
 
 #[derive(Deserialize)]
@@ -269,6 +289,31 @@ impl Checker<'_> {
         })
     }
 
+    fn color_transfer(
+        &self,
+        file: Option<&ColorTransferFile>,
+    ) -> Result<ColorTransferSettings, SceneError> {
+        let Some(f) = file else {
+            return Ok(ColorTransferSettings::default());
+        };
+        let defaults = ColorTransferSettings::default();
+        let settings = ColorTransferSettings {
+            enabled: f.enabled.unwrap_or(defaults.enabled),
+            variance_blend: f.variance_blend.unwrap_or(defaults.variance_blend),
+            mean_blend: f.mean_blend.unwrap_or(defaults.mean_blend),
+            stride: f.stride.unwrap_or(defaults.stride),
+            smoothing_half_life_s: f
+                .smoothing_half_life_s
+                .unwrap_or(defaults.smoothing_half_life_s),
+            mode: f.mode.unwrap_or(defaults.mode),
+        };
+        // The protocol's checks, so a scene and a user's message agree on what is valid.
+        match settings.validate() {
+            Ok(()) => Ok(settings),
+            Err(e) => self.fail("color_transfer", e.message()),
+        }
+    }
+
     fn viewpoint(&self, v: &ViewpointFile) -> Result<Viewpoint, SceneError> {
         let position = self.finite("viewpoint.position", v.position)?;
         let target = self.finite("viewpoint.target", v.target)?;
@@ -332,5 +377,6 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         light: raw.light.as_ref().map(|l| check.light(l)).transpose()?,
         meshes,
         viewpoint: check.viewpoint(raw.viewpoint.as_ref().unwrap_or(&DEFAULT_VIEWPOINT))?,
+        color_transfer: check.color_transfer(raw.color_transfer.as_ref())?,
     })
 }

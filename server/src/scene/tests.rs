@@ -251,3 +251,48 @@ fn obj_without_normals_is_triangulated_and_given_normals() {
     }
     std::fs::remove_dir_all(&dir).expect("clean up");
 }
+
+#[test]
+fn color_transfer_block_takes_partial_fields_and_checks_ranges() {
+    use mrdome_protocol::{ColorTransferMode, ColorTransferSettings};
+    let parse = |block: &str| {
+        Scene::from_json_str(
+            &format!(r#"{{"name": "t", "color_transfer": {block}}}"#),
+            &scenes_dir(),
+        )
+    };
+    let defaults = Scene::from_json_str(r#"{"name": "t"}"#, &scenes_dir()).expect("scene");
+    assert_eq!(defaults.color_transfer, ColorTransferSettings::default());
+    let partial = parse(r#"{"variance_blend": 0.7, "mode": "video_to_render"}"#).expect("scene");
+    assert_eq!(
+        partial.color_transfer,
+        ColorTransferSettings {
+            variance_blend: 0.7,
+            mode: ColorTransferMode::VideoToRender,
+            ..Default::default()
+        }
+    );
+    for bad in [
+        r#"{"variance_blend": 1.2}"#,
+        r#"{"mean_blend": -0.5}"#,
+        r#"{"stride": 0}"#,
+        r#"{"stride": 65}"#,
+        r#"{"smoothing_half_life_s": -1}"#,
+    ] {
+        match parse(bad) {
+            Err(SceneError::Invalid { field, reason, .. }) => {
+                assert_eq!(field, "color_transfer", "{bad}");
+                assert!(reason.contains("must be"), "{bad}: {reason}");
+            }
+            other => panic!("{bad}: expected a field error, got {other:?}"),
+        }
+    }
+    assert!(matches!(
+        parse(r#"{"strde": 2}"#),
+        Err(SceneError::Parse { .. })
+    ));
+    assert!(matches!(
+        parse(r#"{"mode": "sideways"}"#),
+        Err(SceneError::Parse { .. })
+    ));
+}

@@ -1,0 +1,389 @@
+//! `mrdome bench color`: what the colour transfer costs per frame and how far it is from the
+//! f64 reference, at 640x480 and 1280x720 and statistics strides 1, 2, 4, 8 and 16.
+//!
+//! Each size renders the default scene (the bunny, from the scene's viewpoint) over a
+//! camera-like frame (gradients, stripes, noise) through the server's own per-frame path,
+//! `Renderer::render_frame`: mesh pass, statistics, composite, readback. Frames alternate
+//! between transfer on and off on the same targets; the transfer's cost is the difference of
+//! the medians (statistics, reduction, and the extra work in the composite). The error is
+//! measured against the f64 reference at stride 1 on the same render (read back from the GPU),
+//! the exact answer: PSNR and largest 8-bit difference of the composite, and the relative
+//! error of the statistics.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use mrdome_protocol::ColorTransferSettings;
+use serde::Serialize;
+
+use super::synthetic::synthetic_video;
+use super::{ChannelStats, Composited, Frame, composite, relative_error};
+use crate::gpu::{Gpu, Renderer, TransferRequest};
+use crate::plot::{self, Panel, Point, Series};
+use crate::scene::Scene;
+
+const SIZES: [(u32, u32); 2] = [(640, 480), (1280, 720)];
+const STRIDES: [u32; 5] = [1, 2, 4, 8, 16];
+const WARM_UP_FRAMES: usize = 5;
+
+#[derive(Debug, clap::Args)]
+pub struct ColorBenchArgs {
+    /// Timed frames per size and stride, each with the transfer on and off.
+    #[arg(long, default_value_t = 60)]
+    pub frames: usize,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also draw the speed-against-error curves into this PNG.
+    #[arg(long, value_name = "FILE.png")]
+    pub plot: Option<PathBuf>,
+    /// Scene to render.
+    #[arg(long, value_name = "FILE", default_value = "scenes/demo-dome.json")]
+    pub scene: PathBuf,
+}
+
+/// One size and stride.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ColorBenchRow {
+    pub width: u32,
+    pub height: u32,
+    pub stride: u32,
+    /// Median frame time with the transfer (upload, GPU work, readback), ms.
+    pub frame_ms: f64,
+    /// Median frame time of the same composite without it, ms.
+    pub baseline_ms: f64,
+    /// `frame_ms - baseline_ms`: statistics plus the extra composite work.
+    pub transfer_ms: f64,
+    /// PSNR of the composite against the f64 reference at stride 1 (`None`: identical).
+    pub psnr_db: Option<f64>,
+    pub max_diff: u8,
+    /// Largest relative error of any mean or variance of the video's statistics, and of the
+    /// render's, against the f64 statistics at stride 1 (`color_transfer::relative_error`).
+    pub video_stats_error: f64,
+    pub render_stats_error: f64,
+    pub video_samples: u64,
+    pub render_samples: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ColorBenchReport {
+    pub adapter: String,
+    pub frames: usize,
+    pub scene: String,
+    /// Per size: the fraction of the frame the render covers (coverage >= 0.5), and the f64
+    /// reference's time per frame in ms (for scale).
+    pub sizes: Vec<SizeInfo>,
+    pub rows: Vec<ColorBenchRow>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SizeInfo {
+    pub width: u32,
+    pub height: u32,
+    pub covered_fraction: f64,
+    pub reference_ms: f64,
+}
+
+fn median_ms(samples: &mut [Duration]) -> f64 {
+    samples.sort_unstable();
+    samples
+        .get(samples.len() / 2)
+        .map_or(0.0, |d| d.as_secs_f64() * 1e3)
+}
+
+/// PSNR (RGB) and largest difference of two RGBA8 frames.
+pub(crate) fn image_error(a: &[u8], b: &[u8]) -> (Option<f64>, u8) {
+    let (mut sum, mut n, mut max) = (0f64, 0usize, 0u8);
+    for (p, q) in a.chunks_exact(4).zip(b.chunks_exact(4)) {
+        for c in 0..3 {
+            let d = p[c].abs_diff(q[c]);
+            max = max.max(d);
+            sum += f64::from(d).powi(2);
+            n += 1;
+        }
+    }
+    let mse = sum / n.max(1) as f64;
+    (
+        (mse > 0.0).then(|| 10.0 * (255.0f64.powi(2) / mse).log10()),
+        max,
+    )
+}
+
+/// Runs every size and stride.
+///
+/// # Errors
+/// No GPU, or a frame that fails to composite.
+pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
+    let frames = args.frames.max(1);
+    let gpu = Gpu::new_headless()?;
+    let scene = Scene::load(&args.scene)?;
+    let renderer = Renderer::new(&gpu, &scene)?;
+    let mut rows = Vec::new();
+    let mut sizes = Vec::new();
+    for (w, h) in SIZES {
+        let video = synthetic_video(w, h, 11);
+        let pose = scene.default_pose(w, h);
+        let mut targets = renderer.targets(w, h)?;
+        let (mut out, mut plain) = (Vec::new(), Vec::new());
+        renderer.render_frame(
+            &mut targets,
+            Some(&video),
+            &pose,
+            &TransferRequest::OFF,
+            &mut out,
+        )?;
+        let wide: Vec<[f64; 4]> = renderer
+            .read_render(&targets)?
+            .iter()
+            .map(|px| px.map(f64::from))
+            .collect();
+        let frame = Frame {
+            width: w,
+            height: h,
+            video_srgb: &video,
+            render_linear: &wide,
+        };
+        let started = Instant::now();
+        let exact: Composited = composite(&frame, &ColorTransferSettings::default(), None);
+        sizes.push(SizeInfo {
+            width: w,
+            height: h,
+            covered_fraction: exact.render.count as f64 / (f64::from(w) * f64::from(h)),
+            reference_ms: started.elapsed().as_secs_f64() * 1e3,
+        });
+        for stride in STRIDES {
+            let settings = ColorTransferSettings {
+                stride,
+                ..Default::default()
+            };
+            let on = TransferRequest::from_settings(&settings);
+            let (mut with, mut without) = (Vec::new(), Vec::new());
+            let mut report = None;
+            for i in 0..WARM_UP_FRAMES + frames {
+                let r = renderer
+                    .render_frame(&mut targets, Some(&video), &pose, &on, &mut out)
+                    .context("frame with colour transfer")?;
+                report = r.transfer;
+                let off = renderer
+                    .render_frame(
+                        &mut targets,
+                        Some(&video),
+                        &pose,
+                        &TransferRequest::OFF,
+                        &mut plain,
+                    )
+                    .context("frame without colour transfer")?;
+                if i >= WARM_UP_FRAMES {
+                    with.push(r.timings.total());
+                    without.push(off.timings.total());
+                }
+            }
+            let stats = report.context("the bunny is not in view: no statistics ran")?;
+            let (psnr_db, max_diff) = image_error(&out, &exact.rgba);
+            let err = |g: &ChannelStats, r: &ChannelStats| relative_error(g, r);
+            let (frame_ms, baseline_ms) = (median_ms(&mut with), median_ms(&mut without));
+            rows.push(ColorBenchRow {
+                width: w,
+                height: h,
+                stride,
+                frame_ms,
+                baseline_ms,
+                transfer_ms: frame_ms - baseline_ms,
+                psnr_db,
+                max_diff,
+                video_stats_error: err(&stats.video, &exact.video),
+                render_stats_error: err(&stats.render, &exact.render),
+                video_samples: stats.video.count,
+                render_samples: stats.render.count,
+            });
+            eprint!("\rbench color: {w}x{h} stride {stride}   ");
+        }
+    }
+    eprintln!();
+    Ok(ColorBenchReport {
+        adapter: gpu.adapter_info().name.clone(),
+        frames,
+        scene: scene.name.clone(),
+        sizes,
+        rows,
+    })
+}
+
+impl ColorBenchReport {
+    /// The report as an aligned text table.
+    pub fn table(&self) -> String {
+        let mut text = format!(
+            "mrdome bench color: scene {:?}, {} frames per row, transfer on and off alternating\nadapter: {}\n\n{:<10} {:>6} {:>9} {:>11} {:>11} {:>9} {:>8} {:>10} {:>10}\n",
+            self.scene,
+            self.frames,
+            self.adapter,
+            "size",
+            "stride",
+            "frame ms",
+            "baseline ms",
+            "transfer ms",
+            "PSNR dB",
+            "max diff",
+            "video err",
+            "render err"
+        );
+        for r in &self.rows {
+            let psnr = r.psnr_db.map_or("inf".to_owned(), |p| format!("{p:.1}"));
+            text.push_str(&format!(
+                "{:<10} {:>6} {:>9.3} {:>11.3} {:>11.3} {:>9} {:>8} {:>10.2e} {:>10.2e}\n",
+                format!("{}x{}", r.width, r.height),
+                r.stride,
+                r.frame_ms,
+                r.baseline_ms,
+                r.transfer_ms,
+                psnr,
+                r.max_diff,
+                r.video_stats_error,
+                r.render_stats_error
+            ));
+        }
+        for s in &self.sizes {
+            text.push_str(&format!(
+                "\n{}x{}: render covers {:.1} % of the frame; f64 reference {:.1} ms per frame",
+                s.width,
+                s.height,
+                100.0 * s.covered_fraction,
+                s.reference_ms
+            ));
+        }
+        text.push('\n');
+        text
+    }
+
+    /// Time against error, one curve per frame size (and image): statistics error and PSNR.
+    pub fn panels(&self) -> Vec<Panel> {
+        let curve =
+            |name: String, color, w: u32, h: u32, y: &dyn Fn(&ColorBenchRow) -> f64| Series {
+                name,
+                color,
+                points: self
+                    .rows
+                    .iter()
+                    .filter(|r| (r.width, r.height) == (w, h))
+                    .map(|r| Point {
+                        x: r.transfer_ms,
+                        y: y(r),
+                        label: format!("S{}", r.stride),
+                    })
+                    .collect(),
+            };
+        let colors = [
+            ([200, 40, 40], [240, 150, 60]),
+            ([30, 90, 200], [60, 170, 170]),
+        ];
+        let mut stats = Vec::new();
+        let mut psnr = Vec::new();
+        for ((w, h), (dark, light)) in SIZES.iter().copied().zip(colors) {
+            stats.push(curve(format!("{w}x{h} video"), dark, w, h, &|r| {
+                r.video_stats_error.max(1e-9)
+            }));
+            stats.push(curve(format!("{w}x{h} render"), light, w, h, &|r| {
+                r.render_stats_error.max(1e-9)
+            }));
+            psnr.push(curve(format!("{w}x{h}"), dark, w, h, &|r| {
+                r.psnr_db.unwrap_or(99.0)
+            }));
+        }
+        vec![
+            Panel {
+                title: "Statistics error".into(),
+                x_label: "transfer cost per frame, ms".into(),
+                y_label: "relative error".into(),
+                log_y: true,
+                series: stats,
+            },
+            Panel {
+                title: "Composite PSNR".into(),
+                x_label: "transfer cost per frame, ms".into(),
+                y_label: "PSNR, dB (99: exact)".into(),
+                log_y: false,
+                series: psnr,
+            },
+        ]
+    }
+}
+
+/// `mrdome bench color`: runs [`measure`], prints the report and draws the plot.
+///
+/// # Errors
+/// As [`measure`], or when the output cannot be written.
+pub fn run(args: &ColorBenchArgs) -> anyhow::Result<()> {
+    let report = measure(args)?;
+    if let Some(path) = &args.plot {
+        plot::save(&report.panels(), path)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    let text = if args.json {
+        serde_json::to_string_pretty(&report)? + "\n"
+    } else {
+        report.table()
+    };
+    std::io::stdout()
+        .write_all(text.as_bytes())
+        .context("writing the report")?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn image_error_is_psnr_over_rgb_and_the_largest_difference() {
+        let a = [10u8, 20, 30, 255].repeat(4);
+        assert_eq!(image_error(&a, &a), (None, 0));
+        let mut b = a.clone();
+        b[0] = 13;
+        b[3] = 0;
+        let (psnr, max) = image_error(&a, &b);
+        // One channel of twelve off by 3 (alpha is not counted): MSE 9 / 12.
+        let expected = 10.0 * (255.0f64.powi(2) / 0.75).log10();
+        assert!((psnr.expect("finite") - expected).abs() < 1e-9);
+        assert_eq!(max, 3);
+    }
+
+    #[test]
+    fn the_report_prints_every_row_and_draws_two_panels() {
+        let row = |stride, psnr_db| ColorBenchRow {
+            width: 640,
+            height: 480,
+            stride,
+            frame_ms: 4.0,
+            baseline_ms: 3.0,
+            transfer_ms: 1.0 / f64::from(stride),
+            psnr_db,
+            max_diff: 1,
+            video_stats_error: 1e-6 * f64::from(stride),
+            render_stats_error: 1e-5 * f64::from(stride),
+            video_samples: 307_200 / u64::from(stride * stride),
+            render_samples: 9_000,
+        };
+        let report = ColorBenchReport {
+            adapter: "test".into(),
+            frames: 3,
+            scene: "t".into(),
+            sizes: vec![SizeInfo {
+                width: 640,
+                height: 480,
+                covered_fraction: 0.02,
+                reference_ms: 40.0,
+            }],
+            rows: vec![row(1, None), row(4, Some(61.5))],
+        };
+        let table = report.table();
+        assert!(table.contains("inf") && table.contains("61.5"), "{table}");
+        assert_eq!(table.matches("640x480").count(), 3, "{table}");
+        let panels = report.panels();
+        assert_eq!(panels.len(), 2);
+        assert_eq!(panels[0].series.len(), 4);
+        assert_eq!(panels[0].series[0].points.len(), 2);
+        assert!(panels[1].series[1].points.is_empty(), "no 1280x720 rows");
+    }
+}

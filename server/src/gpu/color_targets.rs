@@ -1,0 +1,130 @@
+//! One user's colour-statistics resources for one frame size, made once: the camera texture,
+//! the stage-1 and stage-2 bind groups, the partials and the transfer block that the composite
+//! reads and the readback carries home.
+
+use std::num::NonZeroU64;
+
+use super::camera_texture::CameraTexture;
+use super::color_stats::{ColorStatsPass, PARAMS_BYTES, Plan, TRANSFER_BYTES, partials_bytes};
+use super::transfer::ReduceParams;
+
+/// Where a user's statistics live: the camera texture, the stage-1 and stage-2 bind groups,
+/// the partials and the transfer block. Made once per user and frame size.
+#[derive(Debug)]
+pub(super) struct ColorStatsTargets {
+    pub camera: CameraTexture,
+    stats: wgpu::BindGroup,
+    reduce: wgpu::BindGroup,
+    pub transfer: wgpu::Buffer,
+}
+
+/// Everything [`ColorStatsTargets::new`] binds.
+pub(super) struct StatsInputs<'a> {
+    pub uniforms: &'a wgpu::Buffer,
+    /// Offset of the reduce params; the stats params follow 256 bytes later.
+    pub params_offset: u64,
+    pub render: &'a wgpu::TextureView,
+    pub srgb_to_linear: &'a wgpu::Buffer,
+}
+
+/// Uniform bytes the params of [`ColorStatsTargets`] take from their offset on.
+pub(super) const COLOR_PARAMS_BYTES: u64 = 512;
+
+impl ColorStatsTargets {
+    pub fn new(
+        device: &wgpu::Device,
+        pass: &ColorStatsPass,
+        inputs: &StatsInputs<'_>,
+        width: u32,
+        height: u32,
+    ) -> Self {
+        let camera = CameraTexture::new(device, width, height);
+        let partials = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("color partials"),
+            size: partials_bytes(width, height),
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        let transfer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("color transfer"),
+            size: TRANSFER_BYTES,
+            // Written by the reduce as storage; the composite reads it as a uniform.
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::UNIFORM
+                | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let params = |offset: u64| {
+            wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: inputs.uniforms,
+                offset,
+                size: NonZeroU64::new(PARAMS_BYTES),
+            })
+        };
+        let bind = |layout, label, resources: Vec<wgpu::BindingResource<'_>>| {
+            let entries: Vec<wgpu::BindGroupEntry<'_>> = resources
+                .into_iter()
+                .enumerate()
+                .map(|(i, resource)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource,
+                })
+                .collect();
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout,
+                entries: &entries,
+            })
+        };
+        let stats = bind(
+            &pass.stats_layout,
+            "color stats",
+            vec![
+                params(inputs.params_offset + 256),
+                wgpu::BindingResource::TextureView(&camera.view),
+                wgpu::BindingResource::TextureView(inputs.render),
+                inputs.srgb_to_linear.as_entire_binding(),
+                partials.as_entire_binding(),
+            ],
+        );
+        let reduce = bind(
+            &pass.reduce_layout,
+            "color reduce",
+            vec![
+                params(inputs.params_offset),
+                partials.as_entire_binding(),
+                transfer.as_entire_binding(),
+            ],
+        );
+        Self {
+            camera,
+            stats,
+            reduce,
+            transfer,
+        }
+    }
+
+    /// Writes the frame's params into `block`, which is copied to the uniforms at the params
+    /// offset.
+    pub fn write_params(block: &mut [u8], plan: &Plan, reduce: &ReduceParams) {
+        let reduce = bytemuck::bytes_of(reduce);
+        let stats = bytemuck::bytes_of(&plan.params);
+        block[..reduce.len()].copy_from_slice(reduce);
+        block[256..256 + stats.len()].copy_from_slice(stats);
+    }
+
+    /// Records stage 1 and stage 2 in one compute pass (the camera texture must already hold
+    /// this frame: [`CameraTexture::record_copy`]).
+    pub fn record(&self, pass: &ColorStatsPass, encoder: &mut wgpu::CommandEncoder, plan: &Plan) {
+        let mut cpass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("color statistics"),
+            timestamp_writes: None,
+        });
+        cpass.set_pipeline(&pass.stats);
+        cpass.set_bind_group(0, &self.stats, &[]);
+        cpass.dispatch_workgroups(plan.groups[0], plan.groups[1], 1);
+        cpass.set_pipeline(&pass.reduce);
+        cpass.set_bind_group(0, &self.reduce, &[]);
+        cpass.dispatch_workgroups(1, 1, 1);
+    }
+}

@@ -1,0 +1,52 @@
+//! What goes into one frame and what comes out: the inputs ([`Frame`]: camera pixels, pose,
+//! colour transfer), where the render comes from, and the report ([`FrameReport`]: the phase
+//! timings and, when colour transfer ran, the statistics it used).
+
+use std::time::Duration;
+
+use mrdome_protocol::Pose;
+
+use super::projection::PixelRect;
+use super::transfer::{TransferReport, TransferRequest};
+
+/// Where the time of one frame went, measured on the CPU around each phase.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RenderTimings {
+    /// Writing uniforms and the camera frame into the mapped upload buffer.
+    pub upload: Duration,
+    /// Recording and submitting the frame, and waiting until the GPU has finished it.
+    pub render: Duration,
+    /// Copying the finished frame out of the mapped readback buffer.
+    pub readback: Duration,
+}
+
+impl RenderTimings {
+    pub fn total(&self) -> Duration {
+        self.upload + self.render + self.readback
+    }
+}
+
+/// One rendered frame's timings and, when colour transfer ran, its statistics.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameReport {
+    pub timings: RenderTimings,
+    pub transfer: Option<TransferReport>,
+}
+
+/// What the composite blends over the video.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum RenderSource {
+    /// Draw the scene with the mesh pass (when the scene has meshes).
+    Scene,
+    /// Use whatever the render texture already holds, drawn inside the given rectangle
+    /// (`None`: nothing drawn).
+    Preloaded(Option<PixelRect>),
+}
+
+/// One frame's inputs.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Frame<'a> {
+    pub camera_rgba: Option<&'a [u8]>,
+    pub pose: &'a Pose,
+    pub transfer: &'a TransferRequest,
+}

@@ -1,0 +1,190 @@
+// Colour statistics, second stage: merges every partial of `color_stats.wgsl` into the
+// frame's l-alpha-beta statistics, smooths the reference statistics over time, and works out
+// the per-channel transfer that `composite.wgsl` applies, all on the GPU so that a frame is
+// still one submit and one wait.
+//
+// One workgroup of 64 invocations: each merges every 64th partial in turn, then a tree in
+// workgroup memory merges the 64 results. Merging is Chan et al.'s parallel formula,
+// n = na + nb, mean = mean_a + delta nb / n, M2 = M2a + M2b + delta^2 na nb / n, with
+// counts kept as u32 so that they stay exact past 2^24 samples.
+
+struct Params {
+    partial_count: u32,
+    // 1: the render moves toward the video; 2: the video moves toward the render.
+    mode: u32,
+    variance_blend: f32,
+    mean_blend: f32,
+    // Weight of this frame's reference statistics against `history`: 1 - 2^(-dt / half-life),
+    // or 1 when there is no history.
+    history_weight: f32,
+    has_history: u32,
+    _pad: vec2<u32>,
+    history_mean: vec4<f32>,
+    history_var: vec4<f32>,
+}
+
+struct Moments {
+    mean: vec3<f32>,
+    count: f32,
+    m2: vec3<f32>,
+    _pad: f32,
+}
+
+struct Partial {
+    video: Moments,
+    render: Moments,
+}
+
+// Read back by the CPU (after the frame's pixels) and read by the composite.
+struct Transfer {
+    // x: video samples, y: render samples, z: 1 when the transfer applies, w: unused.
+    counts: vec4<u32>,
+    video_mean: vec4<f32>,
+    video_var: vec4<f32>,
+    render_mean: vec4<f32>,
+    render_var: vec4<f32>,
+    // The statistics pulled toward, after temporal smoothing.
+    reference_mean: vec4<f32>,
+    reference_var: vec4<f32>,
+    target_mean: vec4<f32>,
+    target_var: vec4<f32>,
+    // The adjusted image's own mean, and sqrt(target_var / its variance) (1 below 1e-12).
+    source_mean: vec4<f32>,
+    scale: vec4<f32>,
+    // The same transfer as one affine map of log2 LMS, which is what the composite applies:
+    // log2 LMS' = log_matrix * log2 LMS + log_offset, with log_matrix = A^-1 diag(scale) A and
+    // log_offset = A^-1 (target_mean - scale * source_mean), A = lab_from_log2_lms. One matrix
+    // per pixel instead of two.
+    log_matrix: mat3x3<f32>,
+    log_offset: vec4<f32>,
+}
+
+// The l-alpha-beta matrices, row-major entries `<matrix>_<row><column>`, are pipeline
+// constants set from `color_transfer::Matrices` (the inverses computed from the forward
+// matrices in f64): compiled into the code, they cost a CPU rasteriser nothing per
+// invocation, where a uniform matrix is nine loads and broadcasts per SIMD chunk.
+// log2 LMS to l-alpha-beta: Reinhard's log10 matrix divided by log2(10).
+override lab_from_log2_lms_00: f32; override lab_from_log2_lms_01: f32; override lab_from_log2_lms_02: f32;
+override lab_from_log2_lms_10: f32; override lab_from_log2_lms_11: f32; override lab_from_log2_lms_12: f32;
+override lab_from_log2_lms_20: f32; override lab_from_log2_lms_21: f32; override lab_from_log2_lms_22: f32;
+// Its inverse.
+override log2_lms_from_lab_00: f32; override log2_lms_from_lab_01: f32; override log2_lms_from_lab_02: f32;
+override log2_lms_from_lab_10: f32; override log2_lms_from_lab_11: f32; override log2_lms_from_lab_12: f32;
+override log2_lms_from_lab_20: f32; override log2_lms_from_lab_21: f32; override log2_lms_from_lab_22: f32;
+
+fn lab_from_log2_lms() -> mat3x3<f32> {
+    return mat3x3<f32>(
+        vec3<f32>(lab_from_log2_lms_00, lab_from_log2_lms_10, lab_from_log2_lms_20),
+        vec3<f32>(lab_from_log2_lms_01, lab_from_log2_lms_11, lab_from_log2_lms_21),
+        vec3<f32>(lab_from_log2_lms_02, lab_from_log2_lms_12, lab_from_log2_lms_22),
+    );
+}
+
+fn log2_lms_from_lab() -> mat3x3<f32> {
+    return mat3x3<f32>(
+        vec3<f32>(log2_lms_from_lab_00, log2_lms_from_lab_10, log2_lms_from_lab_20),
+        vec3<f32>(log2_lms_from_lab_01, log2_lms_from_lab_11, log2_lms_from_lab_21),
+        vec3<f32>(log2_lms_from_lab_02, log2_lms_from_lab_12, log2_lms_from_lab_22),
+    );
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> partials: array<Partial>;
+@group(0) @binding(2) var<storage, read_write> transfer: Transfer;
+
+const LANES: u32 = 64u;
+const MIN_VARIANCE: f32 = 1e-12;
+
+struct Acc {
+    count: u32,
+    mean: vec3<f32>,
+    m2: vec3<f32>,
+}
+
+var<workgroup> video_acc: array<Acc, LANES>;
+var<workgroup> render_acc: array<Acc, LANES>;
+
+fn merge(a: Acc, b: Acc) -> Acc {
+    let n = a.count + b.count;
+    if (n == 0u) {
+        return a;
+    }
+    let share = f32(b.count) / f32(n);
+    let delta = b.mean - a.mean;
+    return Acc(n, a.mean + delta * share, a.m2 + b.m2 + delta * delta * (f32(a.count) * share));
+}
+
+fn from_moments(m: Moments) -> Acc {
+    return Acc(u32(m.count), m.mean, m.m2);
+}
+
+fn variance(a: Acc) -> vec3<f32> {
+    return select(vec3<f32>(0.0), a.m2 / f32(max(a.count, 1u)), a.count > 0u);
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn cs_main(@builtin(local_invocation_index) lane: u32) {
+    var video = Acc(0u, vec3<f32>(0.0), vec3<f32>(0.0));
+    var rendered = Acc(0u, vec3<f32>(0.0), vec3<f32>(0.0));
+    for (var i = lane; i < params.partial_count; i += LANES) {
+        let p = partials[i];
+        video = merge(video, from_moments(p.video));
+        rendered = merge(rendered, from_moments(p.render));
+    }
+    video_acc[lane] = video;
+    render_acc[lane] = rendered;
+    for (var half = LANES / 2u; half > 0u; half /= 2u) {
+        workgroupBarrier();
+        if (lane < half) {
+            video_acc[lane] = merge(video_acc[lane], video_acc[lane + half]);
+            render_acc[lane] = merge(render_acc[lane], render_acc[lane + half]);
+        }
+    }
+    if (lane != 0u) {
+        return;
+    }
+    let v = video_acc[0];
+    let r = render_acc[0];
+    let video_var = variance(v);
+    let render_var = variance(r);
+    let forward = params.mode == 1u;
+    let source_mean = select(v.mean, r.mean, forward);
+    let source_var = select(video_var, render_var, forward);
+    let source_count = select(v.count, r.count, forward);
+    var reference_mean = select(r.mean, v.mean, forward);
+    var reference_var = select(render_var, video_var, forward);
+    let reference_count = select(r.count, v.count, forward);
+    // Exponential smoothing; a weight of exactly 1 keeps this frame's values bit for bit.
+    if (params.has_history != 0u && params.history_weight < 1.0) {
+        let w = params.history_weight;
+        reference_mean = params.history_mean.xyz + w * (reference_mean - params.history_mean.xyz);
+        reference_var = params.history_var.xyz + w * (reference_var - params.history_var.xyz);
+    }
+    let target_mean = source_mean + params.mean_blend * (reference_mean - source_mean);
+    let target_var = max(source_var + params.variance_blend * (reference_var - source_var),
+        vec3<f32>(0.0));
+    let scale = select(sqrt(target_var / max(source_var, vec3<f32>(MIN_VARIANCE))),
+        vec3<f32>(1.0), source_var < vec3<f32>(MIN_VARIANCE));
+    let applies = params.mode != 0u && source_count > 0u && reference_count > 0u;
+    transfer.counts = vec4<u32>(v.count, r.count, select(0u, 1u, applies), 0u);
+    transfer.video_mean = vec4<f32>(v.mean, 0.0);
+    transfer.video_var = vec4<f32>(video_var, 0.0);
+    transfer.render_mean = vec4<f32>(r.mean, 0.0);
+    transfer.render_var = vec4<f32>(render_var, 0.0);
+    transfer.reference_mean = vec4<f32>(reference_mean, 0.0);
+    transfer.reference_var = vec4<f32>(reference_var, 0.0);
+    transfer.target_mean = vec4<f32>(target_mean, 0.0);
+    transfer.target_var = vec4<f32>(target_var, 0.0);
+    transfer.source_mean = vec4<f32>(source_mean, 0.0);
+    transfer.scale = vec4<f32>(scale, 0.0);
+    let scaled = mat3x3<f32>(
+        vec3<f32>(scale.x, 0.0, 0.0),
+        vec3<f32>(0.0, scale.y, 0.0),
+        vec3<f32>(0.0, 0.0, scale.z),
+    );
+    transfer.log_matrix = log2_lms_from_lab() * scaled * lab_from_log2_lms();
+    transfer.log_offset = vec4<f32>(
+        log2_lms_from_lab() * (target_mean - scale * source_mean),
+        0.0,
+    );
+}

@@ -1,0 +1,203 @@
+// Colour statistics, first stage: per-invocation l-alpha-beta mean and M2 of the camera frame
+// and of the render, in one dispatch, for the Reinhard colour transfer.
+//
+// Each invocation walks one column of the statistics grid (every `stride`-th pixel in x and
+// y; at stride 1 four adjacent pixel columns) down `rows_per_invocation` sample rows, folding
+// each sample into a Welford accumulator (count, mean, M2): numerically stable in f32, unlike
+// a sum of squares, whose cancellation loses every digit of a small variance on large frames.
+// It writes its two accumulators to `partials`; `color_reduce.wgsl` merges them with Chan's
+// formula.
+//
+// Written for CPU rasterisers (lavapipe) as much as for GPUs. There, every barrier is a
+// coroutine switch per SIMD chunk, so there is no workgroup reduction here; storage buffers
+// are read one lane at a time while textures and uniforms are gathered in SIMD, so the camera
+// frame comes from a texture (four pixels per texel, one fetch for four samples at stride 1)
+// and the decode table is a uniform; the few uniforms are read once, before the loops, because
+// a load inside a loop is repeated every iteration; both sides of a divergent `if` run under a mask
+// while a loop whose lanes are all done is skipped, so loops, not ifs, guard the work; and
+// `log2` is the bit-level one below, cheaper than the rasteriser's own and as exact.
+
+struct Params {
+    // Frame width and height in pixels.
+    size: vec2<u32>,
+    // Statistics use pixels (x, y) with x and y multiples of `stride`.
+    stride: u32,
+    rows_per_invocation: u32,
+    // Invocation columns in use: ceil(width / 4) at stride 1, else ceil(width / stride).
+    lane_columns: u32,
+    // Sample rows: ceil(height / stride).
+    sample_rows: u32,
+    // Partials per row of workgroups (the dispatch's width in invocations).
+    partials_per_row_group: u32,
+    _pad: u32,
+    // The render's drawn rectangle in pixels, [min, max); empty when nothing was drawn.
+    render_min: vec2<u32>,
+    render_max: vec2<u32>,
+}
+
+// The l-alpha-beta matrices, row-major entries `<matrix>_<row><column>`, are pipeline
+// constants set from `color_transfer::Matrices` (the inverses computed from the forward
+// matrices in f64): compiled into the code, they cost a CPU rasteriser nothing per
+// invocation, where a uniform matrix is nine loads and broadcasts per SIMD chunk.
+// Linear RGB to LMS (Reinhard et al. 2001).
+override lms_from_rgb_00: f32; override lms_from_rgb_01: f32; override lms_from_rgb_02: f32;
+override lms_from_rgb_10: f32; override lms_from_rgb_11: f32; override lms_from_rgb_12: f32;
+override lms_from_rgb_20: f32; override lms_from_rgb_21: f32; override lms_from_rgb_22: f32;
+// log2 LMS to l-alpha-beta: Reinhard's log10 matrix divided by log2(10).
+override lab_from_log2_lms_00: f32; override lab_from_log2_lms_01: f32; override lab_from_log2_lms_02: f32;
+override lab_from_log2_lms_10: f32; override lab_from_log2_lms_11: f32; override lab_from_log2_lms_12: f32;
+override lab_from_log2_lms_20: f32; override lab_from_log2_lms_21: f32; override lab_from_log2_lms_22: f32;
+// LMS values are floored here before the logarithm.
+override lms_floor: f32;
+
+fn lms_from_rgb() -> mat3x3<f32> {
+    return mat3x3<f32>(
+        vec3<f32>(lms_from_rgb_00, lms_from_rgb_10, lms_from_rgb_20),
+        vec3<f32>(lms_from_rgb_01, lms_from_rgb_11, lms_from_rgb_21),
+        vec3<f32>(lms_from_rgb_02, lms_from_rgb_12, lms_from_rgb_22),
+    );
+}
+
+fn lab_from_log2_lms() -> mat3x3<f32> {
+    return mat3x3<f32>(
+        vec3<f32>(lab_from_log2_lms_00, lab_from_log2_lms_10, lab_from_log2_lms_20),
+        vec3<f32>(lab_from_log2_lms_01, lab_from_log2_lms_11, lab_from_log2_lms_21),
+        vec3<f32>(lab_from_log2_lms_02, lab_from_log2_lms_12, lab_from_log2_lms_22),
+    );
+}
+
+// Welford accumulator. `count` is exact in f32: at most 1024 samples per invocation.
+struct Moments {
+    mean: vec3<f32>,
+    count: f32,
+    m2: vec3<f32>,
+    _pad: f32,
+}
+
+struct Partial {
+    video: Moments,
+    render: Moments,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+// The camera frame (Rgba32Uint): texel (x, y) holds pixels 4x .. 4x + 3 of row y, each a
+// packed sRGB RGBA8 word as in the composite's camera buffer.
+@group(0) @binding(1) var camera: texture_2d<u32>;
+// Rgba16Float (or Rgba32Float for a preloaded render): linear rgb, a = coverage.
+@group(0) @binding(2) var render: texture_2d<f32>;
+// srgb_to_linear[i / 4][i % 4] is the exact decode of code i, as in `composite.wgsl`.
+@group(0) @binding(3) var<uniform> srgb_to_linear: array<vec4<f32>, 64>;
+@group(0) @binding(4) var<storage, read_write> partials: array<Partial>;
+
+// Render pixels count from this coverage up.
+const COVERED: f32 = 0.5;
+
+
+// log2 of positive, finite, normal x: exponent plus log2 of the mantissa reduced to
+// [sqrt(1/2), sqrt(2)), from 2 atanh(s) / ln 2 with s = (m - 1) / (m + 1), |s| <= 0.172,
+// whose odd series to s^9 leaves an error below 3e-10: exact to f32 rounding.
+fn log2_positive(x: vec3<f32>) -> vec3<f32> {
+    let bits = bitcast<vec3<u32>>(x);
+    var e = vec3<f32>((bits >> vec3<u32>(23u)) & vec3<u32>(0xffu)) - 127.0;
+    var m = bitcast<vec3<f32>>((bits & vec3<u32>(0x7fffffu)) | vec3<u32>(0x3f800000u));
+    let high = m > vec3<f32>(1.4142135);
+    m = select(m, m * 0.5, high);
+    e = select(e, e + 1.0, high);
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let series = 2.8853900817779268 + z * (0.9617966939259756 + z * (0.5770780163555854
+        + z * (0.4121985831111324 + z * 0.3205988979753252)));
+    return e + s * series;
+}
+
+fn rgb_to_lab(rgb: vec3<f32>) -> vec3<f32> {
+    let lms = max(lms_from_rgb() * rgb, vec3<f32>(lms_floor));
+    return lab_from_log2_lms() * log2_positive(lms);
+}
+
+fn decode(packed: u32) -> vec3<f32> {
+    let r = packed & 0xffu;
+    let g = (packed >> 8u) & 0xffu;
+    let b = (packed >> 16u) & 0xffu;
+    return vec3<f32>(
+        srgb_to_linear[r >> 2u][r & 3u],
+        srgb_to_linear[g >> 2u][g & 3u],
+        srgb_to_linear[b >> 2u][b & 3u],
+    );
+}
+
+// Whether a camera pixel is real (not the key colour) and so belongs to the video's
+// statistics. Every pixel is real until chroma keying exists; then this reads the matte and
+// tests matte >= 0.5.
+fn is_real_pixel(packed: u32) -> bool {
+    return true;
+}
+
+// One Welford step, taken only where `take` (the other lanes keep their accumulator).
+fn welford(m: ptr<function, Moments>, x: vec3<f32>, take: bool) {
+    let count = (*m).count + 1.0;
+    let delta = x - (*m).mean;
+    let mean = (*m).mean + delta * (1.0 / count);
+    let m2 = (*m).m2 + delta * (x - mean);
+    (*m).count = select((*m).count, count, take);
+    (*m).mean = select((*m).mean, mean, take);
+    (*m).m2 = select((*m).m2, m2, take);
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn cs_main(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(workgroup_id) group: vec3<u32>,
+) {
+    let width = params.size.x;
+    let stride = params.stride;
+    let render_min = params.render_min;
+    let render_max = params.render_max;
+    var video = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
+    var rendered = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
+    let column = gid.x;
+    let first = group.y * params.rows_per_invocation;
+    let last = min(first + params.rows_per_invocation, params.sample_rows);
+    let rows = select(0u, last - min(first, last), column < params.lane_columns);
+    // Sample rows whose pixel row is inside the drawn rectangle.
+    let top = max(first, (render_min.y + stride - 1u) / stride);
+    let bottom = min(last, (render_max.y + stride - 1u) / stride);
+    let render_rows = select(0u, bottom - min(top, bottom), column < params.lane_columns);
+    let wide = stride == 1u;
+
+    // Stride 1: four adjacent pixels per fetch. Exactly one of each pair of loops runs.
+    let x0 = column * 4u;
+    for (var i = 0u; i < select(0u, rows, wide); i++) {
+        let y = first + i;
+        let texel = textureLoad(camera, vec2<i32>(i32(column), i32(y)), 0);
+        for (var k = 0u; k < 4u; k++) {
+            let packed = texel[k];
+            welford(&video, rgb_to_lab(decode(packed)), x0 + k < width && is_real_pixel(packed));
+        }
+    }
+    let touches = x0 < render_max.x && x0 + 4u > render_min.x;
+    for (var i = 0u; i < select(0u, render_rows, wide && touches); i++) {
+        let y = i32(top + i);
+        for (var k = 0u; k < 4u; k++) {
+            let x = x0 + k;
+            let px = textureLoad(render, vec2<i32>(i32(min(x, width - 1u)), y), 0);
+            let inside = x >= render_min.x && x < render_max.x;
+            welford(&rendered, rgb_to_lab(px.rgb), inside && px.a >= COVERED);
+        }
+    }
+
+    // Stride 2 and up: one sample per lane and row.
+    let x = column * stride;
+    for (var i = 0u; i < select(rows, 0u, wide); i++) {
+        let y = (first + i) * stride;
+        let packed = textureLoad(camera, vec2<i32>(i32(x / 4u), i32(y)), 0)[x % 4u];
+        welford(&video, rgb_to_lab(decode(packed)), is_real_pixel(packed));
+    }
+    let in_columns = x >= render_min.x && x < render_max.x;
+    for (var i = 0u; i < select(0u, render_rows, !wide && in_columns); i++) {
+        let y = (top + i) * stride;
+        let px = textureLoad(render, vec2<i32>(i32(x), i32(y)), 0);
+        welford(&rendered, rgb_to_lab(px.rgb), px.a >= COVERED);
+    }
+    partials[group.y * params.partials_per_row_group + column] = Partial(video, rendered);
+}
