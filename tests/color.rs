@@ -10,7 +10,7 @@ use mrdome_protocol::{
     OutputFormat, PixelFormat, ServerMessage,
 };
 use mrdome_server::config::Config;
-use mrdome_tests::{demo_scene, start_server};
+use mrdome_tests::{demo_scene, start_server_with, unkeyed_demo_scene};
 
 const W: u32 = 320;
 const H: u32 = 240;
@@ -70,7 +70,7 @@ async fn join(server: &mrdome_server::server::RunningServer, name: &str) -> Clie
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_users_knobs_change_their_frames_and_nobody_elses() {
-    let server = start_server(Config::default()).await;
+    let server = start_server_with(Config::default(), unkeyed_demo_scene()).await;
     let (mut ann, mut bob) = (join(&server, "ann").await, join(&server, "bob").await);
     let video = room();
 

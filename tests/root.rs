@@ -2,6 +2,7 @@
 //! in-process on port 0 with the demo scene and drives it with the protocol crate's client.
 
 mod color;
+mod dome;
 mod errors;
 mod golden;
 mod scenes;

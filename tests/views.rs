@@ -56,6 +56,9 @@ fn poses() -> Vec<Pose> {
     ]
 }
 
+/// The demo scene's `backdrop_srgb`.
+const BACKDROP: [u8; 4] = [0x3a, 0x3f, 0x4a, 255];
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_users_each_receive_their_own_view() {
     let server = start_server(Config::default()).await;
@@ -67,7 +70,7 @@ async fn three_users_each_receive_their_own_view() {
         let (mut client, _welcome) = Client::connect(&server.ws_url(), hello)
             .await
             .expect("join");
-        // Geometry only: colour transfer toward the black frame would darken the bunny to black.
+        // Geometry only: colour transfer would move the bunny toward the camera frame.
         let off = ColorTransferUpdate {
             enabled: Some(false),
             ..Default::default()
@@ -84,7 +87,9 @@ async fn three_users_each_receive_their_own_view() {
         }
         clients.push(client);
     }
-    let black = [0u8, 0, 0, 255].repeat((W * H) as usize);
+    // The bare cloth in every camera: keyed away, it shows the virtual world (the bunny over
+    // the scene's backdrop).
+    let cloth = [0u8, 200, 60, 255].repeat((W * H) as usize);
     for (i, (client, pose)) in clients.iter_mut().zip(&poses).enumerate() {
         let header = CameraFrameHeader {
             sequence: 100 + i as u64,
@@ -93,9 +98,9 @@ async fn three_users_each_receive_their_own_view() {
             format: PixelFormat::Rgba8,
             width: W,
             height: H,
-            payload_len: black.len() as u32,
+            payload_len: cloth.len() as u32,
         };
-        client.send_frame(&header, &black).await.expect("send");
+        client.send_frame(&header, &cloth).await.expect("send");
     }
     for (i, (client, pose)) in clients.iter_mut().zip(&poses).enumerate() {
         let frame = match client.next_event().await.expect("event") {
@@ -110,7 +115,7 @@ async fn three_users_each_receive_their_own_view() {
         );
         assert_eq!((frame.header.width, frame.header.height), (W, H));
         assert_eq!(frame.payload.len(), (W * H * 4) as usize);
-        let [x0, y0, x1, y1] = changed_bbox(&frame.payload, W, [0, 0, 0, 255])
+        let [x0, y0, x1, y1] = changed_bbox(&frame.payload, W, BACKDROP)
             .unwrap_or_else(|| panic!("client {i}: the bunny is not in view"));
         // Covered pixels are those whose centre (x + 0.5) is inside the silhouette.
         let got = [

@@ -40,6 +40,7 @@ pub mod error;
 pub mod frame;
 mod hello;
 mod key_color;
+mod keying;
 mod limits;
 pub mod messages;
 mod output;
@@ -65,6 +66,7 @@ pub use frame::{
     CameraFrame, CameraFrameHeader, FrameError, PixelFormat, RenderedFrame, RenderedFrameHeader,
     STAGES, Stage,
 };
+pub use keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 pub use messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, KeyColorError, Limits, OutputFormat,
     ServerMessage, Welcome,

@@ -13,6 +13,7 @@ use crate::color_transfer::{ColorTransferSettings, ColorTransferUpdate};
 use crate::error::{ErrorCode, Phase, ProtocolError};
 use crate::frame::{CameraFrame, FrameError};
 use crate::hello::check_hello_version;
+use crate::keying::{KeySettings, KeyUpdate};
 use crate::pose::Pose;
 
 pub use crate::hello::{Hello, MAX_NAME_BYTES, MAX_TOKEN_BYTES};
@@ -41,6 +42,11 @@ pub enum ClientMessage {
     /// Override some of the scene's colour-transfer knobs for this user's frames; answered by
     /// [`ServerMessage::ColorTransfer`] with the settings now in force.
     SetColorTransfer(ColorTransferUpdate),
+    /// Change this user's key colour or key settings; answered by [`ServerMessage::Key`].
+    SetKey(KeyUpdate),
+    /// Estimate this user's key colour and similarity from their next camera frame, which
+    /// should show bare cloth; answered by [`ServerMessage::Key`] (or an error).
+    CalibrateKey,
     /// Answered by [`ServerMessage::Pong`] with the same nonce, so a client can measure the
     /// round trip through the server's message handling.
     Ping {
@@ -93,17 +99,30 @@ pub enum ServerMessage {
     ColorTransfer {
         color_transfer: ColorTransferSettings,
     },
+    /// The key now in force, in answer to `set_key` or `calibrate_key`.
+    Key {
+        key: KeySettings,
+    },
 }
 
-const CLIENT_TYPES: [&str; 6] = [
+const CLIENT_TYPES: [&str; 8] = [
     "hello",
     "pose",
     "set_output",
     "set_color_transfer",
+    "set_key",
+    "calibrate_key",
     "ping",
     "bye",
 ];
-const SERVER_TYPES: [&str; 5] = ["welcome", "error", "pong", "output", "color_transfer"];
+const SERVER_TYPES: [&str; 6] = [
+    "welcome",
+    "error",
+    "pong",
+    "output",
+    "color_transfer",
+    "key",
+];
 
 impl ClientMessage {
     /// Parses and validates one text message from a client.
@@ -158,7 +177,8 @@ impl ClientMessage {
                 Err(e) => Err(ProtocolError::new(ErrorCode::BadMessage, e.message())),
             },
             Self::SetColorTransfer(update) => update.validate().map(|()| self),
-            Self::Ping { .. } | Self::Bye => Ok(self),
+            Self::SetKey(update) => update.validate().map(|()| self),
+            Self::CalibrateKey | Self::Ping { .. } | Self::Bye => Ok(self),
         }
     }
 
@@ -173,6 +193,8 @@ impl ClientMessage {
             Self::Pose { .. } => "pose",
             Self::SetOutput { .. } => "set_output",
             Self::SetColorTransfer(_) => "set_color_transfer",
+            Self::SetKey(_) => "set_key",
+            Self::CalibrateKey => "calibrate_key",
             Self::Ping { .. } => "ping",
             Self::Bye => "bye",
         }

@@ -11,6 +11,7 @@ use crate::error::ErrorCode;
 use crate::frame::{
     CameraFrame, CameraFrameHeader, PixelFormat, RenderedFrame, RenderedFrameHeader,
 };
+use crate::keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 use crate::messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, ServerMessage, Welcome,
 };
@@ -61,6 +62,21 @@ fn arb_color_update() -> impl Strategy<Value = ColorTransferUpdate> {
                 }
             },
         )
+}
+
+fn arb_key_update() -> impl Strategy<Value = KeyUpdate> {
+    (
+        proptest::option::of(any::<[u8; 3]>()),
+        proptest::option::of(0.0f32..=1.0),
+        proptest::option::of(MIN_KEY_SOFTNESS..=1.0f32),
+        proptest::option::of(0.0f32..=1.0),
+    )
+        .prop_map(|(rgb, similarity, softness, despill)| KeyUpdate {
+            key_color: rgb.map(KeyColor),
+            similarity,
+            softness,
+            despill,
+        })
 }
 
 fn arb_color_settings() -> impl Strategy<Value = ColorTransferSettings> {
@@ -175,6 +191,8 @@ fn arb_client_message() -> impl Strategy<Value = ClientMessage> {
         }),
         arb_output().prop_map(|output| ClientMessage::SetOutput { output }),
         arb_color_update().prop_map(ClientMessage::SetColorTransfer),
+        arb_key_update().prop_map(ClientMessage::SetKey),
+        Just(ClientMessage::CalibrateKey),
         any::<u64>().prop_map(|nonce| ClientMessage::Ping { nonce }),
         Just(ClientMessage::Bye),
     ]
@@ -229,6 +247,24 @@ fn arb_server_message() -> impl Strategy<Value = ServerMessage> {
         arb_output().prop_map(|output| ServerMessage::Output { output }),
         arb_color_settings()
             .prop_map(|color_transfer| ServerMessage::ColorTransfer { color_transfer }),
+        (
+            any::<[u8; 3]>(),
+            0.0f32..=1.0,
+            MIN_KEY_SOFTNESS..=1.0f32,
+            0.0f32..=1.0,
+            any::<bool>()
+        )
+            .prop_map(|(rgb, similarity, softness, despill, calibrated)| {
+                ServerMessage::Key {
+                    key: KeySettings {
+                        key_color: KeyColor(rgb),
+                        similarity,
+                        softness,
+                        despill,
+                        calibrated,
+                    },
+                }
+            }),
     ]
 }
 

@@ -6,6 +6,7 @@
 use crate::color_transfer::{ColorTransferMode, ColorTransferSettings, ColorTransferUpdate};
 use crate::error::ErrorCode;
 use crate::frame::{CameraFrameHeader, PixelFormat, RenderedFrameHeader};
+use crate::keying::{KeySettings, KeyUpdate};
 use crate::messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, ServerMessage, Welcome,
 };
@@ -54,6 +55,16 @@ fn snapshot_client_messages() {
         ..Default::default()
     });
     insta::assert_snapshot!("client_set_color_transfer", color.to_json());
+    let key = ClientMessage::SetKey(KeyUpdate {
+        key_color: Some(KeyColor::new(0, 255, 64)),
+        similarity: Some(0.25),
+        ..Default::default()
+    });
+    insta::assert_snapshot!("client_set_key", key.to_json());
+    insta::assert_snapshot!(
+        "client_calibrate_key",
+        ClientMessage::CalibrateKey.to_json()
+    );
     insta::assert_snapshot!("client_ping", ClientMessage::Ping { nonce: 42 }.to_json());
     insta::assert_snapshot!("client_bye", ClientMessage::Bye.to_json());
 }
@@ -97,6 +108,16 @@ fn snapshot_server_messages() {
         },
     };
     insta::assert_snapshot!("server_color_transfer", color.to_json());
+    let key = ServerMessage::Key {
+        key: KeySettings {
+            key_color: KeyColor::new(0, 255, 64),
+            similarity: 0.25,
+            softness: 0.125,
+            despill: 1.0,
+            calibrated: true,
+        },
+    };
+    insta::assert_snapshot!("server_key", key.to_json());
 }
 
 /// The camera header whose bytes `PROTOCOL.md` shows, annotated.

@@ -12,11 +12,14 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use mrdome_protocol::{Intrinsics, Pose};
+use mrdome_protocol::{Intrinsics, KeyColor, Pose, SyntheticCamera};
 use serde::Serialize;
 
+use crate::chroma_key::Keyer;
 use crate::codec::JpegCodec;
-use crate::gpu::{Gpu, Renderer};
+use crate::gpu::imposter_pass::{BODY_LAYER, Imposter, People};
+use crate::gpu::{Frame, Gpu, Renderer, TransferRequest};
+use crate::imposter::Card;
 use crate::scene::{MAX_FRAME_DIMENSION, Scene};
 
 /// Frames rendered before timing starts: pipeline caches, first mappings, allocator growth.
@@ -39,6 +42,13 @@ pub struct PipelineBenchArgs {
     /// JPEG quality of the camera frame and of the encoded output.
     #[arg(long, default_value_t = 85)]
     pub quality: u8,
+    /// Key colour the frames are keyed with, as the server keys a user's frames ("none": the
+    /// frames are not keyed, the render is drawn over the video).
+    #[arg(long, value_name = "#RRGGBB|none", default_value = "#00c83c")]
+    pub key_color: String,
+    /// Other people standing in the dome, drawn as imposters in every frame.
+    #[arg(long, default_value_t = 0)]
+    pub people: usize,
 }
 
 fn parse_size(text: &str) -> Result<(u32, u32), String> {
@@ -203,15 +213,42 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
     let gpu = Gpu::new_headless()?;
     let renderer = Renderer::new(&gpu, &scene)?;
     let mut targets = renderer.targets(width, height)?;
+    let keyer = match args.key_color.as_str() {
+        "none" => None,
+        text => {
+            let color: KeyColor = text
+                .parse()
+                .map_err(|e| anyhow::anyhow!("--key-color: {e}"))?;
+            Some(Keyer::new(color, scene.keying.params)?)
+        }
+    };
+    // People on a circle around the scene's centre, facing it; the bench's camera orbits
+    // outside them.
+    let people: Vec<Pose> = (0..args.people)
+        .map(|k| {
+            let angle = std::f32::consts::TAU * k as f32 / args.people.max(1) as f32;
+            let eyes = [1.4 * angle.cos(), 1.65, 1.4 * angle.sin()];
+            Pose::look_at(
+                eyes,
+                [0.0, 1.0, 0.0],
+                Intrinsics::from_vertical_fov(640, 480, 60.0),
+            )
+            .context("person pose")
+        })
+        .collect::<anyhow::Result<_>>()?;
     let mut codec = JpegCodec::new()?;
     let mut camera_jpeg = Vec::new();
-    codec.encode_rgba(
-        &camera_frame(width, height),
-        width,
-        height,
-        args.quality,
-        &mut camera_jpeg,
-    )?;
+    // A keyed bench films a person in front of cloth of its key colour, as a load client
+    // does; an unkeyed one a textured room.
+    let video = match &keyer {
+        Some(k) => {
+            let mut rgba = Vec::new();
+            SyntheticCamera::new(7, width, height, k.color()).render_into(0.0, &mut rgba);
+            rgba
+        }
+        None => camera_frame(width, height),
+    };
+    codec.encode_rgba(&video, width, height, args.quality, &mut camera_jpeg)?;
 
     let (mut decoded, mut rendered, mut encoded) = (Vec::new(), Vec::new(), Vec::new());
     let n = args.frames;
@@ -221,7 +258,30 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
         let started = Instant::now();
         codec.decode_rgba(&camera_jpeg, width, height, &mut decoded)?;
         let decode = started.elapsed();
-        let t = renderer.render(&mut targets, Some(&decoded), &pose, &mut rendered)?;
+        let cards: Vec<Imposter> = people
+            .iter()
+            .map(|p| Imposter {
+                card: Card::facing(
+                    p.position.map(f64::from),
+                    f64::from(scene.floor_y),
+                    pose.position.map(f64::from),
+                ),
+                layer: BODY_LAYER,
+            })
+            .collect();
+        let frame = Frame {
+            camera_rgba: Some(&decoded),
+            pose: &pose,
+            keyer: keyer.as_ref(),
+            people: People {
+                imposters: &cards,
+                captures: &[],
+            },
+            transfer: &TransferRequest::from_settings(&scene.color_transfer),
+        };
+        let t = renderer
+            .render_user_frame(&mut targets, &frame, &mut rendered)?
+            .timings;
         let started = Instant::now();
         codec.encode_rgba(&rendered, width, height, args.quality, &mut encoded)?;
         let encode = started.elapsed();

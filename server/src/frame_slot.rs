@@ -14,6 +14,7 @@ use axum::body::Bytes;
 use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings};
 use tokio::sync::mpsc;
 
+use crate::chroma_key::Keyer;
 use crate::render_thread::RenderOutcome;
 
 pub type UserId = u64;
@@ -27,6 +28,8 @@ pub struct PendingFrame {
     pub received_at: Instant,
     /// The user's colour-transfer settings when the frame arrived.
     pub color_transfer: ColorTransferSettings,
+    /// The user's key colour and settings when the frame arrived.
+    pub keyer: Keyer,
 }
 
 /// What the render thread needs of one user: their frame slot and where to send results.
@@ -186,6 +189,11 @@ mod tests {
             payload: Bytes::from(vec![0u8; 64]),
             received_at: Instant::now(),
             color_transfer: ColorTransferSettings::default(),
+            keyer: crate::chroma_key::Keyer::new(
+                mrdome_protocol::KeyColor::new(0, 255, 0),
+                crate::chroma_key::KeyParams::default(),
+            )
+            .expect("green keys"),
         }
     }
 

@@ -19,8 +19,10 @@ use tokio::sync::mpsc::error::TrySendError;
 use crate::codec::JpegCodec;
 use crate::color_transfer::smoothing::{FrameTime, Smoothing};
 use crate::frame_slot::{FrameQueue, Job, PendingFrame, UserFrames, UserId};
-use crate::gpu::{FrameTargets, Gpu, Renderer};
+use crate::gpu::imposter_pass::People;
+use crate::gpu::{Frame, FrameTargets, Gpu, Renderer};
 use crate::metrics::{DropReason, Metrics};
+use crate::people::Dome;
 use crate::scene::Scene;
 
 /// Server-side time spent on one frame in each stage, in the order of `mrdome_protocol::STAGES`.
@@ -80,6 +82,10 @@ pub struct DeviceSummary {
     pub device_type: String,
 }
 
+/// Every tracked user's id and latest pose (from their frames and pose messages), asked once
+/// per frame for the imposters of the other people in the dome.
+pub type TrackedPoses = Arc<dyn Fn() -> Vec<(UserId, mrdome_protocol::Pose)> + Send + Sync>;
+
 /// Handle to the running render thread.
 #[derive(Debug)]
 pub struct RenderService {
@@ -92,7 +98,11 @@ impl RenderService {
     ///
     /// # Errors
     /// When no adapter is found or the scene cannot be uploaded.
-    pub fn start(scene: Arc<Scene>, metrics: Metrics) -> anyhow::Result<(Self, DeviceSummary)> {
+    pub fn start(
+        scene: Arc<Scene>,
+        metrics: Metrics,
+        tracked: TrackedPoses,
+    ) -> anyhow::Result<(Self, DeviceSummary)> {
         let queue = FrameQueue::new();
         let (ready_tx, ready_rx) = std_mpsc::sync_channel(1);
         let thread_queue = Arc::clone(&queue);
@@ -114,7 +124,8 @@ impl RenderService {
                             device_type: format!("{:?}", info.device_type),
                         };
                         if ready_tx.send(Ok(summary)).is_ok() {
-                            RenderLoop::new(renderer, metrics).run(&thread_queue);
+                            let dome = Dome::new(scene.floor_y);
+                            RenderLoop::new(renderer, metrics, dome, tracked).run(&thread_queue);
                         }
                     }
                     Err(err) => {
@@ -176,14 +187,18 @@ struct RenderLoop {
     renderer: Renderer,
     metrics: Metrics,
     users: HashMap<UserId, UserGpu>,
+    dome: Dome,
+    tracked: TrackedPoses,
 }
 
 impl RenderLoop {
-    fn new(renderer: Renderer, metrics: Metrics) -> Self {
+    fn new(renderer: Renderer, metrics: Metrics, dome: Dome, tracked: TrackedPoses) -> Self {
         Self {
             renderer,
             metrics,
             users: HashMap::new(),
+            dome,
+            tracked,
         }
     }
 
@@ -192,6 +207,7 @@ impl RenderLoop {
             match job {
                 Job::Leave(id) => {
                     self.users.remove(&id);
+                    self.dome.leave(id);
                 }
                 Job::Frame(user) => {
                     let Some(frame) = user.take() else { continue };
@@ -235,6 +251,7 @@ impl RenderLoop {
             payload,
             received_at,
             color_transfer,
+            keyer,
         } = frame;
         let sequence = header.sequence;
         let failed = |code, message: String| RenderOutcome::Failed {
@@ -301,10 +318,21 @@ impl RenderLoop {
             arrival: received_at,
         };
         let transfer = state.color.request(&color_transfer, time);
-        match self
-            .renderer
-            .render_frame(targets, Some(camera), &header.pose, &transfer, &mut rgba)
-        {
+        let tracked = (self.tracked)();
+        let people = self
+            .dome
+            .frame(user, &header.pose, size, &tracked, Instant::now());
+        let frame = Frame {
+            camera_rgba: Some(camera),
+            pose: &header.pose,
+            keyer: Some(&keyer),
+            people: People {
+                imposters: &people.imposters,
+                captures: &people.captures,
+            },
+            transfer: &transfer,
+        };
+        match self.renderer.render_user_frame(targets, &frame, &mut rgba) {
             Ok(report) => {
                 state.color.record(report.transfer.as_ref());
                 let t = report.timings;

@@ -29,16 +29,24 @@
 //!   "color_transfer": {"enabled": true, "variance_blend": 0.4, "mean_blend": 1.0,
 //!                      "stride": 1, "smoothing_half_life_s": 0.0,
 //!                      "mode": "render_to_video" or "video_to_render"}   (each field as shown)
+//!   "floor_y": 0.0,                         height of the real floor people stand on  (0)
+//!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
+//!              "dark": 0.5, "bright": 0.92, "clean_specks": false}      (each field as shown)
 //! }
 //! ```
 //!
 //! `color_transfer` is Reinhard's colour matching of the render to the camera frame
 //! (`crate::color_transfer`); users may override all but `mode` with `set_color_transfer`.
+//! `keying` is the chroma key of every user's camera frames (`crate::chroma_key`); the key
+//! colour is each user's own (hello, `set_key`, `calibrate_key`), and a user may change
+//! similarity, softness and despill with `set_key`.
 
 use std::path::{Path, PathBuf};
 
 use glam::{DMat4, DQuat, DVec3};
 use mrdome_protocol::{ColorTransferSettings, Intrinsics, Pose};
+
+use crate::chroma_key::KeyParams;
 
 mod file;
 mod obj;
@@ -181,6 +189,18 @@ pub struct Scene {
     pub viewpoint: Viewpoint,
     /// The colour transfer every user's frames get unless they override it.
     pub color_transfer: ColorTransferSettings,
+    /// How each user's camera frames are keyed (their key colour comes from their hello).
+    pub keying: Keying,
+    /// Height of the real floor, metres: people's imposter cards stand on it.
+    pub floor_y: f32,
+}
+
+/// The scene's chroma keying: whether camera frames are keyed at all (a scene without cloth
+/// turns it off and every camera pixel is real), and the settings each user starts with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Keying {
+    pub enabled: bool,
+    pub params: KeyParams,
 }
 
 impl Scene {

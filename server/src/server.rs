@@ -14,11 +14,12 @@ use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
+use crate::chroma_key::KeyParams;
 use crate::config::Config;
 use crate::frame_slot::{FrameQueue, UserId};
 use crate::metrics::Metrics;
-use crate::render_thread::{DeviceSummary, RenderService};
-use crate::scene::Scene;
+use crate::render_thread::{DeviceSummary, RenderService, TrackedPoses};
+use crate::scene::{Keying, Scene};
 
 /// What the server knows of a connected user. Later passes (imposters) read the tracked poses.
 #[derive(Debug, Clone)]
@@ -40,6 +41,8 @@ pub struct ServerState {
     /// The scene's colour transfer, each new session's starting settings; set when serving
     /// starts.
     scene_color_transfer: OnceLock<ColorTransferSettings>,
+    /// The scene's keying: each new session's key settings; set when serving starts.
+    scene_keying: OnceLock<Keying>,
     pub user_permits: Arc<Semaphore>,
     next_user: AtomicU64,
     users: Mutex<BTreeMap<UserId, UserInfo>>,
@@ -59,6 +62,7 @@ impl ServerState {
             metrics,
             render: OnceLock::new(),
             scene_color_transfer: OnceLock::new(),
+            scene_keying: OnceLock::new(),
             next_user: AtomicU64::new(1),
             users: Mutex::new(BTreeMap::new()),
             stop: CancellationToken::new(),
@@ -83,6 +87,13 @@ impl ServerState {
     /// The scene's colour-transfer settings (the defaults before serving starts).
     pub fn scene_color_transfer(&self) -> ColorTransferSettings {
         self.scene_color_transfer.get().copied().unwrap_or_default()
+    }
+
+    pub fn scene_keying(&self) -> Keying {
+        self.scene_keying.get().copied().unwrap_or(Keying {
+            enabled: true,
+            params: KeyParams::default(),
+        })
     }
 
     pub fn device(&self) -> Option<&DeviceSummary> {
@@ -119,6 +130,15 @@ impl ServerState {
     }
 
     /// The connected users, sorted by id.
+    /// Every user's id and latest pose, for those who have sent one.
+    pub fn poses(&self) -> Vec<(UserId, Pose)> {
+        let users = self.users.lock().unwrap_or_else(PoisonError::into_inner);
+        users
+            .iter()
+            .filter_map(|(id, u)| u.pose.map(|p| (*id, p)))
+            .collect()
+    }
+
     pub fn users(&self) -> Vec<(UserId, UserInfo)> {
         let users = self.users.lock().unwrap_or_else(PoisonError::into_inner);
         users.iter().map(|(id, u)| (*id, u.clone())).collect()
@@ -161,6 +181,9 @@ pub async fn run_with_state(
     {
         tracing::warn!("serving the same state twice: keeping the first scene's colour transfer");
     }
+    if state.scene_keying.set(scene.keying).is_err() {
+        tracing::warn!("serving the same state twice: keeping the first scene's keying");
+    }
     let app = crate::http::app(Arc::clone(&state));
     let stop = state.stop.clone();
     let serve = tokio::spawn(
@@ -175,7 +198,10 @@ pub async fn run_with_state(
     );
 
     let metrics = state.metrics.clone();
-    let started = tokio::task::spawn_blocking(move || RenderService::start(scene, metrics)).await;
+    let poses = Arc::clone(&state);
+    let tracked: TrackedPoses = Arc::new(move || poses.poses());
+    let started =
+        tokio::task::spawn_blocking(move || RenderService::start(scene, metrics, tracked)).await;
     let service = match started {
         Ok(Ok((service, device))) => {
             tracing::info!(adapter = %device.adapter, backend = %device.backend, kind = %device.device_type, "render device ready");

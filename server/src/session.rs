@@ -10,12 +10,13 @@ use std::time::{Duration, Instant};
 use axum::body::Bytes;
 use axum::extract::ws::{CloseFrame, Message, WebSocket};
 use mrdome_protocol::{
-    CameraFrame, ClientMessage, ColorTransferSettings, ErrorCode, ErrorMessage, Hello,
-    OutputFormat, PROTOCOL_VERSION, Phase, PixelFormat, RenderedFrameHeader, ServerMessage,
-    Welcome,
+    CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, ErrorCode, ErrorMessage,
+    Hello, KeySettings, OutputFormat, PROTOCOL_VERSION, Phase, PixelFormat, RenderedFrameHeader,
+    ServerMessage, Welcome,
 };
 use tokio::sync::mpsc;
 
+use crate::chroma_key::{self, KeyParams, Keyer};
 use crate::codec::JpegCodec;
 use crate::frame_slot::{FrameQueue, PendingFrame, UserFrames, UserId};
 use crate::metrics::DropReason;
@@ -29,7 +30,7 @@ pub const OUTCOME_CAPACITY: usize = 2;
 /// Serves one upgraded connection until the client leaves, errs fatally, or the server stops.
 pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
     let mut socket = socket;
-    let Some((hello, queue, permit)) = handshake(&mut socket, &state).await else {
+    let Some((hello, keyer, queue, permit)) = handshake(&mut socket, &state).await else {
         return;
     };
     let id = state.next_user_id();
@@ -67,6 +68,9 @@ pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
         codec: None,
         jpeg: Vec::new(),
         color_transfer: state.scene_color_transfer(),
+        keyer,
+        calibrated: false,
+        calibrate_next: false,
     };
     let reason = session.serve(&mut socket, outcomes_rx).await;
     tracing::info!(user = id, reason, "user left");
@@ -81,7 +85,12 @@ pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
 async fn handshake(
     socket: &mut WebSocket,
     state: &ServerState,
-) -> Option<(Hello, Arc<FrameQueue>, tokio::sync::OwnedSemaphorePermit)> {
+) -> Option<(
+    Hello,
+    Keyer,
+    Arc<FrameQueue>,
+    tokio::sync::OwnedSemaphorePermit,
+)> {
     let first = tokio::select! {
         () = state.stop.cancelled() => {
             refuse(socket, ErrorCode::ShuttingDown, "the server is shutting down").await;
@@ -108,6 +117,15 @@ async fn handshake(
         Ok(hello) => hello,
         Err(err) => {
             refuse(socket, err.code(), err.message()).await;
+            return None;
+        }
+    };
+    // A key colour without chroma (grey, black, white) cannot be keyed: refuse it now, with
+    // the reason, rather than send frames that are all video.
+    let keyer = match Keyer::new(hello.key_color, state.scene_keying().params) {
+        Ok(keyer) => keyer,
+        Err(err) => {
+            refuse(socket, ErrorCode::BadHandshake, &err.to_string()).await;
             return None;
         }
     };
@@ -141,7 +159,7 @@ async fn handshake(
         refuse(socket, ErrorCode::ServerFull, &msg).await;
         return None;
     };
-    Some((hello, queue, permit))
+    Some((hello, keyer, queue, permit))
 }
 
 struct Session {
@@ -158,6 +176,13 @@ struct Session {
     /// The scene's colour transfer with this user's `set_color_transfer` overrides; every
     /// frame carries the settings in force when it arrived.
     color_transfer: ColorTransferSettings,
+    /// This user's key colour and settings; every frame carries the keyer in force when it
+    /// arrived.
+    keyer: Keyer,
+    /// Whether `keyer` came from `calibrate_key`.
+    calibrated: bool,
+    /// Set by `calibrate_key`: the next camera frame is bare cloth to calibrate from.
+    calibrate_next: bool,
 }
 
 impl Session {
@@ -219,11 +244,15 @@ impl Session {
         self.state.set_pose(self.id, header.pose);
         let header_len = bytes.len() - header.payload_len as usize;
         let payload = bytes.slice(header_len..);
+        if std::mem::take(&mut self.calibrate_next) {
+            self.calibrate(socket, &header, payload.clone()).await?;
+        }
         let frame = PendingFrame {
             header,
             payload,
             received_at,
             color_transfer: self.color_transfer,
+            keyer: self.keyer,
         };
         if self.queue.submit(&self.frames, frame).is_some() {
             self.state.metrics.dropped(DropReason::Replaced);
@@ -252,6 +281,33 @@ impl Session {
                 let color_transfer = self.color_transfer;
                 send_json(socket, &ServerMessage::ColorTransfer { color_transfer }).await?;
             }
+            ClientMessage::SetKey(update) => {
+                // Ranges were checked by the parse; whether the colour can be keyed is checked
+                // here, and a refused update changes nothing.
+                let mut params = *self.keyer.params();
+                let set = |value: Option<f32>, field: &mut f64| {
+                    if let Some(v) = value {
+                        *field = f64::from(v);
+                    }
+                };
+                set(update.similarity, &mut params.similarity);
+                set(update.softness, &mut params.softness);
+                set(update.despill, &mut params.despill);
+                let color = update.key_color.unwrap_or(self.keyer.color());
+                match Keyer::new(color, params) {
+                    Ok(keyer) => {
+                        self.keyer = keyer;
+                        self.calibrated = false;
+                        self.send_key(socket).await?;
+                    }
+                    Err(err) => {
+                        let error =
+                            ErrorMessage::recoverable(ErrorCode::BadMessage, err.to_string(), None);
+                        self.send_error(socket, error).await?;
+                    }
+                }
+            }
+            ClientMessage::CalibrateKey => self.calibrate_next = true,
             ClientMessage::Ping { nonce } => {
                 send_json(socket, &ServerMessage::Pong { nonce }).await?
             }
@@ -266,6 +322,75 @@ impl Session {
             }
         }
         Ok(true)
+    }
+
+    async fn send_key(&mut self, socket: &mut WebSocket) -> Result<(), ()> {
+        let p = self.keyer.params();
+        let key = KeySettings {
+            key_color: self.keyer.color(),
+            similarity: p.similarity as f32,
+            softness: p.softness as f32,
+            despill: p.despill as f32,
+            calibrated: self.calibrated,
+        };
+        send_json(socket, &ServerMessage::Key { key }).await
+    }
+
+    /// Estimates the key colour and similarity from `payload`, a frame of bare cloth, off the
+    /// async runtime; answers with the new key, or with why the frame would not do (the old
+    /// key stays).
+    async fn calibrate(
+        &mut self,
+        socket: &mut WebSocket,
+        header: &CameraFrameHeader,
+        payload: Bytes,
+    ) -> Result<(), ()> {
+        let (width, height, format) = (header.width, header.height, header.format);
+        let base = *self.keyer.params();
+        let sequence = header.sequence;
+        let joined = tokio::task::spawn_blocking(move || -> Result<Keyer, String> {
+            let decoded;
+            let rgba: &[u8] = match format {
+                PixelFormat::Rgba8 => &payload,
+                PixelFormat::Jpeg => {
+                    let mut codec = JpegCodec::new().map_err(|e| e.to_string())?;
+                    let mut out = Vec::new();
+                    codec
+                        .decode_rgba(&payload, width, height, &mut out)
+                        .map_err(|e| e.to_string())?;
+                    decoded = out;
+                    &decoded
+                }
+            };
+            let found = chroma_key::calibrate::calibrate(rgba, width, height, None)
+                .map_err(|e| e.to_string())?;
+            // Calibration estimates the colour and the similarity; the user's other settings stay.
+            let params = KeyParams {
+                similarity: found.params.similarity,
+                dark: found.params.dark,
+                ..base
+            };
+            Keyer::new(found.key, params).map_err(|e| e.to_string())
+        })
+        .await;
+        match joined {
+            Ok(Ok(keyer)) => {
+                tracing::info!(user = self.id, key = %keyer.color(), "key calibrated");
+                self.keyer = keyer;
+                self.calibrated = true;
+                self.send_key(socket).await
+            }
+            Ok(Err(reason)) => {
+                let message = format!("calibration failed, the key is unchanged: {reason}");
+                let error =
+                    ErrorMessage::recoverable(ErrorCode::BadMessage, message, Some(sequence));
+                self.send_error(socket, error).await
+            }
+            Err(_) => {
+                tracing::error!(user = self.id, "calibration task failed");
+                Err(())
+            }
+        }
     }
 
     async fn on_outcome(

@@ -29,7 +29,8 @@ struct Params {
     sample_rows: u32,
     // Partials per row of workgroups (the dispatch's width in invocations).
     partials_per_row_group: u32,
-    _pad: u32,
+    // 1: the camera texture holds the chroma key's output, whose byte 3 is the matte.
+    keyed: u32,
     // The render's drawn rectangle in pixels, [min, max); empty when nothing was drawn.
     render_min: vec2<u32>,
     render_max: vec2<u32>,
@@ -127,10 +128,9 @@ fn decode(packed: u32) -> vec3<f32> {
 }
 
 // Whether a camera pixel is real (not the key colour) and so belongs to the video's
-// statistics. Every pixel is real until chroma keying exists; then this reads the matte and
-// tests matte >= 0.5.
-fn is_real_pixel(packed: u32) -> bool {
-    return true;
+// statistics: matte >= 0.5 (byte 3 >= 128) in a keyed frame, every pixel of an unkeyed one.
+fn is_real_pixel(packed: u32, keyed: bool) -> bool {
+    return !keyed || (packed >> 24u) >= 128u;
 }
 
 // One Welford step, taken only where `take` (the other lanes keep their accumulator).
@@ -164,6 +164,7 @@ fn cs_main(
     let bottom = min(last, (render_max.y + stride - 1u) / stride);
     let render_rows = select(0u, bottom - min(top, bottom), column < params.lane_columns);
     let wide = stride == 1u;
+    let keyed = params.keyed != 0u;
 
     // Stride 1: four adjacent pixels per fetch. Exactly one of each pair of loops runs.
     let x0 = column * 4u;
@@ -172,7 +173,7 @@ fn cs_main(
         let texel = textureLoad(camera, vec2<i32>(i32(column), i32(y)), 0);
         for (var k = 0u; k < 4u; k++) {
             let packed = texel[k];
-            welford(&video, rgb_to_lab(decode(packed)), x0 + k < width && is_real_pixel(packed));
+            welford(&video, rgb_to_lab(decode(packed)), x0 + k < width && is_real_pixel(packed, keyed));
         }
     }
     let touches = x0 < render_max.x && x0 + 4u > render_min.x;
@@ -191,7 +192,7 @@ fn cs_main(
     for (var i = 0u; i < select(rows, 0u, wide); i++) {
         let y = (first + i) * stride;
         let packed = textureLoad(camera, vec2<i32>(i32(x / 4u), i32(y)), 0)[x % 4u];
-        welford(&video, rgb_to_lab(decode(packed)), is_real_pixel(packed));
+        welford(&video, rgb_to_lab(decode(packed)), is_real_pixel(packed, keyed));
     }
     let in_columns = x >= render_min.x && x < render_max.x;
     for (var i = 0u; i < select(0u, render_rows, !wide && in_columns); i++) {

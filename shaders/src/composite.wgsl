@@ -12,17 +12,28 @@ struct Params {
     size: vec2<u32>,
     // Bit 0: the mesh pass ran and `render` holds this frame's render.
     // Bit 1: `camera` holds a camera frame; otherwise `backdrop` stands in for every pixel.
+    // Bit 2: the chroma key ran: byte 3 of each camera pixel is its matte.
     flags: u32,
-    // Packed sRGB RGBA8 backdrop colour used when there is no camera frame.
+    // Packed sRGB RGBA8 backdrop colour: the virtual world behind the meshes, shown on key
+    // pixels and everywhere when there is no camera frame.
     backdrop: u32,
     // The region this dispatch covers: where the mesh pass may have drawn. Outside it the
     // renderer has already copied the video into `output`, byte for byte.
     region_origin: vec2<u32>,
     region_size: vec2<u32>,
+    // Pixels per row of `camera` (the chroma key's output rows are padded to 64 pixels).
+    camera_pitch: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 const FLAG_RENDER: u32 = 1u;
 const FLAG_CAMERA: u32 = 2u;
+// Set when the chroma key ran on this frame: byte 3 of each camera pixel is then its matte.
+const FLAG_KEYED: u32 = 4u;
+// Set when `real_depth` holds this frame's imposters (and `scene_depth` its meshes).
+const FLAG_PEOPLE: u32 = 8u;
 
 // Which colour transfer this pipeline applies: 0 none, 1 the render moves toward the video's
 // statistics, 2 the video's real pixels move toward the render's. A pipeline constant, not a
@@ -85,6 +96,10 @@ struct Transfer {
 @group(0) @binding(4) var<uniform> srgb_to_linear: array<vec4<f32>, 64>;
 // Written as storage by `color_reduce.wgsl`, read here as a uniform for the reason above.
 @group(0) @binding(5) var<uniform> transfer: Transfer;
+// Reversed-Z depth (1 near, 0 far or nothing) of the meshes, and of the nearest imposter card:
+// a real pixel with a card behind a virtual surface shows the surface.
+@group(0) @binding(6) var scene_depth: texture_depth_2d;
+@group(0) @binding(7) var real_depth: texture_depth_2d;
 
 // Exact IEC 61966-2-1 encode of a linear value already clamped to [0, 1].
 fn linear_to_srgb(c: vec3<f32>) -> vec3<f32> {
@@ -129,12 +144,6 @@ fn transfer_colour(rgb: vec3<f32>) -> vec3<f32> {
     return clamp(back, vec3<f32>(0.0), vec3<f32>(1.0));
 }
 
-// Whether a camera pixel is real (not the key colour); see `color_stats.wgsl`. Until chroma
-// keying writes a matte every pixel is.
-fn is_real_pixel(packed: u32) -> bool {
-    return true;
-}
-
 fn decode_code(code: u32) -> f32 {
     return srgb_to_linear[code >> 2u][code & 3u];
 }
@@ -147,19 +156,41 @@ fn decode_video(packed: u32) -> vec3<f32> {
     );
 }
 
+// Pixels of a row per invocation; must match `composite::PIXELS_PER_INVOCATION`.
+const PIXELS_PER_INVOCATION: u32 = 4u;
+
 @compute @workgroup_size(16, 16, 1)
 fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
-    // The dispatch is rounded up to whole workgroups; invocations past the edge of frames
-    // whose size is not a multiple of 8 (641x359, 1x1) do nothing.
-    if (id.x >= params.region_size.x || id.y >= params.region_size.y) {
+    // The dispatch is rounded up to whole workgroups; invocations past the edge of the
+    // region (641x359, 1x1 frames) do nothing.
+    let x0 = id.x * PIXELS_PER_INVOCATION;
+    if (x0 >= params.region_size.x || id.y >= params.region_size.y) {
         return;
     }
-    let pixel = params.region_origin + id.xy;
-    if (pixel.x >= params.size.x || pixel.y >= params.size.y) {
-        return;
+    let n = min(PIXELS_PER_INVOCATION, params.region_size.x - x0);
+    for (var k = 0u; k < n; k++) {
+        let pixel = params.region_origin + vec2<u32>(x0 + k, id.y);
+        if (pixel.x < params.size.x && pixel.y < params.size.y) {
+            output[pixel.y * params.size.x + pixel.x] = composite_at(pixel);
+        }
     }
-    let index = pixel.y * params.size.x + pixel.x;
-    let video_packed = select(params.backdrop, camera[index], (params.flags & FLAG_CAMERA) != 0u);
+}
+
+// The finished word of one pixel.
+fn composite_at(pixel: vec2<u32>) -> u32 {
+    let has_camera = (params.flags & FLAG_CAMERA) != 0u;
+    let video_packed = select(
+        params.backdrop,
+        camera[pixel.y * params.camera_pitch + pixel.x],
+        has_camera,
+    );
+    // Byte 3 of a keyed camera pixel is its matte: 255 = real, 0 = the user's key colour.
+    // A keyed frame is three layers: real things in front (weight `matte`), then the render,
+    // then the scene's backdrop on the cloth. An unkeyed frame is the render over the video
+    // (nothing is known to be in front); without a camera frame, the render over the backdrop.
+    let keyed = has_camera && (params.flags & FLAG_KEYED) != 0u;
+    let matte_code = select(0u, video_packed >> 24u, keyed);
+    let matte = f32(matte_code) / 255.0;
 
     var render_px = vec4<f32>(0.0);
     if ((params.flags & FLAG_RENDER) != 0u) {
@@ -167,30 +198,53 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     let coverage = clamp(render_px.a, 0.0, 1.0);
     let transfer_on = TRANSFER != 0u && transfer.counts.z != 0u;
-    let adjust_video = TRANSFER == TRANSFER_VIDEO && transfer_on
-        && (params.flags & FLAG_CAMERA) != 0u && is_real_pixel(video_packed);
-    // Nothing rendered here: hand the video back byte for byte rather than through a
-    // decode/encode round trip. (Phantom relighting will also have to leave the pixel alone.)
-    if (!(coverage > 0.0) && !adjust_video) {
-        output[index] = video_packed;
-        return;
+    // The video's real pixels: all of an unkeyed frame, matte >= 0.5 in a keyed one.
+    let adjust_video = TRANSFER == TRANSFER_VIDEO && transfer_on && has_camera
+        && (!keyed || matte >= 0.5);
+    // Nothing rendered here and the matte hard: real pixels come back byte for byte (no
+    // decode/encode round trip), cloth pixels are the backdrop. Only the rest (covered
+    // pixels, the soft edges of the matte, video moved by the transfer) are blended, inside a
+    // loop that runs once or not at all: a CPU rasteriser skips a loop that no lane of a SIMD
+    // chunk enters, where it would run both sides of an `if` (or the code after a `return`)
+    // under a mask. Most of a keyed frame is hard matte with nothing rendered over it.
+    // (Phantom relighting will also have to leave the real pixels alone.)
+    let cloth = keyed && matte_code == 0u;
+    let plain = !(coverage > 0.0) && !adjust_video && (!keyed || matte_code == 255u || cloth);
+    var result = select(video_packed, params.backdrop, cloth);
+    for (var blend = 0u; blend < select(1u, 0u, plain); blend++) {
+        let decoded = decode_video(video_packed);
+        // `select`s, not `if`s, around the transfer: lavapipe (Mesa 22.3) crashes compiling
+        // the `if` form of this shader, and a masked `if` would cost the same there anyway.
+        let video = select(decoded, transfer_colour(decoded), adjust_video);
+        let adjust_render = TRANSFER == TRANSFER_RENDER && transfer_on && coverage > 0.0;
+        // The unclamped render goes in: its statistics were taken before any clamp.
+        let rendered = select(
+            clamp(render_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)),
+            transfer_colour(render_px.rgb),
+            adjust_render,
+        );
+        // What lies behind the render: the backdrop on the cloth of a keyed frame, else the
+        // video (or, with no camera frame, the backdrop it stands in for).
+        let backdrop = decode_video(params.backdrop);
+        let behind = select(video, backdrop, keyed);
+        let world = coverage * rendered + (1.0 - coverage) * behind;
+        // Real things are in front of virtual ones, except where an imposter gives the real
+        // thing a depth and a virtual surface is nearer: there the render covers the video too.
+        let people = keyed && (params.flags & FLAG_PEOPLE) != 0u;
+        let texel = vec2<i32>(select(vec2<u32>(0u), pixel, people));
+        let card = textureLoad(real_depth, texel, 0);
+        let virtual_in_front = people && card > 0.0 && textureLoad(scene_depth, texel, 0) > card;
+        let real_layer = matte * video + (1.0 - matte) * backdrop;
+        let rgb = clamp(
+            select(matte * video + (1.0 - matte) * world,
+                coverage * rendered + (1.0 - coverage) * real_layer, virtual_in_front),
+            vec3<f32>(0.0), vec3<f32>(1.0));
+        // A keyed frame is opaque (its byte 3 was the matte); an unkeyed one keeps the video's
+        // alpha where the render does not cover it.
+        let video_alpha = f32(video_packed >> 24u) / 255.0;
+        let alpha = select(coverage + (1.0 - coverage) * video_alpha, 1.0, keyed);
+        // pack4x8unorm rounds to nearest: floor(0.5 + 255 * clamp(x, 0, 1)).
+        result = pack4x8unorm(vec4<f32>(linear_to_srgb(rgb), alpha));
     }
-
-    let decoded = decode_video(video_packed);
-    // `select`s, not `if`s, around the transfer: lavapipe (Mesa 22.3) crashes compiling the
-    // `if` form of this shader, and a masked `if` would cost the same there anyway.
-    let video = select(decoded, transfer_colour(decoded), adjust_video);
-    let video_alpha = f32(video_packed >> 24u) / 255.0;
-    let adjust_render = TRANSFER == TRANSFER_RENDER && transfer_on && coverage > 0.0;
-    // The unclamped render goes in: its statistics were taken before any clamp.
-    let rendered = select(
-        clamp(render_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)),
-        transfer_colour(render_px.rgb),
-        adjust_render,
-    );
-    // Chroma keying will scale `coverage` by the matte (key colour = 0 = virtual world shows).
-    let rgb = clamp(coverage * rendered + (1.0 - coverage) * video, vec3<f32>(0.0), vec3<f32>(1.0));
-    let alpha = coverage + (1.0 - coverage) * video_alpha;
-    // pack4x8unorm rounds to nearest: floor(0.5 + 255 * clamp(x, 0, 1)).
-    output[index] = pack4x8unorm(vec4<f32>(linear_to_srgb(rgb), alpha));
+    return result;
 }

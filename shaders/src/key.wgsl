@@ -2,17 +2,20 @@
 // pixel of a camera frame, the f32 twin of server/src/chroma_key/matte.rs (whose module
 // documentation derives each formula).
 //
-// Buffers hold one pixel per u32, bytes R, G, B, A from the lowest address, rows top to bottom
-// with no padding: `camera` is the composite's camera buffer; `keyed` has the same layout, with
-// the despilled sRGB colour in R, G, B and the matte as unorm8 in A, so the composite reads
-// colour and matte in one load. `mask` holds the thresholded matte (alpha >= 0.5) as one bit
+// Buffers hold one pixel per u32, bytes R, G, B, A from the lowest address, rows top to bottom:
+// `camera` is the composite's camera buffer, rows tightly packed; `keyed` holds the despilled
+// sRGB colour in R, G, B and the matte as unorm8 in A, so the composite reads colour and matte
+// in one load, in rows of `keyed_pitch` pixels (a multiple of 64: 256 bytes), so that it copies
+// straight into the colour statistics' camera texture whatever the frame's width. `mask` holds the thresholded matte (alpha >= 0.5) as one bit
 // per pixel, 32 pixels of a row per word, `words_per_row` words per row.
 //
 // Each invocation handles one 32-pixel run of a row (one mask word): on lavapipe a compute
 // invocation costs about as much as the arithmetic of several pixels, so one pixel per
 // invocation would spend most of the pass on invocation overhead.
 //
-// cs_matte: matte, despill, and (when FLAG_SPECKS is set) the mask.
+// cs_matte: matte, despill, and (when FLAG_SPECKS is set) the mask; with FLAG_PASS_THROUGH,
+// the camera words copied unchanged instead; with FLAG_PLAIN, the finished frame where nothing
+// is drawn as well.
 // cs_specks: flips isolated specks of the mask in `keyed`'s alpha; dispatched only for frames of
 // at least 2x2 with FLAG_SPECKS set, after cs_matte.
 
@@ -26,26 +29,99 @@ struct Params {
     hue: vec2<f32>,
     similarity: f32,
     inv_softness: f32,
-    // 1 / (max(key) + 0.055).
-    inv_key_level: f32,
-    // Exposure under which pixels are real, and 1 / the ramp above it (KeyParams::dark).
-    dark_real_below: f32,
-    inv_dark_ramp: f32,
     bright: f32,
     inv_bright_ramp: f32,
     despill: f32,
+    // Pixels per row of `keyed`.
+    keyed_pitch: u32,
+    // Packed sRGB RGBA8 backdrop for FLAG_PLAIN: what the cloth shows where nothing is drawn.
+    backdrop: u32,
+    _pad: u32,
+    // The dark guard by brightest channel: dark_guard[c / 4][c % 4] is the weight the chroma
+    // test gets at max(R, G, B) = c / 255 (0 = too dark, real), computed in f64 from the
+    // exposure `((c / 255 + 0.055) / (max(key) + 0.055))^2.4` against KeyParams::dark: a
+    // gather instead of a `pow` per pixel.
+    dark_guard: array<vec4<f32>, 64>,
+    // For FLAG_PLAIN: the backdrop in linear light, and the exact sRGB decode of every 8-bit
+    // code, srgb_to_linear[c / 4][c % 4], as in `composite.wgsl`.
+    backdrop_linear: vec4<f32>,
+    srgb_to_linear: array<vec4<f32>, 64>,
 }
 
 const FLAG_SPECKS: u32 = 1u;
+// Copy the camera words unchanged (a frame without a key colour).
+const FLAG_PASS_THROUGH: u32 = 2u;
+// Also write each pixel's finished word where nothing virtual is drawn into `plain` (the
+// frame's output buffer, tight rows): the video on real pixels, the backdrop on the cloth,
+// their linear-light blend on soft ones. The composite then runs only where meshes may land.
+const FLAG_PLAIN: u32 = 4u;
 const HALF_SQRT_3: f32 = 0.8660254037844386;
 const INV_SQRT_3: f32 = 0.5773502691896258;
 const SRGB_OFFSET: f32 = 0.055;
 const RUN: u32 = 32u;
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> camera: array<u32>;
-@group(0) @binding(2) var<storage, read_write> keyed: array<u32>;
+// The pixel buffers are bound as vec4s, four pixels per element: a CPU rasteriser loads and
+// stores storage buffers one lane at a time, so whole groups of four cost what one pixel
+// would. Frames whose width is a multiple of 4 (every camera's) go four at a time; others one
+// component at a time. The buffers are allocated in whole vec4s.
+@group(0) @binding(1) var<storage, read> camera: array<vec4<u32>>;
+@group(0) @binding(2) var<storage, read_write> keyed: array<vec4<u32>>;
 @group(0) @binding(3) var<storage, read_write> mask: array<u32>;
+@group(0) @binding(4) var<storage, read_write> plain: array<vec4<u32>>;
+
+fn decode_code(code: u32) -> f32 {
+    return params.srgb_to_linear[code >> 2u][code & 3u];
+}
+
+// log2 of positive, finite, normal x and 2^x, bit-level, as in `composite.wgsl` (exact to f32
+// rounding, and cheaper on a CPU rasteriser than its own `pow`).
+fn log2_positive(x: vec3<f32>) -> vec3<f32> {
+    let bits = bitcast<vec3<u32>>(x);
+    var e = vec3<f32>((bits >> vec3<u32>(23u)) & vec3<u32>(0xffu)) - 127.0;
+    var m = bitcast<vec3<f32>>((bits & vec3<u32>(0x7fffffu)) | vec3<u32>(0x3f800000u));
+    let high = m > vec3<f32>(1.4142135);
+    m = select(m, m * 0.5, high);
+    e = select(e, e + 1.0, high);
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let series = 2.8853900817779268 + z * (0.9617966939259756 + z * (0.5770780163555854
+        + z * (0.4121985831111324 + z * 0.3205988979753252)));
+    return e + s * series;
+}
+
+fn exp2_clamped(x: vec3<f32>) -> vec3<f32> {
+    let xc = clamp(x, vec3<f32>(-126.0), vec3<f32>(126.0));
+    let n = round(xc);
+    let t = (xc - n) * 0.6931471805599453;
+    let p = 1.0 + t * (1.0 + t * (0.5 + t * (0.16666666666666666 + t * (0.041666666666666664
+        + t * (0.008333333333333333 + t * (0.001388888888888889 + t * 0.0001984126984126984))))));
+    return bitcast<vec3<f32>>(vec3<u32>(vec3<i32>(n) + 127) << vec3<u32>(23u)) * p;
+}
+
+// IEC 61966-2-1 encode of a linear value in [0, 1].
+fn srgb_encode(c: vec3<f32>) -> vec3<f32> {
+    let high = 1.055 * exp2_clamped(log2_positive(max(c, vec3<f32>(1e-30))) / 2.4) - SRGB_OFFSET;
+    return select(high, c * 12.92, c <= vec3<f32>(0.0031308));
+}
+
+// The finished word of a keyed pixel with nothing drawn over it (`word`: despilled colour and
+// matte): `m * video + (1 - m) * backdrop` in linear light, exactly the video or the backdrop
+// where the matte is hard.
+fn plain_word(word: u32) -> u32 {
+    let a = word >> 24u;
+    var out = select(word, params.backdrop, a == 0u);
+    // A loop, not an `if`: lanes with a hard matte skip the blend.
+    for (var soft = 0u; soft < select(0u, 1u, a != 0u && a != 255u); soft++) {
+        let m = f32(a) / 255.0;
+        let v = vec3<f32>(decode_code(word & 0xffu), decode_code((word >> 8u) & 0xffu),
+            decode_code((word >> 16u) & 0xffu));
+        let c = clamp(m * v + (1.0 - m) * params.backdrop_linear.rgb, vec3<f32>(0.0),
+            vec3<f32>(1.0));
+        out = pack4x8unorm(vec4<f32>(srgb_encode(c), 1.0));
+    }
+    return out;
+}
 
 // Alpha and despilled colour of one packed sRGB pixel, packed as the output word.
 fn key_pixel(packed: u32) -> vec4<f32> {
@@ -60,8 +136,8 @@ fn key_pixel(packed: u32) -> vec4<f32> {
     let q = c / (hi + SRGB_OFFSET);
     let d = length(q - params.key_chroma);
     let m = clamp((d - params.similarity) * params.inv_softness, 0.0, 1.0);
-    let exposure = pow((hi + SRGB_OFFSET) * params.inv_key_level, 2.4);
-    let t_dark = clamp((exposure - params.dark_real_below) * params.inv_dark_ramp, 0.0, 1.0);
+    let hi_code = max(packed & 0xffu, max((packed >> 8u) & 0xffu, (packed >> 16u) & 0xffu));
+    let t_dark = params.dark_guard[hi_code >> 2u][hi_code & 3u];
     let t_bright = clamp((params.bright - lo) * params.inv_bright_ramp, 0.0, 1.0);
     let alpha = 1.0 - t_dark * t_bright * (1.0 - m);
 
@@ -88,13 +164,52 @@ fn cs_matte(@builtin(global_invocation_id) id: vec3<u32>) {
     let x0 = (word % params.words_per_row) * RUN;
     let n = min(RUN, params.size.x - x0);
     let row = y * params.size.x;
+    let keyed_row = y * params.keyed_pitch;
     var bits = 0u;
-    for (var i = 0u; i < n; i++) {
-        let index = row + x0 + i;
-        let out = key_pixel(camera[index]);
-        // pack4x8unorm rounds to nearest: floor(0.5 + 255 * clamp(x, 0, 1)).
-        keyed[index] = pack4x8unorm(out);
+    // Loops, not `if`s, choose the path: a CPU rasteriser skips a loop no lane enters, where
+    // it would run both sides of an `if` under a mask.
+    let pass_through = (params.flags & FLAG_PASS_THROUGH) != 0u;
+    let write_plain = (params.flags & FLAG_PLAIN) != 0u;
+    // Runs start at multiples of 32 and keyed rows at multiples of 64 pixels, so with a width
+    // that is a multiple of 4 every group of four is one element of each buffer.
+    let aligned = (params.size.x & 3u) == 0u;
+    let groups = select(0u, n >> 2u, aligned);
+    let singles = select(n, 0u, aligned);
+    let first = (row + x0) >> 2u;
+    let keyed_first = (keyed_row + x0) >> 2u;
+    for (var g = 0u; g < select(groups, 0u, pass_through); g++) {
+        let px = camera[first + g];
+        var words = vec4<u32>(0u);
+        for (var k = 0u; k < 4u; k++) {
+            let out = key_pixel(px[k]);
+            // pack4x8unorm rounds to nearest: floor(0.5 + 255 * clamp(x, 0, 1)).
+            words[k] = pack4x8unorm(out);
+            bits |= select(0u, 1u << (4u * g + k), out.a >= 0.5);
+        }
+        keyed[keyed_first + g] = words;
+        for (var p = 0u; p < select(0u, 1u, write_plain); p++) {
+            plain[first + g] = vec4<u32>(plain_word(words.x), plain_word(words.y),
+                plain_word(words.z), plain_word(words.w));
+        }
+    }
+    for (var i = 0u; i < select(singles, 0u, pass_through); i++) {
+        let at = row + x0 + i;
+        let out = key_pixel(camera[at >> 2u][at & 3u]);
+        let word = pack4x8unorm(out);
+        let to = keyed_row + x0 + i;
+        keyed[to >> 2u][to & 3u] = word;
         bits |= select(0u, 1u << i, out.a >= 0.5);
+        for (var p = 0u; p < select(0u, 1u, write_plain); p++) {
+            plain[at >> 2u][at & 3u] = plain_word(word);
+        }
+    }
+    for (var g = 0u; g < select(0u, groups, pass_through); g++) {
+        keyed[keyed_first + g] = camera[first + g];
+    }
+    for (var i = 0u; i < select(0u, singles, pass_through); i++) {
+        let at = row + x0 + i;
+        let to = keyed_row + x0 + i;
+        keyed[to >> 2u][to & 3u] = camera[at >> 2u][at & 3u];
     }
     if ((params.flags & FLAG_SPECKS) != 0u) {
         mask[word] = bits;
@@ -162,12 +277,17 @@ fn cs_specks(@builtin(global_invocation_id) id: vec3<u32>) {
     let to_key = own & valid & ~real2;
     let to_real = ~own & valid & ~key2;
     var flips = to_key | to_real;
-    let row = y * params.size.x + x0;
+    let row = y * params.keyed_pitch + x0;
     while (flips != 0u) {
         let i = firstTrailingBit(flips);
         flips &= flips - 1u;
         let index = row + i;
-        let rgb = keyed[index] & 0x00ffffffu;
-        keyed[index] = select(rgb, rgb | 0xff000000u, ((to_real >> i) & 1u) != 0u);
+        let rgb = keyed[index >> 2u][index & 3u] & 0x00ffffffu;
+        let word = select(rgb, rgb | 0xff000000u, ((to_real >> i) & 1u) != 0u);
+        keyed[index >> 2u][index & 3u] = word;
+        if ((params.flags & FLAG_PLAIN) != 0u) {
+            let at = y * params.size.x + x0 + i;
+            plain[at >> 2u][at & 3u] = plain_word(word);
+        }
     }
 }

@@ -18,13 +18,23 @@ pub const COMPOSITE: &str = include_str!("composite.wgsl");
 pub const COLOR_STATS: &str = include_str!("color_stats.wgsl");
 
 /// Colour statistics, stage 2: Chan merge of the partials, temporal smoothing, and the
-/// transfer's per-channel coefficients. Entry point `cs_main`, one workgroup of 256.
+/// transfer's per-channel coefficients. Entry point `cs_main`, one workgroup of 64.
 pub const COLOR_REDUCE: &str = include_str!("color_reduce.wgsl");
 
 /// Chroma key compute pass: soft matte on normalised chroma with dark and bright guards,
 /// spill suppression, speck clean-up; packed RGBA8 (despilled colour, matte in alpha) out.
 /// Entry points `cs_matte` and `cs_specks`, workgroup 64, 32 pixels of a row per invocation.
 pub const KEY: &str = include_str!("key.wgsl");
+
+/// Imposters: people as upright cards in the shared world, alpha-tested against their
+/// silhouette, drawn depth only (for depth-aware compositing, and later as shadow casters).
+/// Entry points `vs_main`, `fs_main`.
+pub const IMPOSTER: &str = include_str!("imposter.wgsl");
+
+/// Silhouette capture: samples a user's keyed camera frame over the cards of the people that
+/// camera sees best, into their layers of the imposter atlas. Entry point `cs_capture`,
+/// workgroup 8x8.
+pub const SILHOUETTE: &str = include_str!("silhouette.wgsl");
 
 /// Every shader as (file name, source).
 pub const ALL: &[(&str, &str)] = &[
@@ -33,4 +43,6 @@ pub const ALL: &[(&str, &str)] = &[
     ("color_stats.wgsl", COLOR_STATS),
     ("color_reduce.wgsl", COLOR_REDUCE),
     ("key.wgsl", KEY),
+    ("imposter.wgsl", IMPOSTER),
+    ("silhouette.wgsl", SILHOUETTE),
 ];

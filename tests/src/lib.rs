@@ -23,15 +23,24 @@ pub fn demo_scene() -> Arc<Scene> {
     }))
 }
 
+/// The demo scene with chroma keying off: camera frames are the background the render is
+/// drawn over, as in a room without cloth.
+pub fn unkeyed_demo_scene() -> Arc<Scene> {
+    let mut scene = (*demo_scene()).clone();
+    scene.keying.enabled = false;
+    Arc::new(scene)
+}
+
 /// Starts a server on 127.0.0.1 port 0 with the demo scene and waits until it is ready.
 pub async fn start_server(config: Config) -> RunningServer {
-    mrdome_server::server::start(
-        "127.0.0.1:0".parse().expect("valid address"),
-        config,
-        demo_scene(),
-    )
-    .await
-    .expect("server starts")
+    start_server_with(config, demo_scene()).await
+}
+
+/// Starts a server on 127.0.0.1 port 0 with `scene` and waits until it is ready.
+pub async fn start_server_with(config: Config, scene: Arc<Scene>) -> RunningServer {
+    mrdome_server::server::start("127.0.0.1:0".parse().expect("valid address"), config, scene)
+        .await
+        .expect("server starts")
 }
 
 /// A plain HTTP/1.1 GET; returns the status code and body.

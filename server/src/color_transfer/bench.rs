@@ -131,6 +131,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
             &mut targets,
             Some(&video),
             &pose,
+            None,
             &TransferRequest::OFF,
             &mut out,
         )?;
@@ -144,6 +145,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
             height: h,
             video_srgb: &video,
             render_linear: &wide,
+            keyed: None,
         };
         let started = Instant::now();
         let exact: Composited = composite(&frame, &ColorTransferSettings::default(), None);
@@ -163,7 +165,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
             let mut report = None;
             for i in 0..WARM_UP_FRAMES + frames {
                 let r = renderer
-                    .render_frame(&mut targets, Some(&video), &pose, &on, &mut out)
+                    .render_frame(&mut targets, Some(&video), &pose, None, &on, &mut out)
                     .context("frame with colour transfer")?;
                 report = r.transfer;
                 let off = renderer
@@ -171,6 +173,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
                         &mut targets,
                         Some(&video),
                         &pose,
+                        None,
                         &TransferRequest::OFF,
                         &mut plain,
                     )

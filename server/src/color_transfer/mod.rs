@@ -24,7 +24,7 @@ pub mod tool;
 use mrdome_protocol::{ColorTransferMode, ColorTransferSettings};
 use serde::Serialize;
 
-use crate::gpu::reference::{composite_pixel, decode_srgb8, encode_srgb8};
+use crate::gpu::reference::{composite_pixel, decode_srgb8, encode_srgb8, keyed_composite_pixel};
 
 /// A 3x3 matrix, row-major: `m[row][column]`.
 pub type Mat3 = [[f64; 3]; 3];
@@ -205,13 +205,17 @@ pub struct Frame<'a> {
     pub height: u32,
     pub video_srgb: &'a [u8],
     pub render_linear: &'a [[f64; 4]],
+    /// `Some(backdrop)`: the video is the chroma key's output (byte 3 of each pixel is its
+    /// matte, 255 = real) and the cloth shows the virtual world, the render over this sRGB
+    /// backdrop. `None`: an unkeyed frame, the render over the video.
+    pub keyed: Option<[u8; 3]>,
 }
 
 /// Whether a camera pixel is real (not the key colour) and so belongs to the video's
-/// statistics and, in [`ColorTransferMode::VideoToRender`], gets adjusted. Every pixel is
-/// real until chroma keying exists; then this becomes "matte >= 0.5", as in `color_stats.wgsl`.
-fn is_real_pixel(_video_px: &[u8]) -> bool {
-    true
+/// statistics and, in [`ColorTransferMode::VideoToRender`], gets adjusted: matte >= 0.5 in a
+/// keyed frame (byte 3 >= 128, as in `color_stats.wgsl`), every pixel of an unkeyed one.
+fn is_real_pixel(video_px: &[u8], keyed: Option<[u8; 3]>) -> bool {
+    keyed.is_none() || video_px[3] >= 128
 }
 
 /// The statistics of the video's real pixels and of the render's covered pixels (coverage
@@ -225,7 +229,7 @@ pub fn statistics(frame: &Frame<'_>, stride: u32) -> (ChannelStats, ChannelStats
         for x in (0..w).step_by(stride) {
             let i = y * w + x;
             let px = &frame.video_srgb[i * 4..i * 4 + 4];
-            if is_real_pixel(px) {
+            if is_real_pixel(px, frame.keyed) {
                 video.push(matrices.rgb_to_lab([0, 1, 2].map(|c| decode_srgb8(px[c]))));
             }
             let r = frame.render_linear[i];
@@ -309,20 +313,36 @@ pub fn composite_with(
     let mut rgba = Vec::with_capacity(frame.video_srgb.len());
     for (v, r) in frame.video_srgb.chunks_exact(4).zip(frame.render_linear) {
         let v: [u8; 4] = [v[0], v[1], v[2], v[3]];
-        let px = match mode {
-            ColorTransferMode::RenderToVideo => {
-                let rgb = if r[3] > 0.0 {
+        let linear = [0, 1, 2].map(|c| decode_srgb8(v[c]));
+        let rendered = |r: &[f64; 4], adjust_render: bool| {
+            let rgb = if r[3] > 0.0 {
+                if adjust_render {
                     adjust([r[0], r[1], r[2]])
                 } else {
-                    [0.0; 3]
+                    [r[0], r[1], r[2]].map(clamp01)
+                }
+            } else {
+                [0.0; 3]
+            };
+            [rgb[0], rgb[1], rgb[2], r[3]]
+        };
+        let px = match (mode, frame.keyed) {
+            (ColorTransferMode::RenderToVideo, None) => composite_pixel(v, rendered(r, true)),
+            (ColorTransferMode::RenderToVideo, Some(backdrop)) => {
+                keyed_composite_pixel(v, linear, rendered(r, true), backdrop)
+            }
+            (ColorTransferMode::VideoToRender, Some(backdrop)) => {
+                let video = if transfer.is_some() && is_real_pixel(&v, frame.keyed) {
+                    adjust(linear)
+                } else {
+                    linear
                 };
-                composite_pixel(v, [rgb[0], rgb[1], rgb[2], r[3]])
+                keyed_composite_pixel(v, video, rendered(r, false), backdrop)
             }
-            ColorTransferMode::VideoToRender if transfer.is_some() && is_real_pixel(&v) => {
-                let video = adjust([0, 1, 2].map(|c| decode_srgb8(v[c])));
-                blend_over_linear_video(video, v[3], r)
+            (ColorTransferMode::VideoToRender, None) if transfer.is_some() => {
+                blend_over_linear_video(adjust(linear), v[3], r)
             }
-            ColorTransferMode::VideoToRender => composite_pixel(v, *r),
+            (ColorTransferMode::VideoToRender, None) => composite_pixel(v, *r),
         };
         rgba.extend_from_slice(&px);
     }

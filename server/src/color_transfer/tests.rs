@@ -144,6 +144,7 @@ fn composites_without_a_transfer_are_the_plain_composite() {
         height: 3,
         video_srgb: &video,
         render_linear: &render,
+        keyed: None,
     };
     let plain: Vec<u8> = video
         .chunks_exact(4)
@@ -166,6 +167,7 @@ fn composites_without_a_transfer_are_the_plain_composite() {
     let bare = vec![[0.3, 0.3, 0.3, 0.0]; 12];
     let frame = Frame {
         render_linear: &bare,
+        keyed: None,
         ..frame
     };
     for mode in [

@@ -139,6 +139,7 @@ pub fn transfer(args: &ColorTransferArgs) -> anyhow::Result<ToolReport> {
             height: h,
             video_srgb: &video,
             render_linear: &wide,
+            keyed: None,
         };
         let started = Instant::now();
         let result = composite(&frame, &settings, None);

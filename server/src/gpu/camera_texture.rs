@@ -110,11 +110,29 @@ impl CameraTexture {
         padded_offset: u64,
     ) {
         let aligned = self.pitch() == self.tight_row_bytes();
+        let offset = if aligned { tight_offset } else { padded_offset };
+        self.record_copy_at(encoder, upload, offset);
+    }
+
+    /// Records the copy into the texture from the chroma key's output, whose rows are already
+    /// padded to the texture copy's pitch ([`keyed_pitch`](super::key_pass::keyed_pitch)):
+    /// both round the width up to 64 pixels (256 bytes), so the pitches agree.
+    pub fn record_copy_from_keyed(&self, encoder: &mut wgpu::CommandEncoder, keyed: &wgpu::Buffer) {
+        self.record_copy_at(encoder, keyed, 0);
+    }
+
+    /// The copy from `source` at `offset`, rows of [`pitch`](Self::pitch) bytes.
+    fn record_copy_at(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        source: &wgpu::Buffer,
+        offset: u64,
+    ) {
         encoder.copy_buffer_to_texture(
             wgpu::TexelCopyBufferInfo {
-                buffer: upload,
+                buffer: source,
                 layout: wgpu::TexelCopyBufferLayout {
-                    offset: if aligned { tight_offset } else { padded_offset },
+                    offset,
                     bytes_per_row: Some(self.pitch()),
                     rows_per_image: Some(self.height),
                 },
@@ -142,5 +160,16 @@ mod tests {
         assert_eq!(CameraTexture::padded_bytes(641, 359), 2816 * 359);
         assert_eq!(CameraTexture::padded_bytes(1, 1), 256);
         assert_eq!(CameraTexture::copy_bytes(8191, 3), 32768 * 3);
+    }
+
+    #[test]
+    fn the_keyed_buffer_rows_are_the_texture_copy_pitch() {
+        for width in 1..3000 {
+            assert_eq!(
+                CameraTexture::pitch_of(width),
+                super::super::key_pass::keyed_pitch(width) * 4,
+                "{width}"
+            );
+        }
     }
 }

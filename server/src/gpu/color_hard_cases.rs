@@ -235,6 +235,7 @@ fn saturated_colours_leave_the_gamut_clamped_not_wrapped() {
         height: h,
         video_srgb: &video,
         render_linear: &wide,
+        keyed: None,
     };
     // The same map per pixel in f64: saturated colours sit where the inverse matrices cancel,
     // so the f32 statistics' last digits would move channels near 0 by more than a level.

@@ -46,7 +46,8 @@ pub(super) struct StatsParams {
     lane_columns: u32,
     sample_rows: u32,
     partials_per_row_group: u32,
-    _pad: u32,
+    /// 1 when the camera texture holds a keyed frame: only real pixels (matte >= 0.5) count.
+    keyed: u32,
     render_min: [u32; 2],
     render_max: [u32; 2],
 }
@@ -120,12 +121,20 @@ pub(super) fn plan(width: u32, height: u32, stride: u32, render: Option<PixelRec
             lane_columns,
             sample_rows,
             partials_per_row_group: per_row_group,
-            _pad: 0,
+            keyed: 0,
             render_min,
             render_max,
         },
         groups: [groups_x, groups_y],
         partial_count: groups_y * per_row_group,
+    }
+}
+
+impl Plan {
+    /// The same plan over a keyed frame: the video's statistics take only its real pixels.
+    pub(super) fn keyed(mut self) -> Self {
+        self.params.keyed = 1;
+        self
     }
 }
 

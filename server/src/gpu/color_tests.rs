@@ -73,6 +73,7 @@ pub(super) fn check_against_reference(
         height: size.1,
         video_srgb: video,
         render_linear: &wide,
+        keyed: None,
     };
     let reference = color_transfer::composite(&frame, settings, None);
     assert_within_one_level(&out, &reference.rgba, video);
@@ -230,6 +231,7 @@ fn the_mesh_pass_render_matches_the_reference() {
             &mut targets,
             Some(&video),
             &scene.default_pose(w, h),
+            None,
             &TransferRequest::from_settings(&settings),
             &mut out,
         )
@@ -240,6 +242,7 @@ fn the_mesh_pass_render_matches_the_reference() {
         height: h,
         video_srgb: &video,
         render_linear: &render,
+        keyed: None,
     };
     let reference = color_transfer::composite(&frame, &settings, None);
     assert!(reference.render.count > 500, "the bunny is in view");
@@ -272,6 +275,7 @@ fn smoothing_blends_the_reference_statistics_on_the_gpu() {
         height: h,
         video_srgb: &video,
         render_linear: &wide,
+        keyed: None,
     };
     let (current, _) = color_transfer::statistics(&frame, 1);
     let blend = |old: f32, new: f64| f64::from(old) + 0.25 * (new - f64::from(old));
@@ -315,6 +319,7 @@ fn zero_blends_leave_the_render_as_it_was() {
         height: h,
         video_srgb: &video,
         render_linear: &widen(&render),
+        keyed: None,
     };
     assert_within_one_level(
         &reference.rgba,
@@ -380,4 +385,75 @@ fn full_blends_reproduce_the_video_statistics() {
         .collect();
     let err = color_transfer::relative_error(&ChannelStats::of(&moved), &reference.video);
     assert!(err <= 1e-9, "transferred render statistics: {err:e}");
+}
+
+#[test]
+fn keyed_frames_match_the_reference_with_statistics_over_real_pixels_only() {
+    use crate::chroma_key::{KeyParams, Keyer};
+    use crate::gpu::key_pass::KeyPass;
+    use mrdome_protocol::KeyColor;
+
+    let gpu = gpu();
+    let scene =
+        Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo-dome.json"))
+            .expect("demo scene");
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    // Odd width: the keyed rows are padded, the statistics' texture copies them as they are.
+    let (w, h) = (333, 241);
+    let key = [20u8, 190, 70];
+    // The room's left part is cloth; a soft edge (a blend toward the cloth) gives mattes
+    // between 0 and 1 along it.
+    let room = synthetic_video(w, h, 11);
+    let video: Vec<u8> = room
+        .chunks_exact(4)
+        .enumerate()
+        .flat_map(|(i, px)| {
+            let x = (i as u32 % w) as f64;
+            let t = ((x - 110.0) / 12.0).clamp(0.0, 1.0);
+            let mix =
+                |c: usize| (f64::from(key[c]) * (1.0 - t) + f64::from(px[c]) * t).round() as u8;
+            [mix(0), mix(1), mix(2), 255]
+        })
+        .collect();
+    let keyer = Keyer::new(KeyColor(key), KeyParams::default()).expect("keyer");
+    let mut targets = renderer.targets(w, h).expect("targets");
+    let settings = ColorTransferSettings::default();
+    let mut out = Vec::new();
+    let report = renderer
+        .render_frame(
+            &mut targets,
+            Some(&video),
+            &scene.default_pose(w, h),
+            Some(&keyer),
+            &TransferRequest::from_settings(&settings),
+            &mut out,
+        )
+        .expect("frame");
+    // The same key pass alone gives the keyed frame the composite read.
+    let pass = KeyPass::new(&gpu).expect("key pass");
+    let mut alone = pass.standalone(w, h, &keyer).expect("key targets");
+    let mut keyed = Vec::new();
+    pass.key_frame(&mut alone, &keyer, &video, &mut keyed)
+        .expect("key");
+    let render = widen(&renderer.read_render(&targets).expect("render readback"));
+    let frame = Frame {
+        width: w,
+        height: h,
+        video_srgb: &keyed,
+        render_linear: &render,
+        keyed: Some(scene.backdrop_srgb),
+    };
+    let reference = color_transfer::composite(&frame, &settings, None);
+    let real = keyed.chunks_exact(4).filter(|p| p[3] >= 128).count();
+    assert!(
+        real > 0 && real < (w * h) as usize * 3 / 4,
+        "{real} real pixels"
+    );
+    assert_eq!(reference.video.count as usize, real);
+    assert!(reference.render.count > 200, "the bunny is in view");
+    assert_within_one_level(&out, &reference.rgba, &keyed);
+    assert_stats_agree(&report.transfer.expect("statistics ran"), &reference);
+    // The cloth shows the backdrop where nothing is drawn.
+    let [r, g, b] = scene.backdrop_srgb;
+    assert_eq!(&out[..4], &[r, g, b, 255]);
 }

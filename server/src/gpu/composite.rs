@@ -19,6 +19,11 @@ pub(super) const WORKGROUP_SIZE: u32 = 16;
 pub(super) const FLAG_RENDER: u32 = 1;
 /// `Params::flags` bit: the camera buffer holds this frame's video.
 pub(super) const FLAG_CAMERA: u32 = 2;
+/// `Params::flags` bit: the chroma key ran, so byte 3 of each camera pixel is its matte.
+pub(super) const FLAG_KEYED: u32 = 4;
+/// `Params::flags` bit: the real-depth target holds this frame's imposters and the scene
+/// depth this frame's meshes, so real pixels behind a virtual surface show it.
+pub(super) const FLAG_PEOPLE: u32 = 8;
 
 /// Which colour transfer a composite applies; each is its own pipeline (the shader's
 /// `TRANSFER` constant), so frames without a transfer run none of its code.
@@ -44,12 +49,19 @@ pub(super) struct CompositeParams {
     pub region_origin: [u32; 2],
     /// Width and height of that region.
     pub region_size: [u32; 2],
+    /// Pixels per row of the camera buffer (the keyed buffer's rows are padded).
+    pub camera_pitch: u32,
+    pub _pad: [u32; 3],
 }
+
+/// Pixels of a row each invocation composites (`PIXELS_PER_INVOCATION` in the shader): on
+/// lavapipe an invocation costs about 7 ns before any work, as much as a plain pixel.
+pub(super) const PIXELS_PER_INVOCATION: u32 = 4;
 
 /// Workgroups needed to cover a `width` x `height` frame.
 pub(super) fn workgroups(width: u32, height: u32) -> (u32, u32) {
     (
-        width.div_ceil(WORKGROUP_SIZE),
+        width.div_ceil(WORKGROUP_SIZE * PIXELS_PER_INVOCATION),
         height.div_ceil(WORKGROUP_SIZE),
     )
 }
@@ -66,6 +78,42 @@ pub(super) struct CompositeInputs<'a> {
     pub output: &'a wgpu::Buffer,
     /// The user's colour-transfer block.
     pub transfer: &'a wgpu::Buffer,
+    /// The mesh pass's depth and the imposters' (or [`CompositePass::no_depth`]).
+    pub scene_depth: &'a wgpu::TextureView,
+    pub real_depth: &'a wgpu::TextureView,
+}
+
+/// A 1x1 texture's view, bound where a user has no such target.
+fn one_texel(device: &wgpu::Device, label: &str, format: wgpu::TextureFormat) -> wgpu::TextureView {
+    device
+        .create_texture(&wgpu::TextureDescriptor {
+            label: Some(label),
+            size: wgpu::Extent3d {
+                width: 1,
+                height: 1,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING,
+            view_formats: &[],
+        })
+        .create_view(&Default::default())
+}
+
+fn depth_entry(binding: u32) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Texture {
+            sample_type: wgpu::TextureSampleType::Depth,
+            view_dimension: wgpu::TextureViewDimension::D2,
+            multisampled: false,
+        },
+        count: None,
+    }
 }
 
 #[derive(Debug)]
@@ -77,6 +125,8 @@ pub(super) struct CompositePass {
     /// Bound in place of the render for scenes without a mesh pass (`FLAG_RENDER` clear), so
     /// those users do not pay for a full-size colour target nobody draws into.
     no_render: wgpu::TextureView,
+    /// Bound in place of depth targets a user does not have (`FLAG_PEOPLE` clear).
+    no_depth: wgpu::TextureView,
 }
 
 impl CompositePass {
@@ -132,6 +182,8 @@ impl CompositePass {
                     ),
                     count: None,
                 },
+                depth_entry(6),
+                depth_entry(7),
             ],
         });
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -168,28 +220,20 @@ impl CompositePass {
             contents: bytemuck::cast_slice(&table),
             usage: wgpu::BufferUsages::UNIFORM,
         });
-        let no_render = device
-            .create_texture(&wgpu::TextureDescriptor {
-                label: Some("no render"),
-                size: wgpu::Extent3d {
-                    width: 1,
-                    height: 1,
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format: render_format,
-                usage: wgpu::TextureUsages::TEXTURE_BINDING,
-                view_formats: &[],
-            })
-            .create_view(&Default::default());
+        let no_render = one_texel(device, "no render", render_format);
+        let no_depth = one_texel(device, "no depth", super::scene_pass::DEPTH_FORMAT);
         Self {
             pipelines,
             layout,
             srgb_to_linear,
             no_render,
+            no_depth,
         }
+    }
+
+    /// The 1x1 depth texture bound where a user has no depth target.
+    pub fn no_depth(&self) -> &wgpu::TextureView {
+        &self.no_depth
     }
 
     /// The 1x1 texture bound where a user has no render.
@@ -215,6 +259,8 @@ impl CompositePass {
             render,
             output,
             transfer,
+            scene_depth,
+            real_depth,
         } = *inputs;
         device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("composite"),
@@ -247,6 +293,14 @@ impl CompositePass {
                 wgpu::BindGroupEntry {
                     binding: 5,
                     resource: transfer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 6,
+                    resource: wgpu::BindingResource::TextureView(scene_depth),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 7,
+                    resource: wgpu::BindingResource::TextureView(real_depth),
                 },
             ],
         })

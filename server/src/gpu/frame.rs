@@ -6,8 +6,10 @@ use std::time::Duration;
 
 use mrdome_protocol::Pose;
 
+use super::imposter_pass::People;
 use super::projection::PixelRect;
 use super::transfer::{TransferReport, TransferRequest};
+use crate::chroma_key::Keyer;
 
 /// Where the time of one frame went, measured on the CPU around each phase.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -45,8 +47,13 @@ pub(super) enum RenderSource {
 
 /// One frame's inputs.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct Frame<'a> {
+pub struct Frame<'a> {
+    /// Tightly packed sRGB RGBA8, row 0 at the top; `None` shows the scene's backdrop.
     pub camera_rgba: Option<&'a [u8]>,
     pub pose: &'a Pose,
+    /// The user's key; `None` keys nothing (every camera pixel is real).
+    pub keyer: Option<&'a Keyer>,
+    /// The other people in the dome, as imposters.
+    pub people: People<'a>,
     pub transfer: &'a TransferRequest,
 }

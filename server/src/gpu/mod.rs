@@ -29,6 +29,7 @@ mod color_tests;
 mod composite;
 mod device;
 mod frame;
+pub mod imposter_pass;
 pub mod key_pass;
 mod preloaded;
 pub mod projection;
@@ -43,7 +44,7 @@ mod tests;
 mod transfer;
 
 pub use device::Gpu;
-pub use frame::{FrameReport, RenderTimings};
+pub use frame::{Frame, FrameReport, RenderTimings};
 pub use preloaded::as_stored;
 pub use renderer::Renderer;
 pub use statistics::StatisticsTargets;
@@ -120,9 +121,12 @@ pub enum RenderError {
 
 /// Error scopes around a block of GPU calls, so a validation or out-of-memory error becomes a
 /// returned error instead of a log line (or, without a handler, a panic).
+///
+/// Fields drop in declaration order, which is the reverse of the order they are pushed in: a
+/// scope left by an early return then pops in the order wgpu requires instead of panicking.
 struct ErrorScopes {
-    out_of_memory: wgpu::ErrorScopeGuard,
     validation: wgpu::ErrorScopeGuard,
+    out_of_memory: wgpu::ErrorScopeGuard,
 }
 
 impl ErrorScopes {
@@ -130,8 +134,8 @@ impl ErrorScopes {
         let out_of_memory = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
         Self {
-            out_of_memory,
             validation,
+            out_of_memory,
         }
     }
 

@@ -110,7 +110,13 @@ impl Renderer {
         let scopes = ErrorScopes::push(&self.device);
         let targets = FrameTargets::new(
             &self.device,
-            (None, &self.composite, &self.color),
+            super::targets::Passes {
+                scene: None,
+                composite: &self.composite,
+                color: &self.color,
+                key: None,
+                imposters: None,
+            },
             width,
             height,
             true,
@@ -182,6 +188,8 @@ impl Renderer {
         let frame = Frame {
             camera_rgba: Some(video),
             pose: &pose,
+            keyer: None,
+            people: Default::default(),
             transfer,
         };
         let drawn = targets.preloaded_bounds;

@@ -63,6 +63,38 @@ pub fn composite_pixel(video_srgb: [u8; 4], render_linear: [f64; 4]) -> [u8; 4] 
     out
 }
 
+/// One pixel of a keyed frame's composite, as `composite.wgsl` computes it with no imposter
+/// in front: three layers, the real thing in front (weight the matte, byte 3 of `keyed_srgb`),
+/// then the render (`render_linear`, already clamped or colour-transferred, coverage in
+/// `[3]`), then the backdrop on the cloth:
+/// `m * video + (1 - m) * (a * render + (1 - a) * backdrop)`, sRGB-encoded, opaque.
+/// `video_linear` is the keyed colour in linear light (moved by the transfer in
+/// video-to-render mode). Real pixels with nothing over them come back byte for byte.
+pub fn keyed_composite_pixel(
+    keyed_srgb: [u8; 4],
+    video_linear: [f64; 3],
+    render_linear: [f64; 4],
+    backdrop_srgb: [u8; 3],
+) -> [u8; 4] {
+    let coverage = render_linear[3];
+    let a = if coverage.is_nan() || coverage <= 0.0 {
+        0.0
+    } else {
+        coverage.min(1.0)
+    };
+    let m = f64::from(keyed_srgb[3]) / 255.0;
+    let unmoved = (0..3).all(|c| video_linear[c] == decode_srgb8(keyed_srgb[c]));
+    if a == 0.0 && keyed_srgb[3] == 255 && unmoved {
+        return keyed_srgb;
+    }
+    let mut out = [0u8, 0, 0, 255];
+    for c in 0..3 {
+        let world = a * render_linear[c] + (1.0 - a) * decode_srgb8(backdrop_srgb[c]);
+        out[c] = encode_srgb8(m * video_linear[c] + (1.0 - m) * world);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -19,14 +19,17 @@ use super::color_stats::{self, ColorStatsPass, Plan};
 use super::color_targets::ColorStatsTargets;
 use super::composite::{self, CompositeParams, CompositePass};
 use super::frame::{Frame, FrameReport, RenderSource, RenderTimings};
+use super::imposter_pass::{ImposterPass, People};
+use super::key_pass::KeyPass;
 use super::projection::{self, PixelRect};
 use super::scene_pass::{FrameUniforms, ScenePass};
 use super::targets::{
-    CAMERA_OFFSET, COLOR_PARAMS_OFFSET, COMPOSITE_PARAMS_OFFSET, SCENE_FRAME_OFFSET, UNIFORM_BYTES,
-    padded_camera_offset,
+    CAMERA_OFFSET, COLOR_PARAMS_OFFSET, COMPOSITE_PARAMS_OFFSET, Passes, SCENE_FRAME_OFFSET,
+    UNIFORM_BYTES, padded_camera_offset,
 };
 use super::transfer::{TransferReport, TransferRequest};
 use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderError};
+use crate::chroma_key::Keyer;
 use crate::scene::{Aabb, Scene};
 
 /// Draws the shared scene for any number of users; one per device.
@@ -37,6 +40,10 @@ pub struct Renderer {
     pub(super) scene_pass: Option<ScenePass>,
     pub(super) composite: CompositePass,
     pub(super) color: ColorStatsPass,
+    /// The chroma key, when the scene keys camera frames.
+    pub(super) key: Option<KeyPass>,
+    /// Imposters of the people in the dome, when the scene keys and has meshes.
+    pub(super) imposters: Option<ImposterPass>,
     /// Packed sRGB RGBA8 of the scene's backdrop, shown where there is no camera frame.
     backdrop: u32,
     /// World bounds of every mesh, for the screen region a frame has to draw and composite.
@@ -56,6 +63,13 @@ impl Renderer {
         let scene_pass = ScenePass::new(&device, scene);
         let composite = CompositePass::new(&device, super::scene_pass::COLOR_FORMAT);
         let color = ColorStatsPass::new(&device);
+        let key = scene.keying.enabled.then(|| KeyPass::new(gpu)).transpose();
+        let imposters = match (&scene_pass, &key) {
+            (Ok(Some(pass)), Ok(Some(_))) => {
+                Some(ImposterPass::new(&device, gpu.queue(), pass.frame_layout()))
+            }
+            _ => None,
+        };
         scopes.pop().map_err(|source| GpuError::Wgpu {
             context: "building pipelines and scene buffers",
             source,
@@ -67,6 +81,8 @@ impl Renderer {
             scene_pass: scene_pass?,
             composite,
             color,
+            imposters,
+            key: key?,
             backdrop: u32::from_le_bytes([r, g, b, 255]),
             mesh_bounds: scene.meshes.iter().map(|m| m.world_bounds).collect(),
             scene_transfer: TransferRequest::from_settings(&scene.color_transfer),
@@ -88,7 +104,13 @@ impl Renderer {
         let scopes = ErrorScopes::push(&self.device);
         let targets = FrameTargets::new(
             &self.device,
-            (self.scene_pass.as_ref(), &self.composite, &self.color),
+            Passes {
+                scene: self.scene_pass.as_ref(),
+                composite: &self.composite,
+                color: &self.color,
+                key: self.key.as_ref(),
+                imposters: self.imposters.as_ref(),
+            },
             width,
             height,
             false,
@@ -115,7 +137,7 @@ impl Renderer {
         pose: &Pose,
         out: &mut Vec<u8>,
     ) -> Result<RenderTimings, RenderError> {
-        self.render_frame(targets, camera_rgba, pose, &self.scene_transfer, out)
+        self.render_frame(targets, camera_rgba, pose, None, &self.scene_transfer, out)
             .map(|report| report.timings)
     }
 
@@ -129,15 +151,33 @@ impl Renderer {
         targets: &mut FrameTargets,
         camera_rgba: Option<&[u8]>,
         pose: &Pose,
+        keyer: Option<&Keyer>,
         transfer: &TransferRequest,
         out: &mut Vec<u8>,
     ) -> Result<FrameReport, RenderError> {
         let frame = Frame {
             camera_rgba,
             pose,
+            keyer,
+            people: People::default(),
             transfer,
         };
         self.render_from(RenderSource::Scene, targets, &frame, out)
+    }
+
+    /// One user's frame in a dome session: keyed with the user's key, with the other people in
+    /// the dome as imposters (`frame.people`: drawn in this view for depth-aware compositing,
+    /// and the silhouettes this camera captures for them).
+    ///
+    /// # Errors
+    /// As [`render`](Self::render).
+    pub fn render_user_frame(
+        &self,
+        targets: &mut FrameTargets,
+        frame: &Frame<'_>,
+        out: &mut Vec<u8>,
+    ) -> Result<FrameReport, RenderError> {
+        self.render_from(RenderSource::Scene, targets, frame, out)
     }
 
     pub(super) fn render_from(
@@ -150,6 +190,8 @@ impl Renderer {
         let Frame {
             camera_rgba,
             pose,
+            keyer,
+            people,
             transfer,
         } = *frame;
         let (width, height) = targets.size();
@@ -181,16 +223,31 @@ impl Renderer {
         let draw_scene = draw_scene && drawn.is_some();
         let render_present = drawn.is_some();
         // Colour transfer needs a camera frame to match and a render in view.
-        let color = (transfer.enabled && camera_rgba.is_some() && render_present)
-            .then(|| color_stats::plan(width, height, transfer.stride, drawn));
+        let keys_frame = camera_rgba.is_some() && keyer.is_some() && self.key.is_some();
+        // Imposters matter only where meshes are drawn over a keyed frame: there a person's
+        // card may put them behind a virtual surface.
+        let draws_people = keys_frame
+            && draw_scene
+            && targets.people.is_some()
+            && ImposterPass::draws(people.imposters);
+        let color = (transfer.enabled && camera_rgba.is_some() && render_present).then(|| {
+            let plan = color_stats::plan(width, height, transfer.stride, drawn);
+            if keys_frame { plan.keyed() } else { plan }
+        });
         let moves_video = color.is_some() && transfer.mode == ColorTransferMode::VideoToRender;
         // With a camera frame, pixels outside the drawn region are the video, copied on the GPU
         // byte for byte; without one, the composite paints the backdrop over the whole frame.
+        // Outside the drawn region an unkeyed frame is the video, copied on the GPU byte for
+        // byte, and a keyed one is what the key pass writes (video, backdrop on the cloth, a
+        // blend on soft edges); without a camera frame, or with the video moving toward the
+        // render, the composite paints the whole frame.
+        let keyed = camera_rgba.is_some() && keyer.is_some() && targets.key.is_some();
         let region = if camera_rgba.is_some() && !moves_video {
             drawn
         } else {
             Some(full)
         };
+        let key_writes_plain = keyed && region != Some(full);
         let scopes = ErrorScopes::push(&self.device);
 
         let started = Instant::now();
@@ -199,11 +256,14 @@ impl Renderer {
             &Frame {
                 camera_rgba,
                 pose: &pose,
+                keyer,
+                people,
                 transfer,
             },
             render_present,
             region.unwrap_or(full),
             color.as_ref(),
+            draws_people,
         )?;
         let upload = started.elapsed();
 
@@ -229,7 +289,22 @@ impl Renderer {
                 pixel_bytes as u64,
             );
         }
-        if camera_rgba.is_some() && region != Some(full) {
+        if let (Some(key), Some(pass), Some(_)) = (targets.key.as_mut(), &self.key, camera_rgba) {
+            match keyer {
+                Some(keyer) => {
+                    pass.set_keyer_over(key, keyer, key_writes_plain.then_some(self.backdrop))
+                }
+                // No key colour for this frame (the CLI, benchmarks): every pixel is real.
+                None => pass.set_pass_through(key),
+            }
+            pass.record(&mut encoder, key);
+        }
+        // Silhouettes of the people this camera sees best, from this frame's matte.
+        if keys_frame && let (Some(pass), Some(people_targets)) = (&self.imposters, &targets.people)
+        {
+            pass.record_capture(&mut encoder, people_targets, &pose, people.captures);
+        }
+        if camera_rgba.is_some() && region != Some(full) && !keyed {
             encoder.copy_buffer_to_buffer(
                 targets.upload.buffer(),
                 CAMERA_OFFSET,
@@ -248,14 +323,32 @@ impl Renderer {
                 &scene.frame,
                 rect,
             );
+            if draws_people
+                && let (Some(imposters), Some(people_targets)) = (&self.imposters, &targets.people)
+            {
+                imposters.record_draw(
+                    &mut encoder,
+                    people_targets,
+                    &scene.frame,
+                    people.imposters,
+                    rect,
+                );
+            }
         }
         if let Some(plan) = &color {
-            targets.color.camera.record_copy(
-                &mut encoder,
-                targets.upload.buffer(),
-                CAMERA_OFFSET,
-                padded_camera_offset(width, height),
-            );
+            match &targets.key {
+                // The keyed frame (its matte in byte 3), already in the texture's row pitch.
+                Some(key) => targets
+                    .color
+                    .camera
+                    .record_copy_from_keyed(&mut encoder, key.keyed()),
+                None => targets.color.camera.record_copy(
+                    &mut encoder,
+                    targets.upload.buffer(),
+                    CAMERA_OFFSET,
+                    padded_camera_offset(width, height),
+                ),
+            }
             targets.color.record(&self.color, &mut encoder, plan);
         }
         if let Some(region) = region {
@@ -320,6 +413,7 @@ impl Renderer {
         render_present: bool,
         region: PixelRect,
         color: Option<&Plan>,
+        draws_people: bool,
     ) -> Result<(), RenderError> {
         let (camera_rgba, pose) = (frame.camera_rgba, frame.pose);
         let (width, height) = targets.size();
@@ -332,12 +426,23 @@ impl Renderer {
         if camera_rgba.is_some() {
             flags |= composite::FLAG_CAMERA;
         }
+        if camera_rgba.is_some() && frame.keyer.is_some() && targets.key.is_some() {
+            flags |= composite::FLAG_KEYED;
+        }
+        if draws_people {
+            flags |= composite::FLAG_PEOPLE;
+        }
         let params = CompositeParams {
             size: [width, height],
+            camera_pitch: targets
+                .key
+                .as_ref()
+                .map_or(width, |_| super::key_pass::keyed_pitch(width)),
             flags,
             backdrop: self.backdrop,
             region_origin: [region.x, region.y],
             region_size: [region.width, region.height],
+            _pad: [0; 3],
         };
         let mut block = [0u8; UNIFORM_BYTES as usize];
         let frame_uniforms = FrameUniforms::new(pose, width, height);
@@ -365,7 +470,7 @@ impl Renderer {
         targets.upload.write(0, &block)?;
         if let Some(camera) = camera_rgba {
             targets.upload.write(CAMERA_OFFSET, camera)?;
-            if color.is_some() {
+            if color.is_some() && targets.key.is_none() {
                 let padded = padded_camera_offset(width, height);
                 targets
                     .color

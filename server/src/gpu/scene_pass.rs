@@ -322,6 +322,11 @@ impl ScenePass {
         })
     }
 
+    /// The layout of group 0 (one user's camera), which the imposter draw shares.
+    pub fn frame_layout(&self) -> &wgpu::BindGroupLayout {
+        &self.frame_layout
+    }
+
     /// Group 0 for one user's frame uniforms, which live at `offset` in `uniforms`.
     pub fn frame_bind_group(
         &self,
@@ -366,11 +371,10 @@ impl ScenePass {
             })],
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                 view: depth,
-                // Nothing reads depth after this pass yet; passes that do (imposters,
-                // phantoms) will need Store here.
+                // The composite compares it with the imposters' depth.
                 depth_ops: Some(wgpu::Operations {
                     load: wgpu::LoadOp::Clear(0.0),
-                    store: wgpu::StoreOp::Discard,
+                    store: wgpu::StoreOp::Store,
                 }),
                 stencil_ops: None,
             }),

@@ -16,8 +16,11 @@ use super::camera_texture::CameraTexture;
 use super::color_stats::{self, ColorStatsPass};
 use super::color_targets::{ColorStatsTargets, StatsInputs};
 use super::composite::{self, CompositeInputs, CompositePass};
+use super::imposter_pass::{ImposterPass, ImposterTargets};
+use super::key_pass::{self, KeyPass, KeyTargets};
 use super::scene_pass::{self, ScenePass};
 use super::staging::StagingBuffer;
+use crate::chroma_key::{KeyParams, Keyer};
 
 pub(super) const SCENE_FRAME_OFFSET: u64 = 0;
 pub(super) const COMPOSITE_PARAMS_OFFSET: u64 = 256;
@@ -64,6 +67,23 @@ pub struct FrameTargets {
     pub(super) readback: StagingBuffer,
     pub(super) composite: wgpu::BindGroup,
     pub(super) color: ColorStatsTargets,
+    /// The chroma key of this user's camera frames, when the scene keys: it reads `camera`
+    /// and writes the keyed frame (despilled colour, matte in byte 3) that the composite reads
+    /// in its place.
+    pub(super) key: Option<KeyTargets>,
+    /// The imposters drawn in this user's view and captured from their camera, when the scene
+    /// keys and has meshes for people to stand in front of or behind.
+    pub(super) people: Option<ImposterTargets>,
+}
+
+/// The per-device passes a user's targets bind to.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Passes<'a> {
+    pub scene: Option<&'a ScenePass>,
+    pub composite: &'a CompositePass,
+    pub color: &'a ColorStatsPass,
+    pub key: Option<&'a KeyPass>,
+    pub imposters: Option<&'a ImposterPass>,
 }
 
 impl FrameTargets {
@@ -84,12 +104,18 @@ impl FrameTargets {
 
     pub(super) fn new(
         device: &wgpu::Device,
-        passes: (Option<&ScenePass>, &CompositePass, &ColorStatsPass),
+        passes: Passes<'_>,
         width: u32,
         height: u32,
         preload: bool,
     ) -> Result<Self, GpuError> {
-        let (scene_pass, composite, color_pass) = passes;
+        let Passes {
+            scene: scene_pass,
+            composite,
+            color: color_pass,
+            key: key_pass,
+            imposters: imposter_pass,
+        } = passes;
         check_size(&device.limits(), width, height)?;
         let pixel_bytes = u64::from(width) * u64::from(height) * 4;
         let buffer = |label, size, usage| {
@@ -110,14 +136,15 @@ impl FrameTargets {
             UNIFORM_BYTES,
             wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         );
+        // Whole vec4s: the key pass reads and writes these four pixels at a time.
         let camera = buffer(
             "camera frame",
-            pixel_bytes,
+            key_pass::pixel_buffer_bytes(width, height),
             wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
         );
         let output = buffer(
             "composited frame",
-            pixel_bytes,
+            key_pass::pixel_buffer_bytes(width, height),
             wgpu::BufferUsages::STORAGE
                 | wgpu::BufferUsages::COPY_SRC
                 | wgpu::BufferUsages::COPY_DST,
@@ -161,7 +188,7 @@ impl FrameTargets {
             depth: target(
                 "scene depth",
                 scene_pass::DEPTH_FORMAT,
-                wgpu::TextureUsages::RENDER_ATTACHMENT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
             ),
             frame: pass.frame_bind_group(device, &uniforms, SCENE_FRAME_OFFSET),
         });
@@ -189,15 +216,46 @@ impl FrameTargets {
             width,
             height,
         );
+        // Every frame sets the user's own keyer before the pass runs; this one only fills the
+        // uniforms until then.
+        let key = match (
+            key_pass,
+            Keyer::new(
+                mrdome_protocol::KeyColor::new(0, 255, 0),
+                KeyParams::default(),
+            ),
+        ) {
+            (Some(pass), Ok(keyer)) => {
+                Some(pass.targets(&camera, Some(&output), width, height, &keyer)?)
+            }
+            _ => None,
+        };
+        let people = match (imposter_pass, &key, &scene) {
+            (Some(pass), Some(key), Some(_)) => Some(pass.targets(
+                device,
+                key.keyed(),
+                width,
+                height,
+                key_pass::keyed_pitch(width),
+            )?),
+            _ => None,
+        };
         let composite = composite.bind_group(
             device,
             &CompositeInputs {
                 uniforms: &uniforms,
                 params_offset: COMPOSITE_PARAMS_OFFSET,
-                camera: &camera,
+                camera: key.as_ref().map_or(&camera, |k| k.keyed()),
                 render: render_view,
                 output: &output,
                 transfer: &color.transfer,
+                scene_depth: match (&people, &scene) {
+                    (Some(_), Some(s)) => &s.depth.view,
+                    _ => composite.no_depth(),
+                },
+                real_depth: people
+                    .as_ref()
+                    .map_or(composite.no_depth(), |p| &p.real_depth.view),
             },
         );
         Ok(Self {
@@ -213,6 +271,8 @@ impl FrameTargets {
             readback,
             composite,
             color,
+            key,
+            people,
         })
     }
 }

@@ -179,6 +179,8 @@ fn composite_matches_f64_reference_on_random_frames() {
         let frame = Frame {
             camera_rgba: Some(&video),
             pose: &pose,
+            keyer: None,
+            people: Default::default(),
             transfer: &TransferRequest::OFF,
         };
         renderer
@@ -249,6 +251,7 @@ fn demo_bunny_lands_where_the_pose_projects_it() {
             &mut targets,
             Some(&video),
             &pose,
+            None,
             &TransferRequest::OFF,
             &mut out,
         )

@@ -7,7 +7,10 @@ use glam::DVec3;
 use mrdome_protocol::{ColorTransferMode, ColorTransferSettings, Intrinsics, Pose};
 use serde::Deserialize;
 
-use super::{Aabb, Light, MAX_FRAME_DIMENSION, Mesh, Scene, SceneError, Transform, Viewpoint, obj};
+use super::{
+    Aabb, Keying, Light, MAX_FRAME_DIMENSION, Mesh, Scene, SceneError, Transform, Viewpoint, obj,
+};
+use crate::chroma_key::KeyParams;
 
 /// How far a scene quaternion's norm may stray from 1 and still be renormalised: people type
 /// these by hand (`[0, 0.7071, 0, 0.7071]`), but a norm off by more than 1 % is a typo.
@@ -29,6 +32,30 @@ struct SceneFile {
     viewpoint: Option<ViewpointFile>,
     #[serde(default)]
     color_transfer: Option<ColorTransferFile>,
+    #[serde(default)]
+    keying: Option<KeyingFile>,
+    #[serde(default)]
+    floor_y: Option<f32>,
+}
+
+/// Every field optional; the defaults are [`KeyParams::default`]'s, keying on.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct KeyingFile {
+    #[serde(default)]
+    enabled: Option<bool>,
+    #[serde(default)]
+    similarity: Option<f64>,
+    #[serde(default)]
+    softness: Option<f64>,
+    #[serde(default)]
+    despill: Option<f64>,
+    #[serde(default)]
+    dark: Option<f64>,
+    #[serde(default)]
+    bright: Option<f64>,
+    #[serde(default)]
+    clean_specks: Option<bool>,
 }
 
 /// Every field optional; the defaults are [`ColorTransferSettings::default`]'s.
@@ -314,6 +341,31 @@ impl Checker<'_> {
         }
     }
 
+    fn keying(&self, file: Option<&KeyingFile>) -> Result<Keying, SceneError> {
+        let d = KeyParams::default();
+        let Some(f) = file else {
+            return Ok(Keying {
+                enabled: true,
+                params: d,
+            });
+        };
+        let params = KeyParams {
+            similarity: f.similarity.unwrap_or(d.similarity),
+            softness: f.softness.unwrap_or(d.softness),
+            despill: f.despill.unwrap_or(d.despill),
+            dark: f.dark.unwrap_or(d.dark),
+            bright: f.bright.unwrap_or(d.bright),
+            clean_specks: f.clean_specks.unwrap_or(d.clean_specks),
+        };
+        match params.validate() {
+            Ok(()) => Ok(Keying {
+                enabled: f.enabled.unwrap_or(true),
+                params,
+            }),
+            Err(e) => self.fail("keying", e.to_string()),
+        }
+    }
+
     fn viewpoint(&self, v: &ViewpointFile) -> Result<Viewpoint, SceneError> {
         let position = self.finite("viewpoint.position", v.position)?;
         let target = self.finite("viewpoint.target", v.target)?;
@@ -378,5 +430,15 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         meshes,
         viewpoint: check.viewpoint(raw.viewpoint.as_ref().unwrap_or(&DEFAULT_VIEWPOINT))?,
         color_transfer: check.color_transfer(raw.color_transfer.as_ref())?,
+        keying: check.keying(raw.keying.as_ref())?,
+        floor_y: match raw.floor_y {
+            Some(y) if !y.is_finite() || y.abs() > 1000.0 => {
+                return check.fail(
+                    "floor_y",
+                    format!("must be finite and within 1000 m, got {y}"),
+                );
+            }
+            y => y.unwrap_or(0.0),
+        },
     })
 }

@@ -21,7 +21,7 @@ use std::borrow::Cow;
 use std::num::NonZeroU64;
 
 pub use self::standalone::{KeyTimings, StandaloneKey};
-use super::{ErrorScopes, Gpu, GpuError};
+use super::{ErrorScopes, Gpu, GpuError, reference};
 use crate::chroma_key::{Keyer, matte};
 
 /// Pixels of a row per invocation and per mask word.
@@ -30,6 +30,10 @@ pub const RUN: u32 = 32;
 const WORKGROUP: u32 = 64;
 /// `Params::flags` bit: write the mask (speck clean-up follows).
 const FLAG_SPECKS: u32 = 1;
+/// `Params::flags` bit: copy the camera frame into `keyed` unchanged.
+const FLAG_PASS_THROUGH: u32 = 2;
+/// `Params::flags` bit: also write the finished frame where nothing is drawn.
+const FLAG_PLAIN: u32 = 4;
 
 /// `Params` of `key.wgsl`.
 #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -42,12 +46,53 @@ struct KeyUniforms {
     hue: [f32; 2],
     similarity: f32,
     inv_softness: f32,
-    inv_key_level: f32,
-    dark_real_below: f32,
-    inv_dark_ramp: f32,
     bright: f32,
     inv_bright_ramp: f32,
     despill: f32,
+    keyed_pitch: u32,
+    backdrop: u32,
+    _pad: u32,
+    /// `dark_guard` of `key.wgsl`: the dark guard's weight by brightest-channel code.
+    dark_guard: [[f32; 4]; 64],
+    backdrop_linear: [f32; 4],
+    srgb_to_linear: [[f32; 4]; 64],
+}
+
+/// The dark guard of [`matte::pixel_alpha`] by the code of a pixel's brightest channel, in f64,
+/// rounded once: `t_dark` for every `max(R, G, B)` an 8-bit pixel can have.
+fn dark_guard(keyer: &Keyer) -> [[f32; 4]; 64] {
+    let p = keyer.params();
+    let real_below = matte::DARK_REAL_FRACTION * p.dark;
+    let mut table = [[0.0f32; 4]; 64];
+    for code in 0..256usize {
+        let hi = code as f64 / 255.0;
+        let exposure = ((hi + matte::SRGB_OFFSET) / keyer.key_level()).powf(2.4);
+        let t = ((exposure - real_below) / (p.dark - real_below)).clamp(0.0, 1.0);
+        table[code / 4][code % 4] = t as f32;
+    }
+    table
+}
+
+/// Bytes of a buffer of `width` x `height` pixels that the key pass binds: whole vec4s (the
+/// shader reads and writes four pixels per element), so the last pixels of an odd size are in
+/// range.
+pub fn pixel_buffer_bytes(width: u32, height: u32) -> u64 {
+    (u64::from(width) * u64::from(height) * 4).next_multiple_of(16)
+}
+
+/// The exact sRGB decode of every 8-bit code, four to an element.
+fn srgb_to_linear() -> [[f32; 4]; 64] {
+    let mut table = [[0.0f32; 4]; 64];
+    for code in 0..=255u8 {
+        table[usize::from(code) / 4][usize::from(code) % 4] = reference::decode_srgb8(code) as f32;
+    }
+    table
+}
+
+/// Pixels per row of the keyed buffer: the width rounded up to 64 pixels (256 bytes, the row
+/// alignment of buffer-to-texture copies).
+pub fn keyed_pitch(width: u32) -> u32 {
+    width.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT / 4)
 }
 
 impl KeyUniforms {
@@ -55,7 +100,6 @@ impl KeyUniforms {
     /// reference's only by f32 rounding.
     fn new(keyer: &Keyer, width: u32, height: u32) -> Self {
         let p = keyer.params();
-        let real_below = matte::DARK_REAL_FRACTION * p.dark;
         let specks = p.clean_specks && width >= 2 && height >= 2;
         Self {
             size: [width, height],
@@ -65,13 +109,27 @@ impl KeyUniforms {
             hue: keyer.hue().map(|v| v as f32),
             similarity: p.similarity as f32,
             inv_softness: (1.0 / p.softness) as f32,
-            inv_key_level: (1.0 / keyer.key_level()) as f32,
-            dark_real_below: real_below as f32,
-            inv_dark_ramp: (1.0 / (p.dark - real_below)) as f32,
             bright: p.bright as f32,
             inv_bright_ramp: (1.0 / matte::GUARD_RAMP) as f32,
             despill: p.despill as f32,
+            keyed_pitch: keyed_pitch(width),
+            backdrop: 0,
+            _pad: 0,
+            dark_guard: dark_guard(keyer),
+            backdrop_linear: [0.0; 4],
+            srgb_to_linear: srgb_to_linear(),
         }
+    }
+
+    /// These uniforms also writing the plain frame over `backdrop` (packed sRGB RGBA8).
+    fn with_plain(mut self, backdrop: Option<u32>) -> Self {
+        if let Some(b) = backdrop {
+            self.flags |= FLAG_PLAIN;
+            self.backdrop = b;
+            let [r, g, b, _] = b.to_le_bytes().map(|c| reference::decode_srgb8(c) as f32);
+            self.backdrop_linear = [r, g, b, 1.0];
+        }
+        self
     }
 }
 
@@ -95,6 +153,8 @@ pub struct KeyTargets {
     bind_group: wgpu::BindGroup,
     /// What the uniform buffer holds (written before the next submission).
     current: KeyUniforms,
+    /// Whether a plain-frame buffer is bound.
+    plain: bool,
 }
 
 impl KeyTargets {
@@ -103,7 +163,7 @@ impl KeyTargets {
     }
 
     /// The output: per pixel, despilled sRGB in bytes 0-2 and the matte (255 = real) in byte
-    /// 3, rows tightly packed.
+    /// 3, rows of [`keyed_pitch`] pixels.
     pub fn keyed(&self) -> &wgpu::Buffer {
         &self.keyed
     }
@@ -121,13 +181,14 @@ impl KeyPass {
     pub fn new(gpu: &Gpu) -> Result<Self, GpuError> {
         let device = gpu.device().clone();
         let scopes = ErrorScopes::push(&device);
-        let storage = |binding, read_only| wgpu::BindGroupLayoutEntry {
+        // Pixel buffers are vec4s (16 bytes an element), the mask u32s.
+        let storage = |binding, read_only, min: u64| wgpu::BindGroupLayoutEntry {
             binding,
             visibility: wgpu::ShaderStages::COMPUTE,
             ty: wgpu::BindingType::Buffer {
                 ty: wgpu::BufferBindingType::Storage { read_only },
                 has_dynamic_offset: false,
-                min_binding_size: NonZeroU64::new(4),
+                min_binding_size: NonZeroU64::new(min),
             },
             count: None,
         };
@@ -144,9 +205,10 @@ impl KeyPass {
                     },
                     count: None,
                 },
-                storage(1, true),
-                storage(2, false),
-                storage(3, false),
+                storage(1, true, 16),
+                storage(2, false, 16),
+                storage(3, false, 4),
+                storage(4, false, 16),
             ],
         });
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -184,8 +246,10 @@ impl KeyPass {
     }
 
     /// One user's targets for `width` x `height` frames read from `camera` (packed sRGB RGBA8,
-    /// at least `width * height * 4` bytes, usable as a storage buffer), keyed by `keyer` until
-    /// [`set_keyer`](Self::set_keyer) changes it. Call once per user and size.
+    /// at least [`pixel_buffer_bytes`] long, usable as a storage buffer), keyed by `keyer` until
+    /// [`set_keyer`](Self::set_keyer) changes it; `plain`, when given (as large, storage), is
+    /// where [`set_keyer_over`](Self::set_keyer_over) has the pass write the finished frame
+    /// where nothing is drawn. Call once per user and size.
     ///
     /// # Errors
     /// [`GpuError::FrameSize`] for sizes the device cannot hold or dispatch,
@@ -193,12 +257,14 @@ impl KeyPass {
     pub fn targets(
         &self,
         camera: &wgpu::Buffer,
+        plain: Option<&wgpu::Buffer>,
         width: u32,
         height: u32,
         keyer: &Keyer,
     ) -> Result<KeyTargets, GpuError> {
         self.check_size(width, height)?;
-        let pixel_bytes = u64::from(width) * u64::from(height) * 4;
+        let pixel_bytes = pixel_buffer_bytes(width, height);
+        let keyed_bytes = u64::from(keyed_pitch(width)) * u64::from(height) * 4;
         let words = u64::from(width.div_ceil(RUN)) * u64::from(height);
         let scopes = ErrorScopes::push(&self.device);
         let buffer = |label, size, usage| {
@@ -216,10 +282,15 @@ impl KeyPass {
         );
         let keyed = buffer(
             "keyed frame",
-            pixel_bytes,
+            keyed_bytes,
             wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
         );
         let mask = buffer("key mask", words * 4, wgpu::BufferUsages::STORAGE);
+        // Bound in place of a plain buffer the caller does not give; never written then.
+        let unused = plain
+            .is_none()
+            .then(|| buffer("no plain frame", 16, wgpu::BufferUsages::STORAGE));
+        let plain_buffer = plain.or(unused.as_ref()).unwrap_or(&mask);
         let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("key"),
             layout: &self.layout,
@@ -244,6 +315,10 @@ impl KeyPass {
                     binding: 3,
                     resource: mask.as_entire_binding(),
                 },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: plain_buffer.as_entire_binding(),
+                },
             ],
         });
         let current = KeyUniforms::new(keyer, width, height);
@@ -260,13 +335,51 @@ impl KeyPass {
             keyed,
             bind_group,
             current,
+            plain: plain.is_some(),
         })
     }
 
     /// Points `targets` at `keyer`'s colour and settings. Writes the uniform buffer only when
     /// they changed, so it costs nothing per frame; the write lands before the next submission.
     pub fn set_keyer(&self, targets: &mut KeyTargets, keyer: &Keyer) {
-        let uniforms = KeyUniforms::new(keyer, targets.width, targets.height);
+        self.set_keyer_over(targets, keyer, None);
+    }
+
+    /// [`set_keyer`](Self::set_keyer), and with `backdrop` given (packed sRGB RGBA8) the pass
+    /// also writes the finished frame where nothing is drawn into the `plain` buffer the
+    /// targets were made with: the video on real pixels, `backdrop` on the cloth.
+    pub fn set_keyer_over(&self, targets: &mut KeyTargets, keyer: &Keyer, backdrop: Option<u32>) {
+        let backdrop = backdrop.filter(|_| targets.plain);
+        let uniforms = KeyUniforms::new(keyer, targets.width, targets.height).with_plain(backdrop);
+        if targets.current != uniforms {
+            self.queue
+                .write_buffer(&targets.uniforms, 0, bytemuck::bytes_of(&uniforms));
+            targets.current = uniforms;
+        }
+    }
+
+    /// Points `targets` at no key at all: the pass then copies the camera frame into `keyed`
+    /// unchanged, alpha included, for frames that come without a
+    /// key colour, so the composite still finds the frame where it reads it.
+    pub fn set_pass_through(&self, targets: &mut KeyTargets) {
+        let uniforms = KeyUniforms {
+            size: [targets.width, targets.height],
+            words_per_row: targets.width.div_ceil(RUN),
+            flags: FLAG_PASS_THROUGH,
+            key_chroma: [0.0; 2],
+            hue: [1.0, 0.0],
+            similarity: 0.0,
+            inv_softness: 1.0,
+            bright: 1.0,
+            inv_bright_ramp: 1.0,
+            despill: 0.0,
+            keyed_pitch: keyed_pitch(targets.width),
+            backdrop: 0,
+            _pad: 0,
+            dark_guard: [[0.0; 4]; 64],
+            backdrop_linear: [0.0; 4],
+            srgb_to_linear: srgb_to_linear(),
+        };
         if targets.current != uniforms {
             self.queue
                 .write_buffer(&targets.uniforms, 0, bytemuck::bytes_of(&uniforms));

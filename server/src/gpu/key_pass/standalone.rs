@@ -55,7 +55,7 @@ impl KeyPass {
         keyer: &Keyer,
     ) -> Result<StandaloneKey, GpuError> {
         self.check_size(width, height)?;
-        let pixel_bytes = u64::from(width) * u64::from(height) * 4;
+        let pixel_bytes = super::pixel_buffer_bytes(width, height);
         let scopes = ErrorScopes::push(&self.device);
         let camera = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("key camera"),
@@ -65,7 +65,7 @@ impl KeyPass {
         });
         let readback = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("key readback"),
-            size: pixel_bytes,
+            size: u64::from(super::keyed_pitch(width)) * u64::from(height) * 4,
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -73,7 +73,7 @@ impl KeyPass {
             context: "allocating key buffers",
             source,
         })?;
-        let targets = self.targets(&camera, width, height, keyer)?;
+        let targets = self.targets(&camera, None, width, height, keyer)?;
         Ok(StandaloneKey {
             camera,
             readback,
@@ -117,7 +117,13 @@ impl KeyPass {
                 label: Some("key frame"),
             });
         self.record(&mut encoder, &frame.targets);
-        encoder.copy_buffer_to_buffer(&frame.targets.keyed, 0, &frame.readback, 0, expected as u64);
+        encoder.copy_buffer_to_buffer(
+            &frame.targets.keyed,
+            0,
+            &frame.readback,
+            0,
+            frame.readback.size(),
+        );
         let submission = self.queue.submit([encoder.finish()]);
         scopes.pop()?;
         let (sender, mapped) = mpsc::sync_channel(1);
@@ -140,9 +146,15 @@ impl KeyPass {
         mapped
             .try_recv()
             .map_err(|_| RenderError::MapIncomplete)??;
+        // The keyed rows are padded to the pitch; the caller gets them tightly packed.
+        let pitch_bytes = super::keyed_pitch(width) as usize * 4;
+        let row_bytes = width as usize * 4;
         let copied = frame.readback.slice(..).get_mapped_range().map(|view| {
             out.clear();
-            out.extend_from_slice(&view);
+            out.reserve(expected);
+            for row in view.chunks_exact(pitch_bytes) {
+                out.extend_from_slice(&row[..row_bytes]);
+            }
         });
         frame.readback.unmap();
         copied?;

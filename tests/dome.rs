@@ -1,0 +1,311 @@
+//! Two people in one dome, each with their own key colour: each receives frames where their
+//! own cloth is replaced by the virtual world and the other person is kept; a virtual box
+//! between them hides the far person, and a box behind the other person is hidden by them.
+//! Keying controls: a grey key is refused at the handshake, `set_key` changes the key and
+//! refuses a grey one, `calibrate_key` finds the cloth's colour from a frame of bare cloth.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use mrdome_protocol::client::{Client, ServerEvent};
+use mrdome_protocol::{
+    CameraFrameHeader, ClientMessage, ErrorCode, Hello, Intrinsics, KeyColor, KeyUpdate,
+    OutputFormat, PixelFormat, Pose, ServerMessage,
+};
+use mrdome_server::config::Config;
+use mrdome_server::imposter::Card;
+use mrdome_server::scene::Scene;
+use mrdome_tests::{repo_root, start_server, start_server_with};
+
+const W: u32 = 640;
+const H: u32 = 480;
+const ANN_KEY: [u8; 3] = [0, 200, 60];
+const BOB_KEY: [u8; 3] = [210, 0, 190];
+/// Both people's clothes and skin, as their cameras see each other.
+const PERSON: [u8; 3] = [150, 112, 92];
+const BACKDROP: [u8; 3] = [0x3a, 0x3f, 0x4a];
+/// Two points of one face of a box differ by this much at most: the cube's normals are
+/// smoothed over its corners, so its faces are not quite flat-shaded.
+const BOX_SHADING: u8 = 8;
+
+/// Ann and Bob face each other across the dome; a small box floats between them, left of the
+/// line between their eyes, and a wide one stands behind Bob.
+fn scene() -> Arc<Scene> {
+    let json = r##"{
+        "name": "two people",
+        "backdrop_srgb": "#3a3f4a",
+        "ambient": [0.2, 0.2, 0.2],
+        "light": {"kind": "directional", "direction": [0.0, 0.0, -1.0],
+                  "color": [1.0, 1.0, 1.0], "intensity": 2.0},
+        "meshes": [
+            {"id": "near", "obj": "cube.obj", "albedo": [0.1, 0.3, 0.9],
+             "translation": [-0.15, 1.3, 0.0], "scale": 0.2},
+            {"id": "far", "obj": "cube.obj", "albedo": [0.9, 0.8, 0.1],
+             "translation": [0.2, 1.0, -3.0], "scale": [0.8, 0.8, 0.3]}
+        ],
+        "color_transfer": {"enabled": false}
+    }"##;
+    Arc::new(Scene::from_json_str(json, &repo_root().join("scenes")).expect("scene"))
+}
+
+fn ann_pose() -> Pose {
+    let k = Intrinsics::from_vertical_fov(W, H, 60.0);
+    Pose::look_at([0.0, 1.6, 1.5], [0.0, 1.2, -1.5], k).expect("pose")
+}
+
+fn bob_pose() -> Pose {
+    let k = Intrinsics::from_vertical_fov(W, H, 60.0);
+    Pose::look_at([0.0, 1.6, -1.5], [0.0, 1.2, 1.5], k).expect("pose")
+}
+
+fn eyes(pose: &Pose) -> [f64; 3] {
+    pose.position.map(f64::from)
+}
+
+/// The other person's body in `camera`'s image: the middle of their card (the part a person
+/// fills), as a pixel rectangle [x0, y0, x1, y1).
+fn person_rect(camera: &Pose, person: &Pose) -> [u32; 4] {
+    let card = Card::facing(eyes(person), 0.0, eyes(camera));
+    let corners = [(0.15, 0.02), (0.85, 0.02), (0.15, 0.98), (0.85, 0.98)]
+        .map(|(u, v)| camera.project(card.point(u, v)).expect("in front"));
+    let xs = corners.map(|c| c[0]);
+    let ys = corners.map(|c| c[1]);
+    let lo = |v: [f64; 4]| v.iter().copied().fold(f64::INFINITY, f64::min).round() as u32;
+    let hi = |v: [f64; 4]| v.iter().copied().fold(0.0, f64::max).round() as u32;
+    [lo(xs), lo(ys), hi(xs).min(W), hi(ys).min(H)]
+}
+
+/// What `camera` sees: its own cloth everywhere, the other person in their rectangle.
+fn camera_frame(key: [u8; 3], rect: [u32; 4]) -> Vec<u8> {
+    (0..W * H)
+        .flat_map(|i| {
+            let (x, y) = (i % W, i / W);
+            let inside = x >= rect[0] && x < rect[2] && y >= rect[1] && y < rect[3];
+            let [r, g, b] = if inside { PERSON } else { key };
+            [r, g, b, 255]
+        })
+        .collect()
+}
+
+fn header(sequence: u64, pose: Pose) -> CameraFrameHeader {
+    CameraFrameHeader {
+        sequence,
+        capture_time_us: sequence * 33_000,
+        pose,
+        format: PixelFormat::Rgba8,
+        width: W,
+        height: H,
+        payload_len: W * H * 4,
+    }
+}
+
+async fn next(client: &mut Client) -> ServerEvent {
+    tokio::time::timeout(Duration::from_secs(20), client.next_event())
+        .await
+        .expect("an answer within 20 s")
+        .expect("event")
+}
+
+async fn join(server: &mrdome_server::server::RunningServer, name: &str, key: [u8; 3]) -> Client {
+    let [r, g, b] = key;
+    let hello = Hello::new("demo", name, KeyColor::new(r, g, b)).with_output(OutputFormat::Rgba8);
+    Client::connect(&server.ws_url(), hello)
+        .await
+        .expect("join")
+        .0
+}
+
+async fn rendered(client: &mut Client, sequence: u64, pose: Pose, video: &[u8]) -> Vec<u8> {
+    client
+        .send_frame(&header(sequence, pose), video)
+        .await
+        .expect("send");
+    loop {
+        match next(client).await {
+            ServerEvent::Frame(f) => {
+                assert_eq!(f.header.sequence, sequence);
+                return f.payload.to_vec();
+            }
+            ServerEvent::Message(ServerMessage::Key { .. }) => {}
+            other => panic!("expected frame {sequence}, got {other:?}"),
+        }
+    }
+}
+
+fn pixel(rgba: &[u8], [x, y]: [f64; 2]) -> [u8; 3] {
+    let i = (y as usize * W as usize + x as usize) * 4;
+    [rgba[i], rgba[i + 1], rgba[i + 2]]
+}
+
+fn near(a: [u8; 3], b: [u8; 3], tolerance: u8) -> bool {
+    a.iter().zip(&b).all(|(x, y)| x.abs_diff(*y) <= tolerance)
+}
+
+fn inside(rect: [u32; 4], [x, y]: [f64; 2]) -> bool {
+    x >= f64::from(rect[0]) + 2.0
+        && x < f64::from(rect[2]) - 2.0
+        && y >= f64::from(rect[1]) + 2.0
+        && y < f64::from(rect[3]) - 2.0
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_person_keeps_the_other_and_depth_orders_them_against_virtual_boxes() {
+    let server = start_server_with(Config::default(), scene()).await;
+    let (ann_pose, bob_pose) = (ann_pose(), bob_pose());
+    let mut ann = join(&server, "ann", ANN_KEY).await;
+    let mut bob = join(&server, "bob", BOB_KEY).await;
+    // Both poses are tracked before either frame is rendered.
+    for (client, pose) in [(&mut ann, ann_pose), (&mut bob, bob_pose)] {
+        client
+            .send(&ClientMessage::Pose {
+                pose,
+                capture_time_us: 0,
+            })
+            .await
+            .expect("pose");
+    }
+    tokio::time::sleep(Duration::from_millis(200)).await;
+
+    let bob_in_ann = person_rect(&ann_pose, &bob_pose);
+    let ann_in_bob = person_rect(&bob_pose, &ann_pose);
+    let ann_video = camera_frame(ANN_KEY, bob_in_ann);
+    let bob_video = camera_frame(BOB_KEY, ann_in_bob);
+    // Twice: the second frame also draws the silhouette captured by the first.
+    for round in 0..2u64 {
+        let ann_out = rendered(&mut ann, 1 + round, ann_pose, &ann_video).await;
+        let bob_out = rendered(&mut bob, 1 + round, bob_pose, &bob_video).await;
+
+        // Own cloth replaced: no key colour comes back, the backdrop shows in the corners.
+        for (out, key, who) in [(&ann_out, ANN_KEY, "ann"), (&bob_out, BOB_KEY, "bob")] {
+            assert!(
+                near(pixel(out, [2.0, 2.0]), BACKDROP, 1),
+                "{who}: cloth -> backdrop"
+            );
+            let keyed_left = out
+                .chunks_exact(4)
+                .filter(|p| near([p[0], p[1], p[2]], key, 40))
+                .count();
+            assert_eq!(keyed_left, 0, "{who}: no cloth colour left");
+        }
+
+        // Ann's view. Points on the near box's front face (z = 0.1), one over the cloth and
+        // one over Bob; on Bob where only the far box is behind him; on the far box's front
+        // face (z = -2.85) over the cloth.
+        let project = |p: [f64; 3]| ann_pose.project(p).expect("in front of Ann");
+        let near_over_cloth = project([-0.24, 1.3, 0.1]);
+        let near_over_bob = project([-0.07, 1.3, 0.1]);
+        let bob_over_far = project([0.1, 1.0, -1.5]);
+        let far_over_cloth = project([0.55, 1.0, -2.85]);
+        assert!(!inside(bob_in_ann, near_over_cloth) && inside(bob_in_ann, near_over_bob));
+        assert!(inside(bob_in_ann, bob_over_far) && !inside(bob_in_ann, far_over_cloth));
+        let box_colour = pixel(&ann_out, near_over_cloth);
+        assert!(!near(box_colour, BACKDROP, 10) && !near(box_colour, PERSON, 10));
+        assert!(
+            near(pixel(&ann_out, near_over_bob), box_colour, BOX_SHADING),
+            "round {round}: the near box hides Bob: {:?} vs {box_colour:?}",
+            pixel(&ann_out, near_over_bob)
+        );
+        let far_colour = pixel(&ann_out, far_over_cloth);
+        assert!(!near(far_colour, BACKDROP, 10) && !near(far_colour, PERSON, 10));
+        assert!(
+            near(pixel(&ann_out, bob_over_far), PERSON, 2),
+            "round {round}: Bob hides the far box: {:?}",
+            pixel(&ann_out, bob_over_far)
+        );
+
+        // Bob's view: the near box (its back face, z = -0.1) hides Ann where it is in front
+        // of her, and Ann is kept elsewhere.
+        let project = |p: [f64; 3]| bob_pose.project(p).expect("in front of Bob");
+        let box_over_cloth = project([-0.24, 1.3, -0.1]);
+        let box_over_ann = project([-0.07, 1.3, -0.1]);
+        let ann_only = project([0.1, 1.0, 1.5]);
+        assert!(!inside(ann_in_bob, box_over_cloth) && inside(ann_in_bob, box_over_ann));
+        assert!(inside(ann_in_bob, ann_only));
+        let box_colour = pixel(&bob_out, box_over_cloth);
+        assert!(!near(box_colour, BACKDROP, 10) && !near(box_colour, PERSON, 10));
+        assert!(
+            near(pixel(&bob_out, box_over_ann), box_colour, BOX_SHADING),
+            "round {round}: the near box hides Ann from Bob"
+        );
+        assert!(near(pixel(&bob_out, ann_only), PERSON, 2), "Bob sees Ann");
+    }
+    server.stop().await.expect("clean stop");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn grey_keys_are_refused_and_calibration_finds_the_cloth() {
+    let server = start_server(Config::default()).await;
+    // A grey key cannot be keyed: refused in the handshake with the reason.
+    let hello = Hello::new("demo", "grey", KeyColor::new(128, 128, 128));
+    match Client::connect(&server.ws_url(), hello).await {
+        Err(mrdome_protocol::ClientError::Refused { code, message, .. }) => {
+            assert_eq!(code, ErrorCode::BadHandshake);
+            assert!(message.contains("chroma"), "{message}");
+        }
+        other => panic!("a grey key must be refused, got {other:?}"),
+    }
+
+    let mut ann = join(&server, "ann", ANN_KEY).await;
+    // set_key with a grey colour: refused, nothing changes; with a real colour: answered.
+    let grey = KeyUpdate {
+        key_color: Some(KeyColor::new(200, 200, 200)),
+        ..Default::default()
+    };
+    ann.send(&ClientMessage::SetKey(grey)).await.expect("send");
+    match next(&mut ann).await {
+        ServerEvent::Message(ServerMessage::Error(e)) => {
+            assert_eq!(e.code, ErrorCode::BadMessage);
+            assert!(!e.fatal);
+        }
+        other => panic!("expected bad_message, got {other:?}"),
+    }
+    let update = KeyUpdate {
+        key_color: Some(KeyColor::new(30, 60, 220)),
+        similarity: Some(0.3),
+        ..Default::default()
+    };
+    ann.send(&ClientMessage::SetKey(update))
+        .await
+        .expect("send");
+    match next(&mut ann).await {
+        ServerEvent::Message(ServerMessage::Key { key }) => {
+            assert_eq!(key.key_color, KeyColor::new(30, 60, 220));
+            assert!((key.similarity - 0.3).abs() < 1e-6);
+            assert!(!key.calibrated);
+        }
+        other => panic!("expected the key, got {other:?}"),
+    }
+
+    // Calibration from a frame of bare, unevenly lit green cloth.
+    ann.send(&ClientMessage::CalibrateKey).await.expect("send");
+    let cloth: Vec<u8> = (0..W * H)
+        .flat_map(|i| {
+            let shade = 0.75 + 0.25 * f64::from(i % W) / f64::from(W);
+            let g = (200.0 * shade) as u8;
+            let b = (60.0 * shade) as u8;
+            [0, g, b, 255]
+        })
+        .collect();
+    let pose = mrdome_tests::demo_scene().default_pose(W, H);
+    ann.send_frame(&header(7, pose), &cloth)
+        .await
+        .expect("send");
+    let mut calibrated = None;
+    let mut frame = false;
+    while calibrated.is_none() || !frame {
+        match next(&mut ann).await {
+            ServerEvent::Message(ServerMessage::Key { key }) => calibrated = Some(key),
+            ServerEvent::Frame(_) => frame = true,
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    let key = calibrated.expect("calibrated");
+    assert!(key.calibrated);
+    let [r, g, b] = key.key_color.0;
+    assert!(
+        g > 120 && r < 30 && b < 80,
+        "green cloth: {}",
+        key.key_color
+    );
+    server.stop().await.expect("clean stop");
+}
