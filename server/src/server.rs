@@ -21,11 +21,13 @@ use crate::metrics::Metrics;
 use crate::render_thread::{DeviceSummary, RenderService, TrackedPoses};
 use crate::scene::{Keying, Scene};
 
-/// What the server knows of a connected user. Later passes (imposters) read the tracked poses.
+/// What the server knows of a connected user. The render thread reads the tracked poses
+/// ([`ServerState::poses`]) for the imposters.
 #[derive(Debug, Clone)]
 pub struct UserInfo {
     pub name: String,
     pub session: String,
+    /// The key colour in force (the hello's, until `set_key` or `calibrate_key`).
     pub key_color: KeyColor,
     /// The pose of the user's latest valid frame or pose update.
     pub pose: Option<Pose>,
@@ -118,6 +120,17 @@ impl ServerState {
             .remove(&id);
     }
 
+    pub fn set_key_color(&self, id: UserId, key_color: KeyColor) {
+        if let Some(u) = self
+            .users
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .get_mut(&id)
+        {
+            u.key_color = key_color;
+        }
+    }
+
     pub fn set_pose(&self, id: UserId, pose: Pose) {
         if let Some(u) = self
             .users
@@ -129,7 +142,6 @@ impl ServerState {
         }
     }
 
-    /// The connected users, sorted by id.
     /// Every user's id and latest pose, for those who have sent one.
     pub fn poses(&self) -> Vec<(UserId, Pose)> {
         let users = self.users.lock().unwrap_or_else(PoisonError::into_inner);
@@ -139,6 +151,7 @@ impl ServerState {
             .collect()
     }
 
+    /// The connected users, sorted by id.
     pub fn users(&self) -> Vec<(UserId, UserInfo)> {
         let users = self.users.lock().unwrap_or_else(PoisonError::into_inner);
         users.iter().map(|(id, u)| (*id, u.clone())).collect()

@@ -324,7 +324,9 @@ impl Session {
         Ok(true)
     }
 
+    /// Records the key now in force and tells the client.
     async fn send_key(&mut self, socket: &mut WebSocket) -> Result<(), ()> {
+        self.state.set_key_color(self.id, self.keyer.color());
         let p = self.keyer.params();
         let key = KeySettings {
             key_color: self.keyer.color(),
