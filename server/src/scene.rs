@@ -30,6 +30,8 @@
 //!                      "stride": 1, "smoothing_half_life_s": 0.0,
 //!                      "mode": "render_to_video" or "video_to_render"}   (each field as shown)
 //!   "floor_y": 0.0,                         height of the real floor people stand on  (0)
+//!   "environment": {"probe": "grace.hdr" or "coefficients": [[r, g, b], ...] (DESIGN's order),
+//!                   "order": 2, "window": "none" or "auto" or W, "intensity": 1.0}     (none)
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
 //!              "dark": 0.5, "bright": 0.92, "clean_specks": false}      (each field as shown)
 //! }
@@ -193,6 +195,18 @@ pub struct Scene {
     pub keying: Keying,
     /// Height of the real floor, metres: people's imposter cards stand on it.
     pub floor_y: f32,
+    /// Captured environment light, as irradiance SH coefficients, lighting every mesh.
+    pub environment: Option<Environment>,
+}
+
+/// The scene's environment light: the SH irradiance coefficients A_l L_lm (DESIGN's order, up
+/// to order 4) of a probe's radiance (windowed as the scene asks) or of coefficients the scene
+/// gives, times the scene's intensity. A diffuse surface of albedo rho at normal n reflects
+/// rho * E(n) / pi with E(n) = sum_i irradiance[i] Y_i(n).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Environment {
+    pub order: usize,
+    pub irradiance: Vec<[f64; 3]>,
 }
 
 /// The scene's chroma keying: whether camera frames are keyed at all (a scene without cloth

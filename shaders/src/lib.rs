@@ -4,8 +4,9 @@
 //! shader from disk; `tests/validate.rs` parses and validates each entry of [`ALL`] with naga
 //! the way wgpu does, and checks that no `.wgsl` file in this folder is missing from [`ALL`].
 
-/// Mesh pass: transforms, two-sided Lambert diffuse from the scene's light plus ambient,
-/// linear-light colour and coverage out. Entry points `vs_main`, `fs_main`.
+/// Mesh pass: transforms, two-sided Lambert diffuse from the scene's light, its SH environment
+/// irradiance (up to order 4) and ambient, linear-light colour and coverage out. Entry points
+/// `vs_main`, `fs_main`.
 pub const SCENE: &str = include_str!("scene.wgsl");
 
 /// Composite compute pass: Reinhard colour transfer of the render (or the video), linear-light

@@ -28,6 +28,12 @@ struct Lighting {
     // x: smallest distance squared used for inverse-square falloff, so a point light on or
     // inside a surface gives a large but finite irradiance instead of infinity.
     params: vec4<f32>,
+    // x: SH bands of the environment light (order + 1; 0 without one).
+    environment: vec4<u32>,
+    // The environment's irradiance coefficients A_l L_lm in DESIGN's order (index l^2 + l + m),
+    // each times the basis normalisation of its (l, |m|) (with the sqrt(2) of m != 0), so that
+    // the shader's recurrence needs only the associated Legendre polynomials.
+    sh: array<vec4<f32>, 25>,
 }
 
 struct Mesh {
@@ -75,6 +81,45 @@ fn safe_normalize(v: vec3<f32>) -> vec3<f32> {
     return select(vec3<f32>(0.0), v * inverseSqrt(len2), len2 > 1e-30);
 }
 
+// E(n) = sum_lm E_lm Y_lm(n), the real SH basis by the same recurrence as `sh::basis`:
+// (c, s) = (Re, Im) (x + i y)^m, P_m^m = (2m - 1)!!, P_{m+1}^m = z (2m + 1) P_m^m,
+// P_l^m = ((2l - 1) z P_{l-1}^m - (l + m - 1) P_{l-2}^m) / (l - m). Equation 13 of Ramamoorthi
+// and Hanrahan is this sum at order 2.
+fn sh_irradiance(n: vec3<f32>) -> vec3<f32> {
+    var e = vec3<f32>(0.0);
+    var c = 1.0;
+    var s = 0.0;
+    var p_mm = 1.0;
+    let bands = lighting.environment.x;
+    for (var m = 0u; m < bands; m++) {
+        if (m > 0u) {
+            let c_next = c * n.x - s * n.y;
+            s = c * n.y + s * n.x;
+            c = c_next;
+            p_mm *= f32(2u * m - 1u);
+        }
+        var p_prev = 0.0;
+        var p = p_mm;
+        for (var l = m; l < bands; l++) {
+            if (l == m + 1u) {
+                p_prev = p;
+                p = n.z * f32(2u * m + 1u) * p_mm;
+            } else if (l > m + 1u) {
+                let next = (f32(2u * l - 1u) * n.z * p - f32(l + m - 1u) * p_prev) / f32(l - m);
+                p_prev = p;
+                p = next;
+            }
+            let centre = l * l + l;
+            if (m == 0u) {
+                e += lighting.sh[centre].rgb * p;
+            } else {
+                e += lighting.sh[centre + m].rgb * (p * c) + lighting.sh[centre - m].rgb * (p * s);
+            }
+        }
+    }
+    return e;
+}
+
 @fragment
 fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
     // Meshes come from user files with either winding, so lighting is two-sided: the normal
@@ -89,9 +134,10 @@ fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
     let falloff = select(1.0, 1.0 / max(distance2, lighting.params.x), lighting.light_vector.w > 0.5);
     let irradiance = lighting.light_radiance.rgb * (falloff * max(dot(n, l), 0.0));
 
-    // Lambert: albedo / pi times irradiance from the light, plus albedo times ambient radiance.
-    // Shadow visibility will scale `irradiance`; SH irradiance E(n) / pi will add to ambient.
+    // Lambert: albedo / pi times the irradiance from the light and from the environment, plus
+    // albedo times ambient radiance. Shadow visibility will scale `irradiance`.
     let albedo = mesh.albedo.rgb;
-    let radiance = albedo * (irradiance / PI + lighting.ambient.rgb);
+    let environment = max(sh_irradiance(n), vec3<f32>(0.0));
+    let radiance = albedo * ((irradiance + environment) / PI + lighting.ambient.rgb);
     return vec4<f32>(min(radiance, vec3<f32>(HALF_MAX)), 1.0);
 }

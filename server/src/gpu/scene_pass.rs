@@ -56,6 +56,10 @@ struct LightingUniforms {
     light_radiance: [f32; 4],
     light_vector: [f32; 4],
     params: [f32; 4],
+    /// x: SH bands of the environment (order + 1), 0 without one.
+    environment: [u32; 4],
+    /// Irradiance coefficients with the basis normalisation folded in (see `scene.wgsl`).
+    sh: [[f32; 4]; 25],
 }
 
 impl LightingUniforms {
@@ -76,11 +80,26 @@ impl LightingUniforms {
             None => ([0.0; 4], [0.0, 1.0, 0.0, 0.0]),
         };
         let a = scene.ambient;
+        let mut sh = [[0.0f32; 4]; 25];
+        let mut bands = 0;
+        if let Some(env) = &scene.environment {
+            bands = env.order as u32 + 1;
+            for l in 0..=env.order {
+                for m in -(l as i64)..=(l as i64) {
+                    let i = crate::sh::basis::index(l, m);
+                    let k = crate::sh::basis::normalisation(l, m.unsigned_abs() as usize);
+                    let c = env.irradiance[i];
+                    sh[i] = [(c[0] * k) as f32, (c[1] * k) as f32, (c[2] * k) as f32, 0.0];
+                }
+            }
+        }
         Self {
             ambient: [a[0], a[1], a[2], 0.0],
             light_radiance,
             light_vector,
             params: [MIN_LIGHT_DISTANCE_M * MIN_LIGHT_DISTANCE_M, 0.0, 0.0, 0.0],
+            environment: [bands, 0, 0, 0],
+            sh,
         }
     }
 }

@@ -426,3 +426,96 @@ fn hard_cases_give_finite_pixels_or_clear_errors() {
     assert_eq!(out.len(), (w * h * 4) as usize);
     assert!(renderer.targets(0, 5).is_err());
 }
+
+/// A 2 m square facing `normal` through the origin, with that normal on every vertex.
+fn quad_obj(normal: [f64; 3]) -> String {
+    let n = glam::DVec3::from(normal).normalize();
+    let a = n.any_orthonormal_vector();
+    let b = n.cross(a);
+    let corner = |u: f64, v: f64| a * u + b * v;
+    let [p0, p1, p2, p3] = [
+        corner(-1.0, -1.0),
+        corner(1.0, -1.0),
+        corner(1.0, 1.0),
+        corner(-1.0, 1.0),
+    ];
+    format!(
+        "v {} {} {}\nv {} {} {}\nv {} {} {}\nv {} {} {}\nvn {} {} {}\nf 1//1 2//1 3//1\nf 1//1 3//1 4//1\n",
+        p0.x, p0.y, p0.z, p1.x, p1.y, p1.z, p2.x, p2.y, p2.z, p3.x, p3.y, p3.z, n.x, n.y, n.z
+    )
+}
+
+#[test]
+fn environment_light_matches_equation_13_and_band_convolution() {
+    use crate::sh::{ShCoefficients, irradiance, irradiance_eq13};
+    // Ramamoorthi & Hanrahan's Grace Cathedral coefficients (`../shared/data/README.md`).
+    const GRACE: [[f64; 3]; 9] = [
+        [0.79, 0.44, 0.54],
+        [0.39, 0.35, 0.60],
+        [-0.34, -0.18, -0.27],
+        [-0.29, -0.06, 0.01],
+        [-0.11, -0.05, -0.12],
+        [-0.26, -0.22, -0.47],
+        [-0.16, -0.09, -0.15],
+        [0.56, 0.21, 0.14],
+        [0.21, -0.05, -0.30],
+    ];
+    let gpu = gpu();
+    let dir = std::env::temp_dir().join(format!("mrdome-env-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    // Order 3 adds odd-band coefficients, whose irradiance is zero (A_3 = 0): the GPU must
+    // agree with band convolution there too.
+    let mut order3: Vec<[f64; 3]> = GRACE.to_vec();
+    order3.extend((0..7).map(|i| [0.05 * f64::from(i) - 0.1, 0.02, -0.03]));
+    let cases: [(usize, Vec<[f64; 3]>, [f64; 3]); 4] = [
+        (2, GRACE.to_vec(), [0.0, 1.0, 0.0]),
+        (2, GRACE.to_vec(), [0.0, -1.0, 0.0]),
+        (2, GRACE.to_vec(), [0.6, 0.48, 0.64]),
+        (3, order3, [-0.36, 0.8, -0.48]),
+    ];
+    for (k, (order, coefficients, normal)) in cases.iter().enumerate() {
+        let obj = dir.join(format!("quad{k}.obj"));
+        std::fs::write(&obj, quad_obj(*normal)).expect("write quad");
+        let n = glam::DVec3::from(*normal).normalize();
+        let eye = n * 3.0;
+        let json = serde_json::json!({
+            "name": "environment",
+            "meshes": [{"id": "quad", "obj": obj.file_name().and_then(|f| f.to_str()),
+                        "albedo": [1.0, 1.0, 1.0]}],
+            "environment": {"coefficients": coefficients, "order": order},
+        });
+        let scene = Scene::from_json_str(&json.to_string(), &dir).expect("scene");
+        let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+        let (w, h) = (32, 32);
+        let mut targets = renderer.targets(w, h).expect("targets");
+        // Looking straight down the normal; `look_at` needs the view off the vertical, so aim
+        // a hair beside the centre.
+        let eye_f = [eye.x as f32, eye.y as f32, eye.z as f32];
+        let lens = Intrinsics::from_vertical_fov(w, h, 40.0);
+        let pose = Pose::look_at(eye_f, [0.001, 0.0, 0.0], lens)
+            .or_else(|| Pose::look_at(eye_f, [0.0, 0.001, 0.0], lens))
+            .expect("pose");
+        let mut out = Vec::new();
+        renderer
+            .render(&mut targets, None, &pose, &mut out)
+            .expect("render");
+        let render = renderer.read_render(&targets).expect("render readback");
+        let centre = render[(h / 2 * w + w / 2) as usize];
+        let coeffs = ShCoefficients::new(*order, coefficients.clone()).expect("coefficients");
+        let want = if *order == 2 {
+            irradiance_eq13(&GRACE, *normal)
+        } else {
+            irradiance(&coeffs, *normal)
+        };
+        for c in 0..3 {
+            let expected = want[c].max(0.0) / std::f64::consts::PI;
+            let got = f64::from(centre[c]);
+            assert!(
+                (got - expected).abs() <= 2e-3 * expected.abs() + 1e-4,
+                "case {k}, channel {c}: GPU {got}, reference {expected}"
+            );
+        }
+        assert_eq!(centre[3], 1.0, "case {k}: the quad covers the centre");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -8,7 +8,8 @@ use mrdome_protocol::{ColorTransferMode, ColorTransferSettings, Intrinsics, Pose
 use serde::Deserialize;
 
 use super::{
-    Aabb, Keying, Light, MAX_FRAME_DIMENSION, Mesh, Scene, SceneError, Transform, Viewpoint, obj,
+    Aabb, Environment, Keying, Light, MAX_FRAME_DIMENSION, Mesh, Scene, SceneError, Transform,
+    Viewpoint, obj,
 };
 use crate::chroma_key::KeyParams;
 
@@ -36,6 +37,24 @@ struct SceneFile {
     keying: Option<KeyingFile>,
     #[serde(default)]
     floor_y: Option<f32>,
+    #[serde(default)]
+    environment: Option<EnvironmentFile>,
+}
+
+/// A probe (relative to the scene file) or radiance coefficients; the rest optional.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EnvironmentFile {
+    #[serde(default)]
+    probe: Option<PathBuf>,
+    #[serde(default)]
+    coefficients: Option<Vec<[f64; 3]>>,
+    #[serde(default)]
+    order: Option<usize>,
+    #[serde(default)]
+    window: Option<String>,
+    #[serde(default)]
+    intensity: Option<f64>,
 }
 
 /// Every field optional; the defaults are [`KeyParams::default`]'s, keying on.
@@ -161,6 +180,14 @@ impl Checker<'_> {
             field: field.into(),
             reason: reason.into(),
         })
+    }
+
+    fn error(&self, field: impl Into<String>, reason: impl Into<String>) -> SceneError {
+        SceneError::Invalid {
+            file: self.file.to_owned(),
+            field: field.into(),
+            reason: reason.into(),
+        }
     }
 
     fn finite<const N: usize>(&self, field: &str, v: [f32; N]) -> Result<[f32; N], SceneError> {
@@ -366,6 +393,64 @@ impl Checker<'_> {
         }
     }
 
+    fn environment(
+        &self,
+        file: &EnvironmentFile,
+        base_dir: &Path,
+    ) -> Result<Environment, SceneError> {
+        use crate::sh::{self, ShCoefficients};
+        let fail = |reason: String| self.fail("environment", reason);
+        let order = file.order.unwrap_or(2);
+        if !(1..=sh::basis::MAX_ORDER).contains(&order) {
+            return fail(format!(
+                "order must be 1 to {}, got {order}",
+                sh::basis::MAX_ORDER
+            ));
+        }
+        let radiance = match (&file.probe, &file.coefficients) {
+            (Some(probe), None) => {
+                let path = base_dir.join(probe);
+                let map = sh::envmap::EnvironmentMap::load_hdr(&path).map_err(|e| {
+                    self.error("environment.probe", format!("{}: {e}", path.display()))
+                })?;
+                sh::project::project(&map, order)
+                    .map_err(|e| self.error("environment", e.to_string()))?
+            }
+            (None, Some(coefficients)) => {
+                let have = sh::basis::coefficient_count(order);
+                if coefficients.len() < have {
+                    return fail(format!(
+                        "order {order} needs {have} coefficients, got {}",
+                        coefficients.len()
+                    ));
+                }
+                ShCoefficients::new(order, coefficients[..have].to_vec())
+                    .map_err(|e| self.error("environment.coefficients", e.to_string()))?
+            }
+            _ => return fail("give exactly one of probe and coefficients".into()),
+        };
+        let window = match &file.window {
+            Some(w) => w
+                .parse()
+                .map_err(|e: String| self.error("environment.window", e))?,
+            None => sh::window::Window::None,
+        };
+        let (windowed, _) = sh::window::apply(window, &radiance)
+            .map_err(|e| self.error("environment.window", e.to_string()))?;
+        let intensity = file.intensity.unwrap_or(1.0);
+        if !(intensity.is_finite() && intensity >= 0.0) {
+            return fail(format!(
+                "intensity must be finite and >= 0, got {intensity}"
+            ));
+        }
+        let irradiance = sh::irradiance::irradiance_coefficients(&windowed)
+            .as_slice()
+            .iter()
+            .map(|c| c.map(|v| v * intensity))
+            .collect();
+        Ok(Environment { order, irradiance })
+    }
+
     fn viewpoint(&self, v: &ViewpointFile) -> Result<Viewpoint, SceneError> {
         let position = self.finite("viewpoint.position", v.position)?;
         let target = self.finite("viewpoint.target", v.target)?;
@@ -431,6 +516,11 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         viewpoint: check.viewpoint(raw.viewpoint.as_ref().unwrap_or(&DEFAULT_VIEWPOINT))?,
         color_transfer: check.color_transfer(raw.color_transfer.as_ref())?,
         keying: check.keying(raw.keying.as_ref())?,
+        environment: raw
+            .environment
+            .as_ref()
+            .map(|e| check.environment(e, base_dir))
+            .transpose()?,
         floor_y: match raw.floor_y {
             Some(y) if !y.is_finite() || y.abs() > 1000.0 => {
                 return check.fail(

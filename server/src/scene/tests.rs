@@ -296,3 +296,53 @@ fn color_transfer_block_takes_partial_fields_and_checks_ranges() {
         Err(SceneError::Parse { .. })
     ));
 }
+
+#[test]
+fn environment_from_a_probe_or_coefficients_with_clear_errors() {
+    use crate::sh;
+    // Coefficients: the irradiance coefficients are A_l L_lm, times the intensity.
+    let json = r#"{"name": "t", "environment": {"coefficients": [[1, 2, 3], [0.5, 0, 0],
+        [0, 0.5, 0], [0, 0, 0.5]], "order": 1, "intensity": 2}}"#;
+    let scene = Scene::from_json_str(json, &scenes_dir()).expect("coefficients");
+    let env = scene.environment.expect("environment");
+    assert_eq!(env.order, 1);
+    let pi = std::f64::consts::PI;
+    assert!((env.irradiance[0][2] - 2.0 * pi * 3.0).abs() < 1e-12);
+    assert!((env.irradiance[1][0] - 2.0 * 2.0 * pi / 3.0 * 0.5).abs() < 1e-12);
+
+    // A probe, projected and windowed as the CLI does it.
+    let probes = crate::chroma_key::data::shared_data_for_tests().join("probes");
+    let json = format!(
+        r#"{{"name": "t", "environment": {{"probe": "{}", "order": 2, "window": "auto"}}}}"#,
+        probes.join("grace.hdr").display()
+    );
+    let scene = Scene::from_json_str(&json, &scenes_dir()).expect("probe");
+    let env = scene.environment.expect("environment");
+    let map = sh::envmap::EnvironmentMap::load_hdr(&probes.join("grace.hdr")).expect("probe");
+    let radiance = sh::project::project(&map, 2).expect("projection");
+    let (windowed, _) = sh::window::apply(sh::window::Window::Auto, &radiance).expect("window");
+    let want = sh::irradiance::irradiance_coefficients(&windowed);
+    assert_eq!(env.irradiance, want.as_slice());
+
+    for (extra, field) in [
+        (r#""order": 2"#, "environment"),
+        (r#""coefficients": [[1, 1, 1]], "order": 2"#, "environment"),
+        (r#""coefficients": [[1, 1, 1]], "order": 0"#, "environment"),
+        (
+            r#""coefficients": [[1, 1, 1]], "probe": "x.hdr""#,
+            "environment",
+        ),
+        (r#""probe": "missing.hdr""#, "environment.probe"),
+        (
+            r#""coefficients": [[1, 1, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0]], "order": 1, "window": "wide""#,
+            "environment.window",
+        ),
+        (
+            r#""coefficients": [[1, 1, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0]], "order": 1, "intensity": -1"#,
+            "environment",
+        ),
+    ] {
+        let json = format!(r#"{{"name": "t", "environment": {{{extra}}}}}"#);
+        assert_eq!(invalid_field(&json), field, "{extra}");
+    }
+}

@@ -47,6 +47,13 @@ fn norms() -> [[f64; MAX_ORDER + 1]; MAX_ORDER + 1] {
     })
 }
 
+/// The factor [`sh_basis`] multiplies the associated Legendre polynomial P_l^|m| (times the
+/// cosine or sine term) by for (l, m): K_lm, times sqrt(2) for m > 0. The mesh pass folds it
+/// into the coefficients it uploads and runs the same recurrence.
+pub fn normalisation(l: usize, m: usize) -> f64 {
+    norms()[l][m]
+}
+
 /// Writes Y_i(d) for every i < (order + 1)^2 into `out` (d a unit vector, world coordinates).
 ///
 /// # Panics
