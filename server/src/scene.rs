@@ -31,7 +31,9 @@
 //!                      "mode": "render_to_video" or "video_to_render"}   (each field as shown)
 //!   "floor_y": 0.0,                         height of the real floor people stand on  (0)
 //!   "environment": {"probe": "grace.hdr" or "coefficients": [[r, g, b], ...] (DESIGN's order),
-//!                   "order": 2, "window": "none" or "auto" or W, "intensity": 1.0}     (none)
+//!                   "order": 2, "window": "none" or "auto" or W, "intensity": 1.0,
+//!                   "transfer_samples": 256 (visibility rays per vertex; 0: no
+//!                   self-shadowing, plain irradiance)}                             (none)
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
 //!              "dark": 0.5, "bright": 0.92, "clean_specks": false}      (each field as shown)
 //! }
@@ -199,14 +201,19 @@ pub struct Scene {
     pub environment: Option<Environment>,
 }
 
-/// The scene's environment light: the SH irradiance coefficients A_l L_lm (DESIGN's order, up
-/// to order 4) of a probe's radiance (windowed as the scene asks) or of coefficients the scene
-/// gives, times the scene's intensity. A diffuse surface of albedo rho at normal n reflects
-/// rho * E(n) / pi with E(n) = sum_i irradiance[i] Y_i(n).
+/// The scene's environment light: the SH radiance coefficients L_lm (DESIGN's order, up to
+/// order 4) of a probe (windowed as the scene asks) or as the scene gives them, times the
+/// scene's intensity, and their irradiance coefficients A_l L_lm. A diffuse surface of albedo
+/// rho at normal n reflects rho * E(n) / pi with `E(n) = sum_i irradiance[i] Y_i(n)`; with
+/// precomputed transfer it reflects `rho * sum_i radiance[i] T_i` instead, T the vertex's
+/// self-shadowed transfer vector (`transfer`, one per mesh, in the meshes' order).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Environment {
     pub order: usize,
+    pub radiance: Vec<[f64; 3]>,
     pub irradiance: Vec<[f64; 3]>,
+    /// Per mesh, when the scene asks for precomputed transfer (the default).
+    pub transfer: Option<Vec<crate::sh::transfer::Transfer>>,
 }
 
 /// The scene's chroma keying: whether camera frames are keyed at all (a scene without cloth

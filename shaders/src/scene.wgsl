@@ -28,12 +28,16 @@ struct Lighting {
     // x: smallest distance squared used for inverse-square falloff, so a point light on or
     // inside a surface gives a large but finite irradiance instead of infinity.
     params: vec4<f32>,
-    // x: SH bands of the environment light (order + 1; 0 without one).
+    // x: SH bands of the environment's irradiance E(n) (order + 1; 0 without one, or when
+    // precomputed transfer lights the meshes instead). y: transfer coefficients per vertex in
+    // `transfer` ((order + 1)^2; 0 without precomputed transfer).
     environment: vec4<u32>,
     // The environment's irradiance coefficients A_l L_lm in DESIGN's order (index l^2 + l + m),
     // each times the basis normalisation of its (l, |m|) (with the sqrt(2) of m != 0), so that
     // the shader's recurrence needs only the associated Legendre polynomials.
     sh: array<vec4<f32>, 25>,
+    // The environment's radiance coefficients L_lm (DESIGN's order), for precomputed transfer.
+    sh_radiance: array<vec4<f32>, 25>,
 }
 
 struct Mesh {
@@ -47,6 +51,10 @@ struct Mesh {
 
 @group(0) @binding(0) var<uniform> frame: Frame;
 @group(1) @binding(0) var<uniform> lighting: Lighting;
+// Per vertex of the scene's vertex buffer, `lighting.environment.y` coefficients: the SH
+// projection of the vertex's cosine-weighted visibility over pi (self-shadowed diffuse
+// transfer, `sh::transfer`), computed when the scene loads.
+@group(1) @binding(1) var<storage, read> transfer: array<f32>;
 @group(2) @binding(0) var<uniform> mesh: Mesh;
 
 struct VertexIn {
@@ -58,6 +66,8 @@ struct VertexOut {
     @builtin(position) clip: vec4<f32>,
     @location(0) world_position: vec3<f32>,
     @location(1) world_normal: vec3<f32>,
+    // sum_i L_i T_i: the environment's light the vertex reflects per unit albedo, shadowed.
+    @location(2) transferred: vec3<f32>,
 }
 
 const PI: f32 = 3.14159265358979;
@@ -66,12 +76,19 @@ const PI: f32 = 3.14159265358979;
 const HALF_MAX: f32 = 65504.0;
 
 @vertex
-fn vs_main(in: VertexIn) -> VertexOut {
+fn vs_main(in: VertexIn, @builtin(vertex_index) vertex: u32) -> VertexOut {
     let world = mesh.world_from_model * vec4<f32>(in.position, 1.0);
     var out: VertexOut;
     out.clip = frame.clip_from_world * world;
     out.world_position = world.xyz;
     out.world_normal = mesh.normal_from_model * in.normal;
+    // A frame's environment lighting with precomputed transfer: one dot product per vertex.
+    let count = lighting.environment.y;
+    var transferred = vec3<f32>(0.0);
+    for (var i = 0u; i < count; i++) {
+        transferred += transfer[vertex * count + i] * lighting.sh_radiance[i].rgb;
+    }
+    out.transferred = transferred;
     return out;
 }
 
@@ -138,6 +155,7 @@ fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
     // albedo times ambient radiance. Shadow visibility will scale `irradiance`.
     let albedo = mesh.albedo.rgb;
     let environment = max(sh_irradiance(n), vec3<f32>(0.0));
-    let radiance = albedo * ((irradiance + environment) / PI + lighting.ambient.rgb);
+    let transferred = max(in.transferred, vec3<f32>(0.0));
+    let radiance = albedo * ((irradiance + environment) / PI + lighting.ambient.rgb + transferred);
     return vec4<f32>(min(radiance, vec3<f32>(HALF_MAX)), 1.0);
 }

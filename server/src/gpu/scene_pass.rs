@@ -60,6 +60,8 @@ struct LightingUniforms {
     environment: [u32; 4],
     /// Irradiance coefficients with the basis normalisation folded in (see `scene.wgsl`).
     sh: [[f32; 4]; 25],
+    /// Radiance coefficients, for precomputed transfer.
+    sh_radiance: [[f32; 4]; 25],
 }
 
 impl LightingUniforms {
@@ -81,9 +83,19 @@ impl LightingUniforms {
         };
         let a = scene.ambient;
         let mut sh = [[0.0f32; 4]; 25];
+        let mut sh_radiance = [[0.0f32; 4]; 25];
         let mut bands = 0;
+        let mut per_vertex = 0;
         if let Some(env) = &scene.environment {
-            bands = env.order as u32 + 1;
+            for (slot, c) in sh_radiance.iter_mut().zip(&env.radiance) {
+                *slot = [c[0] as f32, c[1] as f32, c[2] as f32, 0.0];
+            }
+            // Precomputed transfer replaces E(n) where the scene has it.
+            if env.transfer.is_some() {
+                per_vertex = crate::sh::basis::coefficient_count(env.order) as u32;
+            } else {
+                bands = env.order as u32 + 1;
+            }
             for l in 0..=env.order {
                 for m in -(l as i64)..=(l as i64) {
                     let i = crate::sh::basis::index(l, m);
@@ -98,8 +110,9 @@ impl LightingUniforms {
             light_radiance,
             light_vector,
             params: [MIN_LIGHT_DISTANCE_M * MIN_LIGHT_DISTANCE_M, 0.0, 0.0, 0.0],
-            environment: [bands, 0, 0, 0],
+            environment: [bands, per_vertex, 0, 0],
             sh,
+            sh_radiance,
         }
     }
 }
@@ -168,15 +181,22 @@ impl ScenePass {
             "scene frame",
             uniform_entry(0, stages, size_of::<FrameUniforms>(), false),
         );
-        let lighting_layout = layout(
-            "scene lighting",
-            uniform_entry(
-                0,
-                wgpu::ShaderStages::FRAGMENT,
-                size_of::<LightingUniforms>(),
-                false,
-            ),
-        );
+        let lighting_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("scene lighting"),
+            entries: &[
+                uniform_entry(0, stages, size_of::<LightingUniforms>(), false),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::VERTEX,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Storage { read_only: true },
+                        has_dynamic_offset: false,
+                        min_binding_size: NonZeroU64::new(4),
+                    },
+                    count: None,
+                },
+            ],
+        });
         let mesh_layout = layout(
             "scene meshes",
             uniform_entry(0, stages, size_of::<MeshUniforms>(), true),
@@ -187,13 +207,39 @@ impl ScenePass {
             contents: bytemuck::bytes_of(&LightingUniforms::new(scene)),
             usage: wgpu::BufferUsages::UNIFORM,
         });
+        // Every mesh's transfer vectors in the vertex buffer's order (a placeholder word when
+        // the scene has none).
+        let mut transfer: Vec<f32> = scene
+            .environment
+            .as_ref()
+            .and_then(|e| e.transfer.as_ref())
+            .map(|t| {
+                t.iter()
+                    .flat_map(|m| m.coefficients.iter().copied())
+                    .collect()
+            })
+            .unwrap_or_default();
+        if transfer.is_empty() {
+            transfer.push(0.0);
+        }
+        let transfer_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("scene transfer"),
+            contents: bytemuck::cast_slice(&transfer),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
         let lighting = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("scene lighting"),
             layout: &lighting_layout,
-            entries: &[wgpu::BindGroupEntry {
-                binding: 0,
-                resource: lighting_buffer.as_entire_binding(),
-            }],
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: lighting_buffer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: transfer_buffer.as_entire_binding(),
+                },
+            ],
         });
 
         // Every mesh in one vertex and one index buffer; each draw names its own range.

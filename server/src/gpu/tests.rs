@@ -482,7 +482,7 @@ fn environment_light_matches_equation_13_and_band_convolution() {
             "name": "environment",
             "meshes": [{"id": "quad", "obj": obj.file_name().and_then(|f| f.to_str()),
                         "albedo": [1.0, 1.0, 1.0]}],
-            "environment": {"coefficients": coefficients, "order": order},
+            "environment": {"coefficients": coefficients, "order": order, "transfer_samples": 0},
         });
         let scene = Scene::from_json_str(&json.to_string(), &dir).expect("scene");
         let renderer = Renderer::new(&gpu, &scene).expect("renderer");
@@ -516,6 +516,73 @@ fn environment_light_matches_equation_13_and_band_convolution() {
             );
         }
         assert_eq!(centre[3], 1.0, "case {k}: the quad covers the centre");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn precomputed_transfer_lights_each_vertex_by_a_dot_product() {
+    use crate::sh::{ShCoefficients, irradiance_eq13};
+    const GRACE: [[f64; 3]; 9] = [
+        [0.79, 0.44, 0.54],
+        [0.39, 0.35, 0.60],
+        [-0.34, -0.18, -0.27],
+        [-0.29, -0.06, 0.01],
+        [-0.11, -0.05, -0.12],
+        [-0.26, -0.22, -0.47],
+        [-0.16, -0.09, -0.15],
+        [0.56, 0.21, 0.14],
+        [0.21, -0.05, -0.30],
+    ];
+    let gpu = gpu();
+    let dir = std::env::temp_dir().join(format!("mrdome-prt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    std::fs::write(dir.join("quad.obj"), quad_obj([0.0, 1.0, 0.0])).expect("write quad");
+    let json = serde_json::json!({
+        "name": "transfer",
+        "meshes": [{"id": "quad", "obj": "quad.obj", "albedo": [1.0, 1.0, 1.0]}],
+        "environment": {"coefficients": GRACE, "order": 2, "transfer_samples": 1024},
+    });
+    let scene = Scene::from_json_str(&json.to_string(), &dir).expect("scene");
+    let env = scene.environment.as_ref().expect("environment");
+    let transfer = &env.transfer.as_ref().expect("precomputed transfer")[0];
+    assert_eq!(transfer.len(), 4, "one transfer vector per vertex");
+    let lighting = ShCoefficients::new(2, GRACE.to_vec()).expect("coefficients");
+    // The CPU's per-vertex radiance; the GPU interpolates between the vertices' values.
+    let cpu: Vec<[f64; 3]> = (0..4)
+        .map(|i| transfer.radiance(i, &lighting, [1.0; 3]))
+        .collect();
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let (w, h) = (32, 32);
+    let mut targets = renderer.targets(w, h).expect("targets");
+    let pose = Pose::look_at(
+        [0.0, 3.0, 0.0],
+        [0.001, 0.0, 0.0],
+        Intrinsics::from_vertical_fov(w, h, 40.0),
+    )
+    .expect("pose");
+    let mut out = Vec::new();
+    renderer
+        .render(&mut targets, None, &pose, &mut out)
+        .expect("render");
+    let render = renderer.read_render(&targets).expect("render readback");
+    let centre = render[(h / 2 * w + w / 2) as usize];
+    let exact = irradiance_eq13(&GRACE, [0.0, 1.0, 0.0]);
+    for c in 0..3 {
+        let got = f64::from(centre[c]);
+        let lo = cpu.iter().map(|v| v[c]).fold(f64::INFINITY, f64::min);
+        let hi = cpu.iter().map(|v| v[c]).fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            got >= lo - 1e-3 * lo.abs() - 1e-4 && got <= hi + 1e-3 * hi.abs() + 1e-4,
+            "channel {c}: GPU {got} outside the vertices' CPU values [{lo}, {hi}]"
+        );
+        // Nothing shadows a lone quad: its transfer is the clamped cosine's, to the sampling
+        // error of 1024 rays.
+        let expected = exact[c] / std::f64::consts::PI;
+        assert!(
+            (got - expected).abs() <= 0.03 * expected.abs() + 1e-3,
+            "channel {c}: GPU {got}, unshadowed {expected}"
+        );
     }
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -41,6 +41,12 @@ struct SceneFile {
     environment: Option<EnvironmentFile>,
 }
 
+/// Visibility rays per vertex of the precomputed transfer unless the scene says otherwise
+/// (about 2 % RMS error on the bunny, half a second once, then cached on disk).
+const DEFAULT_TRANSFER_SAMPLES: u32 = 256;
+/// More rays than this buy nothing measurable and cost minutes per mesh.
+const MAX_TRANSFER_SAMPLES: u32 = 16384;
+
 /// A probe (relative to the scene file) or radiance coefficients; the rest optional.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -55,6 +61,8 @@ struct EnvironmentFile {
     window: Option<String>,
     #[serde(default)]
     intensity: Option<f64>,
+    #[serde(default)]
+    transfer_samples: Option<u32>,
 }
 
 /// Every field optional; the defaults are [`KeyParams::default`]'s, keying on.
@@ -397,6 +405,7 @@ impl Checker<'_> {
         &self,
         file: &EnvironmentFile,
         base_dir: &Path,
+        meshes: &[Mesh],
     ) -> Result<Environment, SceneError> {
         use crate::sh::{self, ShCoefficients};
         let fail = |reason: String| self.fail("environment", reason);
@@ -443,12 +452,47 @@ impl Checker<'_> {
                 "intensity must be finite and >= 0, got {intensity}"
             ));
         }
-        let irradiance = sh::irradiance::irradiance_coefficients(&windowed)
-            .as_slice()
-            .iter()
-            .map(|c| c.map(|v| v * intensity))
-            .collect();
-        Ok(Environment { order, irradiance })
+        let scaled = |c: &ShCoefficients| -> Vec<[f64; 3]> {
+            c.as_slice()
+                .iter()
+                .map(|c| c.map(|v| v * intensity))
+                .collect()
+        };
+        let irradiance = scaled(&sh::irradiance::irradiance_coefficients(&windowed));
+        let samples = file.transfer_samples.unwrap_or(DEFAULT_TRANSFER_SAMPLES);
+        if samples > MAX_TRANSFER_SAMPLES {
+            return fail(format!(
+                "transfer_samples must be at most {MAX_TRANSFER_SAMPLES}, got {samples}"
+            ));
+        }
+        let transfer = (samples > 0)
+            .then(|| {
+                let params = sh::transfer::TransferParams {
+                    order,
+                    samples,
+                    ..Default::default()
+                };
+                let cache = sh::cache::TransferCache::from_env();
+                meshes
+                    .iter()
+                    .map(|mesh| {
+                        let shape = sh::transfer::TransferMesh::from_scene_mesh(mesh)
+                            .map_err(|e| self.error("environment.transfer", e.to_string()))?;
+                        let (transfer, outcome) = cache
+                            .load_or_compute(&shape, &params)
+                            .map_err(|e| self.error("environment.transfer", e.to_string()))?;
+                        tracing::info!(mesh = %mesh.id, ?outcome, "precomputed transfer");
+                        Ok(transfer)
+                    })
+                    .collect::<Result<Vec<_>, SceneError>>()
+            })
+            .transpose()?;
+        Ok(Environment {
+            order,
+            radiance: scaled(&windowed),
+            irradiance,
+            transfer,
+        })
     }
 
     fn viewpoint(&self, v: &ViewpointFile) -> Result<Viewpoint, SceneError> {
@@ -504,6 +548,11 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         }
         meshes.push(check.mesh(index, mesh, base_dir)?);
     }
+    let environment = raw
+        .environment
+        .as_ref()
+        .map(|e| check.environment(e, base_dir, &meshes))
+        .transpose()?;
     Ok(Scene {
         name: raw.name,
         backdrop_srgb: raw
@@ -516,11 +565,7 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         viewpoint: check.viewpoint(raw.viewpoint.as_ref().unwrap_or(&DEFAULT_VIEWPOINT))?,
         color_transfer: check.color_transfer(raw.color_transfer.as_ref())?,
         keying: check.keying(raw.keying.as_ref())?,
-        environment: raw
-            .environment
-            .as_ref()
-            .map(|e| check.environment(e, base_dir))
-            .transpose()?,
+        environment,
         floor_y: match raw.floor_y {
             Some(y) if !y.is_finite() || y.abs() > 1000.0 => {
                 return check.fail(
