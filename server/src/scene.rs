@@ -34,6 +34,8 @@
 //!                   "order": 2, "window": "none" or "auto" or W, "intensity": 1.0,
 //!                   "transfer_samples": 256 (visibility rays per vertex; 0: no
 //!                   self-shadowing, plain irradiance)}                             (none)
+//!   "phantoms": [{"id": "table", "quad": {"center": [x, y, z], "size": [sx, sz],
+//!                 "subdivisions": 32}}]     real horizontal surfaces that take shadows ([])
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
 //!              "dark": 0.5, "bright": 0.92, "clean_specks": false}      (each field as shown)
 //! }
@@ -199,6 +201,79 @@ pub struct Scene {
     pub floor_y: f32,
     /// Captured environment light, as irradiance SH coefficients, lighting every mesh.
     pub environment: Option<Environment>,
+    /// Proxy geometry of real surfaces. Never drawn as themselves: where they are seen, the
+    /// virtual objects' shadows in the environment light attenuate the video.
+    pub phantoms: Vec<Phantom>,
+}
+
+/// A real horizontal surface (a table top, the floor) as a rectangle facing +y, tessellated into
+/// `subdivisions` x `subdivisions` cells so that a soft shadow interpolates across it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Phantom {
+    pub id: String,
+    pub center: [f32; 3],
+    /// Extent along x and z, metres.
+    pub size: [f32; 2],
+    pub subdivisions: u32,
+}
+
+impl Phantom {
+    /// The grid's vertices, row by row from -z to +z, x increasing along each row.
+    pub fn positions(&self) -> Vec<[f32; 3]> {
+        let n = self.subdivisions;
+        let [cx, cy, cz] = self.center;
+        (0..=n)
+            .flat_map(|j| {
+                (0..=n).map(move |i| {
+                    let u = f64::from(i) / f64::from(n) - 0.5;
+                    let v = f64::from(j) / f64::from(n) - 0.5;
+                    [
+                        (f64::from(cx) + u * f64::from(self.size[0])) as f32,
+                        cy,
+                        (f64::from(cz) + v * f64::from(self.size[1])) as f32,
+                    ]
+                })
+            })
+            .collect()
+    }
+
+    /// Two triangles per cell.
+    pub fn indices(&self) -> Vec<u32> {
+        let n = self.subdivisions;
+        let at = |i: u32, j: u32| j * (n + 1) + i;
+        (0..n)
+            .flat_map(|j| {
+                (0..n).flat_map(move |i| {
+                    [
+                        at(i, j),
+                        at(i, j + 1),
+                        at(i + 1, j),
+                        at(i + 1, j),
+                        at(i, j + 1),
+                        at(i + 1, j + 1),
+                    ]
+                })
+            })
+            .collect()
+    }
+
+    pub fn world_bounds(&self) -> Aabb {
+        let half = [f64::from(self.size[0]) / 2.0, f64::from(self.size[1]) / 2.0];
+        let c = self.center.map(f64::from);
+        Aabb {
+            min: [c[0] - half[0], c[1], c[2] - half[1]],
+            max: [c[0] + half[0], c[1], c[2] + half[1]],
+        }
+    }
+}
+
+/// The shadow a phantom receives from the virtual meshes in the environment light, per vertex:
+/// the transfer of its points with every mesh as occluder and without any. A frame's shadow is
+/// `sum L_i occluded_i / sum L_i free_i`, per colour channel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PhantomShadow {
+    pub occluded: crate::sh::transfer::Transfer,
+    pub free: crate::sh::transfer::Transfer,
 }
 
 /// The scene's environment light: the SH radiance coefficients L_lm (DESIGN's order, up to
@@ -214,6 +289,8 @@ pub struct Environment {
     pub irradiance: Vec<[f64; 3]>,
     /// Per mesh, when the scene asks for precomputed transfer (the default).
     pub transfer: Option<Vec<crate::sh::transfer::Transfer>>,
+    /// Per phantom, with precomputed transfer: the shadow the meshes cast on it.
+    pub phantom_shadows: Vec<PhantomShadow>,
 }
 
 /// The scene's chroma keying: whether camera frames are keyed at all (a scene without cloth

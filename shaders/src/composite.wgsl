@@ -34,6 +34,8 @@ const FLAG_CAMERA: u32 = 2u;
 const FLAG_KEYED: u32 = 4u;
 // Set when `real_depth` holds this frame's imposters (and `scene_depth` its meshes).
 const FLAG_PEOPLE: u32 = 8u;
+// Set when `shadow` holds this frame's phantom shadows.
+const FLAG_SHADOW: u32 = 16u;
 
 // Which colour transfer this pipeline applies: 0 none, 1 the render moves toward the video's
 // statistics, 2 the video's real pixels move toward the render's. A pipeline constant, not a
@@ -100,6 +102,9 @@ struct Transfer {
 // a real pixel with a card behind a virtual surface shows the surface.
 @group(0) @binding(6) var scene_depth: texture_depth_2d;
 @group(0) @binding(7) var real_depth: texture_depth_2d;
+// Phantom shadows: rgb = the fraction of the environment's light the virtual meshes leave a
+// real surface, a = 1 where a phantom is. The video is multiplied by it there.
+@group(0) @binding(8) var shadow: texture_2d<f32>;
 
 // Exact IEC 61966-2-1 encode of a linear value already clamped to [0, 1].
 fn linear_to_srgb(c: vec3<f32>) -> vec3<f32> {
@@ -209,10 +214,17 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
     // under a mask. Most of a keyed frame is hard matte with nothing rendered over it.
     // (Phantom relighting will also have to leave the real pixels alone.)
     let cloth = keyed && matte_code == 0u;
-    let plain = !(coverage > 0.0) && !adjust_video && (!keyed || matte_code == 255u || cloth);
+    let shadowed = has_camera && (params.flags & FLAG_SHADOW) != 0u;
+    let shadow_px = textureLoad(shadow, vec2<i32>(select(vec2<u32>(0u), pixel, shadowed)), 0);
+    let in_shadow = shadowed && shadow_px.a > 0.0 && !cloth;
+    let plain = !(coverage > 0.0) && !adjust_video && !in_shadow
+        && (!keyed || matte_code == 255u || cloth);
     var result = select(video_packed, params.backdrop, cloth);
     for (var blend = 0u; blend < select(1u, 0u, plain); blend++) {
-        let decoded = decode_video(video_packed);
+        // A phantom's shadow darkens the real surface the video shows (the light the virtual
+        // meshes take away from it).
+        let decoded = decode_video(video_packed) * select(vec3<f32>(1.0),
+            clamp(shadow_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)), in_shadow);
         // `select`s, not `if`s, around the transfer: lavapipe (Mesa 22.3) crashes compiling
         // the `if` form of this shader, and a masked `if` would cost the same there anyway.
         let video = select(decoded, transfer_colour(decoded), adjust_video);

@@ -37,6 +37,11 @@ pub const IMPOSTER: &str = include_str!("imposter.wgsl");
 /// workgroup 8x8.
 pub const SILHOUETTE: &str = include_str!("silhouette.wgsl");
 
+/// Phantom shadows: real surfaces' proxy geometry drawn into a shadow target, per vertex the
+/// ratio of environment light with the virtual meshes to without. Entry points `vs_main`,
+/// `fs_main`.
+pub const PHANTOM: &str = include_str!("phantom.wgsl");
+
 /// Every shader as (file name, source).
 pub const ALL: &[(&str, &str)] = &[
     ("scene.wgsl", SCENE),
@@ -46,4 +51,5 @@ pub const ALL: &[(&str, &str)] = &[
     ("key.wgsl", KEY),
     ("imposter.wgsl", IMPOSTER),
     ("silhouette.wgsl", SILHOUETTE),
+    ("phantom.wgsl", PHANTOM),
 ];

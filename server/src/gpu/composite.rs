@@ -24,6 +24,8 @@ pub(super) const FLAG_KEYED: u32 = 4;
 /// `Params::flags` bit: the real-depth target holds this frame's imposters and the scene
 /// depth this frame's meshes, so real pixels behind a virtual surface show it.
 pub(super) const FLAG_PEOPLE: u32 = 8;
+/// `Params::flags` bit: the shadow target holds this frame's phantom shadows.
+pub(super) const FLAG_SHADOW: u32 = 16;
 
 /// Which colour transfer a composite applies; each is its own pipeline (the shader's
 /// `TRANSFER` constant), so frames without a transfer run none of its code.
@@ -81,6 +83,8 @@ pub(super) struct CompositeInputs<'a> {
     /// The mesh pass's depth and the imposters' (or [`CompositePass::no_depth`]).
     pub scene_depth: &'a wgpu::TextureView,
     pub real_depth: &'a wgpu::TextureView,
+    /// The phantoms' shadow (or [`CompositePass::no_render`]).
+    pub shadow: &'a wgpu::TextureView,
 }
 
 /// A 1x1 texture's view, bound where a user has no such target.
@@ -184,6 +188,16 @@ impl CompositePass {
                 },
                 depth_entry(6),
                 depth_entry(7),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 8,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
             ],
         });
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -261,6 +275,7 @@ impl CompositePass {
             transfer,
             scene_depth,
             real_depth,
+            shadow,
         } = *inputs;
         device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("composite"),
@@ -301,6 +316,10 @@ impl CompositePass {
                 wgpu::BindGroupEntry {
                     binding: 7,
                     resource: wgpu::BindingResource::TextureView(real_depth),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 8,
+                    resource: wgpu::BindingResource::TextureView(shadow),
                 },
             ],
         })

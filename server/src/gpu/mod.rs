@@ -31,6 +31,7 @@ mod device;
 mod frame;
 pub mod imposter_pass;
 pub mod key_pass;
+mod phantom_pass;
 mod preloaded;
 pub mod projection;
 pub mod reference;

@@ -116,6 +116,7 @@ impl Renderer {
                 color: &self.color,
                 key: None,
                 imposters: None,
+                phantoms: None,
             },
             width,
             height,

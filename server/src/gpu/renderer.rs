@@ -21,6 +21,7 @@ use super::composite::{self, CompositeParams, CompositePass};
 use super::frame::{Frame, FrameReport, RenderSource, RenderTimings};
 use super::imposter_pass::{ImposterPass, People};
 use super::key_pass::KeyPass;
+use super::phantom_pass::PhantomPass;
 use super::projection::{self, PixelRect};
 use super::scene_pass::{FrameUniforms, ScenePass};
 use super::targets::{
@@ -44,6 +45,8 @@ pub struct Renderer {
     pub(super) key: Option<KeyPass>,
     /// Imposters of the people in the dome, when the scene keys and has meshes.
     pub(super) imposters: Option<ImposterPass>,
+    /// The phantoms' shadows, when the scene has phantoms and precomputed transfer.
+    pub(super) phantoms: Option<PhantomPass>,
     /// Packed sRGB RGBA8 of the scene's backdrop, shown where there is no camera frame.
     backdrop: u32,
     /// World bounds of every mesh, for the screen region a frame has to draw and composite.
@@ -64,6 +67,10 @@ impl Renderer {
         let composite = CompositePass::new(&device, super::scene_pass::COLOR_FORMAT);
         let color = ColorStatsPass::new(&device);
         let key = scene.keying.enabled.then(|| KeyPass::new(gpu)).transpose();
+        let phantoms = match &scene_pass {
+            Ok(Some(pass)) => PhantomPass::new(&device, scene, pass.frame_layout()),
+            _ => None,
+        };
         let imposters = match (&scene_pass, &key) {
             (Ok(Some(pass)), Ok(Some(_))) => {
                 Some(ImposterPass::new(&device, gpu.queue(), pass.frame_layout()))
@@ -83,8 +90,14 @@ impl Renderer {
             color,
             imposters,
             key: key?,
+            mesh_bounds: scene
+                .meshes
+                .iter()
+                .map(|m| m.world_bounds)
+                .chain(phantoms.iter().flat_map(|p| p.bounds.iter().copied()))
+                .collect(),
+            phantoms,
             backdrop: u32::from_le_bytes([r, g, b, 255]),
-            mesh_bounds: scene.meshes.iter().map(|m| m.world_bounds).collect(),
             scene_transfer: TransferRequest::from_settings(&scene.color_transfer),
         })
     }
@@ -110,6 +123,7 @@ impl Renderer {
                 color: &self.color,
                 key: self.key.as_ref(),
                 imposters: self.imposters.as_ref(),
+                phantoms: self.phantoms.as_ref(),
             },
             width,
             height,
@@ -323,6 +337,9 @@ impl Renderer {
                 &scene.frame,
                 rect,
             );
+            if let (Some(phantoms), Some(shadow)) = (&self.phantoms, &targets.shadow) {
+                phantoms.record(&mut encoder, &shadow.view, &scene.frame, rect);
+            }
             if draws_people
                 && let (Some(imposters), Some(people_targets)) = (&self.imposters, &targets.people)
             {
@@ -431,6 +448,9 @@ impl Renderer {
         }
         if draws_people {
             flags |= composite::FLAG_PEOPLE;
+        }
+        if render_present && self.phantoms.is_some() && targets.shadow.is_some() {
+            flags |= composite::FLAG_SHADOW;
         }
         let params = CompositeParams {
             size: [width, height],

@@ -18,6 +18,7 @@ use super::color_targets::{ColorStatsTargets, StatsInputs};
 use super::composite::{self, CompositeInputs, CompositePass};
 use super::imposter_pass::{ImposterPass, ImposterTargets};
 use super::key_pass::{self, KeyPass, KeyTargets};
+use super::phantom_pass::PhantomPass;
 use super::scene_pass::{self, ScenePass};
 use super::staging::StagingBuffer;
 use crate::chroma_key::{KeyParams, Keyer};
@@ -74,6 +75,8 @@ pub struct FrameTargets {
     /// The imposters drawn in this user's view and captured from their camera, when the scene
     /// keys and has meshes for people to stand in front of or behind.
     pub(super) people: Option<ImposterTargets>,
+    /// The phantoms' shadow in this user's view, when the scene has phantom shadows.
+    pub(super) shadow: Option<Target>,
 }
 
 /// The per-device passes a user's targets bind to.
@@ -84,6 +87,7 @@ pub(super) struct Passes<'a> {
     pub color: &'a ColorStatsPass,
     pub key: Option<&'a KeyPass>,
     pub imposters: Option<&'a ImposterPass>,
+    pub phantoms: Option<&'a PhantomPass>,
 }
 
 impl FrameTargets {
@@ -115,6 +119,7 @@ impl FrameTargets {
             color: color_pass,
             key: key_pass,
             imposters: imposter_pass,
+            phantoms,
         } = passes;
         check_size(&device.limits(), width, height)?;
         let pixel_bytes = u64::from(width) * u64::from(height) * 4;
@@ -230,6 +235,13 @@ impl FrameTargets {
             }
             _ => None,
         };
+        let shadow = (phantoms.is_some() && scene.is_some()).then(|| {
+            target(
+                "phantom shadow",
+                super::phantom_pass::SHADOW_FORMAT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+            )
+        });
         let people = match (imposter_pass, &key, &scene) {
             (Some(pass), Some(key), Some(_)) => Some(pass.targets(
                 device,
@@ -256,6 +268,7 @@ impl FrameTargets {
                 real_depth: people
                     .as_ref()
                     .map_or(composite.no_depth(), |p| &p.real_depth.view),
+                shadow: shadow.as_ref().map_or(composite.no_render(), |s| &s.view),
             },
         );
         Ok(Self {
@@ -273,6 +286,7 @@ impl FrameTargets {
             color,
             key,
             people,
+            shadow,
         })
     }
 }

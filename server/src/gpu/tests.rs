@@ -586,3 +586,84 @@ fn precomputed_transfer_lights_each_vertex_by_a_dot_product() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_bunny_shadows_the_real_table_by_the_transfer_ratio() {
+    use crate::gpu::reference::{decode_srgb8, encode_srgb8};
+    let gpu = gpu();
+    let scene = Scene::load(&scenes_dir().join("bunny-table.json")).expect("bunny-table scene");
+    let env = scene.environment.as_ref().expect("environment");
+    let shadow = &env.phantom_shadows[0];
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let (w, h) = (320, 180);
+    let mut targets = renderer.targets(w, h).expect("targets");
+    let pose = scene.default_pose(w, h);
+    let grey = 144u8;
+    let video: Vec<u8> = [grey, grey, grey, 255].repeat((w * h) as usize);
+    let mut out = Vec::new();
+    renderer
+        .render(&mut targets, Some(&video), &pose, &mut out)
+        .expect("render");
+    let render = renderer.read_render(&targets).expect("render readback");
+    // The f64 shadow of every table vertex the bunny does not hide, by luminance.
+    let lum = |c: [f64; 3]| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
+    let count = crate::sh::basis::coefficient_count(env.order);
+    let visible: Vec<(f64, [f64; 3], [u32; 2])> = scene.phantoms[0]
+        .positions()
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            let px = pose.project(p.map(f64::from))?;
+            let (x, y) = (px[0].floor(), px[1].floor());
+            if !(x >= 1.0 && y >= 1.0 && x < f64::from(w - 1) && y < f64::from(h - 1)) {
+                return None;
+            }
+            let at = [x as u32, y as u32];
+            // Clear of the bunny and its edge.
+            let covered = (0..3).any(|dy| {
+                (0..3).any(|dx| render[((at[1] + dy - 1) * w + at[0] + dx - 1) as usize][3] > 0.0)
+            });
+            if covered {
+                return None;
+            }
+            let ratio: [f64; 3] = std::array::from_fn(|c| {
+                let dot = |t: &[f32]| -> f64 {
+                    (0..count)
+                        .map(|k| f64::from(t[i * count + k]) * env.radiance[k][c])
+                        .sum()
+                };
+                (dot(&shadow.occluded.coefficients) / dot(&shadow.free.coefficients))
+                    .clamp(0.0, 1.0)
+            });
+            Some((lum(ratio), ratio, at))
+        })
+        .collect();
+    let (darkest, ratio, at) = visible
+        .iter()
+        .copied()
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .expect("visible table vertices");
+    assert!(darkest < 0.8, "the bunny casts a shadow ({darkest})");
+    let pixel = |at: [u32; 2]| {
+        let i = ((at[1] * w + at[0]) * 4) as usize;
+        [out[i], out[i + 1], out[i + 2]]
+    };
+    let got = pixel(at);
+    for c in 0..3 {
+        let expected = encode_srgb8(decode_srgb8(grey) * ratio[c]);
+        assert!(
+            got[c].abs_diff(expected) <= 6,
+            "channel {c} at {at:?}: GPU {}, f64 shadow {expected}",
+            got[c]
+        );
+    }
+    assert!(got[1] + 15 < grey, "the shadow darkens the table: {got:?}");
+    // Far from the bunny the table keeps nearly all its light.
+    let (brightest, _, far) = visible
+        .iter()
+        .copied()
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .expect("visible table vertices");
+    assert!(brightest > 0.9, "{brightest}");
+    assert!(pixel(far)[1] + 14 >= grey, "{:?}", pixel(far));
+}

@@ -8,8 +8,8 @@ use mrdome_protocol::{ColorTransferMode, ColorTransferSettings, Intrinsics, Pose
 use serde::Deserialize;
 
 use super::{
-    Aabb, Environment, Keying, Light, MAX_FRAME_DIMENSION, Mesh, Scene, SceneError, Transform,
-    Viewpoint, obj,
+    Aabb, Environment, Keying, Light, MAX_FRAME_DIMENSION, Mesh, Phantom, PhantomShadow, Scene,
+    SceneError, Transform, Viewpoint, obj,
 };
 use crate::chroma_key::KeyParams;
 
@@ -39,7 +39,28 @@ struct SceneFile {
     floor_y: Option<f32>,
     #[serde(default)]
     environment: Option<EnvironmentFile>,
+    #[serde(default)]
+    phantoms: Vec<PhantomFile>,
 }
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PhantomFile {
+    id: String,
+    quad: QuadFile,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct QuadFile {
+    center: [f32; 3],
+    size: [f32; 2],
+    #[serde(default)]
+    subdivisions: Option<u32>,
+}
+
+/// Cells along each side of a phantom quad at most.
+const MAX_PHANTOM_SUBDIVISIONS: u32 = 256;
 
 /// Visibility rays per vertex of the precomputed transfer unless the scene says otherwise
 /// (about 2 % RMS error on the bunny, half a second once, then cached on disk).
@@ -401,11 +422,37 @@ impl Checker<'_> {
         }
     }
 
+    fn phantom(&self, index: usize, file: &PhantomFile) -> Result<Phantom, SceneError> {
+        let field = |name: &str| format!("phantoms[{index}].{name}");
+        let center = self.finite(&field("quad.center"), file.quad.center)?;
+        let size = file.quad.size;
+        if !size.iter().all(|s| s.is_finite() && *s > 0.0) {
+            return self.fail(
+                field("quad.size"),
+                format!("must be positive, got {size:?}"),
+            );
+        }
+        let subdivisions = file.quad.subdivisions.unwrap_or(32);
+        if !(1..=MAX_PHANTOM_SUBDIVISIONS).contains(&subdivisions) {
+            return self.fail(
+                field("quad.subdivisions"),
+                format!("must be 1 to {MAX_PHANTOM_SUBDIVISIONS}, got {subdivisions}"),
+            );
+        }
+        Ok(Phantom {
+            id: file.id.clone(),
+            center,
+            size,
+            subdivisions,
+        })
+    }
+
     fn environment(
         &self,
         file: &EnvironmentFile,
         base_dir: &Path,
         meshes: &[Mesh],
+        phantoms: &[Phantom],
     ) -> Result<Environment, SceneError> {
         use crate::sh::{self, ShCoefficients};
         let fail = |reason: String| self.fail("environment", reason);
@@ -487,12 +534,63 @@ impl Checker<'_> {
                     .collect::<Result<Vec<_>, SceneError>>()
             })
             .transpose()?;
+        let phantom_shadows = match (&transfer, phantoms.is_empty()) {
+            (Some(_), false) => self.phantom_shadows(meshes, phantoms, order, samples)?,
+            _ => Vec::new(),
+        };
         Ok(Environment {
             order,
             radiance: scaled(&windowed),
             irradiance,
             transfer,
+            phantom_shadows,
         })
+    }
+
+    /// Each phantom vertex's transfer with every mesh as occluder, and without.
+    fn phantom_shadows(
+        &self,
+        meshes: &[Mesh],
+        phantoms: &[Phantom],
+        order: usize,
+        samples: u32,
+    ) -> Result<Vec<PhantomShadow>, SceneError> {
+        use crate::sh::{bvh::Bvh, transfer};
+        let fail = |e: crate::sh::ShError| self.error("environment.transfer", e.to_string());
+        let mut positions: Vec<[f64; 3]> = Vec::new();
+        let mut indices: Vec<u32> = Vec::new();
+        for mesh in meshes {
+            let base = positions.len() as u32;
+            positions.extend(mesh.vertices.iter().map(|v| mesh.to_world(v.position)));
+            indices.extend(mesh.indices.iter().map(|i| base + i));
+        }
+        let params = transfer::TransferParams {
+            order,
+            samples,
+            ..Default::default()
+        };
+        let occluder = Bvh::new(&positions, &indices).map_err(fail)?;
+        // Nothing occludes the free transfer: an empty scene.
+        let nothing = Bvh::new(&[], &[]).map_err(fail)?;
+        phantoms
+            .iter()
+            .map(|p| {
+                let points: Vec<[f64; 3]> =
+                    p.positions().iter().map(|q| q.map(f64::from)).collect();
+                let normals = vec![[0.0, 1.0, 0.0]; points.len()];
+                let offset = transfer::ray_offset(&points).max(transfer::ray_offset(&positions));
+                Ok(PhantomShadow {
+                    occluded: transfer::Transfer::compute_at(
+                        &occluder, offset, &points, &normals, &params,
+                    )
+                    .map_err(fail)?,
+                    free: transfer::Transfer::compute_at(
+                        &nothing, offset, &points, &normals, &params,
+                    )
+                    .map_err(fail)?,
+                })
+            })
+            .collect()
     }
 
     fn viewpoint(&self, v: &ViewpointFile) -> Result<Viewpoint, SceneError> {
@@ -548,10 +646,14 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         }
         meshes.push(check.mesh(index, mesh, base_dir)?);
     }
+    let mut phantoms: Vec<Phantom> = Vec::with_capacity(raw.phantoms.len());
+    for (index, phantom) in raw.phantoms.iter().enumerate() {
+        phantoms.push(check.phantom(index, phantom)?);
+    }
     let environment = raw
         .environment
         .as_ref()
-        .map(|e| check.environment(e, base_dir, &meshes))
+        .map(|e| check.environment(e, base_dir, &meshes, &phantoms))
         .transpose()?;
     Ok(Scene {
         name: raw.name,
@@ -566,6 +668,7 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         color_transfer: check.color_transfer(raw.color_transfer.as_ref())?,
         keying: check.keying(raw.keying.as_ref())?,
         environment,
+        phantoms,
         floor_y: match raw.floor_y {
             Some(y) if !y.is_finite() || y.abs() > 1000.0 => {
                 return check.fail(

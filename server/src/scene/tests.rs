@@ -346,3 +346,39 @@ fn environment_from_a_probe_or_coefficients_with_clear_errors() {
         assert_eq!(invalid_field(&json), field, "{extra}");
     }
 }
+
+#[test]
+fn phantoms_are_checked_and_tessellated() {
+    let json = r#"{"name": "t", "phantoms": [{"id": "table",
+        "quad": {"center": [0, 0.75, 0], "size": [1.6, 1.0], "subdivisions": 4}}]}"#;
+    let scene = Scene::from_json_str(json, &scenes_dir()).expect("phantom");
+    let table = &scene.phantoms[0];
+    assert_eq!(table.positions().len(), 25);
+    assert_eq!(table.indices().len(), 4 * 4 * 6);
+    assert!(table.positions().iter().all(|p| p[1] == 0.75));
+    let b = table.world_bounds();
+    let half = f64::from(1.6f32) / 2.0;
+    assert_eq!(
+        (b.min[0], b.max[0], b.min[2], b.max[2]),
+        (-half, half, -0.5, 0.5)
+    );
+    // Without an environment there is no shadow to compute.
+    assert!(scene.environment.is_none());
+    for (quad, field) in [
+        (
+            r#""center": [0, 0, 0], "size": [0, 1]"#,
+            "phantoms[0].quad.size",
+        ),
+        (
+            r#""center": [0, 0, 0], "size": [1, 1], "subdivisions": 0"#,
+            "phantoms[0].quad.subdivisions",
+        ),
+        (
+            r#""center": [0, 1e39, 0], "size": [1, 1]"#,
+            "phantoms[0].quad.center",
+        ),
+    ] {
+        let json = format!(r#"{{"name": "t", "phantoms": [{{"id": "p", "quad": {{{quad}}}}}]}}"#);
+        assert_eq!(invalid_field(&json), field, "{quad}");
+    }
+}

@@ -1,0 +1,234 @@
+//! Phantom shadows on the GPU (`shaders/src/phantom.wgsl`): the scene's phantoms (proxy
+//! geometry of real surfaces) drawn in a user's view into a shadow target, rgb = the ratio of
+//! environment light with the virtual meshes to without, a = 1 where a phantom is. The
+//! composite multiplies the video by it, so the bunny's soft shadow falls on the real table
+//! and follows the room's light. The transfer vectors come from the scene
+//! ([`PhantomShadow`](crate::scene::PhantomShadow)); this pass is made once per scene, only
+//! when it has phantoms and precomputed transfer.
+
+use std::borrow::Cow;
+use std::num::NonZeroU64;
+
+use wgpu::util::DeviceExt;
+
+use super::projection::PixelRect;
+use crate::scene::{Aabb, Scene};
+
+/// The shadow target's format: ratios in [0, 1] interpolated across the surface.
+pub(super) const SHADOW_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba16Float;
+
+/// `Shading` of `phantom.wgsl`.
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+struct ShadingUniforms {
+    count: [u32; 4],
+    radiance: [[f32; 4]; 25],
+}
+
+#[derive(Debug)]
+pub(super) struct PhantomPass {
+    pipeline: wgpu::RenderPipeline,
+    shading: wgpu::BindGroup,
+    vertices: wgpu::Buffer,
+    indices: wgpu::Buffer,
+    index_count: u32,
+    /// World bounds of every phantom, for the screen region the composite covers.
+    pub bounds: Vec<Aabb>,
+}
+
+fn storage_init(device: &wgpu::Device, label: &str, data: &[f32]) -> wgpu::Buffer {
+    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents: bytemuck::cast_slice(data),
+        usage: wgpu::BufferUsages::STORAGE,
+    })
+}
+
+impl PhantomPass {
+    /// The pass for `scene`'s phantoms; `None` when it has none with shadows to take.
+    /// `frame_layout` is the mesh pass's camera layout, which the draw shares.
+    pub fn new(
+        device: &wgpu::Device,
+        scene: &Scene,
+        frame_layout: &wgpu::BindGroupLayout,
+    ) -> Option<Self> {
+        let env = scene.environment.as_ref()?;
+        if env.phantom_shadows.len() != scene.phantoms.len() || scene.phantoms.is_empty() {
+            return None;
+        }
+        let mut positions: Vec<[f32; 3]> = Vec::new();
+        let mut indices: Vec<u32> = Vec::new();
+        let (mut occluded, mut free) = (Vec::new(), Vec::new());
+        for (phantom, shadow) in scene.phantoms.iter().zip(&env.phantom_shadows) {
+            let base = positions.len() as u32;
+            positions.extend(phantom.positions());
+            indices.extend(phantom.indices().iter().map(|i| base + i));
+            occluded.extend_from_slice(&shadow.occluded.coefficients);
+            free.extend_from_slice(&shadow.free.coefficients);
+        }
+        let mut radiance = [[0.0f32; 4]; 25];
+        for (slot, c) in radiance.iter_mut().zip(&env.radiance) {
+            *slot = [c[0] as f32, c[1] as f32, c[2] as f32, 0.0];
+        }
+        let count = crate::sh::basis::coefficient_count(env.order) as u32;
+        let uniforms = ShadingUniforms {
+            count: [count, 0, 0, 0],
+            radiance,
+        };
+        let uniform_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("phantom shading"),
+            contents: bytemuck::bytes_of(&uniforms),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let storage_entry = |binding| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::VERTEX,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only: true },
+                has_dynamic_offset: false,
+                min_binding_size: NonZeroU64::new(4),
+            },
+            count: None,
+        };
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("phantom shading"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: NonZeroU64::new(size_of::<ShadingUniforms>() as u64),
+                    },
+                    count: None,
+                },
+                storage_entry(1),
+                storage_entry(2),
+            ],
+        });
+        let occluded = storage_init(device, "phantom transfer, occluded", &occluded);
+        let free = storage_init(device, "phantom transfer, free", &free);
+        let shading = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("phantom shading"),
+            layout: &layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: uniform_buffer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: occluded.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: free.as_entire_binding(),
+                },
+            ],
+        });
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("phantom.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::PHANTOM)),
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("phantom"),
+            bind_group_layouts: &[Some(frame_layout), Some(&layout)],
+            immediate_size: 0,
+        });
+        let attributes = wgpu::vertex_attr_array![0 => Float32x3];
+        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("phantom"),
+            layout: Some(&pipeline_layout),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs_main"),
+                compilation_options: Default::default(),
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: 12,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &attributes,
+                })],
+            },
+            primitive: wgpu::PrimitiveState {
+                topology: wgpu::PrimitiveTopology::TriangleList,
+                // Seen from above or below alike.
+                cull_mode: None,
+                ..Default::default()
+            },
+            // The video under a virtual surface is hidden by it anyway: no depth test.
+            depth_stencil: None,
+            multisample: Default::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &module,
+                entry_point: Some("fs_main"),
+                compilation_options: Default::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: SHADOW_FORMAT,
+                    blend: None,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let vertices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("phantom vertices"),
+            contents: bytemuck::cast_slice(&positions),
+            usage: wgpu::BufferUsages::VERTEX,
+        });
+        let index_count = indices.len() as u32;
+        let indices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("phantom indices"),
+            contents: bytemuck::cast_slice(&indices),
+            usage: wgpu::BufferUsages::INDEX,
+        });
+        Some(Self {
+            pipeline,
+            shading,
+            vertices,
+            indices,
+            index_count,
+            bounds: scene.phantoms.iter().map(|p| p.world_bounds()).collect(),
+        })
+    }
+
+    /// Records the draw into `target` (cleared to "no phantom, no shadow" first), rasterising
+    /// only inside `scissor`; `frame` is the user's mesh-pass camera bind group.
+    pub fn record(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        target: &wgpu::TextureView,
+        frame: &wgpu::BindGroup,
+        scissor: PixelRect,
+    ) {
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("phantom shadows"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: target,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color {
+                        r: 1.0,
+                        g: 1.0,
+                        b: 1.0,
+                        a: 0.0,
+                    }),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: None,
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_scissor_rect(scissor.x, scissor.y, scissor.width, scissor.height);
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, frame, &[]);
+        pass.set_bind_group(1, &self.shading, &[]);
+        pass.set_vertex_buffer(0, self.vertices.slice(..));
+        pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
+        pass.draw_indexed(0..self.index_count, 0, 0..1);
+    }
+}
