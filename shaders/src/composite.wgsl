@@ -43,6 +43,8 @@ const FLAG_SHADOW: u32 = 16u;
 // whether or not a lane needs them, so only code compiled out costs nothing. Even then the
 // transfer applies only where `transfer.counts.z` says the statistics allow it.
 override TRANSFER: u32 = 0u;
+// Whether the scene has phantom shadows to look up (again compiled out where it has none).
+override PHANTOMS: bool = false;
 const TRANSFER_RENDER: u32 = 1u;
 const TRANSFER_VIDEO: u32 = 2u;
 
@@ -214,7 +216,7 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
     // under a mask. Most of a keyed frame is hard matte with nothing rendered over it.
     // (Phantom relighting will also have to leave the real pixels alone.)
     let cloth = keyed && matte_code == 0u;
-    let shadowed = has_camera && (params.flags & FLAG_SHADOW) != 0u;
+    let shadowed = PHANTOMS && has_camera && (params.flags & FLAG_SHADOW) != 0u;
     let shadow_px = textureLoad(shadow, vec2<i32>(select(vec2<u32>(0u), pixel, shadowed)), 0);
     let in_shadow = shadowed && shadow_px.a > 0.0 && !cloth;
     let plain = !(coverage > 0.0) && !adjust_video && !in_shadow

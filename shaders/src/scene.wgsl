@@ -83,7 +83,7 @@ fn vs_main(in: VertexIn, @builtin(vertex_index) vertex: u32) -> VertexOut {
     out.world_position = world.xyz;
     out.world_normal = mesh.normal_from_model * in.normal;
     // A frame's environment lighting with precomputed transfer: one dot product per vertex.
-    let count = lighting.environment.y;
+    let count = TRANSFER_COUNT;
     var transferred = vec3<f32>(0.0);
     for (var i = 0u; i < count; i++) {
         transferred += transfer[vertex * count + i] * lighting.sh_radiance[i].rgb;
@@ -98,6 +98,13 @@ fn safe_normalize(v: vec3<f32>) -> vec3<f32> {
     return select(vec3<f32>(0.0), v * inverseSqrt(len2), len2 > 1e-30);
 }
 
+// SH bands of E(n) (`lighting.environment.x`) and transfer coefficients per vertex
+// (`lighting.environment.y`), as pipeline constants: a CPU rasteriser pays for a loop's
+// structure even when it runs no iteration, so a scene without environment light compiles
+// none of it.
+override SH_BANDS: u32 = 0u;
+override TRANSFER_COUNT: u32 = 0u;
+
 // E(n) = sum_lm E_lm Y_lm(n), the real SH basis by the same recurrence as `sh::basis`:
 // (c, s) = (Re, Im) (x + i y)^m, P_m^m = (2m - 1)!!, P_{m+1}^m = z (2m + 1) P_m^m,
 // P_l^m = ((2l - 1) z P_{l-1}^m - (l + m - 1) P_{l-2}^m) / (l - m). Equation 13 of Ramamoorthi
@@ -107,7 +114,7 @@ fn sh_irradiance(n: vec3<f32>) -> vec3<f32> {
     var c = 1.0;
     var s = 0.0;
     var p_mm = 1.0;
-    let bands = lighting.environment.x;
+    let bands = SH_BANDS;
     for (var m = 0u; m < bands; m++) {
         if (m > 0u) {
             let c_next = c * n.x - s * n.y;

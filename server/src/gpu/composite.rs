@@ -134,7 +134,9 @@ pub(super) struct CompositePass {
 }
 
 impl CompositePass {
-    pub fn new(device: &wgpu::Device, render_format: wgpu::TextureFormat) -> Self {
+    /// The pipelines; `phantoms` compiles in the phantom-shadow lookup (scenes without
+    /// phantoms do not pay for it).
+    pub fn new(device: &wgpu::Device, render_format: wgpu::TextureFormat, phantoms: bool) -> Self {
         use wgpu::util::DeviceExt;
         let storage = |binding, read_only, min: u64| wgpu::BindGroupLayoutEntry {
             binding,
@@ -214,6 +216,7 @@ impl CompositePass {
             let mut constants: Vec<(&str, f64)> =
                 lab.iter().map(|(k, v)| (k.as_str(), *v)).collect();
             constants.push(("TRANSFER", f64::from(t as u32)));
+            constants.push(("PHANTOMS", if phantoms { 1.0 } else { 0.0 }));
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some("composite"),
                 layout: Some(&pipeline_layout),

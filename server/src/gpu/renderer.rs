@@ -64,13 +64,15 @@ impl Renderer {
         let device = gpu.device().clone();
         let scopes = ErrorScopes::push(&device);
         let scene_pass = ScenePass::new(&device, scene);
-        let composite = CompositePass::new(&device, super::scene_pass::COLOR_FORMAT);
+
         let color = ColorStatsPass::new(&device);
         let key = scene.keying.enabled.then(|| KeyPass::new(gpu)).transpose();
         let phantoms = match &scene_pass {
             Ok(Some(pass)) => PhantomPass::new(&device, scene, pass.frame_layout()),
             _ => None,
         };
+        let composite =
+            CompositePass::new(&device, super::scene_pass::COLOR_FORMAT, phantoms.is_some());
         let imposters = match (&scene_pass, &key) {
             (Ok(Some(pass)), Ok(Some(_))) => {
                 Some(ImposterPass::new(&device, gpu.queue(), pass.frame_layout()))

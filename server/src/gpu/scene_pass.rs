@@ -317,7 +317,15 @@ impl ScenePass {
             }],
         });
 
-        let pipeline = Self::pipeline(device, &[&frame_layout, &lighting_layout, &mesh_layout]);
+        let shading = LightingUniforms::new(scene).environment;
+        let pipeline = Self::pipeline(
+            device,
+            &[&frame_layout, &lighting_layout, &mesh_layout],
+            &[
+                ("SH_BANDS", f64::from(shading[0])),
+                ("TRANSFER_COUNT", f64::from(shading[1])),
+            ],
+        );
         Ok(Some(Self {
             pipeline,
             frame_layout,
@@ -332,6 +340,7 @@ impl ScenePass {
     fn pipeline(
         device: &wgpu::Device,
         layouts: &[&wgpu::BindGroupLayout; 3],
+        constants: &[(&str, f64)],
     ) -> wgpu::RenderPipeline {
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("scene.wgsl"),
@@ -349,7 +358,10 @@ impl ScenePass {
             vertex: wgpu::VertexState {
                 module: &module,
                 entry_point: Some("vs_main"),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
                 buffers: &[Some(wgpu::VertexBufferLayout {
                     array_stride: size_of::<Vertex>() as u64,
                     step_mode: wgpu::VertexStepMode::Vertex,
@@ -375,7 +387,10 @@ impl ScenePass {
             fragment: Some(wgpu::FragmentState {
                 module: &module,
                 entry_point: Some("fs_main"),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
                 targets: &[Some(wgpu::ColorTargetState {
                     format: COLOR_FORMAT,
                     blend: None,
