@@ -94,22 +94,7 @@ struct Partial {
 const COVERED: f32 = 0.5;
 
 
-// log2 of positive, finite, normal x: exponent plus log2 of the mantissa reduced to
-// [sqrt(1/2), sqrt(2)), from 2 atanh(s) / ln 2 with s = (m - 1) / (m + 1), |s| <= 0.172,
-// whose odd series to s^9 leaves an error below 3e-10: exact to f32 rounding.
-fn log2_positive(x: vec3<f32>) -> vec3<f32> {
-    let bits = bitcast<vec3<u32>>(x);
-    var e = vec3<f32>((bits >> vec3<u32>(23u)) & vec3<u32>(0xffu)) - 127.0;
-    var m = bitcast<vec3<f32>>((bits & vec3<u32>(0x7fffffu)) | vec3<u32>(0x3f800000u));
-    let high = m > vec3<f32>(1.4142135);
-    m = select(m, m * 0.5, high);
-    e = select(e, e + 1.0, high);
-    let s = (m - 1.0) / (m + 1.0);
-    let z = s * s;
-    let series = 2.8853900817779268 + z * (0.9617966939259756 + z * (0.5770780163555854
-        + z * (0.4121985831111324 + z * 0.3205988979753252)));
-    return e + s * series;
-}
+// log2_positive: `fast_math.wgsl`, appended.
 
 fn rgb_to_lab(rgb: vec3<f32>) -> vec3<f32> {
     let lms = max(lms_from_rgb() * rgb, vec3<f32>(lms_floor));

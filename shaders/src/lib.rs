@@ -2,7 +2,8 @@
 //!
 //! The renderer builds its shader modules from these constants, so the binary never reads a
 //! shader from disk; `tests/validate.rs` parses and validates each entry of [`ALL`] with naga
-//! the way wgpu does, and checks that no `.wgsl` file in this folder is missing from [`ALL`].
+//! the way wgpu does, and checks that no `.wgsl` file in this folder is missing from [`ALL`]
+//! or [`PARTS`] (functions appended to the shaders that use them).
 
 /// Mesh pass: transforms, two-sided Lambert diffuse from the scene's light, its SH environment
 /// irradiance (up to order 4) and ambient, linear-light colour and coverage out. Entry points
@@ -12,11 +13,17 @@ pub const SCENE: &str = include_str!("scene.wgsl");
 /// Composite compute pass: Reinhard colour transfer of the render (or the video), linear-light
 /// blend of the render over the camera frame, exact sRGB encode with rounding, packed RGBA8
 /// out. Entry point `cs_main`, workgroup 16x16.
-pub const COMPOSITE: &str = include_str!("composite.wgsl");
+pub const COMPOSITE: &str = concat!(
+    include_str!("composite.wgsl"),
+    include_str!("fast_math.wgsl")
+);
 
 /// Colour statistics, stage 1: per-invocation Welford l-alpha-beta moments of the camera frame
 /// and the render over a strided grid. Entry point `cs_main`, workgroup 64.
-pub const COLOR_STATS: &str = include_str!("color_stats.wgsl");
+pub const COLOR_STATS: &str = concat!(
+    include_str!("color_stats.wgsl"),
+    include_str!("fast_math.wgsl")
+);
 
 /// Colour statistics, stage 2: Chan merge of the partials, temporal smoothing, and the
 /// transfer's per-channel coefficients. Entry point `cs_main`, one workgroup of 64.
@@ -25,7 +32,7 @@ pub const COLOR_REDUCE: &str = include_str!("color_reduce.wgsl");
 /// Chroma key compute pass: soft matte on normalised chroma with dark and bright guards,
 /// spill suppression, speck clean-up; packed RGBA8 (despilled colour, matte in alpha) out.
 /// Entry points `cs_matte` and `cs_specks`, workgroup 64, 32 pixels of a row per invocation.
-pub const KEY: &str = include_str!("key.wgsl");
+pub const KEY: &str = concat!(include_str!("key.wgsl"), include_str!("fast_math.wgsl"));
 
 /// Imposters: people as upright cards in the shared world, alpha-tested against their
 /// silhouette, drawn depth only (for depth-aware compositing, and later as shadow casters).
@@ -41,6 +48,13 @@ pub const SILHOUETTE: &str = include_str!("silhouette.wgsl");
 /// ratio of environment light with the virtual meshes to without. Entry points `vs_main`,
 /// `fs_main`.
 pub const PHANTOM: &str = include_str!("phantom.wgsl");
+
+/// Bit-level `log2_positive` and `exp2_clamped`, appended to the shaders that use them
+/// ([`COMPOSITE`], [`COLOR_STATS`], [`KEY`]) rather than copied into each.
+pub const FAST_MATH: &str = include_str!("fast_math.wgsl");
+
+/// Files appended to shaders rather than pipelines of their own.
+pub const PARTS: &[(&str, &str)] = &[("fast_math.wgsl", FAST_MATH)];
 
 /// Every shader as (file name, source).
 pub const ALL: &[(&str, &str)] = &[

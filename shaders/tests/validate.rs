@@ -32,6 +32,7 @@ fn every_wgsl_file_is_listed_in_all() {
         .collect();
     let listed: BTreeSet<String> = mrdome_shaders::ALL
         .iter()
+        .chain(mrdome_shaders::PARTS)
         .map(|(name, _)| (*name).to_owned())
         .collect();
     assert_eq!(
@@ -40,7 +41,7 @@ fn every_wgsl_file_is_listed_in_all() {
     );
     assert_eq!(
         listed.len(),
-        mrdome_shaders::ALL.len(),
+        mrdome_shaders::ALL.len() + mrdome_shaders::PARTS.len(),
         "a name appears twice in ALL"
     );
 }
@@ -51,9 +52,14 @@ fn listed_sources_match_their_files() {
     for (name, source) in mrdome_shaders::ALL {
         let on_disk = std::fs::read_to_string(dir.join(name))
             .unwrap_or_else(|err| panic!("reading {name}: {err}"));
-        assert_eq!(
-            &on_disk, source,
-            "{name} in ALL is not the file of that name"
+        // The file itself, or the file with exactly the appended part it uses.
+        let with_part = |part: &str| format!("{on_disk}{part}");
+        assert!(
+            &on_disk == source
+                || mrdome_shaders::PARTS
+                    .iter()
+                    .any(|(_, part)| with_part(part) == *source),
+            "{name} in ALL is not the file of that name (plus one of PARTS)"
         );
     }
 }

@@ -207,8 +207,8 @@ impl ScenePass {
             contents: bytemuck::bytes_of(&LightingUniforms::new(scene)),
             usage: wgpu::BufferUsages::UNIFORM,
         });
-        // Every mesh's transfer vectors in the vertex buffer's order (a placeholder word when
-        // the scene has none).
+        // Every mesh's transfer vectors in the vertex buffer's order; one unused word when the
+        // scene has none, since a binding cannot be empty (the shader reads none of it then).
         let mut transfer: Vec<f32> = scene
             .environment
             .as_ref()

@@ -447,19 +447,8 @@ fn quad_obj(normal: [f64; 3]) -> String {
 
 #[test]
 fn environment_light_matches_equation_13_and_band_convolution() {
+    use crate::sh::GRACE_CATHEDRAL as GRACE;
     use crate::sh::{ShCoefficients, irradiance, irradiance_eq13};
-    // Ramamoorthi & Hanrahan's Grace Cathedral coefficients (`../shared/data/README.md`).
-    const GRACE: [[f64; 3]; 9] = [
-        [0.79, 0.44, 0.54],
-        [0.39, 0.35, 0.60],
-        [-0.34, -0.18, -0.27],
-        [-0.29, -0.06, 0.01],
-        [-0.11, -0.05, -0.12],
-        [-0.26, -0.22, -0.47],
-        [-0.16, -0.09, -0.15],
-        [0.56, 0.21, 0.14],
-        [0.21, -0.05, -0.30],
-    ];
     let gpu = gpu();
     let dir = std::env::temp_dir().join(format!("mrdome-env-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -522,18 +511,8 @@ fn environment_light_matches_equation_13_and_band_convolution() {
 
 #[test]
 fn precomputed_transfer_lights_each_vertex_by_a_dot_product() {
+    use crate::sh::GRACE_CATHEDRAL as GRACE;
     use crate::sh::{ShCoefficients, irradiance_eq13};
-    const GRACE: [[f64; 3]; 9] = [
-        [0.79, 0.44, 0.54],
-        [0.39, 0.35, 0.60],
-        [-0.34, -0.18, -0.27],
-        [-0.29, -0.06, 0.01],
-        [-0.11, -0.05, -0.12],
-        [-0.26, -0.22, -0.47],
-        [-0.16, -0.09, -0.15],
-        [0.56, 0.21, 0.14],
-        [0.21, -0.05, -0.30],
-    ];
     let gpu = gpu();
     let dir = std::env::temp_dir().join(format!("mrdome-prt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");

@@ -92,3 +92,17 @@ pub enum ShError {
     #[error("invalid parameter: {0}")]
     Parameter(String),
 }
+
+/// Ramamoorthi & Hanrahan's Grace Cathedral coefficients (`../shared/data/README.md`).
+#[cfg(test)]
+pub(crate) const GRACE_CATHEDRAL: [[f64; 3]; 9] = [
+    [0.79, 0.44, 0.54],
+    [0.39, 0.35, 0.60],
+    [-0.34, -0.18, -0.27],
+    [-0.29, -0.06, 0.01],
+    [-0.11, -0.05, -0.12],
+    [-0.26, -0.22, -0.47],
+    [-0.16, -0.09, -0.15],
+    [0.56, 0.21, 0.14],
+    [0.21, -0.05, -0.30],
+];

@@ -133,6 +133,14 @@ impl KeyUniforms {
     }
 }
 
+/// What a user's key uniforms were made from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum KeySource {
+    /// A keyer, and the backdrop when the plain frame is written.
+    Keyed(Keyer, Option<u32>),
+    PassThrough,
+}
+
 /// The key pipelines; one per device, shared by every user.
 #[derive(Debug)]
 pub struct KeyPass {
@@ -153,6 +161,9 @@ pub struct KeyTargets {
     bind_group: wgpu::BindGroup,
     /// What the uniform buffer holds (written before the next submission).
     current: KeyUniforms,
+    /// What `current` was made from, so that a frame with the same key rebuilds nothing (the
+    /// uniforms carry two 256-entry tables computed in f64).
+    made_from: Option<KeySource>,
     /// Whether a plain-frame buffer is bound.
     plain: bool,
 }
@@ -335,6 +346,7 @@ impl KeyPass {
             keyed,
             bind_group,
             current,
+            made_from: Some(KeySource::Keyed(*keyer, None)),
             plain: plain.is_some(),
         })
     }
@@ -350,6 +362,11 @@ impl KeyPass {
     /// targets were made with: the video on real pixels, `backdrop` on the cloth.
     pub fn set_keyer_over(&self, targets: &mut KeyTargets, keyer: &Keyer, backdrop: Option<u32>) {
         let backdrop = backdrop.filter(|_| targets.plain);
+        let source = KeySource::Keyed(*keyer, backdrop);
+        if targets.made_from == Some(source) {
+            return;
+        }
+        targets.made_from = Some(source);
         let uniforms = KeyUniforms::new(keyer, targets.width, targets.height).with_plain(backdrop);
         if targets.current != uniforms {
             self.queue
@@ -362,6 +379,10 @@ impl KeyPass {
     /// unchanged, alpha included, for frames that come without a
     /// key colour, so the composite still finds the frame where it reads it.
     pub fn set_pass_through(&self, targets: &mut KeyTargets) {
+        if targets.made_from == Some(KeySource::PassThrough) {
+            return;
+        }
+        targets.made_from = Some(KeySource::PassThrough);
         let uniforms = KeyUniforms {
             size: [targets.width, targets.height],
             words_per_row: targets.width.div_ceil(RUN),

@@ -8,18 +8,7 @@ use crate::sh::{
     irradiance_error, project,
 };
 
-/// Ramamoorthi & Hanrahan's Grace Cathedral coefficients (`../shared/data/README.md`).
-const GRACE: [[f64; 3]; 9] = [
-    [0.79, 0.44, 0.54],
-    [0.39, 0.35, 0.60],
-    [-0.34, -0.18, -0.27],
-    [-0.29, -0.06, 0.01],
-    [-0.11, -0.05, -0.12],
-    [-0.26, -0.22, -0.47],
-    [-0.16, -0.09, -0.15],
-    [0.56, 0.21, 0.14],
-    [0.21, -0.05, -0.30],
-];
+use crate::sh::GRACE_CATHEDRAL as GRACE;
 
 fn assert_close(got: [f64; 3], want: [f64; 3], tol: f64, what: &str) {
     for c in 0..3 {
