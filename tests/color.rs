@@ -2,15 +2,13 @@
 //! is answered with the settings in force, refuses bad values without ending the session, and
 //! leaves every other user's frames exactly as they were.
 
-use std::time::Duration;
-
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
     CameraFrameHeader, ClientMessage, ColorTransferUpdate, ErrorCode, Hello, KeyColor,
     OutputFormat, PixelFormat, ServerMessage,
 };
 use mrdome_server::config::Config;
-use mrdome_tests::{demo_scene, start_server_with, unkeyed_demo_scene};
+use mrdome_tests::{demo_scene, next_event, start_server_with, unkeyed_demo_scene};
 
 const W: u32 = 320;
 const H: u32 = 240;
@@ -38,19 +36,12 @@ fn header(sequence: u64) -> CameraFrameHeader {
     }
 }
 
-async fn next(client: &mut Client) -> ServerEvent {
-    tokio::time::timeout(Duration::from_secs(10), client.next_event())
-        .await
-        .expect("an answer within 10 s")
-        .expect("event")
-}
-
 async fn frame(client: &mut Client, sequence: u64, video: &[u8]) -> Vec<u8> {
     client
         .send_frame(&header(sequence), video)
         .await
         .expect("send");
-    match next(client).await {
+    match next_event(client).await {
         ServerEvent::Frame(f) => {
             assert_eq!(f.header.sequence, sequence);
             f.payload.to_vec()
@@ -96,7 +87,7 @@ async fn one_users_knobs_change_their_frames_and_nobody_elses() {
     ann.send(&ClientMessage::SetColorTransfer(update))
         .await
         .expect("send");
-    match next(&mut ann).await {
+    match next_event(&mut ann).await {
         ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer }) => {
             assert_eq!(
                 (color_transfer.variance_blend, color_transfer.mean_blend),
@@ -132,7 +123,7 @@ async fn one_users_knobs_change_their_frames_and_nobody_elses() {
     }))
     .await
     .expect("send");
-    match next(&mut ann).await {
+    match next_event(&mut ann).await {
         ServerEvent::Message(ServerMessage::Error(e)) => {
             assert_eq!((e.code, e.fatal), (ErrorCode::BadMessage, false));
             assert!(e.message.contains("stride"), "{}", e.message);
@@ -149,7 +140,7 @@ async fn one_users_knobs_change_their_frames_and_nobody_elses() {
     .await
     .expect("send");
     assert!(matches!(
-        next(&mut ann).await,
+        next_event(&mut ann).await,
         ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer }) if !color_transfer.enabled
     ));
     let ann_plain = frame(&mut ann, 4, &video).await;

@@ -15,7 +15,7 @@ use mrdome_protocol::{
 use mrdome_server::config::Config;
 use mrdome_server::imposter::Card;
 use mrdome_server::scene::Scene;
-use mrdome_tests::{repo_root, start_server, start_server_with};
+use mrdome_tests::{next_event, repo_root, start_server, start_server_with};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -99,13 +99,6 @@ fn header(sequence: u64, pose: Pose) -> CameraFrameHeader {
     }
 }
 
-async fn next(client: &mut Client) -> ServerEvent {
-    tokio::time::timeout(Duration::from_secs(20), client.next_event())
-        .await
-        .expect("an answer within 20 s")
-        .expect("event")
-}
-
 async fn join(server: &mrdome_server::server::RunningServer, name: &str, key: [u8; 3]) -> Client {
     let [r, g, b] = key;
     let hello = Hello::new("demo", name, KeyColor::new(r, g, b)).with_output(OutputFormat::Rgba8);
@@ -121,7 +114,7 @@ async fn rendered(client: &mut Client, sequence: u64, pose: Pose, video: &[u8]) 
         .await
         .expect("send");
     loop {
-        match next(client).await {
+        match next_event(client).await {
             ServerEvent::Frame(f) => {
                 assert_eq!(f.header.sequence, sequence);
                 return f.payload.to_vec();
@@ -252,7 +245,7 @@ async fn grey_keys_are_refused_and_calibration_finds_the_cloth() {
         ..Default::default()
     };
     ann.send(&ClientMessage::SetKey(grey)).await.expect("send");
-    match next(&mut ann).await {
+    match next_event(&mut ann).await {
         ServerEvent::Message(ServerMessage::Error(e)) => {
             assert_eq!(e.code, ErrorCode::BadMessage);
             assert!(!e.fatal);
@@ -267,7 +260,7 @@ async fn grey_keys_are_refused_and_calibration_finds_the_cloth() {
     ann.send(&ClientMessage::SetKey(update))
         .await
         .expect("send");
-    match next(&mut ann).await {
+    match next_event(&mut ann).await {
         ServerEvent::Message(ServerMessage::Key { key }) => {
             assert_eq!(key.key_color, KeyColor::new(30, 60, 220));
             assert!((key.similarity - 0.3).abs() < 1e-6);
@@ -293,7 +286,7 @@ async fn grey_keys_are_refused_and_calibration_finds_the_cloth() {
     let mut calibrated = None;
     let mut frame = false;
     while calibrated.is_none() || !frame {
-        match next(&mut ann).await {
+        match next_event(&mut ann).await {
             ServerEvent::Message(ServerMessage::Key { key }) => calibrated = Some(key),
             ServerEvent::Frame(_) => frame = true,
             other => panic!("unexpected {other:?}"),

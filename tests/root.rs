@@ -3,6 +3,7 @@
 
 mod color;
 mod dome;
+mod environment;
 mod errors;
 mod golden;
 mod scenes;

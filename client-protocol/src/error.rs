@@ -72,6 +72,9 @@ pub enum ErrorCode {
     BadPose,
     /// The payload parsed as a frame but the image inside does not decode.
     UndecodableImage,
+    /// A message that the server takes only so often (environment captures) came too soon
+    /// after the last ones and was dropped.
+    RateLimited,
     /// The server failed; the message says nothing more about why.
     Internal,
     /// The server is stopping; the connection closes with 1001.
@@ -89,7 +92,7 @@ pub enum Phase {
 
 impl ErrorCode {
     /// Every code, in documentation order.
-    pub const ALL: [ErrorCode; 17] = [
+    pub const ALL: [ErrorCode; 18] = [
         Self::BadMessage,
         Self::UnknownMessage,
         Self::HandshakeRequired,
@@ -105,6 +108,7 @@ impl ErrorCode {
         Self::PayloadMismatch,
         Self::BadPose,
         Self::UndecodableImage,
+        Self::RateLimited,
         Self::Internal,
         Self::ShuttingDown,
     ];
@@ -127,6 +131,7 @@ impl ErrorCode {
             Self::PayloadMismatch => "payload_mismatch",
             Self::BadPose => "bad_pose",
             Self::UndecodableImage => "undecodable_image",
+            Self::RateLimited => "rate_limited",
             Self::Internal => "internal",
             Self::ShuttingDown => "shutting_down",
         }
@@ -176,7 +181,8 @@ impl ErrorCode {
             | Self::BadDimensions
             | Self::PayloadMismatch
             | Self::BadPose
-            | Self::UndecodableImage => None,
+            | Self::UndecodableImage
+            | Self::RateLimited => None,
         }
     }
 }

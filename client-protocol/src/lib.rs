@@ -63,8 +63,9 @@ pub use color_transfer::{
 };
 pub use error::{ErrorCode, Phase, ProtocolError, close};
 pub use frame::{
-    CameraFrame, CameraFrameHeader, FrameError, PixelFormat, RenderedFrame, RenderedFrameHeader,
-    STAGES, Stage,
+    CameraFrame, CameraFrameHeader, EnvironmentFormat, EnvironmentFrame, EnvironmentFrameHeader,
+    FrameError, MAX_ENVIRONMENT_TEXELS, PixelFormat, RenderedFrame, RenderedFrameHeader, STAGES,
+    Stage,
 };
 pub use keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 pub use messages::{

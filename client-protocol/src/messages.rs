@@ -103,6 +103,14 @@ pub enum ServerMessage {
     Key {
         key: KeySettings,
     },
+    /// An environment capture was projected and now lights the scene (approached with the
+    /// scene's smoothing): its capture time, and the radiance SH coefficients it gave after
+    /// the scene's window and intensity, in DESIGN's order.
+    Environment {
+        capture_time_us: u64,
+        order: u8,
+        coefficients: Vec<[f32; 3]>,
+    },
 }
 
 const CLIENT_TYPES: [&str; 8] = [
@@ -115,13 +123,14 @@ const CLIENT_TYPES: [&str; 8] = [
     "ping",
     "bye",
 ];
-const SERVER_TYPES: [&str; 6] = [
+const SERVER_TYPES: [&str; 7] = [
     "welcome",
     "error",
     "pong",
     "output",
     "color_transfer",
     "key",
+    "environment",
 ];
 
 impl ClientMessage {

@@ -9,7 +9,8 @@ use crate::color_transfer::{
 };
 use crate::error::ErrorCode;
 use crate::frame::{
-    CameraFrame, CameraFrameHeader, PixelFormat, RenderedFrame, RenderedFrameHeader,
+    CameraFrame, CameraFrameHeader, EnvironmentFrame, MAX_ENVIRONMENT_TEXELS, PixelFormat,
+    RenderedFrame, RenderedFrameHeader,
 };
 use crate::keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 use crate::messages::{
@@ -306,16 +307,21 @@ proptest! {
     }
 
     #[test]
-    fn parsers_survive_arbitrary_bytes(bytes in prop::collection::vec(any::<u8>(), 0..256), prefix in 0usize..3) {
+    fn parsers_survive_arbitrary_bytes(bytes in prop::collection::vec(any::<u8>(), 0..256), prefix in 0usize..4) {
         // Most random bytes fail at the magic; a real prefix takes them deeper.
         let mut msg = match prefix {
             0 => Vec::new(),
             1 => b"MRDF\x01\x00\x54\x00".to_vec(),
+            2 => b"MREN\x01\x00\x20\x00".to_vec(),
             _ => b"MRDR\x01\x00\x28\x00".to_vec(),
         };
         msg.extend_from_slice(&bytes);
         if let Ok(frame) = CameraFrame::parse(&msg, &Limits::default()) {
             prop_assert_eq!(frame.payload.len(), frame.header.payload_len as usize);
+        }
+        if let Ok(frame) = EnvironmentFrame::parse(&msg, &Limits::default()) {
+            prop_assert_eq!(frame.payload.len(), frame.header.payload_len as usize);
+            prop_assert!(u64::from(frame.header.width) * u64::from(frame.header.height) <= MAX_ENVIRONMENT_TEXELS);
         }
         if let Ok(frame) = RenderedFrame::parse(&msg) {
             prop_assert_eq!(frame.payload.len(), frame.header.payload_len as usize);

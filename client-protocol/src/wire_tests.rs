@@ -118,6 +118,17 @@ fn snapshot_server_messages() {
         },
     };
     insta::assert_snapshot!("server_key", key.to_json());
+    let environment = ServerMessage::Environment {
+        capture_time_us: 1_250_000,
+        order: 1,
+        coefficients: vec![
+            [3.5, 3.0, 2.5],
+            [0.0, 0.25, 0.0],
+            [1.0, 0.75, 0.5],
+            [-0.5, 0.0, 0.125],
+        ],
+    };
+    insta::assert_snapshot!("server_environment", environment.to_json());
 }
 
 /// The camera header whose bytes `PROTOCOL.md` shows, annotated.

@@ -7,6 +7,7 @@
 //! runtime and sends it. [`http`] builds the router; [`server::run`] serves it until shutdown.
 
 pub mod bench;
+pub mod capture;
 pub mod chroma_key;
 pub mod codec;
 pub mod color_transfer;

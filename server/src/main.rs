@@ -30,6 +30,8 @@ enum Command {
     Render(render_cmd::RenderArgs),
     /// Drive a server with synthetic camera clients and report rates and latencies.
     Load(load::LoadArgs),
+    /// Stream an HDR probe to a server as live environment light, turning as it goes.
+    Capture(mrdome_server::capture::CaptureArgs),
     /// Chroma key one frame to an 8-bit grey matte (255 = real), as the server keys.
     Key(mrdome_server::chroma_key::cli::KeyArgs),
     /// Spherical harmonics of an environment probe: coefficients, irradiance, error.
@@ -75,6 +77,9 @@ fn main() -> ExitCode {
         Command::Serve(args) => serve(args),
         Command::Render(args) => render_cmd::run(&args),
         Command::Load(args) => runtime().and_then(|rt| rt.block_on(load::run(args))),
+        Command::Capture(args) => {
+            runtime().and_then(|rt| rt.block_on(mrdome_server::capture::run(&args)))
+        }
         Command::Key(args) => mrdome_server::chroma_key::cli::run(&args),
         Command::Bench {
             which: BenchCommand::Key(args),

@@ -24,6 +24,8 @@ use crate::gpu::{Frame, FrameTargets, Gpu, Renderer};
 use crate::metrics::{DropReason, Metrics};
 use crate::people::Dome;
 use crate::scene::Scene;
+use crate::sh::ShCoefficients;
+use crate::sh::live::{EnvironmentFeed, LiveLight};
 
 /// Server-side time spent on one frame in each stage, in the order of `mrdome_protocol::STAGES`.
 #[derive(Debug, Clone, Copy, Default)]
@@ -102,6 +104,7 @@ impl RenderService {
         scene: Arc<Scene>,
         metrics: Metrics,
         tracked: TrackedPoses,
+        environment: Arc<EnvironmentFeed>,
     ) -> anyhow::Result<(Self, DeviceSummary)> {
         let queue = FrameQueue::new();
         let (ready_tx, ready_rx) = std_mpsc::sync_channel(1);
@@ -125,7 +128,9 @@ impl RenderService {
                         };
                         if ready_tx.send(Ok(summary)).is_ok() {
                             let dome = Dome::new(scene.floor_y);
-                            RenderLoop::new(renderer, metrics, dome, tracked).run(&thread_queue);
+                            let live = LiveEnvironment::new(&scene, environment);
+                            RenderLoop::new(renderer, metrics, dome, tracked, live)
+                                .run(&thread_queue);
                         }
                     }
                     Err(err) => {
@@ -183,22 +188,66 @@ struct UserGpu {
     color: Smoothing,
 }
 
+/// The scene's environment light as live captures move it: the feed the sessions publish
+/// to, the smoothed light, and the last capture taken from the feed.
+struct LiveEnvironment {
+    feed: Arc<EnvironmentFeed>,
+    light: LiveLight,
+    seen: u64,
+}
+
+impl LiveEnvironment {
+    /// `None` for a scene without environment light (sessions refuse captures then).
+    fn new(scene: &Scene, feed: Arc<EnvironmentFeed>) -> Option<Self> {
+        let env = scene.environment.as_ref()?;
+        let initial = ShCoefficients::new(env.order, env.radiance.clone()).ok()?;
+        Some(Self {
+            feed,
+            light: LiveLight::new(&initial, env.smoothing_half_life_s),
+            seen: 0,
+        })
+    }
+
+    /// Takes the newest capture, moves the light one frame toward it, and gives the renderer
+    /// the result when it changed.
+    fn update(&mut self, renderer: &Renderer, now: Instant) {
+        if let Some(target) = self.feed.newer_than(&mut self.seen)
+            && !self.light.retarget(&target)
+        {
+            tracing::error!("an environment capture of another SH order reached the renderer");
+        }
+        if let Some(radiance) = self.light.advance(now)
+            && let Err(err) = renderer.set_environment(radiance)
+        {
+            tracing::error!(cause = %err, "cannot update the environment light");
+        }
+    }
+}
+
 struct RenderLoop {
     renderer: Renderer,
     metrics: Metrics,
     users: HashMap<UserId, UserGpu>,
     dome: Dome,
     tracked: TrackedPoses,
+    environment: Option<LiveEnvironment>,
 }
 
 impl RenderLoop {
-    fn new(renderer: Renderer, metrics: Metrics, dome: Dome, tracked: TrackedPoses) -> Self {
+    fn new(
+        renderer: Renderer,
+        metrics: Metrics,
+        dome: Dome,
+        tracked: TrackedPoses,
+        environment: Option<LiveEnvironment>,
+    ) -> Self {
         Self {
             renderer,
             metrics,
             users: HashMap::new(),
             dome,
             tracked,
+            environment,
         }
     }
 
@@ -318,6 +367,9 @@ impl RenderLoop {
             arrival: received_at,
         };
         let transfer = state.color.request(&color_transfer, time);
+        if let Some(live) = &mut self.environment {
+            live.update(&self.renderer, Instant::now());
+        }
         let tracked = (self.tracked)();
         let people = self
             .dome

@@ -33,7 +33,9 @@
 //!   "environment": {"probe": "grace.hdr" or "coefficients": [[r, g, b], ...] (DESIGN's order),
 //!                   "order": 2, "window": "none" or "auto" or W, "intensity": 1.0,
 //!                   "transfer_samples": 256 (visibility rays per vertex; 0: no
-//!                   self-shadowing, plain irradiance)}                             (none)
+//!                   self-shadowing, plain irradiance),
+//!                   "smoothing_half_life_s": 0.25 (approach to each live capture; 0: at once)}
+//!                                                                                  (none)
 //!   "phantoms": [{"id": "table", "quad": {"center": [x, y, z], "size": [sx, sz],
 //!                 "subdivisions": 32}}]     real horizontal surfaces that take shadows ([])
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
@@ -285,6 +287,10 @@ pub struct PhantomShadow {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Environment {
     pub order: usize,
+    /// How the probe became `radiance`; live captures are projected the same way.
+    pub projection: crate::sh::live::Projection,
+    /// Half-life in seconds of the approach to each live capture (0: at once).
+    pub smoothing_half_life_s: f64,
     pub radiance: Vec<[f64; 3]>,
     pub irradiance: Vec<[f64; 3]>,
     /// Per mesh, when the scene asks for precomputed transfer (the default).

@@ -20,6 +20,7 @@ use crate::frame_slot::{FrameQueue, UserId};
 use crate::metrics::Metrics;
 use crate::render_thread::{DeviceSummary, RenderService, TrackedPoses};
 use crate::scene::{Keying, Scene};
+use crate::sh::live::{EnvironmentFeed, Projection};
 
 /// What the server knows of a connected user. The render thread reads the tracked poses
 /// ([`ServerState::poses`]) for the imposters.
@@ -45,6 +46,11 @@ pub struct ServerState {
     scene_color_transfer: OnceLock<ColorTransferSettings>,
     /// The scene's keying: each new session's key settings; set when serving starts.
     scene_keying: OnceLock<Keying>,
+    /// How live environment captures are projected; `None` when the scene has no environment
+    /// light. Set when serving starts.
+    scene_environment: OnceLock<Option<Projection>>,
+    /// The newest live environment capture, for the render thread.
+    pub environment: Arc<EnvironmentFeed>,
     pub user_permits: Arc<Semaphore>,
     next_user: AtomicU64,
     users: Mutex<BTreeMap<UserId, UserInfo>>,
@@ -65,6 +71,8 @@ impl ServerState {
             render: OnceLock::new(),
             scene_color_transfer: OnceLock::new(),
             scene_keying: OnceLock::new(),
+            scene_environment: OnceLock::new(),
+            environment: Arc::new(EnvironmentFeed::default()),
             next_user: AtomicU64::new(1),
             users: Mutex::new(BTreeMap::new()),
             stop: CancellationToken::new(),
@@ -89,6 +97,11 @@ impl ServerState {
     /// The scene's colour-transfer settings (the defaults before serving starts).
     pub fn scene_color_transfer(&self) -> ColorTransferSettings {
         self.scene_color_transfer.get().copied().unwrap_or_default()
+    }
+
+    /// How the scene projects environment captures, if it has environment light.
+    pub fn scene_environment(&self) -> Option<Projection> {
+        self.scene_environment.get().copied().flatten()
     }
 
     pub fn scene_keying(&self) -> Keying {
@@ -197,6 +210,10 @@ pub async fn run_with_state(
     if state.scene_keying.set(scene.keying).is_err() {
         tracing::warn!("serving the same state twice: keeping the first scene's keying");
     }
+    let projection = scene.environment.as_ref().map(|e| e.projection);
+    if state.scene_environment.set(projection).is_err() {
+        tracing::warn!("serving the same state twice: keeping the first scene's environment");
+    }
     let app = crate::http::app(Arc::clone(&state));
     let stop = state.stop.clone();
     let serve = tokio::spawn(
@@ -213,8 +230,10 @@ pub async fn run_with_state(
     let metrics = state.metrics.clone();
     let poses = Arc::clone(&state);
     let tracked: TrackedPoses = Arc::new(move || poses.poses());
+    let feed = Arc::clone(&state.environment);
     let started =
-        tokio::task::spawn_blocking(move || RenderService::start(scene, metrics, tracked)).await;
+        tokio::task::spawn_blocking(move || RenderService::start(scene, metrics, tracked, feed))
+            .await;
     let service = match started {
         Ok(Ok((service, device))) => {
             tracing::info!(adapter = %device.adapter, backend = %device.backend, kind = %device.device_type, "render device ready");

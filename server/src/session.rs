@@ -10,9 +10,9 @@ use std::time::{Duration, Instant};
 use axum::body::Bytes;
 use axum::extract::ws::{CloseFrame, Message, WebSocket};
 use mrdome_protocol::{
-    CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, ErrorCode, ErrorMessage,
-    Hello, KeySettings, OutputFormat, PROTOCOL_VERSION, Phase, PixelFormat, RenderedFrameHeader,
-    ServerMessage, Welcome,
+    CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, EnvironmentFrame,
+    ErrorCode, ErrorMessage, Hello, KeySettings, OutputFormat, PROTOCOL_VERSION, Phase,
+    PixelFormat, RenderedFrameHeader, ServerMessage, Welcome,
 };
 use tokio::sync::mpsc;
 
@@ -22,10 +22,15 @@ use crate::frame_slot::{FrameQueue, PendingFrame, UserFrames, UserId};
 use crate::metrics::DropReason;
 use crate::render_thread::{RenderOutcome, RenderedRgba};
 use crate::server::{ServerState, UserInfo};
+use crate::sh::{EnvironmentMap, ShCoefficients};
 
 /// Results the render thread may hold for one user before it drops the next (counted as
 /// `backlog`): one being sent, one ready.
 pub const OUTCOME_CAPACITY: usize = 2;
+
+/// Environment captures per second one user may send; more are dropped (`rate_limited`).
+/// Lighting needs a few a second; each costs a projection on the blocking pool.
+pub const MAX_ENVIRONMENT_RATE: f32 = 10.0;
 
 /// Serves one upgraded connection until the client leaves, errs fatally, or the server stops.
 pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
@@ -65,6 +70,7 @@ pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
         queue: Arc::clone(&queue),
         output: hello.output,
         bucket: TokenBucket::new(state.config.limits.max_fps),
+        environment_bucket: TokenBucket::new(MAX_ENVIRONMENT_RATE),
         codec: None,
         jpeg: Vec::new(),
         color_transfer: state.scene_color_transfer(),
@@ -169,6 +175,8 @@ struct Session {
     queue: Arc<FrameQueue>,
     output: OutputFormat,
     bucket: TokenBucket,
+    /// Caps environment captures at [`MAX_ENVIRONMENT_RATE`].
+    environment_bucket: TokenBucket,
     /// Taken out while an encode runs on the blocking pool, put back after.
     codec: Option<JpegCodec>,
     /// The JPEG output buffer, reused from frame to frame likewise.
@@ -218,6 +226,9 @@ impl Session {
     /// Handles one client message. `Ok(false)` ends the session; `Err` means the socket failed.
     async fn on_message(&mut self, socket: &mut WebSocket, message: Message) -> Result<bool, ()> {
         match message {
+            Message::Binary(bytes) if mrdome_protocol::frame::is_environment(&bytes) => {
+                self.on_environment(socket, bytes).await.map(|()| true)
+            }
             Message::Binary(bytes) => self.on_frame(socket, bytes).await.map(|()| true),
             Message::Text(text) => self.on_control(socket, text.as_str()).await,
             Message::Close(_) => Ok(false),
@@ -322,6 +333,76 @@ impl Session {
             }
         }
         Ok(true)
+    }
+
+    /// A live environment capture: decoded and projected off the async runtime, published as
+    /// the light every view moves toward, and acknowledged with its coefficients. A capture
+    /// that cannot be used is refused with the reason; the light stays as it was.
+    async fn on_environment(&mut self, socket: &mut WebSocket, bytes: Bytes) -> Result<(), ()> {
+        let header = match EnvironmentFrame::parse(&bytes, &self.state.config.limits) {
+            Ok(frame) => frame.header,
+            Err(err) => {
+                let error = ErrorMessage::recoverable(err.code(), err.to_string(), None);
+                return self.send_error(socket, error).await;
+            }
+        };
+        let Some(projection) = self.state.scene_environment() else {
+            let message = "this scene has no environment light to update: give it an \
+                           `environment` block";
+            let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
+            return self.send_error(socket, error).await;
+        };
+        if !self.environment_bucket.take(Instant::now()) {
+            self.state.metrics.dropped(DropReason::RateLimited);
+            let message = format!(
+                "environment capture dropped: at most {MAX_ENVIRONMENT_RATE} per second are taken"
+            );
+            let error = ErrorMessage::recoverable(ErrorCode::RateLimited, message, None);
+            return self.send_error(socket, error).await;
+        }
+        let payload = bytes.slice(bytes.len() - header.payload_len as usize..);
+        let joined = tokio::task::spawn_blocking(move || -> Result<ShCoefficients, String> {
+            let frame = EnvironmentFrame {
+                header,
+                payload: &payload,
+            };
+            let map = match frame.rgb32f_texels() {
+                Some(texels) => EnvironmentMap::new(header.width, header.height, texels),
+                None => EnvironmentMap::from_hdr_bytes_sized(&payload, header.width, header.height),
+            }
+            .map_err(|e| e.to_string())?;
+            projection.project(&map).map_err(|e| e.to_string())
+        })
+        .await;
+        let radiance = match joined {
+            Ok(Ok(radiance)) => radiance,
+            Ok(Err(reason)) => {
+                let message =
+                    format!("environment capture refused, the light is unchanged: {reason}");
+                let error = ErrorMessage::recoverable(ErrorCode::UndecodableImage, message, None);
+                return self.send_error(socket, error).await;
+            }
+            Err(_) => {
+                tracing::error!(user = self.id, "environment projection task failed");
+                return Err(());
+            }
+        };
+        let reply = ServerMessage::Environment {
+            capture_time_us: header.capture_time_us,
+            order: radiance.order() as u8,
+            coefficients: radiance
+                .as_slice()
+                .iter()
+                .map(|c| c.map(|v| v as f32))
+                .collect(),
+        };
+        self.state.environment.publish(radiance);
+        tracing::debug!(
+            user = self.id,
+            capture_time_us = header.capture_time_us,
+            "environment capture published"
+        );
+        send_json(socket, &reply).await
     }
 
     /// Records the key now in force and tells the client.

@@ -43,6 +43,15 @@ pub async fn start_server_with(config: Config, scene: Arc<Scene>) -> RunningServ
         .expect("server starts")
 }
 
+/// The next thing the server sends `client`, waiting at most 30 s (lavapipe on a busy machine
+/// can take seconds for a first frame).
+pub async fn next_event(client: &mut mrdome_protocol::Client) -> mrdome_protocol::ServerEvent {
+    tokio::time::timeout(std::time::Duration::from_secs(30), client.next_event())
+        .await
+        .expect("an answer within 30 s")
+        .expect("event")
+}
+
 /// A plain HTTP/1.1 GET; returns the status code and body.
 pub async fn http_get(server: &RunningServer, path: &str) -> (u16, String) {
     let mut stream = tokio::net::TcpStream::connect(server.addr)

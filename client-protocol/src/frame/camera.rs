@@ -85,13 +85,13 @@ impl<'a> CameraFrame<'a> {
     /// (`bad_dimensions`, `frame_too_large`), payload length (`payload_mismatch`), pose
     /// (`bad_pose`).
     pub fn parse(msg: &'a [u8], limits: &Limits) -> Result<Self, FrameError> {
-        let header_len = read_prefix(msg, CAMERA_MAGIC, "MRDF", CAMERA_HEADER_VERSION)?;
-        if usize::from(header_len) < CAMERA_HEADER_LEN {
-            return Err(FrameError::HeaderLength {
-                header_len,
-                min: CAMERA_HEADER_LEN,
-            });
-        }
+        let header_len = read_prefix(
+            msg,
+            CAMERA_MAGIC,
+            "MRDF",
+            CAMERA_HEADER_VERSION,
+            CAMERA_HEADER_LEN,
+        )?;
         let truncated = FrameError::Truncated {
             len: msg.len(),
             header_len,

@@ -5,10 +5,15 @@
 //! that lets the parsers take arbitrary bytes without ever slicing past the end.
 
 mod camera;
+mod environment;
 mod rendered;
 
 pub use camera::{
     CAMERA_HEADER_LEN, CAMERA_HEADER_VERSION, CAMERA_MAGIC, CameraFrame, CameraFrameHeader,
+};
+pub use environment::{
+    ENVIRONMENT_HEADER_LEN, ENVIRONMENT_HEADER_VERSION, ENVIRONMENT_MAGIC, EnvironmentFormat,
+    EnvironmentFrame, EnvironmentFrameHeader, MAX_ENVIRONMENT_TEXELS,
 };
 pub use rendered::{
     RENDERED_HEADER_BASE_LEN, RENDERED_HEADER_VERSION, RENDERED_MAGIC, RenderedFrame,
@@ -111,6 +116,20 @@ pub enum FrameError {
     JpegTooShort { payload_len: u32 },
     #[error("bad pose: {0}")]
     Pose(#[from] PoseError),
+    #[error("unknown environment format {value} (1 = Radiance .hdr, 2 = RGB32F)")]
+    EnvironmentFormat { value: u8 },
+    #[error("environment capture of {width}x{height} texels is over the limit of {max_texels}")]
+    TooManyTexels {
+        width: u32,
+        height: u32,
+        max_texels: u64,
+    },
+    #[error("RGB32F capture of {width}x{height} needs {} payload bytes, header says {payload_len}", EnvironmentFormat::rgb32f_len(*.width, *.height))]
+    Rgb32fSize {
+        width: u32,
+        height: u32,
+        payload_len: u32,
+    },
 }
 
 impl FrameError {
@@ -121,16 +140,26 @@ impl FrameError {
             | Self::HeaderLength { .. }
             | Self::Truncated { .. }
             | Self::PixelFormat { .. }
+            | Self::EnvironmentFormat { .. }
             | Self::Reserved { .. } => ErrorCode::BadHeader,
             Self::UnsupportedVersion { .. } => ErrorCode::UnsupportedVersion,
             Self::Empty { .. } | Self::Dimensions { .. } => ErrorCode::BadDimensions,
-            Self::TooManyPixels { .. } | Self::PayloadTooLarge { .. } => ErrorCode::FrameTooLarge,
-            Self::LengthMismatch { .. } | Self::Rgba8Size { .. } | Self::JpegTooShort { .. } => {
-                ErrorCode::PayloadMismatch
-            }
+            Self::TooManyPixels { .. }
+            | Self::TooManyTexels { .. }
+            | Self::PayloadTooLarge { .. } => ErrorCode::FrameTooLarge,
+            Self::LengthMismatch { .. }
+            | Self::Rgba8Size { .. }
+            | Self::Rgb32fSize { .. }
+            | Self::JpegTooShort { .. } => ErrorCode::PayloadMismatch,
             Self::Pose(_) => ErrorCode::BadPose,
         }
     }
+}
+
+/// Whether a binary message starts as an environment capture (`MREN`) rather than a camera
+/// frame.
+pub fn is_environment(msg: &[u8]) -> bool {
+    msg.starts_with(&ENVIRONMENT_MAGIC)
 }
 
 /// Checks shared by both headers once the fixed part has been read: the size and payload
@@ -165,12 +194,14 @@ fn check_payload(
     }
 }
 
-/// The first 8 bytes both headers share: magic, header version, header length.
+/// The first 8 bytes every header shares: magic, header version, and a header length of at
+/// least `min_len`.
 fn read_prefix(
     msg: &[u8],
     magic: [u8; 4],
     expected: &'static str,
     version: u16,
+    min_len: usize,
 ) -> Result<u16, FrameError> {
     let mut r = Reader::new(msg);
     let (Some(found), Some(found_version), Some(header_len)) = (r.bytes::<4>(), r.u16(), r.u16())
@@ -187,6 +218,12 @@ fn read_prefix(
         return Err(FrameError::UnsupportedVersion {
             version: found_version,
             supported: version,
+        });
+    }
+    if usize::from(header_len) < min_len {
+        return Err(FrameError::HeaderLength {
+            header_len,
+            min: min_len,
         });
     }
     Ok(header_len)

@@ -120,13 +120,13 @@ impl<'a> RenderedFrame<'a> {
     /// `bad_header`, `unsupported_version`, `bad_dimensions` or `payload_mismatch`, checked in
     /// the order `PROTOCOL.md` documents.
     pub fn parse(msg: &'a [u8]) -> Result<Self, FrameError> {
-        let header_len = read_prefix(msg, RENDERED_MAGIC, "MRDR", RENDERED_HEADER_VERSION)?;
-        if usize::from(header_len) < RENDERED_HEADER_BASE_LEN {
-            return Err(FrameError::HeaderLength {
-                header_len,
-                min: RENDERED_HEADER_BASE_LEN,
-            });
-        }
+        let header_len = read_prefix(
+            msg,
+            RENDERED_MAGIC,
+            "MRDR",
+            RENDERED_HEADER_VERSION,
+            RENDERED_HEADER_BASE_LEN,
+        )?;
         let truncated = FrameError::Truncated {
             len: msg.len(),
             header_len,

@@ -118,6 +118,8 @@ pub enum RenderError {
     NonFiniteRender { index: usize },
     #[error("these targets have no texture for a caller's render")]
     NoRenderTarget,
+    #[error("cannot take this environment light: {0}")]
+    Environment(String),
 }
 
 /// Error scopes around a block of GPU calls, so a validation or out-of-memory error becomes a

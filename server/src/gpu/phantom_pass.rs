@@ -29,6 +29,8 @@ struct ShadingUniforms {
 pub(super) struct PhantomPass {
     pipeline: wgpu::RenderPipeline,
     shading: wgpu::BindGroup,
+    /// `Shading`, whose radiance a live environment capture rewrites.
+    shading_buffer: wgpu::Buffer,
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
     index_count: u32,
@@ -66,10 +68,7 @@ impl PhantomPass {
             occluded.extend_from_slice(&shadow.occluded.coefficients);
             free.extend_from_slice(&shadow.free.coefficients);
         }
-        let mut radiance = [[0.0f32; 4]; 25];
-        for (slot, c) in radiance.iter_mut().zip(&env.radiance) {
-            *slot = [c[0] as f32, c[1] as f32, c[2] as f32, 0.0];
-        }
+        let radiance = super::scene_pass::radiance_uniforms(&env.radiance);
         let count = crate::sh::basis::coefficient_count(env.order) as u32;
         let uniforms = ShadingUniforms {
             count: [count, 0, 0, 0],
@@ -78,7 +77,7 @@ impl PhantomPass {
         let uniform_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("phantom shading"),
             contents: bytemuck::bytes_of(&uniforms),
-            usage: wgpu::BufferUsages::UNIFORM,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         });
         let storage_entry = |binding| wgpu::BindGroupLayoutEntry {
             binding,
@@ -186,11 +185,19 @@ impl PhantomPass {
         Some(Self {
             pipeline,
             shading,
+            shading_buffer: uniform_buffer,
             vertices,
             indices,
             index_count,
             bounds: scene.phantoms.iter().map(|p| p.world_bounds()).collect(),
         })
+    }
+
+    /// Shadows every later frame in the light of these radiance coefficients (a live capture).
+    pub fn set_radiance(&self, queue: &wgpu::Queue, radiance: &[[f64; 3]]) {
+        let radiance = super::scene_pass::radiance_uniforms(radiance);
+        let offset = std::mem::offset_of!(ShadingUniforms, radiance) as u64;
+        queue.write_buffer(&self.shading_buffer, offset, bytemuck::bytes_of(&radiance));
     }
 
     /// Records the draw into `target` (cleared to "no phantom, no shadow" first), rasterising

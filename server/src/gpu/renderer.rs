@@ -53,6 +53,8 @@ pub struct Renderer {
     mesh_bounds: Vec<Aabb>,
     /// The scene's colour transfer, for frames that do not bring their own.
     scene_transfer: TransferRequest,
+    /// SH order of the scene's environment light, when it has one.
+    environment_order: Option<usize>,
 }
 
 impl Renderer {
@@ -101,7 +103,37 @@ impl Renderer {
             phantoms,
             backdrop: u32::from_le_bytes([r, g, b, 255]),
             scene_transfer: TransferRequest::from_settings(&scene.color_transfer),
+            environment_order: scene.environment.as_ref().map(|e| e.order),
         })
+    }
+
+    /// Lights every frame submitted from now on by these environment radiance coefficients
+    /// (DESIGN's order, the scene's SH order; a live capture, projected as the scene's probe
+    /// was): the meshes' environment light and the phantoms' shadows both follow.
+    ///
+    /// # Errors
+    /// [`RenderError::Environment`] when the scene has no environment light or the
+    /// coefficients are not of its order.
+    pub fn set_environment(&self, radiance: &[[f64; 3]]) -> Result<(), RenderError> {
+        let Some(order) = self.environment_order else {
+            return Err(RenderError::Environment(
+                "the scene has no environment light".into(),
+            ));
+        };
+        let expected = crate::sh::basis::coefficient_count(order);
+        if radiance.len() != expected {
+            return Err(RenderError::Environment(format!(
+                "order {order} takes {expected} coefficients, got {}",
+                radiance.len()
+            )));
+        }
+        if let Some(pass) = &self.scene_pass {
+            pass.set_environment(&self.queue, order, radiance);
+        }
+        if let Some(phantoms) = &self.phantoms {
+            phantoms.set_radiance(&self.queue, radiance);
+        }
+        Ok(())
     }
 
     /// Whether frames run the mesh pass (the scene has meshes).

@@ -82,27 +82,16 @@ impl LightingUniforms {
             None => ([0.0; 4], [0.0, 1.0, 0.0, 0.0]),
         };
         let a = scene.ambient;
-        let mut sh = [[0.0f32; 4]; 25];
-        let mut sh_radiance = [[0.0f32; 4]; 25];
+        let (mut sh, mut sh_radiance) = ([[0.0f32; 4]; 25], [[0.0f32; 4]; 25]);
         let mut bands = 0;
         let mut per_vertex = 0;
         if let Some(env) = &scene.environment {
-            for (slot, c) in sh_radiance.iter_mut().zip(&env.radiance) {
-                *slot = [c[0] as f32, c[1] as f32, c[2] as f32, 0.0];
-            }
+            (sh, sh_radiance) = environment_uniforms(env.order, &env.radiance);
             // Precomputed transfer replaces E(n) where the scene has it.
             if env.transfer.is_some() {
                 per_vertex = crate::sh::basis::coefficient_count(env.order) as u32;
             } else {
                 bands = env.order as u32 + 1;
-            }
-            for l in 0..=env.order {
-                for m in -(l as i64)..=(l as i64) {
-                    let i = crate::sh::basis::index(l, m);
-                    let k = crate::sh::basis::normalisation(l, m.unsigned_abs() as usize);
-                    let c = env.irradiance[i];
-                    sh[i] = [(c[0] * k) as f32, (c[1] * k) as f32, (c[2] * k) as f32, 0.0];
-                }
             }
         }
         Self {
@@ -115,6 +104,35 @@ impl LightingUniforms {
             sh_radiance,
         }
     }
+}
+
+/// Radiance coefficients L_lm as the shaders take them (DESIGN's order, one `vec4` each), for
+/// the mesh pass's precomputed transfer and the phantoms' shadows.
+pub(super) fn radiance_uniforms(radiance: &[[f64; 3]]) -> [[f32; 4]; 25] {
+    let mut out = [[0.0f32; 4]; 25];
+    for (slot, c) in out.iter_mut().zip(radiance) {
+        *slot = [c[0] as f32, c[1] as f32, c[2] as f32, 0.0];
+    }
+    out
+}
+
+/// `Lighting.sh` and `Lighting.sh_radiance` of `scene.wgsl` for an environment of `order`
+/// with these radiance coefficients: the irradiance coefficients A_l L_lm with the basis
+/// normalisation folded in, and the radiance itself.
+fn environment_uniforms(order: usize, radiance: &[[f64; 3]]) -> ([[f32; 4]; 25], [[f32; 4]; 25]) {
+    use crate::sh::basis;
+    let mut sh = [[0.0f32; 4]; 25];
+    for l in 0..=order {
+        let a = crate::sh::irradiance::CLAMPED_COSINE_BANDS[l];
+        for m in -(l as i64)..=(l as i64) {
+            let i = basis::index(l, m);
+            let k = a * basis::normalisation(l, m.unsigned_abs() as usize);
+            if let Some(c) = radiance.get(i) {
+                sh[i] = [(c[0] * k) as f32, (c[1] * k) as f32, (c[2] * k) as f32, 0.0];
+            }
+        }
+    }
+    (sh, radiance_uniforms(radiance))
 }
 
 /// Group 2 of `scene.wgsl`: one mesh's transform and material.
@@ -139,6 +157,8 @@ pub(super) struct ScenePass {
     pipeline: wgpu::RenderPipeline,
     frame_layout: wgpu::BindGroupLayout,
     lighting: wgpu::BindGroup,
+    /// `Lighting`, rewritten where a live environment capture changes the light.
+    lighting_buffer: wgpu::Buffer,
     meshes: wgpu::BindGroup,
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
@@ -205,7 +225,7 @@ impl ScenePass {
         let lighting_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("scene lighting"),
             contents: bytemuck::bytes_of(&LightingUniforms::new(scene)),
-            usage: wgpu::BufferUsages::UNIFORM,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         });
         // Every mesh's transfer vectors in the vertex buffer's order; one unused word when the
         // scene has none, since a binding cannot be empty (the shader reads none of it then).
@@ -330,6 +350,7 @@ impl ScenePass {
             pipeline,
             frame_layout,
             lighting,
+            lighting_buffer,
             meshes,
             vertices: vertex_buffer,
             indices: index_buffer,
@@ -400,6 +421,18 @@ impl ScenePass {
             multiview_mask: None,
             cache: None,
         })
+    }
+
+    /// Lights every later frame by an environment of `order` with these radiance
+    /// coefficients (a live capture): rewrites the two SH arrays of `Lighting` in place.
+    pub fn set_environment(&self, queue: &wgpu::Queue, order: usize, radiance: &[[f64; 3]]) {
+        let (sh, sh_radiance) = environment_uniforms(order, radiance);
+        let mut bytes = Vec::with_capacity(2 * size_of_val(&sh));
+        bytes.extend_from_slice(bytemuck::bytes_of(&sh));
+        bytes.extend_from_slice(bytemuck::bytes_of(&sh_radiance));
+        // `sh` and `sh_radiance` are the last two fields, adjacent.
+        let offset = std::mem::offset_of!(LightingUniforms, sh) as u64;
+        queue.write_buffer(&self.lighting_buffer, offset, &bytes);
     }
 
     /// The layout of group 0 (one user's camera), which the imposter draw shares.

@@ -67,6 +67,9 @@ const MAX_PHANTOM_SUBDIVISIONS: u32 = 256;
 const DEFAULT_TRANSFER_SAMPLES: u32 = 256;
 /// More rays than this buy nothing measurable and cost minutes per mesh.
 const MAX_TRANSFER_SAMPLES: u32 = 16384;
+/// Half-life of the approach to each live environment capture: a jump in the room's light
+/// shows in a quarter of a second, and the noise of captures a few times a second is averaged.
+const DEFAULT_SMOOTHING_HALF_LIFE_S: f64 = 0.25;
 
 /// A probe (relative to the scene file) or radiance coefficients; the rest optional.
 #[derive(Deserialize)]
@@ -84,6 +87,8 @@ struct EnvironmentFile {
     intensity: Option<f64>,
     #[serde(default)]
     transfer_samples: Option<u32>,
+    #[serde(default)]
+    smoothing_half_life_s: Option<f64>,
 }
 
 /// Every field optional; the defaults are [`KeyParams::default`]'s, keying on.
@@ -463,13 +468,39 @@ impl Checker<'_> {
                 sh::basis::MAX_ORDER
             ));
         }
+        let window = match &file.window {
+            Some(w) => w
+                .parse()
+                .map_err(|e: String| self.error("environment.window", e))?,
+            None => sh::window::Window::None,
+        };
+        let intensity = file.intensity.unwrap_or(1.0);
+        if !(intensity.is_finite() && intensity >= 0.0) {
+            return fail(format!(
+                "intensity must be finite and >= 0, got {intensity}"
+            ));
+        }
+        let half_life = file
+            .smoothing_half_life_s
+            .unwrap_or(DEFAULT_SMOOTHING_HALF_LIFE_S);
+        if !(half_life.is_finite() && (0.0..=60.0).contains(&half_life)) {
+            return fail(format!(
+                "smoothing_half_life_s must be 0 to 60 seconds, got {half_life}"
+            ));
+        }
+        let projection = sh::live::Projection {
+            order,
+            window,
+            intensity,
+        };
         let radiance = match (&file.probe, &file.coefficients) {
             (Some(probe), None) => {
                 let path = base_dir.join(probe);
                 let map = sh::envmap::EnvironmentMap::load_hdr(&path).map_err(|e| {
                     self.error("environment.probe", format!("{}: {e}", path.display()))
                 })?;
-                sh::project::project(&map, order)
+                projection
+                    .project(&map)
                     .map_err(|e| self.error("environment", e.to_string()))?
             }
             (None, Some(coefficients)) => {
@@ -480,32 +511,17 @@ impl Checker<'_> {
                         coefficients.len()
                     ));
                 }
-                ShCoefficients::new(order, coefficients[..have].to_vec())
-                    .map_err(|e| self.error("environment.coefficients", e.to_string()))?
+                let given = ShCoefficients::new(order, coefficients[..have].to_vec())
+                    .map_err(|e| self.error("environment.coefficients", e.to_string()))?;
+                projection
+                    .finish(&given)
+                    .map_err(|e| self.error("environment.window", e.to_string()))?
             }
             _ => return fail("give exactly one of probe and coefficients".into()),
         };
-        let window = match &file.window {
-            Some(w) => w
-                .parse()
-                .map_err(|e: String| self.error("environment.window", e))?,
-            None => sh::window::Window::None,
-        };
-        let (windowed, _) = sh::window::apply(window, &radiance)
-            .map_err(|e| self.error("environment.window", e.to_string()))?;
-        let intensity = file.intensity.unwrap_or(1.0);
-        if !(intensity.is_finite() && intensity >= 0.0) {
-            return fail(format!(
-                "intensity must be finite and >= 0, got {intensity}"
-            ));
-        }
-        let scaled = |c: &ShCoefficients| -> Vec<[f64; 3]> {
-            c.as_slice()
-                .iter()
-                .map(|c| c.map(|v| v * intensity))
-                .collect()
-        };
-        let irradiance = scaled(&sh::irradiance::irradiance_coefficients(&windowed));
+        let irradiance = sh::irradiance::irradiance_coefficients(&radiance)
+            .as_slice()
+            .to_vec();
         let samples = file.transfer_samples.unwrap_or(DEFAULT_TRANSFER_SAMPLES);
         if samples > MAX_TRANSFER_SAMPLES {
             return fail(format!(
@@ -540,7 +556,9 @@ impl Checker<'_> {
         };
         Ok(Environment {
             order,
-            radiance: scaled(&windowed),
+            projection,
+            smoothing_half_life_s: half_life,
+            radiance: radiance.as_slice().to_vec(),
             irradiance,
             transfer,
             phantom_shadows,

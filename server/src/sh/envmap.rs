@@ -136,6 +136,19 @@ impl EnvironmentMap {
     /// [`ShError::Decode`] (with an empty path) for bytes that are not a valid file, else as
     /// [`EnvironmentMap::new`].
     pub fn from_hdr_bytes(bytes: &[u8]) -> Result<Self, ShError> {
+        Self::decode_hdr(bytes, None)
+    }
+
+    /// Decodes Radiance `.hdr` bytes that must be `width` x `height` (a live capture whose
+    /// header gave its size): another size is refused before any texel is decoded.
+    ///
+    /// # Errors
+    /// [`ShError::Parameter`] for another size, else as [`EnvironmentMap::from_hdr_bytes`].
+    pub fn from_hdr_bytes_sized(bytes: &[u8], width: u32, height: u32) -> Result<Self, ShError> {
+        Self::decode_hdr(bytes, Some((width, height)))
+    }
+
+    fn decode_hdr(bytes: &[u8], expected: Option<(u32, u32)>) -> Result<Self, ShError> {
         use image::ImageDecoder;
         let decode_error = |source| ShError::Decode {
             path: Default::default(),
@@ -148,6 +161,13 @@ impl EnvironmentMap {
             .filter(|e| e.is_finite() && *e > 0.0)
             .unwrap_or(1.0);
         let (width, height) = decoder.dimensions();
+        if let Some((w, h)) = expected
+            && (w, h) != (width, height)
+        {
+            return Err(ShError::Parameter(format!(
+                "the file is {width}x{height}, its header said {w}x{h}"
+            )));
+        }
         check_size(width, height)?;
         let mut raw = vec![0u8; decoder.total_bytes() as usize];
         decoder.read_image(&mut raw).map_err(decode_error)?;

@@ -22,6 +22,7 @@ pub mod cli;
 pub mod envmap;
 mod font;
 pub mod irradiance;
+pub mod live;
 pub mod plot;
 pub mod point_basis;
 pub mod probes;
