@@ -141,6 +141,25 @@ impl Pose {
         ]
     }
 
+    /// The world direction (unit length) of the ray through pixel coordinates `pixel`, the
+    /// inverse of [`Pose::project`]: `project(position + t * ray) == pixel` for every t > 0.
+    /// `None` for intrinsics with a zero focal length.
+    pub fn pixel_ray(&self, pixel: [f64; 2]) -> Option<[f64; 3]> {
+        let k = self.intrinsics;
+        let (fx, fy) = (f64::from(k.fx), f64::from(k.fy));
+        if fx == 0.0 || fy == 0.0 {
+            return None;
+        }
+        let c = [
+            (pixel[0] - f64::from(k.cx)) / fx,
+            -(pixel[1] - f64::from(k.cy)) / fy,
+            -1.0,
+        ];
+        let w = self.rotate_to_world(c);
+        let len = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+        Some(w.map(|v| v / len))
+    }
+
     /// Projects a world point to pixel coordinates (f64 reference). `None` behind the camera.
     pub fn project(&self, world: [f64; 3]) -> Option<[f64; 2]> {
         let d = [
@@ -239,6 +258,19 @@ mod tests {
 
     fn intrinsics() -> Intrinsics {
         Intrinsics::from_vertical_fov(640, 480, 60.0)
+    }
+
+    #[test]
+    fn a_pixel_ray_projects_back_to_its_pixel() {
+        let pose = Pose::look_at([1.0, 1.5, 2.0], [0.0, 0.5, -1.0], intrinsics()).expect("pose");
+        for pixel in [[0.0, 0.0], [320.0, 240.0], [611.25, 17.5]] {
+            let ray = pose.pixel_ray(pixel).expect("ray");
+            let at = |t: f64| std::array::from_fn(|i| f64::from(pose.position[i]) + t * ray[i]);
+            for t in [0.5, 3.0] {
+                let back = pose.project(at(t)).expect("in front");
+                assert!((back[0] - pixel[0]).abs() < 1e-4 && (back[1] - pixel[1]).abs() < 1e-4);
+            }
+        }
     }
 
     #[test]

@@ -16,6 +16,7 @@ pub mod frame_slot;
 pub mod gpu;
 pub mod http;
 pub mod imposter;
+pub mod lights;
 pub mod load;
 pub mod metrics;
 pub mod people;

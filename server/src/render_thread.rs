@@ -211,10 +211,16 @@ impl LiveEnvironment {
     /// Takes the newest capture, moves the light one frame toward it, and gives the renderer
     /// the result when it changed.
     fn update(&mut self, renderer: &Renderer, now: Instant) {
-        if let Some(target) = self.feed.newer_than(&mut self.seen)
-            && !self.light.retarget(&target)
-        {
-            tracing::error!("an environment capture of another SH order reached the renderer");
+        if let Some(target) = self.feed.newer_than(&mut self.seen) {
+            if !self.light.retarget(&target.radiance) {
+                tracing::error!("an environment capture of another SH order reached the renderer");
+            }
+            // The point basis lights jump to each capture; their shadow maps are redrawn.
+            if !target.lights.is_empty()
+                && let Err(err) = renderer.set_environment_lights(&target.lights)
+            {
+                tracing::error!(cause = %err, "cannot update the environment's lights");
+            }
         }
         if let Some(radiance) = self.light.advance(now)
             && let Err(err) = renderer.set_environment(radiance)

@@ -18,8 +18,10 @@
 //!   "backdrop_srgb": "#3a3f4a",              or [58, 63, 74]; shown without a camera frame (#808080)
 //!   "ambient": [0.05, 0.055, 0.07],          linear radiance ([0, 0, 0])
 //!   "light": {"kind": "directional", "direction": [-0.55, -0.75, -0.35],   the way light travels
-//!             "color": [1.0, 0.86, 0.68], "intensity": 3.2},
+//!             "color": [1.0, 0.86, 0.68], "intensity": 3.2, "shadows": false},
 //!         or {"kind": "point", "position": [x, y, z], "color": [r, g, b], "intensity": i}  (none)
+//!   "shadows": {"size": 1024, "pcf_grid": 2}  shadow maps: texels a side (64 to 4096), PCF
+//!                                           grid 1, 2 or 4 (1, 4 or 16 bilinear lookups)
 //!   "meshes": [{"id": "bunny", "name": "Stanford bunny", "obj": "bunny_small.obj",
 //!               "albedo": [0.78, 0.74, 0.68], "translation": [0, 0, 0] ([0, 0, 0]),
 //!               "rotation": [0, 0, 0, 1] (identity), "scale": 5.0 or [sx, sy, sz] (1),
@@ -34,14 +36,21 @@
 //!                   "order": 2, "window": "none" or "auto" or W, "intensity": 1.0,
 //!                   "transfer_samples": 256 (visibility rays per vertex; 0: no
 //!                   self-shadowing, plain irradiance),
-//!                   "smoothing_half_life_s": 0.25 (approach to each live capture; 0: at once)}
-//!                                                                                  (none)
+//!                   "smoothing_half_life_s": 0.25 (approach to each live capture; 0: at once),
+//!                   "basis": "sh" or "points" or "points+sh", "lights": 4 (1 to 8),
+//!                   "bright_fraction": 0.01}                                       (none)
 //!   "phantoms": [{"id": "table", "quad": {"center": [x, y, z], "size": [sx, sz],
 //!                 "subdivisions": 32}}]     real horizontal surfaces that take shadows ([])
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
 //!              "dark": 0.5, "bright": 0.92, "clean_specks": false}      (each field as shown)
 //! }
 //! ```
+//!
+//! The environment's `basis` picks how its light is drawn: `sh` as spherical harmonics only;
+//! `points` as `lights` median-cut directional lights (the whole map, `sh::point_basis`), each
+//! casting shadows; `points+sh` the brightest `bright_fraction` of the sphere as that many
+//! shadowed lights and the rest as SH. A point basis needs a `probe`. A directional `light`
+//! casts shadows when it says so; point lights do not yet.
 //!
 //! `color_transfer` is Reinhard's colour matching of the render to the camera frame
 //! (`crate::color_transfer`); users may override all but `mode` with `set_color_transfer`.
@@ -55,6 +64,7 @@ use glam::{DMat4, DQuat, DVec3};
 use mrdome_protocol::{ColorTransferSettings, Intrinsics, Pose};
 
 use crate::chroma_key::KeyParams;
+use crate::lights::{DirectLight, Emitter, ShadowSettings};
 
 mod file;
 mod obj;
@@ -101,6 +111,8 @@ pub enum Light {
         direction: [f32; 3],
         color: [f32; 3],
         intensity: f32,
+        /// Whether the meshes cast shadows in it (on each other and on the phantoms).
+        shadows: bool,
     },
     /// Light from a point, falling off with distance squared.
     Point {
@@ -206,6 +218,11 @@ pub struct Scene {
     /// Proxy geometry of real surfaces. Never drawn as themselves: where they are seen, the
     /// virtual objects' shadows in the environment light attenuate the video.
     pub phantoms: Vec<Phantom>,
+    /// Every direct light the renderer draws: the scene's `light`, then the environment's
+    /// point basis lights.
+    pub lights: Vec<DirectLight>,
+    /// Shadow-map size and filtering for the lights that cast shadows.
+    pub shadow_settings: ShadowSettings,
 }
 
 /// A real horizontal surface (a table top, the floor) as a rectangle facing +y, tessellated into
@@ -297,6 +314,10 @@ pub struct Environment {
     pub transfer: Option<Vec<crate::sh::transfer::Transfer>>,
     /// Per phantom, with precomputed transfer: the shadow the meshes cast on it.
     pub phantom_shadows: Vec<PhantomShadow>,
+    /// The brightest regions as directional lights (`basis` "points" or "points+sh"),
+    /// brightest first, times the intensity; `radiance` is then what is left (points+sh) or
+    /// nothing (points).
+    pub point_lights: Vec<crate::sh::DirectionalLight>,
 }
 
 /// The scene's chroma keying: whether camera frames are keyed at all (a scene without cloth
@@ -342,6 +363,69 @@ impl Scene {
     /// The frame size the scene's viewpoint asks for.
     pub fn viewpoint_size(&self) -> (u32, u32) {
         (self.viewpoint.width, self.viewpoint.height)
+    }
+
+    /// The world bounds of every mesh and phantom (what casts or takes shadows); a unit box
+    /// at the origin for a scene with neither.
+    pub fn bounds(&self) -> Aabb {
+        let mut boxes = self
+            .meshes
+            .iter()
+            .map(|m| m.world_bounds)
+            .chain(self.phantoms.iter().map(Phantom::world_bounds));
+        let Some(first) = boxes.next() else {
+            return Aabb {
+                min: [-0.5; 3],
+                max: [0.5; 3],
+            };
+        };
+        boxes.fold(first, |a, b| Aabb {
+            min: std::array::from_fn(|i| a.min[i].min(b.min[i])),
+            max: std::array::from_fn(|i| a.max[i].max(b.max[i])),
+        })
+    }
+
+    /// The direct lights of the scene's `light` and of `environment_lights` (the environment's
+    /// point basis, shadowed), in the order the renderer draws them.
+    pub fn direct_lights(
+        light: Option<&Light>,
+        environment_lights: &[crate::sh::DirectionalLight],
+    ) -> Vec<DirectLight> {
+        let own = light.map(|light| match *light {
+            Light::Directional {
+                direction,
+                color,
+                intensity,
+                shadows,
+            } => DirectLight {
+                emitter: Emitter::Directional {
+                    toward: direction.map(|d| -f64::from(d)),
+                },
+                radiance: color.map(|c| f64::from(c * intensity)),
+                shadows,
+            },
+            Light::Point {
+                position,
+                color,
+                intensity,
+            } => DirectLight {
+                emitter: Emitter::Point {
+                    position: position.map(f64::from),
+                    radius: None,
+                },
+                radiance: color.map(|c| f64::from(c * intensity)),
+                shadows: false,
+            },
+        });
+        own.into_iter()
+            .chain(environment_lights.iter().map(|l| DirectLight {
+                emitter: Emitter::Directional {
+                    toward: l.direction,
+                },
+                radiance: l.color,
+                shadows: true,
+            }))
+            .collect()
     }
 
     /// Centre of mesh `index`'s world-space bounding box, or `None` past the last mesh.

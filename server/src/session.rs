@@ -22,7 +22,8 @@ use crate::frame_slot::{FrameQueue, PendingFrame, UserFrames, UserId};
 use crate::metrics::DropReason;
 use crate::render_thread::{RenderOutcome, RenderedRgba};
 use crate::server::{ServerState, UserInfo};
-use crate::sh::{EnvironmentMap, ShCoefficients};
+use crate::sh::EnvironmentMap;
+use crate::sh::live::Projected;
 
 /// Results the render thread may hold for one user before it drops the next (counted as
 /// `backlog`): one being sent, one ready.
@@ -361,7 +362,7 @@ impl Session {
             return self.send_error(socket, error).await;
         }
         let payload = bytes.slice(bytes.len() - header.payload_len as usize..);
-        let joined = tokio::task::spawn_blocking(move || -> Result<ShCoefficients, String> {
+        let joined = tokio::task::spawn_blocking(move || -> Result<Projected, String> {
             let frame = EnvironmentFrame {
                 header,
                 payload: &payload,
@@ -374,8 +375,8 @@ impl Session {
             projection.project(&map).map_err(|e| e.to_string())
         })
         .await;
-        let radiance = match joined {
-            Ok(Ok(radiance)) => radiance,
+        let capture = match joined {
+            Ok(Ok(capture)) => capture,
             Ok(Err(reason)) => {
                 let message =
                     format!("environment capture refused, the light is unchanged: {reason}");
@@ -387,6 +388,7 @@ impl Session {
                 return Err(());
             }
         };
+        let radiance = &capture.radiance;
         let reply = ServerMessage::Environment {
             capture_time_us: header.capture_time_us,
             order: radiance.order() as u8,
@@ -396,7 +398,7 @@ impl Session {
                 .map(|c| c.map(|v| v as f32))
                 .collect(),
         };
-        self.state.environment.publish(radiance);
+        self.state.environment.publish(capture);
         tracing::debug!(
             user = self.id,
             capture_time_us = header.capture_time_us,

@@ -5,10 +5,10 @@
 //! the way wgpu does, and checks that no `.wgsl` file in this folder is missing from [`ALL`]
 //! or [`PARTS`] (functions appended to the shaders that use them).
 
-/// Mesh pass: transforms, two-sided Lambert diffuse from the scene's light, its SH environment
-/// irradiance (up to order 4) and ambient, linear-light colour and coverage out. Entry points
-/// `vs_main`, `fs_main`.
-pub const SCENE: &str = include_str!("scene.wgsl");
+/// Mesh pass: transforms, two-sided Lambert diffuse from the scene's direct lights (shadowed,
+/// [`LIGHTS`]), its SH environment irradiance (up to order 4) or precomputed transfer and
+/// ambient, linear-light colour and coverage out. Entry points `vs_main`, `fs_main`.
+pub const SCENE: &str = concat!(include_str!("scene.wgsl"), include_str!("lights.wgsl"));
 
 /// Composite compute pass: Reinhard colour transfer of the render (or the video), linear-light
 /// blend of the render over the camera frame, exact sRGB encode with rounding, packed RGBA8
@@ -47,14 +47,22 @@ pub const SILHOUETTE: &str = include_str!("silhouette.wgsl");
 /// Phantom shadows: real surfaces' proxy geometry drawn into a shadow target, per vertex the
 /// ratio of environment light with the virtual meshes to without. Entry points `vs_main`,
 /// `fs_main`.
-pub const PHANTOM: &str = include_str!("phantom.wgsl");
+pub const PHANTOM: &str = concat!(include_str!("phantom.wgsl"), include_str!("lights.wgsl"));
+
+/// Shadow maps: the meshes drawn depth only from a directional light, one array layer per
+/// light. Entry point `vs_main`.
+pub const SHADOW: &str = include_str!("shadow.wgsl");
+
+/// Direct lights (point and directional) with shadow-map lookups and PCF, appended to the
+/// shaders that light surfaces ([`SCENE`], [`PHANTOM`]).
+pub const LIGHTS: &str = include_str!("lights.wgsl");
 
 /// Bit-level `log2_positive` and `exp2_clamped`, appended to the shaders that use them
 /// ([`COMPOSITE`], [`COLOR_STATS`], [`KEY`]) rather than copied into each.
 pub const FAST_MATH: &str = include_str!("fast_math.wgsl");
 
 /// Files appended to shaders rather than pipelines of their own.
-pub const PARTS: &[(&str, &str)] = &[("fast_math.wgsl", FAST_MATH)];
+pub const PARTS: &[(&str, &str)] = &[("fast_math.wgsl", FAST_MATH), ("lights.wgsl", LIGHTS)];
 
 /// Every shader as (file name, source).
 pub const ALL: &[(&str, &str)] = &[
@@ -66,4 +74,5 @@ pub const ALL: &[(&str, &str)] = &[
     ("imposter.wgsl", IMPOSTER),
     ("silhouette.wgsl", SILHOUETTE),
     ("phantom.wgsl", PHANTOM),
+    ("shadow.wgsl", SHADOW),
 ];

@@ -1,13 +1,20 @@
 // Phantom shadows: proxy geometry of real surfaces (a table top, the floor), drawn in a user's
-// view into a shadow target that the composite multiplies the video by. Per vertex, the shadow
-// the virtual meshes cast in the environment light is the ratio of the light the point receives
-// with them to the light it receives without them: sum_i L_i T_occluded_i / sum_i L_i T_free_i
-// per colour channel, from transfer vectors computed when the scene loads; it is interpolated
-// across the tessellated surface. rgb = that ratio (clamped to [0, 1]), a = 1 where a phantom
-// is; the target is cleared to (1, 1, 1, 0).
+// view into a shadow target that the composite multiplies the video by: the ratio of the light
+// a point of the real surface receives with the virtual meshes to the light it receives
+// without them, per colour channel, from every light the renderer knows:
+//
+//   ratio = (sum_i L_i T_occluded_i + E_direct_shadowed / pi)
+//         / (sum_i L_i T_free_i     + E_direct_unshadowed / pi)
+//
+// The environment's part (radiance coefficients L_i against transfer vectors computed when the
+// scene loads) is per vertex, interpolated across the tessellated surface; the direct lights'
+// part (`lights.wgsl`, with their shadow maps) is per fragment, so a sun's shadow is sharp.
+// rgb = that ratio (clamped to [0, 1]), a = 1 where a phantom is; the target is cleared to
+// (1, 1, 1, 0). Phantoms are horizontal quads: their normal is +y.
 //
 // group 0: the viewer's camera (the mesh pass's frame uniforms and layout),
-// group 1: the environment's radiance coefficients and both transfer sets.
+// group 1: the environment's radiance coefficients and both transfer sets; the direct lights
+//          and shadow maps at bindings 3 to 5.
 
 struct Frame {
     clip_from_world: mat4x4<f32>,
@@ -15,8 +22,6 @@ struct Frame {
 }
 
 struct Shading {
-    // x: coefficients per vertex.
-    count: vec4<u32>,
     radiance: array<vec4<f32>, 25>,
 }
 
@@ -25,14 +30,23 @@ struct Shading {
 @group(1) @binding(1) var<storage, read> occluded: array<f32>;
 @group(1) @binding(2) var<storage, read> free: array<f32>;
 
+// Transfer coefficients per vertex (0 without environment shadows), a pipeline constant.
+override TRANSFER_COUNT: u32 = 0u;
+
 struct VertexOut {
     @builtin(position) clip: vec4<f32>,
-    @location(0) ratio: vec3<f32>,
+    // The environment light received with the meshes and without, per unit albedo.
+    @location(0) with_meshes: vec3<f32>,
+    @location(1) without: vec3<f32>,
+    @location(2) world: vec3<f32>,
 }
+
+const PI: f32 = 3.14159265358979;
+const UP: vec3<f32> = vec3<f32>(0.0, 1.0, 0.0);
 
 @vertex
 fn vs_main(@location(0) position: vec3<f32>, @builtin(vertex_index) vertex: u32) -> VertexOut {
-    let count = shading.count.x;
+    let count = TRANSFER_COUNT;
     var with_meshes = vec3<f32>(0.0);
     var without = vec3<f32>(0.0);
     for (var i = 0u; i < count; i++) {
@@ -42,13 +56,18 @@ fn vs_main(@location(0) position: vec3<f32>, @builtin(vertex_index) vertex: u32)
     }
     var out: VertexOut;
     out.clip = frame.clip_from_world * vec4<f32>(position, 1.0);
-    // Where the environment gives (next to) no light, there is no shadow to see.
-    out.ratio = select(vec3<f32>(1.0), clamp(with_meshes / without, vec3<f32>(0.0), vec3<f32>(1.0)),
-        without > vec3<f32>(1e-6));
+    out.with_meshes = with_meshes;
+    out.without = without;
+    out.world = position;
     return out;
 }
 
 @fragment
 fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
-    return vec4<f32>(in.ratio, 1.0);
+    let lit = in.with_meshes + direct_irradiance(in.world, UP, true) / PI;
+    let free = in.without + direct_irradiance(in.world, UP, false) / PI;
+    // Where nothing gives (next to) any light, there is no shadow to see.
+    let ratio = select(vec3<f32>(1.0), clamp(lit / free, vec3<f32>(0.0), vec3<f32>(1.0)),
+        free > vec3<f32>(1e-6));
+    return vec4<f32>(ratio, 1.0);
 }

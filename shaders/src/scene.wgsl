@@ -3,7 +3,8 @@
 //
 // Bind groups, by how often they change:
 //   group 0: per user and frame (camera),
-//   group 1: per scene (lighting; shadow maps, SH environment light and light lists join here),
+//   group 1: per scene (ambient and SH environment light, transfer vectors; the direct lights
+//            and their shadow maps of `lights.wgsl`, appended),
 //   group 2: per mesh (transform and material), selected with a dynamic offset.
 
 struct Frame {
@@ -18,16 +19,6 @@ struct Lighting {
     // Ambient radiance arriving uniformly from every direction; a Lambertian surface reflects
     // albedo * ambient (irradiance pi * L over the hemisphere, times albedo / pi).
     ambient: vec4<f32>,
-    // Light colour times intensity: irradiance at normal incidence for a directional light,
-    // radiant intensity (per steradian) for a point light. Zero when the scene has no light.
-    light_radiance: vec4<f32>,
-    // Homogeneous light vector: w = 0 gives the unit direction *toward* a directional light,
-    // w = 1 gives a point light's world position. The surface-to-light vector is then
-    // xyz - world_position * w for both kinds, with no branch.
-    light_vector: vec4<f32>,
-    // x: smallest distance squared used for inverse-square falloff, so a point light on or
-    // inside a surface gives a large but finite irradiance instead of infinity.
-    params: vec4<f32>,
     // x: SH bands of the environment's irradiance E(n) (order + 1; 0 without one, or when
     // precomputed transfer lights the meshes instead). y: transfer coefficients per vertex in
     // `transfer` ((order + 1)^2; 0 without precomputed transfer).
@@ -152,14 +143,10 @@ fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
     let to_camera = frame.camera_position.xyz - in.world_position;
     n = select(n, -n, dot(n, to_camera) < 0.0);
 
-    let to_light = lighting.light_vector.xyz - in.world_position * lighting.light_vector.w;
-    let distance2 = dot(to_light, to_light);
-    let l = safe_normalize(to_light);
-    let falloff = select(1.0, 1.0 / max(distance2, lighting.params.x), lighting.light_vector.w > 0.5);
-    let irradiance = lighting.light_radiance.rgb * (falloff * max(dot(n, l), 0.0));
+    let irradiance = direct_irradiance(in.world_position, n, true);
 
-    // Lambert: albedo / pi times the irradiance from the light and from the environment, plus
-    // albedo times ambient radiance. Shadow visibility will scale `irradiance`.
+    // Lambert: albedo / pi times the irradiance from the direct lights (shadowed) and from the
+    // environment, plus albedo times ambient radiance.
     let albedo = mesh.albedo.rgb;
     let environment = max(sh_irradiance(n), vec3<f32>(0.0));
     let transferred = max(in.transferred, vec3<f32>(0.0));

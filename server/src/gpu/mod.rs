@@ -31,12 +31,15 @@ mod device;
 mod frame;
 pub mod imposter_pass;
 pub mod key_pass;
+pub mod lights;
 mod phantom_pass;
 mod preloaded;
 pub mod projection;
 pub mod reference;
 mod renderer;
 mod scene_pass;
+#[cfg(test)]
+mod shadow_tests;
 mod staging;
 mod statistics;
 mod targets;

@@ -11,6 +11,7 @@ use std::num::NonZeroU64;
 
 use wgpu::util::DeviceExt;
 
+use super::lights::LightsGpu;
 use super::projection::PixelRect;
 use crate::scene::{Aabb, Scene};
 
@@ -21,7 +22,6 @@ pub(super) const SHADOW_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba1
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 struct ShadingUniforms {
-    count: [u32; 4],
     radiance: [[f32; 4]; 25],
 }
 
@@ -47,33 +47,49 @@ fn storage_init(device: &wgpu::Device, label: &str, data: &[f32]) -> wgpu::Buffe
 }
 
 impl PhantomPass {
-    /// The pass for `scene`'s phantoms; `None` when it has none with shadows to take.
-    /// `frame_layout` is the mesh pass's camera layout, which the draw shares.
+    /// The pass for `scene`'s phantoms; `None` when it has none with shadows to take (no
+    /// environment shadows from precomputed transfer, and no light that casts shadows).
+    /// `frame_layout` is the mesh pass's camera layout, which the draw shares; `lights` the
+    /// mesh pass's direct lights and shadow maps.
     pub fn new(
         device: &wgpu::Device,
         scene: &Scene,
         frame_layout: &wgpu::BindGroupLayout,
+        lights: &LightsGpu,
     ) -> Option<Self> {
-        let env = scene.environment.as_ref()?;
-        if env.phantom_shadows.len() != scene.phantoms.len() || scene.phantoms.is_empty() {
+        if scene.phantoms.is_empty() {
+            return None;
+        }
+        let env_shadows = scene
+            .environment
+            .as_ref()
+            .filter(|env| env.phantom_shadows.len() == scene.phantoms.len());
+        if env_shadows.is_none() && !lights.has_shadows() {
             return None;
         }
         let mut positions: Vec<[f32; 3]> = Vec::new();
         let mut indices: Vec<u32> = Vec::new();
-        let (mut occluded, mut free) = (Vec::new(), Vec::new());
-        for (phantom, shadow) in scene.phantoms.iter().zip(&env.phantom_shadows) {
+        for phantom in &scene.phantoms {
             let base = positions.len() as u32;
             positions.extend(phantom.positions());
             indices.extend(phantom.indices().iter().map(|i| base + i));
-            occluded.extend_from_slice(&shadow.occluded.coefficients);
-            free.extend_from_slice(&shadow.free.coefficients);
         }
-        let radiance = super::scene_pass::radiance_uniforms(&env.radiance);
-        let count = crate::sh::basis::coefficient_count(env.order) as u32;
-        let uniforms = ShadingUniforms {
-            count: [count, 0, 0, 0],
-            radiance,
-        };
+        // Bindings cannot be empty: one unused word without environment shadows.
+        let (mut occluded, mut free) = (Vec::new(), Vec::new());
+        let mut count = 0;
+        let mut radiance = [[0.0f32; 4]; 25];
+        if let Some(env) = env_shadows {
+            for shadow in &env.phantom_shadows {
+                occluded.extend_from_slice(&shadow.occluded.coefficients);
+                free.extend_from_slice(&shadow.free.coefficients);
+            }
+            radiance = super::scene_pass::radiance_uniforms(&env.radiance);
+            count = crate::sh::basis::coefficient_count(env.order) as u32;
+        } else {
+            occluded.push(0.0);
+            free.push(0.0);
+        }
+        let uniforms = ShadingUniforms { radiance };
         let uniform_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("phantom shading"),
             contents: bytemuck::bytes_of(&uniforms),
@@ -89,6 +105,7 @@ impl PhantomPass {
             },
             count: None,
         };
+        let [l3, l4, l5] = LightsGpu::layout_entries();
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("phantom shading"),
             entries: &[
@@ -104,10 +121,14 @@ impl PhantomPass {
                 },
                 storage_entry(1),
                 storage_entry(2),
+                l3,
+                l4,
+                l5,
             ],
         });
         let occluded = storage_init(device, "phantom transfer, occluded", &occluded);
         let free = storage_init(device, "phantom transfer, free", &free);
+        let [e3, e4, e5] = lights.entries();
         let shading = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("phantom shading"),
             layout: &layout,
@@ -124,6 +145,9 @@ impl PhantomPass {
                     binding: 2,
                     resource: free.as_entire_binding(),
                 },
+                e3,
+                e4,
+                e5,
             ],
         });
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -135,6 +159,12 @@ impl PhantomPass {
             bind_group_layouts: &[Some(frame_layout), Some(&layout)],
             immediate_size: 0,
         });
+        let [light_count, grid] = lights.constants();
+        let constants = [("TRANSFER_COUNT", f64::from(count)), light_count, grid];
+        let options = wgpu::PipelineCompilationOptions {
+            constants: &constants,
+            ..Default::default()
+        };
         let attributes = wgpu::vertex_attr_array![0 => Float32x3];
         let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("phantom"),
@@ -142,7 +172,7 @@ impl PhantomPass {
             vertex: wgpu::VertexState {
                 module: &module,
                 entry_point: Some("vs_main"),
-                compilation_options: Default::default(),
+                compilation_options: options.clone(),
                 buffers: &[Some(wgpu::VertexBufferLayout {
                     array_stride: 12,
                     step_mode: wgpu::VertexStepMode::Vertex,
@@ -161,7 +191,7 @@ impl PhantomPass {
             fragment: Some(wgpu::FragmentState {
                 module: &module,
                 entry_point: Some("fs_main"),
-                compilation_options: Default::default(),
+                compilation_options: options,
                 targets: &[Some(wgpu::ColorTargetState {
                     format: SHADOW_FORMAT,
                     blend: None,

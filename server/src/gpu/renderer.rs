@@ -55,6 +55,8 @@ pub struct Renderer {
     scene_transfer: TransferRequest,
     /// SH order of the scene's environment light, when it has one.
     environment_order: Option<usize>,
+    /// The scene's own light, drawn before the environment's point basis lights.
+    own_light: Option<crate::scene::Light>,
 }
 
 impl Renderer {
@@ -70,7 +72,7 @@ impl Renderer {
         let color = ColorStatsPass::new(&device);
         let key = scene.keying.enabled.then(|| KeyPass::new(gpu)).transpose();
         let phantoms = match &scene_pass {
-            Ok(Some(pass)) => PhantomPass::new(&device, scene, pass.frame_layout()),
+            Ok(Some(pass)) => PhantomPass::new(&device, scene, pass.frame_layout(), pass.lights()),
             _ => None,
         };
         let composite =
@@ -104,7 +106,28 @@ impl Renderer {
             backdrop: u32::from_le_bytes([r, g, b, 255]),
             scene_transfer: TransferRequest::from_settings(&scene.color_transfer),
             environment_order: scene.environment.as_ref().map(|e| e.order),
+            own_light: scene.light,
         })
+    }
+
+    /// Replaces the environment's point basis lights (a live capture's; as many as the scene
+    /// has) from the next frame on; that frame redraws their shadow maps.
+    ///
+    /// # Errors
+    /// [`RenderError::Environment`] when the scene draws no meshes or another number of lights.
+    pub fn set_environment_lights(
+        &self,
+        lights: &[crate::sh::DirectionalLight],
+    ) -> Result<(), RenderError> {
+        let Some(pass) = &self.scene_pass else {
+            return Err(RenderError::Environment(
+                "the scene has no meshes to light".into(),
+            ));
+        };
+        let all = Scene::direct_lights(self.own_light.as_ref(), lights);
+        pass.lights()
+            .set_lights(&all)
+            .map_err(RenderError::Environment)
     }
 
     /// Lights every frame submitted from now on by these environment radiance coefficients
@@ -321,6 +344,9 @@ impl Renderer {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("frame"),
             });
+        if let Some(pass) = &self.scene_pass {
+            pass.record_shadows_if_stale(&self.queue, &mut encoder);
+        }
         encoder.copy_buffer_to_buffer(
             targets.upload.buffer(),
             0,

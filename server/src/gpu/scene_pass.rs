@@ -15,18 +15,15 @@ use glam::DMat3;
 use mrdome_protocol::Pose;
 use wgpu::util::DeviceExt;
 
+use super::lights::LightsGpu;
 use super::projection::PixelRect;
 use super::{GpuError, projection};
-use crate::scene::{Light, Scene, Vertex};
+use crate::scene::{Scene, Vertex};
 
 /// Linear-light colour target: f16 keeps values above 1 for colour transfer and avoids the
 /// banding an 8-bit linear target would put in the shadows.
 pub(super) const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba16Float;
 pub(super) const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
-
-/// Point lights nearer a surface than this are treated as this far away, so a light on (or
-/// inside) a surface gives a bright but finite pixel.
-const MIN_LIGHT_DISTANCE_M: f32 = 0.01;
 
 /// Group 0 of `scene.wgsl`: one user's camera for one frame.
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -48,15 +45,12 @@ impl FrameUniforms {
     }
 }
 
-/// Group 1 of `scene.wgsl`.
+/// Group 1, binding 0 of `scene.wgsl`.
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 struct LightingUniforms {
     ambient: [f32; 4],
-    light_radiance: [f32; 4],
-    light_vector: [f32; 4],
-    params: [f32; 4],
-    /// x: SH bands of the environment (order + 1), 0 without one.
+    /// x: SH bands of E(n) (order + 1), 0 without; y: transfer coefficients per vertex.
     environment: [u32; 4],
     /// Irradiance coefficients with the basis normalisation folded in (see `scene.wgsl`).
     sh: [[f32; 4]; 25],
@@ -66,21 +60,6 @@ struct LightingUniforms {
 
 impl LightingUniforms {
     fn new(scene: &Scene) -> Self {
-        let scaled = |c: [f32; 3], k: f32| [c[0] * k, c[1] * k, c[2] * k, 0.0];
-        let (light_radiance, light_vector) = match scene.light {
-            // The shader wants the direction toward the light; the scene gives its travel.
-            Some(Light::Directional {
-                direction: d,
-                color,
-                intensity,
-            }) => (scaled(color, intensity), [-d[0], -d[1], -d[2], 0.0]),
-            Some(Light::Point {
-                position: p,
-                color,
-                intensity,
-            }) => (scaled(color, intensity), [p[0], p[1], p[2], 1.0]),
-            None => ([0.0; 4], [0.0, 1.0, 0.0, 0.0]),
-        };
         let a = scene.ambient;
         let (mut sh, mut sh_radiance) = ([[0.0f32; 4]; 25], [[0.0f32; 4]; 25]);
         let mut bands = 0;
@@ -96,9 +75,6 @@ impl LightingUniforms {
         }
         Self {
             ambient: [a[0], a[1], a[2], 0.0],
-            light_radiance,
-            light_vector,
-            params: [MIN_LIGHT_DISTANCE_M * MIN_LIGHT_DISTANCE_M, 0.0, 0.0, 0.0],
             environment: [bands, per_vertex, 0, 0],
             sh,
             sh_radiance,
@@ -163,6 +139,8 @@ pub(super) struct ScenePass {
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
     draws: Vec<Draw>,
+    /// The direct lights and their shadow maps, which the phantoms read too.
+    lights: LightsGpu,
 }
 
 fn uniform_entry(
@@ -201,6 +179,7 @@ impl ScenePass {
             "scene frame",
             uniform_entry(0, stages, size_of::<FrameUniforms>(), false),
         );
+        let [l3, l4, l5] = LightsGpu::layout_entries();
         let lighting_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("scene lighting"),
             entries: &[
@@ -215,11 +194,21 @@ impl ScenePass {
                     },
                     count: None,
                 },
+                l3,
+                l4,
+                l5,
             ],
         });
         let mesh_layout = layout(
             "scene meshes",
             uniform_entry(0, stages, size_of::<MeshUniforms>(), true),
+        );
+        let lights = LightsGpu::new(
+            device,
+            &scene.lights,
+            scene.shadow_settings,
+            scene.bounds(),
+            &mesh_layout,
         );
 
         let lighting_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -247,6 +236,7 @@ impl ScenePass {
             contents: bytemuck::cast_slice(&transfer),
             usage: wgpu::BufferUsages::STORAGE,
         });
+        let [e3, e4, e5] = lights.entries();
         let lighting = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("scene lighting"),
             layout: &lighting_layout,
@@ -259,6 +249,9 @@ impl ScenePass {
                     binding: 1,
                     resource: transfer_buffer.as_entire_binding(),
                 },
+                e3,
+                e4,
+                e5,
             ],
         });
 
@@ -344,6 +337,8 @@ impl ScenePass {
             &[
                 ("SH_BANDS", f64::from(shading[0])),
                 ("TRANSFER_COUNT", f64::from(shading[1])),
+                lights.constants()[0],
+                lights.constants()[1],
             ],
         );
         Ok(Some(Self {
@@ -355,6 +350,7 @@ impl ScenePass {
             vertices: vertex_buffer,
             indices: index_buffer,
             draws,
+            lights,
         }))
     }
 
@@ -433,6 +429,24 @@ impl ScenePass {
         // `sh` and `sh_radiance` are the last two fields, adjacent.
         let offset = std::mem::offset_of!(LightingUniforms, sh) as u64;
         queue.write_buffer(&self.lighting_buffer, offset, &bytes);
+    }
+
+    /// The direct lights and shadow maps.
+    pub fn lights(&self) -> &LightsGpu {
+        &self.lights
+    }
+
+    /// Draws the shadow maps into `encoder` when the lights changed since they were last
+    /// drawn (once at start-up, then only after `LightsGpu::set_lights`).
+    pub fn record_shadows_if_stale(&self, queue: &wgpu::Queue, encoder: &mut wgpu::CommandEncoder) {
+        self.lights.record_if_stale(queue, encoder, |pass| {
+            pass.set_vertex_buffer(0, self.vertices.slice(..));
+            pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
+            for draw in &self.draws {
+                pass.set_bind_group(1, &self.meshes, &[draw.uniform_offset]);
+                pass.draw_indexed(draw.indices.clone(), draw.base_vertex, 0..1);
+            }
+        });
     }
 
     /// The layout of group 0 (one user's camera), which the imposter draw shares.

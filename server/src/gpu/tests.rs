@@ -15,7 +15,7 @@ fn scenes_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes")
 }
 
-fn gpu() -> Gpu {
+pub(super) fn gpu() -> Gpu {
     Gpu::new_headless().expect("a GPU adapter (lavapipe on CPU-only hosts)")
 }
 
@@ -428,7 +428,7 @@ fn hard_cases_give_finite_pixels_or_clear_errors() {
 }
 
 /// A 2 m square facing `normal` through the origin, with that normal on every vertex.
-fn quad_obj(normal: [f64; 3]) -> String {
+pub(super) fn quad_obj(normal: [f64; 3]) -> String {
     let n = glam::DVec3::from(normal).normalize();
     let a = n.any_orthonormal_vector();
     let b = n.cross(a);

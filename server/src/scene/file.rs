@@ -12,6 +12,7 @@ use super::{
     SceneError, Transform, Viewpoint, obj,
 };
 use crate::chroma_key::KeyParams;
+use crate::lights::{MAX_LIGHTS, MAX_SHADOWED_LIGHTS, ShadowSettings};
 
 /// How far a scene quaternion's norm may stray from 1 and still be renormalised: people type
 /// these by hand (`[0, 0.7071, 0, 0.7071]`), but a norm off by more than 1 % is a typo.
@@ -41,6 +42,18 @@ struct SceneFile {
     environment: Option<EnvironmentFile>,
     #[serde(default)]
     phantoms: Vec<PhantomFile>,
+    #[serde(default)]
+    shadows: Option<ShadowsFile>,
+}
+
+/// Shadow-map size and PCF grid, each optional.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ShadowsFile {
+    #[serde(default)]
+    size: Option<u32>,
+    #[serde(default)]
+    pcf_grid: Option<u32>,
 }
 
 #[derive(Deserialize)]
@@ -67,6 +80,10 @@ const MAX_PHANTOM_SUBDIVISIONS: u32 = 256;
 const DEFAULT_TRANSFER_SAMPLES: u32 = 256;
 /// More rays than this buy nothing measurable and cost minutes per mesh.
 const MAX_TRANSFER_SAMPLES: u32 = 16384;
+/// Median-cut lights of a point basis unless the scene says otherwise.
+const DEFAULT_POINT_LIGHTS: usize = 4;
+/// The fraction of the sphere a points+sh basis counts as bright: a sun and its glow.
+const DEFAULT_BRIGHT_FRACTION: f64 = 0.01;
 /// Half-life of the approach to each live environment capture: a jump in the room's light
 /// shows in a quarter of a second, and the noise of captures a few times a second is averaged.
 const DEFAULT_SMOOTHING_HALF_LIFE_S: f64 = 0.25;
@@ -89,6 +106,12 @@ struct EnvironmentFile {
     transfer_samples: Option<u32>,
     #[serde(default)]
     smoothing_half_life_s: Option<f64>,
+    #[serde(default)]
+    basis: Option<String>,
+    #[serde(default)]
+    lights: Option<usize>,
+    #[serde(default)]
+    bright_fraction: Option<f64>,
 }
 
 /// Every field optional; the defaults are [`KeyParams::default`]'s, keying on.
@@ -143,6 +166,8 @@ enum LightFile {
         direction: [f32; 3],
         color: [f32; 3],
         intensity: f32,
+        #[serde(default)]
+        shadows: bool,
     },
     Point {
         position: [f32; 3],
@@ -254,6 +279,7 @@ impl Checker<'_> {
                 direction,
                 color,
                 intensity,
+                shadows,
             } => {
                 let d = DVec3::from(self.finite("light.direction", direction)?.map(f64::from));
                 if d.length() < 1e-6 {
@@ -263,6 +289,7 @@ impl Checker<'_> {
                     direction: d.normalize().as_vec3().to_array(),
                     color: self.non_negative("light.color", color)?,
                     intensity: self.non_negative("light.intensity", [intensity])?[0],
+                    shadows,
                 }
             }
             LightFile::Point {
@@ -488,20 +515,30 @@ impl Checker<'_> {
                 "smoothing_half_life_s must be 0 to 60 seconds, got {half_life}"
             ));
         }
+        let points = self.point_basis(file)?;
         let projection = sh::live::Projection {
             order,
             window,
             intensity,
+            points,
         };
+        let mut point_lights = Vec::new();
         let radiance = match (&file.probe, &file.coefficients) {
             (Some(probe), None) => {
                 let path = base_dir.join(probe);
                 let map = sh::envmap::EnvironmentMap::load_hdr(&path).map_err(|e| {
                     self.error("environment.probe", format!("{}: {e}", path.display()))
                 })?;
-                projection
+                let projected = projection
                     .project(&map)
-                    .map_err(|e| self.error("environment", e.to_string()))?
+                    .map_err(|e| self.error("environment", e.to_string()))?;
+                point_lights = projected.lights;
+                projected.radiance
+            }
+            (None, Some(_)) if points.is_some() => {
+                return fail(
+                    "a point basis needs a probe to find its lights in, not coefficients".into(),
+                );
             }
             (None, Some(coefficients)) => {
                 let have = sh::basis::coefficient_count(order);
@@ -528,7 +565,9 @@ impl Checker<'_> {
                 "transfer_samples must be at most {MAX_TRANSFER_SAMPLES}, got {samples}"
             ));
         }
-        let transfer = (samples > 0)
+        // With the point basis alone there is no SH light to transfer.
+        let sh_light = points.is_none_or(|p| p.with_sh);
+        let transfer = (samples > 0 && sh_light)
             .then(|| {
                 let params = sh::transfer::TransferParams {
                     order,
@@ -562,7 +601,76 @@ impl Checker<'_> {
             irradiance,
             transfer,
             phantom_shadows,
+            point_lights,
         })
+    }
+
+    /// The environment's `basis`: `sh` (the default: no point lights), `points` or
+    /// `points+sh`, with `lights` (default 4) and `bright_fraction` (default 0.01).
+    fn point_basis(
+        &self,
+        file: &EnvironmentFile,
+    ) -> Result<Option<crate::sh::live::PointBasis>, SceneError> {
+        let with_sh = match file.basis.as_deref().unwrap_or("sh") {
+            "sh" => {
+                if file.lights.is_some() || file.bright_fraction.is_some() {
+                    return self.fail(
+                        "environment.lights",
+                        "lights and bright_fraction need basis \"points\" or \"points+sh\"",
+                    );
+                }
+                return Ok(None);
+            }
+            "points" => false,
+            "points+sh" => true,
+            other => {
+                return self.fail(
+                    "environment.basis",
+                    format!("expected \"sh\", \"points\" or \"points+sh\", got {other:?}"),
+                );
+            }
+        };
+        let count = file.lights.unwrap_or(DEFAULT_POINT_LIGHTS);
+        let most = MAX_SHADOWED_LIGHTS;
+        if !(1..=most).contains(&count) {
+            return self.fail(
+                "environment.lights",
+                format!("must be 1 to {most} (each casts shadows), got {count}"),
+            );
+        }
+        let bright_fraction = file.bright_fraction.unwrap_or(DEFAULT_BRIGHT_FRACTION);
+        if !(bright_fraction > 0.0 && bright_fraction < 1.0) {
+            return self.fail(
+                "environment.bright_fraction",
+                format!("must be above 0 and below 1, got {bright_fraction}"),
+            );
+        }
+        Ok(Some(crate::sh::live::PointBasis {
+            count,
+            with_sh,
+            bright_fraction,
+        }))
+    }
+
+    /// The scene's `shadows` block: map size 64 to 4096 texels (1024) and PCF grid 1, 2 or 4
+    /// (2: four bilinear comparisons).
+    fn shadows(&self, file: Option<&ShadowsFile>) -> Result<ShadowSettings, SceneError> {
+        let defaults = ShadowSettings::default();
+        let size = file.and_then(|f| f.size).unwrap_or(defaults.size);
+        if !(64..=4096).contains(&size) {
+            return self.fail(
+                "shadows.size",
+                format!("must be 64 to 4096 texels, got {size}"),
+            );
+        }
+        let pcf_grid = file.and_then(|f| f.pcf_grid).unwrap_or(defaults.pcf_grid);
+        if ![1, 2, 4].contains(&pcf_grid) {
+            return self.fail(
+                "shadows.pcf_grid",
+                format!("must be 1, 2 or 4, got {pcf_grid}"),
+            );
+        }
+        Ok(ShadowSettings { size, pcf_grid })
     }
 
     /// Each phantom vertex's transfer with every mesh as occluder, and without.
@@ -673,6 +781,23 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         .as_ref()
         .map(|e| check.environment(e, base_dir, &meshes, &phantoms))
         .transpose()?;
+    let light = raw.light.as_ref().map(|l| check.light(l)).transpose()?;
+    let lights = Scene::direct_lights(
+        light.as_ref(),
+        environment.as_ref().map_or(&[][..], |e| &e.point_lights),
+    );
+    if lights.len() > MAX_LIGHTS {
+        return check.fail(
+            "environment.lights",
+            format!("at most {MAX_LIGHTS} lights in all"),
+        );
+    }
+    if lights.iter().filter(|l| l.shadows).count() > MAX_SHADOWED_LIGHTS {
+        return check.fail(
+            "environment.lights",
+            format!("at most {MAX_SHADOWED_LIGHTS} shadowed lights in all"),
+        );
+    }
     Ok(Scene {
         name: raw.name,
         backdrop_srgb: raw
@@ -680,7 +805,9 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
             .as_ref()
             .map_or(Ok(DEFAULT_BACKDROP_SRGB), |b| check.backdrop(b))?,
         ambient: check.non_negative("ambient", raw.ambient.unwrap_or([0.0; 3]))?,
-        light: raw.light.as_ref().map(|l| check.light(l)).transpose()?,
+        light,
+        lights,
+        shadow_settings: check.shadows(raw.shadows.as_ref())?,
         meshes,
         viewpoint: check.viewpoint(raw.viewpoint.as_ref().unwrap_or(&DEFAULT_VIEWPOINT))?,
         color_transfer: check.color_transfer(raw.color_transfer.as_ref())?,

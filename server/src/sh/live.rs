@@ -18,7 +18,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
-use super::{EnvironmentMap, ShCoefficients, ShError, Window};
+use super::{DirectionalLight, EnvironmentMap, ShCoefficients, ShError, Window};
 
 /// How a map becomes the scene's radiance coefficients.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -27,15 +27,71 @@ pub struct Projection {
     pub window: Window,
     /// Multiplies every coefficient (>= 0).
     pub intensity: f64,
+    /// The brightest regions as directional lights, when the scene asks for them.
+    pub points: Option<PointBasis>,
+}
+
+/// The environment's sharp light as median-cut directional lights (`sh::point_basis`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointBasis {
+    /// Lights extracted, always this many (a capture with fewer regions of light pads with
+    /// dark ones, so the renderer's light count never changes).
+    pub count: usize,
+    /// With SH for the rest of the light (`points+sh`), or the lights alone (`points`).
+    pub with_sh: bool,
+    /// With SH: the fraction of the sphere counted as bright.
+    pub bright_fraction: f64,
+}
+
+/// A map as the scene uses it: SH radiance coefficients (zero with the point basis alone) and
+/// the point basis lights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Projected {
+    pub radiance: ShCoefficients,
+    pub lights: Vec<DirectionalLight>,
 }
 
 impl Projection {
-    /// The map's radiance coefficients as the scene uses them.
+    /// The map's radiance coefficients and lights as the scene uses them.
     ///
     /// # Errors
-    /// As [`super::project()`] and [`super::window::apply`].
-    pub fn project(&self, map: &EnvironmentMap) -> Result<ShCoefficients, ShError> {
-        self.finish(&super::project(map, self.order)?)
+    /// As [`super::project()`], [`super::window::apply`] and the point basis.
+    pub fn project(&self, map: &EnvironmentMap) -> Result<Projected, ShError> {
+        let scaled = |lights: Vec<DirectionalLight>, count: usize| {
+            let mut lights: Vec<DirectionalLight> = lights
+                .into_iter()
+                .map(|l| DirectionalLight {
+                    color: l.color.map(|c| c * self.intensity),
+                    ..l
+                })
+                .collect();
+            lights.resize(
+                count,
+                DirectionalLight {
+                    direction: [0.0, 1.0, 0.0],
+                    color: [0.0; 3],
+                    solid_angle: 0.0,
+                },
+            );
+            lights
+        };
+        match self.points {
+            None => Ok(Projected {
+                radiance: self.finish(&super::project(map, self.order)?)?,
+                lights: Vec::new(),
+            }),
+            Some(p) if p.with_sh => {
+                let split = super::points_plus_sh(map, p.count, self.order, p.bright_fraction)?;
+                Ok(Projected {
+                    radiance: self.finish(&split.remainder)?,
+                    lights: scaled(split.lights, p.count),
+                })
+            }
+            Some(p) => Ok(Projected {
+                radiance: ShCoefficients::zeros(self.order)?,
+                lights: scaled(super::median_cut(map, p.count)?, p.count),
+            }),
+        }
     }
 
     /// Coefficients given directly (a scene's `coefficients`), windowed and scaled.
@@ -56,22 +112,22 @@ impl Projection {
 /// The newest projected capture, shared by every session and the render thread.
 #[derive(Debug, Default)]
 pub struct EnvironmentFeed {
-    latest: Mutex<Option<ShCoefficients>>,
+    latest: Mutex<Option<Projected>>,
     /// Bumped on every publish; 0 = nothing published yet.
     version: AtomicU64,
 }
 
 impl EnvironmentFeed {
-    /// Makes `radiance` the light every view moves toward from its next frame.
-    pub fn publish(&self, radiance: ShCoefficients) {
+    /// Makes `capture` the light every view moves toward from its next frame.
+    pub fn publish(&self, capture: Projected) {
         let mut latest = self.latest.lock().unwrap_or_else(|e| e.into_inner());
-        *latest = Some(radiance);
+        *latest = Some(capture);
         self.version.fetch_add(1, Ordering::Release);
     }
 
     /// The newest capture if it is newer than `*seen`, updating `*seen`. One atomic load when
     /// nothing is new, so the render thread can ask every frame.
-    pub fn newer_than(&self, seen: &mut u64) -> Option<ShCoefficients> {
+    pub fn newer_than(&self, seen: &mut u64) -> Option<Projected> {
         let version = self.version.load(Ordering::Acquire);
         if version == *seen {
             return None;
@@ -235,13 +291,63 @@ mod tests {
         let feed = EnvironmentFeed::default();
         let mut seen = 0;
         assert!(feed.newer_than(&mut seen).is_none());
-        feed.publish(constant(1, 2.0));
-        feed.publish(constant(1, 4.0));
+        let capture = |v| Projected {
+            radiance: constant(1, v),
+            lights: Vec::new(),
+        };
+        feed.publish(capture(2.0));
+        feed.publish(capture(4.0));
         assert_eq!(
-            feed.newer_than(&mut seen).map(|c| c.as_slice()[0]),
+            feed.newer_than(&mut seen).map(|c| c.radiance.as_slice()[0]),
             Some([4.0; 3])
         );
         assert!(feed.newer_than(&mut seen).is_none());
+    }
+
+    #[test]
+    fn a_point_basis_always_gives_its_count_of_lights_and_keeps_the_energy() {
+        // A sky of 0.5 with a sun of 500 in one texel.
+        let (w, h) = (64, 32);
+        let mut texels = vec![[0.5f32; 3]; w * h];
+        texels[8 * w + 40] = [500.0, 450.0, 400.0];
+        let map = EnvironmentMap::new(w as u32, h as u32, texels).expect("map");
+        let basis = |with_sh| Projection {
+            order: 2,
+            window: Window::None,
+            intensity: 1.0,
+            points: Some(PointBasis {
+                count: 3,
+                with_sh,
+                bright_fraction: 0.001,
+            }),
+        };
+        let alone = basis(false).project(&map).expect("points");
+        assert_eq!(alone.lights.len(), 3);
+        assert!(
+            alone
+                .radiance
+                .as_slice()
+                .iter()
+                .flatten()
+                .all(|c| *c == 0.0)
+        );
+        let split = basis(true).project(&map).expect("points+sh");
+        assert_eq!(split.lights.len(), 3, "padded with dark lights");
+        // The brightest light points at the sun's texel.
+        let sun = map.texel_direction(40, 8);
+        let d = split.lights[0].direction;
+        let cos = sun[0] * d[0] + sun[1] * d[1] + sun[2] * d[2];
+        assert!(cos > 0.999, "{d:?} against {sun:?}");
+        // What the lights took out of the sky is what they hold: L00 of the whole map equals
+        // the remainder's plus the lights' (each light's L00 is its colour times Y00).
+        let whole = super::super::project(&map, 2).expect("projects").as_slice()[0][0];
+        let y00 = 0.5 / std::f64::consts::PI.sqrt();
+        let parts = split.radiance.as_slice()[0][0]
+            + split.lights.iter().map(|l| l.color[0] * y00).sum::<f64>();
+        assert!(
+            (parts - whole).abs() < 1e-6 * whole,
+            "{parts} against {whole}"
+        );
     }
 
     #[test]
@@ -251,8 +357,9 @@ mod tests {
             order: 2,
             window: Window::Auto,
             intensity: 2.0,
+            points: None,
         };
-        let from_map = projection.project(&map).expect("projects");
+        let from_map = projection.project(&map).expect("projects").radiance;
         let raw = super::super::project(&map, 2).expect("projects");
         assert_eq!(projection.finish(&raw).expect("windows"), from_map);
         // Constant radiance L: L00 = 2 sqrt(pi) L, times the intensity (to the quadrature

@@ -1,0 +1,486 @@
+//! Direct lights on the GPU (`shaders/src/lights.wgsl`, appended to the mesh pass and the
+//! phantoms): the `Lights` uniform and the shadow maps, shared by every user.
+//!
+//! Shadow maps depend on the lights and the meshes, not on who looks, so they are drawn only
+//! when the lights change (at start-up, and when a live environment capture moves the
+//! environment's lights), in that frame's command buffer before the mesh pass; every other
+//! frame only reads them. Each shadowed directional light gets an orthographic map fitted to
+//! the world bounds of everything that casts or receives (meshes and phantoms), drawn from
+//! `shadow.wgsl` with a slope-scaled depth bias; the receivers add a normal offset of one and
+//! a half texels (`lights.wgsl`).
+
+use std::borrow::Cow;
+use std::num::NonZeroU64;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use glam::{DMat4, DVec3};
+
+use crate::lights::{
+    DirectLight, Emitter, MAX_LIGHTS, MAX_SHADOWED_LIGHTS, MIN_LIGHT_DISTANCE_M, ShadowSettings,
+};
+use crate::scene::Aabb;
+
+/// The shadow maps' format: the same depth as the mesh pass, compared on lookup.
+const SHADOW_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+/// Offsets into the layer-matrix buffer are multiples of this (the dynamic-offset alignment).
+const LAYER_STRIDE: u64 = 256;
+/// Receivers move along their normal by this many shadow-map texels before the lookup.
+const NORMAL_OFFSET_TEXELS: f64 = 1.5;
+
+/// `DirectLight` of `lights.wgsl`.
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+struct LightUniform {
+    radiance: [f32; 4],
+    vector: [f32; 4],
+    shadow: [f32; 4],
+}
+
+/// `Lights` of `lights.wgsl`.
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+struct LightsUniform {
+    counts: [f32; 4],
+    lights: [LightUniform; MAX_LIGHTS],
+    shadow_from_world: [[[f32; 4]; 4]; MAX_SHADOWED_LIGHTS],
+}
+
+/// The lights' uniform, shadow maps and the pipeline that draws them.
+#[derive(Debug)]
+pub(super) struct LightsGpu {
+    buffer: wgpu::Buffer,
+    array_view: wgpu::TextureView,
+    layer_views: Vec<wgpu::TextureView>,
+    sampler: wgpu::Sampler,
+    caster_pipeline: wgpu::RenderPipeline,
+    layer_matrices: wgpu::Buffer,
+    layer_group: wgpu::BindGroup,
+    settings: ShadowSettings,
+    /// Everything that casts or receives, for fitting the maps.
+    bounds: Aabb,
+    /// The lights drawn now; their count is fixed by the pipelines.
+    lights: Mutex<Vec<DirectLight>>,
+    /// Set when the lights changed: the next frame draws the shadow maps first.
+    stale: AtomicBool,
+}
+
+/// The matrix that maps `bounds` into the orthographic clip volume of a light shining from
+/// `toward`: x and y in [-1, 1] across the bounds, depth 0 at the side nearest the light to 1
+/// at the far side.
+pub(crate) fn directional_shadow_matrix(toward: [f64; 3], bounds: &Aabb) -> DMat4 {
+    let back = DVec3::from(toward).normalize_or(DVec3::Y);
+    let helper = if back.y.abs() < 0.9 {
+        DVec3::Y
+    } else {
+        DVec3::X
+    };
+    let right = helper.cross(back).normalize();
+    let up = back.cross(right);
+    let mut lo = DVec3::splat(f64::INFINITY);
+    let mut hi = DVec3::splat(f64::NEG_INFINITY);
+    for i in 0..8 {
+        let corner = DVec3::new(
+            if i & 1 == 0 {
+                bounds.min[0]
+            } else {
+                bounds.max[0]
+            },
+            if i & 2 == 0 {
+                bounds.min[1]
+            } else {
+                bounds.max[1]
+            },
+            if i & 4 == 0 {
+                bounds.min[2]
+            } else {
+                bounds.max[2]
+            },
+        );
+        let p = DVec3::new(corner.dot(right), corner.dot(up), corner.dot(back));
+        lo = lo.min(p);
+        hi = hi.max(p);
+    }
+    // A margin keeps receivers at the bounds' faces inside the map after the normal offset.
+    let margin = 0.02 * (hi - lo).max_element().max(1e-3);
+    lo -= DVec3::splat(margin);
+    hi += DVec3::splat(margin);
+    let centre = (lo + hi) * 0.5;
+    let half = ((hi - lo) * 0.5).max(DVec3::splat(1e-6));
+    // Light space: x along right, y along up, depth increasing away from the light.
+    let view = DMat4::from_cols(
+        right.extend(0.0),
+        up.extend(0.0),
+        back.extend(0.0),
+        glam::DVec4::W,
+    )
+    .transpose();
+    let ortho = DMat4::from_cols(
+        glam::DVec4::new(1.0 / half.x, 0.0, 0.0, 0.0),
+        glam::DVec4::new(0.0, 1.0 / half.y, 0.0, 0.0),
+        glam::DVec4::new(0.0, 0.0, -0.5 / half.z, 0.0),
+        glam::DVec4::new(
+            -centre.x / half.x,
+            -centre.y / half.y,
+            0.5 + 0.5 * centre.z / half.z,
+            1.0,
+        ),
+    );
+    ortho * view
+}
+
+impl LightsGpu {
+    /// The lights' resources for `lights` (at most [`MAX_LIGHTS`], of which at most
+    /// [`MAX_SHADOWED_LIGHTS`] shadowed), with maps fitted to `bounds`; `mesh_layout` is the
+    /// mesh pass's per-mesh layout, which the caster draw shares.
+    pub fn new(
+        device: &wgpu::Device,
+        lights: &[DirectLight],
+        settings: ShadowSettings,
+        bounds: Aabb,
+        mesh_layout: &wgpu::BindGroupLayout,
+    ) -> Self {
+        let layers = lights.iter().filter(|l| casts(l)).count().max(1) as u32;
+        let texture = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("shadow maps"),
+            size: wgpu::Extent3d {
+                width: settings.size,
+                height: settings.size,
+                depth_or_array_layers: layers,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: SHADOW_FORMAT,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+            view_formats: &[],
+        });
+        let array_view = texture.create_view(&wgpu::TextureViewDescriptor {
+            label: Some("shadow maps"),
+            dimension: Some(wgpu::TextureViewDimension::D2Array),
+            ..Default::default()
+        });
+        let layer_views = (0..layers)
+            .map(|layer| {
+                texture.create_view(&wgpu::TextureViewDescriptor {
+                    label: Some("shadow map layer"),
+                    dimension: Some(wgpu::TextureViewDimension::D2),
+                    base_array_layer: layer,
+                    array_layer_count: Some(1),
+                    ..Default::default()
+                })
+            })
+            .collect();
+        let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+            label: Some("shadow maps"),
+            address_mode_u: wgpu::AddressMode::ClampToEdge,
+            address_mode_v: wgpu::AddressMode::ClampToEdge,
+            mag_filter: wgpu::FilterMode::Linear,
+            min_filter: wgpu::FilterMode::Linear,
+            compare: Some(wgpu::CompareFunction::LessEqual),
+            ..Default::default()
+        });
+        let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("direct lights"),
+            size: size_of::<LightsUniform>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let layer_matrices = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("shadow layer matrices"),
+            size: LAYER_STRIDE * u64::from(layers),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let layer_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("shadow layer"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::VERTEX,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: true,
+                    min_binding_size: NonZeroU64::new(64),
+                },
+                count: None,
+            }],
+        });
+        let layer_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("shadow layer"),
+            layout: &layer_layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: &layer_matrices,
+                    offset: 0,
+                    size: NonZeroU64::new(64),
+                }),
+            }],
+        });
+        let caster_pipeline = caster_pipeline(device, &layer_layout, mesh_layout);
+        Self {
+            buffer,
+            array_view,
+            layer_views,
+            sampler,
+            caster_pipeline,
+            layer_matrices,
+            layer_group,
+            settings,
+            bounds,
+            lights: Mutex::new(lights.to_vec()),
+            stale: AtomicBool::new(true),
+        }
+    }
+
+    /// Bindings 3 to 5 of group 1 in the shaders that append `lights.wgsl`.
+    pub fn layout_entries() -> [wgpu::BindGroupLayoutEntry; 3] {
+        let stages = wgpu::ShaderStages::VERTEX_FRAGMENT;
+        [
+            wgpu::BindGroupLayoutEntry {
+                binding: 3,
+                visibility: stages,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: NonZeroU64::new(size_of::<LightsUniform>() as u64),
+                },
+                count: None,
+            },
+            wgpu::BindGroupLayoutEntry {
+                binding: 4,
+                visibility: stages,
+                ty: wgpu::BindingType::Texture {
+                    sample_type: wgpu::TextureSampleType::Depth,
+                    view_dimension: wgpu::TextureViewDimension::D2Array,
+                    multisampled: false,
+                },
+                count: None,
+            },
+            wgpu::BindGroupLayoutEntry {
+                binding: 5,
+                visibility: stages,
+                ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Comparison),
+                count: None,
+            },
+        ]
+    }
+
+    /// The entries for bindings 3 to 5 of a group 1 built with [`Self::layout_entries`].
+    pub fn entries(&self) -> [wgpu::BindGroupEntry<'_>; 3] {
+        [
+            wgpu::BindGroupEntry {
+                binding: 3,
+                resource: self.buffer.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 4,
+                resource: wgpu::BindingResource::TextureView(&self.array_view),
+            },
+            wgpu::BindGroupEntry {
+                binding: 5,
+                resource: wgpu::BindingResource::Sampler(&self.sampler),
+            },
+        ]
+    }
+
+    /// Pipeline constants of the shaders that append `lights.wgsl`.
+    pub fn constants(&self) -> [(&'static str, f64); 2] {
+        let count = self.lights.lock().unwrap_or_else(|e| e.into_inner()).len();
+        [
+            ("LIGHT_COUNT", count as f64),
+            ("SHADOW_GRID", f64::from(self.settings.pcf_grid)),
+        ]
+    }
+
+    /// Whether any light casts shadows (the phantoms then show them).
+    pub fn has_shadows(&self) -> bool {
+        self.lights
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .any(casts)
+    }
+
+    /// Replaces the lights (the same number of them, the same ones shadowed: the pipelines
+    /// are built for it); the next frame redraws the shadow maps.
+    ///
+    /// # Errors
+    /// When the count or the shadowed set differs.
+    pub fn set_lights(&self, lights: &[DirectLight]) -> Result<(), String> {
+        let mut current = self.lights.lock().unwrap_or_else(|e| e.into_inner());
+        let shape = |ls: &[DirectLight]| ls.iter().map(casts).collect::<Vec<_>>();
+        if shape(&current) != shape(lights) {
+            return Err(format!(
+                "the scene draws {} lights ({} shadowed), got {} ({} shadowed)",
+                current.len(),
+                current.iter().filter(|l| casts(l)).count(),
+                lights.len(),
+                lights.iter().filter(|l| casts(l)).count()
+            ));
+        }
+        current.clear();
+        current.extend_from_slice(lights);
+        self.stale.store(true, Ordering::Release);
+        Ok(())
+    }
+
+    /// When the lights changed: uploads them and draws every shadow map into `encoder`, with
+    /// `draw_casters` drawing the meshes into a depth-only pass whose groups 0 (the layer) and
+    /// 1 (the mesh) it must leave to this function and set itself respectively.
+    pub fn record_if_stale(
+        &self,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        draw_casters: impl Fn(&mut wgpu::RenderPass<'_>),
+    ) {
+        if !self.stale.swap(false, Ordering::AcqRel) {
+            return;
+        }
+        let lights = self
+            .lights
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
+        let (uniform, matrices) = self.uniform(&lights);
+        queue.write_buffer(&self.buffer, 0, bytemuck::bytes_of(&uniform));
+        for (layer, matrix) in matrices.iter().enumerate() {
+            queue.write_buffer(
+                &self.layer_matrices,
+                LAYER_STRIDE * layer as u64,
+                bytemuck::bytes_of(matrix),
+            );
+        }
+        for (layer, view) in self.layer_views.iter().enumerate() {
+            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("shadow map"),
+                color_attachments: &[],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Store,
+                    }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            if layer < matrices.len() {
+                pass.set_pipeline(&self.caster_pipeline);
+                pass.set_bind_group(
+                    0,
+                    &self.layer_group,
+                    &[(LAYER_STRIDE * layer as u64) as u32],
+                );
+                draw_casters(&mut pass);
+            }
+        }
+    }
+
+    /// The uniform for `lights`, and the matrix of each shadow-map layer.
+    fn uniform(&self, lights: &[DirectLight]) -> (LightsUniform, Vec<[[f32; 4]; 4]>) {
+        let texel = 1.0 / f64::from(self.settings.size);
+        let mut uniform = LightsUniform {
+            counts: [
+                lights.len() as f32,
+                0.0,
+                (MIN_LIGHT_DISTANCE_M * MIN_LIGHT_DISTANCE_M) as f32,
+                texel as f32,
+            ],
+            lights: [LightUniform::default(); MAX_LIGHTS],
+            shadow_from_world: [[[0.0; 4]; 4]; MAX_SHADOWED_LIGHTS],
+        };
+        let mut matrices = Vec::new();
+        for (slot, light) in uniform.lights.iter_mut().zip(lights) {
+            let rgb = light.radiance.map(|c| c as f32);
+            slot.radiance = [rgb[0], rgb[1], rgb[2], 0.0];
+            slot.shadow = [-1.0, 0.0, 0.0, 0.0];
+            match light.emitter {
+                Emitter::Directional { toward } => {
+                    let t = DVec3::from(toward).normalize_or(DVec3::Y).as_vec3();
+                    slot.vector = [t.x, t.y, t.z, 0.0];
+                    if casts(light) && matrices.len() < MAX_SHADOWED_LIGHTS {
+                        let m = directional_shadow_matrix(toward, &self.bounds);
+                        // One texel in world units: the map spans 2 / m.x_axis.x across.
+                        let texel_world = 2.0 / m.x_axis.length() * texel;
+                        slot.shadow = [
+                            matrices.len() as f32,
+                            (NORMAL_OFFSET_TEXELS * texel_world) as f32,
+                            0.0,
+                            0.0,
+                        ];
+                        uniform.shadow_from_world[matrices.len()] = m.as_mat4().to_cols_array_2d();
+                        matrices.push(m.as_mat4().to_cols_array_2d());
+                    }
+                }
+                Emitter::Point { position, radius } => {
+                    let p = position.map(|v| v as f32);
+                    slot.vector = [p[0], p[1], p[2], 1.0];
+                    slot.shadow[2] = radius.map_or(0.0, |r| (1.0 / r.powi(4)) as f32);
+                }
+            }
+        }
+        (uniform, matrices)
+    }
+}
+
+/// Whether a light gets a shadow map (directional lights that ask for shadows).
+fn casts(light: &DirectLight) -> bool {
+    light.shadows && matches!(light.emitter, Emitter::Directional { .. })
+}
+
+fn caster_pipeline(
+    device: &wgpu::Device,
+    layer_layout: &wgpu::BindGroupLayout,
+    mesh_layout: &wgpu::BindGroupLayout,
+) -> wgpu::RenderPipeline {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("shadow.wgsl"),
+        source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::SHADOW)),
+    });
+    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("shadow map"),
+        bind_group_layouts: &[Some(layer_layout), Some(mesh_layout)],
+        immediate_size: 0,
+    });
+    let attributes = wgpu::vertex_attr_array![0 => Float32x3];
+    device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some("shadow map"),
+        layout: Some(&layout),
+        vertex: wgpu::VertexState {
+            module: &module,
+            entry_point: Some("vs_main"),
+            compilation_options: Default::default(),
+            buffers: &[Some(wgpu::VertexBufferLayout {
+                array_stride: size_of::<crate::scene::Vertex>() as u64,
+                step_mode: wgpu::VertexStepMode::Vertex,
+                attributes: &attributes,
+            })],
+        },
+        primitive: wgpu::PrimitiveState {
+            topology: wgpu::PrimitiveTopology::TriangleList,
+            // Both sides cast: user meshes come with either winding.
+            cull_mode: None,
+            ..Default::default()
+        },
+        depth_stencil: Some(wgpu::DepthStencilState {
+            format: SHADOW_FORMAT,
+            depth_write_enabled: Some(true),
+            depth_compare: Some(wgpu::CompareFunction::Less),
+            stencil: Default::default(),
+            // Slope-scaled: surfaces seen at a grazing angle from the light are pushed back
+            // the most, where their depth changes fastest across a texel.
+            bias: wgpu::DepthBiasState {
+                constant: 0,
+                slope_scale: 1.5,
+                clamp: 0.0,
+            },
+        }),
+        multisample: Default::default(),
+        fragment: None,
+        multiview_mask: None,
+        cache: None,
+    })
+}

@@ -1,0 +1,358 @@
+//! Shadow maps on the real device: a box's shadow on a virtual floor and on a real one (a
+//! phantom) lands where geometry puts it, to a pixel at 512x512; lit surfaces away from the
+//! shadow match the f64 light (no acne, also at a grazing angle); a box standing on the floor
+//! casts a shadow that starts at its foot (not detached).
+
+use glam::DVec3;
+use mrdome_protocol::{Intrinsics, Pose};
+
+use super::Renderer;
+use super::reference::encode_srgb8;
+use crate::scene::Scene;
+
+const SIZE: u32 = 512;
+const ALBEDO: f64 = 0.5;
+const INTENSITY: f64 = 3.0;
+const GREY: u8 = 200;
+
+/// A box of half-size `half` centred at `centre`.
+#[derive(Clone, Copy)]
+struct Box3 {
+    centre: [f64; 3],
+    half: f64,
+}
+
+impl Box3 {
+    /// Whether the ray from `origin` along `dir` hits the box before `limit` (slab test).
+    fn hit(&self, origin: DVec3, dir: DVec3, limit: f64) -> bool {
+        let (mut t0, mut t1) = (0.0f64, limit);
+        for i in 0..3 {
+            let lo = self.centre[i] - self.half;
+            let hi = self.centre[i] + self.half;
+            if dir[i].abs() < 1e-12 {
+                if origin[i] < lo || origin[i] > hi {
+                    return false;
+                }
+                continue;
+            }
+            let (a, b) = ((lo - origin[i]) / dir[i], (hi - origin[i]) / dir[i]);
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+        t0 <= t1
+    }
+}
+
+fn pose() -> Pose {
+    let k = Intrinsics::from_vertical_fov(SIZE, SIZE, 50.0);
+    Pose::look_at([0.4, 3.0, 2.0], [0.4, 0.0, 0.0], k).expect("pose")
+}
+
+/// The scene: the box, a directional light travelling along `toward_floor`, and the floor at
+/// y = 0 as a virtual quad mesh or as a phantom.
+fn scene(
+    dir: &std::path::Path,
+    cube: Box3,
+    travel: [f64; 3],
+    phantom_floor: bool,
+    size: u32,
+    grid: u32,
+) -> Scene {
+    std::fs::write(
+        dir.join("floor.obj"),
+        super::tests::quad_obj([0.0, 1.0, 0.0]),
+    )
+    .expect("floor");
+    std::fs::copy(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/cube.obj"),
+        dir.join("cube.obj"),
+    )
+    .expect("cube");
+    let mut meshes = vec![serde_json::json!({
+        "id": "box", "obj": "cube.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO],
+        "translation": cube.centre, "scale": 2.0 * cube.half
+    })];
+    let mut phantoms = Vec::new();
+    if phantom_floor {
+        phantoms.push(serde_json::json!({
+            "id": "floor", "quad": {"center": [0.0, 0.0, 0.0], "size": [4.0, 4.0], "subdivisions": 1}
+        }));
+    } else {
+        meshes.push(serde_json::json!({
+            "id": "floor", "obj": "floor.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO], "scale": 2.0
+        }));
+    }
+    let json = serde_json::json!({
+        "name": "shadow test",
+        "ambient": [0.0, 0.0, 0.0],
+        "light": {"kind": "directional", "direction": travel, "color": [1.0, 1.0, 1.0],
+                  "intensity": INTENSITY, "shadows": true},
+        "meshes": meshes,
+        "phantoms": phantoms,
+        "shadows": {"size": size, "pcf_grid": grid},
+        "keying": {"enabled": false},
+        "color_transfer": {"enabled": false}
+    });
+    Scene::from_json_str(&json.to_string(), dir).expect("scene")
+}
+
+/// How each pixel should come out: `Some(true)` lit floor, `Some(false)` shadowed floor,
+/// `None` where the box is seen, the floor is not, or the pixel is within `margin` pixels of
+/// the shadow's edge. The shadow is the box's silhouette cast along `travel` onto y = 0.
+fn expected(pose: &Pose, cube: Box3, travel: [f64; 3], margin: f64) -> Vec<Option<bool>> {
+    let travel = DVec3::from(travel).normalize();
+    let origin = DVec3::from(pose.position.map(f64::from));
+    let in_shadow = |p: DVec3| cube.hit(p, -travel, 1e9);
+    let floor_point = |x: f64, y: f64| -> Option<DVec3> {
+        let dir = DVec3::from(pose.pixel_ray([x, y])?);
+        let t = -origin.y / dir.y;
+        (t > 0.0).then(|| origin + dir * t)
+    };
+    (0..SIZE * SIZE)
+        .map(|i| {
+            let (x, y) = (f64::from(i % SIZE) + 0.5, f64::from(i / SIZE) + 0.5);
+            let p = floor_point(x, y)?;
+            if p.x.abs() > 1.9 || p.z.abs() > 1.9 {
+                return None;
+            }
+            let dir = (p - origin).normalize();
+            if cube.hit(origin, dir, (p - origin).length()) {
+                return None;
+            }
+            let lit = !in_shadow(p);
+            // Every point within `margin` pixels must agree, else the pixel is on the edge.
+            let steps = [-margin, 0.0, margin];
+            for dy in steps {
+                for dx in steps {
+                    let q = floor_point(x + dx, y + dy)?;
+                    if in_shadow(q) == lit
+                        || cube.hit(origin, (q - origin).normalize(), (q - origin).length())
+                    {
+                        return None;
+                    }
+                }
+            }
+            Some(lit)
+        })
+        .collect()
+}
+
+/// Renders and checks every pixel `expected` decides: lit floor within 2 levels of `lit`,
+/// shadow within 2 of `dark`. Returns the number of shadow pixels checked.
+fn check(
+    scene: &Scene,
+    video: Option<u8>,
+    want: &[Option<bool>],
+    lit: u8,
+    dark: u8,
+    what: &str,
+) -> usize {
+    let gpu = super::tests::gpu();
+    let renderer = Renderer::new(&gpu, scene).expect("renderer");
+    check_with(&renderer, video, want, lit, dark, what)
+}
+
+fn check_with(
+    renderer: &Renderer,
+    video: Option<u8>,
+    want: &[Option<bool>],
+    lit: u8,
+    dark: u8,
+    what: &str,
+) -> usize {
+    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let frame = video.map(|g| [g, g, g, 255].repeat((SIZE * SIZE) as usize));
+    let mut out = Vec::new();
+    renderer
+        .render(&mut targets, frame.as_deref(), &pose(), &mut out)
+        .expect("render");
+    let mut wrong = Vec::new();
+    let mut shadowed = 0;
+    for (i, want) in want.iter().enumerate() {
+        let Some(is_lit) = *want else { continue };
+        let got = out[i * 4 + 1];
+        let target = if is_lit { lit } else { dark };
+        shadowed += usize::from(!is_lit);
+        if got.abs_diff(target) > 2 {
+            wrong.push((i as u32 % SIZE, i as u32 / SIZE, got, target));
+        }
+    }
+    assert!(
+        wrong.is_empty(),
+        "{what}: {} pixels wrong, e.g. (x, y, got, expected) {:?}",
+        wrong.len(),
+        &wrong[..wrong.len().min(8)]
+    );
+    shadowed
+}
+
+/// The floor's sRGB level under the light alone: albedo E / pi, E = intensity cos.
+fn lit_level(travel: [f64; 3]) -> u8 {
+    let cos = -DVec3::from(travel).normalize().y;
+    encode_srgb8(ALBEDO * INTENSITY * cos / std::f64::consts::PI)
+}
+
+#[test]
+fn a_box_shadow_lands_where_geometry_puts_it_on_virtual_and_real_floors() {
+    let dir = std::env::temp_dir().join(format!("mrdome-shadow-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let floating = Box3 {
+        centre: [0.0, 0.8, 0.0],
+        half: 0.2,
+    };
+    let travel = [1.0, -2.0, 0.0];
+    // To a pixel: a fine map, one bilinear comparison.
+    let want = expected(&pose(), floating, travel, 1.0);
+    let virtual_floor = scene(&dir, floating, travel, false, 2048, 1);
+    let n = check(
+        &virtual_floor,
+        None,
+        &want,
+        lit_level(travel),
+        0,
+        "virtual floor",
+    );
+    assert!(n > 2000, "{n} shadow pixels checked");
+    // The real floor: the video (grey) is multiplied by lit / unlit light, 0 in the shadow.
+    let real_floor = scene(&dir, floating, travel, true, 2048, 1);
+    let n = check(&real_floor, Some(GREY), &want, GREY, 0, "real floor");
+    assert!(n > 2000, "{n} shadow pixels checked");
+    // The default map (1024, 2x2 PCF) is within two pixels.
+    let want = expected(&pose(), floating, travel, 2.0);
+    let defaults = scene(&dir, floating, travel, false, 1024, 2);
+    check(
+        &defaults,
+        None,
+        &want,
+        lit_level(travel),
+        0,
+        "default shadow map",
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn grazing_light_gives_no_acne_and_a_standing_box_no_detached_shadow() {
+    let dir = std::env::temp_dir().join(format!("mrdome-grazing-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let standing = Box3 {
+        centre: [0.0, 0.2, 0.0],
+        half: 0.2,
+    };
+    // 80 degrees from the vertical: the floor's depth changes fast across each texel.
+    let grazing = [1.0, -(10f64.to_radians().tan()), 0.0];
+    let want = expected(&pose(), standing, grazing, 2.0);
+    let lit = lit_level(grazing);
+    let floor = scene(&dir, standing, grazing, false, 1024, 2);
+    let shadowed = check(&floor, None, &want, lit, 0, "grazing light");
+    assert!(shadowed > 1000, "{shadowed} shadow pixels checked");
+    // At 45 degrees the shadow starts at the box's foot: the floor just past its far face.
+    let oblique = [1.0, -1.0, 0.0];
+    let want = expected(&pose(), standing, oblique, 2.0);
+    let foot = pose().project([0.2 + 0.02, 0.0, 0.0]).expect("in view");
+    let at = (foot[1] as u32 * SIZE + foot[0] as u32) as usize;
+    assert_eq!(
+        want[at],
+        Some(false),
+        "the foot of the box is in its shadow"
+    );
+    check(
+        &scene(&dir, standing, oblique, false, 1024, 2),
+        None,
+        &want,
+        lit_level(oblique),
+        0,
+        "standing box",
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn an_environment_sun_becomes_a_point_basis_light_whose_shadow_falls_on_the_real_floor() {
+    use crate::sh::EnvironmentMap;
+    let dir = std::env::temp_dir().join(format!("mrdome-sun-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    // A dim sky and a sun 10^4 times brighter in one texel, 48 degrees from the zenith, on the
+    // side that throws the box's shadow toward +x (into view).
+    let (w, h) = (64u32, 32u32);
+    let probe = EnvironmentMap::constant(w, h, [0.2; 3]).expect("sky");
+    let row = 8;
+    let column = (0..w)
+        .min_by(|a, b| {
+            probe.texel_direction(*a, row)[0].total_cmp(&probe.texel_direction(*b, row)[0])
+        })
+        .expect("columns");
+    let sun = probe.texel_direction(column, row);
+    let mut texels = probe.texels().to_vec();
+    texels[(row * w + column) as usize] = [2000.0; 3];
+    let pixels: Vec<image::Rgb<f32>> = texels.iter().map(|t| image::Rgb(*t)).collect();
+    let mut bytes = Vec::new();
+    image::codecs::hdr::HdrEncoder::new(&mut bytes)
+        .encode(&pixels, w as usize, h as usize)
+        .expect("encode");
+    std::fs::write(dir.join("sun.hdr"), bytes).expect("probe");
+
+    let floating = Box3 {
+        centre: [0.0, 0.8, 0.0],
+        half: 0.2,
+    };
+    std::fs::copy(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/cube.obj"),
+        dir.join("cube.obj"),
+    )
+    .expect("cube");
+    // No light of its own: the environment's one median-cut light, no SH, lights it.
+    let json = serde_json::json!({
+        "name": "sun",
+        "ambient": [0.0, 0.0, 0.0],
+        "meshes": [{"id": "box", "obj": "cube.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO],
+                    "translation": floating.centre, "scale": 2.0 * floating.half}],
+        "phantoms": [{"id": "floor", "quad": {"center": [0.0, 0.0, 0.0], "size": [4.0, 4.0], "subdivisions": 1}}],
+        "environment": {"probe": "sun.hdr", "basis": "points", "lights": 1},
+        "shadows": {"size": 2048, "pcf_grid": 1},
+        "keying": {"enabled": false},
+        "color_transfer": {"enabled": false}
+    });
+    let scene = Scene::from_json_str(&json.to_string(), &dir).expect("scene");
+    assert_eq!(scene.lights.len(), 1);
+    let crate::lights::Emitter::Directional { toward } = scene.lights[0].emitter else {
+        panic!("a directional light");
+    };
+    // A uniform sky pulls the mean direction nowhere: the light is the sun.
+    let cos: f64 = (0..3).map(|i| toward[i] * sun[i]).sum();
+    assert!(cos > 0.9999, "{toward:?} against {sun:?}");
+    let travel = sun.map(|c| -c);
+    let want = expected(&pose(), floating, travel, 1.0);
+    let gpu = super::tests::gpu();
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let n = check_with(
+        &renderer,
+        Some(GREY),
+        &want,
+        GREY,
+        0,
+        "sun on the real floor",
+    );
+    assert!(n > 1000, "{n} shadow pixels checked");
+
+    // A live capture moves the sun: the next frame redraws the map, the shadow follows.
+    let moved: [f64; 3] = [-0.5, 0.8, 0.33];
+    let norm = (moved[0] * moved[0] + moved[1] * moved[1] + moved[2] * moved[2]).sqrt();
+    let moved = moved.map(|c| c / norm);
+    let light = crate::sh::DirectionalLight {
+        direction: moved,
+        color: [10.0; 3],
+        solid_angle: 0.01,
+    };
+    renderer
+        .set_environment_lights(&[light])
+        .expect("same count");
+    let want = expected(&pose(), floating, moved.map(|c| -c), 1.0);
+    let n = check_with(&renderer, Some(GREY), &want, GREY, 0, "moved sun");
+    assert!(n > 1000, "{n} shadow pixels checked");
+    assert!(
+        renderer.set_environment_lights(&[light, light]).is_err(),
+        "another count"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
