@@ -60,10 +60,16 @@ fn shadow_visibility(layer: i32, world: vec3<f32>, lookups: u32) -> f32 {
     return select(1.0, lit / f32(max(lookups, 1u)), inside && lookups > 0u);
 }
 
-// Irradiance from every direct light at a surface point with unit normal `n`, shadowed by the
-// shadow maps where `shadows` (the phantoms also need it unshadowed).
-fn direct_irradiance(world: vec3<f32>, n: vec3<f32>, shadows: bool) -> vec3<f32> {
-    var e = vec3<f32>(0.0);
+// Irradiance from every direct light at a surface point with unit normal `n`: `lit` shadowed
+// by the shadow maps, `free` as if nothing cast shadows (the phantoms need both; where only
+// `lit` is used the compiler drops the rest).
+struct DirectSum {
+    lit: vec3<f32>,
+    free: vec3<f32>,
+}
+
+fn direct_irradiance(world: vec3<f32>, n: vec3<f32>) -> DirectSum {
+    var sum = DirectSum(vec3<f32>(0.0), vec3<f32>(0.0));
     let min_distance2 = lights.counts.z;
     for (var i = 0u; i < LIGHT_COUNT; i++) {
         let light = lights.lights[i];
@@ -74,10 +80,11 @@ fn direct_irradiance(world: vec3<f32>, n: vec3<f32>, shadows: bool) -> vec3<f32>
         let falloff = select(1.0, window * window / max(distance2, min_distance2), light.vector.w > 0.5);
         let cosine = max(dot(n, l), 0.0);
         let layer = i32(light.shadow.x);
-        let shadowed = shadows && layer >= 0 && cosine > 0.0;
-        let lookups = select(0u, SHADOW_GRID * SHADOW_GRID, shadowed);
+        let lookups = select(0u, SHADOW_GRID * SHADOW_GRID, layer >= 0 && cosine > 0.0);
         let visibility = shadow_visibility(max(layer, 0), world + n * light.shadow.y, lookups);
-        e += light.radiance.rgb * (falloff * cosine * visibility);
+        let e = light.radiance.rgb * (falloff * cosine);
+        sum.lit += e * visibility;
+        sum.free += e;
     }
-    return e;
+    return sum;
 }

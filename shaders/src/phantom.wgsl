@@ -64,8 +64,9 @@ fn vs_main(@location(0) position: vec3<f32>, @builtin(vertex_index) vertex: u32)
 
 @fragment
 fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
-    let lit = in.with_meshes + direct_irradiance(in.world, UP, true) / PI;
-    let free = in.without + direct_irradiance(in.world, UP, false) / PI;
+    let direct = direct_irradiance(in.world, UP);
+    let lit = in.with_meshes + direct.lit / PI;
+    let free = in.without + direct.free / PI;
     // Where nothing gives (next to) any light, there is no shadow to see.
     let ratio = select(vec3<f32>(1.0), clamp(lit / free, vec3<f32>(0.0), vec3<f32>(1.0)),
         free > vec3<f32>(1e-6));

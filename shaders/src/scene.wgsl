@@ -143,7 +143,7 @@ fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
     let to_camera = frame.camera_position.xyz - in.world_position;
     n = select(n, -n, dot(n, to_camera) < 0.0);
 
-    let irradiance = direct_irradiance(in.world_position, n, true);
+    let irradiance = direct_irradiance(in.world_position, n).lit;
 
     // Lambert: albedo / pi times the irradiance from the direct lights (shadowed) and from the
     // environment, plus albedo times ambient radiance.

@@ -1,12 +1,13 @@
 //! `mrdome bench sh`: the speed and the error of each SH knob on this machine's CPU.
 //!
-//! Three tables, each time the median of `--repeats` runs: projection time by probe size (the
+//! Three CPU tables, each time the median of `--repeats` runs: projection time by probe size (the
 //! shipped 256x128 probes and synthetic 1024x512 and 4096x2048 sun-and-sky maps; the per-row
 //! Fourier path at orders 2 and 4 and the per-texel reference at order 2); the irradiance error
 //! of orders 1 to 4 unwindowed, with the Hanning window W = order + 1 and with the automatic
 //! window, per shipped probe, against the exact cosine integral at 400 normals; and transfer
 //! precomputation time on the bunny by rays per vertex, against a high-sample reference (the
-//! relative RMS of the transfer vectors, and of the outgoing radiance under grace.hdr).
+//! relative RMS of the transfer vectors, and of the outgoing radiance under grace.hdr). A
+//! fourth table ([`super::frame_bench`]) is per frame on the GPU: SH against point lights.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -16,6 +17,7 @@ use anyhow::Context;
 use serde::Serialize;
 
 use super::envmap::EnvironmentMap;
+use super::frame_bench::FrameRow;
 use super::irradiance::{exact_irradiance, fibonacci_sphere, irradiance_error_against};
 use super::plot::{PALETTE, Panel, Series, save};
 use super::probes::{load_probes, sun_and_sky};
@@ -43,6 +45,12 @@ pub struct ShBenchArgs {
     /// Rays per vertex of the transfer reference.
     #[arg(long, default_value_t = 4096)]
     pub reference_samples: u32,
+    /// Scene of the per-frame table (SH against point lights on the GPU).
+    #[arg(long, default_value = "scenes/bunny-table.json")]
+    pub scene: PathBuf,
+    /// Timed frames per row of the per-frame table.
+    #[arg(long, default_value_t = 30)]
+    pub frames: usize,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -84,6 +92,8 @@ pub struct ShBenchReport {
     pub transfer_reference_samples: u32,
     pub transfer_reference_s: f64,
     pub transfer: Vec<TransferRow>,
+    pub per_frame_scene: String,
+    pub per_frame: Vec<FrameRow>,
 }
 
 fn median_of<T>(
@@ -206,6 +216,7 @@ pub fn measure(args: &ShBenchArgs) -> anyhow::Result<ShBenchReport> {
             radiance_error: radiance_error(&computed, &reference, &lighting),
         });
     }
+    let per_frame = super::frame_bench::measure(&args.scene, args.frames)?;
     Ok(ShBenchReport {
         projection,
         windows,
@@ -214,6 +225,8 @@ pub fn measure(args: &ShBenchArgs) -> anyhow::Result<ShBenchReport> {
         transfer_reference_samples: reference.samples,
         transfer_reference_s: reference_s,
         transfer,
+        per_frame_scene: args.scene.display().to_string(),
+        per_frame,
     })
 }
 
@@ -284,6 +297,21 @@ impl ShBenchReport {
                 100.0 * r.radiance_error
             );
         }
+        s += &format!(
+            "\nper frame on the GPU: {} at 1280x720, render stage (median ms) against the irradiance error\nbasis          lights  render ms   mean %    max %\n",
+            self.per_frame_scene
+        );
+        let pct = |e: Option<f64>| e.map_or("-".to_string(), |e| format!("{:.3}", 100.0 * e));
+        for r in &self.per_frame {
+            s += &format!(
+                "{:<14} {:>6} {:>10.3} {:>8} {:>8}\n",
+                r.basis,
+                r.lights,
+                r.render_ms,
+                pct(r.mean_error),
+                pct(r.max_error)
+            );
+        }
         s
     }
 
@@ -344,6 +372,24 @@ impl ShBenchReport {
                 log_x: true,
                 log_y: true,
                 series: sh,
+            },
+            Panel {
+                title: "Per frame: SH against point lights".into(),
+                x_label: "render ms".into(),
+                y_label: "mean error %".into(),
+                log_x: false,
+                log_y: true,
+                series: self
+                    .per_frame
+                    .iter()
+                    .filter_map(|r| Some((r, r.mean_error?)))
+                    .enumerate()
+                    .map(|(k, (r, e))| Series {
+                        name: format!("{} {}", r.basis, r.lights),
+                        color: PALETTE[k % PALETTE.len()],
+                        points: vec![(r.render_ms, 100.0 * e)],
+                    })
+                    .collect(),
             },
             Panel {
                 title: "Bunny transfer: time vs error".into(),

@@ -21,6 +21,7 @@ pub mod cache;
 pub mod cli;
 pub mod envmap;
 mod font;
+pub mod frame_bench;
 pub mod irradiance;
 pub mod live;
 pub mod plot;
