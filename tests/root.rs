@@ -6,6 +6,7 @@ mod dome;
 mod environment;
 mod errors;
 mod golden;
+mod lights;
 mod scenes;
 mod session;
 mod views;

@@ -41,6 +41,7 @@ pub mod frame;
 mod hello;
 mod key_color;
 mod keying;
+mod lights;
 mod limits;
 pub mod messages;
 mod output;
@@ -68,6 +69,7 @@ pub use frame::{
     Stage,
 };
 pub use keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
+pub use lights::{DEFAULT_SPOT_SOFTNESS, LightSpec, MAX_LIGHT_ID_BYTES};
 pub use messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, KeyColorError, Limits, OutputFormat,
     ServerMessage, Welcome,

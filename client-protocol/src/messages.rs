@@ -14,6 +14,7 @@ use crate::error::{ErrorCode, Phase, ProtocolError};
 use crate::frame::{CameraFrame, FrameError};
 use crate::hello::check_hello_version;
 use crate::keying::{KeySettings, KeyUpdate};
+use crate::lights::LightSpec;
 use crate::pose::Pose;
 
 pub use crate::hello::{Hello, MAX_NAME_BYTES, MAX_TOKEN_BYTES};
@@ -47,6 +48,16 @@ pub enum ClientMessage {
     /// Estimate this user's key colour and similarity from their next camera frame, which
     /// should show bare cloth; answered by [`ServerMessage::Key`] (or an error).
     CalibrateKey,
+    /// Add a light to the shared scene, or move, re-aim or change the one with its id; every
+    /// user's next frame shows it. Answered by [`ServerMessage::Lights`].
+    SetLight {
+        light: LightSpec,
+    },
+    /// Remove the light with this id from the shared scene; answered by
+    /// [`ServerMessage::Lights`].
+    RemoveLight {
+        id: String,
+    },
     /// Answered by [`ServerMessage::Pong`] with the same nonce, so a client can measure the
     /// round trip through the server's message handling.
     Ping {
@@ -111,19 +122,26 @@ pub enum ServerMessage {
         order: u8,
         coefficients: Vec<[f32; 3]>,
     },
+    /// Every light users control in the shared scene, in answer to `set_light` or
+    /// `remove_light` (the environment's point basis lights are not among them).
+    Lights {
+        lights: Vec<LightSpec>,
+    },
 }
 
-const CLIENT_TYPES: [&str; 8] = [
+const CLIENT_TYPES: [&str; 10] = [
     "hello",
     "pose",
     "set_output",
     "set_color_transfer",
     "set_key",
     "calibrate_key",
+    "set_light",
+    "remove_light",
     "ping",
     "bye",
 ];
-const SERVER_TYPES: [&str; 7] = [
+const SERVER_TYPES: [&str; 8] = [
     "welcome",
     "error",
     "pong",
@@ -131,6 +149,7 @@ const SERVER_TYPES: [&str; 7] = [
     "color_transfer",
     "key",
     "environment",
+    "lights",
 ];
 
 impl ClientMessage {
@@ -187,7 +206,10 @@ impl ClientMessage {
             },
             Self::SetColorTransfer(update) => update.validate().map(|()| self),
             Self::SetKey(update) => update.validate().map(|()| self),
-            Self::CalibrateKey | Self::Ping { .. } | Self::Bye => Ok(self),
+            Self::SetLight { light } => light.validate().map(|()| Self::SetLight { light }),
+            Self::CalibrateKey | Self::RemoveLight { .. } | Self::Ping { .. } | Self::Bye => {
+                Ok(self)
+            }
         }
     }
 
@@ -204,6 +226,8 @@ impl ClientMessage {
             Self::SetColorTransfer(_) => "set_color_transfer",
             Self::SetKey(_) => "set_key",
             Self::CalibrateKey => "calibrate_key",
+            Self::SetLight { .. } => "set_light",
+            Self::RemoveLight { .. } => "remove_light",
             Self::Ping { .. } => "ping",
             Self::Bye => "bye",
         }

@@ -65,6 +65,29 @@ fn snapshot_client_messages() {
         "client_calibrate_key",
         ClientMessage::CalibrateKey.to_json()
     );
+    let lamp = crate::lights::LightSpec::Point {
+        id: "lamp".into(),
+        position: [0.5, 2.0, -1.0],
+        color: [1.0, 0.8, 0.6],
+        intensity: 5.0,
+        radius: Some(6.0),
+        shadows: true,
+    };
+    insta::assert_snapshot!(
+        "client_set_light",
+        ClientMessage::SetLight {
+            light: lamp.clone()
+        }
+        .to_json()
+    );
+    insta::assert_snapshot!(
+        "client_remove_light",
+        ClientMessage::RemoveLight { id: "lamp".into() }.to_json()
+    );
+    insta::assert_snapshot!(
+        "server_lights",
+        ServerMessage::Lights { lights: vec![lamp] }.to_json()
+    );
     insta::assert_snapshot!("client_ping", ClientMessage::Ping { nonce: 42 }.to_json());
     insta::assert_snapshot!("client_bye", ClientMessage::Bye.to_json());
 }

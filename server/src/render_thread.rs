@@ -21,6 +21,7 @@ use crate::color_transfer::smoothing::{FrameTime, Smoothing};
 use crate::frame_slot::{FrameQueue, Job, PendingFrame, UserFrames, UserId};
 use crate::gpu::imposter_pass::People;
 use crate::gpu::{Frame, FrameTargets, Gpu, Renderer};
+use crate::lights::SceneLights;
 use crate::metrics::{DropReason, Metrics};
 use crate::people::Dome;
 use crate::scene::Scene;
@@ -105,6 +106,7 @@ impl RenderService {
         metrics: Metrics,
         tracked: TrackedPoses,
         environment: Arc<EnvironmentFeed>,
+        lights: Arc<SceneLights>,
     ) -> anyhow::Result<(Self, DeviceSummary)> {
         let queue = FrameQueue::new();
         let (ready_tx, ready_rx) = std_mpsc::sync_channel(1);
@@ -129,7 +131,7 @@ impl RenderService {
                         if ready_tx.send(Ok(summary)).is_ok() {
                             let dome = Dome::new(scene.floor_y);
                             let live = LiveEnvironment::new(&scene, environment);
-                            RenderLoop::new(renderer, metrics, dome, tracked, live)
+                            RenderLoop::new(renderer, metrics, dome, tracked, live, lights)
                                 .run(&thread_queue);
                         }
                     }
@@ -210,7 +212,7 @@ impl LiveEnvironment {
 
     /// Takes the newest capture, moves the light one frame toward it, and gives the renderer
     /// the result when it changed.
-    fn update(&mut self, renderer: &Renderer, now: Instant) {
+    fn update(&mut self, renderer: &mut Renderer, now: Instant) {
         if let Some(target) = self.feed.newer_than(&mut self.seen) {
             if !self.light.retarget(&target.radiance) {
                 tracing::error!("an environment capture of another SH order reached the renderer");
@@ -237,6 +239,9 @@ struct RenderLoop {
     dome: Dome,
     tracked: TrackedPoses,
     environment: Option<LiveEnvironment>,
+    /// The lights users control, and the version last drawn.
+    lights: Arc<SceneLights>,
+    lights_seen: u64,
 }
 
 impl RenderLoop {
@@ -246,6 +251,7 @@ impl RenderLoop {
         dome: Dome,
         tracked: TrackedPoses,
         environment: Option<LiveEnvironment>,
+        lights: Arc<SceneLights>,
     ) -> Self {
         Self {
             renderer,
@@ -254,6 +260,8 @@ impl RenderLoop {
             dome,
             tracked,
             environment,
+            lights,
+            lights_seen: 0,
         }
     }
 
@@ -374,7 +382,12 @@ impl RenderLoop {
         };
         let transfer = state.color.request(&color_transfer, time);
         if let Some(live) = &mut self.environment {
-            live.update(&self.renderer, Instant::now());
+            live.update(&mut self.renderer, Instant::now());
+        }
+        if let Some(lights) = self.lights.newer_than(&mut self.lights_seen)
+            && let Err(err) = self.renderer.set_scene_lights(&lights)
+        {
+            tracing::error!(cause = %err, "cannot update the scene's lights");
         }
         let tracked = (self.tracked)();
         let people = self

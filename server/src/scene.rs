@@ -20,6 +20,11 @@
 //!   "light": {"kind": "directional", "direction": [-0.55, -0.75, -0.35],   the way light travels
 //!             "color": [1.0, 0.86, 0.68], "intensity": 3.2, "shadows": false},
 //!         or {"kind": "point", "position": [x, y, z], "color": [r, g, b], "intensity": i}  (none)
+//!   "lights": [{"kind": "spot", "id": "torch", "position": [x, y, z], "direction": [x, y, z],
+//!               "color": [r, g, b], "intensity": i, "beam_degrees": 40, "softness": 0.2,
+//!               "radius": r, "shadows": true}, ...]   more lights, as `set_light` takes them
+//!                                           (`client-protocol/PROTOCOL.md`; kinds directional,
+//!                                           point, spot)                             ([])
 //!   "shadows": {"size": 1024, "pcf_grid": 2}  shadow maps: texels a side (64 to 4096), PCF
 //!                                           grid 1, 2 or 4 (1, 4 or 16 bilinear lookups)
 //!   "meshes": [{"id": "bunny", "name": "Stanford bunny", "obj": "bunny_small.obj",
@@ -49,8 +54,11 @@
 //! The environment's `basis` picks how its light is drawn: `sh` as spherical harmonics only;
 //! `points` as `lights` median-cut directional lights (the whole map, `sh::point_basis`), each
 //! casting shadows; `points+sh` the brightest `bright_fraction` of the sphere as that many
-//! shadowed lights and the rest as SH. A point basis needs a `probe`. A directional `light`
-//! casts shadows when it says so; point lights do not yet.
+//! shadowed lights and the rest as SH. A point basis needs a `probe`. The single `light` (id
+//! `"light"`; a directional one may say `"shadows": true`) and the `lights` are the lights
+//! users may move with `set_light` and `remove_light`; every light with shadows gets shadow
+//! maps (16 in all: one per directional light or spot up to 120 degrees, six per point light
+//! or wider spot).
 //!
 //! `color_transfer` is Reinhard's colour matching of the render to the camera frame
 //! (`crate::color_transfer`); users may override all but `mode` with `set_color_transfer`.
@@ -61,7 +69,7 @@
 use std::path::{Path, PathBuf};
 
 use glam::{DMat4, DQuat, DVec3};
-use mrdome_protocol::{ColorTransferSettings, Intrinsics, Pose};
+use mrdome_protocol::{ColorTransferSettings, Intrinsics, LightSpec, Pose};
 
 use crate::chroma_key::KeyParams;
 use crate::lights::{DirectLight, Emitter, ShadowSettings};
@@ -153,6 +161,19 @@ impl Aabb {
     pub fn centre(&self) -> [f64; 3] {
         std::array::from_fn(|i| 0.5 * (self.min[i] + self.max[i]))
     }
+
+    /// The eight corners (bit 0 of the index picks x's max, bit 1 y's, bit 2 z's).
+    pub fn corners(&self) -> [[f64; 3]; 8] {
+        std::array::from_fn(|i| {
+            std::array::from_fn(|axis| {
+                if i >> axis & 1 == 0 {
+                    self.min[axis]
+                } else {
+                    self.max[axis]
+                }
+            })
+        })
+    }
 }
 
 /// A loaded mesh: model-space triangles, where they sit, and what they are made of.
@@ -218,8 +239,10 @@ pub struct Scene {
     /// Proxy geometry of real surfaces. Never drawn as themselves: where they are seen, the
     /// virtual objects' shadows in the environment light attenuate the video.
     pub phantoms: Vec<Phantom>,
-    /// Every direct light the renderer draws: the scene's `light`, then the environment's
-    /// point basis lights.
+    /// The lights users may move: the scene's `light` (id `"light"`) and its `lights`.
+    pub light_specs: Vec<LightSpec>,
+    /// Every direct light the renderer draws: `light_specs`, then the environment's point
+    /// basis lights.
     pub lights: Vec<DirectLight>,
     /// Shadow-map size and filtering for the lights that cast shadows.
     pub shadow_settings: ShadowSettings,
@@ -385,47 +408,59 @@ impl Scene {
         })
     }
 
-    /// The direct lights of the scene's `light` and of `environment_lights` (the environment's
-    /// point basis, shadowed), in the order the renderer draws them.
+    /// The direct lights of `own` (the scene's controllable lights) and of
+    /// `environment_lights` (the environment's point basis, shadowed), in the order the
+    /// renderer draws them.
     pub fn direct_lights(
-        light: Option<&Light>,
+        own: &[LightSpec],
         environment_lights: &[crate::sh::DirectionalLight],
     ) -> Vec<DirectLight> {
-        let own = light.map(|light| match *light {
+        own.iter()
+            .map(DirectLight::from_spec)
+            .chain(
+                environment_lights
+                    .iter()
+                    .enumerate()
+                    .map(|(i, l)| DirectLight {
+                        id: format!("environment-{i}"),
+                        emitter: Emitter::Directional {
+                            toward: l.direction,
+                        },
+                        radiance: l.color,
+                        shadows: true,
+                    }),
+            )
+            .collect()
+    }
+
+    /// The scene's single `light` as a controllable light with id `"light"`.
+    pub fn light_spec(light: &Light) -> LightSpec {
+        match *light {
             Light::Directional {
                 direction,
                 color,
                 intensity,
                 shadows,
-            } => DirectLight {
-                emitter: Emitter::Directional {
-                    toward: direction.map(|d| -f64::from(d)),
-                },
-                radiance: color.map(|c| f64::from(c * intensity)),
+            } => LightSpec::Directional {
+                id: "light".into(),
+                direction,
+                color,
+                intensity,
                 shadows,
             },
             Light::Point {
                 position,
                 color,
                 intensity,
-            } => DirectLight {
-                emitter: Emitter::Point {
-                    position: position.map(f64::from),
-                    radius: None,
-                },
-                radiance: color.map(|c| f64::from(c * intensity)),
+            } => LightSpec::Point {
+                id: "light".into(),
+                position,
+                color,
+                intensity,
+                radius: None,
                 shadows: false,
             },
-        });
-        own.into_iter()
-            .chain(environment_lights.iter().map(|l| DirectLight {
-                emitter: Emitter::Directional {
-                    toward: l.direction,
-                },
-                radiance: l.color,
-                shadows: true,
-            }))
-            .collect()
+        }
     }
 
     /// Centre of mesh `index`'s world-space bounding box, or `None` past the last mesh.

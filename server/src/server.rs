@@ -17,6 +17,7 @@ use tokio_util::task::TaskTracker;
 use crate::chroma_key::KeyParams;
 use crate::config::Config;
 use crate::frame_slot::{FrameQueue, UserId};
+use crate::lights::SceneLights;
 use crate::metrics::Metrics;
 use crate::render_thread::{DeviceSummary, RenderService, TrackedPoses};
 use crate::scene::{Keying, Scene};
@@ -51,6 +52,8 @@ pub struct ServerState {
     scene_environment: OnceLock<Option<Projection>>,
     /// The newest live environment capture, for the render thread.
     pub environment: Arc<EnvironmentFeed>,
+    /// The lights users control; set when serving starts.
+    lights: OnceLock<Arc<SceneLights>>,
     pub user_permits: Arc<Semaphore>,
     next_user: AtomicU64,
     users: Mutex<BTreeMap<UserId, UserInfo>>,
@@ -73,6 +76,7 @@ impl ServerState {
             scene_keying: OnceLock::new(),
             scene_environment: OnceLock::new(),
             environment: Arc::new(EnvironmentFeed::default()),
+            lights: OnceLock::new(),
             next_user: AtomicU64::new(1),
             users: Mutex::new(BTreeMap::new()),
             stop: CancellationToken::new(),
@@ -97,6 +101,11 @@ impl ServerState {
     /// The scene's colour-transfer settings (the defaults before serving starts).
     pub fn scene_color_transfer(&self) -> ColorTransferSettings {
         self.scene_color_transfer.get().copied().unwrap_or_default()
+    }
+
+    /// The lights users control (`None` before serving starts).
+    pub fn lights(&self) -> Option<&Arc<SceneLights>> {
+        self.lights.get()
     }
 
     /// How the scene projects environment captures, if it has environment light.
@@ -210,6 +219,17 @@ pub async fn run_with_state(
     if state.scene_keying.set(scene.keying).is_err() {
         tracing::warn!("serving the same state twice: keeping the first scene's keying");
     }
+    let environment_lights = scene
+        .environment
+        .as_ref()
+        .map_or(0, |e| e.point_lights.len());
+    let lights = Arc::new(SceneLights::new(
+        scene.light_specs.clone(),
+        environment_lights,
+    ));
+    if state.lights.set(Arc::clone(&lights)).is_err() {
+        tracing::warn!("serving the same state twice: keeping the first scene's lights");
+    }
     let projection = scene.environment.as_ref().map(|e| e.projection);
     if state.scene_environment.set(projection).is_err() {
         tracing::warn!("serving the same state twice: keeping the first scene's environment");
@@ -231,9 +251,10 @@ pub async fn run_with_state(
     let poses = Arc::clone(&state);
     let tracked: TrackedPoses = Arc::new(move || poses.poses());
     let feed = Arc::clone(&state.environment);
-    let started =
-        tokio::task::spawn_blocking(move || RenderService::start(scene, metrics, tracked, feed))
-            .await;
+    let started = tokio::task::spawn_blocking(move || {
+        RenderService::start(scene, metrics, tracked, feed, lights)
+    })
+    .await;
     let service = match started {
         Ok(Ok((service, device))) => {
             tracing::info!(adapter = %device.adapter, backend = %device.backend, kind = %device.device_type, "render device ready");

@@ -320,6 +320,14 @@ impl Session {
                 }
             }
             ClientMessage::CalibrateKey => self.calibrate_next = true,
+            ClientMessage::SetLight { light } => {
+                let changed = self.state.lights().map(|l| l.set(light));
+                self.answer_lights(socket, changed).await?;
+            }
+            ClientMessage::RemoveLight { id } => {
+                let changed = self.state.lights().map(|l| l.remove(&id));
+                self.answer_lights(socket, changed).await?;
+            }
             ClientMessage::Ping { nonce } => {
                 send_json(socket, &ServerMessage::Pong { nonce }).await?
             }
@@ -405,6 +413,33 @@ impl Session {
             "environment capture published"
         );
         send_json(socket, &reply).await
+    }
+
+    /// Answers `set_light` or `remove_light`: every light now, or why nothing changed.
+    async fn answer_lights(
+        &mut self,
+        socket: &mut WebSocket,
+        changed: Option<Result<Vec<mrdome_protocol::LightSpec>, String>>,
+    ) -> Result<(), ()> {
+        match changed {
+            Some(Ok(lights)) => {
+                tracing::info!(user = self.id, count = lights.len(), "lights changed");
+                send_json(socket, &ServerMessage::Lights { lights }).await
+            }
+            Some(Err(reason)) => {
+                let message = format!("the lights are unchanged: {reason}");
+                let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
+                self.send_error(socket, error).await
+            }
+            None => {
+                let error = ErrorMessage::recoverable(
+                    ErrorCode::Internal,
+                    "the scene's lights are not ready",
+                    None,
+                );
+                self.send_error(socket, error).await
+            }
+        }
     }
 
     /// Records the key now in force and tells the client.

@@ -10,20 +10,32 @@
 // inside a surface gives a large but finite irradiance) and, with a radius, smoothly to zero
 // there: (1 - (d / r)^4)^2, the windowing of Karis's "Real Shading in Unreal Engine 4".
 //
-// A shadowed directional light has an orthographic shadow map, a layer of `shadow_maps`; the
-// receiver is moved along its normal by `normal_offset` (about one and a half shadow-map
-// texels) before the lookup, and the casters were drawn with a slope-scaled depth bias, which
-// together hold at grazing angles without acne and without detaching the shadow. The lookup is
-// SHADOW_GRID x SHADOW_GRID bilinear comparisons a texel apart (percentage-closer filtering).
+// A spot is a point light that shines into a cone: full inside the inner cone, smoothstep to
+// zero at the outer one (`spot.w` its cosine, `cone.x` 1 / (cos inner - cos outer)); other
+// lights have an outer cosine of -2, which lets every direction through.
+//
+// Shadow maps are layers of `shadow_maps`, each with its clip-from-world matrix: one
+// orthographic map for a directional light, one perspective map for a spot up to 120 degrees,
+// a cube of six 90-degree maps (+x, -x, +y, -y, +z, -z, picked by the major axis of the
+// direction from the light) for a point light or a wider spot. The receiver is moved along
+// its normal by about one and a half shadow-map texels (`shadow.y`, plus `cone.y` per metre
+// from the light for perspective maps) before the lookup, and the casters were drawn with a
+// slope-scaled depth bias, which together hold at grazing angles without acne and without
+// detaching the shadow. The lookup is SHADOW_GRID x SHADOW_GRID bilinear comparisons a texel
+// apart (percentage-closer filtering).
 
 struct DirectLight {
     // Colour times intensity: irradiance at normal incidence (directional) or radiant
     // intensity (point).
     radiance: vec4<f32>,
     vector: vec4<f32>,
-    // x: shadow-map layer, or -1 without shadows; y: normal offset (m); z: 1 / radius^4 of a
-    // point light's reach (0: unbounded); w: unused.
+    // x: first shadow-map layer, or -1 without shadows; y: normal offset (m); z: 1 / radius^4
+    // of a point light's reach (0: unbounded); w: shadow-map layers (1, or 6 for a cube).
     shadow: vec4<f32>,
+    // xyz: a spot's unit direction; w: the cosine of its outer cone (-2: not a spot).
+    spot: vec4<f32>,
+    // x: 1 / (cos inner - cos outer); y: normal offset per metre from the light.
+    cone: vec4<f32>,
 }
 
 struct Lights {
@@ -31,8 +43,8 @@ struct Lights {
     // texture coordinates.
     counts: vec4<f32>,
     lights: array<DirectLight, 16>,
-    // Clip-from-world of each shadow-map layer: orthographic, depth 0 (near) to 1.
-    shadow_from_world: array<mat4x4<f32>, 8>,
+    // Clip-from-world of each shadow-map layer, depth 0 (near the light) to 1.
+    shadow_from_world: array<mat4x4<f32>, 16>,
 }
 
 @group(1) @binding(3) var<uniform> lights: Lights;
@@ -44,9 +56,19 @@ struct Lights {
 override LIGHT_COUNT: u32 = 0u;
 override SHADOW_GRID: u32 = 1u;
 
+// The layer of a light's cube (`faces` = 6) that sees `from_light`, or its only layer.
+fn cube_face(first: i32, faces: f32, from_light: vec3<f32>) -> i32 {
+    let a = abs(from_light);
+    var face = select(select(5, 4, from_light.z > 0.0), select(1, 0, from_light.x > 0.0),
+        a.x >= a.y && a.x >= a.z);
+    face = select(face, select(3, 2, from_light.y > 0.0), a.y > a.x && a.y >= a.z);
+    return first + select(0, face, faces > 1.5);
+}
+
 // The fraction of shadow-map layer `layer` that sees `world` lit: 1 in light, 0 in shadow.
 fn shadow_visibility(layer: i32, world: vec3<f32>, lookups: u32) -> f32 {
-    let clip = lights.shadow_from_world[layer] * vec4<f32>(world, 1.0);
+    let h = lights.shadow_from_world[layer] * vec4<f32>(world, 1.0);
+    let clip = h.xyz / max(h.w, 1e-9);
     let uv = vec2<f32>(clip.x * 0.5 + 0.5, 0.5 - clip.y * 0.5);
     let texel = lights.counts.w;
     let first = -0.5 * f32(SHADOW_GRID - 1u);
@@ -55,8 +77,8 @@ fn shadow_visibility(layer: i32, world: vec3<f32>, lookups: u32) -> f32 {
         let offset = vec2<f32>(first + f32(i % SHADOW_GRID), first + f32(i / SHADOW_GRID)) * texel;
         lit += textureSampleCompareLevel(shadow_maps, shadow_sampler, uv + offset, layer, clip.z);
     }
-    // Outside the map's depth range nothing casts: lit.
-    let inside = clip.z <= 1.0;
+    // Behind the light, or outside the map's depth range, nothing casts: lit.
+    let inside = clip.z <= 1.0 && h.w > 0.0;
     return select(1.0, lit / f32(max(lookups, 1u)), inside && lookups > 0u);
 }
 
@@ -78,10 +100,13 @@ fn direct_irradiance(world: vec3<f32>, n: vec3<f32>) -> DirectSum {
         let l = to_light * inverseSqrt(max(distance2, 1e-30));
         let window = clamp(1.0 - distance2 * distance2 * light.shadow.z, 0.0, 1.0);
         let falloff = select(1.0, window * window / max(distance2, min_distance2), light.vector.w > 0.5);
-        let cosine = max(dot(n, l), 0.0);
-        let layer = i32(light.shadow.x);
+        let t = clamp((dot(-l, light.spot.xyz) - light.spot.w) * light.cone.x, 0.0, 1.0);
+        let cone = t * t * (3.0 - 2.0 * t);
+        let cosine = max(dot(n, l), 0.0) * cone;
+        let layer = cube_face(i32(light.shadow.x), light.shadow.w, -to_light);
         let lookups = select(0u, SHADOW_GRID * SHADOW_GRID, layer >= 0 && cosine > 0.0);
-        let visibility = shadow_visibility(max(layer, 0), world + n * light.shadow.y, lookups);
+        let offset = light.shadow.y + light.cone.y * sqrt(distance2) * light.vector.w;
+        let visibility = shadow_visibility(max(layer, 0), world + n * offset, lookups);
         let e = light.radiance.rgb * (falloff * cosine);
         sum.lit += e * visibility;
         sum.free += e;

@@ -17,7 +17,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use glam::{DMat4, DVec3};
 
 use crate::lights::{
-    DirectLight, Emitter, MAX_LIGHTS, MAX_SHADOWED_LIGHTS, MIN_LIGHT_DISTANCE_M, ShadowSettings,
+    DirectLight, Emitter, MAX_LIGHTS, MAX_SHADOW_LAYERS, MIN_LIGHT_DISTANCE_M, ShadowSettings,
+    cone_inverse_width, shadow_layers,
 };
 use crate::scene::Aabb;
 
@@ -35,6 +36,8 @@ struct LightUniform {
     radiance: [f32; 4],
     vector: [f32; 4],
     shadow: [f32; 4],
+    spot: [f32; 4],
+    cone: [f32; 4],
 }
 
 /// `Lights` of `lights.wgsl`.
@@ -43,8 +46,11 @@ struct LightUniform {
 struct LightsUniform {
     counts: [f32; 4],
     lights: [LightUniform; MAX_LIGHTS],
-    shadow_from_world: [[[f32; 4]; 4]; MAX_SHADOWED_LIGHTS],
+    shadow_from_world: [[[f32; 4]; 4]; MAX_SHADOW_LAYERS],
 }
+
+/// Nearest distance a point or spot light's shadow map sees, metres.
+const SHADOW_NEAR_M: f64 = 0.02;
 
 /// The lights' uniform, shadow maps and the pipeline that draws them.
 #[derive(Debug)]
@@ -79,24 +85,7 @@ pub(crate) fn directional_shadow_matrix(toward: [f64; 3], bounds: &Aabb) -> DMat
     let up = back.cross(right);
     let mut lo = DVec3::splat(f64::INFINITY);
     let mut hi = DVec3::splat(f64::NEG_INFINITY);
-    for i in 0..8 {
-        let corner = DVec3::new(
-            if i & 1 == 0 {
-                bounds.min[0]
-            } else {
-                bounds.max[0]
-            },
-            if i & 2 == 0 {
-                bounds.min[1]
-            } else {
-                bounds.max[1]
-            },
-            if i & 4 == 0 {
-                bounds.min[2]
-            } else {
-                bounds.max[2]
-            },
-        );
+    for corner in bounds.corners().map(DVec3::from) {
         let p = DVec3::new(corner.dot(right), corner.dot(up), corner.dot(back));
         lo = lo.min(p);
         hi = hi.max(p);
@@ -130,8 +119,8 @@ pub(crate) fn directional_shadow_matrix(toward: [f64; 3], bounds: &Aabb) -> DMat
 }
 
 impl LightsGpu {
-    /// The lights' resources for `lights` (at most [`MAX_LIGHTS`], of which at most
-    /// [`MAX_SHADOWED_LIGHTS`] shadowed), with maps fitted to `bounds`; `mesh_layout` is the
+    /// The lights' resources for `lights` (at most [`MAX_LIGHTS`], with at most
+    /// [`MAX_SHADOW_LAYERS`] shadow maps in all), with maps fitted to `bounds`; `mesh_layout` is the
     /// mesh pass's per-mesh layout, which the caster draw shares.
     pub fn new(
         device: &wgpu::Device,
@@ -140,7 +129,7 @@ impl LightsGpu {
         bounds: Aabb,
         mesh_layout: &wgpu::BindGroupLayout,
     ) -> Self {
-        let layers = lights.iter().filter(|l| casts(l)).count().max(1) as u32;
+        let layers = lights.iter().map(shadow_layers).sum::<usize>().max(1) as u32;
         let texture = device.create_texture(&wgpu::TextureDescriptor {
             label: Some("shadow maps"),
             size: wgpu::Extent3d {
@@ -299,7 +288,7 @@ impl LightsGpu {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .iter()
-            .any(casts)
+            .any(|l| shadow_layers(l) > 0)
     }
 
     /// Replaces the lights (the same number of them, the same ones shadowed: the pipelines
@@ -309,14 +298,14 @@ impl LightsGpu {
     /// When the count or the shadowed set differs.
     pub fn set_lights(&self, lights: &[DirectLight]) -> Result<(), String> {
         let mut current = self.lights.lock().unwrap_or_else(|e| e.into_inner());
-        let shape = |ls: &[DirectLight]| ls.iter().map(casts).collect::<Vec<_>>();
-        if shape(&current) != shape(lights) {
+        if !same_shape(&current, lights) {
+            let layers = |ls: &[DirectLight]| ls.iter().map(shadow_layers).sum::<usize>();
             return Err(format!(
-                "the scene draws {} lights ({} shadowed), got {} ({} shadowed)",
+                "the pipelines draw {} lights with {} shadow maps, got {} with {}",
                 current.len(),
-                current.iter().filter(|l| casts(l)).count(),
+                layers(&current),
                 lights.len(),
-                lights.iter().filter(|l| casts(l)).count()
+                layers(lights)
             ));
         }
         current.clear();
@@ -390,45 +379,141 @@ impl LightsGpu {
                 texel as f32,
             ],
             lights: [LightUniform::default(); MAX_LIGHTS],
-            shadow_from_world: [[[0.0; 4]; 4]; MAX_SHADOWED_LIGHTS],
+            shadow_from_world: [[[0.0; 4]; 4]; MAX_SHADOW_LAYERS],
         };
-        let mut matrices = Vec::new();
+        let mut matrices: Vec<DMat4> = Vec::new();
         for (slot, light) in uniform.lights.iter_mut().zip(lights) {
             let rgb = light.radiance.map(|c| c as f32);
             slot.radiance = [rgb[0], rgb[1], rgb[2], 0.0];
-            slot.shadow = [-1.0, 0.0, 0.0, 0.0];
-            match light.emitter {
+            // No cone: the factor clamps to 1 for every direction.
+            slot.spot = [0.0, 0.0, 0.0, -2.0];
+            slot.cone = [1.0, 0.0, 0.0, 0.0];
+            let (position, radius) = match light.emitter {
                 Emitter::Directional { toward } => {
                     let t = DVec3::from(toward).normalize_or(DVec3::Y).as_vec3();
                     slot.vector = [t.x, t.y, t.z, 0.0];
-                    if casts(light) && matrices.len() < MAX_SHADOWED_LIGHTS {
+                    slot.shadow = [-1.0, 0.0, 0.0, 1.0];
+                    if shadow_layers(light) == 1 {
                         let m = directional_shadow_matrix(toward, &self.bounds);
-                        // One texel in world units: the map spans 2 / m.x_axis.x across.
-                        let texel_world = 2.0 / m.x_axis.length() * texel;
+                        // One texel in world units: the map spans 2 / |row 0| across.
+                        let span = 2.0
+                            / m.row(0)
+                                .truncate()
+                                .length()
+                                .max(m.row(1).truncate().length());
                         slot.shadow = [
                             matrices.len() as f32,
-                            (NORMAL_OFFSET_TEXELS * texel_world) as f32,
+                            (NORMAL_OFFSET_TEXELS * span * texel) as f32,
                             0.0,
-                            0.0,
+                            1.0,
                         ];
-                        uniform.shadow_from_world[matrices.len()] = m.as_mat4().to_cols_array_2d();
-                        matrices.push(m.as_mat4().to_cols_array_2d());
+                        matrices.push(m);
                     }
+                    continue;
                 }
-                Emitter::Point { position, radius } => {
-                    let p = position.map(|v| v as f32);
-                    slot.vector = [p[0], p[1], p[2], 1.0];
-                    slot.shadow[2] = radius.map_or(0.0, |r| (1.0 / r.powi(4)) as f32);
+                Emitter::Point { position, radius } => (position, radius),
+                Emitter::Spot {
+                    position,
+                    radius,
+                    direction,
+                    beam_degrees,
+                    softness,
+                } => {
+                    let (outer, inner) = Emitter::cone_cosines(beam_degrees, softness);
+                    let d = DVec3::from(direction).normalize_or(DVec3::NEG_Y).as_vec3();
+                    slot.spot = [d.x, d.y, d.z, outer as f32];
+                    slot.cone = [cone_inverse_width(outer, inner) as f32, 0.0, 0.0, 0.0];
+                    (position, radius)
                 }
+            };
+            let p = DVec3::from(position);
+            slot.vector = [p.x as f32, p.y as f32, p.z as f32, 1.0];
+            let inverse_r4 = radius.map_or(0.0, |r| 1.0 / r.max(1e-3).powi(4));
+            slot.shadow = [-1.0, 0.0, inverse_r4 as f32, 1.0];
+            let faces = shadow_layers(light);
+            if faces == 0 {
+                continue;
             }
+            let far = radius
+                .unwrap_or_else(|| farthest_corner(p, &self.bounds))
+                .max(SHADOW_NEAR_M * 4.0);
+            let (layers, fov) = match (light.emitter, faces) {
+                (
+                    Emitter::Spot {
+                        direction,
+                        beam_degrees,
+                        ..
+                    },
+                    1,
+                ) => {
+                    let fov = (beam_degrees + 2.0).to_radians();
+                    (vec![perspective(p, DVec3::from(direction), fov, far)], fov)
+                }
+                _ => (cube_faces(p, far), std::f64::consts::FRAC_PI_2),
+            };
+            slot.shadow[0] = matrices.len() as f32;
+            slot.shadow[3] = faces as f32;
+            // At distance d a texel spans 2 d tan(fov / 2) / size.
+            slot.cone[1] = (NORMAL_OFFSET_TEXELS * 2.0 * (fov / 2.0).tan() * texel) as f32;
+            matrices.extend(layers);
         }
-        (uniform, matrices)
+        for (slot, m) in uniform.shadow_from_world.iter_mut().zip(&matrices) {
+            *slot = m.as_mat4().to_cols_array_2d();
+        }
+        (
+            uniform,
+            matrices
+                .iter()
+                .map(|m| m.as_mat4().to_cols_array_2d())
+                .collect(),
+        )
     }
 }
 
-/// Whether a light gets a shadow map (directional lights that ask for shadows).
-fn casts(light: &DirectLight) -> bool {
-    light.shadows && matches!(light.emitter, Emitter::Directional { .. })
+/// Whether two light lists need the same pipelines and shadow-map layers.
+pub(super) fn same_shape(a: &[DirectLight], b: &[DirectLight]) -> bool {
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .all(|(x, y)| shadow_layers(x) == shadow_layers(y))
+}
+
+/// The distance from `p` to the farthest corner of `bounds`.
+fn farthest_corner(p: DVec3, bounds: &Aabb) -> f64 {
+    bounds
+        .corners()
+        .map(|c| (DVec3::from(c) - p).length())
+        .into_iter()
+        .fold(0.0, f64::max)
+        * 1.05
+}
+
+/// A perspective shadow map from `eye` along `forward`, depth 0 at the near plane to 1 at `far`.
+fn perspective(eye: DVec3, forward: DVec3, fov: f64, far: f64) -> DMat4 {
+    let forward = forward.normalize_or(DVec3::NEG_Y);
+    let up = if forward.y.abs() < 0.9 {
+        DVec3::Y
+    } else {
+        DVec3::Z
+    };
+    DMat4::perspective_rh(fov.min(3.0), 1.0, SHADOW_NEAR_M, far)
+        * DMat4::look_to_rh(eye, forward, up)
+}
+
+/// The six 90-degree faces of a point light's cube of shadow maps, in the order
+/// `lights.wgsl` picks them: +x, -x, +y, -y, +z, -z.
+fn cube_faces(eye: DVec3, far: f64) -> Vec<DMat4> {
+    [
+        DVec3::X,
+        DVec3::NEG_X,
+        DVec3::Y,
+        DVec3::NEG_Y,
+        DVec3::Z,
+        DVec3::NEG_Z,
+    ]
+    .into_iter()
+    .map(|axis| perspective(eye, axis, std::f64::consts::FRAC_PI_2, far))
+    .collect()
 }
 
 fn caster_pipeline(

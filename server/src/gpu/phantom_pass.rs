@@ -13,7 +13,7 @@ use wgpu::util::DeviceExt;
 
 use super::lights::LightsGpu;
 use super::projection::PixelRect;
-use crate::scene::{Aabb, Scene};
+use crate::scene::Scene;
 
 /// The shadow target's format: ratios in [0, 1] interpolated across the surface.
 pub(super) const SHADOW_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba16Float;
@@ -34,8 +34,6 @@ pub(super) struct PhantomPass {
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
     index_count: u32,
-    /// World bounds of every phantom, for the screen region the composite covers.
-    pub bounds: Vec<Aabb>,
 }
 
 fn storage_init(device: &wgpu::Device, label: &str, data: &[f32]) -> wgpu::Buffer {
@@ -219,7 +217,6 @@ impl PhantomPass {
             vertices,
             indices,
             index_count,
-            bounds: scene.phantoms.iter().map(|p| p.world_bounds()).collect(),
         })
     }
 

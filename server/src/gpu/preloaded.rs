@@ -116,7 +116,7 @@ impl Renderer {
                 color: &self.color,
                 key: None,
                 imposters: None,
-                phantoms: None,
+                phantoms: false,
             },
             width,
             height,

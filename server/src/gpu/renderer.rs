@@ -55,8 +55,16 @@ pub struct Renderer {
     scene_transfer: TransferRequest,
     /// SH order of the scene's environment light, when it has one.
     environment_order: Option<usize>,
-    /// The scene's own light, drawn before the environment's point basis lights.
-    own_light: Option<crate::scene::Light>,
+    /// The lights users control, drawn before the environment's point basis lights.
+    own_lights: Vec<mrdome_protocol::LightSpec>,
+    /// The environment's point basis lights now (the scene's, or a live capture's).
+    environment_lights: Vec<crate::sh::DirectionalLight>,
+    /// The environment radiance last set live, for a phantom pass rebuilt after it.
+    live_radiance: Option<Vec<[f64; 3]>>,
+    /// The scene, for rebuilding the phantom pass when the lights change shape.
+    scene: Scene,
+    /// Whether the composite and the targets carry phantom shadows.
+    phantom_shadows: bool,
 }
 
 impl Renderer {
@@ -75,8 +83,12 @@ impl Renderer {
             Ok(Some(pass)) => PhantomPass::new(&device, scene, pass.frame_layout(), pass.lights()),
             _ => None,
         };
+        // Phantoms take shadows when lights or the environment give them any; the composite
+        // and every user's targets are ready for that from the start, since lights can be
+        // added at run time.
+        let phantom_shadows = !scene.phantoms.is_empty() && matches!(scene_pass, Ok(Some(_)));
         let composite =
-            CompositePass::new(&device, super::scene_pass::COLOR_FORMAT, phantoms.is_some());
+            CompositePass::new(&device, super::scene_pass::COLOR_FORMAT, phantom_shadows);
         let imposters = match (&scene_pass, &key) {
             (Ok(Some(pass)), Ok(Some(_))) => {
                 Some(ImposterPass::new(&device, gpu.queue(), pass.frame_layout()))
@@ -100,13 +112,27 @@ impl Renderer {
                 .meshes
                 .iter()
                 .map(|m| m.world_bounds)
-                .chain(phantoms.iter().flat_map(|p| p.bounds.iter().copied()))
+                .chain(
+                    scene
+                        .phantoms
+                        .iter()
+                        .filter(|_| phantom_shadows)
+                        .map(|p| p.world_bounds()),
+                )
                 .collect(),
+            phantom_shadows,
             phantoms,
             backdrop: u32::from_le_bytes([r, g, b, 255]),
             scene_transfer: TransferRequest::from_settings(&scene.color_transfer),
             environment_order: scene.environment.as_ref().map(|e| e.order),
-            own_light: scene.light,
+            own_lights: scene.light_specs.clone(),
+            environment_lights: scene
+                .environment
+                .as_ref()
+                .map(|e| e.point_lights.clone())
+                .unwrap_or_default(),
+            live_radiance: None,
+            scene: scene.clone(),
         })
     }
 
@@ -116,18 +142,57 @@ impl Renderer {
     /// # Errors
     /// [`RenderError::Environment`] when the scene draws no meshes or another number of lights.
     pub fn set_environment_lights(
-        &self,
+        &mut self,
         lights: &[crate::sh::DirectionalLight],
     ) -> Result<(), RenderError> {
-        let Some(pass) = &self.scene_pass else {
+        if lights.len() != self.environment_lights.len() {
+            return Err(RenderError::Environment(format!(
+                "the scene's point basis has {} lights, got {}",
+                self.environment_lights.len(),
+                lights.len()
+            )));
+        }
+        self.environment_lights = lights.to_vec();
+        self.apply_lights()
+    }
+
+    /// Replaces the lights users control (added, moved, re-aimed, removed by control
+    /// messages) from the next frame on. The same number of lights with the same shadow maps
+    /// is an upload; another number rebuilds the lighting pipelines (a shader compile).
+    ///
+    /// # Errors
+    /// [`RenderError::Environment`] when the scene draws no meshes.
+    pub fn set_scene_lights(
+        &mut self,
+        lights: &[mrdome_protocol::LightSpec],
+    ) -> Result<(), RenderError> {
+        self.own_lights = lights.to_vec();
+        self.apply_lights()
+    }
+
+    /// Gives the mesh pass (and, when it was rebuilt, the phantoms) every direct light.
+    fn apply_lights(&mut self) -> Result<(), RenderError> {
+        let all = Scene::direct_lights(&self.own_lights, &self.environment_lights);
+        let Some(pass) = &mut self.scene_pass else {
             return Err(RenderError::Environment(
                 "the scene has no meshes to light".into(),
             ));
         };
-        let all = Scene::direct_lights(self.own_light.as_ref(), lights);
-        pass.lights()
-            .set_lights(&all)
-            .map_err(RenderError::Environment)
+        let scopes = ErrorScopes::push(&self.device);
+        let rebuilt = pass
+            .replace_lights(&self.device, &all)
+            .map_err(RenderError::Environment)?;
+        if rebuilt && self.phantom_shadows {
+            let mut scene = self.scene.clone();
+            scene.lights = all;
+            self.phantoms =
+                PhantomPass::new(&self.device, &scene, pass.frame_layout(), pass.lights());
+            if let (Some(phantoms), Some(radiance)) = (&self.phantoms, &self.live_radiance) {
+                phantoms.set_radiance(&self.queue, radiance);
+            }
+        }
+        scopes.pop()?;
+        Ok(())
     }
 
     /// Lights every frame submitted from now on by these environment radiance coefficients
@@ -137,7 +202,7 @@ impl Renderer {
     /// # Errors
     /// [`RenderError::Environment`] when the scene has no environment light or the
     /// coefficients are not of its order.
-    pub fn set_environment(&self, radiance: &[[f64; 3]]) -> Result<(), RenderError> {
+    pub fn set_environment(&mut self, radiance: &[[f64; 3]]) -> Result<(), RenderError> {
         let Some(order) = self.environment_order else {
             return Err(RenderError::Environment(
                 "the scene has no environment light".into(),
@@ -156,6 +221,7 @@ impl Renderer {
         if let Some(phantoms) = &self.phantoms {
             phantoms.set_radiance(&self.queue, radiance);
         }
+        self.live_radiance = Some(radiance.to_vec());
         Ok(())
     }
 
@@ -180,7 +246,7 @@ impl Renderer {
                 color: &self.color,
                 key: self.key.as_ref(),
                 imposters: self.imposters.as_ref(),
-                phantoms: self.phantoms.as_ref(),
+                phantoms: self.phantom_shadows,
             },
             width,
             height,

@@ -132,9 +132,16 @@ struct Draw {
 pub(super) struct ScenePass {
     pipeline: wgpu::RenderPipeline,
     frame_layout: wgpu::BindGroupLayout,
+    lighting_layout: wgpu::BindGroupLayout,
+    mesh_layout: wgpu::BindGroupLayout,
     lighting: wgpu::BindGroup,
     /// `Lighting`, rewritten where a live environment capture changes the light.
     lighting_buffer: wgpu::Buffer,
+    transfer_buffer: wgpu::Buffer,
+    /// SH_BANDS and TRANSFER_COUNT.
+    sh_constants: [(&'static str, f64); 2],
+    shadow_settings: crate::lights::ShadowSettings,
+    bounds: crate::scene::Aabb,
     meshes: wgpu::BindGroup,
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
@@ -236,24 +243,13 @@ impl ScenePass {
             contents: bytemuck::cast_slice(&transfer),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        let [e3, e4, e5] = lights.entries();
-        let lighting = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("scene lighting"),
-            layout: &lighting_layout,
-            entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: lighting_buffer.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: transfer_buffer.as_entire_binding(),
-                },
-                e3,
-                e4,
-                e5,
-            ],
-        });
+        let lighting = Self::lighting_group(
+            device,
+            &lighting_layout,
+            &lighting_buffer,
+            &transfer_buffer,
+            &lights,
+        );
 
         // Every mesh in one vertex and one index buffer; each draw names its own range.
         let stride = (size_of::<MeshUniforms>() as u32)
@@ -331,21 +327,27 @@ impl ScenePass {
         });
 
         let shading = LightingUniforms::new(scene).environment;
+        let sh_constants = [
+            ("SH_BANDS", f64::from(shading[0])),
+            ("TRANSFER_COUNT", f64::from(shading[1])),
+        ];
+        let [count, grid] = lights.constants();
         let pipeline = Self::pipeline(
             device,
             &[&frame_layout, &lighting_layout, &mesh_layout],
-            &[
-                ("SH_BANDS", f64::from(shading[0])),
-                ("TRANSFER_COUNT", f64::from(shading[1])),
-                lights.constants()[0],
-                lights.constants()[1],
-            ],
+            &[sh_constants[0], sh_constants[1], count, grid],
         );
         Ok(Some(Self {
             pipeline,
             frame_layout,
+            lighting_layout,
+            mesh_layout,
             lighting,
             lighting_buffer,
+            transfer_buffer,
+            sh_constants,
+            shadow_settings: scene.shadow_settings,
+            bounds: scene.bounds(),
             meshes,
             vertices: vertex_buffer,
             indices: index_buffer,
@@ -434,6 +436,69 @@ impl ScenePass {
     /// The direct lights and shadow maps.
     pub fn lights(&self) -> &LightsGpu {
         &self.lights
+    }
+
+    /// Replaces the direct lights by `lights`: in place when the pipelines and shadow maps
+    /// fit them (the same count, the same shadow maps), else with new ones (a pipeline
+    /// compile: a light added or removed). Users' bind groups stay valid either way; a
+    /// rebuilt pass's phantoms must be rebuilt by the caller (`true` is returned then).
+    pub fn replace_lights(
+        &mut self,
+        device: &wgpu::Device,
+        lights: &[crate::lights::DirectLight],
+    ) -> Result<bool, String> {
+        if self.lights.set_lights(lights).is_ok() {
+            return Ok(false);
+        }
+        let fresh = LightsGpu::new(
+            device,
+            lights,
+            self.shadow_settings,
+            self.bounds,
+            &self.mesh_layout,
+        );
+        self.lighting = Self::lighting_group(
+            device,
+            &self.lighting_layout,
+            &self.lighting_buffer,
+            &self.transfer_buffer,
+            &fresh,
+        );
+        let [count, grid] = fresh.constants();
+        self.pipeline = Self::pipeline(
+            device,
+            &[&self.frame_layout, &self.lighting_layout, &self.mesh_layout],
+            &[self.sh_constants[0], self.sh_constants[1], count, grid],
+        );
+        self.lights = fresh;
+        Ok(true)
+    }
+
+    fn lighting_group(
+        device: &wgpu::Device,
+        layout: &wgpu::BindGroupLayout,
+        lighting: &wgpu::Buffer,
+        transfer: &wgpu::Buffer,
+        lights: &LightsGpu,
+    ) -> wgpu::BindGroup {
+        let [e3, e4, e5] = lights.entries();
+        device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("scene lighting"),
+            layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: lighting.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: transfer.as_entire_binding(),
+                },
+                e3,
+                e4,
+                e5,
+            ],
+        })
     }
 
     /// Draws the shadow maps into `encoder` when the lights changed since they were last

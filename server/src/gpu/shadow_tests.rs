@@ -43,6 +43,20 @@ impl Box3 {
     }
 }
 
+/// The floor quad and the unit cube, into the scene folder `dir`.
+fn write_meshes(dir: &std::path::Path) {
+    std::fs::write(
+        dir.join("floor.obj"),
+        super::tests::quad_obj([0.0, 1.0, 0.0]),
+    )
+    .expect("floor");
+    std::fs::copy(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/cube.obj"),
+        dir.join("cube.obj"),
+    )
+    .expect("cube");
+}
+
 fn pose() -> Pose {
     let k = Intrinsics::from_vertical_fov(SIZE, SIZE, 50.0);
     Pose::look_at([0.4, 3.0, 2.0], [0.4, 0.0, 0.0], k).expect("pose")
@@ -58,16 +72,7 @@ fn scene(
     size: u32,
     grid: u32,
 ) -> Scene {
-    std::fs::write(
-        dir.join("floor.obj"),
-        super::tests::quad_obj([0.0, 1.0, 0.0]),
-    )
-    .expect("floor");
-    std::fs::copy(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/cube.obj"),
-        dir.join("cube.obj"),
-    )
-    .expect("cube");
+    write_meshes(dir);
     let mut meshes = vec![serde_json::json!({
         "id": "box", "obj": "cube.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO],
         "translation": cube.centre, "scale": 2.0 * cube.half
@@ -296,11 +301,7 @@ fn an_environment_sun_becomes_a_point_basis_light_whose_shadow_falls_on_the_real
         centre: [0.0, 0.8, 0.0],
         half: 0.2,
     };
-    std::fs::copy(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/cube.obj"),
-        dir.join("cube.obj"),
-    )
-    .expect("cube");
+    write_meshes(&dir);
     // No light of its own: the environment's one median-cut light, no SH, lights it.
     let json = serde_json::json!({
         "name": "sun",
@@ -324,7 +325,7 @@ fn an_environment_sun_becomes_a_point_basis_light_whose_shadow_falls_on_the_real
     let travel = sun.map(|c| -c);
     let want = expected(&pose(), floating, travel, 1.0);
     let gpu = super::tests::gpu();
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     let n = check_with(
         &renderer,
         Some(GREY),
@@ -354,5 +355,207 @@ fn an_environment_sun_becomes_a_point_basis_light_whose_shadow_falls_on_the_real
         renderer.set_environment_lights(&[light, light]).is_err(),
         "another count"
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A floor-and-box scene lit by `lights` (a scene file's `lights` array), no ambient.
+fn lit_scene(dir: &std::path::Path, cube: Option<Box3>, lights: serde_json::Value) -> Scene {
+    write_meshes(dir);
+    let mut meshes = vec![serde_json::json!({
+        "id": "floor", "obj": "floor.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO], "scale": 2.0
+    })];
+    if let Some(cube) = cube {
+        meshes.push(serde_json::json!({
+            "id": "box", "obj": "cube.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO],
+            "translation": cube.centre, "scale": 2.0 * cube.half
+        }));
+    }
+    let json = serde_json::json!({
+        "name": "light test",
+        "ambient": [0.0, 0.0, 0.0],
+        "lights": lights,
+        "meshes": meshes,
+        "shadows": {"size": 2048, "pcf_grid": 1},
+        "keying": {"enabled": false},
+        "color_transfer": {"enabled": false}
+    });
+    Scene::from_json_str(&json.to_string(), dir).expect("scene")
+}
+
+/// Renders `scene` and compares every floor pixel the box does not hide with the f64 light:
+/// albedo E / pi of the scene's lights, E zero where the box stands between the point and a
+/// shadowed light. Pixels within `margin` pixels of a shadow edge are skipped. Returns the
+/// largest difference in 8-bit levels and the number of pixels compared.
+fn compare_floor(scene: &Scene, cube: Option<Box3>, margin: f64) -> (u8, usize) {
+    use crate::lights::Emitter;
+    let gpu = super::tests::gpu();
+    let renderer = Renderer::new(&gpu, scene).expect("renderer");
+    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let mut out = Vec::new();
+    renderer
+        .render(&mut targets, None, &pose(), &mut out)
+        .expect("render");
+    let render = renderer.read_render(&targets).expect("finite render");
+    assert!(render.iter().flatten().all(|v| v.is_finite()));
+    let pose = pose();
+    let origin = DVec3::from(pose.position.map(f64::from));
+    let floor_point = |x: f64, y: f64| -> Option<DVec3> {
+        let dir = DVec3::from(pose.pixel_ray([x, y])?);
+        let t = -origin.y / dir.y;
+        (t > 0.0).then(|| origin + dir * t)
+    };
+    let hidden = |p: DVec3| {
+        cube.is_some_and(|c| c.hit(origin, (p - origin).normalize(), (p - origin).length()))
+    };
+    // Per light: whether the box shadows p in it.
+    let shadowed = |light: &crate::lights::DirectLight, p: DVec3| -> bool {
+        let Some(c) = cube.filter(|_| light.shadows) else {
+            return false;
+        };
+        match light.emitter {
+            Emitter::Directional { toward } => c.hit(p, DVec3::from(toward), 1e9),
+            Emitter::Point { position, .. } | Emitter::Spot { position, .. } => {
+                let to = DVec3::from(position) - p;
+                c.hit(p, to.normalize(), to.length())
+            }
+        }
+    };
+    let (mut worst, mut compared) = (0u8, 0usize);
+    for i in 0..(SIZE * SIZE) as usize {
+        let (x, y) = (
+            f64::from(i as u32 % SIZE) + 0.5,
+            f64::from(i as u32 / SIZE) + 0.5,
+        );
+        let Some(p) = floor_point(x, y) else { continue };
+        if p.x.abs() > 1.95 || p.z.abs() > 1.95 || hidden(p) {
+            continue;
+        }
+        let steps = [-margin, 0.0, margin];
+        let edge = scene.lights.iter().any(|l| {
+            let here = shadowed(l, p);
+            steps.iter().any(|dy| {
+                steps.iter().any(|dx| {
+                    floor_point(x + dx, y + dy).is_none_or(|q| shadowed(l, q) != here || hidden(q))
+                })
+            })
+        });
+        // A hard cone edge (softness 0) is a step: skip the pixels it crosses too.
+        let cone = |l: &crate::lights::DirectLight, q: DVec3| match l.emitter {
+            Emitter::Spot { position, .. } => l
+                .emitter
+                .cone_factor((q - DVec3::from(position)).normalize().to_array()),
+            _ => 1.0,
+        };
+        let cone_edge = scene.lights.iter().any(|l| {
+            let here = cone(l, p);
+            steps.iter().any(|dy| {
+                steps.iter().any(|dx| {
+                    floor_point(x + dx, y + dy).is_none_or(|q| (cone(l, q) - here).abs() > 0.5)
+                })
+            })
+        });
+        if edge || cone_edge {
+            continue;
+        }
+        let mut e = 0.0;
+        for light in &scene.lights {
+            if !shadowed(light, p) {
+                e += light.irradiance(p.to_array(), [0.0, 1.0, 0.0])[1];
+            }
+        }
+        let want = encode_srgb8((ALBEDO * e / std::f64::consts::PI).min(65504.0));
+        worst = worst.max(out[i * 4 + 1].abs_diff(want));
+        compared += 1;
+    }
+    (worst, compared)
+}
+
+#[test]
+fn point_and_spot_lights_match_the_f64_light_in_every_hard_case() {
+    let dir = std::env::temp_dir().join(format!("mrdome-lights-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let white = [1.0, 1.0, 1.0];
+    let cases = [
+        (
+            "point with a radius",
+            serde_json::json!([{"kind": "point", "id": "p", "position": [0.3, 1.0, 0.0], "color": white, "intensity": 3.0, "radius": 2.5}]),
+        ),
+        (
+            "soft spot",
+            serde_json::json!([{"kind": "spot", "id": "s", "position": [0.4, 1.2, 0.0], "direction": [0.2, -1.0, 0.1], "color": white, "intensity": 4.0, "beam_degrees": 60.0, "softness": 0.3}]),
+        ),
+        (
+            "hard spot",
+            serde_json::json!([{"kind": "spot", "id": "s", "position": [0.4, 1.2, 0.0], "direction": [0.0, -1.0, 0.0], "color": white, "intensity": 4.0, "beam_degrees": 50.0, "softness": 0.0}]),
+        ),
+        (
+            "beam 180",
+            serde_json::json!([{"kind": "spot", "id": "s", "position": [0.4, 0.8, 0.0], "direction": [0.0, -1.0, 0.0], "color": white, "intensity": 1.0, "beam_degrees": 180.0}]),
+        ),
+        (
+            "beam 0",
+            serde_json::json!([{"kind": "spot", "id": "s", "position": [0.4, 0.8, 0.0], "direction": [0.0, -1.0, 0.0], "color": white, "intensity": 9.0, "beam_degrees": 0.0}]),
+        ),
+        (
+            "radius 0",
+            serde_json::json!([{"kind": "point", "id": "p", "position": [0.4, 0.5, 0.0], "color": white, "intensity": 9.0, "radius": 0.0}]),
+        ),
+        (
+            "under the floor",
+            serde_json::json!([{"kind": "point", "id": "p", "position": [0.4, -0.3, 0.0], "color": white, "intensity": 9.0}]),
+        ),
+        ("no lights", serde_json::json!([])),
+    ];
+    for (what, lights) in cases {
+        let scene = lit_scene(&dir, None, lights);
+        let (worst, compared) = compare_floor(&scene, None, 1.0);
+        assert!(compared > 50_000, "{what}: {compared} pixels compared");
+        // The fragment's interpolated position against the pixel centre's exact one.
+        assert!(worst <= 2, "{what}: {worst} levels off the f64 light");
+    }
+    // A light on the surface (distance 0): every pixel finite (checked in compare_floor),
+    // the floor dark but for the texels at the light (it grazes the floor everywhere else).
+    let on = lit_scene(
+        &dir,
+        None,
+        serde_json::json!([{"kind": "point", "id": "p", "position": [0.4, 0.0, 0.0], "color": white, "intensity": 9.0}]),
+    );
+    let (worst, _) = compare_floor(&on, None, 1.0);
+    assert!(worst < 255, "{worst}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn spot_and_point_light_shadows_land_where_geometry_puts_them() {
+    let dir = std::env::temp_dir().join(format!("mrdome-cube-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let floating = Box3 {
+        centre: [0.0, 0.8, 0.0],
+        half: 0.2,
+    };
+    let white = [1.0, 1.0, 1.0];
+    let cases = [
+        (
+            "spot map",
+            serde_json::json!([{"kind": "spot", "id": "s", "position": [-0.5, 1.8, 0.0], "direction": [0.5, -1.0, 0.0], "color": white, "intensity": 5.0, "beam_degrees": 100.0, "softness": 0.1, "shadows": true}]),
+        ),
+        (
+            "point cube",
+            serde_json::json!([{"kind": "point", "id": "p", "position": [-0.4, 1.6, 0.1], "color": white, "intensity": 5.0, "shadows": true}]),
+        ),
+        (
+            "wide spot cube",
+            serde_json::json!([{"kind": "spot", "id": "s", "position": [-0.4, 1.6, 0.1], "direction": [0.0, -1.0, 0.0], "color": white, "intensity": 5.0, "beam_degrees": 170.0, "shadows": true}]),
+        ),
+    ];
+    for (what, lights) in cases {
+        let scene = lit_scene(&dir, Some(floating), lights);
+        let (worst, compared) = compare_floor(&scene, Some(floating), 1.5);
+        assert!(compared > 50_000, "{what}: {compared} pixels compared");
+        assert!(
+            worst <= 3,
+            "{what}: {worst} levels off the f64 light and shadow"
+        );
+    }
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -18,7 +18,6 @@ use super::color_targets::{ColorStatsTargets, StatsInputs};
 use super::composite::{self, CompositeInputs, CompositePass};
 use super::imposter_pass::{ImposterPass, ImposterTargets};
 use super::key_pass::{self, KeyPass, KeyTargets};
-use super::phantom_pass::PhantomPass;
 use super::scene_pass::{self, ScenePass};
 use super::staging::StagingBuffer;
 use crate::chroma_key::{KeyParams, Keyer};
@@ -87,7 +86,8 @@ pub(super) struct Passes<'a> {
     pub color: &'a ColorStatsPass,
     pub key: Option<&'a KeyPass>,
     pub imposters: Option<&'a ImposterPass>,
-    pub phantoms: Option<&'a PhantomPass>,
+    /// Whether the scene's phantoms may take shadows (a shadow target per user).
+    pub phantoms: bool,
 }
 
 impl FrameTargets {
@@ -235,7 +235,7 @@ impl FrameTargets {
             }
             _ => None,
         };
-        let shadow = (phantoms.is_some() && scene.is_some()).then(|| {
+        let shadow = (phantoms && scene.is_some()).then(|| {
             target(
                 "phantom shadow",
                 super::phantom_pass::SHADOW_FORMAT,

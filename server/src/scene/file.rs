@@ -12,7 +12,7 @@ use super::{
     SceneError, Transform, Viewpoint, obj,
 };
 use crate::chroma_key::KeyParams;
-use crate::lights::{MAX_LIGHTS, MAX_SHADOWED_LIGHTS, ShadowSettings};
+use crate::lights::{MAX_LIGHTS, MAX_SHADOW_LAYERS, MAX_SHADOWED_LIGHTS, ShadowSettings};
 
 /// How far a scene quaternion's norm may stray from 1 and still be renormalised: people type
 /// these by hand (`[0, 0.7071, 0, 0.7071]`), but a norm off by more than 1 % is a typo.
@@ -44,6 +44,8 @@ struct SceneFile {
     phantoms: Vec<PhantomFile>,
     #[serde(default)]
     shadows: Option<ShadowsFile>,
+    #[serde(default)]
+    lights: Vec<mrdome_protocol::LightSpec>,
 }
 
 /// Shadow-map size and PCF grid, each optional.
@@ -782,8 +784,25 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         .map(|e| check.environment(e, base_dir, &meshes, &phantoms))
         .transpose()?;
     let light = raw.light.as_ref().map(|l| check.light(l)).transpose()?;
+    let mut light_specs: Vec<mrdome_protocol::LightSpec> =
+        light.iter().map(Scene::light_spec).collect();
+    for (index, spec) in raw.lights.iter().enumerate() {
+        let field = format!("lights[{index}]");
+        spec.validate()
+            .map_err(|e| check.error(field.as_str(), e.message()))?;
+        if light_specs.iter().any(|l| l.id() == spec.id()) {
+            return check.fail(
+                field,
+                format!(
+                    "id {:?} is used by another light (the single `light` is \"light\")",
+                    spec.id()
+                ),
+            );
+        }
+        light_specs.push(spec.clone());
+    }
     let lights = Scene::direct_lights(
-        light.as_ref(),
+        &light_specs,
         environment.as_ref().map_or(&[][..], |e| &e.point_lights),
     );
     if lights.len() > MAX_LIGHTS {
@@ -792,10 +811,13 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
             format!("at most {MAX_LIGHTS} lights in all"),
         );
     }
-    if lights.iter().filter(|l| l.shadows).count() > MAX_SHADOWED_LIGHTS {
+    let layers: usize = lights.iter().map(crate::lights::shadow_layers).sum();
+    if layers > MAX_SHADOW_LAYERS {
         return check.fail(
-            "environment.lights",
-            format!("at most {MAX_SHADOWED_LIGHTS} shadowed lights in all"),
+            "lights",
+            format!(
+                "the lights need {layers} shadow maps, at most {MAX_SHADOW_LAYERS} fit (a point light or a spot over 120 degrees takes 6, other lights 1)"
+            ),
         );
     }
     Ok(Scene {
@@ -806,6 +828,7 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
             .map_or(Ok(DEFAULT_BACKDROP_SRGB), |b| check.backdrop(b))?,
         ambient: check.non_negative("ambient", raw.ambient.unwrap_or([0.0; 3]))?,
         light,
+        light_specs,
         lights,
         shadow_settings: check.shadows(raw.shadows.as_ref())?,
         meshes,

@@ -1,0 +1,171 @@
+//! Lights under users' control: one user's `set_light` and `remove_light` change the shared
+//! scene, and both users' next frames show it; bad requests are refused with the reason and
+//! change nothing.
+
+use std::sync::Arc;
+
+use mrdome_protocol::client::{Client, ServerEvent};
+use mrdome_protocol::{
+    CameraFrameHeader, ClientMessage, ErrorCode, Hello, Intrinsics, KeyColor, LightSpec,
+    OutputFormat, PixelFormat, Pose, ServerMessage,
+};
+use mrdome_server::config::Config;
+use mrdome_server::scene::Scene;
+use mrdome_tests::{next_event, repo_root, start_server_with};
+
+const W: u32 = 320;
+const H: u32 = 240;
+
+/// A box on a floor, lit only by the point light "lamp" above it.
+fn scene() -> Arc<Scene> {
+    let json = r##"{
+        "name": "lamp room",
+        "backdrop_srgb": "#000000",
+        "ambient": [0.0, 0.0, 0.0],
+        "lights": [{"kind": "point", "id": "lamp", "position": [0.0, 2.0, 0.0],
+                    "color": [1.0, 1.0, 1.0], "intensity": 2.0, "shadows": true}],
+        "meshes": [
+            {"id": "box", "obj": "cube.obj", "albedo": [0.8, 0.8, 0.8],
+             "translation": [0.0, 0.25, 0.0], "scale": 0.5},
+            {"id": "floor", "obj": "cube.obj", "albedo": [0.5, 0.5, 0.5],
+             "translation": [0.0, -0.01, 0.0], "scale": [4.0, 0.02, 4.0]}
+        ],
+        "keying": {"enabled": false},
+        "color_transfer": {"enabled": false}
+    }"##;
+    Arc::new(Scene::from_json_str(json, &repo_root().join("scenes")).expect("scene"))
+}
+
+fn pose(from: [f32; 3]) -> Pose {
+    Pose::look_at(
+        from,
+        [0.0, 0.3, 0.0],
+        Intrinsics::from_vertical_fov(W, H, 60.0),
+    )
+    .expect("pose")
+}
+
+async fn join(server: &mrdome_server::server::RunningServer, name: &str) -> Client {
+    let hello =
+        Hello::new("demo", name, KeyColor::new(0, 200, 60)).with_output(OutputFormat::Rgba8);
+    Client::connect(&server.ws_url(), hello)
+        .await
+        .expect("join")
+        .0
+}
+
+/// The rendered colour at the box's top face (green channel), as `pose` sees it.
+async fn box_top(client: &mut Client, sequence: u64, pose: Pose) -> u8 {
+    let video = vec![0u8; (W * H * 4) as usize];
+    let header = CameraFrameHeader {
+        sequence,
+        capture_time_us: sequence,
+        pose,
+        format: PixelFormat::Rgba8,
+        width: W,
+        height: H,
+        payload_len: W * H * 4,
+    };
+    client.send_frame(&header, &video).await.expect("send");
+    let frame = match next_event(client).await {
+        ServerEvent::Frame(f) => f,
+        other => panic!("expected frame {sequence}, got {other:?}"),
+    };
+    let [x, y] = pose.project([0.0, 0.5, 0.0]).expect("box top in view");
+    frame.payload[((y as u32 * W + x as u32) * 4 + 1) as usize]
+}
+
+async fn answer(client: &mut Client, message: ClientMessage) -> ServerMessage {
+    client.send(&message).await.expect("send");
+    match next_event(client).await {
+        ServerEvent::Message(m) => m,
+        other => panic!("expected an answer, got {other:?}"),
+    }
+}
+
+fn lamp(position: [f32; 3], intensity: f32) -> LightSpec {
+    LightSpec::Point {
+        id: "lamp".into(),
+        position,
+        color: [1.0, 1.0, 1.0],
+        intensity,
+        radius: None,
+        shadows: true,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_light_one_user_moves_moves_in_both_users_next_frames() {
+    let server = start_server_with(Config::default(), scene()).await;
+    let (ann_pose, bob_pose) = (pose([0.0, 1.6, 2.0]), pose([1.8, 1.4, -1.0]));
+    let mut ann = join(&server, "ann").await;
+    let mut bob = join(&server, "bob").await;
+    let ann_before = box_top(&mut ann, 1, ann_pose).await;
+    let bob_before = box_top(&mut bob, 1, bob_pose).await;
+    assert!(
+        ann_before > 60 && bob_before > 60,
+        "{ann_before} {bob_before}"
+    );
+
+    // Ann dims the lamp and moves it low to one side: the box top (facing up) darkens.
+    let ServerMessage::Lights { lights } = answer(
+        &mut ann,
+        ClientMessage::SetLight {
+            light: lamp([2.0, 0.6, 0.0], 0.5),
+        },
+    )
+    .await
+    else {
+        panic!("expected the lights");
+    };
+    assert_eq!(lights, vec![lamp([2.0, 0.6, 0.0], 0.5)]);
+    let ann_dim = box_top(&mut ann, 2, ann_pose).await;
+    let bob_dim = box_top(&mut bob, 2, bob_pose).await;
+    assert!(
+        ann_dim + 30 < ann_before && bob_dim + 30 < bob_before,
+        "{ann_dim} {bob_dim}"
+    );
+
+    // Bob removes it: nothing lights the box (no ambient).
+    let removed = answer(&mut bob, ClientMessage::RemoveLight { id: "lamp".into() }).await;
+    assert_eq!(removed, ServerMessage::Lights { lights: vec![] });
+    assert_eq!(box_top(&mut ann, 3, ann_pose).await, 0);
+    assert_eq!(box_top(&mut bob, 3, bob_pose).await, 0);
+
+    // Refusals change nothing: an unknown id, a bad field.
+    let refused = answer(&mut bob, ClientMessage::RemoveLight { id: "lamp".into() }).await;
+    assert!(
+        matches!(&refused, ServerMessage::Error(e) if e.code == ErrorCode::BadMessage && e.message.contains("\"lamp\"")),
+        "{refused:?}"
+    );
+    let bad = r#"{"type":"set_light","light":{"kind":"spot","id":"torch","position":[0,1,0],"direction":[0,-1,0],"color":[1,1,1],"intensity":1,"beam_degrees":200}}"#;
+    ann.send_raw_text(bad.into()).await.expect("send");
+    let refused = match next_event(&mut ann).await {
+        ServerEvent::Message(m) => m,
+        other => panic!("{other:?}"),
+    };
+    assert!(
+        matches!(&refused, ServerMessage::Error(e) if e.code == ErrorCode::BadMessage && e.message.contains("beam_degrees")),
+        "{refused:?}"
+    );
+
+    // Ann adds a spot aimed at the box (a new light: the pipelines are rebuilt).
+    let torch = LightSpec::Spot {
+        id: "torch".into(),
+        position: [0.0, 2.0, 0.0],
+        direction: [0.0, -1.0, 0.0],
+        color: [1.0, 1.0, 1.0],
+        intensity: 2.0,
+        beam_degrees: 40.0,
+        softness: 0.2,
+        radius: None,
+        shadows: true,
+    };
+    answer(&mut ann, ClientMessage::SetLight { light: torch }).await;
+    let ann_torch = box_top(&mut ann, 4, ann_pose).await;
+    let bob_torch = box_top(&mut bob, 4, bob_pose).await;
+    assert!(
+        ann_torch.abs_diff(ann_before) <= 2 && bob_torch.abs_diff(bob_before) <= 2,
+        "the spot straight above lights the top as the lamp did: {ann_torch} / {ann_before}, {bob_torch} / {bob_before}"
+    );
+}
