@@ -338,15 +338,26 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
 /// As [`measure`], or when stdout cannot be written.
 pub fn run_pipeline(args: &PipelineBenchArgs) -> anyhow::Result<()> {
     let report = measure(args)?;
-    let text = if args.json {
-        serde_json::to_string_pretty(&report)? + "\n"
+    print_report(&report, args.json, || report.table())
+}
+
+/// Prints a benchmark's report on stdout: pretty JSON with `json`, else its `table`.
+///
+/// # Errors
+/// When the report does not serialise or stdout cannot be written.
+pub fn print_report<T: serde::Serialize>(
+    report: &T,
+    json: bool,
+    table: impl FnOnce() -> String,
+) -> anyhow::Result<()> {
+    let text = if json {
+        serde_json::to_string_pretty(report)? + "\n"
     } else {
-        report.table()
+        table()
     };
     std::io::stdout()
         .write_all(text.as_bytes())
-        .context("writing the report")?;
-    Ok(())
+        .context("writing the report")
 }
 
 #[cfg(test)]

@@ -108,10 +108,15 @@ pub struct ShadowSettings {
 }
 
 impl Default for ShadowSettings {
+    /// 2048 texels a side, one bilinear comparison (2x2 texels): chosen from
+    /// `mrdome bench lights` (BENCHMARKS.md), where the map's size sets the error along shadow
+    /// edges (each doubling takes a third off it) for 1 to 2 ms a frame at 640x480 on
+    /// lavapipe, and more comparisons only blur the edge further from the hard-shadow
+    /// reference for 2 to 8 ms more.
     fn default() -> Self {
         Self {
-            size: 1024,
-            pcf_grid: 2,
+            size: 2048,
+            pcf_grid: 1,
         }
     }
 }

@@ -55,6 +55,8 @@ enum BenchCommand {
     Sh(mrdome_server::sh::bench::ShBenchArgs),
     /// Colour transfer: time and error against the f64 reference per size and stride.
     Color(mrdome_server::color_transfer::bench::ColorBenchArgs),
+    /// Shadow maps: time and error against a ray-traced reference per map size and PCF taps.
+    Lights(mrdome_server::lights_bench::LightsBenchArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -95,6 +97,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Pipeline(args),
         } => bench::run_pipeline(&args),
+        Command::Bench {
+            which: BenchCommand::Lights(args),
+        } => mrdome_server::lights_bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

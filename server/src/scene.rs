@@ -25,7 +25,7 @@
 //!               "radius": r, "shadows": true}, ...]   more lights, as `set_light` takes them
 //!                                           (`client-protocol/PROTOCOL.md`; kinds directional,
 //!                                           point, spot)                             ([])
-//!   "shadows": {"size": 1024, "pcf_grid": 2}  shadow maps: texels a side (64 to 4096), PCF
+//!   "shadows": {"size": 2048, "pcf_grid": 1}  shadow maps: texels a side (64 to 4096), PCF
 //!                                           grid 1, 2 or 4 (1, 4 or 16 bilinear lookups)
 //!   "meshes": [{"id": "bunny", "name": "Stanford bunny", "obj": "bunny_small.obj",
 //!               "albedo": [0.78, 0.74, 0.68], "translation": [0, 0, 0] ([0, 0, 0]),

@@ -10,7 +10,6 @@
 //! the exact answer: PSNR and largest 8-bit difference of the composite, and the relative
 //! error of the statistics.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -323,15 +322,7 @@ pub fn run(args: &ColorBenchArgs) -> anyhow::Result<()> {
         plot::save(&report.panels(), path)
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    let text = if args.json {
-        serde_json::to_string_pretty(&report)? + "\n"
-    } else {
-        report.table()
-    };
-    std::io::stdout()
-        .write_all(text.as_bytes())
-        .context("writing the report")?;
-    Ok(())
+    crate::bench::print_report(&report, args.json, || report.table())
 }
 
 #[cfg(test)]

@@ -222,7 +222,7 @@ fn a_box_shadow_lands_where_geometry_puts_it_on_virtual_and_real_floors() {
     let real_floor = scene(&dir, floating, travel, true, 2048, 1);
     let n = check(&real_floor, Some(GREY), &want, GREY, 0, "real floor");
     assert!(n > 2000, "{n} shadow pixels checked");
-    // The default map (1024, 2x2 PCF) is within two pixels.
+    // A coarser map (1024, 2x2 PCF) is within two pixels.
     let want = expected(&pose(), floating, travel, 2.0);
     let defaults = scene(&dir, floating, travel, false, 1024, 2);
     check(
@@ -557,5 +557,67 @@ fn spot_and_point_light_shadows_land_where_geometry_puts_them() {
             "{what}: {worst} levels off the f64 light and shadow"
         );
     }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_frame_of_the_bunny_under_three_lights_matches_the_ray_traced_reference() {
+    use crate::raytrace::{Reference, compare};
+    let dir = std::env::temp_dir().join(format!("mrdome-trace-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    write_meshes(&dir);
+    std::fs::copy(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/bunny_small.obj"),
+        dir.join("bunny.obj"),
+    )
+    .expect("bunny");
+    let json = serde_json::json!({
+        "name": "traced",
+        "ambient": [0.02, 0.02, 0.02],
+        "lights": [
+            {"kind": "directional", "id": "sun", "direction": [0.6, -1.0, -0.3], "color": [1.0, 0.9, 0.8],
+             "intensity": 2.0, "shadows": true},
+            {"kind": "spot", "id": "torch", "position": [-0.8, 1.4, 0.9], "direction": [0.8, -1.0, -0.7],
+             "color": [0.6, 0.7, 1.0], "intensity": 3.0, "beam_degrees": 70.0, "softness": 0.3, "shadows": true},
+            {"kind": "point", "id": "fill", "position": [1.0, 0.6, 1.0], "color": [1.0, 0.5, 0.3],
+             "intensity": 0.5, "radius": 3.0}
+        ],
+        "meshes": [
+            {"id": "floor", "obj": "floor.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO], "scale": 2.0},
+            {"id": "bunny", "obj": "bunny.obj", "albedo": [0.8, 0.75, 0.7],
+             "translation": [0.35, -0.19, 0.1], "scale": 5.0},
+            {"id": "box", "obj": "cube.obj", "albedo": [0.3, 0.6, 0.4],
+             "translation": [-0.3, 0.55, -0.2], "scale": 0.3}
+        ],
+        "shadows": {"size": 2048, "pcf_grid": 2},
+        "keying": {"enabled": false},
+        "color_transfer": {"enabled": false}
+    });
+    let scene = Scene::from_json_str(&json.to_string(), &dir).expect("scene");
+    let size = 256;
+    let k = Intrinsics::from_vertical_fov(size, size, 50.0);
+    let view = Pose::look_at([0.3, 2.2, 2.4], [0.2, 0.3, 0.0], k).expect("pose");
+    let gpu = super::tests::gpu();
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut targets = renderer.targets(size, size).expect("targets");
+    let mut out = Vec::new();
+    renderer
+        .render(&mut targets, None, &view, &mut out)
+        .expect("render");
+    let render = renderer.read_render(&targets).expect("render readback");
+    let gpu_pixels: Vec<[f64; 4]> = render.iter().map(|p| p.map(f64::from)).collect();
+    let reference = Reference::new(&scene)
+        .expect("reference")
+        .render(&view, size, size);
+    let error = compare(&reference, &gpu_pixels, size);
+    assert!(error.compared > 20_000, "{error:?}");
+    assert!(
+        error.edge_pixels > 200,
+        "the lights cast shadows: {error:?}"
+    );
+    // Away from shadow edges: nearly every pixel within 2 % (the f16 target, interpolation,
+    // and the terminator of the bunny's smooth normals account for the rest).
+    assert!(error.within > 0.99, "{error:?}");
+    assert!(error.mean_abs < 0.001, "{error:?}");
     std::fs::remove_dir_all(&dir).ok();
 }

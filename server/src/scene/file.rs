@@ -654,8 +654,8 @@ impl Checker<'_> {
         }))
     }
 
-    /// The scene's `shadows` block: map size 64 to 4096 texels (1024) and PCF grid 1, 2 or 4
-    /// (2: four bilinear comparisons).
+    /// The scene's `shadows` block: map size 64 to 4096 texels (2048) and PCF grid 1, 2 or 4
+    /// (1: one bilinear comparison).
     fn shadows(&self, file: Option<&ShadowsFile>) -> Result<ShadowSettings, SceneError> {
         let defaults = ShadowSettings::default();
         let size = file.and_then(|f| f.size).unwrap_or(defaults.size);

@@ -9,7 +9,6 @@
 //! relative RMS of the transfer vectors, and of the outgoing radiance under grace.hdr). A
 //! fourth table ([`super::frame_bench`]) is per frame on the GPU: SH against point lights.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -412,12 +411,5 @@ pub fn run(args: &ShBenchArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.plot {
         save(&report.panels(), path).with_context(|| format!("cannot write {}", path.display()))?;
     }
-    let text = if args.json {
-        serde_json::to_string_pretty(&report)? + "\n"
-    } else {
-        report.table()
-    };
-    std::io::stdout()
-        .write_all(text.as_bytes())
-        .context("writing the report")
+    crate::bench::print_report(&report, args.json, || report.table())
 }

@@ -27,6 +27,19 @@ struct Triangle {
     v0: DVec3,
     e1: DVec3,
     e2: DVec3,
+    /// Its place in the index list the hierarchy was built from.
+    index: u32,
+}
+
+/// Where a ray first meets the mesh: the ray parameter, the triangle (its place in the index
+/// list, three indices per triangle) and the barycentric weights of its second and third
+/// vertices.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    pub t: f64,
+    pub triangle: usize,
+    pub u: f64,
+    pub v: f64,
 }
 
 /// Triangles arranged for fast "does this ray hit anything?" and "where first?" queries.
@@ -60,12 +73,14 @@ impl Bvh {
         }
         let mut tris: Vec<(Triangle, DVec3)> = indices
             .chunks_exact(3)
-            .map(|t| {
+            .enumerate()
+            .map(|(index, t)| {
                 let [a, b, c] = [0, 1, 2].map(|k| DVec3::from(positions[t[k] as usize]));
                 let tri = Triangle {
                     v0: a,
                     e1: b - a,
                     e2: c - a,
+                    index: index as u32,
                 };
                 (tri, (a + b + c) / 3.0)
             })
@@ -89,6 +104,11 @@ impl Bvh {
         self.traverse(origin, dir, t_min, t_max, true).is_some()
     }
 
+    /// The nearest hit in (`t_min`, `t_max`), with its triangle and barycentrics.
+    pub fn nearest(&self, origin: [f64; 3], dir: [f64; 3], t_min: f64, t_max: f64) -> Option<Hit> {
+        self.traverse(origin, dir, t_min, t_max, false)
+    }
+
     /// The smallest t in (`t_min`, `t_max`) at which the ray hits a triangle.
     pub fn first_hit(
         &self,
@@ -97,10 +117,10 @@ impl Bvh {
         t_min: f64,
         t_max: f64,
     ) -> Option<f64> {
-        self.traverse(origin, dir, t_min, t_max, false)
+        self.traverse(origin, dir, t_min, t_max, false).map(|h| h.t)
     }
 
-    fn traverse(&self, o: [f64; 3], d: [f64; 3], t_min: f64, t_max: f64, any: bool) -> Option<f64> {
+    fn traverse(&self, o: [f64; 3], d: [f64; 3], t_min: f64, t_max: f64, any: bool) -> Option<Hit> {
         if self.nodes.is_empty() {
             return None;
         }
@@ -120,12 +140,18 @@ impl Bvh {
             if node.count > 0 {
                 let start = node.first as usize;
                 for tri in &self.triangles[start..start + node.count as usize] {
-                    if let Some(t) = intersect(tri, o, d, t_min, best) {
+                    if let Some((t, u, v)) = intersect(tri, o, d, t_min, best) {
+                        let hit = Hit {
+                            t,
+                            triangle: tri.index as usize,
+                            u,
+                            v,
+                        };
                         if any {
-                            return Some(t);
+                            return Some(hit);
                         }
                         best = t;
-                        found = Some(t);
+                        found = Some(hit);
                     }
                 }
             } else if top + 2 <= stack.len() {
@@ -187,7 +213,13 @@ fn slab(node: &Node, o: DVec3, inv: DVec3, t_min: f64, t_max: f64) -> bool {
     near <= far
 }
 
-fn intersect(tri: &Triangle, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<f64> {
+fn intersect(
+    tri: &Triangle,
+    o: DVec3,
+    d: DVec3,
+    t_min: f64,
+    t_max: f64,
+) -> Option<(f64, f64, f64)> {
     let p = d.cross(tri.e2);
     let det = tri.e1.dot(p);
     if det == 0.0 || !det.is_finite() {
@@ -205,7 +237,7 @@ fn intersect(tri: &Triangle, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Opti
         return None;
     }
     let t = tri.e2.dot(q) * inv;
-    (t > t_min && t < t_max).then_some(t)
+    (t > t_min && t < t_max).then_some((t, u, v))
 }
 
 #[cfg(test)]
@@ -231,12 +263,14 @@ mod tests {
         assert_eq!(bvh.triangle_count(), 100);
         let tris: Vec<Triangle> = indices
             .chunks_exact(3)
-            .map(|t| {
+            .enumerate()
+            .map(|(index, t)| {
                 let [a, b, c] = [0, 1, 2].map(|k| DVec3::from(positions[t[k] as usize]));
                 Triangle {
                     v0: a,
                     e1: b - a,
                     e2: c - a,
+                    index: index as u32,
                 }
             })
             .collect();
@@ -246,11 +280,17 @@ mod tests {
             let d = DVec3::from([lcg(&mut s), lcg(&mut s), lcg(&mut s)].map(|v| v - 0.5))
                 .normalize()
                 .to_array();
-            let brute = tris
+            let nearest = tris
                 .iter()
-                .filter_map(|t| intersect(t, o.into(), d.into(), 0.0, f64::INFINITY))
-                .min_by(f64::total_cmp);
+                .filter_map(|t| {
+                    intersect(t, o.into(), d.into(), 0.0, f64::INFINITY).map(|h| (h, t.index))
+                })
+                .min_by(|a, b| a.0.0.total_cmp(&b.0.0));
+            let brute = nearest.map(|h| h.0.0);
             assert_eq!(bvh.first_hit(o, d, 0.0, f64::INFINITY), brute);
+            let hit = bvh.nearest(o, d, 0.0, f64::INFINITY);
+            assert_eq!(hit.map(|h| h.triangle), nearest.map(|h| h.1 as usize));
+            assert_eq!(hit.map(|h| (h.u, h.v)), nearest.map(|h| (h.0.1, h.0.2)));
             assert_eq!(bvh.occluded(o, d, 0.0, f64::INFINITY), brute.is_some());
             hits += usize::from(brute.is_some());
         }

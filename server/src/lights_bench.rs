@@ -1,0 +1,240 @@
+//! `mrdome bench lights`: what shadow maps cost per frame against how far they are from the
+//! ray-traced reference, by map size (256 to 2048 texels a side) and PCF grid (1, 4 or 16
+//! bilinear comparisons).
+//!
+//! Each row renders the scene (`scenes/three-lights.json`: the bunny and a box on a floor under
+//! a shadowed sun, a shadowed spot and an unshadowed point light) through the server's frame
+//! path, `Renderer::render_frame`, without a camera frame; the time is the median render
+//! stage. The error is against [`crate::raytrace`] (hard shadows, f64) on the same view: mean
+//! absolute error of linear radiance away from shadow edges, and over the band of pixels
+//! along them, where the map's resolution, filtering and bias show.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use serde::Serialize;
+
+use crate::gpu::{Gpu, Renderer, TransferRequest};
+use crate::lights::ShadowSettings;
+use crate::plot::{self, Panel, Point, Series};
+use crate::raytrace::{FrameError, Reference, compare};
+use crate::scene::Scene;
+
+const SIZES: [u32; 4] = [256, 512, 1024, 2048];
+const GRIDS: [u32; 3] = [1, 2, 4];
+const WARM_UP_FRAMES: usize = 5;
+
+#[derive(Debug, clap::Args)]
+pub struct LightsBenchArgs {
+    /// Timed frames per row.
+    #[arg(long, default_value_t = 30)]
+    pub frames: usize,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also draw the speed-against-error curves into this PNG.
+    #[arg(long, value_name = "FILE.png")]
+    pub plot: Option<PathBuf>,
+    /// Scene to render (direct light only: no environment).
+    #[arg(long, value_name = "FILE", default_value = "scenes/three-lights.json")]
+    pub scene: PathBuf,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LightsBenchRow {
+    pub map_size: u32,
+    /// Bilinear comparisons per lookup.
+    pub pcf_taps: u32,
+    pub render_ms: f64,
+    pub error: FrameError,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LightsBenchReport {
+    pub adapter: String,
+    pub scene: String,
+    pub width: u32,
+    pub height: u32,
+    pub frames: usize,
+    pub reference_s: f64,
+    pub rows: Vec<LightsBenchRow>,
+}
+
+/// Runs every row.
+///
+/// # Errors
+/// No GPU, a scene that does not load or has environment light, or a frame that fails.
+pub fn measure(args: &LightsBenchArgs) -> anyhow::Result<LightsBenchReport> {
+    let base = Scene::load(&args.scene)?;
+    let (width, height) = base.viewpoint_size();
+    let pose = base.default_pose(width, height);
+    eprintln!("bench lights: ray-traced reference at {width}x{height}");
+    let started = Instant::now();
+    let reference = Reference::new(&base)?.render(&pose, width, height);
+    let reference_s = started.elapsed().as_secs_f64();
+    let gpu = Gpu::new_headless()?;
+    let mut rows = Vec::new();
+    for map_size in SIZES {
+        for grid in GRIDS {
+            let mut scene = base.clone();
+            scene.shadow_settings = ShadowSettings {
+                size: map_size,
+                pcf_grid: grid,
+            };
+            let renderer = Renderer::new(&gpu, &scene)?;
+            let mut targets = renderer.targets(width, height)?;
+            let mut out = Vec::new();
+            let mut times: Vec<Duration> = Vec::new();
+            for i in 0..WARM_UP_FRAMES + args.frames.max(1) {
+                let report = renderer
+                    .render_frame(
+                        &mut targets,
+                        None,
+                        &pose,
+                        None,
+                        &TransferRequest::OFF,
+                        &mut out,
+                    )
+                    .context("rendering a frame")?;
+                if i >= WARM_UP_FRAMES {
+                    times.push(report.timings.render);
+                }
+            }
+            times.sort();
+            let render: Vec<[f64; 4]> = renderer
+                .read_render(&targets)?
+                .iter()
+                .map(|p| p.map(f64::from))
+                .collect();
+            rows.push(LightsBenchRow {
+                map_size,
+                pcf_taps: grid * grid,
+                render_ms: times[times.len() / 2].as_secs_f64() * 1e3,
+                error: compare(&reference, &render, width),
+            });
+            eprint!("\rbench lights: map {map_size}, {} taps   ", grid * grid);
+        }
+    }
+    eprintln!();
+    Ok(LightsBenchReport {
+        adapter: gpu.adapter_info().name.clone(),
+        scene: base.name.clone(),
+        width,
+        height,
+        frames: args.frames,
+        reference_s,
+        rows,
+    })
+}
+
+impl LightsBenchReport {
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "mrdome bench lights: scene {:?} at {}x{}, {} frames per row\nadapter: {}\nreference: ray traced in {:.2} s\n\n",
+            self.scene, self.width, self.height, self.frames, self.adapter, self.reference_s
+        );
+        s += "map   taps  render ms    MAE away   MAE edges  within 2 %\n";
+        for r in &self.rows {
+            s += &format!(
+                "{:>4} {:>6} {:>10.3} {:>11.2e} {:>11.2e} {:>10.4}\n",
+                r.map_size,
+                r.pcf_taps,
+                r.render_ms,
+                r.error.mean_abs,
+                r.error.edge_mean_abs,
+                r.error.within
+            );
+        }
+        s
+    }
+
+    /// Time against the shadow-edge error, one curve per PCF grid over map sizes.
+    pub fn panels(&self) -> Vec<Panel> {
+        let colors = [[200, 40, 40], [30, 90, 200], [40, 150, 60]];
+        let series = GRIDS
+            .iter()
+            .zip(colors)
+            .map(|(grid, color)| Series {
+                name: format!("{} taps", grid * grid),
+                color,
+                points: self
+                    .rows
+                    .iter()
+                    .filter(|r| r.pcf_taps == grid * grid)
+                    .map(|r| Point {
+                        x: r.render_ms,
+                        y: r.error.edge_mean_abs,
+                        label: format!("{}", r.map_size),
+                    })
+                    .collect(),
+            })
+            .collect();
+        vec![Panel {
+            title: "Shadow maps: time against error along shadow edges".into(),
+            x_label: "render ms per frame".into(),
+            y_label: "MAE of linear radiance at edges".into(),
+            log_y: true,
+            series,
+        }]
+    }
+}
+
+/// `mrdome bench lights`: runs [`measure`], prints the report and draws the plot.
+///
+/// # Errors
+/// As [`measure`], or when the output cannot be written.
+pub fn run(args: &LightsBenchArgs) -> anyhow::Result<()> {
+    let report = measure(args)?;
+    if let Some(path) = &args.plot {
+        plot::save(&report.panels(), path)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    crate::bench::print_report(&report, args.json, || report.table())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_report_prints_every_row_and_draws_a_curve_per_grid() {
+        let error = |edge| FrameError {
+            mean_abs: 1e-4,
+            edge_mean_abs: edge,
+            within: 0.999,
+            compared: 1000,
+            edge_pixels: 50,
+        };
+        let rows = SIZES
+            .iter()
+            .flat_map(|&map_size| {
+                GRIDS.iter().map(move |&g| LightsBenchRow {
+                    map_size,
+                    pcf_taps: g * g,
+                    render_ms: 10.0 + f64::from(g),
+                    error: error(1.0 / f64::from(map_size)),
+                })
+            })
+            .collect();
+        let report = LightsBenchReport {
+            adapter: "test".into(),
+            scene: "three".into(),
+            width: 64,
+            height: 48,
+            frames: 1,
+            reference_s: 0.1,
+            rows,
+        };
+        let table = report.table();
+        assert_eq!(table.lines().filter(|l| l.starts_with("2048")).count(), 3);
+        let panels = report.panels();
+        assert_eq!(panels[0].series.len(), 3);
+        assert!(
+            panels[0]
+                .series
+                .iter()
+                .all(|s| s.points.len() == SIZES.len())
+        );
+    }
+}
