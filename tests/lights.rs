@@ -169,3 +169,81 @@ async fn a_light_one_user_moves_moves_in_both_users_next_frames() {
         "the spot straight above lights the top as the lamp did: {ann_torch} / {ann_before}, {bob_torch} / {bob_before}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flashlight_follows_its_user_and_the_wand_names_what_it_points_at() {
+    let json = r##"{
+        "name": "dark room",
+        "backdrop_srgb": "#000000",
+        "ambient": [0.0, 0.0, 0.0],
+        "meshes": [
+            {"id": "box", "name": "Box", "obj": "cube.obj", "albedo": [0.8, 0.8, 0.8],
+             "translation": [0.0, 0.25, 0.0], "scale": 0.5, "info": "A box in the dark."},
+            {"id": "floor", "obj": "cube.obj", "albedo": [0.5, 0.5, 0.5],
+             "translation": [0.0, -0.01, 0.0], "scale": [4.0, 0.02, 4.0]}
+        ],
+        "keying": {"enabled": false},
+        "color_transfer": {"enabled": false}
+    }"##;
+    let scene = Arc::new(Scene::from_json_str(json, &repo_root().join("scenes")).expect("scene"));
+    let server = start_server_with(Config::default(), scene).await;
+    let (ann_pose, bob_pose) = (pose([0.0, 1.6, 2.0]), pose([1.8, 1.4, -1.0]));
+    let mut ann = join(&server, "ann").await;
+    let mut bob = join(&server, "bob").await;
+    assert_eq!(box_top(&mut ann, 1, ann_pose).await, 0, "a dark room");
+
+    // Ann switches her flashlight on: it lights what she looks at, for Bob too.
+    let on = ClientMessage::SetFlashlight(
+        serde_json::from_str(r#"{"on":true,"intensity":4.0,"beam_degrees":40.0}"#).expect("json"),
+    );
+    let ServerMessage::Lights { lights } = answer(&mut ann, on).await else {
+        panic!("expected the lights");
+    };
+    assert_eq!(lights.len(), 1);
+    assert!(lights[0].id().starts_with("flashlight-"));
+    let ann_lit = box_top(&mut ann, 2, ann_pose).await;
+    let bob_lit = box_top(&mut bob, 2, bob_pose).await;
+    assert!(ann_lit > 20 && bob_lit > 20, "{ann_lit} {bob_lit}");
+
+    // The wand: straight ahead is the box, the sky above the floor's far edge is nothing.
+    let ahead = answer(&mut ann, ClientMessage::Pick { pixel: None }).await;
+    let ServerMessage::Picked { hit: Some(hit) } = ahead else {
+        panic!("expected the box, got {ahead:?}");
+    };
+    assert_eq!((hit.id.as_str(), hit.name.as_str()), ("box", "Box"));
+    assert_eq!(hit.info.as_deref(), Some("A box in the dark."));
+    assert!(
+        hit.distance_m > 1.5 && hit.distance_m < 2.5,
+        "{}",
+        hit.distance_m
+    );
+    let sky = answer(
+        &mut ann,
+        ClientMessage::Pick {
+            pixel: Some([1.0, 1.0]),
+        },
+    )
+    .await;
+    assert_eq!(sky, ServerMessage::Picked { hit: None });
+    // Bob has sent a frame, so his wand works too; one without a pose is refused.
+    let bob_pick = answer(&mut bob, ClientMessage::Pick { pixel: None }).await;
+    assert!(
+        matches!(bob_pick, ServerMessage::Picked { hit: Some(_) }),
+        "{bob_pick:?}"
+    );
+    let mut cara = join(&server, "cara").await;
+    let refused = answer(&mut cara, ClientMessage::Pick { pixel: None }).await;
+    assert!(
+        matches!(&refused, ServerMessage::Error(e) if e.code == ErrorCode::BadMessage),
+        "{refused:?}"
+    );
+
+    // Off, and the room is dark again for both.
+    let off = ClientMessage::SetFlashlight(serde_json::from_str(r#"{"on":false}"#).expect("json"));
+    assert_eq!(
+        answer(&mut ann, off).await,
+        ServerMessage::Lights { lights: vec![] }
+    );
+    assert_eq!(box_top(&mut ann, 3, ann_pose).await, 0);
+    assert_eq!(box_top(&mut bob, 3, bob_pose).await, 0);
+}

@@ -69,7 +69,7 @@ pub use frame::{
     Stage,
 };
 pub use keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
-pub use lights::{DEFAULT_SPOT_SOFTNESS, LightSpec, MAX_LIGHT_ID_BYTES};
+pub use lights::{DEFAULT_SPOT_SOFTNESS, Flashlight, LightSpec, MAX_LIGHT_ID_BYTES, Picked};
 pub use messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, KeyColorError, Limits, OutputFormat,
     ServerMessage, Welcome,

@@ -166,6 +166,83 @@ impl LightSpec {
     }
 }
 
+/// A user's flashlight: a spot at their camera, pointing where they look, moving with every
+/// pose they send. `set_flashlight` takes it; `on: false` turns it off.
+///
+/// JSON: `{"on":true,"color":[1.0,0.95,0.85],"intensity":6.0,"beam_degrees":30.0,
+/// "softness":0.3,"shadows":true}`; every field but `on` optional, defaults as shown.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Flashlight {
+    pub on: bool,
+    #[serde(default = "Flashlight::default_color")]
+    pub color: [f32; 3],
+    #[serde(default = "Flashlight::default_intensity")]
+    pub intensity: f32,
+    #[serde(default = "Flashlight::default_beam")]
+    pub beam_degrees: f32,
+    #[serde(default = "Flashlight::default_softness")]
+    pub softness: f32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius: Option<f32>,
+    #[serde(default = "Flashlight::default_shadows")]
+    pub shadows: bool,
+}
+
+impl Flashlight {
+    fn default_color() -> [f32; 3] {
+        [1.0, 0.95, 0.85]
+    }
+    fn default_intensity() -> f32 {
+        6.0
+    }
+    fn default_beam() -> f32 {
+        30.0
+    }
+    fn default_softness() -> f32 {
+        0.3
+    }
+    fn default_shadows() -> bool {
+        true
+    }
+
+    /// The flashlight as a spot named `id` at `position`, pointing along `direction`.
+    pub fn spot(&self, id: String, position: [f32; 3], direction: [f32; 3]) -> LightSpec {
+        LightSpec::Spot {
+            id,
+            position,
+            direction,
+            color: self.color,
+            intensity: self.intensity,
+            beam_degrees: self.beam_degrees,
+            softness: self.softness,
+            radius: self.radius,
+            shadows: self.shadows,
+        }
+    }
+
+    /// Checks the fields as a spot's.
+    ///
+    /// # Errors
+    /// `bad_message` naming the field.
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        self.spot("flashlight".into(), [0.0; 3], [0.0, 0.0, -1.0])
+            .validate()
+    }
+}
+
+/// What the wand's ray hit: a virtual object of the scene, with the text the scene gives it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Picked {
+    /// The mesh's id in the scene file.
+    pub id: String,
+    pub name: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub info: Option<String>,
+    /// Along the ray from the camera, metres.
+    pub distance_m: f32,
+}
+
 fn bad(message: String) -> ProtocolError {
     ProtocolError::new(ErrorCode::BadMessage, message)
 }

@@ -14,7 +14,7 @@ use crate::error::{ErrorCode, Phase, ProtocolError};
 use crate::frame::{CameraFrame, FrameError};
 use crate::hello::check_hello_version;
 use crate::keying::{KeySettings, KeyUpdate};
-use crate::lights::LightSpec;
+use crate::lights::{Flashlight, LightSpec, Picked};
 use crate::pose::Pose;
 
 pub use crate::hello::{Hello, MAX_NAME_BYTES, MAX_TOKEN_BYTES};
@@ -57,6 +57,15 @@ pub enum ClientMessage {
     /// [`ServerMessage::Lights`].
     RemoveLight {
         id: String,
+    },
+    /// Turn this user's flashlight on (a spot at their camera that follows their pose) or off;
+    /// answered by [`ServerMessage::Lights`].
+    SetFlashlight(Flashlight),
+    /// Point the wand: the nearest virtual object on the ray from this user's camera, through
+    /// `pixel` of their last frame or straight ahead; answered by [`ServerMessage::Picked`].
+    Pick {
+        #[serde(default)]
+        pixel: Option<[f32; 2]>,
     },
     /// Answered by [`ServerMessage::Pong`] with the same nonce, so a client can measure the
     /// round trip through the server's message handling.
@@ -127,9 +136,13 @@ pub enum ServerMessage {
     Lights {
         lights: Vec<LightSpec>,
     },
+    /// What `pick`'s ray hit, or `null` for nothing.
+    Picked {
+        hit: Option<Picked>,
+    },
 }
 
-const CLIENT_TYPES: [&str; 10] = [
+const CLIENT_TYPES: [&str; 12] = [
     "hello",
     "pose",
     "set_output",
@@ -138,10 +151,12 @@ const CLIENT_TYPES: [&str; 10] = [
     "calibrate_key",
     "set_light",
     "remove_light",
+    "set_flashlight",
+    "pick",
     "ping",
     "bye",
 ];
-const SERVER_TYPES: [&str; 8] = [
+const SERVER_TYPES: [&str; 9] = [
     "welcome",
     "error",
     "pong",
@@ -150,6 +165,7 @@ const SERVER_TYPES: [&str; 8] = [
     "key",
     "environment",
     "lights",
+    "picked",
 ];
 
 impl ClientMessage {
@@ -207,6 +223,14 @@ impl ClientMessage {
             Self::SetColorTransfer(update) => update.validate().map(|()| self),
             Self::SetKey(update) => update.validate().map(|()| self),
             Self::SetLight { light } => light.validate().map(|()| Self::SetLight { light }),
+            Self::SetFlashlight(f) => f.validate().map(|()| self),
+            Self::Pick { pixel } => match pixel {
+                Some(p) if !p.iter().all(|v| v.is_finite()) => Err(ProtocolError::new(
+                    ErrorCode::BadMessage,
+                    format!("pick: pixel must be finite, got {p:?}"),
+                )),
+                _ => Ok(self),
+            },
             Self::CalibrateKey | Self::RemoveLight { .. } | Self::Ping { .. } | Self::Bye => {
                 Ok(self)
             }
@@ -228,6 +252,8 @@ impl ClientMessage {
             Self::CalibrateKey => "calibrate_key",
             Self::SetLight { .. } => "set_light",
             Self::RemoveLight { .. } => "remove_light",
+            Self::SetFlashlight(_) => "set_flashlight",
+            Self::Pick { .. } => "pick",
             Self::Ping { .. } => "ping",
             Self::Bye => "bye",
         }

@@ -88,6 +88,29 @@ fn snapshot_client_messages() {
         "server_lights",
         ServerMessage::Lights { lights: vec![lamp] }.to_json()
     );
+    let flashlight: crate::lights::Flashlight =
+        serde_json::from_str(r#"{"on":true}"#).expect("defaults");
+    insta::assert_snapshot!(
+        "client_set_flashlight",
+        ClientMessage::SetFlashlight(flashlight).to_json()
+    );
+    insta::assert_snapshot!(
+        "client_pick",
+        ClientMessage::Pick {
+            pixel: Some([320.0, 240.0])
+        }
+        .to_json()
+    );
+    let picked = crate::lights::Picked {
+        id: "bunny".into(),
+        name: "Stanford bunny".into(),
+        info: Some("The bunny on the table.".into()),
+        distance_m: 1.75,
+    };
+    insta::assert_snapshot!(
+        "server_picked",
+        ServerMessage::Picked { hit: Some(picked) }.to_json()
+    );
     insta::assert_snapshot!("client_ping", ClientMessage::Ping { nonce: 42 }.to_json());
     insta::assert_snapshot!("client_bye", ClientMessage::Bye.to_json());
 }

@@ -29,6 +29,67 @@ pub struct Sample {
     pub shadowed: u32,
 }
 
+/// Every mesh's triangles in world space: positions, per-vertex world normals, indices, and
+/// each triangle's mesh.
+fn world_triangles(scene: &Scene) -> (Vec<[f64; 3]>, Vec<DVec3>, Vec<u32>, Vec<usize>) {
+    let (mut positions, mut normals, mut indices, mut mesh_of) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (m, mesh) in scene.meshes.iter().enumerate() {
+        let base = positions.len() as u32;
+        let world = mesh.transform.world_from_model();
+        let normal = DMat3::from_mat4(world).inverse().transpose();
+        for v in &mesh.vertices {
+            positions.push(mesh.to_world(v.position));
+            normals.push(normal * DVec3::from(v.normal.map(f64::from)));
+        }
+        indices.extend(mesh.indices.iter().map(|i| base + i));
+        mesh_of.extend(std::iter::repeat_n(m, mesh.indices.len() / 3));
+    }
+    (positions, normals, indices, mesh_of)
+}
+
+/// The wand's ray test: which virtual object a ray meets first.
+#[derive(Debug)]
+pub struct Picker {
+    bvh: Bvh,
+    mesh_of: Vec<usize>,
+    /// Per mesh: what a pick answers (the distance filled in per ray).
+    objects: Vec<mrdome_protocol::Picked>,
+}
+
+impl Picker {
+    /// # Errors
+    /// A mesh that the hierarchy refuses (never one the scene loaded).
+    pub fn new(scene: &Scene) -> Result<Self, ShError> {
+        let (positions, _, indices, mesh_of) = world_triangles(scene);
+        Ok(Self {
+            bvh: Bvh::new(&positions, &indices)?,
+            mesh_of,
+            objects: scene
+                .meshes
+                .iter()
+                .map(|m| mrdome_protocol::Picked {
+                    id: m.id.clone(),
+                    name: m.name.clone(),
+                    info: m.info.clone(),
+                    distance_m: 0.0,
+                })
+                .collect(),
+        })
+    }
+
+    /// The mesh that the ray from `origin` along the unit `dir` meets first, and how far
+    /// along it.
+    pub fn pick(&self, origin: [f64; 3], dir: [f64; 3]) -> Option<mrdome_protocol::Picked> {
+        let hit = self.bvh.nearest(origin, dir, 0.0, f64::INFINITY)?;
+        let object = self.objects.get(self.mesh_of[hit.triangle])?;
+        Some(mrdome_protocol::Picked {
+            distance_m: hit.t as f32,
+            ..object.clone()
+        })
+    }
+}
+
 /// The scene's meshes in world space, ready for rays.
 #[derive(Debug)]
 pub struct Reference {
@@ -55,19 +116,7 @@ impl Reference {
                 "the ray-traced reference models direct light only: remove the environment".into(),
             ));
         }
-        let (mut positions, mut normals, mut indices, mut mesh_of) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for (m, mesh) in scene.meshes.iter().enumerate() {
-            let base = positions.len() as u32;
-            let world = mesh.transform.world_from_model();
-            let normal = DMat3::from_mat4(world).inverse().transpose();
-            for v in &mesh.vertices {
-                positions.push(mesh.to_world(v.position));
-                normals.push(normal * DVec3::from(v.normal.map(f64::from)));
-            }
-            indices.extend(mesh.indices.iter().map(|i| base + i));
-            mesh_of.extend(std::iter::repeat_n(m, mesh.indices.len() / 3));
-        }
+        let (positions, normals, indices, mesh_of) = world_triangles(scene);
         let bounds = scene.bounds();
         let size = (DVec3::from(bounds.max) - DVec3::from(bounds.min)).length();
         Ok(Self {

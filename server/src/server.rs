@@ -19,6 +19,7 @@ use crate::config::Config;
 use crate::frame_slot::{FrameQueue, UserId};
 use crate::lights::SceneLights;
 use crate::metrics::Metrics;
+use crate::raytrace::Picker;
 use crate::render_thread::{DeviceSummary, RenderService, TrackedPoses};
 use crate::scene::{Keying, Scene};
 use crate::sh::live::{EnvironmentFeed, Projection};
@@ -54,6 +55,8 @@ pub struct ServerState {
     pub environment: Arc<EnvironmentFeed>,
     /// The lights users control; set when serving starts.
     lights: OnceLock<Arc<SceneLights>>,
+    /// The wand's ray test over the scene's meshes; set when serving starts.
+    picker: OnceLock<Picker>,
     pub user_permits: Arc<Semaphore>,
     next_user: AtomicU64,
     users: Mutex<BTreeMap<UserId, UserInfo>>,
@@ -77,6 +80,7 @@ impl ServerState {
             scene_environment: OnceLock::new(),
             environment: Arc::new(EnvironmentFeed::default()),
             lights: OnceLock::new(),
+            picker: OnceLock::new(),
             next_user: AtomicU64::new(1),
             users: Mutex::new(BTreeMap::new()),
             stop: CancellationToken::new(),
@@ -101,6 +105,12 @@ impl ServerState {
     /// The scene's colour-transfer settings (the defaults before serving starts).
     pub fn scene_color_transfer(&self) -> ColorTransferSettings {
         self.scene_color_transfer.get().copied().unwrap_or_default()
+    }
+
+    /// What the ray from `origin` along the unit `dir` hits first (`None`: nothing, or not
+    /// serving yet).
+    pub fn pick(&self, origin: [f64; 3], dir: [f64; 3]) -> Option<mrdome_protocol::Picked> {
+        self.picker.get()?.pick(origin, dir)
     }
 
     /// The lights users control (`None` before serving starts).
@@ -229,6 +239,18 @@ pub async fn run_with_state(
     ));
     if state.lights.set(Arc::clone(&lights)).is_err() {
         tracing::warn!("serving the same state twice: keeping the first scene's lights");
+    }
+    match Picker::new(&scene) {
+        Ok(picker) => {
+            if state.picker.set(picker).is_err() {
+                tracing::warn!(
+                    "serving the same state twice: keeping the first scene's meshes to pick"
+                );
+            }
+        }
+        Err(err) => {
+            tracing::error!(cause = %err, "cannot build the wand's ray test; pick finds nothing")
+        }
     }
     let projection = scene.environment.as_ref().map(|e| e.projection);
     if state.scene_environment.set(projection).is_err() {

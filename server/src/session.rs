@@ -11,8 +11,8 @@ use axum::body::Bytes;
 use axum::extract::ws::{CloseFrame, Message, WebSocket};
 use mrdome_protocol::{
     CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, EnvironmentFrame,
-    ErrorCode, ErrorMessage, Hello, KeySettings, OutputFormat, PROTOCOL_VERSION, Phase,
-    PixelFormat, RenderedFrameHeader, ServerMessage, Welcome,
+    ErrorCode, ErrorMessage, Flashlight, Hello, KeySettings, OutputFormat, PROTOCOL_VERSION, Phase,
+    PixelFormat, Pose, RenderedFrameHeader, ServerMessage, Welcome,
 };
 use tokio::sync::mpsc;
 
@@ -78,10 +78,17 @@ pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
         keyer,
         calibrated: false,
         calibrate_next: false,
+        pose: None,
+        flashlight: None,
     };
     let reason = session.serve(&mut socket, outcomes_rx).await;
     tracing::info!(user = id, reason, "user left");
 
+    if session.flashlight.is_some()
+        && let Some(lights) = state.lights()
+    {
+        lights.remove(&session.flashlight_id()).ok();
+    }
     queue.leave(id);
     state.remove_user(id);
     state.metrics.users_connected.dec();
@@ -192,6 +199,10 @@ struct Session {
     calibrated: bool,
     /// Set by `calibrate_key`: the next camera frame is bare cloth to calibrate from.
     calibrate_next: bool,
+    /// The user's latest pose, from a frame or a pose message.
+    pose: Option<Pose>,
+    /// The user's flashlight, while it is on.
+    flashlight: Option<Flashlight>,
 }
 
 impl Session {
@@ -253,7 +264,7 @@ impl Session {
             return Ok(());
         }
         self.state.metrics.frames_received.inc();
-        self.state.set_pose(self.id, header.pose);
+        self.moved(header.pose);
         let header_len = bytes.len() - header.payload_len as usize;
         let payload = bytes.slice(header_len..);
         if std::mem::take(&mut self.calibrate_next) {
@@ -282,7 +293,7 @@ impl Session {
             }
         };
         match message {
-            ClientMessage::Pose { pose, .. } => self.state.set_pose(self.id, pose),
+            ClientMessage::Pose { pose, .. } => self.moved(pose),
             ClientMessage::SetOutput { output } => {
                 self.output = output;
                 send_json(socket, &ServerMessage::Output { output }).await?;
@@ -327,6 +338,29 @@ impl Session {
             ClientMessage::RemoveLight { id } => {
                 let changed = self.state.lights().map(|l| l.remove(&id));
                 self.answer_lights(socket, changed).await?;
+            }
+            ClientMessage::SetFlashlight(flashlight) => {
+                let changed = self.set_flashlight(flashlight.on.then_some(flashlight));
+                self.answer_lights(socket, changed).await?;
+            }
+            ClientMessage::Pick { pixel } => {
+                let hit = self.pose.and_then(|pose| {
+                    let dir = match pixel {
+                        Some([x, y]) => pose.pixel_ray([f64::from(x), f64::from(y)])?,
+                        None => pose.rotate_to_world([0.0, 0.0, -1.0]),
+                    };
+                    self.state.pick(pose.position.map(f64::from), dir)
+                });
+                if self.pose.is_none() {
+                    let error = ErrorMessage::recoverable(
+                        ErrorCode::BadMessage,
+                        "pick needs a pose first: send a camera frame or a pose",
+                        None,
+                    );
+                    self.send_error(socket, error).await?;
+                } else {
+                    send_json(socket, &ServerMessage::Picked { hit }).await?;
+                }
             }
             ClientMessage::Ping { nonce } => {
                 send_json(socket, &ServerMessage::Pong { nonce }).await?
@@ -413,6 +447,52 @@ impl Session {
             "environment capture published"
         );
         send_json(socket, &reply).await
+    }
+
+    /// This user's new pose: tracked for the imposters, and their flashlight follows it.
+    fn moved(&mut self, pose: Pose) {
+        self.state.set_pose(self.id, pose);
+        self.pose = Some(pose);
+        if self.flashlight.is_some()
+            && let Some(Err(reason)) = self.place_flashlight()
+        {
+            tracing::warn!(user = self.id, %reason, "cannot move the flashlight");
+        }
+    }
+
+    fn flashlight_id(&self) -> String {
+        format!("flashlight-{}", self.id)
+    }
+
+    /// Puts the flashlight at the user's camera, pointing where they look (`None` until the
+    /// first pose, or before serving).
+    fn place_flashlight(&self) -> Option<Result<Vec<mrdome_protocol::LightSpec>, String>> {
+        let (flashlight, pose, lights) = (self.flashlight?, self.pose?, self.state.lights()?);
+        let ahead = pose.rotate_to_world([0.0, 0.0, -1.0]).map(|v| v as f32);
+        Some(lights.set(flashlight.spot(self.flashlight_id(), pose.position, ahead)))
+    }
+
+    /// Turns the flashlight on (with these settings) or off; every light now, or why not.
+    fn set_flashlight(
+        &mut self,
+        flashlight: Option<Flashlight>,
+    ) -> Option<Result<Vec<mrdome_protocol::LightSpec>, String>> {
+        let lights = self.state.lights()?;
+        let previous = self.flashlight;
+        self.flashlight = flashlight;
+        match flashlight {
+            None if previous.is_some() => Some(lights.remove(&self.flashlight_id())),
+            None => Some(Ok(lights.current())),
+            Some(_) => match self.place_flashlight() {
+                // No pose yet: it lights up with the first one.
+                None => Some(Ok(lights.current())),
+                Some(Err(reason)) => {
+                    self.flashlight = previous;
+                    Some(Err(reason))
+                }
+                done => done,
+            },
+        }
     }
 
     /// Answers `set_light` or `remove_light`: every light now, or why nothing changed.
