@@ -91,6 +91,7 @@ fn lamp(position: [f32; 3], intensity: f32) -> LightSpec {
         intensity,
         radius: None,
         shadows: true,
+        real: false,
     }
 }
 
@@ -160,6 +161,7 @@ async fn a_light_one_user_moves_moves_in_both_users_next_frames() {
         softness: 0.2,
         radius: None,
         shadows: true,
+        real: false,
     };
     answer(&mut ann, ClientMessage::SetLight { light: torch }).await;
     let ann_torch = box_top(&mut ann, 4, ann_pose).await;

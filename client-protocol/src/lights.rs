@@ -28,6 +28,8 @@ fn is_false(b: &bool) -> bool {
 /// "color":[1.0,0.8,0.6],"intensity":5.0,"radius":6.0,"shadows":true}`; `kind` is
 /// `directional` (with `direction`, the way the light travels), `point`, or `spot` (with
 /// `direction`, the way it points, `beam_degrees`, the cone's full angle, and `softness`).
+/// `"real": true` marks a light the room really has (the default is a virtual light, whose
+/// light is added to the real surfaces the phantoms stand for).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum LightSpec {
@@ -38,6 +40,11 @@ pub enum LightSpec {
         intensity: f32,
         #[serde(default, skip_serializing_if = "is_false")]
         shadows: bool,
+        /// The light is one the room really has (modelled so that virtual objects are lit
+        /// like the real ones and shadow the real surfaces); otherwise it is virtual and adds
+        /// its light to the real surfaces too.
+        #[serde(default, skip_serializing_if = "is_false")]
+        real: bool,
     },
     Point {
         id: String,
@@ -48,6 +55,11 @@ pub enum LightSpec {
         radius: Option<f32>,
         #[serde(default, skip_serializing_if = "is_false")]
         shadows: bool,
+        /// The light is one the room really has (modelled so that virtual objects are lit
+        /// like the real ones and shadow the real surfaces); otherwise it is virtual and adds
+        /// its light to the real surfaces too.
+        #[serde(default, skip_serializing_if = "is_false")]
+        real: bool,
     },
     Spot {
         id: String,
@@ -62,6 +74,11 @@ pub enum LightSpec {
         radius: Option<f32>,
         #[serde(default, skip_serializing_if = "is_false")]
         shadows: bool,
+        /// The light is one the room really has (modelled so that virtual objects are lit
+        /// like the real ones and shadow the real surfaces); otherwise it is virtual and adds
+        /// its light to the real surfaces too.
+        #[serde(default, skip_serializing_if = "is_false")]
+        real: bool,
     },
 }
 
@@ -218,6 +235,7 @@ impl Flashlight {
             softness: self.softness,
             radius: self.radius,
             shadows: self.shadows,
+            real: false,
         }
     }
 
@@ -262,6 +280,7 @@ mod tests {
             softness: 0.2,
             radius: None,
             shadows: true,
+            real: false,
         }
     }
 
@@ -295,6 +314,7 @@ mod tests {
                     softness,
                     radius: Some(radius),
                     shadows: true,
+                    real: false,
                 }
             };
         let down = [0.0, -1.0, 0.0];

@@ -72,6 +72,7 @@ fn snapshot_client_messages() {
         intensity: 5.0,
         radius: Some(6.0),
         shadows: true,
+        real: false,
     };
     insta::assert_snapshot!(
         "client_set_light",

@@ -97,6 +97,10 @@ pub struct DirectLight {
     pub radiance: [f64; 3],
     /// Whether virtual objects cast shadows in it.
     pub shadows: bool,
+    /// A light the room really has (the scene's own `light`, the environment's point basis):
+    /// on the phantoms, virtual objects' shadows take its light away from the video. A
+    /// virtual light (`lights`, flashlights) instead adds its light to the video there.
+    pub real: bool,
 }
 
 /// How shadow maps are made and read: the map's side in texels and the side of the PCF grid
@@ -138,6 +142,7 @@ impl DirectLight {
                 color,
                 intensity,
                 shadows,
+                real,
             } => Self {
                 id: id.clone(),
                 emitter: Emitter::Directional {
@@ -145,6 +150,7 @@ impl DirectLight {
                 },
                 radiance: scaled(*color, *intensity),
                 shadows: *shadows,
+                real: *real,
             },
             LightSpec::Point {
                 id,
@@ -153,6 +159,7 @@ impl DirectLight {
                 intensity,
                 radius,
                 shadows,
+                real,
             } => Self {
                 id: id.clone(),
                 emitter: Emitter::Point {
@@ -161,6 +168,7 @@ impl DirectLight {
                 },
                 radiance: scaled(*color, *intensity),
                 shadows: *shadows,
+                real: *real,
             },
             LightSpec::Spot {
                 id,
@@ -172,6 +180,7 @@ impl DirectLight {
                 softness,
                 radius,
                 shadows,
+                real,
             } => Self {
                 id: id.clone(),
                 emitter: Emitter::Spot {
@@ -183,6 +192,7 @@ impl DirectLight {
                 },
                 radiance: scaled(*color, *intensity),
                 shadows: *shadows,
+                real: *real,
             },
         }
     }
@@ -318,6 +328,7 @@ mod tests {
             },
             radiance: [8.0; 3],
             shadows: false,
+            real: false,
         };
         let up = [0.0, 1.0, 0.0];
         let at = |y: f64| light.irradiance([0.0, 2.0 - y, 0.0], up)[0];
@@ -351,6 +362,7 @@ mod tests {
             },
             radiance: [1.0; 3],
             shadows: false,
+            real: false,
         };
         // A floor point at angle a off the axis, lit by a facing spot one metre above.
         let at = |light: &DirectLight, degrees: f64| {
@@ -386,6 +398,7 @@ mod tests {
             intensity: 1.0,
             radius: None,
             shadows,
+            real: false,
         };
         let lights = SceneLights::new(Vec::new(), 4);
         let mut seen = 0;
@@ -432,6 +445,7 @@ mod tests {
             },
             radiance: [2.0, 1.0, 0.5],
             shadows: true,
+            real: true,
         };
         let tilted = [0.6, 0.8, 0.0];
         assert_eq!(light.irradiance([5.0; 3], tilted), [1.6, 0.8, 0.4]);

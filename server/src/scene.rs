@@ -45,7 +45,8 @@
 //!                   "basis": "sh" or "points" or "points+sh", "lights": 4 (1 to 8),
 //!                   "bright_fraction": 0.01}                                       (none)
 //!   "phantoms": [{"id": "table", "quad": {"center": [x, y, z], "size": [sx, sz],
-//!                 "subdivisions": 32}}]     real horizontal surfaces that take shadows ([])
+//!                 "subdivisions": 32}, "albedo": [0.5, 0.5, 0.5]}]   real horizontal surfaces
+//!                                           that take shadows and virtual light ([])
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
 //!              "dark": 0.5, "bright": 0.92, "clean_specks": false}      (each field as shown)
 //! }
@@ -55,8 +56,11 @@
 //! `points` as `lights` median-cut directional lights (the whole map, `sh::point_basis`), each
 //! casting shadows; `points+sh` the brightest `bright_fraction` of the sphere as that many
 //! shadowed lights and the rest as SH. A point basis needs a `probe`. The single `light` (id
-//! `"light"`; a directional one may say `"shadows": true`) and the `lights` are the lights
-//! users may move with `set_light` and `remove_light`; every light with shadows gets shadow
+//! `"light"`; a directional one may say `"shadows": true`) is the room's own light as the
+//! scene models it (real: on phantoms, virtual objects' shadows take it away from the video);
+//! the `lights` are virtual unless they say `"real": true` (on phantoms, their light is added
+//! to the video, times the phantom's `albedo`). Both are the lights users may move with
+//! `set_light` and `remove_light`; every light with shadows gets shadow
 //! maps (16 in all: one per directional light or spot up to 120 degrees, six per point light
 //! or wider spot).
 //!
@@ -257,6 +261,9 @@ pub struct Phantom {
     /// Extent along x and z, metres.
     pub size: [f32; 2],
     pub subdivisions: u32,
+    /// Estimated linear albedo of the real surface: how much of a virtual light's light it
+    /// sends back.
+    pub albedo: [f32; 3],
 }
 
 impl Phantom {
@@ -428,12 +435,14 @@ impl Scene {
                         },
                         radiance: l.color,
                         shadows: true,
+                        real: true,
                     }),
             )
             .collect()
     }
 
-    /// The scene's single `light` as a controllable light with id `"light"`.
+    /// The scene's single `light` as a controllable light with id `"light"`: the room's own
+    /// light, as the scene models it (real).
     pub fn light_spec(light: &Light) -> LightSpec {
         match *light {
             Light::Directional {
@@ -447,6 +456,7 @@ impl Scene {
                 color,
                 intensity,
                 shadows,
+                real: true,
             },
             Light::Point {
                 position,
@@ -459,6 +469,7 @@ impl Scene {
                 intensity,
                 radius: None,
                 shadows: false,
+                real: true,
             },
         }
     }

@@ -104,9 +104,11 @@ struct Transfer {
 // a real pixel with a card behind a virtual surface shows the surface.
 @group(0) @binding(6) var scene_depth: texture_depth_2d;
 @group(0) @binding(7) var real_depth: texture_depth_2d;
-// Phantom shadows: rgb = the fraction of the environment's light the virtual meshes leave a
-// real surface, a = 1 where a phantom is. The video is multiplied by it there.
+// Phantoms: rgb = the fraction of the room's real light the virtual meshes leave a real
+// surface, a = 1 where a phantom is; and the light the virtual lights add to it (linear). The
+// video becomes `video * shadow + light` there (`phantom.wgsl`).
 @group(0) @binding(8) var shadow: texture_2d<f32>;
+@group(0) @binding(9) var phantom_light: texture_2d<f32>;
 
 // Exact IEC 61966-2-1 encode of a linear value already clamped to [0, 1].
 fn linear_to_srgb(c: vec3<f32>) -> vec3<f32> {
@@ -190,16 +192,19 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
     // (Phantom relighting will also have to leave the real pixels alone.)
     let cloth = keyed && matte_code == 0u;
     let shadowed = PHANTOMS && has_camera && (params.flags & FLAG_SHADOW) != 0u;
-    let shadow_px = textureLoad(shadow, vec2<i32>(select(vec2<u32>(0u), pixel, shadowed)), 0);
+    let phantom_texel = vec2<i32>(select(vec2<u32>(0u), pixel, shadowed));
+    let shadow_px = textureLoad(shadow, phantom_texel, 0);
+    let light_px = textureLoad(phantom_light, phantom_texel, 0);
     let in_shadow = shadowed && shadow_px.a > 0.0 && !cloth;
     let plain = !(coverage > 0.0) && !adjust_video && !in_shadow
         && (!keyed || matte_code == 255u || cloth);
     var result = select(video_packed, params.backdrop, cloth);
     for (var blend = 0u; blend < select(1u, 0u, plain); blend++) {
-        // A phantom's shadow darkens the real surface the video shows (the light the virtual
-        // meshes take away from it).
+        // A phantom's shadow darkens the real surface the video shows (the real light the
+        // virtual meshes take away from it); the virtual lights add theirs.
         let decoded = decode_video(video_packed) * select(vec3<f32>(1.0),
-            clamp(shadow_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)), in_shadow);
+            clamp(shadow_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)), in_shadow)
+            + select(vec3<f32>(0.0), max(light_px.rgb, vec3<f32>(0.0)), in_shadow);
         // `select`s, not `if`s, around the transfer: lavapipe (Mesa 22.3) crashes compiling
         // the `if` form of this shader, and a masked `if` would cost the same there anyway.
         let video = select(decoded, transfer_colour(decoded), adjust_video);

@@ -34,7 +34,8 @@ struct DirectLight {
     shadow: vec4<f32>,
     // xyz: a spot's unit direction; w: the cosine of its outer cone (-2: not a spot).
     spot: vec4<f32>,
-    // x: 1 / (cos inner - cos outer); y: normal offset per metre from the light.
+    // x: 1 / (cos inner - cos outer); y: normal offset per metre from the light; z: 1 for a
+    // light the room really has, 0 for a virtual one.
     cone: vec4<f32>,
 }
 
@@ -82,16 +83,19 @@ fn shadow_visibility(layer: i32, world: vec3<f32>, lookups: u32) -> f32 {
     return select(1.0, lit / f32(max(lookups, 1u)), inside && lookups > 0u);
 }
 
-// Irradiance from every direct light at a surface point with unit normal `n`: `lit` shadowed
-// by the shadow maps, `free` as if nothing cast shadows (the phantoms need both; where only
-// `lit` is used the compiler drops the rest).
+// Irradiance from every direct light at a surface point with unit normal `n`, shadowed by the
+// shadow maps: `lit` from all of them (the mesh pass); for the phantoms, the real lights'
+// shadowed and unshadowed (`real_lit`, `real_free`) and the virtual lights' (`virtual_lit`).
+// Where only `lit` is used the compiler drops the rest.
 struct DirectSum {
     lit: vec3<f32>,
-    free: vec3<f32>,
+    real_lit: vec3<f32>,
+    real_free: vec3<f32>,
+    virtual_lit: vec3<f32>,
 }
 
 fn direct_irradiance(world: vec3<f32>, n: vec3<f32>) -> DirectSum {
-    var sum = DirectSum(vec3<f32>(0.0), vec3<f32>(0.0));
+    var sum = DirectSum(vec3<f32>(0.0), vec3<f32>(0.0), vec3<f32>(0.0), vec3<f32>(0.0));
     let min_distance2 = lights.counts.z;
     for (var i = 0u; i < LIGHT_COUNT; i++) {
         let light = lights.lights[i];
@@ -108,8 +112,11 @@ fn direct_irradiance(world: vec3<f32>, n: vec3<f32>) -> DirectSum {
         let offset = light.shadow.y + light.cone.y * sqrt(distance2) * light.vector.w;
         let visibility = shadow_visibility(max(layer, 0), world + n * offset, lookups);
         let e = light.radiance.rgb * (falloff * cosine);
+        let real = light.cone.z;
         sum.lit += e * visibility;
-        sum.free += e;
+        sum.real_lit += e * (visibility * real);
+        sum.real_free += e * real;
+        sum.virtual_lit += e * (visibility * (1.0 - real));
     }
     return sum;
 }

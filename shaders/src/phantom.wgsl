@@ -1,16 +1,22 @@
-// Phantom shadows: proxy geometry of real surfaces (a table top, the floor), drawn in a user's
-// view into a shadow target that the composite multiplies the video by: the ratio of the light
-// a point of the real surface receives with the virtual meshes to the light it receives
-// without them, per colour channel, from every light the renderer knows:
+// Phantoms: proxy geometry of real surfaces (a table top, the floor), drawn in a user's view
+// into two targets that the composite turns the video into `video * ratio + light` with.
 //
-//   ratio = (sum_i L_i T_occluded_i + E_direct_shadowed / pi)
-//         / (sum_i L_i T_free_i     + E_direct_unshadowed / pi)
+// `ratio` is the shadow of the virtual meshes in the room's real light: the light a point of
+// the real surface receives with the virtual meshes over the light it receives without them,
+// per colour channel, from the environment and the real direct lights:
+//
+//   ratio = (sum_i L_i T_occluded_i + E_real_shadowed / pi)
+//         / (sum_i L_i T_free_i     + E_real_unshadowed / pi)
+//
+// `light` is what the virtual lights (a flashlight, a fire) add to the real surface:
+// albedo * E_virtual_shadowed / pi, with the phantom's albedo estimate.
 //
 // The environment's part (radiance coefficients L_i against transfer vectors computed when the
 // scene loads) is per vertex, interpolated across the tessellated surface; the direct lights'
 // part (`lights.wgsl`, with their shadow maps) is per fragment, so a sun's shadow is sharp.
-// rgb = that ratio (clamped to [0, 1]), a = 1 where a phantom is; the target is cleared to
-// (1, 1, 1, 0). Phantoms are horizontal quads: their normal is +y.
+// Target 0: rgb = ratio (clamped to [0, 1]), a = 1 where a phantom is (cleared to
+// (1, 1, 1, 0)); target 1: rgb = light (cleared to 0). Phantoms are horizontal quads: their
+// normal is +y.
 //
 // group 0: the viewer's camera (the mesh pass's frame uniforms and layout),
 // group 1: the environment's radiance coefficients and both transfer sets; the direct lights
@@ -39,13 +45,23 @@ struct VertexOut {
     @location(0) with_meshes: vec3<f32>,
     @location(1) without: vec3<f32>,
     @location(2) world: vec3<f32>,
+    @location(3) albedo: vec3<f32>,
+}
+
+struct PhantomOut {
+    @location(0) ratio: vec4<f32>,
+    @location(1) light: vec4<f32>,
 }
 
 const PI: f32 = 3.14159265358979;
 const UP: vec3<f32> = vec3<f32>(0.0, 1.0, 0.0);
 
 @vertex
-fn vs_main(@location(0) position: vec3<f32>, @builtin(vertex_index) vertex: u32) -> VertexOut {
+fn vs_main(
+    @location(0) position: vec3<f32>,
+    @location(1) albedo: vec3<f32>,
+    @builtin(vertex_index) vertex: u32,
+) -> VertexOut {
     let count = TRANSFER_COUNT;
     var with_meshes = vec3<f32>(0.0);
     var without = vec3<f32>(0.0);
@@ -59,16 +75,17 @@ fn vs_main(@location(0) position: vec3<f32>, @builtin(vertex_index) vertex: u32)
     out.with_meshes = with_meshes;
     out.without = without;
     out.world = position;
+    out.albedo = albedo;
     return out;
 }
 
 @fragment
-fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
+fn fs_main(in: VertexOut) -> PhantomOut {
     let direct = direct_irradiance(in.world, UP);
-    let lit = in.with_meshes + direct.lit / PI;
-    let free = in.without + direct.free / PI;
-    // Where nothing gives (next to) any light, there is no shadow to see.
+    let lit = in.with_meshes + direct.real_lit / PI;
+    let free = in.without + direct.real_free / PI;
+    // Where nothing real gives (next to) any light, there is no shadow to see.
     let ratio = select(vec3<f32>(1.0), clamp(lit / free, vec3<f32>(0.0), vec3<f32>(1.0)),
         free > vec3<f32>(1e-6));
-    return vec4<f32>(ratio, 1.0);
+    return PhantomOut(vec4<f32>(ratio, 1.0), vec4<f32>(in.albedo * direct.virtual_lit / PI, 1.0));
 }

@@ -85,6 +85,8 @@ pub(super) struct CompositeInputs<'a> {
     pub real_depth: &'a wgpu::TextureView,
     /// The phantoms' shadow (or [`CompositePass::no_render`]).
     pub shadow: &'a wgpu::TextureView,
+    /// The virtual lights' light on the phantoms (or [`CompositePass::no_render`]).
+    pub phantom_light: &'a wgpu::TextureView,
 }
 
 /// A 1x1 texture's view, bound where a user has no such target.
@@ -200,6 +202,16 @@ impl CompositePass {
                     },
                     count: None,
                 },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 9,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
             ],
         });
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -279,6 +291,7 @@ impl CompositePass {
             scene_depth,
             real_depth,
             shadow,
+            phantom_light,
         } = *inputs;
         device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("composite"),
@@ -323,6 +336,10 @@ impl CompositePass {
                 wgpu::BindGroupEntry {
                     binding: 8,
                     resource: wgpu::BindingResource::TextureView(shadow),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 9,
+                    resource: wgpu::BindingResource::TextureView(phantom_light),
                 },
             ],
         })

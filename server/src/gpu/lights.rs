@@ -387,7 +387,7 @@ impl LightsGpu {
             slot.radiance = [rgb[0], rgb[1], rgb[2], 0.0];
             // No cone: the factor clamps to 1 for every direction.
             slot.spot = [0.0, 0.0, 0.0, -2.0];
-            slot.cone = [1.0, 0.0, 0.0, 0.0];
+            slot.cone = [1.0, 0.0, if light.real { 1.0 } else { 0.0 }, 0.0];
             let (position, radius) = match light.emitter {
                 Emitter::Directional { toward } => {
                     let t = DVec3::from(toward).normalize_or(DVec3::Y).as_vec3();
@@ -422,7 +422,7 @@ impl LightsGpu {
                     let (outer, inner) = Emitter::cone_cosines(beam_degrees, softness);
                     let d = DVec3::from(direction).normalize_or(DVec3::NEG_Y).as_vec3();
                     slot.spot = [d.x, d.y, d.z, outer as f32];
-                    slot.cone = [cone_inverse_width(outer, inner) as f32, 0.0, 0.0, 0.0];
+                    slot.cone[0] = cone_inverse_width(outer, inner) as f32;
                     (position, radius)
                 }
             };

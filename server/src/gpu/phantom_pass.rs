@@ -65,11 +65,18 @@ impl PhantomPass {
         if env_shadows.is_none() && !lights.has_shadows() {
             return None;
         }
-        let mut positions: Vec<[f32; 3]> = Vec::new();
+        // Per vertex: position, then the phantom's albedo.
+        let mut vertices: Vec<[f32; 6]> = Vec::new();
         let mut indices: Vec<u32> = Vec::new();
         for phantom in &scene.phantoms {
-            let base = positions.len() as u32;
-            positions.extend(phantom.positions());
+            let base = vertices.len() as u32;
+            let a = phantom.albedo;
+            vertices.extend(
+                phantom
+                    .positions()
+                    .iter()
+                    .map(|p| [p[0], p[1], p[2], a[0], a[1], a[2]]),
+            );
             indices.extend(phantom.indices().iter().map(|i| base + i));
         }
         // Bindings cannot be empty: one unused word without environment shadows.
@@ -163,7 +170,7 @@ impl PhantomPass {
             constants: &constants,
             ..Default::default()
         };
-        let attributes = wgpu::vertex_attr_array![0 => Float32x3];
+        let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
         let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("phantom"),
             layout: Some(&pipeline_layout),
@@ -172,7 +179,7 @@ impl PhantomPass {
                 entry_point: Some("vs_main"),
                 compilation_options: options.clone(),
                 buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: 12,
+                    array_stride: 24,
                     step_mode: wgpu::VertexStepMode::Vertex,
                     attributes: &attributes,
                 })],
@@ -190,18 +197,25 @@ impl PhantomPass {
                 module: &module,
                 entry_point: Some("fs_main"),
                 compilation_options: options,
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: SHADOW_FORMAT,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
+                targets: &[
+                    Some(wgpu::ColorTargetState {
+                        format: SHADOW_FORMAT,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    }),
+                    Some(wgpu::ColorTargetState {
+                        format: SHADOW_FORMAT,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    }),
+                ],
             }),
             multiview_mask: None,
             cache: None,
         });
         let vertices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("phantom vertices"),
-            contents: bytemuck::cast_slice(&positions),
+            contents: bytemuck::cast_slice(&vertices),
             usage: wgpu::BufferUsages::VERTEX,
         });
         let index_count = indices.len() as u32;
@@ -227,31 +241,40 @@ impl PhantomPass {
         queue.write_buffer(&self.shading_buffer, offset, bytemuck::bytes_of(&radiance));
     }
 
-    /// Records the draw into `target` (cleared to "no phantom, no shadow" first), rasterising
-    /// only inside `scissor`; `frame` is the user's mesh-pass camera bind group.
+    /// Records the draw into `target` (the shadow ratio, cleared to "no phantom, no shadow"
+    /// first) and `light` (the virtual lights' light, cleared to none), rasterising only inside
+    /// `scissor`; `frame` is the user's mesh-pass camera bind group.
     pub fn record(
         &self,
         encoder: &mut wgpu::CommandEncoder,
         target: &wgpu::TextureView,
+        light: &wgpu::TextureView,
         frame: &wgpu::BindGroup,
         scissor: PixelRect,
     ) {
-        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-            label: Some("phantom shadows"),
-            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view: target,
+        let attachment = |view, clear| {
+            Some(wgpu::RenderPassColorAttachment {
+                view,
                 depth_slice: None,
                 resolve_target: None,
                 ops: wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(wgpu::Color {
-                        r: 1.0,
-                        g: 1.0,
-                        b: 1.0,
-                        a: 0.0,
-                    }),
+                    load: wgpu::LoadOp::Clear(clear),
                     store: wgpu::StoreOp::Store,
                 },
-            })],
+            })
+        };
+        let no_shadow = wgpu::Color {
+            r: 1.0,
+            g: 1.0,
+            b: 1.0,
+            a: 0.0,
+        };
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("phantoms"),
+            color_attachments: &[
+                attachment(target, no_shadow),
+                attachment(light, wgpu::Color::TRANSPARENT),
+            ],
             depth_stencil_attachment: None,
             timestamp_writes: None,
             occlusion_query_set: None,

@@ -463,8 +463,10 @@ impl Renderer {
                 &scene.frame,
                 rect,
             );
-            if let (Some(phantoms), Some(shadow)) = (&self.phantoms, &targets.shadow) {
-                phantoms.record(&mut encoder, &shadow.view, &scene.frame, rect);
+            if let (Some(phantoms), Some(shadow), Some(light)) =
+                (&self.phantoms, &targets.shadow, &targets.phantom_light)
+            {
+                phantoms.record(&mut encoder, &shadow.view, &light.view, &scene.frame, rect);
             }
             if draws_people
                 && let (Some(imposters), Some(people_targets)) = (&self.imposters, &targets.people)

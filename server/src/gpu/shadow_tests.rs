@@ -621,3 +621,98 @@ fn a_frame_of_the_bunny_under_three_lights_matches_the_ray_traced_reference() {
     assert!(error.mean_abs < 0.001, "{error:?}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_virtual_spot_adds_its_light_to_the_real_floor_except_in_the_box_shadow() {
+    use crate::gpu::reference::decode_srgb8;
+    let dir = std::env::temp_dir().join(format!("mrdome-virtual-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    write_meshes(&dir);
+    let floating = Box3 {
+        centre: [0.0, 0.8, 0.0],
+        half: 0.2,
+    };
+    let floor_albedo = 0.4;
+    let json = serde_json::json!({
+        "name": "torch on a real floor",
+        "ambient": [0.0, 0.0, 0.0],
+        "lights": [{"kind": "spot", "id": "torch", "position": [-0.5, 1.8, 0.0], "direction": [0.5, -1.0, 0.0],
+                    "color": [1.0, 1.0, 1.0], "intensity": 1.5, "beam_degrees": 100.0, "softness": 0.1,
+                    "shadows": true}],
+        "meshes": [{"id": "box", "obj": "cube.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO],
+                    "translation": floating.centre, "scale": 2.0 * floating.half}],
+        "phantoms": [{"id": "floor", "quad": {"center": [0.0, 0.0, 0.0], "size": [4.0, 4.0], "subdivisions": 1},
+                      "albedo": [floor_albedo, floor_albedo, floor_albedo]}],
+        "shadows": {"size": 2048, "pcf_grid": 1},
+        "keying": {"enabled": false},
+        "color_transfer": {"enabled": false}
+    });
+    let scene = Scene::from_json_str(&json.to_string(), &dir).expect("scene");
+    let light = scene.lights[0].clone();
+    let crate::lights::Emitter::Spot { position, .. } = light.emitter else {
+        panic!("a spot");
+    };
+    let gpu = super::tests::gpu();
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let grey = 90u8;
+    let video = [grey, grey, grey, 255].repeat((SIZE * SIZE) as usize);
+    let mut out = Vec::new();
+    renderer
+        .render(&mut targets, Some(&video), &pose(), &mut out)
+        .expect("render");
+    let view = pose();
+    let origin = DVec3::from(view.position.map(f64::from));
+    let lamp = DVec3::from(position);
+    let in_shadow = |p: DVec3| floating.hit(p, (lamp - p).normalize(), (lamp - p).length());
+    let (mut brighter, mut shadowed, mut worst) = (0, 0, 0u8);
+    for i in 0..(SIZE * SIZE) as usize {
+        let (x, y) = (
+            f64::from(i as u32 % SIZE) + 0.5,
+            f64::from(i as u32 / SIZE) + 0.5,
+        );
+        let Some(dir) = view.pixel_ray([x, y]).map(DVec3::from) else {
+            continue;
+        };
+        let p = origin + dir * (-origin.y / dir.y);
+        if dir.y >= 0.0
+            || p.x.abs() > 1.9
+            || p.z.abs() > 1.9
+            || floating.hit(origin, dir, (p - origin).length())
+        {
+            continue;
+        }
+        // Away from the shadow's edge (two pixels), and from the cone's soft edge.
+        let near_edge = [-2.0, 2.0].iter().any(|d: &f64| {
+            [(x + d, y), (x, y + d)].iter().any(|&(qx, qy)| {
+                view.pixel_ray([qx, qy]).is_some_and(|r| {
+                    let r = DVec3::from(r);
+                    in_shadow(origin + r * (-origin.y / r.y)) != in_shadow(p)
+                })
+            })
+        });
+        if near_edge {
+            continue;
+        }
+        let e = if in_shadow(p) {
+            0.0
+        } else {
+            light.irradiance(p.to_array(), [0.0, 1.0, 0.0])[1]
+        };
+        let want = encode_srgb8(decode_srgb8(grey) + floor_albedo * e / std::f64::consts::PI);
+        let got = out[i * 4 + 1];
+        worst = worst.max(got.abs_diff(want));
+        if in_shadow(p) {
+            shadowed += 1;
+            assert_eq!(got, grey, "the box's shadow keeps the real floor as it is");
+        } else if want > grey + 20 {
+            brighter += 1;
+        }
+    }
+    assert!(worst <= 2, "{worst} levels off video + albedo E / pi");
+    assert!(
+        brighter > 5000 && shadowed > 1000,
+        "{brighter} lit, {shadowed} shadowed pixels"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

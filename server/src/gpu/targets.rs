@@ -76,6 +76,8 @@ pub struct FrameTargets {
     pub(super) people: Option<ImposterTargets>,
     /// The phantoms' shadow in this user's view, when the scene has phantom shadows.
     pub(super) shadow: Option<Target>,
+    /// What the virtual lights add to the phantoms' real surfaces, beside `shadow`.
+    pub(super) phantom_light: Option<Target>,
 }
 
 /// The per-device passes a user's targets bind to.
@@ -242,6 +244,13 @@ impl FrameTargets {
                 wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
             )
         });
+        let phantom_light = (phantoms && scene.is_some()).then(|| {
+            target(
+                "phantom light",
+                super::phantom_pass::SHADOW_FORMAT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+            )
+        });
         let people = match (imposter_pass, &key, &scene) {
             (Some(pass), Some(key), Some(_)) => Some(pass.targets(
                 device,
@@ -269,6 +278,9 @@ impl FrameTargets {
                     .as_ref()
                     .map_or(composite.no_depth(), |p| &p.real_depth.view),
                 shadow: shadow.as_ref().map_or(composite.no_render(), |s| &s.view),
+                phantom_light: phantom_light
+                    .as_ref()
+                    .map_or(composite.no_render(), |s| &s.view),
             },
         );
         Ok(Self {
@@ -287,6 +299,7 @@ impl FrameTargets {
             key,
             people,
             shadow,
+            phantom_light,
         })
     }
 }

@@ -63,6 +63,8 @@ struct ShadowsFile {
 struct PhantomFile {
     id: String,
     quad: QuadFile,
+    #[serde(default)]
+    albedo: Option<[f32; 3]>,
 }
 
 #[derive(Deserialize)]
@@ -73,6 +75,9 @@ struct QuadFile {
     #[serde(default)]
     subdivisions: Option<u32>,
 }
+
+/// A real surface's albedo unless the scene estimates it: a mid grey.
+const DEFAULT_PHANTOM_ALBEDO: f32 = 0.5;
 
 /// Cells along each side of a phantom quad at most.
 const MAX_PHANTOM_SUBDIVISIONS: u32 = 256;
@@ -473,11 +478,16 @@ impl Checker<'_> {
                 format!("must be 1 to {MAX_PHANTOM_SUBDIVISIONS}, got {subdivisions}"),
             );
         }
+        let albedo = file.albedo.unwrap_or([DEFAULT_PHANTOM_ALBEDO; 3]);
+        if !albedo.iter().all(|a| (0.0..=1.0).contains(a)) {
+            return self.fail(field("albedo"), format!("must be 0 to 1, got {albedo:?}"));
+        }
         Ok(Phantom {
             id: file.id.clone(),
             center,
             size,
             subdivisions,
+            albedo,
         })
     }
 
