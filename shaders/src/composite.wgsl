@@ -192,9 +192,14 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
     // (Phantom relighting will also have to leave the real pixels alone.)
     let cloth = keyed && matte_code == 0u;
     let shadowed = PHANTOMS && has_camera && (params.flags & FLAG_SHADOW) != 0u;
-    let phantom_texel = vec2<i32>(select(vec2<u32>(0u), pixel, shadowed));
-    let shadow_px = textureLoad(shadow, phantom_texel, 0);
-    let light_px = textureLoad(phantom_light, phantom_texel, 0);
+    // Compiled out (a loop of no iterations) in scenes without phantoms.
+    var shadow_px = vec4<f32>(1.0, 1.0, 1.0, 0.0);
+    var light_px = vec4<f32>(0.0);
+    for (var once = 0u; once < select(0u, 1u, PHANTOMS); once++) {
+        let phantom_texel = vec2<i32>(select(vec2<u32>(0u), pixel, shadowed));
+        shadow_px = textureLoad(shadow, phantom_texel, 0);
+        light_px = textureLoad(phantom_light, phantom_texel, 0);
+    }
     let in_shadow = shadowed && shadow_px.a > 0.0 && !cloth;
     let plain = !(coverage > 0.0) && !adjust_video && !in_shadow
         && (!keyed || matte_code == 255u || cloth);

@@ -56,6 +56,8 @@ struct Lights {
 // no light loop, one without shadows no lookup.
 override LIGHT_COUNT: u32 = 0u;
 override SHADOW_GRID: u32 = 1u;
+// Whether any light has a shadow map: without one, no lookup code is compiled at all.
+override SHADOWS: bool = false;
 
 // The layer of a light's cube (`faces` = 6) that sees `from_light`, or its only layer.
 fn cube_face(first: i32, faces: f32, from_light: vec3<f32>) -> i32 {
@@ -107,10 +109,16 @@ fn direct_irradiance(world: vec3<f32>, n: vec3<f32>) -> DirectSum {
         let t = clamp((dot(-l, light.spot.xyz) - light.spot.w) * light.cone.x, 0.0, 1.0);
         let cone = t * t * (3.0 - 2.0 * t);
         let cosine = max(dot(n, l), 0.0) * cone;
-        let layer = cube_face(i32(light.shadow.x), light.shadow.w, -to_light);
-        let lookups = select(0u, SHADOW_GRID * SHADOW_GRID, layer >= 0 && cosine > 0.0);
-        let offset = light.shadow.y + light.cone.y * sqrt(distance2) * light.vector.w;
-        let visibility = shadow_visibility(max(layer, 0), world + n * offset, lookups);
+        // A loop that runs once or not at all, not an `if`: a CPU rasteriser skips it when no
+        // lane of a SIMD chunk needs a lookup, where it would run both sides of an `if`.
+        var visibility = 1.0;
+        let shadowed = SHADOWS && light.shadow.x >= 0.0 && cosine > 0.0;
+        for (var once = 0u; once < select(0u, 1u, shadowed); once++) {
+            let layer = cube_face(i32(light.shadow.x), light.shadow.w, -to_light);
+            let offset = light.shadow.y + light.cone.y * sqrt(distance2) * light.vector.w;
+            visibility = shadow_visibility(max(layer, 0), world + n * offset,
+                SHADOW_GRID * SHADOW_GRID);
+        }
         let e = light.radiance.rgb * (falloff * cosine);
         let real = light.cone.z;
         sum.lit += e * visibility;

@@ -274,11 +274,13 @@ impl LightsGpu {
     }
 
     /// Pipeline constants of the shaders that append `lights.wgsl`.
-    pub fn constants(&self) -> [(&'static str, f64); 2] {
-        let count = self.lights.lock().unwrap_or_else(|e| e.into_inner()).len();
+    pub fn constants(&self) -> [(&'static str, f64); 3] {
+        let lights = self.lights.lock().unwrap_or_else(|e| e.into_inner());
+        let shadows = lights.iter().any(|l| shadow_layers(l) > 0);
         [
-            ("LIGHT_COUNT", count as f64),
+            ("LIGHT_COUNT", lights.len() as f64),
             ("SHADOW_GRID", f64::from(self.settings.pcf_grid)),
+            ("SHADOWS", if shadows { 1.0 } else { 0.0 }),
         ]
     }
 

@@ -164,8 +164,13 @@ impl PhantomPass {
             bind_group_layouts: &[Some(frame_layout), Some(&layout)],
             immediate_size: 0,
         });
-        let [light_count, grid] = lights.constants();
-        let constants = [("TRANSFER_COUNT", f64::from(count)), light_count, grid];
+        let [light_count, grid, shadows] = lights.constants();
+        let constants = [
+            ("TRANSFER_COUNT", f64::from(count)),
+            light_count,
+            grid,
+            shadows,
+        ];
         let options = wgpu::PipelineCompilationOptions {
             constants: &constants,
             ..Default::default()

@@ -331,11 +331,11 @@ impl ScenePass {
             ("SH_BANDS", f64::from(shading[0])),
             ("TRANSFER_COUNT", f64::from(shading[1])),
         ];
-        let [count, grid] = lights.constants();
+        let [count, grid, shadows] = lights.constants();
         let pipeline = Self::pipeline(
             device,
             &[&frame_layout, &lighting_layout, &mesh_layout],
-            &[sh_constants[0], sh_constants[1], count, grid],
+            &[sh_constants[0], sh_constants[1], count, grid, shadows],
         );
         Ok(Some(Self {
             pipeline,
@@ -464,11 +464,17 @@ impl ScenePass {
             &self.transfer_buffer,
             &fresh,
         );
-        let [count, grid] = fresh.constants();
+        let [count, grid, shadows] = fresh.constants();
         self.pipeline = Self::pipeline(
             device,
             &[&self.frame_layout, &self.lighting_layout, &self.mesh_layout],
-            &[self.sh_constants[0], self.sh_constants[1], count, grid],
+            &[
+                self.sh_constants[0],
+                self.sh_constants[1],
+                count,
+                grid,
+                shadows,
+            ],
         );
         self.lights = fresh;
         Ok(true)
