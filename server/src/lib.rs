@@ -12,6 +12,7 @@ pub mod chroma_key;
 pub mod codec;
 pub mod color_transfer;
 pub mod config;
+pub mod fire;
 pub mod frame_slot;
 pub mod gpu;
 pub mod http;

@@ -7,7 +7,9 @@
 //! path, `Renderer::render_frame`, without a camera frame; the time is the median render
 //! stage. The error is against [`crate::raytrace`] (hard shadows, f64) on the same view: mean
 //! absolute error of linear radiance away from shadow edges, and over the band of pixels
-//! along them, where the map's resolution, filtering and bias show.
+//! along them, where the map's resolution, filtering and bias show. A second table lights
+//! the fire scene (`scenes/fire.json`, its real floor made virtual so the reference can see
+//! it) with 1 to 16 light groups, against the ray tracer lit by one light per particle.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -39,6 +41,17 @@ pub struct LightsBenchArgs {
     /// Scene to render (direct light only: no environment).
     #[arg(long, value_name = "FILE", default_value = "scenes/three-lights.json")]
     pub scene: PathBuf,
+    /// Scene with a fire for the light-group rows (its phantoms become a virtual floor).
+    #[arg(long, value_name = "FILE", default_value = "scenes/fire.json")]
+    pub fire_scene: PathBuf,
+}
+
+/// One fire row: the fire lit as `groups` point lights, against one light per particle.
+#[derive(Debug, Clone, Serialize)]
+pub struct FireRow {
+    pub groups: usize,
+    pub render_ms: f64,
+    pub error: FrameError,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -59,6 +72,8 @@ pub struct LightsBenchReport {
     pub frames: usize,
     pub reference_s: f64,
     pub rows: Vec<LightsBenchRow>,
+    pub fire_particles: usize,
+    pub fire: Vec<FireRow>,
 }
 
 /// Runs every row.
@@ -83,40 +98,18 @@ pub fn measure(args: &LightsBenchArgs) -> anyhow::Result<LightsBenchReport> {
                 pcf_grid: grid,
             };
             let renderer = Renderer::new(&gpu, &scene)?;
-            let mut targets = renderer.targets(width, height)?;
-            let mut out = Vec::new();
-            let mut times: Vec<Duration> = Vec::new();
-            for i in 0..WARM_UP_FRAMES + args.frames.max(1) {
-                let report = renderer
-                    .render_frame(
-                        &mut targets,
-                        None,
-                        &pose,
-                        None,
-                        &TransferRequest::OFF,
-                        &mut out,
-                    )
-                    .context("rendering a frame")?;
-                if i >= WARM_UP_FRAMES {
-                    times.push(report.timings.render);
-                }
-            }
-            times.sort();
-            let render: Vec<[f64; 4]> = renderer
-                .read_render(&targets)?
-                .iter()
-                .map(|p| p.map(f64::from))
-                .collect();
+            let (render_ms, render) = timed_frames(&renderer, &pose, (width, height), args.frames)?;
             rows.push(LightsBenchRow {
                 map_size,
                 pcf_taps: grid * grid,
-                render_ms: times[times.len() / 2].as_secs_f64() * 1e3,
+                render_ms,
                 error: compare(&reference, &render, width),
             });
             eprint!("\rbench lights: map {map_size}, {} taps   ", grid * grid);
         }
     }
     eprintln!();
+    let (fire_particles, fire) = measure_fire(args, &gpu)?;
     Ok(LightsBenchReport {
         adapter: gpu.adapter_info().name.clone(),
         scene: base.name.clone(),
@@ -125,7 +118,125 @@ pub fn measure(args: &LightsBenchArgs) -> anyhow::Result<LightsBenchReport> {
         frames: args.frames,
         reference_s,
         rows,
+        fire_particles,
+        fire,
     })
+}
+
+/// The median render stage (ms) of `frames` frames from `pose` without a camera frame, after
+/// the warm-up, and the last frame's render (linear rgb and coverage).
+fn timed_frames(
+    renderer: &Renderer,
+    pose: &mrdome_protocol::Pose,
+    (width, height): (u32, u32),
+    frames: usize,
+) -> anyhow::Result<(f64, Vec<[f64; 4]>)> {
+    let mut targets = renderer.targets(width, height)?;
+    let mut out = Vec::new();
+    let mut times: Vec<Duration> = Vec::new();
+    for i in 0..WARM_UP_FRAMES + frames.max(1) {
+        let report = renderer
+            .render_frame(
+                &mut targets,
+                None,
+                pose,
+                None,
+                &TransferRequest::OFF,
+                &mut out,
+            )
+            .context("rendering a frame")?;
+        if i >= WARM_UP_FRAMES {
+            times.push(report.timings.render);
+        }
+    }
+    times.sort();
+    let render = renderer
+        .read_render(&targets)?
+        .iter()
+        .map(|p| p.map(f64::from))
+        .collect();
+    Ok((times[times.len() / 2].as_secs_f64() * 1e3, render))
+}
+
+/// The fire scene with its phantoms replaced by a virtual floor (the reference renders meshes
+/// only), at 1, 2, 4, 8 and 16 light groups, each against the ray tracer lit by one point
+/// light per particle, at the same moment (t = 1 s). Pixels inside the flames' screen box are
+/// left out: the sprites are not light the reference models.
+fn measure_fire(args: &LightsBenchArgs, gpu: &Gpu) -> anyhow::Result<(usize, Vec<FireRow>)> {
+    const T: f64 = 1.0;
+    let text = std::fs::read_to_string(&args.fire_scene)
+        .with_context(|| format!("reading {}", args.fire_scene.display()))?;
+    let mut json: serde_json::Value = serde_json::from_str(&text)?;
+    if let Some(o) = json.as_object_mut() {
+        o.remove("phantoms");
+        o.remove("environment");
+    }
+    if let Some(meshes) = json["meshes"].as_array_mut() {
+        meshes.push(serde_json::json!({
+            "id": "floor", "obj": "floor.obj", "albedo": [0.45, 0.42, 0.4], "scale": 3.0
+        }));
+    }
+    let base_dir = args
+        .fire_scene
+        .parent()
+        .unwrap_or(std::path::Path::new("."));
+    let mut rows = Vec::new();
+    let mut particles_count = 0;
+    for groups in [1usize, 2, 4, 8, 16] {
+        json["fire"]["groups"] = groups.into();
+        let scene = Scene::from_json_str(&json.to_string(), base_dir)?;
+        let settings = scene.fire.context("the fire scene has no fire")?;
+        particles_count = settings.particles;
+        let (width, height) = (640, 480);
+        let pose = scene.default_pose(width, height);
+        let mut renderer = Renderer::new(gpu, &scene)?;
+        // The fire's groups settle from their starting centres over a few frames.
+        for f in 0..10 {
+            renderer.advance_fire(T * f64::from(f) / 9.0)?;
+        }
+        let (render_ms, render) = timed_frames(&renderer, &pose, (width, height), args.frames)?;
+        let fire = crate::fire::Fire::new(settings);
+        let mut lit = scene.clone();
+        let own = lit.lights.len() - groups;
+        lit.lights.truncate(own);
+        lit.lights.extend(fire.particle_lights(&fire.particles(T)));
+        let mut reference = Reference::new(&lit)?.render(&pose, width, height);
+        // Leave out the flames' screen box.
+        let p = settings.position;
+        let (r, h) = (2.0 * settings.radius, 1.6 * settings.height);
+        let mut projected: Vec<[f64; 2]> = Vec::new();
+        for dx in [-r, r] {
+            for dz in [-r, r] {
+                for dy in [0.0, h] {
+                    projected.extend(pose.project([p[0] + dx, p[1] + dy, p[2] + dz]));
+                }
+            }
+        }
+        let (x0, x1) = projected
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| {
+                (a.min(q[0]), b.max(q[0]))
+            });
+        let (y0, y1) = projected
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| {
+                (a.min(q[1]), b.max(q[1]))
+            });
+        for (i, sample) in reference.iter_mut().enumerate() {
+            let (x, y) = (f64::from(i as u32 % width), f64::from(i as u32 / width));
+            if x >= x0 - 2.0 && x <= x1 + 2.0 && y >= y0 - 2.0 && y <= y1 + 2.0 {
+                *sample = None;
+            }
+        }
+        rows.push(FireRow {
+            groups,
+            render_ms,
+            error: compare(&reference, &render, width),
+        });
+        eprint!("\rbench lights: fire, {groups} groups   ");
+    }
+    eprintln!();
+    Ok((particles_count, rows))
 }
 
 impl LightsBenchReport {
@@ -144,6 +255,16 @@ impl LightsBenchReport {
                 r.error.mean_abs,
                 r.error.edge_mean_abs,
                 r.error.within
+            );
+        }
+        s += &format!(
+            "\nfire ({} particles) lit as k point lights, against one light per particle\ngroups  render ms    MAE away  within 2 %\n",
+            self.fire_particles
+        );
+        for r in &self.fire {
+            s += &format!(
+                "{:>6} {:>10.3} {:>11.2e} {:>10.4}\n",
+                r.groups, r.render_ms, r.error.mean_abs, r.error.within
             );
         }
         s
@@ -170,13 +291,35 @@ impl LightsBenchReport {
                     .collect(),
             })
             .collect();
-        vec![Panel {
-            title: "Shadow maps: time against error along shadow edges".into(),
-            x_label: "render ms per frame".into(),
-            y_label: "MAE of linear radiance at edges".into(),
-            log_y: true,
-            series,
-        }]
+        let fire = Series {
+            name: "fire groups".into(),
+            color: [230, 120, 20],
+            points: self
+                .fire
+                .iter()
+                .map(|r| Point {
+                    x: r.render_ms,
+                    y: r.error.mean_abs.max(1e-9),
+                    label: format!("k{}", r.groups),
+                })
+                .collect(),
+        };
+        vec![
+            Panel {
+                title: "Shadow maps: time against error along shadow edges".into(),
+                x_label: "render ms per frame".into(),
+                y_label: "MAE of linear radiance at edges".into(),
+                log_y: true,
+                series,
+            },
+            Panel {
+                title: "Fire: k point lights against one per particle".into(),
+                x_label: "render ms per frame".into(),
+                y_label: "MAE of linear radiance".into(),
+                log_y: true,
+                series: vec![fire],
+            },
+        ]
     }
 }
 
@@ -225,11 +368,27 @@ mod tests {
             frames: 1,
             reference_s: 0.1,
             rows,
+            fire_particles: 400,
+            fire: [1, 2, 4]
+                .map(|groups| FireRow {
+                    groups,
+                    render_ms: 5.0,
+                    error: error(0.01),
+                })
+                .to_vec(),
         };
         let table = report.table();
         assert_eq!(table.lines().filter(|l| l.starts_with("2048")).count(), 3);
+        assert_eq!(
+            table
+                .lines()
+                .filter(|l| l.trim_start().starts_with("4 "))
+                .count(),
+            1
+        );
         let panels = report.panels();
         assert_eq!(panels[0].series.len(), 3);
+        assert_eq!(panels[1].series[0].points.len(), 3);
         assert!(
             panels[0]
                 .series

@@ -242,6 +242,8 @@ struct RenderLoop {
     /// The lights users control, and the version last drawn.
     lights: Arc<SceneLights>,
     lights_seen: u64,
+    /// The fire's clock: its flames are a function of the time since the thread started.
+    started: Instant,
 }
 
 impl RenderLoop {
@@ -262,6 +264,7 @@ impl RenderLoop {
             environment,
             lights,
             lights_seen: 0,
+            started: Instant::now(),
         }
     }
 
@@ -388,6 +391,12 @@ impl RenderLoop {
             && let Err(err) = self.renderer.set_scene_lights(&lights)
         {
             tracing::error!(cause = %err, "cannot update the scene's lights");
+        }
+        if let Err(err) = self
+            .renderer
+            .advance_fire(self.started.elapsed().as_secs_f64())
+        {
+            tracing::error!(cause = %err, "cannot move the fire");
         }
         let tracked = (self.tracked)();
         let people = self

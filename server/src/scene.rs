@@ -25,6 +25,10 @@
 //!               "radius": r, "shadows": true}, ...]   more lights, as `set_light` takes them
 //!                                           (`client-protocol/PROTOCOL.md`; kinds directional,
 //!                                           point, spot)                             ([])
+//!   "fire": {"position": [x, y, z], "particles": 400, "groups": 8, "seed": 1, "radius": 0.2,
+//!            "height": 0.7, "intensity": 4.0, "color": [1.0, 0.55, 0.2], "reach": 6.0}
+//!                                           a virtual fire: flame sprites, lit as `groups`
+//!                                           point lights (virtual), regrouped every frame (none)
 //!   "shadows": {"size": 2048, "pcf_grid": 1}  shadow maps: texels a side (64 to 4096), PCF
 //!                                           grid 1, 2 or 4 (1, 4 or 16 bilinear lookups)
 //!   "meshes": [{"id": "bunny", "name": "Stanford bunny", "obj": "bunny_small.obj",
@@ -246,10 +250,13 @@ pub struct Scene {
     /// The lights users may move: the scene's `light` (id `"light"`) and its `lights`.
     pub light_specs: Vec<LightSpec>,
     /// Every direct light the renderer draws: `light_specs`, then the environment's point
-    /// basis lights.
+    /// basis lights, then the fire's.
     pub lights: Vec<DirectLight>,
     /// Shadow-map size and filtering for the lights that cast shadows.
     pub shadow_settings: ShadowSettings,
+    /// A virtual fire: flames drawn as sprites, its light as point lights (after the others in
+    /// `lights`, as they are at time 0).
+    pub fire: Option<crate::fire::FireSettings>,
 }
 
 /// A real horizontal surface (a table top, the floor) as a rectangle facing +y, tessellated into

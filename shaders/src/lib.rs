@@ -53,6 +53,10 @@ pub const PHANTOM: &str = concat!(include_str!("phantom.wgsl"), include_str!("li
 /// light. Entry point `vs_main`.
 pub const SHADOW: &str = include_str!("shadow.wgsl");
 
+/// Fire: the particles as upright flame sprites, additive, depth-tested against the meshes.
+/// Entry points `vs_main`, `fs_main`.
+pub const FIRE: &str = include_str!("fire.wgsl");
+
 /// Direct lights (point and directional) with shadow-map lookups and PCF, appended to the
 /// shaders that light surfaces ([`SCENE`], [`PHANTOM`]).
 pub const LIGHTS: &str = include_str!("lights.wgsl");
@@ -75,4 +79,5 @@ pub const ALL: &[(&str, &str)] = &[
     ("silhouette.wgsl", SILHOUETTE),
     ("phantom.wgsl", PHANTOM),
     ("shadow.wgsl", SHADOW),
+    ("fire.wgsl", FIRE),
 ];

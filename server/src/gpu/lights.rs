@@ -69,6 +69,8 @@ pub(super) struct LightsGpu {
     lights: Mutex<Vec<DirectLight>>,
     /// Set when the lights changed: the next frame draws the shadow maps first.
     stale: AtomicBool,
+    /// Set when a shadowed light moved: the next frame also redraws the shadow maps.
+    maps_stale: AtomicBool,
 }
 
 /// The matrix that maps `bounds` into the orthographic clip volume of a light shining from
@@ -219,6 +221,7 @@ impl LightsGpu {
             bounds,
             lights: Mutex::new(lights.to_vec()),
             stale: AtomicBool::new(true),
+            maps_stale: AtomicBool::new(true),
         }
     }
 
@@ -284,13 +287,13 @@ impl LightsGpu {
         ]
     }
 
-    /// Whether any light casts shadows (the phantoms then show them).
-    pub fn has_shadows(&self) -> bool {
-        self.lights
+    /// Whether there are any direct lights (the phantoms then take their shadows and light).
+    pub fn any(&self) -> bool {
+        !self
+            .lights
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .iter()
-            .any(|l| shadow_layers(l) > 0)
+            .is_empty()
     }
 
     /// Replaces the lights (the same number of them, the same ones shadowed: the pipelines
@@ -310,13 +313,23 @@ impl LightsGpu {
                 layers(lights)
             ));
         }
+        // Unshadowed lights (a fire's, every frame) are an upload; a shadowed one that moved
+        // redraws the maps too.
+        let moved = current
+            .iter()
+            .zip(lights)
+            .any(|(a, b)| shadow_layers(a) > 0 && a.emitter != b.emitter);
         current.clear();
         current.extend_from_slice(lights);
+        if moved {
+            self.maps_stale.store(true, Ordering::Release);
+        }
         self.stale.store(true, Ordering::Release);
         Ok(())
     }
 
-    /// When the lights changed: uploads them and draws every shadow map into `encoder`, with
+    /// When the lights changed: uploads them and, when a shadowed one moved (or at the first
+    /// frame), draws every shadow map into `encoder`, with
     /// `draw_casters` drawing the meshes into a depth-only pass whose groups 0 (the layer) and
     /// 1 (the mesh) it must leave to this function and set itself respectively.
     pub fn record_if_stale(
@@ -335,6 +348,9 @@ impl LightsGpu {
             .clone();
         let (uniform, matrices) = self.uniform(&lights);
         queue.write_buffer(&self.buffer, 0, bytemuck::bytes_of(&uniform));
+        if !self.maps_stale.swap(false, Ordering::AcqRel) {
+            return;
+        }
         for (layer, matrix) in matrices.iter().enumerate() {
             queue.write_buffer(
                 &self.layer_matrices,

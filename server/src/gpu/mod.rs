@@ -28,6 +28,7 @@ mod color_targets;
 mod color_tests;
 mod composite;
 mod device;
+mod fire_pass;
 mod frame;
 pub mod imposter_pass;
 pub mod key_pass;
@@ -85,6 +86,8 @@ pub enum GpuError {
         #[source]
         source: wgpu::Error,
     },
+    #[error("cannot light the scene's fire: {0}")]
+    Fire(String),
 }
 
 /// Why one frame could not be rendered. None of these leave the renderer unusable: the next

@@ -45,8 +45,8 @@ fn storage_init(device: &wgpu::Device, label: &str, data: &[f32]) -> wgpu::Buffe
 }
 
 impl PhantomPass {
-    /// The pass for `scene`'s phantoms; `None` when it has none with shadows to take (no
-    /// environment shadows from precomputed transfer, and no light that casts shadows).
+    /// The pass for `scene`'s phantoms; `None` when nothing shadows or lights them (no
+    /// environment shadows from precomputed transfer, and no direct light).
     /// `frame_layout` is the mesh pass's camera layout, which the draw shares; `lights` the
     /// mesh pass's direct lights and shadow maps.
     pub fn new(
@@ -62,7 +62,7 @@ impl PhantomPass {
             .environment
             .as_ref()
             .filter(|env| env.phantom_shadows.len() == scene.phantoms.len());
-        if env_shadows.is_none() && !lights.has_shadows() {
+        if env_shadows.is_none() && !lights.any() {
             return None;
         }
         // Per vertex: position, then the phantom's albedo.

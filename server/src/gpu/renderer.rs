@@ -18,6 +18,7 @@ use mrdome_protocol::{ColorTransferMode, Pose};
 use super::color_stats::{self, ColorStatsPass, Plan};
 use super::color_targets::ColorStatsTargets;
 use super::composite::{self, CompositeParams, CompositePass};
+use super::fire_pass::FirePass;
 use super::frame::{Frame, FrameReport, RenderSource, RenderTimings};
 use super::imposter_pass::{ImposterPass, People};
 use super::key_pass::KeyPass;
@@ -31,6 +32,7 @@ use super::targets::{
 use super::transfer::{TransferReport, TransferRequest};
 use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderError};
 use crate::chroma_key::Keyer;
+use crate::fire::Fire;
 use crate::scene::{Aabb, Scene};
 
 /// Draws the shared scene for any number of users; one per device.
@@ -65,6 +67,9 @@ pub struct Renderer {
     scene: Scene,
     /// Whether the composite and the targets carry phantom shadows.
     phantom_shadows: bool,
+    /// The scene's fire, its flames' pass, and its lights at the last time it was advanced to.
+    fire: Option<(Fire, FirePass)>,
+    fire_lights: Vec<crate::lights::DirectLight>,
 }
 
 impl Renderer {
@@ -100,10 +105,37 @@ impl Renderer {
             source,
         })?;
         let [r, g, b] = scene.backdrop_srgb;
-        Ok(Renderer {
+        let scene_pass = scene_pass?;
+        let fire = match (&scene.fire, &scene_pass) {
+            (Some(settings), Some(pass)) => Some((
+                Fire::new(*settings),
+                FirePass::new(&device, pass.frame_layout(), settings.particles),
+            )),
+            _ => None,
+        };
+        let fire_bounds = scene.fire.map(|f| Aabb {
+            min: [
+                f.position[0] - 2.0 * f.radius,
+                f.position[1],
+                f.position[2] - 2.0 * f.radius,
+            ],
+            max: [
+                f.position[0] + 2.0 * f.radius,
+                f.position[1] + 1.6 * f.height,
+                f.position[2] + 2.0 * f.radius,
+            ],
+        });
+        let own_lights = scene.light_specs.clone();
+        let environment_lights = scene
+            .environment
+            .as_ref()
+            .map(|e| e.point_lights.clone())
+            .unwrap_or_default();
+        let fire_lights = scene.lights[own_lights.len() + environment_lights.len()..].to_vec();
+        let mut renderer = Renderer {
             device,
             queue: gpu.queue().clone(),
-            scene_pass: scene_pass?,
+            scene_pass,
             composite,
             color,
             imposters,
@@ -119,21 +151,39 @@ impl Renderer {
                         .filter(|_| phantom_shadows)
                         .map(|p| p.world_bounds()),
                 )
+                .chain(fire_bounds)
                 .collect(),
             phantom_shadows,
             phantoms,
             backdrop: u32::from_le_bytes([r, g, b, 255]),
             scene_transfer: TransferRequest::from_settings(&scene.color_transfer),
             environment_order: scene.environment.as_ref().map(|e| e.order),
-            own_lights: scene.light_specs.clone(),
-            environment_lights: scene
-                .environment
-                .as_ref()
-                .map(|e| e.point_lights.clone())
-                .unwrap_or_default(),
+            own_lights,
+            environment_lights,
             live_radiance: None,
             scene: scene.clone(),
-        })
+            fire,
+            fire_lights,
+        };
+        if let Err(err) = renderer.advance_fire(0.0) {
+            return Err(GpuError::Fire(err.to_string()));
+        }
+        Ok(renderer)
+    }
+
+    /// Moves the scene's fire to time `t` seconds (a pure function of `t`): its flames and its
+    /// regrouped lights, for every frame from now on. Nothing without a fire.
+    ///
+    /// # Errors
+    /// A GPU error while updating the lights (never a rebuild: the group count is fixed).
+    pub fn advance_fire(&mut self, t: f64) -> Result<(), RenderError> {
+        let Some((fire, pass)) = &mut self.fire else {
+            return Ok(());
+        };
+        let particles = fire.particles(t);
+        pass.set_particles(&self.queue, &particles);
+        self.fire_lights = fire.lights(&particles);
+        self.apply_lights()
     }
 
     /// Replaces the environment's point basis lights (a live capture's; as many as the scene
@@ -172,7 +222,8 @@ impl Renderer {
 
     /// Gives the mesh pass (and, when it was rebuilt, the phantoms) every direct light.
     fn apply_lights(&mut self) -> Result<(), RenderError> {
-        let all = Scene::direct_lights(&self.own_lights, &self.environment_lights);
+        let mut all = Scene::direct_lights(&self.own_lights, &self.environment_lights);
+        all.extend(self.fire_lights.iter().cloned());
         let Some(pass) = &mut self.scene_pass else {
             return Err(RenderError::Environment(
                 "the scene has no meshes to light".into(),
@@ -463,6 +514,15 @@ impl Renderer {
                 &scene.frame,
                 rect,
             );
+            if let Some((_, fire)) = &self.fire {
+                fire.record(
+                    &mut encoder,
+                    &scene.colour.view,
+                    &scene.depth.view,
+                    &scene.frame,
+                    rect,
+                );
+            }
             if let (Some(phantoms), Some(shadow), Some(light)) =
                 (&self.phantoms, &targets.shadow, &targets.phantom_light)
             {

@@ -716,3 +716,58 @@ fn a_virtual_spot_adds_its_light_to_the_real_floor_except_in_the_box_shadow() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_fire_lights_the_real_floor_flickers_and_is_the_same_fire_at_the_same_moment() {
+    let scene =
+        Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/fire.json"))
+            .expect("fire scene");
+    let settings = scene.fire.expect("a fire");
+    // Its light is `groups` virtual point lights, after the scene's own.
+    assert_eq!(scene.lights.len(), settings.groups);
+    assert!(scene.lights.iter().all(|l| !l.real && !l.shadows));
+    let gpu = super::tests::gpu();
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let (w, h) = (320, 180);
+    let mut targets = renderer.targets(w, h).expect("targets");
+    let view = scene.default_pose(w, h);
+    let dark = 45u8;
+    let video = [dark, dark, dark, 255].repeat((w * h) as usize);
+    let mut frame = |renderer: &mut Renderer, t: f64| {
+        renderer.advance_fire(t).expect("advance");
+        let mut out = Vec::new();
+        renderer
+            .render(&mut targets, Some(&video), &view, &mut out)
+            .expect("render");
+        out
+    };
+    let at = |out: &[u8], p: [f64; 3]| {
+        let [x, y] = view.project(p).expect("in view");
+        let i = ((y as u32 * w + x as u32) * 4) as usize;
+        [out[i], out[i + 1], out[i + 2]]
+    };
+    let first = frame(&mut renderer, 0.0);
+    let p = settings.position;
+    let flame = at(&first, [p[0], p[1] + 0.2, p[2]]);
+    assert!(
+        flame[0] > 150 && flame[0] >= flame[1] && flame[1] > flame[2],
+        "a warm flame: {flame:?}"
+    );
+    let near = at(&first, [p[0] + 0.4, 0.0, p[2] + 0.4]);
+    let far = at(&first, [p[0] - 1.6, 0.0, p[2] + 1.0]);
+    assert!(
+        near[0] > dark + 40,
+        "the floor by the fire is lit: {near:?}"
+    );
+    assert!(
+        near[0] > far[0] + 20 && far[0] >= dark,
+        "less so further off: {near:?} {far:?}"
+    );
+    // Another moment: other flames, another light on the floor.
+    let later = frame(&mut renderer, 0.5);
+    assert!(later != first, "the fire moves");
+    // The same moment in another renderer (another server, another test): the same frame.
+    let mut twin = Renderer::new(&gpu, &scene).expect("renderer");
+    let again = frame(&mut twin, 0.0);
+    assert!(again == first, "the same fire at the same moment");
+}

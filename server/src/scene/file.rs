@@ -46,6 +46,31 @@ struct SceneFile {
     shadows: Option<ShadowsFile>,
     #[serde(default)]
     lights: Vec<mrdome_protocol::LightSpec>,
+    #[serde(default)]
+    fire: Option<FireFile>,
+}
+
+/// A fire: where it stands; the rest optional.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FireFile {
+    position: [f32; 3],
+    #[serde(default)]
+    particles: Option<usize>,
+    #[serde(default)]
+    groups: Option<usize>,
+    #[serde(default)]
+    seed: Option<u64>,
+    #[serde(default)]
+    radius: Option<f32>,
+    #[serde(default)]
+    height: Option<f32>,
+    #[serde(default)]
+    intensity: Option<f32>,
+    #[serde(default)]
+    color: Option<[f32; 3]>,
+    #[serde(default)]
+    reach: Option<f32>,
 }
 
 /// Shadow-map size and PCF grid, each optional.
@@ -664,6 +689,50 @@ impl Checker<'_> {
         }))
     }
 
+    /// The scene's `fire`: 400 particles, 8 light groups, seed 1, a 0.2 m base, 0.7 m high,
+    /// 4 W/sr of warm light reaching 6 m, unless it says otherwise.
+    fn fire(&self, file: &FireFile) -> Result<crate::fire::FireSettings, SceneError> {
+        use crate::fire::{MAX_GROUPS, MAX_PARTICLES};
+        let position = self.finite("fire.position", file.position)?;
+        let particles = file.particles.unwrap_or(400);
+        if !(1..=MAX_PARTICLES).contains(&particles) {
+            return self.fail(
+                "fire.particles",
+                format!("must be 1 to {MAX_PARTICLES}, got {particles}"),
+            );
+        }
+        let groups = file.groups.unwrap_or(8);
+        if !(1..=MAX_GROUPS).contains(&groups) {
+            return self.fail(
+                "fire.groups",
+                format!("must be 1 to {MAX_GROUPS}, got {groups}"),
+            );
+        }
+        let positive = |field: &str, v: Option<f32>, default: f32| -> Result<f64, SceneError> {
+            let v = v.unwrap_or(default);
+            if v.is_finite() && v > 0.0 {
+                Ok(f64::from(v))
+            } else {
+                self.fail(field, format!("must be a positive number, got {v}"))
+            }
+        };
+        Ok(crate::fire::FireSettings {
+            position: position.map(f64::from),
+            particles,
+            groups,
+            seed: file.seed.unwrap_or(1),
+            radius: positive("fire.radius", file.radius, 0.2)?,
+            height: positive("fire.height", file.height, 0.7)?,
+            intensity: f64::from(
+                self.non_negative("fire.intensity", [file.intensity.unwrap_or(4.0)])?[0],
+            ),
+            color: self
+                .non_negative("fire.color", file.color.unwrap_or([1.0, 0.55, 0.2]))?
+                .map(f64::from),
+            reach: positive("fire.reach", file.reach, 6.0)?,
+        })
+    }
+
     /// The scene's `shadows` block: map size 64 to 4096 texels (2048) and PCF grid 1, 2 or 4
     /// (1: one bilinear comparison).
     fn shadows(&self, file: Option<&ShadowsFile>) -> Result<ShadowSettings, SceneError> {
@@ -811,10 +880,16 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         }
         light_specs.push(spec.clone());
     }
-    let lights = Scene::direct_lights(
+    let fire = raw.fire.as_ref().map(|f| check.fire(f)).transpose()?;
+    let mut lights = Scene::direct_lights(
         &light_specs,
         environment.as_ref().map_or(&[][..], |e| &e.point_lights),
     );
+    if let Some(settings) = fire {
+        let mut f = crate::fire::Fire::new(settings);
+        let particles = f.particles(0.0);
+        lights.extend(f.lights(&particles));
+    }
     if lights.len() > MAX_LIGHTS {
         return check.fail(
             "environment.lights",
@@ -840,6 +915,7 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         light,
         light_specs,
         lights,
+        fire,
         shadow_settings: check.shadows(raw.shadows.as_ref())?,
         meshes,
         viewpoint: check.viewpoint(raw.viewpoint.as_ref().unwrap_or(&DEFAULT_VIEWPOINT))?,
