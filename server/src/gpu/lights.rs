@@ -65,6 +65,9 @@ pub(super) struct LightsGpu {
     settings: ShadowSettings,
     /// Everything that casts or receives, for fitting the maps.
     bounds: Aabb,
+    /// Each caster's bounds (the meshes): a point or spot light none of them reaches gets no
+    /// shadow map drawn and no lookups.
+    casters: Vec<Aabb>,
     /// The lights drawn now; their count is fixed by the pipelines.
     lights: Mutex<Vec<DirectLight>>,
     /// Set when the lights changed: the next frame draws the shadow maps first.
@@ -129,6 +132,7 @@ impl LightsGpu {
         lights: &[DirectLight],
         settings: ShadowSettings,
         bounds: Aabb,
+        casters: Vec<Aabb>,
         mesh_layout: &wgpu::BindGroupLayout,
     ) -> Self {
         let layers = lights.iter().map(shadow_layers).sum::<usize>().max(1) as u32;
@@ -219,6 +223,7 @@ impl LightsGpu {
             layer_group,
             settings,
             bounds,
+            casters,
             lights: Mutex::new(lights.to_vec()),
             stale: AtomicBool::new(true),
             maps_stale: AtomicBool::new(true),
@@ -449,7 +454,10 @@ impl LightsGpu {
             let inverse_r4 = radius.map_or(0.0, |r| 1.0 / r.max(1e-3).powi(4));
             slot.shadow = [-1.0, 0.0, inverse_r4 as f32, 1.0];
             let faces = shadow_layers(light);
-            if faces == 0 {
+            // Only what the scene needs: no map for a light whose reach holds no caster.
+            let in_reach =
+                radius.is_none_or(|r| self.casters.iter().any(|b| sphere_meets_box(p, r, b)));
+            if faces == 0 || !in_reach {
                 continue;
             }
             let far = radius
@@ -494,6 +502,12 @@ pub(super) fn same_shape(a: &[DirectLight], b: &[DirectLight]) -> bool {
         && a.iter()
             .zip(b)
             .all(|(x, y)| shadow_layers(x) == shadow_layers(y))
+}
+
+/// Whether the ball of radius `r` around `p` touches the box `b`.
+fn sphere_meets_box(p: DVec3, r: f64, b: &Aabb) -> bool {
+    let nearest = p.clamp(DVec3::from(b.min), DVec3::from(b.max));
+    (nearest - p).length_squared() <= r * r
 }
 
 /// The distance from `p` to the farthest corner of `bounds`.
@@ -586,4 +600,28 @@ fn caster_pipeline(
         multiview_mask: None,
         cache: None,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_light_reaches_a_caster_only_when_its_ball_touches_the_box() {
+        let b = Aabb {
+            min: [0.0, 0.0, 0.0],
+            max: [1.0, 1.0, 1.0],
+        };
+        assert!(
+            sphere_meets_box(DVec3::new(0.5, 0.5, 0.5), 0.01, &b),
+            "inside"
+        );
+        assert!(
+            sphere_meets_box(DVec3::new(2.0, 0.5, 0.5), 1.0, &b),
+            "touching a face"
+        );
+        assert!(!sphere_meets_box(DVec3::new(2.0, 0.5, 0.5), 0.99, &b));
+        let corner = DVec3::new(2.0, 2.0, 2.0);
+        assert!(!sphere_meets_box(corner, 1.7, &b) && sphere_meets_box(corner, 1.74, &b));
+    }
 }

@@ -142,6 +142,7 @@ pub(super) struct ScenePass {
     sh_constants: [(&'static str, f64); 2],
     shadow_settings: crate::lights::ShadowSettings,
     bounds: crate::scene::Aabb,
+    casters: Vec<crate::scene::Aabb>,
     meshes: wgpu::BindGroup,
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
@@ -210,11 +211,14 @@ impl ScenePass {
             "scene meshes",
             uniform_entry(0, stages, size_of::<MeshUniforms>(), true),
         );
+        let casters: Vec<crate::scene::Aabb> =
+            scene.meshes.iter().map(|m| m.world_bounds).collect();
         let lights = LightsGpu::new(
             device,
             &scene.lights,
             scene.shadow_settings,
             scene.bounds(),
+            casters.clone(),
             &mesh_layout,
         );
 
@@ -348,6 +352,7 @@ impl ScenePass {
             sh_constants,
             shadow_settings: scene.shadow_settings,
             bounds: scene.bounds(),
+            casters,
             meshes,
             vertices: vertex_buffer,
             indices: index_buffer,
@@ -455,6 +460,7 @@ impl ScenePass {
             lights,
             self.shadow_settings,
             self.bounds,
+            self.casters.clone(),
             &self.mesh_layout,
         );
         self.lighting = Self::lighting_group(

@@ -505,6 +505,10 @@ fn point_and_spot_lights_match_the_f64_light_in_every_hard_case() {
             serde_json::json!([{"kind": "point", "id": "p", "position": [0.4, -0.3, 0.0], "color": white, "intensity": 9.0}]),
         ),
         ("no lights", serde_json::json!([])),
+        (
+            "a shadowed light with nothing in reach",
+            serde_json::json!([{"kind": "point", "id": "p", "position": [0.4, 3.0, 0.0], "color": white, "intensity": 9.0, "radius": 0.5, "shadows": true}]),
+        ),
     ];
     for (what, lights) in cases {
         let scene = lit_scene(&dir, None, lights);
