@@ -114,9 +114,9 @@ pub struct ShadowSettings {
 impl Default for ShadowSettings {
     /// 2048 texels a side, one bilinear comparison (2x2 texels): chosen from
     /// `mrdome bench lights` (BENCHMARKS.md), where the map's size sets the error along shadow
-    /// edges (each doubling takes a third off it) for 1 to 2 ms a frame at 640x480 on
-    /// lavapipe, and more comparisons only blur the edge further from the hard-shadow
-    /// reference for 2 to 8 ms more.
+    /// edges (each doubling takes a third off it) for 1.6 to 5.3 ms a frame from 256 to 2048
+    /// texels at 640x480 on lavapipe, and more comparisons only blur the edge further from the
+    /// hard-shadow reference for 1.4 to 8.5 ms more.
     fn default() -> Self {
         Self {
             size: 2048,

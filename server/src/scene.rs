@@ -334,8 +334,9 @@ pub struct PhantomShadow {
 
 /// The scene's environment light: the SH radiance coefficients L_lm (DESIGN's order, up to
 /// order 4) of a probe (windowed as the scene asks) or as the scene gives them, times the
-/// scene's intensity, and their irradiance coefficients A_l L_lm. A diffuse surface of albedo
-/// rho at normal n reflects rho * E(n) / pi with `E(n) = sum_i irradiance[i] Y_i(n)`; with
+/// scene's intensity, whose irradiance coefficients are A_l L_lm ([`Environment::irradiance`]).
+/// A diffuse surface of albedo rho at normal n reflects rho * E(n) / pi with
+/// `E(n) = sum_i irradiance[i] Y_i(n)`; with
 /// precomputed transfer it reflects `rho * sum_i radiance[i] T_i` instead, T the vertex's
 /// self-shadowed transfer vector (`transfer`, one per mesh, in the meshes' order).
 #[derive(Debug, Clone, PartialEq)]
@@ -346,7 +347,6 @@ pub struct Environment {
     /// Half-life in seconds of the approach to each live capture (0: at once).
     pub smoothing_half_life_s: f64,
     pub radiance: Vec<[f64; 3]>,
-    pub irradiance: Vec<[f64; 3]>,
     /// Per mesh, when the scene asks for precomputed transfer (the default).
     pub transfer: Option<Vec<crate::sh::transfer::Transfer>>,
     /// Per phantom, with precomputed transfer: the shadow the meshes cast on it.
@@ -355,6 +355,19 @@ pub struct Environment {
     /// brightest first, times the intensity; `radiance` is then what is left (points+sh) or
     /// nothing (points).
     pub point_lights: Vec<crate::sh::DirectionalLight>,
+}
+
+impl Environment {
+    /// The irradiance coefficients A_l L_lm of `radiance`.
+    pub fn irradiance(&self) -> Vec<[f64; 3]> {
+        crate::sh::ShCoefficients::new(self.order, self.radiance.clone())
+            .map(|r| {
+                crate::sh::irradiance::irradiance_coefficients(&r)
+                    .as_slice()
+                    .to_vec()
+            })
+            .unwrap_or_default()
+    }
 }
 
 /// The scene's chroma keying: whether camera frames are keyed at all (a scene without cloth

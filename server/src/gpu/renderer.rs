@@ -131,7 +131,6 @@ impl Renderer {
             .as_ref()
             .map(|e| e.point_lights.clone())
             .unwrap_or_default();
-        let fire_lights = scene.lights[own_lights.len() + environment_lights.len()..].to_vec();
         let mut renderer = Renderer {
             device,
             queue: gpu.queue().clone(),
@@ -163,7 +162,8 @@ impl Renderer {
             live_radiance: None,
             scene: scene.clone(),
             fire,
-            fire_lights,
+            // `advance_fire(0.0)` below places them.
+            fire_lights: Vec::new(),
         };
         if let Err(err) = renderer.advance_fire(0.0) {
             return Err(GpuError::Fire(err.to_string()));

@@ -98,13 +98,15 @@ pub(super) fn radiance_uniforms(radiance: &[[f64; 3]]) -> [[f32; 4]; 25] {
 fn environment_uniforms(order: usize, radiance: &[[f64; 3]]) -> ([[f32; 4]; 25], [[f32; 4]; 25]) {
     use crate::sh::basis;
     let mut sh = [[0.0f32; 4]; 25];
-    for l in 0..=order {
-        let a = crate::sh::irradiance::CLAMPED_COSINE_BANDS[l];
-        for m in -(l as i64)..=(l as i64) {
-            let i = basis::index(l, m);
-            let k = a * basis::normalisation(l, m.unsigned_abs() as usize);
-            if let Some(c) = radiance.get(i) {
-                sh[i] = [(c[0] * k) as f32, (c[1] * k) as f32, (c[2] * k) as f32, 0.0];
+    // Callers pass the scene's own order and checked coefficients.
+    if let Ok(r) = basis::ShCoefficients::new(order, radiance.to_vec()) {
+        let irradiance = crate::sh::irradiance::irradiance_coefficients(&r);
+        for l in 0..=order {
+            for m in -(l as i64)..=(l as i64) {
+                let k = basis::normalisation(l, m.unsigned_abs() as usize);
+                let c = irradiance.get(l, m);
+                sh[basis::index(l, m)] =
+                    [(c[0] * k) as f32, (c[1] * k) as f32, (c[2] * k) as f32, 0.0];
             }
         }
     }

@@ -517,15 +517,18 @@ fn point_and_spot_lights_match_the_f64_light_in_every_hard_case() {
         // The fragment's interpolated position against the pixel centre's exact one.
         assert!(worst <= 2, "{what}: {worst} levels off the f64 light");
     }
-    // A light on the surface (distance 0): every pixel finite (checked in compare_floor),
-    // the floor dark but for the texels at the light (it grazes the floor everywhere else).
+    // A light on the surface (distance 0): every pixel finite (checked in compare_floor) and
+    // the floor dark, as the f64 light says (it grazes the floor everywhere).
     let on = lit_scene(
         &dir,
         None,
         serde_json::json!([{"kind": "point", "id": "p", "position": [0.4, 0.0, 0.0], "color": white, "intensity": 9.0}]),
     );
     let (worst, _) = compare_floor(&on, None, 1.0);
-    assert!(worst < 255, "{worst}");
+    assert!(
+        worst <= 2,
+        "a light on the floor: {worst} levels off the f64 light"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

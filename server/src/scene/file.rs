@@ -593,9 +593,6 @@ impl Checker<'_> {
             }
             _ => return fail("give exactly one of probe and coefficients".into()),
         };
-        let irradiance = sh::irradiance::irradiance_coefficients(&radiance)
-            .as_slice()
-            .to_vec();
         let samples = file.transfer_samples.unwrap_or(DEFAULT_TRANSFER_SAMPLES);
         if samples > MAX_TRANSFER_SAMPLES {
             return fail(format!(
@@ -635,7 +632,6 @@ impl Checker<'_> {
             projection,
             smoothing_half_life_s: half_life,
             radiance: radiance.as_slice().to_vec(),
-            irradiance,
             transfer,
             phantom_shadows,
             point_lights,

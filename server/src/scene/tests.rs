@@ -307,8 +307,8 @@ fn environment_from_a_probe_or_coefficients_with_clear_errors() {
     let env = scene.environment.expect("environment");
     assert_eq!(env.order, 1);
     let pi = std::f64::consts::PI;
-    assert!((env.irradiance[0][2] - 2.0 * pi * 3.0).abs() < 1e-12);
-    assert!((env.irradiance[1][0] - 2.0 * 2.0 * pi / 3.0 * 0.5).abs() < 1e-12);
+    assert!((env.irradiance()[0][2] - 2.0 * pi * 3.0).abs() < 1e-12);
+    assert!((env.irradiance()[1][0] - 2.0 * 2.0 * pi / 3.0 * 0.5).abs() < 1e-12);
 
     // A probe, projected and windowed as the CLI does it.
     let probes = crate::chroma_key::data::shared_data_for_tests().join("probes");
@@ -322,7 +322,7 @@ fn environment_from_a_probe_or_coefficients_with_clear_errors() {
     let radiance = sh::project::project(&map, 2).expect("projection");
     let (windowed, _) = sh::window::apply(sh::window::Window::Auto, &radiance).expect("window");
     let want = sh::irradiance::irradiance_coefficients(&windowed);
-    assert_eq!(env.irradiance, want.as_slice());
+    assert_eq!(env.irradiance(), want.as_slice());
 
     for (extra, field) in [
         (r#""order": 2"#, "environment"),
