@@ -1,6 +1,7 @@
 //! Lights under users' control: one user's `set_light` and `remove_light` change the shared
 //! scene, and both users' next frames show it; bad requests are refused with the reason and
-//! change nothing.
+//! change nothing. A user's flashlight and wand; a person standing between a virtual light and
+//! a virtual box shadows it.
 
 use std::sync::Arc;
 
@@ -54,9 +55,14 @@ async fn join(server: &mrdome_server::server::RunningServer, name: &str) -> Clie
         .0
 }
 
-/// The rendered colour at the box's top face (green channel), as `pose` sees it.
+/// The rendered colour at the box's top face (green channel), as `pose` sees it over a black
+/// camera frame.
 async fn box_top(client: &mut Client, sequence: u64, pose: Pose) -> u8 {
-    let video = vec![0u8; (W * H * 4) as usize];
+    box_top_over(client, sequence, pose, &vec![0u8; (W * H * 4) as usize]).await
+}
+
+/// [`box_top`] over the camera frame `video`.
+async fn box_top_over(client: &mut Client, sequence: u64, pose: Pose, video: &[u8]) -> u8 {
     let header = CameraFrameHeader {
         sequence,
         capture_time_us: sequence,
@@ -66,7 +72,7 @@ async fn box_top(client: &mut Client, sequence: u64, pose: Pose) -> u8 {
         height: H,
         payload_len: W * H * 4,
     };
-    client.send_frame(&header, &video).await.expect("send");
+    client.send_frame(&header, video).await.expect("send");
     let frame = match next_event(client).await {
         ServerEvent::Frame(f) => f,
         other => panic!("expected frame {sequence}, got {other:?}"),
@@ -248,4 +254,60 @@ async fn a_flashlight_follows_its_user_and_the_wand_names_what_it_points_at() {
     );
     assert_eq!(box_top(&mut ann, 3, ann_pose).await, 0);
     assert_eq!(box_top(&mut bob, 3, bob_pose).await, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_person_between_a_virtual_light_and_a_virtual_box_darkens_it() {
+    // Keyed (people are imposters only where frames are keyed); the lamp is up and to the
+    // side, so someone standing half-way along the line to the box's top hides it.
+    let json = r##"{
+        "name": "lamp and person",
+        "backdrop_srgb": "#000000",
+        "ambient": [0.0, 0.0, 0.0],
+        "lights": [{"kind": "point", "id": "lamp", "position": [-1.5, 2.5, 0.0],
+                    "color": [1.0, 1.0, 1.0], "intensity": 4.0, "shadows": true}],
+        "meshes": [
+            {"id": "box", "obj": "cube.obj", "albedo": [0.8, 0.8, 0.8],
+             "translation": [0.0, 0.25, 0.0], "scale": 0.5},
+            {"id": "floor", "obj": "cube.obj", "albedo": [0.5, 0.5, 0.5],
+             "translation": [0.0, -0.01, 0.0], "scale": [4.0, 0.02, 4.0]}
+        ],
+        "shadows": {"people_hz": 0},
+        "color_transfer": {"enabled": false}
+    }"##;
+    let scene = Arc::new(Scene::from_json_str(json, &repo_root().join("scenes")).expect("scene"));
+    let server = start_server_with(Config::default(), scene).await;
+    let cloth = [0u8, 200, 60, 255].repeat((W * H) as usize);
+    let ann_pose = pose([0.0, 1.6, 2.0]);
+    let bob_aside = pose([2.0, 1.6, -2.0]);
+    // Eyes at 1.6 m, half-way from the lamp to the box: the card reaches 1.75 m, the line
+    // from the lamp to the box's top passes 1.5 m up there.
+    let bob_between = pose([-0.75, 1.6, 0.0]);
+    let mut ann = join(&server, "ann").await;
+    let mut bob = join(&server, "bob").await;
+    box_top_over(&mut bob, 1, bob_aside, &cloth).await;
+    let lit = box_top_over(&mut ann, 1, ann_pose, &cloth).await;
+    assert!(lit > 60, "the lamp lights the box's top: {lit}");
+
+    box_top_over(&mut bob, 2, bob_between, &cloth).await;
+    let shadowed = box_top_over(&mut ann, 2, ann_pose, &cloth).await;
+    assert!(
+        shadowed < 5,
+        "Bob between the lamp and the box shadows its top: {shadowed} (lit {lit})"
+    );
+
+    // Bob steps aside again: the light comes back.
+    box_top_over(&mut bob, 3, bob_aside, &cloth).await;
+    let again = box_top_over(&mut ann, 3, ann_pose, &cloth).await;
+    assert!(again.abs_diff(lit) <= 1, "{again} against {lit}");
+
+    // The same lamp as a real light: Bob's shadow in it is in the video, none is drawn.
+    let mut real = lamp([-1.5, 2.5, 0.0], 4.0);
+    if let LightSpec::Point { real: r, .. } = &mut real {
+        *r = true;
+    }
+    answer(&mut ann, ClientMessage::SetLight { light: real }).await;
+    box_top_over(&mut bob, 4, bob_between, &cloth).await;
+    let real_light = box_top_over(&mut ann, 4, ann_pose, &cloth).await;
+    assert!(real_light.abs_diff(lit) <= 1, "{real_light} against {lit}");
 }

@@ -276,6 +276,8 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
             people: People {
                 imposters: &cards,
                 captures: &[],
+                // As served: everyone in the dome casts shadows in virtual light.
+                casters: &cards,
             },
             transfer: &TransferRequest::from_settings(&scene.color_transfer),
         };

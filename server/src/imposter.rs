@@ -62,18 +62,40 @@ impl Card {
     /// coincident) the card faces +z. Height is `eyes.y + HEAD_ABOVE_EYES_M - floor_y`, at least
     /// 0.3 m; width is [`CARD_WIDTH_M`].
     pub fn facing(eyes: [f64; 3], floor_y: f64, viewer: [f64; 3]) -> Card {
-        let to_viewer = [viewer[0] - eyes[0], 0.0, viewer[2] - eyes[2]];
-        let normal = normalize(to_viewer).unwrap_or([0.0, 0.0, 1.0]);
-        // Seen from the front the viewer looks along -normal with +y up, so its right is
-        // (-normal) x up = up x normal.
-        let right = cross(UP, normal);
         let height = (eyes[1] + HEAD_ABOVE_EYES_M - floor_y).max(MIN_CARD_HEIGHT_M);
         Card {
             bottom_center: [eyes[0], floor_y, eyes[2]],
-            right,
+            right: [1.0, 0.0, 0.0],
             width: CARD_WIDTH_M,
             height,
         }
+        .turned_toward(viewer)
+    }
+
+    /// The same card (same place and size) turned about the vertical so that its front faces
+    /// `point`; where `point` is straight above or below the card's centre it faces +z.
+    pub fn turned_toward(&self, point: [f64; 3]) -> Card {
+        let c = self.bottom_center;
+        self.turned_along([point[0] - c[0], 0.0, point[2] - c[2]])
+    }
+
+    /// The same card turned about the vertical so that its front faces along `direction`
+    /// (toward a light at infinity, say); +z where `direction` is vertical.
+    pub fn turned_along(&self, direction: [f64; 3]) -> Card {
+        let normal = normalize([direction[0], 0.0, direction[2]]).unwrap_or([0.0, 0.0, 1.0]);
+        // Seen from the front the viewer looks along -normal with +y up, so its right is
+        // (-normal) x up = up x normal.
+        Card {
+            right: cross(UP, normal),
+            ..*self
+        }
+    }
+
+    /// The box the card can take up whichever way it turns: a vertical cylinder's bounds.
+    pub fn reach_bounds(&self) -> ([f64; 3], [f64; 3]) {
+        let [x, y, z] = self.bottom_center;
+        let r = 0.5 * self.width;
+        ([x - r, y, z - r], [x + r, y + self.height, z + r])
     }
 
     /// World point at texture coordinates (u, v) in `[0, 1]^2`: u = 0 left edge as seen from the
@@ -405,6 +427,36 @@ mod tests {
         // All corners lie on the floor or at the top, in the plane through the bottom centre.
         for c in card.corners() {
             assert!(dot(sub(c, card.bottom_center), card.normal()).abs() < EPS);
+        }
+    }
+
+    #[test]
+    fn a_turned_card_keeps_its_place_and_faces_the_point_or_direction() {
+        let card = Card::facing([1.0, 1.7, 2.0], 0.0, [4.0, 1.0, 6.0]);
+        let to_light = card.turned_toward([1.0, 5.0, -3.0]);
+        assert!(close(to_light.normal(), [0.0, 0.0, -1.0], EPS));
+        assert_eq!(
+            (to_light.bottom_center, to_light.width, to_light.height),
+            (card.bottom_center, card.width, card.height)
+        );
+        // A direction's vertical part is ignored; a vertical one faces +z.
+        assert!(close(
+            card.turned_along([-3.0, -9.0, 0.0]).normal(),
+            [-1.0, 0.0, 0.0],
+            EPS
+        ));
+        assert!(close(
+            card.turned_along([0.0, 1.0, 0.0]).normal(),
+            [0.0, 0.0, 1.0],
+            EPS
+        ));
+        // Every turn stays inside the reach bounds.
+        let (lo, hi) = card.reach_bounds();
+        for degrees in (0..360).step_by(15) {
+            let a = f64::from(degrees).to_radians();
+            for c in card.turned_along([a.cos(), 0.0, a.sin()]).corners() {
+                assert!((0..3).all(|k| c[k] >= lo[k] - EPS && c[k] <= hi[k] + EPS));
+            }
         }
     }
 

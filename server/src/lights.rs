@@ -95,7 +95,7 @@ pub struct DirectLight {
     /// Colour times intensity, linear RGB: irradiance at normal incidence (directional) or
     /// radiant intensity in W/sr (point).
     pub radiance: [f64; 3],
-    /// Whether virtual objects cast shadows in it.
+    /// Whether it casts shadows: of virtual objects, and of people when it is virtual.
     pub shadows: bool,
     /// A light the room really has (the scene's own `light`, the environment's point basis):
     /// on the phantoms, virtual objects' shadows take its light away from the video. A
@@ -103,12 +103,17 @@ pub struct DirectLight {
     pub real: bool,
 }
 
-/// How shadow maps are made and read: the map's side in texels and the side of the PCF grid
-/// (1, 2 or 4: 1, 4 or 16 bilinear comparisons).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// How shadow maps are made and read: the map's side in texels, the side of the PCF grid
+/// (1, 2 or 4: 1, 4 or 16 bilinear comparisons), and how often people moving redraw them.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ShadowSettings {
     pub size: u32,
     pub pcf_grid: u32,
+    /// The most times a second that people moving (or a new silhouette) redraw the maps of
+    /// the virtual lights they cast shadows in; 0: every frame that changes them. Every
+    /// user's frame brings the people's newest positions, so without a limit a session of n
+    /// users redraws the shared maps n times per frame period.
+    pub people_hz: f64,
 }
 
 impl Default for ShadowSettings {
@@ -117,10 +122,15 @@ impl Default for ShadowSettings {
     /// edges (each doubling takes a third off it) for 1.6 to 5.3 ms a frame from 256 to 2048
     /// texels at 640x480 on lavapipe, and more comparisons only blur the edge further from the
     /// hard-shadow reference for 1.4 to 8.5 ms more.
+    ///
+    /// People's shadows are redrawn at most 15 times a second: a map holding a person near
+    /// the light costs as much as 23 ms to redraw at 2048 texels on lavapipe (`bench lights`),
+    /// and 15 Hz is the clients' frame rate.
     fn default() -> Self {
         Self {
             size: 2048,
             pcf_grid: 1,
+            people_hz: 15.0,
         }
     }
 }

@@ -9,7 +9,10 @@
 //! absolute error of linear radiance away from shadow edges, and over the band of pixels
 //! along them, where the map's resolution, filtering and bias show. A second table lights
 //! the fire scene (`scenes/fire.json`, its real floor made virtual so the reference can see
-//! it) with 1 to 16 light groups, against the ray tracer lit by one light per particle.
+//! it) with 1 to 16 light groups, against the ray tracer lit by one light per particle. A
+//! third measures what redrawing shadow maps every frame costs (`scenes/flashlight.json` at
+//! its viewpoint): maps drawn once, the flashlight moving every frame as a user's does, and
+//! people walking in its beam, whose cards are drawn into the maps.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -44,6 +47,18 @@ pub struct LightsBenchArgs {
     /// Scene with a fire for the light-group rows (its phantoms become a virtual floor).
     #[arg(long, value_name = "FILE", default_value = "scenes/fire.json")]
     pub fire_scene: PathBuf,
+    /// Scene with a shadowed virtual spot for the redraw rows (its first light moves).
+    #[arg(long, value_name = "FILE", default_value = "scenes/flashlight.json")]
+    pub redraw_scene: PathBuf,
+}
+
+/// One redraw row: what changes every frame, the median render stage and the shadow-map
+/// layers drawn per frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct RedrawRow {
+    pub case: String,
+    pub render_ms: f64,
+    pub layers_per_frame: f64,
 }
 
 /// One fire row: the fire lit as `groups` point lights, against one light per particle.
@@ -74,6 +89,9 @@ pub struct LightsBenchReport {
     pub rows: Vec<LightsBenchRow>,
     pub fire_particles: usize,
     pub fire: Vec<FireRow>,
+    pub redraw_scene: String,
+    pub redraw_size: [u32; 2],
+    pub redraw: Vec<RedrawRow>,
 }
 
 /// Runs every row.
@@ -96,6 +114,7 @@ pub fn measure(args: &LightsBenchArgs) -> anyhow::Result<LightsBenchReport> {
             scene.shadow_settings = ShadowSettings {
                 size: map_size,
                 pcf_grid: grid,
+                ..ShadowSettings::default()
             };
             let renderer = Renderer::new(&gpu, &scene)?;
             let (render_ms, render) = timed_frames(&renderer, &pose, (width, height), args.frames)?;
@@ -110,6 +129,9 @@ pub fn measure(args: &LightsBenchArgs) -> anyhow::Result<LightsBenchReport> {
     }
     eprintln!();
     let (fire_particles, fire) = measure_fire(args, &gpu)?;
+    let redraw_base = Scene::load(&args.redraw_scene)?;
+    let redraw_size = redraw_base.viewpoint_size();
+    let redraw = measure_redraw(&redraw_base, &gpu, args.frames)?;
     Ok(LightsBenchReport {
         adapter: gpu.adapter_info().name.clone(),
         scene: base.name.clone(),
@@ -120,7 +142,111 @@ pub fn measure(args: &LightsBenchArgs) -> anyhow::Result<LightsBenchReport> {
         rows,
         fire_particles,
         fire,
+        redraw_scene: redraw_base.name.clone(),
+        redraw_size: [redraw_size.0, redraw_size.1],
+        redraw,
     })
+}
+
+/// What redrawing the shadow maps costs: `scene` (its first light a shadowed spot) from its
+/// viewpoint, with the maps drawn once; with the spot moving every frame (a user's
+/// flashlight); and with two people walking across its beam 0.7 m and 2.3 m in front of it
+/// (their cards in the map, which they fill the nearer they are).
+fn measure_redraw(scene: &Scene, gpu: &Gpu, frames: usize) -> anyhow::Result<Vec<RedrawRow>> {
+    use crate::gpu::Frame;
+    use crate::gpu::imposter_pass::{BODY_LAYER, Imposter, People};
+    use crate::imposter::Card;
+    use mrdome_protocol::LightSpec;
+    let (width, height) = scene.viewpoint_size();
+    let pose = scene.default_pose(width, height);
+    let Some(LightSpec::Spot {
+        position: spot_at, ..
+    }) = scene.light_specs.first().cloned()
+    else {
+        anyhow::bail!("{}: its first light is not a spot", scene.name);
+    };
+    // (case, the spot moves, the people's distance in z from the spot)
+    let cases = [
+        ("maps drawn once", false, None),
+        ("flashlight moving", true, None),
+        ("2 people, 0.7 m off", false, Some(0.7)),
+        ("2 people, 2.3 m off", false, Some(2.3)),
+    ];
+    // Every frame that moves them redraws the maps (sessions limit it to `people_hz`).
+    let mut scene = scene.clone();
+    scene.shadow_settings.people_hz = 0.0;
+    // One renderer per case, their frames interleaved, so that every case sees the same
+    // machine (these machines are shared: time alone changes a row by a third).
+    let mut runs = Vec::new();
+    for _ in cases {
+        let renderer = Renderer::new(gpu, &scene)?;
+        let targets = renderer.targets(width, height)?;
+        runs.push((renderer, targets, Vec::new(), 0usize));
+    }
+    let mut out = Vec::new();
+    for i in 0..WARM_UP_FRAMES + frames.max(1) {
+        let step = i as f32 * 0.01;
+        for ((_, moves, people_at), (renderer, targets, times, layers)) in
+            cases.iter().zip(&mut runs)
+        {
+            if *moves {
+                let mut lights = scene.light_specs.clone();
+                if let Some(LightSpec::Spot { position, .. }) = lights.first_mut() {
+                    *position = [spot_at[0] + 0.1 * step.sin(), spot_at[1], spot_at[2]];
+                }
+                renderer.set_scene_lights(&lights)?;
+            }
+            // Walking side to side, one of them in the beam.
+            let casters: Vec<Imposter> = people_at
+                .map(|dz| {
+                    let z = f64::from(spot_at[2]) - dz;
+                    [-0.9f64, 0.15]
+                        .iter()
+                        .map(|&x| Imposter {
+                            card: Card::facing(
+                                [x + 0.2 * f64::from(step).sin(), 1.6, z],
+                                0.0,
+                                [0.0, 1.6, 3.0],
+                            ),
+                            layer: BODY_LAYER,
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            let frame = Frame {
+                camera_rgba: None,
+                pose: &pose,
+                keyer: None,
+                people: People {
+                    imposters: &[],
+                    captures: &[],
+                    casters: &casters,
+                },
+                transfer: &TransferRequest::OFF,
+            };
+            let report = renderer
+                .render_user_frame(targets, &frame, &mut out)
+                .context("rendering a frame")?;
+            if i >= WARM_UP_FRAMES {
+                times.push(report.timings.render);
+                *layers += report.shadow_layers_drawn;
+            }
+        }
+        eprint!("\rbench lights: redraw, frame {i}   ");
+    }
+    eprintln!();
+    Ok(cases
+        .iter()
+        .zip(runs)
+        .map(|((case, ..), (_, _, mut times, layers))| {
+            times.sort();
+            RedrawRow {
+                case: (*case).into(),
+                render_ms: times[times.len() / 2].as_secs_f64() * 1e3,
+                layers_per_frame: layers as f64 / times.len() as f64,
+            }
+        })
+        .collect())
 }
 
 /// The median render stage (ms) of `frames` frames from `pose` without a camera frame, after
@@ -267,6 +393,16 @@ impl LightsBenchReport {
                 r.groups, r.render_ms, r.error.mean_abs, r.error.within
             );
         }
+        s += &format!(
+            "\nshadow maps redrawn every frame: scene {:?} at {}x{}\ncase                 render ms  layers drawn per frame\n",
+            self.redraw_scene, self.redraw_size[0], self.redraw_size[1]
+        );
+        for r in &self.redraw {
+            s += &format!(
+                "{:<20} {:>9.3} {:>23.2}\n",
+                r.case, r.render_ms, r.layers_per_frame
+            );
+        }
         s
     }
 
@@ -376,8 +512,16 @@ mod tests {
                     error: error(0.01),
                 })
                 .to_vec(),
+            redraw_scene: "flashlight".into(),
+            redraw_size: [64, 48],
+            redraw: vec![RedrawRow {
+                case: "flashlight moving".into(),
+                render_ms: 3.0,
+                layers_per_frame: 1.0,
+            }],
         };
         let table = report.table();
+        assert!(table.contains("flashlight moving"), "{table}");
         assert_eq!(table.lines().filter(|l| l.starts_with("2048")).count(), 3);
         assert_eq!(
             table

@@ -38,6 +38,10 @@ pub struct FramePeople {
     pub imposters: Vec<Imposter>,
     /// Silhouettes this frame captures (cards turned toward this camera).
     pub captures: Vec<Imposter>,
+    /// Everyone tracked, the viewer too, as shadow casters (the lights turn the cards toward
+    /// themselves): at most [`MAX_CARDS`], in the order of their ids, so that every viewer's
+    /// frame gives the same casters.
+    pub casters: Vec<Imposter>,
 }
 
 /// The render thread's view of the people in the dome.
@@ -120,17 +124,32 @@ impl Dome {
                 people.captures.push(Imposter { card, layer });
                 self.captured.insert(*id, now);
             }
-            let fresh = self
-                .captured
-                .get(id)
-                .is_some_and(|at| now.saturating_duration_since(*at) <= SILHOUETTE_MAX_AGE);
             let layer = match layer {
-                Some(layer) if fresh => layer,
+                Some(layer) if self.fresh(*id, now) => layer,
                 _ => BODY_LAYER,
             };
             people.imposters.push(Imposter { card, layer });
         }
+        let mut everyone: Vec<&(UserId, Pose)> = tracked.iter().collect();
+        everyone.sort_by_key(|(id, _)| *id);
+        for &(id, person) in everyone.iter().take(MAX_CARDS) {
+            let layer = self
+                .layers
+                .get(id)
+                .copied()
+                .filter(|_| self.fresh(*id, now))
+                .unwrap_or(BODY_LAYER);
+            let card = Card::facing(eyes(person), self.floor_y, camera);
+            people.casters.push(Imposter { card, layer });
+        }
         people
+    }
+
+    /// Whether `id`'s silhouette was captured recently enough to be drawn.
+    fn fresh(&self, id: UserId, now: Instant) -> bool {
+        self.captured
+            .get(&id)
+            .is_some_and(|at| now.saturating_duration_since(*at) <= SILHOUETTE_MAX_AGE)
     }
 
     /// Forgets a user who left and frees their layer.
@@ -182,6 +201,15 @@ mod tests {
             .layer;
         assert_ne!(bob_layer, BODY_LAYER);
         assert_eq!(a.imposters.len(), 2, "Bob and Cid, not Ann herself");
+        // Everyone casts shadows, Ann too, in the order of their ids; Bob with his capture.
+        let casters: Vec<[f64; 3]> = a.casters.iter().map(|c| c.card.bottom_center).collect();
+        assert_eq!(
+            casters,
+            [[0.0, 0.0, 3.0], [0.0, 0.0, -3.0], [3.0, 0.0, 5.0]],
+            "{casters:?}"
+        );
+        assert_eq!(a.casters[1].layer, bob_layer);
+        assert_eq!(a.casters[0].layer, BODY_LAYER, "nobody has seen Ann yet");
         // Cid's frame: Ann already captured Bob, so Cid draws Bob's capture and captures
         // nothing of Bob.
         let c = dome.frame(3, &cid, size, &tracked, now);

@@ -409,6 +409,7 @@ impl RenderLoop {
             people: People {
                 imposters: &people.imposters,
                 captures: &people.captures,
+                casters: &people.casters,
             },
             transfer: &transfer,
         };

@@ -29,8 +29,11 @@
 //!            "height": 0.7, "intensity": 4.0, "color": [1.0, 0.55, 0.2], "reach": 6.0}
 //!                                           a virtual fire: flame sprites, lit as `groups`
 //!                                           point lights (virtual), regrouped every frame (none)
-//!   "shadows": {"size": 2048, "pcf_grid": 1}  shadow maps: texels a side (64 to 4096), PCF
-//!                                           grid 1, 2 or 4 (1, 4 or 16 bilinear lookups)
+//!   "shadows": {"size": 2048, "pcf_grid": 1, "people_hz": 15}
+//!                                           shadow maps: texels a side (64 to 4096), PCF
+//!                                           grid 1, 2 or 4 (1, 4 or 16 bilinear lookups), the
+//!                                           most redraws a second for people moving (0: every
+//!                                           frame)
 //!   "meshes": [{"id": "bunny", "name": "Stanford bunny", "obj": "bunny_small.obj",
 //!               "albedo": [0.78, 0.74, 0.68], "translation": [0, 0, 0] ([0, 0, 0]),
 //!               "rotation": [0, 0, 0, 1] (identity), "scale": 5.0 or [sx, sy, sz] (1),

@@ -28,11 +28,14 @@ impl RenderTimings {
     }
 }
 
-/// One rendered frame's timings and, when colour transfer ran, its statistics.
+/// One rendered frame's timings, the shadow maps it redrew and, when colour transfer ran, its
+/// statistics.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct FrameReport {
     pub timings: RenderTimings,
     pub transfer: Option<TransferReport>,
+    /// Shadow-map layers this frame drew (0 when nothing that casts or lights them changed).
+    pub shadow_layers_drawn: usize,
 }
 
 /// What the composite blends over the video.

@@ -12,9 +12,14 @@
 //! the mesh pass's depth: a real pixel stays video unless a virtual surface is nearer than the
 //! person's card there. All of it is one device and one queue, so a layer written in one user's
 //! submission is what the next user's submission reads.
+//!
+//! The same cards, turned toward a light instead and drawn with a standard-depth variant of
+//! the pipeline (`ImposterPass::record_shadow_cards`), make people shadow casters in
+//! virtual light (`gpu::lights`).
 
 use std::borrow::Cow;
 use std::num::NonZeroU64;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use mrdome_protocol::Pose;
 
@@ -24,6 +29,7 @@ use super::projection::PixelRect;
 use super::scene_pass::DEPTH_FORMAT;
 use super::targets::Target;
 use crate::imposter::{Card, TEXTURE_HEIGHT, TEXTURE_WIDTH, body_silhouette};
+use crate::lights::MAX_SHADOW_LAYERS;
 
 /// Cards drawn in one view at most (`MAX_CARDS` in `imposter.wgsl`); people beyond it are not
 /// drawn, so they are in front of everything, as real things without an imposter are.
@@ -42,12 +48,14 @@ pub struct Imposter {
     pub layer: u32,
 }
 
-/// The people of one frame: the cards to draw in this view, and the silhouettes this camera
-/// captures (cards turned toward this camera, the layers they fill).
+/// The people of one frame: the cards to draw in this view, the silhouettes this camera
+/// captures (cards turned toward this camera, the layers they fill), and everyone as shadow
+/// casters in virtual light (in any orientation: each light turns them toward itself).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct People<'a> {
     pub imposters: &'a [Imposter],
     pub captures: &'a [Imposter],
+    pub casters: &'a [Imposter],
 }
 
 /// `Card` of both shaders.
@@ -133,6 +141,13 @@ pub(super) struct ImposterPass {
     draw_layout: wgpu::BindGroupLayout,
     capture: wgpu::ComputePipeline,
     capture_layout: wgpu::BindGroupLayout,
+    /// The cards as shadow casters: the pipeline (standard depth, into a shadow-map layer),
+    /// one card list per layer (dynamic offset) and its bind group.
+    caster: wgpu::RenderPipeline,
+    caster_cards: wgpu::Buffer,
+    caster_group: wgpu::BindGroup,
+    /// Set when a silhouette capture was recorded since [`Self::take_captured`].
+    captured: AtomicBool,
 }
 
 /// One user's imposter state for frames of one size.
@@ -164,6 +179,81 @@ fn uniform(
         },
         count: None,
     }
+}
+
+/// Bytes of one layer's card list in the casters' buffer (a multiple of the dynamic-offset
+/// alignment, 256).
+const CARDS_STRIDE: u64 = size_of::<CardsUniform>() as u64;
+const _: () = assert!(CARDS_STRIDE.is_multiple_of(256));
+
+/// The draw's layouts: group 1 holds the cards (binding 0, with a dynamic offset for the
+/// casters' per-layer lists) and the atlas (binding 1).
+fn cards_layout(device: &wgpu::Device, dynamic: bool) -> wgpu::BindGroupLayout {
+    let mut cards = uniform(0, wgpu::ShaderStages::VERTEX, size_of::<CardsUniform>());
+    if let wgpu::BindingType::Buffer {
+        has_dynamic_offset, ..
+    } = &mut cards.ty
+    {
+        *has_dynamic_offset = dynamic;
+    }
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("imposter cards"),
+        entries: &[
+            cards,
+            wgpu::BindGroupLayoutEntry {
+                binding: 1,
+                visibility: wgpu::ShaderStages::FRAGMENT,
+                ty: wgpu::BindingType::Texture {
+                    sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                    view_dimension: wgpu::TextureViewDimension::D2Array,
+                    multisampled: false,
+                },
+                count: None,
+            },
+        ],
+    })
+}
+
+/// The card draw into `depth`: the same shader for a camera and for a shadow-map layer
+/// (`frame_layout` is either's group 0: 80 bytes, a matrix first).
+fn card_pipeline(
+    device: &wgpu::Device,
+    module: &wgpu::ShaderModule,
+    frame_layout: &wgpu::BindGroupLayout,
+    cards_layout: &wgpu::BindGroupLayout,
+    depth: wgpu::DepthStencilState,
+) -> wgpu::RenderPipeline {
+    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("imposter"),
+        bind_group_layouts: &[Some(frame_layout), Some(cards_layout)],
+        immediate_size: 0,
+    });
+    device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some("imposter"),
+        layout: Some(&layout),
+        vertex: wgpu::VertexState {
+            module,
+            entry_point: Some("vs_main"),
+            compilation_options: Default::default(),
+            buffers: &[],
+        },
+        primitive: wgpu::PrimitiveState {
+            topology: wgpu::PrimitiveTopology::TriangleList,
+            // Cards face the viewer, but a shadow pass sees them from anywhere.
+            cull_mode: None,
+            ..Default::default()
+        },
+        depth_stencil: Some(depth),
+        multisample: Default::default(),
+        fragment: Some(wgpu::FragmentState {
+            module,
+            entry_point: Some("fs_main"),
+            compilation_options: Default::default(),
+            targets: &[],
+        }),
+        multiview_mask: None,
+        cache: None,
+    })
 }
 
 impl ImposterPass {
@@ -223,63 +313,56 @@ impl ImposterPass {
         };
         let (sampled, storage) = (array_view(), array_view());
 
-        let draw_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("imposter cards"),
-            entries: &[
-                uniform(0, wgpu::ShaderStages::VERTEX, size_of::<CardsUniform>()),
-                wgpu::BindGroupLayoutEntry {
-                    binding: 1,
-                    visibility: wgpu::ShaderStages::FRAGMENT,
-                    ty: wgpu::BindingType::Texture {
-                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
-                        view_dimension: wgpu::TextureViewDimension::D2Array,
-                        multisampled: false,
-                    },
-                    count: None,
-                },
-            ],
-        });
+        let draw_layout = cards_layout(device, false);
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("imposter.wgsl"),
             source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::IMPOSTER)),
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("imposter"),
-            bind_group_layouts: &[Some(frame_layout), Some(&draw_layout)],
-            immediate_size: 0,
-        });
-        let draw = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("imposter"),
-            layout: Some(&layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_main"),
-                compilation_options: Default::default(),
-                buffers: &[],
-            },
-            primitive: wgpu::PrimitiveState {
-                topology: wgpu::PrimitiveTopology::TriangleList,
-                // Cards face the viewer, but a shadow pass sees them from anywhere.
-                cull_mode: None,
-                ..Default::default()
-            },
-            depth_stencil: Some(wgpu::DepthStencilState {
+        let draw = card_pipeline(
+            device,
+            &module,
+            frame_layout,
+            &draw_layout,
+            wgpu::DepthStencilState {
                 format: DEPTH_FORMAT,
                 depth_write_enabled: Some(true),
                 // Reversed Z, as in the mesh pass: the nearest card wins.
                 depth_compare: Some(wgpu::CompareFunction::Greater),
                 stencil: Default::default(),
                 bias: Default::default(),
-            }),
-            multisample: Default::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs_main"),
-                compilation_options: Default::default(),
-                targets: &[],
-            }),
-            multiview_mask: None,
-            cache: None,
+            },
+        );
+        let caster_layout = cards_layout(device, true);
+        let caster = card_pipeline(
+            device,
+            &module,
+            &super::lights::layer_layout(device),
+            &caster_layout,
+            super::lights::caster_depth_state(),
+        );
+        let caster_cards = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("imposter shadow casters"),
+            size: CARDS_STRIDE * MAX_SHADOW_LAYERS as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let caster_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("imposter shadow casters"),
+            layout: &caster_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: &caster_cards,
+                        offset: 0,
+                        size: NonZeroU64::new(CARDS_STRIDE),
+                    }),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::TextureView(&sampled),
+                },
+            ],
         });
 
         let capture_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -334,7 +417,43 @@ impl ImposterPass {
             draw_layout,
             capture,
             capture_layout,
+            caster,
+            caster_cards,
+            caster_group,
+            captured: AtomicBool::new(false),
         }
+    }
+
+    /// Whether a silhouette capture was recorded since the last call (layers of the atlas
+    /// changed, so shadow maps holding cards are out of date).
+    pub fn take_captured(&self) -> bool {
+        self.captured.swap(false, Ordering::AcqRel)
+    }
+
+    /// Draws `cards` (turned toward the layer's light) into shadow-map layer `layer`, inside
+    /// the layer's pass (`gpu::lights`), whose group 0 is set; at most [`MAX_CARDS`].
+    pub fn record_shadow_cards(
+        &self,
+        pass: &mut wgpu::RenderPass<'_>,
+        layer: usize,
+        cards: &[Imposter],
+    ) {
+        let cards = &cards[..cards.len().min(MAX_CARDS)];
+        if cards.is_empty() || layer >= MAX_SHADOW_LAYERS {
+            return;
+        }
+        let mut uniform = CardsUniform {
+            cards: [CardGpu::default(); MAX_CARDS],
+        };
+        for (slot, imposter) in uniform.cards.iter_mut().zip(cards) {
+            *slot = CardGpu::new(imposter);
+        }
+        let offset = CARDS_STRIDE * layer as u64;
+        self.queue
+            .write_buffer(&self.caster_cards, offset, bytemuck::bytes_of(&uniform));
+        pass.set_pipeline(&self.caster);
+        pass.set_bind_group(1, &self.caster_group, &[offset as u32]);
+        pass.draw(0..6, 0..cards.len() as u32);
     }
 
     /// One user's targets: their real-depth target and the bind groups over `keyed` (their
@@ -448,6 +567,7 @@ impl ImposterPass {
         if captures.is_empty() {
             return;
         }
+        self.captured.store(true, Ordering::Release);
         let params = CaptureParams::new(
             pose,
             targets.width,
@@ -636,6 +756,7 @@ mod tests {
             people: People {
                 imposters: &[],
                 captures: &captures,
+                casters: &[],
             },
             transfer: &TransferRequest::OFF,
         };

@@ -1,21 +1,29 @@
 //! Direct lights on the GPU (`shaders/src/lights.wgsl`, appended to the mesh pass and the
 //! phantoms): the `Lights` uniform and the shadow maps, shared by every user.
 //!
-//! Shadow maps depend on the lights and the meshes, not on who looks, so they are drawn only
-//! when the lights change (at start-up, and when a live environment capture moves the
-//! environment's lights), in that frame's command buffer before the mesh pass; every other
-//! frame only reads them. Each shadowed directional light gets an orthographic map fitted to
-//! the world bounds of everything that casts or receives (meshes and phantoms), drawn from
-//! `shadow.wgsl` with a slope-scaled depth bias; the receivers add a normal offset of one and
-//! a half texels (`lights.wgsl`).
+//! Shadow maps depend on the lights, the meshes and the people, not on who looks, so a layer
+//! is drawn only when what it would hold changed since it was last drawn (its matrix: the
+//! light moved; its cards: someone moved, or a silhouette was captured), in that frame's
+//! command buffer before the mesh pass; every other frame only reads them. Each shadowed
+//! directional light gets an orthographic map fitted to the world bounds of everything that
+//! casts or receives (meshes, phantoms and, for virtual lights, the people), spots a
+//! perspective map and point lights a cube of six. The meshes are drawn from `shadow.wgsl`;
+//! for a virtual light the people's imposter cards are drawn too, each turned toward that
+//! light and alpha-tested against its silhouette (`imposter.wgsl`), so a real person blocks
+//! virtual light. A real light's maps hold the meshes only: a real person's shadow in real
+//! light is already in the video. Both draws use the same slope-scaled depth bias; the
+//! receivers add a normal offset of one and a half texels (`lights.wgsl`).
 
 use std::borrow::Cow;
 use std::num::NonZeroU64;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use glam::{DMat4, DVec3};
 
+use super::imposter_pass::{Imposter, MAX_CARDS};
+use crate::imposter::CARD_WIDTH_M;
 use crate::lights::{
     DirectLight, Emitter, MAX_LIGHTS, MAX_SHADOW_LAYERS, MIN_LIGHT_DISTANCE_M, ShadowSettings,
     cone_inverse_width, shadow_layers,
@@ -26,6 +34,9 @@ use crate::scene::Aabb;
 const SHADOW_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 /// Offsets into the layer-matrix buffer are multiples of this (the dynamic-offset alignment).
 const LAYER_STRIDE: u64 = 256;
+/// Bytes bound per layer: a matrix and a vector, the size of the mesh pass's camera uniform,
+/// so that the imposter shader, written for a camera, draws into a layer too.
+const LAYER_BINDING_BYTES: u64 = 80;
 /// Receivers move along their normal by this many shadow-map texels before the lookup.
 const NORMAL_OFFSET_TEXELS: f64 = 1.5;
 
@@ -65,15 +76,75 @@ pub(super) struct LightsGpu {
     settings: ShadowSettings,
     /// Everything that casts or receives, for fitting the maps.
     bounds: Aabb,
-    /// Each caster's bounds (the meshes): a point or spot light none of them reaches gets no
-    /// shadow map drawn and no lookups.
+    /// Each caster's bounds (the meshes): a point or spot light none of them (and none of the
+    /// people, for a virtual light) reaches gets no shadow map drawn and no lookups.
     casters: Vec<Aabb>,
     /// The lights drawn now; their count is fixed by the pipelines.
     lights: Mutex<Vec<DirectLight>>,
-    /// Set when the lights changed: the next frame draws the shadow maps first.
+    /// The people the maps show.
+    people: Mutex<PeopleState>,
+    /// What each layer held when it was last drawn.
+    drawn: Mutex<Vec<Option<LayerContent>>>,
+    /// Set when the lights or the people changed: the next frame uploads the lights and
+    /// redraws the layers whose content changed.
     stale: AtomicBool,
-    /// Set when a shadowed light moved: the next frame also redraws the shadow maps.
-    maps_stale: AtomicBool,
+    /// Set when a silhouette was captured since the maps were drawn: layers with cards redraw.
+    silhouettes_changed: AtomicBool,
+}
+
+/// The people as the shadow maps take them.
+#[derive(Debug, Default)]
+struct PeopleState {
+    /// Cards in any orientation (each light turns them toward itself).
+    cards: Vec<Imposter>,
+    /// When `cards` last changed; changes closer together than the settings' `people_hz`
+    /// wait for a later frame.
+    changed_at: Option<Instant>,
+    /// A silhouette was captured that the maps do not show yet.
+    capture_pending: bool,
+}
+
+/// What one shadow-map layer holds: every mesh seen through `matrix`, and `cards` (people,
+/// turned toward the layer's light).
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct LayerContent {
+    pub matrix: [[f32; 4]; 4],
+    pub cards: Vec<Imposter>,
+}
+
+/// Group 0 of the shadow-map draws: one layer's matrix (dynamic offset per layer). The
+/// imposter pass builds its caster pipeline on an identical layout.
+pub(super) fn layer_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("shadow layer"),
+        entries: &[wgpu::BindGroupLayoutEntry {
+            binding: 0,
+            visibility: wgpu::ShaderStages::VERTEX,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: true,
+                min_binding_size: NonZeroU64::new(LAYER_BINDING_BYTES),
+            },
+            count: None,
+        }],
+    })
+}
+
+/// The depth state of every shadow-map draw (meshes and cards).
+pub(super) fn caster_depth_state() -> wgpu::DepthStencilState {
+    wgpu::DepthStencilState {
+        format: SHADOW_FORMAT,
+        depth_write_enabled: Some(true),
+        depth_compare: Some(wgpu::CompareFunction::Less),
+        stencil: Default::default(),
+        // Slope-scaled: surfaces seen at a grazing angle from the light are pushed back
+        // the most, where their depth changes fastest across a texel.
+        bias: wgpu::DepthBiasState {
+            constant: 0,
+            slope_scale: 1.5,
+            clamp: 0.0,
+        },
+    }
 }
 
 /// The matrix that maps `bounds` into the orthographic clip volume of a light shining from
@@ -187,19 +258,7 @@ impl LightsGpu {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let layer_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("shadow layer"),
-            entries: &[wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: true,
-                    min_binding_size: NonZeroU64::new(64),
-                },
-                count: None,
-            }],
-        });
+        let layer_layout = layer_layout(device);
         let layer_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("shadow layer"),
             layout: &layer_layout,
@@ -208,7 +267,7 @@ impl LightsGpu {
                 resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
                     buffer: &layer_matrices,
                     offset: 0,
-                    size: NonZeroU64::new(64),
+                    size: NonZeroU64::new(LAYER_BINDING_BYTES),
                 }),
             }],
         });
@@ -225,8 +284,10 @@ impl LightsGpu {
             bounds,
             casters,
             lights: Mutex::new(lights.to_vec()),
+            people: Mutex::new(PeopleState::default()),
+            drawn: Mutex::new(vec![None; layers as usize]),
             stale: AtomicBool::new(true),
-            maps_stale: AtomicBool::new(true),
+            silhouettes_changed: AtomicBool::new(false),
         }
     }
 
@@ -302,7 +363,7 @@ impl LightsGpu {
     }
 
     /// Replaces the lights (the same number of them, the same ones shadowed: the pipelines
-    /// are built for it); the next frame redraws the shadow maps.
+    /// are built for it); the next frame redraws the shadow maps of those that moved.
     ///
     /// # Errors
     /// When the count or the shadowed set differs.
@@ -319,51 +380,99 @@ impl LightsGpu {
             ));
         }
         // Unshadowed lights (a fire's, every frame) are an upload; a shadowed one that moved
-        // redraws the maps too.
-        let moved = current
-            .iter()
-            .zip(lights)
-            .any(|(a, b)| shadow_layers(a) > 0 && a.emitter != b.emitter);
+        // changes its layers' matrices, which redraws them.
         current.clear();
         current.extend_from_slice(lights);
-        if moved {
-            self.maps_stale.store(true, Ordering::Release);
-        }
         self.stale.store(true, Ordering::Release);
         Ok(())
     }
 
-    /// When the lights changed: uploads them and, when a shadowed one moved (or at the first
-    /// frame), draws every shadow map into `encoder`, with
-    /// `draw_casters` drawing the meshes into a depth-only pass whose groups 0 (the layer) and
-    /// 1 (the mesh) it must leave to this function and set itself respectively.
+    /// The people as shadow casters (cards in any orientation, at most [`MAX_CARDS`] used) at
+    /// `now`; `captured` says a silhouette was captured since the last call, so layers holding
+    /// cards redraw even where nobody moved. They take effect in the next frame, or, when the
+    /// last change is less than `1 / people_hz` old, in the first frame after that (every
+    /// frame brings the newest people). Nothing changes for scenes whose shadowed lights are
+    /// all real.
+    pub fn set_people(&self, people: &[Imposter], captured: bool, now: Instant) {
+        let virtual_maps = self
+            .lights
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .any(|l| !l.real && shadow_layers(l) > 0);
+        if !virtual_maps {
+            return;
+        }
+        let people = &people[..people.len().min(MAX_CARDS)];
+        let mut state = self.people.lock().unwrap_or_else(|e| e.into_inner());
+        state.capture_pending |= captured && !people.is_empty();
+        if state.cards.as_slice() == people && !state.capture_pending {
+            return;
+        }
+        let hz = self.settings.people_hz;
+        let too_soon = hz > 0.0
+            && state.changed_at.is_some_and(|at| {
+                now.saturating_duration_since(at) < Duration::from_secs_f64(1.0 / hz)
+            });
+        if too_soon {
+            return;
+        }
+        state.cards.clear();
+        state.cards.extend_from_slice(people);
+        state.changed_at = Some(now);
+        if std::mem::take(&mut state.capture_pending) {
+            self.silhouettes_changed.store(true, Ordering::Release);
+        }
+        self.stale.store(true, Ordering::Release);
+    }
+
+    /// When the lights or the people changed: uploads the lights and draws into `encoder`
+    /// every shadow-map layer whose content changed (all of them at the first frame). Each
+    /// layer is a depth-only pass with group 0 (the layer) set: `draw_meshes` draws the meshes
+    /// (setting group 1 itself), `draw_cards` the layer's cards (its layer index, the cards
+    /// turned toward its light; never called without cards). Returns the number of layers
+    /// drawn.
     pub fn record_if_stale(
         &self,
         queue: &wgpu::Queue,
         encoder: &mut wgpu::CommandEncoder,
-        draw_casters: impl Fn(&mut wgpu::RenderPass<'_>),
-    ) {
+        draw_meshes: impl Fn(&mut wgpu::RenderPass<'_>),
+        draw_cards: impl Fn(&mut wgpu::RenderPass<'_>, usize, &[Imposter]),
+    ) -> usize {
         if !self.stale.swap(false, Ordering::AcqRel) {
-            return;
+            return 0;
         }
         let lights = self
             .lights
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .clone();
-        let (uniform, matrices) = self.uniform(&lights);
+        let people = self
+            .people
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .cards
+            .clone();
+        let (uniform, layers) = self.uniform(&lights, &people);
         queue.write_buffer(&self.buffer, 0, bytemuck::bytes_of(&uniform));
-        if !self.maps_stale.swap(false, Ordering::AcqRel) {
-            return;
-        }
-        for (layer, matrix) in matrices.iter().enumerate() {
+        let recaptured = self.silhouettes_changed.swap(false, Ordering::AcqRel);
+        let mut drawn = self.drawn.lock().unwrap_or_else(|e| e.into_inner());
+        let mut count = 0;
+        for (layer, content) in layers.into_iter().enumerate() {
+            let Some(last) = drawn.get_mut(layer) else {
+                break;
+            };
+            // Unchanged, and either without cards or with no new silhouette in them.
+            let unchanged = last.as_ref() == Some(&content);
+            if unchanged && (content.cards.is_empty() || !recaptured) {
+                continue;
+            }
             queue.write_buffer(
                 &self.layer_matrices,
                 LAYER_STRIDE * layer as u64,
-                bytemuck::bytes_of(matrix),
+                bytemuck::bytes_of(&content.matrix),
             );
-        }
-        for (layer, view) in self.layer_views.iter().enumerate() {
+            let view = &self.layer_views[layer];
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("shadow map"),
                 color_attachments: &[],
@@ -379,21 +488,39 @@ impl LightsGpu {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            if layer < matrices.len() {
-                pass.set_pipeline(&self.caster_pipeline);
-                pass.set_bind_group(
-                    0,
-                    &self.layer_group,
-                    &[(LAYER_STRIDE * layer as u64) as u32],
-                );
-                draw_casters(&mut pass);
+            pass.set_pipeline(&self.caster_pipeline);
+            pass.set_bind_group(
+                0,
+                &self.layer_group,
+                &[(LAYER_STRIDE * layer as u64) as u32],
+            );
+            draw_meshes(&mut pass);
+            if !content.cards.is_empty() {
+                draw_cards(&mut pass, layer, &content.cards);
             }
+            drop(pass);
+            *last = Some(content);
+            count += 1;
         }
+        count
     }
 
-    /// The uniform for `lights`, and the matrix of each shadow-map layer.
-    fn uniform(&self, lights: &[DirectLight]) -> (LightsUniform, Vec<[[f32; 4]; 4]>) {
+    /// The uniform for `lights` with `people` casting shadows in the virtual ones, and what
+    /// each shadow-map layer holds.
+    fn uniform(
+        &self,
+        lights: &[DirectLight],
+        people: &[Imposter],
+    ) -> (LightsUniform, Vec<LayerContent>) {
         let texel = 1.0 / f64::from(self.settings.size);
+        // A directional light's map takes in the people too when they cast in it.
+        let with_people = people.iter().fold(self.bounds, |a, p| {
+            let (min, max) = p.card.reach_bounds();
+            Aabb {
+                min: std::array::from_fn(|i| a.min[i].min(min[i])),
+                max: std::array::from_fn(|i| a.max[i].max(max[i])),
+            }
+        });
         let mut uniform = LightsUniform {
             counts: [
                 lights.len() as f32,
@@ -405,7 +532,11 @@ impl LightsGpu {
             shadow_from_world: [[[0.0; 4]; 4]; MAX_SHADOW_LAYERS],
         };
         let mut matrices: Vec<DMat4> = Vec::new();
+        let mut cards: Vec<Vec<Imposter>> = Vec::new();
         for (slot, light) in uniform.lights.iter_mut().zip(lights) {
+            // Real people block virtual light only; real light's shadows of them are in the
+            // video already.
+            let casting = if light.real { &[][..] } else { people };
             let rgb = light.radiance.map(|c| c as f32);
             slot.radiance = [rgb[0], rgb[1], rgb[2], 0.0];
             // No cone: the factor clamps to 1 for every direction.
@@ -417,7 +548,12 @@ impl LightsGpu {
                     slot.vector = [t.x, t.y, t.z, 0.0];
                     slot.shadow = [-1.0, 0.0, 0.0, 1.0];
                     if shadow_layers(light) == 1 {
-                        let m = directional_shadow_matrix(toward, &self.bounds);
+                        let bounds = if casting.is_empty() {
+                            &self.bounds
+                        } else {
+                            &with_people
+                        };
+                        let m = directional_shadow_matrix(toward, bounds);
                         // One texel in world units: the map spans 2 / |row 0| across.
                         let span = 2.0
                             / m.row(0)
@@ -431,6 +567,15 @@ impl LightsGpu {
                             1.0,
                         ];
                         matrices.push(m);
+                        cards.push(
+                            casting
+                                .iter()
+                                .map(|p| Imposter {
+                                    card: p.card.turned_along(toward),
+                                    ..*p
+                                })
+                                .collect(),
+                        );
                     }
                     continue;
                 }
@@ -454,9 +599,26 @@ impl LightsGpu {
             let inverse_r4 = radius.map_or(0.0, |r| 1.0 / r.max(1e-3).powi(4));
             slot.shadow = [-1.0, 0.0, inverse_r4 as f32, 1.0];
             let faces = shadow_layers(light);
+            // A person holding the light (within half a card of it) does not shadow it.
+            let casting: Vec<Imposter> = casting
+                .iter()
+                .filter(|c| {
+                    let [x, _, z] = c.card.bottom_center;
+                    (x - p.x).hypot(z - p.z) > 0.5 * CARD_WIDTH_M
+                })
+                .map(|c| Imposter {
+                    card: c.card.turned_toward(position),
+                    ..*c
+                })
+                .collect();
             // Only what the scene needs: no map for a light whose reach holds no caster.
-            let in_reach =
-                radius.is_none_or(|r| self.casters.iter().any(|b| sphere_meets_box(p, r, b)));
+            let in_reach = radius.is_none_or(|r| {
+                self.casters.iter().any(|b| sphere_meets_box(p, r, b))
+                    || casting.iter().any(|c| {
+                        let (min, max) = c.card.reach_bounds();
+                        sphere_meets_box(p, r, &Aabb { min, max })
+                    })
+            });
             if faces == 0 || !in_reach {
                 continue;
             }
@@ -481,18 +643,21 @@ impl LightsGpu {
             slot.shadow[3] = faces as f32;
             // At distance d a texel spans 2 d tan(fov / 2) / size.
             slot.cone[1] = (NORMAL_OFFSET_TEXELS * 2.0 * (fov / 2.0).tan() * texel) as f32;
+            cards.extend(std::iter::repeat_n(casting, layers.len()));
             matrices.extend(layers);
         }
         for (slot, m) in uniform.shadow_from_world.iter_mut().zip(&matrices) {
             *slot = m.as_mat4().to_cols_array_2d();
         }
-        (
-            uniform,
-            matrices
-                .iter()
-                .map(|m| m.as_mat4().to_cols_array_2d())
-                .collect(),
-        )
+        let layers = matrices
+            .iter()
+            .zip(cards)
+            .map(|(m, cards)| LayerContent {
+                matrix: m.as_mat4().to_cols_array_2d(),
+                cards,
+            })
+            .collect();
+        (uniform, layers)
     }
 }
 
@@ -582,19 +747,7 @@ fn caster_pipeline(
             cull_mode: None,
             ..Default::default()
         },
-        depth_stencil: Some(wgpu::DepthStencilState {
-            format: SHADOW_FORMAT,
-            depth_write_enabled: Some(true),
-            depth_compare: Some(wgpu::CompareFunction::Less),
-            stencil: Default::default(),
-            // Slope-scaled: surfaces seen at a grazing angle from the light are pushed back
-            // the most, where their depth changes fastest across a texel.
-            bias: wgpu::DepthBiasState {
-                constant: 0,
-                slope_scale: 1.5,
-                clamp: 0.0,
-            },
-        }),
+        depth_stencil: Some(caster_depth_state()),
         multisample: Default::default(),
         fragment: None,
         multiview_mask: None,

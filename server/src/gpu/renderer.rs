@@ -461,8 +461,20 @@ impl Renderer {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("frame"),
             });
+        let mut shadow_layers_drawn = 0;
         if let Some(pass) = &self.scene_pass {
-            pass.record_shadows_if_stale(&self.queue, &mut encoder);
+            // People cast shadows in virtual light: their cards, and the silhouettes captured
+            // since the maps were drawn.
+            if let Some(imposters) = &self.imposters {
+                pass.lights()
+                    .set_people(people.casters, imposters.take_captured(), Instant::now());
+            }
+            shadow_layers_drawn =
+                pass.record_shadows_if_stale(&self.queue, &mut encoder, |rp, layer, cards| {
+                    if let Some(imposters) = &self.imposters {
+                        imposters.record_shadow_cards(rp, layer, cards);
+                    }
+                });
         }
         encoder.copy_buffer_to_buffer(
             targets.upload.buffer(),
@@ -607,6 +619,7 @@ impl Renderer {
                 readback,
             },
             transfer: color.map(|_| TransferReport::from_bytes(&tail, transfer.mode)),
+            shadow_layers_drawn,
         })
     }
 

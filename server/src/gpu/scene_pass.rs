@@ -15,6 +15,7 @@ use glam::DMat3;
 use mrdome_protocol::Pose;
 use wgpu::util::DeviceExt;
 
+use super::imposter_pass::Imposter;
 use super::lights::LightsGpu;
 use super::projection::PixelRect;
 use super::{GpuError, projection};
@@ -515,17 +516,26 @@ impl ScenePass {
         })
     }
 
-    /// Draws the shadow maps into `encoder` when the lights changed since they were last
-    /// drawn (once at start-up, then only after `LightsGpu::set_lights`).
-    pub fn record_shadows_if_stale(&self, queue: &wgpu::Queue, encoder: &mut wgpu::CommandEncoder) {
-        self.lights.record_if_stale(queue, encoder, |pass| {
+    /// Draws into `encoder` the shadow-map layers whose content changed since they were last
+    /// drawn (all at start-up, then after `LightsGpu::set_lights` or `LightsGpu::set_people`),
+    /// the meshes by this pass and the people's cards by `draw_cards` (see
+    /// `LightsGpu::record_if_stale`); returns the number of layers drawn.
+    pub fn record_shadows_if_stale(
+        &self,
+        queue: &wgpu::Queue,
+        encoder: &mut wgpu::CommandEncoder,
+        draw_cards: impl Fn(&mut wgpu::RenderPass<'_>, usize, &[Imposter]),
+    ) -> usize {
+        let draw_meshes = |pass: &mut wgpu::RenderPass<'_>| {
             pass.set_vertex_buffer(0, self.vertices.slice(..));
             pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
             for draw in &self.draws {
                 pass.set_bind_group(1, &self.meshes, &[draw.uniform_offset]);
                 pass.draw_indexed(draw.indices.clone(), draw.base_vertex, 0..1);
             }
-        });
+        };
+        self.lights
+            .record_if_stale(queue, encoder, draw_meshes, draw_cards)
     }
 
     /// The layout of group 0 (one user's camera), which the imposter draw shares.

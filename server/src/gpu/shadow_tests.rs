@@ -778,3 +778,303 @@ fn the_fire_lights_the_real_floor_flickers_and_is_the_same_fire_at_the_same_mome
     let again = frame(&mut twin, 0.0);
     assert!(again == first, "the same fire at the same moment");
 }
+
+/// Floor, the unit cube's folder, and `lights`, keyed (imposters exist only in keyed scenes),
+/// people's shadows redrawn at most `people_hz` times a second (0: every frame).
+fn person_scene(dir: &std::path::Path, lights: serde_json::Value, people_hz: f64) -> Scene {
+    write_meshes(dir);
+    let json = serde_json::json!({
+        "name": "person shadow test",
+        "ambient": [0.0, 0.0, 0.0],
+        "lights": lights,
+        "meshes": [{"id": "floor", "obj": "floor.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO], "scale": 2.0}],
+        "shadows": {"size": 2048, "pcf_grid": 1, "people_hz": people_hz},
+        "keying": {"enabled": true},
+        "color_transfer": {"enabled": false}
+    });
+    Scene::from_json_str(&json.to_string(), dir).expect("scene")
+}
+
+/// Whether the default body on `card` blocks the segment from `p` toward `light` (a position,
+/// or a direction toward a light at infinity): the segment meets the card's plane inside the
+/// card where the body's texel (nearest, as the shader loads it) is at least one half.
+fn body_blocks(
+    body: &[f64],
+    card: &crate::imposter::Card,
+    p: DVec3,
+    light: DVec3,
+    at_infinity: bool,
+) -> bool {
+    use crate::imposter::{TEXTURE_HEIGHT, TEXTURE_WIDTH};
+    let (dir, limit) = if at_infinity {
+        (light.normalize(), f64::INFINITY)
+    } else {
+        ((light - p).normalize(), (light - p).length())
+    };
+    let n = DVec3::from(card.normal());
+    let c = DVec3::from(card.bottom_center);
+    let denom = dir.dot(n);
+    if denom.abs() < 1e-12 {
+        return false;
+    }
+    let t = (c - p).dot(n) / denom;
+    if t <= 1e-9 || t >= limit {
+        return false;
+    }
+    let q = p + dir * t;
+    let u = (q - c).dot(DVec3::from(card.right)) / card.width + 0.5;
+    let v = 1.0 - (q.y - c.y) / card.height;
+    if !(0.0..1.0).contains(&u) || !(0.0..1.0).contains(&v) {
+        return false;
+    }
+    let (i, j) = (
+        (u * f64::from(TEXTURE_WIDTH)) as usize,
+        (v * f64::from(TEXTURE_HEIGHT)) as usize,
+    );
+    body[j * TEXTURE_WIDTH as usize + i] >= 0.5
+}
+
+#[test]
+fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_light() {
+    use super::imposter_pass::{BODY_LAYER, Imposter};
+    use crate::imposter::Card;
+    use crate::lights::Emitter;
+    let dir = std::env::temp_dir().join(format!("mrdome-person-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let white = [1.0, 1.0, 1.0];
+    let cases = [
+        (
+            "point cube",
+            serde_json::json!([{"kind": "point", "id": "p", "position": [-1.2, 2.2, 0.2], "color": white, "intensity": 8.0, "shadows": true}]),
+        ),
+        (
+            "spot map",
+            serde_json::json!([{"kind": "spot", "id": "s", "position": [-1.2, 2.2, 0.2], "direction": [1.0, -1.2, -0.3], "color": white, "intensity": 8.0, "beam_degrees": 110.0, "softness": 0.1, "shadows": true}]),
+        ),
+        (
+            "directional",
+            serde_json::json!([{"kind": "directional", "id": "d", "direction": [1.0, -1.6, -0.2], "color": white, "intensity": 3.0, "shadows": true}]),
+        ),
+    ];
+    // A 1.55 m person at (-0.3, 0, -0.2), the card turned any way: each light turns it.
+    let eyes = [-0.3, 1.4, -0.2];
+    let body = crate::imposter::body_silhouette();
+    let casters = [Imposter {
+        card: Card::facing(eyes, 0.0, [0.0, 1.0, 5.0]),
+        layer: BODY_LAYER,
+    }];
+    let pose = pose();
+    let origin = DVec3::from(pose.position.map(f64::from));
+    let floor_point = |x: f64, y: f64| -> Option<DVec3> {
+        let d = DVec3::from(pose.pixel_ray([x, y])?);
+        let t = -origin.y / d.y;
+        (t > 0.0).then(|| origin + d * t)
+    };
+    for (what, lights) in cases {
+        let scene = person_scene(&dir, lights, 0.0);
+        let light = scene.lights[0].clone();
+        let (toward, at_infinity) = match light.emitter {
+            Emitter::Directional { toward } => (DVec3::from(toward), true),
+            Emitter::Point { position, .. } | Emitter::Spot { position, .. } => {
+                (DVec3::from(position), false)
+            }
+        };
+        let card = if at_infinity {
+            casters[0].card.turned_along(toward.to_array())
+        } else {
+            casters[0].card.turned_toward(toward.to_array())
+        };
+        let shadowed = |p: DVec3| body_blocks(&body, &card, p, toward, at_infinity);
+        let gpu = super::tests::gpu();
+        let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+        let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+        let mut out = Vec::new();
+        let first = renderer
+            .render_user_frame(&mut targets, &person_frame(&pose, &casters), &mut out)
+            .expect("render");
+        assert!(first.shadow_layers_drawn > 0, "{what}: maps drawn at first");
+        let (mut worst, mut shadow, mut compared) = (0u8, 0usize, 0usize);
+        for i in 0..(SIZE * SIZE) as usize {
+            let (x, y) = (
+                f64::from(i as u32 % SIZE) + 0.5,
+                f64::from(i as u32 / SIZE) + 0.5,
+            );
+            let Some(p) = floor_point(x, y) else { continue };
+            if p.x.abs() > 1.95 || p.z.abs() > 1.95 {
+                continue;
+            }
+            let here = shadowed(p);
+            // The shadow is the silhouette's texels magnified about threefold: two and a half
+            // pixels from its edge.
+            let steps = [-2.5, -1.25, 0.0, 1.25, 2.5];
+            let edge = steps.iter().any(|dy| {
+                steps
+                    .iter()
+                    .any(|dx| floor_point(x + dx, y + dy).is_none_or(|q| shadowed(q) != here))
+            });
+            let cone = light
+                .emitter
+                .cone_factor((p - toward).normalize().to_array());
+            if edge || (!at_infinity && cone < 0.999 && cone > 0.0) {
+                continue;
+            }
+            let e = if here {
+                0.0
+            } else {
+                light.irradiance(p.to_array(), [0.0, 1.0, 0.0])[1]
+            };
+            let want = encode_srgb8((ALBEDO * e / std::f64::consts::PI).min(65504.0));
+            worst = worst.max(out[i * 4 + 1].abs_diff(want));
+            shadow += usize::from(here);
+            compared += 1;
+        }
+        assert!(
+            compared > 50_000 && shadow > 1500,
+            "{what}: {compared} pixels compared, {shadow} in the shadow"
+        );
+        assert!(
+            worst <= 3,
+            "{what}: {worst} levels off the f64 light and body shadow"
+        );
+        // Nobody moved and nothing was captured: no map is drawn again.
+        let again = renderer
+            .render_user_frame(&mut targets, &person_frame(&pose, &casters), &mut out)
+            .expect("render");
+        assert_eq!(again.shadow_layers_drawn, 0, "{what}: nothing changed");
+        // The person walks away: the maps are drawn again and the floor is lit everywhere.
+        let gone = renderer
+            .render_user_frame(&mut targets, &person_frame(&pose, &[]), &mut out)
+            .expect("render");
+        assert!(gone.shadow_layers_drawn > 0, "{what}: redrawn without them");
+        let dark = dark_in(&out, &light, &shadowed);
+        assert!(
+            dark < 50,
+            "{what}: {dark} pixels still in the person's shadow"
+        );
+    }
+    // A real light: the person's shadow in it is in the video already, so none is drawn.
+    let real = serde_json::json!([{"kind": "point", "id": "p", "position": [-1.2, 2.2, 0.2], "color": white, "intensity": 8.0, "shadows": true, "real": true}]);
+    // A virtual light the person holds (within half a card of their centre line).
+    let held = serde_json::json!([{"kind": "point", "id": "p", "position": [-0.2, 1.3, -0.1], "color": white, "intensity": 8.0, "shadows": true}]);
+    for (what, lights) in [("real light", real), ("held light", held)] {
+        let scene = person_scene(&dir, lights, 0.0);
+        let light = scene.lights[0].clone();
+        let Emitter::Point { position, .. } = light.emitter else {
+            unreachable!("a point light")
+        };
+        let card = casters[0].card.turned_toward(position);
+        let shadowed = |p: DVec3| body_blocks(&body, &card, p, DVec3::from(position), false);
+        let gpu = super::tests::gpu();
+        let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+        let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+        let mut out = Vec::new();
+        renderer
+            .render_user_frame(&mut targets, &person_frame(&pose, &casters), &mut out)
+            .expect("render");
+        let inside = (0..(SIZE * SIZE) as usize)
+            .filter(|&i| floor_at(&pose, i).is_some_and(&shadowed))
+            .count();
+        let dark = dark_in(&out, &light, &shadowed);
+        assert!(
+            (what == "held light" || inside > 1500) && dark < 50,
+            "{what}: {dark} of {inside} pixels behind the person are dark"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn people_moving_redraw_the_maps_at_most_people_hz_times_a_second() {
+    use super::imposter_pass::{BODY_LAYER, Imposter};
+    use crate::imposter::Card;
+    use std::time::{Duration, Instant};
+    let dir = std::env::temp_dir().join(format!("mrdome-people-hz-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let lights = serde_json::json!([{"kind": "spot", "id": "s", "position": [-1.2, 2.2, 0.2], "direction": [1.0, -1.2, -0.3], "color": [1.0, 1.0, 1.0], "intensity": 8.0, "beam_degrees": 110.0, "shadows": true}]);
+    // Twice a second: consecutive frames are much closer together than that.
+    let scene = person_scene(&dir, lights, 2.0);
+    let gpu = super::tests::gpu();
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let mut out = Vec::new();
+    let person = |x: f64| {
+        [Imposter {
+            card: Card::facing([x, 1.4, -0.2], 0.0, [0.0, 1.0, 5.0]),
+            layer: BODY_LAYER,
+        }]
+    };
+    let pose = pose();
+    let mut drawn = |people: &[Imposter]| {
+        renderer
+            .render_user_frame(&mut targets, &person_frame(&pose, people), &mut out)
+            .expect("render")
+            .shadow_layers_drawn
+    };
+    assert_eq!(
+        drawn(&person(-0.3)),
+        1,
+        "the first frame draws the spot's map"
+    );
+    assert_eq!(drawn(&person(-0.25)), 0, "too soon after the last change");
+    assert_eq!(drawn(&person(-0.25)), 0);
+    // Half a second on, the newest people are taken (here given ahead of the frame's own).
+    let lights = renderer.scene_pass.as_ref().expect("a mesh pass").lights();
+    lights.set_people(
+        &person(-0.2),
+        false,
+        Instant::now() + Duration::from_millis(600),
+    );
+    assert_eq!(drawn(&person(-0.2)), 1, "redrawn once the interval is over");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// An unkeyed frame from `pose` with `casters` as the people casting shadows.
+fn person_frame<'a>(
+    pose: &'a Pose,
+    casters: &'a [super::imposter_pass::Imposter],
+) -> super::Frame<'a> {
+    super::Frame {
+        camera_rgba: None,
+        pose,
+        keyer: None,
+        people: super::imposter_pass::People {
+            imposters: &[],
+            captures: &[],
+            casters,
+        },
+        transfer: &super::TransferRequest::OFF,
+    }
+}
+
+/// The floor point (y = 0, inside the 3.8 m square) that pixel `i` of a `SIZE` frame sees.
+fn floor_at(pose: &Pose, i: usize) -> Option<DVec3> {
+    let (x, y) = (
+        f64::from(i as u32 % SIZE) + 0.5,
+        f64::from(i as u32 / SIZE) + 0.5,
+    );
+    let origin = DVec3::from(pose.position.map(f64::from));
+    let d = DVec3::from(pose.pixel_ray([x, y])?);
+    let t = -origin.y / d.y;
+    let p = origin + d * t;
+    (t > 0.0 && p.x.abs() < 1.9 && p.z.abs() < 1.9).then_some(p)
+}
+
+/// Pixels of `out` (the floor seen from [`pose`]) inside `shadowed` that `light` lights to
+/// more than 10 levels and that came out black.
+fn dark_in(
+    out: &[u8],
+    light: &crate::lights::DirectLight,
+    shadowed: &dyn Fn(DVec3) -> bool,
+) -> usize {
+    let pose = pose();
+    (0..(SIZE * SIZE) as usize)
+        .filter(|&i| {
+            floor_at(&pose, i).is_some_and(|p| {
+                let e = light.irradiance(p.to_array(), [0.0, 1.0, 0.0])[1];
+                shadowed(p)
+                    && encode_srgb8(ALBEDO * e / std::f64::consts::PI) > 10
+                    && out[i * 4 + 1] < 2
+            })
+        })
+        .count()
+}

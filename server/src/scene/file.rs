@@ -81,6 +81,8 @@ struct ShadowsFile {
     size: Option<u32>,
     #[serde(default)]
     pcf_grid: Option<u32>,
+    #[serde(default)]
+    people_hz: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -729,8 +731,9 @@ impl Checker<'_> {
         })
     }
 
-    /// The scene's `shadows` block: map size 64 to 4096 texels (2048) and PCF grid 1, 2 or 4
-    /// (1: one bilinear comparison).
+    /// The scene's `shadows` block: map size 64 to 4096 texels (2048), PCF grid 1, 2 or 4
+    /// (1: one bilinear comparison), and people's redraws per second, 0 to 1000 (15; 0: every
+    /// frame).
     fn shadows(&self, file: Option<&ShadowsFile>) -> Result<ShadowSettings, SceneError> {
         let defaults = ShadowSettings::default();
         let size = file.and_then(|f| f.size).unwrap_or(defaults.size);
@@ -747,7 +750,18 @@ impl Checker<'_> {
                 format!("must be 1, 2 or 4, got {pcf_grid}"),
             );
         }
-        Ok(ShadowSettings { size, pcf_grid })
+        let people_hz = file.and_then(|f| f.people_hz).unwrap_or(defaults.people_hz);
+        if !(0.0..=1000.0).contains(&people_hz) {
+            return self.fail(
+                "shadows.people_hz",
+                format!("must be 0 to 1000 redraws a second, got {people_hz}"),
+            );
+        }
+        Ok(ShadowSettings {
+            size,
+            pcf_grid,
+            people_hz,
+        })
     }
 
     /// Each phantom vertex's transfer with every mesh as occluder, and without.

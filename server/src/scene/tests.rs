@@ -125,6 +125,23 @@ fn errors_name_the_file_and_the_field() {
         "meshes[0].rotation"
     );
     assert_eq!(invalid_field(&bunny(r#", "scale": 0"#)), "meshes[0].scale");
+    let shadows = |block: &str| {
+        format!(
+            r#"{{"name": "t", "shadows": {block}, "meshes": [{{"id": "b", "obj": "bunny_small.obj", "albedo": [0.5, 0.5, 0.5]}}]}}"#
+        )
+    };
+    assert_eq!(invalid_field(&shadows(r#"{"size": 32}"#)), "shadows.size");
+    assert_eq!(
+        invalid_field(&shadows(r#"{"pcf_grid": 3}"#)),
+        "shadows.pcf_grid"
+    );
+    assert_eq!(
+        invalid_field(&shadows(r#"{"people_hz": -1}"#)),
+        "shadows.people_hz"
+    );
+    let every_frame = Scene::from_json_str(&shadows(r#"{"people_hz": 0}"#), &scenes_dir())
+        .expect("0: every frame");
+    assert_eq!(every_frame.shadow_settings.people_hz, 0.0);
     assert_eq!(
         invalid_field(&bunny(r#", "scale": [1, -1, 1]"#)),
         "meshes[0].scale"
