@@ -8,11 +8,16 @@
 // It writes its two accumulators to `partials`; `color_reduce.wgsl` merges them with Chan's
 // formula.
 //
+// The camera frame comes from one of two appended parts, which declare binding 1 and
+// `camera_quad` / `camera_word`: `color_stats_buffer.wgsl` reads a user's frame where the
+// composite reads it (four pixels per load at stride 1, no copy), `color_stats_texture.wgsl` a
+// texture, for frames larger than a storage binding.
+//
 // Written for CPU rasterisers (lavapipe) as much as for GPUs. There, every barrier is a
-// coroutine switch per SIMD chunk, so there is no workgroup reduction here; storage buffers
-// are read one lane at a time while textures and uniforms are gathered in SIMD, so the camera
-// frame comes from a texture (four pixels per texel, one fetch for four samples at stride 1)
-// and the decode table is a uniform; the few uniforms are read once, before the loops, because
+// coroutine switch per SIMD chunk, so there is no workgroup reduction here; uniforms are
+// gathered in SIMD while storage buffers are read one lane at a time, so the decode table is
+// a uniform and the camera is read four pixels per load; the few uniforms are read once,
+// before the loops, because
 // a load inside a loop is repeated every iteration; both sides of a divergent `if` run under a mask
 // while a loop whose lanes are all done is skipped, so loops, not ifs, guard the work; and
 // `log2` is the bit-level one below, cheaper than the rasteriser's own and as exact.
@@ -29,11 +34,13 @@ struct Params {
     sample_rows: u32,
     // Partials per row of workgroups (the dispatch's width in invocations).
     partials_per_row_group: u32,
-    // 1: the camera texture holds the chroma key's output, whose byte 3 is the matte.
+    // 1: the camera frame is the chroma key's output, whose byte 3 is the matte.
     keyed: u32,
     // The render's drawn rectangle in pixels, [min, max); empty when nothing was drawn.
     render_min: vec2<u32>,
     render_max: vec2<u32>,
+    // Pixels per row of the camera buffer (unused by the texture).
+    pitch: u32,
 }
 
 // The l-alpha-beta matrices, row-major entries `<matrix>_<row><column>`, are pipeline
@@ -81,9 +88,7 @@ struct Partial {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-// The camera frame (Rgba32Uint): texel (x, y) holds pixels 4x .. 4x + 3 of row y, each a
-// packed sRGB RGBA8 word as in the composite's camera buffer.
-@group(0) @binding(1) var camera: texture_2d<u32>;
+// Binding 1, the camera frame: the appended part.
 // Rgba16Float (or Rgba32Float for a preloaded render): linear rgb, a = coverage.
 @group(0) @binding(2) var render: texture_2d<f32>;
 // srgb_to_linear[i / 4][i % 4] is the exact decode of code i, as in `composite.wgsl`.
@@ -94,6 +99,7 @@ struct Partial {
 const COVERED: f32 = 0.5;
 
 
+// camera_quad, camera_word: `color_stats_buffer.wgsl` or `color_stats_texture.wgsl`, and
 // log2_positive: `fast_math.wgsl`, appended.
 
 fn rgb_to_lab(rgb: vec3<f32>) -> vec3<f32> {
@@ -150,12 +156,13 @@ fn cs_main(
     let render_rows = select(0u, bottom - min(top, bottom), column < params.lane_columns);
     let wide = stride == 1u;
     let keyed = params.keyed != 0u;
+    let pitch = params.pitch;
 
-    // Stride 1: four adjacent pixels per fetch. Exactly one of each pair of loops runs.
+    // Stride 1: four adjacent pixels per load. Exactly one of each pair of loops runs.
     let x0 = column * 4u;
     for (var i = 0u; i < select(0u, rows, wide); i++) {
         let y = first + i;
-        let texel = textureLoad(camera, vec2<i32>(i32(column), i32(y)), 0);
+        let texel = camera_quad(column, y, pitch);
         for (var k = 0u; k < 4u; k++) {
             let packed = texel[k];
             welford(&video, rgb_to_lab(decode(packed)), x0 + k < width && is_real_pixel(packed, keyed));
@@ -176,7 +183,7 @@ fn cs_main(
     let x = column * stride;
     for (var i = 0u; i < select(rows, 0u, wide); i++) {
         let y = (first + i) * stride;
-        let packed = textureLoad(camera, vec2<i32>(i32(x / 4u), i32(y)), 0)[x % 4u];
+        let packed = camera_word(x, y, pitch);
         welford(&video, rgb_to_lab(decode(packed)), is_real_pixel(packed, keyed));
     }
     let in_columns = x >= render_min.x && x < render_max.x;

@@ -5,8 +5,8 @@
 // Buffers hold one pixel per u32, bytes R, G, B, A from the lowest address, rows top to bottom:
 // `camera` is the composite's camera buffer, rows tightly packed; `keyed` holds the despilled
 // sRGB colour in R, G, B and the matte as unorm8 in A, so the composite reads colour and matte
-// in one load, in rows of `keyed_pitch` pixels (a multiple of 64: 256 bytes), so that it copies
-// straight into the colour statistics' camera texture whatever the frame's width. `mask` holds the thresholded matte (alpha >= 0.5) as one bit
+// in one load, in rows of `keyed_pitch` pixels (a multiple of 64: 256 bytes), so that every
+// group of four pixels is one element for the colour statistics whatever the frame's width. `mask` holds the thresholded matte (alpha >= 0.5) as one bit
 // per pixel, 32 pixels of a row per word, `words_per_row` words per row.
 //
 // Each invocation handles one 32-pixel run of a row (one mask word): on lavapipe a compute

@@ -19,9 +19,19 @@ pub const COMPOSITE: &str = concat!(
 );
 
 /// Colour statistics, stage 1: per-invocation Welford l-alpha-beta moments of the camera frame
-/// and the render over a strided grid. Entry point `cs_main`, workgroup 64.
+/// and the render over a strided grid, the camera frame read from a storage buffer (a user's
+/// frame, where the composite reads it). Entry point `cs_main`, workgroup 64.
 pub const COLOR_STATS: &str = concat!(
     include_str!("color_stats.wgsl"),
+    include_str!("color_stats_buffer.wgsl"),
+    include_str!("fast_math.wgsl")
+);
+
+/// [`COLOR_STATS`] with the camera frame read from a texture, for frames larger than a storage
+/// binding (stand-alone statistics).
+pub const COLOR_STATS_TEXTURE: &str = concat!(
+    include_str!("color_stats.wgsl"),
+    include_str!("color_stats_texture.wgsl"),
     include_str!("fast_math.wgsl")
 );
 
@@ -35,7 +45,7 @@ pub const COLOR_REDUCE: &str = include_str!("color_reduce.wgsl");
 pub const KEY: &str = concat!(include_str!("key.wgsl"), include_str!("fast_math.wgsl"));
 
 /// Imposters: people as upright cards in the shared world, alpha-tested against their
-/// silhouette, drawn depth only (for depth-aware compositing, and later as shadow casters).
+/// silhouette, drawn depth only (for depth-aware compositing, and as shadow casters).
 /// Entry points `vs_main`, `fs_main`.
 pub const IMPOSTER: &str = include_str!("imposter.wgsl");
 
@@ -49,8 +59,8 @@ pub const SILHOUETTE: &str = include_str!("silhouette.wgsl");
 /// `fs_main`.
 pub const PHANTOM: &str = concat!(include_str!("phantom.wgsl"), include_str!("lights.wgsl"));
 
-/// Shadow maps: the meshes drawn depth only from a directional light, one array layer per
-/// light. Entry point `vs_main`.
+/// Shadow maps: the meshes drawn depth only from a light, one array layer per map (a
+/// directional light's, a spot's, or a face of a point light's cube). Entry point `vs_main`.
 pub const SHADOW: &str = include_str!("shadow.wgsl");
 
 /// Fire: the particles as upright flame sprites, additive, depth-tested against the meshes.
@@ -66,13 +76,25 @@ pub const LIGHTS: &str = include_str!("lights.wgsl");
 pub const FAST_MATH: &str = include_str!("fast_math.wgsl");
 
 /// Files appended to shaders rather than pipelines of their own.
-pub const PARTS: &[(&str, &str)] = &[("fast_math.wgsl", FAST_MATH), ("lights.wgsl", LIGHTS)];
+pub const PARTS: &[(&str, &str)] = &[
+    ("fast_math.wgsl", FAST_MATH),
+    ("lights.wgsl", LIGHTS),
+    (
+        "color_stats_buffer.wgsl",
+        include_str!("color_stats_buffer.wgsl"),
+    ),
+    (
+        "color_stats_texture.wgsl",
+        include_str!("color_stats_texture.wgsl"),
+    ),
+];
 
 /// Every shader as (file name, source).
 pub const ALL: &[(&str, &str)] = &[
     ("scene.wgsl", SCENE),
     ("composite.wgsl", COMPOSITE),
     ("color_stats.wgsl", COLOR_STATS),
+    ("color_stats.wgsl", COLOR_STATS_TEXTURE),
     ("color_reduce.wgsl", COLOR_REDUCE),
     ("key.wgsl", KEY),
     ("imposter.wgsl", IMPOSTER),

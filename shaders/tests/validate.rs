@@ -39,10 +39,23 @@ fn every_wgsl_file_is_listed_in_all() {
         on_disk, listed,
         "shaders/src/*.wgsl and mrdome_shaders::ALL disagree"
     );
+    // A file may make several pipelines (with different parts), each listed once; a part is
+    // never a pipeline of its own.
+    let pipelines: BTreeSet<(&str, &str)> = mrdome_shaders::ALL.iter().copied().collect();
     assert_eq!(
-        listed.len(),
-        mrdome_shaders::ALL.len() + mrdome_shaders::PARTS.len(),
-        "a name appears twice in ALL"
+        pipelines.len(),
+        mrdome_shaders::ALL.len(),
+        "a shader appears twice in ALL"
+    );
+    let parts: BTreeSet<&str> = mrdome_shaders::PARTS.iter().map(|(n, _)| *n).collect();
+    assert_eq!(
+        parts.len(),
+        mrdome_shaders::PARTS.len(),
+        "a part is listed twice"
+    );
+    assert!(
+        mrdome_shaders::ALL.iter().all(|(n, _)| !parts.contains(n)),
+        "a part is also listed as a pipeline"
     );
 }
 
@@ -52,14 +65,16 @@ fn listed_sources_match_their_files() {
     for (name, source) in mrdome_shaders::ALL {
         let on_disk = std::fs::read_to_string(dir.join(name))
             .unwrap_or_else(|err| panic!("reading {name}: {err}"));
-        // The file itself, or the file with exactly the appended part it uses.
-        let with_part = |part: &str| format!("{on_disk}{part}");
+        // The file itself, followed by the appended parts it uses.
+        let mut rest = source.strip_prefix(on_disk.as_str());
+        while let Some(tail) = rest.filter(|t| !t.is_empty()) {
+            rest = mrdome_shaders::PARTS
+                .iter()
+                .find_map(|(_, part)| tail.strip_prefix(part));
+        }
         assert!(
-            &on_disk == source
-                || mrdome_shaders::PARTS
-                    .iter()
-                    .any(|(_, part)| with_part(part) == *source),
-            "{name} in ALL is not the file of that name (plus one of PARTS)"
+            rest.is_some(),
+            "{name} in ALL is not the file of that name (plus some of PARTS)"
         );
     }
 }

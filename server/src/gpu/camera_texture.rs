@@ -1,7 +1,7 @@
-//! The camera frame as a texture for the colour statistics: four packed sRGB RGBA8 pixels per
-//! `Rgba32Uint` texel, so that at stride 1 one fetch brings four samples. A CPU rasteriser
-//! reads textures in SIMD but storage buffers one lane at a time, which makes this copy (one
-//! memcpy-like GPU copy per frame) far cheaper than reading the composite's camera buffer.
+//! The camera frame as a texture for the stand-alone colour statistics (`gpu::statistics`):
+//! four packed sRGB RGBA8 pixels per `Rgba32Uint` texel, so that at stride 1 one fetch brings
+//! four samples. A texture holds frames larger than any storage binding (an 8192x8192 frame is
+//! 256 MiB); a user's frame is read from its camera buffer instead, with no copy.
 
 use super::RenderError;
 use super::staging::StagingBuffer;
@@ -10,9 +10,8 @@ use super::staging::StagingBuffer;
 pub(super) const PIXELS_PER_TEXEL: u32 = 4;
 
 /// The camera frame as an `Rgba32Uint` texture for stage 1 (four packed pixels per texel),
-/// copied from the upload buffer each frame that runs the statistics. Texture copies need rows
-/// of a multiple of 256 bytes: frames whose width is a multiple of 64 copy straight from the
-/// tightly packed camera bytes, others from a padded copy the CPU writes beside them.
+/// copied from the upload buffer, where the CPU writes it in rows padded to the 256 bytes a
+/// texture copy needs.
 #[derive(Debug)]
 pub(super) struct CameraTexture {
     texture: wgpu::Texture,
@@ -59,16 +58,6 @@ impl CameraTexture {
         (width.div_ceil(PIXELS_PER_TEXEL) * 16).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
     }
 
-    /// Upload bytes the padded copy needs beside the camera bytes (0 when none is needed).
-    pub fn padded_bytes(width: u32, height: u32) -> u64 {
-        let pitch = Self::pitch_of(width);
-        if pitch == width * 4 {
-            0
-        } else {
-            u64::from(pitch) * u64::from(height)
-        }
-    }
-
     /// Upload bytes of the camera frame in the layout the texture copy reads: rows padded to
     /// 256 bytes.
     pub fn copy_bytes(width: u32, height: u32) -> u64 {
@@ -76,7 +65,7 @@ impl CameraTexture {
     }
 
     /// Writes `rgba` at `offset` in the mapped upload buffer in the layout
-    /// [`record_copy`](Self::record_copy) reads when given `offset` for both offsets.
+    /// [`record_copy`](Self::record_copy) reads from the same `offset`.
     pub fn write_for_copy(
         &self,
         upload: &StagingBuffer,
@@ -86,51 +75,17 @@ impl CameraTexture {
         upload.write_rows(offset, rgba, self.tight_row_bytes(), self.pitch())
     }
 
-    /// Writes the padded copy of `rgba` at `padded_offset` in the mapped upload buffer, when
-    /// this width needs one.
-    pub fn write_padded(
-        &self,
-        upload: &StagingBuffer,
-        padded_offset: u64,
-        rgba: &[u8],
-    ) -> Result<(), RenderError> {
-        if self.pitch() == self.tight_row_bytes() {
-            return Ok(());
-        }
-        upload.write_rows(padded_offset, rgba, self.tight_row_bytes(), self.pitch())
-    }
-
-    /// Records the copy into the texture: from the tight bytes at `tight_offset` when their
-    /// rows are aligned, else from the padded copy at `padded_offset`.
+    /// Records the copy into the texture from `upload` at `offset`, written there by
+    /// [`write_for_copy`](Self::write_for_copy): rows of [`pitch`](Self::pitch) bytes.
     pub fn record_copy(
         &self,
         encoder: &mut wgpu::CommandEncoder,
         upload: &wgpu::Buffer,
-        tight_offset: u64,
-        padded_offset: u64,
-    ) {
-        let aligned = self.pitch() == self.tight_row_bytes();
-        let offset = if aligned { tight_offset } else { padded_offset };
-        self.record_copy_at(encoder, upload, offset);
-    }
-
-    /// Records the copy into the texture from the chroma key's output, whose rows are already
-    /// padded to the texture copy's pitch ([`keyed_pitch`](super::key_pass::keyed_pitch)):
-    /// both round the width up to 64 pixels (256 bytes), so the pitches agree.
-    pub fn record_copy_from_keyed(&self, encoder: &mut wgpu::CommandEncoder, keyed: &wgpu::Buffer) {
-        self.record_copy_at(encoder, keyed, 0);
-    }
-
-    /// The copy from `source` at `offset`, rows of [`pitch`](Self::pitch) bytes.
-    fn record_copy_at(
-        &self,
-        encoder: &mut wgpu::CommandEncoder,
-        source: &wgpu::Buffer,
         offset: u64,
     ) {
         encoder.copy_buffer_to_texture(
             wgpu::TexelCopyBufferInfo {
-                buffer: source,
+                buffer: upload,
                 layout: wgpu::TexelCopyBufferLayout {
                     offset,
                     bytes_per_row: Some(self.pitch()),
@@ -152,24 +107,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn aligned_widths_copy_in_place_and_others_from_a_padded_copy() {
-        // 1280 pixels are 5120 bytes, 20 rows of 256: no padded copy.
-        assert_eq!(CameraTexture::padded_bytes(1280, 720), 0);
+    fn copies_read_rows_padded_to_256_bytes() {
+        // 1280 pixels are 5120 bytes, 20 rows of 256.
         assert_eq!(CameraTexture::copy_bytes(1280, 720), 1280 * 4 * 720);
         // 641 pixels are 161 texels of 16 bytes, 2576 bytes, padded to 2816.
-        assert_eq!(CameraTexture::padded_bytes(641, 359), 2816 * 359);
-        assert_eq!(CameraTexture::padded_bytes(1, 1), 256);
+        assert_eq!(CameraTexture::copy_bytes(641, 359), 2816 * 359);
+        assert_eq!(CameraTexture::copy_bytes(1, 1), 256);
         assert_eq!(CameraTexture::copy_bytes(8191, 3), 32768 * 3);
-    }
-
-    #[test]
-    fn the_keyed_buffer_rows_are_the_texture_copy_pitch() {
-        for width in 1..3000 {
-            assert_eq!(
-                CameraTexture::pitch_of(width),
-                super::super::key_pass::keyed_pitch(width) * 4,
-                "{width}"
-            );
-        }
     }
 }

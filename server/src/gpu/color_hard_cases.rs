@@ -126,8 +126,19 @@ fn one_covered_pixel_and_none() {
 #[test]
 fn tiny_and_odd_sizes_match_the_reference() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
-    for (w, h) in [(1, 1), (641, 359), (8191, 3), (3, 97)] {
+    // Keyed, the statistics read the key's output (rows padded to 64 pixels); unkeyed, the
+    // tightly packed camera buffer, whose rows of an odd width start anywhere in a group of 4.
+    let keyed = compositor(&gpu);
+    let unkeyed = crate::scene::Scene::from_json_str(
+        r#"{"name": "compositor", "keying": {"enabled": false}}"#,
+        std::path::Path::new("."),
+    )
+    .expect("empty scene");
+    let unkeyed = super::Renderer::new(&gpu, &unkeyed).expect("renderer");
+    for ((w, h), renderer) in [(1, 1), (641, 359), (8191, 3), (3, 97)]
+        .into_iter()
+        .flat_map(|size| [(size, &keyed), (size, &unkeyed)])
+    {
         let video = synthetic_video(w, h, u64::from(w * h));
         let mut render = synthetic_render(w, h, 1.1, 2);
         // Every frame has a covered pixel, however small.
@@ -136,7 +147,7 @@ fn tiny_and_odd_sizes_match_the_reference() {
             for stride in [1, 4] {
                 let settings = ColorTransferSettings { stride, ..settings };
                 let (_, report, _) =
-                    check_against_reference(&renderer, &video, &render, (w, h), &settings);
+                    check_against_reference(renderer, &video, &render, (w, h), &settings);
                 assert!(report.is_some(), "{w}x{h}");
             }
         }

@@ -5,8 +5,10 @@
 //!
 //! Stage 1 is one dispatch; each invocation folds up to [`MAX_ROWS_PER_INVOCATION`] rows of
 //! one grid column (four adjacent pixel columns at stride 1) into Welford accumulators for both
-//! images, reading the camera frame from a texture copy: on CPU rasterisers textures are read
-//! in SIMD, storage buffers lane by lane. Stage 2 merges the partials with Chan's formula,
+//! images. A user's frame is read where the composite reads it (the chroma key's output, or
+//! the camera buffer), four pixels per load, with no copy made for the statistics; frames
+//! larger than a storage binding (stand-alone statistics) are read from a texture copy
+//! instead ([`CameraSource`]). Stage 2 merges the partials with Chan's formula,
 //! smooths the reference statistics with the caller's history and computes the transfer. The
 //! matrices come from [`color_transfer::Matrices`](crate::color_transfer::Matrices) (inverses
 //! computed in f64, the log10 matrices rescaled for log2) as pipeline constants.
@@ -46,10 +48,27 @@ pub(super) struct StatsParams {
     lane_columns: u32,
     sample_rows: u32,
     partials_per_row_group: u32,
-    /// 1 when the camera texture holds a keyed frame: only real pixels (matte >= 0.5) count.
+    /// 1 when the camera frame is the chroma key's output: only real pixels (matte >= 0.5)
+    /// count.
     keyed: u32,
     render_min: [u32; 2],
     render_max: [u32; 2],
+    /// Pixels per row of the camera buffer (the texture ignores it).
+    pitch: u32,
+    _pad: [u32; 3],
+}
+const _: () = assert!(size_of::<StatsParams>() as u64 == PARAMS_BYTES);
+
+/// Where stage 1 reads the camera frame.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum CameraSource<'a> {
+    /// A storage buffer of packed sRGB RGBA8 words in rows of `pitch` pixels.
+    Buffer {
+        buffer: &'a wgpu::Buffer,
+        pitch: u32,
+    },
+    /// A texture, four pixels per texel, which the caller fills each frame.
+    Texture(&'a super::camera_texture::CameraTexture),
 }
 
 /// The l-alpha-beta matrices as the shaders' pipeline constants (`<name>_<row><column>`, and
@@ -124,6 +143,8 @@ pub(super) fn plan(width: u32, height: u32, stride: u32, render: Option<PixelRec
             keyed: 0,
             render_min,
             render_max,
+            pitch: width,
+            _pad: [0; 3],
         },
         groups: [groups_x, groups_y],
         partial_count: groups_y * per_row_group,
@@ -134,6 +155,12 @@ impl Plan {
     /// The same plan over a keyed frame: the video's statistics take only its real pixels.
     pub(super) fn keyed(mut self) -> Self {
         self.params.keyed = 1;
+        self
+    }
+
+    /// The same plan reading a camera buffer of `pitch` pixels per row.
+    pub(super) fn with_pitch(mut self, pitch: u32) -> Self {
+        self.params.pitch = pitch;
         self
     }
 }
@@ -148,11 +175,14 @@ pub(super) fn partials_bytes(width: u32, height: u32) -> u64 {
         * PARTIAL_BYTES
 }
 
-/// Both pipelines, made once per device.
+/// The pipelines, made once per device: stage 1 reading a camera buffer or a texture, and
+/// stage 2.
 #[derive(Debug)]
 pub(super) struct ColorStatsPass {
     pub(super) stats: wgpu::ComputePipeline,
     pub(super) stats_layout: wgpu::BindGroupLayout,
+    pub(super) stats_texture: wgpu::ComputePipeline,
+    pub(super) stats_texture_layout: wgpu::BindGroupLayout,
     pub(super) reduce: wgpu::ComputePipeline,
     pub(super) reduce_layout: wgpu::BindGroupLayout,
 }
@@ -211,30 +241,36 @@ fn pipeline(
 impl ColorStatsPass {
     pub fn new(device: &wgpu::Device) -> Self {
         let uniform = wgpu::BufferBindingType::Uniform;
-        let stats_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("color stats"),
-            entries: &[
-                entry(0, buffer_type(uniform, PARAMS_BYTES)),
-                entry(
-                    1,
-                    wgpu::BindingType::Texture {
-                        sample_type: wgpu::TextureSampleType::Uint,
-                        view_dimension: wgpu::TextureViewDimension::D2,
-                        multisampled: false,
-                    },
-                ),
-                entry(
-                    2,
-                    wgpu::BindingType::Texture {
-                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
-                        view_dimension: wgpu::TextureViewDimension::D2,
-                        multisampled: false,
-                    },
-                ),
-                entry(3, buffer_type(uniform, 256 * 4)),
-                entry(4, buffer_type(READ_WRITE, PARTIAL_BYTES)),
-            ],
-        });
+        // Binding 1, the camera frame, is a storage buffer or a texture; the rest is shared.
+        let stats_layout_with = |label, camera: wgpu::BindingType| {
+            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(label),
+                entries: &[
+                    entry(0, buffer_type(uniform, PARAMS_BYTES)),
+                    entry(1, camera),
+                    entry(
+                        2,
+                        wgpu::BindingType::Texture {
+                            sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                            view_dimension: wgpu::TextureViewDimension::D2,
+                            multisampled: false,
+                        },
+                    ),
+                    entry(3, buffer_type(uniform, 256 * 4)),
+                    entry(4, buffer_type(READ_WRITE, PARTIAL_BYTES)),
+                ],
+            })
+        };
+        let stats_layout = stats_layout_with("color stats", buffer_type(READ_ONLY, 16));
+        let stats_texture_layout = stats_layout_with(
+            "color stats, camera texture",
+            wgpu::BindingType::Texture {
+                sample_type: wgpu::TextureSampleType::Uint,
+                view_dimension: wgpu::TextureViewDimension::D2,
+                multisampled: false,
+            },
+        );
+        let stats_constants = lab_constants(&["lms_from_rgb", "lab_from_log2_lms", "lms_floor"]);
         let reduce_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("color reduce"),
             entries: &[
@@ -249,9 +285,17 @@ impl ColorStatsPass {
                 "color_stats.wgsl",
                 mrdome_shaders::COLOR_STATS,
                 &stats_layout,
-                &lab_constants(&["lms_from_rgb", "lab_from_log2_lms", "lms_floor"]),
+                &stats_constants,
             ),
             stats_layout,
+            stats_texture: pipeline(
+                device,
+                "color_stats.wgsl, camera texture",
+                mrdome_shaders::COLOR_STATS_TEXTURE,
+                &stats_texture_layout,
+                &stats_constants,
+            ),
+            stats_texture_layout,
             reduce: pipeline(
                 device,
                 "color_reduce.wgsl",

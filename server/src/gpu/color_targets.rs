@@ -1,18 +1,21 @@
-//! One user's colour-statistics resources for one frame size, made once: the camera texture,
-//! the stage-1 and stage-2 bind groups, the partials and the transfer block that the composite
-//! reads and the readback carries home.
+//! One user's colour-statistics resources for one frame size, made once: the stage-1 and
+//! stage-2 bind groups (over the user's camera buffer, or a camera texture of their own), the
+//! partials and the transfer block that the composite reads and the readback carries home.
 
 use std::num::NonZeroU64;
 
-use super::camera_texture::CameraTexture;
-use super::color_stats::{ColorStatsPass, PARAMS_BYTES, Plan, TRANSFER_BYTES, partials_bytes};
+use super::color_stats::{
+    CameraSource, ColorStatsPass, PARAMS_BYTES, Plan, TRANSFER_BYTES, partials_bytes,
+};
 use super::transfer::ReduceParams;
 
-/// Where a user's statistics live: the camera texture, the stage-1 and stage-2 bind groups,
-/// the partials and the transfer block. Made once per user and frame size.
+/// Where a user's statistics live: the stage-1 and stage-2 bind groups, the partials and the
+/// transfer block. Made once per user and frame size.
 #[derive(Debug)]
 pub(super) struct ColorStatsTargets {
-    pub camera: CameraTexture,
+    /// Whether stage 1 reads a camera texture (else a camera buffer of `pitch` pixels a row).
+    textured: bool,
+    pitch: u32,
     stats: wgpu::BindGroup,
     reduce: wgpu::BindGroup,
     pub transfer: wgpu::Buffer,
@@ -25,6 +28,7 @@ pub(super) struct StatsInputs<'a> {
     pub params_offset: u64,
     pub render: &'a wgpu::TextureView,
     pub srgb_to_linear: &'a wgpu::Buffer,
+    pub camera: CameraSource<'a>,
 }
 
 /// Uniform bytes the params of [`ColorStatsTargets`] take from their offset on.
@@ -38,7 +42,6 @@ impl ColorStatsTargets {
         width: u32,
         height: u32,
     ) -> Self {
-        let camera = CameraTexture::new(device, width, height);
         let partials = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("color partials"),
             size: partials_bytes(width, height),
@@ -76,12 +79,22 @@ impl ColorStatsTargets {
                 entries: &entries,
             })
         };
+        let (stats_layout, camera_binding, pitch) = match inputs.camera {
+            CameraSource::Buffer { buffer, pitch } => {
+                (&pass.stats_layout, buffer.as_entire_binding(), pitch)
+            }
+            CameraSource::Texture(texture) => (
+                &pass.stats_texture_layout,
+                wgpu::BindingResource::TextureView(&texture.view),
+                width,
+            ),
+        };
         let stats = bind(
-            &pass.stats_layout,
+            stats_layout,
             "color stats",
             vec![
                 params(inputs.params_offset + 256),
-                wgpu::BindingResource::TextureView(&camera.view),
+                camera_binding,
                 wgpu::BindingResource::TextureView(inputs.render),
                 inputs.srgb_to_linear.as_entire_binding(),
                 partials.as_entire_binding(),
@@ -97,7 +110,8 @@ impl ColorStatsTargets {
             ],
         );
         Self {
-            camera,
+            textured: matches!(inputs.camera, CameraSource::Texture(_)),
+            pitch,
             stats,
             reduce,
             transfer,
@@ -113,14 +127,23 @@ impl ColorStatsTargets {
         block[256..256 + stats.len()].copy_from_slice(stats);
     }
 
-    /// Records stage 1 and stage 2 in one compute pass (the camera texture must already hold
-    /// this frame: [`CameraTexture::record_copy`]).
+    /// `plan` reading this user's camera buffer (its row pitch).
+    pub fn plan_for(&self, plan: Plan) -> Plan {
+        plan.with_pitch(self.pitch)
+    }
+
+    /// Records stage 1 and stage 2 in one compute pass (the camera buffer, or the camera
+    /// texture, must already hold this frame).
     pub fn record(&self, pass: &ColorStatsPass, encoder: &mut wgpu::CommandEncoder, plan: &Plan) {
         let mut cpass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some("color statistics"),
             timestamp_writes: None,
         });
-        cpass.set_pipeline(&pass.stats);
+        cpass.set_pipeline(if self.textured {
+            &pass.stats_texture
+        } else {
+            &pass.stats
+        });
         cpass.set_bind_group(0, &self.stats, &[]);
         cpass.dispatch_workgroups(plan.groups[0], plan.groups[1], 1);
         cpass.set_pipeline(&pass.reduce);

@@ -27,7 +27,7 @@ use super::projection::{self, PixelRect};
 use super::scene_pass::{FrameUniforms, ScenePass};
 use super::targets::{
     CAMERA_OFFSET, COLOR_PARAMS_OFFSET, COMPOSITE_PARAMS_OFFSET, Passes, SCENE_FRAME_OFFSET,
-    UNIFORM_BYTES, padded_camera_offset,
+    UNIFORM_BYTES,
 };
 use super::transfer::{TransferReport, TransferRequest};
 use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderError};
@@ -419,7 +419,10 @@ impl Renderer {
             && targets.people.is_some()
             && ImposterPass::draws(people.imposters);
         let color = (transfer.enabled && camera_rgba.is_some() && render_present).then(|| {
-            let plan = color_stats::plan(width, height, transfer.stride, drawn);
+            let plan =
+                targets
+                    .color
+                    .plan_for(color_stats::plan(width, height, transfer.stride, drawn));
             if keys_frame { plan.keyed() } else { plan }
         });
         let moves_video = color.is_some() && transfer.mode == ColorTransferMode::VideoToRender;
@@ -552,20 +555,9 @@ impl Renderer {
                 );
             }
         }
+        // The statistics read the frame where the composite does: the key's output (its
+        // matte in byte 3), or the camera buffer.
         if let Some(plan) = &color {
-            match &targets.key {
-                // The keyed frame (its matte in byte 3), already in the texture's row pitch.
-                Some(key) => targets
-                    .color
-                    .camera
-                    .record_copy_from_keyed(&mut encoder, key.keyed()),
-                None => targets.color.camera.record_copy(
-                    &mut encoder,
-                    targets.upload.buffer(),
-                    CAMERA_OFFSET,
-                    padded_camera_offset(width, height),
-                ),
-            }
             targets.color.record(&self.color, &mut encoder, plan);
         }
         if let Some(region) = region {
@@ -691,13 +683,6 @@ impl Renderer {
         targets.upload.write(0, &block)?;
         if let Some(camera) = camera_rgba {
             targets.upload.write(CAMERA_OFFSET, camera)?;
-            if color.is_some() && targets.key.is_none() {
-                let padded = padded_camera_offset(width, height);
-                targets
-                    .color
-                    .camera
-                    .write_padded(&targets.upload, padded, camera)?;
-            }
         }
         targets.upload.unmap();
         Ok(())

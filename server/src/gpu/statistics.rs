@@ -1,12 +1,13 @@
 //! Colour statistics alone, for frames larger than the composite's storage buffers allow (an
 //! 8192x8192 frame is 256 MiB of RGBA8; lavapipe binds 128 MiB) and for timing the statistics
-//! by themselves. The same passes as a dome user's frame (`color_stats`), reading the camera
-//! frame from a texture, and only the transfer block comes back.
+//! by themselves. The same passes as a dome user's frame (`color_stats`), but reading the
+//! camera frame from a texture (a texture holds what no storage binding can), and only the
+//! transfer block comes back.
 
 use std::time::{Duration, Instant};
 
 use super::camera_texture::CameraTexture;
-use super::color_stats::{self, TRANSFER_BYTES};
+use super::color_stats::{self, CameraSource, TRANSFER_BYTES};
 use super::color_targets::{COLOR_PARAMS_BYTES, ColorStatsTargets, StatsInputs};
 use super::preloaded::{check_render, write_render};
 use super::staging::StagingBuffer;
@@ -23,6 +24,7 @@ pub struct StatisticsTargets {
     upload: StagingBuffer,
     uniforms: wgpu::Buffer,
     render: Option<Target>,
+    camera: CameraTexture,
     color: ColorStatsTargets,
     readback: StagingBuffer,
 }
@@ -99,6 +101,7 @@ impl Renderer {
             let view = texture.create_view(&Default::default());
             Target { texture, view }
         });
+        let camera = CameraTexture::new(&self.device, width, height);
         let color = ColorStatsTargets::new(
             &self.device,
             &self.color,
@@ -109,6 +112,7 @@ impl Renderer {
                     .as_ref()
                     .map_or(self.composite.no_render(), |r| &r.view),
                 srgb_to_linear: self.composite.srgb_to_linear(),
+                camera: CameraSource::Texture(&camera),
             },
             width,
             height,
@@ -123,6 +127,7 @@ impl Renderer {
             ),
             uniforms,
             render,
+            camera,
             color,
             readback: StagingBuffer::readback(&self.device, "statistics readback", TRANSFER_BYTES),
         };
@@ -176,7 +181,6 @@ impl Renderer {
         targets.upload.ensure_mapped(&self.device)?;
         targets.upload.write(0, &block)?;
         targets
-            .color
             .camera
             .write_for_copy(&targets.upload, params_bytes, video)?;
         targets.upload.unmap();
@@ -188,9 +192,8 @@ impl Renderer {
         let upload = targets.upload.buffer();
         encoder.copy_buffer_to_buffer(upload, 0, &targets.uniforms, 0, params_bytes);
         targets
-            .color
             .camera
-            .record_copy(&mut encoder, upload, params_bytes, params_bytes);
+            .record_copy(&mut encoder, upload, params_bytes);
         targets.color.record(&self.color, &mut encoder, &plan);
         encoder.copy_buffer_to_buffer(
             &targets.color.transfer,

@@ -5,15 +5,13 @@
 //! reduce params, `[768, 1024)` colour statistics params, `[1024, ..)` camera pixels. The first
 //! 1024 bytes copy to the uniform buffer in one command (256 is the largest uniform offset
 //! alignment WebGPU allows, so every binding is aligned on every adapter); the pixels copy to
-//! the camera storage buffer (and, for colour statistics, to a camera texture, from a
-//! row-padded copy after the pixels where the width needs one: texture copies take rows of a
-//! multiple of 256 bytes). The composite writes the output storage buffer, which is copied
+//! the camera storage buffer, which the chroma key, the colour statistics and the composite
+//! read (the last two the key's output, in keyed scenes). The composite writes the output storage buffer, which is copied
 //! to the readback buffer and mapped; with colour transfer on, the transfer block follows the
 //! pixels there, so the statistics come back in the same mapping.
 
 use super::GpuError;
-use super::camera_texture::CameraTexture;
-use super::color_stats::{self, ColorStatsPass};
+use super::color_stats::{self, CameraSource, ColorStatsPass};
 use super::color_targets::{ColorStatsTargets, StatsInputs};
 use super::composite::{self, CompositeInputs, CompositePass};
 use super::imposter_pass::{ImposterPass, ImposterTargets};
@@ -133,11 +131,7 @@ impl FrameTargets {
                 mapped_at_creation: false,
             })
         };
-        let upload = StagingBuffer::upload(
-            device,
-            "frame upload",
-            padded_camera_offset(width, height) + CameraTexture::padded_bytes(width, height),
-        );
+        let upload = StagingBuffer::upload(device, "frame upload", CAMERA_OFFSET + pixel_bytes);
         let uniforms = buffer(
             "frame uniforms",
             UNIFORM_BYTES,
@@ -211,18 +205,6 @@ impl FrameTargets {
             .map(|s| &s.colour.view)
             .or(preloaded.as_ref().map(|p| &p.view))
             .unwrap_or(composite.no_render());
-        let color = ColorStatsTargets::new(
-            device,
-            color_pass,
-            &StatsInputs {
-                uniforms: &uniforms,
-                params_offset: COLOR_PARAMS_OFFSET,
-                render: render_view,
-                srgb_to_linear: composite.srgb_to_linear(),
-            },
-            width,
-            height,
-        );
         // Every frame sets the user's own keyer before the pass runs; this one only fills the
         // uniforms until then.
         let key = match (
@@ -237,6 +219,29 @@ impl FrameTargets {
             }
             _ => None,
         };
+        let color = ColorStatsTargets::new(
+            device,
+            color_pass,
+            &StatsInputs {
+                uniforms: &uniforms,
+                params_offset: COLOR_PARAMS_OFFSET,
+                render: render_view,
+                srgb_to_linear: composite.srgb_to_linear(),
+                // The frame the composite reads: the key's output, or the camera buffer.
+                camera: match &key {
+                    Some(k) => CameraSource::Buffer {
+                        buffer: k.keyed(),
+                        pitch: key_pass::keyed_pitch(width),
+                    },
+                    None => CameraSource::Buffer {
+                        buffer: &camera,
+                        pitch: width,
+                    },
+                },
+            },
+            width,
+            height,
+        );
         let shadow = (phantoms && scene.is_some()).then(|| {
             target(
                 "phantom shadow",
@@ -304,13 +309,6 @@ impl FrameTargets {
     }
 }
 
-/// Where in the upload buffer the row-padded camera copy for the colour statistics goes:
-/// after the tightly packed pixels, on a 256-byte boundary.
-pub(super) fn padded_camera_offset(width: u32, height: u32) -> u64 {
-    (CAMERA_OFFSET + u64::from(width) * u64::from(height) * 4)
-        .next_multiple_of(u64::from(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT))
-}
-
 /// Refuses sizes that the device cannot hold or dispatch, before anything is allocated.
 fn check_size(limits: &wgpu::Limits, width: u32, height: u32) -> Result<(), GpuError> {
     let refuse = |reason: String| {
@@ -336,7 +334,7 @@ fn check_size(limits: &wgpu::Limits, width: u32, height: u32) -> Result<(), GpuE
             limits.max_storage_buffer_binding_size
         ));
     }
-    let upload = padded_camera_offset(width, height) + CameraTexture::padded_bytes(width, height);
+    let upload = CAMERA_OFFSET + bytes;
     if upload > limits.max_buffer_size {
         return refuse(format!(
             "{bytes} bytes per frame exceed the largest buffer, {}",

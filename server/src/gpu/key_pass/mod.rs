@@ -89,8 +89,9 @@ fn srgb_to_linear() -> [[f32; 4]; 64] {
     table
 }
 
-/// Pixels per row of the keyed buffer: the width rounded up to 64 pixels (256 bytes, the row
-/// alignment of buffer-to-texture copies).
+/// Pixels per row of the keyed buffer: the width rounded up to 64 pixels (256 bytes: every row
+/// starts a group of four for the readers that load four pixels at a time, and stays aligned
+/// for buffer-to-texture copies).
 pub fn keyed_pitch(width: u32) -> u32 {
     width.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT / 4)
 }
