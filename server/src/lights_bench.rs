@@ -66,6 +66,9 @@ pub struct RedrawRow {
 pub struct FireRow {
     pub groups: usize,
     pub render_ms: f64,
+    /// Median CPU time of `Renderer::advance_fire` (particles, regrouping, the lights'
+    /// upload), which the render thread runs before every user's frame.
+    pub advance_ms: f64,
     pub error: FrameError,
 }
 
@@ -317,9 +320,14 @@ fn measure_fire(args: &LightsBenchArgs, gpu: &Gpu) -> anyhow::Result<(usize, Vec
         let pose = scene.default_pose(width, height);
         let mut renderer = Renderer::new(gpu, &scene)?;
         // The fire's groups settle from their starting centres over a few frames.
+        let mut advance = Vec::new();
         for f in 0..10 {
+            let started = Instant::now();
             renderer.advance_fire(T * f64::from(f) / 9.0)?;
+            advance.push(started.elapsed());
         }
+        advance.sort();
+        let advance_ms = advance[advance.len() / 2].as_secs_f64() * 1e3;
         let (render_ms, render) = timed_frames(&renderer, &pose, (width, height), args.frames)?;
         let fire = crate::fire::Fire::new(settings);
         let mut lit = scene.clone();
@@ -357,6 +365,7 @@ fn measure_fire(args: &LightsBenchArgs, gpu: &Gpu) -> anyhow::Result<(usize, Vec
         rows.push(FireRow {
             groups,
             render_ms,
+            advance_ms,
             error: compare(&reference, &render, width),
         });
         eprint!("\rbench lights: fire, {groups} groups   ");
@@ -384,13 +393,13 @@ impl LightsBenchReport {
             );
         }
         s += &format!(
-            "\nfire ({} particles) lit as k point lights, against one light per particle\ngroups  render ms    MAE away  within 2 %\n",
+            "\nfire ({} particles) lit as k point lights, against one light per particle\ngroups  render ms  advance ms    MAE away  within 2 %\n",
             self.fire_particles
         );
         for r in &self.fire {
             s += &format!(
-                "{:>6} {:>10.3} {:>11.2e} {:>10.4}\n",
-                r.groups, r.render_ms, r.error.mean_abs, r.error.within
+                "{:>6} {:>10.3} {:>11.3} {:>11.2e} {:>10.4}\n",
+                r.groups, r.render_ms, r.advance_ms, r.error.mean_abs, r.error.within
             );
         }
         s += &format!(
@@ -509,6 +518,7 @@ mod tests {
                 .map(|groups| FireRow {
                     groups,
                     render_ms: 5.0,
+                    advance_ms: 0.1,
                     error: error(0.01),
                 })
                 .to_vec(),
