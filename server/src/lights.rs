@@ -123,9 +123,10 @@ impl Default for ShadowSettings {
     /// texels at 640x480 on lavapipe, and more comparisons only blur the edge further from the
     /// hard-shadow reference for 1.4 to 8.5 ms more.
     ///
-    /// People's shadows are redrawn at most 15 times a second: a map holding a person near
-    /// the light costs as much as 23 ms to redraw at 2048 texels on lavapipe (`bench lights`),
-    /// and 15 Hz is the clients' frame rate.
+    /// People's shadows are redrawn at most 15 times a second: redrawing a map with someone
+    /// near the light in it cost 23 ms at 2048 texels on lavapipe (`bench lights`), and at
+    /// 15 Hz a person's shadow trails them by at most 67 ms (15 fps is also the rate the load
+    /// tests run clients at).
     fn default() -> Self {
         Self {
             size: 2048,

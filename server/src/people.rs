@@ -38,9 +38,9 @@ pub struct FramePeople {
     pub imposters: Vec<Imposter>,
     /// Silhouettes this frame captures (cards turned toward this camera).
     pub captures: Vec<Imposter>,
-    /// Everyone tracked, the viewer too, as shadow casters (the lights turn the cards toward
-    /// themselves): at most [`MAX_CARDS`], in the order of their ids, so that every viewer's
-    /// frame gives the same casters.
+    /// Everyone tracked, the viewer too, as shadow casters (facing +z: the lights turn the
+    /// cards toward themselves): at most [`MAX_CARDS`], in the order of their ids, so that
+    /// every viewer's frame gives the same casters.
     pub casters: Vec<Imposter>,
 }
 
@@ -139,7 +139,8 @@ impl Dome {
                 .copied()
                 .filter(|_| self.fresh(*id, now))
                 .unwrap_or(BODY_LAYER);
-            let card = Card::facing(eyes(person), self.floor_y, camera);
+            // Facing +z whoever looks: the same casters in every viewer's frame.
+            let card = Card::facing(eyes(person), self.floor_y, eyes(person));
             people.casters.push(Imposter { card, layer });
         }
         people
@@ -210,6 +211,11 @@ mod tests {
         );
         assert_eq!(a.casters[1].layer, bob_layer);
         assert_eq!(a.casters[0].layer, BODY_LAYER, "nobody has seen Ann yet");
+        // Every viewer's frame gives the same cards (the shadow maps are shared); the layers
+        // follow who has been captured (Bob's frame captures Ann and Cid).
+        let b = dome.frame(2, &bob, size, &tracked, now);
+        let cards = |p: &FramePeople| p.casters.iter().map(|c| c.card).collect::<Vec<_>>();
+        assert_eq!(cards(&b), cards(&a));
         // Cid's frame: Ann already captured Bob, so Cid draws Bob's capture and captures
         // nothing of Bob.
         let c = dome.frame(3, &cid, size, &tracked, now);

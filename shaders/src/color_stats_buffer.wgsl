@@ -5,7 +5,8 @@
 // `pitch` pixels, four pixels per element: a CPU rasteriser loads storage one lane at a time,
 // so a whole group of four costs what one pixel would. The keyed frame's rows are a multiple
 // of 64 pixels, so every group of four is one element; a tightly packed frame whose width is
-// not a multiple of 4 is read pixel by pixel. The buffers are allocated in whole elements.
+// not a multiple of 4 is read pixel by pixel. The buffers are allocated in whole elements, one
+// more than the pixels need (`key_pass::pixel_buffer_bytes`), so the last group is in range.
 @group(0) @binding(1) var<storage, read> camera: array<vec4<u32>>;
 
 // Pixels 4 column .. 4 column + 3 of row y (past the row's end: the next pixels, masked out).

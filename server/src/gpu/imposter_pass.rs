@@ -19,7 +19,7 @@
 
 use std::borrow::Cow;
 use std::num::NonZeroU64;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use mrdome_protocol::Pose;
 
@@ -38,6 +38,8 @@ pub const MAX_CARDS: usize = 16;
 pub const MAX_CAPTURES: usize = 8;
 /// Layers of the atlas: layer 0 is the default body, the others are people's.
 pub const ATLAS_LAYERS: u32 = 64;
+// Sets of layers are the bits of a u64 (`take_captured`).
+const _: () = assert!(ATLAS_LAYERS <= 64);
 /// The default body's layer.
 pub const BODY_LAYER: u32 = 0;
 
@@ -146,8 +148,9 @@ pub(super) struct ImposterPass {
     caster: wgpu::RenderPipeline,
     caster_cards: wgpu::Buffer,
     caster_group: wgpu::BindGroup,
-    /// Set when a silhouette capture was recorded since [`Self::take_captured`].
-    captured: AtomicBool,
+    /// The atlas layers (bit i: layer i) a capture was recorded into since
+    /// [`Self::take_captured`].
+    captured: AtomicU64,
 }
 
 /// One user's imposter state for frames of one size.
@@ -420,14 +423,14 @@ impl ImposterPass {
             caster,
             caster_cards,
             caster_group,
-            captured: AtomicBool::new(false),
+            captured: AtomicU64::new(0),
         }
     }
 
-    /// Whether a silhouette capture was recorded since the last call (layers of the atlas
-    /// changed, so shadow maps holding cards are out of date).
-    pub fn take_captured(&self) -> bool {
-        self.captured.swap(false, Ordering::AcqRel)
+    /// The atlas layers a capture was recorded into since the last call (bit i: layer i):
+    /// shadow maps holding those people's cards are out of date.
+    pub fn take_captured(&self) -> u64 {
+        self.captured.swap(0, Ordering::AcqRel)
     }
 
     /// Draws `cards` (turned toward the layer's light) into shadow-map layer `layer`, inside
@@ -567,7 +570,8 @@ impl ImposterPass {
         if captures.is_empty() {
             return;
         }
-        self.captured.store(true, Ordering::Release);
+        let layers = captures.iter().fold(0u64, |bits, c| bits | 1u64 << c.layer);
+        self.captured.fetch_or(layers, Ordering::AcqRel);
         let params = CaptureParams::new(
             pose,
             targets.width,

@@ -17,13 +17,12 @@
 use std::borrow::Cow;
 use std::num::NonZeroU64;
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Instant;
 
 use glam::{DMat4, DVec3};
 
 use super::imposter_pass::{Imposter, MAX_CARDS};
-use crate::imposter::CARD_WIDTH_M;
 use crate::lights::{
     DirectLight, Emitter, MAX_LIGHTS, MAX_SHADOW_LAYERS, MIN_LIGHT_DISTANCE_M, ShadowSettings,
     cone_inverse_width, shadow_layers,
@@ -88,8 +87,9 @@ pub(super) struct LightsGpu {
     /// Set when the lights or the people changed: the next frame uploads the lights and
     /// redraws the layers whose content changed.
     stale: AtomicBool,
-    /// Set when a silhouette was captured since the maps were drawn: layers with cards redraw.
-    silhouettes_changed: AtomicBool,
+    /// The atlas layers (bit i: layer i) captured since the maps were drawn: map layers
+    /// holding their cards redraw.
+    recaptured: AtomicU64,
 }
 
 /// The people as the shadow maps take them.
@@ -100,8 +100,8 @@ struct PeopleState {
     /// When `cards` last changed; changes closer together than the settings' `people_hz`
     /// wait for a later frame.
     changed_at: Option<Instant>,
-    /// A silhouette was captured that the maps do not show yet.
-    capture_pending: bool,
+    /// Atlas layers captured that the maps do not show yet (bit i: layer i).
+    captured: u64,
 }
 
 /// What one shadow-map layer holds: every mesh seen through `matrix`, and `cards` (people,
@@ -149,8 +149,13 @@ pub(super) fn caster_depth_state() -> wgpu::DepthStencilState {
 
 /// The matrix that maps `bounds` into the orthographic clip volume of a light shining from
 /// `toward`: x and y in [-1, 1] across the bounds, depth 0 at the side nearest the light to 1
-/// at the far side.
-pub(crate) fn directional_shadow_matrix(toward: [f64; 3], bounds: &Aabb) -> DMat4 {
+/// at the far side, the depth range stretched to take in `in_depth` too (casters that only
+/// need to be between the light and the bounds).
+pub(crate) fn directional_shadow_matrix(
+    toward: [f64; 3],
+    bounds: &Aabb,
+    in_depth: &[Aabb],
+) -> DMat4 {
     let back = DVec3::from(toward).normalize_or(DVec3::Y);
     let helper = if back.y.abs() < 0.9 {
         DVec3::Y
@@ -165,6 +170,10 @@ pub(crate) fn directional_shadow_matrix(toward: [f64; 3], bounds: &Aabb) -> DMat
         let p = DVec3::new(corner.dot(right), corner.dot(up), corner.dot(back));
         lo = lo.min(p);
         hi = hi.max(p);
+    }
+    for corner in in_depth.iter().flat_map(|b| b.corners()).map(DVec3::from) {
+        lo.z = lo.z.min(corner.dot(back));
+        hi.z = hi.z.max(corner.dot(back));
     }
     // A margin keeps receivers at the bounds' faces inside the map after the normal offset.
     let margin = 0.02 * (hi - lo).max_element().max(1e-3);
@@ -287,7 +296,7 @@ impl LightsGpu {
             people: Mutex::new(PeopleState::default()),
             drawn: Mutex::new(vec![None; layers as usize]),
             stale: AtomicBool::new(true),
-            silhouettes_changed: AtomicBool::new(false),
+            recaptured: AtomicU64::new(0),
         }
     }
 
@@ -388,12 +397,12 @@ impl LightsGpu {
     }
 
     /// The people as shadow casters (cards in any orientation, at most [`MAX_CARDS`] used) at
-    /// `now`; `captured` says a silhouette was captured since the last call, so layers holding
-    /// cards redraw even where nobody moved. They take effect in the next frame, or, when the
-    /// last change is less than `1 / people_hz` old, in the first frame after that (every
-    /// frame brings the newest people). Nothing changes for scenes whose shadowed lights are
-    /// all real.
-    pub fn set_people(&self, people: &[Imposter], captured: bool, now: Instant) {
+    /// `now`; `captured` holds the atlas layers captured since the last call (bit i: layer i),
+    /// whose cards' map layers redraw even where nobody moved. They take effect in the next
+    /// frame, or, when the last change is less than `1 / people_hz` old, in the first frame
+    /// after that (every frame brings the newest people). Nothing changes for scenes whose
+    /// shadowed lights are all real.
+    pub fn set_people(&self, people: &[Imposter], captured: u64, now: Instant) {
         let virtual_maps = self
             .lights
             .lock()
@@ -405,24 +414,28 @@ impl LightsGpu {
         }
         let people = &people[..people.len().min(MAX_CARDS)];
         let mut state = self.people.lock().unwrap_or_else(|e| e.into_inner());
-        state.capture_pending |= captured && !people.is_empty();
-        if state.cards.as_slice() == people && !state.capture_pending {
+        // Only the captures of people casting here matter.
+        let casting = people.iter().fold(0u64, |bits, p| {
+            bits | 1u64.checked_shl(p.layer).unwrap_or(0)
+        });
+        state.captured |= captured & casting;
+        if state.cards.as_slice() == people && state.captured == 0 {
             return;
         }
+        // In f64 seconds: any rate, however small, is a comparison, never a panic.
         let hz = self.settings.people_hz;
         let too_soon = hz > 0.0
-            && state.changed_at.is_some_and(|at| {
-                now.saturating_duration_since(at) < Duration::from_secs_f64(1.0 / hz)
-            });
+            && state
+                .changed_at
+                .is_some_and(|at| now.saturating_duration_since(at).as_secs_f64() * hz < 1.0);
         if too_soon {
             return;
         }
         state.cards.clear();
         state.cards.extend_from_slice(people);
         state.changed_at = Some(now);
-        if std::mem::take(&mut state.capture_pending) {
-            self.silhouettes_changed.store(true, Ordering::Release);
-        }
+        let captured = std::mem::take(&mut state.captured);
+        self.recaptured.fetch_or(captured, Ordering::AcqRel);
         self.stale.store(true, Ordering::Release);
     }
 
@@ -455,16 +468,20 @@ impl LightsGpu {
             .clone();
         let (uniform, layers) = self.uniform(&lights, &people);
         queue.write_buffer(&self.buffer, 0, bytemuck::bytes_of(&uniform));
-        let recaptured = self.silhouettes_changed.swap(false, Ordering::AcqRel);
+        let recaptured = self.recaptured.swap(0, Ordering::AcqRel);
         let mut drawn = self.drawn.lock().unwrap_or_else(|e| e.into_inner());
         let mut count = 0;
         for (layer, content) in layers.into_iter().enumerate() {
             let Some(last) = drawn.get_mut(layer) else {
                 break;
             };
-            // Unchanged, and either without cards or with no new silhouette in them.
+            // Unchanged, with no new silhouette on its cards.
             let unchanged = last.as_ref() == Some(&content);
-            if unchanged && (content.cards.is_empty() || !recaptured) {
+            let new_silhouette = content
+                .cards
+                .iter()
+                .any(|c| recaptured & 1u64.checked_shl(c.layer).unwrap_or(0) != 0);
+            if unchanged && !new_silhouette {
                 continue;
             }
             queue.write_buffer(
@@ -513,14 +530,10 @@ impl LightsGpu {
         people: &[Imposter],
     ) -> (LightsUniform, Vec<LayerContent>) {
         let texel = 1.0 / f64::from(self.settings.size);
-        // A directional light's map takes in the people too when they cast in it.
-        let with_people = people.iter().fold(self.bounds, |a, p| {
-            let (min, max) = p.card.reach_bounds();
-            Aabb {
-                min: std::array::from_fn(|i| a.min[i].min(min[i])),
-                max: std::array::from_fn(|i| a.max[i].max(max[i])),
-            }
-        });
+        let reach = |c: &Imposter| {
+            let (min, max) = c.card.reach_bounds();
+            Aabb { min, max }
+        };
         let mut uniform = LightsUniform {
             counts: [
                 lights.len() as f32,
@@ -548,12 +561,10 @@ impl LightsGpu {
                     slot.vector = [t.x, t.y, t.z, 0.0];
                     slot.shadow = [-1.0, 0.0, 0.0, 1.0];
                     if shadow_layers(light) == 1 {
-                        let bounds = if casting.is_empty() {
-                            &self.bounds
-                        } else {
-                            &with_people
-                        };
-                        let m = directional_shadow_matrix(toward, bounds);
+                        // People between the light and the receivers deepen the map; nobody
+                        // beside the receivers can shadow them, so its width stays theirs.
+                        let people_boxes: Vec<Aabb> = casting.iter().map(reach).collect();
+                        let m = directional_shadow_matrix(toward, &self.bounds, &people_boxes);
                         // One texel in world units: the map spans 2 / |row 0| across.
                         let span = 2.0
                             / m.row(0)
@@ -566,16 +577,15 @@ impl LightsGpu {
                             0.0,
                             1.0,
                         ];
+                        let turned: Vec<Imposter> = casting
+                            .iter()
+                            .map(|p| Imposter {
+                                card: p.card.turned_along(toward),
+                                ..*p
+                            })
+                            .collect();
+                        cards.push(in_view(&turned, &m));
                         matrices.push(m);
-                        cards.push(
-                            casting
-                                .iter()
-                                .map(|p| Imposter {
-                                    card: p.card.turned_along(toward),
-                                    ..*p
-                                })
-                                .collect(),
-                        );
                     }
                     continue;
                 }
@@ -599,12 +609,14 @@ impl LightsGpu {
             let inverse_r4 = radius.map_or(0.0, |r| 1.0 / r.max(1e-3).powi(4));
             slot.shadow = [-1.0, 0.0, inverse_r4 as f32, 1.0];
             let faces = shadow_layers(light);
-            // A person holding the light (within half a card of it) does not shadow it.
+            // A person holding the light (it is inside the space their card can take up) does
+            // not shadow it, nor does anyone beyond its radius.
             let casting: Vec<Imposter> = casting
                 .iter()
                 .filter(|c| {
-                    let [x, _, z] = c.card.bottom_center;
-                    (x - p.x).hypot(z - p.z) > 0.5 * CARD_WIDTH_M
+                    let b = reach(c);
+                    let holds = (0..3).all(|i| (b.min[i]..=b.max[i]).contains(&p[i]));
+                    !holds && radius.is_none_or(|r| sphere_meets_box(p, r, &b))
                 })
                 .map(|c| Imposter {
                     card: c.card.turned_toward(position),
@@ -612,13 +624,8 @@ impl LightsGpu {
                 })
                 .collect();
             // Only what the scene needs: no map for a light whose reach holds no caster.
-            let in_reach = radius.is_none_or(|r| {
-                self.casters.iter().any(|b| sphere_meets_box(p, r, b))
-                    || casting.iter().any(|c| {
-                        let (min, max) = c.card.reach_bounds();
-                        sphere_meets_box(p, r, &Aabb { min, max })
-                    })
-            });
+            let in_reach = !casting.is_empty()
+                || radius.is_none_or(|r| self.casters.iter().any(|b| sphere_meets_box(p, r, b)));
             if faces == 0 || !in_reach {
                 continue;
             }
@@ -643,7 +650,8 @@ impl LightsGpu {
             slot.shadow[3] = faces as f32;
             // At distance d a texel spans 2 d tan(fov / 2) / size.
             slot.cone[1] = (NORMAL_OFFSET_TEXELS * 2.0 * (fov / 2.0).tan() * texel) as f32;
-            cards.extend(std::iter::repeat_n(casting, layers.len()));
+            // Each face or map holds the cards in its view only.
+            cards.extend(layers.iter().map(|m| in_view(&casting, m)));
             matrices.extend(layers);
         }
         for (slot, m) in uniform.shadow_from_world.iter_mut().zip(&matrices) {
@@ -659,6 +667,31 @@ impl LightsGpu {
             .collect();
         (uniform, layers)
     }
+}
+
+/// The cards of `cards` that may land in the clip volume of `m` (a shadow map's matrix): those
+/// whose reach box is not wholly outside one of its planes.
+fn in_view(cards: &[Imposter], m: &DMat4) -> Vec<Imposter> {
+    cards
+        .iter()
+        .filter(|c| {
+            let (min, max) = c.card.reach_bounds();
+            let corners = Aabb { min, max }
+                .corners()
+                .map(|k| *m * DVec3::from(k).extend(1.0));
+            // Depth runs 0 to w; x and y -w to w.
+            let outside = [
+                |v: glam::DVec4| v.x < -v.w,
+                |v: glam::DVec4| v.x > v.w,
+                |v: glam::DVec4| v.y < -v.w,
+                |v: glam::DVec4| v.y > v.w,
+                |v: glam::DVec4| v.z < 0.0,
+                |v: glam::DVec4| v.z > v.w,
+            ];
+            !outside.iter().any(|out| corners.iter().all(|v| out(*v)))
+        })
+        .copied()
+        .collect()
 }
 
 /// Whether two light lists need the same pipelines and shadow-map layers.

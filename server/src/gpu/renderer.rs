@@ -464,21 +464,6 @@ impl Renderer {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("frame"),
             });
-        let mut shadow_layers_drawn = 0;
-        if let Some(pass) = &self.scene_pass {
-            // People cast shadows in virtual light: their cards, and the silhouettes captured
-            // since the maps were drawn.
-            if let Some(imposters) = &self.imposters {
-                pass.lights()
-                    .set_people(people.casters, imposters.take_captured(), Instant::now());
-            }
-            shadow_layers_drawn =
-                pass.record_shadows_if_stale(&self.queue, &mut encoder, |rp, layer, cards| {
-                    if let Some(imposters) = &self.imposters {
-                        imposters.record_shadow_cards(rp, layer, cards);
-                    }
-                });
-        }
         encoder.copy_buffer_to_buffer(
             targets.upload.buffer(),
             0,
@@ -509,6 +494,22 @@ impl Renderer {
         if keys_frame && let (Some(pass), Some(people_targets)) = (&self.imposters, &targets.people)
         {
             pass.record_capture(&mut encoder, people_targets, &pose, people.captures);
+        }
+        // Shadow maps, after the captures so that a silhouette captured in this frame is the
+        // one its owner's cards cast: people cast shadows in virtual light, and the maps
+        // holding the people whose silhouettes were just captured redraw.
+        let mut shadow_layers_drawn = 0;
+        if let Some(pass) = &self.scene_pass {
+            if let Some(imposters) = &self.imposters {
+                pass.lights()
+                    .set_people(people.casters, imposters.take_captured(), Instant::now());
+            }
+            shadow_layers_drawn =
+                pass.record_shadows_if_stale(&self.queue, &mut encoder, |rp, layer, cards| {
+                    if let Some(imposters) = &self.imposters {
+                        imposters.record_shadow_cards(rp, layer, cards);
+                    }
+                });
         }
         if camera_rgba.is_some() && region != Some(full) && !keyed {
             encoder.copy_buffer_to_buffer(

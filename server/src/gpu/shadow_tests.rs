@@ -967,18 +967,23 @@ fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_
         let gpu = super::tests::gpu();
         let renderer = Renderer::new(&gpu, &scene).expect("renderer");
         let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
-        let mut out = Vec::new();
+        let (mut with, mut without) = (Vec::new(), Vec::new());
         renderer
-            .render_user_frame(&mut targets, &person_frame(&pose, &casters), &mut out)
+            .render_user_frame(&mut targets, &person_frame(&pose, &casters), &mut with)
             .expect("render");
+        renderer
+            .render_user_frame(&mut targets, &person_frame(&pose, &[]), &mut without)
+            .expect("render");
+        // The frame is the same with the person as without.
+        assert!(with == without, "{what}: the person changed the frame");
         let inside = (0..(SIZE * SIZE) as usize)
             .filter(|&i| floor_at(&pose, i).is_some_and(&shadowed))
             .count();
-        let dark = dark_in(&out, &light, &shadowed);
         assert!(
-            (what == "held light" || inside > 1500) && dark < 50,
-            "{what}: {dark} of {inside} pixels behind the person are dark"
+            what == "held light" || inside > 1500,
+            "{what}: {inside} pixels behind the person"
         );
+        assert!(dark_in(&with, &light, &shadowed) < 50, "{what}");
     }
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -987,7 +992,6 @@ fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_
 fn people_moving_redraw_the_maps_at_most_people_hz_times_a_second() {
     use super::imposter_pass::{BODY_LAYER, Imposter};
     use crate::imposter::Card;
-    use std::time::{Duration, Instant};
     let dir = std::env::temp_dir().join(format!("mrdome-people-hz-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let lights = serde_json::json!([{"kind": "spot", "id": "s", "position": [-1.2, 2.2, 0.2], "direction": [1.0, -1.2, -0.3], "color": [1.0, 1.0, 1.0], "intensity": 8.0, "beam_degrees": 110.0, "shadows": true}]);
@@ -1017,14 +1021,14 @@ fn people_moving_redraw_the_maps_at_most_people_hz_times_a_second() {
     );
     assert_eq!(drawn(&person(-0.25)), 0, "too soon after the last change");
     assert_eq!(drawn(&person(-0.25)), 0);
-    // Half a second on, the newest people are taken (here given ahead of the frame's own).
-    let lights = renderer.scene_pass.as_ref().expect("a mesh pass").lights();
-    lights.set_people(
-        &person(-0.2),
-        false,
-        Instant::now() + Duration::from_millis(600),
+    // Once the interval is over, a later frame brings the newest people, once.
+    std::thread::sleep(std::time::Duration::from_millis(600));
+    assert_eq!(
+        drawn(&person(-0.25)),
+        1,
+        "redrawn once the interval is over"
     );
-    assert_eq!(drawn(&person(-0.2)), 1, "redrawn once the interval is over");
+    assert_eq!(drawn(&person(-0.25)), 0, "and not again while nobody moves");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -74,10 +74,11 @@ fn dark_guard(keyer: &Keyer) -> [[f32; 4]; 64] {
 }
 
 /// Bytes of a buffer of `width` x `height` pixels that the key pass binds: whole vec4s (the
-/// shader reads and writes four pixels per element), so the last pixels of an odd size are in
-/// range.
+/// shaders read and write four pixels per element), and one more, so that a group of four
+/// starting at the last row's last pixels (`color_stats_buffer.wgsl`, widths that are not a
+/// multiple of 4) stays in range.
 pub fn pixel_buffer_bytes(width: u32, height: u32) -> u64 {
-    (u64::from(width) * u64::from(height) * 4).next_multiple_of(16)
+    (u64::from(width) * u64::from(height) * 4).next_multiple_of(16) + 16
 }
 
 /// The exact sRGB decode of every 8-bit code, four to an element.
