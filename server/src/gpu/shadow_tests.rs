@@ -1082,3 +1082,68 @@ fn dark_in(
         })
         .count()
 }
+
+#[test]
+fn a_new_silhouette_redraws_the_maps_holding_its_card_and_no_others() {
+    use super::imposter_pass::{Imposter, People};
+    use super::{Frame, TransferRequest};
+    use crate::chroma_key::{KeyParams, Keyer};
+    use crate::imposter::Card;
+    use mrdome_protocol::KeyColor;
+    let dir = std::env::temp_dir().join(format!("mrdome-recapture-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let lights = serde_json::json!([{"kind": "spot", "id": "s", "position": [-1.2, 2.2, 0.2], "direction": [1.0, -1.2, -0.3], "color": [1.0, 1.0, 1.0], "intensity": 8.0, "beam_degrees": 110.0, "shadows": true}]);
+    let scene = person_scene(&dir, lights, 0.0);
+    let gpu = super::tests::gpu();
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let mut out = Vec::new();
+    let pose = pose();
+    let key = [20u8, 210, 70];
+    let keyer = Keyer::new(KeyColor(key), KeyParams::default()).expect("keyer");
+    // All cloth but a block of real pixels.
+    let video: Vec<u8> = (0..SIZE * SIZE)
+        .flat_map(|i| {
+            let (x, y) = (i % SIZE, i / SIZE);
+            if (200..260).contains(&x) && (150..300).contains(&y) {
+                [140, 90, 80, 255]
+            } else {
+                [key[0], key[1], key[2], 255]
+            }
+        })
+        .collect();
+    let card = Card::facing([-0.3, 1.4, -0.2], 0.0, [0.4, 3.0, 2.0]);
+    // The person in the spot's map has layer 5; layer 7 is someone else, elsewhere.
+    let casters = [Imposter { card, layer: 5 }];
+    let mut drawn = |captures: &[Imposter]| {
+        let frame = Frame {
+            camera_rgba: Some(&video),
+            pose: &pose,
+            keyer: Some(&keyer),
+            people: People {
+                imposters: &[],
+                captures,
+                casters: &casters,
+            },
+            transfer: &TransferRequest::OFF,
+        };
+        renderer
+            .render_user_frame(&mut targets, &frame, &mut out)
+            .expect("render")
+            .shadow_layers_drawn
+    };
+    assert_eq!(drawn(&[]), 1, "the first frame draws the map");
+    assert_eq!(drawn(&[]), 0, "nothing changed");
+    assert_eq!(
+        drawn(&[Imposter { card, layer: 7 }]),
+        0,
+        "a silhouette of nobody in the map"
+    );
+    assert_eq!(
+        drawn(&[Imposter { card, layer: 5 }]),
+        1,
+        "the silhouette of the person in the map, captured in this very frame"
+    );
+    assert_eq!(drawn(&[]), 0, "and not again");
+    std::fs::remove_dir_all(&dir).ok();
+}
