@@ -4,11 +4,13 @@
 
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
-    CameraFrameHeader, ClientMessage, ColorTransferUpdate, ErrorCode, Hello, KeyColor,
-    OutputFormat, PixelFormat, ServerMessage,
+    CameraFrameHeader, ClientMessage, ColorTransferUpdate, ErrorCode, PixelFormat, ServerMessage,
 };
 use mrdome_server::config::Config;
-use mrdome_tests::{demo_scene, next_event, start_server_with, unkeyed_demo_scene};
+use mrdome_tests::{demo_scene, join, next_event, start_server_with, unkeyed_demo_scene};
+
+/// Every user's key colour here.
+const KEY: [u8; 3] = [0, 200, 60];
 
 const W: u32 = 320;
 const H: u32 = 240;
@@ -50,19 +52,13 @@ async fn frame(client: &mut Client, sequence: u64, video: &[u8]) -> Vec<u8> {
     }
 }
 
-async fn join(server: &mrdome_server::server::RunningServer, name: &str) -> Client {
-    let hello =
-        Hello::new("demo", name, KeyColor::new(0, 200, 60)).with_output(OutputFormat::Rgba8);
-    Client::connect(&server.ws_url(), hello)
-        .await
-        .expect("join")
-        .0
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_users_knobs_change_their_frames_and_nobody_elses() {
     let server = start_server_with(Config::default(), unkeyed_demo_scene()).await;
-    let (mut ann, mut bob) = (join(&server, "ann").await, join(&server, "bob").await);
+    let (mut ann, mut bob) = (
+        join(&server, "ann", KEY).await,
+        join(&server, "bob", KEY).await,
+    );
     let video = room();
 
     let ann_before = frame(&mut ann, 1, &video).await;

@@ -10,12 +10,12 @@ use std::time::Duration;
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
     CameraFrameHeader, ClientMessage, ErrorCode, Hello, Intrinsics, KeyColor, KeyUpdate,
-    OutputFormat, PixelFormat, Pose, ServerMessage,
+    PixelFormat, Pose, ServerMessage,
 };
 use mrdome_server::config::Config;
 use mrdome_server::imposter::Card;
 use mrdome_server::scene::Scene;
-use mrdome_tests::{next_event, repo_root, start_server, start_server_with};
+use mrdome_tests::{join, next_event, repo_root, start_server, start_server_with};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -97,15 +97,6 @@ fn header(sequence: u64, pose: Pose) -> CameraFrameHeader {
         height: H,
         payload_len: W * H * 4,
     }
-}
-
-async fn join(server: &mrdome_server::server::RunningServer, name: &str, key: [u8; 3]) -> Client {
-    let [r, g, b] = key;
-    let hello = Hello::new("demo", name, KeyColor::new(r, g, b)).with_output(OutputFormat::Rgba8);
-    Client::connect(&server.ws_url(), hello)
-        .await
-        .expect("join")
-        .0
 }
 
 async fn rendered(client: &mut Client, sequence: u64, pose: Pose, video: &[u8]) -> Vec<u8> {

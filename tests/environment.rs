@@ -8,12 +8,12 @@ use std::time::Duration;
 
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
-    CameraFrameHeader, EnvironmentFormat, EnvironmentFrameHeader, ErrorCode, Hello, KeyColor,
-    OutputFormat, PixelFormat, Pose, ServerMessage,
+    CameraFrameHeader, EnvironmentFormat, EnvironmentFrameHeader, ErrorCode, PixelFormat, Pose,
+    ServerMessage,
 };
 use mrdome_server::config::Config;
 use mrdome_server::scene::Scene;
-use mrdome_tests::{next_event, repo_root, start_server, start_server_with};
+use mrdome_tests::{join, next_event, repo_root, start_server, start_server_with};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -31,15 +31,6 @@ fn scene() -> Arc<Scene> {
         env.smoothing_half_life_s = 0.0;
     }
     Arc::new(scene)
-}
-
-async fn join(server: &mrdome_server::server::RunningServer, name: &str) -> Client {
-    let hello = Hello::new("demo", name, KeyColor::new(KEY[0], KEY[1], KEY[2]))
-        .with_output(OutputFormat::Rgba8);
-    Client::connect(&server.ws_url(), hello)
-        .await
-        .expect("join")
-        .0
 }
 
 async fn rendered(client: &mut Client, sequence: u64, pose: Pose, video: &[u8]) -> Vec<u8> {
@@ -86,8 +77,8 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
         .project(scene.world_bounds_centre(0).expect("the bunny"))
         .expect("the bunny is in view");
     let server = start_server_with(Config::default(), Arc::clone(&scene)).await;
-    let mut viewer = join(&server, "viewer").await;
-    let mut camera = join(&server, "ladybug").await;
+    let mut viewer = join(&server, "viewer", KEY).await;
+    let mut camera = join(&server, "ladybug", KEY).await;
 
     // Real things are in front of virtual ones (the table's phantom gives no depth), so the
     // camera sees cloth where the bunny is and the grey table everywhere else: the bunny's
@@ -295,7 +286,7 @@ fn capture_args(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_scene_without_environment_light_refuses_captures() {
     let server = start_server(Config::default()).await;
-    let mut camera = join(&server, "ladybug").await;
+    let mut camera = join(&server, "ladybug", KEY).await;
     let refused = capture(&mut camera, uniform_capture(1, [1.0, 1.0, 1.0])).await;
     let ServerMessage::Error(error) = refused else {
         panic!("expected a refusal, got {refused:?}");

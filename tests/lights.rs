@@ -7,12 +7,15 @@ use std::sync::Arc;
 
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
-    CameraFrameHeader, ClientMessage, ErrorCode, Hello, Intrinsics, KeyColor, LightSpec,
-    OutputFormat, PixelFormat, Pose, ServerMessage,
+    CameraFrameHeader, ClientMessage, ErrorCode, Intrinsics, LightSpec, PixelFormat, Pose,
+    ServerMessage,
 };
 use mrdome_server::config::Config;
 use mrdome_server::scene::Scene;
-use mrdome_tests::{next_event, repo_root, start_server_with};
+use mrdome_tests::{join, next_event, repo_root, start_server_with};
+
+/// Every user's key colour here.
+const KEY: [u8; 3] = [0, 200, 60];
 
 const W: u32 = 320;
 const H: u32 = 240;
@@ -44,15 +47,6 @@ fn pose(from: [f32; 3]) -> Pose {
         Intrinsics::from_vertical_fov(W, H, 60.0),
     )
     .expect("pose")
-}
-
-async fn join(server: &mrdome_server::server::RunningServer, name: &str) -> Client {
-    let hello =
-        Hello::new("demo", name, KeyColor::new(0, 200, 60)).with_output(OutputFormat::Rgba8);
-    Client::connect(&server.ws_url(), hello)
-        .await
-        .expect("join")
-        .0
 }
 
 /// The rendered colour at the box's top face (green channel), as `pose` sees it over a black
@@ -105,8 +99,8 @@ fn lamp(position: [f32; 3], intensity: f32) -> LightSpec {
 async fn a_light_one_user_moves_moves_in_both_users_next_frames() {
     let server = start_server_with(Config::default(), scene()).await;
     let (ann_pose, bob_pose) = (pose([0.0, 1.6, 2.0]), pose([1.8, 1.4, -1.0]));
-    let mut ann = join(&server, "ann").await;
-    let mut bob = join(&server, "bob").await;
+    let mut ann = join(&server, "ann", KEY).await;
+    let mut bob = join(&server, "bob", KEY).await;
     let ann_before = box_top(&mut ann, 1, ann_pose).await;
     let bob_before = box_top(&mut bob, 1, bob_pose).await;
     assert!(
@@ -196,8 +190,8 @@ async fn a_flashlight_follows_its_user_and_the_wand_names_what_it_points_at() {
     let scene = Arc::new(Scene::from_json_str(json, &repo_root().join("scenes")).expect("scene"));
     let server = start_server_with(Config::default(), scene).await;
     let (ann_pose, bob_pose) = (pose([0.0, 1.6, 2.0]), pose([1.8, 1.4, -1.0]));
-    let mut ann = join(&server, "ann").await;
-    let mut bob = join(&server, "bob").await;
+    let mut ann = join(&server, "ann", KEY).await;
+    let mut bob = join(&server, "bob", KEY).await;
     assert_eq!(box_top(&mut ann, 1, ann_pose).await, 0, "a dark room");
 
     // Ann switches her flashlight on: it lights what she looks at, for Bob too.
@@ -239,7 +233,7 @@ async fn a_flashlight_follows_its_user_and_the_wand_names_what_it_points_at() {
         matches!(bob_pick, ServerMessage::Picked { hit: Some(_) }),
         "{bob_pick:?}"
     );
-    let mut cara = join(&server, "cara").await;
+    let mut cara = join(&server, "cara", KEY).await;
     let refused = answer(&mut cara, ClientMessage::Pick { pixel: None }).await;
     assert!(
         matches!(&refused, ServerMessage::Error(e) if e.code == ErrorCode::BadMessage),
@@ -283,8 +277,8 @@ async fn a_person_between_a_virtual_light_and_a_virtual_box_darkens_it() {
     // Eyes at 1.6 m, half-way from the lamp to the box: the card reaches 1.75 m, the line
     // from the lamp to the box's top passes 1.5 m up there.
     let bob_between = pose([-0.75, 1.6, 0.0]);
-    let mut ann = join(&server, "ann").await;
-    let mut bob = join(&server, "bob").await;
+    let mut ann = join(&server, "ann", KEY).await;
+    let mut bob = join(&server, "bob", KEY).await;
     box_top_over(&mut bob, 1, bob_aside, &cloth).await;
     let lit = box_top_over(&mut ann, 1, ann_pose, &cloth).await;
     assert!(lit > 60, "the lamp lights the box's top: {lit}");

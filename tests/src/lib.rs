@@ -1,5 +1,5 @@
 //! Helpers shared by the end-to-end tests: a server in-process on port 0 with the demo scene,
-//! raw HTTP GETs, frame analysis, and tolerant image comparison that writes `actual` and
+//! joining it, raw HTTP GETs, frame analysis, and tolerant image comparison that writes `actual` and
 //! `difference` PNGs when it fails.
 
 use std::path::{Path, PathBuf};
@@ -50,6 +50,18 @@ pub async fn next_event(client: &mut mrdome_protocol::Client) -> mrdome_protocol
         .await
         .expect("an answer within 30 s")
         .expect("event")
+}
+
+/// Joins the `demo` session of `server` as `name` with key colour `key`, frames returned as raw
+/// RGBA8 (the tests read pixels).
+pub async fn join(server: &RunningServer, name: &str, key: [u8; 3]) -> mrdome_protocol::Client {
+    let [r, g, b] = key;
+    let hello = mrdome_protocol::Hello::new("demo", name, mrdome_protocol::KeyColor::new(r, g, b))
+        .with_output(mrdome_protocol::OutputFormat::Rgba8);
+    mrdome_protocol::Client::connect(&server.ws_url(), hello)
+        .await
+        .expect("join")
+        .0
 }
 
 /// A plain HTTP/1.1 GET; returns the status code and body.
