@@ -336,6 +336,10 @@ impl ImposterPass {
             },
         );
         let caster_layout = cards_layout(device, true);
+        // Group 0 is the shadow pass's layer group, which `LightsGpu` binds before the cards
+        // are drawn (and rebuilds with its lights): an identical layout made here is
+        // compatible with it (WebGPU compares layouts by their entries), so this pipeline
+        // outlives any one `LightsGpu`.
         let caster = card_pipeline(
             device,
             &module,
