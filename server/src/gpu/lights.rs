@@ -522,6 +522,17 @@ impl LightsGpu {
         count
     }
 
+    /// Forgets what the shadow maps hold (a frame that recorded them failed): the next frame
+    /// uploads the lights and draws every map again.
+    pub fn forget_drawn(&self) {
+        self.drawn
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter_mut()
+            .for_each(|layer| *layer = None);
+        self.stale.store(true, Ordering::Release);
+    }
+
     /// The uniform for `lights` with `people` casting shadows in the virtual ones, and what
     /// each shadow-map layer holds.
     fn uniform(

@@ -588,8 +588,14 @@ impl Renderer {
         }
         let submission = self.queue.submit([encoder.finish()]);
         // Validation errors are known once the submit returns; stop before waiting on work
-        // that the GPU has refused.
-        scopes.pop()?;
+        // that the GPU has refused. Shadow maps this frame meant to draw are then not drawn:
+        // the next frame draws them all again.
+        if let Err(err) = scopes.pop() {
+            if let Some(pass) = &self.scene_pass {
+                pass.lights().forget_drawn();
+            }
+            return Err(err.into());
+        }
         targets.upload.request_map();
         targets.readback.request_map();
         self.device.poll(wgpu::PollType::Wait {

@@ -1147,3 +1147,36 @@ fn a_new_silhouette_redraws_the_maps_holding_its_card_and_no_others() {
     assert_eq!(drawn(&[]), 0, "and not again");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn after_a_failed_frame_the_next_one_draws_every_map_again() {
+    let dir = std::env::temp_dir().join(format!("mrdome-forget-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let lights = serde_json::json!([
+        {"kind": "point", "id": "p", "position": [-1.2, 2.2, 0.2], "color": [1.0, 1.0, 1.0], "intensity": 8.0, "shadows": true},
+        {"kind": "directional", "id": "d", "direction": [1.0, -1.6, -0.2], "color": [1.0, 1.0, 1.0], "intensity": 1.0, "shadows": true}
+    ]);
+    let scene = person_scene(&dir, lights, 0.0);
+    let gpu = super::tests::gpu();
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let mut out = Vec::new();
+    let pose = pose();
+    let mut drawn = || {
+        renderer
+            .render_user_frame(&mut targets, &person_frame(&pose, &[]), &mut out)
+            .expect("render")
+            .shadow_layers_drawn
+    };
+    assert_eq!(drawn(), 7, "a cube and a directional map");
+    assert_eq!(drawn(), 0);
+    // What the renderer does when a frame's submission is refused.
+    renderer
+        .scene_pass
+        .as_ref()
+        .expect("a mesh pass")
+        .lights()
+        .forget_drawn();
+    assert_eq!(drawn(), 7);
+    std::fs::remove_dir_all(&dir).ok();
+}
