@@ -119,17 +119,13 @@ impl ColorStatsTargets {
     }
 
     /// Writes the frame's params into `block`, which is copied to the uniforms at the params
-    /// offset.
-    pub fn write_params(block: &mut [u8], plan: &Plan, reduce: &ReduceParams) {
+    /// offset: `plan` reading this user's camera frame (its row pitch, set here).
+    pub fn write_params(&self, block: &mut [u8], plan: &Plan, reduce: &ReduceParams) {
+        let stats = plan.with_pitch(self.pitch).params;
         let reduce = bytemuck::bytes_of(reduce);
-        let stats = bytemuck::bytes_of(&plan.params);
+        let stats = bytemuck::bytes_of(&stats);
         block[..reduce.len()].copy_from_slice(reduce);
         block[256..256 + stats.len()].copy_from_slice(stats);
-    }
-
-    /// `plan` reading this user's camera buffer (its row pitch).
-    pub fn plan_for(&self, plan: Plan) -> Plan {
-        plan.with_pitch(self.pitch)
     }
 
     /// Records stage 1 and stage 2 in one compute pass (the camera buffer, or the camera

@@ -16,7 +16,6 @@ use std::time::Instant;
 use mrdome_protocol::{ColorTransferMode, Pose};
 
 use super::color_stats::{self, ColorStatsPass, Plan};
-use super::color_targets::ColorStatsTargets;
 use super::composite::{self, CompositeParams, CompositePass};
 use super::fire_pass::FirePass;
 use super::frame::{Frame, FrameReport, RenderSource, RenderTimings};
@@ -419,10 +418,7 @@ impl Renderer {
             && targets.people.is_some()
             && ImposterPass::draws(people.imposters);
         let color = (transfer.enabled && camera_rgba.is_some() && render_present).then(|| {
-            let plan =
-                targets
-                    .color
-                    .plan_for(color_stats::plan(width, height, transfer.stride, drawn));
+            let plan = color_stats::plan(width, height, transfer.stride, drawn);
             if keys_frame { plan.keyed() } else { plan }
         });
         let moves_video = color.is_some() && transfer.mode == ColorTransferMode::VideoToRender;
@@ -681,11 +677,9 @@ impl Renderer {
         );
         if let Some(plan) = color {
             let reduce = super::transfer::reduce_params(frame.transfer, plan.partial_count);
-            ColorStatsTargets::write_params(
-                &mut block[COLOR_PARAMS_OFFSET as usize..],
-                plan,
-                &reduce,
-            );
+            targets
+                .color
+                .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], plan, &reduce);
         }
         targets.upload.write(0, &block)?;
         if let Some(camera) = camera_rgba {

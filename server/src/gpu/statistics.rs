@@ -176,7 +176,7 @@ impl Renderer {
         let params_bytes = COLOR_PARAMS_BYTES;
         let mut block = [0u8; COLOR_PARAMS_BYTES as usize];
         let reduce = super::transfer::reduce_params(transfer, plan.partial_count);
-        ColorStatsTargets::write_params(&mut block, &plan, &reduce);
+        targets.color.write_params(&mut block, &plan, &reduce);
         targets.readback.reset(&self.device)?;
         targets.upload.ensure_mapped(&self.device)?;
         targets.upload.write(0, &block)?;
