@@ -3,11 +3,9 @@
 //! leaves every other user's frames exactly as they were.
 
 use mrdome_protocol::client::{Client, ServerEvent};
-use mrdome_protocol::{
-    CameraFrameHeader, ClientMessage, ColorTransferUpdate, ErrorCode, PixelFormat, ServerMessage,
-};
+use mrdome_protocol::{ClientMessage, ColorTransferUpdate, ErrorCode, ServerMessage};
 use mrdome_server::config::Config;
-use mrdome_tests::{demo_scene, join, next_event, start_server_with, unkeyed_demo_scene};
+use mrdome_tests::{demo_scene, join, next_event, rendered, start_server_with, unkeyed_demo_scene};
 
 /// Every user's key colour here.
 const KEY: [u8; 3] = [0, 200, 60];
@@ -26,30 +24,9 @@ fn room() -> Vec<u8> {
         .collect()
 }
 
-fn header(sequence: u64) -> CameraFrameHeader {
-    CameraFrameHeader {
-        sequence,
-        capture_time_us: sequence * 33_000,
-        pose: demo_scene().default_pose(W, H),
-        format: PixelFormat::Rgba8,
-        width: W,
-        height: H,
-        payload_len: W * H * 4,
-    }
-}
-
 async fn frame(client: &mut Client, sequence: u64, video: &[u8]) -> Vec<u8> {
-    client
-        .send_frame(&header(sequence), video)
-        .await
-        .expect("send");
-    match next_event(client).await {
-        ServerEvent::Frame(f) => {
-            assert_eq!(f.header.sequence, sequence);
-            f.payload.to_vec()
-        }
-        other => panic!("expected frame {sequence}, got {other:?}"),
-    }
+    let pose = demo_scene().default_pose(W, H);
+    rendered(client, sequence, pose, (W, H), video).await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

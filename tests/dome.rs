@@ -9,13 +9,14 @@ use std::time::Duration;
 
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
-    CameraFrameHeader, ClientMessage, ErrorCode, Hello, Intrinsics, KeyColor, KeyUpdate,
-    PixelFormat, Pose, ServerMessage,
+    ClientMessage, ErrorCode, Hello, Intrinsics, KeyColor, KeyUpdate, Pose, ServerMessage,
 };
 use mrdome_server::config::Config;
 use mrdome_server::imposter::Card;
 use mrdome_server::scene::Scene;
-use mrdome_tests::{join, next_event, repo_root, start_server, start_server_with};
+use mrdome_tests::{
+    join, next_event, rendered, repo_root, rgba_header, start_server, start_server_with,
+};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -87,35 +88,6 @@ fn camera_frame(key: [u8; 3], rect: [u32; 4]) -> Vec<u8> {
         .collect()
 }
 
-fn header(sequence: u64, pose: Pose) -> CameraFrameHeader {
-    CameraFrameHeader {
-        sequence,
-        capture_time_us: sequence * 33_000,
-        pose,
-        format: PixelFormat::Rgba8,
-        width: W,
-        height: H,
-        payload_len: W * H * 4,
-    }
-}
-
-async fn rendered(client: &mut Client, sequence: u64, pose: Pose, video: &[u8]) -> Vec<u8> {
-    client
-        .send_frame(&header(sequence, pose), video)
-        .await
-        .expect("send");
-    loop {
-        match next_event(client).await {
-            ServerEvent::Frame(f) => {
-                assert_eq!(f.header.sequence, sequence);
-                return f.payload.to_vec();
-            }
-            ServerEvent::Message(ServerMessage::Key { .. }) => {}
-            other => panic!("expected frame {sequence}, got {other:?}"),
-        }
-    }
-}
-
 fn pixel(rgba: &[u8], [x, y]: [f64; 2]) -> [u8; 3] {
     let i = (y as usize * W as usize + x as usize) * 4;
     [rgba[i], rgba[i + 1], rgba[i + 2]]
@@ -156,8 +128,8 @@ async fn each_person_keeps_the_other_and_depth_orders_them_against_virtual_boxes
     let bob_video = camera_frame(BOB_KEY, ann_in_bob);
     // Twice: the second frame also draws the silhouette captured by the first.
     for round in 0..2u64 {
-        let ann_out = rendered(&mut ann, 1 + round, ann_pose, &ann_video).await;
-        let bob_out = rendered(&mut bob, 1 + round, bob_pose, &bob_video).await;
+        let ann_out = rendered(&mut ann, 1 + round, ann_pose, (W, H), &ann_video).await;
+        let bob_out = rendered(&mut bob, 1 + round, bob_pose, (W, H), &bob_video).await;
 
         // Own cloth replaced: no key colour comes back, the backdrop shows in the corners.
         for (out, key, who) in [(&ann_out, ANN_KEY, "ann"), (&bob_out, BOB_KEY, "bob")] {
@@ -271,7 +243,7 @@ async fn grey_keys_are_refused_and_calibration_finds_the_cloth() {
         })
         .collect();
     let pose = mrdome_tests::demo_scene().default_pose(W, H);
-    ann.send_frame(&header(7, pose), &cloth)
+    ann.send_frame(&rgba_header(7, pose, (W, H)), &cloth)
         .await
         .expect("send");
     let mut calibrated = None;

@@ -7,13 +7,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use mrdome_protocol::client::{Client, ServerEvent};
-use mrdome_protocol::{
-    CameraFrameHeader, EnvironmentFormat, EnvironmentFrameHeader, ErrorCode, PixelFormat, Pose,
-    ServerMessage,
-};
+use mrdome_protocol::{EnvironmentFormat, EnvironmentFrameHeader, ErrorCode, ServerMessage};
 use mrdome_server::config::Config;
 use mrdome_server::scene::Scene;
-use mrdome_tests::{join, next_event, repo_root, start_server, start_server_with};
+use mrdome_tests::{join, next_event, rendered, repo_root, start_server, start_server_with};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -31,23 +28,6 @@ fn scene() -> Arc<Scene> {
         env.smoothing_half_life_s = 0.0;
     }
     Arc::new(scene)
-}
-
-async fn rendered(client: &mut Client, sequence: u64, pose: Pose, video: &[u8]) -> Vec<u8> {
-    let header = CameraFrameHeader {
-        sequence,
-        capture_time_us: sequence * 33_000,
-        pose,
-        format: PixelFormat::Rgba8,
-        width: W,
-        height: H,
-        payload_len: W * H * 4,
-    };
-    client.send_frame(&header, video).await.expect("send");
-    match next_event(client).await {
-        ServerEvent::Frame(f) => f.payload.to_vec(),
-        other => panic!("expected frame {sequence}, got {other:?}"),
-    }
 }
 
 /// Sends a capture and returns the server's answer.
@@ -86,7 +66,7 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
     let cloth: Vec<u8> = (0..W * H)
         .flat_map(|_| [KEY[0], KEY[1], KEY[2], 255])
         .collect();
-    let bare = rendered(&mut viewer, 1, pose, &cloth).await;
+    let bare = rendered(&mut viewer, 1, pose, (W, H), &cloth).await;
     let on_bunny: Vec<bool> = bare
         .chunks_exact(4)
         .map(|p| {
@@ -112,7 +92,7 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
         .collect();
 
     // Grace Cathedral: warm white light on the bunny, a grey shadow on the table.
-    let before = rendered(&mut viewer, 2, pose, &video).await;
+    let before = rendered(&mut viewer, 2, pose, (W, H), &video).await;
     let lit = pixel(&before, bunny);
     assert!(
         lit.iter().all(|&c| c > 40),
@@ -150,7 +130,7 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
         "{coefficients:?}"
     );
 
-    let after = rendered(&mut viewer, 3, pose, &video).await;
+    let after = rendered(&mut viewer, 3, pose, (W, H), &video).await;
     let [r, g, b] = pixel(&after, bunny);
     assert!(
         r > 40 && g == 0 && b == 0,
@@ -193,7 +173,7 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
     assert_eq!(error.code, ErrorCode::UndecodableImage);
     assert!(!error.fatal);
     assert!(error.message.contains("NaN"), "{}", error.message);
-    let still = rendered(&mut viewer, 4, pose, &video).await;
+    let still = rendered(&mut viewer, 4, pose, (W, H), &video).await;
     assert_eq!(pixel(&still, bunny), [r, g, b]);
 
     // A Radiance file whose size is not the header's is refused before it is decoded.
@@ -232,7 +212,7 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
         matches!(answer, ServerMessage::Environment { .. }),
         "{answer:?}"
     );
-    let back = rendered(&mut viewer, 5, pose, &video).await;
+    let back = rendered(&mut viewer, 5, pose, (W, H), &video).await;
     let restored = pixel(&back, bunny);
     assert!(
         restored.iter().zip(&lit).all(|(a, b)| a.abs_diff(*b) <= 1),

@@ -6,13 +6,10 @@
 use std::sync::Arc;
 
 use mrdome_protocol::client::{Client, ServerEvent};
-use mrdome_protocol::{
-    CameraFrameHeader, ClientMessage, ErrorCode, Intrinsics, LightSpec, PixelFormat, Pose,
-    ServerMessage,
-};
+use mrdome_protocol::{ClientMessage, ErrorCode, Intrinsics, LightSpec, Pose, ServerMessage};
 use mrdome_server::config::Config;
 use mrdome_server::scene::Scene;
-use mrdome_tests::{join, next_event, repo_root, start_server_with};
+use mrdome_tests::{join, next_event, rendered, repo_root, start_server_with};
 
 /// Every user's key colour here.
 const KEY: [u8; 3] = [0, 200, 60];
@@ -57,22 +54,9 @@ async fn box_top(client: &mut Client, sequence: u64, pose: Pose) -> u8 {
 
 /// [`box_top`] over the camera frame `video`.
 async fn box_top_over(client: &mut Client, sequence: u64, pose: Pose, video: &[u8]) -> u8 {
-    let header = CameraFrameHeader {
-        sequence,
-        capture_time_us: sequence,
-        pose,
-        format: PixelFormat::Rgba8,
-        width: W,
-        height: H,
-        payload_len: W * H * 4,
-    };
-    client.send_frame(&header, video).await.expect("send");
-    let frame = match next_event(client).await {
-        ServerEvent::Frame(f) => f,
-        other => panic!("expected frame {sequence}, got {other:?}"),
-    };
+    let frame = rendered(client, sequence, pose, (W, H), video).await;
     let [x, y] = pose.project([0.0, 0.5, 0.0]).expect("box top in view");
-    frame.payload[((y as u32 * W + x as u32) * 4 + 1) as usize]
+    frame[((y as u32 * W + x as u32) * 4 + 1) as usize]
 }
 
 async fn answer(client: &mut Client, message: ClientMessage) -> ServerMessage {

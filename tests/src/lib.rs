@@ -1,6 +1,6 @@
 //! Helpers shared by the end-to-end tests: a server in-process on port 0 with the demo scene,
-//! joining it, raw HTTP GETs, frame analysis, and tolerant image comparison that writes `actual` and
-//! `difference` PNGs when it fails.
+//! joining it, sending a frame and taking its render, raw HTTP GETs, frame analysis, and
+//! tolerant image comparison that writes `actual` and `difference` PNGs when it fails.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
@@ -62,6 +62,50 @@ pub async fn join(server: &RunningServer, name: &str, key: [u8; 3]) -> mrdome_pr
         .await
         .expect("join")
         .0
+}
+
+/// The header of RGBA8 camera frame `sequence` of `width` x `height`, captured at `pose`, at
+/// 30 frames a second.
+pub fn rgba_header(
+    sequence: u64,
+    pose: mrdome_protocol::Pose,
+    (width, height): (u32, u32),
+) -> mrdome_protocol::CameraFrameHeader {
+    mrdome_protocol::CameraFrameHeader {
+        sequence,
+        capture_time_us: sequence * 33_000,
+        pose,
+        format: mrdome_protocol::PixelFormat::Rgba8,
+        width,
+        height,
+        payload_len: width * height * 4,
+    }
+}
+
+/// Sends `video` (RGBA8, `width` x `height`) as frame `sequence`, captured at `pose`, and
+/// returns the rendered frame's pixels, checking that it is that frame's answer. A `key`
+/// message (what the server says after a calibration) is passed over.
+pub async fn rendered(
+    client: &mut mrdome_protocol::Client,
+    sequence: u64,
+    pose: mrdome_protocol::Pose,
+    (width, height): (u32, u32),
+    video: &[u8],
+) -> Vec<u8> {
+    let header = rgba_header(sequence, pose, (width, height));
+    client.send_frame(&header, video).await.expect("send");
+    loop {
+        match next_event(client).await {
+            mrdome_protocol::ServerEvent::Frame(f) => {
+                assert_eq!(f.header.sequence, sequence);
+                return f.payload.to_vec();
+            }
+            mrdome_protocol::ServerEvent::Message(mrdome_protocol::ServerMessage::Key {
+                ..
+            }) => {}
+            other => panic!("expected frame {sequence}, got {other:?}"),
+        }
+    }
 }
 
 /// A plain HTTP/1.1 GET; returns the status code and body.
