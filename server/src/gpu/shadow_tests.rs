@@ -15,6 +15,13 @@ const ALBEDO: f64 = 0.5;
 const INTENSITY: f64 = 3.0;
 const GREY: u8 = 200;
 
+/// A renderer of `scene` on the shared GPU and its targets for `SIZE` x `SIZE` frames.
+fn renderer_at_size(scene: &Scene) -> (Renderer, super::FrameTargets) {
+    let renderer = Renderer::new(&super::tests::gpu(), scene).expect("renderer");
+    let targets = renderer.targets(SIZE, SIZE).expect("targets");
+    (renderer, targets)
+}
+
 /// A box of half-size `half` centred at `centre`.
 #[derive(Clone, Copy)]
 struct Box3 {
@@ -388,9 +395,7 @@ fn lit_scene(dir: &std::path::Path, cube: Option<Box3>, lights: serde_json::Valu
 /// largest difference in 8-bit levels and the number of pixels compared.
 fn compare_floor(scene: &Scene, cube: Option<Box3>, margin: f64) -> (u8, usize) {
     use crate::lights::Emitter;
-    let gpu = super::tests::gpu();
-    let renderer = Renderer::new(&gpu, scene).expect("renderer");
-    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let (renderer, mut targets) = renderer_at_size(scene);
     let mut out = Vec::new();
     renderer
         .render(&mut targets, None, &pose(), &mut out)
@@ -659,9 +664,7 @@ fn a_virtual_spot_adds_its_light_to_the_real_floor_except_in_the_box_shadow() {
     let crate::lights::Emitter::Spot { position, .. } = light.emitter else {
         panic!("a spot");
     };
-    let gpu = super::tests::gpu();
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
-    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let (renderer, mut targets) = renderer_at_size(&scene);
     let grey = 90u8;
     let video = [grey, grey, grey, 255].repeat((SIZE * SIZE) as usize);
     let mut out = Vec::new();
@@ -885,9 +888,7 @@ fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_
             casters[0].card.turned_toward(toward.to_array())
         };
         let shadowed = |p: DVec3| body_blocks(&body, &card, p, toward, at_infinity);
-        let gpu = super::tests::gpu();
-        let renderer = Renderer::new(&gpu, &scene).expect("renderer");
-        let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+        let (renderer, mut targets) = renderer_at_size(&scene);
         let mut out = Vec::new();
         let first = renderer
             .render_user_frame(&mut targets, &person_frame(&pose, &casters), &mut out)
@@ -964,9 +965,7 @@ fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_
         };
         let card = casters[0].card.turned_toward(position);
         let shadowed = |p: DVec3| body_blocks(&body, &card, p, DVec3::from(position), false);
-        let gpu = super::tests::gpu();
-        let renderer = Renderer::new(&gpu, &scene).expect("renderer");
-        let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+        let (renderer, mut targets) = renderer_at_size(&scene);
         let (mut with, mut without) = (Vec::new(), Vec::new());
         renderer
             .render_user_frame(&mut targets, &person_frame(&pose, &casters), &mut with)
@@ -994,12 +993,10 @@ fn people_moving_redraw_the_maps_at_most_people_hz_times_a_second() {
     use crate::imposter::Card;
     let dir = std::env::temp_dir().join(format!("mrdome-people-hz-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
-    let lights = serde_json::json!([{"kind": "spot", "id": "s", "position": [-1.2, 2.2, 0.2], "direction": [1.0, -1.2, -0.3], "color": [1.0, 1.0, 1.0], "intensity": 8.0, "beam_degrees": 110.0, "shadows": true}]);
+    let lights = one_spot();
     // Twice a second: consecutive frames are much closer together than that.
     let scene = person_scene(&dir, lights, 2.0);
-    let gpu = super::tests::gpu();
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
-    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let (renderer, mut targets) = renderer_at_size(&scene);
     let mut out = Vec::new();
     let person = |x: f64| {
         [Imposter {
@@ -1030,6 +1027,11 @@ fn people_moving_redraw_the_maps_at_most_people_hz_times_a_second() {
     );
     assert_eq!(drawn(&person(-0.25)), 0, "and not again while nobody moves");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A shadowed 110-degree spot up and to the side of the person of the people tests: one map.
+fn one_spot() -> serde_json::Value {
+    serde_json::json!([{"kind": "spot", "id": "s", "position": [-1.2, 2.2, 0.2], "direction": [1.0, -1.2, -0.3], "color": [1.0, 1.0, 1.0], "intensity": 8.0, "beam_degrees": 110.0, "shadows": true}])
 }
 
 /// An unkeyed frame from `pose` with `casters` as the people casting shadows.
@@ -1092,11 +1094,9 @@ fn a_new_silhouette_redraws_the_maps_holding_its_card_and_no_others() {
     use mrdome_protocol::KeyColor;
     let dir = std::env::temp_dir().join(format!("mrdome-recapture-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
-    let lights = serde_json::json!([{"kind": "spot", "id": "s", "position": [-1.2, 2.2, 0.2], "direction": [1.0, -1.2, -0.3], "color": [1.0, 1.0, 1.0], "intensity": 8.0, "beam_degrees": 110.0, "shadows": true}]);
+    let lights = one_spot();
     let scene = person_scene(&dir, lights, 0.0);
-    let gpu = super::tests::gpu();
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
-    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let (renderer, mut targets) = renderer_at_size(&scene);
     let mut out = Vec::new();
     let pose = pose();
     let key = [20u8, 210, 70];
@@ -1157,9 +1157,7 @@ fn after_a_failed_frame_the_next_one_draws_every_map_again() {
         {"kind": "directional", "id": "d", "direction": [1.0, -1.6, -0.2], "color": [1.0, 1.0, 1.0], "intensity": 1.0, "shadows": true}
     ]);
     let scene = person_scene(&dir, lights, 0.0);
-    let gpu = super::tests::gpu();
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
-    let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
+    let (renderer, mut targets) = renderer_at_size(&scene);
     let mut out = Vec::new();
     let pose = pose();
     let mut drawn = || {
