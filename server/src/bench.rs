@@ -343,6 +343,25 @@ pub fn run_pipeline(args: &PipelineBenchArgs) -> anyhow::Result<()> {
     print_report(&report, args.json, || report.table())
 }
 
+/// Draws a benchmark's speed-against-error `panels` into `plot` when asked, then prints the
+/// report ([`print_report`]).
+///
+/// # Errors
+/// When the plot cannot be written, or as [`print_report`].
+pub fn plot_and_print<T: serde::Serialize>(
+    report: &T,
+    plot: Option<&std::path::Path>,
+    panels: impl FnOnce() -> Vec<crate::plot::Panel>,
+    json: bool,
+    table: impl FnOnce() -> String,
+) -> anyhow::Result<()> {
+    if let Some(path) = plot {
+        crate::plot::save(&panels(), path)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    print_report(report, json, table)
+}
+
 /// Prints a benchmark's report on stdout: pretty JSON with `json`, else its `table`.
 ///
 /// # Errors

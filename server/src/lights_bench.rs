@@ -22,7 +22,7 @@ use serde::Serialize;
 
 use crate::gpu::{Gpu, Renderer, TransferRequest};
 use crate::lights::ShadowSettings;
-use crate::plot::{self, Panel, Point, Series};
+use crate::plot::{Panel, Point, Series};
 use crate::raytrace::{FrameError, Reference, compare};
 use crate::scene::Scene;
 
@@ -474,11 +474,13 @@ impl LightsBenchReport {
 /// As [`measure`], or when the output cannot be written.
 pub fn run(args: &LightsBenchArgs) -> anyhow::Result<()> {
     let report = measure(args)?;
-    if let Some(path) = &args.plot {
-        plot::save(&report.panels(), path)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    crate::bench::print_report(&report, args.json, || report.table())
+    crate::bench::plot_and_print(
+        &report,
+        args.plot.as_deref(),
+        || report.panels(),
+        args.json,
+        || report.table(),
+    )
 }
 
 #[cfg(test)]

@@ -20,7 +20,7 @@ use serde::Serialize;
 use super::synthetic::synthetic_video;
 use super::{ChannelStats, Composited, Frame, composite, relative_error};
 use crate::gpu::{Gpu, Renderer, TransferRequest};
-use crate::plot::{self, Panel, Point, Series};
+use crate::plot::{Panel, Point, Series};
 use crate::scene::Scene;
 
 const SIZES: [(u32, u32); 2] = [(640, 480), (1280, 720)];
@@ -318,11 +318,13 @@ impl ColorBenchReport {
 /// As [`measure`], or when the output cannot be written.
 pub fn run(args: &ColorBenchArgs) -> anyhow::Result<()> {
     let report = measure(args)?;
-    if let Some(path) = &args.plot {
-        plot::save(&report.panels(), path)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    crate::bench::print_report(&report, args.json, || report.table())
+    crate::bench::plot_and_print(
+        &report,
+        args.plot.as_deref(),
+        || report.panels(),
+        args.json,
+        || report.table(),
+    )
 }
 
 #[cfg(test)]
