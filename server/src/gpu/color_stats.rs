@@ -13,7 +13,6 @@
 //! matrices come from [`color_transfer::Matrices`](crate::color_transfer::Matrices) (inverses
 //! computed in f64, the log10 matrices rescaled for log2) as pipeline constants.
 
-use std::borrow::Cow;
 use std::num::NonZeroU64;
 
 use mrdome_protocol::MAX_STATS_STRIDE;
@@ -216,15 +215,8 @@ fn pipeline(
     constants: &[(String, f64)],
 ) -> wgpu::ComputePipeline {
     let constants: Vec<(&str, f64)> = constants.iter().map(|(k, v)| (k.as_str(), *v)).collect();
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(label),
-        source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(source)),
-    });
-    let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some(label),
-        bind_group_layouts: &[Some(layout)],
-        immediate_size: 0,
-    });
+    let module = super::shader_module(device, label, source);
+    let pipeline_layout = super::pipeline_layout(device, label, &[layout]);
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(label),
         layout: Some(&pipeline_layout),

@@ -6,7 +6,6 @@
 //! padding to strip, no format conversion on the CPU. The pipeline and the sRGB decode table
 //! are made once; each user's frame targets hold their own bind group.
 
-use std::borrow::Cow;
 use std::num::NonZeroU64;
 
 use super::projection::PixelRect;
@@ -199,15 +198,8 @@ impl CompositePass {
                 float_entry(9),
             ],
         });
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("composite.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::COMPOSITE)),
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("composite"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
+        let module = super::shader_module(device, "composite.wgsl", mrdome_shaders::COMPOSITE);
+        let pipeline_layout = super::pipeline_layout(device, "composite", &[&layout]);
         let lab = super::color_stats::lab_constants(&["lms_from_rgb", "rgb_from_lms", "lms_floor"]);
         let pipelines = [Transfer::None, Transfer::Render, Transfer::Video].map(|t| {
             let mut constants: Vec<(&str, f64)> =

@@ -3,8 +3,6 @@
 //! them. The particles are uploaded once per frame time (every user's view of that moment
 //! shares them); the fire's light goes through the direct lights (`gpu::lights`).
 
-use std::borrow::Cow;
-
 use super::projection::PixelRect;
 use super::scene_pass::{COLOR_FORMAT, DEPTH_FORMAT};
 use crate::fire::Particle;
@@ -31,15 +29,8 @@ impl FirePass {
         frame_layout: &wgpu::BindGroupLayout,
         particles: usize,
     ) -> Self {
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("fire.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::FIRE)),
-        });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("fire"),
-            bind_group_layouts: &[Some(frame_layout)],
-            immediate_size: 0,
-        });
+        let module = super::shader_module(device, "fire.wgsl", mrdome_shaders::FIRE);
+        let layout = super::pipeline_layout(device, "fire", &[frame_layout]);
         let attributes = wgpu::vertex_attr_array![0 => Float32x4, 1 => Float32x4];
         let additive = wgpu::BlendComponent {
             src_factor: wgpu::BlendFactor::One,

@@ -17,7 +17,6 @@
 //! the pipeline (`ImposterPass::record_shadow_cards`), make people shadow casters in
 //! virtual light (`gpu::lights`).
 
-use std::borrow::Cow;
 use std::num::NonZeroU64;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -226,11 +225,7 @@ fn card_pipeline(
     cards_layout: &wgpu::BindGroupLayout,
     depth: wgpu::DepthStencilState,
 ) -> wgpu::RenderPipeline {
-    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some("imposter"),
-        bind_group_layouts: &[Some(frame_layout), Some(cards_layout)],
-        immediate_size: 0,
-    });
+    let layout = super::pipeline_layout(device, "imposter", &[frame_layout, cards_layout]);
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some("imposter"),
         layout: Some(&layout),
@@ -317,10 +312,7 @@ impl ImposterPass {
         let (sampled, storage) = (array_view(), array_view());
 
         let draw_layout = cards_layout(device, false);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("imposter.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::IMPOSTER)),
-        });
+        let module = super::shader_module(device, "imposter.wgsl", mrdome_shaders::IMPOSTER);
         let draw = card_pipeline(
             device,
             &module,
@@ -398,15 +390,8 @@ impl ImposterPass {
                 },
             ],
         });
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("silhouette.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::SILHOUETTE)),
-        });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("silhouette capture"),
-            bind_group_layouts: &[Some(&capture_layout)],
-            immediate_size: 0,
-        });
+        let module = super::shader_module(device, "silhouette.wgsl", mrdome_shaders::SILHOUETTE);
+        let layout = super::pipeline_layout(device, "silhouette capture", &[&capture_layout]);
         let capture = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some("silhouette capture"),
             layout: Some(&layout),

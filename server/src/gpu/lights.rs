@@ -14,7 +14,6 @@
 //! light is already in the video. Both draws use the same slope-scaled depth bias; the
 //! receivers add a normal offset of one and a half texels (`lights.wgsl`).
 
-use std::borrow::Cow;
 use std::num::NonZeroU64;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -762,15 +761,8 @@ fn caster_pipeline(
     layer_layout: &wgpu::BindGroupLayout,
     mesh_layout: &wgpu::BindGroupLayout,
 ) -> wgpu::RenderPipeline {
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some("shadow.wgsl"),
-        source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::SHADOW)),
-    });
-    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some("shadow map"),
-        bind_group_layouts: &[Some(layer_layout), Some(mesh_layout)],
-        immediate_size: 0,
-    });
+    let module = super::shader_module(device, "shadow.wgsl", mrdome_shaders::SHADOW);
+    let layout = super::pipeline_layout(device, "shadow map", &[layer_layout, mesh_layout]);
     let attributes = wgpu::vertex_attr_array![0 => Float32x3];
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some("shadow map"),

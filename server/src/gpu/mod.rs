@@ -60,6 +60,28 @@ use std::time::Duration;
 
 use mrdome_protocol::PoseError;
 
+/// A WGSL module from one of `mrdome_shaders`' sources.
+fn shader_module(device: &wgpu::Device, label: &str, source: &'static str) -> wgpu::ShaderModule {
+    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(std::borrow::Cow::Borrowed(source)),
+    })
+}
+
+/// A pipeline layout of `groups` (group i is `groups[i]`), with no immediates.
+fn pipeline_layout(
+    device: &wgpu::Device,
+    label: &str,
+    groups: &[&wgpu::BindGroupLayout],
+) -> wgpu::PipelineLayout {
+    let groups: Vec<Option<&wgpu::BindGroupLayout>> = groups.iter().copied().map(Some).collect();
+    device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(label),
+        bind_group_layouts: &groups,
+        immediate_size: 0,
+    })
+}
+
 /// Longest the renderer waits for the GPU to finish a frame or a mapping before giving up on
 /// it: far beyond any frame (lavapipe renders 8192x8192 in well under this), short enough that
 /// a wedged device is reported instead of hanging the render thread.

@@ -6,7 +6,6 @@
 //! ([`PhantomShadow`](crate::scene::PhantomShadow)); this pass is made once per scene, only
 //! when it has phantoms and precomputed transfer.
 
-use std::borrow::Cow;
 use std::num::NonZeroU64;
 
 use wgpu::util::DeviceExt;
@@ -155,15 +154,8 @@ impl PhantomPass {
                 e5,
             ],
         });
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("phantom.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::PHANTOM)),
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("phantom"),
-            bind_group_layouts: &[Some(frame_layout), Some(&layout)],
-            immediate_size: 0,
-        });
+        let module = super::shader_module(device, "phantom.wgsl", mrdome_shaders::PHANTOM);
+        let pipeline_layout = super::pipeline_layout(device, "phantom", &[frame_layout, &layout]);
         let [light_count, grid, shadows] = lights.constants();
         let constants = [
             ("TRANSFER_COUNT", f64::from(count)),

@@ -7,7 +7,6 @@
 //! list, shadow maps and SH environment coefficients will be bound; shadow-map passes will be
 //! recorded before [`ScenePass::record`].
 
-use std::borrow::Cow;
 use std::num::NonZeroU64;
 use std::ops::Range;
 
@@ -369,15 +368,8 @@ impl ScenePass {
         layouts: &[&wgpu::BindGroupLayout; 3],
         constants: &[(&str, f64)],
     ) -> wgpu::RenderPipeline {
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("scene.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::SCENE)),
-        });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("scene"),
-            bind_group_layouts: &layouts.map(Some),
-            immediate_size: 0,
-        });
+        let module = super::shader_module(device, "scene.wgsl", mrdome_shaders::SCENE);
+        let layout = super::pipeline_layout(device, "scene", layouts);
         let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
         device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("scene"),

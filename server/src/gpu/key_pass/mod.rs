@@ -17,7 +17,6 @@
 
 mod standalone;
 
-use std::borrow::Cow;
 use std::num::NonZeroU64;
 
 pub use self::standalone::{KeyTimings, StandaloneKey};
@@ -224,15 +223,8 @@ impl KeyPass {
                 storage(4, false, 16),
             ],
         });
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("key.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(Cow::Borrowed(mrdome_shaders::KEY)),
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("key"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
+        let module = super::shader_module(&device, "key.wgsl", mrdome_shaders::KEY);
+        let pipeline_layout = super::pipeline_layout(&device, "key", &[&layout]);
         let pipeline = |entry: &'static str| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(entry),
