@@ -20,7 +20,7 @@ use crate::codec::JpegCodec;
 use crate::gpu::imposter_pass::{BODY_LAYER, Imposter, People};
 use crate::gpu::{Frame, Gpu, Renderer, TransferRequest};
 use crate::imposter::Card;
-use crate::scene::{MAX_FRAME_DIMENSION, Scene};
+use crate::scene::{Scene, parse_frame_size};
 
 /// Frames rendered before timing starts: pipeline caches, first mappings, allocator growth.
 const WARM_UP_FRAMES: usize = 10;
@@ -28,7 +28,7 @@ const WARM_UP_FRAMES: usize = 10;
 #[derive(Debug, clap::Args)]
 pub struct PipelineBenchArgs {
     /// Frame size, WIDTHxHEIGHT.
-    #[arg(long, default_value = "1280x720", value_parser = parse_size)]
+    #[arg(long, default_value = "1280x720", value_parser = parse_frame_size)]
     pub size: (u32, u32),
     /// Timed frames (after 10 warm-up frames).
     #[arg(long, default_value_t = 200)]
@@ -49,22 +49,6 @@ pub struct PipelineBenchArgs {
     /// Other people standing in the dome, drawn as imposters in every frame.
     #[arg(long, default_value_t = 0)]
     pub people: usize,
-}
-
-fn parse_size(text: &str) -> Result<(u32, u32), String> {
-    let parse = |s: &str| {
-        s.trim()
-            .parse::<u32>()
-            .ok()
-            .filter(|v| (1..=MAX_FRAME_DIMENSION).contains(v))
-    };
-    text.split_once(['x', 'X'])
-        .and_then(|(w, h)| Some((parse(w)?, parse(h)?)))
-        .ok_or_else(|| {
-            format!(
-                "expected WIDTHxHEIGHT with each side in 1..={MAX_FRAME_DIMENSION}, like 1280x720"
-            )
-        })
 }
 
 /// Median and 99th percentile of one stage.
@@ -384,15 +368,6 @@ pub fn print_report<T: serde::Serialize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn sizes_parse_and_bad_ones_are_refused() {
-        assert_eq!(parse_size("1280x720"), Ok((1280, 720)));
-        assert_eq!(parse_size("641X359"), Ok((641, 359)));
-        for bad in ["1280", "0x720", "x", "1280x", "99999x2", "-1x5", "axb"] {
-            assert!(parse_size(bad).is_err(), "{bad}");
-        }
-    }
 
     #[test]
     fn percentiles_use_nearest_rank() {

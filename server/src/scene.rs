@@ -93,6 +93,24 @@ mod tests;
 /// Largest frame width or height a viewpoint may ask for, in pixels.
 pub const MAX_FRAME_DIMENSION: u32 = 8192;
 
+/// Parses a frame size, `WIDTHxHEIGHT` (`x` or `X`), each side in `1..=MAX_FRAME_DIMENSION`.
+pub fn parse_frame_size(text: &str) -> Result<(u32, u32), String> {
+    let side = |s: &str| {
+        s.trim()
+            .parse::<u32>()
+            .ok()
+            .filter(|v| (1..=MAX_FRAME_DIMENSION).contains(v))
+    };
+    text.split_once(['x', 'X'])
+        .and_then(|(w, h)| Some((side(w)?, side(h)?)))
+        .ok_or_else(|| {
+            format!(
+                "{text:?} is not WIDTHxHEIGHT with each side 1 to {MAX_FRAME_DIMENSION}, \
+                 like 1280x720"
+            )
+        })
+}
+
 /// One mesh vertex as the GPU reads it (model space).
 #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]

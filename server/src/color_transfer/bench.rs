@@ -1,5 +1,6 @@
 //! `mrdome bench color`: what the colour transfer costs per frame and how far it is from the
-//! f64 reference, at 640x480 and 1280x720 and statistics strides 1, 2, 4, 8 and 16.
+//! f64 reference, at 640x480 and 1280x720 and statistics strides 1, 2, 4, 8 and 16 (or the
+//! sizes and strides asked for).
 //!
 //! Each size renders the default scene (the bunny, from the scene's viewpoint) over a
 //! camera-like frame (gradients, stripes, noise) through the server's own per-frame path,
@@ -25,6 +26,7 @@ use crate::scene::Scene;
 
 const SIZES: [(u32, u32); 2] = [(640, 480), (1280, 720)];
 const STRIDES: [u32; 5] = [1, 2, 4, 8, 16];
+const MAX_STRIDE: i64 = mrdome_protocol::MAX_STATS_STRIDE as i64;
 const WARM_UP_FRAMES: usize = 5;
 
 #[derive(Debug, clap::Args)]
@@ -41,6 +43,31 @@ pub struct ColorBenchArgs {
     /// Scene to render.
     #[arg(long, value_name = "FILE", default_value = "scenes/demo-dome.json")]
     pub scene: PathBuf,
+    /// Measure only this frame size, WIDTHxHEIGHT (repeatable; default 640x480 and 1280x720).
+    #[arg(long = "size", value_name = "WxH", value_parser = crate::scene::parse_frame_size)]
+    pub sizes: Vec<(u32, u32)>,
+    /// Measure only this statistics stride (repeatable; default 1, 2, 4, 8 and 16).
+    #[arg(long = "stride", value_name = "S",
+        value_parser = clap::value_parser!(u32).range(1..=MAX_STRIDE))]
+    pub strides: Vec<u32>,
+}
+
+impl ColorBenchArgs {
+    fn sizes(&self) -> Vec<(u32, u32)> {
+        if self.sizes.is_empty() {
+            SIZES.to_vec()
+        } else {
+            self.sizes.clone()
+        }
+    }
+
+    fn strides(&self) -> Vec<u32> {
+        if self.strides.is_empty() {
+            STRIDES.to_vec()
+        } else {
+            self.strides.clone()
+        }
+    }
 }
 
 /// One size and stride.
@@ -121,7 +148,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
     let renderer = Renderer::new(&gpu, &scene)?;
     let mut rows = Vec::new();
     let mut sizes = Vec::new();
-    for (w, h) in SIZES {
+    for (w, h) in args.sizes() {
         let video = synthetic_video(w, h, 11);
         let pose = scene.default_pose(w, h);
         let mut targets = renderer.targets(w, h)?;
@@ -154,7 +181,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
             covered_fraction: exact.render.count as f64 / (f64::from(w) * f64::from(h)),
             reference_ms: started.elapsed().as_secs_f64() * 1e3,
         });
-        for stride in STRIDES {
+        for stride in args.strides() {
             let settings = ColorTransferSettings {
                 stride,
                 ..Default::default()
@@ -282,7 +309,8 @@ impl ColorBenchReport {
         ];
         let mut stats = Vec::new();
         let mut psnr = Vec::new();
-        for ((w, h), (dark, light)) in SIZES.iter().copied().zip(colors) {
+        for (size, (dark, light)) in self.sizes.iter().zip(colors.into_iter().cycle()) {
+            let (w, h) = (size.width, size.height);
             stats.push(curve(format!("{w}x{h} video"), dark, w, h, &|r| {
                 r.video_stats_error.max(1e-9)
             }));

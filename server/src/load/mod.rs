@@ -43,7 +43,7 @@ pub struct LoadArgs {
     #[arg(long, default_value_t = 15.0)]
     pub fps: f64,
     /// Camera frame size, WIDTHxHEIGHT.
-    #[arg(long, default_value = "640x480", value_parser = parse_size)]
+    #[arg(long, default_value = "640x480", value_parser = crate::scene::parse_frame_size)]
     pub size: (u32, u32),
     /// JPEG quality of the frames sent (1-100).
     #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=100))]
@@ -231,25 +231,6 @@ async fn show_progress(progress: Arc<Progress>, start: Instant, end: Duration) {
     }
 }
 
-/// Parses `WIDTHxHEIGHT`.
-pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("{s:?} is not WIDTHxHEIGHT"))?;
-    let w: u32 = w
-        .trim()
-        .parse()
-        .map_err(|_| format!("bad width in {s:?}"))?;
-    let h: u32 = h
-        .trim()
-        .parse()
-        .map_err(|_| format!("bad height in {s:?}"))?;
-    if w == 0 || h == 0 || w > 8192 || h > 8192 {
-        return Err(format!("{s:?}: width and height must be 1 to 8192"));
-    }
-    Ok((w, h))
-}
-
 /// Runs a load against `url` from code (tests): `clients` clients for `seconds` at `fps`.
 pub async fn run_simple(
     url: &str,
@@ -303,16 +284,4 @@ pub async fn run_script(url: &str, script: PathBuf) -> anyhow::Result<LoadReport
     };
     let (url, session, token, plans) = plans(&args)?;
     Ok(run_plans(&url, &session, token.as_deref(), plans).await)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn sizes_parse() {
-        assert_eq!(parse_size("640x480"), Ok((640, 480)));
-        assert!(parse_size("640").is_err());
-        assert!(parse_size("0x10").is_err());
-    }
 }

@@ -6,7 +6,7 @@ use mrdome_protocol::synthetic::SyntheticPath;
 use mrdome_protocol::{ClientMessage, Intrinsics, KeyColor, OutputFormat, Pose};
 use serde::Deserialize;
 
-use super::parse_size;
+use crate::scene::parse_frame_size;
 
 /// A scripted load scenario.
 #[derive(Debug, Clone, Deserialize)]
@@ -63,7 +63,7 @@ pub(super) fn default_key() -> KeyColor {
 }
 fn size_from_str<'de, D: serde::Deserializer<'de>>(d: D) -> Result<(u32, u32), D::Error> {
     let s = String::deserialize(d)?;
-    parse_size(&s).map_err(serde::de::Error::custom)
+    parse_frame_size(&s).map_err(serde::de::Error::custom)
 }
 
 /// How a scripted client moves.

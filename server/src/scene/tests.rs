@@ -2,7 +2,7 @@ use std::path::{Path, PathBuf};
 
 use mrdome_protocol::{Intrinsics, Pose};
 
-use super::{Light, Scene, SceneError};
+use super::{Light, Scene, SceneError, parse_frame_size};
 
 fn scenes_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes")
@@ -397,5 +397,14 @@ fn phantoms_are_checked_and_tessellated() {
     ] {
         let json = format!(r#"{{"name": "t", "phantoms": [{{"id": "p", "quad": {{{quad}}}}}]}}"#);
         assert_eq!(invalid_field(&json), field, "{quad}");
+    }
+}
+
+#[test]
+fn sizes_parse_and_bad_ones_are_refused() {
+    assert_eq!(parse_frame_size("1280x720"), Ok((1280, 720)));
+    assert_eq!(parse_frame_size("641X359"), Ok((641, 359)));
+    for bad in ["1280", "0x720", "x", "1280x", "99999x2", "-1x5", "axb"] {
+        assert!(parse_frame_size(bad).is_err(), "{bad}");
     }
 }
