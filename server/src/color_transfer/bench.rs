@@ -6,7 +6,8 @@
 //! camera-like frame (gradients, stripes, noise) through the server's own per-frame path,
 //! `Renderer::render_frame`: mesh pass, statistics, composite, readback. Frames alternate
 //! between transfer on and off on the same targets; the transfer's cost is the difference of
-//! the medians (statistics, reduction, and the extra work in the composite). The error is
+//! the medians (statistics, reduction, and the extra work in the composite); where the adapter
+//! has timestamps, the statistics pass is also timed alone on the GPU. The error is
 //! measured against the f64 reference at stride 1 on the same render (read back from the GPU),
 //! the exact answer: PSNR and largest 8-bit difference of the composite, and the relative
 //! error of the statistics.
@@ -82,6 +83,9 @@ pub struct ColorBenchRow {
     pub baseline_ms: f64,
     /// `frame_ms - baseline_ms`: statistics plus the extra composite work.
     pub transfer_ms: f64,
+    /// Median GPU time of the statistics pass alone (both stages), from timestamps; `None`
+    /// where the adapter has none.
+    pub statistics_gpu_ms: Option<f64>,
     /// PSNR of the composite against the f64 reference at stride 1 (`None`: identical).
     pub psnr_db: Option<f64>,
     pub max_diff: u8,
@@ -110,6 +114,12 @@ pub struct SizeInfo {
     pub height: u32,
     pub covered_fraction: f64,
     pub reference_ms: f64,
+}
+
+/// The median of `values` (`None` when empty).
+fn median(values: &mut [f64]) -> Option<f64> {
+    values.sort_unstable_by(f64::total_cmp);
+    values.get(values.len() / 2).copied()
 }
 
 fn median_ms(samples: &mut [Duration]) -> f64 {
@@ -187,7 +197,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
                 ..Default::default()
             };
             let on = TransferRequest::from_settings(&settings);
-            let (mut with, mut without) = (Vec::new(), Vec::new());
+            let (mut with, mut without, mut gpu_ms) = (Vec::new(), Vec::new(), Vec::new());
             let mut report = None;
             for i in 0..WARM_UP_FRAMES + frames {
                 let r = renderer
@@ -205,6 +215,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
                     )
                     .context("frame without colour transfer")?;
                 if i >= WARM_UP_FRAMES {
+                    gpu_ms.extend(r.transfer.and_then(|t| t.statistics_gpu_ms));
                     with.push(r.timings.total());
                     without.push(off.timings.total());
                 }
@@ -220,6 +231,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
                 frame_ms,
                 baseline_ms,
                 transfer_ms: frame_ms - baseline_ms,
+                statistics_gpu_ms: median(&mut gpu_ms),
                 psnr_db,
                 max_diff,
                 video_stats_error: err(&stats.video, &exact.video),
@@ -244,7 +256,7 @@ impl ColorBenchReport {
     /// The report as an aligned text table.
     pub fn table(&self) -> String {
         let mut text = format!(
-            "mrdome bench color: scene {:?}, {} frames per row, transfer on and off alternating\nadapter: {}\n\n{:<10} {:>6} {:>9} {:>11} {:>11} {:>9} {:>8} {:>10} {:>10}\n",
+            "mrdome bench color: scene {:?}, {} frames per row, transfer on and off alternating\nadapter: {}\n\n{:<10} {:>6} {:>9} {:>11} {:>11} {:>8} {:>9} {:>8} {:>10} {:>10}\n",
             self.scene,
             self.frames,
             self.adapter,
@@ -253,6 +265,7 @@ impl ColorBenchReport {
             "frame ms",
             "baseline ms",
             "transfer ms",
+            "stats ms",
             "PSNR dB",
             "max diff",
             "video err",
@@ -260,13 +273,17 @@ impl ColorBenchReport {
         );
         for r in &self.rows {
             let psnr = r.psnr_db.map_or("inf".to_owned(), |p| format!("{p:.1}"));
+            let gpu = r
+                .statistics_gpu_ms
+                .map_or("-".to_owned(), |ms| format!("{ms:.3}"));
             text.push_str(&format!(
-                "{:<10} {:>6} {:>9.3} {:>11.3} {:>11.3} {:>9} {:>8} {:>10.2e} {:>10.2e}\n",
+                "{:<10} {:>6} {:>9.3} {:>11.3} {:>11.3} {:>8} {:>9} {:>8} {:>10.2e} {:>10.2e}\n",
                 format!("{}x{}", r.width, r.height),
                 r.stride,
                 r.frame_ms,
                 r.baseline_ms,
                 r.transfer_ms,
+                gpu,
                 psnr,
                 r.max_diff,
                 r.video_stats_error,
@@ -382,6 +399,7 @@ mod tests {
             frame_ms: 4.0,
             baseline_ms: 3.0,
             transfer_ms: 1.0 / f64::from(stride),
+            statistics_gpu_ms: (stride > 1).then_some(0.5),
             psnr_db,
             max_diff: 1,
             video_stats_error: 1e-6 * f64::from(stride),
@@ -404,10 +422,16 @@ mod tests {
         let table = report.table();
         assert!(table.contains("inf") && table.contains("61.5"), "{table}");
         assert_eq!(table.matches("640x480").count(), 3, "{table}");
+        // The statistics pass's GPU time where there is one, a dash where not.
+        assert!(
+            table.contains(" 0.500 ") && table.contains(" - "),
+            "{table}"
+        );
+        // One curve per image and size measured (only 640x480 here).
         let panels = report.panels();
         assert_eq!(panels.len(), 2);
-        assert_eq!(panels[0].series.len(), 4);
+        assert_eq!(panels[0].series.len(), 2);
         assert_eq!(panels[0].series[0].points.len(), 2);
-        assert!(panels[1].series[1].points.is_empty(), "no 1280x720 rows");
+        assert_eq!(panels[1].series.len(), 1);
     }
 }

@@ -1,6 +1,7 @@
 //! One user's colour-statistics resources for one frame size, made once: the stage-1 and
 //! stage-2 bind groups (over the user's camera buffer, or a camera texture of their own), the
-//! partials and the transfer block that the composite reads and the readback carries home.
+//! partials and the transfer block that the composite reads and the readback carries home,
+//! and, where the device has timestamps, the pass's start and end times.
 
 use std::num::NonZeroU64;
 
@@ -19,6 +20,27 @@ pub(super) struct ColorStatsTargets {
     stats: wgpu::BindGroup,
     reduce: wgpu::BindGroup,
     pub transfer: wgpu::Buffer,
+    /// Timestamps at the start and end of the statistics pass, where the device has them.
+    timer: Option<PassTimer>,
+}
+
+/// Two timestamps and the buffer they are resolved into, [`TIMER_BYTES`] long.
+#[derive(Debug)]
+struct PassTimer {
+    queries: wgpu::QuerySet,
+    resolved: wgpu::Buffer,
+}
+
+/// Bytes of the resolved timestamps: two u64 ticks, start and end.
+pub(super) const TIMER_BYTES: u64 = 16;
+
+/// The statistics pass's GPU time in ms from its resolved timestamps (`None` when the device
+/// has none, or they are not in order).
+pub(super) fn timer_ms(bytes: &[u8], period_ns: f32) -> Option<f64> {
+    let tick = |at: usize| Some(u64::from_le_bytes(bytes.get(at..at + 8)?.try_into().ok()?));
+    let (start, end) = (tick(0)?, tick(8)?);
+    let ticks = end.checked_sub(start).filter(|_| start != 0)?;
+    Some(ticks as f64 * f64::from(period_ns) * 1e-6)
 }
 
 /// Everything [`ColorStatsTargets::new`] binds.
@@ -109,13 +131,44 @@ impl ColorStatsTargets {
                 transfer.as_entire_binding(),
             ],
         );
+        let timer = device
+            .features()
+            .contains(wgpu::Features::TIMESTAMP_QUERY)
+            .then(|| PassTimer {
+                queries: device.create_query_set(&wgpu::QuerySetDescriptor {
+                    label: Some("color statistics timestamps"),
+                    ty: wgpu::QueryType::Timestamp,
+                    count: 2,
+                }),
+                resolved: device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("color statistics timestamps"),
+                    size: TIMER_BYTES,
+                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                }),
+            });
         Self {
             textured: matches!(inputs.camera, CameraSource::Texture(_)),
             pitch,
             stats,
             reduce,
             transfer,
+            timer,
         }
+    }
+
+    /// Copies the pass's resolved timestamps ([`TIMER_BYTES`]) to `dst` at `offset`; returns
+    /// whether there were any.
+    pub fn copy_timer(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        dst: &wgpu::Buffer,
+        offset: u64,
+    ) -> bool {
+        if let Some(timer) = &self.timer {
+            encoder.copy_buffer_to_buffer(&timer.resolved, 0, dst, offset, TIMER_BYTES);
+        }
+        self.timer.is_some()
     }
 
     /// Writes the frame's params into `block`, which is copied to the uniforms at the params
@@ -133,7 +186,14 @@ impl ColorStatsTargets {
     pub fn record(&self, pass: &ColorStatsPass, encoder: &mut wgpu::CommandEncoder, plan: &Plan) {
         let mut cpass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some("color statistics"),
-            timestamp_writes: None,
+            timestamp_writes: self
+                .timer
+                .as_ref()
+                .map(|t| wgpu::ComputePassTimestampWrites {
+                    query_set: &t.queries,
+                    beginning_of_pass_write_index: Some(0),
+                    end_of_pass_write_index: Some(1),
+                }),
         });
         cpass.set_pipeline(if self.textured {
             &pass.stats_texture
@@ -145,5 +205,26 @@ impl ColorStatsTargets {
         cpass.set_pipeline(&pass.reduce);
         cpass.set_bind_group(0, &self.reduce, &[]);
         cpass.dispatch_workgroups(1, 1, 1);
+        drop(cpass);
+        if let Some(timer) = &self.timer {
+            encoder.resolve_query_set(&timer.queries, 0..2, &timer.resolved, 0);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timestamps_become_milliseconds_only_when_in_order() {
+        let ticks = |start: u64, end: u64| [start.to_le_bytes(), end.to_le_bytes()].concat();
+        // Ticks of 1 ns: 2.5 ms between them.
+        assert_eq!(timer_ms(&ticks(1_000, 2_501_000), 1.0), Some(2.5));
+        assert_eq!(timer_ms(&ticks(10, 30), 50.0), Some(0.001));
+        // Never written (zero), out of order, or cut short: no time.
+        assert_eq!(timer_ms(&ticks(0, 2_000), 1.0), None);
+        assert_eq!(timer_ms(&ticks(2_000, 1_000), 1.0), None);
+        assert_eq!(timer_ms(&ticks(1, 2)[..12], 1.0), None);
     }
 }

@@ -209,7 +209,19 @@ fn synthetic_frames_match_the_reference_at_every_stride() {
                 check_against_reference(&renderer, &video, &render, (w, h), &settings);
             let expected = u64::from(w.div_ceil(stride) * h.div_ceil(stride));
             assert_eq!(reference.video.count, expected, "stride {stride}");
-            assert!(report.is_some_and(|r| r.applied));
+            let report = report.expect("the statistics ran");
+            assert!(report.applied);
+            // Where the device has timestamps, the statistics pass says how long it took.
+            let timed = gpu
+                .device()
+                .features()
+                .contains(wgpu::Features::TIMESTAMP_QUERY);
+            let ms = report.statistics_gpu_ms;
+            assert_eq!(
+                ms.is_some_and(|ms| ms > 0.0 && ms < 10_000.0),
+                timed,
+                "{ms:?}"
+            );
         }
     }
 }

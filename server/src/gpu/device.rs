@@ -48,7 +48,9 @@ impl Gpu {
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("mrdome"),
-                required_features: wgpu::Features::empty(),
+                // Timestamps, where the adapter has them, time the colour-statistics pass
+                // (`TransferReport::statistics_gpu_ms`).
+                required_features: adapter.features() & wgpu::Features::TIMESTAMP_QUERY,
                 required_limits: adapter.limits(),
                 experimental_features: wgpu::ExperimentalFeatures::disabled(),
                 memory_hints: wgpu::MemoryHints::Performance,

@@ -16,6 +16,7 @@ use std::time::Instant;
 use mrdome_protocol::{ColorTransferMode, Pose};
 
 use super::color_stats::{self, ColorStatsPass, Plan};
+use super::color_targets::{TIMER_BYTES, timer_ms};
 use super::composite::{self, CompositeParams, CompositePass};
 use super::fire_pass::FirePass;
 use super::frame::{Frame, FrameReport, RenderSource, RenderTimings};
@@ -573,6 +574,7 @@ impl Renderer {
             0,
             pixel_bytes as u64,
         );
+        let mut timed = false;
         if color.is_some() {
             encoder.copy_buffer_to_buffer(
                 &targets.color.transfer,
@@ -580,6 +582,11 @@ impl Renderer {
                 targets.readback.buffer(),
                 pixel_bytes as u64,
                 color_stats::TRANSFER_BYTES,
+            );
+            timed = targets.color.copy_timer(
+                &mut encoder,
+                targets.readback.buffer(),
+                pixel_bytes as u64 + color_stats::TRANSFER_BYTES,
             );
         }
         let submission = self.queue.submit([encoder.finish()]);
@@ -601,19 +608,28 @@ impl Renderer {
         let render = started.elapsed();
 
         let started = Instant::now();
-        let mut tail = [0u8; color_stats::TRANSFER_BYTES as usize];
-        let tail_len = if color.is_some() { tail.len() } else { 0 };
+        const TRANSFER: usize = color_stats::TRANSFER_BYTES as usize;
+        let mut tail = [0u8; TRANSFER + TIMER_BYTES as usize];
+        let tail_len = match (color.is_some(), timed) {
+            (false, _) => 0,
+            (true, false) => TRANSFER,
+            (true, true) => tail.len(),
+        };
         targets
             .readback
             .read_into(pixel_bytes as u64, out, &mut tail[..tail_len])?;
         let readback = started.elapsed();
+        let period = self.queue.get_timestamp_period();
         Ok(FrameReport {
             timings: RenderTimings {
                 upload,
                 render,
                 readback,
             },
-            transfer: color.map(|_| TransferReport::from_bytes(&tail, transfer.mode)),
+            transfer: color.map(|_| TransferReport {
+                statistics_gpu_ms: timed.then(|| timer_ms(&tail[TRANSFER..], period)).flatten(),
+                ..TransferReport::from_bytes(&tail[..TRANSFER], transfer.mode)
+            }),
             shadow_layers_drawn,
         })
     }

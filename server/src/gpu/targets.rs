@@ -153,7 +153,7 @@ impl FrameTargets {
         let readback = StagingBuffer::readback(
             device,
             "frame readback",
-            pixel_bytes + color_stats::TRANSFER_BYTES,
+            pixel_bytes + color_stats::TRANSFER_BYTES + super::color_targets::TIMER_BYTES,
         );
 
         let size = wgpu::Extent3d {

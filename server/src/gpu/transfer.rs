@@ -66,6 +66,8 @@ pub struct TransferReport {
     pub scale: [f64; 3],
     /// Whether the composite applied the transfer (both images had samples).
     pub applied: bool,
+    /// The statistics pass's time on the GPU (both stages), where the device has timestamps.
+    pub statistics_gpu_ms: Option<f64>,
 }
 
 impl TransferReport {
@@ -97,6 +99,7 @@ impl TransferReport {
             source_mean: vec3(9),
             scale: vec3(10),
             applied: word(2) != 0,
+            statistics_gpu_ms: None,
         }
     }
 
