@@ -117,11 +117,24 @@ fn linear_to_srgb(c: vec3<f32>) -> vec3<f32> {
     return select(high, low, c <= vec3<f32>(0.0031308));
 }
 
+// This frame's transfer as the composite applies it, copied from `transfer` by each invocation
+// before any branch: a CPU rasteriser (lavapipe) loads a uniform once per SIMD chunk only
+// where it knows the chunk's first lane is active, and lane by lane, as a gather, anywhere
+// else (inside the loops below, for every pixel).
+struct LogMap {
+    // log2 LMS' = matrix * log2 LMS + offset.
+    matrix: mat3x3<f32>,
+    offset: vec3<f32>,
+    // Whether the statistics allow a transfer at all (both images had samples).
+    on: bool,
+}
+var<private> map: LogMap;
+
 // Reinhard's transfer of one linear colour, clamped to [0, 1]: to log2 LMS (floored at 1e-6),
 // the per-frame affine map that moves l-alpha-beta to x' = mu_t + (x - mu_s) * scale, and back.
 fn transfer_colour(rgb: vec3<f32>) -> vec3<f32> {
     let lms = max(lms_from_rgb() * rgb, vec3<f32>(lms_floor));
-    let moved = transfer.log_matrix * log2_positive(lms) + transfer.log_offset.xyz;
+    let moved = map.matrix * log2_positive(lms) + map.offset;
     let back = rgb_from_lms() * exp2_clamped(moved);
     return clamp(back, vec3<f32>(0.0), vec3<f32>(1.0));
 }
@@ -143,6 +156,8 @@ const PIXELS_PER_INVOCATION: u32 = 4u;
 
 @compute @workgroup_size(16, 16, 1)
 fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
+    map = LogMap(transfer.log_matrix, transfer.log_offset.xyz,
+        TRANSFER != 0u && transfer.counts.z != 0u);
     // The dispatch is rounded up to whole workgroups; invocations past the edge of the
     // region (641x359, 1x1 frames) do nothing.
     let x0 = id.x * PIXELS_PER_INVOCATION;
@@ -179,7 +194,7 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
         render_px = textureLoad(render, vec2<i32>(pixel), 0);
     }
     let coverage = clamp(render_px.a, 0.0, 1.0);
-    let transfer_on = TRANSFER != 0u && transfer.counts.z != 0u;
+    let transfer_on = map.on;
     // The video's real pixels: all of an unkeyed frame, matte >= 0.5 in a keyed one.
     let adjust_video = TRANSFER == TRANSFER_VIDEO && transfer_on && has_camera
         && (!keyed || matte >= 0.5);
