@@ -100,6 +100,20 @@ fn plain_word(word: u32) -> u32 {
     return out;
 }
 
+// The keyer's scalars, copied from `params` by each invocation before any branch: a CPU
+// rasteriser (lavapipe) loads a uniform once per SIMD chunk only where it knows the chunk's
+// first lane is active, and lane by lane, as a gather, anywhere else (for every pixel here).
+struct Keyer {
+    key_chroma: vec2<f32>,
+    hue: vec2<f32>,
+    similarity: f32,
+    inv_softness: f32,
+    bright: f32,
+    inv_bright_ramp: f32,
+    despill: f32,
+}
+var<private> keyer: Keyer;
+
 // Alpha and despilled colour of one packed sRGB pixel, packed as the output word.
 fn key_pixel(packed: u32) -> vec4<f32> {
     let e = vec3<f32>(
@@ -111,17 +125,17 @@ fn key_pixel(packed: u32) -> vec4<f32> {
     let hi = max(e.r, max(e.g, e.b));
     let lo = min(e.r, min(e.g, e.b));
     let q = c / (hi + SRGB_OFFSET);
-    let d = length(q - params.key_chroma);
-    let m = clamp((d - params.similarity) * params.inv_softness, 0.0, 1.0);
+    let d = length(q - keyer.key_chroma);
+    let m = clamp((d - keyer.similarity) * keyer.inv_softness, 0.0, 1.0);
     let hi_code = max(packed & 0xffu, max((packed >> 8u) & 0xffu, (packed >> 16u) & 0xffu));
     let t_dark = params.dark_guard[hi_code >> 2u][hi_code & 3u];
-    let t_bright = clamp((params.bright - lo) * params.inv_bright_ramp, 0.0, 1.0);
+    let t_bright = clamp((keyer.bright - lo) * keyer.inv_bright_ramp, 0.0, 1.0);
     let alpha = 1.0 - t_dark * t_bright * (1.0 - m);
 
-    let h = params.hue;
+    let h = keyer.hue;
     let along = dot(c, h);
     let across = c.y * h.x - c.x * h.y;
-    let spill = max(along - abs(across) * INV_SQRT_3, 0.0) * params.despill;
+    let spill = max(along - abs(across) * INV_SQRT_3, 0.0) * keyer.despill;
     let shift = vec3<f32>(
         2.0 / 3.0 * h.x,
         -h.x / 3.0 + h.y * INV_SQRT_3,
@@ -133,6 +147,8 @@ fn key_pixel(packed: u32) -> vec4<f32> {
 
 @compute @workgroup_size(64, 1, 1)
 fn cs_matte(@builtin(global_invocation_id) id: vec3<u32>) {
+    keyer = Keyer(params.key_chroma, params.hue, params.similarity, params.inv_softness,
+        params.bright, params.inv_bright_ramp, params.despill);
     let word = id.x;
     if (word >= params.words_per_row * params.size.y) {
         return;
