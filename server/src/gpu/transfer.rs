@@ -66,7 +66,9 @@ pub struct TransferReport {
     pub scale: [f64; 3],
     /// Whether the composite applied the transfer (both images had samples).
     pub applied: bool,
-    /// The statistics pass's time on the GPU (both stages), where the device has timestamps.
+    /// The statistics pass's time on the GPU (both stages), where the device has timestamps. A
+    /// rasteriser that draws lazily (lavapipe) may count in it the end of earlier draws that
+    /// the pass waits for.
     pub statistics_gpu_ms: Option<f64>,
 }
 
