@@ -6,8 +6,6 @@
 //! does, timing each stage. The *codec floor* is decode + encode of the same frame alone,
 //! measured the same way: the cost no renderer can avoid, so `total / codec floor` says how
 //! much the GPU path adds. Medians and 99th percentiles in milliseconds; a table, or JSON.
-//! Where the adapter has timestamps, the colour-statistics pass, part of the render stage, is
-//! also timed alone on the GPU.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -98,9 +96,6 @@ pub struct PipelineReport {
     pub camera_jpeg_bytes: usize,
     /// decode, upload, render, readback, encode.
     pub stages: Vec<StageStats>,
-    /// The colour-statistics pass alone, part of `render`, from GPU timestamps (frames with a
-    /// transfer, where the adapter has timestamps).
-    pub color_statistics: Option<StageStats>,
     pub total: StageStats,
     pub codec_floor: StageStats,
     /// Median total over median codec floor.
@@ -125,15 +120,7 @@ impl PipelineReport {
             "median ms",
             "p99 ms"
         );
-        // The colour statistics are part of the render stage: their line follows it, indented.
-        let mut lines: Vec<&StageStats> = Vec::new();
-        for s in &self.stages {
-            lines.push(s);
-            if s.stage == "render" {
-                lines.extend(&self.color_statistics);
-            }
-        }
-        for s in lines.into_iter().chain([&self.total, &self.codec_floor]) {
+        for s in self.stages.iter().chain([&self.total, &self.codec_floor]) {
             text.push_str(&format!(
                 "{:<12} {:>10.3} {:>10.3}\n",
                 s.stage, s.median_ms, s.p99_ms
@@ -250,7 +237,6 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
     let (mut decoded, mut rendered, mut encoded) = (Vec::new(), Vec::new(), Vec::new());
     let n = args.frames;
     let mut samples: [Vec<Duration>; 6] = std::array::from_fn(|_| Vec::with_capacity(n));
-    let mut color_statistics = Vec::with_capacity(n);
     for i in 0..WARM_UP_FRAMES + n {
         let pose = orbit_pose(i, n, width, height)?;
         let started = Instant::now();
@@ -279,8 +265,9 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
             },
             transfer: &TransferRequest::from_settings(&scene.color_transfer),
         };
-        let report = renderer.render_user_frame(&mut targets, &frame, &mut rendered)?;
-        let t = report.timings;
+        let t = renderer
+            .render_user_frame(&mut targets, &frame, &mut rendered)?
+            .timings;
         let started = Instant::now();
         codec.encode_rgba(&rendered, width, height, args.quality, &mut encoded)?;
         let encode = started.elapsed();
@@ -290,8 +277,6 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
                 samples[k].push(*d);
             }
             samples[5].push(stages.iter().sum());
-            let gpu_ms = report.transfer.and_then(|r| r.statistics_gpu_ms);
-            color_statistics.extend(gpu_ms.map(|ms| Duration::from_secs_f64(ms / 1e3)));
             progress(i + 1 - WARM_UP_FRAMES, n, "frame");
         }
     }
@@ -314,8 +299,6 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
         .map(|(name, s)| StageStats::of(name, s))
         .collect();
     let total = StageStats::of("total", &mut samples[5]);
-    let color_statistics = (!color_statistics.is_empty())
-        .then(|| StageStats::of(" color stats", &mut color_statistics));
     let codec_floor = StageStats::of("codec floor", &mut floor);
     let info = gpu.adapter_info();
     Ok(PipelineReport {
@@ -330,7 +313,6 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
         camera_jpeg_bytes: camera_jpeg.len(),
         total_over_codec_floor: total.median_ms / codec_floor.median_ms.max(1e-9),
         stages,
-        color_statistics,
         total,
         codec_floor,
     })

@@ -7,7 +7,8 @@
 //! `Renderer::render_frame`: mesh pass, statistics, composite, readback. Frames alternate
 //! between transfer on and off on the same targets; the transfer's cost is the difference of
 //! the medians (statistics, reduction, and the extra work in the composite); where the adapter
-//! has timestamps, the statistics pass is also timed alone on the GPU. The error is
+//! has timestamps, the statistics pass is also timed alone on the GPU, in a third frame per
+//! round on targets of its own (timestamps cost time on lavapipe). The error is
 //! measured against the f64 reference at stride 1 on the same render (read back from the GPU),
 //! the exact answer: PSNR and largest 8-bit difference of the composite, and the relative
 //! error of the statistics.
@@ -54,20 +55,28 @@ pub struct ColorBenchArgs {
 }
 
 impl ColorBenchArgs {
+    /// The sizes asked for, each once, smallest first (the defaults when none was).
     fn sizes(&self) -> Vec<(u32, u32)> {
-        if self.sizes.is_empty() {
+        let mut sizes = if self.sizes.is_empty() {
             SIZES.to_vec()
         } else {
             self.sizes.clone()
-        }
+        };
+        sizes.sort_unstable_by_key(|&(w, h)| (u64::from(w) * u64::from(h), w));
+        sizes.dedup();
+        sizes
     }
 
+    /// The strides asked for, each once, in order (the defaults when none was).
     fn strides(&self) -> Vec<u32> {
-        if self.strides.is_empty() {
+        let mut strides = if self.strides.is_empty() {
             STRIDES.to_vec()
         } else {
             self.strides.clone()
-        }
+        };
+        strides.sort_unstable();
+        strides.dedup();
+        strides
     }
 }
 
@@ -122,11 +131,9 @@ fn median(values: &mut [f64]) -> Option<f64> {
     values.get(values.len() / 2).copied()
 }
 
-fn median_ms(samples: &mut [Duration]) -> f64 {
-    samples.sort_unstable();
-    samples
-        .get(samples.len() / 2)
-        .map_or(0.0, |d| d.as_secs_f64() * 1e3)
+fn median_ms(samples: &[Duration]) -> f64 {
+    let mut ms: Vec<f64> = samples.iter().map(|d| d.as_secs_f64() * 1e3).collect();
+    median(&mut ms).unwrap_or(0.0)
 }
 
 /// PSNR (RGB) and largest difference of two RGBA8 frames.
@@ -162,6 +169,10 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
         let video = synthetic_video(w, h, 11);
         let pose = scene.default_pose(w, h);
         let mut targets = renderer.targets(w, h)?;
+        // The statistics pass is timed on targets of its own: timestamps cost time on lavapipe,
+        // which the frames of the transfer's cost must not pay.
+        let mut timed = renderer.targets(w, h)?;
+        let has_timestamps = renderer.time_statistics(&mut timed);
         let (mut out, mut plain) = (Vec::new(), Vec::new());
         renderer.render_frame(
             &mut targets,
@@ -214,8 +225,15 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
                         &mut plain,
                     )
                     .context("frame without colour transfer")?;
+                if has_timestamps {
+                    let t = renderer
+                        .render_frame(&mut timed, Some(&video), &pose, None, &on, &mut plain)
+                        .context("frame with the statistics timed")?;
+                    if i >= WARM_UP_FRAMES {
+                        gpu_ms.extend(t.transfer.and_then(|t| t.statistics_gpu_ms));
+                    }
+                }
                 if i >= WARM_UP_FRAMES {
-                    gpu_ms.extend(r.transfer.and_then(|t| t.statistics_gpu_ms));
                     with.push(r.timings.total());
                     without.push(off.timings.total());
                 }
@@ -223,7 +241,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
             let stats = report.context("the bunny is not in view: no statistics ran")?;
             let (psnr_db, max_diff) = image_error(&out, &exact.rgba);
             let err = |g: &ChannelStats, r: &ChannelStats| relative_error(g, r);
-            let (frame_ms, baseline_ms) = (median_ms(&mut with), median_ms(&mut without));
+            let (frame_ms, baseline_ms) = (median_ms(&with), median_ms(&without));
             rows.push(ColorBenchRow {
                 width: w,
                 height: h,

@@ -20,7 +20,8 @@ pub(super) struct ColorStatsTargets {
     stats: wgpu::BindGroup,
     reduce: wgpu::BindGroup,
     pub transfer: wgpu::Buffer,
-    /// Timestamps at the start and end of the statistics pass, where the device has them.
+    /// Timestamps at the start and end of the statistics pass, once asked for
+    /// ([`start_timing`](Self::start_timing)) on a device that has them.
     timer: Option<PassTimer>,
 }
 
@@ -131,10 +132,22 @@ impl ColorStatsTargets {
                 transfer.as_entire_binding(),
             ],
         );
-        let timer = device
-            .features()
-            .contains(wgpu::Features::TIMESTAMP_QUERY)
-            .then(|| PassTimer {
+        Self {
+            textured: matches!(inputs.camera, CameraSource::Texture(_)),
+            pitch,
+            stats,
+            reduce,
+            transfer,
+            timer: None,
+        }
+    }
+
+    /// Times every later statistics pass with two timestamps, where the device has them
+    /// (returns whether it does). Off unless asked: on lavapipe a timestamp flushes the work
+    /// before it and the resolve waits for it, which a served frame should not pay for.
+    pub fn start_timing(&mut self, device: &wgpu::Device) -> bool {
+        if device.features().contains(wgpu::Features::TIMESTAMP_QUERY) && self.timer.is_none() {
+            self.timer = Some(PassTimer {
                 queries: device.create_query_set(&wgpu::QuerySetDescriptor {
                     label: Some("color statistics timestamps"),
                     ty: wgpu::QueryType::Timestamp,
@@ -147,14 +160,8 @@ impl ColorStatsTargets {
                     mapped_at_creation: false,
                 }),
             });
-        Self {
-            textured: matches!(inputs.camera, CameraSource::Texture(_)),
-            pitch,
-            stats,
-            reduce,
-            transfer,
-            timer,
         }
+        self.timer.is_some()
     }
 
     /// Copies the pass's resolved timestamps ([`TIMER_BYTES`]) to `dst` at `offset`; returns

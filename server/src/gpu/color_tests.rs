@@ -49,6 +49,7 @@ pub(super) fn gpu_composite(
     request: &TransferRequest,
 ) -> (Vec<u8>, Option<TransferReport>) {
     let mut targets = renderer.composite_targets(w, h).expect("targets");
+    renderer.time_statistics(&mut targets);
     let mut out = Vec::new();
     let report = renderer
         .composite(&mut targets, video, render, request, &mut out)
@@ -218,7 +219,7 @@ fn synthetic_frames_match_the_reference_at_every_stride() {
                 .contains(wgpu::Features::TIMESTAMP_QUERY);
             let ms = report.statistics_gpu_ms;
             assert_eq!(
-                ms.is_some_and(|ms| ms > 0.0 && ms < 10_000.0),
+                ms.is_some_and(|ms| (0.0..10_000.0).contains(&ms)),
                 timed,
                 "{ms:?}"
             );

@@ -27,7 +27,7 @@ pub(super) const FLAG_PEOPLE: u32 = 8;
 pub(super) const FLAG_SHADOW: u32 = 16;
 
 /// Which colour transfer a composite applies; each is its own pipeline (the shader's
-/// `TRANSFER` constant), so frames without a transfer run none of its code.
+/// `TRANSFER` constant), so frames without a transfer run none of its per-pixel code.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Transfer {
     None = 0,

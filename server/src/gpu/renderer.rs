@@ -287,6 +287,13 @@ impl Renderer {
     /// # Errors
     /// [`GpuError::FrameSize`] for sizes the device cannot hold, [`GpuError::Wgpu`] when
     /// allocation fails.
+    /// Times the colour-statistics pass of every later frame on `targets`
+    /// ([`TransferReport::statistics_gpu_ms`]), where the device has timestamps; returns
+    /// whether it does. For benchmarks and tests: the timestamps cost a frame time on lavapipe.
+    pub fn time_statistics(&self, targets: &mut FrameTargets) -> bool {
+        targets.color.start_timing(&self.device)
+    }
+
     pub fn targets(&self, width: u32, height: u32) -> Result<FrameTargets, GpuError> {
         let scopes = ErrorScopes::push(&self.device);
         let targets = FrameTargets::new(
@@ -627,7 +634,11 @@ impl Renderer {
                 readback,
             },
             transfer: color.map(|_| TransferReport {
-                statistics_gpu_ms: timed.then(|| timer_ms(&tail[TRANSFER..], period)).flatten(),
+                statistics_gpu_ms: if timed {
+                    timer_ms(&tail[TRANSFER..], period)
+                } else {
+                    None
+                },
                 ..TransferReport::from_bytes(&tail[..TRANSFER], transfer.mode)
             }),
             shadow_layers_drawn,

@@ -8,7 +8,8 @@
 //! the camera storage buffer, which the chroma key, the colour statistics and the composite
 //! read (the last two the key's output, in keyed scenes). The composite writes the output storage buffer, which is copied
 //! to the readback buffer and mapped; with colour transfer on, the transfer block follows the
-//! pixels there, so the statistics come back in the same mapping.
+//! pixels there (and, on targets whose statistics are timed, the pass's two timestamps follow
+//! it), so the statistics come back in the same mapping.
 
 use super::GpuError;
 use super::color_stats::{self, CameraSource, ColorStatsPass};

@@ -66,9 +66,10 @@ pub struct TransferReport {
     pub scale: [f64; 3],
     /// Whether the composite applied the transfer (both images had samples).
     pub applied: bool,
-    /// The statistics pass's time on the GPU (both stages), where the device has timestamps. A
-    /// rasteriser that draws lazily (lavapipe) may count in it the end of earlier draws that
-    /// the pass waits for.
+    /// The statistics pass's time on the GPU (both stages), on targets timed with
+    /// `Renderer::time_statistics` on a device that has timestamps (else `None`; the
+    /// stand-alone statistics are never timed). A rasteriser that draws lazily (lavapipe) may
+    /// count in it the end of earlier draws that the pass waits for.
     pub statistics_gpu_ms: Option<f64>,
 }
 
