@@ -8,7 +8,8 @@
 //! between transfer on and off on the same targets; the transfer's cost is the difference of
 //! the medians (statistics, reduction, and the extra work in the composite); where the adapter
 //! has timestamps, the statistics pass is also timed alone on the GPU, in a third frame per
-//! round on targets of its own (timestamps cost time on lavapipe). The error is
+//! round on targets of its own, so that the frames the cost is taken from are untimed, as
+//! served frames are. The error is
 //! measured against the f64 reference at stride 1 on the same render (read back from the GPU),
 //! the exact answer: PSNR and largest 8-bit difference of the composite, and the relative
 //! error of the statistics.
@@ -55,29 +56,21 @@ pub struct ColorBenchArgs {
 }
 
 impl ColorBenchArgs {
-    /// The sizes asked for, each once, smallest first (the defaults when none was).
     fn sizes(&self) -> Vec<(u32, u32)> {
-        let mut sizes = if self.sizes.is_empty() {
-            SIZES.to_vec()
-        } else {
-            self.sizes.clone()
-        };
-        sizes.sort_unstable_by_key(|&(w, h)| (u64::from(w) * u64::from(h), w));
-        sizes.dedup();
-        sizes
+        chosen(&self.sizes, &SIZES)
     }
 
-    /// The strides asked for, each once, in order (the defaults when none was).
     fn strides(&self) -> Vec<u32> {
-        let mut strides = if self.strides.is_empty() {
-            STRIDES.to_vec()
-        } else {
-            self.strides.clone()
-        };
-        strides.sort_unstable();
-        strides.dedup();
-        strides
+        chosen(&self.strides, &STRIDES)
     }
+}
+
+/// What was asked for, each once and in order (`defaults` when nothing was).
+fn chosen<T: Ord + Copy>(asked: &[T], defaults: &[T]) -> Vec<T> {
+    let mut chosen = if asked.is_empty() { defaults } else { asked }.to_vec();
+    chosen.sort_unstable();
+    chosen.dedup();
+    chosen
 }
 
 /// One size and stride.
@@ -169,8 +162,8 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
         let video = synthetic_video(w, h, 11);
         let pose = scene.default_pose(w, h);
         let mut targets = renderer.targets(w, h)?;
-        // The statistics pass is timed on targets of its own: timestamps cost time on lavapipe,
-        // which the frames of the transfer's cost must not pay.
+        // The statistics pass is timed on targets of its own, so that the frames the
+        // transfer's cost is taken from are untimed, as served frames are.
         let mut timed = renderer.targets(w, h)?;
         let has_timestamps = renderer.time_statistics(&mut timed);
         let (mut out, mut plain) = (Vec::new(), Vec::new());

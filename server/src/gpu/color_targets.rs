@@ -1,7 +1,7 @@
 //! One user's colour-statistics resources for one frame size, made once: the stage-1 and
 //! stage-2 bind groups (over the user's camera buffer, or a camera texture of their own), the
 //! partials and the transfer block that the composite reads and the readback carries home,
-//! and, where the device has timestamps, the pass's start and end times.
+//! and, when asked for on a device that has timestamps, the pass's start and end times.
 
 use std::num::NonZeroU64;
 
@@ -143,8 +143,8 @@ impl ColorStatsTargets {
     }
 
     /// Times every later statistics pass with two timestamps, where the device has them
-    /// (returns whether it does). Off unless asked: on lavapipe a timestamp flushes the work
-    /// before it and the resolve waits for it, which a served frame should not pay for.
+    /// (returns whether it does). Off unless asked, so that served frames do no diagnostic
+    /// work.
     pub fn start_timing(&mut self, device: &wgpu::Device) -> bool {
         if device.features().contains(wgpu::Features::TIMESTAMP_QUERY) && self.timer.is_none() {
             self.timer = Some(PassTimer {

@@ -281,19 +281,19 @@ impl Renderer {
         self.scene_pass.is_some()
     }
 
+    /// Times the colour-statistics pass of every later frame on `targets`
+    /// ([`TransferReport::statistics_gpu_ms`]), where the device has timestamps; returns
+    /// whether it does. For benchmarks and tests: served frames write no timestamps.
+    pub fn time_statistics(&self, targets: &mut FrameTargets) -> bool {
+        targets.color.start_timing(&self.device)
+    }
+
     /// Allocates one user's targets for `width` x `height` frames. Call once per user and
     /// size, never per frame.
     ///
     /// # Errors
     /// [`GpuError::FrameSize`] for sizes the device cannot hold, [`GpuError::Wgpu`] when
     /// allocation fails.
-    /// Times the colour-statistics pass of every later frame on `targets`
-    /// ([`TransferReport::statistics_gpu_ms`]), where the device has timestamps; returns
-    /// whether it does. For benchmarks and tests: the timestamps cost a frame time on lavapipe.
-    pub fn time_statistics(&self, targets: &mut FrameTargets) -> bool {
-        targets.color.start_timing(&self.device)
-    }
-
     pub fn targets(&self, width: u32, height: u32) -> Result<FrameTargets, GpuError> {
         let scopes = ErrorScopes::push(&self.device);
         let targets = FrameTargets::new(
