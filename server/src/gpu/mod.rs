@@ -60,12 +60,34 @@ use std::time::Duration;
 
 use mrdome_protocol::PoseError;
 
-/// A WGSL module from one of `mrdome_shaders`' sources.
+/// A WGSL module from one of `mrdome_shaders`' sources, with every runtime check wgpu adds but
+/// one: the loop bound. By default wgpu gives every loop a hidden 64-bit counter that breaks
+/// out after 2^64 iterations, so that a driver may never meet an infinite loop. On a CPU
+/// rasteriser that counter is per-lane SIMD work in every iteration of every loop, and these
+/// shaders use loops in place of `if`s (lavapipe skips a loop no lane enters, but runs both
+/// sides of an `if`): the colour statistics ran about 9 % slower with it (BENCHMARKS.md).
+/// Bounds checks stay on.
+#[allow(unsafe_code)]
 fn shader_module(device: &wgpu::Device, label: &str, source: &'static str) -> wgpu::ShaderModule {
-    device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(label),
-        source: wgpu::ShaderSource::Wgsl(std::borrow::Cow::Borrowed(source)),
-    })
+    let checks = wgpu::ShaderRuntimeChecks {
+        force_loop_bounding: false,
+        ..wgpu::ShaderRuntimeChecks::checked()
+    };
+    // SAFETY: the only check given up is the loop bound, whose contract is that the shader
+    // has no infinite loop. `source` is one of mrdome's own shaders, compiled into the binary
+    // (the `&'static str` of `mrdome_shaders`), never text from a client; every loop in them
+    // is a `for` over a counter that the body leaves alone, towards a bound it does not
+    // change, or the one `while` that clears a bit of a word per pass, and
+    // `shaders/tests/validate.rs` (`every_loop_is_counted`) fails on any other loop.
+    unsafe {
+        device.create_shader_module_trusted(
+            wgpu::ShaderModuleDescriptor {
+                label: Some(label),
+                source: wgpu::ShaderSource::Wgsl(std::borrow::Cow::Borrowed(source)),
+            },
+            checks,
+        )
+    }
 }
 
 /// A pipeline layout of `groups` (group i is `groups[i]`), with no immediates.
