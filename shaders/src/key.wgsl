@@ -13,9 +13,9 @@
 // invocation costs about as much as the arithmetic of several pixels, so one pixel per
 // invocation would spend most of the pass on invocation overhead.
 //
-// cs_matte: matte, despill, and (when FLAG_SPECKS is set) the mask; with FLAG_PASS_THROUGH,
-// the camera words copied unchanged instead; with FLAG_PLAIN, the finished frame where nothing
-// is drawn as well.
+// cs_matte: matte, despill, and (when FLAG_SPECKS is set) the mask; with FLAG_PLAIN, the
+// finished frame where nothing is drawn as well. (A frame without a key colour is copied into
+// `keyed` by a buffer copy, not by this pass.)
 // cs_specks: flips isolated specks of the mask in `keyed`'s alpha; dispatched only for frames of
 // at least 2x2 with FLAG_SPECKS set, after cs_matte.
 
@@ -49,12 +49,10 @@ struct Params {
 }
 
 const FLAG_SPECKS: u32 = 1u;
-// Copy the camera words unchanged (a frame without a key colour).
-const FLAG_PASS_THROUGH: u32 = 2u;
 // Also write each pixel's finished word where nothing virtual is drawn into `plain` (the
 // frame's output buffer, tight rows): the video on real pixels, the backdrop on the cloth,
 // their linear-light blend on soft ones. The composite then runs only where meshes may land.
-const FLAG_PLAIN: u32 = 4u;
+const FLAG_PLAIN: u32 = 2u;
 const HALF_SQRT_3: f32 = 0.8660254037844386;
 const INV_SQRT_3: f32 = 0.5773502691896258;
 const SRGB_OFFSET: f32 = 0.055;
@@ -161,7 +159,6 @@ fn cs_matte(@builtin(global_invocation_id) id: vec3<u32>) {
     var bits = 0u;
     // Loops, not `if`s, choose the path: a CPU rasteriser skips a loop no lane enters, where
     // it would run both sides of an `if` under a mask.
-    let pass_through = (params.flags & FLAG_PASS_THROUGH) != 0u;
     let write_plain = (params.flags & FLAG_PLAIN) != 0u;
     // Runs start at multiples of 32 and keyed rows at multiples of 64 pixels, so with a width
     // that is a multiple of 4 every group of four is one element of each buffer.
@@ -170,7 +167,7 @@ fn cs_matte(@builtin(global_invocation_id) id: vec3<u32>) {
     let singles = select(n, 0u, aligned);
     let first = (row + x0) >> 2u;
     let keyed_first = (keyed_row + x0) >> 2u;
-    for (var g = 0u; g < select(groups, 0u, pass_through); g++) {
+    for (var g = 0u; g < groups; g++) {
         let px = camera[first + g];
         var words = vec4<u32>(0u);
         for (var k = 0u; k < 4u; k++) {
@@ -185,7 +182,7 @@ fn cs_matte(@builtin(global_invocation_id) id: vec3<u32>) {
                 plain_word(words.z), plain_word(words.w));
         }
     }
-    for (var i = 0u; i < select(singles, 0u, pass_through); i++) {
+    for (var i = 0u; i < singles; i++) {
         let at = row + x0 + i;
         let out = key_pixel(camera[at >> 2u][at & 3u]);
         let word = pack4x8unorm(out);
@@ -195,14 +192,6 @@ fn cs_matte(@builtin(global_invocation_id) id: vec3<u32>) {
         for (var p = 0u; p < select(0u, 1u, write_plain); p++) {
             plain[at >> 2u][at & 3u] = plain_word(word);
         }
-    }
-    for (var g = 0u; g < select(0u, groups, pass_through); g++) {
-        keyed[keyed_first + g] = camera[first + g];
-    }
-    for (var i = 0u; i < select(0u, singles, pass_through); i++) {
-        let at = row + x0 + i;
-        let to = keyed_row + x0 + i;
-        keyed[to >> 2u][to & 3u] = camera[at >> 2u][at & 3u];
     }
     if ((params.flags & FLAG_SPECKS) != 0u) {
         mask[word] = bits;

@@ -475,7 +475,10 @@ impl Renderer {
             0,
             UNIFORM_BYTES,
         );
-        if camera_rgba.is_some() {
+        // A frame without a key colour (the CLI, benchmarks) in a scene that keys: every pixel
+        // is real, and the frame goes straight where the composite reads a keyed one.
+        let unkeyed_copy = camera_rgba.is_some() && keyer.is_none() && targets.key.is_some();
+        if camera_rgba.is_some() && !unkeyed_copy {
             encoder.copy_buffer_to_buffer(
                 targets.upload.buffer(),
                 CAMERA_OFFSET,
@@ -487,12 +490,13 @@ impl Renderer {
         if let (Some(key), Some(pass), Some(_)) = (targets.key.as_mut(), &self.key, camera_rgba) {
             match keyer {
                 Some(keyer) => {
-                    pass.set_keyer_over(key, keyer, key_writes_plain.then_some(self.backdrop))
+                    pass.set_keyer_over(key, keyer, key_writes_plain.then_some(self.backdrop));
+                    pass.record(&mut encoder, key);
                 }
-                // No key colour for this frame (the CLI, benchmarks): every pixel is real.
-                None => pass.set_pass_through(key),
+                None => {
+                    key.record_unkeyed_copy(&mut encoder, targets.upload.buffer(), CAMERA_OFFSET)
+                }
             }
-            pass.record(&mut encoder, key);
         }
         // Silhouettes of the people this camera sees best, from this frame's matte.
         if keys_frame && let (Some(pass), Some(people_targets)) = (&self.imposters, &targets.people)

@@ -646,3 +646,71 @@ fn the_bunny_shadows_the_real_table_by_the_transfer_ratio() {
     assert!(brightest > 0.9, "{brightest}");
     assert!(pixel(far)[1] + 14 >= grey, "{:?}", pixel(far));
 }
+
+#[test]
+fn a_frame_without_a_key_colour_after_a_keyed_one_shows_only_itself() {
+    // In a scene that keys, a frame without a key colour (the CLI's, a benchmark's) is copied
+    // where the composite and the statistics read keyed frames. Nothing of the keyed frame
+    // before it may remain, whether the keyed rows are padded (641 wide) or not (64).
+    let gpu = gpu();
+    let scene = demo_scene();
+    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let keyer = crate::chroma_key::Keyer::new(
+        mrdome_protocol::KeyColor::new(0, 255, 0),
+        crate::chroma_key::KeyParams::default(),
+    )
+    .expect("keyer");
+    let transfer = TransferRequest::from_settings(&Default::default());
+    let mut rng = Rng(0x5eed_0003);
+    for (w, h) in [(641, 359), (64, 48)] {
+        let pose = scene.default_pose(w, h);
+        let keyed_video = rng.bytes((w * h * 4) as usize);
+        let video = rng.bytes((w * h * 4) as usize);
+        let mut fresh = renderer.targets(w, h).expect("targets");
+        let mut expected = Vec::new();
+        let alone = renderer
+            .render_frame(
+                &mut fresh,
+                Some(&video),
+                &pose,
+                None,
+                &transfer,
+                &mut expected,
+            )
+            .expect("frame");
+        let mut used = renderer.targets(w, h).expect("targets");
+        let mut out = Vec::new();
+        renderer
+            .render_frame(
+                &mut used,
+                Some(&keyed_video),
+                &pose,
+                Some(&keyer),
+                &transfer,
+                &mut out,
+            )
+            .expect("keyed frame");
+        let after = renderer
+            .render_frame(&mut used, Some(&video), &pose, None, &transfer, &mut out)
+            .expect("frame after a keyed one");
+        assert!(
+            out == expected,
+            "{w}x{h}: the frame differs after a keyed one"
+        );
+        let (a, b) = (
+            alone.transfer.expect("stats"),
+            after.transfer.expect("stats"),
+        );
+        assert_eq!(a.video, b.video, "{w}x{h}: video statistics");
+        // Most of the frame is the video itself, byte for byte.
+        let same = out
+            .chunks_exact(4)
+            .zip(video.chunks_exact(4))
+            .filter(|(o, v)| o[..3] == v[..3])
+            .count();
+        assert!(
+            same > (w * h) as usize * 3 / 4,
+            "{w}x{h}: {same} pixels are the video"
+        );
+    }
+}

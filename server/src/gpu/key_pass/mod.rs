@@ -29,10 +29,8 @@ pub const RUN: u32 = 32;
 const WORKGROUP: u32 = 64;
 /// `Params::flags` bit: write the mask (speck clean-up follows).
 const FLAG_SPECKS: u32 = 1;
-/// `Params::flags` bit: copy the camera frame into `keyed` unchanged.
-const FLAG_PASS_THROUGH: u32 = 2;
 /// `Params::flags` bit: also write the finished frame where nothing is drawn.
-const FLAG_PLAIN: u32 = 4;
+const FLAG_PLAIN: u32 = 2;
 
 /// `Params` of `key.wgsl`.
 #[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -134,13 +132,9 @@ impl KeyUniforms {
     }
 }
 
-/// What a user's key uniforms were made from.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum KeySource {
-    /// A keyer, and the backdrop when the plain frame is written.
-    Keyed(Keyer, Option<u32>),
-    PassThrough,
-}
+/// What a user's key uniforms were made from: a keyer, and the backdrop when the plain frame
+/// is written.
+type KeySource = (Keyer, Option<u32>);
 
 /// The key pipelines; one per device, shared by every user.
 #[derive(Debug)]
@@ -182,6 +176,34 @@ impl KeyTargets {
 
     fn words(&self) -> u32 {
         self.width.div_ceil(RUN) * self.height
+    }
+
+    /// Records a copy of a camera frame without a key colour (the CLI, benchmarks) into
+    /// `keyed` unchanged, alpha included, so that the composite and the statistics find it
+    /// where they read a keyed frame. `source` holds it from `offset` in tight rows. A buffer
+    /// copy, not the pass: on lavapipe a shader moves storage words one lane at a time, and the
+    /// copy through the pass took about 4 ms of a 1280x720 frame (BENCHMARKS.md).
+    pub fn record_unkeyed_copy(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        source: &wgpu::Buffer,
+        offset: u64,
+    ) {
+        let row = u64::from(self.width) * 4;
+        let pitch = u64::from(keyed_pitch(self.width)) * 4;
+        if row == pitch {
+            encoder.copy_buffer_to_buffer(
+                source,
+                offset,
+                &self.keyed,
+                0,
+                row * u64::from(self.height),
+            );
+            return;
+        }
+        for y in 0..u64::from(self.height) {
+            encoder.copy_buffer_to_buffer(source, offset + y * row, &self.keyed, y * pitch, row);
+        }
     }
 }
 
@@ -288,7 +310,9 @@ impl KeyPass {
         let keyed = buffer(
             "keyed frame",
             keyed_bytes,
-            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
         );
         let mask = buffer("key mask", words * 4, wgpu::BufferUsages::STORAGE);
         // Bound in place of a plain buffer the caller does not give; never written then.
@@ -340,7 +364,7 @@ impl KeyPass {
             keyed,
             bind_group,
             current,
-            made_from: Some(KeySource::Keyed(*keyer, None)),
+            made_from: Some((*keyer, None)),
             plain: plain.is_some(),
         })
     }
@@ -356,45 +380,12 @@ impl KeyPass {
     /// targets were made with: the video on real pixels, `backdrop` on the cloth.
     pub fn set_keyer_over(&self, targets: &mut KeyTargets, keyer: &Keyer, backdrop: Option<u32>) {
         let backdrop = backdrop.filter(|_| targets.plain);
-        let source = KeySource::Keyed(*keyer, backdrop);
+        let source = (*keyer, backdrop);
         if targets.made_from == Some(source) {
             return;
         }
         targets.made_from = Some(source);
         let uniforms = KeyUniforms::new(keyer, targets.width, targets.height).with_plain(backdrop);
-        if targets.current != uniforms {
-            self.queue
-                .write_buffer(&targets.uniforms, 0, bytemuck::bytes_of(&uniforms));
-            targets.current = uniforms;
-        }
-    }
-
-    /// Points `targets` at no key at all: the pass then copies the camera frame into `keyed`
-    /// unchanged, alpha included, for frames that come without a
-    /// key colour, so the composite still finds the frame where it reads it.
-    pub fn set_pass_through(&self, targets: &mut KeyTargets) {
-        if targets.made_from == Some(KeySource::PassThrough) {
-            return;
-        }
-        targets.made_from = Some(KeySource::PassThrough);
-        let uniforms = KeyUniforms {
-            size: [targets.width, targets.height],
-            words_per_row: targets.width.div_ceil(RUN),
-            flags: FLAG_PASS_THROUGH,
-            key_chroma: [0.0; 2],
-            hue: [1.0, 0.0],
-            similarity: 0.0,
-            inv_softness: 1.0,
-            bright: 1.0,
-            inv_bright_ramp: 1.0,
-            despill: 0.0,
-            keyed_pitch: keyed_pitch(targets.width),
-            backdrop: 0,
-            _pad: 0,
-            dark_guard: [[0.0; 4]; 64],
-            backdrop_linear: [0.0; 4],
-            srgb_to_linear: srgb_to_linear(),
-        };
         if targets.current != uniforms {
             self.queue
                 .write_buffer(&targets.uniforms, 0, bytemuck::bytes_of(&uniforms));
