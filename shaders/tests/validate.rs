@@ -88,7 +88,8 @@ const ENDING_WHILES: &[(&str, &str)] = &[
 /// The renderer builds these shaders without wgpu's hidden loop counter (`gpu::shader_module`),
 /// which is sound only if no loop can run forever. So every loop is a `for` whose counter
 /// moves one way (`++`, `--`, `+=`, `/= 2u`) towards a bound, with neither the counter nor
-/// anything in the bound assigned in the body, or one of [`ENDING_WHILES`]; `loop` is refused.
+/// anything in the bound assigned (or passed by pointer) in the body, or one of
+/// [`ENDING_WHILES`]; `loop` is refused.
 #[test]
 fn every_loop_is_counted() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
@@ -203,6 +204,7 @@ fn the_loop_check_refuses_loops_that_may_not_end() {
     assert!(refused("var i = 0u; i < n; i++", "i = 0u;"));
     assert!(refused("var i = 0u; i < n; i++", "if (c) { i--; }"));
     assert!(refused("var i = 0u; i < select(0u, n, c); i++", "n += 1u;"));
+    assert!(refused("var i = 0u; i < n; i++", "step(&i);"));
     // Comparisons and other names are not assignments.
     assert!(!refused(
         "var i = 0u; i < n; i++",
@@ -278,11 +280,16 @@ fn words(expression: &str) -> impl Iterator<Item = &str> {
         .filter(|w| w.starts_with(|c: char| c.is_ascii_alphabetic() || c == '_'))
 }
 
-/// Whether `body` assigns `variable` (`=`, a compound assignment, `++` or `--`).
+/// Whether `body` assigns `variable` (`=`, a compound assignment, `++` or `--`) or takes a
+/// pointer to it (`&variable`, which a function could write through).
 fn assigns(body: &str, variable: &str) -> bool {
     body.match_indices(variable).any(|(at, _)| {
         if !is_word_at(body, at, variable) {
             return false;
+        }
+        let before = body[..at].trim_end();
+        if before.ends_with('&') && !before.ends_with("&&") {
+            return true;
         }
         let rest = body[at + variable.len()..].trim_start();
         let compound = [
