@@ -19,12 +19,10 @@
 // cs_specks: flips isolated specks of the mask in `keyed`'s alpha; dispatched only for frames of
 // at least 2x2 with FLAG_SPECKS set, after cs_matte.
 
-struct Params {
-    // Frame width and height in pixels.
-    size: vec2<u32>,
-    words_per_row: u32,
-    flags: u32,
-    // The key's normalised chroma, and the unit vector of its hue in the chroma plane.
+// The keyer's settings, a struct of their own in `Params` so that each invocation can copy
+// them at once (`keyer` below). The key's normalised chroma, and the unit vector of its hue
+// in the chroma plane; then the thresholds.
+struct Keyer {
     key_chroma: vec2<f32>,
     hue: vec2<f32>,
     similarity: f32,
@@ -32,8 +30,17 @@ struct Params {
     bright: f32,
     inv_bright_ramp: f32,
     despill: f32,
-    // Pixels per row of `keyed`.
-    keyed_pitch: u32,
+}
+
+struct Params {
+    // Frame width and height in pixels.
+    size: vec2<u32>,
+    words_per_row: u32,
+    flags: u32,
+    keyer: Keyer,
+    // Pixels per row of `keyed`. In a uniform, what follows a struct member starts a multiple
+    // of 16 bytes after it.
+    @align(16) keyed_pitch: u32,
     // Packed sRGB RGBA8 backdrop for FLAG_PLAIN: what the cloth shows where nothing is drawn.
     backdrop: u32,
     _pad: u32,
@@ -101,15 +108,6 @@ fn plain_word(word: u32) -> u32 {
 // The keyer's scalars, copied from `params` by each invocation before any branch: a CPU
 // rasteriser (lavapipe) loads a uniform once per SIMD chunk only where it knows the chunk's
 // first lane is active, and lane by lane, as a gather, anywhere else (for every pixel here).
-struct Keyer {
-    key_chroma: vec2<f32>,
-    hue: vec2<f32>,
-    similarity: f32,
-    inv_softness: f32,
-    bright: f32,
-    inv_bright_ramp: f32,
-    despill: f32,
-}
 var<private> keyer: Keyer;
 
 // Alpha and despilled colour of one packed sRGB pixel, packed as the output word.
@@ -145,8 +143,7 @@ fn key_pixel(packed: u32) -> vec4<f32> {
 
 @compute @workgroup_size(64, 1, 1)
 fn cs_matte(@builtin(global_invocation_id) id: vec3<u32>) {
-    keyer = Keyer(params.key_chroma, params.hue, params.similarity, params.inv_softness,
-        params.bright, params.inv_bright_ramp, params.despill);
+    keyer = params.keyer;
     let word = id.x;
     if (word >= params.words_per_row * params.size.y) {
         return;

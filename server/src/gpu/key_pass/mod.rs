@@ -39,6 +39,20 @@ struct KeyUniforms {
     size: [u32; 2],
     words_per_row: u32,
     flags: u32,
+    keyer: KeyerUniforms,
+    keyed_pitch: u32,
+    backdrop: u32,
+    _pad: [u32; 2],
+    /// `dark_guard` of `key.wgsl`: the dark guard's weight by brightest-channel code.
+    dark_guard: [[f32; 4]; 64],
+    backdrop_linear: [f32; 4],
+    srgb_to_linear: [[f32; 4]; 64],
+}
+
+/// `Keyer` of `key.wgsl`: a struct member of a uniform takes a multiple of 16 bytes.
+#[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+struct KeyerUniforms {
     key_chroma: [f32; 2],
     hue: [f32; 2],
     similarity: f32,
@@ -46,14 +60,9 @@ struct KeyUniforms {
     bright: f32,
     inv_bright_ramp: f32,
     despill: f32,
-    keyed_pitch: u32,
-    backdrop: u32,
-    _pad: u32,
-    /// `dark_guard` of `key.wgsl`: the dark guard's weight by brightest-channel code.
-    dark_guard: [[f32; 4]; 64],
-    backdrop_linear: [f32; 4],
-    srgb_to_linear: [[f32; 4]; 64],
+    _pad: [u32; 3],
 }
+const _: () = assert!(size_of::<KeyerUniforms>() == 48);
 
 /// The dark guard of [`matte::pixel_alpha`] by the code of a pixel's brightest channel, in f64,
 /// rounded once: `t_dark` for every `max(R, G, B)` an 8-bit pixel can have.
@@ -104,16 +113,19 @@ impl KeyUniforms {
             size: [width, height],
             words_per_row: width.div_ceil(RUN),
             flags: if specks { FLAG_SPECKS } else { 0 },
-            key_chroma: keyer.key_chroma().map(|v| v as f32),
-            hue: keyer.hue().map(|v| v as f32),
-            similarity: p.similarity as f32,
-            inv_softness: (1.0 / p.softness) as f32,
-            bright: p.bright as f32,
-            inv_bright_ramp: (1.0 / matte::GUARD_RAMP) as f32,
-            despill: p.despill as f32,
+            keyer: KeyerUniforms {
+                key_chroma: keyer.key_chroma().map(|v| v as f32),
+                hue: keyer.hue().map(|v| v as f32),
+                similarity: p.similarity as f32,
+                inv_softness: (1.0 / p.softness) as f32,
+                bright: p.bright as f32,
+                inv_bright_ramp: (1.0 / matte::GUARD_RAMP) as f32,
+                despill: p.despill as f32,
+                _pad: [0; 3],
+            },
             keyed_pitch: keyed_pitch(width),
             backdrop: 0,
-            _pad: 0,
+            _pad: [0; 2],
             dark_guard: dark_guard(keyer),
             backdrop_linear: [0.0; 4],
             srgb_to_linear: srgb_to_linear(),
