@@ -7,13 +7,13 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use mrdome_model::imposter::Card;
+use mrdome_model::scene::Scene;
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
     ClientMessage, ErrorCode, Hello, Intrinsics, KeyColor, KeyUpdate, Pose, ServerMessage,
 };
 use mrdome_server::config::Config;
-use mrdome_server::imposter::Card;
-use mrdome_server::scene::Scene;
 use mrdome_tests::{
     join, next_event, rendered, repo_root, rgba_header, start_server, start_server_with,
 };

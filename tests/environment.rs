@@ -6,10 +6,10 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use mrdome_model::scene::Scene;
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{EnvironmentFormat, EnvironmentFrameHeader, ErrorCode, ServerMessage};
 use mrdome_server::config::Config;
-use mrdome_server::scene::Scene;
 use mrdome_tests::{join, next_event, rendered, repo_root, start_server, start_server_with};
 
 const W: u32 = 640;
@@ -194,7 +194,7 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
 
     // The real probe file, streamed live, brings the original light back.
     let (pw, ph) = {
-        let map = mrdome_server::sh::EnvironmentMap::from_hdr_bytes(&hdr).expect("probe");
+        let map = mrdome_model::sh::EnvironmentMap::from_hdr_bytes(&hdr).expect("probe");
         (map.width(), map.height())
     };
     let probe = EnvironmentFrameHeader {
@@ -242,7 +242,7 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
 
     // `mrdome capture` streams a turning probe the same way.
     tokio::time::sleep(Duration::from_millis(400)).await;
-    mrdome_server::capture::run(&capture_args(&server, 0.5))
+    mrdome::capture::run(&capture_args(&server, 0.5))
         .await
         .expect("the capture tool streams");
 }
@@ -250,8 +250,8 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
 fn capture_args(
     server: &mrdome_server::server::RunningServer,
     seconds: f64,
-) -> mrdome_server::capture::CaptureArgs {
-    mrdome_server::capture::CaptureArgs {
+) -> mrdome::capture::CaptureArgs {
+    mrdome::capture::CaptureArgs {
         url: server.ws_url(),
         session: "demo".into(),
         token: None,
@@ -285,7 +285,7 @@ async fn a_scene_without_environment_light_refuses_captures() {
         matches!(&refused, ServerMessage::Error(e) if e.code == ErrorCode::PayloadMismatch),
         "{refused:?}"
     );
-    let failed = mrdome_server::capture::run(&capture_args(&server, 0.2))
+    let failed = mrdome::capture::run(&capture_args(&server, 0.2))
         .await
         .expect_err("the capture tool reports the refusal");
     assert!(

@@ -1,7 +1,7 @@
 //! `mrdome render` on the default scene matches its golden image within a tolerance. On failure
 //! the test writes `demo-dome.actual.png` and `demo-dome.diff.png` beside the golden.
 
-use mrdome_server::render_cmd::{RenderArgs, run};
+use mrdome::render_cmd::{RenderArgs, run};
 use mrdome_tests::{assert_matches_golden, repo_root};
 
 #[test]

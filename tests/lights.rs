@@ -5,10 +5,10 @@
 
 use std::sync::Arc;
 
+use mrdome_model::scene::Scene;
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{ClientMessage, ErrorCode, Intrinsics, LightSpec, Pose, ServerMessage};
 use mrdome_server::config::Config;
-use mrdome_server::scene::Scene;
 use mrdome_tests::{join, next_event, rendered, repo_root, start_server_with};
 
 /// Every user's key colour here.

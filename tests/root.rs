@@ -1,11 +1,13 @@
 //! End-to-end tests of mrdome, in one binary so they link once. Each starts the server
-//! in-process on port 0 with the demo scene and drives it with the protocol crate's client.
+//! in-process on port 0 with the demo scene and drives it with the protocol crate's client;
+//! `layers` checks the workspace's structure against `ARCHITECTURE.md`.
 
 mod color;
 mod dome;
 mod environment;
 mod errors;
 mod golden;
+mod layers;
 mod lights;
 mod scenes;
 mod session;

@@ -1,6 +1,6 @@
 //! Every scene in `scenes/` parses and validates.
 
-use mrdome_server::scene::Scene;
+use mrdome_model::scene::Scene;
 use mrdome_tests::repo_root;
 
 #[test]

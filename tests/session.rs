@@ -143,7 +143,7 @@ async fn shutdown_closes_every_session_with_going_away() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn load_generator_and_script_run_clean() {
     let server = start_server(Config::default()).await;
-    let report = mrdome_server::load::run_simple(&server.ws_url(), 2, 1.5, 8.0, (160, 120)).await;
+    let report = mrdome::load::run_simple(&server.ws_url(), 2, 1.5, 8.0, (160, 120)).await;
     assert!(report.total.errors.is_empty(), "{:?}", report.total.errors);
     assert_eq!(report.clients.len(), 2);
     for c in &report.clients {
@@ -151,7 +151,7 @@ async fn load_generator_and_script_run_clean() {
         assert!(c.latency_ms.p50 > 0.0);
     }
     let script = repo_root().join("tests/scripts/short.json");
-    let report = mrdome_server::load::run_script(&server.ws_url(), script)
+    let report = mrdome::load::run_script(&server.ws_url(), script)
         .await
         .expect("script runs");
     assert!(report.total.errors.is_empty(), "{:?}", report.total.errors);

@@ -4,11 +4,9 @@
 //! `unsupported_version` rather than that its (newer) fields are wrong.
 
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 
 use crate::error::{ErrorCode, ProtocolError};
 use crate::key_color::KeyColor;
-use crate::messages::ClientMessage;
 use crate::output::OutputFormat;
 use crate::version::{self, PROTOCOL_VERSION};
 
@@ -65,28 +63,6 @@ impl Hello {
         Self { output, ..self }
     }
 
-    /// Parses the first message of a connection, which must be a hello.
-    ///
-    /// # Errors
-    /// As [`ClientMessage::from_json`], except that any message that is not a hello (another
-    /// known type or an unknown one) is `handshake_required`.
-    pub fn from_json(text: &str) -> Result<Self, ProtocolError> {
-        let refuse = |kind: &str| {
-            ProtocolError::new(
-                ErrorCode::HandshakeRequired,
-                format!("the first message must be a hello, not {kind}"),
-            )
-        };
-        match ClientMessage::from_json(text) {
-            Ok(ClientMessage::Hello(hello)) => Ok(hello),
-            Ok(other) => Err(refuse(other.kind())),
-            Err(e) if e.code() == ErrorCode::UnknownMessage => {
-                Err(refuse("an unknown message type"))
-            }
-            Err(e) => Err(e),
-        }
-    }
-
     /// Checks what the JSON types cannot: version, name lengths, output ranges.
     ///
     /// # Errors
@@ -120,106 +96,4 @@ fn check_text(field: &str, value: &str, min: usize, max: usize) -> Result<(), Pr
         return Err(refuse("must not contain control characters".to_owned()));
     }
     Ok(())
-}
-
-/// Refuses a hello whose `protocol_version` is present but unsupported, before the typed parse.
-pub(crate) fn check_hello_version(hello: &Value) -> Result<(), ProtocolError> {
-    match hello.get("protocol_version").and_then(Value::as_u64) {
-        Some(v) if !u16::try_from(v).is_ok_and(version::is_supported) => Err(ProtocolError::new(
-            ErrorCode::UnsupportedVersion,
-            version::unsupported_version_message(v),
-        )),
-        // Missing or not an integer: the typed parse reports it as bad_handshake.
-        _ => Ok(()),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn code_of(text: &str) -> ErrorCode {
-        ClientMessage::from_json(text)
-            .expect_err("should be refused")
-            .code()
-    }
-
-    fn hello_json(fields: &str) -> String {
-        format!(
-            r##"{{"type":"hello","protocol_version":1,"session":"dome","user_name":"ann","key_color":"#00ff00"{fields}}}"##
-        )
-    }
-
-    #[test]
-    fn hello_parses_with_defaults() {
-        let m = ClientMessage::from_json(&hello_json("")).expect("valid hello");
-        assert_eq!(
-            m,
-            ClientMessage::Hello(Hello::new("dome", "ann", KeyColor::new(0, 255, 0)))
-        );
-    }
-
-    #[test]
-    fn hello_field_errors_are_bad_handshake() {
-        assert_eq!(
-            code_of(&hello_json(r#","extra":1"#)),
-            ErrorCode::BadHandshake
-        );
-        assert_eq!(
-            code_of(&hello_json(r#","output":{"format":"jpeg","quality":0}"#)),
-            ErrorCode::BadHandshake
-        );
-        assert_eq!(
-            code_of(&hello_json(r#","output":{"format":"gif"}"#)),
-            ErrorCode::BadHandshake
-        );
-        let bad_key = hello_json("").replace("#00ff00", "green");
-        assert_eq!(code_of(&bad_key), ErrorCode::BadHandshake);
-        let empty_name = hello_json("").replace(r#""ann""#, r#""""#);
-        assert_eq!(code_of(&empty_name), ErrorCode::BadHandshake);
-        let long_name = hello_json("").replace("ann", &"n".repeat(MAX_NAME_BYTES + 1));
-        assert_eq!(code_of(&long_name), ErrorCode::BadHandshake);
-        let control = hello_json("").replace("ann", "a\\nn");
-        assert_eq!(code_of(&control), ErrorCode::BadHandshake);
-        assert_eq!(
-            code_of(r#"{"type":"hello","protocol_version":1}"#),
-            ErrorCode::BadHandshake
-        );
-    }
-
-    #[test]
-    fn version_is_checked_before_fields() {
-        let newer = hello_json(r#","feature_from_v2":true"#)
-            .replace(r#""protocol_version":1"#, r#""protocol_version":2"#);
-        assert_eq!(code_of(&newer), ErrorCode::UnsupportedVersion);
-        let huge = hello_json("").replace(r#""protocol_version":1"#, r#""protocol_version":70000"#);
-        assert_eq!(code_of(&huge), ErrorCode::UnsupportedVersion);
-        let hello = Hello {
-            protocol_version: 0,
-            ..Hello::new("dome", "ann", KeyColor::new(0, 0, 255))
-        };
-        assert_eq!(
-            hello.validate().map_err(|e| e.code()),
-            Err(ErrorCode::UnsupportedVersion)
-        );
-    }
-
-    #[test]
-    fn only_a_hello_opens_a_connection() {
-        let hello_code = |text: &str| Hello::from_json(text).expect_err("refused").code();
-        assert!(Hello::from_json(&hello_json("")).is_ok());
-        assert_eq!(
-            hello_code(r#"{"type":"ping","nonce":1}"#),
-            ErrorCode::HandshakeRequired
-        );
-        assert_eq!(
-            hello_code(r#"{"type":"teleport"}"#),
-            ErrorCode::HandshakeRequired
-        );
-        assert_eq!(hello_code("not json"), ErrorCode::BadMessage);
-        assert_eq!(
-            hello_code(&hello_json(r#","token":7"#)),
-            ErrorCode::BadHandshake
-        );
-    }
 }

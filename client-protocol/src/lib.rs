@@ -39,6 +39,8 @@ mod color_transfer;
 pub mod error;
 pub mod frame;
 mod hello;
+#[cfg(test)]
+mod hello_tests;
 mod key_color;
 mod keying;
 mod lights;

@@ -12,10 +12,10 @@ use serde_json::Value;
 use crate::color_transfer::{ColorTransferSettings, ColorTransferUpdate};
 use crate::error::{ErrorCode, Phase, ProtocolError};
 use crate::frame::{CameraFrame, FrameError};
-use crate::hello::check_hello_version;
 use crate::keying::{KeySettings, KeyUpdate};
 use crate::lights::{Flashlight, LightSpec, Picked};
 use crate::pose::Pose;
+use crate::version::check_hello_version;
 
 pub use crate::hello::{Hello, MAX_NAME_BYTES, MAX_TOKEN_BYTES};
 pub use crate::key_color::{KeyColor, KeyColorError};
@@ -167,6 +167,30 @@ const SERVER_TYPES: [&str; 9] = [
     "lights",
     "picked",
 ];
+
+impl Hello {
+    /// Parses the first message of a connection, which must be a hello.
+    ///
+    /// # Errors
+    /// As [`ClientMessage::from_json`], except that any message that is not a hello (another
+    /// known type or an unknown one) is `handshake_required`.
+    pub fn from_json(text: &str) -> Result<Self, ProtocolError> {
+        let refuse = |kind: &str| {
+            ProtocolError::new(
+                ErrorCode::HandshakeRequired,
+                format!("the first message must be a hello, not {kind}"),
+            )
+        };
+        match ClientMessage::from_json(text) {
+            Ok(ClientMessage::Hello(hello)) => Ok(hello),
+            Ok(other) => Err(refuse(other.kind())),
+            Err(e) if e.code() == ErrorCode::UnknownMessage => {
+                Err(refuse("an unknown message type"))
+            }
+            Err(e) => Err(e),
+        }
+    }
+}
 
 impl ClientMessage {
     /// Parses and validates one text message from a client.

@@ -14,6 +14,10 @@
 use std::fmt;
 use std::time::Duration;
 
+use serde_json::Value;
+
+use crate::error::{ErrorCode, ProtocolError};
+
 /// The protocol version this crate speaks, sent in `hello` and `welcome`.
 pub const PROTOCOL_VERSION: u16 = 1;
 
@@ -41,6 +45,18 @@ pub fn unsupported_version_message(version: impl fmt::Display) -> String {
         "protocol version {version} is not supported; this server speaks version {}",
         supported.join(", ")
     )
+}
+
+/// Refuses a hello whose `protocol_version` is present but unsupported, before the typed parse.
+pub(crate) fn check_hello_version(hello: &Value) -> Result<(), ProtocolError> {
+    match hello.get("protocol_version").and_then(Value::as_u64) {
+        Some(v) if !u16::try_from(v).is_ok_and(is_supported) => Err(ProtocolError::new(
+            ErrorCode::UnsupportedVersion,
+            unsupported_version_message(v),
+        )),
+        // Missing or not an integer: the typed parse reports it as bad_handshake.
+        _ => Ok(()),
+    }
 }
 
 #[cfg(test)]

@@ -4,20 +4,69 @@
 //! older one (the older is dropped and counted). A user is queued for rendering when their slot
 //! goes from empty to full, so the queue holds each user at most once and is bounded by the
 //! number of users: no unbounded queue anywhere, and users are served in order of arrival, so a
-//! user who sends fast cannot starve the others.
+//! user who sends fast cannot starve the others. What comes back for each frame is a
+//! [`RenderOutcome`], with the time each stage took.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use axum::body::Bytes;
-use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings};
+use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings, ErrorCode};
 use tokio::sync::mpsc;
 
-use crate::chroma_key::Keyer;
-use crate::render_thread::RenderOutcome;
+use mrdome_model::chroma_key::Keyer;
 
 pub type UserId = u64;
+
+/// Server-side time spent on one frame in each stage, in the order of `mrdome_protocol::STAGES`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StageTimes {
+    pub queue: Duration,
+    pub decode: Duration,
+    pub upload: Duration,
+    pub render: Duration,
+    pub readback: Duration,
+    pub encode: Duration,
+}
+
+impl StageTimes {
+    /// Microseconds per stage, in wire order, saturating at u32::MAX (71 minutes).
+    pub fn to_wire(&self) -> Vec<u32> {
+        [
+            self.queue,
+            self.decode,
+            self.upload,
+            self.render,
+            self.readback,
+            self.encode,
+        ]
+        .iter()
+        .map(|d| u32::try_from(d.as_micros()).unwrap_or(u32::MAX))
+        .collect()
+    }
+}
+
+/// A composited frame, RGBA8 sRGB, tightly packed, row 0 at the top.
+#[derive(Debug)]
+pub struct RenderedRgba {
+    pub header: CameraFrameHeader,
+    pub rgba: Vec<u8>,
+    pub stages: StageTimes,
+    pub received_at: Instant,
+}
+
+/// What the render thread sends back to a session for one of its frames.
+#[derive(Debug)]
+pub enum RenderOutcome {
+    Frame(RenderedRgba),
+    /// The frame could not be rendered; the session tells the client and carries on.
+    Failed {
+        sequence: u64,
+        code: ErrorCode,
+        message: String,
+    },
+}
 
 /// A validated camera frame waiting to be rendered.
 #[derive(Debug)]
@@ -189,9 +238,9 @@ mod tests {
             payload: Bytes::from(vec![0u8; 64]),
             received_at: Instant::now(),
             color_transfer: ColorTransferSettings::default(),
-            keyer: crate::chroma_key::Keyer::new(
+            keyer: mrdome_model::chroma_key::Keyer::new(
                 mrdome_protocol::KeyColor::new(0, 255, 0),
-                crate::chroma_key::KeyParams::default(),
+                mrdome_model::chroma_key::KeyParams::default(),
             )
             .expect("green keys"),
         }

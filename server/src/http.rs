@@ -11,7 +11,7 @@ use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 
-use crate::server::ServerState;
+use crate::state::ServerState;
 
 pub fn app(state: Arc<ServerState>) -> Router {
     Router::new()

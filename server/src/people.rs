@@ -7,7 +7,7 @@
 //! captured silhouette while it is fresh, else the default body). Positions come from each
 //! person's own pose stream (frames and pose messages); views from the frames the render
 //! thread has rendered. It is plain CPU bookkeeping; the GPU side is
-//! [`gpu::imposter_pass`](crate::gpu::imposter_pass).
+//! [`mrdome_render::imposter_pass`].
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -15,8 +15,9 @@ use std::time::{Duration, Instant};
 use mrdome_protocol::Pose;
 
 use crate::frame_slot::UserId;
-use crate::gpu::imposter_pass::{ATLAS_LAYERS, BODY_LAYER, Imposter, MAX_CAPTURES, MAX_CARDS};
-use crate::imposter::{self, Card, View};
+use mrdome_model::imposter::{self, Card, View};
+use mrdome_render::imposter_pass::{ATLAS_LAYERS, BODY_LAYER, MAX_CAPTURES};
+use mrdome_render::{Imposter, MAX_CARDS};
 
 /// A captured silhouette older than this gives way to the default body: the person has moved
 /// on since anyone saw them.

@@ -11,71 +11,23 @@ use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
 use std::sync::mpsc as std_mpsc;
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use mrdome_protocol::{CameraFrameHeader, ErrorCode, PixelFormat};
+use mrdome_protocol::{ErrorCode, PixelFormat};
 use tokio::sync::mpsc::error::TrySendError;
 
-use crate::codec::JpegCodec;
-use crate::color_transfer::smoothing::{FrameTime, Smoothing};
-use crate::frame_slot::{FrameQueue, Job, PendingFrame, UserFrames, UserId};
-use crate::gpu::imposter_pass::People;
-use crate::gpu::{Frame, FrameTargets, Gpu, Renderer};
-use crate::lights::SceneLights;
+use crate::frame_slot::{
+    FrameQueue, Job, PendingFrame, RenderOutcome, RenderedRgba, StageTimes, UserFrames, UserId,
+};
 use crate::metrics::{DropReason, Metrics};
 use crate::people::Dome;
-use crate::scene::Scene;
-use crate::sh::ShCoefficients;
-use crate::sh::live::{EnvironmentFeed, LiveLight};
-
-/// Server-side time spent on one frame in each stage, in the order of `mrdome_protocol::STAGES`.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct StageTimes {
-    pub queue: Duration,
-    pub decode: Duration,
-    pub upload: Duration,
-    pub render: Duration,
-    pub readback: Duration,
-    pub encode: Duration,
-}
-
-impl StageTimes {
-    /// Microseconds per stage, in wire order, saturating at u32::MAX (71 minutes).
-    pub fn to_wire(&self) -> Vec<u32> {
-        [
-            self.queue,
-            self.decode,
-            self.upload,
-            self.render,
-            self.readback,
-            self.encode,
-        ]
-        .iter()
-        .map(|d| u32::try_from(d.as_micros()).unwrap_or(u32::MAX))
-        .collect()
-    }
-}
-
-/// A composited frame, RGBA8 sRGB, tightly packed, row 0 at the top.
-#[derive(Debug)]
-pub struct RenderedRgba {
-    pub header: CameraFrameHeader,
-    pub rgba: Vec<u8>,
-    pub stages: StageTimes,
-    pub received_at: Instant,
-}
-
-/// What the render thread sends back to a session for one of its frames.
-#[derive(Debug)]
-pub enum RenderOutcome {
-    Frame(RenderedRgba),
-    /// The frame could not be rendered; the session tells the client and carries on.
-    Failed {
-        sequence: u64,
-        code: ErrorCode,
-        message: String,
-    },
-}
+use mrdome_model::codec::JpegCodec;
+use mrdome_model::color_transfer::smoothing::{FrameTime, Smoothing};
+use mrdome_model::lights::SceneLights;
+use mrdome_model::scene::Scene;
+use mrdome_model::sh::ShCoefficients;
+use mrdome_model::sh::live::{EnvironmentFeed, LiveLight};
+use mrdome_render::{Frame, FrameTargets, Gpu, People, Renderer};
 
 /// What the device turned out to be, for logs and `/readyz`.
 #[derive(Debug, Clone)]

@@ -16,14 +16,14 @@ use mrdome_protocol::{
 };
 use tokio::sync::mpsc;
 
-use crate::chroma_key::{self, KeyParams, Keyer};
-use crate::codec::JpegCodec;
 use crate::frame_slot::{FrameQueue, PendingFrame, UserFrames, UserId};
+use crate::frame_slot::{RenderOutcome, RenderedRgba};
 use crate::metrics::DropReason;
-use crate::render_thread::{RenderOutcome, RenderedRgba};
-use crate::server::{ServerState, UserInfo};
-use crate::sh::EnvironmentMap;
-use crate::sh::live::Projected;
+use crate::state::{ServerState, UserInfo};
+use mrdome_model::chroma_key::{self, KeyParams, Keyer};
+use mrdome_model::codec::JpegCodec;
+use mrdome_model::sh::EnvironmentMap;
+use mrdome_model::sh::live::Projected;
 
 /// Results the render thread may hold for one user before it drops the next (counted as
 /// `backlog`): one being sent, one ready.

@@ -1,7 +1,7 @@
 
 // The camera frame of `color_stats.wgsl` as an `Rgba32Uint` texture: texel (x, y) holds pixels
 // 4x .. 4x + 3 of row y, each a packed sRGB RGBA8 word. For frames larger than a storage
-// binding (the stand-alone statistics of `gpu::statistics`: an 8192x8192 frame is 256 MiB).
+// binding (the stand-alone statistics of `mrdome_render::statistics`: an 8192x8192 frame is 256 MiB).
 @group(0) @binding(1) var camera: texture_2d<u32>;
 
 // Pixels 4 column .. 4 column + 3 of row y.

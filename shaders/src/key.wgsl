@@ -1,5 +1,5 @@
 // Chroma key pass: the soft matte (1 = real, 0 = key colour) and the despilled colour of every
-// pixel of a camera frame, the f32 twin of server/src/chroma_key/matte.rs (whose module
+// pixel of a camera frame, the f32 twin of model/src/chroma_key/matte.rs (whose module
 // documentation derives each formula).
 //
 // Buffers hold one pixel per u32, bytes R, G, B, A from the lowest address, rows top to bottom:

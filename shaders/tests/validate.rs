@@ -85,7 +85,7 @@ const ENDING_WHILES: &[(&str, &str)] = &[
     ("key.wgsl", "flips != 0u"),
 ];
 
-/// The renderer builds these shaders without wgpu's hidden loop counter (`gpu::shader_module`),
+/// The renderer builds these shaders without wgpu's hidden loop counter (`mrdome_render`'s `wgpu_util::shader_module`),
 /// which is sound only if no loop can run forever. So every loop is a `for` whose counter
 /// moves one way (`++`, `--`, `+=`, `/= 2u`) towards a bound, with neither the counter nor
 /// anything in the bound assigned (or passed by pointer) in the body, or one of

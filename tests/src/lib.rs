@@ -5,8 +5,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
+use mrdome_model::scene::Scene;
 use mrdome_server::config::Config;
-use mrdome_server::scene::Scene;
 use mrdome_server::server::RunningServer;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 

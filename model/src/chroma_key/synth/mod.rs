@@ -1,0 +1,397 @@
+//! Camera frames with exact ground-truth mattes, generated from a seed.
+//!
+//! A frame is built in linear light: cloth in the key colour under the user's headset light
+//! (a radial fall-off from a hot spot and three to five creases: its light ranges from under
+//! 50 % to over 130 % of the key colour's at the extremes, the darkest 1 % of the cloth at 50
+//! to 75 %, far more than the 30 % the keyer must tolerate), with a slow drift of hue (up to 4
+//! degrees) and saturation (up to 6 %) across it; in front, one or two people and often a
+//! table, shaped by [`shapes`] and textured with the real person of `greenscreen.jpg`
+//! ([`texture`]). Edges are anti-aliased by exact coverage. Spill follows the dome's lighting:
+//! the user's headset light falls on everything real in front of the cloth, so real pixels take
+//! a cast of the key colour everywhere (3 to 10 % of the cloth's light); the retro-reflective
+//! cloth sends its light back toward the headset rather than sideways, so the extra spill at
+//! edges is modest (5 to 15 %, fading over 3 pixels). The frame is then sRGB-encoded, given
+//! sensor noise (Gaussian, 0.8 to 2.8 levels of 255, more in bright pixels), rounded to 8 bits
+//! and passed through the server's own JPEG encoder and decoder ([`JpegCodec`], quality 85,
+//! 4:2:0). The truth is the coverage, untouched by any of that.
+//!
+//! Everything random comes from [`SplitMix`] streams seeded by [`SynthSpec::seed`]: lighting,
+//! shapes and noise each have their own, so a [`Content::BareCloth`] frame of a seed shows the
+//! same cloth, lit the same way, as the scene of that seed, as a calibration frame would.
+
+pub mod shapes;
+pub mod texture;
+
+use mrdome_protocol::KeyColor;
+
+use self::shapes::Shape;
+pub use self::texture::Texture;
+use crate::codec::{CodecError, JpegCodec};
+use crate::color::{decode_srgb8, linear_to_srgb, srgb_to_linear};
+
+/// The key colours of the generated set: the cloth's colour at its median brightness.
+pub const KEYS: [(&str, KeyColor); 4] = [
+    ("green", KeyColor::new(50, 190, 80)),
+    ("blue", KeyColor::new(40, 80, 210)),
+    ("magenta", KeyColor::new(200, 50, 180)),
+    ("orange", KeyColor::new(235, 125, 30)),
+];
+
+/// JPEG quality of generated frames: what a client streaming over Wi-Fi sends.
+pub const JPEG_QUALITY: u8 = 85;
+
+/// SplitMix64: small, fast, seedable and the same on every platform.
+#[derive(Debug, Clone)]
+pub struct SplitMix(u64);
+
+impl SplitMix {
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next_f64()
+    }
+
+    /// Standard normal (Box-Muller).
+    pub fn normal(&mut self) -> f64 {
+        let u = 1.0 - self.next_f64();
+        let v = self.next_f64();
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
+/// What stands in front of the cloth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Content {
+    /// One or two people and, in half the frames, a table.
+    Scene,
+    /// Nothing: the bare cloth, as a calibration frame.
+    BareCloth,
+    /// One person dressed in the key's colour turned by `hue_degrees` around the grey axis, at
+    /// 80 % of its saturation: the hard case of clothes close to the key.
+    NearKeyPerson { hue_degrees: f64 },
+}
+
+/// Everything that decides a generated frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SynthSpec {
+    pub width: u32,
+    pub height: u32,
+    pub key: KeyColor,
+    pub seed: u64,
+    pub content: Content,
+}
+
+/// A generated frame: decoded RGBA8 as a client would send it, and its exact matte.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthFrame {
+    pub spec: SynthSpec,
+    pub rgba: Vec<u8>,
+    /// Coverage of real things per pixel: 1 = real, 0 = cloth.
+    pub truth: Vec<f64>,
+}
+
+/// A crease: a valley of darkness along a wavy line.
+struct Fold {
+    /// Unit normal of the line, and the line's distance from the origin along it.
+    normal: [f64; 2],
+    offset: f64,
+    /// The line's sideways wave: amplitude (pixels), frequency (radians per pixel), phase.
+    warp: [f64; 3],
+    /// Width (pixels) and depth (fraction of the light taken at the bottom) of the valley.
+    width: f64,
+    depth: f64,
+}
+
+/// Light on the cloth: fall-off, creases and drift of hue and saturation.
+struct ClothLight {
+    hot_spot: [f64; 2],
+    falloff: f64,
+    radius: f64,
+    folds: Vec<Fold>,
+    hue_amp: f64,
+    sat_amp: f64,
+    drift_freq: [f64; 2],
+    drift_phase: [f64; 2],
+    /// Divides the raw brightness so that its median over the frame is 1.
+    median: f64,
+}
+
+impl ClothLight {
+    fn new(rng: &mut SplitMix, w: f64, h: f64) -> Self {
+        let folds = (0..3 + (rng.next_u64() % 3))
+            .map(|_| {
+                let angle = rng.range(0.0, std::f64::consts::PI);
+                Fold {
+                    normal: [angle.cos(), angle.sin()],
+                    offset: rng.range(0.1, 0.9) * w.max(h),
+                    warp: [
+                        rng.range(5.0, 30.0),
+                        rng.range(0.005, 0.03),
+                        rng.range(0.0, std::f64::consts::TAU),
+                    ],
+                    width: rng.range(6.0, 30.0),
+                    depth: rng.range(0.15, 0.3),
+                }
+            })
+            .collect();
+        let mut light = Self {
+            hot_spot: [rng.range(0.3, 0.7) * w, rng.range(0.2, 0.6) * h],
+            falloff: rng.range(0.2, 0.3),
+            radius: 0.6 * w.hypot(h),
+            folds,
+            hue_amp: rng.range(2.0, 4.0).to_radians(),
+            sat_amp: rng.range(0.0, 0.06),
+            drift_freq: [rng.range(0.002, 0.008), rng.range(0.002, 0.008)],
+            drift_phase: [
+                rng.range(0.0, std::f64::consts::TAU),
+                rng.range(0.0, std::f64::consts::TAU),
+            ],
+            median: 1.0,
+        };
+        // The median over a coarse grid is the median of the frame to well under a percent.
+        let mut samples: Vec<f64> = (0..32)
+            .flat_map(|j| (0..32).map(move |i| (i, j)))
+            .map(|(i, j)| {
+                light.raw([
+                    (f64::from(i) + 0.5) * w / 32.0,
+                    (f64::from(j) + 0.5) * h / 32.0,
+                ])
+            })
+            .collect();
+        samples.sort_by(f64::total_cmp);
+        light.median = samples[samples.len() / 2];
+        light
+    }
+
+    fn raw(&self, p: [f64; 2]) -> f64 {
+        let r2 = ((p[0] - self.hot_spot[0]).powi(2) + (p[1] - self.hot_spot[1]).powi(2))
+            / (self.radius * self.radius);
+        let mut b = 1.0 - self.falloff * r2.min(1.2) + 0.2 * self.falloff;
+        for f in &self.folds {
+            let [nx, ny] = f.normal;
+            let along = -p[0] * ny + p[1] * nx;
+            let across = p[0] * nx + p[1] * ny + f.warp[0] * (along * f.warp[1] + f.warp[2]).sin();
+            b *= 1.0 - f.depth * (-((across - f.offset) / f.width).powi(2)).exp();
+        }
+        b
+    }
+
+    /// Linear-light cloth colour at `p` for the linear key colour `key`. The drift of hue and
+    /// saturation is applied to the sRGB-encoded colour, where a few degrees look like a few
+    /// degrees: turned in linear light, a saturated colour's smallest channel (near zero) would
+    /// swing across a large part of its encoded range.
+    fn cloth(&self, p: [f64; 2], key: [f64; 3]) -> [f64; 3] {
+        let brightness = self.raw(p) / self.median;
+        let wave = |k: usize| (p[k] * self.drift_freq[k] + self.drift_phase[k]).sin();
+        let hue = self.hue_amp * wave(0);
+        let sat = 1.0 - self.sat_amp * (0.5 + 0.5 * wave(1));
+        let lit = key.map(|c| (c * brightness).clamp(0.0, 1.0));
+        let drifted = rotate_hue(lit.map(linear_to_srgb), hue, sat);
+        drifted.map(|e| srgb_to_linear(e.clamp(0.0, 1.0)))
+    }
+}
+
+/// Turns a colour by `angle` radians around the grey axis and scales its distance from grey by
+/// `saturation`.
+fn rotate_hue(rgb: [f64; 3], angle: f64, saturation: f64) -> [f64; 3] {
+    let grey = (rgb[0] + rgb[1] + rgb[2]) / 3.0;
+    let c = rgb.map(|v| v - grey);
+    let (s, cos) = angle.sin_cos();
+    // Rodrigues' rotation about (1, 1, 1) / sqrt(3); c is perpendicular to that axis.
+    let k = 1.0 / 3.0_f64.sqrt();
+    let cross = [k * (c[2] - c[1]), k * (c[0] - c[2]), k * (c[1] - c[0])];
+    std::array::from_fn(|i| (grey + saturation * (c[i] * cos + cross[i] * s)).max(0.0))
+}
+
+/// A foreground shape with its look.
+struct Actor {
+    shape: Shape,
+    /// Texel coordinates = `origin + scale * (p - bounds corner)` (x mirrored when `flip`).
+    scale: [f64; 2],
+    origin: [f64; 2],
+    flip: bool,
+    /// Multiplies the texture: a warm white for tables, 1 for people.
+    tint: [f64; 3],
+    /// Replaces the texture's colour, keeping its brightness variation (near-key clothes).
+    solid: Option<[f64; 3]>,
+    spill_edge: f64,
+    spill_all: f64,
+}
+
+impl Actor {
+    fn colour(&self, texture: &Texture, p: [f64; 2]) -> [f64; 3] {
+        let b = self.shape.bounds;
+        let mut u = self.scale[0] * (p[0] - b[0]);
+        if self.flip {
+            u = self.scale[0] * (b[2] - p[0]);
+        }
+        let t = texture.sample(
+            self.origin[0] + u,
+            self.origin[1] + self.scale[1] * (p[1] - b[1]),
+        );
+        match self.solid {
+            Some(colour) => {
+                let luma = 0.2126 * t[0] + 0.7152 * t[1] + 0.0722 * t[2];
+                colour.map(|c| c * (0.6 + 0.8 * luma.min(0.5)))
+            }
+            None => std::array::from_fn(|i| t[i] * self.tint[i]),
+        }
+    }
+}
+
+fn actors(spec: &SynthSpec, texture: &Texture, rng: &mut SplitMix, key: [f64; 3]) -> Vec<Actor> {
+    let (w, h) = (f64::from(spec.width), f64::from(spec.height));
+    let (tw, th) = texture.size();
+    let (tw, th) = (tw as f64, th as f64);
+    let person = |rng: &mut SplitMix, x: f64, solid: Option<[f64; 3]>| {
+        let height = h * rng.range(0.55, 0.8);
+        let feet = [x, h * rng.range(0.93, 1.02)];
+        let shape = shapes::person(rng, feet, height);
+        let b = shape.bounds;
+        Actor {
+            scale: [tw / (b[2] - b[0]).max(1.0), th / (b[3] - b[1]).max(1.0)],
+            origin: [0.0, 0.0],
+            flip: rng.next_f64() < 0.5,
+            tint: [1.0; 3],
+            solid,
+            spill_edge: rng.range(0.05, 0.15),
+            spill_all: rng.range(0.03, 0.1),
+            shape,
+        }
+    };
+    match spec.content {
+        Content::BareCloth => Vec::new(),
+        Content::NearKeyPerson { hue_degrees } => {
+            let colour = rotate_hue(key, hue_degrees.to_radians(), 0.8);
+            let x = w * rng.range(0.4, 0.6);
+            vec![person(rng, x, Some(colour))]
+        }
+        Content::Scene => {
+            let mut out = Vec::new();
+            if rng.next_f64() < 0.5 {
+                let width = w * rng.range(0.25, 0.4);
+                let top = [w * rng.range(0.3, 0.7), h * rng.range(0.55, 0.7)];
+                let shape = shapes::table(rng, top, width);
+                let scale = rng.range(0.8, 1.5);
+                out.push(Actor {
+                    scale: [scale, scale],
+                    origin: [rng.range(0.0, tw), rng.range(0.0, th)],
+                    flip: false,
+                    tint: [1.0, 0.96, 0.9],
+                    solid: None,
+                    spill_edge: rng.range(0.05, 0.15),
+                    spill_all: rng.range(0.03, 0.1),
+                    shape,
+                });
+            }
+            let people = 1 + (rng.next_u64() % 2) as usize;
+            for i in 0..people {
+                let slot = (i as f64 + rng.range(0.3, 0.7)) / people as f64;
+                out.push(person(rng, w * (0.15 + 0.7 * slot), None));
+            }
+            out
+        }
+    }
+}
+
+/// Renders one frame.
+///
+/// # Errors
+/// A [`CodecError`] when JPEG encoding or decoding fails.
+pub fn generate(
+    spec: &SynthSpec,
+    texture: &Texture,
+    codec: &mut JpegCodec,
+) -> Result<SynthFrame, CodecError> {
+    let (w, h) = (spec.width, spec.height);
+    let key = spec.key.0.map(decode_srgb8);
+    let light = ClothLight::new(&mut SplitMix::new(spec.seed), f64::from(w), f64::from(h));
+    let mut shape_rng = SplitMix::new(spec.seed ^ 0x5a5a_0000_0000_0001);
+    let actors = actors(spec, texture, &mut shape_rng, key);
+    let mut noise = SplitMix::new(spec.seed ^ 0xa5a5_0000_0000_0002);
+    let pixels = w as usize * h as usize;
+    let mut rgba = Vec::with_capacity(pixels * 4);
+    let mut truth = Vec::with_capacity(pixels);
+    for y in 0..h {
+        for x in 0..w {
+            let p = [f64::from(x) + 0.5, f64::from(y) + 0.5];
+            let cloth = light.cloth(p, key);
+            let mut colour = cloth;
+            let mut uncovered = 1.0;
+            // Later actors stand in front of earlier ones.
+            for actor in &actors {
+                let (coverage, distance) = actor.shape.coverage(x, y);
+                if coverage <= 0.0 {
+                    continue;
+                }
+                let spill =
+                    actor.spill_edge * (-(-distance).max(0.0) / 3.0).exp() + actor.spill_all;
+                let f = actor.colour(texture, p);
+                for c in 0..3 {
+                    let lit = f[c] + spill * cloth[c];
+                    colour[c] = coverage * lit + (1.0 - coverage) * colour[c];
+                }
+                uncovered *= 1.0 - coverage;
+            }
+            truth.push(1.0 - uncovered);
+            for c in colour {
+                let e = linear_to_srgb(c.clamp(0.0, 1.0));
+                let sigma = (0.8 + 2.0 * e.sqrt()) / 255.0;
+                let noisy = (e + sigma * noise.normal()).clamp(0.0, 1.0);
+                rgba.push((noisy * 255.0 + 0.5).floor() as u8);
+            }
+            rgba.push(255);
+        }
+    }
+    let mut jpeg = Vec::new();
+    codec.encode_rgba(&rgba, w, h, JPEG_QUALITY, &mut jpeg)?;
+    codec.decode_rgba(&jpeg, w, h, &mut rgba)?;
+    Ok(SynthFrame {
+        spec: *spec,
+        rgba,
+        truth,
+    })
+}
+
+/// The generated set: `frames_per_key` scenes for each of [`KEYS`], seeds fixed by position.
+///
+/// # Errors
+/// A [`CodecError`] when JPEG encoding or decoding fails.
+pub fn standard_set(
+    texture: &Texture,
+    frames_per_key: usize,
+    width: u32,
+    height: u32,
+) -> Result<Vec<SynthFrame>, CodecError> {
+    let mut codec = JpegCodec::new()?;
+    let mut frames = Vec::with_capacity(KEYS.len() * frames_per_key);
+    for (k, (_, key)) in KEYS.iter().enumerate() {
+        for i in 0..frames_per_key {
+            let spec = SynthSpec {
+                width,
+                height,
+                key: *key,
+                seed: 0x6b65_7900_0000_0000 + (k as u64) * 1000 + i as u64,
+                content: Content::Scene,
+            };
+            frames.push(generate(&spec, texture, &mut codec)?);
+        }
+    }
+    Ok(frames)
+}

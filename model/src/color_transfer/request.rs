@@ -1,0 +1,87 @@
+//! What a frame's colour transfer is asked to do and what it reports back:
+//! [`TransferRequest`] (a user's settings, with the smoothed statistics of earlier frames) in,
+//! [`TransferReport`] (the statistics and transfer the GPU used, read back with the frame's
+//! pixels) out. The renderer (`mrdome-render`'s `transfer`) packs the request as the reduce
+//! pass's params and parses the report from its `Transfer` block.
+
+use mrdome_protocol::ColorTransferMode;
+
+use super::{ChannelStats, Transfer};
+
+/// What a frame asks of the transfer: the settings, plus the reference statistics of earlier
+/// frames and how much this frame's weigh against them (see `color_transfer::smoothing`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TransferRequest {
+    pub enabled: bool,
+    pub mode: ColorTransferMode,
+    pub variance_blend: f32,
+    pub mean_blend: f32,
+    pub stride: u32,
+    pub history: Option<History>,
+}
+
+/// Smoothed reference statistics (mean and variance per channel) and this frame's weight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct History {
+    pub mean: [f32; 3],
+    pub variance: [f32; 3],
+    /// In [0, 1]: 1 ignores the history, 0 keeps it as it was.
+    pub weight: f32,
+}
+
+impl TransferRequest {
+    /// No transfer: the composite blends the render as it is.
+    pub const OFF: TransferRequest = TransferRequest {
+        enabled: false,
+        mode: ColorTransferMode::RenderToVideo,
+        variance_blend: 0.0,
+        mean_blend: 0.0,
+        stride: 1,
+        history: None,
+    };
+
+    /// The settings' transfer without history.
+    pub fn from_settings(s: &mrdome_protocol::ColorTransferSettings) -> Self {
+        Self {
+            enabled: s.enabled,
+            mode: s.mode,
+            variance_blend: s.variance_blend,
+            mean_blend: s.mean_blend,
+            stride: s.stride,
+            history: None,
+        }
+    }
+}
+
+/// The statistics and transfer of one frame as the GPU computed them (f32, widened).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct TransferReport {
+    pub video: ChannelStats,
+    pub render: ChannelStats,
+    /// The statistics pulled toward, after smoothing; `count` is this frame's.
+    pub reference: ChannelStats,
+    pub target_mean: [f64; 3],
+    pub target_variance: [f64; 3],
+    pub source_mean: [f64; 3],
+    pub scale: [f64; 3],
+    /// Whether the composite applied the transfer (both images had samples).
+    pub applied: bool,
+    /// The statistics pass's time on the GPU (both stages), on targets timed with
+    /// `Renderer::time_statistics` on a device that has timestamps (else `None`; the
+    /// stand-alone statistics are never timed). A rasteriser that draws lazily (lavapipe) may
+    /// count in it the end of earlier draws that the pass waits for.
+    pub statistics_gpu_ms: Option<f64>,
+}
+
+impl TransferReport {
+    /// The transfer the composite applied, in the reference's terms (`None` when it did not
+    /// apply), to hold the statistics fixed in comparisons.
+    pub fn transfer(&self) -> Option<Transfer> {
+        self.applied.then_some(Transfer {
+            source_mean: self.source_mean,
+            target_mean: self.target_mean,
+            target_variance: self.target_variance,
+            scale: self.scale,
+        })
+    }
+}

@@ -1,0 +1,947 @@
+//! The scene file's JSON shape (serde, unknown fields refused) and the checks that turn it
+//! into a [`Scene`]: each failure names the file and the field (`meshes[0].albedo`).
+
+use std::path::{Path, PathBuf};
+
+use glam::DVec3;
+use mrdome_protocol::{ColorTransferMode, ColorTransferSettings, Intrinsics, Pose};
+use serde::Deserialize;
+
+use super::{
+    Aabb, Environment, Keying, Light, MAX_FRAME_DIMENSION, Mesh, Phantom, PhantomShadow, Scene,
+    SceneError, Transform, Viewpoint, obj,
+};
+use crate::chroma_key::KeyParams;
+use crate::lights::{MAX_LIGHTS, MAX_SHADOW_LAYERS, MAX_SHADOWED_LIGHTS, ShadowSettings};
+
+/// How far a scene quaternion's norm may stray from 1 and still be renormalised: people type
+/// these by hand (`[0, 0.7071, 0, 0.7071]`), but a norm off by more than 1 % is a typo.
+const QUATERNION_TOLERANCE: f64 = 1e-2;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SceneFile {
+    name: String,
+    #[serde(default)]
+    backdrop_srgb: Option<BackdropFile>,
+    #[serde(default)]
+    ambient: Option<[f32; 3]>,
+    #[serde(default)]
+    light: Option<LightFile>,
+    #[serde(default)]
+    meshes: Vec<MeshFile>,
+    #[serde(default)]
+    viewpoint: Option<ViewpointFile>,
+    #[serde(default)]
+    color_transfer: Option<ColorTransferFile>,
+    #[serde(default)]
+    keying: Option<KeyingFile>,
+    #[serde(default)]
+    floor_y: Option<f32>,
+    #[serde(default)]
+    environment: Option<EnvironmentFile>,
+    #[serde(default)]
+    phantoms: Vec<PhantomFile>,
+    #[serde(default)]
+    shadows: Option<ShadowsFile>,
+    #[serde(default)]
+    lights: Vec<mrdome_protocol::LightSpec>,
+    #[serde(default)]
+    fire: Option<FireFile>,
+}
+
+/// A fire: where it stands; the rest optional.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FireFile {
+    position: [f32; 3],
+    #[serde(default)]
+    particles: Option<usize>,
+    #[serde(default)]
+    groups: Option<usize>,
+    #[serde(default)]
+    seed: Option<u64>,
+    #[serde(default)]
+    radius: Option<f32>,
+    #[serde(default)]
+    height: Option<f32>,
+    #[serde(default)]
+    intensity: Option<f32>,
+    #[serde(default)]
+    color: Option<[f32; 3]>,
+    #[serde(default)]
+    reach: Option<f32>,
+}
+
+/// Shadow-map size and PCF grid, each optional.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ShadowsFile {
+    #[serde(default)]
+    size: Option<u32>,
+    #[serde(default)]
+    pcf_grid: Option<u32>,
+    #[serde(default)]
+    people_hz: Option<f64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PhantomFile {
+    id: String,
+    quad: QuadFile,
+    #[serde(default)]
+    albedo: Option<[f32; 3]>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct QuadFile {
+    center: [f32; 3],
+    size: [f32; 2],
+    #[serde(default)]
+    subdivisions: Option<u32>,
+}
+
+/// A real surface's albedo unless the scene estimates it: a mid grey.
+const DEFAULT_PHANTOM_ALBEDO: f32 = 0.5;
+
+/// Cells along each side of a phantom quad at most.
+const MAX_PHANTOM_SUBDIVISIONS: u32 = 256;
+
+/// Visibility rays per vertex of the precomputed transfer unless the scene says otherwise
+/// (about 2 % RMS error on the bunny, half a second once, then cached on disk).
+const DEFAULT_TRANSFER_SAMPLES: u32 = 256;
+/// More rays than this buy nothing measurable and cost minutes per mesh.
+const MAX_TRANSFER_SAMPLES: u32 = 16384;
+/// Median-cut lights of a point basis unless the scene says otherwise.
+const DEFAULT_POINT_LIGHTS: usize = 4;
+/// The fraction of the sphere a points+sh basis counts as bright: a sun and its glow.
+const DEFAULT_BRIGHT_FRACTION: f64 = 0.01;
+/// Half-life of the approach to each live environment capture: a jump in the room's light
+/// shows in a quarter of a second, and the noise of captures a few times a second is averaged.
+const DEFAULT_SMOOTHING_HALF_LIFE_S: f64 = 0.25;
+
+/// A probe (relative to the scene file) or radiance coefficients; the rest optional.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EnvironmentFile {
+    #[serde(default)]
+    probe: Option<PathBuf>,
+    #[serde(default)]
+    coefficients: Option<Vec<[f64; 3]>>,
+    #[serde(default)]
+    order: Option<usize>,
+    #[serde(default)]
+    window: Option<String>,
+    #[serde(default)]
+    intensity: Option<f64>,
+    #[serde(default)]
+    transfer_samples: Option<u32>,
+    #[serde(default)]
+    smoothing_half_life_s: Option<f64>,
+    #[serde(default)]
+    basis: Option<String>,
+    #[serde(default)]
+    lights: Option<usize>,
+    #[serde(default)]
+    bright_fraction: Option<f64>,
+}
+
+/// Every field optional; the defaults are [`KeyParams::default`]'s, keying on.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct KeyingFile {
+    #[serde(default)]
+    enabled: Option<bool>,
+    #[serde(default)]
+    similarity: Option<f64>,
+    #[serde(default)]
+    softness: Option<f64>,
+    #[serde(default)]
+    despill: Option<f64>,
+    #[serde(default)]
+    dark: Option<f64>,
+    #[serde(default)]
+    bright: Option<f64>,
+    #[serde(default)]
+    clean_specks: Option<bool>,
+}
+
+/// Every field optional; the defaults are [`ColorTransferSettings::default`]'s.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ColorTransferFile {
+    #[serde(default)]
+    enabled: Option<bool>,
+    #[serde(default)]
+    variance_blend: Option<f32>,
+    #[serde(default)]
+    mean_blend: Option<f32>,
+    #[serde(default)]
+    stride: Option<u32>,
+    #[serde(default)]
+    smoothing_half_life_s: Option<f32>,
+    #[serde(default)]
+    mode: Option<ColorTransferMode>,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum BackdropFile {
+    Hex(String),
+    Rgb([u8; 3]),
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+enum LightFile {
+    Directional {
+        direction: [f32; 3],
+        color: [f32; 3],
+        intensity: f32,
+        #[serde(default)]
+        shadows: bool,
+    },
+    Point {
+        position: [f32; 3],
+        color: [f32; 3],
+        intensity: f32,
+    },
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MeshFile {
+    id: String,
+    #[serde(default)]
+    name: Option<String>,
+    obj: PathBuf,
+    albedo: [f32; 3],
+    #[serde(default)]
+    translation: Option<[f32; 3]>,
+    #[serde(default)]
+    rotation: Option<[f32; 4]>,
+    #[serde(default)]
+    scale: Option<ScaleFile>,
+    #[serde(default)]
+    info: Option<String>,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum ScaleFile {
+    Uniform(f32),
+    PerAxis([f32; 3]),
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ViewpointFile {
+    position: [f32; 3],
+    target: [f32; 3],
+    fov_y_degrees: f32,
+    width: u32,
+    height: u32,
+}
+
+/// The viewpoint of a scene that does not give one.
+const DEFAULT_VIEWPOINT: ViewpointFile = ViewpointFile {
+    position: [0.0, 1.6, 3.0],
+    target: [0.0, 1.0, 0.0],
+    fov_y_degrees: 60.0,
+    width: 1280,
+    height: 720,
+};
+
+/// Neutral mid grey, for scenes that do not name a backdrop.
+const DEFAULT_BACKDROP_SRGB: [u8; 3] = [0x80, 0x80, 0x80];
+
+/// Collects the file name for error messages while checking fields.
+struct Checker<'a> {
+    file: &'a Path,
+}
+
+impl Checker<'_> {
+    fn fail<T>(
+        &self,
+        field: impl Into<String>,
+        reason: impl Into<String>,
+    ) -> Result<T, SceneError> {
+        Err(SceneError::Invalid {
+            file: self.file.to_owned(),
+            field: field.into(),
+            reason: reason.into(),
+        })
+    }
+
+    fn error(&self, field: impl Into<String>, reason: impl Into<String>) -> SceneError {
+        SceneError::Invalid {
+            file: self.file.to_owned(),
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+
+    fn finite<const N: usize>(&self, field: &str, v: [f32; N]) -> Result<[f32; N], SceneError> {
+        if v.iter().all(|c| c.is_finite()) {
+            Ok(v)
+        } else {
+            self.fail(
+                field,
+                format!("every component must be a finite number, got {v:?}"),
+            )
+        }
+    }
+
+    fn non_negative<const N: usize>(
+        &self,
+        field: &str,
+        v: [f32; N],
+    ) -> Result<[f32; N], SceneError> {
+        let v = self.finite(field, v)?;
+        if v.iter().all(|c| *c >= 0.0) {
+            Ok(v)
+        } else {
+            self.fail(field, format!("must not be negative, got {v:?}"))
+        }
+    }
+
+    fn light(&self, light: &LightFile) -> Result<Light, SceneError> {
+        Ok(match *light {
+            LightFile::Directional {
+                direction,
+                color,
+                intensity,
+                shadows,
+            } => {
+                let d = DVec3::from(self.finite("light.direction", direction)?.map(f64::from));
+                if d.length() < 1e-6 {
+                    return self.fail("light.direction", "must not be the zero vector");
+                }
+                Light::Directional {
+                    direction: d.normalize().as_vec3().to_array(),
+                    color: self.non_negative("light.color", color)?,
+                    intensity: self.non_negative("light.intensity", [intensity])?[0],
+                    shadows,
+                }
+            }
+            LightFile::Point {
+                position,
+                color,
+                intensity,
+            } => Light::Point {
+                position: self.finite("light.position", position)?,
+                color: self.non_negative("light.color", color)?,
+                intensity: self.non_negative("light.intensity", [intensity])?[0],
+            },
+        })
+    }
+
+    fn backdrop(&self, backdrop: &BackdropFile) -> Result<[u8; 3], SceneError> {
+        match backdrop {
+            BackdropFile::Rgb(rgb) => Ok(*rgb),
+            BackdropFile::Hex(hex) => {
+                let digits = hex
+                    .strip_prefix('#')
+                    .filter(|d| d.len() == 6 && d.is_ascii());
+                let parsed = digits.and_then(|d| {
+                    let byte = |i: usize| u8::from_str_radix(&d[i..i + 2], 16).ok();
+                    Some([byte(0)?, byte(2)?, byte(4)?])
+                });
+                match parsed {
+                    Some(rgb) => Ok(rgb),
+                    None => self.fail(
+                        "backdrop_srgb",
+                        format!("expected \"#rrggbb\" or [r, g, b], got {hex:?}"),
+                    ),
+                }
+            }
+        }
+    }
+
+    fn transform(&self, field: &str, mesh: &MeshFile) -> Result<Transform, SceneError> {
+        let translation = self.finite(
+            &format!("{field}.translation"),
+            mesh.translation.unwrap_or([0.0; 3]),
+        )?;
+        let rotation_field = format!("{field}.rotation");
+        let q = self.finite(
+            &rotation_field,
+            mesh.rotation.unwrap_or([0.0, 0.0, 0.0, 1.0]),
+        )?;
+        let norm = q.iter().map(|c| f64::from(*c).powi(2)).sum::<f64>().sqrt();
+        if (norm - 1.0).abs() > QUATERNION_TOLERANCE {
+            return self.fail(
+                rotation_field,
+                format!("must be a unit quaternion [x, y, z, w]; its norm is {norm}"),
+            );
+        }
+        let rotation = q.map(|c| (f64::from(c) / norm) as f32);
+        let scale_field = format!("{field}.scale");
+        let scale = match mesh.scale {
+            None => [1.0; 3],
+            Some(ScaleFile::Uniform(s)) => [s; 3],
+            Some(ScaleFile::PerAxis(s)) => s,
+        };
+        let scale = self.finite(&scale_field, scale)?;
+        if scale.iter().any(|s| *s <= 0.0) {
+            return self.fail(scale_field, format!("must be positive, got {scale:?}"));
+        }
+        Ok(Transform {
+            translation,
+            rotation,
+            scale,
+        })
+    }
+
+    fn mesh(&self, index: usize, mesh: &MeshFile, base_dir: &Path) -> Result<Mesh, SceneError> {
+        let field = format!("meshes[{index}]");
+        if mesh.id.trim().is_empty() {
+            return self.fail(format!("{field}.id"), "must not be empty");
+        }
+        let albedo = self.finite(&format!("{field}.albedo"), mesh.albedo)?;
+        if albedo.iter().any(|a| !(0.0..=1.0).contains(a)) {
+            return self.fail(
+                format!("{field}.albedo"),
+                format!("each channel must be in [0, 1], got {albedo:?}"),
+            );
+        }
+        let transform = self.transform(&field, mesh)?;
+        let source = base_dir.join(&mesh.obj);
+        let (vertices, indices) = obj::load(&source).or_else(|reason| {
+            self.fail(
+                format!("{field}.obj"),
+                format!("{}: {reason}", source.display()),
+            )
+        })?;
+        let world_from_model = transform.world_from_model();
+        let mut world_bounds = Aabb {
+            min: [f64::INFINITY; 3],
+            max: [f64::NEG_INFINITY; 3],
+        };
+        for v in &vertices {
+            let p = world_from_model.transform_point3(DVec3::from(v.position.map(f64::from)));
+            world_bounds.min = DVec3::from(world_bounds.min).min(p).to_array();
+            world_bounds.max = DVec3::from(world_bounds.max).max(p).to_array();
+        }
+        Ok(Mesh {
+            id: mesh.id.clone(),
+            name: mesh.name.clone().unwrap_or_else(|| mesh.id.clone()),
+            info: mesh.info.clone(),
+            source,
+            albedo,
+            transform,
+            vertices,
+            indices,
+            world_bounds,
+        })
+    }
+
+    fn color_transfer(
+        &self,
+        file: Option<&ColorTransferFile>,
+    ) -> Result<ColorTransferSettings, SceneError> {
+        let Some(f) = file else {
+            return Ok(ColorTransferSettings::default());
+        };
+        let defaults = ColorTransferSettings::default();
+        let settings = ColorTransferSettings {
+            enabled: f.enabled.unwrap_or(defaults.enabled),
+            variance_blend: f.variance_blend.unwrap_or(defaults.variance_blend),
+            mean_blend: f.mean_blend.unwrap_or(defaults.mean_blend),
+            stride: f.stride.unwrap_or(defaults.stride),
+            smoothing_half_life_s: f
+                .smoothing_half_life_s
+                .unwrap_or(defaults.smoothing_half_life_s),
+            mode: f.mode.unwrap_or(defaults.mode),
+        };
+        // The protocol's checks, so a scene and a user's message agree on what is valid.
+        match settings.validate() {
+            Ok(()) => Ok(settings),
+            Err(e) => self.fail("color_transfer", e.message()),
+        }
+    }
+
+    fn keying(&self, file: Option<&KeyingFile>) -> Result<Keying, SceneError> {
+        let d = KeyParams::default();
+        let Some(f) = file else {
+            return Ok(Keying {
+                enabled: true,
+                params: d,
+            });
+        };
+        let params = KeyParams {
+            similarity: f.similarity.unwrap_or(d.similarity),
+            softness: f.softness.unwrap_or(d.softness),
+            despill: f.despill.unwrap_or(d.despill),
+            dark: f.dark.unwrap_or(d.dark),
+            bright: f.bright.unwrap_or(d.bright),
+            clean_specks: f.clean_specks.unwrap_or(d.clean_specks),
+        };
+        match params.validate() {
+            Ok(()) => Ok(Keying {
+                enabled: f.enabled.unwrap_or(true),
+                params,
+            }),
+            Err(e) => self.fail("keying", e.to_string()),
+        }
+    }
+
+    fn phantom(&self, index: usize, file: &PhantomFile) -> Result<Phantom, SceneError> {
+        let field = |name: &str| format!("phantoms[{index}].{name}");
+        let center = self.finite(&field("quad.center"), file.quad.center)?;
+        let size = file.quad.size;
+        if !size.iter().all(|s| s.is_finite() && *s > 0.0) {
+            return self.fail(
+                field("quad.size"),
+                format!("must be positive, got {size:?}"),
+            );
+        }
+        let subdivisions = file.quad.subdivisions.unwrap_or(32);
+        if !(1..=MAX_PHANTOM_SUBDIVISIONS).contains(&subdivisions) {
+            return self.fail(
+                field("quad.subdivisions"),
+                format!("must be 1 to {MAX_PHANTOM_SUBDIVISIONS}, got {subdivisions}"),
+            );
+        }
+        let albedo = file.albedo.unwrap_or([DEFAULT_PHANTOM_ALBEDO; 3]);
+        if !albedo.iter().all(|a| (0.0..=1.0).contains(a)) {
+            return self.fail(field("albedo"), format!("must be 0 to 1, got {albedo:?}"));
+        }
+        Ok(Phantom {
+            id: file.id.clone(),
+            center,
+            size,
+            subdivisions,
+            albedo,
+        })
+    }
+
+    fn environment(
+        &self,
+        file: &EnvironmentFile,
+        base_dir: &Path,
+        meshes: &[Mesh],
+        phantoms: &[Phantom],
+    ) -> Result<Environment, SceneError> {
+        use crate::sh::{self, ShCoefficients};
+        let fail = |reason: String| self.fail("environment", reason);
+        let order = file.order.unwrap_or(2);
+        if !(1..=sh::basis::MAX_ORDER).contains(&order) {
+            return fail(format!(
+                "order must be 1 to {}, got {order}",
+                sh::basis::MAX_ORDER
+            ));
+        }
+        let window = match &file.window {
+            Some(w) => w
+                .parse()
+                .map_err(|e: String| self.error("environment.window", e))?,
+            None => sh::window::Window::None,
+        };
+        let intensity = file.intensity.unwrap_or(1.0);
+        if !(intensity.is_finite() && intensity >= 0.0) {
+            return fail(format!(
+                "intensity must be finite and >= 0, got {intensity}"
+            ));
+        }
+        let half_life = file
+            .smoothing_half_life_s
+            .unwrap_or(DEFAULT_SMOOTHING_HALF_LIFE_S);
+        if !(half_life.is_finite() && (0.0..=60.0).contains(&half_life)) {
+            return fail(format!(
+                "smoothing_half_life_s must be 0 to 60 seconds, got {half_life}"
+            ));
+        }
+        let points = self.point_basis(file)?;
+        let projection = sh::live::Projection {
+            order,
+            window,
+            intensity,
+            points,
+        };
+        let mut point_lights = Vec::new();
+        let radiance = match (&file.probe, &file.coefficients) {
+            (Some(probe), None) => {
+                let path = base_dir.join(probe);
+                let map = sh::envmap::EnvironmentMap::load_hdr(&path).map_err(|e| {
+                    self.error("environment.probe", format!("{}: {e}", path.display()))
+                })?;
+                let projected = projection
+                    .project(&map)
+                    .map_err(|e| self.error("environment", e.to_string()))?;
+                point_lights = projected.lights;
+                projected.radiance
+            }
+            (None, Some(_)) if points.is_some() => {
+                return fail(
+                    "a point basis needs a probe to find its lights in, not coefficients".into(),
+                );
+            }
+            (None, Some(coefficients)) => {
+                let have = sh::basis::coefficient_count(order);
+                if coefficients.len() < have {
+                    return fail(format!(
+                        "order {order} needs {have} coefficients, got {}",
+                        coefficients.len()
+                    ));
+                }
+                let given = ShCoefficients::new(order, coefficients[..have].to_vec())
+                    .map_err(|e| self.error("environment.coefficients", e.to_string()))?;
+                projection
+                    .finish(&given)
+                    .map_err(|e| self.error("environment.window", e.to_string()))?
+            }
+            _ => return fail("give exactly one of probe and coefficients".into()),
+        };
+        let samples = file.transfer_samples.unwrap_or(DEFAULT_TRANSFER_SAMPLES);
+        if samples > MAX_TRANSFER_SAMPLES {
+            return fail(format!(
+                "transfer_samples must be at most {MAX_TRANSFER_SAMPLES}, got {samples}"
+            ));
+        }
+        // With the point basis alone there is no SH light to transfer.
+        let sh_light = points.is_none_or(|p| p.with_sh);
+        let transfer = (samples > 0 && sh_light)
+            .then(|| {
+                let params = sh::transfer::TransferParams {
+                    order,
+                    samples,
+                    ..Default::default()
+                };
+                let cache = sh::cache::TransferCache::from_env();
+                meshes
+                    .iter()
+                    .map(|mesh| {
+                        let shape = mesh
+                            .transfer_mesh()
+                            .map_err(|e| self.error("environment.transfer", e.to_string()))?;
+                        let (transfer, outcome) = cache
+                            .load_or_compute(&shape, &params)
+                            .map_err(|e| self.error("environment.transfer", e.to_string()))?;
+                        tracing::info!(mesh = %mesh.id, ?outcome, "precomputed transfer");
+                        Ok(transfer)
+                    })
+                    .collect::<Result<Vec<_>, SceneError>>()
+            })
+            .transpose()?;
+        let phantom_shadows = match (&transfer, phantoms.is_empty()) {
+            (Some(_), false) => self.phantom_shadows(meshes, phantoms, order, samples)?,
+            _ => Vec::new(),
+        };
+        Ok(Environment {
+            order,
+            projection,
+            smoothing_half_life_s: half_life,
+            radiance: radiance.as_slice().to_vec(),
+            transfer,
+            phantom_shadows,
+            point_lights,
+        })
+    }
+
+    /// The environment's `basis`: `sh` (the default: no point lights), `points` or
+    /// `points+sh`, with `lights` (default 4) and `bright_fraction` (default 0.01).
+    fn point_basis(
+        &self,
+        file: &EnvironmentFile,
+    ) -> Result<Option<crate::sh::live::PointBasis>, SceneError> {
+        let with_sh = match file.basis.as_deref().unwrap_or("sh") {
+            "sh" => {
+                if file.lights.is_some() || file.bright_fraction.is_some() {
+                    return self.fail(
+                        "environment.lights",
+                        "lights and bright_fraction need basis \"points\" or \"points+sh\"",
+                    );
+                }
+                return Ok(None);
+            }
+            "points" => false,
+            "points+sh" => true,
+            other => {
+                return self.fail(
+                    "environment.basis",
+                    format!("expected \"sh\", \"points\" or \"points+sh\", got {other:?}"),
+                );
+            }
+        };
+        let count = file.lights.unwrap_or(DEFAULT_POINT_LIGHTS);
+        let most = MAX_SHADOWED_LIGHTS;
+        if !(1..=most).contains(&count) {
+            return self.fail(
+                "environment.lights",
+                format!("must be 1 to {most} (each casts shadows), got {count}"),
+            );
+        }
+        let bright_fraction = file.bright_fraction.unwrap_or(DEFAULT_BRIGHT_FRACTION);
+        if !(bright_fraction > 0.0 && bright_fraction < 1.0) {
+            return self.fail(
+                "environment.bright_fraction",
+                format!("must be above 0 and below 1, got {bright_fraction}"),
+            );
+        }
+        Ok(Some(crate::sh::live::PointBasis {
+            count,
+            with_sh,
+            bright_fraction,
+        }))
+    }
+
+    /// The scene's `fire`: 400 particles, 8 light groups, seed 1, a 0.2 m base, 0.7 m high,
+    /// 4 W/sr of warm light reaching 6 m, unless it says otherwise.
+    fn fire(&self, file: &FireFile) -> Result<crate::fire::FireSettings, SceneError> {
+        use crate::fire::{MAX_GROUPS, MAX_PARTICLES};
+        let position = self.finite("fire.position", file.position)?;
+        let particles = file.particles.unwrap_or(400);
+        if !(1..=MAX_PARTICLES).contains(&particles) {
+            return self.fail(
+                "fire.particles",
+                format!("must be 1 to {MAX_PARTICLES}, got {particles}"),
+            );
+        }
+        let groups = file.groups.unwrap_or(8);
+        if !(1..=MAX_GROUPS).contains(&groups) {
+            return self.fail(
+                "fire.groups",
+                format!("must be 1 to {MAX_GROUPS}, got {groups}"),
+            );
+        }
+        let positive = |field: &str, v: Option<f32>, default: f32| -> Result<f64, SceneError> {
+            let v = v.unwrap_or(default);
+            if v.is_finite() && v > 0.0 {
+                Ok(f64::from(v))
+            } else {
+                self.fail(field, format!("must be a positive number, got {v}"))
+            }
+        };
+        Ok(crate::fire::FireSettings {
+            position: position.map(f64::from),
+            particles,
+            groups,
+            seed: file.seed.unwrap_or(1),
+            radius: positive("fire.radius", file.radius, 0.2)?,
+            height: positive("fire.height", file.height, 0.7)?,
+            intensity: f64::from(
+                self.non_negative("fire.intensity", [file.intensity.unwrap_or(4.0)])?[0],
+            ),
+            color: self
+                .non_negative("fire.color", file.color.unwrap_or([1.0, 0.55, 0.2]))?
+                .map(f64::from),
+            reach: positive("fire.reach", file.reach, 6.0)?,
+        })
+    }
+
+    /// The scene's `shadows` block: map size 64 to 4096 texels (2048), PCF grid 1, 2 or 4
+    /// (1: one bilinear comparison), and people's redraws per second, 0 to 1000 (15; 0: every
+    /// frame).
+    fn shadows(&self, file: Option<&ShadowsFile>) -> Result<ShadowSettings, SceneError> {
+        let defaults = ShadowSettings::default();
+        let size = file.and_then(|f| f.size).unwrap_or(defaults.size);
+        if !(64..=4096).contains(&size) {
+            return self.fail(
+                "shadows.size",
+                format!("must be 64 to 4096 texels, got {size}"),
+            );
+        }
+        let pcf_grid = file.and_then(|f| f.pcf_grid).unwrap_or(defaults.pcf_grid);
+        if ![1, 2, 4].contains(&pcf_grid) {
+            return self.fail(
+                "shadows.pcf_grid",
+                format!("must be 1, 2 or 4, got {pcf_grid}"),
+            );
+        }
+        let people_hz = file.and_then(|f| f.people_hz).unwrap_or(defaults.people_hz);
+        if !(0.0..=1000.0).contains(&people_hz) {
+            return self.fail(
+                "shadows.people_hz",
+                format!("must be 0 to 1000 redraws a second, got {people_hz}"),
+            );
+        }
+        Ok(ShadowSettings {
+            size,
+            pcf_grid,
+            people_hz,
+        })
+    }
+
+    /// Each phantom vertex's transfer with every mesh as occluder, and without.
+    fn phantom_shadows(
+        &self,
+        meshes: &[Mesh],
+        phantoms: &[Phantom],
+        order: usize,
+        samples: u32,
+    ) -> Result<Vec<PhantomShadow>, SceneError> {
+        use crate::sh::{bvh::Bvh, transfer};
+        let fail = |e: crate::sh::ShError| self.error("environment.transfer", e.to_string());
+        let mut positions: Vec<[f64; 3]> = Vec::new();
+        let mut indices: Vec<u32> = Vec::new();
+        for mesh in meshes {
+            let base = positions.len() as u32;
+            positions.extend(mesh.vertices.iter().map(|v| mesh.to_world(v.position)));
+            indices.extend(mesh.indices.iter().map(|i| base + i));
+        }
+        let params = transfer::TransferParams {
+            order,
+            samples,
+            ..Default::default()
+        };
+        let occluder = Bvh::new(&positions, &indices).map_err(fail)?;
+        // Nothing occludes the free transfer: an empty scene.
+        let nothing = Bvh::new(&[], &[]).map_err(fail)?;
+        phantoms
+            .iter()
+            .map(|p| {
+                let points: Vec<[f64; 3]> =
+                    p.positions().iter().map(|q| q.map(f64::from)).collect();
+                let normals = vec![[0.0, 1.0, 0.0]; points.len()];
+                let offset = transfer::ray_offset(&points).max(transfer::ray_offset(&positions));
+                Ok(PhantomShadow {
+                    occluded: transfer::Transfer::compute_at(
+                        &occluder, offset, &points, &normals, &params,
+                    )
+                    .map_err(fail)?,
+                    free: transfer::Transfer::compute_at(
+                        &nothing, offset, &points, &normals, &params,
+                    )
+                    .map_err(fail)?,
+                })
+            })
+            .collect()
+    }
+
+    fn viewpoint(&self, v: &ViewpointFile) -> Result<Viewpoint, SceneError> {
+        let position = self.finite("viewpoint.position", v.position)?;
+        let target = self.finite("viewpoint.target", v.target)?;
+        if !(v.fov_y_degrees > 0.0 && v.fov_y_degrees < 180.0) {
+            return self.fail(
+                "viewpoint.fov_y_degrees",
+                format!("must be in (0, 180), got {}", v.fov_y_degrees),
+            );
+        }
+        for (name, size) in [("width", v.width), ("height", v.height)] {
+            if size == 0 || size > MAX_FRAME_DIMENSION {
+                return self.fail(
+                    format!("viewpoint.{name}"),
+                    format!("must be in 1..={MAX_FRAME_DIMENSION}, got {size}"),
+                );
+            }
+        }
+        let intrinsics = Intrinsics::from_vertical_fov(v.width, v.height, v.fov_y_degrees);
+        let Some(pose) = Pose::look_at(position, target, intrinsics) else {
+            return self.fail(
+                "viewpoint.target",
+                "must differ from position and not lie straight above or below it",
+            );
+        };
+        Ok(Viewpoint {
+            position,
+            target,
+            fov_y_degrees: v.fov_y_degrees,
+            width: v.width,
+            height: v.height,
+            orientation: pose.orientation,
+        })
+    }
+}
+
+/// Parses and validates scene JSON; `file` names the source in errors, mesh paths are
+/// relative to `base_dir`.
+pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, SceneError> {
+    let raw: SceneFile = serde_json::from_str(json).map_err(|source| SceneError::Parse {
+        file: file.to_owned(),
+        source,
+    })?;
+    let check = Checker { file };
+    let mut meshes: Vec<Mesh> = Vec::with_capacity(raw.meshes.len());
+    for (index, mesh) in raw.meshes.iter().enumerate() {
+        if meshes.iter().any(|m| m.id == mesh.id) {
+            return check.fail(
+                format!("meshes[{index}].id"),
+                format!("{:?} is used by an earlier mesh", mesh.id),
+            );
+        }
+        meshes.push(check.mesh(index, mesh, base_dir)?);
+    }
+    let mut phantoms: Vec<Phantom> = Vec::with_capacity(raw.phantoms.len());
+    for (index, phantom) in raw.phantoms.iter().enumerate() {
+        phantoms.push(check.phantom(index, phantom)?);
+    }
+    let environment = raw
+        .environment
+        .as_ref()
+        .map(|e| check.environment(e, base_dir, &meshes, &phantoms))
+        .transpose()?;
+    let light = raw.light.as_ref().map(|l| check.light(l)).transpose()?;
+    let mut light_specs: Vec<mrdome_protocol::LightSpec> =
+        light.iter().map(Scene::light_spec).collect();
+    for (index, spec) in raw.lights.iter().enumerate() {
+        let field = format!("lights[{index}]");
+        spec.validate()
+            .map_err(|e| check.error(field.as_str(), e.message()))?;
+        if light_specs.iter().any(|l| l.id() == spec.id()) {
+            return check.fail(
+                field,
+                format!(
+                    "id {:?} is used by another light (the single `light` is \"light\")",
+                    spec.id()
+                ),
+            );
+        }
+        light_specs.push(spec.clone());
+    }
+    let fire = raw.fire.as_ref().map(|f| check.fire(f)).transpose()?;
+    let mut lights = Scene::direct_lights(
+        &light_specs,
+        environment.as_ref().map_or(&[][..], |e| &e.point_lights),
+    );
+    if let Some(settings) = fire {
+        let mut f = crate::fire::Fire::new(settings);
+        let particles = f.particles(0.0);
+        lights.extend(f.lights(&particles));
+    }
+    if lights.len() > MAX_LIGHTS {
+        return check.fail(
+            "environment.lights",
+            format!("at most {MAX_LIGHTS} lights in all"),
+        );
+    }
+    let layers: usize = lights.iter().map(crate::lights::shadow_layers).sum();
+    if layers > MAX_SHADOW_LAYERS {
+        return check.fail(
+            "lights",
+            format!(
+                "the lights need {layers} shadow maps, at most {MAX_SHADOW_LAYERS} fit (a point light or a spot over 120 degrees takes 6, other lights 1)"
+            ),
+        );
+    }
+    Ok(Scene {
+        name: raw.name,
+        backdrop_srgb: raw
+            .backdrop_srgb
+            .as_ref()
+            .map_or(Ok(DEFAULT_BACKDROP_SRGB), |b| check.backdrop(b))?,
+        ambient: check.non_negative("ambient", raw.ambient.unwrap_or([0.0; 3]))?,
+        light,
+        light_specs,
+        lights,
+        fire,
+        shadow_settings: check.shadows(raw.shadows.as_ref())?,
+        meshes,
+        viewpoint: check.viewpoint(raw.viewpoint.as_ref().unwrap_or(&DEFAULT_VIEWPOINT))?,
+        color_transfer: check.color_transfer(raw.color_transfer.as_ref())?,
+        keying: check.keying(raw.keying.as_ref())?,
+        environment,
+        phantoms,
+        floor_y: match raw.floor_y {
+            Some(y) if !y.is_finite() || y.abs() > 1000.0 => {
+                return check.fail(
+                    "floor_y",
+                    format!("must be finite and within 1000 m, got {y}"),
+                );
+            }
+            y => y.unwrap_or(0.0),
+        },
+    })
+}

@@ -1,0 +1,380 @@
+//! The colour-statistics passes of the Reinhard transfer (`shaders/src/color_stats.wgsl`,
+//! `color_reduce.wgsl`): l-alpha-beta mean and variance of the camera frame and of the render,
+//! reduced on the GPU into a small [`TRANSFER_BYTES`] block that the composite reads in the
+//! same submission and that is read back with the frame's pixels.
+//!
+//! Stage 1 is one dispatch; each invocation folds up to [`MAX_ROWS_PER_INVOCATION`] rows of
+//! one grid column (four adjacent pixel columns at stride 1) into Welford accumulators for both
+//! images. A user's frame is read where the composite reads it (the chroma key's output, or
+//! the camera buffer), four pixels per load, with no copy made for the statistics; frames
+//! larger than a storage binding (stand-alone statistics) are read from a texture copy
+//! instead ([`CameraSource`]). Stage 2 merges the partials with Chan's formula,
+//! smooths the reference statistics with the caller's history and computes the transfer. The
+//! matrices come from [`color_transfer::Matrices`](mrdome_model::color_transfer::Matrices) (inverses
+//! computed in f64, the log10 matrices rescaled for log2) as pipeline constants.
+
+use std::num::NonZeroU64;
+
+use mrdome_protocol::MAX_STATS_STRIDE;
+
+use super::camera_texture;
+use super::projection::PixelRect;
+use mrdome_model::color_transfer::{LMS_FLOOR, Mat3, Matrices};
+
+/// Invocations per stage-1 workgroup, along the grid's columns.
+const STATS_WORKGROUP: u32 = 64;
+/// Bounds on the rows one invocation folds: enough to amortise an invocation's cost on a CPU
+/// rasteriser, few enough (at most 1024 samples) that f32 Welford stays exact to ~1e-6.
+const MIN_ROWS_PER_INVOCATION: u32 = 16;
+const MAX_ROWS_PER_INVOCATION: u32 = 256;
+/// Aim for about this many workgroups: enough for every CPU core (lavapipe runs one workgroup
+/// per thread at a time), few enough that the partials stay few for the one-workgroup reduce.
+const TARGET_WORKGROUPS: u32 = 32;
+pub(super) const PARTIAL_BYTES: u64 = 64;
+/// Size of the `Transfer` block that `color_reduce.wgsl` writes.
+pub(super) const TRANSFER_BYTES: u64 = 15 * 16;
+/// Bytes bound for each params block (at most this; each lives at its own 256-byte-aligned
+/// uniform offset).
+pub(super) const PARAMS_BYTES: u64 = 64;
+
+/// `Params` of `color_stats.wgsl`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+pub(super) struct StatsParams {
+    size: [u32; 2],
+    stride: u32,
+    rows_per_invocation: u32,
+    lane_columns: u32,
+    sample_rows: u32,
+    partials_per_row_group: u32,
+    /// 1 when the camera frame is the chroma key's output: only real pixels (matte >= 0.5)
+    /// count.
+    keyed: u32,
+    render_min: [u32; 2],
+    render_max: [u32; 2],
+    /// Pixels per row of the camera buffer (the texture ignores it).
+    pitch: u32,
+    _pad: [u32; 3],
+}
+const _: () = assert!(size_of::<StatsParams>() as u64 == PARAMS_BYTES);
+
+/// Where stage 1 reads the camera frame.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum CameraSource<'a> {
+    /// A storage buffer of packed sRGB RGBA8 words in rows of `pitch` pixels.
+    Buffer {
+        buffer: &'a wgpu::Buffer,
+        pitch: u32,
+    },
+    /// A texture, four pixels per texel, which the caller fills each frame.
+    Texture(&'a super::camera_texture::CameraTexture),
+}
+
+/// The l-alpha-beta matrices as the shaders' pipeline constants (`<name>_<row><column>`, and
+/// `lms_floor`), from [`Matrices`] in f64: the log10 matrices rescaled for log2 (log10 x =
+/// log2 x / log2 10), the inverses computed, never copied. Each shader declares only the
+/// constants it uses, and a pipeline may set only those: `names` picks them.
+pub(super) fn lab_constants(names: &[&str]) -> Vec<(String, f64)> {
+    let m = Matrices::default();
+    let log2_10 = 10f64.log2();
+    let scaled = |a: &Mat3, k: f64| -> Mat3 { a.map(|row| row.map(|x| x * k)) };
+    let matrices: [(&str, Mat3); 4] = [
+        ("lms_from_rgb", m.lms_from_rgb),
+        ("rgb_from_lms", m.rgb_from_lms),
+        (
+            "lab_from_log2_lms",
+            scaled(&m.lab_from_log_lms, 1.0 / log2_10),
+        ),
+        ("log2_lms_from_lab", scaled(&m.log_lms_from_lab, log2_10)),
+    ];
+    let mut constants = Vec::new();
+    for (name, matrix) in matrices.iter().filter(|(n, _)| names.contains(n)) {
+        for (r, row) in matrix.iter().enumerate() {
+            for (c, value) in row.iter().enumerate() {
+                constants.push((format!("{name}_{r}{c}"), *value));
+            }
+        }
+    }
+    if names.contains(&"lms_floor") {
+        constants.push(("lms_floor".to_owned(), LMS_FLOOR));
+    }
+    constants
+}
+
+/// The stage-1 dispatch of one frame and the partials it writes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Plan {
+    pub params: StatsParams,
+    pub groups: [u32; 2],
+    pub partial_count: u32,
+}
+
+/// Lays out the statistics grid of a `width` x `height` frame at `stride`; `render` is where
+/// the render was drawn (`None`: no render statistics). At stride 1 each invocation takes four
+/// adjacent columns (one camera texel); rows are shared out so that there are about
+/// [`TARGET_WORKGROUPS`] workgroups.
+pub(super) fn plan(width: u32, height: u32, stride: u32, render: Option<PixelRect>) -> Plan {
+    let stride = stride.clamp(1, MAX_STATS_STRIDE);
+    let lane_columns = if stride == 1 {
+        width.div_ceil(camera_texture::PIXELS_PER_TEXEL)
+    } else {
+        width.div_ceil(stride)
+    };
+    let sample_rows = height.div_ceil(stride);
+    let groups_x = lane_columns.div_ceil(STATS_WORKGROUP);
+    let per_row_group = groups_x * STATS_WORKGROUP;
+    let rows_per_invocation = sample_rows
+        .div_ceil(TARGET_WORKGROUPS.div_ceil(groups_x))
+        .clamp(MIN_ROWS_PER_INVOCATION, MAX_ROWS_PER_INVOCATION);
+    let groups_y = sample_rows.div_ceil(rows_per_invocation);
+    let (render_min, render_max) = match render {
+        Some(r) => ([r.x, r.y], [r.x + r.width, r.y + r.height]),
+        None => ([0, 0], [0, 0]),
+    };
+    Plan {
+        params: StatsParams {
+            size: [width, height],
+            stride,
+            rows_per_invocation,
+            lane_columns,
+            sample_rows,
+            partials_per_row_group: per_row_group,
+            keyed: 0,
+            render_min,
+            render_max,
+            pitch: width,
+            _pad: [0; 3],
+        },
+        groups: [groups_x, groups_y],
+        partial_count: groups_y * per_row_group,
+    }
+}
+
+impl Plan {
+    /// The same plan over a keyed frame: the video's statistics take only its real pixels.
+    pub(super) fn keyed(mut self) -> Self {
+        self.params.keyed = 1;
+        self
+    }
+
+    /// The same plan reading a camera buffer of `pitch` pixels per row.
+    pub(super) fn with_pitch(mut self, pitch: u32) -> Self {
+        self.params.pitch = pitch;
+        self
+    }
+}
+
+/// Bytes of partials the largest plan of any stride needs.
+pub(super) fn partials_bytes(width: u32, height: u32) -> u64 {
+    (1..=MAX_STATS_STRIDE)
+        .map(|s| u64::from(plan(width, height, s, None).partial_count))
+        .max()
+        .unwrap_or(0)
+        .max(1)
+        * PARTIAL_BYTES
+}
+
+/// The pipelines, made once per device: stage 1 reading a camera buffer or a texture, and
+/// stage 2.
+#[derive(Debug)]
+pub(super) struct ColorStatsPass {
+    pub(super) stats: wgpu::ComputePipeline,
+    pub(super) stats_layout: wgpu::BindGroupLayout,
+    pub(super) stats_texture: wgpu::ComputePipeline,
+    pub(super) stats_texture_layout: wgpu::BindGroupLayout,
+    pub(super) reduce: wgpu::ComputePipeline,
+    pub(super) reduce_layout: wgpu::BindGroupLayout,
+}
+
+fn entry(binding: u32, ty: wgpu::BindingType) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty,
+        count: None,
+    }
+}
+
+/// A buffer binding type with a minimum size.
+pub(super) fn buffer_type(ty: wgpu::BufferBindingType, min: u64) -> wgpu::BindingType {
+    wgpu::BindingType::Buffer {
+        ty,
+        has_dynamic_offset: false,
+        min_binding_size: NonZeroU64::new(min),
+    }
+}
+
+const READ_ONLY: wgpu::BufferBindingType = wgpu::BufferBindingType::Storage { read_only: true };
+const READ_WRITE: wgpu::BufferBindingType = wgpu::BufferBindingType::Storage { read_only: false };
+
+fn pipeline(
+    device: &wgpu::Device,
+    label: &str,
+    source: &'static str,
+    layout: &wgpu::BindGroupLayout,
+    constants: &[(String, f64)],
+) -> wgpu::ComputePipeline {
+    let constants: Vec<(&str, f64)> = constants.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+    let module = super::shader_module(device, label, source);
+    let pipeline_layout = super::pipeline_layout(device, label, &[layout]);
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(label),
+        layout: Some(&pipeline_layout),
+        module: &module,
+        entry_point: Some("cs_main"),
+        compilation_options: wgpu::PipelineCompilationOptions {
+            constants: &constants,
+            ..Default::default()
+        },
+        cache: None,
+    })
+}
+
+impl ColorStatsPass {
+    pub fn new(device: &wgpu::Device) -> Self {
+        let uniform = wgpu::BufferBindingType::Uniform;
+        // Binding 1, the camera frame, is a storage buffer or a texture; the rest is shared.
+        let stats_layout_with = |label, camera: wgpu::BindingType| {
+            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(label),
+                entries: &[
+                    entry(0, buffer_type(uniform, PARAMS_BYTES)),
+                    entry(1, camera),
+                    entry(
+                        2,
+                        wgpu::BindingType::Texture {
+                            sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                            view_dimension: wgpu::TextureViewDimension::D2,
+                            multisampled: false,
+                        },
+                    ),
+                    entry(3, buffer_type(uniform, 256 * 4)),
+                    entry(4, buffer_type(READ_WRITE, PARTIAL_BYTES)),
+                ],
+            })
+        };
+        let stats_layout = stats_layout_with("color stats", buffer_type(READ_ONLY, 16));
+        let stats_texture_layout = stats_layout_with(
+            "color stats, camera texture",
+            wgpu::BindingType::Texture {
+                sample_type: wgpu::TextureSampleType::Uint,
+                view_dimension: wgpu::TextureViewDimension::D2,
+                multisampled: false,
+            },
+        );
+        let stats_constants = lab_constants(&["lms_from_rgb", "lab_from_log2_lms", "lms_floor"]);
+        let reduce_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("color reduce"),
+            entries: &[
+                entry(0, buffer_type(uniform, PARAMS_BYTES)),
+                entry(1, buffer_type(READ_ONLY, PARTIAL_BYTES)),
+                entry(2, buffer_type(READ_WRITE, TRANSFER_BYTES)),
+            ],
+        });
+        Self {
+            stats: pipeline(
+                device,
+                "color_stats.wgsl",
+                mrdome_shaders::COLOR_STATS,
+                &stats_layout,
+                &stats_constants,
+            ),
+            stats_layout,
+            stats_texture: pipeline(
+                device,
+                "color_stats.wgsl, camera texture",
+                mrdome_shaders::COLOR_STATS_TEXTURE,
+                &stats_texture_layout,
+                &stats_constants,
+            ),
+            stats_texture_layout,
+            reduce: pipeline(
+                device,
+                "color_reduce.wgsl",
+                mrdome_shaders::COLOR_REDUCE,
+                &reduce_layout,
+                &lab_constants(&["lab_from_log2_lms", "log2_lms_from_lab"]),
+            ),
+            reduce_layout,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plans_cover_every_sample_once_with_few_partials() {
+        for (w, h) in [(1, 1), (641, 359), (1280, 720), (8191, 3), (8192, 8192)] {
+            for stride in [1, 2, 3, 16, MAX_STATS_STRIDE] {
+                let p = plan(w, h, stride, None);
+                let s = p.params;
+                // Every sample row is in exactly one row group, every column in a lane.
+                assert!(p.groups[1] * s.rows_per_invocation >= s.sample_rows);
+                assert!((p.groups[1] - 1) * s.rows_per_invocation < s.sample_rows);
+                let columns = if stride == 1 {
+                    w.div_ceil(4)
+                } else {
+                    w.div_ceil(stride)
+                };
+                assert_eq!(s.lane_columns, columns);
+                assert!(p.groups[0] * STATS_WORKGROUP >= columns);
+                assert_eq!(p.partial_count, p.groups[1] * s.partials_per_row_group);
+                assert!(u64::from(p.partial_count) * PARTIAL_BYTES <= partials_bytes(w, h));
+                // At most 1024 samples per invocation keeps the f32 counts and Welford exact.
+                assert!(s.rows_per_invocation <= MAX_ROWS_PER_INVOCATION);
+                assert!(
+                    p.groups[0] * p.groups[1] <= 4096,
+                    "{w}x{h} s{stride}: {p:?}"
+                );
+            }
+        }
+        let drawn = PixelRect {
+            x: 3,
+            y: 5,
+            width: 10,
+            height: 7,
+        };
+        let p = plan(64, 48, 2, Some(drawn));
+        assert_eq!(
+            (p.params.render_min, p.params.render_max),
+            ([3, 5], [13, 12])
+        );
+        assert_eq!(
+            plan(64, 48, 0, None).params.stride,
+            1,
+            "stride clamped to 1..=64"
+        );
+    }
+
+    #[test]
+    fn lab_constants_are_the_f64_matrices_by_name() {
+        let c = lab_constants(&["lab_from_log2_lms", "log2_lms_from_lab", "lms_floor"]);
+        assert_eq!(c.len(), 19);
+        let get = |name: &str| {
+            c.iter()
+                .find(|(k, _)| k == name)
+                .map(|(_, v)| *v)
+                .unwrap_or(f64::NAN)
+        };
+        // The log2 matrices are still inverse to each other.
+        for r in 0..3 {
+            for col in 0..3 {
+                let dot: f64 = (0..3)
+                    .map(|k| {
+                        get(&format!("lab_from_log2_lms_{r}{k}"))
+                            * get(&format!("log2_lms_from_lab_{k}{col}"))
+                    })
+                    .sum();
+                assert!((dot - f64::from(u8::from(r == col))).abs() < 1e-12);
+            }
+        }
+        assert_eq!(get("lms_floor"), LMS_FLOOR);
+        assert!(
+            lab_constants(&["lms_from_rgb"])
+                .iter()
+                .all(|(k, _)| k.starts_with("lms_from_rgb_"))
+        );
+    }
+}

@@ -1,0 +1,288 @@
+//! Phantom shadows on the GPU (`shaders/src/phantom.wgsl`): the scene's phantoms (proxy
+//! geometry of real surfaces) drawn in a user's view into a shadow target, rgb = the ratio of
+//! environment light with the virtual meshes to without, a = 1 where a phantom is. The
+//! composite multiplies the video by it, so the bunny's soft shadow falls on the real table
+//! and follows the room's light. The transfer vectors come from the scene
+//! ([`PhantomShadow`](mrdome_model::scene::PhantomShadow)); this pass is made once per scene, only
+//! when it has phantoms and precomputed transfer.
+
+use std::num::NonZeroU64;
+
+use wgpu::util::DeviceExt;
+
+use super::lights::LightsGpu;
+use super::projection::PixelRect;
+use mrdome_model::scene::Scene;
+
+/// The shadow target's format: ratios in [0, 1] interpolated across the surface.
+pub(super) const SHADOW_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba16Float;
+
+/// `Shading` of `phantom.wgsl`.
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+struct ShadingUniforms {
+    radiance: [[f32; 4]; 25],
+}
+
+#[derive(Debug)]
+pub(super) struct PhantomPass {
+    pipeline: wgpu::RenderPipeline,
+    shading: wgpu::BindGroup,
+    /// `Shading`, whose radiance a live environment capture rewrites.
+    shading_buffer: wgpu::Buffer,
+    vertices: wgpu::Buffer,
+    indices: wgpu::Buffer,
+    index_count: u32,
+}
+
+fn storage_init(device: &wgpu::Device, label: &str, data: &[f32]) -> wgpu::Buffer {
+    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents: bytemuck::cast_slice(data),
+        usage: wgpu::BufferUsages::STORAGE,
+    })
+}
+
+impl PhantomPass {
+    /// The pass for `scene`'s phantoms; `None` when nothing shadows or lights them (no
+    /// environment shadows from precomputed transfer, and no direct light).
+    /// `frame_layout` is the mesh pass's camera layout, which the draw shares; `lights` the
+    /// mesh pass's direct lights and shadow maps.
+    pub fn new(
+        device: &wgpu::Device,
+        scene: &Scene,
+        frame_layout: &wgpu::BindGroupLayout,
+        lights: &LightsGpu,
+    ) -> Option<Self> {
+        if scene.phantoms.is_empty() {
+            return None;
+        }
+        let env_shadows = scene
+            .environment
+            .as_ref()
+            .filter(|env| env.phantom_shadows.len() == scene.phantoms.len());
+        if env_shadows.is_none() && !lights.any() {
+            return None;
+        }
+        // Per vertex: position, then the phantom's albedo.
+        let mut vertices: Vec<[f32; 6]> = Vec::new();
+        let mut indices: Vec<u32> = Vec::new();
+        for phantom in &scene.phantoms {
+            let base = vertices.len() as u32;
+            let a = phantom.albedo;
+            vertices.extend(
+                phantom
+                    .positions()
+                    .iter()
+                    .map(|p| [p[0], p[1], p[2], a[0], a[1], a[2]]),
+            );
+            indices.extend(phantom.indices().iter().map(|i| base + i));
+        }
+        // Bindings cannot be empty: one unused word without environment shadows.
+        let (mut occluded, mut free) = (Vec::new(), Vec::new());
+        let mut count = 0;
+        let mut radiance = [[0.0f32; 4]; 25];
+        if let Some(env) = env_shadows {
+            for shadow in &env.phantom_shadows {
+                occluded.extend_from_slice(&shadow.occluded.coefficients);
+                free.extend_from_slice(&shadow.free.coefficients);
+            }
+            radiance = super::scene_pass::radiance_uniforms(&env.radiance);
+            count = mrdome_model::sh::basis::coefficient_count(env.order) as u32;
+        } else {
+            occluded.push(0.0);
+            free.push(0.0);
+        }
+        let uniforms = ShadingUniforms { radiance };
+        let uniform_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("phantom shading"),
+            contents: bytemuck::bytes_of(&uniforms),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        });
+        let storage_entry = |binding| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::VERTEX,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only: true },
+                has_dynamic_offset: false,
+                min_binding_size: NonZeroU64::new(4),
+            },
+            count: None,
+        };
+        let [l3, l4, l5] = LightsGpu::layout_entries();
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("phantom shading"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: NonZeroU64::new(size_of::<ShadingUniforms>() as u64),
+                    },
+                    count: None,
+                },
+                storage_entry(1),
+                storage_entry(2),
+                l3,
+                l4,
+                l5,
+            ],
+        });
+        let occluded = storage_init(device, "phantom transfer, occluded", &occluded);
+        let free = storage_init(device, "phantom transfer, free", &free);
+        let [e3, e4, e5] = lights.entries();
+        let shading = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("phantom shading"),
+            layout: &layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: uniform_buffer.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: occluded.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: free.as_entire_binding(),
+                },
+                e3,
+                e4,
+                e5,
+            ],
+        });
+        let module = super::shader_module(device, "phantom.wgsl", mrdome_shaders::PHANTOM);
+        let pipeline_layout = super::pipeline_layout(device, "phantom", &[frame_layout, &layout]);
+        let [light_count, grid, shadows] = lights.constants();
+        let constants = [
+            ("TRANSFER_COUNT", f64::from(count)),
+            light_count,
+            grid,
+            shadows,
+        ];
+        let options = wgpu::PipelineCompilationOptions {
+            constants: &constants,
+            ..Default::default()
+        };
+        let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
+        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("phantom"),
+            layout: Some(&pipeline_layout),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs_main"),
+                compilation_options: options.clone(),
+                buffers: &[Some(wgpu::VertexBufferLayout {
+                    array_stride: 24,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &attributes,
+                })],
+            },
+            primitive: wgpu::PrimitiveState {
+                topology: wgpu::PrimitiveTopology::TriangleList,
+                // Seen from above or below alike.
+                cull_mode: None,
+                ..Default::default()
+            },
+            // The video under a virtual surface is hidden by it anyway: no depth test.
+            depth_stencil: None,
+            multisample: Default::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &module,
+                entry_point: Some("fs_main"),
+                compilation_options: options,
+                targets: &[
+                    Some(wgpu::ColorTargetState {
+                        format: SHADOW_FORMAT,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    }),
+                    Some(wgpu::ColorTargetState {
+                        format: SHADOW_FORMAT,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    }),
+                ],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let vertices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("phantom vertices"),
+            contents: bytemuck::cast_slice(&vertices),
+            usage: wgpu::BufferUsages::VERTEX,
+        });
+        let index_count = indices.len() as u32;
+        let indices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("phantom indices"),
+            contents: bytemuck::cast_slice(&indices),
+            usage: wgpu::BufferUsages::INDEX,
+        });
+        Some(Self {
+            pipeline,
+            shading,
+            shading_buffer: uniform_buffer,
+            vertices,
+            indices,
+            index_count,
+        })
+    }
+
+    /// Shadows every later frame in the light of these radiance coefficients (a live capture).
+    pub fn set_radiance(&self, queue: &wgpu::Queue, radiance: &[[f64; 3]]) {
+        let radiance = super::scene_pass::radiance_uniforms(radiance);
+        let offset = std::mem::offset_of!(ShadingUniforms, radiance) as u64;
+        queue.write_buffer(&self.shading_buffer, offset, bytemuck::bytes_of(&radiance));
+    }
+
+    /// Records the draw into `target` (the shadow ratio, cleared to "no phantom, no shadow"
+    /// first) and `light` (the virtual lights' light, cleared to none), rasterising only inside
+    /// `scissor`; `frame` is the user's mesh-pass camera bind group.
+    pub fn record(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        target: &wgpu::TextureView,
+        light: &wgpu::TextureView,
+        frame: &wgpu::BindGroup,
+        scissor: PixelRect,
+    ) {
+        let attachment = |view, clear| {
+            Some(wgpu::RenderPassColorAttachment {
+                view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(clear),
+                    store: wgpu::StoreOp::Store,
+                },
+            })
+        };
+        let no_shadow = wgpu::Color {
+            r: 1.0,
+            g: 1.0,
+            b: 1.0,
+            a: 0.0,
+        };
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("phantoms"),
+            color_attachments: &[
+                attachment(target, no_shadow),
+                attachment(light, wgpu::Color::TRANSPARENT),
+            ],
+            depth_stencil_attachment: None,
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_scissor_rect(scissor.x, scissor.y, scissor.width, scissor.height);
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, frame, &[]);
+        pass.set_bind_group(1, &self.shading, &[]);
+        pass.set_vertex_buffer(0, self.vertices.slice(..));
+        pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
+        pass.draw_indexed(0..self.index_count, 0, 0..1);
+    }
+}

@@ -1,0 +1,184 @@
+//! The scenario file of `mrdome load --script`: clients that join and leave at given times,
+//! move along orbits or timed waypoints, and send control messages at given times. Sample:
+//! `deploy/load-script.json`; a short one the tests run: `tests/scripts/short.json`.
+
+use mrdome_protocol::synthetic::SyntheticPath;
+use mrdome_protocol::{ClientMessage, Intrinsics, KeyColor, OutputFormat, Pose};
+use serde::Deserialize;
+
+use mrdome_model::scene::parse_frame_size;
+
+/// A scripted load scenario.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Script {
+    #[serde(default)]
+    pub url: Option<String>,
+    #[serde(default = "default_session")]
+    pub session: String,
+    #[serde(default)]
+    pub token: Option<String>,
+    pub clients: Vec<ScriptClient>,
+}
+
+pub(super) fn default_session() -> String {
+    "demo".into()
+}
+
+/// One client of a script.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScriptClient {
+    pub name: String,
+    /// Seconds after the start at which it joins.
+    #[serde(default)]
+    pub join_s: f64,
+    /// Seconds after the start at which it leaves.
+    pub leave_s: f64,
+    #[serde(default = "default_fps")]
+    pub fps: f64,
+    #[serde(default = "default_size", deserialize_with = "size_from_str")]
+    pub size: (u32, u32),
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default = "default_key")]
+    pub key_color: KeyColor,
+    #[serde(default)]
+    pub output: OutputFormat,
+    #[serde(default)]
+    pub path: Option<ScriptPath>,
+    /// Control messages to send, at seconds after the client joined.
+    #[serde(default)]
+    pub controls: Vec<ScriptControl>,
+}
+
+fn default_fps() -> f64 {
+    15.0
+}
+fn default_size() -> (u32, u32) {
+    (640, 480)
+}
+pub(super) fn default_key() -> KeyColor {
+    KeyColor::new(0, 200, 60)
+}
+fn size_from_str<'de, D: serde::Deserializer<'de>>(d: D) -> Result<(u32, u32), D::Error> {
+    let s = String::deserialize(d)?;
+    parse_frame_size(&s).map_err(serde::de::Error::custom)
+}
+
+/// How a scripted client moves.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "snake_case")]
+pub enum ScriptPath {
+    /// Circles `centre` at `radius` and `height`, looking at the centre.
+    Orbit(Orbit),
+    /// Moves linearly between timed waypoints, each looking at its target.
+    Waypoints(Vec<Waypoint>),
+}
+
+/// A circular orbit at constant height, always looking at its centre.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Orbit {
+    pub centre: [f32; 3],
+    /// Horizontal distance from the centre, metres.
+    pub radius: f32,
+    /// World y of the camera, metres.
+    pub height: f32,
+    /// Radians per second, counter-clockwise seen from above.
+    pub speed: f32,
+    /// Angle at t = 0, radians; 0 is on the +z side of the centre.
+    #[serde(default)]
+    pub phase: f32,
+}
+
+impl From<Orbit> for SyntheticPath {
+    fn from(o: Orbit) -> Self {
+        SyntheticPath {
+            target: o.centre,
+            radius: o.radius,
+            eye_height: o.height,
+            angular_speed: o.speed,
+            phase: o.phase,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Waypoint {
+    pub t_s: f64,
+    pub position: [f32; 3],
+    pub target: [f32; 3],
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScriptControl {
+    pub at_s: f64,
+    pub message: ClientMessage,
+}
+
+/// Linear interpolation between the waypoints around `t`, held at the ends.
+pub(super) fn waypoint_pose(points: &[Waypoint], t: f64, intrinsics: Intrinsics) -> Option<Pose> {
+    let first = points.first()?;
+    let last = points.last()?;
+    let (a, b, s) = if t <= first.t_s {
+        (first, first, 0.0)
+    } else if t >= last.t_s {
+        (last, last, 0.0)
+    } else {
+        let i = points
+            .windows(2)
+            .position(|w| t >= w[0].t_s && t < w[1].t_s)?;
+        let (a, b) = (&points[i], &points[i + 1]);
+        (a, b, ((t - a.t_s) / (b.t_s - a.t_s).max(1e-9)) as f32)
+    };
+    let lerp = |p: [f32; 3], q: [f32; 3]| {
+        [
+            p[0] + s * (q[0] - p[0]),
+            p[1] + s * (q[1] - p[1]),
+            p[2] + s * (q[2] - p[2]),
+        ]
+    };
+    Pose::look_at(
+        lerp(a.position, b.position),
+        lerp(a.target, b.target),
+        intrinsics,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_script_parses() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/load-script.json");
+        let text = std::fs::read_to_string(path).expect("sample script exists");
+        let script: Script = serde_json::from_str(&text).expect("sample script parses");
+        assert!(script.clients.len() >= 2);
+    }
+
+    #[test]
+    fn waypoints_interpolate_and_hold() {
+        let k = Intrinsics::from_vertical_fov(64, 48, 60.0);
+        let pts = vec![
+            Waypoint {
+                t_s: 0.0,
+                position: [0.0, 1.5, 3.0],
+                target: [0.0, 0.3, 0.0],
+            },
+            Waypoint {
+                t_s: 10.0,
+                position: [2.0, 1.5, 3.0],
+                target: [0.0, 0.3, 0.0],
+            },
+        ];
+        let mid = waypoint_pose(&pts, 5.0, k).expect("pose");
+        assert!((mid.position[0] - 1.0).abs() < 1e-6);
+        let after = waypoint_pose(&pts, 99.0, k).expect("pose");
+        assert!((after.position[0] - 2.0).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,177 @@
+//! The `mrdome` command: `serve`, `render`, `load` and `bench`.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use mrdome::{bench, load, render_cmd};
+use mrdome_model::scene::Scene;
+use mrdome_server::config::FileConfig;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "mrdome",
+    version,
+    about = "Networked mixed-reality rendering for projection domes"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Serve a scene to dome users over WebSocket (`/ws`), with `/healthz`, `/readyz`, `/metrics`.
+    Serve(ServeArgs),
+    /// Render one frame of a scene to a PNG, through the same renderer, without a network.
+    Render(render_cmd::RenderArgs),
+    /// Drive a server with synthetic camera clients and report rates and latencies.
+    Load(load::LoadArgs),
+    /// Stream an HDR probe to a server as live environment light, turning as it goes.
+    Capture(mrdome::capture::CaptureArgs),
+    /// Chroma key one frame to an 8-bit grey matte (255 = real), as the server keys.
+    Key(mrdome::key::cli::KeyArgs),
+    /// Spherical harmonics of an environment probe: coefficients, irradiance, error.
+    Sh(mrdome::sh::cli::ShArgs),
+    /// Reinhard colour transfer of a render onto a video frame, offline, GPU or f64 reference.
+    ColorTransfer(mrdome::color::tool::ColorTransferArgs),
+    /// Benchmarks: time against error for each knob.
+    Bench {
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Per-stage time of the frame pipeline (decode, upload, render, read back, encode).
+    Pipeline(bench::PipelineBenchArgs),
+    /// Chroma key: matte quality and time per frame, beside FFmpeg's chromakey.
+    Key(mrdome::key::bench::KeyBenchArgs),
+    /// SH projection, windowing and transfer: time against error.
+    Sh(mrdome::sh::bench::ShBenchArgs),
+    /// Colour transfer: time and error against the f64 reference per size and stride.
+    Color(mrdome::color::bench::ColorBenchArgs),
+    /// Shadow maps: time and error against a ray-traced reference per map size and PCF taps.
+    Lights(mrdome::lights_bench::LightsBenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct ServeArgs {
+    /// Scene file [default: the config's, else scenes/demo-dome.json].
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Address to listen on [default: the config's, else 127.0.0.1:8080].
+    #[arg(long)]
+    listen: Option<SocketAddr>,
+    /// TOML configuration file (see deploy/mrdome.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    init_tracing();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Serve(args) => serve(args),
+        Command::Render(args) => render_cmd::run(&args),
+        Command::Load(args) => runtime().and_then(|rt| rt.block_on(load::run(args))),
+        Command::Capture(args) => runtime().and_then(|rt| rt.block_on(mrdome::capture::run(&args))),
+        Command::Key(args) => mrdome::key::cli::run(&args),
+        Command::Bench {
+            which: BenchCommand::Key(args),
+        } => mrdome::key::bench::run(&args),
+        Command::Sh(args) => mrdome::sh::cli::run(&args),
+        Command::ColorTransfer(args) => mrdome::color::tool::run(&args),
+        Command::Bench {
+            which: BenchCommand::Color(args),
+        } => mrdome::color::bench::run(&args),
+        Command::Bench {
+            which: BenchCommand::Sh(args),
+        } => mrdome::sh::bench::run(&args),
+        Command::Bench {
+            which: BenchCommand::Pipeline(args),
+        } => bench::run_pipeline(&args),
+        Command::Bench {
+            which: BenchCommand::Lights(args),
+        } => mrdome::lights_bench::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("mrdome: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn serve(args: ServeArgs) -> anyhow::Result<()> {
+    let mut file = match &args.config {
+        Some(path) => FileConfig::load(path)?,
+        None => FileConfig::default(),
+    };
+    if let Some(scene) = args.scene {
+        file.scene = scene;
+    }
+    if let Some(listen) = args.listen {
+        file.listen = listen;
+    }
+    let config = file.validate()?;
+    let scene = Scene::load(&config.scene)
+        .with_context(|| format!("cannot load scene {}", config.scene.display()))?;
+    let rt = runtime()?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(config.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}", config.listen))?;
+        tracing::info!(addr = %listener.local_addr()?, scene = %config.scene.display(), "serving");
+        mrdome_server::server::run(listener, config, Arc::new(scene), shutdown_signal()).await
+    })
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+/// Resolves on ctrl-c or SIGTERM.
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(err) = tokio::signal::ctrl_c().await {
+            tracing::error!(cause = %err, "cannot listen for ctrl-c");
+            std::future::pending::<()>().await;
+        }
+    };
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(err) => {
+                tracing::error!(cause = %err, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    tokio::select! {
+        () = ctrl_c => {}
+        () = terminate => {}
+    }
+    tracing::info!("shutdown requested");
+}
+
+/// Logs to stderr; `RUST_LOG` overrides. wgpu and naga are noisy at info, so they start at warn.
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("info,wgpu_hal=warn,wgpu_core=warn,naga=warn")
+    });
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
