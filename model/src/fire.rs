@@ -12,6 +12,7 @@
 //! emission. The total flickers because the particles' brightness does.
 
 use crate::lights::{DirectLight, Emitter};
+use crate::rng::{self, hash};
 
 /// Most particles a fire may have.
 pub const MAX_PARTICLES: usize = 2000;
@@ -58,20 +59,12 @@ pub struct Fire {
     centres: Vec<[f64; 3]>,
 }
 
-/// SplitMix64 of a key: the fire's only source of randomness.
-fn hash(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
 /// Uniform in [0, 1) from (seed, particle, cycle, draw).
 fn uniform(seed: u64, particle: u64, cycle: i64, draw: u64) -> f64 {
     let key = hash(
         seed ^ hash(particle.wrapping_mul(0x1000_0000_01b3) ^ hash(cycle as u64 ^ (draw << 56))),
     );
-    (key >> 11) as f64 / (1u64 << 53) as f64
+    rng::unit_f64(key)
 }
 
 impl Fire {

@@ -5,7 +5,7 @@
 //! ([`color_transfer`]), spherical harmonics and precomputed transfer ([`sh`]), lights
 //! ([`lights`]) and the ray-traced light reference ([`raytrace`]), the imposter model
 //! ([`imposter`]), the fire ([`fire`]), the scene model and its file ([`scene`]), and the
-//! image codecs ([`codec`]).
+//! image codecs ([`codec`]), and the one seeded random stream ([`rng`]).
 //!
 //! May not depend on: wgpu, tokio, axum, or any other mrdome crate but the wire protocol.
 //! The GPU renderer (`mrdome-render`) is tested against what lives here.
@@ -18,5 +18,6 @@ pub mod fire;
 pub mod imposter;
 pub mod lights;
 pub mod raytrace;
+pub mod rng;
 pub mod scene;
 pub mod sh;

@@ -11,8 +11,9 @@ use super::color_tests::{
     gpu_composite, widen,
 };
 use mrdome_model::color::decode_srgb8;
-use mrdome_model::color_transfer::synthetic::{Rng, synthetic_render, synthetic_video};
+use mrdome_model::color_transfer::synthetic::{synthetic_render, synthetic_video};
 use mrdome_model::color_transfer::{self, ChannelStats, Frame, Matrices};
+use mrdome_model::rng::SplitMix64;
 
 fn both_modes() -> [ColorTransferSettings; 2] {
     [
@@ -163,11 +164,11 @@ fn statistics_of_a_large_nearly_flat_frame_match_f64() {
     let renderer = compositor(&gpu);
     let (w, h) = (8192u32, 8192u32);
     let base = [118u8, 141, 97];
-    let mut rng = Rng(0x5eed_8192);
+    let mut rng = SplitMix64::new(0x5eed_8192);
     let mut counts = [0u64; 27];
     let mut video = Vec::with_capacity((w * h * 4) as usize);
     for _ in 0..w * h {
-        let pick = (rng.unit() * 27.0) as usize % 27;
+        let pick = (rng.next_f32() * 27.0) as usize % 27;
         counts[pick] += 1;
         let step = [pick % 3, pick / 3 % 3, pick / 9];
         video.extend(std::array::from_fn::<u8, 3, _>(|c| {
@@ -219,10 +220,10 @@ fn saturated_colours_leave_the_gamut_clamped_not_wrapped() {
         [255, 255, 255],
         [20, 20, 20],
     ];
-    let mut rng = Rng(77);
+    let mut rng = SplitMix64::new(77);
     let video: Vec<u8> = (0..w * h)
         .flat_map(|_| {
-            let c = colours[(rng.unit() * 5.0) as usize % 5];
+            let c = colours[(rng.next_f32() * 5.0) as usize % 5];
             [c[0], c[1], c[2], 255]
         })
         .collect();

@@ -18,12 +18,35 @@ const BOTTOM: i64 = 52;
 const INK: Rgb<u8> = Rgb([30, 30, 30]);
 const GRID: Rgb<u8> = Rgb([225, 225, 225]);
 
+/// Distinguishable colours for series.
+pub const PALETTE: [[u8; 3]; 8] = [
+    [31, 119, 180],
+    [214, 39, 40],
+    [44, 160, 44],
+    [148, 103, 189],
+    [255, 127, 14],
+    [23, 190, 207],
+    [140, 86, 75],
+    [227, 119, 194],
+];
+
 /// One point of a series, with an optional text label drawn beside it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Point {
     pub x: f64,
     pub y: f64,
     pub label: String,
+}
+
+impl Point {
+    /// A point without a label.
+    pub fn at(x: f64, y: f64) -> Self {
+        Self {
+            x,
+            y,
+            label: String::new(),
+        }
+    }
 }
 
 /// A polyline of points in one colour.
@@ -34,13 +57,14 @@ pub struct Series {
     pub points: Vec<Point>,
 }
 
-/// One chart: axes, title and series. `log_y` draws y on a log10 scale (values <= 0 are
-/// drawn at the bottom).
+/// One chart: axes, title and series. `log_x` and `log_y` draw that axis on a log10 scale
+/// (values <= 0 are drawn at the axis' low end).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Panel {
     pub title: String,
     pub x_label: String,
     pub y_label: String,
+    pub log_x: bool,
     pub log_y: bool,
     pub series: Vec<Series>,
 }
@@ -112,11 +136,18 @@ fn tick_text(value: f64, log: bool) -> String {
 
 fn draw_panel(img: &mut RgbImage, x0: i64, panel: &Panel) {
     let points = || panel.series.iter().flat_map(|s| s.points.iter());
-    let (xlo, xhi, xticks) = axis(points().map(|p| p.x), false);
+    let (xlo, xhi, xticks) = axis(points().map(|p| p.x), panel.log_x);
     let (ylo, yhi, yticks) = axis(points().map(|p| p.y), panel.log_y);
     let (left, right) = (x0 + LEFT, x0 + i64::from(PANEL_W) - RIGHT);
     let (top, bottom) = (TOP, i64::from(PANEL_H) - BOTTOM);
-    let px = |x: f64| left + ((x - xlo) / (xhi - xlo) * (right - left) as f64).round() as i64;
+    let px = |x: f64| {
+        let x = if panel.log_x {
+            x.max(1e-300).log10()
+        } else {
+            x
+        };
+        left + ((x - xlo) / (xhi - xlo) * (right - left) as f64).round() as i64
+    };
     let py = |y: f64| {
         let y = if panel.log_y {
             y.max(1e-300).log10()
@@ -128,7 +159,7 @@ fn draw_panel(img: &mut RgbImage, x0: i64, panel: &Panel) {
     for t in &xticks {
         let x = left + ((t - xlo) / (xhi - xlo) * (right - left) as f64).round() as i64;
         line(img, (x, top), (x, bottom), GRID, 1);
-        let text = tick_text(*t, false);
+        let text = tick_text(*t, panel.log_x);
         text_at(img, x - text_width(&text, 1) / 2, bottom + 6, &text, 1, INK);
     }
     for t in &yticks {
@@ -307,6 +338,7 @@ mod tests {
             title: "Test".into(),
             x_label: "ms".into(),
             y_label: "error".into(),
+            log_x: false,
             log_y: true,
             series: vec![Series {
                 name: "640x480".into(),

@@ -13,6 +13,7 @@
 //! from the parameters' seed and the vertex index, and turned by a per-vertex random angle: the
 //! result is deterministic and needs no crate's random-number algorithm to stay fixed.
 
+use crate::rng::SplitMix64;
 use glam::DVec3;
 
 use super::ShError;
@@ -256,29 +257,6 @@ pub fn ray_offset(positions: &[[f64; 3]]) -> f64 {
         1e-4 * diagonal
     } else {
         0.0
-    }
-}
-
-/// Vigna's SplitMix64: a tiny, fixed, seedable stream.
-#[derive(Debug, Clone)]
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 }
 

@@ -75,7 +75,7 @@ fn assert_gpu_matches_reference(
 
 /// SplitMix-random bytes with opaque alpha.
 fn random_frame(seed: u64, width: u32, height: u32) -> Vec<u8> {
-    let mut rng = synth::SplitMix::new(seed);
+    let mut rng = mrdome_model::rng::SplitMix64::new(seed);
     (0..width * height)
         .flat_map(|_| {
             let v = rng.next_u64();
@@ -140,7 +140,7 @@ fn gpu_speck_clean_up_flips_exactly_the_reference_specks_across_word_boundaries(
     // Only pure key and pure grey pixels: alpha is exactly 0 or 1, nothing is ambiguous, so
     // the GPU must flip exactly the pixels the reference flips. Widths straddle the 32-pixel
     // words: 31, 32, 33, 65, 97.
-    let mut rng = synth::SplitMix::new(11);
+    let mut rng = mrdome_model::rng::SplitMix64::new(11);
     for (w, h) in [(31u32, 9u32), (32, 4), (33, 7), (65, 6), (97, 5)] {
         let rgba: Vec<u8> = (0..w * h)
             .flat_map(|_| {

@@ -16,7 +16,7 @@ use anyhow::Context;
 use serde::Serialize;
 
 use super::frame_bench::FrameRow;
-use super::plot::{PALETTE, Panel, Series, save};
+use crate::plot::{PALETTE, Panel, Point, Series, save};
 use mrdome_model::sh::envmap::EnvironmentMap;
 use mrdome_model::sh::irradiance::{exact_irradiance, fibonacci_sphere, irradiance_error_against};
 use mrdome_model::sh::probes::{load_probes, sun_and_sky};
@@ -318,7 +318,7 @@ impl ShBenchReport {
                     .windows
                     .iter()
                     .filter(|r| r.probe == *probe && r.window.starts_with(prefix))
-                    .map(|r| (r.median_ms, 100.0 * r.mean_error))
+                    .map(|r| Point::at(r.median_ms, 100.0 * r.mean_error))
                     .collect();
                 let stem = probe.trim_end_matches(".hdr");
                 let base = PALETTE[k % PALETTE.len()];
@@ -342,7 +342,7 @@ impl ShBenchReport {
                 points: self
                     .transfer
                     .iter()
-                    .map(|r| (r.median_s, 100.0 * r.transfer_error))
+                    .map(|r| Point::at(r.median_s, 100.0 * r.transfer_error))
                     .collect(),
             },
             Series {
@@ -351,7 +351,7 @@ impl ShBenchReport {
                 points: self
                     .transfer
                     .iter()
-                    .map(|r| (r.median_s, 100.0 * r.radiance_error))
+                    .map(|r| Point::at(r.median_s, 100.0 * r.radiance_error))
                     .collect(),
             },
         ];
@@ -378,7 +378,7 @@ impl ShBenchReport {
                     .map(|(k, (r, e))| Series {
                         name: format!("{} {}", r.basis, r.lights),
                         color: PALETTE[k % PALETTE.len()],
-                        points: vec![(r.render_ms, 100.0 * e)],
+                        points: vec![Point::at(r.render_ms, 100.0 * e)],
                     })
                     .collect(),
             },

@@ -15,13 +15,14 @@
 //! and passed through the server's own JPEG encoder and decoder ([`JpegCodec`], quality 85,
 //! 4:2:0). The truth is the coverage, untouched by any of that.
 //!
-//! Everything random comes from [`SplitMix`] streams seeded by [`SynthSpec::seed`]: lighting,
+//! Everything random comes from [`SplitMix64`] streams seeded by [`SynthSpec::seed`]: lighting,
 //! shapes and noise each have their own, so a [`Content::BareCloth`] frame of a seed shows the
 //! same cloth, lit the same way, as the scene of that seed, as a calibration frame would.
 
 pub mod shapes;
 pub mod texture;
 
+use crate::rng::SplitMix64;
 use mrdome_protocol::KeyColor;
 
 use self::shapes::Shape;
@@ -39,41 +40,6 @@ pub const KEYS: [(&str, KeyColor); 4] = [
 
 /// JPEG quality of generated frames: what a client streaming over Wi-Fi sends.
 pub const JPEG_QUALITY: u8 = 85;
-
-/// SplitMix64: small, fast, seedable and the same on every platform.
-#[derive(Debug, Clone)]
-pub struct SplitMix(u64);
-
-impl SplitMix {
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_f64()
-    }
-
-    /// Standard normal (Box-Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u = 1.0 - self.next_f64();
-        let v = self.next_f64();
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-}
 
 /// What stands in front of the cloth.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -133,7 +99,7 @@ struct ClothLight {
 }
 
 impl ClothLight {
-    fn new(rng: &mut SplitMix, w: f64, h: f64) -> Self {
+    fn new(rng: &mut SplitMix64, w: f64, h: f64) -> Self {
         let folds = (0..3 + (rng.next_u64() % 3))
             .map(|_| {
                 let angle = rng.range(0.0, std::f64::consts::PI);
@@ -255,11 +221,11 @@ impl Actor {
     }
 }
 
-fn actors(spec: &SynthSpec, texture: &Texture, rng: &mut SplitMix, key: [f64; 3]) -> Vec<Actor> {
+fn actors(spec: &SynthSpec, texture: &Texture, rng: &mut SplitMix64, key: [f64; 3]) -> Vec<Actor> {
     let (w, h) = (f64::from(spec.width), f64::from(spec.height));
     let (tw, th) = texture.size();
     let (tw, th) = (tw as f64, th as f64);
-    let person = |rng: &mut SplitMix, x: f64, solid: Option<[f64; 3]>| {
+    let person = |rng: &mut SplitMix64, x: f64, solid: Option<[f64; 3]>| {
         let height = h * rng.range(0.55, 0.8);
         let feet = [x, h * rng.range(0.93, 1.02)];
         let shape = shapes::person(rng, feet, height);
@@ -321,10 +287,10 @@ pub fn generate(
 ) -> Result<SynthFrame, CodecError> {
     let (w, h) = (spec.width, spec.height);
     let key = spec.key.0.map(decode_srgb8);
-    let light = ClothLight::new(&mut SplitMix::new(spec.seed), f64::from(w), f64::from(h));
-    let mut shape_rng = SplitMix::new(spec.seed ^ 0x5a5a_0000_0000_0001);
+    let light = ClothLight::new(&mut SplitMix64::new(spec.seed), f64::from(w), f64::from(h));
+    let mut shape_rng = SplitMix64::new(spec.seed ^ 0x5a5a_0000_0000_0001);
     let actors = actors(spec, texture, &mut shape_rng, key);
-    let mut noise = SplitMix::new(spec.seed ^ 0xa5a5_0000_0000_0002);
+    let mut noise = SplitMix64::new(spec.seed ^ 0xa5a5_0000_0000_0002);
     let pixels = w as usize * h as usize;
     let mut rgba = Vec::with_capacity(pixels * 4);
     let mut truth = Vec::with_capacity(pixels);

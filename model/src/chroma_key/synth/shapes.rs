@@ -7,7 +7,7 @@
 //! is never larger than the true distance), and otherwise the fraction of a 16x16 grid of
 //! sample points inside: exact to 1/256, which is what "exact ground truth" means here.
 
-use super::SplitMix;
+use crate::rng::SplitMix64;
 
 /// A segment from `a` to `b` swept by a disc of radius `r` (a circle when `a == b`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -105,7 +105,7 @@ impl Shape {
 }
 
 /// A standing person `height` pixels tall with feet at `feet`, arms and legs in a random pose.
-pub fn person(rng: &mut SplitMix, feet: [f64; 2], height: f64) -> Shape {
+pub fn person(rng: &mut SplitMix64, feet: [f64; 2], height: f64) -> Shape {
     let h = height;
     let at = |dx: f64, dy: f64| [feet[0] + dx * h, feet[1] - dy * h];
     let mut parts = vec![
@@ -164,7 +164,7 @@ pub fn person(rng: &mut SplitMix, feet: [f64; 2], height: f64) -> Shape {
 
 /// A table seen from the side: a slightly tilted top `width` pixels wide centred at `top`,
 /// and two or four legs.
-pub fn table(rng: &mut SplitMix, top: [f64; 2], width: f64) -> Shape {
+pub fn table(rng: &mut SplitMix64, top: [f64; 2], width: f64) -> Shape {
     let thick = width * rng.range(0.05, 0.08);
     let tilt = rng.range(-0.04, 0.04) * width;
     let left = [top[0] - width / 2.0, top[1] - tilt];
@@ -221,7 +221,7 @@ mod tests {
 
     #[test]
     fn shapes_are_where_they_were_asked_to_be() {
-        let mut rng = SplitMix::new(7);
+        let mut rng = SplitMix64::new(7);
         let p = person(&mut rng, [320.0, 460.0], 300.0);
         assert!(
             p.bounds[3] <= 465.0 && p.bounds[3] > 440.0,
