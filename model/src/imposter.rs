@@ -19,6 +19,7 @@
 //! the top and pixel `i` has its centre at `i + 0.5`. Everything here is written for clarity in
 //! f64 and is the yardstick for any GPU path.
 
+use glam::DVec3;
 use mrdome_protocol::Pose;
 
 /// Height of the top of a person's head above their eyes (the tracked headset position), m.
@@ -82,11 +83,11 @@ impl Card {
     /// The same card turned about the vertical so that its front faces along `direction`
     /// (toward a light at infinity, say); +z where `direction` is vertical.
     pub fn turned_along(&self, direction: [f64; 3]) -> Card {
-        let normal = normalize([direction[0], 0.0, direction[2]]).unwrap_or([0.0, 0.0, 1.0]);
+        let normal = normalize(DVec3::new(direction[0], 0.0, direction[2])).unwrap_or(DVec3::Z);
         // Seen from the front the viewer looks along -normal with +y up, so its right is
         // (-normal) x up = up x normal.
         Card {
-            right: cross(UP, normal),
+            right: DVec3::from(UP).cross(normal).to_array(),
             ..*self
         }
     }
@@ -103,10 +104,8 @@ impl Card {
     pub fn point(&self, u: f64, v: f64) -> [f64; 3] {
         let across = (u - 0.5) * self.width;
         let up = (1.0 - v) * self.height;
-        add(
-            add(self.bottom_center, scale(self.right, across)),
-            scale(UP, up),
-        )
+        (DVec3::from(self.bottom_center) + DVec3::from(self.right) * across + DVec3::from(UP) * up)
+            .to_array()
     }
 
     /// The four corners: top-left, top-right, bottom-right, bottom-left (as seen from the
@@ -122,7 +121,7 @@ impl Card {
 
     /// Unit normal pointing to the front (horizontal): right x up.
     pub fn normal(&self) -> [f64; 3] {
-        cross(self.right, UP)
+        DVec3::from(self.right).cross(DVec3::from(UP)).to_array()
     }
 }
 
@@ -181,11 +180,11 @@ fn view_score<Id>(eyes: [f64; 3], floor_y: f64, view: &View<Id>) -> Option<f64> 
     if !(in_image(centre) && in_image(card.point(0.5, 0.0)) && in_image(card.point(0.5, 1.0))) {
         return None;
     }
-    let to_centre = sub(centre, camera);
-    let distance = length(to_centre);
+    let to_centre = DVec3::from(centre) - DVec3::from(camera);
+    let distance = to_centre.length();
     let direction = normalize(to_centre)?;
-    let forward = normalize(view.pose.rotate_to_world([0.0, 0.0, -1.0]))?;
-    let score = dot(forward, direction) / distance.max(MIN_SCORE_DISTANCE_M);
+    let forward = normalize(DVec3::from(view.pose.rotate_to_world([0.0, 0.0, -1.0])))?;
+    let score = forward.dot(direction) / distance.max(MIN_SCORE_DISTANCE_M);
     score.is_finite().then_some(score)
 }
 
@@ -337,38 +336,10 @@ fn distance_to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     d[0].hypot(d[1])
 }
 
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn length(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
-
 /// `a` scaled to unit length; `None` where it is (nearly) zero or not finite.
-fn normalize(a: [f64; 3]) -> Option<[f64; 3]> {
-    let n = length(a);
-    (n > 1e-9 && n.is_finite()).then(|| scale(a, 1.0 / n))
+fn normalize(a: DVec3) -> Option<DVec3> {
+    let n = a.length();
+    (n > 1e-9 && n.is_finite()).then(|| a * (1.0 / n))
 }
 
 #[cfg(test)]
@@ -415,8 +386,8 @@ mod tests {
             "{:?}",
             card.normal()
         );
-        assert!(card.right[1].abs() < EPS && (length(card.right) - 1.0).abs() < EPS);
-        assert!(dot(card.right, card.normal()).abs() < EPS);
+        assert!(card.right[1].abs() < EPS && (DVec3::from(card.right).length() - 1.0).abs() < EPS);
+        assert!(DVec3::from(card.right).dot(card.normal().into()).abs() < EPS);
         // point(0.5, 1) is the bottom centre; point(0.5, 0) is straight above it.
         assert!(close(card.point(0.5, 1.0), card.bottom_center, EPS));
         assert!(close(
@@ -426,7 +397,12 @@ mod tests {
         ));
         // All corners lie on the floor or at the top, in the plane through the bottom centre.
         for c in card.corners() {
-            assert!(dot(sub(c, card.bottom_center), card.normal()).abs() < EPS);
+            assert!(
+                (DVec3::from(c) - DVec3::from(card.bottom_center))
+                    .dot(card.normal().into())
+                    .abs()
+                    < EPS
+            );
         }
     }
 
@@ -557,12 +533,13 @@ mod tests {
                     -1.0,
                 ];
                 let d = pose.rotate_to_world(local);
-                let denom = dot(d, normal);
-                let t = dot(sub(card.bottom_center, origin), normal) / denom;
+                let (d, normal) = (DVec3::from(d), DVec3::from(normal));
+                let denom = d.dot(normal);
+                let t = (DVec3::from(card.bottom_center) - DVec3::from(origin)).dot(normal) / denom;
                 let mut alpha = 0.0;
                 if denom.abs() > 1e-12 && t > 0.0 {
-                    let rel = sub(add(origin, scale(d, t)), card.bottom_center);
-                    let u = dot(rel, card.right) / card.width + 0.5;
+                    let rel = DVec3::from(origin) + d * t - DVec3::from(card.bottom_center);
+                    let u = rel.dot(card.right.into()) / card.width + 0.5;
                     let v = 1.0 - rel[1] / card.height;
                     if (rect[0]..=rect[1]).contains(&u) && (rect[2]..=rect[3]).contains(&v) {
                         alpha = 1.0;

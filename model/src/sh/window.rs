@@ -13,6 +13,8 @@
 
 use std::str::FromStr;
 
+use glam::DVec3;
+
 use super::ShError;
 use super::basis::{MAX_ORDER, ShCoefficients, coefficient_count, sh_basis};
 use super::irradiance::{fibonacci_sphere, irradiance_coefficients};
@@ -224,7 +226,10 @@ impl MinimumSearch {
                     break;
                 }
                 let n = self.normals[i];
-                if starts.iter().all(|s| dot(*s, n) < START_SEPARATION.cos()) {
+                if starts
+                    .iter()
+                    .all(|s| DVec3::from(*s).dot(DVec3::from(n)) < START_SEPARATION.cos())
+                {
                     starts.push(n);
                     let found = refine(&at, n, value, gain);
                     if found.0 < best.0 {
@@ -243,10 +248,6 @@ const MAX_STEPS: usize = 20_000;
 /// Local minima refined per channel, and how far apart their starting normals must be.
 const REFINED_STARTS: usize = 8;
 const START_SEPARATION: f64 = 0.3;
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
 
 /// Pattern search for a local minimum of `f` on the unit sphere from `start`.
 /// Only moves that lower `f` by more than `gain` count; at most [`MAX_STEPS`] trials.
