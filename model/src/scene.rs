@@ -94,8 +94,18 @@ mod tests;
 /// Largest frame width or height a viewpoint may ask for, in pixels.
 pub const MAX_FRAME_DIMENSION: u32 = 8192;
 
+/// A frame size that is not `WIDTHxHEIGHT` with each side in `1..=MAX_FRAME_DIMENSION`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{text:?} is not WIDTHxHEIGHT with each side 1 to {MAX_FRAME_DIMENSION}, like 1280x720")]
+pub struct FrameSizeError {
+    pub text: String,
+}
+
 /// Parses a frame size, `WIDTHxHEIGHT` (`x` or `X`), each side in `1..=MAX_FRAME_DIMENSION`.
-pub fn parse_frame_size(text: &str) -> Result<(u32, u32), String> {
+///
+/// # Errors
+/// [`FrameSizeError`] naming the text.
+pub fn parse_frame_size(text: &str) -> Result<(u32, u32), FrameSizeError> {
     let side = |s: &str| {
         s.trim()
             .parse::<u32>()
@@ -104,11 +114,8 @@ pub fn parse_frame_size(text: &str) -> Result<(u32, u32), String> {
     };
     text.split_once(['x', 'X'])
         .and_then(|(w, h)| Some((side(w)?, side(h)?)))
-        .ok_or_else(|| {
-            format!(
-                "{text:?} is not WIDTHxHEIGHT with each side 1 to {MAX_FRAME_DIMENSION}, \
-                 like 1280x720"
-            )
+        .ok_or_else(|| FrameSizeError {
+            text: text.to_owned(),
         })
 }
 

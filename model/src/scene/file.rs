@@ -535,9 +535,9 @@ impl Checker<'_> {
             ));
         }
         let window = match &file.window {
-            Some(w) => w
-                .parse()
-                .map_err(|e: String| self.error("environment.window", e))?,
+            Some(w) => w.parse().map_err(|e: sh::window::WindowParseError| {
+                self.error("environment.window", e.to_string())
+            })?,
             None => sh::window::Window::None,
         };
         let intensity = file.intensity.unwrap_or(1.0);

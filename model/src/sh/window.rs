@@ -33,19 +33,26 @@ pub enum Window {
     Auto,
 }
 
+/// A window that is not `none`, `auto` or a Hanning width W > 0.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("expected none, auto or a Hanning width W > 0, got {text:?}")]
+pub struct WindowParseError {
+    pub text: String,
+}
+
 impl FromStr for Window {
-    type Err = String;
+    type Err = WindowParseError;
 
     /// `none`, `auto`, or a Hanning width W > 0 such as `3` or `4.5`.
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> Result<Self, WindowParseError> {
         match s.trim() {
             "none" => Ok(Window::None),
             "auto" => Ok(Window::Auto),
             other => match other.parse::<f64>() {
                 Ok(width) if width.is_finite() && width > 0.0 => Ok(Window::Hanning { width }),
-                _ => Err(format!(
-                    "expected none, auto or a Hanning width W > 0, got {other:?}"
-                )),
+                _ => Err(WindowParseError {
+                    text: other.to_owned(),
+                }),
             },
         }
     }

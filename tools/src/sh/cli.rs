@@ -15,7 +15,7 @@ use mrdome_model::sh::basis::{ShCoefficients, index};
 use mrdome_model::sh::envmap::EnvironmentMap;
 use mrdome_model::sh::irradiance::{irradiance, irradiance_error, luminance};
 use mrdome_model::sh::project::project;
-use mrdome_model::sh::window::{self, ResolvedWindow, Window};
+use mrdome_model::sh::window::{self, ResolvedWindow, Window, WindowParseError};
 
 /// Normals the error is measured at unless `--normals` says otherwise.
 pub const DEFAULT_ERROR_NORMALS: usize = 400;
@@ -50,21 +50,29 @@ pub struct ShArgs {
     pub normals: usize,
 }
 
-fn parse_window(text: &str) -> Result<Window, String> {
+fn parse_window(text: &str) -> Result<Window, WindowParseError> {
     text.parse()
 }
 
-fn parse_normal(text: &str) -> Result<[f64; 3], String> {
+/// A normal that is not three finite numbers X,Y,Z, not all zero.
+#[derive(Debug, thiserror::Error)]
+enum NormalError {
+    #[error("expected X,Y,Z: {0}")]
+    Number(#[from] std::num::ParseFloatError),
+    #[error("expected three numbers X,Y,Z")]
+    Count,
+    #[error("the normal must be finite and not zero")]
+    Degenerate,
+}
+
+fn parse_normal(text: &str) -> Result<[f64; 3], NormalError> {
     let parts: Vec<f64> = text
         .split(',')
         .map(|p| p.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|err| format!("expected X,Y,Z: {err}"))?;
-    let n: [f64; 3] = parts
-        .try_into()
-        .map_err(|_| "expected three numbers X,Y,Z".to_string())?;
+        .collect::<Result<_, _>>()?;
+    let n: [f64; 3] = parts.try_into().map_err(|_| NormalError::Count)?;
     if !n.iter().all(|v| v.is_finite()) || n.iter().all(|v| *v == 0.0) {
-        return Err("the normal must be finite and not zero".into());
+        return Err(NormalError::Degenerate);
     }
     Ok(n)
 }
