@@ -1,6 +1,6 @@
 //! Deterministic frames for the colour transfer's benchmark and tests: a camera-like video
 //! (gradients, stripes, noise) and, for tests, a render of one shaded object, both from a
-//! seeded [`SplitMix64`](crate::rng::SplitMix64) so that every machine sees the same pixels.
+//! seeded [`SplitMix64`] so that every machine sees the same pixels.
 
 use crate::rng::SplitMix64;
 
