@@ -32,7 +32,7 @@ fn flat_video(w: u32, h: u32, rgb: [u8; 3]) -> Vec<u8> {
 #[test]
 fn black_and_white_frames_give_finite_matching_pixels() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     let (w, h) = (96, 64);
     for video in [flat_video(w, h, [0; 3]), flat_video(w, h, [255; 3])] {
         for render in [
@@ -42,7 +42,7 @@ fn black_and_white_frames_give_finite_matching_pixels() {
         ] {
             for settings in both_modes() {
                 let (_, report, _) =
-                    check_against_reference(&renderer, &video, &render, (w, h), &settings);
+                    check_against_reference(&mut renderer, &video, &render, (w, h), &settings);
                 let report = report.expect("statistics ran");
                 let values = [report.target_mean, report.target_variance, report.scale];
                 assert!(values.iter().flatten().all(|v| v.is_finite()), "{report:?}");
@@ -54,12 +54,12 @@ fn black_and_white_frames_give_finite_matching_pixels() {
 #[test]
 fn a_flat_render_only_moves_its_mean() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     let (w, h) = (120, 80);
     let video = synthetic_video(w, h, 5);
     let render = vec![[0.3, 0.5, 0.2, 1.0]; (w * h) as usize];
     let (out, report, _) = check_against_reference(
-        &renderer,
+        &mut renderer,
         &video,
         &render,
         (w, h),
@@ -84,7 +84,7 @@ fn a_flat_render_only_moves_its_mean() {
 #[test]
 fn one_covered_pixel_and_none() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     let (w, h) = (64, 48);
     let video = synthetic_video(w, h, 9);
     let mut render = vec![[0.0f32; 4]; (w * h) as usize];
@@ -92,7 +92,7 @@ fn one_covered_pixel_and_none() {
     render[5] = [0.6, 0.2, 0.1, 0.4];
     for settings in both_modes() {
         let (out, report, _) =
-            check_against_reference(&renderer, &video, &render, (w, h), &settings);
+            check_against_reference(&mut renderer, &video, &render, (w, h), &settings);
         assert!(report.is_none_or(|r| !r.applied), "{settings:?}");
         // Pixel 5 (bytes 20..24) is drawn at a = 0.4; every other pixel is the video.
         assert_eq!(
@@ -108,7 +108,8 @@ fn one_covered_pixel_and_none() {
     }
     render[w as usize * 20 + 30] = [0.9, 0.4, 0.2, 1.0];
     for settings in both_modes() {
-        let (_, report, _) = check_against_reference(&renderer, &video, &render, (w, h), &settings);
+        let (_, report, _) =
+            check_against_reference(&mut renderer, &video, &render, (w, h), &settings);
         let report = report.expect("statistics ran");
         assert_eq!(report.render.count, 1);
         assert!(report.applied);
@@ -117,7 +118,7 @@ fn one_covered_pixel_and_none() {
     let empty = vec![[0.0f32; 4]; (w * h) as usize];
     for settings in both_modes() {
         let request = TransferRequest::from_settings(&settings);
-        let (out, report) = gpu_composite(&renderer, &video, &empty, (w, h), &request);
+        let (out, report) = gpu_composite(&mut renderer, &video, &empty, (w, h), &request);
         assert!(report.is_none());
         assert!(out == video, "{settings:?}");
     }
@@ -128,27 +129,26 @@ fn tiny_and_odd_sizes_match_the_reference() {
     let gpu = gpu();
     // Keyed, the statistics read the key's output (rows padded to 64 pixels); unkeyed, the
     // tightly packed camera buffer, whose rows of an odd width start anywhere in a group of 4.
-    let keyed = compositor(&gpu);
+    let mut keyed = compositor(&gpu);
     let unkeyed = mrdome_model::scene::Scene::from_json_str(
         r#"{"name": "compositor", "keying": {"enabled": false}}"#,
         std::path::Path::new("."),
     )
     .expect("empty scene");
-    let unkeyed = super::Renderer::new(&gpu, &unkeyed).expect("renderer");
-    for ((w, h), renderer) in [(1, 1), (641, 359), (8191, 3), (3, 97)]
-        .into_iter()
-        .flat_map(|size| [(size, &keyed), (size, &unkeyed)])
-    {
-        let video = synthetic_video(w, h, u64::from(w * h));
-        let mut render = synthetic_render(w, h, 1.1, 2);
-        // Every frame has a covered pixel, however small.
-        render[0] = [0.4, 0.3, 0.2, 1.0];
-        for settings in both_modes() {
-            for stride in [1, 4] {
-                let settings = ColorTransferSettings { stride, ..settings };
-                let (_, report, _) =
-                    check_against_reference(renderer, &video, &render, (w, h), &settings);
-                assert!(report.is_some(), "{w}x{h}");
+    let mut unkeyed = super::Renderer::new(&gpu, &unkeyed).expect("renderer");
+    for (w, h) in [(1, 1), (641, 359), (8191, 3), (3, 97)] {
+        for renderer in [&mut keyed, &mut unkeyed] {
+            let video = synthetic_video(w, h, u64::from(w * h));
+            let mut render = synthetic_render(w, h, 1.1, 2);
+            // Every frame has a covered pixel, however small.
+            render[0] = [0.4, 0.3, 0.2, 1.0];
+            for settings in both_modes() {
+                for stride in [1, 4] {
+                    let settings = ColorTransferSettings { stride, ..settings };
+                    let (_, report, _) =
+                        check_against_reference(renderer, &video, &render, (w, h), &settings);
+                    assert!(report.is_some(), "{w}x{h}");
+                }
             }
         }
     }
@@ -207,7 +207,7 @@ fn statistics_of_a_large_nearly_flat_frame_match_f64() {
 #[test]
 fn saturated_colours_leave_the_gamut_clamped_not_wrapped() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     let (w, h) = (90, 60);
     // A render of a deep red and a pale one (less variance than the room's) and a room of pure
     // primaries: matching the room's variance scales the reds' differences up several times,
@@ -238,7 +238,7 @@ fn saturated_colours_leave_the_gamut_clamped_not_wrapped() {
         ..Default::default()
     };
     let request = TransferRequest::from_settings(&settings);
-    let (out, report) = gpu_composite(&renderer, &video, &render, (w, h), &request);
+    let (out, report) = gpu_composite(&mut renderer, &video, &render, (w, h), &request);
     let transfer = report.and_then(|r| r.transfer()).expect("transfer applied");
     let wide = widen(&render);
     let frame = Frame {

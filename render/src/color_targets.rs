@@ -8,6 +8,8 @@ use std::num::NonZeroU64;
 use super::color_stats::{
     CameraSource, ColorStatsPass, PARAMS_BYTES, Plan, TRANSFER_BYTES, partials_bytes,
 };
+use super::pass::Pass;
+use super::plan::ViewPlan;
 use super::transfer::ReduceParams;
 
 /// Where a user's statistics live: the stage-1 and stage-2 bind groups, the partials and the
@@ -215,6 +217,23 @@ impl ColorStatsTargets {
         drop(cpass);
         if let Some(timer) = &self.timer {
             encoder.resolve_query_set(&timer.queries, 0..2, &timer.resolved, 0);
+        }
+    }
+}
+
+impl Pass for ColorStatsPass {
+    /// The view's statistics targets.
+    type View<'v> = &'v ColorStatsTargets;
+
+    /// Both statistics dispatches, when the view's plan runs a colour transfer.
+    fn record(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &ViewPlan,
+        view: &ColorStatsTargets,
+    ) {
+        if let Some(grid) = plan.transfer.statistics() {
+            view.record(self, encoder, grid);
         }
     }
 }

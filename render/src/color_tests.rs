@@ -42,7 +42,7 @@ pub(super) fn widen(render: &[[f32; 4]]) -> Vec<[f64; 4]> {
 
 /// The GPU composite of `render` over `video` with `request`.
 pub(super) fn gpu_composite(
-    renderer: &Renderer,
+    renderer: &mut Renderer,
     video: &[u8],
     render: &[[f32; 4]],
     (w, h): (u32, u32),
@@ -60,7 +60,7 @@ pub(super) fn gpu_composite(
 /// Runs the GPU composite and the f64 reference on the same inputs and checks them against
 /// each other; returns both for further checks.
 pub(super) fn check_against_reference(
-    renderer: &Renderer,
+    renderer: &mut Renderer,
     video: &[u8],
     render: &[[f32; 4]],
     size: (u32, u32),
@@ -150,7 +150,7 @@ pub(super) fn assert_stats_agree(gpu: &TransferReport, reference: &Composited) {
 #[test]
 fn real_photographs_match_the_reference_both_ways() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     let photos = shared_data().join("greenscreen");
     let (video, w, h) = codec::load_image_rgba(&photos.join("greenscreen.jpg")).expect("photo");
     let (person, pw, ph) = codec::load_image_rgba(&photos.join("person.jpg")).expect("photo");
@@ -187,7 +187,7 @@ fn real_photographs_match_the_reference_both_ways() {
                 ..Default::default()
             };
             let (out, report, _) =
-                check_against_reference(&renderer, video, &render, (w, h), &settings);
+                check_against_reference(&mut renderer, video, &render, (w, h), &settings);
             assert!(report.is_some_and(|r| r.applied), "{mode:?}");
             assert!(out != *video, "{mode:?}: the transfer changed nothing");
         }
@@ -197,7 +197,7 @@ fn real_photographs_match_the_reference_both_ways() {
 #[test]
 fn synthetic_frames_match_the_reference_at_every_stride() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     for (w, h) in [(641, 359), (320, 240)] {
         let video = synthetic_video(w, h, 7);
         let render = synthetic_render(w, h, 1.6, 8);
@@ -207,7 +207,7 @@ fn synthetic_frames_match_the_reference_at_every_stride() {
                 ..Default::default()
             };
             let (_, report, reference) =
-                check_against_reference(&renderer, &video, &render, (w, h), &settings);
+                check_against_reference(&mut renderer, &video, &render, (w, h), &settings);
             let expected = u64::from(w.div_ceil(stride) * h.div_ceil(stride));
             assert_eq!(reference.video.count, expected, "stride {stride}");
             let report = report.expect("the statistics ran");
@@ -233,7 +233,7 @@ fn the_mesh_pass_render_matches_the_reference() {
     let scene =
         Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo-dome.json"))
             .expect("demo scene");
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     let (w, h) = (320, 240);
     let mut targets = renderer.targets(w, h).expect("targets");
     let video = synthetic_video(w, h, 3);
@@ -266,7 +266,7 @@ fn the_mesh_pass_render_matches_the_reference() {
 #[test]
 fn smoothing_blends_the_reference_statistics_on_the_gpu() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     let (w, h) = (160, 120);
     let video = synthetic_video(w, h, 21);
     let render = synthetic_render(w, h, 1.2, 22);
@@ -280,7 +280,7 @@ fn smoothing_blends_the_reference_statistics_on_the_gpu() {
         history: Some(history),
         ..TransferRequest::from_settings(&settings)
     };
-    let (out, report) = gpu_composite(&renderer, &video, &render, (w, h), &request);
+    let (out, report) = gpu_composite(&mut renderer, &video, &render, (w, h), &request);
     let report = report.expect("statistics ran");
     let wide = widen(&render);
     let frame = Frame {
@@ -309,7 +309,7 @@ fn smoothing_blends_the_reference_statistics_on_the_gpu() {
 #[test]
 fn zero_blends_leave_the_render_as_it_was() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     let (w, h) = (200, 150);
     let video = synthetic_video(w, h, 31);
     let render = synthetic_render(w, h, 1.4, 32);
@@ -319,9 +319,15 @@ fn zero_blends_leave_the_render_as_it_was() {
         ..Default::default()
     };
     let (out, report, reference) =
-        check_against_reference(&renderer, &video, &render, (w, h), &still);
+        check_against_reference(&mut renderer, &video, &render, (w, h), &still);
     assert!(report.is_some_and(|r| r.applied && r.scale == [1.0; 3]));
-    let (plain, _) = gpu_composite(&renderer, &video, &render, (w, h), &TransferRequest::OFF);
+    let (plain, _) = gpu_composite(
+        &mut renderer,
+        &video,
+        &render,
+        (w, h),
+        &TransferRequest::OFF,
+    );
     assert_within_one_level(&out, &plain, &video);
     let off = ColorTransferSettings {
         enabled: false,
@@ -344,7 +350,7 @@ fn zero_blends_leave_the_render_as_it_was() {
 #[test]
 fn a_render_identical_to_the_video_is_unchanged() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     let (w, h) = (240, 160);
     let video = synthetic_video(w, h, 41);
     // The video itself as a fully covering render, in linear light.
@@ -356,7 +362,7 @@ fn a_render_identical_to_the_video_is_unchanged() {
         })
         .collect();
     let (out, report, _) = check_against_reference(
-        &renderer,
+        &mut renderer,
         &video,
         &render,
         (w, h),
@@ -370,7 +376,7 @@ fn a_render_identical_to_the_video_is_unchanged() {
 #[test]
 fn full_blends_reproduce_the_video_statistics() {
     let gpu = gpu();
-    let renderer = compositor(&gpu);
+    let mut renderer = compositor(&gpu);
     let (w, h) = (256, 192);
     let video = synthetic_video(w, h, 51);
     let render = synthetic_render(w, h, 0.9, 52);
@@ -379,7 +385,8 @@ fn full_blends_reproduce_the_video_statistics() {
         mean_blend: 1.0,
         ..Default::default()
     };
-    let (_, report, reference) = check_against_reference(&renderer, &video, &render, (w, h), &full);
+    let (_, report, reference) =
+        check_against_reference(&mut renderer, &video, &render, (w, h), &full);
     // The GPU's target is the video's statistics.
     let report = report.expect("statistics ran");
     let target = ChannelStats {
@@ -410,7 +417,7 @@ fn keyed_frames_match_the_reference_with_statistics_over_real_pixels_only() {
     let scene =
         Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo-dome.json"))
             .expect("demo scene");
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     // Odd width: the keyed rows are padded, the statistics' texture copies them as they are.
     let (w, h) = (333, 241);
     let key = [20u8, 190, 70];

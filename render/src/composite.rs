@@ -8,6 +8,8 @@
 
 use std::num::NonZeroU64;
 
+use super::pass::Pass;
+use super::plan::{Phantoms, Render, Transfer as PlannedTransfer, Video, ViewPlan};
 use super::projection::PixelRect;
 use mrdome_model::color as reference;
 
@@ -35,6 +37,27 @@ pub(super) enum Transfer {
     Render = 1,
     /// The video's real pixels move toward the render's statistics.
     Video = 2,
+}
+
+/// `Params::flags` of a view as its plan has it.
+pub(super) fn flags(plan: &ViewPlan) -> u32 {
+    let mut flags = 0;
+    if plan.render != Render::None {
+        flags |= FLAG_RENDER;
+    }
+    if plan.video == Video::Camera {
+        flags |= FLAG_CAMERA;
+    }
+    if plan.keyed() {
+        flags |= FLAG_KEYED;
+    }
+    if plan.people == super::plan::People::CaptureAndDraw {
+        flags |= FLAG_PEOPLE;
+    }
+    if plan.phantoms == Phantoms::Drawn {
+        flags |= FLAG_SHADOW;
+    }
+    flags
 }
 
 /// `Params` of `composite.wgsl`.
@@ -322,7 +345,7 @@ impl CompositePass {
         })
     }
 
-    pub fn record(
+    fn dispatch(
         &self,
         encoder: &mut wgpu::CommandEncoder,
         bind_group: &wgpu::BindGroup,
@@ -337,5 +360,28 @@ impl CompositePass {
         pass.set_bind_group(0, bind_group, &[]);
         let (x, y) = workgroups(region.width, region.height);
         pass.dispatch_workgroups(x, y, 1);
+    }
+}
+
+impl Pass for CompositePass {
+    /// The view's composite bind group (its targets and uniforms).
+    type View<'v> = &'v wgpu::BindGroup;
+
+    /// The composite over the plan's region, with the pipeline of its colour transfer.
+    fn record(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &ViewPlan,
+        view: &wgpu::BindGroup,
+    ) {
+        let Some(region) = plan.composite.rect(plan.size) else {
+            return;
+        };
+        let transfer = match plan.transfer {
+            PlannedTransfer::Off => Transfer::None,
+            PlannedTransfer::RenderToVideo(_) => Transfer::Render,
+            PlannedTransfer::VideoToRender(_) => Transfer::Video,
+        };
+        self.dispatch(encoder, view, region, transfer);
     }
 }

@@ -64,6 +64,15 @@ pub enum RenderError {
     NoRenderTarget,
     #[error("cannot take this environment light: {0}")]
     Environment(String),
+    #[error(
+        "a view takes 1 to 6 cameras, each with its targets and output; got {cameras} cameras, \
+         {targets} targets, {outputs} outputs"
+    )]
+    View {
+        cameras: usize,
+        targets: usize,
+        outputs: usize,
+    },
 }
 
 /// Error scopes around a block of GPU calls, so a validation or out-of-memory error becomes a

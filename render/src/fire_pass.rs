@@ -3,8 +3,10 @@
 //! them. The particles are uploaded once per frame time (every user's view of that moment
 //! shares them); the fire's light goes through the direct lights (`lights`).
 
+use super::pass::Pass;
+use super::plan::ViewPlan;
 use super::projection::PixelRect;
-use super::scene_pass::{COLOR_FORMAT, DEPTH_FORMAT};
+use super::scene_pass::{COLOR_FORMAT, DEPTH_FORMAT, SceneTargets};
 use mrdome_model::fire::Particle;
 
 /// Per instance: centre and half-size, emission.
@@ -115,7 +117,7 @@ impl FirePass {
     }
 
     /// Draws the flames over what the mesh pass left in `colour` and `depth` (both loaded).
-    pub fn record(
+    fn draw(
         &self,
         encoder: &mut wgpu::CommandEncoder,
         colour: &wgpu::TextureView,
@@ -154,5 +156,22 @@ impl FirePass {
         pass.set_bind_group(0, frame, &[]);
         pass.set_vertex_buffer(0, self.instances.slice(..));
         pass.draw(0..6, 0..self.count);
+    }
+}
+
+impl Pass for FirePass {
+    /// The mesh pass's attachments and camera: the flames draw over the meshes.
+    type View<'v> = &'v SceneTargets;
+
+    fn record(&mut self, encoder: &mut wgpu::CommandEncoder, plan: &ViewPlan, view: &SceneTargets) {
+        if let Some(rect) = plan.render.drawn() {
+            self.draw(
+                encoder,
+                &view.colour.view,
+                &view.depth.view,
+                &view.frame,
+                rect,
+            );
+        }
     }
 }

@@ -59,6 +59,17 @@ pub struct FrameReport {
     pub shadow_layers_drawn: usize,
 }
 
+/// A view of several cameras rendered together
+/// ([`Renderer::render_view`](super::Renderer::render_view)): the timings and shadow maps of
+/// the whole view, and each camera's colour statistics, in camera order.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ViewReport {
+    pub timings: RenderTimings,
+    /// Camera `i`'s statistics when its colour transfer ran; `None` past the last camera.
+    pub transfers: [Option<TransferReport>; super::plan::MAX_VIEWS],
+    pub shadow_layers_drawn: usize,
+}
+
 /// What the composite blends over the video.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum RenderSource {

@@ -18,13 +18,14 @@
 //! virtual light (`lights`).
 
 use std::num::NonZeroU64;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use mrdome_protocol::Pose;
 
 use super::ErrorScopes;
 use super::GpuError;
-use super::frame::{Imposter, MAX_CARDS};
+use super::frame::{Imposter, MAX_CARDS, People};
+use super::pass::Pass;
+use super::plan::{People as PeoplePlan, ViewPlan};
 use super::projection::PixelRect;
 use super::scene_pass::DEPTH_FORMAT;
 use super::wgpu_util::Target;
@@ -130,7 +131,7 @@ pub(super) struct ImposterPass {
     caster_group: wgpu::BindGroup,
     /// The atlas layers (bit i: layer i) a capture was recorded into since
     /// [`Self::take_captured`].
-    captured: AtomicU64,
+    captured: u64,
 }
 
 /// One user's imposter state for frames of one size.
@@ -393,14 +394,14 @@ impl ImposterPass {
             caster,
             caster_cards,
             caster_group,
-            captured: AtomicU64::new(0),
+            captured: 0,
         }
     }
 
     /// The atlas layers a capture was recorded into since the last call (bit i: layer i):
     /// shadow maps holding those people's cards are out of date.
-    pub fn take_captured(&self) -> u64 {
-        self.captured.swap(0, Ordering::AcqRel)
+    pub fn take_captured(&mut self) -> u64 {
+        std::mem::take(&mut self.captured)
     }
 
     /// Draws `cards` (turned toward the layer's light) into shadow-map layer `layer`, inside
@@ -525,7 +526,7 @@ impl ImposterPass {
     /// from the keyed frame `targets` reads; nothing when there are none. Layers past
     /// [`ATLAS_LAYERS`] and captures past [`MAX_CAPTURES`] are left out.
     pub fn record_capture(
-        &self,
+        &mut self,
         encoder: &mut wgpu::CommandEncoder,
         targets: &ImposterTargets,
         pose: &Pose,
@@ -541,7 +542,7 @@ impl ImposterPass {
             return;
         }
         let layers = captures.iter().fold(0u64, |bits, c| bits | 1u64 << c.layer);
-        self.captured.fetch_or(layers, Ordering::AcqRel);
+        self.captured |= layers;
         let params = CaptureParams::new(
             pose,
             targets.width,
@@ -612,6 +613,49 @@ impl ImposterPass {
         pass.set_bind_group(0, frame, &[]);
         pass.set_bind_group(1, &targets.draw, &[]);
         pass.draw(0..6, 0..drawn.len() as u32);
+    }
+}
+
+/// One view's imposter targets, the inputs its people come in, and its mesh-pass camera.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct ImposterView<'v> {
+    pub targets: &'v ImposterTargets,
+    pub frame: &'v wgpu::BindGroup,
+    pub pose: &'v Pose,
+    pub people: People<'v>,
+}
+
+impl Pass for ImposterPass {
+    type View<'v> = ImposterView<'v>;
+
+    /// The silhouettes this camera captures, from the view's matte.
+    fn prepare(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &ViewPlan,
+        view: ImposterView<'_>,
+    ) {
+        if plan.people != PeoplePlan::None {
+            self.record_capture(encoder, view.targets, view.pose, view.people.captures);
+        }
+    }
+
+    /// The other people's cards, depth only, inside the meshes' rectangle.
+    fn record(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &ViewPlan,
+        view: ImposterView<'_>,
+    ) {
+        if let (PeoplePlan::CaptureAndDraw, Some(rect)) = (plan.people, plan.render.drawn()) {
+            self.record_draw(
+                encoder,
+                view.targets,
+                view.frame,
+                view.people.imposters,
+                rect,
+            );
+        }
     }
 }
 

@@ -21,7 +21,7 @@ fn gpu_capture_matches_the_f64_reference_and_layer_0_is_the_body() {
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes"),
     )
     .expect("scene");
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     // Odd size: the keyed rows are padded to 64 pixels.
     let (w, h) = (333, 250);
     let mut targets = renderer.targets(w, h).expect("targets");

@@ -1,11 +1,14 @@
 //! mrdome's GPU renderer: one wgpu device for the process, pipelines and scene buffers made once,
 //! per-user frame targets made once per size, and one synchronous frame at a time.
 //!
-//! A frame is, in order on one command buffer: copy the camera frame and uniforms from a mapped
-//! upload buffer, the mesh pass (`scene_pass`; skipped for scenes without meshes), the
-//! composite compute pass (`composite`) that blends the linear render over the video and
-//! encodes sRGB, and a copy of the packed result into a mapped readback buffer. Where later work
-//! plugs in:
+//! A frame is planned first (`plan`: plain data computed on the CPU from the frame's inputs and
+//! what the scene and targets can do), then run: in order on one command buffer, copy the camera
+//! frame and uniforms from a mapped upload buffer, the mesh pass (`scene_pass`; skipped for
+//! scenes without meshes), the composite compute pass (`composite`) that blends the linear
+//! render over the video and encodes sRGB, and a copy of the packed result into a mapped
+//! readback buffer. Each pass records its part of each view of the plan through one trait
+//! (`pass::Pass`), so a view of several cameras is several views of one plan. Where the passes
+//! plug in:
 //!
 //! - chroma keying: a compute pass before the composite writes a matte that the composite reads
 //!   as a second coverage factor (see `shaders/src/composite.wgsl`);
@@ -39,7 +42,9 @@ pub mod imposter_pass;
 mod imposter_tests;
 pub mod key_pass;
 pub mod lights;
+mod pass;
 mod phantom_pass;
+mod plan;
 mod preloaded;
 pub mod projection;
 mod renderer;
@@ -57,8 +62,9 @@ mod wgpu_util;
 
 pub use device::Gpu;
 pub use error::{GpuError, RenderError};
-pub use frame::{Frame, FrameReport, Imposter, MAX_CARDS, People, RenderTimings};
+pub use frame::{Frame, FrameReport, Imposter, MAX_CARDS, People, RenderTimings, ViewReport};
 pub use mrdome_model::color_transfer::{History, TransferReport, TransferRequest};
+pub use plan::MAX_VIEWS;
 pub use preloaded::as_stored;
 pub use renderer::Renderer;
 pub use statistics::StatisticsTargets;

@@ -15,8 +15,6 @@
 //! receivers add a normal offset of one and a half texels (`lights.wgsl`).
 
 use std::num::NonZeroU64;
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Instant;
 
 use glam::{DMat4, DVec3};
@@ -74,17 +72,17 @@ pub(super) struct LightsGpu {
     /// people, for a virtual light) reaches gets no shadow map drawn and no lookups.
     casters: Vec<Aabb>,
     /// The lights drawn now; their count is fixed by the pipelines.
-    lights: Mutex<Vec<DirectLight>>,
+    lights: Vec<DirectLight>,
     /// The people the maps show.
-    people: Mutex<PeopleState>,
+    people: PeopleState,
     /// What each layer held when it was last drawn.
-    drawn: Mutex<Vec<Option<LayerContent>>>,
+    drawn: Vec<Option<LayerContent>>,
     /// Set when the lights or the people changed: the next frame uploads the lights and
     /// redraws the layers whose content changed.
-    stale: AtomicBool,
+    stale: bool,
     /// The atlas layers (bit i: layer i) captured since the maps were drawn: map layers
     /// holding their cards redraw.
-    recaptured: AtomicU64,
+    recaptured: u64,
 }
 
 /// The people as the shadow maps take them.
@@ -252,11 +250,11 @@ impl LightsGpu {
             settings,
             bounds,
             casters,
-            lights: Mutex::new(lights.to_vec()),
-            people: Mutex::new(PeopleState::default()),
-            drawn: Mutex::new(vec![None; layers as usize]),
-            stale: AtomicBool::new(true),
-            recaptured: AtomicU64::new(0),
+            lights: lights.to_vec(),
+            people: PeopleState::default(),
+            drawn: vec![None; layers as usize],
+            stale: true,
+            recaptured: 0,
         }
     }
 
@@ -313,7 +311,7 @@ impl LightsGpu {
 
     /// Pipeline constants of the shaders that append `lights.wgsl`.
     pub fn constants(&self) -> [(&'static str, f64); 3] {
-        let lights = self.lights.lock().unwrap_or_else(|e| e.into_inner());
+        let lights = &self.lights;
         let shadows = lights.iter().any(|l| shadow_layers(l) > 0);
         [
             ("LIGHT_COUNT", lights.len() as f64),
@@ -324,11 +322,7 @@ impl LightsGpu {
 
     /// Whether there are any direct lights (the phantoms then take their shadows and light).
     pub fn any(&self) -> bool {
-        !self
-            .lights
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .is_empty()
+        !self.lights.is_empty()
     }
 
     /// Replaces the lights (the same number of them, the same ones shadowed: the pipelines
@@ -336,14 +330,14 @@ impl LightsGpu {
     ///
     /// # Errors
     /// When the count or the shadowed set differs.
-    pub fn set_lights(&self, lights: &[DirectLight]) -> Result<(), String> {
-        let mut current = self.lights.lock().unwrap_or_else(|e| e.into_inner());
-        if !same_shape(&current, lights) {
+    pub fn set_lights(&mut self, lights: &[DirectLight]) -> Result<(), String> {
+        let current = &mut self.lights;
+        if !same_shape(current, lights) {
             let layers = |ls: &[DirectLight]| ls.iter().map(shadow_layers).sum::<usize>();
             return Err(format!(
                 "the pipelines draw {} lights with {} shadow maps, got {} with {}",
                 current.len(),
-                layers(&current),
+                layers(current),
                 lights.len(),
                 layers(lights)
             ));
@@ -352,7 +346,7 @@ impl LightsGpu {
         // changes its layers' matrices, which redraws them.
         current.clear();
         current.extend_from_slice(lights);
-        self.stale.store(true, Ordering::Release);
+        self.stale = true;
         Ok(())
     }
 
@@ -362,18 +356,13 @@ impl LightsGpu {
     /// frame, or, when the last change is less than `1 / people_hz` old, in the first frame
     /// after that (every frame brings the newest people). Nothing changes for scenes whose
     /// shadowed lights are all real.
-    pub fn set_people(&self, people: &[Imposter], captured: u64, now: Instant) {
-        let virtual_maps = self
-            .lights
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .iter()
-            .any(|l| !l.real && shadow_layers(l) > 0);
+    pub fn set_people(&mut self, people: &[Imposter], captured: u64, now: Instant) {
+        let virtual_maps = self.lights.iter().any(|l| !l.real && shadow_layers(l) > 0);
         if !virtual_maps {
             return;
         }
         let people = &people[..people.len().min(MAX_CARDS)];
-        let mut state = self.people.lock().unwrap_or_else(|e| e.into_inner());
+        let state = &mut self.people;
         // Only the captures of people casting here matter.
         let casting = people.iter().fold(0u64, |bits, p| {
             bits | 1u64.checked_shl(p.layer).unwrap_or(0)
@@ -394,9 +383,8 @@ impl LightsGpu {
         state.cards.clear();
         state.cards.extend_from_slice(people);
         state.changed_at = Some(now);
-        let captured = std::mem::take(&mut state.captured);
-        self.recaptured.fetch_or(captured, Ordering::AcqRel);
-        self.stale.store(true, Ordering::Release);
+        self.recaptured |= std::mem::take(&mut state.captured);
+        self.stale = true;
     }
 
     /// When the lights or the people changed: uploads the lights and draws into `encoder`
@@ -406,33 +394,21 @@ impl LightsGpu {
     /// turned toward its light; never called without cards). Returns the number of layers
     /// drawn.
     pub fn record_if_stale(
-        &self,
+        &mut self,
         queue: &wgpu::Queue,
         encoder: &mut wgpu::CommandEncoder,
         draw_meshes: impl Fn(&mut wgpu::RenderPass<'_>),
         draw_cards: impl Fn(&mut wgpu::RenderPass<'_>, usize, &[Imposter]),
     ) -> usize {
-        if !self.stale.swap(false, Ordering::AcqRel) {
+        if !std::mem::take(&mut self.stale) {
             return 0;
         }
-        let lights = self
-            .lights
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone();
-        let people = self
-            .people
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .cards
-            .clone();
-        let (uniform, layers) = self.uniform(&lights, &people);
+        let (uniform, layers) = self.uniform(&self.lights, &self.people.cards);
         queue.write_buffer(&self.buffer, 0, bytemuck::bytes_of(&uniform));
-        let recaptured = self.recaptured.swap(0, Ordering::AcqRel);
-        let mut drawn = self.drawn.lock().unwrap_or_else(|e| e.into_inner());
+        let recaptured = std::mem::take(&mut self.recaptured);
         let mut count = 0;
         for (layer, content) in layers.into_iter().enumerate() {
-            let Some(last) = drawn.get_mut(layer) else {
+            let Some(last) = self.drawn.get_mut(layer) else {
                 break;
             };
             // Unchanged, with no new silhouette on its cards.
@@ -484,13 +460,9 @@ impl LightsGpu {
 
     /// Forgets what the shadow maps hold (a frame that recorded them failed): the next frame
     /// uploads the lights and draws every map again.
-    pub fn forget_drawn(&self) {
-        self.drawn
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .iter_mut()
-            .for_each(|layer| *layer = None);
-        self.stale.store(true, Ordering::Release);
+    pub fn forget_drawn(&mut self) {
+        self.drawn.iter_mut().for_each(|layer| *layer = None);
+        self.stale = true;
     }
 
     /// The uniform for `lights` with `people` casting shadows in the virtual ones, and what

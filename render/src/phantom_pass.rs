@@ -11,7 +11,10 @@ use std::num::NonZeroU64;
 use wgpu::util::DeviceExt;
 
 use super::lights::LightsGpu;
+use super::pass::Pass;
+use super::plan::{Phantoms, ViewPlan};
 use super::projection::PixelRect;
+use super::wgpu_util::Target;
 use mrdome_model::scene::Scene;
 
 /// The shadow target's format: ratios in [0, 1] interpolated across the surface.
@@ -241,7 +244,7 @@ impl PhantomPass {
     /// Records the draw into `target` (the shadow ratio, cleared to "no phantom, no shadow"
     /// first) and `light` (the virtual lights' light, cleared to none), rasterising only inside
     /// `scissor`; `frame` is the user's mesh-pass camera bind group.
-    pub fn record(
+    fn draw(
         &self,
         encoder: &mut wgpu::CommandEncoder,
         target: &wgpu::TextureView,
@@ -284,5 +287,36 @@ impl PhantomPass {
         pass.set_vertex_buffer(0, self.vertices.slice(..));
         pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
         pass.draw_indexed(0..self.index_count, 0, 0..1);
+    }
+}
+
+/// One view's phantom targets and its mesh-pass camera.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct PhantomView<'v> {
+    /// The shadow ratio the composite applies to the real surfaces.
+    pub shadow: &'v Target,
+    /// The virtual lights' light on them.
+    pub light: &'v Target,
+    pub frame: &'v wgpu::BindGroup,
+}
+
+impl Pass for PhantomPass {
+    type View<'v> = PhantomView<'v>;
+
+    fn record(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &ViewPlan,
+        view: PhantomView<'_>,
+    ) {
+        if let (Phantoms::Drawn, Some(rect)) = (plan.phantoms, plan.render.drawn()) {
+            self.draw(
+                encoder,
+                &view.shadow.view,
+                &view.light.view,
+                view.frame,
+                rect,
+            );
+        }
     }
 }

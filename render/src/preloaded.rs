@@ -137,7 +137,7 @@ impl Renderer {
     /// # Errors
     /// As those two.
     pub fn composite(
-        &self,
+        &mut self,
         targets: &mut FrameTargets,
         video: &[u8],
         render: &[[f32; 4]],
@@ -178,7 +178,7 @@ impl Renderer {
     /// # Errors
     /// As [`render_frame`](Self::render_frame).
     pub fn composite_loaded(
-        &self,
+        &mut self,
         targets: &mut FrameTargets,
         video: &[u8],
         transfer: &TransferRequest,

@@ -1,11 +1,16 @@
 //! The renderer: pipelines and scene buffers made once, and one frame rendered per call.
 //!
-//! [`Renderer::render_frame`] runs three timed phases: *upload* (uniforms and camera pixels into
-//! the user's mapped upload buffer), *render* (one command buffer: copies in, mesh pass, colour
-//! statistics, composite, copy out; submitted, then waited on together with the re-mapping of
-//! both staging buffers) and *readback* (the mapped result copied into the caller's reused
+//! A frame is planned (`plan::view` for each of its cameras, from its inputs and what the
+//! scene and the targets hold), then run in three timed phases: *upload* (uniforms and camera
+//! pixels into each view's mapped upload buffer), *render* (one command buffer holding the
+//! plan's steps in order: each view's copies in, key and capture, the shadow maps once, each
+//! view's mesh pass and what follows it, colour statistics, composite and copies out; each pass
+//! recording through `pass::Pass`; submitted, then waited on together with the re-mapping of
+//! the staging buffers) and *readback* (each mapped result copied into the caller's reused
 //! `Vec`, the colour statistics with it). Every GPU call of a frame runs inside error scopes, so
-//! a bad frame is a returned error and never a panic.
+//! a bad frame is a returned error and never a panic. The renderer runs frames through
+//! `&mut self`: the state frames change (what the shadow maps hold, the silhouettes captured)
+//! is plain data.
 //!
 //! Colour transfer runs only where it can mean something: a camera frame to match and a render
 //! in view. In render-to-video mode the composite stays inside the drawn region; moving the
@@ -13,17 +18,19 @@
 
 use std::time::Instant;
 
-use mrdome_protocol::{ColorTransferMode, Pose};
+use mrdome_protocol::Pose;
 
-use super::color_stats::{self, ColorStatsPass, Plan};
+use super::color_stats::{self, ColorStatsPass};
 use super::color_targets::{TIMER_BYTES, timer_ms};
 use super::composite::{self, CompositeParams, CompositePass};
 use super::fire_pass::FirePass;
 use super::frame::People;
-use super::frame::{Frame, FrameReport, RenderSource, RenderTimings};
-use super::imposter_pass::ImposterPass;
-use super::key_pass::KeyPass;
-use super::phantom_pass::PhantomPass;
+use super::frame::{Frame, FrameReport, RenderSource, RenderTimings, ViewReport};
+use super::imposter_pass::{ImposterPass, ImposterView};
+use super::key_pass::{KeyPass, KeyView};
+use super::pass::Pass;
+use super::phantom_pass::{PhantomPass, PhantomView};
+use super::plan::{self, Capabilities, FramePlan, MAX_VIEWS, Outside, Step, ViewInputs, ViewPlan};
 use super::projection::{self, PixelRect};
 use super::scene_pass::{FrameUniforms, ScenePass};
 use super::targets::{
@@ -327,13 +334,14 @@ impl Renderer {
     /// A [`RenderError`] for a camera frame of the wrong length, an invalid pose, or a GPU
     /// failure; `out` is unspecified then, and the next frame renders normally.
     pub fn render(
-        &self,
+        &mut self,
         targets: &mut FrameTargets,
         camera_rgba: Option<&[u8]>,
         pose: &Pose,
         out: &mut Vec<u8>,
     ) -> Result<RenderTimings, RenderError> {
-        self.render_frame(targets, camera_rgba, pose, None, &self.scene_transfer, out)
+        let transfer = self.scene_transfer;
+        self.render_frame(targets, camera_rgba, pose, None, &transfer, out)
             .map(|report| report.timings)
     }
 
@@ -343,7 +351,7 @@ impl Renderer {
     /// # Errors
     /// As [`render`](Self::render).
     pub fn render_frame(
-        &self,
+        &mut self,
         targets: &mut FrameTargets,
         camera_rgba: Option<&[u8]>,
         pose: &Pose,
@@ -368,7 +376,7 @@ impl Renderer {
     /// # Errors
     /// As [`render`](Self::render).
     pub fn render_user_frame(
-        &self,
+        &mut self,
         targets: &mut FrameTargets,
         frame: &Frame<'_>,
         out: &mut Vec<u8>,
@@ -376,91 +384,91 @@ impl Renderer {
         self.render_from(RenderSource::Scene, targets, frame, out)
     }
 
+    /// A view of several cameras in one submission (the six faces of a cube, say): camera `i`
+    /// renders `frames[i]` into `targets[i]` and leaves its frame in `out[i]`, exactly as
+    /// [`render_user_frame`](Self::render_user_frame) would one at a time, with the shadow maps
+    /// recorded once, after every camera's silhouette capture.
+    ///
+    /// # Errors
+    /// [`RenderError::View`] for no cameras, more than [`MAX_VIEWS`], or slices of different
+    /// lengths; else as [`render`](Self::render).
+    pub fn render_view(
+        &mut self,
+        targets: &mut [FrameTargets],
+        frames: &[Frame<'_>],
+        out: &mut [Vec<u8>],
+    ) -> Result<ViewReport, RenderError> {
+        self.run(RenderSource::Scene, targets, frames, out)
+    }
+
     pub(super) fn render_from(
-        &self,
+        &mut self,
         source: RenderSource,
         targets: &mut FrameTargets,
         frame: &Frame<'_>,
         out: &mut Vec<u8>,
     ) -> Result<FrameReport, RenderError> {
-        let Frame {
-            camera_rgba,
-            pose,
-            keyer,
-            people,
-            transfer,
-        } = *frame;
-        let (width, height) = targets.size();
-        let pixel_bytes = targets.frame_bytes();
-        if let Some(camera) = camera_rgba
-            && camera.len() != pixel_bytes
+        let report = self.run(
+            source,
+            std::slice::from_mut(targets),
+            std::slice::from_ref(frame),
+            std::slice::from_mut(out),
+        )?;
+        Ok(FrameReport {
+            timings: report.timings,
+            transfer: report.transfers[0],
+            shadow_layers_drawn: report.shadow_layers_drawn,
+        })
+    }
+
+    /// Plans the frame, uploads every view, records the plan's steps in one command buffer,
+    /// submits it, waits, and reads every view back.
+    fn run(
+        &mut self,
+        source: RenderSource,
+        targets: &mut [FrameTargets],
+        frames: &[Frame<'_>],
+        outs: &mut [Vec<u8>],
+    ) -> Result<ViewReport, RenderError> {
+        let cameras = frames.len();
+        if cameras == 0 || cameras > MAX_VIEWS || targets.len() != cameras || outs.len() != cameras
         {
-            return Err(RenderError::CameraFrameSize {
-                width,
-                height,
-                expected: pixel_bytes,
-                actual: camera.len(),
+            return Err(RenderError::View {
+                cameras,
+                targets: targets.len(),
+                outputs: outs.len(),
             });
         }
-        let pose = pose.validated()?;
-        let draw_scene = match source {
-            RenderSource::Scene => self.scene_pass.is_some(),
-            RenderSource::Preloaded(_) => false,
-        };
-        let full = PixelRect::full(width, height);
-        // Where the meshes can land; nothing outside it is drawn or composited.
-        let drawn = match source {
-            RenderSource::Scene if draw_scene => {
-                projection::screen_bounds(&pose, width, height, &self.mesh_bounds)
+        let mut poses = [*frames[0].pose; MAX_VIEWS];
+        for ((pose, frame), targets) in poses.iter_mut().zip(frames).zip(targets.iter()) {
+            let (width, height) = targets.size();
+            let expected = targets.frame_bytes();
+            if let Some(camera) = frame.camera_rgba
+                && camera.len() != expected
+            {
+                return Err(RenderError::CameraFrameSize {
+                    width,
+                    height,
+                    expected,
+                    actual: camera.len(),
+                });
             }
-            RenderSource::Scene => None,
-            RenderSource::Preloaded(rect) => rect.filter(|_| targets.has_render()),
+            *pose = frame.pose.validated()?;
+        }
+        let frame = |i: usize| Frame {
+            pose: &poses[i],
+            ..frames[i]
         };
-        let draw_scene = draw_scene && drawn.is_some();
-        let render_present = drawn.is_some();
-        // Colour transfer needs a camera frame to match and a render in view.
-        let keys_frame = camera_rgba.is_some() && keyer.is_some() && self.key.is_some();
-        // Imposters matter only where meshes are drawn over a keyed frame: there a person's
-        // card may put them behind a virtual surface.
-        let draws_people = keys_frame
-            && draw_scene
-            && targets.people.is_some()
-            && ImposterPass::draws(people.imposters);
-        let color = (transfer.enabled && camera_rgba.is_some() && render_present).then(|| {
-            let plan = color_stats::plan(width, height, transfer.stride, drawn);
-            if keys_frame { plan.keyed() } else { plan }
-        });
-        let moves_video = color.is_some() && transfer.mode == ColorTransferMode::VideoToRender;
-        // With a camera frame, pixels outside the drawn region are the video, copied on the GPU
-        // byte for byte; without one, the composite paints the backdrop over the whole frame.
-        // Outside the drawn region an unkeyed frame is the video, copied on the GPU byte for
-        // byte, and a keyed one is what the key pass writes (video, backdrop on the cloth, a
-        // blend on soft edges); without a camera frame, or with the video moving toward the
-        // render, the composite paints the whole frame.
-        let keyed = camera_rgba.is_some() && keyer.is_some() && targets.key.is_some();
-        let region = if camera_rgba.is_some() && !moves_video {
-            drawn
-        } else {
-            Some(full)
-        };
-        let key_writes_plain = keyed && region != Some(full);
+        let plan = FramePlan::new(
+            (0..cameras).map(|i| self.plan_view(source, &targets[i], &frame(i))),
+            self.scene_pass.is_some(),
+        );
         let scopes = ErrorScopes::push(&self.device);
 
         let started = Instant::now();
-        self.upload(
-            targets,
-            &Frame {
-                camera_rgba,
-                pose: &pose,
-                keyer,
-                people,
-                transfer,
-            },
-            render_present,
-            region.unwrap_or(full),
-            color.as_ref(),
-            draws_people,
-        )?;
+        for (i, view) in plan.views().enumerate() {
+            self.upload(&targets[i], &frame(i), view)?;
+        }
         let upload = started.elapsed();
 
         let started = Instant::now();
@@ -469,150 +477,39 @@ impl Renderer {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("frame"),
             });
-        encoder.copy_buffer_to_buffer(
-            targets.upload.buffer(),
-            0,
-            &targets.uniforms,
-            0,
-            UNIFORM_BYTES,
-        );
-        // A frame without a key colour (the CLI, benchmarks) in a scene that keys: every pixel
-        // is real, and the frame goes straight where the composite reads a keyed one.
-        let unkeyed_copy = camera_rgba.is_some() && keyer.is_none() && targets.key.is_some();
-        if camera_rgba.is_some() && !unkeyed_copy {
-            encoder.copy_buffer_to_buffer(
-                targets.upload.buffer(),
-                CAMERA_OFFSET,
-                &targets.camera,
-                0,
-                pixel_bytes as u64,
-            );
-        }
-        if let (Some(key), Some(pass), Some(_)) = (targets.key.as_mut(), &self.key, camera_rgba) {
-            match keyer {
-                Some(keyer) => {
-                    pass.set_keyer_over(key, keyer, key_writes_plain.then_some(self.backdrop));
-                    pass.record(&mut encoder, key);
-                }
-                None => {
-                    key.record_unkeyed_copy(&mut encoder, targets.upload.buffer(), CAMERA_OFFSET)
-                }
-            }
-        }
-        // Silhouettes of the people this camera sees best, from this frame's matte.
-        if keys_frame && let (Some(pass), Some(people_targets)) = (&self.imposters, &targets.people)
-        {
-            pass.record_capture(&mut encoder, people_targets, &pose, people.captures);
-        }
-        // Shadow maps, after the captures so that a silhouette captured in this frame is the
-        // one its owner's cards cast: people cast shadows in virtual light, and the maps
-        // holding the people whose silhouettes were just captured redraw.
         let mut shadow_layers_drawn = 0;
-        if let Some(pass) = &self.scene_pass {
-            if let Some(imposters) = &self.imposters {
-                pass.lights()
-                    .set_people(people.casters, imposters.take_captured(), Instant::now());
-            }
-            shadow_layers_drawn =
-                pass.record_shadows_if_stale(&self.queue, &mut encoder, |rp, layer, cards| {
-                    if let Some(imposters) = &self.imposters {
-                        imposters.record_shadow_cards(rp, layer, cards);
+        let mut timed = [false; MAX_VIEWS];
+        for step in plan.steps() {
+            match step {
+                Step::Prepare(i) => {
+                    if let Some(view) = plan.view(i) {
+                        self.prepare_view(&mut encoder, view, &mut targets[i], &frame(i));
                     }
-                });
-        }
-        if camera_rgba.is_some() && region != Some(full) && !keyed {
-            encoder.copy_buffer_to_buffer(
-                targets.upload.buffer(),
-                CAMERA_OFFSET,
-                &targets.output,
-                0,
-                pixel_bytes as u64,
-            );
-        }
-        if draw_scene
-            && let (Some(pass), Some(scene), Some(rect)) = (&self.scene_pass, &targets.scene, drawn)
-        {
-            pass.record(
-                &mut encoder,
-                &scene.colour.view,
-                &scene.depth.view,
-                &scene.frame,
-                rect,
-            );
-            if let Some((_, fire)) = &self.fire {
-                fire.record(
-                    &mut encoder,
-                    &scene.colour.view,
-                    &scene.depth.view,
-                    &scene.frame,
-                    rect,
-                );
+                }
+                Step::Shadows => {
+                    shadow_layers_drawn = self.record_shadows(&mut encoder, frames[0].people);
+                }
+                Step::Record(i) => {
+                    if let Some(view) = plan.view(i) {
+                        timed[i] = self.record_view(&mut encoder, view, &mut targets[i], &frame(i));
+                    }
+                }
             }
-            if let (Some(phantoms), Some(shadow), Some(light)) =
-                (&self.phantoms, &targets.shadow, &targets.phantom_light)
-            {
-                phantoms.record(&mut encoder, &shadow.view, &light.view, &scene.frame, rect);
-            }
-            if draws_people
-                && let (Some(imposters), Some(people_targets)) = (&self.imposters, &targets.people)
-            {
-                imposters.record_draw(
-                    &mut encoder,
-                    people_targets,
-                    &scene.frame,
-                    people.imposters,
-                    rect,
-                );
-            }
-        }
-        // The statistics read the frame where the composite does: the key's output (its
-        // matte in byte 3), or the camera buffer.
-        if let Some(plan) = &color {
-            targets.color.record(&self.color, &mut encoder, plan);
-        }
-        if let Some(region) = region {
-            let variant = match (&color, transfer.mode) {
-                (None, _) => composite::Transfer::None,
-                (Some(_), ColorTransferMode::RenderToVideo) => composite::Transfer::Render,
-                (Some(_), ColorTransferMode::VideoToRender) => composite::Transfer::Video,
-            };
-            self.composite
-                .record(&mut encoder, &targets.composite, region, variant);
-        }
-        encoder.copy_buffer_to_buffer(
-            &targets.output,
-            0,
-            targets.readback.buffer(),
-            0,
-            pixel_bytes as u64,
-        );
-        let mut timed = false;
-        if color.is_some() {
-            encoder.copy_buffer_to_buffer(
-                &targets.color.transfer,
-                0,
-                targets.readback.buffer(),
-                pixel_bytes as u64,
-                color_stats::TRANSFER_BYTES,
-            );
-            timed = targets.color.copy_timer(
-                &mut encoder,
-                targets.readback.buffer(),
-                pixel_bytes as u64 + color_stats::TRANSFER_BYTES,
-            );
         }
         let submission = self.queue.submit([encoder.finish()]);
         // Validation errors are known once the submit returns; stop before waiting on work
         // that the GPU has refused. Shadow maps this frame meant to draw are then not drawn:
         // the next frame draws them all again.
         if let Err(err) = scopes.pop() {
-            if let Some(pass) = &self.scene_pass {
-                pass.lights().forget_drawn();
+            if let Some(pass) = &mut self.scene_pass {
+                pass.lights_mut().forget_drawn();
             }
             return Err(err.into());
         }
-        targets.upload.request_map();
-        targets.readback.request_map();
+        for targets in targets.iter() {
+            targets.upload.request_map();
+            targets.readback.request_map();
+        }
         self.device.poll(wgpu::PollType::Wait {
             submission_index: Some(submission),
             timeout: Some(GPU_WAIT_TIMEOUT),
@@ -620,73 +517,198 @@ impl Renderer {
         let render = started.elapsed();
 
         let started = Instant::now();
-        const TRANSFER: usize = color_stats::TRANSFER_BYTES as usize;
-        let mut tail = [0u8; TRANSFER + TIMER_BYTES as usize];
-        let tail_len = match (color.is_some(), timed) {
-            (false, _) => 0,
-            (true, false) => TRANSFER,
-            (true, true) => tail.len(),
-        };
-        targets
-            .readback
-            .read_into(pixel_bytes as u64, out, &mut tail[..tail_len])?;
-        let readback = started.elapsed();
+        let mut transfers = [None; MAX_VIEWS];
         let period = self.queue.get_timestamp_period();
-        Ok(FrameReport {
+        for (i, view) in plan.views().enumerate() {
+            transfers[i] = read_back(&targets[i], view, &frame(i), timed[i], period, &mut outs[i])?;
+        }
+        let readback = started.elapsed();
+        Ok(ViewReport {
             timings: RenderTimings {
                 upload,
                 render,
                 readback,
             },
-            transfer: color.map(|_| TransferReport {
-                statistics_gpu_ms: if timed {
-                    timer_ms(&tail[TRANSFER..], period)
-                } else {
-                    None
-                },
-                ..crate::transfer::report_from_bytes(&tail[..TRANSFER], transfer.mode)
-            }),
+            transfers,
             shadow_layers_drawn,
         })
     }
 
-    /// Writes this frame's uniforms and camera pixels into the mapped upload buffer.
+    /// What one camera's frame does, from its inputs and what the scene and its targets hold.
+    fn plan_view(
+        &self,
+        source: RenderSource,
+        targets: &FrameTargets,
+        frame: &Frame<'_>,
+    ) -> ViewPlan {
+        let (width, height) = targets.size();
+        let source = match source {
+            // Where the meshes can land; nothing outside it is drawn or composited.
+            RenderSource::Scene => plan::Source::Scene {
+                in_view: self.scene_pass.as_ref().and_then(|_| {
+                    projection::screen_bounds(frame.pose, width, height, &self.mesh_bounds)
+                }),
+            },
+            RenderSource::Preloaded(rect) => plan::Source::Preloaded(rect),
+        };
+        let transfer = frame.transfer;
+        let inputs = ViewInputs {
+            size: (width, height),
+            camera: frame.camera_rgba.is_some(),
+            keyer: frame.keyer.is_some(),
+            transfer: transfer.enabled.then_some((transfer.mode, transfer.stride)),
+            source,
+            imposters: ImposterPass::draws(frame.people.imposters),
+        };
+        let caps = Capabilities {
+            meshes: self.scene_pass.is_some(),
+            key: self.key.is_some() && targets.key.is_some(),
+            people: self.imposters.is_some() && targets.people.is_some(),
+            render_target: targets.has_render(),
+            phantoms: self.phantoms.is_some()
+                && targets.shadow.is_some()
+                && targets.phantom_light.is_some(),
+        };
+        plan::view(&inputs, &caps)
+    }
+
+    /// A view's steps before the shadow maps: its uniforms and camera frame copied in, its key
+    /// and its silhouette capture.
+    fn prepare_view(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &ViewPlan,
+        targets: &mut FrameTargets,
+        frame: &Frame<'_>,
+    ) {
+        let upload = targets.upload.buffer();
+        encoder.copy_buffer_to_buffer(upload, 0, &targets.uniforms, 0, UNIFORM_BYTES);
+        if plan.uploads_camera() {
+            encoder.copy_buffer_to_buffer(
+                upload,
+                CAMERA_OFFSET,
+                &targets.camera,
+                0,
+                targets.frame_bytes() as u64,
+            );
+        }
+        if let (Some(pass), Some(key)) = (&mut self.key, &mut targets.key) {
+            let view = KeyView {
+                targets: key,
+                keyer: frame.keyer,
+                backdrop: self.backdrop,
+                upload,
+                camera_offset: CAMERA_OFFSET,
+            };
+            pass.prepare(encoder, plan, view);
+        }
+        // Silhouettes of the people this camera sees best, from this frame's matte.
+        if let (Some(pass), Some(view)) = (&mut self.imposters, imposter_view(targets, frame)) {
+            pass.prepare(encoder, plan, view);
+        }
+    }
+
+    /// The shadow maps, after every view's captures so that a silhouette captured in this frame
+    /// is the one its owner's cards cast: people cast shadows in virtual light, and the maps
+    /// holding the people whose silhouettes were just captured redraw. Returns the layers drawn.
+    fn record_shadows(&mut self, encoder: &mut wgpu::CommandEncoder, people: People<'_>) -> usize {
+        let Some(pass) = &mut self.scene_pass else {
+            return 0;
+        };
+        if let Some(imposters) = &mut self.imposters {
+            pass.lights_mut()
+                .set_people(people.casters, imposters.take_captured(), Instant::now());
+        }
+        let imposters = self.imposters.as_ref();
+        pass.record_shadows_if_stale(&self.queue, encoder, |rp, layer, cards| {
+            if let Some(imposters) = imposters {
+                imposters.record_shadow_cards(rp, layer, cards);
+            }
+        })
+    }
+
+    /// A view's steps after the shadow maps: the video where nothing is composited, the mesh
+    /// pass, the fire, the phantoms and the imposters, the statistics, the composite, and the
+    /// copies into the readback buffer. Returns whether the statistics' timestamps follow.
+    fn record_view(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &ViewPlan,
+        targets: &mut FrameTargets,
+        frame: &Frame<'_>,
+    ) -> bool {
+        let pixel_bytes = targets.frame_bytes() as u64;
+        if plan.outside == Outside::Video {
+            encoder.copy_buffer_to_buffer(
+                targets.upload.buffer(),
+                CAMERA_OFFSET,
+                &targets.output,
+                0,
+                pixel_bytes,
+            );
+        }
+        if let (Some(pass), Some(scene)) = (&mut self.scene_pass, &targets.scene) {
+            pass.record(encoder, plan, scene);
+            if let Some((_, fire)) = &mut self.fire {
+                fire.record(encoder, plan, scene);
+            }
+            if let (Some(phantoms), Some(shadow), Some(light)) =
+                (&mut self.phantoms, &targets.shadow, &targets.phantom_light)
+            {
+                let view = PhantomView {
+                    shadow,
+                    light,
+                    frame: &scene.frame,
+                };
+                phantoms.record(encoder, plan, view);
+            }
+            if let (Some(pass), Some(view)) = (&mut self.imposters, imposter_view(targets, frame)) {
+                pass.record(encoder, plan, view);
+            }
+        }
+        // The statistics read the frame where the composite does: the key's output (its
+        // matte in byte 3), or the camera buffer.
+        self.color.record(encoder, plan, &targets.color);
+        self.composite.record(encoder, plan, &targets.composite);
+        let readback = targets.readback.buffer();
+        encoder.copy_buffer_to_buffer(&targets.output, 0, readback, 0, pixel_bytes);
+        if plan.transfer.statistics().is_none() {
+            return false;
+        }
+        encoder.copy_buffer_to_buffer(
+            &targets.color.transfer,
+            0,
+            readback,
+            pixel_bytes,
+            color_stats::TRANSFER_BYTES,
+        );
+        targets
+            .color
+            .copy_timer(encoder, readback, pixel_bytes + color_stats::TRANSFER_BYTES)
+    }
+
+    /// Writes a view's uniforms and camera pixels into its mapped upload buffer.
     fn upload(
         &self,
         targets: &FrameTargets,
         frame: &Frame<'_>,
-        render_present: bool,
-        region: PixelRect,
-        color: Option<&Plan>,
-        draws_people: bool,
+        plan: &ViewPlan,
     ) -> Result<(), RenderError> {
         let (camera_rgba, pose) = (frame.camera_rgba, frame.pose);
         let (width, height) = targets.size();
         targets.readback.reset(&self.device)?;
         targets.upload.ensure_mapped(&self.device)?;
-        let mut flags = 0;
-        if render_present {
-            flags |= composite::FLAG_RENDER;
-        }
-        if camera_rgba.is_some() {
-            flags |= composite::FLAG_CAMERA;
-        }
-        if camera_rgba.is_some() && frame.keyer.is_some() && targets.key.is_some() {
-            flags |= composite::FLAG_KEYED;
-        }
-        if draws_people {
-            flags |= composite::FLAG_PEOPLE;
-        }
-        if render_present && self.phantoms.is_some() && targets.shadow.is_some() {
-            flags |= composite::FLAG_SHADOW;
-        }
+        let region = plan
+            .composite
+            .rect(plan.size)
+            .unwrap_or(PixelRect::full(width, height));
         let params = CompositeParams {
             size: [width, height],
             camera_pitch: targets
                 .key
                 .as_ref()
                 .map_or(width, |_| super::key_pass::keyed_pitch(width)),
-            flags,
+            flags: composite::flags(plan),
             backdrop: self.backdrop,
             region_origin: [region.x, region.y],
             region_size: [region.width, region.height],
@@ -707,11 +729,11 @@ impl Renderer {
             COMPOSITE_PARAMS_OFFSET,
             bytemuck::bytes_of(&params),
         );
-        if let Some(plan) = color {
-            let reduce = super::transfer::reduce_params(frame.transfer, plan.partial_count);
+        if let Some(grid) = plan.transfer.statistics() {
+            let reduce = super::transfer::reduce_params(frame.transfer, grid.partial_count);
             targets
                 .color
-                .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], plan, &reduce);
+                .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], grid, &reduce);
         }
         targets.upload.write(0, &block)?;
         if let Some(camera) = camera_rgba {
@@ -730,4 +752,48 @@ impl Renderer {
     pub(super) fn queue(&self) -> &wgpu::Queue {
         &self.queue
     }
+}
+
+/// What the imposter pass takes of a view: its targets, when it has them, and its camera.
+fn imposter_view<'v>(targets: &'v FrameTargets, frame: &Frame<'v>) -> Option<ImposterView<'v>> {
+    match (&targets.people, &targets.scene) {
+        (Some(people), Some(scene)) => Some(ImposterView {
+            targets: people,
+            frame: &scene.frame,
+            pose: frame.pose,
+            people: frame.people,
+        }),
+        _ => None,
+    }
+}
+
+/// Copies a view's finished frame out of its mapped readback buffer into `out`, with the
+/// statistics its transfer used (and their GPU time, when `timed`).
+fn read_back(
+    targets: &FrameTargets,
+    plan: &ViewPlan,
+    frame: &Frame<'_>,
+    timed: bool,
+    period: f32,
+    out: &mut Vec<u8>,
+) -> Result<Option<TransferReport>, RenderError> {
+    const TRANSFER: usize = color_stats::TRANSFER_BYTES as usize;
+    let mut tail = [0u8; TRANSFER + TIMER_BYTES as usize];
+    let color = plan.transfer.statistics().is_some();
+    let tail_len = match (color, timed) {
+        (false, _) => 0,
+        (true, false) => TRANSFER,
+        (true, true) => tail.len(),
+    };
+    targets
+        .readback
+        .read_into(targets.frame_bytes() as u64, out, &mut tail[..tail_len])?;
+    Ok(color.then(|| TransferReport {
+        statistics_gpu_ms: if timed {
+            timer_ms(&tail[TRANSFER..], period)
+        } else {
+            None
+        },
+        ..crate::transfer::report_from_bytes(&tail[..TRANSFER], frame.transfer.mode)
+    }))
 }

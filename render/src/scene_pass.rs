@@ -2,10 +2,10 @@
 //!
 //! Made once per scene: one vertex and one index buffer holding every mesh, one uniform buffer
 //! of per-mesh transforms and albedos (selected per draw with a dynamic offset), one lighting
-//! uniform, and the pipeline. Per user there is only the camera uniform (group 0), owned by
-//! [`FrameTargets`](super::FrameTargets). Bind group 1 (`Lighting`) is where the scene's light
-//! list, shadow maps and SH environment coefficients will be bound; shadow-map passes will be
-//! recorded before [`ScenePass::record`].
+//! uniform, and the pipeline. Per user there are the attachments and the camera uniform
+//! (group 0), [`SceneTargets`], held in [`FrameTargets`](super::FrameTargets). Bind group 1
+//! (`Lighting`) binds the scene's light list, shadow maps and SH environment coefficients; the
+//! shadow maps are recorded once per frame, before any view's mesh pass.
 
 use std::num::NonZeroU64;
 use std::ops::Range;
@@ -16,7 +16,10 @@ use wgpu::util::DeviceExt;
 
 use super::frame::Imposter;
 use super::lights::LightsGpu;
+use super::pass::Pass;
+use super::plan::ViewPlan;
 use super::projection::PixelRect;
+use super::wgpu_util::Target;
 use super::{GpuError, projection};
 use mrdome_model::scene::{Scene, Vertex};
 
@@ -128,6 +131,15 @@ struct Draw {
     indices: Range<u32>,
     base_vertex: i32,
     uniform_offset: u32,
+}
+
+/// The mesh pass's attachments and camera bind group for one view (one user's frames of one
+/// size); the fire, the phantoms and the imposters draw with the same camera.
+#[derive(Debug)]
+pub(super) struct SceneTargets {
+    pub colour: Target,
+    pub depth: Target,
+    pub frame: wgpu::BindGroup,
 }
 
 #[derive(Debug)]
@@ -438,6 +450,11 @@ impl ScenePass {
         &self.lights
     }
 
+    /// The direct lights and shadow maps, to give them the people or forget what they hold.
+    pub fn lights_mut(&mut self) -> &mut LightsGpu {
+        &mut self.lights
+    }
+
     /// Replaces the direct lights by `lights`: in place when the pipelines and shadow maps
     /// fit them (the same count, the same shadow maps), else with new ones (a pipeline
     /// compile: a light added or removed). Users' bind groups stay valid either way; a
@@ -513,16 +530,18 @@ impl ScenePass {
     /// the meshes by this pass and the people's cards by `draw_cards` (see
     /// `LightsGpu::record_if_stale`); returns the number of layers drawn.
     pub fn record_shadows_if_stale(
-        &self,
+        &mut self,
         queue: &wgpu::Queue,
         encoder: &mut wgpu::CommandEncoder,
         draw_cards: impl Fn(&mut wgpu::RenderPass<'_>, usize, &[Imposter]),
     ) -> usize {
+        let (vertices, indices, draws, meshes) =
+            (&self.vertices, &self.indices, &self.draws, &self.meshes);
         let draw_meshes = |pass: &mut wgpu::RenderPass<'_>| {
-            pass.set_vertex_buffer(0, self.vertices.slice(..));
-            pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
-            for draw in &self.draws {
-                pass.set_bind_group(1, &self.meshes, &[draw.uniform_offset]);
+            pass.set_vertex_buffer(0, vertices.slice(..));
+            pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
+            for draw in draws {
+                pass.set_bind_group(1, meshes, &[draw.uniform_offset]);
                 pass.draw_indexed(draw.indices.clone(), draw.base_vertex, 0..1);
             }
         };
@@ -558,7 +577,7 @@ impl ScenePass {
 
     /// Records the pass: clears colour to transparent black (coverage 0) and depth to 0 (far),
     /// then draws every mesh.
-    pub fn record(
+    fn draw(
         &self,
         encoder: &mut wgpu::CommandEncoder,
         colour: &wgpu::TextureView,
@@ -600,6 +619,23 @@ impl ScenePass {
         for draw in &self.draws {
             pass.set_bind_group(2, &self.meshes, &[draw.uniform_offset]);
             pass.draw_indexed(draw.indices.clone(), draw.base_vertex, 0..1);
+        }
+    }
+}
+
+impl Pass for ScenePass {
+    type View<'v> = &'v SceneTargets;
+
+    /// The meshes, inside the screen rectangle of their bounds; nothing when none are in view.
+    fn record(&mut self, encoder: &mut wgpu::CommandEncoder, plan: &ViewPlan, view: &SceneTargets) {
+        if let Some(rect) = plan.render.drawn() {
+            self.draw(
+                encoder,
+                &view.colour.view,
+                &view.depth.view,
+                &view.frame,
+                rect,
+            );
         }
     }
 }

@@ -160,12 +160,12 @@ fn check(
     what: &str,
 ) -> usize {
     let gpu = super::tests::gpu();
-    let renderer = Renderer::new(&gpu, scene).expect("renderer");
-    check_with(&renderer, video, want, lit, dark, what)
+    let mut renderer = Renderer::new(&gpu, scene).expect("renderer");
+    check_with(&mut renderer, video, want, lit, dark, what)
 }
 
 fn check_with(
-    renderer: &Renderer,
+    renderer: &mut Renderer,
     video: Option<u8>,
     want: &[Option<bool>],
     lit: u8,
@@ -334,7 +334,7 @@ fn an_environment_sun_becomes_a_point_basis_light_whose_shadow_falls_on_the_real
     let gpu = super::tests::gpu();
     let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     let n = check_with(
-        &renderer,
+        &mut renderer,
         Some(GREY),
         &want,
         GREY,
@@ -356,7 +356,7 @@ fn an_environment_sun_becomes_a_point_basis_light_whose_shadow_falls_on_the_real
         .set_environment_lights(&[light])
         .expect("same count");
     let want = expected(&pose(), floating, moved.map(|c| -c), 1.0);
-    let n = check_with(&renderer, Some(GREY), &want, GREY, 0, "moved sun");
+    let n = check_with(&mut renderer, Some(GREY), &want, GREY, 0, "moved sun");
     assert!(n > 1000, "{n} shadow pixels checked");
     assert!(
         renderer.set_environment_lights(&[light, light]).is_err(),
@@ -395,7 +395,7 @@ fn lit_scene(dir: &std::path::Path, cube: Option<Box3>, lights: serde_json::Valu
 /// largest difference in 8-bit levels and the number of pixels compared.
 fn compare_floor(scene: &Scene, cube: Option<Box3>, margin: f64) -> (u8, usize) {
     use mrdome_model::lights::Emitter;
-    let (renderer, mut targets) = renderer_at_size(scene);
+    let (mut renderer, mut targets) = renderer_at_size(scene);
     let mut out = Vec::new();
     renderer
         .render(&mut targets, None, &pose(), &mut out)
@@ -610,7 +610,7 @@ fn a_frame_of_the_bunny_under_three_lights_matches_the_ray_traced_reference() {
     let k = Intrinsics::from_vertical_fov(size, size, 50.0);
     let view = Pose::look_at([0.3, 2.2, 2.4], [0.2, 0.3, 0.0], k).expect("pose");
     let gpu = super::tests::gpu();
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     let mut targets = renderer.targets(size, size).expect("targets");
     let mut out = Vec::new();
     renderer
@@ -664,7 +664,7 @@ fn a_virtual_spot_adds_its_light_to_the_real_floor_except_in_the_box_shadow() {
     let mrdome_model::lights::Emitter::Spot { position, .. } = light.emitter else {
         panic!("a spot");
     };
-    let (renderer, mut targets) = renderer_at_size(&scene);
+    let (mut renderer, mut targets) = renderer_at_size(&scene);
     let grey = 90u8;
     let video = [grey, grey, grey, 255].repeat((SIZE * SIZE) as usize);
     let mut out = Vec::new();
@@ -889,7 +889,7 @@ fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_
             casters[0].card.turned_toward(toward.to_array())
         };
         let shadowed = |p: DVec3| body_blocks(&body, &card, p, toward, at_infinity);
-        let (renderer, mut targets) = renderer_at_size(&scene);
+        let (mut renderer, mut targets) = renderer_at_size(&scene);
         let mut out = Vec::new();
         let first = renderer
             .render_user_frame(&mut targets, &person_frame(&pose, &casters), &mut out)
@@ -966,7 +966,7 @@ fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_
         };
         let card = casters[0].card.turned_toward(position);
         let shadowed = |p: DVec3| body_blocks(&body, &card, p, DVec3::from(position), false);
-        let (renderer, mut targets) = renderer_at_size(&scene);
+        let (mut renderer, mut targets) = renderer_at_size(&scene);
         let (mut with, mut without) = (Vec::new(), Vec::new());
         renderer
             .render_user_frame(&mut targets, &person_frame(&pose, &casters), &mut with)
@@ -998,7 +998,7 @@ fn people_moving_redraw_the_maps_at_most_people_hz_times_a_second() {
     let lights = one_spot();
     // Twice a second: consecutive frames are much closer together than that.
     let scene = person_scene(&dir, lights, 2.0);
-    let (renderer, mut targets) = renderer_at_size(&scene);
+    let (mut renderer, mut targets) = renderer_at_size(&scene);
     let mut out = Vec::new();
     let person = |x: f64| {
         [Imposter {
@@ -1095,7 +1095,7 @@ fn a_new_silhouette_redraws_the_maps_holding_its_card_and_no_others() {
     std::fs::create_dir_all(&dir).expect("temp dir");
     let lights = one_spot();
     let scene = person_scene(&dir, lights, 0.0);
-    let (renderer, mut targets) = renderer_at_size(&scene);
+    let (mut renderer, mut targets) = renderer_at_size(&scene);
     let mut out = Vec::new();
     let pose = pose();
     let key = [20u8, 210, 70];
@@ -1156,24 +1156,24 @@ fn after_a_failed_frame_the_next_one_draws_every_map_again() {
         {"kind": "directional", "id": "d", "direction": [1.0, -1.6, -0.2], "color": [1.0, 1.0, 1.0], "intensity": 1.0, "shadows": true}
     ]);
     let scene = person_scene(&dir, lights, 0.0);
-    let (renderer, mut targets) = renderer_at_size(&scene);
+    let (mut renderer, mut targets) = renderer_at_size(&scene);
     let mut out = Vec::new();
     let pose = pose();
-    let mut drawn = || {
+    let mut drawn = |renderer: &mut Renderer| {
         renderer
             .render_user_frame(&mut targets, &person_frame(&pose, &[]), &mut out)
             .expect("render")
             .shadow_layers_drawn
     };
-    assert_eq!(drawn(), 7, "a cube and a directional map");
-    assert_eq!(drawn(), 0);
+    assert_eq!(drawn(&mut renderer), 7, "a cube and a directional map");
+    assert_eq!(drawn(&mut renderer), 0);
     // What the renderer does when a frame's submission is refused.
     renderer
         .scene_pass
-        .as_ref()
+        .as_mut()
         .expect("a mesh pass")
-        .lights()
+        .lights_mut()
         .forget_drawn();
-    assert_eq!(drawn(), 7);
+    assert_eq!(drawn(&mut renderer), 7);
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -17,7 +17,7 @@ use super::color_targets::{ColorStatsTargets, StatsInputs};
 use super::composite::{self, CompositeInputs, CompositePass};
 use super::imposter_pass::{ImposterPass, ImposterTargets};
 use super::key_pass::{self, KeyPass, KeyTargets};
-use super::scene_pass::{self, ScenePass};
+use super::scene_pass::{self, ScenePass, SceneTargets};
 use super::staging::StagingBuffer;
 use super::wgpu_util::Target;
 use mrdome_model::chroma_key::{KeyParams, Keyer};
@@ -31,14 +31,6 @@ pub(super) const CAMERA_OFFSET: u64 = UNIFORM_BYTES;
 /// Format of a preloaded render ([`Renderer::composite`](super::Renderer::composite)): the
 /// mesh pass's, so a preloaded frame costs and rounds what a rendered one does.
 pub(super) const PRELOADED_FORMAT: wgpu::TextureFormat = scene_pass::COLOR_FORMAT;
-
-/// The mesh pass's per-user attachments and camera bind group.
-#[derive(Debug)]
-pub(super) struct SceneTargets {
-    pub colour: Target,
-    pub depth: Target,
-    pub frame: wgpu::BindGroup,
-}
 
 /// One user's GPU resources for frames of one size. Rebuild (with
 /// [`Renderer::targets`](super::Renderer::targets)) when the size changes; use only with the

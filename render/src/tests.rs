@@ -136,7 +136,7 @@ fn assert_matches_reference(video: &[u8], render: &[[f64; 4]], out: &[u8]) {
 #[test]
 fn composite_matches_f64_reference_on_random_frames() {
     let gpu = gpu();
-    let renderer = Renderer::new(&gpu, &demo_scene()).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &demo_scene()).expect("renderer");
     let mut rng = Rng(0x5eed_0001);
     for (w, h) in [(641, 359), (1, 1)] {
         let mut targets = renderer.targets(w, h).expect("targets");
@@ -203,7 +203,7 @@ fn empty_scene_returns_video_unchanged_and_backdrop_without_video() {
         &scenes_dir(),
     )
     .expect("empty scene");
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     assert!(!renderer.has_mesh_pass());
     let mut rng = Rng(0x5eed_0002);
     let mut out = Vec::new();
@@ -233,7 +233,7 @@ fn empty_scene_returns_video_unchanged_and_backdrop_without_video() {
 fn demo_bunny_lands_where_the_pose_projects_it() {
     let gpu = gpu();
     let scene = demo_scene();
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     let (w, h) = (640, 480);
     let mut targets = renderer.targets(w, h).expect("targets");
     // An orbit position a synthetic client uses, with an off-centre principal point.
@@ -372,7 +372,7 @@ fn hard_cases_give_finite_pixels_or_clear_errors() {
         demo.meshes[0].transform.scale,
     );
     let scene = Scene::from_json_str(&json, &scenes_dir()).expect("hard scene");
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     let mut targets = renderer.targets(w, h).expect("targets");
     let mut out = Vec::new();
     renderer
@@ -474,7 +474,7 @@ fn environment_light_matches_equation_13_and_band_convolution() {
             "environment": {"coefficients": coefficients, "order": order, "transfer_samples": 0},
         });
         let scene = Scene::from_json_str(&json.to_string(), &dir).expect("scene");
-        let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+        let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
         let (w, h) = (32, 32);
         let mut targets = renderer.targets(w, h).expect("targets");
         // Looking straight down the normal; `look_at` needs the view off the vertical, so aim
@@ -531,7 +531,7 @@ fn precomputed_transfer_lights_each_vertex_by_a_dot_product() {
     let cpu: Vec<[f64; 3]> = (0..4)
         .map(|i| transfer.radiance(i, &lighting, [1.0; 3]))
         .collect();
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     let (w, h) = (32, 32);
     let mut targets = renderer.targets(w, h).expect("targets");
     let pose = Pose::look_at(
@@ -573,7 +573,7 @@ fn the_bunny_shadows_the_real_table_by_the_transfer_ratio() {
     let scene = Scene::load(&scenes_dir().join("bunny-table.json")).expect("bunny-table scene");
     let env = scene.environment.as_ref().expect("environment");
     let shadow = &env.phantom_shadows[0];
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     let (w, h) = (320, 180);
     let mut targets = renderer.targets(w, h).expect("targets");
     let pose = scene.default_pose(w, h);
@@ -654,7 +654,7 @@ fn a_frame_without_a_key_colour_after_a_keyed_one_shows_only_itself() {
     // before it may remain, whether the keyed rows are padded (641 wide) or not (64).
     let gpu = gpu();
     let scene = demo_scene();
-    let renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
     let keyer = mrdome_model::chroma_key::Keyer::new(
         mrdome_protocol::KeyColor::new(0, 255, 0),
         mrdome_model::chroma_key::KeyParams::default(),

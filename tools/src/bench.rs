@@ -196,7 +196,7 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
     let (width, height) = args.size;
     let scene = Scene::load(&args.scene)?;
     let gpu = Gpu::new_headless()?;
-    let renderer = Renderer::new(&gpu, &scene)?;
+    let mut renderer = Renderer::new(&gpu, &scene)?;
     let mut targets = renderer.targets(width, height)?;
     let keyer = match args.key_color.as_str() {
         "none" => None,

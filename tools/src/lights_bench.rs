@@ -119,8 +119,9 @@ pub fn measure(args: &LightsBenchArgs) -> anyhow::Result<LightsBenchReport> {
                 pcf_grid: grid,
                 ..ShadowSettings::default()
             };
-            let renderer = Renderer::new(&gpu, &scene)?;
-            let (render_ms, render) = timed_frames(&renderer, &pose, (width, height), args.frames)?;
+            let mut renderer = Renderer::new(&gpu, &scene)?;
+            let (render_ms, render) =
+                timed_frames(&mut renderer, &pose, (width, height), args.frames)?;
             rows.push(LightsBenchRow {
                 map_size,
                 pcf_taps: grid * grid,
@@ -256,7 +257,7 @@ fn measure_redraw(scene: &Scene, gpu: &Gpu, frames: usize) -> anyhow::Result<Vec
 /// The median render stage (ms) of `frames` frames from `pose` without a camera frame, after
 /// the warm-up, and the last frame's render (linear rgb and coverage).
 fn timed_frames(
-    renderer: &Renderer,
+    renderer: &mut Renderer,
     pose: &mrdome_protocol::Pose,
     (width, height): (u32, u32),
     frames: usize,
@@ -329,7 +330,7 @@ fn measure_fire(args: &LightsBenchArgs, gpu: &Gpu) -> anyhow::Result<(usize, Vec
         }
         advance.sort();
         let advance_ms = advance[advance.len() / 2].as_secs_f64() * 1e3;
-        let (render_ms, render) = timed_frames(&renderer, &pose, (width, height), args.frames)?;
+        let (render_ms, render) = timed_frames(&mut renderer, &pose, (width, height), args.frames)?;
         let fire = mrdome_model::fire::Fire::new(settings);
         let mut lit = scene.clone();
         let own = lit.lights.len() - groups;

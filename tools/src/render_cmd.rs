@@ -153,7 +153,7 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     let pose = pose.validated().context("invalid pose")?;
 
     let gpu = Gpu::new_headless()?;
-    let renderer = Renderer::new(&gpu, &scene)?;
+    let mut renderer = Renderer::new(&gpu, &scene)?;
     let mut targets = renderer.targets(width, height)?;
     let mut rgba = Vec::new();
     let timings = renderer.render(

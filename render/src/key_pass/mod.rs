@@ -24,6 +24,8 @@ use std::num::NonZeroU64;
 pub use self::standalone::{KeyTimings, StandaloneKey};
 use mrdome_model::color as reference;
 
+use super::pass::Pass;
+use super::plan::{Keying, ViewPlan};
 use super::{ErrorScopes, Gpu, GpuError};
 use mrdome_model::chroma_key::{Keyer, matte};
 
@@ -411,7 +413,7 @@ impl KeyPass {
 
     /// Records the pass into `encoder`: after it, `targets.keyed()` holds the matte and
     /// despilled colour of the frame the camera buffer holds at that point of the encoder.
-    pub fn record(&self, encoder: &mut wgpu::CommandEncoder, targets: &KeyTargets) {
+    pub fn dispatch(&self, encoder: &mut wgpu::CommandEncoder, targets: &KeyTargets) {
         let groups = targets.words().div_ceil(WORKGROUP);
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some("key"),
@@ -457,4 +459,38 @@ impl KeyPass {
         }
         Ok(())
     }
+}
+
+/// What the key reads and writes for one view.
+#[derive(Debug)]
+pub(crate) struct KeyView<'v> {
+    pub targets: &'v mut KeyTargets,
+    /// The user's key; the plan keys only with one.
+    pub keyer: Option<&'v Keyer>,
+    /// Packed sRGB RGBA8, written on the cloth where the plan has the key write the frame.
+    pub backdrop: u32,
+    /// The upload buffer, holding the camera frame from `camera_offset` in tight rows.
+    pub upload: &'v wgpu::Buffer,
+    pub camera_offset: u64,
+}
+
+impl Pass for KeyPass {
+    type View<'v> = KeyView<'v>;
+
+    /// The key of the view's camera frame, or the frame copied where a keyed one goes.
+    fn prepare(&mut self, encoder: &mut wgpu::CommandEncoder, plan: &ViewPlan, view: KeyView<'_>) {
+        match (plan.keying, view.keyer) {
+            (Keying::Key { writes_plain }, Some(keyer)) => {
+                self.set_keyer_over(view.targets, keyer, writes_plain.then_some(view.backdrop));
+                self.dispatch(encoder, view.targets);
+            }
+            (Keying::Copy, _) => {
+                view.targets
+                    .record_unkeyed_copy(encoder, view.upload, view.camera_offset)
+            }
+            (Keying::None | Keying::Key { .. }, _) => {}
+        }
+    }
+
+    fn record(&mut self, _: &mut wgpu::CommandEncoder, _: &ViewPlan, _: KeyView<'_>) {}
 }

@@ -116,7 +116,7 @@ impl KeyPass {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("key frame"),
             });
-        self.record(&mut encoder, &frame.targets);
+        self.dispatch(&mut encoder, &frame.targets);
         encoder.copy_buffer_to_buffer(
             &frame.targets.keyed,
             0,
@@ -179,7 +179,7 @@ impl KeyPass {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("rekey"),
             });
-        self.record(&mut encoder, &frame.targets);
+        self.dispatch(&mut encoder, &frame.targets);
         let submission = self.queue.submit([encoder.finish()]);
         scopes.pop()?;
         self.device.poll(wgpu::PollType::Wait {

@@ -155,7 +155,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
     let frames = args.frames.max(1);
     let gpu = Gpu::new_headless()?;
     let scene = Scene::load(&args.scene)?;
-    let renderer = Renderer::new(&gpu, &scene)?;
+    let mut renderer = Renderer::new(&gpu, &scene)?;
     let mut rows = Vec::new();
     let mut sizes = Vec::new();
     for (w, h) in args.sizes() {

@@ -162,7 +162,7 @@ pub fn transfer(args: &ColorTransferArgs) -> anyhow::Result<ToolReport> {
     } else {
         let gpu = Gpu::new_headless()?;
         let scene = Scene::from_json_str(r#"{"name": "color-transfer"}"#, Path::new("."))?;
-        let renderer = Renderer::new(&gpu, &scene)?;
+        let mut renderer = Renderer::new(&gpu, &scene)?;
         let mut targets = renderer.composite_targets(w, h)?;
         let mut rgba = Vec::new();
         let request = TransferRequest::from_settings(&settings);

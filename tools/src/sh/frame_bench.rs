@@ -145,7 +145,7 @@ fn relative_errors(
 }
 
 fn median_render_ms(gpu: &Gpu, scene: &Scene, frames: usize) -> anyhow::Result<f64> {
-    let renderer = Renderer::new(gpu, scene)?;
+    let mut renderer = Renderer::new(gpu, scene)?;
     let mut targets = renderer.targets(WIDTH, HEIGHT)?;
     let pose = scene.default_pose(WIDTH, HEIGHT);
     let video = [128u8, 128, 128, 255].repeat((WIDTH * HEIGHT) as usize);
