@@ -58,6 +58,8 @@ mod targets;
 #[cfg(test)]
 mod tests;
 mod transfer;
+#[cfg(test)]
+mod view_tests;
 mod wgpu_util;
 
 pub use device::Gpu;

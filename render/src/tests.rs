@@ -11,7 +11,7 @@ use super::{FrameTargets, Gpu, RenderError, Renderer, TransferRequest};
 use mrdome_model::color::composite_pixel;
 use mrdome_model::scene::Scene;
 
-fn scenes_dir() -> PathBuf {
+pub(super) fn scenes_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes")
 }
 
@@ -19,12 +19,12 @@ pub(super) fn gpu() -> Gpu {
     Gpu::new_headless().expect("a GPU adapter (lavapipe on CPU-only hosts)")
 }
 
-fn demo_scene() -> Scene {
+pub(super) fn demo_scene() -> Scene {
     Scene::load(&scenes_dir().join("demo-dome.json")).expect("the demo scene loads")
 }
 
 /// SplitMix64: deterministic test data without a dependency.
-struct Rng(u64);
+pub(super) struct Rng(pub u64);
 
 impl Rng {
     fn next(&mut self) -> u64 {
@@ -39,7 +39,7 @@ impl Rng {
         self.next() % n
     }
 
-    fn bytes(&mut self, len: usize) -> Vec<u8> {
+    pub fn bytes(&mut self, len: usize) -> Vec<u8> {
         (0..len).map(|_| self.next() as u8).collect()
     }
 }
