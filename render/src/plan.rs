@@ -691,6 +691,143 @@ mod tests {
         }
     }
 
+    /// The booleans the renderer steered frames by before the plan, from the same inputs.
+    #[derive(Debug, PartialEq)]
+    struct Flags {
+        draw_scene: bool,
+        render_present: bool,
+        keys_frame: bool,
+        draws_people: bool,
+        color: Option<StatsPlan>,
+        moves_video: bool,
+        keyed: bool,
+        region: Option<PixelRect>,
+        key_writes_plain: bool,
+        unkeyed_copy: bool,
+        camera_copy: bool,
+        video_to_output: bool,
+        phantoms: bool,
+    }
+
+    fn flags(input: &ViewInputs, caps: &Capabilities) -> Flags {
+        let (width, height) = input.size;
+        let full = PixelRect::full(width, height);
+        let (scene, drawn) = match input.source {
+            Source::Scene { in_view } => (caps.meshes, in_view.filter(|_| caps.meshes)),
+            Source::Preloaded(rect) => (false, rect.filter(|_| caps.render_target)),
+        };
+        let draw_scene = scene && drawn.is_some();
+        let render_present = drawn.is_some();
+        let keys_frame = input.camera && input.keyer && caps.key;
+        let draws_people = keys_frame && draw_scene && caps.people && input.imposters;
+        let color = input
+            .transfer
+            .filter(|_| input.camera && render_present)
+            .map(|(_, stride)| {
+                let plan = color_stats::plan(width, height, stride, drawn);
+                if keys_frame { plan.keyed() } else { plan }
+            });
+        let moves_video = color.is_some()
+            && input.transfer.map(|t| t.0) == Some(ColorTransferMode::VideoToRender);
+        let keyed = keys_frame;
+        let region = if input.camera && !moves_video {
+            drawn
+        } else {
+            Some(full)
+        };
+        let unkeyed_copy = input.camera && !input.keyer && caps.key;
+        Flags {
+            draw_scene,
+            render_present,
+            keys_frame,
+            draws_people,
+            color,
+            moves_video,
+            keyed,
+            region,
+            key_writes_plain: keyed && region != Some(full),
+            unkeyed_copy,
+            camera_copy: input.camera && !unkeyed_copy,
+            video_to_output: input.camera && region != Some(full) && !keyed,
+            phantoms: draw_scene && caps.phantoms,
+        }
+    }
+
+    /// The same booleans, read off the plan.
+    fn planned(plan: &ViewPlan) -> Flags {
+        Flags {
+            draw_scene: plan.render.drawn().is_some(),
+            render_present: plan.render != Render::None,
+            keys_frame: plan.keyed(),
+            draws_people: plan.people == People::CaptureAndDraw,
+            color: plan.transfer.statistics().copied(),
+            moves_video: matches!(plan.transfer, Transfer::VideoToRender(_)),
+            keyed: plan.keyed(),
+            region: plan.composite.rect(plan.size),
+            key_writes_plain: plan.keying == Keying::Key { writes_plain: true },
+            unkeyed_copy: plan.keying == Keying::Copy,
+            camera_copy: plan.uploads_camera(),
+            video_to_output: plan.outside == Outside::Video,
+            phantoms: plan.phantoms == Phantoms::Drawn,
+        }
+    }
+
+    #[test]
+    fn the_plan_does_what_the_flags_did_for_every_combination() {
+        let modes = [
+            None,
+            Some((ColorTransferMode::RenderToVideo, 1)),
+            Some((ColorTransferMode::RenderToVideo, 4)),
+            Some((ColorTransferMode::VideoToRender, 2)),
+        ];
+        let bits = [false, true];
+        let mut cases = 0;
+        for mask in 0..32u32 {
+            let bit = |i: u32| mask & (1 << i) != 0;
+            let (meshes, key, people, render_target, phantoms) =
+                (bit(0), bit(1), bit(2), bit(3), bit(4));
+            // Imposter targets come only with a key's and a mesh pass's.
+            if people && !(key && meshes) {
+                continue;
+            }
+            let caps = Capabilities {
+                meshes,
+                key,
+                people,
+                render_target,
+                phantoms,
+            };
+            let sources = [None, Some(RECT), Some(FULL)]
+                .into_iter()
+                .flat_map(|r| [Source::Scene { in_view: r }, Source::Preloaded(r)]);
+            for source in sources {
+                for camera in bits {
+                    for keyer in bits {
+                        for transfer in modes {
+                            for imposters in bits {
+                                let input = ViewInputs {
+                                    size: SIZE,
+                                    camera,
+                                    keyer,
+                                    transfer,
+                                    source,
+                                    imposters,
+                                };
+                                assert_eq!(
+                                    planned(&view(&input, &caps)),
+                                    flags(&input, &caps),
+                                    "{input:?} {caps:?}"
+                                );
+                                cases += 1;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert_eq!(cases, 20 * 6 * 2 * 2 * 4 * 2);
+    }
+
     #[test]
     fn a_frame_prepares_every_view_before_its_shadow_maps_and_records_after() {
         let one = view(&inputs(true, false, Some(RECT)), &UNKEYED);
