@@ -7,8 +7,8 @@ use mrdome_protocol::{ColorTransferMode, ColorTransferSettings};
 
 use super::TransferRequest;
 use super::color_tests::{
-    STATS_TOLERANCE, assert_within_one_level, check_against_reference, compositor, gpu,
-    gpu_composite, widen,
+    STATS_TOLERANCE, assert_within_one_level, check_against_reference, compositor, gpu_composite,
+    widen,
 };
 use mrdome_model::color::decode_srgb8;
 use mrdome_model::color_transfer::synthetic::{synthetic_render, synthetic_video};
@@ -32,8 +32,9 @@ fn flat_video(w: u32, h: u32, rgb: [u8; 3]) -> Vec<u8> {
 
 #[test]
 fn black_and_white_frames_give_finite_matching_pixels() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     let (w, h) = (96, 64);
     for video in [flat_video(w, h, [0; 3]), flat_video(w, h, [255; 3])] {
         for render in [
@@ -54,8 +55,9 @@ fn black_and_white_frames_give_finite_matching_pixels() {
 
 #[test]
 fn a_flat_render_only_moves_its_mean() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     let (w, h) = (120, 80);
     let video = synthetic_video(w, h, 5);
     let render = vec![[0.3, 0.5, 0.2, 1.0]; (w * h) as usize];
@@ -84,8 +86,9 @@ fn a_flat_render_only_moves_its_mean() {
 
 #[test]
 fn one_covered_pixel_and_none() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     let (w, h) = (64, 48);
     let video = synthetic_video(w, h, 9);
     let mut render = vec![[0.0f32; 4]; (w * h) as usize];
@@ -127,16 +130,17 @@ fn one_covered_pixel_and_none() {
 
 #[test]
 fn tiny_and_odd_sizes_match_the_reference() {
-    let gpu = gpu();
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
     // Keyed, the statistics read the key's output (rows padded to 64 pixels); unkeyed, the
     // tightly packed camera buffer, whose rows of an odd width start anywhere in a group of 4.
-    let mut keyed = compositor(&gpu);
+    let mut keyed = compositor(gpu);
     let unkeyed = mrdome_model::scene::Scene::from_json_str(
         r#"{"name": "compositor", "keying": {"enabled": false}}"#,
         std::path::Path::new("."),
     )
     .expect("empty scene");
-    let mut unkeyed = super::Renderer::new(&gpu, &unkeyed).expect("renderer");
+    let mut unkeyed = super::Renderer::new(gpu, &unkeyed).expect("renderer");
     for (w, h) in [(1, 1), (641, 359), (8191, 3), (3, 97)] {
         for renderer in [&mut keyed, &mut unkeyed] {
             let video = synthetic_video(w, h, u64::from(w * h));
@@ -160,8 +164,9 @@ fn tiny_and_odd_sizes_match_the_reference() {
 /// statistics run; the reference is exact from the 27 colours' counts.
 #[test]
 fn statistics_of_a_large_nearly_flat_frame_match_f64() {
-    let gpu = gpu();
-    let renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let renderer = compositor(gpu);
     let (w, h) = (8192u32, 8192u32);
     let base = [118u8, 141, 97];
     let mut rng = SplitMix64::new(0x5eed_8192);
@@ -207,8 +212,9 @@ fn statistics_of_a_large_nearly_flat_frame_match_f64() {
 
 #[test]
 fn saturated_colours_leave_the_gamut_clamped_not_wrapped() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     let (w, h) = (90, 60);
     // A render of a deep red and a pale one (less variance than the room's) and a room of pure
     // primaries: matching the room's variance scales the reds' differences up several times,

@@ -17,10 +17,6 @@ use mrdome_model::scene::Scene;
 
 pub(super) const STATS_TOLERANCE: f64 = 1e-4;
 
-pub(super) fn gpu() -> Gpu {
-    Gpu::new_headless().expect("a GPU adapter (lavapipe on CPU-only hosts)")
-}
-
 /// A renderer with no meshes: only caller-supplied renders are composited.
 pub(super) fn compositor(gpu: &Gpu) -> Renderer {
     let scene =
@@ -149,8 +145,9 @@ pub(super) fn assert_stats_agree(gpu: &TransferReport, reference: &Composited) {
 
 #[test]
 fn real_photographs_match_the_reference_both_ways() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     let photos = shared_data().join("greenscreen");
     let (video, w, h) = codec::load_image_rgba(&photos.join("greenscreen.jpg")).expect("photo");
     let (person, pw, ph) = codec::load_image_rgba(&photos.join("person.jpg")).expect("photo");
@@ -196,8 +193,9 @@ fn real_photographs_match_the_reference_both_ways() {
 
 #[test]
 fn synthetic_frames_match_the_reference_at_every_stride() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     for (w, h) in [(641, 359), (320, 240)] {
         let video = synthetic_video(w, h, 7);
         let render = synthetic_render(w, h, 1.6, 8);
@@ -229,11 +227,12 @@ fn synthetic_frames_match_the_reference_at_every_stride() {
 
 #[test]
 fn the_mesh_pass_render_matches_the_reference() {
-    let gpu = gpu();
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
     let scene =
         Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo-dome.json"))
             .expect("demo scene");
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let (w, h) = (320, 240);
     let mut targets = renderer.targets(w, h).expect("targets");
     let video = synthetic_video(w, h, 3);
@@ -265,8 +264,9 @@ fn the_mesh_pass_render_matches_the_reference() {
 
 #[test]
 fn smoothing_blends_the_reference_statistics_on_the_gpu() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     let (w, h) = (160, 120);
     let video = synthetic_video(w, h, 21);
     let render = synthetic_render(w, h, 1.2, 22);
@@ -308,8 +308,9 @@ fn smoothing_blends_the_reference_statistics_on_the_gpu() {
 
 #[test]
 fn zero_blends_leave_the_render_as_it_was() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     let (w, h) = (200, 150);
     let video = synthetic_video(w, h, 31);
     let render = synthetic_render(w, h, 1.4, 32);
@@ -349,8 +350,9 @@ fn zero_blends_leave_the_render_as_it_was() {
 
 #[test]
 fn a_render_identical_to_the_video_is_unchanged() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     let (w, h) = (240, 160);
     let video = synthetic_video(w, h, 41);
     // The video itself as a fully covering render, in linear light.
@@ -375,8 +377,9 @@ fn a_render_identical_to_the_video_is_unchanged() {
 
 #[test]
 fn full_blends_reproduce_the_video_statistics() {
-    let gpu = gpu();
-    let mut renderer = compositor(&gpu);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = compositor(gpu);
     let (w, h) = (256, 192);
     let video = synthetic_video(w, h, 51);
     let render = synthetic_render(w, h, 0.9, 52);
@@ -409,15 +412,16 @@ fn full_blends_reproduce_the_video_statistics() {
 
 #[test]
 fn keyed_frames_match_the_reference_with_statistics_over_real_pixels_only() {
+    crate::test_gpu::skip_without_gpu!();
     use crate::key_pass::KeyPass;
     use mrdome_model::chroma_key::{KeyParams, Keyer};
     use mrdome_protocol::KeyColor;
 
-    let gpu = gpu();
+    let gpu = crate::test_gpu::gpu();
     let scene =
         Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo-dome.json"))
             .expect("demo scene");
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     // Odd width: the keyed rows are padded, the statistics' texture copies them as they are.
     let (w, h) = (333, 241);
     let key = [20u8, 190, 70];
@@ -450,7 +454,7 @@ fn keyed_frames_match_the_reference_with_statistics_over_real_pixels_only() {
         )
         .expect("frame");
     // The same key pass alone gives the keyed frame the composite read.
-    let pass = KeyPass::new(&gpu).expect("key pass");
+    let pass = KeyPass::new(gpu).expect("key pass");
     let mut alone = pass.standalone(w, h, &keyer).expect("key targets");
     let mut keyed = Vec::new();
     pass.key_frame(&mut alone, &keyer, &video, &mut keyed)

@@ -6,7 +6,7 @@ use std::path::Path;
 use mrdome_protocol::{Intrinsics, KeyColor, Pose};
 
 use crate::imposter_pass::*;
-use crate::{Frame, Gpu, Renderer, TransferRequest};
+use crate::{Frame, Renderer, TransferRequest};
 use crate::{Imposter, People};
 use mrdome_model::chroma_key::{KeyParams, Keyer};
 use mrdome_model::imposter::Card;
@@ -15,13 +15,14 @@ use mrdome_model::scene::Scene;
 
 #[test]
 fn gpu_capture_matches_the_f64_reference_and_layer_0_is_the_body() {
-    let gpu = Gpu::new_headless().expect("a GPU adapter (lavapipe on CPU-only hosts)");
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
     let scene = Scene::from_json_str(
         r#"{"name": "box", "meshes": [{"id": "box", "obj": "cube.obj", "albedo": [0.5, 0.5, 0.5], "scale": 0.2}]}"#,
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes"),
     )
     .expect("scene");
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     // Odd size: the keyed rows are padded to 64 pixels.
     let (w, h) = (333, 250);
     let mut targets = renderer.targets(w, h).expect("targets");

@@ -56,6 +56,8 @@ mod staging;
 mod statistics;
 mod targets;
 #[cfg(test)]
+mod test_gpu;
+#[cfg(test)]
 mod tests;
 mod transfer;
 #[cfg(test)]

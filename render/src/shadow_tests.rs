@@ -17,7 +17,7 @@ const GREY: u8 = 200;
 
 /// A renderer of `scene` on the shared GPU and its targets for `SIZE` x `SIZE` frames.
 fn renderer_at_size(scene: &Scene) -> (Renderer, super::FrameTargets) {
-    let renderer = Renderer::new(&super::tests::gpu(), scene).expect("renderer");
+    let renderer = Renderer::new(crate::test_gpu::gpu(), scene).expect("renderer");
     let targets = renderer.targets(SIZE, SIZE).expect("targets");
     (renderer, targets)
 }
@@ -159,8 +159,8 @@ fn check(
     dark: u8,
     what: &str,
 ) -> usize {
-    let gpu = super::tests::gpu();
-    let mut renderer = Renderer::new(&gpu, scene).expect("renderer");
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = Renderer::new(gpu, scene).expect("renderer");
     check_with(&mut renderer, video, want, lit, dark, what)
 }
 
@@ -206,6 +206,7 @@ fn lit_level(travel: [f64; 3]) -> u8 {
 
 #[test]
 fn a_box_shadow_lands_where_geometry_puts_it_on_virtual_and_real_floors() {
+    crate::test_gpu::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-shadow-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let floating = Box3 {
@@ -245,6 +246,7 @@ fn a_box_shadow_lands_where_geometry_puts_it_on_virtual_and_real_floors() {
 
 #[test]
 fn grazing_light_gives_no_acne_and_a_standing_box_no_detached_shadow() {
+    crate::test_gpu::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-grazing-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let standing = Box3 {
@@ -281,6 +283,7 @@ fn grazing_light_gives_no_acne_and_a_standing_box_no_detached_shadow() {
 
 #[test]
 fn an_environment_sun_becomes_a_point_basis_light_whose_shadow_falls_on_the_real_floor() {
+    crate::test_gpu::skip_without_gpu!();
     use mrdome_model::sh::EnvironmentMap;
     let dir = std::env::temp_dir().join(format!("mrdome-sun-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -331,8 +334,8 @@ fn an_environment_sun_becomes_a_point_basis_light_whose_shadow_falls_on_the_real
     assert!(cos > 0.9999, "{toward:?} against {sun:?}");
     let travel = sun.map(|c| -c);
     let want = expected(&pose(), floating, travel, 1.0);
-    let gpu = super::tests::gpu();
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let n = check_with(
         &mut renderer,
         Some(GREY),
@@ -477,6 +480,7 @@ fn compare_floor(scene: &Scene, cube: Option<Box3>, margin: f64) -> (u8, usize) 
 
 #[test]
 fn point_and_spot_lights_match_the_f64_light_in_every_hard_case() {
+    crate::test_gpu::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-lights-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let white = [1.0, 1.0, 1.0];
@@ -539,6 +543,7 @@ fn point_and_spot_lights_match_the_f64_light_in_every_hard_case() {
 
 #[test]
 fn spot_and_point_light_shadows_land_where_geometry_puts_them() {
+    crate::test_gpu::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-cube-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let floating = Box3 {
@@ -574,6 +579,7 @@ fn spot_and_point_light_shadows_land_where_geometry_puts_them() {
 
 #[test]
 fn a_frame_of_the_bunny_under_three_lights_matches_the_ray_traced_reference() {
+    crate::test_gpu::skip_without_gpu!();
     use mrdome_model::raytrace::{Reference, compare};
     let dir = std::env::temp_dir().join(format!("mrdome-trace-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -609,8 +615,8 @@ fn a_frame_of_the_bunny_under_three_lights_matches_the_ray_traced_reference() {
     let size = 256;
     let k = Intrinsics::from_vertical_fov(size, size, 50.0);
     let view = Pose::look_at([0.3, 2.2, 2.4], [0.2, 0.3, 0.0], k).expect("pose");
-    let gpu = super::tests::gpu();
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let mut targets = renderer.targets(size, size).expect("targets");
     let mut out = Vec::new();
     renderer
@@ -636,6 +642,7 @@ fn a_frame_of_the_bunny_under_three_lights_matches_the_ray_traced_reference() {
 
 #[test]
 fn a_virtual_spot_adds_its_light_to_the_real_floor_except_in_the_box_shadow() {
+    crate::test_gpu::skip_without_gpu!();
     use mrdome_model::color::decode_srgb8;
     let dir = std::env::temp_dir().join(format!("mrdome-virtual-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -729,6 +736,7 @@ fn a_virtual_spot_adds_its_light_to_the_real_floor_except_in_the_box_shadow() {
 
 #[test]
 fn the_fire_lights_the_real_floor_flickers_and_is_the_same_fire_at_the_same_moment() {
+    crate::test_gpu::skip_without_gpu!();
     let scene =
         Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/fire.json"))
             .expect("fire scene");
@@ -736,8 +744,8 @@ fn the_fire_lights_the_real_floor_flickers_and_is_the_same_fire_at_the_same_mome
     // Its light is `groups` virtual point lights, after the scene's own.
     assert_eq!(scene.lights.len(), settings.groups);
     assert!(scene.lights.iter().all(|l| !l.real && !l.shadows));
-    let gpu = super::tests::gpu();
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let (w, h) = (320, 180);
     let mut targets = renderer.targets(w, h).expect("targets");
     let view = scene.default_pose(w, h);
@@ -777,7 +785,7 @@ fn the_fire_lights_the_real_floor_flickers_and_is_the_same_fire_at_the_same_mome
     let later = frame(&mut renderer, 0.5);
     assert!(later != first, "the fire moves");
     // The same moment in another renderer (another server, another test): the same frame.
-    let mut twin = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut twin = Renderer::new(gpu, &scene).expect("renderer");
     let again = frame(&mut twin, 0.0);
     assert!(again == first, "the same fire at the same moment");
 }
@@ -839,6 +847,7 @@ fn body_blocks(
 
 #[test]
 fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_light() {
+    crate::test_gpu::skip_without_gpu!();
     use super::Imposter;
     use super::imposter_pass::BODY_LAYER;
     use mrdome_model::imposter::Card;
@@ -990,6 +999,7 @@ fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_
 
 #[test]
 fn people_moving_redraw_the_maps_at_most_people_hz_times_a_second() {
+    crate::test_gpu::skip_without_gpu!();
     use super::Imposter;
     use super::imposter_pass::BODY_LAYER;
     use mrdome_model::imposter::Card;
@@ -1086,6 +1096,7 @@ fn dark_in(
 
 #[test]
 fn a_new_silhouette_redraws_the_maps_holding_its_card_and_no_others() {
+    crate::test_gpu::skip_without_gpu!();
     use super::{Frame, TransferRequest};
     use super::{Imposter, People};
     use mrdome_model::chroma_key::{KeyParams, Keyer};
@@ -1149,6 +1160,7 @@ fn a_new_silhouette_redraws_the_maps_holding_its_card_and_no_others() {
 
 #[test]
 fn after_a_failed_frame_the_next_one_draws_every_map_again() {
+    crate::test_gpu::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-forget-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let lights = serde_json::json!([

@@ -1,13 +1,14 @@
 //! GPU tests on the real device (lavapipe on CPU-only hosts). Few and small: lavapipe shares
 //! the machine's cores with every other test.
 
+use mrdome_model::rng::SplitMix64;
 use std::path::{Path, PathBuf};
 
 use mrdome_protocol::{Intrinsics, Pose};
 
 use super::frame::{Frame, RenderSource};
 use super::projection::PixelRect;
-use super::{FrameTargets, Gpu, RenderError, Renderer, TransferRequest};
+use super::{FrameTargets, RenderError, Renderer, TransferRequest};
 use mrdome_model::color::composite_pixel;
 use mrdome_model::scene::Scene;
 
@@ -15,33 +16,8 @@ pub(super) fn scenes_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes")
 }
 
-pub(super) fn gpu() -> Gpu {
-    Gpu::new_headless().expect("a GPU adapter (lavapipe on CPU-only hosts)")
-}
-
 pub(super) fn demo_scene() -> Scene {
     Scene::load(&scenes_dir().join("demo-dome.json")).expect("the demo scene loads")
-}
-
-/// SplitMix64: deterministic test data without a dependency.
-pub(super) struct Rng(pub u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: u64) -> u64 {
-        self.next() % n
-    }
-
-    pub fn bytes(&mut self, len: usize) -> Vec<u8> {
-        (0..len).map(|_| self.next() as u8).collect()
-    }
 }
 
 fn f16_to_f64(bits: u16) -> f64 {
@@ -135,9 +111,10 @@ fn assert_matches_reference(video: &[u8], render: &[[f64; 4]], out: &[u8]) {
 
 #[test]
 fn composite_matches_f64_reference_on_random_frames() {
-    let gpu = gpu();
-    let mut renderer = Renderer::new(&gpu, &demo_scene()).expect("renderer");
-    let mut rng = Rng(0x5eed_0001);
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = Renderer::new(gpu, &demo_scene()).expect("renderer");
+    let mut rng = SplitMix64::new(0x5eed_0001);
     for (w, h) in [(641, 359), (1, 1)] {
         let mut targets = renderer.targets(w, h).expect("targets");
         let pixels = (w * h) as usize;
@@ -146,12 +123,12 @@ fn composite_matches_f64_reference_on_random_frames() {
         let mut halves = Vec::with_capacity(pixels * 4);
         for _ in 0..pixels {
             for _ in 0..3 {
-                halves.push(rng.below(0x4401) as u16);
+                halves.push((rng.next_u64() % 0x4401) as u16);
             }
-            halves.push(match rng.below(3) {
+            halves.push(match rng.next_u64() % 3 {
                 0 => 0,
                 1 => 0x3c00,
-                _ => rng.below(0x3c01) as u16,
+                _ => (rng.next_u64() % 0x3c01) as u16,
             });
         }
         let colour = &targets.scene.as_ref().expect("mesh pass").colour.texture;
@@ -197,15 +174,16 @@ fn composite_matches_f64_reference_on_random_frames() {
 
 #[test]
 fn empty_scene_returns_video_unchanged_and_backdrop_without_video() {
-    let gpu = gpu();
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
     let scene = Scene::from_json_str(
         r##"{"name": "empty", "backdrop_srgb": "#3a3f4a"}"##,
         &scenes_dir(),
     )
     .expect("empty scene");
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     assert!(!renderer.has_mesh_pass());
-    let mut rng = Rng(0x5eed_0002);
+    let mut rng = SplitMix64::new(0x5eed_0002);
     let mut out = Vec::new();
     for (w, h) in [(641, 359), (1, 1)] {
         let mut targets = renderer.targets(w, h).expect("targets");
@@ -231,9 +209,10 @@ fn empty_scene_returns_video_unchanged_and_backdrop_without_video() {
 
 #[test]
 fn demo_bunny_lands_where_the_pose_projects_it() {
-    let gpu = gpu();
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
     let scene = demo_scene();
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let (w, h) = (640, 480);
     let mut targets = renderer.targets(w, h).expect("targets");
     // An orbit position a synthetic client uses, with an off-centre principal point.
@@ -345,7 +324,8 @@ fn reference_coverage(scene: &Scene, pose: &Pose, w: u32, h: u32) -> Vec<bool> {
 
 #[test]
 fn hard_cases_give_finite_pixels_or_clear_errors() {
-    let gpu = gpu();
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
     let demo = demo_scene();
     let (w, h) = (96, 72);
     let finite = |renderer: &Renderer, targets: &FrameTargets| {
@@ -372,7 +352,7 @@ fn hard_cases_give_finite_pixels_or_clear_errors() {
         demo.meshes[0].transform.scale,
     );
     let scene = Scene::from_json_str(&json, &scenes_dir()).expect("hard scene");
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let mut targets = renderer.targets(w, h).expect("targets");
     let mut out = Vec::new();
     renderer
@@ -447,9 +427,10 @@ pub(super) fn quad_obj(normal: [f64; 3]) -> String {
 
 #[test]
 fn environment_light_matches_equation_13_and_band_convolution() {
+    crate::test_gpu::skip_without_gpu!();
     use mrdome_model::sh::GRACE_CATHEDRAL as GRACE;
     use mrdome_model::sh::{ShCoefficients, irradiance, irradiance_eq13};
-    let gpu = gpu();
+    let gpu = crate::test_gpu::gpu();
     let dir = std::env::temp_dir().join(format!("mrdome-env-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     // Order 3 adds odd-band coefficients, whose irradiance is zero (A_3 = 0): the GPU must
@@ -474,7 +455,7 @@ fn environment_light_matches_equation_13_and_band_convolution() {
             "environment": {"coefficients": coefficients, "order": order, "transfer_samples": 0},
         });
         let scene = Scene::from_json_str(&json.to_string(), &dir).expect("scene");
-        let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+        let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
         let (w, h) = (32, 32);
         let mut targets = renderer.targets(w, h).expect("targets");
         // Looking straight down the normal; `look_at` needs the view off the vertical, so aim
@@ -511,9 +492,10 @@ fn environment_light_matches_equation_13_and_band_convolution() {
 
 #[test]
 fn precomputed_transfer_lights_each_vertex_by_a_dot_product() {
+    crate::test_gpu::skip_without_gpu!();
     use mrdome_model::sh::GRACE_CATHEDRAL as GRACE;
     use mrdome_model::sh::{ShCoefficients, irradiance_eq13};
-    let gpu = gpu();
+    let gpu = crate::test_gpu::gpu();
     let dir = std::env::temp_dir().join(format!("mrdome-prt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     std::fs::write(dir.join("quad.obj"), quad_obj([0.0, 1.0, 0.0])).expect("write quad");
@@ -531,7 +513,7 @@ fn precomputed_transfer_lights_each_vertex_by_a_dot_product() {
     let cpu: Vec<[f64; 3]> = (0..4)
         .map(|i| transfer.radiance(i, &lighting, [1.0; 3]))
         .collect();
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let (w, h) = (32, 32);
     let mut targets = renderer.targets(w, h).expect("targets");
     let pose = Pose::look_at(
@@ -568,12 +550,13 @@ fn precomputed_transfer_lights_each_vertex_by_a_dot_product() {
 
 #[test]
 fn the_bunny_shadows_the_real_table_by_the_transfer_ratio() {
+    crate::test_gpu::skip_without_gpu!();
     use mrdome_model::color::{decode_srgb8, encode_srgb8};
-    let gpu = gpu();
+    let gpu = crate::test_gpu::gpu();
     let scene = Scene::load(&scenes_dir().join("bunny-table.json")).expect("bunny-table scene");
     let env = scene.environment.as_ref().expect("environment");
     let shadow = &env.phantom_shadows[0];
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let (w, h) = (320, 180);
     let mut targets = renderer.targets(w, h).expect("targets");
     let pose = scene.default_pose(w, h);
@@ -649,19 +632,20 @@ fn the_bunny_shadows_the_real_table_by_the_transfer_ratio() {
 
 #[test]
 fn a_frame_without_a_key_colour_after_a_keyed_one_shows_only_itself() {
+    crate::test_gpu::skip_without_gpu!();
     // In a scene that keys, a frame without a key colour (the CLI's, a benchmark's) is copied
     // where the composite and the statistics read keyed frames. Nothing of the keyed frame
     // before it may remain, whether the keyed rows are padded (641 wide) or not (64).
-    let gpu = gpu();
+    let gpu = crate::test_gpu::gpu();
     let scene = demo_scene();
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let keyer = mrdome_model::chroma_key::Keyer::new(
         mrdome_protocol::KeyColor::new(0, 255, 0),
         mrdome_model::chroma_key::KeyParams::default(),
     )
     .expect("keyer");
     let transfer = TransferRequest::from_settings(&Default::default());
-    let mut rng = Rng(0x5eed_0003);
+    let mut rng = SplitMix64::new(0x5eed_0003);
     for (w, h) in [(641, 359), (64, 48)] {
         let pose = scene.default_pose(w, h);
         let keyed_video = rng.bytes((w * h * 4) as usize);

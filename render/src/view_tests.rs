@@ -5,9 +5,10 @@ use mrdome_protocol::{KeyColor, Pose};
 
 use super::frame::{Frame, People};
 use super::projection::cube_faces;
-use super::tests::{Rng, demo_scene, gpu, scenes_dir};
+use super::tests::{demo_scene, scenes_dir};
 use super::{FrameTargets, Renderer, TransferRequest};
 use mrdome_model::chroma_key::{KeyParams, Keyer};
+use mrdome_model::rng::SplitMix64;
 use mrdome_model::scene::Scene;
 
 const W: u32 = 80;
@@ -36,7 +37,7 @@ struct Sequence {
 
 impl Sequence {
     fn new(scene: Scene, seed: u64) -> Self {
-        let mut rng = Rng(seed);
+        let mut rng = SplitMix64::new(seed);
         Sequence {
             keyed: scene.keying.enabled,
             videos: (0..FRAMES)
@@ -71,7 +72,8 @@ impl Sequence {
 
 #[test]
 fn two_scenes_rendered_alternately_on_one_device_match_each_rendered_alone() {
-    let gpu = gpu();
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
     let load = |name: &str| Scene::load(&scenes_dir().join(name)).expect("scene loads");
     let sequences = [
         Sequence::new(demo_scene(), 0x5eed_0101),
@@ -82,7 +84,7 @@ fn two_scenes_rendered_alternately_on_one_device_match_each_rendered_alone() {
     let alone: Vec<Vec<_>> = sequences
         .iter()
         .map(|s| {
-            let mut renderer = Renderer::new(&gpu, &s.scene).expect("renderer");
+            let mut renderer = Renderer::new(gpu, &s.scene).expect("renderer");
             let mut targets = renderer.targets(W, H).expect("targets");
             (0..FRAMES)
                 .map(|i| s.frame(&mut renderer, &mut targets, i))
@@ -93,7 +95,7 @@ fn two_scenes_rendered_alternately_on_one_device_match_each_rendered_alone() {
     let mut renderers: Vec<(Renderer, FrameTargets)> = sequences
         .iter()
         .map(|s| {
-            let renderer = Renderer::new(&gpu, &s.scene).expect("renderer");
+            let renderer = Renderer::new(gpu, &s.scene).expect("renderer");
             let targets = renderer.targets(W, H).expect("targets");
             (renderer, targets)
         })
@@ -118,12 +120,13 @@ fn two_scenes_rendered_alternately_on_one_device_match_each_rendered_alone() {
 
 #[test]
 fn a_cube_of_six_cameras_matches_six_pinhole_renders() {
+    crate::test_gpu::skip_without_gpu!();
     const SIZE: u32 = 48;
-    let gpu = gpu();
+    let gpu = crate::test_gpu::gpu();
     let scene = demo_scene();
     // Beside the bunny: it fills part of two faces, the others see the backdrop or the video.
     let faces = cube_faces([0.55, 0.4, 0.55], SIZE);
-    let mut rng = Rng(0x5eed_0201);
+    let mut rng = SplitMix64::new(0x5eed_0201);
     let videos: Vec<Vec<u8>> = (0..faces.len())
         .map(|_| rng.bytes((SIZE * SIZE * 4) as usize))
         .collect();
@@ -143,7 +146,7 @@ fn a_cube_of_six_cameras_matches_six_pinhole_renders() {
                 transfer: if with_video { &transfer } else { &off },
             })
             .collect();
-        let mut cube = Renderer::new(&gpu, &scene).expect("renderer");
+        let mut cube = Renderer::new(gpu, &scene).expect("renderer");
         let mut targets: Vec<FrameTargets> = (0..faces.len())
             .map(|_| cube.targets(SIZE, SIZE).expect("targets"))
             .collect();
@@ -151,7 +154,7 @@ fn a_cube_of_six_cameras_matches_six_pinhole_renders() {
         let report = cube
             .render_view(&mut targets, &frames, &mut outs)
             .expect("cube view");
-        let mut pinhole = Renderer::new(&gpu, &scene).expect("renderer");
+        let mut pinhole = Renderer::new(gpu, &scene).expect("renderer");
         let mut drawn = 0;
         for (i, frame) in frames.iter().enumerate() {
             let mut targets = pinhole.targets(SIZE, SIZE).expect("targets");
@@ -179,7 +182,7 @@ fn a_cube_of_six_cameras_matches_six_pinhole_renders() {
         assert!(outs.iter().any(|o| *o != outs[0]), "video: {with_video}");
     }
     // A view needs as many targets and outputs as cameras, and at most six.
-    let mut renderer = Renderer::new(&gpu, &scene).expect("renderer");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let mut targets = vec![renderer.targets(SIZE, SIZE).expect("targets")];
     let frame = Frame {
         camera_rgba: None,

@@ -9,17 +9,12 @@
 
 use mrdome_protocol::KeyColor;
 
-use crate::Gpu;
 use crate::key_pass::KeyPass;
 use mrdome_model::chroma_key::synth::{self, Content, SynthSpec, Texture};
 use mrdome_model::chroma_key::{KeyParams, Keyer, data, matte};
 use mrdome_model::codec::JpegCodec;
 
 const AMBIGUOUS: f64 = 1e-4;
-
-fn gpu() -> Gpu {
-    Gpu::new_headless().expect("a GPU adapter (lavapipe on CPU-only hosts)")
-}
 
 /// Keys `rgba` on the GPU and checks it against the reference; returns how many pixels were
 /// excused as ambiguous.
@@ -86,8 +81,9 @@ fn random_frame(seed: u64, width: u32, height: u32) -> Vec<u8> {
 
 #[test]
 fn gpu_key_matches_the_f64_reference_on_real_generated_random_and_tiny_frames() {
-    let gpu = gpu();
-    let pass = KeyPass::new(&gpu).expect("key pipelines");
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let pass = KeyPass::new(gpu).expect("key pipelines");
     let green = Keyer::new(KeyColor::new(0x3a, 0xd2, 0x41), KeyParams::default()).expect("keyer");
 
     let real = data::greenscreen(&data::shared_data_for_tests()).expect("shared test data");
@@ -129,8 +125,9 @@ fn gpu_key_matches_the_f64_reference_on_real_generated_random_and_tiny_frames() 
 
 #[test]
 fn gpu_speck_clean_up_flips_exactly_the_reference_specks_across_word_boundaries() {
-    let gpu = gpu();
-    let pass = KeyPass::new(&gpu).expect("key pipelines");
+    crate::test_gpu::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let pass = KeyPass::new(gpu).expect("key pipelines");
     let key = KeyColor::new(40, 190, 70);
     let params = KeyParams {
         clean_specks: true,

@@ -1,0 +1,53 @@
+//! The GPU the render crate's tests share: one device per test binary, opened on first use.
+//!
+//! Every GPU test starts with `skip_without_gpu!()`. Where no adapter exists it returns early
+//! after one message saying why, unless `MRDOME_REQUIRE_GPU=1` (CI sets it), where a missing
+//! GPU fails every GPU test instead.
+
+use std::io::Write;
+use std::sync::OnceLock;
+
+use crate::Gpu;
+
+static GPU: OnceLock<Option<Gpu>> = OnceLock::new();
+
+/// Whether a missing GPU is a failure (`MRDOME_REQUIRE_GPU=1`) rather than a skip.
+fn required() -> bool {
+    std::env::var("MRDOME_REQUIRE_GPU").is_ok_and(|v| v == "1")
+}
+
+/// The shared GPU, or `None` where there is none and none is required.
+///
+/// # Panics
+/// With `MRDOME_REQUIRE_GPU=1` and no GPU.
+pub(crate) fn shared() -> Option<&'static Gpu> {
+    GPU.get_or_init(|| match Gpu::new_headless() {
+        Ok(gpu) => Some(gpu),
+        Err(err) if required() => panic!("MRDOME_REQUIRE_GPU=1, but no GPU opens: {err}"),
+        Err(err) => {
+            // Straight to stderr: the test harness captures eprintln! of tests that pass.
+            let _ = writeln!(
+                std::io::stderr(),
+                "skipping the GPU tests: no GPU opens ({err}); install Mesa's lavapipe \
+                 (deploy/install-deps.sh), or set MRDOME_REQUIRE_GPU=1 to fail instead"
+            );
+            None
+        }
+    })
+    .as_ref()
+}
+
+/// The shared GPU, for a test that began with `skip_without_gpu!()`.
+pub(crate) fn gpu() -> &'static Gpu {
+    shared().expect("a GPU test begins with skip_without_gpu!()")
+}
+
+/// Returns from the test early where there is no GPU and none is required.
+macro_rules! skip_without_gpu {
+    () => {
+        if $crate::test_gpu::shared().is_none() {
+            return;
+        }
+    };
+}
+pub(crate) use skip_without_gpu;
