@@ -117,6 +117,11 @@ impl UserFrames {
     pub fn take(&self) -> Option<PendingFrame> {
         lock(&self.slot).take()
     }
+
+    /// Puts `frame` in the slot; returns the older frame it replaced, if any.
+    pub fn put(&self, frame: PendingFrame) -> Option<PendingFrame> {
+        lock(&self.slot).replace(frame)
+    }
 }
 
 /// A unit of work for the render thread.
@@ -150,10 +155,7 @@ impl FrameQueue {
     /// Puts `frame` in the user's slot. Returns the older frame it replaced, if any, so the
     /// caller can count the drop. Never blocks on rendering.
     pub fn submit(&self, user: &Arc<UserFrames>, frame: PendingFrame) -> Option<PendingFrame> {
-        let replaced = {
-            let mut slot = lock(&user.slot);
-            slot.replace(frame)
-        };
+        let replaced = user.put(frame);
         // Only an empty-to-full transition queues the user: a replaced frame already has its
         // job in the queue. The render thread tolerates a job whose slot was emptied meanwhile.
         if replaced.is_none() {
@@ -217,6 +219,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::clock::{Clock, SystemClock};
     use mrdome_protocol::{Intrinsics, PixelFormat, Pose};
 
     fn frame(sequence: u64) -> PendingFrame {
@@ -236,7 +239,7 @@ mod tests {
                 payload_len: 64,
             },
             payload: Bytes::from(vec![0u8; 64]),
-            received_at: Instant::now(),
+            received_at: SystemClock.now(),
             color_transfer: ColorTransferSettings::default(),
             keyer: mrdome_model::chroma_key::Keyer::new(
                 mrdome_protocol::KeyColor::new(0, 255, 0),

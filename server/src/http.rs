@@ -1,17 +1,22 @@
 //! The HTTP surface: `/ws` (the session WebSocket), `/healthz` (the process is up), `/readyz`
 //! (the render device and scene are up), `/metrics` (Prometheus text). Built from explicit
-//! state so tests can drive it.
+//! state so tests can drive it. [`WebSocketTransport`] adapts axum's WebSocket to the session's
+//! [`Transport`](crate::transport::Transport).
 
+use std::pin::Pin;
 use std::sync::Arc;
+use std::task::{Context, Poll};
 
 use axum::Router;
 use axum::extract::State;
-use axum::extract::ws::WebSocketUpgrade;
+use axum::extract::ws::{self, WebSocket, WebSocketUpgrade};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
+use futures_util::{Sink, Stream};
 
 use crate::state::ServerState;
+use crate::transport::{CloseFrame, Message};
 
 pub fn app(state: Arc<ServerState>) -> Router {
     Router::new()
@@ -31,7 +36,75 @@ async fn ws(State(state): State<Arc<ServerState>>, upgrade: WebSocketUpgrade) ->
     upgrade
         .max_message_size(max_message)
         .max_frame_size(max_message)
-        .on_upgrade(move |socket| tracker.track_future(crate::session::run(socket, state)))
+        .on_upgrade(move |socket| {
+            let render = Arc::clone(&state);
+            tracker.track_future(crate::session::run(
+                WebSocketTransport(socket),
+                state,
+                move || render.render_queue(),
+            ))
+        })
+}
+
+/// axum's WebSocket as a session transport. Payloads move between the two message types;
+/// only a received text message (JSON, never a frame) is copied.
+#[derive(Debug)]
+pub struct WebSocketTransport(pub WebSocket);
+
+fn from_axum(message: ws::Message) -> Message {
+    match message {
+        ws::Message::Text(text) => Message::Text(text.as_str().to_owned()),
+        ws::Message::Binary(bytes) => Message::Binary(bytes),
+        ws::Message::Ping(bytes) => Message::Ping(bytes),
+        ws::Message::Pong(bytes) => Message::Pong(bytes),
+        ws::Message::Close(frame) => Message::Close(frame.map(|f| CloseFrame {
+            code: f.code,
+            reason: f.reason.as_str().to_owned(),
+        })),
+    }
+}
+
+fn to_axum(message: Message) -> ws::Message {
+    match message {
+        Message::Text(text) => ws::Message::Text(text.into()),
+        Message::Binary(bytes) => ws::Message::Binary(bytes),
+        Message::Ping(bytes) => ws::Message::Ping(bytes),
+        Message::Pong(bytes) => ws::Message::Pong(bytes),
+        Message::Close(frame) => ws::Message::Close(frame.map(|f| ws::CloseFrame {
+            code: f.code,
+            reason: f.reason.into(),
+        })),
+    }
+}
+
+impl Stream for WebSocketTransport {
+    type Item = Result<Message, axum::Error>;
+
+    fn poll_next(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Self::Item>> {
+        Pin::new(&mut self.0)
+            .poll_next(cx)
+            .map(|next| next.map(|received| received.map(from_axum)))
+    }
+}
+
+impl Sink<Message> for WebSocketTransport {
+    type Error = axum::Error;
+
+    fn poll_ready(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        Pin::new(&mut self.0).poll_ready(cx)
+    }
+
+    fn start_send(mut self: Pin<&mut Self>, message: Message) -> Result<(), Self::Error> {
+        Pin::new(&mut self.0).start_send(to_axum(message))
+    }
+
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        Pin::new(&mut self.0).poll_flush(cx)
+    }
+
+    fn poll_close(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        Pin::new(&mut self.0).poll_close(cx)
+    }
 }
 
 async fn healthz() -> &'static str {

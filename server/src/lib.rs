@@ -1,16 +1,19 @@
 //! mrdome's serving layer: dome sessions over WebSocket, the HTTP endpoints, per-user frame
 //! slots, the render thread that owns the GPU, configuration and metrics.
 //!
-//! Data flow for one camera frame: [`session`] reads it off the user's WebSocket and validates
-//! it, [`frame_slot`] keeps only the newest unprocessed frame per user and queues users in order
-//! of arrival, the [`render_thread`] (the only owner of the wgpu device) decodes, renders with
-//! `mrdome_render`, reads back, and hands the RGBA result to the session, which encodes it off
-//! the async runtime and sends it. [`http`] builds the router; [`server::run`] serves it until
-//! shutdown.
+//! Data flow for one camera frame: [`session`] reads it off the user's [`transport`] (the
+//! WebSocket) and validates it, and hands it to the render [`backend`]: [`frame_slot`] keeps
+//! only the newest unprocessed frame per user and queues users in order of arrival, the
+//! [`render_thread`] (the only owner of the wgpu device) decodes, renders with `mrdome_render`,
+//! reads back, and hands the RGBA result to the session, which encodes it off the async runtime
+//! and sends it. [`http`] builds the router; [`server::run`] serves it until shutdown. Every
+//! reading of the time goes through the state's [`clock`].
 //!
 //! May depend on: the protocol, the models (`mrdome-model`) and the renderer (`mrdome-render`).
 //! May not depend on: the tools (`mrdome`: the CLI, benchmarks, load generator and plots).
 
+pub mod backend;
+pub mod clock;
 pub mod config;
 pub mod frame_slot;
 pub mod http;
@@ -20,3 +23,4 @@ pub mod render_thread;
 pub mod server;
 pub mod session;
 pub mod state;
+pub mod transport;

@@ -178,6 +178,7 @@ impl Dome {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::clock::{Clock, SystemClock};
     use mrdome_protocol::Intrinsics;
 
     fn looking(from: [f32; 3], at: [f32; 3]) -> Pose {
@@ -192,7 +193,7 @@ mod tests {
         // Cid stands behind Ann and to the side, also looking at Bob: Ann's camera is nearer.
         let cid = looking([3.0, 1.6, 5.0], [0.0, 1.0, -3.0]);
         let tracked = [(1, ann), (2, bob), (3, cid)];
-        let now = Instant::now();
+        let now = SystemClock.now();
         let size = (320, 240);
         let a = dome.frame(1, &ann, size, &tracked, now);
         let bob_layer = a
@@ -240,7 +241,7 @@ mod tests {
         let mut dome = Dome::new(0.0);
         let ann = looking([0.0, 1.6, 3.0], [0.0, 1.0, -3.0]);
         let bob = looking([0.0, 1.6, -3.0], [0.0, 1.0, 3.0]);
-        let t0 = Instant::now();
+        let t0 = SystemClock.now();
         let a = dome.frame(1, &ann, (320, 240), &[(1, ann), (2, bob)], t0);
         assert_eq!(a.captures.len(), 1);
         let layer = a.captures[0].layer;

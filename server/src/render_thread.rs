@@ -13,6 +13,8 @@ use std::sync::mpsc as std_mpsc;
 use std::thread::JoinHandle;
 use std::time::Instant;
 
+use crate::clock::Clock;
+
 use mrdome_protocol::{ErrorCode, PixelFormat};
 use tokio::sync::mpsc::error::TrySendError;
 
@@ -49,7 +51,8 @@ pub struct RenderService {
 }
 
 impl RenderService {
-    /// Starts the render thread and waits until its device and pipelines are up.
+    /// Starts the render thread and waits until its device and pipelines are up. The thread
+    /// reads the time from `clock`.
     ///
     /// # Errors
     /// When no adapter is found or the scene cannot be uploaded.
@@ -59,6 +62,7 @@ impl RenderService {
         tracked: TrackedPoses,
         environment: Arc<EnvironmentFeed>,
         lights: Arc<SceneLights>,
+        clock: Arc<dyn Clock>,
     ) -> anyhow::Result<(Self, DeviceSummary)> {
         let queue = FrameQueue::new();
         let (ready_tx, ready_rx) = std_mpsc::sync_channel(1);
@@ -83,7 +87,7 @@ impl RenderService {
                         if ready_tx.send(Ok(summary)).is_ok() {
                             let dome = Dome::new(scene.floor_y);
                             let live = LiveEnvironment::new(&scene, environment);
-                            RenderLoop::new(renderer, metrics, dome, tracked, live, lights)
+                            RenderLoop::new(renderer, metrics, dome, tracked, live, lights, clock)
                                 .run(&thread_queue);
                         }
                     }
@@ -194,6 +198,8 @@ struct RenderLoop {
     /// The lights users control, and the version last drawn.
     lights: Arc<SceneLights>,
     lights_seen: u64,
+    /// Where the frame times, the light's smoothing and the people's ages come from.
+    clock: Arc<dyn Clock>,
     /// The fire's clock: its flames are a function of the time since the thread started.
     started: Instant,
 }
@@ -206,6 +212,7 @@ impl RenderLoop {
         tracked: TrackedPoses,
         environment: Option<LiveEnvironment>,
         lights: Arc<SceneLights>,
+        clock: Arc<dyn Clock>,
     ) -> Self {
         Self {
             renderer,
@@ -216,7 +223,8 @@ impl RenderLoop {
             environment,
             lights,
             lights_seen: 0,
-            started: Instant::now(),
+            started: clock.now(),
+            clock,
         }
     }
 
@@ -278,7 +286,7 @@ impl RenderLoop {
             message,
         };
         let mut stages = StageTimes {
-            queue: received_at.elapsed(),
+            queue: self.clock.since(received_at),
             ..StageTimes::default()
         };
 
@@ -297,7 +305,7 @@ impl RenderLoop {
             },
         };
 
-        let started = Instant::now();
+        let started = self.clock.now();
         let camera: &[u8] = match header.format {
             PixelFormat::Rgba8 => &payload,
             PixelFormat::Jpeg => {
@@ -312,7 +320,7 @@ impl RenderLoop {
                 &state.decoded
             }
         };
-        stages.decode = started.elapsed();
+        stages.decode = self.clock.since(started);
 
         let size = (header.width, header.height);
         if state.targets.as_ref().is_none_or(|t| t.size() != size) {
@@ -337,7 +345,7 @@ impl RenderLoop {
         };
         let transfer = state.color.request(&color_transfer, time);
         if let Some(live) = &mut self.environment {
-            live.update(&mut self.renderer, Instant::now());
+            live.update(&mut self.renderer, self.clock.now());
         }
         if let Some(lights) = self.lights.newer_than(&mut self.lights_seen)
             && let Err(err) = self.renderer.set_scene_lights(&lights)
@@ -346,14 +354,14 @@ impl RenderLoop {
         }
         if let Err(err) = self
             .renderer
-            .advance_fire(self.started.elapsed().as_secs_f64())
+            .advance_fire(self.clock.since(self.started).as_secs_f64())
         {
             tracing::error!(cause = %err, "cannot move the fire");
         }
         let tracked = (self.tracked)();
         let people = self
             .dome
-            .frame(user, &header.pose, size, &tracked, Instant::now());
+            .frame(user, &header.pose, size, &tracked, self.clock.now());
         let frame = Frame {
             camera_rgba: Some(camera),
             pose: &header.pose,

@@ -8,12 +8,11 @@ use std::sync::Arc;
 
 use tokio::net::TcpListener;
 
+use crate::clock::{Clock, SystemClock};
 use crate::config::Config;
 use crate::metrics::Metrics;
 use crate::render_thread::{RenderService, TrackedPoses};
 use crate::state::ServerState;
-use mrdome_model::lights::SceneLights;
-use mrdome_model::raytrace::Picker;
 use mrdome_model::scene::Scene;
 
 /// Serves `listener` until `shutdown` resolves, then closes every session and stops rendering.
@@ -45,43 +44,7 @@ pub async fn run_with_state(
     scene: Arc<Scene>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    if state
-        .scene_color_transfer
-        .set(scene.color_transfer)
-        .is_err()
-    {
-        tracing::warn!("serving the same state twice: keeping the first scene's colour transfer");
-    }
-    if state.scene_keying.set(scene.keying).is_err() {
-        tracing::warn!("serving the same state twice: keeping the first scene's keying");
-    }
-    let environment_lights = scene
-        .environment
-        .as_ref()
-        .map_or(0, |e| e.point_lights.len());
-    let lights = Arc::new(SceneLights::new(
-        scene.light_specs.clone(),
-        environment_lights,
-    ));
-    if state.lights.set(Arc::clone(&lights)).is_err() {
-        tracing::warn!("serving the same state twice: keeping the first scene's lights");
-    }
-    match Picker::new(&scene) {
-        Ok(picker) => {
-            if state.picker.set(picker).is_err() {
-                tracing::warn!(
-                    "serving the same state twice: keeping the first scene's meshes to pick"
-                );
-            }
-        }
-        Err(err) => {
-            tracing::error!(cause = %err, "cannot build the wand's ray test; pick finds nothing")
-        }
-    }
-    let projection = scene.environment.as_ref().map(|e| e.projection);
-    if state.scene_environment.set(projection).is_err() {
-        tracing::warn!("serving the same state twice: keeping the first scene's environment");
-    }
+    let lights = state.serve_scene(&scene);
     let app = crate::http::app(Arc::clone(&state));
     let stop = state.stop.clone();
     let serve = tokio::spawn(
@@ -99,8 +62,9 @@ pub async fn run_with_state(
     let poses = Arc::clone(&state);
     let tracked: TrackedPoses = Arc::new(move || poses.poses());
     let feed = Arc::clone(&state.environment);
+    let clock = Arc::clone(&state.clock);
     let started = tokio::task::spawn_blocking(move || {
-        RenderService::start(scene, metrics, tracked, feed, lights)
+        RenderService::start(scene, metrics, tracked, feed, lights, clock)
     })
     .await;
     let service = match started {
@@ -210,9 +174,19 @@ pub async fn start(
     config: Config,
     scene: Arc<Scene>,
 ) -> anyhow::Result<RunningServer> {
+    start_with_clock(addr, config, scene, Arc::new(SystemClock)).await
+}
+
+/// [`start`] with a server that reads `clock` (a test's clock that it moves itself).
+pub async fn start_with_clock(
+    addr: SocketAddr,
+    config: Config,
+    scene: Arc<Scene>,
+    clock: Arc<dyn Clock>,
+) -> anyhow::Result<RunningServer> {
     let listener = TcpListener::bind(addr).await?;
     let addr = listener.local_addr()?;
-    let state = ServerState::new(config, Metrics::new());
+    let state = ServerState::with_clock(config, Metrics::new(), clock);
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
     let task = tokio::spawn(run_with_state(
         listener,

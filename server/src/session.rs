@@ -1,29 +1,37 @@
-//! One user's WebSocket session: handshake, validation of every incoming message, submission of
-//! camera frames to the latest-frame slot, and encoding and sending of the rendered frames.
+//! One user's session: handshake, validation of every incoming message, submission of camera
+//! frames to the render side, and encoding and sending of the rendered frames.
 //!
-//! Every error after the handshake is answered with an error message and the session carries on;
-//! nothing a client sends can affect another user's session. Shutdown closes with 1001.
+//! A session runs over any [`Transport`] (the WebSocket, or one in memory) and any
+//! [`RenderBackend`] (the render thread, or a fake one), and reads the time from the state's
+//! clock. Every error after the handshake is answered with an error message and the session
+//! carries on; nothing a client sends can affect another user's session. Shutdown closes with
+//! 1001. Its logs are in a `session` span (the dome session's name) and a `user` span (id and
+//! name) inside it.
 
+use std::fmt;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use axum::body::Bytes;
-use axum::extract::ws::{CloseFrame, Message, WebSocket};
 use mrdome_protocol::{
     CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, EnvironmentFrame,
     ErrorCode, ErrorMessage, Flashlight, Hello, KeySettings, OutputFormat, PROTOCOL_VERSION, Phase,
     PixelFormat, Pose, RenderedFrameHeader, ServerMessage, Welcome,
 };
 use tokio::sync::mpsc;
+use tracing::Instrument;
 
-use crate::frame_slot::{FrameQueue, PendingFrame, UserFrames, UserId};
+use crate::backend::RenderBackend;
+use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::frame_slot::{RenderOutcome, RenderedRgba};
 use crate::metrics::DropReason;
 use crate::state::{ServerState, UserInfo};
-use mrdome_model::chroma_key::{self, KeyParams, Keyer};
-use mrdome_model::codec::JpegCodec;
-use mrdome_model::sh::EnvironmentMap;
+use crate::transport::{CloseFrame, Message, Transport};
+use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
+use mrdome_model::codec::{CodecError, JpegCodec};
+use mrdome_model::lights::SceneLights;
 use mrdome_model::sh::live::Projected;
+use mrdome_model::sh::{EnvironmentMap, ShError};
 
 /// Results the render thread may hold for one user before it drops the next (counted as
 /// `backlog`): one being sent, one ready.
@@ -33,13 +41,124 @@ pub const OUTCOME_CAPACITY: usize = 2;
 /// Lighting needs a few a second; each costs a projection on the blocking pool.
 pub const MAX_ENVIRONMENT_RATE: f32 = 10.0;
 
-/// Serves one upgraded connection until the client leaves, errs fatally, or the server stops.
-pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
-    let mut socket = socket;
-    let Some((hello, keyer, queue, permit)) = handshake(&mut socket, &state).await else {
+/// Why a session could not go on.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// Reading from or writing to the client failed: it has gone.
+    #[error("the connection failed: {0}")]
+    Connection(#[source] Box<dyn std::error::Error + Send + Sync>),
+    /// Work the session handed to the blocking pool panicked or was cancelled.
+    #[error("the {task} task failed: {source}")]
+    Task {
+        task: &'static str,
+        #[source]
+        source: tokio::task::JoinError,
+    },
+    #[error("cannot create a JPEG encoder: {0}")]
+    Encoder(#[source] CodecError),
+    #[error("cannot encode a rendered frame as JPEG: {0}")]
+    Encode(#[source] CodecError),
+    #[error("an encoded frame of {0} bytes is more than its header can describe")]
+    FrameTooLong(usize),
+}
+
+impl SessionError {
+    fn connection(err: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self::Connection(Box::new(err))
+    }
+}
+
+/// Why a session ended.
+#[derive(Debug)]
+pub enum Ended {
+    /// The connection ended without a close (or its read failed).
+    Closed,
+    /// The client closed the connection or said `bye`.
+    Left,
+    /// The server is stopping.
+    ShuttingDown,
+    /// The session could not go on.
+    Failed(SessionError),
+}
+
+impl fmt::Display for Ended {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Ended::Closed => f.write_str("connection closed"),
+            Ended::Left => f.write_str("client said bye"),
+            Ended::ShuttingDown => f.write_str("server shutting down"),
+            Ended::Failed(err) => write!(f, "{err}"),
+        }
+    }
+}
+
+/// Why a change to the lights was not made.
+#[derive(Debug, thiserror::Error)]
+enum LightsError {
+    #[error("the scene's lights are not ready")]
+    NotReady,
+    /// The scene's lights refused the change, for this reason.
+    #[error("{0}")]
+    Refused(String),
+}
+
+/// Why a frame of bare cloth did not calibrate the key (the messages are the client's).
+#[derive(Debug, thiserror::Error)]
+enum CalibrationError {
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+    #[error(transparent)]
+    Key(#[from] KeyError),
+}
+
+/// Whether the session goes on after a message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Step {
+    Continue,
+    Leave,
+}
+
+/// Serves one connection until the client leaves, errs fatally, or the server stops. `render`
+/// gives the render side once it is up; it is asked when the hello has been checked (`None`:
+/// still starting, and the client is told so).
+pub async fn run<T, B>(
+    mut socket: T,
+    state: Arc<ServerState>,
+    render: impl FnOnce() -> Option<Arc<B>>,
+) where
+    T: Transport,
+    B: RenderBackend + ?Sized,
+{
+    let Some(joined) = handshake(&mut socket, &state, render).await else {
         return;
     };
     let id = state.next_user_id();
+    let session = tracing::info_span!("session", session = %joined.hello.session);
+    let user =
+        tracing::info_span!(parent: &session, "user", user = id, name = %joined.hello.user_name);
+    serve_user(socket, state, id, joined).instrument(user).await;
+}
+
+/// A client whose hello was accepted.
+struct Joined<B: ?Sized> {
+    hello: Hello,
+    keyer: Keyer,
+    backend: Arc<B>,
+    permit: tokio::sync::OwnedSemaphorePermit,
+}
+
+/// Welcomes a joined user, serves them, and forgets them when they go.
+async fn serve_user<T, B>(mut socket: T, state: Arc<ServerState>, id: UserId, joined: Joined<B>)
+where
+    T: Transport,
+    B: RenderBackend + ?Sized,
+{
+    let Joined {
+        hello,
+        keyer,
+        backend,
+        permit,
+    } = joined;
     let (outcomes_tx, outcomes_rx) = mpsc::channel(OUTCOME_CAPACITY);
     let frames = UserFrames::new(id, outcomes_tx);
     let welcome = ServerMessage::Welcome(Welcome {
@@ -49,7 +168,8 @@ pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
         limits: state.config.limits,
         output: hello.output,
     });
-    if send_json(&mut socket, &welcome).await.is_err() {
+    if let Err(err) = send_json(&mut socket, &welcome).await {
+        tracing::debug!(cause = %err, "welcome not delivered");
         return;
     }
     state.add_user(
@@ -62,13 +182,14 @@ pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
         },
     );
     state.metrics.users_connected.inc();
-    tracing::info!(user = id, name = %hello.user_name, session = %hello.session, "user joined");
+    tracing::info!("user joined");
 
     let mut session = Session {
         id,
+        socket,
         state: Arc::clone(&state),
         frames,
-        queue: Arc::clone(&queue),
+        backend: Arc::clone(&backend),
         output: hello.output,
         bucket: TokenBucket::new(state.config.limits.max_fps),
         environment_bucket: TokenBucket::new(MAX_ENVIRONMENT_RATE),
@@ -81,30 +202,35 @@ pub async fn run(socket: WebSocket, state: Arc<ServerState>) {
         pose: None,
         flashlight: None,
     };
-    let reason = session.serve(&mut socket, outcomes_rx).await;
-    tracing::info!(user = id, reason, "user left");
+    let ended = session.serve(outcomes_rx).await;
+    if let Ended::Failed(err) = &ended
+        && !matches!(err, SessionError::Connection(_))
+    {
+        tracing::error!(cause = %err, "the session failed");
+    }
+    tracing::info!(reason = %ended, "user left");
 
     if session.flashlight.is_some()
         && let Some(lights) = state.lights()
     {
         lights.remove(&session.flashlight_id()).ok();
     }
-    queue.leave(id);
+    backend.leave(id);
     state.remove_user(id);
     state.metrics.users_connected.dec();
     drop(permit);
 }
 
 /// Waits for and checks the hello. On refusal it has already told the client and closed.
-async fn handshake(
-    socket: &mut WebSocket,
+async fn handshake<T, B>(
+    socket: &mut T,
     state: &ServerState,
-) -> Option<(
-    Hello,
-    Keyer,
-    Arc<FrameQueue>,
-    tokio::sync::OwnedSemaphorePermit,
-)> {
+    render: impl FnOnce() -> Option<Arc<B>>,
+) -> Option<Joined<B>>
+where
+    T: Transport,
+    B: RenderBackend + ?Sized,
+{
     let first = tokio::select! {
         () = state.stop.cancelled() => {
             refuse(socket, ErrorCode::ShuttingDown, "the server is shutting down").await;
@@ -127,7 +253,7 @@ async fn handshake(
         }
     };
     // Parses and checks every field; the protocol version is checked first.
-    let hello = match Hello::from_json(text.as_str()) {
+    let hello = match Hello::from_json(&text) {
         Ok(hello) => hello,
         Err(err) => {
             refuse(socket, err.code(), err.message()).await;
@@ -160,7 +286,7 @@ async fn handshake(
             return None;
         }
     }
-    let Some(queue) = state.render_queue() else {
+    let Some(backend) = render() else {
         let msg = "the renderer is still starting; try again shortly";
         refuse(socket, ErrorCode::Internal, msg).await;
         return None;
@@ -173,14 +299,20 @@ async fn handshake(
         refuse(socket, ErrorCode::ServerFull, &msg).await;
         return None;
     };
-    Some((hello, keyer, queue, permit))
+    Some(Joined {
+        hello,
+        keyer,
+        backend,
+        permit,
+    })
 }
 
-struct Session {
+struct Session<T, B: ?Sized> {
     id: UserId,
+    socket: T,
     state: Arc<ServerState>,
     frames: Arc<UserFrames>,
-    queue: Arc<FrameQueue>,
+    backend: Arc<B>,
     output: OutputFormat,
     bucket: TokenBucket,
     /// Caps environment captures at [`MAX_ENVIRONMENT_RATE`].
@@ -205,58 +337,63 @@ struct Session {
     flashlight: Option<Flashlight>,
 }
 
-impl Session {
+impl<T, B> Session<T, B>
+where
+    T: Transport,
+    B: RenderBackend + ?Sized,
+{
     /// The session's main loop; returns why it ended.
-    async fn serve(
-        &mut self,
-        socket: &mut WebSocket,
-        mut outcomes: mpsc::Receiver<RenderOutcome>,
-    ) -> &'static str {
+    async fn serve(&mut self, mut outcomes: mpsc::Receiver<RenderOutcome>) -> Ended {
         loop {
             tokio::select! {
                 () = self.state.stop.cancelled() => {
-                    close(socket, mrdome_protocol::close::GOING_AWAY, "server shutting down").await;
-                    return "server shutting down";
+                    close(&mut self.socket, mrdome_protocol::close::GOING_AWAY, "server shutting down").await;
+                    return Ended::ShuttingDown;
                 }
-                message = next_message(socket) => {
-                    let Some(message) = message else { return "connection closed" };
-                    match self.on_message(socket, message).await {
-                        Ok(true) => {}
-                        Ok(false) => return "client said bye",
-                        Err(()) => return "send failed",
+                message = self.socket.recv() => {
+                    let message = match message {
+                        Some(Ok(message)) => message,
+                        Some(Err(err)) => {
+                            tracing::debug!(cause = %err, "read failed");
+                            return Ended::Closed;
+                        }
+                        None => return Ended::Closed,
+                    };
+                    match self.on_message(message).await {
+                        Ok(Step::Continue) => {}
+                        Ok(Step::Leave) => return Ended::Left,
+                        Err(err) => return Ended::Failed(err),
                     }
                 }
                 Some(outcome) = outcomes.recv() => {
-                    if self.on_outcome(socket, outcome).await.is_err() {
-                        return "send failed";
+                    if let Err(err) = self.on_outcome(outcome).await {
+                        return Ended::Failed(err);
                     }
                 }
             }
         }
     }
 
-    /// Handles one client message. `Ok(false)` ends the session; `Err` means the socket failed.
-    async fn on_message(&mut self, socket: &mut WebSocket, message: Message) -> Result<bool, ()> {
+    /// Handles one client message; `Err` when the session cannot go on.
+    async fn on_message(&mut self, message: Message) -> Result<Step, SessionError> {
         match message {
             Message::Binary(bytes) if mrdome_protocol::frame::is_environment(&bytes) => {
-                self.on_environment(socket, bytes).await.map(|()| true)
+                self.on_environment(bytes).await.map(|()| Step::Continue)
             }
-            Message::Binary(bytes) => self.on_frame(socket, bytes).await.map(|()| true),
-            Message::Text(text) => self.on_control(socket, text.as_str()).await,
-            Message::Close(_) => Ok(false),
-            // tungstenite answers pings itself.
-            Message::Ping(_) | Message::Pong(_) => Ok(true),
+            Message::Binary(bytes) => self.on_frame(bytes).await.map(|()| Step::Continue),
+            Message::Text(text) => self.on_control(&text).await,
+            Message::Close(_) => Ok(Step::Leave),
+            // The WebSocket layer answers pings itself.
+            Message::Ping(_) | Message::Pong(_) => Ok(Step::Continue),
         }
     }
 
-    async fn on_frame(&mut self, socket: &mut WebSocket, bytes: Bytes) -> Result<(), ()> {
-        let received_at = Instant::now();
+    async fn on_frame(&mut self, bytes: Bytes) -> Result<(), SessionError> {
+        let received_at = self.state.clock.now();
         let header = match CameraFrame::parse(&bytes, &self.state.config.limits) {
             Ok(frame) => frame.header,
             Err(err) => {
-                return self
-                    .send_error(socket, ErrorMessage::for_frame(&err, &bytes))
-                    .await;
+                return self.send_error(ErrorMessage::for_frame(&err, &bytes)).await;
             }
         };
         if !self.bucket.take(received_at) {
@@ -268,7 +405,7 @@ impl Session {
         let header_len = bytes.len() - header.payload_len as usize;
         let payload = bytes.slice(header_len..);
         if std::mem::take(&mut self.calibrate_next) {
-            self.calibrate(socket, &header, payload.clone()).await?;
+            self.calibrate(&header, payload.clone()).await?;
         }
         let frame = PendingFrame {
             header,
@@ -277,32 +414,36 @@ impl Session {
             color_transfer: self.color_transfer,
             keyer: self.keyer,
         };
-        if self.queue.submit(&self.frames, frame).is_some() {
+        if self.backend.submit(&self.frames, frame).is_some() {
             self.state.metrics.dropped(DropReason::Replaced);
         }
         Ok(())
     }
 
-    async fn on_control(&mut self, socket: &mut WebSocket, text: &str) -> Result<bool, ()> {
+    async fn on_control(&mut self, text: &str) -> Result<Step, SessionError> {
         // Parsing validates every field (poses renormalised, output ranges checked).
         let message = match ClientMessage::from_json(text) {
             Ok(m) => m,
             Err(err) => {
                 let error = ErrorMessage::from_protocol_error(&err, Phase::Session);
-                return self.send_error(socket, error).await.map(|()| true);
+                return self.send_error(error).await.map(|()| Step::Continue);
             }
         };
         match message {
             ClientMessage::Pose { pose, .. } => self.moved(pose),
             ClientMessage::SetOutput { output } => {
                 self.output = output;
-                send_json(socket, &ServerMessage::Output { output }).await?;
+                send_json(&mut self.socket, &ServerMessage::Output { output }).await?;
             }
             ClientMessage::SetColorTransfer(update) => {
                 // Already range-checked by the parse; only this session's copy changes.
                 self.color_transfer = self.color_transfer.with(&update);
                 let color_transfer = self.color_transfer;
-                send_json(socket, &ServerMessage::ColorTransfer { color_transfer }).await?;
+                send_json(
+                    &mut self.socket,
+                    &ServerMessage::ColorTransfer { color_transfer },
+                )
+                .await?;
             }
             ClientMessage::SetKey(update) => {
                 // Ranges were checked by the parse; whether the colour can be keyed is checked
@@ -321,27 +462,31 @@ impl Session {
                     Ok(keyer) => {
                         self.keyer = keyer;
                         self.calibrated = false;
-                        self.send_key(socket).await?;
+                        self.send_key().await?;
                     }
                     Err(err) => {
                         let error =
                             ErrorMessage::recoverable(ErrorCode::BadMessage, err.to_string(), None);
-                        self.send_error(socket, error).await?;
+                        self.send_error(error).await?;
                     }
                 }
             }
             ClientMessage::CalibrateKey => self.calibrate_next = true,
             ClientMessage::SetLight { light } => {
-                let changed = self.state.lights().map(|l| l.set(light));
-                self.answer_lights(socket, changed).await?;
+                let changed = self
+                    .lights()
+                    .and_then(|l| l.set(light).map_err(LightsError::Refused));
+                self.answer_lights(changed).await?;
             }
             ClientMessage::RemoveLight { id } => {
-                let changed = self.state.lights().map(|l| l.remove(&id));
-                self.answer_lights(socket, changed).await?;
+                let changed = self
+                    .lights()
+                    .and_then(|l| l.remove(&id).map_err(LightsError::Refused));
+                self.answer_lights(changed).await?;
             }
             ClientMessage::SetFlashlight(flashlight) => {
                 let changed = self.set_flashlight(flashlight.on.then_some(flashlight));
-                self.answer_lights(socket, changed).await?;
+                self.answer_lights(changed).await?;
             }
             ClientMessage::Pick { pixel } => {
                 let hit = self.pose.and_then(|pose| {
@@ -357,54 +502,54 @@ impl Session {
                         "pick needs a pose first: send a camera frame or a pose",
                         None,
                     );
-                    self.send_error(socket, error).await?;
+                    self.send_error(error).await?;
                 } else {
-                    send_json(socket, &ServerMessage::Picked { hit }).await?;
+                    send_json(&mut self.socket, &ServerMessage::Picked { hit }).await?;
                 }
             }
             ClientMessage::Ping { nonce } => {
-                send_json(socket, &ServerMessage::Pong { nonce }).await?
+                send_json(&mut self.socket, &ServerMessage::Pong { nonce }).await?
             }
             ClientMessage::Bye => {
-                close(socket, mrdome_protocol::close::NORMAL, "bye").await;
-                return Ok(false);
+                close(&mut self.socket, mrdome_protocol::close::NORMAL, "bye").await;
+                return Ok(Step::Leave);
             }
             ClientMessage::Hello(_) => {
                 let msg = "already joined: hello is only valid as the first message";
                 let error = ErrorMessage::recoverable(ErrorCode::BadMessage, msg, None);
-                self.send_error(socket, error).await?;
+                self.send_error(error).await?;
             }
         }
-        Ok(true)
+        Ok(Step::Continue)
     }
 
     /// A live environment capture: decoded and projected off the async runtime, published as
     /// the light every view moves toward, and acknowledged with its coefficients. A capture
     /// that cannot be used is refused with the reason; the light stays as it was.
-    async fn on_environment(&mut self, socket: &mut WebSocket, bytes: Bytes) -> Result<(), ()> {
+    async fn on_environment(&mut self, bytes: Bytes) -> Result<(), SessionError> {
         let header = match EnvironmentFrame::parse(&bytes, &self.state.config.limits) {
             Ok(frame) => frame.header,
             Err(err) => {
                 let error = ErrorMessage::recoverable(err.code(), err.to_string(), None);
-                return self.send_error(socket, error).await;
+                return self.send_error(error).await;
             }
         };
         let Some(projection) = self.state.scene_environment() else {
             let message = "this scene has no environment light to update: give it an \
                            `environment` block";
             let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
-            return self.send_error(socket, error).await;
+            return self.send_error(error).await;
         };
-        if !self.environment_bucket.take(Instant::now()) {
+        if !self.environment_bucket.take(self.state.clock.now()) {
             self.state.metrics.dropped(DropReason::RateLimited);
             let message = format!(
                 "environment capture dropped: at most {MAX_ENVIRONMENT_RATE} per second are taken"
             );
             let error = ErrorMessage::recoverable(ErrorCode::RateLimited, message, None);
-            return self.send_error(socket, error).await;
+            return self.send_error(error).await;
         }
         let payload = bytes.slice(bytes.len() - header.payload_len as usize..);
-        let joined = tokio::task::spawn_blocking(move || -> Result<Projected, String> {
+        let joined = tokio::task::spawn_blocking(move || -> Result<Projected, ShError> {
             let frame = EnvironmentFrame {
                 header,
                 payload: &payload,
@@ -412,9 +557,8 @@ impl Session {
             let map = match frame.rgb32f_texels() {
                 Some(texels) => EnvironmentMap::new(header.width, header.height, texels),
                 None => EnvironmentMap::from_hdr_bytes_sized(&payload, header.width, header.height),
-            }
-            .map_err(|e| e.to_string())?;
-            projection.project(&map).map_err(|e| e.to_string())
+            }?;
+            projection.project(&map)
         })
         .await;
         let capture = match joined {
@@ -423,11 +567,13 @@ impl Session {
                 let message =
                     format!("environment capture refused, the light is unchanged: {reason}");
                 let error = ErrorMessage::recoverable(ErrorCode::UndecodableImage, message, None);
-                return self.send_error(socket, error).await;
+                return self.send_error(error).await;
             }
-            Err(_) => {
-                tracing::error!(user = self.id, "environment projection task failed");
-                return Err(());
+            Err(source) => {
+                return Err(SessionError::Task {
+                    task: "environment projection",
+                    source,
+                });
             }
         };
         let radiance = &capture.radiance;
@@ -442,11 +588,10 @@ impl Session {
         };
         self.state.environment.publish(capture);
         tracing::debug!(
-            user = self.id,
             capture_time_us = header.capture_time_us,
             "environment capture published"
         );
-        send_json(socket, &reply).await
+        send_json(&mut self.socket, &reply).await
     }
 
     /// This user's new pose: tracked for the imposters, and their flashlight follows it.
@@ -456,7 +601,7 @@ impl Session {
         if self.flashlight.is_some()
             && let Some(Err(reason)) = self.place_flashlight()
         {
-            tracing::warn!(user = self.id, %reason, "cannot move the flashlight");
+            tracing::warn!(%reason, "cannot move the flashlight");
         }
     }
 
@@ -464,66 +609,74 @@ impl Session {
         format!("flashlight-{}", self.id)
     }
 
+    /// The lights users control (not before serving starts).
+    fn lights(&self) -> Result<&Arc<SceneLights>, LightsError> {
+        self.state.lights().ok_or(LightsError::NotReady)
+    }
+
     /// Puts the flashlight at the user's camera, pointing where they look (`None` until the
     /// first pose, or before serving).
-    fn place_flashlight(&self) -> Option<Result<Vec<mrdome_protocol::LightSpec>, String>> {
+    fn place_flashlight(&self) -> Option<Result<Vec<mrdome_protocol::LightSpec>, LightsError>> {
         let (flashlight, pose, lights) = (self.flashlight?, self.pose?, self.state.lights()?);
         let ahead = pose.rotate_to_world([0.0, 0.0, -1.0]).map(|v| v as f32);
-        Some(lights.set(flashlight.spot(self.flashlight_id(), pose.position, ahead)))
+        let spot = flashlight.spot(self.flashlight_id(), pose.position, ahead);
+        Some(lights.set(spot).map_err(LightsError::Refused))
     }
 
     /// Turns the flashlight on (with these settings) or off; every light now, or why not.
     fn set_flashlight(
         &mut self,
         flashlight: Option<Flashlight>,
-    ) -> Option<Result<Vec<mrdome_protocol::LightSpec>, String>> {
-        let lights = self.state.lights()?;
+    ) -> Result<Vec<mrdome_protocol::LightSpec>, LightsError> {
+        let lights = Arc::clone(self.lights()?);
         let previous = self.flashlight;
         self.flashlight = flashlight;
         match flashlight {
-            None if previous.is_some() => Some(lights.remove(&self.flashlight_id())),
-            None => Some(Ok(lights.current())),
+            None if previous.is_some() => lights
+                .remove(&self.flashlight_id())
+                .map_err(LightsError::Refused),
+            None => Ok(lights.current()),
             Some(_) => match self.place_flashlight() {
                 // No pose yet: it lights up with the first one.
-                None => Some(Ok(lights.current())),
+                None => Ok(lights.current()),
                 Some(Err(reason)) => {
                     self.flashlight = previous;
-                    Some(Err(reason))
+                    Err(reason)
                 }
-                done => done,
+                Some(Ok(all)) => Ok(all),
             },
         }
     }
 
-    /// Answers `set_light` or `remove_light`: every light now, or why nothing changed.
+    /// Answers `set_light`, `remove_light` or `set_flashlight`: every light now, or why nothing
+    /// changed.
     async fn answer_lights(
         &mut self,
-        socket: &mut WebSocket,
-        changed: Option<Result<Vec<mrdome_protocol::LightSpec>, String>>,
-    ) -> Result<(), ()> {
+        changed: Result<Vec<mrdome_protocol::LightSpec>, LightsError>,
+    ) -> Result<(), SessionError> {
         match changed {
-            Some(Ok(lights)) => {
-                tracing::info!(user = self.id, count = lights.len(), "lights changed");
-                send_json(socket, &ServerMessage::Lights { lights }).await
+            Ok(lights) => {
+                tracing::info!(count = lights.len(), "lights changed");
+                send_json(&mut self.socket, &ServerMessage::Lights { lights }).await
             }
-            Some(Err(reason)) => {
+            Err(LightsError::Refused(reason)) => {
                 let message = format!("the lights are unchanged: {reason}");
                 let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
-                self.send_error(socket, error).await
+                self.send_error(error).await
             }
-            None => {
+            Err(LightsError::NotReady) => {
                 let error = ErrorMessage::recoverable(
                     ErrorCode::Internal,
                     "the scene's lights are not ready",
                     None,
                 );
-                self.send_error(socket, error).await
+                self.send_error(error).await
             }
         }
     }
 
     /// Records the key now in force and tells the client.
-    async fn send_key(&mut self, socket: &mut WebSocket) -> Result<(), ()> {
+    async fn send_key(&mut self) -> Result<(), SessionError> {
         self.state.set_key_color(self.id, self.keyer.color());
         let p = self.keyer.params();
         let key = KeySettings {
@@ -533,7 +686,7 @@ impl Session {
             despill: p.despill as f32,
             calibrated: self.calibrated,
         };
-        send_json(socket, &ServerMessage::Key { key }).await
+        send_json(&mut self.socket, &ServerMessage::Key { key }).await
     }
 
     /// Estimates the key colour and similarity from `payload`, a frame of bare cloth, off the
@@ -541,85 +694,76 @@ impl Session {
     /// key stays).
     async fn calibrate(
         &mut self,
-        socket: &mut WebSocket,
         header: &CameraFrameHeader,
         payload: Bytes,
-    ) -> Result<(), ()> {
+    ) -> Result<(), SessionError> {
         let (width, height, format) = (header.width, header.height, header.format);
         let base = *self.keyer.params();
         let sequence = header.sequence;
-        let joined = tokio::task::spawn_blocking(move || -> Result<Keyer, String> {
+        let joined = tokio::task::spawn_blocking(move || -> Result<Keyer, CalibrationError> {
             let decoded;
             let rgba: &[u8] = match format {
                 PixelFormat::Rgba8 => &payload,
                 PixelFormat::Jpeg => {
-                    let mut codec = JpegCodec::new().map_err(|e| e.to_string())?;
+                    let mut codec = JpegCodec::new()?;
                     let mut out = Vec::new();
-                    codec
-                        .decode_rgba(&payload, width, height, &mut out)
-                        .map_err(|e| e.to_string())?;
+                    codec.decode_rgba(&payload, width, height, &mut out)?;
                     decoded = out;
                     &decoded
                 }
             };
-            let found = chroma_key::calibrate::calibrate(rgba, width, height, None)
-                .map_err(|e| e.to_string())?;
+            let found = chroma_key::calibrate::calibrate(rgba, width, height, None)?;
             // Calibration estimates the colour and the similarity; the user's other settings stay.
             let params = KeyParams {
                 similarity: found.params.similarity,
                 dark: found.params.dark,
                 ..base
             };
-            Keyer::new(found.key, params).map_err(|e| e.to_string())
+            Ok(Keyer::new(found.key, params)?)
         })
         .await;
         match joined {
             Ok(Ok(keyer)) => {
-                tracing::info!(user = self.id, key = %keyer.color(), "key calibrated");
+                tracing::info!(key = %keyer.color(), "key calibrated");
                 self.keyer = keyer;
                 self.calibrated = true;
-                self.send_key(socket).await
+                self.send_key().await
             }
             Ok(Err(reason)) => {
                 let message = format!("calibration failed, the key is unchanged: {reason}");
                 let error =
                     ErrorMessage::recoverable(ErrorCode::BadMessage, message, Some(sequence));
-                self.send_error(socket, error).await
+                self.send_error(error).await
             }
-            Err(_) => {
-                tracing::error!(user = self.id, "calibration task failed");
-                Err(())
-            }
+            Err(source) => Err(SessionError::Task {
+                task: "calibration",
+                source,
+            }),
         }
     }
 
-    async fn on_outcome(
-        &mut self,
-        socket: &mut WebSocket,
-        outcome: RenderOutcome,
-    ) -> Result<(), ()> {
+    async fn on_outcome(&mut self, outcome: RenderOutcome) -> Result<(), SessionError> {
         match outcome {
             RenderOutcome::Failed {
                 sequence,
                 code,
                 message,
             } => {
-                self.send_error(
-                    socket,
-                    ErrorMessage::recoverable(code, message, Some(sequence)),
-                )
-                .await
+                self.send_error(ErrorMessage::recoverable(code, message, Some(sequence)))
+                    .await
             }
             RenderOutcome::Frame(frame) => {
                 let message = self.encode(frame).await?;
-                let sent = Instant::now();
-                let result = socket
+                let clock = &self.state.clock;
+                let sent = clock.now();
+                let result = self
+                    .socket
                     .send(Message::Binary(message.bytes))
                     .await
-                    .map_err(|_| ());
+                    .map_err(SessionError::connection);
                 let metrics = &self.state.metrics;
-                metrics.stage("send", sent.elapsed());
-                metrics.stage("total", message.received_at.elapsed());
+                metrics.stage("send", clock.since(sent));
+                metrics.stage("total", clock.since(message.received_at));
                 metrics.frames_sent.inc();
                 result
             }
@@ -628,22 +772,20 @@ impl Session {
 
     /// Encodes a rendered frame in the user's output format, off the async runtime, and frames
     /// it with its header.
-    async fn encode(&mut self, frame: RenderedRgba) -> Result<EncodedFrame, ()> {
+    async fn encode(&mut self, frame: RenderedRgba) -> Result<EncodedFrame, SessionError> {
         let RenderedRgba {
             header,
             rgba,
             mut stages,
             received_at,
         } = frame;
-        let started = Instant::now();
+        let started = self.state.clock.now();
         let (format, payload, rgba) = match self.output {
             OutputFormat::Rgba8 => (PixelFormat::Rgba8, None, rgba),
             OutputFormat::Jpeg { quality } => {
                 let codec = match self.codec.take() {
                     Some(c) => c,
-                    None => JpegCodec::new().map_err(|err| {
-                        tracing::error!(user = self.id, cause = %err, "cannot create a JPEG encoder");
-                    })?,
+                    None => JpegCodec::new().map_err(SessionError::Encoder)?,
                 };
                 let (w, h) = (header.width, header.height);
                 let mut jpeg = std::mem::take(&mut self.jpeg);
@@ -653,21 +795,20 @@ impl Session {
                     (codec, rgba, jpeg, result)
                 })
                 .await;
-                let Ok((codec, rgba, jpeg, result)) = joined else {
-                    tracing::error!(user = self.id, "JPEG encode task failed");
-                    return Err(());
-                };
+                let (codec, rgba, jpeg, result) = joined.map_err(|source| SessionError::Task {
+                    task: "JPEG encode",
+                    source,
+                })?;
                 self.codec = Some(codec);
                 if let Err(err) = result {
-                    tracing::error!(user = self.id, cause = %err, "JPEG encode failed");
                     self.frames.give_back(rgba);
-                    return Err(());
+                    return Err(SessionError::Encode(err));
                 }
                 (PixelFormat::Jpeg, Some(jpeg), rgba)
             }
         };
         let body: &[u8] = payload.as_deref().unwrap_or(&rgba);
-        stages.encode = started.elapsed();
+        stages.encode = self.state.clock.since(started);
         self.state.metrics.stage("encode", stages.encode);
         let reply = RenderedFrameHeader {
             sequence: header.sequence,
@@ -675,7 +816,8 @@ impl Session {
             format,
             width: header.width,
             height: header.height,
-            payload_len: u32::try_from(body.len()).map_err(|_| ())?,
+            payload_len: u32::try_from(body.len())
+                .map_err(|_| SessionError::FrameTooLong(body.len()))?,
             stage_us: stages.to_wire(),
         };
         let mut bytes = Vec::with_capacity(64 + body.len());
@@ -693,10 +835,10 @@ impl Session {
     }
 
     /// Tells the client one of its messages was refused; the session carries on.
-    async fn send_error(&mut self, socket: &mut WebSocket, error: ErrorMessage) -> Result<(), ()> {
+    async fn send_error(&mut self, error: ErrorMessage) -> Result<(), SessionError> {
         self.state.metrics.error(error.code);
-        tracing::debug!(user = self.id, code = error.code.as_str(), message = %error.message, "refused a message");
-        send_json(socket, &ServerMessage::Error(error)).await
+        tracing::debug!(code = error.code.as_str(), message = %error.message, "refused a message");
+        send_json(&mut self.socket, &ServerMessage::Error(error)).await
     }
 }
 
@@ -742,26 +884,29 @@ impl TokenBucket {
     }
 }
 
-async fn next_message(socket: &mut WebSocket) -> Option<Message> {
+async fn next_message<T: Transport>(socket: &mut T) -> Option<Message> {
     match socket.recv().await {
         Some(Ok(m)) => Some(m),
         Some(Err(err)) => {
-            tracing::debug!(cause = %err, "websocket read failed");
+            tracing::debug!(cause = %err, "read failed");
             None
         }
         None => None,
     }
 }
 
-async fn send_json(socket: &mut WebSocket, message: &ServerMessage) -> Result<(), ()> {
+async fn send_json<T: Transport>(
+    socket: &mut T,
+    message: &ServerMessage,
+) -> Result<(), SessionError> {
     socket
-        .send(Message::Text(message.to_json().into()))
+        .send(Message::Text(message.to_json()))
         .await
-        .map_err(|_| ())
+        .map_err(SessionError::connection)
 }
 
 /// Sends a fatal error and closes with the code the protocol gives that error.
-async fn refuse(socket: &mut WebSocket, code: ErrorCode, message: &str) {
+async fn refuse<T: Transport>(socket: &mut T, code: ErrorCode, message: &str) {
     tracing::info!(code = code.as_str(), message, "refused a connection");
     let error = ServerMessage::Error(ErrorMessage::fatal(code, message));
     if send_json(socket, &error).await.is_ok() {
@@ -775,7 +920,7 @@ async fn refuse(socket: &mut WebSocket, code: ErrorCode, message: &str) {
     }
 }
 
-async fn close(socket: &mut WebSocket, code: u16, reason: &str) {
+async fn close<T: Transport>(socket: &mut T, code: u16, reason: &str) {
     let frame = CloseFrame {
         code,
         reason: reason.into(),
@@ -807,11 +952,12 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::clock::{Clock, SystemClock};
 
     #[test]
     fn bucket_allows_the_cap_with_jitter_and_refuses_floods() {
         let mut b = TokenBucket::new(15.0);
-        let t0 = Instant::now();
+        let t0 = SystemClock.now();
         // 15 fps with +-10 ms jitter for two seconds: every frame passes.
         for i in 0..30u64 {
             let jitter = if i % 2 == 0 { 10 } else { 0 };

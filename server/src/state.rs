@@ -1,5 +1,5 @@
-//! State shared by the HTTP handlers and every session: the configuration, the scene and its
-//! controllable lights, the connected users and their poses, the render queue, metrics.
+//! State shared by the HTTP handlers and every session: the configuration, the clock, the scene
+//! and its controllable lights, the connected users and their poses, the render queue, metrics.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -10,6 +10,7 @@ use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
+use crate::clock::{Clock, SystemClock};
 use crate::config::Config;
 use crate::frame_slot::{FrameQueue, UserId};
 use crate::metrics::Metrics;
@@ -17,7 +18,7 @@ use crate::render_thread::DeviceSummary;
 use mrdome_model::chroma_key::KeyParams;
 use mrdome_model::lights::SceneLights;
 use mrdome_model::raytrace::Picker;
-use mrdome_model::scene::Keying;
+use mrdome_model::scene::{Keying, Scene};
 use mrdome_model::sh::live::{EnvironmentFeed, Projection};
 
 /// What the server knows of a connected user. The render thread reads the tracked poses
@@ -37,6 +38,8 @@ pub struct UserInfo {
 pub struct ServerState {
     pub config: Config,
     pub metrics: Metrics,
+    /// Where sessions and the render thread read the time.
+    pub clock: Arc<dyn Clock>,
     /// Set once the render thread is up; `/readyz` and new sessions wait for it.
     pub(crate) render: OnceLock<(Arc<FrameQueue>, DeviceSummary)>,
     /// The scene's colour transfer, each new session's starting settings; set when serving
@@ -66,10 +69,16 @@ pub struct ServerState {
 
 impl ServerState {
     pub fn new(config: Config, metrics: Metrics) -> Arc<Self> {
+        Self::with_clock(config, metrics, Arc::new(SystemClock))
+    }
+
+    /// State whose sessions and render thread read `clock`.
+    pub fn with_clock(config: Config, metrics: Metrics, clock: Arc<dyn Clock>) -> Arc<Self> {
         Arc::new(Self {
             user_permits: Arc::new(Semaphore::new(config.max_users)),
             config,
             metrics,
+            clock,
             render: OnceLock::new(),
             scene_color_transfer: OnceLock::new(),
             scene_keying: OnceLock::new(),
@@ -83,6 +92,48 @@ impl ServerState {
             sessions: TaskTracker::new(),
             ready: tokio::sync::watch::Sender::new(false),
         })
+    }
+
+    /// Takes what sessions need of `scene` (its colour transfer, keying, controllable lights,
+    /// meshes to pick and environment projection) as serving starts; returns the lights, which
+    /// the render thread draws. Only the first scene is taken.
+    pub fn serve_scene(&self, scene: &Scene) -> Arc<SceneLights> {
+        if self.scene_color_transfer.set(scene.color_transfer).is_err() {
+            tracing::warn!(
+                "serving the same state twice: keeping the first scene's colour transfer"
+            );
+        }
+        if self.scene_keying.set(scene.keying).is_err() {
+            tracing::warn!("serving the same state twice: keeping the first scene's keying");
+        }
+        let environment_lights = scene
+            .environment
+            .as_ref()
+            .map_or(0, |e| e.point_lights.len());
+        let lights = Arc::new(SceneLights::new(
+            scene.light_specs.clone(),
+            environment_lights,
+        ));
+        if self.lights.set(Arc::clone(&lights)).is_err() {
+            tracing::warn!("serving the same state twice: keeping the first scene's lights");
+        }
+        match Picker::new(scene) {
+            Ok(picker) => {
+                if self.picker.set(picker).is_err() {
+                    tracing::warn!(
+                        "serving the same state twice: keeping the first scene's meshes to pick"
+                    );
+                }
+            }
+            Err(err) => {
+                tracing::error!(cause = %err, "cannot build the wand's ray test; pick finds nothing")
+            }
+        }
+        let projection = scene.environment.as_ref().map(|e| e.projection);
+        if self.scene_environment.set(projection).is_err() {
+            tracing::warn!("serving the same state twice: keeping the first scene's environment");
+        }
+        lights
     }
 
     /// Resolves once the render device and scene are up.

@@ -1,0 +1,136 @@
+//! What a session reads and writes: WebSocket-shaped [`Message`]s over any [`Transport`], a
+//! `Sink` and `Stream` of them with one error type. `http` adapts axum's WebSocket to it (a
+//! move of the payload, no copy of a frame); [`memory`] is a transport in memory, for tests
+//! that drive a session without a socket.
+
+use std::future::Future;
+
+use axum::body::Bytes;
+use futures_util::{Sink, SinkExt, Stream, StreamExt};
+
+/// One WebSocket message, as the session sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Message {
+    /// A JSON control message.
+    Text(String),
+    /// A camera frame or environment capture in; a rendered frame out.
+    Binary(Bytes),
+    /// The closing handshake, with the code and reason when the peer gave them.
+    Close(Option<CloseFrame>),
+    /// Answered by the WebSocket layer itself; the session ignores both.
+    Ping(Bytes),
+    Pong(Bytes),
+}
+
+/// A close code and its reason.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CloseFrame {
+    pub code: u16,
+    pub reason: String,
+}
+
+/// A connection a session can serve: any `Stream` of received messages and `Sink` of messages
+/// to send, failing with one error type. Implemented for every such type.
+pub trait Transport: Send + Unpin {
+    /// Why a read or a write failed (the connection is then gone).
+    type Error: std::error::Error + Send + Sync + 'static;
+
+    /// The next message; `None` once the peer has gone.
+    fn recv(&mut self) -> impl Future<Output = Option<Result<Message, Self::Error>>> + Send;
+
+    /// Sends one message and flushes it.
+    fn send(&mut self, message: Message) -> impl Future<Output = Result<(), Self::Error>> + Send;
+}
+
+impl<T, E> Transport for T
+where
+    T: Stream<Item = Result<Message, E>> + Sink<Message, Error = E> + Send + Unpin,
+    E: std::error::Error + Send + Sync + 'static,
+{
+    type Error = E;
+
+    fn recv(&mut self) -> impl Future<Output = Option<Result<Message, E>>> + Send {
+        StreamExt::next(self)
+    }
+
+    fn send(&mut self, message: Message) -> impl Future<Output = Result<(), E>> + Send {
+        SinkExt::send(self, message)
+    }
+}
+
+/// A transport in memory: the session's end and the peer's, joined by channels.
+pub mod memory {
+    use std::pin::Pin;
+    use std::task::{Context, Poll};
+
+    use futures_util::{Sink, Stream};
+    use tokio::sync::mpsc;
+
+    use super::Message;
+
+    /// Why a read or write on a memory transport failed.
+    #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+    pub enum MemoryError {
+        /// The other end has been dropped.
+        #[error("the other end of the connection has gone")]
+        Gone,
+        /// A failure the peer injected, as a socket would report it.
+        #[error("{0}")]
+        Injected(String),
+    }
+
+    /// The session's end of a memory transport.
+    #[derive(Debug)]
+    pub struct MemoryTransport {
+        incoming: mpsc::UnboundedReceiver<Result<Message, MemoryError>>,
+        outgoing: mpsc::UnboundedSender<Message>,
+    }
+
+    /// The peer's end: what it sends the session, and what the session sent it.
+    #[derive(Debug)]
+    pub struct Peer {
+        pub to_session: mpsc::UnboundedSender<Result<Message, MemoryError>>,
+        pub from_session: mpsc::UnboundedReceiver<Message>,
+    }
+
+    /// A connected pair: the session's end and the peer's.
+    pub fn pair() -> (MemoryTransport, Peer) {
+        let (to_session, incoming) = mpsc::unbounded_channel();
+        let (outgoing, from_session) = mpsc::unbounded_channel();
+        (
+            MemoryTransport { incoming, outgoing },
+            Peer {
+                to_session,
+                from_session,
+            },
+        )
+    }
+
+    impl Stream for MemoryTransport {
+        type Item = Result<Message, MemoryError>;
+
+        fn poll_next(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Self::Item>> {
+            self.incoming.poll_recv(cx)
+        }
+    }
+
+    impl Sink<Message> for MemoryTransport {
+        type Error = MemoryError;
+
+        fn poll_ready(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), MemoryError>> {
+            Poll::Ready(Ok(()))
+        }
+
+        fn start_send(self: Pin<&mut Self>, message: Message) -> Result<(), MemoryError> {
+            self.outgoing.send(message).map_err(|_| MemoryError::Gone)
+        }
+
+        fn poll_flush(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), MemoryError>> {
+            Poll::Ready(Ok(()))
+        }
+
+        fn poll_close(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), MemoryError>> {
+            Poll::Ready(Ok(()))
+        }
+    }
+}
