@@ -22,5 +22,7 @@ pub mod people;
 pub mod render_thread;
 pub mod server;
 pub mod session;
+#[cfg(test)]
+mod session_tests;
 pub mod state;
 pub mod transport;

@@ -1,0 +1,960 @@
+//! Every control message, frame path and refusal of a session, over a transport in memory and
+//! the fake render backend: no GPU, no socket, no sleep. Rate limits read a manual clock the
+//! tests move; timeouts run on tokio's paused time.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::body::Bytes;
+use mrdome_model::scene::Scene;
+use mrdome_model::sh::Window;
+use mrdome_model::sh::live::Projection;
+use mrdome_protocol::{
+    CameraFrameHeader, ClientMessage, ColorTransferUpdate, EnvironmentFrameHeader, ErrorCode,
+    ErrorMessage, Flashlight, Hello, Intrinsics, KeyColor, KeyUpdate, LightSpec, OutputFormat,
+    PROTOCOL_VERSION, PixelFormat, Pose, RenderedFrame, RenderedFrameHeader, ServerMessage,
+    Welcome, close,
+};
+use tokio::task::JoinHandle;
+
+use crate::backend::{FakeAnswer, FakeBackend};
+use crate::clock::{Clock, ManualClock};
+use crate::config::{Config, FileConfig, SessionConfig};
+use crate::metrics::{DropReason, Metrics};
+use crate::state::ServerState;
+use crate::transport::memory::{self, MemoryError, Peer};
+use crate::transport::{CloseFrame, Message};
+
+const W: u32 = 32;
+const H: u32 = 24;
+const GREEN: KeyColor = KeyColor::new(0, 200, 60);
+/// Long enough for anything a session does here; on paused time it costs nothing.
+const PATIENCE: Duration = Duration::from_secs(30);
+
+/// A server's state without a render thread, its clock, and the fake render side.
+struct Dome {
+    state: Arc<ServerState>,
+    clock: ManualClock,
+    fake: Arc<FakeBackend>,
+}
+
+fn config() -> FileConfig {
+    let mut c = FileConfig::default();
+    c.handshake_timeout_s = 0.5;
+    c.sessions.push(SessionConfig {
+        name: "locked".into(),
+        token: Some("s3cret".into()),
+    });
+    c
+}
+
+impl Dome {
+    fn new() -> Self {
+        Self::with(config().validate().expect("valid config"))
+    }
+
+    fn with(config: Config) -> Self {
+        let clock = ManualClock::new();
+        let state = ServerState::with_clock(config, Metrics::new(), Arc::new(clock.clone()));
+        Self {
+            state,
+            clock,
+            fake: FakeBackend::new(),
+        }
+    }
+
+    /// The dome with `scene`'s lights, meshes to pick, keying and colour transfer.
+    fn serving(scene: &Scene) -> Self {
+        let dome = Self::new();
+        dome.state.serve_scene(scene);
+        dome
+    }
+
+    /// A connection to a new session (no hello sent yet).
+    fn connect(&self) -> Client {
+        let fake = Arc::clone(&self.fake);
+        self.connect_to(move || Some(fake))
+    }
+
+    /// A connection whose render side is `render`.
+    fn connect_to(
+        &self,
+        render: impl FnOnce() -> Option<Arc<FakeBackend>> + Send + 'static,
+    ) -> Client {
+        let (transport, peer) = memory::pair();
+        let task = tokio::spawn(crate::session::run(
+            transport,
+            Arc::clone(&self.state),
+            render,
+        ));
+        Client { peer, task }
+    }
+
+    /// A client that has joined the `demo` session as `name`, frames as raw RGBA8.
+    async fn join(&self, name: &str) -> (Client, Welcome) {
+        let mut client = self.connect();
+        let hello = Hello::new("demo", name, GREEN).with_output(OutputFormat::Rgba8);
+        client.send(&ClientMessage::Hello(hello));
+        match client.message().await {
+            ServerMessage::Welcome(welcome) => (client, welcome),
+            other => panic!("expected a welcome, got {other:?}"),
+        }
+    }
+}
+
+/// The client's end of a session.
+struct Client {
+    peer: Peer,
+    task: JoinHandle<()>,
+}
+
+impl Client {
+    fn send_message(&self, message: Message) {
+        self.peer
+            .to_session
+            .send(Ok(message))
+            .expect("session reads");
+    }
+
+    fn send(&self, message: &ClientMessage) {
+        self.send_message(Message::Text(message.to_json()));
+    }
+
+    fn send_text(&self, text: &str) {
+        self.send_message(Message::Text(text.to_owned()));
+    }
+
+    fn send_binary(&self, bytes: Vec<u8>) {
+        self.send_message(Message::Binary(Bytes::from(bytes)));
+    }
+
+    fn send_frame(&self, sequence: u64, pose: Pose) {
+        let header = header(sequence, pose);
+        self.send_binary(header.encode_message(&vec![90u8; (W * H * 4) as usize]));
+    }
+
+    /// The next thing the session sends.
+    async fn recv(&mut self) -> Message {
+        tokio::time::timeout(PATIENCE, self.peer.from_session.recv())
+            .await
+            .expect("the session answers")
+            .expect("the session is still there")
+    }
+
+    /// The next message, which must be JSON.
+    async fn message(&mut self) -> ServerMessage {
+        match self.recv().await {
+            Message::Text(text) => ServerMessage::from_json(&text).expect("a server message"),
+            other => panic!("expected a JSON message, got {other:?}"),
+        }
+    }
+
+    /// The next message, which must be an error.
+    async fn error(&mut self) -> ErrorMessage {
+        match self.message().await {
+            ServerMessage::Error(error) => error,
+            other => panic!("expected an error, got {other:?}"),
+        }
+    }
+
+    /// The next message, which must be a rendered frame.
+    async fn frame(&mut self) -> (RenderedFrameHeader, Vec<u8>) {
+        match self.recv().await {
+            Message::Binary(bytes) => {
+                let frame = RenderedFrame::parse(&bytes).expect("a rendered frame");
+                (frame.header, frame.payload.to_vec())
+            }
+            other => panic!("expected a rendered frame, got {other:?}"),
+        }
+    }
+
+    /// Sends a ping and waits for its pong, passing over rendered frames: every message
+    /// before it has been handled.
+    async fn sync(&mut self, nonce: u64) {
+        self.send(&ClientMessage::Ping { nonce });
+        loop {
+            match self.recv().await {
+                Message::Binary(_) => {}
+                Message::Text(text) => match ServerMessage::from_json(&text) {
+                    Ok(ServerMessage::Pong { nonce: n }) if n == nonce => return,
+                    other => panic!("expected pong {nonce}, got {other:?}"),
+                },
+                other => panic!("expected pong {nonce}, got {other:?}"),
+            }
+        }
+    }
+
+    /// The close the session sends, and then the session's end.
+    async fn closed(mut self) -> CloseFrame {
+        let frame = match self.recv().await {
+            Message::Close(Some(frame)) => frame,
+            other => panic!("expected a close, got {other:?}"),
+        };
+        // Answer it, as a WebSocket peer does.
+        self.peer.to_session.send(Ok(Message::Close(None))).ok();
+        self.ended().await;
+        frame
+    }
+
+    /// Waits for the session to end.
+    async fn ended(self) {
+        tokio::time::timeout(PATIENCE, self.task)
+            .await
+            .expect("the session ends")
+            .expect("the session does not panic");
+    }
+}
+
+fn pose_from(from: [f32; 3], at: [f32; 3]) -> Pose {
+    Pose::look_at(from, at, Intrinsics::from_vertical_fov(W, H, 60.0)).expect("pose")
+}
+
+fn pose() -> Pose {
+    pose_from([0.0, 1.2, 2.6], [0.0, 0.35, 0.0])
+}
+
+fn header(sequence: u64, pose: Pose) -> CameraFrameHeader {
+    CameraFrameHeader {
+        sequence,
+        capture_time_us: sequence * 16_667,
+        pose,
+        format: PixelFormat::Rgba8,
+        width: W,
+        height: H,
+        payload_len: W * H * 4,
+    }
+}
+
+fn frame(sequence: u64) -> Vec<u8> {
+    header(sequence, pose()).encode_message(&vec![90u8; (W * H * 4) as usize])
+}
+
+/// A box on a floor lit by the point light "lamp", as the lights tests have it.
+fn lamp_room() -> Scene {
+    let json = r##"{
+        "name": "lamp room",
+        "backdrop_srgb": "#000000",
+        "ambient": [0.0, 0.0, 0.0],
+        "lights": [{"kind": "point", "id": "lamp", "position": [0.0, 2.0, 0.0],
+                    "color": [1.0, 1.0, 1.0], "intensity": 2.0, "shadows": true}],
+        "meshes": [
+            {"id": "box", "obj": "cube.obj", "albedo": [0.8, 0.8, 0.8],
+             "translation": [0.0, 0.25, 0.0], "scale": 0.5}
+        ],
+        "color_transfer": {"enabled": false}
+    }"##;
+    let scenes = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes");
+    Scene::from_json_str(json, &scenes).expect("scene")
+}
+
+fn light_ids(lights: &[LightSpec]) -> Vec<&str> {
+    lights.iter().map(LightSpec::id).collect()
+}
+
+async fn lights(client: &mut Client) -> Vec<LightSpec> {
+    match client.message().await {
+        ServerMessage::Lights { lights } => lights,
+        other => panic!("expected the lights, got {other:?}"),
+    }
+}
+
+// ---- the handshake ----
+
+#[tokio::test(start_paused = true)]
+async fn a_hello_is_welcomed_and_the_user_tracked_until_bye() {
+    let dome = Dome::new();
+    let (mut client, welcome) = dome.join("ann").await;
+    assert_eq!(welcome.protocol_version, PROTOCOL_VERSION);
+    assert_eq!(welcome.session, "demo");
+    assert_eq!(welcome.output, OutputFormat::Rgba8);
+    assert_eq!(welcome.limits, dome.state.config.limits);
+    let users = dome.state.users();
+    assert_eq!(users.len(), 1);
+    assert_eq!(users[0].0, welcome.user_id);
+    assert_eq!(users[0].1.name, "ann");
+    assert_eq!(users[0].1.key_color, GREEN);
+    assert_eq!(dome.state.metrics.users_connected.get(), 1);
+    client.sync(1).await;
+
+    client.send(&ClientMessage::Bye);
+    let close = client.closed().await;
+    assert_eq!((close.code, close.reason.as_str()), (close::NORMAL, "bye"));
+    assert!(dome.state.users().is_empty());
+    assert_eq!(dome.state.metrics.users_connected.get(), 0);
+    assert_eq!(dome.fake.left(), vec![welcome.user_id]);
+    assert_eq!(dome.state.user_permits.available_permits(), 16);
+}
+
+/// Sends `first` as the first message and returns the fatal error and the close code.
+async fn refused_with(dome: &Dome, first: Message) -> (ErrorMessage, u16) {
+    let mut client = dome.connect();
+    client.send_message(first);
+    let error = client.error().await;
+    assert!(error.fatal, "{error:?}");
+    let close = client.closed().await;
+    (error, close.code)
+}
+
+async fn refused(dome: &Dome, hello: Hello) -> (ErrorCode, u16) {
+    let (error, code) =
+        refused_with(dome, Message::Text(ClientMessage::Hello(hello).to_json())).await;
+    (error.code, code)
+}
+
+#[tokio::test(start_paused = true)]
+async fn hellos_are_refused_for_version_session_token_and_name() {
+    let dome = Dome::new();
+    let mut v2 = Hello::new("demo", "x", GREEN);
+    v2.protocol_version = 2;
+    assert_eq!(
+        refused(&dome, v2).await,
+        (ErrorCode::UnsupportedVersion, close::UNSUPPORTED_VERSION)
+    );
+    assert_eq!(
+        refused(&dome, Hello::new("nowhere", "x", GREEN)).await,
+        (ErrorCode::UnknownSession, close::UNKNOWN_SESSION)
+    );
+    assert_eq!(
+        refused(&dome, Hello::new("locked", "x", GREEN)).await,
+        (ErrorCode::Unauthorized, close::UNAUTHORIZED)
+    );
+    assert_eq!(
+        refused(&dome, Hello::new("locked", "x", GREEN).with_token("wrong")).await,
+        (ErrorCode::Unauthorized, close::UNAUTHORIZED)
+    );
+    assert_eq!(
+        refused(&dome, Hello::new("demo", "", GREEN)).await.0,
+        ErrorCode::BadHandshake
+    );
+    // The right token is let in.
+    let mut client = dome.connect();
+    let hello = Hello::new("locked", "x", GREEN).with_token("s3cret");
+    client.send(&ClientMessage::Hello(hello));
+    assert!(matches!(client.message().await, ServerMessage::Welcome(_)));
+    assert!(
+        dome.state
+            .users()
+            .iter()
+            .all(|(_, u)| u.session == "locked")
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_key_colour_without_chroma_is_refused_with_the_reason() {
+    let dome = Dome::new();
+    let grey = Hello::new("demo", "grey", KeyColor::new(128, 128, 128));
+    let (error, code) =
+        refused_with(&dome, Message::Text(ClientMessage::Hello(grey).to_json())).await;
+    assert_eq!(error.code, ErrorCode::BadHandshake);
+    assert!(error.message.contains("chroma"), "{}", error.message);
+    assert_eq!(code, close::BAD_REQUEST);
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_first_message_must_be_a_hello_and_a_second_hello_is_refused() {
+    let dome = Dome::new();
+    let (error, code) = refused_with(&dome, Message::Binary(Bytes::from(frame(1)))).await;
+    assert_eq!(
+        (error.code, code),
+        (ErrorCode::HandshakeRequired, close::BAD_REQUEST)
+    );
+    let (error, code) = refused_with(&dome, Message::Text("{\"type\":\"hello\"".into())).await;
+    assert_eq!(
+        (error.code, code),
+        (ErrorCode::BadMessage, close::BAD_REQUEST)
+    );
+    let (error, _) = refused_with(
+        &dome,
+        Message::Text(ClientMessage::Ping { nonce: 1 }.to_json()),
+    )
+    .await;
+    assert_eq!(error.code, ErrorCode::HandshakeRequired);
+
+    // A duplicate hello after joining is a recoverable bad message.
+    let (mut client, _) = dome.join("ann").await;
+    client.send(&ClientMessage::Hello(Hello::new("demo", "again", GREEN)));
+    let error = client.error().await;
+    assert_eq!(error.code, ErrorCode::BadMessage);
+    assert!(!error.fatal);
+    client.sync(2).await;
+    assert_eq!(dome.state.users().len(), 1);
+}
+
+#[tokio::test(start_paused = true)]
+async fn no_hello_within_the_timeout_is_refused_on_paused_time() {
+    let dome = Dome::new();
+    let mut client = dome.connect();
+    let started = tokio::time::Instant::now();
+    let error = client.error().await;
+    assert_eq!(error.code, ErrorCode::HandshakeTimeout);
+    assert_eq!(started.elapsed(), Duration::from_millis(500));
+    assert_eq!(client.closed().await.code, close::HANDSHAKE_TIMEOUT);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_full_server_a_starting_renderer_and_shutdown_refuse_or_close() {
+    let dome = Dome::with(
+        FileConfig {
+            max_users: 1,
+            ..FileConfig::default()
+        }
+        .validate()
+        .expect("valid"),
+    );
+    // The renderer still starting.
+    let mut client = dome.connect_to(|| None);
+    client.send(&ClientMessage::Hello(Hello::new("demo", "early", GREEN)));
+    let error = client.error().await;
+    assert_eq!(error.code, ErrorCode::Internal);
+    assert!(error.message.contains("starting"), "{}", error.message);
+    client.closed().await;
+
+    let (first, _) = dome.join("first").await;
+    assert_eq!(
+        refused(&dome, Hello::new("demo", "second", GREEN)).await,
+        (ErrorCode::ServerFull, close::SERVER_FULL)
+    );
+    // Shutdown closes the joined session with 1001 and refuses new ones.
+    dome.state.stop.cancel();
+    assert_eq!(first.closed().await.code, close::GOING_AWAY);
+    assert_eq!(
+        refused(&dome, Hello::new("demo", "late", GREEN)).await.0,
+        ErrorCode::ShuttingDown
+    );
+}
+
+// ---- control messages ----
+
+#[tokio::test(start_paused = true)]
+async fn ping_is_answered_with_its_nonce_and_bad_text_with_its_code() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    client.sync(u64::MAX).await;
+    for (text, code) in [
+        ("{not json", ErrorCode::BadMessage),
+        (r#"{"type":"dance"}"#, ErrorCode::UnknownMessage),
+        (
+            r#"{"type":"set_output","output":{"format":"jpeg","quality":0}}"#,
+            ErrorCode::BadMessage,
+        ),
+    ] {
+        client.send_text(text);
+        let error = client.error().await;
+        assert_eq!(error.code, code, "{text}: {error:?}");
+        assert!(!error.fatal);
+        client.sync(7).await;
+    }
+    let metrics = dome.state.metrics.render();
+    assert!(
+        metrics.contains("frame_errors_total{code=\"unknown_message\"} 1"),
+        "{metrics}"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_pose_is_tracked_and_a_bad_one_refused() {
+    let dome = Dome::new();
+    let (mut client, welcome) = dome.join("ann").await;
+    assert!(dome.state.poses().is_empty());
+    client.send(&ClientMessage::Pose {
+        pose: pose(),
+        capture_time_us: 5,
+    });
+    client.sync(1).await;
+    let poses = dome.state.poses();
+    assert_eq!(poses.len(), 1);
+    assert_eq!(poses[0].0, welcome.user_id);
+    assert_eq!(poses[0].1.position, pose().position);
+
+    client.send_text(
+        r#"{"type":"pose","capture_time_us":0,"pose":{"position":[0,0,0],"orientation":[0,0,0,0],"intrinsics":{"fx":100,"fy":100,"cx":32,"cy":24}}}"#,
+    );
+    assert_eq!(client.error().await.code, ErrorCode::BadPose);
+    assert_eq!(dome.state.poses()[0].1.position, pose().position);
+}
+
+#[tokio::test(start_paused = true)]
+async fn set_key_changes_the_key_of_the_next_frames_and_refuses_grey() {
+    let dome = Dome::new();
+    let (mut client, welcome) = dome.join("ann").await;
+    let grey = KeyUpdate {
+        key_color: Some(KeyColor::new(200, 200, 200)),
+        ..Default::default()
+    };
+    client.send(&ClientMessage::SetKey(grey));
+    let error = client.error().await;
+    assert_eq!(error.code, ErrorCode::BadMessage);
+    assert!(!error.fatal);
+
+    let blue = KeyColor::new(30, 60, 220);
+    client.send(&ClientMessage::SetKey(KeyUpdate {
+        key_color: Some(blue),
+        similarity: Some(0.3),
+        ..Default::default()
+    }));
+    match client.message().await {
+        ServerMessage::Key { key } => {
+            assert_eq!(key.key_color, blue);
+            assert!((key.similarity - 0.3).abs() < 1e-6);
+            assert!(!key.calibrated);
+        }
+        other => panic!("expected the key, got {other:?}"),
+    }
+    assert_eq!(dome.state.users()[0].1.key_color, blue);
+    client.send_frame(1, pose());
+    client.frame().await;
+    let submitted = dome.fake.submitted();
+    assert_eq!(submitted.len(), 1);
+    assert_eq!(
+        (submitted[0].user, submitted[0].key_color),
+        (welcome.user_id, blue)
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn calibrate_key_takes_the_next_frame_as_bare_cloth() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    client.send(&ClientMessage::CalibrateKey);
+    // Unevenly lit green cloth.
+    let cloth: Vec<u8> = (0..W * H)
+        .flat_map(|i| {
+            let shade = 0.75 + 0.25 * f64::from(i % W) / f64::from(W);
+            [0, (200.0 * shade) as u8, (60.0 * shade) as u8, 255]
+        })
+        .collect();
+    client.send_binary(header(1, pose()).encode_message(&cloth));
+    let key = match client.message().await {
+        ServerMessage::Key { key } => key,
+        other => panic!("expected the calibrated key, got {other:?}"),
+    };
+    assert!(key.calibrated);
+    let [r, g, b] = key.key_color.0;
+    assert!(
+        g > 120 && r < 30 && b < 80,
+        "green cloth: {}",
+        key.key_color
+    );
+    // The frame is rendered too, with the calibrated key.
+    assert_eq!(client.frame().await.0.sequence, 1);
+    assert_eq!(dome.fake.submitted()[0].key_color, key.key_color);
+
+    // A frame that is no cloth at all: refused with its sequence, the key stays.
+    client.send(&ClientMessage::CalibrateKey);
+    client.send_binary(header(2, pose()).encode_message(&vec![0u8; (W * H * 4) as usize]));
+    let error = client.error().await;
+    assert_eq!(
+        (error.code, error.sequence),
+        (ErrorCode::BadMessage, Some(2))
+    );
+    assert!(
+        error.message.starts_with("calibration failed"),
+        "{}",
+        error.message
+    );
+    assert_eq!(client.frame().await.0.sequence, 2);
+    assert_eq!(dome.fake.submitted()[1].key_color, key.key_color);
+}
+
+#[tokio::test(start_paused = true)]
+async fn set_color_transfer_is_echoed_and_carried_by_the_next_frames() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    let update = ColorTransferUpdate {
+        variance_blend: Some(0.25),
+        stride: Some(4),
+        ..Default::default()
+    };
+    client.send(&ClientMessage::SetColorTransfer(update));
+    let settings = match client.message().await {
+        ServerMessage::ColorTransfer { color_transfer } => color_transfer,
+        other => panic!("expected the colour transfer, got {other:?}"),
+    };
+    assert_eq!((settings.variance_blend, settings.stride), (0.25, 4));
+    client.send_frame(1, pose());
+    client.frame().await;
+    assert_eq!(dome.fake.submitted()[0].color_transfer, settings);
+    client.send_text(r#"{"type":"set_color_transfer","stride":0}"#);
+    assert_eq!(client.error().await.code, ErrorCode::BadMessage);
+}
+
+#[tokio::test(start_paused = true)]
+async fn set_output_switches_between_raw_and_jpeg_frames() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    client.send_frame(1, pose());
+    let (header, payload) = client.frame().await;
+    assert_eq!(
+        (header.format, header.width, header.height),
+        (PixelFormat::Rgba8, W, H)
+    );
+    assert_eq!(header.capture_time_us, 16_667, "the capture time is echoed");
+    let mut expected = Vec::new();
+    FakeBackend::pixels(1, W, H, &mut expected);
+    assert_eq!(payload, expected);
+
+    let jpeg = OutputFormat::Jpeg { quality: 80 };
+    client.send(&ClientMessage::SetOutput { output: jpeg });
+    assert_eq!(
+        client.message().await,
+        ServerMessage::Output { output: jpeg }
+    );
+    client.send_frame(2, pose());
+    let (header, payload) = client.frame().await;
+    assert_eq!((header.format, header.sequence), (PixelFormat::Jpeg, 2));
+    assert!(payload.starts_with(&[0xFF, 0xD8]), "a JPEG");
+    assert_eq!(header.payload_len as usize, payload.len());
+    assert_eq!(dome.state.metrics.frames_sent.get(), 2);
+}
+
+#[tokio::test(start_paused = true)]
+async fn set_light_and_remove_light_change_the_shared_lights() {
+    let dome = Dome::serving(&lamp_room());
+    let (mut ann, _) = dome.join("ann").await;
+    let spot: LightSpec = serde_json::from_str(
+        r#"{"kind":"spot","id":"spot","position":[0,2,1],"direction":[0,-1,0],"color":[1,1,1],"intensity":3,"beam_degrees":40}"#,
+    )
+    .expect("a spot");
+    ann.send(&ClientMessage::SetLight { light: spot });
+    assert_eq!(light_ids(&lights(&mut ann).await), ["lamp", "spot"]);
+    ann.send(&ClientMessage::RemoveLight { id: "lamp".into() });
+    assert_eq!(light_ids(&lights(&mut ann).await), ["spot"]);
+
+    ann.send(&ClientMessage::RemoveLight {
+        id: "nothing".into(),
+    });
+    let error = ann.error().await;
+    assert_eq!(error.code, ErrorCode::BadMessage);
+    assert!(
+        error.message.starts_with("the lights are unchanged"),
+        "{}",
+        error.message
+    );
+    let current = dome.state.lights().expect("lights").current();
+    assert_eq!(light_ids(&current), ["spot"]);
+
+    // Before the scene's lights are up, the answer says so.
+    let early = Dome::new();
+    let (mut client, _) = early.join("early").await;
+    client.send(&ClientMessage::RemoveLight { id: "lamp".into() });
+    assert_eq!(client.error().await.code, ErrorCode::Internal);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_flashlight_follows_its_user_and_goes_when_they_do() {
+    let dome = Dome::serving(&lamp_room());
+    let (mut ann, welcome) = dome.join("ann").await;
+    let id = format!("flashlight-{}", welcome.user_id);
+    let on: Flashlight = serde_json::from_str(r#"{"on":true}"#).expect("flashlight");
+    // No pose yet: on, but placed with the first pose.
+    ann.send(&ClientMessage::SetFlashlight(on));
+    assert_eq!(light_ids(&lights(&mut ann).await), ["lamp"]);
+    ann.send(&ClientMessage::Pose {
+        pose: pose(),
+        capture_time_us: 0,
+    });
+    ann.sync(1).await;
+    let spot_at = |dome: &Dome| {
+        dome.state
+            .lights()
+            .expect("lights")
+            .current()
+            .into_iter()
+            .find_map(|l| match l {
+                LightSpec::Spot {
+                    id: i, position, ..
+                } if i == id => Some(position),
+                _ => None,
+            })
+    };
+    assert_eq!(spot_at(&dome), Some(pose().position));
+    // It moves with the next frame's pose.
+    let moved = pose_from([1.0, 1.5, 2.0], [0.0, 0.35, 0.0]);
+    ann.send_frame(1, moved);
+    ann.frame().await;
+    assert_eq!(spot_at(&dome), Some(moved.position));
+    // Off, and on again, and then the user leaves: it goes with them.
+    let off = Flashlight { on: false, ..on };
+    ann.send(&ClientMessage::SetFlashlight(off));
+    assert_eq!(light_ids(&lights(&mut ann).await), ["lamp"]);
+    ann.send(&ClientMessage::SetFlashlight(on));
+    assert_eq!(light_ids(&lights(&mut ann).await), ["lamp", id.as_str()]);
+    ann.send(&ClientMessage::Bye);
+    ann.closed().await;
+    assert_eq!(spot_at(&dome), None);
+}
+
+#[tokio::test(start_paused = true)]
+async fn pick_needs_a_pose_and_finds_what_the_camera_looks_at() {
+    let dome = Dome::serving(&lamp_room());
+    let (mut ann, _) = dome.join("ann").await;
+    ann.send(&ClientMessage::Pick { pixel: None });
+    let error = ann.error().await;
+    assert_eq!(error.code, ErrorCode::BadMessage);
+    assert!(error.message.contains("pose first"), "{}", error.message);
+
+    ann.send(&ClientMessage::Pose {
+        pose: pose_from([0.0, 0.25, 3.0], [0.0, 0.25, 0.0]),
+        capture_time_us: 0,
+    });
+    ann.send(&ClientMessage::Pick { pixel: None });
+    match ann.message().await {
+        ServerMessage::Picked { hit: Some(hit) } => {
+            assert_eq!(hit.id, "box");
+            assert!((hit.distance_m - 2.75).abs() < 0.01, "{}", hit.distance_m);
+        }
+        other => panic!("expected the box, got {other:?}"),
+    }
+    // Through a corner pixel, above the box: nothing.
+    ann.send(&ClientMessage::Pick {
+        pixel: Some([0.5, 0.5]),
+    });
+    assert_eq!(ann.message().await, ServerMessage::Picked { hit: None });
+}
+
+// ---- frames ----
+
+#[tokio::test(start_paused = true)]
+async fn frames_at_the_rate_limit_all_pass_and_a_burst_over_it_is_cut() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    let max_fps = dome.state.config.limits.max_fps;
+    let interval = Duration::from_secs_f64(1.0 / f64::from(max_fps));
+    // Two seconds at exactly the cap: every frame is rendered.
+    let frames = 2 * max_fps as u64;
+    for sequence in 1..=frames {
+        dome.clock.advance(interval);
+        client.send_frame(sequence, pose());
+        assert_eq!(client.frame().await.0.sequence, sequence);
+    }
+    assert_eq!(dome.state.metrics.dropped_count(DropReason::RateLimited), 0);
+
+    // A burst in one instant: the bucket's allowance passes (a quarter second of frames),
+    // the rest are dropped, counted, and not answered.
+    let burst = (max_fps / 4.0).max(3.0) as u64;
+    dome.clock.advance(Duration::from_secs(1));
+    for sequence in 0..burst + 5 {
+        client.send_frame(1000 + sequence, pose());
+    }
+    client.sync(1).await;
+    assert_eq!(dome.state.metrics.dropped_count(DropReason::RateLimited), 5);
+    assert_eq!(dome.fake.submitted().len() as u64, frames + burst);
+    assert_eq!(dome.state.metrics.frames_received.get(), frames + burst);
+    // A frame's interval later the next one passes again.
+    dome.clock.advance(interval);
+    client.send_frame(2000, pose());
+    client.sync(2).await;
+    assert_eq!(
+        dome.fake.submitted().last().map(|s| s.header.sequence),
+        Some(2000)
+    );
+    assert_eq!(
+        dome.fake.submitted().last().map(|s| s.received_at),
+        Some(dome.clock.now())
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_newer_frame_replaces_one_waiting_and_failures_are_reported() {
+    let dome = Dome::new();
+    dome.fake.set_answer(FakeAnswer::Hold);
+    let (mut client, _) = dome.join("ann").await;
+    for sequence in 1..=3 {
+        client.send_frame(sequence, pose());
+    }
+    client.sync(1).await;
+    assert_eq!(dome.state.metrics.dropped_count(DropReason::Replaced), 2);
+    dome.fake.release();
+    assert_eq!(client.frame().await.0.sequence, 3);
+
+    dome.fake.set_answer(FakeAnswer::Fail {
+        code: ErrorCode::Internal,
+        message: "the server failed to render this frame".into(),
+    });
+    client.send_frame(4, pose());
+    let error = client.error().await;
+    assert_eq!(
+        (error.code, error.sequence, error.fatal),
+        (ErrorCode::Internal, Some(4), false)
+    );
+    dome.fake.set_answer(FakeAnswer::Render);
+    client.send_frame(5, pose());
+    assert_eq!(client.frame().await.0.sequence, 5);
+}
+
+#[tokio::test(start_paused = true)]
+async fn bad_binary_headers_get_their_codes_and_the_session_goes_on() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    let valid = frame(7);
+    let with = |offset: usize, bytes: &[u8]| {
+        let mut m = valid.clone();
+        m[offset..offset + bytes.len()].copy_from_slice(bytes);
+        m
+    };
+    let mut jpeg = header(9, pose());
+    jpeg.format = PixelFormat::Jpeg;
+    jpeg.payload_len = 64;
+    let cases: Vec<(&str, Vec<u8>, ErrorCode)> = vec![
+        ("wrong magic", with(0, b"XXXX"), ErrorCode::BadHeader),
+        ("truncated", valid[..5].to_vec(), ErrorCode::BadHeader),
+        (
+            "header version 2",
+            with(4, &2u16.to_le_bytes()),
+            ErrorCode::UnsupportedVersion,
+        ),
+        ("unknown pixel format", with(68, &[9]), ErrorCode::BadHeader),
+        (
+            "zero width",
+            with(72, &0u32.to_le_bytes()),
+            ErrorCode::BadDimensions,
+        ),
+        (
+            "payload shorter than its length",
+            valid[..valid.len() - 10].to_vec(),
+            ErrorCode::PayloadMismatch,
+        ),
+        ("zero quaternion", with(36, &[0u8; 16]), ErrorCode::BadPose),
+        (
+            "NaN position",
+            with(24, &f32::NAN.to_le_bytes()),
+            ErrorCode::BadPose,
+        ),
+    ];
+    for (i, (name, bytes, code)) in cases.into_iter().enumerate() {
+        client.send_binary(bytes);
+        let error = client.error().await;
+        assert_eq!(error.code, code, "{name}: {error:?}");
+        assert!(!error.fatal, "{name}");
+        client.sync(i as u64).await;
+    }
+    // A JPEG that does not decode is the render side's to refuse; here nothing was rendered.
+    assert!(dome.fake.submitted().is_empty());
+    client.send_binary(jpeg.encode_message(&[0xAB; 64]));
+    client.sync(100).await;
+    assert_eq!(dome.fake.submitted().len(), 1);
+}
+
+#[tokio::test(start_paused = true)]
+async fn oversize_frames_are_refused_and_an_oversize_message_ends_the_session() {
+    let dome = Dome::new();
+    let (mut client, welcome) = dome.join("ann").await;
+    let limits = dome.state.config.limits;
+    let mut big = header(8, pose());
+    (big.width, big.height) = (limits.max_width, limits.max_height);
+    assert!(u64::from(big.width) * u64::from(big.height) > u64::from(limits.max_frame_pixels));
+    big.payload_len = 16;
+    client.send_binary(big.encode_message(&[0u8; 16]));
+    assert_eq!(client.error().await.code, ErrorCode::FrameTooLarge);
+    client.sync(1).await;
+
+    // A message over the WebSocket's limit never reaches the session: the socket reports an
+    // error, and the session ends and forgets the user.
+    client
+        .peer
+        .to_session
+        .send(Err(MemoryError::Injected("message too long".into())))
+        .expect("session reads");
+    client.ended().await;
+    assert!(dome.state.users().is_empty());
+    assert_eq!(dome.fake.left(), vec![welcome.user_id]);
+}
+
+// ---- environment captures ----
+
+fn uniform_capture(capture_time_us: u64, radiance: [f32; 3]) -> Vec<u8> {
+    let (w, h) = (64, 32);
+    EnvironmentFrameHeader::rgb32f_message(capture_time_us, w, h, &vec![radiance; (w * h) as usize])
+}
+
+#[tokio::test(start_paused = true)]
+async fn environment_captures_are_projected_published_and_rate_limited() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    // A scene without environment light refuses them.
+    client.send_binary(uniform_capture(1, [1.0; 3]));
+    let error = client.error().await;
+    assert_eq!(error.code, ErrorCode::BadMessage);
+    assert!(
+        error.message.contains("no environment light"),
+        "{}",
+        error.message
+    );
+
+    let dome = Dome::new();
+    dome.state
+        .scene_environment
+        .set(Some(Projection {
+            order: 2,
+            window: Window::None,
+            intensity: 1.0,
+            points: None,
+        }))
+        .expect("unset");
+    let (mut client, _) = dome.join("ann").await;
+    client.send_binary(uniform_capture(1_000, [2.0; 3]));
+    match client.message().await {
+        ServerMessage::Environment {
+            capture_time_us,
+            order,
+            coefficients,
+        } => {
+            assert_eq!((capture_time_us, order, coefficients.len()), (1_000, 2, 9));
+            // A uniform 2 has L00 = 2 sqrt(4 pi).
+            let l00 = 2.0 * (4.0 * std::f32::consts::PI).sqrt();
+            assert!(
+                (coefficients[0][0] / l00 - 1.0).abs() < 0.01,
+                "{:?}",
+                coefficients[0]
+            );
+        }
+        other => panic!("expected the environment, got {other:?}"),
+    }
+    let mut seen = 0;
+    assert!(
+        dome.state.environment.newer_than(&mut seen).is_some(),
+        "published"
+    );
+
+    // A NaN texel: refused, nothing published.
+    let mut texels = vec![[1.0f32; 3]; 64 * 32];
+    texels[100][1] = f32::NAN;
+    client.send_binary(EnvironmentFrameHeader::rgb32f_message(
+        2_000, 64, 32, &texels,
+    ));
+    let error = client.error().await;
+    assert_eq!(error.code, ErrorCode::UndecodableImage);
+    assert!(error.message.contains("NaN"), "{}", error.message);
+    assert!(dome.state.environment.newer_than(&mut seen).is_none());
+
+    // A malformed header gets the frame codes.
+    let mut short = uniform_capture(3_000, [1.0; 3]);
+    short.truncate(short.len() - 4);
+    client.send_binary(short);
+    assert_eq!(client.error().await.code, ErrorCode::PayloadMismatch);
+
+    // The bucket (3 at once, 10 a second) has one capture left: then they are refused, until
+    // the clock moves.
+    let mut answers = Vec::new();
+    for i in 0..3 {
+        client.send_binary(uniform_capture(4_000 + i, [1.0; 3]));
+        answers.push(client.message().await);
+    }
+    assert!(
+        matches!(answers[0], ServerMessage::Environment { .. }),
+        "{answers:?}"
+    );
+    for answer in &answers[1..] {
+        assert!(
+            matches!(answer, ServerMessage::Error(e) if e.code == ErrorCode::RateLimited),
+            "{answer:?}"
+        );
+    }
+    dome.clock.advance(Duration::from_millis(100));
+    client.send_binary(uniform_capture(5_000, [1.0; 3]));
+    assert!(matches!(
+        client.message().await,
+        ServerMessage::Environment { .. }
+    ));
+}
