@@ -5,7 +5,6 @@
 //! refuses a grey one, `calibrate_key` finds the cloth's colour from a frame of bare cloth.
 
 use std::sync::Arc;
-use std::time::Duration;
 
 use mrdome_model::imposter::Card;
 use mrdome_model::scene::Scene;
@@ -15,7 +14,7 @@ use mrdome_protocol::{
 };
 use mrdome_server::config::Config;
 use mrdome_tests::{
-    join, next_event, rendered, repo_root, rgba_header, start_server, start_server_with,
+    handled, join, next_event, rendered, repo_root, rgba_header, start_server, start_server_with,
 };
 
 const W: u32 = 640;
@@ -111,7 +110,7 @@ async fn each_person_keeps_the_other_and_depth_orders_them_against_virtual_boxes
     let mut ann = join(&server, "ann", ANN_KEY).await;
     let mut bob = join(&server, "bob", BOB_KEY).await;
     // Both poses are tracked before either frame is rendered.
-    for (client, pose) in [(&mut ann, ann_pose), (&mut bob, bob_pose)] {
+    for (nonce, client, pose) in [(1, &mut ann, ann_pose), (2, &mut bob, bob_pose)] {
         client
             .send(&ClientMessage::Pose {
                 pose,
@@ -119,8 +118,9 @@ async fn each_person_keeps_the_other_and_depth_orders_them_against_virtual_boxes
             })
             .await
             .expect("pose");
+        handled(client, nonce).await;
     }
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert_eq!(server.state.poses().len(), 2);
 
     let bob_in_ann = person_rect(&ann_pose, &bob_pose);
     let ann_in_bob = person_rect(&bob_pose, &ann_pose);

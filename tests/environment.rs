@@ -10,7 +10,9 @@ use mrdome_model::scene::Scene;
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{EnvironmentFormat, EnvironmentFrameHeader, ErrorCode, ServerMessage};
 use mrdome_server::config::Config;
-use mrdome_tests::{join, next_event, rendered, repo_root, start_server, start_server_with};
+use mrdome_tests::{
+    SkipClock, join, next_event, rendered, repo_root, start_server, start_server_on,
+};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -56,7 +58,15 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
     let bunny = pose
         .project(scene.world_bounds_centre(0).expect("the bunny"))
         .expect("the bunny is in view");
-    let server = start_server_with(Config::default(), Arc::clone(&scene)).await;
+    // The server's clock is moved ahead where the test would otherwise wait for the capture
+    // rate limit's bucket to refill.
+    let clock = SkipClock::new();
+    let server = start_server_on(
+        Config::default(),
+        Arc::clone(&scene),
+        Arc::new(clock.clone()),
+    )
+    .await;
     let mut viewer = join(&server, "viewer", KEY).await;
     let mut camera = join(&server, "ladybug", KEY).await;
 
@@ -205,8 +215,8 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
         payload_len: hdr.len() as u32,
     }
     .encode_message(&hdr);
-    // Captures come at most 10 a second (3 at once): wait for the bucket to refill.
-    tokio::time::sleep(Duration::from_millis(400)).await;
+    // Captures come at most 10 a second (3 at once): the bucket refills in 0.3 s.
+    clock.skip(Duration::from_millis(400));
     let answer = capture(&mut camera, probe).await;
     assert!(
         matches!(answer, ServerMessage::Environment { .. }),
@@ -220,7 +230,7 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
     );
 
     // A burst past the rate is answered, not silently lost.
-    tokio::time::sleep(Duration::from_millis(400)).await;
+    clock.skip(Duration::from_millis(400));
     for i in 0..6 {
         let message = uniform_capture(9_000_000 + i, [1.0; 3]);
         camera.send_raw_binary(message).await.expect("send capture");
@@ -240,8 +250,8 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
         "{taken} taken, {dropped} dropped"
     );
 
-    // `mrdome capture` streams a turning probe the same way.
-    tokio::time::sleep(Duration::from_millis(400)).await;
+    // `mrdome capture` streams a turning probe the same way (in a session of its own, with a
+    // bucket of its own).
     mrdome::capture::run(&capture_args(&server, 0.5))
         .await
         .expect("the capture tool streams");

@@ -2,7 +2,7 @@
 //! session usable, and none of them disturbs another user's stream.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use futures_util::{SinkExt, StreamExt};
@@ -13,6 +13,7 @@ use mrdome_protocol::{
 };
 use mrdome_server::config::{Config, FileConfig, SessionConfig};
 use mrdome_tests::start_server;
+use tokio::sync::watch;
 use tokio_tungstenite::tungstenite::Message;
 
 const W: u32 = 64;
@@ -76,20 +77,14 @@ async fn expect_error(client: &mut Client) -> mrdome_protocol::ErrorMessage {
     }
 }
 
-/// Waits until the good user has received more frames than `seen`: its stream is running.
-async fn stream_advances(received: &AtomicU64, seen: u64) -> u64 {
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    loop {
-        let now = received.load(Ordering::Relaxed);
-        if now > seen {
-            return now;
-        }
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "the good user's stream stalled at {seen}"
-        );
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
+/// Waits until the good user has received more frames than `seen` (`received` counts them):
+/// its stream is running.
+async fn stream_advances(received: &mut watch::Receiver<u64>, seen: u64) -> u64 {
+    let advanced = tokio::time::timeout(Duration::from_secs(10), received.wait_for(|n| *n > seen))
+        .await
+        .unwrap_or_else(|_| panic!("the good user's stream stalled at {seen}"))
+        .map(|n| *n);
+    advanced.expect("the good user's receiver runs")
 }
 
 /// Sends a ping and waits for its pong: the session is still alive and in order.
@@ -122,13 +117,12 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
         .await
         .expect("good joins");
     let (mut good_tx, mut good_rx) = good.split();
-    let received = Arc::new(AtomicU64::new(0));
-    let counter = Arc::clone(&received);
+    let (counter, mut received) = watch::channel(0u64);
     let receiver = tokio::spawn(async move {
         loop {
             match good_rx.next_event().await {
                 Ok(ServerEvent::Frame(_)) => {
-                    counter.fetch_add(1, Ordering::Relaxed);
+                    counter.send_modify(|n| *n += 1);
                 }
                 Ok(ServerEvent::Message(ServerMessage::Error(e))) => panic!("good user got {e:?}"),
                 Ok(ServerEvent::Closed { .. }) | Err(_) => return,
@@ -139,14 +133,17 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let stop_sender = Arc::clone(&stop);
     let sender = tokio::spawn(async move {
+        // A camera at 25 frames a second.
+        let mut camera = tokio::time::interval(Duration::from_millis(40));
+        camera.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let mut seq = 0;
         while !stop_sender.load(Ordering::Relaxed) {
+            camera.tick().await;
             seq += 1;
             good_tx
                 .send_frame(&header(seq), &vec![40u8; (W * H * 4) as usize])
                 .await
                 .expect("send");
-            tokio::time::sleep(Duration::from_millis(40)).await;
         }
         good_tx
     });
@@ -213,7 +210,7 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
             ErrorCode::UndecodableImage,
         ),
     ];
-    let mut seen = stream_advances(&received, 0).await;
+    let mut seen = stream_advances(&mut received, 0).await;
     for (i, (name, bytes, code)) in binary_cases.into_iter().enumerate() {
         bad.send_raw_binary(bytes).await.expect("send");
         let e = expect_error(&mut bad).await;
@@ -223,7 +220,7 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
             "{name}: errors after the handshake are recoverable"
         );
         still_alive(&mut bad, i as u64).await;
-        seen = stream_advances(&received, seen).await;
+        seen = stream_advances(&mut received, seen).await;
     }
     let text_cases = [
         ("not JSON", "{not json", ErrorCode::BadMessage),
@@ -253,7 +250,7 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
         let e = expect_error(&mut bad).await;
         assert_eq!(e.code, code, "{name}: {e:?}");
         still_alive(&mut bad, 100 + i as u64).await;
-        seen = stream_advances(&received, seen).await;
+        seen = stream_advances(&mut received, seen).await;
     }
     // After all that, the bad user's frames still render.
     bad.send_raw_binary(frame(50)).await.expect("send");
@@ -269,7 +266,7 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
         }
     }
 
-    stream_advances(&received, seen).await;
+    stream_advances(&mut received, seen).await;
     stop.store(true, Ordering::Relaxed);
     drop(sender.await.expect("sender"));
     bad.close().await.expect("close");
@@ -391,19 +388,15 @@ async fn a_full_server_refuses_the_next_user() {
         (ErrorCode::ServerFull, Some(close::SERVER_FULL))
     );
     first.close().await.expect("close");
-    // The slot frees when the first user leaves.
-    let mut joined = None;
-    for _ in 0..50 {
-        if let Ok((c, _)) = Client::connect(&server.ws_url(), hello("third")).await {
-            joined = Some(c);
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    joined
-        .expect("a freed slot admits the next user")
-        .close()
+    // The slot frees when the first user's session has ended.
+    let freed = tokio::time::timeout(Duration::from_secs(10), server.state.user_permits.acquire())
         .await
-        .expect("close");
+        .expect("the first user's slot frees")
+        .expect("the semaphore is open");
+    drop(freed);
+    let (third, _) = Client::connect(&server.ws_url(), hello("third"))
+        .await
+        .expect("a freed slot admits the next user");
+    third.close().await.expect("close");
     server.stop().await.expect("clean stop");
 }

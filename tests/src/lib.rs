@@ -1,11 +1,14 @@
-//! Helpers shared by the end-to-end tests: a server in-process on port 0 with the demo scene,
-//! joining it, sending a frame and taking its render, raw HTTP GETs, frame analysis, and
-//! tolerant image comparison that writes `actual` and `difference` PNGs when it fails.
+//! Helpers shared by the end-to-end tests: a server in-process on port 0 with the demo scene
+//! (on the real clock, or on one the test moves ahead), joining it, sending a frame and taking
+//! its render, waiting until a session has handled what was sent, raw HTTP GETs, frame analysis,
+//! and tolerant image comparison that writes `actual` and `difference` PNGs when it fails.
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock, PoisonError};
+use std::time::{Duration, Instant};
 
 use mrdome_model::scene::Scene;
+use mrdome_server::clock::{Clock, SystemClock};
 use mrdome_server::config::Config;
 use mrdome_server::server::RunningServer;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -43,6 +46,46 @@ pub async fn start_server_with(config: Config, scene: Arc<Scene>) -> RunningServ
         .expect("server starts")
 }
 
+/// [`start_server_with`] on `clock`.
+pub async fn start_server_on(
+    config: Config,
+    scene: Arc<Scene>,
+    clock: Arc<dyn Clock>,
+) -> RunningServer {
+    mrdome_server::server::start_with_clock(
+        "127.0.0.1:0".parse().expect("valid address"),
+        config,
+        scene,
+        clock,
+    )
+    .await
+    .expect("server starts")
+}
+
+/// The real clock, which a test can move ahead: what the server would see after waiting,
+/// without the wait (a rate limit's bucket refilled, for one).
+#[derive(Debug, Clone, Default)]
+pub struct SkipClock {
+    ahead: Arc<Mutex<Duration>>,
+}
+
+impl SkipClock {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Moves the clock `by` ahead of the real one, on top of earlier skips.
+    pub fn skip(&self, by: Duration) {
+        *self.ahead.lock().unwrap_or_else(PoisonError::into_inner) += by;
+    }
+}
+
+impl Clock for SkipClock {
+    fn now(&self) -> Instant {
+        SystemClock.now() + *self.ahead.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
 /// The next thing the server sends `client`, waiting at most 30 s (lavapipe on a busy machine
 /// can take seconds for a first frame).
 pub async fn next_event(client: &mut mrdome_protocol::Client) -> mrdome_protocol::ServerEvent {
@@ -50,6 +93,21 @@ pub async fn next_event(client: &mut mrdome_protocol::Client) -> mrdome_protocol
         .await
         .expect("an answer within 30 s")
         .expect("event")
+}
+
+/// Sends a ping and waits for its pong: the session has handled every message `client` sent
+/// before it. Anything else arriving first fails the test.
+pub async fn handled(client: &mut mrdome_protocol::Client, nonce: u64) {
+    client
+        .send(&mrdome_protocol::ClientMessage::Ping { nonce })
+        .await
+        .expect("send ping");
+    match next_event(client).await {
+        mrdome_protocol::ServerEvent::Message(mrdome_protocol::ServerMessage::Pong {
+            nonce: n,
+        }) if n == nonce => {}
+        other => panic!("expected pong {nonce}, got {other:?}"),
+    }
 }
 
 /// Joins the `demo` session of `server` as `name` with key colour `key`, frames returned as raw
