@@ -4,12 +4,19 @@
 //! May depend on every other mrdome crate; nothing depends on this one, so serving code never
 //! depends on a benchmark.
 
+#[allow(clippy::disallowed_methods)] // benchmarks measure wall time
 pub mod bench;
+#[allow(clippy::disallowed_methods)] // the capture client paces its captures by wall time
 pub mod capture;
+#[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time
 pub mod color;
+#[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time
 pub mod key;
+#[allow(clippy::disallowed_methods)] // benchmarks measure wall time
 pub mod lights_bench;
+#[allow(clippy::disallowed_methods)] // the load generator paces clients and times answers
 pub mod load;
 pub mod plot;
 pub mod render_cmd;
+#[allow(clippy::disallowed_methods)] // its benchmark measures wall time
 pub mod sh;
