@@ -136,3 +136,48 @@ async fn metrics(State(state): State<Arc<ServerState>>) -> Response {
     )
         .into_response()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::body::Bytes;
+
+    #[test]
+    fn messages_cross_between_axum_and_the_session_unchanged() {
+        let messages = [
+            Message::Text(r#"{"type":"ping","nonce":1}"#.into()),
+            Message::Binary(Bytes::from_static(b"MRDF")),
+            Message::Ping(Bytes::from_static(b"p")),
+            Message::Pong(Bytes::from_static(b"q")),
+            Message::Close(Some(CloseFrame {
+                code: 1001,
+                reason: "server shutting down".into(),
+            })),
+            Message::Close(None),
+        ];
+        for message in messages {
+            assert_eq!(from_axum(to_axum(message.clone())), message);
+        }
+    }
+
+    #[test]
+    fn frames_and_outgoing_text_move_without_a_copy() {
+        let frame = Bytes::from(vec![7u8; 4096]);
+        let at = frame.as_ptr();
+        let ws::Message::Binary(sent) = to_axum(Message::Binary(frame)) else {
+            panic!("a binary message")
+        };
+        assert_eq!(sent.as_ptr(), at);
+        let Message::Binary(received) = from_axum(ws::Message::Binary(sent)) else {
+            panic!("a binary message")
+        };
+        assert_eq!(received.as_ptr(), at);
+
+        let json = String::from(r#"{"type":"pong","nonce":1}"#);
+        let at = json.as_ptr();
+        let ws::Message::Text(sent) = to_axum(Message::Text(json)) else {
+            panic!("a text message")
+        };
+        assert_eq!(sent.as_str().as_ptr(), at);
+    }
+}
