@@ -82,13 +82,6 @@ impl FakeBackend {
         Arc::new(Self::default())
     }
 
-    /// A backend that answers as `answer` says.
-    pub fn answering(answer: FakeAnswer) -> Arc<Self> {
-        let fake = Self::default();
-        fake.lock().answer = answer;
-        Arc::new(fake)
-    }
-
     /// Changes how the next frames are answered.
     pub fn set_answer(&self, answer: FakeAnswer) {
         self.lock().answer = answer;

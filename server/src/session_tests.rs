@@ -40,13 +40,16 @@ struct Dome {
 }
 
 fn config() -> FileConfig {
-    let mut c = FileConfig::default();
-    c.handshake_timeout_s = 0.5;
-    c.sessions.push(SessionConfig {
+    let mut sessions = FileConfig::default().sessions;
+    sessions.push(SessionConfig {
         name: "locked".into(),
         token: Some("s3cret".into()),
     });
-    c
+    FileConfig {
+        handshake_timeout_s: 0.5,
+        sessions,
+        ..FileConfig::default()
+    }
 }
 
 impl Dome {
