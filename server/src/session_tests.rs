@@ -418,13 +418,14 @@ async fn a_full_server_a_starting_renderer_and_shutdown_refuse_or_close() {
         refused(&dome, Hello::new("demo", "second", GREEN)).await,
         (ErrorCode::ServerFull, close::SERVER_FULL)
     );
-    // Shutdown closes the joined session with 1001 and refuses new ones.
+    // Shutdown closes the joined session with 1001 and refuses a connection waiting for its
+    // hello (one whose hello is already there may be served first, and closed at once).
     dome.state.stop.cancel();
     assert_eq!(first.closed().await.code, close::GOING_AWAY);
-    assert_eq!(
-        refused(&dome, Hello::new("demo", "late", GREEN)).await.0,
-        ErrorCode::ShuttingDown
-    );
+    let mut late = dome.connect();
+    let error = late.error().await;
+    assert_eq!((error.code, error.fatal), (ErrorCode::ShuttingDown, true));
+    assert_eq!(late.closed().await.code, close::GOING_AWAY);
 }
 
 // ---- control messages ----
