@@ -382,6 +382,12 @@ async fn the_first_message_must_be_a_hello_and_a_second_hello_is_refused() {
     assert!(!error.fatal);
     client.sync(2).await;
     assert_eq!(dome.state.users().len(), 1);
+
+    // A name already in the dome is no refusal: each connection is its own user.
+    let (_twin, twin) = dome.join("ann").await;
+    let ids: Vec<u64> = dome.state.users().iter().map(|(id, _)| *id).collect();
+    assert_eq!(ids.len(), 2);
+    assert!(ids.contains(&twin.user_id), "{ids:?}");
 }
 
 #[tokio::test(start_paused = true)]
