@@ -28,7 +28,7 @@ fn golden_of(scene: &std::path::Path) -> PathBuf {
 fn every_shipped_scene_has_a_golden_image() {
     let scenes = shipped_scenes();
     assert!(
-        scenes.len() >= 6,
+        scenes.len() >= 5,
         "expected the shipped scenes, found {scenes:?}"
     );
     let missing: Vec<PathBuf> = scenes

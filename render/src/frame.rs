@@ -2,7 +2,7 @@
 //! colour transfer), where the render comes from, and the report ([`FrameReport`]: the phase
 //! timings and, when colour transfer ran, the statistics it used).
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use mrdome_protocol::Pose;
 
@@ -30,6 +30,9 @@ pub struct People<'a> {
     pub imposters: &'a [Imposter],
     pub captures: &'a [Imposter],
     pub casters: &'a [Imposter],
+    /// When these people were seen, which paces their shadows' redraws (`shadows.people_hz`):
+    /// the server gives its clock's time; `None` takes the wall clock's.
+    pub seen_at: Option<Instant>,
 }
 
 /// Where the time of one frame went, measured on the CPU around each phase.

@@ -63,6 +63,7 @@ fn gpu_capture_matches_the_f64_reference_and_layer_0_is_the_body() {
             imposters: &[],
             captures: &captures,
             casters: &[],
+            seen_at: None,
         },
         transfer: &TransferRequest::OFF,
     };

@@ -423,6 +423,8 @@ impl Renderer {
 
     /// Plans the frame, uploads every view, records the plan's steps in one command buffer,
     /// submits it, waits, and reads every view back.
+    // A frame's phase timings (`RenderTimings`) are wall time by definition.
+    #[allow(clippy::disallowed_methods)]
     fn run(
         &mut self,
         source: RenderSource,
@@ -616,8 +618,12 @@ impl Renderer {
             return 0;
         };
         if let Some(imposters) = &mut self.imposters {
+            // Tools and tests without a clock of their own pace people's shadows by the wall
+            // clock; the server gives the time from its injected one.
+            #[allow(clippy::disallowed_methods)]
+            let seen_at = people.seen_at.unwrap_or_else(Instant::now);
             pass.lights_mut()
-                .set_people(people.casters, imposters.take_captured(), Instant::now());
+                .set_people(people.casters, imposters.take_captured(), seen_at);
         }
         let imposters = self.imposters.as_ref();
         pass.record_shadows_if_stale(&self.queue, encoder, |rp, layer, cards| {

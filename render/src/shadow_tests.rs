@@ -1017,27 +1017,39 @@ fn people_moving_redraw_the_maps_at_most_people_hz_times_a_second() {
         }]
     };
     let pose = pose();
-    let mut drawn = |people: &[Imposter]| {
+    // The people are seen at the times the frames say, not when the test runs.
+    #[allow(clippy::disallowed_methods)]
+    let start = std::time::Instant::now();
+    let mut drawn = |people: &[Imposter], ms: u64| {
+        let mut frame = person_frame(&pose, people);
+        frame.people.seen_at = Some(start + std::time::Duration::from_millis(ms));
         renderer
-            .render_user_frame(&mut targets, &person_frame(&pose, people), &mut out)
+            .render_user_frame(&mut targets, &frame, &mut out)
             .expect("render")
             .shadow_layers_drawn
     };
     assert_eq!(
-        drawn(&person(-0.3)),
+        drawn(&person(-0.3), 0),
         1,
         "the first frame draws the spot's map"
     );
-    assert_eq!(drawn(&person(-0.25)), 0, "too soon after the last change");
-    assert_eq!(drawn(&person(-0.25)), 0);
-    // Once the interval is over, a later frame brings the newest people, once.
-    std::thread::sleep(std::time::Duration::from_millis(600));
     assert_eq!(
-        drawn(&person(-0.25)),
+        drawn(&person(-0.25), 40),
+        0,
+        "too soon after the last change"
+    );
+    assert_eq!(drawn(&person(-0.25), 80), 0);
+    // Once the interval (500 ms) is over, a later frame brings the newest people, once.
+    assert_eq!(
+        drawn(&person(-0.25), 600),
         1,
         "redrawn once the interval is over"
     );
-    assert_eq!(drawn(&person(-0.25)), 0, "and not again while nobody moves");
+    assert_eq!(
+        drawn(&person(-0.25), 640),
+        0,
+        "and not again while nobody moves"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -1056,6 +1068,7 @@ fn person_frame<'a>(pose: &'a Pose, casters: &'a [super::Imposter]) -> super::Fr
             imposters: &[],
             captures: &[],
             casters,
+            seen_at: None,
         },
         transfer: &super::TransferRequest::OFF,
     }
@@ -1134,6 +1147,7 @@ fn a_new_silhouette_redraws_the_maps_holding_its_card_and_no_others() {
                 imposters: &[],
                 captures,
                 casters: &casters,
+                seen_at: None,
             },
             transfer: &TransferRequest::OFF,
         };

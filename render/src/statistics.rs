@@ -145,6 +145,8 @@ impl Renderer {
     ///
     /// # Errors
     /// A video or render of the wrong size, a render without a render texture, GPU failures.
+    // Times the pass on the wall clock, for `mrdome color-transfer`.
+    #[allow(clippy::disallowed_methods)]
     pub fn statistics(
         &self,
         targets: &mut StatisticsTargets,

@@ -26,11 +26,11 @@ pub(crate) fn shared() -> Option<&'static Gpu> {
         Err(err) if required() => panic!("MRDOME_REQUIRE_GPU=1, but no GPU opens: {err}"),
         Err(err) => {
             // Straight to stderr: the test harness captures eprintln! of tests that pass.
-            let _ = writeln!(
-                std::io::stderr(),
+            let message = format!(
                 "skipping the GPU tests: no GPU opens ({err}); install Mesa's lavapipe \
-                 (deploy/install-deps.sh), or set MRDOME_REQUIRE_GPU=1 to fail instead"
+                 (deploy/install-deps.sh), or set MRDOME_REQUIRE_GPU=1 to fail instead\n"
             );
+            std::io::stderr().write_all(message.as_bytes()).ok();
             None
         }
     })

@@ -359,9 +359,8 @@ impl RenderLoop {
             tracing::error!(cause = %err, "cannot move the fire");
         }
         let tracked = (self.tracked)();
-        let people = self
-            .dome
-            .frame(user, &header.pose, size, &tracked, self.clock.now());
+        let now = self.clock.now();
+        let people = self.dome.frame(user, &header.pose, size, &tracked, now);
         let frame = Frame {
             camera_rgba: Some(camera),
             pose: &header.pose,
@@ -370,6 +369,7 @@ impl RenderLoop {
                 imposters: &people.imposters,
                 captures: &people.captures,
                 casters: &people.casters,
+                seen_at: Some(now),
             },
             transfer: &transfer,
         };

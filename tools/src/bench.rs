@@ -263,6 +263,7 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
                 captures: &[],
                 // As served: everyone in the dome casts shadows in virtual light.
                 casters: &cards,
+                seen_at: None,
             },
             transfer: &TransferRequest::from_settings(&scene.color_transfer),
         };

@@ -226,6 +226,7 @@ fn measure_redraw(scene: &Scene, gpu: &Gpu, frames: usize) -> anyhow::Result<Vec
                     imposters: &[],
                     captures: &[],
                     casters: &casters,
+                    seen_at: None,
                 },
                 transfer: &TransferRequest::OFF,
             };

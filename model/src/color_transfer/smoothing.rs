@@ -110,6 +110,8 @@ impl Smoothing {
 }
 
 #[cfg(test)]
+// A base instant; the tests move time by adding to it.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use std::time::Duration;
 

@@ -224,6 +224,8 @@ impl LiveLight {
 }
 
 #[cfg(test)]
+// A base instant; the tests move time by adding to it.
+#[allow(clippy::disallowed_methods)]
 mod tests {
     use std::time::Duration;
 

@@ -87,6 +87,8 @@ impl KeyPass {
     /// # Errors
     /// [`RenderError::CameraFrameSize`] for a frame of the wrong length; the other
     /// [`RenderError`]s for a GPU failure, after which the next frame keys normally.
+    // Times its own stages on the wall clock: what `mrdome key` and `mrdome bench key` report.
+    #[allow(clippy::disallowed_methods)]
     pub fn key_frame(
         &self,
         frame: &mut StandaloneKey,
@@ -170,6 +172,8 @@ impl KeyPass {
     ///
     /// # Errors
     /// A [`RenderError`] for a GPU failure.
+    // Times the pass on the wall clock, for `mrdome bench key`.
+    #[allow(clippy::disallowed_methods)]
     pub fn rekey(&self, frame: &mut StandaloneKey, keyer: &Keyer) -> Result<Duration, RenderError> {
         self.set_keyer(&mut frame.targets, keyer);
         let started = Instant::now();
