@@ -32,7 +32,7 @@ fn flat_video(w: u32, h: u32, rgb: [u8; 3]) -> Vec<u8> {
 
 #[test]
 fn black_and_white_frames_give_finite_matching_pixels() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     let (w, h) = (96, 64);
@@ -55,7 +55,7 @@ fn black_and_white_frames_give_finite_matching_pixels() {
 
 #[test]
 fn a_flat_render_only_moves_its_mean() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     let (w, h) = (120, 80);
@@ -86,7 +86,7 @@ fn a_flat_render_only_moves_its_mean() {
 
 #[test]
 fn one_covered_pixel_and_none() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     let (w, h) = (64, 48);
@@ -130,7 +130,7 @@ fn one_covered_pixel_and_none() {
 
 #[test]
 fn tiny_and_odd_sizes_match_the_reference() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     // Keyed, the statistics read the key's output (rows padded to 64 pixels); unkeyed, the
     // tightly packed camera buffer, whose rows of an odd width start anywhere in a group of 4.
@@ -164,7 +164,7 @@ fn tiny_and_odd_sizes_match_the_reference() {
 /// statistics run; the reference is exact from the 27 colours' counts.
 #[test]
 fn statistics_of_a_large_nearly_flat_frame_match_f64() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let renderer = compositor(gpu);
     let (w, h) = (8192u32, 8192u32);
@@ -212,7 +212,7 @@ fn statistics_of_a_large_nearly_flat_frame_match_f64() {
 
 #[test]
 fn saturated_colours_leave_the_gamut_clamped_not_wrapped() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     let (w, h) = (90, 60);

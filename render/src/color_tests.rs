@@ -145,7 +145,7 @@ pub(super) fn assert_stats_agree(gpu: &TransferReport, reference: &Composited) {
 
 #[test]
 fn real_photographs_match_the_reference_both_ways() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     let photos = shared_data().join("greenscreen");
@@ -193,7 +193,7 @@ fn real_photographs_match_the_reference_both_ways() {
 
 #[test]
 fn synthetic_frames_match_the_reference_at_every_stride() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     for (w, h) in [(641, 359), (320, 240)] {
@@ -227,7 +227,7 @@ fn synthetic_frames_match_the_reference_at_every_stride() {
 
 #[test]
 fn the_mesh_pass_render_matches_the_reference() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let scene =
         Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo-dome.json"))
@@ -264,7 +264,7 @@ fn the_mesh_pass_render_matches_the_reference() {
 
 #[test]
 fn smoothing_blends_the_reference_statistics_on_the_gpu() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     let (w, h) = (160, 120);
@@ -308,7 +308,7 @@ fn smoothing_blends_the_reference_statistics_on_the_gpu() {
 
 #[test]
 fn zero_blends_leave_the_render_as_it_was() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     let (w, h) = (200, 150);
@@ -350,7 +350,7 @@ fn zero_blends_leave_the_render_as_it_was() {
 
 #[test]
 fn a_render_identical_to_the_video_is_unchanged() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     let (w, h) = (240, 160);
@@ -377,7 +377,7 @@ fn a_render_identical_to_the_video_is_unchanged() {
 
 #[test]
 fn full_blends_reproduce_the_video_statistics() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = compositor(gpu);
     let (w, h) = (256, 192);
@@ -412,7 +412,7 @@ fn full_blends_reproduce_the_video_statistics() {
 
 #[test]
 fn keyed_frames_match_the_reference_with_statistics_over_real_pixels_only() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use crate::key_pass::KeyPass;
     use mrdome_model::chroma_key::{KeyParams, Keyer};
     use mrdome_protocol::KeyColor;

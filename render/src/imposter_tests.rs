@@ -15,7 +15,7 @@ use mrdome_model::scene::Scene;
 
 #[test]
 fn gpu_capture_matches_the_f64_reference_and_layer_0_is_the_body() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let scene = Scene::from_json_str(
         r#"{"name": "box", "meshes": [{"id": "box", "obj": "cube.obj", "albedo": [0.5, 0.5, 0.5], "scale": 0.2}]}"#,

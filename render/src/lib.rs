@@ -55,8 +55,7 @@ mod shadow_tests;
 mod staging;
 mod statistics;
 mod targets;
-#[cfg(test)]
-mod test_gpu;
+pub mod test_gpu;
 #[cfg(test)]
 mod tests;
 mod transfer;

@@ -206,7 +206,7 @@ fn lit_level(travel: [f64; 3]) -> u8 {
 
 #[test]
 fn a_box_shadow_lands_where_geometry_puts_it_on_virtual_and_real_floors() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-shadow-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let floating = Box3 {
@@ -246,7 +246,7 @@ fn a_box_shadow_lands_where_geometry_puts_it_on_virtual_and_real_floors() {
 
 #[test]
 fn grazing_light_gives_no_acne_and_a_standing_box_no_detached_shadow() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-grazing-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let standing = Box3 {
@@ -283,7 +283,7 @@ fn grazing_light_gives_no_acne_and_a_standing_box_no_detached_shadow() {
 
 #[test]
 fn an_environment_sun_becomes_a_point_basis_light_whose_shadow_falls_on_the_real_floor() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use mrdome_model::sh::EnvironmentMap;
     let dir = std::env::temp_dir().join(format!("mrdome-sun-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -480,7 +480,7 @@ fn compare_floor(scene: &Scene, cube: Option<Box3>, margin: f64) -> (u8, usize) 
 
 #[test]
 fn point_and_spot_lights_match_the_f64_light_in_every_hard_case() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-lights-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let white = [1.0, 1.0, 1.0];
@@ -543,7 +543,7 @@ fn point_and_spot_lights_match_the_f64_light_in_every_hard_case() {
 
 #[test]
 fn spot_and_point_light_shadows_land_where_geometry_puts_them() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-cube-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let floating = Box3 {
@@ -579,7 +579,7 @@ fn spot_and_point_light_shadows_land_where_geometry_puts_them() {
 
 #[test]
 fn a_frame_of_the_bunny_under_three_lights_matches_the_ray_traced_reference() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use mrdome_model::raytrace::{Reference, compare};
     let dir = std::env::temp_dir().join(format!("mrdome-trace-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -642,7 +642,7 @@ fn a_frame_of_the_bunny_under_three_lights_matches_the_ray_traced_reference() {
 
 #[test]
 fn a_virtual_spot_adds_its_light_to_the_real_floor_except_in_the_box_shadow() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use mrdome_model::color::decode_srgb8;
     let dir = std::env::temp_dir().join(format!("mrdome-virtual-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
@@ -736,7 +736,7 @@ fn a_virtual_spot_adds_its_light_to_the_real_floor_except_in_the_box_shadow() {
 
 #[test]
 fn the_fire_lights_the_real_floor_flickers_and_is_the_same_fire_at_the_same_moment() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let scene =
         Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/fire.json"))
             .expect("fire scene");
@@ -847,7 +847,7 @@ fn body_blocks(
 
 #[test]
 fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_light() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use super::Imposter;
     use super::imposter_pass::BODY_LAYER;
     use mrdome_model::imposter::Card;
@@ -999,7 +999,7 @@ fn a_person_shadows_virtual_light_where_their_silhouette_puts_it_and_never_real_
 
 #[test]
 fn people_moving_redraw_the_maps_at_most_people_hz_times_a_second() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use super::Imposter;
     use super::imposter_pass::BODY_LAYER;
     use mrdome_model::imposter::Card;
@@ -1109,7 +1109,7 @@ fn dark_in(
 
 #[test]
 fn a_new_silhouette_redraws_the_maps_holding_its_card_and_no_others() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use super::{Frame, TransferRequest};
     use super::{Imposter, People};
     use mrdome_model::chroma_key::{KeyParams, Keyer};
@@ -1174,7 +1174,7 @@ fn a_new_silhouette_redraws_the_maps_holding_its_card_and_no_others() {
 
 #[test]
 fn after_a_failed_frame_the_next_one_draws_every_map_again() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let dir = std::env::temp_dir().join(format!("mrdome-forget-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let lights = serde_json::json!([

@@ -1,6 +1,7 @@
-//! The GPU the render crate's tests share: one device per test binary, opened on first use.
+//! The GPU that tests share: one device per test binary, opened on first use (the render
+//! crate's GPU tests, the tools' and the end-to-end tests).
 //!
-//! Every GPU test starts with `skip_without_gpu!()`. Where no adapter exists it returns early
+//! Every GPU test starts with `mrdome_render::skip_without_gpu!()`. Where no adapter exists it returns early
 //! after one message saying why, unless `MRDOME_REQUIRE_GPU=1` (CI sets it), where a missing
 //! GPU fails every GPU test instead.
 
@@ -20,7 +21,7 @@ fn required() -> bool {
 ///
 /// # Panics
 /// With `MRDOME_REQUIRE_GPU=1` and no GPU.
-pub(crate) fn shared() -> Option<&'static Gpu> {
+pub fn shared() -> Option<&'static Gpu> {
     GPU.get_or_init(|| match Gpu::new_headless() {
         Ok(gpu) => Some(gpu),
         Err(err) if required() => panic!("MRDOME_REQUIRE_GPU=1, but no GPU opens: {err}"),
@@ -38,11 +39,12 @@ pub(crate) fn shared() -> Option<&'static Gpu> {
 }
 
 /// The shared GPU, for a test that began with `skip_without_gpu!()`.
-pub(crate) fn gpu() -> &'static Gpu {
+pub fn gpu() -> &'static Gpu {
     shared().expect("a GPU test begins with skip_without_gpu!()")
 }
 
 /// Returns from the test early where there is no GPU and none is required.
+#[macro_export]
 macro_rules! skip_without_gpu {
     () => {
         if $crate::test_gpu::shared().is_none() {
@@ -50,4 +52,3 @@ macro_rules! skip_without_gpu {
         }
     };
 }
-pub(crate) use skip_without_gpu;

@@ -111,7 +111,7 @@ fn assert_matches_reference(video: &[u8], render: &[[f64; 4]], out: &[u8]) {
 
 #[test]
 fn composite_matches_f64_reference_on_random_frames() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let mut renderer = Renderer::new(gpu, &demo_scene()).expect("renderer");
     let mut rng = SplitMix64::new(0x5eed_0001);
@@ -174,7 +174,7 @@ fn composite_matches_f64_reference_on_random_frames() {
 
 #[test]
 fn empty_scene_returns_video_unchanged_and_backdrop_without_video() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let scene = Scene::from_json_str(
         r##"{"name": "empty", "backdrop_srgb": "#3a3f4a"}"##,
@@ -209,7 +209,7 @@ fn empty_scene_returns_video_unchanged_and_backdrop_without_video() {
 
 #[test]
 fn demo_bunny_lands_where_the_pose_projects_it() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let scene = demo_scene();
     let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
@@ -324,7 +324,7 @@ fn reference_coverage(scene: &Scene, pose: &Pose, w: u32, h: u32) -> Vec<bool> {
 
 #[test]
 fn hard_cases_give_finite_pixels_or_clear_errors() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let demo = demo_scene();
     let (w, h) = (96, 72);
@@ -427,7 +427,7 @@ pub(super) fn quad_obj(normal: [f64; 3]) -> String {
 
 #[test]
 fn environment_light_matches_equation_13_and_band_convolution() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use mrdome_model::sh::GRACE_CATHEDRAL as GRACE;
     use mrdome_model::sh::{ShCoefficients, irradiance, irradiance_eq13};
     let gpu = crate::test_gpu::gpu();
@@ -492,7 +492,7 @@ fn environment_light_matches_equation_13_and_band_convolution() {
 
 #[test]
 fn precomputed_transfer_lights_each_vertex_by_a_dot_product() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use mrdome_model::sh::GRACE_CATHEDRAL as GRACE;
     use mrdome_model::sh::{ShCoefficients, irradiance_eq13};
     let gpu = crate::test_gpu::gpu();
@@ -550,7 +550,7 @@ fn precomputed_transfer_lights_each_vertex_by_a_dot_product() {
 
 #[test]
 fn the_bunny_shadows_the_real_table_by_the_transfer_ratio() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     use mrdome_model::color::{decode_srgb8, encode_srgb8};
     let gpu = crate::test_gpu::gpu();
     let scene = Scene::load(&scenes_dir().join("bunny-table.json")).expect("bunny-table scene");
@@ -632,7 +632,7 @@ fn the_bunny_shadows_the_real_table_by_the_transfer_ratio() {
 
 #[test]
 fn a_frame_without_a_key_colour_after_a_keyed_one_shows_only_itself() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     // In a scene that keys, a frame without a key colour (the CLI's, a benchmark's) is copied
     // where the composite and the statistics read keyed frames. Nothing of the keyed frame
     // before it may remain, whether the keyed rows are padded (641 wide) or not (64).

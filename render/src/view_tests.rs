@@ -72,7 +72,7 @@ impl Sequence {
 
 #[test]
 fn two_scenes_rendered_alternately_on_one_device_match_each_rendered_alone() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let load = |name: &str| Scene::load(&scenes_dir().join(name)).expect("scene loads");
     let sequences = [
@@ -120,7 +120,7 @@ fn two_scenes_rendered_alternately_on_one_device_match_each_rendered_alone() {
 
 #[test]
 fn a_cube_of_six_cameras_matches_six_pinhole_renders() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     const SIZE: u32 = 48;
     let gpu = crate::test_gpu::gpu();
     let scene = demo_scene();

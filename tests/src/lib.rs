@@ -13,6 +13,13 @@ use mrdome_server::config::Config;
 use mrdome_server::server::RunningServer;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
+/// Whether a GPU opens on this machine (`mrdome_render::test_gpu`): where none does, the
+/// end-to-end tests skip after one message, unless `MRDOME_REQUIRE_GPU=1` (CI) makes that a
+/// failure.
+pub fn gpu_available() -> bool {
+    mrdome_render::test_gpu::shared().is_some()
+}
+
 /// The repository root.
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

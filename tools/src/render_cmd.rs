@@ -237,6 +237,7 @@ mod tests {
 
     #[test]
     fn renders_a_camera_frame_to_png() {
+        mrdome_render::skip_without_gpu!();
         let dir = std::env::temp_dir().join(format!("mrdome-render-cmd-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("temp dir");
         let camera = dir.join("camera.png");

@@ -81,7 +81,7 @@ fn random_frame(seed: u64, width: u32, height: u32) -> Vec<u8> {
 
 #[test]
 fn gpu_key_matches_the_f64_reference_on_real_generated_random_and_tiny_frames() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let pass = KeyPass::new(gpu).expect("key pipelines");
     let green = Keyer::new(KeyColor::new(0x3a, 0xd2, 0x41), KeyParams::default()).expect("keyer");
@@ -125,7 +125,7 @@ fn gpu_key_matches_the_f64_reference_on_real_generated_random_and_tiny_frames() 
 
 #[test]
 fn gpu_speck_clean_up_flips_exactly_the_reference_specks_across_word_boundaries() {
-    crate::test_gpu::skip_without_gpu!();
+    crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
     let pass = KeyPass::new(gpu).expect("key pipelines");
     let key = KeyColor::new(40, 190, 70);

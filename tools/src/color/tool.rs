@@ -258,6 +258,7 @@ mod tests {
 
     #[test]
     fn gpu_and_reference_paths_agree_on_a_photograph() {
+        mrdome_render::skip_without_gpu!();
         let dir = std::env::temp_dir().join(format!("mrdome-color-tool-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("temp dir");
         // The keyed person from the shared data as the render, alpha = where it is not black.
