@@ -97,6 +97,17 @@ struct PeopleState {
     captured: u64,
 }
 
+/// Lights the pipelines were not built for: (lights, shadow maps) built and given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "the pipelines draw {} lights with {} shadow maps, got {} with {}",
+    built.0, built.1, given.0, given.1
+)]
+pub struct OtherShape {
+    pub built: (usize, usize),
+    pub given: (usize, usize),
+}
+
 /// What one shadow-map layer holds: every mesh seen through `matrix`, and `cards` (people,
 /// turned toward the layer's light).
 #[derive(Debug, Clone, PartialEq)]
@@ -329,18 +340,15 @@ impl LightsGpu {
     /// are built for it); the next frame redraws the shadow maps of those that moved.
     ///
     /// # Errors
-    /// When the count or the shadowed set differs.
-    pub fn set_lights(&mut self, lights: &[DirectLight]) -> Result<(), String> {
+    /// [`OtherShape`] when the count or the shadowed set differs.
+    pub fn set_lights(&mut self, lights: &[DirectLight]) -> Result<(), OtherShape> {
         let current = &mut self.lights;
         if !same_shape(current, lights) {
             let layers = |ls: &[DirectLight]| ls.iter().map(shadow_layers).sum::<usize>();
-            return Err(format!(
-                "the pipelines draw {} lights with {} shadow maps, got {} with {}",
-                current.len(),
-                layers(current),
-                lights.len(),
-                layers(lights)
-            ));
+            return Err(OtherShape {
+                built: (current.len(), layers(current)),
+                given: (lights.len(), layers(lights)),
+            });
         }
         // Unshadowed lights (a fire's, every frame) are an upload; a shadowed one that moved
         // changes its layers' matrices, which redraws them.

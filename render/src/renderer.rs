@@ -238,9 +238,7 @@ impl Renderer {
             ));
         };
         let scopes = ErrorScopes::push(&self.device);
-        let rebuilt = pass
-            .replace_lights(&self.device, &all)
-            .map_err(RenderError::Environment)?;
+        let rebuilt = pass.replace_lights(&self.device, &all);
         if rebuilt && self.phantom_shadows {
             let mut scene = self.scene.clone();
             scene.lights = all;

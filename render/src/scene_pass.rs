@@ -463,9 +463,9 @@ impl ScenePass {
         &mut self,
         device: &wgpu::Device,
         lights: &[mrdome_model::lights::DirectLight],
-    ) -> Result<bool, String> {
+    ) -> bool {
         if self.lights.set_lights(lights).is_ok() {
-            return Ok(false);
+            return false;
         }
         let fresh = LightsGpu::new(
             device,
@@ -495,7 +495,7 @@ impl ScenePass {
             ],
         );
         self.lights = fresh;
-        Ok(true)
+        true
     }
 
     fn lighting_group(

@@ -87,7 +87,7 @@ impl TransferCache {
         let replaced = match std::fs::read(&path) {
             Ok(bytes) => match decode(&bytes, &key, params, mesh.positions().len()) {
                 Ok(transfer) => return Ok((transfer, CacheOutcome::Hit)),
-                Err(reason) => Some(reason),
+                Err(reason) => Some(reason.to_string()),
             },
             Err(err) if err.kind() == std::io::ErrorKind::NotFound => None,
             Err(err) => Some(format!("cannot read {}: {err}", path.display())),
@@ -174,14 +174,29 @@ fn encode(t: &Transfer, key: &[u8; 32]) -> Vec<u8> {
     out
 }
 
+/// Why a cached transfer file cannot be used (it is computed again and replaced).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+enum CacheFileError {
+    #[error("not a transfer cache file")]
+    NotACacheFile,
+    #[error("format version {0}, expected {FORMAT_VERSION}")]
+    Version(u32),
+    #[error("made for another mesh or other parameters")]
+    OtherMesh,
+    #[error("{actual} bytes, expected {expected}")]
+    Length { actual: usize, expected: usize },
+    #[error("checksum mismatch")]
+    Checksum,
+}
+
 fn decode(
     bytes: &[u8],
     key: &[u8; 32],
     params: &TransferParams,
     vertices: usize,
-) -> Result<Transfer, String> {
+) -> Result<Transfer, CacheFileError> {
     if bytes.len() < HEADER + 32 || &bytes[..8] != MAGIC {
-        return Err("not a transfer cache file".into());
+        return Err(CacheFileError::NotACacheFile);
     }
     let word = |i: usize| {
         let at = 8 + 4 * i;
@@ -189,28 +204,25 @@ fn decode(
     };
     let (version, order, samples, count) = (word(0), word(1), word(2), word(3));
     if version != FORMAT_VERSION {
-        return Err(format!(
-            "format version {version}, expected {FORMAT_VERSION}"
-        ));
+        return Err(CacheFileError::Version(version));
     }
     if &bytes[24..56] != key
         || order as usize != params.order
         || samples != params.sample_count()
         || count as usize != vertices
     {
-        return Err("made for another mesh or other parameters".into());
+        return Err(CacheFileError::OtherMesh);
     }
     let floats = vertices * coefficient_count(params.order);
     if bytes.len() != HEADER + 4 * floats + 32 {
-        return Err(format!(
-            "{} bytes, expected {}",
-            bytes.len(),
-            HEADER + 4 * floats + 32
-        ));
+        return Err(CacheFileError::Length {
+            actual: bytes.len(),
+            expected: HEADER + 4 * floats + 32,
+        });
     }
     let (body, check) = bytes.split_at(bytes.len() - 32);
     if Sha256::digest(body).as_slice() != check {
-        return Err("checksum mismatch".into());
+        return Err(CacheFileError::Checksum);
     }
     let coefficients = body[HEADER..]
         .chunks_exact(4)
