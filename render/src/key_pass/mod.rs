@@ -5,7 +5,7 @@
 //! [`KeyTargets`] is one user's per-size state: uniforms, the `keyed` output buffer (one u32
 //! per pixel: despilled sRGB in bytes 0-2, the matte as unorm8 in byte 3, the camera buffer's
 //! layout) and the speck mask, bound to a camera buffer the caller owns. The composite makes
-//! its targets over its own camera buffer and calls [`KeyPass::record`] in its frame's command
+//! its targets over its own camera buffer and records the key pass (its `Pass::record`) in its frame's command
 //! encoder right after the camera copy, then reads `keyed` in the same submission. A new key
 //! colour or setting (the user's control message) is [`KeyPass::set_keyer`]: one uniform
 //! write, nothing per frame. [`StandaloneKey`] owns a camera buffer and a readback buffer too, for the CLI, the tests
