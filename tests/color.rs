@@ -31,7 +31,7 @@ async fn frame(client: &mut Client, sequence: u64, video: &[u8]) -> Vec<u8> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_users_knobs_change_their_frames_and_nobody_elses() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server_with(Config::default(), unkeyed_demo_scene()).await;
     let (mut ann, mut bob) = (
         join(&server, "ann", KEY).await,

@@ -105,7 +105,7 @@ fn inside(rect: [u32; 4], [x, y]: [f64; 2]) -> bool {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn each_person_keeps_the_other_and_depth_orders_them_against_virtual_boxes() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server_with(Config::default(), scene()).await;
     let (ann_pose, bob_pose) = (ann_pose(), bob_pose());
     let mut ann = join(&server, "ann", ANN_KEY).await;
@@ -191,7 +191,7 @@ async fn each_person_keeps_the_other_and_depth_orders_them_against_virtual_boxes
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn grey_keys_are_refused_and_calibration_finds_the_cloth() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server(Config::default()).await;
     // A grey key cannot be keyed: refused in the handshake with the reason.
     let hello = Hello::new("demo", "grey", KeyColor::new(128, 128, 128));

@@ -53,7 +53,7 @@ fn pixel(rgba: &[u8], [x, y]: [f64; 2]) -> [u8; 3] {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let scene = scene();
     let pose = scene.default_pose(W, H);
     let bunny = pose
@@ -276,7 +276,7 @@ fn capture_args(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_scene_without_environment_light_refuses_captures() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server(Config::default()).await;
     let mut camera = join(&server, "ladybug", KEY).await;
     let refused = capture(&mut camera, uniform_capture(1, [1.0, 1.0, 1.0])).await;

@@ -109,7 +109,7 @@ async fn still_alive(client: &mut Client, nonce: u64) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server(config()).await;
     let url = server.ws_url();
 
@@ -287,7 +287,7 @@ async fn refused(url: &str, hello: Hello) -> (ErrorCode, Option<u16>) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn handshake_refusals_have_codes_and_close_codes() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server(config()).await;
     let url = server.ws_url();
 
@@ -377,7 +377,7 @@ where
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_server_refuses_the_next_user() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let c = FileConfig {
         max_users: 1,
         ..FileConfig::default()

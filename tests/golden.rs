@@ -44,7 +44,7 @@ fn every_shipped_scene_has_a_golden_image() {
 
 #[test]
 fn every_shipped_scene_matches_its_golden() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let out_dir = std::env::temp_dir().join(format!("mrdome-golden-{}", std::process::id()));
     std::fs::create_dir_all(&out_dir).expect("temp dir");
     for scene in shipped_scenes() {

@@ -81,7 +81,7 @@ fn lamp(position: [f32; 3], intensity: f32) -> LightSpec {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_light_one_user_moves_moves_in_both_users_next_frames() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server_with(Config::default(), scene()).await;
     let (ann_pose, bob_pose) = (pose([0.0, 1.6, 2.0]), pose([1.8, 1.4, -1.0]));
     let mut ann = join(&server, "ann", KEY).await;
@@ -159,7 +159,7 @@ async fn a_light_one_user_moves_moves_in_both_users_next_frames() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_flashlight_follows_its_user_and_the_wand_names_what_it_points_at() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let json = r##"{
         "name": "dark room",
         "backdrop_srgb": "#000000",
@@ -238,7 +238,7 @@ async fn a_flashlight_follows_its_user_and_the_wand_names_what_it_points_at() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_person_between_a_virtual_light_and_a_virtual_box_darkens_it() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     // Keyed (people are imposters only where frames are keyed); the lamp is up and to the
     // side, so someone standing half-way along the line to the box's top hides it.
     let json = r##"{

@@ -5,7 +5,7 @@ use mrdome_tests::repo_root;
 
 #[test]
 fn every_scene_loads() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let dir = repo_root().join("scenes");
     let mut count = 0;
     for entry in std::fs::read_dir(&dir).expect("scenes/ exists") {

@@ -49,7 +49,7 @@ async fn next_frame(client: &mut Client) -> mrdome_protocol::OwnedRenderedFrame 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn output_format_switches_and_frames_carry_stage_times() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server(Config::default()).await;
     let hello = Hello::new("demo", "viewer", KeyColor::new(0, 200, 60));
     let (mut client, welcome) = Client::connect(&server.ws_url(), hello)
@@ -102,7 +102,7 @@ async fn output_format_switches_and_frames_carry_stage_times() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_and_readiness() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server(Config::default()).await;
     assert_eq!(http_get(&server, "/healthz").await.0, 200);
     let (status, body) = http_get(&server, "/readyz").await;
@@ -114,7 +114,7 @@ async fn health_and_readiness() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_closes_every_session_with_going_away() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server(Config::default()).await;
     let mut clients = Vec::new();
     for i in 0..2 {
@@ -145,7 +145,7 @@ async fn shutdown_closes_every_session_with_going_away() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn load_generator_and_script_run_clean() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server(Config::default()).await;
     let report = mrdome::load::run_simple(&server.ws_url(), 2, 1.5, 8.0, (160, 120)).await;
     assert!(report.total.errors.is_empty(), "{:?}", report.total.errors);

@@ -61,7 +61,7 @@ const BACKDROP: [u8; 4] = [0x3a, 0x3f, 0x4a, 255];
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_users_each_receive_their_own_view() {
-    mrdome_render::skip_without_gpu!();
+    mrdome_tests::skip_without_gpu!();
     let server = start_server(Config::default()).await;
     let poses = poses();
     let mut clients = Vec::new();

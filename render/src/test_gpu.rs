@@ -1,12 +1,14 @@
 //! The GPU that tests share: one device per test binary, opened on first use (the render
 //! crate's GPU tests, the tools' and the end-to-end tests).
 //!
-//! Every GPU test starts with `mrdome_render::skip_without_gpu!()`. Where no adapter exists it returns early
-//! after one message saying why, unless `MRDOME_REQUIRE_GPU=1` (CI sets it), where a missing
-//! GPU fails every GPU test instead.
+//! Every GPU test starts with `mrdome_render::skip_without_gpu!()`. Where no adapter exists it
+//! returns early after one message saying why, unless `MRDOME_REQUIRE_GPU=1` (CI sets it),
+//! where a missing GPU fails every GPU test instead. Where there is one, the test holds the
+//! device to itself until it ends ([`exclusive`]): tests sharing one queue would otherwise wait
+//! behind each other's frames, and a CPU rasteriser already uses every core for one of them.
 
 use std::io::Write;
-use std::sync::OnceLock;
+use std::sync::{Mutex, MutexGuard, OnceLock, PoisonError};
 
 use crate::Gpu;
 
@@ -43,12 +45,21 @@ pub fn gpu() -> &'static Gpu {
     shared().expect("a GPU test begins with skip_without_gpu!()")
 }
 
-/// Returns from the test early where there is no GPU and none is required.
+/// The shared GPU held by the calling test alone until the guard drops (`None` where there is
+/// no GPU and none is required). A test that failed while holding it leaves it usable.
+pub fn exclusive() -> Option<MutexGuard<'static, ()>> {
+    static TURN: Mutex<()> = Mutex::new(());
+    shared()?;
+    Some(TURN.lock().unwrap_or_else(PoisonError::into_inner))
+}
+
+/// Returns from the test early where there is no GPU and none is required; otherwise holds the
+/// shared GPU for the rest of the test.
 #[macro_export]
 macro_rules! skip_without_gpu {
     () => {
-        if $crate::test_gpu::shared().is_none() {
+        let Some(_gpu_turn) = $crate::test_gpu::exclusive() else {
             return;
-        }
+        };
     };
 }

@@ -20,6 +20,17 @@ pub fn gpu_available() -> bool {
     mrdome_render::test_gpu::shared().is_some()
 }
 
+/// Returns from an end-to-end test early where no GPU opens and none is required. The servers
+/// the tests start open devices of their own, so the tests run side by side.
+#[macro_export]
+macro_rules! skip_without_gpu {
+    () => {
+        if !$crate::gpu_available() {
+            return;
+        }
+    };
+}
+
 /// The repository root.
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
