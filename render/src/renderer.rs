@@ -8,7 +8,10 @@
 //! recording through `pass::Pass`; submitted, then waited on together with the re-mapping of
 //! the staging buffers) and *readback* (each mapped result copied into the caller's reused
 //! `Vec`, the colour statistics with it). Every GPU call of a frame runs inside error scopes, so
-//! a bad frame is a returned error and never a panic. The renderer runs frames through
+//! a bad frame is a returned error and never a panic. The three phases split in two:
+//! `submit` uploads, records and submits, and `finish` waits and reads back; every synchronous
+//! call is the one followed by the other, and the render thread puts the next frame's decode
+//! and upload between them. The renderer runs frames through
 //! `&mut self`: the state frames change (what the shadow maps hold, the silhouettes captured)
 //! is plain data.
 //!
@@ -16,7 +19,7 @@
 //! in view. In render-to-video mode the composite stays inside the drawn region; moving the
 //! video toward the render touches every pixel, so that mode composites the whole frame.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use mrdome_protocol::Pose;
 
@@ -42,6 +45,7 @@ use mrdome_model::chroma_key::Keyer;
 use mrdome_model::color_transfer::{TransferReport, TransferRequest};
 use mrdome_model::fire::Fire;
 use mrdome_model::scene::{Aabb, Scene};
+use mrdome_protocol::ColorTransferMode as TransferMode;
 
 /// Draws the shared scene for any number of users; one per device.
 #[derive(Debug)]
@@ -401,17 +405,47 @@ impl Renderer {
         self.run(RenderSource::Scene, targets, frames, out)
     }
 
-    pub(super) fn render_from(
+    /// Starts one user's frame (as [`render_user_frame`](Self::render_user_frame) would):
+    /// uploads it into the targets' next staging slot, records and submits its GPU work, and
+    /// returns without waiting for it. [`finish`](Self::finish) waits for it and reads it
+    /// back. Meanwhile the caller may decode and submit another frame, of another user or of
+    /// the same one: each user's targets have [`STAGING_SLOTS`](crate::STAGING_SLOTS) slots,
+    /// taken round-robin, so one frame of theirs can be in flight while the next is uploaded.
+    /// Frames run on the GPU in the order they are submitted; a frame submitted on the same
+    /// targets after `STAGING_SLOTS` more frames takes its slot back, and finishing it then
+    /// is [`RenderError::Stale`].
+    ///
+    /// # Errors
+    /// As [`render`](Self::render); nothing is in flight then, and the next frame on these
+    /// targets starts clean.
+    pub fn submit(
         &mut self,
-        source: RenderSource,
         targets: &mut FrameTargets,
         frame: &Frame<'_>,
-        out: &mut Vec<u8>,
-    ) -> Result<FrameReport, RenderError> {
-        let report = self.run(
-            source,
+    ) -> Result<Submitted, RenderError> {
+        self.submit_views(
+            RenderSource::Scene,
             std::slice::from_mut(targets),
             std::slice::from_ref(frame),
+        )
+    }
+
+    /// Waits for a frame [`submit`](Self::submit) started on `targets` and copies it into
+    /// `out` (resized to width x height x 4 bytes), with its report: the upload and readback
+    /// times, and as render time the recording and submission plus the wait here.
+    ///
+    /// # Errors
+    /// [`RenderError::Stale`] for a frame of other targets or whose slot was taken again;
+    /// else a GPU failure, as [`render`](Self::render).
+    pub fn finish(
+        &mut self,
+        targets: &mut FrameTargets,
+        submitted: Submitted,
+        out: &mut Vec<u8>,
+    ) -> Result<FrameReport, RenderError> {
+        let report = self.finish_views(
+            std::slice::from_mut(targets),
+            submitted,
             std::slice::from_mut(out),
         )?;
         Ok(FrameReport {
@@ -421,10 +455,22 @@ impl Renderer {
         })
     }
 
-    /// Plans the frame, uploads every view, records the plan's steps in one command buffer,
-    /// submits it, waits, and reads every view back.
-    // A frame's phase timings (`RenderTimings`) are wall time by definition.
-    #[allow(clippy::disallowed_methods)]
+    pub(super) fn render_from(
+        &mut self,
+        source: RenderSource,
+        targets: &mut FrameTargets,
+        frame: &Frame<'_>,
+        out: &mut Vec<u8>,
+    ) -> Result<FrameReport, RenderError> {
+        let submitted = self.submit_views(
+            source,
+            std::slice::from_mut(targets),
+            std::slice::from_ref(frame),
+        )?;
+        self.finish(targets, submitted, out)
+    }
+
+    /// A frame of one or more views, submitted and then finished.
     fn run(
         &mut self,
         source: RenderSource,
@@ -432,13 +478,34 @@ impl Renderer {
         frames: &[Frame<'_>],
         outs: &mut [Vec<u8>],
     ) -> Result<ViewReport, RenderError> {
+        if outs.len() != frames.len() {
+            return Err(RenderError::View {
+                cameras: frames.len(),
+                targets: targets.len(),
+                outputs: outs.len(),
+            });
+        }
+        let submitted = self.submit_views(source, targets, frames)?;
+        self.finish_views(targets, submitted, outs)
+    }
+
+    /// Plans the frame, uploads every view into its targets' next staging slot, records the
+    /// plan's steps in one command buffer, submits it and asks for the slots' buffers to be
+    /// mapped once it is done; waits for nothing.
+    // A frame's phase timings (`RenderTimings`) are wall time by definition.
+    #[allow(clippy::disallowed_methods)]
+    fn submit_views(
+        &mut self,
+        source: RenderSource,
+        targets: &mut [FrameTargets],
+        frames: &[Frame<'_>],
+    ) -> Result<Submitted, RenderError> {
         let cameras = frames.len();
-        if cameras == 0 || cameras > MAX_VIEWS || targets.len() != cameras || outs.len() != cameras
-        {
+        if cameras == 0 || cameras > MAX_VIEWS || targets.len() != cameras {
             return Err(RenderError::View {
                 cameras,
                 targets: targets.len(),
-                outputs: outs.len(),
+                outputs: cameras,
             });
         }
         let mut poses = [*frames[0].pose; MAX_VIEWS];
@@ -465,11 +532,21 @@ impl Renderer {
             (0..cameras).map(|i| self.plan_view(source, &targets[i], &frame(i))),
             self.scene_pass.is_some(),
         );
+        let mut views = [SubmittedView::default(); MAX_VIEWS];
+        for (view, targets) in views.iter_mut().zip(targets.iter_mut()) {
+            let (slot, generation) = targets.take_slot();
+            *view = SubmittedView {
+                targets: targets.id,
+                slot,
+                generation,
+                ..SubmittedView::default()
+            };
+        }
         let scopes = ErrorScopes::push(&self.device);
 
         let started = Instant::now();
         for (i, view) in plan.views().enumerate() {
-            self.upload(&targets[i], &frame(i), view)?;
+            self.upload(&targets[i], views[i].slot, &frame(i), view)?;
         }
         let upload = started.elapsed();
 
@@ -480,12 +557,12 @@ impl Renderer {
                 label: Some("frame"),
             });
         let mut shadow_layers_drawn = 0;
-        let mut timed = [false; MAX_VIEWS];
         for step in plan.steps() {
             match step {
                 Step::Prepare(i) => {
                     if let Some(view) = plan.view(i) {
-                        self.prepare_view(&mut encoder, view, &mut targets[i], &frame(i));
+                        let slot = views[i].slot;
+                        self.prepare_view(&mut encoder, view, &mut targets[i], slot, &frame(i));
                     }
                 }
                 Step::Shadows => {
@@ -493,7 +570,9 @@ impl Renderer {
                 }
                 Step::Record(i) => {
                     if let Some(view) = plan.view(i) {
-                        timed[i] = self.record_view(&mut encoder, view, &mut targets[i], &frame(i));
+                        let slot = views[i].slot;
+                        views[i].timed =
+                            self.record_view(&mut encoder, view, &mut targets[i], slot, &frame(i));
                     }
                 }
             }
@@ -508,31 +587,70 @@ impl Renderer {
             }
             return Err(err.into());
         }
-        for targets in targets.iter() {
-            targets.upload.request_map();
-            targets.readback.request_map();
+        for (view, targets) in views.iter().zip(targets.iter()) {
+            let slot = &targets.slots[view.slot];
+            slot.upload.request_map();
+            slot.readback.request_map();
         }
+        for (i, view) in plan.views().enumerate() {
+            views[i].statistics = view.transfer.statistics().is_some();
+            views[i].mode = frames[i].transfer.mode;
+        }
+        Ok(Submitted {
+            submission,
+            cameras,
+            views,
+            upload,
+            render: started.elapsed(),
+            shadow_layers_drawn,
+        })
+    }
+
+    /// Waits for a submitted frame and reads every view back from its staging slot.
+    // A frame's phase timings (`RenderTimings`) are wall time by definition.
+    #[allow(clippy::disallowed_methods)]
+    fn finish_views(
+        &mut self,
+        targets: &mut [FrameTargets],
+        submitted: Submitted,
+        outs: &mut [Vec<u8>],
+    ) -> Result<ViewReport, RenderError> {
+        let cameras = submitted.cameras;
+        if targets.len() != cameras || outs.len() != cameras {
+            return Err(RenderError::View {
+                cameras,
+                targets: targets.len(),
+                outputs: outs.len(),
+            });
+        }
+        let views = &submitted.views[..cameras];
+        if views.iter().zip(targets.iter()).any(|(view, t)| {
+            view.targets != t.id || t.slots[view.slot].generation != view.generation
+        }) {
+            return Err(RenderError::Stale);
+        }
+        let started = Instant::now();
         self.device.poll(wgpu::PollType::Wait {
-            submission_index: Some(submission),
+            submission_index: Some(submitted.submission),
             timeout: Some(GPU_WAIT_TIMEOUT),
         })?;
-        let render = started.elapsed();
+        let render = submitted.render + started.elapsed();
 
         let started = Instant::now();
         let mut transfers = [None; MAX_VIEWS];
         let period = self.queue.get_timestamp_period();
-        for (i, view) in plan.views().enumerate() {
-            transfers[i] = read_back(&targets[i], view, &frame(i), timed[i], period, &mut outs[i])?;
+        for (i, view) in views.iter().enumerate() {
+            transfers[i] = read_back(&targets[i], view, period, &mut outs[i])?;
         }
         let readback = started.elapsed();
         Ok(ViewReport {
             timings: RenderTimings {
-                upload,
+                upload: submitted.upload,
                 render,
                 readback,
             },
             transfers,
-            shadow_layers_drawn,
+            shadow_layers_drawn: submitted.shadow_layers_drawn,
         })
     }
 
@@ -581,9 +699,10 @@ impl Renderer {
         encoder: &mut wgpu::CommandEncoder,
         plan: &ViewPlan,
         targets: &mut FrameTargets,
+        slot: usize,
         frame: &Frame<'_>,
     ) {
-        let upload = targets.upload.buffer();
+        let upload = targets.slots[slot].upload.buffer();
         encoder.copy_buffer_to_buffer(upload, 0, &targets.uniforms, 0, UNIFORM_BYTES);
         if plan.uploads_camera() {
             encoder.copy_buffer_to_buffer(
@@ -641,12 +760,13 @@ impl Renderer {
         encoder: &mut wgpu::CommandEncoder,
         plan: &ViewPlan,
         targets: &mut FrameTargets,
+        slot: usize,
         frame: &Frame<'_>,
     ) -> bool {
         let pixel_bytes = targets.frame_bytes() as u64;
         if plan.outside == Outside::Video {
             encoder.copy_buffer_to_buffer(
-                targets.upload.buffer(),
+                targets.slots[slot].upload.buffer(),
                 CAMERA_OFFSET,
                 &targets.output,
                 0,
@@ -676,7 +796,7 @@ impl Renderer {
         // matte in byte 3), or the camera buffer.
         self.color.record(encoder, plan, &targets.color);
         self.composite.record(encoder, plan, &targets.composite);
-        let readback = targets.readback.buffer();
+        let readback = targets.slots[slot].readback.buffer();
         encoder.copy_buffer_to_buffer(&targets.output, 0, readback, 0, pixel_bytes);
         if plan.transfer.statistics().is_none() {
             return false;
@@ -693,17 +813,20 @@ impl Renderer {
             .copy_timer(encoder, readback, pixel_bytes + color_stats::TRANSFER_BYTES)
     }
 
-    /// Writes a view's uniforms and camera pixels into its mapped upload buffer.
+    /// Writes a view's uniforms and camera pixels into the mapped upload buffer of its staging
+    /// slot, after making sure the slot is free of whatever an earlier frame left in it.
     fn upload(
         &self,
         targets: &FrameTargets,
+        slot: usize,
         frame: &Frame<'_>,
         plan: &ViewPlan,
     ) -> Result<(), RenderError> {
         let (camera_rgba, pose) = (frame.camera_rgba, frame.pose);
         let (width, height) = targets.size();
-        targets.readback.reset(&self.device)?;
-        targets.upload.ensure_mapped(&self.device)?;
+        let slot = &targets.slots[slot];
+        slot.readback.reset(&self.device)?;
+        slot.upload.ensure_mapped(&self.device)?;
         let region = plan
             .composite
             .rect(plan.size)
@@ -741,11 +864,11 @@ impl Renderer {
                 .color
                 .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], grid, &reduce);
         }
-        targets.upload.write(0, &block)?;
+        slot.upload.write(0, &block)?;
         if let Some(camera) = camera_rgba {
-            targets.upload.write(CAMERA_OFFSET, camera)?;
+            slot.upload.write(CAMERA_OFFSET, camera)?;
         }
-        targets.upload.unmap();
+        slot.upload.unmap();
         Ok(())
     }
 
@@ -773,33 +896,68 @@ fn imposter_view<'v>(targets: &'v FrameTargets, frame: &Frame<'v>) -> Option<Imp
     }
 }
 
-/// Copies a view's finished frame out of its mapped readback buffer into `out`, with the
-/// statistics its transfer used (and their GPU time, when `timed`).
+/// Copies a view's finished frame out of its slot's mapped readback buffer into `out`, with the
+/// statistics its transfer used (and their GPU time, when timed).
 fn read_back(
     targets: &FrameTargets,
-    plan: &ViewPlan,
-    frame: &Frame<'_>,
-    timed: bool,
+    view: &SubmittedView,
     period: f32,
     out: &mut Vec<u8>,
 ) -> Result<Option<TransferReport>, RenderError> {
     const TRANSFER: usize = color_stats::TRANSFER_BYTES as usize;
     let mut tail = [0u8; TRANSFER + TIMER_BYTES as usize];
-    let color = plan.transfer.statistics().is_some();
+    let (color, timed) = (view.statistics, view.timed);
     let tail_len = match (color, timed) {
         (false, _) => 0,
         (true, false) => TRANSFER,
         (true, true) => tail.len(),
     };
-    targets
-        .readback
-        .read_into(targets.frame_bytes() as u64, out, &mut tail[..tail_len])?;
+    targets.slots[view.slot].readback.read_into(
+        targets.frame_bytes() as u64,
+        out,
+        &mut tail[..tail_len],
+    )?;
     Ok(color.then(|| TransferReport {
         statistics_gpu_ms: if timed {
             timer_ms(&tail[TRANSFER..], period)
         } else {
             None
         },
-        ..crate::transfer::report_from_bytes(&tail[..TRANSFER], frame.transfer.mode)
+        ..crate::transfer::report_from_bytes(&tail[..TRANSFER], view.mode)
     }))
+}
+
+/// A frame on its way through the GPU: submitted by [`Renderer::submit`], not yet read back.
+/// Give it to [`Renderer::finish`] with the targets it was submitted on; dropping it abandons
+/// the frame (its slot is taken again, in its turn, by a later frame).
+#[derive(Debug)]
+#[must_use = "a submitted frame is read back by Renderer::finish"]
+pub struct Submitted {
+    submission: wgpu::SubmissionIndex,
+    cameras: usize,
+    views: [SubmittedView; MAX_VIEWS],
+    upload: Duration,
+    /// Recording and submitting; the wait is added when the frame is finished.
+    render: Duration,
+    shadow_layers_drawn: usize,
+}
+
+impl Submitted {
+    /// The staging slot of the first camera's targets that this frame went through.
+    pub fn slot(&self) -> usize {
+        self.views[0].slot
+    }
+}
+
+/// What reading one view back needs to know of its submission.
+#[derive(Debug, Clone, Copy, Default)]
+struct SubmittedView {
+    /// The targets' id, the slot and the slot's generation when this frame took it.
+    targets: u64,
+    slot: usize,
+    generation: u64,
+    /// Whether the colour statistics follow the pixels, and their timestamps after them.
+    statistics: bool,
+    timed: bool,
+    mode: TransferMode,
 }
