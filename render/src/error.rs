@@ -65,11 +65,6 @@ pub enum RenderError {
     #[error("cannot take this environment light: {0}")]
     Environment(String),
     #[error(
-        "this submitted frame is not in these targets' staging any more (other targets, or \
-         its slot was taken by a later frame)"
-    )]
-    Stale,
-    #[error(
         "a view takes 1 to 6 cameras, each with its targets and output; got {cameras} cameras, \
          {targets} targets, {outputs} outputs"
     )]

@@ -1,7 +1,5 @@
 //! mrdome's GPU renderer: one wgpu device for the process, pipelines and scene buffers made once,
-//! per-user frame targets made once per size, and frames rendered one call at a time or split
-//! into a submission and its readback (`Renderer::submit`, `Renderer::finish`), so that the next
-//! frame can be uploaded while one is on the GPU.
+//! per-user frame targets made once per size, and one synchronous frame at a time.
 //!
 //! A frame is planned first (`plan`: plain data computed on the CPU from the frame's inputs and
 //! what the scene and targets can do), then run: in order on one command buffer, copy the camera
@@ -46,8 +44,6 @@ pub mod key_pass;
 pub mod lights;
 mod pass;
 mod phantom_pass;
-#[cfg(test)]
-mod pipeline_tests;
 mod plan;
 mod preloaded;
 pub mod projection;
@@ -73,9 +69,9 @@ pub use frame::{Frame, FrameReport, Imposter, MAX_CARDS, People, RenderTimings, 
 pub use mrdome_model::color_transfer::{History, TransferReport, TransferRequest};
 pub use plan::MAX_VIEWS;
 pub use preloaded::as_stored;
-pub use renderer::{Renderer, Submitted};
+pub use renderer::Renderer;
 pub use statistics::StatisticsTargets;
-pub use targets::{FrameTargets, STAGING_SLOTS};
+pub use targets::FrameTargets;
 
 use error::ErrorScopes;
 use wgpu_util::{GPU_WAIT_TIMEOUT, pipeline_layout, shader_module};

@@ -8,10 +8,7 @@
 //! recording through `pass::Pass`; submitted, then waited on together with the re-mapping of
 //! the staging buffers) and *readback* (each mapped result copied into the caller's reused
 //! `Vec`, the colour statistics with it). Every GPU call of a frame runs inside error scopes, so
-//! a bad frame is a returned error and never a panic. The three phases split in two:
-//! `submit` uploads, records and submits, and `finish` waits and reads back; every synchronous
-//! call is the one followed by the other, and the render thread puts the next frame's decode
-//! and upload between them. The renderer runs frames through
+//! a bad frame is a returned error and never a panic. The renderer runs frames through
 //! `&mut self`: the state frames change (what the shadow maps hold, the silhouettes captured)
 //! is plain data.
 //!
@@ -19,7 +16,7 @@
 //! in view. In render-to-video mode the composite stays inside the drawn region; moving the
 //! video toward the render touches every pixel, so that mode composites the whole frame.
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use mrdome_protocol::Pose;
 
@@ -45,7 +42,6 @@ use mrdome_model::chroma_key::Keyer;
 use mrdome_model::color_transfer::{TransferReport, TransferRequest};
 use mrdome_model::fire::Fire;
 use mrdome_model::scene::{Aabb, Scene};
-use mrdome_protocol::ColorTransferMode as TransferMode;
 
 /// Draws the shared scene for any number of users; one per device.
 #[derive(Debug)]
@@ -403,47 +399,17 @@ impl Renderer {
         self.run(RenderSource::Scene, targets, frames, out)
     }
 
-    /// Starts one user's frame (as [`render_user_frame`](Self::render_user_frame) would):
-    /// uploads it into the targets' next staging slot, records and submits its GPU work, and
-    /// returns without waiting for it. [`finish`](Self::finish) waits for it and reads it
-    /// back. Meanwhile the caller may decode and submit another frame, of another user or of
-    /// the same one: each user's targets have [`STAGING_SLOTS`](crate::STAGING_SLOTS) slots,
-    /// taken round-robin, so one frame of theirs can be in flight while the next is uploaded.
-    /// Frames run on the GPU in the order they are submitted; a frame submitted on the same
-    /// targets after `STAGING_SLOTS` more frames takes its slot back, and finishing it then
-    /// is [`RenderError::Stale`].
-    ///
-    /// # Errors
-    /// As [`render`](Self::render); nothing is in flight then, and the next frame on these
-    /// targets starts clean.
-    pub fn submit(
+    pub(super) fn render_from(
         &mut self,
+        source: RenderSource,
         targets: &mut FrameTargets,
         frame: &Frame<'_>,
-    ) -> Result<Submitted, RenderError> {
-        self.submit_views(
-            RenderSource::Scene,
-            std::slice::from_mut(targets),
-            std::slice::from_ref(frame),
-        )
-    }
-
-    /// Waits for a frame [`submit`](Self::submit) started on `targets` and copies it into
-    /// `out` (resized to width x height x 4 bytes), with its report: the upload and readback
-    /// times, and as render time the recording and submission plus the wait here.
-    ///
-    /// # Errors
-    /// [`RenderError::Stale`] for a frame of other targets or whose slot was taken again;
-    /// else a GPU failure, as [`render`](Self::render).
-    pub fn finish(
-        &mut self,
-        targets: &mut FrameTargets,
-        submitted: Submitted,
         out: &mut Vec<u8>,
     ) -> Result<FrameReport, RenderError> {
-        let report = self.finish_views(
+        let report = self.run(
+            source,
             std::slice::from_mut(targets),
-            submitted,
+            std::slice::from_ref(frame),
             std::slice::from_mut(out),
         )?;
         Ok(FrameReport {
@@ -453,22 +419,10 @@ impl Renderer {
         })
     }
 
-    pub(super) fn render_from(
-        &mut self,
-        source: RenderSource,
-        targets: &mut FrameTargets,
-        frame: &Frame<'_>,
-        out: &mut Vec<u8>,
-    ) -> Result<FrameReport, RenderError> {
-        let submitted = self.submit_views(
-            source,
-            std::slice::from_mut(targets),
-            std::slice::from_ref(frame),
-        )?;
-        self.finish(targets, submitted, out)
-    }
-
-    /// A frame of one or more views, submitted and then finished.
+    /// Plans the frame, uploads every view, records the plan's steps in one command buffer,
+    /// submits it, waits, and reads every view back.
+    // A frame's phase timings (`RenderTimings`) are wall time by definition.
+    #[allow(clippy::disallowed_methods)]
     fn run(
         &mut self,
         source: RenderSource,
@@ -476,34 +430,13 @@ impl Renderer {
         frames: &[Frame<'_>],
         outs: &mut [Vec<u8>],
     ) -> Result<ViewReport, RenderError> {
-        if outs.len() != frames.len() {
-            return Err(RenderError::View {
-                cameras: frames.len(),
-                targets: targets.len(),
-                outputs: outs.len(),
-            });
-        }
-        let submitted = self.submit_views(source, targets, frames)?;
-        self.finish_views(targets, submitted, outs)
-    }
-
-    /// Plans the frame, uploads every view into its targets' next staging slot, records the
-    /// plan's steps in one command buffer, submits it and asks for the slots' buffers to be
-    /// mapped once it is done; waits for nothing.
-    // A frame's phase timings (`RenderTimings`) are wall time by definition.
-    #[allow(clippy::disallowed_methods)]
-    fn submit_views(
-        &mut self,
-        source: RenderSource,
-        targets: &mut [FrameTargets],
-        frames: &[Frame<'_>],
-    ) -> Result<Submitted, RenderError> {
         let cameras = frames.len();
-        if cameras == 0 || cameras > MAX_VIEWS || targets.len() != cameras {
+        if cameras == 0 || cameras > MAX_VIEWS || targets.len() != cameras || outs.len() != cameras
+        {
             return Err(RenderError::View {
                 cameras,
                 targets: targets.len(),
-                outputs: cameras,
+                outputs: outs.len(),
             });
         }
         let mut poses = [*frames[0].pose; MAX_VIEWS];
@@ -530,21 +463,11 @@ impl Renderer {
             (0..cameras).map(|i| self.plan_view(source, &targets[i], &frame(i))),
             self.scene_pass.is_some(),
         );
-        let mut views = [SubmittedView::default(); MAX_VIEWS];
-        for (view, targets) in views.iter_mut().zip(targets.iter_mut()) {
-            let (slot, generation) = targets.take_slot();
-            *view = SubmittedView {
-                targets: targets.id,
-                slot,
-                generation,
-                ..SubmittedView::default()
-            };
-        }
         let scopes = ErrorScopes::push(&self.device);
 
         let started = Instant::now();
         for (i, view) in plan.views().enumerate() {
-            self.upload(&targets[i], views[i].slot, &frame(i), view)?;
+            self.upload(&targets[i], &frame(i), view)?;
         }
         let upload = started.elapsed();
 
@@ -555,12 +478,12 @@ impl Renderer {
                 label: Some("frame"),
             });
         let mut shadow_layers_drawn = 0;
+        let mut timed = [false; MAX_VIEWS];
         for step in plan.steps() {
             match step {
                 Step::Prepare(i) => {
                     if let Some(view) = plan.view(i) {
-                        let slot = views[i].slot;
-                        self.prepare_view(&mut encoder, view, &mut targets[i], slot, &frame(i));
+                        self.prepare_view(&mut encoder, view, &mut targets[i], &frame(i));
                     }
                 }
                 Step::Shadows => {
@@ -568,9 +491,7 @@ impl Renderer {
                 }
                 Step::Record(i) => {
                     if let Some(view) = plan.view(i) {
-                        let slot = views[i].slot;
-                        views[i].timed =
-                            self.record_view(&mut encoder, view, &mut targets[i], slot, &frame(i));
+                        timed[i] = self.record_view(&mut encoder, view, &mut targets[i], &frame(i));
                     }
                 }
             }
@@ -585,70 +506,31 @@ impl Renderer {
             }
             return Err(err.into());
         }
-        for (view, targets) in views.iter().zip(targets.iter()) {
-            let slot = &targets.slots[view.slot];
-            slot.upload.request_map();
-            slot.readback.request_map();
+        for targets in targets.iter() {
+            targets.upload.request_map();
+            targets.readback.request_map();
         }
-        for (i, view) in plan.views().enumerate() {
-            views[i].statistics = view.transfer.statistics().is_some();
-            views[i].mode = frames[i].transfer.mode;
-        }
-        Ok(Submitted {
-            submission,
-            cameras,
-            views,
-            upload,
-            render: started.elapsed(),
-            shadow_layers_drawn,
-        })
-    }
-
-    /// Waits for a submitted frame and reads every view back from its staging slot.
-    // A frame's phase timings (`RenderTimings`) are wall time by definition.
-    #[allow(clippy::disallowed_methods)]
-    fn finish_views(
-        &mut self,
-        targets: &mut [FrameTargets],
-        submitted: Submitted,
-        outs: &mut [Vec<u8>],
-    ) -> Result<ViewReport, RenderError> {
-        let cameras = submitted.cameras;
-        if targets.len() != cameras || outs.len() != cameras {
-            return Err(RenderError::View {
-                cameras,
-                targets: targets.len(),
-                outputs: outs.len(),
-            });
-        }
-        let views = &submitted.views[..cameras];
-        if views.iter().zip(targets.iter()).any(|(view, t)| {
-            view.targets != t.id || t.slots[view.slot].generation != view.generation
-        }) {
-            return Err(RenderError::Stale);
-        }
-        let started = Instant::now();
         self.device.poll(wgpu::PollType::Wait {
-            submission_index: Some(submitted.submission),
+            submission_index: Some(submission),
             timeout: Some(GPU_WAIT_TIMEOUT),
         })?;
-        let render = submitted.render + started.elapsed();
+        let render = started.elapsed();
 
         let started = Instant::now();
         let mut transfers = [None; MAX_VIEWS];
         let period = self.queue.get_timestamp_period();
-        for (i, view) in views.iter().enumerate() {
-            transfers[i] = read_back(&targets[i], view, period, &mut outs[i])?;
+        for (i, view) in plan.views().enumerate() {
+            transfers[i] = read_back(&targets[i], view, &frame(i), timed[i], period, &mut outs[i])?;
         }
         let readback = started.elapsed();
         Ok(ViewReport {
             timings: RenderTimings {
-                upload: submitted.upload,
+                upload,
                 render,
                 readback,
             },
             transfers,
-            shadow_layers_drawn: submitted.shadow_layers_drawn,
+            shadow_layers_drawn,
         })
     }
 
@@ -697,10 +579,9 @@ impl Renderer {
         encoder: &mut wgpu::CommandEncoder,
         plan: &ViewPlan,
         targets: &mut FrameTargets,
-        slot: usize,
         frame: &Frame<'_>,
     ) {
-        let upload = targets.slots[slot].upload.buffer();
+        let upload = targets.upload.buffer();
         encoder.copy_buffer_to_buffer(upload, 0, &targets.uniforms, 0, UNIFORM_BYTES);
         if plan.uploads_camera() {
             encoder.copy_buffer_to_buffer(
@@ -758,13 +639,12 @@ impl Renderer {
         encoder: &mut wgpu::CommandEncoder,
         plan: &ViewPlan,
         targets: &mut FrameTargets,
-        slot: usize,
         frame: &Frame<'_>,
     ) -> bool {
         let pixel_bytes = targets.frame_bytes() as u64;
         if plan.outside == Outside::Video {
             encoder.copy_buffer_to_buffer(
-                targets.slots[slot].upload.buffer(),
+                targets.upload.buffer(),
                 CAMERA_OFFSET,
                 &targets.output,
                 0,
@@ -794,7 +674,7 @@ impl Renderer {
         // matte in byte 3), or the camera buffer.
         self.color.record(encoder, plan, &targets.color);
         self.composite.record(encoder, plan, &targets.composite);
-        let readback = targets.slots[slot].readback.buffer();
+        let readback = targets.readback.buffer();
         encoder.copy_buffer_to_buffer(&targets.output, 0, readback, 0, pixel_bytes);
         if plan.transfer.statistics().is_none() {
             return false;
@@ -811,20 +691,17 @@ impl Renderer {
             .copy_timer(encoder, readback, pixel_bytes + color_stats::TRANSFER_BYTES)
     }
 
-    /// Writes a view's uniforms and camera pixels into the mapped upload buffer of its staging
-    /// slot, after making sure the slot is free of whatever an earlier frame left in it.
+    /// Writes a view's uniforms and camera pixels into its mapped upload buffer.
     fn upload(
         &self,
         targets: &FrameTargets,
-        slot: usize,
         frame: &Frame<'_>,
         plan: &ViewPlan,
     ) -> Result<(), RenderError> {
         let (camera_rgba, pose) = (frame.camera_rgba, frame.pose);
         let (width, height) = targets.size();
-        let slot = &targets.slots[slot];
-        slot.readback.reset(&self.device)?;
-        slot.upload.ensure_mapped(&self.device)?;
+        targets.readback.reset(&self.device)?;
+        targets.upload.ensure_mapped(&self.device)?;
         let region = plan
             .composite
             .rect(plan.size)
@@ -862,11 +739,11 @@ impl Renderer {
                 .color
                 .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], grid, &reduce);
         }
-        slot.upload.write(0, &block)?;
+        targets.upload.write(0, &block)?;
         if let Some(camera) = camera_rgba {
-            slot.upload.write(CAMERA_OFFSET, camera)?;
+            targets.upload.write(CAMERA_OFFSET, camera)?;
         }
-        slot.upload.unmap();
+        targets.upload.unmap();
         Ok(())
     }
 
@@ -894,68 +771,33 @@ fn imposter_view<'v>(targets: &'v FrameTargets, frame: &Frame<'v>) -> Option<Imp
     }
 }
 
-/// Copies a view's finished frame out of its slot's mapped readback buffer into `out`, with the
-/// statistics its transfer used (and their GPU time, when timed).
+/// Copies a view's finished frame out of its mapped readback buffer into `out`, with the
+/// statistics its transfer used (and their GPU time, when `timed`).
 fn read_back(
     targets: &FrameTargets,
-    view: &SubmittedView,
+    plan: &ViewPlan,
+    frame: &Frame<'_>,
+    timed: bool,
     period: f32,
     out: &mut Vec<u8>,
 ) -> Result<Option<TransferReport>, RenderError> {
     const TRANSFER: usize = color_stats::TRANSFER_BYTES as usize;
     let mut tail = [0u8; TRANSFER + TIMER_BYTES as usize];
-    let (color, timed) = (view.statistics, view.timed);
+    let color = plan.transfer.statistics().is_some();
     let tail_len = match (color, timed) {
         (false, _) => 0,
         (true, false) => TRANSFER,
         (true, true) => tail.len(),
     };
-    targets.slots[view.slot].readback.read_into(
-        targets.frame_bytes() as u64,
-        out,
-        &mut tail[..tail_len],
-    )?;
+    targets
+        .readback
+        .read_into(targets.frame_bytes() as u64, out, &mut tail[..tail_len])?;
     Ok(color.then(|| TransferReport {
         statistics_gpu_ms: if timed {
             timer_ms(&tail[TRANSFER..], period)
         } else {
             None
         },
-        ..crate::transfer::report_from_bytes(&tail[..TRANSFER], view.mode)
+        ..crate::transfer::report_from_bytes(&tail[..TRANSFER], frame.transfer.mode)
     }))
-}
-
-/// A frame on its way through the GPU: submitted by [`Renderer::submit`], not yet read back.
-/// Give it to [`Renderer::finish`] with the targets it was submitted on; dropping it abandons
-/// the frame (its slot is taken again, in its turn, by a later frame).
-#[derive(Debug)]
-#[must_use = "a submitted frame is read back by Renderer::finish"]
-pub struct Submitted {
-    submission: wgpu::SubmissionIndex,
-    cameras: usize,
-    views: [SubmittedView; MAX_VIEWS],
-    upload: Duration,
-    /// Recording and submitting; the wait is added when the frame is finished.
-    render: Duration,
-    shadow_layers_drawn: usize,
-}
-
-impl Submitted {
-    /// The staging slot of the first camera's targets that this frame went through.
-    pub fn slot(&self) -> usize {
-        self.views[0].slot
-    }
-}
-
-/// What reading one view back needs to know of its submission.
-#[derive(Debug, Clone, Copy, Default)]
-struct SubmittedView {
-    /// The targets' id, the slot and the slot's generation when this frame took it.
-    targets: u64,
-    slot: usize,
-    generation: u64,
-    /// Whether the colour statistics follow the pixels, and their timestamps after them.
-    statistics: bool,
-    timed: bool,
-    mode: TransferMode,
 }

@@ -1,12 +1,5 @@
 //! Everything one user's frames need at one size, made once and reused for every frame.
 //!
-//! The staging buffers come in [`STAGING_SLOTS`] slots, each an upload and a readback buffer,
-//! taken round-robin one per frame: a frame may be uploaded into one slot while the frame
-//! before it, in the other, is still on the GPU or waiting to be read back
-//! ([`Renderer::submit`](super::Renderer::submit)). Everything else is one per user: the GPU
-//! runs a queue's submissions in order, so a later frame's passes overwrite the buffers below
-//! only after the earlier frame has copied its result into its own readback buffer.
-//!
 //! Upload buffer layout (mapped, written by the CPU each frame):
 //! `[0, 256)` mesh-pass frame uniforms, `[256, 512)` composite params, `[512, 768)` colour
 //! reduce params, `[768, 1024)` colour statistics params, `[1024, ..)` camera pixels. The first
@@ -28,10 +21,6 @@ use super::scene_pass::{self, ScenePass, SceneTargets};
 use super::staging::StagingBuffer;
 use super::wgpu_util::Target;
 use mrdome_model::chroma_key::{KeyParams, Keyer};
-use std::sync::atomic::{AtomicU64, Ordering};
-
-/// Numbers every `FrameTargets` made in this process.
-static NEXT_ID: AtomicU64 = AtomicU64::new(0);
 
 pub(super) const SCENE_FRAME_OFFSET: u64 = 0;
 pub(super) const COMPOSITE_PARAMS_OFFSET: u64 = 256;
@@ -43,20 +32,6 @@ pub(super) const CAMERA_OFFSET: u64 = UNIFORM_BYTES;
 /// mesh pass's, so a preloaded frame costs and rounds what a rendered one does.
 pub(super) const PRELOADED_FORMAT: wgpu::TextureFormat = scene_pass::COLOR_FORMAT;
 
-/// Staging slots per user's targets: one frame uploading while one is in flight.
-pub const STAGING_SLOTS: usize = 2;
-
-/// One frame's staging: the mapped upload buffer it is written through and the readback buffer
-/// it comes back in.
-#[derive(Debug)]
-pub(super) struct StagingSlot {
-    pub upload: StagingBuffer,
-    pub readback: StagingBuffer,
-    /// Frames submitted through this slot; a [`Submitted`](super::Submitted) names the one it
-    /// is, so a slot taken again before its frame was finished is not read as that frame.
-    pub generation: u64,
-}
-
 /// One user's GPU resources for frames of one size. Rebuild (with
 /// [`Renderer::targets`](super::Renderer::targets)) when the size changes; use only with the
 /// renderer that made it.
@@ -64,12 +39,7 @@ pub(super) struct StagingSlot {
 pub struct FrameTargets {
     pub(super) width: u32,
     pub(super) height: u32,
-    /// Which targets these are, for checking that a frame is finished on the targets it was
-    /// submitted on.
-    pub(super) id: u64,
-    /// The staging slots, and the one the next frame takes.
-    pub(super) slots: [StagingSlot; STAGING_SLOTS],
-    pub(super) next_slot: usize,
+    pub(super) upload: StagingBuffer,
     pub(super) uniforms: wgpu::Buffer,
     pub(super) camera: wgpu::Buffer,
     pub(super) scene: Option<SceneTargets>,
@@ -77,6 +47,7 @@ pub struct FrameTargets {
     pub(super) preloaded: Option<Target>,
     pub(super) preloaded_bounds: Option<super::projection::PixelRect>,
     pub(super) output: wgpu::Buffer,
+    pub(super) readback: StagingBuffer,
     pub(super) composite: wgpu::BindGroup,
     pub(super) color: ColorStatsTargets,
     /// The chroma key of this user's camera frames, when the scene keys: it reads `camera`
@@ -115,15 +86,6 @@ impl FrameTargets {
         self.width as usize * self.height as usize * 4
     }
 
-    /// The staging slot the next frame takes, and its generation once taken; moves the turn on.
-    pub(super) fn take_slot(&mut self) -> (usize, u64) {
-        let index = self.next_slot;
-        self.next_slot = (index + 1) % STAGING_SLOTS;
-        let slot = &mut self.slots[index];
-        slot.generation += 1;
-        (index, slot.generation)
-    }
-
     /// Whether a render (the mesh pass's or a preloaded one) is bound.
     pub(super) fn has_render(&self) -> bool {
         self.scene.is_some() || self.preloaded.is_some()
@@ -154,15 +116,7 @@ impl FrameTargets {
                 mapped_at_creation: false,
             })
         };
-        let slots: [StagingSlot; STAGING_SLOTS] = std::array::from_fn(|_| StagingSlot {
-            upload: StagingBuffer::upload(device, "frame upload", CAMERA_OFFSET + pixel_bytes),
-            readback: StagingBuffer::readback(
-                device,
-                "frame readback",
-                pixel_bytes + color_stats::TRANSFER_BYTES + super::color_targets::TIMER_BYTES,
-            ),
-            generation: 0,
-        });
+        let upload = StagingBuffer::upload(device, "frame upload", CAMERA_OFFSET + pixel_bytes);
         let uniforms = buffer(
             "frame uniforms",
             UNIFORM_BYTES,
@@ -180,6 +134,11 @@ impl FrameTargets {
             wgpu::BufferUsages::STORAGE
                 | wgpu::BufferUsages::COPY_SRC
                 | wgpu::BufferUsages::COPY_DST,
+        );
+        let readback = StagingBuffer::readback(
+            device,
+            "frame readback",
+            pixel_bytes + color_stats::TRANSFER_BYTES + super::color_targets::TIMER_BYTES,
         );
 
         let size = wgpu::Extent3d {
@@ -317,15 +276,14 @@ impl FrameTargets {
         Ok(Self {
             width,
             height,
-            id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
-            slots,
-            next_slot: 0,
+            upload,
             uniforms,
             camera,
             scene,
             preloaded,
             preloaded_bounds: None,
             output,
+            readback,
             composite,
             color,
             key,

@@ -200,12 +200,6 @@ impl FrameQueue {
         }
     }
 
-    /// The next job if one is waiting, without waiting for one; `None` when none is, closed or
-    /// not.
-    pub fn try_next(&self) -> Option<Job> {
-        lock(&self.state).jobs.pop_front()
-    }
-
     /// Number of jobs waiting (for tests and diagnostics).
     pub fn len(&self) -> usize {
         lock(&self.state).jobs.len()

@@ -1,15 +1,10 @@
 //! The render thread: the one owner of the wgpu device, outside the async runtime.
 //!
 //! It drains the [`FrameQueue`] in order of arrival. For each frame it decodes the camera image,
-//! makes sure that user's GPU targets match the frame size (built once per user and size),
-//! submits the scene from the frame's pose and the composite (`Renderer::submit`), then reads the
-//! frame back (`Renderer::finish`) and hands the RGBA result to the user's session through a
-//! bounded channel it never waits on. At most one frame is in flight while the next job's frame
-//! is decoded; when that is another user's, it is uploaded and submitted too before the frame
-//! in flight is waited for, and a user's own next frame waits for their previous one, so each
-//! user's frames are read back and handed back in order. Encoding
-//! happens in the session, on the blocking pool, so the next frame's decode and render overlap
-//! the previous encode.
+//! makes sure that user's GPU targets match the frame size (built once per user and size), renders
+//! the scene from the frame's pose, composites, reads back, and hands the RGBA result to the
+//! user's session through a bounded channel it never waits on. Encoding happens in the session,
+//! on the blocking pool, so the next frame's decode and render overlap the previous encode.
 
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
@@ -20,7 +15,7 @@ use std::time::Instant;
 
 use crate::clock::Clock;
 
-use mrdome_protocol::{CameraFrameHeader, ErrorCode, PixelFormat};
+use mrdome_protocol::{ErrorCode, PixelFormat};
 use tokio::sync::mpsc::error::TrySendError;
 
 use crate::frame_slot::{
@@ -34,7 +29,7 @@ use mrdome_model::lights::SceneLights;
 use mrdome_model::scene::Scene;
 use mrdome_model::sh::ShCoefficients;
 use mrdome_model::sh::live::{EnvironmentFeed, LiveLight};
-use mrdome_render::{Frame, FrameTargets, Gpu, People, Renderer, Submitted};
+use mrdome_render::{Frame, FrameTargets, Gpu, People, Renderer};
 
 /// What the device turned out to be, for logs and `/readyz`.
 #[derive(Debug, Clone)]
@@ -233,87 +228,36 @@ impl RenderLoop {
         }
     }
 
-    /// Takes jobs in order, with at most one frame on the GPU while the next is decoded: a
-    /// frame is submitted, the next job's frame decoded, and uploaded and submitted too (into
-    /// the next staging slot of its user's targets) before the first is waited for and read
-    /// back. A user's next frame waits for their previous one to be read back first (its
-    /// colour transfer smooths toward that frame's statistics), so each user's frames are
-    /// finished and handed back in order. With no job waiting, the frame in flight is finished
-    /// at once.
     fn run(mut self, queue: &FrameQueue) {
-        let mut in_flight: Option<InFlight> = None;
-        loop {
-            let job = if in_flight.is_some() {
-                match queue.try_next() {
-                    Some(job) => job,
-                    None => {
-                        self.finish_in_flight(&mut in_flight);
-                        continue;
-                    }
-                }
-            } else {
-                match queue.next() {
-                    Some(job) => job,
-                    None => break,
-                }
-            };
+        while let Some(job) = queue.next() {
             match job {
                 Job::Leave(id) => {
-                    self.finish_in_flight(&mut in_flight);
                     self.users.remove(&id);
                     self.dome.leave(id);
                 }
                 Job::Frame(user) => {
                     let Some(frame) = user.take() else { continue };
                     let sequence = frame.header.sequence;
-                    // The decode overlaps the GPU work of the frame in flight.
-                    let decoded = self.guarded(&user, sequence, |this| this.decode(&user, frame));
-                    if in_flight.as_ref().is_some_and(|f| f.user.id == user.id) {
-                        self.finish_in_flight(&mut in_flight);
-                    }
-                    let submitted = decoded.and_then(|decoded| {
-                        self.guarded(&user, sequence, |this| this.submit(&user, decoded))
-                    });
-                    match submitted {
-                        Ok(next) => {
-                            self.finish_in_flight(&mut in_flight);
-                            in_flight = Some(next);
-                        }
-                        Err(failure) => self.deliver(&user, failure.outcome(sequence)),
-                    }
+                    // A bug in one frame's path must not take the device away from every user:
+                    // catch it, report it to that user, and forget their GPU state.
+                    let outcome =
+                        std::panic::catch_unwind(AssertUnwindSafe(|| self.process(&user, frame)))
+                            .unwrap_or_else(|_| {
+                                tracing::error!(
+                                    user = user.id,
+                                    sequence,
+                                    "rendering a frame panicked"
+                                );
+                                self.users.remove(&user.id);
+                                RenderOutcome::Failed {
+                                    sequence,
+                                    code: ErrorCode::Internal,
+                                    message: "the server failed to render this frame".into(),
+                                }
+                            });
+                    self.deliver(&user, outcome);
                 }
             }
-        }
-        self.finish_in_flight(&mut in_flight);
-    }
-
-    /// Runs one step of a frame's path. A bug in it must not take the device away from every
-    /// user: catch it, report it to that user, and forget their GPU state.
-    fn guarded<T>(
-        &mut self,
-        user: &UserFrames,
-        sequence: u64,
-        step: impl FnOnce(&mut Self) -> Result<T, Failure>,
-    ) -> Result<T, Failure> {
-        std::panic::catch_unwind(AssertUnwindSafe(|| step(self))).unwrap_or_else(|_| {
-            tracing::error!(user = user.id, sequence, "rendering a frame panicked");
-            self.users.remove(&user.id);
-            Err(Failure {
-                code: ErrorCode::Internal,
-                message: "the server failed to render this frame".into(),
-            })
-        })
-    }
-
-    /// Waits for the frame in flight, if there is one, and hands it back to its user.
-    fn finish_in_flight(&mut self, in_flight: &mut Option<InFlight>) {
-        if let Some(frame) = in_flight.take() {
-            let user = Arc::clone(&frame.user);
-            let sequence = frame.header.sequence;
-            let outcome = self
-                .guarded(&user, sequence, |this| Ok(this.finish(frame)))
-                .unwrap_or_else(|failure| failure.outcome(sequence));
-            self.deliver(&user, outcome);
         }
     }
 
@@ -326,15 +270,26 @@ impl RenderLoop {
         }
     }
 
-    /// Takes the user's GPU state (made on their first frame) and decodes the camera image
-    /// into its buffer.
-    fn decode(&mut self, frames: &UserFrames, frame: PendingFrame) -> Result<Decoded, Failure> {
+    fn process(&mut self, frames: &UserFrames, frame: PendingFrame) -> RenderOutcome {
         let user = frames.id;
-        let failed = |code, message: String| Failure { code, message };
+        let PendingFrame {
+            header,
+            payload,
+            received_at,
+            color_transfer,
+            keyer,
+        } = frame;
+        let sequence = header.sequence;
+        let failed = |code, message: String| RenderOutcome::Failed {
+            sequence,
+            code,
+            message,
+        };
         let mut stages = StageTimes {
-            queue: self.clock.since(frame.received_at),
+            queue: self.clock.since(received_at),
             ..StageTimes::default()
         };
+
         let state = match self.users.entry(user) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
             std::collections::hash_map::Entry::Vacant(e) => match JpegCodec::new() {
@@ -345,69 +300,45 @@ impl RenderLoop {
                     color: Smoothing::default(),
                 }),
                 Err(err) => {
-                    return Err(failed(
-                        ErrorCode::Internal,
-                        format!("codec unavailable: {err}"),
-                    ));
+                    return failed(ErrorCode::Internal, format!("codec unavailable: {err}"));
                 }
             },
         };
-        let started = self.clock.now();
-        let header = &frame.header;
-        if header.format == PixelFormat::Jpeg
-            && let Err(err) = state.jpeg.decode_rgba(
-                &frame.payload,
-                header.width,
-                header.height,
-                &mut state.decoded,
-            )
-        {
-            return Err(failed(ErrorCode::UndecodableImage, err.to_string()));
-        }
-        stages.decode = self.clock.since(started);
-        Ok(Decoded { frame, stages })
-    }
 
-    /// Makes sure the user's targets match the frame size (built once per user and size),
-    /// updates the scene's light and fire and the frame's people, and submits the frame.
-    fn submit(&mut self, frames: &Arc<UserFrames>, decoded: Decoded) -> Result<InFlight, Failure> {
-        let user = frames.id;
-        let Decoded {
-            frame:
-                PendingFrame {
-                    header,
-                    payload,
-                    received_at,
-                    color_transfer,
-                    keyer,
-                },
-            stages,
-        } = decoded;
-        let sequence = header.sequence;
-        let failed = |code, message: String| Failure { code, message };
-        let Some(state) = self.users.get_mut(&user) else {
-            return Err(failed(ErrorCode::Internal, "no GPU state".into()));
+        let started = self.clock.now();
+        let camera: &[u8] = match header.format {
+            PixelFormat::Rgba8 => &payload,
+            PixelFormat::Jpeg => {
+                if let Err(err) = state.jpeg.decode_rgba(
+                    &payload,
+                    header.width,
+                    header.height,
+                    &mut state.decoded,
+                ) {
+                    return failed(ErrorCode::UndecodableImage, err.to_string());
+                }
+                &state.decoded
+            }
         };
+        stages.decode = self.clock.since(started);
+
         let size = (header.width, header.height);
         if state.targets.as_ref().is_none_or(|t| t.size() != size) {
             match self.renderer.targets(header.width, header.height) {
                 Ok(t) => state.targets = Some(t),
                 Err(err) => {
                     tracing::error!(user, cause = %err, "cannot allocate frame targets");
-                    return Err(failed(
+                    return failed(
                         ErrorCode::Internal,
                         "cannot allocate GPU memory for this frame size".into(),
-                    ));
+                    );
                 }
             }
         }
         let Some(targets) = state.targets.as_mut() else {
-            return Err(failed(ErrorCode::Internal, "no frame targets".into()));
+            return failed(ErrorCode::Internal, "no frame targets".into());
         };
-        let camera: &[u8] = match header.format {
-            PixelFormat::Rgba8 => &payload,
-            PixelFormat::Jpeg => &state.decoded,
-        };
+        let mut rgba = frames.take_spare();
         let time = FrameTime {
             capture_us: header.capture_time_us,
             arrival: received_at,
@@ -442,48 +373,7 @@ impl RenderLoop {
             },
             transfer: &transfer,
         };
-        match self.renderer.submit(targets, &frame) {
-            Ok(submitted) => Ok(InFlight {
-                user: Arc::clone(frames),
-                header,
-                received_at,
-                stages,
-                submitted,
-            }),
-            Err(err) => {
-                tracing::error!(user, sequence, cause = %err, "render failed");
-                Err(failed(
-                    ErrorCode::Internal,
-                    "the server failed to render this frame".into(),
-                ))
-            }
-        }
-    }
-
-    /// Waits for a submitted frame and reads it back into a buffer the session hands round.
-    fn finish(&mut self, frame: InFlight) -> RenderOutcome {
-        let InFlight {
-            user: frames,
-            header,
-            received_at,
-            mut stages,
-            submitted,
-        } = frame;
-        let user = frames.id;
-        let sequence = header.sequence;
-        let failed = |message: &str| RenderOutcome::Failed {
-            sequence,
-            code: ErrorCode::Internal,
-            message: message.into(),
-        };
-        let Some(state) = self.users.get_mut(&user) else {
-            return failed("no GPU state");
-        };
-        let Some(targets) = state.targets.as_mut() else {
-            return failed("no frame targets");
-        };
-        let mut rgba = frames.take_spare();
-        match self.renderer.finish(targets, submitted, &mut rgba) {
+        match self.renderer.render_user_frame(targets, &frame, &mut rgba) {
             Ok(report) => {
                 state.color.record(report.transfer.as_ref());
                 let t = report.timings;
@@ -493,7 +383,10 @@ impl RenderLoop {
             }
             Err(err) => {
                 tracing::error!(user, sequence, cause = %err, "render failed");
-                return failed("the server failed to render this frame");
+                return failed(
+                    ErrorCode::Internal,
+                    "the server failed to render this frame".into(),
+                );
             }
         }
         for (name, took) in [
@@ -512,36 +405,4 @@ impl RenderLoop {
             received_at,
         })
     }
-}
-
-/// Why a frame failed, as its user is told.
-struct Failure {
-    code: ErrorCode,
-    message: String,
-}
-
-impl Failure {
-    fn outcome(self, sequence: u64) -> RenderOutcome {
-        RenderOutcome::Failed {
-            sequence,
-            code: self.code,
-            message: self.message,
-        }
-    }
-}
-
-/// A frame whose camera image is decoded (into its user's buffer, for JPEG), not yet submitted.
-struct Decoded {
-    frame: PendingFrame,
-    stages: StageTimes,
-}
-
-/// A frame submitted to the GPU and not yet read back.
-struct InFlight {
-    user: Arc<UserFrames>,
-    header: CameraFrameHeader,
-    received_at: Instant,
-    /// Queue and decode so far; the rest when it is finished.
-    stages: StageTimes,
-    submitted: Submitted,
 }

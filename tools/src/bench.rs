@@ -20,7 +20,7 @@ use mrdome_model::codec::JpegCodec;
 use mrdome_model::imposter::Card;
 use mrdome_model::scene::{Scene, parse_frame_size};
 use mrdome_render::imposter_pass::BODY_LAYER;
-use mrdome_render::{Frame, Gpu, RenderTimings, Renderer, Submitted, TransferRequest};
+use mrdome_render::{Frame, Gpu, Renderer, TransferRequest};
 use mrdome_render::{Imposter, People};
 
 /// Frames rendered before timing starts: pipeline caches, first mappings, allocator growth.
@@ -50,12 +50,6 @@ pub struct PipelineBenchArgs {
     /// Other people standing in the dome, drawn as imposters in every frame.
     #[arg(long, default_value_t = 0)]
     pub people: usize,
-    /// Run frames as the render thread does, one ahead: frame i is decoded and submitted
-    /// (`Renderer::submit`) before frame i-1 is read back (`Renderer::finish`) and encoded,
-    /// so each frame's render time is its recording and submission plus what is left of its
-    /// GPU work by then. Without it, every frame is one synchronous call.
-    #[arg(long)]
-    pub pipelined: bool,
 }
 
 /// Median and 99th percentile of one stage.
@@ -101,11 +95,6 @@ pub struct PipelineReport {
     pub warm_up_frames: usize,
     pub jpeg_quality: u8,
     pub camera_jpeg_bytes: usize,
-    /// Whether frames ran one ahead (`--pipelined`).
-    pub pipelined: bool,
-    /// Wall time of the timed frames over their number: with frames one ahead, what the
-    /// render thread takes per frame, overlap included.
-    pub frame_period_ms: f64,
     /// decode, upload, render, readback, encode.
     pub stages: Vec<StageStats>,
     pub total: StageStats,
@@ -118,12 +107,11 @@ impl PipelineReport {
     /// The report as an aligned text table.
     pub fn table(&self) -> String {
         let mut text = format!(
-            "mrdome bench pipeline: {}x{}, {} frames after {} warm-up{}, JPEG q{} ({} byte camera frame)\nadapter: {} ({}, {})\n\n{:<12} {:>10} {:>10}\n",
+            "mrdome bench pipeline: {}x{}, {} frames after {} warm-up, JPEG q{} ({} byte camera frame)\nadapter: {} ({}, {})\n\n{:<12} {:>10} {:>10}\n",
             self.width,
             self.height,
             self.frames,
             self.warm_up_frames,
-            if self.pipelined { ", one ahead" } else { "" },
             self.jpeg_quality,
             self.camera_jpeg_bytes,
             self.adapter,
@@ -140,8 +128,8 @@ impl PipelineReport {
             ));
         }
         text.push_str(&format!(
-            "\ntotal / codec floor: {:.2}x\nframe period: {:.3} ms\n",
-            self.total_over_codec_floor, self.frame_period_ms
+            "\ntotal / codec floor: {:.2}x\n",
+            self.total_over_codec_floor
         ));
         text
     }
@@ -250,34 +238,10 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
     let (mut decoded, mut rendered, mut encoded) = (Vec::new(), Vec::new(), Vec::new());
     let n = args.frames;
     let mut samples: [Vec<Duration>; 6] = std::array::from_fn(|_| Vec::with_capacity(n));
-    let transfer = TransferRequest::from_settings(&scene.color_transfer);
-    // The render thread's decoder; the session encodes with its own.
-    let mut decoder = JpegCodec::new()?;
-    // Frame i's decode time, waiting for its readback and encode.
-    let mut in_flight: Option<(usize, Duration, Submitted)> = None;
-    let mut timed_from = None;
-    let mut finish =
-        |i: usize, decode: Duration, t: RenderTimings, rendered: &[u8]| -> anyhow::Result<()> {
-            let started = Instant::now();
-            codec.encode_rgba(rendered, width, height, args.quality, &mut encoded)?;
-            let encode = started.elapsed();
-            if i >= WARM_UP_FRAMES {
-                let stages = [decode, t.upload, t.render, t.readback, encode];
-                for (k, d) in stages.iter().enumerate() {
-                    samples[k].push(*d);
-                }
-                samples[5].push(stages.iter().sum());
-                progress(i + 1 - WARM_UP_FRAMES, n, "frame");
-            }
-            Ok(())
-        };
     for i in 0..WARM_UP_FRAMES + n {
-        if i == WARM_UP_FRAMES {
-            timed_from = Some(Instant::now());
-        }
         let pose = orbit_pose(i, n, width, height)?;
         let started = Instant::now();
-        decoder.decode_rgba(&camera_jpeg, width, height, &mut decoded)?;
+        codec.decode_rgba(&camera_jpeg, width, height, &mut decoded)?;
         let decode = started.elapsed();
         let cards: Vec<Imposter> = people
             .iter()
@@ -301,30 +265,23 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
                 casters: &cards,
                 seen_at: None,
             },
-            transfer: &transfer,
+            transfer: &TransferRequest::from_settings(&scene.color_transfer),
         };
-        if args.pipelined {
-            let submitted = renderer.submit(&mut targets, &frame)?;
-            if let Some((before, decode, submitted)) = in_flight.replace((i, decode, submitted)) {
-                let t = renderer
-                    .finish(&mut targets, submitted, &mut rendered)?
-                    .timings;
-                finish(before, decode, t, &rendered)?;
+        let t = renderer
+            .render_user_frame(&mut targets, &frame, &mut rendered)?
+            .timings;
+        let started = Instant::now();
+        codec.encode_rgba(&rendered, width, height, args.quality, &mut encoded)?;
+        let encode = started.elapsed();
+        if i >= WARM_UP_FRAMES {
+            let stages = [decode, t.upload, t.render, t.readback, encode];
+            for (k, d) in stages.iter().enumerate() {
+                samples[k].push(*d);
             }
-        } else {
-            let t = renderer
-                .render_user_frame(&mut targets, &frame, &mut rendered)?
-                .timings;
-            finish(i, decode, t, &rendered)?;
+            samples[5].push(stages.iter().sum());
+            progress(i + 1 - WARM_UP_FRAMES, n, "frame");
         }
     }
-    if let Some((last, decode, submitted)) = in_flight {
-        let t = renderer
-            .finish(&mut targets, submitted, &mut rendered)?
-            .timings;
-        finish(last, decode, t, &rendered)?;
-    }
-    let frame_period_ms = timed_from.map_or(0.0, |t| ms(t.elapsed()) / n as f64);
 
     let mut floor = Vec::with_capacity(n);
     for i in 0..WARM_UP_FRAMES + n {
@@ -356,8 +313,6 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
         warm_up_frames: WARM_UP_FRAMES,
         jpeg_quality: args.quality,
         camera_jpeg_bytes: camera_jpeg.len(),
-        pipelined: args.pipelined,
-        frame_period_ms,
         total_over_codec_floor: total.median_ms / codec_floor.median_ms.max(1e-9),
         stages,
         total,
