@@ -70,11 +70,12 @@ pub(super) enum CameraSource<'a> {
     Texture(&'a super::camera_texture::CameraTexture),
 }
 
-/// The l-alpha-beta matrices as the shaders' pipeline constants (`<name>_<row><column>`, and
-/// `lms_floor`), from [`Matrices`] in f64: the log10 matrices rescaled for log2 (log10 x =
-/// log2 x / log2 10), the inverses computed, never copied. Each shader declares only the
-/// constants it uses, and a pipeline may set only those: `names` picks them.
-pub(super) fn lab_constants(names: &[&str]) -> Vec<(String, f64)> {
+/// Every pipeline constant of `color_space.wgsl` (`<matrix>_<row><column>`, and `lms_floor`),
+/// from [`Matrices`] in f64: the log10 matrices rescaled for log2 (log10 x = log2 x / log2 10),
+/// the inverses computed, never copied. Every pipeline that appends the part sets all of them:
+/// wgpu refuses a constant the module does not declare, and wants a value for each one without
+/// a default that the entry point reaches; one it does not reach is compiled out.
+pub(super) fn color_space_constants() -> Vec<(String, f64)> {
     let m = Matrices::default();
     let log2_10 = 10f64.log2();
     let scaled = |a: &Mat3, k: f64| -> Mat3 { a.map(|row| row.map(|x| x * k)) };
@@ -88,16 +89,14 @@ pub(super) fn lab_constants(names: &[&str]) -> Vec<(String, f64)> {
         ("log2_lms_from_lab", scaled(&m.log_lms_from_lab, log2_10)),
     ];
     let mut constants = Vec::new();
-    for (name, matrix) in matrices.iter().filter(|(n, _)| names.contains(n)) {
+    for (name, matrix) in &matrices {
         for (r, row) in matrix.iter().enumerate() {
             for (c, value) in row.iter().enumerate() {
                 constants.push((format!("{name}_{r}{c}"), *value));
             }
         }
     }
-    if names.contains(&"lms_floor") {
-        constants.push(("lms_floor".to_owned(), LMS_FLOOR));
-    }
+    constants.push(("lms_floor".to_owned(), LMS_FLOOR));
     constants
 }
 
@@ -262,7 +261,7 @@ impl ColorStatsPass {
                 multisampled: false,
             },
         );
-        let stats_constants = lab_constants(&["lms_from_rgb", "lab_from_log2_lms", "lms_floor"]);
+        let constants = color_space_constants();
         let reduce_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("color reduce"),
             entries: &[
@@ -277,7 +276,7 @@ impl ColorStatsPass {
                 "color_stats.wgsl",
                 mrdome_shaders::COLOR_STATS,
                 &stats_layout,
-                &stats_constants,
+                &constants,
             ),
             stats_layout,
             stats_texture: pipeline(
@@ -285,7 +284,7 @@ impl ColorStatsPass {
                 "color_stats.wgsl, camera texture",
                 mrdome_shaders::COLOR_STATS_TEXTURE,
                 &stats_texture_layout,
-                &stats_constants,
+                &constants,
             ),
             stats_texture_layout,
             reduce: pipeline(
@@ -293,7 +292,7 @@ impl ColorStatsPass {
                 "color_reduce.wgsl",
                 mrdome_shaders::COLOR_REDUCE,
                 &reduce_layout,
-                &lab_constants(&["lab_from_log2_lms", "log2_lms_from_lab"]),
+                &constants,
             ),
             reduce_layout,
         }
@@ -302,6 +301,8 @@ impl ColorStatsPass {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::BTreeSet;
+
     use super::*;
 
     #[test]
@@ -349,32 +350,51 @@ mod tests {
     }
 
     #[test]
-    fn lab_constants_are_the_f64_matrices_by_name() {
-        let c = lab_constants(&["lab_from_log2_lms", "log2_lms_from_lab", "lms_floor"]);
-        assert_eq!(c.len(), 19);
+    fn color_space_constants_are_the_f64_matrices_by_name() {
+        let c = color_space_constants();
+        assert_eq!(c.len(), 4 * 9 + 1);
         let get = |name: &str| {
             c.iter()
                 .find(|(k, _)| k == name)
                 .map(|(_, v)| *v)
                 .unwrap_or(f64::NAN)
         };
-        // The log2 matrices are still inverse to each other.
-        for r in 0..3 {
-            for col in 0..3 {
-                let dot: f64 = (0..3)
-                    .map(|k| {
-                        get(&format!("lab_from_log2_lms_{r}{k}"))
-                            * get(&format!("log2_lms_from_lab_{k}{col}"))
-                    })
-                    .sum();
-                assert!((dot - f64::from(u8::from(r == col))).abs() < 1e-12);
+        // Each matrix and its inverse, the log2 ones after rescaling, still multiply to I.
+        for (a, b) in [
+            ("lms_from_rgb", "rgb_from_lms"),
+            ("lab_from_log2_lms", "log2_lms_from_lab"),
+        ] {
+            for r in 0..3 {
+                for col in 0..3 {
+                    let dot: f64 = (0..3)
+                        .map(|k| get(&format!("{a}_{r}{k}")) * get(&format!("{b}_{k}{col}")))
+                        .sum();
+                    assert!((dot - f64::from(u8::from(r == col))).abs() < 1e-12);
+                }
             }
         }
         assert_eq!(get("lms_floor"), LMS_FLOOR);
-        assert!(
-            lab_constants(&["lms_from_rgb"])
-                .iter()
-                .all(|(k, _)| k.starts_with("lms_from_rgb_"))
+        assert_eq!(
+            get("lms_from_rgb_01"),
+            Matrices::default().lms_from_rgb[0][1]
         );
+    }
+
+    /// The constants are exactly the overrides `color_space.wgsl` declares: a name too many
+    /// fails pipeline creation as unknown, one too few as missing.
+    #[test]
+    fn color_space_constants_are_the_parts_overrides() {
+        let words: Vec<&str> = mrdome_shaders::COLOR_SPACE.split_whitespace().collect();
+        let declared: BTreeSet<&str> = words
+            .windows(2)
+            .filter(|w| w[0] == "override")
+            .map(|w| w[1].trim_end_matches(':'))
+            .collect();
+        let set: BTreeSet<String> = color_space_constants()
+            .into_iter()
+            .map(|(k, _)| k)
+            .collect();
+        assert_eq!(declared.len(), 4 * 9 + 1);
+        assert_eq!(declared, set.iter().map(String::as_str).collect());
     }
 }

@@ -223,7 +223,7 @@ impl CompositePass {
         });
         let module = super::shader_module(device, "composite.wgsl", mrdome_shaders::COMPOSITE);
         let pipeline_layout = super::pipeline_layout(device, "composite", &[&layout]);
-        let lab = super::color_stats::lab_constants(&["lms_from_rgb", "rgb_from_lms", "lms_floor"]);
+        let lab = super::color_stats::color_space_constants();
         let pipelines = [Transfer::None, Transfer::Render, Transfer::Video].map(|t| {
             let mut constants: Vec<(&str, f64)> =
                 lab.iter().map(|(k, v)| (k.as_str(), *v)).collect();

@@ -23,18 +23,6 @@ struct Params {
     history_var: vec4<f32>,
 }
 
-struct Moments {
-    mean: vec3<f32>,
-    count: f32,
-    m2: vec3<f32>,
-    _pad: f32,
-}
-
-struct Partial {
-    video: Moments,
-    render: Moments,
-}
-
 // Read back by the CPU (after the frame's pixels) and read by the composite.
 struct Transfer {
     // x: video samples, y: render samples, z: 1 when the transfer applies, w: unused.
@@ -59,34 +47,8 @@ struct Transfer {
     log_offset: vec4<f32>,
 }
 
-// The l-alpha-beta matrices, row-major entries `<matrix>_<row><column>`, are pipeline
-// constants set from `color_transfer::Matrices` (the inverses computed from the forward
-// matrices in f64): compiled into the code, they cost a CPU rasteriser nothing per
-// invocation, where a uniform matrix is nine loads and broadcasts per SIMD chunk.
-// log2 LMS to l-alpha-beta: Reinhard's log10 matrix divided by log2(10).
-override lab_from_log2_lms_00: f32; override lab_from_log2_lms_01: f32; override lab_from_log2_lms_02: f32;
-override lab_from_log2_lms_10: f32; override lab_from_log2_lms_11: f32; override lab_from_log2_lms_12: f32;
-override lab_from_log2_lms_20: f32; override lab_from_log2_lms_21: f32; override lab_from_log2_lms_22: f32;
-// Its inverse.
-override log2_lms_from_lab_00: f32; override log2_lms_from_lab_01: f32; override log2_lms_from_lab_02: f32;
-override log2_lms_from_lab_10: f32; override log2_lms_from_lab_11: f32; override log2_lms_from_lab_12: f32;
-override log2_lms_from_lab_20: f32; override log2_lms_from_lab_21: f32; override log2_lms_from_lab_22: f32;
-
-fn lab_from_log2_lms() -> mat3x3<f32> {
-    return mat3x3<f32>(
-        vec3<f32>(lab_from_log2_lms_00, lab_from_log2_lms_10, lab_from_log2_lms_20),
-        vec3<f32>(lab_from_log2_lms_01, lab_from_log2_lms_11, lab_from_log2_lms_21),
-        vec3<f32>(lab_from_log2_lms_02, lab_from_log2_lms_12, lab_from_log2_lms_22),
-    );
-}
-
-fn log2_lms_from_lab() -> mat3x3<f32> {
-    return mat3x3<f32>(
-        vec3<f32>(log2_lms_from_lab_00, log2_lms_from_lab_10, log2_lms_from_lab_20),
-        vec3<f32>(log2_lms_from_lab_01, log2_lms_from_lab_11, log2_lms_from_lab_21),
-        vec3<f32>(log2_lms_from_lab_02, log2_lms_from_lab_12, log2_lms_from_lab_22),
-    );
-}
+// Appended: Moments and Partial (`color_partials.wgsl`), lab_from_log2_lms and
+// log2_lms_from_lab (`color_space.wgsl`).
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> partials: array<Partial>;

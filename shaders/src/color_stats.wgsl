@@ -43,50 +43,6 @@ struct Params {
     pitch: u32,
 }
 
-// The l-alpha-beta matrices, row-major entries `<matrix>_<row><column>`, are pipeline
-// constants set from `color_transfer::Matrices` (the inverses computed from the forward
-// matrices in f64): compiled into the code, they cost a CPU rasteriser nothing per
-// invocation, where a uniform matrix is nine loads and broadcasts per SIMD chunk.
-// Linear RGB to LMS (Reinhard et al. 2001).
-override lms_from_rgb_00: f32; override lms_from_rgb_01: f32; override lms_from_rgb_02: f32;
-override lms_from_rgb_10: f32; override lms_from_rgb_11: f32; override lms_from_rgb_12: f32;
-override lms_from_rgb_20: f32; override lms_from_rgb_21: f32; override lms_from_rgb_22: f32;
-// log2 LMS to l-alpha-beta: Reinhard's log10 matrix divided by log2(10).
-override lab_from_log2_lms_00: f32; override lab_from_log2_lms_01: f32; override lab_from_log2_lms_02: f32;
-override lab_from_log2_lms_10: f32; override lab_from_log2_lms_11: f32; override lab_from_log2_lms_12: f32;
-override lab_from_log2_lms_20: f32; override lab_from_log2_lms_21: f32; override lab_from_log2_lms_22: f32;
-// LMS values are floored here before the logarithm.
-override lms_floor: f32;
-
-fn lms_from_rgb() -> mat3x3<f32> {
-    return mat3x3<f32>(
-        vec3<f32>(lms_from_rgb_00, lms_from_rgb_10, lms_from_rgb_20),
-        vec3<f32>(lms_from_rgb_01, lms_from_rgb_11, lms_from_rgb_21),
-        vec3<f32>(lms_from_rgb_02, lms_from_rgb_12, lms_from_rgb_22),
-    );
-}
-
-fn lab_from_log2_lms() -> mat3x3<f32> {
-    return mat3x3<f32>(
-        vec3<f32>(lab_from_log2_lms_00, lab_from_log2_lms_10, lab_from_log2_lms_20),
-        vec3<f32>(lab_from_log2_lms_01, lab_from_log2_lms_11, lab_from_log2_lms_21),
-        vec3<f32>(lab_from_log2_lms_02, lab_from_log2_lms_12, lab_from_log2_lms_22),
-    );
-}
-
-// Welford accumulator. `count` is exact in f32: at most 1024 samples per invocation.
-struct Moments {
-    mean: vec3<f32>,
-    count: f32,
-    m2: vec3<f32>,
-    _pad: f32,
-}
-
-struct Partial {
-    video: Moments,
-    render: Moments,
-}
-
 @group(0) @binding(0) var<uniform> params: Params;
 // Binding 1, the camera frame: the appended part.
 // Rgba16Float (or Rgba32Float for a preloaded render): linear rgb, a = coverage.
@@ -98,9 +54,9 @@ struct Partial {
 // Render pixels count from this coverage up.
 const COVERED: f32 = 0.5;
 
-
-// camera_quad, camera_word: `color_stats_buffer.wgsl` or `color_stats_texture.wgsl`, and
-// log2_positive: `fast_math.wgsl`, appended.
+// Appended: camera_quad, camera_word (`color_stats_buffer.wgsl` or `color_stats_texture.wgsl`),
+// Moments and Partial (`color_partials.wgsl`), lms_from_rgb, lab_from_log2_lms and lms_floor
+// (`color_space.wgsl`), log2_positive (`fast_math.wgsl`).
 
 fn rgb_to_lab(rgb: vec3<f32>) -> vec3<f32> {
     let lms = max(lms_from_rgb() * rgb, vec3<f32>(lms_floor));

@@ -48,36 +48,8 @@ override PHANTOMS: bool = false;
 const TRANSFER_RENDER: u32 = 1u;
 const TRANSFER_VIDEO: u32 = 2u;
 
-// The l-alpha-beta matrices, row-major entries `<matrix>_<row><column>`, are pipeline
-// constants set from `color_transfer::Matrices` (the inverses computed from the forward
-// matrices in f64): compiled into the code, they cost a CPU rasteriser nothing per
-// invocation, where a uniform matrix is nine loads and broadcasts per SIMD chunk.
-// Linear RGB to LMS (Reinhard et al. 2001).
-override lms_from_rgb_00: f32; override lms_from_rgb_01: f32; override lms_from_rgb_02: f32;
-override lms_from_rgb_10: f32; override lms_from_rgb_11: f32; override lms_from_rgb_12: f32;
-override lms_from_rgb_20: f32; override lms_from_rgb_21: f32; override lms_from_rgb_22: f32;
-// Its inverse.
-override rgb_from_lms_00: f32; override rgb_from_lms_01: f32; override rgb_from_lms_02: f32;
-override rgb_from_lms_10: f32; override rgb_from_lms_11: f32; override rgb_from_lms_12: f32;
-override rgb_from_lms_20: f32; override rgb_from_lms_21: f32; override rgb_from_lms_22: f32;
-// LMS values are floored here before the logarithm.
-override lms_floor: f32;
-
-fn lms_from_rgb() -> mat3x3<f32> {
-    return mat3x3<f32>(
-        vec3<f32>(lms_from_rgb_00, lms_from_rgb_10, lms_from_rgb_20),
-        vec3<f32>(lms_from_rgb_01, lms_from_rgb_11, lms_from_rgb_21),
-        vec3<f32>(lms_from_rgb_02, lms_from_rgb_12, lms_from_rgb_22),
-    );
-}
-
-fn rgb_from_lms() -> mat3x3<f32> {
-    return mat3x3<f32>(
-        vec3<f32>(rgb_from_lms_00, rgb_from_lms_10, rgb_from_lms_20),
-        vec3<f32>(rgb_from_lms_01, rgb_from_lms_11, rgb_from_lms_21),
-        vec3<f32>(rgb_from_lms_02, rgb_from_lms_12, rgb_from_lms_22),
-    );
-}
+// Appended: lms_from_rgb, rgb_from_lms and lms_floor (`color_space.wgsl`), log2_positive and
+// exp2_clamped (`fast_math.wgsl`).
 
 // Written by `color_reduce.wgsl`; only the fields the composite uses are named.
 struct Transfer {

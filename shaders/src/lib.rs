@@ -3,7 +3,7 @@
 //! The renderer builds its shader modules from these constants, so the binary never reads a
 //! shader from disk; `tests/validate.rs` parses and validates each entry of [`ALL`] with naga
 //! the way wgpu does, and checks that no `.wgsl` file in this folder is missing from [`ALL`]
-//! or [`PARTS`] (functions appended to the shaders that use them).
+//! or [`PARTS`] (code appended to the shaders that use it).
 
 /// Mesh pass: transforms, two-sided Lambert diffuse from the scene's direct lights (shadowed,
 /// [`LIGHTS`]), its SH environment irradiance (up to order 4) or precomputed transfer and
@@ -12,18 +12,22 @@ pub const SCENE: &str = concat!(include_str!("scene.wgsl"), include_str!("lights
 
 /// Composite compute pass: Reinhard colour transfer of the render (or the video), linear-light
 /// blend of the render over the camera frame, exact sRGB encode with rounding, packed RGBA8
-/// out. Entry point `cs_main`, workgroup 16x16.
+/// out; [`COLOR_SPACE`] and [`FAST_MATH`] appended. Entry point `cs_main`, workgroup 16x16.
 pub const COMPOSITE: &str = concat!(
     include_str!("composite.wgsl"),
+    include_str!("color_space.wgsl"),
     include_str!("fast_math.wgsl")
 );
 
 /// Colour statistics, stage 1: per-invocation Welford l-alpha-beta moments of the camera frame
 /// and the render over a strided grid, the camera frame read from a storage buffer (a user's
-/// frame, where the composite reads it). Entry point `cs_main`, workgroup 64.
+/// frame, where the composite reads it); [`COLOR_PARTIALS`], [`COLOR_SPACE`] and [`FAST_MATH`]
+/// appended. Entry point `cs_main`, workgroup 64.
 pub const COLOR_STATS: &str = concat!(
     include_str!("color_stats.wgsl"),
     include_str!("color_stats_buffer.wgsl"),
+    include_str!("color_partials.wgsl"),
+    include_str!("color_space.wgsl"),
     include_str!("fast_math.wgsl")
 );
 
@@ -32,12 +36,19 @@ pub const COLOR_STATS: &str = concat!(
 pub const COLOR_STATS_TEXTURE: &str = concat!(
     include_str!("color_stats.wgsl"),
     include_str!("color_stats_texture.wgsl"),
+    include_str!("color_partials.wgsl"),
+    include_str!("color_space.wgsl"),
     include_str!("fast_math.wgsl")
 );
 
 /// Colour statistics, stage 2: Chan merge of the partials, temporal smoothing, and the
-/// transfer's per-channel coefficients. Entry point `cs_main`, one workgroup of 64.
-pub const COLOR_REDUCE: &str = include_str!("color_reduce.wgsl");
+/// transfer's per-channel coefficients; [`COLOR_PARTIALS`] and [`COLOR_SPACE`] appended. Entry
+/// point `cs_main`, one workgroup of 64.
+pub const COLOR_REDUCE: &str = concat!(
+    include_str!("color_reduce.wgsl"),
+    include_str!("color_partials.wgsl"),
+    include_str!("color_space.wgsl")
+);
 
 /// Chroma key compute pass: soft matte on normalised chroma with dark and bright guards,
 /// spill suppression, speck clean-up; packed RGBA8 (despilled colour, matte in alpha) out.
@@ -75,10 +86,22 @@ pub const LIGHTS: &str = include_str!("lights.wgsl");
 /// ([`COMPOSITE`], [`COLOR_STATS`], [`KEY`]) rather than copied into each.
 pub const FAST_MATH: &str = include_str!("fast_math.wgsl");
 
+/// The l-alpha-beta matrices and LMS floor as pipeline constants, with their `mat3x3`
+/// builders, appended to the shaders of the colour transfer ([`COMPOSITE`], [`COLOR_STATS`],
+/// [`COLOR_STATS_TEXTURE`], [`COLOR_REDUCE`]), whose pipelines set every one of its constants.
+pub const COLOR_SPACE: &str = include_str!("color_space.wgsl");
+
+/// The `Moments` and `Partial` layout of the statistics' partials, appended to the shader that
+/// writes them ([`COLOR_STATS`], [`COLOR_STATS_TEXTURE`]) and the one that merges them
+/// ([`COLOR_REDUCE`]).
+pub const COLOR_PARTIALS: &str = include_str!("color_partials.wgsl");
+
 /// Files appended to shaders rather than pipelines of their own.
 pub const PARTS: &[(&str, &str)] = &[
     ("fast_math.wgsl", FAST_MATH),
     ("lights.wgsl", LIGHTS),
+    ("color_space.wgsl", COLOR_SPACE),
+    ("color_partials.wgsl", COLOR_PARTIALS),
     (
         "color_stats_buffer.wgsl",
         include_str!("color_stats_buffer.wgsl"),
