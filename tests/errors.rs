@@ -27,8 +27,8 @@ fn config() -> Config {
     c.limits.max_frame_bytes = 4 << 20;
     c.handshake_timeout_s = 0.5;
     c.sessions.push(SessionConfig {
-        name: "locked".into(),
         token: Some("s3cret".into()),
+        ..SessionConfig::named("locked")
     });
     c.validate().expect("valid config")
 }

@@ -11,4 +11,5 @@ mod layers;
 mod lights;
 mod scenes;
 mod session;
+mod sessions;
 mod views;

@@ -52,6 +52,8 @@ pub enum FakeAnswer {
 #[derive(Debug, Clone)]
 pub struct Submitted {
     pub user: UserId,
+    /// The user's world ([`UserFrames::world`]).
+    pub world: usize,
     pub header: CameraFrameHeader,
     pub payload_len: usize,
     pub received_at: Instant,
@@ -164,6 +166,7 @@ impl RenderBackend for FakeBackend {
             let mut state = self.lock();
             state.submitted.push(Submitted {
                 user: user.id,
+                world: user.world,
                 header: frame.header,
                 payload_len: frame.payload.len(),
                 received_at: frame.received_at,

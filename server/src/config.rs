@@ -8,7 +8,7 @@ use std::time::Duration;
 use mrdome_protocol::Limits;
 use serde::Deserialize;
 
-/// One dome session that users may join, with its optional join token.
+/// One dome session that users may join: its scene and its optional join token.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SessionConfig {
@@ -16,6 +16,21 @@ pub struct SessionConfig {
     /// When set, a hello must carry exactly this token.
     #[serde(default)]
     pub token: Option<String>,
+    /// The session's scene file, relative to the working directory; the top-level `scene`
+    /// when unset.
+    #[serde(default)]
+    pub scene: Option<PathBuf>,
+}
+
+impl SessionConfig {
+    /// A session anyone may join, serving the top-level scene.
+    pub fn named(name: &str) -> Self {
+        Self {
+            name: name.to_owned(),
+            token: None,
+            scene: None,
+        }
+    }
 }
 
 /// The configuration file as written on disk. Every field has a default, so an empty file is a
@@ -44,10 +59,7 @@ impl Default for FileConfig {
             handshake_timeout_s: 10.0,
             shutdown_grace_s: 5.0,
             limits: Limits::default(),
-            sessions: vec![SessionConfig {
-                name: "demo".into(),
-                token: None,
-            }],
+            sessions: vec![SessionConfig::named("demo")],
         }
     }
 }
@@ -154,6 +166,11 @@ impl Config {
     /// The session a hello names, if this server hosts it.
     pub fn session(&self, name: &str) -> Option<&SessionConfig> {
         self.sessions.iter().find(|s| s.name == name)
+    }
+
+    /// The scene file `session` serves: its own, else the top-level one.
+    pub fn scene_of<'a>(&'a self, session: &'a SessionConfig) -> &'a Path {
+        session.scene.as_deref().unwrap_or(&self.scene)
     }
 }
 

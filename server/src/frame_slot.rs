@@ -85,6 +85,8 @@ pub struct PendingFrame {
 #[derive(Debug)]
 pub struct UserFrames {
     pub id: UserId,
+    /// The user's world ([`crate::world::World::index`]): whose scene their frames show.
+    pub world: usize,
     slot: Mutex<Option<PendingFrame>>,
     /// Bounded (see `session::OUTCOME_CAPACITY`); the render thread never waits on it.
     pub outcomes: mpsc::Sender<RenderOutcome>,
@@ -94,9 +96,10 @@ pub struct UserFrames {
 }
 
 impl UserFrames {
-    pub fn new(id: UserId, outcomes: mpsc::Sender<RenderOutcome>) -> Arc<Self> {
+    pub fn new(id: UserId, world: usize, outcomes: mpsc::Sender<RenderOutcome>) -> Arc<Self> {
         Arc::new(Self {
             id,
+            world,
             slot: Mutex::new(None),
             outcomes,
             spare: Mutex::new(None),
@@ -116,6 +119,11 @@ impl UserFrames {
     /// Takes the frame waiting in the slot, if any.
     pub fn take(&self) -> Option<PendingFrame> {
         lock(&self.slot).take()
+    }
+
+    /// Whether a frame waits in the slot (for tests and diagnostics).
+    pub fn is_waiting(&self) -> bool {
+        lock(&self.slot).is_some()
     }
 
     /// Puts `frame` in the slot; returns the older frame it replaced, if any.
@@ -251,7 +259,7 @@ mod tests {
 
     fn user(id: UserId) -> Arc<UserFrames> {
         let (tx, _rx) = mpsc::channel(1);
-        UserFrames::new(id, tx)
+        UserFrames::new(id, 0, tx)
     }
 
     #[test]

@@ -1,5 +1,6 @@
-//! mrdome's serving layer: dome sessions over WebSocket, the HTTP endpoints, per-user frame
-//! slots, the render thread that owns the GPU, configuration and metrics.
+//! mrdome's serving layer: dome sessions over WebSocket, each in a [`world`] of its own, the
+//! HTTP endpoints, per-user frame slots, the render thread that owns the GPU, configuration and
+//! metrics.
 //!
 //! Data flow for one camera frame: [`session`] reads it off the user's [`transport`] (the
 //! WebSocket) and validates it, and hands it to the render [`backend`]: [`frame_slot`] keeps
@@ -26,3 +27,4 @@ pub mod session;
 mod session_tests;
 pub mod state;
 pub mod transport;
+pub mod world;

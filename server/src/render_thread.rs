@@ -1,17 +1,23 @@
-//! The render thread: the one owner of the wgpu device, outside the async runtime.
+//! The render thread, the one owner of the wgpu device, and the decode thread that feeds it,
+//! both outside the async runtime.
 //!
-//! It drains the [`FrameQueue`] in order of arrival. For each frame it decodes the camera image,
-//! makes sure that user's GPU targets match the frame size (built once per user and size), renders
-//! the scene from the frame's pose, composites, reads back, and hands the RGBA result to the
-//! user's session through a bounded channel it never waits on. Encoding happens in the session,
-//! on the blocking pool, so the next frame's decode and render overlap the previous encode.
+//! The decode thread drains the [`FrameQueue`] in order of arrival and decodes each camera
+//! image with that user's decoder. It hands the pixels to the render thread through a
+//! rendezvous channel, so it decodes frame n+1 while the render thread uploads, renders and
+//! reads back frame n, and is never more than that one frame ahead. The render thread makes sure
+//! the user's GPU targets match the frame size (built once per user and size), renders the scene
+//! from the frame's pose, composites, reads back, and hands the RGBA result to the user's session
+//! through a bounded channel it never waits on. Encoding happens in the session, on the blocking
+//! pool, so it overlaps the next frame's decode and render too.
 
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
 use std::sync::mpsc as std_mpsc;
 use std::thread::JoinHandle;
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+use axum::body::Bytes;
 
 use crate::clock::Clock;
 
@@ -23,9 +29,9 @@ use crate::frame_slot::{
 };
 use crate::metrics::{DropReason, Metrics};
 use crate::people::Dome;
+use crate::world::World;
 use mrdome_model::codec::JpegCodec;
 use mrdome_model::color_transfer::smoothing::{FrameTime, Smoothing};
-use mrdome_model::lights::SceneLights;
 use mrdome_model::scene::Scene;
 use mrdome_model::sh::ShCoefficients;
 use mrdome_model::sh::live::{EnvironmentFeed, LiveLight};
@@ -39,45 +45,47 @@ pub struct DeviceSummary {
     pub device_type: String,
 }
 
-/// Every tracked user's id and latest pose (from their frames and pose messages), asked once
-/// per frame for the imposters of the other people in the dome.
-pub type TrackedPoses = Arc<dyn Fn() -> Vec<(UserId, mrdome_protocol::Pose)> + Send + Sync>;
-
-/// Handle to the running render thread.
+/// Handle to the running decode and render threads.
 #[derive(Debug)]
 pub struct RenderService {
     queue: Arc<FrameQueue>,
-    thread: Option<JoinHandle<()>>,
+    /// The decode thread first (it ends when the queue closes), then the render thread (it ends
+    /// when the decode thread has gone).
+    threads: Vec<JoinHandle<()>>,
 }
 
 impl RenderService {
-    /// Starts the render thread and waits until its device and pipelines are up. The thread
-    /// reads the time from `clock`.
+    /// Starts the render thread with a renderer for each of `worlds` on one device, and waits
+    /// until the device and every world's pipelines are up. The threads read the time from
+    /// `clock`.
     ///
     /// # Errors
-    /// When no adapter is found or the scene cannot be uploaded.
+    /// When no adapter is found or a world's scene cannot be uploaded.
     pub fn start(
-        scene: Arc<Scene>,
+        worlds: Vec<Arc<World>>,
         metrics: Metrics,
-        tracked: TrackedPoses,
-        environment: Arc<EnvironmentFeed>,
-        lights: Arc<SceneLights>,
         clock: Arc<dyn Clock>,
     ) -> anyhow::Result<(Self, DeviceSummary)> {
         let queue = FrameQueue::new();
         let (ready_tx, ready_rx) = std_mpsc::sync_channel(1);
-        let thread_queue = Arc::clone(&queue);
-        let thread = std::thread::Builder::new()
+        // Rendezvous: the decode thread waits with frame n+1 until the render thread takes it.
+        let (staged_tx, staged_rx) = std_mpsc::sync_channel::<Staged>(0);
+        let (spare_tx, spare_rx) = std_mpsc::channel::<(UserId, Vec<u8>)>();
+        let render_clock = Arc::clone(&clock);
+        let render = std::thread::Builder::new()
             .name("mrdome-render".into())
             .spawn(move || {
                 let started = Gpu::new_headless()
                     .map_err(anyhow::Error::from)
                     .and_then(|gpu| {
-                        let renderer = Renderer::new(&gpu, &scene)?;
-                        Ok((gpu, renderer))
+                        let worlds = worlds
+                            .into_iter()
+                            .map(|world| WorldGpu::new(&gpu, world))
+                            .collect::<anyhow::Result<Vec<_>>>()?;
+                        Ok((gpu, worlds))
                     });
                 match started {
-                    Ok((gpu, renderer)) => {
+                    Ok((gpu, worlds)) => {
                         let info = gpu.adapter_info();
                         let summary = DeviceSummary {
                             adapter: info.name.clone(),
@@ -85,10 +93,8 @@ impl RenderService {
                             device_type: format!("{:?}", info.device_type),
                         };
                         if ready_tx.send(Ok(summary)).is_ok() {
-                            let dome = Dome::new(scene.floor_y);
-                            let live = LiveEnvironment::new(&scene, environment);
-                            RenderLoop::new(renderer, metrics, dome, tracked, live, lights, clock)
-                                .run(&thread_queue);
+                            RenderLoop::new(worlds, metrics, render_clock)
+                                .run(&staged_rx, &spare_tx);
                         }
                     }
                     Err(err) => {
@@ -102,10 +108,22 @@ impl RenderService {
         let summary = ready_rx
             .recv()
             .map_err(|_| anyhow::anyhow!("the render thread exited during start-up"))??;
+        let decode_queue = Arc::clone(&queue);
+        let decode = std::thread::Builder::new()
+            .name("mrdome-decode".into())
+            .spawn(move || DecodeLoop::new(clock, spare_rx).run(&decode_queue, &staged_tx));
+        let decode = match decode {
+            Ok(thread) => thread,
+            Err(err) => {
+                // The channel's sender went with the closure: the render thread ends.
+                drop(render.join());
+                return Err(err.into());
+            }
+        };
         Ok((
             Self {
                 queue,
-                thread: Some(thread),
+                threads: vec![decode, render],
             },
             summary,
         ))
@@ -122,10 +140,11 @@ impl RenderService {
 
     fn stop(&mut self) {
         self.queue.close();
-        if let Some(thread) = self.thread.take()
-            && thread.join().is_err()
-        {
-            tracing::error!("render thread panicked");
+        for thread in self.threads.drain(..) {
+            let name = thread.thread().name().unwrap_or("mrdome").to_owned();
+            if thread.join().is_err() {
+                tracing::error!(thread = name, "thread panicked");
+            }
         }
     }
 }
@@ -136,14 +155,165 @@ impl Drop for RenderService {
     }
 }
 
-/// What the render thread keeps per user: GPU targets for the current frame size and the
-/// decoder with its output buffer, all reused from frame to frame, and the user's smoothed
-/// colour statistics.
+/// What the render thread keeps per user: GPU targets for the current frame size, reused from
+/// frame to frame, and the user's smoothed colour statistics.
 struct UserGpu {
     targets: Option<FrameTargets>,
-    jpeg: JpegCodec,
-    decoded: Vec<u8>,
     color: Smoothing,
+}
+
+/// A frame's camera pixels on their way to the render thread: as they came (RGBA8), or decoded
+/// into a buffer that goes back to the decode thread once uploaded.
+enum Camera {
+    Raw(Bytes),
+    Decoded(Vec<u8>),
+}
+
+impl Camera {
+    fn rgba(&self) -> &[u8] {
+        match self {
+            Self::Raw(bytes) => bytes,
+            Self::Decoded(pixels) => pixels,
+        }
+    }
+}
+
+/// A frame the decode thread has made ready, with the time its decode took.
+struct DecodedFrame {
+    user: Arc<UserFrames>,
+    frame: PendingFrame,
+    camera: Camera,
+    decode: Duration,
+}
+
+/// What the decode thread hands the render thread, in the order of the queue.
+enum Staged {
+    Frame(DecodedFrame),
+    /// The frame could not be decoded: the render thread delivers this in its turn, so a user's
+    /// outcomes stay in the order of their frames.
+    Failed(Arc<UserFrames>, RenderOutcome),
+    Leave(UserId),
+}
+
+/// How many decoded buffers a user keeps for reuse: one being decoded into, one being uploaded.
+const SPARE_BUFFERS: usize = 2;
+
+/// What the decode thread keeps per user: the decoder and buffers to decode into.
+struct UserDecoder {
+    jpeg: JpegCodec,
+    spare: Vec<Vec<u8>>,
+}
+
+/// The decode thread: takes each user's latest frame in order of arrival, decodes it, and waits
+/// for the render thread to take it.
+struct DecodeLoop {
+    users: HashMap<UserId, UserDecoder>,
+    /// Buffers the render thread has uploaded, coming back for reuse.
+    returned: std_mpsc::Receiver<(UserId, Vec<u8>)>,
+    clock: Arc<dyn Clock>,
+}
+
+impl DecodeLoop {
+    fn new(clock: Arc<dyn Clock>, returned: std_mpsc::Receiver<(UserId, Vec<u8>)>) -> Self {
+        Self {
+            users: HashMap::new(),
+            returned,
+            clock,
+        }
+    }
+
+    fn run(mut self, queue: &FrameQueue, staged: &std_mpsc::SyncSender<Staged>) {
+        while let Some(job) = queue.next() {
+            let next =
+                match job {
+                    Job::Leave(id) => {
+                        self.users.remove(&id);
+                        Staged::Leave(id)
+                    }
+                    Job::Frame(user) => {
+                        let Some(frame) = user.take() else { continue };
+                        let sequence = frame.header.sequence;
+                        let decoded = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                            self.decode(&user, frame)
+                        }))
+                        .unwrap_or_else(|_| {
+                            tracing::error!(user = user.id, sequence, "decoding a frame panicked");
+                            self.users.remove(&user.id);
+                            Err((
+                                ErrorCode::Internal,
+                                "the server failed to decode this frame".into(),
+                            ))
+                        });
+                        match decoded {
+                            Ok(frame) => Staged::Frame(frame),
+                            Err((code, message)) => Staged::Failed(
+                                user,
+                                RenderOutcome::Failed {
+                                    sequence,
+                                    code,
+                                    message,
+                                },
+                            ),
+                        }
+                    }
+                };
+            if staged.send(next).is_err() {
+                tracing::error!("the render thread has gone; the decode thread stops");
+                return;
+            }
+        }
+    }
+
+    /// Decodes `frame`, or says why it cannot be (the error's code and message for the user).
+    fn decode(
+        &mut self,
+        user: &Arc<UserFrames>,
+        frame: PendingFrame,
+    ) -> Result<DecodedFrame, (ErrorCode, String)> {
+        while let Ok((id, buffer)) = self.returned.try_recv() {
+            if let Some(decoder) = self.users.get_mut(&id)
+                && decoder.spare.len() < SPARE_BUFFERS
+            {
+                decoder.spare.push(buffer);
+            }
+        }
+        let started = self.clock.now();
+        let camera = match frame.header.format {
+            PixelFormat::Rgba8 => Camera::Raw(frame.payload.clone()),
+            PixelFormat::Jpeg => {
+                let decoder = match self.users.entry(user.id) {
+                    std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+                    std::collections::hash_map::Entry::Vacant(e) => match JpegCodec::new() {
+                        Ok(jpeg) => e.insert(UserDecoder {
+                            jpeg,
+                            spare: Vec::new(),
+                        }),
+                        Err(err) => {
+                            return Err((ErrorCode::Internal, format!("codec unavailable: {err}")));
+                        }
+                    },
+                };
+                let mut pixels = decoder.spare.pop().unwrap_or_default();
+                let header = &frame.header;
+                if let Err(err) = decoder.jpeg.decode_rgba(
+                    &frame.payload,
+                    header.width,
+                    header.height,
+                    &mut pixels,
+                ) {
+                    decoder.spare.push(pixels);
+                    return Err((ErrorCode::UndecodableImage, err.to_string()));
+                }
+                Camera::Decoded(pixels)
+            }
+        };
+        Ok(DecodedFrame {
+            user: Arc::clone(user),
+            frame,
+            camera,
+            decode: self.clock.since(started),
+        })
+    }
 }
 
 /// The scene's environment light as live captures move it: the feed the sessions publish
@@ -188,16 +358,36 @@ impl LiveEnvironment {
     }
 }
 
-struct RenderLoop {
+/// What the render thread keeps per world: its renderer (its own passes' state on the shared
+/// device), the people in its dome, its live environment light, and the version of its lights
+/// last drawn.
+struct WorldGpu {
+    world: Arc<World>,
     renderer: Renderer,
+    dome: Dome,
+    environment: Option<LiveEnvironment>,
+    lights_seen: u64,
+}
+
+impl WorldGpu {
+    fn new(gpu: &Gpu, world: Arc<World>) -> anyhow::Result<Self> {
+        let renderer = Renderer::new(gpu, &world.scene)
+            .map_err(|err| anyhow::anyhow!("session {:?}: {err}", world.name))?;
+        Ok(Self {
+            renderer,
+            dome: Dome::new(world.scene.floor_y),
+            environment: LiveEnvironment::new(&world.scene, Arc::clone(&world.environment)),
+            lights_seen: 0,
+            world,
+        })
+    }
+}
+
+struct RenderLoop {
+    /// Every world, at its [`World::index`].
+    worlds: Vec<WorldGpu>,
     metrics: Metrics,
     users: HashMap<UserId, UserGpu>,
-    dome: Dome,
-    tracked: TrackedPoses,
-    environment: Option<LiveEnvironment>,
-    /// The lights users control, and the version last drawn.
-    lights: Arc<SceneLights>,
-    lights_seen: u64,
     /// Where the frame times, the light's smoothing and the people's ages come from.
     clock: Arc<dyn Clock>,
     /// The fire's clock: its flames are a function of the time since the thread started.
@@ -205,56 +395,56 @@ struct RenderLoop {
 }
 
 impl RenderLoop {
-    fn new(
-        renderer: Renderer,
-        metrics: Metrics,
-        dome: Dome,
-        tracked: TrackedPoses,
-        environment: Option<LiveEnvironment>,
-        lights: Arc<SceneLights>,
-        clock: Arc<dyn Clock>,
-    ) -> Self {
+    fn new(worlds: Vec<WorldGpu>, metrics: Metrics, clock: Arc<dyn Clock>) -> Self {
         Self {
-            renderer,
+            worlds,
             metrics,
             users: HashMap::new(),
-            dome,
-            tracked,
-            environment,
-            lights,
-            lights_seen: 0,
             started: clock.now(),
             clock,
         }
     }
 
-    fn run(mut self, queue: &FrameQueue) {
-        while let Some(job) = queue.next() {
-            match job {
-                Job::Leave(id) => {
+    fn run(
+        mut self,
+        staged: &std_mpsc::Receiver<Staged>,
+        spare: &std_mpsc::Sender<(UserId, Vec<u8>)>,
+    ) {
+        while let Ok(next) = staged.recv() {
+            match next {
+                Staged::Leave(id) => {
                     self.users.remove(&id);
-                    self.dome.leave(id);
+                    for world in &mut self.worlds {
+                        world.dome.leave(id);
+                    }
                 }
-                Job::Frame(user) => {
-                    let Some(frame) = user.take() else { continue };
+                Staged::Failed(user, outcome) => self.deliver(&user, outcome),
+                Staged::Frame(decoded) => {
+                    let DecodedFrame {
+                        user,
+                        frame,
+                        camera,
+                        decode,
+                    } = decoded;
                     let sequence = frame.header.sequence;
                     // A bug in one frame's path must not take the device away from every user:
                     // catch it, report it to that user, and forget their GPU state.
-                    let outcome =
-                        std::panic::catch_unwind(AssertUnwindSafe(|| self.process(&user, frame)))
-                            .unwrap_or_else(|_| {
-                                tracing::error!(
-                                    user = user.id,
-                                    sequence,
-                                    "rendering a frame panicked"
-                                );
-                                self.users.remove(&user.id);
-                                RenderOutcome::Failed {
-                                    sequence,
-                                    code: ErrorCode::Internal,
-                                    message: "the server failed to render this frame".into(),
-                                }
-                            });
+                    let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                        self.process(&user, frame, camera.rgba(), decode)
+                    }))
+                    .unwrap_or_else(|_| {
+                        tracing::error!(user = user.id, sequence, "rendering a frame panicked");
+                        self.users.remove(&user.id);
+                        RenderOutcome::Failed {
+                            sequence,
+                            code: ErrorCode::Internal,
+                            message: "the server failed to render this frame".into(),
+                        }
+                    });
+                    if let Camera::Decoded(buffer) = camera {
+                        // The decode thread outlives this loop; if it has gone, so has the buffer.
+                        drop(spare.send((user.id, buffer)));
+                    }
                     self.deliver(&user, outcome);
                 }
             }
@@ -270,11 +460,17 @@ impl RenderLoop {
         }
     }
 
-    fn process(&mut self, frames: &UserFrames, frame: PendingFrame) -> RenderOutcome {
+    fn process(
+        &mut self,
+        frames: &UserFrames,
+        frame: PendingFrame,
+        camera: &[u8],
+        decode: Duration,
+    ) -> RenderOutcome {
         let user = frames.id;
         let PendingFrame {
             header,
-            payload,
+            payload: _,
             received_at,
             color_transfer,
             keyer,
@@ -285,46 +481,30 @@ impl RenderLoop {
             code,
             message,
         };
+        // Queue time is everything before the upload that was not the decode: waiting for the
+        // decode thread, and for the render thread to take the decoded frame.
         let mut stages = StageTimes {
-            queue: self.clock.since(received_at),
+            queue: self.clock.since(received_at).saturating_sub(decode),
+            decode,
             ..StageTimes::default()
         };
 
-        let state = match self.users.entry(user) {
-            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
-            std::collections::hash_map::Entry::Vacant(e) => match JpegCodec::new() {
-                Ok(jpeg) => e.insert(UserGpu {
-                    targets: None,
-                    jpeg,
-                    decoded: Vec::new(),
-                    color: Smoothing::default(),
-                }),
-                Err(err) => {
-                    return failed(ErrorCode::Internal, format!("codec unavailable: {err}"));
-                }
-            },
+        let Some(world) = self.worlds.get_mut(frames.world) else {
+            tracing::error!(
+                user,
+                world = frames.world,
+                "a frame for a world the renderer lacks"
+            );
+            return failed(ErrorCode::Internal, "no renderer for this session".into());
         };
-
-        let started = self.clock.now();
-        let camera: &[u8] = match header.format {
-            PixelFormat::Rgba8 => &payload,
-            PixelFormat::Jpeg => {
-                if let Err(err) = state.jpeg.decode_rgba(
-                    &payload,
-                    header.width,
-                    header.height,
-                    &mut state.decoded,
-                ) {
-                    return failed(ErrorCode::UndecodableImage, err.to_string());
-                }
-                &state.decoded
-            }
-        };
-        stages.decode = self.clock.since(started);
+        let state = self.users.entry(user).or_insert_with(|| UserGpu {
+            targets: None,
+            color: Smoothing::default(),
+        });
 
         let size = (header.width, header.height);
         if state.targets.as_ref().is_none_or(|t| t.size() != size) {
-            match self.renderer.targets(header.width, header.height) {
+            match world.renderer.targets(header.width, header.height) {
                 Ok(t) => state.targets = Some(t),
                 Err(err) => {
                     tracing::error!(user, cause = %err, "cannot allocate frame targets");
@@ -344,23 +524,23 @@ impl RenderLoop {
             arrival: received_at,
         };
         let transfer = state.color.request(&color_transfer, time);
-        if let Some(live) = &mut self.environment {
-            live.update(&mut self.renderer, self.clock.now());
+        if let Some(live) = &mut world.environment {
+            live.update(&mut world.renderer, self.clock.now());
         }
-        if let Some(lights) = self.lights.newer_than(&mut self.lights_seen)
-            && let Err(err) = self.renderer.set_scene_lights(&lights)
+        if let Some(lights) = world.world.lights.newer_than(&mut world.lights_seen)
+            && let Err(err) = world.renderer.set_scene_lights(&lights)
         {
             tracing::error!(cause = %err, "cannot update the scene's lights");
         }
-        if let Err(err) = self
+        if let Err(err) = world
             .renderer
             .advance_fire(self.clock.since(self.started).as_secs_f64())
         {
             tracing::error!(cause = %err, "cannot move the fire");
         }
-        let tracked = (self.tracked)();
+        let tracked = world.world.poses();
         let now = self.clock.now();
-        let people = self.dome.frame(user, &header.pose, size, &tracked, now);
+        let people = world.dome.frame(user, &header.pose, size, &tracked, now);
         let frame = Frame {
             camera_rgba: Some(camera),
             pose: &header.pose,
@@ -373,7 +553,7 @@ impl RenderLoop {
             },
             transfer: &transfer,
         };
-        match self.renderer.render_user_frame(targets, &frame, &mut rgba) {
+        match world.renderer.render_user_frame(targets, &frame, &mut rgba) {
             Ok(report) => {
                 state.color.record(report.transfer.as_ref());
                 let t = report.timings;
@@ -404,5 +584,163 @@ impl RenderLoop {
             stages,
             received_at,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::ManualClock;
+    use mrdome_model::chroma_key::{KeyParams, Keyer};
+    use mrdome_protocol::{
+        CameraFrameHeader, ColorTransferSettings, Intrinsics, KeyColor, PixelFormat, Pose,
+    };
+    use tokio::sync::mpsc;
+
+    const SIZE: u32 = 8;
+
+    fn jpeg(shade: u8) -> Bytes {
+        let rgba = vec![shade; (SIZE * SIZE * 4) as usize];
+        let mut out = Vec::new();
+        JpegCodec::new()
+            .expect("codec")
+            .encode_rgba(&rgba, SIZE, SIZE, 90, &mut out)
+            .expect("encodes");
+        Bytes::from(out)
+    }
+
+    fn frame(sequence: u64, payload: Bytes, clock: &ManualClock) -> PendingFrame {
+        PendingFrame {
+            header: CameraFrameHeader {
+                sequence,
+                capture_time_us: 0,
+                pose: Pose {
+                    position: [0.0; 3],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                    intrinsics: Intrinsics::from_vertical_fov(SIZE, SIZE, 60.0),
+                },
+                format: PixelFormat::Jpeg,
+                width: SIZE,
+                height: SIZE,
+                payload_len: payload.len() as u32,
+            },
+            payload,
+            received_at: clock.now(),
+            color_transfer: ColorTransferSettings::default(),
+            keyer: Keyer::new(KeyColor::new(0, 255, 0), KeyParams::default()).expect("keys"),
+        }
+    }
+
+    fn user(id: UserId) -> Arc<UserFrames> {
+        let (tx, _rx) = mpsc::channel(1);
+        UserFrames::new(id, 0, tx)
+    }
+
+    /// A running decode thread, what it stages, and where uploaded buffers go back to it.
+    type DecodeThread = (
+        JoinHandle<()>,
+        std_mpsc::Receiver<Staged>,
+        std_mpsc::Sender<(UserId, Vec<u8>)>,
+    );
+
+    /// The decode thread of a real [`DecodeLoop`] over `queue`.
+    fn decode_thread(queue: &Arc<FrameQueue>, clock: Arc<ManualClock>) -> DecodeThread {
+        let (staged_tx, staged_rx) = std_mpsc::sync_channel(0);
+        let (spare_tx, spare_rx) = std_mpsc::channel();
+        let queue = Arc::clone(queue);
+        let thread =
+            std::thread::spawn(move || DecodeLoop::new(clock, spare_rx).run(&queue, &staged_tx));
+        (thread, staged_rx, spare_tx)
+    }
+
+    #[test]
+    fn decode_thread_stages_frames_failures_and_leaves_in_queue_order() {
+        let clock = Arc::new(ManualClock::new());
+        let queue = FrameQueue::new();
+        let (a, b) = (user(1), user(2));
+        queue.submit(&a, frame(1, jpeg(200), &clock));
+        queue.submit(&b, frame(1, Bytes::from_static(b"not a jpeg"), &clock));
+        queue.leave(1);
+        queue.close();
+        let (thread, staged, _spare) = decode_thread(&queue, Arc::clone(&clock));
+
+        let Ok(Staged::Frame(first)) = staged.recv() else {
+            panic!("user 1's frame comes first, decoded")
+        };
+        assert_eq!(first.user.id, 1);
+        let Camera::Decoded(pixels) = &first.camera else {
+            panic!("a JPEG frame is decoded")
+        };
+        assert_eq!(pixels.len(), (SIZE * SIZE * 4) as usize);
+        assert!(
+            pixels
+                .chunks_exact(4)
+                .all(|p| p[0].abs_diff(200) <= 2 && p[3] == 255)
+        );
+        let Ok(Staged::Failed(second, outcome)) = staged.recv() else {
+            panic!("user 2's undecodable frame is staged as a failure, in its turn")
+        };
+        assert_eq!(second.id, 2);
+        assert!(matches!(
+            outcome,
+            RenderOutcome::Failed {
+                sequence: 1,
+                code: ErrorCode::UndecodableImage,
+                ..
+            }
+        ));
+        assert!(matches!(staged.recv(), Ok(Staged::Leave(1))));
+        // The queue closed and drained: the thread ends and the channel with it.
+        assert!(staged.recv().is_err());
+        thread.join().expect("the decode thread ends cleanly");
+    }
+
+    #[test]
+    fn decode_thread_is_one_frame_ahead_and_reuses_uploaded_buffers() {
+        let clock = Arc::new(ManualClock::new());
+        let queue = FrameQueue::new();
+        let a = user(1);
+        let (thread, staged, spare) = decode_thread(&queue, Arc::clone(&clock));
+
+        queue.submit(&a, frame(1, jpeg(50), &clock));
+        let Ok(Staged::Frame(first)) = staged.recv() else {
+            panic!("frame 1 is staged")
+        };
+        // While frame 1 is "rendered", frame 2 is decoded and waits; frame 3 then stays in the
+        // slot, where frame 4 replaces it: the decode thread is one frame ahead, never more.
+        queue.submit(&a, frame(2, jpeg(100), &clock));
+        while !queue.is_empty() || a.is_waiting() {
+            std::thread::yield_now();
+        }
+        queue.submit(&a, frame(3, jpeg(150), &clock));
+        assert!(
+            queue.submit(&a, frame(4, jpeg(250), &clock)).is_some(),
+            "frame 3 still waits in the slot behind the decoded frame 2"
+        );
+        let Camera::Decoded(buffer) = first.camera else {
+            panic!("decoded")
+        };
+        let address = buffer.as_ptr();
+        spare.send((1, buffer)).expect("the decode thread is alive");
+
+        let Ok(Staged::Frame(second)) = staged.recv() else {
+            panic!("frame 2 is staged")
+        };
+        assert_eq!(second.frame.header.sequence, 2);
+        let Ok(Staged::Frame(fourth)) = staged.recv() else {
+            panic!("frame 4 is staged")
+        };
+        assert_eq!(fourth.frame.header.sequence, 4);
+        let Camera::Decoded(pixels) = &fourth.camera else {
+            panic!("decoded")
+        };
+        assert_eq!(
+            pixels.as_ptr(),
+            address,
+            "frame 4 is decoded into frame 1's returned buffer"
+        );
+        queue.close();
+        assert!(staged.recv().is_err());
+        thread.join().expect("the decode thread ends cleanly");
     }
 }

@@ -11,11 +11,12 @@ use tokio::net::TcpListener;
 use crate::clock::{Clock, SystemClock};
 use crate::config::Config;
 use crate::metrics::Metrics;
-use crate::render_thread::{RenderService, TrackedPoses};
+use crate::render_thread::RenderService;
 use crate::state::ServerState;
-use mrdome_model::scene::Scene;
+use crate::world::Scenes;
 
 /// Serves `listener` until `shutdown` resolves, then closes every session and stops rendering.
+/// Each configured session serves the scene `scenes` gives it, in a world of its own.
 ///
 /// The listener answers `/healthz` at once; `/readyz` and `/ws` wait until the device and the
 /// scene are up.
@@ -25,13 +26,13 @@ use mrdome_model::scene::Scene;
 pub async fn run(
     listener: TcpListener,
     config: Config,
-    scene: Arc<Scene>,
+    scenes: impl Into<Scenes>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
     run_with_state(
         listener,
         ServerState::new(config, Metrics::new()),
-        scene,
+        scenes.into(),
         shutdown,
     )
     .await
@@ -41,10 +42,10 @@ pub async fn run(
 pub async fn run_with_state(
     listener: TcpListener,
     state: Arc<ServerState>,
-    scene: Arc<Scene>,
+    scenes: Scenes,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    let lights = state.serve_scene(&scene);
+    let worlds = state.serve(&scenes).map_err(anyhow::Error::msg)?;
     let app = crate::http::app(Arc::clone(&state));
     let stop = state.stop.clone();
     let serve = tokio::spawn(
@@ -59,14 +60,9 @@ pub async fn run_with_state(
     );
 
     let metrics = state.metrics.clone();
-    let poses = Arc::clone(&state);
-    let tracked: TrackedPoses = Arc::new(move || poses.poses());
-    let feed = Arc::clone(&state.environment);
     let clock = Arc::clone(&state.clock);
-    let started = tokio::task::spawn_blocking(move || {
-        RenderService::start(scene, metrics, tracked, feed, lights, clock)
-    })
-    .await;
+    let started =
+        tokio::task::spawn_blocking(move || RenderService::start(worlds, metrics, clock)).await;
     let service = match started {
         Ok(Ok((service, device))) => {
             tracing::info!(adapter = %device.adapter, backend = %device.backend, kind = %device.device_type, "render device ready");
@@ -172,16 +168,16 @@ impl RunningServer {
 pub async fn start(
     addr: SocketAddr,
     config: Config,
-    scene: Arc<Scene>,
+    scenes: impl Into<Scenes>,
 ) -> anyhow::Result<RunningServer> {
-    start_with_clock(addr, config, scene, Arc::new(SystemClock)).await
+    start_with_clock(addr, config, scenes, Arc::new(SystemClock)).await
 }
 
 /// [`start`] with a server that reads `clock` (a test's clock that it moves itself).
 pub async fn start_with_clock(
     addr: SocketAddr,
     config: Config,
-    scene: Arc<Scene>,
+    scenes: impl Into<Scenes>,
     clock: Arc<dyn Clock>,
 ) -> anyhow::Result<RunningServer> {
     let listener = TcpListener::bind(addr).await?;
@@ -191,7 +187,7 @@ pub async fn start_with_clock(
     let task = tokio::spawn(run_with_state(
         listener,
         Arc::clone(&state),
-        scene,
+        scenes.into(),
         async move {
             // A dropped sender also means stop.
             let _stopped = rx.await;

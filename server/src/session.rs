@@ -25,8 +25,9 @@ use crate::backend::RenderBackend;
 use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::frame_slot::{RenderOutcome, RenderedRgba};
 use crate::metrics::DropReason;
-use crate::state::{ServerState, UserInfo};
+use crate::state::ServerState;
 use crate::transport::{CloseFrame, Message, Transport};
+use crate::world::{UserInfo, World};
 use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::lights::SceneLights;
@@ -95,8 +96,6 @@ impl fmt::Display for Ended {
 /// Why a change to the lights was not made.
 #[derive(Debug, thiserror::Error)]
 enum LightsError {
-    #[error("the scene's lights are not ready")]
-    NotReady,
     /// The scene's lights refused the change, for this reason.
     #[error("{0}")]
     Refused(String),
@@ -142,6 +141,8 @@ pub async fn run<T, B>(
 /// A client whose hello was accepted.
 struct Joined<B: ?Sized> {
     hello: Hello,
+    /// The world of the session the hello named.
+    world: Arc<World>,
     keyer: Keyer,
     backend: Arc<B>,
     permit: tokio::sync::OwnedSemaphorePermit,
@@ -155,12 +156,13 @@ where
 {
     let Joined {
         hello,
+        world,
         keyer,
         backend,
         permit,
     } = joined;
     let (outcomes_tx, outcomes_rx) = mpsc::channel(OUTCOME_CAPACITY);
-    let frames = UserFrames::new(id, outcomes_tx);
+    let frames = UserFrames::new(id, world.index, outcomes_tx);
     let welcome = ServerMessage::Welcome(Welcome {
         protocol_version: PROTOCOL_VERSION,
         user_id: id,
@@ -172,7 +174,7 @@ where
         tracing::debug!(cause = %err, "welcome not delivered");
         return;
     }
-    state.add_user(
+    world.add_user(
         id,
         UserInfo {
             name: hello.user_name.clone(),
@@ -188,6 +190,7 @@ where
         id,
         socket,
         state: Arc::clone(&state),
+        world: Arc::clone(&world),
         frames,
         backend: Arc::clone(&backend),
         output: hello.output,
@@ -195,7 +198,7 @@ where
         environment_bucket: TokenBucket::new(MAX_ENVIRONMENT_RATE),
         codec: None,
         jpeg: Vec::new(),
-        color_transfer: state.scene_color_transfer(),
+        color_transfer: world.color_transfer,
         keyer,
         calibrated: false,
         calibrate_next: false,
@@ -210,13 +213,11 @@ where
     }
     tracing::info!(reason = %ended, "user left");
 
-    if session.flashlight.is_some()
-        && let Some(lights) = state.lights()
-    {
-        lights.remove(&session.flashlight_id()).ok();
+    if session.flashlight.is_some() {
+        world.lights.remove(&session.flashlight_id()).ok();
     }
     backend.leave(id);
-    state.remove_user(id);
+    world.remove_user(id);
     state.metrics.users_connected.dec();
     drop(permit);
 }
@@ -260,19 +261,24 @@ where
             return None;
         }
     };
+    let Some(dome) = state.config.session(&hello.session) else {
+        let msg = format!("no dome session named {:?}", hello.session);
+        refuse(socket, ErrorCode::UnknownSession, &msg).await;
+        return None;
+    };
+    let Some(world) = state.world(&dome.name).cloned() else {
+        let msg = "the dome sessions are still starting; try again shortly";
+        refuse(socket, ErrorCode::Internal, msg).await;
+        return None;
+    };
     // A key colour without chroma (grey, black, white) cannot be keyed: refuse it now, with
     // the reason, rather than send frames that are all video.
-    let keyer = match Keyer::new(hello.key_color, state.scene_keying().params) {
+    let keyer = match Keyer::new(hello.key_color, world.keying.params) {
         Ok(keyer) => keyer,
         Err(err) => {
             refuse(socket, ErrorCode::BadHandshake, &err.to_string()).await;
             return None;
         }
-    };
-    let Some(dome) = state.config.session(&hello.session) else {
-        let msg = format!("no dome session named {:?}", hello.session);
-        refuse(socket, ErrorCode::UnknownSession, &msg).await;
-        return None;
     };
     if let Some(expected) = &dome.token {
         let given = hello.token.as_deref().unwrap_or("");
@@ -301,6 +307,7 @@ where
     };
     Some(Joined {
         hello,
+        world,
         keyer,
         backend,
         permit,
@@ -311,6 +318,8 @@ struct Session<T, B: ?Sized> {
     id: UserId,
     socket: T,
     state: Arc<ServerState>,
+    /// The world of this user's dome session: its lights, people and environment.
+    world: Arc<World>,
     frames: Arc<UserFrames>,
     backend: Arc<B>,
     output: OutputFormat,
@@ -473,15 +482,11 @@ where
             }
             ClientMessage::CalibrateKey => self.calibrate_next = true,
             ClientMessage::SetLight { light } => {
-                let changed = self
-                    .lights()
-                    .and_then(|l| l.set(light).map_err(LightsError::Refused));
+                let changed = self.lights().set(light).map_err(LightsError::Refused);
                 self.answer_lights(changed).await?;
             }
             ClientMessage::RemoveLight { id } => {
-                let changed = self
-                    .lights()
-                    .and_then(|l| l.remove(&id).map_err(LightsError::Refused));
+                let changed = self.lights().remove(&id).map_err(LightsError::Refused);
                 self.answer_lights(changed).await?;
             }
             ClientMessage::SetFlashlight(flashlight) => {
@@ -494,7 +499,7 @@ where
                         Some([x, y]) => pose.pixel_ray([f64::from(x), f64::from(y)])?,
                         None => pose.rotate_to_world([0.0, 0.0, -1.0]),
                     };
-                    self.state.pick(pose.position.map(f64::from), dir)
+                    self.world.pick(pose.position.map(f64::from), dir)
                 });
                 if self.pose.is_none() {
                     let error = ErrorMessage::recoverable(
@@ -534,7 +539,7 @@ where
                 return self.send_error(error).await;
             }
         };
-        let Some(projection) = self.state.scene_environment() else {
+        let Some(projection) = self.world.projection() else {
             let message = "this scene has no environment light to update: give it an \
                            `environment` block";
             let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
@@ -586,7 +591,7 @@ where
                 .map(|c| c.map(|v| v as f32))
                 .collect(),
         };
-        self.state.environment.publish(capture);
+        self.world.environment.publish(capture);
         tracing::debug!(
             capture_time_us = header.capture_time_us,
             "environment capture published"
@@ -596,7 +601,7 @@ where
 
     /// This user's new pose: tracked for the imposters, and their flashlight follows it.
     fn moved(&mut self, pose: Pose) {
-        self.state.set_pose(self.id, pose);
+        self.world.set_pose(self.id, pose);
         self.pose = Some(pose);
         if self.flashlight.is_some()
             && let Some(Err(reason)) = self.place_flashlight()
@@ -609,15 +614,15 @@ where
         format!("flashlight-{}", self.id)
     }
 
-    /// The lights users control (not before serving starts).
-    fn lights(&self) -> Result<&Arc<SceneLights>, LightsError> {
-        self.state.lights().ok_or(LightsError::NotReady)
+    /// The lights this session's users control.
+    fn lights(&self) -> &Arc<SceneLights> {
+        &self.world.lights
     }
 
     /// Puts the flashlight at the user's camera, pointing where they look (`None` until the
-    /// first pose, or before serving).
+    /// first pose).
     fn place_flashlight(&self) -> Option<Result<Vec<mrdome_protocol::LightSpec>, LightsError>> {
-        let (flashlight, pose, lights) = (self.flashlight?, self.pose?, self.state.lights()?);
+        let (flashlight, pose, lights) = (self.flashlight?, self.pose?, self.lights());
         let ahead = pose.rotate_to_world([0.0, 0.0, -1.0]).map(|v| v as f32);
         let spot = flashlight.spot(self.flashlight_id(), pose.position, ahead);
         Some(lights.set(spot).map_err(LightsError::Refused))
@@ -628,7 +633,7 @@ where
         &mut self,
         flashlight: Option<Flashlight>,
     ) -> Result<Vec<mrdome_protocol::LightSpec>, LightsError> {
-        let lights = Arc::clone(self.lights()?);
+        let lights = Arc::clone(self.lights());
         let previous = self.flashlight;
         self.flashlight = flashlight;
         match flashlight {
@@ -664,20 +669,12 @@ where
                 let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
                 self.send_error(error).await
             }
-            Err(LightsError::NotReady) => {
-                let error = ErrorMessage::recoverable(
-                    ErrorCode::Internal,
-                    "the scene's lights are not ready",
-                    None,
-                );
-                self.send_error(error).await
-            }
         }
     }
 
     /// Records the key now in force and tells the client.
     async fn send_key(&mut self) -> Result<(), SessionError> {
-        self.state.set_key_color(self.id, self.keyer.color());
+        self.world.set_key_color(self.id, self.keyer.color());
         let p = self.keyer.params();
         let key = KeySettings {
             key_color: self.keyer.color(),

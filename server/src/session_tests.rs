@@ -25,6 +25,7 @@ use crate::metrics::{DropReason, Metrics};
 use crate::state::ServerState;
 use crate::transport::memory::{self, MemoryError, Peer};
 use crate::transport::{CloseFrame, Message};
+use crate::world::{Scenes, World};
 
 const W: u32 = 32;
 const H: u32 = 24;
@@ -42,8 +43,8 @@ struct Dome {
 fn config() -> FileConfig {
     let mut sessions = FileConfig::default().sessions;
     sessions.push(SessionConfig {
-        name: "locked".into(),
         token: Some("s3cret".into()),
+        ..SessionConfig::named("locked")
     });
     FileConfig {
         handshake_timeout_s: 0.5,
@@ -57,7 +58,27 @@ impl Dome {
         Self::with(config().validate().expect("valid config"))
     }
 
+    /// The dome with `config`'s sessions, each serving a scene of nothing but its name.
     fn with(config: Config) -> Self {
+        let empty = Scene::from_json_str(r#"{"name": "empty"}"#, Path::new("."));
+        Self::with_scene(config, Arc::new(empty.expect("a scene with a name")))
+    }
+
+    /// The dome with `config`'s sessions, each serving `scene` in a world of its own.
+    fn with_scene(config: Config, scene: Arc<Scene>) -> Self {
+        let dome = Self::unserved_with(config);
+        dome.state
+            .serve(&Scenes::from(scene))
+            .expect("every session has the scene");
+        dome
+    }
+
+    /// The dome before serving starts: no session has a world yet.
+    fn unserved() -> Self {
+        Self::unserved_with(config().validate().expect("valid config"))
+    }
+
+    fn unserved_with(config: Config) -> Self {
         let clock = ManualClock::new();
         let state = ServerState::with_clock(config, Metrics::new(), Arc::new(clock.clone()));
         Self {
@@ -69,9 +90,15 @@ impl Dome {
 
     /// The dome with `scene`'s lights, meshes to pick, keying and colour transfer.
     fn serving(scene: &Scene) -> Self {
-        let dome = Self::new();
-        dome.state.serve_scene(scene);
-        dome
+        Self::with_scene(
+            config().validate().expect("valid config"),
+            Arc::new(scene.clone()),
+        )
+    }
+
+    /// The world of the session named `name`.
+    fn world(&self, name: &str) -> Arc<World> {
+        Arc::clone(self.state.world(name).expect("a configured session"))
     }
 
     /// A connection to a new session (no hello sent yet).
@@ -641,14 +668,23 @@ async fn set_light_and_remove_light_change_the_shared_lights() {
         "{}",
         error.message
     );
-    let current = dome.state.lights().expect("lights").current();
+    let current = dome.world("demo").lights.current();
     assert_eq!(light_ids(&current), ["spot"]);
+}
 
-    // Before the scene's lights are up, the answer says so.
-    let early = Dome::new();
-    let (mut client, _) = early.join("early").await;
-    client.send(&ClientMessage::RemoveLight { id: "lamp".into() });
-    assert_eq!(client.error().await.code, ErrorCode::Internal);
+#[tokio::test(start_paused = true)]
+async fn a_hello_before_the_worlds_are_made_is_refused_with_the_reason() {
+    let dome = Dome::unserved();
+    let mut client = dome.connect();
+    client.send(&ClientMessage::Hello(Hello::new("demo", "early", GREEN)));
+    let error = client.error().await;
+    assert_eq!(error.code, ErrorCode::Internal);
+    assert!(
+        error.message.contains("still starting"),
+        "{}",
+        error.message
+    );
+    assert!(dome.state.users().is_empty());
 }
 
 #[tokio::test(start_paused = true)]
@@ -666,9 +702,8 @@ async fn a_flashlight_follows_its_user_and_goes_when_they_do() {
     });
     ann.sync(1).await;
     let spot_at = |dome: &Dome| {
-        dome.state
-            .lights()
-            .expect("lights")
+        dome.world("demo")
+            .lights
             .current()
             .into_iter()
             .find_map(|l| match l {
@@ -892,16 +927,23 @@ async fn environment_captures_are_projected_published_and_rate_limited() {
         error.message
     );
 
-    let dome = Dome::new();
-    dome.state
-        .scene_environment
-        .set(Some(Projection {
+    // A scene with environment light (order 2, no window) takes them.
+    let coefficients = vec![[0.5f64; 3]; 9];
+    let json = serde_json::json!({
+        "name": "lit",
+        "environment": { "coefficients": coefficients, "window": "none" },
+    });
+    let scene = Scene::from_json_str(&json.to_string(), Path::new(".")).expect("scene");
+    let dome = Dome::serving(&scene);
+    assert_eq!(
+        dome.world("demo").projection(),
+        Some(Projection {
             order: 2,
             window: Window::None,
             intensity: 1.0,
             points: None,
-        }))
-        .expect("unset");
+        })
+    );
     let (mut client, _) = dome.join("ann").await;
     client.send_binary(uniform_capture(1_000, [2.0; 3]));
     match client.message().await {
@@ -923,7 +965,10 @@ async fn environment_captures_are_projected_published_and_rate_limited() {
     }
     let mut seen = 0;
     assert!(
-        dome.state.environment.newer_than(&mut seen).is_some(),
+        dome.world("demo")
+            .environment
+            .newer_than(&mut seen)
+            .is_some(),
         "published"
     );
 
@@ -936,7 +981,12 @@ async fn environment_captures_are_projected_published_and_rate_limited() {
     let error = client.error().await;
     assert_eq!(error.code, ErrorCode::UndecodableImage);
     assert!(error.message.contains("NaN"), "{}", error.message);
-    assert!(dome.state.environment.newer_than(&mut seen).is_none());
+    assert!(
+        dome.world("demo")
+            .environment
+            .newer_than(&mut seen)
+            .is_none()
+    );
 
     // A malformed header gets the frame codes.
     let mut short = uniform_capture(3_000, [1.0; 3]);
@@ -967,4 +1017,141 @@ async fn environment_captures_are_projected_published_and_rate_limited() {
         client.message().await,
         ServerMessage::Environment { .. }
     ));
+}
+
+// ---- sessions are worlds apart ----
+
+/// Two open sessions, `north` and `south`, each serving `scene` in a world of its own.
+fn two_domes(scene: &Scene) -> Dome {
+    let config = FileConfig {
+        sessions: vec![SessionConfig::named("north"), SessionConfig::named("south")],
+        ..config()
+    };
+    Dome::with_scene(
+        config.validate().expect("valid config"),
+        Arc::new(scene.clone()),
+    )
+}
+
+async fn join_session(dome: &Dome, session: &str, name: &str) -> Client {
+    let mut client = dome.connect();
+    let hello = Hello::new(session, name, GREEN).with_output(OutputFormat::Rgba8);
+    client.send(&ClientMessage::Hello(hello));
+    match client.message().await {
+        ServerMessage::Welcome(welcome) => assert_eq!(welcome.session, session),
+        other => panic!("expected a welcome, got {other:?}"),
+    }
+    client
+}
+
+#[tokio::test(start_paused = true)]
+async fn nothing_a_user_does_in_one_session_reaches_another() {
+    let dome = two_domes(&lamp_room());
+    let mut ann = join_session(&dome, "north", "ann").await;
+    let mut bo = join_session(&dome, "south", "bo").await;
+    let (north, south) = (dome.world("north"), dome.world("south"));
+
+    // Ann's lights are north's; south keeps the scene's own.
+    let spot: LightSpec = serde_json::from_str(
+        r#"{"kind":"spot","id":"spot","position":[0,2,1],"direction":[0,-1,0],"color":[1,1,1],"intensity":3,"beam_degrees":40}"#,
+    )
+    .expect("a spot");
+    ann.send(&ClientMessage::SetLight { light: spot });
+    assert_eq!(light_ids(&lights(&mut ann).await), ["lamp", "spot"]);
+    assert_eq!(light_ids(&south.lights.current()), ["lamp"]);
+    // Bo cannot remove a light that is not in his world.
+    bo.send(&ClientMessage::RemoveLight { id: "spot".into() });
+    assert_eq!(bo.error().await.code, ErrorCode::BadMessage);
+    assert_eq!(light_ids(&north.lights.current()), ["lamp", "spot"]);
+
+    // Ann's flashlight and pose stay in north: south's renderer sees neither.
+    let on: Flashlight = serde_json::from_str(r#"{"on":true}"#).expect("flashlight");
+    ann.send(&ClientMessage::SetFlashlight(on));
+    lights(&mut ann).await;
+    ann.send(&ClientMessage::Pose {
+        pose: pose(),
+        capture_time_us: 0,
+    });
+    ann.sync(1).await;
+    assert_eq!(north.poses().len(), 1);
+    assert!(south.poses().is_empty(), "Ann is no imposter in south");
+    assert_eq!(light_ids(&south.lights.current()), ["lamp"]);
+    assert_eq!(north.lights.current().len(), 3, "lamp, spot, flashlight");
+
+    // Each world lists its own users; the server lists both.
+    let names = |world: &World| -> Vec<String> {
+        world.user_list().into_iter().map(|(_, u)| u.name).collect()
+    };
+    assert_eq!(
+        (names(&north), names(&south)),
+        (vec!["ann".to_owned()], vec!["bo".to_owned()])
+    );
+    assert_eq!(dome.state.users().len(), 2);
+
+    // Frames go to the render side tagged with their user's world.
+    ann.send_frame(1, pose());
+    bo.send_frame(1, pose());
+    ann.frame().await;
+    bo.frame().await;
+    let worlds: Vec<(u64, usize)> = dome
+        .fake
+        .submitted()
+        .iter()
+        .map(|s| (s.user, s.world))
+        .collect();
+    assert_eq!(worlds.len(), 2);
+    let world_of = |name: &str| {
+        let id = dome
+            .state
+            .users()
+            .into_iter()
+            .find(|(_, u)| u.name == name)
+            .expect("a connected user")
+            .0;
+        worlds
+            .iter()
+            .find(|(user, _)| *user == id)
+            .expect("their frame was submitted")
+            .1
+    };
+    assert_eq!(
+        (world_of("ann"), world_of("bo")),
+        (north.index, south.index)
+    );
+
+    // When Ann leaves, her flashlight leaves north; south never had it.
+    ann.send(&ClientMessage::Bye);
+    ann.closed().await;
+    assert_eq!(light_ids(&north.lights.current()), ["lamp", "spot"]);
+    assert_eq!(names(&south), ["bo"]);
+}
+
+#[tokio::test(start_paused = true)]
+async fn environment_captures_light_only_their_own_session() {
+    let coefficients = vec![[0.5f64; 3]; 9];
+    let json = serde_json::json!({
+        "name": "lit",
+        "environment": { "coefficients": coefficients, "window": "none" },
+    });
+    let scene = Scene::from_json_str(&json.to_string(), Path::new(".")).expect("scene");
+    let dome = two_domes(&scene);
+    let mut ann = join_session(&dome, "north", "ann").await;
+    ann.send_binary(uniform_capture(1_000, [2.0; 3]));
+    assert!(matches!(
+        ann.message().await,
+        ServerMessage::Environment { .. }
+    ));
+    let (mut north_seen, mut south_seen) = (0, 0);
+    assert!(
+        dome.world("north")
+            .environment
+            .newer_than(&mut north_seen)
+            .is_some()
+    );
+    assert!(
+        dome.world("south")
+            .environment
+            .newer_than(&mut south_seen)
+            .is_none()
+    );
 }

@@ -11,6 +11,7 @@ use mrdome_model::scene::Scene;
 use mrdome_server::clock::{Clock, SystemClock};
 use mrdome_server::config::Config;
 use mrdome_server::server::RunningServer;
+use mrdome_server::world::Scenes;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 /// Whether a GPU opens on this machine (`mrdome_render::test_gpu`): where none does, the
@@ -67,13 +68,13 @@ pub async fn start_server_with(config: Config, scene: Arc<Scene>) -> RunningServ
 /// [`start_server_with`] on `clock`.
 pub async fn start_server_on(
     config: Config,
-    scene: Arc<Scene>,
+    scenes: impl Into<Scenes>,
     clock: Arc<dyn Clock>,
 ) -> RunningServer {
     mrdome_server::server::start_with_clock(
         "127.0.0.1:0".parse().expect("valid address"),
         config,
-        scene,
+        scenes,
         clock,
     )
     .await

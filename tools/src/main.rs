@@ -3,13 +3,12 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use mrdome::{bench, load, render_cmd};
-use mrdome_model::scene::Scene;
 use mrdome_server::config::FileConfig;
+use mrdome_server::world::Scenes;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -61,7 +60,8 @@ enum BenchCommand {
 
 #[derive(Debug, clap::Args)]
 struct ServeArgs {
-    /// Scene file [default: the config's, else scenes/demo-dome.json].
+    /// Scene file of every session without a scene of its own [default: the config's, else
+    /// scenes/demo-dome.json].
     #[arg(long)]
     scene: Option<PathBuf>,
     /// Address to listen on [default: the config's, else 127.0.0.1:8080].
@@ -120,15 +120,18 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
         file.listen = listen;
     }
     let config = file.validate()?;
-    let scene = Scene::load(&config.scene)
-        .with_context(|| format!("cannot load scene {}", config.scene.display()))?;
+    let scenes = Scenes::load(&config)?;
     let rt = runtime()?;
     rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind(config.listen)
             .await
             .with_context(|| format!("cannot listen on {}", config.listen))?;
-        tracing::info!(addr = %listener.local_addr()?, scene = %config.scene.display(), "serving");
-        mrdome_server::server::run(listener, config, Arc::new(scene), shutdown_signal()).await
+        for session in &config.sessions {
+            let scene = config.scene_of(session).display();
+            tracing::info!(session = %session.name, %scene, "session");
+        }
+        tracing::info!(addr = %listener.local_addr()?, "serving");
+        mrdome_server::server::run(listener, config, scenes, shutdown_signal()).await
     })
 }
 
