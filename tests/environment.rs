@@ -9,9 +9,9 @@ use std::time::Duration;
 use mrdome_model::scene::Scene;
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{EnvironmentFormat, EnvironmentFrameHeader, ErrorCode, ServerMessage};
-use mrdome_server::config::Config;
 use mrdome_tests::{
-    SkipClock, join, next_event, rendered, repo_root, start_server, start_server_on,
+    CAPTURE_TOKEN, SkipClock, join, join_as, next_event, rendered, repo_root, roles_config,
+    start_server, start_server_on,
 };
 
 const W: u32 = 640;
@@ -62,14 +62,9 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
     // The server's clock is moved ahead where the test would otherwise wait for the capture
     // rate limit's bucket to refill.
     let clock = SkipClock::new();
-    let server = start_server_on(
-        Config::default(),
-        Arc::clone(&scene),
-        Arc::new(clock.clone()),
-    )
-    .await;
+    let server = start_server_on(roles_config(), Arc::clone(&scene), Arc::new(clock.clone())).await;
     let mut viewer = join(&server, "viewer", KEY).await;
-    let mut camera = join(&server, "ladybug", KEY).await;
+    let mut camera = join_as(&server, "ladybug", KEY, CAPTURE_TOKEN).await;
 
     // Real things are in front of virtual ones (the table's phantom gives no depth), so the
     // camera sees cloth where the bunny is and the grey table everywhere else: the bunny's
@@ -265,7 +260,7 @@ fn capture_args(
     mrdome::capture::CaptureArgs {
         url: server.ws_url(),
         session: "demo".into(),
-        token: None,
+        token: Some(CAPTURE_TOKEN.into()),
         probe: repo_root().join("../shared/data/probes/grace.hdr"),
         rate: 8.0,
         seconds,
@@ -277,8 +272,8 @@ fn capture_args(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_scene_without_environment_light_refuses_captures() {
     mrdome_tests::skip_without_gpu!();
-    let server = start_server(Config::default()).await;
-    let mut camera = join(&server, "ladybug", KEY).await;
+    let server = start_server(roles_config()).await;
+    let mut camera = join_as(&server, "ladybug", KEY, CAPTURE_TOKEN).await;
     let refused = capture(&mut camera, uniform_capture(1, [1.0, 1.0, 1.0])).await;
     let ServerMessage::Error(error) = refused else {
         panic!("expected a refusal, got {refused:?}");

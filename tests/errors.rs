@@ -149,9 +149,12 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
         good_tx
     });
 
-    let (mut bad, _) = Client::connect(&url, hello("bad"))
-        .await
-        .expect("bad joins");
+    // A key colour of its own: a session's key colours must differ.
+    let bad_hello = Hello {
+        key_color: KeyColor::new(210, 0, 190),
+        ..hello("bad")
+    };
+    let (mut bad, _) = Client::connect(&url, bad_hello).await.expect("bad joins");
     let valid = frame(7);
     let with = |offset: usize, bytes: &[u8]| {
         let mut m = valid.clone();
@@ -291,8 +294,8 @@ async fn handshake_refusals_have_codes_and_close_codes() {
     let server = start_server(config()).await;
     let url = server.ws_url();
 
-    let mut h = hello("v2");
-    h.protocol_version = 2;
+    let mut h = hello("v3");
+    h.protocol_version = mrdome_protocol::PROTOCOL_VERSION + 1;
     assert_eq!(
         refused(&url, h).await,
         (

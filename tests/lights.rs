@@ -9,10 +9,14 @@ use mrdome_model::scene::Scene;
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{ClientMessage, ErrorCode, Intrinsics, LightSpec, Pose, ServerMessage};
 use mrdome_server::config::Config;
-use mrdome_tests::{join, next_event, rendered, repo_root, start_server_with};
+use mrdome_tests::{
+    OPERATOR_TOKEN, join, join_as, next_event, rendered, repo_root, roles_config, start_server_with,
+};
 
-/// Every user's key colour here.
+/// Ann's key colour (and, where the scene does not key, everyone's).
 const KEY: [u8; 3] = [0, 200, 60];
+/// Bob's, where the scene keys: a session's key colours must differ.
+const BOB_KEY: [u8; 3] = [210, 0, 190];
 
 const W: u32 = 320;
 const H: u32 = 240;
@@ -82,10 +86,11 @@ fn lamp(position: [f32; 3], intensity: f32) -> LightSpec {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_light_one_user_moves_moves_in_both_users_next_frames() {
     mrdome_tests::skip_without_gpu!();
-    let server = start_server_with(Config::default(), scene()).await;
+    let server = start_server_with(roles_config(), scene()).await;
     let (ann_pose, bob_pose) = (pose([0.0, 1.6, 2.0]), pose([1.8, 1.4, -1.0]));
-    let mut ann = join(&server, "ann", KEY).await;
-    let mut bob = join(&server, "bob", KEY).await;
+    // Both are the session's operators: the lights are theirs to change.
+    let mut ann = join_as(&server, "ann", KEY, OPERATOR_TOKEN).await;
+    let mut bob = join_as(&server, "bob", KEY, OPERATOR_TOKEN).await;
     let ann_before = box_top(&mut ann, 1, ann_pose).await;
     let bob_before = box_top(&mut bob, 1, bob_pose).await;
     assert!(
@@ -257,20 +262,22 @@ async fn a_person_between_a_virtual_light_and_a_virtual_box_darkens_it() {
         "color_transfer": {"enabled": false}
     }"##;
     let scene = Arc::new(Scene::from_json_str(json, &repo_root().join("scenes")).expect("scene"));
-    let server = start_server_with(Config::default(), scene).await;
+    let server = start_server_with(roles_config(), scene).await;
+    // Each camera sees the cloth in its own headset light's colour.
     let cloth = [0u8, 200, 60, 255].repeat((W * H) as usize);
+    let bob_cloth = [BOB_KEY[0], BOB_KEY[1], BOB_KEY[2], 255].repeat((W * H) as usize);
     let ann_pose = pose([0.0, 1.6, 2.0]);
     let bob_aside = pose([2.0, 1.6, -2.0]);
     // Eyes at 1.6 m, half-way from the lamp to the box: the card reaches 1.75 m, the line
     // from the lamp to the box's top passes 1.5 m up there.
     let bob_between = pose([-0.75, 1.6, 0.0]);
-    let mut ann = join(&server, "ann", KEY).await;
-    let mut bob = join(&server, "bob", KEY).await;
-    box_top_over(&mut bob, 1, bob_aside, &cloth).await;
+    let mut ann = join_as(&server, "ann", KEY, OPERATOR_TOKEN).await;
+    let mut bob = join(&server, "bob", BOB_KEY).await;
+    box_top_over(&mut bob, 1, bob_aside, &bob_cloth).await;
     let lit = box_top_over(&mut ann, 1, ann_pose, &cloth).await;
     assert!(lit > 60, "the lamp lights the box's top: {lit}");
 
-    box_top_over(&mut bob, 2, bob_between, &cloth).await;
+    box_top_over(&mut bob, 2, bob_between, &bob_cloth).await;
     let shadowed = box_top_over(&mut ann, 2, ann_pose, &cloth).await;
     assert!(
         shadowed < 5,
@@ -278,7 +285,7 @@ async fn a_person_between_a_virtual_light_and_a_virtual_box_darkens_it() {
     );
 
     // Bob steps aside again: the light comes back.
-    box_top_over(&mut bob, 3, bob_aside, &cloth).await;
+    box_top_over(&mut bob, 3, bob_aside, &bob_cloth).await;
     let again = box_top_over(&mut ann, 3, ann_pose, &cloth).await;
     assert!(again.abs_diff(lit) <= 1, "{again} against {lit}");
 
@@ -288,7 +295,7 @@ async fn a_person_between_a_virtual_light_and_a_virtual_box_darkens_it() {
         *r = true;
     }
     answer(&mut ann, ClientMessage::SetLight { light: real }).await;
-    box_top_over(&mut bob, 4, bob_between, &cloth).await;
+    box_top_over(&mut bob, 4, bob_between, &bob_cloth).await;
     let real_light = box_top_over(&mut ann, 4, ann_pose, &cloth).await;
     assert!(real_light.abs_diff(lit) <= 1, "{real_light} against {lit}");
 }

@@ -3,12 +3,14 @@
 
 use std::time::Duration;
 
+use mrdome_model::chroma_key::palette::DEFAULT_PALETTE;
+use mrdome_model::codec::JpegCodec;
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
     CameraFrameHeader, ClientMessage, Hello, Intrinsics, KeyColor, OutputFormat, PixelFormat, Pose,
     ServerMessage, close,
 };
-use mrdome_server::config::Config;
+use mrdome_server::config::{Config, DecodeAhead, FileConfig};
 use mrdome_tests::{http_get, repo_root, start_server};
 
 const W: u32 = 96;
@@ -117,8 +119,9 @@ async fn shutdown_closes_every_session_with_going_away() {
     mrdome_tests::skip_without_gpu!();
     let server = start_server(Config::default()).await;
     let mut clients = Vec::new();
-    for i in 0..2 {
-        let hello = Hello::new("demo", format!("u{i}"), KeyColor::new(0, 200, 60));
+    for (i, key) in DEFAULT_PALETTE.iter().take(2).enumerate() {
+        // Each its own key colour: a session's key colours must differ.
+        let hello = Hello::new("demo", format!("u{i}"), *key);
         clients.push(
             Client::connect(&server.ws_url(), hello)
                 .await
@@ -166,4 +169,62 @@ async fn load_generator_and_script_run_clean() {
         report.clients
     );
     server.stop().await.expect("clean stop");
+}
+
+/// Three JPEG camera frames of one person in front of the cloth, rendered as RGBA8 by a server
+/// that decodes them `ahead` (on a decode thread) or on the render thread.
+async fn jpeg_frames(ahead: DecodeAhead) -> Vec<Vec<u8>> {
+    let config = FileConfig {
+        decode_ahead: ahead,
+        ..FileConfig::default()
+    };
+    let server = start_server(config.validate().expect("valid")).await;
+    assert_eq!(
+        server.state.device().expect("serving").decode_ahead,
+        ahead == DecodeAhead::On
+    );
+    let hello =
+        Hello::new("demo", "viewer", KeyColor::new(0, 200, 60)).with_output(OutputFormat::Rgba8);
+    let (mut client, _) = Client::connect(&server.ws_url(), hello)
+        .await
+        .expect("join");
+    let mut codec = JpegCodec::new().expect("codec");
+    let mut frames = Vec::new();
+    for sequence in 0..3u32 {
+        let rgba: Vec<u8> = (0..W * H)
+            .flat_map(|i| {
+                let person = (i % W).abs_diff(W / 2 + sequence * 4) < 10;
+                if person {
+                    [150, 112, 92, 255]
+                } else {
+                    [0, 200, 60, 255]
+                }
+            })
+            .collect();
+        let mut jpeg = Vec::new();
+        codec
+            .encode_rgba(&rgba, W, H, 90, &mut jpeg)
+            .expect("encodes");
+        let header = CameraFrameHeader {
+            format: PixelFormat::Jpeg,
+            payload_len: jpeg.len() as u32,
+            ..header(u64::from(sequence))
+        };
+        client.send_frame(&header, &jpeg).await.expect("send");
+        frames.push(next_frame(&mut client).await.payload.to_vec());
+    }
+    server.stop().await.expect("clean stop");
+    frames
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_decoded_ahead_match_frames_decoded_on_the_render_thread() {
+    mrdome_tests::skip_without_gpu!();
+    let inline = jpeg_frames(DecodeAhead::Off).await;
+    let ahead = jpeg_frames(DecodeAhead::On).await;
+    assert_eq!(inline.len(), 3);
+    for (i, (a, b)) in inline.iter().zip(&ahead).enumerate() {
+        assert!(a == b, "frame {i}: decoding ahead changed the pixels");
+    }
+    assert!(inline[0] != inline[2], "the person moved between frames");
 }

@@ -24,6 +24,8 @@ const LAMP_AFTER: u64 = 1;
 const ANN_KEY: [u8; 3] = [0, 200, 60];
 const BOB_KEY: [u8; 3] = [210, 0, 190];
 const PERSON: [u8; 3] = [150, 112, 92];
+/// Every session's operator token; Ann is each session's operator.
+const OPERATOR: &str = "op";
 
 fn scene(file: &str) -> Arc<Scene> {
     Arc::new(Scene::load(&repo_root().join("scenes").join(file)).expect("scene loads"))
@@ -39,7 +41,13 @@ fn scenes() -> BTreeMap<String, Arc<Scene>> {
 
 fn config(sessions: &[&str]) -> Config {
     FileConfig {
-        sessions: sessions.iter().map(|s| SessionConfig::named(s)).collect(),
+        sessions: sessions
+            .iter()
+            .map(|s| SessionConfig {
+                operator_token: Some(OPERATOR.into()),
+                ..SessionConfig::named(s)
+            })
+            .collect(),
         ..FileConfig::default()
     }
     .validate()
@@ -80,16 +88,20 @@ async fn join(
     key: [u8; 3],
 ) -> Client {
     let [r, g, b] = key;
-    let hello = Hello::new(session, name, KeyColor::new(r, g, b)).with_output(OutputFormat::Rgba8);
+    let mut hello =
+        Hello::new(session, name, KeyColor::new(r, g, b)).with_output(OutputFormat::Rgba8);
+    if name == "ann" {
+        hello = hello.with_token(OPERATOR);
+    }
     Client::connect(&server.ws_url(), hello)
         .await
         .expect("join")
         .0
 }
 
-/// Serves `sessions` of [`scenes`] on one server, Ann and Bob in each; every frame in turn,
-/// session by session. Where `lamp_in` names a session, its Ann adds [`lamp`] after frame
-/// [`LAMP_AFTER`]. Returns each session's frames, Ann's and Bob's in turn.
+/// Serves `sessions` of [`scenes`] on one server, Ann (the operator) and Bob in each; every
+/// frame in turn, session by session. Where `lamp_in` names a session, its Ann adds [`lamp`]
+/// after frame [`LAMP_AFTER`]. Returns each session's frames, Ann's and Bob's in turn.
 async fn run(sessions: &[&str], lamp_in: &[&str]) -> BTreeMap<String, Vec<Vec<u8>>> {
     let all = scenes();
     let each = sessions

@@ -1,10 +1,11 @@
 //! Three users with different poses each receive the scene rendered from their own pose: the
 //! bunny's projected bounds land where the f64 projection of its vertices puts them.
 
+use mrdome_model::chroma_key::palette::DEFAULT_PALETTE;
 use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{
-    CameraFrameHeader, ClientMessage, ColorTransferUpdate, Hello, Intrinsics, KeyColor,
-    OutputFormat, PixelFormat, Pose, ServerMessage,
+    CameraFrameHeader, ClientMessage, ColorTransferUpdate, Hello, Intrinsics, OutputFormat,
+    PixelFormat, Pose, ServerMessage,
 };
 use mrdome_server::config::Config;
 use mrdome_tests::{changed_bbox, demo_scene, start_server};
@@ -65,9 +66,10 @@ async fn three_users_each_receive_their_own_view() {
     let server = start_server(Config::default()).await;
     let poses = poses();
     let mut clients = Vec::new();
-    for i in 0..poses.len() {
-        let hello = Hello::new("demo", format!("viewer-{i}"), KeyColor::new(0, 200, 60))
-            .with_output(OutputFormat::Rgba8);
+    for (i, key) in DEFAULT_PALETTE.iter().take(poses.len()).enumerate() {
+        // Each its own key colour: a session's key colours must differ.
+        let hello =
+            Hello::new("demo", format!("viewer-{i}"), *key).with_output(OutputFormat::Rgba8);
         let (mut client, _welcome) = Client::connect(&server.ws_url(), hello)
             .await
             .expect("join");
@@ -88,10 +90,11 @@ async fn three_users_each_receive_their_own_view() {
         }
         clients.push(client);
     }
-    // The bare cloth in every camera: keyed away, it shows the virtual world (the bunny over
-    // the scene's backdrop).
-    let cloth = [0u8, 200, 60, 255].repeat((W * H) as usize);
+    // The bare cloth in every camera, in that camera's key colour: keyed away, it shows the
+    // virtual world (the bunny over the scene's backdrop).
     for (i, (client, pose)) in clients.iter_mut().zip(&poses).enumerate() {
+        let [r, g, b] = DEFAULT_PALETTE[i].0;
+        let cloth = [r, g, b, 255].repeat((W * H) as usize);
         let header = CameraFrameHeader {
             sequence: 100 + i as u64,
             capture_time_us: 0,

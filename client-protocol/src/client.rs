@@ -21,7 +21,7 @@ pub use tokio_tungstenite::tungstenite::Bytes;
 use crate::error::ErrorCode;
 use crate::frame::{CameraFrameHeader, RenderedFrame, RenderedFrameHeader};
 use crate::messages::{ClientMessage, Hello, ServerMessage, Welcome};
-use crate::version::{HANDSHAKE_TIMEOUT, PROTOCOL_VERSION};
+use crate::version::HANDSHAKE_TIMEOUT;
 
 type Socket = WebSocketStream<MaybeTlsStream<TcpStream>>;
 
@@ -169,6 +169,8 @@ impl Client {
             sender: ClientSender { sink },
             receiver: ClientReceiver { stream },
         };
+        // The server answers in the version the hello speaks (normally this crate's).
+        let asked = hello.protocol_version;
         let greeting = async {
             client.send(&ClientMessage::Hello(hello)).await?;
             client.receiver.next_event().await
@@ -178,13 +180,13 @@ impl Client {
             .map_err(timed_out)??
         {
             ServerEvent::Message(ServerMessage::Welcome(welcome))
-                if welcome.protocol_version == PROTOCOL_VERSION =>
+                if welcome.protocol_version == asked =>
             {
                 Ok((client, welcome))
             }
             ServerEvent::Message(ServerMessage::Welcome(welcome)) => {
                 Err(ClientError::Protocol(format!(
-                    "server welcomed with protocol version {}, this client speaks {PROTOCOL_VERSION}",
+                    "server welcomed with protocol version {}, this client's hello spoke {asked}",
                     welcome.protocol_version
                 )))
             }

@@ -79,6 +79,13 @@ pub enum ErrorCode {
     Internal,
     /// The server is stopping; the connection closes with 1001.
     ShuttingDown,
+    /// The user's role may not send this message (a visitor's `set_light`, a display's camera
+    /// frame). Nothing changed. Since protocol version 2.
+    Forbidden,
+    /// The key colour is within keying distance of another user's in the same session; the
+    /// message names the nearest free colour of the session's palette. Since protocol
+    /// version 2.
+    KeyConflict,
 }
 
 /// Where in a connection's life an error happens, which decides whether it ends the connection.
@@ -92,7 +99,7 @@ pub enum Phase {
 
 impl ErrorCode {
     /// Every code, in documentation order.
-    pub const ALL: [ErrorCode; 18] = [
+    pub const ALL: [ErrorCode; 20] = [
         Self::BadMessage,
         Self::UnknownMessage,
         Self::HandshakeRequired,
@@ -111,6 +118,8 @@ impl ErrorCode {
         Self::RateLimited,
         Self::Internal,
         Self::ShuttingDown,
+        Self::Forbidden,
+        Self::KeyConflict,
     ];
 
     /// The wire string, identical to the serde form.
@@ -134,6 +143,29 @@ impl ErrorCode {
             Self::RateLimited => "rate_limited",
             Self::Internal => "internal",
             Self::ShuttingDown => "shutting_down",
+            Self::Forbidden => "forbidden",
+            Self::KeyConflict => "key_conflict",
+        }
+    }
+
+    /// The first protocol version with this code.
+    pub fn since_version(self) -> u16 {
+        match self {
+            Self::Forbidden | Self::KeyConflict => 2,
+            _ => 1,
+        }
+    }
+
+    /// This code as a peer speaking `version` knows it: a code newer than the peer becomes the
+    /// older code it would have had (`forbidden` a `bad_message`, `key_conflict` a
+    /// `bad_handshake` in the handshake and a `bad_message` after it), with the same fatality.
+    pub fn for_version(self, version: u16, phase: Phase) -> Self {
+        if version >= self.since_version() {
+            return self;
+        }
+        match (self, phase) {
+            (Self::KeyConflict, Phase::Handshake) => Self::BadHandshake,
+            _ => Self::BadMessage,
         }
     }
 
@@ -168,7 +200,8 @@ impl ErrorCode {
             Self::BadMessage
             | Self::UnknownMessage
             | Self::HandshakeRequired
-            | Self::BadHandshake => Some(close::BAD_REQUEST),
+            | Self::BadHandshake
+            | Self::KeyConflict => Some(close::BAD_REQUEST),
             Self::UnsupportedVersion => Some(close::UNSUPPORTED_VERSION),
             Self::Unauthorized => Some(close::UNAUTHORIZED),
             Self::UnknownSession => Some(close::UNKNOWN_SESSION),
@@ -182,7 +215,8 @@ impl ErrorCode {
             | Self::PayloadMismatch
             | Self::BadPose
             | Self::UndecodableImage
-            | Self::RateLimited => None,
+            | Self::RateLimited
+            | Self::Forbidden => None,
         }
     }
 }
@@ -245,6 +279,33 @@ mod tests {
             Some(close::GOING_AWAY)
         );
         assert_eq!(ErrorCode::BadPose.close_code(), None);
+    }
+
+    #[test]
+    fn a_version_1_peer_hears_every_newer_code_as_an_old_one_of_the_same_fatality() {
+        for code in ErrorCode::ALL {
+            for phase in [Phase::Handshake, Phase::Session] {
+                let old = code.for_version(1, phase);
+                assert_eq!(old.since_version(), 1, "{code} -> {old}");
+                assert_eq!(old.is_fatal_in(phase), code.is_fatal_in(phase));
+                assert_eq!(code.for_version(2, phase), code);
+                if code.since_version() == 1 {
+                    assert_eq!(old, code);
+                }
+            }
+        }
+        let (key, forbidden) = (ErrorCode::KeyConflict, ErrorCode::Forbidden);
+        assert_eq!(
+            key.for_version(1, Phase::Handshake),
+            ErrorCode::BadHandshake
+        );
+        assert_eq!(key.for_version(1, Phase::Session), ErrorCode::BadMessage);
+        assert_eq!(
+            forbidden.for_version(1, Phase::Session),
+            ErrorCode::BadMessage
+        );
+        // A refusal in the handshake closes alike in either version.
+        assert_eq!(key.close_code(), ErrorCode::BadHandshake.close_code());
     }
 
     #[test]

@@ -18,9 +18,16 @@ fn hello_json(fields: &str) -> String {
 
 #[test]
 fn hello_parses_with_defaults() {
+    // A version-1 hello still parses, as version 1.
     let m = ClientMessage::from_json(&hello_json("")).expect("valid hello");
+    let v1 = Hello {
+        protocol_version: 1,
+        ..Hello::new("dome", "ann", KeyColor::new(0, 255, 0))
+    };
+    assert_eq!(m, ClientMessage::Hello(v1));
+    let v2 = hello_json("").replace(r#""protocol_version":1"#, r#""protocol_version":2"#);
     assert_eq!(
-        m,
+        ClientMessage::from_json(&v2).expect("valid hello"),
         ClientMessage::Hello(Hello::new("dome", "ann", KeyColor::new(0, 255, 0)))
     );
 }
@@ -55,8 +62,8 @@ fn hello_field_errors_are_bad_handshake() {
 
 #[test]
 fn version_is_checked_before_fields() {
-    let newer = hello_json(r#","feature_from_v2":true"#)
-        .replace(r#""protocol_version":1"#, r#""protocol_version":2"#);
+    let newer = hello_json(r#","feature_from_v3":true"#)
+        .replace(r#""protocol_version":1"#, r#""protocol_version":3"#);
     assert_eq!(code_of(&newer), ErrorCode::UnsupportedVersion);
     let huge = hello_json("").replace(r#""protocol_version":1"#, r#""protocol_version":70000"#);
     assert_eq!(code_of(&huge), ErrorCode::UnsupportedVersion);

@@ -73,7 +73,7 @@ pub use frame::{
 pub use keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 pub use lights::{DEFAULT_SPOT_SOFTNESS, Flashlight, LightSpec, MAX_LIGHT_ID_BYTES, Picked};
 pub use messages::{
-    ClientMessage, ErrorMessage, Hello, KeyColor, KeyColorError, Limits, OutputFormat,
+    ClientMessage, ErrorMessage, Hello, KeyColor, KeyColorError, Limits, OutputFormat, Role,
     ServerMessage, Welcome,
 };
 pub use pose::{Intrinsics, Pose, PoseError};

@@ -76,6 +76,55 @@ pub enum ClientMessage {
     Bye,
 }
 
+/// What a user may do in their session, decided by the join token they bring.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Camera frames, pose, and their own settings (output, key, colour transfer, flashlight,
+    /// pick).
+    Visitor,
+    /// Everything a visitor may, and the session's shared state: its lights.
+    Operator,
+    /// Receives the session's dome output; sends no camera frames.
+    Display,
+    /// Sends live environment captures.
+    Capture,
+}
+
+impl Role {
+    pub const ALL: [Role; 4] = [Self::Visitor, Self::Operator, Self::Display, Self::Capture];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Visitor => "visitor",
+            Self::Operator => "operator",
+            Self::Display => "display",
+            Self::Capture => "capture",
+        }
+    }
+
+    /// Whether this role may send camera frames (and so has a key colour that counts).
+    pub fn sends_camera(self) -> bool {
+        matches!(self, Self::Visitor | Self::Operator)
+    }
+
+    /// Whether this role may change the session's shared lights.
+    pub fn edits_shared_state(self) -> bool {
+        self == Self::Operator
+    }
+
+    /// Whether this role may send live environment captures.
+    pub fn sends_environment(self) -> bool {
+        matches!(self, Self::Capture | Self::Operator)
+    }
+}
+
+impl std::fmt::Display for Role {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// The server accepted the hello.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Welcome {
@@ -86,6 +135,10 @@ pub struct Welcome {
     pub limits: Limits,
     /// The encoding the server will actually send.
     pub output: OutputFormat,
+    /// The role the join token gave (protocol version 2; absent for version 1, where every
+    /// user is a visitor).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub role: Option<Role>,
 }
 
 /// Something the server refused. Fatal errors are followed by a close.

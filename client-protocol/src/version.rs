@@ -18,11 +18,14 @@ use serde_json::Value;
 
 use crate::error::{ErrorCode, ProtocolError};
 
-/// The protocol version this crate speaks, sent in `hello` and `welcome`.
-pub const PROTOCOL_VERSION: u16 = 1;
+/// The protocol version this crate speaks, sent in `hello` and `welcome`. Version 2 added
+/// roles (`welcome.role`) and the error codes `forbidden` and `key_conflict`.
+pub const PROTOCOL_VERSION: u16 = 2;
 
-/// Protocol versions a server built from this crate accepts in a hello.
-pub const SUPPORTED_VERSIONS: &[u16] = &[PROTOCOL_VERSION];
+/// Protocol versions a server built from this crate accepts in a hello. It answers each client
+/// in the client's version: a version-1 client joins as a visitor and never sees a code
+/// version 1 lacks ([`crate::ErrorCode::for_version`]).
+pub const SUPPORTED_VERSIONS: &[u16] = &[1, PROTOCOL_VERSION];
 
 /// Path of the WebSocket endpoint: clients connect to `ws://HOST:PORT/ws`.
 pub const WS_PATH: &str = "/ws";
@@ -64,8 +67,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn only_the_current_version_is_supported() {
+    fn the_current_version_and_version_1_are_supported() {
         assert!(is_supported(PROTOCOL_VERSION));
+        assert!(is_supported(1));
         assert!(!is_supported(0));
         assert!(!is_supported(PROTOCOL_VERSION + 1));
     }

@@ -14,7 +14,8 @@ use crate::frame::{
 };
 use crate::keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 use crate::messages::{
-    ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, ServerMessage, Welcome,
+    ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, Role, ServerMessage,
+    Welcome,
 };
 use crate::pose::{Intrinsics, Pose};
 
@@ -216,17 +217,27 @@ fn arb_server_message() -> impl Strategy<Value = ServerMessage> {
                 max_fps,
             },
         );
-    let welcome = (any::<u16>(), any::<u64>(), ".{0,40}", limits, arb_output()).prop_map(
-        |(protocol_version, user_id, session, limits, output)| {
-            ServerMessage::Welcome(Welcome {
-                protocol_version,
-                user_id,
-                session,
-                limits,
-                output,
-            })
-        },
-    );
+    let role = prop::option::of(prop::sample::select(Role::ALL.to_vec()));
+    let welcome = (
+        any::<u16>(),
+        any::<u64>(),
+        ".{0,40}",
+        limits,
+        arb_output(),
+        role,
+    )
+        .prop_map(
+            |(protocol_version, user_id, session, limits, output, role)| {
+                ServerMessage::Welcome(Welcome {
+                    protocol_version,
+                    user_id,
+                    session,
+                    limits,
+                    output,
+                    role,
+                })
+            },
+        );
     let error = (
         prop::sample::select(ErrorCode::ALL.to_vec()),
         ".{0,80}",

@@ -8,7 +8,8 @@ use crate::error::ErrorCode;
 use crate::frame::{CameraFrameHeader, PixelFormat, RenderedFrameHeader};
 use crate::keying::{KeySettings, KeyUpdate};
 use crate::messages::{
-    ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, ServerMessage, Welcome,
+    ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, Role, ServerMessage,
+    Welcome,
 };
 use crate::pose::{Intrinsics, Pose};
 
@@ -119,13 +120,24 @@ fn snapshot_client_messages() {
 #[test]
 fn snapshot_server_messages() {
     let welcome = Welcome {
-        protocol_version: 1,
+        protocol_version: 2,
         user_id: 3,
         session: "main-dome".to_owned(),
         limits: Limits::default(),
         output: OutputFormat::default(),
+        role: Some(Role::Visitor),
     };
-    insta::assert_snapshot!("server_welcome", ServerMessage::Welcome(welcome).to_json());
+    insta::assert_snapshot!(
+        "server_welcome",
+        ServerMessage::Welcome(welcome.clone()).to_json()
+    );
+    // A version-1 client's welcome is version 1's, byte for byte: no role.
+    let v1 = Welcome {
+        protocol_version: 1,
+        role: None,
+        ..welcome
+    };
+    insta::assert_snapshot!("server_welcome_v1", ServerMessage::Welcome(v1).to_json());
     let fatal = ErrorMessage::fatal(
         ErrorCode::Unauthorized,
         "join token does not match this session",

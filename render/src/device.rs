@@ -76,6 +76,12 @@ impl Gpu {
         &self.info
     }
 
+    /// Whether the adapter is a CPU implementation (lavapipe): its work runs on the host's own
+    /// cores, beside everything else the host does.
+    pub fn runs_on_cpu(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
     pub fn adapter(&self) -> &wgpu::Adapter {
         &self.adapter
     }

@@ -5,17 +5,33 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use mrdome_protocol::Limits;
+use mrdome_protocol::{KeyColor, Limits, Role};
 use serde::Deserialize;
 
-/// One dome session that users may join: its scene and its optional join token.
+/// One dome session that users may join: its scene, its key palette, and the join tokens that
+/// give each role.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SessionConfig {
     pub name: String,
-    /// When set, a hello must carry exactly this token.
+    /// The visitors' token. When set, a visitor's hello must carry exactly this token; when
+    /// unset, anyone may join as a visitor.
     #[serde(default)]
     pub token: Option<String>,
+    /// The token that makes a user the session's operator (its shared lights). No operator
+    /// can join when unset.
+    #[serde(default)]
+    pub operator_token: Option<String>,
+    /// The token of the session's dome displays.
+    #[serde(default)]
+    pub display_token: Option<String>,
+    /// The token of the session's environment-capture clients.
+    #[serde(default)]
+    pub capture_token: Option<String>,
+    /// Key colours suggested to a user whose colour is too near another's (`"#rrggbb"`);
+    /// six hues 60 degrees apart when unset.
+    #[serde(default)]
+    pub palette: Option<Vec<KeyColor>>,
     /// The session's scene file, relative to the working directory; the top-level `scene`
     /// when unset.
     #[serde(default)]
@@ -28,7 +44,81 @@ impl SessionConfig {
         Self {
             name: name.to_owned(),
             token: None,
+            operator_token: None,
+            display_token: None,
+            capture_token: None,
+            palette: None,
             scene: None,
+        }
+    }
+
+    /// The role a hello's `token` gives in this session, or `None` when it gives none (the
+    /// session needs a visitor token and this is no token of the session's). Every comparison
+    /// takes the same time whatever the token.
+    pub fn role_for(&self, token: Option<&str>) -> Option<Role> {
+        let given = token.unwrap_or("").as_bytes();
+        let matches = |t: &Option<String>| {
+            t.as_ref()
+                .is_some_and(|t| constant_time_eq(t.as_bytes(), given))
+        };
+        let roles = [
+            (Role::Operator, &self.operator_token),
+            (Role::Display, &self.display_token),
+            (Role::Capture, &self.capture_token),
+            (Role::Visitor, &self.token),
+        ];
+        // Compare against every token, so the time says nothing of which one matched.
+        let found = roles.map(|(role, t)| (role, matches(t)));
+        found
+            .iter()
+            .find(|(_, m)| *m)
+            .map(|(role, _)| *role)
+            .or_else(|| self.token.is_none().then_some(Role::Visitor))
+    }
+
+    fn tokens(&self) -> impl Iterator<Item = &String> {
+        [
+            &self.token,
+            &self.operator_token,
+            &self.display_token,
+            &self.capture_token,
+        ]
+        .into_iter()
+        .flatten()
+    }
+}
+
+/// Compares two byte strings in time that depends only on their lengths.
+pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Whether to decode frame n+1 on a thread of its own while frame n renders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DecodeAhead {
+    /// Where the device is a GPU of its own. On a CPU adapter (lavapipe) the device's work runs
+    /// on the same cores as the decode, and decoding ahead measured slower: frames are decoded
+    /// on the render thread as it takes them.
+    #[default]
+    Auto,
+    /// Always, on a decode thread.
+    On,
+    /// Never: the render thread decodes each frame as it takes it.
+    Off,
+}
+
+impl DecodeAhead {
+    /// Whether to decode ahead on a device that does (`device_on_cpu`) or does not run on the
+    /// host's cores.
+    pub fn on(self, device_on_cpu: bool) -> bool {
+        match self {
+            Self::Auto => !device_on_cpu,
+            Self::On => true,
+            Self::Off => false,
         }
     }
 }
@@ -47,6 +137,8 @@ pub struct FileConfig {
     /// How long shutdown waits for sessions to close before giving up on them.
     pub shutdown_grace_s: f64,
     pub limits: Limits,
+    /// Whether camera frames are decoded on a thread of their own, one ahead of rendering.
+    pub decode_ahead: DecodeAhead,
     pub sessions: Vec<SessionConfig>,
 }
 
@@ -59,6 +151,7 @@ impl Default for FileConfig {
             handshake_timeout_s: 10.0,
             shutdown_grace_s: 5.0,
             limits: Limits::default(),
+            decode_ahead: DecodeAhead::Auto,
             sessions: vec![SessionConfig::named("demo")],
         }
     }
@@ -90,6 +183,7 @@ pub struct Config {
     pub handshake_timeout: Duration,
     pub shutdown_grace: Duration,
     pub limits: Limits,
+    pub decode_ahead: DecodeAhead,
     pub sessions: Vec<SessionConfig>,
 }
 
@@ -150,6 +244,28 @@ impl FileConfig {
         if names.windows(2).any(|w| w[0] == w[1]) || names.iter().any(|n| n.is_empty()) {
             return invalid("session names must be non-empty and unique");
         }
+        for session in &self.sessions {
+            let mut tokens: Vec<&String> = session.tokens().collect();
+            if tokens.iter().any(|t| t.is_empty()) {
+                return Err(ConfigError::Invalid(format!(
+                    "session {:?}: a token may not be empty",
+                    session.name
+                )));
+            }
+            tokens.sort_unstable();
+            if tokens.windows(2).any(|w| w[0] == w[1]) {
+                return Err(ConfigError::Invalid(format!(
+                    "session {:?}: each role needs a token of its own",
+                    session.name
+                )));
+            }
+            if session.palette.as_ref().is_some_and(Vec::is_empty) {
+                return Err(ConfigError::Invalid(format!(
+                    "session {:?}: a palette needs at least one colour",
+                    session.name
+                )));
+            }
+        }
         Ok(Config {
             listen: self.listen,
             scene: self.scene,
@@ -157,6 +273,7 @@ impl FileConfig {
             handshake_timeout,
             shutdown_grace,
             limits: self.limits,
+            decode_ahead: self.decode_ahead,
             sessions: self.sessions,
         })
     }
@@ -193,6 +310,71 @@ mod tests {
             .expect("parses")
             .validate()
             .expect("valid");
+    }
+
+    #[test]
+    fn token_comparison() {
+        assert!(constant_time_eq(b"abc", b"abc"));
+        assert!(!constant_time_eq(b"abc", b"abd"));
+        assert!(!constant_time_eq(b"abc", b"ab"));
+    }
+
+    #[test]
+    fn tokens_give_roles() {
+        let open = SessionConfig {
+            operator_token: Some("op".into()),
+            capture_token: Some("cap".into()),
+            ..SessionConfig::named("open")
+        };
+        assert_eq!(open.role_for(None), Some(Role::Visitor));
+        assert_eq!(open.role_for(Some("op")), Some(Role::Operator));
+        assert_eq!(open.role_for(Some("cap")), Some(Role::Capture));
+        assert_eq!(open.role_for(Some("other")), Some(Role::Visitor));
+        let locked = SessionConfig {
+            token: Some("v".into()),
+            display_token: Some("wall".into()),
+            ..SessionConfig::named("locked")
+        };
+        assert_eq!(locked.role_for(None), None);
+        assert_eq!(
+            locked.role_for(Some("op")),
+            None,
+            "no operator token is set"
+        );
+        assert_eq!(locked.role_for(Some("v")), Some(Role::Visitor));
+        assert_eq!(locked.role_for(Some("wall")), Some(Role::Display));
+    }
+
+    #[test]
+    fn ambiguous_or_empty_tokens_and_empty_palettes_are_refused() {
+        let same = r#"[[sessions]]
+name = "a"
+token = "x"
+operator_token = "x""#;
+        let err = toml::from_str::<FileConfig>(same)
+            .expect("parses")
+            .validate();
+        assert!(err.is_err_and(|e| e.to_string().contains("a token of its own")));
+        let empty = "[[sessions]]\nname = \"a\"\noperator_token = \"\"";
+        assert!(
+            toml::from_str::<FileConfig>(empty)
+                .expect("parses")
+                .validate()
+                .is_err()
+        );
+        let palette = "[[sessions]]\nname = \"a\"\npalette = []";
+        assert!(
+            toml::from_str::<FileConfig>(palette)
+                .expect("parses")
+                .validate()
+                .is_err()
+        );
+        let good = "[[sessions]]\nname = \"a\"\npalette = [\"#00c83c\", \"#d200be\"]";
+        let c = toml::from_str::<FileConfig>(good)
+            .expect("parses")
+            .validate()
+            .expect("valid");
+        assert_eq!(c.sessions[0].palette.as_ref().map(Vec::len), Some(2));
     }
 
     #[test]

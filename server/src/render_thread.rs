@@ -1,10 +1,12 @@
 //! The render thread, the one owner of the wgpu device, and the decode thread that feeds it,
 //! both outside the async runtime.
 //!
-//! The decode thread drains the [`FrameQueue`] in order of arrival and decodes each camera
-//! image with that user's decoder. It hands the pixels to the render thread through a
-//! rendezvous channel, so it decodes frame n+1 while the render thread uploads, renders and
-//! reads back frame n, and is never more than that one frame ahead. The render thread makes sure
+//! Frames are taken from the [`FrameQueue`] in order of arrival and each camera image decoded
+//! with that user's decoder (`DecodeLoop`). Where the device is a GPU of its own, a decode
+//! thread does this and hands the pixels to the render thread through a rendezvous channel, so
+//! it decodes frame n+1 while the render thread uploads, renders and reads back frame n, and is
+//! never more than that one frame ahead. On a CPU adapter the device's work takes the same cores,
+//! so the render thread decodes each frame itself ([`DecodeAhead`]). The render thread makes sure
 //! the user's GPU targets match the frame size (built once per user and size), renders the scene
 //! from the frame's pose, composites, reads back, and hands the RGBA result to the user's session
 //! through a bounded channel it never waits on. Encoding happens in the session, on the blocking
@@ -20,6 +22,7 @@ use std::time::{Duration, Instant};
 use axum::body::Bytes;
 
 use crate::clock::Clock;
+use crate::config::DecodeAhead;
 
 use mrdome_protocol::{ErrorCode, PixelFormat};
 use tokio::sync::mpsc::error::TrySendError;
@@ -43,15 +46,69 @@ pub struct DeviceSummary {
     pub adapter: String,
     pub backend: String,
     pub device_type: String,
+    /// Whether camera frames are decoded on a thread of their own, one frame ahead.
+    pub decode_ahead: bool,
+}
+
+/// Where the render thread takes its next frame from.
+enum Feed {
+    /// From the decode thread, which decodes one frame ahead; joined when the feed ends.
+    Ahead {
+        staged: std_mpsc::Receiver<Staged>,
+        thread: Option<JoinHandle<()>>,
+    },
+    /// Decoded on the render thread itself, as each frame is taken from the queue.
+    Inline {
+        queue: Arc<FrameQueue>,
+        decoder: Box<DecodeLoop>,
+    },
+}
+
+impl Feed {
+    fn new(ahead: bool, decoder: DecodeLoop, queue: Arc<FrameQueue>) -> anyhow::Result<Self> {
+        if !ahead {
+            return Ok(Self::Inline {
+                queue,
+                decoder: Box::new(decoder),
+            });
+        }
+        // Rendezvous: the decode thread waits with frame n+1 until the render thread takes it.
+        let (staged_tx, staged) = std_mpsc::sync_channel::<Staged>(0);
+        let thread = std::thread::Builder::new()
+            .name("mrdome-decode".into())
+            .spawn(move || decoder.run(&queue, &staged_tx))?;
+        Ok(Self::Ahead {
+            staged,
+            thread: Some(thread),
+        })
+    }
+
+    /// The next frame, failure or leave in the queue's order; `None` once the queue is closed
+    /// and drained.
+    fn next(&mut self) -> Option<Staged> {
+        match self {
+            Self::Ahead { staged, thread } => {
+                let next = staged.recv().ok();
+                if next.is_none()
+                    && let Some(thread) = thread.take()
+                    && thread.join().is_err()
+                {
+                    tracing::error!("decode thread panicked");
+                }
+                next
+            }
+            Self::Inline { queue, decoder } => decoder.next(queue),
+        }
+    }
 }
 
 /// Handle to the running decode and render threads.
 #[derive(Debug)]
 pub struct RenderService {
     queue: Arc<FrameQueue>,
-    /// The decode thread first (it ends when the queue closes), then the render thread (it ends
-    /// when the decode thread has gone).
-    threads: Vec<JoinHandle<()>>,
+    /// The render thread; it ends (after the decode thread, where there is one) once the queue
+    /// is closed and drained.
+    thread: Option<JoinHandle<()>>,
 }
 
 impl RenderService {
@@ -65,13 +122,11 @@ impl RenderService {
         worlds: Vec<Arc<World>>,
         metrics: Metrics,
         clock: Arc<dyn Clock>,
+        decode_ahead: DecodeAhead,
     ) -> anyhow::Result<(Self, DeviceSummary)> {
         let queue = FrameQueue::new();
         let (ready_tx, ready_rx) = std_mpsc::sync_channel(1);
-        // Rendezvous: the decode thread waits with frame n+1 until the render thread takes it.
-        let (staged_tx, staged_rx) = std_mpsc::sync_channel::<Staged>(0);
-        let (spare_tx, spare_rx) = std_mpsc::channel::<(UserId, Vec<u8>)>();
-        let render_clock = Arc::clone(&clock);
+        let render_queue = Arc::clone(&queue);
         let render = std::thread::Builder::new()
             .name("mrdome-render".into())
             .spawn(move || {
@@ -84,46 +139,44 @@ impl RenderService {
                             .collect::<anyhow::Result<Vec<_>>>()?;
                         Ok((gpu, worlds))
                     });
-                match started {
-                    Ok((gpu, worlds)) => {
-                        let info = gpu.adapter_info();
-                        let summary = DeviceSummary {
-                            adapter: info.name.clone(),
-                            backend: format!("{:?}", info.backend),
-                            device_type: format!("{:?}", info.device_type),
-                        };
-                        if ready_tx.send(Ok(summary)).is_ok() {
-                            RenderLoop::new(worlds, metrics, render_clock)
-                                .run(&staged_rx, &spare_tx);
-                        }
-                    }
+                let (gpu, worlds) = match started {
+                    Ok(started) => started,
                     Err(err) => {
                         // The receiver reports it; nothing else to do on this thread.
                         if ready_tx.send(Err(err)).is_err() {
                             tracing::error!("render thread failed to start and nobody was waiting");
                         }
+                        return;
                     }
+                };
+                let info = gpu.adapter_info();
+                let ahead = decode_ahead.on(gpu.runs_on_cpu());
+                let summary = DeviceSummary {
+                    adapter: info.name.clone(),
+                    backend: format!("{:?}", info.backend),
+                    device_type: format!("{:?}", info.device_type),
+                    decode_ahead: ahead,
+                };
+                let (spare_tx, spare_rx) = std_mpsc::channel();
+                let decoder = DecodeLoop::new(Arc::clone(&clock), spare_rx);
+                let feed = match Feed::new(ahead, decoder, render_queue) {
+                    Ok(feed) => feed,
+                    Err(err) => {
+                        drop(ready_tx.send(Err(err.context("cannot start the decode thread"))));
+                        return;
+                    }
+                };
+                if ready_tx.send(Ok(summary)).is_ok() {
+                    RenderLoop::new(worlds, metrics, clock).run(feed, &spare_tx);
                 }
             })?;
         let summary = ready_rx
             .recv()
             .map_err(|_| anyhow::anyhow!("the render thread exited during start-up"))??;
-        let decode_queue = Arc::clone(&queue);
-        let decode = std::thread::Builder::new()
-            .name("mrdome-decode".into())
-            .spawn(move || DecodeLoop::new(clock, spare_rx).run(&decode_queue, &staged_tx));
-        let decode = match decode {
-            Ok(thread) => thread,
-            Err(err) => {
-                // The channel's sender went with the closure: the render thread ends.
-                drop(render.join());
-                return Err(err.into());
-            }
-        };
         Ok((
             Self {
                 queue,
-                threads: vec![decode, render],
+                thread: Some(render),
             },
             summary,
         ))
@@ -140,11 +193,10 @@ impl RenderService {
 
     fn stop(&mut self) {
         self.queue.close();
-        for thread in self.threads.drain(..) {
-            let name = thread.thread().name().unwrap_or("mrdome").to_owned();
-            if thread.join().is_err() {
-                tracing::error!(thread = name, "thread panicked");
-            }
+        if let Some(thread) = self.thread.take()
+            && thread.join().is_err()
+        {
+            tracing::error!("render thread panicked");
         }
     }
 }
@@ -222,45 +274,50 @@ impl DecodeLoop {
         }
     }
 
+    /// Decodes every frame of `queue` in turn and waits for the render thread to take each.
     fn run(mut self, queue: &FrameQueue, staged: &std_mpsc::SyncSender<Staged>) {
-        while let Some(job) = queue.next() {
-            let next =
-                match job {
-                    Job::Leave(id) => {
-                        self.users.remove(&id);
-                        Staged::Leave(id)
-                    }
-                    Job::Frame(user) => {
-                        let Some(frame) = user.take() else { continue };
-                        let sequence = frame.header.sequence;
-                        let decoded = std::panic::catch_unwind(AssertUnwindSafe(|| {
-                            self.decode(&user, frame)
-                        }))
-                        .unwrap_or_else(|_| {
-                            tracing::error!(user = user.id, sequence, "decoding a frame panicked");
-                            self.users.remove(&user.id);
-                            Err((
-                                ErrorCode::Internal,
-                                "the server failed to decode this frame".into(),
-                            ))
-                        });
-                        match decoded {
-                            Ok(frame) => Staged::Frame(frame),
-                            Err((code, message)) => Staged::Failed(
-                                user,
-                                RenderOutcome::Failed {
-                                    sequence,
-                                    code,
-                                    message,
-                                },
-                            ),
-                        }
-                    }
-                };
+        while let Some(next) = self.next(queue) {
             if staged.send(next).is_err() {
                 tracing::error!("the render thread has gone; the decode thread stops");
                 return;
             }
+        }
+    }
+
+    /// The next job of `queue`, its frame decoded; `None` once the queue is closed and drained.
+    fn next(&mut self, queue: &FrameQueue) -> Option<Staged> {
+        loop {
+            let job = queue.next()?;
+            let user = match job {
+                Job::Leave(id) => {
+                    self.users.remove(&id);
+                    return Some(Staged::Leave(id));
+                }
+                Job::Frame(user) => user,
+            };
+            // A slot emptied since its job was queued: nothing to do.
+            let Some(frame) = user.take() else { continue };
+            let sequence = frame.header.sequence;
+            let decoded = std::panic::catch_unwind(AssertUnwindSafe(|| self.decode(&user, frame)))
+                .unwrap_or_else(|_| {
+                    tracing::error!(user = user.id, sequence, "decoding a frame panicked");
+                    self.users.remove(&user.id);
+                    Err((
+                        ErrorCode::Internal,
+                        "the server failed to decode this frame".into(),
+                    ))
+                });
+            return Some(match decoded {
+                Ok(frame) => Staged::Frame(frame),
+                Err((code, message)) => Staged::Failed(
+                    user,
+                    RenderOutcome::Failed {
+                        sequence,
+                        code,
+                        message,
+                    },
+                ),
+            });
         }
     }
 
@@ -405,12 +462,8 @@ impl RenderLoop {
         }
     }
 
-    fn run(
-        mut self,
-        staged: &std_mpsc::Receiver<Staged>,
-        spare: &std_mpsc::Sender<(UserId, Vec<u8>)>,
-    ) {
-        while let Ok(next) = staged.recv() {
+    fn run(mut self, mut feed: Feed, spare: &std_mpsc::Sender<(UserId, Vec<u8>)>) {
+        while let Some(next) = feed.next() {
             match next {
                 Staged::Leave(id) => {
                     self.users.remove(&id);

@@ -61,11 +61,14 @@ pub async fn run_with_state(
 
     let metrics = state.metrics.clone();
     let clock = Arc::clone(&state.clock);
-    let started =
-        tokio::task::spawn_blocking(move || RenderService::start(worlds, metrics, clock)).await;
+    let decode_ahead = state.config.decode_ahead;
+    let started = tokio::task::spawn_blocking(move || {
+        RenderService::start(worlds, metrics, clock, decode_ahead)
+    })
+    .await;
     let service = match started {
         Ok(Ok((service, device))) => {
-            tracing::info!(adapter = %device.adapter, backend = %device.backend, kind = %device.device_type, "render device ready");
+            tracing::info!(adapter = %device.adapter, backend = %device.backend, kind = %device.device_type, decode_ahead = device.decode_ahead, "render device ready");
             // Only this function sets it, once.
             if state.render.set((service.queue(), device)).is_err() {
                 tracing::error!("render device was already set");

@@ -15,8 +15,8 @@ use std::time::{Duration, Instant};
 use axum::body::Bytes;
 use mrdome_protocol::{
     CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, EnvironmentFrame,
-    ErrorCode, ErrorMessage, Flashlight, Hello, KeySettings, OutputFormat, PROTOCOL_VERSION, Phase,
-    PixelFormat, Pose, RenderedFrameHeader, ServerMessage, Welcome,
+    ErrorCode, ErrorMessage, Flashlight, Hello, KeySettings, OutputFormat, Phase, PixelFormat,
+    Pose, RenderedFrameHeader, Role, ServerMessage, Welcome,
 };
 use tokio::sync::mpsc;
 use tracing::Instrument;
@@ -143,6 +143,7 @@ struct Joined<B: ?Sized> {
     hello: Hello,
     /// The world of the session the hello named.
     world: Arc<World>,
+    role: Role,
     keyer: Keyer,
     backend: Arc<B>,
     permit: tokio::sync::OwnedSemaphorePermit,
@@ -157,32 +158,40 @@ where
     let Joined {
         hello,
         world,
+        role,
         keyer,
         backend,
         permit,
     } = joined;
+    let version = hello.protocol_version;
     let (outcomes_tx, outcomes_rx) = mpsc::channel(OUTCOME_CAPACITY);
     let frames = UserFrames::new(id, world.index, outcomes_tx);
+    let info = UserInfo {
+        name: hello.user_name.clone(),
+        session: hello.session.clone(),
+        role,
+        key_color: hello.key_color,
+        key_params: *keyer.params(),
+        pose: None,
+    };
+    if let Err(conflict) = world.join(id, info) {
+        let code = ErrorCode::KeyConflict.for_version(version, Phase::Handshake);
+        refuse(&mut socket, code, &conflict.to_string()).await;
+        return;
+    }
     let welcome = ServerMessage::Welcome(Welcome {
-        protocol_version: PROTOCOL_VERSION,
+        protocol_version: version,
         user_id: id,
         session: hello.session.clone(),
         limits: state.config.limits,
         output: hello.output,
+        role: (version >= 2).then_some(role),
     });
     if let Err(err) = send_json(&mut socket, &welcome).await {
         tracing::debug!(cause = %err, "welcome not delivered");
+        world.remove_user(id);
         return;
     }
-    world.add_user(
-        id,
-        UserInfo {
-            name: hello.user_name.clone(),
-            session: hello.session.clone(),
-            key_color: hello.key_color,
-            pose: None,
-        },
-    );
     state.metrics.users_connected.inc();
     tracing::info!("user joined");
 
@@ -191,6 +200,8 @@ where
         socket,
         state: Arc::clone(&state),
         world: Arc::clone(&world),
+        role,
+        version,
         frames,
         backend: Arc::clone(&backend),
         output: hello.output,
@@ -280,18 +291,17 @@ where
             return None;
         }
     };
-    if let Some(expected) = &dome.token {
-        let given = hello.token.as_deref().unwrap_or("");
-        if !constant_time_eq(expected.as_bytes(), given.as_bytes()) {
-            refuse(
-                socket,
-                ErrorCode::Unauthorized,
-                "the join token is missing or wrong",
-            )
-            .await;
-            return None;
-        }
-    }
+    // The token decides the role; a version-1 client, which knows no roles, is a visitor.
+    let Some(role) = dome.role_for(hello.token.as_deref()) else {
+        let msg = "the join token is missing or wrong";
+        refuse(socket, ErrorCode::Unauthorized, msg).await;
+        return None;
+    };
+    let role = if hello.protocol_version < 2 {
+        Role::Visitor
+    } else {
+        role
+    };
     let Some(backend) = render() else {
         let msg = "the renderer is still starting; try again shortly";
         refuse(socket, ErrorCode::Internal, msg).await;
@@ -308,6 +318,7 @@ where
     Some(Joined {
         hello,
         world,
+        role,
         keyer,
         backend,
         permit,
@@ -320,6 +331,10 @@ struct Session<T, B: ?Sized> {
     state: Arc<ServerState>,
     /// The world of this user's dome session: its lights, people and environment.
     world: Arc<World>,
+    /// What the user may do, from their join token.
+    role: Role,
+    /// The protocol version the client speaks: errors are sent in its vocabulary.
+    version: u16,
     frames: Arc<UserFrames>,
     backend: Arc<B>,
     output: OutputFormat,
@@ -405,6 +420,12 @@ where
                 return self.send_error(ErrorMessage::for_frame(&err, &bytes)).await;
             }
         };
+        if !self.role.sends_camera() {
+            let message = format!("a {} sends no camera frames", self.role);
+            let error =
+                ErrorMessage::recoverable(ErrorCode::Forbidden, message, Some(header.sequence));
+            return self.send_error(error).await;
+        }
         if !self.bucket.take(received_at) {
             self.state.metrics.dropped(DropReason::RateLimited);
             return Ok(());
@@ -438,6 +459,10 @@ where
                 return self.send_error(error).await.map(|()| Step::Continue);
             }
         };
+        if let Some(refusal) = self.forbidden(&message) {
+            let error = ErrorMessage::recoverable(ErrorCode::Forbidden, refusal, None);
+            return self.send_error(error).await.map(|()| Step::Continue);
+        }
         match message {
             ClientMessage::Pose { pose, .. } => self.moved(pose),
             ClientMessage::SetOutput { output } => {
@@ -469,6 +494,15 @@ where
                 let color = update.key_color.unwrap_or(self.keyer.color());
                 match Keyer::new(color, params) {
                     Ok(keyer) => {
+                        if let Err(conflict) = self.world.set_key(self.id, color, params) {
+                            let error = ErrorMessage::recoverable(
+                                ErrorCode::KeyConflict,
+                                format!("the key is unchanged: {conflict}"),
+                                None,
+                            );
+                            self.send_error(error).await?;
+                            return Ok(Step::Continue);
+                        }
                         self.keyer = keyer;
                         self.calibrated = false;
                         self.send_key().await?;
@@ -539,6 +573,15 @@ where
                 return self.send_error(error).await;
             }
         };
+        if !self.role.sends_environment() {
+            let message = format!(
+                "a {} may not send environment captures: they come from the session's capture \
+                 clients",
+                self.role
+            );
+            let error = ErrorMessage::recoverable(ErrorCode::Forbidden, message, None);
+            return self.send_error(error).await;
+        }
         let Some(projection) = self.world.projection() else {
             let message = "this scene has no environment light to update: give it an \
                            `environment` block";
@@ -672,9 +715,8 @@ where
         }
     }
 
-    /// Records the key now in force and tells the client.
+    /// Tells the client the key now in force (the world already has it).
     async fn send_key(&mut self) -> Result<(), SessionError> {
-        self.world.set_key_color(self.id, self.keyer.color());
         let p = self.keyer.params();
         let key = KeySettings {
             key_color: self.keyer.color(),
@@ -721,6 +763,12 @@ where
         .await;
         match joined {
             Ok(Ok(keyer)) => {
+                if let Err(conflict) = self.world.set_key(self.id, keyer.color(), *keyer.params()) {
+                    let message = format!("calibration found a key too near another's: {conflict}");
+                    let error =
+                        ErrorMessage::recoverable(ErrorCode::KeyConflict, message, Some(sequence));
+                    return self.send_error(error).await;
+                }
                 tracing::info!(key = %keyer.color(), "key calibrated");
                 self.keyer = keyer;
                 self.calibrated = true;
@@ -832,7 +880,33 @@ where
     }
 
     /// Tells the client one of its messages was refused; the session carries on.
-    async fn send_error(&mut self, error: ErrorMessage) -> Result<(), SessionError> {
+    /// Why this user's role may not send `message`, or `None` when it may.
+    fn forbidden(&self, message: &ClientMessage) -> Option<String> {
+        let role = self.role;
+        let allowed = match message {
+            ClientMessage::SetLight { .. } | ClientMessage::RemoveLight { .. } => {
+                role.edits_shared_state()
+            }
+            ClientMessage::Pose { .. }
+            | ClientMessage::SetFlashlight(_)
+            | ClientMessage::Pick { .. }
+            | ClientMessage::CalibrateKey => role.sends_camera(),
+            _ => true,
+        };
+        (!allowed).then(|| {
+            let what = match message {
+                ClientMessage::SetLight { .. } | ClientMessage::RemoveLight { .. } => {
+                    "the session's lights are the operator's to change"
+                }
+                _ => "this role sends no camera, so has no pose, flashlight or key to calibrate",
+            };
+            format!("a {role} may not send {}: {what}", message.kind())
+        })
+    }
+
+    /// Sends `error`, its code as the client's protocol version knows it.
+    async fn send_error(&mut self, mut error: ErrorMessage) -> Result<(), SessionError> {
+        error.code = error.code.for_version(self.version, Phase::Session);
         self.state.metrics.error(error.code);
         tracing::debug!(code = error.code.as_str(), message = %error.message, "refused a message");
         send_json(&mut self.socket, &ServerMessage::Error(error)).await
@@ -942,10 +1016,6 @@ async fn close<T: Transport>(socket: &mut T, code: u16, reason: &str) {
     }
 }
 
-fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -967,12 +1037,5 @@ mod tests {
         let t1 = t0 + Duration::from_secs(3);
         let passed = (0..20).filter(|_| b.take(t1)).count();
         assert!(passed <= 4, "{passed}");
-    }
-
-    #[test]
-    fn token_comparison() {
-        assert!(constant_time_eq(b"abc", b"abc"));
-        assert!(!constant_time_eq(b"abc", b"abd"));
-        assert!(!constant_time_eq(b"abc", b"ab"));
     }
 }

@@ -13,7 +13,7 @@ use mrdome_model::sh::live::Projection;
 use mrdome_protocol::{
     CameraFrameHeader, ClientMessage, ColorTransferUpdate, EnvironmentFrameHeader, ErrorCode,
     ErrorMessage, Flashlight, Hello, Intrinsics, KeyColor, KeyUpdate, LightSpec, OutputFormat,
-    PROTOCOL_VERSION, PixelFormat, Pose, RenderedFrame, RenderedFrameHeader, ServerMessage,
+    PROTOCOL_VERSION, PixelFormat, Pose, RenderedFrame, RenderedFrameHeader, Role, ServerMessage,
     Welcome, close,
 };
 use tokio::task::JoinHandle;
@@ -26,6 +26,7 @@ use crate::state::ServerState;
 use crate::transport::memory::{self, MemoryError, Peer};
 use crate::transport::{CloseFrame, Message};
 use crate::world::{Scenes, World};
+use mrdome_model::chroma_key::palette::DEFAULT_PALETTE;
 
 const W: u32 = 32;
 const H: u32 = 24;
@@ -38,10 +39,26 @@ struct Dome {
     state: Arc<ServerState>,
     clock: ManualClock,
     fake: Arc<FakeBackend>,
+    /// How many users [`Dome::join`] has joined: each takes the next palette colour, so their
+    /// keys never conflict.
+    joined: std::sync::atomic::AtomicUsize,
 }
 
+/// The tokens of the `demo` session's roles (its visitors need none).
+const OPERATOR: &str = "op";
+const DISPLAY: &str = "wall";
+const CAPTURE: &str = "cap";
+
+/// The `demo` session with a token for each role, and a `locked` one only visitors with its
+/// token may join.
 fn config() -> FileConfig {
-    let mut sessions = FileConfig::default().sessions;
+    let demo = SessionConfig {
+        operator_token: Some(OPERATOR.into()),
+        display_token: Some(DISPLAY.into()),
+        capture_token: Some(CAPTURE.into()),
+        ..SessionConfig::named("demo")
+    };
+    let mut sessions = vec![demo];
     sessions.push(SessionConfig {
         token: Some("s3cret".into()),
         ..SessionConfig::named("locked")
@@ -85,6 +102,7 @@ impl Dome {
             state,
             clock,
             fake: FakeBackend::new(),
+            joined: std::sync::atomic::AtomicUsize::new(0),
         }
     }
 
@@ -121,10 +139,25 @@ impl Dome {
         Client { peer, task }
     }
 
-    /// A client that has joined the `demo` session as `name`, frames as raw RGBA8.
+    /// A visitor that has joined the `demo` session as `name`, frames as raw RGBA8, with the
+    /// next colour of the default palette (the first is [`GREEN`]).
     async fn join(&self, name: &str) -> (Client, Welcome) {
+        self.join_with(name, None).await
+    }
+
+    /// [`Dome::join`] with the join `token` (which gives the role).
+    async fn join_as(&self, name: &str, token: &str) -> (Client, Welcome) {
+        self.join_with(name, Some(token)).await
+    }
+
+    async fn join_with(&self, name: &str, token: Option<&str>) -> (Client, Welcome) {
+        let n = self
+            .joined
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let key = DEFAULT_PALETTE[n % DEFAULT_PALETTE.len()];
         let mut client = self.connect();
-        let hello = Hello::new("demo", name, GREEN).with_output(OutputFormat::Rgba8);
+        let mut hello = Hello::new("demo", name, key).with_output(OutputFormat::Rgba8);
+        hello.token = token.map(str::to_owned);
         client.send(&ClientMessage::Hello(hello));
         match client.message().await {
             ServerMessage::Welcome(welcome) => (client, welcome),
@@ -335,10 +368,10 @@ async fn refused(dome: &Dome, hello: Hello) -> (ErrorCode, u16) {
 #[tokio::test(start_paused = true)]
 async fn hellos_are_refused_for_version_session_token_and_name() {
     let dome = Dome::new();
-    let mut v2 = Hello::new("demo", "x", GREEN);
-    v2.protocol_version = 2;
+    let mut v3 = Hello::new("demo", "x", GREEN);
+    v3.protocol_version = PROTOCOL_VERSION + 1;
     assert_eq!(
-        refused(&dome, v2).await,
+        refused(&dome, v3).await,
         (ErrorCode::UnsupportedVersion, close::UNSUPPORTED_VERSION)
     );
     assert_eq!(
@@ -648,7 +681,8 @@ async fn set_output_switches_between_raw_and_jpeg_frames() {
 #[tokio::test(start_paused = true)]
 async fn set_light_and_remove_light_change_the_shared_lights() {
     let dome = Dome::serving(&lamp_room());
-    let (mut ann, _) = dome.join("ann").await;
+    let (mut ann, welcome) = dome.join_as("ann", OPERATOR).await;
+    assert_eq!(welcome.role, Some(Role::Operator));
     let spot: LightSpec = serde_json::from_str(
         r#"{"kind":"spot","id":"spot","position":[0,2,1],"direction":[0,-1,0],"color":[1,1,1],"intensity":3,"beam_degrees":40}"#,
     )
@@ -916,7 +950,7 @@ fn uniform_capture(capture_time_us: u64, radiance: [f32; 3]) -> Vec<u8> {
 #[tokio::test(start_paused = true)]
 async fn environment_captures_are_projected_published_and_rate_limited() {
     let dome = Dome::new();
-    let (mut client, _) = dome.join("ann").await;
+    let (mut client, _) = dome.join_as("ann", CAPTURE).await;
     // A scene without environment light refuses them.
     client.send_binary(uniform_capture(1, [1.0; 3]));
     let error = client.error().await;
@@ -944,7 +978,7 @@ async fn environment_captures_are_projected_published_and_rate_limited() {
             points: None,
         })
     );
-    let (mut client, _) = dome.join("ann").await;
+    let (mut client, _) = dome.join_as("ann", CAPTURE).await;
     client.send_binary(uniform_capture(1_000, [2.0; 3]));
     match client.message().await {
         ServerMessage::Environment {
@@ -1023,8 +1057,13 @@ async fn environment_captures_are_projected_published_and_rate_limited() {
 
 /// Two open sessions, `north` and `south`, each serving `scene` in a world of its own.
 fn two_domes(scene: &Scene) -> Dome {
+    let session = |name: &str| SessionConfig {
+        operator_token: Some(OPERATOR.into()),
+        capture_token: Some(CAPTURE.into()),
+        ..SessionConfig::named(name)
+    };
     let config = FileConfig {
-        sessions: vec![SessionConfig::named("north"), SessionConfig::named("south")],
+        sessions: vec![session("north"), session("south")],
         ..config()
     };
     Dome::with_scene(
@@ -1033,9 +1072,11 @@ fn two_domes(scene: &Scene) -> Dome {
     )
 }
 
-async fn join_session(dome: &Dome, session: &str, name: &str) -> Client {
+async fn join_session(dome: &Dome, session: &str, name: &str, token: &str) -> Client {
     let mut client = dome.connect();
-    let hello = Hello::new(session, name, GREEN).with_output(OutputFormat::Rgba8);
+    let hello = Hello::new(session, name, GREEN)
+        .with_output(OutputFormat::Rgba8)
+        .with_token(token);
     client.send(&ClientMessage::Hello(hello));
     match client.message().await {
         ServerMessage::Welcome(welcome) => assert_eq!(welcome.session, session),
@@ -1047,8 +1088,8 @@ async fn join_session(dome: &Dome, session: &str, name: &str) -> Client {
 #[tokio::test(start_paused = true)]
 async fn nothing_a_user_does_in_one_session_reaches_another() {
     let dome = two_domes(&lamp_room());
-    let mut ann = join_session(&dome, "north", "ann").await;
-    let mut bo = join_session(&dome, "south", "bo").await;
+    let mut ann = join_session(&dome, "north", "ann", OPERATOR).await;
+    let mut bo = join_session(&dome, "south", "bo", OPERATOR).await;
     let (north, south) = (dome.world("north"), dome.world("south"));
 
     // Ann's lights are north's; south keeps the scene's own.
@@ -1059,7 +1100,7 @@ async fn nothing_a_user_does_in_one_session_reaches_another() {
     ann.send(&ClientMessage::SetLight { light: spot });
     assert_eq!(light_ids(&lights(&mut ann).await), ["lamp", "spot"]);
     assert_eq!(light_ids(&south.lights.current()), ["lamp"]);
-    // Bo cannot remove a light that is not in his world.
+    // Bo, south's operator, cannot remove a light that is not in his world.
     bo.send(&ClientMessage::RemoveLight { id: "spot".into() });
     assert_eq!(bo.error().await.code, ErrorCode::BadMessage);
     assert_eq!(light_ids(&north.lights.current()), ["lamp", "spot"]);
@@ -1135,7 +1176,7 @@ async fn environment_captures_light_only_their_own_session() {
     });
     let scene = Scene::from_json_str(&json.to_string(), Path::new(".")).expect("scene");
     let dome = two_domes(&scene);
-    let mut ann = join_session(&dome, "north", "ann").await;
+    let mut ann = join_session(&dome, "north", "ann", CAPTURE).await;
     ann.send_binary(uniform_capture(1_000, [2.0; 3]));
     assert!(matches!(
         ann.message().await,
@@ -1154,4 +1195,157 @@ async fn environment_captures_light_only_their_own_session() {
             .newer_than(&mut south_seen)
             .is_none()
     );
+}
+
+// ---- roles and key colours ----
+
+#[tokio::test(start_paused = true)]
+async fn a_visitors_shared_edits_are_forbidden_and_change_nothing() {
+    let dome = Dome::serving(&lamp_room());
+    let (mut visitor, welcome) = dome.join("ann").await;
+    assert_eq!(
+        (welcome.protocol_version, welcome.role),
+        (PROTOCOL_VERSION, Some(Role::Visitor))
+    );
+    let spot: LightSpec = serde_json::from_str(
+        r#"{"kind":"spot","id":"spot","position":[0,2,1],"direction":[0,-1,0],"color":[1,1,1],"intensity":3,"beam_degrees":40}"#,
+    )
+    .expect("a spot");
+    visitor.send(&ClientMessage::SetLight { light: spot });
+    let error = visitor.error().await;
+    assert_eq!((error.code, error.fatal), (ErrorCode::Forbidden, false));
+    assert!(error.message.contains("set_light"), "{}", error.message);
+    visitor.send(&ClientMessage::RemoveLight { id: "lamp".into() });
+    assert_eq!(visitor.error().await.code, ErrorCode::Forbidden);
+    assert_eq!(light_ids(&dome.world("demo").lights.current()), ["lamp"]);
+    // Environment captures are the capture clients' (and the operator's).
+    visitor.send_binary(uniform_capture(1, [1.0; 3]));
+    assert_eq!(visitor.error().await.code, ErrorCode::Forbidden);
+    // What is the visitor's own still works, and the session goes on.
+    let on: Flashlight = serde_json::from_str(r#"{"on":true}"#).expect("flashlight");
+    visitor.send(&ClientMessage::SetFlashlight(on));
+    assert_eq!(light_ids(&lights(&mut visitor).await), ["lamp"]);
+    visitor.sync(1).await;
+}
+
+#[tokio::test(start_paused = true)]
+async fn displays_and_capture_clients_send_no_camera() {
+    let dome = Dome::new();
+    for (token, role) in [(DISPLAY, Role::Display), (CAPTURE, Role::Capture)] {
+        let (mut client, welcome) = dome.join_as(role.as_str(), token).await;
+        assert_eq!(welcome.role, Some(role));
+        client.send_frame(7, pose());
+        let error = client.error().await;
+        assert_eq!(
+            (error.code, error.sequence, error.fatal),
+            (ErrorCode::Forbidden, Some(7), false)
+        );
+        client.send(&ClientMessage::Pose {
+            pose: pose(),
+            capture_time_us: 0,
+        });
+        assert_eq!(client.error().await.code, ErrorCode::Forbidden);
+        client.sync(1).await;
+    }
+    assert!(
+        dome.fake.submitted().is_empty(),
+        "no frame reached the renderer"
+    );
+    assert!(dome.state.poses().is_empty());
+}
+
+/// A version-1 hello as a version-1 client writes it.
+fn v1_hello(name: &str, key: KeyColor, token: Option<&str>) -> Hello {
+    Hello {
+        protocol_version: 1,
+        token: token.map(str::to_owned),
+        ..Hello::new("demo", name, key).with_output(OutputFormat::Rgba8)
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_version_1_client_joins_as_a_visitor_and_hears_only_version_1_codes() {
+    let dome = Dome::serving(&lamp_room());
+    // Even with the operator's token: version 1 knows no roles.
+    let mut old = dome.connect();
+    old.send(&ClientMessage::Hello(v1_hello(
+        "old",
+        GREEN,
+        Some(OPERATOR),
+    )));
+    let welcome = match old.message().await {
+        ServerMessage::Welcome(welcome) => welcome,
+        other => panic!("expected a welcome, got {other:?}"),
+    };
+    assert_eq!((welcome.protocol_version, welcome.role), (1, None));
+    let json = ServerMessage::Welcome(welcome).to_json();
+    assert!(!json.contains("role"), "a version-1 welcome: {json}");
+    assert_eq!(dome.state.users()[0].1.role, Role::Visitor);
+    // It streams.
+    old.send_frame(1, pose());
+    assert_eq!(old.frame().await.0.sequence, 1);
+    // A shared edit is refused in version 1's words.
+    let spot: LightSpec = serde_json::from_str(
+        r#"{"kind":"spot","id":"spot","position":[0,2,1],"direction":[0,-1,0],"color":[1,1,1],"intensity":3,"beam_degrees":40}"#,
+    )
+    .expect("a spot");
+    old.send(&ClientMessage::SetLight { light: spot });
+    let error = old.error().await;
+    assert_eq!((error.code, error.fatal), (ErrorCode::BadMessage, false));
+    assert_eq!(light_ids(&dome.world("demo").lights.current()), ["lamp"]);
+    // A key conflict in its handshake is a bad_handshake.
+    let mut second = dome.connect();
+    second.send(&ClientMessage::Hello(v1_hello("second", GREEN, None)));
+    let error = second.error().await;
+    assert_eq!((error.code, error.fatal), (ErrorCode::BadHandshake, true));
+    assert_eq!(second.closed().await.code, close::BAD_REQUEST);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_key_colour_near_another_users_is_refused_and_a_distinct_one_joins() {
+    let dome = Dome::new();
+    let (mut ann, _) = dome.join("ann").await; // green
+    let near_green = KeyColor::new(20, 210, 80);
+    let mut bo = dome.connect();
+    bo.send(&ClientMessage::Hello(Hello::new("demo", "bo", near_green)));
+    let error = bo.error().await;
+    assert_eq!((error.code, error.fatal), (ErrorCode::KeyConflict, true));
+    assert!(error.message.contains("ann"), "{}", error.message);
+    // It names the nearest free palette colour: not green, which Ann has.
+    let named = error
+        .message
+        .split("palette is ")
+        .nth(1)
+        .expect("a free colour is named");
+    let free = DEFAULT_PALETTE
+        .iter()
+        .find(|c| named.starts_with(&c.to_string()))
+        .expect("a palette colour");
+    assert_ne!(*free, GREEN);
+    assert_eq!(bo.closed().await.code, close::BAD_REQUEST);
+    assert_eq!(dome.state.users().len(), 1);
+
+    // The colour it named joins.
+    let mut bo = dome.connect();
+    bo.send(&ClientMessage::Hello(Hello::new("demo", "bo", *free)));
+    assert!(matches!(bo.message().await, ServerMessage::Welcome(_)));
+    // set_key is held to it too: Bo may not take Ann's green, and keeps his key.
+    bo.send(&ClientMessage::SetKey(KeyUpdate {
+        key_color: Some(near_green),
+        ..KeyUpdate::default()
+    }));
+    let error = bo.error().await;
+    assert_eq!((error.code, error.fatal), (ErrorCode::KeyConflict, false));
+    let bo_info = dome
+        .state
+        .users()
+        .into_iter()
+        .find(|(_, u)| u.name == "bo")
+        .expect("bo is in")
+        .1;
+    assert_eq!(bo_info.key_color, *free);
+    // A display's key colour counts for nothing.
+    let (_wall, welcome) = dome.join_as("wall", DISPLAY).await;
+    assert_eq!(welcome.role, Some(Role::Display));
+    ann.sync(1).await;
 }

@@ -7,11 +7,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
+use mrdome_model::chroma_key::KeyParams;
+use mrdome_model::chroma_key::palette::{self, DEFAULT_PALETTE};
 use mrdome_model::lights::SceneLights;
 use mrdome_model::raytrace::Picker;
 use mrdome_model::scene::{Keying, Scene, SceneError};
 use mrdome_model::sh::live::{EnvironmentFeed, Projection};
-use mrdome_protocol::{ColorTransferSettings, KeyColor, Picked, Pose};
+use mrdome_protocol::{ColorTransferSettings, KeyColor, Picked, Pose, Role};
 
 use crate::config::Config;
 use crate::frame_slot::UserId;
@@ -22,10 +24,39 @@ use crate::frame_slot::UserId;
 pub struct UserInfo {
     pub name: String,
     pub session: String,
+    pub role: Role,
     /// The key colour in force (the hello's, until `set_key` or `calibrate_key`).
     pub key_color: KeyColor,
+    /// The key settings in force with it: their reach decides which colours it conflicts with.
+    pub key_params: KeyParams,
     /// The pose of the user's latest valid frame or pose update.
     pub pose: Option<Pose>,
+}
+
+/// A key colour within keying distance of another user's in the same session.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{}", self.message())]
+pub struct KeyConflict {
+    pub wanted: KeyColor,
+    /// The user whose key colour it is too near.
+    pub near: String,
+    pub near_color: KeyColor,
+    /// The nearest colour of the session's palette that is free, if any is.
+    pub free: Option<KeyColor>,
+}
+
+impl KeyConflict {
+    fn message(&self) -> String {
+        let suggestion = match self.free {
+            Some(free) => format!("the nearest free colour of the session's palette is {free}"),
+            None => "every colour of the session's palette is taken".to_owned(),
+        };
+        format!(
+            "key colour {} is within keying distance of {}'s {}: each would key out the cloth \
+             the other's light colours; {suggestion}",
+            self.wanted, self.near, self.near_color
+        )
+    }
 }
 
 /// The scene each dome session serves.
@@ -110,12 +141,25 @@ pub struct World {
     pub environment: Arc<EnvironmentFeed>,
     /// How live environment captures are projected; `None` without environment light.
     projection: Option<Projection>,
+    /// The key colours suggested to a user whose colour conflicts.
+    palette: Vec<KeyColor>,
     users: Mutex<BTreeMap<UserId, UserInfo>>,
 }
 
 impl World {
-    /// A world serving `scene`, with no users yet and the scene's own lights.
+    /// A world serving `scene`, with no users yet, the scene's own lights, and the default
+    /// key palette.
     pub fn new(name: &str, index: usize, scene: Arc<Scene>) -> Self {
+        Self::with_palette(name, index, scene, DEFAULT_PALETTE.to_vec())
+    }
+
+    /// [`World::new`] suggesting key colours from `palette`.
+    pub fn with_palette(
+        name: &str,
+        index: usize,
+        scene: Arc<Scene>,
+        palette: Vec<KeyColor>,
+    ) -> Self {
         let environment_lights = scene
             .environment
             .as_ref()
@@ -138,6 +182,7 @@ impl World {
             picker,
             environment: Arc::new(EnvironmentFeed::default()),
             projection: scene.environment.as_ref().map(|e| e.projection),
+            palette,
             scene,
             users: Mutex::new(BTreeMap::new()),
         }
@@ -153,18 +198,77 @@ impl World {
         self.projection
     }
 
-    pub fn add_user(&self, id: UserId, info: UserInfo) {
-        self.users().insert(id, info);
+    /// Adds a user, unless their key colour conflicts with another's (only users who send
+    /// camera frames have key colours that count, and only where the scene keys); the check
+    /// and the insert are one step, so two hellos at once cannot both take one colour.
+    ///
+    /// # Errors
+    /// The [`KeyConflict`], naming the nearest free palette colour.
+    pub fn join(&self, id: UserId, info: UserInfo) -> Result<(), KeyConflict> {
+        let mut users = self.users();
+        if self.keying.enabled && info.role.sends_camera() {
+            self.check_key(&users, id, info.key_color, &info.key_params)?;
+        }
+        users.insert(id, info);
+        Ok(())
+    }
+
+    /// Changes a user's key, unless the new colour conflicts with another user's.
+    ///
+    /// # Errors
+    /// The [`KeyConflict`]; the user's key is unchanged.
+    pub fn set_key(
+        &self,
+        id: UserId,
+        color: KeyColor,
+        params: KeyParams,
+    ) -> Result<(), KeyConflict> {
+        let mut users = self.users();
+        let counts = self.keying.enabled && users.get(&id).is_some_and(|u| u.role.sends_camera());
+        if counts {
+            self.check_key(&users, id, color, &params)?;
+        }
+        if let Some(u) = users.get_mut(&id) {
+            u.key_color = color;
+            u.key_params = params;
+        }
+        Ok(())
+    }
+
+    fn check_key(
+        &self,
+        users: &BTreeMap<UserId, UserInfo>,
+        id: UserId,
+        color: KeyColor,
+        params: &KeyParams,
+    ) -> Result<(), KeyConflict> {
+        let others: Vec<&UserInfo> = users
+            .iter()
+            .filter(|(other, u)| **other != id && u.role.sends_camera())
+            .map(|(_, u)| u)
+            .collect();
+        let Some(near) = others
+            .iter()
+            .filter(|u| palette::within_reach(color, params, u.key_color, &u.key_params))
+            .min_by(|a, b| {
+                let d = |u: &UserInfo| palette::key_distance(color, u.key_color);
+                d(a).total_cmp(&d(b))
+            })
+        else {
+            return Ok(());
+        };
+        let taken: Vec<(KeyColor, KeyParams)> =
+            others.iter().map(|u| (u.key_color, u.key_params)).collect();
+        Err(KeyConflict {
+            wanted: color,
+            near: near.name.clone(),
+            near_color: near.key_color,
+            free: palette::nearest_free(color, params, &self.palette, &taken),
+        })
     }
 
     pub fn remove_user(&self, id: UserId) {
         self.users().remove(&id);
-    }
-
-    pub fn set_key_color(&self, id: UserId, key_color: KeyColor) {
-        if let Some(u) = self.users().get_mut(&id) {
-            u.key_color = key_color;
-        }
     }
 
     pub fn set_pose(&self, id: UserId, pose: Pose) {
@@ -215,7 +319,16 @@ impl Worlds {
                 let scene = scenes
                     .of(&session.name)
                     .ok_or_else(|| format!("no scene for session {:?}", session.name))?;
-                Ok(Arc::new(World::new(&session.name, index, scene)))
+                let palette = session
+                    .palette
+                    .clone()
+                    .unwrap_or_else(|| DEFAULT_PALETTE.to_vec());
+                Ok(Arc::new(World::with_palette(
+                    &session.name,
+                    index,
+                    scene,
+                    palette,
+                )))
             })
             .collect::<Result<_, String>>()?;
         Ok(Self { list })
@@ -263,9 +376,83 @@ mod tests {
         UserInfo {
             name: name.into(),
             session: session.into(),
+            role: Role::Visitor,
             key_color: KeyColor::new(0, 200, 60),
+            key_params: KeyParams::default(),
             pose: None,
         }
+    }
+
+    fn keyed(name: &str, role: Role, key_color: KeyColor) -> UserInfo {
+        UserInfo {
+            role,
+            key_color,
+            ..info(name, "north")
+        }
+    }
+
+    #[test]
+    fn a_key_colour_near_another_users_is_refused_with_the_nearest_free_one() {
+        let world = World::new("north", 0, scene("ice"));
+        let green = KeyColor::new(0, 200, 60);
+        let magenta = KeyColor::new(210, 0, 190);
+        world
+            .join(1, keyed("ann", Role::Visitor, green))
+            .expect("the first joins");
+        let conflict = world
+            .join(2, keyed("bo", Role::Visitor, KeyColor::new(20, 210, 80)))
+            .expect_err("a near green conflicts");
+        assert_eq!(
+            (conflict.near.as_str(), conflict.near_color),
+            ("ann", green)
+        );
+        let free = conflict.free.expect("the palette has free colours");
+        assert!(free != green && DEFAULT_PALETTE.contains(&free));
+        assert!(
+            conflict.to_string().contains(&free.to_string()),
+            "{conflict}"
+        );
+        assert_eq!(world.user_list().len(), 1, "a refused user is not added");
+        world
+            .join(2, keyed("bo", Role::Visitor, magenta))
+            .expect("a distinct colour joins");
+
+        // A display or capture client sends no camera: its key colour does not count.
+        world
+            .join(3, keyed("wall", Role::Display, green))
+            .expect("displays key nothing");
+        // set_key is held to the same rule, and a refused change leaves the key as it was.
+        let err = world
+            .set_key(2, green, KeyParams::default())
+            .expect_err("Bo may not take Ann's green");
+        assert_eq!(err.near, "ann");
+        let bo = world
+            .user_list()
+            .into_iter()
+            .find(|(id, _)| *id == 2)
+            .expect("bo")
+            .1;
+        assert_eq!(bo.key_color, magenta);
+        world
+            .set_key(2, KeyColor::new(0, 80, 255), KeyParams::default())
+            .expect("blue is free");
+        // Ann may change her own key to a near shade: only others count.
+        world
+            .set_key(1, KeyColor::new(20, 210, 80), KeyParams::default())
+            .expect("her own shade");
+    }
+
+    #[test]
+    fn a_full_palette_says_so() {
+        let world = World::with_palette("north", 0, scene("ice"), DEFAULT_PALETTE[..1].to_vec());
+        world
+            .join(1, keyed("ann", Role::Visitor, DEFAULT_PALETTE[0]))
+            .expect("joins");
+        let conflict = world
+            .join(2, keyed("bo", Role::Operator, DEFAULT_PALETTE[0]))
+            .expect_err("the same colour");
+        assert_eq!(conflict.free, None);
+        assert!(conflict.to_string().contains("every colour"), "{conflict}");
     }
 
     #[test]
@@ -288,8 +475,8 @@ mod tests {
         assert!(!Arc::ptr_eq(&north.lights, &south.lights));
         assert!(!Arc::ptr_eq(&north.environment, &south.environment));
 
-        north.add_user(1, info("ann", "north"));
-        south.add_user(2, info("bo", "south"));
+        north.join(1, info("ann", "north")).expect("joins");
+        south.join(2, info("bo", "south")).expect("joins");
         let pose = Pose {
             position: [1.0, 1.6, 0.0],
             orientation: [0.0, 0.0, 0.0, 1.0],

@@ -129,12 +129,46 @@ pub async fn handled(client: &mut mrdome_protocol::Client, nonce: u64) {
     }
 }
 
-/// Joins the `demo` session of `server` as `name` with key colour `key`, frames returned as raw
-/// RGBA8 (the tests read pixels).
+/// The `demo` session's operator token in [`roles_config`].
+pub const OPERATOR_TOKEN: &str = "operator-token";
+/// The `demo` session's capture token in [`roles_config`].
+pub const CAPTURE_TOKEN: &str = "capture-token";
+
+/// The default configuration, with a token for the `demo` session's operator and capture
+/// roles (its visitors need none).
+pub fn roles_config() -> Config {
+    let mut file = mrdome_server::config::FileConfig::default();
+    file.sessions[0].operator_token = Some(OPERATOR_TOKEN.into());
+    file.sessions[0].capture_token = Some(CAPTURE_TOKEN.into());
+    file.validate().expect("valid config")
+}
+
+/// Joins the `demo` session of `server` as visitor `name` with key colour `key`, frames
+/// returned as raw RGBA8 (the tests read pixels).
 pub async fn join(server: &RunningServer, name: &str, key: [u8; 3]) -> mrdome_protocol::Client {
-    let [r, g, b] = key;
-    let hello = mrdome_protocol::Hello::new("demo", name, mrdome_protocol::KeyColor::new(r, g, b))
-        .with_output(mrdome_protocol::OutputFormat::Rgba8);
+    join_with(server, name, key, None).await
+}
+
+/// [`join`] with the join `token`, which gives the role.
+pub async fn join_as(
+    server: &RunningServer,
+    name: &str,
+    key: [u8; 3],
+    token: &str,
+) -> mrdome_protocol::Client {
+    join_with(server, name, key, Some(token)).await
+}
+
+async fn join_with(
+    server: &RunningServer,
+    name: &str,
+    [r, g, b]: [u8; 3],
+    token: Option<&str>,
+) -> mrdome_protocol::Client {
+    let mut hello =
+        mrdome_protocol::Hello::new("demo", name, mrdome_protocol::KeyColor::new(r, g, b))
+            .with_output(mrdome_protocol::OutputFormat::Rgba8);
+    hello.token = token.map(str::to_owned);
     mrdome_protocol::Client::connect(&server.ws_url(), hello)
         .await
         .expect("join")

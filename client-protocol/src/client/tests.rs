@@ -13,8 +13,9 @@ use tokio_tungstenite::{WebSocketStream, accept_async};
 use super::*;
 use crate::error::close;
 use crate::frame::{CameraFrame, PixelFormat};
-use crate::messages::{ErrorMessage, KeyColor, Limits, OutputFormat};
+use crate::messages::{ErrorMessage, KeyColor, Limits, OutputFormat, Role};
 use crate::pose::{Intrinsics, Pose};
+use crate::version::PROTOCOL_VERSION;
 
 type ServerSocket = WebSocketStream<TcpStream>;
 
@@ -74,6 +75,7 @@ fn welcome_for(hello: &Hello, protocol_version: u16) -> ServerMessage {
         session: hello.session.clone(),
         limits: Limits::default(),
         output: hello.output,
+        role: (protocol_version >= 2).then_some(Role::Visitor),
     })
 }
 

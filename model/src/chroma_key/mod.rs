@@ -13,6 +13,7 @@
 pub mod calibrate;
 pub mod data;
 pub mod matte;
+pub mod palette;
 pub mod params;
 pub mod quality;
 pub mod synth;

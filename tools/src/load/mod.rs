@@ -125,7 +125,7 @@ fn plans(args: &LoadArgs) -> anyhow::Result<(String, String, Option<String>, Vec
                 fps: args.fps,
                 size: args.size,
                 seed: args.seed + i as u64,
-                key_color: default_key(),
+                key_color: default_key(i),
                 output: OutputFormat::default(),
                 quality: args.quality,
                 path: None,
@@ -145,7 +145,7 @@ fn plans(args: &LoadArgs) -> anyhow::Result<(String, String, Option<String>, Vec
         .with_context(|| format!("script {} is not valid", path.display()))?;
     anyhow::ensure!(!script.clients.is_empty(), "the script has no clients");
     let mut plans = Vec::new();
-    for c in script.clients {
+    for (index, c) in script.clients.into_iter().enumerate() {
         anyhow::ensure!(
             c.join_s >= 0.0 && c.leave_s > c.join_s && c.leave_s.is_finite(),
             "client {}: need 0 <= join_s < leave_s",
@@ -163,7 +163,7 @@ fn plans(args: &LoadArgs) -> anyhow::Result<(String, String, Option<String>, Vec
             fps: c.fps,
             size: c.size,
             seed: c.seed,
-            key_color: c.key_color,
+            key_color: c.key_color.unwrap_or_else(|| default_key(index)),
             output: c.output,
             quality: args.quality,
             path: c.path,

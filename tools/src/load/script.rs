@@ -41,8 +41,10 @@ pub struct ScriptClient {
     pub size: (u32, u32),
     #[serde(default)]
     pub seed: u64,
-    #[serde(default = "default_key")]
-    pub key_color: KeyColor,
+    /// The cloth's colour in this client's camera; unset, the `i`-th client takes the `i`-th
+    /// colour of the default palette, so that keys do not conflict.
+    #[serde(default)]
+    pub key_color: Option<KeyColor>,
     #[serde(default)]
     pub output: OutputFormat,
     #[serde(default)]
@@ -58,8 +60,11 @@ fn default_fps() -> f64 {
 fn default_size() -> (u32, u32) {
     (640, 480)
 }
-pub(super) fn default_key() -> KeyColor {
-    KeyColor::new(0, 200, 60)
+/// The `i`-th client's key colour where none is given: the default palette's colours in turn
+/// (a session refuses a key colour too near another user's).
+pub(super) fn default_key(i: usize) -> KeyColor {
+    use mrdome_model::chroma_key::palette::DEFAULT_PALETTE;
+    DEFAULT_PALETTE[i % DEFAULT_PALETTE.len()]
 }
 fn size_from_str<'de, D: serde::Deserializer<'de>>(d: D) -> Result<(u32, u32), D::Error> {
     let s = String::deserialize(d)?;
