@@ -30,6 +30,8 @@ pub mod close {
     pub const UNSUPPORTED_VERSION: u16 = 4406;
     /// `handshake_timeout`: no valid hello in time.
     pub const HANDSHAKE_TIMEOUT: u16 = 4408;
+    /// `removed`: the session's operator removed this user.
+    pub const REMOVED: u16 = 4403;
     /// `server_full`: try again later.
     pub const SERVER_FULL: u16 = 4429;
     /// `internal`: the server failed and cannot continue this connection.
@@ -86,6 +88,8 @@ pub enum ErrorCode {
     /// message names the nearest free colour of the session's palette. Since protocol
     /// version 2.
     KeyConflict,
+    /// The session's operator removed this user; close 4403 follows. Since protocol version 2.
+    Removed,
 }
 
 /// Where in a connection's life an error happens, which decides whether it ends the connection.
@@ -99,7 +103,7 @@ pub enum Phase {
 
 impl ErrorCode {
     /// Every code, in documentation order.
-    pub const ALL: [ErrorCode; 20] = [
+    pub const ALL: [ErrorCode; 21] = [
         Self::BadMessage,
         Self::UnknownMessage,
         Self::HandshakeRequired,
@@ -120,6 +124,7 @@ impl ErrorCode {
         Self::ShuttingDown,
         Self::Forbidden,
         Self::KeyConflict,
+        Self::Removed,
     ];
 
     /// The wire string, identical to the serde form.
@@ -145,26 +150,28 @@ impl ErrorCode {
             Self::ShuttingDown => "shutting_down",
             Self::Forbidden => "forbidden",
             Self::KeyConflict => "key_conflict",
+            Self::Removed => "removed",
         }
     }
 
     /// The first protocol version with this code.
     pub fn since_version(self) -> u16 {
         match self {
-            Self::Forbidden | Self::KeyConflict => 2,
+            Self::Forbidden | Self::KeyConflict | Self::Removed => 2,
             _ => 1,
         }
     }
 
     /// This code as a peer speaking `version` knows it: a code newer than the peer becomes the
     /// older code it would have had (`forbidden` a `bad_message`, `key_conflict` a
-    /// `bad_handshake` in the handshake and a `bad_message` after it), with the same fatality.
+    /// `bad_handshake` in the handshake and a `bad_message` after it, `removed` an `internal`).
     pub fn for_version(self, version: u16, phase: Phase) -> Self {
         if version >= self.since_version() {
             return self;
         }
         match (self, phase) {
             (Self::KeyConflict, Phase::Handshake) => Self::BadHandshake,
+            (Self::Removed, _) => Self::Internal,
             _ => Self::BadMessage,
         }
     }
@@ -176,7 +183,7 @@ impl ErrorCode {
     pub fn is_fatal_in(self, phase: Phase) -> bool {
         match phase {
             Phase::Handshake => true,
-            Phase::Session => self == Self::ShuttingDown,
+            Phase::Session => matches!(self, Self::ShuttingDown | Self::Removed),
         }
     }
 
@@ -208,6 +215,7 @@ impl ErrorCode {
             Self::ServerFull => Some(close::SERVER_FULL),
             Self::HandshakeTimeout => Some(close::HANDSHAKE_TIMEOUT),
             Self::Internal => Some(close::INTERNAL),
+            Self::Removed => Some(close::REMOVED),
             Self::ShuttingDown => Some(close::GOING_AWAY),
             Self::BadHeader
             | Self::FrameTooLarge
@@ -287,7 +295,10 @@ mod tests {
             for phase in [Phase::Handshake, Phase::Session] {
                 let old = code.for_version(1, phase);
                 assert_eq!(old.since_version(), 1, "{code} -> {old}");
-                assert_eq!(old.is_fatal_in(phase), code.is_fatal_in(phase));
+                // `removed` is sent fatal, as `internal` can be after the welcome.
+                if code != ErrorCode::Removed {
+                    assert_eq!(old.is_fatal_in(phase), code.is_fatal_in(phase));
+                }
                 assert_eq!(code.for_version(2, phase), code);
                 if code.since_version() == 1 {
                     assert_eq!(old, code);
@@ -309,12 +320,12 @@ mod tests {
     }
 
     #[test]
-    fn only_shutdown_is_fatal_after_the_handshake() {
+    fn only_shutdown_and_removal_are_fatal_after_the_handshake() {
         for code in ErrorCode::ALL {
             assert!(code.is_fatal_in(Phase::Handshake));
             assert_eq!(
                 code.is_fatal_in(Phase::Session),
-                code == ErrorCode::ShuttingDown
+                matches!(code, ErrorCode::ShuttingDown | ErrorCode::Removed)
             );
         }
     }

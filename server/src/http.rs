@@ -24,7 +24,8 @@ pub fn app(state: Arc<ServerState>) -> Router {
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
-        .with_state(state)
+        .with_state(Arc::clone(&state))
+        .merge(crate::api::router(state))
 }
 
 async fn ws(State(state): State<Arc<ServerState>>, upgrade: WebSocketUpgrade) -> Response {

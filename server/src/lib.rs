@@ -13,6 +13,7 @@
 //! May depend on: the protocol, the models (`mrdome-model`) and the renderer (`mrdome-render`).
 //! May not depend on: the tools (`mrdome`: the CLI, benchmarks, load generator and plots).
 
+pub mod api;
 pub mod backend;
 pub mod clock;
 pub mod config;
@@ -26,5 +27,6 @@ pub mod session;
 #[cfg(test)]
 mod session_tests;
 pub mod state;
+pub mod tokens;
 pub mod transport;
 pub mod world;

@@ -26,8 +26,9 @@ use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::frame_slot::{RenderOutcome, RenderedRgba};
 use crate::metrics::DropReason;
 use crate::state::ServerState;
+use crate::tokens::Tokens;
 use crate::transport::{CloseFrame, Message, Transport};
-use crate::world::{UserInfo, World};
+use crate::world::{UserInfo, UserStats, World};
 use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::lights::SceneLights;
@@ -78,6 +79,8 @@ pub enum Ended {
     Left,
     /// The server is stopping.
     ShuttingDown,
+    /// The session's operator removed the user.
+    Removed,
     /// The session could not go on.
     Failed(SessionError),
 }
@@ -88,6 +91,7 @@ impl fmt::Display for Ended {
             Ended::Closed => f.write_str("connection closed"),
             Ended::Left => f.write_str("client said bye"),
             Ended::ShuttingDown => f.write_str("server shutting down"),
+            Ended::Removed => f.write_str("removed by the operator"),
             Ended::Failed(err) => write!(f, "{err}"),
         }
     }
@@ -164,6 +168,7 @@ where
         permit,
     } = joined;
     let version = hello.protocol_version;
+    let removal = Arc::new(tokio::sync::Notify::new());
     let (outcomes_tx, outcomes_rx) = mpsc::channel(OUTCOME_CAPACITY);
     let frames = UserFrames::new(id, world.index, outcomes_tx);
     let info = UserInfo {
@@ -173,6 +178,8 @@ where
         key_color: hello.key_color,
         key_params: *keyer.params(),
         pose: None,
+        stats: UserStats::default(),
+        removal: Arc::clone(&removal),
     };
     if let Err(conflict) = world.join(id, info) {
         let code = ErrorCode::KeyConflict.for_version(version, Phase::Handshake);
@@ -216,7 +223,7 @@ where
         pose: None,
         flashlight: None,
     };
-    let ended = session.serve(outcomes_rx).await;
+    let ended = session.serve(outcomes_rx, &removal).await;
     if let Ended::Failed(err) = &ended
         && !matches!(err, SessionError::Connection(_))
     {
@@ -291,8 +298,21 @@ where
             return None;
         }
     };
-    // The token decides the role; a version-1 client, which knows no roles, is a visitor.
-    let Some(role) = dome.role_for(hello.token.as_deref()) else {
+    // The token decides the role; a version-1 client, which knows no roles, is a visitor. A
+    // token an operator minted admits one visitor, once, before it expires; once used, it is
+    // worth what no token is (a visitor in an open session, nothing in a locked one).
+    let token = hello.token.as_deref();
+    let role = match token.filter(|t| Tokens::is_minted(t)) {
+        Some(minted) => match state.tokens.redeem(&dome.name, minted, state.clock.now()) {
+            Ok(()) => Some(Role::Visitor),
+            Err(reason) => {
+                tracing::info!(%reason, "a minted token was refused");
+                dome.role_for(None)
+            }
+        },
+        None => dome.role_for(token),
+    };
+    let Some(role) = role else {
         let msg = "the join token is missing or wrong";
         refuse(socket, ErrorCode::Unauthorized, msg).await;
         return None;
@@ -367,12 +387,25 @@ where
     B: RenderBackend + ?Sized,
 {
     /// The session's main loop; returns why it ended.
-    async fn serve(&mut self, mut outcomes: mpsc::Receiver<RenderOutcome>) -> Ended {
+    async fn serve(
+        &mut self,
+        mut outcomes: mpsc::Receiver<RenderOutcome>,
+        removal: &tokio::sync::Notify,
+    ) -> Ended {
         loop {
             tokio::select! {
                 () = self.state.stop.cancelled() => {
                     close(&mut self.socket, mrdome_protocol::close::GOING_AWAY, "server shutting down").await;
                     return Ended::ShuttingDown;
+                }
+                () = removal.notified() => {
+                    let code = ErrorCode::Removed.for_version(self.version, Phase::Session);
+                    let error = ErrorMessage::fatal(code, "the session's operator removed you");
+                    self.state.metrics.error(code);
+                    if send_json(&mut self.socket, &ServerMessage::Error(error)).await.is_ok() {
+                        close(&mut self.socket, mrdome_protocol::close::REMOVED, "removed").await;
+                    }
+                    return Ended::Removed;
                 }
                 message = self.socket.recv() => {
                     let message = match message {
@@ -807,9 +840,13 @@ where
                     .await
                     .map_err(SessionError::connection);
                 let metrics = &self.state.metrics;
+                let total = clock.since(message.received_at);
                 metrics.stage("send", clock.since(sent));
-                metrics.stage("total", clock.since(message.received_at));
+                metrics.stage("total", total);
                 metrics.frames_sent.inc();
+                if result.is_ok() {
+                    self.world.record_sent(self.id, clock.now(), total);
+                }
                 result
             }
         }

@@ -1349,3 +1349,295 @@ async fn a_key_colour_near_another_users_is_refused_and_a_distinct_one_joins() {
     assert_eq!(welcome.role, Some(Role::Display));
     ann.sync(1).await;
 }
+
+// ---- the operator API ----
+
+/// An operator API request to `dome` as `method path` with the bearer `token` and JSON `body`;
+/// the status and the JSON answer (`Null` for an empty one).
+async fn api(
+    dome: &Dome,
+    method: &str,
+    path: &str,
+    token: Option<&str>,
+    body: &str,
+) -> (u16, serde_json::Value) {
+    use tower::ServiceExt;
+    let mut request = axum::http::Request::builder().method(method).uri(path);
+    if let Some(token) = token {
+        request = request.header("authorization", format!("Bearer {token}"));
+    }
+    if !body.is_empty() {
+        request = request.header("content-type", "application/json");
+    }
+    let request = request
+        .body(axum::body::Body::from(body.to_owned()))
+        .expect("a request");
+    let response = crate::http::app(Arc::clone(&dome.state))
+        .oneshot(request)
+        .await
+        .expect("the router answers");
+    let status = response.status().as_u16();
+    let bytes = axum::body::to_bytes(response.into_body(), 1 << 20)
+        .await
+        .expect("a body");
+    let json = if bytes.is_empty() {
+        serde_json::Value::Null
+    } else {
+        serde_json::from_slice(&bytes).unwrap_or_else(|_| {
+            serde_json::Value::String(String::from_utf8_lossy(&bytes).into_owned())
+        })
+    };
+    (status, json)
+}
+
+/// The error code of an API refusal, checking that its body is the JSON error.
+fn api_error(answer: &(u16, serde_json::Value)) -> (u16, &str) {
+    let code = answer.1["error"]["code"]
+        .as_str()
+        .unwrap_or_else(|| panic!("a JSON error body, got {}", answer.1));
+    assert!(answer.1["error"]["message"].is_string(), "{}", answer.1);
+    (answer.0, code)
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_openapi_document_lists_every_route_and_every_route_is_served() {
+    let document = crate::api::openapi();
+    let json = serde_json::to_value(&document).expect("serialises");
+    let mut listed: Vec<String> = Vec::new();
+    for (path, item) in json["paths"].as_object().expect("paths") {
+        for method in item.as_object().expect("an item").keys() {
+            listed.push(format!("{} {path}", method.to_uppercase()));
+        }
+    }
+    listed.sort();
+    let expected = [
+        "DELETE /api/v1/sessions/{session}/users/{id}",
+        "GET /api/v1/openapi.json",
+        "GET /api/v1/sessions",
+        "GET /api/v1/sessions/{session}/lights",
+        "GET /api/v1/sessions/{session}/users",
+        "POST /api/v1/sessions/{session}/tokens",
+    ];
+    assert_eq!(listed, expected);
+    assert!(json["components"]["securitySchemes"]["operator_token"].is_object());
+    // Each listed route is routed: with no token it is refused by the API (401), never
+    // unknown to the router (404 with no JSON body) or to the method (405).
+    let dome = Dome::new();
+    for route in &listed {
+        let (method, path) = route.split_once(' ').expect("method and path");
+        let path = path.replace("{session}", "demo").replace("{id}", "1");
+        let answer = api(&dome, method, &path, None, "").await;
+        if path.ends_with("openapi.json") {
+            assert_eq!(answer.0, 200);
+            assert_eq!(answer.1, json, "the served document is the generated one");
+        } else {
+            assert_eq!(api_error(&answer), (401, "unauthorized"), "{route}");
+        }
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_api_refuses_bad_requests_with_a_json_error_and_changes_nothing() {
+    let dome = Dome::serving(&lamp_room());
+    let before = dome.world("demo").lights.current();
+    // No token, a wrong token, a visitor's idea of a token.
+    for token in [None, Some("wrong"), Some("s3cret")] {
+        let answer = api(&dome, "GET", "/api/v1/sessions/demo/lights", token, "").await;
+        assert_eq!(api_error(&answer), (401, "unauthorized"), "{token:?}");
+    }
+    // An unknown session, to a caller who operates another.
+    let answer = api(
+        &dome,
+        "GET",
+        "/api/v1/sessions/nowhere/users",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(api_error(&answer), (404, "unknown_session"));
+    // A session's operator token does not reach another session.
+    let answer = api(
+        &dome,
+        "GET",
+        "/api/v1/sessions/locked/users",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(api_error(&answer), (401, "unauthorized"));
+    // Malformed JSON, an unknown field, a bad lifetime, an oversized body.
+    let mint = "/api/v1/sessions/demo/tokens";
+    for body in ["{", r#"{"ttl":5}"#, r#"{"ttl_s":"soon"}"#] {
+        let answer = api(&dome, "POST", mint, Some(OPERATOR), body).await;
+        assert_eq!(api_error(&answer), (400, "bad_request"), "{body}");
+    }
+    for ttl in ["0", "-5", "1e9"] {
+        let body = format!(r#"{{"ttl_s":{ttl}}}"#);
+        let answer = api(&dome, "POST", mint, Some(OPERATOR), &body).await;
+        assert_eq!(api_error(&answer), (400, "bad_request"), "{body}");
+    }
+    let huge = format!(r#"{{"ttl_s":1{}}}"#, " ".repeat(crate::api::MAX_BODY_BYTES));
+    let answer = api(&dome, "POST", mint, Some(OPERATOR), &huge).await;
+    assert_eq!(api_error(&answer), (413, "payload_too_large"));
+    // An unknown user.
+    let answer = api(
+        &dome,
+        "DELETE",
+        "/api/v1/sessions/demo/users/99",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(api_error(&answer), (404, "unknown_user"));
+    assert_eq!(dome.world("demo").lights.current(), before);
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_api_lists_sessions_and_users_and_removes_a_user() {
+    let dome = Dome::serving(&lamp_room());
+    let (mut ann, welcome) = dome.join("ann").await;
+    let (_wall, _) = dome.join_as("wall", DISPLAY).await;
+    ann.send_frame(1, pose());
+    ann.frame().await;
+
+    let (status, sessions) = api(&dome, "GET", "/api/v1/sessions", Some(OPERATOR), "").await;
+    assert_eq!(status, 200);
+    assert_eq!(sessions[0]["name"], "demo");
+    assert_eq!(sessions[0]["scene"], "lamp room");
+    assert_eq!(sessions[0]["users"], 2);
+    assert_eq!(
+        sessions.as_array().map(Vec::len),
+        Some(1),
+        "only the sessions it operates"
+    );
+
+    let (status, users) = api(
+        &dome,
+        "GET",
+        "/api/v1/sessions/demo/users",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(status, 200);
+    let ann_row = &users[0];
+    assert_eq!(ann_row["id"], welcome.user_id);
+    assert_eq!(
+        (ann_row["name"].as_str(), ann_row["role"].as_str()),
+        (Some("ann"), Some("visitor"))
+    );
+    assert_eq!(ann_row["key_color"], GREEN.to_string());
+    assert_eq!(ann_row["frames"], 1);
+    assert_eq!(users[1]["role"], "display");
+
+    let (status, lights) = api(
+        &dome,
+        "GET",
+        "/api/v1/sessions/demo/lights",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(status, 200);
+    assert_eq!(lights["lights"][0]["id"], "lamp");
+
+    let path = format!("/api/v1/sessions/demo/users/{}", welcome.user_id);
+    let (status, _) = api(&dome, "DELETE", &path, Some(OPERATOR), "").await;
+    assert_eq!(status, 204);
+    let error = ann.error().await;
+    assert_eq!((error.code, error.fatal), (ErrorCode::Removed, true));
+    assert_eq!(ann.closed().await.code, close::REMOVED);
+    let names: Vec<String> = dome
+        .state
+        .users()
+        .into_iter()
+        .map(|(_, u)| u.name)
+        .collect();
+    assert_eq!(names, ["wall"]);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_token_minted_for_one_session_opens_no_other() {
+    let dome = Dome::new();
+    let body = r#"{"ttl_s":60}"#;
+    let (status, _) = api(
+        &dome,
+        "POST",
+        "/api/v1/sessions/locked/tokens",
+        Some(OPERATOR),
+        body,
+    )
+    .await;
+    assert_eq!(status, 401, "demo's operator does not operate locked");
+
+    let (status, minted) = api(
+        &dome,
+        "POST",
+        "/api/v1/sessions/demo/tokens",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(status, 201);
+    assert_eq!(minted["expires_in_s"], 900.0);
+    // Minted for demo, it opens nothing in locked.
+    let token = minted["token"].as_str().expect("a token").to_owned();
+    let hello = Hello::new("locked", "kiosk", GREEN).with_token(&token);
+    assert_eq!(
+        refused(&dome, hello).await,
+        (ErrorCode::Unauthorized, close::UNAUTHORIZED)
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_minted_token_for_a_locked_session_works_once_then_not_and_not_after_expiry() {
+    let config = FileConfig {
+        sessions: vec![SessionConfig {
+            token: Some("visitors".into()),
+            operator_token: Some(OPERATOR.into()),
+            ..SessionConfig::named("kiosk")
+        }],
+        ..config()
+    };
+    let dome = Dome::with(config.validate().expect("valid config"));
+    let token = mint_token(&dome, "kiosk", 60).await;
+    let mut kiosk = dome.connect();
+    kiosk.send(&ClientMessage::Hello(
+        Hello::new("kiosk", "visitor-1", GREEN).with_token(&token),
+    ));
+    match kiosk.message().await {
+        ServerMessage::Welcome(welcome) => assert_eq!(welcome.role, Some(Role::Visitor)),
+        other => panic!("expected a welcome, got {other:?}"),
+    }
+    // Used once: refused the second time.
+    let again = Hello::new("kiosk", "visitor-2", DEFAULT_PALETTE[1]).with_token(&token);
+    assert_eq!(
+        refused(&dome, again).await,
+        (ErrorCode::Unauthorized, close::UNAUTHORIZED)
+    );
+    // Expired: refused, on the server's clock.
+    let late = mint_token(&dome, "kiosk", 60).await;
+    dome.clock.advance(Duration::from_secs(61));
+    let hello = Hello::new("kiosk", "visitor-3", DEFAULT_PALETTE[2]).with_token(&late);
+    assert_eq!(
+        refused(&dome, hello).await,
+        (ErrorCode::Unauthorized, close::UNAUTHORIZED)
+    );
+    // One still in time works.
+    let fresh = mint_token(&dome, "kiosk", 60).await;
+    dome.clock.advance(Duration::from_secs(59));
+    let mut ok = dome.connect();
+    ok.send(&ClientMessage::Hello(
+        Hello::new("kiosk", "visitor-4", DEFAULT_PALETTE[3]).with_token(&fresh),
+    ));
+    assert!(matches!(ok.message().await, ServerMessage::Welcome(_)));
+}
+
+/// A visitor token minted by `session`'s operator through the API, valid `ttl_s` seconds.
+async fn mint_token(dome: &Dome, session: &str, ttl_s: u32) -> String {
+    let path = format!("/api/v1/sessions/{session}/tokens");
+    let body = format!(r#"{{"ttl_s":{ttl_s}}}"#);
+    let (status, minted) = api(dome, "POST", &path, Some(OPERATOR), &body).await;
+    assert_eq!(status, 201, "{minted}");
+    minted["token"].as_str().expect("a token").to_owned()
+}

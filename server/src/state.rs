@@ -14,6 +14,7 @@ use crate::config::Config;
 use crate::frame_slot::{FrameQueue, UserId};
 use crate::metrics::Metrics;
 use crate::render_thread::DeviceSummary;
+use crate::tokens::Tokens;
 use crate::world::{Scenes, UserInfo, World, Worlds};
 
 /// State shared by the HTTP handlers and every session.
@@ -27,6 +28,8 @@ pub struct ServerState {
     pub(crate) render: OnceLock<(Arc<FrameQueue>, DeviceSummary)>,
     /// Every session's world; set when serving starts.
     worlds: OnceLock<Worlds>,
+    /// The visitor tokens operators mint, signed with a key drawn at start-up.
+    pub tokens: Tokens,
     pub user_permits: Arc<Semaphore>,
     next_user: AtomicU64,
     /// Cancelled when the server begins to shut down.
@@ -44,6 +47,7 @@ impl ServerState {
 
     /// State whose sessions and render thread read `clock`.
     pub fn with_clock(config: Config, metrics: Metrics, clock: Arc<dyn Clock>) -> Arc<Self> {
+        let tokens = Tokens::new(clock.now());
         Arc::new(Self {
             user_permits: Arc::new(Semaphore::new(config.max_users)),
             config,
@@ -51,6 +55,7 @@ impl ServerState {
             clock,
             render: OnceLock::new(),
             worlds: OnceLock::new(),
+            tokens,
             next_user: AtomicU64::new(1),
             stop: CancellationToken::new(),
             sessions: TaskTracker::new(),

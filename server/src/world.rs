@@ -6,6 +6,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::time::{Duration, Instant};
 
 use mrdome_model::chroma_key::KeyParams;
 use mrdome_model::chroma_key::palette::{self, DEFAULT_PALETTE};
@@ -31,6 +32,56 @@ pub struct UserInfo {
     pub key_params: KeyParams,
     /// The pose of the user's latest valid frame or pose update.
     pub pose: Option<Pose>,
+    /// How the user's frames are going.
+    pub stats: UserStats,
+    /// Notified when the session's operator removes the user; their session then ends.
+    pub removal: Arc<tokio::sync::Notify>,
+}
+
+/// A user's rendered frames as the operator sees them: smoothed over the last second or so.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct UserStats {
+    /// Rendered frames sent per second.
+    pub fps: f64,
+    /// Milliseconds from a camera frame's arrival to its rendered frame's send.
+    pub latency_ms: f64,
+    /// Rendered frames sent in all.
+    pub frames: u64,
+    last_sent: Option<Instant>,
+}
+
+impl UserStats {
+    /// Each frame moves the averages this far toward it.
+    const WEIGHT: f64 = 0.2;
+
+    /// Counts a frame sent at `now`, `latency` after its camera frame arrived.
+    pub fn record(&mut self, now: Instant, latency: Duration) {
+        let latency_ms = latency.as_secs_f64() * 1e3;
+        if let Some(last) = self.last_sent {
+            let interval = now.saturating_duration_since(last).as_secs_f64();
+            if interval > 0.0 {
+                let fps = 1.0 / interval;
+                self.fps = if self.frames < 2 {
+                    fps
+                } else {
+                    self.fps + Self::WEIGHT * (fps - self.fps)
+                };
+            }
+            self.latency_ms += Self::WEIGHT * (latency_ms - self.latency_ms);
+        } else {
+            self.latency_ms = latency_ms;
+        }
+        self.frames += 1;
+        self.last_sent = Some(now);
+    }
+
+    /// The fps as of `now`: zero once no frame has gone for two seconds.
+    pub fn fps_at(&self, now: Instant) -> f64 {
+        match self.last_sent {
+            Some(last) if now.saturating_duration_since(last) < Duration::from_secs(2) => self.fps,
+            _ => 0.0,
+        }
+    }
 }
 
 /// A key colour within keying distance of another user's in the same session.
@@ -271,6 +322,25 @@ impl World {
         self.users().remove(&id);
     }
 
+    /// Ends user `id`'s session (they are told `removed`, close 4403); false when no such user
+    /// is in this world.
+    pub fn kick(&self, id: UserId) -> bool {
+        match self.users().get(&id) {
+            Some(u) => {
+                u.removal.notify_one();
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Counts a rendered frame sent to user `id`.
+    pub fn record_sent(&self, id: UserId, now: Instant, latency: Duration) {
+        if let Some(u) = self.users().get_mut(&id) {
+            u.stats.record(now, latency);
+        }
+    }
+
     pub fn set_pose(&self, id: UserId, pose: Pose) {
         if let Some(u) = self.users().get_mut(&id) {
             u.pose = Some(pose);
@@ -355,6 +425,7 @@ impl Worlds {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::clock::Clock;
     use crate::config::{FileConfig, SessionConfig};
     use mrdome_protocol::Intrinsics;
 
@@ -380,6 +451,8 @@ mod tests {
             key_color: KeyColor::new(0, 200, 60),
             key_params: KeyParams::default(),
             pose: None,
+            stats: UserStats::default(),
+            removal: Arc::default(),
         }
     }
 
@@ -440,6 +513,42 @@ mod tests {
         world
             .set_key(1, KeyColor::new(20, 210, 80), KeyParams::default())
             .expect("her own shade");
+    }
+
+    #[test]
+    fn user_stats_follow_the_frames_and_fall_to_zero_when_they_stop() {
+        let t0 = crate::clock::ManualClock::new().now();
+        let mut stats = UserStats::default();
+        for i in 0..20 {
+            stats.record(
+                t0 + Duration::from_millis(50 * i),
+                Duration::from_millis(30),
+            );
+        }
+        let last = t0 + Duration::from_millis(50 * 19);
+        assert!((stats.fps_at(last) - 20.0).abs() < 0.01, "{}", stats.fps);
+        assert!((stats.latency_ms - 30.0).abs() < 0.01);
+        assert_eq!(stats.frames, 20);
+        assert_eq!(stats.fps_at(last + Duration::from_secs(3)), 0.0);
+    }
+
+    #[test]
+    fn a_kicked_user_is_notified_and_an_unknown_one_is_not_found() {
+        let world = World::new("north", 0, scene("ice"));
+        let user = info("ann", "north");
+        let removal = Arc::clone(&user.removal);
+        world.join(1, user).expect("joins");
+        assert!(world.kick(1));
+        assert!(!world.kick(2));
+        // The permit is stored: the session hears it even if it waits only afterwards.
+        let waited = tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+            .expect("runtime")
+            .block_on(async {
+                tokio::time::timeout(Duration::from_secs(1), removal.notified()).await
+            });
+        assert!(waited.is_ok());
     }
 
     #[test]
