@@ -69,6 +69,8 @@ pub struct LoadArgs {
 #[derive(Debug, Clone)]
 pub(crate) struct Plan {
     name: String,
+    /// The session it joins, where not the run's.
+    session: Option<String>,
     join: Duration,
     leave: Duration,
     fps: f64,
@@ -120,6 +122,7 @@ fn plans(args: &LoadArgs) -> anyhow::Result<(String, String, Option<String>, Vec
         let plans = (0..args.clients)
             .map(|i| Plan {
                 name: format!("client-{i}"),
+                session: None,
                 join: Duration::ZERO,
                 leave: Duration::from_secs_f64(args.seconds),
                 fps: args.fps,
@@ -158,6 +161,7 @@ fn plans(args: &LoadArgs) -> anyhow::Result<(String, String, Option<String>, Vec
         );
         plans.push(Plan {
             name: c.name,
+            session: c.session,
             join: Duration::from_secs_f64(c.join_s),
             leave: Duration::from_secs_f64(c.leave_s),
             fps: c.fps,
@@ -186,8 +190,8 @@ async fn run_plans(url: &str, session: &str, token: Option<&str>, plans: Vec<Pla
     let tasks: Vec<_> = plans
         .into_iter()
         .map(|plan| {
-            let (url, session, token) =
-                (url.to_owned(), session.to_owned(), token.map(str::to_owned));
+            let session = plan.session.clone().unwrap_or_else(|| session.to_owned());
+            let (url, token) = (url.to_owned(), token.map(str::to_owned));
             let progress = Arc::clone(&progress);
             tokio::spawn(
                 async move { run_client(&url, &session, token, plan, start, &progress).await },

@@ -41,6 +41,9 @@ pub struct ScriptClient {
     pub size: (u32, u32),
     #[serde(default)]
     pub seed: u64,
+    /// The session this client joins, where not the script's.
+    #[serde(default)]
+    pub session: Option<String>,
     /// The cloth's colour in this client's camera; unset, the `i`-th client takes the `i`-th
     /// colour of the default palette, so that keys do not conflict.
     #[serde(default)]
@@ -164,6 +167,20 @@ mod tests {
         let text = std::fs::read_to_string(path).expect("sample script exists");
         let script: Script = serde_json::from_str(&text).expect("sample script parses");
         assert!(script.clients.len() >= 2);
+    }
+
+    #[test]
+    fn a_client_may_join_a_session_of_its_own() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../deploy/load-two-sessions.json");
+        let text = std::fs::read_to_string(path).expect("sample script exists");
+        let script: Script = serde_json::from_str(&text).expect("sample script parses");
+        let sessions: Vec<&str> = script
+            .clients
+            .iter()
+            .map(|c| c.session.as_deref().unwrap_or(&script.session))
+            .collect();
+        assert_eq!(sessions, ["demo", "demo", "museum", "museum"]);
     }
 
     #[test]
