@@ -277,6 +277,40 @@ impl SceneLights {
             Some(slot) => *slot = light,
             None => next.push(light),
         }
+        self.check(&next)?;
+        state.1 = next;
+        state.0 += 1;
+        Ok(state.1.clone())
+    }
+
+    /// Replaces every light `replaced` picks with `lights`, in their order, and keeps the
+    /// others after them, in one change: how a session restores or rolls back its operator's
+    /// lights while its users' flashlights stay. Returns every light now.
+    ///
+    /// # Errors
+    /// When two of the lights would share an id, or past the limits of [`SceneLights::set`];
+    /// nothing changes then.
+    pub fn replace(
+        &self,
+        lights: Vec<LightSpec>,
+        replaced: impl Fn(&LightSpec) -> bool,
+    ) -> Result<Vec<LightSpec>, String> {
+        let mut state = self.lock();
+        let mut next = lights;
+        next.extend(state.1.iter().filter(|l| !replaced(l)).cloned());
+        let mut ids: Vec<&str> = next.iter().map(LightSpec::id).collect();
+        ids.sort_unstable();
+        if let Some(pair) = ids.windows(2).find(|w| w[0] == w[1]) {
+            return Err(format!("two lights have id {:?}", pair[0]));
+        }
+        self.check(&next)?;
+        state.1 = next;
+        state.0 += 1;
+        Ok(state.1.clone())
+    }
+
+    /// Whether `next`, with the environment's lights, fits the limits.
+    fn check(&self, next: &[LightSpec]) -> Result<(), String> {
         let count = next.len() + self.environment_lights;
         if count > MAX_LIGHTS {
             return Err(format!(
@@ -294,9 +328,7 @@ impl SceneLights {
                 "the lights would need {layers} shadow maps, at most {MAX_SHADOW_LAYERS} fit (a point light or a spot over {WIDEST_SPOT_MAP_DEGREES} degrees takes 6, other lights 1)"
             ));
         }
-        state.1 = next;
-        state.0 += 1;
-        Ok(state.1.clone())
+        Ok(())
     }
 
     /// Removes the light with this id; returns every light now.
@@ -445,6 +477,44 @@ mod tests {
                 .expect_err("17 lights")
                 .contains("at most 16")
         );
+    }
+
+    #[test]
+    fn replacing_some_lights_keeps_the_others_after_them_in_one_change() {
+        let lamp = |id: &str, shadows| LightSpec::Point {
+            id: id.into(),
+            position: [0.0, 2.0, 0.0],
+            color: [1.0; 3],
+            intensity: 1.0,
+            radius: None,
+            shadows,
+            real: false,
+        };
+        let ids =
+            |lights: &[LightSpec]| lights.iter().map(|l| l.id().to_owned()).collect::<Vec<_>>();
+        let lights = SceneLights::new(vec![lamp("a", false), lamp("torch-1", false)], 4);
+        lights.set(lamp("b", false)).expect("b");
+        let mut seen = 0;
+        lights.newer_than(&mut seen);
+        let torch = |l: &LightSpec| !l.id().starts_with("torch-");
+        let now = lights
+            .replace(vec![lamp("c", false), lamp("a", false)], torch)
+            .expect("fits");
+        assert_eq!(ids(&now), ["c", "a", "torch-1"]);
+        assert_eq!(
+            lights.newer_than(&mut seen).map(|l| ids(&l)),
+            Some(ids(&now))
+        );
+        assert!(lights.newer_than(&mut seen).is_none(), "one change");
+        // A kept light's id among the new ones, or lights past the limits, change nothing.
+        let err = lights
+            .replace(vec![lamp("torch-1", false)], torch)
+            .expect_err("two torch-1");
+        assert!(err.contains("\"torch-1\""), "{err}");
+        let cubes = vec![lamp("x", true), lamp("y", true), lamp("z", true)];
+        let err = lights.replace(cubes, torch).expect_err("4 + 18 maps");
+        assert!(err.contains("shadow maps"), "{err}");
+        assert_eq!(ids(&lights.current()), ["c", "a", "torch-1"]);
     }
 
     #[test]
