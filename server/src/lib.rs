@@ -26,5 +26,6 @@ pub mod session;
 #[cfg(test)]
 mod session_tests;
 pub mod state;
+pub mod store;
 pub mod transport;
 pub mod world;
