@@ -1,9 +1,11 @@
 //! End-to-end tests of mrdome, in one binary so they link once. Each starts the server
 //! in-process on port 0 with the demo scene and drives it with the protocol crate's client;
-//! `layers` checks the workspace's structure against `ARCHITECTURE.md`.
+//! `durability` runs the `mrdome` command as a process of its own, to kill it; `layers` checks
+//! the workspace's structure against `ARCHITECTURE.md`.
 
 mod color;
 mod dome;
+mod durability;
 mod environment;
 mod errors;
 mod golden;

@@ -139,6 +139,9 @@ pub struct FileConfig {
     pub limits: Limits,
     /// Whether camera frames are decoded on a thread of their own, one ahead of rendering.
     pub decode_ahead: DecodeAhead,
+    /// The directory of the store that keeps each session's operator edits across restarts
+    /// (`mrdome.sqlite3` in it), relative to the working directory; made when missing.
+    pub data: PathBuf,
     pub sessions: Vec<SessionConfig>,
 }
 
@@ -152,6 +155,7 @@ impl Default for FileConfig {
             shutdown_grace_s: 5.0,
             limits: Limits::default(),
             decode_ahead: DecodeAhead::Auto,
+            data: PathBuf::from("mrdome-data"),
             sessions: vec![SessionConfig::named("demo")],
         }
     }
@@ -184,6 +188,9 @@ pub struct Config {
     pub shutdown_grace: Duration,
     pub limits: Limits,
     pub decode_ahead: DecodeAhead,
+    /// Where the store is: the binary opens it there (`store::Store::open`) and hands it to
+    /// the server.
+    pub data: PathBuf,
     pub sessions: Vec<SessionConfig>,
 }
 
@@ -236,6 +243,9 @@ impl FileConfig {
         if !(l.max_fps.is_finite() && l.max_fps > 0.0 && l.max_fps <= 1000.0) {
             return invalid("limits.max_fps must be in (0, 1000]");
         }
+        if self.data.as_os_str().is_empty() {
+            return invalid("data must name a directory");
+        }
         if self.sessions.is_empty() {
             return invalid("at least one [[sessions]] entry is needed");
         }
@@ -274,6 +284,7 @@ impl FileConfig {
             shutdown_grace,
             limits: self.limits,
             decode_ahead: self.decode_ahead,
+            data: self.data,
             sessions: self.sessions,
         })
     }
@@ -300,6 +311,7 @@ mod tests {
         let c: FileConfig = toml::from_str("").expect("parses");
         let c = c.validate().expect("valid");
         assert_eq!(c.listen.port(), 8080);
+        assert_eq!(c.data, Path::new("mrdome-data"));
         assert!(c.session("demo").is_some());
     }
 
@@ -382,6 +394,8 @@ operator_token = "x""#;
         let c: FileConfig = toml::from_str("max_users = 0").expect("parses");
         assert!(c.validate().is_err());
         let c: FileConfig = toml::from_str("handshake_timeout_s = -1").expect("parses");
+        assert!(c.validate().is_err());
+        let c: FileConfig = toml::from_str("data = \"\"").expect("parses");
         assert!(c.validate().is_err());
         assert!(toml::from_str::<FileConfig>("no_such_key = 1").is_err());
     }

@@ -8,7 +8,8 @@
 //! [`render_thread`] (the only owner of the wgpu device) decodes, renders with `mrdome_render`,
 //! reads back, and hands the RGBA result to the session, which encodes it off the async runtime
 //! and sends it. [`http`] builds the router; [`server::run`] serves it until shutdown. Every
-//! reading of the time goes through the state's [`clock`].
+//! reading of the time goes through the state's [`clock`]. An operator's edits of a session's
+//! lights are committed to the [`store`] before they are answered, and restored at start-up.
 //!
 //! May depend on: the protocol, the models (`mrdome-model`) and the renderer (`mrdome-render`).
 //! May not depend on: the tools (`mrdome`: the CLI, benchmarks, load generator and plots).

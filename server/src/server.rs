@@ -1,6 +1,7 @@
-//! The server's lifetime: [`run`] serves an already-bound listener until a
-//! shutdown future resolves, then tells every session (close 1001), waits for them, and stops the
-//! render thread. Tests bind port 0 and call [`start`] to get the address and a handle.
+//! The server's lifetime: [`run`] restores each session's stored lights, serves an
+//! already-bound listener until a shutdown future resolves, then tells every session (close
+//! 1001), waits for them, and stops the render thread. Tests bind port 0 and call [`start`] to
+//! get the address and a handle.
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -13,29 +14,34 @@ use crate::config::Config;
 use crate::metrics::Metrics;
 use crate::render_thread::RenderService;
 use crate::state::ServerState;
+use crate::store::Store;
 use crate::world::Scenes;
 
 /// Serves `listener` until `shutdown` resolves, then closes every session and stops rendering.
-/// Each configured session serves the scene `scenes` gives it, in a world of its own.
+/// Each configured session serves the scene `scenes` gives it, in a world of its own, with the
+/// operator's lights `store` kept for it; with a store, every operator edit is committed to it
+/// before it is answered.
 ///
 /// The listener answers `/healthz` at once; `/readyz` and `/ws` wait until the device and the
 /// scene are up.
 ///
 /// # Errors
-/// When the render device cannot be started or the listener fails.
+/// When a session's stored state cannot be restored, the render device cannot be started or
+/// the listener fails.
 pub async fn run(
     listener: TcpListener,
     config: Config,
     scenes: impl Into<Scenes>,
+    store: Option<Store>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    run_with_state(
-        listener,
-        ServerState::new(config, Metrics::new()),
-        scenes.into(),
-        shutdown,
-    )
-    .await
+    let state = ServerState::with_store(
+        config,
+        Metrics::new(),
+        Arc::new(SystemClock),
+        store.map(Arc::new),
+    );
+    run_with_state(listener, state, scenes.into(), shutdown).await
 }
 
 /// [`run`] with state the caller made, so it can watch readiness and metrics.
@@ -45,7 +51,11 @@ pub async fn run_with_state(
     scenes: Scenes,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    let worlds = state.serve(&scenes).map_err(anyhow::Error::msg)?;
+    // The store's reads block: off the async runtime.
+    let serving = Arc::clone(&state);
+    let worlds = tokio::task::spawn_blocking(move || serving.serve(&scenes))
+        .await
+        .map_err(|join| anyhow::anyhow!("restoring the sessions panicked: {join}"))??;
     let app = crate::http::app(Arc::clone(&state));
     let stop = state.stop.clone();
     let serve = tokio::spawn(

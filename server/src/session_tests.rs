@@ -22,7 +22,8 @@ use crate::backend::{FakeAnswer, FakeBackend};
 use crate::clock::{Clock, ManualClock};
 use crate::config::{Config, FileConfig, SessionConfig};
 use crate::metrics::{DropReason, Metrics};
-use crate::state::ServerState;
+use crate::state::{ServeError, ServerState};
+use crate::store::{SharedState, Store};
 use crate::transport::memory::{self, MemoryError, Peer};
 use crate::transport::{CloseFrame, Message};
 use crate::world::{Scenes, World};
@@ -96,8 +97,24 @@ impl Dome {
     }
 
     fn unserved_with(config: Config) -> Self {
+        Self::unserved_with_store(config, None)
+    }
+
+    /// The dome serving `scene`, whose sessions' shared state the store in `dir` keeps (and
+    /// has restored, where it kept any).
+    fn stored(scene: &Scene, dir: &Path) -> Self {
+        let store = Store::open(dir).expect("the store opens");
+        let config = config().validate().expect("valid config");
+        let dome = Self::unserved_with_store(config, Some(Arc::new(store)));
+        dome.state
+            .serve(&Scenes::from(Arc::new(scene.clone())))
+            .expect("serves");
+        dome
+    }
+
+    fn unserved_with_store(config: Config, store: Option<Arc<Store>>) -> Self {
         let clock = ManualClock::new();
-        let state = ServerState::with_clock(config, Metrics::new(), Arc::new(clock.clone()));
+        let state = ServerState::with_store(config, Metrics::new(), Arc::new(clock.clone()), store);
         Self {
             state,
             clock,
@@ -1348,4 +1365,224 @@ async fn a_key_colour_near_another_users_is_refused_and_a_distinct_one_joins() {
     let (_wall, welcome) = dome.join_as("wall", DISPLAY).await;
     assert_eq!(welcome.role, Some(Role::Display));
     ann.sync(1).await;
+}
+
+// ---- the store ----
+
+fn spot(id: &str, intensity: f32) -> LightSpec {
+    LightSpec::Spot {
+        id: id.into(),
+        position: [0.0, 2.0, 1.0],
+        direction: [0.0, -1.0, 0.0],
+        color: [1.0; 3],
+        intensity,
+        beam_degrees: 40.0,
+        softness: 0.2,
+        radius: None,
+        shadows: false,
+        real: false,
+    }
+}
+
+/// `client`'s flashlight, on and placed at [`pose`]; its id.
+async fn flashlight_on(client: &mut Client, welcome: &Welcome) -> String {
+    let on: Flashlight = serde_json::from_str(r#"{"on":true}"#).expect("flashlight");
+    client.send(&ClientMessage::SetFlashlight(on));
+    lights(client).await;
+    client.send(&ClientMessage::Pose {
+        pose: pose(),
+        capture_time_us: 0,
+    });
+    client.sync(77).await;
+    format!("flashlight-{}", welcome.user_id)
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_operators_edit_is_in_the_store_when_its_lights_answer_arrives() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let dome = Dome::stored(&lamp_room(), tmp.path());
+    let store = Arc::clone(dome.state.store().expect("a store"));
+    assert_eq!(
+        store.load("demo").expect("reads"),
+        None,
+        "nothing edited yet"
+    );
+    let (mut ann, welcome) = dome.join_as("ann", OPERATOR).await;
+    // Ann's flashlight is among the world's lights, and never in the store.
+    let torch = flashlight_on(&mut ann, &welcome).await;
+    assert_eq!(
+        store.load("demo").expect("reads"),
+        None,
+        "a flashlight is no edit"
+    );
+
+    ann.send(&ClientMessage::SetLight {
+        light: spot("spot", 3.0),
+    });
+    let answered = lights(&mut ann).await;
+    assert_eq!(light_ids(&answered), ["lamp", torch.as_str(), "spot"]);
+    let stored = store.load("demo").expect("reads").expect("stored");
+    assert_eq!(stored.revision, 1);
+    assert_eq!(light_ids(&stored.state.lights), ["lamp", "spot"]);
+    assert_eq!(stored.state.lights[1], spot("spot", 3.0));
+
+    // A refused edit, and a light set as it was, store nothing.
+    ann.send(&ClientMessage::RemoveLight { id: "none".into() });
+    assert_eq!(ann.error().await.code, ErrorCode::BadMessage);
+    ann.send(&ClientMessage::SetLight {
+        light: spot("spot", 3.0),
+    });
+    lights(&mut ann).await;
+    assert_eq!(
+        store.load("demo").expect("reads").map(|s| s.revision),
+        Some(1)
+    );
+
+    // A removal is the next revision; the export is that state's canonical document.
+    ann.send(&ClientMessage::RemoveLight { id: "lamp".into() });
+    assert_eq!(light_ids(&lights(&mut ann).await), [torch.as_str(), "spot"]);
+    let stored = store.load("demo").expect("reads").expect("stored");
+    assert_eq!(stored.revision, 2);
+    let only_spot = SharedState {
+        lights: vec![spot("spot", 3.0)],
+    };
+    assert_eq!(stored.state, only_spot);
+    assert_eq!(
+        store.export("demo").expect("reads"),
+        Some(only_spot.to_json().expect("writes"))
+    );
+    // The other session was never edited.
+    assert_eq!(store.load("locked").expect("reads"), None);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_new_server_over_the_same_store_restores_the_operators_lights() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let edited = {
+        let dome = Dome::stored(&lamp_room(), tmp.path());
+        let (mut ann, welcome) = dome.join_as("ann", OPERATOR).await;
+        flashlight_on(&mut ann, &welcome).await;
+        for light in [spot("a", 1.0), spot("b", 2.0), spot("a", 4.0)] {
+            ann.send(&ClientMessage::SetLight { light });
+            lights(&mut ann).await;
+        }
+        ann.send(&ClientMessage::RemoveLight { id: "lamp".into() });
+        let last = lights(&mut ann).await;
+        // Removed, and set again: drawn last.
+        ann.send(&ClientMessage::SetLight {
+            light: lamp_room().light_specs[0].clone(),
+        });
+        let mut last_ids = light_ids(&last)
+            .into_iter()
+            .map(str::to_owned)
+            .collect::<Vec<_>>();
+        last_ids.push("lamp".into());
+        let answered = lights(&mut ann).await;
+        assert_eq!(light_ids(&answered), last_ids);
+        ann.send(&ClientMessage::Bye);
+        ann.closed().await;
+        crate::world::operator_lights(&answered)
+    };
+    assert_eq!(light_ids(&edited), ["a", "b", "lamp"]);
+    assert_eq!(edited[0], spot("a", 4.0));
+
+    // A new server over the same store: the world starts with the operator's lights, in order,
+    // and its next edit is the store's next revision.
+    let dome = Dome::stored(&lamp_room(), tmp.path());
+    assert_eq!(dome.world("demo").lights.current(), edited);
+    assert_eq!(
+        dome.world("locked").lights.current(),
+        lamp_room().light_specs
+    );
+    let (mut bo, _) = dome.join_as("bo", OPERATOR).await;
+    bo.send(&ClientMessage::RemoveLight { id: "b".into() });
+    assert_eq!(light_ids(&lights(&mut bo).await), ["a", "lamp"]);
+    let store = dome.state.store().expect("a store");
+    assert_eq!(
+        store.load("demo").expect("reads").map(|s| s.revision),
+        Some(6)
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_edit_the_store_refuses_is_undone_and_answered_as_internal() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let dome = Dome::stored(&lamp_room(), tmp.path());
+    let (mut ann, _) = dome.join_as("ann", OPERATOR).await;
+    let (mut bo, bo_welcome) = dome.join("bo").await;
+    let torch = flashlight_on(&mut bo, &bo_welcome).await;
+    // Another writer on the same data directory edits the session behind this server's back:
+    // the world's revision is stale, and the store refuses Ann's edit.
+    let other = Store::open(tmp.path()).expect("opens");
+    other
+        .commit("demo", None, &SharedState::default())
+        .expect("commits");
+    let before = dome.world("demo").lights.current();
+    assert_eq!(light_ids(&before), ["lamp", torch.as_str()]);
+
+    ann.send(&ClientMessage::SetLight {
+        light: spot("spot", 3.0),
+    });
+    let error = ann.error().await;
+    assert_eq!((error.code, error.fatal), (ErrorCode::Internal, false));
+    assert!(
+        error.message.starts_with("the lights are unchanged"),
+        "{}",
+        error.message
+    );
+    assert!(
+        !error.message.contains("revision"),
+        "no internals: {}",
+        error.message
+    );
+    assert_eq!(dome.world("demo").lights.current(), before, "undone");
+    let stored = other.load("demo").expect("reads").expect("stored");
+    assert_eq!((stored.revision, stored.state), (1, SharedState::default()));
+    // Nothing else is disturbed: both sessions go on, Bo's flashlight with them.
+    ann.sync(1).await;
+    bo.send_frame(1, pose());
+    bo.frame().await;
+    assert_eq!(
+        light_ids(&dome.world("demo").lights.current()),
+        ["lamp", torch.as_str()]
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn stored_lights_that_do_not_fit_the_scene_stop_the_start() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    // Three shadowed point lights take 18 shadow maps: more than fit.
+    let cube = |id: &str| LightSpec::Point {
+        id: id.into(),
+        position: [0.0, 2.0, 0.0],
+        color: [1.0; 3],
+        intensity: 1.0,
+        radius: None,
+        shadows: true,
+        real: false,
+    };
+    let too_many = SharedState {
+        lights: vec![cube("a"), cube("b"), cube("c")],
+    };
+    Store::open(tmp.path())
+        .expect("opens")
+        .commit("demo", None, &too_many)
+        .expect("commits");
+    let store = Arc::new(Store::open(tmp.path()).expect("opens"));
+    let config = config().validate().expect("valid config");
+    let state = ServerState::with_store(
+        config,
+        Metrics::new(),
+        Arc::new(ManualClock::new()),
+        Some(store),
+    );
+    let err = state
+        .serve(&Scenes::from(Arc::new(lamp_room())))
+        .expect_err("does not fit");
+    assert!(
+        matches!(&err, ServeError::Restore { session, revision: 1, .. } if session == "demo"),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("shadow maps"), "{err}");
+    assert!(state.world("demo").is_none(), "nothing is served");
 }

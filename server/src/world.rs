@@ -5,6 +5,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
 use mrdome_model::chroma_key::KeyParams;
@@ -13,10 +14,28 @@ use mrdome_model::lights::SceneLights;
 use mrdome_model::raytrace::Picker;
 use mrdome_model::scene::{Keying, Scene, SceneError};
 use mrdome_model::sh::live::{EnvironmentFeed, Projection};
-use mrdome_protocol::{ColorTransferSettings, KeyColor, Picked, Pose, Role};
+use mrdome_protocol::{ColorTransferSettings, KeyColor, LightSpec, Picked, Pose, Role};
 
 use crate::config::Config;
 use crate::frame_slot::UserId;
+
+/// How the ids of users' flashlights begin (`flashlight-<user id>`): lights that come and go
+/// with their users, and no part of the session's shared state.
+pub const FLASHLIGHT_ID_PREFIX: &str = "flashlight-";
+
+/// Whether `light` is a user's flashlight.
+pub fn is_flashlight(light: &LightSpec) -> bool {
+    light.id().starts_with(FLASHLIGHT_ID_PREFIX)
+}
+
+/// The operator's lights among `lights`: every one but users' flashlights, in order.
+pub fn operator_lights(lights: &[LightSpec]) -> Vec<LightSpec> {
+    lights
+        .iter()
+        .filter(|l| !is_flashlight(l))
+        .cloned()
+        .collect()
+}
 
 /// What the server knows of a connected user. The render thread reads the tracked poses
 /// ([`World::poses`]) for the imposters.
@@ -135,6 +154,12 @@ pub struct World {
     pub keying: Keying,
     /// The lights this world's users control.
     pub lights: Arc<SceneLights>,
+    /// Held by an operator's edit of the lights from the change to its commit to the store, so
+    /// that the session's edits reach the store one at a time, in the order they were made.
+    editing: tokio::sync::Mutex<()>,
+    /// The revision of the session's stored state, the one its next edit is made on (0: never
+    /// edited). Written only under `editing`, and at start-up.
+    revision: AtomicU64,
     /// The wand's ray test over the scene's meshes (`None` when it could not be built).
     picker: Option<Picker>,
     /// The newest live environment capture, for this world's renderer.
@@ -179,6 +204,8 @@ impl World {
             color_transfer: scene.color_transfer,
             keying: scene.keying,
             lights,
+            editing: tokio::sync::Mutex::new(()),
+            revision: AtomicU64::new(0),
             picker,
             environment: Arc::new(EnvironmentFeed::default()),
             projection: scene.environment.as_ref().map(|e| e.projection),
@@ -186,6 +213,34 @@ impl World {
             scene,
             users: Mutex::new(BTreeMap::new()),
         }
+    }
+
+    /// Puts back the operator's lights a store kept at `revision`: `lights` replace every light
+    /// but users' flashlights, in their order. Returns every light now.
+    ///
+    /// # Errors
+    /// Why the lights do not fit this world's scene (two with one id, or past the limits with
+    /// the scene's environment lights); nothing changes then.
+    pub fn restore(&self, lights: Vec<LightSpec>, revision: u64) -> Result<Vec<LightSpec>, String> {
+        let all = self.lights.replace(lights, |l| !is_flashlight(l))?;
+        self.revision.store(revision, Ordering::Release);
+        Ok(all)
+    }
+
+    /// Waits until no other operator edit of this world is under way; the edit holds the guard
+    /// until its commit is done.
+    pub async fn edit(&self) -> tokio::sync::MutexGuard<'_, ()> {
+        self.editing.lock().await
+    }
+
+    /// The revision of the session's stored state (0: never edited).
+    pub fn revision(&self) -> u64 {
+        self.revision.load(Ordering::Acquire)
+    }
+
+    /// Records that an edit, made under [`World::edit`]'s guard, was stored as `revision`.
+    pub fn set_revision(&self, _editing: &tokio::sync::MutexGuard<'_, ()>, revision: u64) {
+        self.revision.store(revision, Ordering::Release);
     }
 
     /// What the ray from `origin` along the unit `dir` hits first in this world's scene.

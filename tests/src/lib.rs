@@ -3,6 +3,7 @@
 //! its render, waiting until a session has handled what was sent, raw HTTP GETs, frame analysis,
 //! and tolerant image comparison that writes `actual` and `difference` PNGs when it fails.
 
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 use std::time::{Duration, Instant};
@@ -221,32 +222,29 @@ pub async fn rendered(
 
 /// A plain HTTP/1.1 GET; returns the status code and body.
 pub async fn http_get(server: &RunningServer, path: &str) -> (u16, String) {
-    let mut stream = tokio::net::TcpStream::connect(server.addr)
+    http_get_at(server.addr, path)
         .await
-        .expect("connect");
-    let request = format!(
-        "GET {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n",
-        server.addr
-    );
-    stream
-        .write_all(request.as_bytes())
-        .await
-        .expect("write request");
+        .expect("an HTTP answer")
+}
+
+/// A plain HTTP/1.1 GET of `path` at `addr`: the status code and body, or why there is no
+/// answer (nothing listening yet, say).
+pub async fn http_get_at(addr: SocketAddr, path: &str) -> std::io::Result<(u16, String)> {
+    let mut stream = tokio::net::TcpStream::connect(addr).await?;
+    let request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+    stream.write_all(request.as_bytes()).await?;
     let mut response = String::new();
-    stream
-        .read_to_string(&mut response)
-        .await
-        .expect("read response");
+    stream.read_to_string(&mut response).await?;
     let status = response
         .split_whitespace()
         .nth(1)
         .and_then(|s| s.parse().ok())
-        .expect("status line");
+        .ok_or_else(|| std::io::Error::other(format!("no status line in {response:?}")))?;
     let body = response
         .split_once("\r\n\r\n")
         .map(|(_, b)| b.to_owned())
         .unwrap_or_default();
-    (status, body)
+    Ok((status, body))
 }
 
 /// Bounding box (min x, min y, max x, max y) of pixels that differ from `background`.

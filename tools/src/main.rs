@@ -8,6 +8,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use mrdome::{bench, load, render_cmd};
 use mrdome_server::config::FileConfig;
+use mrdome_server::store::Store;
 use mrdome_server::world::Scenes;
 
 #[derive(Debug, Parser)]
@@ -70,6 +71,10 @@ struct ServeArgs {
     /// TOML configuration file (see deploy/mrdome.toml).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Directory of the store that keeps each session's operator edits (its lights) across
+    /// restarts, made when missing [default: the config's `data`, else ./mrdome-data].
+    #[arg(long)]
+    data: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -119,8 +124,13 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
     if let Some(listen) = args.listen {
         file.listen = listen;
     }
+    if let Some(data) = args.data {
+        file.data = data;
+    }
     let config = file.validate()?;
     let scenes = Scenes::load(&config)?;
+    let store = Store::open(&config.data)?;
+    tracing::info!(path = %store.path().display(), "store open");
     let rt = runtime()?;
     rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind(config.listen)
@@ -131,7 +141,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
             tracing::info!(session = %session.name, %scene, "session");
         }
         tracing::info!(addr = %listener.local_addr()?, "serving");
-        mrdome_server::server::run(listener, config, scenes, shutdown_signal()).await
+        mrdome_server::server::run(listener, config, scenes, Some(store), shutdown_signal()).await
     })
 }
 

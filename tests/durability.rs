@@ -1,0 +1,338 @@
+//! An acknowledged edit survives a crash. The `mrdome` command itself serves as a child
+//! process on a data directory; an operator sets a light again and again, each time brighter,
+//! until the process is killed (SIGKILL) at a moment a seeded generator draws. Started again on
+//! the same directory, the server must show the lights of the last edit whose `lights` answer
+//! arrived, or of the one edit in flight when it died, and none of its users' flashlights.
+//! Each run's restart is the next run's server, so 20 kills take 21 starts.
+
+use std::collections::VecDeque;
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
+
+use mrdome_protocol::client::{Client, ServerEvent};
+use mrdome_protocol::{
+    ClientMessage, Flashlight, Hello, KeyColor, LightSpec, OutputFormat, Pose, ServerMessage,
+};
+use mrdome_server::clock::{Clock, SystemClock};
+use mrdome_server::world::operator_lights;
+use mrdome_tests::{OPERATOR_TOKEN, http_get_at, next_event, repo_root};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// The `mrdome` command, built from `tools/src/main.rs` for the tests (`tests/Cargo.toml`).
+const MRDOME: &str = env!("CARGO_BIN_EXE_mrdome-under-test");
+/// Kills, each after a seeded moment.
+const SEEDS: u64 = 20;
+/// Most edits one server gets before it is killed.
+const MAX_EDITS: u32 = 200;
+/// The latest moment of a kill after the operator's first edit is sent.
+const KILL_WITHIN: Duration = Duration::from_millis(150);
+/// How long a start may take, device and all.
+const START_WITHIN: Duration = Duration::from_secs(60);
+/// The light the operator edits.
+const LAMP: &str = "durable-lamp";
+/// Log lines kept from a server, for a failure's message.
+const LOG_LINES: usize = 40;
+
+/// A running `mrdome serve`; killed when dropped.
+struct Served {
+    child: Child,
+    addr: SocketAddr,
+    log: Arc<Mutex<VecDeque<String>>>,
+}
+
+impl Served {
+    /// Starts `mrdome serve` with `config` on `data` and waits until it is ready.
+    async fn start(work: &Path, config: &Path, data: &Path) -> Self {
+        let mut child = Command::new(MRDOME)
+            .arg("serve")
+            .arg("--config")
+            .arg(config)
+            .arg("--data")
+            .arg(data)
+            .arg("--scene")
+            .arg(repo_root().join("scenes/demo-dome.json"))
+            .current_dir(work)
+            .env("RUST_LOG", "info,wgpu_hal=warn,wgpu_core=warn,naga=warn")
+            .env("NO_COLOR", "1")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|err| panic!("cannot run {MRDOME}: {err}"));
+        let stderr = child.stderr.take().expect("stderr is piped");
+        let log = Arc::new(Mutex::new(VecDeque::new()));
+        let (addr_tx, addr_rx) = tokio::sync::oneshot::channel();
+        let lines = Arc::clone(&log);
+        // Reads the log to its end, so the server never blocks on a full pipe.
+        std::thread::spawn(move || {
+            let mut addr_tx = Some(addr_tx);
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let line = strip_ansi(&line);
+                if let Some(addr) = serving_addr(&line)
+                    && let Some(tx) = addr_tx.take()
+                {
+                    tx.send(addr).ok();
+                }
+                let mut lines = lines.lock().unwrap_or_else(PoisonError::into_inner);
+                if lines.len() == LOG_LINES {
+                    lines.pop_front();
+                }
+                lines.push_back(line);
+            }
+        });
+        let mut served = Self {
+            child,
+            addr: SocketAddr::from(([127, 0, 0, 1], 0)),
+            log,
+        };
+        match tokio::time::timeout(START_WITHIN, addr_rx).await {
+            Ok(Ok(addr)) => served.addr = addr,
+            _ => panic!("the server logged no address: {}", served.log()),
+        }
+        let deadline = SystemClock.now() + START_WITHIN;
+        loop {
+            if let Ok((200, _)) = http_get_at(served.addr, "/readyz").await {
+                return served;
+            }
+            if let Ok(Some(status)) = served.child.try_wait() {
+                panic!("the server exited ({status}): {}", served.log());
+            }
+            assert!(SystemClock.now() < deadline, "not ready: {}", served.log());
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    fn url(&self) -> String {
+        format!("ws://{}/ws", self.addr)
+    }
+
+    /// SIGKILL: no shutdown, no flush, no goodbye.
+    fn kill(&mut self) {
+        self.child.kill().expect("the server can be killed");
+        self.child.wait().expect("the server is reaped");
+    }
+
+    /// The last lines it logged.
+    fn log(&self) -> String {
+        let lines = self.log.lock().unwrap_or_else(PoisonError::into_inner);
+        lines.iter().cloned().collect::<Vec<_>>().join("\n")
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            self.kill();
+        }
+    }
+}
+
+/// `line` without ANSI colour sequences.
+fn strip_ansi(line: &str) -> String {
+    let mut out = String::with_capacity(line.len());
+    let mut chars = line.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            // ESC [ parameters... final letter
+            for c in chars.by_ref() {
+                if c.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// The address in `mrdome serve`'s "serving" line.
+fn serving_addr(line: &str) -> Option<SocketAddr> {
+    if !line.contains("serving") {
+        return None;
+    }
+    let rest = &line[line.find("addr=")? + "addr=".len()..];
+    let end = rest
+        .find(|c: char| !(c.is_ascii_digit() || c == '.' || c == ':'))
+        .unwrap_or(rest.len());
+    rest[..end].parse().ok()
+}
+
+/// The operator's light at its `step`th setting: a little brighter each time.
+fn lamp(step: u32) -> LightSpec {
+    LightSpec::Point {
+        id: LAMP.into(),
+        position: [0.4, 1.8, 0.6],
+        color: [1.0, 0.9, 0.8],
+        intensity: 1.0 + step as f32 / 64.0,
+        radius: Some(5.0),
+        shadows: false,
+        real: false,
+    }
+}
+
+/// `lights` after `set_light` of `light`: replaced where its id is, else added last.
+fn with(lights: &[LightSpec], light: LightSpec) -> Vec<LightSpec> {
+    let mut next = lights.to_vec();
+    match next.iter_mut().find(|l| l.id() == light.id()) {
+        Some(slot) => *slot = light,
+        None => next.push(light),
+    }
+    next
+}
+
+/// The next `lights` answer; anything else fails the test.
+async fn lights(client: &mut Client) -> Vec<LightSpec> {
+    match next_event(client).await {
+        ServerEvent::Message(ServerMessage::Lights { lights }) => lights,
+        other => panic!("expected the lights, got {other:?}"),
+    }
+}
+
+/// What one server's operator saw before the kill.
+#[derive(Debug, Default)]
+struct Run {
+    /// The lights of the last acknowledged edit (at first, those the server started with).
+    acked: Vec<LightSpec>,
+    /// The lights the one unanswered edit would make.
+    in_flight: Option<Vec<LightSpec>>,
+    /// How long each acknowledged edit took, sent to answered.
+    edit_times: Vec<Duration>,
+}
+
+/// Sets the lamp brighter and brighter, up to [`MAX_EDITS`] times, recording each answer.
+async fn edit(operator: &mut Client, run: &mut Run, step: &mut u32) {
+    for _ in 0..MAX_EDITS {
+        *step += 1;
+        let light = lamp(*step);
+        run.in_flight = Some(with(&run.acked, light.clone()));
+        let sent = SystemClock.now();
+        operator
+            .send(&ClientMessage::SetLight { light })
+            .await
+            .expect("send");
+        run.acked = lights(operator).await;
+        run.edit_times.push(SystemClock.since(sent));
+        run.in_flight = None;
+    }
+}
+
+fn config(dir: &Path) -> PathBuf {
+    let path = dir.join("mrdome.toml");
+    let text = format!(
+        "listen = \"127.0.0.1:0\"\n\n[[sessions]]\nname = \"demo\"\noperator_token = \"{OPERATOR_TOKEN}\"\n"
+    );
+    std::fs::write(&path, text).expect("writes the config");
+    path
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn acknowledged_light_edits_survive_a_kill_and_a_restart() {
+    mrdome_tests::skip_without_gpu!();
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let config = config(tmp.path());
+    let data = tmp.path().join("data");
+    let started = SystemClock.now();
+    let mut server = Served::start(tmp.path(), &config, &data).await;
+    let mut starts = vec![SystemClock.since(started)];
+    let (mut step, mut edit_times, mut in_flight_restored) = (0, Vec::new(), 0);
+    let mut expected: Option<Run> = None;
+    let pose = Pose::look_at(
+        [0.0, 1.3, 2.6],
+        [0.0, 0.35, 0.0],
+        mrdome_protocol::Intrinsics::from_vertical_fov(64, 48, 60.0),
+    )
+    .expect("pose");
+    for seed in 0..=SEEDS {
+        let hello = Hello::new("demo", "operator", KeyColor::new(0, 200, 60))
+            .with_output(OutputFormat::Rgba8)
+            .with_token(OPERATOR_TOKEN);
+        let (mut operator, _) = Client::connect(&server.url(), hello)
+            .await
+            .expect("the operator joins");
+        // The lights the server restored, read without changing them (no flashlight to turn
+        // off); then the operator's own flashlight, which must never come back.
+        let off: Flashlight = serde_json::from_str(r#"{"on":false}"#).expect("flashlight");
+        operator
+            .send(&ClientMessage::SetFlashlight(off))
+            .await
+            .expect("send");
+        let restored = lights(&mut operator).await;
+        if let Some(before) = &expected {
+            let acked = operator_lights(&before.acked);
+            let in_flight = before.in_flight.as_deref().map(operator_lights);
+            if in_flight.as_ref() == Some(&restored) {
+                in_flight_restored += 1;
+            } else {
+                assert_eq!(
+                    restored, acked,
+                    "after kill {seed}: the restored lights are neither those of the last \
+                     acknowledged edit nor those of the edit in flight ({in_flight:?})"
+                );
+            }
+        } else {
+            assert!(restored.iter().all(|l| l.id() != LAMP), "a fresh store");
+        }
+        if seed == SEEDS {
+            break;
+        }
+        let on: Flashlight = serde_json::from_str(r#"{"on":true}"#).expect("flashlight");
+        operator
+            .send(&ClientMessage::SetFlashlight(on))
+            .await
+            .expect("send");
+        lights(&mut operator).await;
+        operator
+            .send(&ClientMessage::Pose {
+                pose,
+                capture_time_us: 0,
+            })
+            .await
+            .expect("send");
+        operator
+            .send(&ClientMessage::SetFlashlight(on))
+            .await
+            .expect("send");
+        let lit = lights(&mut operator).await;
+        assert!(
+            lit.iter().any(|l| l.id().starts_with("flashlight-")),
+            "{lit:?}"
+        );
+
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let kill_at = Duration::from_micros(rng.random_range(0..KILL_WITHIN.as_micros() as u64));
+        let mut run = Run {
+            acked: lit,
+            ..Run::default()
+        };
+        tokio::select! {
+            () = edit(&mut operator, &mut run, &mut step) => {}
+            () = tokio::time::sleep(kill_at) => {}
+        }
+        server.kill();
+        drop(operator);
+        edit_times.append(&mut run.edit_times);
+        expected = Some(run);
+        let restart = SystemClock.now();
+        server = Served::start(tmp.path(), &config, &data).await;
+        starts.push(SystemClock.since(restart));
+    }
+    edit_times.sort_unstable();
+    starts.sort_unstable();
+    let median = |d: &[Duration]| d.get(d.len() / 2).copied().unwrap_or_default();
+    eprintln!(
+        "{} acknowledged edits over {SEEDS} kills: median {:?}, slowest {:?}; {in_flight_restored} \
+         restarts showed the edit in flight; start to ready: median {:?}, slowest {:?}",
+        edit_times.len(),
+        median(&edit_times),
+        edit_times.last().copied().unwrap_or_default(),
+        median(&starts),
+        starts.last().copied().unwrap_or_default(),
+    );
+    assert!(!edit_times.is_empty(), "no edit was acknowledged");
+}
