@@ -9,8 +9,8 @@ use std::time::Duration;
 
 use axum::Json;
 use axum::body::Bytes;
-use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, Path, State};
+use axum::extract::rejection::{BytesRejection, JsonRejection, QueryRejection};
+use axum::extract::{DefaultBodyLimit, Path, Query, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
@@ -22,7 +22,8 @@ use crate::config::constant_time_eq;
 use crate::frame_slot::UserId;
 use crate::state::ServerState;
 use crate::tokens::{DEFAULT_TTL, MAX_TTL};
-use crate::world::World;
+use crate::world::{EditError, Edited, FLASHLIGHT_ID_PREFIX, World, is_flashlight};
+use mrdome_protocol::LightSpec;
 
 /// The largest request body the API reads.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
@@ -77,6 +78,8 @@ fn api() -> OpenApiRouter<Arc<ServerState>> {
         .routes(routes!(list_users))
         .routes(routes!(remove_user))
         .routes(routes!(get_lights))
+        .routes(routes!(set_light, remove_light))
+        .routes(routes!(export_state, import_state))
         .routes(routes!(mint_token))
         .routes(routes!(openapi_json))
 }
@@ -85,10 +88,13 @@ fn api() -> OpenApiRouter<Arc<ServerState>> {
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct ErrorBody {
     /// Stable: `unauthorized`, `unknown_session`, `unknown_user`, `bad_request`,
-    /// `payload_too_large`.
+    /// `invalid`, `conflict`, `payload_too_large`, `starting`, `not_saved`.
     pub code: &'static str,
     /// For people; not stable.
     pub message: String,
+    /// `conflict`: the session's revision now, to edit on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub current_revision: Option<u64>,
 }
 
 /// A refused request: its status and the JSON body `{"error": ...}`.
@@ -106,6 +112,7 @@ impl ApiError {
             error: ErrorBody {
                 code,
                 message: message.into(),
+                current_revision: None,
             },
         }
     }
@@ -118,12 +125,39 @@ impl ApiError {
         )
     }
 
+    /// An edit that was not made.
+    fn from_edit(err: &EditError) -> Self {
+        match err {
+            EditError::Refused(reason) => Self::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid",
+                format!("the lights are unchanged: {reason}"),
+            ),
+            EditError::Conflict { current, .. } => {
+                let mut error = Self::new(StatusCode::CONFLICT, "conflict", err.to_string());
+                error.error.current_revision = Some(*current);
+                error
+            }
+            EditError::NotSaved => Self::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "not_saved",
+                "the change could not be saved and was undone",
+            ),
+        }
+    }
+
+    /// A JSON body axum could not read (malformed, wrong fields, too large).
+    fn from_rejection(rejection: &JsonRejection) -> Self {
+        Self::from_status(rejection.status(), rejection.body_text())
+    }
+
     /// A body axum refused with `status` (too large, unreadable).
     fn from_status(status: StatusCode, message: String) -> Self {
-        let code = if status == StatusCode::PAYLOAD_TOO_LARGE {
-            "payload_too_large"
-        } else {
-            "bad_request"
+        let code = match status {
+            StatusCode::PAYLOAD_TOO_LARGE => "payload_too_large",
+            // JSON of the wrong shape (a string for a number, a missing field).
+            StatusCode::UNPROCESSABLE_ENTITY => "invalid",
+            _ => "bad_request",
         };
         Self::new(status, code, message)
     }
@@ -321,9 +355,21 @@ async fn remove_user(
 /// The session's shared lights.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Lights {
+    /// The revision of the session's shared state (0: never edited); an edit may name it as
+    /// its `base_revision`.
+    pub revision: u64,
     /// Every light users may control, as in the protocol's `lights` message.
     #[schema(value_type = Vec<Object>)]
-    pub lights: Vec<mrdome_protocol::LightSpec>,
+    pub lights: Vec<LightSpec>,
+}
+
+impl From<Edited> for Lights {
+    fn from(edited: Edited) -> Self {
+        Self {
+            revision: edited.revision,
+            lights: edited.lights,
+        }
+    }
 }
 
 /// Reads the session's lights.
@@ -345,8 +391,239 @@ async fn get_lights(
 ) -> Result<Json<Lights>, ApiError> {
     let world = authorised(&state, &headers, &session)?;
     Ok(Json(Lights {
+        revision: world.revision(),
         lights: world.lights.current(),
     }))
+}
+
+/// A light to add or replace.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LightEdit {
+    /// As in the protocol's `set_light`; its `id` must be the path's.
+    #[schema(value_type = Object)]
+    pub light: LightSpec,
+    /// The revision this edit was made on; refused with `conflict` if the session has moved on.
+    pub base_revision: Option<u64>,
+}
+
+/// A body read as JSON, or the refusal.
+fn body<T>(body: Result<Json<T>, JsonRejection>) -> Result<T, ApiError> {
+    body.map(|Json(t)| t)
+        .map_err(|rejection| ApiError::from_rejection(&rejection))
+}
+
+fn no_flashlight(id: &str) -> Result<(), ApiError> {
+    if id.starts_with(FLASHLIGHT_ID_PREFIX) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!("ids starting {FLASHLIGHT_ID_PREFIX:?} are users' flashlights"),
+        ));
+    }
+    Ok(())
+}
+
+/// Adds the light, or replaces the one with its id; durable when answered.
+#[utoipa::path(
+    put,
+    path = "/api/v1/sessions/{session}/lights/{id}",
+    params(
+        ("session" = String, Path, description = "The session's name"),
+        ("id" = String, Path, description = "The light's id"),
+    ),
+    request_body = LightEdit,
+    responses(
+        (status = 200, description = "Every light now, and the new revision", body = Lights),
+        (status = 400, description = "Not a light, or the path's id is not the light's", body = ApiError),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+        (status = 409, description = "The base revision is stale", body = ApiError),
+        (status = 413, description = "Over 64 KiB", body = ApiError),
+        (status = 422, description = "The light is invalid or past the scene's limits", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn set_light(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path((session, id)): Path<(String, String)>,
+    edit: Result<Json<LightEdit>, JsonRejection>,
+) -> Result<Json<Lights>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let edit = body(edit)?;
+    if edit.light.id() != id {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!(
+                "the path names light {id:?}, the body {:?}",
+                edit.light.id()
+            ),
+        ));
+    }
+    no_flashlight(&id)?;
+    // As the protocol's parse checks a `set_light`'s light.
+    edit.light.validate().map_err(|err| {
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", err.to_string())
+    })?;
+    let store = state.store().cloned();
+    let light = edit.light;
+    let edited = world
+        .edit_lights(store, edit.base_revision, |lights| lights.set(light))
+        .await
+        .map_err(|err| ApiError::from_edit(&err))?;
+    tracing::info!(
+        session,
+        light = id,
+        revision = edited.revision,
+        "light set through the API"
+    );
+    Ok(Json(edited.into()))
+}
+
+/// Where an edit is made.
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct Revision {
+    /// The revision this edit was made on; refused with `conflict` if the session has moved on.
+    pub base_revision: Option<u64>,
+}
+
+/// Removes the light; durable when answered.
+#[utoipa::path(
+    delete,
+    path = "/api/v1/sessions/{session}/lights/{id}",
+    params(
+        ("session" = String, Path, description = "The session's name"),
+        ("id" = String, Path, description = "The light's id"),
+        Revision,
+    ),
+    responses(
+        (status = 200, description = "Every light now, and the new revision", body = Lights),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+        (status = 409, description = "The base revision is stale", body = ApiError),
+        (status = 422, description = "No such light", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn remove_light(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path((session, id)): Path<(String, String)>,
+    revision: Result<Query<Revision>, QueryRejection>,
+) -> Result<Json<Lights>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let Query(revision) = revision
+        .map_err(|rejection| ApiError::from_status(rejection.status(), rejection.body_text()))?;
+    no_flashlight(&id)?;
+    let store = state.store().cloned();
+    let edited = world
+        .edit_lights(store, revision.base_revision, |lights| lights.remove(&id))
+        .await
+        .map_err(|err| ApiError::from_edit(&err))?;
+    tracing::info!(
+        session,
+        light = id,
+        revision = edited.revision,
+        "light removed through the API"
+    );
+    Ok(Json(edited.into()))
+}
+
+/// A session's shared state: what a restart restores, and what an import sets.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SessionState {
+    /// The revision it is at (export); the revision it was made on (import, optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub revision: Option<u64>,
+    /// The operator's lights (every controllable light but users' flashlights).
+    #[schema(value_type = Vec<Object>)]
+    pub lights: Vec<LightSpec>,
+}
+
+/// Exports the session's shared state as JSON; equal states give the same bytes.
+#[utoipa::path(
+    get,
+    path = "/api/v1/sessions/{session}/state",
+    params(("session" = String, Path, description = "The session's name")),
+    responses(
+        (status = 200, description = "The state and its revision", body = SessionState),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn export_state(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path(session): Path<String>,
+) -> Result<Response, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    // Under the edit guard, the lights and the revision are one moment's.
+    let exported = world.exported().await;
+    let body = serde_json::to_string(&SessionState {
+        revision: Some(exported.revision),
+        lights: exported.lights,
+    })
+    .map_err(|err| {
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal",
+            err.to_string(),
+        )
+    })?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
+}
+
+/// Imports a session's shared state: its lights replace the operator's (users' flashlights
+/// stay); durable when answered.
+#[utoipa::path(
+    put,
+    path = "/api/v1/sessions/{session}/state",
+    params(("session" = String, Path, description = "The session's name")),
+    request_body = SessionState,
+    responses(
+        (status = 200, description = "Every light now, and the new revision", body = Lights),
+        (status = 400, description = "Not a state", body = ApiError),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+        (status = 409, description = "The state's revision is stale", body = ApiError),
+        (status = 413, description = "Over 64 KiB", body = ApiError),
+        (status = 422, description = "A light is invalid, or past the scene's limits", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn import_state(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path(session): Path<String>,
+    imported: Result<Json<SessionState>, JsonRejection>,
+) -> Result<Json<Lights>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let imported = body(imported)?;
+    for light in &imported.lights {
+        no_flashlight(light.id())?;
+        light.validate().map_err(|err| {
+            ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", err.to_string())
+        })?;
+    }
+    let store = state.store().cloned();
+    let lights = imported.lights;
+    let edited = world
+        .edit_lights(store, imported.revision, |all| {
+            all.replace(lights, |l| !is_flashlight(l))
+        })
+        .await
+        .map_err(|err| ApiError::from_edit(&err))?;
+    tracing::info!(
+        session,
+        revision = edited.revision,
+        "state imported through the API"
+    );
+    Ok(Json(edited.into()))
 }
 
 /// What to mint.

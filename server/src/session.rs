@@ -15,8 +15,8 @@ use std::time::{Duration, Instant};
 use axum::body::Bytes;
 use mrdome_protocol::{
     CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, EnvironmentFrame,
-    ErrorCode, ErrorMessage, Flashlight, Hello, KeySettings, LightSpec, OutputFormat, Phase,
-    PixelFormat, Pose, RenderedFrameHeader, Role, ServerMessage, Welcome,
+    ErrorCode, ErrorMessage, Flashlight, Hello, KeySettings, OutputFormat, Phase, PixelFormat,
+    Pose, RenderedFrameHeader, Role, ServerMessage, Welcome,
 };
 use tokio::sync::mpsc;
 use tracing::Instrument;
@@ -26,10 +26,9 @@ use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::frame_slot::{RenderOutcome, RenderedRgba};
 use crate::metrics::DropReason;
 use crate::state::ServerState;
-use crate::store::{SharedState, Store, StoreError};
 use crate::tokens::Tokens;
 use crate::transport::{CloseFrame, Message, Transport};
-use crate::world::{self, FLASHLIGHT_ID_PREFIX, UserInfo, UserStats, World};
+use crate::world::{EditError, FLASHLIGHT_ID_PREFIX, UserInfo, UserStats, World};
 use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::lights::SceneLights;
@@ -98,25 +97,8 @@ impl fmt::Display for Ended {
     }
 }
 
-/// Why a change to the lights was not made.
-#[derive(Debug, thiserror::Error)]
-enum LightsError {
-    /// The scene's lights refused the change, for this reason.
-    #[error("{0}")]
-    Refused(String),
-    /// An operator's change could not be committed to the store, and was rolled back.
-    #[error("the change could not be saved")]
-    NotSaved,
-}
-
-/// Why an operator's edit did not reach the store.
-#[derive(Debug, thiserror::Error)]
-enum SaveError {
-    #[error(transparent)]
-    Store(#[from] StoreError),
-    #[error("the store task failed: {0}")]
-    Task(#[from] tokio::task::JoinError),
-}
+/// Why a change to the lights was not made (an operator's edit, or a flashlight's).
+type LightsError = EditError;
 
 /// Why a frame of bare cloth did not calibrate the key (the messages are the client's).
 #[derive(Debug, thiserror::Error)]
@@ -562,13 +544,21 @@ where
             }
             ClientMessage::CalibrateKey => self.calibrate_next = true,
             ClientMessage::SetLight { light } => {
-                let (world, store) = (Arc::clone(&self.world), self.state.store().cloned());
-                let changed = edit_lights(world, store, |lights| lights.set(light)).await;
+                let store = self.state.store().cloned();
+                let changed = self
+                    .world
+                    .edit_lights(store, None, |lights| lights.set(light))
+                    .await
+                    .map(|edited| edited.lights);
                 self.answer_lights(changed).await?;
             }
             ClientMessage::RemoveLight { id } => {
-                let (world, store) = (Arc::clone(&self.world), self.state.store().cloned());
-                let changed = edit_lights(world, store, |lights| lights.remove(&id)).await;
+                let store = self.state.store().cloned();
+                let changed = self
+                    .world
+                    .edit_lights(store, None, |lights| lights.remove(&id))
+                    .await
+                    .map(|edited| edited.lights);
                 self.answer_lights(changed).await?;
             }
             ClientMessage::SetFlashlight(flashlight) => {
@@ -763,6 +753,12 @@ where
             Err(err @ LightsError::NotSaved) => {
                 let message = format!("the lights are unchanged: {err}");
                 let error = ErrorMessage::recoverable(ErrorCode::Internal, message, None);
+                self.send_error(error).await
+            }
+            // A session's edits name no base revision, so none is ever stale.
+            Err(err @ LightsError::Conflict { .. }) => {
+                let message = format!("the lights are unchanged: {err}");
+                let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
                 self.send_error(error).await
             }
         }
@@ -967,57 +963,6 @@ where
         self.state.metrics.error(error.code);
         tracing::debug!(code = error.code.as_str(), message = %error.message, "refused a message");
         send_json(&mut self.socket, &ServerMessage::Error(error)).await
-    }
-}
-
-/// Makes an operator's `change` to `world`'s lights and, with a `store`, commits the
-/// operator's lights it leaves before it returns, so that a `lights` answer means the edit
-/// is durable; every light now. A commit that fails rolls the change back.
-///
-/// The commit runs on the blocking pool (`spawn_blocking`): it waits for SQLite's fsync,
-/// which must not hold a runtime worker, and the store's one connection already serialises
-/// the writes that SQLite would serialise anyway, so a thread of the store's own would add
-/// a channel and an answer per edit and nothing else. The world's edit guard, held from
-/// the change to the commit, keeps two operators' edits in the same order in the world and
-/// in the store.
-async fn edit_lights(
-    world: Arc<World>,
-    store: Option<Arc<Store>>,
-    change: impl FnOnce(&SceneLights) -> Result<Vec<LightSpec>, String>,
-) -> Result<Vec<LightSpec>, LightsError> {
-    let editing = world.edit().await;
-    let before = world::operator_lights(&world.lights.current());
-    let all = change(&world.lights).map_err(LightsError::Refused)?;
-    let Some(store) = store else {
-        return Ok(all);
-    };
-    let state = SharedState {
-        lights: world::operator_lights(&all),
-    };
-    if state.lights == before {
-        // Nothing the store keeps has changed (a light set as it was).
-        return Ok(all);
-    }
-    let (session, base) = (world.name.clone(), world.revision());
-    let saved = tokio::task::spawn_blocking(move || store.commit(&session, Some(base), &state))
-        .await
-        .map_err(SaveError::from)
-        .and_then(|committed| committed.map_err(SaveError::from));
-    match saved {
-        Ok(revision) => {
-            world.set_revision(&editing, revision);
-            tracing::debug!(revision, "lights saved");
-            Ok(all)
-        }
-        Err(cause) => {
-            tracing::error!(%cause, "cannot save the lights; the change is undone");
-            // Only another user's flashlight, turned on meanwhile, can leave the lights
-            // before the change no room; they then stay as changed, unsaved.
-            if let Err(reason) = world.lights.replace(before, |l| !world::is_flashlight(l)) {
-                tracing::error!(%reason, "cannot undo the unsaved change to the lights");
-            }
-            Err(LightsError::NotSaved)
-        }
     }
 }
 

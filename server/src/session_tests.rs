@@ -1428,12 +1428,16 @@ async fn the_openapi_document_lists_every_route_and_every_route_is_served() {
     }
     listed.sort();
     let expected = [
+        "DELETE /api/v1/sessions/{session}/lights/{id}",
         "DELETE /api/v1/sessions/{session}/users/{id}",
         "GET /api/v1/openapi.json",
         "GET /api/v1/sessions",
         "GET /api/v1/sessions/{session}/lights",
+        "GET /api/v1/sessions/{session}/state",
         "GET /api/v1/sessions/{session}/users",
         "POST /api/v1/sessions/{session}/tokens",
+        "PUT /api/v1/sessions/{session}/lights/{id}",
+        "PUT /api/v1/sessions/{session}/state",
     ];
     assert_eq!(listed, expected);
     assert!(json["components"]["securitySchemes"]["operator_token"].is_object());
@@ -1877,4 +1881,257 @@ async fn stored_lights_that_do_not_fit_the_scene_stop_the_start() {
     );
     assert!(err.to_string().contains("shadow maps"), "{err}");
     assert!(state.world("demo").is_none(), "nothing is served");
+}
+
+// ---- the operator API's edits ----
+
+fn spot_json(id: &str, intensity: &str) -> String {
+    format!(
+        r#"{{"kind":"spot","id":"{id}","position":[0,2,1],"direction":[0,-1,0],"color":[1,1,1],"intensity":{intensity},"beam_degrees":40}}"#
+    )
+}
+
+#[tokio::test(start_paused = true)]
+async fn api_edits_carry_revisions_and_a_stale_one_is_refused_with_the_current() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let dome = Dome::stored(&lamp_room(), tmp.path());
+    let put = |id: &str, base: Option<u64>| {
+        let base = base.map_or(String::new(), |b| format!(r#","base_revision":{b}"#));
+        format!(r#"{{"light":{}{base}}}"#, spot_json(id, "3"))
+    };
+    let (status, lights) = api(
+        &dome,
+        "PUT",
+        "/api/v1/sessions/demo/lights/a",
+        Some(OPERATOR),
+        &put("a", Some(0)),
+    )
+    .await;
+    assert_eq!(
+        (status, lights["revision"].as_u64()),
+        (200, Some(1)),
+        "{lights}"
+    );
+    // Two operators each on revision 1: the first lands, the second is told the current one.
+    let (status, _) = api(
+        &dome,
+        "PUT",
+        "/api/v1/sessions/demo/lights/b",
+        Some(OPERATOR),
+        &put("b", Some(1)),
+    )
+    .await;
+    assert_eq!(status, 200);
+    let stale = api(
+        &dome,
+        "PUT",
+        "/api/v1/sessions/demo/lights/c",
+        Some(OPERATOR),
+        &put("c", Some(1)),
+    )
+    .await;
+    assert_eq!(api_error(&stale), (409, "conflict"));
+    assert_eq!(stale.1["error"]["current_revision"], 2);
+    // Without a base revision, edits of different lights both land.
+    for id in ["c", "d"] {
+        let (status, _) = api(
+            &dome,
+            "PUT",
+            &format!("/api/v1/sessions/demo/lights/{id}"),
+            Some(OPERATOR),
+            &put(id, None),
+        )
+        .await;
+        assert_eq!(status, 200);
+    }
+    let (_, lights) = api(
+        &dome,
+        "GET",
+        "/api/v1/sessions/demo/lights",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    let ids: Vec<&str> = lights["lights"]
+        .as_array()
+        .expect("lights")
+        .iter()
+        .filter_map(|l| l["id"].as_str())
+        .collect();
+    assert_eq!(ids, ["lamp", "a", "b", "c", "d"]);
+    assert_eq!(lights["revision"], 4);
+    // A removal with a stale base changes nothing; with the current one it lands.
+    let stale = api(
+        &dome,
+        "DELETE",
+        "/api/v1/sessions/demo/lights/a?base_revision=3",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(api_error(&stale), (409, "conflict"));
+    let (status, lights) = api(
+        &dome,
+        "DELETE",
+        "/api/v1/sessions/demo/lights/a?base_revision=4",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!((status, lights["revision"].as_u64()), (200, Some(5)));
+    // The store has every acknowledged edit: a restart over it restores them.
+    let restarted = Dome::stored(&lamp_room(), tmp.path());
+    let (_, again) = api(
+        &restarted,
+        "GET",
+        "/api/v1/sessions/demo/lights",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(again["lights"], lights["lights"]);
+    assert_eq!(again["revision"], 5);
+}
+
+#[tokio::test(start_paused = true)]
+async fn api_edits_refuse_bad_lights_and_change_nothing() {
+    let dome = Dome::serving(&lamp_room());
+    let before = dome.world("demo").lights.current();
+    let path = "/api/v1/sessions/demo/lights/s";
+    // Not JSON (NaN is no JSON number), a number past f64; JSON of the wrong shape.
+    for intensity in ["NaN", "1e999"] {
+        let body = format!(r#"{{"light":{}}}"#, spot_json("s", intensity));
+        let answer = api(&dome, "PUT", path, Some(OPERATOR), &body).await;
+        assert_eq!(api_error(&answer), (400, "bad_request"), "{intensity}");
+    }
+    let body = format!(r#"{{"light":{}}}"#, spot_json("s", r#""bright""#));
+    let answer = api(&dome, "PUT", path, Some(OPERATOR), &body).await;
+    assert_eq!(api_error(&answer), (422, "invalid"));
+    // Valid JSON, an invalid light: negative intensity; the path's id not the light's; a
+    // flashlight's id.
+    let body = format!(r#"{{"light":{}}}"#, spot_json("s", "-1"));
+    let answer = api(&dome, "PUT", path, Some(OPERATOR), &body).await;
+    assert_eq!(api_error(&answer), (422, "invalid"));
+    let body = format!(r#"{{"light":{}}}"#, spot_json("other", "3"));
+    assert_eq!(
+        api_error(&api(&dome, "PUT", path, Some(OPERATOR), &body).await),
+        (400, "bad_request")
+    );
+    let body = format!(r#"{{"light":{}}}"#, spot_json("flashlight-9", "3"));
+    let answer = api(
+        &dome,
+        "PUT",
+        "/api/v1/sessions/demo/lights/flashlight-9",
+        Some(OPERATOR),
+        &body,
+    )
+    .await;
+    assert_eq!(api_error(&answer), (422, "invalid"));
+    // Removing a light that is not there.
+    let answer = api(
+        &dome,
+        "DELETE",
+        "/api/v1/sessions/demo/lights/none",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(api_error(&answer), (422, "invalid"));
+    let answer = api(
+        &dome,
+        "DELETE",
+        "/api/v1/sessions/demo/lights/lamp?base_revision=x",
+        Some(OPERATOR),
+        "",
+    )
+    .await;
+    assert_eq!(api_error(&answer), (400, "bad_request"));
+    assert_eq!(dome.world("demo").lights.current(), before);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_session_state_exports_byte_for_byte_and_imports_back() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let dome = Dome::stored(&lamp_room(), tmp.path());
+    let body = format!(r#"{{"light":{}}}"#, spot_json("spot", "3"));
+    api(
+        &dome,
+        "PUT",
+        "/api/v1/sessions/demo/lights/spot",
+        Some(OPERATOR),
+        &body,
+    )
+    .await;
+    let export = |dome: &Dome| {
+        let dome_state = Arc::clone(&dome.state);
+        async move {
+            use tower::ServiceExt;
+            let request = axum::http::Request::builder()
+                .uri("/api/v1/sessions/demo/state")
+                .header("authorization", format!("Bearer {OPERATOR}"))
+                .body(axum::body::Body::empty())
+                .expect("a request");
+            let response = crate::http::app(dome_state)
+                .oneshot(request)
+                .await
+                .expect("answers");
+            assert_eq!(response.status(), 200);
+            axum::body::to_bytes(response.into_body(), 1 << 20)
+                .await
+                .expect("a body")
+        }
+    };
+    let first = export(&dome).await;
+    assert_eq!(export(&dome).await, first, "the same state, the same bytes");
+    let exported: serde_json::Value = serde_json::from_slice(&first).expect("JSON");
+    assert_eq!(exported["revision"], 1);
+    // A restarted server exports the same bytes.
+    let restarted = Dome::stored(&lamp_room(), tmp.path());
+    assert_eq!(export(&restarted).await, first);
+
+    // Import into a fresh session: the lights replace the scene's; the export then matches
+    // but for the revision.
+    let other = tempfile::tempdir().expect("a temporary directory");
+    let fresh = Dome::stored(&lamp_room(), other.path());
+    let import = serde_json::json!({"lights": exported["lights"]}).to_string();
+    let (status, lights) = api(
+        &fresh,
+        "PUT",
+        "/api/v1/sessions/demo/state",
+        Some(OPERATOR),
+        &import,
+    )
+    .await;
+    assert_eq!(
+        (status, lights["revision"].as_u64()),
+        (200, Some(1)),
+        "{lights}"
+    );
+    assert_eq!(export(&fresh).await, first);
+    // A stale import and an invalid one change nothing.
+    let stale = serde_json::json!({"revision": 0, "lights": []}).to_string();
+    assert_eq!(
+        api_error(
+            &api(
+                &fresh,
+                "PUT",
+                "/api/v1/sessions/demo/state",
+                Some(OPERATOR),
+                &stale
+            )
+            .await
+        ),
+        (409, "conflict")
+    );
+    let bad = r#"{"lights":[{"kind":"point","id":"p","position":[0,1,0],"color":[1,1,1],"intensity":-2}]}"#;
+    let answer = api(
+        &fresh,
+        "PUT",
+        "/api/v1/sessions/demo/state",
+        Some(OPERATOR),
+        bad,
+    )
+    .await;
+    assert_eq!(answer.0 / 100, 4, "{}", answer.1);
+    assert_eq!(export(&fresh).await, first);
 }

@@ -19,6 +19,7 @@ use mrdome_protocol::{ColorTransferSettings, KeyColor, LightSpec, Picked, Pose, 
 
 use crate::config::Config;
 use crate::frame_slot::UserId;
+use crate::store::{SharedState, Store, StoreError};
 
 /// How the ids of users' flashlights begin (`flashlight-<user id>`): lights that come and go
 /// with their users, and no part of the session's shared state.
@@ -421,6 +422,120 @@ impl World {
     /// A poisoned lock only means a thread panicked while holding it; the map is still whole.
     fn users(&self) -> MutexGuard<'_, BTreeMap<UserId, UserInfo>> {
         self.users.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+/// Why an edit of a world's lights was not made.
+#[derive(Debug, thiserror::Error)]
+pub enum EditError {
+    /// The scene's lights refused the change, for this reason.
+    #[error("{0}")]
+    Refused(String),
+    /// The edit was made on a revision that is no longer the current one.
+    #[error("the edit was made on revision {base}, but the session is at revision {current}")]
+    Conflict { base: u64, current: u64 },
+    /// An operator's change could not be committed to the store, and was rolled back.
+    #[error("the change could not be saved")]
+    NotSaved,
+}
+
+/// Why an operator's edit did not reach the store.
+#[derive(Debug, thiserror::Error)]
+enum SaveError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("the store task failed: {0}")]
+    Task(#[from] tokio::task::JoinError),
+}
+
+/// A made edit: the session's revision after it, and every light now.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Edited {
+    pub revision: u64,
+    pub lights: Vec<LightSpec>,
+}
+
+impl World {
+    /// Makes an operator's `change` to the world's lights and, with a `store`, commits the
+    /// operator's lights it leaves before it returns, so that an answer means the edit is
+    /// durable. Where `base_revision` is given and is not the current revision, nothing
+    /// changes. A commit that fails rolls the change back.
+    ///
+    /// The commit runs on the blocking pool (`spawn_blocking`): it waits for SQLite's fsync,
+    /// which must not hold a runtime worker, and the store's one connection already
+    /// serialises the writes that SQLite would serialise anyway, so a thread of the store's
+    /// own would add a channel and an answer per edit and nothing else. The world's edit
+    /// guard, held from the change to the commit, keeps two operators' edits in the same
+    /// order in the world and in the store.
+    ///
+    /// # Errors
+    /// [`EditError`]: refused by the lights, a stale base revision, or not saved.
+    pub async fn edit_lights(
+        self: &Arc<Self>,
+        store: Option<Arc<Store>>,
+        base_revision: Option<u64>,
+        change: impl FnOnce(&SceneLights) -> Result<Vec<LightSpec>, String>,
+    ) -> Result<Edited, EditError> {
+        let editing = self.edit().await;
+        let current = self.revision();
+        if let Some(base) = base_revision
+            && base != current
+        {
+            return Err(EditError::Conflict { base, current });
+        }
+        let before = operator_lights(&self.lights.current());
+        let all = change(&self.lights).map_err(EditError::Refused)?;
+        let unsaved = Edited {
+            revision: current,
+            lights: all.clone(),
+        };
+        let Some(store) = store else {
+            return Ok(unsaved);
+        };
+        let state = SharedState {
+            lights: operator_lights(&all),
+        };
+        if state.lights == before {
+            // Nothing the store keeps has changed (a light set as it was).
+            return Ok(unsaved);
+        }
+        let session = self.name.clone();
+        let saved =
+            tokio::task::spawn_blocking(move || store.commit(&session, Some(current), &state))
+                .await
+                .map_err(SaveError::from)
+                .and_then(|committed| committed.map_err(SaveError::from));
+        match saved {
+            Ok(revision) => {
+                self.set_revision(&editing, revision);
+                tracing::debug!(session = %self.name, revision, "lights saved");
+                Ok(Edited {
+                    revision,
+                    lights: all,
+                })
+            }
+            Err(cause) => {
+                tracing::error!(session = %self.name, %cause, "cannot save the lights; the change is undone");
+                // Only another user's flashlight, turned on meanwhile, can leave the lights
+                // before the change no room; they then stay as changed, unsaved.
+                if let Err(reason) = self.lights.replace(before, |l| !is_flashlight(l)) {
+                    tracing::error!(%reason, "cannot undo the unsaved change to the lights");
+                }
+                Err(EditError::NotSaved)
+            }
+        }
+    }
+}
+
+impl World {
+    /// The operator's lights and the revision they are at, read under the edit guard so that
+    /// the two are one moment's.
+    pub async fn exported(&self) -> Edited {
+        let _editing = self.edit().await;
+        Edited {
+            revision: self.revision(),
+            lights: operator_lights(&self.lights.current()),
+        }
     }
 }
 
