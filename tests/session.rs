@@ -228,3 +228,39 @@ async fn frames_decoded_ahead_match_frames_decoded_on_the_render_thread() {
     }
     assert!(inline[0] != inline[2], "the person moved between frames");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_edits_bench_times_acknowledged_edits_and_needs_the_operator() {
+    mrdome_tests::skip_without_gpu!();
+    let server = start_server(mrdome_tests::roles_config()).await;
+    let mut args = mrdome::edits_bench::EditsBenchArgs {
+        url: server.ws_url(),
+        session: "demo".into(),
+        token: mrdome_tests::OPERATOR_TOKEN.into(),
+        count: 20,
+        json: true,
+    };
+    let report = mrdome::edits_bench::run(&args)
+        .await
+        .expect("the bench runs");
+    assert_eq!(report.edits, 20);
+    assert!(
+        report.p50_ms > 0.0 && report.p50_ms <= report.p99_ms && report.p99_ms <= report.max_ms
+    );
+    // The last edit is in the session's lights.
+    let world = server.state.world("demo").expect("demo").clone();
+    assert!(
+        world
+            .lights
+            .current()
+            .iter()
+            .any(|l| l.id() == "bench-spot")
+    );
+    // A visitor cannot edit: the bench says so rather than time refusals.
+    args.token = "not-the-operator".into();
+    let err = mrdome::edits_bench::run(&args)
+        .await
+        .expect_err("a visitor");
+    assert!(err.to_string().contains("operator"), "{err}");
+    server.stop().await.expect("clean stop");
+}

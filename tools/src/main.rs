@@ -57,6 +57,8 @@ enum BenchCommand {
     Color(mrdome::color::bench::ColorBenchArgs),
     /// Shadow maps: time and error against a ray-traced reference per map size and PCF taps.
     Lights(mrdome::lights_bench::LightsBenchArgs),
+    /// Operator edits against a running server: acknowledged (durable) round trips.
+    Edits(mrdome::edits_bench::EditsBenchArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -103,6 +105,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Lights(args),
         } => mrdome::lights_bench::run(&args),
+        Command::Bench {
+            which: BenchCommand::Edits(args),
+        } => mrdome::edits_bench::main(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
