@@ -432,9 +432,9 @@ mod tests {
         assert_eq!(behind, [0.0; 3]);
     }
 
-    #[test]
-    fn session_lights_are_added_replaced_and_removed_within_the_limits() {
-        let lamp = |id: &str, shadows| LightSpec::Point {
+    /// A point light above the origin, shadowed or not.
+    fn lamp(id: &str, shadows: bool) -> LightSpec {
+        LightSpec::Point {
             id: id.into(),
             position: [0.0, 2.0, 0.0],
             color: [1.0; 3],
@@ -442,7 +442,11 @@ mod tests {
             radius: None,
             shadows,
             real: false,
-        };
+        }
+    }
+
+    #[test]
+    fn session_lights_are_added_replaced_and_removed_within_the_limits() {
         let lights = SceneLights::new(Vec::new(), 4);
         let mut seen = 0;
         assert!(lights.newer_than(&mut seen).is_none());
@@ -481,15 +485,6 @@ mod tests {
 
     #[test]
     fn replacing_some_lights_keeps_the_others_after_them_in_one_change() {
-        let lamp = |id: &str, shadows| LightSpec::Point {
-            id: id.into(),
-            position: [0.0, 2.0, 0.0],
-            color: [1.0; 3],
-            intensity: 1.0,
-            radius: None,
-            shadows,
-            real: false,
-        };
         let ids =
             |lights: &[LightSpec]| lights.iter().map(|l| l.id().to_owned()).collect::<Vec<_>>();
         let lights = SceneLights::new(vec![lamp("a", false), lamp("torch-1", false)], 4);

@@ -424,6 +424,15 @@ fn no_flashlight(id: &str) -> Result<(), ApiError> {
     Ok(())
 }
 
+/// An operator's light, checked as the protocol's parse checks a `set_light`'s, and not a
+/// user's flashlight.
+fn check_light(light: &LightSpec) -> Result<(), ApiError> {
+    no_flashlight(light.id())?;
+    light
+        .validate()
+        .map_err(|err| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", err.to_string()))
+}
+
 /// Adds the light, or replaces the one with its id; durable when answered.
 #[utoipa::path(
     put,
@@ -462,11 +471,7 @@ async fn set_light(
             ),
         ));
     }
-    no_flashlight(&id)?;
-    // As the protocol's parse checks a `set_light`'s light.
-    edit.light.validate().map_err(|err| {
-        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", err.to_string())
-    })?;
+    check_light(&edit.light)?;
     let store = state.store().cloned();
     let light = edit.light;
     let edited = world
@@ -605,10 +610,7 @@ async fn import_state(
     let world = authorised(&state, &headers, &session)?;
     let imported = body(imported)?;
     for light in &imported.lights {
-        no_flashlight(light.id())?;
-        light.validate().map_err(|err| {
-            ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", err.to_string())
-        })?;
+        check_light(light)?;
     }
     let store = state.store().cloned();
     let lights = imported.lights;
