@@ -336,3 +336,97 @@ async fn acknowledged_light_edits_survive_a_kill_and_a_restart() {
     );
     assert!(!edit_times.is_empty(), "no edit was acknowledged");
 }
+
+/// Writes `sessions` (TOML `[[sessions]]` entries) as the config at `path`.
+fn write_sessions(path: &Path, sessions: &str) {
+    let text = format!("listen = \"127.0.0.1:0\"\n\n{sessions}");
+    std::fs::write(path, text).expect("writes the config");
+}
+
+/// The role a hello to `session` with `token` is welcomed with, or the code it is refused with.
+async fn joined_as(
+    server: &Served,
+    session: &str,
+    token: Option<&str>,
+) -> Result<mrdome_protocol::Role, mrdome_protocol::ErrorCode> {
+    let mut hello = Hello::new(session, "probe", KeyColor::new(0, 80, 255));
+    hello.token = token.map(str::to_owned);
+    match Client::connect(&server.url(), hello).await {
+        Ok((_, welcome)) => Ok(welcome.role.expect("a version-2 welcome")),
+        Err(mrdome_protocol::client::ClientError::Refused { code, .. }) => Err(code),
+        Err(err) => panic!("expected a welcome or a refusal, got {err}"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sighup_reloads_sessions_and_tokens_and_keeps_the_users_of_unchanged_ones() {
+    use mrdome_protocol::{ErrorCode, Role};
+    mrdome_tests::skip_without_gpu!();
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let config = tmp.path().join("mrdome.toml");
+    let north =
+        |token: &str| format!("[[sessions]]\nname = \"north\"\noperator_token = \"{token}\"\n");
+    write_sessions(&config, &north("op-1"));
+    let server = Served::start(tmp.path(), &config, &tmp.path().join("data")).await;
+    let hello =
+        Hello::new("north", "ann", KeyColor::new(0, 200, 60)).with_output(OutputFormat::Rgba8);
+    let (mut ann, _) = Client::connect(&server.url(), hello)
+        .await
+        .expect("ann joins");
+    assert_eq!(
+        joined_as(&server, "south", None).await,
+        Err(ErrorCode::UnknownSession)
+    );
+
+    // A new token for north, a new session, and a reload.
+    write_sessions(
+        &config,
+        &format!("{}\n[[sessions]]\nname = \"south\"\n", north("op-2")),
+    );
+    let pid = server.child.id().to_string();
+    let status = Command::new("kill")
+        .args(["-HUP", &pid])
+        .status()
+        .expect("kill runs");
+    assert!(status.success());
+    let deadline = SystemClock.now() + START_WITHIN;
+    while !server.log().contains("configuration reloaded") {
+        assert!(SystemClock.now() < deadline, "no reload: {}", server.log());
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(
+        server.log().contains(r#"added=["south"]"#),
+        "{}",
+        server.log()
+    );
+
+    // Ann was never dropped.
+    ann.send(&ClientMessage::Ping { nonce: 5 })
+        .await
+        .expect("send");
+    match next_event(&mut ann).await {
+        ServerEvent::Message(ServerMessage::Pong { nonce: 5 }) => {}
+        other => panic!("expected pong 5, got {other:?}"),
+    }
+    assert_eq!(joined_as(&server, "south", None).await, Ok(Role::Visitor));
+    assert_eq!(
+        joined_as(&server, "north", Some("op-2")).await,
+        Ok(Role::Operator)
+    );
+    assert_eq!(
+        joined_as(&server, "north", Some("op-1")).await,
+        Ok(Role::Visitor)
+    );
+
+    // A config that does not parse changes nothing, and says so.
+    std::fs::write(&config, "[[sessions]]\nname = ").expect("writes");
+    Command::new("kill")
+        .args(["-HUP", &pid])
+        .status()
+        .expect("kill runs");
+    while !server.log().contains("was not reloaded") {
+        assert!(SystemClock.now() < deadline, "no refusal: {}", server.log());
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(joined_as(&server, "south", None).await, Ok(Role::Visitor));
+}

@@ -14,4 +14,5 @@ mod lights;
 mod scenes;
 mod session;
 mod sessions;
+mod stages;
 mod views;

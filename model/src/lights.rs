@@ -242,8 +242,15 @@ impl DirectLight {
 /// with `set_light` and `remove_light`) and the render thread (which draws the newest).
 #[derive(Debug)]
 pub struct SceneLights {
-    state: std::sync::Mutex<(u64, Vec<LightSpec>)>,
-    /// The environment's point basis lights drawn after these (shadowed directional lights).
+    /// The version (one more with each change), the lights, and the environment's point basis
+    /// lights drawn after them (shadowed directional lights).
+    state: std::sync::Mutex<LightsState>,
+}
+
+#[derive(Debug)]
+struct LightsState {
+    version: u64,
+    lights: Vec<LightSpec>,
     environment_lights: usize,
 }
 
@@ -251,18 +258,48 @@ impl SceneLights {
     /// The scene's own lights, and how many point basis lights its environment adds.
     pub fn new(lights: Vec<LightSpec>, environment_lights: usize) -> Self {
         Self {
-            state: std::sync::Mutex::new((0, lights)),
-            environment_lights,
+            state: std::sync::Mutex::new(LightsState {
+                version: 0,
+                lights,
+                environment_lights,
+            }),
         }
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, (u64, Vec<LightSpec>)> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, LightsState> {
         self.state.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// Every controllable light now.
     pub fn current(&self) -> Vec<LightSpec> {
-        self.lock().1.clone()
+        self.lock().lights.clone()
+    }
+
+    /// The lights of another scene, whose environment adds `environment_lights`: `lights`, then
+    /// every light `kept` picks that still fits the limits, in order (a user's flashlight
+    /// survives a change of scene where there is room for it). Returns every light now.
+    pub fn rebase(
+        &self,
+        lights: Vec<LightSpec>,
+        environment_lights: usize,
+        kept: impl Fn(&LightSpec) -> bool,
+    ) -> Vec<LightSpec> {
+        let mut state = self.lock();
+        let carried: Vec<LightSpec> = state.lights.iter().filter(|l| kept(l)).cloned().collect();
+        state.environment_lights = environment_lights;
+        let mut next = lights;
+        for light in carried {
+            if next.iter().any(|l| l.id() == light.id()) {
+                continue;
+            }
+            next.push(light);
+            if Self::check(&next, environment_lights).is_err() {
+                next.pop();
+            }
+        }
+        state.lights = next;
+        state.version += 1;
+        state.lights.clone()
     }
 
     /// Adds `light`, or replaces the one with its id; returns every light now.
@@ -272,15 +309,15 @@ impl SceneLights {
     /// [`MAX_SHADOW_LAYERS`] shadow maps, with the environment's lights; nothing changes then.
     pub fn set(&self, light: LightSpec) -> Result<Vec<LightSpec>, String> {
         let mut state = self.lock();
-        let mut next = state.1.clone();
+        let mut next = state.lights.clone();
         match next.iter_mut().find(|l| l.id() == light.id()) {
             Some(slot) => *slot = light,
             None => next.push(light),
         }
-        self.check(&next)?;
-        state.1 = next;
-        state.0 += 1;
-        Ok(state.1.clone())
+        Self::check(&next, state.environment_lights)?;
+        state.lights = next;
+        state.version += 1;
+        Ok(state.lights.clone())
     }
 
     /// Replaces every light `replaced` picks with `lights`, in their order, and keeps the
@@ -297,32 +334,31 @@ impl SceneLights {
     ) -> Result<Vec<LightSpec>, String> {
         let mut state = self.lock();
         let mut next = lights;
-        next.extend(state.1.iter().filter(|l| !replaced(l)).cloned());
+        next.extend(state.lights.iter().filter(|l| !replaced(l)).cloned());
         let mut ids: Vec<&str> = next.iter().map(LightSpec::id).collect();
         ids.sort_unstable();
         if let Some(pair) = ids.windows(2).find(|w| w[0] == w[1]) {
             return Err(format!("two lights have id {:?}", pair[0]));
         }
-        self.check(&next)?;
-        state.1 = next;
-        state.0 += 1;
-        Ok(state.1.clone())
+        Self::check(&next, state.environment_lights)?;
+        state.lights = next;
+        state.version += 1;
+        Ok(state.lights.clone())
     }
 
     /// Whether `next`, with the environment's lights, fits the limits.
-    fn check(&self, next: &[LightSpec]) -> Result<(), String> {
-        let count = next.len() + self.environment_lights;
+    fn check(next: &[LightSpec], environment_lights: usize) -> Result<(), String> {
+        let count = next.len() + environment_lights;
         if count > MAX_LIGHTS {
             return Err(format!(
-                "at most {MAX_LIGHTS} lights in all ({} of them the environment's)",
-                self.environment_lights
+                "at most {MAX_LIGHTS} lights in all ({environment_lights} of them the environment's)"
             ));
         }
         let layers: usize = next
             .iter()
             .map(|l| shadow_layers(&DirectLight::from_spec(l)))
             .sum::<usize>()
-            + self.environment_lights;
+            + environment_lights;
         if layers > MAX_SHADOW_LAYERS {
             return Err(format!(
                 "the lights would need {layers} shadow maps, at most {MAX_SHADOW_LAYERS} fit (a point light or a spot over {WIDEST_SPOT_MAP_DEGREES} degrees takes 6, other lights 1)"
@@ -337,22 +373,22 @@ impl SceneLights {
     /// When no light has this id.
     pub fn remove(&self, id: &str) -> Result<Vec<LightSpec>, String> {
         let mut state = self.lock();
-        let before = state.1.len();
-        state.1.retain(|l| l.id() != id);
-        if state.1.len() == before {
-            let ids: Vec<&str> = state.1.iter().map(LightSpec::id).collect();
+        let before = state.lights.len();
+        state.lights.retain(|l| l.id() != id);
+        if state.lights.len() == before {
+            let ids: Vec<&str> = state.lights.iter().map(LightSpec::id).collect();
             return Err(format!("no light has id {id:?} (the lights are {ids:?})"));
         }
-        state.0 += 1;
-        Ok(state.1.clone())
+        state.version += 1;
+        Ok(state.lights.clone())
     }
 
     /// The lights if they changed since version `*seen`, updating it: one lock per frame.
     pub fn newer_than(&self, seen: &mut u64) -> Option<Vec<LightSpec>> {
         let state = self.lock();
-        (state.0 != *seen).then(|| {
-            *seen = state.0;
-            state.1.clone()
+        (state.version != *seen).then(|| {
+            *seen = state.version;
+            state.lights.clone()
         })
     }
 }
@@ -510,6 +546,31 @@ mod tests {
         let err = lights.replace(cubes, torch).expect_err("4 + 18 maps");
         assert!(err.contains("shadow maps"), "{err}");
         assert_eq!(ids(&lights.current()), ["c", "a", "torch-1"]);
+    }
+
+    #[test]
+    fn rebasing_on_another_scene_keeps_the_users_lights_that_fit() {
+        let ids =
+            |lights: &[LightSpec]| lights.iter().map(|l| l.id().to_owned()).collect::<Vec<_>>();
+        let lights = SceneLights::new(vec![lamp("a", false)], 0);
+        lights.set(lamp("torch-1", true)).expect("6 maps");
+        lights.set(lamp("torch-2", true)).expect("12 maps");
+        let mut seen = 0;
+        lights.newer_than(&mut seen);
+        let torch = |l: &LightSpec| l.id().starts_with("torch-");
+        // The new scene's environment takes 4 maps and its own light 6: one torch still fits.
+        let now = lights.rebase(vec![lamp("b", true)], 4, torch);
+        assert_eq!(ids(&now), ["b", "torch-1"]);
+        assert_eq!(
+            lights.newer_than(&mut seen).map(|l| ids(&l)),
+            Some(ids(&now))
+        );
+        // The new limits hold from now on.
+        let err = lights.set(lamp("c", true)).expect_err("4 + 6 + 6 + 6 maps");
+        assert!(err.contains("shadow maps"), "{err}");
+        // A torch whose id the new scene uses gives way to the scene's light.
+        let now = lights.rebase(vec![lamp("torch-1", false)], 0, torch);
+        assert_eq!(ids(&now), ["torch-1"]);
     }
 
     #[test]

@@ -331,6 +331,27 @@ pub struct Scene {
     pub fire: Option<crate::fire::FireSettings>,
 }
 
+/// A phantom as a scene file gives it, and as an operator edits it: the quad and, optionally,
+/// the cells along each side (32) and the albedo (a mid grey).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhantomSpec {
+    pub id: String,
+    pub quad: QuadSpec,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub albedo: Option<[f32; 3]>,
+}
+
+/// A phantom's rectangle: its centre, its extent along x and z (metres), its cells per side.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QuadSpec {
+    pub center: [f32; 3],
+    pub size: [f32; 2],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub subdivisions: Option<u32>,
+}
+
 /// A real horizontal surface (a table top, the floor) as a rectangle facing +y, tessellated into
 /// `subdivisions` x `subdivisions` cells so that a soft shadow interpolates across it.
 #[derive(Debug, Clone, PartialEq)]
@@ -346,6 +367,19 @@ pub struct Phantom {
 }
 
 impl Phantom {
+    /// The phantom as a scene file would give it, every default spelled out.
+    pub fn spec(&self) -> PhantomSpec {
+        PhantomSpec {
+            id: self.id.clone(),
+            quad: QuadSpec {
+                center: self.center,
+                size: self.size,
+                subdivisions: Some(self.subdivisions),
+            },
+            albedo: Some(self.albedo),
+        }
+    }
+
     /// The grid's vertices, row by row from -z to +z, x increasing along each row.
     pub fn positions(&self) -> Vec<[f32; 3]> {
         let n = self.subdivisions;
@@ -421,6 +455,8 @@ pub struct Environment {
     pub radiance: Vec<[f64; 3]>,
     /// Per mesh, when the scene asks for precomputed transfer (the default).
     pub transfer: Option<Vec<crate::sh::transfer::Transfer>>,
+    /// Visibility rays per vertex of the precomputed transfer (the phantoms' too).
+    pub transfer_samples: u32,
     /// Per phantom, with precomputed transfer: the shadow the meshes cast on it.
     pub phantom_shadows: Vec<PhantomShadow>,
     /// The brightest regions as directional lights (`basis` "points" or "points+sh"),
@@ -470,6 +506,16 @@ impl Scene {
     /// A [`SceneError`]; its file is given as `<inline scene>` inside `base_dir`.
     pub fn from_json_str(json: &str, base_dir: &Path) -> Result<Scene, SceneError> {
         file::parse(json, base_dir, &base_dir.join("<inline scene>"))
+    }
+
+    /// This scene with the phantoms `specs` in place of its own: each checked as a scene file's
+    /// phantom is, and their shadows from the meshes in the environment light computed as
+    /// loading computes them, so the result equals the scene loaded with those phantoms.
+    ///
+    /// # Errors
+    /// A [`SceneError`] naming the phantom and field at fault (`phantoms[1].quad.size`).
+    pub fn with_phantoms(&self, specs: &[PhantomSpec]) -> Result<Scene, SceneError> {
+        file::with_phantoms(self, specs, Path::new("phantoms"))
     }
 
     /// The scene's default camera, with intrinsics for a `width` x `height` frame.

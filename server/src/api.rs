@@ -21,8 +21,10 @@ use utoipa_axum::routes;
 use crate::config::constant_time_eq;
 use crate::frame_slot::UserId;
 use crate::state::ServerState;
+use crate::store::{SharedState, Show};
 use crate::tokens::{DEFAULT_TTL, MAX_TTL};
-use crate::world::{EditError, Edited, FLASHLIGHT_ID_PREFIX, World, is_flashlight};
+use crate::world::{EditError, Edited, Exported, FLASHLIGHT_ID_PREFIX, World};
+use mrdome_model::scene::PhantomSpec;
 use mrdome_protocol::LightSpec;
 
 /// The largest request body the API reads.
@@ -80,6 +82,10 @@ fn api() -> OpenApiRouter<Arc<ServerState>> {
         .routes(routes!(get_lights))
         .routes(routes!(set_light, remove_light))
         .routes(routes!(export_state, import_state))
+        .routes(routes!(get_scene, switch_scene))
+        .routes(routes!(get_phantoms))
+        .routes(routes!(set_phantom, remove_phantom))
+        .routes(routes!(get_show, set_show))
         .routes(routes!(mint_token))
         .routes(routes!(openapi_json))
 }
@@ -131,7 +137,7 @@ impl ApiError {
             EditError::Refused(reason) => Self::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "invalid",
-                format!("the lights are unchanged: {reason}"),
+                format!("nothing changed: {reason}"),
             ),
             EditError::Conflict { current, .. } => {
                 let mut error = Self::new(StatusCode::CONFLICT, "conflict", err.to_string());
@@ -186,12 +192,14 @@ fn bearer(headers: &HeaderMap) -> Option<&str> {
         .map(str::trim)
 }
 
-/// Whether `headers` carry the operator token of the session named `name`.
-fn operates(state: &ServerState, headers: &HeaderMap, name: &str) -> bool {
-    let (Some(given), Some(session)) = (bearer(headers), state.config.session(name)) else {
+/// Whether `headers` carry the operator token of `world`'s session, as its configuration has
+/// it now.
+fn operates(headers: &HeaderMap, world: &World) -> bool {
+    let Some(given) = bearer(headers) else {
         return false;
     };
-    session
+    world
+        .config()
         .operator_token
         .as_ref()
         .is_some_and(|t| constant_time_eq(t.as_bytes(), given.as_bytes()))
@@ -199,26 +207,20 @@ fn operates(state: &ServerState, headers: &HeaderMap, name: &str) -> bool {
 
 /// The world of session `name`, when the request carries its operator token. An unknown
 /// session and a wrong token are told apart only to a caller who operates some session.
-fn authorised<'a>(
-    state: &'a ServerState,
+fn authorised(
+    state: &ServerState,
     headers: &HeaderMap,
     name: &str,
-) -> Result<&'a Arc<World>, ApiError> {
-    if operates(state, headers, name) {
-        return state.world(name).ok_or_else(|| {
-            ApiError::new(
-                StatusCode::SERVICE_UNAVAILABLE,
-                "starting",
-                "the sessions are still starting",
-            )
-        });
+) -> Result<Arc<World>, ApiError> {
+    let worlds = state.worlds();
+    let world = worlds.iter().find(|w| w.name == name);
+    if let Some(world) = world
+        && operates(headers, world)
+    {
+        return Ok(Arc::clone(world));
     }
-    let operates_any = state
-        .config
-        .sessions
-        .iter()
-        .any(|s| operates(state, headers, &s.name));
-    if operates_any && state.config.session(name).is_none() {
+    let operates_any = worlds.iter().any(|w| operates(headers, w));
+    if operates_any && world.is_none() {
         return Err(ApiError::new(
             StatusCode::NOT_FOUND,
             "unknown_session",
@@ -232,8 +234,13 @@ fn authorised<'a>(
 #[derive(Debug, Serialize, ToSchema)]
 pub struct SessionSummary {
     pub name: String,
-    /// The scene's name.
+    /// The scene it serves, by its name among `scenes`.
     pub scene: String,
+    /// The scenes its operator may switch to.
+    pub scenes: Vec<String>,
+    /// `running` or `stopped`.
+    #[schema(value_type = String)]
+    pub show: Show,
     /// Users connected now.
     pub users: usize,
 }
@@ -254,10 +261,13 @@ async fn list_sessions(
 ) -> Result<Json<Vec<SessionSummary>>, ApiError> {
     let sessions: Vec<SessionSummary> = state
         .worlds()
-        .filter(|w| operates(&state, &headers, &w.name))
+        .iter()
+        .filter(|w| operates(&headers, w))
         .map(|w| SessionSummary {
             name: w.name.clone(),
-            scene: w.scene.name.clone(),
+            scene: w.stage().scene_name.clone(),
+            scenes: w.scene_names(),
+            show: w.show().show,
             users: w.user_list().len(),
         })
         .collect();
@@ -537,16 +547,56 @@ async fn remove_light(
     Ok(Json(edited.into()))
 }
 
-/// A session's shared state: what a restart restores, and what an import sets.
+/// A session's shared state: what a restart restores, and what an import sets. A field left
+/// out of an import takes its default: the session's first scene, the scene's own phantoms,
+/// the show running.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SessionState {
     /// The revision it is at (export); the revision it was made on (import, optional).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub revision: Option<u64>,
+    /// The scene, by its name among the session's scenes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
     /// The operator's lights (every controllable light but users' flashlights).
     #[schema(value_type = Vec<Object>)]
     pub lights: Vec<LightSpec>,
+    /// The phantoms, once edited (left out: the scene's own), as a scene file gives them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Vec<Object>>)]
+    pub phantoms: Option<Vec<PhantomSpec>>,
+    /// `running` (left out) or `stopped`.
+    #[serde(default, skip_serializing_if = "Show::is_running")]
+    #[schema(value_type = String)]
+    pub show: Show,
+}
+
+impl From<Exported> for SessionState {
+    fn from(exported: Exported) -> Self {
+        let SharedState {
+            scene,
+            lights,
+            phantoms,
+            show,
+        } = exported.state;
+        Self {
+            revision: Some(exported.revision),
+            scene,
+            lights,
+            phantoms,
+            show,
+        }
+    }
+}
+
+/// An internal error, as the API reports it.
+fn internal(err: impl std::fmt::Display) -> ApiError {
+    ApiError::new(
+        StatusCode::INTERNAL_SERVER_ERROR,
+        "internal",
+        err.to_string(),
+    )
 }
 
 /// Exports the session's shared state as JSON; equal states give the same bytes.
@@ -567,37 +617,27 @@ async fn export_state(
     Path(session): Path<String>,
 ) -> Result<Response, ApiError> {
     let world = authorised(&state, &headers, &session)?;
-    // Under the edit guard, the lights and the revision are one moment's.
-    let exported = world.exported().await;
-    let body = serde_json::to_string(&SessionState {
-        revision: Some(exported.revision),
-        lights: exported.lights,
-    })
-    .map_err(|err| {
-        ApiError::new(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            "internal",
-            err.to_string(),
-        )
-    })?;
+    // Under the edit guard, the state and the revision are one moment's.
+    let exported = SessionState::from(world.exported().await);
+    let body = serde_json::to_string(&exported).map_err(internal)?;
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
 
-/// Imports a session's shared state: its lights replace the operator's (users' flashlights
-/// stay); durable when answered.
+/// Imports a session's shared state: its scene, phantoms and show, and its lights in place of
+/// the operator's (users' flashlights stay where they fit); durable when answered.
 #[utoipa::path(
     put,
     path = "/api/v1/sessions/{session}/state",
     params(("session" = String, Path, description = "The session's name")),
     request_body = SessionState,
     responses(
-        (status = 200, description = "Every light now, and the new revision", body = Lights),
+        (status = 200, description = "The state now, and its revision", body = SessionState),
         (status = 400, description = "Not a state", body = ApiError),
         (status = 401, description = "Not this session's operator token", body = ApiError),
         (status = 404, description = "No such session", body = ApiError),
         (status = 409, description = "The state's revision is stale", body = ApiError),
         (status = 413, description = "Over 64 KiB", body = ApiError),
-        (status = 422, description = "A light is invalid, or past the scene's limits", body = ApiError),
+        (status = 422, description = "An unknown scene, an invalid light or phantom, or past the scene's limits", body = ApiError),
     ),
     security(("operator_token" = []))
 )]
@@ -606,26 +646,414 @@ async fn import_state(
     headers: HeaderMap,
     Path(session): Path<String>,
     imported: Result<Json<SessionState>, JsonRejection>,
-) -> Result<Json<Lights>, ApiError> {
+) -> Result<Json<SessionState>, ApiError> {
     let world = authorised(&state, &headers, &session)?;
     let imported = body(imported)?;
     for light in &imported.lights {
         check_light(light)?;
     }
-    let store = state.store().cloned();
-    let lights = imported.lights;
-    let edited = world
-        .edit_lights(store, imported.revision, |all| {
-            all.replace(lights, |l| !is_flashlight(l))
-        })
-        .await
-        .map_err(|err| ApiError::from_edit(&err))?;
+    let wanted = SharedState {
+        scene: imported.scene,
+        lights: imported.lights,
+        phantoms: imported.phantoms,
+        show: imported.show,
+    };
+    let edited = edit_state(&state, &world, imported.revision, |_| Ok(wanted)).await?;
     tracing::info!(
         session,
         revision = edited.revision,
         "state imported through the API"
     );
     Ok(Json(edited.into()))
+}
+
+/// Makes an edit of `world`'s whole state through [`World::edit_state`], durable when it
+/// returns.
+async fn edit_state(
+    state: &ServerState,
+    world: &Arc<World>,
+    base_revision: Option<u64>,
+    next: impl FnOnce(SharedState) -> Result<SharedState, String>,
+) -> Result<Exported, ApiError> {
+    world
+        .edit_state(
+            state.store().cloned(),
+            base_revision,
+            state.clock.now(),
+            next,
+        )
+        .await
+        .map_err(|err| ApiError::from_edit(&err))
+}
+
+/// The scene a session serves, and the ones it may switch to.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SceneNow {
+    /// The revision of the session's shared state.
+    pub revision: u64,
+    pub scene: String,
+    pub scenes: Vec<String>,
+}
+
+impl SceneNow {
+    fn of(world: &World, revision: u64) -> Self {
+        Self {
+            revision,
+            scene: world.stage().scene_name.clone(),
+            scenes: world.scene_names(),
+        }
+    }
+}
+
+/// Reads the session's scene.
+#[utoipa::path(
+    get,
+    path = "/api/v1/sessions/{session}/scene",
+    params(("session" = String, Path, description = "The session's name")),
+    responses(
+        (status = 200, description = "The scene now, and the session's scenes", body = SceneNow),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn get_scene(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path(session): Path<String>,
+) -> Result<Json<SceneNow>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let exported = world.exported().await;
+    Ok(Json(SceneNow::of(&world, exported.revision)))
+}
+
+/// A scene to switch to.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SceneSwitch {
+    /// One of the session's scenes, by name.
+    pub scene: String,
+    /// The revision this edit was made on; refused with `conflict` if the session has moved on.
+    pub base_revision: Option<u64>,
+}
+
+/// Switches the session to another of its scenes: the lights and phantoms become the new
+/// scene's own (users' flashlights stay where they fit); every user sees it from their next
+/// frame. Durable when answered.
+#[utoipa::path(
+    put,
+    path = "/api/v1/sessions/{session}/scene",
+    params(("session" = String, Path, description = "The session's name")),
+    request_body = SceneSwitch,
+    responses(
+        (status = 200, description = "The scene now, and the new revision", body = SceneNow),
+        (status = 400, description = "Not a switch", body = ApiError),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+        (status = 409, description = "The base revision is stale", body = ApiError),
+        (status = 422, description = "The session has no such scene", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn switch_scene(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path(session): Path<String>,
+    switch: Result<Json<SceneSwitch>, JsonRejection>,
+) -> Result<Json<SceneNow>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let switch = body(switch)?;
+    let names = world.scene_names();
+    if !names.contains(&switch.scene) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!(
+                "session {session:?} has no scene {:?} (its scenes are {names:?})",
+                switch.scene
+            ),
+        ));
+    }
+    let wanted = switch.scene.clone();
+    let chosen = world.scene_of(&wanted);
+    let edited = edit_state(&state, &world, switch.base_revision, |now| {
+        if now.scene.as_deref() == Some(wanted.as_str()) {
+            // Already the scene: nothing to change.
+            return Ok(now);
+        }
+        Ok(SharedState {
+            scene: Some(wanted),
+            lights: chosen.map(|s| s.light_specs.clone()).unwrap_or_default(),
+            phantoms: None,
+            show: now.show,
+        })
+    })
+    .await?;
+    tracing::info!(
+        session,
+        scene = switch.scene,
+        revision = edited.revision,
+        "scene switched through the API"
+    );
+    Ok(Json(SceneNow::of(&world, edited.revision)))
+}
+
+/// The session's phantoms: proxies of real surfaces that take the virtual objects' shadows
+/// and light.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Phantoms {
+    /// The revision of the session's shared state.
+    pub revision: u64,
+    /// As a scene file gives them, every default spelled out.
+    #[schema(value_type = Vec<Object>)]
+    pub phantoms: Vec<PhantomSpec>,
+}
+
+/// Reads the session's phantoms.
+#[utoipa::path(
+    get,
+    path = "/api/v1/sessions/{session}/phantoms",
+    params(("session" = String, Path, description = "The session's name")),
+    responses(
+        (status = 200, description = "The phantoms now", body = Phantoms),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn get_phantoms(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path(session): Path<String>,
+) -> Result<Json<Phantoms>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let exported = world.exported().await;
+    Ok(Json(Phantoms {
+        revision: exported.revision,
+        phantoms: world.stage().phantom_specs(),
+    }))
+}
+
+/// A phantom to add or replace.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PhantomEdit {
+    /// As a scene file's `phantoms` entry gives it; its `id` must be the path's.
+    #[schema(value_type = Object)]
+    pub phantom: PhantomSpec,
+    /// The revision this edit was made on; refused with `conflict` if the session has moved on.
+    pub base_revision: Option<u64>,
+}
+
+/// The phantoms after an edit, read from the world the edit left.
+fn phantoms_after(world: &World, edited: &Exported) -> Phantoms {
+    Phantoms {
+        revision: edited.revision,
+        phantoms: world.stage().phantom_specs(),
+    }
+}
+
+/// Adds the phantom, or replaces the one with its id; its shadows are computed before the
+/// answer, which is durable.
+#[utoipa::path(
+    put,
+    path = "/api/v1/sessions/{session}/phantoms/{id}",
+    params(
+        ("session" = String, Path, description = "The session's name"),
+        ("id" = String, Path, description = "The phantom's id"),
+    ),
+    request_body = PhantomEdit,
+    responses(
+        (status = 200, description = "Every phantom now, and the new revision", body = Phantoms),
+        (status = 400, description = "Not a phantom, or the path's id is not the phantom's", body = ApiError),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+        (status = 409, description = "The base revision is stale", body = ApiError),
+        (status = 413, description = "Over 64 KiB", body = ApiError),
+        (status = 422, description = "The phantom is invalid", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn set_phantom(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path((session, id)): Path<(String, String)>,
+    edit: Result<Json<PhantomEdit>, JsonRejection>,
+) -> Result<Json<Phantoms>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let edit = body(edit)?;
+    if edit.phantom.id != id {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!(
+                "the path names phantom {id:?}, the body {:?}",
+                edit.phantom.id
+            ),
+        ));
+    }
+    let mut phantoms = world.stage().phantom_specs();
+    match phantoms.iter_mut().find(|p| p.id == id) {
+        Some(slot) => *slot = edit.phantom,
+        None => phantoms.push(edit.phantom),
+    }
+    let edited = edit_state(&state, &world, edit.base_revision, |now| {
+        Ok(SharedState {
+            phantoms: Some(phantoms),
+            ..now
+        })
+    })
+    .await?;
+    tracing::info!(
+        session,
+        phantom = id,
+        revision = edited.revision,
+        "phantom set through the API"
+    );
+    Ok(Json(phantoms_after(&world, &edited)))
+}
+
+/// Removes the phantom; durable when answered.
+#[utoipa::path(
+    delete,
+    path = "/api/v1/sessions/{session}/phantoms/{id}",
+    params(
+        ("session" = String, Path, description = "The session's name"),
+        ("id" = String, Path, description = "The phantom's id"),
+        Revision,
+    ),
+    responses(
+        (status = 200, description = "Every phantom now, and the new revision", body = Phantoms),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+        (status = 409, description = "The base revision is stale", body = ApiError),
+        (status = 422, description = "No such phantom", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn remove_phantom(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path((session, id)): Path<(String, String)>,
+    revision: Result<Query<Revision>, QueryRejection>,
+) -> Result<Json<Phantoms>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let Query(revision) = revision
+        .map_err(|rejection| ApiError::from_status(rejection.status(), rejection.body_text()))?;
+    let mut phantoms = world.stage().phantom_specs();
+    let ids: Vec<String> = phantoms.iter().map(|p| p.id.clone()).collect();
+    phantoms.retain(|p| p.id != id);
+    if phantoms.len() == ids.len() {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid",
+            format!("no phantom has id {id:?} (the phantoms are {ids:?})"),
+        ));
+    }
+    let edited = edit_state(&state, &world, revision.base_revision, |now| {
+        Ok(SharedState {
+            phantoms: Some(phantoms),
+            ..now
+        })
+    })
+    .await?;
+    tracing::info!(
+        session,
+        phantom = id,
+        revision = edited.revision,
+        "phantom removed through the API"
+    );
+    Ok(Json(phantoms_after(&world, &edited)))
+}
+
+/// Whether the session's show is on.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ShowNow {
+    /// The revision of the session's shared state.
+    pub revision: u64,
+    /// `running`: frames show the scene; `stopped`: each user's camera frames come back as
+    /// they came.
+    #[schema(value_type = String)]
+    pub show: Show,
+}
+
+/// Reads whether the session's show is on.
+#[utoipa::path(
+    get,
+    path = "/api/v1/sessions/{session}/show",
+    params(("session" = String, Path, description = "The session's name")),
+    responses(
+        (status = 200, description = "The show now", body = ShowNow),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn get_show(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path(session): Path<String>,
+) -> Result<Json<ShowNow>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let exported = world.exported().await;
+    Ok(Json(ShowNow {
+        revision: exported.revision,
+        show: exported.state.show,
+    }))
+}
+
+/// A show to start or stop.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ShowChange {
+    /// `running` or `stopped`.
+    #[schema(value_type = String)]
+    pub show: Show,
+    /// The revision this edit was made on; refused with `conflict` if the session has moved on.
+    pub base_revision: Option<u64>,
+}
+
+/// Starts or stops the session's show. Stopped, every user's camera frames come back as they
+/// came, with nothing virtual; started, the scene is back, its fire burning from the start.
+/// Durable when answered.
+#[utoipa::path(
+    put,
+    path = "/api/v1/sessions/{session}/show",
+    params(("session" = String, Path, description = "The session's name")),
+    request_body = ShowChange,
+    responses(
+        (status = 200, description = "The show now, and the new revision", body = ShowNow),
+        (status = 400, description = "Not a show change", body = ApiError),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+        (status = 409, description = "The base revision is stale", body = ApiError),
+        (status = 422, description = "Neither `running` nor `stopped`", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn set_show(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path(session): Path<String>,
+    change: Result<Json<ShowChange>, JsonRejection>,
+) -> Result<Json<ShowNow>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let change = body(change)?;
+    let show = change.show;
+    let edited = edit_state(&state, &world, change.base_revision, |now| {
+        Ok(SharedState { show, ..now })
+    })
+    .await?;
+    tracing::info!(
+        session,
+        ?show,
+        revision = edited.revision,
+        "show set through the API"
+    );
+    Ok(Json(ShowNow {
+        revision: edited.revision,
+        show: edited.state.show,
+    }))
 }
 
 /// What to mint.

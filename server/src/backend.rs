@@ -53,7 +53,7 @@ pub enum FakeAnswer {
 pub struct Submitted {
     pub user: UserId,
     /// The user's world ([`UserFrames::world`]).
-    pub world: usize,
+    pub world: u64,
     pub header: CameraFrameHeader,
     pub payload_len: usize,
     pub received_at: Instant,

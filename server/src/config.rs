@@ -36,6 +36,10 @@ pub struct SessionConfig {
     /// when unset.
     #[serde(default)]
     pub scene: Option<PathBuf>,
+    /// Other scene files the session's operator may switch to, each known by its file name
+    /// without the extension (`scenes/bunny-table.json` is `bunny-table`).
+    #[serde(default)]
+    pub scenes: Vec<PathBuf>,
 }
 
 impl SessionConfig {
@@ -49,6 +53,7 @@ impl SessionConfig {
             capture_token: None,
             palette: None,
             scene: None,
+            scenes: Vec::new(),
         }
     }
 
@@ -269,6 +274,23 @@ impl FileConfig {
                     session.name
                 )));
             }
+            let mut names = Vec::new();
+            for path in session.scene.iter().chain(&session.scenes) {
+                let Some(name) = scene_name(path) else {
+                    return Err(ConfigError::Invalid(format!(
+                        "session {:?}: scene {} has no file name to know it by",
+                        session.name,
+                        path.display()
+                    )));
+                };
+                if names.contains(&name) {
+                    return Err(ConfigError::Invalid(format!(
+                        "session {:?}: two of its scenes are named {name:?}",
+                        session.name
+                    )));
+                }
+                names.push(name);
+            }
             if session.palette.as_ref().is_some_and(Vec::is_empty) {
                 return Err(ConfigError::Invalid(format!(
                     "session {:?}: a palette needs at least one colour",
@@ -300,6 +322,48 @@ impl Config {
     pub fn scene_of<'a>(&'a self, session: &'a SessionConfig) -> &'a Path {
         session.scene.as_deref().unwrap_or(&self.scene)
     }
+
+    /// The settings of `other` that differ from these and take effect only at a restart:
+    /// everything but the sessions and the top-level scene.
+    pub fn restart_only_changes(&self, other: &Config) -> Vec<&'static str> {
+        [
+            ("listen", self.listen != other.listen),
+            ("max_users", self.max_users != other.max_users),
+            (
+                "handshake_timeout_s",
+                self.handshake_timeout != other.handshake_timeout,
+            ),
+            (
+                "shutdown_grace_s",
+                self.shutdown_grace != other.shutdown_grace,
+            ),
+            ("limits", self.limits != other.limits),
+            ("decode_ahead", self.decode_ahead != other.decode_ahead),
+            ("data", self.data != other.data),
+        ]
+        .into_iter()
+        .filter_map(|(name, changed)| changed.then_some(name))
+        .collect()
+    }
+
+    /// The scenes `session` may serve, by name: the one it starts with, then the others its
+    /// operator may switch to.
+    pub fn scenes_of<'a>(
+        &'a self,
+        session: &'a SessionConfig,
+    ) -> impl Iterator<Item = (String, &'a Path)> {
+        std::iter::once(self.scene_of(session))
+            .chain(session.scenes.iter().map(PathBuf::as_path))
+            .map(|path| (scene_name(path).unwrap_or_default(), path))
+    }
+}
+
+/// The name a scene file is known by: its file name without the extension.
+pub fn scene_name(path: &Path) -> Option<String> {
+    path.file_stem()
+        .and_then(|s| s.to_str())
+        .filter(|s| !s.is_empty())
+        .map(str::to_owned)
 }
 
 #[cfg(test)]

@@ -85,8 +85,9 @@ pub struct PendingFrame {
 #[derive(Debug)]
 pub struct UserFrames {
     pub id: UserId,
-    /// The user's world ([`crate::world::World::index`]): whose scene their frames show.
-    pub world: usize,
+    /// The id of the user's world ([`crate::world::World::id`]): whose scene their frames
+    /// show.
+    pub world: u64,
     slot: Mutex<Option<PendingFrame>>,
     /// Bounded (see `session::OUTCOME_CAPACITY`); the render thread never waits on it.
     pub outcomes: mpsc::Sender<RenderOutcome>,
@@ -96,7 +97,7 @@ pub struct UserFrames {
 }
 
 impl UserFrames {
-    pub fn new(id: UserId, world: usize, outcomes: mpsc::Sender<RenderOutcome>) -> Arc<Self> {
+    pub fn new(id: UserId, world: u64, outcomes: mpsc::Sender<RenderOutcome>) -> Arc<Self> {
         Arc::new(Self {
             id,
             world,

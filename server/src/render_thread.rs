@@ -32,7 +32,8 @@ use crate::frame_slot::{
 };
 use crate::metrics::{DropReason, Metrics};
 use crate::people::Dome;
-use crate::world::World;
+use crate::store::Show;
+use crate::world::{World, WorldId, Worlds};
 use mrdome_model::codec::JpegCodec;
 use mrdome_model::color_transfer::smoothing::{FrameTime, Smoothing};
 use mrdome_model::scene::Scene;
@@ -112,14 +113,15 @@ pub struct RenderService {
 }
 
 impl RenderService {
-    /// Starts the render thread with a renderer for each of `worlds` on one device, and waits
-    /// until the device and every world's pipelines are up. The threads read the time from
-    /// `clock`.
+    /// Starts the render thread with a renderer for each world `worlds` serves now, on one
+    /// device, and waits until the device and every world's pipelines are up. A world served
+    /// later (a reload adds it) gets its renderer with its first frame; a retired one's is
+    /// freed. The threads read the time from `clock`.
     ///
     /// # Errors
     /// When no adapter is found or a world's scene cannot be uploaded.
     pub fn start(
-        worlds: Vec<Arc<World>>,
+        worlds: Arc<Worlds>,
         metrics: Metrics,
         clock: Arc<dyn Clock>,
         decode_ahead: DecodeAhead,
@@ -133,13 +135,14 @@ impl RenderService {
                 let started = Gpu::new_headless()
                     .map_err(anyhow::Error::from)
                     .and_then(|gpu| {
-                        let worlds = worlds
+                        let built = worlds
+                            .list()
                             .into_iter()
-                            .map(|world| WorldGpu::new(&gpu, world))
-                            .collect::<anyhow::Result<Vec<_>>>()?;
-                        Ok((gpu, worlds))
+                            .map(|world| Ok((world.id, WorldGpu::new(&gpu, world)?)))
+                            .collect::<anyhow::Result<HashMap<_, _>>>()?;
+                        Ok((gpu, built))
                     });
-                let (gpu, worlds) = match started {
+                let (gpu, built) = match started {
                     Ok(started) => started,
                     Err(err) => {
                         // The receiver reports it; nothing else to do on this thread.
@@ -167,7 +170,7 @@ impl RenderService {
                     }
                 };
                 if ready_tx.send(Ok(summary)).is_ok() {
-                    RenderLoop::new(worlds, metrics, clock).run(feed, &spare_tx);
+                    RenderLoop::new(gpu, worlds, built, metrics, clock).run(feed, &spare_tx);
                 }
             })?;
         let summary = ready_rx
@@ -207,10 +210,12 @@ impl Drop for RenderService {
     }
 }
 
-/// What the render thread keeps per user: GPU targets for the current frame size, reused from
-/// frame to frame, and the user's smoothed colour statistics.
+/// What the render thread keeps per user: GPU targets for the current frame size and their
+/// world's renderer, reused from frame to frame, and the user's smoothed colour statistics.
 struct UserGpu {
     targets: Option<FrameTargets>,
+    /// The world and stage version of the renderer the targets were made by.
+    made_by: (WorldId, u64),
     color: Smoothing,
 }
 
@@ -416,10 +421,12 @@ impl LiveEnvironment {
 }
 
 /// What the render thread keeps per world: its renderer (its own passes' state on the shared
-/// device), the people in its dome, its live environment light, and the version of its lights
-/// last drawn.
+/// device) for the stage it was made for, the people in its dome, its live environment light,
+/// and the version of its lights last drawn.
 struct WorldGpu {
     world: Arc<World>,
+    /// The version of the world's stage the renderer draws.
+    stage: u64,
     renderer: Renderer,
     dome: Dome,
     environment: Option<LiveEnvironment>,
@@ -428,33 +435,83 @@ struct WorldGpu {
 
 impl WorldGpu {
     fn new(gpu: &Gpu, world: Arc<World>) -> anyhow::Result<Self> {
-        let renderer = Renderer::new(gpu, &world.scene)
+        let stage = world.stage();
+        let renderer = Renderer::new(gpu, &stage.scene)
             .map_err(|err| anyhow::anyhow!("session {:?}: {err}", world.name))?;
         Ok(Self {
+            stage: stage.version,
             renderer,
-            dome: Dome::new(world.scene.floor_y),
-            environment: LiveEnvironment::new(&world.scene, Arc::clone(&world.environment)),
+            dome: Dome::new(stage.scene.floor_y),
+            environment: LiveEnvironment::new(&stage.scene, Arc::clone(&stage.environment)),
             lights_seen: 0,
             world,
         })
     }
 }
 
+/// The device and the GPU state of every world drawn on it.
+struct WorldsGpu {
+    gpu: Gpu,
+    /// The served worlds, where a frame's world is found when there is no renderer for it.
+    served: Arc<Worlds>,
+    /// By world id.
+    made: HashMap<WorldId, WorldGpu>,
+}
+
+impl WorldsGpu {
+    /// The GPU state of world `id` for its current stage: made for a world served since
+    /// start-up, remade when its stage has moved on; every retired world's is freed.
+    fn get(&mut self, id: WorldId, clock: &dyn Clock) -> Result<&mut WorldGpu, String> {
+        self.made.retain(|_, w| !w.world.is_retired());
+        let Some(world) = self.served.by_id(id) else {
+            return Err("the session was closed".into());
+        };
+        let version = world.stage().version;
+        if self.made.get(&id).is_none_or(|made| made.stage != version) {
+            let started = clock.now();
+            let made = WorldGpu::new(&self.gpu, world).map_err(|err| {
+                tracing::error!(cause = %err, "cannot make the session's renderer");
+                "the server cannot draw this session's scene".to_owned()
+            })?;
+            tracing::info!(
+                session = %made.world.name,
+                stage = made.stage,
+                took_ms = clock.since(started).as_secs_f64() * 1e3,
+                "renderer made for the session's stage"
+            );
+            self.made.insert(id, made);
+        }
+        self.made
+            .get_mut(&id)
+            .ok_or_else(|| "no renderer for this session".to_owned())
+    }
+}
+
 struct RenderLoop {
-    /// Every world, at its [`World::index`].
-    worlds: Vec<WorldGpu>,
+    worlds: WorldsGpu,
     metrics: Metrics,
     users: HashMap<UserId, UserGpu>,
     /// Where the frame times, the light's smoothing and the people's ages come from.
     clock: Arc<dyn Clock>,
-    /// The fire's clock: its flames are a function of the time since the thread started.
+    /// The fire's clock, for a show that has run since serving began: its flames are a function
+    /// of the time since the show started.
     started: Instant,
 }
 
 impl RenderLoop {
-    fn new(worlds: Vec<WorldGpu>, metrics: Metrics, clock: Arc<dyn Clock>) -> Self {
+    fn new(
+        gpu: Gpu,
+        served: Arc<Worlds>,
+        worlds: HashMap<WorldId, WorldGpu>,
+        metrics: Metrics,
+        clock: Arc<dyn Clock>,
+    ) -> Self {
         Self {
-            worlds,
+            worlds: WorldsGpu {
+                gpu,
+                served,
+                made: worlds,
+            },
             metrics,
             users: HashMap::new(),
             started: clock.now(),
@@ -467,7 +524,7 @@ impl RenderLoop {
             match next {
                 Staged::Leave(id) => {
                     self.users.remove(&id);
-                    for world in &mut self.worlds {
+                    for world in self.worlds.made.values_mut() {
                         world.dome.leave(id);
                     }
                 }
@@ -542,21 +599,39 @@ impl RenderLoop {
             ..StageTimes::default()
         };
 
-        let Some(world) = self.worlds.get_mut(frames.world) else {
-            tracing::error!(
-                user,
-                world = frames.world,
-                "a frame for a world the renderer lacks"
-            );
-            return failed(ErrorCode::Internal, "no renderer for this session".into());
+        let clock = Arc::clone(&self.clock);
+        let started = self.started;
+        let world = match self.worlds.get(frames.world, &*clock) {
+            Ok(world) => world,
+            Err(message) => {
+                tracing::warn!(user, world = frames.world, %message, "frame not drawn");
+                return failed(ErrorCode::Internal, message);
+            }
         };
+        let show = world.world.show();
+        if show.show == Show::Stopped {
+            // Between shows the dome shows the room as it is: the camera frame as it came.
+            let mut rgba = frames.take_spare();
+            rgba.clear();
+            rgba.extend_from_slice(camera);
+            return RenderOutcome::Frame(RenderedRgba {
+                header,
+                rgba,
+                stages,
+                received_at,
+            });
+        }
+        let made_by = (world.world.id, world.stage);
         let state = self.users.entry(user).or_insert_with(|| UserGpu {
             targets: None,
+            made_by,
             color: Smoothing::default(),
         });
 
         let size = (header.width, header.height);
-        if state.targets.as_ref().is_none_or(|t| t.size() != size) {
+        if state.made_by != made_by || state.targets.as_ref().is_none_or(|t| t.size() != size) {
+            state.targets = None;
+            state.made_by = made_by;
             match world.renderer.targets(header.width, header.height) {
                 Ok(t) => state.targets = Some(t),
                 Err(err) => {
@@ -578,21 +653,19 @@ impl RenderLoop {
         };
         let transfer = state.color.request(&color_transfer, time);
         if let Some(live) = &mut world.environment {
-            live.update(&mut world.renderer, self.clock.now());
+            live.update(&mut world.renderer, clock.now());
         }
         if let Some(lights) = world.world.lights.newer_than(&mut world.lights_seen)
             && let Err(err) = world.renderer.set_scene_lights(&lights)
         {
             tracing::error!(cause = %err, "cannot update the scene's lights");
         }
-        if let Err(err) = world
-            .renderer
-            .advance_fire(self.clock.since(self.started).as_secs_f64())
-        {
+        let show_time = clock.since(show.since.unwrap_or(started));
+        if let Err(err) = world.renderer.advance_fire(show_time.as_secs_f64()) {
             tracing::error!(cause = %err, "cannot move the fire");
         }
         let tracked = world.world.poses();
-        let now = self.clock.now();
+        let now = clock.now();
         let people = world.dome.frame(user, &header.pose, size, &tracked, now);
         let frame = Frame {
             camera_rgba: Some(camera),

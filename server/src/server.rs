@@ -53,9 +53,10 @@ pub async fn run_with_state(
 ) -> anyhow::Result<()> {
     // The store's reads block: off the async runtime.
     let serving = Arc::clone(&state);
-    let worlds = tokio::task::spawn_blocking(move || serving.serve(&scenes))
+    tokio::task::spawn_blocking(move || serving.serve(&scenes))
         .await
         .map_err(|join| anyhow::anyhow!("restoring the sessions panicked: {join}"))??;
+    let worlds = state.world_list();
     let app = crate::http::app(Arc::clone(&state));
     let stop = state.stop.clone();
     let serve = tokio::spawn(
@@ -109,6 +110,33 @@ pub async fn run_with_state(
     }
     tracing::info!("server stopped");
     served
+}
+
+/// Serves the configuration `load` reads again (with the scenes it loads), as SIGHUP asks:
+/// sessions added, removed, or changed keep or lose their users as [`ServerState::reload`]
+/// says; settings read only at start-up are logged as such and left as they are. `load` and
+/// the store's reads run on the blocking pool.
+///
+/// # Errors
+/// What `load` or the reload failed with; the sessions are then served as they were.
+pub async fn reload(
+    state: &Arc<ServerState>,
+    load: impl FnOnce() -> anyhow::Result<(Config, Scenes)> + Send + 'static,
+) -> anyhow::Result<crate::state::Reloaded> {
+    let serving = Arc::clone(state);
+    tokio::task::spawn_blocking(move || {
+        let (config, scenes) = load()?;
+        let ignored = serving.config.restart_only_changes(&config);
+        if !ignored.is_empty() {
+            tracing::warn!(
+                settings = ?ignored,
+                "changed settings that take effect only when the server restarts"
+            );
+        }
+        Ok(serving.reload(&config, &scenes)?)
+    })
+    .await
+    .map_err(|join| anyhow::anyhow!("the reload panicked: {join}"))?
 }
 
 /// Waits for the HTTP server to stop accepting, then for the sessions to close.

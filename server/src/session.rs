@@ -91,7 +91,7 @@ impl fmt::Display for Ended {
             Ended::Closed => f.write_str("connection closed"),
             Ended::Left => f.write_str("client said bye"),
             Ended::ShuttingDown => f.write_str("server shutting down"),
-            Ended::Removed => f.write_str("removed by the operator"),
+            Ended::Removed => f.write_str("removed by the operator or a reload"),
             Ended::Failed(err) => write!(f, "{err}"),
         }
     }
@@ -165,7 +165,7 @@ where
     let version = hello.protocol_version;
     let removal = Arc::new(tokio::sync::Notify::new());
     let (outcomes_tx, outcomes_rx) = mpsc::channel(OUTCOME_CAPACITY);
-    let frames = UserFrames::new(id, world.index, outcomes_tx);
+    let frames = UserFrames::new(id, world.id, outcomes_tx);
     let info = UserInfo {
         name: hello.user_name.clone(),
         session: hello.session.clone(),
@@ -211,7 +211,7 @@ where
         environment_bucket: TokenBucket::new(MAX_ENVIRONMENT_RATE),
         codec: None,
         jpeg: Vec::new(),
-        color_transfer: world.color_transfer,
+        color_transfer: world.color_transfer(),
         keyer,
         calibrated: false,
         calibrate_next: false,
@@ -274,19 +274,21 @@ where
             return None;
         }
     };
-    let Some(dome) = state.config.session(&hello.session) else {
-        let msg = format!("no dome session named {:?}", hello.session);
-        refuse(socket, ErrorCode::UnknownSession, &msg).await;
+    let Some(world) = state.world(&hello.session).filter(|w| !w.is_retired()) else {
+        if state.worlds().is_empty() {
+            let msg = "the dome sessions are still starting; try again shortly";
+            refuse(socket, ErrorCode::Internal, msg).await;
+        } else {
+            let msg = format!("no dome session named {:?}", hello.session);
+            refuse(socket, ErrorCode::UnknownSession, &msg).await;
+        }
         return None;
     };
-    let Some(world) = state.world(&dome.name).cloned() else {
-        let msg = "the dome sessions are still starting; try again shortly";
-        refuse(socket, ErrorCode::Internal, msg).await;
-        return None;
-    };
+    // The session's tokens as the configuration has them now (a reload rotates them).
+    let dome = world.config();
     // A key colour without chroma (grey, black, white) cannot be keyed: refuse it now, with
     // the reason, rather than send frames that are all video.
-    let keyer = match Keyer::new(hello.key_color, world.keying.params) {
+    let keyer = match Keyer::new(hello.key_color, world.keying().params) {
         Ok(keyer) => keyer,
         Err(err) => {
             refuse(socket, ErrorCode::BadHandshake, &err.to_string()).await;
@@ -395,7 +397,12 @@ where
                 }
                 () = removal.notified() => {
                     let code = ErrorCode::Removed.for_version(self.version, Phase::Session);
-                    let error = ErrorMessage::fatal(code, "the session's operator removed you");
+                    let reason = if self.world.is_retired() {
+                        "the session was closed or changed when the server's configuration was reloaded"
+                    } else {
+                        "the session's operator removed you"
+                    };
+                    let error = ErrorMessage::fatal(code, reason);
                     self.state.metrics.error(code);
                     if send_json(&mut self.socket, &ServerMessage::Error(error)).await.is_ok() {
                         close(&mut self.socket, mrdome_protocol::close::REMOVED, "removed").await;
@@ -672,7 +679,7 @@ where
                 .map(|c| c.map(|v| v as f32))
                 .collect(),
         };
-        self.world.environment.publish(capture);
+        self.world.environment().publish(capture);
         tracing::debug!(
             capture_time_us = header.capture_time_us,
             "environment capture published"

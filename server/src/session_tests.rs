@@ -133,7 +133,7 @@ impl Dome {
 
     /// The world of the session named `name`.
     fn world(&self, name: &str) -> Arc<World> {
-        Arc::clone(self.state.world(name).expect("a configured session"))
+        self.state.world(name).expect("a configured session")
     }
 
     /// A connection to a new session (no hello sent yet).
@@ -1017,7 +1017,7 @@ async fn environment_captures_are_projected_published_and_rate_limited() {
     let mut seen = 0;
     assert!(
         dome.world("demo")
-            .environment
+            .environment()
             .newer_than(&mut seen)
             .is_some(),
         "published"
@@ -1034,7 +1034,7 @@ async fn environment_captures_are_projected_published_and_rate_limited() {
     assert!(error.message.contains("NaN"), "{}", error.message);
     assert!(
         dome.world("demo")
-            .environment
+            .environment()
             .newer_than(&mut seen)
             .is_none()
     );
@@ -1151,7 +1151,7 @@ async fn nothing_a_user_does_in_one_session_reaches_another() {
     bo.send_frame(1, pose());
     ann.frame().await;
     bo.frame().await;
-    let worlds: Vec<(u64, usize)> = dome
+    let worlds: Vec<(u64, u64)> = dome
         .fake
         .submitted()
         .iter()
@@ -1172,10 +1172,7 @@ async fn nothing_a_user_does_in_one_session_reaches_another() {
             .expect("their frame was submitted")
             .1
     };
-    assert_eq!(
-        (world_of("ann"), world_of("bo")),
-        (north.index, south.index)
-    );
+    assert_eq!((world_of("ann"), world_of("bo")), (north.id, south.id));
 
     // When Ann leaves, her flashlight leaves north; south never had it.
     ann.send(&ClientMessage::Bye);
@@ -1202,13 +1199,13 @@ async fn environment_captures_light_only_their_own_session() {
     let (mut north_seen, mut south_seen) = (0, 0);
     assert!(
         dome.world("north")
-            .environment
+            .environment()
             .newer_than(&mut north_seen)
             .is_some()
     );
     assert!(
         dome.world("south")
-            .environment
+            .environment()
             .newer_than(&mut south_seen)
             .is_none()
     );
@@ -1429,14 +1426,21 @@ async fn the_openapi_document_lists_every_route_and_every_route_is_served() {
     listed.sort();
     let expected = [
         "DELETE /api/v1/sessions/{session}/lights/{id}",
+        "DELETE /api/v1/sessions/{session}/phantoms/{id}",
         "DELETE /api/v1/sessions/{session}/users/{id}",
         "GET /api/v1/openapi.json",
         "GET /api/v1/sessions",
         "GET /api/v1/sessions/{session}/lights",
+        "GET /api/v1/sessions/{session}/phantoms",
+        "GET /api/v1/sessions/{session}/scene",
+        "GET /api/v1/sessions/{session}/show",
         "GET /api/v1/sessions/{session}/state",
         "GET /api/v1/sessions/{session}/users",
         "POST /api/v1/sessions/{session}/tokens",
         "PUT /api/v1/sessions/{session}/lights/{id}",
+        "PUT /api/v1/sessions/{session}/phantoms/{id}",
+        "PUT /api/v1/sessions/{session}/scene",
+        "PUT /api/v1/sessions/{session}/show",
         "PUT /api/v1/sessions/{session}/state",
     ];
     assert_eq!(listed, expected);
@@ -1740,7 +1744,9 @@ async fn an_operators_edit_is_in_the_store_when_its_lights_answer_arrives() {
     let stored = store.load("demo").expect("reads").expect("stored");
     assert_eq!(stored.revision, 2);
     let only_spot = SharedState {
+        scene: Some("lamp room".into()),
         lights: vec![spot("spot", 3.0)],
+        ..SharedState::default()
     };
     assert_eq!(stored.state, only_spot);
     assert_eq!(
@@ -1859,6 +1865,7 @@ async fn stored_lights_that_do_not_fit_the_scene_stop_the_start() {
     };
     let too_many = SharedState {
         lights: vec![cube("a"), cube("b"), cube("c")],
+        ..SharedState::default()
     };
     Store::open(tmp.path())
         .expect("opens")
@@ -2135,3 +2142,5 @@ async fn a_session_state_exports_byte_for_byte_and_imports_back() {
     assert_eq!(answer.0 / 100, 4, "{}", answer.1);
     assert_eq!(export(&fresh).await, first);
 }
+
+mod stage_edits;

@@ -12,6 +12,7 @@ use tokio_util::task::TaskTracker;
 
 use crate::clock::{Clock, SystemClock};
 use crate::config::Config;
+use crate::config::SessionConfig;
 use crate::frame_slot::{FrameQueue, UserId};
 use crate::metrics::Metrics;
 use crate::render_thread::DeviceSummary;
@@ -32,7 +33,7 @@ pub enum ServeError {
         source: Box<StoreError>,
     },
     #[error(
-        "session {session:?}'s stored lights (revision {revision}) do not fit its scene: \
+        "session {session:?}'s stored state (revision {revision}) does not fit its scenes: \
          {reason}"
     )]
     Restore {
@@ -54,8 +55,9 @@ pub struct ServerState {
     store: Option<Arc<Store>>,
     /// Set once the render thread is up; `/readyz` and new sessions wait for it.
     pub(crate) render: OnceLock<(Arc<FrameQueue>, DeviceSummary)>,
-    /// Every session's world; set when serving starts.
-    worlds: OnceLock<Worlds>,
+    /// Every session's world: none until serving starts, then as the configuration (and each
+    /// reload of it) has them.
+    worlds: Arc<Worlds>,
     /// The visitor tokens operators mint, signed with a key drawn at start-up.
     pub tokens: Tokens,
     pub user_permits: Arc<Semaphore>,
@@ -93,7 +95,7 @@ impl ServerState {
             clock,
             store,
             render: OnceLock::new(),
-            worlds: OnceLock::new(),
+            worlds: Arc::default(),
             tokens,
             next_user: AtomicU64::new(1),
             stop: CancellationToken::new(),
@@ -102,25 +104,93 @@ impl ServerState {
         })
     }
 
-    /// Makes every configured session's world from the scene `scenes` gives it, with the
-    /// operator's lights the store kept for it, as serving starts; returns them, for the render
-    /// thread. Only the first call makes worlds. With a store it reads the database: call it
-    /// off the async runtime.
+    /// Makes every configured session's world from the scenes `scenes` gives it, with the
+    /// shared state the store kept for it, as serving starts, and serves them. With a store it
+    /// reads the database: call it off the async runtime.
     ///
     /// # Errors
     /// A session `scenes` has no scene for, or whose stored state cannot be read or does not
-    /// fit its scene.
-    pub fn serve(&self, scenes: &Scenes) -> Result<Vec<Arc<World>>, ServeError> {
-        let worlds = Worlds::new(&self.config, scenes).map_err(ServeError::NoScene)?;
+    /// fit its scenes; no world is served then.
+    pub fn serve(&self, scenes: &Scenes) -> Result<(), ServeError> {
+        let list = self
+            .config
+            .sessions
+            .iter()
+            .map(|session| self.make_world(session, scenes))
+            .collect::<Result<_, _>>()?;
+        self.worlds.set(list);
+        Ok(())
+    }
+
+    /// A new world for `session`, with the shared state the store kept for it.
+    fn make_world(
+        &self,
+        session: &SessionConfig,
+        scenes: &Scenes,
+    ) -> Result<Arc<World>, ServeError> {
+        let world = self
+            .worlds
+            .make(session, scenes)
+            .map_err(ServeError::NoScene)?;
         if let Some(store) = &self.store {
-            for world in worlds.iter() {
-                restore(store, world)?;
+            restore(store, &world, self.clock.now())?;
+        }
+        Ok(world)
+    }
+
+    /// Serves the sessions of `config`, reloaded, with the scenes `scenes` gives them. A
+    /// session the configuration no longer has is closed: its users are told `removed`. A new
+    /// one gets a world (with its stored state). One whose scenes or palette changed gets a
+    /// new world, and its users are removed; one whose scenes and palette are as they were
+    /// keeps its world and its users, and takes the new tokens for the hellos to come. Every
+    /// other setting is read only at start-up. Reads the store: call it off the async runtime.
+    ///
+    /// # Errors
+    /// A session with no scene in `scenes`, or whose stored state cannot be read or does not
+    /// fit; nothing changes then.
+    pub fn reload(&self, config: &Config, scenes: &Scenes) -> Result<Reloaded, ServeError> {
+        let before = self.worlds.list();
+        let mut reloaded = Reloaded::default();
+        let mut list = Vec::with_capacity(config.sessions.len());
+        let mut replaced = Vec::new();
+        for session in &config.sessions {
+            let kept = before.iter().find(|w| w.name == session.name);
+            let choices = scenes.of(&session.name);
+            match (kept, choices) {
+                (Some(world), Some(choices))
+                    if world.serves(&choices) && world.config().palette == session.palette =>
+                {
+                    world.reconfigure(session.clone());
+                    reloaded.kept.push(session.name.clone());
+                    list.push(Arc::clone(world));
+                }
+                (kept, _) => {
+                    let world = self.make_world(session, scenes)?;
+                    match kept {
+                        Some(old) => {
+                            replaced.push(Arc::clone(old));
+                            reloaded.replaced.push(session.name.clone());
+                        }
+                        None => reloaded.added.push(session.name.clone()),
+                    }
+                    list.push(world);
+                }
             }
         }
-        if self.worlds.set(worlds).is_err() {
-            tracing::warn!("serving the same state twice: keeping the first worlds");
+        let closed: Vec<Arc<World>> = before
+            .iter()
+            .filter(|w| !config.sessions.iter().any(|s| s.name == w.name))
+            .cloned()
+            .collect();
+        reloaded.removed = closed.iter().map(|w| w.name.clone()).collect();
+        self.worlds.set(list);
+        for world in closed.iter().chain(&replaced) {
+            world.retire();
+            for (id, _) in world.user_list() {
+                world.kick(id);
+            }
         }
-        Ok(self.worlds().cloned().collect())
+        Ok(reloaded)
     }
 
     /// Resolves once the render device and scene are up.
@@ -142,13 +212,18 @@ impl ServerState {
     }
 
     /// The world of the session named `name` (`None`: no such session, or not serving yet).
-    pub fn world(&self, name: &str) -> Option<&Arc<World>> {
-        self.worlds.get()?.get(name)
+    pub fn world(&self, name: &str) -> Option<Arc<World>> {
+        self.worlds.get(name)
     }
 
     /// Every session's world, in the order of the configuration (none before serving starts).
-    pub fn worlds(&self) -> impl Iterator<Item = &Arc<World>> {
-        self.worlds.get().into_iter().flat_map(Worlds::iter)
+    pub fn worlds(&self) -> Vec<Arc<World>> {
+        self.worlds.list()
+    }
+
+    /// The served worlds, for the render thread to find a frame's world by its id.
+    pub fn world_list(&self) -> Arc<Worlds> {
+        Arc::clone(&self.worlds)
     }
 
     pub fn device(&self) -> Option<&DeviceSummary> {
@@ -161,19 +236,30 @@ impl ServerState {
 
     /// The connected users of every session, sorted by id.
     pub fn users(&self) -> Vec<(UserId, UserInfo)> {
-        let mut users: Vec<_> = self.worlds().flat_map(|w| w.user_list()).collect();
+        let mut users: Vec<_> = self.worlds().iter().flat_map(|w| w.user_list()).collect();
         users.sort_by_key(|(id, _)| *id);
         users
     }
 
     /// Every tracked user's id and latest pose, in every session.
     pub fn poses(&self) -> Vec<(UserId, Pose)> {
-        self.worlds().flat_map(|w| w.poses()).collect()
+        self.worlds().iter().flat_map(|w| w.poses()).collect()
     }
 }
 
-/// Puts back the operator's lights `store` kept for `world`'s session, if it kept any.
-fn restore(store: &Store, world: &World) -> Result<(), ServeError> {
+/// What a reload did to each session, by name.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Reloaded {
+    pub added: Vec<String>,
+    pub removed: Vec<String>,
+    /// Given a new world: their scenes or palette changed.
+    pub replaced: Vec<String>,
+    /// Kept with their users; their tokens are the reloaded ones.
+    pub kept: Vec<String>,
+}
+
+/// Puts back the shared state `store` kept for `world`'s session, if it kept any.
+fn restore(store: &Store, world: &World, now: std::time::Instant) -> Result<(), ServeError> {
     let session = &world.name;
     let stored = store.load(session).map_err(|source| ServeError::Load {
         session: session.clone(),
@@ -184,7 +270,7 @@ fn restore(store: &Store, world: &World) -> Result<(), ServeError> {
     };
     let revision = stored.revision;
     let lights = world
-        .restore(stored.state.lights, revision)
+        .restore(&stored.state, revision, now)
         .map_err(|reason| ServeError::Restore {
             session: session.clone(),
             revision,
@@ -194,7 +280,7 @@ fn restore(store: &Store, world: &World) -> Result<(), ServeError> {
         %session,
         revision,
         lights = lights.len(),
-        "lights restored from the store"
+        "state restored from the store"
     );
     Ok(())
 }

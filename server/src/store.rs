@@ -1,5 +1,5 @@
-//! The store: each dome session's shared state (for now, its operator's lights) kept across
-//! restarts in one SQLite database, [`FILE_NAME`] in the data directory.
+//! The store: each dome session's shared state (its scene, operator's lights, phantoms and
+//! show) kept across restarts in one SQLite database, [`FILE_NAME`] in the data directory.
 //!
 //! A session's state is a JSON document ([`SharedState`], canonical: equal states are equal
 //! bytes) and a revision, 0 before its first edit. [`Store::commit`] is one transaction per edit:
@@ -24,7 +24,7 @@ use std::time::Duration;
 
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
-pub use document::SharedState;
+pub use document::{SharedState, Show};
 
 /// The database's file name in the data directory.
 pub const FILE_NAME: &str = "mrdome.sqlite3";

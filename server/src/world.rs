@@ -3,23 +3,27 @@
 //! thread keeps each world's GPU state (its own renderer, people, environment light and fire) by
 //! [`World::index`], on the one device.
 
+mod edits;
+mod stage;
+
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock};
 use std::time::{Duration, Instant};
 
 use mrdome_model::chroma_key::KeyParams;
 use mrdome_model::chroma_key::palette::{self, DEFAULT_PALETTE};
 use mrdome_model::lights::SceneLights;
-use mrdome_model::raytrace::Picker;
-use mrdome_model::scene::{Keying, Scene, SceneError};
+use mrdome_model::scene::{Keying, Scene};
 use mrdome_model::sh::live::{EnvironmentFeed, Projection};
 use mrdome_protocol::{ColorTransferSettings, KeyColor, LightSpec, Picked, Pose, Role};
 
-use crate::config::Config;
+use crate::config::{Config, SessionConfig};
 use crate::frame_slot::UserId;
-use crate::store::{SharedState, Store, StoreError};
+use crate::store::{SharedState, Show};
+
+pub use edits::{EditError, Edited, Exported};
+pub use stage::{SceneChoice, Scenes, ScenesError, Stage};
 
 /// How the ids of users' flashlights begin (`flashlight-<user id>`): lights that come and go
 /// with their users, and no part of the session's shared state.
@@ -130,66 +134,17 @@ impl KeyConflict {
     }
 }
 
-/// The scene each dome session serves.
-#[derive(Debug, Clone)]
-pub enum Scenes {
-    /// Every session serves this scene (each in a world of its own).
-    Every(Arc<Scene>),
-    /// Each session its own, by session name.
-    Each(BTreeMap<String, Arc<Scene>>),
-}
+/// A world's id: unique among every world the process has made, so that a session the
+/// configuration drops and adds again is a new world, with new GPU state.
+pub type WorldId = u64;
 
-/// A session's scene file could not be loaded.
-#[derive(Debug, thiserror::Error)]
-#[error("session {session:?}: cannot load scene {path}: {source}")]
-pub struct ScenesError {
-    pub session: String,
-    pub path: PathBuf,
-    #[source]
-    pub source: SceneError,
-}
-
-impl From<Arc<Scene>> for Scenes {
-    fn from(scene: Arc<Scene>) -> Self {
-        Self::Every(scene)
-    }
-}
-
-impl Scenes {
-    /// Loads the scene of every session in `config` (its own `scene`, or the top-level one),
-    /// each file once however many sessions name it.
-    ///
-    /// # Errors
-    /// The first session whose scene does not load.
-    pub fn load(config: &Config) -> Result<Self, ScenesError> {
-        let mut loaded: BTreeMap<&Path, Arc<Scene>> = BTreeMap::new();
-        let mut each = BTreeMap::new();
-        for session in &config.sessions {
-            let path = config.scene_of(session);
-            let scene = match loaded.get(path) {
-                Some(scene) => Arc::clone(scene),
-                None => {
-                    let scene = Arc::new(Scene::load(path).map_err(|source| ScenesError {
-                        session: session.name.clone(),
-                        path: path.to_owned(),
-                        source,
-                    })?);
-                    loaded.insert(path, Arc::clone(&scene));
-                    scene
-                }
-            };
-            each.insert(session.name.clone(), scene);
-        }
-        Ok(Self::Each(each))
-    }
-
-    /// The scene `session` serves, if it has one.
-    pub fn of(&self, session: &str) -> Option<Arc<Scene>> {
-        match self {
-            Self::Every(scene) => Some(Arc::clone(scene)),
-            Self::Each(each) => each.get(session).cloned(),
-        }
-    }
+/// Whether a world's show is on, and since when.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ShowNow {
+    pub show: Show,
+    /// When it last started (`None`: it has run since serving began). The fire's flames are a
+    /// function of the time since.
+    pub since: Option<Instant>,
 }
 
 /// One dome session's world.
@@ -197,86 +152,214 @@ impl Scenes {
 pub struct World {
     /// The session's name, as a hello gives it.
     pub name: String,
-    /// The world's place among the server's worlds (the order of `[[sessions]]`).
-    pub index: usize,
-    pub scene: Arc<Scene>,
-    /// The scene's colour transfer: each new user's starting settings.
-    pub color_transfer: ColorTransferSettings,
-    /// The scene's keying: each new user's key settings.
-    pub keying: Keying,
+    pub id: WorldId,
+    /// The session's configuration: its tokens, palette and scene files. A reload changes
+    /// its tokens in place.
+    config: RwLock<SessionConfig>,
+    /// The scenes the session may serve; the first is the one it starts with.
+    choices: Vec<SceneChoice>,
+    /// The scene in force and what is made from it; replaced whole by a switch or an edit of
+    /// the phantoms.
+    stage: RwLock<Arc<Stage>>,
     /// The lights this world's users control.
     pub lights: Arc<SceneLights>,
-    /// Held by an operator's edit of the lights from the change to its commit to the store, so
-    /// that the session's edits reach the store one at a time, in the order they were made.
+    show: Mutex<ShowNow>,
+    /// Held by an operator's edit from the change to its commit to the store, so that the
+    /// session's edits reach the store one at a time, in the order they were made.
     editing: tokio::sync::Mutex<()>,
     /// The revision of the session's stored state, the one its next edit is made on (0: never
     /// edited). Written only under `editing`, and at start-up.
     revision: AtomicU64,
-    /// The wand's ray test over the scene's meshes (`None` when it could not be built).
-    picker: Option<Picker>,
-    /// The newest live environment capture, for this world's renderer.
-    pub environment: Arc<EnvironmentFeed>,
-    /// How live environment captures are projected; `None` without environment light.
-    projection: Option<Projection>,
-    /// The key colours suggested to a user whose colour conflicts.
-    palette: Vec<KeyColor>,
     users: Mutex<BTreeMap<UserId, UserInfo>>,
+    /// Set when the configuration no longer has the session: the render thread frees its GPU
+    /// state, and no one joins it.
+    retired: AtomicBool,
 }
 
 impl World {
     /// A world serving `scene`, with no users yet, the scene's own lights, and the default
     /// key palette.
-    pub fn new(name: &str, index: usize, scene: Arc<Scene>) -> Self {
-        Self::with_palette(name, index, scene, DEFAULT_PALETTE.to_vec())
+    pub fn new(name: &str, id: WorldId, scene: Arc<Scene>) -> Self {
+        Self::configured(
+            SessionConfig::named(name),
+            id,
+            vec![SceneChoice::named_by_scene(scene)],
+        )
     }
 
-    /// [`World::new`] suggesting key colours from `palette`.
-    pub fn with_palette(
-        name: &str,
-        index: usize,
-        scene: Arc<Scene>,
-        palette: Vec<KeyColor>,
-    ) -> Self {
-        let environment_lights = scene
-            .environment
-            .as_ref()
-            .map_or(0, |e| e.point_lights.len());
+    /// The world of the session `config` describes, which may serve each of `choices` (the
+    /// first to start with).
+    ///
+    /// # Panics
+    /// When `choices` is empty: a world serves a scene.
+    pub fn configured(config: SessionConfig, id: WorldId, choices: Vec<SceneChoice>) -> Self {
+        let name = config.name.clone();
+        let first = choices.first().expect("a world has a scene");
+        let stage = Stage::first(&name, first);
         let lights = Arc::new(SceneLights::new(
-            scene.light_specs.clone(),
-            environment_lights,
+            stage.scene.light_specs.clone(),
+            stage.environment_lights(),
         ));
-        let picker = Picker::new(&scene)
-            .inspect_err(|err| {
-                tracing::error!(session = name, cause = %err, "cannot build the wand's ray test; pick finds nothing");
-            })
-            .ok();
         Self {
-            name: name.to_owned(),
-            index,
-            color_transfer: scene.color_transfer,
-            keying: scene.keying,
+            name,
+            id,
+            config: RwLock::new(config),
             lights,
+            stage: RwLock::new(Arc::new(stage)),
+            choices,
+            show: Mutex::new(ShowNow {
+                show: Show::Running,
+                since: None,
+            }),
             editing: tokio::sync::Mutex::new(()),
             revision: AtomicU64::new(0),
-            picker,
-            environment: Arc::new(EnvironmentFeed::default()),
-            projection: scene.environment.as_ref().map(|e| e.projection),
-            palette,
-            scene,
             users: Mutex::new(BTreeMap::new()),
+            retired: AtomicBool::new(false),
         }
     }
 
-    /// Puts back the operator's lights a store kept at `revision`: `lights` replace every light
-    /// but users' flashlights, in their order. Returns every light now.
-    ///
-    /// # Errors
-    /// Why the lights do not fit this world's scene (two with one id, or past the limits with
-    /// the scene's environment lights); nothing changes then.
-    pub fn restore(&self, lights: Vec<LightSpec>, revision: u64) -> Result<Vec<LightSpec>, String> {
-        let all = self.lights.replace(lights, |l| !is_flashlight(l))?;
-        self.revision.store(revision, Ordering::Release);
-        Ok(all)
+    /// The session's configuration now (its tokens, palette and scene files).
+    pub fn config(&self) -> SessionConfig {
+        self.config
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    /// Takes a reloaded configuration of the session whose scenes are as they were: its
+    /// tokens, for the hellos to come.
+    pub fn reconfigure(&self, config: SessionConfig) {
+        *self.config.write().unwrap_or_else(PoisonError::into_inner) = config;
+    }
+
+    /// The key colours suggested to a user whose colour conflicts: the session's palette, or
+    /// six hues 60 degrees apart.
+    pub fn palette(&self) -> Vec<KeyColor> {
+        self.config
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
+            .palette
+            .clone()
+            .unwrap_or_else(|| DEFAULT_PALETTE.to_vec())
+    }
+
+    /// Whether this world serves exactly `choices`: the same names, and scenes equal to them.
+    pub fn serves(&self, choices: &[SceneChoice]) -> bool {
+        self.choices.len() == choices.len()
+            && self
+                .choices
+                .iter()
+                .zip(choices)
+                .all(|(a, b)| a.name == b.name && *a.scene == *b.scene)
+    }
+
+    /// The stage now: the scene in force and what is made from it.
+    pub fn stage(&self) -> Arc<Stage> {
+        Arc::clone(&self.stage.read().unwrap_or_else(PoisonError::into_inner))
+    }
+
+    /// The scene in force (with the operator's phantoms).
+    pub fn scene(&self) -> Arc<Scene> {
+        Arc::clone(&self.stage().scene)
+    }
+
+    /// The names of the scenes the session may switch to, the one it starts with first.
+    pub fn scene_names(&self) -> Vec<String> {
+        self.choices.iter().map(|c| c.name.clone()).collect()
+    }
+
+    /// The scene named `name` among the session's scenes, as its file has it.
+    pub fn scene_of(&self, name: &str) -> Option<Arc<Scene>> {
+        self.choices
+            .iter()
+            .find(|c| c.name == name)
+            .map(|c| Arc::clone(&c.scene))
+    }
+
+    fn first_scene(&self) -> &str {
+        self.choices.first().map_or("", |c| c.name.as_str())
+    }
+
+    /// The scene's colour transfer: each new user's starting settings.
+    pub fn color_transfer(&self) -> ColorTransferSettings {
+        self.stage().scene.color_transfer
+    }
+
+    /// The scene's keying: each new user's key settings.
+    pub fn keying(&self) -> Keying {
+        self.stage().scene.keying
+    }
+
+    /// Where the session's environment captures go: the stage's feed.
+    pub fn environment(&self) -> Arc<EnvironmentFeed> {
+        Arc::clone(&self.stage().environment)
+    }
+
+    /// Whether the show is on, and since when.
+    pub fn show(&self) -> ShowNow {
+        *self.show.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Marks the world as no longer served: no one joins it, and the render thread frees it.
+    pub fn retire(&self) {
+        self.retired.store(true, Ordering::Release);
+    }
+
+    pub fn is_retired(&self) -> bool {
+        self.retired.load(Ordering::Acquire)
+    }
+
+    /// The session's shared state now, as the store keeps it.
+    pub fn shared_state(&self) -> SharedState {
+        let stage = self.stage();
+        SharedState {
+            scene: Some(stage.scene_name.clone()),
+            lights: operator_lights(&self.lights.current()),
+            phantoms: stage.phantoms.clone(),
+            show: self.show().show,
+        }
+    }
+
+    /// The stage `state` asks for, at the next version. Blocks while it computes the
+    /// phantoms' shadows.
+    fn make_stage(&self, state: &SharedState) -> Result<Stage, String> {
+        let name = state.scene.as_deref().unwrap_or(self.first_scene());
+        let Some(choice) = self.choices.iter().find(|c| c.name == name) else {
+            return Err(format!(
+                "session {:?} has no scene {name:?} (its scenes are {:?})",
+                self.name,
+                self.scene_names()
+            ));
+        };
+        Stage::new(
+            &self.name,
+            choice,
+            state.phantoms.clone(),
+            self.stage().version + 1,
+        )
+        .map_err(|err| err.to_string())
+    }
+
+    /// Takes `state`, checked to fit: the new `stage` where there is one, the operator's
+    /// lights (users' flashlights after them where they still fit), the show.
+    fn take_state(&self, state: &SharedState, stage: Option<Stage>, now: Instant) {
+        let environment_lights = match stage {
+            Some(stage) => {
+                let environment_lights = stage.environment_lights();
+                *self.stage.write().unwrap_or_else(PoisonError::into_inner) = Arc::new(stage);
+                environment_lights
+            }
+            None => self.stage().environment_lights(),
+        };
+        self.lights
+            .rebase(state.lights.clone(), environment_lights, is_flashlight);
+        let mut show = self.show.lock().unwrap_or_else(PoisonError::into_inner);
+        if show.show != state.show {
+            *show = ShowNow {
+                show: state.show,
+                since: (state.show == Show::Running).then_some(now),
+            };
+        }
     }
 
     /// Waits until no other operator edit of this world is under way; the edit holds the guard
@@ -297,12 +380,16 @@ impl World {
 
     /// What the ray from `origin` along the unit `dir` hits first in this world's scene.
     pub fn pick(&self, origin: [f64; 3], dir: [f64; 3]) -> Option<Picked> {
-        self.picker.as_ref()?.pick(origin, dir)
+        self.stage().picker.as_ref()?.pick(origin, dir)
     }
 
     /// How the scene projects environment captures, if it has environment light.
     pub fn projection(&self) -> Option<Projection> {
-        self.projection
+        self.stage()
+            .scene
+            .environment
+            .as_ref()
+            .map(|e| e.projection)
     }
 
     /// Adds a user, unless their key colour conflicts with another's (only users who send
@@ -312,8 +399,9 @@ impl World {
     /// # Errors
     /// The [`KeyConflict`], naming the nearest free palette colour.
     pub fn join(&self, id: UserId, info: UserInfo) -> Result<(), KeyConflict> {
+        let keying = self.keying();
         let mut users = self.users();
-        if self.keying.enabled && info.role.sends_camera() {
+        if keying.enabled && info.role.sends_camera() {
             self.check_key(&users, id, info.key_color, &info.key_params)?;
         }
         users.insert(id, info);
@@ -330,8 +418,9 @@ impl World {
         color: KeyColor,
         params: KeyParams,
     ) -> Result<(), KeyConflict> {
+        let keying = self.keying();
         let mut users = self.users();
-        let counts = self.keying.enabled && users.get(&id).is_some_and(|u| u.role.sends_camera());
+        let counts = keying.enabled && users.get(&id).is_some_and(|u| u.role.sends_camera());
         if counts {
             self.check_key(&users, id, color, &params)?;
         }
@@ -370,7 +459,7 @@ impl World {
             wanted: color,
             near: near.name.clone(),
             near_color: near.key_color,
-            free: palette::nearest_free(color, params, &self.palette, &taken),
+            free: palette::nearest_free(color, params, &self.palette(), &taken),
         })
     }
 
@@ -425,170 +514,73 @@ impl World {
     }
 }
 
-/// Why an edit of a world's lights was not made.
-#[derive(Debug, thiserror::Error)]
-pub enum EditError {
-    /// The scene's lights refused the change, for this reason.
-    #[error("{0}")]
-    Refused(String),
-    /// The edit was made on a revision that is no longer the current one.
-    #[error("the edit was made on revision {base}, but the session is at revision {current}")]
-    Conflict { base: u64, current: u64 },
-    /// An operator's change could not be committed to the store, and was rolled back.
-    #[error("the change could not be saved")]
-    NotSaved,
-}
-
-/// Why an operator's edit did not reach the store.
-#[derive(Debug, thiserror::Error)]
-enum SaveError {
-    #[error(transparent)]
-    Store(#[from] StoreError),
-    #[error("the store task failed: {0}")]
-    Task(#[from] tokio::task::JoinError),
-}
-
-/// A made edit: the session's revision after it, and every light now.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Edited {
-    pub revision: u64,
-    pub lights: Vec<LightSpec>,
-}
-
-impl World {
-    /// Makes an operator's `change` to the world's lights and, with a `store`, commits the
-    /// operator's lights it leaves before it returns, so that an answer means the edit is
-    /// durable. Where `base_revision` is given and is not the current revision, nothing
-    /// changes. A commit that fails rolls the change back.
-    ///
-    /// The commit runs on the blocking pool (`spawn_blocking`): it waits for SQLite's fsync,
-    /// which must not hold a runtime worker, and the store's one connection already
-    /// serialises the writes that SQLite would serialise anyway, so a thread of the store's
-    /// own would add a channel and an answer per edit and nothing else. The world's edit
-    /// guard, held from the change to the commit, keeps two operators' edits in the same
-    /// order in the world and in the store.
-    ///
-    /// # Errors
-    /// [`EditError`]: refused by the lights, a stale base revision, or not saved.
-    pub async fn edit_lights(
-        self: &Arc<Self>,
-        store: Option<Arc<Store>>,
-        base_revision: Option<u64>,
-        change: impl FnOnce(&SceneLights) -> Result<Vec<LightSpec>, String>,
-    ) -> Result<Edited, EditError> {
-        let editing = self.edit().await;
-        let current = self.revision();
-        if let Some(base) = base_revision
-            && base != current
-        {
-            return Err(EditError::Conflict { base, current });
-        }
-        let before = operator_lights(&self.lights.current());
-        let all = change(&self.lights).map_err(EditError::Refused)?;
-        let unsaved = Edited {
-            revision: current,
-            lights: all.clone(),
-        };
-        let Some(store) = store else {
-            return Ok(unsaved);
-        };
-        let state = SharedState {
-            lights: operator_lights(&all),
-        };
-        if state.lights == before {
-            // Nothing the store keeps has changed (a light set as it was).
-            return Ok(unsaved);
-        }
-        let session = self.name.clone();
-        let saved =
-            tokio::task::spawn_blocking(move || store.commit(&session, Some(current), &state))
-                .await
-                .map_err(SaveError::from)
-                .and_then(|committed| committed.map_err(SaveError::from));
-        match saved {
-            Ok(revision) => {
-                self.set_revision(&editing, revision);
-                tracing::debug!(session = %self.name, revision, "lights saved");
-                Ok(Edited {
-                    revision,
-                    lights: all,
-                })
-            }
-            Err(cause) => {
-                tracing::error!(session = %self.name, %cause, "cannot save the lights; the change is undone");
-                // Only another user's flashlight, turned on meanwhile, can leave the lights
-                // before the change no room; they then stay as changed, unsaved.
-                if let Err(reason) = self.lights.replace(before, |l| !is_flashlight(l)) {
-                    tracing::error!(%reason, "cannot undo the unsaved change to the lights");
-                }
-                Err(EditError::NotSaved)
-            }
-        }
-    }
-}
-
-impl World {
-    /// The operator's lights and the revision they are at, read under the edit guard so that
-    /// the two are one moment's.
-    pub async fn exported(&self) -> Edited {
-        let _editing = self.edit().await;
-        Edited {
-            revision: self.revision(),
-            lights: operator_lights(&self.lights.current()),
-        }
-    }
-}
-
-/// Every world a server serves, in the order of `[[sessions]]`.
+/// Every world a server serves, in the order of `[[sessions]]`; a reload of the configuration
+/// adds, replaces and retires worlds while it serves.
 #[derive(Debug, Default)]
 pub struct Worlds {
-    list: Vec<Arc<World>>,
+    list: RwLock<Vec<Arc<World>>>,
+    next_id: AtomicU64,
 }
 
 impl Worlds {
-    /// One world per session of `config`, each with the scene `scenes` gives it.
+    /// One world per session of `config`, each with the scenes `scenes` gives it.
     ///
     /// # Errors
     /// The name of a session `scenes` has no scene for.
     pub fn new(config: &Config, scenes: &Scenes) -> Result<Self, String> {
+        let worlds = Self::default();
         let list = config
             .sessions
             .iter()
-            .enumerate()
-            .map(|(index, session)| {
-                let scene = scenes
-                    .of(&session.name)
-                    .ok_or_else(|| format!("no scene for session {:?}", session.name))?;
-                let palette = session
-                    .palette
-                    .clone()
-                    .unwrap_or_else(|| DEFAULT_PALETTE.to_vec());
-                Ok(Arc::new(World::with_palette(
-                    &session.name,
-                    index,
-                    scene,
-                    palette,
-                )))
-            })
+            .map(|session| worlds.make(session, scenes))
             .collect::<Result<_, String>>()?;
-        Ok(Self { list })
+        worlds.set(list);
+        Ok(worlds)
+    }
+
+    /// A new world, with the next id, for `session`, serving the scenes `scenes` gives it; it
+    /// is not served until it is in the list ([`Worlds::set`]).
+    ///
+    /// # Errors
+    /// When `scenes` has no scene for the session.
+    pub fn make(&self, session: &SessionConfig, scenes: &Scenes) -> Result<Arc<World>, String> {
+        let choices = scenes
+            .of(&session.name)
+            .ok_or_else(|| format!("no scene for session {:?}", session.name))?;
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        Ok(Arc::new(World::configured(session.clone(), id, choices)))
+    }
+
+    /// Serves `list`, in its order, in place of the worlds before.
+    pub fn set(&self, list: Vec<Arc<World>>) {
+        *self.list.write().unwrap_or_else(PoisonError::into_inner) = list;
+    }
+
+    fn read(&self) -> std::sync::RwLockReadGuard<'_, Vec<Arc<World>>> {
+        self.list.read().unwrap_or_else(PoisonError::into_inner)
     }
 
     /// The world of the session named `name`.
-    pub fn get(&self, name: &str) -> Option<&Arc<World>> {
-        self.list.iter().find(|w| w.name == name)
+    pub fn get(&self, name: &str) -> Option<Arc<World>> {
+        self.read().iter().find(|w| w.name == name).cloned()
     }
 
-    pub fn iter(&self) -> impl Iterator<Item = &Arc<World>> {
-        self.list.iter()
+    /// The world with id `id`, while it is served.
+    pub fn by_id(&self, id: WorldId) -> Option<Arc<World>> {
+        self.read().iter().find(|w| w.id == id).cloned()
+    }
+
+    /// Every world served now, in order.
+    pub fn list(&self) -> Vec<Arc<World>> {
+        self.read().clone()
     }
 
     pub fn len(&self) -> usize {
-        self.list.len()
+        self.read().len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.list.is_empty()
+        self.read().is_empty()
     }
 }
 
@@ -596,8 +588,9 @@ impl Worlds {
 mod tests {
     use super::*;
     use crate::clock::Clock;
-    use crate::config::{FileConfig, SessionConfig};
+    use crate::config::FileConfig;
     use mrdome_protocol::Intrinsics;
+    use std::path::Path;
 
     fn scene(name: &str) -> Arc<Scene> {
         let json = format!(r#"{{"name": "{name}"}}"#);
@@ -723,7 +716,11 @@ mod tests {
 
     #[test]
     fn a_full_palette_says_so() {
-        let world = World::with_palette("north", 0, scene("ice"), DEFAULT_PALETTE[..1].to_vec());
+        let config = SessionConfig {
+            palette: Some(DEFAULT_PALETTE[..1].to_vec()),
+            ..SessionConfig::named("north")
+        };
+        let world = World::configured(config, 0, vec![SceneChoice::named_by_scene(scene("ice"))]);
         world
             .join(1, keyed("ann", Role::Visitor, DEFAULT_PALETTE[0]))
             .expect("joins");
@@ -746,13 +743,13 @@ mod tests {
             worlds.get("north").expect("north"),
             worlds.get("south").expect("south"),
         );
-        assert_eq!((north.index, south.index), (0, 1));
+        assert_ne!(north.id, south.id);
         assert_eq!(
-            (north.scene.name.as_str(), south.scene.name.as_str()),
+            (north.scene().name.as_str(), south.scene().name.as_str()),
             ("ice", "sand")
         );
         assert!(!Arc::ptr_eq(&north.lights, &south.lights));
-        assert!(!Arc::ptr_eq(&north.environment, &south.environment));
+        assert!(!Arc::ptr_eq(&north.environment(), &south.environment()));
 
         north.join(1, info("ann", "north")).expect("joins");
         south.join(2, info("bo", "south")).expect("joins");
@@ -773,8 +770,9 @@ mod tests {
         let config = two_sessions();
         let worlds = Worlds::new(&config, &Scenes::from(scene("shared"))).expect("worlds");
         assert_eq!(worlds.len(), 2);
-        let [a, b] = [0, 1].map(|i| worlds.iter().nth(i).expect("two worlds"));
-        assert!(Arc::ptr_eq(&a.scene, &b.scene));
+        let list = worlds.list();
+        let [a, b] = [0, 1].map(|i| &list[i]);
+        assert!(Arc::ptr_eq(&a.scene(), &b.scene()));
         assert!(!Arc::ptr_eq(&a.lights, &b.lights));
     }
 
@@ -794,19 +792,29 @@ mod tests {
                 SessionConfig::named("north"),
                 SessionConfig {
                     scene: Some(root.join("scenes/three-lights.json")),
+                    scenes: vec![root.join("scenes/bunny-table.json")],
                     ..SessionConfig::named("south")
                 },
                 SessionConfig::named("east"),
             ],
             ..FileConfig::default()
         };
-        let Scenes::Each(each) =
+        let Scenes::Choices(each) =
             Scenes::load(&file.clone().validate().expect("valid")).expect("loads")
         else {
             panic!("per session")
         };
-        assert!(Arc::ptr_eq(&each["north"], &each["east"]));
-        assert_ne!(each["north"].name, each["south"].name);
+        assert!(Arc::ptr_eq(&each["north"][0].scene, &each["east"][0].scene));
+        assert_ne!(each["north"][0].scene.name, each["south"][0].scene.name);
+        // Each scene is known by its file name; a session's extra scenes follow its first.
+        let names = |session: &str| {
+            each[session]
+                .iter()
+                .map(|c| c.name.clone())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(names("north"), ["demo-dome"]);
+        assert_eq!(names("south"), ["three-lights", "bunny-table"]);
 
         file.sessions[2].scene = Some(root.join("scenes/no-such-scene.json"));
         let err = Scenes::load(&file.validate().expect("valid")).expect_err("missing file");

@@ -7,7 +7,12 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use mrdome::{bench, load, render_cmd};
+use std::sync::Arc;
+
+use mrdome_server::clock::SystemClock;
 use mrdome_server::config::FileConfig;
+use mrdome_server::metrics::Metrics;
+use mrdome_server::state::ServerState;
 use mrdome_server::store::Store;
 use mrdome_server::world::Scenes;
 
@@ -118,21 +123,26 @@ fn main() -> ExitCode {
     }
 }
 
-fn serve(args: ServeArgs) -> anyhow::Result<()> {
+/// The configuration `args` name (the file, then the command line's overrides), validated.
+fn serve_config(args: &ServeArgs) -> anyhow::Result<mrdome_server::config::Config> {
     let mut file = match &args.config {
         Some(path) => FileConfig::load(path)?,
         None => FileConfig::default(),
     };
-    if let Some(scene) = args.scene {
-        file.scene = scene;
+    if let Some(scene) = &args.scene {
+        file.scene.clone_from(scene);
     }
     if let Some(listen) = args.listen {
         file.listen = listen;
     }
-    if let Some(data) = args.data {
-        file.data = data;
+    if let Some(data) = &args.data {
+        file.data.clone_from(data);
     }
-    let config = file.validate()?;
+    Ok(file.validate()?)
+}
+
+fn serve(args: ServeArgs) -> anyhow::Result<()> {
+    let config = serve_config(&args)?;
     let scenes = Scenes::load(&config)?;
     let store = Store::open(&config.data)?;
     tracing::info!(path = %store.path().display(), "store open");
@@ -146,8 +156,53 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
             tracing::info!(session = %session.name, %scene, "session");
         }
         tracing::info!(addr = %listener.local_addr()?, "serving");
-        mrdome_server::server::run(listener, config, scenes, Some(store), shutdown_signal()).await
+        let state = ServerState::with_store(
+            config,
+            Metrics::new(),
+            Arc::new(SystemClock),
+            Some(Arc::new(store)),
+        );
+        tokio::spawn(reload_on_hangup(Arc::clone(&state), args));
+        mrdome_server::server::run_with_state(listener, state, scenes, shutdown_signal()).await
     })
+}
+
+/// Reloads the configuration each time the process gets SIGHUP, until it stops.
+async fn reload_on_hangup(state: Arc<ServerState>, args: ServeArgs) {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut hangups = match signal(SignalKind::hangup()) {
+        Ok(hangups) => hangups,
+        Err(err) => {
+            tracing::error!(cause = %err, "cannot listen for SIGHUP; the configuration cannot be reloaded");
+            return;
+        }
+    };
+    let args = Arc::new(args);
+    while hangups.recv().await.is_some() {
+        tracing::info!("SIGHUP: reloading the configuration");
+        let args = Arc::clone(&args);
+        let reloaded = mrdome_server::server::reload(&state, move || {
+            let config = serve_config(&args)?;
+            let scenes = Scenes::load(&config)?;
+            Ok((config, scenes))
+        })
+        .await;
+        match reloaded {
+            Ok(r) => tracing::info!(
+                added = ?r.added,
+                removed = ?r.removed,
+                replaced = ?r.replaced,
+                kept = ?r.kept,
+                "configuration reloaded"
+            ),
+            Err(err) => {
+                tracing::error!(
+                    cause = format!("{err:#}"),
+                    "the configuration was not reloaded; the sessions are served as they were"
+                );
+            }
+        }
+    }
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {

@@ -8,8 +8,8 @@ use mrdome_protocol::{ColorTransferMode, ColorTransferSettings, Intrinsics, Pose
 use serde::Deserialize;
 
 use super::{
-    Aabb, Environment, Keying, Light, MAX_FRAME_DIMENSION, Mesh, Phantom, PhantomShadow, Scene,
-    SceneError, Transform, Viewpoint, obj,
+    Aabb, Environment, Keying, Light, MAX_FRAME_DIMENSION, Mesh, Phantom, PhantomShadow,
+    PhantomSpec, Scene, SceneError, Transform, Viewpoint, obj,
 };
 use crate::chroma_key::KeyParams;
 use crate::lights::{MAX_LIGHTS, MAX_SHADOW_LAYERS, MAX_SHADOWED_LIGHTS, ShadowSettings};
@@ -41,7 +41,7 @@ struct SceneFile {
     #[serde(default)]
     environment: Option<EnvironmentFile>,
     #[serde(default)]
-    phantoms: Vec<PhantomFile>,
+    phantoms: Vec<PhantomSpec>,
     #[serde(default)]
     shadows: Option<ShadowsFile>,
     #[serde(default)]
@@ -83,24 +83,6 @@ struct ShadowsFile {
     pcf_grid: Option<u32>,
     #[serde(default)]
     people_hz: Option<f64>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct PhantomFile {
-    id: String,
-    quad: QuadFile,
-    #[serde(default)]
-    albedo: Option<[f32; 3]>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct QuadFile {
-    center: [f32; 3],
-    size: [f32; 2],
-    #[serde(default)]
-    subdivisions: Option<u32>,
 }
 
 /// A real surface's albedo unless the scene estimates it: a mid grey.
@@ -488,7 +470,7 @@ impl Checker<'_> {
         }
     }
 
-    fn phantom(&self, index: usize, file: &PhantomFile) -> Result<Phantom, SceneError> {
+    fn phantom(&self, index: usize, file: &PhantomSpec) -> Result<Phantom, SceneError> {
         let field = |name: &str| format!("phantoms[{index}].{name}");
         let center = self.finite(&field("quad.center"), file.quad.center)?;
         let size = file.quad.size;
@@ -636,6 +618,7 @@ impl Checker<'_> {
             smoothing_half_life_s: half_life,
             radiance: radiance.as_slice().to_vec(),
             transfer,
+            transfer_samples: samples,
             phantom_shadows,
             point_lights,
         })
@@ -765,6 +748,21 @@ impl Checker<'_> {
         })
     }
 
+    /// Every phantom of `specs`, checked, each id used once.
+    fn phantoms(&self, specs: &[PhantomSpec]) -> Result<Vec<Phantom>, SceneError> {
+        let mut phantoms: Vec<Phantom> = Vec::with_capacity(specs.len());
+        for (index, spec) in specs.iter().enumerate() {
+            if phantoms.iter().any(|p| p.id == spec.id) {
+                return self.fail(
+                    format!("phantoms[{index}].id"),
+                    format!("{:?} is used by an earlier phantom", spec.id),
+                );
+            }
+            phantoms.push(self.phantom(index, spec)?);
+        }
+        Ok(phantoms)
+    }
+
     /// Each phantom vertex's transfer with every mesh as occluder, and without.
     fn phantom_shadows(
         &self,
@@ -846,6 +844,31 @@ impl Checker<'_> {
     }
 }
 
+/// `scene` with the phantoms `specs` in place of its own, checked as a scene file's are, their
+/// shadows in the environment light computed as loading computes them; errors name `file`.
+pub(super) fn with_phantoms(
+    scene: &Scene,
+    specs: &[PhantomSpec],
+    file: &Path,
+) -> Result<Scene, SceneError> {
+    let check = Checker { file };
+    let phantoms = check.phantoms(specs)?;
+    let mut next = scene.clone();
+    if let Some(environment) = &mut next.environment {
+        environment.phantom_shadows = match (&environment.transfer, phantoms.is_empty()) {
+            (Some(_), false) => check.phantom_shadows(
+                &scene.meshes,
+                &phantoms,
+                environment.order,
+                environment.transfer_samples,
+            )?,
+            _ => Vec::new(),
+        };
+    }
+    next.phantoms = phantoms;
+    Ok(next)
+}
+
 /// Parses and validates scene JSON; `file` names the source in errors, mesh paths are
 /// relative to `base_dir`.
 pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, SceneError> {
@@ -864,10 +887,7 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         }
         meshes.push(check.mesh(index, mesh, base_dir)?);
     }
-    let mut phantoms: Vec<Phantom> = Vec::with_capacity(raw.phantoms.len());
-    for (index, phantom) in raw.phantoms.iter().enumerate() {
-        phantoms.push(check.phantom(index, phantom)?);
-    }
+    let phantoms = check.phantoms(&raw.phantoms)?;
     let environment = raw
         .environment
         .as_ref()

@@ -403,6 +403,63 @@ fn phantoms_are_checked_and_tessellated() {
 }
 
 #[test]
+fn phantoms_edited_equal_the_scene_loaded_with_them() {
+    // A small bunny scene with environment light and few rays: the phantom shadows are real.
+    let scene_with = |phantoms: &str| {
+        format!(
+            r#"{{"name": "t", "meshes": [{{"id": "b", "obj": "bunny_small.obj",
+                "albedo": [0.5, 0.5, 0.5], "translation": [0, 0.1, 0]}}],
+              "environment": {{"coefficients": [[1, 1, 1], [0, 0.5, 0], [0.2, 0.2, 0.2],
+                [0, 0, 0]], "order": 1, "transfer_samples": 16}},
+              "phantoms": [{phantoms}]}}"#
+        )
+    };
+    let table =
+        r#"{"id": "table", "quad": {"center": [0, 0, 0], "size": [1, 1], "subdivisions": 4}}"#;
+    let floor = r#"{"id": "floor", "quad": {"center": [0.5, -0.1, 0], "size": [2, 2],
+        "subdivisions": 3}, "albedo": [0.3, 0.3, 0.3]}"#;
+    let base = Scene::from_json_str(&scene_with(table), &scenes_dir()).expect("loads");
+    let wanted = Scene::from_json_str(&scene_with(&format!("{table}, {floor}")), &scenes_dir())
+        .expect("loads");
+    let specs: Vec<super::PhantomSpec> = [table, floor]
+        .iter()
+        .map(|p| serde_json::from_str(p).expect("a phantom"))
+        .collect();
+    let edited = base.with_phantoms(&specs).expect("edits");
+    assert_eq!(edited, wanted);
+    let shadows = &edited
+        .environment
+        .as_ref()
+        .expect("environment")
+        .phantom_shadows;
+    assert_eq!(shadows.len(), 2);
+    // A phantom's spec gives it back; no phantoms leaves no shadows.
+    let round: Vec<_> = edited.phantoms.iter().map(super::Phantom::spec).collect();
+    assert_eq!(base.with_phantoms(&round).expect("edits"), edited);
+    let bare = edited.with_phantoms(&[]).expect("none");
+    assert!(bare.phantoms.is_empty());
+    assert!(
+        bare.environment
+            .expect("environment")
+            .phantom_shadows
+            .is_empty()
+    );
+
+    // Checked as a file's: a repeated id, a bad size.
+    let twice = [specs[0].clone(), specs[0].clone()];
+    match base.with_phantoms(&twice) {
+        Err(SceneError::Invalid { field, .. }) => assert_eq!(field, "phantoms[1].id"),
+        other => panic!("expected a field error, got {other:?}"),
+    }
+    let mut flat = specs[1].clone();
+    flat.quad.size = [f32::NAN, 1.0];
+    match base.with_phantoms(&[flat]) {
+        Err(SceneError::Invalid { field, .. }) => assert_eq!(field, "phantoms[0].quad.size"),
+        other => panic!("expected a field error, got {other:?}"),
+    }
+}
+
+#[test]
 fn sizes_parse_and_bad_ones_are_refused() {
     assert_eq!(parse_frame_size("1280x720"), Ok((1280, 720)));
     assert_eq!(parse_frame_size("641X359"), Ok((641, 359)));

@@ -1,7 +1,10 @@
-//! A session's shared state as the store keeps it: one JSON document, `{"lights": [...]}`, in
-//! a canonical form. Fields come in their declared order, numbers in their shortest
-//! round-trip form and never as negative zero, so equal states are equal bytes.
+//! A session's shared state as the store keeps it: one JSON document,
+//! `{"scene": ..., "lights": [...], "phantoms": [...], "show": ...}`, in a canonical form.
+//! Fields come in their declared order, numbers in their shortest round-trip form and never as
+//! negative zero, so equal states are equal bytes. A field at its default is left out: the
+//! documents of schema version 1, lights alone, read as they were written.
 
+use mrdome_model::scene::{PhantomSpec, QuadSpec};
 use mrdome_protocol::LightSpec;
 use serde::{Deserialize, Serialize};
 
@@ -9,9 +12,34 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SharedState {
+    /// The scene, by its name among the session's scenes (`None`: the session's first).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
     /// The operator's lights in the order they are drawn: every controllable light but users'
     /// flashlights, which come and go with their users.
     pub lights: Vec<LightSpec>,
+    /// The phantoms, once an operator has edited them (`None`: the scene's own).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phantoms: Option<Vec<PhantomSpec>>,
+    /// Whether the show is running or stopped (`running` is left out).
+    #[serde(default, skip_serializing_if = "Show::is_running")]
+    pub show: Show,
+}
+
+/// Whether a session's show is on: stopped, each user's camera frames come back as they came,
+/// with nothing virtual in them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Show {
+    #[default]
+    Running,
+    Stopped,
+}
+
+impl Show {
+    pub fn is_running(&self) -> bool {
+        *self == Self::Running
+    }
 }
 
 impl SharedState {
@@ -21,7 +49,13 @@ impl SharedState {
     /// Only if serde_json fails to write plain structs, which it does not.
     pub fn to_json(&self) -> Result<String, serde_json::Error> {
         let canonical = Self {
+            scene: self.scene.clone(),
             lights: self.lights.iter().map(canonical).collect(),
+            phantoms: self
+                .phantoms
+                .as_ref()
+                .map(|p| p.iter().map(canonical_phantom).collect()),
+            show: self.show,
         };
         serde_json::to_string(&canonical)
     }
@@ -41,6 +75,20 @@ impl SharedState {
             return Err(format!("two lights have id {:?}", pair[0]));
         }
         Ok(state)
+    }
+}
+
+/// `phantom` with every negative zero made positive.
+fn canonical_phantom(phantom: &PhantomSpec) -> PhantomSpec {
+    let n = |v: f32| v + 0.0;
+    PhantomSpec {
+        id: phantom.id.clone(),
+        quad: QuadSpec {
+            center: phantom.quad.center.map(n),
+            size: phantom.quad.size.map(n),
+            subdivisions: phantom.quad.subdivisions,
+        },
+        albedo: phantom.albedo.map(|a| a.map(n)),
     }
 }
 

@@ -23,6 +23,9 @@ const MIGRATIONS: &[&str] = &[
          state TEXT NOT NULL,
          PRIMARY KEY (session, revision)
      ) STRICT;",
+    // 2: the state document may name the scene, the phantoms and whether the show runs, which
+    // a build of version 1 would refuse to read. The tables are as they were.
+    "-- no change to the tables",
 ];
 
 /// The schema version this build writes: the number of migrations it knows.

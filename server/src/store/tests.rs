@@ -6,7 +6,9 @@ use std::path::Path;
 use mrdome_protocol::LightSpec;
 use rusqlite::Connection;
 
-use super::{FILE_NAME, SharedState, Store, StoreError, Stored, schema};
+use mrdome_model::scene::PhantomSpec;
+
+use super::{FILE_NAME, SharedState, Show, Store, StoreError, Stored, schema};
 
 fn light(json: &str) -> LightSpec {
     serde_json::from_str(json).expect("a light")
@@ -25,7 +27,10 @@ fn lamp(intensity: f32) -> LightSpec {
 }
 
 fn state(lights: Vec<LightSpec>) -> SharedState {
-    SharedState { lights }
+    SharedState {
+        lights,
+        ..SharedState::default()
+    }
 }
 
 fn edits(store: &Store, session: &str) -> Vec<(i64, String)> {
@@ -318,4 +323,68 @@ fn a_stored_state_that_is_not_valid_names_its_session_and_revision() {
             "{message}"
         );
     }
+}
+
+#[test]
+fn a_version_1_store_is_migrated_and_reads_its_lights_alone() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let path = tmp.path().join(FILE_NAME);
+    {
+        // What a build of schema version 1 left: its tables and a lights-only document.
+        let connection = Connection::open(&path).expect("opens");
+        connection
+            .execute_batch(
+                "CREATE TABLE sessions (session TEXT PRIMARY KEY NOT NULL,
+                     revision INTEGER NOT NULL CHECK (revision >= 1), state TEXT NOT NULL) STRICT;
+                 CREATE TABLE edits (session TEXT NOT NULL,
+                     revision INTEGER NOT NULL CHECK (revision >= 1), state TEXT NOT NULL,
+                     PRIMARY KEY (session, revision)) STRICT;
+                 INSERT INTO sessions VALUES ('demo', 3, '{\"lights\":[]}');
+                 PRAGMA user_version = 1;",
+            )
+            .expect("a version-1 database");
+    }
+    let store = Store::open(tmp.path()).expect("migrates");
+    assert_eq!(user_version(tmp.path()), schema::latest());
+    let loaded = store.load("demo").expect("reads").expect("stored");
+    assert_eq!((loaded.revision, loaded.state), (3, state(Vec::new())));
+}
+
+#[test]
+fn a_whole_state_round_trips_and_defaults_are_left_out() {
+    let phantom: PhantomSpec = serde_json::from_str(
+        r#"{"id":"table","quad":{"center":[-0.0,0.75,0],"size":[1.6,1],"subdivisions":8}}"#,
+    )
+    .expect("a phantom");
+    let whole = SharedState {
+        scene: Some("bunny-table".into()),
+        lights: vec![lamp(1.5)],
+        phantoms: Some(vec![phantom]),
+        show: Show::Stopped,
+    };
+    let json = whole.to_json().expect("writes");
+    assert!(
+        json.starts_with(r#"{"scene":"bunny-table","lights":"#),
+        "{json}"
+    );
+    assert!(
+        json.contains(r#""center":[0.0,0.75,0.0]"#),
+        "no negative zero: {json}"
+    );
+    assert!(json.ends_with(r#""show":"stopped"}"#), "{json}");
+    assert_eq!(SharedState::from_json(&json).expect("reads"), whole);
+    assert_eq!(
+        SharedState::from_json(&json)
+            .expect("reads")
+            .to_json()
+            .expect("writes"),
+        json
+    );
+    // At their defaults the new fields are left out: a version-1 document, byte for byte.
+    assert_eq!(
+        state(Vec::new()).to_json().expect("writes"),
+        r#"{"lights":[]}"#
+    );
+    let err = SharedState::from_json(r#"{"lights":[],"show":"paused"}"#).expect_err("no such show");
+    assert!(err.contains("paused"), "{err}");
 }
