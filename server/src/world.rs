@@ -1,7 +1,8 @@
-//! A dome session's world: its scene, and everything its users change or see of each other. Each
-//! `[[sessions]]` entry gets one [`World`]; nothing in one world reaches another. The render
-//! thread keeps each world's GPU state (its own renderer, people, environment light and fire) by
-//! [`World::index`], on the one device.
+//! A dome session's world: its scenes and stage, and everything its users change or see of each
+//! other. Each `[[sessions]]` entry gets one [`World`]; nothing in one world reaches another.
+//! The render thread keeps each world's GPU state (its own renderer, people, environment light
+//! and fire) by [`World::id`], on the one device, for the world's current [`Stage`]. A reload of
+//! the configuration changes the served [`Worlds`]: a world it drops is retired, never reused.
 
 mod edits;
 mod stage;
