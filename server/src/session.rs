@@ -235,6 +235,18 @@ where
     drop(permit);
 }
 
+/// Refuses an operator's edit of a light whose id is a flashlight's: flashlights come and go
+/// with their users (`set_flashlight`) and are no part of the session's shared state.
+fn not_a_flashlight(id: &str) -> Result<(), String> {
+    if id.starts_with(FLASHLIGHT_ID_PREFIX) {
+        return Err(format!(
+            "ids starting {FLASHLIGHT_ID_PREFIX:?} are users' flashlights, which each user turns \
+             on and off with set_flashlight"
+        ));
+    }
+    Ok(())
+}
+
 /// Waits for and checks the hello. On refusal it has already told the client and closed.
 async fn handshake<T, B>(
     socket: &mut T,
@@ -554,7 +566,10 @@ where
                 let store = self.state.store().cloned();
                 let changed = self
                     .world
-                    .edit_lights(store, None, |lights| lights.set(light))
+                    .edit_lights(store, None, |lights| {
+                        not_a_flashlight(light.id())?;
+                        lights.set(light)
+                    })
                     .await
                     .map(|edited| edited.lights);
                 self.answer_lights(changed).await?;
@@ -563,7 +578,10 @@ where
                 let store = self.state.store().cloned();
                 let changed = self
                     .world
-                    .edit_lights(store, None, |lights| lights.remove(&id))
+                    .edit_lights(store, None, |lights| {
+                        not_a_flashlight(&id)?;
+                        lights.remove(&id)
+                    })
                     .await
                     .map(|edited| edited.lights);
                 self.answer_lights(changed).await?;

@@ -704,7 +704,9 @@ async fn set_light_and_remove_light_change_the_shared_lights() {
         r#"{"kind":"spot","id":"spot","position":[0,2,1],"direction":[0,-1,0],"color":[1,1,1],"intensity":3,"beam_degrees":40}"#,
     )
     .expect("a spot");
-    ann.send(&ClientMessage::SetLight { light: spot });
+    ann.send(&ClientMessage::SetLight {
+        light: spot.clone(),
+    });
     assert_eq!(light_ids(&lights(&mut ann).await), ["lamp", "spot"]);
     ann.send(&ClientMessage::RemoveLight { id: "lamp".into() });
     assert_eq!(light_ids(&lights(&mut ann).await), ["spot"]);
@@ -721,6 +723,25 @@ async fn set_light_and_remove_light_change_the_shared_lights() {
     );
     let current = dome.world("demo").lights.current();
     assert_eq!(light_ids(&current), ["spot"]);
+
+    // A flashlight's id is a user's, not the session's: neither set nor removed by hand.
+    let mut torch = spot;
+    if let LightSpec::Spot { id, .. } = &mut torch {
+        *id = "flashlight-99".into();
+    }
+    ann.send(&ClientMessage::SetLight { light: torch });
+    let error = ann.error().await;
+    assert_eq!(error.code, ErrorCode::BadMessage);
+    assert!(
+        error.message.contains("set_flashlight"),
+        "{}",
+        error.message
+    );
+    ann.send(&ClientMessage::RemoveLight {
+        id: "flashlight-99".into(),
+    });
+    assert_eq!(ann.error().await.code, ErrorCode::BadMessage);
+    assert_eq!(light_ids(&dome.world("demo").lights.current()), ["spot"]);
 }
 
 #[tokio::test(start_paused = true)]
