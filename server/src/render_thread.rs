@@ -459,10 +459,15 @@ struct WorldsGpu {
 }
 
 impl WorldsGpu {
+    /// Frees the GPU state of every world no longer served.
+    fn free_retired(&mut self) {
+        self.made.retain(|_, w| !w.world.is_retired());
+    }
+
     /// The GPU state of world `id` for its current stage: made for a world served since
     /// start-up, remade when its stage has moved on; every retired world's is freed.
     fn get(&mut self, id: WorldId, clock: &dyn Clock) -> Result<&mut WorldGpu, String> {
-        self.made.retain(|_, w| !w.world.is_retired());
+        self.free_retired();
         let Some(world) = self.served.by_id(id) else {
             return Err("the session was closed".into());
         };
@@ -524,6 +529,8 @@ impl RenderLoop {
             match next {
                 Staged::Leave(id) => {
                     self.users.remove(&id);
+                    // The users of a retired world leave last: its GPU state goes with them.
+                    self.worlds.free_retired();
                     for world in self.worlds.made.values_mut() {
                         world.dome.leave(id);
                     }
