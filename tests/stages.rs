@@ -64,10 +64,15 @@ async fn alone(scene: Arc<Scene>, pose: Pose) -> Vec<u8> {
 }
 
 /// Makes `next` of the session's state, as the operator API does (without a store).
-async fn edit(server: &RunningServer, next: impl FnOnce(SharedState) -> SharedState) {
+async fn edit(
+    server: &RunningServer,
+    next: impl FnOnce(SharedState) -> SharedState + Send + 'static,
+) {
     let world = server.state.world("north").expect("the session");
     world
-        .edit_state(None, None, server.state.clock.now(), |now| Ok(next(now)))
+        .edit_state(None, None, server.state.clock.now(), move |now| {
+            Ok(next(now))
+        })
         .await
         .expect("the edit is made");
 }
@@ -78,7 +83,13 @@ async fn a_switched_scene_and_edited_phantoms_draw_as_served_alone_and_a_stopped
     mrdome_tests::skip_without_gpu!();
     let (demo, bunny) = (scene("demo-dome.json"), scene("bunny-table.json"));
     let pose = bunny.default_pose(W, H);
-    let bare = Arc::new(bunny.with_phantoms(&[]).expect("no phantoms"));
+    // The bunny's table scene as its file would be without the table: loaded, not edited.
+    let path = repo_root().join("scenes/bunny-table.json");
+    let mut file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("reads")).expect("JSON");
+    file.as_object_mut().expect("an object").remove("phantoms");
+    let bare = Scene::from_json_str(&file.to_string(), &repo_root().join("scenes"));
+    let bare = Arc::new(bare.expect("the scene without its phantoms"));
     let want_bunny = alone(Arc::clone(&bunny), pose).await;
     let want_bare = alone(bare, pose).await;
     assert!(

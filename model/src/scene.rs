@@ -342,6 +342,25 @@ pub struct PhantomSpec {
     pub albedo: Option<[f32; 3]>,
 }
 
+impl PhantomSpec {
+    /// The same phantom with every default spelled out (32 cells a side, a mid-grey albedo):
+    /// two specs that describe one phantom are then equal.
+    pub fn with_defaults(&self) -> Self {
+        Self {
+            id: self.id.clone(),
+            quad: QuadSpec {
+                subdivisions: Some(
+                    self.quad
+                        .subdivisions
+                        .unwrap_or(file::DEFAULT_PHANTOM_SUBDIVISIONS),
+                ),
+                ..self.quad.clone()
+            },
+            albedo: Some(self.albedo.unwrap_or([file::DEFAULT_PHANTOM_ALBEDO; 3])),
+        }
+    }
+}
+
 /// A phantom's rectangle: its centre, its extent along x and z (metres), its cells per side.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -149,6 +149,14 @@ impl ApiError {
                 "not_saved",
                 "the change could not be saved and was undone",
             ),
+            EditError::Retired => {
+                Self::new(StatusCode::NOT_FOUND, "unknown_session", err.to_string())
+            }
+            EditError::Failed(_) => Self::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "internal",
+                err.to_string(),
+            ),
         }
     }
 
@@ -535,7 +543,10 @@ async fn remove_light(
     no_flashlight(&id)?;
     let store = state.store().cloned();
     let edited = world
-        .edit_lights(store, revision.base_revision, |lights| lights.remove(&id))
+        .edit_lights(store, revision.base_revision, {
+            let id = id.clone();
+            move |lights| lights.remove(&id)
+        })
         .await
         .map_err(|err| ApiError::from_edit(&err))?;
     tracing::info!(
@@ -658,7 +669,7 @@ async fn import_state(
         phantoms: imported.phantoms,
         show: imported.show,
     };
-    let edited = edit_state(&state, &world, imported.revision, |_| Ok(wanted)).await?;
+    let edited = edit_state(&state, &world, imported.revision, move |_| Ok(wanted)).await?;
     tracing::info!(
         session,
         revision = edited.revision,
@@ -673,7 +684,7 @@ async fn edit_state(
     state: &ServerState,
     world: &Arc<World>,
     base_revision: Option<u64>,
-    next: impl FnOnce(SharedState) -> Result<SharedState, String>,
+    next: impl FnOnce(SharedState) -> Result<SharedState, String> + Send + 'static,
 ) -> Result<Exported, ApiError> {
     world
         .edit_state(
@@ -696,10 +707,10 @@ pub struct SceneNow {
 }
 
 impl SceneNow {
-    fn of(world: &World, revision: u64) -> Self {
+    fn of(world: &World, exported: &Exported) -> Self {
         Self {
-            revision,
-            scene: world.stage().scene_name.clone(),
+            revision: exported.revision,
+            scene: exported.stage.scene_name.clone(),
             scenes: world.scene_names(),
         }
     }
@@ -724,7 +735,7 @@ async fn get_scene(
 ) -> Result<Json<SceneNow>, ApiError> {
     let world = authorised(&state, &headers, &session)?;
     let exported = world.exported().await;
-    Ok(Json(SceneNow::of(&world, exported.revision)))
+    Ok(Json(SceneNow::of(&world, &exported)))
 }
 
 /// A scene to switch to.
@@ -776,7 +787,7 @@ async fn switch_scene(
     }
     let wanted = switch.scene.clone();
     let chosen = world.scene_of(&wanted);
-    let edited = edit_state(&state, &world, switch.base_revision, |now| {
+    let edited = edit_state(&state, &world, switch.base_revision, move |now| {
         if now.scene.as_deref() == Some(wanted.as_str()) {
             // Already the scene: nothing to change.
             return Ok(now);
@@ -795,7 +806,7 @@ async fn switch_scene(
         revision = edited.revision,
         "scene switched through the API"
     );
-    Ok(Json(SceneNow::of(&world, edited.revision)))
+    Ok(Json(SceneNow::of(&world, &edited)))
 }
 
 /// The session's phantoms: proxies of real surfaces that take the virtual objects' shadows
@@ -828,10 +839,7 @@ async fn get_phantoms(
 ) -> Result<Json<Phantoms>, ApiError> {
     let world = authorised(&state, &headers, &session)?;
     let exported = world.exported().await;
-    Ok(Json(Phantoms {
-        revision: exported.revision,
-        phantoms: world.stage().phantom_specs(),
-    }))
+    Ok(Json(phantoms_after(&exported)))
 }
 
 /// A phantom to add or replace.
@@ -845,11 +853,11 @@ pub struct PhantomEdit {
     pub base_revision: Option<u64>,
 }
 
-/// The phantoms after an edit, read from the world the edit left.
-fn phantoms_after(world: &World, edited: &Exported) -> Phantoms {
+/// The phantoms of an edit's or an export's stage.
+fn phantoms_after(edited: &Exported) -> Phantoms {
     Phantoms {
         revision: edited.revision,
-        phantoms: world.stage().phantom_specs(),
+        phantoms: edited.stage.phantom_specs(),
     }
 }
 
@@ -892,12 +900,15 @@ async fn set_phantom(
             ),
         ));
     }
-    let mut phantoms = world.stage().phantom_specs();
-    match phantoms.iter_mut().find(|p| p.id == id) {
-        Some(slot) => *slot = edit.phantom,
-        None => phantoms.push(edit.phantom),
-    }
-    let edited = edit_state(&state, &world, edit.base_revision, |now| {
+    // Read and changed under the edit guard: two edits of the phantoms both land.
+    let editing = Arc::clone(&world);
+    let phantom = edit.phantom;
+    let edited = edit_state(&state, &world, edit.base_revision, move |now| {
+        let mut phantoms = editing.stage().phantom_specs();
+        match phantoms.iter_mut().find(|p| p.id == phantom.id) {
+            Some(slot) => *slot = phantom,
+            None => phantoms.push(phantom),
+        }
         Ok(SharedState {
             phantoms: Some(phantoms),
             ..now
@@ -910,7 +921,7 @@ async fn set_phantom(
         revision = edited.revision,
         "phantom set through the API"
     );
-    Ok(Json(phantoms_after(&world, &edited)))
+    Ok(Json(phantoms_after(&edited)))
 }
 
 /// Removes the phantom; durable when answered.
@@ -940,17 +951,17 @@ async fn remove_phantom(
     let world = authorised(&state, &headers, &session)?;
     let Query(revision) = revision
         .map_err(|rejection| ApiError::from_status(rejection.status(), rejection.body_text()))?;
-    let mut phantoms = world.stage().phantom_specs();
-    let ids: Vec<String> = phantoms.iter().map(|p| p.id.clone()).collect();
-    phantoms.retain(|p| p.id != id);
-    if phantoms.len() == ids.len() {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid",
-            format!("no phantom has id {id:?} (the phantoms are {ids:?})"),
-        ));
-    }
-    let edited = edit_state(&state, &world, revision.base_revision, |now| {
+    let editing = Arc::clone(&world);
+    let removed = id.clone();
+    let edited = edit_state(&state, &world, revision.base_revision, move |now| {
+        let mut phantoms = editing.stage().phantom_specs();
+        let ids: Vec<String> = phantoms.iter().map(|p| p.id.clone()).collect();
+        phantoms.retain(|p| p.id != removed);
+        if phantoms.len() == ids.len() {
+            return Err(format!(
+                "no phantom has id {removed:?} (the phantoms are {ids:?})"
+            ));
+        }
         Ok(SharedState {
             phantoms: Some(phantoms),
             ..now
@@ -963,7 +974,7 @@ async fn remove_phantom(
         revision = edited.revision,
         "phantom removed through the API"
     );
-    Ok(Json(phantoms_after(&world, &edited)))
+    Ok(Json(phantoms_after(&edited)))
 }
 
 /// Whether the session's show is on.
@@ -1040,7 +1051,7 @@ async fn set_show(
     let world = authorised(&state, &headers, &session)?;
     let change = body(change)?;
     let show = change.show;
-    let edited = edit_state(&state, &world, change.base_revision, |now| {
+    let edited = edit_state(&state, &world, change.base_revision, move |now| {
         Ok(SharedState { show, ..now })
     })
     .await?;

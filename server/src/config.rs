@@ -275,7 +275,8 @@ impl FileConfig {
                 )));
             }
             let mut names = Vec::new();
-            for path in session.scene.iter().chain(&session.scenes) {
+            let first = session.scene.as_ref().unwrap_or(&self.scene);
+            for path in std::iter::once(first).chain(&session.scenes) {
                 let Some(name) = scene_name(path) else {
                     return Err(ConfigError::Invalid(format!(
                         "session {:?}: scene {} has no file name to know it by",

@@ -116,7 +116,7 @@ impl RenderService {
     /// Starts the render thread with a renderer for each world `worlds` serves now, on one
     /// device, and waits until the device and every world's pipelines are up. A world served
     /// later (a reload adds it) gets its renderer with its first frame; a retired one's is
-    /// freed. The threads read the time from `clock`.
+    /// freed with the next frame or leave. The threads read the time from `clock`.
     ///
     /// # Errors
     /// When no adapter is found or a world's scene cannot be uploaded.
@@ -456,12 +456,17 @@ struct WorldsGpu {
     served: Arc<Worlds>,
     /// By world id.
     made: HashMap<WorldId, WorldGpu>,
+    /// The stage version whose renderer could not be made, by world id: not tried again on
+    /// every frame, but with the world's next stage.
+    failed: HashMap<WorldId, u64>,
 }
 
 impl WorldsGpu {
     /// Frees the GPU state of every world no longer served.
     fn free_retired(&mut self) {
         self.made.retain(|_, w| !w.world.is_retired());
+        let served = &self.served;
+        self.failed.retain(|id, _| served.by_id(*id).is_some());
     }
 
     /// The GPU state of world `id` for its current stage: made for a world served since
@@ -473,10 +478,15 @@ impl WorldsGpu {
         };
         let version = world.stage().version;
         if self.made.get(&id).is_none_or(|made| made.stage != version) {
+            let cannot = || "the server cannot draw this session's scene".to_owned();
+            if self.failed.get(&id) == Some(&version) {
+                return Err(cannot());
+            }
             let started = clock.now();
             let made = WorldGpu::new(&self.gpu, world).map_err(|err| {
-                tracing::error!(cause = %err, "cannot make the session's renderer");
-                "the server cannot draw this session's scene".to_owned()
+                tracing::error!(cause = %err, stage = version, "cannot make the session's renderer");
+                self.failed.insert(id, version);
+                cannot()
             })?;
             tracing::info!(
                 session = %made.world.name,
@@ -516,6 +526,7 @@ impl RenderLoop {
                 gpu,
                 served,
                 made: worlds,
+                failed: HashMap::new(),
             },
             metrics,
             users: HashMap::new(),

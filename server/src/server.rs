@@ -114,8 +114,8 @@ pub async fn run_with_state(
 
 /// Serves the configuration `load` reads again (with the scenes it loads), as SIGHUP asks:
 /// sessions added, removed, or changed keep or lose their users as [`ServerState::reload`]
-/// says; settings read only at start-up are logged as such and left as they are. `load` and
-/// the store's reads run on the blocking pool.
+/// says; settings read only at start-up are logged as such and left as they are. It waits
+/// until the server is ready; `load` and the store's reads run on the blocking pool.
 ///
 /// # Errors
 /// What `load` or the reload failed with; the sessions are then served as they were.
@@ -123,20 +123,19 @@ pub async fn reload(
     state: &Arc<ServerState>,
     load: impl FnOnce() -> anyhow::Result<(Config, Scenes)> + Send + 'static,
 ) -> anyhow::Result<crate::state::Reloaded> {
-    let serving = Arc::clone(state);
-    tokio::task::spawn_blocking(move || {
-        let (config, scenes) = load()?;
-        let ignored = serving.config.restart_only_changes(&config);
-        if !ignored.is_empty() {
-            tracing::warn!(
-                settings = ?ignored,
-                "changed settings that take effect only when the server restarts"
-            );
-        }
-        Ok(serving.reload(&config, &scenes)?)
-    })
-    .await
-    .map_err(|join| anyhow::anyhow!("the reload panicked: {join}"))?
+    // A reload before serving starts would be overwritten by the start's worlds: wait.
+    state.wait_ready().await;
+    let (config, scenes) = tokio::task::spawn_blocking(load)
+        .await
+        .map_err(|join| anyhow::anyhow!("loading the configuration panicked: {join}"))??;
+    let ignored = state.config.restart_only_changes(&config);
+    if !ignored.is_empty() {
+        tracing::warn!(
+            settings = ?ignored,
+            "changed settings that take effect only when the server restarts"
+        );
+    }
+    Ok(state.reload(config, scenes).await?)
 }
 
 /// Waits for the HTTP server to stop accepting, then for the sessions to close.

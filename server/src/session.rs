@@ -28,7 +28,7 @@ use crate::metrics::DropReason;
 use crate::state::ServerState;
 use crate::tokens::Tokens;
 use crate::transport::{CloseFrame, Message, Transport};
-use crate::world::{EditError, FLASHLIGHT_ID_PREFIX, UserInfo, UserStats, World};
+use crate::world::{EditError, FLASHLIGHT_ID_PREFIX, JoinRefused, UserInfo, UserStats, World};
 use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::lights::SceneLights;
@@ -176,10 +176,17 @@ where
         stats: UserStats::default(),
         removal: Arc::clone(&removal),
     };
-    if let Err(conflict) = world.join(id, info) {
-        let code = ErrorCode::KeyConflict.for_version(version, Phase::Handshake);
-        refuse(&mut socket, code, &conflict.to_string()).await;
-        return;
+    match world.join(id, info) {
+        Ok(()) => {}
+        Err(refused @ JoinRefused::KeyConflict(_)) => {
+            let code = ErrorCode::KeyConflict.for_version(version, Phase::Handshake);
+            refuse(&mut socket, code, &refused.to_string()).await;
+            return;
+        }
+        Err(refused @ JoinRefused::Retired) => {
+            refuse(&mut socket, ErrorCode::UnknownSession, &refused.to_string()).await;
+            return;
+        }
     }
     let welcome = ServerMessage::Welcome(Welcome {
         protocol_version: version,
@@ -578,7 +585,7 @@ where
                 let store = self.state.store().cloned();
                 let changed = self
                     .world
-                    .edit_lights(store, None, |lights| {
+                    .edit_lights(store, None, move |lights| {
                         not_a_flashlight(&id)?;
                         lights.remove(&id)
                     })
@@ -775,13 +782,14 @@ where
                 let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
                 self.send_error(error).await
             }
-            Err(err @ LightsError::NotSaved) => {
+            Err(err @ (LightsError::NotSaved | LightsError::Failed(_))) => {
                 let message = format!("the lights are unchanged: {err}");
                 let error = ErrorMessage::recoverable(ErrorCode::Internal, message, None);
                 self.send_error(error).await
             }
-            // A session's edits name no base revision, so none is ever stale.
-            Err(err @ LightsError::Conflict { .. }) => {
+            // A session's edits name no base revision: a conflict is the store's, written by
+            // another process; a retired world's users are being removed.
+            Err(err @ (LightsError::Conflict { .. } | LightsError::Retired)) => {
                 let message = format!("the lights are unchanged: {err}");
                 let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
                 self.send_error(error).await

@@ -143,53 +143,95 @@ impl ServerState {
     /// one gets a world (with its stored state). One whose scenes or palette changed gets a
     /// new world, and its users are removed; one whose scenes and palette are as they were
     /// keeps its world and its users, and takes the new tokens for the hellos to come. Every
-    /// other setting is read only at start-up. Reads the store: call it off the async runtime.
+    /// other setting is read only at start-up.
+    ///
+    /// The worlds it replaces or closes are held under their edit guards from before their
+    /// successors read the store until they are retired: an edit under way lands first (and
+    /// is what the new world restores), and none starts on them after.
     ///
     /// # Errors
     /// A session with no scene in `scenes`, or whose stored state cannot be read or does not
-    /// fit; nothing changes then.
-    pub fn reload(&self, config: &Config, scenes: &Scenes) -> Result<Reloaded, ServeError> {
+    /// fit; nothing changes then, tokens included.
+    pub async fn reload(
+        self: &Arc<Self>,
+        config: Config,
+        scenes: Scenes,
+    ) -> Result<Reloaded, ServeError> {
         let before = self.worlds.list();
         let mut reloaded = Reloaded::default();
+        // Each session's world as it was, if it stays.
+        let kept: Vec<Option<Arc<World>>> = config
+            .sessions
+            .iter()
+            .map(|session| {
+                let world = before.iter().find(|w| w.name == session.name)?;
+                let same = scenes
+                    .of(&session.name)
+                    .is_some_and(|choices| world.serves(&choices))
+                    && world.config().palette == session.palette;
+                same.then(|| Arc::clone(world))
+            })
+            .collect();
+        let ending: Vec<Arc<World>> = before
+            .iter()
+            .filter(|w| !kept.iter().flatten().any(|k| Arc::ptr_eq(k, w)))
+            .cloned()
+            .collect();
+        let mut guards = Vec::with_capacity(ending.len());
+        for world in &ending {
+            guards.push(world.edit().await);
+        }
+        let making: Vec<SessionConfig> = config
+            .sessions
+            .iter()
+            .zip(&kept)
+            .filter(|(_, kept)| kept.is_none())
+            .map(|(session, _)| session.clone())
+            .collect();
+        let state = Arc::clone(self);
+        let made = tokio::task::spawn_blocking(move || {
+            making
+                .iter()
+                .map(|session| state.make_world(session, &scenes))
+                .collect::<Result<Vec<_>, _>>()
+        })
+        .await
+        .map_err(|join| ServeError::NoScene(format!("the reload panicked: {join}")))??;
+        let mut made = made.into_iter();
         let mut list = Vec::with_capacity(config.sessions.len());
-        let mut replaced = Vec::new();
-        for session in &config.sessions {
-            let kept = before.iter().find(|w| w.name == session.name);
-            let choices = scenes.of(&session.name);
-            match (kept, choices) {
-                (Some(world), Some(choices))
-                    if world.serves(&choices) && world.config().palette == session.palette =>
-                {
+        for (session, kept) in config.sessions.iter().zip(kept) {
+            match kept {
+                Some(world) => {
                     world.reconfigure(session.clone());
                     reloaded.kept.push(session.name.clone());
-                    list.push(Arc::clone(world));
+                    list.push(world);
                 }
-                (kept, _) => {
-                    let world = self.make_world(session, scenes)?;
-                    match kept {
-                        Some(old) => {
-                            replaced.push(Arc::clone(old));
-                            reloaded.replaced.push(session.name.clone());
-                        }
-                        None => reloaded.added.push(session.name.clone()),
+                None => {
+                    let Some(world) = made.next() else {
+                        unreachable!("a world was made for every session not kept");
+                    };
+                    if before.iter().any(|w| w.name == session.name) {
+                        reloaded.replaced.push(session.name.clone());
+                    } else {
+                        reloaded.added.push(session.name.clone());
                     }
                     list.push(world);
                 }
             }
         }
-        let closed: Vec<Arc<World>> = before
+        reloaded.removed = ending
             .iter()
             .filter(|w| !config.sessions.iter().any(|s| s.name == w.name))
-            .cloned()
+            .map(|w| w.name.clone())
             .collect();
-        reloaded.removed = closed.iter().map(|w| w.name.clone()).collect();
         self.worlds.set(list);
-        for world in closed.iter().chain(&replaced) {
+        for world in &ending {
             world.retire();
             for (id, _) in world.user_list() {
                 world.kick(id);
             }
         }
+        drop(guards);
         Ok(reloaded)
     }
 

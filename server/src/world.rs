@@ -135,6 +135,15 @@ impl KeyConflict {
     }
 }
 
+/// Why a user could not join a world.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum JoinRefused {
+    #[error(transparent)]
+    KeyConflict(KeyConflict),
+    #[error("the session was closed by a reload of the server's configuration")]
+    Retired,
+}
+
 /// A world's id: unique among every world the process has made, so that a session the
 /// configuration drops and adds again is a new world, with new GPU state.
 pub type WorldId = u64;
@@ -344,16 +353,18 @@ impl World {
     /// Takes `state`, checked to fit: the new `stage` where there is one, the operator's
     /// lights (users' flashlights after them where they still fit), the show.
     fn take_state(&self, state: &SharedState, stage: Option<Stage>, now: Instant) {
-        let environment_lights = match stage {
-            Some(stage) => {
-                let environment_lights = stage.environment_lights();
-                *self.stage.write().unwrap_or_else(PoisonError::into_inner) = Arc::new(stage);
-                environment_lights
-            }
-            None => self.stage().environment_lights(),
-        };
-        self.lights
-            .rebase(state.lights.clone(), environment_lights, is_flashlight);
+        // The lights change under the stage's lock: the render thread, which reads the stage
+        // before the lights, never draws a new stage with the old stage's lights.
+        let mut current = self.stage.write().unwrap_or_else(PoisonError::into_inner);
+        if let Some(stage) = stage {
+            *current = Arc::new(stage);
+        }
+        self.lights.rebase(
+            state.lights.clone(),
+            current.environment_lights(),
+            is_flashlight,
+        );
+        drop(current);
         let mut show = self.show.lock().unwrap_or_else(PoisonError::into_inner);
         if show.show != state.show {
             *show = ShowNow {
@@ -393,17 +404,24 @@ impl World {
             .map(|e| e.projection)
     }
 
-    /// Adds a user, unless their key colour conflicts with another's (only users who send
-    /// camera frames have key colours that count, and only where the scene keys); the check
-    /// and the insert are one step, so two hellos at once cannot both take one colour.
+    /// Adds a user, unless the world is retired or their key colour conflicts with another's
+    /// (only users who send camera frames have key colours that count, and only where the scene
+    /// keys). The checks and the insert are one step under the users' lock, so two hellos at
+    /// once cannot both take one colour, and a reload that retires the world and then removes
+    /// its users misses none.
     ///
     /// # Errors
-    /// The [`KeyConflict`], naming the nearest free palette colour.
-    pub fn join(&self, id: UserId, info: UserInfo) -> Result<(), KeyConflict> {
+    /// [`JoinRefused`]: the [`KeyConflict`], naming the nearest free palette colour, or the
+    /// world's retirement.
+    pub fn join(&self, id: UserId, info: UserInfo) -> Result<(), JoinRefused> {
         let keying = self.keying();
         let mut users = self.users();
+        if self.is_retired() {
+            return Err(JoinRefused::Retired);
+        }
         if keying.enabled && info.role.sends_camera() {
-            self.check_key(&users, id, info.key_color, &info.key_params)?;
+            self.check_key(&users, id, info.key_color, &info.key_params)
+                .map_err(JoinRefused::KeyConflict)?;
         }
         users.insert(id, info);
         Ok(())
@@ -636,9 +654,11 @@ mod tests {
         world
             .join(1, keyed("ann", Role::Visitor, green))
             .expect("the first joins");
-        let conflict = world
-            .join(2, keyed("bo", Role::Visitor, KeyColor::new(20, 210, 80)))
-            .expect_err("a near green conflicts");
+        let Err(JoinRefused::KeyConflict(conflict)) =
+            world.join(2, keyed("bo", Role::Visitor, KeyColor::new(20, 210, 80)))
+        else {
+            panic!("a near green conflicts")
+        };
         assert_eq!(
             (conflict.near.as_str(), conflict.near_color),
             ("ann", green)
@@ -725,9 +745,11 @@ mod tests {
         world
             .join(1, keyed("ann", Role::Visitor, DEFAULT_PALETTE[0]))
             .expect("joins");
-        let conflict = world
-            .join(2, keyed("bo", Role::Operator, DEFAULT_PALETTE[0]))
-            .expect_err("the same colour");
+        let Err(JoinRefused::KeyConflict(conflict)) =
+            world.join(2, keyed("bo", Role::Operator, DEFAULT_PALETTE[0]))
+        else {
+            panic!("the same colour conflicts")
+        };
         assert_eq!(conflict.free, None);
         assert!(conflict.to_string().contains("every colour"), "{conflict}");
     }

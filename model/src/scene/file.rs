@@ -86,7 +86,9 @@ struct ShadowsFile {
 }
 
 /// A real surface's albedo unless the scene estimates it: a mid grey.
-const DEFAULT_PHANTOM_ALBEDO: f32 = 0.5;
+pub(super) const DEFAULT_PHANTOM_ALBEDO: f32 = 0.5;
+/// Cells along each side of a phantom quad unless the scene says otherwise.
+pub(super) const DEFAULT_PHANTOM_SUBDIVISIONS: u32 = 32;
 
 /// Cells along each side of a phantom quad at most.
 const MAX_PHANTOM_SUBDIVISIONS: u32 = 256;
@@ -480,7 +482,10 @@ impl Checker<'_> {
                 format!("must be positive, got {size:?}"),
             );
         }
-        let subdivisions = file.quad.subdivisions.unwrap_or(32);
+        let subdivisions = file
+            .quad
+            .subdivisions
+            .unwrap_or(DEFAULT_PHANTOM_SUBDIVISIONS);
         if !(1..=MAX_PHANTOM_SUBDIVISIONS).contains(&subdivisions) {
             return self.fail(
                 field("quad.subdivisions"),

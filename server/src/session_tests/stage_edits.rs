@@ -49,6 +49,16 @@ impl Dome {
         dome
     }
 
+    /// What the store keeps of the demo session.
+    fn stored_state(&self) -> crate::store::Stored {
+        self.state
+            .store()
+            .expect("a store")
+            .load("demo")
+            .expect("reads")
+            .expect("stored")
+    }
+
     /// `method path` as the demo session's operator.
     async fn operate(&self, method: &str, path: &str, body: &str) -> (u16, serde_json::Value) {
         let path = format!("/api/v1/sessions/demo/{path}");
@@ -114,13 +124,7 @@ async fn an_operator_switches_the_scene_and_a_restart_keeps_it() {
     assert_eq!(api_error(&answer), (409, "conflict"));
     assert_eq!(answer.1["error"]["current_revision"], 1);
 
-    let stored = dome
-        .state
-        .store()
-        .expect("a store")
-        .load("demo")
-        .expect("reads")
-        .expect("stored");
+    let stored = dome.stored_state();
     assert_eq!(stored.state.scene.as_deref(), Some("table-room"));
     drop(dome);
     let again = Dome::staged(tmp.path());
@@ -335,7 +339,8 @@ async fn a_reload_adds_and_removes_sessions_and_rotates_tokens_without_dropping_
 
     let reloaded = dome
         .state
-        .reload(&reloaded_config(), &Scenes::from(Arc::new(lamp_room())))
+        .reload(reloaded_config(), Scenes::from(Arc::new(lamp_room())))
+        .await
         .expect("reloads");
     assert_eq!(reloaded.added, ["annex"]);
     assert_eq!(reloaded.removed, ["locked"]);
@@ -383,39 +388,163 @@ async fn a_reload_adds_and_removes_sessions_and_rotates_tokens_without_dropping_
 
 #[tokio::test(start_paused = true)]
 async fn a_reload_that_changes_a_scene_replaces_that_world_and_a_failed_one_changes_nothing() {
-    let dome = Dome::serving(&lamp_room());
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let dome = Dome::staged(tmp.path());
     let (ann, _) = dome.join("ann").await;
     let before = dome.world("demo");
-    let config = config().validate().expect("valid config");
+    // An operator's edit the replacing world must restore.
+    dome.operate("PUT", "show", r#"{"show":"stopped"}"#).await;
 
-    // Each session must have a scene: a reload that lacks one changes nothing.
+    // Each session must have a scene: a reload that lacks one changes nothing, not even the
+    // tokens it would have rotated.
     let only_demo = Scenes::Each(BTreeMap::from([(
         "demo".to_owned(),
         Arc::new(table_room()),
     )]));
     let err = dome
         .state
-        .reload(&config, &only_demo)
-        .expect_err("locked has no scene");
-    assert!(err.to_string().contains("locked"), "{err}");
+        .reload(reloaded_config(), only_demo)
+        .await
+        .expect_err("annex has no scene");
+    assert!(err.to_string().contains("annex"), "{err}");
     assert!(Arc::ptr_eq(&dome.world("demo"), &before));
     assert!(!before.is_retired());
+    assert_eq!(before.config().operator_token.as_deref(), Some(OPERATOR));
 
-    // The same scene again keeps the worlds; another scene replaces them, and removes users.
+    // The same scenes again keep the worlds; other scenes replace them, and remove users.
+    let config = config().validate().expect("valid config");
     let same = dome
         .state
-        .reload(&config, &Scenes::from(Arc::new(lamp_room())))
+        .reload(config.clone(), two_scenes())
+        .await
         .expect("reloads");
     assert_eq!(same.kept, ["demo", "locked"]);
     let changed = dome
         .state
-        .reload(&config, &Scenes::from(Arc::new(table_room())))
+        .reload(config, Scenes::from(Arc::new(table_room())))
+        .await
         .expect("reloads");
     assert_eq!(changed.replaced, ["demo", "locked"]);
     let after = dome.world("demo");
     assert_ne!(after.id, before.id);
     assert!(before.is_retired());
+    // The stored state's scene is not among the new ones: the first, with the stored show.
     assert_eq!(after.scene().name, "table room");
+    assert_eq!(after.show().show, Show::Stopped);
+    assert_eq!(after.revision(), 1);
     let mut ann = ann;
     assert_eq!(ann.error().await.code, ErrorCode::Removed);
+    // The retired world takes no edit, and no user.
+    let err = before
+        .edit_state(None, None, dome.clock.now(), Ok)
+        .await
+        .expect_err("retired");
+    assert!(matches!(err, crate::world::EditError::Retired), "{err}");
+    let info = crate::world::UserInfo {
+        name: "late".into(),
+        session: "demo".into(),
+        role: Role::Visitor,
+        key_color: GREEN,
+        key_params: Default::default(),
+        pose: None,
+        stats: Default::default(),
+        removal: Arc::default(),
+    };
+    assert_eq!(
+        before.join(99, info),
+        Err(crate::world::JoinRefused::Retired)
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn two_phantom_edits_at_once_both_land_and_a_flashlight_outlives_a_switch() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let dome = Dome::staged(tmp.path());
+    let table = r#"{"phantom":{"id":"table","quad":{"center":[0,0.75,0],"size":[1.6,1]}}}"#;
+    let floor = r#"{"phantom":{"id":"floor","quad":{"center":[0,0,0],"size":[4,4]}}}"#;
+    let (a, b) = tokio::join!(
+        dome.operate("PUT", "phantoms/table", table),
+        dome.operate("PUT", "phantoms/floor", floor)
+    );
+    assert_eq!((a.0, b.0), (200, 200));
+    let (_, phantoms) = dome.operate("GET", "phantoms", "").await;
+    let mut ids: Vec<&str> = phantoms["phantoms"]
+        .as_array()
+        .expect("a list")
+        .iter()
+        .filter_map(|p| p["id"].as_str())
+        .collect();
+    ids.sort_unstable();
+    assert_eq!(ids, ["floor", "table"]);
+    assert_eq!(phantoms["revision"], 2);
+
+    // Ann's flashlight is hers: a switch of scene keeps it where it fits.
+    let (mut ann, welcome) = dome.join("ann").await;
+    let torch = flashlight_on(&mut ann, &welcome).await;
+    let (status, _) = dome
+        .operate("PUT", "scene", r#"{"scene":"table-room"}"#)
+        .await;
+    assert_eq!(status, 200);
+    assert_eq!(
+        light_ids(&dome.world("demo").lights.current()),
+        ["over-table", torch.as_str()]
+    );
+}
+
+#[test]
+fn scenes_of_one_name_are_refused_even_through_the_top_level_scene() {
+    let file = FileConfig {
+        scene: "scenes/demo-dome.json".into(),
+        sessions: vec![SessionConfig {
+            scenes: vec!["other/demo-dome.json".into()],
+            ..SessionConfig::named("demo")
+        }],
+        ..FileConfig::default()
+    };
+    let err = file.validate().expect_err("two scenes named demo-dome");
+    assert!(err.to_string().contains("demo-dome"), "{err}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_edit_whose_caller_goes_away_lands_whole_in_the_world_and_the_store() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let dome = Dome::staged(tmp.path());
+    let world = dome.world("demo");
+    let store = dome.state.store().cloned();
+    // The caller gives up at once, as an HTTP client that hangs up mid-commit.
+    let edit = world.edit_state(store, Some(0), dome.clock.now(), |now| {
+        Ok(SharedState {
+            show: Show::Stopped,
+            ..now
+        })
+    });
+    assert!(
+        tokio::time::timeout(Duration::ZERO, edit).await.is_err(),
+        "given up before its answer"
+    );
+    // The edit's own task goes on to commit it...
+    let stored_revision = || {
+        dome.state
+            .store()
+            .and_then(|s| s.load("demo").expect("reads"))
+            .map_or(0, |s| s.revision)
+    };
+    for _ in 0..5_000 {
+        if stored_revision() == 1 {
+            break;
+        }
+        tokio::task::yield_now().await;
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert_eq!(stored_revision(), 1, "the abandoned edit was committed");
+    // ...and the world takes it before the guard is free: world and store agree.
+    let exported = world.exported().await;
+    assert_eq!((exported.revision, exported.state.show), (1, Show::Stopped));
+    let stored = dome.stored_state();
+    assert_eq!(stored.revision, 1);
+    assert_eq!(stored.state, exported.state);
+    let (status, _) = dome
+        .operate("PUT", "show", r#"{"show":"running","base_revision":1}"#)
+        .await;
+    assert_eq!(status, 200, "the next edit is made on the store's revision");
 }

@@ -3,16 +3,19 @@
 //! is answered, so that an answer means the edit is durable; an edit made on a stale base
 //! revision changes nothing.
 //!
+//! Each edit runs in a task of its own (`tokio::spawn`) that holds the guard from the change to
+//! the commit and the world's taking it: a caller that goes away (an HTTP client that hangs up)
+//! cannot leave an edit committed but not taken, so the world's revision is always the store's.
 //! The commit runs on the blocking pool (`spawn_blocking`): it waits for SQLite's fsync, which
 //! must not hold a runtime worker, and the store's one connection already serialises the writes
 //! that SQLite would serialise anyway, so a thread of the store's own would add a channel and an
-//! answer per edit and nothing else. The guard, held from the change to the commit, keeps two
-//! operators' edits in the same order in the world and in the store.
+//! answer per edit and nothing else. A world a reload has retired takes no more edits.
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use mrdome_model::lights::SceneLights;
+use mrdome_model::scene::PhantomSpec;
 use mrdome_protocol::LightSpec;
 
 use super::stage::Stage;
@@ -31,6 +34,12 @@ pub enum EditError {
     /// An operator's change could not be committed to the store, and was rolled back.
     #[error("the change could not be saved")]
     NotSaved,
+    /// The session was closed or replaced by a reload of the configuration.
+    #[error("the session was closed or changed by a reload of the server's configuration")]
+    Retired,
+    /// The edit failed inside the server (a task that panicked); nothing changed.
+    #[error("the edit failed: {0}")]
+    Failed(String),
 }
 
 /// Why an operator's edit did not reach the store.
@@ -49,11 +58,12 @@ pub struct Edited {
     pub lights: Vec<LightSpec>,
 }
 
-/// The session's shared state and the revision it is at, one moment's.
-#[derive(Debug, Clone, PartialEq)]
+/// The session's shared state, the revision it is at and the stage it shows, one moment's.
+#[derive(Debug, Clone)]
 pub struct Exported {
     pub revision: u64,
     pub state: SharedState,
+    pub stage: Arc<Stage>,
 }
 
 impl World {
@@ -62,9 +72,21 @@ impl World {
     /// current revision, nothing changes. A commit that fails rolls the change back.
     ///
     /// # Errors
-    /// [`EditError`]: refused by the lights, a stale base revision, or not saved.
+    /// [`EditError`]: refused by the lights, a stale base revision, not saved, or a retired
+    /// world.
     pub async fn edit_lights(
         self: &Arc<Self>,
+        store: Option<Arc<Store>>,
+        base_revision: Option<u64>,
+        change: impl FnOnce(&SceneLights) -> Result<Vec<LightSpec>, String> + Send + 'static,
+    ) -> Result<Edited, EditError> {
+        let world = Arc::clone(self);
+        run_to_completion(async move { world.lights_edit(store, base_revision, change).await })
+            .await
+    }
+
+    async fn lights_edit(
+        self: Arc<Self>,
         store: Option<Arc<Store>>,
         base_revision: Option<u64>,
         change: impl FnOnce(&SceneLights) -> Result<Vec<LightSpec>, String>,
@@ -111,15 +133,28 @@ impl World {
 
     /// Makes an operator's edit of the whole shared state: `next` turns the state now into the
     /// one wanted (another scene, other phantoms, the show stopped or started, an imported
-    /// state). The new stage is made (the phantoms' shadows computed) on the blocking pool and
+    /// state); it runs under the edit guard, so what it reads of the world is the state it
+    /// edits. The new stage is made (the phantoms' shadows computed) on the blocking pool and
     /// checked before anything changes; with a `store` the state is committed, and only then
     /// does the world take it. A show started at `now` runs from `now`.
     ///
     /// # Errors
     /// [`EditError`]: an unknown scene, phantoms or lights that do not fit it, a stale base
-    /// revision, or not saved (nothing changed).
+    /// revision, not saved (nothing changed), or a retired world.
     pub async fn edit_state(
         self: &Arc<Self>,
+        store: Option<Arc<Store>>,
+        base_revision: Option<u64>,
+        now: Instant,
+        next: impl FnOnce(SharedState) -> Result<SharedState, String> + Send + 'static,
+    ) -> Result<Exported, EditError> {
+        let world = Arc::clone(self);
+        run_to_completion(async move { world.state_edit(store, base_revision, now, next).await })
+            .await
+    }
+
+    async fn state_edit(
+        self: Arc<Self>,
         store: Option<Arc<Store>>,
         base_revision: Option<u64>,
         now: Instant,
@@ -128,18 +163,18 @@ impl World {
         let editing = self.edit().await;
         let current = self.checked_revision(base_revision)?;
         let before = self.shared_state();
-        let wanted = next(before.clone()).map_err(EditError::Refused)?;
+        let wanted = self.normalised(next(before.clone()).map_err(EditError::Refused)?);
         let stage = self.stage();
-        let same_stage = wanted.scene.as_deref().unwrap_or(self.first_scene()) == stage.scene_name
+        let same_stage = wanted.scene.as_deref() == Some(stage.scene_name.as_str())
             && wanted.phantoms == stage.phantoms;
         let staged = if same_stage {
             None
         } else {
-            let world = Arc::clone(self);
+            let world = Arc::clone(&self);
             let state = wanted.clone();
             let made = tokio::task::spawn_blocking(move || world.make_stage(&state))
                 .await
-                .map_err(|join| EditError::Refused(format!("the new stage failed: {join}")))?;
+                .map_err(|join| EditError::Failed(format!("making the new stage: {join}")))?;
             Some(made.map_err(EditError::Refused)?)
         };
         let environment_lights = staged
@@ -151,10 +186,13 @@ impl World {
             .map_err(EditError::Refused)?;
         let revision = match store {
             Some(store) if wanted != before => {
-                let revision = self.save(store, current, wanted.clone()).await.map_err(|cause| {
-                    tracing::error!(session = %self.name, %cause, "cannot save the session's state; nothing changed");
-                    EditError::NotSaved
-                })?;
+                let revision = match self.save(store, current, wanted.clone()).await {
+                    Ok(revision) => revision,
+                    Err(cause) => {
+                        tracing::error!(session = %self.name, %cause, "cannot save the session's state; nothing changed");
+                        return Err(EditError::NotSaved);
+                    }
+                };
                 self.set_revision(&editing, revision);
                 revision
             }
@@ -165,42 +203,83 @@ impl World {
         Ok(Exported {
             revision,
             state: wanted,
+            stage: self.stage(),
         })
     }
 
-    /// The shared state and the revision it is at, read under the edit guard so that the two
-    /// are one moment's.
+    /// `state` as the store writes it: its scene by name, its phantoms with every default, so
+    /// that equal states are one document.
+    fn normalised(&self, mut state: SharedState) -> SharedState {
+        if state.scene.is_none() {
+            state.scene = Some(self.first_scene().to_owned());
+        }
+        state.phantoms = state
+            .phantoms
+            .map(|specs| specs.iter().map(PhantomSpec::with_defaults).collect());
+        state
+    }
+
+    /// The shared state, the revision it is at and the stage, read under the edit guard so
+    /// that they are one moment's.
     pub async fn exported(&self) -> Exported {
         let _editing = self.edit().await;
         Exported {
             revision: self.revision(),
             state: self.shared_state(),
+            stage: self.stage(),
         }
     }
 
-    /// Puts back the shared state a store kept at `revision`, as serving starts. Returns every
-    /// light now.
+    /// Puts back the shared state a store kept at `revision`, as serving starts. A scene the
+    /// session no longer has (its file renamed or dropped from the configuration) gives way to
+    /// the session's first scene with that scene's lights, with a warning: a museum's server
+    /// still starts. Returns every light now.
     ///
     /// # Errors
-    /// Why the state does not fit this world's scenes (a scene it does not have, phantoms or
-    /// lights that do not fit); nothing changes then.
+    /// Why the state does not fit this world's scene (phantoms or lights past its limits);
+    /// nothing changes then.
     pub fn restore(
         &self,
         state: &SharedState,
         revision: u64,
         now: Instant,
     ) -> Result<Vec<LightSpec>, String> {
-        let stage = self.make_stage(state)?;
+        let mut state = self.normalised(state.clone());
+        if let Some(name) = state.scene.as_deref()
+            && self.scene_of(name).is_none()
+        {
+            tracing::warn!(
+                session = %self.name,
+                stored = name,
+                serves = self.first_scene(),
+                "the stored scene is not one of the session's scenes: serving its first, with its own lights and phantoms"
+            );
+            let first = self.first_scene().to_owned();
+            state = SharedState {
+                lights: self
+                    .scene_of(&first)
+                    .map(|s| s.light_specs.clone())
+                    .unwrap_or_default(),
+                scene: Some(first),
+                phantoms: None,
+                show: state.show,
+            };
+        }
+        let stage = self.make_stage(&state)?;
         SceneLights::new(Vec::new(), stage.environment_lights())
             .replace(state.lights.clone(), |_| true)?;
-        self.take_state(state, Some(stage), now);
+        self.take_state(&state, Some(stage), now);
         self.revision
             .store(revision, std::sync::atomic::Ordering::Release);
         Ok(self.lights.current())
     }
 
-    /// The current revision, unless `base_revision` names another.
+    /// The current revision, unless `base_revision` names another or the world is retired;
+    /// called under the edit guard.
     fn checked_revision(&self, base_revision: Option<u64>) -> Result<u64, EditError> {
+        if self.is_retired() {
+            return Err(EditError::Retired);
+        }
         let current = self.revision();
         match base_revision {
             Some(base) if base != current => Err(EditError::Conflict { base, current }),
@@ -221,4 +300,13 @@ impl World {
             .map_err(SaveError::from)
             .and_then(|committed| committed.map_err(SaveError::from))
     }
+}
+
+/// Runs `edit` to its end in a task of its own, whether or not its caller still waits.
+async fn run_to_completion<T: Send + 'static>(
+    edit: impl std::future::Future<Output = Result<T, EditError>> + Send + 'static,
+) -> Result<T, EditError> {
+    tokio::spawn(edit)
+        .await
+        .map_err(|join| EditError::Failed(join.to_string()))?
 }
