@@ -430,31 +430,8 @@ impl Renderer {
         frames: &[Frame<'_>],
         outs: &mut [Vec<u8>],
     ) -> Result<ViewReport, RenderError> {
+        let poses = validated_poses(targets, frames, outs.len())?;
         let cameras = frames.len();
-        if cameras == 0 || cameras > MAX_VIEWS || targets.len() != cameras || outs.len() != cameras
-        {
-            return Err(RenderError::View {
-                cameras,
-                targets: targets.len(),
-                outputs: outs.len(),
-            });
-        }
-        let mut poses = [*frames[0].pose; MAX_VIEWS];
-        for ((pose, frame), targets) in poses.iter_mut().zip(frames).zip(targets.iter()) {
-            let (width, height) = targets.size();
-            let expected = targets.frame_bytes();
-            if let Some(camera) = frame.camera_rgba
-                && camera.len() != expected
-            {
-                return Err(RenderError::CameraFrameSize {
-                    width,
-                    height,
-                    expected,
-                    actual: camera.len(),
-                });
-            }
-            *pose = frame.pose.validated()?;
-        }
         let frame = |i: usize| Frame {
             pose: &poses[i],
             ..frames[i]
@@ -800,4 +777,39 @@ fn read_back(
         },
         ..crate::transfer::report_from_bytes(&tail[..TRANSFER], frame.transfer.mode)
     }))
+}
+
+/// Every view's pose, validated, once the views' counts and camera frames are checked: as many
+/// targets and outputs as frames, 1 to [`MAX_VIEWS`] of them, each camera frame its targets'
+/// size.
+fn validated_poses(
+    targets: &[FrameTargets],
+    frames: &[Frame<'_>],
+    outputs: usize,
+) -> Result<[Pose; MAX_VIEWS], RenderError> {
+    let cameras = frames.len();
+    if cameras == 0 || cameras > MAX_VIEWS || targets.len() != cameras || outputs != cameras {
+        return Err(RenderError::View {
+            cameras,
+            targets: targets.len(),
+            outputs,
+        });
+    }
+    let mut poses = [*frames[0].pose; MAX_VIEWS];
+    for ((pose, frame), targets) in poses.iter_mut().zip(frames).zip(targets) {
+        let (width, height) = targets.size();
+        let expected = targets.frame_bytes();
+        if let Some(camera) = frame.camera_rgba
+            && camera.len() != expected
+        {
+            return Err(RenderError::CameraFrameSize {
+                width,
+                height,
+                expected,
+                actual: camera.len(),
+            });
+        }
+        *pose = frame.pose.validated()?;
+    }
+    Ok(poses)
 }

@@ -774,32 +774,15 @@ async fn switch_scene(
 ) -> Result<Json<SceneNow>, ApiError> {
     let world = authorised(&state, &headers, &session)?;
     let switch = body(switch)?;
-    let names = world.scene_names();
-    if !names.contains(&switch.scene) {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid",
-            format!(
-                "session {session:?} has no scene {:?} (its scenes are {names:?})",
-                switch.scene
-            ),
-        ));
-    }
-    let wanted = switch.scene.clone();
-    let chosen = world.scene_of(&wanted);
-    let edited = edit_state(&state, &world, switch.base_revision, move |now| {
-        if now.scene.as_deref() == Some(wanted.as_str()) {
-            // Already the scene: nothing to change.
-            return Ok(now);
-        }
-        Ok(SharedState {
-            scene: Some(wanted),
-            lights: chosen.map(|s| s.light_specs.clone()).unwrap_or_default(),
-            phantoms: None,
-            show: now.show,
-        })
-    })
-    .await?;
+    let edited = world
+        .switch_scene(
+            state.store().cloned(),
+            switch.base_revision,
+            state.clock.now(),
+            &switch.scene,
+        )
+        .await
+        .map_err(|err| ApiError::from_edit(&err))?;
     tracing::info!(
         session,
         scene = switch.scene,

@@ -22,3 +22,5 @@ pub mod plot;
 pub mod render_cmd;
 #[allow(clippy::disallowed_methods)] // its benchmark measures wall time
 pub mod sh;
+#[allow(clippy::disallowed_methods)] // benchmarks measure wall time
+pub mod stage_bench;

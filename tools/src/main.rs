@@ -64,6 +64,8 @@ enum BenchCommand {
     Lights(mrdome::lights_bench::LightsBenchArgs),
     /// Operator edits against a running server: acknowledged (durable) round trips.
     Edits(mrdome::edits_bench::EditsBenchArgs),
+    /// Scene switches in a session served in process: the answer, and the frames after it.
+    Stage(mrdome::stage_bench::StageBenchArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -78,8 +80,9 @@ struct ServeArgs {
     /// TOML configuration file (see deploy/mrdome.toml).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Directory of the store that keeps each session's operator edits (its lights) across
-    /// restarts, made when missing [default: the config's `data`, else ./mrdome-data].
+    /// Directory of the store that keeps each session's shared state (its scene, lights,
+    /// phantoms and show) across restarts, made when missing [default: the config's `data`,
+    /// else ./mrdome-data].
     #[arg(long)]
     data: Option<PathBuf>,
 }
@@ -113,6 +116,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Edits(args),
         } => mrdome::edits_bench::main(&args),
+        Command::Bench {
+            which: BenchCommand::Stage(args),
+        } => mrdome::stage_bench::main(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

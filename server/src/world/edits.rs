@@ -153,6 +153,41 @@ impl World {
             .await
     }
 
+    /// Switches the world to its scene `name`: the lights and phantoms become that scene's
+    /// own (users' flashlights stay where they fit), the show as it was. Switching to the scene
+    /// in force changes nothing.
+    ///
+    /// # Errors
+    /// As [`World::edit_state`]; a scene the session does not have is `Refused`.
+    pub async fn switch_scene(
+        self: &Arc<Self>,
+        store: Option<Arc<Store>>,
+        base_revision: Option<u64>,
+        now: Instant,
+        name: &str,
+    ) -> Result<Exported, EditError> {
+        let Some(scene) = self.scene_of(name) else {
+            return Err(EditError::Refused(format!(
+                "session {:?} has no scene {name:?} (its scenes are {:?})",
+                self.name,
+                self.scene_names()
+            )));
+        };
+        let name = name.to_owned();
+        self.edit_state(store, base_revision, now, move |state| {
+            if state.scene.as_deref() == Some(name.as_str()) {
+                return Ok(state);
+            }
+            Ok(SharedState {
+                scene: Some(name),
+                lights: scene.light_specs.clone(),
+                phantoms: None,
+                show: state.show,
+            })
+        })
+        .await
+    }
+
     async fn state_edit(
         self: Arc<Self>,
         store: Option<Arc<Store>>,
