@@ -139,22 +139,24 @@ async fn a_switched_scene_and_edited_phantoms_draw_as_served_alone_and_a_stopped
         "without its phantom the scene differs from it served alone"
     );
 
-    edit(&server, |now| SharedState {
-        show: Show::Stopped,
-        ..now
-    })
-    .await;
-    let stopped = rendered(&mut ann, 3, pose, (W, H), &video).await;
-    assert!(
-        stopped == video,
-        "a stopped show sends the camera frame back as it came"
-    );
-    edit(&server, |now| SharedState {
-        show: Show::Running,
-        ..now
-    })
-    .await;
-    let restarted = rendered(&mut ann, 4, pose, (W, H), &video).await;
-    assert!(restarted == want_bare, "the show draws the scene again");
+    // Stopped, the camera frame comes back as it came; started again, the scene is drawn.
+    for (sequence, show, want, what) in [
+        (
+            3,
+            Show::Stopped,
+            &video,
+            "a stopped show sends the camera frame back as it came",
+        ),
+        (
+            4,
+            Show::Running,
+            &want_bare,
+            "a restarted show draws the scene again",
+        ),
+    ] {
+        edit(&server, move |now| SharedState { show, ..now }).await;
+        let frame = rendered(&mut ann, sequence, pose, (W, H), &video).await;
+        assert!(frame == *want, "{what}");
+    }
     server.stop().await.expect("server stops");
 }

@@ -335,15 +335,24 @@ impl SceneLights {
         let mut state = self.lock();
         let mut next = lights;
         next.extend(state.lights.iter().filter(|l| !replaced(l)).cloned());
-        let mut ids: Vec<&str> = next.iter().map(LightSpec::id).collect();
+        Self::validate(&next, state.environment_lights)?;
+        state.lights = next;
+        state.version += 1;
+        Ok(state.lights.clone())
+    }
+
+    /// Whether `lights` could be a scene's lights, with `environment_lights` point basis lights
+    /// of its environment: no two with one id, and within the limits of [`SceneLights::set`].
+    ///
+    /// # Errors
+    /// What is wrong, for the operator.
+    pub fn validate(lights: &[LightSpec], environment_lights: usize) -> Result<(), String> {
+        let mut ids: Vec<&str> = lights.iter().map(LightSpec::id).collect();
         ids.sort_unstable();
         if let Some(pair) = ids.windows(2).find(|w| w[0] == w[1]) {
             return Err(format!("two lights have id {:?}", pair[0]));
         }
-        Self::check(&next, state.environment_lights)?;
-        state.lights = next;
-        state.version += 1;
-        Ok(state.lights.clone())
+        Self::check(lights, environment_lights)
     }
 
     /// Whether `next`, with the environment's lights, fits the limits.

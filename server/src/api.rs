@@ -23,7 +23,7 @@ use crate::frame_slot::UserId;
 use crate::state::ServerState;
 use crate::store::{SharedState, Show};
 use crate::tokens::{DEFAULT_TTL, MAX_TTL};
-use crate::world::{EditError, Edited, Exported, FLASHLIGHT_ID_PREFIX, World};
+use crate::world::{EditError, Edited, Exported, World, not_a_flashlight};
 use mrdome_model::scene::PhantomSpec;
 use mrdome_protocol::LightSpec;
 
@@ -432,14 +432,8 @@ fn body<T>(body: Result<Json<T>, JsonRejection>) -> Result<T, ApiError> {
 }
 
 fn no_flashlight(id: &str) -> Result<(), ApiError> {
-    if id.starts_with(FLASHLIGHT_ID_PREFIX) {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid",
-            format!("ids starting {FLASHLIGHT_ID_PREFIX:?} are users' flashlights"),
-        ));
-    }
-    Ok(())
+    not_a_flashlight(id)
+        .map_err(|reason| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", reason))
 }
 
 /// An operator's light, checked as the protocol's parse checks a `set_light`'s, and not a

@@ -462,7 +462,7 @@ struct WorldsGpu {
 }
 
 impl WorldsGpu {
-    /// Frees the GPU state of every world no longer served.
+    /// Frees the GPU state of every world no longer served, and forgets its failures.
     fn free_retired(&mut self) {
         self.made.retain(|_, w| !w.world.is_retired());
         let served = &self.served;
@@ -472,9 +472,14 @@ impl WorldsGpu {
     /// The GPU state of world `id` for its current stage: made for a world served since
     /// start-up, remade when its stage has moved on; every retired world's is freed.
     fn get(&mut self, id: WorldId, clock: &dyn Clock) -> Result<&mut WorldGpu, String> {
-        self.free_retired();
-        let Some(world) = self.served.by_id(id) else {
-            return Err("the session was closed".into());
+        self.made.retain(|_, w| !w.world.is_retired());
+        // The served list is read only for a world this thread has not drawn yet.
+        let world = match self.made.get(&id) {
+            Some(made) => Arc::clone(&made.world),
+            None => self
+                .served
+                .by_id(id)
+                .ok_or_else(|| "the session was closed".to_owned())?,
         };
         let version = world.stage().version;
         if self.made.get(&id).is_none_or(|made| made.stage != version) {

@@ -28,7 +28,9 @@ use crate::metrics::DropReason;
 use crate::state::ServerState;
 use crate::tokens::Tokens;
 use crate::transport::{CloseFrame, Message, Transport};
-use crate::world::{EditError, FLASHLIGHT_ID_PREFIX, JoinRefused, UserInfo, UserStats, World};
+use crate::world::{
+    EditError, FLASHLIGHT_ID_PREFIX, JoinRefused, UserInfo, UserStats, World, not_a_flashlight,
+};
 use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::lights::SceneLights;
@@ -240,18 +242,6 @@ where
     world.remove_user(id);
     state.metrics.users_connected.dec();
     drop(permit);
-}
-
-/// Refuses an operator's edit of a light whose id is a flashlight's: flashlights come and go
-/// with their users (`set_flashlight`) and are no part of the session's shared state.
-fn not_a_flashlight(id: &str) -> Result<(), String> {
-    if id.starts_with(FLASHLIGHT_ID_PREFIX) {
-        return Err(format!(
-            "ids starting {FLASHLIGHT_ID_PREFIX:?} are users' flashlights, which each user turns \
-             on and off with set_flashlight"
-        ));
-    }
-    Ok(())
 }
 
 /// Waits for and checks the hello. On refusal it has already told the client and closed.

@@ -136,6 +136,13 @@ impl Dome {
         self.state.world(name).expect("a configured session")
     }
 
+    /// `method path` (under `/api/v1/sessions/demo/`) as the demo session's operator, with
+    /// the JSON `body`.
+    async fn operate(&self, method: &str, path: &str, body: &str) -> (u16, serde_json::Value) {
+        let path = format!("/api/v1/sessions/demo/{path}");
+        api(self, method, &path, Some(OPERATOR), body).await
+    }
+
     /// A connection to a new session (no hello sent yet).
     fn connect(&self) -> Client {
         let fake = Arc::clone(&self.fake);
@@ -1526,14 +1533,7 @@ async fn the_api_refuses_bad_requests_with_a_json_error_and_changes_nothing() {
     let answer = api(&dome, "POST", mint, Some(OPERATOR), &huge).await;
     assert_eq!(api_error(&answer), (413, "payload_too_large"));
     // An unknown user.
-    let answer = api(
-        &dome,
-        "DELETE",
-        "/api/v1/sessions/demo/users/99",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let answer = dome.operate("DELETE", "users/99", "").await;
     assert_eq!(api_error(&answer), (404, "unknown_user"));
     assert_eq!(dome.world("demo").lights.current(), before);
 }
@@ -1557,14 +1557,7 @@ async fn the_api_lists_sessions_and_users_and_removes_a_user() {
         "only the sessions it operates"
     );
 
-    let (status, users) = api(
-        &dome,
-        "GET",
-        "/api/v1/sessions/demo/users",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let (status, users) = dome.operate("GET", "users", "").await;
     assert_eq!(status, 200);
     let ann_row = &users[0];
     assert_eq!(ann_row["id"], welcome.user_id);
@@ -1576,14 +1569,7 @@ async fn the_api_lists_sessions_and_users_and_removes_a_user() {
     assert_eq!(ann_row["frames"], 1);
     assert_eq!(users[1]["role"], "display");
 
-    let (status, lights) = api(
-        &dome,
-        "GET",
-        "/api/v1/sessions/demo/lights",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let (status, lights) = dome.operate("GET", "lights", "").await;
     assert_eq!(status, 200);
     assert_eq!(lights["lights"][0]["id"], "lamp");
 
@@ -1616,14 +1602,7 @@ async fn a_token_minted_for_one_session_opens_no_other() {
     .await;
     assert_eq!(status, 401, "demo's operator does not operate locked");
 
-    let (status, minted) = api(
-        &dome,
-        "POST",
-        "/api/v1/sessions/demo/tokens",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let (status, minted) = dome.operate("POST", "tokens", "").await;
     assert_eq!(status, 201);
     assert_eq!(minted["expires_in_s"], 900.0);
     // Minted for demo, it opens nothing in locked.
@@ -1972,14 +1951,7 @@ async fn api_edits_carry_revisions_and_a_stale_one_is_refused_with_the_current()
         .await;
         assert_eq!(status, 200);
     }
-    let (_, lights) = api(
-        &dome,
-        "GET",
-        "/api/v1/sessions/demo/lights",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let (_, lights) = dome.operate("GET", "lights", "").await;
     let ids: Vec<&str> = lights["lights"]
         .as_array()
         .expect("lights")
@@ -1989,23 +1961,9 @@ async fn api_edits_carry_revisions_and_a_stale_one_is_refused_with_the_current()
     assert_eq!(ids, ["lamp", "a", "b", "c", "d"]);
     assert_eq!(lights["revision"], 4);
     // A removal with a stale base changes nothing; with the current one it lands.
-    let stale = api(
-        &dome,
-        "DELETE",
-        "/api/v1/sessions/demo/lights/a?base_revision=3",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let stale = dome.operate("DELETE", "lights/a?base_revision=3", "").await;
     assert_eq!(api_error(&stale), (409, "conflict"));
-    let (status, lights) = api(
-        &dome,
-        "DELETE",
-        "/api/v1/sessions/demo/lights/a?base_revision=4",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let (status, lights) = dome.operate("DELETE", "lights/a?base_revision=4", "").await;
     assert_eq!((status, lights["revision"].as_u64()), (200, Some(5)));
     // The store has every acknowledged edit: a restart over it restores them.
     let restarted = Dome::stored(&lamp_room(), tmp.path());
@@ -2046,33 +2004,14 @@ async fn api_edits_refuse_bad_lights_and_change_nothing() {
         (400, "bad_request")
     );
     let body = format!(r#"{{"light":{}}}"#, spot_json("flashlight-9", "3"));
-    let answer = api(
-        &dome,
-        "PUT",
-        "/api/v1/sessions/demo/lights/flashlight-9",
-        Some(OPERATOR),
-        &body,
-    )
-    .await;
+    let answer = dome.operate("PUT", "lights/flashlight-9", &body).await;
     assert_eq!(api_error(&answer), (422, "invalid"));
     // Removing a light that is not there.
-    let answer = api(
-        &dome,
-        "DELETE",
-        "/api/v1/sessions/demo/lights/none",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let answer = dome.operate("DELETE", "lights/none", "").await;
     assert_eq!(api_error(&answer), (422, "invalid"));
-    let answer = api(
-        &dome,
-        "DELETE",
-        "/api/v1/sessions/demo/lights/lamp?base_revision=x",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let answer = dome
+        .operate("DELETE", "lights/lamp?base_revision=x", "")
+        .await;
     assert_eq!(api_error(&answer), (400, "bad_request"));
     assert_eq!(dome.world("demo").lights.current(), before);
 }
@@ -2082,14 +2021,7 @@ async fn a_session_state_exports_byte_for_byte_and_imports_back() {
     let tmp = tempfile::tempdir().expect("a temporary directory");
     let dome = Dome::stored(&lamp_room(), tmp.path());
     let body = format!(r#"{{"light":{}}}"#, spot_json("spot", "3"));
-    api(
-        &dome,
-        "PUT",
-        "/api/v1/sessions/demo/lights/spot",
-        Some(OPERATOR),
-        &body,
-    )
-    .await;
+    dome.operate("PUT", "lights/spot", &body).await;
     let export = |dome: &Dome| {
         let dome_state = Arc::clone(&dome.state);
         async move {

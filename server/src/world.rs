@@ -35,6 +35,21 @@ pub fn is_flashlight(light: &LightSpec) -> bool {
     light.id().starts_with(FLASHLIGHT_ID_PREFIX)
 }
 
+/// Refuses an operator's edit of a light whose id is a flashlight's: flashlights come and go
+/// with their users (`set_flashlight`) and are no part of the session's shared state.
+///
+/// # Errors
+/// Why, for the operator.
+pub fn not_a_flashlight(id: &str) -> Result<(), String> {
+    if id.starts_with(FLASHLIGHT_ID_PREFIX) {
+        return Err(format!(
+            "ids starting {FLASHLIGHT_ID_PREFIX:?} are users' flashlights, which each user turns \
+             on and off with set_flashlight"
+        ));
+    }
+    Ok(())
+}
+
 /// The operator's lights among `lights`: every one but users' flashlights, in order.
 pub fn operator_lights(lights: &[LightSpec]) -> Vec<LightSpec> {
     lights

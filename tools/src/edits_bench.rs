@@ -12,6 +12,8 @@ use mrdome_protocol::client::{Client, ServerEvent};
 use mrdome_protocol::{ClientMessage, Hello, KeyColor, LightSpec, Role, ServerMessage};
 use serde::Serialize;
 
+use crate::bench::{ms, percentile, print_report};
+
 #[derive(Debug, clap::Args)]
 pub struct EditsBenchArgs {
     /// WebSocket URL of the server.
@@ -96,12 +98,12 @@ pub async fn run(args: &EditsBenchArgs) -> anyhow::Result<EditsReport> {
                 _ => {}
             }
         }
-        times.push(sent.elapsed().as_secs_f64() * 1e3);
+        times.push(sent.elapsed());
     }
     let elapsed = started.elapsed().as_secs_f64();
     client.close().await.ok();
-    times.sort_by(f64::total_cmp);
-    let at = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
+    times.sort_unstable();
+    let at = |q: f64| ms(percentile(&times, q));
     Ok(EditsReport {
         edits: times.len(),
         p50_ms: at(0.5),
@@ -121,13 +123,10 @@ pub fn main(args: &EditsBenchArgs) -> anyhow::Result<()> {
         .build()
         .context("cannot start the async runtime")?;
     let report = runtime.block_on(run(args))?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!(
-            "{} acknowledged edits: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, {:.0} edits/s",
+    print_report(&report, args.json, || {
+        format!(
+            "{} acknowledged edits: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, {:.0} edits/s\n",
             report.edits, report.p50_ms, report.p99_ms, report.max_ms, report.edits_per_s
-        );
-    }
-    Ok(())
+        )
+    })
 }

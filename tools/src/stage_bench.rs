@@ -23,6 +23,8 @@ use mrdome_server::store::Store;
 use mrdome_server::world::Scenes;
 use serde::Serialize;
 
+use crate::bench::{ms, percentile, print_report};
+
 #[derive(Debug, clap::Args)]
 pub struct StageBenchArgs {
     /// The configuration whose session to switch.
@@ -53,11 +55,11 @@ pub struct Times {
 }
 
 impl Times {
-    fn of(mut ms: Vec<f64>) -> Self {
-        ms.sort_by(f64::total_cmp);
+    fn of(mut samples: Vec<Duration>) -> Self {
+        samples.sort_unstable();
         Self {
-            p50_ms: ms.get(ms.len() / 2).copied().unwrap_or(f64::NAN),
-            max_ms: ms.last().copied().unwrap_or(f64::NAN),
+            p50_ms: ms(percentile(&samples, 0.5)),
+            max_ms: ms(percentile(&samples, 1.0)),
         }
     }
 }
@@ -84,7 +86,7 @@ async fn round_trip(
     pose: Pose,
     (width, height): (u32, u32),
     video: &[u8],
-) -> anyhow::Result<f64> {
+) -> anyhow::Result<Duration> {
     let header = CameraFrameHeader {
         sequence,
         capture_time_us: sequence,
@@ -102,7 +104,7 @@ async fn round_trip(
             .context("no rendered frame within 30 s")??;
         match event {
             ServerEvent::Frame(frame) if frame.header.sequence == sequence => {
-                return Ok(sent.elapsed().as_secs_f64() * 1e3);
+                return Ok(sent.elapsed());
             }
             ServerEvent::Closed { code, reason } => {
                 bail!("the server closed the session ({code:?} {reason})")
@@ -180,7 +182,7 @@ pub async fn run(args: &StageBenchArgs) -> anyhow::Result<StageReport> {
             .switch_scene(Some(Arc::clone(&store)), None, SystemClock.now(), &to.name)
             .await
             .with_context(|| format!("switching to {}", to.name))?;
-        switches.push(started.elapsed().as_secs_f64() * 1e3);
+        switches.push(started.elapsed());
         sequence += 1;
         firsts.push(round_trip(&mut client, sequence, pose, (width, height), &video).await?);
     }
@@ -217,27 +219,24 @@ pub fn main(args: &StageBenchArgs) -> anyhow::Result<()> {
         .build()
         .context("cannot start the async runtime")?;
     let report = runtime.block_on(run(args))?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
+    print_report(&report, args.json, || {
         let line = |name: &str, t: Times| {
-            println!(
-                "{name:<22} p50 {:>8.2} ms  max {:>8.2} ms",
+            format!(
+                "{name:<22} p50 {:>8.2} ms  max {:>8.2} ms\n",
                 t.p50_ms, t.max_ms
-            );
+            )
         };
-        println!(
-            "session {} switched {} times between {} and {} ({}x{}):",
+        format!(
+            "session {} switched {} times between {} and {} ({}x{}):\n{}{}{}",
             report.session,
             report.switches,
             report.scenes[0],
             report.scenes[1],
             report.width,
-            report.height
-        );
-        line("switch answered", report.switch);
-        line("first frame after it", report.first_frame);
-        line("frames between", report.steady_frame);
-    }
-    Ok(())
+            report.height,
+            line("switch answered", report.switch),
+            line("first frame after it", report.first_frame),
+            line("frames between", report.steady_frame),
+        )
+    })
 }

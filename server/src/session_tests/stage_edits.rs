@@ -58,12 +58,6 @@ impl Dome {
             .expect("reads")
             .expect("stored")
     }
-
-    /// `method path` as the demo session's operator.
-    async fn operate(&self, method: &str, path: &str, body: &str) -> (u16, serde_json::Value) {
-        let path = format!("/api/v1/sessions/demo/{path}");
-        api(self, method, &path, Some(OPERATOR), body).await
-    }
 }
 
 #[tokio::test(start_paused = true)]
@@ -373,14 +367,7 @@ async fn a_reload_adds_and_removes_sessions_and_rotates_tokens_without_dropping_
         welcome_role(&dome, "locked", Some("s3cret")).await,
         Err(ErrorCode::UnknownSession)
     );
-    let answer = api(
-        &dome,
-        "GET",
-        "/api/v1/sessions/demo/users",
-        Some(OPERATOR),
-        "",
-    )
-    .await;
+    let answer = dome.operate("GET", "users", "").await;
     assert_eq!(api_error(&answer), (401, "unauthorized"));
     let (status, _) = api(&dome, "GET", "/api/v1/sessions/demo/users", Some("op2"), "").await;
     assert_eq!(status, 200);

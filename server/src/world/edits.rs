@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use mrdome_model::lights::SceneLights;
-use mrdome_model::scene::PhantomSpec;
+use mrdome_model::scene::{PhantomSpec, Scene};
 use mrdome_protocol::LightSpec;
 
 use super::stage::Stage;
@@ -178,12 +178,7 @@ impl World {
             if state.scene.as_deref() == Some(name.as_str()) {
                 return Ok(state);
             }
-            Ok(SharedState {
-                scene: Some(name),
-                lights: scene.light_specs.clone(),
-                phantoms: None,
-                show: state.show,
-            })
+            Ok(switched(&state, name, &scene))
         })
         .await
     }
@@ -216,9 +211,7 @@ impl World {
             .as_ref()
             .map_or_else(|| stage.environment_lights(), Stage::environment_lights);
         // The lights must fit the stage they will light before anything is saved.
-        SceneLights::new(Vec::new(), environment_lights)
-            .replace(wanted.lights.clone(), |_| true)
-            .map_err(EditError::Refused)?;
+        SceneLights::validate(&wanted.lights, environment_lights).map_err(EditError::Refused)?;
         let revision = match store {
             Some(store) if wanted != before => {
                 let revision = match self.save(store, current, wanted.clone()).await {
@@ -289,20 +282,11 @@ impl World {
                 serves = self.first_scene(),
                 "the stored scene is not one of the session's scenes: serving its first, with its own lights and phantoms"
             );
-            let first = self.first_scene().to_owned();
-            state = SharedState {
-                lights: self
-                    .scene_of(&first)
-                    .map(|s| s.light_specs.clone())
-                    .unwrap_or_default(),
-                scene: Some(first),
-                phantoms: None,
-                show: state.show,
-            };
+            let first = &self.choices[0];
+            state = switched(&state, first.name.clone(), &first.scene);
         }
         let stage = self.make_stage(&state)?;
-        SceneLights::new(Vec::new(), stage.environment_lights())
-            .replace(state.lights.clone(), |_| true)?;
+        SceneLights::validate(&state.lights, stage.environment_lights())?;
         self.take_state(&state, Some(stage), now);
         self.revision
             .store(revision, std::sync::atomic::Ordering::Release);
@@ -334,6 +318,17 @@ impl World {
             .await
             .map_err(SaveError::from)
             .and_then(|committed| committed.map_err(SaveError::from))
+    }
+}
+
+/// `state` switched to the scene `name` (which is `scene`): the scene's own lights and
+/// phantoms, the show as it was.
+fn switched(state: &SharedState, name: String, scene: &Scene) -> SharedState {
+    SharedState {
+        scene: Some(name),
+        lights: scene.light_specs.clone(),
+        phantoms: None,
+        show: state.show,
     }
 }
 
