@@ -62,7 +62,7 @@ async fn one_users_knobs_change_their_frames_and_nobody_elses() {
         .await
         .expect("send");
     match next_event(&mut ann).await {
-        ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer }) => {
+        ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer, .. }) => {
             assert_eq!(
                 (color_transfer.variance_blend, color_transfer.mean_blend),
                 (1.0, 0.5)
@@ -115,7 +115,7 @@ async fn one_users_knobs_change_their_frames_and_nobody_elses() {
     .expect("send");
     assert!(matches!(
         next_event(&mut ann).await,
-        ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer }) if !color_transfer.enabled
+        ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer, .. }) if !color_transfer.enabled
     ));
     let ann_plain = frame(&mut ann, 4, &video).await;
     assert!(ann_plain != ann_after && ann_plain != bob_before);

@@ -25,7 +25,8 @@ fn header(sequence: u64) -> CameraFrameHeader {
     .expect("pose");
     CameraFrameHeader {
         sequence,
-        capture_time_us: 1234,
+        // 30 frames a second by the client's clock, so that smoothing weighs frames alike in every run.
+        capture_time_us: 1234 + sequence * 33_333,
         pose,
         format: PixelFormat::Rgba8,
         width: W,
@@ -63,7 +64,11 @@ async fn output_format_switches_and_frames_carry_stage_times() {
     client.send_frame(&header(1), &payload).await.expect("send");
     let f = next_frame(&mut client).await;
     assert_eq!(f.header.format, PixelFormat::Jpeg);
-    assert_eq!(f.header.capture_time_us, 1234, "capture time is echoed");
+    assert_eq!(
+        f.header.capture_time_us,
+        1234 + 33_333,
+        "capture time is echoed"
+    );
     assert_eq!(f.header.stage_us.len(), mrdome_protocol::STAGES.len());
     assert!(f.payload.starts_with(&[0xFF, 0xD8]), "a JPEG");
 

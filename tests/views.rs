@@ -83,7 +83,7 @@ async fn three_users_each_receive_their_own_view() {
             .await
             .expect("send");
         match client.next_event().await.expect("event") {
-            ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer }) => {
+            ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer, .. }) => {
                 assert!(!color_transfer.enabled)
             }
             other => panic!("client {i}: expected the colour-transfer answer, got {other:?}"),

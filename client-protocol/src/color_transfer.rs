@@ -15,6 +15,12 @@ use crate::error::{ErrorCode, ProtocolError};
 pub const DEFAULT_VARIANCE_BLEND: f32 = 0.4;
 /// Default mean blend m: the mean moves all the way.
 pub const DEFAULT_MEAN_BLEND: f32 = 1.0;
+/// Default least pixels a reference region must have (samples times stride squared): about a
+/// 32x32 patch, below which a region's statistics are one object's, not the room's light.
+pub const DEFAULT_MIN_REFERENCE_PIXELS: u32 = 1024;
+/// Default least fraction of the phantoms' pixels (outside people) that must be real for the
+/// phantoms to count as seen: less, and what covers them is a passer-by, not the surface.
+pub const DEFAULT_MIN_REAL_FRACTION: f32 = 0.5;
 /// Largest statistics stride: every 64th pixel in x and y still samples a 640x480 frame 70
 /// times, and beyond that the statistics of small objects are noise.
 pub const MAX_STATS_STRIDE: u32 = 64;
@@ -32,10 +38,127 @@ pub enum ColorTransferMode {
     VideoToRender,
 }
 
+/// Which of the video's pixels stand for the room's light: the reference statistics the render
+/// moves toward (in [`ColorTransferMode::RenderToVideo`]). People are never part of it: a
+/// pixel on a person's imposter silhouette is left out, so what visitors wear does not light
+/// the virtual objects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceRegion {
+    /// In a scene with phantoms (real surfaces: a table, the floor), the real pixels those
+    /// phantoms cover; in one without, every real pixel.
+    #[default]
+    Auto,
+    /// Every real pixel, phantoms or not.
+    Room,
+}
+
+/// What the render moves toward when the region has too few pixels (a frame of bare cloth, a
+/// phantom out of view or hidden by a passer-by).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceFallback {
+    /// The render's own statistics: it keeps the colour the scene's lights give it.
+    #[default]
+    Render,
+    /// The room's light as this linear colour: the render's mean moves to it, with the
+    /// render's own contrast. JSON `{"color": [r, g, b]}`, each in [0, 1].
+    Color([f32; 3]),
+}
+
+/// Where a frame's reference statistics came from, as its report says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceKind {
+    /// The real pixels of the scene's phantoms.
+    Surfaces,
+    /// Every real pixel outside people.
+    Room,
+    /// [`ReferenceSettings::fallback`]: the region had too few pixels.
+    Fallback,
+    /// The render's statistics ([`ColorTransferMode::VideoToRender`]).
+    Render,
+}
+
+impl ReferenceKind {
+    pub const ALL: [ReferenceKind; 4] = [Self::Surfaces, Self::Room, Self::Fallback, Self::Render];
+
+    /// The code a rendered frame's header carries (`reference` in [`crate::STAGES`]); 0 is a
+    /// frame without a colour transfer.
+    pub fn code(self) -> u32 {
+        self as u32 + 1
+    }
+
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL
+            .get(usize::try_from(code.checked_sub(1)?).ok()?)
+            .copied()
+    }
+}
+
+/// The reference a frame's transfer used, and how many of the frame's pixels it stood for
+/// (samples times stride squared).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ReferenceUsed {
+    pub kind: ReferenceKind,
+    pub pixels: u64,
+}
+
+/// The reference region's settings: a scene's alone.
+///
+/// JSON: `{"region":"auto","min_pixels":1024,"min_real_fraction":0.5,"fallback":"render"}`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReferenceSettings {
+    pub region: ReferenceRegion,
+    /// Fewer pixels than this in the region and the fallback stands in, 1..=2^24.
+    pub min_pixels: u32,
+    /// With phantoms: the least fraction, in [0, 1], of the phantoms' pixels outside people
+    /// that must be real.
+    pub min_real_fraction: f32,
+    pub fallback: ReferenceFallback,
+}
+
+impl Default for ReferenceSettings {
+    fn default() -> Self {
+        Self {
+            region: ReferenceRegion::Auto,
+            min_pixels: DEFAULT_MIN_REFERENCE_PIXELS,
+            min_real_fraction: DEFAULT_MIN_REAL_FRACTION,
+            fallback: ReferenceFallback::Render,
+        }
+    }
+}
+
+/// Largest `min_pixels`: past 2^24 an f32 on the GPU no longer counts exactly.
+pub const MAX_MIN_REFERENCE_PIXELS: u32 = 1 << 24;
+
+impl ReferenceSettings {
+    /// Checks every range.
+    ///
+    /// # Errors
+    /// `bad_message` naming the field and the value.
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        if !(1..=MAX_MIN_REFERENCE_PIXELS).contains(&self.min_pixels) {
+            return Err(bad(format!(
+                "color transfer reference min_pixels must be in 1..={MAX_MIN_REFERENCE_PIXELS}, got {}",
+                self.min_pixels
+            )));
+        }
+        check_blend("reference min_real_fraction", self.min_real_fraction)?;
+        if let ReferenceFallback::Color(rgb) = self.fallback {
+            for c in rgb {
+                check_blend("reference fallback color", c)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The colour-transfer settings in force for a user: the scene's, with the user's overrides.
 ///
 /// JSON: `{"enabled":true,"variance_blend":0.4,"mean_blend":1.0,"stride":1,
-/// "smoothing_half_life_s":0.0,"mode":"render_to_video"}`.
+/// "smoothing_half_life_s":1.0,"mode":"render_to_video","reference":{...}}`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ColorTransferSettings {
     /// Whether frames get the transfer at all.
@@ -50,7 +173,14 @@ pub struct ColorTransferSettings {
     /// toward; 0 turns smoothing off.
     pub smoothing_half_life_s: f32,
     pub mode: ColorTransferMode,
+    /// Which pixels stand for the room's light; the scene's alone.
+    #[serde(default)]
+    pub reference: ReferenceSettings,
 }
+
+/// Default smoothing half-life: the reference follows the room's light over seconds, not
+/// frames, so a visitor crossing a phantom or a flickering exposure does not pump the render.
+pub const DEFAULT_SMOOTHING_HALF_LIFE_S: f32 = 1.0;
 
 impl Default for ColorTransferSettings {
     fn default() -> Self {
@@ -59,8 +189,9 @@ impl Default for ColorTransferSettings {
             variance_blend: DEFAULT_VARIANCE_BLEND,
             mean_blend: DEFAULT_MEAN_BLEND,
             stride: 1,
-            smoothing_half_life_s: 0.0,
+            smoothing_half_life_s: DEFAULT_SMOOTHING_HALF_LIFE_S,
             mode: ColorTransferMode::RenderToVideo,
+            reference: ReferenceSettings::default(),
         }
     }
 }
@@ -74,7 +205,8 @@ impl ColorTransferSettings {
         check_blend("variance_blend", self.variance_blend)?;
         check_blend("mean_blend", self.mean_blend)?;
         check_stride(self.stride)?;
-        check_half_life(self.smoothing_half_life_s)
+        check_half_life(self.smoothing_half_life_s)?;
+        self.reference.validate()
     }
 
     /// These settings with the fields `update` gives replaced.
@@ -88,6 +220,7 @@ impl ColorTransferSettings {
                 .smoothing_half_life_s
                 .unwrap_or(self.smoothing_half_life_s),
             mode: self.mode,
+            reference: self.reference,
         }
     }
 }
@@ -175,7 +308,8 @@ mod tests {
         let d = ColorTransferSettings::default();
         assert!(d.enabled);
         assert_eq!((d.variance_blend, d.mean_blend, d.stride), (0.4, 1.0, 1));
-        assert_eq!(d.smoothing_half_life_s, 0.0);
+        assert_eq!(d.smoothing_half_life_s, 1.0);
+        assert_eq!(d.reference, ReferenceSettings::default());
         assert_eq!(d.mode, ColorTransferMode::RenderToVideo);
         assert!(d.validate().is_ok());
     }
@@ -229,6 +363,60 @@ mod tests {
             smoothing_half_life_s: Some(0.0),
         };
         assert!(edges.validate().is_ok());
+    }
+
+    #[test]
+    fn reference_settings_are_checked_and_read_as_documented() {
+        let json =
+            r#"{"region":"auto","min_pixels":1024,"min_real_fraction":0.5,"fallback":"render"}"#;
+        let parsed: ReferenceSettings = serde_json::from_str(json).expect("documented shape");
+        assert_eq!(parsed, ReferenceSettings::default());
+        assert_eq!(serde_json::to_string(&parsed).expect("json"), json);
+        let colour: ReferenceSettings =
+            serde_json::from_str(r#"{"region":"room","fallback":{"color":[0.2,0.3,0.4]}}"#)
+                .expect("colour fallback");
+        assert_eq!(colour.region, ReferenceRegion::Room);
+        assert_eq!(colour.fallback, ReferenceFallback::Color([0.2, 0.3, 0.4]));
+        assert_eq!(colour.min_pixels, DEFAULT_MIN_REFERENCE_PIXELS);
+        assert!(serde_json::from_str::<ReferenceSettings>(r#"{"regoin":"room"}"#).is_err());
+        for (bad, field) in [
+            (
+                ReferenceSettings {
+                    min_pixels: 0,
+                    ..Default::default()
+                },
+                "min_pixels",
+            ),
+            (
+                ReferenceSettings {
+                    min_pixels: MAX_MIN_REFERENCE_PIXELS + 1,
+                    ..Default::default()
+                },
+                "min_pixels",
+            ),
+            (
+                ReferenceSettings {
+                    min_real_fraction: f32::NAN,
+                    ..Default::default()
+                },
+                "min_real_fraction",
+            ),
+            (
+                ReferenceSettings {
+                    fallback: ReferenceFallback::Color([0.5, 1.5, 0.5]),
+                    ..Default::default()
+                },
+                "fallback color",
+            ),
+        ] {
+            let err = bad.validate().expect_err("out of range");
+            assert!(err.message().contains(field), "{}", err.message());
+        }
+        for kind in ReferenceKind::ALL {
+            assert_eq!(ReferenceKind::from_code(kind.code()), Some(kind));
+        }
+        assert_eq!(ReferenceKind::from_code(0), None);
+        assert_eq!(ReferenceKind::from_code(5), None);
     }
 
     #[test]

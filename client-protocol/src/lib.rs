@@ -62,7 +62,9 @@ pub use client::{
 };
 pub use color_transfer::{
     ColorTransferMode, ColorTransferSettings, ColorTransferUpdate, DEFAULT_MEAN_BLEND,
-    DEFAULT_VARIANCE_BLEND, MAX_STATS_STRIDE,
+    DEFAULT_MIN_REAL_FRACTION, DEFAULT_MIN_REFERENCE_PIXELS, DEFAULT_SMOOTHING_HALF_LIFE_S,
+    DEFAULT_VARIANCE_BLEND, MAX_MIN_REFERENCE_PIXELS, MAX_STATS_STRIDE, ReferenceFallback,
+    ReferenceKind, ReferenceRegion, ReferenceSettings, ReferenceUsed,
 };
 pub use error::{ErrorCode, Phase, ProtocolError, close};
 pub use frame::{

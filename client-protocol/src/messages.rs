@@ -9,7 +9,7 @@
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::color_transfer::{ColorTransferSettings, ColorTransferUpdate};
+use crate::color_transfer::{ColorTransferSettings, ColorTransferUpdate, ReferenceUsed};
 use crate::error::{ErrorCode, Phase, ProtocolError};
 use crate::frame::{CameraFrame, FrameError};
 use crate::keying::{KeySettings, KeyUpdate};
@@ -169,8 +169,12 @@ pub enum ServerMessage {
     },
     /// Acknowledges `set_color_transfer`: frames sent from now on use these settings. Only
     /// ever sent in answer to `set_color_transfer`, so clients that never send it never see it.
+    /// `reference` is the reference the user's last rendered frame moved toward (absent before
+    /// any frame with a transfer); `set_color_transfer` with no field asks for it.
     ColorTransfer {
         color_transfer: ColorTransferSettings,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reference: Option<ReferenceUsed>,
     },
     /// The key now in force, in answer to `set_key` or `calibrate_key`.
     Key {

@@ -257,8 +257,10 @@ fn arb_server_message() -> impl Strategy<Value = ServerMessage> {
         error,
         any::<u64>().prop_map(|nonce| ServerMessage::Pong { nonce }),
         arb_output().prop_map(|output| ServerMessage::Output { output }),
-        arb_color_settings()
-            .prop_map(|color_transfer| ServerMessage::ColorTransfer { color_transfer }),
+        arb_color_settings().prop_map(|color_transfer| ServerMessage::ColorTransfer {
+            color_transfer,
+            reference: None
+        }),
         (
             any::<[u8; 3]>(),
             0.0f32..=1.0,

@@ -3,7 +3,9 @@
 //! `PROTOCOL.md`, which must be exactly what this crate writes and accepts. Property-based
 //! tests of the same formats are in `wire_properties.rs`.
 
-use crate::color_transfer::{ColorTransferMode, ColorTransferSettings, ColorTransferUpdate};
+use crate::color_transfer::{
+    ColorTransferMode, ColorTransferSettings, ColorTransferUpdate, ReferenceKind, ReferenceUsed,
+};
 use crate::error::ErrorCode;
 use crate::frame::{CameraFrameHeader, PixelFormat, RenderedFrameHeader};
 use crate::keying::{KeySettings, KeyUpdate};
@@ -165,6 +167,10 @@ fn snapshot_server_messages() {
             mode: ColorTransferMode::RenderToVideo,
             ..Default::default()
         },
+        reference: Some(ReferenceUsed {
+            kind: ReferenceKind::Surfaces,
+            pixels: 48_000,
+        }),
     };
     insta::assert_snapshot!("server_color_transfer", color.to_json());
     let key = ServerMessage::Key {

@@ -15,11 +15,12 @@
 
 use std::num::NonZeroU64;
 
-use mrdome_protocol::MAX_STATS_STRIDE;
+use mrdome_protocol::{MAX_STATS_STRIDE, Pose};
+use wgpu::util::DeviceExt;
 
 use super::camera_texture;
 use super::projection::PixelRect;
-use mrdome_model::color_transfer::{LMS_FLOOR, Mat3, Matrices};
+use mrdome_model::color_transfer::{LMS_FLOOR, Mat3, Matrices, SurfaceQuad};
 
 /// Invocations per stage-1 workgroup, along the grid's columns.
 const STATS_WORKGROUP: u32 = 64;
@@ -30,12 +31,17 @@ const MAX_ROWS_PER_INVOCATION: u32 = 256;
 /// Aim for about this many workgroups: enough for every CPU core (lavapipe runs one workgroup
 /// per thread at a time), few enough that the partials stay few for the one-workgroup reduce.
 const TARGET_WORKGROUPS: u32 = 32;
-pub(super) const PARTIAL_BYTES: u64 = 64;
+pub(super) const PARTIAL_BYTES: u64 = 96;
 /// Size of the `Transfer` block that `color_reduce.wgsl` writes.
-pub(super) const TRANSFER_BYTES: u64 = 15 * 16;
+pub(super) const TRANSFER_BYTES: u64 = 18 * 16;
 /// Bytes bound for each params block (at most this; each lives at its own 256-byte-aligned
 /// uniform offset).
-pub(super) const PARAMS_BYTES: u64 = 64;
+pub(super) const PARAMS_BYTES: u64 = 128;
+/// Phantoms the statistics look for at most (`surfaces` in `color_stats.wgsl`); a scene's
+/// later ones are left out of its reference region.
+pub const MAX_SURFACES: usize = 16;
+/// Bytes of the surfaces uniform: two vec4 a phantom.
+const SURFACES_BYTES: u64 = MAX_SURFACES as u64 * 32;
 
 /// `Params` of `color_stats.wgsl`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -54,7 +60,17 @@ pub(super) struct StatsParams {
     render_max: [u32; 2],
     /// Pixels per row of the camera buffer (the texture ignores it).
     pitch: u32,
-    _pad: [u32; 3],
+    /// 1 when the view's real depth holds its people's imposters.
+    people: u32,
+    /// Phantoms to look for in the surfaces uniform.
+    surface_count: u32,
+    _pad: u32,
+    /// The camera ray through pixel (x, y)'s centre: from `ray_origin` along
+    /// `ray_base + (x + 0.5) ray_x + (y + 0.5) ray_y`.
+    ray_origin: [f32; 4],
+    ray_base: [f32; 4],
+    ray_x: [f32; 4],
+    ray_y: [f32; 4],
 }
 const _: () = assert!(size_of::<StatsParams>() as u64 == PARAMS_BYTES);
 
@@ -142,7 +158,13 @@ pub(super) fn plan(width: u32, height: u32, stride: u32, render: Option<PixelRec
             render_min,
             render_max,
             pitch: width,
-            _pad: [0; 3],
+            people: 0,
+            surface_count: 0,
+            _pad: 0,
+            ray_origin: [0.0; 4],
+            ray_base: [0.0; 4],
+            ray_x: [0.0; 4],
+            ray_y: [0.0; 4],
         },
         groups: [groups_x, groups_y],
         partial_count: groups_y * per_row_group,
@@ -161,6 +183,48 @@ impl Plan {
         self.params.pitch = pitch;
         self
     }
+
+    /// The same plan with the reference region's inputs: whether the view's real depth holds
+    /// people, and the camera's rays to look for `surface_count` phantoms with.
+    pub(super) fn with_region(mut self, people: bool, surface_count: u32, pose: &Pose) -> Self {
+        let rays = pixel_rays(pose);
+        let p = &mut self.params;
+        p.people = u32::from(people);
+        p.surface_count = surface_count.min(MAX_SURFACES as u32);
+        [p.ray_origin, p.ray_base, p.ray_x, p.ray_y] = rays;
+        self
+    }
+}
+
+/// The camera ray through pixel coordinates (u, v) of `pose`, as `Pose::pixel_ray` makes it
+/// (before normalising): `R ((u - cx) / fx, -(v - cy) / fy, -1)`, which is linear in u and v:
+/// `[origin, base, per u, per v]`, composed in f64.
+pub(super) fn pixel_rays(pose: &Pose) -> [[f32; 4]; 4] {
+    let k = pose.intrinsics;
+    let (fx, fy) = (f64::from(k.fx), f64::from(k.fy));
+    let (cx, cy) = (f64::from(k.cx), f64::from(k.cy));
+    let r = |v: [f64; 3]| {
+        let w = pose.rotate_to_world(v);
+        [w[0] as f32, w[1] as f32, w[2] as f32, 0.0]
+    };
+    let o = pose.position;
+    [
+        [o[0], o[1], o[2], 0.0],
+        r([-cx / fx, cy / fy, -1.0]),
+        r([1.0 / fx, 0.0, 0.0]),
+        r([0.0, -1.0 / fy, 0.0]),
+    ]
+}
+
+/// The surfaces uniform of `color_stats.wgsl` for `quads` (the first [`MAX_SURFACES`]).
+pub(super) fn surfaces_uniform(quads: &[SurfaceQuad]) -> [[f32; 4]; 2 * MAX_SURFACES] {
+    let mut out = [[0.0; 4]; 2 * MAX_SURFACES];
+    for (i, q) in quads.iter().take(MAX_SURFACES).enumerate() {
+        let c = q.center.map(|x| x as f32);
+        out[2 * i] = [c[0], c[1], c[2], 0.0];
+        out[2 * i + 1] = [q.half_size[0] as f32, q.half_size[1] as f32, 0.0, 0.0];
+    }
+    out
 }
 
 /// Bytes of partials the largest plan of any stride needs.
@@ -173,10 +237,13 @@ pub(super) fn partials_bytes(width: u32, height: u32) -> u64 {
         * PARTIAL_BYTES
 }
 
-/// The pipelines, made once per device: stage 1 reading a camera buffer or a texture, and
-/// stage 2.
+/// The pipelines, made once per renderer: stage 1 reading a camera buffer or a texture, and
+/// stage 2; and the scene's phantoms, where the reference region looks for them.
 #[derive(Debug)]
 pub(super) struct ColorStatsPass {
+    pub(super) surfaces: wgpu::Buffer,
+    /// Phantoms in `surfaces`.
+    pub(super) surface_count: u32,
     pub(super) stats: wgpu::ComputePipeline,
     pub(super) stats_layout: wgpu::BindGroupLayout,
     pub(super) stats_texture: wgpu::ComputePipeline,
@@ -230,7 +297,8 @@ fn pipeline(
 }
 
 impl ColorStatsPass {
-    pub fn new(device: &wgpu::Device) -> Self {
+    /// The pipelines, looking for the phantoms `surfaces` in the reference region.
+    pub fn new(device: &wgpu::Device, surfaces: &[SurfaceQuad]) -> Self {
         let uniform = wgpu::BufferBindingType::Uniform;
         // Binding 1, the camera frame, is a storage buffer or a texture; the rest is shared.
         let stats_layout_with = |label, camera: wgpu::BindingType| {
@@ -249,6 +317,15 @@ impl ColorStatsPass {
                     ),
                     entry(3, buffer_type(uniform, 256 * 4)),
                     entry(4, buffer_type(READ_WRITE, PARTIAL_BYTES)),
+                    entry(5, buffer_type(uniform, SURFACES_BYTES)),
+                    entry(
+                        6,
+                        wgpu::BindingType::Texture {
+                            sample_type: wgpu::TextureSampleType::Depth,
+                            view_dimension: wgpu::TextureViewDimension::D2,
+                            multisampled: false,
+                        },
+                    ),
                 ],
             })
         };
@@ -270,7 +347,15 @@ impl ColorStatsPass {
                 entry(2, buffer_type(READ_WRITE, TRANSFER_BYTES)),
             ],
         });
+        let surfaces_data = surfaces_uniform(surfaces);
+        let surfaces_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("color statistics surfaces"),
+            contents: bytemuck::cast_slice(&surfaces_data),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
         Self {
+            surfaces: surfaces_buffer,
+            surface_count: surfaces.len().min(MAX_SURFACES) as u32,
             stats: pipeline(
                 device,
                 "color_stats.wgsl",

@@ -54,6 +54,8 @@ pub(super) struct StatsInputs<'a> {
     pub render: &'a wgpu::TextureView,
     pub srgb_to_linear: &'a wgpu::Buffer,
     pub camera: CameraSource<'a>,
+    /// The view's people's depth (their imposters), or a 1x1 stand-in.
+    pub real_depth: &'a wgpu::TextureView,
 }
 
 /// Uniform bytes the params of [`ColorStatsTargets`] take from their offset on.
@@ -123,6 +125,8 @@ impl ColorStatsTargets {
                 wgpu::BindingResource::TextureView(inputs.render),
                 inputs.srgb_to_linear.as_entire_binding(),
                 partials.as_entire_binding(),
+                pass.surfaces.as_entire_binding(),
+                wgpu::BindingResource::TextureView(inputs.real_depth),
             ],
         );
         let reduce = bind(

@@ -12,7 +12,7 @@ use super::{Gpu, History, Renderer, TransferReport, TransferRequest, as_stored};
 use mrdome_model::codec;
 use mrdome_model::color::decode_srgb8;
 use mrdome_model::color_transfer::synthetic::{synthetic_render, synthetic_video};
-use mrdome_model::color_transfer::{self, ChannelStats, Composited, Frame, Matrices};
+use mrdome_model::color_transfer::{self, ChannelStats, Composited, Frame, Matrices, RegionInputs};
 use mrdome_model::scene::Scene;
 
 pub(super) const STATS_TOLERANCE: f64 = 1e-4;
@@ -71,6 +71,7 @@ pub(super) fn check_against_reference(
         video_srgb: video,
         render_linear: &wide,
         keyed: None,
+        region: RegionInputs::NONE,
     };
     let reference = color_transfer::composite(&frame, settings, None);
     assert_within_one_level(&out, &reference.rgba, video);
@@ -255,6 +256,7 @@ fn the_mesh_pass_render_matches_the_reference() {
         video_srgb: &video,
         render_linear: &render,
         keyed: None,
+        region: RegionInputs::NONE,
     };
     let reference = color_transfer::composite(&frame, &settings, None);
     assert!(reference.render.count > 500, "the bunny is in view");
@@ -289,8 +291,9 @@ fn smoothing_blends_the_reference_statistics_on_the_gpu() {
         video_srgb: &video,
         render_linear: &wide,
         keyed: None,
+        region: RegionInputs::NONE,
     };
-    let (current, _) = color_transfer::statistics(&frame, 1);
+    let current = color_transfer::statistics(&frame, 1).video;
     let blend = |old: f32, new: f64| f64::from(old) + 0.25 * (new - f64::from(old));
     let smoothed = ChannelStats {
         count: current.count,
@@ -340,6 +343,7 @@ fn zero_blends_leave_the_render_as_it_was() {
         video_srgb: &video,
         render_linear: &widen(&render),
         keyed: None,
+        region: RegionInputs::NONE,
     };
     assert_within_one_level(
         &reference.rgba,
@@ -466,6 +470,7 @@ fn keyed_frames_match_the_reference_with_statistics_over_real_pixels_only() {
         video_srgb: &keyed,
         render_linear: &render,
         keyed: Some(scene.backdrop_srgb),
+        region: RegionInputs::NONE,
     };
     let reference = color_transfer::composite(&frame, &settings, None);
     let real = keyed.chunks_exact(4).filter(|p| p[3] >= 128).count();

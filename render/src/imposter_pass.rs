@@ -640,7 +640,9 @@ impl Pass for ImposterPass {
         }
     }
 
-    /// The other people's cards, depth only, inside the meshes' rectangle.
+    /// The other people's cards, depth only, inside the meshes' rectangle; over the whole
+    /// frame when a colour transfer runs, whose reference region leaves people out wherever
+    /// they stand.
     fn record(
         &mut self,
         encoder: &mut wgpu::CommandEncoder,
@@ -648,12 +650,16 @@ impl Pass for ImposterPass {
         view: ImposterView<'_>,
     ) {
         if let (PeoplePlan::CaptureAndDraw, Some(rect)) = (plan.people, plan.render.drawn()) {
+            let scissor = match plan.transfer.statistics() {
+                Some(_) => PixelRect::full(plan.size.0, plan.size.1),
+                None => rect,
+            };
             self.record_draw(
                 encoder,
                 view.targets,
                 view.frame,
                 view.people.imposters,
-                rect,
+                scissor,
             );
         }
     }

@@ -47,6 +47,8 @@ mod phantom_pass;
 mod plan;
 mod preloaded;
 pub mod projection;
+#[cfg(test)]
+mod reference_tests;
 mod renderer;
 mod scene_pass;
 mod shadow_layer;

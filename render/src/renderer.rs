@@ -18,7 +18,7 @@
 
 use std::time::Instant;
 
-use mrdome_protocol::Pose;
+use mrdome_protocol::{Pose, ReferenceRegion};
 
 use super::color_stats::{self, ColorStatsPass};
 use super::color_targets::{TIMER_BYTES, timer_ms};
@@ -39,7 +39,7 @@ use super::targets::{
 };
 use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderError};
 use mrdome_model::chroma_key::Keyer;
-use mrdome_model::color_transfer::{TransferReport, TransferRequest};
+use mrdome_model::color_transfer::{SurfaceQuad, TransferReport, TransferRequest};
 use mrdome_model::fire::Fire;
 use mrdome_model::scene::{Aabb, Scene};
 
@@ -90,7 +90,12 @@ impl Renderer {
         let scopes = ErrorScopes::push(&device);
         let scene_pass = ScenePass::new(&device, scene);
 
-        let color = ColorStatsPass::new(&device);
+        let surfaces: Vec<SurfaceQuad> = scene
+            .phantoms
+            .iter()
+            .map(|p| SurfaceQuad::new(p.center, p.size))
+            .collect();
+        let color = ColorStatsPass::new(&device, &surfaces);
         let key = scene.keying.enabled.then(|| KeyPass::new(gpu)).transpose();
         let phantoms = match &scene_pass {
             Ok(Some(pass)) => PhantomPass::new(&device, scene, pass.frame_layout(), pass.lights()),
@@ -711,10 +716,19 @@ impl Renderer {
             bytemuck::bytes_of(&params),
         );
         if let Some(grid) = plan.transfer.statistics() {
-            let reduce = super::transfer::reduce_params(frame.transfer, grid.partial_count);
+            // The reference region: people where this view draws them, the scene's phantoms
+            // where the region looks for them.
+            let surface_count = match frame.transfer.reference.region {
+                ReferenceRegion::Auto => self.color.surface_count,
+                ReferenceRegion::Room => 0,
+            };
+            let people = plan.people == plan::People::CaptureAndDraw;
+            let grid = grid.with_region(people, surface_count, pose);
+            let reduce =
+                super::transfer::reduce_params(frame.transfer, grid.partial_count, surface_count);
             targets
                 .color
-                .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], grid, &reduce);
+                .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], &grid, &reduce);
         }
         targets.upload.write(0, &block)?;
         if let Some(camera) = camera_rgba {

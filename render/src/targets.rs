@@ -204,6 +204,16 @@ impl FrameTargets {
             }
             _ => None,
         };
+        let people = match (imposter_pass, &key, &scene) {
+            (Some(pass), Some(key), Some(_)) => Some(pass.targets(
+                device,
+                key.keyed(),
+                width,
+                height,
+                key_pass::keyed_pitch(width),
+            )?),
+            _ => None,
+        };
         let color = ColorStatsTargets::new(
             device,
             color_pass,
@@ -223,6 +233,9 @@ impl FrameTargets {
                         pitch: width,
                     },
                 },
+                real_depth: people
+                    .as_ref()
+                    .map_or(composite.no_depth(), |p| &p.real_depth.view),
             },
             width,
             height,
@@ -241,16 +254,6 @@ impl FrameTargets {
                 wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
             )
         });
-        let people = match (imposter_pass, &key, &scene) {
-            (Some(pass), Some(key), Some(_)) => Some(pass.targets(
-                device,
-                key.keyed(),
-                width,
-                height,
-                key_pass::keyed_pitch(width),
-            )?),
-            _ => None,
-        };
         let composite = composite.bind_group(
             device,
             &CompositeInputs {

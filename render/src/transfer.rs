@@ -2,8 +2,10 @@
 //! `Params` ([`reduce_params`]), and a [`TransferReport`] parsed from its `Transfer` block
 //! ([`report_from_bytes`]). The types are `mrdome_model::color_transfer`'s.
 
-use mrdome_model::color_transfer::{ChannelStats, TransferReport, TransferRequest};
-use mrdome_protocol::ColorTransferMode;
+use mrdome_model::color_transfer::{
+    ChannelStats, Matrices, TransferReport, TransferRequest, min_samples,
+};
+use mrdome_protocol::{ColorTransferMode, ReferenceFallback, ReferenceKind, ReferenceRegion};
 
 /// Parses the `Transfer` block of `color_reduce.wgsl` (`color_stats::TRANSFER_BYTES`
 /// long) written for a frame in `mode`.
@@ -34,6 +36,10 @@ pub(crate) fn report_from_bytes(bytes: &[u8], mode: ColorTransferMode) -> Transf
         scale: vec3(10),
         applied: word(2) != 0,
         statistics_gpu_ms: None,
+        reference_kind: ReferenceKind::from_code(word(60)),
+        region_samples: u64::from(word(61)),
+        surfaces: stats(word(62), 16),
+        surface_area: u64::from(word(63)),
     }
 }
 
@@ -50,10 +56,30 @@ pub(super) struct ReduceParams {
     _pad: [u32; 2],
     history_mean: [f32; 4],
     history_var: [f32; 4],
+    surfaces: u32,
+    min_samples: u32,
+    min_real_fraction: f32,
+    fallback: u32,
+    fallback_mean: [f32; 4],
 }
 
-/// The reduce pass's params for a frame.
-pub(super) fn reduce_params(request: &TransferRequest, partial_count: u32) -> ReduceParams {
+/// The reduce pass's params for a frame whose statistics looked for `surface_count` phantoms.
+pub(super) fn reduce_params(
+    request: &TransferRequest,
+    partial_count: u32,
+    surface_count: u32,
+) -> ReduceParams {
+    let reference = request.reference;
+    let (fallback, mean) = match reference.fallback {
+        ReferenceFallback::Render => (0, [0.0; 3]),
+        ReferenceFallback::Color(rgb) => (
+            1,
+            Matrices::default()
+                .rgb_to_lab(rgb.map(f64::from))
+                .map(|x| x as f32),
+        ),
+    };
+    let fallback_mean = mean;
     let (has_history, weight, mean, var) = match request.history {
         Some(h) => (1, h.weight, h.mean, h.variance),
         None => (0, 1.0, [0.0; 3], [0.0; 3]),
@@ -71,5 +97,11 @@ pub(super) fn reduce_params(request: &TransferRequest, partial_count: u32) -> Re
         _pad: [0; 2],
         history_mean: [mean[0], mean[1], mean[2], 0.0],
         history_var: [var[0], var[1], var[2], 0.0],
+        surfaces: u32::from(surface_count > 0 && reference.region == ReferenceRegion::Auto),
+        min_samples: u32::try_from(min_samples(reference.min_pixels, request.stride))
+            .unwrap_or(u32::MAX),
+        min_real_fraction: reference.min_real_fraction,
+        fallback,
+        fallback_mean: [fallback_mean[0], fallback_mean[1], fallback_mean[2], 0.0],
     }
 }

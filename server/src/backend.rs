@@ -145,6 +145,7 @@ impl FakeBackend {
                     header,
                     rgba,
                     stages: StageTimes::default(),
+                    reference: None,
                     received_at,
                 })
             }

@@ -12,7 +12,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
 use axum::body::Bytes;
-use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings, ErrorCode};
+use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings, ErrorCode, ReferenceUsed};
 use tokio::sync::mpsc;
 
 use mrdome_model::chroma_key::Keyer;
@@ -28,6 +28,15 @@ pub struct StageTimes {
     pub render: Duration,
     pub readback: Duration,
     pub encode: Duration,
+}
+
+/// The header's values after the timings (`reference`, `reference_pixels` in
+/// `mrdome_protocol::STAGES`): the reference's code (0: no transfer) and its pixels, saturating.
+pub fn reference_wire(reference: Option<ReferenceUsed>) -> [u32; 2] {
+    match reference {
+        Some(r) => [r.kind.code(), u32::try_from(r.pixels).unwrap_or(u32::MAX)],
+        None => [0, 0],
+    }
 }
 
 impl StageTimes {
@@ -53,6 +62,8 @@ pub struct RenderedRgba {
     pub header: CameraFrameHeader,
     pub rgba: Vec<u8>,
     pub stages: StageTimes,
+    /// The reference the frame's colour transfer moved toward (`None`: no transfer ran).
+    pub reference: Option<ReferenceUsed>,
     pub received_at: Instant,
 }
 

@@ -641,6 +641,7 @@ impl RenderLoop {
                 header,
                 rgba,
                 stages,
+                reference: None,
                 received_at,
             });
         }
@@ -652,6 +653,10 @@ impl RenderLoop {
         });
 
         let size = (header.width, header.height);
+        if state.made_by != made_by {
+            // Another stage may take its reference from other phantoms: start afresh.
+            state.color = Smoothing::default();
+        }
         if state.made_by != made_by || state.targets.as_ref().is_none_or(|t| t.size() != size) {
             state.targets = None;
             state.made_by = made_by;
@@ -702,13 +707,16 @@ impl RenderLoop {
             },
             transfer: &transfer,
         };
-        match world.renderer.render_user_frame(targets, &frame, &mut rgba) {
+        let reference = match world.renderer.render_user_frame(targets, &frame, &mut rgba) {
             Ok(report) => {
                 state.color.record(report.transfer.as_ref());
                 let t = report.timings;
                 stages.upload = t.upload;
                 stages.render = t.render;
                 stages.readback = t.readback;
+                report
+                    .transfer
+                    .and_then(|t| t.reference_used(transfer.stride))
             }
             Err(err) => {
                 tracing::error!(user, sequence, cause = %err, "render failed");
@@ -717,7 +725,7 @@ impl RenderLoop {
                     "the server failed to render this frame".into(),
                 );
             }
-        }
+        };
         for (name, took) in [
             ("queue", stages.queue),
             ("decode", stages.decode),
@@ -731,6 +739,7 @@ impl RenderLoop {
             header,
             rgba,
             stages,
+            reference,
             received_at,
         })
     }

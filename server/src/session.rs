@@ -16,14 +16,14 @@ use axum::body::Bytes;
 use mrdome_protocol::{
     CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, EnvironmentFrame,
     ErrorCode, ErrorMessage, Flashlight, Hello, KeySettings, OutputFormat, Phase, PixelFormat,
-    Pose, RenderedFrameHeader, Role, ServerMessage, Welcome,
+    Pose, ReferenceUsed, RenderedFrameHeader, Role, ServerMessage, Welcome,
 };
 use tokio::sync::mpsc;
 use tracing::Instrument;
 
 use crate::backend::RenderBackend;
 use crate::frame_slot::{PendingFrame, UserFrames, UserId};
-use crate::frame_slot::{RenderOutcome, RenderedRgba};
+use crate::frame_slot::{RenderOutcome, RenderedRgba, reference_wire};
 use crate::metrics::DropReason;
 use crate::state::ServerState;
 use crate::tokens::Tokens;
@@ -221,6 +221,7 @@ where
         codec: None,
         jpeg: Vec::new(),
         color_transfer: world.color_transfer(),
+        last_reference: None,
         keyer,
         calibrated: false,
         calibrate_next: false,
@@ -374,6 +375,8 @@ struct Session<T, B: ?Sized> {
     /// The scene's colour transfer with this user's `set_color_transfer` overrides; every
     /// frame carries the settings in force when it arrived.
     color_transfer: ColorTransferSettings,
+    /// The reference this user's last frame with a colour transfer moved toward.
+    last_reference: Option<ReferenceUsed>,
     /// This user's key colour and settings; every frame carries the keyer in force when it
     /// arrived.
     keyer: Keyer,
@@ -517,9 +520,13 @@ where
                 // Already range-checked by the parse; only this session's copy changes.
                 self.color_transfer = self.color_transfer.with(&update);
                 let color_transfer = self.color_transfer;
+                let reference = self.last_reference;
                 send_json(
                     &mut self.socket,
-                    &ServerMessage::ColorTransfer { color_transfer },
+                    &ServerMessage::ColorTransfer {
+                        color_transfer,
+                        reference,
+                    },
                 )
                 .await?;
             }
@@ -898,8 +905,12 @@ where
             header,
             rgba,
             mut stages,
+            reference,
             received_at,
         } = frame;
+        if reference.is_some() {
+            self.last_reference = reference;
+        }
         let started = self.state.clock.now();
         let (format, payload, rgba) = match self.output {
             OutputFormat::Rgba8 => (PixelFormat::Rgba8, None, rgba),
@@ -939,7 +950,7 @@ where
             height: header.height,
             payload_len: u32::try_from(body.len())
                 .map_err(|_| SessionError::FrameTooLong(body.len()))?,
-            stage_us: stages.to_wire(),
+            stage_us: [stages.to_wire(), reference_wire(reference).to_vec()].concat(),
         };
         let mut bytes = Vec::with_capacity(64 + body.len());
         reply.encode(&mut bytes);

@@ -662,7 +662,7 @@ async fn set_color_transfer_is_echoed_and_carried_by_the_next_frames() {
     };
     client.send(&ClientMessage::SetColorTransfer(update));
     let settings = match client.message().await {
-        ServerMessage::ColorTransfer { color_transfer } => color_transfer,
+        ServerMessage::ColorTransfer { color_transfer, .. } => color_transfer,
         other => panic!("expected the colour transfer, got {other:?}"),
     };
     assert_eq!((settings.variance_blend, settings.stride), (0.25, 4));

@@ -7,6 +7,12 @@
 // workgroup memory merges the 64 results. Merging is Chan et al.'s parallel formula,
 // n = na + nb, mean = mean_a + delta nb / n, M2 = M2a + M2b + delta^2 na nb / n, with
 // counts kept as u32 so that they stay exact past 2^24 samples.
+//
+// The reference the render moves toward is chosen here, as
+// `mrdome_model::color_transfer::choose_reference` does: the phantoms' real pixels (enough of
+// them, and enough of the phantoms' area real), or, in a scene without phantoms, every real
+// pixel outside people (enough of them); else the fallback, the render's own statistics or a
+// configured mean with the render's variance.
 
 struct Params {
     partial_count: u32,
@@ -21,6 +27,15 @@ struct Params {
     _pad: vec2<u32>,
     history_mean: vec4<f32>,
     history_var: vec4<f32>,
+    // 1: the scene's phantoms are the reference region; 0: every real pixel.
+    surfaces: u32,
+    // The least samples a region must have.
+    min_samples: u32,
+    // The least fraction of the phantoms' area (in samples) that must be real.
+    min_real_fraction: f32,
+    // 0: the fallback is the render's own statistics; 1: `fallback_mean` with its variance.
+    fallback: u32,
+    fallback_mean: vec4<f32>,
 }
 
 // Read back by the CPU (after the frame's pixels) and read by the composite.
@@ -45,6 +60,12 @@ struct Transfer {
     // per pixel instead of two.
     log_matrix: mat3x3<f32>,
     log_offset: vec4<f32>,
+    // x: the reference's kind (`ReferenceKind::code`: 1 surfaces, 2 room, 3 fallback, 4 the
+    // render), y: the samples of the region it came from (for a fallback, the one that had too
+    // few), z: samples on the phantoms' real pixels, w: the phantoms' area in samples.
+    reference_counts: vec4<u32>,
+    surfaces_mean: vec4<f32>,
+    surfaces_var: vec4<f32>,
 }
 
 // Appended: Moments and Partial (`color_partials.wgsl`), lab_from_log2_lms and
@@ -65,6 +86,8 @@ struct Acc {
 
 var<workgroup> video_acc: array<Acc, LANES>;
 var<workgroup> render_acc: array<Acc, LANES>;
+var<workgroup> surfaces_acc: array<Acc, LANES>;
+var<workgroup> area_acc: array<u32, LANES>;
 
 fn merge(a: Acc, b: Acc) -> Acc {
     let n = a.count + b.count;
@@ -88,18 +111,26 @@ fn variance(a: Acc) -> vec3<f32> {
 fn cs_main(@builtin(local_invocation_index) lane: u32) {
     var video = Acc(0u, vec3<f32>(0.0), vec3<f32>(0.0));
     var rendered = Acc(0u, vec3<f32>(0.0), vec3<f32>(0.0));
+    var on_surfaces = Acc(0u, vec3<f32>(0.0), vec3<f32>(0.0));
+    var area = 0u;
     for (var i = lane; i < params.partial_count; i += LANES) {
         let p = partials[i];
         video = merge(video, from_moments(p.video));
         rendered = merge(rendered, from_moments(p.render));
+        on_surfaces = merge(on_surfaces, from_moments(p.surfaces));
+        area += u32(p.surfaces.area);
     }
     video_acc[lane] = video;
     render_acc[lane] = rendered;
+    surfaces_acc[lane] = on_surfaces;
+    area_acc[lane] = area;
     for (var half = LANES / 2u; half > 0u; half /= 2u) {
         workgroupBarrier();
         if (lane < half) {
             video_acc[lane] = merge(video_acc[lane], video_acc[lane + half]);
             render_acc[lane] = merge(render_acc[lane], render_acc[lane + half]);
+            surfaces_acc[lane] = merge(surfaces_acc[lane], surfaces_acc[lane + half]);
+            area_acc[lane] += area_acc[lane + half];
         }
     }
     if (lane != 0u) {
@@ -107,17 +138,35 @@ fn cs_main(@builtin(local_invocation_index) lane: u32) {
     }
     let v = video_acc[0];
     let r = render_acc[0];
+    let s = surfaces_acc[0];
+    let s_area = area_acc[0];
+    let surfaces_var = variance(s);
     let video_var = variance(v);
     let render_var = variance(r);
     let forward = params.mode == 1u;
     let source_mean = select(v.mean, r.mean, forward);
     let source_var = select(video_var, render_var, forward);
     let source_count = select(v.count, r.count, forward);
-    var reference_mean = select(r.mean, v.mean, forward);
-    var reference_var = select(render_var, video_var, forward);
-    let reference_count = select(r.count, v.count, forward);
+    // The reference region: the phantoms' real pixels, or every real pixel outside people.
+    let by_surfaces = params.surfaces != 0u;
+    let region_count = select(v.count, s.count, by_surfaces);
+    let region_mean = select(v.mean, s.mean, by_surfaces);
+    let region_var = select(video_var, surfaces_var, by_surfaces);
+    let seen = !by_surfaces || f32(s.count) >= params.min_real_fraction * f32(s_area);
+    let good = region_count >= params.min_samples && seen;
+    let fallback_mean = select(r.mean, params.fallback_mean.xyz, params.fallback == 1u);
+    let video_reference_mean = select(fallback_mean, region_mean, good);
+    let video_reference_var = select(render_var, region_var, good);
+    let video_reference_count = select(r.count, region_count, good);
+    let kind = select(4u, select(3u, select(2u, 1u, by_surfaces), good), forward);
+    var reference_mean = select(r.mean, video_reference_mean, forward);
+    var reference_var = select(render_var, video_reference_var, forward);
+    let reference_count = select(r.count, video_reference_count, forward);
+    // The render's own statistics, unsmoothed, would move nothing: no transfer runs.
+    let smoothed = params.has_history != 0u && params.history_weight < 1.0;
+    let identity = kind == 3u && params.fallback == 0u && !smoothed;
     // Exponential smoothing; a weight of exactly 1 keeps this frame's values bit for bit.
-    if (params.has_history != 0u && params.history_weight < 1.0) {
+    if (smoothed) {
         let w = params.history_weight;
         reference_mean = params.history_mean.xyz + w * (reference_mean - params.history_mean.xyz);
         reference_var = params.history_var.xyz + w * (reference_var - params.history_var.xyz);
@@ -127,7 +176,7 @@ fn cs_main(@builtin(local_invocation_index) lane: u32) {
         vec3<f32>(0.0));
     let scale = select(sqrt(target_var / max(source_var, vec3<f32>(MIN_VARIANCE))),
         vec3<f32>(1.0), source_var < vec3<f32>(MIN_VARIANCE));
-    let applies = params.mode != 0u && source_count > 0u && reference_count > 0u;
+    let applies = params.mode != 0u && source_count > 0u && reference_count > 0u && !identity;
     transfer.counts = vec4<u32>(v.count, r.count, select(0u, 1u, applies), 0u);
     transfer.video_mean = vec4<f32>(v.mean, 0.0);
     transfer.video_var = vec4<f32>(video_var, 0.0);
@@ -139,6 +188,10 @@ fn cs_main(@builtin(local_invocation_index) lane: u32) {
     transfer.target_var = vec4<f32>(target_var, 0.0);
     transfer.source_mean = vec4<f32>(source_mean, 0.0);
     transfer.scale = vec4<f32>(scale, 0.0);
+    transfer.reference_counts = vec4<u32>(kind, select(r.count, region_count, forward), s.count,
+        s_area);
+    transfer.surfaces_mean = vec4<f32>(s.mean, 0.0);
+    transfer.surfaces_var = vec4<f32>(surfaces_var, 0.0);
     let scaled = mat3x3<f32>(
         vec3<f32>(scale.x, 0.0, 0.0),
         vec3<f32>(0.0, scale.y, 0.0),

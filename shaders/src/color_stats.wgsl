@@ -5,8 +5,14 @@
 // y; at stride 1 four adjacent pixel columns) down `rows_per_invocation` sample rows, folding
 // each sample into a Welford accumulator (count, mean, M2): numerically stable in f32, unlike
 // a sum of squares, whose cancellation loses every digit of a small variance on large frames.
-// It writes its two accumulators to `partials`; `color_reduce.wgsl` merges them with Chan's
+// It writes its accumulators to `partials`; `color_reduce.wgsl` merges them with Chan's
 // formula.
+//
+// The video's samples are the reference region's candidates: a real pixel on a person's
+// imposter (this view's `real_depth` > 0, when it holds people) is left out, and those whose
+// camera ray meets one of the scene's phantoms (horizontal rectangles, tested analytically,
+// as `mrdome_model::color_transfer::SurfaceQuad::hit` does) also go into `surfaces`, with the
+// count of every sample outside people on a phantom, real or not.
 //
 // The camera frame comes from one of two appended parts, which declare binding 1 and
 // `camera_quad` / `camera_word`: `color_stats_buffer.wgsl` reads a user's frame where the
@@ -41,6 +47,17 @@ struct Params {
     render_max: vec2<u32>,
     // Pixels per row of the camera buffer (unused by the texture).
     pitch: u32,
+    // 1: `real_depth` holds this view's people (their imposters' depth, 0 elsewhere).
+    people: u32,
+    // Phantoms in `surfaces` (0: no surfaces statistics).
+    surface_count: u32,
+    _pad: u32,
+    // The camera ray through pixel (x, y)'s centre: from `ray_origin`, along
+    // `ray_base + (x + 0.5) ray_x + (y + 0.5) ray_y` (not normalised).
+    ray_origin: vec4<f32>,
+    ray_base: vec4<f32>,
+    ray_x: vec4<f32>,
+    ray_y: vec4<f32>,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -50,6 +67,9 @@ struct Params {
 // srgb_to_linear[i / 4][i % 4] is the exact decode of code i, as in `composite.wgsl`.
 @group(0) @binding(3) var<uniform> srgb_to_linear: array<vec4<f32>, 64>;
 @group(0) @binding(4) var<storage, read_write> partials: array<Partial>;
+// Phantom i: surfaces[2i] = its centre, surfaces[2i + 1].xy = half its extent along x and z.
+@group(0) @binding(5) var<uniform> surfaces: array<vec4<f32>, 32>;
+@group(0) @binding(6) var real_depth: texture_depth_2d;
 
 // Render pixels count from this coverage up.
 const COVERED: f32 = 0.5;
@@ -80,6 +100,40 @@ fn is_real_pixel(packed: u32, keyed: bool) -> bool {
     return !keyed || (packed >> 24u) >= 128u;
 }
 
+// Where a video sample lies: on a person (x), on a phantom (y).
+struct Place {
+    person: bool,
+    surface: bool,
+}
+
+// The camera ray (`Params`) and the phantoms, read once per invocation.
+struct Region {
+    people: u32,
+    surface_count: u32,
+    origin: vec3<f32>,
+    base: vec3<f32>,
+    dx: vec3<f32>,
+    dy: vec3<f32>,
+}
+
+fn place(region: Region, x: u32, y: u32) -> Place {
+    var person = false;
+    for (var once = 0u; once < region.people; once++) {
+        person = textureLoad(real_depth, vec2<i32>(i32(x), i32(y)), 0) > 0.0;
+    }
+    let dir = region.base + (f32(x) + 0.5) * region.dx + (f32(y) + 0.5) * region.dy;
+    var hit = false;
+    for (var i = 0u; i < region.surface_count; i++) {
+        let centre = surfaces[2u * i].xyz;
+        let half = surfaces[2u * i + 1u].xy;
+        // Parallel rays give an infinite or NaN t, and every comparison below false.
+        let t = (centre.y - region.origin.y) / dir.y;
+        let p = abs(region.origin.xz + t * dir.xz - centre.xz);
+        hit = hit || (t > 0.0 && p.x <= half.x && p.y <= half.y);
+    }
+    return Place(person, hit && !person);
+}
+
 // One Welford step, taken only where `take` (the other lanes keep their accumulator).
 fn welford(m: ptr<function, Moments>, x: vec3<f32>, take: bool) {
     let count = (*m).count + 1.0;
@@ -102,6 +156,9 @@ fn cs_main(
     let render_max = params.render_max;
     var video = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
     var rendered = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
+    var on_surfaces = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
+    let region = Region(params.people, params.surface_count, params.ray_origin.xyz,
+        params.ray_base.xyz, params.ray_x.xyz, params.ray_y.xyz);
     let column = gid.x;
     let first = group.y * params.rows_per_invocation;
     let last = min(first + params.rows_per_invocation, params.sample_rows);
@@ -121,7 +178,13 @@ fn cs_main(
         let texel = camera_quad(column, y, pitch);
         for (var k = 0u; k < 4u; k++) {
             let packed = texel[k];
-            welford(&video, rgb_to_lab(decode(packed)), x0 + k < width && is_real_pixel(packed, keyed));
+            let at = place(region, min(x0 + k, width - 1u), y);
+            let inside = x0 + k < width && !at.person;
+            let lab = rgb_to_lab(decode(packed));
+            let real = inside && is_real_pixel(packed, keyed);
+            welford(&video, lab, real);
+            welford(&on_surfaces, lab, real && at.surface);
+            on_surfaces.area += select(0.0, 1.0, inside && at.surface);
         }
     }
     let touches = x0 < render_max.x && x0 + 4u > render_min.x;
@@ -140,7 +203,12 @@ fn cs_main(
     for (var i = 0u; i < select(rows, 0u, wide); i++) {
         let y = (first + i) * stride;
         let packed = camera_word(x, y, pitch);
-        welford(&video, rgb_to_lab(decode(packed)), is_real_pixel(packed, keyed));
+        let at = place(region, x, y);
+        let lab = rgb_to_lab(decode(packed));
+        let real = !at.person && is_real_pixel(packed, keyed);
+        welford(&video, lab, real);
+        welford(&on_surfaces, lab, real && at.surface);
+        on_surfaces.area += select(0.0, 1.0, at.surface);
     }
     let in_columns = x >= render_min.x && x < render_max.x;
     for (var i = 0u; i < select(0u, render_rows, !wide && in_columns); i++) {
@@ -148,5 +216,6 @@ fn cs_main(
         let px = textureLoad(render, vec2<i32>(i32(x), i32(y)), 0);
         welford(&rendered, rgb_to_lab(px.rgb), px.a >= COVERED);
     }
-    partials[group.y * params.partials_per_row_group + column] = Partial(video, rendered);
+    partials[group.y * params.partials_per_row_group + column] =
+        Partial(video, rendered, on_surfaces);
 }

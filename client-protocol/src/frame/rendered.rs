@@ -10,9 +10,22 @@ pub const RENDERED_HEADER_VERSION: u16 = 1;
 /// Length of a version-1 rendered header without stage timings; each timing adds 4 bytes.
 pub const RENDERED_HEADER_BASE_LEN: usize = 40;
 
-/// Names of the stage timings, in header order. `queue` is the time a frame waited in the
-/// server's latest-frame slot; `render` covers the scene and compositing passes on the GPU.
-pub const STAGES: [&str; 6] = ["queue", "decode", "upload", "render", "readback", "encode"];
+/// Names of the header's stage values, in header order. The first six are timings in
+/// microseconds: `queue` is the time a frame waited in the server's latest-frame slot; `render`
+/// covers the scene and compositing passes on the GPU. The two after them are the colour
+/// transfer's report: `reference` is the [`ReferenceKind`](crate::ReferenceKind) code of the
+/// statistics the render moved toward (0: no transfer), `reference_pixels` how many of the
+/// frame's pixels they stood for.
+pub const STAGES: [&str; 8] = [
+    "queue",
+    "decode",
+    "upload",
+    "render",
+    "readback",
+    "encode",
+    "reference",
+    "reference_pixels",
+];
 
 /// A stage timing's position in [`RenderedFrameHeader::stage_us`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -23,16 +36,20 @@ pub enum Stage {
     Render,
     Readback,
     Encode,
+    Reference,
+    ReferencePixels,
 }
 
 impl Stage {
-    pub const ALL: [Stage; 6] = [
+    pub const ALL: [Stage; 8] = [
         Self::Queue,
         Self::Decode,
         Self::Upload,
         Self::Render,
         Self::Readback,
         Self::Encode,
+        Self::Reference,
+        Self::ReferencePixels,
     ];
 
     pub fn index(self) -> usize {

@@ -9,18 +9,30 @@
 //! `x' = mu_t + (x - mu_s) sqrt(var_t / var_s)`, with scale 1 where `var_s < 1e-12`. The
 //! result is converted back, clamped to [0, 1] and blended over the video in linear light.
 //!
+//! The reference statistics stand for the room's light, not for whatever is real in the frame
+//! ([`choose_reference`]): pixels on a person's imposter silhouette never count; in a scene
+//! with phantoms (real surfaces), the real pixels whose camera ray meets a phantom are the
+//! reference, else every real pixel; a region with too few pixels (bare cloth, a phantom out of
+//! view or hidden by a passer-by) gives way to the scene's fallback, and the report says which
+//! one was used ([`ReferenceKind`]).
+//!
 //! The GPU path (`mrdome_render`'s `color_stats` and `composite.wgsl`) is tested against [`composite`]; the
 //! statistics here are two-pass sums in f64, which is exact enough to be the yardstick.
 //! [`smoothing`] keeps each user's statistics over time; [`TransferRequest`] and
 //! [`TransferReport`] are what a frame asks of the GPU's transfer and what it reports back.
 
+#[cfg(test)]
+mod region_tests;
 mod request;
 pub mod smoothing;
 pub mod synthetic;
 #[cfg(test)]
 mod tests;
 
-use mrdome_protocol::{ColorTransferMode, ColorTransferSettings};
+use mrdome_protocol::{
+    ColorTransferMode, ColorTransferSettings, Pose, ReferenceFallback, ReferenceKind,
+    ReferenceRegion, ReferenceSettings,
+};
 use serde::Serialize;
 
 pub use request::{History, TransferReport, TransferRequest};
@@ -198,6 +210,74 @@ impl Transfer {
     }
 }
 
+/// A phantom as the reference region sees it: a horizontal rectangle facing +y.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceQuad {
+    pub center: [f64; 3],
+    /// Half its extent along x and z.
+    pub half_size: [f64; 2],
+}
+
+impl SurfaceQuad {
+    /// The rectangle centred at `center`, `size` metres along x and z (a scene phantom's).
+    pub fn new(center: [f32; 3], size: [f32; 2]) -> Self {
+        Self {
+            center: center.map(f64::from),
+            half_size: size.map(|s| 0.5 * f64::from(s)),
+        }
+    }
+
+    /// Whether the ray from `origin` along `dir` meets the rectangle in front of the origin
+    /// (edges included).
+    pub fn hit(&self, origin: [f64; 3], dir: [f64; 3]) -> bool {
+        let t = (self.center[1] - origin[1]) / dir[1];
+        // A ray parallel to the plane gives an infinite or NaN t: no hit.
+        if !(t > 0.0 && t.is_finite()) {
+            return false;
+        }
+        let x = origin[0] + t * dir[0] - self.center[0];
+        let z = origin[2] + t * dir[2] - self.center[2];
+        x.abs() <= self.half_size[0] && z.abs() <= self.half_size[1]
+    }
+}
+
+/// What the reference region needs beyond a frame's pixels.
+#[derive(Debug, Clone, Copy)]
+pub struct RegionInputs<'a> {
+    /// The camera's pose, to find the pixels that see a phantom (`None`: none do).
+    pub pose: Option<&'a Pose>,
+    /// The scene's phantoms.
+    pub surfaces: &'a [SurfaceQuad],
+    /// Per pixel, whether a person's imposter silhouette covers it (`None`: nobody does).
+    pub people: Option<&'a [bool]>,
+}
+
+impl RegionInputs<'_> {
+    /// No phantoms, nobody: every real pixel is the room.
+    pub const NONE: RegionInputs<'static> = RegionInputs {
+        pose: None,
+        surfaces: &[],
+        people: None,
+    };
+
+    /// Whether the scene has phantoms the camera can look for.
+    pub fn has_surfaces(&self) -> bool {
+        self.pose.is_some() && !self.surfaces.is_empty()
+    }
+
+    /// Whether pixel `(x, y)`'s camera ray (through its centre) meets a phantom.
+    pub fn on_surface(&self, x: u32, y: u32) -> bool {
+        let Some(pose) = self.pose else {
+            return false;
+        };
+        let Some(dir) = pose.pixel_ray([f64::from(x) + 0.5, f64::from(y) + 0.5]) else {
+            return false;
+        };
+        let origin = pose.position.map(f64::from);
+        self.surfaces.iter().any(|q| q.hit(origin, dir))
+    }
+}
+
 /// One frame's inputs: the camera frame (sRGB RGBA8) and the render (linear RGB, coverage in
 /// `[3]`), both `width` x `height`, row 0 at the top.
 #[derive(Debug, Clone, Copy)]
@@ -210,6 +290,8 @@ pub struct Frame<'a> {
     /// matte, 255 = real) and the cloth shows the virtual world, the render over this sRGB
     /// backdrop. `None`: an unkeyed frame, the render over the video.
     pub keyed: Option<[u8; 3]>,
+    /// Phantoms and people, for the reference region.
+    pub region: RegionInputs<'a>,
 }
 
 /// Whether a camera pixel is real (not the key colour) and so belongs to the video's
@@ -219,19 +301,41 @@ fn is_real_pixel(video_px: &[u8], keyed: Option<[u8; 3]>) -> bool {
     keyed.is_none() || video_px[3] >= 128
 }
 
-/// The statistics of the video's real pixels and of the render's covered pixels (coverage
-/// >= 0.5), sampling every `stride`-th pixel in x and y from (0, 0).
-pub fn statistics(frame: &Frame<'_>, stride: u32) -> (ChannelStats, ChannelStats) {
+/// One frame's statistics over its sampling grid.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct FrameStatistics {
+    /// The video's real pixels outside people.
+    pub video: ChannelStats,
+    /// Those of them whose camera ray meets a phantom.
+    pub surfaces: ChannelStats,
+    /// Samples outside people whose ray meets a phantom, real or not.
+    pub surface_area: u64,
+    /// The render's covered pixels (coverage >= 0.5).
+    pub render: ChannelStats,
+}
+
+/// The statistics of the video's real pixels (all, and on phantoms) and of the render's covered
+/// pixels (coverage >= 0.5), sampling every `stride`-th pixel in x and y from (0, 0).
+pub fn statistics(frame: &Frame<'_>, stride: u32) -> FrameStatistics {
     let matrices = Matrices::default();
     let stride = stride.max(1) as usize;
     let (w, h) = (frame.width as usize, frame.height as usize);
-    let (mut video, mut render) = (Vec::new(), Vec::new());
+    let (mut video, mut surfaces, mut render) = (Vec::new(), Vec::new(), Vec::new());
+    let mut surface_area = 0;
+    let region = &frame.region;
     for y in (0..h).step_by(stride) {
         for x in (0..w).step_by(stride) {
             let i = y * w + x;
             let px = &frame.video_srgb[i * 4..i * 4 + 4];
-            if is_real_pixel(px, frame.keyed) {
-                video.push(matrices.rgb_to_lab([0, 1, 2].map(|c| decode_srgb8(px[c]))));
+            let person = region.people.is_some_and(|p| p[i]);
+            let on_surface = !person && region.on_surface(x as u32, y as u32);
+            surface_area += u64::from(on_surface);
+            if !person && is_real_pixel(px, frame.keyed) {
+                let lab = matrices.rgb_to_lab([0, 1, 2].map(|c| decode_srgb8(px[c])));
+                video.push(lab);
+                if on_surface {
+                    surfaces.push(lab);
+                }
             }
             let r = frame.render_linear[i];
             if r[3] >= COVERAGE_THRESHOLD {
@@ -239,7 +343,89 @@ pub fn statistics(frame: &Frame<'_>, stride: u32) -> (ChannelStats, ChannelStats
             }
         }
     }
-    (ChannelStats::of(&video), ChannelStats::of(&render))
+    FrameStatistics {
+        video: ChannelStats::of(&video),
+        surfaces: ChannelStats::of(&surfaces),
+        surface_area,
+        render: ChannelStats::of(&render),
+    }
+}
+
+/// The least samples a region must have at `stride` to stand for `min_pixels` pixels.
+pub fn min_samples(min_pixels: u32, stride: u32) -> u64 {
+    let stride = u64::from(stride.max(1));
+    u64::from(min_pixels).div_ceil(stride * stride)
+}
+
+/// The statistics a frame's transfer pulls toward, where they came from, and how many of the
+/// frame's pixels the region had (samples times stride squared; for a fallback, the pixels
+/// of the region that had too few).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Reference {
+    pub kind: ReferenceKind,
+    pub stats: ChannelStats,
+    pub pixels: u64,
+}
+
+/// The reference of a frame with these statistics, taken as `settings` say at its stride (with
+/// phantoms when `has_surfaces`); `None` when the image being adjusted has no samples.
+///
+/// Render to video: the phantoms' real pixels where the scene has phantoms, enough of them
+/// (`min_pixels`) and enough of the phantoms' area real (`min_real_fraction`); in a scene
+/// without phantoms (or region `room`), every real pixel, if enough. Otherwise the fallback: the
+/// render's own statistics, or the configured colour as the mean with the render's variance.
+/// Video to render: the render's statistics.
+pub fn choose_reference(
+    stats: &FrameStatistics,
+    settings: &ColorTransferSettings,
+    has_surfaces: bool,
+) -> Option<Reference> {
+    let stride = settings.stride.max(1);
+    let pixels = |s: &ChannelStats| s.count * u64::from(stride) * u64::from(stride);
+    if settings.mode == ColorTransferMode::VideoToRender {
+        return (stats.video.count > 0 && stats.render.count > 0).then_some(Reference {
+            kind: ReferenceKind::Render,
+            stats: stats.render,
+            pixels: pixels(&stats.render),
+        });
+    }
+    if stats.render.count == 0 {
+        return None;
+    }
+    let ReferenceSettings {
+        region,
+        min_pixels,
+        min_real_fraction,
+        fallback,
+    } = settings.reference;
+    let enough = min_samples(min_pixels, stride);
+    let (candidate, good) = if has_surfaces && region == ReferenceRegion::Auto {
+        let s = &stats.surfaces;
+        let seen = s.count as f64 >= f64::from(min_real_fraction) * stats.surface_area as f64;
+        ((ReferenceKind::Surfaces, s), s.count >= enough && seen)
+    } else {
+        let s = &stats.video;
+        ((ReferenceKind::Room, s), s.count >= enough)
+    };
+    if good {
+        return Some(Reference {
+            kind: candidate.0,
+            stats: *candidate.1,
+            pixels: pixels(candidate.1),
+        });
+    }
+    let stats = match fallback {
+        ReferenceFallback::Render => stats.render,
+        ReferenceFallback::Color(rgb) => ChannelStats {
+            mean: Matrices::default().rgb_to_lab(rgb.map(f64::from)),
+            ..stats.render
+        },
+    };
+    Some(Reference {
+        kind: ReferenceKind::Fallback,
+        stats,
+        pixels: pixels(candidate.1),
+    })
 }
 
 /// What [`composite`] computed.
@@ -247,6 +433,11 @@ pub fn statistics(frame: &Frame<'_>, stride: u32) -> (ChannelStats, ChannelStats
 pub struct Composited {
     pub video: ChannelStats,
     pub render: ChannelStats,
+    pub surfaces: ChannelStats,
+    pub surface_area: u64,
+    /// The reference this frame's statistics gave, before any override; `None` when disabled
+    /// or when the image being adjusted had no samples.
+    pub reference: Option<Reference>,
     /// The transfer applied; `None` when disabled or when either image had no samples.
     pub transfer: Option<Transfer>,
     /// The finished frame, sRGB RGBA8.
@@ -259,38 +450,58 @@ fn clamp01(x: f64) -> f64 {
 }
 
 /// The whole frame in f64: statistics, transfer and composite, as DESIGN.md defines them.
-/// `reference_override` replaces the reference statistics (the video's, or the render's in
-/// video-to-render mode), as temporal smoothing does.
+/// `reference_override` replaces the reference statistics ([`choose_reference`]'s), as temporal
+/// smoothing does.
 pub fn composite(
     frame: &Frame<'_>,
     settings: &ColorTransferSettings,
     reference_override: Option<&ChannelStats>,
 ) -> Composited {
-    let (video, render) = if settings.enabled {
+    // A region of every real pixel looks for no phantoms (nor does the GPU).
+    let looked_at = Frame {
+        region: RegionInputs {
+            surfaces: match settings.reference.region {
+                ReferenceRegion::Auto => frame.region.surfaces,
+                ReferenceRegion::Room => &[],
+            },
+            ..frame.region
+        },
+        ..*frame
+    };
+    let frame = &looked_at;
+    let stats = if settings.enabled {
         statistics(frame, settings.stride)
     } else {
-        Default::default()
+        FrameStatistics::default()
     };
     let (k, m) = (
         f64::from(settings.variance_blend),
         f64::from(settings.mean_blend),
     );
-    let (source, reference) = match settings.mode {
-        ColorTransferMode::RenderToVideo => (&render, &video),
-        ColorTransferMode::VideoToRender => (&video, &render),
+    let source = match settings.mode {
+        ColorTransferMode::RenderToVideo => &stats.render,
+        ColorTransferMode::VideoToRender => &stats.video,
     };
-    let reference = match reference_override {
-        Some(r) if reference.count > 0 => r,
-        _ => reference,
-    };
-    let transfer = settings
+    let reference = settings
         .enabled
-        .then(|| Transfer::between(source, reference, k, m))
+        .then(|| choose_reference(&stats, settings, frame.region.has_surfaces()))
         .flatten();
+    // The render's own statistics, unsmoothed, would move nothing: no transfer runs.
+    let identity = |r: &Reference| {
+        r.kind == ReferenceKind::Fallback
+            && settings.reference.fallback == ReferenceFallback::Render
+            && reference_override.is_none()
+    };
+    let transfer = reference
+        .filter(|r| !identity(r))
+        .and_then(|r| Transfer::between(source, reference_override.unwrap_or(&r.stats), k, m));
     let rgba = composite_with(frame, settings.mode, transfer.as_ref());
     Composited {
-        video,
-        render,
+        video: stats.video,
+        render: stats.render,
+        surfaces: stats.surfaces,
+        surface_area: stats.surface_area,
+        reference,
         transfer,
         rgba,
     }

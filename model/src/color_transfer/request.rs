@@ -4,7 +4,7 @@
 //! pixels) out. The renderer (`mrdome-render`'s `transfer`) packs the request as the reduce
 //! pass's params and parses the report from its `Transfer` block.
 
-use mrdome_protocol::ColorTransferMode;
+use mrdome_protocol::{ColorTransferMode, ReferenceKind, ReferenceSettings};
 
 use super::{ChannelStats, Transfer};
 
@@ -17,6 +17,8 @@ pub struct TransferRequest {
     pub variance_blend: f32,
     pub mean_blend: f32,
     pub stride: u32,
+    /// Where the reference statistics come from (the scene's).
+    pub reference: ReferenceSettings,
     pub history: Option<History>,
 }
 
@@ -37,6 +39,12 @@ impl TransferRequest {
         variance_blend: 0.0,
         mean_blend: 0.0,
         stride: 1,
+        reference: ReferenceSettings {
+            region: mrdome_protocol::ReferenceRegion::Auto,
+            min_pixels: mrdome_protocol::DEFAULT_MIN_REFERENCE_PIXELS,
+            min_real_fraction: mrdome_protocol::DEFAULT_MIN_REAL_FRACTION,
+            fallback: mrdome_protocol::ReferenceFallback::Render,
+        },
         history: None,
     };
 
@@ -48,6 +56,7 @@ impl TransferRequest {
             variance_blend: s.variance_blend,
             mean_blend: s.mean_blend,
             stride: s.stride,
+            reference: s.reference,
             history: None,
         }
     }
@@ -60,6 +69,13 @@ pub struct TransferReport {
     pub render: ChannelStats,
     /// The statistics pulled toward, after smoothing; `count` is this frame's.
     pub reference: ChannelStats,
+    /// Where they came from (before smoothing), and the samples of the region they came from
+    /// (for a fallback, the region that had too few).
+    pub reference_kind: Option<ReferenceKind>,
+    pub region_samples: u64,
+    /// The video's real pixels on phantoms, and the phantoms' area in samples (outside people).
+    pub surfaces: ChannelStats,
+    pub surface_area: u64,
     pub target_mean: [f64; 3],
     pub target_variance: [f64; 3],
     pub source_mean: [f64; 3],
@@ -74,6 +90,16 @@ pub struct TransferReport {
 }
 
 impl TransferReport {
+    /// The reference as a frame reports it, in pixels at `stride`.
+    pub fn reference_used(&self, stride: u32) -> Option<mrdome_protocol::ReferenceUsed> {
+        let s = u64::from(stride.max(1));
+        self.reference_kind
+            .map(|kind| mrdome_protocol::ReferenceUsed {
+                kind,
+                pixels: self.region_samples * s * s,
+            })
+    }
+
     /// The transfer the composite applied, in the reference's terms (`None` when it did not
     /// apply), to hold the statistics fixed in comparisons.
     pub fn transfer(&self) -> Option<Transfer> {

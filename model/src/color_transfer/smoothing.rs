@@ -47,6 +47,13 @@ pub fn weight(dt: f64, half_life_s: f64) -> f64 {
     1.0 - (-dt.max(0.0) / half_life_s).exp2()
 }
 
+/// How long after a step change of the light the smoothed reference has covered `fraction` of
+/// it: `h log2(1 / (1 - fraction))`, 3.32 half-lives for 90 %. A change spread over a ramp is
+/// followed that long after the ramp ends.
+pub fn settle_time_s(half_life_s: f64, fraction: f64) -> f64 {
+    half_life_s * (1.0 / (1.0 - fraction)).log2()
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Smoothed {
     mean: [f32; 3],

@@ -2,6 +2,9 @@
 //! (gradients, stripes, noise) and, for tests, a render of one shaded object, both from a
 //! seeded [`SplitMix64`] so that every machine sees the same pixels.
 
+use mrdome_protocol::{Intrinsics, Pose};
+
+use super::SurfaceQuad;
 use crate::rng::SplitMix64;
 
 /// A camera-like sRGB RGBA8 frame: gradients, stripes and noise.
@@ -46,4 +49,100 @@ pub fn synthetic_render(w: u32, h: u32, peak: f32, seed: u64) -> Vec<[f32; 4]> {
             ]
         })
         .collect()
+}
+
+/// A keyed room for the reference region's tests and benchmark: a dome lined with cloth of
+/// `key` colour, one real table top (`table`, a phantom of the scene) seen from `pose`, and
+/// maybe a person in dark clothes in front. Frames are the chroma key's output: sRGB RGBA8 with
+/// the matte in byte 3 (255 real, 0 cloth), exact by construction.
+#[derive(Debug, Clone, Copy)]
+pub struct KeyedRoom {
+    pub width: u32,
+    pub height: u32,
+    pub pose: Pose,
+    pub table: SurfaceQuad,
+    pub key: [u8; 3],
+}
+
+/// A person standing in a [`KeyedRoom`]'s frame: a silhouette centred at `x` (a fraction of the
+/// width), grey shirt over black trousers, reaching from `top` to the bottom of the frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Person {
+    pub x: f64,
+    pub top: f64,
+    pub half_width: f64,
+}
+
+impl KeyedRoom {
+    /// The bunny-table scene's table from its viewpoint, at `width` x `height`.
+    pub fn table_scene(width: u32, height: u32) -> Self {
+        let intrinsics = Intrinsics::from_vertical_fov(width, height, 55.0);
+        let pose = Pose::look_at([0.0, 1.75, 2.0], [0.0, 0.95, 0.0], intrinsics)
+            .expect("the viewpoint looks at its target");
+        Self {
+            width,
+            height,
+            pose,
+            table: SurfaceQuad::new([0.0, 0.75, 0.0], [1.6, 1.0]),
+            key: [61, 209, 61],
+        }
+    }
+
+    /// The frame with the table lit by `light` (linear, per channel; its wood albedo times
+    /// this), and `person` in front; with the person's silhouette, per pixel.
+    pub fn frame(
+        &self,
+        light: [f64; 3],
+        person: Option<Person>,
+        seed: u64,
+    ) -> (Vec<u8>, Vec<bool>) {
+        let mut rng = SplitMix64::new(seed);
+        let (w, h) = (self.width, self.height);
+        let origin = self.pose.position.map(f64::from);
+        let mut rgba = Vec::with_capacity(w as usize * h as usize * 4);
+        let mut people = Vec::with_capacity(w as usize * h as usize);
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (
+                    (f64::from(x) + 0.5) / f64::from(w),
+                    (f64::from(y) + 0.5) / f64::from(h),
+                );
+                let grain = 0.9 + 0.2 * f64::from(rng.next_f32());
+                let on = person.is_some_and(|p| (u - p.x).abs() <= p.half_width && v >= p.top);
+                let linear = if on {
+                    let p = person.unwrap_or(Person {
+                        x: 0.0,
+                        top: 0.0,
+                        half_width: 0.0,
+                    });
+                    // Shirt above the middle of the figure, trousers below.
+                    let shirt = v < p.top + 0.45 * (1.0 - p.top);
+                    Some(if shirt {
+                        [0.22, 0.22, 0.24]
+                    } else {
+                        [0.015, 0.015, 0.02]
+                    })
+                } else {
+                    self.pose
+                        .pixel_ray([f64::from(x) + 0.5, f64::from(y) + 0.5])
+                        .filter(|dir| self.table.hit(origin, *dir))
+                        .map(|_| [0.55, 0.42, 0.3].map(|a| a * grain))
+                        .map(|albedo| std::array::from_fn(|c| albedo[c] * light[c]))
+                };
+                people.push(on);
+                match linear {
+                    Some(rgb) => {
+                        let rgb: [f64; 3] = rgb;
+                        rgba.extend(rgb.map(|c| crate::color::encode_srgb8(c.clamp(0.0, 1.0))));
+                        rgba.push(255);
+                    }
+                    None => {
+                        rgba.extend(self.key);
+                        rgba.push(0);
+                    }
+                }
+            }
+        }
+        (rgba, people)
+    }
 }

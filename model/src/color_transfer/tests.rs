@@ -145,6 +145,7 @@ fn composites_without_a_transfer_are_the_plain_composite() {
         video_srgb: &video,
         render_linear: &render,
         keyed: None,
+        region: RegionInputs::NONE,
     };
     let plain: Vec<u8> = video
         .chunks_exact(4)

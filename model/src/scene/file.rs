@@ -4,7 +4,9 @@
 use std::path::{Path, PathBuf};
 
 use glam::DVec3;
-use mrdome_protocol::{ColorTransferMode, ColorTransferSettings, Intrinsics, Pose};
+use mrdome_protocol::{
+    ColorTransferMode, ColorTransferSettings, Intrinsics, Pose, ReferenceSettings,
+};
 use serde::Deserialize;
 
 use super::{
@@ -168,6 +170,8 @@ struct ColorTransferFile {
     smoothing_half_life_s: Option<f32>,
     #[serde(default)]
     mode: Option<ColorTransferMode>,
+    #[serde(default)]
+    reference: Option<ReferenceSettings>,
 }
 
 #[derive(Deserialize)]
@@ -439,6 +443,7 @@ impl Checker<'_> {
                 .smoothing_half_life_s
                 .unwrap_or(defaults.smoothing_half_life_s),
             mode: f.mode.unwrap_or(defaults.mode),
+            reference: f.reference.unwrap_or(defaults.reference),
         };
         // The protocol's checks, so a scene and a user's message agree on what is valid.
         match settings.validate() {

@@ -23,7 +23,9 @@ use serde::Serialize;
 
 use crate::plot::{Panel, Point, Series};
 use mrdome_model::color_transfer::synthetic::synthetic_video;
-use mrdome_model::color_transfer::{ChannelStats, Composited, Frame, composite, relative_error};
+use mrdome_model::color_transfer::{
+    ChannelStats, Composited, Frame, RegionInputs, composite, relative_error,
+};
 use mrdome_model::scene::Scene;
 use mrdome_render::{Gpu, Renderer, TransferRequest};
 
@@ -186,6 +188,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
             video_srgb: &video,
             render_linear: &wide,
             keyed: None,
+            region: RegionInputs::NONE,
         };
         let started = Instant::now();
         let exact: Composited = composite(&frame, &ColorTransferSettings::default(), None);

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use mrdome_model::codec;
 use mrdome_model::color::decode_srgb8;
-use mrdome_model::color_transfer::{ChannelStats, Frame, composite};
+use mrdome_model::color_transfer::{ChannelStats, Frame, RegionInputs, composite};
 use mrdome_model::scene::Scene;
 use mrdome_render::{Gpu, Renderer, TransferRequest, as_stored};
 
@@ -64,6 +64,12 @@ impl ColorTransferArgs {
                 ColorTransferMode::VideoToRender
             } else {
                 ColorTransferMode::RenderToVideo
+            },
+            // A photograph has no phantoms or people: every pixel is the room, however few.
+            reference: mrdome_protocol::ReferenceSettings {
+                region: mrdome_protocol::ReferenceRegion::Room,
+                min_pixels: 1,
+                ..Default::default()
             },
         };
         if let Err(e) = settings.validate() {
@@ -140,6 +146,7 @@ pub fn transfer(args: &ColorTransferArgs) -> anyhow::Result<ToolReport> {
             video_srgb: &video,
             render_linear: &wide,
             keyed: None,
+            region: RegionInputs::NONE,
         };
         let started = Instant::now();
         let result = composite(&frame, &settings, None);

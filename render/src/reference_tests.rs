@@ -1,0 +1,343 @@
+//! The colour transfer's reference region on the GPU against the f64 reference
+//! (`mrdome_model::color_transfer::choose_reference`): keyed frames of a real table (a phantom)
+//! and the hard cases give the same statistics, the same reference and the same frame; and the
+//! real green-screen frame leaves the bunny on its table as it is on bare cloth.
+
+use std::path::{Path, PathBuf};
+
+use mrdome_protocol::{
+    ColorTransferSettings, KeyColor, ReferenceFallback, ReferenceKind, ReferenceRegion,
+    ReferenceSettings,
+};
+
+use super::color_tests::{STATS_TOLERANCE, assert_within_one_level, widen};
+use super::key_pass::KeyPass;
+use super::{Renderer, TransferReport, TransferRequest};
+use mrdome_model::chroma_key::{KeyParams, Keyer};
+use mrdome_model::codec::JpegCodec;
+use mrdome_model::color::decode_srgb8;
+use mrdome_model::color_transfer::synthetic::KeyedRoom;
+use mrdome_model::color_transfer::{self, Composited, Frame, RegionInputs, SurfaceQuad};
+use mrdome_model::scene::Scene;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The bunny on the real table, in a warm light and a blue sky's ambient (so that its colour
+/// varies, as a real render's does), in a dome that keys.
+fn table_scene() -> Scene {
+    let json = r#"{
+        "name": "bunny on the table",
+        "light": {"kind": "directional", "direction": [-0.4, -1.0, -0.3], "color": [1.0, 0.8, 0.55],
+                  "intensity": 2.5},
+        "ambient": [0.04, 0.07, 0.14],
+        "meshes": [{"id": "bunny", "name": "Stanford bunny", "obj": "bunny_small.obj",
+                    "albedo": [0.78, 0.74, 0.68], "translation": [0.07965, 0.58506, -0.1409],
+                    "rotation": [0.0, 0.34202, 0.0, 0.93969], "scale": 5.0}],
+        "phantoms": [{"id": "table", "quad": {"center": [0.0, 0.75, 0.0], "size": [1.6, 1.0]}}]
+    }"#;
+    Scene::from_json_str(json, &repo().join("scenes")).expect("table scene")
+}
+
+/// A keyed frame through the renderer and the same frame in f64 from the key pass's output:
+/// both, and the GPU's report.
+fn frame_both(
+    renderer: &mut Renderer,
+    scene: &Scene,
+    room: &KeyedRoom,
+    camera: &[u8],
+    settings: &ColorTransferSettings,
+) -> (Vec<u8>, TransferReport, Composited, Vec<u8>) {
+    let gpu = crate::test_gpu::gpu();
+    let (w, h) = (room.width, room.height);
+    let keyer = Keyer::new(KeyColor(room.key), KeyParams::default()).expect("keyer");
+    let mut targets = renderer.targets(w, h).expect("targets");
+    let mut out = Vec::new();
+    let report = renderer
+        .render_frame(
+            &mut targets,
+            Some(camera),
+            &room.pose,
+            Some(&keyer),
+            &TransferRequest::from_settings(settings),
+            &mut out,
+        )
+        .expect("frame");
+    let pass = KeyPass::new(gpu).expect("key pass");
+    let mut alone = pass.standalone(w, h, &keyer).expect("key targets");
+    let mut keyed = Vec::new();
+    pass.key_frame(&mut alone, &keyer, camera, &mut keyed)
+        .expect("key");
+    let render = widen(&renderer.read_render(&targets).expect("render readback"));
+    let quads: Vec<SurfaceQuad> = scene
+        .phantoms
+        .iter()
+        .map(|p| SurfaceQuad::new(p.center, p.size))
+        .collect();
+    let frame = Frame {
+        width: w,
+        height: h,
+        video_srgb: &keyed,
+        render_linear: &render,
+        keyed: Some(scene.backdrop_srgb),
+        region: RegionInputs {
+            pose: Some(&room.pose),
+            surfaces: &quads,
+            people: None,
+        },
+    };
+    let reference = color_transfer::composite(&frame, settings, None);
+    (
+        out,
+        report.transfer.expect("statistics ran"),
+        reference,
+        keyed,
+    )
+}
+
+fn assert_agree(name: &str, gpu: &TransferReport, reference: &Composited) {
+    for (what, g, r) in [
+        ("video", &gpu.video, &reference.video),
+        ("render", &gpu.render, &reference.render),
+        ("surfaces", &gpu.surfaces, &reference.surfaces),
+    ] {
+        assert_eq!(g.count, r.count, "{name}: {what} samples");
+        let err = color_transfer::relative_error(g, r);
+        assert!(
+            err <= STATS_TOLERANCE,
+            "{name}: {what} statistics off by {err:e}: {g:?} {r:?}"
+        );
+    }
+    assert_eq!(
+        gpu.surface_area, reference.surface_area,
+        "{name}: phantom area"
+    );
+    let used = reference.reference.expect("a reference");
+    assert_eq!(
+        gpu.reference_kind,
+        Some(used.kind),
+        "{name}: reference kind"
+    );
+    assert_eq!(
+        gpu.reference_used(1).map(|r| r.pixels),
+        Some(used.pixels),
+        "{name}"
+    );
+    assert_eq!(gpu.applied, reference.transfer.is_some(), "{name}: applied");
+    let finite = |s: &[f64]| s.iter().all(|x| x.is_finite());
+    assert!(
+        finite(&gpu.target_mean) && finite(&gpu.scale),
+        "{name}: {gpu:?}"
+    );
+}
+
+/// Opaque camera pixels: the key decides what is real.
+fn opaque(rgba: &[u8]) -> Vec<u8> {
+    rgba.chunks_exact(4)
+        .flat_map(|p| [p[0], p[1], p[2], 255])
+        .collect()
+}
+
+#[test]
+fn the_reference_region_and_its_hard_cases_match_the_f64_reference() {
+    crate::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let scene = table_scene();
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
+    let room = KeyedRoom::table_scene(320, 180);
+    let (table, _) = room.frame([0.9, 0.85, 0.8], None, 5);
+    let table = opaque(&table);
+    let cloth: Vec<u8> = table
+        .chunks_exact(4)
+        .flat_map(|_| [room.key[0], room.key[1], room.key[2], 255])
+        .collect();
+    let one_pixel = {
+        let mut v = cloth.clone();
+        let i = table
+            .chunks_exact(4)
+            .position(|p| p[..3] != room.key)
+            .expect("a table pixel");
+        v[i * 4..i * 4 + 4].copy_from_slice(&table[i * 4..i * 4 + 4]);
+        v
+    };
+    // Black and white keep the matte: both are far from the key colour.
+    let black: Vec<u8> = table
+        .chunks_exact(4)
+        .flat_map(|p| {
+            if p[..3] == room.key {
+                [p[0], p[1], p[2], 255]
+            } else {
+                [0, 0, 0, 255]
+            }
+        })
+        .collect();
+    let white: Vec<u8> = table
+        .chunks_exact(4)
+        .flat_map(|p| {
+            if p[..3] == room.key {
+                [p[0], p[1], p[2], 255]
+            } else {
+                [255, 255, 255, 255]
+            }
+        })
+        .collect();
+    let single = ReferenceSettings {
+        min_pixels: 1,
+        min_real_fraction: 0.0,
+        ..Default::default()
+    };
+    let grey = ReferenceSettings {
+        fallback: ReferenceFallback::Color([0.5, 0.5, 0.5]),
+        ..Default::default()
+    };
+    let room_region = ReferenceSettings {
+        region: ReferenceRegion::Room,
+        ..Default::default()
+    };
+    let cases: [(&str, &[u8], ReferenceSettings, ReferenceKind); 8] = [
+        (
+            "the table",
+            &table,
+            ReferenceSettings::default(),
+            ReferenceKind::Surfaces,
+        ),
+        ("every real pixel", &table, room_region, ReferenceKind::Room),
+        (
+            "no real pixels",
+            &cloth,
+            ReferenceSettings::default(),
+            ReferenceKind::Fallback,
+        ),
+        (
+            "no real pixels, grey",
+            &cloth,
+            grey,
+            ReferenceKind::Fallback,
+        ),
+        ("one pixel", &one_pixel, single, ReferenceKind::Surfaces),
+        (
+            "one pixel, too few",
+            &one_pixel,
+            ReferenceSettings::default(),
+            ReferenceKind::Fallback,
+        ),
+        (
+            "black video",
+            &black,
+            ReferenceSettings::default(),
+            ReferenceKind::Surfaces,
+        ),
+        (
+            "saturated video",
+            &white,
+            ReferenceSettings::default(),
+            ReferenceKind::Surfaces,
+        ),
+    ];
+    for (name, camera, reference, kind) in cases {
+        let settings = ColorTransferSettings {
+            reference,
+            ..Default::default()
+        };
+        let (out, report, f64_frame, keyed) =
+            frame_both(&mut renderer, &scene, &room, camera, &settings);
+        assert_eq!(report.reference_kind, Some(kind), "{name}");
+        assert_agree(name, &report, &f64_frame);
+        assert_within_one_level(&out, &f64_frame.rgba, &keyed);
+    }
+}
+
+/// The real green-screen frame (a person in dark trousers and a grey shirt) sent to the
+/// default scene: the bunny on the table keeps within 10 % of its luminance over bare cloth.
+#[test]
+fn the_green_screen_frame_leaves_the_bunny_as_it_is_on_bare_cloth() {
+    crate::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let scene = Scene::load(&repo().join("scenes/bunny-table.json")).expect("default scene");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
+    let jpeg = std::fs::read(repo().join("../shared/data/greenscreen/greenscreen.jpg"))
+        .expect("the green-screen frame");
+    let (w, h) = (640, 360);
+    let mut person = Vec::new();
+    JpegCodec::new()
+        .expect("codec")
+        .decode_rgba(&jpeg, w, h, &mut person)
+        .expect("decodes");
+    let key = KeyColor::new(0x3d, 0xd1, 0x3d);
+    let cloth: Vec<u8> = (0..w * h)
+        .flat_map(|_| [key.0[0], key.0[1], key.0[2], 255])
+        .collect();
+    let keyer = Keyer::new(key, KeyParams::default()).expect("keyer");
+    let pose = scene.default_pose(w, h);
+    let mut run = |camera: &[u8], settings: &ColorTransferSettings| {
+        let mut targets = renderer.targets(w, h).expect("targets");
+        let mut out = Vec::new();
+        let report = renderer
+            .render_frame(
+                &mut targets,
+                Some(camera),
+                &pose,
+                Some(&keyer),
+                &TransferRequest::from_settings(settings),
+                &mut out,
+            )
+            .expect("frame");
+        let render = renderer.read_render(&targets).expect("render");
+        (out, report.transfer.expect("statistics ran"), render)
+    };
+    let settings = scene.color_transfer;
+    let (bare, bare_report, render) = run(&cloth, &settings);
+    let (with_person, report, _) = run(&person, &settings);
+    // Where the person stands in front of the bunny the frame shows them, not the bunny.
+    let pass = KeyPass::new(gpu).expect("key pass");
+    let mut alone = pass.standalone(w, h, &keyer).expect("key targets");
+    let mut keyed = Vec::new();
+    pass.key_frame(&mut alone, &keyer, &person, &mut keyed)
+        .expect("key");
+    let bunny = |out: &[u8]| {
+        let (mut sum, mut n) = (0.0, 0u32);
+        for (i, px) in out.chunks_exact(4).enumerate() {
+            if render[i][3] >= 0.5 && keyed[i * 4 + 3] == 0 {
+                let [r, g, b] = [0, 1, 2].map(|c| decode_srgb8(px[c]));
+                sum += 0.2126 * r + 0.7152 * g + 0.0722 * b;
+                n += 1;
+            }
+        }
+        assert!(n > 2000, "{n} bunny pixels in view");
+        sum / f64::from(n)
+    };
+    let (on_cloth, in_front) = (bunny(&bare), bunny(&with_person));
+    let change = in_front / on_cloth - 1.0;
+    eprintln!(
+        "bunny luminance {on_cloth:.4} on bare cloth, {in_front:.4} with the person ({:+.2} %); reference {:?} of {} pixels",
+        change * 100.0,
+        report.reference_kind,
+        report
+            .reference_used(settings.stride)
+            .map_or(0, |r| r.pixels)
+    );
+    assert!(
+        change.abs() <= 0.10,
+        "the bunny changed {:.1} %",
+        change * 100.0
+    );
+    assert_eq!(bare_report.reference_kind, Some(ReferenceKind::Fallback));
+    // Matched to every real pixel (the person's clothes), it would not.
+    let every = ColorTransferSettings {
+        reference: ReferenceSettings {
+            region: ReferenceRegion::Room,
+            ..settings.reference
+        },
+        ..settings
+    };
+    let (clothes, clothes_report, _) = run(&person, &every);
+    assert_eq!(clothes_report.reference_kind, Some(ReferenceKind::Room));
+    let dark = bunny(&clothes) / on_cloth - 1.0;
+    eprintln!("matched to every real pixel: {:+.1} %", dark * 100.0);
+    assert!(
+        dark.abs() > 0.10,
+        "every real pixel moved the bunny only {:.1} %",
+        dark * 100.0
+    );
+}
