@@ -41,8 +41,13 @@
 //!   "viewpoint": {"position": [0, 1.3, 2.6], "target": [0, 0.35, 0], "fov_y_degrees": 60,
 //!                 "width": 1280, "height": 720}          (from [0, 1.6, 3] at [0, 1, 0], 60, 1280x720)
 //!   "color_transfer": {"enabled": true, "variance_blend": 0.4, "mean_blend": 1.0,
-//!                      "stride": 1, "smoothing_half_life_s": 0.0,
-//!                      "mode": "render_to_video" or "video_to_render"}   (each field as shown)
+//!                      "stride": 1, "smoothing_half_life_s": 1.0,
+//!                      "mode": "render_to_video" or "video_to_render",
+//!                      "reference": {"region": "auto" or "room", "min_pixels": 1024,
+//!                                    "min_real_fraction": 0.5,
+//!                                    "fallback": "render" or {"color": [r, g, b]}}}
+//!                                           (each field as shown; the reference region:
+//!                                           `crate::color_transfer::choose_reference`)
 //!   "floor_y": 0.0,                         height of the real floor people stand on  (0)
 //!   "environment": {"probe": "grace.hdr" or "coefficients": [[r, g, b], ...] (DESIGN's order),
 //!                   "order": 2, "window": "none" or "auto" or W, "intensity": 1.0,

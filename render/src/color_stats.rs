@@ -178,6 +178,16 @@ impl Plan {
         self
     }
 
+    /// Phantoms stage 1 looks for.
+    pub(super) fn surface_count(&self) -> u32 {
+        self.params.surface_count
+    }
+
+    /// Whether stage 1 looks for people or phantoms (and so runs the region's pipeline).
+    pub(super) fn has_region(&self) -> bool {
+        self.params.people != 0 || self.params.surface_count != 0
+    }
+
     /// The same plan reading a camera buffer of `pitch` pixels per row.
     pub(super) fn with_pitch(mut self, pitch: u32) -> Self {
         self.params.pitch = pitch;
@@ -245,6 +255,9 @@ pub(super) struct ColorStatsPass {
     /// Phantoms in `surfaces`.
     pub(super) surface_count: u32,
     pub(super) stats: wgpu::ComputePipeline,
+    /// Stage 1 reading a camera buffer with the reference region's code compiled in (`REGION`),
+    /// for views with people or phantoms to look for.
+    pub(super) stats_region: wgpu::ComputePipeline,
     pub(super) stats_layout: wgpu::BindGroupLayout,
     pub(super) stats_texture: wgpu::ComputePipeline,
     pub(super) stats_texture_layout: wgpu::BindGroupLayout,
@@ -362,6 +375,13 @@ impl ColorStatsPass {
                 mrdome_shaders::COLOR_STATS,
                 &stats_layout,
                 &constants,
+            ),
+            stats_region: pipeline(
+                device,
+                "color_stats.wgsl, reference region",
+                mrdome_shaders::COLOR_STATS,
+                &stats_layout,
+                &[constants.clone(), vec![("REGION".to_owned(), 1.0)]].concat(),
             ),
             stats_layout,
             stats_texture: pipeline(

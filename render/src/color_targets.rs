@@ -208,10 +208,11 @@ impl ColorStatsTargets {
                     end_of_pass_write_index: Some(1),
                 }),
         });
-        cpass.set_pipeline(if self.textured {
-            &pass.stats_texture
-        } else {
-            &pass.stats
+        // The stand-alone statistics (a texture) look for neither people nor phantoms.
+        cpass.set_pipeline(match (self.textured, plan.has_region()) {
+            (true, _) => &pass.stats_texture,
+            (false, true) => &pass.stats_region,
+            (false, false) => &pass.stats,
         });
         cpass.set_bind_group(0, &self.stats, &[]);
         cpass.dispatch_workgroups(plan.groups[0], plan.groups[1], 1);

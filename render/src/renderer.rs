@@ -551,7 +551,20 @@ impl Renderer {
                 && targets.shadow.is_some()
                 && targets.phantom_light.is_some(),
         };
-        plan::view(&inputs, &caps)
+        let mut plan = plan::view(&inputs, &caps);
+        // The reference region: people where this view draws them, the scene's phantoms where
+        // the region looks for them.
+        let surface_count = match transfer.reference.region {
+            ReferenceRegion::Auto => self.color.surface_count,
+            ReferenceRegion::Room => 0,
+        };
+        let people = plan.people == plan::People::CaptureAndDraw;
+        if let plan::Transfer::RenderToVideo(grid) | plan::Transfer::VideoToRender(grid) =
+            &mut plan.transfer
+        {
+            *grid = grid.with_region(people, surface_count, frame.pose);
+        }
+        plan
     }
 
     /// A view's steps before the shadow maps: its uniforms and camera frame copied in, its key
@@ -716,19 +729,12 @@ impl Renderer {
             bytemuck::bytes_of(&params),
         );
         if let Some(grid) = plan.transfer.statistics() {
-            // The reference region: people where this view draws them, the scene's phantoms
-            // where the region looks for them.
-            let surface_count = match frame.transfer.reference.region {
-                ReferenceRegion::Auto => self.color.surface_count,
-                ReferenceRegion::Room => 0,
-            };
-            let people = plan.people == plan::People::CaptureAndDraw;
-            let grid = grid.with_region(people, surface_count, pose);
+            let surface_count = grid.surface_count();
             let reduce =
                 super::transfer::reduce_params(frame.transfer, grid.partial_count, surface_count);
             targets
                 .color
-                .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], &grid, &reduce);
+                .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], grid, &reduce);
         }
         targets.upload.write(0, &block)?;
         if let Some(camera) = camera_rgba {

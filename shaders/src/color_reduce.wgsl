@@ -113,12 +113,17 @@ fn cs_main(@builtin(local_invocation_index) lane: u32) {
     var rendered = Acc(0u, vec3<f32>(0.0), vec3<f32>(0.0));
     var on_surfaces = Acc(0u, vec3<f32>(0.0), vec3<f32>(0.0));
     var area = 0u;
+    // Storage is read lane by lane on a CPU rasteriser: the surfaces' moments only where the
+    // statistics looked for phantoms.
+    let with_surfaces = params.surfaces != 0u;
     for (var i = lane; i < params.partial_count; i += LANES) {
-        let p = partials[i];
-        video = merge(video, from_moments(p.video));
-        rendered = merge(rendered, from_moments(p.render));
-        on_surfaces = merge(on_surfaces, from_moments(p.surfaces));
-        area += u32(p.surfaces.area);
+        video = merge(video, from_moments(partials[i].video));
+        rendered = merge(rendered, from_moments(partials[i].render));
+    }
+    for (var i = lane; i < select(0u, params.partial_count, with_surfaces); i += LANES) {
+        let surfaces = partials[i].surfaces;
+        on_surfaces = merge(on_surfaces, from_moments(surfaces));
+        area += u32(surfaces.area);
     }
     video_acc[lane] = video;
     render_acc[lane] = rendered;

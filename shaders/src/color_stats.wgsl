@@ -67,6 +67,10 @@ struct Params {
 // srgb_to_linear[i / 4][i % 4] is the exact decode of code i, as in `composite.wgsl`.
 @group(0) @binding(3) var<uniform> srgb_to_linear: array<vec4<f32>, 64>;
 @group(0) @binding(4) var<storage, read_write> partials: array<Partial>;
+// Whether this pipeline looks for people and phantoms at all: a pipeline constant, so that the
+// statistics of a view with neither compile the region's code out and cost what they did.
+override REGION: bool = false;
+
 // Phantom i: surfaces[2i] = its centre, surfaces[2i + 1].xy = half its extent along x and z.
 @group(0) @binding(5) var<uniform> surfaces: array<vec4<f32>, 32>;
 @group(0) @binding(6) var real_depth: texture_depth_2d;
@@ -121,9 +125,9 @@ fn place(region: Region, x: u32, y: u32) -> Place {
     for (var once = 0u; once < region.people; once++) {
         person = textureLoad(real_depth, vec2<i32>(i32(x), i32(y)), 0) > 0.0;
     }
-    let dir = region.base + (f32(x) + 0.5) * region.dx + (f32(y) + 0.5) * region.dy;
     var hit = false;
     for (var i = 0u; i < region.surface_count; i++) {
+        let dir = region.base + (f32(x) + 0.5) * region.dx + (f32(y) + 0.5) * region.dy;
         let centre = surfaces[2u * i].xyz;
         let half = surfaces[2u * i + 1u].xy;
         // Parallel rays give an infinite or NaN t, and every comparison below false.
@@ -159,6 +163,11 @@ fn cs_main(
     var on_surfaces = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
     let region = Region(params.people, params.surface_count, params.ray_origin.xyz,
         params.ray_base.xyz, params.ray_x.xyz, params.ray_y.xyz);
+    // Loops of no iterations where the view has no people or no phantoms: a CPU rasteriser
+    // skips them, where it would run an `if` under a mask, so today's statistics cost what
+    // they did.
+    let by_place = select(0u, 1u, REGION && (region.people != 0u || region.surface_count != 0u));
+    let by_surface = select(0u, 1u, REGION && region.surface_count != 0u);
     let column = gid.x;
     let first = group.y * params.rows_per_invocation;
     let last = min(first + params.rows_per_invocation, params.sample_rows);
@@ -178,13 +187,18 @@ fn cs_main(
         let texel = camera_quad(column, y, pitch);
         for (var k = 0u; k < 4u; k++) {
             let packed = texel[k];
-            let at = place(region, min(x0 + k, width - 1u), y);
+            var at = Place(false, false);
+            for (var once = 0u; once < by_place; once++) {
+                at = place(region, min(x0 + k, width - 1u), y);
+            }
             let inside = x0 + k < width && !at.person;
             let lab = rgb_to_lab(decode(packed));
             let real = inside && is_real_pixel(packed, keyed);
             welford(&video, lab, real);
-            welford(&on_surfaces, lab, real && at.surface);
-            on_surfaces.area += select(0.0, 1.0, inside && at.surface);
+            for (var once = 0u; once < by_surface; once++) {
+                welford(&on_surfaces, lab, real && at.surface);
+                on_surfaces.area += select(0.0, 1.0, inside && at.surface);
+            }
         }
     }
     let touches = x0 < render_max.x && x0 + 4u > render_min.x;
@@ -203,12 +217,17 @@ fn cs_main(
     for (var i = 0u; i < select(rows, 0u, wide); i++) {
         let y = (first + i) * stride;
         let packed = camera_word(x, y, pitch);
-        let at = place(region, x, y);
+        var at = Place(false, false);
+        for (var once = 0u; once < by_place; once++) {
+            at = place(region, x, y);
+        }
         let lab = rgb_to_lab(decode(packed));
         let real = !at.person && is_real_pixel(packed, keyed);
         welford(&video, lab, real);
-        welford(&on_surfaces, lab, real && at.surface);
-        on_surfaces.area += select(0.0, 1.0, at.surface);
+        for (var once = 0u; once < by_surface; once++) {
+            welford(&on_surfaces, lab, real && at.surface);
+            on_surfaces.area += select(0.0, 1.0, at.surface);
+        }
     }
     let in_columns = x >= render_min.x && x < render_max.x;
     for (var i = 0u; i < select(0u, render_rows, !wide && in_columns); i++) {

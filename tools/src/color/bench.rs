@@ -13,6 +13,12 @@
 //! measured against the f64 reference at stride 1 on the same render (read back from the GPU),
 //! the exact answer: PSNR and largest 8-bit difference of the composite, and the relative
 //! error of the statistics.
+//!
+//! The reference region's cost is measured beside it in the same run (`--region-scene`, the
+//! default scene with its table phantom): keyed frames of the table from the scene's viewpoint
+//! (`KeyedRoom`), through the key, with the transfer off, with every real pixel as the
+//! reference (the statistics without phantoms) and with the phantoms' region, alternating on
+//! the same targets.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -51,6 +57,9 @@ pub struct ColorBenchArgs {
     /// Measure only this frame size, WIDTHxHEIGHT (repeatable; default 640x480 and 1280x720).
     #[arg(long = "size", value_name = "WxH", value_parser = mrdome_model::scene::parse_frame_size)]
     pub sizes: Vec<(u32, u32)>,
+    /// Scene with phantoms for the reference region's cost.
+    #[arg(long, value_name = "FILE", default_value = "scenes/bunny-table.json")]
+    pub region_scene: PathBuf,
     /// Measure only this statistics stride (repeatable; default 1, 2, 4, 8 and 16).
     #[arg(long = "stride", value_name = "S",
         value_parser = clap::value_parser!(u32).range(1..=MAX_STRIDE))]
@@ -110,6 +119,27 @@ pub struct ColorBenchReport {
     /// reference's time per frame in ms (for scale).
     pub sizes: Vec<SizeInfo>,
     pub rows: Vec<ColorBenchRow>,
+    pub region_scene: String,
+    pub region_rows: Vec<RegionRow>,
+}
+
+/// The reference region's cost at one size and stride, on keyed frames of a real table.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RegionRow {
+    pub width: u32,
+    pub height: u32,
+    pub stride: u32,
+    /// Median frame time with the transfer off, ms.
+    pub off_ms: f64,
+    /// With every real pixel as the reference: the statistics without phantoms, ms.
+    pub room_ms: f64,
+    /// With the phantoms' real pixels as the reference, ms.
+    pub surfaces_ms: f64,
+    /// `surfaces_ms - room_ms`: what looking for the phantoms adds.
+    pub region_ms: f64,
+    /// The reference the phantoms' frames used, and its pixels.
+    pub kind: String,
+    pub pixels: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -256,6 +286,8 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
             eprint!("\rbench color: {w}x{h} stride {stride}   ");
         }
     }
+    let region_scene = Scene::load(&args.region_scene)?;
+    let region_rows = measure_region(&gpu, &region_scene, args, frames)?;
     eprintln!();
     Ok(ColorBenchReport {
         adapter: gpu.adapter_info().name.clone(),
@@ -263,7 +295,96 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
         scene: scene.name.clone(),
         sizes,
         rows,
+        region_scene: region_scene.name.clone(),
+        region_rows,
     })
+}
+
+/// The reference region's rows: keyed frames of the table, transfer off, every real pixel,
+/// and the phantoms' region, alternating.
+fn measure_region(
+    gpu: &Gpu,
+    scene: &Scene,
+    args: &ColorBenchArgs,
+    frames: usize,
+) -> anyhow::Result<Vec<RegionRow>> {
+    use mrdome_model::chroma_key::{KeyParams, Keyer};
+    use mrdome_model::color_transfer::synthetic::KeyedRoom;
+    use mrdome_protocol::{KeyColor, ReferenceRegion, ReferenceSettings};
+
+    anyhow::ensure!(
+        !scene.phantoms.is_empty(),
+        "{}: the region scene needs phantoms",
+        args.region_scene.display()
+    );
+    let mut renderer = Renderer::new(gpu, scene)?;
+    let mut rows = Vec::new();
+    for (w, h) in args.sizes() {
+        let room = KeyedRoom::table_scene(w, h);
+        let (camera, _) = room.frame([0.9, 0.85, 0.8], None, 7);
+        let camera: Vec<u8> = camera
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2], 255])
+            .collect();
+        let keyer = Keyer::new(KeyColor(room.key), KeyParams::default())?;
+        let pose = scene.default_pose(w, h);
+        let mut targets = renderer.targets(w, h)?;
+        let mut out = Vec::new();
+        for stride in args.strides() {
+            let request = |region| {
+                TransferRequest::from_settings(&ColorTransferSettings {
+                    stride,
+                    reference: ReferenceSettings {
+                        region,
+                        ..scene.color_transfer.reference
+                    },
+                    ..Default::default()
+                })
+            };
+            let variants = [
+                TransferRequest::OFF,
+                request(ReferenceRegion::Room),
+                request(ReferenceRegion::Auto),
+            ];
+            let mut times: [Vec<Duration>; 3] = Default::default();
+            let mut used = None;
+            for i in 0..WARM_UP_FRAMES + frames {
+                for (v, request) in variants.iter().enumerate() {
+                    let r = renderer
+                        .render_frame(
+                            &mut targets,
+                            Some(&camera),
+                            &pose,
+                            Some(&keyer),
+                            request,
+                            &mut out,
+                        )
+                        .context("keyed frame of the table")?;
+                    if v == 2 {
+                        used = r.transfer.and_then(|t| t.reference_used(stride));
+                    }
+                    if i >= WARM_UP_FRAMES {
+                        times[v].push(r.timings.total());
+                    }
+                }
+            }
+            let used = used.context("the table's bunny is not in view: no statistics ran")?;
+            let [off_ms, room_ms, surfaces_ms] = times.map(|t| median_ms(&t));
+            rows.push(RegionRow {
+                width: w,
+                height: h,
+                stride,
+                off_ms,
+                room_ms,
+                surfaces_ms,
+                region_ms: surfaces_ms - room_ms,
+                kind: format!("{:?}", used.kind).to_lowercase(),
+                pixels: used.pixels,
+            });
+            eprint!("\rbench color: reference region {w}x{h} stride {stride}   ");
+        }
+    }
+    Ok(rows)
 }
 
 impl ColorBenchReport {
@@ -313,7 +434,31 @@ impl ColorBenchReport {
                 s.reference_ms
             ));
         }
-        text.push('\n');
+        text.push_str(&format!(
+            "\n\nreference region: scene {:?}, keyed frames of its table, alternating\n{:<10} {:>6} {:>8} {:>12} {:>12} {:>10} {:>9} {:>9}\n",
+            self.region_scene,
+            "size",
+            "stride",
+            "off ms",
+            "all real ms",
+            "phantoms ms",
+            "region ms",
+            "reference",
+            "pixels"
+        ));
+        for r in &self.region_rows {
+            text.push_str(&format!(
+                "{:<10} {:>6} {:>8.3} {:>12.3} {:>12.3} {:>10.3} {:>9} {:>9}\n",
+                format!("{}x{}", r.width, r.height),
+                r.stride,
+                r.off_ms,
+                r.room_ms,
+                r.surfaces_ms,
+                r.region_ms,
+                r.kind,
+                r.pixels
+            ));
+        }
         text
     }
 
@@ -434,10 +579,26 @@ mod tests {
                 reference_ms: 40.0,
             }],
             rows: vec![row(1, None), row(4, Some(61.5))],
+            region_scene: "table".into(),
+            region_rows: vec![RegionRow {
+                width: 640,
+                height: 480,
+                stride: 1,
+                off_ms: 3.0,
+                room_ms: 4.0,
+                surfaces_ms: 4.5,
+                region_ms: 0.5,
+                kind: "surfaces".into(),
+                pixels: 40_000,
+            }],
         };
         let table = report.table();
         assert!(table.contains("inf") && table.contains("61.5"), "{table}");
-        assert_eq!(table.matches("640x480").count(), 3, "{table}");
+        assert_eq!(table.matches("640x480").count(), 4, "{table}");
+        assert!(
+            table.contains("surfaces") && table.contains("40000"),
+            "{table}"
+        );
         // The statistics pass's GPU time where there is one, a dash where not.
         assert!(
             table.contains(" 0.500 ") && table.contains(" - "),
