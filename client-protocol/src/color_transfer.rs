@@ -158,7 +158,7 @@ impl ReferenceSettings {
 /// The colour-transfer settings in force for a user: the scene's, with the user's overrides.
 ///
 /// JSON: `{"enabled":true,"variance_blend":0.4,"mean_blend":1.0,"stride":1,
-/// "smoothing_half_life_s":1.0,"mode":"render_to_video","reference":{...}}`.
+/// "smoothing_half_life_s":1.0,"mode":"render_to_video","reference":{...},"per_object":false}`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ColorTransferSettings {
     /// Whether frames get the transfer at all.
@@ -176,6 +176,12 @@ pub struct ColorTransferSettings {
     /// Which pixels stand for the room's light; the scene's alone.
     #[serde(default)]
     pub reference: ReferenceSettings,
+    /// Each virtual object matched on its own (render to video): every object moves by the
+    /// light's shift (the reference's mean minus the whole render's), and each object's own
+    /// spread is matched to the reference's, so objects of different albedo keep their
+    /// contrast. Off: the whole render is one population.
+    #[serde(default)]
+    pub per_object: bool,
 }
 
 /// Default smoothing half-life: the reference follows the room's light over seconds, not
@@ -192,6 +198,7 @@ impl Default for ColorTransferSettings {
             smoothing_half_life_s: DEFAULT_SMOOTHING_HALF_LIFE_S,
             mode: ColorTransferMode::RenderToVideo,
             reference: ReferenceSettings::default(),
+            per_object: false,
         }
     }
 }
@@ -221,6 +228,7 @@ impl ColorTransferSettings {
                 .unwrap_or(self.smoothing_half_life_s),
             mode: self.mode,
             reference: self.reference,
+            per_object: update.per_object.unwrap_or(self.per_object),
         }
     }
 }
@@ -240,6 +248,8 @@ pub struct ColorTransferUpdate {
     pub stride: Option<u32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub smoothing_half_life_s: Option<f32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub per_object: Option<bool>,
 }
 
 impl ColorTransferUpdate {
@@ -361,6 +371,7 @@ mod tests {
             mean_blend: Some(1.0),
             stride: Some(64),
             smoothing_half_life_s: Some(0.0),
+            per_object: Some(true),
         };
         assert!(edges.validate().is_ok());
     }

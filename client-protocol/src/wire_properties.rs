@@ -52,15 +52,17 @@ fn arb_color_update() -> impl Strategy<Value = ColorTransferUpdate> {
         prop::option::of(0.0f32..=1.0),
         prop::option::of(1u32..=MAX_STATS_STRIDE),
         prop::option::of(0.0f32..1e6),
+        prop::option::of(any::<bool>()),
     )
         .prop_map(
-            |(enabled, variance_blend, mean_blend, stride, smoothing_half_life_s)| {
+            |(enabled, variance_blend, mean_blend, stride, smoothing_half_life_s, per_object)| {
                 ColorTransferUpdate {
                     enabled,
                     variance_blend,
                     mean_blend,
                     stride,
                     smoothing_half_life_s,
+                    per_object,
                 }
             },
         )

@@ -45,7 +45,8 @@
 //!                      "mode": "render_to_video" or "video_to_render",
 //!                      "reference": {"region": "auto" or "room", "min_pixels": 1024,
 //!                                    "min_real_fraction": 0.5,
-//!                                    "fallback": "render" or {"color": [r, g, b]}}}
+//!                                    "fallback": "render" or {"color": [r, g, b]}},
+//!                      "per_object": false}     each mesh matched on its own (the first 8)
 //!                                           (each field as shown; the reference region:
 //!                                           `crate::color_transfer::choose_reference`)
 //!   "floor_y": 0.0,                         height of the real floor people stand on  (0)

@@ -255,6 +255,7 @@ fn saturated_colours_leave_the_gamut_clamped_not_wrapped() {
         render_linear: &wide,
         keyed: None,
         region: color_transfer::RegionInputs::NONE,
+        objects: None,
     };
     // The same map per pixel in f64: saturated colours sit where the inverse matrices cancel,
     // so the f32 statistics' last digits would move channels near 0 by more than a level.

@@ -20,7 +20,7 @@ use wgpu::util::DeviceExt;
 
 use super::camera_texture;
 use super::projection::PixelRect;
-use mrdome_model::color_transfer::{LMS_FLOOR, Mat3, Matrices, SurfaceQuad};
+use mrdome_model::color_transfer::{LMS_FLOOR, MAX_OBJECTS, Mat3, Matrices, SurfaceQuad};
 
 /// Invocations per stage-1 workgroup, along the grid's columns.
 const STATS_WORKGROUP: u32 = 64;
@@ -32,8 +32,11 @@ const MAX_ROWS_PER_INVOCATION: u32 = 256;
 /// per thread at a time), few enough that the partials stay few for the one-workgroup reduce.
 const TARGET_WORKGROUPS: u32 = 32;
 pub(super) const PARTIAL_BYTES: u64 = 96;
-/// Size of the `Transfer` block that `color_reduce.wgsl` writes.
-pub(super) const TRANSFER_BYTES: u64 = 18 * 16;
+/// Size of the `Transfer` block that `color_reduce.wgsl` writes: 18 vec4s, then one
+/// `ObjectMap` (6 vec4s) per object.
+pub(super) const TRANSFER_BYTES: u64 = (18 + 6 * MAX_OBJECTS as u64) * 16;
+/// Bytes of one object's moments in the object partials.
+const MOMENTS_BYTES: u64 = 32;
 /// Bytes bound for each params block (at most this; each lives at its own 256-byte-aligned
 /// uniform offset).
 pub(super) const PARAMS_BYTES: u64 = 128;
@@ -64,7 +67,8 @@ pub(super) struct StatsParams {
     people: u32,
     /// Phantoms to look for in the surfaces uniform.
     surface_count: u32,
-    _pad: u32,
+    /// 1: the render's pixels are also counted object by object (the view's object target).
+    objects: u32,
     /// The camera ray through pixel (x, y)'s centre: from `ray_origin` along
     /// `ray_base + (x + 0.5) ray_x + (y + 0.5) ray_y`.
     ray_origin: [f32; 4],
@@ -160,7 +164,7 @@ pub(super) fn plan(width: u32, height: u32, stride: u32, render: Option<PixelRec
             pitch: width,
             people: 0,
             surface_count: 0,
-            _pad: 0,
+            objects: 0,
             ray_origin: [0.0; 4],
             ray_base: [0.0; 4],
             ray_x: [0.0; 4],
@@ -176,6 +180,17 @@ impl Plan {
     pub(super) fn keyed(mut self) -> Self {
         self.params.keyed = 1;
         self
+    }
+
+    /// The same plan counting the render's pixels object by object too.
+    pub(super) fn with_objects(mut self, objects: bool) -> Self {
+        self.params.objects = u32::from(objects);
+        self
+    }
+
+    /// Whether the render's pixels are counted object by object.
+    pub(super) fn objects(&self) -> bool {
+        self.params.objects != 0
     }
 
     /// Phantoms stage 1 looks for.
@@ -247,6 +262,11 @@ pub(super) fn partials_bytes(width: u32, height: u32) -> u64 {
         * PARTIAL_BYTES
 }
 
+/// Bytes of the object partials the largest plan needs: every object's moments per partial.
+pub(super) fn object_partials_bytes(width: u32, height: u32) -> u64 {
+    partials_bytes(width, height) / PARTIAL_BYTES * MAX_OBJECTS as u64 * MOMENTS_BYTES
+}
+
 /// The pipelines, made once per renderer: stage 1 reading a camera buffer or a texture, and
 /// stage 2; and the scene's phantoms, where the reference region looks for them.
 #[derive(Debug)]
@@ -258,6 +278,8 @@ pub(super) struct ColorStatsPass {
     /// Stage 1 reading a camera buffer with the reference region's code compiled in (`REGION`),
     /// for views with people or phantoms to look for.
     pub(super) stats_region: wgpu::ComputePipeline,
+    /// The same, counting the render's pixels object by object too (`OBJECTS`).
+    pub(super) stats_objects: wgpu::ComputePipeline,
     pub(super) stats_layout: wgpu::BindGroupLayout,
     pub(super) stats_texture: wgpu::ComputePipeline,
     pub(super) stats_texture_layout: wgpu::BindGroupLayout,
@@ -339,6 +361,15 @@ impl ColorStatsPass {
                             multisampled: false,
                         },
                     ),
+                    entry(
+                        7,
+                        wgpu::BindingType::Texture {
+                            sample_type: wgpu::TextureSampleType::Uint,
+                            view_dimension: wgpu::TextureViewDimension::D2,
+                            multisampled: false,
+                        },
+                    ),
+                    entry(8, buffer_type(READ_WRITE, MOMENTS_BYTES)),
                 ],
             })
         };
@@ -358,6 +389,7 @@ impl ColorStatsPass {
                 entry(0, buffer_type(uniform, PARAMS_BYTES)),
                 entry(1, buffer_type(READ_ONLY, PARTIAL_BYTES)),
                 entry(2, buffer_type(READ_WRITE, TRANSFER_BYTES)),
+                entry(3, buffer_type(READ_ONLY, MOMENTS_BYTES)),
             ],
         });
         let surfaces_data = surfaces_uniform(surfaces);
@@ -382,6 +414,17 @@ impl ColorStatsPass {
                 mrdome_shaders::COLOR_STATS,
                 &stats_layout,
                 &[constants.clone(), vec![("REGION".to_owned(), 1.0)]].concat(),
+            ),
+            stats_objects: pipeline(
+                device,
+                "color_stats.wgsl, reference region and objects",
+                mrdome_shaders::COLOR_STATS,
+                &stats_layout,
+                &[
+                    constants.clone(),
+                    vec![("REGION".to_owned(), 1.0), ("OBJECTS".to_owned(), 1.0)],
+                ]
+                .concat(),
             ),
             stats_layout,
             stats_texture: pipeline(

@@ -6,7 +6,8 @@
 use std::num::NonZeroU64;
 
 use super::color_stats::{
-    CameraSource, ColorStatsPass, PARAMS_BYTES, Plan, TRANSFER_BYTES, partials_bytes,
+    CameraSource, ColorStatsPass, PARAMS_BYTES, Plan, TRANSFER_BYTES, object_partials_bytes,
+    partials_bytes,
 };
 use super::pass::Pass;
 use super::plan::ViewPlan;
@@ -56,6 +57,8 @@ pub(super) struct StatsInputs<'a> {
     pub camera: CameraSource<'a>,
     /// The view's people's depth (their imposters), or a 1x1 stand-in.
     pub real_depth: &'a wgpu::TextureView,
+    /// The render's objects, or a 1x1 stand-in.
+    pub objects: &'a wgpu::TextureView,
 }
 
 /// Uniform bytes the params of [`ColorStatsTargets`] take from their offset on.
@@ -72,6 +75,13 @@ impl ColorStatsTargets {
         let partials = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("color partials"),
             size: partials_bytes(width, height),
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        // Each partial's moments of every object, for frames matched object by object.
+        let object_partials = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("color object partials"),
+            size: object_partials_bytes(width, height),
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
@@ -127,6 +137,8 @@ impl ColorStatsTargets {
                 partials.as_entire_binding(),
                 pass.surfaces.as_entire_binding(),
                 wgpu::BindingResource::TextureView(inputs.real_depth),
+                wgpu::BindingResource::TextureView(inputs.objects),
+                object_partials.as_entire_binding(),
             ],
         );
         let reduce = bind(
@@ -136,6 +148,7 @@ impl ColorStatsTargets {
                 params(inputs.params_offset),
                 partials.as_entire_binding(),
                 transfer.as_entire_binding(),
+                object_partials.as_entire_binding(),
             ],
         );
         Self {
@@ -209,10 +222,11 @@ impl ColorStatsTargets {
                 }),
         });
         // The stand-alone statistics (a texture) look for neither people nor phantoms.
-        cpass.set_pipeline(match (self.textured, plan.has_region()) {
-            (true, _) => &pass.stats_texture,
-            (false, true) => &pass.stats_region,
-            (false, false) => &pass.stats,
+        cpass.set_pipeline(match (self.textured, plan.objects(), plan.has_region()) {
+            (true, _, _) => &pass.stats_texture,
+            (false, true, _) => &pass.stats_objects,
+            (false, false, true) => &pass.stats_region,
+            (false, false, false) => &pass.stats,
         });
         cpass.set_bind_group(0, &self.stats, &[]);
         cpass.dispatch_workgroups(plan.groups[0], plan.groups[1], 1);

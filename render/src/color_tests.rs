@@ -72,6 +72,7 @@ pub(super) fn check_against_reference(
         render_linear: &wide,
         keyed: None,
         region: RegionInputs::NONE,
+        objects: None,
     };
     let reference = color_transfer::composite(&frame, settings, None);
     assert_within_one_level(&out, &reference.rgba, video);
@@ -257,6 +258,7 @@ fn the_mesh_pass_render_matches_the_reference() {
         render_linear: &render,
         keyed: None,
         region: RegionInputs::NONE,
+        objects: None,
     };
     let reference = color_transfer::composite(&frame, &settings, None);
     assert!(reference.render.count > 500, "the bunny is in view");
@@ -292,6 +294,7 @@ fn smoothing_blends_the_reference_statistics_on_the_gpu() {
         render_linear: &wide,
         keyed: None,
         region: RegionInputs::NONE,
+        objects: None,
     };
     let current = color_transfer::statistics(&frame, 1).video;
     let blend = |old: f32, new: f64| f64::from(old) + 0.25 * (new - f64::from(old));
@@ -344,6 +347,7 @@ fn zero_blends_leave_the_render_as_it_was() {
         render_linear: &widen(&render),
         keyed: None,
         region: RegionInputs::NONE,
+        objects: None,
     };
     assert_within_one_level(
         &reference.rgba,
@@ -471,6 +475,7 @@ fn keyed_frames_match_the_reference_with_statistics_over_real_pixels_only() {
         render_linear: &render,
         keyed: Some(scene.backdrop_srgb),
         region: RegionInputs::NONE,
+        objects: None,
     };
     let reference = color_transfer::composite(&frame, &settings, None);
     let real = keyed.chunks_exact(4).filter(|p| p[3] >= 128).count();

@@ -37,6 +37,8 @@ pub(super) enum Transfer {
     Render = 1,
     /// The video's real pixels move toward the render's statistics.
     Video = 2,
+    /// The render moves toward the video's, each object by its own map (`OBJECTS`).
+    RenderObjects = 3,
 }
 
 /// `Params::flags` of a view as its plan has it.
@@ -109,6 +111,8 @@ pub(super) struct CompositeInputs<'a> {
     pub shadow: &'a wgpu::TextureView,
     /// The virtual lights' light on the phantoms (or [`CompositePass::no_render`]).
     pub phantom_light: &'a wgpu::TextureView,
+    /// The render's objects, or a 1x1 stand-in.
+    pub objects: &'a wgpu::TextureView,
 }
 
 /// A 1x1 texture's view, bound where a user has no such target.
@@ -159,7 +163,7 @@ fn float_entry(binding: u32) -> wgpu::BindGroupLayoutEntry {
 #[derive(Debug)]
 pub(super) struct CompositePass {
     /// One pipeline per [`Transfer`], in its order.
-    pipelines: [wgpu::ComputePipeline; 3],
+    pipelines: [wgpu::ComputePipeline; 4],
     layout: wgpu::BindGroupLayout,
     srgb_to_linear: wgpu::Buffer,
     /// Bound in place of the render for scenes without a mesh pass (`FLAG_RENDER` clear), so
@@ -167,6 +171,8 @@ pub(super) struct CompositePass {
     no_render: wgpu::TextureView,
     /// Bound in place of depth targets a user does not have (`FLAG_PEOPLE` clear).
     no_depth: wgpu::TextureView,
+    /// Bound in place of an object target a user does not have.
+    no_objects: wgpu::TextureView,
 }
 
 impl CompositePass {
@@ -219,15 +225,27 @@ impl CompositePass {
                 depth_entry(7),
                 float_entry(8),
                 float_entry(9),
+                texture_entry(10, wgpu::TextureSampleType::Uint),
             ],
         });
         let module = super::shader_module(device, "composite.wgsl", mrdome_shaders::COMPOSITE);
         let pipeline_layout = super::pipeline_layout(device, "composite", &[&layout]);
         let lab = super::color_stats::color_space_constants();
-        let pipelines = [Transfer::None, Transfer::Render, Transfer::Video].map(|t| {
+        let pipelines = [
+            Transfer::None,
+            Transfer::Render,
+            Transfer::Video,
+            Transfer::RenderObjects,
+        ]
+        .map(|t| {
             let mut constants: Vec<(&str, f64)> =
                 lab.iter().map(|(k, v)| (k.as_str(), *v)).collect();
-            constants.push(("TRANSFER", f64::from(t as u32)));
+            let (transfer, objects) = match t {
+                Transfer::RenderObjects => (Transfer::Render, true),
+                t => (t, false),
+            };
+            constants.push(("TRANSFER", f64::from(transfer as u32)));
+            constants.push(("OBJECTS", if objects { 1.0 } else { 0.0 }));
             constants.push(("PHANTOMS", if phantoms { 1.0 } else { 0.0 }));
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some("composite"),
@@ -251,18 +269,25 @@ impl CompositePass {
         });
         let no_render = one_texel(device, "no render", render_format);
         let no_depth = one_texel(device, "no depth", super::scene_pass::DEPTH_FORMAT);
+        let no_objects = one_texel(device, "no objects", super::scene_pass::OBJECT_FORMAT);
         Self {
             pipelines,
             layout,
             srgb_to_linear,
             no_render,
             no_depth,
+            no_objects,
         }
     }
 
     /// The 1x1 depth texture bound where a user has no depth target.
     pub fn no_depth(&self) -> &wgpu::TextureView {
         &self.no_depth
+    }
+
+    /// The 1x1 object texture bound where a user has no object target.
+    pub fn no_objects(&self) -> &wgpu::TextureView {
+        &self.no_objects
     }
 
     /// The 1x1 texture bound where a user has no render.
@@ -292,6 +317,7 @@ impl CompositePass {
             real_depth,
             shadow,
             phantom_light,
+            objects,
         } = *inputs;
         device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("composite"),
@@ -341,6 +367,10 @@ impl CompositePass {
                     binding: 9,
                     resource: wgpu::BindingResource::TextureView(phantom_light),
                 },
+                wgpu::BindGroupEntry {
+                    binding: 10,
+                    resource: wgpu::BindingResource::TextureView(objects),
+                },
             ],
         })
     }
@@ -379,6 +409,7 @@ impl Pass for CompositePass {
         };
         let transfer = match plan.transfer {
             PlannedTransfer::Off => Transfer::None,
+            PlannedTransfer::RenderToVideo(_) if plan.matches_objects() => Transfer::RenderObjects,
             PlannedTransfer::RenderToVideo(_) => Transfer::Render,
             PlannedTransfer::VideoToRender(_) => Transfer::Video,
         };

@@ -299,6 +299,13 @@ impl ViewPlan {
         self.video == Video::Camera && self.keying != Keying::Copy
     }
 
+    /// The render is matched object by object: the mesh pass writes each pixel's object, the
+    /// statistics count each object, the composite applies each object's transfer.
+    pub fn matches_objects(&self) -> bool {
+        matches!(self.transfer, Transfer::RenderToVideo(grid) if grid.objects())
+            && self.render.drawn().is_some()
+    }
+
     /// The chroma key ran, so byte 3 of each pixel the composite reads is the matte.
     pub fn keyed(&self) -> bool {
         matches!(self.keying, Keying::Key { .. })

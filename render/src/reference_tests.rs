@@ -86,6 +86,7 @@ fn frame_both(
             surfaces: &quads,
             people: None,
         },
+        objects: None,
     };
     let reference = color_transfer::composite(&frame, settings, None);
     (
@@ -339,5 +340,199 @@ fn the_green_screen_frame_leaves_the_bunny_as_it_is_on_bare_cloth() {
         dark.abs() > 0.10,
         "every real pixel moved the bunny only {:.1} %",
         dark * 100.0
+    );
+}
+
+/// The view's object target, read back (one byte a pixel, row-major).
+fn read_objects(renderer: &Renderer, targets: &super::FrameTargets) -> Vec<u8> {
+    let (w, h) = targets.size();
+    let scene = targets.scene.as_ref().expect("a mesh pass");
+    let row = w.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
+    let device = renderer.device();
+    let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("objects readback"),
+        size: u64::from(row * h),
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let mut encoder = device.create_command_encoder(&Default::default());
+    encoder.copy_texture_to_buffer(
+        scene.objects.texture.as_image_copy(),
+        wgpu::TexelCopyBufferInfo {
+            buffer: &buffer,
+            layout: wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(row),
+                rows_per_image: Some(h),
+            },
+        },
+        wgpu::Extent3d {
+            width: w,
+            height: h,
+            depth_or_array_layers: 1,
+        },
+    );
+    renderer.queue().submit([encoder.finish()]);
+    buffer
+        .slice(..)
+        .map_async(wgpu::MapMode::Read, |r| r.expect("maps"));
+    device
+        .poll(wgpu::PollType::Wait {
+            submission_index: None,
+            timeout: Some(super::GPU_WAIT_TIMEOUT),
+        })
+        .expect("poll");
+    let bytes = buffer.slice(..).get_mapped_range().expect("mapped");
+    bytes
+        .chunks_exact(row as usize)
+        .flat_map(|r| r[..w as usize].to_vec())
+        .collect()
+}
+
+/// Each object's mean l (log luminance, l-alpha-beta) over its covered render pixels, before
+/// the transfer and after it (the object's own where it has one, else the whole render's).
+fn object_l(reference: &Composited, objects: &[u8], render: &[[f64; 4]]) -> [[f64; 2]; 2] {
+    let m = color_transfer::Matrices::default();
+    std::array::from_fn(|o| {
+        let transfer = reference.object_transfers[o]
+            .or(reference.transfer)
+            .expect("a transfer");
+        let (mut before, mut after, mut n) = (0.0, 0.0, 0u32);
+        for (i, px) in render.iter().enumerate() {
+            if usize::from(objects[i]) == o + 1 && px[3] >= 0.5 {
+                let lab = m.rgb_to_lab([px[0], px[1], px[2]]);
+                before += lab[0];
+                after += transfer.apply(lab)[0];
+                n += 1;
+            }
+        }
+        assert!(n > 200, "object {}: {n} pixels", o + 1);
+        [before / f64::from(n), after / f64::from(n)]
+    })
+}
+
+/// Per-object matching on the GPU against f64, and its point: a bright and a dark object
+/// keep their contrast, which matching the whole render as one population compresses.
+#[test]
+fn objects_matched_one_by_one_match_the_reference_and_keep_their_contrast() {
+    crate::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let json = r#"{
+        "name": "a white bunny and a dark box",
+        "light": {"kind": "directional", "direction": [-0.4, -1.0, -0.3],
+                  "color": [1.0, 0.8, 0.55], "intensity": 2.5},
+        "ambient": [0.04, 0.07, 0.14],
+        "meshes": [
+            {"id": "bunny", "name": "Stanford bunny", "obj": "bunny_small.obj",
+             "albedo": [0.85, 0.82, 0.78], "translation": [0.3, 0.58506, -0.1409],
+             "rotation": [0.0, 0.34202, 0.0, 0.93969], "scale": 5.0},
+            {"id": "box", "name": "Box", "obj": "cube.obj", "albedo": [0.12, 0.1, 0.09],
+             "translation": [-0.4, 0.9, 0.0], "scale": 0.3}
+        ],
+        "phantoms": [{"id": "table", "quad": {"center": [0.0, 0.75, 0.0], "size": [1.6, 1.0]}}]
+    }"#;
+    let scene = Scene::from_json_str(json, &repo().join("scenes")).expect("scene");
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
+    let room = KeyedRoom::table_scene(320, 180);
+    // A table in light that moves the render's colour without clipping it.
+    let (table, _) = room.frame([0.6, 0.57, 0.53], None, 9);
+    let camera = opaque(&table);
+    let keyer = Keyer::new(KeyColor(room.key), KeyParams::default()).expect("keyer");
+    let quads: Vec<SurfaceQuad> = scene
+        .phantoms
+        .iter()
+        .map(|p| SurfaceQuad::new(p.center, p.size))
+        .collect();
+    let mut contrast = [0.0; 2];
+    for (i, per_object) in [false, true].into_iter().enumerate() {
+        let settings = ColorTransferSettings {
+            per_object,
+            ..Default::default()
+        };
+        let mut targets = renderer.targets(room.width, room.height).expect("targets");
+        let mut out = Vec::new();
+        let report = renderer
+            .render_frame(
+                &mut targets,
+                Some(&camera),
+                &room.pose,
+                Some(&keyer),
+                &TransferRequest::from_settings(&settings),
+                &mut out,
+            )
+            .expect("frame")
+            .transfer
+            .expect("statistics ran");
+        let render = widen(&renderer.read_render(&targets).expect("render"));
+        let objects = if per_object {
+            read_objects(&renderer, &targets)
+        } else {
+            // The object target is written only for frames matched object by object.
+            let mut t = renderer.targets(room.width, room.height).expect("targets");
+            renderer
+                .render_frame(
+                    &mut t,
+                    Some(&camera),
+                    &room.pose,
+                    Some(&keyer),
+                    &TransferRequest::from_settings(&ColorTransferSettings {
+                        per_object: true,
+                        ..settings
+                    }),
+                    &mut Vec::new(),
+                )
+                .expect("frame");
+            read_objects(&renderer, &t)
+        };
+        let pass = KeyPass::new(gpu).expect("key pass");
+        let mut alone = pass
+            .standalone(room.width, room.height, &keyer)
+            .expect("key");
+        let mut keyed = Vec::new();
+        pass.key_frame(&mut alone, &keyer, &camera, &mut keyed)
+            .expect("key");
+        let frame = Frame {
+            width: room.width,
+            height: room.height,
+            video_srgb: &keyed,
+            render_linear: &render,
+            keyed: Some(scene.backdrop_srgb),
+            region: RegionInputs {
+                pose: Some(&room.pose),
+                surfaces: &quads,
+                people: None,
+            },
+            objects: Some(&objects),
+        };
+        let reference = color_transfer::composite(&frame, &settings, None);
+        assert_agree("objects", &report, &reference);
+        for o in 0..2 {
+            let (g, r) = (&report.objects[o], &reference.objects[o]);
+            if per_object {
+                assert_eq!(g.count, r.count, "object {o} samples");
+                let err = color_transfer::relative_error(g, r);
+                assert!(err <= STATS_TOLERANCE, "object {o}: {err:e} {g:?} {r:?}");
+                assert!(report.object_applied[o], "object {o}'s own transfer");
+            }
+        }
+        assert_within_one_level(&out, &reference.rgba, &keyed);
+        // The GPU's frame is the f64 composite's within a level: its transfers are these.
+        let [bunny, the_box] = object_l(&reference, &objects, &render);
+        contrast[i] = (bunny[1] - the_box[1]) / (bunny[0] - the_box[0]);
+    }
+    eprintln!(
+        "bright-dark contrast (l difference) kept: {:.1} % as one population, {:.1} % object by object",
+        contrast[0] * 100.0,
+        contrast[1] * 100.0
+    );
+    assert!(
+        (contrast[1] - 1.0).abs() <= 0.03,
+        "object by object: {:.3}",
+        contrast[1]
+    );
+    assert!(
+        (contrast[0] - 1.0).abs() > 0.10,
+        "one population: {:.3}",
+        contrast[0]
     );
 }

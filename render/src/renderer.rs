@@ -559,9 +559,14 @@ impl Renderer {
             ReferenceRegion::Room => 0,
         };
         let people = plan.people == plan::People::CaptureAndDraw;
-        if let plan::Transfer::RenderToVideo(grid) | plan::Transfer::VideoToRender(grid) =
-            &mut plan.transfer
-        {
+        // Objects are told apart only in renders the mesh pass draws.
+        let objects = transfer.per_object && plan.render.drawn().is_some();
+        if let plan::Transfer::RenderToVideo(grid) = &mut plan.transfer {
+            *grid = grid
+                .with_region(people, surface_count, frame.pose)
+                .with_objects(objects);
+        }
+        if let plan::Transfer::VideoToRender(grid) = &mut plan.transfer {
             *grid = grid.with_region(people, surface_count, frame.pose);
         }
         plan
@@ -730,8 +735,12 @@ impl Renderer {
         );
         if let Some(grid) = plan.transfer.statistics() {
             let surface_count = grid.surface_count();
-            let reduce =
-                super::transfer::reduce_params(frame.transfer, grid.partial_count, surface_count);
+            let reduce = super::transfer::reduce_params(
+                frame.transfer,
+                grid.partial_count,
+                surface_count,
+                grid.objects(),
+            );
             targets
                 .color
                 .write_params(&mut block[COLOR_PARAMS_OFFSET as usize..], grid, &reduce);

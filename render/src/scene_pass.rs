@@ -139,12 +139,28 @@ struct Draw {
 pub(super) struct SceneTargets {
     pub colour: Target,
     pub depth: Target,
+    /// Which object each pixel shows ([`OBJECT_FORMAT`], 0 = none), written by frames matched
+    /// object by object.
+    pub objects: Target,
     pub frame: wgpu::BindGroup,
+}
+
+/// The object target's format: object 1..=`color_transfer::MAX_OBJECTS` of a pixel.
+pub(super) const OBJECT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R8Uint;
+
+/// The object of scene mesh `index`: its index + 1, or 0 past the last object told apart.
+fn object_of(index: usize) -> f32 {
+    if index < mrdome_model::color_transfer::MAX_OBJECTS {
+        (index + 1) as f32
+    } else {
+        0.0
+    }
 }
 
 #[derive(Debug)]
 pub(super) struct ScenePass {
-    pipeline: wgpu::RenderPipeline,
+    /// Colour only, and colour with each pixel's object (`fs_objects`).
+    pipelines: [wgpu::RenderPipeline; 2],
     frame_layout: wgpu::BindGroupLayout,
     lighting_layout: wgpu::BindGroupLayout,
     mesh_layout: wgpu::BindGroupLayout,
@@ -308,7 +324,7 @@ impl ScenePass {
                     normal.y_axis.extend(0.0).to_array(),
                     normal.z_axis.extend(0.0).to_array(),
                 ],
-                albedo: [a[0], a[1], a[2], 1.0],
+                albedo: [a[0], a[1], a[2], object_of(i)],
             };
             uniforms[offset as usize..offset as usize + size_of::<MeshUniforms>()]
                 .copy_from_slice(bytemuck::bytes_of(&block));
@@ -350,13 +366,13 @@ impl ScenePass {
             ("TRANSFER_COUNT", f64::from(shading[1])),
         ];
         let [count, grid, shadows] = lights.constants();
-        let pipeline = Self::pipeline(
+        let pipelines = Self::pipelines(
             device,
             &[&frame_layout, &lighting_layout, &mesh_layout],
             &[sh_constants[0], sh_constants[1], count, grid, shadows],
         );
         Ok(Some(Self {
-            pipeline,
+            pipelines,
             frame_layout,
             lighting_layout,
             mesh_layout,
@@ -375,10 +391,20 @@ impl ScenePass {
         }))
     }
 
+    /// The mesh pipelines: colour only, and colour with each pixel's object.
+    fn pipelines(
+        device: &wgpu::Device,
+        layouts: &[&wgpu::BindGroupLayout; 3],
+        constants: &[(&str, f64)],
+    ) -> [wgpu::RenderPipeline; 2] {
+        [false, true].map(|objects| Self::pipeline(device, layouts, constants, objects))
+    }
+
     fn pipeline(
         device: &wgpu::Device,
         layouts: &[&wgpu::BindGroupLayout; 3],
         constants: &[(&str, f64)],
+        objects: bool,
     ) -> wgpu::RenderPipeline {
         let module = super::shader_module(device, "scene.wgsl", mrdome_shaders::SCENE);
         let layout = super::pipeline_layout(device, "scene", layouts);
@@ -417,16 +443,23 @@ impl ScenePass {
             multisample: Default::default(),
             fragment: Some(wgpu::FragmentState {
                 module: &module,
-                entry_point: Some("fs_main"),
+                entry_point: Some(if objects { "fs_objects" } else { "fs_main" }),
                 compilation_options: wgpu::PipelineCompilationOptions {
                     constants,
                     ..Default::default()
                 },
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: COLOR_FORMAT,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
+                targets: &[
+                    Some(wgpu::ColorTargetState {
+                        format: COLOR_FORMAT,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    }),
+                    objects.then_some(wgpu::ColorTargetState {
+                        format: OBJECT_FORMAT,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    }),
+                ][..if objects { 2 } else { 1 }],
             }),
             multiview_mask: None,
             cache: None,
@@ -483,7 +516,7 @@ impl ScenePass {
             &fresh,
         );
         let [count, grid, shadows] = fresh.constants();
-        self.pipeline = Self::pipeline(
+        self.pipelines = Self::pipelines(
             device,
             &[&self.frame_layout, &self.lighting_layout, &self.mesh_layout],
             &[
@@ -577,25 +610,32 @@ impl ScenePass {
 
     /// Records the pass: clears colour to transparent black (coverage 0) and depth to 0 (far),
     /// then draws every mesh.
+    /// With `objects`, each pixel's object is written beside its colour (cleared to 0).
     fn draw(
         &self,
         encoder: &mut wgpu::CommandEncoder,
         colour: &wgpu::TextureView,
         depth: &wgpu::TextureView,
+        objects: Option<&wgpu::TextureView>,
         frame: &wgpu::BindGroup,
         scissor: PixelRect,
     ) {
-        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-            label: Some("scene"),
-            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view: colour,
+        let attachment = |view| {
+            Some(wgpu::RenderPassColorAttachment {
+                view,
                 depth_slice: None,
                 resolve_target: None,
                 ops: wgpu::Operations {
                     load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
                     store: wgpu::StoreOp::Store,
                 },
-            })],
+            })
+        };
+        let attachments = [Some(colour), objects].map(|v| v.and_then(attachment));
+        let used = if objects.is_some() { 2 } else { 1 };
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("scene"),
+            color_attachments: &attachments[..used],
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                 view: depth,
                 // The composite compares it with the imposters' depth.
@@ -611,7 +651,7 @@ impl ScenePass {
         });
         // Only the pixels the meshes can reach are rasterised (and later composited).
         pass.set_scissor_rect(scissor.x, scissor.y, scissor.width, scissor.height);
-        pass.set_pipeline(&self.pipeline);
+        pass.set_pipeline(&self.pipelines[usize::from(objects.is_some())]);
         pass.set_bind_group(0, frame, &[]);
         pass.set_bind_group(1, &self.lighting, &[]);
         pass.set_vertex_buffer(0, self.vertices.slice(..));
@@ -629,10 +669,12 @@ impl Pass for ScenePass {
     /// The meshes, inside the screen rectangle of their bounds; nothing when none are in view.
     fn record(&mut self, encoder: &mut wgpu::CommandEncoder, plan: &ViewPlan, view: &SceneTargets) {
         if let Some(rect) = plan.render.drawn() {
+            let objects = plan.matches_objects().then_some(&view.objects.view);
             self.draw(
                 encoder,
                 &view.colour.view,
                 &view.depth.view,
+                objects,
                 &view.frame,
                 rect,
             );

@@ -115,6 +115,7 @@ impl Renderer {
                 srgb_to_linear: self.composite.srgb_to_linear(),
                 camera: CameraSource::Texture(&camera),
                 real_depth: self.composite.no_depth(),
+                objects: self.composite.no_objects(),
             },
             width,
             height,
@@ -179,7 +180,7 @@ impl Renderer {
         let started = Instant::now();
         let params_bytes = COLOR_PARAMS_BYTES;
         let mut block = [0u8; COLOR_PARAMS_BYTES as usize];
-        let reduce = super::transfer::reduce_params(transfer, plan.partial_count, 0);
+        let reduce = super::transfer::reduce_params(transfer, plan.partial_count, 0, false);
         targets.color.write_params(&mut block, &plan, &reduce);
         targets.readback.reset(&self.device)?;
         targets.upload.ensure_mapped(&self.device)?;

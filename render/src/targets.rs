@@ -176,6 +176,14 @@ impl FrameTargets {
                 scene_pass::DEPTH_FORMAT,
                 wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
             ),
+            // COPY_SRC: tests read the objects back.
+            objects: target(
+                "scene objects",
+                scene_pass::OBJECT_FORMAT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT
+                    | wgpu::TextureUsages::TEXTURE_BINDING
+                    | wgpu::TextureUsages::COPY_SRC,
+            ),
             frame: pass.frame_bind_group(device, &uniforms, SCENE_FRAME_OFFSET),
         });
         let preloaded = preload.then(|| {
@@ -236,6 +244,9 @@ impl FrameTargets {
                 real_depth: people
                     .as_ref()
                     .map_or(composite.no_depth(), |p| &p.real_depth.view),
+                objects: scene
+                    .as_ref()
+                    .map_or(composite.no_objects(), |s| &s.objects.view),
             },
             width,
             height,
@@ -274,6 +285,9 @@ impl FrameTargets {
                 phantom_light: phantom_light
                     .as_ref()
                     .map_or(composite.no_render(), |s| &s.view),
+                objects: scene
+                    .as_ref()
+                    .map_or(composite.no_objects(), |s| &s.objects.view),
             },
         );
         Ok(Self {

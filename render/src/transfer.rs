@@ -40,6 +40,15 @@ pub(crate) fn report_from_bytes(bytes: &[u8], mode: ColorTransferMode) -> Transf
         region_samples: u64::from(word(61)),
         surfaces: stats(word(62), 16),
         surface_area: u64::from(word(63)),
+        // Each object's map is 6 vec4s from vec4 18: matrix (3), offset, mean (w: count),
+        // variance.
+        objects: std::array::from_fn(|o| {
+            let block = 18 + 6 * o;
+            stats(word((block + 4) * 4 + 3), block + 4)
+        }),
+        object_applied: std::array::from_fn(|o| {
+            f32::from_bits(word((18 + 6 * o + 3) * 4 + 3)) > 0.5
+        }),
     }
 }
 
@@ -61,6 +70,8 @@ pub(super) struct ReduceParams {
     min_real_fraction: f32,
     fallback: u32,
     fallback_mean: [f32; 4],
+    objects: u32,
+    _pad2: [u32; 3],
 }
 
 /// The reduce pass's params for a frame whose statistics looked for `surface_count` phantoms.
@@ -68,6 +79,7 @@ pub(super) fn reduce_params(
     request: &TransferRequest,
     partial_count: u32,
     surface_count: u32,
+    objects: bool,
 ) -> ReduceParams {
     let reference = request.reference;
     let (fallback, mean) = match reference.fallback {
@@ -103,5 +115,7 @@ pub(super) fn reduce_params(
         min_real_fraction: reference.min_real_fraction,
         fallback,
         fallback_mean: [fallback_mean[0], fallback_mean[1], fallback_mean[2], 0.0],
+        objects: u32::from(objects),
+        _pad2: [0; 3],
     }
 }

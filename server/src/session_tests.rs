@@ -658,6 +658,7 @@ async fn set_color_transfer_is_echoed_and_carried_by_the_next_frames() {
     let update = ColorTransferUpdate {
         variance_blend: Some(0.25),
         stride: Some(4),
+        per_object: Some(true),
         ..Default::default()
     };
     client.send(&ClientMessage::SetColorTransfer(update));
@@ -666,6 +667,7 @@ async fn set_color_transfer_is_echoed_and_carried_by_the_next_frames() {
         other => panic!("expected the colour transfer, got {other:?}"),
     };
     assert_eq!((settings.variance_blend, settings.stride), (0.25, 4));
+    assert!(settings.per_object, "the user's own switch");
     client.send_frame(1, pose());
     client.frame().await;
     assert_eq!(dome.fake.submitted()[0].color_transfer, settings);

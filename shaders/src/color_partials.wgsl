@@ -19,3 +19,7 @@ struct Partial {
     render: Moments,
     surfaces: Moments,
 }
+
+// Objects the per-object statistics tell apart (`color_transfer::MAX_OBJECTS`): render pixels
+// of object 1..=MAX_OBJECTS; each invocation writes one Moments per object.
+const MAX_OBJECTS: u32 = 8u;

@@ -36,6 +36,21 @@ struct Params {
     // 0: the fallback is the render's own statistics; 1: `fallback_mean` with its variance.
     fallback: u32,
     fallback_mean: vec4<f32>,
+    // 1: the render's objects were counted (`object_partials`); each gets its own transfer.
+    objects: u32,
+    _pad2: u32,
+    _pad3: u32,
+    _pad4: u32,
+}
+
+// One object's transfer (per-object colour matching) and statistics. `log_offset.w` is 1
+// where the object's transfer applies (else the composite uses the whole render's);
+// `mean.w` is its sample count (bitcast u32).
+struct ObjectMap {
+    log_matrix: mat3x3<f32>,
+    log_offset: vec4<f32>,
+    mean: vec4<f32>,
+    variance: vec4<f32>,
 }
 
 // Read back by the CPU (after the frame's pixels) and read by the composite.
@@ -66,6 +81,7 @@ struct Transfer {
     reference_counts: vec4<u32>,
     surfaces_mean: vec4<f32>,
     surfaces_var: vec4<f32>,
+    objects: array<ObjectMap, MAX_OBJECTS>,
 }
 
 // Appended: Moments and Partial (`color_partials.wgsl`), lab_from_log2_lms and
@@ -74,6 +90,7 @@ struct Transfer {
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> partials: array<Partial>;
 @group(0) @binding(2) var<storage, read_write> transfer: Transfer;
+@group(0) @binding(3) var<storage, read> object_partials: array<Moments>;
 
 const LANES: u32 = 64u;
 const MIN_VARIANCE: f32 = 1e-12;
@@ -88,6 +105,7 @@ var<workgroup> video_acc: array<Acc, LANES>;
 var<workgroup> render_acc: array<Acc, LANES>;
 var<workgroup> surfaces_acc: array<Acc, LANES>;
 var<workgroup> area_acc: array<u32, LANES>;
+var<workgroup> object_totals: array<Acc, MAX_OBJECTS>;
 
 fn merge(a: Acc, b: Acc) -> Acc {
     let n = a.count + b.count;
@@ -138,13 +156,34 @@ fn cs_main(@builtin(local_invocation_index) lane: u32) {
             area_acc[lane] += area_acc[lane + half];
         }
     }
-    if (lane != 0u) {
-        return;
-    }
+    // Each object's moments, one object at a time through the same tree (`video_acc` is free
+    // again once lane 0 has read it, after the barrier).
+    workgroupBarrier();
     let v = video_acc[0];
     let r = render_acc[0];
     let s = surfaces_acc[0];
     let s_area = area_acc[0];
+    for (var o = 0u; o < select(0u, MAX_OBJECTS, params.objects != 0u); o++) {
+        workgroupBarrier();
+        var acc = Acc(0u, vec3<f32>(0.0), vec3<f32>(0.0));
+        for (var i = lane; i < params.partial_count; i += LANES) {
+            acc = merge(acc, from_moments(object_partials[i * MAX_OBJECTS + o]));
+        }
+        video_acc[lane] = acc;
+        for (var half = LANES / 2u; half > 0u; half /= 2u) {
+            workgroupBarrier();
+            if (lane < half) {
+                video_acc[lane] = merge(video_acc[lane], video_acc[lane + half]);
+            }
+        }
+        workgroupBarrier();
+        if (lane == 0u) {
+            object_totals[o] = video_acc[0];
+        }
+    }
+    if (lane != 0u) {
+        return;
+    }
     let surfaces_var = variance(s);
     let video_var = variance(v);
     let render_var = variance(r);
@@ -197,6 +236,31 @@ fn cs_main(@builtin(local_invocation_index) lane: u32) {
         s_area);
     transfer.surfaces_mean = vec4<f32>(s.mean, 0.0);
     transfer.surfaces_var = vec4<f32>(surfaces_var, 0.0);
+    // Per object: the light's shift (the reference's mean minus the whole render's) and the
+    // object's own variance toward the reference's, as `Transfer::for_object`.
+    let per_object = params.objects != 0u && forward && applies;
+    for (var o = 0u; o < MAX_OBJECTS; o++) {
+        // Workgroup memory starts zeroed: no samples where objects were not counted.
+        let object = object_totals[o];
+        let object_var = variance(object);
+        let mean_t = object.mean + params.mean_blend * (reference_mean - r.mean);
+        let var_t = max(object_var + params.variance_blend * (reference_var - object_var),
+            vec3<f32>(0.0));
+        let scale_o = select(sqrt(var_t / max(object_var, vec3<f32>(MIN_VARIANCE))),
+            vec3<f32>(1.0), object_var < vec3<f32>(MIN_VARIANCE));
+        let on = per_object && object.count > 0u;
+        let diagonal = mat3x3<f32>(
+            vec3<f32>(scale_o.x, 0.0, 0.0),
+            vec3<f32>(0.0, scale_o.y, 0.0),
+            vec3<f32>(0.0, 0.0, scale_o.z),
+        );
+        transfer.objects[o] = ObjectMap(
+            log2_lms_from_lab() * diagonal * lab_from_log2_lms(),
+            vec4<f32>(log2_lms_from_lab() * (mean_t - scale_o * object.mean), select(0.0, 1.0, on)),
+            vec4<f32>(object.mean, bitcast<f32>(object.count)),
+            vec4<f32>(object_var, 0.0),
+        );
+    }
     let scaled = mat3x3<f32>(
         vec3<f32>(scale.x, 0.0, 0.0),
         vec3<f32>(0.0, scale.y, 0.0),

@@ -51,7 +51,8 @@ struct Params {
     people: u32,
     // Phantoms in `surfaces` (0: no surfaces statistics).
     surface_count: u32,
-    _pad: u32,
+    // 1: `objects` holds the render's objects; count each.
+    objects: u32,
     // The camera ray through pixel (x, y)'s centre: from `ray_origin`, along
     // `ray_base + (x + 0.5) ray_x + (y + 0.5) ray_y` (not normalised).
     ray_origin: vec4<f32>,
@@ -70,10 +71,17 @@ struct Params {
 // Whether this pipeline looks for people and phantoms at all: a pipeline constant, so that the
 // statistics of a view with neither compile the region's code out and cost what they did.
 override REGION: bool = false;
+// Whether this pipeline counts the render's pixels object by object (`objects`, per-object
+// colour matching), again compiled out where it does not.
+override OBJECTS: bool = false;
 
 // Phantom i: surfaces[2i] = its centre, surfaces[2i + 1].xy = half its extent along x and z.
 @group(0) @binding(5) var<uniform> surfaces: array<vec4<f32>, 32>;
 @group(0) @binding(6) var real_depth: texture_depth_2d;
+// The render's objects (0: none), and each invocation's moments of each object, at
+// `partial * MAX_OBJECTS + object - 1`.
+@group(0) @binding(7) var objects: texture_2d<u32>;
+@group(0) @binding(8) var<storage, read_write> object_partials: array<Moments>;
 
 // Render pixels count from this coverage up.
 const COVERED: f32 = 0.5;
@@ -149,6 +157,15 @@ fn welford(m: ptr<function, Moments>, x: vec3<f32>, take: bool) {
     (*m).m2 = select((*m).m2, m2, take);
 }
 
+// One Welford step into object `id`'s moments (1..=MAX_OBJECTS), taken only where `take`.
+fn count_object(moments: ptr<function, array<Moments, MAX_OBJECTS>>, id: u32, x: vec3<f32>,
+    take: bool) {
+    let i = clamp(id, 1u, MAX_OBJECTS) - 1u;
+    var m = (*moments)[i];
+    welford(&m, x, take);
+    (*moments)[i] = m;
+}
+
 @compute @workgroup_size(64, 1, 1)
 fn cs_main(
     @builtin(global_invocation_id) gid: vec3<u32>,
@@ -168,6 +185,8 @@ fn cs_main(
     // they did.
     let by_place = select(0u, 1u, REGION && (region.people != 0u || region.surface_count != 0u));
     let by_surface = select(0u, 1u, REGION && region.surface_count != 0u);
+    let by_object = select(0u, 1u, OBJECTS && params.objects != 0u);
+    var per_object = array<Moments, MAX_OBJECTS>();
     let column = gid.x;
     let first = group.y * params.rows_per_invocation;
     let last = min(first + params.rows_per_invocation, params.sample_rows);
@@ -206,9 +225,16 @@ fn cs_main(
         let y = i32(top + i);
         for (var k = 0u; k < 4u; k++) {
             let x = x0 + k;
-            let px = textureLoad(render, vec2<i32>(i32(min(x, width - 1u)), y), 0);
+            let at = vec2<i32>(i32(min(x, width - 1u)), y);
+            let px = textureLoad(render, at, 0);
             let inside = x >= render_min.x && x < render_max.x;
-            welford(&rendered, rgb_to_lab(px.rgb), inside && px.a >= COVERED);
+            let lab = rgb_to_lab(px.rgb);
+            welford(&rendered, lab, inside && px.a >= COVERED);
+            for (var once = 0u; once < by_object; once++) {
+                let id = textureLoad(objects, at, 0).r;
+                let known = id >= 1u && id <= MAX_OBJECTS;
+                count_object(&per_object, id, lab, known && inside && px.a >= COVERED);
+            }
         }
     }
 
@@ -232,9 +258,19 @@ fn cs_main(
     let in_columns = x >= render_min.x && x < render_max.x;
     for (var i = 0u; i < select(0u, render_rows, !wide && in_columns); i++) {
         let y = (top + i) * stride;
-        let px = textureLoad(render, vec2<i32>(i32(x), i32(y)), 0);
-        welford(&rendered, rgb_to_lab(px.rgb), px.a >= COVERED);
+        let at = vec2<i32>(i32(x), i32(y));
+        let px = textureLoad(render, at, 0);
+        let lab = rgb_to_lab(px.rgb);
+        welford(&rendered, lab, px.a >= COVERED);
+        for (var once = 0u; once < by_object; once++) {
+            let id = textureLoad(objects, at, 0).r;
+            let known = id >= 1u && id <= MAX_OBJECTS;
+            count_object(&per_object, id, lab, known && px.a >= COVERED);
+        }
     }
-    partials[group.y * params.partials_per_row_group + column] =
-        Partial(video, rendered, on_surfaces);
+    let partial = group.y * params.partials_per_row_group + column;
+    partials[partial] = Partial(video, rendered, on_surfaces);
+    for (var o = 0u; o < by_object * MAX_OBJECTS; o++) {
+        object_partials[partial * MAX_OBJECTS + o] = per_object[o];
+    }
 }

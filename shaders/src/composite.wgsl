@@ -45,11 +45,22 @@ const FLAG_SHADOW: u32 = 16u;
 override TRANSFER: u32 = 0u;
 // Whether the scene has phantom shadows to look up (again compiled out where it has none).
 override PHANTOMS: bool = false;
+// Whether the render is matched object by object: each pixel's object (`objects`) picks its
+// own map where it has one (again compiled out where it is not).
+override OBJECTS: bool = false;
+const MAX_OBJECTS: u32 = 8u;
 const TRANSFER_RENDER: u32 = 1u;
 const TRANSFER_VIDEO: u32 = 2u;
 
 // Appended: lms_from_rgb, rgb_from_lms and lms_floor (`color_space.wgsl`), log2_positive and
 // exp2_clamped (`fast_math.wgsl`).
+
+// One object's map (`color_reduce.wgsl`): log_offset.w is 1 where it applies.
+struct ObjectMap {
+    log_matrix: mat3x3<f32>,
+    log_offset: vec4<f32>,
+    _statistics: array<vec4<f32>, 2>,
+}
 
 // Written by `color_reduce.wgsl`; only the fields the composite uses are named.
 struct Transfer {
@@ -58,6 +69,8 @@ struct Transfer {
     // The transfer as an affine map of log2 LMS: log_matrix * log2 LMS + log_offset.
     log_matrix: mat3x3<f32>,
     log_offset: vec4<f32>,
+    _region: array<vec4<u32>, 3>,
+    objects: array<ObjectMap, MAX_OBJECTS>,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -81,6 +94,8 @@ struct Transfer {
 // video becomes `video * shadow + light` there (`phantom.wgsl`).
 @group(0) @binding(8) var shadow: texture_2d<f32>;
 @group(0) @binding(9) var phantom_light: texture_2d<f32>;
+// Which object each render pixel shows (0: none), when the render is matched object by object.
+@group(0) @binding(10) var objects: texture_2d<u32>;
 
 // Exact IEC 61966-2-1 encode of a linear value already clamped to [0, 1].
 fn linear_to_srgb(c: vec3<f32>) -> vec3<f32> {
@@ -105,10 +120,29 @@ var<private> map: LogMap;
 // Reinhard's transfer of one linear colour, clamped to [0, 1]: to log2 LMS (floored at 1e-6),
 // the per-frame affine map that moves l-alpha-beta to x' = mu_t + (x - mu_s) * scale, and back.
 fn transfer_colour(rgb: vec3<f32>) -> vec3<f32> {
+    return transfer_with(rgb, map.matrix, map.offset);
+}
+
+fn transfer_with(rgb: vec3<f32>, matrix: mat3x3<f32>, offset: vec3<f32>) -> vec3<f32> {
     let lms = max(lms_from_rgb() * rgb, vec3<f32>(lms_floor));
-    let moved = map.matrix * log2_positive(lms) + map.offset;
+    let moved = matrix * log2_positive(lms) + offset;
     let back = rgb_from_lms() * exp2_clamped(moved);
     return clamp(back, vec3<f32>(0.0), vec3<f32>(1.0));
+}
+
+// The map of the object at `pixel`, its `log_offset.w` 0 where it has none (no object, an
+// object without samples, or a pipeline that does not match objects: compiled out there).
+fn object_map(pixel: vec2<u32>) -> ObjectMap {
+    let id = select(0u, textureLoad(objects, vec2<i32>(pixel), 0).r, OBJECTS);
+    let known = OBJECTS && id >= 1u && id <= MAX_OBJECTS;
+    var o = transfer.objects[clamp(id, 1u, MAX_OBJECTS) - 1u];
+    o.log_offset.w = select(0.0, o.log_offset.w, known);
+    return o;
+}
+
+fn select_matrix(a: mat3x3<f32>, b: mat3x3<f32>, take_b: bool) -> mat3x3<f32> {
+    return mat3x3<f32>(select(a[0], b[0], take_b), select(a[1], b[1], take_b),
+        select(a[2], b[2], take_b));
 }
 
 fn decode_code(code: u32) -> f32 {
@@ -201,10 +235,14 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
         // the `if` form of this shader, and a masked `if` would cost the same there anyway.
         let video = select(decoded, transfer_colour(decoded), adjust_video);
         let adjust_render = TRANSFER == TRANSFER_RENDER && transfer_on && coverage > 0.0;
+        // The pixel's object's own map where it has one, else the whole render's.
+        let own = object_map(pixel);
+        let matrix = select_matrix(map.matrix, own.log_matrix, own.log_offset.w > 0.5);
+        let offset = select(map.offset, own.log_offset.xyz, own.log_offset.w > 0.5);
         // The unclamped render goes in: its statistics were taken before any clamp.
         let rendered = select(
             clamp(render_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)),
-            transfer_colour(render_px.rgb),
+            transfer_with(render_px.rgb, matrix, offset),
             adjust_render,
         );
         // What lies behind the render: the backdrop on the cloth of a keyed frame, else the

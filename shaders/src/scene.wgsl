@@ -36,7 +36,8 @@ struct Mesh {
     // Inverse transpose of the upper 3x3 of world_from_model, so non-uniform scale keeps
     // normals perpendicular to their surfaces.
     normal_from_model: mat3x3<f32>,
-    // Linear albedo (rgb), a unused.
+    // Linear albedo (rgb); a: the mesh's object for per-object colour statistics (its index
+    // + 1, or 0 past `color_transfer::MAX_OBJECTS`).
     albedo: vec4<f32>,
 }
 
@@ -135,8 +136,8 @@ fn sh_irradiance(n: vec3<f32>) -> vec3<f32> {
     return e;
 }
 
-@fragment
-fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
+// The outgoing radiance of a fragment (rgb; a = 1, full coverage).
+fn shade(in: VertexOut) -> vec4<f32> {
     // Meshes come from user files with either winding, so lighting is two-sided: the normal
     // is turned toward the camera rather than trusted to face outward.
     var n = safe_normalize(in.world_normal);
@@ -152,4 +153,21 @@ fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
     let transferred = max(in.transferred, vec3<f32>(0.0));
     let radiance = albedo * ((irradiance + environment) / PI + lighting.ambient.rgb + transferred);
     return vec4<f32>(min(radiance, vec3<f32>(HALF_MAX)), 1.0);
+}
+
+@fragment
+fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
+    return shade(in);
+}
+
+struct WithObject {
+    @location(0) colour: vec4<f32>,
+    // Which object the pixel shows, for per-object colour statistics (0 = cleared, none).
+    @location(1) object: u32,
+}
+
+// The same, with the mesh's object written beside it (frames matched object by object).
+@fragment
+fn fs_objects(in: VertexOut) -> WithObject {
+    return WithObject(shade(in), u32(mesh.albedo.a));
 }

@@ -54,6 +54,10 @@ pub const LMS_FLOOR: f64 = 1e-6;
 pub const MIN_VARIANCE: f64 = 1e-12;
 /// Render pixels count toward the render's statistics from this coverage up.
 pub const COVERAGE_THRESHOLD: f64 = 0.5;
+/// Objects the per-object statistics tell apart: render pixels of object 1..=`MAX_OBJECTS`
+/// (the scene's mesh i is object i + 1). Object 0 (the fire, meshes past the last) takes the
+/// whole render's transfer.
+pub const MAX_OBJECTS: usize = 8;
 
 /// `m * v`.
 pub fn mul(m: &Mat3, v: [f64; 3]) -> [f64; 3] {
@@ -182,8 +186,37 @@ impl Transfer {
         if source.count == 0 || reference.count == 0 {
             return None;
         }
+        // The image's own mean is the one the shift is taken from.
+        Some(Self::moving(source, source, reference, k, m))
+    }
+
+    /// One object's transfer when objects are matched on their own: the object moves by the
+    /// light's shift, `m (mu_ref - mu_render)` (an illuminant moves every surface alike in log
+    /// LMS, so objects keep their contrast), and its own variance toward the reference's,
+    /// `var_o + k (var_ref - var_o)`. `None` when any of the three has no samples.
+    pub fn for_object(
+        object: &ChannelStats,
+        render: &ChannelStats,
+        reference: &ChannelStats,
+        k: f64,
+        m: f64,
+    ) -> Option<Self> {
+        if object.count == 0 || render.count == 0 || reference.count == 0 {
+            return None;
+        }
+        Some(Self::moving(object, render, reference, k, m))
+    }
+
+    /// `source` moved by `m (mu_ref - mu_from)` and its variance toward the reference's.
+    fn moving(
+        source: &ChannelStats,
+        from: &ChannelStats,
+        reference: &ChannelStats,
+        k: f64,
+        m: f64,
+    ) -> Self {
         let target_mean =
-            std::array::from_fn(|c| source.mean[c] + m * (reference.mean[c] - source.mean[c]));
+            std::array::from_fn(|c| source.mean[c] + m * (reference.mean[c] - from.mean[c]));
         let target_variance: [f64; 3] = std::array::from_fn(|c| {
             source.variance[c] + k * (reference.variance[c] - source.variance[c])
         });
@@ -194,12 +227,12 @@ impl Transfer {
                 (target_variance[c] / source.variance[c]).sqrt()
             }
         });
-        Some(Self {
+        Self {
             source_mean: source.mean,
             target_mean,
             target_variance,
             scale,
-        })
+        }
     }
 
     /// `x' = mu_t + (x - mu_s) * scale`, per channel.
@@ -292,6 +325,8 @@ pub struct Frame<'a> {
     pub keyed: Option<[u8; 3]>,
     /// Phantoms and people, for the reference region.
     pub region: RegionInputs<'a>,
+    /// Per render pixel, the object it shows (0: none known), for per-object statistics.
+    pub objects: Option<&'a [u8]>,
 }
 
 /// Whether a camera pixel is real (not the key colour) and so belongs to the video's
@@ -312,6 +347,8 @@ pub struct FrameStatistics {
     pub surface_area: u64,
     /// The render's covered pixels (coverage >= 0.5).
     pub render: ChannelStats,
+    /// Those of each object 1..=[`MAX_OBJECTS`], in order.
+    pub objects: [ChannelStats; MAX_OBJECTS],
 }
 
 /// The statistics of the video's real pixels (all, and on phantoms) and of the render's covered
@@ -321,6 +358,7 @@ pub fn statistics(frame: &Frame<'_>, stride: u32) -> FrameStatistics {
     let stride = stride.max(1) as usize;
     let (w, h) = (frame.width as usize, frame.height as usize);
     let (mut video, mut surfaces, mut render) = (Vec::new(), Vec::new(), Vec::new());
+    let mut objects: [Vec<[f64; 3]>; MAX_OBJECTS] = Default::default();
     let mut surface_area = 0;
     let region = &frame.region;
     for y in (0..h).step_by(stride) {
@@ -339,7 +377,12 @@ pub fn statistics(frame: &Frame<'_>, stride: u32) -> FrameStatistics {
             }
             let r = frame.render_linear[i];
             if r[3] >= COVERAGE_THRESHOLD {
-                render.push(matrices.rgb_to_lab([r[0], r[1], r[2]]));
+                let lab = matrices.rgb_to_lab([r[0], r[1], r[2]]);
+                render.push(lab);
+                let object = frame.objects.map_or(0, |o| usize::from(o[i]));
+                if (1..=MAX_OBJECTS).contains(&object) {
+                    objects[object - 1].push(lab);
+                }
             }
         }
     }
@@ -348,6 +391,7 @@ pub fn statistics(frame: &Frame<'_>, stride: u32) -> FrameStatistics {
         surfaces: ChannelStats::of(&surfaces),
         surface_area,
         render: ChannelStats::of(&render),
+        objects: objects.map(|o| ChannelStats::of(&o)),
     }
 }
 
@@ -440,6 +484,9 @@ pub struct Composited {
     pub reference: Option<Reference>,
     /// The transfer applied; `None` when disabled or when either image had no samples.
     pub transfer: Option<Transfer>,
+    /// Each object's statistics and, in per-object mode, its transfer.
+    pub objects: [ChannelStats; MAX_OBJECTS],
+    pub object_transfers: [Option<Transfer>; MAX_OBJECTS],
     /// The finished frame, sRGB RGBA8.
     #[serde(skip)]
     pub rgba: Vec<u8>,
@@ -495,8 +542,19 @@ pub fn composite(
     let transfer = reference
         .filter(|r| !identity(r))
         .and_then(|r| Transfer::between(source, reference_override.unwrap_or(&r.stats), k, m));
-    let rgba = composite_with(frame, settings.mode, transfer.as_ref());
+    let pulled = reference.map(|r| *reference_override.unwrap_or(&r.stats));
+    let per_object = settings.per_object && settings.mode == ColorTransferMode::RenderToVideo;
+    let object_transfers: [Option<Transfer>; MAX_OBJECTS] =
+        std::array::from_fn(|o| match (per_object, transfer.as_ref(), pulled.as_ref()) {
+            (true, Some(_), Some(r)) => {
+                Transfer::for_object(&stats.objects[o], &stats.render, r, k, m)
+            }
+            _ => None,
+        });
+    let rgba = composite_with_objects(frame, settings.mode, transfer.as_ref(), &object_transfers);
     Composited {
+        objects: stats.objects,
+        object_transfers,
         video: stats.video,
         render: stats.render,
         surfaces: stats.surfaces,
@@ -515,21 +573,44 @@ pub fn composite_with(
     mode: ColorTransferMode,
     transfer: Option<&Transfer>,
 ) -> Vec<u8> {
+    composite_with_objects(frame, mode, transfer, &[None; MAX_OBJECTS])
+}
+
+/// [`composite_with`], with each object's own transfer where it has one (render pixels of
+/// object 1..=[`MAX_OBJECTS`] in `frame.objects`).
+pub fn composite_with_objects(
+    frame: &Frame<'_>,
+    mode: ColorTransferMode,
+    transfer: Option<&Transfer>,
+    objects: &[Option<Transfer>; MAX_OBJECTS],
+) -> Vec<u8> {
     let matrices = Matrices::default();
-    let adjust = |rgb: [f64; 3]| match transfer {
+    let moved = |t: Option<&Transfer>, rgb: [f64; 3]| match t {
         Some(t) => matrices
             .lab_to_rgb(t.apply(matrices.rgb_to_lab(rgb)))
             .map(clamp01),
         None => rgb.map(clamp01),
     };
+    let adjust = |rgb: [f64; 3]| moved(transfer, rgb);
     let mut rgba = Vec::with_capacity(frame.video_srgb.len());
-    for (v, r) in frame.video_srgb.chunks_exact(4).zip(frame.render_linear) {
+    for (i, (v, r)) in frame
+        .video_srgb
+        .chunks_exact(4)
+        .zip(frame.render_linear)
+        .enumerate()
+    {
+        let object = frame.objects.map_or(0, |o| usize::from(o[i]));
+        let own = (1..=MAX_OBJECTS)
+            .contains(&object)
+            .then(|| objects[object - 1].as_ref())
+            .flatten();
+        let adjust_object = |rgb: [f64; 3]| moved(own.or(transfer), rgb);
         let v: [u8; 4] = [v[0], v[1], v[2], v[3]];
         let linear = [0, 1, 2].map(|c| decode_srgb8(v[c]));
         let rendered = |r: &[f64; 4], adjust_render: bool| {
             let rgb = if r[3] > 0.0 {
                 if adjust_render {
-                    adjust([r[0], r[1], r[2]])
+                    adjust_object([r[0], r[1], r[2]])
                 } else {
                     [r[0], r[1], r[2]].map(clamp01)
                 }

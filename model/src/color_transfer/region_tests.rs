@@ -90,6 +90,7 @@ fn room_frame<'a>(
             surfaces: std::slice::from_ref(&room.table),
             people,
         },
+        objects: None,
     }
 }
 
@@ -344,4 +345,86 @@ fn hard_cases_give_finite_output_and_the_documented_fallback() {
             assert_eq!((used.stats.count, used.pixels), (1, 1), "{name}");
         }
     }
+}
+
+/// Per-object mode in f64: a bright and a dark object keep their difference in l exactly (each
+/// moves by the light's shift), where one population's variance match compresses it; pixels
+/// of no known object take the whole render's transfer.
+#[test]
+fn objects_matched_one_by_one_keep_their_contrast() {
+    let room = KeyedRoom::table_scene(W, H);
+    let (video, _) = room.frame([0.6, 0.57, 0.53], None, 6);
+    let base = render();
+    // The left half of the ellipse is a white object (1), the right a dark one (2), a strip
+    // down the middle no known object (0).
+    let objects: Vec<u8> = (0..W * H)
+        .map(|i| match i % W {
+            x if x < W / 2 - 4 => 1,
+            x if x > W / 2 + 4 => 2,
+            _ => 0,
+        })
+        .collect();
+    let render: Vec<[f64; 4]> = base
+        .iter()
+        .zip(&objects)
+        .map(|(px, &o)| {
+            let k = if o == 2 { 0.08 } else { 1.0 };
+            [px[0] * k, px[1] * k, px[2] * k, px[3]]
+        })
+        .collect();
+    let m = Matrices::default();
+    let mean_l = |out: &Composited, object: u8, after: bool| {
+        let (mut sum, mut n) = (0.0, 0.0);
+        for (i, px) in render.iter().enumerate() {
+            if objects[i] == object && px[3] >= COVERAGE_THRESHOLD {
+                let lab = m.rgb_to_lab([px[0], px[1], px[2]]);
+                let t = out.object_transfers[usize::from(object) - 1].or(out.transfer);
+                sum += if after {
+                    t.expect("transfer").apply(lab)[0]
+                } else {
+                    lab[0]
+                };
+                n += 1.0;
+            }
+        }
+        sum / n
+    };
+    let mut kept = [0.0; 2];
+    for (i, per_object) in [false, true].into_iter().enumerate() {
+        let settings = ColorTransferSettings {
+            per_object,
+            ..Default::default()
+        };
+        let frame = Frame {
+            objects: Some(&objects),
+            ..room_frame(&room, &video, &render, None)
+        };
+        let out = composite(&frame, &settings, None);
+        assert_eq!(out.object_transfers[0].is_some(), per_object);
+        assert!(
+            out.object_transfers[2..].iter().all(Option::is_none),
+            "no samples, no map"
+        );
+        let before = mean_l(&out, 1, false) - mean_l(&out, 2, false);
+        kept[i] = (mean_l(&out, 1, true) - mean_l(&out, 2, true)) / before;
+        // Pixels of no known object take the whole render's transfer.
+        let strip = (0..render.len())
+            .find(|&i| objects[i] == 0 && render[i][3] >= 1.0)
+            .expect("a strip pixel");
+        let whole = composite_with(&frame, settings.mode, out.transfer.as_ref());
+        assert_eq!(
+            out.rgba[strip * 4..strip * 4 + 4],
+            whole[strip * 4..strip * 4 + 4]
+        );
+    }
+    assert!(
+        (kept[1] - 1.0).abs() < 1e-9,
+        "object by object: {}",
+        kept[1]
+    );
+    assert!(
+        kept[0] < 0.9,
+        "one population kept {:.1} %",
+        kept[0] * 100.0
+    );
 }

@@ -19,6 +19,8 @@ pub struct TransferRequest {
     pub stride: u32,
     /// Where the reference statistics come from (the scene's).
     pub reference: ReferenceSettings,
+    /// Each object matched on its own (render to video).
+    pub per_object: bool,
     pub history: Option<History>,
 }
 
@@ -45,6 +47,7 @@ impl TransferRequest {
             min_real_fraction: mrdome_protocol::DEFAULT_MIN_REAL_FRACTION,
             fallback: mrdome_protocol::ReferenceFallback::Render,
         },
+        per_object: false,
         history: None,
     };
 
@@ -57,6 +60,7 @@ impl TransferRequest {
             mean_blend: s.mean_blend,
             stride: s.stride,
             reference: s.reference,
+            per_object: s.per_object,
             history: None,
         }
     }
@@ -76,6 +80,10 @@ pub struct TransferReport {
     /// The video's real pixels on phantoms, and the phantoms' area in samples (outside people).
     pub surfaces: ChannelStats,
     pub surface_area: u64,
+    /// Each object's statistics (all zero unless the frame was matched object by object),
+    /// and whether its own transfer applied.
+    pub objects: [ChannelStats; super::MAX_OBJECTS],
+    pub object_applied: [bool; super::MAX_OBJECTS],
     pub target_mean: [f64; 3],
     pub target_variance: [f64; 3],
     pub source_mean: [f64; 3],

@@ -146,6 +146,7 @@ fn composites_without_a_transfer_are_the_plain_composite() {
         render_linear: &render,
         keyed: None,
         region: RegionInputs::NONE,
+        objects: None,
     };
     let plain: Vec<u8> = video
         .chunks_exact(4)

@@ -172,6 +172,8 @@ struct ColorTransferFile {
     mode: Option<ColorTransferMode>,
     #[serde(default)]
     reference: Option<ReferenceSettings>,
+    #[serde(default)]
+    per_object: Option<bool>,
 }
 
 #[derive(Deserialize)]
@@ -444,6 +446,7 @@ impl Checker<'_> {
                 .unwrap_or(defaults.smoothing_half_life_s),
             mode: f.mode.unwrap_or(defaults.mode),
             reference: f.reference.unwrap_or(defaults.reference),
+            per_object: f.per_object.unwrap_or(defaults.per_object),
         };
         // The protocol's checks, so a scene and a user's message agree on what is valid.
         match settings.validate() {

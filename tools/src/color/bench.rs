@@ -137,6 +137,8 @@ pub struct RegionRow {
     pub surfaces_ms: f64,
     /// `surfaces_ms - room_ms`: what looking for the phantoms adds.
     pub region_ms: f64,
+    /// With the phantoms' region and each object matched on its own, ms.
+    pub per_object_ms: f64,
     /// The reference the phantoms' frames used, and its pixels.
     pub kind: String,
     pub pixels: u64,
@@ -219,6 +221,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
             render_linear: &wide,
             keyed: None,
             region: RegionInputs::NONE,
+            objects: None,
         };
         let started = Instant::now();
         let exact: Composited = composite(&frame, &ColorTransferSettings::default(), None);
@@ -331,22 +334,24 @@ fn measure_region(
         let mut targets = renderer.targets(w, h)?;
         let mut out = Vec::new();
         for stride in args.strides() {
-            let request = |region| {
+            let request = |region, per_object| {
                 TransferRequest::from_settings(&ColorTransferSettings {
                     stride,
                     reference: ReferenceSettings {
                         region,
                         ..scene.color_transfer.reference
                     },
+                    per_object,
                     ..Default::default()
                 })
             };
             let variants = [
                 TransferRequest::OFF,
-                request(ReferenceRegion::Room),
-                request(ReferenceRegion::Auto),
+                request(ReferenceRegion::Room, false),
+                request(ReferenceRegion::Auto, false),
+                request(ReferenceRegion::Auto, true),
             ];
-            let mut times: [Vec<Duration>; 3] = Default::default();
+            let mut times: [Vec<Duration>; 4] = Default::default();
             let mut used = None;
             for i in 0..WARM_UP_FRAMES + frames {
                 for (v, request) in variants.iter().enumerate() {
@@ -369,7 +374,7 @@ fn measure_region(
                 }
             }
             let used = used.context("the table's bunny is not in view: no statistics ran")?;
-            let [off_ms, room_ms, surfaces_ms] = times.map(|t| median_ms(&t));
+            let [off_ms, room_ms, surfaces_ms, per_object_ms] = times.map(|t| median_ms(&t));
             rows.push(RegionRow {
                 width: w,
                 height: h,
@@ -378,6 +383,7 @@ fn measure_region(
                 room_ms,
                 surfaces_ms,
                 region_ms: surfaces_ms - room_ms,
+                per_object_ms,
                 kind: format!("{:?}", used.kind).to_lowercase(),
                 pixels: used.pixels,
             });
@@ -435,7 +441,7 @@ impl ColorBenchReport {
             ));
         }
         text.push_str(&format!(
-            "\n\nreference region: scene {:?}, keyed frames of its table, alternating\n{:<10} {:>6} {:>8} {:>12} {:>12} {:>10} {:>9} {:>9}\n",
+            "\n\nreference region: scene {:?}, keyed frames of its table, alternating\n{:<10} {:>6} {:>8} {:>12} {:>12} {:>10} {:>14} {:>9} {:>9}\n",
             self.region_scene,
             "size",
             "stride",
@@ -443,18 +449,20 @@ impl ColorBenchReport {
             "all real ms",
             "phantoms ms",
             "region ms",
+            "per object ms",
             "reference",
             "pixels"
         ));
         for r in &self.region_rows {
             text.push_str(&format!(
-                "{:<10} {:>6} {:>8.3} {:>12.3} {:>12.3} {:>10.3} {:>9} {:>9}\n",
+                "{:<10} {:>6} {:>8.3} {:>12.3} {:>12.3} {:>10.3} {:>14.3} {:>9} {:>9}\n",
                 format!("{}x{}", r.width, r.height),
                 r.stride,
                 r.off_ms,
                 r.room_ms,
                 r.surfaces_ms,
                 r.region_ms,
+                r.per_object_ms,
                 r.kind,
                 r.pixels
             ));
@@ -588,6 +596,7 @@ mod tests {
                 room_ms: 4.0,
                 surfaces_ms: 4.5,
                 region_ms: 0.5,
+                per_object_ms: 5.0,
                 kind: "surfaces".into(),
                 pixels: 40_000,
             }],

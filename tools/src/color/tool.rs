@@ -71,6 +71,7 @@ impl ColorTransferArgs {
                 min_pixels: 1,
                 ..Default::default()
             },
+            per_object: false,
         };
         if let Err(e) = settings.validate() {
             bail!(
@@ -147,6 +148,7 @@ pub fn transfer(args: &ColorTransferArgs) -> anyhow::Result<ToolReport> {
             render_linear: &wide,
             keyed: None,
             region: RegionInputs::NONE,
+            objects: None,
         };
         let started = Instant::now();
         let result = composite(&frame, &settings, None);
