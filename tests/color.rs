@@ -62,11 +62,19 @@ async fn one_users_knobs_change_their_frames_and_nobody_elses() {
         .await
         .expect("send");
     match next_event(&mut ann).await {
-        ServerEvent::Message(ServerMessage::ColorTransfer { color_transfer, .. }) => {
+        ServerEvent::Message(ServerMessage::ColorTransfer {
+            color_transfer,
+            reference,
+        }) => {
             assert_eq!(
                 (color_transfer.variance_blend, color_transfer.mean_blend),
                 (1.0, 0.5)
             );
+            // The reference ann's last frame moved toward: the room's real pixels (the scene
+            // has no phantoms), all of them.
+            let used = reference.expect("a frame with a transfer came before");
+            assert_eq!(used.kind, mrdome_protocol::ReferenceKind::Room);
+            assert!(used.pixels > 1000, "{used:?}");
             assert!(
                 color_transfer.enabled,
                 "fields not given keep the scene's values"

@@ -40,6 +40,25 @@ fn table_scene() -> Scene {
     Scene::from_json_str(json, &repo().join("scenes")).expect("table scene")
 }
 
+/// The scene's phantoms as the reference region looks for them.
+fn surface_quads(scene: &Scene) -> Vec<SurfaceQuad> {
+    scene
+        .phantoms
+        .iter()
+        .map(|p| SurfaceQuad::new(p.center, p.size))
+        .collect()
+}
+
+/// `camera` through the key pass alone: the keyed frame the composite reads.
+fn key_alone(keyer: &Keyer, camera: &[u8], (w, h): (u32, u32)) -> Vec<u8> {
+    let pass = KeyPass::new(crate::test_gpu::gpu()).expect("key pass");
+    let mut alone = pass.standalone(w, h, keyer).expect("key targets");
+    let mut keyed = Vec::new();
+    pass.key_frame(&mut alone, keyer, camera, &mut keyed)
+        .expect("key");
+    keyed
+}
+
 /// A keyed frame through the renderer and the same frame in f64 from the key pass's output:
 /// both, and the GPU's report.
 fn frame_both(
@@ -49,7 +68,6 @@ fn frame_both(
     camera: &[u8],
     settings: &ColorTransferSettings,
 ) -> (Vec<u8>, TransferReport, Composited, Vec<u8>) {
-    let gpu = crate::test_gpu::gpu();
     let (w, h) = (room.width, room.height);
     let keyer = Keyer::new(KeyColor(room.key), KeyParams::default()).expect("keyer");
     let mut targets = renderer.targets(w, h).expect("targets");
@@ -64,17 +82,9 @@ fn frame_both(
             &mut out,
         )
         .expect("frame");
-    let pass = KeyPass::new(gpu).expect("key pass");
-    let mut alone = pass.standalone(w, h, &keyer).expect("key targets");
-    let mut keyed = Vec::new();
-    pass.key_frame(&mut alone, &keyer, camera, &mut keyed)
-        .expect("key");
+    let keyed = key_alone(&keyer, camera, (w, h));
     let render = widen(&renderer.read_render(&targets).expect("render readback"));
-    let quads: Vec<SurfaceQuad> = scene
-        .phantoms
-        .iter()
-        .map(|p| SurfaceQuad::new(p.center, p.size))
-        .collect();
+    let quads = surface_quads(scene);
     let frame = Frame {
         width: w,
         height: h,
@@ -291,11 +301,7 @@ fn the_green_screen_frame_leaves_the_bunny_as_it_is_on_bare_cloth() {
     let (bare, bare_report, render) = run(&cloth, &settings);
     let (with_person, report, _) = run(&person, &settings);
     // Where the person stands in front of the bunny the frame shows them, not the bunny.
-    let pass = KeyPass::new(gpu).expect("key pass");
-    let mut alone = pass.standalone(w, h, &keyer).expect("key targets");
-    let mut keyed = Vec::new();
-    pass.key_frame(&mut alone, &keyer, &person, &mut keyed)
-        .expect("key");
+    let keyed = key_alone(&keyer, &person, (w, h));
     let bunny = |out: &[u8]| {
         let (mut sum, mut n) = (0.0, 0u32);
         for (i, px) in out.chunks_exact(4).enumerate() {
@@ -345,9 +351,27 @@ fn the_green_screen_frame_leaves_the_bunny_as_it_is_on_bare_cloth() {
 
 /// The view's object target, read back (one byte a pixel, row-major).
 fn read_objects(renderer: &Renderer, targets: &super::FrameTargets) -> Vec<u8> {
-    let (w, h) = targets.size();
     let scene = targets.scene.as_ref().expect("a mesh pass");
-    let row = w.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
+    read_texture(renderer, &scene.objects.texture, targets.size(), 1)
+}
+
+/// The view's people's depth (their imposters'), read back: whether a card covers each pixel.
+fn read_people(renderer: &Renderer, targets: &super::FrameTargets) -> Vec<bool> {
+    let people = targets.people.as_ref().expect("imposter targets");
+    read_texture(renderer, &people.real_depth.texture, targets.size(), 4)
+        .chunks_exact(4)
+        .map(|d| f32::from_le_bytes([d[0], d[1], d[2], d[3]]) > 0.0)
+        .collect()
+}
+
+/// A texture's texels of `texel` bytes, read back row-major.
+fn read_texture(
+    renderer: &Renderer,
+    texture: &wgpu::Texture,
+    (w, h): (u32, u32),
+    texel: u32,
+) -> Vec<u8> {
+    let row = (w * texel).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
     let device = renderer.device();
     let buffer = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("objects readback"),
@@ -357,7 +381,7 @@ fn read_objects(renderer: &Renderer, targets: &super::FrameTargets) -> Vec<u8> {
     });
     let mut encoder = device.create_command_encoder(&Default::default());
     encoder.copy_texture_to_buffer(
-        scene.objects.texture.as_image_copy(),
+        texture.as_image_copy(),
         wgpu::TexelCopyBufferInfo {
             buffer: &buffer,
             layout: wgpu::TexelCopyBufferLayout {
@@ -385,7 +409,7 @@ fn read_objects(renderer: &Renderer, targets: &super::FrameTargets) -> Vec<u8> {
     let bytes = buffer.slice(..).get_mapped_range().expect("mapped");
     bytes
         .chunks_exact(row as usize)
-        .flat_map(|r| r[..w as usize].to_vec())
+        .flat_map(|r| r[..(w * texel) as usize].to_vec())
         .collect()
 }
 
@@ -438,11 +462,7 @@ fn objects_matched_one_by_one_match_the_reference_and_keep_their_contrast() {
     let (table, _) = room.frame([0.6, 0.57, 0.53], None, 9);
     let camera = opaque(&table);
     let keyer = Keyer::new(KeyColor(room.key), KeyParams::default()).expect("keyer");
-    let quads: Vec<SurfaceQuad> = scene
-        .phantoms
-        .iter()
-        .map(|p| SurfaceQuad::new(p.center, p.size))
-        .collect();
+    let quads = surface_quads(&scene);
     let mut contrast = [0.0; 2];
     for (i, per_object) in [false, true].into_iter().enumerate() {
         let settings = ColorTransferSettings {
@@ -484,13 +504,7 @@ fn objects_matched_one_by_one_match_the_reference_and_keep_their_contrast() {
                 .expect("frame");
             read_objects(&renderer, &t)
         };
-        let pass = KeyPass::new(gpu).expect("key pass");
-        let mut alone = pass
-            .standalone(room.width, room.height, &keyer)
-            .expect("key");
-        let mut keyed = Vec::new();
-        pass.key_frame(&mut alone, &keyer, &camera, &mut keyed)
-            .expect("key");
+        let keyed = key_alone(&keyer, &camera, (room.width, room.height));
         let frame = Frame {
             width: room.width,
             height: room.height,
@@ -534,5 +548,129 @@ fn objects_matched_one_by_one_match_the_reference_and_keep_their_contrast() {
         (contrast[0] - 1.0).abs() > 0.10,
         "one population: {:.3}",
         contrast[0]
+    );
+}
+
+/// A person (another user's imposter) standing in front of the table in dark clothes: on the
+/// GPU as in f64, their pixels are left out of the reference, which stays the table's.
+#[test]
+fn people_on_their_imposters_are_left_out_of_the_reference() {
+    crate::skip_without_gpu!();
+    use crate::{Frame as GpuFrame, Imposter, People};
+    use mrdome_model::imposter::Card;
+
+    let gpu = crate::test_gpu::gpu();
+    let scene = table_scene();
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
+    let room = KeyedRoom::table_scene(320, 180);
+    let (w, h) = (room.width, room.height);
+    let (table, _) = room.frame([0.9, 0.85, 0.8], None, 5);
+    let table = opaque(&table);
+    let keyer = Keyer::new(KeyColor(room.key), KeyParams::default()).expect("keyer");
+    // Someone standing just in front of the table's left end, facing this camera; layer 0 is
+    // the atlas's stock body.
+    let eye = room.pose.position.map(f64::from);
+    let card = Card::facing([-0.45, 1.6, 0.7], 0.0, eye);
+    let imposters = [Imposter { card, layer: 0 }];
+    let settings = ColorTransferSettings::default();
+    let request = TransferRequest::from_settings(&settings);
+    let mut targets = renderer.targets(w, h).expect("targets");
+    let mut run = |renderer: &mut Renderer, camera: &[u8]| {
+        let frame = GpuFrame {
+            camera_rgba: Some(camera),
+            pose: &room.pose,
+            keyer: Some(&keyer),
+            people: People {
+                imposters: &imposters,
+                captures: &[],
+                casters: &[],
+                seen_at: None,
+            },
+            transfer: &request,
+        };
+        let mut out = Vec::new();
+        let report = renderer
+            .render_user_frame(&mut targets, &frame, &mut out)
+            .expect("frame");
+        let people = read_people(renderer, &targets);
+        let render = widen(&renderer.read_render(&targets).expect("render"));
+        (
+            out,
+            report.transfer.expect("statistics ran"),
+            people,
+            render,
+        )
+    };
+    let (_, alone, people, _) = run(&mut renderer, &table);
+    let covered = people.iter().filter(|&&p| p).count();
+    assert!(covered > 500, "the card covers {covered} pixels");
+    // The same person in dark clothes, exactly on their card's silhouette.
+    let dressed: Vec<u8> = table
+        .chunks_exact(4)
+        .zip(&people)
+        .flat_map(|(p, &on)| {
+            if on {
+                [8, 8, 10, 255]
+            } else {
+                [p[0], p[1], p[2], 255]
+            }
+        })
+        .collect();
+    let (out, report, people_after, render) = run(&mut renderer, &dressed);
+    assert_eq!(people, people_after, "the card stays where it was");
+    let keyed = key_alone(&keyer, &dressed, (w, h));
+    let quads = surface_quads(&scene);
+    let frame = Frame {
+        width: w,
+        height: h,
+        video_srgb: &keyed,
+        render_linear: &render,
+        keyed: Some(scene.backdrop_srgb),
+        region: RegionInputs {
+            pose: Some(&room.pose),
+            surfaces: &quads,
+            people: Some(&people),
+        },
+        objects: None,
+    };
+    let reference = color_transfer::composite(&frame, &settings, None);
+    assert_agree("a person in front", &report, &reference);
+    assert_within_one_level(&out, &reference.rgba, &keyed);
+    // The dark clothes are nowhere in the reference: the table's statistics are those of the
+    // table it leaves visible, within noise of the whole table's.
+    assert_eq!(report.reference_kind, Some(ReferenceKind::Surfaces));
+    let err = color_transfer::relative_error(&report.surfaces, &alone.surfaces);
+    let l_change = (report.surfaces.mean[0] - alone.surfaces.mean[0]).abs();
+    eprintln!(
+        "{covered} pixels on the card; table samples {} with the person, {}; l moved {l_change:.4}",
+        report.surfaces.count, alone.surfaces.count
+    );
+    assert!(l_change < 0.01, "the table's l moved {l_change} ({err:e})");
+    // And the test can fail: the card stands over the table, and without it the clothes count.
+    let over_table = keyed
+        .chunks_exact(4)
+        .zip(&people)
+        .filter(|(p, on)| **on && p[3] >= 128)
+        .count();
+    assert!(
+        over_table > 300,
+        "{over_table} of the person's pixels over the table"
+    );
+    let unaware = Frame {
+        region: RegionInputs {
+            people: None,
+            ..frame.region
+        },
+        ..frame
+    };
+    let blind = color_transfer::composite(&unaware, &settings, None);
+    let reference_l = |c: &Composited| c.reference.expect("a reference").stats.mean[0];
+    let blind_change = (reference_l(&blind) - alone.surfaces.mean[0]).abs();
+    eprintln!(
+        "{over_table} of the person's pixels over the table; without the card l moves {blind_change:.3}"
+    );
+    assert!(
+        blind_change > 0.05,
+        "without the card the table's l moved only {blind_change}"
     );
 }
