@@ -128,20 +128,23 @@ struct Region {
     dy: vec3<f32>,
 }
 
+// Whether the ray from `origin` along `dir` meets the phantom at `centre`, `half` its extent.
+fn meets(origin: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, half: vec2<f32>) -> bool {
+    // Parallel rays give an infinite or NaN t, and every comparison below false.
+    let t = (centre.y - origin.y) / dir.y;
+    let p = abs(origin.xz + t * dir.xz - centre.xz);
+    return t > 0.0 && p.x <= half.x && p.y <= half.y;
+}
+
 fn place(region: Region, x: u32, y: u32) -> Place {
     var person = false;
     for (var once = 0u; once < region.people; once++) {
         person = textureLoad(real_depth, vec2<i32>(i32(x), i32(y)), 0) > 0.0;
     }
+    let dir = region.base + (f32(x) + 0.5) * region.dx + (f32(y) + 0.5) * region.dy;
     var hit = false;
     for (var i = 0u; i < region.surface_count; i++) {
-        let dir = region.base + (f32(x) + 0.5) * region.dx + (f32(y) + 0.5) * region.dy;
-        let centre = surfaces[2u * i].xyz;
-        let half = surfaces[2u * i + 1u].xy;
-        // Parallel rays give an infinite or NaN t, and every comparison below false.
-        let t = (centre.y - region.origin.y) / dir.y;
-        let p = abs(region.origin.xz + t * dir.xz - centre.xz);
-        hit = hit || (t > 0.0 && p.x <= half.x && p.y <= half.y);
+        hit = hit || meets(region.origin, dir, surfaces[2u * i].xyz, surfaces[2u * i + 1u].xy);
     }
     return Place(person, hit && !person);
 }
@@ -180,9 +183,8 @@ fn cs_main(
     var on_surfaces = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
     let region = Region(params.people, params.surface_count, params.ray_origin.xyz,
         params.ray_base.xyz, params.ray_x.xyz, params.ray_y.xyz);
-    // Loops of no iterations where the view has no people or no phantoms: a CPU rasteriser
-    // skips them, where it would run an `if` under a mask, so today's statistics cost what
-    // they did.
+    // Loops of no iterations where the view has no people, no phantoms or no objects: a CPU
+    // rasteriser skips them, where it would run an `if` under a mask.
     let by_place = select(0u, 1u, REGION && (region.people != 0u || region.surface_count != 0u));
     let by_surface = select(0u, 1u, REGION && region.surface_count != 0u);
     let by_object = select(0u, 1u, OBJECTS && params.objects != 0u);
@@ -199,9 +201,24 @@ fn cs_main(
     let keyed = params.keyed != 0u;
     let pitch = params.pitch;
 
+    // Two versions of each loop, exactly one of which a pipeline runs (`plain`, from the
+    // `REGION` constant): the statistics of today's views, and those that also look for people,
+    // phantoms and objects. Code compiled out of a loop nest still changes how a CPU
+    // rasteriser compiles the nest, so the plain loops are kept as they are.
+    let plain = select(1u, 0u, REGION);
+    let looking = 1u - plain;
+
     // Stride 1: four adjacent pixels per load. Exactly one of each pair of loops runs.
     let x0 = column * 4u;
-    for (var i = 0u; i < select(0u, rows, wide); i++) {
+    for (var i = 0u; i < select(0u, rows, wide) * plain; i++) {
+        let y = first + i;
+        let texel = camera_quad(column, y, pitch);
+        for (var k = 0u; k < 4u; k++) {
+            let packed = texel[k];
+            welford(&video, rgb_to_lab(decode(packed)), x0 + k < width && is_real_pixel(packed, keyed));
+        }
+    }
+    for (var i = 0u; i < select(0u, rows, wide) * looking; i++) {
         let y = first + i;
         let texel = camera_quad(column, y, pitch);
         for (var k = 0u; k < 4u; k++) {
@@ -221,7 +238,16 @@ fn cs_main(
         }
     }
     let touches = x0 < render_max.x && x0 + 4u > render_min.x;
-    for (var i = 0u; i < select(0u, render_rows, wide && touches); i++) {
+    for (var i = 0u; i < select(0u, render_rows, wide && touches) * plain; i++) {
+        let y = i32(top + i);
+        for (var k = 0u; k < 4u; k++) {
+            let x = x0 + k;
+            let px = textureLoad(render, vec2<i32>(i32(min(x, width - 1u)), y), 0);
+            let inside = x >= render_min.x && x < render_max.x;
+            welford(&rendered, rgb_to_lab(px.rgb), inside && px.a >= COVERED);
+        }
+    }
+    for (var i = 0u; i < select(0u, render_rows, wide && touches) * looking; i++) {
         let y = i32(top + i);
         for (var k = 0u; k < 4u; k++) {
             let x = x0 + k;
@@ -240,7 +266,12 @@ fn cs_main(
 
     // Stride 2 and up: one sample per lane and row.
     let x = column * stride;
-    for (var i = 0u; i < select(rows, 0u, wide); i++) {
+    for (var i = 0u; i < select(rows, 0u, wide) * plain; i++) {
+        let y = (first + i) * stride;
+        let packed = camera_word(x, y, pitch);
+        welford(&video, rgb_to_lab(decode(packed)), is_real_pixel(packed, keyed));
+    }
+    for (var i = 0u; i < select(rows, 0u, wide) * looking; i++) {
         let y = (first + i) * stride;
         let packed = camera_word(x, y, pitch);
         var at = Place(false, false);
@@ -256,7 +287,12 @@ fn cs_main(
         }
     }
     let in_columns = x >= render_min.x && x < render_max.x;
-    for (var i = 0u; i < select(0u, render_rows, !wide && in_columns); i++) {
+    for (var i = 0u; i < select(0u, render_rows, !wide && in_columns) * plain; i++) {
+        let y = (top + i) * stride;
+        let px = textureLoad(render, vec2<i32>(i32(x), i32(y)), 0);
+        welford(&rendered, rgb_to_lab(px.rgb), px.a >= COVERED);
+    }
+    for (var i = 0u; i < select(0u, render_rows, !wide && in_columns) * looking; i++) {
         let y = (top + i) * stride;
         let at = vec2<i32>(i32(x), i32(y));
         let px = textureLoad(render, at, 0);
