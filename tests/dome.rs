@@ -235,7 +235,9 @@ async fn grey_keys_are_refused_and_calibration_finds_the_cloth() {
     }
 
     // Calibration from a frame of bare, unevenly lit green cloth.
-    ann.send(&ClientMessage::CalibrateKey).await.expect("send");
+    ann.send(&ClientMessage::CalibrateKey {})
+        .await
+        .expect("send");
     let cloth: Vec<u8> = (0..W * H)
         .flat_map(|i| {
             let shade = 0.75 + 0.25 * f64::from(i % W) / f64::from(W);

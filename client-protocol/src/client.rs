@@ -279,7 +279,7 @@ impl ClientSender {
     /// Says bye and closes with 1000. If the server has already closed, that is success.
     pub async fn close(mut self) -> Result<(), ClientError> {
         let goodbye = async {
-            self.send(&ClientMessage::Bye).await?;
+            self.send(&ClientMessage::Bye {}).await?;
             let frame = CloseFrame {
                 code: CloseCode::Normal,
                 reason: "bye".into(),

@@ -47,7 +47,7 @@ pub enum ClientMessage {
     SetKey(KeyUpdate),
     /// Estimate this user's key colour and similarity from their next camera frame, which
     /// should show bare cloth; answered by [`ServerMessage::Key`] (or an error).
-    CalibrateKey,
+    CalibrateKey {},
     /// Add a light to the shared scene, or move, re-aim or change the one with its id; every
     /// user's next frame shows it. Answered by [`ServerMessage::Lights`].
     SetLight {
@@ -73,7 +73,7 @@ pub enum ClientMessage {
         nonce: u64,
     },
     /// The client is leaving; the server closes with 1000.
-    Bye,
+    Bye {},
 }
 
 /// What a user may do in their session, decided by the join token they bring.
@@ -304,6 +304,8 @@ impl ClientMessage {
             Self::SetColorTransfer(update) => update.validate().map(|()| self),
             Self::SetKey(update) => update.validate().map(|()| self),
             Self::SetLight { light } => light.validate().map(|()| Self::SetLight { light }),
+            // Off, the other fields say nothing and are not checked (PROTOCOL.md).
+            Self::SetFlashlight(f) if !f.on => Ok(self),
             Self::SetFlashlight(f) => f.validate().map(|()| self),
             Self::Pick { pixel } => match pixel {
                 Some(p) if !p.iter().all(|v| v.is_finite()) => Err(ProtocolError::new(
@@ -312,7 +314,7 @@ impl ClientMessage {
                 )),
                 _ => Ok(self),
             },
-            Self::CalibrateKey | Self::RemoveLight { .. } | Self::Ping { .. } | Self::Bye => {
+            Self::CalibrateKey {} | Self::RemoveLight { .. } | Self::Ping { .. } | Self::Bye {} => {
                 Ok(self)
             }
         }
@@ -330,13 +332,13 @@ impl ClientMessage {
             Self::SetOutput { .. } => "set_output",
             Self::SetColorTransfer(_) => "set_color_transfer",
             Self::SetKey(_) => "set_key",
-            Self::CalibrateKey => "calibrate_key",
+            Self::CalibrateKey {} => "calibrate_key",
             Self::SetLight { .. } => "set_light",
             Self::RemoveLight { .. } => "remove_light",
             Self::SetFlashlight(_) => "set_flashlight",
             Self::Pick { .. } => "pick",
             Self::Ping { .. } => "ping",
-            Self::Bye => "bye",
+            Self::Bye {} => "bye",
         }
     }
 }
@@ -529,7 +531,7 @@ mod tests {
     fn kind_matches_the_wire_type() {
         for message in [
             ClientMessage::Ping { nonce: 1 },
-            ClientMessage::Bye,
+            ClientMessage::Bye {},
             ClientMessage::SetOutput {
                 output: OutputFormat::Rgba8,
             },
@@ -540,6 +542,27 @@ mod tests {
                     .contains(&format!(r#""type":"{}""#, message.kind()))
             );
         }
+    }
+
+    #[test]
+    fn messages_without_fields_refuse_unknown_ones_and_an_off_flashlight_is_not_checked() {
+        for bad in [
+            r#"{"type":"calibrate_key","similarity":0.3}"#,
+            r#"{"type":"bye","reason":"done"}"#,
+        ] {
+            let err = ClientMessage::from_json(bad).expect_err("strict");
+            assert_eq!(err.code(), ErrorCode::BadMessage, "{bad}");
+        }
+        assert_eq!(
+            ClientMessage::from_json(r#"{"type":"calibrate_key"}"#).expect("plain"),
+            ClientMessage::CalibrateKey {}
+        );
+        // Off, a flashlight's other fields are ignored, as PROTOCOL.md says; on, checked.
+        let off = r#"{"type":"set_flashlight","on":false,"intensity":-5}"#;
+        assert!(ClientMessage::from_json(off).is_ok());
+        let on = r#"{"type":"set_flashlight","on":true,"intensity":-5}"#;
+        let err = ClientMessage::from_json(on).expect_err("a negative intensity");
+        assert!(err.message().contains("intensity"), "{}", err.message());
     }
 
     #[test]

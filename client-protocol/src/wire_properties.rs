@@ -196,9 +196,9 @@ fn arb_client_message() -> impl Strategy<Value = ClientMessage> {
         arb_output().prop_map(|output| ClientMessage::SetOutput { output }),
         arb_color_update().prop_map(ClientMessage::SetColorTransfer),
         arb_key_update().prop_map(ClientMessage::SetKey),
-        Just(ClientMessage::CalibrateKey),
+        Just(ClientMessage::CalibrateKey {}),
         any::<u64>().prop_map(|nonce| ClientMessage::Ping { nonce }),
-        Just(ClientMessage::Bye),
+        Just(ClientMessage::Bye {}),
     ]
 }
 

@@ -66,7 +66,7 @@ fn snapshot_client_messages() {
     insta::assert_snapshot!("client_set_key", key.to_json());
     insta::assert_snapshot!(
         "client_calibrate_key",
-        ClientMessage::CalibrateKey.to_json()
+        ClientMessage::CalibrateKey {}.to_json()
     );
     let lamp = crate::lights::LightSpec::Point {
         id: "lamp".into(),
@@ -116,7 +116,7 @@ fn snapshot_client_messages() {
         ServerMessage::Picked { hit: Some(picked) }.to_json()
     );
     insta::assert_snapshot!("client_ping", ClientMessage::Ping { nonce: 42 }.to_json());
-    insta::assert_snapshot!("client_bye", ClientMessage::Bye.to_json());
+    insta::assert_snapshot!("client_bye", ClientMessage::Bye {}.to_json());
 }
 
 #[test]

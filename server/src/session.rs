@@ -289,7 +289,17 @@ where
             let msg = "the dome sessions are still starting; try again shortly";
             refuse(socket, ErrorCode::Internal, msg).await;
         } else {
-            let msg = format!("no dome session named {:?}", hello.session);
+            let names: Vec<String> = state
+                .worlds()
+                .iter()
+                .filter(|w| !w.is_retired())
+                .map(|w| format!("{:?}", w.name))
+                .collect();
+            let msg = format!(
+                "no dome session named {:?}; this server has {}",
+                hello.session,
+                names.join(", ")
+            );
             refuse(socket, ErrorCode::UnknownSession, &msg).await;
         }
         return None;
@@ -565,7 +575,7 @@ where
                     }
                 }
             }
-            ClientMessage::CalibrateKey => self.calibrate_next = true,
+            ClientMessage::CalibrateKey {} => self.calibrate_next = true,
             ClientMessage::SetLight { light } => {
                 let store = self.state.store().cloned();
                 let changed = self
@@ -616,7 +626,7 @@ where
             ClientMessage::Ping { nonce } => {
                 send_json(&mut self.socket, &ServerMessage::Pong { nonce }).await?
             }
-            ClientMessage::Bye => {
+            ClientMessage::Bye {} => {
                 close(&mut self.socket, mrdome_protocol::close::NORMAL, "bye").await;
                 return Ok(Step::Leave);
             }
@@ -977,7 +987,7 @@ where
             ClientMessage::Pose { .. }
             | ClientMessage::SetFlashlight(_)
             | ClientMessage::Pick { .. }
-            | ClientMessage::CalibrateKey => role.sends_camera(),
+            | ClientMessage::CalibrateKey {} => role.sends_camera(),
             _ => true,
         };
         (!allowed).then(|| {

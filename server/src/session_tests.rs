@@ -364,7 +364,7 @@ async fn a_hello_is_welcomed_and_the_user_tracked_until_bye() {
     assert_eq!(dome.state.metrics.users_connected.get(), 1);
     client.sync(1).await;
 
-    client.send(&ClientMessage::Bye);
+    client.send(&ClientMessage::Bye {});
     let close = client.closed().await;
     assert_eq!((close.code, close.reason.as_str()), (close::NORMAL, "bye"));
     assert!(dome.state.users().is_empty());
@@ -398,9 +398,17 @@ async fn hellos_are_refused_for_version_session_token_and_name() {
         refused(&dome, v3).await,
         (ErrorCode::UnsupportedVersion, close::UNSUPPORTED_VERSION)
     );
+    let nowhere = Message::Text(ClientMessage::Hello(Hello::new("nowhere", "x", GREEN)).to_json());
+    let (error, code) = refused_with(&dome, nowhere).await;
     assert_eq!(
-        refused(&dome, Hello::new("nowhere", "x", GREEN)).await,
+        (error.code, code),
         (ErrorCode::UnknownSession, close::UNKNOWN_SESSION)
+    );
+    // The refusal names the sessions there are, so a client can correct its hello.
+    assert!(
+        error.message.contains("\"demo\"") && error.message.contains("\"locked\""),
+        "{}",
+        error.message
     );
     assert_eq!(
         refused(&dome, Hello::new("locked", "x", GREEN)).await,
@@ -610,7 +618,7 @@ async fn set_key_changes_the_key_of_the_next_frames_and_refuses_grey() {
 async fn calibrate_key_takes_the_next_frame_as_bare_cloth() {
     let dome = Dome::new();
     let (mut client, _) = dome.join("ann").await;
-    client.send(&ClientMessage::CalibrateKey);
+    client.send(&ClientMessage::CalibrateKey {});
     // Unevenly lit green cloth.
     let cloth: Vec<u8> = (0..W * H)
         .flat_map(|i| {
@@ -635,7 +643,7 @@ async fn calibrate_key_takes_the_next_frame_as_bare_cloth() {
     assert_eq!(dome.fake.submitted()[0].key_color, key.key_color);
 
     // A frame that is no cloth at all: refused with its sequence, the key stays.
-    client.send(&ClientMessage::CalibrateKey);
+    client.send(&ClientMessage::CalibrateKey {});
     client.send_binary(header(2, pose()).encode_message(&vec![0u8; (W * H * 4) as usize]));
     let error = client.error().await;
     assert_eq!(
@@ -806,7 +814,7 @@ async fn a_flashlight_follows_its_user_and_goes_when_they_do() {
     assert_eq!(light_ids(&lights(&mut ann).await), ["lamp"]);
     ann.send(&ClientMessage::SetFlashlight(on));
     assert_eq!(light_ids(&lights(&mut ann).await), ["lamp", id.as_str()]);
-    ann.send(&ClientMessage::Bye);
+    ann.send(&ClientMessage::Bye {});
     ann.closed().await;
     assert_eq!(spot_at(&dome), None);
 }
@@ -1205,7 +1213,7 @@ async fn nothing_a_user_does_in_one_session_reaches_another() {
     assert_eq!((world_of("ann"), world_of("bo")), (north.id, south.id));
 
     // When Ann leaves, her flashlight leaves north; south never had it.
-    ann.send(&ClientMessage::Bye);
+    ann.send(&ClientMessage::Bye {});
     ann.closed().await;
     assert_eq!(light_ids(&north.lights.current()), ["lamp", "spot"]);
     assert_eq!(names(&south), ["bo"]);
@@ -1783,7 +1791,7 @@ async fn a_new_server_over_the_same_store_restores_the_operators_lights() {
         last_ids.push("lamp".into());
         let answered = lights(&mut ann).await;
         assert_eq!(light_ids(&answered), last_ids);
-        ann.send(&ClientMessage::Bye);
+        ann.send(&ClientMessage::Bye {});
         ann.closed().await;
         crate::world::operator_lights(&answered)
     };

@@ -180,7 +180,7 @@ async fn handshake_frame_echo_ping_and_bye() {
     client.close().await.expect("close");
 
     let (bye, close) = server.await.expect("server script");
-    assert_eq!(bye, Message::text(ClientMessage::Bye.to_json()));
+    assert_eq!(bye, Message::text(ClientMessage::Bye {}.to_json()));
     let Message::Close(Some(frame)) = close else {
         panic!("expected close frame, got {close:?}")
     };
