@@ -121,12 +121,7 @@ pub struct ReferenceSettings {
 
 impl Default for ReferenceSettings {
     fn default() -> Self {
-        Self {
-            region: ReferenceRegion::Auto,
-            min_pixels: DEFAULT_MIN_REFERENCE_PIXELS,
-            min_real_fraction: DEFAULT_MIN_REAL_FRACTION,
-            fallback: ReferenceFallback::Render,
-        }
+        Self::DEFAULT
     }
 }
 
@@ -134,6 +129,14 @@ impl Default for ReferenceSettings {
 pub const MAX_MIN_REFERENCE_PIXELS: u32 = 1 << 24;
 
 impl ReferenceSettings {
+    /// The defaults, as a constant.
+    pub const DEFAULT: ReferenceSettings = ReferenceSettings {
+        region: ReferenceRegion::Auto,
+        min_pixels: DEFAULT_MIN_REFERENCE_PIXELS,
+        min_real_fraction: DEFAULT_MIN_REAL_FRACTION,
+        fallback: ReferenceFallback::Render,
+    };
+
     /// Checks every range.
     ///
     /// # Errors

@@ -297,12 +297,12 @@ fn smoothing_blends_the_reference_statistics_on_the_gpu() {
         objects: None,
     };
     let current = color_transfer::statistics(&frame, 1).video;
-    let blend = |old: f32, new: f64| f64::from(old) + 0.25 * (new - f64::from(old));
-    let smoothed = ChannelStats {
-        count: current.count,
-        mean: std::array::from_fn(|c| blend(history.mean[c], current.mean[c])),
-        variance: std::array::from_fn(|c| blend(history.variance[c], current.variance[c])),
+    let old = ChannelStats {
+        count: 0,
+        mean: history.mean.map(f64::from),
+        variance: history.variance.map(f64::from),
     };
+    let smoothed = color_transfer::smoothing::blend(&old, &current, 0.25);
     let err = color_transfer::relative_error(&report.reference, &smoothed);
     assert!(err <= STATS_TOLERANCE, "smoothed statistics: {err:e}");
     let reference = color_transfer::composite(&frame, &settings, Some(&smoothed));

@@ -10,13 +10,13 @@ use mrdome_protocol::{
     ReferenceSettings,
 };
 
-use super::color_tests::{STATS_TOLERANCE, assert_within_one_level, widen};
+use super::color_tests::{STATS_TOLERANCE, assert_stats_agree, assert_within_one_level, widen};
 use super::key_pass::KeyPass;
 use super::{Renderer, TransferReport, TransferRequest};
 use mrdome_model::chroma_key::{KeyParams, Keyer};
 use mrdome_model::codec::JpegCodec;
 use mrdome_model::color::decode_srgb8;
-use mrdome_model::color_transfer::synthetic::KeyedRoom;
+use mrdome_model::color_transfer::synthetic::{KeyedRoom, paint_real};
 use mrdome_model::color_transfer::{self, Composited, Frame, RegionInputs, SurfaceQuad};
 use mrdome_model::scene::Scene;
 
@@ -107,19 +107,23 @@ fn frame_both(
     )
 }
 
+/// The GPU's statistics, transfer and reference as the f64 reference has them: the video's,
+/// the render's and the transfer's as every colour test checks them, and the surfaces', the
+/// phantoms' area, the reference's kind and pixels.
 fn assert_agree(name: &str, gpu: &TransferReport, reference: &Composited) {
-    for (what, g, r) in [
-        ("video", &gpu.video, &reference.video),
-        ("render", &gpu.render, &reference.render),
-        ("surfaces", &gpu.surfaces, &reference.surfaces),
-    ] {
-        assert_eq!(g.count, r.count, "{name}: {what} samples");
-        let err = color_transfer::relative_error(g, r);
-        assert!(
-            err <= STATS_TOLERANCE,
-            "{name}: {what} statistics off by {err:e}: {g:?} {r:?}"
-        );
-    }
+    eprintln!("case: {name}");
+    assert_stats_agree(gpu, reference);
+    assert_eq!(
+        gpu.surfaces.count, reference.surfaces.count,
+        "{name}: surfaces samples"
+    );
+    let err = color_transfer::relative_error(&gpu.surfaces, &reference.surfaces);
+    assert!(
+        err <= STATS_TOLERANCE,
+        "{name}: surfaces statistics off by {err:e}: {:?} {:?}",
+        gpu.surfaces,
+        reference.surfaces
+    );
     assert_eq!(
         gpu.surface_area, reference.surface_area,
         "{name}: phantom area"
@@ -135,7 +139,6 @@ fn assert_agree(name: &str, gpu: &TransferReport, reference: &Composited) {
         Some(used.pixels),
         "{name}"
     );
-    assert_eq!(gpu.applied, reference.transfer.is_some(), "{name}: applied");
     let finite = |s: &[f64]| s.iter().all(|x| x.is_finite());
     assert!(
         finite(&gpu.target_mean) && finite(&gpu.scale),
@@ -157,42 +160,13 @@ fn the_reference_region_and_its_hard_cases_match_the_f64_reference() {
     let scene = table_scene();
     let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let room = KeyedRoom::table_scene(320, 180);
-    let (table, _) = room.frame([0.9, 0.85, 0.8], None, 5);
-    let table = opaque(&table);
-    let cloth: Vec<u8> = table
-        .chunks_exact(4)
-        .flat_map(|_| [room.key[0], room.key[1], room.key[2], 255])
-        .collect();
-    let one_pixel = {
-        let mut v = cloth.clone();
-        let i = table
-            .chunks_exact(4)
-            .position(|p| p[..3] != room.key)
-            .expect("a table pixel");
-        v[i * 4..i * 4 + 4].copy_from_slice(&table[i * 4..i * 4 + 4]);
-        v
-    };
+    let (keyed_table, _) = room.frame([0.9, 0.85, 0.8], None, 5);
+    let table = opaque(&keyed_table);
+    let cloth = opaque(&room.cloth());
+    let one_pixel = opaque(&room.one_real_pixel(&keyed_table));
     // Black and white keep the matte: both are far from the key colour.
-    let black: Vec<u8> = table
-        .chunks_exact(4)
-        .flat_map(|p| {
-            if p[..3] == room.key {
-                [p[0], p[1], p[2], 255]
-            } else {
-                [0, 0, 0, 255]
-            }
-        })
-        .collect();
-    let white: Vec<u8> = table
-        .chunks_exact(4)
-        .flat_map(|p| {
-            if p[..3] == room.key {
-                [p[0], p[1], p[2], 255]
-            } else {
-                [255, 255, 255, 255]
-            }
-        })
-        .collect();
+    let black = opaque(&paint_real(&keyed_table, [0, 0, 0]));
+    let white = opaque(&paint_real(&keyed_table, [255, 255, 255]));
     let single = ReferenceSettings {
         min_pixels: 1,
         min_real_fraction: 0.0,

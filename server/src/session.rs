@@ -952,6 +952,8 @@ where
         let body: &[u8] = payload.as_deref().unwrap_or(&rgba);
         stages.encode = self.state.clock.since(started);
         self.state.metrics.stage("encode", stages.encode);
+        let mut stage_us = stages.to_wire();
+        stage_us.extend(reference_wire(reference));
         let reply = RenderedFrameHeader {
             sequence: header.sequence,
             capture_time_us: header.capture_time_us,
@@ -960,7 +962,7 @@ where
             height: header.height,
             payload_len: u32::try_from(body.len())
                 .map_err(|_| SessionError::FrameTooLong(body.len()))?,
-            stage_us: [stages.to_wire(), reference_wire(reference).to_vec()].concat(),
+            stage_us,
         };
         let mut bytes = Vec::with_capacity(64 + body.len());
         reply.encode(&mut bytes);

@@ -539,15 +539,16 @@ pub fn composite(
             && settings.reference.fallback == ReferenceFallback::Render
             && reference_override.is_none()
     };
-    let transfer = reference
+    // The statistics pulled toward, when a transfer runs.
+    let pulled = reference
         .filter(|r| !identity(r))
-        .and_then(|r| Transfer::between(source, reference_override.unwrap_or(&r.stats), k, m));
-    let pulled = reference.map(|r| *reference_override.unwrap_or(&r.stats));
+        .map(|r| *reference_override.unwrap_or(&r.stats));
+    let transfer = pulled.and_then(|r| Transfer::between(source, &r, k, m));
     let per_object = settings.per_object && settings.mode == ColorTransferMode::RenderToVideo;
     let object_transfers: [Option<Transfer>; MAX_OBJECTS] =
-        std::array::from_fn(|o| match (per_object, transfer.as_ref(), pulled.as_ref()) {
+        std::array::from_fn(|o| match (per_object, transfer, pulled) {
             (true, Some(_), Some(r)) => {
-                Transfer::for_object(&stats.objects[o], &stats.render, r, k, m)
+                Transfer::for_object(&stats.objects[o], &stats.render, &r, k, m)
             }
             _ => None,
         });

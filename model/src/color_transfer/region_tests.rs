@@ -8,8 +8,8 @@ use mrdome_protocol::{
     ReferenceSettings,
 };
 
-use super::smoothing::{settle_time_s, weight};
-use super::synthetic::{KeyedRoom, Person, synthetic_render};
+use super::smoothing::{blend, settle_time_s, weight};
+use super::synthetic::{KeyedRoom, Person, paint_real, synthetic_render};
 use super::*;
 use crate::color::decode_srgb8;
 
@@ -42,13 +42,7 @@ impl Smoothed {
         let stats = statistics(frame, settings.stride);
         let reference = choose_reference(&stats, settings, frame.region.has_surfaces());
         let pulled = reference.map(|r| match self.history {
-            Some(old) => ChannelStats {
-                count: r.stats.count,
-                mean: std::array::from_fn(|c| old.mean[c] + w * (r.stats.mean[c] - old.mean[c])),
-                variance: std::array::from_fn(|c| {
-                    old.variance[c] + w * (r.stats.variance[c] - old.variance[c])
-                }),
-            },
+            Some(old) => blend(&old, &r.stats, w),
             None => r.stats,
         });
         if pulled.is_some() {
@@ -212,26 +206,11 @@ fn the_bunny_follows_the_tables_light_within_the_smoothings_stated_time() {
 fn hard_cases_give_finite_output_and_the_documented_fallback() {
     let room = KeyedRoom::table_scene(W, H);
     let render = render();
-    let n = (W * H) as usize;
-    let cloth: Vec<u8> = (0..n).flat_map(|_| [61, 209, 61, 0]).collect();
+    let cloth = room.cloth();
     let (table, _) = room.frame([0.9, 0.9, 0.9], None, 4);
-    let one_pixel: Vec<u8> = {
-        let mut v = cloth.clone();
-        let i = table
-            .chunks_exact(4)
-            .position(|p| p[3] == 255)
-            .expect("a table pixel");
-        v[i * 4..i * 4 + 4].copy_from_slice(&table[i * 4..i * 4 + 4]);
-        v
-    };
-    let black: Vec<u8> = table
-        .chunks_exact(4)
-        .flat_map(|p| [0, 0, 0, p[3]])
-        .collect();
-    let saturated: Vec<u8> = table
-        .chunks_exact(4)
-        .flat_map(|p| [255, 255, 255, p[3]])
-        .collect();
+    let one_pixel = room.one_real_pixel(&table);
+    let black = paint_real(&table, [0, 0, 0]);
+    let saturated = paint_real(&table, [255, 255, 255]);
     let looking_up = Pose::look_at(
         [0.0, 1.75, 2.0],
         [0.0, 3.0, 0.0],

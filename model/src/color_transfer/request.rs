@@ -41,12 +41,7 @@ impl TransferRequest {
         variance_blend: 0.0,
         mean_blend: 0.0,
         stride: 1,
-        reference: ReferenceSettings {
-            region: mrdome_protocol::ReferenceRegion::Auto,
-            min_pixels: mrdome_protocol::DEFAULT_MIN_REFERENCE_PIXELS,
-            min_real_fraction: mrdome_protocol::DEFAULT_MIN_REAL_FRACTION,
-            fallback: mrdome_protocol::ReferenceFallback::Render,
-        },
+        reference: ReferenceSettings::DEFAULT,
         per_object: false,
         history: None,
     };

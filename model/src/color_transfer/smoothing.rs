@@ -17,7 +17,7 @@ use std::time::Instant;
 
 use mrdome_protocol::{ColorTransferMode, ColorTransferSettings};
 
-use super::{History, TransferReport, TransferRequest};
+use super::{ChannelStats, History, TransferReport, TransferRequest};
 
 /// When a frame was captured (client clock) and arrived (server clock).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,6 +45,17 @@ pub fn weight(dt: f64, half_life_s: f64) -> f64 {
         return 1.0;
     }
     1.0 - (-dt.max(0.0) / half_life_s).exp2()
+}
+
+/// `old + w (new - old)` for every mean and variance: the f64 twin of the blend
+/// `color_reduce.wgsl` makes; the count is the new statistics'.
+pub fn blend(old: &ChannelStats, new: &ChannelStats, w: f64) -> ChannelStats {
+    let mix = |a: f64, b: f64| a + w * (b - a);
+    ChannelStats {
+        count: new.count,
+        mean: std::array::from_fn(|c| mix(old.mean[c], new.mean[c])),
+        variance: std::array::from_fn(|c| mix(old.variance[c], new.variance[c])),
+    }
 }
 
 /// How long after a step change of the light the smoothed reference has covered `fraction` of
@@ -123,7 +134,6 @@ mod tests {
     use std::time::Duration;
 
     use super::*;
-    use crate::color_transfer::ChannelStats;
 
     fn report(mean: f64) -> TransferReport {
         TransferReport {

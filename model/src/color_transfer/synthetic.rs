@@ -108,13 +108,8 @@ impl KeyedRoom {
                     (f64::from(y) + 0.5) / f64::from(h),
                 );
                 let grain = 0.9 + 0.2 * f64::from(rng.next_f32());
-                let on = person.is_some_and(|p| (u - p.x).abs() <= p.half_width && v >= p.top);
-                let linear = if on {
-                    let p = person.unwrap_or(Person {
-                        x: 0.0,
-                        top: 0.0,
-                        half_width: 0.0,
-                    });
+                let on = person.filter(|p| (u - p.x).abs() <= p.half_width && v >= p.top);
+                let linear = if let Some(p) = on {
                     // Shirt above the middle of the figure, trousers below.
                     let shirt = v < p.top + 0.45 * (1.0 - p.top);
                     Some(if shirt {
@@ -129,7 +124,7 @@ impl KeyedRoom {
                         .map(|_| [0.55, 0.42, 0.3].map(|a| a * grain))
                         .map(|albedo| std::array::from_fn(|c| albedo[c] * light[c]))
                 };
-                people.push(on);
+                people.push(on.is_some());
                 match linear {
                     Some(rgb) => {
                         let rgb: [f64; 3] = rgb;
@@ -145,4 +140,36 @@ impl KeyedRoom {
         }
         (rgba, people)
     }
+
+    /// Bare cloth: no real pixel.
+    pub fn cloth(&self) -> Vec<u8> {
+        let [r, g, b] = self.key;
+        (0..self.width * self.height)
+            .flat_map(|_| [r, g, b, 0])
+            .collect()
+    }
+
+    /// Bare cloth but for `frame`'s first real pixel (a reference region of one pixel).
+    pub fn one_real_pixel(&self, frame: &[u8]) -> Vec<u8> {
+        let mut out = self.cloth();
+        if let Some(i) = frame.chunks_exact(4).position(|p| p[3] == 255) {
+            out[i * 4..i * 4 + 4].copy_from_slice(&frame[i * 4..i * 4 + 4]);
+        }
+        out
+    }
+}
+
+/// A keyed frame with every real pixel painted `rgb` (black and saturated video), the cloth
+/// and the matte as they were.
+pub fn paint_real(frame: &[u8], rgb: [u8; 3]) -> Vec<u8> {
+    frame
+        .chunks_exact(4)
+        .flat_map(|p| {
+            if p[3] == 0 {
+                [p[0], p[1], p[2], 0]
+            } else {
+                [rgb[0], rgb[1], rgb[2], p[3]]
+            }
+        })
+        .collect()
 }
