@@ -349,10 +349,19 @@ async fn joined_as(
     session: &str,
     token: Option<&str>,
 ) -> Result<mrdome_protocol::Role, mrdome_protocol::ErrorCode> {
-    let mut hello = Hello::new(session, "probe", KeyColor::new(0, 80, 255));
+    // Each probe its own key colour (none of them ann's green): a probe that has just closed
+    // may still be in its session when the next one joins, and two users of one colour are a
+    // key conflict.
+    static PROBES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let palette = &mrdome_model::chroma_key::palette::DEFAULT_PALETTE[1..];
+    let n = PROBES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let mut hello = Hello::new(session, "probe", palette[n % palette.len()]);
     hello.token = token.map(str::to_owned);
     match Client::connect(&server.url(), hello).await {
-        Ok((_, welcome)) => Ok(welcome.role.expect("a version-2 welcome")),
+        Ok((client, welcome)) => {
+            client.close().await.expect("the probe leaves");
+            Ok(welcome.role.expect("a version-2 welcome"))
+        }
         Err(mrdome_protocol::client::ClientError::Refused { code, .. }) => Err(code),
         Err(err) => panic!("expected a welcome or a refusal, got {err}"),
     }
