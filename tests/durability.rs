@@ -5,12 +5,8 @@
 //! arrived, or of the one edit in flight when it died, and none of its users' flashlights.
 //! Each run's restart is the next run's server, so 20 kills take 21 starts.
 
-use std::collections::VecDeque;
-use std::io::{BufRead, BufReader};
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::process::Command;
 use std::time::Duration;
 
 use mrdome_protocol::client::{Client, ServerEvent};
@@ -19,148 +15,34 @@ use mrdome_protocol::{
 };
 use mrdome_server::clock::{Clock, SystemClock};
 use mrdome_server::world::operator_lights;
-use mrdome_tests::{OPERATOR_TOKEN, http_get_at, next_event, repo_root};
+use mrdome_tests::{OPERATOR_TOKEN, next_event, repo_root};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// The `mrdome` command, built from `tools/src/main.rs` for the tests (`tests/Cargo.toml`).
-const MRDOME: &str = env!("CARGO_BIN_EXE_mrdome-under-test");
+use crate::served::{START_WITHIN, Served};
+
 /// Kills, each after a seeded moment.
 const SEEDS: u64 = 20;
 /// Most edits one server gets before it is killed.
 const MAX_EDITS: u32 = 200;
 /// The latest moment of a kill after the operator's first edit is sent.
 const KILL_WITHIN: Duration = Duration::from_millis(150);
-/// How long a start may take, device and all.
-const START_WITHIN: Duration = Duration::from_secs(60);
 /// The light the operator edits.
 const LAMP: &str = "durable-lamp";
-/// Log lines kept from a server, for a failure's message.
-const LOG_LINES: usize = 40;
 
-/// A running `mrdome serve`; killed when dropped.
-struct Served {
-    child: Child,
-    addr: SocketAddr,
-    log: Arc<Mutex<VecDeque<String>>>,
-}
-
-impl Served {
-    /// Starts `mrdome serve` with `config` on `data` and waits until it is ready.
-    async fn start(work: &Path, config: &Path, data: &Path) -> Self {
-        let mut child = Command::new(MRDOME)
-            .arg("serve")
-            .arg("--config")
-            .arg(config)
-            .arg("--data")
-            .arg(data)
-            .arg("--scene")
-            .arg(repo_root().join("scenes/demo-dome.json"))
-            .current_dir(work)
-            .env("RUST_LOG", "info,wgpu_hal=warn,wgpu_core=warn,naga=warn")
-            .env("NO_COLOR", "1")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|err| panic!("cannot run {MRDOME}: {err}"));
-        let stderr = child.stderr.take().expect("stderr is piped");
-        let log = Arc::new(Mutex::new(VecDeque::new()));
-        let (addr_tx, addr_rx) = tokio::sync::oneshot::channel();
-        let lines = Arc::clone(&log);
-        // Reads the log to its end, so the server never blocks on a full pipe.
-        std::thread::spawn(move || {
-            let mut addr_tx = Some(addr_tx);
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                let line = strip_ansi(&line);
-                if let Some(addr) = serving_addr(&line)
-                    && let Some(tx) = addr_tx.take()
-                {
-                    tx.send(addr).ok();
-                }
-                let mut lines = lines.lock().unwrap_or_else(PoisonError::into_inner);
-                if lines.len() == LOG_LINES {
-                    lines.pop_front();
-                }
-                lines.push_back(line);
-            }
-        });
-        let mut served = Self {
-            child,
-            addr: SocketAddr::from(([127, 0, 0, 1], 0)),
-            log,
-        };
-        match tokio::time::timeout(START_WITHIN, addr_rx).await {
-            Ok(Ok(addr)) => served.addr = addr,
-            _ => panic!("the server logged no address: {}", served.log()),
-        }
-        let deadline = SystemClock.now() + START_WITHIN;
-        loop {
-            if let Ok((200, _)) = http_get_at(served.addr, "/readyz").await {
-                return served;
-            }
-            if let Ok(Some(status)) = served.child.try_wait() {
-                panic!("the server exited ({status}): {}", served.log());
-            }
-            assert!(SystemClock.now() < deadline, "not ready: {}", served.log());
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    }
-
-    fn url(&self) -> String {
-        format!("ws://{}/ws", self.addr)
-    }
-
-    /// SIGKILL: no shutdown, no flush, no goodbye.
-    fn kill(&mut self) {
-        self.child.kill().expect("the server can be killed");
-        self.child.wait().expect("the server is reaped");
-    }
-
-    /// The last lines it logged.
-    fn log(&self) -> String {
-        let lines = self.log.lock().unwrap_or_else(PoisonError::into_inner);
-        lines.iter().cloned().collect::<Vec<_>>().join("\n")
-    }
-}
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        if self.child.try_wait().ok().flatten().is_none() {
-            self.kill();
-        }
-    }
-}
-
-/// `line` without ANSI colour sequences.
-fn strip_ansi(line: &str) -> String {
-    let mut out = String::with_capacity(line.len());
-    let mut chars = line.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            // ESC [ parameters... final letter
-            for c in chars.by_ref() {
-                if c.is_ascii_alphabetic() {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
-}
-
-/// The address in `mrdome serve`'s "serving" line.
-fn serving_addr(line: &str) -> Option<SocketAddr> {
-    if !line.contains("serving") {
-        return None;
-    }
-    let rest = &line[line.find("addr=")? + "addr=".len()..];
-    let end = rest
-        .find(|c: char| !(c.is_ascii_digit() || c == '.' || c == ':'))
-        .unwrap_or(rest.len());
-    rest[..end].parse().ok()
+/// Starts `mrdome serve` with `config` on `data` and waits until it is ready.
+async fn serve(work: &Path, config: &Path, data: &Path) -> Served {
+    let mut command = Served::command();
+    command
+        .arg("serve")
+        .arg("--config")
+        .arg(config)
+        .arg("--data")
+        .arg(data)
+        .arg("--scene")
+        .arg(repo_root().join("scenes/demo-dome.json"))
+        .current_dir(work);
+    Served::spawn(command).await
 }
 
 /// The operator's light at its `step`th setting: a little brighter each time.
@@ -238,7 +120,7 @@ async fn acknowledged_light_edits_survive_a_kill_and_a_restart() {
     let config = config(tmp.path());
     let data = tmp.path().join("data");
     let started = SystemClock.now();
-    let mut server = Served::start(tmp.path(), &config, &data).await;
+    let mut server = serve(tmp.path(), &config, &data).await;
     let mut starts = vec![SystemClock.since(started)];
     let (mut step, mut edit_times, mut in_flight_restored) = (0, Vec::new(), 0);
     let mut expected: Option<Run> = None;
@@ -319,7 +201,7 @@ async fn acknowledged_light_edits_survive_a_kill_and_a_restart() {
         edit_times.append(&mut run.edit_times);
         expected = Some(run);
         let restart = SystemClock.now();
-        server = Served::start(tmp.path(), &config, &data).await;
+        server = serve(tmp.path(), &config, &data).await;
         starts.push(SystemClock.since(restart));
     }
     edit_times.sort_unstable();
@@ -376,7 +258,7 @@ async fn sighup_reloads_sessions_and_tokens_and_keeps_the_users_of_unchanged_one
     let north =
         |token: &str| format!("[[sessions]]\nname = \"north\"\noperator_token = \"{token}\"\n");
     write_sessions(&config, &north("op-1"));
-    let server = Served::start(tmp.path(), &config, &tmp.path().join("data")).await;
+    let server = serve(tmp.path(), &config, &tmp.path().join("data")).await;
     let hello =
         Hello::new("north", "ann", KeyColor::new(0, 200, 60)).with_output(OutputFormat::Rgba8);
     let (mut ann, _) = Client::connect(&server.url(), hello)

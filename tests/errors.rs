@@ -354,6 +354,95 @@ async fn handshake_refusals_have_codes_and_close_codes() {
     server.stop().await.expect("clean stop");
 }
 
+/// The close the server sends next, skipping nothing else: no error message comes first.
+async fn closed_with<S>(ws: &mut S) -> u16
+where
+    S: futures_util::Stream<Item = Result<Message, tokio_tungstenite::tungstenite::Error>> + Unpin,
+{
+    let next = tokio::time::timeout(Duration::from_secs(10), ws.next())
+        .await
+        .expect("an answer");
+    match next {
+        Some(Ok(Message::Close(Some(frame)))) => u16::from(frame.code),
+        other => panic!("expected a close, got {other:?}"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn websocket_breaches_close_with_their_rfc_codes_and_pings_before_hello_are_answered() {
+    use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+    use tokio_tungstenite::tungstenite::protocol::frame::Frame;
+    use tokio_tungstenite::tungstenite::protocol::frame::coding::{Data, OpCode};
+    mrdome_tests::skip_without_gpu!();
+    let config = config();
+    let limit = config.limits.max_camera_message_bytes();
+    let server = start_server(config).await;
+    let url = server.ws_url();
+    let unlimited = WebSocketConfig::default()
+        .max_message_size(None)
+        .max_frame_size(None);
+
+    // A WebSocket ping before the hello is answered, and the hello after it welcomed.
+    let (mut ws, _) = tokio_tungstenite::connect_async(url.as_str())
+        .await
+        .expect("connect");
+    ws.send(Message::Ping(b"early"[..].into()))
+        .await
+        .expect("send");
+    let pong = tokio::time::timeout(Duration::from_secs(10), ws.next()).await;
+    assert!(
+        matches!(&pong, Ok(Some(Ok(Message::Pong(p)))) if &p[..] == b"early"),
+        "{pong:?}"
+    );
+    ws.send(Message::Text(
+        ClientMessage::Hello(hello("pinger")).to_json().into(),
+    ))
+    .await
+    .expect("send");
+    let welcome = tokio::time::timeout(Duration::from_secs(10), ws.next()).await;
+    let Ok(Some(Ok(Message::Text(text)))) = welcome else {
+        panic!("expected a welcome, got {welcome:?}")
+    };
+    assert!(matches!(
+        ServerMessage::from_json(text.as_str()),
+        Ok(ServerMessage::Welcome(_))
+    ));
+
+    // One byte over the WebSocket limit, after the hello: 1009, not a reset.
+    let (ws, _) =
+        tokio_tungstenite::connect_async_with_config(url.as_str(), Some(unlimited), false)
+            .await
+            .expect("connect");
+    let (mut tx, mut rx) = ws.split();
+    // Its own key colour: the first user is still in the session.
+    let big = Hello::new("demo", "big", KeyColor::new(210, 0, 190));
+    tx.send(Message::Text(ClientMessage::Hello(big).to_json().into()))
+        .await
+        .expect("send");
+    let welcome = tokio::time::timeout(Duration::from_secs(10), rx.next()).await;
+    let Ok(Some(Ok(Message::Text(text)))) = welcome else {
+        panic!("expected a welcome, got {welcome:?}")
+    };
+    assert!(text.contains("welcome"), "{text}");
+    let sending = tokio::spawn(async move {
+        // The server may stop reading before the whole message is written.
+        drop(tx.send(Message::Binary(vec![0u8; limit + 1].into())).await);
+        tx
+    });
+    assert_eq!(closed_with(&mut rx).await, close::MESSAGE_TOO_BIG);
+    drop(sending.await);
+
+    // Text that is not UTF-8, before the hello: 1007.
+    let (mut ws, _) = tokio_tungstenite::connect_async(url.as_str())
+        .await
+        .expect("connect");
+    let bad = Frame::message(vec![b'{', 0xff, 0xfe, b'}'], OpCode::Data(Data::Text), true);
+    ws.send(Message::Frame(bad)).await.expect("send");
+    assert_eq!(closed_with(&mut ws).await, close::INVALID_PAYLOAD);
+
+    server.stop().await.expect("clean stop");
+}
+
 async fn assert_fatal<S>(ws: &mut S, code: ErrorCode, close_code: u16)
 where
     S: futures_util::Stream<Item = Result<Message, tokio_tungstenite::tungstenite::Error>> + Unpin,

@@ -4,6 +4,7 @@
 //! the workspace's structure against `ARCHITECTURE.md`.
 
 mod color;
+mod deployment;
 mod dome;
 mod durability;
 mod environment;
@@ -12,6 +13,7 @@ mod golden;
 mod layers;
 mod lights;
 mod scenes;
+mod served;
 mod session;
 mod sessions;
 mod stages;

@@ -12,13 +12,21 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-/// WebSocket close codes the server uses. 1000 and 1001 are RFC 6455's; the 44xx/45xx codes
+/// WebSocket close codes the server uses. 1000 to 1009 are RFC 6455's; the 44xx/45xx codes
 /// are in the private-use range and mirror the HTTP status a web developer would expect.
 pub mod close {
     /// The client said bye (or closed first); nothing went wrong.
     pub const NORMAL: u16 = 1000;
     /// The server is shutting down.
     pub const GOING_AWAY: u16 = 1001;
+    /// The peer broke WebSocket framing (RFC 6455): an unmasked client frame, a reserved
+    /// opcode or bit.
+    pub const PROTOCOL_ERROR: u16 = 1002;
+    /// A text message that is not UTF-8 (RFC 6455).
+    pub const INVALID_PAYLOAD: u16 = 1007;
+    /// A message over the WebSocket layer's size limit (RFC 6455): see
+    /// `Limits::max_camera_message_bytes`.
+    pub const MESSAGE_TOO_BIG: u16 = 1009;
     /// The handshake failed on the client's input: `bad_handshake`, `handshake_required`,
     /// `bad_message` or `unknown_message` before the welcome.
     pub const BAD_REQUEST: u16 = 4400;

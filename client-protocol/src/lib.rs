@@ -14,7 +14,7 @@
 //! use mrdome_protocol::{Limits, SyntheticCamera};
 //!
 //! // The first text message must be a hello; every refusal carries a stable code.
-//! let hello = Hello::new("main-dome", "Ann", KeyColor::new(0x00, 0xff, 0x40));
+//! let hello = Hello::new("demo", "Ann", KeyColor::new(0x00, 0xff, 0x40));
 //! let text = ClientMessage::Hello(hello.clone()).to_json();
 //! assert_eq!(Hello::from_json(&text), Ok(hello));
 //! let refused = Hello::from_json(r#"{"type":"ping","nonce":1}"#).expect_err("not a hello");
@@ -76,7 +76,7 @@ pub use keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 pub use lights::{DEFAULT_SPOT_SOFTNESS, Flashlight, LightSpec, MAX_LIGHT_ID_BYTES, Picked};
 pub use messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, KeyColorError, Limits, OutputFormat, Role,
-    ServerMessage, Welcome,
+    ServerMessage, Welcome, WelcomeLimits,
 };
 pub use pose::{Intrinsics, Pose, PoseError};
 pub use synthetic::{SyntheticCamera, SyntheticPath};

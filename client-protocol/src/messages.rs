@@ -58,6 +58,9 @@ pub enum ClientMessage {
     RemoveLight {
         id: String,
     },
+    /// Ask for every light users control in the shared scene, changing none; answered by
+    /// [`ServerMessage::Lights`].
+    GetLights {},
     /// Turn this user's flashlight on (a spot at their camera that follows their pose) or off;
     /// answered by [`ServerMessage::Lights`].
     SetFlashlight(Flashlight),
@@ -132,13 +135,25 @@ pub struct Welcome {
     /// This user's id within the session, unique while the server runs.
     pub user_id: u64,
     pub session: String,
-    pub limits: Limits,
+    pub limits: WelcomeLimits,
     /// The encoding the server will actually send.
     pub output: OutputFormat,
     /// The role the join token gave (protocol version 2; absent for version 1, where every
     /// user is a visitor).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub role: Option<Role>,
+}
+
+/// The limits a welcome announces: those on each camera frame, and how many users the server
+/// takes at once.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WelcomeLimits {
+    #[serde(flatten)]
+    pub frames: Limits,
+    /// Most users connected to the server at once, over all its sessions; the next hello is
+    /// refused with `server_full`. Absent from an older server's welcome.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_users: Option<u32>,
 }
 
 /// Something the server refused. Fatal errors are followed by a close.
@@ -188,8 +203,9 @@ pub enum ServerMessage {
         order: u8,
         coefficients: Vec<[f32; 3]>,
     },
-    /// Every light users control in the shared scene, in answer to `set_light` or
-    /// `remove_light` (the environment's point basis lights are not among them).
+    /// Every light users control in the shared scene, in answer to `set_light`,
+    /// `remove_light`, `set_flashlight` or `get_lights` (the environment's point basis lights
+    /// are not among them).
     Lights {
         lights: Vec<LightSpec>,
     },
@@ -199,7 +215,7 @@ pub enum ServerMessage {
     },
 }
 
-const CLIENT_TYPES: [&str; 12] = [
+const CLIENT_TYPES: [&str; 13] = [
     "hello",
     "pose",
     "set_output",
@@ -208,6 +224,7 @@ const CLIENT_TYPES: [&str; 12] = [
     "calibrate_key",
     "set_light",
     "remove_light",
+    "get_lights",
     "set_flashlight",
     "pick",
     "ping",
@@ -314,9 +331,11 @@ impl ClientMessage {
                 )),
                 _ => Ok(self),
             },
-            Self::CalibrateKey {} | Self::RemoveLight { .. } | Self::Ping { .. } | Self::Bye {} => {
-                Ok(self)
-            }
+            Self::CalibrateKey {}
+            | Self::RemoveLight { .. }
+            | Self::GetLights {}
+            | Self::Ping { .. }
+            | Self::Bye {} => Ok(self),
         }
     }
 
@@ -335,6 +354,7 @@ impl ClientMessage {
             Self::CalibrateKey {} => "calibrate_key",
             Self::SetLight { .. } => "set_light",
             Self::RemoveLight { .. } => "remove_light",
+            Self::GetLights {} => "get_lights",
             Self::SetFlashlight(_) => "set_flashlight",
             Self::Pick { .. } => "pick",
             Self::Ping { .. } => "ping",
@@ -450,6 +470,12 @@ fn parse_envelope(
         None if value.is_object() => return Err(bad("message has no \"type\" field".to_owned())),
         None => return Err(bad("a message must be a JSON object".to_owned())),
     };
+    if let Some((at, number)) = beyond_f32(&value, String::new()) {
+        return Err(bad(format!(
+            "{at} is {number:e}, beyond the largest number a message may hold ({:e})",
+            f32::MAX
+        )));
+    }
     match known.iter().find(|k| *k == kind) {
         Some(&kind) => Ok((kind, value)),
         None => {
@@ -462,10 +488,60 @@ fn parse_envelope(
     }
 }
 
+/// The first number in `value` that an `f32` cannot hold (it would round to infinity), and
+/// where it is (`pose.position[0]`). Every number in a message is an `f32` or an integer of at
+/// most 64 bits (under 1.9e19), so such a number would become infinity in an `f32` field, not
+/// an error.
+fn beyond_f32(value: &Value, at: String) -> Option<(String, f64)> {
+    match value {
+        Value::Number(n) => n
+            .as_f64()
+            .filter(|x| (*x as f32).is_infinite())
+            .map(|x| (at, x)),
+        Value::Array(items) => items
+            .iter()
+            .enumerate()
+            .find_map(|(i, item)| beyond_f32(item, format!("{at}[{i}]"))),
+        Value::Object(fields) => fields.iter().find_map(|(name, field)| {
+            let at = if at.is_empty() {
+                name.clone()
+            } else {
+                format!("{at}.{name}")
+            };
+            beyond_f32(field, at)
+        }),
+        Value::Null | Value::Bool(_) | Value::String(_) => None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::pose::Intrinsics;
+
+    #[test]
+    fn numbers_beyond_f32_are_refused_with_where_they_are() {
+        let text = r#"{"type":"pose","capture_time_us":1,"pose":{"position":[1e39,0,0],
+            "orientation":[0,0,0,1],"intrinsics":{"fx":500,"fy":500,"cx":320,"cy":240}}}"#;
+        let err = ClientMessage::from_json(text).expect_err("1e39 is no f32");
+        assert_eq!(err.code(), ErrorCode::BadMessage);
+        assert!(
+            err.message().contains("pose.position[0] is 1e39"),
+            "{}",
+            err.message()
+        );
+        // The largest f32 itself, and the largest u64, are numbers a message may hold.
+        let largest = format!(r#"{{"type":"ping","nonce":{}}}"#, u64::MAX);
+        assert!(ClientMessage::from_json(&largest).is_ok());
+        let value: Value =
+            serde_json::from_str(&format!("[{:e}, -3.4e38]", f32::MAX)).expect("JSON");
+        assert_eq!(beyond_f32(&value, String::new()), None);
+        let value: Value = serde_json::from_str("{\"a\":[{\"b\":-4e38}]}").expect("JSON");
+        assert_eq!(
+            beyond_f32(&value, String::new()),
+            Some(("a[0].b".to_owned(), -4e38))
+        );
+    }
 
     fn code_of(text: &str) -> ErrorCode {
         ClientMessage::from_json(text)
@@ -532,6 +608,7 @@ mod tests {
         for message in [
             ClientMessage::Ping { nonce: 1 },
             ClientMessage::Bye {},
+            ClientMessage::GetLights {},
             ClientMessage::SetOutput {
                 output: OutputFormat::Rgba8,
             },
@@ -549,6 +626,7 @@ mod tests {
         for bad in [
             r#"{"type":"calibrate_key","similarity":0.3}"#,
             r#"{"type":"bye","reason":"done"}"#,
+            r#"{"type":"get_lights","id":"lamp"}"#,
         ] {
             let err = ClientMessage::from_json(bad).expect_err("strict");
             assert_eq!(err.code(), ErrorCode::BadMessage, "{bad}");

@@ -15,7 +15,7 @@ use crate::frame::{
 use crate::keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 use crate::messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, Role, ServerMessage,
-    Welcome,
+    Welcome, WelcomeLimits,
 };
 use crate::pose::{Intrinsics, Pose};
 
@@ -199,6 +199,7 @@ fn arb_client_message() -> impl Strategy<Value = ClientMessage> {
         Just(ClientMessage::CalibrateKey {}),
         any::<u64>().prop_map(|nonce| ClientMessage::Ping { nonce }),
         Just(ClientMessage::Bye {}),
+        Just(ClientMessage::GetLights {}),
     ]
 }
 
@@ -209,14 +210,20 @@ fn arb_server_message() -> impl Strategy<Value = ServerMessage> {
         any::<u32>(),
         any::<u32>(),
         0.0f32..1000.0,
+        prop::option::of(any::<u32>()),
     )
         .prop_map(
-            |(max_frame_bytes, max_frame_pixels, max_width, max_height, max_fps)| Limits {
-                max_frame_bytes,
-                max_frame_pixels,
-                max_width,
-                max_height,
-                max_fps,
+            |(max_frame_bytes, max_frame_pixels, max_width, max_height, max_fps, max_users)| {
+                WelcomeLimits {
+                    frames: Limits {
+                        max_frame_bytes,
+                        max_frame_pixels,
+                        max_width,
+                        max_height,
+                        max_fps,
+                    },
+                    max_users,
+                }
             },
         );
     let role = prop::option::of(prop::sample::select(Role::ALL.to_vec()));

@@ -11,7 +11,7 @@ use crate::frame::{CameraFrameHeader, PixelFormat, RenderedFrameHeader};
 use crate::keying::{KeySettings, KeyUpdate};
 use crate::messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, Role, ServerMessage,
-    Welcome,
+    Welcome, WelcomeLimits,
 };
 use crate::pose::{Intrinsics, Pose};
 
@@ -29,7 +29,7 @@ fn example_pose() -> Pose {
 }
 
 fn example_hello() -> Hello {
-    Hello::new("main-dome", "Ann", KeyColor::new(0x00, 0xff, 0x40))
+    Hello::new("demo", "Ann", KeyColor::new(0x00, 0xff, 0x40))
 }
 
 #[test]
@@ -88,6 +88,7 @@ fn snapshot_client_messages() {
         "client_remove_light",
         ClientMessage::RemoveLight { id: "lamp".into() }.to_json()
     );
+    insta::assert_snapshot!("client_get_lights", ClientMessage::GetLights {}.to_json());
     insta::assert_snapshot!(
         "server_lights",
         ServerMessage::Lights { lights: vec![lamp] }.to_json()
@@ -124,8 +125,11 @@ fn snapshot_server_messages() {
     let welcome = Welcome {
         protocol_version: 2,
         user_id: 3,
-        session: "main-dome".to_owned(),
-        limits: Limits::default(),
+        session: "demo".to_owned(),
+        limits: WelcomeLimits {
+            frames: Limits::default(),
+            max_users: Some(16),
+        },
         output: OutputFormat::default(),
         role: Some(Role::Visitor),
     };

@@ -153,6 +153,16 @@ pub enum Job {
     Leave(UserId),
 }
 
+/// What a wait for the next job found.
+#[derive(Debug)]
+pub enum Waited {
+    Job(Job),
+    /// No job within the wait.
+    Idle,
+    /// The queue is closed and drained.
+    Closed,
+}
+
 #[derive(Debug, Default)]
 struct QueueState {
     jobs: VecDeque<Job>,
@@ -217,6 +227,20 @@ impl FrameQueue {
                 .ready
                 .wait(state)
                 .unwrap_or_else(PoisonError::into_inner);
+        }
+    }
+
+    /// Waits up to `wait` for the next job.
+    pub fn next_within(&self, wait: Duration) -> Waited {
+        let state = lock(&self.state);
+        let (mut state, _) = self
+            .ready
+            .wait_timeout_while(state, wait, |s| s.jobs.is_empty() && !s.closed)
+            .unwrap_or_else(PoisonError::into_inner);
+        match state.jobs.pop_front() {
+            Some(job) => Waited::Job(job),
+            None if state.closed => Waited::Closed,
+            None => Waited::Idle,
         }
     }
 

@@ -16,7 +16,7 @@ use axum::routing::get;
 use futures_util::{Sink, Stream};
 
 use crate::state::ServerState;
-use crate::transport::{CloseFrame, Message};
+use crate::transport::{CloseFrame, Message, TransportError, Violation};
 
 pub fn app(state: Arc<ServerState>) -> Router {
     Router::new()
@@ -75,6 +75,23 @@ fn to_axum(message: Message) -> ws::Message {
             code: f.code,
             reason: f.reason.into(),
         })),
+    }
+}
+
+/// tungstenite's reading errors, as the breach of the protocol they are (axum wraps them).
+impl TransportError for axum::Error {
+    fn violation(&self) -> Option<Violation> {
+        use tokio_tungstenite::tungstenite::Error;
+        use tokio_tungstenite::tungstenite::error::ProtocolError;
+        let inner = std::error::Error::source(self)?.downcast_ref::<Error>()?;
+        match inner {
+            Error::Capacity(_) => Some(Violation::TooBig),
+            Error::Utf8(_) => Some(Violation::InvalidUtf8),
+            // The peer dropped the connection: nobody is left to tell.
+            Error::Protocol(ProtocolError::ResetWithoutClosingHandshake) => None,
+            Error::Protocol(_) => Some(Violation::Protocol),
+            _ => None,
+        }
     }
 }
 

@@ -8,7 +8,8 @@
 //! [`render_thread`] (the only owner of the wgpu device) decodes, renders with `mrdome_render`,
 //! reads back, and hands the RGBA result to the session, which encodes it off the async runtime
 //! and sends it. [`http`] builds the router; [`server::run`] serves it until shutdown. Every
-//! reading of the time goes through the state's [`clock`]. An operator's edits of a session's
+//! reading of the time goes through the state's [`clock`]; what runs the server hears of it
+//! through its [`lifecycle`] (systemd's notify protocol when it is a unit). An operator's edits of a session's
 //! lights are committed to the [`store`] before they are answered, and restored at start-up.
 //!
 //! May depend on: the protocol, the models (`mrdome-model`) and the renderer (`mrdome-render`).
@@ -20,6 +21,7 @@ pub mod clock;
 pub mod config;
 pub mod frame_slot;
 pub mod http;
+pub mod lifecycle;
 pub mod metrics;
 pub mod people;
 pub mod render_thread;

@@ -29,7 +29,9 @@ use tokio::sync::mpsc::error::TrySendError;
 
 use crate::frame_slot::{
     FrameQueue, Job, PendingFrame, RenderOutcome, RenderedRgba, StageTimes, UserFrames, UserId,
+    Waited,
 };
+use crate::lifecycle::{Heartbeat, Lifecycle};
 use crate::metrics::{DropReason, Metrics};
 use crate::people::Dome;
 use crate::store::Show;
@@ -84,23 +86,39 @@ impl Feed {
         })
     }
 
-    /// The next frame, failure or leave in the queue's order; `None` once the queue is closed
-    /// and drained.
-    fn next(&mut self) -> Option<Staged> {
+    /// The next frame, failure or leave in the queue's order, waiting up to `wait` for it.
+    fn next(&mut self, wait: Duration) -> Next {
         match self {
-            Self::Ahead { staged, thread } => {
-                let next = staged.recv().ok();
-                if next.is_none()
-                    && let Some(thread) = thread.take()
-                    && thread.join().is_err()
-                {
-                    tracing::error!("decode thread panicked");
+            Self::Ahead { staged, thread } => match staged.recv_timeout(wait) {
+                Ok(next) => Next::Staged(next),
+                Err(std_mpsc::RecvTimeoutError::Timeout) => Next::Idle,
+                Err(std_mpsc::RecvTimeoutError::Disconnected) => {
+                    if let Some(thread) = thread.take()
+                        && thread.join().is_err()
+                    {
+                        tracing::error!("decode thread panicked");
+                    }
+                    Next::Ended
                 }
-                next
-            }
-            Self::Inline { queue, decoder } => decoder.next(queue),
+            },
+            Self::Inline { queue, decoder } => match queue.next_within(wait) {
+                Waited::Job(job) => decoder.stage(job).map_or(Next::Idle, Next::Staged),
+                Waited::Idle => Next::Idle,
+                Waited::Closed => Next::Ended,
+            },
         }
     }
+}
+
+/// What the render loop's wait for work found.
+// One a frame, matched at once: boxing the frame would allocate per frame for nothing.
+#[allow(clippy::large_enum_variant)]
+enum Next {
+    Staged(Staged),
+    /// Nothing within the wait: the loop says it is alive and waits again.
+    Idle,
+    /// The queue is closed and drained.
+    Ended,
 }
 
 /// Handle to the running decode and render threads.
@@ -124,6 +142,7 @@ impl RenderService {
         worlds: Arc<Worlds>,
         metrics: Metrics,
         clock: Arc<dyn Clock>,
+        lifecycle: Arc<dyn Lifecycle>,
         decode_ahead: DecodeAhead,
     ) -> anyhow::Result<(Self, DeviceSummary)> {
         let queue = FrameQueue::new();
@@ -170,7 +189,8 @@ impl RenderService {
                     }
                 };
                 if ready_tx.send(Ok(summary)).is_ok() {
-                    RenderLoop::new(gpu, worlds, built, metrics, clock).run(feed, &spare_tx);
+                    RenderLoop::new(gpu, worlds, built, metrics, clock, lifecycle)
+                        .run(feed, &spare_tx);
                 }
             })?;
         let summary = ready_rx
@@ -292,38 +312,43 @@ impl DecodeLoop {
     /// The next job of `queue`, its frame decoded; `None` once the queue is closed and drained.
     fn next(&mut self, queue: &FrameQueue) -> Option<Staged> {
         loop {
-            let job = queue.next()?;
-            let user = match job {
-                Job::Leave(id) => {
-                    self.users.remove(&id);
-                    return Some(Staged::Leave(id));
-                }
-                Job::Frame(user) => user,
-            };
-            // A slot emptied since its job was queued: nothing to do.
-            let Some(frame) = user.take() else { continue };
-            let sequence = frame.header.sequence;
-            let decoded = std::panic::catch_unwind(AssertUnwindSafe(|| self.decode(&user, frame)))
-                .unwrap_or_else(|_| {
-                    tracing::error!(user = user.id, sequence, "decoding a frame panicked");
-                    self.users.remove(&user.id);
-                    Err((
-                        ErrorCode::Internal,
-                        "the server failed to decode this frame".into(),
-                    ))
-                });
-            return Some(match decoded {
-                Ok(frame) => Staged::Frame(frame),
-                Err((code, message)) => Staged::Failed(
-                    user,
-                    RenderOutcome::Failed {
-                        sequence,
-                        code,
-                        message,
-                    },
-                ),
-            });
+            if let Some(staged) = self.stage(queue.next()?) {
+                return Some(staged);
+            }
         }
+    }
+
+    /// `job` with its frame decoded; `None` when its slot emptied since it was queued.
+    fn stage(&mut self, job: Job) -> Option<Staged> {
+        let user = match job {
+            Job::Leave(id) => {
+                self.users.remove(&id);
+                return Some(Staged::Leave(id));
+            }
+            Job::Frame(user) => user,
+        };
+        let frame = user.take()?;
+        let sequence = frame.header.sequence;
+        let decoded = std::panic::catch_unwind(AssertUnwindSafe(|| self.decode(&user, frame)))
+            .unwrap_or_else(|_| {
+                tracing::error!(user = user.id, sequence, "decoding a frame panicked");
+                self.users.remove(&user.id);
+                Err((
+                    ErrorCode::Internal,
+                    "the server failed to decode this frame".into(),
+                ))
+            });
+        Some(match decoded {
+            Ok(frame) => Staged::Frame(frame),
+            Err((code, message)) => Staged::Failed(
+                user,
+                RenderOutcome::Failed {
+                    sequence,
+                    code,
+                    message,
+                },
+            ),
+        })
     }
 
     /// Decodes `frame`, or says why it cannot be (the error's code and message for the user).
@@ -516,6 +541,8 @@ struct RenderLoop {
     /// The fire's clock, for a show that has run since serving began: its flames are a function
     /// of the time since the show started.
     started: Instant,
+    /// Tells the server's supervisor that this loop turns, and how fast.
+    heartbeat: Heartbeat,
 }
 
 impl RenderLoop {
@@ -525,8 +552,10 @@ impl RenderLoop {
         worlds: HashMap<WorldId, WorldGpu>,
         metrics: Metrics,
         clock: Arc<dyn Clock>,
+        lifecycle: Arc<dyn Lifecycle>,
     ) -> Self {
         Self {
+            heartbeat: Heartbeat::new(lifecycle),
             worlds: WorldsGpu {
                 gpu,
                 served,
@@ -541,7 +570,16 @@ impl RenderLoop {
     }
 
     fn run(mut self, mut feed: Feed, spare: &std_mpsc::Sender<(UserId, Vec<u8>)>) {
-        while let Some(next) = feed.next() {
+        loop {
+            self.heartbeat.beat(
+                self.clock.now(),
+                u64::try_from(self.metrics.users_connected.get()).unwrap_or(0),
+            );
+            let next = match feed.next(self.heartbeat.wait()) {
+                Next::Staged(next) => next,
+                Next::Idle => continue,
+                Next::Ended => return,
+            };
             match next {
                 Staged::Leave(id) => {
                     self.users.remove(&id);
@@ -574,6 +612,7 @@ impl RenderLoop {
                             message: "the server failed to render this frame".into(),
                         }
                     });
+                    self.heartbeat.rendered();
                     if let Camera::Decoded(buffer) = camera {
                         // The decode thread outlives this loop; if it has gone, so has the buffer.
                         drop(spare.send((user.id, buffer)));

@@ -11,6 +11,7 @@ use tokio::net::TcpListener;
 
 use crate::clock::{Clock, SystemClock};
 use crate::config::Config;
+use crate::lifecycle::{Lifecycle, Unsupervised};
 use crate::metrics::Metrics;
 use crate::render_thread::RenderService;
 use crate::state::ServerState;
@@ -72,9 +73,10 @@ pub async fn run_with_state(
 
     let metrics = state.metrics.clone();
     let clock = Arc::clone(&state.clock);
+    let lifecycle = Arc::clone(&state.lifecycle);
     let decode_ahead = state.config.decode_ahead;
     let started = tokio::task::spawn_blocking(move || {
-        RenderService::start(worlds, metrics, clock, decode_ahead)
+        RenderService::start(worlds, metrics, clock, lifecycle, decode_ahead)
     })
     .await;
     let service = match started {
@@ -85,6 +87,7 @@ pub async fn run_with_state(
                 tracing::error!("render device was already set");
             }
             state.ready.send_replace(true);
+            state.lifecycle.ready();
             Some(service)
         }
         Ok(Err(err)) => {
@@ -125,6 +128,16 @@ pub async fn reload(
 ) -> anyhow::Result<crate::state::Reloaded> {
     // A reload before serving starts would be overwritten by the start's worlds: wait.
     state.wait_ready().await;
+    state.lifecycle.reloading();
+    let reloaded = reload_with(state, load).await;
+    state.lifecycle.ready();
+    reloaded
+}
+
+async fn reload_with(
+    state: &Arc<ServerState>,
+    load: impl FnOnce() -> anyhow::Result<(Config, Scenes)> + Send + 'static,
+) -> anyhow::Result<crate::state::Reloaded> {
     let (config, scenes) = tokio::task::spawn_blocking(load)
         .await
         .map_err(|join| anyhow::anyhow!("loading the configuration panicked: {join}"))??;
@@ -144,6 +157,7 @@ async fn finish(
     state: &ServerState,
 ) -> anyhow::Result<()> {
     let served = serve.await;
+    state.lifecycle.stopping();
     // However the listener ended, sessions must hear about it.
     state.stop.cancel();
     state.sessions.close();
@@ -220,9 +234,21 @@ pub async fn start_with_clock(
     scenes: impl Into<Scenes>,
     clock: Arc<dyn Clock>,
 ) -> anyhow::Result<RunningServer> {
+    start_supervised(addr, config, scenes, clock, Arc::new(Unsupervised)).await
+}
+
+/// [`start_with_clock`] with a server that tells `lifecycle` when it is ready, alive and
+/// stopping.
+pub async fn start_supervised(
+    addr: SocketAddr,
+    config: Config,
+    scenes: impl Into<Scenes>,
+    clock: Arc<dyn Clock>,
+    lifecycle: Arc<dyn Lifecycle>,
+) -> anyhow::Result<RunningServer> {
     let listener = TcpListener::bind(addr).await?;
     let addr = listener.local_addr()?;
-    let state = ServerState::with_clock(config, Metrics::new(), clock);
+    let state = ServerState::supervised(config, Metrics::new(), clock, None, lifecycle);
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
     let task = tokio::spawn(run_with_state(
         listener,

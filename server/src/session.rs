@@ -16,7 +16,7 @@ use axum::body::Bytes;
 use mrdome_protocol::{
     CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, EnvironmentFrame,
     ErrorCode, ErrorMessage, Flashlight, Hello, KeySettings, OutputFormat, Phase, PixelFormat,
-    Pose, ReferenceUsed, RenderedFrameHeader, Role, ServerMessage, Welcome,
+    Pose, ReferenceUsed, RenderedFrameHeader, Role, ServerMessage, Welcome, WelcomeLimits,
 };
 use tokio::sync::mpsc;
 use tracing::Instrument;
@@ -27,7 +27,7 @@ use crate::frame_slot::{RenderOutcome, RenderedRgba, reference_wire};
 use crate::metrics::DropReason;
 use crate::state::ServerState;
 use crate::tokens::Tokens;
-use crate::transport::{CloseFrame, Message, Transport};
+use crate::transport::{CloseFrame, Message, Transport, TransportError};
 use crate::world::{
     EditError, FLASHLIGHT_ID_PREFIX, JoinRefused, UserInfo, UserStats, World, not_a_flashlight,
 };
@@ -194,7 +194,10 @@ where
         protocol_version: version,
         user_id: id,
         session: hello.session.clone(),
-        limits: state.config.limits,
+        limits: WelcomeLimits {
+            frames: state.config.limits,
+            max_users: u32::try_from(state.config.max_users).ok(),
+        },
         output: hello.output,
         role: (version >= 2).then_some(role),
     });
@@ -435,7 +438,7 @@ where
                     let message = match message {
                         Some(Ok(message)) => message,
                         Some(Err(err)) => {
-                            tracing::debug!(cause = %err, "read failed");
+                            read_failed(&mut self.socket, &err).await;
                             return Ended::Closed;
                         }
                         None => return Ended::Closed,
@@ -599,6 +602,10 @@ where
                     .await
                     .map(|edited| edited.lights);
                 self.answer_lights(changed).await?;
+            }
+            ClientMessage::GetLights {} => {
+                let lights = self.lights().current();
+                send_json(&mut self.socket, &ServerMessage::Lights { lights }).await?;
             }
             ClientMessage::SetFlashlight(flashlight) => {
                 let changed = self.set_flashlight(flashlight.on.then_some(flashlight));
@@ -1054,14 +1061,33 @@ impl TokenBucket {
     }
 }
 
+/// The next message but pings and pongs (which the WebSocket layer answers, at any time);
+/// `None` once the connection has ended. A message that breaks the WebSocket protocol ends it
+/// with the close RFC 6455 gives the breach.
 async fn next_message<T: Transport>(socket: &mut T) -> Option<Message> {
-    match socket.recv().await {
-        Some(Ok(m)) => Some(m),
-        Some(Err(err)) => {
-            tracing::debug!(cause = %err, "read failed");
-            None
+    loop {
+        match socket.recv().await {
+            Some(Ok(Message::Ping(_) | Message::Pong(_))) => {}
+            Some(Ok(m)) => return Some(m),
+            Some(Err(err)) => {
+                read_failed(socket, &err).await;
+                return None;
+            }
+            None => return None,
         }
-        None => None,
+    }
+}
+
+/// A failed read: the peer's breach of the protocol is answered with its close; any other
+/// failure means the connection has gone.
+async fn read_failed<T: Transport>(socket: &mut T, err: &T::Error) {
+    match err.violation() {
+        Some(violation) => {
+            let (code, reason) = violation.close();
+            tracing::info!(code, cause = %err, "closing a connection that broke the protocol");
+            close(socket, code, reason).await;
+        }
+        None => tracing::debug!(cause = %err, "read failed"),
     }
 }
 

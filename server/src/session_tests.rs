@@ -25,7 +25,7 @@ use crate::metrics::{DropReason, Metrics};
 use crate::state::{ServeError, ServerState};
 use crate::store::{SharedState, Store};
 use crate::transport::memory::{self, MemoryError, Peer};
-use crate::transport::{CloseFrame, Message};
+use crate::transport::{CloseFrame, Message, Violation};
 use crate::world::{Scenes, World};
 use mrdome_model::chroma_key::palette::DEFAULT_PALETTE;
 
@@ -355,7 +355,8 @@ async fn a_hello_is_welcomed_and_the_user_tracked_until_bye() {
     assert_eq!(welcome.protocol_version, PROTOCOL_VERSION);
     assert_eq!(welcome.session, "demo");
     assert_eq!(welcome.output, OutputFormat::Rgba8);
-    assert_eq!(welcome.limits, dome.state.config.limits);
+    assert_eq!(welcome.limits.frames, dome.state.config.limits);
+    assert_eq!(welcome.limits.max_users, Some(16));
     let users = dome.state.users();
     assert_eq!(users.len(), 1);
     assert_eq!(users[0].0, welcome.user_id);
@@ -465,6 +466,15 @@ async fn the_first_message_must_be_a_hello_and_a_second_hello_is_refused() {
     )
     .await;
     assert_eq!(error.code, ErrorCode::HandshakeRequired);
+
+    // WebSocket pings and pongs may come at any time, before the hello too: they are no first
+    // message.
+    let mut early = dome.connect();
+    early.send_message(Message::Ping(Bytes::from_static(b"are you there")));
+    early.send_message(Message::Pong(Bytes::from_static(b"unasked")));
+    early.send(&ClientMessage::Hello(Hello::new("demo", "early", GREEN)));
+    assert!(matches!(early.message().await, ServerMessage::Welcome(_)));
+    drop(early);
 
     // A duplicate hello after joining is a recoverable bad message.
     let (mut client, _) = dome.join("ann").await;
@@ -759,6 +769,14 @@ async fn set_light_and_remove_light_change_the_shared_lights() {
     });
     assert_eq!(ann.error().await.code, ErrorCode::BadMessage);
     assert_eq!(light_ids(&dome.world("demo").lights.current()), ["spot"]);
+
+    // Any role may list the lights, and listing changes nothing.
+    let (mut wall, _) = dome.join_as("wall", DISPLAY).await;
+    wall.send(&ClientMessage::GetLights {});
+    assert_eq!(light_ids(&lights(&mut wall).await), ["spot"]);
+    ann.send(&ClientMessage::GetLights {});
+    assert_eq!(light_ids(&lights(&mut ann).await), ["spot"]);
+    assert_eq!(light_ids(&dome.world("demo").lights.current()), ["spot"]);
 }
 
 #[tokio::test(start_paused = true)]
@@ -983,16 +1001,45 @@ async fn oversize_frames_are_refused_and_an_oversize_message_ends_the_session() 
     assert_eq!(client.error().await.code, ErrorCode::FrameTooLarge);
     client.sync(1).await;
 
-    // A message over the WebSocket's limit never reaches the session: the socket reports an
-    // error, and the session ends and forgets the user.
+    // A message over the WebSocket's limit never reaches the session: the socket reports it,
+    // and the session closes with 1009 and forgets the user.
     client
         .peer
         .to_session
-        .send(Err(MemoryError::Injected("message too long".into())))
+        .send(Err(MemoryError::Violation(Violation::TooBig)))
         .expect("session reads");
-    client.ended().await;
+    let close = client.closed().await;
+    assert_eq!(
+        (close.code, close.reason.as_str()),
+        (close::MESSAGE_TOO_BIG, "message too big")
+    );
     assert!(dome.state.users().is_empty());
     assert_eq!(dome.fake.left(), vec![welcome.user_id]);
+
+    // Invalid UTF-8 and other breaches of WebSocket close with their codes, joined or not;
+    // a read that just fails (the peer gone) sends nothing.
+    for (violation, code) in [
+        (Violation::InvalidUtf8, close::INVALID_PAYLOAD),
+        (Violation::Protocol, close::PROTOCOL_ERROR),
+    ] {
+        let (joined, _) = dome.join("bob").await;
+        for client in [joined, dome.connect()] {
+            client
+                .peer
+                .to_session
+                .send(Err(MemoryError::Violation(violation)))
+                .expect("session reads");
+            assert_eq!(client.closed().await.code, code);
+        }
+    }
+    let (mut client, _) = dome.join("cy").await;
+    client
+        .peer
+        .to_session
+        .send(Err(MemoryError::Injected("connection reset".into())))
+        .expect("session reads");
+    assert!(client.peer.from_session.recv().await.is_none());
+    client.ended().await;
 }
 
 // ---- environment captures ----

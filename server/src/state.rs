@@ -14,6 +14,7 @@ use crate::clock::{Clock, SystemClock};
 use crate::config::Config;
 use crate::config::SessionConfig;
 use crate::frame_slot::{FrameQueue, UserId};
+use crate::lifecycle::{Lifecycle, Unsupervised};
 use crate::metrics::Metrics;
 use crate::render_thread::DeviceSummary;
 use crate::store::{Store, StoreError};
@@ -50,6 +51,8 @@ pub struct ServerState {
     pub metrics: Metrics,
     /// Where sessions and the render thread read the time.
     pub clock: Arc<dyn Clock>,
+    /// What runs the server hears: ready, alive (from the render loop), status, stopping.
+    pub lifecycle: Arc<dyn Lifecycle>,
     /// Where each session's shared state is kept across restarts; without one, an operator's
     /// edits last as long as the process.
     store: Option<Arc<Store>>,
@@ -87,12 +90,25 @@ impl ServerState {
         clock: Arc<dyn Clock>,
         store: Option<Arc<Store>>,
     ) -> Arc<Self> {
+        Self::supervised(config, metrics, clock, store, Arc::new(Unsupervised))
+    }
+
+    /// [`ServerState::with_store`] that tells `lifecycle` when it is ready, alive and
+    /// stopping.
+    pub fn supervised(
+        config: Config,
+        metrics: Metrics,
+        clock: Arc<dyn Clock>,
+        store: Option<Arc<Store>>,
+        lifecycle: Arc<dyn Lifecycle>,
+    ) -> Arc<Self> {
         let tokens = Tokens::new(clock.now());
         Arc::new(Self {
             user_permits: Arc::new(Semaphore::new(config.max_users)),
             config,
             metrics,
             clock,
+            lifecycle,
             store,
             render: OnceLock::new(),
             worlds: Arc::default(),

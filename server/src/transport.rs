@@ -29,11 +29,42 @@ pub struct CloseFrame {
     pub reason: String,
 }
 
+/// How a peer broke the WebSocket protocol in what it sent, each with the close code RFC 6455
+/// gives it. The read that found it ends the connection's stream; the session still sends the
+/// close, so the peer learns why.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Violation {
+    /// A message or frame over the configured size (1009, message too big).
+    TooBig,
+    /// A text message that is not UTF-8 (1007, invalid frame payload data).
+    InvalidUtf8,
+    /// Any other breach of the framing: an unmasked frame, a reserved opcode or bit (1002).
+    Protocol,
+}
+
+impl Violation {
+    /// The close code and the reason sent with it.
+    pub fn close(self) -> (u16, &'static str) {
+        use mrdome_protocol::close;
+        match self {
+            Self::TooBig => (close::MESSAGE_TOO_BIG, "message too big"),
+            Self::InvalidUtf8 => (close::INVALID_PAYLOAD, "text message is not UTF-8"),
+            Self::Protocol => (close::PROTOCOL_ERROR, "WebSocket protocol violation"),
+        }
+    }
+}
+
+/// A transport's failure to read or write, which may be the peer's breach of the protocol.
+pub trait TransportError: std::error::Error + Send + Sync + 'static {
+    /// The breach this failed read found, if it was one (otherwise the connection failed).
+    fn violation(&self) -> Option<Violation>;
+}
+
 /// A connection a session can serve: any `Stream` of received messages and `Sink` of messages
 /// to send, failing with one error type. Implemented for every such type.
 pub trait Transport: Send + Unpin {
     /// Why a read or a write failed (the connection is then gone).
-    type Error: std::error::Error + Send + Sync + 'static;
+    type Error: TransportError;
 
     /// The next message; `None` once the peer has gone.
     fn recv(&mut self) -> impl Future<Output = Option<Result<Message, Self::Error>>> + Send;
@@ -45,7 +76,7 @@ pub trait Transport: Send + Unpin {
 impl<T, E> Transport for T
 where
     T: Stream<Item = Result<Message, E>> + Sink<Message, Error = E> + Send + Unpin,
-    E: std::error::Error + Send + Sync + 'static,
+    E: TransportError,
 {
     type Error = E;
 
@@ -66,7 +97,7 @@ pub mod memory {
     use futures_util::{Sink, Stream};
     use tokio::sync::mpsc;
 
-    use super::Message;
+    use super::{Message, TransportError, Violation};
 
     /// Why a read or write on a memory transport failed.
     #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -77,6 +108,19 @@ pub mod memory {
         /// A failure the peer injected, as a socket would report it.
         #[error("{0}")]
         Injected(String),
+        /// A breach of the WebSocket protocol the peer injected, as the WebSocket layer would
+        /// report it.
+        #[error("the peer broke the WebSocket protocol: {0:?}")]
+        Violation(Violation),
+    }
+
+    impl TransportError for MemoryError {
+        fn violation(&self) -> Option<Violation> {
+            match self {
+                Self::Violation(violation) => Some(*violation),
+                Self::Gone | Self::Injected(_) => None,
+            }
+        }
     }
 
     /// The session's end of a memory transport.

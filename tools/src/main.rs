@@ -11,6 +11,7 @@ use std::sync::Arc;
 
 use mrdome_server::clock::SystemClock;
 use mrdome_server::config::FileConfig;
+use mrdome_server::lifecycle::Systemd;
 use mrdome_server::metrics::Metrics;
 use mrdome_server::state::ServerState;
 use mrdome_server::store::Store;
@@ -162,11 +163,17 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
             tracing::info!(session = %session.name, %scene, "session");
         }
         tracing::info!(addr = %listener.local_addr()?, "serving");
-        let state = ServerState::with_store(
+        // Under a `Type=notify` unit: READY, WATCHDOG from the render loop, STATUS, STOPPING.
+        let systemd = Systemd::from_env();
+        if let Some(timeout) = systemd.watchdog() {
+            tracing::info!(?timeout, "the service manager's watchdog is on");
+        }
+        let state = ServerState::supervised(
             config,
             Metrics::new(),
             Arc::new(SystemClock),
             Some(Arc::new(store)),
+            Arc::new(systemd),
         );
         tokio::spawn(reload_on_hangup(Arc::clone(&state), args));
         mrdome_server::server::run_with_state(listener, state, scenes, shutdown_signal()).await

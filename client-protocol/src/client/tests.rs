@@ -13,7 +13,7 @@ use tokio_tungstenite::{WebSocketStream, accept_async};
 use super::*;
 use crate::error::close;
 use crate::frame::{CameraFrame, PixelFormat};
-use crate::messages::{ErrorMessage, KeyColor, Limits, OutputFormat, Role};
+use crate::messages::{ErrorMessage, KeyColor, Limits, OutputFormat, Role, WelcomeLimits};
 use crate::pose::{Intrinsics, Pose};
 use crate::version::PROTOCOL_VERSION;
 
@@ -73,7 +73,10 @@ fn welcome_for(hello: &Hello, protocol_version: u16) -> ServerMessage {
         protocol_version,
         user_id: 7,
         session: hello.session.clone(),
-        limits: Limits::default(),
+        limits: WelcomeLimits {
+            frames: Limits::default(),
+            max_users: Some(16),
+        },
         output: hello.output,
         role: (protocol_version >= 2).then_some(Role::Visitor),
     })
