@@ -443,6 +443,106 @@ async fn websocket_breaches_close_with_their_rfc_codes_and_pings_before_hello_ar
     server.stop().await.expect("clean stop");
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_are_capped_per_address_timed_for_headers_rate_limited_and_origin_checked() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    mrdome_tests::skip_without_gpu!();
+    let mut file = FileConfig::default();
+    file.connections.max_per_ip = 3;
+    file.connections.header_read_timeout_s = 0.5;
+    file.connections.max_handshakes_per_s = 2.0;
+    file.connections.allowed_origins = vec!["https://dome.example.org".into()];
+    let server = start_server(file.validate().expect("valid")).await;
+    let url = server.ws_url();
+    let refused = |reason: &str| {
+        let metrics = server.state.metrics.render();
+        let line = format!("mrdome_connections_refused_total{{reason=\"{reason}\"}} ");
+        metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(line.as_str()))
+            .and_then(|n| n.parse::<u64>().ok())
+            .unwrap_or_else(|| panic!("no {line} in {metrics}"))
+    };
+    // Whether the server closes `stream` within `within` without answering.
+    async fn closed_within(stream: &mut tokio::net::TcpStream, within: Duration) -> bool {
+        let mut byte = [0u8; 1];
+        matches!(
+            tokio::time::timeout(within, stream.read(&mut byte)).await,
+            Ok(Ok(0) | Err(_))
+        )
+    }
+
+    // Three idle connections from one address are held; a fourth is closed as accepted.
+    let mut idle = Vec::new();
+    for _ in 0..3 {
+        idle.push(
+            tokio::net::TcpStream::connect(server.addr)
+                .await
+                .expect("connect"),
+        );
+    }
+    let mut fourth = tokio::net::TcpStream::connect(server.addr)
+        .await
+        .expect("the kernel accepts it");
+    assert!(closed_within(&mut fourth, Duration::from_secs(5)).await);
+    assert_eq!(refused("per_ip"), 1);
+    // None of the three sends its headers: each is closed after the header timeout, which
+    // frees the address's slots.
+    for stream in &mut idle {
+        assert!(closed_within(stream, Duration::from_secs(5)).await);
+    }
+    let mut late = tokio::net::TcpStream::connect(server.addr)
+        .await
+        .expect("connect");
+    late.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+        .await
+        .expect("write");
+    let mut answer = String::new();
+    late.read_to_string(&mut answer).await.expect("read");
+    assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+
+    // A browser from an origin not allowed gets 403; from the allowed one it joins.
+    let from = |origin: &str| {
+        let mut request = url.as_str().into_client_request().expect("a request");
+        request
+            .headers_mut()
+            .insert("origin", origin.parse().expect("a header value"));
+        request
+    };
+    let denied = tokio_tungstenite::connect_async(from("https://elsewhere.example")).await;
+    match denied {
+        Err(tokio_tungstenite::tungstenite::Error::Http(response)) => {
+            assert_eq!(response.status(), 403);
+        }
+        other => panic!("expected 403, got {other:?}"),
+    }
+    assert_eq!(refused("origin"), 1);
+    let (ws, _) = tokio_tungstenite::connect_async(from("https://dome.example.org"))
+        .await
+        .expect("the allowed origin connects");
+    drop(ws);
+
+    // Handshakes past the rate (2 a second, 4 at once) are answered 503 with Retry-After.
+    let mut answers = Vec::new();
+    for _ in 0..6 {
+        answers.push(match tokio_tungstenite::connect_async(url.as_str()).await {
+            Ok(_) => 101,
+            Err(tokio_tungstenite::tungstenite::Error::Http(response)) => {
+                assert_eq!(
+                    response.headers().get("retry-after").map(|v| v.as_bytes()),
+                    Some(&b"1"[..])
+                );
+                response.status().as_u16()
+            }
+            Err(other) => panic!("{other}"),
+        });
+    }
+    assert!(answers.contains(&503), "{answers:?}");
+    assert!(refused("handshake_rate") >= 1);
+    server.stop().await.expect("clean stop");
+}
+
 async fn assert_fatal<S>(ws: &mut S, code: ErrorCode, close_code: u16)
 where
     S: futures_util::Stream<Item = Result<Message, tokio_tungstenite::tungstenite::Error>> + Unpin,

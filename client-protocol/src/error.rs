@@ -42,6 +42,13 @@ pub mod close {
     pub const REMOVED: u16 = 4403;
     /// `server_full`: try again later.
     pub const SERVER_FULL: u16 = 4429;
+    /// The peer sent nothing, not even a pong to the server's pings, for the server's peer
+    /// timeout: taken for gone. No error message precedes it.
+    pub const PEER_TIMEOUT: u16 = 4410;
+    /// The peer read its rendered frames slower than they came (each replaced by the next
+    /// before it went out) for the server's limit. No error message precedes it: ask for
+    /// smaller frames (`set_output`) or send fewer.
+    pub const TOO_SLOW: u16 = 4412;
     /// `internal`: the server failed and cannot continue this connection.
     pub const INTERNAL: u16 = 4500;
 }

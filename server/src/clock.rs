@@ -64,6 +64,48 @@ impl Clock for ManualClock {
     }
 }
 
+/// A token bucket: `rate` takes a second, up to `burst` saved up. For a rate cap that lets a
+/// client sending at exactly the cap through despite its jitter, and a handshake rate.
+#[derive(Debug)]
+pub struct TokenBucket {
+    rate: f64,
+    burst: f64,
+    tokens: f64,
+    last: Option<Instant>,
+}
+
+impl TokenBucket {
+    /// `rate` a second with a burst of a quarter second's worth, at least 3.
+    pub fn for_rate(rate: f64) -> Self {
+        Self::new(rate, (rate / 4.0).max(3.0))
+    }
+
+    /// `rate` a second, up to `burst` at once; full at first.
+    pub fn new(rate: f64, burst: f64) -> Self {
+        Self {
+            rate,
+            burst,
+            tokens: burst,
+            last: None,
+        }
+    }
+
+    /// Takes a token at `now`, if there is one.
+    pub fn take(&mut self, now: Instant) -> bool {
+        if let Some(last) = self.last {
+            let elapsed = now.saturating_duration_since(last).as_secs_f64();
+            self.tokens = (self.tokens + elapsed * self.rate).min(self.burst);
+        }
+        self.last = Some(now);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

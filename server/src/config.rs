@@ -128,6 +128,129 @@ impl DecodeAhead {
     }
 }
 
+/// `s` seconds as a duration, where it is in (0, 3600]; `name` says which setting it is.
+fn seconds(s: f64, name: &str) -> Result<Duration, ConfigError> {
+    if s.is_finite() && s > 0.0 && s <= 3600.0 {
+        Ok(Duration::from_secs_f64(s))
+    } else {
+        Err(ConfigError::Invalid(format!(
+            "{name} must be between 0 and 3600 seconds, got {s}"
+        )))
+    }
+}
+
+/// The `[connections]` table: what one peer may hold and cost before it is refused or closed.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ConnectionsFile {
+    /// Seconds a new TCP connection has to send its HTTP request's headers.
+    pub header_read_timeout_s: f64,
+    /// Most TCP connections open at once from one IP address; more are closed as accepted.
+    pub max_per_ip: usize,
+    /// WebSocket handshakes the server accepts per second, over all peers (twice that in a
+    /// burst); more are answered 503 with `Retry-After`.
+    pub max_handshakes_per_s: f64,
+    /// The `Origin`s a browser may connect from (`https://dome.example.org`); empty: any. A
+    /// client that sends no `Origin` (not a browser) is not checked.
+    pub allowed_origins: Vec<String>,
+    /// The kernel's send buffer per connection, bytes: with one encoded frame in the WebSocket
+    /// layer's buffer, all the server queues for a peer that reads slowly.
+    pub send_buffer_bytes: usize,
+    /// Seconds between the server's WebSocket pings to a joined user.
+    pub ping_interval_s: f64,
+    /// Seconds without any message from a peer (a pong counts) before it is closed as dead
+    /// (4410).
+    pub peer_timeout_s: f64,
+    /// Seconds a peer may go on reading slower than its frames are rendered (the newest frame
+    /// replacing the one that waits) before it is closed (4412).
+    pub slow_client_close_s: f64,
+}
+
+impl Default for ConnectionsFile {
+    fn default() -> Self {
+        Self {
+            header_read_timeout_s: 10.0,
+            max_per_ip: 32,
+            max_handshakes_per_s: 20.0,
+            allowed_origins: Vec::new(),
+            send_buffer_bytes: 256 * 1024,
+            ping_interval_s: 10.0,
+            peer_timeout_s: 30.0,
+            slow_client_close_s: 10.0,
+        }
+    }
+}
+
+/// The validated `[connections]` table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Connections {
+    pub header_read_timeout: Duration,
+    pub max_per_ip: usize,
+    pub max_handshakes_per_s: f64,
+    pub allowed_origins: Vec<String>,
+    pub send_buffer_bytes: usize,
+    pub ping_interval: Duration,
+    pub peer_timeout: Duration,
+    pub slow_client_close: Duration,
+}
+
+impl Default for Connections {
+    fn default() -> Self {
+        ConnectionsFile::default()
+            .validate()
+            .expect("the default connection limits are valid")
+    }
+}
+
+impl ConnectionsFile {
+    fn validate(self) -> Result<Connections, ConfigError> {
+        let invalid = |m: String| Err(ConfigError::Invalid(format!("connections.{m}")));
+        let seconds = |s: f64, name: &str| seconds(s, &format!("connections.{name}"));
+        if self.max_per_ip == 0 {
+            return invalid("max_per_ip must be at least 1".into());
+        }
+        let rate = self.max_handshakes_per_s;
+        if !(rate.is_finite() && rate > 0.0 && rate <= 100_000.0) {
+            return invalid(format!(
+                "max_handshakes_per_s must be in (0, 100000], got {rate}"
+            ));
+        }
+        if !(4096..=(64 << 20)).contains(&self.send_buffer_bytes) {
+            return invalid(format!(
+                "send_buffer_bytes must be between 4096 and 67108864, got {}",
+                self.send_buffer_bytes
+            ));
+        }
+        if let Some(bad) = self
+            .allowed_origins
+            .iter()
+            .find(|o| o.is_empty() || o.ends_with('/') || !o.contains("://"))
+        {
+            return invalid(format!(
+                "allowed_origins: {bad:?} is no origin (scheme://host[:port], no path)"
+            ));
+        }
+        let ping_interval = seconds(self.ping_interval_s, "ping_interval_s")?;
+        let peer_timeout = seconds(self.peer_timeout_s, "peer_timeout_s")?;
+        if peer_timeout <= ping_interval {
+            return invalid(format!(
+                "peer_timeout_s ({}) must be longer than ping_interval_s ({})",
+                self.peer_timeout_s, self.ping_interval_s
+            ));
+        }
+        Ok(Connections {
+            header_read_timeout: seconds(self.header_read_timeout_s, "header_read_timeout_s")?,
+            max_per_ip: self.max_per_ip,
+            max_handshakes_per_s: rate,
+            allowed_origins: self.allowed_origins,
+            send_buffer_bytes: self.send_buffer_bytes,
+            ping_interval,
+            peer_timeout,
+            slow_client_close: seconds(self.slow_client_close_s, "slow_client_close_s")?,
+        })
+    }
+}
+
 /// The configuration file as written on disk. Every field has a default, so an empty file is a
 /// valid configuration.
 #[derive(Debug, Clone, Deserialize)]
@@ -147,6 +270,7 @@ pub struct FileConfig {
     /// The directory of the store that keeps each session's operator edits across restarts
     /// (`mrdome.sqlite3` in it), relative to the working directory; made when missing.
     pub data: PathBuf,
+    pub connections: ConnectionsFile,
     pub sessions: Vec<SessionConfig>,
 }
 
@@ -161,6 +285,7 @@ impl Default for FileConfig {
             limits: Limits::default(),
             decode_ahead: DecodeAhead::Auto,
             data: PathBuf::from("mrdome-data"),
+            connections: ConnectionsFile::default(),
             sessions: vec![SessionConfig::named("demo")],
         }
     }
@@ -196,6 +321,7 @@ pub struct Config {
     /// Where the store is: the binary opens it there (`store::Store::open`) and hands it to
     /// the server.
     pub data: PathBuf,
+    pub connections: Connections,
     pub sessions: Vec<SessionConfig>,
 }
 
@@ -226,15 +352,6 @@ impl FileConfig {
         if self.max_users == 0 {
             return invalid("max_users must be at least 1");
         }
-        let seconds = |s: f64, name: &str| {
-            if s.is_finite() && s > 0.0 && s <= 3600.0 {
-                Ok(Duration::from_secs_f64(s))
-            } else {
-                Err(ConfigError::Invalid(format!(
-                    "{name} must be between 0 and 3600 seconds"
-                )))
-            }
-        };
         let handshake_timeout = seconds(self.handshake_timeout_s, "handshake_timeout_s")?;
         let shutdown_grace = seconds(self.shutdown_grace_s, "shutdown_grace_s")?;
         let l = &self.limits;
@@ -308,6 +425,7 @@ impl FileConfig {
             limits: self.limits,
             decode_ahead: self.decode_ahead,
             data: self.data,
+            connections: self.connections.validate()?,
             sessions: self.sessions,
         })
     }
@@ -341,6 +459,7 @@ impl Config {
             ("limits", self.limits != other.limits),
             ("decode_ahead", self.decode_ahead != other.decode_ahead),
             ("data", self.data != other.data),
+            ("connections", self.connections != other.connections),
         ]
         .into_iter()
         .filter_map(|(name, changed)| changed.then_some(name))
@@ -463,5 +582,40 @@ operator_token = "x""#;
         let c: FileConfig = toml::from_str("data = \"\"").expect("parses");
         assert!(c.validate().is_err());
         assert!(toml::from_str::<FileConfig>("no_such_key = 1").is_err());
+    }
+
+    #[test]
+    fn connection_limits_are_checked_and_named_when_wrong() {
+        let good =
+            "[connections]\nmax_per_ip = 4\nallowed_origins = [\"https://dome.example.org\"]";
+        let c = toml::from_str::<FileConfig>(good)
+            .expect("parses")
+            .validate()
+            .expect("valid");
+        assert_eq!(c.connections.max_per_ip, 4);
+        assert_eq!(c.connections.peer_timeout, Duration::from_secs(30));
+        for (bad, named) in [
+            ("max_per_ip = 0", "max_per_ip"),
+            ("max_handshakes_per_s = 0", "max_handshakes_per_s"),
+            ("send_buffer_bytes = 10", "send_buffer_bytes"),
+            (
+                "allowed_origins = [\"dome.example.org\"]",
+                "allowed_origins",
+            ),
+            ("allowed_origins = [\"https://a.org/\"]", "allowed_origins"),
+            (
+                "ping_interval_s = 30\npeer_timeout_s = 20",
+                "peer_timeout_s",
+            ),
+            ("slow_client_close_s = -1", "slow_client_close_s"),
+            ("header_read_timeout_s = 0", "header_read_timeout_s"),
+        ] {
+            let text = format!("[connections]\n{bad}");
+            let err = toml::from_str::<FileConfig>(&text)
+                .expect("parses")
+                .validate()
+                .expect_err(bad);
+            assert!(err.to_string().contains(named), "{bad}: {err}");
+        }
     }
 }

@@ -10,11 +10,12 @@ use std::task::{Context, Poll};
 use axum::Router;
 use axum::extract::State;
 use axum::extract::ws::{self, WebSocket, WebSocketUpgrade};
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use futures_util::{Sink, Stream};
 
+use crate::metrics::Refusal;
 use crate::state::ServerState;
 use crate::transport::{CloseFrame, Message, TransportError, Violation};
 
@@ -28,10 +29,35 @@ pub fn app(state: Arc<ServerState>) -> Router {
         .merge(crate::api::router(state))
 }
 
-async fn ws(State(state): State<Arc<ServerState>>, upgrade: WebSocketUpgrade) -> Response {
+async fn ws(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    upgrade: WebSocketUpgrade,
+) -> Response {
+    // A browser says where its page came from; other clients send no Origin.
+    if let Some(origin) = headers.get(header::ORIGIN) {
+        let allowed = &state.config.connections.allowed_origins;
+        let origin = origin.to_str().unwrap_or_default();
+        if !allowed.is_empty() && !allowed.iter().any(|a| a.eq_ignore_ascii_case(origin)) {
+            state.metrics.refused(Refusal::Origin);
+            tracing::info!(origin, "a WebSocket from an origin not allowed");
+            let message = format!("origin {origin:?} may not connect to this server\n");
+            return (StatusCode::FORBIDDEN, message).into_response();
+        }
+    }
+    if !state.admit_handshake() {
+        state.metrics.refused(Refusal::HandshakeRate);
+        let rate = state.config.connections.max_handshakes_per_s;
+        return (
+            StatusCode::SERVICE_UNAVAILABLE,
+            [(header::RETRY_AFTER, "1")],
+            format!("more than {rate} WebSocket handshakes a second; retry shortly\n"),
+        )
+            .into_response();
+    }
     // Room for the largest frame the limits allow plus the largest header: anything bigger is
-    // refused by tungstenite before it is buffered, anything smaller reaches the frame parser
-    // and gets a precise error.
+    // refused by tungstenite before it is buffered (close 1009), anything smaller reaches the
+    // frame parser and gets a precise error.
     let max_message = state.config.limits.max_camera_message_bytes();
     let tracker = state.sessions.clone();
     upgrade

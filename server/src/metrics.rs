@@ -36,6 +36,41 @@ impl DropReason {
     }
 }
 
+/// Why the server refused or closed a connection on its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// Its IP address already had `max_per_ip` connections.
+    PerIp,
+    /// WebSocket handshakes were coming faster than `max_handshakes_per_s`.
+    HandshakeRate,
+    /// A browser's `Origin` not among `allowed_origins`.
+    Origin,
+    /// No message, not even a pong, within `peer_timeout_s`.
+    PeerTimeout,
+    /// It read slower than its frames were rendered for `slow_client_close_s`.
+    SlowClient,
+}
+
+impl Refusal {
+    pub const ALL: [Refusal; 5] = [
+        Self::PerIp,
+        Self::HandshakeRate,
+        Self::Origin,
+        Self::PeerTimeout,
+        Self::SlowClient,
+    ];
+
+    fn label(self) -> &'static str {
+        match self {
+            Self::PerIp => "per_ip",
+            Self::HandshakeRate => "handshake_rate",
+            Self::Origin => "origin",
+            Self::PeerTimeout => "peer_timeout",
+            Self::SlowClient => "slow_client",
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct Metrics {
     registry: Registry,
@@ -43,6 +78,7 @@ pub struct Metrics {
     pub frames_sent: IntCounter,
     frames_dropped: IntCounterVec,
     frame_errors: IntCounterVec,
+    refused: IntCounterVec,
     pub users_connected: IntGauge,
     stage_seconds: HistogramVec,
 }
@@ -74,6 +110,14 @@ impl Metrics {
             &["code"],
         )
         .expect("valid metric");
+        let refused = IntCounterVec::new(
+            Opts::new(
+                "connections_refused_total",
+                "Connections the server refused or closed on its own, by reason",
+            ),
+            &["reason"],
+        )
+        .expect("valid metric");
         let users_connected =
             IntGauge::new("users_connected", "Users with an open session").expect("valid metric");
         // 0.25 ms .. ~1 s: per-stage times on lavapipe run from tens of microseconds to tens of
@@ -97,6 +141,12 @@ impl Metrics {
             .register(Box::new(frame_errors.clone()))
             .expect("unique metric");
         registry
+            .register(Box::new(refused.clone()))
+            .expect("unique metric");
+        for refusal in Refusal::ALL {
+            refused.with_label_values(&[refusal.label()]);
+        }
+        registry
             .register(Box::new(users_connected.clone()))
             .expect("unique metric");
         registry
@@ -119,9 +169,18 @@ impl Metrics {
             frames_sent,
             frames_dropped,
             frame_errors,
+            refused,
             users_connected,
             stage_seconds,
         }
+    }
+
+    pub fn refused(&self, why: Refusal) {
+        self.refused.with_label_values(&[why.label()]).inc();
+    }
+
+    pub fn refused_count(&self, why: Refusal) -> u64 {
+        self.refused.with_label_values(&[why.label()]).get()
     }
 
     pub fn dropped(&self, reason: DropReason) {
@@ -179,6 +238,7 @@ mod tests {
             "mrdome_frames_sent_total 0",
             "mrdome_frames_dropped_total{reason=\"replaced\"} 1",
             "mrdome_users_connected 0",
+            "mrdome_connections_refused_total{reason=\"slow_client\"} 0",
             "mrdome_stage_seconds_bucket{stage=\"render\"",
             "mrdome_stage_seconds_count{stage=\"decode\"} 0",
         ] {

@@ -60,16 +60,22 @@ pub async fn run_with_state(
     let worlds = state.world_list();
     let app = crate::http::app(Arc::clone(&state));
     let stop = state.stop.clone();
-    let serve = tokio::spawn(
-        axum::serve(listener, app)
-            .with_graceful_shutdown(async move {
-                tokio::select! {
-                    () = shutdown => {}
-                    () = stop.cancelled() => {}
-                }
-            })
-            .into_future(),
-    );
+    // Stop accepting on the caller's shutdown, or when the server stops for its own reasons.
+    let accepting = stop.child_token();
+    let stop_accepting = accepting.clone();
+    tokio::spawn(async move {
+        tokio::select! {
+            () = shutdown => stop_accepting.cancel(),
+            () = stop.cancelled() => {}
+        }
+    });
+    let serve = tokio::spawn(crate::listener::serve(
+        listener,
+        app,
+        state.config.connections.clone(),
+        state.metrics.clone(),
+        accepting,
+    ));
 
     let metrics = state.metrics.clone();
     let clock = Arc::clone(&state.clock);

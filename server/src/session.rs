@@ -22,9 +22,11 @@ use tokio::sync::mpsc;
 use tracing::Instrument;
 
 use crate::backend::RenderBackend;
+use crate::clock::TokenBucket;
 use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::frame_slot::{RenderOutcome, RenderedRgba, reference_wire};
-use crate::metrics::DropReason;
+use crate::metrics::{DropReason, Refusal};
+use crate::outbox::{OnSent, Outbox, Queue, Split, SplitError};
 use crate::state::ServerState;
 use crate::tokens::Tokens;
 use crate::transport::{CloseFrame, Message, Transport, TransportError};
@@ -38,8 +40,12 @@ use mrdome_model::sh::live::Projected;
 use mrdome_model::sh::{EnvironmentMap, ShError};
 
 /// Results the render thread may hold for one user before it drops the next (counted as
-/// `backlog`): one being sent, one ready.
+/// `backlog`): one being encoded, one ready.
 pub const OUTCOME_CAPACITY: usize = 2;
+
+/// How long a leaving user's writer may take to send what is queued (the close) before the
+/// connection is dropped.
+const CLOSE_FLUSH: Duration = Duration::from_secs(1);
 
 /// Environment captures per second one user may send; more are dropped (`rate_limited`).
 /// Lighting needs a few a second; each costs a projection on the blocking pool.
@@ -83,6 +89,10 @@ pub enum Ended {
     ShuttingDown,
     /// The session's operator removed the user.
     Removed,
+    /// No message from the peer, not even a pong, within the peer timeout.
+    TimedOut,
+    /// The peer read slower than its frames came for the configured time.
+    TooSlow,
     /// The session could not go on.
     Failed(SessionError),
 }
@@ -94,6 +104,8 @@ impl fmt::Display for Ended {
             Ended::Left => f.write_str("client said bye"),
             Ended::ShuttingDown => f.write_str("server shutting down"),
             Ended::Removed => f.write_str("removed by the operator or a reload"),
+            Ended::TimedOut => f.write_str("no answer to pings"),
+            Ended::TooSlow => f.write_str("reading slower than its frames came"),
             Ended::Failed(err) => write!(f, "{err}"),
         }
     }
@@ -209,6 +221,25 @@ where
     state.metrics.users_connected.inc();
     tracing::info!("user joined");
 
+    // From here the session reads and a writer task of its own writes, so that a peer that
+    // reads slowly holds up nothing (newest frame wins, `outbox`).
+    let outbox = Outbox::new(Arc::clone(&state.clock));
+    let (socket, writer) = Split::new(socket, Arc::clone(&outbox));
+    let on_sent: OnSent = {
+        let (metrics, world, clock) = (
+            state.metrics.clone(),
+            Arc::clone(&world),
+            Arc::clone(&state.clock),
+        );
+        Box::new(move |send, received_at| {
+            let total = clock.since(received_at);
+            metrics.stage("send", send);
+            metrics.stage("total", total);
+            metrics.frames_sent.inc();
+            world.record_sent(id, clock.now(), total);
+        })
+    };
+    let mut writing = tokio::spawn(Arc::clone(&outbox).write(writer, on_sent).in_current_span());
     let mut session = Session {
         id,
         socket,
@@ -219,8 +250,8 @@ where
         frames,
         backend: Arc::clone(&backend),
         output: hello.output,
-        bucket: TokenBucket::new(state.config.limits.max_fps),
-        environment_bucket: TokenBucket::new(MAX_ENVIRONMENT_RATE),
+        bucket: TokenBucket::for_rate(f64::from(state.config.limits.max_fps)),
+        environment_bucket: TokenBucket::for_rate(f64::from(MAX_ENVIRONMENT_RATE)),
         codec: None,
         jpeg: Vec::new(),
         color_transfer: world.color_transfer(),
@@ -246,6 +277,16 @@ where
     world.remove_user(id);
     state.metrics.users_connected.dec();
     drop(permit);
+    // What is queued (the close, at least) goes out, unless the peer takes none of it.
+    drop(session);
+    outbox.shut();
+    if tokio::time::timeout(CLOSE_FLUSH, &mut writing)
+        .await
+        .is_err()
+    {
+        tracing::debug!("the peer took nothing for {CLOSE_FLUSH:?}: its connection is dropped");
+        writing.abort();
+    }
 }
 
 /// Waits for and checks the hello. On refusal it has already told the client and closed.
@@ -365,9 +406,10 @@ where
     })
 }
 
-struct Session<T, B: ?Sized> {
+struct Session<T: Transport, B: ?Sized> {
     id: UserId,
-    socket: T,
+    /// The connection: read here, written by the user's writer task through its outbox.
+    socket: Split<T>,
     state: Arc<ServerState>,
     /// The world of this user's dome session: its lights, people and environment.
     world: Arc<World>,
@@ -408,14 +450,58 @@ where
     T: Transport,
     B: RenderBackend + ?Sized,
 {
+    /// Closes a peer that has been behind (its frames replaced unsent) for the configured
+    /// time; `Some` once it has.
+    async fn too_slow(&mut self) -> Option<Ended> {
+        let limit = self.state.config.connections.slow_client_close;
+        let behind = self.socket.outbox().behind_for()?;
+        if behind < limit {
+            return None;
+        }
+        let dropped = self.socket.outbox().dropped();
+        tracing::info!(
+            ?behind,
+            dropped,
+            "closing a peer that reads slower than its frames come"
+        );
+        self.state.metrics.refused(Refusal::SlowClient);
+        close(
+            &mut self.socket,
+            mrdome_protocol::close::TOO_SLOW,
+            "reading too slowly",
+        )
+        .await;
+        Some(Ended::TooSlow)
+    }
+
     /// The session's main loop; returns why it ended.
     async fn serve(
         &mut self,
         mut outcomes: mpsc::Receiver<RenderOutcome>,
         removal: &tokio::sync::Notify,
     ) -> Ended {
+        let connections = &self.state.config.connections;
+        let (ping_every, peer_timeout) = (connections.ping_interval, connections.peer_timeout);
+        let mut pings =
+            tokio::time::interval_at(tokio::time::Instant::now() + ping_every, ping_every);
+        pings.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut heard = tokio::time::Instant::now();
         loop {
             tokio::select! {
+                _ = pings.tick() => {
+                    if heard.elapsed() >= peer_timeout {
+                        tracing::info!(silent = ?heard.elapsed(), "closing a peer that answers nothing");
+                        self.state.metrics.refused(Refusal::PeerTimeout);
+                        close(&mut self.socket, mrdome_protocol::close::PEER_TIMEOUT, "no answer to pings").await;
+                        return Ended::TimedOut;
+                    }
+                    if self.socket.send(Message::Ping(Bytes::from_static(b"mrdome"))).await.is_err() {
+                        return Ended::Closed;
+                    }
+                    if let Some(ended) = self.too_slow().await {
+                        return ended;
+                    }
+                }
                 () = self.state.stop.cancelled() => {
                     close(&mut self.socket, mrdome_protocol::close::GOING_AWAY, "server shutting down").await;
                     return Ended::ShuttingDown;
@@ -435,6 +521,7 @@ where
                     return Ended::Removed;
                 }
                 message = self.socket.recv() => {
+                    heard = tokio::time::Instant::now();
                     let message = match message {
                         Some(Ok(message)) => message,
                         Some(Err(err)) => {
@@ -452,6 +539,9 @@ where
                 Some(outcome) = outcomes.recv() => {
                     if let Err(err) = self.on_outcome(outcome).await {
                         return Ended::Failed(err);
+                    }
+                    if let Some(ended) = self.too_slow().await {
+                        return ended;
                     }
                 }
             }
@@ -894,23 +984,22 @@ where
                     .await
             }
             RenderOutcome::Frame(frame) => {
+                // Sent by the writer, which times it; newest wins.
                 let message = self.encode(frame).await?;
-                let clock = &self.state.clock;
-                let sent = clock.now();
-                let result = self
+                match self
                     .socket
-                    .send(Message::Binary(message.bytes))
-                    .await
-                    .map_err(SessionError::connection);
-                let metrics = &self.state.metrics;
-                let total = clock.since(message.received_at);
-                metrics.stage("send", clock.since(sent));
-                metrics.stage("total", total);
-                metrics.frames_sent.inc();
-                if result.is_ok() {
-                    self.world.record_sent(self.id, clock.now(), total);
+                    .outbox()
+                    .frame(message.bytes, message.received_at)
+                {
+                    Queue::Queued => Ok(()),
+                    Queue::Replaced => {
+                        self.state.metrics.dropped(DropReason::Backlog);
+                        Ok(())
+                    }
+                    Queue::Refused => Err(SessionError::connection(
+                        SplitError::<T::Failure>::NotReading,
+                    )),
                 }
-                result
             }
         }
     }
@@ -1024,43 +1113,6 @@ struct EncodedFrame {
     received_at: Instant,
 }
 
-/// A token bucket that enforces the frame-rate cap while allowing the jitter of a client that
-/// sends at exactly the cap.
-#[derive(Debug)]
-struct TokenBucket {
-    rate: f64,
-    burst: f64,
-    tokens: f64,
-    last: Option<Instant>,
-}
-
-impl TokenBucket {
-    fn new(max_fps: f32) -> Self {
-        let rate = f64::from(max_fps);
-        let burst = (rate / 4.0).max(3.0);
-        Self {
-            rate,
-            burst,
-            tokens: burst,
-            last: None,
-        }
-    }
-
-    fn take(&mut self, now: Instant) -> bool {
-        if let Some(last) = self.last {
-            let elapsed = now.saturating_duration_since(last).as_secs_f64();
-            self.tokens = (self.tokens + elapsed * self.rate).min(self.burst);
-        }
-        self.last = Some(now);
-        if self.tokens >= 1.0 {
-            self.tokens -= 1.0;
-            true
-        } else {
-            false
-        }
-    }
-}
-
 /// The next message but pings and pongs (which the WebSocket layer answers, at any time);
 /// `None` once the connection has ended. A message that breaks the WebSocket protocol ends it
 /// with the close RFC 6455 gives the breach.
@@ -1080,7 +1132,7 @@ async fn next_message<T: Transport>(socket: &mut T) -> Option<Message> {
 
 /// A failed read: the peer's breach of the protocol is answered with its close; any other
 /// failure means the connection has gone.
-async fn read_failed<T: Transport>(socket: &mut T, err: &T::Error) {
+async fn read_failed<T: Transport>(socket: &mut T, err: &T::Failure) {
     match err.violation() {
         Some(violation) => {
             let (code, reason) = violation.close();
@@ -1148,7 +1200,7 @@ mod tests {
 
     #[test]
     fn bucket_allows_the_cap_with_jitter_and_refuses_floods() {
-        let mut b = TokenBucket::new(15.0);
+        let mut b = TokenBucket::for_rate(15.0);
         let t0 = SystemClock.now();
         // 15 fps with +-10 ms jitter for two seconds: every frame passes.
         for i in 0..30u64 {

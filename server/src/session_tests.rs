@@ -21,7 +21,7 @@ use tokio::task::JoinHandle;
 use crate::backend::{FakeAnswer, FakeBackend};
 use crate::clock::{Clock, ManualClock};
 use crate::config::{Config, FileConfig, SessionConfig};
-use crate::metrics::{DropReason, Metrics};
+use crate::metrics::{DropReason, Metrics, Refusal};
 use crate::state::{ServeError, ServerState};
 use crate::store::{SharedState, Store};
 use crate::transport::memory::{self, MemoryError, Peer};
@@ -154,7 +154,16 @@ impl Dome {
         &self,
         render: impl FnOnce() -> Option<Arc<FakeBackend>> + Send + 'static,
     ) -> Client {
-        let (transport, peer) = memory::pair();
+        self.connect_holding(memory::UNREAD, render)
+    }
+
+    /// A connection to whose peer the session's sends wait once `unread` messages are unread.
+    fn connect_holding(
+        &self,
+        unread: usize,
+        render: impl FnOnce() -> Option<Arc<FakeBackend>> + Send + 'static,
+    ) -> Client {
+        let (transport, peer) = memory::pair_holding(unread);
         let task = tokio::spawn(crate::session::run(
             transport,
             Arc::clone(&self.state),
@@ -1040,6 +1049,106 @@ async fn oversize_frames_are_refused_and_an_oversize_message_ends_the_session() 
         .expect("session reads");
     assert!(client.peer.from_session.recv().await.is_none());
     client.ended().await;
+}
+
+// ---- peers that answer nothing or read slowly ----
+
+#[tokio::test(start_paused = true)]
+async fn the_server_pings_and_closes_a_peer_that_answers_nothing() {
+    let dome = Dome::new();
+    let limits = dome.state.config.connections.clone();
+    let (mut client, _) = dome.join("ann").await;
+    // A peer that answers each ping stays as long as it does.
+    for _ in 0..6 {
+        let ping = client.recv().await;
+        assert!(matches!(ping, Message::Ping(_)), "{ping:?}");
+        client.send_message(Message::Pong(Bytes::from_static(b"mrdome")));
+    }
+    // Silent, it is closed once the peer timeout has passed since it last said anything.
+    let silent = tokio::time::Instant::now();
+    let close = loop {
+        match client.recv().await {
+            Message::Ping(_) => {}
+            Message::Close(Some(frame)) => break frame,
+            other => panic!("expected pings, then a close, got {other:?}"),
+        }
+    };
+    assert_eq!(close.code, close::PEER_TIMEOUT);
+    let waited = silent.elapsed();
+    assert!(
+        waited >= limits.peer_timeout && waited <= limits.peer_timeout + limits.ping_interval,
+        "closed after {waited:?} of silence"
+    );
+    assert_eq!(dome.state.metrics.refused_count(Refusal::PeerTimeout), 1);
+    client.ended().await;
+    assert!(dome.state.users().is_empty());
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_peer_that_reads_slowly_gets_the_newest_frames_then_is_closed_and_others_are_not() {
+    let mut file = config();
+    file.connections.slow_client_close_s = 2.0;
+    let dome = Dome::with(file.validate().expect("valid"));
+    let limit = dome.state.config.connections.slow_client_close;
+    // A peer whose socket takes one message and then waits for it to read.
+    let fake = Arc::clone(&dome.fake);
+    let mut slow = dome.connect_holding(1, move || Some(fake));
+    let key = DEFAULT_PALETTE[DEFAULT_PALETTE.len() - 1];
+    let hello = Hello::new("demo", "slow", key).with_output(OutputFormat::Rgba8);
+    slow.send(&ClientMessage::Hello(hello));
+    assert!(matches!(slow.message().await, ServerMessage::Welcome(_)));
+    let (mut fast, _) = dome.join("fast").await;
+    // 10 frames a second each; the slow one reads nothing.
+    let step = Duration::from_millis(100);
+    let mut fast_frames = 0;
+    let mut sequence = 0;
+    loop {
+        sequence += 1;
+        assert!(sequence < 100, "the slow peer was never closed");
+        slow.send_frame(sequence, pose());
+        fast.send_frame(sequence, pose());
+        assert_eq!(fast.frame().await.0.sequence, sequence);
+        fast_frames += 1;
+        dome.clock.advance(step);
+        tokio::time::sleep(step).await;
+        if dome.state.metrics.refused_count(Refusal::SlowClient) == 1 {
+            break;
+        }
+    }
+    // It fell behind at its third frame and was closed once it had been behind for the limit.
+    let behind_frames = u64::try_from(limit.as_millis() / step.as_millis()).expect("small");
+    assert!(
+        (behind_frames..=behind_frames + 3).contains(&(sequence - 2)),
+        "closed at frame {sequence}"
+    );
+    assert!(dome.state.metrics.dropped_count(DropReason::Backlog) >= behind_frames);
+    // What it reads now: the frame its socket held, the newest one the writer had taken, and
+    // the close, ahead of any frame still waiting.
+    let mut seen = Vec::new();
+    let close = loop {
+        match slow.recv().await {
+            Message::Binary(bytes) => {
+                seen.push(
+                    RenderedFrame::parse(&bytes)
+                        .expect("a frame")
+                        .header
+                        .sequence,
+                );
+            }
+            Message::Close(Some(frame)) => break frame,
+            other => panic!("expected frames, then the close, got {other:?}"),
+        }
+    };
+    assert_eq!(close.code, close::TOO_SLOW);
+    assert!(
+        seen.len() <= 2 && seen.windows(2).all(|w| w[0] < w[1]),
+        "{seen:?}"
+    );
+    slow.ended().await;
+    // The other user never missed a frame and is still served.
+    assert_eq!(fast_frames, sequence);
+    fast.sync(1).await;
+    assert_eq!(dome.state.users().len(), 1);
 }
 
 // ---- environment captures ----

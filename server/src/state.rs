@@ -10,7 +10,7 @@ use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use crate::clock::{Clock, SystemClock};
+use crate::clock::{Clock, SystemClock, TokenBucket};
 use crate::config::Config;
 use crate::config::SessionConfig;
 use crate::frame_slot::{FrameQueue, UserId};
@@ -71,6 +71,8 @@ pub struct ServerState {
     pub sessions: TaskTracker,
     /// Becomes true once the render device is up.
     pub(crate) ready: tokio::sync::watch::Sender<bool>,
+    /// WebSocket handshakes, over every peer, at `connections.max_handshakes_per_s`.
+    handshakes: std::sync::Mutex<TokenBucket>,
 }
 
 impl ServerState {
@@ -103,7 +105,9 @@ impl ServerState {
         lifecycle: Arc<dyn Lifecycle>,
     ) -> Arc<Self> {
         let tokens = Tokens::new(clock.now());
+        let rate = config.connections.max_handshakes_per_s;
         Arc::new(Self {
+            handshakes: std::sync::Mutex::new(TokenBucket::new(rate, 2.0 * rate)),
             user_permits: Arc::new(Semaphore::new(config.max_users)),
             config,
             metrics,
@@ -290,6 +294,15 @@ impl ServerState {
 
     pub fn next_user_id(&self) -> UserId {
         self.next_user.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// Whether one more WebSocket handshake fits the handshake rate now.
+    pub fn admit_handshake(&self) -> bool {
+        let now = self.clock.now();
+        self.handshakes
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .take(now)
     }
 
     /// The connected users of every session, sorted by id.

@@ -62,23 +62,29 @@ pub trait TransportError: std::error::Error + Send + Sync + 'static {
 
 /// A connection a session can serve: any `Stream` of received messages and `Sink` of messages
 /// to send, failing with one error type. Implemented for every such type.
-pub trait Transport: Send + Unpin {
+pub trait Transport:
+    Stream<Item = Result<Message, <Self as Transport>::Failure>>
+    + Sink<Message, Error = <Self as Transport>::Failure>
+    + Send
+    + Unpin
+    + 'static
+{
     /// Why a read or a write failed (the connection is then gone).
-    type Error: TransportError;
+    type Failure: TransportError;
 
     /// The next message; `None` once the peer has gone.
-    fn recv(&mut self) -> impl Future<Output = Option<Result<Message, Self::Error>>> + Send;
+    fn recv(&mut self) -> impl Future<Output = Option<Result<Message, Self::Failure>>> + Send;
 
     /// Sends one message and flushes it.
-    fn send(&mut self, message: Message) -> impl Future<Output = Result<(), Self::Error>> + Send;
+    fn send(&mut self, message: Message) -> impl Future<Output = Result<(), Self::Failure>> + Send;
 }
 
 impl<T, E> Transport for T
 where
-    T: Stream<Item = Result<Message, E>> + Sink<Message, Error = E> + Send + Unpin,
+    T: Stream<Item = Result<Message, E>> + Sink<Message, Error = E> + Send + Unpin + 'static,
     E: TransportError,
 {
-    type Error = E;
+    type Failure = E;
 
     fn recv(&mut self) -> impl Future<Output = Option<Result<Message, E>>> + Send {
         StreamExt::next(self)
@@ -96,6 +102,7 @@ pub mod memory {
 
     use futures_util::{Sink, Stream};
     use tokio::sync::mpsc;
+    use tokio_util::sync::PollSender;
 
     use super::{Message, TransportError, Violation};
 
@@ -123,26 +130,39 @@ pub mod memory {
         }
     }
 
+    /// Messages a [`pair`] holds for its peer before a send waits: more than any test sends
+    /// unread.
+    pub const UNREAD: usize = 1 << 16;
+
     /// The session's end of a memory transport.
     #[derive(Debug)]
     pub struct MemoryTransport {
         incoming: mpsc::UnboundedReceiver<Result<Message, MemoryError>>,
-        outgoing: mpsc::UnboundedSender<Message>,
+        outgoing: PollSender<Message>,
     }
 
     /// The peer's end: what it sends the session, and what the session sent it.
     #[derive(Debug)]
     pub struct Peer {
         pub to_session: mpsc::UnboundedSender<Result<Message, MemoryError>>,
-        pub from_session: mpsc::UnboundedReceiver<Message>,
+        pub from_session: mpsc::Receiver<Message>,
     }
 
     /// A connected pair: the session's end and the peer's.
     pub fn pair() -> (MemoryTransport, Peer) {
+        pair_holding(UNREAD)
+    }
+
+    /// A pair whose session end waits to send once `unread` messages wait for the peer, as a
+    /// socket's send waits on a peer that reads slowly.
+    pub fn pair_holding(unread: usize) -> (MemoryTransport, Peer) {
         let (to_session, incoming) = mpsc::unbounded_channel();
-        let (outgoing, from_session) = mpsc::unbounded_channel();
+        let (outgoing, from_session) = mpsc::channel(unread);
         (
-            MemoryTransport { incoming, outgoing },
+            MemoryTransport {
+                incoming,
+                outgoing: PollSender::new(outgoing),
+            },
             Peer {
                 to_session,
                 from_session,
@@ -161,12 +181,19 @@ pub mod memory {
     impl Sink<Message> for MemoryTransport {
         type Error = MemoryError;
 
-        fn poll_ready(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), MemoryError>> {
-            Poll::Ready(Ok(()))
+        fn poll_ready(
+            mut self: Pin<&mut Self>,
+            cx: &mut Context<'_>,
+        ) -> Poll<Result<(), MemoryError>> {
+            self.outgoing
+                .poll_reserve(cx)
+                .map_err(|_| MemoryError::Gone)
         }
 
-        fn start_send(self: Pin<&mut Self>, message: Message) -> Result<(), MemoryError> {
-            self.outgoing.send(message).map_err(|_| MemoryError::Gone)
+        fn start_send(mut self: Pin<&mut Self>, message: Message) -> Result<(), MemoryError> {
+            self.outgoing
+                .send_item(message)
+                .map_err(|_| MemoryError::Gone)
         }
 
         fn poll_flush(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<Result<(), MemoryError>> {
