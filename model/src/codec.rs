@@ -5,7 +5,13 @@
 //! per thread) decodes and encodes every frame without allocating. Frames are tightly packed
 //! RGBA8, row 0 at the top. Every input is checked before it reaches TurboJPEG, whose image
 //! wrappers panic on short buffers; corrupt or truncated JPEG data is an error, never a panic.
+//!
+//! An image's size is read from its header and checked before its pixels are allocated: a
+//! camera frame's against the size its frame header gave (itself checked against the wire
+//! limits), an image file's against [`ImageLimits`], so that a few bytes declaring a huge image
+//! are refused, not decoded.
 
+use std::io::Cursor;
 use std::path::Path;
 
 /// Why a frame could not be decoded or encoded.
@@ -39,11 +45,76 @@ pub enum CodecError {
     EmptyFrame { width: u32, height: u32 },
     #[error("JPEG quality must be in 1..=100, got {0}")]
     Quality(u8),
+    #[error(
+        "the image is {width}x{height}, over the limit of {max_width}x{max_height} and {max_pixels} pixels"
+    )]
+    TooLarge {
+        width: u32,
+        height: u32,
+        max_width: u32,
+        max_height: u32,
+        max_pixels: u64,
+    },
     #[error("{path}: {source}")]
     Image {
         path: String,
         source: image::ImageError,
     },
+}
+
+/// The largest image an image file may hold, checked against its header before any pixel is
+/// allocated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageLimits {
+    pub max_width: u32,
+    pub max_height: u32,
+    /// Largest `width * height`.
+    pub max_pixels: u64,
+}
+
+impl Default for ImageLimits {
+    /// 16384 on a side and 8192x8192 pixels in all (256 MiB as RGBA8): the largest frame the
+    /// hard cases name.
+    fn default() -> Self {
+        Self {
+            max_width: 16384,
+            max_height: 16384,
+            max_pixels: 8192 * 8192,
+        }
+    }
+}
+
+impl ImageLimits {
+    /// `Ok` for a size within the limits, else [`CodecError::TooLarge`].
+    ///
+    /// # Errors
+    /// [`CodecError::TooLarge`].
+    pub fn check(&self, width: u32, height: u32) -> Result<(), CodecError> {
+        if width <= self.max_width
+            && height <= self.max_height
+            && u64::from(width) * u64::from(height) <= self.max_pixels
+        {
+            return Ok(());
+        }
+        Err(CodecError::TooLarge {
+            width,
+            height,
+            max_width: self.max_width,
+            max_height: self.max_height,
+            max_pixels: self.max_pixels,
+        })
+    }
+
+    /// A bound for the `image` crate's decoders, which check it before they allocate: no more
+    /// bytes than these limits' largest image in the widest pixel format (RGBA of f32, 16 bytes
+    /// a pixel), and 16 MiB at least for a decoder's own buffers. The size itself is checked
+    /// here, once the header is read, so that an image over the limits is
+    /// [`CodecError::TooLarge`] whatever its format.
+    fn for_image_crate(&self) -> image::Limits {
+        let mut limits = image::Limits::default();
+        limits.max_alloc = Some(self.max_pixels.saturating_mul(16).max(16 << 20));
+        limits
+    }
 }
 
 /// Chroma subsampling of every JPEG the server sends: 4:2:0, what video decoders and browsers
@@ -281,38 +352,76 @@ pub fn encode_png(path: &Path, rgba: &[u8], width: u32, height: u32) -> Result<(
 }
 
 /// Reads an image file (PNG, or JPEG through TurboJPEG: camera frames are JPEG) as tightly
-/// packed RGBA8; returns the pixels, width and height.
+/// packed RGBA8 within [`ImageLimits::default`]; returns the pixels, width and height.
 ///
 /// # Errors
-/// [`CodecError::Image`] when the file cannot be read or decoded; for JPEG files the
-/// [`JpegCodec::decode_rgba`] errors.
+/// [`CodecError::Image`] when the file cannot be read or decoded, else as
+/// [`decode_image_rgba`].
 pub fn load_image_rgba(path: &Path) -> Result<(Vec<u8>, u32, u32), CodecError> {
-    let image_error = |source| CodecError::Image {
+    let with_path = |source| CodecError::Image {
         path: path.display().to_string(),
         source,
     };
-    let bytes = std::fs::read(path).map_err(|e| image_error(image::ImageError::IoError(e)))?;
+    let bytes = std::fs::read(path).map_err(|e| with_path(image::ImageError::IoError(e)))?;
+    decode_image_rgba(&bytes, &ImageLimits::default()).map_err(|err| match err {
+        CodecError::Image { source, .. } => with_path(source),
+        other => other,
+    })
+}
+
+/// The width and height a JPEG's header declares, read without decoding anything.
+///
+/// # Errors
+/// [`CodecError::Header`] for data that is not a JPEG or whose header is corrupt.
+pub fn jpeg_dimensions(jpeg: &[u8]) -> Result<(u32, u32), CodecError> {
+    let header = turbojpeg::Decompressor::new()
+        .map_err(CodecError::Init)?
+        .read_header(jpeg)
+        .map_err(CodecError::Header)?;
+    let size = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
+    Ok((size(header.width), size(header.height)))
+}
+
+/// Decodes an image file's bytes (PNG, or JPEG by its magic) as tightly packed RGBA8; returns
+/// the pixels, width and height. The size in the image's header is checked against `limits`
+/// before anything is decoded.
+///
+/// # Errors
+/// [`CodecError::TooLarge`] for an image over `limits`; [`CodecError::Image`] (with an empty
+/// path) for bytes the `image` crate cannot decode; for JPEG data the
+/// [`JpegCodec::decode_rgba`] errors.
+pub fn decode_image_rgba(
+    bytes: &[u8],
+    limits: &ImageLimits,
+) -> Result<(Vec<u8>, u32, u32), CodecError> {
+    let image_error = |source| CodecError::Image {
+        path: String::new(),
+        source,
+    };
     if bytes.starts_with(&[0xff, 0xd8]) {
-        let header = turbojpeg::Decompressor::new()
-            .map_err(CodecError::Init)?
-            .read_header(&bytes)
-            .map_err(CodecError::Header)?;
-        let size = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
-        let (width, height) = (size(header.width), size(header.height));
+        let (width, height) = jpeg_dimensions(bytes)?;
+        limits.check(width, height)?;
         let mut rgba = Vec::new();
-        JpegCodec::new()?.decode_rgba(&bytes, width, height, &mut rgba)?;
+        JpegCodec::new()?.decode_rgba(bytes, width, height, &mut rgba)?;
         return Ok((rgba, width, height));
     }
-    let image = image::load_from_memory(&bytes)
+    let mut reader = image::ImageReader::new(Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| image_error(image::ImageError::IoError(e)))?;
+    reader.limits(limits.for_image_crate());
+    let decoder = reader.into_decoder().map_err(image_error)?;
+    let (width, height) = image::ImageDecoder::dimensions(&decoder);
+    limits.check(width, height)?;
+    let image = image::DynamicImage::from_decoder(decoder)
         .map_err(image_error)?
         .to_rgba8();
-    let (width, height) = image.dimensions();
     Ok((image.into_raw(), width, height))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use image::ImageEncoder;
 
     /// A smooth gradient with some texture, like a camera frame.
     fn frame(width: u32, height: u32) -> Vec<u8> {
@@ -463,6 +572,53 @@ mod tests {
             Err(CodecError::Image { .. })
         ));
         std::fs::remove_dir_all(&dir).expect("clean up");
+    }
+
+    #[test]
+    fn images_over_the_limits_are_refused_by_their_header() {
+        let rgba = frame(40, 30);
+        let mut jpeg = Vec::new();
+        JpegCodec::new()
+            .expect("codec")
+            .encode_rgba(&rgba, 40, 30, 90, &mut jpeg)
+            .expect("encode");
+        let mut png = Vec::new();
+        image::codecs::png::PngEncoder::new(&mut png)
+            .write_image(&rgba, 40, 30, image::ExtendedColorType::Rgba8)
+            .expect("png");
+        let roomy = ImageLimits::default();
+        let tight = ImageLimits {
+            max_width: 39,
+            ..roomy
+        };
+        let few = ImageLimits {
+            max_pixels: 40 * 30 - 1,
+            ..roomy
+        };
+        for bytes in [&jpeg, &png] {
+            let (back, w, h) = decode_image_rgba(bytes, &roomy).expect("within the limits");
+            assert_eq!((w, h, back.len()), (40, 30, 40 * 30 * 4));
+            for limits in [tight, few] {
+                let err = decode_image_rgba(bytes, &limits).expect_err("over");
+                assert!(
+                    matches!(
+                        err,
+                        CodecError::TooLarge {
+                            width: 40,
+                            height: 30,
+                            ..
+                        }
+                    ),
+                    "{err}"
+                );
+            }
+        }
+        assert!(matches!(
+            decode_image_rgba(b"neither png nor jpeg", &roomy),
+            Err(CodecError::Image { .. })
+        ));
+        assert!(roomy.check(16384, 4096).is_ok());
+        assert!(roomy.check(16385, 1).is_err() && roomy.check(8193, 8193).is_err());
     }
 
     #[test]

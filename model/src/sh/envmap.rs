@@ -169,6 +169,19 @@ impl EnvironmentMap {
             )));
         }
         check_size(width, height)?;
+        // Every scanline takes 4 bytes at least (one RGBE pixel or a run-length header), so
+        // bytes too few for the declared rows are refused before the texels are allocated.
+        if (bytes.len() as u64) < 4 * u64::from(height) {
+            return Err(decode_error(image::ImageError::Decoding(
+                image::error::DecodingError::new(
+                    image::ImageFormat::Hdr.into(),
+                    format!(
+                        "{} bytes cannot hold the {height} scanlines the header declares",
+                        bytes.len()
+                    ),
+                ),
+            )));
+        }
         let mut raw = vec![0u8; decoder.total_bytes() as usize];
         decoder.read_image(&mut raw).map_err(decode_error)?;
         let texels = raw
@@ -381,6 +394,25 @@ mod tests {
         assert!(matches!(err, ShError::Decode { .. }), "{err}");
         let err = EnvironmentMap::load_hdr(Path::new("/nonexistent/probe.hdr")).expect_err("none");
         assert!(err.to_string().contains("/nonexistent/probe.hdr"), "{err}");
+    }
+
+    #[test]
+    fn a_header_declaring_more_rows_than_the_bytes_hold_is_refused_before_decoding() {
+        let declared = |rows: u32| {
+            let mut bytes =
+                format!("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y {rows} +X 8192\n").into_bytes();
+            bytes.extend_from_slice(&[10, 20, 30, 128]);
+            bytes
+        };
+        let err = EnvironmentMap::from_hdr_bytes(&declared(8192)).expect_err("too short");
+        assert!(matches!(err, ShError::Decode { .. }), "{err}");
+        assert!(
+            err.to_string().contains("cannot hold the 8192 scanlines"),
+            "{err}"
+        );
+        // One row fits the bytes: refused only when the pixels run out.
+        let err = EnvironmentMap::from_hdr_bytes(&declared(1)).expect_err("truncated row");
+        assert!(!err.to_string().contains("scanlines"), "{err}");
     }
 
     #[test]
