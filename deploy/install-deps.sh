@@ -1,20 +1,38 @@
 #!/usr/bin/env bash
-# Installs the system packages mrdome needs on Debian 12 (run as root, or with sudo):
+# Installs what mrdome needs on Debian 12 (run as root, or with sudo):
 #   mesa-vulkan-drivers  lavapipe, the CPU Vulkan driver used where there is no GPU
 #   cmake nasm           build the bundled libjpeg-turbo (turbojpeg crate) with its SIMD code
 #   ffmpeg               side-by-side comparisons in benchmarks
+# With --fuzz (and in CI, CI=true), also what deploy/fuzz.sh needs:
+#   g++                  builds libFuzzer (the libfuzzer-sys crate)
+#   cargo-fuzz           builds and runs the fuzz targets, from crates.io, on stable Rust
+# Each step is skipped when what it installs is there already.
 set -euo pipefail
+fuzz=false
+if [ "${1:-}" = "--fuzz" ] || [ "${CI:-}" = "true" ]; then
+  fuzz=true
+fi
 packages=(mesa-vulkan-drivers cmake nasm ffmpeg)
+$fuzz && packages+=(g++)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
 done
 if [ ${#missing[@]} -eq 0 ]; then
   echo "system packages present: ${packages[*]}"
-  exit 0
+else
+  SUDO=""
+  [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update
+  $SUDO apt-get install -y --no-install-recommends "${missing[@]}"
 fi
-SUDO=""
-[ "$(id -u)" -eq 0 ] || SUDO="sudo"
-export DEBIAN_FRONTEND=noninteractive
-$SUDO apt-get update
-$SUDO apt-get install -y --no-install-recommends "${missing[@]}"
+
+cargo_fuzz_version=0.13.2
+if $fuzz; then
+  if cargo fuzz --version 2>/dev/null | grep -qF "$cargo_fuzz_version"; then
+    echo "cargo-fuzz $cargo_fuzz_version present"
+  else
+    cargo install cargo-fuzz --locked --version "$cargo_fuzz_version"
+  fi
+fi

@@ -47,13 +47,43 @@ const CRATES: &[(&str, &str, &[&str])] = &[
     ),
     ("server", "mrdome-server", &["mrdome", "clap"]),
     ("tools", "mrdome", &[]),
+    (
+        "fuzz",
+        "mrdome-fuzz",
+        &[
+            "wgpu",
+            "tokio",
+            "axum",
+            "mrdome-render",
+            "mrdome-server",
+            "mrdome",
+        ],
+    ),
+    (
+        "fuzz/libfuzzer",
+        "mrdome-fuzz-libfuzzer",
+        &[
+            "wgpu",
+            "tokio",
+            "axum",
+            "mrdome-protocol",
+            "mrdome-shaders",
+            "mrdome-model",
+            "mrdome-render",
+            "mrdome-server",
+            "mrdome",
+        ],
+    ),
 ];
 
 /// The crates whose structure is Rust modules (the shaders crate's is its WGSL files, listed
-/// and validated by its own tests).
+/// and validated by its own tests; the libFuzzer crate's is one binary per fuzz target, each
+/// checked against the targets by `mrdome-fuzz`'s tests).
 fn module_crates()
 -> impl Iterator<Item = &'static (&'static str, &'static str, &'static [&'static str])> {
-    CRATES.iter().filter(|(dir, _, _)| *dir != "shaders")
+    CRATES
+        .iter()
+        .filter(|(dir, _, _)| !matches!(*dir, "shaders" | "fuzz/libfuzzer"))
 }
 
 /// The `[dependencies]` (not dev-dependencies) of the crate in `dir`.
