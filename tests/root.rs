@@ -12,6 +12,7 @@ mod errors;
 mod golden;
 mod layers;
 mod lights;
+mod recovery;
 mod scenes;
 mod served;
 mod session;

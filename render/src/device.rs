@@ -5,7 +5,7 @@
 //! escape an error scope are logged through `tracing`, never turned into a panic: one user's
 //! bad frame must not take the device away from every other user.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use super::GpuError;
 
@@ -16,6 +16,19 @@ pub struct Gpu {
     device: wgpu::Device,
     queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
+    /// Why the device was lost, once wgpu says it was.
+    lost: Arc<Mutex<Option<String>>>,
+}
+
+/// A handle that can take the device away, as a driver reset or a removed GPU would: every
+/// later use of it fails and [`Gpu::lost`] says why. For tests of what survives a loss.
+#[derive(Debug, Clone)]
+pub struct LossHandle(wgpu::Device);
+
+impl LossHandle {
+    pub fn lose(&self) {
+        self.0.destroy();
+    }
 }
 
 impl Gpu {
@@ -60,15 +73,38 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(|err: wgpu::Error| {
             tracing::error!(cause = %err, "uncaptured GPU error");
         }));
-        device.set_device_lost_callback(|reason, message| {
+        let lost = Arc::new(Mutex::new(None));
+        let why = Arc::clone(&lost);
+        device.set_device_lost_callback(move |reason, message| {
             tracing::error!(?reason, %message, "GPU device lost");
+            let text = if message.is_empty() {
+                format!("{reason:?}")
+            } else {
+                format!("{reason:?}: {message}")
+            };
+            *why.lock().unwrap_or_else(PoisonError::into_inner) = Some(text);
         });
         Ok(Gpu {
             adapter,
             device,
             queue,
             info,
+            lost,
         })
+    }
+
+    /// Why the device was lost, once it has been: then nothing made on it works again, and a
+    /// new [`Gpu`] must be opened and everything made again.
+    pub fn lost(&self) -> Option<String> {
+        self.lost
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    /// A handle that can take this device away.
+    pub fn loss_handle(&self) -> LossHandle {
+        LossHandle(self.device.clone())
     }
 
     /// Name, backend and type of the adapter in use.

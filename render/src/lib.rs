@@ -65,7 +65,7 @@ mod transfer;
 mod view_tests;
 mod wgpu_util;
 
-pub use device::Gpu;
+pub use device::{Gpu, LossHandle};
 pub use error::{GpuError, RenderError};
 pub use frame::{Frame, FrameReport, Imposter, MAX_CARDS, People, RenderTimings, ViewReport};
 pub use mrdome_model::color_transfer::{History, TransferReport, TransferRequest};

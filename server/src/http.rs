@@ -159,6 +159,10 @@ async fn readyz(State(state): State<Arc<ServerState>>) -> Response {
     if state.stop.is_cancelled() {
         return (StatusCode::SERVICE_UNAVAILABLE, "shutting down\n").into_response();
     }
+    if let Some(reason) = state.device_health.lost() {
+        let message = format!("degraded: render device lost ({reason}); opening a new one\n");
+        return (StatusCode::SERVICE_UNAVAILABLE, message).into_response();
+    }
     match state.device() {
         Some(d) => (
             StatusCode::OK,

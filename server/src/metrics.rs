@@ -80,6 +80,8 @@ pub struct Metrics {
     frame_errors: IntCounterVec,
     refused: IntCounterVec,
     pub users_connected: IntGauge,
+    /// Render devices lost (each followed by a new one).
+    pub device_losses: IntCounter,
     stage_seconds: HistogramVec,
 }
 
@@ -129,7 +131,12 @@ impl Metrics {
             &["stage"],
         )
         .expect("valid metric");
-        for c in [&frames_received, &frames_sent] {
+        let device_losses = IntCounter::new(
+            "device_losses_total",
+            "Render devices lost, each replaced by a new one",
+        )
+        .expect("valid metric");
+        for c in [&frames_received, &frames_sent, &device_losses] {
             registry
                 .register(Box::new(c.clone()))
                 .expect("unique metric");
@@ -171,6 +178,7 @@ impl Metrics {
             frame_errors,
             refused,
             users_connected,
+            device_losses,
             stage_seconds,
         }
     }

@@ -14,8 +14,8 @@
 
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
-use std::sync::Arc;
 use std::sync::mpsc as std_mpsc;
+use std::sync::{Arc, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -41,7 +41,7 @@ use mrdome_model::color_transfer::smoothing::{FrameTime, Smoothing};
 use mrdome_model::scene::Scene;
 use mrdome_model::sh::ShCoefficients;
 use mrdome_model::sh::live::{EnvironmentFeed, LiveLight};
-use mrdome_render::{Frame, FrameTargets, Gpu, People, Renderer};
+use mrdome_render::{Frame, FrameTargets, Gpu, LossHandle, People, Renderer};
 
 /// What the device turned out to be, for logs and `/readyz`.
 #[derive(Debug, Clone)]
@@ -51,6 +51,71 @@ pub struct DeviceSummary {
     pub device_type: String,
     /// Whether camera frames are decoded on a thread of their own, one frame ahead.
     pub decode_ahead: bool,
+}
+
+/// Whether the render device is up: the render thread reports a loss and its recovery,
+/// `/readyz` and every session (which tells its user) read it.
+#[derive(Debug, Clone)]
+pub struct DeviceHealth {
+    state: Arc<tokio::sync::watch::Sender<DeviceState>>,
+    /// What takes the device in use away, for tests of a loss.
+    handle: Arc<std::sync::Mutex<Option<LossHandle>>>,
+}
+
+/// The render device's state.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct DeviceState {
+    /// Devices lost since serving began.
+    pub losses: u64,
+    /// Why the last was lost.
+    pub reason: Option<String>,
+    /// Whether the render thread is still opening its replacement.
+    pub down: bool,
+}
+
+impl Default for DeviceHealth {
+    fn default() -> Self {
+        Self {
+            state: Arc::new(tokio::sync::watch::Sender::new(DeviceState::default())),
+            handle: Arc::default(),
+        }
+    }
+}
+
+impl DeviceHealth {
+    /// Why the device is down, while it is.
+    pub fn lost(&self) -> Option<String> {
+        let state = self.state.borrow();
+        state.down.then(|| state.reason.clone().unwrap_or_default())
+    }
+
+    /// The state now, and each change from now on.
+    pub fn subscribe(&self) -> tokio::sync::watch::Receiver<DeviceState> {
+        self.state.subscribe()
+    }
+
+    fn lose(&self, reason: String) {
+        self.state.send_modify(|state| {
+            state.losses += 1;
+            state.reason = Some(reason);
+            state.down = true;
+        });
+    }
+
+    fn restore(&self) {
+        self.state.send_modify(|state| state.down = false);
+    }
+
+    fn use_device(&self, handle: LossHandle) {
+        *self.handle.lock().unwrap_or_else(PoisonError::into_inner) = Some(handle);
+    }
+
+    /// Takes the device in use away, as a driver reset would; `false` before there is one.
+    /// What a test of the recovery uses.
+    pub fn lose_device(&self) -> bool {
+        let handle = self.handle.lock().unwrap_or_else(PoisonError::into_inner);
+        handle.as_ref().map(LossHandle::lose).is_some()
+    }
 }
 
 /// Where the render thread takes its next frame from.
@@ -121,6 +186,14 @@ enum Next {
     Ended,
 }
 
+/// What a user is told while the render device is down.
+pub fn degraded(reason: &str) -> String {
+    format!(
+        "degraded: the render device was lost ({reason}); the server is opening a new one, and \
+         frames resume on their own"
+    )
+}
+
 /// Handle to the running decode and render threads.
 #[derive(Debug)]
 pub struct RenderService {
@@ -143,6 +216,7 @@ impl RenderService {
         metrics: Metrics,
         clock: Arc<dyn Clock>,
         lifecycle: Arc<dyn Lifecycle>,
+        health: DeviceHealth,
         decode_ahead: DecodeAhead,
     ) -> anyhow::Result<(Self, DeviceSummary)> {
         let queue = FrameQueue::new();
@@ -188,8 +262,9 @@ impl RenderService {
                         return;
                     }
                 };
+                health.use_device(gpu.loss_handle());
                 if ready_tx.send(Ok(summary)).is_ok() {
-                    RenderLoop::new(gpu, worlds, built, metrics, clock, lifecycle)
+                    RenderLoop::new(gpu, worlds, built, metrics, clock, lifecycle, health)
                         .run(feed, &spare_tx);
                 }
             })?;
@@ -543,6 +618,8 @@ struct RenderLoop {
     started: Instant,
     /// Tells the server's supervisor that this loop turns, and how fast.
     heartbeat: Heartbeat,
+    /// Where a loss of the device and its recovery are told.
+    health: DeviceHealth,
 }
 
 impl RenderLoop {
@@ -553,9 +630,11 @@ impl RenderLoop {
         metrics: Metrics,
         clock: Arc<dyn Clock>,
         lifecycle: Arc<dyn Lifecycle>,
+        health: DeviceHealth,
     ) -> Self {
         Self {
             heartbeat: Heartbeat::new(lifecycle),
+            health,
             worlds: WorldsGpu {
                 gpu,
                 served,
@@ -571,6 +650,9 @@ impl RenderLoop {
 
     fn run(mut self, mut feed: Feed, spare: &std_mpsc::Sender<(UserId, Vec<u8>)>) {
         loop {
+            if let Some(reason) = self.worlds.gpu.lost() {
+                self.recover(reason);
+            }
             self.heartbeat.beat(
                 self.clock.now(),
                 u64::try_from(self.metrics.users_connected.get()).unwrap_or(0),
@@ -621,6 +703,34 @@ impl RenderLoop {
                 }
             }
         }
+    }
+
+    /// The device was lost: a new one is opened (tried again each second until one opens),
+    /// and every world's renderer and every user's targets are made again on it as their next
+    /// frames come. Sessions carry on; `/readyz` says `degraded` meanwhile.
+    fn recover(&mut self, reason: String) {
+        self.metrics.device_losses.inc();
+        tracing::error!(%reason, "the render device was lost; opening a new one");
+        self.health.lose(reason);
+        let started = self.clock.now();
+        let gpu = loop {
+            match Gpu::new_headless() {
+                Ok(gpu) => break gpu,
+                Err(err) => {
+                    // No pings meanwhile: a device that never comes back is the supervisor's
+                    // to restart the server for.
+                    tracing::error!(cause = %err, "cannot open a render device; trying again");
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+            }
+        };
+        self.health.use_device(gpu.loss_handle());
+        self.worlds.gpu = gpu;
+        self.worlds.made.clear();
+        self.worlds.failed.clear();
+        self.users.clear();
+        tracing::info!(took = ?self.clock.since(started), "a new render device is up");
+        self.health.restore();
     }
 
     fn deliver(&self, user: &UserFrames, outcome: RenderOutcome) {
@@ -759,10 +869,11 @@ impl RenderLoop {
             }
             Err(err) => {
                 tracing::error!(user, sequence, cause = %err, "render failed");
-                return failed(
-                    ErrorCode::Internal,
-                    "the server failed to render this frame".into(),
-                );
+                let message = match self.worlds.gpu.lost() {
+                    Some(reason) => degraded(&reason),
+                    None => "the server failed to render this frame".into(),
+                };
+                return failed(ErrorCode::Internal, message);
             }
         };
         for (name, took) in [

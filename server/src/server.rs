@@ -80,9 +80,10 @@ pub async fn run_with_state(
     let metrics = state.metrics.clone();
     let clock = Arc::clone(&state.clock);
     let lifecycle = Arc::clone(&state.lifecycle);
+    let health = state.device_health.clone();
     let decode_ahead = state.config.decode_ahead;
     let started = tokio::task::spawn_blocking(move || {
-        RenderService::start(worlds, metrics, clock, lifecycle, decode_ahead)
+        RenderService::start(worlds, metrics, clock, lifecycle, health, decode_ahead)
     })
     .await;
     let service = match started {

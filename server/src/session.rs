@@ -27,6 +27,7 @@ use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::frame_slot::{RenderOutcome, RenderedRgba, reference_wire};
 use crate::metrics::{DropReason, Refusal};
 use crate::outbox::{OnSent, Outbox, Queue, Split, SplitError};
+use crate::render_thread::degraded;
 use crate::state::ServerState;
 use crate::tokens::Tokens;
 use crate::transport::{CloseFrame, Message, Transport, TransportError};
@@ -486,8 +487,22 @@ where
             tokio::time::interval_at(tokio::time::Instant::now() + ping_every, ping_every);
         pings.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let mut heard = tokio::time::Instant::now();
+        let mut device = self.state.device_health.subscribe();
+        let mut losses = device.borrow_and_update().losses;
         loop {
             tokio::select! {
+                // Each loss is told once, however soon the new device came up.
+                Ok(()) = device.changed() => {
+                    let state = device.borrow_and_update().clone();
+                    if state.losses > losses {
+                        losses = state.losses;
+                        let reason = state.reason.unwrap_or_default();
+                        let notice = ErrorMessage::recoverable(ErrorCode::Internal, degraded(&reason), None);
+                        if let Err(err) = self.send_error(notice).await {
+                            return Ended::Failed(err);
+                        }
+                    }
+                }
                 _ = pings.tick() => {
                     if heard.elapsed() >= peer_timeout {
                         tracing::info!(silent = ?heard.elapsed(), "closing a peer that answers nothing");

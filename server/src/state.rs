@@ -16,7 +16,7 @@ use crate::config::SessionConfig;
 use crate::frame_slot::{FrameQueue, UserId};
 use crate::lifecycle::{Lifecycle, Unsupervised};
 use crate::metrics::Metrics;
-use crate::render_thread::DeviceSummary;
+use crate::render_thread::{DeviceHealth, DeviceSummary};
 use crate::store::{Store, StoreError};
 use crate::tokens::Tokens;
 use crate::world::{Scenes, UserInfo, World, Worlds};
@@ -53,6 +53,8 @@ pub struct ServerState {
     pub clock: Arc<dyn Clock>,
     /// What runs the server hears: ready, alive (from the render loop), status, stopping.
     pub lifecycle: Arc<dyn Lifecycle>,
+    /// Whether the render device is up (the render thread recovers from its loss).
+    pub device_health: DeviceHealth,
     /// Where each session's shared state is kept across restarts; without one, an operator's
     /// edits last as long as the process.
     store: Option<Arc<Store>>,
@@ -113,6 +115,7 @@ impl ServerState {
             metrics,
             clock,
             lifecycle,
+            device_health: DeviceHealth::default(),
             store,
             render: OnceLock::new(),
             worlds: Arc::default(),
