@@ -11,6 +11,7 @@ use mrdome_protocol::{
     CameraFrameHeader, ClientMessage, ErrorCode, Hello, Intrinsics, KeyColor, OutputFormat,
     PixelFormat, Pose, ServerMessage, close,
 };
+use mrdome_server::clock::{Clock, SystemClock};
 use mrdome_server::config::{Config, FileConfig, SessionConfig};
 use mrdome_tests::start_server;
 use tokio::sync::watch;
@@ -540,6 +541,109 @@ async fn connections_are_capped_per_address_timed_for_headers_rate_limited_and_o
     }
     assert!(answers.contains(&503), "{answers:?}");
     assert!(refused("handshake_rate") >= 1);
+    server.stop().await.expect("clean stop");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_peer_that_reads_nothing_is_closed_with_4412_while_another_keeps_its_frames() {
+    mrdome_tests::skip_without_gpu!();
+    let mut file = FileConfig::default();
+    file.connections.slow_client_close_s = 2.0;
+    file.connections.send_buffer_bytes = 64 * 1024;
+    let server = start_server(file.validate().expect("valid")).await;
+    let url = server.ws_url();
+    // 320x240 RGBA frames back, 300 KiB each: a socket that is not read fills at once.
+    let (w, h) = (320, 240);
+    let pose = Pose::look_at(
+        [0.0, 1.2, 2.6],
+        [0.0, 0.35, 0.0],
+        Intrinsics::from_vertical_fov(w, h, 60.0),
+    )
+    .expect("pose");
+    let video = vec![40u8; (w * h * 4) as usize];
+    let raw = |sequence: u64| mrdome_tests::rgba_header(sequence, pose, (w, h));
+    let slow_hello =
+        Hello::new("demo", "slow", KeyColor::new(210, 0, 190)).with_output(OutputFormat::Rgba8);
+    let (ws, _) = tokio_tungstenite::connect_async(url.as_str())
+        .await
+        .expect("connect");
+    let (mut slow_tx, mut slow_rx) = ws.split();
+    slow_tx
+        .send(Message::Text(
+            ClientMessage::Hello(slow_hello).to_json().into(),
+        ))
+        .await
+        .expect("hello");
+    let welcome = tokio::time::timeout(Duration::from_secs(10), slow_rx.next()).await;
+    assert!(
+        matches!(welcome, Ok(Some(Ok(Message::Text(_))))),
+        "{welcome:?}"
+    );
+    let mut good = Client::connect(&url, hello("good")).await.expect("join").0;
+
+    // Both send 10 frames a second; only the good one reads.
+    let started = SystemClock.now();
+    let mut good_frames = 0u32;
+    let mut sequence = 0;
+    while server
+        .state
+        .metrics
+        .refused_count(mrdome_server::metrics::Refusal::SlowClient)
+        == 0
+    {
+        assert!(
+            SystemClock.now() < started + Duration::from_secs(30),
+            "the slow peer was never closed"
+        );
+        sequence += 1;
+        let frame = raw(sequence).encode_message(&video);
+        // The slow peer's socket may stop taking frames too; it may fall behind on its side.
+        drop(
+            tokio::time::timeout(
+                Duration::from_millis(20),
+                slow_tx.send(Message::Binary(frame.into())),
+            )
+            .await,
+        );
+        good.send_frame(&raw(sequence), &video).await.expect("send");
+        loop {
+            match tokio::time::timeout(Duration::from_secs(10), good.next_event())
+                .await
+                .expect("an answer within 10 s")
+                .expect("event")
+            {
+                ServerEvent::Frame(f) if f.header.sequence == sequence => break,
+                ServerEvent::Frame(_) => {}
+                other => panic!("the good user got {other:?}"),
+            }
+        }
+        good_frames += 1;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let closed_after = SystemClock.since(started);
+    assert!(closed_after >= Duration::from_secs(2), "{closed_after:?}");
+    // Reading now, the slow peer finds at most what its socket held, then the close.
+    let close = loop {
+        match tokio::time::timeout(Duration::from_secs(10), slow_rx.next())
+            .await
+            .expect("the rest of its stream")
+        {
+            Some(Ok(Message::Close(Some(frame)))) => break u16::from(frame.code),
+            Some(Ok(_)) => {}
+            other => panic!("expected the close, got {other:?}"),
+        }
+    };
+    assert_eq!(close, close::TOO_SLOW);
+    assert!(
+        server
+            .state
+            .metrics
+            .dropped_count(mrdome_server::metrics::DropReason::Backlog)
+            > 0
+    );
+    // The good user got every frame it asked for and is still served.
+    assert_eq!(u64::from(good_frames), sequence);
+    still_alive(&mut good, 9).await;
     server.stop().await.expect("clean stop");
 }
 
