@@ -76,7 +76,27 @@ fn jpeg_declaring(width: u16, height: u16) -> Vec<u8> {
     bytes
 }
 
+/// The one test this binary holds, by the name test runners list it under.
+const NAME: &str = "decompression_bombs_are_refused_before_any_large_allocation";
+
 fn main() {
+    // A test runner that lists tests first (cargo nextest) gets this binary's one test; one
+    // that filters runs it only where its filter matches.
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.iter().any(|a| a == "--list") {
+        if !args.iter().any(|a| a == "--ignored") {
+            println!("{NAME}: test");
+        }
+        return;
+    }
+    let filters: Vec<&String> = args.iter().filter(|a| !a.starts_with('-')).collect();
+    if !filters.is_empty() && !filters.iter().any(|f| NAME.contains(f.as_str())) {
+        return;
+    }
+    bombs_are_refused();
+}
+
+fn bombs_are_refused() {
     let limits = ImageLimits::default();
     let bombs = [
         ("JPEG", jpeg_declaring(60000, 60000)),

@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 
 use mrdome_protocol::client::{Client, ClientError, ClientSender, ServerEvent};
 use mrdome_protocol::synthetic::{SyntheticCamera, SyntheticPath};
-use mrdome_protocol::{CameraFrameHeader, Hello, Intrinsics, PixelFormat, Pose, ServerMessage};
+use mrdome_protocol::{
+    CameraFrameHeader, Hello, Intrinsics, PixelFormat, Pose, ServerMessage, close,
+};
 
 use super::report::{ClientReport, Percentiles};
 use super::script::{ScriptPath, waypoint_pose};
@@ -97,6 +99,9 @@ pub(super) async fn run_client(
                 {
                     break;
                 }
+                if let Some(pause) = plan.read_pause {
+                    tokio::time::sleep(pause).await;
+                }
             }
             Ok(ServerEvent::Message(ServerMessage::Error(e))) => {
                 progress.errors.fetch_add(1, Ordering::Relaxed);
@@ -106,7 +111,9 @@ pub(super) async fn run_client(
             }
             Ok(ServerEvent::Message(_)) => {}
             Ok(ServerEvent::Closed { code, reason }) => {
-                if Instant::now() < leave_at {
+                report.closed = code;
+                let expected = plan.read_pause.is_some() && code == Some(close::TOO_SLOW);
+                if Instant::now() < leave_at && !expected {
                     report.errors.push(format!(
                         "server closed the session early ({code:?} {reason})"
                     ));

@@ -63,6 +63,15 @@ pub struct LoadArgs {
     /// Print the report as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// How many of the clients (the first ones) read their rendered frames slowly, at
+    /// `--slow-read-fraction` of their frame rate, as a client on a poor link would. The server
+    /// closes such a client (4412) once it has been behind for its limit; that close is
+    /// reported, not counted as an error.
+    #[arg(long, default_value_t = 0)]
+    pub slow_readers: usize,
+    /// The fraction of its frame rate a slow reader reads at.
+    #[arg(long, default_value_t = 0.1)]
+    pub slow_read_fraction: f64,
 }
 
 /// A client's plan, from the flags or from a script.
@@ -81,6 +90,8 @@ pub(crate) struct Plan {
     quality: u8,
     path: Option<ScriptPath>,
     controls: Vec<ScriptControl>,
+    /// A slow reader's pause after each frame it reads.
+    read_pause: Option<Duration>,
 }
 
 /// Counters shared by the clients for the progress line.
@@ -119,6 +130,15 @@ fn plans(args: &LoadArgs) -> anyhow::Result<(String, String, Option<String>, Vec
             args.seconds > 0.0 && args.seconds.is_finite(),
             "--seconds must be positive"
         );
+        anyhow::ensure!(
+            args.slow_readers <= args.clients,
+            "--slow-readers must be at most --clients"
+        );
+        anyhow::ensure!(
+            args.slow_read_fraction > 0.0 && args.slow_read_fraction <= 1.0,
+            "--slow-read-fraction must be in (0, 1]"
+        );
+        let slow_pause = Duration::from_secs_f64(1.0 / (args.fps * args.slow_read_fraction));
         let plans = (0..args.clients)
             .map(|i| Plan {
                 name: format!("client-{i}"),
@@ -133,6 +153,7 @@ fn plans(args: &LoadArgs) -> anyhow::Result<(String, String, Option<String>, Vec
                 quality: args.quality,
                 path: None,
                 controls: Vec::new(),
+                read_pause: (i < args.slow_readers).then_some(slow_pause),
             })
             .collect();
         return Ok((
@@ -172,6 +193,7 @@ fn plans(args: &LoadArgs) -> anyhow::Result<(String, String, Option<String>, Vec
             quality: args.quality,
             path: c.path,
             controls: c.controls,
+            read_pause: None,
         });
     }
     let url = script.url.unwrap_or_else(|| args.url.clone());
@@ -255,6 +277,8 @@ pub async fn run_simple(
         seed: 1,
         script: None,
         json: false,
+        slow_readers: 0,
+        slow_read_fraction: 0.1,
     };
     match plans(&args) {
         Ok((url, session, token, plans)) => {
@@ -285,6 +309,8 @@ pub async fn run_script(url: &str, script: PathBuf) -> anyhow::Result<LoadReport
         seed: 1,
         script: Some(script),
         json: false,
+        slow_readers: 0,
+        slow_read_fraction: 0.1,
     };
     let (url, session, token, plans) = plans(&args)?;
     Ok(run_plans(&url, &session, token.as_deref(), plans).await)

@@ -17,6 +17,8 @@ pub struct ClientReport {
     pub fps: f64,
     pub latency_ms: Percentiles,
     pub errors: Vec<String>,
+    /// The close code, where the server closed the session (4412: a slow reader's).
+    pub closed: Option<u16>,
 }
 
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -105,6 +107,11 @@ pub(super) fn print_table(report: &LoadReport) {
             c.latency_ms.p99,
             c.errors.len()
         );
+    }
+    for c in &report.clients {
+        if let Some(code) = c.closed {
+            println!("{} was closed by the server ({code})", c.name);
+        }
     }
     for e in &report.total.errors {
         println!("error: {e}");
