@@ -19,6 +19,7 @@ pub mod lights_bench;
 #[allow(clippy::disallowed_methods)] // the load generator paces clients and times answers
 pub mod load;
 pub mod plot;
+pub mod recovery_bench;
 pub mod render_cmd;
 #[allow(clippy::disallowed_methods)] // its benchmark measures wall time
 pub mod sh;

@@ -67,6 +67,8 @@ enum BenchCommand {
     Edits(mrdome::edits_bench::EditsBenchArgs),
     /// Scene switches in a session served in process: the answer, and the frames after it.
     Stage(mrdome::stage_bench::StageBenchArgs),
+    /// A lost render device under load: until a new one is up, and every user has frames.
+    Recovery(mrdome::recovery_bench::RecoveryBenchArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -120,6 +122,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Stage(args),
         } => mrdome::stage_bench::main(&args),
+        Command::Bench {
+            which: BenchCommand::Recovery(args),
+        } => mrdome::recovery_bench::main(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
