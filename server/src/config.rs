@@ -174,7 +174,7 @@ impl Default for ConnectionsFile {
             max_handshakes_per_s: 20.0,
             allowed_origins: Vec::new(),
             send_buffer_bytes: 256 * 1024,
-            ping_interval_s: 10.0,
+            ping_interval_s: 5.0,
             peer_timeout_s: 30.0,
             slow_client_close_s: 10.0,
         }

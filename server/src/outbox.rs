@@ -187,7 +187,13 @@ impl Outbox {
             let closing = matches!(message, Message::Close(_));
             let started = self.clock.now();
             if let Err(err) = sink.send(message).await {
-                tracing::debug!(cause = %err, "write failed");
+                // The peer's close may have been read first: the WebSocket layer then refuses
+                // ours, but has its own answer to the peer's queued. Send that.
+                if closing && sink.flush().await.is_ok() {
+                    tracing::debug!("the peer closed first; its close answered");
+                } else {
+                    tracing::debug!(cause = %err, "write failed");
+                }
                 break;
             }
             if let Some(received_at) = arrival {

@@ -262,6 +262,9 @@ where
         calibrate_next: false,
         pose: None,
         flashlight: None,
+        frames_out: 0,
+        pings_sent: 0,
+        ping: None,
     };
     let ended = session.serve(outcomes_rx, &removal).await;
     if let Ended::Failed(err) = &ended
@@ -407,6 +410,15 @@ where
     })
 }
 
+/// The server's WebSocket ping awaiting its pong.
+#[derive(Debug, Clone, Copy)]
+struct Ping {
+    nonce: u64,
+    sent: tokio::time::Instant,
+    /// Frames handed to the outbox when it was sent.
+    frames_out: u64,
+}
+
 struct Session<T: Transport, B: ?Sized> {
     id: UserId,
     /// The connection: read here, written by the user's writer task through its outbox.
@@ -444,6 +456,11 @@ struct Session<T: Transport, B: ?Sized> {
     pose: Option<Pose>,
     /// The user's flashlight, while it is on.
     flashlight: Option<Flashlight>,
+    /// Rendered frames handed to the outbox.
+    frames_out: u64,
+    /// Pings sent; the last one's pong, while it is awaited.
+    pings_sent: u64,
+    ping: Option<Ping>,
 }
 
 impl<T, B> Session<T, B>
@@ -451,11 +468,17 @@ where
     T: Transport,
     B: RenderBackend + ?Sized,
 {
-    /// Closes a peer that has been behind (its frames replaced unsent) for the configured
-    /// time; `Some` once it has.
+    /// Closes a peer that has been behind for the configured time; `Some` once it has. Behind
+    /// is either of: its frames replaced unsent in the outbox (the socket takes no more), or
+    /// frames sent since a ping it has not answered (the frames wait unread in the socket's
+    /// buffers on both sides, and the pong behind them).
     async fn too_slow(&mut self) -> Option<Ended> {
         let limit = self.state.config.connections.slow_client_close;
-        let behind = self.socket.outbox().behind_for()?;
+        let unread = self
+            .ping
+            .filter(|p| self.frames_out > p.frames_out)
+            .map(|p| p.sent.elapsed());
+        let behind = self.socket.outbox().behind_for().max(unread)?;
         if behind < limit {
             return None;
         }
@@ -510,11 +533,21 @@ where
                         close(&mut self.socket, mrdome_protocol::close::PEER_TIMEOUT, "no answer to pings").await;
                         return Ended::TimedOut;
                     }
-                    if self.socket.send(Message::Ping(Bytes::from_static(b"mrdome"))).await.is_err() {
-                        return Ended::Closed;
-                    }
                     if let Some(ended) = self.too_slow().await {
                         return ended;
+                    }
+                    // One ping at a time: its pong says the peer has read all sent before it.
+                    if self.ping.is_none() {
+                        self.pings_sent += 1;
+                        let nonce = Bytes::copy_from_slice(&self.pings_sent.to_le_bytes());
+                        self.ping = Some(Ping {
+                            nonce: self.pings_sent,
+                            sent: tokio::time::Instant::now(),
+                            frames_out: self.frames_out,
+                        });
+                        if self.socket.send(Message::Ping(nonce)).await.is_err() {
+                            return Ended::Closed;
+                        }
                     }
                 }
                 () = self.state.stop.cancelled() => {
@@ -573,7 +606,16 @@ where
             Message::Text(text) => self.on_control(&text).await,
             Message::Close(_) => Ok(Step::Leave),
             // The WebSocket layer answers pings itself.
-            Message::Ping(_) | Message::Pong(_) => Ok(Step::Continue),
+            Message::Pong(payload) => {
+                if self
+                    .ping
+                    .is_some_and(|p| payload[..] == p.nonce.to_le_bytes())
+                {
+                    self.ping = None;
+                }
+                Ok(Step::Continue)
+            }
+            Message::Ping(_) => Ok(Step::Continue),
         }
     }
 
@@ -1001,6 +1043,7 @@ where
             RenderOutcome::Frame(frame) => {
                 // Sent by the writer, which times it; newest wins.
                 let message = self.encode(frame).await?;
+                self.frames_out += 1;
                 match self
                     .socket
                     .outbox()

@@ -265,13 +265,15 @@ impl Client {
         }
     }
 
-    /// Sends a ping and waits for its pong, passing over rendered frames: every message
-    /// before it has been handled.
+    /// Sends a ping and waits for its pong, passing over rendered frames and answering the
+    /// server's WebSocket pings as a WebSocket peer does: every message before it has been
+    /// handled.
     async fn sync(&mut self, nonce: u64) {
         self.send(&ClientMessage::Ping { nonce });
         loop {
             match self.recv().await {
                 Message::Binary(_) => {}
+                Message::Ping(payload) => self.send_message(Message::Pong(payload)),
                 Message::Text(text) => match ServerMessage::from_json(&text) {
                     Ok(ServerMessage::Pong { nonce: n }) if n == nonce => return,
                     other => panic!("expected pong {nonce}, got {other:?}"),
@@ -1060,9 +1062,10 @@ async fn the_server_pings_and_closes_a_peer_that_answers_nothing() {
     let (mut client, _) = dome.join("ann").await;
     // A peer that answers each ping stays as long as it does.
     for _ in 0..6 {
-        let ping = client.recv().await;
-        assert!(matches!(ping, Message::Ping(_)), "{ping:?}");
-        client.send_message(Message::Pong(Bytes::from_static(b"mrdome")));
+        let Message::Ping(payload) = client.recv().await else {
+            panic!("expected a ping")
+        };
+        client.send_message(Message::Pong(payload));
     }
     // Silent, it is closed once the peer timeout has passed since it last said anything.
     let silent = tokio::time::Instant::now();
@@ -1148,6 +1151,46 @@ async fn a_peer_that_reads_slowly_gets_the_newest_frames_then_is_closed_and_othe
     // The other user never missed a frame and is still served.
     assert_eq!(fast_frames, sequence);
     fast.sync(1).await;
+    assert_eq!(dome.state.users().len(), 1);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_peer_whose_pong_waits_behind_its_unread_frames_is_closed_as_slow() {
+    let mut file = config();
+    file.connections.ping_interval_s = 0.5;
+    file.connections.slow_client_close_s = 2.0;
+    let dome = Dome::with(file.validate().expect("valid"));
+    let (mut late, _) = dome.join("late").await;
+    let (mut prompt, _) = dome.join("prompt").await;
+    // Both take every frame at once (their sockets never fill), but only `prompt` answers the
+    // server's pings as it reads: `late`'s pong would come after frames it has not read.
+    let step = Duration::from_millis(100);
+    let mut sequence = 0;
+    let close = 'run: loop {
+        sequence += 1;
+        assert!(sequence < 100, "the late reader was never closed");
+        late.send_frame(sequence, pose());
+        prompt.send_frame(sequence, pose());
+        dome.clock.advance(step);
+        tokio::time::sleep(step).await;
+        for (client, answers) in [(&mut late, false), (&mut prompt, true)] {
+            while let Ok(message) = client.peer.from_session.try_recv() {
+                match message {
+                    Message::Ping(payload) if answers => {
+                        client.send_message(Message::Pong(payload));
+                    }
+                    Message::Close(Some(frame)) => break 'run frame,
+                    _ => {}
+                }
+            }
+        }
+    };
+    assert_eq!(close.code, close::TOO_SLOW);
+    // A ping goes out within 0.5 s; unanswered with frames after it for 2 s, it is too slow.
+    assert!((20..=30).contains(&sequence), "closed at frame {sequence}");
+    assert_eq!(dome.state.metrics.refused_count(Refusal::SlowClient), 1);
+    late.ended().await;
+    prompt.sync(1).await;
     assert_eq!(dome.state.users().len(), 1);
 }
 
