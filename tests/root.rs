@@ -16,5 +16,6 @@ mod scenes;
 mod served;
 mod session;
 mod sessions;
+mod soak;
 mod stages;
 mod views;
