@@ -17,5 +17,6 @@ mod scenes;
 mod served;
 mod session;
 mod sessions;
+mod soak;
 mod stages;
 mod views;
