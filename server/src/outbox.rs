@@ -130,11 +130,6 @@ impl Outbox {
         self.lock().dropped
     }
 
-    /// Whether the writer has stopped.
-    pub fn is_done(&self) -> bool {
-        self.lock().done
-    }
-
     /// The session has ended: the writer sends what is queued, then stops.
     pub fn shut(&self) {
         self.lock().shut = true;
