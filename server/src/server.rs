@@ -93,8 +93,9 @@ pub async fn run_with_state(
             if state.render.set((service.queue(), device)).is_err() {
                 tracing::error!("render device was already set");
             }
-            state.ready.send_replace(true);
+            // The supervisor hears it before anyone waiting on readiness can act on it.
             state.lifecycle.ready();
+            state.ready.send_replace(true);
             Some(service)
         }
         Ok(Err(err)) => {
