@@ -13,6 +13,7 @@ mod golden;
 mod layers;
 mod lights;
 mod recovery;
+mod replay;
 mod scenes;
 mod served;
 mod session;

@@ -147,6 +147,8 @@ impl FakeBackend {
                     stages: StageTimes::default(),
                     reference: None,
                     received_at,
+                    taken_at: received_at,
+                    rendered_at: received_at,
                 })
             }
         };

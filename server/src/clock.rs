@@ -50,6 +50,13 @@ impl ManualClock {
     pub fn advance(&self, by: Duration) {
         *self.now.lock().unwrap_or_else(PoisonError::into_inner) += by;
     }
+
+    /// Sets the clock to `at`, earlier or later. Each reader still sees its own readings go
+    /// forward where the caller gives it the times it once read: a replay sets each reading
+    /// as it was recorded, interleaved across the threads that read them.
+    pub fn set(&self, at: Instant) {
+        *self.now.lock().unwrap_or_else(PoisonError::into_inner) = at;
+    }
 }
 
 impl Default for ManualClock {

@@ -6,11 +6,11 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use mrdome_protocol::{KeyColor, Limits, Role};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// One dome session that users may join: its scene, its key palette, and the join tokens that
 /// give each role.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SessionConfig {
     pub name: String,
@@ -102,7 +102,7 @@ pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 }
 
 /// Whether to decode frame n+1 on a thread of its own while frame n renders.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DecodeAhead {
     /// Where the device is a GPU of its own. On a CPU adapter (lavapipe) the device's work runs
@@ -140,7 +140,7 @@ fn seconds(s: f64, name: &str) -> Result<Duration, ConfigError> {
 }
 
 /// The `[connections]` table: what one peer may hold and cost before it is refused or closed.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ConnectionsFile {
     /// Seconds a new TCP connection has to send its HTTP request's headers.
@@ -253,7 +253,7 @@ impl ConnectionsFile {
 
 /// The configuration file as written on disk. Every field has a default, so an empty file is a
 /// valid configuration.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FileConfig {
     pub listen: SocketAddr,
@@ -290,6 +290,9 @@ impl Default for FileConfig {
         }
     }
 }
+
+/// What a [`FileConfig::redacted`] has in place of each token it had.
+pub const REDACTED: &str = "redacted";
 
 /// Why a configuration was refused.
 #[derive(Debug, thiserror::Error)]
@@ -334,6 +337,25 @@ impl Default for Config {
 }
 
 impl FileConfig {
+    /// This configuration with every join token replaced by [`REDACTED`], as a recording keeps
+    /// it: which roles need a token, and none of the tokens.
+    pub fn redacted(&self) -> Self {
+        let mut copy = self.clone();
+        for session in &mut copy.sessions {
+            for token in [
+                &mut session.token,
+                &mut session.operator_token,
+                &mut session.display_token,
+                &mut session.capture_token,
+            ] {
+                if token.is_some() {
+                    *token = Some(REDACTED.to_owned());
+                }
+            }
+        }
+        copy
+    }
+
     /// Reads a TOML configuration file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {

@@ -65,10 +65,17 @@ pub struct RenderedRgba {
     /// The reference the frame's colour transfer moved toward (`None`: no transfer ran).
     pub reference: Option<ReferenceUsed>,
     pub received_at: Instant,
+    /// When it was taken from the user's slot: from then on, a newer frame waits instead of
+    /// replacing it.
+    pub taken_at: Instant,
+    /// The time the render thread drew it at (the one reading its frame took).
+    pub rendered_at: Instant,
 }
 
 /// What the render thread sends back to a session for one of its frames.
 #[derive(Debug)]
+// One a frame, moved through a bounded channel: boxing the frame would allocate for each.
+#[allow(clippy::large_enum_variant)]
 pub enum RenderOutcome {
     Frame(RenderedRgba),
     /// The frame could not be rendered; the session tells the client and carries on.

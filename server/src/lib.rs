@@ -26,7 +26,9 @@ pub mod listener;
 pub mod metrics;
 pub mod outbox;
 pub mod people;
+pub mod recording;
 pub mod render_thread;
+pub mod replay;
 pub mod server;
 pub mod session;
 #[cfg(test)]

@@ -211,14 +211,7 @@ impl RenderService {
     ///
     /// # Errors
     /// When no adapter is found or a world's scene cannot be uploaded.
-    pub fn start(
-        worlds: Arc<Worlds>,
-        metrics: Metrics,
-        clock: Arc<dyn Clock>,
-        lifecycle: Arc<dyn Lifecycle>,
-        health: DeviceHealth,
-        decode_ahead: DecodeAhead,
-    ) -> anyhow::Result<(Self, DeviceSummary)> {
+    pub fn start(served: Served) -> anyhow::Result<(Self, DeviceSummary)> {
         let queue = FrameQueue::new();
         let (ready_tx, ready_rx) = std_mpsc::sync_channel(1);
         let render_queue = Arc::clone(&queue);
@@ -228,7 +221,8 @@ impl RenderService {
                 let started = Gpu::new_headless()
                     .map_err(anyhow::Error::from)
                     .and_then(|gpu| {
-                        let built = worlds
+                        let built = served
+                            .worlds
                             .list()
                             .into_iter()
                             .map(|world| Ok((world.id, WorldGpu::new(&gpu, world)?)))
@@ -246,7 +240,7 @@ impl RenderService {
                     }
                 };
                 let info = gpu.adapter_info();
-                let ahead = decode_ahead.on(gpu.runs_on_cpu());
+                let ahead = served.decode_ahead.on(gpu.runs_on_cpu());
                 let summary = DeviceSummary {
                     adapter: info.name.clone(),
                     backend: format!("{:?}", info.backend),
@@ -254,7 +248,7 @@ impl RenderService {
                     decode_ahead: ahead,
                 };
                 let (spare_tx, spare_rx) = std_mpsc::channel();
-                let decoder = DecodeLoop::new(Arc::clone(&clock), spare_rx);
+                let decoder = DecodeLoop::new(Arc::clone(&served.clock), spare_rx);
                 let feed = match Feed::new(ahead, decoder, render_queue) {
                     Ok(feed) => feed,
                     Err(err) => {
@@ -262,10 +256,9 @@ impl RenderService {
                         return;
                     }
                 };
-                health.use_device(gpu.loss_handle());
+                served.health.use_device(gpu.loss_handle());
                 if ready_tx.send(Ok(summary)).is_ok() {
-                    RenderLoop::new(gpu, worlds, built, metrics, clock, lifecycle, health)
-                        .run(feed, &spare_tx);
+                    RenderLoop::new(gpu, built, served).run(feed, &spare_tx);
                 }
             })?;
         let summary = ready_rx
@@ -336,6 +329,8 @@ struct DecodedFrame {
     frame: PendingFrame,
     camera: Camera,
     decode: Duration,
+    /// When it was taken from the user's slot (the decode began).
+    taken_at: Instant,
 }
 
 /// What the decode thread hands the render thread, in the order of the queue.
@@ -474,6 +469,7 @@ impl DecodeLoop {
             frame,
             camera,
             decode: self.clock.since(started),
+            taken_at: started,
         })
     }
 }
@@ -613,8 +609,8 @@ struct RenderLoop {
     users: HashMap<UserId, UserGpu>,
     /// Where the frame times, the light's smoothing and the people's ages come from.
     clock: Arc<dyn Clock>,
-    /// The fire's clock, for a show that has run since serving began: its flames are a function
-    /// of the time since the show started.
+    /// When serving began ([`ServerState::started`]): the fire's clock for a show that has run
+    /// since then, as its flames are a function of the time since the show started.
     started: Instant,
     /// Tells the server's supervisor that this loop turns, and how fast.
     heartbeat: Heartbeat,
@@ -622,29 +618,35 @@ struct RenderLoop {
     health: DeviceHealth,
 }
 
+/// What the render thread serves, and with what: the server state's parts it reads
+/// (`ServerState::served`).
+#[derive(Debug)]
+pub struct Served {
+    pub worlds: Arc<Worlds>,
+    pub metrics: Metrics,
+    pub clock: Arc<dyn Clock>,
+    /// When serving began.
+    pub since: Instant,
+    pub lifecycle: Arc<dyn Lifecycle>,
+    pub health: DeviceHealth,
+    pub decode_ahead: DecodeAhead,
+}
+
 impl RenderLoop {
-    fn new(
-        gpu: Gpu,
-        served: Arc<Worlds>,
-        worlds: HashMap<WorldId, WorldGpu>,
-        metrics: Metrics,
-        clock: Arc<dyn Clock>,
-        lifecycle: Arc<dyn Lifecycle>,
-        health: DeviceHealth,
-    ) -> Self {
+    fn new(gpu: Gpu, worlds: HashMap<WorldId, WorldGpu>, served: Served) -> Self {
         Self {
-            heartbeat: Heartbeat::new(lifecycle),
-            health,
+            heartbeat: Heartbeat::new(served.lifecycle),
+            health: served.health,
             worlds: WorldsGpu {
                 gpu,
-                served,
+                served: served.worlds,
                 made: worlds,
                 failed: HashMap::new(),
             },
-            metrics,
+            metrics: served.metrics,
             users: HashMap::new(),
-            started: clock.now(),
-            clock,
+            started: served.since,
+            clock: served.clock,
         }
     }
 
@@ -678,12 +680,13 @@ impl RenderLoop {
                         frame,
                         camera,
                         decode,
+                        taken_at,
                     } = decoded;
                     let sequence = frame.header.sequence;
                     // A bug in one frame's path must not take the device away from every user:
                     // catch it, report it to that user, and forget their GPU state.
                     let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
-                        self.process(&user, frame, camera.rgba(), decode)
+                        self.process(&user, frame, camera.rgba(), (taken_at, decode))
                     }))
                     .unwrap_or_else(|_| {
                         tracing::error!(user = user.id, sequence, "rendering a frame panicked");
@@ -747,7 +750,7 @@ impl RenderLoop {
         frames: &UserFrames,
         frame: PendingFrame,
         camera: &[u8],
-        decode: Duration,
+        (taken_at, decode): (Instant, Duration),
     ) -> RenderOutcome {
         let user = frames.id;
         let PendingFrame {
@@ -773,6 +776,9 @@ impl RenderLoop {
 
         let clock = Arc::clone(&self.clock);
         let started = self.started;
+        // The frame's one reading of the time: the live light's blend, the fire and the
+        // people's ages all take it, so a replay that sets it draws the same frame.
+        let now = clock.now();
         let world = match self.worlds.get(frames.world, &*clock) {
             Ok(world) => world,
             Err(message) => {
@@ -792,6 +798,8 @@ impl RenderLoop {
                 stages,
                 reference: None,
                 received_at,
+                taken_at,
+                rendered_at: now,
             });
         }
         let made_by = (world.world.id, world.stage);
@@ -830,19 +838,18 @@ impl RenderLoop {
         };
         let transfer = state.color.request(&color_transfer, time);
         if let Some(live) = &mut world.environment {
-            live.update(&mut world.renderer, clock.now());
+            live.update(&mut world.renderer, now);
         }
         if let Some(lights) = world.world.lights.newer_than(&mut world.lights_seen)
             && let Err(err) = world.renderer.set_scene_lights(&lights)
         {
             tracing::error!(cause = %err, "cannot update the scene's lights");
         }
-        let show_time = clock.since(show.since.unwrap_or(started));
+        let show_time = now.saturating_duration_since(show.since.unwrap_or(started));
         if let Err(err) = world.renderer.advance_fire(show_time.as_secs_f64()) {
             tracing::error!(cause = %err, "cannot move the fire");
         }
         let tracked = world.world.poses();
-        let now = clock.now();
         let people = world.dome.frame(user, &header.pose, size, &tracked, now);
         let frame = Frame {
             camera_rgba: Some(camera),
@@ -891,6 +898,8 @@ impl RenderLoop {
             stages,
             reference,
             received_at,
+            taken_at,
+            rendered_at: now,
         })
     }
 }

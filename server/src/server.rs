@@ -57,7 +57,6 @@ pub async fn run_with_state(
     tokio::task::spawn_blocking(move || serving.serve(&scenes))
         .await
         .map_err(|join| anyhow::anyhow!("restoring the sessions panicked: {join}"))??;
-    let worlds = state.world_list();
     let app = crate::http::app(Arc::clone(&state));
     let stop = state.stop.clone();
     // Stop accepting on the caller's shutdown, or when the server stops for its own reasons.
@@ -77,15 +76,8 @@ pub async fn run_with_state(
         accepting,
     ));
 
-    let metrics = state.metrics.clone();
-    let clock = Arc::clone(&state.clock);
-    let lifecycle = Arc::clone(&state.lifecycle);
-    let health = state.device_health.clone();
-    let decode_ahead = state.config.decode_ahead;
-    let started = tokio::task::spawn_blocking(move || {
-        RenderService::start(worlds, metrics, clock, lifecycle, health, decode_ahead)
-    })
-    .await;
+    let served = state.served();
+    let started = tokio::task::spawn_blocking(move || RenderService::start(served)).await;
     let service = match started {
         Ok(Ok((service, device))) => {
             tracing::info!(adapter = %device.adapter, backend = %device.backend, kind = %device.device_type, decode_ahead = device.decode_ahead, "render device ready");
@@ -254,9 +246,18 @@ pub async fn start_supervised(
     clock: Arc<dyn Clock>,
     lifecycle: Arc<dyn Lifecycle>,
 ) -> anyhow::Result<RunningServer> {
+    let state = ServerState::supervised(config, Metrics::new(), clock, None, lifecycle);
+    start_state(addr, state, scenes).await
+}
+
+/// [`start`] with state the caller made (and may have given a recorder).
+pub async fn start_state(
+    addr: SocketAddr,
+    state: Arc<ServerState>,
+    scenes: impl Into<Scenes>,
+) -> anyhow::Result<RunningServer> {
     let listener = TcpListener::bind(addr).await?;
     let addr = listener.local_addr()?;
-    let state = ServerState::supervised(config, Metrics::new(), clock, None, lifecycle);
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
     let task = tokio::spawn(run_with_state(
         listener,

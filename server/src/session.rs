@@ -27,6 +27,7 @@ use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::frame_slot::{RenderOutcome, RenderedRgba, reference_wire};
 use crate::metrics::{DropReason, Refusal};
 use crate::outbox::{OnSent, Outbox, Queue, Split, SplitError};
+use crate::recording::{CameraImage, SessionFacts, UserRecorder};
 use crate::render_thread::degraded;
 use crate::state::ServerState;
 use crate::tokens::Tokens;
@@ -155,6 +156,8 @@ pub async fn run<T, B>(
 /// A client whose hello was accepted.
 struct Joined<B: ?Sized> {
     hello: Hello,
+    /// The hello as it came, for the recording.
+    hello_text: String,
     /// The world of the session the hello named.
     world: Arc<World>,
     role: Role,
@@ -171,6 +174,7 @@ where
 {
     let Joined {
         hello,
+        hello_text,
         world,
         role,
         keyer,
@@ -221,6 +225,22 @@ where
     }
     state.metrics.users_connected.inc();
     tracing::info!("user joined");
+    let record = world.recording().map(|recording| {
+        let facts = || {
+            let config = world.config();
+            let mut scene_files = vec![state.config.scene_of(&config).to_owned()];
+            scene_files.extend(config.scenes.iter().cloned());
+            SessionFacts {
+                adapter: state
+                    .device()
+                    .map_or_else(String::new, |d| d.adapter.clone()),
+                scene_files,
+                state: world.shared_state(),
+                show_since: world.show().since,
+            }
+        };
+        recording.join(facts, id, &hello_text, role)
+    });
 
     // From here the session reads and a writer task of its own writes, so that a peer that
     // reads slowly holds up nothing (newest frame wins, `outbox`).
@@ -265,6 +285,7 @@ where
         frames_out: 0,
         pings_sent: 0,
         ping: None,
+        record,
     };
     let ended = session.serve(outcomes_rx, &removal).await;
     if let Ended::Failed(err) = &ended
@@ -273,6 +294,9 @@ where
         tracing::error!(cause = %err, "the session failed");
     }
     tracing::info!(reason = %ended, "user left");
+    if let Some(record) = session.record.take() {
+        record.closed(state.clock.now(), ended.to_string());
+    }
 
     if session.flashlight.is_some() {
         world.lights.remove(&session.flashlight_id()).ok();
@@ -402,6 +426,7 @@ where
     };
     Some(Joined {
         hello,
+        hello_text: text,
         world,
         role,
         keyer,
@@ -458,6 +483,8 @@ struct Session<T: Transport, B: ?Sized> {
     flashlight: Option<Flashlight>,
     /// Rendered frames handed to the outbox.
     frames_out: u64,
+    /// Where what the user sends, and what is rendered for them, is recorded.
+    record: Option<UserRecorder>,
     /// Pings sent; the last one's pong, while it is awaited.
     pings_sent: u64,
     ping: Option<Ping>,
@@ -570,6 +597,8 @@ where
                 }
                 message = self.socket.recv() => {
                     heard = tokio::time::Instant::now();
+                    // The one reading of the time the message is handled at (and recorded at).
+                    let at = self.state.clock.now();
                     let message = match message {
                         Some(Ok(message)) => message,
                         Some(Err(err)) => {
@@ -578,7 +607,7 @@ where
                         }
                         None => return Ended::Closed,
                     };
-                    match self.on_message(message).await {
+                    match self.on_message(message, at).await {
                         Ok(Step::Continue) => {}
                         Ok(Step::Leave) => return Ended::Left,
                         Err(err) => return Ended::Failed(err),
@@ -596,15 +625,32 @@ where
         }
     }
 
-    /// Handles one client message; `Err` when the session cannot go on.
-    async fn on_message(&mut self, message: Message) -> Result<Step, SessionError> {
+    /// Handles one client message, read at `at`; `Err` when the session cannot go on.
+    async fn on_message(&mut self, message: Message, at: Instant) -> Result<Step, SessionError> {
         match message {
             Message::Binary(bytes) if mrdome_protocol::frame::is_environment(&bytes) => {
-                self.on_environment(bytes).await.map(|()| Step::Continue)
+                if let Some(record) = &self.record {
+                    record.environment(at, &bytes);
+                }
+                self.on_environment(bytes, at)
+                    .await
+                    .map(|()| Step::Continue)
             }
-            Message::Binary(bytes) => self.on_frame(bytes).await.map(|()| Step::Continue),
-            Message::Text(text) => self.on_control(&text).await,
-            Message::Close(_) => Ok(Step::Leave),
+            Message::Binary(bytes) => self.on_frame(bytes, at).await.map(|()| Step::Continue),
+            Message::Text(text) => {
+                if let Some(record) = &self.record {
+                    record.control(at, &text);
+                }
+                self.on_control(&text).await
+            }
+            Message::Close(frame) => {
+                if let Some(record) = &self.record {
+                    let (code, reason) =
+                        frame.map_or((None, String::new()), |f| (Some(f.code), f.reason));
+                    record.peer_closed(at, code, &reason);
+                }
+                Ok(Step::Leave)
+            }
             // The WebSocket layer answers pings itself.
             Message::Pong(payload) => {
                 if self
@@ -619,14 +665,26 @@ where
         }
     }
 
-    async fn on_frame(&mut self, bytes: Bytes) -> Result<(), SessionError> {
-        let received_at = self.state.clock.now();
+    async fn on_frame(&mut self, bytes: Bytes, received_at: Instant) -> Result<(), SessionError> {
         let header = match CameraFrame::parse(&bytes, &self.state.config.limits) {
             Ok(frame) => frame.header,
             Err(err) => {
+                if let Some(record) = &self.record {
+                    record.camera(received_at, &bytes, None);
+                }
                 return self.send_error(ErrorMessage::for_frame(&err, &bytes)).await;
             }
         };
+        let header_len = bytes.len() - header.payload_len as usize;
+        if let Some(record) = &self.record {
+            let rgba =
+                (header.format == PixelFormat::Rgba8).then_some((header.width, header.height));
+            let image = CameraImage {
+                pose: header.pose,
+                rgba,
+            };
+            record.camera(received_at, &bytes, Some((header_len, image)));
+        }
         if !self.role.sends_camera() {
             let message = format!("a {} sends no camera frames", self.role);
             let error =
@@ -639,7 +697,6 @@ where
         }
         self.state.metrics.frames_received.inc();
         self.moved(header.pose);
-        let header_len = bytes.len() - header.payload_len as usize;
         let payload = bytes.slice(header_len..);
         if std::mem::take(&mut self.calibrate_next) {
             self.calibrate(&header, payload.clone()).await?;
@@ -651,8 +708,11 @@ where
             color_transfer: self.color_transfer,
             keyer: self.keyer,
         };
-        if self.backend.submit(&self.frames, frame).is_some() {
+        if let Some(replaced) = self.backend.submit(&self.frames, frame) {
             self.state.metrics.dropped(DropReason::Replaced);
+            if let Some(record) = &self.record {
+                record.dropped(received_at, replaced.header.sequence, header.sequence);
+            }
         }
         Ok(())
     }
@@ -796,7 +856,7 @@ where
     /// A live environment capture: decoded and projected off the async runtime, published as
     /// the light every view moves toward, and acknowledged with its coefficients. A capture
     /// that cannot be used is refused with the reason; the light stays as it was.
-    async fn on_environment(&mut self, bytes: Bytes) -> Result<(), SessionError> {
+    async fn on_environment(&mut self, bytes: Bytes, at: Instant) -> Result<(), SessionError> {
         let header = match EnvironmentFrame::parse(&bytes, &self.state.config.limits) {
             Ok(frame) => frame.header,
             Err(err) => {
@@ -819,7 +879,7 @@ where
             let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
             return self.send_error(error).await;
         };
-        if !self.environment_bucket.take(self.state.clock.now()) {
+        if !self.environment_bucket.take(at) {
             self.state.metrics.dropped(DropReason::RateLimited);
             let message = format!(
                 "environment capture dropped: at most {MAX_ENVIRONMENT_RATE} per second are taken"
@@ -1044,6 +1104,12 @@ where
                 // Sent by the writer, which times it; newest wins.
                 let message = self.encode(frame).await?;
                 self.frames_out += 1;
+                if let Some(record) = &mut self.record {
+                    let payload = message.bytes.slice(message.payload_at..);
+                    let jpeg = matches!(self.output, OutputFormat::Jpeg { .. });
+                    let times = (message.taken_at, message.rendered_at);
+                    record.rendered(times, message.sequence, &payload, jpeg);
+                }
                 match self
                     .socket
                     .outbox()
@@ -1071,6 +1137,8 @@ where
             mut stages,
             reference,
             received_at,
+            taken_at,
+            rendered_at,
         } = frame;
         if reference.is_some() {
             self.last_reference = reference;
@@ -1120,6 +1188,7 @@ where
         };
         let mut bytes = Vec::with_capacity(64 + body.len());
         reply.encode(&mut bytes);
+        let payload_at = bytes.len();
         bytes.extend_from_slice(body);
         // The message owns its copy; the buffers go back for the next frame.
         if let Some(jpeg) = payload {
@@ -1128,7 +1197,11 @@ where
         self.frames.give_back(rgba);
         Ok(EncodedFrame {
             bytes: Bytes::from(bytes),
+            payload_at,
+            sequence: header.sequence,
             received_at,
+            taken_at,
+            rendered_at,
         })
     }
 
@@ -1168,7 +1241,12 @@ where
 
 struct EncodedFrame {
     bytes: Bytes,
+    /// Where the payload begins, after the header.
+    payload_at: usize,
+    sequence: u64,
     received_at: Instant,
+    taken_at: Instant,
+    rendered_at: Instant,
 }
 
 /// The next message but pings and pongs (which the WebSocket layer answers, at any time);

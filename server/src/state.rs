@@ -4,6 +4,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
+use std::time::Instant;
 
 use mrdome_protocol::Pose;
 use tokio::sync::Semaphore;
@@ -16,7 +17,8 @@ use crate::config::SessionConfig;
 use crate::frame_slot::{FrameQueue, UserId};
 use crate::lifecycle::{Lifecycle, Unsupervised};
 use crate::metrics::Metrics;
-use crate::render_thread::{DeviceHealth, DeviceSummary};
+use crate::recording::Recorder;
+use crate::render_thread::{DeviceHealth, DeviceSummary, Served};
 use crate::store::{Store, StoreError};
 use crate::tokens::Tokens;
 use crate::world::{Scenes, UserInfo, World, Worlds};
@@ -51,6 +53,11 @@ pub struct ServerState {
     pub metrics: Metrics,
     /// Where sessions and the render thread read the time.
     pub clock: Arc<dyn Clock>,
+    /// When this state was made, as `clock` read it: the time serving began, from which a
+    /// recording counts its times and the fire of a show running since then burns.
+    pub started: Instant,
+    /// Where each session is recorded, when the server records ([`ServerState::record`]).
+    recorder: OnceLock<Arc<Recorder>>,
     /// What runs the server hears: ready, alive (from the render loop), status, stopping.
     pub lifecycle: Arc<dyn Lifecycle>,
     /// Whether the render device is up (the render thread recovers from its loss).
@@ -106,7 +113,8 @@ impl ServerState {
         store: Option<Arc<Store>>,
         lifecycle: Arc<dyn Lifecycle>,
     ) -> Arc<Self> {
-        let tokens = Tokens::new(clock.now());
+        let started = clock.now();
+        let tokens = Tokens::new(started);
         let rate = config.connections.max_handshakes_per_s;
         Arc::new(Self {
             handshakes: std::sync::Mutex::new(TokenBucket::new(rate, 2.0 * rate)),
@@ -114,6 +122,8 @@ impl ServerState {
             config,
             metrics,
             clock,
+            started,
+            recorder: OnceLock::new(),
             lifecycle,
             device_health: DeviceHealth::default(),
             store,
@@ -158,7 +168,37 @@ impl ServerState {
         if let Some(store) = &self.store {
             restore(store, &world, self.clock.now())?;
         }
+        if let Some(recorder) = self.recorder.get() {
+            world.record_to(recorder.session(&world.name));
+        }
         Ok(world)
+    }
+
+    /// Records every session with `recorder`, from their first users on. Call it before
+    /// [`ServerState::serve`]; a second recorder is refused (returned).
+    ///
+    /// # Errors
+    /// The state already has a recorder.
+    pub fn record(&self, recorder: Arc<Recorder>) -> Result<(), Arc<Recorder>> {
+        self.recorder.set(recorder)
+    }
+
+    /// What the render thread needs of the state to serve its worlds.
+    pub fn served(&self) -> Served {
+        Served {
+            worlds: self.world_list(),
+            metrics: self.metrics.clone(),
+            clock: Arc::clone(&self.clock),
+            since: self.started,
+            lifecycle: Arc::clone(&self.lifecycle),
+            health: self.device_health.clone(),
+            decode_ahead: self.config.decode_ahead,
+        }
+    }
+
+    /// The recorder, when the server records.
+    pub fn recorder(&self) -> Option<&Arc<Recorder>> {
+        self.recorder.get()
     }
 
     /// Serves the sessions of `config`, reloaded, with the scenes `scenes` gives them. A
@@ -297,6 +337,11 @@ impl ServerState {
 
     pub fn next_user_id(&self) -> UserId {
         self.next_user.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// Makes `id` the next user's (a replay gives each user their recorded id).
+    pub(crate) fn set_next_user_id(&self, id: UserId) {
+        self.next_user.store(id, Ordering::Relaxed);
     }
 
     /// Whether one more WebSocket handshake fits the handshake rate now.

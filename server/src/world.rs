@@ -9,7 +9,7 @@ mod stage;
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock};
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock, PoisonError, RwLock};
 use std::time::{Duration, Instant};
 
 use mrdome_model::chroma_key::KeyParams;
@@ -21,6 +21,7 @@ use mrdome_protocol::{ColorTransferSettings, KeyColor, LightSpec, Picked, Pose, 
 
 use crate::config::{Config, SessionConfig};
 use crate::frame_slot::UserId;
+use crate::recording::SessionRecorder;
 use crate::store::{SharedState, Show};
 
 pub use edits::{EditError, Edited, Exported};
@@ -199,6 +200,8 @@ pub struct World {
     /// Set when the configuration no longer has the session: the render thread frees its GPU
     /// state, and no one joins it.
     retired: AtomicBool,
+    /// Where the session is recorded, when the server records.
+    recording: OnceLock<Arc<SessionRecorder>>,
 }
 
 impl World {
@@ -240,7 +243,34 @@ impl World {
             revision: AtomicU64::new(0),
             users: Mutex::new(BTreeMap::new()),
             retired: AtomicBool::new(false),
+            recording: OnceLock::new(),
         }
+    }
+
+    /// Records the session with `recorder` from now on (once: later calls change nothing).
+    pub fn record_to(&self, recorder: Arc<SessionRecorder>) {
+        drop(self.recording.set(recorder));
+    }
+
+    /// The session's recorder, when it is recorded.
+    pub fn recording(&self) -> Option<&Arc<SessionRecorder>> {
+        self.recording.get()
+    }
+
+    /// Tells the recording, if any, the shared state now, as an edit at `at` left it (`None`:
+    /// the recorder's clock now).
+    fn record_state(&self, at: Option<Instant>) {
+        if let Some(recording) = self.recording.get() {
+            recording.state(at, &self.shared_state());
+        }
+    }
+
+    /// Makes the show in force have run since `since` (a replay puts back the recorded one).
+    pub(crate) fn set_show_since(&self, since: Option<Instant>) {
+        self.show
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .since = since;
     }
 
     /// The session's configuration now (its tokens, palette and scene files).

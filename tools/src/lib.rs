@@ -19,8 +19,11 @@ pub mod lights_bench;
 #[allow(clippy::disallowed_methods)] // the load generator paces clients and times answers
 pub mod load;
 pub mod plot;
+#[allow(clippy::disallowed_methods)] // the benchmark times loads side by side
+pub mod recording_bench;
 pub mod recovery_bench;
 pub mod render_cmd;
+pub mod replay_cmd;
 #[allow(clippy::disallowed_methods)] // its benchmark measures wall time
 pub mod sh;
 #[allow(clippy::disallowed_methods)] // benchmarks measure wall time

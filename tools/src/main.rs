@@ -1,4 +1,4 @@
-//! The `mrdome` command: `serve`, `render`, `load` and `bench`.
+//! The `mrdome` command: `serve`, `replay`, `render`, `load` and `bench`.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -13,6 +13,7 @@ use mrdome_server::clock::SystemClock;
 use mrdome_server::config::FileConfig;
 use mrdome_server::lifecycle::Systemd;
 use mrdome_server::metrics::Metrics;
+use mrdome_server::recording::{RecordSettings, Recorder};
 use mrdome_server::state::ServerState;
 use mrdome_server::store::Store;
 use mrdome_server::world::Scenes;
@@ -32,6 +33,9 @@ struct Cli {
 enum Command {
     /// Serve a scene to dome users over WebSocket (`/ws`), with `/healthz`, `/readyz`, `/metrics`.
     Serve(ServeArgs),
+    /// Replay a session recorded with `serve --record` through the real session and render
+    /// path, and compare every frame with the recorded one.
+    Replay(mrdome::replay_cmd::ReplayArgs),
     /// Render one frame of a scene to a PNG, through the same renderer, without a network.
     Render(render_cmd::RenderArgs),
     /// Drive a server with synthetic camera clients and report rates and latencies.
@@ -69,6 +73,8 @@ enum BenchCommand {
     Stage(mrdome::stage_bench::StageBenchArgs),
     /// A lost render device under load: until a new one is up, and every user has frames.
     Recovery(mrdome::recovery_bench::RecoveryBenchArgs),
+    /// What `serve --record` costs a loaded server: plain and recording rounds side by side.
+    Recording(mrdome::recording_bench::RecordingBenchArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -88,6 +94,14 @@ struct ServeArgs {
     /// else ./mrdome-data].
     #[arg(long)]
     data: Option<PathBuf>,
+    /// Record each session to an MCAP file in this directory (made when missing): what its
+    /// users sent, when, and what was rendered for them, to replay with `mrdome replay`.
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
+    /// With --record: keep every Nth frame sent to each user as an image, for comparing a
+    /// replay on another adapter (1: every frame).
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..))]
+    record_sample_every: u32,
 }
 
 fn main() -> ExitCode {
@@ -95,6 +109,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => serve(args),
+        Command::Replay(args) => {
+            runtime().and_then(|rt| rt.block_on(mrdome::replay_cmd::run(&args)))
+        }
         Command::Render(args) => render_cmd::run(&args),
         Command::Load(args) => runtime().and_then(|rt| rt.block_on(load::run(args))),
         Command::Capture(args) => runtime().and_then(|rt| rt.block_on(mrdome::capture::run(&args))),
@@ -125,6 +142,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Recovery(args),
         } => mrdome::recovery_bench::main(&args),
+        Command::Bench {
+            which: BenchCommand::Recording(args),
+        } => mrdome::recording_bench::main(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -137,6 +157,11 @@ fn main() -> ExitCode {
 
 /// The configuration `args` name (the file, then the command line's overrides), validated.
 fn serve_config(args: &ServeArgs) -> anyhow::Result<mrdome_server::config::Config> {
+    Ok(serve_file_config(args)?.validate()?)
+}
+
+/// The configuration `args` name, as the file has it with the command line's overrides.
+fn serve_file_config(args: &ServeArgs) -> anyhow::Result<FileConfig> {
     let mut file = match &args.config {
         Some(path) => FileConfig::load(path)?,
         None => FileConfig::default(),
@@ -150,11 +175,27 @@ fn serve_config(args: &ServeArgs) -> anyhow::Result<mrdome_server::config::Confi
     if let Some(data) = &args.data {
         file.data.clone_from(data);
     }
-    Ok(file.validate()?)
+    Ok(file)
+}
+
+/// What `serve --record` records with, if asked.
+fn record_settings(args: &ServeArgs) -> anyhow::Result<Option<RecordSettings>> {
+    let Some(dir) = &args.record else {
+        return Ok(None);
+    };
+    let config = toml::to_string(&serve_file_config(args)?.redacted())
+        .context("cannot write the configuration into the recording")?;
+    Ok(Some(RecordSettings {
+        dir: dir.clone(),
+        config,
+        working_dir: std::env::current_dir().context("cannot read the working directory")?,
+        sample_every: args.record_sample_every,
+    }))
 }
 
 fn serve(args: ServeArgs) -> anyhow::Result<()> {
     let config = serve_config(&args)?;
+    let record = record_settings(&args)?;
     let scenes = Scenes::load(&config)?;
     let store = Store::open(&config.data)?;
     tracing::info!(path = %store.path().display(), "store open");
@@ -180,8 +221,33 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
             Some(Arc::new(store)),
             Arc::new(systemd),
         );
+        let recorder = match record {
+            Some(settings) => {
+                let dir = settings.dir.display().to_string();
+                let recorder = Recorder::start(settings, Arc::clone(&state.clock), state.started)
+                    .with_context(|| format!("cannot record to {dir}"))?;
+                if state.record(Arc::clone(&recorder)).is_err() {
+                    anyhow::bail!("the server already records");
+                }
+                tracing::info!(%dir, "recording every session");
+                Some(recorder)
+            }
+            None => None,
+        };
         tokio::spawn(reload_on_hangup(Arc::clone(&state), args));
-        mrdome_server::server::run_with_state(listener, state, scenes, shutdown_signal()).await
+        let served =
+            mrdome_server::server::run_with_state(listener, state, scenes, shutdown_signal()).await;
+        if let Some(recorder) = recorder {
+            let files = tokio::task::spawn_blocking(move || {
+                let lost = recorder.lost();
+                (recorder.finish(), lost)
+            })
+            .await?;
+            for file in &files.0 {
+                tracing::info!(path = %file.display(), lost = files.1, "recording written");
+            }
+        }
+        served
     })
 }
 

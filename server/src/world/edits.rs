@@ -81,8 +81,13 @@ impl World {
         change: impl FnOnce(&SceneLights) -> Result<Vec<LightSpec>, String> + Send + 'static,
     ) -> Result<Edited, EditError> {
         let world = Arc::clone(self);
-        run_to_completion(async move { world.lights_edit(store, base_revision, change).await })
-            .await
+        let edited =
+            run_to_completion(async move { world.lights_edit(store, base_revision, change).await })
+                .await;
+        if edited.is_ok() {
+            self.record_state(None);
+        }
+        edited
     }
 
     async fn lights_edit(
@@ -149,8 +154,15 @@ impl World {
         next: impl FnOnce(SharedState) -> Result<SharedState, String> + Send + 'static,
     ) -> Result<Exported, EditError> {
         let world = Arc::clone(self);
-        run_to_completion(async move { world.state_edit(store, base_revision, now, next).await })
-            .await
+        let edited =
+            run_to_completion(
+                async move { world.state_edit(store, base_revision, now, next).await },
+            )
+            .await;
+        if edited.is_ok() {
+            self.record_state(Some(now));
+        }
+        edited
     }
 
     /// Switches the world to its scene `name`: the lights and phantoms become that scene's
