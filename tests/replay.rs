@@ -246,6 +246,10 @@ async fn a_recorded_three_user_session_with_a_light_edit_and_a_capture_replays_t
     let recording = Recording::open(&path).expect("the recording reads");
     assert_eq!(recording.truncated, None);
     assert_eq!(recording.lost, Some(0));
+    // The header has the scene served, as it was.
+    let served = std::fs::read_to_string(repo_root().join(SCENE)).expect("the scene");
+    assert_eq!(recording.header.scene_texts.get(SCENE), Some(&served));
+    assert_eq!(recording.header.session, "demo");
     // The hello's token is not in the file.
     let bytes = std::fs::read(&path).expect("read");
     assert!(

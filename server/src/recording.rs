@@ -20,8 +20,8 @@
 //! render's one reading of the time), counted from [`ServerState::started`] and placed at the
 //! wall time serving began, so a replay sets its virtual clock to exactly those readings. The
 //! file's `mrdome` metadata record holds the build, the configuration (tokens redacted), the
-//! working directory and scene files' hashes, the adapter, and the shared state when the
-//! recording began.
+//! working directory, the scene files (their text and hashes), the adapter, and the shared
+//! state when the recording began.
 //!
 //! Sessions hand what they record to one writer thread over a bounded channel and never wait
 //! on it: when the disk falls behind, entries are lost and counted
@@ -55,6 +55,8 @@ pub const FORMAT: &str = "mrdome.recording/1";
 pub const PROFILE: &str = "mrdome";
 /// Entries the writer thread may fall behind by before new ones are lost.
 const BACKLOG: usize = 8192;
+/// How long the writer lets entries gather once one comes.
+const BATCH: Duration = Duration::from_millis(50);
 /// How often (in recorded time) the writer closes its chunk and flushes the file, so that a
 /// server that dies loses at most this much.
 const FLUSH_EVERY: Duration = Duration::from_secs(1);
@@ -87,6 +89,8 @@ pub struct Header {
     /// Each scene file the session may show (as the configuration names it), with the SHA-256
     /// of its contents when recording began.
     pub scenes: BTreeMap<String, String>,
+    /// The same files' text: the scenes served, as they were.
+    pub scene_texts: BTreeMap<String, String>,
     /// The wall time serving began, ns since the Unix epoch: log times count from it.
     pub epoch_unix_ns: u64,
     /// The shared state (store JSON) when recording began.
@@ -327,19 +331,21 @@ impl SessionRecorder {
 
     fn header(&self, facts: SessionFacts) -> Header {
         let settings = &self.recorder.settings;
-        let scenes = facts
-            .scene_files
-            .iter()
-            .map(|path| {
-                // Relative to the working directory, as a replay elsewhere finds it.
-                let path = path.strip_prefix(&settings.working_dir).unwrap_or(path);
-                let full = settings.working_dir.join(path);
-                let hash = std::fs::read(&full)
-                    .map(|bytes| hex(&Sha256::digest(bytes)))
-                    .unwrap_or_else(|err| format!("unreadable: {err}"));
-                (path.display().to_string(), hash)
-            })
-            .collect();
+        let (mut scenes, mut scene_texts) = (BTreeMap::new(), BTreeMap::new());
+        for path in &facts.scene_files {
+            // Relative to the working directory, as a replay elsewhere finds it.
+            let path = path.strip_prefix(&settings.working_dir).unwrap_or(path);
+            let name = path.display().to_string();
+            match std::fs::read(settings.working_dir.join(path)) {
+                Ok(bytes) => {
+                    scenes.insert(name.clone(), hex(&Sha256::digest(&bytes)));
+                    scene_texts.insert(name, String::from_utf8_lossy(&bytes).into_owned());
+                }
+                Err(err) => {
+                    scenes.insert(name, format!("unreadable: {err}"));
+                }
+            }
+        }
         Header {
             format: FORMAT.into(),
             build: format!("mrdome-server {}", env!("CARGO_PKG_VERSION")),
@@ -348,6 +354,7 @@ impl SessionRecorder {
             config: settings.config.clone(),
             working_dir: settings.working_dir.clone(),
             scenes,
+            scene_texts,
             epoch_unix_ns: self.recorder.epoch_unix_ns,
             state: facts.state.to_json().unwrap_or_default(),
             show_since_ns: facts.show_since.map(|since| self.offset_ns(since)),
@@ -662,15 +669,20 @@ struct WriterThread {
 
 impl WriterThread {
     fn run(mut self, rx: &std_mpsc::Receiver<Entry>) -> Vec<PathBuf> {
-        while let Ok(entry) = rx.recv() {
-            if matches!(entry.what, What::Finish) {
-                break;
-            }
-            let session = Arc::clone(&entry.session);
-            if let Err(err) = self.write(entry) {
-                tracing::error!(session = %session, cause = %err, "cannot record; the session's recording stops");
-                if let Some(mut file) = self.files.remove(&session) {
-                    drop(file.writer.finish());
+        'writing: while let Ok(first) = rx.recv() {
+            // Woken by the first entry, it lets a batch gather before it writes them all: a
+            // few wake-ups a second rather than several a frame, on cores the renderer shares.
+            std::thread::sleep(BATCH);
+            for entry in std::iter::once(first).chain(rx.try_iter()) {
+                if matches!(entry.what, What::Finish) {
+                    break 'writing;
+                }
+                let session = Arc::clone(&entry.session);
+                if let Err(err) = self.write(entry) {
+                    tracing::error!(session = %session, cause = %err, "cannot record; the session's recording stops");
+                    if let Some(mut file) = self.files.remove(&session) {
+                        drop(file.writer.finish());
+                    }
                 }
             }
         }
@@ -1107,6 +1119,8 @@ fn header_from(map: &BTreeMap<String, String>) -> Result<Header, String> {
         config: get("config")?,
         working_dir: PathBuf::from(get("working_dir")?),
         scenes: serde_json::from_str(&get("scenes")?).map_err(|e| format!("its scenes: {e}"))?,
+        scene_texts: serde_json::from_str(&get("scene_texts")?)
+            .map_err(|e| format!("its scene texts: {e}"))?,
         epoch_unix_ns: number("epoch_unix_ns")?,
         state: get("state")?,
         show_since_ns: match map.get("show_since_ns").map(String::as_str) {
