@@ -17,8 +17,9 @@
 //! | `/session/state` | JSON | the shared state after each edit of it |
 //!
 //! Every message's log time is the server's clock reading it acted on (a frame's arrival, a
-//! render's one reading of the time), counted from [`ServerState::started`] and placed at the
-//! wall time serving began, so a replay sets its virtual clock to exactly those readings. The
+//! render's one reading of the time), counted from
+//! [`ServerState::started`](crate::state::ServerState::started) and placed at the wall time
+//! serving began, so a replay sets its virtual clock to exactly those readings. The
 //! file's `mrdome` metadata record holds the build, the configuration (tokens redacted), the
 //! working directory, the scene files (their text and hashes), the adapter, and the shared
 //! state when the recording began.
