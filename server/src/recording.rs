@@ -127,10 +127,12 @@ pub enum UserEvent {
 
 /// The first 16 bytes of `payload`'s SHA-256, in hex: a rendered frame's identity.
 pub fn frame_hash(payload: &[u8]) -> String {
-    Sha256::digest(payload)[..16]
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    hex(&Sha256::digest(payload)[..16])
+}
+
+/// `bytes`' whole SHA-256, in hex: a scene file's identity.
+pub fn file_hash(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -156,7 +158,15 @@ enum What {
         payload: Option<(Bytes, CameraImage)>,
     },
     Environment(UserId, Bytes),
-    Sample(UserId, u64, Bytes),
+    /// A frame sent: its sequence, when it was drawn (ns after the epoch), its payload, and
+    /// whether the payload is kept as an image.
+    Rendered {
+        user: UserId,
+        sequence: u64,
+        drawn_ns: u64,
+        payload: Bytes,
+        sampled: bool,
+    },
     State(String),
     /// Write the summaries and close every file.
     Finish,
@@ -339,7 +349,7 @@ impl SessionRecorder {
             let name = path.display().to_string();
             match std::fs::read(settings.working_dir.join(path)) {
                 Ok(bytes) => {
-                    scenes.insert(name.clone(), hex(&Sha256::digest(&bytes)));
+                    scenes.insert(name.clone(), file_hash(&bytes));
                     scene_texts.insert(name, String::from_utf8_lossy(&bytes).into_owned());
                 }
                 Err(err) => {
@@ -437,17 +447,15 @@ impl UserRecorder {
         let every = u64::from(self.session.recorder.settings.sample_every.max(1));
         let sampled = jpeg && self.rendered.is_multiple_of(every);
         self.rendered += 1;
-        let event = UserEvent::Rendered {
+        // Hashed on the writer thread, off the session's.
+        let what = What::Rendered {
+            user: self.id,
             sequence,
             drawn_ns: self.session.offset_ns(drawn_at),
-            hash: frame_hash(payload),
-            bytes: payload.len(),
+            payload: payload.clone(),
             sampled,
         };
-        self.event(taken_at, event);
-        if sampled {
-            self.send(taken_at, What::Sample(self.id, sequence, payload.clone()));
-        }
+        self.send(taken_at, what);
     }
 
     /// The session ended at `at`, for `reason`.
@@ -799,18 +807,35 @@ impl WriterThread {
                 let channel = file.channel(user, Leaf::Environment)?;
                 file.write(channel, log_time, None, &bytes)?;
             }
-            What::Sample(user, sequence, jpeg) => {
-                let image = schemas::CompressedImage {
-                    timestamp: Some(stamp),
-                    frame_id: format!("user-{user}"),
-                    data: jpeg,
-                    format: "jpeg".into(),
+            What::Rendered {
+                user,
+                sequence,
+                drawn_ns,
+                payload,
+                sampled,
+            } => {
+                let event = UserEvent::Rendered {
+                    sequence,
+                    drawn_ns,
+                    hash: frame_hash(&payload),
+                    bytes: payload.len(),
+                    sampled,
                 };
-                let channel = file.channel(user, Leaf::Rendered)?;
-                // The frame's own sequence (its low 32 bits) joins it to its `rendered` event.
-                #[allow(clippy::cast_possible_truncation)]
-                let sequence = sequence as u32;
-                file.write(channel, log_time, Some(sequence), &image.encode_to_vec())?;
+                let events = file.channel(user, Leaf::Events)?;
+                file.write(events, log_time, None, &serde_json::to_vec(&event)?)?;
+                if sampled {
+                    let image = schemas::CompressedImage {
+                        timestamp: Some(stamp),
+                        frame_id: format!("user-{user}"),
+                        data: payload,
+                        format: "jpeg".into(),
+                    };
+                    let channel = file.channel(user, Leaf::Rendered)?;
+                    // The frame's own sequence (its low 32 bits) joins it to its event.
+                    #[allow(clippy::cast_possible_truncation)]
+                    let sequence = sequence as u32;
+                    file.write(channel, log_time, Some(sequence), &image.encode_to_vec())?;
+                }
             }
             What::State(json) => {
                 let channel = file.state;
@@ -904,7 +929,7 @@ impl Recording {
             path: path.to_owned(),
             source,
         })?;
-        Self::parse(&bytes).map_err(|(not_mcap, reason)| {
+        Self::parse(Bytes::from(bytes)).map_err(|(not_mcap, reason)| {
             if not_mcap {
                 ReadError::NotMcap {
                     path: path.to_owned(),
@@ -920,11 +945,11 @@ impl Recording {
     }
 
     /// [`Recording::open`] of bytes in memory; `Err((true, _))` when they are not MCAP.
-    fn parse(bytes: &[u8]) -> Result<Self, (bool, String)> {
+    fn parse(shared: Bytes) -> Result<Self, (bool, String)> {
+        let bytes: &[u8] = &shared;
         if !bytes.starts_with(mcap::MAGIC) {
             return Err((true, "it does not begin with MCAP's magic".into()));
         }
-        let shared = Bytes::copy_from_slice(bytes);
         let mut header = None;
         let mut lost = None;
         let mut truncated = None;

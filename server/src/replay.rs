@@ -30,7 +30,6 @@ use std::time::Duration;
 use axum::body::Bytes;
 use futures_util::{Sink, Stream};
 use mrdome_protocol::{RenderedFrame, Role};
-use sha2::{Digest, Sha256};
 use tokio::sync::{mpsc, watch};
 
 use crate::backend::RenderBackend;
@@ -38,7 +37,7 @@ use crate::clock::{Clock, ManualClock};
 use crate::config::{Config, FileConfig};
 use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::metrics::Metrics;
-use crate::recording::{Recorded, Recording, frame_hash};
+use crate::recording::{Recorded, Recording, file_hash, frame_hash};
 use crate::render_thread::RenderService;
 use crate::session;
 use crate::state::ServerState;
@@ -141,7 +140,7 @@ pub async fn replay(
         ..ReplayReport::default()
     };
     for (path, recorded) in &header.scenes {
-        let now = std::fs::read(root.join(path)).map(|b| hex(&Sha256::digest(b)));
+        let now = std::fs::read(root.join(path)).map(|b| file_hash(&b));
         match now {
             Ok(hash) if &hash == recorded => {}
             Ok(_) => report.warnings.push(format!(
@@ -322,10 +321,6 @@ fn with_token(hello: &str, role: Role, config: &Config, session: &str) -> anyhow
         fields.insert("token".into(), replay_token(role).into());
     }
     Ok(serde_json::Value::Object(fields).to_string())
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 async fn deliver(
