@@ -22,6 +22,9 @@ pub(super) struct ColorStatsTargets {
     pitch: u32,
     stats: wgpu::BindGroup,
     reduce: wgpu::BindGroup,
+    /// Bound only; kept so that [`gpu_bytes`](Self::gpu_bytes) counts them.
+    partials: wgpu::Buffer,
+    object_partials: wgpu::Buffer,
     pub transfer: wgpu::Buffer,
     /// Timestamps at the start and end of the statistics pass, once asked for
     /// ([`start_timing`](Self::start_timing)) on a device that has them.
@@ -64,6 +67,32 @@ pub(super) struct StatsInputs<'a> {
 /// Uniform bytes the params of [`ColorStatsTargets`] take from their offset on.
 pub(super) const COLOR_PARAMS_BYTES: u64 = 512;
 
+/// Bytes of each buffer of a user's [`ColorStatsTargets`] for frames of one size: what
+/// [`ColorStatsTargets::new`] allocates (the timestamps of
+/// [`start_timing`](ColorStatsTargets::start_timing) aside).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct ColorLayout {
+    partials: u64,
+    object_partials: u64,
+    transfer: u64,
+}
+
+impl ColorLayout {
+    /// The buffers of statistics targets for `width` x `height` frames.
+    pub fn of(width: u32, height: u32) -> Self {
+        Self {
+            partials: partials_bytes(width, height),
+            object_partials: object_partials_bytes(width, height),
+            transfer: TRANSFER_BYTES,
+        }
+    }
+
+    /// Bytes of all of them.
+    pub fn bytes(&self) -> u64 {
+        self.partials + self.object_partials + self.transfer
+    }
+}
+
 impl ColorStatsTargets {
     pub fn new(
         device: &wgpu::Device,
@@ -72,22 +101,23 @@ impl ColorStatsTargets {
         width: u32,
         height: u32,
     ) -> Self {
+        let layout = ColorLayout::of(width, height);
         let partials = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("color partials"),
-            size: partials_bytes(width, height),
+            size: layout.partials,
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
         // Each partial's moments of every object, for frames matched object by object.
         let object_partials = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("color object partials"),
-            size: object_partials_bytes(width, height),
+            size: layout.object_partials,
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
         let transfer = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("color transfer"),
-            size: TRANSFER_BYTES,
+            size: layout.transfer,
             // Written by the reduce as storage; the composite reads it as a uniform.
             usage: wgpu::BufferUsages::STORAGE
                 | wgpu::BufferUsages::UNIFORM
@@ -156,9 +186,20 @@ impl ColorStatsTargets {
             pitch,
             stats,
             reduce,
+            partials,
+            object_partials,
             transfer,
             timer: None,
         }
+    }
+
+    /// Bytes of GPU memory these targets hold, measured from their buffers; the timestamps
+    /// of [`start_timing`](Self::start_timing), for benchmarks only, are left out.
+    pub fn gpu_bytes(&self) -> u64 {
+        [&self.partials, &self.object_partials, &self.transfer]
+            .map(wgpu::Buffer::size)
+            .iter()
+            .sum()
     }
 
     /// Times every later statistics pass with two timestamps, where the device has them

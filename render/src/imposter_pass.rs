@@ -28,7 +28,7 @@ use super::pass::Pass;
 use super::plan::{People as PeoplePlan, ViewPlan};
 use super::projection::PixelRect;
 use super::scene_pass::DEPTH_FORMAT;
-use super::wgpu_util::Target;
+use super::wgpu_util::{Target, TextureLayout};
 use mrdome_model::imposter::{TEXTURE_HEIGHT, TEXTURE_WIDTH, body_silhouette};
 use mrdome_model::lights::MAX_SHADOW_LAYERS;
 
@@ -146,6 +146,42 @@ pub(super) struct ImposterTargets {
     width: u32,
     height: u32,
     pitch: u32,
+}
+
+impl ImposterTargets {
+    /// Bytes of GPU memory these targets hold, measured from their texture and buffers.
+    pub fn gpu_bytes(&self) -> u64 {
+        self.real_depth.gpu_bytes() + self.cards.size() + self.params.size()
+    }
+}
+
+/// The real-depth target and the uniform buffers of a user's [`ImposterTargets`] for frames
+/// of one size: what [`ImposterPass::targets`] allocates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct ImposterLayout {
+    real_depth: TextureLayout,
+    cards: u64,
+    params: u64,
+}
+
+impl ImposterLayout {
+    /// The targets of `width` x `height` frames.
+    pub fn of(width: u32, height: u32) -> Self {
+        Self {
+            real_depth: TextureLayout {
+                format: DEPTH_FORMAT,
+                width,
+                height,
+            },
+            cards: size_of::<CardsUniform>() as u64,
+            params: size_of::<CaptureParams>() as u64,
+        }
+    }
+
+    /// Bytes of all of them.
+    pub fn bytes(&self) -> u64 {
+        self.real_depth.bytes() + self.cards + self.params
+    }
 }
 
 fn uniform(
@@ -444,34 +480,26 @@ impl ImposterPass {
         pitch: u32,
     ) -> Result<ImposterTargets, GpuError> {
         let scopes = ErrorScopes::push(device);
-        let texture = device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("real depth"),
-            size: wgpu::Extent3d {
-                width,
-                height,
-                depth_or_array_layers: 1,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: DEPTH_FORMAT,
+        let layout = ImposterLayout::of(width, height);
+        let real_depth = Target::new(
+            device,
+            "real depth",
+            layout.real_depth,
             // COPY_SRC: tests read the people's depth back.
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT
+            wgpu::TextureUsages::RENDER_ATTACHMENT
                 | wgpu::TextureUsages::TEXTURE_BINDING
                 | wgpu::TextureUsages::COPY_SRC,
-            view_formats: &[],
-        });
-        let view = texture.create_view(&Default::default());
-        let buffer = |label, size: usize| {
+        );
+        let buffer = |label, size| {
             device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
-                size: size as u64,
+                size,
                 usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             })
         };
-        let cards = buffer("imposter cards", size_of::<CardsUniform>());
-        let params = buffer("silhouette capture", size_of::<CaptureParams>());
+        let cards = buffer("imposter cards", layout.cards);
+        let params = buffer("silhouette capture", layout.params);
         let draw = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("imposter cards"),
             layout: &self.draw_layout,
@@ -509,7 +537,7 @@ impl ImposterPass {
             source,
         })?;
         Ok(ImposterTargets {
-            real_depth: Target { texture, view },
+            real_depth,
             cards,
             draw,
             params,

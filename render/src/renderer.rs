@@ -307,25 +307,36 @@ impl Renderer {
     /// allocation fails.
     pub fn targets(&self, width: u32, height: u32) -> Result<FrameTargets, GpuError> {
         let scopes = ErrorScopes::push(&self.device);
-        let targets = FrameTargets::new(
-            &self.device,
-            Passes {
-                scene: self.scene_pass.as_ref(),
-                composite: &self.composite,
-                color: &self.color,
-                key: self.key.as_ref(),
-                imposters: self.imposters.as_ref(),
-                phantoms: self.phantom_shadows,
-            },
-            width,
-            height,
-            false,
-        );
+        let targets = FrameTargets::new(&self.device, self.passes(), width, height, false);
         scopes.pop().map_err(|source| GpuError::Wgpu {
             context: "allocating frame targets",
             source,
         })?;
         targets
+    }
+
+    /// Bytes of GPU memory [`targets`](Self::targets) allocates for `width` x `height` frames
+    /// of this renderer's scene, known without allocating anything: the
+    /// [`FrameTargets::gpu_bytes`] those targets will have (every buffer and texture of one
+    /// user's, as wgpu sizes them; what every user shares, and the benchmarks' statistics
+    /// timestamps of [`time_statistics`](Self::time_statistics), are not counted). 0 for a
+    /// size `targets` refuses, since it allocates nothing then.
+    pub fn target_bytes(&self, width: u32, height: u32) -> u64 {
+        self.passes()
+            .layout(&self.device.limits(), width, height, false)
+            .map_or(0, |layout| layout.bytes())
+    }
+
+    /// The per-device passes a user's targets bind to.
+    fn passes(&self) -> Passes<'_> {
+        Passes {
+            scene: self.scene_pass.as_ref(),
+            composite: &self.composite,
+            color: &self.color,
+            key: self.key.as_ref(),
+            imposters: self.imposters.as_ref(),
+            phantoms: self.phantom_shadows,
+        }
     }
 
     /// Renders the scene from `pose` over `camera_rgba` (tightly packed sRGB RGBA8, row 0 at the

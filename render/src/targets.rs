@@ -10,16 +10,20 @@
 //! to the readback buffer and mapped; with colour transfer on, the transfer block follows the
 //! pixels there (and, on targets whose statistics are timed, the pass's two timestamps follow
 //! it), so the statistics come back in the same mapping.
+//!
+//! Every buffer and texture is allocated at the size its [`TargetLayout`] gives, which is known
+//! before anything is allocated: the bytes a user's targets will take, for a memory budget.
 
 use super::GpuError;
 use super::color_stats::{self, CameraSource, ColorStatsPass};
-use super::color_targets::{ColorStatsTargets, StatsInputs};
+use super::color_targets::{ColorLayout, ColorStatsTargets, StatsInputs, TIMER_BYTES};
 use super::composite::{self, CompositeInputs, CompositePass};
-use super::imposter_pass::{ImposterPass, ImposterTargets};
-use super::key_pass::{self, KeyPass, KeyTargets};
+use super::imposter_pass::{ImposterLayout, ImposterPass, ImposterTargets};
+use super::key_pass::{self, KeyLayout, KeyPass, KeyTargets};
+use super::phantom_pass::SHADOW_FORMAT;
 use super::scene_pass::{self, ScenePass, SceneTargets};
 use super::staging::StagingBuffer;
-use super::wgpu_util::Target;
+use super::wgpu_util::{Target, TextureLayout};
 use mrdome_model::chroma_key::{KeyParams, Keyer};
 
 pub(super) const SCENE_FRAME_OFFSET: u64 = 0;
@@ -75,6 +79,127 @@ pub(super) struct Passes<'a> {
     pub phantoms: bool,
 }
 
+impl Passes<'_> {
+    /// The targets of `width` x `height` frames that these passes bind to, `preload`ing or
+    /// not: the one description both [`FrameTargets::new`] and
+    /// [`Renderer::target_bytes`](super::Renderer::target_bytes) go by.
+    ///
+    /// # Errors
+    /// [`GpuError::FrameSize`] for sizes the device cannot hold or dispatch.
+    pub fn layout(
+        &self,
+        limits: &wgpu::Limits,
+        width: u32,
+        height: u32,
+        preload: bool,
+    ) -> Result<TargetLayout, GpuError> {
+        check_size(limits, width, height)?;
+        let contents = Contents {
+            scene: self.scene.is_some(),
+            preloaded: preload,
+            key: self.key.is_some(),
+            imposters: self.imposters.is_some(),
+            phantoms: self.phantoms,
+        };
+        Ok(TargetLayout::of(contents, width, height))
+    }
+}
+
+/// What a user's targets are made for: which passes the renderer has, and whether the caller
+/// preloads renders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct Contents {
+    pub scene: bool,
+    pub preloaded: bool,
+    pub key: bool,
+    pub imposters: bool,
+    pub phantoms: bool,
+}
+
+/// The size of every buffer and texture of one user's [`FrameTargets`] of one size, known
+/// before any is made: [`FrameTargets::new`] and the sub-targets' constructors allocate from
+/// these layouts, so what is predicted is what is allocated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct TargetLayout {
+    pub upload: u64,
+    pub uniforms: u64,
+    pub camera: u64,
+    pub output: u64,
+    pub readback: u64,
+    pub color: ColorLayout,
+    pub scene: Option<SceneLayout>,
+    pub preloaded: Option<TextureLayout>,
+    pub key: Option<KeyLayout>,
+    pub people: Option<ImposterLayout>,
+    pub shadow: Option<TextureLayout>,
+    pub phantom_light: Option<TextureLayout>,
+}
+
+/// The mesh pass's attachments.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct SceneLayout {
+    pub colour: TextureLayout,
+    pub depth: TextureLayout,
+    pub objects: TextureLayout,
+}
+
+impl TargetLayout {
+    /// The targets of `width` x `height` frames (a size [`check_size`] accepts) for `contents`.
+    pub fn of(contents: Contents, width: u32, height: u32) -> Self {
+        let pixel_bytes = u64::from(width) * u64::from(height) * 4;
+        let texture = |format| TextureLayout {
+            format,
+            width,
+            height,
+        };
+        let phantoms = contents.phantoms && contents.scene;
+        Self {
+            upload: CAMERA_OFFSET + pixel_bytes,
+            uniforms: UNIFORM_BYTES,
+            // Whole vec4s: the key pass reads and writes these four pixels at a time.
+            camera: key_pass::pixel_buffer_bytes(width, height),
+            output: key_pass::pixel_buffer_bytes(width, height),
+            readback: pixel_bytes + color_stats::TRANSFER_BYTES + TIMER_BYTES,
+            color: ColorLayout::of(width, height),
+            scene: contents.scene.then(|| SceneLayout {
+                colour: texture(scene_pass::COLOR_FORMAT),
+                depth: texture(scene_pass::DEPTH_FORMAT),
+                objects: texture(scene_pass::OBJECT_FORMAT),
+            }),
+            preloaded: contents.preloaded.then(|| texture(PRELOADED_FORMAT)),
+            // The key writes the plain frame into the composite's output.
+            key: contents.key.then(|| KeyLayout::of(width, height, true)),
+            people: (contents.imposters && contents.key && contents.scene)
+                .then(|| ImposterLayout::of(width, height)),
+            shadow: phantoms.then(|| texture(SHADOW_FORMAT)),
+            phantom_light: phantoms.then(|| texture(SHADOW_FORMAT)),
+        }
+    }
+
+    /// Bytes of all of them.
+    pub fn bytes(&self) -> u64 {
+        let scene = self
+            .scene
+            .iter()
+            .flat_map(|s| [s.colour, s.depth, s.objects]);
+        let textures: u64 = [self.preloaded, self.shadow, self.phantom_light]
+            .into_iter()
+            .flatten()
+            .chain(scene)
+            .map(|t| t.bytes())
+            .sum();
+        self.upload
+            + self.uniforms
+            + self.camera
+            + self.output
+            + self.readback
+            + self.color.bytes()
+            + self.key.map_or(0, |k| k.bytes())
+            + self.people.map_or(0, |p| p.bytes())
+            + textures
+    }
+}
+
 impl FrameTargets {
     /// Width and height in pixels.
     pub fn size(&self) -> (u32, u32) {
@@ -84,6 +209,40 @@ impl FrameTargets {
     /// Bytes in one tightly packed RGBA8 frame of this size.
     pub fn frame_bytes(&self) -> usize {
         self.width as usize * self.height as usize * 4
+    }
+
+    /// Bytes of GPU memory these targets hold, measured from their buffers and textures as
+    /// wgpu sizes them (a driver may round an allocation up); equal to
+    /// [`Renderer::target_bytes`](super::Renderer::target_bytes) of their size. What every
+    /// user shares (pipelines, the scene's meshes, shadow maps, the imposter atlas) is not
+    /// counted, nor are the statistics timestamps of
+    /// [`Renderer::time_statistics`](super::Renderer::time_statistics), for benchmarks only.
+    pub fn gpu_bytes(&self) -> u64 {
+        let buffers: u64 = [
+            self.upload.buffer(),
+            &self.uniforms,
+            &self.camera,
+            &self.output,
+            self.readback.buffer(),
+        ]
+        .map(wgpu::Buffer::size)
+        .iter()
+        .sum();
+        let scene = self
+            .scene
+            .iter()
+            .flat_map(|s| [&s.colour, &s.depth, &s.objects]);
+        let textures: u64 = [&self.preloaded, &self.shadow, &self.phantom_light]
+            .into_iter()
+            .flatten()
+            .chain(scene)
+            .map(Target::gpu_bytes)
+            .sum();
+        buffers
+            + textures
+            + self.color.gpu_bytes()
+            + self.key.as_ref().map_or(0, KeyTargets::gpu_bytes)
+            + self.people.as_ref().map_or(0, ImposterTargets::gpu_bytes)
     }
 
     /// Whether a render (the mesh pass's or a preloaded one) is bound.
@@ -98,16 +257,16 @@ impl FrameTargets {
         height: u32,
         preload: bool,
     ) -> Result<Self, GpuError> {
+        // Which targets there are, and each one's size, is the layout's to say.
+        let layout = passes.layout(&device.limits(), width, height, preload)?;
         let Passes {
             scene: scene_pass,
             composite,
             color: color_pass,
             key: key_pass,
             imposters: imposter_pass,
-            phantoms,
+            phantoms: _,
         } = passes;
-        check_size(&device.limits(), width, height)?;
-        let pixel_bytes = u64::from(width) * u64::from(height) * 4;
         let buffer = |label, size, usage| {
             device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
@@ -116,56 +275,33 @@ impl FrameTargets {
                 mapped_at_creation: false,
             })
         };
-        let upload = StagingBuffer::upload(device, "frame upload", CAMERA_OFFSET + pixel_bytes);
+        let upload = StagingBuffer::upload(device, "frame upload", layout.upload);
         let uniforms = buffer(
             "frame uniforms",
-            UNIFORM_BYTES,
+            layout.uniforms,
             wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         );
-        // Whole vec4s: the key pass reads and writes these four pixels at a time.
         let camera = buffer(
             "camera frame",
-            key_pass::pixel_buffer_bytes(width, height),
+            layout.camera,
             wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
         );
         let output = buffer(
             "composited frame",
-            key_pass::pixel_buffer_bytes(width, height),
+            layout.output,
             wgpu::BufferUsages::STORAGE
                 | wgpu::BufferUsages::COPY_SRC
                 | wgpu::BufferUsages::COPY_DST,
         );
-        let readback = StagingBuffer::readback(
-            device,
-            "frame readback",
-            pixel_bytes + color_stats::TRANSFER_BYTES + super::color_targets::TIMER_BYTES,
-        );
+        let readback = StagingBuffer::readback(device, "frame readback", layout.readback);
 
-        let size = wgpu::Extent3d {
-            width,
-            height,
-            depth_or_array_layers: 1,
-        };
-        let target = |label, format, usage| {
-            let texture = device.create_texture(&wgpu::TextureDescriptor {
-                label: Some(label),
-                size,
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format,
-                usage,
-                view_formats: &[],
-            });
-            let view = texture.create_view(&Default::default());
-            Target { texture, view }
-        };
-        let scene = scene_pass.map(|pass| SceneTargets {
+        let target = |label, texture, usage| Target::new(device, label, texture, usage);
+        let scene = scene_pass.zip(layout.scene).map(|(pass, l)| SceneTargets {
             // COPY_SRC and COPY_DST let tests and debugging tools read or preload the linear
             // render; they do not change how the attachment is stored.
             colour: target(
                 "scene colour",
-                scene_pass::COLOR_FORMAT,
+                l.colour,
                 wgpu::TextureUsages::RENDER_ATTACHMENT
                     | wgpu::TextureUsages::TEXTURE_BINDING
                     | wgpu::TextureUsages::COPY_SRC
@@ -173,23 +309,23 @@ impl FrameTargets {
             ),
             depth: target(
                 "scene depth",
-                scene_pass::DEPTH_FORMAT,
+                l.depth,
                 wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
             ),
             // COPY_SRC: tests read the objects back.
             objects: target(
                 "scene objects",
-                scene_pass::OBJECT_FORMAT,
+                l.objects,
                 wgpu::TextureUsages::RENDER_ATTACHMENT
                     | wgpu::TextureUsages::TEXTURE_BINDING
                     | wgpu::TextureUsages::COPY_SRC,
             ),
             frame: pass.frame_bind_group(device, &uniforms, SCENE_FRAME_OFFSET),
         });
-        let preloaded = preload.then(|| {
+        let preloaded = layout.preloaded.map(|l| {
             target(
                 "preloaded render",
-                PRELOADED_FORMAT,
+                l,
                 wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
             )
         });
@@ -201,7 +337,7 @@ impl FrameTargets {
         // Every frame sets the user's own keyer before the pass runs; this one only fills the
         // uniforms until then.
         let key = match (
-            key_pass,
+            key_pass.filter(|_| layout.key.is_some()),
             Keyer::new(
                 mrdome_protocol::KeyColor::new(0, 255, 0),
                 KeyParams::default(),
@@ -212,7 +348,7 @@ impl FrameTargets {
             }
             _ => None,
         };
-        let people = match (imposter_pass, &key, &scene) {
+        let people = match (imposter_pass, &key, layout.people) {
             (Some(pass), Some(key), Some(_)) => Some(pass.targets(
                 device,
                 key.keyed(),
@@ -251,20 +387,14 @@ impl FrameTargets {
             width,
             height,
         );
-        let shadow = (phantoms && scene.is_some()).then(|| {
-            target(
-                "phantom shadow",
-                super::phantom_pass::SHADOW_FORMAT,
-                wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
-            )
-        });
-        let phantom_light = (phantoms && scene.is_some()).then(|| {
-            target(
-                "phantom light",
-                super::phantom_pass::SHADOW_FORMAT,
-                wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
-            )
-        });
+        let shadow_usage =
+            wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING;
+        let shadow = layout
+            .shadow
+            .map(|l| target("phantom shadow", l, shadow_usage));
+        let phantom_light = layout
+            .phantom_light
+            .map(|l| target("phantom light", l, shadow_usage));
         let composite = composite.bind_group(
             device,
             &CompositeInputs {
@@ -356,6 +486,82 @@ fn check_size(limits: &wgpu::Limits, width: u32, height: u32) -> Result<(), GpuE
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn textures_take_their_formats_texel_size() {
+        let bytes = |format| {
+            TextureLayout {
+                format,
+                width: 7,
+                height: 5,
+            }
+            .bytes()
+        };
+        assert_eq!(bytes(scene_pass::COLOR_FORMAT), 7 * 5 * 8);
+        assert_eq!(bytes(scene_pass::DEPTH_FORMAT), 7 * 5 * 4);
+        assert_eq!(bytes(scene_pass::OBJECT_FORMAT), 7 * 5);
+        assert_eq!(bytes(SHADOW_FORMAT), 7 * 5 * 8);
+        assert_eq!(bytes(PRELOADED_FORMAT), 7 * 5 * 8);
+    }
+
+    #[test]
+    fn target_bytes_grow_with_the_frame_and_each_target_adds_its_own() {
+        let all = Contents {
+            scene: true,
+            preloaded: true,
+            key: true,
+            imposters: true,
+            phantoms: true,
+        };
+        let bytes = |contents, (w, h)| TargetLayout::of(contents, w, h).bytes();
+        let sizes = [(1, 1), (7, 5), (641, 479), (1280, 720), (1921, 1081)];
+        for bits in 0..32u32 {
+            let contents = Contents {
+                scene: bits & 1 != 0,
+                preloaded: bits & 2 != 0,
+                key: bits & 4 != 0,
+                imposters: bits & 8 != 0,
+                phantoms: bits & 16 != 0,
+            };
+            for pair in sizes.windows(2) {
+                assert!(
+                    bytes(contents, pair[0]) < bytes(contents, pair[1]),
+                    "{contents:?}: {:?} then {:?}",
+                    pair[0],
+                    pair[1]
+                );
+            }
+        }
+        for (w, h) in sizes {
+            let pixels = u64::from(w) * u64::from(h);
+            let without = |contents| bytes(all, (w, h)) - bytes(contents, (w, h));
+            // An Rgba16Float render, and two Rgba16Float phantom targets.
+            let preloaded = without(Contents {
+                preloaded: false,
+                ..all
+            });
+            assert_eq!(preloaded, 8 * pixels);
+            let phantoms = without(Contents {
+                phantoms: false,
+                ..all
+            });
+            assert_eq!(phantoms, 16 * pixels);
+            // The imposters' Depth32Float real depth and their two uniform buffers.
+            let people = ImposterLayout::of(w, h).bytes();
+            let imposters = without(Contents {
+                imposters: false,
+                ..all
+            });
+            assert_eq!(imposters, people);
+            assert!(people > 4 * pixels);
+            // The mesh pass's colour, depth and objects, and what needs a scene.
+            let scene = without(Contents {
+                scene: false,
+                ..all
+            });
+            assert_eq!(scene, 13 * pixels + phantoms + people);
+        }
+    }
 
     #[test]
     fn sizes_beyond_the_limits_are_refused_not_allocated() {

@@ -698,3 +698,45 @@ fn a_frame_without_a_key_colour_after_a_keyed_one_shows_only_itself() {
         );
     }
 }
+
+#[test]
+fn target_bytes_are_known_before_allocation_for_every_scene_and_size() {
+    crate::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(scenes_dir())
+        .expect("the scenes folder reads")
+        .map(|entry| entry.expect("a scenes folder entry").path())
+        .filter(|path| path.extension().is_some_and(|e| e == "json"))
+        .collect();
+    paths.sort();
+    assert!(!paths.is_empty(), "no scenes in {}", scenes_dir().display());
+    let mut scenes: Vec<(String, Scene)> = paths
+        .iter()
+        .map(|path| {
+            let scene = Scene::load(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            (path.display().to_string(), scene)
+        })
+        .collect();
+    // And a scene without meshes: no mesh pass, no key, no imposters, no phantoms.
+    let empty = r##"{"name": "empty", "backdrop_srgb": "#3a3f4a"}"##;
+    let empty = Scene::from_json_str(empty, &scenes_dir()).expect("empty scene");
+    scenes.push(("empty".into(), empty));
+    for (name, scene) in &scenes {
+        let renderer = Renderer::new(gpu, scene).expect("renderer");
+        let mut smaller = 0;
+        for (w, h) in [(1, 1), (7, 5), (641, 479), (1280, 720), (1921, 1081)] {
+            let predicted = renderer.target_bytes(w, h);
+            let mut targets = renderer.targets(w, h).expect("targets");
+            assert_eq!(predicted, targets.gpu_bytes(), "{name} at {w}x{h}");
+            assert!(
+                predicted > smaller,
+                "{name} at {w}x{h}: {predicted} bytes, not more than {smaller} for a smaller frame"
+            );
+            smaller = predicted;
+            // Benchmarks' timestamps are not a user's frame memory.
+            renderer.time_statistics(&mut targets);
+            assert_eq!(predicted, targets.gpu_bytes(), "{name} at {w}x{h}, timed");
+        }
+        assert_eq!(renderer.target_bytes(0, 480), 0, "{name}: a refused size");
+    }
+}

@@ -1,5 +1,6 @@
 //! wgpu helpers every pass shares: shader modules from the embedded sources, pipeline
-//! layouts, a texture with its view, and how long to wait for the GPU.
+//! layouts, a texture with its view (and its size in bytes, before and after it is made), and
+//! how long to wait for the GPU.
 
 use std::time::Duration;
 
@@ -63,4 +64,84 @@ pub(crate) struct Target {
     /// (preloaded renders are written through it, tests read the render back through it).
     pub texture: wgpu::Texture,
     pub view: wgpu::TextureView,
+}
+
+impl Target {
+    /// A texture of `layout` (one mip level, one sample) for `usage`, and its view.
+    pub fn new(
+        device: &wgpu::Device,
+        label: &str,
+        layout: TextureLayout,
+        usage: wgpu::TextureUsages,
+    ) -> Self {
+        let texture = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some(label),
+            size: layout.extent(),
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: layout.format,
+            usage,
+            view_formats: &[],
+        });
+        let view = texture.create_view(&Default::default());
+        Self { texture, view }
+    }
+
+    /// Bytes the texture holds, measured from the texture itself.
+    pub fn gpu_bytes(&self) -> u64 {
+        texture_bytes(&self.texture)
+    }
+}
+
+/// The format and size of a 2D texture of one layer, one mip level and one sample: what
+/// [`Target::new`] makes, so that its bytes are known before it is made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct TextureLayout {
+    pub format: wgpu::TextureFormat,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl TextureLayout {
+    fn extent(&self) -> wgpu::Extent3d {
+        wgpu::Extent3d {
+            width: self.width,
+            height: self.height,
+            depth_or_array_layers: 1,
+        }
+    }
+
+    /// Bytes of the texture [`Target::new`] makes of this layout.
+    pub fn bytes(&self) -> u64 {
+        extent_bytes(self.format, self.extent())
+    }
+}
+
+/// Bytes `texture` holds: every layer of every mip level, at its format's texel (or block)
+/// size, times its samples. What wgpu sizes it at; a driver may round an allocation up.
+fn texture_bytes(texture: &wgpu::Texture) -> u64 {
+    let levels: u64 = (0..texture.mip_level_count())
+        .map(|level| {
+            let extent = texture.size().mip_level_size(level, texture.dimension());
+            extent_bytes(texture.format(), extent)
+        })
+        .sum();
+    levels * u64::from(texture.sample_count())
+}
+
+/// Bytes of one mip level of `extent` texels of `format`.
+///
+/// # Panics
+/// For a format whose texels have no fixed size (`Depth24Plus`, combined depth-stencil):
+/// frame targets use none of them.
+fn extent_bytes(format: wgpu::TextureFormat, extent: wgpu::Extent3d) -> u64 {
+    let (block_width, block_height) = format.block_dimensions();
+    let block_bytes = format
+        .block_copy_size(None)
+        .expect("a frame target's format has a fixed texel size");
+    u64::from(extent.width.div_ceil(block_width))
+        * u64::from(extent.height.div_ceil(block_height))
+        * u64::from(extent.depth_or_array_layers)
+        * u64::from(block_bytes)
 }

@@ -109,6 +109,37 @@ pub fn keyed_pitch(width: u32) -> u32 {
     width.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT / 4)
 }
 
+/// Bytes of each buffer of a user's [`KeyTargets`] for frames of one size: what
+/// [`KeyPass::targets`] allocates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct KeyLayout {
+    uniforms: u64,
+    /// Rows of [`keyed_pitch`] pixels.
+    keyed: u64,
+    /// One u32 per [`RUN`] pixels of a row.
+    mask: u64,
+    /// The stand-in bound where the caller gives no plain-frame buffer.
+    no_plain: Option<u64>,
+}
+
+impl KeyLayout {
+    /// The buffers of key targets for `width` x `height` frames, given a plain-frame buffer of
+    /// the caller's or not.
+    pub(crate) fn of(width: u32, height: u32, plain: bool) -> Self {
+        Self {
+            uniforms: size_of::<KeyUniforms>() as u64,
+            keyed: u64::from(keyed_pitch(width)) * u64::from(height) * 4,
+            mask: u64::from(width.div_ceil(RUN)) * u64::from(height) * 4,
+            no_plain: (!plain).then_some(16),
+        }
+    }
+
+    /// Bytes of all of them.
+    pub(crate) fn bytes(&self) -> u64 {
+        self.uniforms + self.keyed + self.mask + self.no_plain.unwrap_or(0)
+    }
+}
+
 impl KeyUniforms {
     /// Everything derived in f64 and rounded once, so the shader's arithmetic differs from the
     /// reference's only by f32 rounding.
@@ -171,6 +202,10 @@ pub struct KeyTargets {
     height: u32,
     uniforms: wgpu::Buffer,
     keyed: wgpu::Buffer,
+    /// Bound only; kept so that [`gpu_bytes`](Self::gpu_bytes) counts it.
+    mask: wgpu::Buffer,
+    /// The stand-in for a plain-frame buffer the caller did not give; bound only.
+    no_plain: Option<wgpu::Buffer>,
     bind_group: wgpu::BindGroup,
     /// What the uniform buffer holds (written before the next submission).
     current: KeyUniforms,
@@ -190,6 +225,16 @@ impl KeyTargets {
     /// 3, rows of [`keyed_pitch`] pixels.
     pub fn keyed(&self) -> &wgpu::Buffer {
         &self.keyed
+    }
+
+    /// Bytes of GPU memory these targets hold, measured from their buffers (the camera and
+    /// plain-frame buffers are the caller's).
+    pub fn gpu_bytes(&self) -> u64 {
+        [&self.uniforms, &self.keyed, &self.mask]
+            .into_iter()
+            .chain(&self.no_plain)
+            .map(wgpu::Buffer::size)
+            .sum()
     }
 
     fn words(&self) -> u32 {
@@ -309,8 +354,7 @@ impl KeyPass {
     ) -> Result<KeyTargets, GpuError> {
         self.check_size(width, height)?;
         let pixel_bytes = pixel_buffer_bytes(width, height);
-        let keyed_bytes = u64::from(keyed_pitch(width)) * u64::from(height) * 4;
-        let words = u64::from(width.div_ceil(RUN)) * u64::from(height);
+        let layout = KeyLayout::of(width, height, plain.is_some());
         let scopes = ErrorScopes::push(&self.device);
         let buffer = |label, size, usage| {
             self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -322,22 +366,22 @@ impl KeyPass {
         };
         let uniforms = buffer(
             "key uniforms",
-            size_of::<KeyUniforms>() as u64,
+            layout.uniforms,
             wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         );
         let keyed = buffer(
             "keyed frame",
-            keyed_bytes,
+            layout.keyed,
             wgpu::BufferUsages::STORAGE
                 | wgpu::BufferUsages::COPY_SRC
                 | wgpu::BufferUsages::COPY_DST,
         );
-        let mask = buffer("key mask", words * 4, wgpu::BufferUsages::STORAGE);
+        let mask = buffer("key mask", layout.mask, wgpu::BufferUsages::STORAGE);
         // Bound in place of a plain buffer the caller does not give; never written then.
-        let unused = plain
-            .is_none()
-            .then(|| buffer("no plain frame", 16, wgpu::BufferUsages::STORAGE));
-        let plain_buffer = plain.or(unused.as_ref()).unwrap_or(&mask);
+        let no_plain = layout
+            .no_plain
+            .map(|size| buffer("no plain frame", size, wgpu::BufferUsages::STORAGE));
+        let plain_buffer = plain.or(no_plain.as_ref()).unwrap_or(&mask);
         let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("key"),
             layout: &self.layout,
@@ -380,6 +424,8 @@ impl KeyPass {
             height,
             uniforms,
             keyed,
+            mask,
+            no_plain,
             bind_group,
             current,
             made_from: Some((*keyer, None)),
