@@ -154,6 +154,11 @@ pub struct WelcomeLimits {
     /// refused with `server_full`. Absent from an older server's welcome.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_users: Option<u32>,
+    /// The most pixels this session draws a frame at: a larger camera frame is drawn scaled
+    /// down to the largest size of its aspect within it, and its rendered frame has that size.
+    /// Absent from an older server's welcome (it draws every frame at its own size).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_render_pixels: Option<u32>,
 }
 
 /// Something the server refused. Fatal errors are followed by a close.

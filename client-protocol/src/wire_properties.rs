@@ -211,9 +211,18 @@ fn arb_server_message() -> impl Strategy<Value = ServerMessage> {
         any::<u32>(),
         0.0f32..1000.0,
         prop::option::of(any::<u32>()),
+        prop::option::of(any::<u32>()),
     )
         .prop_map(
-            |(max_frame_bytes, max_frame_pixels, max_width, max_height, max_fps, max_users)| {
+            |(
+                max_frame_bytes,
+                max_frame_pixels,
+                max_width,
+                max_height,
+                max_fps,
+                max_users,
+                max_render_pixels,
+            )| {
                 WelcomeLimits {
                     frames: Limits {
                         max_frame_bytes,
@@ -223,6 +232,7 @@ fn arb_server_message() -> impl Strategy<Value = ServerMessage> {
                         max_fps,
                     },
                     max_users,
+                    max_render_pixels,
                 }
             },
         );

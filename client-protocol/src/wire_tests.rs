@@ -129,6 +129,7 @@ fn snapshot_server_messages() {
         limits: WelcomeLimits {
             frames: Limits::default(),
             max_users: Some(16),
+            max_render_pixels: Some(1920 * 1080),
         },
         output: OutputFormat::default(),
         role: Some(Role::Visitor),
@@ -137,10 +138,14 @@ fn snapshot_server_messages() {
         "server_welcome",
         ServerMessage::Welcome(welcome.clone()).to_json()
     );
-    // A version-1 client's welcome is version 1's, byte for byte: no role.
+    // A version-1 client's welcome is version 1's, byte for byte: no role, no render limit.
     let v1 = Welcome {
         protocol_version: 1,
         role: None,
+        limits: WelcomeLimits {
+            max_render_pixels: None,
+            ..welcome.limits
+        },
         ..welcome
     };
     insta::assert_snapshot!("server_welcome_v1", ServerMessage::Welcome(v1).to_json());

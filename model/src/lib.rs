@@ -18,6 +18,7 @@ pub mod fire;
 pub mod imposter;
 pub mod lights;
 pub mod raytrace;
+pub mod resample;
 pub mod rng;
 pub mod scene;
 pub mod sh;

@@ -40,6 +40,11 @@ pub struct SessionConfig {
     /// without the extension (`scenes/bunny-table.json` is `bunny-table`).
     #[serde(default)]
     pub scenes: Vec<PathBuf>,
+    /// The most pixels a frame of this session is drawn at: a larger camera frame is drawn at
+    /// the largest size of its aspect within it, and its rendered frame has that size. The
+    /// top-level `[render] max_pixels` when unset; validation fills it in.
+    #[serde(default)]
+    pub max_render_pixels: Option<u32>,
 }
 
 impl SessionConfig {
@@ -54,7 +59,14 @@ impl SessionConfig {
             palette: None,
             scene: None,
             scenes: Vec::new(),
+            max_render_pixels: None,
         }
+    }
+
+    /// The most pixels this session's frames are drawn at.
+    pub fn render_pixels(&self) -> u32 {
+        self.max_render_pixels
+            .unwrap_or(RenderFile::default().max_pixels)
     }
 
     /// The role a hello's `token` gives in this session, or `None` when it gives none (the
@@ -271,7 +283,54 @@ pub struct FileConfig {
     /// (`mrdome.sqlite3` in it), relative to the working directory; made when missing.
     pub data: PathBuf,
     pub connections: ConnectionsFile,
+    pub render: RenderFile,
     pub sessions: Vec<SessionConfig>,
+}
+
+/// `[render]`: what one frame, and one user, may cost the render device.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RenderFile {
+    /// The most pixels a frame is drawn at, unless its session says otherwise: the render
+    /// thread draws one frame at a time, so this bounds how long any user's frame keeps the
+    /// others waiting. A larger camera frame is scaled down (in linear light) to the largest
+    /// size of its aspect within it.
+    pub max_pixels: u32,
+    /// GPU memory, in MiB, that one user's frame targets may take; a frame size that needs
+    /// more is refused with `frame_too_large`, before anything is allocated.
+    pub user_target_mib: u64,
+    /// GPU memory, in MiB, that all users' frame targets together may take; a new frame size
+    /// that would take them over is refused with `frame_too_large` until others free theirs.
+    pub target_mib: u64,
+}
+
+impl Default for RenderFile {
+    fn default() -> Self {
+        Self {
+            max_pixels: 1920 * 1080,
+            user_target_mib: 256,
+            target_mib: 2048,
+        }
+    }
+}
+
+/// The validated `[render]` settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RenderLimits {
+    pub max_pixels: u32,
+    pub user_target_bytes: u64,
+    pub target_bytes: u64,
+}
+
+impl Default for RenderLimits {
+    fn default() -> Self {
+        let file = RenderFile::default();
+        Self {
+            max_pixels: file.max_pixels,
+            user_target_bytes: file.user_target_mib << 20,
+            target_bytes: file.target_mib << 20,
+        }
+    }
 }
 
 impl Default for FileConfig {
@@ -286,6 +345,7 @@ impl Default for FileConfig {
             decode_ahead: DecodeAhead::Auto,
             data: PathBuf::from("mrdome-data"),
             connections: ConnectionsFile::default(),
+            render: RenderFile::default(),
             sessions: vec![SessionConfig::named("demo")],
         }
     }
@@ -325,6 +385,8 @@ pub struct Config {
     /// the server.
     pub data: PathBuf,
     pub connections: Connections,
+    pub render: RenderLimits,
+    /// Each with its `max_render_pixels` filled in.
     pub sessions: Vec<SessionConfig>,
 }
 
@@ -369,7 +431,7 @@ impl FileConfig {
     }
 
     /// Checks every field and converts to the runtime form.
-    pub fn validate(self) -> Result<Config, ConfigError> {
+    pub fn validate(mut self) -> Result<Config, ConfigError> {
         let invalid = |m: &str| Err(ConfigError::Invalid(m.to_owned()));
         if self.max_users == 0 {
             return invalid("max_users must be at least 1");
@@ -392,6 +454,25 @@ impl FileConfig {
         }
         if self.sessions.is_empty() {
             return invalid("at least one [[sessions]] entry is needed");
+        }
+        let render = self.render;
+        if render.max_pixels == 0 || render.user_target_mib == 0 || render.target_mib == 0 {
+            return invalid("render.max_pixels, user_target_mib and target_mib must be positive");
+        }
+        if render.user_target_mib > render.target_mib {
+            return invalid("render.user_target_mib may not be more than render.target_mib");
+        }
+        if render.target_mib > 1 << 24 {
+            return invalid("render.target_mib must be at most 16 TiB");
+        }
+        for session in &mut self.sessions {
+            if session.max_render_pixels == Some(0) {
+                return Err(ConfigError::Invalid(format!(
+                    "session {:?}: max_render_pixels must be positive",
+                    session.name
+                )));
+            }
+            session.max_render_pixels.get_or_insert(render.max_pixels);
         }
         let mut names: Vec<&str> = self.sessions.iter().map(|s| s.name.as_str()).collect();
         names.sort_unstable();
@@ -448,6 +529,11 @@ impl FileConfig {
             decode_ahead: self.decode_ahead,
             data: self.data,
             connections: self.connections.validate()?,
+            render: RenderLimits {
+                max_pixels: render.max_pixels,
+                user_target_bytes: render.user_target_mib << 20,
+                target_bytes: render.target_mib << 20,
+            },
             sessions: self.sessions,
         })
     }
@@ -482,6 +568,11 @@ impl Config {
             ("decode_ahead", self.decode_ahead != other.decode_ahead),
             ("data", self.data != other.data),
             ("connections", self.connections != other.connections),
+            (
+                "render.user_target_mib and target_mib",
+                (self.render.user_target_bytes, self.render.target_bytes)
+                    != (other.render.user_target_bytes, other.render.target_bytes),
+            ),
         ]
         .into_iter()
         .filter_map(|(name, changed)| changed.then_some(name))

@@ -3,11 +3,12 @@
 //! Each user has one slot holding at most one unprocessed camera frame: a newer frame replaces an
 //! older one (the older is dropped and counted). A user is queued for rendering when their slot
 //! goes from empty to full, so the queue holds each user at most once and is bounded by the
-//! number of users: no unbounded queue anywhere, and users are served in order of arrival, so a
-//! user who sends fast cannot starve the others. What comes back for each frame is a
+//! number of users: no unbounded queue anywhere. Of the users waiting, the one who has had the
+//! least of the render thread's time goes next ([`FrameQueue`]), so a user who sends fast, or
+//! sends frames that cost more, cannot starve the others. What comes back for each frame is a
 //! [`RenderOutcome`], with the time each stage took.
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -97,6 +98,9 @@ pub struct PendingFrame {
     pub color_transfer: ColorTransferSettings,
     /// The user's key colour and settings when the frame arrived.
     pub keyer: Keyer,
+    /// The size it is drawn at: the header's, or smaller within the session's
+    /// `max_render_pixels` (`mrdome_model::resample::render_size`).
+    pub render_size: (u32, u32),
 }
 
 /// What the render thread needs of one user: their frame slot and where to send results.
@@ -170,14 +174,58 @@ pub enum Waited {
     Closed,
 }
 
+/// A user with a frame waiting, and when they were queued (ties go to the earlier).
+#[derive(Debug)]
+struct Waiting {
+    user: Arc<UserFrames>,
+    order: u64,
+}
+
 #[derive(Debug, Default)]
 struct QueueState {
-    jobs: VecDeque<Job>,
+    /// Leaves, served before any frame, in order.
+    leaves: VecDeque<UserId>,
+    waiting: Vec<Waiting>,
+    /// The render thread's time each user has had, as charged ([`FrameQueue::charge`]), on
+    /// one clock with `clock`: their virtual time.
+    used: HashMap<UserId, Duration>,
+    /// The virtual time of the frame last taken: where a user who was idle starts again, so
+    /// that time not asked for is not saved up.
+    clock: Duration,
+    next_order: u64,
     closed: bool,
 }
 
-/// The arrival-ordered queue of users with a frame waiting. Shared by every session (which
-/// submit) and the render thread (which takes).
+impl QueueState {
+    fn take(&mut self) -> Option<Job> {
+        if let Some(id) = self.leaves.pop_front() {
+            return Some(Job::Leave(id));
+        }
+        let used = &self.used;
+        let next = self
+            .waiting
+            .iter()
+            .enumerate()
+            .min_by_key(|(_, w)| (used.get(&w.user.id).copied().unwrap_or_default(), w.order))
+            .map(|(i, _)| i)?;
+        let taken = self.waiting.swap_remove(next);
+        self.clock = self
+            .clock
+            .max(self.used.get(&taken.user.id).copied().unwrap_or_default());
+        Some(Job::Frame(taken.user))
+    }
+
+    fn is_empty(&self) -> bool {
+        self.leaves.is_empty() && self.waiting.is_empty()
+    }
+}
+
+/// The queue of users with a frame waiting, shared by every session (which submit) and the
+/// render thread (which takes). Each user has a fair share of the render thread's time: of
+/// the users waiting, the next frame is the one whose user has had the least time
+/// (start-time fair queuing, each frame charged what it took, [`FrameQueue::charge`]). So a
+/// user whose frames cost ten times the others' is served a tenth as often while others wait,
+/// rather than taking ten times their share; with equal costs it is the order of arrival.
 #[derive(Debug, Default)]
 pub struct FrameQueue {
     state: Mutex<QueueState>,
@@ -196,21 +244,41 @@ impl FrameQueue {
         // Only an empty-to-full transition queues the user: a replaced frame already has its
         // job in the queue. The render thread tolerates a job whose slot was emptied meanwhile.
         if replaced.is_none() {
-            self.push(Job::Frame(Arc::clone(user)));
+            let mut state = lock(&self.state);
+            if !state.closed && !state.waiting.iter().any(|w| w.user.id == user.id) {
+                let clock = state.clock;
+                let used = state.used.entry(user.id).or_default();
+                *used = (*used).max(clock);
+                let order = state.next_order;
+                state.next_order += 1;
+                state.waiting.push(Waiting {
+                    user: Arc::clone(user),
+                    order,
+                });
+                self.ready.notify_one();
+            }
         }
         replaced
     }
 
-    /// Tells the render thread a user has left.
+    /// Tells the render thread a user has left: before any frame, and their waiting frame
+    /// (if any) is not drawn.
     pub fn leave(&self, id: UserId) {
-        self.push(Job::Leave(id));
-    }
-
-    fn push(&self, job: Job) {
         let mut state = lock(&self.state);
         if !state.closed {
-            state.jobs.push_back(job);
+            state.waiting.retain(|w| w.user.id != id);
+            state.used.remove(&id);
+            state.leaves.push_back(id);
             self.ready.notify_one();
+        }
+    }
+
+    /// Charges `user` for `cost` of the render thread's time (a frame's decode and render):
+    /// what decides when their next frame is served.
+    pub fn charge(&self, user: UserId, cost: Duration) {
+        let mut state = lock(&self.state);
+        if let Some(used) = state.used.get_mut(&user) {
+            *used += cost;
         }
     }
 
@@ -224,7 +292,7 @@ impl FrameQueue {
     pub fn next(&self) -> Option<Job> {
         let mut state = lock(&self.state);
         loop {
-            if let Some(job) = state.jobs.pop_front() {
+            if let Some(job) = state.take() {
                 return Some(job);
             }
             if state.closed {
@@ -242,9 +310,9 @@ impl FrameQueue {
         let state = lock(&self.state);
         let (mut state, _) = self
             .ready
-            .wait_timeout_while(state, wait, |s| s.jobs.is_empty() && !s.closed)
+            .wait_timeout_while(state, wait, |s| s.is_empty() && !s.closed)
             .unwrap_or_else(PoisonError::into_inner);
-        match state.jobs.pop_front() {
+        match state.take() {
             Some(job) => Waited::Job(job),
             None if state.closed => Waited::Closed,
             None => Waited::Idle,
@@ -253,7 +321,8 @@ impl FrameQueue {
 
     /// Number of jobs waiting (for tests and diagnostics).
     pub fn len(&self) -> usize {
-        lock(&self.state).jobs.len()
+        let state = lock(&self.state);
+        state.leaves.len() + state.waiting.len()
     }
 
     pub fn is_empty(&self) -> bool {
@@ -297,6 +366,7 @@ mod tests {
                 mrdome_model::chroma_key::KeyParams::default(),
             )
             .expect("green keys"),
+            render_size: (4, 4),
         }
     }
 
@@ -333,6 +403,97 @@ mod tests {
             })
             .collect();
         assert_eq!(order, vec![1, 2]);
+    }
+
+    /// The user of the next job, which must be a frame; its slot is emptied as the render
+    /// thread would, and it is charged `cost`.
+    fn serve(q: &FrameQueue, cost: Duration) -> UserId {
+        match q.next_within(Duration::ZERO) {
+            Waited::Job(Job::Frame(u)) => {
+                u.take();
+                q.charge(u.id, cost);
+                u.id
+            }
+            other => panic!("expected a frame job, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_user_whose_frames_cost_more_is_served_less_often_while_others_wait() {
+        let q = FrameQueue::new();
+        let users: Vec<_> = (1..=4).map(user).collect();
+        let cost = |id: UserId| Duration::from_millis(if id == 4 { 60 } else { 10 });
+        let mut served = [0usize; 5];
+        let mut sequence = 0;
+        for _ in 0..140 {
+            // Every user always has a frame waiting: the render thread is the bottleneck.
+            for u in &users {
+                if !u.is_waiting() {
+                    sequence += 1;
+                    q.submit(u, frame(sequence));
+                }
+            }
+            let id = serve(&q, cost(id_of_next(&q)));
+            served[id as usize] += 1;
+        }
+        // Equal time: the 60 ms user gets a sixth of the frames of each 10 ms user.
+        for light in 1..=3 {
+            assert!(served[light].abs_diff(6 * served[4]) <= 6, "{served:?}");
+        }
+        // Between two of the heavy user's frames, every light user is served.
+        assert!(served[4] >= 6, "{served:?}");
+    }
+
+    /// The id of the user whose frame `q` serves next, without taking it.
+    fn id_of_next(q: &FrameQueue) -> UserId {
+        let state = lock(&q.state);
+        let used = &state.used;
+        state
+            .waiting
+            .iter()
+            .min_by_key(|w| (used.get(&w.user.id).copied().unwrap_or_default(), w.order))
+            .map_or(0, |w| w.user.id)
+    }
+
+    #[test]
+    fn a_user_back_from_idle_has_not_saved_up_time() {
+        let q = FrameQueue::new();
+        let (a, b) = (user(1), user(2));
+        // A is served alone for a while; B then joins and sends.
+        for s in 0..10 {
+            q.submit(&a, frame(s));
+            assert_eq!(serve(&q, Duration::from_millis(10)), 1);
+        }
+        q.submit(&b, frame(1));
+        assert_eq!(serve(&q, Duration::from_millis(10)), 2);
+        // B idles while A goes on; when B comes back it takes turns, it does not get a run.
+        for s in 10..20 {
+            q.submit(&a, frame(s));
+            assert_eq!(serve(&q, Duration::from_millis(10)), 1);
+        }
+        // Both always have a frame waiting from now on.
+        q.submit(&a, frame(20));
+        q.submit(&b, frame(20));
+        let mut order = Vec::new();
+        for s in 21..29 {
+            let id = serve(&q, Duration::from_millis(10));
+            q.submit(if id == 1 { &a } else { &b }, frame(s));
+            order.push(id);
+        }
+        // B had 100 ms less than A, but while idle: it is not owed them.
+        assert_eq!(order, [2, 1, 2, 1, 2, 1, 2, 1]);
+    }
+
+    #[test]
+    fn a_leave_goes_first_and_drops_the_users_waiting_frame() {
+        let q = FrameQueue::new();
+        let (a, b) = (user(1), user(2));
+        q.submit(&a, frame(1));
+        q.submit(&b, frame(1));
+        q.leave(1);
+        assert!(matches!(q.next(), Some(Job::Leave(1))));
+        assert_eq!(serve(&q, Duration::ZERO), 2);
+        assert!(q.is_empty());
     }
 
     #[test]

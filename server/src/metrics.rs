@@ -82,6 +82,8 @@ pub struct Metrics {
     pub users_connected: IntGauge,
     /// Render devices lost (each followed by a new one).
     pub device_losses: IntCounter,
+    /// GPU memory users' frame targets hold, bytes.
+    pub gpu_target_bytes: IntGauge,
     stage_seconds: HistogramVec,
 }
 
@@ -122,6 +124,11 @@ impl Metrics {
         .expect("valid metric");
         let users_connected =
             IntGauge::new("users_connected", "Users with an open session").expect("valid metric");
+        let gpu_target_bytes = IntGauge::new(
+            "gpu_target_bytes",
+            "GPU memory users' frame targets hold (render.user_target_mib, target_mib)",
+        )
+        .expect("valid metric");
         // 0.25 ms .. ~1 s: per-stage times on lavapipe run from tens of microseconds to tens of
         // milliseconds; a GPU is faster still.
         let buckets = prometheus::exponential_buckets(0.00025, 2.0, 13).expect("valid buckets");
@@ -153,9 +160,11 @@ impl Metrics {
         for refusal in Refusal::ALL {
             refused.with_label_values(&[refusal.label()]);
         }
-        registry
-            .register(Box::new(users_connected.clone()))
-            .expect("unique metric");
+        for gauge in [&users_connected, &gpu_target_bytes] {
+            registry
+                .register(Box::new(gauge.clone()))
+                .expect("unique metric");
+        }
         registry
             .register(Box::new(stage_seconds.clone()))
             .expect("unique metric");
@@ -178,6 +187,7 @@ impl Metrics {
             frame_errors,
             refused,
             users_connected,
+            gpu_target_bytes,
             device_losses,
             stage_seconds,
         }

@@ -1,8 +1,10 @@
 //! The render thread, the one owner of the wgpu device, and the decode thread that feeds it,
 //! both outside the async runtime.
 //!
-//! Frames are taken from the [`FrameQueue`] in order of arrival and each camera image decoded
-//! with that user's decoder (`DecodeLoop`). Where the device is a GPU of its own, a decode
+//! Frames are taken from the [`FrameQueue`], which gives each user a fair share of this
+//! thread's time (each frame is charged what its decode and render took), and each camera
+//! image is decoded with that user's decoder (`DecodeLoop`), and scaled down in linear light
+//! when it has more pixels than its session draws (`max_render_pixels`). Where the device is a GPU of its own, a decode
 //! thread does this and hands the pixels to the render thread through a rendezvous channel, so
 //! it decodes frame n+1 while the render thread uploads, renders and reads back frame n, and is
 //! never more than that one frame ahead. On a CPU adapter the device's work takes the same cores,
@@ -24,7 +26,7 @@ use axum::body::Bytes;
 use crate::clock::Clock;
 use crate::config::DecodeAhead;
 
-use mrdome_protocol::{ErrorCode, PixelFormat};
+use mrdome_protocol::{CameraFrameHeader, ErrorCode, PixelFormat};
 use tokio::sync::mpsc::error::TrySendError;
 
 use crate::frame_slot::{
@@ -38,6 +40,7 @@ use crate::store::Show;
 use crate::world::{World, WorldId, Worlds};
 use mrdome_model::codec::JpegCodec;
 use mrdome_model::color_transfer::smoothing::{FrameTime, Smoothing};
+use mrdome_model::resample::{Downscaler, scaled_pose};
 use mrdome_model::scene::Scene;
 use mrdome_model::sh::ShCoefficients;
 use mrdome_model::sh::live::{EnvironmentFeed, LiveLight};
@@ -249,6 +252,7 @@ impl RenderService {
                 };
                 let (spare_tx, spare_rx) = std_mpsc::channel();
                 let decoder = DecodeLoop::new(Arc::clone(&served.clock), spare_rx);
+                let charged = Arc::clone(&render_queue);
                 let feed = match Feed::new(ahead, decoder, render_queue) {
                     Ok(feed) => feed,
                     Err(err) => {
@@ -258,7 +262,7 @@ impl RenderService {
                 };
                 served.health.use_device(gpu.loss_handle());
                 if ready_tx.send(Ok(summary)).is_ok() {
-                    RenderLoop::new(gpu, built, served).run(feed, &spare_tx);
+                    RenderLoop::new(gpu, built, served, charged).run(feed, &spare_tx);
                 }
             })?;
         let summary = ready_rx
@@ -345,10 +349,13 @@ enum Staged {
 /// How many decoded buffers a user keeps for reuse: one being decoded into, one being uploaded.
 const SPARE_BUFFERS: usize = 2;
 
-/// What the decode thread keeps per user: the decoder and buffers to decode into.
+/// What the decode thread keeps per user: the decoder, buffers to decode into, and for frames
+/// drawn smaller than they came, the scaler and the full-size decode it reads.
 struct UserDecoder {
-    jpeg: JpegCodec,
+    jpeg: Option<JpegCodec>,
     spare: Vec<Vec<u8>>,
+    downscaler: Option<Box<Downscaler>>,
+    full: Vec<u8>,
 }
 
 /// The decode thread: takes each user's latest frame in order of arrival, decodes it, and waits
@@ -421,6 +428,54 @@ impl DecodeLoop {
         })
     }
 
+    /// Decodes `frame`'s pixels into `pixels` at the size it is drawn at: a JPEG decoded, and
+    /// a frame drawn smaller than it came scaled down in linear light.
+    fn decode_into(
+        decoder: &mut UserDecoder,
+        frame: &PendingFrame,
+        pixels: &mut Vec<u8>,
+    ) -> Result<(), (ErrorCode, String)> {
+        let header = &frame.header;
+        let size = (header.width, header.height);
+        let scaled = frame.render_size != size;
+        let source: &[u8] = match header.format {
+            PixelFormat::Rgba8 => &frame.payload,
+            PixelFormat::Jpeg => {
+                let jpeg = match &mut decoder.jpeg {
+                    Some(jpeg) => jpeg,
+                    None => {
+                        let codec = JpegCodec::new().map_err(|err| {
+                            (ErrorCode::Internal, format!("codec unavailable: {err}"))
+                        })?;
+                        decoder.jpeg.insert(codec)
+                    }
+                };
+                let into = if scaled {
+                    &mut decoder.full
+                } else {
+                    &mut *pixels
+                };
+                jpeg.decode_rgba(&frame.payload, size.0, size.1, into)
+                    .map_err(|err| (ErrorCode::UndecodableImage, err.to_string()))?;
+                if !scaled {
+                    return Ok(());
+                }
+                &decoder.full
+            }
+        };
+        decoder
+            .downscaler
+            .get_or_insert_with(Box::default)
+            .downscale(source, size, frame.render_size, pixels)
+            .map_err(|err| {
+                tracing::error!(cause = %err, "cannot scale a camera frame down");
+                (
+                    ErrorCode::Internal,
+                    "the server failed to scale this frame down".to_owned(),
+                )
+            })
+    }
+
     /// Decodes `frame`, or says why it cannot be (the error's code and message for the user).
     fn decode(
         &mut self,
@@ -435,35 +490,31 @@ impl DecodeLoop {
             }
         }
         let started = self.clock.now();
-        let camera = match frame.header.format {
-            PixelFormat::Rgba8 => Camera::Raw(frame.payload.clone()),
-            PixelFormat::Jpeg => {
-                let decoder = match self.users.entry(user.id) {
-                    std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
-                    std::collections::hash_map::Entry::Vacant(e) => match JpegCodec::new() {
-                        Ok(jpeg) => e.insert(UserDecoder {
-                            jpeg,
-                            spare: Vec::new(),
-                        }),
-                        Err(err) => {
-                            return Err((ErrorCode::Internal, format!("codec unavailable: {err}")));
-                        }
-                    },
-                };
-                let mut pixels = decoder.spare.pop().unwrap_or_default();
-                let header = &frame.header;
-                if let Err(err) = decoder.jpeg.decode_rgba(
-                    &frame.payload,
-                    header.width,
-                    header.height,
-                    &mut pixels,
-                ) {
-                    decoder.spare.push(pixels);
-                    return Err((ErrorCode::UndecodableImage, err.to_string()));
-                }
-                Camera::Decoded(pixels)
-            }
-        };
+        let header = &frame.header;
+        let size = (header.width, header.height);
+        let scaled = frame.render_size != size;
+        if header.format == PixelFormat::Rgba8 && !scaled {
+            return Ok(DecodedFrame {
+                camera: Camera::Raw(frame.payload.clone()),
+                user: Arc::clone(user),
+                frame,
+                decode: self.clock.since(started),
+                taken_at: started,
+            });
+        }
+        let decoder = self.users.entry(user.id).or_insert_with(|| UserDecoder {
+            jpeg: None,
+            spare: Vec::new(),
+            downscaler: None,
+            full: Vec::new(),
+        });
+        let mut pixels = decoder.spare.pop().unwrap_or_default();
+        let decoded = Self::decode_into(decoder, &frame, &mut pixels);
+        if let Err(failed) = decoded {
+            decoder.spare.push(pixels);
+            return Err(failed);
+        }
+        let camera = Camera::Decoded(pixels);
         Ok(DecodedFrame {
             user: Arc::clone(user),
             frame,
@@ -616,6 +667,64 @@ struct RenderLoop {
     heartbeat: Heartbeat,
     /// Where a loss of the device and its recovery are told.
     health: DeviceHealth,
+    /// Where each frame's cost is charged to its user, for their share of this thread.
+    queue: Arc<FrameQueue>,
+    /// The GPU memory users' frame targets may take.
+    budget: TargetBudget,
+}
+
+/// The GPU memory users' frame targets may take (`[render]`): each user's, and everyone's.
+#[derive(Debug, Clone, Copy)]
+pub struct TargetBudget {
+    pub user_bytes: u64,
+    pub total_bytes: u64,
+}
+
+impl TargetBudget {
+    /// Why targets of `need` bytes for a `size` frame may not be made while other users hold
+    /// `others` bytes, if they may not.
+    fn refusal(&self, size: (u32, u32), need: u64, others: u64) -> Option<String> {
+        let mib = |bytes: u64| bytes as f64 / f64::from(1 << 20);
+        let pixels = u64::from(size.0) * u64::from(size.1);
+        if need > self.user_bytes {
+            // Targets grow with pixels: the largest frame that fits, near enough.
+            let fits = (self.user_bytes as f64 / need as f64 * pixels as f64) as u64;
+            return Some(format!(
+                "a {}x{} frame needs {:.0} MiB of GPU memory, and a user may have {:.0} MiB: \
+                 send frames of at most about {fits} pixels",
+                size.0,
+                size.1,
+                mib(need),
+                mib(self.user_bytes)
+            ));
+        }
+        (others + need > self.total_bytes).then(|| {
+            format!(
+                "the server's GPU memory for frames is taken: a {}x{} frame needs {:.0} MiB, \
+                 and {:.0} of {:.0} MiB are in use; send smaller frames, or try again later",
+                size.0,
+                size.1,
+                mib(need),
+                mib(others),
+                mib(self.total_bytes)
+            )
+        })
+    }
+}
+
+/// The GPU memory every user's frame targets hold but `except`'s.
+fn held_bytes(users: &HashMap<UserId, UserGpu>, except: Option<UserId>) -> u64 {
+    users
+        .iter()
+        .filter(|(id, _)| Some(**id) != except)
+        .filter_map(|(_, user)| user.targets.as_ref())
+        .map(FrameTargets::gpu_bytes)
+        .sum()
+}
+
+/// Bytes as a gauge's value, saturating.
+fn gauge(bytes: u64) -> i64 {
+    i64::try_from(bytes).unwrap_or(i64::MAX)
 }
 
 /// What the render thread serves, and with what: the server state's parts it reads
@@ -630,11 +739,19 @@ pub struct Served {
     pub lifecycle: Arc<dyn Lifecycle>,
     pub health: DeviceHealth,
     pub decode_ahead: DecodeAhead,
+    pub budget: TargetBudget,
 }
 
 impl RenderLoop {
-    fn new(gpu: Gpu, worlds: HashMap<WorldId, WorldGpu>, served: Served) -> Self {
+    fn new(
+        gpu: Gpu,
+        worlds: HashMap<WorldId, WorldGpu>,
+        served: Served,
+        queue: Arc<FrameQueue>,
+    ) -> Self {
         Self {
+            queue,
+            budget: served.budget,
             heartbeat: Heartbeat::new(served.lifecycle),
             health: served.health,
             worlds: WorldsGpu {
@@ -667,6 +784,9 @@ impl RenderLoop {
             match next {
                 Staged::Leave(id) => {
                     self.users.remove(&id);
+                    self.metrics
+                        .gpu_target_bytes
+                        .set(gauge(held_bytes(&self.users, None)));
                     // The users of a retired world leave last: its GPU state goes with them.
                     self.worlds.free_retired();
                     for world in self.worlds.made.values_mut() {
@@ -683,6 +803,7 @@ impl RenderLoop {
                         taken_at,
                     } = decoded;
                     let sequence = frame.header.sequence;
+                    let started = self.clock.now();
                     // A bug in one frame's path must not take the device away from every user:
                     // catch it, report it to that user, and forget their GPU state.
                     let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
@@ -698,6 +819,9 @@ impl RenderLoop {
                         }
                     });
                     self.heartbeat.rendered();
+                    // The user's share: what their frame took of the decode and this thread.
+                    self.queue
+                        .charge(user.id, decode + self.clock.since(started));
                     if let Camera::Decoded(buffer) = camera {
                         // The decode thread outlives this loop; if it has gone, so has the buffer.
                         drop(spare.send((user.id, buffer)));
@@ -732,6 +856,7 @@ impl RenderLoop {
         self.worlds.made.clear();
         self.worlds.failed.clear();
         self.users.clear();
+        self.metrics.gpu_target_bytes.set(0);
         tracing::info!(took = ?self.clock.since(started), "a new render device is up");
         self.health.restore();
     }
@@ -759,7 +884,20 @@ impl RenderLoop {
             received_at,
             color_transfer,
             keyer,
+            render_size,
         } = frame;
+        // Drawn at its render size: the camera's pixels were scaled to it, and its pose's
+        // intrinsics scale with them. The rendered frame says that size.
+        let header = if render_size == (header.width, header.height) {
+            header
+        } else {
+            CameraFrameHeader {
+                width: render_size.0,
+                height: render_size.1,
+                pose: scaled_pose(&header.pose, (header.width, header.height), render_size),
+                ..header
+            }
+        };
         let sequence = header.sequence;
         let failed = |code, message: String| RenderOutcome::Failed {
             sequence,
@@ -803,13 +941,32 @@ impl RenderLoop {
             });
         }
         let made_by = (world.world.id, world.stage);
+        let size = (header.width, header.height);
+        let fresh = self.users.get(&user).is_none_or(|state| {
+            state.made_by != made_by || state.targets.as_ref().is_none_or(|t| t.size() != size)
+        });
+        if fresh {
+            // Checked before anything is allocated: the user's targets now (freed for these)
+            // do not count, everyone else's do.
+            let need = world.renderer.target_bytes(size.0, size.1);
+            let others = held_bytes(&self.users, Some(user));
+            if let Some(message) = self.budget.refusal(size, need, others) {
+                tracing::warn!(
+                    user,
+                    width = size.0,
+                    height = size.1,
+                    need,
+                    others,
+                    "frame size over the GPU memory budget"
+                );
+                return failed(ErrorCode::FrameTooLarge, message);
+            }
+        }
         let state = self.users.entry(user).or_insert_with(|| UserGpu {
             targets: None,
             made_by,
             color: Smoothing::default(),
         });
-
-        let size = (header.width, header.height);
         if state.made_by != made_by {
             // Another stage may take its reference from other phantoms: start afresh.
             state.color = Smoothing::default();
@@ -818,7 +975,12 @@ impl RenderLoop {
             state.targets = None;
             state.made_by = made_by;
             match world.renderer.targets(header.width, header.height) {
-                Ok(t) => state.targets = Some(t),
+                Ok(t) => {
+                    state.targets = Some(t);
+                    self.metrics
+                        .gpu_target_bytes
+                        .set(gauge(held_bytes(&self.users, None)));
+                }
                 Err(err) => {
                     tracing::error!(user, cause = %err, "cannot allocate frame targets");
                     return failed(
@@ -828,6 +990,9 @@ impl RenderLoop {
                 }
             }
         }
+        let Some(state) = self.users.get_mut(&user) else {
+            return failed(ErrorCode::Internal, "no frame targets".into());
+        };
         let Some(targets) = state.targets.as_mut() else {
             return failed(ErrorCode::Internal, "no frame targets".into());
         };
@@ -945,6 +1110,7 @@ mod tests {
             received_at: clock.now(),
             color_transfer: ColorTransferSettings::default(),
             keyer: Keyer::new(KeyColor::new(0, 255, 0), KeyParams::default()).expect("keys"),
+            render_size: (SIZE, SIZE),
         }
     }
 
@@ -971,16 +1137,37 @@ mod tests {
     }
 
     #[test]
-    fn decode_thread_stages_frames_failures_and_leaves_in_queue_order() {
+    fn the_target_budget_refuses_a_user_over_theirs_and_a_frame_over_everyones() {
+        let budget = TargetBudget {
+            user_bytes: 256 << 20,
+            total_bytes: 1024 << 20,
+        };
+        let mib = |m: u64| m << 20;
+        assert_eq!(budget.refusal((1920, 1080), mib(75), mib(900)), None);
+        let user = budget
+            .refusal((3840, 2160), mib(297), 0)
+            .expect("over a user's budget");
+        // The largest frame that fits, near enough: 256/297 of 3840x2160.
+        assert!(user.contains("297 MiB") && user.contains("7149"), "{user}");
+        let everyone = budget
+            .refusal((1920, 1080), mib(75), mib(960))
+            .expect("over everyone's budget");
+        assert!(everyone.contains("960 of 1024 MiB"), "{everyone}");
+    }
+
+    #[test]
+    fn decode_thread_stages_leaves_first_then_frames_and_failures_in_queue_order() {
         let clock = Arc::new(ManualClock::new());
         let queue = FrameQueue::new();
         let (a, b) = (user(1), user(2));
         queue.submit(&a, frame(1, jpeg(200), &clock));
         queue.submit(&b, frame(1, Bytes::from_static(b"not a jpeg"), &clock));
-        queue.leave(1);
+        queue.leave(3);
         queue.close();
         let (thread, staged, _spare) = decode_thread(&queue, Arc::clone(&clock));
 
+        // A leave goes before any frame.
+        assert!(matches!(staged.recv(), Ok(Staged::Leave(3))));
         let Ok(Staged::Frame(first)) = staged.recv() else {
             panic!("user 1's frame comes first, decoded")
         };
@@ -1006,7 +1193,6 @@ mod tests {
                 ..
             }
         ));
-        assert!(matches!(staged.recv(), Ok(Staged::Leave(1))));
         // The queue closed and drained: the thread ends and the channel with it.
         assert!(staged.recv().is_err());
         thread.join().expect("the decode thread ends cleanly");

@@ -38,6 +38,7 @@ use crate::world::{
 use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::lights::SceneLights;
+use mrdome_model::resample::render_size;
 use mrdome_model::sh::live::Projected;
 use mrdome_model::sh::{EnvironmentMap, ShError};
 
@@ -214,6 +215,8 @@ where
         limits: WelcomeLimits {
             frames: state.config.limits,
             max_users: u32::try_from(state.config.max_users).ok(),
+            // Since protocol version 2: a version-1 welcome stays as it was.
+            max_render_pixels: (version >= 2).then(|| world.render_pixels()),
         },
         output: hello.output,
         role: (version >= 2).then_some(role),
@@ -702,6 +705,7 @@ where
             self.calibrate(&header, payload.clone()).await?;
         }
         let frame = PendingFrame {
+            render_size: render_size(header.width, header.height, self.world.render_pixels()),
             header,
             payload,
             received_at,

@@ -281,6 +281,14 @@ impl World {
             .clone()
     }
 
+    /// The most pixels the session's frames are drawn at (its `max_render_pixels`).
+    pub fn render_pixels(&self) -> u32 {
+        self.config
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
+            .render_pixels()
+    }
+
     /// Takes a reloaded configuration of the session whose scenes are as they were: its
     /// tokens, for the hellos to come.
     pub fn reconfigure(&self, config: SessionConfig) {

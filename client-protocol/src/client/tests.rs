@@ -76,6 +76,7 @@ fn welcome_for(hello: &Hello, protocol_version: u16) -> ServerMessage {
         limits: WelcomeLimits {
             frames: Limits::default(),
             max_users: Some(16),
+            max_render_pixels: None,
         },
         output: hello.output,
         role: (protocol_version >= 2).then_some(Role::Visitor),

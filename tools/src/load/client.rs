@@ -7,6 +7,7 @@ use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
+use mrdome_model::resample::render_size;
 use mrdome_protocol::client::{Client, ClientError, ClientSender, ServerEvent};
 use mrdome_protocol::synthetic::{SyntheticCamera, SyntheticPath};
 use mrdome_protocol::{
@@ -47,6 +48,8 @@ pub(super) async fn run_client(
         }
     };
     report.user_id = Some(welcome.user_id);
+    // A frame with more pixels than the session draws comes back at its drawn size.
+    let max_render_pixels = welcome.limits.max_render_pixels.unwrap_or(u32::MAX);
     let (sender, mut receiver) = client.split();
     let in_flight: InFlight = Arc::new(Mutex::new(HashMap::new()));
     let joined = Instant::now();
@@ -77,14 +80,16 @@ pub(super) async fn run_client(
                     .unwrap_or_else(PoisonError::into_inner)
                     .remove(&h.sequence);
                 match sent {
-                    Some((at, w, hgt)) if (w, hgt) == (h.width, h.height) => {
+                    Some((at, w, hgt))
+                        if render_size(w, hgt, max_render_pixels) == (h.width, h.height) =>
+                    {
                         latencies.push(at.elapsed().as_secs_f64() * 1e3);
                         report.received += 1;
                         progress.received.fetch_add(1, Ordering::Relaxed);
                     }
                     Some((_, w, hgt)) => report.errors.push(format!(
-                        "frame {} came back {}x{}, sent {w}x{hgt}",
-                        h.sequence, h.width, h.height
+                        "frame {} came back {}x{}, sent {w}x{hgt} (drawn at most {} pixels)",
+                        h.sequence, h.width, h.height, max_render_pixels
                     )),
                     None => report.errors.push(format!(
                         "frame {} answers nothing this client sent",
