@@ -699,3 +699,111 @@ async fn a_full_server_refuses_the_next_user() {
     third.close().await.expect("close");
     server.stop().await.expect("clean stop");
 }
+
+/// Frame `sequence` of `size`, RGBA8, filmed from the test's pose scaled to that size.
+fn sized_frame(sequence: u64, (width, height): (u32, u32)) -> (CameraFrameHeader, Vec<u8>) {
+    let header = CameraFrameHeader {
+        width,
+        height,
+        payload_len: width * height * 4,
+        pose: Pose {
+            intrinsics: Intrinsics::from_vertical_fov(width, height, 60.0),
+            ..pose()
+        },
+        ..header(sequence)
+    };
+    (header, vec![40u8; (width * height * 4) as usize])
+}
+
+/// Sends frame `sequence` of `size` and waits for its answer: the rendered frame's size, or
+/// the error.
+async fn answer(
+    client: &mut Client,
+    sequence: u64,
+    size: (u32, u32),
+) -> Result<(u32, u32), mrdome_protocol::ErrorMessage> {
+    let (header, video) = sized_frame(sequence, size);
+    client.send_frame(&header, &video).await.expect("sends");
+    loop {
+        let event = tokio::time::timeout(Duration::from_secs(20), client.next_event())
+            .await
+            .expect("an answer within 20 s")
+            .expect("event");
+        match event {
+            ServerEvent::Frame(f) if f.header.sequence == sequence => {
+                return Ok((f.header.width, f.header.height));
+            }
+            ServerEvent::Message(ServerMessage::Error(e)) if e.sequence == Some(sequence) => {
+                return Err(e);
+            }
+            ServerEvent::Closed { code, reason } => panic!("closed {code:?} {reason}"),
+            _ => {}
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frame_targets_over_the_gpu_budget_are_refused_before_they_are_made() {
+    mrdome_tests::skip_without_gpu!();
+    let mut config = config();
+    // 640x480 targets of the demo scene take 11.6 MiB, 320x240 about 2.9 MiB.
+    config.render.user_target_bytes = 4 << 20;
+    config.render.target_bytes = 5 << 20;
+    let server = start_server(config).await;
+    let gauge = || server.state.metrics.gpu_target_bytes.get();
+    let (mut a, _) = Client::connect(&server.ws_url(), hello("a"))
+        .await
+        .expect("joins");
+
+    // Over a user's budget: refused, says how much and what would fit, and nothing is held.
+    let refused = answer(&mut a, 1, (640, 480))
+        .await
+        .expect_err("over the user's budget");
+    assert_eq!(refused.code, ErrorCode::FrameTooLarge);
+    assert!(!refused.fatal);
+    assert!(
+        refused.message.contains("a user may have 4 MiB") && refused.message.contains("pixels"),
+        "{}",
+        refused.message
+    );
+    assert_eq!(gauge(), 0);
+    // A size within it is drawn, and counted.
+    assert_eq!(
+        answer(&mut a, 2, (320, 240)).await.expect("drawn"),
+        (320, 240)
+    );
+    let held = gauge();
+    assert!((2 << 20..4 << 20).contains(&held), "{held} bytes held");
+
+    // A second user's would take everyone's over 5 MiB: refused while the first holds theirs.
+    let other = Hello {
+        key_color: KeyColor::new(210, 0, 190),
+        ..hello("b")
+    };
+    let (mut b, _) = Client::connect(&server.ws_url(), other)
+        .await
+        .expect("joins");
+    let refused = answer(&mut b, 1, (320, 240))
+        .await
+        .expect_err("over everyone's budget");
+    assert_eq!(refused.code, ErrorCode::FrameTooLarge);
+    assert!(refused.message.contains("in use"), "{}", refused.message);
+    assert_eq!(gauge(), held);
+
+    // The first user leaves: their targets are freed, and the second's frame is drawn.
+    a.send(&ClientMessage::Bye {}).await.expect("bye");
+    drop(a);
+    let deadline = SystemClock.now() + Duration::from_secs(10);
+    while gauge() != 0 {
+        assert!(
+            SystemClock.now() < deadline,
+            "the first user's targets were not freed"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(
+        answer(&mut b, 2, (320, 240)).await.expect("drawn"),
+        (320, 240)
+    );
+    assert_eq!(gauge(), held);
+}
