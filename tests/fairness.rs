@@ -1,11 +1,13 @@
 //! One user's 3840x2160 frame beside three users streaming 640x480 at 10 fps: it is drawn at
-//! the session's limit, no other user's frame waits more than 600 ms behind it, and the
-//! others' 99th-percentile latency with it stays within 2.5 times theirs without it.
+//! the session's limit, no other user's frame waits more than 600 ms behind it nor goes 650 ms
+//! without an answer (a frame that waits is replaced by the next, so a stall shows as a gap),
+//! and the others' 99th-percentile latency with it stays within 2.5 times theirs without it.
 //!
 //! The aim is within 20 %. On lavapipe the big frame's first draw at 1920x1080 still holds the
 //! render thread for about 350 ms (its decode and scaling, and the first use of its new
 //! targets), so the few frames that wait behind it can reach the percentile; measured ratios
-//! run from 1.07 to 1.6 on a 2-core machine (`BENCHMARKS.md`).
+//! run from 0.7 to 1.6 on a 2-core machine, and the others' longest gap about 320 ms, against
+//! 790 ms with the frame drawn at full size (`BENCHMARKS.md`).
 //!
 //! The render thread draws one frame at a time, so what one frame can cost is what bounds the
 //! others' wait: the session draws at most `max_render_pixels` (1920x1080 by default), the
@@ -152,12 +154,23 @@ async fn one_users_4k_frame_is_drawn_at_the_limit_and_bounds_the_others_wait() {
     }
     let (mut baseline, mut with_big) = (Vec::new(), Vec::new());
     let big_part = start + PART..start + PART + WITH_BIG;
+    // The longest any other user went without an answer while the big frame was in the
+    // server: a frame that waits is replaced by the next, so a stall shows as a gap.
+    let mut gap = Duration::ZERO;
     for log in &logs {
-        for &(at, took) in log.lock().unwrap_or_else(PoisonError::into_inner).iter() {
+        let log = log.lock().unwrap_or_else(PoisonError::into_inner);
+        for &(at, took) in log.iter() {
             if big_part.contains(&at) {
                 with_big.push(took);
             } else {
                 baseline.push(took);
+            }
+        }
+        let mut answered: Vec<Instant> = log.iter().map(|&(at, took)| at + took).collect();
+        answered.sort_unstable();
+        for pair in answered.windows(2) {
+            if (big_at..big_at + big_took + Duration::from_secs(1)).contains(&pair[1]) {
+                gap = gap.max(pair[1] - pair[0]);
             }
         }
     }
@@ -178,11 +191,16 @@ async fn one_users_4k_frame_is_drawn_at_the_limit_and_bounds_the_others_wait() {
     let (before, during) = (p99(baseline), p99(with_big));
     eprintln!(
         "others' p99: {:.1} ms without the big frame, {:.1} ms with it ({:.3}x); the big \
-         frame took {:.0} ms",
+         frame took {:.0} ms; the others' longest gap beside it {:.0} ms",
         before.as_secs_f64() * 1e3,
         during.as_secs_f64() * 1e3,
         during.as_secs_f64() / before.as_secs_f64(),
-        big_took.as_secs_f64() * 1e3
+        big_took.as_secs_f64() * 1e3,
+        gap.as_secs_f64() * 1e3
+    );
+    assert!(
+        gap < Duration::from_millis(650),
+        "another user went {gap:?} without a frame beside one user's 4K frame"
     );
     assert!(
         longest < Duration::from_millis(600),
