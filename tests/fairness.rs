@@ -6,7 +6,7 @@
 //! The aim is within 20 %. On lavapipe the big frame's first draw at 1920x1080 still holds the
 //! render thread for about 350 ms (its decode and scaling, and the first use of its new
 //! targets), so the few frames that wait behind it can reach the percentile; measured ratios
-//! run from 0.7 to 1.6 on a 2-core machine, and the others' longest gap about 320 ms, against
+//! run from 0.7 to 1.3 on a 2-core machine, and now and then over 1.2, and the others' longest gap about 320 ms, against
 //! 790 ms with the frame drawn at full size (`BENCHMARKS.md`).
 //!
 //! The render thread draws one frame at a time, so what one frame can cost is what bounds the
