@@ -398,6 +398,35 @@ mod tests {
     }
 
     #[test]
+    fn fast_path_matches_the_f64_area_average_on_a_real_camera_frame() {
+        // Held out from the generated frames above: the shared green-screen photograph.
+        let dir = crate::chroma_key::data::shared_data_for_tests();
+        let real = crate::chroma_key::data::greenscreen(&dir).expect("the shared frame");
+        let frame = &real.frame;
+        let from = (frame.width, frame.height);
+        for to in [
+            (from.0 / 2, from.1 / 2),
+            render_size(from.0, from.1, from.0 * from.1 / 5),
+        ] {
+            let reference =
+                encode_reference(&reference_downscale(&frame.rgba, from, to).expect("valid"));
+            let mut fast = Vec::new();
+            Downscaler::new()
+                .downscale(&frame.rgba, from, to, &mut fast)
+                .expect("valid");
+            let worst = fast
+                .iter()
+                .zip(&reference)
+                .map(|(a, b)| a.abs_diff(*b))
+                .max();
+            assert!(
+                worst <= Some(1),
+                "{from:?} -> {to:?}: off by {worst:?} codes"
+            );
+        }
+    }
+
+    #[test]
     fn averaging_is_in_linear_light() {
         // Black and white columns, halved: linear light's mean (code 188), not the codes' (128).
         let src: Vec<u8> = (0..4 * 2)

@@ -322,14 +322,19 @@ pub struct RenderLimits {
     pub target_bytes: u64,
 }
 
-impl Default for RenderLimits {
-    fn default() -> Self {
-        let file = RenderFile::default();
+impl From<RenderFile> for RenderLimits {
+    fn from(file: RenderFile) -> Self {
         Self {
             max_pixels: file.max_pixels,
             user_target_bytes: file.user_target_mib << 20,
             target_bytes: file.target_mib << 20,
         }
+    }
+}
+
+impl Default for RenderLimits {
+    fn default() -> Self {
+        RenderFile::default().into()
     }
 }
 
@@ -529,11 +534,7 @@ impl FileConfig {
             decode_ahead: self.decode_ahead,
             data: self.data,
             connections: self.connections.validate()?,
-            render: RenderLimits {
-                max_pixels: render.max_pixels,
-                user_target_bytes: render.user_target_mib << 20,
-                target_bytes: render.target_mib << 20,
-            },
+            render: render.into(),
             sessions: self.sessions,
         })
     }

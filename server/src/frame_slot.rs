@@ -201,18 +201,20 @@ impl QueueState {
         if let Some(id) = self.leaves.pop_front() {
             return Some(Job::Leave(id));
         }
-        let used = &self.used;
         let next = self
             .waiting
             .iter()
             .enumerate()
-            .min_by_key(|(_, w)| (used.get(&w.user.id).copied().unwrap_or_default(), w.order))
+            .min_by_key(|(_, w)| (self.used_by(w.user.id), w.order))
             .map(|(i, _)| i)?;
         let taken = self.waiting.swap_remove(next);
-        self.clock = self
-            .clock
-            .max(self.used.get(&taken.user.id).copied().unwrap_or_default());
+        self.clock = self.clock.max(self.used_by(taken.user.id));
         Some(Job::Frame(taken.user))
+    }
+
+    /// The render thread's time `id` has had, on the queue's clock.
+    fn used_by(&self, id: UserId) -> Duration {
+        self.used.get(&id).copied().unwrap_or_default()
     }
 
     fn is_empty(&self) -> bool {
@@ -406,16 +408,21 @@ mod tests {
     }
 
     /// The user of the next job, which must be a frame; its slot is emptied as the render
-    /// thread would, and it is charged `cost`.
-    fn serve(q: &FrameQueue, cost: Duration) -> UserId {
+    /// thread would, and it is charged `cost` of them.
+    fn serve_at(q: &FrameQueue, cost: impl Fn(UserId) -> Duration) -> UserId {
         match q.next_within(Duration::ZERO) {
             Waited::Job(Job::Frame(u)) => {
                 u.take();
-                q.charge(u.id, cost);
+                q.charge(u.id, cost(u.id));
                 u.id
             }
             other => panic!("expected a frame job, got {other:?}"),
         }
+    }
+
+    /// [`serve_at`] with every user's frames costing `cost`.
+    fn serve(q: &FrameQueue, cost: Duration) -> UserId {
+        serve_at(q, |_| cost)
     }
 
     #[test]
@@ -433,26 +440,15 @@ mod tests {
                     q.submit(u, frame(sequence));
                 }
             }
-            let id = serve(&q, cost(id_of_next(&q)));
+            let id = serve_at(&q, cost);
             served[id as usize] += 1;
         }
         // Equal time: the 60 ms user gets a sixth of the frames of each 10 ms user.
         for light in 1..=3 {
             assert!(served[light].abs_diff(6 * served[4]) <= 6, "{served:?}");
         }
-        // Between two of the heavy user's frames, every light user is served.
+        // The heavy user is served too, not starved.
         assert!(served[4] >= 6, "{served:?}");
-    }
-
-    /// The id of the user whose frame `q` serves next, without taking it.
-    fn id_of_next(q: &FrameQueue) -> UserId {
-        let state = lock(&q.state);
-        let used = &state.used;
-        state
-            .waiting
-            .iter()
-            .min_by_key(|w| (used.get(&w.user.id).copied().unwrap_or_default(), w.order))
-            .map_or(0, |w| w.user.id)
     }
 
     #[test]

@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 use axum::body::Bytes;
 
 use crate::clock::Clock;
-use crate::config::DecodeAhead;
+use crate::config::{DecodeAhead, RenderLimits};
 
 use mrdome_protocol::{CameraFrameHeader, ErrorCode, PixelFormat};
 use tokio::sync::mpsc::error::TrySendError;
@@ -669,47 +669,43 @@ struct RenderLoop {
     health: DeviceHealth,
     /// Where each frame's cost is charged to its user, for their share of this thread.
     queue: Arc<FrameQueue>,
-    /// The GPU memory users' frame targets may take.
-    budget: TargetBudget,
+    /// The GPU memory users' frame targets may take (`user_target_bytes`, `target_bytes`).
+    budget: RenderLimits,
 }
 
-/// The GPU memory users' frame targets may take (`[render]`): each user's, and everyone's.
-#[derive(Debug, Clone, Copy)]
-pub struct TargetBudget {
-    pub user_bytes: u64,
-    pub total_bytes: u64,
-}
-
-impl TargetBudget {
-    /// Why targets of `need` bytes for a `size` frame may not be made while other users hold
-    /// `others` bytes, if they may not.
-    fn refusal(&self, size: (u32, u32), need: u64, others: u64) -> Option<String> {
-        let mib = |bytes: u64| bytes as f64 / f64::from(1 << 20);
-        let pixels = u64::from(size.0) * u64::from(size.1);
-        if need > self.user_bytes {
-            // Targets grow with pixels: the largest frame that fits, near enough.
-            let fits = (self.user_bytes as f64 / need as f64 * pixels as f64) as u64;
-            return Some(format!(
-                "a {}x{} frame needs {:.0} MiB of GPU memory, and a user may have {:.0} MiB: \
+/// Why targets of `need` bytes for a `size` frame may not be made while other users hold
+/// `others` bytes, if the budget (each user's, and everyone's) says they may not.
+fn budget_refusal(
+    budget: &RenderLimits,
+    size: (u32, u32),
+    need: u64,
+    others: u64,
+) -> Option<String> {
+    let mib = |bytes: u64| bytes as f64 / f64::from(1 << 20);
+    let pixels = u64::from(size.0) * u64::from(size.1);
+    if need > budget.user_target_bytes {
+        // Targets grow with pixels: the largest frame that fits, near enough.
+        let fits = (budget.user_target_bytes as f64 / need as f64 * pixels as f64) as u64;
+        return Some(format!(
+            "a {}x{} frame needs {:.0} MiB of GPU memory, and a user may have {:.0} MiB: \
                  send frames of at most about {fits} pixels",
-                size.0,
-                size.1,
-                mib(need),
-                mib(self.user_bytes)
-            ));
-        }
-        (others + need > self.total_bytes).then(|| {
-            format!(
-                "the server's GPU memory for frames is taken: a {}x{} frame needs {:.0} MiB, \
-                 and {:.0} of {:.0} MiB are in use; send smaller frames, or try again later",
-                size.0,
-                size.1,
-                mib(need),
-                mib(others),
-                mib(self.total_bytes)
-            )
-        })
+            size.0,
+            size.1,
+            mib(need),
+            mib(budget.user_target_bytes)
+        ));
     }
+    (others + need > budget.target_bytes).then(|| {
+        format!(
+            "the server's GPU memory for frames is taken: a {}x{} frame needs {:.0} MiB, \
+                 and {:.0} of {:.0} MiB are in use; send smaller frames, or try again later",
+            size.0,
+            size.1,
+            mib(need),
+            mib(others),
+            mib(budget.target_bytes)
+        )
+    })
 }
 
 /// The GPU memory every user's frame targets hold but `except`'s.
@@ -739,7 +735,8 @@ pub struct Served {
     pub lifecycle: Arc<dyn Lifecycle>,
     pub health: DeviceHealth,
     pub decode_ahead: DecodeAhead,
-    pub budget: TargetBudget,
+    /// The GPU memory budget of users' frame targets.
+    pub budget: RenderLimits,
 }
 
 impl RenderLoop {
@@ -950,7 +947,7 @@ impl RenderLoop {
             // do not count, everyone else's do.
             let need = world.renderer.target_bytes(size.0, size.1);
             let others = held_bytes(&self.users, Some(user));
-            if let Some(message) = self.budget.refusal(size, need, others) {
+            if let Some(message) = budget_refusal(&self.budget, size, need, others) {
                 tracing::warn!(
                     user,
                     width = size.0,
@@ -1138,19 +1135,21 @@ mod tests {
 
     #[test]
     fn the_target_budget_refuses_a_user_over_theirs_and_a_frame_over_everyones() {
-        let budget = TargetBudget {
-            user_bytes: 256 << 20,
-            total_bytes: 1024 << 20,
+        let budget = RenderLimits {
+            max_pixels: 1920 * 1080,
+            user_target_bytes: 256 << 20,
+            target_bytes: 1024 << 20,
         };
         let mib = |m: u64| m << 20;
-        assert_eq!(budget.refusal((1920, 1080), mib(75), mib(900)), None);
-        let user = budget
-            .refusal((3840, 2160), mib(297), 0)
-            .expect("over a user's budget");
+        assert_eq!(
+            budget_refusal(&budget, (1920, 1080), mib(75), mib(900)),
+            None
+        );
+        let user =
+            budget_refusal(&budget, (3840, 2160), mib(297), 0).expect("over a user's budget");
         // The largest frame that fits, near enough: 256/297 of 3840x2160.
         assert!(user.contains("297 MiB") && user.contains("7149"), "{user}");
-        let everyone = budget
-            .refusal((1920, 1080), mib(75), mib(960))
+        let everyone = budget_refusal(&budget, (1920, 1080), mib(75), mib(960))
             .expect("over everyone's budget");
         assert!(everyone.contains("960 of 1024 MiB"), "{everyone}");
     }

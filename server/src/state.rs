@@ -18,7 +18,7 @@ use crate::frame_slot::{FrameQueue, UserId};
 use crate::lifecycle::{Lifecycle, Unsupervised};
 use crate::metrics::Metrics;
 use crate::recording::Recorder;
-use crate::render_thread::{DeviceHealth, DeviceSummary, Served, TargetBudget};
+use crate::render_thread::{DeviceHealth, DeviceSummary, Served};
 use crate::store::{Store, StoreError};
 use crate::tokens::Tokens;
 use crate::world::{Scenes, UserInfo, World, Worlds};
@@ -193,10 +193,7 @@ impl ServerState {
             lifecycle: Arc::clone(&self.lifecycle),
             health: self.device_health.clone(),
             decode_ahead: self.config.decode_ahead,
-            budget: TargetBudget {
-                user_bytes: self.config.render.user_target_bytes,
-                total_bytes: self.config.render.target_bytes,
-            },
+            budget: self.config.render,
         }
     }
 
