@@ -12,6 +12,7 @@ mod errors;
 mod golden;
 mod layers;
 mod lights;
+mod load;
 mod recovery;
 mod replay;
 mod scenes;

@@ -68,7 +68,7 @@ async fn ws(
             tracker.track_future(crate::session::run(
                 WebSocketTransport(socket),
                 state,
-                move || render.render_queue(),
+                move || render.render_backend(),
             ))
         })
 }

@@ -9,6 +9,7 @@ use std::sync::Arc;
 
 use tokio::net::TcpListener;
 
+use crate::backend::RenderBackend;
 use crate::clock::{Clock, SystemClock};
 use crate::config::Config;
 use crate::lifecycle::{Lifecycle, Unsupervised};
@@ -52,30 +53,7 @@ pub async fn run_with_state(
     scenes: Scenes,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    // The store's reads block: off the async runtime.
-    let serving = Arc::clone(&state);
-    tokio::task::spawn_blocking(move || serving.serve(&scenes))
-        .await
-        .map_err(|join| anyhow::anyhow!("restoring the sessions panicked: {join}"))??;
-    let app = crate::http::app(Arc::clone(&state));
-    let stop = state.stop.clone();
-    // Stop accepting on the caller's shutdown, or when the server stops for its own reasons.
-    let accepting = stop.child_token();
-    let stop_accepting = accepting.clone();
-    tokio::spawn(async move {
-        tokio::select! {
-            () = shutdown => stop_accepting.cancel(),
-            () = stop.cancelled() => {}
-        }
-    });
-    let serve = tokio::spawn(crate::listener::serve(
-        listener,
-        app,
-        state.config.connections.clone(),
-        state.metrics.clone(),
-        accepting,
-    ));
-
+    let serve = listen(listener, &state, scenes, shutdown).await?;
     let served = state.served();
     let started = tokio::task::spawn_blocking(move || RenderService::start(served)).await;
     let service = match started {
@@ -113,6 +91,61 @@ pub async fn run_with_state(
     }
     tracing::info!("server stopped");
     served
+}
+
+/// Restores the sessions and serves `listener` in the background until `shutdown` resolves or
+/// the server stops: what every server does before its render side is up.
+async fn listen(
+    listener: TcpListener,
+    state: &Arc<ServerState>,
+    scenes: Scenes,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<tokio::task::JoinHandle<std::io::Result<()>>> {
+    // The store's reads block: off the async runtime.
+    let serving = Arc::clone(state);
+    tokio::task::spawn_blocking(move || serving.serve(&scenes))
+        .await
+        .map_err(|join| anyhow::anyhow!("restoring the sessions panicked: {join}"))??;
+    let app = crate::http::app(Arc::clone(state));
+    let stop = state.stop.clone();
+    // Stop accepting on the caller's shutdown, or when the server stops for its own reasons.
+    let accepting = stop.child_token();
+    let stop_accepting = accepting.clone();
+    tokio::spawn(async move {
+        tokio::select! {
+            () = shutdown => stop_accepting.cancel(),
+            () = stop.cancelled() => {}
+        }
+    });
+    let serve = tokio::spawn(crate::listener::serve(
+        listener,
+        app,
+        state.config.connections.clone(),
+        state.metrics.clone(),
+        accepting,
+    ));
+
+    Ok(serve)
+}
+
+/// Serves `listener` as [`run_with_state`] does, with camera frames handed to `backend`
+/// instead of a render thread: every part of serving but the GPU, for tests of clients on
+/// machines without one. `/readyz` reports no device.
+pub async fn run_on_backend(
+    listener: TcpListener,
+    state: Arc<ServerState>,
+    scenes: Scenes,
+    backend: Arc<dyn RenderBackend>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        state.backend.set(backend).is_ok(),
+        "the server already has a render backend"
+    );
+    let serve = listen(listener, &state, scenes, shutdown).await?;
+    state.lifecycle.ready();
+    state.ready.send_replace(true);
+    finish(serve, &state).await
 }
 
 /// Serves the configuration `load` reads again (with the scenes it loads), as SIGHUP asks:
@@ -248,6 +281,37 @@ pub async fn start_supervised(
 ) -> anyhow::Result<RunningServer> {
     let state = ServerState::supervised(config, Metrics::new(), clock, None, lifecycle);
     start_state(addr, state, scenes).await
+}
+
+/// [`start`] on `backend` instead of a render thread ([`run_on_backend`]).
+pub async fn start_on_backend(
+    addr: SocketAddr,
+    config: Config,
+    scenes: impl Into<Scenes>,
+    backend: Arc<dyn RenderBackend>,
+) -> anyhow::Result<RunningServer> {
+    let state = ServerState::new(config, Metrics::new());
+    let listener = TcpListener::bind(addr).await?;
+    let addr = listener.local_addr()?;
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(run_on_backend(
+        listener,
+        Arc::clone(&state),
+        scenes.into(),
+        backend,
+        async move {
+            // A dropped sender also means stop.
+            let _stopped = rx.await;
+        },
+    ));
+    let mut server = RunningServer {
+        addr,
+        state,
+        stop: Some(tx),
+        task,
+    };
+    server.ready().await?;
+    Ok(server)
 }
 
 /// [`start`] with state the caller made (and may have given a recorder).

@@ -11,6 +11,7 @@ use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
+use crate::backend::RenderBackend;
 use crate::clock::{Clock, SystemClock, TokenBucket};
 use crate::config::Config;
 use crate::config::SessionConfig;
@@ -67,6 +68,8 @@ pub struct ServerState {
     store: Option<Arc<Store>>,
     /// Set once the render thread is up; `/readyz` and new sessions wait for it.
     pub(crate) render: OnceLock<(Arc<FrameQueue>, DeviceSummary)>,
+    /// Set instead of `render` on a server started without a GPU, on another render backend.
+    pub(crate) backend: OnceLock<Arc<dyn RenderBackend>>,
     /// Every session's world: none until serving starts, then as the configuration (and each
     /// reload of it) has them.
     worlds: Arc<Worlds>,
@@ -128,6 +131,7 @@ impl ServerState {
             device_health: DeviceHealth::default(),
             store,
             render: OnceLock::new(),
+            backend: OnceLock::new(),
             worlds: Arc::default(),
             tokens,
             next_user: AtomicU64::new(1),
@@ -315,6 +319,18 @@ impl ServerState {
 
     pub fn render_queue(&self) -> Option<Arc<FrameQueue>> {
         self.render.get().map(|(q, _)| Arc::clone(q))
+    }
+
+    /// Where sessions hand their frames: the render thread's queue once it is up, or the
+    /// backend a server without a GPU was started on
+    /// ([`start_on_backend`](crate::server::start_on_backend)).
+    pub fn render_backend(&self) -> Option<Arc<dyn RenderBackend>> {
+        match self.backend.get() {
+            Some(backend) => Some(Arc::clone(backend)),
+            None => self
+                .render_queue()
+                .map(|queue| queue as Arc<dyn RenderBackend>),
+        }
     }
 
     /// The world of the session named `name` (`None`: no such session, or not serving yet).

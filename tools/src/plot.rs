@@ -74,16 +74,22 @@ pub struct Panel {
 /// # Errors
 /// [`CodecError::Image`] when the file cannot be written.
 pub fn save(panels: &[Panel], path: &Path) -> Result<(), CodecError> {
+    draw(panels)
+        .save_with_format(path, image::ImageFormat::Png)
+        .map_err(|source| CodecError::Image {
+            path: path.display().to_string(),
+            source,
+        })
+}
+
+/// Draws `panels` side by side.
+pub fn draw(panels: &[Panel]) -> RgbImage {
     let width = PANEL_W * panels.len().max(1) as u32;
     let mut img = RgbImage::from_pixel(width, PANEL_H, Rgb([255, 255, 255]));
     for (i, panel) in panels.iter().enumerate() {
         draw_panel(&mut img, i as i64 * i64::from(PANEL_W), panel);
     }
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|source| CodecError::Image {
-            path: path.display().to_string(),
-            source,
-        })
+    img
 }
 
 /// Axis range with a margin, and "nice" tick positions inside it.

@@ -1,287 +1,450 @@
-//! One synthetic client: joins, streams frames drawn by [`SyntheticCamera`] at its frame rate
-//! from its path, sends its scripted control messages, and checks every rendered frame it gets
-//! back against the frames it sent (sequence and size), timing each round trip.
+//! One synthetic client: joins, sends its prepared frames ([`Cycle`]) from its path as its
+//! [`Behaviour`] says, sends its scripted control messages, and checks every rendered frame it
+//! gets back against the frames it sent (sequence and size). Each answer is timed from its
+//! frame's sending; a frame never answered is counted lost, and in the coordinated-omission
+//! histogram at the time from its sending to the next answer.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
-use std::sync::{Arc, Mutex, PoisonError};
-use std::time::{Duration, Instant};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::time::Duration;
 
 use mrdome_model::resample::render_size;
 use mrdome_protocol::client::{Client, ClientError, ClientSender, ServerEvent};
 use mrdome_protocol::synthetic::{SyntheticCamera, SyntheticPath};
 use mrdome_protocol::{
-    CameraFrameHeader, Hello, Intrinsics, PixelFormat, Pose, ServerMessage, close,
+    CameraFrameHeader, Hello, Intrinsics, PixelFormat, Pose, STAGES, ServerMessage, close,
 };
+use tokio::sync::Notify;
+use tokio::time::Instant;
 
-use super::report::{ClientReport, Percentiles};
-use super::script::{ScriptPath, waypoint_pose};
-use super::{Plan, Progress};
-use mrdome_model::codec::JpegCodec;
+use super::Progress;
+use super::executor::Plan;
+use super::frames::Cycle;
+use super::record::ClientRecord;
+use super::script::{Behaviour, ScriptPath, waypoint_pose};
 
-/// Frames in flight: sequence number to send time and size.
-type InFlight = Arc<Mutex<HashMap<u64, (Instant, u32, u32)>>>;
+/// How long answers to the last frames may take once sending stops.
+const DRAIN: Duration = Duration::from_millis(1500);
+/// How long a one-in-flight client waits for an answer before it counts the frame lost and
+/// sends the next.
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
+/// The stages of the rendered-frame header that are times (the rest describe the reference).
+const TIMED_STAGES: usize = 6;
 
+/// What every client of a run shares.
+#[derive(Debug)]
+pub(super) struct RunContext {
+    pub url: String,
+    pub token: Option<String>,
+    /// The run's start: the origin of every timeline.
+    pub start: Instant,
+    pub progress: Arc<Progress>,
+}
+
+/// The client's state shared by its sending and its receiving half.
+#[derive(Debug)]
+struct Flight {
+    record: ClientRecord,
+    /// Frames sent and not yet answered or lost: sequence to when it was due and when it was
+    /// sent.
+    in_flight: BTreeMap<u64, Sent>,
+    /// Sending has stopped (its leave time, its frame count, or an error).
+    done_sending: bool,
+}
+
+type Shared = Arc<Mutex<Flight>>;
+
+/// When a frame was due (its tick) and when it went out. Answered latency runs from the
+/// sending; the coordinated-omission latency from when it was due, as wrk2 measures, so a
+/// generator that falls behind cannot hide the wait either.
+#[derive(Debug, Clone, Copy)]
+struct Sent {
+    due: Instant,
+    at: Instant,
+}
+
+fn lock(shared: &Shared) -> MutexGuard<'_, Flight> {
+    shared.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// Runs `plan` (started at its join time) to its leave time, over as many connections as its
+/// behaviour makes.
 pub(super) async fn run_client(
-    url: &str,
-    session: &str,
-    token: Option<String>,
+    ctx: Arc<RunContext>,
     plan: Plan,
-    start: Instant,
-    progress: &Arc<Progress>,
-) -> ClientReport {
-    let mut report = ClientReport {
-        name: plan.name.clone(),
-        ..ClientReport::default()
-    };
-    tokio::time::sleep_until((start + plan.join).into()).await;
-    let mut hello = Hello::new(session, plan.name.clone(), plan.key_color).with_output(plan.output);
-    if let Some(token) = token {
-        hello = hello.with_token(token);
+    cycle: Arc<Cycle>,
+) -> ClientRecord {
+    let mut camera = SyntheticCamera::new(plan.seed, plan.size.0, plan.size.1, plan.key_color);
+    if let Some(ScriptPath::Orbit(orbit)) = &plan.path {
+        camera = camera.with_path(SyntheticPath::from(*orbit));
     }
-    let (client, welcome) = match Client::connect(url, hello).await {
+    let joined = Instant::now();
+    let leave_at = ctx.start + plan.leave;
+    let shared: Shared = Arc::new(Mutex::new(Flight {
+        record: ClientRecord::named(&plan.name),
+        in_flight: BTreeMap::new(),
+        done_sending: false,
+    }));
+    let mut sequence = 0u64;
+    loop {
+        let until = match plan.behaviour {
+            Behaviour::Churn { connected_s, .. } => {
+                leave_at.min(Instant::now() + Duration::from_secs_f64(connected_s))
+            }
+            _ => leave_at,
+        };
+        let from = Instant::now();
+        let sending = connection(
+            &ctx,
+            &plan,
+            &camera,
+            &cycle,
+            &shared,
+            joined,
+            until,
+            &mut sequence,
+        );
+        let keep_on = sending.await;
+        lock(&shared).record.active_s += until.saturating_duration_since(from).as_secs_f64();
+        let Behaviour::Churn { away_s, .. } = plan.behaviour else {
+            break;
+        };
+        let back = Instant::now() + Duration::from_secs_f64(away_s);
+        if !keep_on || back >= leave_at {
+            break;
+        }
+        tokio::time::sleep_until(back).await;
+    }
+    let mut flight = lock(&shared);
+    std::mem::take(&mut flight.record)
+}
+
+/// One connection, from the hello to `until`: returns whether the client may go on (false once
+/// its frames are all sent, or after an error).
+#[allow(clippy::too_many_arguments)] // the client's parts, borrowed for one connection
+async fn connection(
+    ctx: &RunContext,
+    plan: &Plan,
+    camera: &SyntheticCamera,
+    cycle: &Arc<Cycle>,
+    shared: &Shared,
+    joined: Instant,
+    until: Instant,
+    sequence: &mut u64,
+) -> bool {
+    let mut hello =
+        Hello::new(&plan.session, plan.name.clone(), plan.key_color).with_output(plan.output);
+    if let Some(token) = &ctx.token {
+        hello = hello.with_token(token.clone());
+    }
+    let (client, welcome) = match Client::connect(&ctx.url, hello).await {
         Ok(c) => c,
         Err(err) => {
-            progress.errors.fetch_add(1, Ordering::Relaxed);
-            report.errors.push(format!("connect: {err}"));
-            return report;
+            ctx.progress.errors.fetch_add(1, Ordering::Relaxed);
+            lock(shared).record.errors.push(format!("connect: {err}"));
+            return false;
         }
     };
-    report.user_id = Some(welcome.user_id);
+    let first_connection = {
+        let mut flight = lock(shared);
+        flight.record.user_ids.push(welcome.user_id);
+        flight.record.connections += 1;
+        flight.done_sending = false;
+        flight.record.connections == 1
+    };
     // A frame with more pixels than the session draws comes back at its drawn size.
     let max_render_pixels = welcome.limits.max_render_pixels.unwrap_or(u32::MAX);
     let (sender, mut receiver) = client.split();
-    let in_flight: InFlight = Arc::new(Mutex::new(HashMap::new()));
-    let joined = Instant::now();
-    let leave_at = start + plan.leave;
-
+    let answered = Arc::new(Notify::new());
+    let sent_all = Arc::new(Notify::new());
     let send_task = {
-        let in_flight = Arc::clone(&in_flight);
-        let (plan, progress) = (plan.clone(), Arc::clone(progress));
-        tokio::spawn(send_loop(
-            sender, plan, joined, leave_at, in_flight, progress,
-        ))
+        let sender_state = SendState {
+            plan: plan.clone(),
+            camera: camera.clone(),
+            cycle: Arc::clone(cycle),
+            shared: Arc::clone(shared),
+            answered: Arc::clone(&answered),
+            sent_all: Arc::clone(&sent_all),
+            progress: Arc::clone(&ctx.progress),
+            start: ctx.start,
+            joined,
+            until,
+            first_sequence: *sequence,
+            first_connection,
+        };
+        tokio::spawn(send_loop(sender, sender_state))
     };
-
-    let mut latencies = Vec::new();
-    // Answers to the last frames may still be on the way when sending stops.
-    let drain = Duration::from_millis(1500);
+    let read_pause = match plan.behaviour {
+        Behaviour::SlowReader { fraction } => {
+            Some(Duration::from_secs_f64(1.0 / (plan.fps * fraction)))
+        }
+        _ => None,
+    };
+    let mut ended_by_server = false;
     loop {
-        let deadline = tokio::time::Instant::from_std(leave_at + drain);
+        let deadline = until + DRAIN;
         let event = tokio::select! {
             () = tokio::time::sleep_until(deadline) => break,
+            () = sent_all.notified() => {
+                // Sending has stopped: wait only for what is still in flight.
+                if lock(shared).in_flight.is_empty() {
+                    break;
+                }
+                continue;
+            }
             event = receiver.next_event() => event,
         };
+        let now = Instant::now();
         match event {
             Ok(ServerEvent::Frame(frame)) => {
                 let h = &frame.header;
-                let sent = in_flight
-                    .lock()
-                    .unwrap_or_else(PoisonError::into_inner)
-                    .remove(&h.sequence);
-                match sent {
-                    Some((at, w, hgt))
-                        if render_size(w, hgt, max_render_pixels) == (h.width, h.height) =>
-                    {
-                        latencies.push(at.elapsed().as_secs_f64() * 1e3);
-                        report.received += 1;
-                        progress.received.fetch_add(1, Ordering::Relaxed);
+                let finished = {
+                    let mut flight = lock(shared);
+                    match flight.in_flight.remove(&h.sequence) {
+                        Some(sent) => {
+                            let (w, hgt) = plan.size;
+                            if render_size(w, hgt, max_render_pixels) == (h.width, h.height) {
+                                let since_start = sent.at.saturating_duration_since(ctx.start);
+                                flight
+                                    .record
+                                    .answered(since_start, now - sent.at, now - sent.due);
+                                for (i, us) in h.stage_us.iter().take(TIMED_STAGES).enumerate() {
+                                    flight.record.stage(STAGES[i], *us);
+                                }
+                                ctx.progress.received.fetch_add(1, Ordering::Relaxed);
+                            } else {
+                                flight.record.errors.push(format!(
+                                "frame {} came back {}x{}, sent {w}x{hgt} (drawn at most {} pixels)",
+                                h.sequence, h.width, h.height, max_render_pixels
+                            ));
+                            }
+                        }
+                        None => flight.record.errors.push(format!(
+                            "frame {} answers nothing this client sent",
+                            h.sequence
+                        )),
                     }
-                    Some((_, w, hgt)) => report.errors.push(format!(
-                        "frame {} came back {}x{}, sent {w}x{hgt} (drawn at most {} pixels)",
-                        h.sequence, h.width, h.height, max_render_pixels
-                    )),
-                    None => report.errors.push(format!(
-                        "frame {} answers nothing this client sent",
-                        h.sequence
-                    )),
-                }
-                if in_flight
-                    .lock()
-                    .unwrap_or_else(PoisonError::into_inner)
-                    .is_empty()
-                    && Instant::now() >= leave_at
-                {
+                    // The server answers a user's frames in order: older ones still waiting were
+                    // dropped for a newer one, and waited until now.
+                    lose_older(&mut flight, h.sequence, now, ctx.start);
+                    flight.in_flight.is_empty() && (flight.done_sending || now >= until)
+                };
+                answered.notify_one();
+                if finished {
                     break;
                 }
-                if let Some(pause) = plan.read_pause {
+                if let Some(pause) = read_pause {
                     tokio::time::sleep(pause).await;
                 }
             }
             Ok(ServerEvent::Message(ServerMessage::Error(e))) => {
-                progress.errors.fetch_add(1, Ordering::Relaxed);
-                report
-                    .errors
-                    .push(format!("server error {}: {}", e.code.as_str(), e.message));
+                ctx.progress.errors.fetch_add(1, Ordering::Relaxed);
+                {
+                    let mut flight = lock(shared);
+                    if let Some(seq) = e.sequence
+                        && let Some(sent) = flight.in_flight.remove(&seq)
+                    {
+                        flight
+                            .record
+                            .lost(sent.at.saturating_duration_since(ctx.start), now - sent.due);
+                    }
+                    flight.record.errors.push(format!(
+                        "server error {}: {}",
+                        e.code.as_str(),
+                        e.message
+                    ));
+                }
+                answered.notify_one();
             }
             Ok(ServerEvent::Message(_)) => {}
             Ok(ServerEvent::Closed { code, reason }) => {
-                report.closed = code;
-                let expected = plan.read_pause.is_some() && code == Some(close::TOO_SLOW);
-                if Instant::now() < leave_at && !expected {
-                    report.errors.push(format!(
+                ended_by_server = true;
+                let mut flight = lock(shared);
+                flight.record.closed = code;
+                let expected = read_pause.is_some() && code == Some(close::TOO_SLOW);
+                if now < until && !expected {
+                    flight.record.errors.push(format!(
                         "server closed the session early ({code:?} {reason})"
                     ));
                 }
                 break;
             }
             Err(err) => {
-                report.errors.push(format!("receive: {err}"));
+                ended_by_server = true;
+                lock(shared).record.errors.push(format!("receive: {err}"));
                 break;
             }
         }
     }
+    // Whatever is still unanswered waited until now.
+    {
+        let mut flight = lock(shared);
+        lose_older(&mut flight, u64::MAX, Instant::now(), ctx.start);
+        flight.done_sending = true;
+    }
+    answered.notify_one();
+    let mut keep_on = !ended_by_server;
     match send_task.await {
-        Ok((stats, sender, result)) => {
-            // What was sent counts even when sending stopped early.
-            report.sent = stats.sent;
-            report.skipped = stats.skipped;
+        Ok((sender, next_sequence, result)) => {
+            *sequence = next_sequence;
             match result {
-                Ok(()) => {
+                Ok(more) => {
+                    keep_on &= more;
                     if let Err(err) = sender.close().await {
                         tracing::debug!(cause = %err, "close after load");
                     }
                 }
-                Err(err) => report.errors.push(format!("send: {err}")),
+                Err(err) => {
+                    keep_on = false;
+                    if !ended_by_server {
+                        lock(shared).record.errors.push(format!("send: {err}"));
+                    }
+                }
             }
         }
-        Err(err) => report.errors.push(format!("sender task failed: {err}")),
-    }
-    report.dropped = report.sent.saturating_sub(report.received);
-    report.seconds = plan.leave.saturating_sub(plan.join).as_secs_f64();
-    report.fps = report.received as f64 / report.seconds.max(1e-9);
-    report.latency_ms = Percentiles::of(&mut latencies);
-    report
-}
-
-#[derive(Debug, Default)]
-struct SendStats {
-    sent: u64,
-    skipped: u64,
-}
-
-/// Draws and encodes one client's frames; moved onto the blocking pool for each frame and back.
-struct Producer {
-    camera: SyntheticCamera,
-    codec: JpegCodec,
-    rgba: Vec<u8>,
-    jpeg: Vec<u8>,
-    quality: u8,
-}
-
-impl Producer {
-    /// Draws the frame for time `t` and encodes it, off the runtime's worker threads.
-    async fn produce(mut self, t: f64) -> Result<Self, ClientError> {
-        let joined = tokio::task::spawn_blocking(move || {
-            let (w, h) = (self.camera.width(), self.camera.height());
-            self.camera.render_into(t, &mut self.rgba);
-            let result = self
-                .codec
-                .encode_rgba(&self.rgba, w, h, self.quality, &mut self.jpeg);
-            result.map(|()| self)
-        })
-        .await;
-        match joined {
-            Ok(Ok(p)) => Ok(p),
-            Ok(Err(e)) => Err(ClientError::Protocol(format!("cannot encode a frame: {e}"))),
-            Err(e) => Err(ClientError::Protocol(format!(
-                "frame generator failed: {e}"
-            ))),
+        Err(err) => {
+            keep_on = false;
+            lock(shared)
+                .record
+                .errors
+                .push(format!("sender task failed: {err}"));
         }
     }
+    keep_on
 }
 
-/// Streams frames until `leave_at`; returns what it sent, the sender (to close it), and why it
-/// stopped early, if it did.
+/// Counts every frame older than `sequence` still in flight as lost at `now`.
+fn lose_older(flight: &mut Flight, sequence: u64, now: Instant, start: Instant) {
+    let newer = flight.in_flight.split_off(&sequence);
+    let older = std::mem::replace(&mut flight.in_flight, newer);
+    for sent in older.into_values() {
+        flight
+            .record
+            .lost(sent.at.saturating_duration_since(start), now - sent.due);
+    }
+}
+
+/// What the sending half owns.
+#[derive(Debug)]
+struct SendState {
+    plan: Plan,
+    camera: SyntheticCamera,
+    cycle: Arc<Cycle>,
+    shared: Shared,
+    answered: Arc<Notify>,
+    /// Told when sending stops.
+    sent_all: Arc<Notify>,
+    progress: Arc<Progress>,
+    start: Instant,
+    joined: Instant,
+    until: Instant,
+    first_sequence: u64,
+    first_connection: bool,
+}
+
+/// Sends until `until`; returns the sender (to close it), the next sequence number, and
+/// whether the client has frames left to send (or why sending failed).
 async fn send_loop(
     mut sender: ClientSender,
-    plan: Plan,
-    joined: Instant,
-    leave_at: Instant,
-    in_flight: InFlight,
-    progress: Arc<Progress>,
-) -> (SendStats, ClientSender, Result<(), ClientError>) {
-    let mut stats = SendStats::default();
-    let result = send_frames(
-        &mut sender,
-        &plan,
-        joined,
-        leave_at,
-        &in_flight,
-        &progress,
-        &mut stats,
-    )
-    .await;
-    (stats, sender, result)
+    s: SendState,
+) -> (ClientSender, u64, Result<bool, ClientError>) {
+    let mut sequence = s.first_sequence;
+    let result = send_frames(&mut sender, &s, &mut sequence).await;
+    lock(&s.shared).done_sending = true;
+    s.sent_all.notify_one();
+    (sender, sequence, result)
 }
 
 async fn send_frames(
     sender: &mut ClientSender,
-    plan: &Plan,
-    joined: Instant,
-    leave_at: Instant,
-    in_flight: &InFlight,
-    progress: &Progress,
-    stats: &mut SendStats,
-) -> Result<(), ClientError> {
+    s: &SendState,
+    sequence: &mut u64,
+) -> Result<bool, ClientError> {
+    let plan = &s.plan;
     let (w, h) = plan.size;
-    let codec = JpegCodec::new().map_err(|e| ClientError::Protocol(e.to_string()))?;
-    let mut camera = SyntheticCamera::new(plan.seed, w, h, plan.key_color);
-    if let Some(ScriptPath::Orbit(orbit)) = &plan.path {
-        camera = camera.with_path(SyntheticPath::from(*orbit));
-    }
-    let mut producer = Producer {
-        camera,
-        codec,
-        rgba: Vec::new(),
-        jpeg: Vec::new(),
-        quality: plan.quality,
-    };
     let period = Duration::from_secs_f64(1.0 / plan.fps);
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut controls = plan.controls.clone();
     controls.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-    let mut controls = controls.into_iter().peekable();
-    let mut sequence = 0u64;
+    // A churning client back for another connection does not send again what it sent before.
+    let resumed_at = if s.first_connection {
+        0.0
+    } else {
+        (Instant::now() - s.joined).as_secs_f64()
+    };
+    let mut controls = controls
+        .into_iter()
+        .filter(|c| c.at_s >= resumed_at)
+        .peekable();
     let mut last_tick: Option<Instant> = None;
     loop {
-        let now = tick.tick().await.into_std();
-        if now >= leave_at {
-            break;
+        if plan.frames.is_some_and(|n| *sequence >= n) {
+            return Ok(false);
         }
-        // With `Skip`, a tick more than one period after the last means frames were skipped.
+        if plan.behaviour == Behaviour::OneInFlight {
+            wait_for_answer(s).await;
+        }
+        let now = tick.tick().await;
+        if now >= s.until {
+            return Ok(true);
+        }
+        // With `Skip`, a tick more than one period after the last means ticks were missed.
         if let Some(last) = last_tick {
-            let missed = (now.saturating_duration_since(last).as_secs_f64() / period.as_secs_f64())
-                .round() as u64;
-            stats.skipped += missed.saturating_sub(1);
+            let missed = ((now - last).as_secs_f64() / period.as_secs_f64()).round() as u64;
+            lock(&s.shared).record.skipped += missed.saturating_sub(1);
         }
         last_tick = Some(now);
-        let t = joined.elapsed().as_secs_f64();
+        let t = (now - s.joined).as_secs_f64();
         while let Some(c) = controls.next_if(|c| c.at_s <= t) {
             sender.send(&c.message).await?;
         }
-        let pose = pose_at(plan, &producer.camera, t);
-        producer = producer.produce(t).await?;
-        sequence += 1;
+        let jpeg = s.cycle.frame(*sequence);
+        *sequence += 1;
         let header = CameraFrameHeader {
-            sequence,
-            capture_time_us: u64::try_from(joined.elapsed().as_micros()).unwrap_or(u64::MAX),
-            pose,
+            sequence: *sequence,
+            capture_time_us: u64::try_from((now - s.joined).as_micros()).unwrap_or(u64::MAX),
+            pose: pose_at(plan, &s.camera, t),
             format: PixelFormat::Jpeg,
             width: w,
             height: h,
-            payload_len: u32::try_from(producer.jpeg.len()).unwrap_or(u32::MAX),
+            payload_len: u32::try_from(jpeg.len()).unwrap_or(u32::MAX),
         };
-        in_flight
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .insert(sequence, (Instant::now(), w, h));
-        sender.send_frame(&header, &producer.jpeg).await?;
-        stats.sent += 1;
-        progress.sent.fetch_add(1, Ordering::Relaxed);
+        let at = Instant::now();
+        {
+            let mut flight = lock(&s.shared);
+            flight.in_flight.insert(*sequence, Sent { due: now, at });
+            flight.record.sent += 1;
+            flight.record.second(at - s.start).sent += 1;
+        }
+        sender.send_frame(&header, jpeg).await?;
+        s.progress.sent.fetch_add(1, Ordering::Relaxed);
     }
-    Ok(())
+}
+
+/// Waits until nothing is in flight, or the answer timeout has passed (the frame then counts
+/// as lost), or the connection is ending.
+async fn wait_for_answer(s: &SendState) {
+    let deadline = Instant::now() + ANSWER_TIMEOUT;
+    loop {
+        let notified = s.answered.notified();
+        {
+            let mut flight = lock(&s.shared);
+            if flight.in_flight.is_empty() || flight.done_sending {
+                return;
+            }
+            let now = Instant::now();
+            if now >= deadline || now >= s.until {
+                lose_older(&mut flight, u64::MAX, now, s.start);
+                return;
+            }
+        }
+        tokio::select! {
+            () = notified => {}
+            () = tokio::time::sleep_until(deadline.min(s.until)) => {}
+        }
+    }
 }
 
 /// The client's pose at `t` seconds after it joined.

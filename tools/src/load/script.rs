@@ -4,12 +4,13 @@
 
 use mrdome_protocol::synthetic::SyntheticPath;
 use mrdome_protocol::{ClientMessage, Intrinsics, KeyColor, OutputFormat, Pose};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use mrdome_model::scene::parse_frame_size;
 
-/// A scripted load scenario.
-#[derive(Debug, Clone, Deserialize)]
+/// A scripted load scenario: clients listed one by one, scenarios whose executors make them,
+/// or both, and the thresholds the run must meet.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Script {
     #[serde(default)]
@@ -18,34 +19,63 @@ pub struct Script {
     pub session: String,
     #[serde(default)]
     pub token: Option<String>,
-    pub clients: Vec<ScriptClient>,
+    /// Clients with their own join and leave times.
+    #[serde(default)]
+    pub clients: Vec<ClientSpec>,
+    /// Groups of like clients, joined and left by an executor.
+    #[serde(default)]
+    pub scenarios: Vec<Scenario>,
+    /// Conditions the run must meet, as `--threshold` takes them (`"p99_ms<100"`).
+    #[serde(default)]
+    pub thresholds: Vec<String>,
+}
+
+impl Default for Script {
+    fn default() -> Self {
+        Self {
+            url: None,
+            session: default_session(),
+            token: None,
+            clients: Vec::new(),
+            scenarios: Vec::new(),
+            thresholds: Vec::new(),
+        }
+    }
 }
 
 pub(super) fn default_session() -> String {
     "demo".into()
 }
 
-/// One client of a script.
-#[derive(Debug, Clone, Deserialize)]
+/// One client of a script, or (in a scenario) the template of its clients, which then sets no
+/// name, join or leave time: the executor gives those.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ScriptClient {
-    pub name: String,
+pub struct ClientSpec {
+    #[serde(default)]
+    pub name: Option<String>,
     /// Seconds after the start at which it joins.
     #[serde(default)]
-    pub join_s: f64,
+    pub join_s: Option<f64>,
     /// Seconds after the start at which it leaves.
-    pub leave_s: f64,
+    #[serde(default)]
+    pub leave_s: Option<f64>,
     #[serde(default = "default_fps")]
     pub fps: f64,
-    #[serde(default = "default_size", deserialize_with = "size_from_str")]
+    #[serde(
+        default = "default_size",
+        deserialize_with = "size_from_str",
+        serialize_with = "size_to_str"
+    )]
     pub size: (u32, u32),
+    /// The first client's seed; a scenario's `i`-th client takes `seed + i`.
     #[serde(default)]
-    pub seed: u64,
+    pub seed: Option<u64>,
     /// The session this client joins, where not the script's.
     #[serde(default)]
     pub session: Option<String>,
-    /// The cloth's colour in this client's camera; unset, the `i`-th client takes the `i`-th
-    /// colour of the default palette, so that keys do not conflict.
+    /// The cloth's colour in this client's camera; unset, the `i`-th client of the run takes
+    /// the `i`-th colour of the default palette, so that keys do not conflict.
     #[serde(default)]
     pub key_color: Option<KeyColor>,
     #[serde(default)]
@@ -55,6 +85,94 @@ pub struct ScriptClient {
     /// Control messages to send, at seconds after the client joined.
     #[serde(default)]
     pub controls: Vec<ScriptControl>,
+    #[serde(default)]
+    pub behaviour: Behaviour,
+    /// Stop sending after this many frames (and leave once they are answered).
+    #[serde(default)]
+    pub frames: Option<u64>,
+}
+
+impl Default for ClientSpec {
+    fn default() -> Self {
+        Self {
+            name: None,
+            join_s: None,
+            leave_s: None,
+            fps: default_fps(),
+            size: default_size(),
+            seed: None,
+            session: None,
+            key_color: None,
+            output: OutputFormat::default(),
+            path: None,
+            controls: Vec::new(),
+            behaviour: Behaviour::default(),
+            frames: None,
+        }
+    }
+}
+
+/// How a client sends and reads, as the real clients it stands for do.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Behaviour {
+    /// A frame every `1/fps` seconds whatever comes back, as a camera does.
+    #[default]
+    FixedRate,
+    /// The next frame only once the last is answered (and no faster than `fps`), as a browser
+    /// client does.
+    OneInFlight,
+    /// A fixed rate, reading its rendered frames at `fraction` of it, as a client on a poor
+    /// link would. The server closes such a client (4412) once it has been behind for its
+    /// limit; that close is reported, not counted as an error.
+    SlowReader { fraction: f64 },
+    /// A fixed rate, connected for `connected_s`, then away for `away_s`, then back as a new
+    /// user, until its leave time.
+    Churn { connected_s: f64, away_s: f64 },
+}
+
+/// A group of like clients, joined and left by its executor from `start_s` on.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    /// Seconds after the run's start at which the executor starts.
+    #[serde(default)]
+    pub start_s: f64,
+    pub executor: Executor,
+    /// What each client is and does.
+    #[serde(default)]
+    pub client: ClientSpec,
+}
+
+/// When a scenario's clients join and leave.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Executor {
+    /// `clients` clients for `duration_s`, all from the start.
+    ConstantClients { clients: usize, duration_s: f64 },
+    /// The number of clients moves linearly from `start_clients` to each stage's `target`
+    /// over the stage's `duration_s`; client `i` is connected while the count is above `i`
+    /// (so the last to join is the first to leave).
+    RampingClients {
+        #[serde(default)]
+        start_clients: usize,
+        stages: Vec<Stage>,
+    },
+    /// A new client every `1 / rate_per_s` seconds for `duration_s`, each staying `stay_s`.
+    JoinRate {
+        rate_per_s: f64,
+        duration_s: f64,
+        stay_s: f64,
+    },
+}
+
+/// One stage of a ramp.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage {
+    pub duration_s: f64,
+    pub target: usize,
 }
 
 fn default_fps() -> f64 {
@@ -73,9 +191,12 @@ fn size_from_str<'de, D: serde::Deserializer<'de>>(d: D) -> Result<(u32, u32), D
     let s = String::deserialize(d)?;
     parse_frame_size(&s).map_err(serde::de::Error::custom)
 }
+fn size_to_str<S: serde::Serializer>(size: &(u32, u32), s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(&format!("{}x{}", size.0, size.1))
+}
 
 /// How a scripted client moves.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "snake_case")]
 pub enum ScriptPath {
     /// Circles `centre` at `radius` and `height`, looking at the centre.
@@ -85,7 +206,7 @@ pub enum ScriptPath {
 }
 
 /// A circular orbit at constant height, always looking at its centre.
-#[derive(Debug, Clone, Copy, Deserialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Orbit {
     pub centre: [f32; 3],
@@ -112,7 +233,7 @@ impl From<Orbit> for SyntheticPath {
     }
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Waypoint {
     pub t_s: f64,
@@ -120,7 +241,7 @@ pub struct Waypoint {
     pub target: [f32; 3],
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScriptControl {
     pub at_s: f64,
