@@ -18,6 +18,8 @@ pub mod key;
 pub mod lights_bench;
 #[allow(clippy::disallowed_methods)] // the load generator paces clients and times answers
 pub mod load;
+#[allow(clippy::disallowed_methods)] // the benchmark times rounds
+pub mod loadgen_bench;
 pub mod plot;
 #[allow(clippy::disallowed_methods)] // the benchmark times loads side by side
 pub mod recording_bench;

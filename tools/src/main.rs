@@ -75,6 +75,9 @@ enum BenchCommand {
     Recovery(mrdome::recovery_bench::RecoveryBenchArgs),
     /// What `serve --record` costs a loaded server: plain and recording rounds side by side.
     Recording(mrdome::recording_bench::RecordingBenchArgs),
+    /// `mrdome load` against an independent client of pre-encoded frames, on a server of its
+    /// own: the frame rate each gets, and each one's CPU time.
+    LoadGenerator(mrdome::loadgen_bench::LoadGeneratorBenchArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -145,6 +148,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Recording(args),
         } => mrdome::recording_bench::main(&args),
+        Command::Bench {
+            which: BenchCommand::LoadGenerator(args),
+        } => mrdome::loadgen_bench::main(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
