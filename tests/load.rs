@@ -52,7 +52,7 @@ impl RenderBackend for EverySecondDropped {
 
 fn args(url: &str) -> LoadArgs {
     LoadArgs {
-        url: url.to_owned(),
+        url: Some(url.to_owned()),
         clients: 1,
         seconds: 3.0,
         fps: 10.0,
@@ -290,7 +290,7 @@ async fn two_agents_count_exactly_what_one_agent_counts() {
     let per_second = |r: &ClientRecord| r.timeline.iter().map(|s| s.sent).sum::<u64>();
     assert_eq!(per_second(&two), 48);
     // The merge is the histograms' sum: the total's percentiles are every frame's.
-    let report = mrdome::load::LoadReport::of(&job.url, &[two.clone()], cost);
+    let report = mrdome::load::LoadReport::of(&job.url, std::slice::from_ref(&two), cost);
     assert_eq!(
         report.total.latency_ms.p99,
         two.answered_us.quantile_ms(0.99)

@@ -1,7 +1,7 @@
 //! `mrdome bench load-generator`: does `mrdome load` get the frame rate a server can give? It
 //! starts `mrdome serve` as a child process, then each round runs, back to back and taking
 //! turns at going first, an independent client (one JPEG per client, encoded before the
-//! rounds, sent at a fixed rate from a fixed pose; written here, sharing nothing with
+//! rounds, sent at a fixed rate from the camera's moving pose; written here, sharing nothing with
 //! `load`) and `mrdome load` itself (`load::run_simple`), both with the same clients, rate and
 //! size. It reports each one's frames answered a second, the CPU time this process spent
 //! while it ran (the server is another process, so that is the generator's own), and the
@@ -24,7 +24,7 @@ use mrdome_model::chroma_key::palette::DEFAULT_PALETTE;
 use mrdome_model::codec::JpegCodec;
 use mrdome_protocol::client::{Client, ClientError, ClientReceiver, ClientSender, ServerEvent};
 use mrdome_protocol::synthetic::SyntheticCamera;
-use mrdome_protocol::{CameraFrameHeader, Hello, PixelFormat, Pose, ServerMessage};
+use mrdome_protocol::{CameraFrameHeader, Hello, PixelFormat, ServerMessage};
 use serde::Serialize;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::watch;
@@ -435,7 +435,9 @@ fn table(report: &LoadGeneratorReport) -> String {
 #[derive(Debug)]
 struct PreparedFrame {
     jpeg: Vec<u8>,
-    pose: Pose,
+    /// Its poses: the camera's orbit, as `mrdome load`'s clients move, so that the server
+    /// draws the same views for both generators.
+    camera: SyntheticCamera,
     width: u32,
     height: u32,
 }
@@ -455,7 +457,7 @@ fn prepare_frames(args: &LoadGeneratorBenchArgs) -> anyhow::Result<Vec<Arc<Prepa
                 .with_context(|| format!("cannot encode client {i}'s frame"))?;
             Ok(Arc::new(PreparedFrame {
                 jpeg,
-                pose: camera.pose(0.0),
+                camera,
                 width,
                 height,
             }))
@@ -567,7 +569,7 @@ async fn send_frames(
         let header = CameraFrameHeader {
             sequence: sent + 1,
             capture_time_us: u64::try_from(joined.elapsed().as_micros()).unwrap_or(u64::MAX),
-            pose: frame.pose,
+            pose: frame.camera.pose(joined.elapsed().as_secs_f64()),
             format: PixelFormat::Jpeg,
             width: frame.width,
             height: frame.height,

@@ -20,8 +20,9 @@ use super::record::ClientRecord;
 use super::report::{GeneratorReport, LoadReport};
 use super::{Job, execute, prepare};
 
-/// How long the coordinator waits to reach an agent.
-const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long the coordinator keeps trying to reach an agent (one still starting, as a pod of
+/// a Job may be), once a second.
+const AGENT_WAIT: Duration = Duration::from_secs(60);
 
 /// Coordinator to agent.
 #[derive(Debug, Serialize, Deserialize)]
@@ -148,6 +149,31 @@ async fn agent_run(line: &mut Line) -> anyhow::Result<()> {
     line.send(&Reply::Done { records, generator }).await
 }
 
+/// Connects to `agent`, trying again each second for [`AGENT_WAIT`].
+async fn reach(agent: &str) -> anyhow::Result<TcpStream> {
+    let deadline = tokio::time::Instant::now() + AGENT_WAIT;
+    let mut told = false;
+    loop {
+        let tried = tokio::time::timeout(Duration::from_secs(5), TcpStream::connect(agent)).await;
+        let err = match tried {
+            Ok(Ok(stream)) => return Ok(stream),
+            Ok(Err(err)) => anyhow::Error::from(err),
+            Err(_) => anyhow::anyhow!("no answer in 5 s"),
+        };
+        if tokio::time::Instant::now() + Duration::from_secs(1) >= deadline {
+            return Err(err.context(format!(
+                "cannot reach agent {agent} (tried for {} s)",
+                AGENT_WAIT.as_secs()
+            )));
+        }
+        if !told {
+            eprintln!("waiting for agent {agent}: {err:#}");
+            told = true;
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
+    }
+}
+
 /// Splits `job` across `agents`, runs it, and merges what they measured.
 pub async fn coordinate(agents: &[String], job: &Job) -> anyhow::Result<LoadReport> {
     let (records, generator) = coordinate_records(agents, job).await?;
@@ -162,10 +188,7 @@ pub async fn coordinate_records(
     anyhow::ensure!(!agents.is_empty(), "--agents names no agent");
     let mut lines = Vec::new();
     for (k, agent) in agents.iter().enumerate() {
-        let stream = tokio::time::timeout(CONNECT_TIMEOUT, TcpStream::connect(agent))
-            .await
-            .map_err(|_| anyhow::anyhow!("agent {agent} did not answer in {CONNECT_TIMEOUT:?}"))?
-            .with_context(|| format!("cannot reach agent {agent}"))?;
+        let stream = reach(agent).await?;
         let mut line = Line::new(stream, format!("agent {agent}"));
         let share = Job {
             plans: job

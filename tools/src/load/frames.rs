@@ -35,6 +35,9 @@ impl Cycle {
     }
 }
 
+/// One frame drawn by a worker: its camera, its place in the cycle, and its JPEG.
+type Drawn = (usize, usize, Vec<u8>);
+
 /// Draws and encodes `frames` frames for each distinct key, spread over `threads` threads;
 /// `progress` is told the frames done so far.
 pub fn prepare(
@@ -58,7 +61,7 @@ pub fn prepare(
         .iter()
         .map(|k| SyntheticCamera::new(k.seed, k.size.0, k.size.1, k.key_color))
         .collect();
-    let results: Vec<anyhow::Result<Vec<(usize, usize, Vec<u8>)>>> = std::thread::scope(|s| {
+    let results: Vec<anyhow::Result<Vec<Drawn>>> = std::thread::scope(|s| {
         let workers: Vec<_> = (0..threads.max(1))
             .map(|_| {
                 s.spawn(|| {

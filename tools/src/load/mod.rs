@@ -52,11 +52,14 @@ pub use script::{
 };
 pub use threshold::{Threshold, ThresholdResult};
 
+/// Where a run goes when neither the flags nor the script say.
+pub const DEFAULT_URL: &str = "ws://127.0.0.1:8080/ws";
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct LoadArgs {
-    /// WebSocket URL of the server.
-    #[arg(long, default_value = "ws://127.0.0.1:8080/ws")]
-    pub url: String,
+    /// WebSocket URL of the server: this, else the script's, else ws://127.0.0.1:8080/ws.
+    #[arg(long)]
+    pub url: Option<String>,
     /// Number of synthetic clients.
     #[arg(long, default_value_t = 1)]
     pub clients: usize,
@@ -130,7 +133,7 @@ pub struct LoadArgs {
 impl Default for LoadArgs {
     fn default() -> Self {
         Self {
-            url: "ws://127.0.0.1:8080/ws".into(),
+            url: None,
             clients: 1,
             seconds: 10.0,
             fps: 15.0,
@@ -226,11 +229,12 @@ pub fn job(args: &LoadArgs) -> anyhow::Result<(Job, Vec<Threshold>)> {
                 .with_context(|| format!("cannot read script {}", path.display()))?;
             let script: Script = serde_json::from_str(&text)
                 .with_context(|| format!("script {} is not valid", path.display()))?;
-            let url = script.url.clone().unwrap_or_else(|| args.url.clone());
+            let url = args.url.clone().or_else(|| script.url.clone());
             (script, url)
         }
         None => (flag_script(args)?, args.url.clone()),
     };
+    let url = url.unwrap_or_else(|| DEFAULT_URL.to_owned());
     let thresholds = script
         .thresholds
         .iter()
@@ -319,7 +323,7 @@ pub(crate) async fn prepare(job: &Job) -> anyhow::Result<Prepared> {
     let keys: Vec<CycleKey> = job.plans.iter().map(cycle_key).collect();
     let fps = job.plans.iter().map(|p| p.fps).fold(1.0, f64::max);
     let frames = job.cycle as usize;
-    let (wall, cpu) = (Instant::now(), ProcessTime::now());
+    let (wall, cpu) = (Instant::now(), ProcessTime::try_now().ok());
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let cycles = tokio::task::spawn_blocking(move || {
         let tenth = std::sync::atomic::AtomicUsize::new(0);
@@ -336,7 +340,7 @@ pub(crate) async fn prepare(job: &Job) -> anyhow::Result<Prepared> {
         agents: 1,
         prepared_frames: cycles.values().map(|c| c.jpegs.len()).sum(),
         prepare_s: wall.elapsed().as_secs_f64(),
-        prepare_cpu_s: cpu.elapsed().as_secs_f64(),
+        prepare_cpu_s: cpu_seconds_since(cpu),
         ..GeneratorReport::default()
     };
     Ok(Prepared { cycles, generator })
@@ -347,7 +351,7 @@ pub(crate) async fn prepare(job: &Job) -> anyhow::Result<Prepared> {
 pub(crate) async fn execute(job: &Job, prepared: Prepared) -> (Vec<ClientRecord>, GeneratorReport) {
     let progress = Arc::new(Progress::default());
     let start = Instant::now();
-    let cpu = ProcessTime::now();
+    let cpu = ProcessTime::try_now().ok();
     let ctx = Arc::new(client::RunContext {
         url: job.url.clone(),
         token: job.token.clone(),
@@ -375,8 +379,15 @@ pub(crate) async fn execute(job: &Job, prepared: Prepared) -> (Vec<ClientRecord>
     ticker.abort();
     let mut generator = prepared.generator;
     generator.run_s = start.elapsed().as_secs_f64();
-    generator.cpu_s = cpu.elapsed().as_secs_f64();
+    generator.cpu_s = cpu_seconds_since(cpu);
     (records, generator)
+}
+
+/// This process's CPU seconds since `then` (0 where the clock cannot be read, which the
+/// report then shows).
+fn cpu_seconds_since(then: Option<ProcessTime>) -> f64 {
+    then.and_then(|t| t.try_elapsed().ok())
+        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// Prepares and runs `job` in this process.
@@ -412,7 +423,7 @@ pub async fn run_simple(
     size: (u32, u32),
 ) -> LoadReport {
     let args = LoadArgs {
-        url: url.to_owned(),
+        url: Some(url.to_owned()),
         clients,
         seconds,
         fps,
@@ -430,11 +441,10 @@ pub async fn run_simple(
     })
 }
 
-/// Runs a script file against its URL (or `url` where the script names none), with its
-/// thresholds checked.
+/// Runs a script file against `url`, with its thresholds checked.
 pub async fn run_script(url: &str, script: PathBuf) -> anyhow::Result<LoadReport> {
     let args = LoadArgs {
-        url: url.to_owned(),
+        url: Some(url.to_owned()),
         script: Some(script),
         ..LoadArgs::default()
     };
