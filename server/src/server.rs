@@ -291,27 +291,11 @@ pub async fn start_on_backend(
     backend: Arc<dyn RenderBackend>,
 ) -> anyhow::Result<RunningServer> {
     let state = ServerState::new(config, Metrics::new());
-    let listener = TcpListener::bind(addr).await?;
-    let addr = listener.local_addr()?;
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let task = tokio::spawn(run_on_backend(
-        listener,
-        Arc::clone(&state),
-        scenes.into(),
-        backend,
-        async move {
-            // A dropped sender also means stop.
-            let _stopped = rx.await;
-        },
-    ));
-    let mut server = RunningServer {
-        addr,
-        state,
-        stop: Some(tx),
-        task,
-    };
-    server.ready().await?;
-    Ok(server)
+    let scenes = scenes.into();
+    start_running(addr, state, move |listener, state, stopped| {
+        run_on_backend(listener, state, scenes, backend, stopped)
+    })
+    .await
 }
 
 /// [`start`] with state the caller made (and may have given a recorder).
@@ -320,18 +304,31 @@ pub async fn start_state(
     state: Arc<ServerState>,
     scenes: impl Into<Scenes>,
 ) -> anyhow::Result<RunningServer> {
+    let scenes = scenes.into();
+    start_running(addr, state, move |listener, state, stopped| {
+        run_with_state(listener, state, scenes, stopped)
+    })
+    .await
+}
+
+/// Binds `addr`, spawns `serve` on the listener with a shutdown future that resolves when the
+/// handle stops (or is dropped), and waits until the server is ready.
+async fn start_running<F>(
+    addr: SocketAddr,
+    state: Arc<ServerState>,
+    serve: impl FnOnce(TcpListener, Arc<ServerState>, futures_util::future::BoxFuture<'static, ()>) -> F,
+) -> anyhow::Result<RunningServer>
+where
+    F: Future<Output = anyhow::Result<()>> + Send + 'static,
+{
     let listener = TcpListener::bind(addr).await?;
     let addr = listener.local_addr()?;
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let task = tokio::spawn(run_with_state(
-        listener,
-        Arc::clone(&state),
-        scenes.into(),
-        async move {
-            // A dropped sender also means stop.
-            let _stopped = rx.await;
-        },
-    ));
+    let stopped = Box::pin(async move {
+        // A dropped sender also means stop.
+        let _stopped = rx.await;
+    });
+    let task = tokio::spawn(serve(listener, Arc::clone(&state), stopped));
     let mut server = RunningServer {
         addr,
         state,
