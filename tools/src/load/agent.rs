@@ -102,7 +102,8 @@ pub async fn serve(listen: &str, once: bool) -> anyhow::Result<()> {
     serve_on(listener, once).await
 }
 
-/// [`serve`] on a bound listener (tests bind port 0).
+/// `mrdome load --agent` on a bound listener (tests bind port 0): serves coordinators one run
+/// at a time; with `once`, exits after one run.
 pub async fn serve_on(listener: TcpListener, once: bool) -> anyhow::Result<()> {
     loop {
         let (stream, peer) = listener.accept().await.context("cannot accept")?;
