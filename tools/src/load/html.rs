@@ -45,12 +45,13 @@ pub fn charts(report: &LoadReport) -> Vec<Panel> {
             ],
         ),
         panel(
-            "LATENCY OF ANSWERED FRAMES",
+            "LATENCY",
             "MS",
             vec![
                 series("P50", 0, &|i| t[i].p50_ms),
                 series("P95", 4, &|i| t[i].p95_ms),
                 series("P99", 1, &|i| t[i].p99_ms),
+                series("CO P99", 3, &|i| t[i].co_p99_ms),
             ],
         ),
         panel(

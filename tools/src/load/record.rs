@@ -113,13 +113,15 @@ impl<'de> Deserialize<'de> for Latency {
 }
 
 /// One second of a run, counted where each event happened: frames sent in it, frames answered
-/// in it (with their latencies), and frames sent in it that were never answered.
+/// in it (with their latencies), frames sent in it that were never answered, and the
+/// coordinated-omission latencies of the waits that ended in it.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Second {
     pub sent: u64,
     pub answered: u64,
     pub lost: u64,
     pub latency_us: Latency,
+    pub co_us: Latency,
 }
 
 impl Second {
@@ -128,6 +130,7 @@ impl Second {
         self.answered += other.answered;
         self.lost += other.lost;
         self.latency_us.add(&other.latency_us);
+        self.co_us.add(&other.co_us);
     }
 }
 
@@ -191,6 +194,7 @@ impl ClientRecord {
         let bucket = self.second(sent + latency);
         bucket.answered += 1;
         bucket.latency_us.record(latency);
+        bucket.co_us.record(since_due.max(latency));
     }
 
     /// A frame sent at `sent` will never be answered; `waited` is the time from when it was due
@@ -199,6 +203,7 @@ impl ClientRecord {
         self.lost += 1;
         self.co_us.record(waited);
         self.second(sent).lost += 1;
+        self.second(sent + waited).co_us.record(waited);
     }
 
     pub fn stage(&mut self, stage: &str, us: u32) {

@@ -121,6 +121,8 @@ pub struct SecondReport {
     pub p50_ms: f64,
     pub p95_ms: f64,
     pub p99_ms: f64,
+    /// The p99 of the coordinated-omission latencies of the waits that ended in this second.
+    pub co_p99_ms: f64,
 }
 
 /// What generating the load cost, measured by the generator itself.
@@ -203,6 +205,7 @@ impl LoadReport {
                 p50_ms: s.latency_us.quantile_ms(0.5),
                 p95_ms: s.latency_us.quantile_ms(0.95),
                 p99_ms: s.latency_us.quantile_ms(0.99),
+                co_p99_ms: s.co_us.quantile_ms(0.99),
             })
             .collect();
         generator.cpu_ms_per_frame = generator.cpu_s * 1e3 / all.sent.max(1) as f64;
@@ -316,8 +319,11 @@ mod tests {
         assert!((report.total.latency_ms.p50 - 10.0).abs() < 0.02);
         assert!((report.total.latency_ms.p99 - 30.0).abs() < 0.05);
         assert!((report.total.co_latency_ms.max - 100.0).abs() < 0.1);
-        assert_eq!(report.timeline.len(), 2);
+        assert_eq!(report.timeline.len(), 3);
         assert_eq!(report.timeline[1].sent, 21);
         assert!((report.timeline[1].loss - 1.0 / 21.0).abs() < 1e-9);
+        // The lost frame waited until 2.05 s: its wait ends in the third second.
+        assert!((report.timeline[2].co_p99_ms - 100.0).abs() < 0.1);
+        assert!((report.timeline[1].co_p99_ms - 30.0).abs() < 0.05);
     }
 }
