@@ -306,4 +306,14 @@ async fn the_sample_scenarios_parse_and_plan() {
     let plans = mrdome::load::plans(&script, 80).expect("the sample plans");
     assert!(plans.len() >= 4);
     assert!(!script.thresholds.is_empty());
+    // No two clients connected together (a leave's drain and close included) share a key, or
+    // the session would refuse one.
+    let pad = std::time::Duration::from_millis(2500);
+    for p in &plans {
+        for q in plans.iter().filter(|q| q.index != p.index) {
+            if p.join < q.leave + pad && q.join < p.leave + pad {
+                assert_ne!(p.key_color, q.key_color, "{} and {}", p.name, q.name);
+            }
+        }
+    }
 }

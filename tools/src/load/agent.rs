@@ -187,6 +187,10 @@ pub async fn coordinate_records(
     job: &Job,
 ) -> anyhow::Result<(Vec<ClientRecord>, GeneratorReport)> {
     anyhow::ensure!(!agents.is_empty(), "--agents names no agent");
+    // An agent serves one coordinator at a time: named twice, it would wait for itself.
+    for (k, agent) in agents.iter().enumerate() {
+        anyhow::ensure!(!agents[..k].contains(agent), "--agents names {agent} twice");
+    }
     let mut lines = Vec::new();
     for (k, agent) in agents.iter().enumerate() {
         let stream = reach(agent).await?;

@@ -25,10 +25,13 @@ use super::record::ClientRecord;
 use super::script::{Behaviour, ScriptPath, waypoint_pose};
 
 /// How long answers to the last frames may take once sending stops.
-const DRAIN: Duration = Duration::from_millis(1500);
+pub(super) const DRAIN: Duration = Duration::from_millis(1500);
 /// How long a one-in-flight client waits for an answer before it counts the frame lost and
 /// sends the next.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long the sending half may take to stop once the connection ends (a server that stopped
+/// reading can hold a send).
+const SEND_STOP: Duration = Duration::from_secs(5);
 /// The stages of the rendered-frame header that are times (the rest describe the reference).
 const TIMED_STAGES: usize = 6;
 
@@ -49,8 +52,13 @@ struct Flight {
     /// Frames sent and not yet answered or lost: sequence to when it was due and when it was
     /// sent.
     in_flight: BTreeMap<u64, Sent>,
-    /// Sending has stopped (its leave time, its frame count, or an error).
+    /// Sending has stopped (its leave time, its frame count, or an error), or must.
     done_sending: bool,
+    /// The last sequence number sent, over all the client's connections.
+    sequence: u64,
+    /// The highest sequence counted lost while its answer could still come (at a timeout, or
+    /// the end of a connection): such an answer is late, not foreign.
+    given_up: u64,
 }
 
 type Shared = Arc<Mutex<Flight>>;
@@ -79,35 +87,32 @@ pub(super) async fn run_client(
     if let Some(ScriptPath::Orbit(orbit)) = &plan.path {
         camera = camera.with_path(SyntheticPath::from(*orbit));
     }
-    let joined = Instant::now();
-    let leave_at = ctx.start + plan.leave;
-    let shared: Shared = Arc::new(Mutex::new(Flight {
-        record: ClientRecord::named(&plan.name),
-        in_flight: BTreeMap::new(),
-        done_sending: false,
-    }));
-    let mut sequence = 0u64;
+    let record = ClientRecord::named(&plan.name);
+    let client = Arc::new(ClientParts {
+        plan,
+        camera,
+        cycle,
+        joined: Instant::now(),
+        shared: Arc::new(Mutex::new(Flight {
+            record,
+            in_flight: BTreeMap::new(),
+            done_sending: false,
+            sequence: 0,
+            given_up: 0,
+        })),
+    });
+    let leave_at = ctx.start + client.plan.leave;
     loop {
-        let until = match plan.behaviour {
+        let until = match client.plan.behaviour {
             Behaviour::Churn { connected_s, .. } => {
                 leave_at.min(Instant::now() + Duration::from_secs_f64(connected_s))
             }
             _ => leave_at,
         };
         let from = Instant::now();
-        let sending = connection(
-            &ctx,
-            &plan,
-            &camera,
-            &cycle,
-            &shared,
-            joined,
-            until,
-            &mut sequence,
-        );
-        let keep_on = sending.await;
-        lock(&shared).record.active_s += until.saturating_duration_since(from).as_secs_f64();
-        let Behaviour::Churn { away_s, .. } = plan.behaviour else {
+        let keep_on = connection(&ctx, &client, until).await;
+        lock(&client.shared).record.active_s += until.saturating_duration_since(from).as_secs_f64();
+        let Behaviour::Churn { away_s, .. } = client.plan.behaviour else {
             break;
         };
         let back = Instant::now() + Duration::from_secs_f64(away_s);
@@ -116,29 +121,30 @@ pub(super) async fn run_client(
         }
         tokio::time::sleep_until(back).await;
     }
-    let mut flight = lock(&shared);
+    let mut flight = lock(&client.shared);
     std::mem::take(&mut flight.record)
+}
+
+/// What a client is, shared by its connections and their sending halves.
+#[derive(Debug)]
+struct ClientParts {
+    plan: Plan,
+    camera: SyntheticCamera,
+    cycle: Arc<Cycle>,
+    joined: Instant,
+    shared: Shared,
 }
 
 /// One connection, from the hello to `until`: returns whether the client may go on (false once
 /// its frames are all sent, or after an error).
-#[allow(clippy::too_many_arguments)] // the client's parts, borrowed for one connection
-async fn connection(
-    ctx: &RunContext,
-    plan: &Plan,
-    camera: &SyntheticCamera,
-    cycle: &Arc<Cycle>,
-    shared: &Shared,
-    joined: Instant,
-    until: Instant,
-    sequence: &mut u64,
-) -> bool {
+async fn connection(ctx: &RunContext, client: &Arc<ClientParts>, until: Instant) -> bool {
+    let (plan, shared) = (&client.plan, &client.shared);
     let mut hello =
         Hello::new(&plan.session, plan.name.clone(), plan.key_color).with_output(plan.output);
     if let Some(token) = &ctx.token {
         hello = hello.with_token(token.clone());
     }
-    let (client, welcome) = match Client::connect(&ctx.url, hello).await {
+    let (connected, welcome) = match Client::connect(&ctx.url, hello).await {
         Ok(c) => c,
         Err(err) => {
             ctx.progress.errors.fetch_add(1, Ordering::Relaxed);
@@ -155,26 +161,33 @@ async fn connection(
     };
     // A frame with more pixels than the session draws comes back at its drawn size.
     let max_render_pixels = welcome.limits.max_render_pixels.unwrap_or(u32::MAX);
-    let (sender, mut receiver) = client.split();
+    let (sender, mut receiver) = connected.split();
+    // Read in a task of its own, at most one event ahead (so that a slow reader still reads
+    // slowly): a read cut short by the select below would lose its event.
+    let (events_tx, mut events) = tokio::sync::mpsc::channel(1);
+    let reader = tokio::spawn(async move {
+        loop {
+            let event = receiver.next_event().await;
+            let last = matches!(event, Ok(ServerEvent::Closed { .. }) | Err(_));
+            if events_tx.send(event).await.is_err() || last {
+                return;
+            }
+        }
+    });
     let answered = Arc::new(Notify::new());
     let sent_all = Arc::new(Notify::new());
-    let send_task = {
-        let sender_state = SendState {
-            plan: plan.clone(),
-            camera: camera.clone(),
-            cycle: Arc::clone(cycle),
-            shared: Arc::clone(shared),
+    let send_task = tokio::spawn(send_loop(
+        sender,
+        SendState {
+            client: Arc::clone(client),
             answered: Arc::clone(&answered),
             sent_all: Arc::clone(&sent_all),
             progress: Arc::clone(&ctx.progress),
             start: ctx.start,
-            joined,
             until,
-            first_sequence: *sequence,
             first_connection,
-        };
-        tokio::spawn(send_loop(sender, sender_state))
-    };
+        },
+    ));
     let read_pause = match plan.behaviour {
         Behaviour::SlowReader { fraction } => {
             Some(Duration::from_secs_f64(1.0 / (plan.fps * fraction)))
@@ -193,7 +206,10 @@ async fn connection(
                 }
                 continue;
             }
-            event = receiver.next_event() => event,
+            event = events.recv() => match event {
+                Some(event) => event,
+                None => break,
+            },
         };
         let now = Instant::now();
         match event {
@@ -204,8 +220,8 @@ async fn connection(
                     match flight.in_flight.remove(&h.sequence) {
                         Some(sent) => {
                             let (w, hgt) = plan.size;
+                            let since_start = sent.at.saturating_duration_since(ctx.start);
                             if render_size(w, hgt, max_render_pixels) == (h.width, h.height) {
-                                let since_start = sent.at.saturating_duration_since(ctx.start);
                                 flight
                                     .record
                                     .answered(since_start, now - sent.at, now - sent.due);
@@ -214,19 +230,22 @@ async fn connection(
                                 }
                                 ctx.progress.received.fetch_add(1, Ordering::Relaxed);
                             } else {
+                                flight.record.lost(since_start, now - sent.due);
                                 flight.record.errors.push(format!(
-                                "frame {} came back {}x{}, sent {w}x{hgt} (drawn at most {} pixels)",
-                                h.sequence, h.width, h.height, max_render_pixels
-                            ));
+                                    "frame {} came back {}x{}, sent {w}x{hgt} (drawn at most {} pixels)",
+                                    h.sequence, h.width, h.height, max_render_pixels
+                                ));
                             }
                         }
+                        // Counted lost already; its answer came late.
+                        None if h.sequence <= flight.given_up => {}
                         None => flight.record.errors.push(format!(
                             "frame {} answers nothing this client sent",
                             h.sequence
                         )),
                     }
-                    // The server answers a user's frames in order: older ones still waiting were
-                    // dropped for a newer one, and waited until now.
+                    // The server answers a user's frames in order: older ones still waiting
+                    // were dropped for a newer one, and waited until now.
                     lose_older(&mut flight, h.sequence, now, ctx.start);
                     flight.in_flight.is_empty() && (flight.done_sending || now >= until)
                 };
@@ -240,7 +259,7 @@ async fn connection(
             }
             Ok(ServerEvent::Message(ServerMessage::Error(e))) => {
                 ctx.progress.errors.fetch_add(1, Ordering::Relaxed);
-                {
+                let finished = {
                     let mut flight = lock(shared);
                     if let Some(seq) = e.sequence
                         && let Some(sent) = flight.in_flight.remove(&seq)
@@ -254,8 +273,12 @@ async fn connection(
                         e.code.as_str(),
                         e.message
                     ));
-                }
+                    flight.in_flight.is_empty() && flight.done_sending
+                };
                 answered.notify_one();
+                if finished {
+                    break;
+                }
             }
             Ok(ServerEvent::Message(_)) => {}
             Ok(ServerEvent::Closed { code, reason }) => {
@@ -277,40 +300,45 @@ async fn connection(
             }
         }
     }
-    // Whatever is still unanswered waited until now.
-    {
-        let mut flight = lock(shared);
-        lose_older(&mut flight, u64::MAX, Instant::now(), ctx.start);
-        flight.done_sending = true;
-    }
+    // Sending stops (it checks under the lock before each frame), then whatever is still
+    // unanswered waited until now.
+    lock(shared).done_sending = true;
     answered.notify_one();
     let mut keep_on = !ended_by_server;
-    match send_task.await {
-        Ok((sender, next_sequence, result)) => {
-            *sequence = next_sequence;
-            match result {
-                Ok(more) => {
-                    keep_on &= more;
-                    if let Err(err) = sender.close().await {
-                        tracing::debug!(cause = %err, "close after load");
-                    }
-                }
-                Err(err) => {
-                    keep_on = false;
-                    if !ended_by_server {
-                        lock(shared).record.errors.push(format!("send: {err}"));
-                    }
+    match tokio::time::timeout(SEND_STOP, send_task).await {
+        Ok(Ok((sender, result))) => match result {
+            Ok(more) => {
+                keep_on &= more;
+                if let Err(err) = sender.close().await {
+                    tracing::debug!(cause = %err, "close after load");
                 }
             }
-        }
-        Err(err) => {
+            Err(err) => {
+                keep_on = false;
+                if !ended_by_server {
+                    lock(shared).record.errors.push(format!("send: {err}"));
+                }
+            }
+        },
+        Ok(Err(err)) => {
             keep_on = false;
             lock(shared)
                 .record
                 .errors
                 .push(format!("sender task failed: {err}"));
         }
+        Err(_) => {
+            // The abandoned task ends with the connection, which the reader's abort drops.
+            keep_on = false;
+            lock(shared).record.errors.push(format!(
+                "a frame could not be sent in {} s: the server stopped reading",
+                SEND_STOP.as_secs()
+            ));
+        }
     }
+    reader.abort();
+    let mut flight = lock(shared);
+    lose_older(&mut flight, u64::MAX, Instant::now(), ctx.start);
     keep_on
 }
 
@@ -318,7 +346,8 @@ async fn connection(
 fn lose_older(flight: &mut Flight, sequence: u64, now: Instant, start: Instant) {
     let newer = flight.in_flight.split_off(&sequence);
     let older = std::mem::replace(&mut flight.in_flight, newer);
-    for sent in older.into_values() {
+    for (seq, sent) in older {
+        flight.given_up = flight.given_up.max(seq);
         flight
             .record
             .lost(sent.at.saturating_duration_since(start), now - sent.due);
@@ -328,51 +357,42 @@ fn lose_older(flight: &mut Flight, sequence: u64, now: Instant, start: Instant) 
 /// What the sending half owns.
 #[derive(Debug)]
 struct SendState {
-    plan: Plan,
-    camera: SyntheticCamera,
-    cycle: Arc<Cycle>,
-    shared: Shared,
+    client: Arc<ClientParts>,
     answered: Arc<Notify>,
     /// Told when sending stops.
     sent_all: Arc<Notify>,
     progress: Arc<Progress>,
     start: Instant,
-    joined: Instant,
     until: Instant,
-    first_sequence: u64,
     first_connection: bool,
 }
 
-/// Sends until `until`; returns the sender (to close it), the next sequence number, and
-/// whether the client has frames left to send (or why sending failed).
+/// Sends until `until`; returns the sender (to close it) and whether the client has frames
+/// left to send (or why sending failed).
 async fn send_loop(
     mut sender: ClientSender,
     s: SendState,
-) -> (ClientSender, u64, Result<bool, ClientError>) {
-    let mut sequence = s.first_sequence;
-    let result = send_frames(&mut sender, &s, &mut sequence).await;
-    lock(&s.shared).done_sending = true;
+) -> (ClientSender, Result<bool, ClientError>) {
+    let result = send_frames(&mut sender, &s).await;
+    lock(&s.client.shared).done_sending = true;
     s.sent_all.notify_one();
-    (sender, sequence, result)
+    (sender, result)
 }
 
-async fn send_frames(
-    sender: &mut ClientSender,
-    s: &SendState,
-    sequence: &mut u64,
-) -> Result<bool, ClientError> {
-    let plan = &s.plan;
+async fn send_frames(sender: &mut ClientSender, s: &SendState) -> Result<bool, ClientError> {
+    let (plan, shared) = (&s.client.plan, &s.client.shared);
     let (w, h) = plan.size;
     let period = Duration::from_secs_f64(1.0 / plan.fps);
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut controls = plan.controls.clone();
     controls.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-    // A churning client back for another connection does not send again what it sent before.
+    // A churning client back for another connection does not send again what it sent before
+    // (nor what fell due while it was away).
     let resumed_at = if s.first_connection {
         0.0
     } else {
-        (Instant::now() - s.joined).as_secs_f64()
+        (Instant::now() - s.client.joined).as_secs_f64()
     };
     let mut controls = controls
         .into_iter()
@@ -380,7 +400,7 @@ async fn send_frames(
         .peekable();
     let mut last_tick: Option<Instant> = None;
     loop {
-        if plan.frames.is_some_and(|n| *sequence >= n) {
+        if plan.frames.is_some_and(|n| lock(shared).sequence >= n) {
             return Ok(false);
         }
         if plan.behaviour == Behaviour::OneInFlight {
@@ -393,49 +413,55 @@ async fn send_frames(
         // With `Skip`, a tick more than one period after the last means ticks were missed.
         if let Some(last) = last_tick {
             let missed = ((now - last).as_secs_f64() / period.as_secs_f64()).round() as u64;
-            lock(&s.shared).record.skipped += missed.saturating_sub(1);
+            lock(shared).record.skipped += missed.saturating_sub(1);
         }
         last_tick = Some(now);
-        let t = (now - s.joined).as_secs_f64();
+        let t = (now - s.client.joined).as_secs_f64();
         while let Some(c) = controls.next_if(|c| c.at_s <= t) {
             sender.send(&c.message).await?;
         }
-        let jpeg = s.cycle.frame(*sequence);
-        *sequence += 1;
+        let (sequence, jpeg) = {
+            let mut flight = lock(shared);
+            if flight.done_sending {
+                return Ok(true);
+            }
+            let jpeg = s.client.cycle.frame(flight.sequence);
+            flight.sequence += 1;
+            let at = Instant::now();
+            let sequence = flight.sequence;
+            flight.in_flight.insert(sequence, Sent { due: now, at });
+            flight.record.sent += 1;
+            flight.record.second(at - s.start).sent += 1;
+            (sequence, jpeg)
+        };
         let header = CameraFrameHeader {
-            sequence: *sequence,
-            capture_time_us: u64::try_from((now - s.joined).as_micros()).unwrap_or(u64::MAX),
-            pose: pose_at(plan, &s.camera, t),
+            sequence,
+            capture_time_us: u64::try_from((now - s.client.joined).as_micros()).unwrap_or(u64::MAX),
+            pose: pose_at(plan, &s.client.camera, t),
             format: PixelFormat::Jpeg,
             width: w,
             height: h,
             payload_len: u32::try_from(jpeg.len()).unwrap_or(u32::MAX),
         };
-        let at = Instant::now();
-        {
-            let mut flight = lock(&s.shared);
-            flight.in_flight.insert(*sequence, Sent { due: now, at });
-            flight.record.sent += 1;
-            flight.record.second(at - s.start).sent += 1;
-        }
         sender.send_frame(&header, jpeg).await?;
         s.progress.sent.fetch_add(1, Ordering::Relaxed);
     }
 }
 
 /// Waits until nothing is in flight, or the answer timeout has passed (the frame then counts
-/// as lost), or the connection is ending.
+/// as lost, and its answer, should it come, as late), or sending must stop. At `until` it
+/// leaves the frame in flight: the connection's drain waits for its answer.
 async fn wait_for_answer(s: &SendState) {
     let deadline = Instant::now() + ANSWER_TIMEOUT;
     loop {
         let notified = s.answered.notified();
         {
-            let mut flight = lock(&s.shared);
-            if flight.in_flight.is_empty() || flight.done_sending {
+            let mut flight = lock(&s.client.shared);
+            let now = Instant::now();
+            if flight.in_flight.is_empty() || flight.done_sending || now >= s.until {
                 return;
             }
-            let now = Instant::now();
-            if now >= deadline || now >= s.until {
+            if now >= deadline {
                 lose_older(&mut flight, u64::MAX, now, s.start);
                 return;
             }

@@ -9,6 +9,7 @@ use std::time::Duration;
 use mrdome_protocol::{KeyColor, OutputFormat};
 use serde::{Deserialize, Serialize};
 
+use super::client::DRAIN;
 use super::record::ClientRecord;
 use super::script::{Behaviour, ClientSpec, Executor, Scenario, Script, ScriptControl, ScriptPath};
 use super::script::{Stage, default_key};
@@ -58,7 +59,8 @@ pub fn plans(script: &Script, quality: u8) -> anyhow::Result<Vec<Plan>> {
         let Some(leave) = spec.leave_s else {
             anyhow::bail!("client {name}: needs leave_s");
         };
-        plans.push(plan(script, spec, index, name, 0, join, leave, quality)?);
+        let seed = spec.seed.unwrap_or(index as u64 + 1);
+        plans.push(plan(script, spec, index, name, seed, join, leave, quality)?);
     }
     for scenario in &script.scenarios {
         let schedule = schedule(scenario)?;
@@ -73,13 +75,13 @@ pub fn plans(script: &Script, quality: u8) -> anyhow::Result<Vec<Plan>> {
             // A client of a ramp that rejoins is the same camera (seed) under a new name.
             let name = format!("{}-{i}", scenario.name);
             let (join, leave) = (scenario.start_s + join, scenario.start_s + leave);
-            let seed_offset = client as u64;
+            let seed = scenario.client.seed.unwrap_or(1) + client as u64;
             plans.push(plan(
                 script,
                 &scenario.client,
                 index,
                 name,
-                seed_offset,
+                seed,
                 join,
                 leave,
                 quality,
@@ -104,10 +106,12 @@ fn assign_key_colors(plans: &mut [Plan], explicit: &[bool]) {
             continue;
         }
         let p = &plans[i];
+        // A client is still connected for the drain after its leave time, and its close.
+        let pad = DRAIN + Duration::from_secs(1);
         let taken: Vec<KeyColor> = assigned
             .iter()
             .map(|&j| &plans[j])
-            .filter(|q| q.session == p.session && q.join < p.leave && p.join < q.leave)
+            .filter(|q| q.session == p.session && q.join < p.leave + pad && p.join < q.leave + pad)
             .map(|q| q.key_color)
             .collect();
         let free = DEFAULT_PALETTE.iter().find(|c| !taken.contains(c));
@@ -122,7 +126,7 @@ fn plan(
     spec: &ClientSpec,
     index: usize,
     name: String,
-    seed_offset: u64,
+    seed: u64,
     join_s: f64,
     leave_s: f64,
     quality: u8,
@@ -164,7 +168,7 @@ fn plan(
         leave: Duration::from_secs_f64(leave_s),
         fps: spec.fps,
         size: spec.size,
-        seed: spec.seed.unwrap_or(index as u64 + 1) + seed_offset,
+        seed,
         key_color: spec.key_color.unwrap_or_else(|| default_key(index)),
         output: spec.output,
         quality,
@@ -239,16 +243,16 @@ pub fn schedule(scenario: &Scenario) -> anyhow::Result<Vec<(usize, f64, f64)>> {
                 finite(*duration_s) && finite(*stay_s) && *stay_s > 0.0,
                 "scenario {name}: duration_s must be >= 0 and stay_s positive"
             );
-            let count = (duration_s * rate_per_s).ceil();
             anyhow::ensure!(
-                count <= MAX_CLIENTS as f64,
-                "scenario {name}: {count} joins is over {MAX_CLIENTS}"
+                duration_s * rate_per_s <= MAX_CLIENTS as f64,
+                "scenario {name}: {} joins is over {MAX_CLIENTS}",
+                duration_s * rate_per_s
             );
-            Ok((0..count as usize)
-                .map(|k| {
-                    let join = k as f64 / rate_per_s;
-                    (k, join, join + stay_s)
-                })
+            // Every join strictly before the end (a product rounded up would add one).
+            Ok((0..=MAX_CLIENTS)
+                .map(|k| (k, k as f64 / rate_per_s))
+                .take_while(|(_, join)| join < duration_s)
+                .map(|(k, join)| (k, join, join + stay_s))
                 .collect())
         }
     }
@@ -411,6 +415,12 @@ mod tests {
             schedule(&scenario(rate))?,
             vec![(0, 0.0, 3.0), (1, 0.5, 3.5), (2, 1.0, 4.0), (3, 1.5, 4.5)]
         );
+        let awkward = Executor::JoinRate {
+            rate_per_s: 30.0,
+            duration_s: 8.3,
+            stay_s: 1.0,
+        };
+        assert_eq!(schedule(&scenario(awkward))?.len(), 249);
         let script = Script {
             scenarios: vec![scenario(Executor::ConstantClients {
                 clients: 3,
@@ -446,8 +456,7 @@ mod tests {
     }
 
     #[test]
-    fn clients_at_the_same_time_get_different_keys_and_later_ones_reuse_them() -> anyhow::Result<()>
-    {
+    fn clients_connected_together_get_different_keys() -> anyhow::Result<()> {
         let group = |name: &str, start_s: f64, clients: usize| Scenario {
             name: name.into(),
             start_s,
@@ -460,7 +469,7 @@ mod tests {
         let script = Script {
             scenarios: vec![
                 group("early", 0.0, 4),
-                group("late", 10.0, 4),
+                group("late", 13.0, 4),
                 group("both", 5.0, 2),
             ],
             ..Script::default()
@@ -468,7 +477,9 @@ mod tests {
         let plans = plans(&script, 80)?;
         for p in &plans {
             for q in &plans {
-                let together = p.join < q.leave && q.join < p.leave;
+                // Connected together, the drain after a leave and the close included.
+                let pad = DRAIN + Duration::from_secs(1);
+                let together = p.join < q.leave + pad && q.join < p.leave + pad;
                 if p.index != q.index && together {
                     assert_ne!(p.key_color, q.key_color, "{} and {}", p.name, q.name);
                 }

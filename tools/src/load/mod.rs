@@ -78,7 +78,7 @@ pub struct LoadArgs {
     /// Dome session to join.
     #[arg(long, default_value = "demo")]
     pub session: String,
-    /// Join token, where the session needs one.
+    /// Join token, where the session needs one: this, else the script's.
     #[arg(long)]
     pub token: Option<String>,
     /// Seed of the first client; client i uses seed + i.
@@ -244,7 +244,7 @@ pub fn job(args: &LoadArgs) -> anyhow::Result<(Job, Vec<Threshold>)> {
     let plans = executor::plans(&script, args.quality)?;
     let job = Job {
         url,
-        token: script.token.clone().or_else(|| args.token.clone()),
+        token: args.token.clone().or_else(|| script.token.clone()),
         plans,
         cycle: args.cycle,
     };

@@ -82,7 +82,8 @@ pub struct ClientSpec {
     pub output: OutputFormat,
     #[serde(default)]
     pub path: Option<ScriptPath>,
-    /// Control messages to send, at seconds after the client joined.
+    /// Control messages to send, at seconds after the client joined. A churning client sends
+    /// each once; those that fall due while it is away are not sent.
     #[serde(default)]
     pub controls: Vec<ScriptControl>,
     #[serde(default)]
