@@ -2,8 +2,8 @@
 //! starts `mrdome serve` as a child process, then each round runs, back to back and taking
 //! turns at going first, an independent client (one JPEG per client, encoded before the
 //! rounds, sent at a fixed rate from the camera's moving pose; written here, sharing nothing with
-//! `load`) and `mrdome load` itself (`load::run_simple`), both with the same clients, rate and
-//! size. It reports each one's frames answered a second, the CPU time this process spent
+//! `load`) and `mrdome load` itself (`load::run_job`, its frame cycle one frame long so that
+//! both send the same bytes), both with the same clients, rate and size. It reports each one's frames answered a second, the CPU time this process spent
 //! while it ran (the server is another process, so that is the generator's own), and the
 //! ratio of the two frame rates per round and its median.
 //!
@@ -30,7 +30,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::watch;
 
 use crate::bench::print_report;
-use crate::load::run_simple;
+use crate::load::{LoadArgs, LoadReport, run_flags};
 
 /// How long the server may take to open its device and load its scene.
 const READY_WITHIN: Duration = Duration::from_secs(60);
@@ -63,10 +63,10 @@ pub struct LoadGeneratorBenchArgs {
     /// Rounds; each runs both generators, taking turns at going first.
     #[arg(long, default_value_t = 3)]
     pub rounds: usize,
-    /// JPEG quality of the independent client's frame (`mrdome load` sends at 80).
+    /// JPEG quality of both generators' frames.
     #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=100))]
     pub quality: u8,
-    /// Dome session the independent client joins (`mrdome load` joins `demo`).
+    /// Dome session both generators join.
     #[arg(long, default_value = "demo")]
     pub session: String,
     /// Seconds of the independent client before the rounds, unmeasured, so that neither
@@ -171,12 +171,6 @@ pub fn main(args: &LoadGeneratorBenchArgs) -> anyhow::Result<()> {
         args.warmup >= 0.0 && args.warmup.is_finite(),
         "--warmup must be zero or more"
     );
-    if args.session != "demo" {
-        eprintln!(
-            "note: `mrdome load` joins the session demo; the independent client joins {}",
-            args.session
-        );
-    }
     let frames = prepare_frames(args)?;
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -306,7 +300,7 @@ async fn timed_run(
             (fps, received, errors)
         }
         Generator::Load => {
-            let report = run_simple(url, args.clients, args.seconds, args.fps, args.size).await;
+            let report = load_run(url, args).await;
             let fps = report.clients.iter().map(|c| c.fps).collect();
             (fps, report.total.received, report.total.errors)
         }
@@ -429,6 +423,24 @@ fn table(report: &LoadGeneratorReport) -> String {
         fmt_opt(report.median_ratio, 3),
         report.target_ratio,
     )
+}
+
+/// `mrdome load` with the independent client's frames: a cycle of one per camera (the
+/// picture at t = 0 of the same seed, key colour and quality), so that the two generators send
+/// the same bytes and the ratio measures the generators, not the frames.
+async fn load_run(url: &str, args: &LoadGeneratorBenchArgs) -> LoadReport {
+    run_flags(&LoadArgs {
+        url: Some(url.to_owned()),
+        clients: args.clients,
+        seconds: args.seconds,
+        fps: args.fps,
+        size: args.size,
+        quality: args.quality,
+        session: args.session.clone(),
+        cycle: 1,
+        ..LoadArgs::default()
+    })
+    .await
 }
 
 /// One client's camera frame, encoded once.

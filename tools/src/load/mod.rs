@@ -422,21 +422,28 @@ pub async fn run_simple(
     fps: f64,
     size: (u32, u32),
 ) -> LoadReport {
-    let args = LoadArgs {
+    run_flags(&LoadArgs {
         url: Some(url.to_owned()),
         clients,
         seconds,
         fps,
         size,
         ..LoadArgs::default()
-    };
-    let ran = match job(&args) {
+    })
+    .await
+}
+
+/// Runs the load `args` describe from code; a run that cannot start is a report with its
+/// error.
+pub async fn run_flags(args: &LoadArgs) -> LoadReport {
+    let ran = match job(args) {
         Ok((job, _)) => run_job(&job).await,
         Err(err) => Err(err),
     };
     ran.unwrap_or_else(|err| {
         let mut failed = ClientRecord::named("load");
         failed.errors.push(format!("{err:#}"));
+        let url = args.url.as_deref().unwrap_or(DEFAULT_URL);
         LoadReport::of(url, &[failed], GeneratorReport::default())
     })
 }
