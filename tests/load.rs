@@ -18,15 +18,14 @@ use mrdome_server::server::{RunningServer, start_on_backend};
 use crate::served::MRDOME;
 
 async fn fake_server(backend: Arc<dyn RenderBackend>) -> RunningServer {
+    fake_server_with(Config::default(), backend).await
+}
+
+async fn fake_server_with(config: Config, backend: Arc<dyn RenderBackend>) -> RunningServer {
     let address = "127.0.0.1:0".parse().expect("valid address");
-    start_on_backend(
-        address,
-        Config::default(),
-        mrdome_tests::demo_scene(),
-        backend,
-    )
-    .await
-    .expect("server starts")
+    start_on_backend(address, config, mrdome_tests::demo_scene(), backend)
+        .await
+        .expect("server starts")
 }
 
 /// Hands on every other frame a user sends and drops the rest, as a server that falls behind
@@ -210,6 +209,46 @@ async fn churning_clients_rejoin_and_one_in_flight_loses_nothing() {
     assert_eq!(browser.connections, 1);
     assert_eq!(browser.dropped, 0, "{browser:?}");
     assert!(browser.sent >= 20 && browser.sent <= 41, "{browser:?}");
+    server.stop().await.expect("clean stop");
+}
+
+/// A slow reader is closed by the server (4412), and the run reports the close as expected,
+/// not as an error: the close is read even while the client is busy sending.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_reader_is_closed_as_expected_and_that_is_no_error() {
+    let mut config = Config::default();
+    config.connections.slow_client_close = std::time::Duration::from_millis(500);
+    config.connections.send_buffer_bytes = 16 * 1024;
+    let server = fake_server_with(config, Arc::new(FakeBackend::default())).await;
+    let script = Script {
+        scenarios: vec![Scenario {
+            name: "slow".into(),
+            start_s: 0.0,
+            executor: Executor::ConstantClients {
+                clients: 1,
+                duration_s: 6.0,
+            },
+            client: ClientSpec {
+                fps: 20.0,
+                size: (320, 240),
+                output: mrdome_protocol::OutputFormat::Rgba8,
+                behaviour: Behaviour::SlowReader { fraction: 0.05 },
+                ..ClientSpec::default()
+            },
+        }],
+        ..Script::default()
+    };
+    let report = mrdome::load::run_job(&job_of(&server, &script, 2))
+        .await
+        .expect("the run");
+    let slow = &report.clients[0];
+    assert_eq!(
+        slow.closed,
+        Some(mrdome_protocol::close::TOO_SLOW),
+        "{slow:?}"
+    );
+    assert!(slow.errors.is_empty(), "{:?}", slow.errors);
+    assert_eq!(slow.sent, slow.received + slow.dropped, "{slow:?}");
     server.stop().await.expect("clean stop");
 }
 

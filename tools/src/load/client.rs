@@ -188,7 +188,7 @@ async fn connection(ctx: &RunContext, client: &Arc<ClientParts>, until: Instant)
             first_connection,
         },
     ));
-    let read_pause = match plan.behaviour {
+    let mut read_pause = match plan.behaviour {
         Behaviour::SlowReader { fraction } => {
             Some(Duration::from_secs_f64(1.0 / (plan.fps * fraction)))
         }
@@ -200,7 +200,12 @@ async fn connection(ctx: &RunContext, client: &Arc<ClientParts>, until: Instant)
         let event = tokio::select! {
             () = tokio::time::sleep_until(deadline) => break,
             () = sent_all.notified() => {
-                // Sending has stopped: wait only for what is still in flight.
+                // Sending has stopped: wait only for what is still in flight. Stopped early
+                // (the server gone, as from a slow reader it closes), read what is left at
+                // once, to find the close and its code behind the frames.
+                if Instant::now() < until {
+                    read_pause = None;
+                }
                 if lock(shared).in_flight.is_empty() {
                     break;
                 }
@@ -285,7 +290,8 @@ async fn connection(ctx: &RunContext, client: &Arc<ClientParts>, until: Instant)
                 ended_by_server = true;
                 let mut flight = lock(shared);
                 flight.record.closed = code;
-                let expected = read_pause.is_some() && code == Some(close::TOO_SLOW);
+                let slow = matches!(plan.behaviour, Behaviour::SlowReader { .. });
+                let expected = slow && code == Some(close::TOO_SLOW);
                 if now < until && !expected {
                     flight.record.errors.push(format!(
                         "server closed the session early ({code:?} {reason})"
