@@ -71,6 +71,17 @@ impl StageStats {
     }
 }
 
+/// The median of `values`: the middle one, or the mean of the middle two (`None` for none).
+pub fn median(mut values: Vec<f64>) -> Option<f64> {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(values[n / 2]),
+        _ => Some((values[n / 2 - 1] + values[n / 2]) / 2.0),
+    }
+}
+
 /// Nearest-rank percentile of sorted samples (zero for none).
 pub fn percentile(sorted: &[Duration], p: f64) -> Duration {
     if sorted.is_empty() {
@@ -371,6 +382,14 @@ pub fn print_report<T: serde::Serialize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn median_takes_the_middle_or_the_mean_of_the_two() {
+        assert_eq!(median(vec![]), None);
+        assert_eq!(median(vec![0.9]), Some(0.9));
+        assert_eq!(median(vec![1.0, 0.5, 0.8]), Some(0.8));
+        assert_eq!(median(vec![1.0, 0.5, 0.75, 0.25]), Some(0.625));
+    }
 
     #[test]
     fn percentiles_use_nearest_rank() {

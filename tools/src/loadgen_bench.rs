@@ -29,7 +29,7 @@ use serde::Serialize;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::watch;
 
-use crate::bench::print_report;
+use crate::bench::{median, print_report};
 use crate::load::{LoadArgs, LoadReport, run_flags};
 
 /// How long the server may take to open its device and load its scene.
@@ -354,17 +354,6 @@ fn mean(values: &[f64]) -> f64 {
         0.0
     } else {
         values.iter().sum::<f64>() / values.len() as f64
-    }
-}
-
-/// The median of `values` (the mean of the middle two for an even count; none for none).
-fn median(mut values: Vec<f64>) -> Option<f64> {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    match n {
-        0 => None,
-        _ if n % 2 == 1 => Some(values[n / 2]),
-        _ => Some((values[n / 2 - 1] + values[n / 2]) / 2.0),
     }
 }
 
@@ -830,14 +819,6 @@ fn gauge(metrics: &str, name: &str) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn median_takes_the_middle_or_the_mean_of_the_two() {
-        assert_eq!(median(vec![]), None);
-        assert_eq!(median(vec![0.9]), Some(0.9));
-        assert_eq!(median(vec![1.0, 0.5, 0.8]), Some(0.8));
-        assert_eq!(median(vec![1.0, 0.5, 0.75, 0.25]), Some(0.625));
-    }
 
     #[test]
     fn ratio_and_cost_need_frames() {

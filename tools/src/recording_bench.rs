@@ -15,7 +15,7 @@ use mrdome_server::recording::{RecordSettings, Recorder};
 use mrdome_server::state::ServerState;
 use serde::Serialize;
 
-use crate::bench::print_report;
+use crate::bench::{median, print_report};
 use crate::load::run_simple;
 
 #[derive(Debug, clap::Args)]
@@ -116,6 +116,7 @@ pub fn main(args: &RecordingBenchArgs) -> anyhow::Result<()> {
                 .map(f)
                 .collect(),
         )
+        .unwrap_or(0.0)
     };
     let report = RecordingReport {
         clients: args.clients,
@@ -217,21 +218,10 @@ async fn one_round(
     Ok(Round {
         recording,
         fps: load.total.fps,
-        p50_ms: median(load.clients.iter().map(|c| c.latency_ms.p50).collect()),
-        p99_ms: median(load.clients.iter().map(|c| c.latency_ms.p99).collect()),
+        p50_ms: median(load.clients.iter().map(|c| c.latency_ms.p50).collect()).unwrap_or(0.0),
+        p99_ms: median(load.clients.iter().map(|c| c.latency_ms.p99).collect()).unwrap_or(0.0),
         errors: load.total.errors.len(),
         recorded_mib: mib,
         recorded_mib_s: mib / took,
     })
-}
-
-/// The median of `values` (the mean of the middle two for an even count; 0 for none).
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    match n {
-        0 => 0.0,
-        _ if n % 2 == 1 => values[n / 2],
-        _ => (values[n / 2 - 1] + values[n / 2]) / 2.0,
-    }
 }
