@@ -1050,6 +1050,9 @@ async fn set_show(
 pub struct MintRequest {
     /// Seconds the token stays valid: 1 to 86400, default 900.
     pub ttl_s: Option<f64>,
+    /// The visitor page's address for the kiosk (an `http://` or `https://` URL, at most 2048
+    /// bytes): the answer gives it with the token added, and as a QR code.
+    pub link: Option<String>,
 }
 
 /// A visitor token for one hello.
@@ -1059,6 +1062,12 @@ pub struct MintedToken {
     pub token: String,
     /// Seconds until it expires.
     pub expires_in_s: f64,
+    /// The request's `link` with `token=` added to its query, where the request gave one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link: Option<String>,
+    /// That link as a QR code, an SVG document.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub qr_svg: Option<String>,
 }
 
 /// Mints a single-use visitor token (for a kiosk): signed, expiring, refused after first use.
@@ -1108,15 +1117,74 @@ async fn mint_token(
             ));
         }
     };
+    let link = request.link.as_deref().map(kiosk_link).transpose()?;
     let minted = state.tokens.mint(&world.name, ttl, state.clock.now());
+    let link = link.map(|base| with_token(&base, &minted.token));
+    let qr_svg = link.as_deref().map(qr_svg).transpose()?;
     tracing::info!(session, ttl_s = ttl.as_secs_f64(), "visitor token minted");
     Ok((
         StatusCode::CREATED,
         Json(MintedToken {
             token: minted.token,
             expires_in_s: minted.expires_in.as_secs_f64(),
+            link,
+            qr_svg,
         }),
     ))
+}
+
+/// The longest kiosk link a token is minted for.
+pub const MAX_LINK_BYTES: usize = 2048;
+
+/// A kiosk link as given, when it is one: `http` or `https`, printable, without a fragment.
+fn kiosk_link(link: &str) -> Result<String, ApiError> {
+    let refuse = |why: &str| {
+        Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!("link {why}"),
+        ))
+    };
+    if link.len() > MAX_LINK_BYTES {
+        return refuse(&format!(
+            "is {} bytes, at most {MAX_LINK_BYTES}",
+            link.len()
+        ));
+    }
+    if !(link.starts_with("http://") || link.starts_with("https://")) {
+        return refuse("must start with http:// or https://");
+    }
+    if link.chars().any(|c| c.is_control() || c.is_whitespace()) || link.contains('#') {
+        return refuse("may have no spaces, control characters or fragment");
+    }
+    Ok(link.to_owned())
+}
+
+/// `link` with `token=TOKEN` added to its query (minted tokens are URL-safe).
+fn with_token(link: &str, token: &str) -> String {
+    let join = if !link.contains('?') {
+        "?"
+    } else if link.ends_with('?') || link.ends_with('&') {
+        ""
+    } else {
+        "&"
+    };
+    format!("{link}{join}token={token}")
+}
+
+/// `text` as a QR code, an SVG document with a quiet zone.
+fn qr_svg(text: &str) -> Result<String, ApiError> {
+    let code = qrcode::QrCode::new(text.as_bytes()).map_err(|err| {
+        ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!("link cannot be a QR code: {err}"),
+        )
+    })?;
+    Ok(code
+        .render::<qrcode::render::svg::Color<'_>>()
+        .min_dimensions(240, 240)
+        .build())
 }
 
 /// This document.

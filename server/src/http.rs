@@ -27,6 +27,7 @@ pub fn app(state: Arc<ServerState>) -> Router {
         .route("/metrics", get(metrics))
         .with_state(Arc::clone(&state))
         .merge(crate::api::router(state))
+        .merge(crate::web::router())
 }
 
 async fn ws(

@@ -37,4 +37,5 @@ pub mod state;
 pub mod store;
 pub mod tokens;
 pub mod transport;
+pub mod web;
 pub mod world;

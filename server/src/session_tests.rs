@@ -1867,6 +1867,49 @@ async fn a_minted_token_for_a_locked_session_works_once_then_not_and_not_after_e
     assert!(matches!(ok.message().await, ServerMessage::Welcome(_)));
 }
 
+#[tokio::test(start_paused = true)]
+async fn a_kiosk_link_comes_back_with_its_token_and_as_a_qr_code_and_bad_links_are_refused() {
+    let dome = Dome::new();
+    let body = r#"{"link":"http://dome.local:8080/?session=demo&station=0,1.3,2.6"}"#;
+    let (status, minted) = dome.operate("POST", "tokens", body).await;
+    assert_eq!(status, 201, "{minted}");
+    let token = minted["token"].as_str().expect("a token");
+    let link = minted["link"].as_str().expect("a link");
+    assert_eq!(
+        link,
+        format!("http://dome.local:8080/?session=demo&station=0,1.3,2.6&token={token}")
+    );
+    let expected = qrcode::QrCode::new(link.as_bytes())
+        .expect("a QR code")
+        .render::<qrcode::render::svg::Color<'_>>()
+        .min_dimensions(240, 240)
+        .build();
+    assert_eq!(minted["qr_svg"].as_str(), Some(expected.as_str()));
+    assert!(expected.contains("<svg"));
+
+    let (_, plain) = dome
+        .operate("POST", "tokens", r#"{"link":"https://dome.example/"}"#)
+        .await;
+    let token = plain["token"].as_str().expect("a token");
+    assert_eq!(
+        plain["link"],
+        format!("https://dome.example/?token={token}")
+    );
+    let (_, none) = dome.operate("POST", "tokens", "").await;
+    assert!(none.get("link").is_none() && none.get("qr_svg").is_none());
+
+    let long = format!(r#"{{"link":"http://dome/{}"}}"#, "a".repeat(2048));
+    for body in [
+        r#"{"link":"ftp://dome/"}"#,
+        r#"{"link":"http://dome/ a"}"#,
+        r#"{"link":"http://dome/#x"}"#,
+        long.as_str(),
+    ] {
+        let answer = dome.operate("POST", "tokens", body).await;
+        assert_eq!(api_error(&answer), (400, "bad_request"), "{body}");
+    }
+}
+
 /// A visitor token minted by `session`'s operator through the API, valid `ttl_s` seconds.
 async fn mint_token(dome: &Dome, session: &str, ttl_s: u32) -> String {
     let path = format!("/api/v1/sessions/{session}/tokens");

@@ -1,0 +1,378 @@
+// The three pages in headless Chromium against a real `mrdome serve` (the release binary, on
+// whatever Vulkan device is present: lavapipe in CI), with a fake camera that plays a real
+// green-screen frame. Every page load fails the test if it asks anything of another origin.
+//
+// Needs Debian's `chromium` and `target/release/mrdome` (both made by the README's test
+// command). Where either is missing the tests skip with the reason, except under CI=true.
+// MRDOME_SCREENSHOTS=DIR also saves a screenshot of each page there.
+
+import { test, before, after, afterEach } from 'node:test';
+import assert from 'node:assert/strict';
+import { spawn, execFileSync } from 'node:child_process';
+import { existsSync, mkdtempSync, writeFileSync, rmSync } from 'node:fs';
+import { createServer } from 'node:net';
+import { tmpdir } from 'node:os';
+import { join } from 'node:path';
+import { fileURLToPath } from 'node:url';
+
+const root = fileURLToPath(new URL('../../', import.meta.url));
+const CHROMIUM = process.env.MRDOME_CHROMIUM ?? '/usr/bin/chromium';
+const BINARY = process.env.MRDOME_BIN ?? join(root, 'target/release/mrdome');
+const GREENSCREEN = join(root, '../shared/data/greenscreen/greenscreen.jpg');
+const SCREENSHOTS = process.env.MRDOME_SCREENSHOTS;
+const OPERATOR = 'operator-secret';
+const DISPLAY = 'display-secret';
+
+const missing = [
+  [CHROMIUM, 'Chromium (Debian package chromium; deploy/install-deps.sh installs it)'],
+  [BINARY, 'the release binary (cargo build --release -p mrdome)'],
+  [GREENSCREEN, 'the green-screen frame in ../shared/data'],
+].filter(([path]) => !existsSync(path)).map(([, what]) => what);
+let playwright = null;
+try {
+  playwright = await import('playwright-core');
+} catch {
+  missing.push('playwright-core (npm ci --prefix web)');
+}
+if (missing.length && process.env.CI === 'true') throw new Error(`the browser tests need ${missing.join(', ')}`);
+const skip = missing.length ? `skipped: no ${missing.join(', no ')}` : false;
+
+const DEG = Math.PI / 180;
+let work;
+let port;
+let origin;
+let server;
+let browser;
+const outside = [];
+
+async function freePort() {
+  return new Promise((resolve, reject) => {
+    const probe = createServer();
+    probe.once('error', reject);
+    probe.listen(0, '127.0.0.1', () => {
+      const { port: p } = probe.address();
+      probe.close(() => resolve(p));
+    });
+  });
+}
+
+async function startServer() {
+  const child = spawn(BINARY, ['serve', '--config', join(work, 'mrdome.toml')], { cwd: root, stdio: ['ignore', 'ignore', 'pipe'] });
+  let log = '';
+  child.stderr.on('data', (d) => { log = (log + d).slice(-4000); });
+  const exited = new Promise((resolve) => child.once('exit', resolve));
+  const deadline = Date.now() + 120000;
+  for (;;) {
+    if (child.exitCode !== null) throw new Error(`mrdome serve exited with ${child.exitCode}:\n${log}`);
+    try {
+      const answer = await fetch(`${origin}/readyz`);
+      if (answer.ok) break;
+    } catch {
+      // not listening yet
+    }
+    if (Date.now() > deadline) throw new Error(`mrdome serve was not ready within 120 s:\n${log}`);
+    await new Promise((r) => setTimeout(r, 200));
+  }
+  return { child, exited, log: () => log };
+}
+
+async function stopServer() {
+  if (!server) return;
+  server.child.kill('SIGTERM');
+  await server.exited;
+  server = null;
+}
+
+before(async () => {
+  if (skip) return;
+  work = mkdtempSync(join(tmpdir(), 'mrdome-browser-'));
+  port = await freePort();
+  origin = `http://127.0.0.1:${port}`;
+  writeFileSync(join(work, 'mrdome.toml'), [
+    `listen = "127.0.0.1:${port}"`,
+    `scene = ${JSON.stringify(join(root, 'scenes/demo-dome.json'))}`,
+    `data = ${JSON.stringify(join(work, 'data'))}`,
+    '[[sessions]]',
+    'name = "demo"',
+    `operator_token = "${OPERATOR}"`,
+    `display_token = "${DISPLAY}"`,
+    '',
+  ].join('\n'));
+  // The fake camera plays the real green-screen frame (Y4M: Chromium's fake device reads it
+  // exactly; its MJPEG reader gave blank frames in this Chromium).
+  const camera = join(work, 'camera.y4m');
+  execFileSync('ffmpeg', ['-v', 'error', '-y', '-loop', '1', '-i', GREENSCREEN, '-t', '0.2', '-r', '30', '-pix_fmt', 'yuv420p', '-f', 'yuv4mpegpipe', camera]);
+  server = await startServer();
+  browser = await playwright.chromium.launch({
+    executablePath: CHROMIUM,
+    args: ['--no-sandbox', '--use-fake-ui-for-media-stream', '--use-fake-device-for-media-stream', `--use-file-for-fake-video-capture=${camera}`, '--autoplay-policy=no-user-gesture-required'],
+  });
+});
+
+after(async () => {
+  await browser?.close();
+  await stopServer();
+  if (work) rmSync(work, { recursive: true, force: true });
+});
+
+const contexts = new Set();
+
+// Whatever a test leaves open is closed before the next, so that its users leave the session.
+afterEach(async () => {
+  for (const context of contexts) await context.close();
+  contexts.clear();
+});
+
+/** A page in a context of its own that records (and refuses) any request to another origin. */
+async function open(path) {
+  const context = await browser.newContext({ viewport: { width: 1280, height: 720 } });
+  contexts.add(context);
+  await context.route('**/*', (route) => {
+    const url = route.request().url();
+    if (new URL(url).origin === origin) return route.continue();
+    outside.push(url);
+    return route.abort();
+  });
+  const page = await context.newPage();
+  const errors = [];
+  page.on('pageerror', (err) => errors.push(err.message));
+  await page.goto(`${origin}${path}`);
+  page.errors = errors;
+  return page;
+}
+
+async function until(page, predicate, arg, what, timeout = 30000) {
+  try {
+    await page.waitForFunction(predicate, arg, { timeout, polling: 100 });
+  } catch (err) {
+    const state = await page.evaluate(() => JSON.stringify({ state: window.mrdome?.state, stats: window.mrdome?.stats, error: window.mrdome?.lastError, close: window.mrdome?.lastClose }));
+    throw new Error(`${what}: not within ${timeout} ms (${state}; page errors: ${page.errors.join('; ') || 'none'})`);
+  }
+}
+
+/** Where a world point lands in a camera of `pose` (f64, as PROTOCOL.md projects). */
+function project(pose, point) {
+  const d = point.map((c, i) => c - pose.position[i]);
+  const [qx, qy, qz, qw] = pose.orientation;
+  // Rotate by the conjugate: world to camera.
+  const q = [-qx, -qy, -qz, qw];
+  const t = [2 * (q[1] * d[2] - q[2] * d[1]), 2 * (q[2] * d[0] - q[0] * d[2]), 2 * (q[0] * d[1] - q[1] * d[0])];
+  const c = [
+    d[0] + q[3] * t[0] + (q[1] * t[2] - q[2] * t[1]),
+    d[1] + q[3] * t[1] + (q[2] * t[0] - q[0] * t[2]),
+    d[2] + q[3] * t[2] + (q[0] * t[1] - q[1] * t[0]),
+  ];
+  const { fx, fy, cx, cy } = pose.intrinsics;
+  return [cx + (fx * c[0]) / -c[2], cy - (fy * c[1]) / -c[2]];
+}
+
+/** The mean colour of a (2r+1)-pixel square of the last rendered frame, and of the camera frame. */
+async function patch(page, [u, v], r = 6) {
+  return page.evaluate(([u0, v0, r0]) => {
+    const mean = (image) => {
+      const sum = [0, 0, 0];
+      let n = 0;
+      for (let y = Math.round(v0) - r0; y <= Math.round(v0) + r0; y += 1) {
+        for (let x = Math.round(u0) - r0; x <= Math.round(u0) + r0; x += 1) {
+          const i = 4 * (y * image.width + x);
+          for (let c = 0; c < 3; c += 1) sum[c] += image.data[i + c];
+          n += 1;
+        }
+      }
+      return sum.map((s) => s / n);
+    };
+    return { view: mean(window.mrdome.viewPixels()), camera: mean(window.mrdome.cameraPixels()) };
+  }, [u, v, r]);
+}
+
+const distance = (a, b) => Math.max(...a.map((x, i) => Math.abs(x - b[i])));
+
+/** The last rendered frame's pixels in a (2r+1)-pixel square. */
+async function pixels(page, [u, v], r) {
+  return page.evaluate(([u0, v0, r0]) => {
+    const image = window.mrdome.viewPixels();
+    const out = [];
+    for (let y = Math.round(v0) - r0; y <= Math.round(v0) + r0; y += 1) {
+      for (let x = Math.round(u0) - r0; x <= Math.round(u0) + r0; x += 1) {
+        const i = 4 * (y * image.width + x);
+        out.push(image.data[i], image.data[i + 1], image.data[i + 2]);
+      }
+    }
+    return out;
+  }, [u, v, r]);
+}
+
+/** The mean absolute difference of two pixel lists, in levels. */
+const meanChange = (a, b) => a.reduce((sum, x, i) => sum + Math.abs(x - b[i]), 0) / a.length;
+
+/** The bunny's centre: on the floor at the dome's centre, 0.77 m tall (scenes/demo-dome.json). */
+const BUNNY = [0, 0.385, 0];
+/** Plain cloth in the camera frame, far from the person and the bunny. */
+const CLOTH = [600, 60];
+/** The person's shirt in the camera frame. */
+const SHIRT = [300, 125];
+
+async function visitor(query) {
+  const page = await open(`/?${query}`);
+  await until(page, () => window.mrdome?.state === 'joined' && window.mrdome.drawn >= 3, null, 'the visitor joins and draws frames');
+  return page;
+}
+
+test('the visitor page joins, streams for 10 s, and shows the virtual scene where the cloth was', { skip }, async (t) => {
+  // A station 1 m to the right of the entrance puts the bunny beside the person, on cloth.
+  const page = await visitor('name=Ann&station=1,1.3,2.6');
+  const before = await page.evaluate(() => window.mrdome.stats.received);
+  await page.waitForTimeout(10000);
+  const stats = await page.evaluate(() => ({ ...window.mrdome.stats, frame: window.mrdome.lastFrame, decoder: window.mrdome.decoder, encoding: window.mrdome.encoding, pose: window.mrdome.sentPose }));
+  assert.ok(stats.received - before >= 20, `frames in 10 s: ${stats.received - before}`);
+  assert.equal(stats.encoding, 'jpeg', 'Chromium encodes JPEG');
+  assert.equal(stats.frame.width, 640);
+  const bunny = project(stats.pose, BUNNY);
+  const at = await patch(page, bunny);
+  const cloth = await patch(page, CLOTH);
+  const shirt = await patch(page, SHIRT);
+  assert.ok(distance(at.view, at.camera) > 40, `the bunny at ${bunny} replaces the cloth: ${at.view} vs camera ${at.camera}`);
+  assert.ok(distance(at.view, cloth.view) > 12, `the bunny stands out from the backdrop: ${at.view} vs ${cloth.view}`);
+  assert.ok(distance(cloth.view, cloth.camera) > 40, `the cloth is keyed away: ${cloth.view} vs ${cloth.camera}`);
+  assert.ok(distance(shirt.view, shirt.camera) < 40, `the person stays: ${shirt.view} vs ${shirt.camera}`);
+  t.diagnostic(`${stats.received - before} frames in 10 s; bunny vs camera ${distance(at.view, at.camera).toFixed(0)}, vs backdrop ${distance(at.view, cloth.view).toFixed(0)}; cloth vs camera ${distance(cloth.view, cloth.camera).toFixed(0)}; shirt vs camera ${distance(shirt.view, shirt.camera).toFixed(0)} levels`);
+  assert.deepEqual(page.errors, []);
+  if (SCREENSHOTS) await page.screenshot({ path: join(SCREENSHOTS, 'visitor.png') });
+  await page.context().close();
+});
+
+test('an injected DeviceOrientationEvent turns the view as the f64 pose says', { skip }, async (t) => {
+  const page = await visitor('name=Turner&station=1,1.3,2.6');
+  const ahead = await page.evaluate(() => window.mrdome.sentPose);
+  assert.deepEqual(ahead.orientation, [0, 0, 0, 1], 'upright, the window faces its station\'s heading');
+  // Turn 15 degrees to the right (alpha counts counter-clockwise seen from above).
+  await page.evaluate(() => window.dispatchEvent(new DeviceOrientationEvent('deviceorientation', { alpha: -15, beta: 90, gamma: 0 })));
+  const sequence = await page.evaluate(() => window.mrdome.client.sequence);
+  await until(page, (s) => window.mrdome.lastFrame?.sequence > s + 2, sequence, 'frames after the turn');
+  const turned = await page.evaluate(() => window.mrdome.sentPose);
+  const expected = [0, Math.sin((-15 * DEG) / 2), 0, Math.cos((-15 * DEG) / 2)];
+  turned.orientation.forEach((c, i) => assert.ok(Math.abs(c - expected[i]) < 1e-6, `orientation ${turned.orientation} vs ${expected}`));
+  assert.equal(await page.evaluate(() => window.mrdome.orientationSource), 'deviceorientation');
+  const before = project(ahead, BUNNY);
+  const after = project(turned, BUNNY);
+  assert.ok(before[0] - after[0] > 80, `the bunny moves left in the image: ${before} to ${after}`);
+  const cloth = await patch(page, CLOTH);
+  const now = await patch(page, after);
+  const was = await patch(page, before);
+  assert.ok(distance(now.view, cloth.view) > 12, `the bunny is where the turned pose puts it (${after}): ${now.view} vs backdrop ${cloth.view}`);
+  t.diagnostic(`bunny from ${before.map((x) => x.toFixed(0))} to ${after.map((x) => x.toFixed(0))}; there vs backdrop ${distance(now.view, cloth.view).toFixed(0)}, old place vs backdrop ${distance(was.view, cloth.view).toFixed(0)} levels`);
+  assert.ok(distance(was.view, cloth.view) < 12 || distance(was.view, was.camera) < 40, `and gone from where it was (${before}): ${was.view}`);
+  await page.context().close();
+});
+
+test('the calibration button sends calibrate_key and shows the answer', { skip }, async () => {
+  const page = await visitor('name=Calibrator');
+  await page.click('#calibrate');
+  await until(page, () => document.getElementById('key-answer').dataset.outcome !== 'waiting', null, 'an answer to calibrate_key');
+  const outcome = await page.evaluate(() => ({ outcome: document.getElementById('key-answer').dataset.outcome, text: document.getElementById('key-answer').textContent, key: window.mrdome.lastKey }));
+  assert.equal(outcome.outcome, 'calibrated', outcome.text);
+  assert.equal(outcome.key.calibrated, true);
+  const rgb = [1, 3, 5].map((i) => parseInt(outcome.key.key_color.slice(i, i + 2), 16));
+  assert.ok(distance(rgb, [58, 210, 65]) < 40, `the cloth's colour: ${outcome.key.key_color}`);
+  assert.match(outcome.text, /calibrated: key colour #/);
+  await page.context().close();
+});
+
+test('the display page joins with the display token, and says so when the token is wrong', { skip }, async () => {
+  const page = await open(`/display?session=demo&token=${DISPLAY}`);
+  await until(page, () => window.mrdome?.state === 'joined', null, 'the display joins');
+  assert.equal(await page.evaluate(() => window.mrdome.role), 'display');
+  assert.match(await page.textContent('#status'), /joined demo as display/);
+  if (SCREENSHOTS) await page.screenshot({ path: join(SCREENSHOTS, 'display.png') });
+  await page.context().close();
+
+  // In an open session a wrong token gives a visitor: the display leaves, and tries again later.
+  const refused = await open('/display?session=demo&token=wrong');
+  await until(refused, () => window.mrdome?.state === 'stopped', null, 'a token that is not the display token');
+  assert.match(await refused.textContent('#status'), /not the session's display token.*trying again in 30 s/);
+  await refused.context().close();
+});
+
+test('the console lists two users, moves a light that changes a visitor\'s frame, removes a user and mints a kiosk link', { skip }, async (t) => {
+  const ann = await visitor('name=Ann&key=%2300c83c&station=1,1.3,2.6');
+  const bob = await visitor('name=Bob&key=%230050ff');
+  const console = await open(`/console#token=${OPERATOR}`);
+  await until(console, () => [...document.querySelectorAll('#users tbody tr')].map((r) => r.textContent).join(' ').includes('Bob') && document.querySelectorAll('#users tbody tr').length === 2, null, 'two users listed');
+  const names = await console.$$eval('#users tbody tr td:nth-child(2)', (cells) => cells.map((c) => c.textContent).sort());
+  assert.deepEqual(names, ['Ann', 'Bob']);
+
+  // A new light, then dragged 2 m to the left on the top view.
+  await console.click('#add-light');
+  await until(console, () => document.querySelector('#top [data-light="lamp-1"]'), null, 'the new light on the top view');
+  // Its fields: a brighter light, saved through the editor.
+  await console.fill('#light-editor input[name=intensity]', '20');
+  await console.click('#light-editor button[type=submit]');
+  await until(console, () => window.mrdome.lights.find((x) => x.id === 'lamp-1')?.intensity === 20, null, 'the edited light saved');
+  await ann.waitForTimeout(2500);
+  const pose = await ann.evaluate(() => window.mrdome.sentPose);
+  const bunny = project(pose, BUNNY);
+  const still = await pixels(ann, bunny, 12);
+  await ann.waitForTimeout(1000);
+  const stillLater = await pixels(ann, bunny, 12);
+  const noise = meanChange(still, stillLater);
+  const light = await console.$('#top [data-light="lamp-1"] circle');
+  await light.scrollIntoViewIfNeeded();
+  const box = await light.boundingBox();
+  const metre = (await console.$eval('#top', (svg) => svg.getBoundingClientRect().width / svg.viewBox.baseVal.width));
+  await console.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+  await console.mouse.down();
+  await console.mouse.move(box.x + box.width / 2 - metre, box.y + box.height / 2, { steps: 5 });
+  await console.mouse.move(box.x + box.width / 2 - 2 * metre, box.y + box.height / 2 - metre, { steps: 5 });
+  await console.mouse.up();
+  await until(console, () => {
+    const l = window.mrdome.lights.find((x) => x.id === 'lamp-1');
+    return l && l.position[0] < -1.5;
+  }, null, 'the light saved where it was dropped');
+  const moved = await console.evaluate(() => window.mrdome.lights.find((x) => x.id === 'lamp-1').position);
+  assert.ok(Math.abs(moved[0] + 2) < 0.2 && Math.abs(moved[2]) < 0.2 && moved[1] === 2, `dropped at ${moved}`);
+  await ann.waitForTimeout(2500);
+  const lit = await pixels(ann, bunny, 12);
+  const change = meanChange(lit, stillLater);
+  t.diagnostic(`moving the light changed the bunny by ${change.toFixed(1)} levels a pixel; standing still, ${noise.toFixed(1)}`);
+  assert.ok(change > 3 * noise + 2, `the light's move changes Ann's bunny by ${change} levels a pixel (noise ${noise})`);
+
+  // Remove Bob: his page says why and does not rejoin at once.
+  const bobRow = console.locator('#users tbody tr', { hasText: 'Bob' });
+  await bobRow.locator('button').click();
+  await until(bob, () => window.mrdome.lastClose?.code === 4403, null, 'Bob is removed');
+  assert.equal(await bob.evaluate(() => window.mrdome.state), 'waiting');
+  assert.match(await bob.textContent('#status'), /removed/);
+  await until(console, () => document.querySelectorAll('#users tbody tr').length === 1, null, 'one user left');
+
+  // A kiosk link: a QR code, and a link that joins once.
+  await console.fill('#kiosk input[name=station]', '0,1.3,2.6');
+  await console.click('#kiosk button');
+  await until(console, () => !document.getElementById('qr').hidden, null, 'the QR code');
+  const minted = await console.evaluate(() => window.mrdome.minted);
+  assert.match(minted.qr_svg, /<svg/);
+  assert.ok(minted.link.startsWith(`${origin}/?session=demo&station=`), minted.link);
+  assert.match(minted.link, /&token=/);
+  if (SCREENSHOTS) await console.screenshot({ path: join(SCREENSHOTS, 'console.png'), fullPage: true });
+  const kiosk = await open(minted.link.slice(origin.length));
+  await until(kiosk, () => window.mrdome?.state === 'joined', null, 'the kiosk link joins');
+  for (const page of [ann, bob, console, kiosk]) {
+    assert.deepEqual(page.errors, []);
+    await page.context().close();
+  }
+});
+
+test('a server restart is survived by reconnecting', { skip }, async () => {
+  const page = await visitor('name=Survivor');
+  await stopServer();
+  await until(page, () => window.mrdome.state === 'waiting', null, 'the page sees the server go');
+  assert.equal(await page.evaluate(() => window.mrdome.lastClose.code), 1001);
+  server = await startServer();
+  const received = await page.evaluate(() => window.mrdome.stats.received);
+  await until(page, (n) => window.mrdome.state === 'joined' && window.mrdome.stats.received > n + 5, received, 'frames again after the restart', 60000);
+  assert.equal(await page.evaluate(() => window.mrdome.stats.connections), 2);
+  await page.context().close();
+});
+
+test('no page asked anything of another origin', { skip }, () => {
+  assert.deepEqual(outside, []);
+});
