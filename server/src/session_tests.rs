@@ -2305,4 +2305,5 @@ async fn a_session_state_exports_byte_for_byte_and_imports_back() {
     assert_eq!(export(&fresh).await, first);
 }
 
+mod recorded;
 mod stage_edits;
