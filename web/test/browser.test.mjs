@@ -8,105 +8,39 @@
 
 import { test, before, after, afterEach } from 'node:test';
 import assert from 'node:assert/strict';
-import { spawn, execFileSync } from 'node:child_process';
-import { existsSync, mkdtempSync, writeFileSync, rmSync } from 'node:fs';
-import { createServer } from 'node:net';
+import { mkdtempSync, rmSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
-import { fileURLToPath } from 'node:url';
 
-const root = fileURLToPath(new URL('../../', import.meta.url));
-const CHROMIUM = process.env.MRDOME_CHROMIUM ?? '/usr/bin/chromium';
-const BINARY = process.env.MRDOME_BIN ?? join(root, 'target/release/mrdome');
-const GREENSCREEN = join(root, '../shared/data/greenscreen/greenscreen.jpg');
+import { DISPLAY, OPERATOR, freePort, launchBrowser, missing, prepare, startServer } from './server.mjs';
+
 const SCREENSHOTS = process.env.MRDOME_SCREENSHOTS;
-const OPERATOR = 'operator-secret';
-const DISPLAY = 'display-secret';
-
-const missing = [
-  [CHROMIUM, 'Chromium (Debian package chromium; deploy/install-deps.sh installs it)'],
-  [BINARY, 'the release binary (cargo build --release -p mrdome)'],
-  [GREENSCREEN, 'the green-screen frame in ../shared/data'],
-].filter(([path]) => !existsSync(path)).map(([, what]) => what);
-let playwright = null;
-try {
-  playwright = await import('playwright-core');
-} catch {
-  missing.push('playwright-core (npm ci --prefix web)');
-}
-if (missing.length && process.env.CI === 'true') throw new Error(`the browser tests need ${missing.join(', ')}`);
-const skip = missing.length ? `skipped: no ${missing.join(', no ')}` : false;
+const lacking = await missing();
+if (lacking.length && process.env.CI === 'true') throw new Error(`the browser tests need ${lacking.join(', ')}`);
+const skip = lacking.length ? `skipped: no ${lacking.join(', no ')}` : false;
 
 const DEG = Math.PI / 180;
 let work;
-let port;
 let origin;
+let config;
 let server;
 let browser;
 const outside = [];
 
-async function freePort() {
-  return new Promise((resolve, reject) => {
-    const probe = createServer();
-    probe.once('error', reject);
-    probe.listen(0, '127.0.0.1', () => {
-      const { port: p } = probe.address();
-      probe.close(() => resolve(p));
-    });
-  });
-}
-
-async function startServer() {
-  const child = spawn(BINARY, ['serve', '--config', join(work, 'mrdome.toml')], { cwd: root, stdio: ['ignore', 'ignore', 'pipe'] });
-  let log = '';
-  child.stderr.on('data', (d) => { log = (log + d).slice(-4000); });
-  const exited = new Promise((resolve) => child.once('exit', resolve));
-  const deadline = Date.now() + 120000;
-  for (;;) {
-    if (child.exitCode !== null) throw new Error(`mrdome serve exited with ${child.exitCode}:\n${log}`);
-    try {
-      const answer = await fetch(`${origin}/readyz`);
-      if (answer.ok) break;
-    } catch {
-      // not listening yet
-    }
-    if (Date.now() > deadline) throw new Error(`mrdome serve was not ready within 120 s:\n${log}`);
-    await new Promise((r) => setTimeout(r, 200));
-  }
-  return { child, exited, log: () => log };
-}
-
 async function stopServer() {
-  if (!server) return;
-  server.child.kill('SIGTERM');
-  await server.exited;
+  await server?.stop();
   server = null;
 }
 
 before(async () => {
   if (skip) return;
   work = mkdtempSync(join(tmpdir(), 'mrdome-browser-'));
-  port = await freePort();
+  const port = await freePort();
   origin = `http://127.0.0.1:${port}`;
-  writeFileSync(join(work, 'mrdome.toml'), [
-    `listen = "127.0.0.1:${port}"`,
-    `scene = ${JSON.stringify(join(root, 'scenes/demo-dome.json'))}`,
-    `data = ${JSON.stringify(join(work, 'data'))}`,
-    '[[sessions]]',
-    'name = "demo"',
-    `operator_token = "${OPERATOR}"`,
-    `display_token = "${DISPLAY}"`,
-    '',
-  ].join('\n'));
-  // The fake camera plays the real green-screen frame (Y4M: Chromium's fake device reads it
-  // exactly; its MJPEG reader gave blank frames in this Chromium).
-  const camera = join(work, 'camera.y4m');
-  execFileSync('ffmpeg', ['-v', 'error', '-y', '-loop', '1', '-i', GREENSCREEN, '-t', '0.2', '-r', '30', '-pix_fmt', 'yuv420p', '-f', 'yuv4mpegpipe', camera]);
-  server = await startServer();
-  browser = await playwright.chromium.launch({
-    executablePath: CHROMIUM,
-    args: ['--no-sandbox', '--use-fake-ui-for-media-stream', '--use-fake-device-for-media-stream', `--use-file-for-fake-video-capture=${camera}`, '--autoplay-policy=no-user-gesture-required'],
-  });
+  const prepared = prepare(work, port);
+  config = prepared.config;
+  server = await startServer(config, origin);
+  browser = await launchBrowser(prepared.camera);
 });
 
 after(async () => {
@@ -366,7 +300,7 @@ test('a server restart is survived by reconnecting', { skip }, async () => {
   await stopServer();
   await until(page, () => window.mrdome.state === 'waiting', null, 'the page sees the server go');
   assert.equal(await page.evaluate(() => window.mrdome.lastClose.code), 1001);
-  server = await startServer();
+  server = await startServer(config, origin);
   const received = await page.evaluate(() => window.mrdome.stats.received);
   await until(page, (n) => window.mrdome.state === 'joined' && window.mrdome.stats.received > n + 5, received, 'frames again after the restart', 60000);
   assert.equal(await page.evaluate(() => window.mrdome.stats.connections), 2);

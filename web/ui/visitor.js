@@ -159,6 +159,7 @@ function connect() {
 
 let encoding = false;
 let lastSentAt = 0;
+let pumpTimer = null;
 
 /** The size frames go out at: the camera's, within the welcome's render limit. */
 function frameSize() {
@@ -194,15 +195,19 @@ async function encodeFrame(w, h) {
 async function pump() {
   const client = mrdome.client;
   if (encoding || !client || video.readyState < 2 || !client.canSendFrame()) return;
-  const now = performance.now();
   const fps = Math.min(settings.fps, client.welcome?.limits?.max_fps ?? 60);
-  if (now - lastSentAt < 1000 / fps) return;
+  const early = 1000 / fps - (performance.now() - lastSentAt);
+  if (early > 0) {
+    // Answered before the next frame is due: send it when it is.
+    if (pumpTimer === null) pumpTimer = setTimeout(() => { pumpTimer = null; pump(); }, early);
+    return;
+  }
   encoding = true;
+  lastSentAt = performance.now();
   try {
     const [w, h] = frameSize();
     const { format, payload } = await encodeFrame(w, h);
     const pose = mrdome.pose(w, h);
-    lastSentAt = performance.now();
     if (client.sendFrame({ pose, format, width: w, height: h, payload }) !== null) {
       mrdome.sentPose = decodeCameraHeader(client.lastSent).pose;
     }
@@ -335,6 +340,7 @@ form.addEventListener('submit', (e) => {
   connect();
 });
 
-setInterval(pump, 30);
+// A frame given up on (the server drops some without reply) is followed by the next.
+setInterval(pump, 100);
 startCamera();
 connect();
