@@ -1157,6 +1157,13 @@ fn kiosk_link(link: &str) -> Result<String, ApiError> {
     if link.chars().any(|c| c.is_control() || c.is_whitespace()) || link.contains('#') {
         return refuse("may have no spaces, control characters or fragment");
     }
+    let query = link.split_once('?').map_or("", |(_, q)| q);
+    if query
+        .split('&')
+        .any(|pair| pair == "token" || pair.starts_with("token="))
+    {
+        return refuse("already has a token; give the page's address without one");
+    }
     Ok(link.to_owned())
 }
 

@@ -1903,6 +1903,7 @@ async fn a_kiosk_link_comes_back_with_its_token_and_as_a_qr_code_and_bad_links_a
         r#"{"link":"ftp://dome/"}"#,
         r#"{"link":"http://dome/ a"}"#,
         r#"{"link":"http://dome/#x"}"#,
+        r#"{"link":"http://dome/?session=demo&token=old"}"#,
         long.as_str(),
     ] {
         let answer = dome.operate("POST", "tokens", body).await;

@@ -8,7 +8,7 @@
 
 use axum::Router;
 use axum::extract::Path;
-use axum::http::{HeaderValue, StatusCode, header};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 
@@ -58,29 +58,55 @@ pub const ASSETS: &[Asset] = &[
 ];
 
 /// What a page may load and reach: this server only. Images may also be `data:` and `blob:`
-/// URLs (the kiosk QR code, decoded frames), media the camera's stream.
+/// URLs (the kiosk QR code, decoded frames), media the camera's stream. [`policy`] adds the
+/// WebSocket's own address to `connect-src`.
 pub const CONTENT_SECURITY_POLICY: &str = "default-src 'none'; script-src 'self'; \
      style-src 'self'; img-src 'self' data: blob:; media-src 'self' blob: mediastream:; \
      connect-src 'self'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'";
+
+/// The policy for a page asked for at `host` (the request's `Host`): `connect-src 'self'`
+/// covers the page's own `ws:` and `wss:` in current browsers, and older WebKit needs them
+/// named. A host that is not a plain `name[:port]` is left out.
+pub fn policy(host: Option<&str>) -> String {
+    let plain = |h: &&str| {
+        !h.is_empty()
+            && h.len() <= 255
+            && h.chars()
+                .all(|c| c.is_ascii_alphanumeric() || ".-:[]".contains(c))
+    };
+    match host.filter(plain) {
+        Some(host) => CONTENT_SECURITY_POLICY.replace(
+            "connect-src 'self'",
+            &format!("connect-src 'self' ws://{host} wss://{host}"),
+        ),
+        None => CONTENT_SECURITY_POLICY.to_owned(),
+    }
+}
 
 /// The pages' routes, ready to merge into the server's router.
 pub fn router() -> Router {
     let mut router = Router::new();
     for asset in ASSETS.iter().filter(|a| !a.path.starts_with("/web/")) {
-        router = router.route(asset.path, get(move || async move { serve(asset) }));
+        router = router.route(
+            asset.path,
+            get(move |headers: HeaderMap| async move { serve(asset, &headers) }),
+        );
     }
     router.route("/web/{*file}", get(web_file))
 }
 
-async fn web_file(Path(file): Path<String>) -> Response {
+async fn web_file(Path(file): Path<String>, headers: HeaderMap) -> Response {
     let path = format!("/web/{file}");
     match ASSETS.iter().find(|a| a.path == path) {
-        Some(asset) => serve(asset),
+        Some(asset) => serve(asset, &headers),
         None => (StatusCode::NOT_FOUND, format!("no file {path:?} here\n")).into_response(),
     }
 }
 
-fn serve(asset: &'static Asset) -> Response {
+fn serve(asset: &'static Asset, request: &HeaderMap) -> Response {
+    let host = request.get(header::HOST).and_then(|h| h.to_str().ok());
+    let policy = HeaderValue::from_str(&policy(host))
+        .unwrap_or_else(|_| HeaderValue::from_static(CONTENT_SECURITY_POLICY));
     let mut response = asset.body.into_response();
     let headers = response.headers_mut();
     headers.insert(
@@ -89,10 +115,7 @@ fn serve(asset: &'static Asset) -> Response {
     );
     // The pages change with the binary: always ask, so an upgrade is seen at the next load.
     headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
-    headers.insert(
-        header::CONTENT_SECURITY_POLICY,
-        HeaderValue::from_static(CONTENT_SECURITY_POLICY),
-    );
+    headers.insert(header::CONTENT_SECURITY_POLICY, policy);
     headers.insert(
         header::REFERRER_POLICY,
         HeaderValue::from_static("no-referrer"),
@@ -194,10 +217,23 @@ mod tests {
             assert_eq!(headers[header::CONTENT_TYPE], asset.content_type);
             assert_eq!(
                 headers[header::CONTENT_SECURITY_POLICY],
-                CONTENT_SECURITY_POLICY
+                CONTENT_SECURITY_POLICY,
+                "no Host, no address added"
             );
             assert_eq!(headers[header::REFERRER_POLICY], "no-referrer");
         }
+        let request = Request::get("/")
+            .header(header::HOST, "dome.local:8080")
+            .body(Body::empty())
+            .expect("a request");
+        let response = router().oneshot(request).await.expect("an answer");
+        let csp = response.headers()[header::CONTENT_SECURITY_POLICY]
+            .to_str()
+            .expect("text");
+        assert!(csp.contains("connect-src 'self' ws://dome.local:8080 wss://dome.local:8080;"));
+        assert_eq!(policy(Some("evil; script-src *")), CONTENT_SECURITY_POLICY);
+        assert_eq!(policy(Some("")), CONTENT_SECURITY_POLICY);
+
         let request = Request::get("/web/../Cargo.toml")
             .body(Body::empty())
             .expect("a request");

@@ -22,6 +22,9 @@ export function backoffMs(attempt, random = Math.random, backoff = BACKOFF) {
 
 const WINDOW_MS = 2000;
 
+/** The codes with which the server refuses (and drops) a camera frame. */
+const FRAME_REFUSALS = new Set(['bad_header', 'unsupported_version', 'bad_dimensions', 'frame_too_large', 'payload_mismatch', 'bad_pose', 'undecodable_image', 'forbidden']);
+
 export class MrdomeClient extends EventTarget {
   /**
    * `url`: the server's `/ws`. `hello`: the hello's fields (see `protocol.hello`), or a
@@ -43,6 +46,8 @@ export class MrdomeClient extends EventTarget {
     this.backoff = backoff;
     this.inFlightTimeoutMs = inFlightTimeoutMs;
     this.state = 'idle';
+    /** Bumped by every connect and stop: a listener that did either ends what was under way. */
+    this.generation = 0;
     this.socket = null;
     this.welcome = null;
     this.attempt = 0;
@@ -70,6 +75,8 @@ export class MrdomeClient extends EventTarget {
   connect() {
     this.cancelRetry();
     if (this.socket) this.detach();
+    this.generation += 1;
+    this.lastError = null;
     this.setState('connecting', 'connecting');
     let socket;
     try {
@@ -109,6 +116,7 @@ export class MrdomeClient extends EventTarget {
   stop(words) {
     this.cancelRetry();
     this.detach();
+    this.generation += 1;
     this.setState('stopped', words);
   }
 
@@ -140,17 +148,19 @@ export class MrdomeClient extends EventTarget {
     let retryInMs = null;
     if (close.then === 'retry') retryInMs = backoffMs(this.attempt, this.random, this.backoff);
     else if (close.then === 'wait') retryInMs = this.backoff.removedMs;
-    this.dispatchEvent(Object.assign(new Event('closed'), { ...close, words, retryInMs }));
-    if (retryInMs === null) {
-      this.setState('stopped', words);
-      return;
+    // Decide and schedule first, then tell the listeners, who may close or reconnect.
+    if (retryInMs !== null) {
+      this.attempt += 1;
+      this.retryTimer = this.timers.setTimeout(() => {
+        this.retryTimer = null;
+        this.connect();
+      }, retryInMs);
     }
-    this.attempt += 1;
-    this.setState('waiting', `${words}; reconnecting in ${(retryInMs / 1000).toFixed(1)} s`);
-    this.retryTimer = this.timers.setTimeout(() => {
-      this.retryTimer = null;
-      this.connect();
-    }, retryInMs);
+    const generation = this.generation;
+    this.dispatchEvent(Object.assign(new Event('closed'), { ...close, words, retryInMs }));
+    if (generation !== this.generation) return;
+    if (retryInMs === null) this.setState('stopped', words);
+    else this.setState('waiting', `${words}; reconnecting in ${(retryInMs / 1000).toFixed(1)} s`);
   }
 
   receive(data) {
@@ -186,6 +196,7 @@ export class MrdomeClient extends EventTarget {
   }
 
   text(message) {
+    const generation = this.generation;
     if (message.type === 'welcome') {
       this.welcome = message;
       this.attempt = 0;
@@ -194,10 +205,16 @@ export class MrdomeClient extends EventTarget {
       this.setState('joined', `joined ${message.session} as ${message.role ?? 'visitor'} (user ${message.user_id})`);
     } else if (message.type === 'error') {
       this.lastError = message;
-      if (this.inFlight && Number.isInteger(message.sequence) && BigInt(message.sequence) === this.inFlight.sequence) this.inFlight = null;
-      if (message.sequence !== undefined) this.stats.refused += 1;
+      // Only a refused frame is dropped; other errors may name the frame they came with (a
+      // failed calibrate_key), which is rendered as usual.
+      if (FRAME_REFUSALS.has(message.code) && this.inFlight && Number.isInteger(message.sequence)
+          && BigInt(message.sequence) === this.inFlight.sequence) {
+        this.inFlight = null;
+        this.stats.refused += 1;
+      }
       this.dispatchEvent(Object.assign(new Event('servererror'), { error: message, words: describeError(message) }));
     }
+    if (generation !== this.generation) return;
     this.dispatchEvent(Object.assign(new Event('message'), { message }));
   }
 
@@ -225,17 +242,34 @@ export class MrdomeClient extends EventTarget {
   }
 
   /**
-   * Sends one camera frame (`pose`, `format`, `width`, `height`, `payload`), numbered and
-   * timed here. Returns its sequence, or null when one is still in flight or not joined.
+   * Sends one camera frame (`pose`, `format`, `width`, `height`, `payload`, and the
+   * `captureTimeUs` its image was taken at, by `nowUs()`; now by default), numbered here.
+   * Returns its sequence, or null when one is still in flight or not joined; throws a
+   * `ProtocolError` for a frame the welcome's limits refuse.
    */
-  sendFrame({ pose, format = PixelFormat.JPEG, width, height, payload }) {
+  sendFrame({ pose, format = PixelFormat.JPEG, width, height, payload, captureTimeUs = this.nowUs() }) {
     if (!this.canSendFrame()) return null;
+    checkLimits(this.welcome.limits, width, height, payload.length);
     this.sequence += 1;
-    const message = encodeCameraFrame({ sequence: this.sequence, captureTimeUs: this.nowUs(), pose, format, width, height, payload });
+    const message = encodeCameraFrame({ sequence: this.sequence, captureTimeUs, pose, format, width, height, payload });
     this.socket.send(message);
     this.lastSent = message;
     this.inFlight = { sequence: BigInt(this.sequence), sentAt: this.clock() };
     this.stats.sent += 1;
     return this.sequence;
+  }
+}
+
+/** Refuses, as the server would, a frame over the welcome's limits (absent limits: none). */
+function checkLimits(limits, width, height, bytes) {
+  if (!limits) return;
+  if ((limits.max_width && width > limits.max_width) || (limits.max_height && height > limits.max_height)) {
+    throw new ProtocolError('bad_dimensions', `${width}x${height} is over the server's ${limits.max_width}x${limits.max_height}`);
+  }
+  if (limits.max_frame_pixels && width * height > limits.max_frame_pixels) {
+    throw new ProtocolError('frame_too_large', `${width * height} pixels is over the server's ${limits.max_frame_pixels}`);
+  }
+  if (limits.max_frame_bytes && bytes > limits.max_frame_bytes) {
+    throw new ProtocolError('frame_too_large', `${bytes} bytes is over the server's ${limits.max_frame_bytes}`);
   }
 }

@@ -56,10 +56,10 @@ export const ERROR_CODES = Object.freeze({
 export const CLOSE_CODES = Object.freeze({
   1000: { words: 'left the session', then: 'stop' },
   1001: { words: 'the server is going away', then: 'retry' },
-  1002: { words: 'the connection broke the WebSocket framing', then: 'retry' },
+  1002: { words: 'this client broke the WebSocket framing', then: 'stop' },
   1006: { words: 'the connection was lost', then: 'retry' },
-  1007: { words: 'a text message was not UTF-8', then: 'retry' },
-  1009: { words: 'a message was too big for the server', then: 'retry' },
+  1007: { words: 'this client sent a text message that was not UTF-8', then: 'stop' },
+  1009: { words: 'this client sent a message too big for the server', then: 'stop' },
   4400: { words: 'the join request was refused', then: 'stop' },
   4401: { words: 'the join token was refused', then: 'stop' },
   4403: { words: 'removed from the session by its operator', then: 'wait' },
@@ -264,8 +264,8 @@ export function encodeCameraFrame({ sequence, captureTimeUs, pose, format, width
   for (let i = 0; i < 4; i += 1) message[i] = CAMERA_MAGIC.charCodeAt(i);
   view.setUint16(4, HEADER_VERSION, true);
   view.setUint16(6, CAMERA_HEADER_BYTES, true);
-  view.setBigUint64(8, BigInt(sequence), true);
-  view.setBigUint64(16, BigInt(Math.floor(Number(captureTimeUs))), true);
+  view.setBigUint64(8, u64('sequence', sequence), true);
+  view.setBigUint64(16, u64('capture time', captureTimeUs), true);
   pose.position.forEach((v, i) => view.setFloat32(24 + 4 * i, v, true));
   pose.orientation.forEach((v, i) => view.setFloat32(36 + 4 * i, v, true));
   const { fx, fy, cx, cy } = pose.intrinsics;
@@ -276,6 +276,13 @@ export function encodeCameraFrame({ sequence, captureTimeUs, pose, format, width
   view.setUint32(80, body.length, true);
   message.set(body, CAMERA_HEADER_BYTES);
   return message;
+}
+
+/** `value` (a number or a BigInt) as a u64, exactly. */
+function u64(what, value) {
+  const big = typeof value === 'bigint' ? value : (Number.isFinite(value) ? BigInt(Math.floor(value)) : -1n);
+  if (big < 0n || big >= 2n ** 64n) throw new ProtocolError('bad_header', `${what} must be 0 to 2^64 - 1, got ${value}`);
+  return big;
 }
 
 /** A camera-frame header read back (what the server reads), for tests and diagnostics. */

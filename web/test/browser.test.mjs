@@ -67,9 +67,18 @@ async function open(path) {
     outside.push(url);
     return route.abort();
   });
+  // Anything the content security policy blocks is an error of the page.
+  await context.addInitScript(() => {
+    document.addEventListener('securitypolicyviolation', (e) => {
+      throw new Error(`blocked by the content security policy: ${e.violatedDirective} ${e.blockedURI}`);
+    });
+  });
   const page = await context.newPage();
   const errors = [];
   page.on('pageerror', (err) => errors.push(err.message));
+  page.on('console', (message) => {
+    if (message.type() === 'error') errors.push(`console: ${message.text()}`);
+  });
   await page.goto(`${origin}${path}`);
   page.errors = errors;
   return page;
@@ -172,6 +181,7 @@ test('the visitor page joins, streams for 10 s, and shows the virtual scene wher
   t.diagnostic(`${stats.received - before} frames in 10 s; bunny vs camera ${distance(at.view, at.camera).toFixed(0)}, vs backdrop ${distance(at.view, cloth.view).toFixed(0)}; cloth vs camera ${distance(cloth.view, cloth.camera).toFixed(0)}; shirt vs camera ${distance(shirt.view, shirt.camera).toFixed(0)} levels`);
   assert.deepEqual(page.errors, []);
   if (SCREENSHOTS) await page.screenshot({ path: join(SCREENSHOTS, 'visitor.png') });
+  assert.deepEqual(page.errors, []);
   await page.context().close();
 });
 
@@ -196,6 +206,7 @@ test('an injected DeviceOrientationEvent turns the view as the f64 pose says', {
   assert.ok(distance(now.view, cloth.view) > 12, `the bunny is where the turned pose puts it (${after}): ${now.view} vs backdrop ${cloth.view}`);
   t.diagnostic(`bunny from ${before.map((x) => x.toFixed(0))} to ${after.map((x) => x.toFixed(0))}; there vs backdrop ${distance(now.view, cloth.view).toFixed(0)}, old place vs backdrop ${distance(was.view, cloth.view).toFixed(0)} levels`);
   assert.ok(distance(was.view, cloth.view) < 12 || distance(was.view, was.camera) < 40, `and gone from where it was (${before}): ${was.view}`);
+  assert.deepEqual(page.errors, []);
   await page.context().close();
 });
 
@@ -209,6 +220,7 @@ test('the calibration button sends calibrate_key and shows the answer', { skip }
   const rgb = [1, 3, 5].map((i) => parseInt(outcome.key.key_color.slice(i, i + 2), 16));
   assert.ok(distance(rgb, [58, 210, 65]) < 40, `the cloth's colour: ${outcome.key.key_color}`);
   assert.match(outcome.text, /calibrated: key colour #/);
+  assert.deepEqual(page.errors, []);
   await page.context().close();
 });
 
@@ -218,12 +230,14 @@ test('the display page joins with the display token, and says so when the token 
   assert.equal(await page.evaluate(() => window.mrdome.role), 'display');
   assert.match(await page.textContent('#status'), /joined demo as display/);
   if (SCREENSHOTS) await page.screenshot({ path: join(SCREENSHOTS, 'display.png') });
+  assert.deepEqual(page.errors, []);
   await page.context().close();
 
   // In an open session a wrong token gives a visitor: the display leaves, and tries again later.
   const refused = await open('/display?session=demo&token=wrong');
   await until(refused, () => window.mrdome?.state === 'stopped', null, 'a token that is not the display token');
   assert.match(await refused.textContent('#status'), /not the session's display token.*trying again in 30 s/);
+  assert.deepEqual(refused.errors, []);
   await refused.context().close();
 });
 
@@ -278,33 +292,37 @@ test('the console lists two users, moves a light that changes a visitor\'s frame
   assert.match(await bob.textContent('#status'), /removed/);
   await until(console, () => document.querySelectorAll('#users tbody tr').length === 1, null, 'one user left');
 
-  // A kiosk link: a QR code, and a link that joins once.
+  // A kiosk link for the locked session: a QR code, and a link that joins once.
+  await console.selectOption('#session', 'kiosk');
+  await until(console, () => window.mrdome.session === 'kiosk' && document.querySelectorAll('#users tbody tr').length === 0, null, 'the kiosk session, empty');
   await console.fill('#kiosk input[name=station]', '0,1.3,2.6');
   await console.click('#kiosk button');
   await until(console, () => !document.getElementById('qr').hidden, null, 'the QR code');
   const minted = await console.evaluate(() => window.mrdome.minted);
   assert.match(minted.qr_svg, /<svg/);
-  assert.ok(minted.link.startsWith(`${origin}/?session=demo&station=`), minted.link);
+  assert.ok(minted.link.startsWith(`${origin}/?session=kiosk&station=`), minted.link);
   assert.match(minted.link, /&token=/);
   if (SCREENSHOTS) await console.screenshot({ path: join(SCREENSHOTS, 'console.png'), fullPage: true });
   const kiosk = await open(minted.link.slice(origin.length));
   await until(kiosk, () => window.mrdome?.state === 'joined', null, 'the kiosk link joins');
-  for (const page of [ann, bob, console, kiosk]) {
-    assert.deepEqual(page.errors, []);
-    await page.context().close();
-  }
+  assert.equal(await kiosk.evaluate(() => window.mrdome.client.welcome.role), 'visitor');
+  const again = await open(minted.link.slice(origin.length));
+  await until(again, () => window.mrdome?.state === 'stopped', null, 'the used link is refused');
+  assert.equal(await again.evaluate(() => window.mrdome.lastClose.code), 4401);
+  assert.match(await again.textContent('#status'), /token is missing or wrong/);
+  for (const page of [ann, bob, console, kiosk]) assert.deepEqual(page.errors, []);
+  assert.ok(again.errors.every((e) => e.startsWith('console: ')), `only the refused socket's own console error: ${again.errors}`);
 });
 
 test('a server restart is survived by reconnecting', { skip }, async () => {
   const page = await visitor('name=Survivor');
   await stopServer();
-  await until(page, () => window.mrdome.state === 'waiting', null, 'the page sees the server go');
-  assert.equal(await page.evaluate(() => window.mrdome.lastClose.code), 1001);
+  await until(page, () => window.mrdome.closes.includes(1001), null, 'the page sees the server go (1001)');
   server = await startServer(config, origin);
   const received = await page.evaluate(() => window.mrdome.stats.received);
   await until(page, (n) => window.mrdome.state === 'joined' && window.mrdome.stats.received > n + 5, received, 'frames again after the restart', 60000);
   assert.equal(await page.evaluate(() => window.mrdome.stats.connections), 2);
-  await page.context().close();
+  assert.deepEqual(page.errors.filter((e) => !/WebSocket connection to .* failed/.test(e)), [], 'nothing but the refused reconnections');
 });
 
 test('no page asked anything of another origin', { skip }, () => {

@@ -54,12 +54,15 @@ test('a camera frame is byte for byte PROTOCOL.md\'s example', () => {
   assert.equal(back.payloadLength, 48213);
 });
 
-test('a capture time past 2^53 survives as a BigInt', () => {
+test('sequences and capture times past 2^53 survive as BigInts; others are refused', () => {
   const big = 2n ** 60n + 3n;
-  const message = encodeCameraFrame({
-    sequence: big, captureTimeUs: 5, pose: examplePose, format: PixelFormat.RGBA8, width: 1, height: 1, payload: new Uint8Array(4),
-  });
-  assert.equal(decodeCameraHeader(message).sequence, big);
+  const frame = { sequence: big, captureTimeUs: big + 2n, pose: examplePose, format: PixelFormat.RGBA8, width: 1, height: 1, payload: new Uint8Array(4) };
+  const back = decodeCameraHeader(encodeCameraFrame(frame));
+  assert.equal(back.sequence, big);
+  assert.equal(back.captureTimeUs, big + 2n);
+  for (const bad of [-1, NaN, 2n ** 64n]) {
+    assert.throws(() => encodeCameraFrame({ ...frame, captureTimeUs: bad }), (e) => e.code === 'bad_header', String(bad));
+  }
 });
 
 test('camera frames the server would refuse are refused here first, with the server\'s code', () => {
@@ -166,6 +169,8 @@ test('fatal handshake errors stop the client; going away, full and lost connecti
   assert.equal(describeClose(4429).then, 'retry');
   assert.equal(describeClose(4403).then, 'wait');
   assert.equal(describeClose(4999).then, 'retry');
+  // What this client itself broke would break again: no retry.
+  for (const code of [1002, 1007, 1009]) assert.equal(describeClose(code).then, 'stop', String(code));
   assert.match(describeClose(4999).words, /4999/);
 });
 
@@ -294,11 +299,15 @@ test('an error about the frame in flight frees the slot, and a broken server fra
   socket().open();
   socket().text(welcome);
   client.sendFrame({ pose: examplePose, width: 2, height: 2, payload: jpegOf(8) });
+  // A failed calibration names the frame, which is still rendered: it stays in flight.
+  socket().text({ type: 'error', code: 'bad_message', message: 'no cloth', fatal: false, sequence: 1 });
+  assert.ok(!client.canSendFrame());
   socket().text({ type: 'error', code: 'undecodable_image', message: 'no', fatal: false, sequence: 1 });
   assert.ok(client.canSendFrame());
+  assert.equal(client.stats.refused, 1);
   socket().binary(new Uint8Array([1, 2, 3]));
   socket().onmessage({ data: 'not json' });
-  assert.deepEqual(errors, ['undecodable_image', 'bad_header', 'bad_message']);
+  assert.deepEqual(errors, ['bad_message', 'undecodable_image', 'bad_header', 'bad_message']);
   assert.equal(client.state, 'joined');
 });
 
@@ -354,9 +363,44 @@ test('close() says bye when joined and never reconnects', () => {
   const s = socket();
   client.close();
   assert.equal(JSON.parse(s.sent.at(-1)).type, 'bye');
-  s.onclose?.({ code: 1000 });
+  assert.equal(s.onclose, null, 'the socket is let go: its close is not ours any more');
   assert.equal(client.state, 'stopped');
   assert.equal(timers.pending.length, 0);
+  assert.equal(ScriptedSocket.made.length, 1);
+});
+
+test('a listener that closes the client on a close or a welcome ends it there', () => {
+  const { client, timers, socket } = scriptedClient();
+  client.addEventListener('closed', () => client.close());
+  client.connect();
+  socket().end(1006);
+  assert.equal(client.state, 'stopped');
+  const second = scriptedClient();
+  const seen = [];
+  second.client.addEventListener('state', (e) => {
+    seen.push(e.state);
+    if (e.state === 'joined') second.client.close();
+  });
+  second.client.addEventListener('message', () => seen.push('message'));
+  second.client.connect();
+  second.socket().open();
+  second.socket().text(welcome);
+  assert.deepEqual(seen, ['connecting', 'joined', 'stopped'], 'no message event after the stop');
+  assert.equal(second.timers.pending.length, 0);
+  void timers;
+});
+
+test('frames over the welcome\'s limits are refused before they are sent', () => {
+  const { client, socket } = scriptedClient();
+  client.connect();
+  socket().open();
+  socket().text({ ...welcome, limits: { max_width: 64, max_height: 64, max_frame_pixels: 1024, max_frame_bytes: 100, max_fps: 60 } });
+  const frame = { pose: examplePose, width: 2, height: 2, payload: jpegOf(8) };
+  assert.throws(() => client.sendFrame({ ...frame, width: 65 }), (e) => e.code === 'bad_dimensions');
+  assert.throws(() => client.sendFrame({ ...frame, width: 64, height: 17 }), (e) => e.code === 'frame_too_large');
+  assert.throws(() => client.sendFrame({ ...frame, payload: jpegOf(101) }), (e) => e.code === 'frame_too_large');
+  assert.equal(socket().sent.length, 1, 'only the hello went');
+  assert.equal(client.sendFrame(frame), 1);
 });
 
 // --- poses, against the DeviceOrientation specification's matrix in f64 ---
@@ -405,6 +449,13 @@ test('an upright window looks ahead; turned left it looks west; flat it looks do
   assert.ok(close(rotate(fromDeviceOrientation({ alpha: 90, beta: 90, gamma: 0 }), [0, 0, -1]), [-1, 0, 0]));
   assert.ok(close(rotate(fromDeviceOrientation({ alpha: 0, beta: 0, gamma: 0 }), [0, 0, -1]), [0, -1, 0]));
   assert.ok(close(rotate(fromDeviceOrientation({ alpha: 0, beta: 90, gamma: 0 }, 0, 90), [0, 0, -1]), [-1, 0, 0]), 'a heading of 90 faces west too');
+  // Content at screen angle 90 (as a phone turned a quarter counter-clockwise shows it): the
+  // image's right is the device's -y and its up the device's +x. The device upright, those
+  // are world down and world right.
+  const landscape = fromDeviceOrientation({ alpha: 0, beta: 90, gamma: 0 }, 90);
+  assert.ok(close(rotate(landscape, [0, 0, -1]), [0, 0, -1]), 'still looking ahead');
+  assert.ok(close(rotate(landscape, [1, 0, 0]), [0, -1, 0]), `image right: ${rotate(landscape, [1, 0, 0])}`);
+  assert.ok(close(rotate(landscape, [0, 1, 0]), [1, 0, 0]), `image up: ${rotate(landscape, [0, 1, 0])}`);
 });
 
 test('intrinsics, fields of view, stations and viewer poses', () => {

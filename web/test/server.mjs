@@ -14,6 +14,8 @@ export const BINARY = process.env.MRDOME_BIN ?? join(root, 'target/release/mrdom
 export const GREENSCREEN = join(root, '../shared/data/greenscreen/greenscreen.jpg');
 export const OPERATOR = 'operator-secret';
 export const DISPLAY = 'display-secret';
+/** The `kiosk` session's visitor token: only it, or a minted one, joins there. */
+export const VISITOR = 'visitor-secret';
 
 /** What the browser tests need and this machine lacks, in words. */
 export async function missing() {
@@ -43,8 +45,9 @@ export async function freePort() {
 }
 
 /**
- * A configuration in `work` for a server on `port` (the default scene, one session `demo` with
- * operator and display tokens, its data in `work`), and the fake camera's file. Returns the
+ * A configuration in `work` for a server on `port` (the default scene; a session `demo` open to
+ * visitors, with operator and display tokens, and a locked one, `kiosk`, with the same operator
+ * token; their data in `work`), and the fake camera's file. Returns the
  * configuration's path and the camera's.
  */
 export function prepare(work, port) {
@@ -57,6 +60,10 @@ export function prepare(work, port) {
     'name = "demo"',
     `operator_token = "${OPERATOR}"`,
     `display_token = "${DISPLAY}"`,
+    '[[sessions]]',
+    'name = "kiosk"',
+    `token = "${VISITOR}"`,
+    `operator_token = "${OPERATOR}"`,
     '',
   ].join('\n'));
   // Y4M, which Chromium's fake device plays exactly (its MJPEG reader gave blank frames in

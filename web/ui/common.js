@@ -29,6 +29,11 @@ export class FramePainter {
     this.decoder = typeof globalThis.ImageDecoder === 'function' ? 'ImageDecoder' : 'createImageBitmap';
   }
 
+  /** A new client numbers its frames from 1 again. */
+  restart() {
+    this.newest = -1n;
+  }
+
   async paint(frame) {
     if (frame.sequence <= this.newest) return false;
     this.newest = frame.sequence;
@@ -38,8 +43,12 @@ export class FramePainter {
       image = null;
     } else if (this.decoder === 'ImageDecoder') {
       const decoder = new ImageDecoder({ data: frame.payload, type: 'image/jpeg' });
-      const result = await decoder.decode();
-      image = result.image;
+      try {
+        image = (await decoder.decode()).image;
+      } catch (err) {
+        decoder.close();
+        throw err;
+      }
       release = () => {
         image.close();
         decoder.close();

@@ -48,6 +48,9 @@ async function api(method, path, body) {
   });
   if (response.status === 204) return null;
   const answer = await response.json().catch(() => null);
+  // One revision counts every edit of the session's shared state: keep the newest seen, so
+  // that the next edit is made on it.
+  if (response.ok && Number.isInteger(answer?.revision)) mrdome.revision = Math.max(mrdome.revision, answer.revision);
   if (!response.ok) {
     const error = new Error(answer?.error?.message ?? `${method} ${path}: HTTP ${response.status}`);
     error.code = answer?.error?.code;
@@ -84,6 +87,7 @@ $('login').addEventListener('submit', (e) => {
 $('session').addEventListener('change', (e) => {
   mrdome.session = e.target.value;
   mrdome.selected = null;
+  mrdome.revision = 0;
   fpsChart.keep(new Set());
   latencyChart.keep(new Set());
   refreshAll();
@@ -193,6 +197,9 @@ async function refreshLights() {
   editLight();
 }
 
+/** Users' flashlights are theirs: listed, never edited here. */
+const isFlashlight = (light) => light.id.startsWith('flashlight-');
+
 async function refreshPhantoms() {
   const answer = await api('GET', `${sessionPath()}/phantoms`);
   mrdome.phantoms = answer.phantoms;
@@ -236,7 +243,7 @@ function drawTop() {
     items.push(svg('rect', { x: x - sx / 2, y: z - sz / 2, width: sx, height: sz, class: 'phantom', 'data-phantom': p.id }));
   }
   for (const l of mrdome.lights) {
-    if (!l.position) continue;
+    if (!l.position || isFlashlight(l)) continue;
     const [x, , z] = l.position;
     const group = svg('g', { class: `light${l.id === mrdome.selected ? ' selected' : ''}`, 'data-light': l.id });
     group.append(svg('circle', { cx: x, cy: z, r: extent * 0.04 }));
@@ -247,6 +254,24 @@ function drawTop() {
     items.push(group);
   }
   top.replaceChildren(...items);
+  // Every light by name, directional ones (which have no place) and flashlights included.
+  $('light-list').replaceChildren(...mrdome.lights.map((l) => {
+    const li = document.createElement('li');
+    if (isFlashlight(l)) {
+      li.textContent = `${l.id} (a user's flashlight)`;
+      return li;
+    }
+    const pick = document.createElement('button');
+    pick.textContent = `${l.kind} ${l.id}`;
+    pick.className = l.id === mrdome.selected ? 'selected' : '';
+    pick.addEventListener('click', () => {
+      mrdome.selected = l.id;
+      drawTop();
+      editLight();
+    });
+    li.append(pick);
+    return li;
+  }));
 }
 
 function dragLight(event, light, group) {
@@ -283,7 +308,6 @@ async function saveLight(light) {
   try {
     const answer = await api('PUT', `${sessionPath()}/lights/${encodeURIComponent(light.id)}`, { light, base_revision: mrdome.revision });
     mrdome.lights = answer.lights;
-    mrdome.revision = answer.revision;
   } catch (err) {
     warn(err.code === 'conflict' ? 'the lights changed meanwhile; showing them as they are now' : err.message);
     await refreshLights();
@@ -297,7 +321,7 @@ async function saveLight(light) {
 function editLight() {
   const editor = $('light-editor');
   const light = mrdome.lights.find((l) => l.id === mrdome.selected);
-  if (!light) {
+  if (!light || isFlashlight(light)) {
     editor.replaceChildren();
     return;
   }

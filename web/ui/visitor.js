@@ -40,12 +40,16 @@ const mrdome = {
   encoding: 'jpeg',
   orientation: null,
   orientationSource: 'station',
+  /** The sensors' alpha when the window faced the station's heading (set by Align). */
+  alphaZero: 0,
   xrPose: null,
   sentPose: null,
   lastFrame: null,
   lastKey: null,
   lastError: null,
   lastClose: null,
+  /** Every close code, in order. */
+  closes: [],
   decoder: painter.decoder,
   get state() {
     return mrdome.client?.state;
@@ -59,7 +63,10 @@ const mrdome = {
   /** The pose the next frame will carry, for a frame of `width` x `height`. */
   pose(width, height) {
     if (mrdome.xrPose) return { ...mrdome.xrPose, intrinsics: intrinsics(width, height, settings.fov) };
-    const angles = mrdome.orientation ?? { alpha: 0, beta: 90, gamma: 0 };
+    // The sensors' compass zero is the device's own (arbitrary on many): aligned, the window's
+    // heading when the operator's front was faced is the station's heading.
+    const sensed = mrdome.orientation ?? { alpha: 0, beta: 90, gamma: 0 };
+    const angles = { ...sensed, alpha: (sensed.alpha ?? 0) - mrdome.alphaZero };
     const angle = screen.orientation?.angle ?? 0;
     return {
       position: settings.place.position,
@@ -87,8 +94,14 @@ function warn(text, forMs = 6000) {
 
 // --- the connection ---
 
+let keyTries = 0;
+let keyTimer = null;
+
 function connect() {
+  clearTimeout(keyTimer);
+  keyTries = 0;
   mrdome.client?.close();
+  painter.restart();
   const client = new MrdomeClient({
     url: socketUrl(),
     hello: () => ({
@@ -104,19 +117,23 @@ function connect() {
     statusLine.textContent = e.words;
     statusLine.dataset.state = e.state;
     $('calibrate').disabled = e.state !== 'joined';
-    if (e.state === 'joined') say(notice, '');
+    if (e.state === 'joined') {
+      keyTries = 0;
+      say(notice, '');
+    }
   });
   client.addEventListener('servererror', (e) => {
     mrdome.lastError = e.error;
-    if (e.error.code === 'key_conflict' && e.error.fatal) {
-      // The cloth colour is taken in this session: try the palette's next colour.
+    if (e.error.code === 'key_conflict' && e.error.fatal && keyTries < PALETTE.length - 1) {
+      // The cloth colour is taken in this session: try the palette's next colour, once each.
+      keyTries += 1;
       const next = PALETTE[(PALETTE.indexOf(settings.key) + 1) % PALETTE.length];
       warn(`key colour ${settings.key} is taken in this session; trying ${next}`);
       settings.key = next;
-      setTimeout(() => client.connect(), 200);
+      keyTimer = setTimeout(() => client.connect(), 250 * keyTries);
       return;
     }
-    if (calibrating && !e.error.fatal && e.error.code === 'bad_message') {
+    if (calibrating && !e.error.fatal && (e.error.code === 'bad_message' || e.error.code === 'key_conflict')) {
       calibrating = false;
       say(keyAnswer, `calibration failed: ${e.words}`);
       keyAnswer.dataset.outcome = 'failed';
@@ -125,6 +142,7 @@ function connect() {
   });
   client.addEventListener('closed', (e) => {
     mrdome.lastClose = e;
+    mrdome.closes.push(e.code);
     if (e.retryInMs === null) warn(e.words, 0);
   });
   client.addEventListener('message', (e) => {
@@ -174,22 +192,24 @@ function frameSize() {
   return [w, h];
 }
 
-async function encodeFrame(w, h) {
+async function encodeFrame(client, w, h) {
   if (encoder.width !== w || encoder.height !== h) {
     encoder.width = w;
     encoder.height = h;
   }
   encoderContext.drawImage(video, 0, 0, w, h);
+  // The frame carries the pose and the time its image was taken at, not those after encoding.
+  const taken = { pose: mrdome.pose(w, h), captureTimeUs: client.nowUs() };
   if (mrdome.encoding === 'jpeg') {
     const blob = await encoder.convertToBlob({ type: 'image/jpeg', quality: settings.quality / 100 });
     const bytes = new Uint8Array(await blob.arrayBuffer());
     // Some browsers encode PNG when asked for a type they lack: send raw pixels instead.
-    if (blob.type === 'image/jpeg' && isJpeg(bytes)) return { format: PixelFormat.JPEG, payload: bytes };
+    if (blob.type === 'image/jpeg' && isJpeg(bytes)) return { ...taken, format: PixelFormat.JPEG, payload: bytes };
     mrdome.encoding = 'rgba8';
     warn(`this browser encodes ${blob.type || 'nothing'} when asked for JPEG; sending raw pixels`);
   }
   const pixels = encoderContext.getImageData(0, 0, w, h);
-  return { format: PixelFormat.RGBA8, payload: new Uint8Array(pixels.data.buffer) };
+  return { ...taken, format: PixelFormat.RGBA8, payload: new Uint8Array(pixels.data.buffer) };
 }
 
 async function pump() {
@@ -206,9 +226,8 @@ async function pump() {
   lastSentAt = performance.now();
   try {
     const [w, h] = frameSize();
-    const { format, payload } = await encodeFrame(w, h);
-    const pose = mrdome.pose(w, h);
-    if (client.sendFrame({ pose, format, width: w, height: h, payload }) !== null) {
+    const { pose, captureTimeUs, format, payload } = await encodeFrame(client, w, h);
+    if (client.sendFrame({ pose, captureTimeUs, format, width: w, height: h, payload }) !== null) {
       mrdome.sentPose = decodeCameraHeader(client.lastSent).pose;
     }
   } catch (err) {
@@ -241,6 +260,7 @@ async function startCamera() {
 window.addEventListener('deviceorientation', (e) => {
   if (e.alpha === null && e.beta === null && e.gamma === null) return;
   mrdome.orientation = { alpha: e.alpha, beta: e.beta, gamma: e.gamma };
+  $('align').hidden = false;
   if (!mrdome.xrPose) mrdome.orientationSource = 'deviceorientation';
   sendPose();
 });
@@ -296,6 +316,12 @@ if (navigator.xr?.isSessionSupported) {
     });
   }, () => {});
 }
+
+// Facing the dome's front (the station's heading), a tap makes that the window's heading.
+$('align').addEventListener('click', () => {
+  mrdome.alphaZero = mrdome.orientation?.alpha ?? 0;
+  warn('aligned: this way is now the station\'s heading', 3000);
+});
 
 // --- calibration and settings ---
 
