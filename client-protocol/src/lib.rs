@@ -37,6 +37,7 @@
 pub mod client;
 mod color_transfer;
 pub mod error;
+pub mod fisheye;
 pub mod frame;
 mod hello;
 #[cfg(test)]
