@@ -45,6 +45,96 @@ pub struct SessionConfig {
     /// top-level `[render] max_pixels` when unset; validation fills it in.
     #[serde(default)]
     pub max_render_pixels: Option<u32>,
+    /// The session's dome output, rendered for its displays while one is connected; none
+    /// when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dome: Option<DomeConfig>,
+}
+
+/// A session's dome output (`[sessions.dome]`): the purely virtual world seen from the dome's
+/// eye, as a domemaster (`mrdome_protocol::fisheye::Domemaster`) `size` pixels square, at
+/// `fps` frames a second.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DomeConfig {
+    /// The domemaster's side, pixels: 64..=4096.
+    #[serde(default = "DomeConfig::default_size")]
+    pub size: u32,
+    /// The dome's full field of view, degrees: 180..=250.
+    #[serde(default = "DomeConfig::default_fov")]
+    pub fov_degrees: f64,
+    /// The dome's tilt toward the front, degrees: -90..=90.
+    #[serde(default)]
+    pub tilt_degrees: f64,
+    /// The dome eye's position, metres.
+    #[serde(default = "DomeConfig::default_eye")]
+    pub eye: [f32; 3],
+    /// Frames a second while a display is connected: 0.5..=30.
+    #[serde(default = "DomeConfig::default_fps")]
+    pub fps: f64,
+}
+
+impl Default for DomeConfig {
+    fn default() -> Self {
+        Self {
+            size: Self::default_size(),
+            fov_degrees: Self::default_fov(),
+            tilt_degrees: 0.0,
+            eye: Self::default_eye(),
+            fps: Self::default_fps(),
+        }
+    }
+}
+
+impl DomeConfig {
+    /// The smallest and largest domemaster sides accepted, pixels.
+    pub const SIZES: std::ops::RangeInclusive<u32> = 64..=4096;
+    /// The lowest and highest frame rates accepted.
+    pub const FPS: std::ops::RangeInclusive<f64> = 0.5..=30.0;
+
+    fn default_size() -> u32 {
+        1024
+    }
+
+    fn default_fov() -> f64 {
+        180.0
+    }
+
+    fn default_eye() -> [f32; 3] {
+        [0.0, 1.3, 0.0]
+    }
+
+    fn default_fps() -> f64 {
+        10.0
+    }
+
+    /// The dome's image, checked.
+    ///
+    /// # Errors
+    /// What is out of range, in words.
+    pub fn domemaster(&self) -> Result<mrdome_protocol::fisheye::Domemaster, String> {
+        if !Self::SIZES.contains(&self.size) {
+            return Err(format!(
+                "dome.size must be {} to {} pixels, not {}",
+                Self::SIZES.start(),
+                Self::SIZES.end(),
+                self.size
+            ));
+        }
+        if !(self.fps.is_finite() && Self::FPS.contains(&self.fps)) {
+            return Err(format!(
+                "dome.fps must be {} to {}, not {}",
+                Self::FPS.start(),
+                Self::FPS.end(),
+                self.fps
+            ));
+        }
+        if !self.eye.iter().all(|c| c.is_finite()) {
+            return Err("dome.eye must be finite".into());
+        }
+        mrdome_protocol::fisheye::Domemaster::new(self.size, self.fov_degrees, self.tilt_degrees)
+            .map_err(|err| format!("dome: {err}"))
+    }
 }
 
 impl SessionConfig {
@@ -60,6 +150,7 @@ impl SessionConfig {
             scene: None,
             scenes: Vec::new(),
             max_render_pixels: None,
+            dome: None,
         }
     }
 
@@ -523,6 +614,14 @@ impl FileConfig {
                     session.name
                 )));
             }
+            if let Some(dome) = &session.dome
+                && let Err(why) = dome.domemaster()
+            {
+                return Err(ConfigError::Invalid(format!(
+                    "session {:?}: {why}",
+                    session.name
+                )));
+            }
         }
         Ok(Config {
             listen: self.listen,
@@ -685,6 +784,48 @@ operator_token = "x""#;
             .validate()
             .expect("valid");
         assert_eq!(c.sessions[0].palette.as_ref().map(Vec::len), Some(2));
+    }
+
+    #[test]
+    fn a_dome_takes_its_defaults_and_bad_values_are_refused_naming_the_session() {
+        let parse = |dome: &str| {
+            toml::from_str::<FileConfig>(&format!(
+                "[[sessions]]\nname = \"hall\"\n[sessions.dome]\n{dome}"
+            ))
+            .expect("parses")
+            .validate()
+        };
+        let c = parse("").expect("valid");
+        assert_eq!(c.sessions[0].dome, Some(DomeConfig::default()));
+        let c =
+            parse("size = 512\nfov_degrees = 220\ntilt_degrees = 20\neye = [1, 1.5, 0]\nfps = 2")
+                .expect("valid");
+        let dome = c.sessions[0].dome.expect("a dome");
+        assert_eq!((dome.size, dome.fov_degrees, dome.fps), (512, 220.0, 2.0));
+        for (bad, says) in [
+            ("fov_degrees = 170", "field of view"),
+            ("size = 0", "size"),
+            ("size = 5000", "size"),
+            ("fps = 0", "fps"),
+            ("fps = 31", "fps"),
+            ("tilt_degrees = 95", "tilt"),
+        ] {
+            let err = parse(bad).expect_err(bad).to_string();
+            assert!(err.contains("session \"hall\""), "{bad}: {err}");
+            assert!(err.to_lowercase().contains(says), "{bad}: {err}");
+        }
+        assert!(
+            toml::from_str::<FileConfig>("[[sessions]]\nname = \"a\"\n[sessions.dome]\nsizes = 3")
+                .is_err(),
+            "unknown dome keys are refused"
+        );
+        assert_eq!(
+            toml::from_str::<FileConfig>("[[sessions]]\nname = \"a\"")
+                .expect("parses")
+                .sessions[0]
+                .dome,
+            None
+        );
     }
 
     #[test]

@@ -20,6 +20,16 @@ use mrdome_model::chroma_key::Keyer;
 
 pub type UserId = u64;
 
+/// The bit set in the ids of the server's own cameras (the dome output's, `crate::dome`):
+/// users are numbered from 1 up and never reach it. Such a camera is nobody in the dome: it
+/// sees the people, but its views capture no one's silhouette.
+pub const SYNTHETIC_USERS: UserId = 1 << 63;
+
+/// Whether `id` is one of the server's own cameras ([`SYNTHETIC_USERS`]).
+pub fn is_synthetic(id: UserId) -> bool {
+    id & SYNTHETIC_USERS != 0
+}
+
 /// Server-side time spent on one frame in each stage, in the order of `mrdome_protocol::STAGES`.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct StageTimes {

@@ -19,6 +19,7 @@ pub mod api;
 pub mod backend;
 pub mod clock;
 pub mod config;
+pub mod dome;
 pub mod frame_slot;
 pub mod http;
 pub mod lifecycle;

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use mrdome_protocol::Pose;
 
-use crate::frame_slot::UserId;
+use crate::frame_slot::{UserId, is_synthetic};
 use mrdome_model::imposter::{self, Card, View};
 use mrdome_render::imposter_pass::{ATLAS_LAYERS, BODY_LAYER, MAX_CAPTURES};
 use mrdome_render::{Imposter, MAX_CARDS};
@@ -84,15 +84,20 @@ impl Dome {
         tracked: &[(UserId, Pose)],
         now: Instant,
     ) -> FramePeople {
-        self.views.insert(
-            viewer,
-            Seen {
-                pose: *pose,
-                width: size.0,
-                height: size.1,
-                at: now,
-            },
-        );
+        // The server's own cameras (the dome output's) see only the virtual world: their
+        // views are no one's best view of a person.
+        let synthetic = is_synthetic(viewer);
+        if !synthetic {
+            self.views.insert(
+                viewer,
+                Seen {
+                    pose: *pose,
+                    width: size.0,
+                    height: size.1,
+                    at: now,
+                },
+            );
+        }
         let camera = eyes(pose);
         let mut others: Vec<&(UserId, Pose)> =
             tracked.iter().filter(|(id, _)| *id != viewer).collect();
@@ -119,6 +124,7 @@ impl Dome {
                 .collect();
             let layer = self.layer(*id);
             if let Some(layer) = layer
+                && !synthetic
                 && people.captures.len() < MAX_CAPTURES
                 && imposter::best_view(person_eyes, self.floor_y, &views) == Some(viewer)
             {

@@ -33,7 +33,8 @@ use crate::state::ServerState;
 use crate::tokens::Tokens;
 use crate::transport::{CloseFrame, Message, Transport, TransportError};
 use crate::world::{
-    EditError, FLASHLIGHT_ID_PREFIX, JoinRefused, UserInfo, UserStats, World, not_a_flashlight,
+    DomeFrame, EditError, FLASHLIGHT_ID_PREFIX, JoinRefused, UserInfo, UserStats, World,
+    not_a_flashlight,
 };
 use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
@@ -142,7 +143,7 @@ pub async fn run<T, B>(
     render: impl FnOnce() -> Option<Arc<B>>,
 ) where
     T: Transport,
-    B: RenderBackend + ?Sized,
+    B: RenderBackend + ?Sized + 'static,
 {
     let Some(joined) = handshake(&mut socket, &state, render).await else {
         return;
@@ -171,7 +172,7 @@ struct Joined<B: ?Sized> {
 async fn serve_user<T, B>(mut socket: T, state: Arc<ServerState>, id: UserId, joined: Joined<B>)
 where
     T: Transport,
-    B: RenderBackend + ?Sized,
+    B: RenderBackend + ?Sized + 'static,
 {
     let Joined {
         hello,
@@ -328,7 +329,7 @@ async fn handshake<T, B>(
 ) -> Option<Joined<B>>
 where
     T: Transport,
-    B: RenderBackend + ?Sized,
+    B: RenderBackend + ?Sized + 'static,
 {
     let first = tokio::select! {
         () = state.stop.cancelled() => {
@@ -496,7 +497,7 @@ struct Session<T: Transport, B: ?Sized> {
 impl<T, B> Session<T, B>
 where
     T: Transport,
-    B: RenderBackend + ?Sized,
+    B: RenderBackend + ?Sized + 'static,
 {
     /// Closes a peer that has been behind for the configured time; `Some` once it has. Behind
     /// is either of: its frames replaced unsent in the outbox (the socket takes no more), or
@@ -542,6 +543,12 @@ where
         let mut heard = tokio::time::Instant::now();
         let mut device = self.state.device_health.subscribe();
         let mut losses = device.borrow_and_update().losses;
+        // A display watches the session's dome output (rendered while someone watches).
+        let mut dome = (self.role == Role::Display).then(|| {
+            let watching = self.world.watch_dome();
+            crate::dome::watched(&self.state, &self.world, &self.backend);
+            watching
+        });
         loop {
             tokio::select! {
                 // Each loss is told once, however soon the new device came up.
@@ -614,6 +621,22 @@ where
                         Ok(Step::Continue) => {}
                         Ok(Step::Leave) => return Ended::Left,
                         Err(err) => return Ended::Failed(err),
+                    }
+                }
+                Some(frame) = next_dome_frame(dome.as_mut()) => {
+                    // Newest wins in the outbox, as for a user's own frames.
+                    match self.socket.outbox().frame(frame.bytes, frame.at) {
+                        Queue::Queued => {}
+                        Queue::Replaced => self.state.metrics.dropped(DropReason::Backlog),
+                        Queue::Refused => {
+                            return Ended::Failed(SessionError::connection(
+                                SplitError::<T::Failure>::NotReading,
+                            ));
+                        }
+                    }
+                    self.frames_out += 1;
+                    if let Some(ended) = self.too_slow().await {
+                        return ended;
                     }
                 }
                 Some(outcome) = outcomes.recv() => {
@@ -1256,6 +1279,20 @@ struct EncodedFrame {
 /// The next message but pings and pongs (which the WebSocket layer answers, at any time);
 /// `None` once the connection has ended. A message that breaks the WebSocket protocol ends it
 /// with the close RFC 6455 gives the breach.
+/// The next frame of the dome output `watching` gives; never, without one.
+async fn next_dome_frame(
+    watching: Option<&mut tokio::sync::watch::Receiver<Option<DomeFrame>>>,
+) -> Option<DomeFrame> {
+    let Some(watching) = watching else {
+        return std::future::pending().await;
+    };
+    if watching.changed().await.is_err() {
+        // The world has gone; the session hears of it otherwise.
+        return std::future::pending().await;
+    }
+    watching.borrow_and_update().clone()
+}
+
 async fn next_message<T: Transport>(socket: &mut T) -> Option<Message> {
     loop {
         match socket.recv().await {

@@ -2349,5 +2349,6 @@ async fn a_session_state_exports_byte_for_byte_and_imports_back() {
     assert_eq!(export(&fresh).await, first);
 }
 
+mod dome;
 mod recorded;
 mod stage_edits;

@@ -202,6 +202,21 @@ pub struct World {
     retired: AtomicBool,
     /// Where the session is recorded, when the server records.
     recording: OnceLock<Arc<SessionRecorder>>,
+    /// The newest frame of the session's dome output, for its displays (each holds a
+    /// receiver while it is connected).
+    dome_frames: tokio::sync::watch::Sender<Option<DomeFrame>>,
+    /// Whether a task renders the dome output now (`crate::dome`): one at a time.
+    dome_running: AtomicBool,
+}
+
+/// One frame of a session's dome output: a whole rendered-frame message (`MRDR` header and
+/// JPEG), and the server's time it shows.
+#[derive(Debug, Clone)]
+pub struct DomeFrame {
+    pub bytes: axum::body::Bytes,
+    pub at: Instant,
+    /// Its number: the dome output's frames are numbered from 1.
+    pub sequence: u64,
 }
 
 impl World {
@@ -244,7 +259,45 @@ impl World {
             users: Mutex::new(BTreeMap::new()),
             retired: AtomicBool::new(false),
             recording: OnceLock::new(),
+            dome_frames: tokio::sync::watch::Sender::new(None),
+            dome_running: AtomicBool::new(false),
         }
+    }
+
+    /// The session's dome output from now on: a display holds this while it is connected
+    /// (the dome is rendered only while someone holds one).
+    pub fn watch_dome(&self) -> tokio::sync::watch::Receiver<Option<DomeFrame>> {
+        let mut watching = self.dome_frames.subscribe();
+        // Only frames made from now on are news to this display.
+        watching.mark_unchanged();
+        watching
+    }
+
+    /// How many displays watch the dome output now.
+    pub fn dome_watchers(&self) -> usize {
+        self.dome_frames.receiver_count()
+    }
+
+    /// The number of the newest dome frame (0: none yet).
+    pub fn dome_sequence(&self) -> u64 {
+        self.dome_frames.borrow().as_ref().map_or(0, |f| f.sequence)
+    }
+
+    /// Hands the newest dome frame to every display watching.
+    pub fn publish_dome(&self, frame: DomeFrame) {
+        self.dome_frames.send_modify(|newest| *newest = Some(frame));
+    }
+
+    /// Takes the right to render the dome output; `false` when a task has it already.
+    pub fn claim_dome(&self) -> bool {
+        self.dome_running
+            .compare_exchange(false, true, Ordering::SeqCst, Ordering::SeqCst)
+            .is_ok()
+    }
+
+    /// Gives the right to render the dome output back ([`World::claim_dome`]).
+    pub fn release_dome(&self) {
+        self.dome_running.store(false, Ordering::SeqCst);
     }
 
     /// Records the session with `recorder` from now on (once: later calls change nothing).

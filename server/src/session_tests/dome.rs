@@ -1,0 +1,178 @@
+//! The dome output: a session with a dome renders it for its displays while one is connected,
+//! through the render backend, face by face, and sends each display the domemaster; nobody
+//! else gets it, and nothing is rendered for nobody.
+
+use super::*;
+use crate::config::DomeConfig;
+use crate::dome::{FACES, dome_user};
+use crate::frame_slot::is_synthetic;
+use mrdome_model::codec::JpegCodec;
+
+/// The domemaster's side in these tests, pixels.
+const SIZE: u32 = 64;
+
+/// The `demo` session of [`config`] with a small dome.
+fn domed() -> Dome {
+    let mut file = config();
+    file.sessions[0].dome = Some(DomeConfig {
+        size: SIZE,
+        ..DomeConfig::default()
+    });
+    Dome::with(file.validate().expect("valid config"))
+}
+
+/// The frames the fake backend was given for the server's own cameras.
+fn dome_faces(dome: &Dome) -> Vec<crate::backend::Submitted> {
+    dome.fake
+        .submitted()
+        .into_iter()
+        .filter(|s| is_synthetic(s.user))
+        .collect()
+}
+
+impl Client {
+    /// The next rendered frame, answering the server's WebSocket pings on the way.
+    async fn next_frame(&mut self) -> (RenderedFrameHeader, Vec<u8>) {
+        loop {
+            match self.recv().await {
+                Message::Ping(payload) => self.send_message(Message::Pong(payload)),
+                Message::Binary(bytes) => {
+                    let frame = RenderedFrame::parse(&bytes).expect("a rendered frame");
+                    return (frame.header, frame.payload.to_vec());
+                }
+                other => panic!("expected a rendered frame, got {other:?}"),
+            }
+        }
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_display_gets_the_domemaster_as_jpeg_frames_numbered_upward() {
+    let dome = domed();
+    let (mut wall, welcome) = dome.join_as("wall", DISPLAY).await;
+    assert_eq!(welcome.role, Some(Role::Display));
+    let mut last = 0;
+    let mut codec = JpegCodec::new().expect("a codec");
+    let mut rgba = Vec::new();
+    for _ in 0..3 {
+        let (header, payload) = wall.next_frame().await;
+        assert_eq!(header.format, PixelFormat::Jpeg);
+        assert_eq!((header.width, header.height), (SIZE, SIZE));
+        assert!(header.sequence > last, "{} after {last}", header.sequence);
+        last = header.sequence;
+        codec
+            .decode_rgba(&payload, SIZE, SIZE, &mut rgba)
+            .expect("the payload is a JPEG of the header's size");
+        // Outside the image circle the domemaster is black.
+        assert!(rgba[..3].iter().all(|&c| c < 16), "{:?}", &rgba[..4]);
+    }
+    let faces = dome_faces(&dome);
+    assert!(!faces.is_empty());
+    let world = dome.world("demo");
+    for face in &faces {
+        assert_eq!(face.user, dome_user(world.id));
+        assert_eq!(face.world, world.id);
+        assert_eq!(face.header.format, PixelFormat::Rgba8);
+        assert_eq!(face.header.width, face.header.height);
+        assert!(!face.color_transfer.enabled, "no colour transfer");
+        assert_eq!(face.key_color, world.palette()[0], "keyed everywhere");
+    }
+    // A 180-degree dome needs the up face and the four around it, not the one below.
+    let per_frame = faces
+        .iter()
+        .take(5)
+        .map(|f| f.header.pose.orientation)
+        .collect::<Vec<_>>();
+    assert_eq!(per_frame.len(), 5, "{FACES:?}");
+    let down = mrdome_render::projection::cube_faces([0.0, 1.3, 0.0], 64)[3].orientation;
+    assert!(faces.iter().all(|f| f.header.pose.orientation != down));
+}
+
+#[tokio::test(start_paused = true)]
+async fn without_a_display_nothing_is_rendered_and_a_display_leaving_stops_it() {
+    let dome = domed();
+    let (mut visitor, _) = dome.join("ann").await;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    visitor.sync(1).await;
+    assert!(dome_faces(&dome).is_empty(), "nobody watches");
+
+    let (mut wall, _) = dome.join_as("wall", DISPLAY).await;
+    wall.next_frame().await;
+    drop(wall.peer);
+    wall.task
+        .await
+        .expect("the display's session ends without panicking");
+    // Give the task a frame or two to see that nobody watches.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let after = dome_faces(&dome).len();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    visitor.sync(2).await;
+    assert_eq!(
+        dome_faces(&dome).len(),
+        after,
+        "nothing rendered for nobody"
+    );
+    let world = dome.world("demo");
+    assert!(
+        dome.fake.left().contains(&dome_user(world.id)),
+        "the dome's camera left the render side"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_session_without_a_dome_sends_its_display_nothing() {
+    let dome = Dome::new();
+    let (mut wall, _) = dome.join_as("wall", DISPLAY).await;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    // `sync` would pass over frames: look at everything before the pong.
+    wall.send(&ClientMessage::Ping { nonce: 7 });
+    loop {
+        match wall.recv().await {
+            Message::Ping(payload) => wall.send_message(Message::Pong(payload)),
+            Message::Text(text) => {
+                assert!(
+                    matches!(
+                        ServerMessage::from_json(&text),
+                        Ok(ServerMessage::Pong { nonce: 7 })
+                    ),
+                    "{text}"
+                );
+                break;
+            }
+            other => panic!("expected nothing but the pong, got {other:?}"),
+        }
+    }
+    assert!(dome_faces(&dome).is_empty());
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_visitor_never_gets_the_dome_output() {
+    let dome = domed();
+    let (mut ann, _) = dome.join("ann").await;
+    let (mut wall, _) = dome.join_as("wall", DISPLAY).await;
+    for _ in 0..3 {
+        wall.next_frame().await;
+    }
+    ann.send(&ClientMessage::Ping { nonce: 3 });
+    loop {
+        match ann.recv().await {
+            Message::Ping(payload) => ann.send_message(Message::Pong(payload)),
+            Message::Text(text) => {
+                assert!(
+                    matches!(
+                        ServerMessage::from_json(&text),
+                        Ok(ServerMessage::Pong { nonce: 3 })
+                    ),
+                    "{text}"
+                );
+                break;
+            }
+            other => panic!("a visitor got {other:?}"),
+        }
+    }
+    // The visitor's own frames come back as before, numbered as it numbered them.
+    ann.send_binary(frame(41));
+    let (header, _) = ann.next_frame().await;
+    assert_eq!(header.sequence, 41);
+    assert_eq!((header.width, header.height), (W, H));
+}
