@@ -269,3 +269,81 @@ async fn grey_keys_are_refused_and_calibration_finds_the_cloth() {
     );
     server.stop().await.expect("clean stop");
 }
+
+/// The dome output on the GPU: a display of a session with a dome receives the virtual world
+/// seen from the dome's eye as a domemaster: the backdrop where nothing is, black outside the
+/// image circle, and the far box where the f64 mapping says it is.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_display_receives_the_dome_output_rendered_on_the_device() {
+    mrdome_tests::skip_without_gpu!();
+    use mrdome_model::codec::JpegCodec;
+    use mrdome_protocol::fisheye::Domemaster;
+    use mrdome_protocol::{PixelFormat, STAGES};
+    use mrdome_server::config::{DomeConfig, FileConfig};
+
+    const SIZE: u32 = 256;
+    let eye = [0.0, 0.4, 0.0];
+    let mut file = FileConfig::default();
+    file.sessions[0].display_token = Some("wall".into());
+    file.sessions[0].dome = Some(DomeConfig {
+        size: SIZE,
+        eye,
+        ..DomeConfig::default()
+    });
+    let server = start_server_with(file.validate().expect("valid config"), scene()).await;
+    let mut wall = mrdome_tests::join_as(&server, "wall", ANN_KEY, "wall").await;
+    let master = Domemaster::new(SIZE, 180.0, 0.0).expect("a domemaster");
+    let mut codec = JpegCodec::new().expect("a codec");
+    let mut rgba = Vec::new();
+    let mut last = 0;
+    let mut took_ms = Vec::new();
+    for _ in 0..3 {
+        let frame = loop {
+            match next_event(&mut wall).await {
+                ServerEvent::Frame(frame) => break frame,
+                ServerEvent::Message(_) => {}
+                other => panic!("expected a dome frame, got {other:?}"),
+            }
+        };
+        let header = frame.header;
+        assert_eq!(header.format, PixelFormat::Jpeg);
+        assert_eq!((header.width, header.height), (SIZE, SIZE));
+        assert!(header.sequence > last);
+        last = header.sequence;
+        let stage = |name: &str| {
+            let at = STAGES.iter().position(|s| *s == name).expect("a stage");
+            f64::from(header.stage_us[at]) / 1000.0
+        };
+        took_ms.push(
+            stage("queue")
+                + stage("upload")
+                + stage("render")
+                + stage("readback")
+                + stage("encode"),
+        );
+        codec
+            .decode_rgba(&frame.payload, SIZE, SIZE, &mut rgba)
+            .expect("a JPEG of the header's size");
+    }
+    let at = |[u, v]: [f64; 2]| {
+        let i = (v as usize * SIZE as usize + u as usize) * 4;
+        [rgba[i], rgba[i + 1], rgba[i + 2]]
+    };
+    assert!(
+        near(at([1.0, 1.0]), [0, 0, 0], 8),
+        "outside the circle: black"
+    );
+    let back = at([f64::from(SIZE) / 2.0, f64::from(SIZE) / 4.0]);
+    assert!(
+        near(back, BACKDROP, 8),
+        "the backdrop behind and above: {back:?}"
+    );
+    // The far box's centre, seen from the eye.
+    let dir = [0.2 - eye[0], 1.0 - eye[1], -3.0 - eye[2]].map(f64::from);
+    let boxed = at(master.pixel(dir).expect("on the dome"));
+    assert!(
+        boxed[0] > boxed[2].saturating_add(40) && boxed[1] > boxed[2].saturating_add(20),
+        "the yellow box: {boxed:?}"
+    );
+    eprintln!("dome frame {SIZE}x{SIZE}, faces and encode per frame: {took_ms:?} ms");
+}
