@@ -192,6 +192,24 @@ mod tests {
     }
 
     #[test]
+    fn the_servers_own_camera_sees_people_but_captures_no_one() {
+        let mut dome = Dome::new(0.0);
+        let ann = looking([0.0, 1.6, 3.0], [0.0, 1.0, -3.0]);
+        let bob = looking([0.0, 1.6, -3.0], [0.0, 1.0, 3.0]);
+        let eye = looking([0.0, 1.3, 0.5], [0.0, 1.3, -3.0]);
+        let tracked = [(1, ann), (2, bob)];
+        let now = SystemClock.now();
+        let camera = crate::frame_slot::SYNTHETIC_USERS | 7;
+        let seen = dome.frame(camera, &eye, (64, 64), &tracked, now);
+        assert_eq!(seen.imposters.len(), 2, "both people stand in its view");
+        assert!(seen.captures.is_empty(), "its frames capture no silhouette");
+        // Nor is its view anyone's best afterwards: Ann's camera captures Bob.
+        let a = dome.frame(1, &ann, (320, 240), &tracked, now);
+        assert!(!a.captures.is_empty());
+        assert!(!dome.views.contains_key(&camera));
+    }
+
+    #[test]
     fn the_best_camera_captures_and_everyone_draws_the_capture() {
         let mut dome = Dome::new(0.0);
         let ann = looking([0.0, 1.6, 3.0], [0.0, 1.0, -3.0]);

@@ -1276,9 +1276,6 @@ struct EncodedFrame {
     rendered_at: Instant,
 }
 
-/// The next message but pings and pongs (which the WebSocket layer answers, at any time);
-/// `None` once the connection has ended. A message that breaks the WebSocket protocol ends it
-/// with the close RFC 6455 gives the breach.
 /// The next frame of the dome output `watching` gives; never, without one.
 async fn next_dome_frame(
     watching: Option<&mut tokio::sync::watch::Receiver<Option<DomeFrame>>>,
@@ -1293,6 +1290,9 @@ async fn next_dome_frame(
     watching.borrow_and_update().clone()
 }
 
+/// The next message but pings and pongs (which the WebSocket layer answers, at any time);
+/// `None` once the connection has ended. A message that breaks the WebSocket protocol ends it
+/// with the close RFC 6455 gives the breach.
 async fn next_message<T: Transport>(socket: &mut T) -> Option<Message> {
     loop {
         match socket.recv().await {
