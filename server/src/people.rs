@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use mrdome_protocol::Pose;
 
-use crate::frame_slot::UserId;
+use crate::frame_slot::{UserId, is_synthetic};
 use mrdome_model::imposter::{self, Card, View};
 use mrdome_render::imposter_pass::{ATLAS_LAYERS, BODY_LAYER, MAX_CAPTURES};
 use mrdome_render::{Imposter, MAX_CARDS};
@@ -84,15 +84,20 @@ impl Dome {
         tracked: &[(UserId, Pose)],
         now: Instant,
     ) -> FramePeople {
-        self.views.insert(
-            viewer,
-            Seen {
-                pose: *pose,
-                width: size.0,
-                height: size.1,
-                at: now,
-            },
-        );
+        // The server's own cameras (the dome output's) see only the virtual world: their
+        // views are no one's best view of a person.
+        let synthetic = is_synthetic(viewer);
+        if !synthetic {
+            self.views.insert(
+                viewer,
+                Seen {
+                    pose: *pose,
+                    width: size.0,
+                    height: size.1,
+                    at: now,
+                },
+            );
+        }
         let camera = eyes(pose);
         let mut others: Vec<&(UserId, Pose)> =
             tracked.iter().filter(|(id, _)| *id != viewer).collect();
@@ -119,6 +124,7 @@ impl Dome {
                 .collect();
             let layer = self.layer(*id);
             if let Some(layer) = layer
+                && !synthetic
                 && people.captures.len() < MAX_CAPTURES
                 && imposter::best_view(person_eyes, self.floor_y, &views) == Some(viewer)
             {
@@ -183,6 +189,24 @@ mod tests {
 
     fn looking(from: [f32; 3], at: [f32; 3]) -> Pose {
         Pose::look_at(from, at, Intrinsics::from_vertical_fov(320, 240, 70.0)).expect("pose")
+    }
+
+    #[test]
+    fn the_servers_own_camera_sees_people_but_captures_no_one() {
+        let mut dome = Dome::new(0.0);
+        let ann = looking([0.0, 1.6, 3.0], [0.0, 1.0, -3.0]);
+        let bob = looking([0.0, 1.6, -3.0], [0.0, 1.0, 3.0]);
+        let eye = looking([0.0, 1.3, 0.5], [0.0, 1.3, -3.0]);
+        let tracked = [(1, ann), (2, bob)];
+        let now = SystemClock.now();
+        let camera = crate::frame_slot::SYNTHETIC_USERS | 7;
+        let seen = dome.frame(camera, &eye, (64, 64), &tracked, now);
+        assert_eq!(seen.imposters.len(), 2, "both people stand in its view");
+        assert!(seen.captures.is_empty(), "its frames capture no silhouette");
+        // Nor is its view anyone's best afterwards: Ann's camera captures Bob.
+        let a = dome.frame(1, &ann, (320, 240), &tracked, now);
+        assert!(!a.captures.is_empty());
+        assert!(!dome.views.contains_key(&camera));
     }
 
     #[test]
