@@ -12,7 +12,7 @@ import { mkdtempSync, rmSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 
-import { DISPLAY, OPERATOR, freePort, launchBrowser, missing, prepare, startServer } from './server.mjs';
+import { DISPLAY, DOME, OPERATOR, freePort, launchBrowser, missing, prepare, startServer } from './server.mjs';
 
 const SCREENSHOTS = process.env.MRDOME_SCREENSHOTS;
 const lacking = await missing();
@@ -224,11 +224,45 @@ test('the calibration button sends calibrate_key and shows the answer', { skip }
   await page.context().close();
 });
 
-test('the display page joins with the display token, and says so when the token is wrong', { skip }, async () => {
+/** Where a direction from the dome eye lands in the domemaster (f64, untilted): the zenith at
+ * the centre, the angle from it linear out to half the field of view at the rim, ahead (-z) at
+ * the bottom and +x to the right. */
+function domePixel([x, y, z]) {
+  const radius = DOME.size / 2;
+  const theta = Math.acos(y / Math.hypot(x, y, z));
+  const r = (theta / ((DOME.fov / 2) * DEG)) * radius;
+  const across = Math.hypot(x, z);
+  return across === 0 ? [radius, radius] : [radius + (r * x) / across, radius + (r * -z) / across];
+}
+
+test('the display page joins with the display token and shows the dome\'s frames, and says so when the token is wrong', { skip }, async (t) => {
   const page = await open(`/display?session=demo&token=${DISPLAY}`);
   await until(page, () => window.mrdome?.state === 'joined', null, 'the display joins');
   assert.equal(await page.evaluate(() => window.mrdome.role), 'display');
-  assert.match(await page.textContent('#status'), /joined demo as display/);
+  await until(page, () => window.mrdome.drawn >= 3, null, 'dome frames drawn');
+  const frame = await page.evaluate(() => window.mrdome.lastFrame);
+  assert.deepEqual([frame.width, frame.height], [DOME.size, DOME.size]);
+  assert.ok(frame.sequence >= 3);
+  // The bunny on the horizon ahead, the backdrop at the zenith, black outside the disc.
+  const colour = (at) => page.evaluate(([u, v]) => {
+    const image = window.mrdome.viewPixels();
+    const sum = [0, 0, 0];
+    for (let y = Math.round(v) - 3; y <= Math.round(v) + 3; y += 1) {
+      for (let x = Math.round(u) - 3; x <= Math.round(u) + 3; x += 1) {
+        for (let c = 0; c < 3; c += 1) sum[c] += image.data[4 * (y * image.width + x) + c];
+      }
+    }
+    return sum.map((s) => s / 49);
+  }, at);
+  const bunnyAt = domePixel(BUNNY.map((c, i) => c - DOME.eye[i]));
+  const bunny = await colour(bunnyAt);
+  const zenith = await colour(domePixel([0, 1, 0]));
+  const corner = await colour([6, 6]);
+  t.diagnostic(`dome frame ${frame.sequence}: bunny at ${bunnyAt.map((c) => c.toFixed(0))} ${bunny.map((c) => c.toFixed(0))}, zenith ${zenith.map((c) => c.toFixed(0))}, corner ${corner.map((c) => c.toFixed(0))}`);
+  assert.ok(distance(bunny, zenith) > 12, `the bunny where the f64 domemaster puts it: ${bunny} vs the backdrop ${zenith}`);
+  assert.ok(Math.max(...zenith) > 20, `the backdrop is drawn: ${zenith}`);
+  assert.ok(Math.max(...corner) < 8, `outside the disc is black: ${corner}`);
+  assert.ok(await page.isHidden('#status'), 'the status line gives way to the dome');
   if (SCREENSHOTS) await page.screenshot({ path: join(SCREENSHOTS, 'display.png') });
   assert.deepEqual(page.errors, []);
   await page.context().close();

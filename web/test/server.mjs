@@ -14,6 +14,9 @@ export const BINARY = process.env.MRDOME_BIN ?? join(root, 'target/release/mrdom
 export const GREENSCREEN = join(root, '../shared/data/greenscreen/greenscreen.jpg');
 export const OPERATOR = 'operator-secret';
 export const DISPLAY = 'display-secret';
+/** The `demo` session's dome: its eye level with the bunny's middle, 2 m before it, and a
+ * field of view past 180 degrees, so that the bunny is on the horizon inside the disc. */
+export const DOME = { size: 512, fov: 210, eye: [0, 0.385, 2.0] };
 /** The `kiosk` session's visitor token: only it, or a minted one, joins there. */
 export const VISITOR = 'visitor-secret';
 
@@ -46,7 +49,7 @@ export async function freePort() {
 
 /**
  * A configuration in `work` for a server on `port` (the default scene; a session `demo` open to
- * visitors, with operator and display tokens, and a locked one, `kiosk`, with the same operator
+ * visitors, with operator and display tokens and a dome (`DOME`), and a locked one, `kiosk`, with the same operator
  * token; their data in `work`), and the fake camera's file. Returns the
  * configuration's path and the camera's.
  */
@@ -60,6 +63,11 @@ export function prepare(work, port) {
     'name = "demo"',
     `operator_token = "${OPERATOR}"`,
     `display_token = "${DISPLAY}"`,
+    '[sessions.dome]',
+    `size = ${DOME.size}`,
+    `fov_degrees = ${DOME.fov}`,
+    `eye = ${JSON.stringify(DOME.eye)}`,
+    'fps = 10',
     '[[sessions]]',
     'name = "kiosk"',
     `token = "${VISITOR}"`,
