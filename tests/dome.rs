@@ -347,3 +347,161 @@ async fn a_display_receives_the_dome_output_rendered_on_the_device() {
     );
     eprintln!("dome frame {SIZE}x{SIZE}, faces and encode per frame: {took_ms:?} ms");
 }
+
+/// `dome.mjpeg` over TCP as a player reads it: parts that are JPEGs of the dome's size; and a
+/// reader that stops reading for 10 s costs a visitor streaming beside it none of its frames,
+/// and then reads on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dome_mjpeg_plays_and_a_reader_that_stops_costs_the_others_nothing() {
+    mrdome_tests::skip_without_gpu!();
+    use std::time::Duration;
+
+    use mrdome_model::codec::JpegCodec;
+    use mrdome_server::config::{DomeConfig, FileConfig};
+    use mrdome_server::mjpeg::next_part;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio::time::Instant;
+
+    const SIZE: u32 = 384;
+    const SMALL: (u32, u32) = (160, 120);
+    const FPS: f64 = 20.0;
+    let mut file = FileConfig::default();
+    file.sessions[0].display_token = Some("wall".into());
+    file.sessions[0].dome = Some(DomeConfig {
+        size: SIZE,
+        eye: [0.0, 0.4, 0.0],
+        fps: 10.0,
+        ..DomeConfig::default()
+    });
+    let server = start_server_with(file.validate().expect("valid config"), scene()).await;
+
+    // A reader with a small receive window, so that a stop in reading reaches the server.
+    let socket = tokio::net::TcpSocket::new_v4().expect("a socket");
+    socket
+        .set_recv_buffer_size(16 * 1024)
+        .expect("a small window");
+    let mut reader = socket.connect(server.addr).await.expect("connects");
+    let request = "GET /sessions/demo/dome.mjpeg?token=wall HTTP/1.0\r\n\r\n";
+    reader.write_all(request.as_bytes()).await.expect("asks");
+    let mut buffer = Vec::new();
+    let head_end = loop {
+        let mut chunk = [0u8; 4096];
+        let n = reader.read(&mut chunk).await.expect("reads");
+        assert!(n > 0, "the stream ended before its head");
+        buffer.extend_from_slice(&chunk[..n]);
+        if let Some(at) = buffer.windows(4).position(|w| w == b"\r\n\r\n") {
+            break at + 4;
+        }
+    };
+    let head = String::from_utf8_lossy(&buffer[..head_end]).into_owned();
+    assert!(
+        head.starts_with("HTTP/1.0 200") || head.starts_with("HTTP/1.1 200"),
+        "{head}"
+    );
+    assert!(
+        head.to_ascii_lowercase()
+            .contains("content-type: multipart/x-mixed-replace; boundary=mrdome-dome-frame"),
+        "{head}"
+    );
+    buffer.drain(..head_end);
+    let mut codec = JpegCodec::new().expect("a codec");
+    let mut rgba = Vec::new();
+    async fn parts(
+        reader: &mut tokio::net::TcpStream,
+        buffer: &mut Vec<u8>,
+        count: usize,
+    ) -> Vec<Vec<u8>> {
+        let mut jpegs = Vec::new();
+        while jpegs.len() < count {
+            if let Some(jpeg) = next_part(buffer).expect("a part of the stream") {
+                jpegs.push(jpeg);
+                continue;
+            }
+            let mut chunk = [0u8; 65536];
+            let n = reader.read(&mut chunk).await.expect("reads");
+            assert!(n > 0, "the stream ended");
+            buffer.extend_from_slice(&chunk[..n]);
+        }
+        jpegs
+    }
+    for jpeg in parts(&mut reader, &mut buffer, 3).await {
+        codec
+            .decode_rgba(&jpeg, SIZE, SIZE, &mut rgba)
+            .expect("a JPEG of the dome's size");
+    }
+
+    // A visitor streams beside it at up to `FPS`, one frame in flight: frames answered a
+    // second over `seconds`.
+    let mut ann = join(&server, "ann", ANN_KEY).await;
+    let video = [ANN_KEY[0], ANN_KEY[1], ANN_KEY[2], 255].repeat((SMALL.0 * SMALL.1) as usize);
+    let k = Intrinsics::from_vertical_fov(SMALL.0, SMALL.1, 60.0);
+    let pose = Pose::look_at([0.0, 1.6, 1.5], [0.0, 1.2, -1.5], k).expect("pose");
+    let mut sequence = 0;
+    let mut stream_for = async |ann: &mut Client, seconds: f64| {
+        let started = Instant::now();
+        let mut answered = 0u32;
+        while started.elapsed().as_secs_f64() < seconds {
+            sequence += 1;
+            rendered(ann, sequence, pose, SMALL, &video).await;
+            answered += 1;
+            // Within the session's frame rate limit.
+            let next = started + Duration::from_secs_f64(f64::from(answered) / FPS);
+            tokio::time::sleep_until(next).await;
+        }
+        f64::from(answered) / started.elapsed().as_secs_f64()
+    };
+    // Reading all the while, then not reading at all for 10 s.
+    let (reading_fps, read) = {
+        let reading = async {
+            let mut read = 0;
+            let until = Instant::now() + Duration::from_secs(10);
+            while Instant::now() < until {
+                let mut chunk = [0u8; 65536];
+                match tokio::time::timeout(Duration::from_millis(200), reader.read(&mut chunk))
+                    .await
+                {
+                    Ok(Ok(n)) if n > 0 => {
+                        buffer.extend_from_slice(&chunk[..n]);
+                        read += n;
+                    }
+                    Ok(other) => panic!("the stream ended: {other:?}"),
+                    Err(_) => {}
+                }
+            }
+            read
+        };
+        tokio::join!(stream_for(&mut ann, 10.0), reading)
+    };
+    let stalled_fps = stream_for(&mut ann, 10.0).await;
+    eprintln!(
+        "beside a reading MJPEG reader ({read} bytes in 10 s): {reading_fps:.1} fps; \
+         beside one that stopped: {stalled_fps:.1} fps"
+    );
+    assert!(read > 0, "the reader read");
+    assert!(
+        stalled_fps >= 0.9 * reading_fps,
+        "a stopped reader cost the visitor frames: {stalled_fps:.1} against {reading_fps:.1} fps"
+    );
+    // It reads on: what was queued for it, then new frames, each whole.
+    buffer.clear();
+    let mut resync = Vec::new();
+    loop {
+        let mut chunk = [0u8; 65536];
+        let n = reader.read(&mut chunk).await.expect("reads");
+        resync.extend_from_slice(&chunk[..n]);
+        if let Some(at) = resync
+            .windows(b"--mrdome-dome-frame\r\n".len())
+            .position(|w| w == b"--mrdome-dome-frame\r\n")
+        {
+            buffer.extend_from_slice(&resync[at..]);
+            break;
+        }
+    }
+    for jpeg in parts(&mut reader, &mut buffer, 2).await {
+        codec
+            .decode_rgba(&jpeg, SIZE, SIZE, &mut rgba)
+            .expect("a JPEG of the dome's size");
+    }
+    drop(reader);
+    server.stop().await.expect("clean stop");
+}

@@ -418,9 +418,11 @@ impl Output {
             };
             let mut bytes = Vec::with_capacity(64 + jpeg.len());
             header.encode(&mut bytes);
+            let payload_at = bytes.len();
             bytes.extend_from_slice(jpeg);
             Ok(DomeFrame {
                 bytes: Bytes::from(bytes),
+                payload_at,
                 at,
                 sequence,
             })

@@ -1,5 +1,6 @@
 //! The HTTP surface: `/ws` (the session WebSocket), `/healthz` (the process is up), `/readyz`
-//! (the render device and scene are up), `/metrics` (Prometheus text). Built from explicit
+//! (the render device and scene are up), `/metrics` (Prometheus text),
+//! `/sessions/{name}/dome.mjpeg` (a session's dome output, [`crate::mjpeg`]). Built from explicit
 //! state so tests can drive it. [`WebSocketTransport`] adapts axum's WebSocket to the session's
 //! [`Transport`](crate::transport::Transport).
 
@@ -25,6 +26,7 @@ pub fn app(state: Arc<ServerState>) -> Router {
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
+        .route("/sessions/{name}/dome.mjpeg", get(crate::mjpeg::dome_mjpeg))
         .with_state(Arc::clone(&state))
         .merge(crate::api::router(state))
         .merge(crate::web::router())

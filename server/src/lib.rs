@@ -25,6 +25,7 @@ pub mod http;
 pub mod lifecycle;
 pub mod listener;
 pub mod metrics;
+pub mod mjpeg;
 pub mod outbox;
 pub mod people;
 pub mod recording;

@@ -214,9 +214,18 @@ pub struct World {
 #[derive(Debug, Clone)]
 pub struct DomeFrame {
     pub bytes: axum::body::Bytes,
+    /// Where the JPEG starts in `bytes`: the header's length.
+    pub payload_at: usize,
     pub at: Instant,
     /// Its number: the dome output's frames are numbered from 1.
     pub sequence: u64,
+}
+
+impl DomeFrame {
+    /// The frame's JPEG, without its header.
+    pub fn jpeg(&self) -> &[u8] {
+        self.bytes.get(self.payload_at..).unwrap_or_default()
+    }
 }
 
 impl World {

@@ -176,3 +176,135 @@ async fn a_visitor_never_gets_the_dome_output() {
     assert_eq!(header.sequence, 41);
     assert_eq!((header.width, header.height), (W, H));
 }
+
+/// `GET path` on the server's router, with the response's status, content type and body (as
+/// a stream, for the MJPEG's endless one).
+async fn get(dome: &Dome, path: &str) -> (u16, String, axum::body::Body) {
+    // The HTTP handlers find the render side in the state, as on a server without a GPU.
+    dome.state
+        .backend
+        .get_or_init(|| Arc::clone(&dome.fake) as Arc<dyn crate::backend::RenderBackend>);
+    get_before_the_render_side(dome, path).await
+}
+
+/// [`get`] on a server whose render side is not up.
+async fn get_before_the_render_side(dome: &Dome, path: &str) -> (u16, String, axum::body::Body) {
+    use tower::ServiceExt;
+    let request = axum::http::Request::get(path)
+        .body(axum::body::Body::empty())
+        .expect("a request");
+    let response = crate::http::app(Arc::clone(&dome.state))
+        .oneshot(request)
+        .await
+        .expect("the router answers");
+    let content_type = response
+        .headers()
+        .get(axum::http::header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or_default()
+        .to_owned();
+    (
+        response.status().as_u16(),
+        content_type,
+        response.into_body(),
+    )
+}
+
+#[tokio::test(start_paused = true)]
+async fn dome_mjpeg_streams_the_domemaster_to_a_reader_with_the_display_token() {
+    use futures_util::StreamExt;
+    let dome = domed();
+    let (status, content_type, body) =
+        get(&dome, &format!("/sessions/demo/dome.mjpeg?token={DISPLAY}")).await;
+    assert_eq!(status, 200);
+    assert_eq!(
+        content_type,
+        format!(
+            "multipart/x-mixed-replace; boundary={}",
+            crate::mjpeg::BOUNDARY
+        )
+    );
+    let world = dome.world("demo");
+    assert_eq!(world.dome_watchers(), 1, "the stream watches the dome");
+    let mut stream = body.into_data_stream();
+    let mut buffer = Vec::new();
+    let mut codec = JpegCodec::new().expect("a codec");
+    let mut rgba = Vec::new();
+    let mut parts = 0;
+    while parts < 3 {
+        if let Some(jpeg) = crate::mjpeg::next_part(&mut buffer).expect("a part of the stream") {
+            codec
+                .decode_rgba(&jpeg, SIZE, SIZE, &mut rgba)
+                .expect("each part is a JPEG of the dome's size");
+            assert!(
+                rgba[..3].iter().all(|&c| c < 16),
+                "black outside the circle"
+            );
+            parts += 1;
+            continue;
+        }
+        let chunk = stream
+            .next()
+            .await
+            .expect("the stream goes on")
+            .expect("bytes");
+        buffer.extend_from_slice(&chunk);
+    }
+    assert!(!dome_faces(&dome).is_empty(), "rendered for the stream");
+    // A reader that goes away stops the rendering.
+    drop(stream);
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert_eq!(world.dome_watchers(), 0);
+    let after = dome_faces(&dome).len();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert_eq!(
+        dome_faces(&dome).len(),
+        after,
+        "nothing rendered for nobody"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn dome_mjpeg_refuses_without_the_display_token_or_a_dome() {
+    let dome = domed();
+    // Before the render side is up: retry later.
+    let path = format!("/sessions/demo/dome.mjpeg?token={DISPLAY}");
+    let (status, _, _) = get_before_the_render_side(&dome, &path).await;
+    assert_eq!(status, 503);
+    for path in [
+        "/sessions/demo/dome.mjpeg".to_owned(),
+        "/sessions/demo/dome.mjpeg?token=nope".to_owned(),
+        format!("/sessions/demo/dome.mjpeg?token={CAPTURE}"),
+        format!("/sessions/nowhere/dome.mjpeg?token={DISPLAY}"),
+        // The locked session's visitor token is no display token.
+        "/sessions/locked/dome.mjpeg?token=s3cret".to_owned(),
+    ] {
+        let (status, content_type, body) = get(&dome, &path).await;
+        assert_eq!(status, 401, "{path}");
+        assert!(content_type.starts_with("text/plain"), "{path}");
+        let text = axum::body::to_bytes(body, 1 << 16).await.expect("a body");
+        assert!(
+            String::from_utf8_lossy(&text).contains("display token"),
+            "{path}: says what to give"
+        );
+    }
+    // The operator's token previews it.
+    let (status, _, body) = get(
+        &dome,
+        &format!("/sessions/demo/dome.mjpeg?token={OPERATOR}"),
+    )
+    .await;
+    assert_eq!(status, 200);
+    drop(body);
+    // A session with no dome.
+    let plain = Dome::new();
+    let (status, _, body) = get(
+        &plain,
+        &format!("/sessions/demo/dome.mjpeg?token={DISPLAY}"),
+    )
+    .await;
+    assert_eq!(status, 404);
+    let text = axum::body::to_bytes(body, 1 << 16).await.expect("a body");
+    assert!(String::from_utf8_lossy(&text).contains("has no dome"));
+    assert!(dome_faces(&dome).is_empty() && dome_faces(&plain).is_empty());
+}
