@@ -5,7 +5,8 @@
 //! ([`color_transfer`]), spherical harmonics and precomputed transfer ([`sh`]), lights
 //! ([`lights`]) and the ray-traced light reference ([`raytrace`]), the imposter model
 //! ([`imposter`]), the fire ([`fire`]), the scene model and its file ([`scene`]), and the
-//! image codecs ([`codec`]), and the one seeded random stream ([`rng`]).
+//! image codecs ([`codec`]), the projectors' mesh warp ([`mesh_warp`]), and the one seeded
+//! random stream ([`rng`]).
 //!
 //! May not depend on: wgpu, tokio, axum, or any other mrdome crate but the wire protocol.
 //! The GPU renderer (`mrdome-render`) is tested against what lives here.
@@ -17,6 +18,7 @@ pub mod color_transfer;
 pub mod fire;
 pub mod imposter;
 pub mod lights;
+pub mod mesh_warp;
 pub mod raytrace;
 pub mod resample;
 pub mod rng;

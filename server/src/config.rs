@@ -53,8 +53,9 @@ pub struct SessionConfig {
 
 /// A session's dome output (`[sessions.dome]`): the purely virtual world seen from the dome's
 /// eye, as a domemaster (`mrdome_protocol::fisheye::Domemaster`) `size` pixels square, at
-/// `fps` frames a second.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+/// `fps` frames a second; cropped and its image circle moved within the frame (`crop`,
+/// `offset`), or drawn through a projector's mesh warp (`mesh`, at `projector` pixels).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DomeConfig {
     /// The domemaster's side, pixels: 64..=4096.
@@ -66,9 +67,32 @@ pub struct DomeConfig {
     /// The dome's tilt toward the front, degrees: -90..=90.
     #[serde(default)]
     pub tilt_degrees: f64,
+    /// Where the dome's front looks, degrees about +y from world -z (positive turns it
+    /// toward -x): -360..=360.
+    #[serde(default)]
+    pub heading_degrees: f64,
     /// The dome eye's position, metres.
     #[serde(default = "DomeConfig::default_eye")]
     pub eye: [f32; 3],
+    /// Fractions of the domemaster's side cut off its left, right, bottom and top edges, each
+    /// 0 to 0.5 (what is left at least [`DomeConfig::MIN_OUTPUT`] pixels a side).
+    #[serde(default)]
+    pub crop: [f64; 4],
+    /// Moves the image circle's centre within the frame by fractions of the domemaster's side,
+    /// right and up, each -0.5 to 0.5.
+    #[serde(default)]
+    pub offset: [f64; 2],
+    /// The colour outside the image circle (and outside the mesh), `"#rrggbb"`.
+    #[serde(default = "DomeConfig::default_background")]
+    pub background: KeyColor,
+    /// A Bourke mesh-warp file for a spherical-mirror projector (`mrdome_model::mesh_warp`),
+    /// relative to the working directory: the output is then the projector's image, each pixel
+    /// showing the point of the (cropped, offset) domemaster the mesh says.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mesh: Option<PathBuf>,
+    /// The projector's image, `[width, height]` pixels, with a `mesh`: default `[size, size]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub projector: Option<[u32; 2]>,
     /// Frames a second while a display is connected: 0.5..=30.
     #[serde(default = "DomeConfig::default_fps")]
     pub fps: f64,
@@ -80,7 +104,13 @@ impl Default for DomeConfig {
             size: Self::default_size(),
             fov_degrees: Self::default_fov(),
             tilt_degrees: 0.0,
+            heading_degrees: 0.0,
             eye: Self::default_eye(),
+            crop: [0.0; 4],
+            offset: [0.0; 2],
+            background: Self::default_background(),
+            mesh: None,
+            projector: None,
             fps: Self::default_fps(),
         }
     }
@@ -91,6 +121,8 @@ impl DomeConfig {
     pub const SIZES: std::ops::RangeInclusive<u32> = 64..=4096;
     /// The lowest and highest frame rates accepted.
     pub const FPS: std::ops::RangeInclusive<f64> = 0.5..=30.0;
+    /// The smallest side of the output a crop leaves, or a projector's image, pixels.
+    pub const MIN_OUTPUT: u32 = 16;
 
     fn default_size() -> u32 {
         1024
@@ -106,6 +138,10 @@ impl DomeConfig {
 
     fn default_fps() -> f64 {
         10.0
+    }
+
+    fn default_background() -> KeyColor {
+        KeyColor::new(0, 0, 0)
     }
 
     /// The dome's image, checked.
@@ -132,8 +168,89 @@ impl DomeConfig {
         if !self.eye.iter().all(|c| c.is_finite()) {
             return Err("dome.eye must be finite".into());
         }
+        if !(self.heading_degrees.is_finite() && self.heading_degrees.abs() <= 360.0) {
+            return Err(format!(
+                "dome.heading_degrees must be -360 to 360, not {}",
+                self.heading_degrees
+            ));
+        }
+        if !self
+            .crop
+            .iter()
+            .all(|c| c.is_finite() && (0.0..=0.5).contains(c))
+        {
+            return Err(format!(
+                "dome.crop (left, right, bottom, top) must each be 0 to 0.5, not {:?}",
+                self.crop
+            ));
+        }
+        if !self
+            .offset
+            .iter()
+            .all(|c| c.is_finite() && (-0.5..=0.5).contains(c))
+        {
+            return Err(format!(
+                "dome.offset (right, up) must each be -0.5 to 0.5, not {:?}",
+                self.offset
+            ));
+        }
+        let [width, height] = self.output();
+        let cropped = self.cropped();
+        let sides = Self::MIN_OUTPUT..=*Self::SIZES.end();
+        if !sides.contains(&cropped[0]) || !sides.contains(&cropped[1]) {
+            return Err(format!(
+                "dome.crop leaves {}x{} pixels of the domemaster; at least {} a side",
+                cropped[0],
+                cropped[1],
+                Self::MIN_OUTPUT
+            ));
+        }
+        if !sides.contains(&width) || !sides.contains(&height) {
+            return Err(format!(
+                "dome.projector must be {} to {} pixels a side, not {width}x{height}",
+                Self::MIN_OUTPUT,
+                Self::SIZES.end()
+            ));
+        }
+        if self.projector.is_some() && self.mesh.is_none() {
+            return Err("dome.projector sizes a mesh's image: give dome.mesh too".into());
+        }
         mrdome_protocol::fisheye::Domemaster::new(self.size, self.fov_degrees, self.tilt_degrees)
             .map_err(|err| format!("dome: {err}"))
+    }
+
+    /// The domemaster after the crop, `[width, height]` pixels.
+    pub fn cropped(&self) -> [u32; 2] {
+        let side = f64::from(self.size);
+        let [l, r, b, t] = self.crop;
+        [
+            (side * (1.0 - l - r)).round().max(0.0) as u32,
+            (side * (1.0 - b - t)).round().max(0.0) as u32,
+        ]
+    }
+
+    /// The output image, `[width, height]` pixels: the projector's with a mesh, else the
+    /// cropped domemaster.
+    pub fn output(&self) -> [u32; 2] {
+        match (&self.mesh, self.projector) {
+            (Some(_), Some(size)) => size,
+            (Some(_), None) => [self.size, self.size],
+            (None, _) => self.cropped(),
+        }
+    }
+
+    /// The mesh warp, read and checked, or none.
+    ///
+    /// # Errors
+    /// Why the file was refused, with its path.
+    pub fn mesh_warp(&self) -> Result<Option<mrdome_model::mesh_warp::MeshWarp>, String> {
+        self.mesh
+            .as_deref()
+            .map(|path| {
+                mrdome_model::mesh_warp::MeshWarp::load(path)
+                    .map_err(|err| format!("dome.mesh {}: {err}", path.display()))
+            })
+            .transpose()
     }
 }
 
@@ -615,7 +732,7 @@ impl FileConfig {
                 )));
             }
             if let Some(dome) = &session.dome
-                && let Err(why) = dome.domemaster()
+                && let Err(why) = dome.domemaster().and_then(|_| dome.mesh_warp())
             {
                 return Err(ConfigError::Invalid(format!(
                     "session {:?}: {why}",
@@ -800,8 +917,39 @@ operator_token = "x""#;
         let c =
             parse("size = 512\nfov_degrees = 220\ntilt_degrees = 20\neye = [1, 1.5, 0]\nfps = 2")
                 .expect("valid");
-        let dome = c.sessions[0].dome.expect("a dome");
+        let dome = c.sessions[0].dome.clone().expect("a dome");
         assert_eq!((dome.size, dome.fov_degrees, dome.fps), (512, 220.0, 2.0));
+        let c = parse("size = 400\ncrop = [0.1, 0.1, 0.0, 0.25]\noffset = [0.0, -0.1]\nbackground = \"#102030\"")
+            .expect("valid");
+        let dome = c.sessions[0].dome.clone().expect("a dome");
+        assert_eq!(dome.output(), [320, 300]);
+        assert_eq!(dome.background, KeyColor::new(0x10, 0x20, 0x30));
+        let dir = std::env::temp_dir().join(format!("mrdome-mesh-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a directory");
+        let mesh = dir.join("mirror.data");
+        std::fs::write(
+            &mesh,
+            mrdome_model::mesh_warp::MeshWarp::identity(4, 3, 1.6).to_text(),
+        )
+        .expect("written");
+        let c = parse(&format!(
+            "mesh = {:?}\nprojector = [640, 400]",
+            mesh.display().to_string()
+        ))
+        .expect("valid");
+        assert_eq!(
+            c.sessions[0].dome.as_ref().map(DomeConfig::output),
+            Some([640, 400])
+        );
+        std::fs::write(&mesh, "2\n2 2\n0 0 0 0 1\n").expect("written");
+        let err = parse(&format!("mesh = {:?}", mesh.display().to_string()))
+            .expect_err("a mesh short of nodes")
+            .to_string();
+        assert!(
+            err.contains("mirror.data") && err.contains("has 4 nodes"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
         for (bad, says) in [
             ("fov_degrees = 170", "field of view"),
             ("size = 0", "size"),
@@ -809,6 +957,15 @@ operator_token = "x""#;
             ("fps = 0", "fps"),
             ("fps = 31", "fps"),
             ("tilt_degrees = 95", "tilt"),
+            ("heading_degrees = nan", "heading"),
+            ("crop = [0.6, 0, 0, 0]", "crop"),
+            ("crop = [0.5, 0.5, 0, 0]", "crop leaves 0x"),
+            ("offset = [0.7, 0]", "offset"),
+            ("projector = [640, 480]", "give dome.mesh"),
+            (
+                "mesh = \"/nonexistent/mirror.data\"",
+                "/nonexistent/mirror.data",
+            ),
         ] {
             let err = parse(bad).expect_err(bad).to_string();
             assert!(err.contains("session \"hall\""), "{bad}: {err}");
@@ -818,6 +975,13 @@ operator_token = "x""#;
             toml::from_str::<FileConfig>("[[sessions]]\nname = \"a\"\n[sessions.dome]\nsizes = 3")
                 .is_err(),
             "unknown dome keys are refused"
+        );
+        assert!(
+            toml::from_str::<FileConfig>(
+                "[[sessions]]\nname = \"a\"\n[sessions.dome]\nbackground = \"red\""
+            )
+            .is_err(),
+            "a background that is no #rrggbb"
         );
         assert_eq!(
             toml::from_str::<FileConfig>("[[sessions]]\nname = \"a\"")

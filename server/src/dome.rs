@@ -19,6 +19,7 @@ use std::time::Duration;
 use axum::body::Bytes;
 use mrdome_model::chroma_key::{KeyError, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
+use mrdome_model::mesh_warp::Texel;
 use mrdome_protocol::fisheye::Domemaster;
 use mrdome_protocol::{
     CameraFrameHeader, ColorTransferSettings, OutputFormat, PixelFormat, Pose, RenderedFrameHeader,
@@ -73,21 +74,42 @@ pub fn face_size(dome: &DomeConfig, max_pixels: u32) -> u32 {
     wanted.min(fits.max(1))
 }
 
-/// Where one domemaster pixel samples the cube: a face (index into [`FACES`]) and pixel
-/// coordinates on it (pixel centres at `i + 0.5`), or nothing outside the image circle.
+/// Where one output pixel samples the cube: a face (index into [`FACES`]), pixel coordinates
+/// on it in 64ths of a pixel (pixel centres at `i + 0.5`), and the mesh's intensity (255 for
+/// 1); or the background, outside the image circle or the mesh. Six bytes a pixel.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Tap {
+    u: u16,
+    v: u16,
     face: u8,
-    u: f32,
-    v: f32,
+    gain: u8,
 }
 
 impl Tap {
     const OUTSIDE: Self = Self {
+        u: 0,
+        v: 0,
         face: u8::MAX,
-        u: 0.0,
-        v: 0.0,
+        gain: 0,
     };
+
+    /// Sub-pixel steps of a tap's coordinates.
+    const STEPS: f64 = 64.0;
+
+    fn new(face: usize, [u, v]: [f64; 2], intensity: f64) -> Self {
+        let fixed = |c: f64| (c * Self::STEPS).round().clamp(0.0, f64::from(u16::MAX)) as u16;
+        Self {
+            u: fixed(u),
+            v: fixed(v),
+            face: face as u8,
+            gain: (intensity * 255.0).round().clamp(0.0, 255.0) as u8,
+        }
+    }
+
+    fn uv(self) -> (f32, f32) {
+        let step = Self::STEPS as f32;
+        (f32::from(self.u) / step, f32::from(self.v) / step)
+    }
 }
 
 /// The cube face a direction in the dome eye's frame falls on (its major axis), in the order
@@ -101,14 +123,76 @@ pub fn face_and_pixel(poses: &[Pose; 6], dir: [f64; 3]) -> Option<(usize, [f64; 
     pose.project(point).map(|pixel| (face, pixel))
 }
 
-/// A domemaster made from cube faces: for each of its pixels, computed once per dome from the
-/// f64 mapping ([`Domemaster::direction`], then [`face_and_pixel`]), the face and point it
-/// samples. Sampling is bilinear on the faces' sRGB bytes (not linear light: version 1),
-/// clamped at each face's edges; pixels outside the image circle are black.
+/// What the output pixel at `(x, y)` (pixel coordinates, centres at `i + 0.5`) shows, by the
+/// f64 mapping: the direction it looks along in world space (after the mesh, the crop and
+/// offset, the domemaster and the heading) and the mesh's intensity there; `None` outside the
+/// image circle or the mesh. The warp's table is made of this; `mrdome bench dome` ray-casts it.
+#[derive(Debug)]
+pub struct DomeMapping {
+    master: Domemaster,
+    dome: DomeConfig,
+    mesh: Option<Vec<Option<Texel>>>,
+    output: [u32; 2],
+}
+
+impl DomeMapping {
+    /// The mapping of `dome`, its mesh read from its file.
+    ///
+    /// # Errors
+    /// The dome's settings are out of range, or its mesh file is refused.
+    pub fn new(dome: &DomeConfig) -> Result<Self, String> {
+        let master = dome.domemaster()?;
+        let output = dome.output();
+        let mesh = dome
+            .mesh_warp()?
+            .map(|mesh| mesh.rasterize(output[0], output[1]));
+        Ok(Self {
+            master,
+            dome: dome.clone(),
+            mesh,
+            output,
+        })
+    }
+
+    /// The output image's `[width, height]`, pixels.
+    pub fn output(&self) -> [u32; 2] {
+        self.output
+    }
+
+    /// The direction output pixel `(x, y)` looks along (world space, unit length) and the
+    /// intensity it shows it at; for pixel centres, `x = i + 0.5`.
+    pub fn direction(&self, x: f64, y: f64) -> Option<([f64; 3], f64)> {
+        let [cw, ch] = self.dome.cropped().map(f64::from);
+        let (cx, cy, intensity) = match &self.mesh {
+            Some(texels) => {
+                let (i, j) = (x.floor() as usize, y.floor() as usize);
+                let texel = (*texels.get(j * self.output[0] as usize + i)?)?;
+                (texel.u * cw, (1.0 - texel.v) * ch, texel.intensity)
+            }
+            None => (x, y, 1.0),
+        };
+        let side = f64::from(self.dome.size);
+        let [left, _, _, top] = self.dome.crop;
+        let [right, up] = self.dome.offset;
+        let u = cx + left * side - right * side;
+        let v = cy + top * side + up * side;
+        let [dx, dy, dz] = self.master.direction(u, v)?;
+        // The heading turns the dome about +y: positive from -z toward -x.
+        let (sin, cos) = self.dome.heading_degrees.to_radians().sin_cos();
+        Some(([dx * cos + dz * sin, dy, -dx * sin + dz * cos], intensity))
+    }
+}
+
+/// The dome's output made from cube faces: for each of its pixels, computed once per dome from
+/// the f64 mapping ([`DomeMapping::direction`], then [`face_and_pixel`]), the face and point it
+/// samples. Sampling is bilinear on the faces' sRGB bytes (not linear light), clamped at each
+/// face's edges, times the mesh's intensity; outside the image circle or the mesh, the
+/// background.
 #[derive(Debug)]
 pub struct Warp {
     dome: DomeConfig,
     face: u32,
+    output: [u32; 2],
     poses: [Pose; 6],
     taps: Vec<Tap>,
     needed: [bool; 6],
@@ -118,32 +202,32 @@ impl Warp {
     /// The warp of `dome` from faces `face` pixels square.
     ///
     /// # Errors
-    /// The dome's settings are out of range ([`DomeConfig::domemaster`]).
+    /// The dome's settings are out of range ([`DomeConfig::domemaster`]), or its mesh file is
+    /// refused.
     pub fn new(dome: &DomeConfig, face: u32) -> Result<Self, String> {
-        let master: Domemaster = dome.domemaster()?;
+        let mapping = DomeMapping::new(dome)?;
         let poses = cube_faces(dome.eye, face);
-        let size = dome.size;
-        let mut taps = Vec::with_capacity(size as usize * size as usize);
+        let [width, height] = mapping.output();
+        let mut taps = Vec::with_capacity(width as usize * height as usize);
         let mut needed = [false; 6];
-        for y in 0..size {
-            for x in 0..size {
-                let tap = master
+        for y in 0..height {
+            for x in 0..width {
+                let tap = mapping
                     .direction(f64::from(x) + 0.5, f64::from(y) + 0.5)
-                    .and_then(|dir| face_and_pixel(&poses, dir))
-                    .map_or(Tap::OUTSIDE, |(face, [u, v])| {
+                    .and_then(|(dir, gain)| {
+                        face_and_pixel(&poses, dir).map(|(face, uv)| (face, uv, gain))
+                    })
+                    .map_or(Tap::OUTSIDE, |(face, uv, gain)| {
                         needed[face] = true;
-                        Tap {
-                            face: face as u8,
-                            u: u as f32,
-                            v: v as f32,
-                        }
+                        Tap::new(face, uv, gain)
                     });
                 taps.push(tap);
             }
         }
         Ok(Self {
-            dome: *dome,
+            dome: dome.clone(),
             face,
+            output: [width, height],
             poses,
             taps,
             needed,
@@ -160,6 +244,11 @@ impl Warp {
         self.face
     }
 
+    /// The output image's `[width, height]`, pixels.
+    pub fn output(&self) -> [u32; 2] {
+        self.output
+    }
+
     /// The cameras of the six faces, in the order of [`FACES`].
     pub fn poses(&self) -> &[Pose; 6] {
         &self.poses
@@ -170,56 +259,71 @@ impl Warp {
         self.needed
     }
 
-    /// Writes the domemaster (RGBA8, `size` x `size`, row 0 at the top) sampled from `faces`
-    /// (each RGBA8, [`Warp::face`] pixels square; a face of any other length reads as black).
+    /// Writes the output image (RGBA8, [`Warp::output`] pixels, row 0 at the top) sampled
+    /// from `faces` (each RGBA8, [`Warp::face`] pixels square; a face of any other length
+    /// reads as the background), in bands of rows on every core.
     pub fn warp(&self, faces: &[Vec<u8>; 6], out: &mut Vec<u8>) {
         let n = self.face as usize;
+        let [r, g, b] = self.dome.background.0;
+        let background = [r, g, b, 255];
         out.clear();
-        out.reserve(self.taps.len() * 4);
-        for tap in &self.taps {
-            let pixel = faces
-                .get(usize::from(tap.face))
-                .filter(|image| image.len() == n * n * 4)
-                .map_or([0, 0, 0, 255], |image| sample(image, n, tap.u, tap.v));
-            out.extend_from_slice(&pixel);
-        }
+        out.resize(self.taps.len() * 4, 0);
+        let width = self.output[0] as usize;
+        let threads = std::thread::available_parallelism().map_or(1, usize::from);
+        let rows_per_band = (self.output[1] as usize).div_ceil(threads).max(1);
+        std::thread::scope(|scope| {
+            for (band, pixels) in out.chunks_mut(rows_per_band * width * 4).enumerate() {
+                let taps = &self.taps[band * rows_per_band * width..];
+                scope.spawn(move || {
+                    for (pixel, tap) in pixels.chunks_exact_mut(4).zip(taps) {
+                        let value = faces
+                            .get(usize::from(tap.face))
+                            .filter(|image| image.len() == n * n * 4)
+                            .map_or(background, |image| {
+                                let (u, v) = tap.uv();
+                                sample(image, n, u, v, tap.gain)
+                            });
+                        pixel.copy_from_slice(&value);
+                    }
+                });
+            }
+        });
     }
 }
 
 /// The bilinear sample of an `n` x `n` RGBA8 image at pixel coordinates `(u, v)` (pixel
-/// centres at `i + 0.5`), clamped to the image; opaque.
-fn sample(image: &[u8], n: usize, u: f32, v: f32) -> [u8; 4] {
+/// centres at `i + 0.5`), clamped to the image, times `gain / 255`; opaque.
+fn sample(image: &[u8], n: usize, u: f32, v: f32, gain: u8) -> [u8; 4] {
     let max = (n - 1) as f32;
     let x = (u - 0.5).clamp(0.0, max);
     let y = (v - 0.5).clamp(0.0, max);
     let (x0, y0) = (x.floor() as usize, y.floor() as usize);
     let (x1, y1) = ((x0 + 1).min(n - 1), (y0 + 1).min(n - 1));
     let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let scale = f32::from(gain) / 255.0;
     let at = |x: usize, y: usize, c: usize| f32::from(image[(y * n + x) * 4 + c]);
     let mut out = [0, 0, 0, 255];
     for (c, value) in out.iter_mut().enumerate().take(3) {
         let top = at(x0, y0, c) * (1.0 - fx) + at(x1, y0, c) * fx;
         let bottom = at(x0, y1, c) * (1.0 - fx) + at(x1, y1, c) * fx;
-        *value = (top * (1.0 - fy) + bottom * fy).round().clamp(0.0, 255.0) as u8;
+        *value = ((top * (1.0 - fy) + bottom * fy) * scale)
+            .round()
+            .clamp(0.0, 255.0) as u8;
     }
     out
 }
 
-/// Warps `canvas`'s faces into its domemaster (`size` px square) and encodes it as JPEG at
-/// `quality` into its `jpeg`.
-fn canvas_encode(
-    warp: &Warp,
-    canvas: &mut Canvas,
-    size: u32,
-    quality: u8,
-) -> Result<(), DomeError> {
+/// Warps `canvas`'s faces into the dome's output and encodes it as JPEG at `quality` into its
+/// `jpeg`.
+fn canvas_encode(warp: &Warp, canvas: &mut Canvas, quality: u8) -> Result<(), DomeError> {
     warp.warp(&canvas.faces, &mut canvas.rgba);
     let codec = match canvas.codec.take() {
         Some(codec) => codec,
         None => JpegCodec::new()?,
     };
     let codec = canvas.codec.insert(codec);
-    codec.encode_rgba(&canvas.rgba, size, size, quality, &mut canvas.jpeg)?;
+    let [width, height] = warp.output();
+    codec.encode_rgba(&canvas.rgba, width, height, quality, &mut canvas.jpeg)?;
     Ok(())
 }
 
@@ -317,7 +421,7 @@ async fn run<B: RenderBackend + ?Sized>(state: &ServerState, world: &World, back
                 return;
             }
         }
-        let dome = match world.config().dome {
+        let dome = match world.config().dome.clone() {
             Some(dome) if !world.is_retired() && !state.stop.is_cancelled() => dome,
             _ => break,
         };
@@ -351,7 +455,7 @@ impl Output {
         let warp = match &self.warp {
             Some(warp) if warp.dome() == dome && warp.face() == face => Arc::clone(warp),
             _ => {
-                let dome = *dome;
+                let dome = dome.clone();
                 let made = tokio::task::spawn_blocking(move || Warp::new(&dome, face))
                     .await
                     .map_err(|source| DomeError::Task {
@@ -389,10 +493,10 @@ impl Output {
             OutputFormat::Jpeg { quality } => quality,
             OutputFormat::Rgba8 => DOME_JPEG_QUALITY,
         };
-        let size = dome.size;
+        let [width, height] = warp.output();
         let encoder = Arc::clone(&warp);
         let (canvas, encoded) = tokio::task::spawn_blocking(move || {
-            let result = canvas_encode(&encoder, &mut canvas, size, quality);
+            let result = canvas_encode(&encoder, &mut canvas, quality);
             (canvas, result)
         })
         .await
@@ -410,8 +514,8 @@ impl Output {
                 sequence,
                 capture_time_us,
                 format: PixelFormat::Jpeg,
-                width: size,
-                height: size,
+                width,
+                height,
                 payload_len: u32::try_from(jpeg.len())
                     .map_err(|_| DomeError::TooLong(jpeg.len()))?,
                 stage_us,
@@ -627,6 +731,132 @@ mod tests {
             assert!(!warp.needed()[3], "the down face");
             assert!(warp.needed()[2] && warp.needed()[5], "up and front");
         }
+    }
+
+    fn near(a: [f64; 3], b: [f64; 3]) -> bool {
+        angle(a, b) < 1e-9
+    }
+
+    #[test]
+    fn crop_offset_and_heading_move_the_image_where_they_say() {
+        let plain = DomeConfig {
+            size: 200,
+            ..DomeConfig::default()
+        };
+        let base = DomeMapping::new(&plain).expect("a mapping");
+        let cropped = DomeConfig {
+            crop: [0.1, 0.2, 0.05, 0.15],
+            offset: [0.05, -0.1],
+            background: mrdome_protocol::KeyColor::new(10, 20, 30),
+            ..plain.clone()
+        };
+        let mapping = DomeMapping::new(&cropped).expect("a mapping");
+        assert_eq!(mapping.output(), [140, 160]);
+        for (x, y) in [(0.5, 0.5), (70.5, 80.5), (139.5, 10.5), (20.5, 159.5)] {
+            // Cut 20 px off the left and 30 off the top; the circle moved 10 px right, 20 down.
+            let (u, v) = (x + 20.0 - 10.0, y + 30.0 - 20.0);
+            match (mapping.direction(x, y), base.direction(u, v)) {
+                (Some((a, ga)), Some((b, _))) => assert!(near(a, b) && ga == 1.0, "{x} {y}"),
+                (None, None) => {}
+                other => panic!("{x} {y}: {other:?}"),
+            }
+        }
+        // Turned 90 degrees: the front (bottom centre) looks along -x rather than -z.
+        let turned = DomeConfig {
+            heading_degrees: 90.0,
+            ..plain.clone()
+        };
+        let front = DomeMapping::new(&turned)
+            .expect("a mapping")
+            .direction(100.0, 199.9)
+            .expect("inside")
+            .0;
+        assert!(front[0] < -0.99 && front[2].abs() < 0.05, "{front:?}");
+        // The background outside the circle.
+        let face = 64;
+        let warp = Warp::new(&cropped, face).expect("a warp");
+        let mut out = Vec::new();
+        warp.warp(&labelled_faces(face), &mut out);
+        assert_eq!(out.len(), 140 * 160 * 4);
+        assert_eq!(&out[..4], &[10, 20, 30, 255]);
+    }
+
+    #[test]
+    fn an_identity_mesh_moves_nothing_and_a_known_mesh_moves_pixels_where_it_says() {
+        use mrdome_model::mesh_warp::MeshWarp;
+        let dir = std::env::temp_dir().join(format!("mrdome-dome-mesh-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a directory");
+        let plain = DomeConfig {
+            size: 128,
+            ..DomeConfig::default()
+        };
+        let face = 64;
+        let faces = labelled_faces(face);
+        let warp_of = |dome: &DomeConfig| {
+            let warp = Warp::new(dome, face).expect("a warp");
+            let mut out = Vec::new();
+            warp.warp(&faces, &mut out);
+            (warp, out)
+        };
+        let (_, unwarped) = warp_of(&plain);
+        let identity = dir.join("identity.data");
+        std::fs::write(&identity, MeshWarp::identity(9, 9, 1.0).to_text()).expect("written");
+        let meshed = DomeConfig {
+            mesh: Some(identity),
+            ..plain.clone()
+        };
+        let (_, through_identity) = warp_of(&meshed);
+        assert!(
+            through_identity == unwarped,
+            "the identity mesh moved pixels"
+        );
+
+        // The right half of the domemaster across a 2:1 projector image, dimmed to half at
+        // its bottom edge.
+        let mut half = MeshWarp::identity(5, 5, 2.0).to_text();
+        half = half
+            .lines()
+            .map(|line| {
+                let n: Vec<f64> = line
+                    .split_whitespace()
+                    .filter_map(|v| v.parse().ok())
+                    .collect();
+                if n.len() == 5 {
+                    let dim = 0.5 + 0.5 * (n[1] + 1.0) / 2.0;
+                    format!("{} {} {} {} {}\n", n[0], n[1], 0.5 + 0.5 * n[2], n[3], dim)
+                } else {
+                    format!("{line}\n")
+                }
+            })
+            .collect();
+        let known = dir.join("half.data");
+        std::fs::write(&known, half).expect("written");
+        let warped = DomeConfig {
+            mesh: Some(known),
+            projector: Some([256, 128]),
+            ..plain.clone()
+        };
+        let mapping = DomeMapping::new(&warped).expect("a mapping");
+        let base = DomeMapping::new(&plain).expect("a mapping");
+        for (x, y) in [(128.5, 64.5), (10.5, 60.5), (200.5, 100.5), (250.5, 70.5)] {
+            // Output x across 256 px is domemaster x 64 + x / 4; y is the same row.
+            let (u, v) = (64.0 + x / 4.0, y);
+            let (a, gain) = mapping.direction(x, y).expect("inside the mesh");
+            let (b, _) = base.direction(u, v).expect("inside the circle");
+            assert!(near(a, b), "{x} {y}: {a:?} against {b:?}");
+            let dim = 0.5 + 0.5 * (1.0 - y / 128.0);
+            assert!((gain - dim).abs() < 1e-9, "{x} {y}: {gain}");
+        }
+        let (warp, out) = warp_of(&warped);
+        assert_eq!(warp.output(), [256, 128]);
+        // Toward the bottom the mesh dims what the plain warp shows there (blue: the face).
+        let (x, y) = (128usize, 100usize);
+        let plain_at = (y * 128 + 96) * 4;
+        let got = out[(y * 256 + x) * 4 + 2];
+        assert!(unwarped[plain_at + 2] >= 40, "a face with blue in it");
+        let want = f64::from(unwarped[plain_at + 2]) * (0.5 + 0.5 * (1.0 - 100.5 / 128.0));
+        assert!((f64::from(got) - want).abs() <= 1.5, "{got} against {want}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
