@@ -505,3 +505,141 @@ async fn dome_mjpeg_plays_and_a_reader_that_stops_costs_the_others_nothing() {
     drop(reader);
     server.stop().await.expect("clean stop");
 }
+
+/// A UV sphere of `radius` about the origin, `rings` x `segments` quads, with its normals.
+fn sphere_obj(radius: f64, rings: usize, segments: usize) -> String {
+    use std::fmt::Write;
+    let mut obj = String::from("# A UV sphere, for the dome tests' sky.\n");
+    for i in 0..=rings {
+        let theta = std::f64::consts::PI * i as f64 / rings as f64;
+        for j in 0..=segments {
+            let phi = std::f64::consts::TAU * j as f64 / segments as f64;
+            let n = [
+                theta.sin() * phi.cos(),
+                theta.cos(),
+                theta.sin() * phi.sin(),
+            ];
+            writeln!(
+                obj,
+                "v {} {} {}",
+                radius * n[0],
+                radius * n[1],
+                radius * n[2]
+            )
+            .ok();
+            writeln!(obj, "vn {} {} {}", n[0], n[1], n[2]).ok();
+        }
+    }
+    let at = |i: usize, j: usize| i * (segments + 1) + j + 1;
+    for i in 0..rings {
+        for j in 0..segments {
+            let (a, b, c, d) = (at(i, j), at(i, j + 1), at(i + 1, j + 1), at(i + 1, j));
+            writeln!(obj, "f {a}//{a} {b}//{b} {c}//{c}").ok();
+            writeln!(obj, "f {a}//{a} {c}//{c} {d}//{d}").ok();
+        }
+    }
+    obj
+}
+
+/// The dome output on the device against the f64 ray-cast of the same dome: a sky sphere lit
+/// into a smooth gradient, with a box in it. Within 2 levels on 99.5 % of the domemaster's
+/// pixels, and, on the sky alone, no step over 1 level between neighbours on two cube faces.
+#[test]
+fn the_domemaster_matches_the_f64_ray_cast_and_shows_no_seam_at_face_edges() {
+    mrdome_tests::skip_without_gpu!();
+    use mrdome::dome_cmd::{DomeRender, compare, reference, sample_pixels};
+    use mrdome_server::config::DomeConfig;
+    use mrdome_server::dome::{DomeMapping, face_and_pixel, face_size};
+
+    const SIZE: u32 = 512;
+    let dir = std::env::temp_dir().join(format!("mrdome-dome-sky-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("a directory");
+    std::fs::write(dir.join("sky.obj"), sphere_obj(1.0, 48, 96)).expect("the sky");
+    std::fs::copy(repo_root().join("scenes/cube.obj"), dir.join("cube.obj")).expect("the cube");
+    let scene_with = |boxed: bool| {
+        let boxes = if boxed {
+            r#",{"id": "box", "obj": "cube.obj", "albedo": [0.8, 0.3, 0.2],
+                 "translation": [0.6, 1.5, -2.0], "scale": 0.8}"#
+        } else {
+            ""
+        };
+        let json = format!(
+            r#"{{"name": "sky", "ambient": [0.25, 0.25, 0.25],
+                 "light": {{"kind": "directional", "direction": [0.3, -0.2, 1.0],
+                            "color": [1.0, 0.95, 0.9], "intensity": 0.9}},
+                 "meshes": [{{"id": "sky", "obj": "sky.obj", "albedo": [0.5, 0.6, 0.8],
+                              "translation": [0.0, 1.0, 0.0], "scale": 8.0}}{boxes}],
+                 "keying": {{"enabled": false}}, "color_transfer": {{"enabled": false}}}}"#
+        );
+        Scene::from_json_str(&json, &dir).expect("scene")
+    };
+    let dome = DomeConfig {
+        size: SIZE,
+        fov_degrees: 200.0,
+        tilt_degrees: 10.0,
+        eye: [0.0, 1.0, 0.0],
+        ..DomeConfig::default()
+    };
+    let face = face_size(&dome, u32::MAX);
+    let gpu = mrdome_render::test_gpu::gpu();
+    let pixels = sample_pixels(SIZE, SIZE, SIZE);
+    let index = |x: u32, y: u32| (y * SIZE + x) as usize;
+    let draw = |scene: &Scene| {
+        let mut renderer = mrdome_render::Renderer::new(gpu, scene).expect("a renderer");
+        let mut dome_render = DomeRender::new(&renderer, &dome, face).expect("the faces");
+        let mut rgba = Vec::new();
+        dome_render
+            .frame(&mut renderer, &mut rgba)
+            .expect("a frame");
+        let truth = reference(scene, &dome, &pixels).expect("the reference");
+        (rgba, truth)
+    };
+
+    let boxed = scene_with(true);
+    let (rgba, truth) = draw(&boxed);
+    let error = compare(&rgba, SIZE, &pixels, &truth);
+    eprintln!("dome {SIZE} px, faces {face} px, against the f64 ray-cast: {error:?}");
+    assert!(error.within_2 >= 0.995, "{error:?}");
+
+    let (rgba, truth) = draw(&scene_with(false));
+    let mapping = DomeMapping::new(&dome).expect("a mapping");
+    let poses = mrdome_render::projection::cube_faces(dome.eye, face);
+    let face_of = |x: u32, y: u32| {
+        mapping
+            .direction(f64::from(x) + 0.5, f64::from(y) + 0.5)
+            .and_then(|(dir, _)| face_and_pixel(&poses, dir))
+            .map(|(face, _)| face)
+    };
+    let step = |image: &dyn Fn(usize) -> [u8; 3], a: usize, b: usize| {
+        let (p, q) = (image(a), image(b));
+        (0..3).map(|c| p[c].abs_diff(q[c])).max().unwrap_or(0)
+    };
+    let gpu_at = |i: usize| [rgba[i * 4], rgba[i * 4 + 1], rgba[i * 4 + 2]];
+    let truth_at = |i: usize| truth[i];
+    let (mut across, mut worst, mut truth_worst) = (0, 0, 0);
+    for y in 0..SIZE - 1 {
+        for x in 0..SIZE - 1 {
+            for (nx, ny) in [(x + 1, y), (x, y + 1)] {
+                let (Some(f), Some(g)) = (face_of(x, y), face_of(nx, ny)) else {
+                    continue;
+                };
+                if f == g {
+                    continue;
+                }
+                across += 1;
+                worst = worst.max(step(&gpu_at, index(x, y), index(nx, ny)));
+                truth_worst = truth_worst.max(step(&truth_at, index(x, y), index(nx, ny)));
+            }
+        }
+    }
+    eprintln!(
+        "{across} neighbours across face edges: steps of {worst} levels (the f64 sky: {truth_worst})"
+    );
+    assert!(across > 1000, "the sky crosses face edges: {across}");
+    assert!(
+        truth_worst <= 1,
+        "the sky's own gradient is gentle: {truth_worst}"
+    );
+    assert!(worst <= 1, "a seam of {worst} levels at a cube-face edge");
+    std::fs::remove_dir_all(&dir).ok();
+}

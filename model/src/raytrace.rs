@@ -138,8 +138,17 @@ impl Reference {
     /// The pixel at `(x, y)` (pixel coordinates; `x + 0.5` is a pixel's centre) of `pose`'s
     /// view, or `None` where no mesh is seen.
     pub fn pixel(&self, pose: &Pose, x: f64, y: f64) -> Option<Sample> {
-        let origin = DVec3::from(pose.position.map(f64::from));
-        let dir = DVec3::from(pose.pixel_ray([x, y])?);
+        self.ray(pose.position.map(f64::from), pose.pixel_ray([x, y])?)
+    }
+
+    /// What the ray from `origin` along `dir` (any length but zero) sees, or `None` where it
+    /// meets no mesh: the reference of any camera, a pinhole's pixel or a dome's.
+    pub fn ray(&self, origin: [f64; 3], dir: [f64; 3]) -> Option<Sample> {
+        let origin = DVec3::from(origin);
+        let dir = DVec3::from(dir).normalize_or_zero();
+        if dir == DVec3::ZERO {
+            return None;
+        }
         let hit = self
             .bvh
             .nearest(origin.to_array(), dir.to_array(), 0.0, f64::INFINITY)?;

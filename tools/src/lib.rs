@@ -10,6 +10,8 @@ pub mod bench;
 pub mod capture;
 #[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time
 pub mod color;
+#[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time
+pub mod dome_cmd;
 #[allow(clippy::disallowed_methods)] // benchmarks measure wall time
 pub mod edits_bench;
 #[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time

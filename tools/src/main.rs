@@ -67,6 +67,9 @@ enum BenchCommand {
     Color(mrdome::color::bench::ColorBenchArgs),
     /// Shadow maps: time and error against a ray-traced reference per map size and PCF taps.
     Lights(mrdome::lights_bench::LightsBenchArgs),
+    /// The dome output: cube faces, warp and JPEG at 1024, 2048 and 4096 square against face
+    /// size, each against an f64 ray-cast domemaster.
+    Dome(mrdome::dome_cmd::DomeBenchArgs),
     /// Operator edits against a running server: acknowledged (durable) round trips.
     Edits(mrdome::edits_bench::EditsBenchArgs),
     /// Scene switches in a session served in process: the answer, and the frames after it.
@@ -136,6 +139,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Lights(args),
         } => mrdome::lights_bench::run(&args),
+        Command::Bench {
+            which: BenchCommand::Dome(args),
+        } => mrdome::dome_cmd::run_bench(&args),
         Command::Bench {
             which: BenchCommand::Edits(args),
         } => mrdome::edits_bench::main(&args),

@@ -1,4 +1,5 @@
-//! `mrdome render`: one frame of a scene to a PNG through the server's renderer, no network.
+//! `mrdome render`: one frame of a scene to a PNG through the server's renderer, no network
+//! (`--dome`: one domemaster, `crate::dome_cmd`).
 //!
 //! Useful to check a scene file, a pose a client sent, or a golden image by eye. The frame goes
 //! through exactly the per-frame path a dome user's frames take (same pipelines, same
@@ -51,6 +52,8 @@ pub struct RenderArgs {
     /// Frame height in pixels [default: as for --width].
     #[arg(long)]
     pub height: Option<u32>,
+    #[command(flatten)]
+    pub dome: crate::dome_cmd::DomeArgs,
 }
 
 /// The `--pose` file.
@@ -134,6 +137,18 @@ fn frame_size(
 /// Unreadable or invalid scene, pose or camera files; no GPU; a frame size the GPU refuses.
 pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     let scene = Scene::load(&args.scene)?;
+    if args.dome.dome {
+        if args.pose.is_some()
+            || args.camera.is_some()
+            || args.width.is_some()
+            || args.height.is_some()
+        {
+            bail!(
+                "--dome draws the dome eye's view: give --dome-size, --dome-eye and the like, not --pose, --camera, --width or --height"
+            );
+        }
+        return crate::dome_cmd::render_png(&scene, &args.dome, &args.out);
+    }
     let pose_file = args.pose.as_deref().map(PoseFile::load).transpose()?;
     let camera = args
         .camera
@@ -185,6 +200,7 @@ mod tests {
             out: "out.png".into(),
             width,
             height,
+            dome: Default::default(),
         }
     }
 
@@ -254,6 +270,7 @@ mod tests {
             out: out.clone(),
             width: None,
             height: None,
+            dome: Default::default(),
         };
         run(&args).expect("render");
         let (rgba, w, h) = codec::load_image_rgba(&out).expect("output png");
