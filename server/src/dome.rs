@@ -75,8 +75,8 @@ pub fn face_size(dome: &DomeConfig, max_pixels: u32) -> u32 {
 }
 
 /// Where one output pixel samples the cube: a face (index into [`FACES`]), pixel coordinates
-/// on it in 64ths of a pixel (pixel centres at `i + 0.5`), and the mesh's intensity (255 for
-/// 1); or the background, outside the image circle or the mesh. Six bytes a pixel.
+/// on it in sixteenths of a pixel (pixel centres at `i + 0.5`), and the mesh's intensity (255
+/// for 1); or the background, outside the image circle or the mesh. Six bytes a pixel.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Tap {
     u: u16,
@@ -93,11 +93,13 @@ impl Tap {
         gain: 0,
     };
 
-    /// Sub-pixel steps of a tap's coordinates.
-    const STEPS: f64 = 64.0;
+    /// Sub-pixel steps of a tap's coordinates (a power of two): faces up to
+    /// [`MAX_TABLE_FACE`] pixels fit in 16 bits.
+    const STEPS: u32 = 16;
 
     fn new(face: usize, [u, v]: [f64; 2], intensity: f64) -> Self {
-        let fixed = |c: f64| (c * Self::STEPS).round().clamp(0.0, f64::from(u16::MAX)) as u16;
+        let steps = f64::from(Self::STEPS);
+        let fixed = |c: f64| (c * steps).round().clamp(0.0, f64::from(u16::MAX)) as u16;
         Self {
             u: fixed(u),
             v: fixed(v),
@@ -105,12 +107,10 @@ impl Tap {
             gain: (intensity * 255.0).round().clamp(0.0, 255.0) as u8,
         }
     }
-
-    fn uv(self) -> (f32, f32) {
-        let step = Self::STEPS as f32;
-        (f32::from(self.u) / step, f32::from(self.v) / step)
-    }
 }
+
+/// The largest face side a warp table addresses, pixels.
+pub const MAX_TABLE_FACE: u32 = 4096;
 
 /// The cube face a direction in the dome eye's frame falls on (its major axis), in the order
 /// of [`FACES`], and the pixel coordinates it projects to on that face's camera.
@@ -205,6 +205,11 @@ impl Warp {
     /// The dome's settings are out of range ([`DomeConfig::domemaster`]), or its mesh file is
     /// refused.
     pub fn new(dome: &DomeConfig, face: u32) -> Result<Self, String> {
+        if !(1..=MAX_TABLE_FACE).contains(&face) {
+            return Err(format!(
+                "cube faces must be 1 to {MAX_TABLE_FACE} pixels a side, not {face}"
+            ));
+        }
         let mapping = DomeMapping::new(dome)?;
         let poses = cube_faces(dome.eye, face);
         let [width, height] = mapping.output();
@@ -264,6 +269,8 @@ impl Warp {
     /// reads as the background), in bands of rows on every core.
     pub fn warp(&self, faces: &[Vec<u8>; 6], out: &mut Vec<u8>) {
         let n = self.face as usize;
+        let images: [Option<&[u8]>; 6] =
+            std::array::from_fn(|i| Some(faces[i].as_slice()).filter(|f| f.len() == n * n * 4));
         let [r, g, b] = self.dome.background.0;
         let background = [r, g, b, 255];
         out.clear();
@@ -276,13 +283,10 @@ impl Warp {
                 let taps = &self.taps[band * rows_per_band * width..];
                 scope.spawn(move || {
                     for (pixel, tap) in pixels.chunks_exact_mut(4).zip(taps) {
-                        let value = faces
-                            .get(usize::from(tap.face))
-                            .filter(|image| image.len() == n * n * 4)
-                            .map_or(background, |image| {
-                                let (u, v) = tap.uv();
-                                sample(image, n, u, v, tap.gain)
-                            });
+                        let value = match images.get(usize::from(tap.face)).copied().flatten() {
+                            Some(image) => sample(image, n, *tap),
+                            None => background,
+                        };
                         pixel.copy_from_slice(&value);
                     }
                 });
@@ -291,24 +295,28 @@ impl Warp {
     }
 }
 
-/// The bilinear sample of an `n` x `n` RGBA8 image at pixel coordinates `(u, v)` (pixel
-/// centres at `i + 0.5`), clamped to the image, times `gain / 255`; opaque.
-fn sample(image: &[u8], n: usize, u: f32, v: f32, gain: u8) -> [u8; 4] {
-    let max = (n - 1) as f32;
-    let x = (u - 0.5).clamp(0.0, max);
-    let y = (v - 0.5).clamp(0.0, max);
-    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+/// The bilinear sample of an `n` x `n` RGBA8 image at a tap's point (sixteenths of a pixel,
+/// pixel centres at `i + 0.5`), clamped to the image, times the tap's gain; opaque. Integer
+/// arithmetic throughout, rounded once.
+fn sample(image: &[u8], n: usize, tap: Tap) -> [u8; 4] {
+    let steps = Tap::STEPS as i32;
+    let max = (n as i32 - 1) * steps;
+    let x = (i32::from(tap.u) - steps / 2).clamp(0, max);
+    let y = (i32::from(tap.v) - steps / 2).clamp(0, max);
+    let (x0, y0) = ((x / steps) as usize, (y / steps) as usize);
     let (x1, y1) = ((x0 + 1).min(n - 1), (y0 + 1).min(n - 1));
-    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-    let scale = f32::from(gain) / 255.0;
-    let at = |x: usize, y: usize, c: usize| f32::from(image[(y * n + x) * 4 + c]);
+    let (fx, fy) = ((x % steps) as u32, (y % steps) as u32);
+    let (gx, gy) = (Tap::STEPS - fx, Tap::STEPS - fy);
+    let at = |x: usize, y: usize, c: usize| u32::from(image[(y * n + x) * 4 + c]);
+    let gain = u32::from(tap.gain);
+    // The weights sum to STEPS² = 256 and the gain to 255: divide by their product.
+    let whole = Tap::STEPS * Tap::STEPS * 255;
     let mut out = [0, 0, 0, 255];
     for (c, value) in out.iter_mut().enumerate().take(3) {
-        let top = at(x0, y0, c) * (1.0 - fx) + at(x1, y0, c) * fx;
-        let bottom = at(x0, y1, c) * (1.0 - fx) + at(x1, y1, c) * fx;
-        *value = ((top * (1.0 - fy) + bottom * fy) * scale)
-            .round()
-            .clamp(0.0, 255.0) as u8;
+        let top = at(x0, y0, c) * gx + at(x1, y0, c) * fx;
+        let bottom = at(x0, y1, c) * gx + at(x1, y1, c) * fx;
+        let mixed = (top * gy + bottom * fy) * gain;
+        *value = ((mixed + whole / 2) / whole).min(255) as u8;
     }
     out
 }
