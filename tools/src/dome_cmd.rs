@@ -249,7 +249,7 @@ pub struct DomeArgs {
     #[arg(long, default_value_t = 0.0, requires = "dome")]
     pub dome_tilt: f64,
     /// The dome eye's position, `x,y,z` metres.
-    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.0, 0.385, 2.0], requires = "dome")]
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 0.385, 2.0], requires = "dome")]
     pub dome_eye: Vec<f32>,
     /// The cube faces' side, pixels [default: the domemaster's angular resolution].
     #[arg(long, requires = "dome")]
@@ -273,18 +273,23 @@ impl Default for DomeArgs {
 
 impl DomeArgs {
     /// The dome these flags describe.
-    pub fn config(&self) -> DomeConfig {
-        let eye = match self.dome_eye[..] {
-            [x, y, z] => [x, y, z],
-            _ => view_dome(self.dome_size).eye,
+    ///
+    /// # Errors
+    /// An eye of other than three numbers.
+    pub fn config(&self) -> anyhow::Result<DomeConfig> {
+        let [x, y, z] = self.dome_eye[..] else {
+            anyhow::bail!(
+                "--dome-eye takes three numbers, x,y,z in metres, not {:?}",
+                self.dome_eye
+            );
         };
-        DomeConfig {
+        Ok(DomeConfig {
             size: self.dome_size,
             fov_degrees: self.dome_fov,
             tilt_degrees: self.dome_tilt,
-            eye,
+            eye: [x, y, z],
             ..DomeConfig::default()
-        }
+        })
     }
 }
 
@@ -293,7 +298,7 @@ impl DomeArgs {
 /// # Errors
 /// Settings out of range, no GPU, or a PNG that cannot be written.
 pub fn render_png(scene: &Scene, args: &DomeArgs, out: &std::path::Path) -> anyhow::Result<()> {
-    let dome = args.config();
+    let dome = args.config()?;
     dome.domemaster().map_err(anyhow::Error::msg)?;
     let face = args.dome_face.unwrap_or_else(|| face_size(&dome, u32::MAX));
     let gpu = Gpu::new_headless()?;
