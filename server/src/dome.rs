@@ -20,7 +20,7 @@ use axum::body::Bytes;
 use mrdome_model::chroma_key::{KeyError, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::mesh_warp::Texel;
-use mrdome_protocol::fisheye::Domemaster;
+use mrdome_protocol::fisheye::{Domemaster, FisheyeCamera};
 use mrdome_protocol::{
     CameraFrameHeader, ColorTransferSettings, OutputFormat, PixelFormat, Pose, RenderedFrameHeader,
 };
@@ -35,7 +35,7 @@ use crate::frame_slot::{
 };
 use crate::state::ServerState;
 use crate::store::Show;
-use crate::world::{DomeFrame, World, WorldId};
+use crate::world::{DomeFrame, DomeShot, World, WorldId};
 
 /// The largest cube face rendered, pixels: beyond it a face costs more than a domemaster
 /// shows.
@@ -52,6 +52,10 @@ const FACE_PATIENCE: Duration = Duration::from_secs(5);
 
 /// Outcomes the render side may hold for the dome's camera: one face at a time is in flight.
 const OUTCOMES: usize = 2;
+
+/// How long a dome camera's composite stands for the dome's image: past it, with no newer
+/// frame from the camera, the dome shows the virtual world from its eye again.
+pub const CAMERA_FRESH: Duration = Duration::from_secs(1);
 
 /// The cube faces in the order of [`cube_faces`]: the direction each looks along.
 pub const FACES: [&str; 6] = ["+x", "-x", "+y", "-y", "+z", "-z"];
@@ -183,19 +187,85 @@ impl DomeMapping {
     }
 }
 
-/// The dome's output made from cube faces: for each of its pixels, computed once per dome from
-/// the f64 mapping ([`DomeMapping::direction`], then [`face_and_pixel`]), the face and point it
-/// samples. Sampling is bilinear on the faces' sRGB bytes (not linear light), clamped at each
-/// face's edges, times the mesh's intensity; outside the image circle or the mesh, the
+/// The dome's output as taps into up to six source images: for each output pixel, computed
+/// once from the f64 mapping, the image and point it samples and the mesh's intensity there.
+/// Sampling is bilinear on the sources' sRGB bytes (not linear light), clamped at each image's
+/// edges, times the intensity; outside the image circle, the mesh or every source, the
 /// background.
+#[derive(Debug)]
+struct Table {
+    output: [u32; 2],
+    taps: Vec<Tap>,
+    background: [u8; 4],
+    used: [bool; 6],
+}
+
+impl Table {
+    /// The table of `mapping`, each direction (world space) sampled where `tap_of` says: the
+    /// source image's index and pixel coordinates, or none.
+    fn new(
+        mapping: &DomeMapping,
+        background: [u8; 3],
+        tap_of: impl Fn([f64; 3]) -> Option<(usize, [f64; 2])>,
+    ) -> Self {
+        let [width, height] = mapping.output();
+        let mut taps = Vec::with_capacity(width as usize * height as usize);
+        let mut used = [false; 6];
+        for y in 0..height {
+            for x in 0..width {
+                let tap = mapping
+                    .direction(f64::from(x) + 0.5, f64::from(y) + 0.5)
+                    .and_then(|(dir, gain)| tap_of(dir).map(|(image, uv)| (image, uv, gain)))
+                    .map_or(Tap::OUTSIDE, |(image, uv, gain)| {
+                        used[image] = true;
+                        Tap::new(image, uv, gain)
+                    });
+                taps.push(tap);
+            }
+        }
+        let [r, g, b] = background;
+        Self {
+            output: [width, height],
+            taps,
+            background: [r, g, b, 255],
+            used,
+        }
+    }
+
+    /// Writes the output (RGBA8, row 0 at the top) sampled from `images` (each RGBA8 of
+    /// `size`; `None` reads as the background), in bands of rows on every core.
+    fn sample_into(&self, images: [Option<&[u8]>; 6], size: [u32; 2], out: &mut Vec<u8>) {
+        out.clear();
+        out.resize(self.taps.len() * 4, 0);
+        let width = self.output[0] as usize;
+        let threads = std::thread::available_parallelism().map_or(1, usize::from);
+        let rows_per_band = (self.output[1] as usize).div_ceil(threads).max(1);
+        let size = size.map(|n| n as usize);
+        std::thread::scope(|scope| {
+            for (band, pixels) in out.chunks_mut(rows_per_band * width * 4).enumerate() {
+                let taps = &self.taps[band * rows_per_band * width..];
+                scope.spawn(move || {
+                    for (pixel, tap) in pixels.chunks_exact_mut(4).zip(taps) {
+                        let value = match images.get(usize::from(tap.face)).copied().flatten() {
+                            Some(image) => sample(image, size, *tap),
+                            None => self.background,
+                        };
+                        pixel.copy_from_slice(&value);
+                    }
+                });
+            }
+        });
+    }
+}
+
+/// The dome's output made from cube faces around the eye ([`face_and_pixel`] of each
+/// direction).
 #[derive(Debug)]
 pub struct Warp {
     dome: DomeConfig,
     face: u32,
-    output: [u32; 2],
     poses: [Pose; 6],
-    taps: Vec<Tap>,
-    needed: [bool; 6],
+    table: Table,
 }
 
 impl Warp {
@@ -212,30 +282,14 @@ impl Warp {
         }
         let mapping = DomeMapping::new(dome)?;
         let poses = cube_faces(dome.eye, face);
-        let [width, height] = mapping.output();
-        let mut taps = Vec::with_capacity(width as usize * height as usize);
-        let mut needed = [false; 6];
-        for y in 0..height {
-            for x in 0..width {
-                let tap = mapping
-                    .direction(f64::from(x) + 0.5, f64::from(y) + 0.5)
-                    .and_then(|(dir, gain)| {
-                        face_and_pixel(&poses, dir).map(|(face, uv)| (face, uv, gain))
-                    })
-                    .map_or(Tap::OUTSIDE, |(face, uv, gain)| {
-                        needed[face] = true;
-                        Tap::new(face, uv, gain)
-                    });
-                taps.push(tap);
-            }
-        }
+        let table = Table::new(&mapping, dome.background.0, |dir| {
+            face_and_pixel(&poses, dir)
+        });
         Ok(Self {
             dome: dome.clone(),
             face,
-            output: [width, height],
             poses,
-            taps,
-            needed,
+            table,
         })
     }
 
@@ -251,7 +305,7 @@ impl Warp {
 
     /// The output image's `[width, height]`, pixels.
     pub fn output(&self) -> [u32; 2] {
-        self.output
+        self.table.output
     }
 
     /// The cameras of the six faces, in the order of [`FACES`].
@@ -261,53 +315,113 @@ impl Warp {
 
     /// Which faces any pixel samples, in the order of [`FACES`].
     pub fn needed(&self) -> [bool; 6] {
-        self.needed
+        self.table.used
     }
 
     /// Writes the output image (RGBA8, [`Warp::output`] pixels, row 0 at the top) sampled
     /// from `faces` (each RGBA8, [`Warp::face`] pixels square; a face of any other length
-    /// reads as the background), in bands of rows on every core.
+    /// reads as the background).
     pub fn warp(&self, faces: &[Vec<u8>; 6], out: &mut Vec<u8>) {
         let n = self.face as usize;
-        let images: [Option<&[u8]>; 6] =
+        let images =
             std::array::from_fn(|i| Some(faces[i].as_slice()).filter(|f| f.len() == n * n * 4));
-        let [r, g, b] = self.dome.background.0;
-        let background = [r, g, b, 255];
-        out.clear();
-        out.resize(self.taps.len() * 4, 0);
-        let width = self.output[0] as usize;
-        let threads = std::thread::available_parallelism().map_or(1, usize::from);
-        let rows_per_band = (self.output[1] as usize).div_ceil(threads).max(1);
-        std::thread::scope(|scope| {
-            for (band, pixels) in out.chunks_mut(rows_per_band * width * 4).enumerate() {
-                let taps = &self.taps[band * rows_per_band * width..];
-                scope.spawn(move || {
-                    for (pixel, tap) in pixels.chunks_exact_mut(4).zip(taps) {
-                        let value = match images.get(usize::from(tap.face)).copied().flatten() {
-                            Some(image) => sample(image, n, *tap),
-                            None => background,
-                        };
-                        pixel.copy_from_slice(&value);
-                    }
-                });
-            }
-        });
+        self.table.sample_into(images, [self.face, self.face], out);
     }
 }
 
-/// The bilinear sample of an `n` x `n` RGBA8 image at a tap's point (sixteenths of a pixel,
+/// A dome camera: a fisheye camera's pose and lens, and the size of its frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DomeCamera {
+    pub pose: Pose,
+    pub lens: FisheyeCamera,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl DomeCamera {
+    /// The pixel of the camera's image that a world direction lands on, or none outside its
+    /// field of view or its frame. Directions only: the camera is taken to stand at the dome's
+    /// eye (it hangs on the dome, a small offset beside the dome's size).
+    pub fn pixel(&self, dir: [f64; 3]) -> Option<[f64; 2]> {
+        let [x, y, z, w] = self.pose.orientation;
+        let inverse = Pose {
+            orientation: [-x, -y, -z, w],
+            ..self.pose
+        };
+        let [u, v] = self.lens.project(inverse.rotate_to_world(dir))?;
+        let inside = (0.0..=f64::from(self.width)).contains(&u)
+            && (0.0..=f64::from(self.height)).contains(&v);
+        inside.then_some([u, v])
+    }
+}
+
+/// The dome's output reprojected from one dome camera's composite: each output pixel's
+/// direction through the camera's lens ([`DomeCamera::pixel`]).
+#[derive(Debug)]
+pub struct CameraWarp {
+    dome: DomeConfig,
+    camera: DomeCamera,
+    table: Table,
+}
+
+impl CameraWarp {
+    /// The warp of `dome` from `camera`'s frames.
+    ///
+    /// # Errors
+    /// The dome's settings are out of range, or its mesh file is refused.
+    pub fn new(dome: &DomeConfig, camera: DomeCamera) -> Result<Self, String> {
+        if !(1..=MAX_TABLE_FACE).contains(&camera.width)
+            || !(1..=MAX_TABLE_FACE).contains(&camera.height)
+        {
+            return Err(format!(
+                "a dome camera's frames must be 1 to {MAX_TABLE_FACE} pixels a side, not {}x{}",
+                camera.width, camera.height
+            ));
+        }
+        let mapping = DomeMapping::new(dome)?;
+        let table = Table::new(&mapping, dome.background.0, |dir| {
+            camera.pixel(dir).map(|uv| (0, uv))
+        });
+        Ok(Self {
+            dome: dome.clone(),
+            camera,
+            table,
+        })
+    }
+
+    /// The settings and the camera it was made for.
+    pub fn made_for(&self) -> (&DomeConfig, &DomeCamera) {
+        (&self.dome, &self.camera)
+    }
+
+    /// The output image's `[width, height]`, pixels.
+    pub fn output(&self) -> [u32; 2] {
+        self.table.output
+    }
+
+    /// Writes the output image sampled from `frame` (RGBA8, the camera's frame size; another
+    /// length reads as the background).
+    pub fn warp(&self, frame: &[u8], out: &mut Vec<u8>) {
+        let size = [self.camera.width, self.camera.height];
+        let whole = frame.len() == size[0] as usize * size[1] as usize * 4;
+        let mut images = [None; 6];
+        images[0] = Some(frame).filter(|_| whole);
+        self.table.sample_into(images, size, out);
+    }
+}
+
+/// The bilinear sample of a `size` RGBA8 image at a tap's point (sixteenths of a pixel,
 /// pixel centres at `i + 0.5`), clamped to the image, times the tap's gain; opaque. Integer
 /// arithmetic throughout, rounded once.
-fn sample(image: &[u8], n: usize, tap: Tap) -> [u8; 4] {
+fn sample(image: &[u8], [w, h]: [usize; 2], tap: Tap) -> [u8; 4] {
     let steps = Tap::STEPS as i32;
-    let max = (n as i32 - 1) * steps;
-    let x = (i32::from(tap.u) - steps / 2).clamp(0, max);
-    let y = (i32::from(tap.v) - steps / 2).clamp(0, max);
+    let x = (i32::from(tap.u) - steps / 2).clamp(0, (w as i32 - 1) * steps);
+    let y = (i32::from(tap.v) - steps / 2).clamp(0, (h as i32 - 1) * steps);
     let (x0, y0) = ((x / steps) as usize, (y / steps) as usize);
-    let (x1, y1) = ((x0 + 1).min(n - 1), (y0 + 1).min(n - 1));
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
     let (fx, fy) = ((x % steps) as u32, (y % steps) as u32);
     let (gx, gy) = (Tap::STEPS - fx, Tap::STEPS - fy);
-    let at = |x: usize, y: usize, c: usize| u32::from(image[(y * n + x) * 4 + c]);
+    let at = |x: usize, y: usize, c: usize| u32::from(image[(y * w + x) * 4 + c]);
     let gain = u32::from(tap.gain);
     // The weights sum to STEPS² = 256 and the gain to 255: divide by their product.
     let whole = Tap::STEPS * Tap::STEPS * 255;
@@ -321,16 +435,37 @@ fn sample(image: &[u8], n: usize, tap: Tap) -> [u8; 4] {
     out
 }
 
-/// Warps `canvas`'s faces into the dome's output and encodes it as JPEG at `quality` into its
-/// `jpeg`.
-fn canvas_encode(warp: &Warp, canvas: &mut Canvas, quality: u8) -> Result<(), DomeError> {
-    warp.warp(&canvas.faces, &mut canvas.rgba);
+/// What one dome frame is warped from.
+#[derive(Debug, Clone)]
+enum Source {
+    /// The cube faces in the canvas.
+    Faces(Arc<Warp>),
+    /// A dome camera's composite.
+    Camera(Arc<CameraWarp>, Arc<[u8]>),
+}
+
+impl Source {
+    fn output(&self) -> [u32; 2] {
+        match self {
+            Source::Faces(warp) => warp.output(),
+            Source::Camera(warp, _) => warp.output(),
+        }
+    }
+}
+
+/// Warps `source` into the dome's output in `canvas` and encodes it as JPEG at `quality` into
+/// its `jpeg`.
+fn canvas_encode(source: &Source, canvas: &mut Canvas, quality: u8) -> Result<(), DomeError> {
+    match source {
+        Source::Faces(warp) => warp.warp(&canvas.faces, &mut canvas.rgba),
+        Source::Camera(warp, frame) => warp.warp(frame, &mut canvas.rgba),
+    }
     let codec = match canvas.codec.take() {
         Some(codec) => codec,
         None => JpegCodec::new()?,
     };
     let codec = canvas.codec.insert(codec);
-    let [width, height] = warp.output();
+    let [width, height] = source.output();
     codec.encode_rgba(&canvas.rgba, width, height, quality, &mut canvas.jpeg)?;
     Ok(())
 }
@@ -399,6 +534,7 @@ struct Output {
     frames: Arc<UserFrames>,
     outcomes: mpsc::Receiver<RenderOutcome>,
     warp: Option<Arc<Warp>>,
+    camera_warp: Option<Arc<CameraWarp>>,
     canvas: Option<Canvas>,
     /// The key-coloured camera image of one face, made again when its size or colour changes.
     camera: Option<(u32, [u8; 3], Bytes)>,
@@ -416,6 +552,7 @@ async fn run<B: RenderBackend + ?Sized>(state: &ServerState, world: &World, back
         frames: UserFrames::new(id, world.id, tx),
         outcomes,
         warp: None,
+        camera_warp: None,
         canvas: Some(Canvas::default()),
         camera: None,
         submitted: 0,
@@ -459,36 +596,37 @@ impl Output {
         backend: &B,
         dome: &DomeConfig,
     ) -> Result<DomeFrame, DomeError> {
-        let face = face_size(dome, world.render_pixels());
-        let warp = match &self.warp {
-            Some(warp) if warp.dome() == dome && warp.face() == face => Arc::clone(warp),
-            _ => {
-                let dome = dome.clone();
-                let made = tokio::task::spawn_blocking(move || Warp::new(&dome, face))
-                    .await
-                    .map_err(|source| DomeError::Task {
-                        task: "dome warp table",
-                        source,
-                    })?
-                    .map_err(DomeError::Settings)?;
-                let made = Arc::new(made);
-                self.warp = Some(Arc::clone(&made));
-                made
-            }
-        };
         let sequence = world.dome_sequence() + 1;
         let at = state.clock.now();
         let capture_time_us =
             u64::try_from(state.clock.since(state.started).as_micros()).unwrap_or(u64::MAX);
         let mut canvas = self.canvas.take().unwrap_or_default();
         let mut stages = StageTimes::default();
-        let drawn = if world.show().show == Show::Stopped {
-            // Between shows there is nothing virtual to show: the dome is dark.
-            canvas.faces.iter_mut().for_each(Vec::clear);
-            Ok(())
-        } else {
-            self.faces(state, world, backend, &warp, &mut canvas, &mut stages)
-                .await
+        let camera = world
+            .dome_camera()
+            .filter(|shot| state.clock.since(shot.at) <= CAMERA_FRESH);
+        let source = match camera {
+            Some(shot) => self.camera_source(dome, shot).await,
+            None => self.faces_source(dome, world.render_pixels()).await,
+        };
+        let source = match source {
+            Ok(source) => source,
+            Err(err) => {
+                self.canvas = Some(canvas);
+                return Err(err);
+            }
+        };
+        let drawn = match &source {
+            Source::Camera(..) => Ok(()),
+            Source::Faces(_) if world.show().show == Show::Stopped => {
+                // Between shows there is nothing virtual to show: the dome is dark.
+                canvas.faces.iter_mut().for_each(Vec::clear);
+                Ok(())
+            }
+            Source::Faces(warp) => {
+                self.faces(state, world, backend, warp, &mut canvas, &mut stages)
+                    .await
+            }
         };
         if let Err(err) = drawn {
             self.canvas = Some(canvas);
@@ -501,10 +639,9 @@ impl Output {
             OutputFormat::Jpeg { quality } => quality,
             OutputFormat::Rgba8 => DOME_JPEG_QUALITY,
         };
-        let [width, height] = warp.output();
-        let encoder = Arc::clone(&warp);
+        let [width, height] = source.output();
         let (canvas, encoded) = tokio::task::spawn_blocking(move || {
-            let result = canvas_encode(&encoder, &mut canvas, quality);
+            let result = canvas_encode(&source, &mut canvas, quality);
             (canvas, result)
         })
         .await
@@ -541,6 +678,58 @@ impl Output {
         });
         self.canvas = Some(canvas);
         built
+    }
+
+    /// The warp from cube faces of `face_size` for `dome`, made again when either changes.
+    async fn faces_source(
+        &mut self,
+        dome: &DomeConfig,
+        max_pixels: u32,
+    ) -> Result<Source, DomeError> {
+        let face = face_size(dome, max_pixels);
+        if let Some(warp) = &self.warp
+            && warp.dome() == dome
+            && warp.face() == face
+        {
+            return Ok(Source::Faces(Arc::clone(warp)));
+        }
+        let dome = dome.clone();
+        let made = tokio::task::spawn_blocking(move || Warp::new(&dome, face))
+            .await
+            .map_err(|source| DomeError::Task {
+                task: "dome warp table",
+                source,
+            })?
+            .map_err(DomeError::Settings)?;
+        let made = Arc::new(made);
+        self.warp = Some(Arc::clone(&made));
+        Ok(Source::Faces(made))
+    }
+
+    /// The warp from the dome camera's composite `shot`, made again when the dome or the
+    /// camera changes.
+    async fn camera_source(
+        &mut self,
+        dome: &DomeConfig,
+        shot: DomeShot,
+    ) -> Result<Source, DomeError> {
+        let camera = shot.camera;
+        if let Some(warp) = &self.camera_warp
+            && warp.made_for() == (dome, &camera)
+        {
+            return Ok(Source::Camera(Arc::clone(warp), shot.rgba));
+        }
+        let dome = dome.clone();
+        let made = tokio::task::spawn_blocking(move || CameraWarp::new(&dome, camera))
+            .await
+            .map_err(|source| DomeError::Task {
+                task: "dome camera warp table",
+                source,
+            })?
+            .map_err(DomeError::Settings)?;
+        let made = Arc::new(made);
+        self.camera_warp = Some(Arc::clone(&made));
+        Ok(Source::Camera(made, shot.rgba))
     }
 
     /// Renders each face `warp` needs into `canvas`, one at a time, adding up their stage
@@ -641,7 +830,7 @@ impl Output {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// Face images whose pixels say where they are: red is x, green y, blue the face's index
@@ -865,6 +1054,99 @@ mod tests {
         let want = f64::from(unwarped[plain_at + 2]) * (0.5 + 0.5 * (1.0 - 100.5 / 128.0));
         assert!((f64::from(got) - want).abs() <= 1.5, "{got} against {want}");
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// An equidistant camera at the eye looking straight up, its image's top toward world +z
+    /// (the back) and its right toward +x: its 180-degree image is the untilted domemaster.
+    pub(crate) fn camera_looking_up(size: u32) -> DomeCamera {
+        use mrdome_protocol::fisheye::FisheyeModel;
+        let half = f64::from(size) / 2.0;
+        let lens = FisheyeCamera::new(
+            FisheyeModel::Equidistant {
+                f: half / std::f64::consts::FRAC_PI_2,
+                cx: half,
+                cy: half,
+            },
+            180.0,
+        )
+        .expect("a lens");
+        let s = std::f32::consts::FRAC_1_SQRT_2;
+        DomeCamera {
+            pose: Pose {
+                position: [0.0, 1.3, 0.0],
+                orientation: [s, 0.0, 0.0, s],
+                intrinsics: mrdome_protocol::Intrinsics {
+                    fx: 1.0,
+                    fy: 1.0,
+                    cx: 0.0,
+                    cy: 0.0,
+                },
+            },
+            lens,
+            width: size,
+            height: size,
+        }
+    }
+
+    /// A smooth image whose pixels say where they are: red x, green y (half a level a pixel).
+    pub(crate) fn smooth_image(size: u32) -> Vec<u8> {
+        (0..size * size)
+            .flat_map(|i| [(i % size / 2) as u8, (i / size / 2) as u8, 90, 255])
+            .collect()
+    }
+
+    #[test]
+    fn a_dome_camera_looking_up_reprojects_onto_the_domemaster_unmoved() {
+        const SIZE: u32 = 128;
+        let dome = DomeConfig {
+            size: SIZE,
+            ..DomeConfig::default()
+        };
+        let camera = camera_looking_up(SIZE);
+        let warp = CameraWarp::new(&dome, camera).expect("a warp");
+        let frame = smooth_image(SIZE);
+        let mut out = Vec::new();
+        warp.warp(&frame, &mut out);
+        let master = dome.domemaster().expect("valid");
+        let mut inside = 0;
+        for y in 0..SIZE {
+            for x in 0..SIZE {
+                let at = ((y * SIZE + x) * 4) as usize;
+                let centre = (f64::from(x) + 0.5, f64::from(y) + 0.5);
+                // Clear of the rim, where the camera's frame ends too.
+                if master.direction(centre.0, centre.1).is_none()
+                    || (centre.0 - 64.0).hypot(centre.1 - 64.0) > 62.0
+                {
+                    continue;
+                }
+                inside += 1;
+                for c in 0..3 {
+                    assert!(
+                        out[at + c].abs_diff(frame[at + c]) <= 1,
+                        "({x}, {y}) channel {c}: {} against the camera's {}",
+                        out[at + c],
+                        frame[at + c]
+                    );
+                }
+            }
+        }
+        assert!(inside > 11_000, "{inside}");
+        // Outside its field of view (a dome wider than the lens): the background.
+        let wide = DomeConfig {
+            fov_degrees: 240.0,
+            ..dome.clone()
+        };
+        let warp = CameraWarp::new(&wide, camera).expect("a warp");
+        warp.warp(&frame, &mut out);
+        let rim = ((64 * SIZE + 1) * 4) as usize;
+        assert_eq!(
+            &out[rim..rim + 4],
+            &[0, 0, 0, 255],
+            "beyond the lens's 180 degrees"
+        );
+        // A frame of the wrong size reads as the background.
+        warp.warp(&frame[..100], &mut out);
+        assert!(out.chunks(4).all(|p| p == [0, 0, 0, 255]));
     }
 
     #[test]

@@ -207,6 +207,20 @@ pub struct World {
     dome_frames: tokio::sync::watch::Sender<Option<DomeFrame>>,
     /// Whether a task renders the dome output now (`crate::dome`): one at a time.
     dome_running: AtomicBool,
+    /// The newest composite of a dome camera in the session, which the dome output shows
+    /// reprojected while it is fresh (`crate::dome::CAMERA_FRESH`).
+    dome_camera: Mutex<Option<DomeShot>>,
+}
+
+/// A dome camera's composite: the rendered frame of a camera user whose pose has a fisheye
+/// lens, with that camera, when it was made and whose it is.
+#[derive(Debug, Clone)]
+pub struct DomeShot {
+    pub camera: crate::dome::DomeCamera,
+    /// RGBA8, the camera's frame size.
+    pub rgba: Arc<[u8]>,
+    pub at: Instant,
+    pub user: UserId,
 }
 
 /// One frame of a session's dome output: a whole rendered-frame message (`MRDR` header and
@@ -270,6 +284,7 @@ impl World {
             recording: OnceLock::new(),
             dome_frames: tokio::sync::watch::Sender::new(None),
             dome_running: AtomicBool::new(false),
+            dome_camera: Mutex::new(None),
         }
     }
 
@@ -295,6 +310,22 @@ impl World {
     /// Hands the newest dome frame to every display watching.
     pub fn publish_dome(&self, frame: DomeFrame) {
         self.dome_frames.send_modify(|newest| *newest = Some(frame));
+    }
+
+    /// Keeps `shot` as the dome camera's newest composite, in place of any other.
+    pub fn publish_dome_camera(&self, shot: DomeShot) {
+        *self
+            .dome_camera
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = Some(shot);
+    }
+
+    /// The dome camera's newest composite, if one was published.
+    pub fn dome_camera(&self) -> Option<DomeShot> {
+        self.dome_camera
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
     }
 
     /// Takes the right to render the dome output; `false` when a task has it already.

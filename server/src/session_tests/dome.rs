@@ -308,3 +308,50 @@ async fn dome_mjpeg_refuses_without_the_display_token_or_a_dome() {
     assert!(String::from_utf8_lossy(&text).contains("has no dome"));
     assert!(dome_faces(&dome).is_empty() && dome_faces(&plain).is_empty());
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_fresh_dome_camera_composite_is_what_the_dome_shows_and_a_stale_one_is_not() {
+    use crate::dome::tests::{camera_looking_up, smooth_image};
+    use crate::world::DomeShot;
+    let dome = domed();
+    let world = dome.world("demo");
+    let (mut wall, _) = dome.join_as("wall", DISPLAY).await;
+    wall.next_frame().await;
+    let before = dome_faces(&dome).len();
+    assert!(before > 0, "the virtual world, from faces");
+
+    let frame = smooth_image(SIZE);
+    world.publish_dome_camera(DomeShot {
+        camera: camera_looking_up(SIZE),
+        rgba: frame.clone().into(),
+        at: dome.state.clock.now(),
+        user: 7,
+    });
+    let mut codec = JpegCodec::new().expect("a codec");
+    let mut rgba = Vec::new();
+    // The frame after the next is made from the camera (the next may have started already).
+    wall.next_frame().await;
+    let faces = dome_faces(&dome).len();
+    let (header, payload) = wall.next_frame().await;
+    assert_eq!((header.width, header.height), (SIZE, SIZE));
+    codec
+        .decode_rgba(&payload, SIZE, SIZE, &mut rgba)
+        .expect("a JPEG");
+    assert_eq!(dome_faces(&dome).len(), faces, "no face rendered for it");
+    // The camera's image, unmoved (JPEG's few levels aside), where it sees.
+    let at = ((40 * SIZE + 24) * 4) as usize;
+    for c in 0..3 {
+        assert!(
+            rgba[at + c].abs_diff(frame[at + c]) <= 6,
+            "channel {c}: {} against {}",
+            rgba[at + c],
+            frame[at + c]
+        );
+    }
+
+    // Once it is stale, the faces again.
+    dome.clock.advance(crate::dome::CAMERA_FRESH * 2);
+    wall.next_frame().await;
+    wall.next_frame().await;
+    assert!(dome_faces(&dome).len() > faces, "faces rendered again");
+}
