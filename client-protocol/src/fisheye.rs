@@ -4,7 +4,8 @@
 //! Conventions are those of `PROTOCOL.md` and [`Pose`](crate::Pose): a camera looks along -z
 //! of its own frame with +x right and +y up; pixel column `i` spans `[i, i + 1)` so its centre is
 //! at `u = i + 0.5`, rows likewise, and row 0 is the top. Angles are radians unless a name says
-//! degrees. Nothing here is on the wire yet.
+//! degrees. A pose's [`Lens`](crate::Lens) is checked and mapped through these
+//! ([`Pose::fisheye`](crate::Pose::fisheye)).
 //!
 //! - [`FisheyeModel`] is a lens model's parameters: equidistant (`r = f θ`) or Kannala–Brandt
 //!   exactly as OpenCV's `cv::fisheye` module defines it. [`FisheyeCamera`] is a model checked

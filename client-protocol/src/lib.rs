@@ -79,6 +79,6 @@ pub use messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, KeyColorError, Limits, OutputFormat, Role,
     ServerMessage, Welcome, WelcomeLimits,
 };
-pub use pose::{Intrinsics, Pose, PoseError};
+pub use pose::{Intrinsics, Lens, Pose, PoseError};
 pub use synthetic::{SyntheticCamera, SyntheticPath};
 pub use version::PROTOCOL_VERSION;

@@ -588,6 +588,7 @@ mod tests {
             position: [0.0, 1.6, 2.0],
             orientation: [0.0, 0.0, 0.0, 1.0005],
             intrinsics: k,
+            lens: crate::pose::Lens::Pinhole,
         };
         let json = ClientMessage::Pose {
             pose,

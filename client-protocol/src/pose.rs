@@ -1,4 +1,5 @@
-//! Camera poses: where a frame was captured from and how its pinhole camera maps to pixels.
+//! Camera poses: where a frame was captured from and how its camera maps to pixels: a pinhole
+//! by default, or a fisheye lens ([`Lens`]) checked and mapped by [`crate::fisheye`].
 //!
 //! Conventions (shared with the renderer and `PROTOCOL.md`): world is right-handed, metres, +y up;
 //! the camera looks along -z of its own frame with +x right and +y up. `orientation` is a unit
@@ -8,6 +9,8 @@
 //! `u = cx + fx * x / -z`, `v = cy - fy * y / -z` (row 0 is the top).
 
 use serde::{Deserialize, Serialize};
+
+use crate::fisheye::{FisheyeCamera, FisheyeError, FisheyeModel};
 
 /// How far a quaternion's norm may stray from 1 before it is refused rather than renormalised.
 /// Clients send f32 quaternions that have been through arithmetic; 1e-3 is far above that
@@ -43,8 +46,43 @@ impl Intrinsics {
     }
 }
 
-/// Where a frame was captured from: camera position, orientation (camera to world) and
-/// intrinsics.
+/// The lens a pose's camera has. [`Intrinsics`] are its K matrix whatever the lens: for a
+/// fisheye, `fx, fy` are the focal lengths of its radial mapping and `cx, cy` the centre of its
+/// image circle. In JSON an object tagged by `model`; a pose without `lens` is a pinhole, and a
+/// pinhole pose is written without it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "model", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Lens {
+    /// `u = cx + fx * x / -z`, `v = cy - fy * y / -z`: every pose before lenses.
+    #[default]
+    Pinhole,
+    /// `r = f * θ` for a direction θ from the optical axis, imaged within `fov_degrees / 2` of
+    /// it. `fx` and `fy` may differ: it is Kannala–Brandt with `k = 0`.
+    Equidistant { fov_degrees: f32 },
+    /// OpenCV's fisheye model, `r = f * θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)`, imaged within
+    /// `fov_degrees / 2` of the axis.
+    KannalaBrandt { fov_degrees: f32, k: [f32; 4] },
+}
+
+impl Lens {
+    /// Whether this is the pinhole (the default, which JSON leaves out).
+    pub fn is_pinhole(&self) -> bool {
+        matches!(self, Self::Pinhole)
+    }
+
+    /// The full field of view of a fisheye, degrees; `None` for a pinhole.
+    pub fn fov_degrees(&self) -> Option<f32> {
+        match *self {
+            Self::Pinhole => None,
+            Self::Equidistant { fov_degrees } | Self::KannalaBrandt { fov_degrees, .. } => {
+                Some(fov_degrees)
+            }
+        }
+    }
+}
+
+/// Where a frame was captured from: camera position, orientation (camera to world),
+/// intrinsics and lens.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Pose {
     /// Camera centre in world coordinates, metres.
@@ -52,6 +90,9 @@ pub struct Pose {
     /// Unit quaternion (x, y, z, w) taking camera-frame vectors to world vectors.
     pub orientation: [f32; 4],
     pub intrinsics: Intrinsics,
+    /// The camera's lens; [`Lens::Pinhole`] unless the client says otherwise.
+    #[serde(default, skip_serializing_if = "Lens::is_pinhole")]
+    pub lens: Lens,
 }
 
 /// Why a pose was refused. Each variant's message is safe to send to a client.
@@ -67,6 +108,8 @@ pub enum PoseError {
     Focal,
     #[error("intrinsics cx and cy must be finite")]
     Principal,
+    #[error("lens: {0}")]
+    Lens(#[from] FisheyeError),
 }
 
 impl Pose {
@@ -85,6 +128,7 @@ impl Pose {
             position,
             orientation,
             intrinsics,
+            lens: Lens::Pinhole,
         })
     }
 
@@ -120,11 +164,46 @@ impl Pose {
         if !cx.is_finite() || !cy.is_finite() || cx.abs() > 1e7 || cy.abs() > 1e7 {
             return Err(PoseError::Principal);
         }
+        self.fisheye()?;
         let mut pose = *self;
         for q in &mut pose.orientation {
             *q = (f64::from(*q) / norm) as f32;
         }
         Ok(pose)
+    }
+
+    /// The pose's fisheye camera (its intrinsics and lens, in f64), checked for the lens's field
+    /// of view; `None` for a pinhole. An equidistant lens with `fx == fy` is
+    /// [`FisheyeModel::Equidistant`], with `fx != fy` Kannala–Brandt with `k = 0` (the same
+    /// mapping, per axis).
+    ///
+    /// # Errors
+    /// The [`FisheyeError`] of [`FisheyeCamera::new`]: a parameter not finite, the field of view
+    /// outside `(0, 360)` degrees, or a Kannala–Brandt model with no inverse within it.
+    pub fn fisheye(&self) -> Result<Option<FisheyeCamera>, FisheyeError> {
+        let Intrinsics { fx, fy, cx, cy } = self.intrinsics;
+        let [fx, fy, cx, cy] = [fx, fy, cx, cy].map(f64::from);
+        let (model, fov) = match self.lens {
+            Lens::Pinhole => return Ok(None),
+            Lens::Equidistant { fov_degrees } if fx == fy => {
+                (FisheyeModel::Equidistant { f: fx, cx, cy }, fov_degrees)
+            }
+            Lens::Equidistant { fov_degrees } => {
+                let k = [0.0; 4];
+                (
+                    FisheyeModel::KannalaBrandt { fx, fy, cx, cy, k },
+                    fov_degrees,
+                )
+            }
+            Lens::KannalaBrandt { fov_degrees, k } => {
+                let k = k.map(f64::from);
+                (
+                    FisheyeModel::KannalaBrandt { fx, fy, cx, cy, k },
+                    fov_degrees,
+                )
+            }
+        };
+        FisheyeCamera::new(model, f64::from(fov)).map(Some)
     }
 
     /// Rotates a camera-frame vector into world coordinates (f64, for references and tests).
@@ -143,8 +222,13 @@ impl Pose {
 
     /// The world direction (unit length) of the ray through pixel coordinates `pixel`, the
     /// inverse of [`Pose::project`]: `project(position + t * ray) == pixel` for every t > 0.
-    /// `None` for intrinsics with a zero focal length.
+    /// `None` for intrinsics with a zero focal length, an invalid lens, or a fisheye pixel
+    /// outside its image circle.
     pub fn pixel_ray(&self, pixel: [f64; 2]) -> Option<[f64; 3]> {
+        if !self.lens.is_pinhole() {
+            let camera = self.fisheye().ok()??;
+            return Some(self.rotate_to_world(camera.unproject(pixel)?));
+        }
         let k = self.intrinsics;
         let (fx, fy) = (f64::from(k.fx), f64::from(k.fy));
         if fx == 0.0 || fy == 0.0 {
@@ -160,7 +244,8 @@ impl Pose {
         Some(w.map(|v| v / len))
     }
 
-    /// Projects a world point to pixel coordinates (f64 reference). `None` behind the camera.
+    /// Projects a world point to pixel coordinates (f64 reference). `None` behind a pinhole
+    /// camera, outside a fisheye's field of view, or through an invalid lens.
     pub fn project(&self, world: [f64; 3]) -> Option<[f64; 2]> {
         let d = [
             world[0] - f64::from(self.position[0]),
@@ -174,6 +259,9 @@ impl Pose {
             ..*self
         };
         let c = inverse.rotate_to_world(d);
+        if !self.lens.is_pinhole() {
+            return self.fisheye().ok()??.project(c);
+        }
         if c[2] >= 0.0 {
             return None;
         }
@@ -293,6 +381,7 @@ mod tests {
             position: [0.0; 3],
             orientation: [0.0, 0.0, 0.0, 1.0],
             intrinsics: k,
+            lens: Lens::Pinhole,
         };
         let p = pose.project([0.5, -0.25, -2.0]).expect("in front");
         assert!((p[0] - (f64::from(k.cx) + f64::from(k.fx) * 0.25)).abs() < 1e-6);
@@ -306,6 +395,7 @@ mod tests {
             position: [0.0; 3],
             orientation: [0.0, 0.0, 0.0, 1.0005],
             intrinsics: intrinsics(),
+            lens: Lens::Pinhole,
         };
         let v = good.validated().expect("near-unit is accepted");
         assert!((v.orientation[3] - 1.0).abs() < 1e-7);
@@ -347,5 +437,109 @@ mod tests {
             .validated(),
             Err(PoseError::Principal)
         );
+    }
+
+    fn fisheye_pose(lens: Lens) -> Pose {
+        let k = Intrinsics {
+            fx: 300.0,
+            fy: 302.0,
+            cx: 640.5,
+            cy: 480.25,
+        };
+        let pose = Pose::look_at([1.0, 1.5, 2.0], [0.0, 0.5, -1.0], k).expect("pose");
+        Pose { lens, ..pose }
+    }
+
+    const KB: Lens = Lens::KannalaBrandt {
+        fov_degrees: 200.0,
+        k: [-0.02, 0.003, -0.0005, 0.00002],
+    };
+
+    #[test]
+    fn a_fisheye_pose_projects_through_its_model_and_back() {
+        for lens in [Lens::Equidistant { fov_degrees: 185.0 }, KB] {
+            let pose = fisheye_pose(lens);
+            let camera = pose.fisheye().expect("valid").expect("fisheye");
+            for pixel in [[640.5, 480.25], [900.0, 300.0], [300.0, 650.0]] {
+                let ray = pose.pixel_ray(pixel).expect("in the image circle");
+                let world = std::array::from_fn(|i| f64::from(pose.position[i]) + 2.0 * ray[i]);
+                let back = pose.project(world).expect("in the field of view");
+                assert!(
+                    (back[0] - pixel[0]).abs() < 1e-6 && (back[1] - pixel[1]).abs() < 1e-6,
+                    "{lens:?} {pixel:?} -> {back:?}"
+                );
+                // The same pixel the fisheye model gives the camera-frame direction.
+                let [x, y, z, w] = pose.orientation;
+                let inverse = Pose {
+                    orientation: [-x, -y, -z, w],
+                    ..pose
+                };
+                let direction = inverse.rotate_to_world(ray);
+                let model = camera.project(direction).expect("in the field of view");
+                assert!((model[0] - back[0]).hypot(model[1] - back[1]) < 1e-9);
+            }
+            // Behind the camera is imaged by a lens wider than 180 degrees, never by a pinhole.
+            let behind = pose.rotate_to_world([0.0, -0.02, 1.0]);
+            let world = std::array::from_fn(|i| f64::from(pose.position[i]) + behind[i]);
+            assert!(pose.project(world).is_none());
+            let wide = std::array::from_fn(|i| {
+                f64::from(pose.position[i]) + pose.rotate_to_world([1.0, 0.0, 0.02])[i]
+            });
+            assert!(pose.project(wide).is_some(), "{lens:?}");
+            assert!(fisheye_pose(Lens::Pinhole).project(wide).is_none());
+        }
+    }
+
+    #[test]
+    fn an_equidistant_lens_with_unequal_focals_is_kannala_brandt_with_zero_k() {
+        let lens = Lens::Equidistant { fov_degrees: 185.0 };
+        let camera = fisheye_pose(lens)
+            .fisheye()
+            .expect("valid")
+            .expect("fisheye");
+        assert_eq!(
+            camera.model(),
+            FisheyeModel::KannalaBrandt {
+                fx: 300.0,
+                fy: 302.0,
+                cx: 640.5,
+                cy: 480.25,
+                k: [0.0; 4]
+            }
+        );
+        let mut equal = fisheye_pose(lens);
+        equal.intrinsics.fy = 300.0;
+        let camera = equal.fisheye().expect("valid").expect("fisheye");
+        assert!(matches!(camera.model(), FisheyeModel::Equidistant { .. }));
+        assert_eq!(fisheye_pose(Lens::Pinhole).fisheye(), Ok(None));
+    }
+
+    #[test]
+    fn validation_refuses_bad_lenses_by_name() {
+        let refused = |lens: Lens| {
+            fisheye_pose(lens)
+                .validated()
+                .expect_err("refused")
+                .to_string()
+        };
+        for fov_degrees in [f32::NAN, f32::INFINITY, 0.0, -1.0, 360.0] {
+            let message = refused(Lens::Equidistant { fov_degrees });
+            assert!(
+                message.starts_with("lens: fisheye field of view"),
+                "{message}"
+            );
+        }
+        let message = refused(Lens::KannalaBrandt {
+            fov_degrees: 200.0,
+            k: [0.0, f32::NAN, 0.0, 0.0],
+        });
+        assert!(message.contains("parameter k2 must be finite"), "{message}");
+        let message = refused(Lens::KannalaBrandt {
+            fov_degrees: 200.0,
+            k: [-0.3, 0.0, 0.0, 0.0],
+        });
+        assert!(message.contains("has no inverse"), "{message}");
+        let valid = fisheye_pose(KB).validated().expect("valid");
+        assert_eq!(valid.lens, KB);
     }
 }

@@ -17,7 +17,7 @@ use crate::messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, Role, ServerMessage,
     Welcome, WelcomeLimits,
 };
-use crate::pose::{Intrinsics, Pose};
+use crate::pose::{Intrinsics, Lens, Pose};
 
 fn arb_pose() -> impl Strategy<Value = Pose> {
     let position = prop::array::uniform3(-100.0f32..100.0);
@@ -31,11 +31,32 @@ fn arb_pose() -> impl Strategy<Value = Pose> {
         });
     let intrinsics = (1.0f32..1e4, 1.0f32..1e4, -1e4f32..1e4, -1e4f32..1e4)
         .prop_map(|(fx, fy, cx, cy)| Intrinsics { fx, fy, cx, cy });
-    (position, quaternion, intrinsics).prop_map(|(position, orientation, intrinsics)| Pose {
-        position,
-        orientation,
-        intrinsics,
-    })
+    (position, quaternion, intrinsics, arb_lens()).prop_map(
+        |(position, orientation, intrinsics, lens)| Pose {
+            position,
+            orientation,
+            intrinsics,
+            lens,
+        },
+    )
+}
+
+/// Every lens model, each valid: the Kannala-Brandt distortions are small enough that
+/// `θ_d` increases over any field of view up to 180 degrees.
+fn arb_lens() -> impl Strategy<Value = Lens> {
+    prop_oneof![
+        Just(Lens::Pinhole),
+        (1.0f32..359.0).prop_map(|fov_degrees| Lens::Equidistant { fov_degrees }),
+        (
+            1.0f32..180.0,
+            -0.05f32..0.05,
+            prop::array::uniform3(-0.001f32..0.001)
+        )
+            .prop_map(|(fov_degrees, k1, [k2, k3, k4])| Lens::KannalaBrandt {
+                fov_degrees,
+                k: [k1, k2, k3, k4],
+            }),
+    ]
 }
 
 fn arb_output() -> impl Strategy<Value = OutputFormat> {

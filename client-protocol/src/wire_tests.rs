@@ -7,13 +7,13 @@ use crate::color_transfer::{
     ColorTransferMode, ColorTransferSettings, ColorTransferUpdate, ReferenceKind, ReferenceUsed,
 };
 use crate::error::ErrorCode;
-use crate::frame::{CameraFrameHeader, PixelFormat, RenderedFrameHeader};
+use crate::frame::{CAMERA_LENS_HEADER_LEN, CameraFrameHeader, PixelFormat, RenderedFrameHeader};
 use crate::keying::{KeySettings, KeyUpdate};
 use crate::messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, Role, ServerMessage,
     Welcome, WelcomeLimits,
 };
-use crate::pose::{Intrinsics, Pose};
+use crate::pose::{Intrinsics, Lens, Pose};
 
 fn example_pose() -> Pose {
     Pose {
@@ -25,6 +25,7 @@ fn example_pose() -> Pose {
             cx: 320.0,
             cy: 240.0,
         },
+        lens: Lens::Pinhole,
     }
 }
 
@@ -218,6 +219,99 @@ fn documented_camera_header() -> CameraFrameHeader {
     }
 }
 
+/// The dome camera of `PROTOCOL.md`'s lens examples: a 190-degree Kannala-Brandt lens.
+fn documented_fisheye_pose() -> Pose {
+    Pose {
+        position: [0.0, 2.0, 0.0],
+        intrinsics: Intrinsics {
+            fx: 326.0,
+            fy: 326.0,
+            cx: 640.0,
+            cy: 512.0,
+        },
+        lens: Lens::KannalaBrandt {
+            fov_degrees: 190.0,
+            k: [-0.0125, 0.0025, -0.0005, 0.0001],
+        },
+        ..example_pose()
+    }
+}
+
+/// The header of `PROTOCOL.md`'s example with a lens.
+fn documented_fisheye_header() -> CameraFrameHeader {
+    CameraFrameHeader {
+        sequence: 18,
+        capture_time_us: 1_033_333,
+        pose: documented_fisheye_pose(),
+        format: PixelFormat::Jpeg,
+        width: 1280,
+        height: 1024,
+        payload_len: 96_000,
+    }
+}
+
+#[test]
+fn a_fisheye_pose_message_is_written_as_documented_and_parses_back() {
+    let message = ClientMessage::Pose {
+        pose: documented_fisheye_pose(),
+        capture_time_us: 1_700_000_000_000_000,
+    };
+    let documented = PROTOCOL_MD
+        .split_once("<!-- fisheye-pose-example -->\n```json\n")
+        .and_then(|(_, rest)| rest.split_once("\n```"))
+        .expect("fisheye pose example in PROTOCOL.md")
+        .0;
+    assert_eq!(message.to_json(), documented);
+    assert_eq!(ClientMessage::from_json(documented), Ok(message));
+    // A pinhole written with its lens spelt out is the pinhole without it.
+    let explicit = r#"{"type":"pose","pose":{"position":[0.0,1.5,2.5],"orientation":[0.0,0.0,0.0,1.0],"intrinsics":{"fx":415.5,"fy":415.5,"cx":320.0,"cy":240.0},"lens":{"model":"pinhole"}},"capture_time_us":1}"#;
+    let Ok(ClientMessage::Pose { pose, .. }) = ClientMessage::from_json(explicit) else {
+        panic!("an explicit pinhole parses");
+    };
+    assert_eq!(pose, example_pose());
+}
+
+#[test]
+fn a_bad_lens_in_a_pose_message_is_named() {
+    let with_lens = |lens: &str| {
+        format!(
+            r#"{{"type":"pose","pose":{{"position":[0.0,2.0,0.0],"orientation":[0.0,0.0,0.0,1.0],"intrinsics":{{"fx":326.0,"fy":326.0,"cx":640.0,"cy":512.0}},"lens":{lens}}},"capture_time_us":1}}"#
+        )
+    };
+    let refused = |lens: &str| ClientMessage::from_json(&with_lens(lens)).expect_err(lens);
+    for (lens, code, says) in [
+        (
+            r#"{"model":"stereographic","fov_degrees":180.0}"#,
+            ErrorCode::BadMessage,
+            "unknown variant `stereographic`",
+        ),
+        (
+            r#"{"model":"equidistant","fov_degrees":180.0,"k":[0,0,0,0]}"#,
+            ErrorCode::BadMessage,
+            "unknown field `k`",
+        ),
+        (
+            r#"{"model":"equidistant","fov_degrees":360.0}"#,
+            ErrorCode::BadPose,
+            "fisheye field of view",
+        ),
+        (
+            r#"{"model":"kannala_brandt","fov_degrees":150.0,"k":[-0.3,0,0,0]}"#,
+            ErrorCode::BadPose,
+            "has no inverse within a 150 degree field of view",
+        ),
+        (
+            r#"{"model":"kannala_brandt","fov_degrees":150.0,"k":[1e39,0,0,0]}"#,
+            ErrorCode::BadMessage,
+            "pose.lens.k[0] is 1e39",
+        ),
+    ] {
+        let error = refused(lens);
+        assert_eq!(error.code(), code, "{lens}: {error:?}");
+        assert!(error.message().contains(says), "{lens}: {error:?}");
+    }
+}
+
 const PROTOCOL_MD: &str = include_str!("../PROTOCOL.md");
 
 /// The hex bytes of the first fenced block after `marker` in `PROTOCOL.md`, ignoring the
@@ -250,6 +344,13 @@ fn protocol_md_hex_examples_match_the_encoders() {
     let mut camera = Vec::new();
     documented_camera_header().encode(&mut camera);
     assert_eq!(documented_hex("<!-- camera-header-example -->"), camera);
+    let mut lens_header = Vec::new();
+    documented_fisheye_header().encode(&mut lens_header);
+    assert_eq!(lens_header.len(), CAMERA_LENS_HEADER_LEN);
+    assert_eq!(
+        documented_hex("<!-- camera-lens-header-example -->"),
+        lens_header
+    );
     let rendered = RenderedFrameHeader {
         sequence: 17,
         capture_time_us: 1_000_000,

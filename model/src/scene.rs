@@ -550,6 +550,7 @@ impl Scene {
             position: v.position,
             orientation: v.orientation,
             intrinsics: Intrinsics::from_vertical_fov(width, height, v.fov_y_degrees),
+            lens: mrdome_protocol::Lens::Pinhole,
         }
     }
 

@@ -97,6 +97,7 @@ fn neutral_pose(width: u32, height: u32) -> Pose {
         position: [0.0; 3],
         orientation: [0.0, 0.0, 0.0, 1.0],
         intrinsics: Intrinsics::from_vertical_fov(width, height, 60.0),
+        lens: mrdome_protocol::Lens::Pinhole,
     }
 }
 

@@ -153,6 +153,7 @@ pub fn cube_faces(eye: [f32; 3], size: u32) -> [Pose; 6] {
         position: eye,
         orientation,
         intrinsics: mrdome_protocol::Intrinsics::from_vertical_fov(size, size, 90.0),
+        lens: mrdome_protocol::Lens::Pinhole,
     })
 }
 
@@ -258,6 +259,7 @@ mod tests {
             position: [0.0; 3],
             orientation: [0.0, 0.0, 0.0, 1.0],
             intrinsics: Intrinsics::from_vertical_fov(64, 48, 60.0),
+            lens: mrdome_protocol::Lens::Pinhole,
         };
         let m = clip_from_world(&pose, 64, 48);
         let depth = |z: f64| {

@@ -359,6 +359,7 @@ mod tests {
             position: [0.0; 3],
             orientation: [0.0, 0.0, 0.0, 1.0],
             intrinsics: Intrinsics::from_vertical_fov(4, 4, 60.0),
+            lens: mrdome_protocol::Lens::Pinhole,
         };
         PendingFrame {
             header: CameraFrameHeader {

@@ -1097,6 +1097,7 @@ mod tests {
                     position: [0.0; 3],
                     orientation: [0.0, 0.0, 0.0, 1.0],
                     intrinsics: Intrinsics::from_vertical_fov(SIZE, SIZE, 60.0),
+                    lens: mrdome_protocol::Lens::Pinhole,
                 },
                 format: PixelFormat::Jpeg,
                 width: SIZE,

@@ -886,6 +886,7 @@ mod tests {
             position: [1.0, 1.6, 0.0],
             orientation: [0.0, 0.0, 0.0, 1.0],
             intrinsics: Intrinsics::from_vertical_fov(4, 4, 60.0),
+            lens: mrdome_protocol::Lens::Pinhole,
         };
         north.set_pose(1, pose);
         south.set_pose(1, pose); // not south's user: nothing happens

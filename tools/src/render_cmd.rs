@@ -102,6 +102,7 @@ impl PoseFile {
             position: self.position,
             orientation: self.orientation,
             intrinsics,
+            lens: mrdome_protocol::Lens::Pinhole,
         }
     }
 }

@@ -9,7 +9,8 @@ mod environment;
 mod rendered;
 
 pub use camera::{
-    CAMERA_HEADER_LEN, CAMERA_HEADER_VERSION, CAMERA_MAGIC, CameraFrame, CameraFrameHeader,
+    CAMERA_HEADER_LEN, CAMERA_HEADER_VERSION, CAMERA_LENS_HEADER_LEN, CAMERA_MAGIC, CameraFrame,
+    CameraFrameHeader, LENS_EQUIDISTANT, LENS_KANNALA_BRANDT, LENS_PINHOLE,
 };
 pub use environment::{
     ENVIRONMENT_HEADER_LEN, ENVIRONMENT_HEADER_VERSION, ENVIRONMENT_MAGIC, EnvironmentFormat,
@@ -78,6 +79,14 @@ pub enum FrameError {
     PixelFormat { value: u8 },
     #[error("reserved header byte at offset {offset} is {value}, must be 0")]
     Reserved { offset: usize, value: u8 },
+    #[error("unknown lens model {value} (0 = pinhole, 1 = equidistant, 2 = Kannala-Brandt)")]
+    LensModel { value: u8 },
+    #[error("lens model {model} has no field {field}; it must be 0, it is {value}")]
+    UnusedLensField {
+        model: u8,
+        field: &'static str,
+        value: f32,
+    },
     #[error("frame size {width}x{height} has no pixels")]
     Empty { width: u32, height: u32 },
     #[error("frame size {width}x{height} is over the limit of {max_width}x{max_height}")]
@@ -141,6 +150,8 @@ impl FrameError {
             | Self::Truncated { .. }
             | Self::PixelFormat { .. }
             | Self::EnvironmentFormat { .. }
+            | Self::LensModel { .. }
+            | Self::UnusedLensField { .. }
             | Self::Reserved { .. } => ErrorCode::BadHeader,
             Self::UnsupportedVersion { .. } => ErrorCode::UnsupportedVersion,
             Self::Empty { .. } | Self::Dimensions { .. } => ErrorCode::BadDimensions,

@@ -54,6 +54,7 @@ impl SyntheticPath {
             position,
             orientation: [0.0, 0.0, 0.0, 1.0],
             intrinsics,
+            lens: crate::pose::Lens::Pinhole,
         })
     }
 }

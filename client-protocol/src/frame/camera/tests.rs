@@ -335,3 +335,188 @@ fn checks_run_in_the_documented_order() {
     mismatched.pose.intrinsics.fx = -1.0;
     assert_eq!(code_of(mismatched, JPEG), ErrorCode::PayloadMismatch);
 }
+
+/// A 32x16 frame through a 190-degree Kannala-Brandt lens (OpenCV-like distortion).
+fn fisheye_header() -> CameraFrameHeader {
+    let mut header = header();
+    header.pose.lens = Lens::KannalaBrandt {
+        fov_degrees: 190.0,
+        k: [-0.02, 0.003, -0.0005, 0.00002],
+    };
+    header
+}
+
+/// The error `parse` gives for a fisheye header with `edit` applied to its bytes.
+fn fisheye_error(edit: impl FnOnce(&mut Vec<u8>)) -> FrameError {
+    let mut msg = fisheye_header().encode_message(JPEG);
+    edit(&mut msg);
+    CameraFrame::parse(&msg, &LIMITS).expect_err("should be refused")
+}
+
+#[test]
+fn a_pinhole_header_is_84_bytes_and_a_fisheye_108_with_its_lens_at_84() {
+    assert_eq!(header().header_len(), 84);
+    let msg = fisheye_header().encode_message(JPEG);
+    assert_eq!(msg.len(), CAMERA_LENS_HEADER_LEN + JPEG.len());
+    assert_eq!(msg[4..8], [1, 0, 108, 0]);
+    assert_eq!(msg[84..88], [2, 0, 0, 0]);
+    assert_eq!(msg[88..92], 190.0f32.to_le_bytes());
+    assert_eq!(msg[92..96], (-0.02f32).to_le_bytes());
+    assert_eq!(msg[104..108], 0.00002f32.to_le_bytes());
+    // The 84 bytes before the lens are a pinhole header's but for the header length.
+    let pinhole = header().encode_message(JPEG);
+    assert_eq!(msg[..6], pinhole[..6]);
+    assert_eq!(msg[8..84], pinhole[8..84]);
+    let frame = CameraFrame::parse(&msg, &LIMITS).expect("valid fisheye");
+    assert_eq!(frame.header.pose.lens, fisheye_header().pose.lens);
+    assert_eq!(frame.payload, JPEG);
+}
+
+#[test]
+fn every_lens_model_survives_encode_and_parse() {
+    for lens in [
+        Lens::Pinhole,
+        Lens::Equidistant { fov_degrees: 180.0 },
+        Lens::KannalaBrandt {
+            fov_degrees: 190.0,
+            k: [-0.02, 0.003, -0.0005, 0.00002],
+        },
+    ] {
+        let mut header = header();
+        header.pose.lens = lens;
+        let msg = header.encode_message(JPEG);
+        let frame = CameraFrame::parse(&msg, &LIMITS).expect("valid");
+        assert_eq!(frame.header.pose, header.pose.validated().expect("valid"));
+    }
+}
+
+#[test]
+fn a_header_of_108_with_lens_model_0_is_a_pinhole_and_shorter_ones_skip_their_extra_bytes() {
+    let mut msg = header().encode_message(&[]);
+    msg[6..8].copy_from_slice(&108u16.to_le_bytes());
+    msg.extend_from_slice(&[0; 24]);
+    msg.extend_from_slice(JPEG);
+    let frame = CameraFrame::parse(&msg, &LIMITS).expect("explicit pinhole");
+    assert_eq!(frame.header.pose.lens, Lens::Pinhole);
+    // Under 108 bytes there is no lens block: the bytes past 84 are skipped, as before lenses.
+    let mut msg = header().encode_message(&[]);
+    msg[6..8].copy_from_slice(&107u16.to_le_bytes());
+    msg.extend_from_slice(&[0xee; 23]);
+    msg.extend_from_slice(JPEG);
+    let frame = CameraFrame::parse(&msg, &LIMITS).expect("no lens block");
+    assert_eq!(frame.header.pose.lens, Lens::Pinhole);
+    assert_eq!(frame.payload, JPEG);
+}
+
+#[test]
+fn a_header_longer_than_108_skips_past_its_lens() {
+    let mut msg = fisheye_header().encode_message(&[]);
+    msg[6..8].copy_from_slice(&120u16.to_le_bytes());
+    msg.extend_from_slice(&[0xee; 12]);
+    msg.extend_from_slice(JPEG);
+    let frame = CameraFrame::parse(&msg, &LIMITS).expect("forward compatible");
+    assert_eq!(frame.header.pose.lens, fisheye_header().pose.lens);
+    assert_eq!(frame.payload, JPEG);
+}
+
+#[test]
+fn an_unknown_lens_model_is_bad_header() {
+    for value in [3, 255] {
+        let error = fisheye_error(|msg| msg[84] = value);
+        assert_eq!(error, FrameError::LensModel { value });
+        assert_eq!(error.code(), ErrorCode::BadHeader);
+        assert!(error.to_string().contains(&format!("lens model {value}")));
+    }
+}
+
+#[test]
+fn non_zero_lens_reserved_bytes_are_bad_header() {
+    for offset in 85..88 {
+        let error = fisheye_error(|msg| msg[offset] = 7);
+        assert_eq!(error, FrameError::Reserved { offset, value: 7 });
+        assert_eq!(error.code(), ErrorCode::BadHeader);
+    }
+}
+
+#[test]
+fn a_field_the_lens_model_lacks_must_be_zero() {
+    // Equidistant has no k: a k2 of 0.5 is refused, not dropped.
+    let error = fisheye_error(|msg| {
+        msg[84] = LENS_EQUIDISTANT;
+        msg[92..108].fill(0);
+        msg[96..100].copy_from_slice(&0.5f32.to_le_bytes());
+    });
+    assert_eq!(
+        error,
+        FrameError::UnusedLensField {
+            model: 1,
+            field: "k2",
+            value: 0.5
+        }
+    );
+    assert_eq!(error.code(), ErrorCode::BadHeader);
+    // A pinhole has no field of view either.
+    let error = fisheye_error(|msg| msg[84] = LENS_PINHOLE);
+    assert_eq!(
+        error,
+        FrameError::UnusedLensField {
+            model: 0,
+            field: "fov",
+            value: 190.0
+        }
+    );
+}
+
+#[test]
+fn a_non_finite_or_out_of_range_fov_is_bad_pose() {
+    for fov in [f32::NAN, f32::INFINITY, 0.0, -10.0, 360.0, 400.0] {
+        let error = fisheye_error(|msg| msg[88..92].copy_from_slice(&fov.to_le_bytes()));
+        assert_eq!(error.code(), ErrorCode::BadPose, "fov {fov}");
+        assert!(
+            error.to_string().contains("field of view"),
+            "fov {fov}: {error}"
+        );
+    }
+}
+
+#[test]
+fn a_non_finite_k_is_bad_pose_naming_it() {
+    for (i, value) in [(0, f32::NAN), (3, f32::NEG_INFINITY)] {
+        let offset = 92 + 4 * i;
+        let error =
+            fisheye_error(|msg| msg[offset..offset + 4].copy_from_slice(&value.to_le_bytes()));
+        assert_eq!(error.code(), ErrorCode::BadPose);
+        let name = format!("k{}", i + 1);
+        assert!(
+            error
+                .to_string()
+                .contains(&format!("parameter {name} must be finite")),
+            "{error}"
+        );
+    }
+}
+
+#[test]
+fn a_kannala_brandt_lens_with_no_inverse_in_its_fov_is_bad_pose() {
+    // θ_d = θ (1 - 0.3 θ²) stops increasing at θ = 1 / sqrt(0.9) ≈ 60.4 degrees.
+    let mut bad = fisheye_header();
+    bad.pose.lens = Lens::KannalaBrandt {
+        fov_degrees: 150.0,
+        k: [-0.3, 0.0, 0.0, 0.0],
+    };
+    let error = CameraFrame::parse(&bad.encode_message(JPEG), &LIMITS).expect_err("no inverse");
+    assert_eq!(error.code(), ErrorCode::BadPose);
+    assert!(error.to_string().contains("has no inverse"), "{error}");
+    // The same lens within 120 degrees has one.
+    bad.pose.lens = Lens::KannalaBrandt {
+        fov_degrees: 120.0,
+        k: [-0.3, 0.0, 0.0, 0.0],
+    };
+    assert!(CameraFrame::parse(&bad.encode_message(JPEG), &LIMITS).is_ok());
+}
+
+#[test]
+fn a_truncated_lens_block_is_bad_header() {
+    let msg = fisheye_header().encode_message(&[]);
+    assert_eq!(code(&msg[..100]), ErrorCode::BadHeader);
+}
