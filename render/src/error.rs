@@ -41,6 +41,10 @@ pub enum RenderError {
     },
     #[error("invalid pose: {0}")]
     Pose(#[from] PoseError),
+    #[error(
+        "this server does not render fisheye lenses yet ({lens:?}); only pinhole poses are drawn"
+    )]
+    Lens { lens: mrdome_protocol::Lens },
     #[error("GPU error while rendering: {0}")]
     Wgpu(#[from] wgpu::Error),
     #[error("waiting for the GPU failed: {0}")]

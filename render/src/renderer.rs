@@ -821,7 +821,7 @@ fn read_back(
 
 /// Every view's pose, validated, once the views' counts and camera frames are checked: as many
 /// targets and outputs as frames, 1 to [`MAX_VIEWS`] of them, each camera frame its targets'
-/// size.
+/// size. A pose with a fisheye lens is [`RenderError::Lens`].
 fn validated_poses(
     targets: &[FrameTargets],
     frames: &[Frame<'_>],
@@ -850,6 +850,11 @@ fn validated_poses(
             });
         }
         *pose = frame.pose.validated()?;
+        // Every pass projects through the pose's pinhole: a fisheye frame drawn through it
+        // would put the scene in the wrong place, so it is refused instead.
+        if !pose.lens.is_pinhole() {
+            return Err(RenderError::Lens { lens: pose.lens });
+        }
     }
     Ok(poses)
 }

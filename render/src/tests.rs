@@ -400,6 +400,15 @@ fn hard_cases_give_finite_pixels_or_clear_errors() {
         renderer.render(&mut targets, None, &zero, &mut out),
         Err(RenderError::Pose(_))
     ));
+    let fisheye = Pose {
+        lens: mrdome_protocol::Lens::Equidistant { fov_degrees: 180.0 },
+        ..good
+    };
+    let refused = renderer.render(&mut targets, None, &fisheye, &mut out);
+    assert!(
+        matches!(refused, Err(RenderError::Lens { lens }) if lens == fisheye.lens),
+        "{refused:?}"
+    );
     renderer
         .render(&mut targets, None, &good, &mut out)
         .expect("a good frame after bad ones");

@@ -1036,6 +1036,10 @@ impl RenderLoop {
                     .transfer
                     .and_then(|t| t.reference_used(transfer.stride))
             }
+            // A lens the renderer does not draw is the client's pose, not the server's fault.
+            Err(err @ mrdome_render::RenderError::Lens { .. }) => {
+                return failed(ErrorCode::BadPose, err.to_string());
+            }
             Err(err) => {
                 tracing::error!(user, sequence, cause = %err, "render failed");
                 let message = match self.worlds.gpu.lost() {

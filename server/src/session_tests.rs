@@ -12,9 +12,9 @@ use mrdome_model::sh::Window;
 use mrdome_model::sh::live::Projection;
 use mrdome_protocol::{
     CameraFrameHeader, ClientMessage, ColorTransferUpdate, EnvironmentFrameHeader, ErrorCode,
-    ErrorMessage, Flashlight, Hello, Intrinsics, KeyColor, KeyUpdate, LightSpec, OutputFormat,
-    PROTOCOL_VERSION, PixelFormat, Pose, RenderedFrame, RenderedFrameHeader, Role, ServerMessage,
-    Welcome, close,
+    ErrorMessage, Flashlight, Hello, Intrinsics, KeyColor, KeyUpdate, Lens, LightSpec,
+    OutputFormat, PROTOCOL_VERSION, PixelFormat, Pose, RenderedFrame, RenderedFrameHeader, Role,
+    ServerMessage, Welcome, close,
 };
 use tokio::task::JoinHandle;
 
@@ -944,6 +944,64 @@ async fn a_newer_frame_replaces_one_waiting_and_failures_are_reported() {
     dome.fake.set_answer(FakeAnswer::Render);
     client.send_frame(5, pose());
     assert_eq!(client.frame().await.0.sequence, 5);
+}
+
+/// `pose()` through a 200-degree Kannala-Brandt lens.
+fn fisheye_pose() -> Pose {
+    Pose {
+        lens: Lens::KannalaBrandt {
+            fov_degrees: 200.0,
+            k: [-0.02, 0.003, -0.0005, 0.00002],
+        },
+        ..pose()
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_fisheye_frame_reaches_the_renderer_with_its_lens_and_a_bad_lens_is_refused() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    client.send_frame(1, fisheye_pose());
+    let (rendered, _) = client.frame().await;
+    assert_eq!(rendered.sequence, 1);
+    let submitted = dome.fake.submitted();
+    assert_eq!(submitted.len(), 1);
+    assert_eq!(submitted[0].header.pose.lens, fisheye_pose().lens);
+    assert_eq!(
+        submitted[0].header.pose,
+        fisheye_pose().validated().expect("valid")
+    );
+    // A lens without an inverse in its field of view, and an unknown lens model, are the
+    // client's to fix: answered, not rendered, and the session goes on.
+    let no_inverse = Pose {
+        lens: Lens::KannalaBrandt {
+            fov_degrees: 150.0,
+            k: [-0.3, 0.0, 0.0, 0.0],
+        },
+        ..pose()
+    };
+    client.send_frame(2, no_inverse);
+    let error = client.error().await;
+    assert_eq!((error.code, error.sequence), (ErrorCode::BadPose, Some(2)));
+    assert!(error.message.contains("has no inverse"), "{error:?}");
+    let mut unknown = header(3, fisheye_pose()).encode_message(&vec![90u8; (W * H * 4) as usize]);
+    unknown[84] = 9;
+    client.send_binary(unknown);
+    let error = client.error().await;
+    assert_eq!(error.code, ErrorCode::BadHeader);
+    assert!(error.message.contains("unknown lens model 9"), "{error:?}");
+    client.send_frame(4, pose());
+    client.frame().await;
+    let submitted = dome.fake.submitted();
+    assert_eq!(submitted.len(), 2);
+    assert_eq!(submitted[1].header.pose.lens, Lens::Pinhole);
+    // A pose message with a lens is tracked with it.
+    client.send(&ClientMessage::Pose {
+        pose: fisheye_pose(),
+        capture_time_us: 5,
+    });
+    client.sync(6).await;
+    assert_eq!(dome.state.poses()[0].1.lens, fisheye_pose().lens);
 }
 
 #[tokio::test(start_paused = true)]
