@@ -169,6 +169,8 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
     let mut jpeg = header(9);
     jpeg.format = PixelFormat::Jpeg;
     jpeg.payload_len = 64;
+    let mut fisheye = header(10);
+    fisheye.pose.lens = mrdome_protocol::Lens::Equidistant { fov_degrees: 180.0 };
     let binary_cases: Vec<(&str, Vec<u8>, ErrorCode)> = vec![
         ("wrong magic", with(0, b"XXXX"), ErrorCode::BadHeader),
         ("truncated", valid[..5].to_vec(), ErrorCode::BadHeader),
@@ -213,6 +215,11 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
             "undecodable JPEG",
             jpeg.encode_message(&[0xAB; 64]),
             ErrorCode::UndecodableImage,
+        ),
+        (
+            "a fisheye lens the renderer does not draw yet",
+            fisheye.encode_message(&vec![40u8; (W * H * 4) as usize]),
+            ErrorCode::BadPose,
         ),
     ];
     let mut seen = stream_advances(&mut received, 0).await;
