@@ -329,16 +329,33 @@ impl Warp {
     }
 }
 
-/// A dome camera: a fisheye camera's pose and lens, and the size of its frames.
+/// A dome camera: a fisheye camera's pose (with its lens), and the size of its frames.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DomeCamera {
-    pub pose: Pose,
-    pub lens: FisheyeCamera,
-    pub width: u32,
-    pub height: u32,
+    pose: Pose,
+    lens: FisheyeCamera,
+    width: u32,
+    height: u32,
 }
 
 impl DomeCamera {
+    /// The camera of frames `width` x `height` taken at `pose`.
+    ///
+    /// # Errors
+    /// A pinhole pose, or a lens refused ([`Pose::fisheye`]).
+    pub fn new(pose: Pose, width: u32, height: u32) -> Result<Self, String> {
+        let lens = pose
+            .fisheye()
+            .map_err(|err| err.to_string())?
+            .ok_or("a dome camera's pose has a fisheye lens, not a pinhole")?;
+        Ok(Self {
+            pose,
+            lens,
+            width,
+            height,
+        })
+    }
+
     /// The pixel of the camera's image that a world direction lands on, or none outside its
     /// field of view or its frame. Directions only: the camera is taken to stand at the dome's
     /// eye (it hangs on the dome, a small offset beside the dome's size).
@@ -1059,33 +1076,21 @@ pub(crate) mod tests {
     /// An equidistant camera at the eye looking straight up, its image's top toward world +z
     /// (the back) and its right toward +x: its 180-degree image is the untilted domemaster.
     pub(crate) fn camera_looking_up(size: u32) -> DomeCamera {
-        use mrdome_protocol::fisheye::FisheyeModel;
-        let half = f64::from(size) / 2.0;
-        let lens = FisheyeCamera::new(
-            FisheyeModel::Equidistant {
-                f: half / std::f64::consts::FRAC_PI_2,
+        let half = size as f32 / 2.0;
+        let f = half / std::f32::consts::FRAC_PI_2;
+        let s = std::f32::consts::FRAC_1_SQRT_2;
+        let pose = Pose {
+            position: [0.0, 1.3, 0.0],
+            orientation: [s, 0.0, 0.0, s],
+            intrinsics: mrdome_protocol::Intrinsics {
+                fx: f,
+                fy: f,
                 cx: half,
                 cy: half,
             },
-            180.0,
-        )
-        .expect("a lens");
-        let s = std::f32::consts::FRAC_1_SQRT_2;
-        DomeCamera {
-            pose: Pose {
-                position: [0.0, 1.3, 0.0],
-                orientation: [s, 0.0, 0.0, s],
-                intrinsics: mrdome_protocol::Intrinsics {
-                    fx: 1.0,
-                    fy: 1.0,
-                    cx: 0.0,
-                    cy: 0.0,
-                },
-            },
-            lens,
-            width: size,
-            height: size,
-        }
+            lens: mrdome_protocol::Lens::Equidistant { fov_degrees: 180.0 },
+        };
+        DomeCamera::new(pose, size, size).expect("a fisheye camera")
     }
 
     /// A smooth image whose pixels say where they are: red x, green y (half a level a pixel).
@@ -1103,6 +1108,12 @@ pub(crate) mod tests {
             ..DomeConfig::default()
         };
         let camera = camera_looking_up(SIZE);
+        let pinhole = Pose {
+            lens: mrdome_protocol::Lens::Pinhole,
+            ..camera.pose
+        };
+        let refused = DomeCamera::new(pinhole, SIZE, SIZE).expect_err("a pinhole");
+        assert!(refused.contains("fisheye lens"), "{refused}");
         let warp = CameraWarp::new(&dome, camera).expect("a warp");
         let frame = smooth_image(SIZE);
         let mut out = Vec::new();
