@@ -476,7 +476,7 @@ impl DomeBenchReport {
             })
             .collect();
         vec![Panel {
-            title: "Dome output: frame time against error, by face size".into(),
+            title: "Dome: frame time against error".into(),
             x_label: "faces + warp + JPEG, ms".into(),
             y_label: "fraction of pixels over 2 levels".into(),
             log_x: true,
