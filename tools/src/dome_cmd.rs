@@ -5,7 +5,7 @@
 //! [`DomeRender`] draws the cube faces a dome needs in one submission (`Renderer::render_view`,
 //! the renderer's views of several cameras), with no camera frame, so every pixel is the
 //! virtual world or the scene's backdrop, and warps them through the server's own table
-//! (`mrdome_server::dome::Warp`). [`reference`] ray-casts the same output in f64: each pixel's
+//! (`mrdome_server::dome::Warp`). [`reference()`] ray-casts the same output in f64: each pixel's
 //! direction from `DomeMapping`, what it sees from `mrdome_model::raytrace::Reference`, encoded
 //! to sRGB; the backdrop where it meets no mesh, the background outside the image circle.
 
