@@ -20,7 +20,7 @@ use axum::body::Bytes;
 use mrdome_model::chroma_key::{KeyError, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::mesh_warp::Texel;
-use mrdome_protocol::fisheye::{Domemaster, FisheyeCamera};
+use mrdome_protocol::fisheye::Domemaster;
 use mrdome_protocol::{
     CameraFrameHeader, ColorTransferSettings, OutputFormat, PixelFormat, Pose, RenderedFrameHeader,
 };
@@ -30,6 +30,7 @@ use tracing::Instrument;
 
 use crate::backend::RenderBackend;
 use crate::config::DomeConfig;
+use crate::dome_camera::DomeCamera;
 use crate::frame_slot::{
     PendingFrame, RenderOutcome, SYNTHETIC_USERS, StageTimes, UserFrames, UserId, reference_wire,
 };
@@ -329,49 +330,6 @@ impl Warp {
     }
 }
 
-/// A dome camera: a fisheye camera's pose (with its lens), and the size of its frames.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DomeCamera {
-    pose: Pose,
-    lens: FisheyeCamera,
-    width: u32,
-    height: u32,
-}
-
-impl DomeCamera {
-    /// The camera of frames `width` x `height` taken at `pose`.
-    ///
-    /// # Errors
-    /// A pinhole pose, or a lens refused ([`Pose::fisheye`]).
-    pub fn new(pose: Pose, width: u32, height: u32) -> Result<Self, String> {
-        let lens = pose
-            .fisheye()
-            .map_err(|err| err.to_string())?
-            .ok_or("a dome camera's pose has a fisheye lens, not a pinhole")?;
-        Ok(Self {
-            pose,
-            lens,
-            width,
-            height,
-        })
-    }
-
-    /// The pixel of the camera's image that a world direction lands on, or none outside its
-    /// field of view or its frame. Directions only: the camera is taken to stand at the dome's
-    /// eye (it hangs on the dome, a small offset beside the dome's size).
-    pub fn pixel(&self, dir: [f64; 3]) -> Option<[f64; 2]> {
-        let [x, y, z, w] = self.pose.orientation;
-        let inverse = Pose {
-            orientation: [-x, -y, -z, w],
-            ..self.pose
-        };
-        let [u, v] = self.lens.project(inverse.rotate_to_world(dir))?;
-        let inside = (0.0..=f64::from(self.width)).contains(&u)
-            && (0.0..=f64::from(self.height)).contains(&v);
-        inside.then_some([u, v])
-    }
-}
-
 /// The dome's output reprojected from one dome camera's composite: each output pixel's
 /// direction through the camera's lens ([`DomeCamera::pixel`]).
 #[derive(Debug)]
@@ -387,12 +345,11 @@ impl CameraWarp {
     /// # Errors
     /// The dome's settings are out of range, or its mesh file is refused.
     pub fn new(dome: &DomeConfig, camera: DomeCamera) -> Result<Self, String> {
-        if !(1..=MAX_TABLE_FACE).contains(&camera.width)
-            || !(1..=MAX_TABLE_FACE).contains(&camera.height)
-        {
+        let [width, height] = camera.size();
+        if !(1..=MAX_TABLE_FACE).contains(&width) || !(1..=MAX_TABLE_FACE).contains(&height) {
             return Err(format!(
                 "a dome camera's frames must be 1 to {MAX_TABLE_FACE} pixels a side, not {}x{}",
-                camera.width, camera.height
+                width, height
             ));
         }
         let mapping = DomeMapping::new(dome)?;
@@ -419,7 +376,7 @@ impl CameraWarp {
     /// Writes the output image sampled from `frame` (RGBA8, the camera's frame size; another
     /// length reads as the background).
     pub fn warp(&self, frame: &[u8], out: &mut Vec<u8>) {
-        let size = [self.camera.width, self.camera.height];
+        let size = self.camera.size();
         let whole = frame.len() == size[0] as usize * size[1] as usize * 4;
         let mut images = [None; 6];
         images[0] = Some(frame).filter(|_| whole);
@@ -1110,7 +1067,7 @@ pub(crate) mod tests {
         let camera = camera_looking_up(SIZE);
         let pinhole = Pose {
             lens: mrdome_protocol::Lens::Pinhole,
-            ..camera.pose
+            ..*camera.pose()
         };
         let refused = DomeCamera::new(pinhole, SIZE, SIZE).expect_err("a pinhole");
         assert!(refused.contains("fisheye lens"), "{refused}");

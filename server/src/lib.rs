@@ -20,6 +20,7 @@ pub mod backend;
 pub mod clock;
 pub mod config;
 pub mod dome;
+pub mod dome_camera;
 pub mod frame_slot;
 pub mod http;
 pub mod lifecycle;

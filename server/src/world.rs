@@ -216,7 +216,7 @@ pub struct World {
 /// lens, with that camera, when it was made and whose it is.
 #[derive(Debug, Clone)]
 pub struct DomeShot {
-    pub camera: crate::dome::DomeCamera,
+    pub camera: crate::dome_camera::DomeCamera,
     /// RGBA8, the camera's frame size.
     pub rgba: Arc<[u8]>,
     pub at: Instant,
