@@ -409,6 +409,18 @@ fn sample(image: &[u8], [w, h]: [usize; 2], tap: Tap) -> [u8; 4] {
     out
 }
 
+/// Makes a warp table on the blocking pool (`task` names it in errors).
+async fn table<T: Send + 'static>(
+    task: &'static str,
+    make: impl FnOnce() -> Result<T, String> + Send + 'static,
+) -> Result<Arc<T>, DomeError> {
+    tokio::task::spawn_blocking(make)
+        .await
+        .map_err(|source| DomeError::Task { task, source })?
+        .map(Arc::new)
+        .map_err(DomeError::Settings)
+}
+
 /// What one dome frame is warped from.
 #[derive(Debug, Clone)]
 enum Source {
@@ -668,14 +680,7 @@ impl Output {
             return Ok(Source::Faces(Arc::clone(warp)));
         }
         let dome = dome.clone();
-        let made = tokio::task::spawn_blocking(move || Warp::new(&dome, face))
-            .await
-            .map_err(|source| DomeError::Task {
-                task: "dome warp table",
-                source,
-            })?
-            .map_err(DomeError::Settings)?;
-        let made = Arc::new(made);
+        let made = table("dome warp table", move || Warp::new(&dome, face)).await?;
         self.warp = Some(Arc::clone(&made));
         Ok(Source::Faces(made))
     }
@@ -694,14 +699,10 @@ impl Output {
             return Ok(Source::Camera(Arc::clone(warp), shot.rgba));
         }
         let dome = dome.clone();
-        let made = tokio::task::spawn_blocking(move || CameraWarp::new(&dome, camera))
-            .await
-            .map_err(|source| DomeError::Task {
-                task: "dome camera warp table",
-                source,
-            })?
-            .map_err(DomeError::Settings)?;
-        let made = Arc::new(made);
+        let made = table("dome camera warp table", move || {
+            CameraWarp::new(&dome, camera)
+        })
+        .await?;
         self.camera_warp = Some(Arc::clone(&made));
         Ok(Source::Camera(made, shot.rgba))
     }
