@@ -181,8 +181,8 @@ impl FisheyeModel {
         }
     }
 
-    /// `(fx, fy)`.
-    fn focal(&self) -> (f64, f64) {
+    /// `(fx, fy)`: the focal lengths of the radial mapping, pixels.
+    pub fn focal(&self) -> (f64, f64) {
         match *self {
             Self::Equidistant { f, .. } => (f, f),
             Self::KannalaBrandt { fx, fy, .. } => (fx, fy),

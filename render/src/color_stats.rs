@@ -316,19 +316,7 @@ fn pipeline(
     constants: &[(String, f64)],
 ) -> wgpu::ComputePipeline {
     let constants: Vec<(&str, f64)> = constants.iter().map(|(k, v)| (k.as_str(), *v)).collect();
-    let module = super::shader_module(device, label, source);
-    let pipeline_layout = super::pipeline_layout(device, label, &[layout]);
-    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some(label),
-        layout: Some(&pipeline_layout),
-        module: &module,
-        entry_point: Some("cs_main"),
-        compilation_options: wgpu::PipelineCompilationOptions {
-            constants: &constants,
-            ..Default::default()
-        },
-        cache: None,
-    })
+    super::wgpu_util::compute_pipeline(device, label, source, layout, &constants)
 }
 
 impl ColorStatsPass {

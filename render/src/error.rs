@@ -42,9 +42,12 @@ pub enum RenderError {
     #[error("invalid pose: {0}")]
     Pose(#[from] PoseError),
     #[error(
-        "this server does not render fisheye lenses yet ({lens:?}); only pinhole poses are drawn"
+        "a fisheye pose ({lens:?}) is drawn through cube faces of its own, one camera at a \
+         time; a view of several cameras takes pinhole poses only"
     )]
     Lens { lens: mrdome_protocol::Lens },
+    #[error("cannot make the targets this frame needs: {0}")]
+    Targets(#[from] GpuError),
     #[error("GPU error while rendering: {0}")]
     Wgpu(#[from] wgpu::Error),
     #[error("waiting for the GPU failed: {0}")]

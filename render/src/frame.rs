@@ -81,6 +81,12 @@ pub(super) enum RenderSource {
     /// Use whatever the render texture already holds, drawn inside the given rectangle
     /// (`None`: nothing drawn).
     Preloaded(Option<PixelRect>),
+    /// A cube face of a fisheye camera: the mesh pass draws it, and nothing else of a frame
+    /// runs (no video, key, transfer, composite or readback); the warp reads its targets.
+    Face,
+    /// A fisheye camera's frame: its render is its faces resampled through the lens by the
+    /// warp, covering the given rectangle (`None`: nothing drawn in any face).
+    Warped(Option<PixelRect>),
 }
 
 /// One frame's inputs.

@@ -36,6 +36,9 @@ mod composite;
 mod device;
 mod error;
 mod fire_pass;
+pub mod fisheye;
+#[cfg(test)]
+mod fisheye_tests;
 mod frame;
 pub mod imposter_pass;
 #[cfg(test)]
@@ -63,6 +66,7 @@ mod tests;
 mod transfer;
 #[cfg(test)]
 mod view_tests;
+mod warp_pass;
 mod wgpu_util;
 
 pub use device::{Gpu, LossHandle};

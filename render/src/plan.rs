@@ -51,6 +51,9 @@ pub(super) enum Render {
     Scene(PixelRect),
     /// A render the caller loaded covers the rectangle; nothing is drawn.
     Preloaded(PixelRect),
+    /// A fisheye camera's cube faces, drawn as views of their own, resampled through its lens
+    /// cover the rectangle; nothing is drawn in this view.
+    Warped(PixelRect),
 }
 
 impl Render {
@@ -58,7 +61,7 @@ impl Render {
     pub fn rect(&self) -> Option<PixelRect> {
         match *self {
             Render::None => None,
-            Render::Scene(rect) | Render::Preloaded(rect) => Some(rect),
+            Render::Scene(rect) | Render::Preloaded(rect) | Render::Warped(rect) => Some(rect),
         }
     }
 
@@ -66,7 +69,7 @@ impl Render {
     pub fn drawn(&self) -> Option<PixelRect> {
         match *self {
             Render::Scene(rect) => Some(rect),
-            Render::None | Render::Preloaded(_) => None,
+            Render::None | Render::Preloaded(_) | Render::Warped(_) => None,
         }
     }
 }
@@ -167,6 +170,19 @@ pub(super) enum Source {
     Scene { in_view: Option<PixelRect> },
     /// A render the caller loaded, covering the rectangle (`None`: nothing covered).
     Preloaded(Option<PixelRect>),
+    /// A fisheye camera's faces resampled through its lens, covering the rectangle (`None`:
+    /// no face drew anything).
+    Warped(Option<PixelRect>),
+}
+
+/// What a view is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Purpose {
+    /// A finished frame, composited and read back.
+    Frame,
+    /// A cube face of a fisheye camera: rendered (meshes, fire, phantoms) for the warp to
+    /// read, and nothing else.
+    Face,
 }
 
 /// One camera's inputs to a frame.
@@ -182,6 +198,7 @@ pub(super) struct ViewInputs {
     pub source: Source,
     /// Somebody's imposter can be drawn in this view.
     pub imposters: bool,
+    pub purpose: Purpose,
 }
 
 /// What the scene and one camera's targets can do.
@@ -203,6 +220,7 @@ pub(super) struct Capabilities {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct ViewPlan {
     pub size: (u32, u32),
+    pub purpose: Purpose,
     pub video: Video,
     pub keying: Keying,
     pub render: Render,
@@ -227,7 +245,30 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
             Some(rect) => Render::Preloaded(rect),
             None => Render::None,
         },
+        Source::Warped(rect) => match rect.filter(|_| caps.meshes && caps.render_target) {
+            Some(rect) => Render::Warped(rect),
+            None => Render::None,
+        },
     };
+    let phantoms = match render {
+        // A warped render brings its faces' phantoms with it.
+        Render::Scene(_) | Render::Warped(_) if caps.phantoms => Phantoms::Drawn,
+        _ => Phantoms::None,
+    };
+    if inputs.purpose == Purpose::Face {
+        return ViewPlan {
+            size,
+            purpose: Purpose::Face,
+            video: Video::None,
+            keying: Keying::None,
+            render,
+            people: People::None,
+            phantoms,
+            transfer: Transfer::Off,
+            composite: Region::None,
+            outside: Outside::Nothing,
+        };
+    }
     let video = if inputs.camera {
         Video::Camera
     } else {
@@ -237,7 +278,9 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
     // Imposters matter only where meshes are drawn over a keyed frame: there a person's card
     // may put them behind a virtual surface. Captures need only the keyed frame.
     let people = match (keyed && caps.people, render, inputs.imposters) {
-        (false, _, _) => People::None,
+        // Silhouettes are captured and cards drawn through a pinhole, which a warped view
+        // has not.
+        (false, _, _) | (_, Render::Warped(_), _) => People::None,
         (true, Render::Scene(_), true) => People::CaptureAndDraw,
         (true, _, _) => People::Capture,
     };
@@ -275,12 +318,9 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
             writes_plain: outside == Outside::Keyed,
         },
     };
-    let phantoms = match render {
-        Render::Scene(_) if caps.phantoms => Phantoms::Drawn,
-        _ => Phantoms::None,
-    };
     ViewPlan {
         size,
+        purpose: Purpose::Frame,
         video,
         keying,
         render,
@@ -399,6 +439,7 @@ mod tests {
             transfer: None,
             source: Source::Scene { in_view },
             imposters: false,
+            purpose: Purpose::Frame,
         }
     }
 
@@ -629,6 +670,7 @@ mod tests {
             transfer: Some((ColorTransferMode::RenderToVideo, 1)),
             source: Source::Preloaded(Some(RECT)),
             imposters: false,
+            purpose: Purpose::Frame,
         };
         let plan = view(&input, &composite_targets);
         assert_eq!(plan.render, Render::Preloaded(RECT));
@@ -644,6 +686,53 @@ mod tests {
         assert_eq!(plan.render, Render::None);
         assert_eq!(plan.transfer, Transfer::Off);
         assert_eq!(plan.composite, Region::None);
+    }
+
+    #[test]
+    fn a_face_only_renders_and_a_warped_view_composites_its_faces() {
+        // A face: the meshes and phantoms, nothing of a frame, whatever came with it.
+        let face = ViewInputs {
+            purpose: Purpose::Face,
+            transfer: Some((ColorTransferMode::RenderToVideo, 1)),
+            ..inputs(true, true, Some(RECT))
+        };
+        let plan = view(&face, &KEYED);
+        assert_eq!(plan.render, Render::Scene(RECT));
+        assert_eq!(plan.phantoms, Phantoms::Drawn);
+        assert_eq!(
+            (plan.video, plan.keying, plan.people, plan.transfer),
+            (Video::None, Keying::None, People::None, Transfer::Off)
+        );
+        assert_eq!(
+            (plan.composite, plan.outside),
+            (Region::None, Outside::Nothing)
+        );
+        // The fisheye camera's own view: keyed and matched over its faces' render, with
+        // their phantoms, but no people (captured and drawn through a pinhole only).
+        let warped = ViewInputs {
+            source: Source::Warped(Some(RECT)),
+            transfer: Some((ColorTransferMode::RenderToVideo, 1)),
+            imposters: true,
+            ..inputs(true, true, None)
+        };
+        let plan = view(&warped, &KEYED);
+        assert_eq!(plan.render, Render::Warped(RECT));
+        assert_eq!(plan.render.drawn(), None);
+        assert_eq!(plan.keying, Keying::Key { writes_plain: true });
+        assert_eq!(plan.people, People::None);
+        assert_eq!(plan.phantoms, Phantoms::Drawn);
+        assert!(matches!(plan.transfer, Transfer::RenderToVideo(_)));
+        assert!(!plan.matches_objects());
+        assert_eq!(plan.composite, Region::Rect(RECT));
+        // No face drew anything: the keyed video alone.
+        let plan = view(
+            &ViewInputs {
+                source: Source::Warped(None),
+                ..warped
+            },
+            &KEYED,
+        );
+        assert_eq!((plan.render, plan.composite), (Render::None, Region::None));
     }
 
     const UNKEYED_NO_RENDER: Capabilities = Capabilities {
@@ -671,6 +760,7 @@ mod tests {
                                     transfer,
                                     source: Source::Scene { in_view },
                                     imposters,
+                                    purpose: Purpose::Frame,
                                 };
                                 let plan = view(&input, &caps);
                                 let drawn = in_view.filter(|_| caps.meshes);
@@ -722,6 +812,7 @@ mod tests {
         let (scene, drawn) = match input.source {
             Source::Scene { in_view } => (caps.meshes, in_view.filter(|_| caps.meshes)),
             Source::Preloaded(rect) => (false, rect.filter(|_| caps.render_target)),
+            Source::Warped(rect) => (false, rect.filter(|_| caps.meshes && caps.render_target)),
         };
         let draw_scene = scene && drawn.is_some();
         let render_present = drawn.is_some();
@@ -819,6 +910,7 @@ mod tests {
                                     transfer,
                                     source,
                                     imposters,
+                                    purpose: Purpose::Frame,
                                 };
                                 assert_eq!(
                                     planned(&view(&input, &caps)),

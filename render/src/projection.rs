@@ -135,23 +135,28 @@ pub fn screen_bounds<'a>(
     })
 }
 
-/// The six faces of a cube of 90-degree pinhole cameras at `eye`, each `size` pixels square,
-/// in the order +x, -x, +y, -y, +z, -z of the direction each looks along: one view of six
-/// cameras for [`Renderer::render_view`](super::Renderer::render_view).
-pub fn cube_faces(eye: [f32; 3], size: u32) -> [Pose; 6] {
-    let h = std::f32::consts::FRAC_1_SQRT_2;
-    // Each turns the camera's -z onto the face's axis (up and down about x, the rest about y).
-    let orientations = [
+/// The rotations (x, y, z, w) of the six faces of a cube of cameras, in the order +x, -x, +y,
+/// -y, +z, -z of the direction each looks along: each turns the camera's -z onto the face's
+/// axis (up and down about x, the rest about y).
+pub const CUBE_ROTATIONS: [[f64; 4]; 6] = {
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    [
         [0.0, -h, 0.0, h],
         [0.0, h, 0.0, h],
         [h, 0.0, 0.0, h],
         [-h, 0.0, 0.0, h],
         [0.0, 1.0, 0.0, 0.0],
         [0.0, 0.0, 0.0, 1.0],
-    ];
-    orientations.map(|orientation| Pose {
+    ]
+};
+
+/// The six faces of a cube of 90-degree pinhole cameras at `eye`, each `size` pixels square,
+/// in the order +x, -x, +y, -y, +z, -z of the direction each looks along: one view of six
+/// cameras for [`Renderer::render_view`](super::Renderer::render_view).
+pub fn cube_faces(eye: [f32; 3], size: u32) -> [Pose; 6] {
+    CUBE_ROTATIONS.map(|rotation| Pose {
         position: eye,
-        orientation,
+        orientation: rotation.map(|c| c as f32),
         intrinsics: mrdome_protocol::Intrinsics::from_vertical_fov(size, size, 90.0),
         lens: mrdome_protocol::Lens::Pinhole,
     })

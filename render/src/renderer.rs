@@ -24,19 +24,23 @@ use super::color_stats::{self, ColorStatsPass};
 use super::color_targets::{TIMER_BYTES, timer_ms};
 use super::composite::{self, CompositeParams, CompositePass};
 use super::fire_pass::FirePass;
+use super::fisheye::{self, FisheyeLayout};
 use super::frame::People;
 use super::frame::{Frame, FrameReport, RenderSource, RenderTimings, ViewReport};
 use super::imposter_pass::{ImposterPass, ImposterView};
 use super::key_pass::{KeyPass, KeyView};
 use super::pass::Pass;
 use super::phantom_pass::{PhantomPass, PhantomView};
-use super::plan::{self, Capabilities, FramePlan, MAX_VIEWS, Outside, Step, ViewInputs, ViewPlan};
+use super::plan::{
+    self, Capabilities, FramePlan, MAX_VIEWS, Outside, Purpose, Render, Step, ViewInputs, ViewPlan,
+};
 use super::projection::{self, PixelRect};
 use super::scene_pass::{FrameUniforms, ScenePass};
 use super::targets::{
-    CAMERA_OFFSET, COLOR_PARAMS_OFFSET, COMPOSITE_PARAMS_OFFSET, Passes, SCENE_FRAME_OFFSET,
-    UNIFORM_BYTES,
+    CAMERA_OFFSET, COLOR_PARAMS_OFFSET, COMPOSITE_PARAMS_OFFSET, FisheyeTargets, Passes,
+    SCENE_FRAME_OFFSET, UNIFORM_BYTES,
 };
+use super::warp_pass::{WarpOutputs, WarpPass, WarpTargets};
 use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderError};
 use mrdome_model::chroma_key::Keyer;
 use mrdome_model::color_transfer::{SurfaceQuad, TransferReport, TransferRequest};
@@ -78,6 +82,8 @@ pub struct Renderer {
     /// The scene's fire, its flames' pass, and its lights at the last time it was advanced to.
     fire: Option<(Fire, FirePass)>,
     fire_lights: Vec<mrdome_model::lights::DirectLight>,
+    /// The fisheye warp, when the scene has meshes to draw through a lens.
+    warp: Option<WarpPass>,
 }
 
 impl Renderer {
@@ -113,6 +119,8 @@ impl Renderer {
             }
             _ => None,
         };
+        let warp =
+            matches!(scene_pass, Ok(Some(_))).then(|| WarpPass::new(&device, phantom_shadows));
         scopes.pop().map_err(|source| GpuError::Wgpu {
             context: "building pipelines and scene buffers",
             source,
@@ -177,6 +185,7 @@ impl Renderer {
             fire,
             // `advance_fire(0.0)` below places them.
             fire_lights: Vec::new(),
+            warp,
         };
         if let Err(err) = renderer.advance_fire(0.0) {
             return Err(GpuError::Fire(err.to_string()));
@@ -327,6 +336,16 @@ impl Renderer {
             .map_or(0, |layout| layout.bytes())
     }
 
+    /// The passes a fisheye camera's cube face binds to: the scene's, without the key or the
+    /// people, which belong to the camera's own view.
+    fn face_passes(&self) -> Passes<'_> {
+        Passes {
+            key: None,
+            imposters: None,
+            ..self.passes()
+        }
+    }
+
     /// The per-device passes a user's targets bind to.
     fn passes(&self) -> Passes<'_> {
         Passes {
@@ -380,22 +399,166 @@ impl Renderer {
             people: People::default(),
             transfer,
         };
-        self.render_from(RenderSource::Scene, targets, &frame, out)
+        self.render_user_frame(targets, &frame, out)
     }
 
     /// One user's frame in a dome session: keyed with the user's key, with the other people in
     /// the dome as imposters (`frame.people`: drawn in this view for depth-aware compositing,
     /// and the silhouettes this camera captures for them).
     ///
+    /// A pose with a fisheye lens is drawn as the cube faces about the camera that its field
+    /// of view needs, resampled through the lens (`fisheye`, `warp_pass`), then keyed,
+    /// matched and composited as a pinhole frame is; its people are neither captured nor
+    /// drawn, since silhouettes and cards go through a pinhole. The faces and the lens's taps
+    /// are made on the first frame of a lens and size, and kept in `targets`.
+    ///
     /// # Errors
-    /// As [`render`](Self::render).
+    /// As [`render`](Self::render); [`RenderError::Targets`] where a fisheye lens's faces
+    /// cannot be allocated.
     pub fn render_user_frame(
         &mut self,
         targets: &mut FrameTargets,
         frame: &Frame<'_>,
         out: &mut Vec<u8>,
     ) -> Result<FrameReport, RenderError> {
-        self.render_from(RenderSource::Scene, targets, frame, out)
+        if frame.pose.lens.is_pinhole() {
+            return self.render_from(RenderSource::Scene, targets, frame, out);
+        }
+        self.render_fisheye(targets, frame, out)
+    }
+
+    /// [`render_user_frame`](Self::render_user_frame) of a fisheye pose: its faces, then its
+    /// own view, in one plan and one submission.
+    fn render_fisheye(
+        &mut self,
+        targets: &mut FrameTargets,
+        frame: &Frame<'_>,
+        out: &mut Vec<u8>,
+    ) -> Result<FrameReport, RenderError> {
+        let pose = frame.pose.validated()?;
+        let size = targets.size();
+        if self.warp.is_none() || targets.scene.is_none() {
+            // No meshes: nothing to draw through the lens, only the video to key.
+            return self.render_from(RenderSource::Warped(None), targets, frame, out);
+        }
+        let mut fisheye = match targets.fisheye.take() {
+            Some(fisheye) if fisheye.warp.made_for(&pose, size) => fisheye,
+            _ => Box::new(self.fisheye_targets(&pose, targets)?),
+        };
+        let layout = &fisheye.warp.layout;
+        let count = layout.face_count();
+        let side = layout.target_side();
+        let poses: Vec<Pose> = (0..count).map(|i| layout.face_pose(&pose, i)).collect();
+        let mut drawn = 0u32;
+        for (slot, face) in poses.iter().enumerate() {
+            if projection::screen_bounds(face, side, side, &self.mesh_bounds).is_some() {
+                drawn |= 1 << slot;
+            }
+        }
+        let bounds = layout.bounds().filter(|_| drawn != 0);
+        fisheye.warp.set_drawn(&self.queue, drawn);
+        let faces_off = TransferRequest::OFF;
+        let mut frames: Vec<Frame<'_>> = poses
+            .iter()
+            .map(|face| Frame {
+                camera_rgba: None,
+                pose: face,
+                keyer: None,
+                people: People::default(),
+                transfer: &faces_off,
+            })
+            .collect();
+        frames.push(*frame);
+        let mut sources = vec![RenderSource::Face; count];
+        sources.push(RenderSource::Warped(bounds));
+        let mut faces = std::mem::take(&mut fisheye.faces);
+        let mut spare = vec![Vec::new(); count];
+        let result = {
+            let mut views: Vec<&mut FrameTargets> = faces.iter_mut().collect();
+            views.push(&mut *targets);
+            let mut outs: Vec<&mut Vec<u8>> = spare.iter_mut().collect();
+            outs.push(out);
+            self.run(
+                &sources,
+                &mut views,
+                &frames,
+                &mut outs,
+                Some(&fisheye.warp),
+            )
+        };
+        fisheye.faces = faces;
+        targets.fisheye = Some(fisheye);
+        let report = result?;
+        Ok(FrameReport {
+            timings: report.timings,
+            transfer: report.transfers[count],
+            shadow_layers_drawn: report.shadow_layers_drawn,
+        })
+    }
+
+    /// The faces and warp of `pose`'s lens over `camera`'s frame size.
+    fn fisheye_targets(
+        &self,
+        pose: &Pose,
+        camera: &FrameTargets,
+    ) -> Result<FisheyeTargets, RenderError> {
+        let (width, height) = camera.size();
+        let layout =
+            FisheyeLayout::new(pose, width, height).ok_or(RenderError::Lens { lens: pose.lens })?;
+        let Some(pass) = &self.warp else {
+            return Err(RenderError::Lens { lens: pose.lens });
+        };
+        let Some(render) = camera.scene.as_ref().map(|s| &s.colour.view) else {
+            return Err(RenderError::Lens { lens: pose.lens });
+        };
+        let side = layout.target_side();
+        let scopes = ErrorScopes::push(&self.device);
+        let faces = (0..layout.face_count())
+            .map(|_| FrameTargets::new(&self.device, self.face_passes(), side, side, false))
+            .collect::<Result<Vec<_>, _>>();
+        let outputs = WarpOutputs {
+            size: (width, height),
+            render,
+            phantoms: camera
+                .shadow
+                .as_ref()
+                .zip(camera.phantom_light.as_ref())
+                .map(|(s, l)| (&s.view, &l.view)),
+        };
+        let warp = WarpTargets::new(&self.device, &self.queue, pass, layout, outputs);
+        scopes.pop().map_err(|source| GpuError::Wgpu {
+            context: "allocating a fisheye camera's faces",
+            source,
+        })?;
+        Ok(FisheyeTargets {
+            warp,
+            faces: faces?,
+        })
+    }
+
+    /// Bytes of GPU memory a frame from `pose` at `width` x `height` holds in its targets:
+    /// [`target_bytes`](Self::target_bytes), and for a fisheye lens its faces (as many as its
+    /// field of view may need, each [`fisheye::face_side`] square plus its border), its taps
+    /// and the faces' layers the warp reads. Known without allocating anything.
+    pub fn target_bytes_for(&self, pose: &Pose, width: u32, height: u32) -> u64 {
+        let own = self.target_bytes(width, height);
+        let Some(camera) = pose
+            .fisheye()
+            .ok()
+            .flatten()
+            .filter(|_| self.warp.is_some())
+        else {
+            return own;
+        };
+        let side = fisheye::face_side(&camera) + 2 * fisheye::BORDER;
+        let faces = fisheye::Cube::for_fov(camera.fov_degrees()).face_count() as u64;
+        let face = self
+            .face_passes()
+            .layout(&self.device.limits(), side, side, false)
+            .map_or(0, |layout| layout.bytes());
+        // The colour, shadow and light layers (f16 RGBA), and two words of taps a pixel.
+        let layers = 3 * 8 * u64::from(side) * u64::from(side);
+        own + faces * (face + layers) + 8 * u64::from(width) * u64::from(height)
     }
 
     /// A view of several cameras in one submission (the six faces of a cube, say): camera `i`
@@ -412,7 +575,10 @@ impl Renderer {
         frames: &[Frame<'_>],
         out: &mut [Vec<u8>],
     ) -> Result<ViewReport, RenderError> {
-        self.run(RenderSource::Scene, targets, frames, out)
+        let sources = vec![RenderSource::Scene; frames.len()];
+        let mut targets: Vec<&mut FrameTargets> = targets.iter_mut().collect();
+        let mut outs: Vec<&mut Vec<u8>> = out.iter_mut().collect();
+        self.run(&sources, &mut targets, frames, &mut outs, None)
     }
 
     pub(super) fn render_from(
@@ -423,10 +589,11 @@ impl Renderer {
         out: &mut Vec<u8>,
     ) -> Result<FrameReport, RenderError> {
         let report = self.run(
-            source,
-            std::slice::from_mut(targets),
+            &[source],
+            &mut [targets],
             std::slice::from_ref(frame),
-            std::slice::from_mut(out),
+            &mut [out],
+            None,
         )?;
         Ok(FrameReport {
             timings: report.timings,
@@ -439,28 +606,33 @@ impl Renderer {
     /// submits it, waits, and reads every view back.
     // A frame's phase timings (`RenderTimings`) are wall time by definition.
     #[allow(clippy::disallowed_methods)]
+    ///
+    /// View `i` renders from `sources[i]`; `fisheye` holds the faces and warp of the view that
+    /// is warped (its faces are the views before it, in slot order). The last view's people
+    /// cast the shadows.
     fn run(
         &mut self,
-        source: RenderSource,
-        targets: &mut [FrameTargets],
+        sources: &[RenderSource],
+        targets: &mut [&mut FrameTargets],
         frames: &[Frame<'_>],
-        outs: &mut [Vec<u8>],
+        outs: &mut [&mut Vec<u8>],
+        fisheye: Option<&WarpTargets>,
     ) -> Result<ViewReport, RenderError> {
-        let poses = validated_poses(targets, frames, outs.len())?;
+        let poses = validated_poses(sources, targets, frames, outs.len())?;
         let cameras = frames.len();
         let frame = |i: usize| Frame {
             pose: &poses[i],
             ..frames[i]
         };
         let plan = FramePlan::new(
-            (0..cameras).map(|i| self.plan_view(source, &targets[i], &frame(i))),
+            (0..cameras).map(|i| self.plan_view(sources[i], targets[i], &frame(i))),
             self.scene_pass.is_some(),
         );
         let scopes = ErrorScopes::push(&self.device);
 
         let started = Instant::now();
         for (i, view) in plan.views().enumerate() {
-            self.upload(&targets[i], &frame(i), view)?;
+            self.upload(targets[i], &frame(i), view)?;
         }
         let upload = started.elapsed();
 
@@ -476,15 +648,24 @@ impl Renderer {
             match step {
                 Step::Prepare(i) => {
                     if let Some(view) = plan.view(i) {
-                        self.prepare_view(&mut encoder, view, &mut targets[i], &frame(i));
+                        self.prepare_view(&mut encoder, view, targets[i], &frame(i));
                     }
                 }
                 Step::Shadows => {
-                    shadow_layers_drawn = self.record_shadows(&mut encoder, frames[0].people);
+                    let people = frames[cameras - 1].people;
+                    shadow_layers_drawn = self.record_shadows(&mut encoder, people);
                 }
                 Step::Record(i) => {
                     if let Some(view) = plan.view(i) {
-                        timed[i] = self.record_view(&mut encoder, view, &mut targets[i], &frame(i));
+                        // A warped view's faces are the views before it, recorded already.
+                        if let (Some(pass), Some(fisheye)) = (&self.warp, fisheye) {
+                            let faces: Vec<_> = targets[..i]
+                                .iter()
+                                .filter_map(|t| t.face_textures())
+                                .collect();
+                            pass.record(&mut encoder, view, fisheye, &faces);
+                        }
+                        timed[i] = self.record_view(&mut encoder, view, targets[i], &frame(i));
                     }
                 }
             }
@@ -513,7 +694,9 @@ impl Renderer {
         let mut transfers = [None; MAX_VIEWS];
         let period = self.queue.get_timestamp_period();
         for (i, view) in plan.views().enumerate() {
-            transfers[i] = read_back(&targets[i], view, &frame(i), timed[i], period, &mut outs[i])?;
+            if view.purpose == Purpose::Frame {
+                transfers[i] = read_back(targets[i], view, &frame(i), timed[i], period, outs[i])?;
+            }
         }
         let readback = started.elapsed();
         Ok(ViewReport {
@@ -535,14 +718,19 @@ impl Renderer {
         frame: &Frame<'_>,
     ) -> ViewPlan {
         let (width, height) = targets.size();
+        let purpose = match source {
+            RenderSource::Face => Purpose::Face,
+            _ => Purpose::Frame,
+        };
         let source = match source {
             // Where the meshes can land; nothing outside it is drawn or composited.
-            RenderSource::Scene => plan::Source::Scene {
+            RenderSource::Scene | RenderSource::Face => plan::Source::Scene {
                 in_view: self.scene_pass.as_ref().and_then(|_| {
                     projection::screen_bounds(frame.pose, width, height, &self.mesh_bounds)
                 }),
             },
             RenderSource::Preloaded(rect) => plan::Source::Preloaded(rect),
+            RenderSource::Warped(rect) => plan::Source::Warped(rect),
         };
         let transfer = frame.transfer;
         let inputs = ViewInputs {
@@ -552,6 +740,7 @@ impl Renderer {
             transfer: transfer.enabled.then_some((transfer.mode, transfer.stride)),
             source,
             imposters: ImposterPass::draws(frame.people.imposters),
+            purpose,
         };
         let caps = Capabilities {
             meshes: self.scene_pass.is_some(),
@@ -566,6 +755,9 @@ impl Renderer {
         // The reference region: people where this view draws them, the scene's phantoms where
         // the region looks for them.
         let surface_count = match transfer.reference.region {
+            // The phantoms' region is found through a pinhole's rays: a warped view, seen
+            // through a lens, takes its reference from the whole room.
+            _ if matches!(plan.render, Render::Warped(_)) => 0,
             ReferenceRegion::Auto => self.color.surface_count,
             ReferenceRegion::Room => 0,
         };
@@ -680,6 +872,10 @@ impl Renderer {
             if let (Some(pass), Some(view)) = (&mut self.imposters, imposter_view(targets, frame)) {
                 pass.record(encoder, plan, view);
             }
+        }
+        if plan.purpose == Purpose::Face {
+            // The warp reads what was drawn; nothing of a frame follows.
+            return false;
         }
         // The statistics read the frame where the composite does: the key's output (its
         // matte in byte 3), or the camera buffer.
@@ -820,15 +1016,21 @@ fn read_back(
 }
 
 /// Every view's pose, validated, once the views' counts and camera frames are checked: as many
-/// targets and outputs as frames, 1 to [`MAX_VIEWS`] of them, each camera frame its targets'
-/// size. A pose with a fisheye lens is [`RenderError::Lens`].
+/// sources, targets and outputs as frames, 1 to [`MAX_VIEWS`] of them, each camera frame its
+/// targets' size. A pose with a fisheye lens is [`RenderError::Lens`] except in a warped view.
 fn validated_poses(
-    targets: &[FrameTargets],
+    sources: &[RenderSource],
+    targets: &[&mut FrameTargets],
     frames: &[Frame<'_>],
     outputs: usize,
 ) -> Result<[Pose; MAX_VIEWS], RenderError> {
     let cameras = frames.len();
-    if cameras == 0 || cameras > MAX_VIEWS || targets.len() != cameras || outputs != cameras {
+    if cameras == 0
+        || cameras > MAX_VIEWS
+        || targets.len() != cameras
+        || outputs != cameras
+        || sources.len() != cameras
+    {
         return Err(RenderError::View {
             cameras,
             targets: targets.len(),
@@ -836,7 +1038,8 @@ fn validated_poses(
         });
     }
     let mut poses = [*frames[0].pose; MAX_VIEWS];
-    for ((pose, frame), targets) in poses.iter_mut().zip(frames).zip(targets) {
+    for (((pose, frame), targets), source) in poses.iter_mut().zip(frames).zip(targets).zip(sources)
+    {
         let (width, height) = targets.size();
         let expected = targets.frame_bytes();
         if let Some(camera) = frame.camera_rgba
@@ -850,9 +1053,9 @@ fn validated_poses(
             });
         }
         *pose = frame.pose.validated()?;
-        // Every pass projects through the pose's pinhole: a fisheye frame drawn through it
-        // would put the scene in the wrong place, so it is refused instead.
-        if !pose.lens.is_pinhole() {
+        // Every pass but the warp projects through the pose's pinhole: a fisheye frame drawn
+        // through it would put the scene in the wrong place, so it is refused instead.
+        if !pose.lens.is_pinhole() && !matches!(source, RenderSource::Warped(_)) {
             return Err(RenderError::Lens { lens: pose.lens });
         }
     }

@@ -23,6 +23,7 @@ use super::key_pass::{self, KeyLayout, KeyPass, KeyTargets};
 use super::phantom_pass::SHADOW_FORMAT;
 use super::scene_pass::{self, ScenePass, SceneTargets};
 use super::staging::StagingBuffer;
+use super::warp_pass::{FaceTextures, WarpTargets};
 use super::wgpu_util::{Target, TextureLayout};
 use mrdome_model::chroma_key::{KeyParams, Keyer};
 
@@ -65,6 +66,8 @@ pub struct FrameTargets {
     pub(super) shadow: Option<Target>,
     /// What the virtual lights add to the phantoms' real surfaces, beside `shadow`.
     pub(super) phantom_light: Option<Target>,
+    /// A fisheye camera's faces and warp, made on its first fisheye frame.
+    pub(super) fisheye: Option<Box<FisheyeTargets>>,
 }
 
 /// The per-device passes a user's targets bind to.
@@ -200,7 +203,35 @@ impl TargetLayout {
     }
 }
 
+/// A fisheye camera's cube faces (their frame targets, by slot) and its warp, for one lens at
+/// one frame size.
+#[derive(Debug)]
+pub(super) struct FisheyeTargets {
+    pub warp: WarpTargets,
+    pub faces: Vec<FrameTargets>,
+}
+
+impl FisheyeTargets {
+    fn gpu_bytes(&self) -> u64 {
+        self.warp.gpu_bytes() + self.faces.iter().map(FrameTargets::gpu_bytes).sum::<u64>()
+    }
+}
+
 impl FrameTargets {
+    /// What a fisheye camera's warp copies out of these targets as one of its faces; `None`
+    /// without a render.
+    pub(super) fn face_textures(&self) -> Option<FaceTextures<'_>> {
+        let scene = self.scene.as_ref()?;
+        Some(FaceTextures {
+            colour: &scene.colour.texture,
+            phantoms: self
+                .shadow
+                .as_ref()
+                .zip(self.phantom_light.as_ref())
+                .map(|(s, l)| (&s.texture, &l.texture)),
+        })
+    }
+
     /// Width and height in pixels.
     pub fn size(&self) -> (u32, u32) {
         (self.width, self.height)
@@ -243,6 +274,7 @@ impl FrameTargets {
             + self.color.gpu_bytes()
             + self.key.as_ref().map_or(0, KeyTargets::gpu_bytes)
             + self.people.as_ref().map_or(0, ImposterTargets::gpu_bytes)
+            + self.fisheye.as_ref().map_or(0, |f| f.gpu_bytes())
     }
 
     /// Whether a render (the mesh pass's or a preloaded one) is bound.
@@ -302,10 +334,12 @@ impl FrameTargets {
             colour: target(
                 "scene colour",
                 l.colour,
+                // STORAGE_BINDING: a fisheye camera's warp writes its render here.
                 wgpu::TextureUsages::RENDER_ATTACHMENT
                     | wgpu::TextureUsages::TEXTURE_BINDING
                     | wgpu::TextureUsages::COPY_SRC
-                    | wgpu::TextureUsages::COPY_DST,
+                    | wgpu::TextureUsages::COPY_DST
+                    | wgpu::TextureUsages::STORAGE_BINDING,
             ),
             depth: target(
                 "scene depth",
@@ -387,8 +421,11 @@ impl FrameTargets {
             width,
             height,
         );
-        let shadow_usage =
-            wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING;
+        // A fisheye camera's faces are copied out of these, and its warp writes its own.
+        let shadow_usage = wgpu::TextureUsages::RENDER_ATTACHMENT
+            | wgpu::TextureUsages::TEXTURE_BINDING
+            | wgpu::TextureUsages::COPY_SRC
+            | wgpu::TextureUsages::STORAGE_BINDING;
         let shadow = layout
             .shadow
             .map(|l| target("phantom shadow", l, shadow_usage));
@@ -437,6 +474,7 @@ impl FrameTargets {
             people,
             shadow,
             phantom_light,
+            fisheye: None,
         })
     }
 }

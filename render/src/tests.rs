@@ -404,11 +404,22 @@ fn hard_cases_give_finite_pixels_or_clear_errors() {
         lens: mrdome_protocol::Lens::Equidistant { fov_degrees: 180.0 },
         ..good
     };
-    let refused = renderer.render(&mut targets, None, &fisheye, &mut out);
-    assert!(
-        matches!(refused, Err(RenderError::Lens { lens }) if lens == fisheye.lens),
-        "{refused:?}"
-    );
+    // A fisheye lens is drawn through cube faces of its own (`fisheye_tests`); one the lens
+    // model refuses is a bad pose.
+    renderer
+        .render(&mut targets, None, &fisheye, &mut out)
+        .expect("a fisheye frame");
+    let inverted = Pose {
+        lens: mrdome_protocol::Lens::KannalaBrandt {
+            fov_degrees: 180.0,
+            k: [-0.5, 0.0, 0.0, 0.0],
+        },
+        ..good
+    };
+    assert!(matches!(
+        renderer.render(&mut targets, None, &inverted, &mut out),
+        Err(RenderError::Pose(_))
+    ));
     renderer
         .render(&mut targets, None, &good, &mut out)
         .expect("a good frame after bad ones");

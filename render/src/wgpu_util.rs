@@ -52,6 +52,55 @@ pub(crate) fn pipeline_layout(
     })
 }
 
+/// A compute pipeline of `source`'s `cs_main` over one bind group of `layout`, with its
+/// pipeline constants set.
+pub(crate) fn compute_pipeline(
+    device: &wgpu::Device,
+    label: &str,
+    source: &'static str,
+    layout: &wgpu::BindGroupLayout,
+    constants: &[(&str, f64)],
+) -> wgpu::ComputePipeline {
+    let module = shader_module(device, label, source);
+    let pipeline_layout = pipeline_layout(device, label, &[layout]);
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(label),
+        layout: Some(&pipeline_layout),
+        module: &module,
+        entry_point: Some("cs_main"),
+        compilation_options: wgpu::PipelineCompilationOptions {
+            constants,
+            ..Default::default()
+        },
+        cache: None,
+    })
+}
+
+/// A 1x1 texture's view, bound where a user has no such target.
+pub(crate) fn one_texel(
+    device: &wgpu::Device,
+    label: &str,
+    format: wgpu::TextureFormat,
+    usage: wgpu::TextureUsages,
+) -> wgpu::TextureView {
+    device
+        .create_texture(&wgpu::TextureDescriptor {
+            label: Some(label),
+            size: wgpu::Extent3d {
+                width: 1,
+                height: 1,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format,
+            usage,
+            view_formats: &[],
+        })
+        .create_view(&Default::default())
+}
+
 /// Longest the renderer waits for the GPU to finish a frame or a mapping before giving up on
 /// it: far beyond any frame (lavapipe renders 8192x8192 in well under this), short enough that
 /// a wedged device is reported instead of hanging the render thread.
@@ -120,7 +169,7 @@ impl TextureLayout {
 
 /// Bytes `texture` holds: every layer of every mip level, at its format's texel (or block)
 /// size, times its samples. What wgpu sizes it at; a driver may round an allocation up.
-fn texture_bytes(texture: &wgpu::Texture) -> u64 {
+pub(crate) fn texture_bytes(texture: &wgpu::Texture) -> u64 {
     let levels: u64 = (0..texture.mip_level_count())
         .map(|level| {
             let extent = texture.size().mip_level_size(level, texture.dimension());

@@ -96,6 +96,11 @@ pub const COLOR_SPACE: &str = include_str!("color_space.wgsl");
 /// ([`COLOR_REDUCE`]).
 pub const COLOR_PARTIALS: &str = include_str!("color_partials.wgsl");
 
+/// Fisheye warp: the cube faces drawn around a fisheye camera, resampled through a table of
+/// taps (bilinear on premultiplied colour) into the camera's render, phantom-shadow and
+/// phantom-light targets. Entry point `cs_main`, workgroup 8x8.
+pub const WARP: &str = include_str!("warp.wgsl");
+
 /// Files appended to shaders rather than pipelines of their own.
 pub const PARTS: &[(&str, &str)] = &[
     ("fast_math.wgsl", FAST_MATH),
@@ -125,4 +130,5 @@ pub const ALL: &[(&str, &str)] = &[
     ("phantom.wgsl", PHANTOM),
     ("shadow.wgsl", SHADOW),
     ("fire.wgsl", FIRE),
+    ("warp.wgsl", WARP),
 ];
