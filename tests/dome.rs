@@ -348,6 +348,116 @@ async fn a_display_receives_the_dome_output_rendered_on_the_device() {
     eprintln!("dome frame {SIZE}x{SIZE}, faces and encode per frame: {took_ms:?} ms");
 }
 
+/// A museum's camera on the dome, with a 180-degree fisheye, streams into a session with a
+/// dome: its frames are keyed and composited through its lens (the far box where the f64 lens
+/// model puts it), and the dome's display shows that composite reprojected into the
+/// domemaster.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fisheye_camera_on_the_dome_is_composited_through_its_lens_and_shown_on_the_dome() {
+    mrdome_tests::skip_without_gpu!();
+    use mrdome_model::codec::JpegCodec;
+    use mrdome_protocol::Lens;
+    use mrdome_protocol::fisheye::Domemaster;
+    use mrdome_server::config::{DomeConfig, FileConfig};
+
+    const SIZE: u32 = 256;
+    const CAMERA: (u32, u32) = (320, 240);
+    let eye = [0.0, 0.4, 0.0];
+    let mut file = FileConfig::default();
+    file.sessions[0].display_token = Some("wall".into());
+    file.sessions[0].dome = Some(DomeConfig {
+        size: SIZE,
+        eye,
+        ..DomeConfig::default()
+    });
+    let server = start_server_with(file.validate().expect("valid config"), scene()).await;
+    let mut wall = mrdome_tests::join_as(&server, "wall", ANN_KEY, "wall").await;
+    // At the dome's eye looking ahead (-z), the image circle as tall as the frame.
+    let f = CAMERA.1 as f32 / 2.0 / std::f32::consts::FRAC_PI_2;
+    let lens = Pose {
+        position: eye,
+        orientation: [0.0, 0.0, 0.0, 1.0],
+        intrinsics: Intrinsics {
+            fx: f,
+            fy: f,
+            cx: CAMERA.0 as f32 / 2.0,
+            cy: CAMERA.1 as f32 / 2.0,
+        },
+        lens: Lens::Equidistant { fov_degrees: 180.0 },
+    };
+    // It films bare cloth, where the virtual world shows, and one real red thing up and to
+    // the right.
+    const RED: [u8; 3] = [200, 30, 30];
+    let (red_x, red_y) = (220..250, 60..90);
+    let mut camera = join(&server, "dome camera", ANN_KEY).await;
+    let mut video =
+        [ANN_KEY[0], ANN_KEY[1], ANN_KEY[2], 255].repeat((CAMERA.0 * CAMERA.1) as usize);
+    for y in red_y.clone() {
+        for x in red_x.clone() {
+            let i = ((y * CAMERA.0 + x) * 4) as usize;
+            video[i..i + 3].copy_from_slice(&RED);
+        }
+    }
+    let mut out = Vec::new();
+    for sequence in 1..=3 {
+        out = rendered(&mut camera, sequence, lens, CAMERA, &video).await;
+    }
+    assert_eq!(out.len(), (CAMERA.0 * CAMERA.1 * 4) as usize);
+    let far = [0.2, 1.0, -3.0];
+    let at = |rgba: &[u8], width: u32, [x, y]: [f64; 2]| {
+        let i = (y as usize * width as usize + x as usize) * 4;
+        [rgba[i], rgba[i + 1], rgba[i + 2]]
+    };
+    let yellow = |px: [u8; 3]| px[0] > px[2].saturating_add(40) && px[1] > px[2].saturating_add(20);
+    let through_lens = lens.project(far).expect("in the field of view");
+    let boxed = at(&out, CAMERA.0, through_lens);
+    assert!(
+        yellow(boxed),
+        "the far box through the lens at {through_lens:?}: {boxed:?}"
+    );
+    // Off to the side, 45 degrees away, the backdrop.
+    let aside = lens
+        .project([-3.0, 0.4, -3.0])
+        .expect("in the field of view");
+    let beside = at(&out, CAMERA.0, aside);
+    assert!(near(beside, BACKDROP, 8), "{beside:?}");
+
+    let real = at(&out, CAMERA.0, [235.5, 75.5]);
+    assert!(near(real, RED, 2), "the real thing is kept: {real:?}");
+
+    // The dome shows the camera's composite, reprojected while the camera streams: the real
+    // red thing (which no cube face could show) and the box, where the domemaster puts them.
+    let master = Domemaster::new(SIZE, 180.0, 0.0).expect("a domemaster");
+    let mut codec = JpegCodec::new().expect("a codec");
+    let mut rgba = Vec::new();
+    let mut sequence = 3;
+    let mut shown = false;
+    for _ in 0..6 {
+        sequence += 1;
+        rendered(&mut camera, sequence, lens, CAMERA, &video).await;
+        let frame = loop {
+            match next_event(&mut wall).await {
+                ServerEvent::Frame(frame) => break frame,
+                ServerEvent::Message(_) => {}
+                other => panic!("expected a dome frame, got {other:?}"),
+            }
+        };
+        codec
+            .decode_rgba(&frame.payload, SIZE, SIZE, &mut rgba)
+            .expect("a JPEG of the dome's size");
+        let e = eye.map(f64::from);
+        let dir = [far[0] - e[0], far[1] - e[1], far[2] - e[2]];
+        let red_ray = lens.pixel_ray([235.5, 75.5]).expect("in the image circle");
+        let red = at(&rgba, SIZE, master.pixel(red_ray).expect("on the dome"));
+        if yellow(at(&rgba, SIZE, master.pixel(dir).expect("on the dome"))) && near(red, RED, 12) {
+            shown = true;
+            break;
+        }
+    }
+    assert!(shown, "the dome shows the camera's red thing and the box");
+    server.stop().await.expect("clean stop");
+}
+
 /// `dome.mjpeg` over TCP as a player reads it: parts that are JPEGs of the dome's size; and a
 /// reader that stops reading for 10 s costs a visitor streaming beside it none of its frames,
 /// and then reads on.

@@ -54,9 +54,7 @@ const FACE_PATIENCE: Duration = Duration::from_secs(5);
 /// Outcomes the render side may hold for the dome's camera: one face at a time is in flight.
 const OUTCOMES: usize = 2;
 
-/// How long a dome camera's composite stands for the dome's image: past it, with no newer
-/// frame from the camera, the dome shows the virtual world from its eye again.
-pub const CAMERA_FRESH: Duration = Duration::from_secs(1);
+pub use crate::dome_camera::CAMERA_FRESH;
 
 /// The cube faces in the order of [`cube_faces`]: the direction each looks along.
 pub const FACES: [&str; 6] = ["+x", "-x", "+y", "-y", "+z", "-z"];

@@ -1,8 +1,15 @@
 //! A dome camera: a camera on the dome with a fisheye lens, whose composite the dome output
 //! shows reprojected (`crate::dome::CameraWarp`) while it is fresh.
 
+use std::time::Duration;
+
 use mrdome_protocol::Pose;
 use mrdome_protocol::fisheye::FisheyeCamera;
+
+/// How long a dome camera's composite stands for the dome's image: past it, with no newer
+/// frame from the camera, the dome shows the virtual world from its eye again, or another dome
+/// camera's composite.
+pub const CAMERA_FRESH: Duration = Duration::from_secs(1);
 
 /// A dome camera: a fisheye camera's pose (with its lens), and the size of its frames.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -23,6 +23,7 @@ use tracing::Instrument;
 
 use crate::backend::RenderBackend;
 use crate::clock::TokenBucket;
+use crate::dome_camera::DomeCamera;
 use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::frame_slot::{RenderOutcome, RenderedRgba, reference_wire};
 use crate::metrics::{DropReason, Refusal};
@@ -33,7 +34,7 @@ use crate::state::ServerState;
 use crate::tokens::Tokens;
 use crate::transport::{CloseFrame, Message, Transport, TransportError};
 use crate::world::{
-    DomeFrame, EditError, FLASHLIGHT_ID_PREFIX, JoinRefused, UserInfo, UserStats, World,
+    DomeFrame, DomeShot, EditError, FLASHLIGHT_ID_PREFIX, JoinRefused, UserInfo, UserStats, World,
     not_a_flashlight,
 };
 use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
@@ -1155,6 +1156,24 @@ where
         }
     }
 
+    /// A fisheye camera's composite, while the session's dome output is watched, is what the
+    /// dome shows (reprojected from the camera's lens into the dome's) for as long as it is
+    /// fresh: offered to the world as its dome camera's newest shot.
+    fn offer_dome_camera(&self, header: &CameraFrameHeader, rgba: &[u8]) {
+        if header.pose.lens.is_pinhole() || self.world.dome_watchers() == 0 {
+            return;
+        }
+        let Ok(camera) = DomeCamera::new(header.pose, header.width, header.height) else {
+            return;
+        };
+        self.world.publish_dome_camera(DomeShot {
+            camera,
+            rgba: Arc::from(rgba),
+            at: self.state.clock.now(),
+            user: self.id,
+        });
+    }
+
     /// Encodes a rendered frame in the user's output format, off the async runtime, and frames
     /// it with its header.
     async fn encode(&mut self, frame: RenderedRgba) -> Result<EncodedFrame, SessionError> {
@@ -1198,6 +1217,7 @@ where
                 (PixelFormat::Jpeg, Some(jpeg), rgba)
             }
         };
+        self.offer_dome_camera(&header, &rgba);
         let body: &[u8] = payload.as_deref().unwrap_or(&rgba);
         stages.encode = self.state.clock.since(started);
         self.state.metrics.stage("encode", stages.encode);

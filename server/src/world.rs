@@ -312,12 +312,24 @@ impl World {
         self.dome_frames.send_modify(|newest| *newest = Some(frame));
     }
 
-    /// Keeps `shot` as the dome camera's newest composite, in place of any other.
-    pub fn publish_dome_camera(&self, shot: DomeShot) {
-        *self
+    /// Keeps `shot` as the dome camera's newest composite: in place of its camera's last one,
+    /// or of another camera's once that one is no longer fresh
+    /// ([`CAMERA_FRESH`](crate::dome_camera::CAMERA_FRESH) older than `shot`), so that two
+    /// fisheye cameras in one session do not take turns frame by frame. Returns whether it
+    /// was kept.
+    pub fn publish_dome_camera(&self, shot: DomeShot) -> bool {
+        let mut kept = self
             .dome_camera
             .lock()
-            .unwrap_or_else(PoisonError::into_inner) = Some(shot);
+            .unwrap_or_else(PoisonError::into_inner);
+        let taken = kept.as_ref().is_none_or(|old| {
+            old.user == shot.user
+                || shot.at.saturating_duration_since(old.at) > crate::dome_camera::CAMERA_FRESH
+        });
+        if taken {
+            *kept = Some(shot);
+        }
+        taken
     }
 
     /// The dome camera's newest composite, if one was published.

@@ -321,12 +321,12 @@ async fn a_fresh_dome_camera_composite_is_what_the_dome_shows_and_a_stale_one_is
     assert!(before > 0, "the virtual world, from faces");
 
     let frame = smooth_image(SIZE);
-    world.publish_dome_camera(DomeShot {
+    assert!(world.publish_dome_camera(DomeShot {
         camera: camera_looking_up(SIZE),
         rgba: frame.clone().into(),
         at: dome.state.clock.now(),
         user: 7,
-    });
+    }));
     let mut codec = JpegCodec::new().expect("a codec");
     let mut rgba = Vec::new();
     // The frame after the next is made from the camera (the next may have started already).
@@ -354,4 +354,57 @@ async fn a_fresh_dome_camera_composite_is_what_the_dome_shows_and_a_stale_one_is
     wall.next_frame().await;
     wall.next_frame().await;
     assert!(dome_faces(&dome).len() > faces, "faces rendered again");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_fisheye_camera_streaming_into_the_session_is_what_the_dome_shows() {
+    use crate::dome::tests::camera_looking_up;
+    let dome = domed();
+    let world = dome.world("demo");
+    let (mut wall, _) = dome.join_as("wall", DISPLAY).await;
+    wall.next_frame().await;
+    // A pinhole visitor's frames are not the dome's.
+    let (mut visitor, _) = dome.join("ann").await;
+    visitor.send_frame(1, pose());
+    visitor.frame().await;
+    assert!(world.dome_camera().is_none());
+    // The museum's camera on the dome, looking up through its fisheye.
+    let (mut camera, _) = dome.join("dome camera").await;
+    let lens = *camera_looking_up(W).pose();
+    camera.send_frame(1, lens);
+    camera.frame().await;
+    let shot = world
+        .dome_camera()
+        .expect("the camera's composite is offered");
+    assert_eq!(shot.camera.pose().lens, lens.lens);
+    assert_eq!(shot.camera.size(), [W, H]);
+    assert_eq!(shot.rgba.len(), (W * H * 4) as usize);
+    // The dome's frames come from it while it is fresh: no face is rendered for them.
+    wall.next_frame().await;
+    let faces = dome_faces(&dome).len();
+    wall.next_frame().await;
+    wall.next_frame().await;
+    assert_eq!(dome_faces(&dome).len(), faces, "no face rendered");
+}
+
+#[test]
+fn a_second_dome_camera_waits_until_the_first_is_stale() {
+    use crate::dome::tests::{camera_looking_up, smooth_image};
+    use crate::world::DomeShot;
+    let dome = domed();
+    let world = dome.world("demo");
+    let start = dome.state.clock.now();
+    let shot = |user, after: std::time::Duration| DomeShot {
+        camera: camera_looking_up(SIZE),
+        rgba: smooth_image(SIZE).into(),
+        at: start + after,
+        user,
+    };
+    let half = crate::dome::CAMERA_FRESH / 2;
+    assert!(world.publish_dome_camera(shot(7, std::time::Duration::ZERO)));
+    assert!(!world.publish_dome_camera(shot(8, half)), "7's is fresh");
+    assert!(world.publish_dome_camera(shot(7, half)), "7 follows itself");
+    assert!(!world.publish_dome_camera(shot(8, half * 2)));
+    assert!(world.publish_dome_camera(shot(8, half * 4)), "7's is stale");
+    assert_eq!(world.dome_camera().map(|s| s.user), Some(8));
 }
