@@ -753,3 +753,60 @@ fn the_domemaster_matches_the_f64_ray_cast_and_shows_no_seam_at_face_edges() {
     assert!(worst <= 1, "a seam of {worst} levels at a cube-face edge");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A dome in a scene with a 360-degree surround shows it behind the box, as the f64 ray-cast
+/// of the same dome does: within 2 levels on 99.5 % of the domemaster's pixels.
+#[test]
+fn the_domemaster_shows_the_scenes_surround_as_the_f64_ray_cast_does() {
+    mrdome_tests::skip_without_gpu!();
+    use mrdome::dome_cmd::{DomeRender, compare, reference, sample_pixels};
+    use mrdome_server::config::DomeConfig;
+    use mrdome_server::dome::face_size;
+
+    const SIZE: u32 = 384;
+    let dir = std::env::temp_dir().join(format!("mrdome-dome-surround-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("a directory");
+    std::fs::copy(repo_root().join("scenes/cube.obj"), dir.join("cube.obj")).expect("the cube");
+    // Smooth on the sphere: the azimuthal wave fades toward the poles.
+    let (w, h) = (256u32, 128u32);
+    image::RgbImage::from_fn(w, h, |x, y| {
+        let (u, v) = (
+            (f64::from(x) + 0.5) / f64::from(w),
+            (f64::from(y) + 0.5) / f64::from(h),
+        );
+        let wave =
+            (0.5 + 0.5 * (std::f64::consts::TAU * u).cos()) * (std::f64::consts::PI * v).sin();
+        image::Rgb([(30.0 + 170.0 * wave) as u8, (50.0 + 120.0 * v) as u8, 160])
+    })
+    .save(dir.join("sky.png"))
+    .expect("the surround");
+    let json = r#"{"name": "surround", "ambient": [0.3, 0.3, 0.3],
+        "light": {"kind": "directional", "direction": [0.3, -0.2, -1.0],
+                  "color": [1.0, 1.0, 1.0], "intensity": 1.5},
+        "meshes": [{"id": "box", "obj": "cube.obj", "albedo": [0.8, 0.3, 0.2],
+                    "translation": [0.6, 1.5, -2.0], "scale": 0.8}],
+        "surround": {"image": "sky.png", "heading_degrees": -40.0},
+        "color_transfer": {"enabled": false}}"#;
+    let scene = Scene::from_json_str(json, &dir).expect("scene");
+    let dome = DomeConfig {
+        size: SIZE,
+        fov_degrees: 220.0,
+        tilt_degrees: 15.0,
+        eye: [0.0, 1.0, 0.0],
+        ..DomeConfig::default()
+    };
+    let face = face_size(&dome, u32::MAX);
+    let gpu = mrdome_render::test_gpu::gpu();
+    let mut renderer = mrdome_render::Renderer::new(gpu, &scene).expect("a renderer");
+    let mut dome_render = DomeRender::new(&renderer, &dome, face).expect("the faces");
+    let mut rgba = Vec::new();
+    dome_render
+        .frame(&mut renderer, &mut rgba)
+        .expect("a frame");
+    let pixels = sample_pixels(SIZE, SIZE, SIZE);
+    let truth = reference(&scene, &dome, &pixels).expect("the reference");
+    let error = compare(&rgba, SIZE, &pixels, &truth);
+    eprintln!("dome {SIZE} px in a surround, faces {face} px, against the f64 ray-cast: {error:?}");
+    assert!(error.within_2 >= 0.995, "{error:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -24,3 +24,4 @@ pub mod resample;
 pub mod rng;
 pub mod scene;
 pub mod sh;
+pub mod surround;

@@ -57,6 +57,10 @@
 //!                   "smoothing_half_life_s": 0.25 (approach to each live capture; 0: at once),
 //!                   "basis": "sh" or "points" or "points+sh", "lights": 4 (1 to 8),
 //!                   "bright_fraction": 0.01}                                       (none)
+//!   "surround": {"image": "sky.hdr" or "sky.png" (equirectangular; `.hdr` linear, else sRGB),
+//!                "heading_degrees": 0.0, "exposure": 1.0}   the 360-degree virtual world
+//!                                           shown on the cloth and behind everything virtual
+//!                                           in place of `backdrop_srgb`      (none)
 //!   "phantoms": [{"id": "table", "quad": {"center": [x, y, z], "size": [sx, sz],
 //!                 "subdivisions": 32}, "albedo": [0.5, 0.5, 0.5]}]   real horizontal surfaces
 //!                                           that take shadows and virtual light ([])
@@ -335,6 +339,8 @@ pub struct Scene {
     /// A virtual fire: flames drawn as sprites, its light as point lights (after the others in
     /// `lights`, as they are at time 0).
     pub fire: Option<crate::fire::FireSettings>,
+    /// The 360-degree surround, shown in place of the backdrop colour.
+    pub surround: Option<crate::surround::Surround>,
 }
 
 /// A phantom as a scene file gives it, and as an operator edits it: the quad and, optionally,

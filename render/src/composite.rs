@@ -113,6 +113,8 @@ pub(super) struct CompositeInputs<'a> {
     pub phantom_light: &'a wgpu::TextureView,
     /// The render's objects, or a 1x1 stand-in.
     pub objects: &'a wgpu::TextureView,
+    /// The view's backdrop, where the scene has a surround (or [`CompositePass::no_render`]).
+    pub backdrop: &'a wgpu::TextureView,
 }
 
 /// A 1x1 texture's view, bound where a user has no such target.
@@ -162,9 +164,14 @@ pub(super) struct CompositePass {
 }
 
 impl CompositePass {
-    /// The pipelines; `phantoms` compiles in the phantom-shadow lookup (scenes without
-    /// phantoms do not pay for it).
-    pub fn new(device: &wgpu::Device, render_format: wgpu::TextureFormat, phantoms: bool) -> Self {
+    /// The pipelines; `phantoms` compiles in the phantom-shadow lookup and `surround` the
+    /// per-pixel backdrop (scenes without them do not pay for them).
+    pub fn new(
+        device: &wgpu::Device,
+        render_format: wgpu::TextureFormat,
+        phantoms: bool,
+        surround: bool,
+    ) -> Self {
         use wgpu::util::DeviceExt;
         let storage = |binding, read_only, min: u64| wgpu::BindGroupLayoutEntry {
             binding,
@@ -212,6 +219,7 @@ impl CompositePass {
                 float_entry(8),
                 float_entry(9),
                 texture_entry(10, wgpu::TextureSampleType::Uint),
+                float_entry(11),
             ],
         });
         let module = super::shader_module(device, "composite.wgsl", mrdome_shaders::COMPOSITE);
@@ -233,6 +241,7 @@ impl CompositePass {
             constants.push(("TRANSFER", f64::from(transfer as u32)));
             constants.push(("OBJECTS", if objects { 1.0 } else { 0.0 }));
             constants.push(("PHANTOMS", if phantoms { 1.0 } else { 0.0 }));
+            constants.push(("SURROUND", if surround { 1.0 } else { 0.0 }));
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some("composite"),
                 layout: Some(&pipeline_layout),
@@ -304,6 +313,7 @@ impl CompositePass {
             shadow,
             phantom_light,
             objects,
+            backdrop,
         } = *inputs;
         device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("composite"),
@@ -356,6 +366,10 @@ impl CompositePass {
                 wgpu::BindGroupEntry {
                     binding: 10,
                     resource: wgpu::BindingResource::TextureView(objects),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 11,
+                    resource: wgpu::BindingResource::TextureView(backdrop),
                 },
             ],
         })

@@ -324,12 +324,32 @@ pub(super) mod tests {
     /// A fisheye at eye height looking ahead (-z), turned a little, its image circle `fov`
     /// degrees across the frame's height.
     pub(crate) fn fisheye(width: u32, height: u32, fov: f32, k: Option<[f32; 4]>) -> Pose {
-        let f = height as f32 / 2.0 / (fov / 2.0).to_radians();
-        Pose {
+        let ahead = Pose {
             position: [0.0, 1.5, 0.0],
             orientation: DQuat::from_euler(glam::EulerRot::YXZ, 0.1, 0.15, 0.05)
                 .to_array()
                 .map(|v| v as f32),
+            ..Pose::look_at(
+                [0.0; 3],
+                [0.0, 0.0, -1.0],
+                Intrinsics::from_vertical_fov(8, 8, 60.0),
+            )
+            .expect("pose")
+        };
+        with_lens(ahead, width, height, fov, k)
+    }
+
+    /// `pose` through a fisheye (equidistant, or Kannala–Brandt with `k`) whose image circle
+    /// spans `fov` degrees across the frame's height, centred in the frame.
+    pub(crate) fn with_lens(
+        pose: Pose,
+        width: u32,
+        height: u32,
+        fov: f32,
+        k: Option<[f32; 4]>,
+    ) -> Pose {
+        let f = height as f32 / 2.0 / (fov / 2.0).to_radians();
+        Pose {
             intrinsics: Intrinsics {
                 fx: f,
                 fy: f,
@@ -343,6 +363,7 @@ pub(super) mod tests {
                     k,
                 },
             },
+            ..pose
         }
     }
 

@@ -317,17 +317,7 @@ fn a_phantoms_shadow_through_a_lens_is_the_pinholes() {
         Intrinsics::from_vertical_fov(W, H, 60.0),
     )
     .expect("pose");
-    let f = H as f32 / 2.0 / 80f32.to_radians();
-    let lens = Pose {
-        intrinsics: Intrinsics {
-            fx: f,
-            fy: f,
-            cx: W as f32 / 2.0,
-            cy: H as f32 / 2.0,
-        },
-        lens: Lens::Equidistant { fov_degrees: 160.0 },
-        ..view
-    };
+    let lens = super::fisheye::tests::with_lens(view, W, H, 160.0, None);
     let fine = 192;
     let pinhole = Pose {
         intrinsics: Intrinsics::from_vertical_fov(fine, fine, 90.0),

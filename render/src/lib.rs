@@ -59,6 +59,9 @@ mod shadow_layer;
 mod shadow_tests;
 mod staging;
 mod statistics;
+mod surround_pass;
+#[cfg(test)]
+mod surround_tests;
 mod targets;
 pub mod test_gpu;
 #[cfg(test)]

@@ -153,6 +153,18 @@ pub(super) enum Phantoms {
     Drawn,
 }
 
+/// What a view shows behind everything virtual: on the cloth of a keyed frame, and everywhere
+/// without a camera frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Backdrop {
+    /// The scene's flat backdrop colour (or nothing shows it).
+    Flat,
+    /// The scene's surround, drawn along the view's rays into its backdrop target.
+    Surround,
+    /// The surround resampled from a fisheye camera's faces by the warp.
+    Warped,
+}
+
 /// The frame-level shadow maps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Shadows {
@@ -214,6 +226,8 @@ pub(super) struct Capabilities {
     pub render_target: bool,
     /// The scene's phantoms take shadows and the targets hold their shadow and light.
     pub phantoms: bool,
+    /// The scene has a surround and the targets a backdrop target for it.
+    pub surround: bool,
 }
 
 /// What one camera of a frame does.
@@ -226,6 +240,7 @@ pub(super) struct ViewPlan {
     pub render: Render,
     pub people: People,
     pub phantoms: Phantoms,
+    pub backdrop: Backdrop,
     pub transfer: Transfer,
     /// Where the composite runs.
     pub composite: Region,
@@ -264,6 +279,12 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
             render,
             people: People::None,
             phantoms,
+            // The camera's view may show the surround anywhere its faces see.
+            backdrop: if caps.surround {
+                Backdrop::Surround
+            } else {
+                Backdrop::Flat
+            },
             transfer: Transfer::Off,
             composite: Region::None,
             outside: Outside::Nothing,
@@ -301,7 +322,14 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
     // soft edges); without a camera frame, or with the video moving toward the render, the
     // composite paints the whole frame.
     let moves_video = matches!(transfer, Transfer::VideoToRender(_));
-    let composite = if inputs.camera && !moves_video {
+    // The surround shows on the cloth of a keyed frame, wherever it is, and on every pixel
+    // without a camera frame: the composite covers the whole frame to show it.
+    let backdrop = match (caps.surround && (keyed || !inputs.camera), inputs.source) {
+        (false, _) => Backdrop::Flat,
+        (true, Source::Warped(_)) => Backdrop::Warped,
+        (true, _) => Backdrop::Surround,
+    };
+    let composite = if inputs.camera && !moves_video && backdrop == Backdrop::Flat {
         Region::of(render.rect(), size)
     } else {
         Region::Full
@@ -326,6 +354,7 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
         render,
         people,
         phantoms,
+        backdrop,
         transfer,
         composite,
         outside,
@@ -450,6 +479,7 @@ mod tests {
         people: true,
         render_target: true,
         phantoms: true,
+        surround: false,
     };
     /// A scene with meshes that keys nothing.
     const UNKEYED: Capabilities = Capabilities {
@@ -458,6 +488,7 @@ mod tests {
         people: false,
         render_target: true,
         phantoms: false,
+        surround: false,
     };
     /// A scene with nothing to draw.
     const EMPTY: Capabilities = Capabilities {
@@ -466,6 +497,7 @@ mod tests {
         people: false,
         render_target: false,
         phantoms: false,
+        surround: false,
     };
 
     fn grid(rect: PixelRect, stride: u32) -> StatsPlan {
@@ -662,6 +694,7 @@ mod tests {
             people: false,
             render_target: true,
             phantoms: false,
+            surround: false,
         };
         let mut input = ViewInputs {
             size: SIZE,
@@ -733,6 +766,52 @@ mod tests {
             &KEYED,
         );
         assert_eq!((plan.render, plan.composite), (Render::None, Region::None));
+    }
+
+    #[test]
+    fn a_surround_takes_the_whole_frame_where_it_shows() {
+        let caps = Capabilities {
+            surround: true,
+            ..KEYED
+        };
+        // Keyed: the cloth may be anywhere, so the composite covers the frame and the key
+        // writes nothing of its own.
+        let plan = view(&inputs(true, true, Some(RECT)), &caps);
+        assert_eq!(plan.backdrop, Backdrop::Surround);
+        assert_eq!(
+            (plan.composite, plan.outside),
+            (Region::Full, Outside::Nothing)
+        );
+        assert_eq!(
+            plan.keying,
+            Keying::Key {
+                writes_plain: false
+            }
+        );
+        // No camera frame: everywhere.
+        let plan = view(&inputs(false, false, None), &caps);
+        assert_eq!(
+            (plan.backdrop, plan.composite),
+            (Backdrop::Surround, Region::Full)
+        );
+        // An unkeyed camera frame shows no cloth: as without a surround.
+        let plan = view(&inputs(true, false, Some(RECT)), &caps);
+        assert_eq!(
+            (plan.backdrop, plan.composite),
+            (Backdrop::Flat, Region::Rect(RECT))
+        );
+        // A fisheye camera's from its faces; each face draws it whatever it sees.
+        let warped = ViewInputs {
+            source: Source::Warped(Some(RECT)),
+            ..inputs(true, true, None)
+        };
+        assert_eq!(view(&warped, &caps).backdrop, Backdrop::Warped);
+        let face = ViewInputs {
+            purpose: Purpose::Face,
+            ..inputs(false, false, None)
+        };
+        assert_eq!(view(&face, &caps).backdrop, Backdrop::Surround);
+        assert_eq!(view(&face, &KEYED).backdrop, Backdrop::Flat);
     }
 
     const UNKEYED_NO_RENDER: Capabilities = Capabilities {
@@ -894,6 +973,7 @@ mod tests {
                 people,
                 render_target,
                 phantoms,
+                surround: false,
             };
             let sources = [None, Some(RECT), Some(FULL)]
                 .into_iter()

@@ -118,6 +118,7 @@ impl Renderer {
                 key: None,
                 imposters: None,
                 phantoms: false,
+                surround: None,
             },
             width,
             height,

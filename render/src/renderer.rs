@@ -36,9 +36,10 @@ use super::plan::{
 };
 use super::projection::{self, PixelRect};
 use super::scene_pass::{FrameUniforms, ScenePass};
+use super::surround_pass::SurroundPass;
 use super::targets::{
     CAMERA_OFFSET, COLOR_PARAMS_OFFSET, COMPOSITE_PARAMS_OFFSET, FisheyeTargets, Passes,
-    SCENE_FRAME_OFFSET, UNIFORM_BYTES,
+    SCENE_FRAME_OFFSET, SURROUND_PARAMS_OFFSET, UNIFORM_BYTES,
 };
 use super::warp_pass::{WarpOutputs, WarpPass, WarpTargets};
 use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderError};
@@ -84,6 +85,8 @@ pub struct Renderer {
     fire_lights: Vec<mrdome_model::lights::DirectLight>,
     /// The fisheye warp, when the scene has meshes to draw through a lens.
     warp: Option<WarpPass>,
+    /// The scene's 360-degree surround, when it has one.
+    surround: Option<SurroundPass>,
 }
 
 impl Renderer {
@@ -111,16 +114,24 @@ impl Renderer {
         // and every user's targets are ready for that from the start, since lights can be
         // added at run time.
         let phantom_shadows = !scene.phantoms.is_empty() && matches!(scene_pass, Ok(Some(_)));
-        let composite =
-            CompositePass::new(&device, super::scene_pass::COLOR_FORMAT, phantom_shadows);
+        let surround = scene
+            .surround
+            .as_ref()
+            .map(|s| SurroundPass::new(&device, gpu.queue(), s));
+        let composite = CompositePass::new(
+            &device,
+            super::scene_pass::COLOR_FORMAT,
+            phantom_shadows,
+            surround.is_some(),
+        );
         let imposters = match (&scene_pass, &key) {
             (Ok(Some(pass)), Ok(Some(_))) => {
                 Some(ImposterPass::new(&device, gpu.queue(), pass.frame_layout()))
             }
             _ => None,
         };
-        let warp =
-            matches!(scene_pass, Ok(Some(_))).then(|| WarpPass::new(&device, phantom_shadows));
+        let warp = matches!(scene_pass, Ok(Some(_)))
+            .then(|| WarpPass::new(&device, phantom_shadows, surround.is_some()));
         scopes.pop().map_err(|source| GpuError::Wgpu {
             context: "building pipelines and scene buffers",
             source,
@@ -186,6 +197,7 @@ impl Renderer {
             // `advance_fire(0.0)` below places them.
             fire_lights: Vec::new(),
             warp,
+            surround,
         };
         if let Err(err) = renderer.advance_fire(0.0) {
             return Err(GpuError::Fire(err.to_string()));
@@ -355,6 +367,7 @@ impl Renderer {
             key: self.key.as_ref(),
             imposters: self.imposters.as_ref(),
             phantoms: self.phantom_shadows,
+            surround: self.surround.as_ref(),
         }
     }
 
@@ -455,7 +468,10 @@ impl Renderer {
                 drawn |= 1 << slot;
             }
         }
-        let bounds = layout.bounds().filter(|_| drawn != 0);
+        // With a surround the warp runs whatever the faces see: each face draws it.
+        let bounds = layout
+            .bounds()
+            .filter(|_| drawn != 0 || self.surround.is_some());
         fisheye.warp.set_drawn(&self.queue, drawn);
         let faces_off = TransferRequest::OFF;
         let mut frames: Vec<Frame<'_>> = poses
@@ -524,6 +540,7 @@ impl Renderer {
                 .as_ref()
                 .zip(camera.phantom_light.as_ref())
                 .map(|(s, l)| (&s.view, &l.view)),
+            backdrop: camera.backdrop.as_ref().map(|b| &b.view),
         };
         let warp = WarpTargets::new(&self.device, &self.queue, pass, layout, outputs);
         scopes.pop().map_err(|source| GpuError::Wgpu {
@@ -750,6 +767,7 @@ impl Renderer {
             phantoms: self.phantoms.is_some()
                 && targets.shadow.is_some()
                 && targets.phantom_light.is_some(),
+            surround: self.surround.is_some() && targets.surround.is_some(),
         };
         let mut plan = plan::view(&inputs, &caps);
         // The reference region: people where this view draws them, the scene's phantoms where
@@ -873,6 +891,9 @@ impl Renderer {
                 pass.record(encoder, plan, view);
             }
         }
+        if let (Some(pass), Some(group)) = (&mut self.surround, &targets.surround) {
+            pass.record(encoder, plan, group);
+        }
         if plan.purpose == Purpose::Face {
             // The warp reads what was drawn; nothing of a frame follows.
             return false;
@@ -940,6 +961,14 @@ impl Renderer {
             COMPOSITE_PARAMS_OFFSET,
             bytemuck::bytes_of(&params),
         );
+        if let Some(pass) = &self.surround {
+            let params = pass.params(pose, (width, height));
+            put(
+                &mut block,
+                SURROUND_PARAMS_OFFSET,
+                bytemuck::bytes_of(&params),
+            );
+        }
         if let Some(grid) = plan.transfer.statistics() {
             let surface_count = grid.surface_count();
             let reduce = super::transfer::reduce_params(

@@ -2,8 +2,8 @@
 //!
 //! Upload buffer layout (mapped, written by the CPU each frame):
 //! `[0, 256)` mesh-pass frame uniforms, `[256, 512)` composite params, `[512, 768)` colour
-//! reduce params, `[768, 1024)` colour statistics params, `[1024, ..)` camera pixels. The first
-//! 1024 bytes copy to the uniform buffer in one command (256 is the largest uniform offset
+//! reduce params, `[768, 1024)` colour statistics params, `[1024, 1280)` the surround's params,
+//! `[1280, ..)` camera pixels. The first 1280 bytes copy to the uniform buffer in one command (256 is the largest uniform offset
 //! alignment WebGPU allows, so every binding is aligned on every adapter); the pixels copy to
 //! the camera storage buffer, which the chroma key, the colour statistics and the composite
 //! read (the last two the key's output, in keyed scenes). The composite writes the output storage buffer, which is copied
@@ -23,6 +23,7 @@ use super::key_pass::{self, KeyLayout, KeyPass, KeyTargets};
 use super::phantom_pass::SHADOW_FORMAT;
 use super::scene_pass::{self, ScenePass, SceneTargets};
 use super::staging::StagingBuffer;
+use super::surround_pass::{BACKDROP_FORMAT, SurroundPass};
 use super::warp_pass::{FaceTextures, WarpTargets};
 use super::wgpu_util::{Target, TextureLayout};
 use mrdome_model::chroma_key::{KeyParams, Keyer};
@@ -30,7 +31,8 @@ use mrdome_model::chroma_key::{KeyParams, Keyer};
 pub(super) const SCENE_FRAME_OFFSET: u64 = 0;
 pub(super) const COMPOSITE_PARAMS_OFFSET: u64 = 256;
 pub(super) const COLOR_PARAMS_OFFSET: u64 = 512;
-pub(super) const UNIFORM_BYTES: u64 = 1024;
+pub(super) const SURROUND_PARAMS_OFFSET: u64 = 1024;
+pub(super) const UNIFORM_BYTES: u64 = 1280;
 pub(super) const CAMERA_OFFSET: u64 = UNIFORM_BYTES;
 
 /// Format of a preloaded render ([`Renderer::composite`](super::Renderer::composite)): the
@@ -68,6 +70,10 @@ pub struct FrameTargets {
     pub(super) phantom_light: Option<Target>,
     /// A fisheye camera's faces and warp, made on its first fisheye frame.
     pub(super) fisheye: Option<Box<FisheyeTargets>>,
+    /// What the view shows behind everything virtual, where the scene has a surround
+    /// (linear, f16), and the surround pass's bind group that draws it.
+    pub(super) backdrop: Option<Target>,
+    pub(super) surround: Option<wgpu::BindGroup>,
 }
 
 /// The per-device passes a user's targets bind to.
@@ -80,6 +86,7 @@ pub(super) struct Passes<'a> {
     pub imposters: Option<&'a ImposterPass>,
     /// Whether the scene's phantoms may take shadows (a shadow target per user).
     pub phantoms: bool,
+    pub surround: Option<&'a SurroundPass>,
 }
 
 impl Passes<'_> {
@@ -103,6 +110,7 @@ impl Passes<'_> {
             key: self.key.is_some(),
             imposters: self.imposters.is_some(),
             phantoms: self.phantoms,
+            surround: self.surround.is_some(),
         };
         Ok(TargetLayout::of(contents, width, height))
     }
@@ -117,6 +125,7 @@ pub(super) struct Contents {
     pub key: bool,
     pub imposters: bool,
     pub phantoms: bool,
+    pub surround: bool,
 }
 
 /// The size of every buffer and texture of one user's [`FrameTargets`] of one size, known
@@ -136,6 +145,7 @@ pub(super) struct TargetLayout {
     pub people: Option<ImposterLayout>,
     pub shadow: Option<TextureLayout>,
     pub phantom_light: Option<TextureLayout>,
+    pub backdrop: Option<TextureLayout>,
 }
 
 /// The mesh pass's attachments.
@@ -176,6 +186,7 @@ impl TargetLayout {
                 .then(|| ImposterLayout::of(width, height)),
             shadow: phantoms.then(|| texture(SHADOW_FORMAT)),
             phantom_light: phantoms.then(|| texture(SHADOW_FORMAT)),
+            backdrop: contents.surround.then(|| texture(BACKDROP_FORMAT)),
         }
     }
 
@@ -185,12 +196,17 @@ impl TargetLayout {
             .scene
             .iter()
             .flat_map(|s| [s.colour, s.depth, s.objects]);
-        let textures: u64 = [self.preloaded, self.shadow, self.phantom_light]
-            .into_iter()
-            .flatten()
-            .chain(scene)
-            .map(|t| t.bytes())
-            .sum();
+        let textures: u64 = [
+            self.preloaded,
+            self.shadow,
+            self.phantom_light,
+            self.backdrop,
+        ]
+        .into_iter()
+        .flatten()
+        .chain(scene)
+        .map(|t| t.bytes())
+        .sum();
         self.upload
             + self.uniforms
             + self.camera
@@ -224,6 +240,7 @@ impl FrameTargets {
         let scene = self.scene.as_ref()?;
         Some(FaceTextures {
             colour: &scene.colour.texture,
+            backdrop: self.backdrop.as_ref().map(|b| &b.texture),
             phantoms: self
                 .shadow
                 .as_ref()
@@ -263,12 +280,17 @@ impl FrameTargets {
             .scene
             .iter()
             .flat_map(|s| [&s.colour, &s.depth, &s.objects]);
-        let textures: u64 = [&self.preloaded, &self.shadow, &self.phantom_light]
-            .into_iter()
-            .flatten()
-            .chain(scene)
-            .map(Target::gpu_bytes)
-            .sum();
+        let textures: u64 = [
+            &self.preloaded,
+            &self.shadow,
+            &self.phantom_light,
+            &self.backdrop,
+        ]
+        .into_iter()
+        .flatten()
+        .chain(scene)
+        .map(Target::gpu_bytes)
+        .sum();
         buffers
             + textures
             + self.color.gpu_bytes()
@@ -298,6 +320,7 @@ impl FrameTargets {
             key: key_pass,
             imposters: imposter_pass,
             phantoms: _,
+            surround: surround_pass,
         } = passes;
         let buffer = |label, size, usage| {
             device.create_buffer(&wgpu::BufferDescriptor {
@@ -432,6 +455,16 @@ impl FrameTargets {
         let phantom_light = layout
             .phantom_light
             .map(|l| target("phantom light", l, shadow_usage));
+        // The surround pass (or a fisheye camera's warp) writes it; a face's is copied out.
+        let backdrop = layout.backdrop.map(|l| {
+            let usage = wgpu::TextureUsages::STORAGE_BINDING
+                | wgpu::TextureUsages::TEXTURE_BINDING
+                | wgpu::TextureUsages::COPY_SRC;
+            target("backdrop", l, usage)
+        });
+        let surround = surround_pass
+            .zip(backdrop.as_ref())
+            .map(|(pass, b)| pass.bind_group(device, &uniforms, SURROUND_PARAMS_OFFSET, &b.view));
         let composite = composite.bind_group(
             device,
             &CompositeInputs {
@@ -455,6 +488,7 @@ impl FrameTargets {
                 objects: scene
                     .as_ref()
                     .map_or(composite.no_objects(), |s| &s.objects.view),
+                backdrop: backdrop.as_ref().map_or(composite.no_render(), |b| &b.view),
             },
         );
         Ok(Self {
@@ -475,6 +509,8 @@ impl FrameTargets {
             shadow,
             phantom_light,
             fisheye: None,
+            backdrop,
+            surround,
         })
     }
 }
@@ -550,16 +586,18 @@ mod tests {
             key: true,
             imposters: true,
             phantoms: true,
+            surround: true,
         };
         let bytes = |contents, (w, h)| TargetLayout::of(contents, w, h).bytes();
         let sizes = [(1, 1), (7, 5), (641, 479), (1280, 720), (1921, 1081)];
-        for bits in 0..32u32 {
+        for bits in 0..64u32 {
             let contents = Contents {
                 scene: bits & 1 != 0,
                 preloaded: bits & 2 != 0,
                 key: bits & 4 != 0,
                 imposters: bits & 8 != 0,
                 phantoms: bits & 16 != 0,
+                surround: bits & 32 != 0,
             };
             for pair in sizes.windows(2) {
                 assert!(
@@ -584,6 +622,12 @@ mod tests {
                 ..all
             });
             assert_eq!(phantoms, 16 * pixels);
+            // An Rgba16Float backdrop.
+            let surround = without(Contents {
+                surround: false,
+                ..all
+            });
+            assert_eq!(surround, 8 * pixels);
             // The imposters' Depth32Float real depth and their two uniform buffers.
             let people = ImposterLayout::of(w, h).bytes();
             let imposters = without(Contents {

@@ -35,11 +35,13 @@ pub(super) struct WarpPass {
     pipeline: wgpu::ComputePipeline,
     layout: wgpu::BindGroupLayout,
     phantoms: bool,
+    surround: bool,
 }
 
 impl WarpPass {
-    /// The pass; `phantoms` compiles in the resampling of the phantoms' shadow and light.
-    pub fn new(device: &wgpu::Device, phantoms: bool) -> Self {
+    /// The pass; `phantoms` compiles in the resampling of the phantoms' shadow and light,
+    /// `surround` that of the backdrop.
+    pub fn new(device: &wgpu::Device, phantoms: bool, surround: bool) -> Self {
         let compute = wgpu::ShaderStages::COMPUTE;
         let array = |binding| wgpu::BindGroupLayoutEntry {
             binding,
@@ -64,16 +66,7 @@ impl WarpPass {
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("fisheye warp"),
             entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: compute,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: NonZeroU64::new(size_of::<Params>() as u64),
-                    },
-                    count: None,
-                },
+                super::wgpu_util::uniform_entry(0, size_of::<Params>()),
                 wgpu::BindGroupLayoutEntry {
                     binding: 1,
                     visibility: compute,
@@ -90,9 +83,12 @@ impl WarpPass {
                 storage(5),
                 storage(6),
                 storage(7),
+                array(8),
+                storage(9),
             ],
         });
-        let constants = [("PHANTOMS", if phantoms { 1.0 } else { 0.0 })];
+        let flag = |on: bool| if on { 1.0 } else { 0.0 };
+        let constants = [("PHANTOMS", flag(phantoms)), ("SURROUND", flag(surround))];
         let pipeline = super::wgpu_util::compute_pipeline(
             device,
             "fisheye warp",
@@ -104,6 +100,7 @@ impl WarpPass {
             pipeline,
             layout,
             phantoms,
+            surround,
         }
     }
 
@@ -144,6 +141,12 @@ impl WarpPass {
             );
         };
         for (slot, face) in faces.iter().enumerate() {
+            // Every face draws the surround, whatever meshes it sees.
+            if let (true, Some(backdrop), Some(layers)) =
+                (self.surround, face.backdrop, &targets.backdrops)
+            {
+                copy(encoder, backdrop, layers, slot as u32);
+            }
             if drawn >> slot & 1 == 0 {
                 continue;
             }
@@ -178,6 +181,8 @@ pub(super) struct FaceTextures<'a> {
     pub colour: &'a wgpu::Texture,
     /// Its phantoms' shadow and light, where the scene has phantoms.
     pub phantoms: Option<(&'a wgpu::Texture, &'a wgpu::Texture)>,
+    /// Its backdrop, where the scene has a surround.
+    pub backdrop: Option<&'a wgpu::Texture>,
 }
 
 /// What the warp writes: a fisheye camera's own targets.
@@ -187,6 +192,8 @@ pub(super) struct WarpOutputs<'a> {
     pub render: &'a wgpu::TextureView,
     /// Its phantoms' shadow and light, where the scene has phantoms.
     pub phantoms: Option<(&'a wgpu::TextureView, &'a wgpu::TextureView)>,
+    /// Its backdrop, where the scene has a surround.
+    pub backdrop: Option<&'a wgpu::TextureView>,
 }
 
 /// One fisheye camera's warp, for one lens at one frame size.
@@ -197,6 +204,8 @@ pub struct WarpTargets {
     colour: wgpu::Texture,
     /// The phantoms' shadow and light layers, where the scene has phantoms.
     phantoms: Option<(wgpu::Texture, wgpu::Texture)>,
+    /// The faces' backdrop layers, where the scene has a surround.
+    backdrops: Option<wgpu::Texture>,
     bind_group: wgpu::BindGroup,
     /// Bytes of GPU memory it holds.
     own_bytes: u64,
@@ -273,6 +282,16 @@ impl WarpTargets {
             usage: wgpu::BufferUsages::STORAGE,
         });
         let render = outputs.render;
+        let backdrops = (pass.surround && outputs.backdrop.is_some())
+            .then(|| array("fisheye backdrops", layers));
+        let backdrop_in = match &backdrops {
+            Some(layers) => array_view(layers),
+            None => array_view(&no_layers),
+        };
+        let backdrop_out = match (&backdrops, outputs.backdrop) {
+            (Some(_), Some(view)) => view.clone(),
+            _ => no_target("no fisheye backdrop"),
+        };
         let in_views = match &phantoms {
             Some((shadows, lights)) => [array_view(shadows), array_view(lights)],
             None => [array_view(&no_layers), array_view(&no_layers)],
@@ -298,6 +317,8 @@ impl WarpTargets {
                 entry(5, wgpu::BindingResource::TextureView(render)),
                 entry(6, wgpu::BindingResource::TextureView(&out_views[0])),
                 entry(7, wgpu::BindingResource::TextureView(&out_views[1])),
+                entry(8, wgpu::BindingResource::TextureView(&backdrop_in)),
+                entry(9, wgpu::BindingResource::TextureView(&backdrop_out)),
             ],
         });
         let texture_bytes = super::wgpu_util::texture_bytes;
@@ -306,12 +327,14 @@ impl WarpTargets {
             + texture_bytes(&colour)
             + phantoms
                 .as_ref()
-                .map_or(0, |(s, l)| texture_bytes(s) + texture_bytes(l));
+                .map_or(0, |(s, l)| texture_bytes(s) + texture_bytes(l))
+            + backdrops.as_ref().map_or(0, texture_bytes);
         Self {
             layout,
             params,
             colour,
             phantoms,
+            backdrops,
             bind_group,
             own_bytes,
             drawn: 0,

@@ -76,6 +76,20 @@ pub(crate) fn compute_pipeline(
     })
 }
 
+/// A compute shader's uniform buffer of at least `min_bytes` at `binding`.
+pub(crate) fn uniform_entry(binding: u32, min_bytes: usize) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: std::num::NonZeroU64::new(min_bytes as u64),
+        },
+        count: None,
+    }
+}
+
 /// A 1x1 texture's view, bound where a user has no such target.
 pub(crate) fn one_texel(
     device: &wgpu::Device,

@@ -48,6 +48,9 @@ override PHANTOMS: bool = false;
 // Whether the render is matched object by object: each pixel's object (`objects`) picks its
 // own map where it has one (again compiled out where it is not).
 override OBJECTS: bool = false;
+// Whether the scene has a surround: the backdrop is then `backdrop_map`'s pixel, not the flat
+// `params.backdrop` (compiled out where it has none).
+override SURROUND: bool = false;
 const MAX_OBJECTS: u32 = 8u;
 const TRANSFER_RENDER: u32 = 1u;
 const TRANSFER_VIDEO: u32 = 2u;
@@ -96,6 +99,8 @@ struct Transfer {
 @group(0) @binding(9) var phantom_light: texture_2d<f32>;
 // Which object each render pixel shows (0: none), when the render is matched object by object.
 @group(0) @binding(10) var objects: texture_2d<u32>;
+// What the view shows behind everything virtual (linear rgb), where the scene has a surround.
+@group(0) @binding(11) var backdrop_map: texture_2d<f32>;
 
 // Exact IEC 61966-2-1 encode of a linear value already clamped to [0, 1].
 fn linear_to_srgb(c: vec3<f32>) -> vec3<f32> {
@@ -222,13 +227,24 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
         light_px = textureLoad(phantom_light, phantom_texel, 0);
     }
     let in_shadow = shadowed && shadow_px.a > 0.0 && !cloth;
-    let plain = !(coverage > 0.0) && !adjust_video && !in_shadow
+    // With a surround, the backdrop differs from pixel to pixel: wherever it shows (the
+    // cloth, or everything without a camera frame) the pixel is encoded, never plain.
+    let surround_shows = SURROUND && (!has_camera || (keyed && matte_code != 255u));
+    let plain = !(coverage > 0.0) && !adjust_video && !in_shadow && !surround_shows
         && (!keyed || matte_code == 255u || cloth);
     var result = select(video_packed, params.backdrop, cloth);
     for (var blend = 0u; blend < select(1u, 0u, plain); blend++) {
+        // What lies behind everything virtual: the surround here, or the flat backdrop.
+        let flat = decode_video(params.backdrop);
+        var backdrop = flat;
+        for (var once = 0u; once < select(0u, 1u, SURROUND); once++) {
+            backdrop = textureLoad(backdrop_map, vec2<i32>(pixel), 0).rgb;
+        }
         // A phantom's shadow darkens the real surface the video shows (the real light the
         // virtual meshes take away from it); the virtual lights add theirs.
-        let decoded = decode_video(video_packed) * select(vec3<f32>(1.0),
+        let camera_video = decode_video(video_packed);
+        let raw_video = select(camera_video, backdrop, SURROUND && !has_camera);
+        let decoded = raw_video * select(vec3<f32>(1.0),
             clamp(shadow_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)), in_shadow)
             + select(vec3<f32>(0.0), max(light_px.rgb, vec3<f32>(0.0)), in_shadow);
         // `select`s, not `if`s, around the transfer: lavapipe (Mesa 22.3) crashes compiling
@@ -247,7 +263,6 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
         );
         // What lies behind the render: the backdrop on the cloth of a keyed frame, else the
         // video (or, with no camera frame, the backdrop it stands in for).
-        let backdrop = decode_video(params.backdrop);
         let behind = select(video, backdrop, keyed);
         let world = coverage * rendered + (1.0 - coverage) * behind;
         // Real things are in front of virtual ones, except where an imposter gives the real

@@ -101,6 +101,10 @@ pub const COLOR_PARTIALS: &str = include_str!("color_partials.wgsl");
 /// phantom-light targets. Entry point `cs_main`, workgroup 8x8.
 pub const WARP: &str = include_str!("warp.wgsl");
 
+/// The 360-degree surround: the equirectangular map along each pixel's ray of a pinhole view,
+/// into the view's backdrop target. Entry point `cs_main`, workgroup 8x8.
+pub const SURROUND: &str = include_str!("surround.wgsl");
+
 /// Files appended to shaders rather than pipelines of their own.
 pub const PARTS: &[(&str, &str)] = &[
     ("fast_math.wgsl", FAST_MATH),
@@ -131,4 +135,5 @@ pub const ALL: &[(&str, &str)] = &[
     ("shadow.wgsl", SHADOW),
     ("fire.wgsl", FIRE),
     ("warp.wgsl", WARP),
+    ("surround.wgsl", SURROUND),
 ];

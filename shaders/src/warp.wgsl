@@ -19,6 +19,9 @@ const TAP_STEPS: f32 = 16.0;
 
 // Whether the scene has phantoms, whose shadow and light are resampled too.
 override PHANTOMS: bool = false;
+// Whether the scene has a surround, whose backdrop is resampled too (from every face, drawn or
+// not: each face draws the surround whatever meshes it sees).
+override SURROUND: bool = false;
 
 @group(0) @binding(0) var<uniform> params: Params;
 // Per pixel: the face slot (NO_FACE outside the image circle) and its coordinates on that
@@ -32,6 +35,8 @@ override PHANTOMS: bool = false;
 @group(0) @binding(5) var render: texture_storage_2d<rgba16float, write>;
 @group(0) @binding(6) var shadow: texture_storage_2d<rgba16float, write>;
 @group(0) @binding(7) var light: texture_storage_2d<rgba16float, write>;
+@group(0) @binding(8) var face_backdrops: texture_2d_array<f32>;
+@group(0) @binding(9) var backdrop: texture_storage_2d<rgba16float, write>;
 
 @compute @workgroup_size(8, 8, 1)
 fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
@@ -44,20 +49,27 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
     var colour = vec4<f32>(0.0);
     var shadow_px = vec4<f32>(1.0, 1.0, 1.0, 0.0);
     var light_px = vec4<f32>(0.0);
+    var backdrop_px = vec4<f32>(0.0, 0.0, 0.0, 1.0);
+    // Bilinear, as `fisheye::sample_render` takes it: the four texels about the point,
+    // indices clamped to the face's target.
+    let uv = vec2<f32>(f32(tap.y & 0xffffu), f32(tap.y >> 16u)) / TAP_STEPS - 0.5;
+    let base = floor(uv);
+    let f = uv - base;
+    let hi = i32(params.face) - 1;
+    let x0 = clamp(i32(base.x), 0, hi);
+    let x1 = clamp(i32(base.x) + 1, 0, hi);
+    let y0 = clamp(i32(base.y), 0, hi);
+    let y1 = clamp(i32(base.y) + 1, 0, hi);
+    let layer = i32(min(slot, 5u));
+    let w = vec4<f32>((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y,
+        f.x * f.y);
+    if (SURROUND && slot != NO_FACE) {
+        backdrop_px = w.x * textureLoad(face_backdrops, vec2<i32>(x0, y0), layer, 0)
+            + w.y * textureLoad(face_backdrops, vec2<i32>(x1, y0), layer, 0)
+            + w.z * textureLoad(face_backdrops, vec2<i32>(x0, y1), layer, 0)
+            + w.w * textureLoad(face_backdrops, vec2<i32>(x1, y1), layer, 0);
+    }
     if (slot != NO_FACE && ((params.drawn >> min(slot, 31u)) & 1u) != 0u) {
-        // Bilinear, as `fisheye::sample_render` takes it: the four texels about the point,
-        // indices clamped to the face's target.
-        let uv = vec2<f32>(f32(tap.y & 0xffffu), f32(tap.y >> 16u)) / TAP_STEPS - 0.5;
-        let base = floor(uv);
-        let f = uv - base;
-        let hi = i32(params.face) - 1;
-        let x0 = clamp(i32(base.x), 0, hi);
-        let x1 = clamp(i32(base.x) + 1, 0, hi);
-        let y0 = clamp(i32(base.y), 0, hi);
-        let y1 = clamp(i32(base.y) + 1, 0, hi);
-        let layer = i32(slot);
-        let w = vec4<f32>((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y,
-            f.x * f.y);
         let c00 = textureLoad(faces, vec2<i32>(x0, y0), layer, 0);
         let c10 = textureLoad(faces, vec2<i32>(x1, y0), layer, 0);
         let c01 = textureLoad(faces, vec2<i32>(x0, y1), layer, 0);
@@ -83,5 +95,8 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
     if (PHANTOMS) {
         textureStore(shadow, vec2<i32>(id.xy), shadow_px);
         textureStore(light, vec2<i32>(id.xy), light_px);
+    }
+    if (SURROUND) {
+        textureStore(backdrop, vec2<i32>(id.xy), backdrop_px);
     }
 }

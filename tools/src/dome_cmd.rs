@@ -112,7 +112,8 @@ impl DomeRender {
 }
 
 /// The f64 ray-cast of `scene`'s dome output: the sRGB colour of each pixel at `pixels`
-/// (`(x, y)` pixel indices), on every core.
+/// (`(x, y)` pixel indices), on every core; where no mesh is hit, the scene's surround along
+/// the ray, or its backdrop.
 ///
 /// # Errors
 /// A scene the ray tracer does not model (environment light), or settings out of range.
@@ -130,9 +131,10 @@ pub fn reference(
         let Some((dir, gain)) = mapping.direction(f64::from(x) + 0.5, f64::from(y) + 0.5) else {
             return background;
         };
-        let srgb = match tracer.ray(eye, dir) {
-            Some(sample) => sample.radiance.map(encode_srgb8),
-            None => backdrop,
+        let srgb = match (tracer.ray(eye, dir), &scene.surround) {
+            (Some(sample), _) => sample.radiance.map(encode_srgb8),
+            (None, Some(surround)) => surround.radiance(dir).map(encode_srgb8),
+            (None, None) => backdrop,
         };
         srgb.map(|c| (f64::from(c) * gain).round().clamp(0.0, 255.0) as u8)
     };

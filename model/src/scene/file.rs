@@ -50,6 +50,19 @@ struct SceneFile {
     lights: Vec<mrdome_protocol::LightSpec>,
     #[serde(default)]
     fire: Option<FireFile>,
+    #[serde(default)]
+    surround: Option<SurroundFile>,
+}
+
+/// A 360-degree surround: its image, the rest optional.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SurroundFile {
+    image: String,
+    #[serde(default)]
+    heading_degrees: Option<f64>,
+    #[serde(default)]
+    exposure: Option<f64>,
 }
 
 /// A fire: where it stands; the rest optional.
@@ -925,6 +938,19 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         light_specs.push(spec.clone());
     }
     let fire = raw.fire.as_ref().map(|f| check.fire(f)).transpose()?;
+    let surround = raw
+        .surround
+        .as_ref()
+        .map(|s| {
+            let path = base_dir.join(&s.image);
+            crate::surround::Surround::load(
+                &path,
+                s.heading_degrees.unwrap_or(0.0),
+                s.exposure.unwrap_or(1.0),
+            )
+            .map_err(|e| check.error("surround", format!("{}: {e}", path.display())))
+        })
+        .transpose()?;
     let mut lights = Scene::direct_lights(
         &light_specs,
         environment.as_ref().map_or(&[][..], |e| &e.point_lights),
@@ -967,6 +993,7 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         keying: check.keying(raw.keying.as_ref())?,
         environment,
         phantoms,
+        surround,
         floor_y: match raw.floor_y {
             Some(y) if !y.is_finite() || y.abs() > 1000.0 => {
                 return check.fail(
