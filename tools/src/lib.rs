@@ -14,6 +14,8 @@ pub mod color;
 pub mod dome_cmd;
 #[allow(clippy::disallowed_methods)] // benchmarks measure wall time
 pub mod edits_bench;
+#[allow(clippy::disallowed_methods)] // benchmarks measure wall time
+pub mod fisheye_bench;
 #[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time
 pub mod key;
 #[allow(clippy::disallowed_methods)] // benchmarks measure wall time

@@ -70,6 +70,9 @@ enum BenchCommand {
     /// The dome output: cube faces, warp and JPEG at 1024, 2048 and 4096 square against face
     /// size, each against an f64 ray-cast domemaster.
     Dome(mrdome::dome_cmd::DomeBenchArgs),
+    /// A fisheye camera's frame (its cube faces, the warp, the composite) beside a pinhole
+    /// frame of the same size, each against the f64 ray cast through its lens.
+    Fisheye(mrdome::fisheye_bench::FisheyeBenchArgs),
     /// Operator edits against a running server: acknowledged (durable) round trips.
     Edits(mrdome::edits_bench::EditsBenchArgs),
     /// Scene switches in a session served in process: the answer, and the frames after it.
@@ -142,6 +145,9 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::Dome(args),
         } => mrdome::dome_cmd::run_bench(&args),
+        Command::Bench {
+            which: BenchCommand::Fisheye(args),
+        } => mrdome::fisheye_bench::run(&args),
         Command::Bench {
             which: BenchCommand::Edits(args),
         } => mrdome::edits_bench::main(&args),
