@@ -58,7 +58,8 @@
 //!                   "basis": "sh" or "points" or "points+sh", "lights": 4 (1 to 8),
 //!                   "bright_fraction": 0.01}                                       (none)
 //!   "surround": {"image": "sky.hdr" or "sky.png" (equirectangular; `.hdr` linear, else sRGB),
-//!                "heading_degrees": 0.0, "exposure": 1.0}   the 360-degree virtual world
+//!                "heading_degrees": 0.0, "exposure": 1.0,
+//!                "radius_m": 50.0, "centre": [0, 0, 0]}  (none: infinitely far) the 360-degree virtual world
 //!                                           shown on the cloth and behind everything virtual
 //!                                           in place of `backdrop_srgb`      (none)
 //!   "phantoms": [{"id": "table", "quad": {"center": [x, y, z], "size": [sx, sz],

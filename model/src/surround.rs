@@ -1,8 +1,11 @@
 //! The 360-degree surround: an equirectangular image of the virtual world around the dome (a
 //! Radiance `.hdr`, or an 8-bit sRGB PNG or JPEG), shown in place of the flat backdrop on the
 //! cloth of keyed frames, behind everything virtual where there is no camera frame, and so on
-//! the dome output. It stands infinitely far away: a view sees it along its pixels' directions,
-//! from any position, turned about +y by the scene's `heading_degrees`.
+//! the dome output. By default it stands infinitely far away: a view sees it along its pixels'
+//! directions, from any position, turned about +y by the scene's `heading_degrees`. Given a
+//! `radius_m`, it is painted on a sphere of that radius about `centre` (the vehicle's place,
+//! which navigation moves), so that moving past it shows parallax: a pixel then sees it where
+//! its ray leaves the sphere.
 //!
 //! The map follows DESIGN's equirectangular convention (`sh::envmap`): row 0 looks straight up,
 //! the image centre along -z, u = 0.75 along +x. [`Surround::radiance`] is the f64 reference of
@@ -46,6 +49,9 @@ pub struct Surround {
     map: Arc<EnvironmentMap>,
     heading_degrees: f64,
     exposure: f64,
+    centre: [f64; 3],
+    /// `None`: infinitely far.
+    radius: Option<f64>,
 }
 
 impl Surround {
@@ -82,7 +88,71 @@ impl Surround {
             map: Arc::new(map),
             heading_degrees,
             exposure,
+            centre: [0.0; 3],
+            radius: None,
         })
+    }
+
+    /// The surround painted on a sphere of `radius_m` about `centre` (world metres), or
+    /// infinitely far for `None`.
+    ///
+    /// # Errors
+    /// [`SurroundError::Parameter`] for a centre not finite within 100 km, or a radius not
+    /// finite within (0, 100 km].
+    pub fn placed(
+        mut self,
+        centre: [f64; 3],
+        radius_m: Option<f64>,
+    ) -> Result<Self, SurroundError> {
+        if let Some(&value) = centre.iter().find(|c| !(c.is_finite() && c.abs() <= 1e5)) {
+            return Err(SurroundError::Parameter {
+                name: "centre",
+                value,
+            });
+        }
+        if let Some(r) = radius_m.filter(|r| !(r.is_finite() && *r > 0.0 && *r <= 1e5)) {
+            return Err(SurroundError::Parameter {
+                name: "radius_m",
+                value: r,
+            });
+        }
+        self.centre = centre;
+        self.radius = radius_m;
+        Ok(self)
+    }
+
+    /// The sphere's centre, world metres.
+    pub fn centre(&self) -> [f64; 3] {
+        self.centre
+    }
+
+    /// The sphere's radius, metres; `None` when infinitely far.
+    pub fn radius(&self) -> Option<f64> {
+        self.radius
+    }
+
+    /// The direction from the sphere's centre at which the ray from `origin` along `dir`
+    /// leaves the sphere: `dir` itself when it is infinitely far, or when the ray misses it
+    /// (from outside).
+    pub fn seen_along(&self, origin: [f64; 3], dir: [f64; 3]) -> [f64; 3] {
+        let Some(r) = self.radius else {
+            return dir;
+        };
+        let len = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+        let d = dir.map(|c| c / len);
+        let o = [0, 1, 2].map(|i| origin[i] - self.centre[i]);
+        // |o + t d| = r: t^2 + 2 (o.d) t + |o|^2 - r^2 = 0, the far root.
+        let b = o[0] * d[0] + o[1] * d[1] + o[2] * d[2];
+        let c = o[0] * o[0] + o[1] * o[1] + o[2] * o[2] - r * r;
+        let disc = b * b - c;
+        if disc < 0.0 {
+            return dir;
+        }
+        let t = -b + disc.sqrt();
+        if t <= 0.0 {
+            return dir;
+        }
+        [0, 1, 2].map(|i| o[i] + t * d[i])
     }
 
     /// Loads `path`: a Radiance `.hdr` as linear radiance, anything else (PNG, JPEG) as 8-bit
@@ -195,6 +265,12 @@ impl Surround {
     pub fn radiance(&self, dir: [f64; 3]) -> [f64; 3] {
         self.radiance_with(dir, f64::from)
     }
+
+    /// What the ray from `origin` along `dir` sees of it: the radiance where it leaves the
+    /// sphere ([`seen_along`](Self::seen_along)).
+    pub fn radiance_at(&self, origin: [f64; 3], dir: [f64; 3]) -> [f64; 3] {
+        self.radiance(self.seen_along(origin, dir))
+    }
 }
 
 #[cfg(test)]
@@ -253,6 +329,33 @@ mod tests {
             Surround::new(big, 0.0, 1.0),
             Err(SurroundError::TooLarge { .. })
         ));
+    }
+
+    #[test]
+    fn a_surround_on_a_sphere_shows_parallax_and_one_at_infinity_none() {
+        let far = Surround::new(ramp(), 0.0, 1.0).expect("surround");
+        let near = far
+            .clone()
+            .placed([0.0, 1.0, 0.0], Some(10.0))
+            .expect("placed");
+        // From the centre, the same as infinitely far.
+        let dir = [0.3, 0.2, -1.0];
+        assert_eq!(near.radiance_at([0.0, 1.0, 0.0], dir), far.radiance(dir));
+        // Moved 5 m toward +x, a ray ahead leaves the sphere left of where it did.
+        let seen = near.seen_along([5.0, 1.0, 0.0], [0.0, 0.0, -1.0]);
+        let expected = [5.0, 0.0, -(100.0f64 - 25.0).sqrt()];
+        for c in 0..3 {
+            assert!((seen[c] - expected[c]).abs() < 1e-9, "{seen:?}");
+        }
+        assert_eq!(far.radiance_at([5.0, 1.0, 0.0], dir), far.radiance(dir));
+        // Outside the sphere looking away: it is missed, and the direction stands.
+        assert_eq!(
+            near.seen_along([0.0, 1.0, 20.0], [0.0, 0.0, 1.0]),
+            [0.0, 0.0, 1.0]
+        );
+        assert!(far.clone().placed([f64::NAN, 0.0, 0.0], None).is_err());
+        assert!(far.clone().placed([0.0; 3], Some(0.0)).is_err());
+        assert!(far.placed([0.0; 3], Some(f64::INFINITY)).is_err());
     }
 
     #[test]

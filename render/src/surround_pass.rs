@@ -28,6 +28,8 @@ pub(super) struct SurroundParams {
     base: [f32; 4],
     per_u: [f32; 4],
     per_v: [f32; 4],
+    origin: [f32; 4],
+    sphere: [f32; 4],
     size: [u32; 2],
     heading: [f32; 2],
     exposure: f32,
@@ -43,6 +45,8 @@ pub(super) struct SurroundPass {
     sampler: wgpu::Sampler,
     heading_degrees: f64,
     exposure: f64,
+    /// The sphere's centre and radius (0: infinitely far).
+    sphere: [f32; 4],
 }
 
 impl SurroundPass {
@@ -139,17 +143,23 @@ impl SurroundPass {
             sampler,
             heading_degrees: surround.heading_degrees(),
             exposure: surround.exposure(),
+            sphere: {
+                let [x, y, z] = surround.centre().map(|c| c as f32);
+                [x, y, z, surround.radius().unwrap_or(0.0) as f32]
+            },
         }
     }
 
     /// A view's params: the rays of `pose` (a pinhole) over `size`.
     pub fn params(&self, pose: &Pose, size: (u32, u32)) -> SurroundParams {
-        let [_, base, per_u, per_v] = super::color_stats::pixel_rays(pose);
+        let [origin, base, per_u, per_v] = super::color_stats::pixel_rays(pose);
         let (sin, cos) = self.heading_degrees.to_radians().sin_cos();
         SurroundParams {
             base,
             per_u,
             per_v,
+            origin,
+            sphere: self.sphere,
             size: [size.0, size.1],
             heading: [sin as f32, cos as f32],
             exposure: self.exposure as f32,

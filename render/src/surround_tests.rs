@@ -17,7 +17,7 @@ const KEY: [u8; 3] = [0, 255, 0];
 
 /// A box ahead in a surround smooth on the sphere (around the seam in u and at the poles),
 /// turned 30 degrees.
-fn scene(dir: &std::path::Path) -> Scene {
+fn scene(dir: &std::path::Path, placed: bool) -> Scene {
     let (w, h) = (128u32, 64u32);
     let image = image::RgbImage::from_fn(w, h, |x, y| {
         let (u, v) = (
@@ -34,12 +34,17 @@ fn scene(dir: &std::path::Path) -> Scene {
         ])
     });
     image.save(dir.join("sky.png")).expect("write the surround");
+    let mut surround = serde_json::json!({"image": "sky.png", "heading_degrees": 30.0});
+    if placed {
+        surround["radius_m"] = serde_json::json!(6.0);
+        surround["centre"] = serde_json::json!([1.0, 1.0, -1.0]);
+    }
     let json = serde_json::json!({
         "name": "surround",
         "ambient": [0.3, 0.3, 0.3],
         "meshes": [{"id": "box", "obj": scenes_dir().join("cube.obj"), "albedo": [0.8, 0.2, 0.2],
                     "translation": [0.0, 1.5, -2.0], "scale": 0.4}],
-        "surround": {"image": "sky.png", "heading_degrees": 30.0},
+        "surround": surround,
         "color_transfer": {"enabled": false}
     });
     Scene::from_json_str(&json.to_string(), dir).expect("scene")
@@ -113,7 +118,8 @@ fn against_reference(
             let Some(ray) = pose.pixel_ray([f64::from(x) + 0.5, f64::from(y) + 0.5]) else {
                 continue;
             };
-            let want = surround.radiance_with(ray, |t| f64::from(as_stored(t)));
+            let seen = surround.seen_along(pose.position.map(f64::from), ray);
+            let want = surround.radiance_with(seen, |t| f64::from(as_stored(t)));
             let diff = (0..3)
                 .map(|c| out[4 * i + c].abs_diff(encode_srgb8(want[c].clamp(0.0, 1.0))))
                 .max()
@@ -132,8 +138,15 @@ fn the_surround_shows_on_the_cloth_and_without_a_camera_as_its_f64_twin_does() {
     let gpu = crate::test_gpu::gpu();
     let dir = std::env::temp_dir().join(format!("mrdome-surround-gpu-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
-    let scene = scene(&dir);
-    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
+    for placed in [false, true] {
+        surround_case(gpu, &scene(&dir, placed), placed);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// One scene's frames: pinhole poses with and without a camera frame, and a fisheye.
+fn surround_case(gpu: &super::Gpu, scene: &Scene, placed: bool) {
+    let mut renderer = Renderer::new(gpu, scene).expect("renderer");
     // Looking ahead and up, across the map's seam behind (+z) too with the second pose.
     let k = Intrinsics::from_vertical_fov(W, H, 70.0);
     let ahead = Pose::look_at([0.0, 1.5, 0.0], [0.1, 1.8, -1.0], k).expect("pose");
@@ -150,10 +163,9 @@ fn the_surround_shows_on_the_cloth_and_without_a_camera_as_its_f64_twin_does() {
                 vec![false; real.len()]
             };
             let (out, covered) = render(&mut renderer, &pose, video, &patch);
-            let (compared, within, worst) =
-                against_reference(&scene, &pose, &out, &covered, &patch);
+            let (compared, within, worst) = against_reference(scene, &pose, &out, &covered, &patch);
             eprintln!(
-                "{name}, video {video}: {within} of {compared} within 1 level, worst {worst}"
+                "{name} (on a sphere: {placed}), video {video}: {within} of {compared} within 1 level, worst {worst}"
             );
             assert!(
                 compared > (W * H) as usize / 2,
@@ -177,8 +189,10 @@ fn the_surround_shows_on_the_cloth_and_without_a_camera_as_its_f64_twin_does() {
     let lens = super::fisheye::tests::with_lens(ahead, W, H, 180.0, None);
     let no_patch = vec![false; real.len()];
     let (out, covered) = render(&mut renderer, &lens, true, &no_patch);
-    let (compared, within, worst) = against_reference(&scene, &lens, &out, &covered, &no_patch);
-    eprintln!("fisheye: {within} of {compared} within 1 level, worst {worst}");
+    let (compared, within, worst) = against_reference(scene, &lens, &out, &covered, &no_patch);
+    eprintln!(
+        "fisheye (on a sphere: {placed}): {within} of {compared} within 1 level, worst {worst}"
+    );
     assert!(
         compared > (W * H) as usize / 3,
         "fisheye: {compared} compared"
@@ -187,5 +201,4 @@ fn the_surround_shows_on_the_cloth_and_without_a_camera_as_its_f64_twin_does() {
         within as f64 >= 0.98 * compared as f64 && worst <= 4,
         "fisheye: {within} of {compared} within 1 level, worst {worst}"
     );
-    std::fs::remove_dir_all(&dir).ok();
 }

@@ -9,6 +9,10 @@ struct Params {
     base: vec4<f32>,
     per_u: vec4<f32>,
     per_v: vec4<f32>,
+    // The camera's position, and the surround sphere's centre and radius (w; 0: infinitely
+    // far, and the ray's direction is what it sees).
+    origin: vec4<f32>,
+    sphere: vec4<f32>,
     size: vec2<u32>,
     // sin and cos of the surround's heading about +y.
     heading: vec2<f32>,
@@ -34,7 +38,15 @@ fn cs_main(@builtin(global_invocation_id) id: vec3<u32>) {
         return;
     }
     let pixel = vec2<f32>(id.xy) + 0.5;
-    let d = params.base.xyz + pixel.x * params.per_u.xyz + pixel.y * params.per_v.xyz;
+    let ray = normalize(params.base.xyz + pixel.x * params.per_u.xyz + pixel.y * params.per_v.xyz);
+    // On a sphere: where the ray leaves it, seen from its centre (`Surround::seen_along`).
+    let o = params.origin.xyz - params.sphere.xyz;
+    let r = params.sphere.w;
+    let b = dot(o, ray);
+    let disc = b * b - (dot(o, o) - r * r);
+    let t = -b + sqrt(max(disc, 0.0));
+    let on_sphere = r > 0.0 && disc >= 0.0 && t > 0.0;
+    let d = select(ray, o + t * ray, on_sphere);
     // Undo the heading: the map's -z is the world's turned by it.
     let s = params.heading.x;
     let c = params.heading.y;

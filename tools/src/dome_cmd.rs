@@ -133,7 +133,7 @@ pub fn reference(
         };
         let srgb = match (tracer.ray(eye, dir), &scene.surround) {
             (Some(sample), _) => sample.radiance.map(encode_srgb8),
-            (None, Some(surround)) => surround.radiance(dir).map(encode_srgb8),
+            (None, Some(surround)) => surround.radiance_at(eye, dir).map(encode_srgb8),
             (None, None) => backdrop,
         };
         srgb.map(|c| (f64::from(c) * gain).round().clamp(0.0, 255.0) as u8)

@@ -63,6 +63,10 @@ struct SurroundFile {
     heading_degrees: Option<f64>,
     #[serde(default)]
     exposure: Option<f64>,
+    #[serde(default)]
+    centre: Option<[f64; 3]>,
+    #[serde(default)]
+    radius_m: Option<f64>,
 }
 
 /// A fire: where it stands; the rest optional.
@@ -948,6 +952,7 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
                 s.heading_degrees.unwrap_or(0.0),
                 s.exposure.unwrap_or(1.0),
             )
+            .and_then(|surround| surround.placed(s.centre.unwrap_or([0.0; 3]), s.radius_m))
             .map_err(|e| check.error("surround", format!("{}: {e}", path.display())))
         })
         .transpose()?;
