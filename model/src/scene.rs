@@ -58,6 +58,8 @@
 //!                   "basis": "sh" or "points" or "points+sh", "lights": 4 (1 to 8),
 //!                   "bright_fraction": 0.01}                                       (none)
 //!   "surround": {"image": "sky.hdr" or "sky.png" (equirectangular; `.hdr` linear, else sRGB),
+//!                or "cube": ["px.png", "nx.png", "py.png", "ny.png", "pz.png", "nz.png"]
+//!                (OpenGL's cube-map faces, +y up),
 //!                "heading_degrees": 0.0, "exposure": 1.0,
 //!                "radius_m": 50.0, "centre": [0, 0, 0]}  (none: infinitely far) the 360-degree virtual world
 //!                                           shown on the cloth and behind everything virtual

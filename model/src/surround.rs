@@ -8,7 +8,9 @@
 //! its ray leaves the sphere.
 //!
 //! The map follows DESIGN's equirectangular convention (`sh::envmap`): row 0 looks straight up,
-//! the image centre along -z, u = 0.75 along +x. [`Surround::radiance`] is the f64 reference of
+//! the image centre along -z, u = 0.75 along +x. A cube map (six square images, +x, -x, +y, -y,
+//! +z, -z, each oriented as OpenGL's cube-map faces are, +y up) is resampled into that form on
+//! load ([`Surround::load_cube`]), bilinear on each face, at four face sides by two. [`Surround::radiance`] is the f64 reference of
 //! what the GPU samples: bilinear between texel centres, wrapping around in u, clamped at the
 //! poles in v, times the exposure.
 
@@ -39,6 +41,8 @@ pub enum SurroundError {
          sides up to {MAX_SURROUND_SIDE}"
     )]
     TooLarge { width: u32, height: u32 },
+    #[error("{0}")]
+    Cube(String),
     #[error("{name} must be finite (and exposure > 0), got {value}")]
     Parameter { name: &'static str, value: f64 },
 }
@@ -162,42 +166,154 @@ impl Surround {
     /// # Errors
     /// The file cannot be read or decoded, or is refused by [`Surround::new`].
     pub fn load(path: &Path, heading_degrees: f64, exposure: f64) -> Result<Self, SurroundError> {
-        let hdr = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .is_some_and(|e| e.eq_ignore_ascii_case("hdr"));
-        let map = if hdr {
-            EnvironmentMap::load_hdr(path)?
-        } else {
-            let image_error = |source| SurroundError::Image {
-                path: path.display().to_string(),
-                source,
-            };
-            let mut reader = image::ImageReader::open(path)
-                .map_err(|e| image_error(image::ImageError::IoError(e)))?
-                .with_guessed_format()
-                .map_err(|e| image_error(image::ImageError::IoError(e)))?;
-            let mut limits = image::Limits::default();
-            limits.max_image_width = Some(MAX_SURROUND_SIDE);
-            limits.max_image_height = Some(MAX_SURROUND_SIDE);
-            limits.max_alloc = Some(MAX_SURROUND_TEXELS * 8);
-            reader.limits(limits);
-            let decoder = reader.into_decoder().map_err(image_error)?;
-            let (width, height) = image::ImageDecoder::dimensions(&decoder);
-            if u64::from(width) * u64::from(height) > MAX_SURROUND_TEXELS {
-                return Err(SurroundError::TooLarge { width, height });
-            }
-            let image = image::DynamicImage::from_decoder(decoder).map_err(image_error)?;
-            let rgb = image.to_rgb8();
-            let texels = rgb
-                .pixels()
-                .map(|p| p.0.map(|c| decode_srgb8(c) as f32))
-                .collect();
-            EnvironmentMap::new(width, height, texels)?
-        };
-        Self::new(map, heading_degrees, exposure)
+        Self::new(load_image(path)?, heading_degrees, exposure)
     }
 
+    /// Loads a cube map: the six faces `+x, -x, +y, -y, +z, -z` (each as [`Surround::load`]
+    /// reads an image, square, all of one side) resampled into an equirectangular map four
+    /// sides wide and two high ([`equirect_from_cube`]).
+    ///
+    /// # Errors
+    /// A face that cannot be read, is not square or differs in side from the first, or a
+    /// result refused by [`Surround::new`].
+    pub fn load_cube(
+        paths: &[&Path; 6],
+        heading_degrees: f64,
+        exposure: f64,
+    ) -> Result<Self, SurroundError> {
+        let faces = paths
+            .iter()
+            .map(|p| load_image(p))
+            .collect::<Result<Vec<_>, _>>()?;
+        let map = equirect_from_cube(&faces)?;
+        Self::new(map, heading_degrees, exposure)
+    }
+}
+
+/// The images of a cube map's faces as one equirectangular map: for each texel's direction,
+/// the face of its major axis (OpenGL's orientation of each face: `+x` looks along +x with -z to
+/// its right, and so on) sampled bilinear between texel centres, clamped at the face's edges.
+///
+/// # Errors
+/// [`SurroundError::Cube`] for faces not square, of different sides, or not six.
+pub fn equirect_from_cube(faces: &[EnvironmentMap]) -> Result<EnvironmentMap, SurroundError> {
+    let side = faces.first().map_or(0, EnvironmentMap::width);
+    if faces.len() != 6
+        || faces
+            .iter()
+            .any(|f| f.width() != side || f.height() != side)
+    {
+        let sizes: Vec<String> = faces
+            .iter()
+            .map(|f| format!("{}x{}", f.width(), f.height()))
+            .collect();
+        return Err(SurroundError::Cube(format!(
+            "a cube map is six square faces of one side, got {}",
+            sizes.join(", ")
+        )));
+    }
+    let (width, height) = (4 * side, 2 * side);
+    if u64::from(width) * u64::from(height) > MAX_SURROUND_TEXELS {
+        return Err(SurroundError::TooLarge { width, height });
+    }
+    let mut texels = Vec::with_capacity(width as usize * height as usize);
+    for y in 0..height {
+        for x in 0..width {
+            let u = (f64::from(x) + 0.5) / f64::from(width);
+            let v = (f64::from(y) + 0.5) / f64::from(height);
+            let (face, [s, t]) = cube_face(crate::sh::envmap::direction(u, v));
+            texels.push(sample_face(&faces[face], s, t));
+        }
+    }
+    Ok(EnvironmentMap::new(width, height, texels)?)
+}
+
+/// The face (`+x, -x, +y, -y, +z, -z`) a direction lands on and where, `s` right and `t`
+/// down in [0, 1], as OpenGL's cube maps have it.
+fn cube_face([x, y, z]: [f64; 3]) -> (usize, [f64; 2]) {
+    let (ax, ay, az) = (x.abs(), y.abs(), z.abs());
+    let (face, sc, tc, ma) = if ax >= ay && ax >= az {
+        if x > 0.0 {
+            (0, -z, -y, ax)
+        } else {
+            (1, z, -y, ax)
+        }
+    } else if ay >= az {
+        if y > 0.0 {
+            (2, x, z, ay)
+        } else {
+            (3, x, -z, ay)
+        }
+    } else if z > 0.0 {
+        (4, x, -y, az)
+    } else {
+        (5, -x, -y, az)
+    };
+    (face, [(sc / ma + 1.0) / 2.0, (tc / ma + 1.0) / 2.0])
+}
+
+/// A face's texels bilinear at `(s, t)` in [0, 1], texel centres at `(i + 0.5) / side`,
+/// clamped at the edges.
+fn sample_face(face: &EnvironmentMap, s: f64, t: f64) -> [f32; 3] {
+    let side = i64::from(face.width());
+    let at = |v: f64| (v * side as f64 - 0.5).clamp(0.0, (side - 1) as f64);
+    let (x, y) = (at(s), at(t));
+    let (x0, y0) = (x.floor() as i64, y.floor() as i64);
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let texel = |i: i64, j: i64| face.texel(i.min(side - 1) as u32, j.min(side - 1) as u32);
+    let mut out = [0.0f32; 3];
+    for (w, t) in [
+        ((1.0 - fx) * (1.0 - fy), texel(x0, y0)),
+        (fx * (1.0 - fy), texel(x0 + 1, y0)),
+        ((1.0 - fx) * fy, texel(x0, y0 + 1)),
+        (fx * fy, texel(x0 + 1, y0 + 1)),
+    ] {
+        for c in 0..3 {
+            out[c] += (w * f64::from(t[c])) as f32;
+        }
+    }
+    out
+}
+
+/// An image as linear RGB texels: a Radiance `.hdr` as it is, anything else (PNG, JPEG) decoded
+/// from 8-bit sRGB; its size checked from its header before it is decoded.
+fn load_image(path: &Path) -> Result<EnvironmentMap, SurroundError> {
+    let hdr = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("hdr"));
+    if hdr {
+        Ok(EnvironmentMap::load_hdr(path)?)
+    } else {
+        let image_error = |source| SurroundError::Image {
+            path: path.display().to_string(),
+            source,
+        };
+        let mut reader = image::ImageReader::open(path)
+            .map_err(|e| image_error(image::ImageError::IoError(e)))?
+            .with_guessed_format()
+            .map_err(|e| image_error(image::ImageError::IoError(e)))?;
+        let mut limits = image::Limits::default();
+        limits.max_image_width = Some(MAX_SURROUND_SIDE);
+        limits.max_image_height = Some(MAX_SURROUND_SIDE);
+        limits.max_alloc = Some(MAX_SURROUND_TEXELS * 8);
+        reader.limits(limits);
+        let decoder = reader.into_decoder().map_err(image_error)?;
+        let (width, height) = image::ImageDecoder::dimensions(&decoder);
+        if u64::from(width) * u64::from(height) > MAX_SURROUND_TEXELS {
+            return Err(SurroundError::TooLarge { width, height });
+        }
+        let image = image::DynamicImage::from_decoder(decoder).map_err(image_error)?;
+        let rgb = image.to_rgb8();
+        let texels = rgb
+            .pixels()
+            .map(|p| p.0.map(|c| decode_srgb8(c) as f32))
+            .collect();
+        Ok(EnvironmentMap::new(width, height, texels)?)
+    }
+}
+
+impl Surround {
     /// The map, as loaded (before the exposure).
     pub fn map(&self) -> &EnvironmentMap {
         &self.map
@@ -356,6 +472,69 @@ mod tests {
         assert!(far.clone().placed([f64::NAN, 0.0, 0.0], None).is_err());
         assert!(far.clone().placed([0.0; 3], Some(0.0)).is_err());
         assert!(far.placed([0.0; 3], Some(f64::INFINITY)).is_err());
+    }
+
+    /// Six faces of one colour each, the +x face's top-left quarter marked: each axis sees
+    /// its face, and (1, 1, 1) the mark, as OpenGL's orientation of +x puts it.
+    #[test]
+    fn a_cube_map_is_resampled_with_opengls_face_orientation() {
+        let side = 8;
+        let colour = |i: usize| [0.1 * (i + 1) as f32, 0.05, 0.5 - 0.05 * i as f32];
+        let mark = [0.9, 0.9, 0.9];
+        let faces: Vec<EnvironmentMap> = (0..6)
+            .map(|i| {
+                let texels = (0..side * side)
+                    .map(|t| {
+                        let (x, y) = (t % side, t / side);
+                        if i == 0 && x < side / 2 && y < side / 2 {
+                            mark
+                        } else {
+                            colour(i)
+                        }
+                    })
+                    .collect();
+                EnvironmentMap::new(side as u32, side as u32, texels).expect("face")
+            })
+            .collect();
+        let map = equirect_from_cube(&faces).expect("cube");
+        assert_eq!((map.width(), map.height()), (32, 16));
+        // OpenGL's +x face: -z to the right, -y down, so (1, 1, 1) is its top left.
+        let (face, [s_, t_]) = cube_face([1.0, 0.8, 0.8]);
+        assert_eq!(face, 0);
+        assert!((s_ - 0.1).abs() < 1e-12 && (t_ - 0.1).abs() < 1e-12);
+        assert_eq!(cube_face([0.2, -0.1, -1.0]).0, 5);
+        assert_eq!(cube_face([0.2, 1.0, -0.1]).0, 2);
+        // Every texel is its face's colour, or the mark where the +x face has it.
+        let mut marked = 0;
+        for y in 0..16 {
+            for x in 0..32 {
+                let (face, [s_, t_]) = cube_face(map.texel_direction(x, y));
+                let edge = 1.0 / side as f64;
+                let near_mark = face == 0 && (s_ - 0.5).abs() < edge || (t_ - 0.5).abs() < edge;
+                if face == 0 && near_mark {
+                    continue;
+                }
+                let in_mark = face == 0 && s_ < 0.5 && t_ < 0.5;
+                marked += usize::from(in_mark);
+                let want = if in_mark { mark } else { colour(face) };
+                let got = map.texel(x, y);
+                for c in 0..3 {
+                    assert!(
+                        (got[c] - want[c]).abs() < 1e-6,
+                        "({x}, {y}) on {face}: {got:?}"
+                    );
+                }
+            }
+        }
+        assert!(marked > 0, "the mark is seen");
+        // Six square faces of one side, no fewer.
+        assert!(matches!(
+            equirect_from_cube(&faces[..5]),
+            Err(SurroundError::Cube(_))
+        ));
+        let mut uneven = faces.clone();
+        uneven[3] = EnvironmentMap::constant(8, 4, [0.5; 3]).expect("map");
+        assert!(equirect_from_cube(&uneven).is_err());
     }
 
     #[test]

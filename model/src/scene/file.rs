@@ -58,7 +58,11 @@ struct SceneFile {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct SurroundFile {
-    image: String,
+    #[serde(default)]
+    image: Option<String>,
+    /// A cube map instead: +x, -x, +y, -y, +z, -z.
+    #[serde(default)]
+    cube: Option<[String; 6]>,
     #[serde(default)]
     heading_degrees: Option<f64>,
     #[serde(default)]
@@ -946,14 +950,31 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         .surround
         .as_ref()
         .map(|s| {
-            let path = base_dir.join(&s.image);
-            crate::surround::Surround::load(
-                &path,
-                s.heading_degrees.unwrap_or(0.0),
-                s.exposure.unwrap_or(1.0),
-            )
-            .and_then(|surround| surround.placed(s.centre.unwrap_or([0.0; 3]), s.radius_m))
-            .map_err(|e| check.error("surround", format!("{}: {e}", path.display())))
+            let (heading, exposure) = (s.heading_degrees.unwrap_or(0.0), s.exposure.unwrap_or(1.0));
+            let loaded = match (&s.image, &s.cube) {
+                (Some(image), None) => {
+                    let path = base_dir.join(image);
+                    crate::surround::Surround::load(&path, heading, exposure).map_err(|e| {
+                        check.error("surround.image", format!("{}: {e}", path.display()))
+                    })
+                }
+                (None, Some(cube)) => {
+                    let paths = cube.clone().map(|p| base_dir.join(p));
+                    crate::surround::Surround::load_cube(
+                        &paths.each_ref().map(|p| p.as_path()),
+                        heading,
+                        exposure,
+                    )
+                    .map_err(|e| check.error("surround.cube", e.to_string()))
+                }
+                _ => Err(check.error(
+                    "surround",
+                    "give either an equirectangular `image` or a `cube` of six faces".to_string(),
+                )),
+            }?;
+            loaded
+                .placed(s.centre.unwrap_or([0.0; 3]), s.radius_m)
+                .map_err(|e| check.error("surround", e.to_string()))
         })
         .transpose()?;
     let mut lights = Scene::direct_lights(

@@ -515,3 +515,51 @@ fn a_missing_obj_gives_no_transfer_mesh() {
     let missing = super::transfer_mesh_from_obj(Path::new("/nonexistent/mesh.obj"));
     assert!(missing.is_err());
 }
+
+#[test]
+fn a_surround_is_an_equirectangular_image_or_a_cube_of_six() {
+    let dir = temp_dir("surround");
+    image::RgbImage::from_pixel(32, 16, image::Rgb([20, 40, 200]))
+        .save(dir.join("sky.png"))
+        .expect("png");
+    let names = ["px", "nx", "py", "ny", "pz", "nz"];
+    for (i, name) in names.iter().enumerate() {
+        image::RgbImage::from_pixel(4, 4, image::Rgb([40 * i as u8, 10, 10]))
+            .save(dir.join(format!("{name}.png")))
+            .expect("png");
+    }
+    let load = |surround: &str| {
+        let json = format!(r#"{{"name": "s", "surround": {surround}}}"#);
+        Scene::from_json_str(&json, &dir)
+    };
+    let equirect = load(r#"{"image": "sky.png", "radius_m": 40.0}"#).expect("loads");
+    let s = equirect.surround.expect("a surround");
+    assert_eq!((s.map().width(), s.radius()), (32, Some(40.0)));
+    let cube = load(r#"{"cube": ["px.png", "nx.png", "py.png", "ny.png", "pz.png", "nz.png"]}"#)
+        .expect("loads");
+    let map = cube.surround.expect("a surround");
+    assert_eq!((map.map().width(), map.map().height()), (16, 8));
+    // Behind (+z) is the fifth face.
+    let behind = map.radiance([0.0, 0.0, 1.0]);
+    assert!(
+        (behind[0] - crate::color::decode_srgb8(160)).abs() < 1e-6,
+        "{behind:?}"
+    );
+    for (surround, field) in [
+        (
+            r#"{"image": "sky.png", "cube": ["px.png", "nx.png", "py.png", "ny.png", "pz.png", "nz.png"]}"#,
+            "surround",
+        ),
+        (r#"{}"#, "surround"),
+        (r#"{"image": "missing.png"}"#, "surround.image"),
+        (
+            r#"{"cube": ["px.png", "nx.png", "py.png", "ny.png", "pz.png", "sky.png"]}"#,
+            "surround.cube",
+        ),
+        (r#"{"image": "sky.png", "exposure": -1}"#, "surround"),
+    ] {
+        let err = load(surround).expect_err(surround).to_string();
+        assert!(err.contains(field), "{surround}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
