@@ -9,7 +9,7 @@
 use std::num::NonZeroU64;
 
 use super::pass::Pass;
-use super::plan::{Phantoms, Render, Transfer as PlannedTransfer, Video, ViewPlan};
+use super::plan::{Backdrop, Phantoms, Render, Transfer as PlannedTransfer, Video, ViewPlan};
 use super::projection::PixelRect;
 use mrdome_model::color as reference;
 
@@ -27,6 +27,8 @@ pub(super) const FLAG_KEYED: u32 = 4;
 pub(super) const FLAG_PEOPLE: u32 = 8;
 /// `Params::flags` bit: the shadow target holds this frame's phantom shadows.
 pub(super) const FLAG_SHADOW: u32 = 16;
+/// `Params::flags` bit: the backdrop target holds this frame's surround.
+pub(super) const FLAG_SURROUND: u32 = 32;
 
 /// Which colour transfer a composite applies; each is its own pipeline (the shader's
 /// `TRANSFER` constant), so frames without a transfer run none of its per-pixel code.
@@ -58,6 +60,9 @@ pub(super) fn flags(plan: &ViewPlan) -> u32 {
     }
     if plan.phantoms == Phantoms::Drawn {
         flags |= FLAG_SHADOW;
+    }
+    if plan.backdrop != Backdrop::Flat {
+        flags |= FLAG_SURROUND;
     }
     flags
 }

@@ -185,6 +185,14 @@ fn surround_case(gpu: &super::Gpu, scene: &Scene, placed: bool) {
             }
         }
     }
+    // Unkeyed, nothing is cloth: the video stands behind the render, and no surround shows.
+    let video = [KEY[0], KEY[1], KEY[2], 255].repeat((W * H) as usize);
+    let mut targets = renderer.targets(W, H).expect("targets");
+    let mut out = Vec::new();
+    renderer
+        .render(&mut targets, Some(&video), &ahead, &mut out)
+        .expect("an unkeyed frame");
+    assert_eq!(&out[..4], &video[..4], "the video, not the surround");
     // A fisheye camera sees it through its lens (resampled from its faces).
     let lens = super::fisheye::tests::with_lens(ahead, W, H, 180.0, None);
     let no_patch = vec![false; real.len()];

@@ -36,6 +36,9 @@ const FLAG_KEYED: u32 = 4u;
 const FLAG_PEOPLE: u32 = 8u;
 // Set when `shadow` holds this frame's phantom shadows.
 const FLAG_SHADOW: u32 = 16u;
+// Set when `backdrop_map` holds this frame's surround (targets without one, such as a caller's
+// preloaded render, show the flat backdrop even in a scene with a surround).
+const FLAG_SURROUND: u32 = 32u;
 
 // Which colour transfer this pipeline applies: 0 none, 1 the render moves toward the video's
 // statistics, 2 the video's real pixels move toward the render's. A pipeline constant, not a
@@ -229,7 +232,8 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
     let in_shadow = shadowed && shadow_px.a > 0.0 && !cloth;
     // With a surround, the backdrop differs from pixel to pixel: wherever it shows (the
     // cloth, or everything without a camera frame) the pixel is encoded, never plain.
-    let surround_shows = SURROUND && (!has_camera || (keyed && matte_code != 255u));
+    let surround_on = SURROUND && (params.flags & FLAG_SURROUND) != 0u;
+    let surround_shows = surround_on && (!has_camera || (keyed && matte_code != 255u));
     let plain = !(coverage > 0.0) && !adjust_video && !in_shadow && !surround_shows
         && (!keyed || matte_code == 255u || cloth);
     var result = select(video_packed, params.backdrop, cloth);
@@ -237,13 +241,13 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
         // What lies behind everything virtual: the surround here, or the flat backdrop.
         let flat = decode_video(params.backdrop);
         var backdrop = flat;
-        for (var once = 0u; once < select(0u, 1u, SURROUND); once++) {
+        for (var once = 0u; once < select(0u, 1u, surround_on); once++) {
             backdrop = textureLoad(backdrop_map, vec2<i32>(pixel), 0).rgb;
         }
         // A phantom's shadow darkens the real surface the video shows (the real light the
         // virtual meshes take away from it); the virtual lights add theirs.
         let camera_video = decode_video(video_packed);
-        let raw_video = select(camera_video, backdrop, SURROUND && !has_camera);
+        let raw_video = select(camera_video, backdrop, surround_on && !has_camera);
         let decoded = raw_video * select(vec3<f32>(1.0),
             clamp(shadow_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)), in_shadow)
             + select(vec3<f32>(0.0), max(light_px.rgb, vec3<f32>(0.0)), in_shadow);
