@@ -170,7 +170,11 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
     jpeg.format = PixelFormat::Jpeg;
     jpeg.payload_len = 64;
     let mut fisheye = header(10);
-    fisheye.pose.lens = mrdome_protocol::Lens::Equidistant { fov_degrees: 180.0 };
+    // theta_d stops increasing at 47 degrees: no inverse over a 180-degree field of view.
+    fisheye.pose.lens = mrdome_protocol::Lens::KannalaBrandt {
+        fov_degrees: 180.0,
+        k: [-0.5, 0.0, 0.0, 0.0],
+    };
     let binary_cases: Vec<(&str, Vec<u8>, ErrorCode)> = vec![
         ("wrong magic", with(0, b"XXXX"), ErrorCode::BadHeader),
         ("truncated", valid[..5].to_vec(), ErrorCode::BadHeader),
@@ -217,7 +221,7 @@ async fn bad_frames_and_messages_get_their_codes_and_spare_other_users() {
             ErrorCode::UndecodableImage,
         ),
         (
-            "a fisheye lens the renderer does not draw yet",
+            "a fisheye lens with no inverse in its field of view",
             fisheye.encode_message(&vec![40u8; (W * H * 4) as usize]),
             ErrorCode::BadPose,
         ),
