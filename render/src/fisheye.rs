@@ -281,6 +281,26 @@ impl FisheyeLayout {
     }
 }
 
+/// `pose` through `lens`, its image circle (`lens`'s field of view, at the focal length of an
+/// equidistant lens) as tall as a `width` x `height` frame and centred in it; a pinhole `lens`
+/// leaves the pose as it is.
+pub fn circle_across_height(pose: Pose, width: u32, height: u32, lens: Lens) -> Pose {
+    let Some(fov) = lens.fov_degrees() else {
+        return pose;
+    };
+    let f = height as f32 / 2.0 / (fov / 2.0).to_radians();
+    Pose {
+        intrinsics: Intrinsics {
+            fx: f,
+            fy: f,
+            cx: width as f32 / 2.0,
+            cy: height as f32 / 2.0,
+        },
+        lens,
+        ..pose
+    }
+}
+
 /// The f64 twin of `warp.wgsl`'s render: a bilinear tap of premultiplied colour at `uv` (pixel
 /// coordinates, centres at `i + 0.5`) on a `side`-square RGBA image (straight colour, coverage
 /// in alpha), indices clamped to the image, returned straight again (zero where nothing
@@ -348,23 +368,14 @@ pub(super) mod tests {
         fov: f32,
         k: Option<[f32; 4]>,
     ) -> Pose {
-        let f = height as f32 / 2.0 / (fov / 2.0).to_radians();
-        Pose {
-            intrinsics: Intrinsics {
-                fx: f,
-                fy: f,
-                cx: width as f32 / 2.0,
-                cy: height as f32 / 2.0,
+        let lens = match k {
+            None => Lens::Equidistant { fov_degrees: fov },
+            Some(k) => Lens::KannalaBrandt {
+                fov_degrees: fov,
+                k,
             },
-            lens: match k {
-                None => Lens::Equidistant { fov_degrees: fov },
-                Some(k) => Lens::KannalaBrandt {
-                    fov_degrees: fov,
-                    k,
-                },
-            },
-            ..pose
-        }
+        };
+        circle_across_height(pose, width, height, lens)
     }
 
     #[test]

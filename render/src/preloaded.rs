@@ -25,7 +25,7 @@ pub fn as_stored(value: f32) -> f32 {
 }
 
 /// The largest magnitude an f16 render value holds; past it the texture would store infinity.
-const F16_MAX: f32 = 65504.0;
+pub(super) const F16_MAX: f32 = 65504.0;
 
 /// Checks a caller's render: `width * height` pixels, every value finite and within f16 range.
 /// Returns the bounds of its coverage (pixels with a > 0), `None` where nothing is covered.

@@ -573,8 +573,9 @@ impl Renderer {
             .face_passes()
             .layout(&self.device.limits(), side, side, false)
             .map_or(0, |layout| layout.bytes());
-        // The colour, shadow and light layers (f16 RGBA), and two words of taps a pixel.
-        let layers = 3 * 8 * u64::from(side) * u64::from(side);
+        // The colour, shadow, light and backdrop layers (f16 RGBA), and two words of taps a
+        // pixel.
+        let layers = 4 * 8 * u64::from(side) * u64::from(side);
         own + faces * (face + layers) + 8 * u64::from(width) * u64::from(height)
     }
 
@@ -675,7 +676,9 @@ impl Renderer {
                 Step::Record(i) => {
                     if let Some(view) = plan.view(i) {
                         // A warped view's faces are the views before it, recorded already.
-                        if let (Some(pass), Some(fisheye)) = (&self.warp, fisheye) {
+                        if let (Some(pass), Some(fisheye), Render::Warped(_)) =
+                            (&self.warp, fisheye, view.render)
+                        {
                             let faces: Vec<_> = targets[..i]
                                 .iter()
                                 .filter_map(|t| t.face_textures())

@@ -18,8 +18,6 @@ use super::plan::{Backdrop, ViewPlan};
 const WORKGROUP_SIZE: u32 = 8;
 /// The backdrop target's format.
 pub(super) const BACKDROP_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba16Float;
-/// The largest value an f16 texel holds.
-const F16_MAX: f32 = 65504.0;
 
 /// `Params` of `surround.wgsl`.
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -94,40 +92,23 @@ impl SurroundPass {
         );
         let source = surround.map();
         let (width, height) = (source.width(), source.height());
-        let halves: Vec<u16> = source
+        // Values past f16's range are clamped rather than stored as infinity.
+        let texels: Vec<[f32; 4]> = source
             .texels()
             .iter()
-            .flat_map(|t| [t[0], t[1], t[2], 1.0])
-            .map(|v| half::f16::from_f32(v.min(F16_MAX)).to_bits())
+            .map(|t| [t[0], t[1], t[2], 1.0].map(|v| v.min(super::preloaded::F16_MAX)))
             .collect();
-        let texture = device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("surround map"),
-            size: wgpu::Extent3d {
+        let map = super::wgpu_util::Target::new(
+            device,
+            "surround map",
+            super::wgpu_util::TextureLayout {
+                format: wgpu::TextureFormat::Rgba16Float,
                 width,
                 height,
-                depth_or_array_layers: 1,
             },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Rgba16Float,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
-        queue.write_texture(
-            texture.as_image_copy(),
-            bytemuck::cast_slice(&halves),
-            wgpu::TexelCopyBufferLayout {
-                offset: 0,
-                bytes_per_row: Some(width * 8),
-                rows_per_image: Some(height),
-            },
-            wgpu::Extent3d {
-                width,
-                height,
-                depth_or_array_layers: 1,
-            },
+            wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
         );
+        super::preloaded::write_render(queue, &map.texture, &texels, width, height);
         let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
             label: Some("surround"),
             address_mode_u: wgpu::AddressMode::Repeat,
@@ -139,7 +120,7 @@ impl SurroundPass {
         Self {
             pipeline,
             layout,
-            map: texture.create_view(&Default::default()),
+            map: map.view,
             sampler,
             heading_degrees: surround.heading_degrees(),
             exposure: surround.exposure(),

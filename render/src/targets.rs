@@ -249,6 +249,16 @@ impl FrameTargets {
         })
     }
 
+    /// Whether these targets hold what a frame from `pose` needs beyond their size: always
+    /// for a pinhole; for a fisheye, faces and taps made for its lens.
+    pub fn holds_lens(&self, pose: &mrdome_protocol::Pose) -> bool {
+        pose.lens.is_pinhole()
+            || self
+                .fisheye
+                .as_ref()
+                .is_some_and(|f| f.warp.made_for(pose, self.size()))
+    }
+
     /// Width and height in pixels.
     pub fn size(&self) -> (u32, u32) {
         (self.width, self.height)

@@ -939,20 +939,20 @@ impl RenderLoop {
         }
         let made_by = (world.world.id, world.stage);
         let size = (header.width, header.height);
-        // A fisheye lens adds its cube faces to the user's targets.
-        let need = world
-            .renderer
-            .target_bytes_for(&header.pose, size.0, size.1);
+        // A new lens adds its cube faces to the user's targets.
         let fresh = self.users.get(&user).is_none_or(|state| {
             state.made_by != made_by
                 || state
                     .targets
                     .as_ref()
-                    .is_none_or(|t| t.size() != size || t.gpu_bytes() < need)
+                    .is_none_or(|t| t.size() != size || !t.holds_lens(&header.pose))
         });
         if fresh {
             // Checked before anything is allocated: the user's targets now (freed for these)
             // do not count, everyone else's do.
+            let need = world
+                .renderer
+                .target_bytes_for(&header.pose, size.0, size.1);
             let others = held_bytes(&self.users, Some(user));
             if let Some(message) = budget_refusal(&self.budget, size, need, others) {
                 tracing::warn!(

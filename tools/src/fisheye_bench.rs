@@ -12,7 +12,7 @@ use mrdome_model::color::encode_srgb8;
 use mrdome_model::raytrace::Reference;
 use mrdome_model::scene::Scene;
 use mrdome_protocol::{Intrinsics, Lens, Pose};
-use mrdome_render::fisheye::FisheyeLayout;
+use mrdome_render::fisheye::{FisheyeLayout, circle_across_height};
 use mrdome_render::{Gpu, Renderer};
 
 use crate::dome_cmd::{LevelError, compare, sample_pixels};
@@ -66,38 +66,23 @@ fn cameras(scene: &Scene, (width, height): (u32, u32)) -> Vec<(String, Pose)> {
         intrinsics: Intrinsics::from_vertical_fov(width, height, 60.0),
         ..scene.default_pose(width, height)
     };
-    let fisheye = |fov: f32, lens: Lens| {
-        let f = height as f32 / 2.0 / (fov / 2.0).to_radians();
-        Pose {
-            intrinsics: Intrinsics {
-                fx: f,
-                fy: f,
-                cx: width as f32 / 2.0,
-                cy: height as f32 / 2.0,
-            },
-            lens,
-            ..pinhole
-        }
-    };
+    let fisheye = |lens| circle_across_height(pinhole, width, height, lens);
     vec![
         ("pinhole, 60 degrees vertical".into(), pinhole),
         (
             "equidistant, 180 degrees".into(),
-            fisheye(180.0, Lens::Equidistant { fov_degrees: 180.0 }),
+            fisheye(Lens::Equidistant { fov_degrees: 180.0 }),
         ),
         (
             "Kannala-Brandt, 200 degrees".into(),
-            fisheye(
-                200.0,
-                Lens::KannalaBrandt {
-                    fov_degrees: 200.0,
-                    k: [-0.02, 0.003, -0.0005, 0.00002],
-                },
-            ),
+            fisheye(Lens::KannalaBrandt {
+                fov_degrees: 200.0,
+                k: [-0.02, 0.003, -0.0005, 0.00002],
+            }),
         ),
         (
             "equidistant, 250 degrees".into(),
-            fisheye(250.0, Lens::Equidistant { fov_degrees: 250.0 }),
+            fisheye(Lens::Equidistant { fov_degrees: 250.0 }),
         ),
     ]
 }
