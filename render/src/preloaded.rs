@@ -24,8 +24,7 @@ pub fn as_stored(value: f32) -> f32 {
     half::f16::from_f32(value).to_f32()
 }
 
-/// The largest magnitude an f16 render value holds; past it the texture would store infinity.
-pub(super) const F16_MAX: f32 = 65504.0;
+use super::wgpu_util::F16_MAX;
 
 /// Checks a caller's render: `width * height` pixels, every value finite and within f16 range.
 /// Returns the bounds of its coverage (pixels with a > 0), `None` where nothing is covered.
@@ -63,33 +62,7 @@ pub(super) fn check_render(
     }))
 }
 
-pub(super) fn write_render(
-    queue: &wgpu::Queue,
-    texture: &wgpu::Texture,
-    render: &[[f32; 4]],
-    w: u32,
-    h: u32,
-) {
-    let halves: Vec<u16> = render
-        .iter()
-        .flatten()
-        .map(|v| half::f16::from_f32(*v).to_bits())
-        .collect();
-    queue.write_texture(
-        texture.as_image_copy(),
-        bytemuck::cast_slice(&halves),
-        wgpu::TexelCopyBufferLayout {
-            offset: 0,
-            bytes_per_row: Some(w * RENDER_PIXEL_BYTES),
-            rows_per_image: Some(h),
-        },
-        wgpu::Extent3d {
-            width: w,
-            height: h,
-            depth_or_array_layers: 1,
-        },
-    );
-}
+pub(super) use super::wgpu_util::write_rgba_f16 as write_render;
 
 /// A pose for frames without a scene: nothing projects, but the frame uniforms need one.
 fn neutral_pose(width: u32, height: u32) -> Pose {

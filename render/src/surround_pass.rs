@@ -96,7 +96,7 @@ impl SurroundPass {
         let texels: Vec<[f32; 4]> = source
             .texels()
             .iter()
-            .map(|t| [t[0], t[1], t[2], 1.0].map(|v| v.min(super::preloaded::F16_MAX)))
+            .map(|t| [t[0], t[1], t[2], 1.0].map(|v| v.min(super::wgpu_util::F16_MAX)))
             .collect();
         let map = super::wgpu_util::Target::new(
             device,
@@ -108,7 +108,7 @@ impl SurroundPass {
             },
             wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
         );
-        super::preloaded::write_render(queue, &map.texture, &texels, width, height);
+        super::wgpu_util::write_rgba_f16(queue, &map.texture, &texels, width, height);
         let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
             label: Some("surround"),
             address_mode_u: wgpu::AddressMode::Repeat,

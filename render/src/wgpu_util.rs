@@ -208,3 +208,36 @@ fn extent_bytes(format: wgpu::TextureFormat, extent: wgpu::Extent3d) -> u64 {
         * u64::from(extent.depth_or_array_layers)
         * u64::from(block_bytes)
 }
+
+/// The largest magnitude an f16 value holds; past it a texture would store infinity.
+pub(crate) const F16_MAX: f32 = 65504.0;
+
+/// Writes RGBA texels into a whole `Rgba16Float` texture of `w` x `h`, each value rounded to
+/// f16 (a preloaded render, the surround's map).
+pub(crate) fn write_rgba_f16(
+    queue: &wgpu::Queue,
+    texture: &wgpu::Texture,
+    render: &[[f32; 4]],
+    w: u32,
+    h: u32,
+) {
+    let halves: Vec<u16> = render
+        .iter()
+        .flatten()
+        .map(|v| half::f16::from_f32(*v).to_bits())
+        .collect();
+    queue.write_texture(
+        texture.as_image_copy(),
+        bytemuck::cast_slice(&halves),
+        wgpu::TexelCopyBufferLayout {
+            offset: 0,
+            bytes_per_row: Some(w * 8),
+            rows_per_image: Some(h),
+        },
+        wgpu::Extent3d {
+            width: w,
+            height: h,
+            depth_or_array_layers: 1,
+        },
+    );
+}
