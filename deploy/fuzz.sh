@@ -68,6 +68,16 @@ fuzz_one() {
   else
     echo "$name: FAILED, input saved in fuzz/artifacts/$name/; the end of $logs/$name.log:"
     tail -n 30 "$logs/$name.log"
+    # The panic itself (above the backtrace) and the input, so that a failure on a machine
+    # whose files are gone can be replayed from its log alone.
+    grep -m 1 -A 2 'panicked at' "$logs/$name.log" || true
+    local unit
+    unit=$(sed -n 's/.*Test unit written to //p' "$logs/$name.log" | tail -n 1)
+    if [ -n "$unit" ] && [ -f "$unit" ] && [ "$(stat -c %s "$unit")" -le 65536 ]; then
+      echo "$name: the input, base64 (base64 -d > FILE to replay it):"
+      base64 -w 0 "$unit"
+      echo
+    fi
     return 1
   fi
 }

@@ -121,13 +121,16 @@ impl ImageLimits {
 /// handle fastest, at half the chroma data of 4:4:4.
 const SUBSAMPLING: turbojpeg::Subsamp = turbojpeg::Subsamp::Sub2x2;
 
-/// Reusable JPEG decoder and encoder with its output scratch buffer.
+/// JPEG decoder and reusable encoder with its output scratch buffer.
 ///
-/// A TurboJPEG handle that failed part-way through a header can keep failing on valid data
-/// afterwards, so a handle is dropped after any error and a fresh one made for the next frame:
-/// one corrupt frame from a client costs one allocation, not the rest of their session.
+/// Each frame is decoded by a handle of its own. A TurboJPEG handle keeps the Huffman and
+/// quantisation tables of the images it has read, tables defined after a scan included, and
+/// uses them for a later image that leaves those tables out (as Motion JPEG leaves out the
+/// standard Huffman tables); a handle that failed part-way through a header can also keep
+/// failing on valid data. A frame must decode to the same pixels whatever came before it, so
+/// no decoder state outlives a frame: a handle costs under a microsecond to make, against the
+/// milliseconds of the decode. The encoder's handle is kept, and dropped after any error.
 pub struct JpegCodec {
-    decompressor: Option<turbojpeg::Decompressor>,
     compressor: Option<turbojpeg::Compressor>,
     /// The encoder writes here (sized to TurboJPEG's worst case for the frame size, so it never
     /// reallocates mid-frame), then the JPEG's actual bytes are copied to the caller's buffer.
@@ -156,9 +159,7 @@ impl JpegCodec {
     /// # Errors
     /// [`CodecError::Init`] when TurboJPEG cannot allocate its handles.
     pub fn new() -> Result<Self, CodecError> {
-        let decompressor = turbojpeg::Decompressor::new().map_err(CodecError::Init)?;
         Ok(Self {
-            decompressor: Some(decompressor),
             compressor: Some(new_compressor()?),
             scratch: Vec::new(),
             quality: None,
@@ -171,7 +172,8 @@ impl JpegCodec {
     /// # Errors
     /// [`CodecError::Header`] for data that is not a JPEG, [`CodecError::DimensionMismatch`]
     /// when its size differs from the frame header's (checked before anything is allocated),
-    /// [`CodecError::Decode`] for corrupt or truncated image data.
+    /// [`CodecError::Decode`] for corrupt or truncated image data, [`CodecError::Init`] when
+    /// TurboJPEG cannot allocate a handle.
     pub fn decode_rgba(
         &mut self,
         jpeg: &[u8],
@@ -179,27 +181,15 @@ impl JpegCodec {
         expected_height: u32,
         out: &mut Vec<u8>,
     ) -> Result<(), CodecError> {
-        let mut decompressor = match self.decompressor.take() {
-            Some(d) => d,
-            None => turbojpeg::Decompressor::new().map_err(CodecError::Init)?,
-        };
-        let result = Self::decode_with(
+        // A fresh handle for every frame (see the type's docs).
+        let mut decompressor = turbojpeg::Decompressor::new().map_err(CodecError::Init)?;
+        Self::decode_with(
             &mut decompressor,
             jpeg,
             expected_width,
             expected_height,
             out,
-        );
-        // Keep the handle only while it is known good (see the type's docs).
-        if result.is_ok()
-            || matches!(
-                result,
-                Err(CodecError::DimensionMismatch { .. } | CodecError::EmptyFrame { .. })
-            )
-        {
-            self.decompressor = Some(decompressor);
-        }
-        result
+        )
     }
 
     fn decode_with(
@@ -551,6 +541,79 @@ mod tests {
             codec.encode_rgba(&[0; 16], 2, 2, 101, &mut jpeg),
             Err(CodecError::Quality(101))
         ));
+    }
+
+    /// The segments of a JPEG between SOI and EOI: (marker, whole segment), entropy-coded data
+    /// kept with the SOS before it.
+    fn segments(jpeg: &[u8]) -> Vec<(u8, Vec<u8>)> {
+        let (mut at, mut out) = (2, Vec::new());
+        while at + 4 <= jpeg.len() && jpeg[at + 1] != 0xd9 {
+            let marker = jpeg[at + 1];
+            let len = usize::from(u16::from_be_bytes([jpeg[at + 2], jpeg[at + 3]]));
+            let mut end = at + 2 + len;
+            if marker == 0xda {
+                // The scan runs to the next marker that is neither a stuffed zero nor a restart.
+                while !(jpeg[end] == 0xff
+                    && jpeg[end + 1] != 0
+                    && !(0xd0..=0xd7).contains(&jpeg[end + 1]))
+                {
+                    end += 1;
+                }
+            }
+            out.push((marker, jpeg[at..end].to_vec()));
+            at = end;
+        }
+        out
+    }
+
+    #[test]
+    fn each_frame_decodes_as_if_it_came_alone() {
+        // Huffman tables a JPEG defines after its scan are read at its end. A handle that kept
+        // them would decode the next frame, which leaves table 0 to the standard one (as Motion
+        // JPEG does), with the previous frame's table instead.
+        let mut codec = JpegCodec::new().expect("codec");
+        let mut jpeg = Vec::new();
+        codec
+            .encode_rgba(&frame(64, 48), 64, 48, 85, &mut jpeg)
+            .expect("encode");
+        let mut doctored = vec![0xff, 0xd8];
+        for (marker, bytes) in segments(&jpeg) {
+            if marker != 0xc4 {
+                doctored.extend_from_slice(&bytes);
+            }
+        }
+        // The standard chrominance DC code lengths, given as luminance DC table 0.
+        let mut dht = vec![0xff, 0xc4, 0, 0, 0x00];
+        dht.extend_from_slice(&[0, 3, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0]);
+        dht.extend(0..12u8);
+        let len = u16::try_from(dht.len() - 2).expect("short");
+        dht[2..4].copy_from_slice(&len.to_be_bytes());
+        doctored.extend_from_slice(&dht);
+        doctored.extend_from_slice(&[0xff, 0xd9]);
+
+        let mut alone = Vec::new();
+        JpegCodec::new()
+            .expect("codec")
+            .decode_rgba(&doctored, 64, 48, &mut alone)
+            .expect("the standard tables decode it");
+        let mut out = Vec::new();
+        for round in 0..3 {
+            codec
+                .decode_rgba(&doctored, 64, 48, &mut out)
+                .unwrap_or_else(|err| panic!("decode {round}: {err}"));
+            assert!(
+                out == alone,
+                "decode {round} differs from the frame decoded alone"
+            );
+        }
+        // A frame with its own tables after it is unaffected, too.
+        codec.decode_rgba(&jpeg, 64, 48, &mut out).expect("decode");
+        let mut fresh = Vec::new();
+        JpegCodec::new()
+            .expect("codec")
+            .decode_rgba(&jpeg, 64, 48, &mut fresh)
+            .expect("decode");
+        assert!(out == fresh);
     }
 
     #[test]
