@@ -3,9 +3,11 @@
 //! leaves every other user's frames exactly as they were.
 
 use mrdome_protocol::client::{Client, ServerEvent};
-use mrdome_protocol::{ClientMessage, ColorTransferUpdate, ErrorCode, ServerMessage};
+use mrdome_protocol::{ClientMessage, ColorTransferUpdate, ErrorCode, ServerMessage, Stage};
 use mrdome_server::config::Config;
-use mrdome_tests::{demo_scene, join, next_event, rendered, start_server_with, unkeyed_demo_scene};
+use mrdome_tests::{
+    demo_scene, join, next_event, rendered, rendered_frame, start_server_with, unkeyed_demo_scene,
+};
 
 /// Every user's key colour here.
 const KEY: [u8; 3] = [0, 200, 60];
@@ -131,5 +133,50 @@ async fn one_users_knobs_change_their_frames_and_nobody_elses() {
 
     ann.close().await.expect("close");
     bob.close().await.expect("close");
+    server.stop().await.expect("clean stop");
+}
+
+/// The rendered frame's `stats_stride`: the stride its statistics sampled at, the user's own
+/// on a server that is not behind, and 0 with the transfer off.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_frame_says_the_stride_its_statistics_sampled_at() {
+    mrdome_tests::skip_without_gpu!();
+    let server = start_server_with(Config::default(), unkeyed_demo_scene()).await;
+    let mut ann = join(&server, "ann", KEY).await;
+    let video = room();
+    let pose = demo_scene().default_pose(W, H);
+    let stride = |f: &mrdome_protocol::OwnedRenderedFrame| f.header.stage(Stage::StatsStride);
+
+    let f = rendered_frame(&mut ann, 1, pose, (W, H), &video).await;
+    assert_eq!(stride(&f), Some(1), "the scene's stride");
+    for (sequence, update, expected) in [
+        (
+            2,
+            ColorTransferUpdate {
+                stride: Some(3),
+                ..Default::default()
+            },
+            3,
+        ),
+        (
+            3,
+            ColorTransferUpdate {
+                enabled: Some(false),
+                ..Default::default()
+            },
+            0,
+        ),
+    ] {
+        ann.send(&ClientMessage::SetColorTransfer(update))
+            .await
+            .expect("send");
+        assert!(matches!(
+            next_event(&mut ann).await,
+            ServerEvent::Message(ServerMessage::ColorTransfer { .. })
+        ));
+        let f = rendered_frame(&mut ann, sequence, pose, (W, H), &video).await;
+        assert_eq!(stride(&f), Some(expected), "frame {sequence}");
+    }
+    ann.close().await.expect("close");
     server.stop().await.expect("clean stop");
 }

@@ -86,6 +86,11 @@ async fn a_server_that_drops_every_second_frame_loses_half_and_co_latency_shows_
     );
     assert!(t.co_latency_ms.mean >= t.latency_ms.mean + period_ms / 2.0 * 0.9);
     assert!(t.latency_ms.p99 < period_ms, "{:?}", t.latency_ms);
+    // Every answer says its statistics' stride; the fake backend runs none (0).
+    assert_eq!(
+        t.stats_strides,
+        std::collections::BTreeMap::from([(0, t.received)])
+    );
     server.stop().await.expect("clean stop");
 }
 
@@ -319,6 +324,8 @@ async fn two_agents_count_exactly_what_one_agent_counts() {
     assert_eq!((one.sent, one.answered, one.lost), (48, 48, 0));
     assert_eq!(two.answered_us.count(), one.answered_us.count());
     assert_eq!(two.co_us.count(), one.co_us.count());
+    assert_eq!(two.stats_strides, [(0, 48)]);
+    assert_eq!(one.stats_strides, two.stats_strides);
     for (stage, latency) in &one.stages_us {
         assert_eq!(
             two.stages_us.get(stage).map(|l| l.count()),

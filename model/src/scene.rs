@@ -69,6 +69,8 @@
 //!                                           that take shadows and virtual light ([])
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
 //!              "dark": 0.5, "bright": 0.92, "clean_specks": false}      (each field as shown)
+//!   "under_load": {"max_stride": 4}         while the server is behind, the colour statistics
+//!                                           may sample as coarsely as this (1: never) (4)
 //! }
 //! ```
 //!
@@ -344,6 +346,24 @@ pub struct Scene {
     pub fire: Option<crate::fire::FireSettings>,
     /// The 360-degree surround, shown in place of the backdrop colour.
     pub surround: Option<crate::surround::Surround>,
+    /// How much cheaper the server may make this scene's frames while it is behind.
+    pub under_load: UnderLoad,
+}
+
+/// The limits of what a server behind on its frames may give up, per scene: it makes frames
+/// cheaper within these before it drops any, and restores them once it has caught up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnderLoad {
+    /// The colour statistics may sample every `max_stride`-th pixel at the coarsest (1: never
+    /// coarser than the scene's or the user's `stride`). At 4 their error is far below one
+    /// 8-bit level of the composite (`mrdome bench color`).
+    pub max_stride: u32,
+}
+
+impl Default for UnderLoad {
+    fn default() -> Self {
+        Self { max_stride: 4 }
+    }
 }
 
 /// A phantom as a scene file gives it, and as an operator edits it: the quad and, optionally,

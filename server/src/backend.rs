@@ -146,6 +146,7 @@ impl FakeBackend {
                     rgba,
                     stages: StageTimes::default(),
                     reference: None,
+                    stats_stride: 0,
                     received_at,
                     taken_at: received_at,
                     rendered_at: received_at,

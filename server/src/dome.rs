@@ -32,7 +32,7 @@ use crate::backend::RenderBackend;
 use crate::config::DomeConfig;
 use crate::dome_camera::DomeCamera;
 use crate::frame_slot::{
-    PendingFrame, RenderOutcome, SYNTHETIC_USERS, StageTimes, UserFrames, UserId, reference_wire,
+    PendingFrame, RenderOutcome, SYNTHETIC_USERS, StageTimes, UserFrames, UserId, report_wire,
 };
 use crate::state::ServerState;
 use crate::store::Show;
@@ -638,7 +638,7 @@ impl Output {
         let built = encoded.and_then(|()| {
             let jpeg = &canvas.jpeg;
             let mut stage_us = stages.to_wire();
-            stage_us.extend(reference_wire(None));
+            stage_us.extend(report_wire(None, 0));
             let header = RenderedFrameHeader {
                 sequence,
                 capture_time_us,

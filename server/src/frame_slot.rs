@@ -41,12 +41,17 @@ pub struct StageTimes {
     pub encode: Duration,
 }
 
-/// The header's values after the timings (`reference`, `reference_pixels` in
-/// `mrdome_protocol::STAGES`): the reference's code (0: no transfer) and its pixels, saturating.
-pub fn reference_wire(reference: Option<ReferenceUsed>) -> [u32; 2] {
+/// The header's values after the timings (`reference`, `reference_pixels`, `stats_stride` in
+/// `mrdome_protocol::STAGES`): the reference's code (0: no transfer) and its pixels, saturating,
+/// and the stride the colour statistics sampled at (0: none ran).
+pub fn report_wire(reference: Option<ReferenceUsed>, stats_stride: u32) -> [u32; 3] {
     match reference {
-        Some(r) => [r.kind.code(), u32::try_from(r.pixels).unwrap_or(u32::MAX)],
-        None => [0, 0],
+        Some(r) => [
+            r.kind.code(),
+            u32::try_from(r.pixels).unwrap_or(u32::MAX),
+            stats_stride,
+        ],
+        None => [0, 0, stats_stride],
     }
 }
 
@@ -75,6 +80,9 @@ pub struct RenderedRgba {
     pub stages: StageTimes,
     /// The reference the frame's colour transfer moved toward (`None`: no transfer ran).
     pub reference: Option<ReferenceUsed>,
+    /// The stride its colour statistics sampled at (0: none ran): coarser than asked while the
+    /// render thread was behind (`under_load`).
+    pub stats_stride: u32,
     pub received_at: Instant,
     /// When it was taken from the user's slot: from then on, a newer frame waits instead of
     /// replacing it.

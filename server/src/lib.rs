@@ -40,5 +40,6 @@ pub mod state;
 pub mod store;
 pub mod tokens;
 pub mod transport;
+pub mod under_load;
 pub mod web;
 pub mod world;

@@ -84,6 +84,11 @@ pub struct Metrics {
     pub device_losses: IntCounter,
     /// GPU memory users' frame targets hold, bytes.
     pub gpu_target_bytes: IntGauge,
+    /// How much coarser than asked frames are drawn while the render thread is behind
+    /// (`under_load::Level`: 0 as asked).
+    pub under_load_level: IntGauge,
+    /// Changes of that level, by direction (`coarser`, `finer`).
+    under_load_changes: IntCounterVec,
     stage_seconds: HistogramVec,
 }
 
@@ -129,6 +134,19 @@ impl Metrics {
             "GPU memory users' frame targets hold (render.user_target_mib, target_mib)",
         )
         .expect("valid metric");
+        let under_load_level = IntGauge::new(
+            "under_load_level",
+            "How much cheaper frames are drawn while the render thread is behind: 0 as asked, n: colour statistics up to 2^n times coarser (within each scene's under_load.max_stride)",
+        )
+        .expect("valid metric");
+        let under_load_changes = IntCounterVec::new(
+            Opts::new(
+                "under_load_changes_total",
+                "Changes of under_load_level, by direction",
+            ),
+            &["direction"],
+        )
+        .expect("valid metric");
         // 0.25 ms .. ~1 s: per-stage times on lavapipe run from tens of microseconds to tens of
         // milliseconds; a GPU is faster still.
         let buckets = prometheus::exponential_buckets(0.00025, 2.0, 13).expect("valid buckets");
@@ -160,7 +178,13 @@ impl Metrics {
         for refusal in Refusal::ALL {
             refused.with_label_values(&[refusal.label()]);
         }
-        for gauge in [&users_connected, &gpu_target_bytes] {
+        registry
+            .register(Box::new(under_load_changes.clone()))
+            .expect("unique metric");
+        for direction in ["coarser", "finer"] {
+            under_load_changes.with_label_values(&[direction]);
+        }
+        for gauge in [&users_connected, &gpu_target_bytes, &under_load_level] {
             registry
                 .register(Box::new(gauge.clone()))
                 .expect("unique metric");
@@ -188,9 +212,20 @@ impl Metrics {
             refused,
             users_connected,
             gpu_target_bytes,
+            under_load_level,
+            under_load_changes,
             device_losses,
             stage_seconds,
         }
+    }
+
+    /// The render thread went from one level of `under_load` to another.
+    pub fn under_load(&self, from: u32, to: u32) {
+        self.under_load_level.set(i64::from(to));
+        let direction = if to > from { "coarser" } else { "finer" };
+        self.under_load_changes
+            .with_label_values(&[direction])
+            .inc();
     }
 
     pub fn refused(&self, why: Refusal) {

@@ -26,7 +26,7 @@ use axum::body::Bytes;
 use crate::clock::Clock;
 use crate::config::{DecodeAhead, RenderLimits};
 
-use mrdome_protocol::{CameraFrameHeader, ErrorCode, PixelFormat};
+use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings, ErrorCode, PixelFormat};
 use tokio::sync::mpsc::error::TrySendError;
 
 use crate::frame_slot::{
@@ -37,6 +37,7 @@ use crate::lifecycle::{Heartbeat, Lifecycle};
 use crate::metrics::{DropReason, Metrics};
 use crate::people::Dome;
 use crate::store::Show;
+use crate::under_load::{self, UnderLoad};
 use crate::world::{World, WorldId, Worlds};
 use mrdome_model::codec::JpegCodec;
 use mrdome_model::color_transfer::smoothing::{FrameTime, Smoothing};
@@ -152,6 +153,11 @@ impl Feed {
             staged,
             thread: Some(thread),
         })
+    }
+
+    /// Whether frames are decoded on the render thread itself.
+    fn decodes_inline(&self) -> bool {
+        matches!(self, Self::Inline { .. })
     }
 
     /// The next frame, failure or leave in the queue's order, waiting up to `wait` for it.
@@ -671,6 +677,10 @@ struct RenderLoop {
     queue: Arc<FrameQueue>,
     /// The GPU memory users' frame targets may take (`user_target_bytes`, `target_bytes`).
     budget: RenderLimits,
+    /// How much cheaper frames are drawn while this thread is behind.
+    under_load: UnderLoad,
+    /// Whether the frame in hand could be drawn cheaper than it is (set by `process`).
+    could_coarsen: bool,
 }
 
 /// Why targets of `need` bytes for a `size` frame may not be made while other users hold
@@ -761,6 +771,8 @@ impl RenderLoop {
             users: HashMap::new(),
             started: served.since,
             clock: served.clock,
+            under_load: UnderLoad::new(),
+            could_coarsen: false,
         }
     }
 
@@ -803,6 +815,7 @@ impl RenderLoop {
                     let started = self.clock.now();
                     // A bug in one frame's path must not take the device away from every user:
                     // catch it, report it to that user, and forget their GPU state.
+                    self.could_coarsen = false;
                     let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
                         self.process(&user, frame, camera.rgba(), (taken_at, decode))
                     }))
@@ -816,9 +829,34 @@ impl RenderLoop {
                         }
                     });
                     self.heartbeat.rendered();
+                    let took = self.clock.since(started);
                     // The user's share: what their frame took of the decode and this thread.
-                    self.queue
-                        .charge(user.id, decode + self.clock.since(started));
+                    self.queue.charge(user.id, decode + took);
+                    // This thread's own time: the decode too where it decoded the frame.
+                    let busy = took
+                        + if feed.decodes_inline() {
+                            decode
+                        } else {
+                            Duration::ZERO
+                        };
+                    if let Some(change) =
+                        self.under_load
+                            .frame(self.clock.now(), busy, self.could_coarsen)
+                    {
+                        tracing::info!(
+                            from = change.from,
+                            to = change.to,
+                            load = change.load,
+                            "render thread {}: colour statistics up to {}x coarser than asked",
+                            if change.to > change.from {
+                                "behind"
+                            } else {
+                                "caught up"
+                            },
+                            under_load::stride(1, change.to, u32::MAX)
+                        );
+                        self.metrics.under_load(change.from, change.to);
+                    }
                     if let Camera::Decoded(buffer) = camera {
                         // The decode thread outlives this loop; if it has gone, so has the buffer.
                         drop(spare.send((user.id, buffer)));
@@ -867,6 +905,8 @@ impl RenderLoop {
         }
     }
 
+    /// Renders one frame. Sets `could_coarsen` where its colour statistics could have been
+    /// coarser than they were, within its scene's `under_load` limit.
     fn process(
         &mut self,
         frames: &UserFrames,
@@ -932,6 +972,7 @@ impl RenderLoop {
                 rgba,
                 stages,
                 reference: None,
+                stats_stride: 0,
                 received_at,
                 taken_at,
                 rendered_at: now,
@@ -1005,6 +1046,17 @@ impl RenderLoop {
             capture_us: header.capture_time_us,
             arrival: received_at,
         };
+        // While this thread is behind, the statistics sample more coarsely, within the scene's
+        // limit.
+        let max_stride = world.world.stage().scene.under_load.max_stride;
+        let asked = color_transfer.stride;
+        let color_transfer = ColorTransferSettings {
+            stride: under_load::stride(asked, self.under_load.level(), max_stride),
+            ..color_transfer
+        };
+        self.could_coarsen = color_transfer.enabled
+            && color_transfer.stride < max_stride
+            && self.under_load.level() < under_load::MAX_LEVEL;
         let transfer = state.color.request(&color_transfer, time);
         if let Some(live) = &mut world.environment {
             live.update(&mut world.renderer, now);
@@ -1032,6 +1084,7 @@ impl RenderLoop {
             },
             transfer: &transfer,
         };
+        let stats_stride;
         let reference = match world.renderer.render_user_frame(targets, &frame, &mut rgba) {
             Ok(report) => {
                 state.color.record(report.transfer.as_ref());
@@ -1039,6 +1092,11 @@ impl RenderLoop {
                 stages.upload = t.upload;
                 stages.render = t.render;
                 stages.readback = t.readback;
+                stats_stride = if report.transfer.is_some() {
+                    transfer.stride
+                } else {
+                    0
+                };
                 report
                     .transfer
                     .and_then(|t| t.reference_used(transfer.stride))
@@ -1070,6 +1128,7 @@ impl RenderLoop {
             rgba,
             stages,
             reference,
+            stats_stride,
             received_at,
             taken_at,
             rendered_at: now,

@@ -25,7 +25,7 @@ use crate::backend::RenderBackend;
 use crate::clock::TokenBucket;
 use crate::dome_camera::DomeCamera;
 use crate::frame_slot::{PendingFrame, UserFrames, UserId};
-use crate::frame_slot::{RenderOutcome, RenderedRgba, reference_wire};
+use crate::frame_slot::{RenderOutcome, RenderedRgba, report_wire};
 use crate::metrics::{DropReason, Refusal};
 use crate::outbox::{OnSent, Outbox, Queue, Split, SplitError};
 use crate::recording::{CameraImage, SessionFacts, UserRecorder};
@@ -1182,6 +1182,7 @@ where
             rgba,
             mut stages,
             reference,
+            stats_stride,
             received_at,
             taken_at,
             rendered_at,
@@ -1222,7 +1223,7 @@ where
         stages.encode = self.state.clock.since(started);
         self.state.metrics.stage("encode", stages.encode);
         let mut stage_us = stages.to_wire();
-        stage_us.extend(reference_wire(reference));
+        stage_us.extend(report_wire(reference, stats_stride));
         let reply = RenderedFrameHeader {
             sequence: header.sequence,
             capture_time_us: header.capture_time_us,

@@ -201,16 +201,30 @@ pub async fn rendered(
     client: &mut mrdome_protocol::Client,
     sequence: u64,
     pose: mrdome_protocol::Pose,
-    (width, height): (u32, u32),
+    size: (u32, u32),
     video: &[u8],
 ) -> Vec<u8> {
+    rendered_frame(client, sequence, pose, size, video)
+        .await
+        .payload
+        .to_vec()
+}
+
+/// [`rendered`], with the rendered frame's header.
+pub async fn rendered_frame(
+    client: &mut mrdome_protocol::Client,
+    sequence: u64,
+    pose: mrdome_protocol::Pose,
+    (width, height): (u32, u32),
+    video: &[u8],
+) -> mrdome_protocol::OwnedRenderedFrame {
     let header = rgba_header(sequence, pose, (width, height));
     client.send_frame(&header, video).await.expect("send");
     loop {
         match next_event(client).await {
             mrdome_protocol::ServerEvent::Frame(f) => {
                 assert_eq!(f.header.sequence, sequence);
-                return f.payload.to_vec();
+                return f;
             }
             mrdome_protocol::ServerEvent::Message(mrdome_protocol::ServerMessage::Key {
                 ..

@@ -15,8 +15,9 @@ pub const RENDERED_HEADER_BASE_LEN: usize = 40;
 /// covers the scene and compositing passes on the GPU. The two after them are the colour
 /// transfer's report: `reference` is the [`ReferenceKind`](crate::ReferenceKind) code of the
 /// statistics the render moved toward (0: no transfer), `reference_pixels` how many of the
-/// frame's pixels they stood for.
-pub const STAGES: [&str; 8] = [
+/// frame's pixels they stood for, and `stats_stride` the stride the colour statistics sampled
+/// at (0: none ran), coarser than asked while the server was behind.
+pub const STAGES: [&str; 9] = [
     "queue",
     "decode",
     "upload",
@@ -25,6 +26,7 @@ pub const STAGES: [&str; 8] = [
     "encode",
     "reference",
     "reference_pixels",
+    "stats_stride",
 ];
 
 /// A stage timing's position in [`RenderedFrameHeader::stage_us`].
@@ -38,10 +40,11 @@ pub enum Stage {
     Encode,
     Reference,
     ReferencePixels,
+    StatsStride,
 }
 
 impl Stage {
-    pub const ALL: [Stage; 8] = [
+    pub const ALL: [Stage; 9] = [
         Self::Queue,
         Self::Decode,
         Self::Upload,
@@ -50,6 +53,7 @@ impl Stage {
         Self::Encode,
         Self::Reference,
         Self::ReferencePixels,
+        Self::StatsStride,
     ];
 
     pub fn index(self) -> usize {

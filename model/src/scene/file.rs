@@ -52,6 +52,16 @@ struct SceneFile {
     fire: Option<FireFile>,
     #[serde(default)]
     surround: Option<SurroundFile>,
+    #[serde(default)]
+    under_load: Option<UnderLoadFile>,
+}
+
+/// How much cheaper a frame may get while the render thread is behind, every field optional.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct UnderLoadFile {
+    #[serde(default)]
+    max_stride: Option<u32>,
 }
 
 /// A 360-degree surround: its image, the rest optional.
@@ -705,6 +715,24 @@ impl Checker<'_> {
         }))
     }
 
+    /// The scene's `under_load`: the colour statistics' stride may grow to 4 unless it says
+    /// otherwise.
+    fn under_load(&self, file: Option<&UnderLoadFile>) -> Result<super::UnderLoad, SceneError> {
+        let max_stride = file
+            .and_then(|f| f.max_stride)
+            .unwrap_or(super::UnderLoad::default().max_stride);
+        if !(1..=mrdome_protocol::MAX_STATS_STRIDE).contains(&max_stride) {
+            return self.fail(
+                "under_load.max_stride",
+                format!(
+                    "must be 1 (never coarser) to {}, got {max_stride}",
+                    mrdome_protocol::MAX_STATS_STRIDE
+                ),
+            );
+        }
+        Ok(super::UnderLoad { max_stride })
+    }
+
     /// The scene's `fire`: 400 particles, 8 light groups, seed 1, a 0.2 m base, 0.7 m high,
     /// 4 W/sr of warm light reaching 6 m, unless it says otherwise.
     fn fire(&self, file: &FireFile) -> Result<crate::fire::FireSettings, SceneError> {
@@ -1020,6 +1048,7 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         environment,
         phantoms,
         surround,
+        under_load: check.under_load(raw.under_load.as_ref())?,
         floor_y: match raw.floor_y {
             Some(y) if !y.is_finite() || y.abs() > 1000.0 => {
                 return check.fail(

@@ -2,7 +2,7 @@ use std::path::{Path, PathBuf};
 
 use mrdome_protocol::{Intrinsics, Pose};
 
-use super::{Light, Scene, SceneError, parse_frame_size};
+use super::{Light, Scene, SceneError, UnderLoad, parse_frame_size};
 use crate::sh::bvh::Bvh;
 use crate::sh::transfer::{Transfer, TransferParams, relative_rms};
 
@@ -312,6 +312,25 @@ fn color_transfer_block_takes_partial_fields_and_checks_ranges() {
     ));
     assert!(matches!(
         parse(r#"{"mode": "sideways"}"#),
+        Err(SceneError::Parse { .. })
+    ));
+}
+
+#[test]
+fn under_load_limits_default_to_stride_4_and_are_checked() {
+    let parse = |json: &str| Scene::from_json_str(json, Path::new("."));
+    let scene = parse(r#"{"name": "e"}"#).expect("defaults");
+    assert_eq!(scene.under_load, UnderLoad { max_stride: 4 });
+    let scene = parse(r#"{"name": "e", "under_load": {}}"#).expect("empty block");
+    assert_eq!(scene.under_load.max_stride, 4);
+    let scene = parse(r#"{"name": "e", "under_load": {"max_stride": 1}}"#).expect("never coarser");
+    assert_eq!(scene.under_load.max_stride, 1);
+    for bad in [0, 65] {
+        let json = format!(r#"{{"name": "e", "under_load": {{"max_stride": {bad}}}}}"#);
+        assert_eq!(invalid_field(&json), "under_load.max_stride", "{bad}");
+    }
+    assert!(matches!(
+        parse(r#"{"name": "e", "under_load": {"max_strde": 2}}"#),
         Err(SceneError::Parse { .. })
     ));
 }

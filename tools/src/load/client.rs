@@ -13,7 +13,7 @@ use mrdome_model::resample::render_size;
 use mrdome_protocol::client::{Client, ClientError, ClientSender, ServerEvent};
 use mrdome_protocol::synthetic::{SyntheticCamera, SyntheticPath};
 use mrdome_protocol::{
-    CameraFrameHeader, Hello, Intrinsics, PixelFormat, Pose, STAGES, ServerMessage, close,
+    CameraFrameHeader, Hello, Intrinsics, PixelFormat, Pose, STAGES, ServerMessage, Stage, close,
 };
 use tokio::sync::Notify;
 use tokio::time::Instant;
@@ -232,6 +232,9 @@ async fn connection(ctx: &RunContext, client: &Arc<ClientParts>, until: Instant)
                                     .answered(since_start, now - sent.at, now - sent.due);
                                 for (i, us) in h.stage_us.iter().take(TIMED_STAGES).enumerate() {
                                     flight.record.stage(STAGES[i], *us);
+                                }
+                                if let Some(stride) = h.stage(Stage::StatsStride) {
+                                    flight.record.stats_stride(stride);
                                 }
                                 ctx.progress.received.fetch_add(1, Ordering::Relaxed);
                             } else {

@@ -159,6 +159,11 @@ pub struct ClientRecord {
     pub co_us: Latency,
     /// Server time per stage, from the rendered-frame headers.
     pub stages_us: BTreeMap<String, Latency>,
+    /// Answered frames by the stride their colour statistics sampled at (the header's
+    /// `stats_stride`; 0: none ran), as (stride, frames) in order of stride: coarser than asked
+    /// while the server was behind. (Pairs, as JSON map keys would be strings.)
+    #[serde(default)]
+    pub stats_strides: Vec<(u32, u64)>,
     /// One bucket per second since the run started.
     pub timeline: Vec<Second>,
     pub errors: Vec<String>,
@@ -213,6 +218,20 @@ impl ClientRecord {
             .record_us(u64::from(us));
     }
 
+    pub fn stats_stride(&mut self, stride: u32) {
+        self.stats_strides_add(stride, 1);
+    }
+
+    fn stats_strides_add(&mut self, stride: u32, frames: u64) {
+        match self
+            .stats_strides
+            .binary_search_by_key(&stride, |&(s, _)| s)
+        {
+            Ok(i) => self.stats_strides[i].1 += frames,
+            Err(i) => self.stats_strides.insert(i, (stride, frames)),
+        }
+    }
+
     /// Adds `other`'s counts, histograms and timeline to this one's; errors are kept with the
     /// name of the client that had them.
     pub fn merge(&mut self, other: &ClientRecord) {
@@ -230,6 +249,9 @@ impl ClientRecord {
                 .entry(stage.clone())
                 .or_default()
                 .add(latency);
+        }
+        for &(stride, frames) in &other.stats_strides {
+            self.stats_strides_add(stride, frames);
         }
         if self.timeline.len() < other.timeline.len() {
             self.timeline

@@ -70,6 +70,10 @@ pub struct ClientReport {
     /// Server stages from the rendered-frame headers: queue, decode, upload, render,
     /// readback, encode.
     pub stages_ms: BTreeMap<String, StageSummary>,
+    /// Answered frames by the stride their colour statistics sampled at (the header's
+    /// `stats_stride`; 0: none ran). More than one stride: the server was behind for a while
+    /// and drew frames cheaper.
+    pub stats_strides: BTreeMap<u32, u64>,
     pub errors: Vec<String>,
     /// The close code, where the server closed the session (4412: a slow reader's).
     pub closed: Option<u16>,
@@ -102,6 +106,7 @@ impl ClientReport {
                     (stage.clone(), summary)
                 })
                 .collect(),
+            stats_strides: r.stats_strides.iter().copied().collect(),
             errors: r.errors.clone(),
             closed: r.closed,
         }
@@ -266,6 +271,18 @@ pub(super) fn print_table(report: &LoadReport) {
         .collect();
     if !stages.is_empty() {
         println!("server stages, mean/p99 ms: {}", stages.join(", "));
+    }
+    let strides: Vec<String> = report
+        .total
+        .stats_strides
+        .iter()
+        .map(|(stride, frames)| format!("{stride}: {frames}"))
+        .collect();
+    if !strides.is_empty() {
+        println!(
+            "frames by colour-statistics stride (coarser while the server was behind): {}",
+            strides.join(", ")
+        );
     }
     let g = &report.generator;
     println!(
