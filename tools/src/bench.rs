@@ -6,6 +6,9 @@
 //! does, timing each stage. The *codec floor* is decode + encode of the same frame alone,
 //! measured the same way: the cost no renderer can avoid, so `total / codec floor` says how
 //! much the GPU path adds. Medians and 99th percentiles in milliseconds; a table, or JSON.
+//! Beside them, how many of the machine's cores the process kept busy over the timed frames
+//! (its CPU time over their wall time, every thread of it, the GPU driver's included), and so
+//! how much of the frame time the cores spent idle: what overlapping the stages could use.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -113,6 +116,13 @@ pub struct PipelineReport {
     pub codec_floor: StageStats,
     /// Median total over median codec floor.
     pub total_over_codec_floor: f64,
+    /// The machine's cores (as the process may use them).
+    pub cores: usize,
+    /// The cores the process kept busy on average over the timed frames: its CPU time over
+    /// their wall time.
+    pub busy_cores: f64,
+    /// The share of the cores' time over the timed frames the process left idle.
+    pub idle_fraction: f64,
 }
 
 impl PipelineReport {
@@ -140,8 +150,11 @@ impl PipelineReport {
             ));
         }
         text.push_str(&format!(
-            "\ntotal / codec floor: {:.2}x\n",
-            self.total_over_codec_floor
+            "\ntotal / codec floor: {:.2}x\ncores busy over the frames: {:.2} of {} ({:.0} % of their time idle)\n",
+            self.total_over_codec_floor,
+            self.busy_cores,
+            self.cores,
+            100.0 * self.idle_fraction
         ));
         text
     }
@@ -250,7 +263,11 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
     let (mut decoded, mut rendered, mut encoded) = (Vec::new(), Vec::new(), Vec::new());
     let n = args.frames;
     let mut samples: [Vec<Duration>; 6] = std::array::from_fn(|_| Vec::with_capacity(n));
+    let mut timed_from = None;
     for i in 0..WARM_UP_FRAMES + n {
+        if i == WARM_UP_FRAMES {
+            timed_from = Some((Instant::now(), process_cpu()?));
+        }
         let pose = orbit_pose(i, n, width, height)?;
         let started = Instant::now();
         codec.decode_rgba(&camera_jpeg, width, height, &mut decoded)?;
@@ -295,6 +312,11 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
         }
     }
 
+    let (started, cpu) = timed_from.context("no frame was timed")?;
+    let (wall, cpu) = (started.elapsed(), process_cpu()?.saturating_sub(cpu));
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let busy_cores = cpu.as_secs_f64() / wall.as_secs_f64().max(1e-9);
+
     let mut floor = Vec::with_capacity(n);
     for i in 0..WARM_UP_FRAMES + n {
         let started = Instant::now();
@@ -326,10 +348,20 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
         jpeg_quality: args.quality,
         camera_jpeg_bytes: camera_jpeg.len(),
         total_over_codec_floor: total.median_ms / codec_floor.median_ms.max(1e-9),
+        cores,
+        busy_cores,
+        idle_fraction: (1.0 - busy_cores / cores as f64).clamp(0.0, 1.0),
         stages,
         total,
         codec_floor,
     })
+}
+
+/// This process's CPU time so far, every thread of it.
+pub fn process_cpu() -> anyhow::Result<Duration> {
+    Ok(cpu_time::ProcessTime::try_now()
+        .context("cannot read this process's CPU time")?
+        .as_duration())
 }
 
 /// `mrdome bench pipeline`: runs [`measure`] and prints its report.

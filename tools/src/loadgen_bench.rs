@@ -19,7 +19,6 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use cpu_time::ProcessTime;
 use mrdome_model::chroma_key::palette::DEFAULT_PALETTE;
 use mrdome_model::codec::JpegCodec;
 use mrdome_protocol::client::{Client, ClientError, ClientReceiver, ClientSender, ServerEvent};
@@ -29,7 +28,7 @@ use serde::Serialize;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::watch;
 
-use crate::bench::{median, print_report};
+use crate::bench::{median, print_report, process_cpu};
 use crate::load::{LoadArgs, LoadReport, run_flags};
 
 /// How long the server may take to open its device and load its scene.
@@ -321,13 +320,6 @@ async fn timed_run(
         cpu_ms_per_frame: per_frame_ms(cpu_s, received),
         errors,
     })
-}
-
-/// The CPU time this process has used so far.
-fn process_cpu() -> anyhow::Result<Duration> {
-    Ok(ProcessTime::try_now()
-        .context("cannot read this process's CPU time")?
-        .as_duration())
 }
 
 /// Which generator goes first in `round` (from 1): the independent client in odd rounds.
