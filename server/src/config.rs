@@ -96,6 +96,10 @@ pub struct DomeConfig {
     /// Frames a second while a display is connected: 0.5..=30.
     #[serde(default = "DomeConfig::default_fps")]
     pub fps: f64,
+    /// MJPEG streams (`dome.mjpeg`) of this dome served at once: 1..=64. One more is refused
+    /// with 503 until one ends.
+    #[serde(default = "DomeConfig::default_mjpeg_readers")]
+    pub mjpeg_readers: u32,
 }
 
 impl Default for DomeConfig {
@@ -112,6 +116,7 @@ impl Default for DomeConfig {
             mesh: None,
             projector: None,
             fps: Self::default_fps(),
+            mjpeg_readers: Self::default_mjpeg_readers(),
         }
     }
 }
@@ -123,6 +128,12 @@ impl DomeConfig {
     pub const FPS: std::ops::RangeInclusive<f64> = 0.5..=30.0;
     /// The smallest side of the output a crop leaves, or a projector's image, pixels.
     pub const MIN_OUTPUT: u32 = 16;
+    /// The fewest and most MJPEG streams a dome may serve at once.
+    pub const MJPEG_READERS: std::ops::RangeInclusive<u32> = 1..=64;
+
+    fn default_mjpeg_readers() -> u32 {
+        8
+    }
 
     fn default_size() -> u32 {
         1024
@@ -163,6 +174,14 @@ impl DomeConfig {
                 Self::FPS.start(),
                 Self::FPS.end(),
                 self.fps
+            ));
+        }
+        if !Self::MJPEG_READERS.contains(&self.mjpeg_readers) {
+            return Err(format!(
+                "dome.mjpeg_readers must be {} to {}, not {}",
+                Self::MJPEG_READERS.start(),
+                Self::MJPEG_READERS.end(),
+                self.mjpeg_readers
             ));
         }
         if !self.eye.iter().all(|c| c.is_finite()) {
@@ -958,6 +977,8 @@ operator_token = "x""#;
             ("fps = 31", "fps"),
             ("tilt_degrees = 95", "tilt"),
             ("heading_degrees = nan", "heading"),
+            ("mjpeg_readers = 0", "mjpeg_readers"),
+            ("mjpeg_readers = 65", "mjpeg_readers"),
             ("crop = [0.6, 0, 0, 0]", "crop"),
             ("crop = [0.5, 0.5, 0, 0]", "crop leaves 0x"),
             ("offset = [0.7, 0]", "offset"),

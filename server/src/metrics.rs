@@ -89,6 +89,8 @@ pub struct Metrics {
     pub under_load_level: IntGauge,
     /// Changes of that level, by direction (`coarser`, `finer`).
     under_load_changes: IntCounterVec,
+    /// Dome MJPEG streams served now, every session's.
+    pub mjpeg_readers: IntGauge,
     stage_seconds: HistogramVec,
 }
 
@@ -139,6 +141,11 @@ impl Metrics {
             "How much cheaper frames are drawn while the render thread is behind: 0 as asked, n: colour statistics up to 2^n times coarser (within each scene's under_load.max_stride)",
         )
         .expect("valid metric");
+        let mjpeg_readers = IntGauge::new(
+            "mjpeg_readers",
+            "Dome MJPEG streams served now (each dome at most its dome.mjpeg_readers)",
+        )
+        .expect("valid metric");
         let under_load_changes = IntCounterVec::new(
             Opts::new(
                 "under_load_changes_total",
@@ -184,7 +191,12 @@ impl Metrics {
         for direction in ["coarser", "finer"] {
             under_load_changes.with_label_values(&[direction]);
         }
-        for gauge in [&users_connected, &gpu_target_bytes, &under_load_level] {
+        for gauge in [
+            &users_connected,
+            &gpu_target_bytes,
+            &under_load_level,
+            &mjpeg_readers,
+        ] {
             registry
                 .register(Box::new(gauge.clone()))
                 .expect("unique metric");
@@ -214,6 +226,7 @@ impl Metrics {
             gpu_target_bytes,
             under_load_level,
             under_load_changes,
+            mjpeg_readers,
             device_losses,
             stage_seconds,
         }

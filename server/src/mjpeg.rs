@@ -7,7 +7,10 @@
 //! connected, so the dome is rendered while it watches, exactly as for a `display` client.
 //! Each part is the newest domemaster when the connection can take one: a reader that reads
 //! slowly skips frames, and holds no more than the one frame being written, whatever its speed.
-//! The stream ends when the server stops, or the session is retired or loses its dome.
+//! The stream ends when the server stops, or the session is retired or loses its dome. A dome
+//! serves at most `dome.mjpeg_readers` streams at once (8 by default): one more is refused
+//! with 503 until one ends, so players left open cannot pile up; `/metrics` counts them
+//! (`mrdome_mjpeg_readers`).
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -22,7 +25,7 @@ use serde::Deserialize;
 use tokio::sync::watch;
 
 use crate::state::ServerState;
-use crate::world::{DomeFrame, World};
+use crate::world::{DomeFrame, MjpegReader, World};
 
 /// How often a stream with no new frame checks that its session still has a dome.
 const RECHECK: Duration = Duration::from_secs(1);
@@ -65,12 +68,12 @@ pub async fn dome_mjpeg(
             ),
         );
     };
-    if world.config().dome.is_none() {
+    let Some(dome) = world.config().dome else {
         return refused(
             StatusCode::NOT_FOUND,
             format!("session {name:?} has no dome: give it a [sessions.dome] in the configuration"),
         );
-    }
+    };
     let Some(backend) = state.render_backend() else {
         return (
             StatusCode::SERVICE_UNAVAILABLE,
@@ -79,10 +82,28 @@ pub async fn dome_mjpeg(
         )
             .into_response();
     };
+    let Some(slot) = world.add_mjpeg_reader(dome.mjpeg_readers) else {
+        tracing::warn!(session = %world.name, max = dome.mjpeg_readers, "an MJPEG stream refused: the dome serves its most");
+        return (
+            StatusCode::SERVICE_UNAVAILABLE,
+            [(header::RETRY_AFTER, "5")],
+            format!(
+                "session {name:?} serves {} MJPEG streams of its dome already (dome.mjpeg_readers); retry once one ends\n",
+                dome.mjpeg_readers
+            ),
+        )
+            .into_response();
+    };
+    let reader = Reader::new(slot, &state);
     let watching = world.watch_dome();
     crate::dome::watched(&state, world, &backend);
     tracing::info!(session = %world.name, "a dome MJPEG stream starts");
-    let body = Body::from_stream(parts(Arc::clone(&state), Arc::clone(world), watching));
+    let body = Body::from_stream(parts(
+        Arc::clone(&state),
+        Arc::clone(world),
+        watching,
+        reader,
+    ));
     (
         [
             (
@@ -96,15 +117,38 @@ pub async fn dome_mjpeg(
         .into_response()
 }
 
+/// A stream's place among its dome's readers, and in the gauge of them, for as long as its
+/// body lives.
+#[derive(Debug)]
+struct Reader {
+    _slot: MjpegReader,
+    gauge: prometheus::IntGauge,
+}
+
+impl Reader {
+    fn new(slot: MjpegReader, state: &ServerState) -> Self {
+        let gauge = state.metrics.mjpeg_readers.clone();
+        gauge.inc();
+        Self { _slot: slot, gauge }
+    }
+}
+
+impl Drop for Reader {
+    fn drop(&mut self) {
+        self.gauge.dec();
+    }
+}
+
 /// The stream's parts: each new dome frame's JPEG, the newest when the body is polled.
 fn parts(
     state: Arc<ServerState>,
     world: Arc<World>,
     watching: watch::Receiver<Option<DomeFrame>>,
+    reader: Reader,
 ) -> impl futures_util::Stream<Item = Result<Bytes, std::io::Error>> + Send + 'static {
     stream::unfold(
-        (state, world, watching),
-        |(state, world, mut watching)| async move {
+        (state, world, watching, reader),
+        |(state, world, mut watching, reader)| async move {
             loop {
                 let changed = tokio::select! {
                     changed = watching.changed() => {
@@ -123,7 +167,7 @@ fn parts(
                 let newest = changed.then(|| watching.borrow_and_update().clone());
                 if let Some(frame) = newest.flatten() {
                     let part = part(frame.jpeg());
-                    return Some((Ok(part), (state, world, watching)));
+                    return Some((Ok(part), (state, world, watching, reader)));
                 }
             }
         },

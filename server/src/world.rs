@@ -8,7 +8,7 @@ mod edits;
 mod stage;
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock, PoisonError, RwLock};
 use std::time::{Duration, Instant};
 
@@ -210,6 +210,21 @@ pub struct World {
     /// The newest composite of a dome camera in the session, which the dome output shows
     /// reprojected while it is fresh (`crate::dome::CAMERA_FRESH`).
     dome_camera: Mutex<Option<DomeShot>>,
+    /// The MJPEG streams of the dome output served now (`crate::mjpeg`).
+    mjpeg_readers: AtomicUsize,
+}
+
+/// One reader of a session's dome MJPEG stream, counted as long as this is held
+/// ([`World::add_mjpeg_reader`]).
+#[derive(Debug)]
+pub struct MjpegReader {
+    world: Arc<World>,
+}
+
+impl Drop for MjpegReader {
+    fn drop(&mut self) {
+        self.world.mjpeg_readers.fetch_sub(1, Ordering::SeqCst);
+    }
 }
 
 /// A dome camera's composite: the rendered frame of a camera user whose pose has a fisheye
@@ -285,6 +300,7 @@ impl World {
             dome_frames: tokio::sync::watch::Sender::new(None),
             dome_running: AtomicBool::new(false),
             dome_camera: Mutex::new(None),
+            mjpeg_readers: AtomicUsize::new(0),
         }
     }
 
@@ -338,6 +354,24 @@ impl World {
             .lock()
             .unwrap_or_else(PoisonError::into_inner)
             .clone()
+    }
+
+    /// Counts one more reader of the dome's MJPEG stream, unless `max` read it already.
+    pub fn add_mjpeg_reader(self: &Arc<Self>, max: u32) -> Option<MjpegReader> {
+        let max = usize::try_from(max).unwrap_or(usize::MAX);
+        self.mjpeg_readers
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| {
+                (n < max).then_some(n + 1)
+            })
+            .ok()?;
+        Some(MjpegReader {
+            world: Arc::clone(self),
+        })
+    }
+
+    /// The readers of the dome's MJPEG stream now.
+    pub fn mjpeg_readers(&self) -> usize {
+        self.mjpeg_readers.load(Ordering::SeqCst)
     }
 
     /// Takes the right to render the dome output; `false` when a task has it already.

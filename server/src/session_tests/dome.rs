@@ -265,6 +265,45 @@ async fn dome_mjpeg_streams_the_domemaster_to_a_reader_with_the_display_token() 
 }
 
 #[tokio::test(start_paused = true)]
+async fn a_dome_serves_at_most_its_mjpeg_readers_and_one_that_ends_makes_room() {
+    let mut file = config();
+    file.sessions[0].dome = Some(DomeConfig {
+        size: SIZE,
+        mjpeg_readers: 2,
+        ..DomeConfig::default()
+    });
+    let dome = Dome::with(file.validate().expect("valid config"));
+    let path = format!("/sessions/demo/dome.mjpeg?token={DISPLAY}");
+    let world = dome.world("demo");
+    let readers = || {
+        (
+            world.mjpeg_readers(),
+            dome.state.metrics.mjpeg_readers.get(),
+        )
+    };
+    let (a, _, first) = get(&dome, &path).await;
+    let (b, _, second) = get(&dome, &path).await;
+    assert_eq!((a, b), (200, 200));
+    assert_eq!(readers(), (2, 2));
+    let (status, content_type, body) = get(&dome, &path).await;
+    assert_eq!(status, 503);
+    assert!(content_type.starts_with("text/plain"));
+    let text = axum::body::to_bytes(body, 1 << 16).await.expect("a body");
+    assert!(
+        String::from_utf8_lossy(&text).contains("dome.mjpeg_readers"),
+        "says which setting: {}",
+        String::from_utf8_lossy(&text)
+    );
+    assert_eq!(readers(), (2, 2), "a refused reader holds no place");
+    drop(first);
+    assert_eq!(readers(), (1, 1), "a reader that goes away makes room");
+    let (status, _, third) = get(&dome, &path).await;
+    assert_eq!(status, 200);
+    drop((second, third));
+    assert_eq!(readers(), (0, 0));
+}
+
+#[tokio::test(start_paused = true)]
 async fn dome_mjpeg_refuses_without_the_display_token_or_a_dome() {
     let dome = domed();
     // Before the render side is up: retry later.
