@@ -132,20 +132,7 @@ fn composite_matches_f64_reference_on_random_frames() {
             });
         }
         let colour = &targets.scene.as_ref().expect("mesh pass").colour.texture;
-        renderer.queue().write_texture(
-            colour.as_image_copy(),
-            bytemuck::cast_slice(&halves),
-            wgpu::TexelCopyBufferLayout {
-                offset: 0,
-                bytes_per_row: Some(w * 8),
-                rows_per_image: Some(h),
-            },
-            wgpu::Extent3d {
-                width: w,
-                height: h,
-                depth_or_array_layers: 1,
-            },
-        );
+        crate::wgpu_util::write_f16_bits(renderer.queue(), colour, &halves, w, h);
         let render: Vec<[f64; 4]> = halves
             .chunks_exact(4)
             .map(|px| std::array::from_fn(|c| f16_to_f64(px[c])))

@@ -226,9 +226,20 @@ pub(crate) fn write_rgba_f16(
         .flatten()
         .map(|v| half::f16::from_f32(*v).to_bits())
         .collect();
+    write_f16_bits(queue, texture, &halves, w, h);
+}
+
+/// Writes f16 bit patterns (RGBA, row by row) into a whole `Rgba16Float` texture of `w` x `h`.
+pub(crate) fn write_f16_bits(
+    queue: &wgpu::Queue,
+    texture: &wgpu::Texture,
+    halves: &[u16],
+    w: u32,
+    h: u32,
+) {
     queue.write_texture(
         texture.as_image_copy(),
-        bytemuck::cast_slice(&halves),
+        bytemuck::cast_slice(halves),
         wgpu::TexelCopyBufferLayout {
             offset: 0,
             bytes_per_row: Some(w * 8),
