@@ -4,6 +4,8 @@
 #   cmake nasm           build the bundled libjpeg-turbo (turbojpeg crate) with its SIMD code
 #   ffmpeg               side-by-side comparisons in benchmarks; the browser tests' fake camera
 #   chromium             the browser clients' tests (headless, driven by playwright-core)
+#   protobuf-compiler    protoc, and libprotobuf-dev its well-known types: the agones feature's
+#   libprotobuf-dev      gRPC client (the agones crate) and the tests' mock SDK server
 #   nodejs npm           only where no Node is installed: the browser clients' tests
 # then the browser tests' npm packages (web/package-lock.json) into web/node_modules.
 # With --fuzz (and in CI, CI=true), also what deploy/fuzz.sh needs:
@@ -15,7 +17,7 @@ fuzz=false
 if [ "${1:-}" = "--fuzz" ] || [ "${CI:-}" = "true" ]; then
   fuzz=true
 fi
-packages=(mesa-vulkan-drivers cmake nasm ffmpeg chromium)
+packages=(mesa-vulkan-drivers cmake nasm ffmpeg chromium protobuf-compiler libprotobuf-dev)
 command -v node >/dev/null && command -v npm >/dev/null || packages+=(nodejs npm)
 $fuzz && packages+=(g++)
 missing=()

@@ -10,13 +10,13 @@
 use std::collections::HashMap;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Condvar, Mutex, PoisonError};
-use std::time::{Duration, Instant};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
 
 use mrdome_protocol::{Client, Hello, Intrinsics, KeyColor, OutputFormat, Pose, ServerEvent};
 use mrdome_server::clock::{Clock, SystemClock};
 use mrdome_server::lifecycle::{Lifecycle, Status};
-use mrdome_tests::{demo_scene, next_event, repo_root};
+use mrdome_tests::{WedgingClock, demo_scene, next_event, repo_root};
 
 use crate::served::Served;
 
@@ -195,35 +195,6 @@ async fn the_unit_serves_every_shipped_session_from_its_own_paths_and_tells_syst
     });
     let exit = served.child.wait().expect("the server exits");
     assert!(exit.success(), "{exit}: {}", served.log());
-}
-
-/// A clock that, while held, blocks the render thread (and only it) in every reading: a
-/// wedged render loop, as a hung driver call would leave it.
-#[derive(Debug, Default)]
-struct WedgingClock {
-    held: Mutex<bool>,
-    freed: Condvar,
-}
-
-impl WedgingClock {
-    fn hold(&self, held: bool) {
-        *self.held.lock().unwrap_or_else(PoisonError::into_inner) = held;
-        self.freed.notify_all();
-    }
-}
-
-impl Clock for WedgingClock {
-    fn now(&self) -> Instant {
-        if std::thread::current().name() == Some("mrdome-render") {
-            let held = self.held.lock().unwrap_or_else(PoisonError::into_inner);
-            drop(
-                self.freed
-                    .wait_while(held, |held| *held)
-                    .unwrap_or_else(PoisonError::into_inner),
-            );
-        }
-        SystemClock.now()
-    }
 }
 
 /// Counts what the server tells it.

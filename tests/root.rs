@@ -3,6 +3,7 @@
 //! `durability` runs the `mrdome` command as a process of its own, to kill it; `layers` checks
 //! the workspace's structure against `ARCHITECTURE.md`.
 
+mod agones;
 mod color;
 mod deployment;
 mod dome;

@@ -511,7 +511,59 @@ pub struct FileConfig {
     pub data: PathBuf,
     pub connections: ConnectionsFile,
     pub render: RenderFile,
+    /// `[agones]`: the server runs as an Agones game server, and its sessions may come from
+    /// allocations. Then the file may list no sessions.
+    pub agones: Option<AgonesFile>,
     pub sessions: Vec<SessionConfig>,
+}
+
+/// `[agones]`: how the server behaves as an Agones game server (`mrdome serve --supervisor
+/// agones`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgonesFile {
+    /// Seconds between the render loop's health pings.
+    pub health_every_s: f64,
+    /// Seconds an allocated server goes on with no user before it drains and shuts down.
+    pub idle_shutdown_s: f64,
+    /// Most sessions the server hosts: the capacity of its Agones list `sessions`.
+    pub max_sessions: usize,
+}
+
+impl Default for AgonesFile {
+    fn default() -> Self {
+        Self {
+            health_every_s: 2.0,
+            idle_shutdown_s: 60.0,
+            max_sessions: 8,
+        }
+    }
+}
+
+/// The validated `[agones]` settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AgonesSettings {
+    pub health_every: Duration,
+    pub idle_shutdown: Duration,
+    pub max_sessions: usize,
+}
+
+impl AgonesFile {
+    fn validate(self) -> Result<AgonesSettings, ConfigError> {
+        let health_every = seconds(self.health_every_s, "agones.health_every_s")?;
+        let idle_shutdown = seconds(self.idle_shutdown_s, "agones.idle_shutdown_s")?;
+        // Agones lists hold at most 1000 values.
+        if !(1..=1000).contains(&self.max_sessions) {
+            return Err(ConfigError::Invalid(
+                "agones.max_sessions must be from 1 to 1000".into(),
+            ));
+        }
+        Ok(AgonesSettings {
+            health_every,
+            idle_shutdown,
+            max_sessions: self.max_sessions,
+        })
+    }
 }
 
 /// `[render]`: what one frame, and one user, may cost the render device.
@@ -578,6 +630,7 @@ impl Default for FileConfig {
             data: PathBuf::from("mrdome-data"),
             connections: ConnectionsFile::default(),
             render: RenderFile::default(),
+            agones: None,
             sessions: vec![SessionConfig::named("demo")],
         }
     }
@@ -618,6 +671,8 @@ pub struct Config {
     pub data: PathBuf,
     pub connections: Connections,
     pub render: RenderLimits,
+    /// Present when the server runs as an Agones game server.
+    pub agones: Option<AgonesSettings>,
     /// Each with its `max_render_pixels` filled in.
     pub sessions: Vec<SessionConfig>,
 }
@@ -684,8 +739,11 @@ impl FileConfig {
         if self.data.as_os_str().is_empty() {
             return invalid("data must name a directory");
         }
-        if self.sessions.is_empty() {
-            return invalid("at least one [[sessions]] entry is needed");
+        if self.sessions.is_empty() && self.agones.is_none() {
+            return invalid(
+                "at least one [[sessions]] entry is needed (or an [agones] table, whose \
+                 allocations bring them)",
+            );
         }
         let render = self.render;
         if render.max_pixels == 0 || render.user_target_mib == 0 || render.target_mib == 0 {
@@ -697,68 +755,8 @@ impl FileConfig {
         if render.target_mib > 1 << 24 {
             return invalid("render.target_mib must be at most 16 TiB");
         }
-        for session in &mut self.sessions {
-            if session.max_render_pixels == Some(0) {
-                return Err(ConfigError::Invalid(format!(
-                    "session {:?}: max_render_pixels must be positive",
-                    session.name
-                )));
-            }
-            session.max_render_pixels.get_or_insert(render.max_pixels);
-        }
-        let mut names: Vec<&str> = self.sessions.iter().map(|s| s.name.as_str()).collect();
-        names.sort_unstable();
-        if names.windows(2).any(|w| w[0] == w[1]) || names.iter().any(|n| n.is_empty()) {
-            return invalid("session names must be non-empty and unique");
-        }
-        for session in &self.sessions {
-            let mut tokens: Vec<&String> = session.tokens().collect();
-            if tokens.iter().any(|t| t.is_empty()) {
-                return Err(ConfigError::Invalid(format!(
-                    "session {:?}: a token may not be empty",
-                    session.name
-                )));
-            }
-            tokens.sort_unstable();
-            if tokens.windows(2).any(|w| w[0] == w[1]) {
-                return Err(ConfigError::Invalid(format!(
-                    "session {:?}: each role needs a token of its own",
-                    session.name
-                )));
-            }
-            let mut names = Vec::new();
-            let first = session.scene.as_ref().unwrap_or(&self.scene);
-            for path in std::iter::once(first).chain(&session.scenes) {
-                let Some(name) = scene_name(path) else {
-                    return Err(ConfigError::Invalid(format!(
-                        "session {:?}: scene {} has no file name to know it by",
-                        session.name,
-                        path.display()
-                    )));
-                };
-                if names.contains(&name) {
-                    return Err(ConfigError::Invalid(format!(
-                        "session {:?}: two of its scenes are named {name:?}",
-                        session.name
-                    )));
-                }
-                names.push(name);
-            }
-            if session.palette.as_ref().is_some_and(Vec::is_empty) {
-                return Err(ConfigError::Invalid(format!(
-                    "session {:?}: a palette needs at least one colour",
-                    session.name
-                )));
-            }
-            if let Some(dome) = &session.dome
-                && let Err(why) = dome.domemaster().and_then(|_| dome.mesh_warp())
-            {
-                return Err(ConfigError::Invalid(format!(
-                    "session {:?}: {why}",
-                    session.name
-                )));
-            }
-        }
+        let agones = self.agones.map(AgonesFile::validate).transpose()?;
+        check_sessions(&mut self.sessions, &self.scene, render.max_pixels)?;
         Ok(Config {
             listen: self.listen,
             scene: self.scene,
@@ -770,12 +768,99 @@ impl FileConfig {
             data: self.data,
             connections: self.connections.validate()?,
             render: render.into(),
+            agones,
             sessions: self.sessions,
         })
     }
 }
 
+/// Checks `sessions` as a configuration's (names unique and non-empty, each role's token its
+/// own, scenes with names, palettes, domes) and fills in each one's `max_render_pixels`;
+/// `default_scene` is the scene of a session that names none.
+fn check_sessions(
+    sessions: &mut [SessionConfig],
+    default_scene: &Path,
+    max_pixels: u32,
+) -> Result<(), ConfigError> {
+    let invalid = |m: &str| Err(ConfigError::Invalid(m.to_owned()));
+    for session in sessions.iter_mut() {
+        if session.max_render_pixels == Some(0) {
+            return Err(ConfigError::Invalid(format!(
+                "session {:?}: max_render_pixels must be positive",
+                session.name
+            )));
+        }
+        session.max_render_pixels.get_or_insert(max_pixels);
+    }
+    let mut names: Vec<&str> = sessions.iter().map(|s| s.name.as_str()).collect();
+    names.sort_unstable();
+    if names.windows(2).any(|w| w[0] == w[1]) || names.iter().any(|n| n.is_empty()) {
+        return invalid("session names must be non-empty and unique");
+    }
+    for session in sessions.iter() {
+        let mut tokens: Vec<&String> = session.tokens().collect();
+        if tokens.iter().any(|t| t.is_empty()) {
+            return Err(ConfigError::Invalid(format!(
+                "session {:?}: a token may not be empty",
+                session.name
+            )));
+        }
+        tokens.sort_unstable();
+        if tokens.windows(2).any(|w| w[0] == w[1]) {
+            return Err(ConfigError::Invalid(format!(
+                "session {:?}: each role needs a token of its own",
+                session.name
+            )));
+        }
+        let mut names = Vec::new();
+        let first = session.scene.as_deref().unwrap_or(default_scene);
+        for path in std::iter::once(first).chain(session.scenes.iter().map(PathBuf::as_path)) {
+            let Some(name) = scene_name(path) else {
+                return Err(ConfigError::Invalid(format!(
+                    "session {:?}: scene {} has no file name to know it by",
+                    session.name,
+                    path.display()
+                )));
+            };
+            if names.contains(&name) {
+                return Err(ConfigError::Invalid(format!(
+                    "session {:?}: two of its scenes are named {name:?}",
+                    session.name
+                )));
+            }
+            names.push(name);
+        }
+        if session.palette.as_ref().is_some_and(Vec::is_empty) {
+            return Err(ConfigError::Invalid(format!(
+                "session {:?}: a palette needs at least one colour",
+                session.name
+            )));
+        }
+        if let Some(dome) = &session.dome
+            && let Err(why) = dome.domemaster().and_then(|_| dome.mesh_warp())
+        {
+            return Err(ConfigError::Invalid(format!(
+                "session {:?}: {why}",
+                session.name
+            )));
+        }
+    }
+    Ok(())
+}
+
 impl Config {
+    /// This configuration serving `sessions` in place of its own, checked as the file's are.
+    ///
+    /// # Errors
+    /// What [`FileConfig::validate`] says of sessions like these.
+    pub fn with_sessions(&self, mut sessions: Vec<SessionConfig>) -> Result<Config, ConfigError> {
+        check_sessions(&mut sessions, &self.scene, self.render.max_pixels)?;
+        Ok(Config {
+            sessions,
+            ..self.clone()
+        })
+    }
+
     /// The session a hello names, if this server hosts it.
     pub fn session(&self, name: &str) -> Option<&SessionConfig> {
         self.sessions.iter().find(|s| s.name == name)
@@ -804,6 +889,7 @@ impl Config {
             ("decode_ahead", self.decode_ahead != other.decode_ahead),
             ("data", self.data != other.data),
             ("connections", self.connections != other.connections),
+            ("agones", self.agones != other.agones),
             (
                 "render.user_target_mib and target_mib",
                 (self.render.user_target_bytes, self.render.target_bytes)
@@ -846,6 +932,60 @@ mod tests {
         assert_eq!(c.listen.port(), 8080);
         assert_eq!(c.data, Path::new("mrdome-data"));
         assert!(c.session("demo").is_some());
+    }
+
+    #[test]
+    fn an_agones_table_is_checked_and_lets_the_file_list_no_sessions() {
+        let none: FileConfig = toml::from_str("sessions = []").expect("parses");
+        let err = none.validate().expect_err("no sessions").to_string();
+        assert!(err.contains("[agones]"), "{err}");
+        let pod: FileConfig =
+            toml::from_str("sessions = []\n[agones]\nidle_shutdown_s = 30").expect("parses");
+        let pod = pod.validate().expect("valid");
+        assert!(pod.sessions.is_empty());
+        assert_eq!(
+            pod.agones,
+            Some(AgonesSettings {
+                health_every: Duration::from_secs(2),
+                idle_shutdown: Duration::from_secs(30),
+                max_sessions: 8,
+            })
+        );
+        for (bad, says) in [
+            (
+                "health_every_s = 0",
+                "agones.health_every_s must be between 0 and 3600",
+            ),
+            ("idle_shutdown_s = -1", "idle_shutdown_s"),
+            ("max_sessions = 0", "max_sessions must be from 1 to 1000"),
+            ("max_sessions = 1001", "max_sessions must be from 1 to 1000"),
+        ] {
+            let file: FileConfig = toml::from_str(&format!("[agones]\n{bad}")).expect(bad);
+            let err = file.validate().expect_err(bad).to_string();
+            assert!(err.contains(says), "{bad}: {err}");
+        }
+        let unknown = toml::from_str::<FileConfig>("[agones]\nfleet = \"x\"");
+        assert!(unknown.is_err());
+    }
+
+    #[test]
+    fn sessions_given_later_are_checked_as_the_files_are() {
+        let config = Config::default();
+        let two = config
+            .with_sessions(vec![SessionConfig::named("a"), SessionConfig::named("b")])
+            .expect("valid");
+        assert_eq!(two.sessions.len(), 2);
+        assert_eq!(two.sessions[0].max_render_pixels, Some(1920 * 1080));
+        let twice =
+            config.with_sessions(vec![SessionConfig::named("a"), SessionConfig::named("a")]);
+        assert!(twice.expect_err("same name").to_string().contains("unique"));
+        let mut shared = SessionConfig::named("c");
+        shared.token = Some("t".into());
+        shared.operator_token = Some("t".into());
+        let err = config
+            .with_sessions(vec![shared])
+            .expect_err("one token for two roles");
+        assert!(err.to_string().contains("token of its own"), "{err}");
     }
 
     #[test]

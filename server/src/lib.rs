@@ -9,12 +9,16 @@
 //! reads back, and hands the RGBA result to the session, which encodes it off the async runtime
 //! and sends it. [`http`] builds the router; [`server::run`] serves it until shutdown. Every
 //! reading of the time goes through the state's [`clock`]; what runs the server hears of it
-//! through its [`lifecycle`] (systemd's notify protocol when it is a unit). An operator's edits of a session's
+//! through its [`lifecycle`] (systemd's notify protocol when it is a unit; the Agones SDK, with
+//! the `agones` feature, when it is a game server, whose sessions then come with its [`allocation`]). An operator's edits of a session's
 //! lights are committed to the [`store`] before they are answered, and restored at start-up.
 //!
 //! May depend on: the protocol, the models (`mrdome-model`) and the renderer (`mrdome-render`).
 //! May not depend on: the tools (`mrdome`: the CLI, benchmarks, load generator and plots).
 
+#[cfg(feature = "agones")]
+pub mod agones;
+pub mod allocation;
 pub mod api;
 pub mod backend;
 pub mod clock;
@@ -38,6 +42,7 @@ pub mod session;
 mod session_tests;
 pub mod state;
 pub mod store;
+pub mod supervisor;
 pub mod tokens;
 pub mod transport;
 pub mod under_load;

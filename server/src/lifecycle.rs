@@ -1,7 +1,8 @@
 //! What the server tells whatever runs it: ready once the device and every session's scene are
-//! up, alive as long as the render loop turns, a status line for operators, reloading, stopping. One small
-//! trait, [`Lifecycle`]; [`Unsupervised`] (nothing to tell) is the default, [`Systemd`] speaks
-//! `sd_notify` to a `Type=notify` unit.
+//! up, alive as long as the render loop turns, a status line for operators, reloading, stopping,
+//! the users and sessions it holds. One small trait, [`Lifecycle`]; [`Unsupervised`] (nothing
+//! to tell) is the default, [`Systemd`] speaks `sd_notify` to a `Type=notify` unit, and
+//! `agones::Agones` (the `agones` feature) the Agones SDK.
 //!
 //! The render thread itself calls [`Lifecycle::alive`], between frames and, with no frames, at
 //! least every [`Lifecycle::alive_every`]: a timer elsewhere would go on pinging while a wedged
@@ -41,6 +42,11 @@ pub trait Lifecycle: Send + Sync + fmt::Debug {
     fn reloading(&self);
     /// The server has begun to shut down.
     fn stopping(&self);
+    /// How many users are connected now; told each time the number changes, in order.
+    fn users(&self, _users: u64) {}
+    /// The sessions served now, by name; told each time they change (serving starts, a
+    /// reload, an allocation).
+    fn sessions(&self, _names: &[String]) {}
 }
 
 /// How often the render loop reports its [`Status`].

@@ -228,7 +228,7 @@ where
         world.remove_user(id);
         return;
     }
-    state.metrics.users_connected.inc();
+    state.count_user(true);
     tracing::info!("user joined");
     let record = world.recording().map(|recording| {
         let facts = || {
@@ -308,7 +308,7 @@ where
     }
     backend.leave(id);
     world.remove_user(id);
-    state.metrics.users_connected.dec();
+    state.count_user(false);
     drop(permit);
     // What is queued (the close, at least) goes out, unless the peer takes none of it.
     drop(session);

@@ -85,6 +85,9 @@ pub struct ServerState {
     pub(crate) ready: tokio::sync::watch::Sender<bool>,
     /// WebSocket handshakes, over every peer, at `connections.max_handshakes_per_s`.
     handshakes: std::sync::Mutex<TokenBucket>,
+    /// Held while the user count changes and the lifecycle hears it, so it hears the counts in
+    /// the order they happened.
+    counting: std::sync::Mutex<()>,
 }
 
 impl ServerState {
@@ -121,6 +124,7 @@ impl ServerState {
         let rate = config.connections.max_handshakes_per_s;
         Arc::new(Self {
             handshakes: std::sync::Mutex::new(TokenBucket::new(rate, 2.0 * rate)),
+            counting: std::sync::Mutex::new(()),
             user_permits: Arc::new(Semaphore::new(config.max_users)),
             config,
             metrics,
@@ -156,7 +160,29 @@ impl ServerState {
             .map(|session| self.make_world(session, scenes))
             .collect::<Result<_, _>>()?;
         self.worlds.set(list);
+        self.tell_sessions();
         Ok(())
+    }
+
+    /// Tells the lifecycle the sessions served now.
+    fn tell_sessions(&self) {
+        let names: Vec<String> = self.worlds.list().iter().map(|w| w.name.clone()).collect();
+        self.lifecycle.sessions(&names);
+    }
+
+    /// Counts a user in (`joined`) or out: the gauge, then the lifecycle, hear the new count.
+    pub fn count_user(&self, joined: bool) {
+        let _counting = self
+            .counting
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if joined {
+            self.metrics.users_connected.inc();
+        } else {
+            self.metrics.users_connected.dec();
+        }
+        let users = u64::try_from(self.metrics.users_connected.get()).unwrap_or(0);
+        self.lifecycle.users(users);
     }
 
     /// A new world for `session`, with the shared state the store kept for it.
@@ -293,6 +319,7 @@ impl ServerState {
             .map(|w| w.name.clone())
             .collect();
         self.worlds.set(list);
+        self.tell_sessions();
         for world in &ending {
             world.retire();
             for (id, _) in world.user_list() {

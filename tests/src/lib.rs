@@ -5,7 +5,7 @@
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, OnceLock, PoisonError};
+use std::sync::{Arc, Condvar, Mutex, OnceLock, PoisonError};
 use std::time::{Duration, Instant};
 
 use mrdome_model::scene::Scene;
@@ -359,5 +359,35 @@ pub fn assert_matches_golden(
             actual_path.display(),
             diff_path.display()
         );
+    }
+}
+
+/// A clock that, while held, blocks the render thread (and only it) in every reading: a
+/// wedged render loop, as a hung driver call would leave it.
+#[derive(Debug, Default)]
+pub struct WedgingClock {
+    held: Mutex<bool>,
+    freed: Condvar,
+}
+
+impl WedgingClock {
+    /// Wedges the render thread's next reading (`true`) until freed (`false`).
+    pub fn hold(&self, held: bool) {
+        *self.held.lock().unwrap_or_else(PoisonError::into_inner) = held;
+        self.freed.notify_all();
+    }
+}
+
+impl Clock for WedgingClock {
+    fn now(&self) -> Instant {
+        if std::thread::current().name() == Some("mrdome-render") {
+            let held = self.held.lock().unwrap_or_else(PoisonError::into_inner);
+            drop(
+                self.freed
+                    .wait_while(held, |held| *held)
+                    .unwrap_or_else(PoisonError::into_inner),
+            );
+        }
+        SystemClock.now()
     }
 }

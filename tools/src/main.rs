@@ -11,11 +11,11 @@ use std::sync::Arc;
 
 use mrdome_server::clock::SystemClock;
 use mrdome_server::config::FileConfig;
-use mrdome_server::lifecycle::Systemd;
 use mrdome_server::metrics::Metrics;
 use mrdome_server::recording::{RecordSettings, Recorder};
 use mrdome_server::state::ServerState;
 use mrdome_server::store::Store;
+use mrdome_server::supervisor::{Supervised, Supervisor};
 use mrdome_server::world::Scenes;
 
 #[derive(Debug, Parser)]
@@ -111,6 +111,11 @@ struct ServeArgs {
     /// replay on another adapter (1: every frame).
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..))]
     record_sample_every: u32,
+    /// What runs the server: `systemd` (a `Type=notify` unit), `agones` (an Agones game
+    /// server: needs the `agones` build feature and an `[agones]` table), `none`, or `auto`
+    /// (agones where AGONES_SDK_GRPC_PORT is set, systemd where NOTIFY_SOCKET is).
+    #[arg(long, default_value_t = Supervisor::Auto)]
+    supervisor: Supervisor,
 }
 
 fn main() -> ExitCode {
@@ -228,17 +233,18 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
         }
         tracing::info!(addr = %listener.local_addr()?, "serving");
         // Under a `Type=notify` unit: READY, WATCHDOG from the render loop, STATUS, STOPPING.
-        let systemd = Systemd::from_env();
-        if let Some(timeout) = systemd.watchdog() {
-            tracing::info!(?timeout, "the service manager's watchdog is on");
-        }
+        // As an Agones game server: Ready, Health from the render loop, its users and
+        // sessions, the allocation's sessions, Shutdown once drained.
+        let mut supervised = Supervised::start(args.supervisor, &config).await?;
+        tracing::info!(supervisor = %supervised.chosen, "supervision");
         let state = ServerState::supervised(
             config,
             Metrics::new(),
             Arc::new(SystemClock),
             Some(Arc::new(store)),
-            Arc::new(systemd),
+            Arc::clone(&supervised.lifecycle),
         );
+        let watching = supervised.watch(&state);
         let recorder = match record {
             Some(settings) => {
                 let dir = settings.dir.display().to_string();
@@ -255,6 +261,12 @@ fn serve(args: ServeArgs) -> anyhow::Result<()> {
         tokio::spawn(reload_on_hangup(Arc::clone(&state), args));
         let served =
             mrdome_server::server::run_with_state(listener, state, scenes, shutdown_signal()).await;
+        // The supervisor hears the server has drained (Agones: Shutdown).
+        if let Some(watching) = watching
+            && let Err(join) = watching.await
+        {
+            tracing::error!(cause = %join, "the supervisor's watch failed");
+        }
         if let Some(recorder) = recorder {
             let files = tokio::task::spawn_blocking(move || {
                 let lost = recorder.lost();
