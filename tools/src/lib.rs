@@ -6,6 +6,8 @@
 
 #[allow(clippy::disallowed_methods)] // benchmarks measure wall time
 pub mod bench;
+#[allow(clippy::disallowed_methods)] // the benchmark reports how long it took
+pub mod capacity_bench;
 #[allow(clippy::disallowed_methods)] // the capture client paces its captures by wall time
 pub mod capture;
 #[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time
@@ -16,6 +18,7 @@ pub mod dome_cmd;
 pub mod edits_bench;
 #[allow(clippy::disallowed_methods)] // benchmarks measure wall time
 pub mod fisheye_bench;
+pub mod fleet;
 #[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time
 pub mod key;
 #[allow(clippy::disallowed_methods)] // benchmarks measure wall time

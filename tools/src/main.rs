@@ -48,6 +48,9 @@ enum Command {
     Sh(mrdome::sh::cli::ShArgs),
     /// Reinhard colour transfer of a render onto a video frame, offline, GPU or f64 reference.
     ColorTransfer(mrdome::color::tool::ColorTransferArgs),
+    /// Fleet size and cost for domes and visitors, from a capacity file: projected, or
+    /// simulated beside the projection.
+    Fleet(mrdome::fleet::FleetArgs),
     /// Benchmarks: time against error for each knob.
     Bench {
         #[command(subcommand)]
@@ -84,6 +87,9 @@ enum BenchCommand {
     /// `mrdome load` against an independent client of pre-encoded frames, on a server of its
     /// own: the frame rate each gets, and each one's CPU time.
     LoadGenerator(mrdome::loadgen_bench::LoadGeneratorBenchArgs),
+    /// Users one render device sustains per shipped scene and frame size, each served in
+    /// process: the capacity file `mrdome fleet` reads.
+    Capacity(mrdome::capacity_bench::CapacityBenchArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -163,6 +169,10 @@ fn main() -> ExitCode {
         Command::Bench {
             which: BenchCommand::LoadGenerator(args),
         } => mrdome::loadgen_bench::main(&args),
+        Command::Bench {
+            which: BenchCommand::Capacity(args),
+        } => mrdome::capacity_bench::main(&args),
+        Command::Fleet(args) => mrdome::fleet::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
