@@ -98,6 +98,7 @@ fn projection_and_simulation_agree_within_10_percent_on_three_scenarios() {
             server_cost_per_hour: 4.0,
             buffer: 1,
             percentile: 0.99,
+            start_s: 60.0,
         };
         let projection = project(&inputs).expect("projects");
         let simulation = simulate(
@@ -106,7 +107,6 @@ fn projection_and_simulation_agree_within_10_percent_on_three_scenarios() {
                 hours: s.hours,
                 seed: 1,
                 stay: s.stay,
-                start_s: 60.0,
             },
         )
         .expect("simulates");

@@ -69,6 +69,10 @@ pub struct ProjectArgs {
     /// The share of the time the fleet must suffice.
     #[arg(long, default_value_t = 0.99)]
     pub percentile: f64,
+    /// Seconds from a ready server being allocated to its replacement being ready (the
+    /// FleetAutoscaler's sync and a pod's start); 0: servers start at once.
+    #[arg(long, default_value_t = 60.0)]
+    pub start_s: f64,
     /// Print one JSON object instead of lines.
     #[arg(long)]
     pub json: bool,
@@ -87,10 +91,6 @@ pub struct SimulateArgs {
     /// mean (the projection is the same for both).
     #[arg(long, value_enum, default_value_t = Stay::Fixed)]
     pub stay: Stay,
-    /// Seconds from a ready server being allocated to its replacement being ready (the
-    /// FleetAutoscaler's sync and a pod's start); 0: servers start at once.
-    #[arg(long, default_value_t = 60.0)]
-    pub start_s: f64,
 }
 
 /// The capacity entry a run used.
@@ -147,6 +147,7 @@ pub fn inputs(args: &ProjectArgs) -> anyhow::Result<(FleetInputs, CapacityUsed)>
         server_cost_per_hour: args.server_cost_per_hour,
         buffer: args.buffer,
         percentile: args.percentile,
+        start_s: args.start_s,
     };
     Ok((inputs, used))
 }
@@ -174,7 +175,6 @@ pub fn run(args: &FleetArgs) -> anyhow::Result<()> {
                 hours: args.hours,
                 seed: args.seed,
                 stay: args.stay,
-                start_s: args.start_s,
             };
             let projection = model::project(&inputs)?;
             let simulation = simulate::simulate(&inputs, &settings).context("simulation")?;
@@ -227,6 +227,8 @@ fn projection_lines(p: &Projection) -> String {
          a session holds at most {} users: {:.2} % of visitors refused (Erlang B), {:.1} served an hour\n\
          at {q}: {} sessions, {} users on devices (mean {:.1}); packing allowance {:.2} users a device\n\
          devices: {} at {q} (mean {:.2}); servers of {} GPU(s): {} at {q} (mean {:.2})\n\
+         {:.1} sessions start an hour: a buffer of {} covers those within a server's start ({} s) \
+         at {q}\n\
          fleet: {} servers ({} + buffer {}); cost an hour {} held at {q}, {} following the load; \
          per visitor {}\n",
         i.domes,
@@ -246,6 +248,9 @@ fn projection_lines(p: &Projection) -> String {
         i.gpus_per_server,
         p.servers_at_percentile,
         p.mean_servers,
+        p.session_starts_per_hour,
+        p.buffer_covering_starts,
+        i.start_s,
         p.fleet_servers,
         p.servers_at_percentile,
         i.buffer,
@@ -276,7 +281,7 @@ fn comparison_lines(r: &SimulateReport) -> String {
         s.warm_up_s / 3600.0,
         s.settings.stay,
         s.settings.seed,
-        s.settings.start_s,
+        s.inputs.start_s,
         s.visitors,
         s.refused_full,
         s.refused_no_server,

@@ -34,6 +34,11 @@
 //!    FleetAutoscaler's buffer of ready servers; cost is per server-hour: an hour of the fleet
 //!    held at the percentile, and per visitor served by it; beside it, an hour of a fleet
 //!    that follows the load (the mean servers plus the buffer).
+//! 7. **The buffer.** A ready server taken is replaced `start_s` later. Sessions start when a
+//!    visitor finds their dome empty (rate `V · P(0 users)`, by PASTA); the Poisson quantile
+//!    of the starts within `start_s` is a buffer that never runs dry even were each start to
+//!    need a fresh server (it does where a device holds one user; with several sessions a
+//!    device most find room, and moves, not counted, rarely need a fresh one).
 
 use serde::Serialize;
 
@@ -63,6 +68,9 @@ pub struct FleetInputs {
     pub buffer: u32,
     /// The share of the time the fleet must suffice, in (0, 1).
     pub percentile: f64,
+    /// Seconds from a ready server being allocated to its replacement being ready (the
+    /// FleetAutoscaler's sync and a pod's start); 0: servers start at once.
+    pub start_s: f64,
 }
 
 /// Inputs a projection or simulation refuses.
@@ -131,6 +139,12 @@ impl FleetInputs {
                 self.buffer
             ));
         }
+        if !(self.start_s.is_finite() && (0.0..=86_400.0).contains(&self.start_s)) {
+            return fail(format!(
+                "--start-s must be in 0..=86400, not {}",
+                self.start_s
+            ));
+        }
         if !(self.percentile > 0.0 && self.percentile < 1.0) {
             return fail(format!(
                 "--percentile must be in (0, 1), not {}",
@@ -171,6 +185,12 @@ pub struct Projection {
     /// Servers in use (`⌈devices / g⌉`).
     pub servers_at_percentile: u32,
     pub mean_servers: f64,
+    /// Sessions started an hour (visitors who find their dome empty), and the most of them
+    /// that start within one server's start time at the percentile: a buffer that large never
+    /// leaves a session without a ready server, even were each to need a fresh one (as where
+    /// a device holds one user).
+    pub session_starts_per_hour: f64,
+    pub buffer_covering_starts: u32,
     /// Servers at the percentile plus the buffer: the fleet to provision.
     pub fleet_servers: u32,
     /// `fleet_servers` an hour, and the mean servers in use plus the buffer an hour.
@@ -243,6 +263,10 @@ pub fn project(inputs: &FleetInputs) -> Result<Projection, FleetError> {
     let mean_servers = servers.mean();
     let fleet_servers = servers_at_percentile + inputs.buffer;
     let served_visitors_per_hour = inputs.visitors_per_hour * (1.0 - refused_fraction);
+    // PASTA: an arrival finds its dome as the time average has it, empty with P(0).
+    let session_starts_per_hour = inputs.visitors_per_hour * idle;
+    let buffer_covering_starts =
+        poisson_quantile(session_starts_per_hour / 3600.0 * inputs.start_s, p);
     let mean_cost_per_hour =
         (mean_servers + f64::from(inputs.buffer)) * inputs.server_cost_per_hour;
     Ok(Projection {
@@ -260,6 +284,8 @@ pub fn project(inputs: &FleetInputs) -> Result<Projection, FleetError> {
         mean_devices: devices.mean(),
         servers_at_percentile,
         mean_servers,
+        session_starts_per_hour,
+        buffer_covering_starts,
         fleet_servers,
         cost_per_hour_at_percentile: f64::from(fleet_servers) * inputs.server_cost_per_hour,
         mean_cost_per_hour,
@@ -473,6 +499,7 @@ pub(crate) fn inputs(domes: u32, visitors: f64, minutes: f64, c: u32) -> FleetIn
         server_cost_per_hour: 2.0,
         buffer: 1,
         percentile: 0.99,
+        start_s: 60.0,
     }
 }
 
@@ -577,7 +604,7 @@ mod tests {
     #[test]
     fn invalid_inputs_are_refused_naming_the_flag() {
         type Edit = fn(&mut FleetInputs);
-        let cases: [(Edit, &str); 9] = [
+        let cases: [(Edit, &str); 10] = [
             (|i| i.domes = 0, "--domes"),
             (|i| i.domes = MAX_DOMES + 1, "--domes"),
             (|i| i.visitors_per_hour = -1.0, "--visitors-per-hour"),
@@ -590,6 +617,7 @@ mod tests {
                 "--server-cost-per-hour",
             ),
             (|i| i.percentile = 1.0, "--percentile"),
+            (|i| i.start_s = -1.0, "--start-s"),
         ];
         for (edit, flag) in cases {
             let mut i = inputs(4, 100.0, 20.0, 8);

@@ -48,8 +48,6 @@ pub struct SimulationSettings {
     pub hours: f64,
     pub seed: u64,
     pub stay: Stay,
-    /// Seconds from a ready server being allocated to its replacement being ready.
-    pub start_s: f64,
 }
 
 /// What the simulation measured.
@@ -99,12 +97,6 @@ pub fn simulate(
         return Err(FleetError(format!(
             "--hours must be in (0, 8784], not {}",
             settings.hours
-        )));
-    }
-    if !(settings.start_s.is_finite() && (0.0..=86_400.0).contains(&settings.start_s)) {
-        return Err(FleetError(format!(
-            "--start-s must be in 0..=86400, not {}",
-            settings.start_s
         )));
     }
     let arrivals = inputs.visitors_per_hour * settings.hours;
@@ -403,13 +395,13 @@ impl Fleet {
         if let Some((_, place)) = best {
             return Some(place);
         }
-        let instant = self.settings.start_s == 0.0;
+        let instant = self.inputs.start_s == 0.0;
         if self.ready == 0 && !instant {
             return None;
         }
         if !instant {
             self.ready -= 1;
-            let at = self.now + self.settings.start_s;
+            let at = self.now + self.inputs.start_s;
             self.schedule(at, Event::Ready);
         }
         let server = Server {
@@ -541,7 +533,6 @@ mod tests {
             hours,
             seed,
             stay: Stay::Fixed,
-            start_s: 60.0,
         }
     }
 
@@ -616,33 +607,43 @@ mod tests {
         assert_eq!(s.served, 0);
         assert_eq!(s.refused_no_server, s.visitors);
         // Servers that start at once need no buffer.
-        let s = simulate(
-            &i,
-            &SimulationSettings {
-                start_s: 0.0,
-                ..settings(2.0, 1)
-            },
-        )
-        .expect("runs");
+        i.start_s = 0.0;
+        let s = simulate(&i, &settings(2.0, 1)).expect("runs");
         assert_eq!(s.refused_no_server, 0);
         assert!(s.served > 0);
     }
 
     #[test]
+    fn the_projections_buffer_keeps_sessions_from_waiting_for_a_server() {
+        // One user a device: every visit that finds its dome empty takes a fresh server. A
+        // buffer of one, replaced a minute later, runs dry; the buffer the projection names
+        // for the starts within a minute does not.
+        let mut i = inputs(20, 600.0, 20.0, 1);
+        let dry = simulate(&i, &settings(24.0, 1)).expect("runs");
+        assert!(
+            dry.refused_no_server as f64 > 0.05 * dry.visitors as f64,
+            "{dry:?}"
+        );
+        i.buffer = crate::fleet::model::project(&i)
+            .expect("projects")
+            .buffer_covering_starts;
+        assert!(i.buffer > 1);
+        let covered = simulate(&i, &settings(24.0, 1)).expect("runs");
+        assert!(
+            (covered.refused_no_server as f64) < 0.005 * covered.visitors as f64,
+            "buffer {}: {covered:?}",
+            i.buffer
+        );
+    }
+
+    #[test]
     fn bad_settings_are_refused() {
         let i = inputs(2, 10.0, 20.0, 4);
-        for bad in [
-            SimulationSettings {
-                hours: 0.0,
-                ..settings(1.0, 1)
-            },
-            SimulationSettings {
-                start_s: -1.0,
-                ..settings(1.0, 1)
-            },
-        ] {
-            assert!(simulate(&i, &bad).is_err());
-        }
+        let no_time = SimulationSettings {
+            hours: 0.0,
+            ..settings(1.0, 1)
+        };
+        assert!(simulate(&i, &no_time).is_err());
         let mut big = i;
         big.visitors_per_hour = 1e6;
         let err = simulate(&big, &settings(1000.0, 1)).expect_err("too many");
