@@ -129,6 +129,20 @@ struct SimulateReport {
 pub fn inputs(args: &ProjectArgs) -> anyhow::Result<(FleetInputs, CapacityUsed)> {
     let file = CapacityFile::load(&args.capacity)?;
     let entry = file.entry(args.scene.as_deref(), args.size)?;
+    anyhow::ensure!(
+        entry.users_per_device > 0,
+        "{} at {}x{}: one device ({}) sustains no user at {} fps, so no fleet of them serves it{}",
+        entry.scene,
+        entry.width,
+        entry.height,
+        file.adapter,
+        file.fps,
+        if args.scene.is_none() {
+            " (it is the file's most demanding scene at that size: name one with --scene)"
+        } else {
+            ""
+        }
+    );
     let used = CapacityUsed {
         file: args.capacity.display().to_string(),
         adapter: file.adapter.clone(),
