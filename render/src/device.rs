@@ -1,7 +1,8 @@
-//! The process's one wgpu device and queue, opened headless (no window, no surface).
+//! A wgpu device and queue, opened headless (no window, no surface): on the default adapter, or
+//! on one of the adapters [`adapters`] lists, by its index there.
 //!
 //! The backend comes from `WGPU_BACKEND` (default Vulkan: lavapipe on CPU-only hosts, the
-//! vendor driver elsewhere) and the adapter from `WGPU_ADAPTER_NAME` when set. GPU errors that
+//! vendor driver elsewhere) and the default adapter from `WGPU_ADAPTER_NAME` when set. GPU errors that
 //! escape an error scope are logged through `tracing`, never turned into a panic: one user's
 //! bad frame must not take the device away from every other user.
 
@@ -31,21 +32,81 @@ impl LossHandle {
     }
 }
 
+/// One adapter of the backend in use, as [`adapters`] lists it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AdapterSummary {
+    /// Its place in the list: what [`Gpu::on_adapter`] opens.
+    pub index: usize,
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    /// Whether it is a CPU implementation (lavapipe).
+    pub on_cpu: bool,
+}
+
+/// The backends `WGPU_BACKEND` names, Vulkan where it names none.
+fn backends() -> wgpu::Backends {
+    wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN)
+}
+
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+    desc.backends = backends();
+    wgpu::Instance::new(desc)
+}
+
+/// Every adapter of the backend in use, in wgpu's order: the indices [`Gpu::on_adapter`] takes.
+pub fn adapters() -> Vec<AdapterSummary> {
+    let found = pollster::block_on(instance().enumerate_adapters(backends()));
+    found
+        .iter()
+        .enumerate()
+        .map(|(index, adapter)| {
+            let info = adapter.get_info();
+            AdapterSummary {
+                index,
+                backend: format!("{:?}", info.backend),
+                device_type: format!("{:?}", info.device_type),
+                on_cpu: info.device_type == wgpu::DeviceType::Cpu,
+                name: info.name,
+            }
+        })
+        .collect()
+}
+
 impl Gpu {
-    /// Opens the adapter and device, blocking until both are ready.
+    /// Opens the default adapter and a device on it, blocking until both are ready.
     ///
     /// # Errors
     /// [`GpuError::NoAdapter`] when no adapter of the chosen backend exists,
     /// [`GpuError::RequestDevice`] when it cannot open a device.
     pub fn new_headless() -> Result<Gpu, GpuError> {
-        pollster::block_on(Self::open())
+        pollster::block_on(async {
+            let instance = instance();
+            let adapter =
+                wgpu::util::initialize_adapter_from_env_or_default(&instance, None).await?;
+            Self::open(adapter).await
+        })
     }
 
-    async fn open() -> Result<Gpu, GpuError> {
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
-        desc.backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN);
-        let instance = wgpu::Instance::new(desc);
-        let adapter = wgpu::util::initialize_adapter_from_env_or_default(&instance, None).await?;
+    /// Opens a device of its own on adapter `index` of [`adapters`]: opened twice, one adapter
+    /// gives two devices.
+    ///
+    /// # Errors
+    /// [`GpuError::NoSuchAdapter`] when there are not that many adapters,
+    /// [`GpuError::RequestDevice`] when it cannot open a device.
+    pub fn on_adapter(index: usize) -> Result<Gpu, GpuError> {
+        pollster::block_on(async {
+            let mut found = instance().enumerate_adapters(backends()).await;
+            let count = found.len();
+            if index >= count {
+                return Err(GpuError::NoSuchAdapter { index, count });
+            }
+            Self::open(found.swap_remove(index)).await
+        })
+    }
+
+    async fn open(adapter: wgpu::Adapter) -> Result<Gpu, GpuError> {
         let info = adapter.get_info();
         tracing::info!(
             adapter = %info.name,

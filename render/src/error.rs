@@ -8,6 +8,8 @@ use mrdome_protocol::PoseError;
 pub enum GpuError {
     #[error("no suitable GPU adapter: {0}")]
     NoAdapter(#[from] wgpu::RequestAdapterError),
+    #[error("there is no GPU adapter {index}: the backend has {count}")]
+    NoSuchAdapter { index: usize, count: usize },
     #[error("the GPU adapter refused to open a device: {0}")]
     RequestDevice(#[from] wgpu::RequestDeviceError),
     #[error("a {width}x{height} frame is not supported by this GPU: {reason}")]

@@ -1,5 +1,6 @@
-//! mrdome's GPU renderer: one wgpu device for the process, pipelines and scene buffers made once,
-//! per-user frame targets made once per size, and one synchronous frame at a time.
+//! mrdome's GPU renderer: a wgpu device per render thread (on the default adapter, or on one
+//! chosen by its index), pipelines and scene buffers made once, per-user frame targets made once
+//! per size, and one synchronous frame at a time.
 //!
 //! A frame is planned first (`plan`: plain data computed on the CPU from the frame's inputs and
 //! what the scene and targets can do), then run: in order on one command buffer, copy the camera
@@ -72,7 +73,7 @@ mod view_tests;
 mod warp_pass;
 mod wgpu_util;
 
-pub use device::{Gpu, LossHandle};
+pub use device::{AdapterSummary, Gpu, LossHandle, adapters};
 pub use error::{GpuError, RenderError};
 pub use frame::{Frame, FrameReport, Imposter, MAX_CARDS, People, RenderTimings, ViewReport};
 pub use mrdome_model::color_transfer::{History, TransferReport, TransferRequest};
