@@ -264,21 +264,52 @@ impl FrameQueue {
         // Only an empty-to-full transition queues the user: a replaced frame already has its
         // job in the queue. The render thread tolerates a job whose slot was emptied meanwhile.
         if replaced.is_none() {
-            let mut state = lock(&self.state);
-            if !state.closed && !state.waiting.iter().any(|w| w.user.id == user.id) {
-                let clock = state.clock;
-                let used = state.used.entry(user.id).or_default();
-                *used = (*used).max(clock);
-                let order = state.next_order;
-                state.next_order += 1;
-                state.waiting.push(Waiting {
-                    user: Arc::clone(user),
-                    order,
-                });
-                self.ready.notify_one();
-            }
+            self.enqueue(user);
         }
         replaced
+    }
+
+    /// Queues `user`, unless they wait already.
+    fn enqueue(&self, user: &Arc<UserFrames>) {
+        let mut state = lock(&self.state);
+        if !state.closed && !state.waiting.iter().any(|w| w.user.id == user.id) {
+            let clock = state.clock;
+            let used = state.used.entry(user.id).or_default();
+            *used = (*used).max(clock);
+            let order = state.next_order;
+            state.next_order += 1;
+            state.waiting.push(Waiting {
+                user: Arc::clone(user),
+                order,
+            });
+            self.ready.notify_one();
+        }
+    }
+
+    /// Takes out every waiting user of world `world`, whose session has moved to another
+    /// device's queue: their frames stay in their slots for [`FrameQueue::requeue`] there.
+    pub fn withdraw(&self, world: u64) -> Vec<Arc<UserFrames>> {
+        let mut state = lock(&self.state);
+        let (moving, staying) = std::mem::take(&mut state.waiting)
+            .into_iter()
+            .partition::<Vec<_>, _>(|w| w.user.world == world);
+        state.waiting = staying;
+        for w in &moving {
+            state.used.remove(&w.user.id);
+        }
+        moving.into_iter().map(|w| w.user).collect()
+    }
+
+    /// Queues `user`, taken out of another device's queue, if a frame waits in their slot.
+    pub fn requeue(&self, user: &Arc<UserFrames>) {
+        if user.is_waiting() {
+            self.enqueue(user);
+        }
+    }
+
+    /// Whether [`FrameQueue::close`] was called.
+    pub fn is_closed(&self) -> bool {
+        lock(&self.state).closed
     }
 
     /// Tells the render thread a user has left: before any frame, and their waiting frame
@@ -357,12 +388,13 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::clock::{Clock, SystemClock};
     use mrdome_protocol::{Intrinsics, PixelFormat, Pose};
 
-    fn frame(sequence: u64) -> PendingFrame {
+    /// A 4x4 RGBA8 camera frame, numbered `sequence`.
+    pub(crate) fn frame(sequence: u64) -> PendingFrame {
         let pose = Pose {
             position: [0.0; 3],
             orientation: [0.0, 0.0, 0.0, 1.0],
@@ -424,6 +456,35 @@ mod tests {
             })
             .collect();
         assert_eq!(order, vec![1, 2]);
+    }
+
+    #[test]
+    fn a_moving_world_leaves_one_queue_with_its_frames_and_joins_another() {
+        let (lost, live) = (FrameQueue::new(), FrameQueue::new());
+        let (tx, _rx) = mpsc::channel(1);
+        let moving = UserFrames::new(1, 7, tx);
+        let staying = user(2);
+        lost.submit(&moving, frame(1));
+        lost.submit(&staying, frame(1));
+        let withdrawn = lost.withdraw(7);
+        assert_eq!(withdrawn.iter().map(|u| u.id).collect::<Vec<_>>(), [1]);
+        assert_eq!(lost.len(), 1, "the other world's user stays");
+        for user in &withdrawn {
+            live.requeue(user);
+        }
+        // The next frame replaces the one that waited, and the user is queued once.
+        assert!(live.submit(&moving, frame(2)).is_some());
+        assert_eq!(live.len(), 1);
+        let Some(Job::Frame(u)) = live.next() else {
+            panic!("the moved user's frame")
+        };
+        assert_eq!(u.take().map(|f| f.header.sequence), Some(2));
+        // A user whose slot is empty is not queued.
+        live.requeue(&moving);
+        assert!(live.is_empty());
+        assert!(!live.is_closed());
+        live.close();
+        assert!(live.is_closed());
     }
 
     /// The user of the next job, which must be a frame; its slot is emptied as the render

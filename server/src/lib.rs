@@ -29,6 +29,7 @@ pub mod metrics;
 pub mod mjpeg;
 pub mod outbox;
 pub mod people;
+pub mod placement;
 pub mod recording;
 pub mod render_thread;
 pub mod replay;
