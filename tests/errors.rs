@@ -761,7 +761,7 @@ async fn frame_targets_over_the_gpu_budget_are_refused_before_they_are_made() {
     config.render.user_target_bytes = 4 << 20;
     config.render.target_bytes = 5 << 20;
     let server = start_server(config).await;
-    let gauge = || server.state.metrics.gpu_target_bytes.get();
+    let gauge = || server.state.metrics.gpu_target_bytes();
     let (mut a, _) = Client::connect(&server.ws_url(), hello("a"))
         .await
         .expect("joins");

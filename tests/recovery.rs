@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use mrdome_protocol::{ErrorCode, Intrinsics, Pose, ServerEvent, ServerMessage};
 use mrdome_server::clock::{Clock, SystemClock};
 use mrdome_server::config::Config;
-use mrdome_tests::{join, rgba_header, start_server};
+use mrdome_tests::{join, start_server, stream_frames};
 
 const W: u32 = 64;
 const H: u32 = 48;
@@ -42,7 +42,7 @@ async fn a_lost_device_is_replaced_and_every_user_gets_frames_again_within_5_s()
     let mut tasks = Vec::new();
     for (i, key) in keys.into_iter().enumerate() {
         let client = join(&server, &format!("user{i}"), key).await;
-        let (mut tx, mut rx) = client.split();
+        let (tx, mut rx) = client.split();
         let received = Arc::new(Mutex::new(Received::default()));
         let log = Arc::clone(&received);
         tasks.push(tokio::spawn(async move {
@@ -72,21 +72,7 @@ async fn a_lost_device_is_replaced_and_every_user_gets_frames_again_within_5_s()
                 }
             }
         }));
-        tasks.push(tokio::spawn(async move {
-            let video = vec![100u8; (W * H * 4) as usize];
-            let mut sequence = 0;
-            loop {
-                sequence += 1;
-                if tx
-                    .send_frame(&rgba_header(sequence, pose, (W, H)), &video)
-                    .await
-                    .is_err()
-                {
-                    return;
-                }
-                tokio::time::sleep(Duration::from_millis(1000 / FPS)).await;
-            }
-        }));
+        tasks.push(tokio::spawn(stream_frames(tx, pose, (W, H), FPS)));
         users.push(received);
     }
     let frames_since = |at: Instant| -> Vec<Option<Instant>> {
@@ -122,9 +108,7 @@ async fn a_lost_device_is_replaced_and_every_user_gets_frames_again_within_5_s()
     assert!(server.state.device_health.lose_device());
     // The new device is up: the loss was seen, and the render thread is no longer down.
     let deadline = lost_at + RECOVERY;
-    while server.state.metrics.device_losses.get() == 0
-        || server.state.device_health.lost().is_some()
-    {
+    while server.state.metrics.device_losses() == 0 || server.state.device_health.lost().is_some() {
         assert!(
             SystemClock.now() < deadline,
             "no new device within {RECOVERY:?}"
@@ -144,7 +128,7 @@ async fn a_lost_device_is_replaced_and_every_user_gets_frames_again_within_5_s()
         up_at.saturating_duration_since(lost_at)
     );
     assert!(slowest <= RECOVERY, "{slowest:?}");
-    assert_eq!(server.state.metrics.device_losses.get(), 1);
+    assert_eq!(server.state.metrics.device_losses(), 1);
     // Everyone heard of it, and no session ended.
     tokio::time::sleep(Duration::from_millis(200)).await;
     for (i, user) in users.iter().enumerate() {

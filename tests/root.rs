@@ -5,6 +5,7 @@
 
 mod color;
 mod deployment;
+mod devices;
 mod dome;
 mod durability;
 mod environment;

@@ -8,6 +8,8 @@ use std::time::Duration;
 use mrdome_protocol::{KeyColor, Limits, Role};
 use serde::{Deserialize, Serialize};
 
+use crate::gpus::Gpus;
+
 /// One dome session that users may join: its scene, its key palette, and the join tokens that
 /// give each role.
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -506,6 +508,10 @@ pub struct FileConfig {
     pub limits: Limits,
     /// Whether camera frames are decoded on a thread of their own, one ahead of rendering.
     pub decode_ahead: DecodeAhead,
+    /// Which adapters get a render device and thread (`crate::gpus`): `"all"`, a number, or
+    /// a list of adapter indices; unset, one device on the default adapter.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gpus: Option<Gpus>,
     /// The directory of the store that keeps each session's operator edits across restarts
     /// (`mrdome.sqlite3` in it), relative to the working directory; made when missing.
     pub data: PathBuf,
@@ -575,6 +581,7 @@ impl Default for FileConfig {
             shutdown_grace_s: 5.0,
             limits: Limits::default(),
             decode_ahead: DecodeAhead::Auto,
+            gpus: None,
             data: PathBuf::from("mrdome-data"),
             connections: ConnectionsFile::default(),
             render: RenderFile::default(),
@@ -613,6 +620,8 @@ pub struct Config {
     pub shutdown_grace: Duration,
     pub limits: Limits,
     pub decode_ahead: DecodeAhead,
+    /// Which adapters get a render device (unset: one, on the default adapter).
+    pub gpus: Option<Gpus>,
     /// Where the store is: the binary opens it there (`store::Store::open`) and hands it to
     /// the server.
     pub data: PathBuf,
@@ -686,6 +695,9 @@ impl FileConfig {
         }
         if self.sessions.is_empty() {
             return invalid("at least one [[sessions]] entry is needed");
+        }
+        if let Some(gpus) = &self.gpus {
+            gpus.validate().map_err(ConfigError::Invalid)?;
         }
         let render = self.render;
         if render.max_pixels == 0 || render.user_target_mib == 0 || render.target_mib == 0 {
@@ -767,6 +779,7 @@ impl FileConfig {
             shutdown_grace,
             limits: self.limits,
             decode_ahead: self.decode_ahead,
+            gpus: self.gpus,
             data: self.data,
             connections: self.connections.validate()?,
             render: render.into(),
@@ -802,6 +815,7 @@ impl Config {
             ),
             ("limits", self.limits != other.limits),
             ("decode_ahead", self.decode_ahead != other.decode_ahead),
+            ("gpus", self.gpus != other.gpus),
             ("data", self.data != other.data),
             ("connections", self.connections != other.connections),
             (

@@ -1,5 +1,5 @@
 //! The HTTP surface: `/ws` (the session WebSocket), `/healthz` (the process is up), `/readyz`
-//! (the render device and scene are up), `/metrics` (Prometheus text),
+//! (a render device is up, and the scenes; with several, each device and its sessions), `/metrics` (Prometheus text),
 //! `/sessions/{name}/dome.mjpeg` (a session's dome output, [`crate::mjpeg`]). Built from explicit
 //! state so tests can drive it. [`WebSocketTransport`] adapts axum's WebSocket to the session's
 //! [`Transport`](crate::transport::Transport).
@@ -166,12 +166,8 @@ async fn readyz(State(state): State<Arc<ServerState>>) -> Response {
         let message = format!("degraded: render device lost ({reason}); opening a new one\n");
         return (StatusCode::SERVICE_UNAVAILABLE, message).into_response();
     }
-    match state.device() {
-        Some(d) => (
-            StatusCode::OK,
-            format!("ready: {} ({}, {})\n", d.adapter, d.backend, d.device_type),
-        )
-            .into_response(),
+    match state.devices() {
+        Some(devices) => (StatusCode::OK, devices.readiness()).into_response(),
         None => (
             StatusCode::SERVICE_UNAVAILABLE,
             "starting: render device not up yet\n",

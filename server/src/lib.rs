@@ -4,8 +4,9 @@
 //!
 //! Data flow for one camera frame: [`session`] reads it off the user's [`transport`] (the
 //! WebSocket) and validates it, and hands it to the render [`backend`]: [`frame_slot`] keeps
-//! only the newest unprocessed frame per user and queues users in order of arrival, the
-//! [`render_thread`] (the only owner of the wgpu device) decodes, renders with `mrdome_render`,
+//! only the newest unprocessed frame per user and queues users in order of arrival, on the one
+//! of the server's [`devices`] its session is placed on ([`placement`]), whose
+//! [`render_thread`] (the only owner of that wgpu device) decodes, renders with `mrdome_render`,
 //! reads back, and hands the RGBA result to the session, which encodes it off the async runtime
 //! and sends it. [`http`] builds the router; [`server::run`] serves it until shutdown. Every
 //! reading of the time goes through the state's [`clock`]; what runs the server hears of it
@@ -19,9 +20,11 @@ pub mod api;
 pub mod backend;
 pub mod clock;
 pub mod config;
+pub mod devices;
 pub mod dome;
 pub mod dome_camera;
 pub mod frame_slot;
+pub mod gpus;
 pub mod http;
 pub mod lifecycle;
 pub mod listener;

@@ -33,9 +33,11 @@ use crate::frame_slot::{
     FrameQueue, Job, PendingFrame, RenderOutcome, RenderedRgba, StageTimes, UserFrames, UserId,
     Waited,
 };
+use crate::gpus::{AdapterChoice, Gpus};
 use crate::lifecycle::{Heartbeat, Lifecycle};
-use crate::metrics::{DropReason, Metrics};
+use crate::metrics::{DeviceMetrics, DropReason, Metrics};
 use crate::people::Dome;
+use crate::placement::{LoadMeter, Placements};
 use crate::store::Show;
 use crate::under_load::{self, UnderLoad};
 use crate::world::{World, WorldId, Worlds};
@@ -47,9 +49,11 @@ use mrdome_model::sh::ShCoefficients;
 use mrdome_model::sh::live::{EnvironmentFeed, LiveLight};
 use mrdome_render::{Frame, FrameTargets, Gpu, LossHandle, People, Renderer};
 
-/// What the device turned out to be, for logs and `/readyz`.
+/// What a device turned out to be, for logs and `/readyz`.
 #[derive(Debug, Clone)]
 pub struct DeviceSummary {
+    /// Its place among the server's devices (the `device` label of its metrics).
+    pub index: usize,
     pub adapter: String,
     pub backend: String,
     pub device_type: String,
@@ -57,16 +61,18 @@ pub struct DeviceSummary {
     pub decode_ahead: bool,
 }
 
-/// Whether the render device is up: the render thread reports a loss and its recovery,
-/// `/readyz` and every session (which tells its user) read it.
+/// Whether the render devices are up: each render thread reports its device's loss and its
+/// recovery; the router (`crate::devices`) reads each device's, `/readyz` and every session
+/// (which tells its user) the server's as a whole, which is down while no device is up.
 #[derive(Debug, Clone)]
 pub struct DeviceHealth {
+    /// The server's: `losses` counts the times the last device up was lost.
     state: Arc<tokio::sync::watch::Sender<DeviceState>>,
-    /// What takes the device in use away, for tests of a loss.
-    handle: Arc<std::sync::Mutex<Option<LossHandle>>>,
+    /// Each device's, by index, from when the devices start.
+    devices: Arc<std::sync::Mutex<Vec<OneDevice>>>,
 }
 
-/// The render device's state.
+/// A render device's state.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct DeviceState {
     /// Devices lost since serving began.
@@ -77,48 +83,114 @@ pub struct DeviceState {
     pub down: bool,
 }
 
+/// What [`DeviceHealth`] keeps of one device.
+#[derive(Debug, Default)]
+struct OneDevice {
+    state: DeviceState,
+    /// What takes the device in use away, for tests of a loss.
+    handle: Option<LossHandle>,
+    /// While set, a lost device is not reopened (for tests of the devices left).
+    kept_down: bool,
+}
+
 impl Default for DeviceHealth {
     fn default() -> Self {
         Self {
             state: Arc::new(tokio::sync::watch::Sender::new(DeviceState::default())),
-            handle: Arc::default(),
+            devices: Arc::default(),
         }
     }
 }
 
 impl DeviceHealth {
-    /// Why the device is down, while it is.
+    /// Why the last device up was lost, while none is up.
     pub fn lost(&self) -> Option<String> {
         let state = self.state.borrow();
         state.down.then(|| state.reason.clone().unwrap_or_default())
     }
 
-    /// The state now, and each change from now on.
+    /// The server's state now, and each change from now on.
     pub fn subscribe(&self) -> tokio::sync::watch::Receiver<DeviceState> {
         self.state.subscribe()
     }
 
-    fn lose(&self, reason: String) {
-        self.state.send_modify(|state| {
-            state.losses += 1;
-            state.reason = Some(reason);
-            state.down = true;
-        });
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<OneDevice>> {
+        self.devices.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
-    fn restore(&self) {
-        self.state.send_modify(|state| state.down = false);
+    /// Each device's state, by index.
+    pub fn devices(&self) -> Vec<DeviceState> {
+        self.lock().iter().map(|d| d.state.clone()).collect()
     }
 
-    fn use_device(&self, handle: LossHandle) {
-        *self.handle.lock().unwrap_or_else(PoisonError::into_inner) = Some(handle);
+    /// Whether device `index` is lost and not yet replaced.
+    pub fn is_down(&self, index: usize) -> bool {
+        self.lock().get(index).is_some_and(|d| d.state.down)
     }
 
-    /// Takes the device in use away, as a driver reset would; `false` before there is one.
+    /// Starts keeping `count` devices' states.
+    pub(crate) fn open(&self, count: usize) {
+        let mut devices = self.lock();
+        devices.clear();
+        devices.resize_with(count, OneDevice::default);
+    }
+
+    pub(crate) fn lose(&self, index: usize, reason: String) {
+        let mut devices = self.lock();
+        if let Some(device) = devices.get_mut(index) {
+            device.state.losses += 1;
+            device.state.reason = Some(reason.clone());
+            device.state.down = true;
+        }
+        if devices.iter().all(|d| d.state.down) {
+            self.state.send_modify(|state| {
+                state.losses += 1;
+                state.reason = Some(reason);
+                state.down = true;
+            });
+        }
+    }
+
+    pub(crate) fn restore(&self, index: usize) {
+        if let Some(device) = self.lock().get_mut(index) {
+            device.state.down = false;
+        }
+        self.state
+            .send_if_modified(|state| std::mem::replace(&mut state.down, false));
+    }
+
+    fn use_device(&self, index: usize, handle: LossHandle) {
+        if let Some(device) = self.lock().get_mut(index) {
+            device.handle = Some(handle);
+        }
+    }
+
+    fn kept_down(&self, index: usize) -> bool {
+        self.lock().get(index).is_some_and(|d| d.kept_down)
+    }
+
+    /// Takes every device in use away, as a driver reset would; `false` before there is one.
     /// What a test of the recovery uses.
     pub fn lose_device(&self) -> bool {
-        let handle = self.handle.lock().unwrap_or_else(PoisonError::into_inner);
-        handle.as_ref().map(LossHandle::lose).is_some()
+        let count = self.lock().len();
+        // Every one, not only up to the first taken.
+        let taken: Vec<bool> = (0..count).map(|i| self.lose_device_at(i)).collect();
+        taken.contains(&true)
+    }
+
+    /// Takes device `index` away; `false` before it is up.
+    pub fn lose_device_at(&self, index: usize) -> bool {
+        let devices = self.lock();
+        let handle = devices.get(index).and_then(|d| d.handle.as_ref());
+        handle.map(LossHandle::lose).is_some()
+    }
+
+    /// While `keep` holds, device `index`, once lost, is not reopened: for tests of the
+    /// devices left serving its sessions. Released, it is reopened within a moment.
+    pub fn keep_down(&self, index: usize, keep: bool) {
+        if let Some(device) = self.lock().get_mut(index) {
+            device.kept_down = keep;
+        }
     }
 }
 
@@ -203,7 +275,66 @@ pub fn degraded(reason: &str) -> String {
     )
 }
 
-/// Handle to the running decode and render threads.
+/// One render device of the server's: which it is, what it is opened on, and what its render
+/// thread shares with the router (`crate::devices`).
+#[derive(Debug, Clone)]
+pub struct DeviceSpec {
+    pub index: usize,
+    pub adapter: AdapterChoice,
+    /// Its render thread's busy fraction, which the router places sessions by.
+    pub load: Arc<std::sync::Mutex<LoadMeter>>,
+    /// Where each session is drawn: a frame of a session placed elsewhere is not drawn here.
+    pub placements: Arc<Placements>,
+    /// Its queue, made before the thread so that the router can hold it.
+    pub queue: Arc<FrameQueue>,
+}
+
+/// Opens a device on `adapter`.
+fn open(adapter: AdapterChoice) -> Result<Gpu, mrdome_render::GpuError> {
+    match adapter {
+        AdapterChoice::Default => Gpu::new_headless(),
+        AdapterChoice::Index(index) => Gpu::on_adapter(index),
+    }
+}
+
+/// A device that is up, its render thread serving, as [`Starting::wait`] hands it over.
+#[derive(Debug)]
+pub struct Started {
+    pub service: RenderService,
+    pub summary: DeviceSummary,
+    pub metrics: DeviceMetrics,
+}
+
+/// A render thread opening its device and its worlds' renderers.
+#[derive(Debug)]
+pub struct Starting {
+    queue: Arc<FrameQueue>,
+    thread: JoinHandle<()>,
+    ready: std_mpsc::Receiver<anyhow::Result<(DeviceSummary, DeviceMetrics)>>,
+}
+
+impl Starting {
+    /// Waits until the device and every world's renderer are up.
+    ///
+    /// # Errors
+    /// When the device does not open or a world's scene cannot be uploaded.
+    pub fn wait(self) -> anyhow::Result<Started> {
+        let (summary, metrics) = self
+            .ready
+            .recv()
+            .map_err(|_| anyhow::anyhow!("the render thread exited during start-up"))??;
+        Ok(Started {
+            service: RenderService {
+                queue: self.queue,
+                thread: Some(self.thread),
+            },
+            summary,
+            metrics,
+        })
+    }
+}
+
+/// Handle to the running decode and render threads of one device.
 #[derive(Debug)]
 pub struct RenderService {
     queue: Arc<FrameQueue>,
@@ -213,26 +344,31 @@ pub struct RenderService {
 }
 
 impl RenderService {
-    /// Starts the render thread with a renderer for each world `worlds` serves now, on one
-    /// device, and waits until the device and every world's pipelines are up. A world served
-    /// later (a reload adds it) gets its renderer with its first frame; a retired one's is
-    /// freed with the next frame or leave. The threads read the time from `clock`.
+    /// Starts the render thread of `device`, with a renderer for each of `worlds` (those
+    /// placed on it now); [`Starting::wait`] waits until they are up. A world placed on it
+    /// later (a reload adds it, or its own device was lost) gets its renderer with its first
+    /// frame; a retired one's is freed with the next frame or leave. The threads read the
+    /// time from `served.clock`.
     ///
     /// # Errors
-    /// When no adapter is found or a world's scene cannot be uploaded.
-    pub fn start(served: Served) -> anyhow::Result<(Self, DeviceSummary)> {
-        let queue = FrameQueue::new();
-        let (ready_tx, ready_rx) = std_mpsc::sync_channel(1);
-        let render_queue = Arc::clone(&queue);
-        let render = std::thread::Builder::new()
-            .name("mrdome-render".into())
+    /// When the thread cannot be started.
+    pub fn spawn(
+        served: Served,
+        device: DeviceSpec,
+        worlds: Vec<Arc<World>>,
+    ) -> anyhow::Result<Starting> {
+        let (ready_tx, ready) = std_mpsc::sync_channel(1);
+        let queue = Arc::clone(&device.queue);
+        let thread = std::thread::Builder::new()
+            .name(format!("mrdome-render-{}", device.index))
             .spawn(move || {
-                let started = Gpu::new_headless()
-                    .map_err(anyhow::Error::from)
+                let started = open(device.adapter)
+                    .map_err(|err| {
+                        anyhow::Error::from(err)
+                            .context(format!("cannot open render device {}", device.index))
+                    })
                     .and_then(|gpu| {
-                        let built = served
-                            .worlds
-                            .list()
+                        let built = worlds
                             .into_iter()
                             .map(|world| Ok((world.id, WorldGpu::new(&gpu, world)?)))
                             .collect::<anyhow::Result<HashMap<_, _>>>()?;
@@ -251,36 +387,33 @@ impl RenderService {
                 let info = gpu.adapter_info();
                 let ahead = served.decode_ahead.on(gpu.runs_on_cpu());
                 let summary = DeviceSummary {
+                    index: device.index,
                     adapter: info.name.clone(),
                     backend: format!("{:?}", info.backend),
                     device_type: format!("{:?}", info.device_type),
                     decode_ahead: ahead,
                 };
+                let metrics = served.metrics.device(device.index, &info.name);
+                metrics.up.set(1);
                 let (spare_tx, spare_rx) = std_mpsc::channel();
                 let decoder = DecodeLoop::new(Arc::clone(&served.clock), spare_rx);
-                let charged = Arc::clone(&render_queue);
-                let feed = match Feed::new(ahead, decoder, render_queue) {
+                let feed = match Feed::new(ahead, decoder, Arc::clone(&device.queue)) {
                     Ok(feed) => feed,
                     Err(err) => {
                         drop(ready_tx.send(Err(err.context("cannot start the decode thread"))));
                         return;
                     }
                 };
-                served.health.use_device(gpu.loss_handle());
-                if ready_tx.send(Ok(summary)).is_ok() {
-                    RenderLoop::new(gpu, built, served, charged).run(feed, &spare_tx);
+                served.health.use_device(device.index, gpu.loss_handle());
+                if ready_tx.send(Ok((summary, metrics.clone()))).is_ok() {
+                    RenderLoop::new(gpu, built, served, device, metrics).run(feed, &spare_tx);
                 }
             })?;
-        let summary = ready_rx
-            .recv()
-            .map_err(|_| anyhow::anyhow!("the render thread exited during start-up"))??;
-        Ok((
-            Self {
-                queue,
-                thread: Some(render),
-            },
-            summary,
-        ))
+        Ok(Starting {
+            queue,
+            thread,
+            ready,
+        })
     }
 
     pub fn queue(&self) -> Arc<FrameQueue> {
@@ -663,6 +796,10 @@ impl WorldsGpu {
 struct RenderLoop {
     worlds: WorldsGpu,
     metrics: Metrics,
+    /// This device's own series.
+    device_metrics: DeviceMetrics,
+    /// Which device this is, what it is opened on, and what it shares with the router.
+    device: DeviceSpec,
     users: HashMap<UserId, UserGpu>,
     /// Where the frame times, the light's smoothing and the people's ages come from.
     clock: Arc<dyn Clock>,
@@ -673,8 +810,6 @@ struct RenderLoop {
     heartbeat: Heartbeat,
     /// Where a loss of the device and its recovery are told.
     health: DeviceHealth,
-    /// Where each frame's cost is charged to its user, for their share of this thread.
-    queue: Arc<FrameQueue>,
     /// The GPU memory users' frame targets may take (`user_target_bytes`, `target_bytes`).
     budget: RenderLimits,
     /// How much cheaper frames are drawn while this thread is behind.
@@ -728,14 +863,23 @@ fn held_bytes(users: &HashMap<UserId, UserGpu>, except: Option<UserId>) -> u64 {
         .sum()
 }
 
+/// How often a device kept down ([`DeviceHealth::keep_down`]) looks again.
+const KEPT_DOWN_POLL: Duration = Duration::from_millis(20);
+
+/// A poisoned lock only means another thread panicked while holding it: the meter is still
+/// whole.
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
 /// Bytes as a gauge's value, saturating.
 fn gauge(bytes: u64) -> i64 {
     i64::try_from(bytes).unwrap_or(i64::MAX)
 }
 
-/// What the render thread serves, and with what: the server state's parts it reads
+/// What the render threads serve, and with what: the server state's parts they read
 /// (`ServerState::served`).
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Served {
     pub worlds: Arc<Worlds>,
     pub metrics: Metrics,
@@ -745,8 +889,10 @@ pub struct Served {
     pub lifecycle: Arc<dyn Lifecycle>,
     pub health: DeviceHealth,
     pub decode_ahead: DecodeAhead,
-    /// The GPU memory budget of users' frame targets.
+    /// The GPU memory budget of users' frame targets, on each device.
     pub budget: RenderLimits,
+    /// Which adapters get a device (unset: one, on the default adapter).
+    pub gpus: Option<Gpus>,
 }
 
 impl RenderLoop {
@@ -754,10 +900,12 @@ impl RenderLoop {
         gpu: Gpu,
         worlds: HashMap<WorldId, WorldGpu>,
         served: Served,
-        queue: Arc<FrameQueue>,
+        device: DeviceSpec,
+        device_metrics: DeviceMetrics,
     ) -> Self {
         Self {
-            queue,
+            device,
+            device_metrics,
             budget: served.budget,
             heartbeat: Heartbeat::new(served.lifecycle),
             health: served.health,
@@ -778,9 +926,15 @@ impl RenderLoop {
 
     fn run(mut self, mut feed: Feed, spare: &std_mpsc::Sender<(UserId, Vec<u8>)>) {
         loop {
-            if let Some(reason) = self.worlds.gpu.lost() {
-                self.recover(reason);
+            if let Some(reason) = self.worlds.gpu.lost()
+                && !self.recover(reason)
+            {
+                return;
             }
+            let now = self.clock.now();
+            self.device_metrics
+                .busy
+                .set(lock(&self.device.load).fraction(now));
             self.heartbeat.beat(
                 self.clock.now(),
                 u64::try_from(self.metrics.users_connected.get()).unwrap_or(0),
@@ -793,7 +947,7 @@ impl RenderLoop {
             match next {
                 Staged::Leave(id) => {
                     self.users.remove(&id);
-                    self.metrics
+                    self.device_metrics
                         .gpu_target_bytes
                         .set(gauge(held_bytes(&self.users, None)));
                     // The users of a retired world leave last: its GPU state goes with them.
@@ -803,6 +957,20 @@ impl RenderLoop {
                     }
                 }
                 Staged::Failed(user, outcome) => self.deliver(&user, outcome),
+                // Taken before its session moved to another device (this one was lost): the
+                // user's newer frames are drawn there.
+                Staged::Frame(decoded)
+                    if self
+                        .device
+                        .placements
+                        .device_of(decoded.user.world)
+                        .is_some_and(|on| on != self.device.index) =>
+                {
+                    self.metrics.dropped(DropReason::Moved);
+                    if let Camera::Decoded(buffer) = decoded.camera {
+                        drop(spare.send((decoded.user.id, buffer)));
+                    }
+                }
                 Staged::Frame(decoded) => {
                     let DecodedFrame {
                         user,
@@ -829,9 +997,10 @@ impl RenderLoop {
                         }
                     });
                     self.heartbeat.rendered();
+                    self.device_metrics.frames_rendered.inc();
                     let took = self.clock.since(started);
                     // The user's share: what their frame took of the decode and this thread.
-                    self.queue.charge(user.id, decode + took);
+                    self.device.queue.charge(user.id, decode + took);
                     // This thread's own time: the decode too where it decoded the frame.
                     let busy = took
                         + if feed.decodes_inline() {
@@ -839,10 +1008,9 @@ impl RenderLoop {
                         } else {
                             Duration::ZERO
                         };
-                    if let Some(change) =
-                        self.under_load
-                            .frame(self.clock.now(), busy, self.could_coarsen)
-                    {
+                    let now = self.clock.now();
+                    lock(&self.device.load).record(now, busy);
+                    if let Some(change) = self.under_load.frame(now, busy, self.could_coarsen) {
                         tracing::info!(
                             from = change.from,
                             to = change.to,
@@ -855,7 +1023,7 @@ impl RenderLoop {
                             },
                             under_load::stride(1, change.to, u32::MAX)
                         );
-                        self.metrics.under_load(change.from, change.to);
+                        self.device_metrics.under_load(change.from, change.to);
                     }
                     if let Camera::Decoded(buffer) = camera {
                         // The decode thread outlives this loop; if it has gone, so has the buffer.
@@ -867,33 +1035,47 @@ impl RenderLoop {
         }
     }
 
-    /// The device was lost: a new one is opened (tried again each second until one opens),
-    /// and every world's renderer and every user's targets are made again on it as their next
-    /// frames come. Sessions carry on; `/readyz` says `degraded` meanwhile.
-    fn recover(&mut self, reason: String) {
-        self.metrics.device_losses.inc();
-        tracing::error!(%reason, "the render device was lost; opening a new one");
-        self.health.lose(reason);
+    /// The device was lost: a new one is opened on the same adapter (tried again each second
+    /// until one opens), and every world's renderer and every user's targets are made again
+    /// on it as their next frames come. Meanwhile the router moves this device's sessions to
+    /// the devices left, if any; where none is left, sessions carry on and `/readyz` says
+    /// `degraded`. Returns `false` when the queue closed before a new device opened: the
+    /// server is stopping.
+    fn recover(&mut self, reason: String) -> bool {
+        let index = self.device.index;
+        self.device_metrics.losses.inc();
+        self.device_metrics.up.set(0);
+        tracing::error!(device = index, %reason, "a render device was lost; opening a new one");
+        self.health.lose(index, reason);
         let started = self.clock.now();
         let gpu = loop {
-            match Gpu::new_headless() {
+            if self.device.queue.is_closed() {
+                return false;
+            }
+            if self.health.kept_down(index) {
+                std::thread::sleep(KEPT_DOWN_POLL);
+                continue;
+            }
+            match open(self.device.adapter) {
                 Ok(gpu) => break gpu,
                 Err(err) => {
-                    // No pings meanwhile: a device that never comes back is the supervisor's
-                    // to restart the server for.
-                    tracing::error!(cause = %err, "cannot open a render device; trying again");
+                    // No pings meanwhile from this thread: a server whose devices never come
+                    // back is the supervisor's to restart.
+                    tracing::error!(device = index, cause = %err, "cannot open a render device; trying again");
                     std::thread::sleep(Duration::from_secs(1));
                 }
             }
         };
-        self.health.use_device(gpu.loss_handle());
+        self.health.use_device(index, gpu.loss_handle());
         self.worlds.gpu = gpu;
         self.worlds.made.clear();
         self.worlds.failed.clear();
         self.users.clear();
-        self.metrics.gpu_target_bytes.set(0);
-        tracing::info!(took = ?self.clock.since(started), "a new render device is up");
-        self.health.restore();
+        self.device_metrics.gpu_target_bytes.set(0);
+        tracing::info!(device = index, took = ?self.clock.since(started), "a new render device is up");
+        self.device_metrics.up.set(1);
+        self.health.restore(index);
+        true
     }
 
     fn deliver(&self, user: &UserFrames, outcome: RenderOutcome) {
@@ -1022,7 +1204,7 @@ impl RenderLoop {
             match world.renderer.targets(header.width, header.height) {
                 Ok(t) => {
                     state.targets = Some(t);
-                    self.metrics
+                    self.device_metrics
                         .gpu_target_bytes
                         .set(gauge(held_bytes(&self.users, None)));
                 }

@@ -35,6 +35,7 @@ use tokio::sync::{mpsc, watch};
 use crate::backend::RenderBackend;
 use crate::clock::{Clock, ManualClock};
 use crate::config::{Config, FileConfig};
+use crate::devices::RenderDevices;
 use crate::frame_slot::{PendingFrame, UserFrames, UserId};
 use crate::metrics::Metrics;
 use crate::recording::{Recorded, Recording, file_hash, frame_hash};
@@ -175,16 +176,23 @@ pub async fn replay(
             .map(|ns| base + Duration::from_nanos(ns)),
     );
 
-    let served = state.served();
-    let (service, device) = tokio::task::spawn_blocking(move || RenderService::start(served))
+    // One device, the default adapter's, whatever the recorded server had.
+    let served = crate::render_thread::Served {
+        gpus: None,
+        ..state.served()
+    };
+    let (devices, services) = tokio::task::spawn_blocking(move || RenderDevices::start(served))
         .await
         .map_err(|e| anyhow::anyhow!("starting the renderer panicked: {e}"))??;
-    report.adapter = device.adapter.clone();
-    if state.render.set((service.queue(), device)).is_err() {
+    report.adapter = devices
+        .summary(0)
+        .map(|d| d.adapter.clone())
+        .unwrap_or_default();
+    if state.render.set(Arc::clone(&devices)).is_err() {
         anyhow::bail!("the replay's renderer was already set");
     }
     let backend = Arc::new(ReplayBackend {
-        queue: service.queue(),
+        render: devices,
         held: Mutex::new(HashMap::new()),
         drops: AtomicU64::new(0),
     });
@@ -270,7 +278,8 @@ pub async fn replay(
     }
     report.replayed_drops = backend.drops.load(Ordering::Relaxed);
     state.stop.cancel();
-    tokio::task::spawn_blocking(move || service.shutdown()).await?;
+    tokio::task::spawn_blocking(move || services.into_iter().for_each(RenderService::shutdown))
+        .await?;
     Ok(report)
 }
 
@@ -348,7 +357,7 @@ const WAITING: usize = 64;
 /// and the render names the one it took.)
 #[derive(Debug)]
 pub struct ReplayBackend {
-    queue: Arc<crate::frame_slot::FrameQueue>,
+    render: Arc<RenderDevices>,
     held: Mutex<HashMap<UserId, Waiting>>,
     drops: AtomicU64,
 }
@@ -370,7 +379,7 @@ impl ReplayBackend {
         let dropped = waiting.drain(..at).count();
         self.drops.fetch_add(dropped as u64, Ordering::Relaxed);
         if let Some(frame) = waiting.pop_front() {
-            self.queue.submit(user, frame);
+            self.render.submit(user, frame);
         }
         Ok(())
     }
@@ -402,7 +411,7 @@ impl RenderBackend for ReplayBackend {
             let replaced = waiting.len().saturating_sub(1);
             self.drops.fetch_add(replaced as u64, Ordering::Relaxed);
         }
-        self.queue.leave(user);
+        self.render.leave(user);
     }
 }
 

@@ -1,6 +1,6 @@
 //! The server's lifetime: [`run`] restores each session's stored lights, serves an
 //! already-bound listener until a shutdown future resolves, then tells every session (close
-//! 1001), waits for them, and stops the render thread. Tests bind port 0 and call [`start`] to
+//! 1001), waits for them, and stops the render threads. Tests bind port 0 and call [`start`] to
 //! get the address and a handle.
 
 use std::future::Future;
@@ -12,6 +12,7 @@ use tokio::net::TcpListener;
 use crate::backend::RenderBackend;
 use crate::clock::{Clock, SystemClock};
 use crate::config::Config;
+use crate::devices::RenderDevices;
 use crate::lifecycle::{Lifecycle, Unsupervised};
 use crate::metrics::Metrics;
 use crate::render_thread::RenderService;
@@ -55,18 +56,22 @@ pub async fn run_with_state(
 ) -> anyhow::Result<()> {
     let serve = listen(listener, &state, scenes, shutdown).await?;
     let served = state.served();
-    let started = tokio::task::spawn_blocking(move || RenderService::start(served)).await;
-    let service = match started {
-        Ok(Ok((service, device))) => {
-            tracing::info!(adapter = %device.adapter, backend = %device.backend, kind = %device.device_type, decode_ahead = device.decode_ahead, "render device ready");
+    let started = tokio::task::spawn_blocking(move || RenderDevices::start(served)).await;
+    let services = match started {
+        Ok(Ok((devices, services))) => {
+            for index in 0..devices.len() {
+                if let Some(d) = devices.summary(index) {
+                    tracing::info!(device = index, adapter = %d.adapter, backend = %d.backend, kind = %d.device_type, decode_ahead = d.decode_ahead, "render device ready");
+                }
+            }
             // Only this function sets it, once.
-            if state.render.set((service.queue(), device)).is_err() {
-                tracing::error!("render device was already set");
+            if state.render.set(devices).is_err() {
+                tracing::error!("render devices were already set");
             }
             // The supervisor hears it before anyone waiting on readiness can act on it.
             state.lifecycle.ready();
             state.ready.send_replace(true);
-            Some(service)
+            services
         }
         Ok(Err(err)) => {
             state.stop.cancel();
@@ -86,9 +91,8 @@ pub async fn run_with_state(
     };
 
     let served = finish(serve, &state).await;
-    if let Some(service) = service {
-        tokio::task::spawn_blocking(move || service.shutdown()).await?;
-    }
+    tokio::task::spawn_blocking(move || services.into_iter().for_each(RenderService::shutdown))
+        .await?;
     tracing::info!("server stopped");
     served
 }

@@ -237,8 +237,11 @@ where
             scene_files.extend(config.scenes.iter().cloned());
             SessionFacts {
                 adapter: state
-                    .device()
-                    .map_or_else(String::new, |d| d.adapter.clone()),
+                    .devices()
+                    .and_then(|devices| devices.adapter_of(world.id))
+                    .or_else(|| state.device().map(|d| d.adapter.as_str()))
+                    .unwrap_or_default()
+                    .to_owned(),
                 scene_files,
                 state: world.shared_state(),
                 show_since: world.show().since,

@@ -1,6 +1,6 @@
 //! State shared by the HTTP handlers and every session: the configuration, the clock, each
 //! session's world (scene, lights, users), the store that keeps the sessions' shared state, the
-//! render queue, metrics.
+//! render devices, metrics.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -15,7 +15,8 @@ use crate::backend::RenderBackend;
 use crate::clock::{Clock, SystemClock, TokenBucket};
 use crate::config::Config;
 use crate::config::SessionConfig;
-use crate::frame_slot::{FrameQueue, UserId};
+use crate::devices::RenderDevices;
+use crate::frame_slot::UserId;
 use crate::lifecycle::{Lifecycle, Unsupervised};
 use crate::metrics::Metrics;
 use crate::recording::Recorder;
@@ -61,13 +62,13 @@ pub struct ServerState {
     recorder: OnceLock<Arc<Recorder>>,
     /// What runs the server hears: ready, alive (from the render loop), status, stopping.
     pub lifecycle: Arc<dyn Lifecycle>,
-    /// Whether the render device is up (the render thread recovers from its loss).
+    /// Whether the render devices are up (each render thread recovers from its device's loss).
     pub device_health: DeviceHealth,
     /// Where each session's shared state is kept across restarts; without one, an operator's
     /// edits last as long as the process.
     store: Option<Arc<Store>>,
-    /// Set once the render thread is up; `/readyz` and new sessions wait for it.
-    pub(crate) render: OnceLock<(Arc<FrameQueue>, DeviceSummary)>,
+    /// Set once the render devices are up; `/readyz` and new sessions wait for them.
+    pub(crate) render: OnceLock<Arc<RenderDevices>>,
     /// Set instead of `render` on a server started without a GPU, on another render backend.
     pub(crate) backend: OnceLock<Arc<dyn RenderBackend>>,
     /// Every session's world: none until serving starts, then as the configuration (and each
@@ -187,7 +188,7 @@ impl ServerState {
         self.recorder.set(recorder)
     }
 
-    /// What the render thread needs of the state to serve its worlds.
+    /// What the render threads need of the state to serve its worlds.
     pub fn served(&self) -> Served {
         Served {
             worlds: self.world_list(),
@@ -198,6 +199,7 @@ impl ServerState {
             health: self.device_health.clone(),
             decode_ahead: self.config.decode_ahead,
             budget: self.config.render,
+            gpus: self.config.gpus.clone(),
         }
     }
 
@@ -317,19 +319,20 @@ impl ServerState {
         self.store.as_ref()
     }
 
-    pub fn render_queue(&self) -> Option<Arc<FrameQueue>> {
-        self.render.get().map(|(q, _)| Arc::clone(q))
+    /// The render devices, once they are up.
+    pub fn devices(&self) -> Option<&Arc<RenderDevices>> {
+        self.render.get()
     }
 
-    /// Where sessions hand their frames: the render thread's queue once it is up, or the
+    /// Where sessions hand their frames: the render devices once they are up, or the
     /// backend a server without a GPU was started on
     /// ([`start_on_backend`](crate::server::start_on_backend)).
     pub fn render_backend(&self) -> Option<Arc<dyn RenderBackend>> {
         match self.backend.get() {
             Some(backend) => Some(Arc::clone(backend)),
             None => self
-                .render_queue()
-                .map(|queue| queue as Arc<dyn RenderBackend>),
+                .devices()
+                .map(|devices| Arc::clone(devices) as Arc<dyn RenderBackend>),
         }
     }
 
@@ -348,8 +351,9 @@ impl ServerState {
         Arc::clone(&self.worlds)
     }
 
+    /// The first render device, once the devices are up.
     pub fn device(&self) -> Option<&DeviceSummary> {
-        self.render.get().map(|(_, d)| d)
+        self.render.get().and_then(|devices| devices.summary(0))
     }
 
     pub fn next_user_id(&self) -> UserId {

@@ -712,6 +712,11 @@ impl World {
     }
 
     /// The world's users, sorted by id.
+    /// How many users are connected.
+    pub fn user_count(&self) -> usize {
+        self.users().len()
+    }
+
     pub fn user_list(&self) -> Vec<(UserId, UserInfo)> {
         self.users()
             .iter()

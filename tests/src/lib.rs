@@ -194,6 +194,29 @@ pub fn rgba_header(
     }
 }
 
+/// Streams grey RGBA8 frames of `size`, captured at `pose`, `fps` a second on `tx`, numbered
+/// from 1, until the connection ends: a camera that sends whatever comes back.
+pub async fn stream_frames(
+    mut tx: mrdome_protocol::client::ClientSender,
+    pose: mrdome_protocol::Pose,
+    (width, height): (u32, u32),
+    fps: u64,
+) {
+    let video = vec![100u8; (width * height * 4) as usize];
+    let mut sequence = 0;
+    loop {
+        sequence += 1;
+        if tx
+            .send_frame(&rgba_header(sequence, pose, (width, height)), &video)
+            .await
+            .is_err()
+        {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(1000 / fps)).await;
+    }
+}
+
 /// Sends `video` (RGBA8, `width` x `height`) as frame `sequence`, captured at `pose`, and
 /// returns the rendered frame's pixels, checking that it is that frame's answer. A `key`
 /// message (what the server says after a calibration) is passed over.

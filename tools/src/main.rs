@@ -111,6 +111,11 @@ struct ServeArgs {
     /// replay on another adapter (1: every frame).
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..))]
     record_sample_every: u32,
+    /// Render devices, one render thread each: `all` (every GPU adapter; lavapipe only where
+    /// there is none), N (the first N of those), or adapter indices such as 0,1 (0,0: two
+    /// devices on adapter 0) [default: the config's `gpus`, else one on the default adapter].
+    #[arg(long, value_name = "all|N|LIST")]
+    gpus: Option<mrdome_server::gpus::Gpus>,
 }
 
 fn main() -> ExitCode {
@@ -192,6 +197,9 @@ fn serve_file_config(args: &ServeArgs) -> anyhow::Result<FileConfig> {
     }
     if let Some(data) = &args.data {
         file.data.clone_from(data);
+    }
+    if let Some(gpus) = &args.gpus {
+        file.gpus = Some(gpus.clone());
     }
     Ok(file)
 }

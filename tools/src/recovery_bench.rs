@@ -163,7 +163,7 @@ async fn run(
         })
     };
     let health = server.state.device_health.clone();
-    let losses = &server.state.metrics.device_losses;
+    let metrics = &server.state.metrics;
     let mut up = Vec::new();
     let mut all = Vec::new();
     let streaming = SystemClock.now();
@@ -176,7 +176,7 @@ async fn run(
     for n in 1..=args.losses {
         let lost_at = SystemClock.now();
         anyhow::ensure!(health.lose_device(), "no device to lose");
-        let done = || losses.get() >= n as u64 && health.lost().is_none();
+        let done = || metrics.device_losses() >= n as u64 && health.lost().is_none();
         let up_at = wait_until("a new device", done, Duration::from_secs(60)).await?;
         let all_at =
             wait_until("frames", || everyone_after(up_at), Duration::from_secs(60)).await?;
