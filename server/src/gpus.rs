@@ -76,13 +76,14 @@ fn every(adapters: &[AdapterSummary]) -> Vec<usize> {
     }
 }
 
-/// The adapters found, for an error message: `0: NAME (TYPE), 1: ...`.
-fn listed(adapters: &[AdapterSummary]) -> String {
-    adapters
+/// The adapters found, for an error message: `2 adapters (0: NAME (TYPE), 1: ...)`.
+fn listed(count: usize, adapters: &[AdapterSummary]) -> String {
+    let each: Vec<String> = adapters
         .iter()
         .map(|a| format!("{}: {} ({})", a.index, a.name, a.device_type))
-        .collect::<Vec<_>>()
-        .join(", ")
+        .collect();
+    let noun = if count == 1 { "adapter" } else { "adapters" };
+    format!("{count} {noun} ({})", each.join(", "))
 }
 
 /// One adapter per render device, as `gpus` asks of the `adapters` found (unset: one device
@@ -108,9 +109,9 @@ pub fn resolve(
             let every = every(adapters);
             if every.len() < *n {
                 return Err(format!(
-                    "gpus = {n}, but there are only {} adapters to open ({})",
+                    "gpus = {n}, but \"all\" is only {} of the backend's {}",
                     every.len(),
-                    listed(adapters)
+                    listed(adapters.len(), adapters)
                 ));
             }
             every[..*n].to_vec()
@@ -118,9 +119,8 @@ pub fn resolve(
         Gpus::List(list) => {
             if let Some(missing) = list.iter().find(|i| **i >= adapters.len()) {
                 return Err(format!(
-                    "gpus lists adapter {missing}, but there are {} ({})",
-                    adapters.len(),
-                    listed(adapters)
+                    "gpus lists adapter {missing}, but the backend has {}",
+                    listed(adapters.len(), adapters)
                 ));
             }
             list.clone()
@@ -282,7 +282,12 @@ mod tests {
             Ok(indices(&[0, 2]))
         );
         let err = resolve(Some(&Gpus::First(3)), &host()).expect_err("only two GPUs");
-        assert!(err.contains("only 2 adapters"), "{err}");
+        assert!(
+            err.starts_with(
+                "gpus = 3, but \"all\" is only 2 of the backend's 3 adapters (0: NVIDIA"
+            ),
+            "{err}"
+        );
         assert!(err.contains("1: llvmpipe (Cpu)"), "{err}");
     }
 
@@ -299,7 +304,10 @@ mod tests {
             Ok(indices(&[1, 2]))
         );
         let err = resolve(Some(&Gpus::List(vec![0, 1])), &lavapipe).expect_err("no adapter 1");
-        assert!(err.contains("adapter 1, but there are 1"), "{err}");
+        assert!(
+            err.ends_with("adapter 1, but the backend has 1 adapter (0: llvmpipe (Cpu))"),
+            "{err}"
+        );
     }
 
     #[test]
