@@ -7,6 +7,7 @@
 mod agones;
 mod color;
 mod deployment;
+mod devices;
 mod dome;
 mod durability;
 mod environment;

@@ -122,6 +122,11 @@ struct ServeArgs {
     /// (agones where AGONES_SDK_GRPC_PORT is set, systemd where NOTIFY_SOCKET is).
     #[arg(long, default_value_t = Supervisor::Auto)]
     supervisor: Supervisor,
+    /// Render devices, one render thread each: `all` (every GPU adapter; lavapipe only where
+    /// there is none), N (the first N of those), or adapter indices such as 0,1 (0,0: two
+    /// devices on adapter 0) [default: the config's `gpus`, else one on the default adapter].
+    #[arg(long, value_name = "all|N|LIST")]
+    gpus: Option<mrdome_server::gpus::Gpus>,
 }
 
 fn main() -> ExitCode {
@@ -207,6 +212,9 @@ fn serve_file_config(args: &ServeArgs) -> anyhow::Result<FileConfig> {
     }
     if let Some(data) = &args.data {
         file.data.clone_from(data);
+    }
+    if let Some(gpus) = &args.gpus {
+        file.gpus = Some(gpus.clone());
     }
     Ok(file)
 }
