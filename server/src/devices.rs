@@ -15,14 +15,20 @@
 //! their renderers and targets as their next frames come, as for a new session. A session
 //! stays where it is while no device is left, and its users are told `degraded` as with one
 //! device. A device that comes back takes new sessions again; none move back.
+//!
+//! The supervisor hears the render loops as one ([`AllLoops`]): alive only once every device
+//! that is up has turned since it last heard so, so that one wedged render loop stops the
+//! health pings while the others turn; each status carries all devices' frame rate.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::time::Duration;
 
 use crate::backend::RenderBackend;
 use crate::clock::Clock;
 use crate::frame_slot::{FrameQueue, PendingFrame, UserFrames, UserId};
 use crate::gpus::{self, AdapterChoice};
+use crate::lifecycle::{Lifecycle, Status};
 use crate::metrics::DeviceMetrics;
 use crate::placement::{self, Candidate, LoadMeter, Placements};
 use crate::render_thread::{
@@ -50,6 +56,98 @@ pub struct RenderDevices {
     worlds: Arc<Worlds>,
     clock: Arc<dyn Clock>,
     placements: Arc<Placements>,
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// What the render loops of all devices tell the supervisor, as one.
+#[derive(Debug)]
+pub struct AllLoops {
+    inner: Arc<dyn Lifecycle>,
+    health: DeviceHealth,
+    /// By device: whether its loop has said it is alive since the supervisor last heard so.
+    turned: Mutex<Vec<bool>>,
+    /// By device: its frame rate in its last status.
+    fps: Mutex<Vec<f64>>,
+}
+
+impl AllLoops {
+    pub fn new(inner: Arc<dyn Lifecycle>, health: DeviceHealth, devices: usize) -> Arc<Self> {
+        Arc::new(Self {
+            inner,
+            health,
+            turned: Mutex::new(vec![false; devices]),
+            fps: Mutex::new(vec![0.0; devices]),
+        })
+    }
+
+    /// Device `index`'s loop is alive: the supervisor hears it once every device up has said so.
+    fn alive(&self, index: usize) {
+        let mut turned = lock(&self.turned);
+        if let Some(slot) = turned.get_mut(index) {
+            *slot = true;
+        }
+        let all = turned
+            .iter()
+            .enumerate()
+            .all(|(i, turned)| *turned || self.health.is_down(i));
+        if all {
+            turned.fill(false);
+            drop(turned);
+            self.inner.alive();
+        }
+    }
+
+    /// Device `index`'s status: the supervisor hears the users and every device's frames.
+    fn status(&self, index: usize, status: Status) {
+        let fps = {
+            let mut fps = lock(&self.fps);
+            if let Some(slot) = fps.get_mut(index) {
+                *slot = status.fps;
+            }
+            fps.iter().sum()
+        };
+        self.inner.status(Status {
+            users: status.users,
+            fps,
+        });
+    }
+}
+
+/// One device's render loop, as [`AllLoops`] hears it.
+#[derive(Debug)]
+struct OneLoop {
+    index: usize,
+    all: Arc<AllLoops>,
+}
+
+impl Lifecycle for OneLoop {
+    fn ready(&self) {
+        self.all.inner.ready();
+    }
+    fn alive(&self) {
+        self.all.alive(self.index);
+    }
+    fn alive_every(&self) -> Duration {
+        self.all.inner.alive_every()
+    }
+    fn status(&self, status: Status) {
+        self.all.status(self.index, status);
+    }
+    fn reloading(&self) {
+        self.all.inner.reloading();
+    }
+    fn stopping(&self) {
+        self.all.inner.stopping();
+    }
+    fn users(&self, users: u64) {
+        self.all.inner.users(users);
+    }
+    fn sessions(&self, names: &[String]) {
+        self.all.inner.sessions(names);
+    }
 }
 
 /// The devices `served.gpus` asks for, one per entry.
@@ -114,11 +212,25 @@ impl RenderDevices {
                 queue: FrameQueue::new(),
             })
             .collect();
+        let loops = AllLoops::new(
+            Arc::clone(&served.lifecycle),
+            served.health.clone(),
+            specs.len(),
+        );
         // Every device opens at once; each is waited for, so none is left behind a failure.
         let starting = specs
             .iter()
             .zip(placed)
-            .map(|(spec, worlds)| RenderService::spawn(served.clone(), spec.clone(), worlds))
+            .map(|(spec, worlds)| {
+                let served = Served {
+                    lifecycle: Arc::new(OneLoop {
+                        index: spec.index,
+                        all: Arc::clone(&loops),
+                    }),
+                    ..served.clone()
+                };
+                RenderService::spawn(served, spec.clone(), worlds)
+            })
             .collect::<anyhow::Result<Vec<_>>>()?;
         let started: Vec<anyhow::Result<Started>> =
             starting.into_iter().map(Starting::wait).collect();
@@ -366,6 +478,70 @@ mod tests {
     use crate::clock::ManualClock;
     use crate::frame_slot::tests::frame;
     use crate::metrics::Metrics;
+
+    /// Counts the pings and keeps the last status.
+    #[derive(Debug, Default)]
+    struct Pings {
+        alive: Mutex<u32>,
+        status: Mutex<Option<Status>>,
+    }
+
+    impl Lifecycle for Pings {
+        fn ready(&self) {}
+        fn alive(&self) {
+            *lock(&self.alive) += 1;
+        }
+        fn alive_every(&self) -> Duration {
+            Duration::from_millis(100)
+        }
+        fn status(&self, status: Status) {
+            *lock(&self.status) = Some(status);
+        }
+        fn reloading(&self) {}
+        fn stopping(&self) {}
+    }
+
+    #[test]
+    fn the_supervisor_hears_alive_only_once_every_device_up_has_turned() {
+        let pings = Arc::new(Pings::default());
+        let health = DeviceHealth::default();
+        health.open(2);
+        let all = AllLoops::new(Arc::clone(&pings) as Arc<dyn Lifecycle>, health.clone(), 2);
+        let loops: Vec<OneLoop> = (0..2)
+            .map(|index| OneLoop {
+                index,
+                all: Arc::clone(&all),
+            })
+            .collect();
+        // Device 1 wedged: device 0 turning alone pings no one.
+        for _ in 0..5 {
+            loops[0].alive();
+        }
+        assert_eq!(*lock(&pings.alive), 0);
+        loops[1].alive();
+        assert_eq!(*lock(&pings.alive), 1);
+        loops[1].alive();
+        loops[0].alive();
+        assert_eq!(*lock(&pings.alive), 2);
+        // Device 1 lost (its thread opening another): device 0 alone is enough.
+        health.lose(1, "test".into());
+        loops[0].alive();
+        loops[0].alive();
+        assert_eq!(*lock(&pings.alive), 4);
+        // Statuses carry both devices' frames.
+        loops[0].status(Status {
+            users: 3,
+            fps: 10.0,
+        });
+        loops[1].status(Status { users: 3, fps: 5.0 });
+        assert_eq!(
+            *lock(&pings.status),
+            Some(Status {
+                users: 3,
+                fps: 15.0
+            })
+        );
+    }
 
     /// Routers over `count` devices without render threads (their queues fill and are read
     /// here), serving worlds 1 to `worlds`, named `w1`, `w2`...
