@@ -19,7 +19,16 @@ use futures_util::{Stream, StreamExt};
 use tokio::sync::watch;
 use tonic::{Request, Response, Status};
 
-#[allow(missing_debug_implementations, clippy::all, clippy::pedantic)]
+// Generated from the protos, whose comments are not written for rustdoc.
+#[allow(
+    missing_debug_implementations,
+    clippy::all,
+    clippy::pedantic,
+    rustdoc::broken_intra_doc_links,
+    rustdoc::invalid_html_tags,
+    rustdoc::bare_urls,
+    rustdoc::invalid_rust_codeblocks
+)]
 pub mod proto {
     tonic::include_proto!("agones.dev.sdk");
     pub mod beta {
