@@ -385,8 +385,8 @@ pub fn assert_matches_golden(
     }
 }
 
-/// A clock that, while held, blocks the render thread (and only it) in every reading: a
-/// wedged render loop, as a hung driver call would leave it.
+/// A clock that, while held, blocks the render threads (`mrdome-render-N`, and only them) in
+/// every reading: a wedged render loop, as a hung driver call would leave it.
 #[derive(Debug, Default)]
 pub struct WedgingClock {
     held: Mutex<bool>,
@@ -403,7 +403,10 @@ impl WedgingClock {
 
 impl Clock for WedgingClock {
     fn now(&self) -> Instant {
-        if std::thread::current().name() == Some("mrdome-render") {
+        let render = std::thread::current()
+            .name()
+            .is_some_and(|name| name.starts_with("mrdome-render-"));
+        if render {
             let held = self.held.lock().unwrap_or_else(PoisonError::into_inner);
             drop(
                 self.freed
