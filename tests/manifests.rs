@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use jsonschema::Validator;
+use boon::{Compiler, SchemaIndex, Schemas, ValidationError};
 use mrdome_server::config::{FileConfig, SessionConfig};
 use mrdome_tests::repo_root;
 use serde::Deserialize as _;
@@ -94,23 +94,45 @@ fn the(kind: &str) -> &'static Value {
     &doc.value
 }
 
-/// Every schema, compiled once.
-fn validators() -> &'static BTreeMap<(&'static str, &'static str), Validator> {
-    static VALIDATORS: OnceLock<BTreeMap<(&str, &str), Validator>> = OnceLock::new();
+/// Every schema, compiled once, and the index of each kind's.
+struct Validators {
+    schemas: Schemas,
+    by_kind: BTreeMap<(&'static str, &'static str), SchemaIndex>,
+}
+
+fn validators() -> &'static Validators {
+    static VALIDATORS: OnceLock<Validators> = OnceLock::new();
     VALIDATORS.get_or_init(|| {
-        SCHEMAS
+        let mut schemas = Schemas::new();
+        let mut compiler = Compiler::new();
+        let by_kind = SCHEMAS
             .iter()
             .map(|&(api_version, kind, file)| {
                 let path = k8s_dir().join("schemas").join(file);
                 let text = std::fs::read_to_string(&path)
                     .unwrap_or_else(|err| panic!("{}: {err}", path.display()));
                 let schema: Value = serde_json::from_str(&text).expect("a schema is JSON");
-                let validator = jsonschema::validator_for(&schema)
-                    .unwrap_or_else(|err| panic!("{file} does not compile: {err}"));
-                ((api_version, kind), validator)
+                let place = format!("file://{}", path.display());
+                let compiled = match compiler.add_resource(&place, schema) {
+                    Ok(()) => compiler.compile(&place, &mut schemas),
+                    Err(err) => Err(err),
+                };
+                let index = compiled.unwrap_or_else(|err| panic!("{file} does not compile: {err}"));
+                ((api_version, kind), index)
             })
-            .collect()
+            .collect();
+        Validators { schemas, by_kind }
     })
+}
+
+/// The innermost errors of a validation, where the problems are, one line each.
+fn leaves(err: &ValidationError<'_, '_>, lines: &mut Vec<String>) {
+    if err.causes.is_empty() {
+        lines.push(format!("{}: {}", err.instance_location, err.kind));
+    }
+    for cause in &err.causes {
+        leaves(cause, lines);
+    }
 }
 
 /// What the schema of `doc`'s kind finds wrong with it, one line a problem; `Err` for a kind
@@ -118,13 +140,16 @@ fn validators() -> &'static BTreeMap<(&'static str, &'static str), Validator> {
 fn problems(doc: &Value) -> Result<Vec<String>, String> {
     let api_version = doc["apiVersion"].as_str().unwrap_or("(none)");
     let kind = doc["kind"].as_str().unwrap_or("(none)");
-    let validator = validators()
+    let validators = validators();
+    let index = validators
+        .by_kind
         .get(&(api_version, kind))
         .ok_or_else(|| format!("no schema for apiVersion {api_version} kind {kind}"))?;
-    Ok(validator
-        .iter_errors(doc)
-        .map(|err| format!("{}: {err}", err.instance_path()))
-        .collect())
+    let mut lines = Vec::new();
+    if let Err(err) = validators.schemas.validate(doc, *index) {
+        leaves(&err, &mut lines);
+    }
+    Ok(lines)
 }
 
 #[test]

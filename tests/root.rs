@@ -1,10 +1,8 @@
 //! End-to-end tests of mrdome, in one binary so they link once. Each starts the server
 //! in-process on port 0 with the demo scene and drives it with the protocol crate's client;
 //! `durability` runs the `mrdome` command as a process of its own, to kill it; `layers` checks
-//! the workspace's structure against `ARCHITECTURE.md`. (`manifests.rs`, the check of
-//! `deploy/k8s/` against its vendored schemas, is not built: its validator, jsonschema, turns on
-//! serde_json's `float_roundtrip` for the whole workspace, which changes how the server's own
-//! JSON refuses an out-of-range f32.)
+//! the workspace's structure against `ARCHITECTURE.md`; `manifests` checks the cluster files of
+//! `deploy/k8s/` against their vendored schemas.
 
 mod agones;
 mod color;
@@ -18,6 +16,7 @@ mod golden;
 mod layers;
 mod lights;
 mod load;
+mod manifests;
 mod recovery;
 mod replay;
 mod scenes;
