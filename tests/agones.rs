@@ -179,6 +179,14 @@ async fn an_agones_game_server_is_ready_healthy_allocated_counted_and_shut_down_
         "north was listed already"
     );
 
+    // A reload of the pod's configuration (SIGHUP), which names no session, keeps both, users
+    // and all.
+    let reloaded = mrdome_server::server::reload(&server.state, || Ok(pod_config()))
+        .await
+        .expect("reloads");
+    assert_eq!(reloaded.kept, ["north", "south"]);
+    assert!(reloaded.removed.is_empty(), "{:?}", reloaded.removed);
+
     // Visitors join both; the Counter follows them in and out.
     let north = visit(&server, "north", "north-visitors", [0, 200, 60]).await;
     let south = visit(&server, "south", "south-visitors", [210, 0, 190]).await;

@@ -53,6 +53,8 @@ pub fn sessions_from_annotation(text: &str) -> Result<Vec<SessionConfig>, Alloca
 /// Serves `sessions` beside those served now, as a reload of the configuration would: a
 /// session of the same name is replaced by the allocation's (its users are removed if its
 /// scenes change), every other session goes on as it is. The scenes load on the blocking pool.
+/// The server keeps the allocation's sessions through later reloads of its configuration
+/// ([`with_allocated`]).
 ///
 /// # Errors
 /// Sessions the configuration's checks refuse, more than `max_sessions` in all, or a scene
@@ -62,13 +64,14 @@ pub async fn host(
     sessions: Vec<SessionConfig>,
     max_sessions: usize,
 ) -> Result<Reloaded, AllocationError> {
+    let mut allocated = state.allocated.lock().await;
     let mut all: Vec<SessionConfig> = state
         .worlds()
         .iter()
         .map(|world| world.config())
         .filter(|served| !sessions.iter().any(|s| s.name == served.name))
         .collect();
-    all.extend(sessions);
+    all.extend(sessions.iter().cloned());
     if all.len() > max_sessions {
         return Err(AllocationError::TooMany {
             wanted: all.len(),
@@ -82,7 +85,32 @@ pub async fn host(
     })
     .await
     .map_err(|join| AllocationError::Panicked(join.to_string()))??;
-    Ok(state.reload(config, scenes).await?)
+    let reloaded = state.reload(config, scenes).await?;
+    allocated.retain(|kept| !sessions.iter().any(|s| s.name == kept.name));
+    allocated.extend(sessions);
+    Ok(reloaded)
+}
+
+/// `config` (read again from its file) with the sessions allocations have handed the server:
+/// an allocated session replaces the file's session of its name, and `shadowed` names those.
+///
+/// # Errors
+/// What the configuration's checks refuse in the sessions together.
+pub fn with_allocated(
+    config: &crate::config::Config,
+    allocated: &[SessionConfig],
+) -> Result<(crate::config::Config, Vec<String>), crate::config::ConfigError> {
+    if allocated.is_empty() {
+        return Ok((config.clone(), Vec::new()));
+    }
+    let (shadowed, mut sessions): (Vec<SessionConfig>, Vec<SessionConfig>) = config
+        .sessions
+        .iter()
+        .cloned()
+        .partition(|file| allocated.iter().any(|a| a.name == file.name));
+    sessions.extend(allocated.iter().cloned());
+    let merged = config.with_sessions(sessions)?;
+    Ok((merged, shadowed.into_iter().map(|s| s.name).collect()))
 }
 
 /// When an allocated server has been empty long enough to drain: `after` with no user, counted
@@ -160,6 +188,33 @@ mod tests {
             let err = sessions_from_annotation(bad).expect_err(bad).to_string();
             assert!(err.contains(says), "{bad}: {err}");
         }
+    }
+
+    #[test]
+    fn a_reloaded_configuration_keeps_the_allocated_sessions_over_the_files_of_their_names() {
+        let file = crate::config::Config::default()
+            .with_sessions(vec![SessionConfig::named("a"), SessionConfig::named("b")])
+            .expect("valid");
+        let mut b = SessionConfig::named("b");
+        b.token = Some("allocated".into());
+        let (merged, shadowed) =
+            with_allocated(&file, &[b, SessionConfig::named("c")]).expect("valid");
+        let names: Vec<&str> = merged.sessions.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["a", "b", "c"]);
+        assert_eq!(
+            merged.session("b").and_then(|s| s.token.as_deref()),
+            Some("allocated")
+        );
+        assert_eq!(shadowed, ["b"]);
+        let (same, none) = with_allocated(&file, &[]).expect("valid");
+        assert_eq!(same.sessions.len(), 2);
+        assert!(none.is_empty());
+        // Allocated sessions the file's checks refuse together are refused.
+        let err = with_allocated(
+            &file,
+            &[SessionConfig::named("c"), SessionConfig::named("c")],
+        );
+        assert!(err.is_err(), "two allocated sessions named c");
     }
 
     #[test]

@@ -152,16 +152,17 @@ pub async fn run_on_backend(
     finish(serve, &state).await
 }
 
-/// Serves the configuration `load` reads again (with the scenes it loads), as SIGHUP asks:
-/// sessions added, removed, or changed keep or lose their users as [`ServerState::reload`]
-/// says; settings read only at start-up are logged as such and left as they are. It waits
-/// until the server is ready; `load` and the store's reads run on the blocking pool.
+/// Serves the configuration `load` reads again, with its scenes, as SIGHUP asks: sessions
+/// added, removed, or changed keep or lose their users as [`ServerState::reload`] says; the
+/// sessions allocations handed the server stay ([`crate::allocation::with_allocated`]); settings
+/// read only at start-up are logged as such and left as they are. It waits until the server is
+/// ready; `load`, the scenes and the store's reads run on the blocking pool.
 ///
 /// # Errors
 /// What `load` or the reload failed with; the sessions are then served as they were.
 pub async fn reload(
     state: &Arc<ServerState>,
-    load: impl FnOnce() -> anyhow::Result<(Config, Scenes)> + Send + 'static,
+    load: impl FnOnce() -> anyhow::Result<Config> + Send + 'static,
 ) -> anyhow::Result<crate::state::Reloaded> {
     // A reload before serving starts would be overwritten by the start's worlds: wait.
     state.wait_ready().await;
@@ -173,11 +174,24 @@ pub async fn reload(
 
 async fn reload_with(
     state: &Arc<ServerState>,
-    load: impl FnOnce() -> anyhow::Result<(Config, Scenes)> + Send + 'static,
+    load: impl FnOnce() -> anyhow::Result<Config> + Send + 'static,
 ) -> anyhow::Result<crate::state::Reloaded> {
-    let (config, scenes) = tokio::task::spawn_blocking(load)
-        .await
-        .map_err(|join| anyhow::anyhow!("loading the configuration panicked: {join}"))??;
+    // Held to the end, so an allocation waits for this reload.
+    let turn = state.allocated.lock().await;
+    let allocated = turn.clone();
+    let (config, scenes) = tokio::task::spawn_blocking(move || {
+        let (config, shadowed) = crate::allocation::with_allocated(&load()?, &allocated)?;
+        if !shadowed.is_empty() {
+            tracing::info!(
+                sessions = ?shadowed,
+                "the file's sessions of these names are served as their allocation has them"
+            );
+        }
+        let scenes = Scenes::load(&config)?;
+        Ok::<_, anyhow::Error>((config, scenes))
+    })
+    .await
+    .map_err(|join| anyhow::anyhow!("loading the configuration panicked: {join}"))??;
     let ignored = state.config.restart_only_changes(&config);
     if !ignored.is_empty() {
         tracing::warn!(

@@ -89,6 +89,10 @@ pub struct ServerState {
     /// Held while the user count changes and the lifecycle hears it, so it hears the counts in
     /// the order they happened.
     counting: std::sync::Mutex<()>,
+    /// The sessions allocations have handed this server ([`crate::allocation::host`]), which a
+    /// reload of the configuration keeps. Held through a whole reload or allocation, so the two
+    /// take turns.
+    pub(crate) allocated: tokio::sync::Mutex<Vec<SessionConfig>>,
 }
 
 impl ServerState {
@@ -126,6 +130,7 @@ impl ServerState {
         Arc::new(Self {
             handshakes: std::sync::Mutex::new(TokenBucket::new(rate, 2.0 * rate)),
             counting: std::sync::Mutex::new(()),
+            allocated: tokio::sync::Mutex::new(Vec::new()),
             user_permits: Arc::new(Semaphore::new(config.max_users)),
             config,
             metrics,

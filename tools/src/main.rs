@@ -313,12 +313,7 @@ async fn reload_on_hangup(state: Arc<ServerState>, args: ServeArgs) {
     while hangups.recv().await.is_some() {
         tracing::info!("SIGHUP: reloading the configuration");
         let args = Arc::clone(&args);
-        let reloaded = mrdome_server::server::reload(&state, move || {
-            let config = serve_config(&args)?;
-            let scenes = Scenes::load(&config)?;
-            Ok((config, scenes))
-        })
-        .await;
+        let reloaded = mrdome_server::server::reload(&state, move || serve_config(&args)).await;
         match reloaded {
             Ok(r) => tracing::info!(
                 added = ?r.added,
