@@ -653,15 +653,13 @@ fn sphere_obj(radius: f64, rings: usize, segments: usize) -> String {
 
 /// The dome output on the device against the f64 ray-cast of the same dome: a sky sphere lit
 /// into a smooth gradient, with a box in it. Within 2 levels on 99.5 % of the domemaster's
-/// pixels, and, on the sky alone, no step over 1 level between neighbours on two cube faces.
+/// pixels, and, on the sky alone, no step over 1 level between neighbours on two cube faces;
+/// at 200 degrees tilted (five faces about the axis) and 180 (four, an edge on the axis).
 #[test]
 fn the_domemaster_matches_the_f64_ray_cast_and_shows_no_seam_at_face_edges() {
     mrdome_tests::skip_without_gpu!();
-    use mrdome::dome_cmd::{DomeRender, compare, reference, sample_pixels};
     use mrdome_server::config::DomeConfig;
-    use mrdome_server::dome::{DomeMapping, face_and_pixel, face_size};
 
-    const SIZE: u32 = 512;
     let dir = std::env::temp_dir().join(format!("mrdome-dome-sky-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("a directory");
     std::fs::write(dir.join("sky.obj"), sphere_obj(1.0, 48, 96)).expect("the sky");
@@ -683,41 +681,61 @@ fn the_domemaster_matches_the_f64_ray_cast_and_shows_no_seam_at_face_edges() {
         );
         Scene::from_json_str(&json, &dir).expect("scene")
     };
-    let dome = DomeConfig {
-        size: SIZE,
-        fov_degrees: 200.0,
-        tilt_degrees: 10.0,
-        eye: [0.0, 1.0, 0.0],
-        ..DomeConfig::default()
-    };
-    let face = face_size(&dome, u32::MAX);
+    // Five faces about the axis (200 degrees, tilted), and four with an edge on it (180).
+    for (fov_degrees, tilt_degrees) in [(200.0, 10.0), (180.0, 0.0)] {
+        let dome = DomeConfig {
+            size: 512,
+            fov_degrees,
+            tilt_degrees,
+            eye: [0.0, 1.0, 0.0],
+            ..DomeConfig::default()
+        };
+        domemaster_against_the_ray_cast(&dome, &scene_with);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The domemaster of `dome` against the f64 ray cast (`scene_with(true)`, the sky with the
+/// box), and its sky alone (`scene_with(false)`) across cube-face edges.
+fn domemaster_against_the_ray_cast(
+    dome: &mrdome_server::config::DomeConfig,
+    scene_with: &dyn Fn(bool) -> Scene,
+) {
+    use mrdome::dome_cmd::{DomeRender, compare, reference, sample_pixels};
+    use mrdome_server::dome::{DomeMapping, Warp, face_and_pixel, face_size};
+    let size = dome.size;
+    let (fov, tilt) = (dome.fov_degrees, dome.tilt_degrees);
+    let face = face_size(dome, u32::MAX);
     let gpu = mrdome_render::test_gpu::gpu();
-    let pixels = sample_pixels(SIZE, SIZE, SIZE);
-    let index = |x: u32, y: u32| (y * SIZE + x) as usize;
+    let pixels = sample_pixels(size, size, size);
+    let index = |x: u32, y: u32| (y * size + x) as usize;
     let draw = |scene: &Scene| {
         let mut renderer = mrdome_render::Renderer::new(gpu, scene).expect("a renderer");
-        let mut dome_render = DomeRender::new(&renderer, &dome, face).expect("the faces");
+        let mut dome_render = DomeRender::new(&renderer, dome, face).expect("the faces");
         let mut rgba = Vec::new();
         dome_render
             .frame(&mut renderer, &mut rgba)
             .expect("a frame");
-        let truth = reference(scene, &dome, &pixels).expect("the reference");
+        let truth = reference(scene, dome, &pixels).expect("the reference");
         (rgba, truth)
     };
 
     let boxed = scene_with(true);
     let (rgba, truth) = draw(&boxed);
-    let error = compare(&rgba, SIZE, &pixels, &truth);
-    eprintln!("dome {SIZE} px, faces {face} px, against the f64 ray-cast: {error:?}");
-    assert!(error.within_2 >= 0.995, "{error:?}");
+    let error = compare(&rgba, size, &pixels, &truth);
+    eprintln!(
+        "dome {size} px, {fov} degrees tilted {tilt}, faces {face} px, against the f64 \
+         ray-cast: {error:?}"
+    );
+    assert!(error.within_2 >= 0.995, "{fov} degrees: {error:?}");
 
     let (rgba, truth) = draw(&scene_with(false));
-    let mapping = DomeMapping::new(&dome).expect("a mapping");
-    let poses = mrdome_render::projection::cube_faces(dome.eye, face);
+    let mapping = DomeMapping::new(dome).expect("a mapping");
+    let warp = Warp::new(dome, face).expect("a warp");
     let face_of = |x: u32, y: u32| {
         mapping
             .direction(f64::from(x) + 0.5, f64::from(y) + 0.5)
-            .and_then(|(dir, _)| face_and_pixel(&poses, dir))
+            .and_then(|(dir, _)| face_and_pixel(warp.cube(), warp.poses(), dir))
             .map(|(face, _)| face)
     };
     let step = |image: &dyn Fn(usize) -> [u8; 3], a: usize, b: usize| {
@@ -727,8 +745,8 @@ fn the_domemaster_matches_the_f64_ray_cast_and_shows_no_seam_at_face_edges() {
     let gpu_at = |i: usize| [rgba[i * 4], rgba[i * 4 + 1], rgba[i * 4 + 2]];
     let truth_at = |i: usize| truth[i];
     let (mut across, mut worst, mut truth_worst) = (0, 0, 0);
-    for y in 0..SIZE - 1 {
-        for x in 0..SIZE - 1 {
+    for y in 0..size - 1 {
+        for x in 0..size - 1 {
             for (nx, ny) in [(x + 1, y), (x, y + 1)] {
                 let (Some(f), Some(g)) = (face_of(x, y), face_of(nx, ny)) else {
                     continue;
@@ -743,15 +761,18 @@ fn the_domemaster_matches_the_f64_ray_cast_and_shows_no_seam_at_face_edges() {
         }
     }
     eprintln!(
-        "{across} neighbours across face edges: steps of {worst} levels (the f64 sky: {truth_worst})"
+        "{fov} degrees: {across} neighbours across face edges: steps of {worst} levels (the \
+         f64 sky: {truth_worst})"
     );
     assert!(across > 1000, "the sky crosses face edges: {across}");
     assert!(
         truth_worst <= 1,
         "the sky's own gradient is gentle: {truth_worst}"
     );
-    assert!(worst <= 1, "a seam of {worst} levels at a cube-face edge");
-    std::fs::remove_dir_all(&dir).ok();
+    assert!(
+        worst <= 1,
+        "a seam of {worst} levels at a cube-face edge at {fov} degrees"
+    );
 }
 
 /// A dome in a scene with a 360-degree surround shows it behind the box, as the f64 ray-cast

@@ -102,6 +102,79 @@ impl Cube {
     }
 }
 
+/// A [`Cube`] turned with a view: the view's orientation (camera `-z` along its axis), then
+/// the cube's in the view. Fisheye camera frames take it at their pose; the dome output takes
+/// it about the dome's axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaceCube {
+    cube: Cube,
+    /// Cube frame to world (or to the camera, for a view at the identity).
+    rotation: DQuat,
+}
+
+impl FaceCube {
+    /// `cube` in a view of orientation `view` (a unit quaternion `[x, y, z, w]`).
+    pub fn new(cube: Cube, view: [f64; 4]) -> Self {
+        Self {
+            cube,
+            rotation: (DQuat::from_array(view) * cube.rotation()).normalize(),
+        }
+    }
+
+    /// `cube` in the view that looks along `axis` with `up` above it (both in world space;
+    /// `up` need only not be parallel to `axis`).
+    pub fn looking(cube: Cube, axis: [f64; 3], up: [f64; 3]) -> Self {
+        let back = -DVec3::from(axis).normalize();
+        let right = DVec3::from(up).cross(back).normalize();
+        let above = back.cross(right);
+        let view = DQuat::from_mat3(&glam::DMat3::from_cols(right, above, back));
+        Self::new(cube, view.to_array())
+    }
+
+    /// How the cube sits in the view.
+    pub fn cube(&self) -> Cube {
+        self.cube
+    }
+
+    /// The face (in the order of [`cube_faces`](super::projection::cube_faces)) that `dir`
+    /// is most nearly along of those the cube may sample, and `dir` in that face's camera
+    /// frame (the face looks along `-z`).
+    pub fn face_of(&self, dir: [f64; 3]) -> (usize, [f64; 3]) {
+        let d = self.rotation.conjugate() * DVec3::from(dir);
+        let along = |face: usize| {
+            let (axis, sign) = face_axis(face);
+            d[axis] * sign
+        };
+        let face = self
+            .cube
+            .candidates()
+            .iter()
+            .copied()
+            .max_by(|&a, &b| along(a).total_cmp(&along(b)))
+            .unwrap_or(5);
+        (face, (face_rotation(face).conjugate() * d).to_array())
+    }
+
+    /// The pinhole camera of face `face` at `position`: `side` pixels across its 90 degrees
+    /// (`side / 2` px a unit), drawn `border` pixels beyond them on every side.
+    pub fn face_pose(&self, face: usize, position: [f32; 3], side: u32, border: u32) -> Pose {
+        let q = (self.rotation * face_rotation(face)).normalize();
+        let f = side as f32 / 2.0;
+        let c = (side + 2 * border) as f32 / 2.0;
+        Pose {
+            position,
+            orientation: q.to_array().map(|v| v as f32),
+            intrinsics: Intrinsics {
+                fx: f,
+                fy: f,
+                cx: c,
+                cy: c,
+            },
+            lens: Lens::Pinhole,
+        }
+    }
+}
+
 /// The side of the faces for `camera`: twice its largest radial resolution over the field of
 /// view, pixels a radian, within [`MIN_FACE`]..=[`MAX_FACE`].
 pub fn face_side(camera: &FisheyeCamera) -> u32 {
@@ -147,8 +220,7 @@ impl FisheyeLayout {
         let camera = pose.fisheye().ok()??;
         let cube = Cube::for_fov(camera.fov_degrees());
         let side = face_side(&camera);
-        let rotation = cube.rotation();
-        let candidates = cube.candidates();
+        let in_camera = FaceCube::new(cube, DQuat::IDENTITY.to_array());
         let f = f64::from(side) / 2.0;
         let centre = f + f64::from(BORDER);
         let extent = f64::from(side + 2 * BORDER);
@@ -160,21 +232,11 @@ impl FisheyeLayout {
             for x in 0..width {
                 let pixel = [f64::from(x) + 0.5, f64::from(y) + 0.5];
                 let tap = camera.unproject(pixel).map(|dir| {
-                    let d = rotation.conjugate() * DVec3::from(dir);
-                    let along = |face: usize| {
-                        let (axis, sign) = face_axis(face);
-                        d[axis] * sign
-                    };
-                    let face = candidates
-                        .iter()
-                        .copied()
-                        .max_by(|&a, &b| along(a).total_cmp(&along(b)))
-                        .unwrap_or(5);
-                    let c = face_rotation(face).conjugate() * d;
+                    let (face, [x, y, z]) = in_camera.face_of(dir);
                     // The face's pinhole, `f` px a unit, centred in its bordered target.
-                    let depth = (-c.z).max(1e-12);
-                    let u = (centre + f * c.x / depth).clamp(0.0, extent);
-                    let v = (centre - f * c.y / depth).clamp(0.0, extent);
+                    let depth = (-z).max(1e-12);
+                    let u = (centre + f * x / depth).clamp(0.0, extent);
+                    let v = (centre - f * y / depth).clamp(0.0, extent);
                     (face, [u, v])
                 });
                 let word = match tap {
@@ -249,22 +311,13 @@ impl FisheyeLayout {
     /// The camera of face slot `slot` for a frame taken from `pose`: at its position, turned
     /// with it, `target_side` pixels square with `side / 2` px a unit.
     pub fn face_pose(&self, pose: &Pose, slot: usize) -> Pose {
-        let camera = DQuat::from_array(pose.orientation.map(f64::from));
         let face = self.faces.get(slot).copied().unwrap_or(5);
-        let q = (camera * self.cube.rotation() * face_rotation(face)).normalize();
-        let f = self.side as f32 / 2.0;
-        let c = self.target_side() as f32 / 2.0;
-        Pose {
-            position: pose.position,
-            orientation: q.to_array().map(|v| v as f32),
-            intrinsics: Intrinsics {
-                fx: f,
-                fy: f,
-                cx: c,
-                cy: c,
-            },
-            lens: Lens::Pinhole,
-        }
+        FaceCube::new(self.cube, pose.orientation.map(f64::from)).face_pose(
+            face,
+            pose.position,
+            self.side,
+            BORDER,
+        )
     }
 
     /// Where pixel `(x, y)` samples: its face slot and coordinates on that face's target, `None`
@@ -407,6 +460,49 @@ pub(super) mod tests {
             )
             .is_none()
         );
+    }
+
+    #[test]
+    fn a_face_cube_looking_along_an_axis_sits_about_it_as_its_arrangement_says() {
+        let axis = DVec3::new(0.3, 0.9, -0.2).normalize();
+        let up = [0.0, 0.0, -1.0];
+        // Five faces: the axis through the middle of the one ahead (-z).
+        let face = FaceCube::looking(Cube::Face, axis.to_array(), up);
+        let (ahead, d) = face.face_of(axis.to_array());
+        assert_eq!(ahead, 5);
+        assert!(
+            d[0].abs() < 1e-12 && d[1].abs() < 1e-12 && d[2] < 0.0,
+            "{d:?}"
+        );
+        // Four: the axis on the edge between +x and -z, 45 degrees from either's centre.
+        let edge = FaceCube::looking(Cube::Edge, axis.to_array(), up);
+        let (ahead, d) = edge.face_of(axis.to_array());
+        assert!(ahead == 0 || ahead == 5, "{ahead}");
+        let d = DVec3::from(d).normalize();
+        assert!(
+            (-d.z - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-12,
+            "{d:?}"
+        );
+        // Every direction within 90 degrees of the axis lands inside its face's bordered
+        // target, never on the two faces behind.
+        let (side, border) = (64, BORDER);
+        let extent = f64::from(side + 2 * border);
+        let mut faces = [0; 6];
+        for i in 0..2000 {
+            let t = f64::from(i) * 0.618_034;
+            let dir = DVec3::new((t * 7.1).sin(), (t * 3.3).cos(), (t * 5.7).sin());
+            let dir = if dir.dot(axis) < 0.0 { -dir } else { dir };
+            let (f, _) = edge.face_of(dir.to_array());
+            faces[f] += 1;
+            let pose = edge.face_pose(f, [0.0; 3], side, border);
+            let [u, v] = pose.project(dir.to_array()).expect("in front of its face");
+            assert!(
+                (0.0..=extent).contains(&u) && (0.0..=extent).contains(&v),
+                "{dir:?} at {u} {v} on face {f}"
+            );
+        }
+        assert_eq!(faces[1] + faces[4], 0, "{faces:?}");
+        assert!(faces.iter().filter(|&&n| n > 0).count() == 4, "{faces:?}");
     }
 
     #[test]

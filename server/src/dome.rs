@@ -24,7 +24,7 @@ use mrdome_protocol::fisheye::Domemaster;
 use mrdome_protocol::{
     CameraFrameHeader, ColorTransferSettings, OutputFormat, PixelFormat, Pose, RenderedFrameHeader,
 };
-use mrdome_render::projection::cube_faces;
+use mrdome_render::fisheye::{BORDER, Cube, FaceCube};
 use tokio::sync::mpsc;
 use tracing::Instrument;
 
@@ -38,9 +38,9 @@ use crate::state::ServerState;
 use crate::store::Show;
 use crate::world::{DomeFrame, DomeShot, World, WorldId};
 
-/// The largest cube face rendered, pixels: beyond it a face costs more than a domemaster
-/// shows.
-pub const MAX_FACE: u32 = 1024;
+/// The largest cube face rendered, pixels (without its border): what a warp table addresses.
+/// A session's `max_render_pixels` bounds it first (1438 px at the default 1920 x 1080).
+pub const MAX_FACE: u32 = MAX_TABLE_FACE - 2 * BORDER;
 
 /// The smallest cube face rendered, pixels.
 pub const MIN_FACE: u32 = 64;
@@ -56,7 +56,9 @@ const OUTCOMES: usize = 2;
 
 pub use crate::dome_camera::CAMERA_FRESH;
 
-/// The cube faces in the order of [`cube_faces`]: the direction each looks along.
+/// The cube faces in the order of [`mrdome_render::projection::cube_faces`]: the direction
+/// each looks along in the cube's frame ([`DomeMapping::cube`] turns the cube about the dome's
+/// axis).
 pub const FACES: [&str; 6] = ["+x", "-x", "+y", "-y", "+z", "-z"];
 
 /// The user id of world `world`'s dome camera: one of the server's own
@@ -65,15 +67,16 @@ pub fn dome_user(world: WorldId) -> UserId {
     SYNTHETIC_USERS | world
 }
 
-/// The side of the cube faces for a `size` px domemaster of `fov_degrees`: the domemaster's
-/// angular resolution (`2 size / fov` pixels a radian), within [`MIN_FACE`]..=[`MAX_FACE`]
-/// and within `max_pixels` (the session's `max_render_pixels`).
+/// The side of the cube faces (without their border) for a `size` px domemaster of
+/// `fov_degrees`: the domemaster's angular resolution (`2 size / fov` pixels a radian), within
+/// [`MIN_FACE`]..=[`MAX_FACE`] and with its border within `max_pixels` (the session's
+/// `max_render_pixels`).
 pub fn face_size(dome: &DomeConfig, max_pixels: u32) -> u32 {
     let per_radian = 2.0 * f64::from(dome.size) / dome.fov_degrees.to_radians();
     // A 90-degree face spans tan(45°) = 1 on either side of its centre: 2 / (pi / 2) radians
     // a unit at its centre, where a pixel is widest in angle.
     let wanted = (per_radian.ceil() as u32).clamp(MIN_FACE, MAX_FACE);
-    let fits = f64::from(max_pixels).sqrt().floor() as u32;
+    let fits = (f64::from(max_pixels).sqrt().floor() as u32).saturating_sub(2 * BORDER);
     wanted.min(fits.max(1))
 }
 
@@ -115,11 +118,15 @@ impl Tap {
 /// The largest face side a warp table addresses, pixels.
 pub const MAX_TABLE_FACE: u32 = 4096;
 
-/// The cube face a direction in the dome eye's frame falls on (its major axis), in the order
-/// of [`FACES`], and the pixel coordinates it projects to on that face's camera.
-pub fn face_and_pixel(poses: &[Pose; 6], dir: [f64; 3]) -> Option<(usize, [f64; 2])> {
-    let axis = (0..3).max_by(|&a, &b| dir[a].abs().total_cmp(&dir[b].abs()))?;
-    let face = 2 * axis + usize::from(dir[axis] < 0.0);
+/// The cube face a world direction falls on (the face of `cube` it is most nearly along), in
+/// the order of [`FACES`], and the pixel coordinates it projects to on that face's camera
+/// (`poses`, the cube's, border included).
+pub fn face_and_pixel(
+    cube: &FaceCube,
+    poses: &[Pose; 6],
+    dir: [f64; 3],
+) -> Option<(usize, [f64; 2])> {
+    let (face, _) = cube.face_of(dir);
     let pose = &poses[face];
     let eye = pose.position.map(f64::from);
     let point = [eye[0] + dir[0], eye[1] + dir[1], eye[2] + dir[2]];
@@ -179,10 +186,25 @@ impl DomeMapping {
         let [right, up] = self.dome.offset;
         let u = cx + left * side - right * side;
         let v = cy + top * side + up * side;
-        let [dx, dy, dz] = self.master.direction(u, v)?;
-        // The heading turns the dome about +y: positive from -z toward -x.
+        Some((self.heading(self.master.direction(u, v)?), intensity))
+    }
+
+    /// The cube of faces about the dome's axis (the domemaster's centre), turned so that its
+    /// front rim is below: four faces up to 180 degrees, with an edge on the axis; five up to
+    /// 250.5, the axis through the middle of one ([`Cube::for_fov`]).
+    pub fn cube(&self) -> FaceCube {
+        let (sin, cos) = self.dome.tilt_degrees.to_radians().sin_cos();
+        // Both as `Domemaster::direction` tilts them: the zenith, and the front (-z).
+        let axis = self.heading([0.0, cos, -sin]);
+        let front = self.heading([0.0, -sin, -cos]);
+        FaceCube::looking(Cube::for_fov(self.dome.fov_degrees), axis, front)
+    }
+
+    /// A direction of the dome eye's frame in world space: the heading turns the dome about
+    /// +y, positive from -z toward -x.
+    fn heading(&self, [dx, dy, dz]: [f64; 3]) -> [f64; 3] {
         let (sin, cos) = self.dome.heading_degrees.to_radians().sin_cos();
-        Some(([dx * cos + dz * sin, dy, -dx * sin + dz * cos], intensity))
+        [dx * cos + dz * sin, dy, -dx * sin + dz * cos]
     }
 }
 
@@ -258,11 +280,13 @@ impl Table {
 }
 
 /// The dome's output made from cube faces around the eye ([`face_and_pixel`] of each
-/// direction).
+/// direction). Each face is drawn [`BORDER`] pixels beyond its 90 degrees, so that a bilinear
+/// tap at its edge reads drawn pixels, never a clamped one.
 #[derive(Debug)]
 pub struct Warp {
     dome: DomeConfig,
     face: u32,
+    cube: FaceCube,
     poses: [Pose; 6],
     table: Table,
 }
@@ -274,19 +298,21 @@ impl Warp {
     /// The dome's settings are out of range ([`DomeConfig::domemaster`]), or its mesh file is
     /// refused.
     pub fn new(dome: &DomeConfig, face: u32) -> Result<Self, String> {
-        if !(1..=MAX_TABLE_FACE).contains(&face) {
+        if !(1..=MAX_FACE).contains(&face) {
             return Err(format!(
-                "cube faces must be 1 to {MAX_TABLE_FACE} pixels a side, not {face}"
+                "cube faces must be 1 to {MAX_FACE} pixels a side, not {face}"
             ));
         }
         let mapping = DomeMapping::new(dome)?;
-        let poses = cube_faces(dome.eye, face);
+        let cube = mapping.cube();
+        let poses = std::array::from_fn(|f| cube.face_pose(f, dome.eye, face, BORDER));
         let table = Table::new(&mapping, dome.background.0, |dir| {
-            face_and_pixel(&poses, dir)
+            face_and_pixel(&cube, &poses, dir)
         });
         Ok(Self {
             dome: dome.clone(),
             face,
+            cube,
             poses,
             table,
         })
@@ -297,9 +323,19 @@ impl Warp {
         &self.dome
     }
 
-    /// The side of the faces it samples, pixels.
+    /// The side of the faces it samples, pixels across their 90 degrees.
     pub fn face(&self) -> u32 {
         self.face
+    }
+
+    /// The side of each face's image, its border included, pixels.
+    pub fn target_side(&self) -> u32 {
+        self.face + 2 * BORDER
+    }
+
+    /// The cube the faces make about the dome's axis.
+    pub fn cube(&self) -> &FaceCube {
+        &self.cube
     }
 
     /// The output image's `[width, height]`, pixels.
@@ -307,7 +343,8 @@ impl Warp {
         self.table.output
     }
 
-    /// The cameras of the six faces, in the order of [`FACES`].
+    /// The cameras of the six faces, in the order of [`FACES`], each [`Warp::target_side`]
+    /// pixels square.
     pub fn poses(&self) -> &[Pose; 6] {
         &self.poses
     }
@@ -318,13 +355,14 @@ impl Warp {
     }
 
     /// Writes the output image (RGBA8, [`Warp::output`] pixels, row 0 at the top) sampled
-    /// from `faces` (each RGBA8, [`Warp::face`] pixels square; a face of any other length
-    /// reads as the background).
+    /// from `faces` (each RGBA8, [`Warp::target_side`] pixels square; a face of any other
+    /// length reads as the background).
     pub fn warp(&self, faces: &[Vec<u8>; 6], out: &mut Vec<u8>) {
-        let n = self.face as usize;
+        let side = self.target_side();
+        let n = side as usize;
         let images =
             std::array::from_fn(|i| Some(faces[i].as_slice()).filter(|f| f.len() == n * n * 4));
-        self.table.sample_into(images, [self.face, self.face], out);
+        self.table.sample_into(images, [side, side], out);
     }
 }
 
@@ -716,7 +754,7 @@ impl Output {
         canvas: &mut Canvas,
         stages: &mut StageTimes,
     ) -> Result<(), DomeError> {
-        let face = warp.face();
+        let face = warp.target_side();
         let key = *world.palette().first().ok_or(DomeError::NoKey)?;
         let keyer = Keyer::new(key, world.keying().params)?;
         let color_transfer = ColorTransferSettings {
@@ -806,14 +844,14 @@ impl Output {
 pub(crate) mod tests {
     use super::*;
 
-    /// Face images whose pixels say where they are: red is x, green y, blue the face's index
-    /// times 40.
+    /// Face images whose pixels say where they are: red is x, green y, blue 40 and the face's
+    /// index times 30 (never dark, whichever face).
     fn labelled_faces(n: u32) -> [Vec<u8>; 6] {
         std::array::from_fn(|face| {
             let mut image = Vec::with_capacity((n * n * 4) as usize);
             for y in 0..n {
                 for x in 0..n {
-                    image.extend_from_slice(&[x as u8, y as u8, face as u8 * 40, 255]);
+                    image.extend_from_slice(&[x as u8, y as u8, 40 + face as u8 * 30, 255]);
                 }
             }
             image
@@ -838,7 +876,8 @@ pub(crate) mod tests {
             let face = face_size(&dome, u32::MAX);
             assert_eq!(face, (256.0 / f64::to_radians(fov)).ceil().max(64.0) as u32);
             let warp = Warp::new(&dome, face).expect("a warp");
-            let faces = labelled_faces(face);
+            assert_eq!(warp.target_side(), face + 2 * BORDER);
+            let faces = labelled_faces(warp.target_side());
             let mut out = Vec::new();
             warp.warp(&faces, &mut out);
             assert_eq!(out.len(), 128 * 128 * 4);
@@ -859,8 +898,13 @@ pub(crate) mod tests {
                 let at = (y * 128 + x) as usize * 4;
                 let [r, g, b, a] = [out[at], out[at + 1], out[at + 2], out[at + 3]];
                 assert_eq!(a, 255);
-                let (expected_face, [u, v]) = face_and_pixel(warp.poses(), dir).expect("on a face");
-                assert_eq!(usize::from(b / 40), expected_face, "{name} at {fov} {tilt}");
+                let (expected_face, [u, v]) =
+                    face_and_pixel(warp.cube(), warp.poses(), dir).expect("on a face");
+                assert_eq!(
+                    usize::from((b - 40) / 30),
+                    expected_face,
+                    "{name} at {fov} {tilt}"
+                );
                 // The face pixel it sampled, within a pixel of where the direction lands.
                 assert!(
                     (f64::from(r) - (u - 0.5)).abs() <= 1.0,
@@ -881,25 +925,36 @@ pub(crate) mod tests {
                     angle(ray, dir)
                 );
             }
-            // Where each direction is, by what the dome's conventions say.
-            let untilted = tilt == 0.0;
-            if untilted {
-                let face_at = |x: u32, y: u32| out[((y * 128 + x) * 4 + 2) as usize] / 40;
-                assert_eq!(FACES[usize::from(face_at(64, 64))], "+y", "zenith");
-                assert_eq!(
-                    FACES[usize::from(face_at(64, 120))],
-                    "-z",
-                    "front at the bottom"
-                );
-                assert_eq!(FACES[usize::from(face_at(4, 64))], "-x", "left");
-                assert_eq!(FACES[usize::from(face_at(123, 64))], "+x", "right");
-                assert_eq!(FACES[usize::from(face_at(64, 4))], "+z", "back at the top");
-            }
             // Outside the circle: black.
             assert_eq!(&out[..4], &[0, 0, 0, 255]);
-            // Nowhere more than 45 degrees below the horizon: no pixel needs the down face.
-            assert!(!warp.needed()[3], "the down face");
-            assert!(warp.needed()[2] && warp.needed()[5], "up and front");
+            // However tilted, the cube sits about the dome's axis: up to 180 degrees four faces
+            // with an edge on the axis (two faces meet at the centre pixel's column), beyond it
+            // five with the axis through the middle of one.
+            let needed = warp.needed().iter().filter(|&&n| n).count();
+            let zenith = master.direction(64.0, 64.0).expect("the centre");
+            let (_, [u, v]) = face_and_pixel(warp.cube(), warp.poses(), zenith).expect("a face");
+            let middle = f64::from(warp.target_side()) / 2.0;
+            if fov <= 180.0 {
+                assert_eq!(warp.cube().cube(), Cube::Edge);
+                assert_eq!(needed, 4, "faces at {fov} {tilt}");
+                let left = warp
+                    .cube()
+                    .face_of(master.direction(63.5, 64.0).expect("in"))
+                    .0;
+                let right = warp
+                    .cube()
+                    .face_of(master.direction(64.5, 64.0).expect("in"))
+                    .0;
+                assert_ne!(left, right, "an edge through the centre at {fov} {tilt}");
+            } else {
+                assert_eq!(warp.cube().cube(), Cube::Face);
+                assert_eq!(needed, 5, "faces at {fov} {tilt}");
+                // (The faces' cameras are stored in f32.)
+                assert!(
+                    (u - middle).abs() < 1e-3 && (v - middle).abs() < 1e-3,
+                    "the zenith at the middle of its face: {u} {v}"
+                );
+            }
         }
     }
 
@@ -946,7 +1001,7 @@ pub(crate) mod tests {
         let face = 64;
         let warp = Warp::new(&cropped, face).expect("a warp");
         let mut out = Vec::new();
-        warp.warp(&labelled_faces(face), &mut out);
+        warp.warp(&labelled_faces(warp.target_side()), &mut out);
         assert_eq!(out.len(), 140 * 160 * 4);
         assert_eq!(&out[..4], &[10, 20, 30, 255]);
     }
@@ -961,7 +1016,7 @@ pub(crate) mod tests {
             ..DomeConfig::default()
         };
         let face = 64;
-        let faces = labelled_faces(face);
+        let faces = labelled_faces(face + 2 * BORDER);
         let warp_of = |dome: &DomeConfig| {
             let warp = Warp::new(dome, face).expect("a warp");
             let mut out = Vec::new();
@@ -1124,8 +1179,18 @@ pub(crate) mod tests {
         };
         assert_eq!(face_size(&dome(1024), u32::MAX), 652);
         assert_eq!(face_size(&dome(64), u32::MAX), MIN_FACE);
-        assert_eq!(face_size(&dome(4096), u32::MAX), MAX_FACE);
-        assert_eq!(face_size(&dome(1024), 300 * 300), 300);
+        // At every size at least the 2 W / fov: 2608 px for a 4096 px half-sphere.
+        assert_eq!(face_size(&dome(4096), u32::MAX), 2608);
+        for size in [512, 1024, 2048, 4096] {
+            let wanted = 2.0 * f64::from(size) / std::f64::consts::PI;
+            assert!(
+                f64::from(face_size(&dome(size), u32::MAX)) >= wanted,
+                "{size}"
+            );
+        }
+        // Border and all within the session's pixels.
+        assert_eq!(face_size(&dome(1024), 300 * 300), 300 - 2 * BORDER);
+        assert_eq!(face_size(&dome(4096), 1920 * 1080), 1438);
         assert!(dome_user(3) > 1 << 62 && crate::frame_slot::is_synthetic(dome_user(3)));
     }
 }

@@ -43,16 +43,18 @@ pub struct DomeTimes {
 }
 
 impl DomeRender {
-    /// The faces of `dome` at `face` pixels a side, with targets from `renderer`.
+    /// The faces of `dome` at `face` pixels across their 90 degrees (drawn with their border),
+    /// with targets from `renderer`.
     ///
     /// # Errors
     /// Settings out of range, a mesh file refused, or targets the GPU cannot make.
     pub fn new(renderer: &Renderer, dome: &DomeConfig, face: u32) -> anyhow::Result<Self> {
         let warp = Warp::new(dome, face).map_err(anyhow::Error::msg)?;
         let order: Vec<usize> = (0..FACES.len()).filter(|&i| warp.needed()[i]).collect();
+        let side = warp.target_side();
         let targets = order
             .iter()
-            .map(|_| renderer.targets(face, face))
+            .map(|_| renderer.targets(side, side))
             .collect::<Result<_, _>>()?;
         Ok(Self {
             warp,
@@ -333,6 +335,9 @@ pub struct DomeBenchArgs {
     /// Domemaster sides to time.
     #[arg(long, value_delimiter = ',', default_values_t = [1024, 2048, 4096])]
     pub sizes: Vec<u32>,
+    /// The dome's field of view, degrees (180 to 250): four faces up to 180, five beyond.
+    #[arg(long, default_value_t = 210.0)]
+    pub fov: f64,
     /// Cube-face sides to time at each size.
     #[arg(long, value_delimiter = ',', default_values_t = [256, 512, 1024, 2048])]
     pub faces: Vec<u32>,
@@ -357,6 +362,8 @@ pub struct DomeRow {
     pub face: u32,
     /// What the dome's angular resolution asks for (2 size / fov, before any cap).
     pub wanted_face: u32,
+    /// How many faces the dome needs.
+    pub face_count: usize,
     pub faces_ms: f64,
     pub warp_ms: f64,
     pub encode_ms: f64,
@@ -384,7 +391,10 @@ pub fn measure(args: &DomeBenchArgs) -> anyhow::Result<DomeBenchReport> {
     let mut codec = JpegCodec::new()?;
     let mut rows = Vec::new();
     for &size in &args.sizes {
-        let dome = view_dome(size);
+        let dome = DomeConfig {
+            fov_degrees: args.fov,
+            ..view_dome(size)
+        };
         dome.domemaster().map_err(anyhow::Error::msg)?;
         let pixels = sample_pixels(size, size, args.grid);
         eprintln!("dome {size}: ray-casting {} reference pixels", pixels.len());
@@ -410,6 +420,7 @@ pub fn measure(args: &DomeBenchArgs) -> anyhow::Result<DomeBenchReport> {
                 size,
                 face,
                 wanted_face: wanted,
+                face_count: dome_render.order.len(),
                 faces_ms: median(faces),
                 warp_ms: median(warps),
                 encode_ms: median(encodes),
@@ -421,7 +432,7 @@ pub fn measure(args: &DomeBenchArgs) -> anyhow::Result<DomeBenchReport> {
     Ok(DomeBenchReport {
         adapter: gpu.adapter_info().name.clone(),
         scene: scene.name.clone(),
-        fov_degrees: view_dome(1024).fov_degrees,
+        fov_degrees: args.fov,
         rows,
     })
 }
@@ -431,16 +442,17 @@ impl DomeBenchReport {
     pub fn table(&self) -> String {
         let mut out = format!(
             "dome output of {:?}, {} degrees, on {}; error against the f64 ray-cast at a grid of pixels\n\n\
-             | size | faces px (wanted) | faces ms | warp ms | JPEG ms | JPEG KiB | within 2 levels | p99 levels | max | PSNR dB |\n\
-             |---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+             | size | faces px (wanted) | faces | faces ms | warp ms | JPEG ms | JPEG KiB | within 2 levels | p99 levels | max | PSNR dB |\n\
+             |---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
             self.scene, self.fov_degrees, self.adapter
         );
         for r in &self.rows {
             out.push_str(&format!(
-                "| {} | {} ({}) | {:.1} | {:.1} | {:.1} | {:.0} | {:.4} | {} | {} | {:.1} |\n",
+                "| {} | {} ({}) | {} | {:.1} | {:.1} | {:.1} | {:.0} | {:.4} | {} | {} | {:.1} |\n",
                 r.size,
                 r.face,
                 r.wanted_face,
+                r.face_count,
                 r.faces_ms,
                 r.warp_ms,
                 r.encode_ms,

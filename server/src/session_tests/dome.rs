@@ -77,15 +77,25 @@ async fn a_display_gets_the_domemaster_as_jpeg_frames_numbered_upward() {
         assert!(!face.color_transfer.enabled, "no colour transfer");
         assert_eq!(face.key_color, world.palette()[0], "keyed everywhere");
     }
-    // A 180-degree dome needs the up face and the four around it, not the one below.
-    let per_frame = faces
-        .iter()
-        .take(5)
-        .map(|f| f.header.pose.orientation)
-        .collect::<Vec<_>>();
-    assert_eq!(per_frame.len(), 5, "{FACES:?}");
-    let down = mrdome_render::projection::cube_faces([0.0, 1.3, 0.0], 64)[3].orientation;
-    assert!(faces.iter().all(|f| f.header.pose.orientation != down));
+    // A 180-degree dome needs four faces, the cube turned to put an edge on the zenith: none
+    // looks below the horizon, and each is drawn with its border.
+    let mut per_frame: Vec<[f32; 4]> = faces.iter().map(|f| f.header.pose.orientation).collect();
+    per_frame.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    per_frame.dedup();
+    assert_eq!(per_frame.len(), 4, "of {FACES:?}");
+    for face in &faces {
+        let pose = face.header.pose;
+        let centre = f64::from(pose.intrinsics.cx);
+        let ahead = pose.pixel_ray([centre, centre]).expect("a ray");
+        assert!(
+            ahead[1] > -1e-4,
+            "a face looking below the horizon: {ahead:?}"
+        );
+        assert_eq!(
+            f64::from(face.header.width),
+            f64::from(pose.intrinsics.fx) * 2.0 + 2.0 * f64::from(mrdome_render::fisheye::BORDER)
+        );
+    }
 }
 
 #[tokio::test(start_paused = true)]
