@@ -50,7 +50,9 @@
 //!                                           (each field as shown; the reference region:
 //!                                           `crate::color_transfer::choose_reference`)
 //!   "floor_y": 0.0,                         height of the real floor people stand on  (0)
-//!   "environment": {"probe": "grace.hdr" or "coefficients": [[r, g, b], ...] (DESIGN's order),
+//!   "environment": {"probe": "grace.hdr" (equirectangular; `.hdr` linear, else sRGB PNG or
+//!                             JPEG) or "surround" (the scene's own surround, turned and exposed
+//!                             as it is shown) or "coefficients": [[r, g, b], ...] (DESIGN's order),
 //!                   "order": 2, "window": "none" or "auto" or W, "intensity": 1.0,
 //!                   "transfer_samples": 256 (visibility rays per vertex; 0: no
 //!                   self-shadowing, plain irradiance),

@@ -166,7 +166,7 @@ impl Surround {
     /// # Errors
     /// The file cannot be read or decoded, or is refused by [`Surround::new`].
     pub fn load(path: &Path, heading_degrees: f64, exposure: f64) -> Result<Self, SurroundError> {
-        Self::new(load_image(path)?, heading_degrees, exposure)
+        Self::new(load_equirect(path)?, heading_degrees, exposure)
     }
 
     /// Loads a cube map: the six faces `+x, -x, +y, -y, +z, -z` (each as [`Surround::load`]
@@ -183,7 +183,7 @@ impl Surround {
     ) -> Result<Self, SurroundError> {
         let faces = paths
             .iter()
-            .map(|p| load_image(p))
+            .map(|p| load_equirect(p))
             .collect::<Result<Vec<_>, _>>()?;
         let map = equirect_from_cube(&faces)?;
         Self::new(map, heading_degrees, exposure)
@@ -277,7 +277,13 @@ fn sample_face(face: &EnvironmentMap, s: f64, t: f64) -> [f32; 3] {
 
 /// An image as linear RGB texels: a Radiance `.hdr` as it is, anything else (PNG, JPEG) decoded
 /// from 8-bit sRGB; its size checked from its header before it is decoded.
-fn load_image(path: &Path) -> Result<EnvironmentMap, SurroundError> {
+/// An equirectangular image (or a cube face) as linear radiance: a Radiance `.hdr` as it is,
+/// any other file (PNG or JPEG) as 8-bit sRGB decoded to linear light, within the surround's
+/// size limits.
+///
+/// # Errors
+/// A file that cannot be read or decoded, or one over the limits.
+pub fn load_equirect(path: &Path) -> Result<EnvironmentMap, SurroundError> {
     let hdr = path
         .extension()
         .and_then(|e| e.to_str())
@@ -317,6 +323,24 @@ impl Surround {
     /// The map, as loaded (before the exposure).
     pub fn map(&self) -> &EnvironmentMap {
         &self.map
+    }
+
+    /// The surround as radiance along world directions, for lighting: each texel of its map's
+    /// size sampled where [`Surround::radiance`] samples its direction (turned by the heading,
+    /// times the exposure; at no heading, the texels times the exposure).
+    ///
+    /// # Errors
+    /// None for a map this surround holds; the map's own checks otherwise.
+    pub fn world_map(&self) -> Result<EnvironmentMap, SurroundError> {
+        let (w, h) = (self.map.width(), self.map.height());
+        let texels = (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x, y)))
+            .map(|(x, y)| {
+                self.radiance(self.map.texel_direction(x, y))
+                    .map(|c| c as f32)
+            })
+            .collect();
+        Ok(EnvironmentMap::new(w, h, texels)?)
     }
 
     /// How far it is turned about +y, degrees.

@@ -139,7 +139,11 @@ const DEFAULT_BRIGHT_FRACTION: f64 = 0.01;
 /// shows in a quarter of a second, and the noise of captures a few times a second is averaged.
 const DEFAULT_SMOOTHING_HALF_LIFE_S: f64 = 0.25;
 
-/// A probe (relative to the scene file) or radiance coefficients; the rest optional.
+/// The probe that names the scene's own surround (its image or cube, heading and exposure).
+const SURROUND_PROBE: &str = "surround";
+
+/// A probe (an equirectangular image relative to the scene file, or [`SURROUND_PROBE`]) or
+/// radiance coefficients; the rest optional.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct EnvironmentFile {
@@ -550,6 +554,7 @@ impl Checker<'_> {
         base_dir: &Path,
         meshes: &[Mesh],
         phantoms: &[Phantom],
+        surround: Option<&crate::surround::Surround>,
     ) -> Result<Environment, SceneError> {
         use crate::sh::{self, ShCoefficients};
         let fail = |reason: String| self.fail("environment", reason);
@@ -590,10 +595,23 @@ impl Checker<'_> {
         let mut point_lights = Vec::new();
         let radiance = match (&file.probe, &file.coefficients) {
             (Some(probe), None) => {
-                let path = base_dir.join(probe);
-                let map = sh::envmap::EnvironmentMap::load_hdr(&path).map_err(|e| {
-                    self.error("environment.probe", format!("{}: {e}", path.display()))
-                })?;
+                let map = if probe.as_os_str() == SURROUND_PROBE {
+                    let surround = surround.ok_or_else(|| {
+                        self.error(
+                            "environment.probe",
+                            "\"surround\" lights the scene with its surround, and it has none"
+                                .to_string(),
+                        )
+                    })?;
+                    surround
+                        .world_map()
+                        .map_err(|e| self.error("environment.probe", e.to_string()))?
+                } else {
+                    let path = base_dir.join(probe);
+                    crate::surround::load_equirect(&path).map_err(|e| {
+                        self.error("environment.probe", format!("{}: {e}", path.display()))
+                    })?
+                };
                 let projected = projection
                     .project(&map)
                     .map_err(|e| self.error("environment", e.to_string()))?;
@@ -950,30 +968,6 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
         meshes.push(check.mesh(index, mesh, base_dir)?);
     }
     let phantoms = check.phantoms(&raw.phantoms)?;
-    let environment = raw
-        .environment
-        .as_ref()
-        .map(|e| check.environment(e, base_dir, &meshes, &phantoms))
-        .transpose()?;
-    let light = raw.light.as_ref().map(|l| check.light(l)).transpose()?;
-    let mut light_specs: Vec<mrdome_protocol::LightSpec> =
-        light.iter().map(Scene::light_spec).collect();
-    for (index, spec) in raw.lights.iter().enumerate() {
-        let field = format!("lights[{index}]");
-        spec.validate()
-            .map_err(|e| check.error(field.as_str(), e.message()))?;
-        if light_specs.iter().any(|l| l.id() == spec.id()) {
-            return check.fail(
-                field,
-                format!(
-                    "id {:?} is used by another light (the single `light` is \"light\")",
-                    spec.id()
-                ),
-            );
-        }
-        light_specs.push(spec.clone());
-    }
-    let fire = raw.fire.as_ref().map(|f| check.fire(f)).transpose()?;
     let surround = raw
         .surround
         .as_ref()
@@ -1005,6 +999,30 @@ pub(super) fn parse(json: &str, base_dir: &Path, file: &Path) -> Result<Scene, S
                 .map_err(|e| check.error("surround", e.to_string()))
         })
         .transpose()?;
+    let environment = raw
+        .environment
+        .as_ref()
+        .map(|e| check.environment(e, base_dir, &meshes, &phantoms, surround.as_ref()))
+        .transpose()?;
+    let light = raw.light.as_ref().map(|l| check.light(l)).transpose()?;
+    let mut light_specs: Vec<mrdome_protocol::LightSpec> =
+        light.iter().map(Scene::light_spec).collect();
+    for (index, spec) in raw.lights.iter().enumerate() {
+        let field = format!("lights[{index}]");
+        spec.validate()
+            .map_err(|e| check.error(field.as_str(), e.message()))?;
+        if light_specs.iter().any(|l| l.id() == spec.id()) {
+            return check.fail(
+                field,
+                format!(
+                    "id {:?} is used by another light (the single `light` is \"light\")",
+                    spec.id()
+                ),
+            );
+        }
+        light_specs.push(spec.clone());
+    }
+    let fire = raw.fire.as_ref().map(|f| check.fire(f)).transpose()?;
     let mut lights = Scene::direct_lights(
         &light_specs,
         environment.as_ref().map_or(&[][..], |e| &e.point_lights),

@@ -535,6 +535,86 @@ fn a_missing_obj_gives_no_transfer_mesh() {
     assert!(missing.is_err());
 }
 
+/// The scene's surround lights it when its environment's probe is `"surround"`: as the same
+/// image given as a probe does, at no heading and exposure 1; turned and brightened as the
+/// surround is shown otherwise. An sRGB PNG is a probe too, decoded to linear light.
+#[test]
+fn the_surround_lights_the_scene_as_its_image_would_as_a_probe_turned_and_exposed() {
+    use crate::sh::{ShCoefficients, irradiance::irradiance};
+    let dir = temp_dir("surround-light");
+    // A dim room with a bright warm window ahead (-z, the map's centre).
+    let (w, h) = (64u32, 32u32);
+    image::RgbImage::from_fn(w, h, |x, y| {
+        let window = (x as i32 - 32).abs() < 6 && (10..22).contains(&y);
+        if window {
+            image::Rgb([255, 220, 160])
+        } else {
+            image::Rgb([30, 30, 40])
+        }
+    })
+    .save(dir.join("room.png"))
+    .expect("png");
+    let env_of = |json: &str| {
+        Scene::from_json_str(json, &dir)
+            .expect(json)
+            .environment
+            .expect("an environment")
+    };
+    let light = |env: &super::Environment, normal: [f64; 3]| {
+        let radiance = ShCoefficients::new(env.order, env.radiance.clone()).expect("coefficients");
+        irradiance(&radiance, normal)
+    };
+    let as_probe =
+        env_of(r#"{"name": "t", "environment": {"probe": "room.png", "transfer_samples": 0}}"#);
+    let surround_with = |extra: &str| {
+        env_of(&format!(
+            r#"{{"name": "t", "surround": {{"image": "room.png"{extra}}},
+                 "environment": {{"probe": "surround", "transfer_samples": 0}}}}"#
+        ))
+    };
+    let from_surround = surround_with("");
+    for (a, b) in as_probe.radiance.iter().zip(&from_surround.radiance) {
+        for c in 0..3 {
+            assert!((a[c] - b[c]).abs() < 1e-6, "{a:?} against {b:?}");
+        }
+    }
+    // The window lights what faces it: brighter facing it (-z) than away, and in its colour.
+    let ahead = light(&as_probe, [0.0, 0.0, -1.0]);
+    let behind = light(&as_probe, [0.0, 0.0, 1.0]);
+    assert!(
+        ahead[0] > 2.0 * behind[0] && ahead[0] > ahead[2],
+        "{ahead:?} {behind:?}"
+    );
+    // Turned 90 degrees (from -z toward -x) and twice as bright: the window is at -x.
+    let turned = surround_with(r#", "heading_degrees": 90.0, "exposure": 2.0"#);
+    for (normal, was) in [
+        ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+        ([-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]),
+        ([0.0, 1.0, 0.0], [0.0, 1.0, 0.0]),
+        ([0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]),
+    ] {
+        let (now, before) = (light(&turned, normal), light(&as_probe, was));
+        for c in 0..3 {
+            let want = 2.0 * before[c];
+            assert!(
+                (now[c] - want).abs() <= 0.02 * want.abs().max(1e-3),
+                "facing {normal:?}: {now:?} against {want} ({before:?} facing {was:?})"
+            );
+        }
+    }
+    let err = Scene::from_json_str(
+        r#"{"name": "t", "environment": {"probe": "surround"}}"#,
+        &dir,
+    )
+    .expect_err("no surround")
+    .to_string();
+    assert!(
+        err.contains("environment.probe") && err.contains("has none"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn a_surround_is_an_equirectangular_image_or_a_cube_of_six() {
     let dir = temp_dir("surround");
