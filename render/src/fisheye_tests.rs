@@ -1,6 +1,6 @@
 //! Fisheye frames on the GPU: the warp against its f64 twin, boxes seen through equidistant and
-//! Kannala–Brandt lenses where the f64 ray cast puts them, and a keyed fisheye frame
-//! composited as a pinhole frame is.
+//! Kannala–Brandt lenses where the f64 ray cast puts them (rendered, and keyed and composited
+//! behind a frame of cloth), and a keyed fisheye frame composited as a pinhole frame is.
 
 use mrdome_model::chroma_key::{KeyParams, Keyer};
 use mrdome_model::color::encode_srgb8;
@@ -17,8 +17,9 @@ const W: u32 = 96;
 const H: u32 = 80;
 
 /// Two boxes: one ahead (across the seam of the two faces in front of a 180-degree lens), one
-/// far off the axis, up and to the left, where the lens bends most.
-fn boxes() -> Scene {
+/// far off the axis, up and to the left, where the lens bends most; `keyed`, with the chroma
+/// key on (the camera frame's cloth shows the scene).
+fn boxes(keyed: bool) -> Scene {
     let json = serde_json::json!({
         "name": "fisheye boxes",
         "backdrop_srgb": "#000000",
@@ -31,7 +32,7 @@ fn boxes() -> Scene {
             {"id": "aside", "obj": "cube.obj", "albedo": [0.3, 0.6, 0.7],
              "translation": [-1.2, 2.2, -0.5], "scale": 0.6}
         ],
-        "keying": {"enabled": false},
+        "keying": {"enabled": keyed},
         "color_transfer": {"enabled": false}
     });
     Scene::from_json_str(&json.to_string(), &scenes_dir()).expect("scene")
@@ -45,90 +46,123 @@ fn fisheye(fov: f32, k: Option<[f32; 4]>) -> Pose {
 fn boxes_seen_through_fisheye_lenses_land_where_the_f64_model_puts_them() {
     crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
-    let scene = boxes();
+    let scene = boxes(false);
     let reference = Reference::new(&scene).expect("reference");
     let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let mut targets = renderer.targets(W, H).expect("targets");
+    // The same boxes behind a camera frame that is all cloth, keyed and composited: the scene
+    // shows wherever the cloth is, so the composite is the render.
+    let keyed_scene = boxes(true);
+    let mut keyed = Renderer::new(gpu, &keyed_scene).expect("renderer");
+    let mut keyed_targets = keyed.targets(W, H).expect("targets");
+    let key = KeyColor::new(0, 255, 0);
+    let keyer = Keyer::new(key, KeyParams::default()).expect("keyer");
+    let cloth: Vec<u8> = (0..W * H).flat_map(|_| [0, 255, 0, 255]).collect();
+    let transfer = TransferRequest::from_settings(&keyed_scene.color_transfer);
     for (fov, k) in [
         (180.0, None),
         (150.0, Some([0.03, -0.01, 0.0, 0.0])),
         (220.0, Some([-0.02, 0.002, 0.0, 0.0])),
     ] {
         let pose = fisheye(fov, k);
-        let mut out = Vec::new();
-        renderer
-            .render(&mut targets, None, &pose, &mut out)
-            .expect("a fisheye frame");
         let want: Vec<_> = (0..W * H)
             .map(|i| {
                 let (x, y) = (f64::from(i % W) + 0.5, f64::from(i / W) + 0.5);
                 reference.pixel(&pose, x, y)
             })
             .collect();
-        // Seen: covered by a box at least about a fifth (the dimmest face is 60 levels over
-        // the black backdrop), so that the faint fringe of a bilinear tap is not counted.
-        let seen = |i: usize| out[4 * i..4 * i + 3].iter().any(|&c| c > 12);
-        let at = |x: i64, y: i64| (y * i64::from(W) + x) as usize;
-        let (mut boundary, mut hits, mut compared) = (0, 0, 0);
-        let mut worst = 0.0f64;
-        for y in 0..i64::from(H) {
-            for x in 0..i64::from(W) {
-                let i = at(x, y);
-                let neighbours: Vec<usize> = (-1..=1)
-                    .flat_map(|dy| (-1..=1).map(move |dx| (x + dx, y + dy)))
-                    .filter(|&(nx, ny)| {
-                        (0..i64::from(W)).contains(&nx) && (0..i64::from(H)).contains(&ny)
-                    })
-                    .map(|(nx, ny)| at(nx, ny))
-                    .collect();
-                hits += usize::from(want[i].is_some());
-                if seen(i) != want[i].is_some() {
-                    // Only on the outline: some neighbour within 1 px is on the other side.
-                    assert!(
-                        neighbours
-                            .iter()
-                            .any(|&n| want[n].is_some() != want[i].is_some()),
-                        "{fov} degrees: pixel ({x}, {y}) is more than 1 px from where the \
-                         f64 model puts the boxes' outline"
-                    );
-                    boundary += 1;
-                    continue;
-                }
-                // Inside one flat face of a box, the colour is the reference's.
-                let Some(sample) = want[i] else { continue };
-                let flat = neighbours.iter().all(|&n| {
-                    want[n].is_some_and(|s| {
-                        s.mesh == sample.mesh
-                            && (0..3).all(|c| (s.radiance[c] - sample.radiance[c]).abs() < 1e-9)
-                    })
-                });
-                if flat {
-                    for c in 0..3 {
-                        let level = f64::from(encode_srgb8(sample.radiance[c].clamp(0.0, 1.0)));
-                        worst = worst.max((f64::from(out[4 * i + c]) - level).abs());
-                    }
-                    compared += 1;
-                }
-            }
-        }
-        assert!(hits > 150, "{fov} degrees: the boxes cover {hits} pixels");
-        assert!(compared > 30, "{fov} degrees: {compared} flat pixels");
-        assert!(
-            worst <= 2.0,
-            "{fov} degrees: {worst} levels off the reference"
-        );
-        assert!(
-            boundary < hits / 2,
-            "{fov} degrees: {boundary} outline pixels differ"
+        let mut out = Vec::new();
+        renderer
+            .render(&mut targets, None, &pose, &mut out)
+            .expect("a fisheye frame");
+        boxes_where_the_model_puts_them(&out, &want, &format!("{fov} degrees, rendered"));
+        let frame = Frame {
+            camera_rgba: Some(&cloth),
+            pose: &pose,
+            keyer: Some(&keyer),
+            people: People::default(),
+            transfer: &transfer,
+        };
+        let mut composite = Vec::new();
+        keyed
+            .render_user_frame(&mut keyed_targets, &frame, &mut composite)
+            .expect("a keyed fisheye frame");
+        boxes_where_the_model_puts_them(
+            &composite,
+            &want,
+            &format!("{fov} degrees, keyed and composited"),
         );
     }
+}
+
+/// That `out` (RGBA8, W x H) shows the boxes where the f64 model puts them (`want`, a sample a
+/// pixel): any pixel that differs within 1 px of the model's outline, the flat inside of each
+/// box face within 2 levels of the model's colour.
+fn boxes_where_the_model_puts_them(
+    out: &[u8],
+    want: &[Option<mrdome_model::raytrace::Sample>],
+    what: &str,
+) {
+    // Seen: covered by a box at least about a fifth (the dimmest face is 60 levels over the
+    // black backdrop), so that the faint fringe of a bilinear tap is not counted.
+    let seen = |i: usize| out[4 * i..4 * i + 3].iter().any(|&c| c > 12);
+    let at = |x: i64, y: i64| (y * i64::from(W) + x) as usize;
+    let (mut boundary, mut hits, mut compared) = (0, 0, 0);
+    let mut worst = 0.0f64;
+    for y in 0..i64::from(H) {
+        for x in 0..i64::from(W) {
+            let i = at(x, y);
+            let neighbours: Vec<usize> = (-1..=1)
+                .flat_map(|dy| (-1..=1).map(move |dx| (x + dx, y + dy)))
+                .filter(|&(nx, ny)| {
+                    (0..i64::from(W)).contains(&nx) && (0..i64::from(H)).contains(&ny)
+                })
+                .map(|(nx, ny)| at(nx, ny))
+                .collect();
+            hits += usize::from(want[i].is_some());
+            if seen(i) != want[i].is_some() {
+                // Only on the outline: some neighbour within 1 px is on the other side.
+                assert!(
+                    neighbours
+                        .iter()
+                        .any(|&n| want[n].is_some() != want[i].is_some()),
+                    "{what}: pixel ({x}, {y}) is more than 1 px from where the f64 model puts \
+                     the boxes' outline"
+                );
+                boundary += 1;
+                continue;
+            }
+            // Inside one flat face of a box, the colour is the reference's.
+            let Some(sample) = &want[i] else { continue };
+            let flat = neighbours.iter().all(|&n| {
+                want[n].as_ref().is_some_and(|s| {
+                    s.mesh == sample.mesh
+                        && (0..3).all(|c| (s.radiance[c] - sample.radiance[c]).abs() < 1e-9)
+                })
+            });
+            if flat {
+                for c in 0..3 {
+                    let level = f64::from(encode_srgb8(sample.radiance[c].clamp(0.0, 1.0)));
+                    worst = worst.max((f64::from(out[4 * i + c]) - level).abs());
+                }
+                compared += 1;
+            }
+        }
+    }
+    assert!(hits > 150, "{what}: the boxes cover {hits} pixels");
+    assert!(compared > 30, "{what}: {compared} flat pixels");
+    assert!(worst <= 2.0, "{what}: {worst} levels off the reference");
+    assert!(
+        boundary < hits / 2,
+        "{what}: {boundary} outline pixels differ"
+    );
 }
 
 #[test]
 fn the_warp_matches_its_f64_twin_and_draws_only_the_faces_it_needs() {
     crate::skip_without_gpu!();
     let gpu = crate::test_gpu::gpu();
-    let scene = boxes();
+    let scene = boxes(false);
     let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
     let mut targets = renderer.targets(W, H).expect("targets");
     let pose = fisheye(180.0, Some([0.01, 0.0, 0.0, 0.0]));
