@@ -179,6 +179,11 @@ async fn an_agones_game_server_is_ready_healthy_allocated_counted_and_shut_down_
         "north was listed already"
     );
 
+    // Visitors join both; the Counter follows them in and out.
+    let north = visit(&server, "north", "north-visitors", [0, 200, 60]).await;
+    let south = visit(&server, "south", "south-visitors", [210, 0, 190]).await;
+    wait_for(&mock, "users 2", users_set_to(2)).await;
+
     // A reload of the pod's configuration (SIGHUP), which names no session, keeps both, users
     // and all.
     let reloaded = mrdome_server::server::reload(&server.state, || Ok(pod_config()))
@@ -186,11 +191,13 @@ async fn an_agones_game_server_is_ready_healthy_allocated_counted_and_shut_down_
         .expect("reloads");
     assert_eq!(reloaded.kept, ["north", "south"]);
     assert!(reloaded.removed.is_empty(), "{:?}", reloaded.removed);
-
-    // Visitors join both; the Counter follows them in and out.
-    let north = visit(&server, "north", "north-visitors", [0, 200, 60]).await;
-    let south = visit(&server, "south", "south-visitors", [210, 0, 190]).await;
-    wait_for(&mock, "users 2", users_set_to(2)).await;
+    let users: Vec<usize> = server
+        .state
+        .worlds()
+        .iter()
+        .map(|w| w.user_count())
+        .collect();
+    assert_eq!(users, [1, 1], "each session keeps its visitor");
     drop(north);
     wait_for(&mock, "users 1", users_set_to(1)).await;
     drop(south);

@@ -275,11 +275,9 @@ fn sample_face(face: &EnvironmentMap, s: f64, t: f64) -> [f32; 3] {
     out
 }
 
-/// An image as linear RGB texels: a Radiance `.hdr` as it is, anything else (PNG, JPEG) decoded
-/// from 8-bit sRGB; its size checked from its header before it is decoded.
-/// An equirectangular image (or a cube face) as linear radiance: a Radiance `.hdr` as it is,
-/// any other file (PNG or JPEG) as 8-bit sRGB decoded to linear light, within the surround's
-/// size limits.
+/// An equirectangular image (or a cube face) as linear RGB texels: a Radiance `.hdr` as it is
+/// (within the environment map's limits), any other file (PNG, JPEG) decoded from 8-bit sRGB,
+/// its size checked against the surround's limits from its header before it is decoded.
 ///
 /// # Errors
 /// A file that cannot be read or decoded, or one over the limits.
@@ -327,7 +325,8 @@ impl Surround {
 
     /// The surround as radiance along world directions, for lighting: each texel of its map's
     /// size sampled where [`Surround::radiance`] samples its direction (turned by the heading,
-    /// times the exposure; at no heading, the texels times the exposure).
+    /// times the exposure; at no heading, the texels times the exposure). It lights as if the
+    /// surround were infinitely far: a `radius_m` moves what is seen, not the light.
     ///
     /// # Errors
     /// None for a map this surround holds; the map's own checks otherwise.

@@ -9,7 +9,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::config::SessionConfig;
+use crate::config::{Config, SessionConfig};
 use crate::state::{Reloaded, ServerState};
 use crate::world::Scenes;
 
@@ -64,7 +64,8 @@ pub async fn host(
     sessions: Vec<SessionConfig>,
     max_sessions: usize,
 ) -> Result<Reloaded, AllocationError> {
-    let mut allocated = state.allocated.lock().await;
+    let mut hosted = state.hosted.lock().await;
+    let base = hosted.config.as_ref().unwrap_or(&state.config);
     let mut all: Vec<SessionConfig> = state
         .worlds()
         .iter()
@@ -78,7 +79,7 @@ pub async fn host(
             max: max_sessions,
         });
     }
-    let config = state.config.with_sessions(all)?;
+    let config = base.with_sessions(all)?;
     let (config, scenes) = tokio::task::spawn_blocking(move || {
         let scenes = Scenes::load(&config)?;
         Ok::<_, AllocationError>((config, scenes))
@@ -86,8 +87,10 @@ pub async fn host(
     .await
     .map_err(|join| AllocationError::Panicked(join.to_string()))??;
     let reloaded = state.reload(config, scenes).await?;
-    allocated.retain(|kept| !sessions.iter().any(|s| s.name == kept.name));
-    allocated.extend(sessions);
+    hosted
+        .allocated
+        .retain(|kept| !sessions.iter().any(|s| s.name == kept.name));
+    hosted.allocated.extend(sessions);
     Ok(reloaded)
 }
 
@@ -95,11 +98,13 @@ pub async fn host(
 /// an allocated session replaces the file's session of its name, and `shadowed` names those.
 ///
 /// # Errors
-/// What the configuration's checks refuse in the sessions together.
+/// What the configuration's checks refuse in the sessions together, or more of them than
+/// `max_sessions` (the Agones List's capacity) where the server has one.
 pub fn with_allocated(
-    config: &crate::config::Config,
+    config: &Config,
     allocated: &[SessionConfig],
-) -> Result<(crate::config::Config, Vec<String>), crate::config::ConfigError> {
+    max_sessions: Option<usize>,
+) -> Result<(Config, Vec<String>), AllocationError> {
     if allocated.is_empty() {
         return Ok((config.clone(), Vec::new()));
     }
@@ -109,6 +114,14 @@ pub fn with_allocated(
         .cloned()
         .partition(|file| allocated.iter().any(|a| a.name == file.name));
     sessions.extend(allocated.iter().cloned());
+    if let Some(max) = max_sessions
+        && sessions.len() > max
+    {
+        return Err(AllocationError::TooMany {
+            wanted: sessions.len(),
+            max,
+        });
+    }
     let merged = config.with_sessions(sessions)?;
     Ok((merged, shadowed.into_iter().map(|s| s.name).collect()))
 }
@@ -198,7 +211,7 @@ mod tests {
         let mut b = SessionConfig::named("b");
         b.token = Some("allocated".into());
         let (merged, shadowed) =
-            with_allocated(&file, &[b, SessionConfig::named("c")]).expect("valid");
+            with_allocated(&file, &[b, SessionConfig::named("c")], None).expect("valid");
         let names: Vec<&str> = merged.sessions.iter().map(|s| s.name.as_str()).collect();
         assert_eq!(names, ["a", "b", "c"]);
         assert_eq!(
@@ -206,15 +219,21 @@ mod tests {
             Some("allocated")
         );
         assert_eq!(shadowed, ["b"]);
-        let (same, none) = with_allocated(&file, &[]).expect("valid");
+        let (same, none) = with_allocated(&file, &[], None).expect("valid");
         assert_eq!(same.sessions.len(), 2);
         assert!(none.is_empty());
         // Allocated sessions the file's checks refuse together are refused.
         let err = with_allocated(
             &file,
             &[SessionConfig::named("c"), SessionConfig::named("c")],
+            None,
         );
         assert!(err.is_err(), "two allocated sessions named c");
+        // The Agones List holds at most `max_sessions`: a file that would pass it is refused.
+        let one = [SessionConfig::named("c")];
+        assert!(with_allocated(&file, &one, Some(3)).is_ok());
+        let err = with_allocated(&file, &one, Some(2)).expect_err("three sessions, two fit");
+        assert!(err.to_string().contains("at most 2"), "{err}");
     }
 
     #[test]

@@ -5,7 +5,8 @@
 //! ([`World::watch_dome`]), one task per session ([`watched`] starts it with the first display)
 //! renders at the dome's `fps`: the cube faces around the eye that the domemaster needs, each
 //! as a camera frame of its own through the session's [`RenderBackend`] (the render path every
-//! user's frame takes: a 90-degree pinhole at the eye, every pixel the session's first palette
+//! user's frame takes: a 90-degree pinhole at the eye drawn a pixel beyond its 90 degrees, about
+//! the dome's axis ([`DomeMapping::cube`]), every pixel the session's first palette
 //! colour so that all of it keys to the virtual world, no colour transfer), one face at a time
 //! under a user id of its own ([`dome_user`]); then it warps the faces into the domemaster on
 //! the CPU ([`Warp`]) and encodes it as JPEG, both on the blocking pool, and publishes the
@@ -39,7 +40,8 @@ use crate::store::Show;
 use crate::world::{DomeFrame, DomeShot, World, WorldId};
 
 /// The largest cube face rendered, pixels (without its border): what a warp table addresses.
-/// A session's `max_render_pixels` bounds it first (1438 px at the default 1920 x 1080).
+/// A session's `max_render_pixels` bounds it first, border and all (1438 px, 1440 with the
+/// border, at the default 1920 x 1080).
 pub const MAX_FACE: u32 = MAX_TABLE_FACE - 2 * BORDER;
 
 /// The smallest cube face rendered, pixels.
@@ -189,9 +191,10 @@ impl DomeMapping {
         Some((self.heading(self.master.direction(u, v)?), intensity))
     }
 
-    /// The cube of faces about the dome's axis (the domemaster's centre), turned so that its
-    /// front rim is below: four faces up to 180 degrees, with an edge on the axis; five up to
-    /// 250.5, the axis through the middle of one ([`Cube::for_fov`]).
+    /// The cube of faces about the dome's axis (the domemaster's centre), its view's up toward
+    /// the front rim (the bottom of the domemaster): four faces up to 180 degrees, with an
+    /// edge on the axis; five up to 250.5, the axis through the middle of one
+    /// ([`Cube::for_fov`]).
     pub fn cube(&self) -> FaceCube {
         let (sin, cos) = self.dome.tilt_degrees.to_radians().sin_cos();
         // Both as `Domemaster::direction` tilts them: the zenith, and the front (-z).

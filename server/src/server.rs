@@ -177,10 +177,13 @@ async fn reload_with(
     load: impl FnOnce() -> anyhow::Result<Config> + Send + 'static,
 ) -> anyhow::Result<crate::state::Reloaded> {
     // Held to the end, so an allocation waits for this reload.
-    let turn = state.allocated.lock().await;
-    let allocated = turn.clone();
-    let (config, scenes) = tokio::task::spawn_blocking(move || {
-        let (config, shadowed) = crate::allocation::with_allocated(&load()?, &allocated)?;
+    let mut hosted = state.hosted.lock().await;
+    let allocated = hosted.allocated.clone();
+    let max_sessions = state.config.agones.as_ref().map(|a| a.max_sessions);
+    let (file, config, scenes) = tokio::task::spawn_blocking(move || {
+        let file = load()?;
+        let (config, shadowed) =
+            crate::allocation::with_allocated(&file, &allocated, max_sessions)?;
         if !shadowed.is_empty() {
             tracing::info!(
                 sessions = ?shadowed,
@@ -188,7 +191,7 @@ async fn reload_with(
             );
         }
         let scenes = Scenes::load(&config)?;
-        Ok::<_, anyhow::Error>((config, scenes))
+        Ok::<_, anyhow::Error>((file, config, scenes))
     })
     .await
     .map_err(|join| anyhow::anyhow!("loading the configuration panicked: {join}"))??;
@@ -199,7 +202,10 @@ async fn reload_with(
             "changed settings that take effect only when the server restarts"
         );
     }
-    Ok(state.reload(config, scenes).await?)
+    let reloaded = state.reload(config, scenes).await?;
+    // Allocations from now on are checked and loaded with the file's top-level scene.
+    hosted.config = Some(file);
+    Ok(reloaded)
 }
 
 /// Waits for the HTTP server to stop accepting, then for the sessions to close.

@@ -48,6 +48,17 @@ pub enum ServeError {
     },
 }
 
+/// What a server's sessions are served from beyond its start-up configuration
+/// ([`crate::allocation::host`], [`crate::server::reload`]).
+#[derive(Debug, Default)]
+pub struct Hosted {
+    /// The sessions allocations have handed it, which a reload of the configuration keeps.
+    pub allocated: Vec<SessionConfig>,
+    /// The configuration the last reload read (`None`: the start-up one): its top-level scene
+    /// and limits are what an allocation's sessions are checked and loaded with.
+    pub config: Option<Config>,
+}
+
 /// State shared by the HTTP handlers and every session.
 #[derive(Debug)]
 pub struct ServerState {
@@ -89,10 +100,10 @@ pub struct ServerState {
     /// Held while the user count changes and the lifecycle hears it, so it hears the counts in
     /// the order they happened.
     counting: std::sync::Mutex<()>,
-    /// The sessions allocations have handed this server ([`crate::allocation::host`]), which a
-    /// reload of the configuration keeps. Held through a whole reload or allocation, so the two
-    /// take turns.
-    pub(crate) allocated: tokio::sync::Mutex<Vec<SessionConfig>>,
+    /// What the sessions are served from beyond the start-up configuration: the allocations'
+    /// sessions and the last configuration a reload read. Held through a whole reload or
+    /// allocation, so the two take turns.
+    pub(crate) hosted: tokio::sync::Mutex<Hosted>,
 }
 
 impl ServerState {
@@ -130,7 +141,7 @@ impl ServerState {
         Arc::new(Self {
             handshakes: std::sync::Mutex::new(TokenBucket::new(rate, 2.0 * rate)),
             counting: std::sync::Mutex::new(()),
-            allocated: tokio::sync::Mutex::new(Vec::new()),
+            hosted: tokio::sync::Mutex::new(Hosted::default()),
             user_permits: Arc::new(Semaphore::new(config.max_users)),
             config,
             metrics,
