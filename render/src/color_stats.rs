@@ -15,6 +15,7 @@
 
 use std::num::NonZeroU64;
 
+use mrdome_protocol::fisheye::{FisheyeModel, RIM_TOLERANCE};
 use mrdome_protocol::{MAX_STATS_STRIDE, Pose};
 use wgpu::util::DeviceExt;
 
@@ -39,7 +40,7 @@ pub(super) const TRANSFER_BYTES: u64 = (18 + 6 * MAX_OBJECTS as u64) * 16;
 const MOMENTS_BYTES: u64 = 32;
 /// Bytes bound for each params block (at most this; each lives at its own 256-byte-aligned
 /// uniform offset).
-pub(super) const PARAMS_BYTES: u64 = 128;
+pub(super) const PARAMS_BYTES: u64 = 192;
 /// Phantoms the statistics look for at most (`surfaces` in `color_stats.wgsl`); a scene's
 /// later ones are left out of its reference region.
 pub const MAX_SURFACES: usize = 16;
@@ -75,6 +76,8 @@ pub(super) struct StatsParams {
     ray_base: [f32; 4],
     ray_x: [f32; 4],
     ray_y: [f32; 4],
+    /// A fisheye lens ([`LensRays`]): all zero for a pinhole.
+    lens: LensRays,
 }
 const _: () = assert!(size_of::<StatsParams>() as u64 == PARAMS_BYTES);
 
@@ -169,6 +172,7 @@ pub(super) fn plan(width: u32, height: u32, stride: u32, render: Option<PixelRec
             ray_base: [0.0; 4],
             ray_x: [0.0; 4],
             ray_y: [0.0; 4],
+            lens: LensRays::PINHOLE,
         },
         groups: [groups_x, groups_y],
         partial_count: groups_y * per_row_group,
@@ -217,7 +221,60 @@ impl Plan {
         p.people = u32::from(people);
         p.surface_count = surface_count.min(MAX_SURFACES as u32);
         [p.ray_origin, p.ray_base, p.ray_x, p.ray_y] = rays;
+        p.lens = LensRays::of(pose);
         self
+    }
+}
+
+/// Newton steps `color_stats.wgsl` takes to invert a Kannala–Brandt lens's `θ_d(θ)`, from
+/// `θ = θ_d`: the region is a yes or no per pixel, and the steps converge in f32 well within
+/// them for the lenses `Pose::fisheye` accepts with moderate k.
+const LENS_NEWTON_STEPS: f32 = 8.0;
+
+/// The fisheye lens that turns `color_stats.wgsl`'s pinhole rays into the lens's
+/// (`Params::lens_*`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+pub(super) struct LensRays {
+    /// The optical axis in the world; w: 1 for a fisheye.
+    axis: [f32; 4],
+    /// fx, fy, cx, cy.
+    intrinsics: [f32; 4],
+    /// k1..k4.
+    k: [f32; 4],
+    /// The largest θ_d inside the image circle, the largest θ, Newton steps.
+    limits: [f32; 4],
+}
+
+impl LensRays {
+    const PINHOLE: Self = Self {
+        axis: [0.0; 4],
+        intrinsics: [0.0; 4],
+        k: [0.0; 4],
+        limits: [0.0; 4],
+    };
+
+    /// `pose`'s lens; [`Self::PINHOLE`] for a pinhole, or for a lens that validation refuses
+    /// (whose frames are refused before any statistics).
+    fn of(pose: &Pose) -> Self {
+        let Ok(Some(camera)) = pose.fisheye() else {
+            return Self::PINHOLE;
+        };
+        let (k, steps) = match camera.model() {
+            FisheyeModel::Equidistant { .. } => ([0.0; 4], 0.0),
+            FisheyeModel::KannalaBrandt { k, .. } => (k.map(|k| k as f32), LENS_NEWTON_STEPS),
+        };
+        let model = camera.model();
+        let max_theta = camera.max_theta();
+        let rim = (1.0 + RIM_TOLERANCE) * model.theta_d(max_theta);
+        let axis = pose.rotate_to_world([0.0, 0.0, -1.0]);
+        let i = pose.intrinsics;
+        Self {
+            axis: [axis[0] as f32, axis[1] as f32, axis[2] as f32, 1.0],
+            intrinsics: [i.fx, i.fy, i.cx, i.cy],
+            k,
+            limits: [rim as f32, max_theta as f32, steps, 0.0],
+        }
     }
 }
 

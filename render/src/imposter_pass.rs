@@ -20,6 +20,7 @@
 use std::num::NonZeroU64;
 
 use mrdome_protocol::Pose;
+use mrdome_protocol::fisheye::{FisheyeModel, RIM_TOLERANCE};
 
 use super::ErrorScopes;
 use super::GpuError;
@@ -80,6 +81,10 @@ struct CaptureParams {
     camera_y: [f32; 4],
     camera_z: [f32; 4],
     intrinsics: [f32; 4],
+    /// x: 1 for a fisheye lens; y: the largest angle off its axis it images.
+    lens: [f32; 4],
+    /// k1..k4 of a fisheye lens (0 for an equidistant one).
+    k: [f32; 4],
     size: [u32; 2],
     pitch: u32,
     count: u32,
@@ -94,6 +99,19 @@ impl CaptureParams {
             [r.x as f32, r.y as f32, r.z as f32, r.w as f32]
         };
         let k = pose.intrinsics;
+        // A lens the pose's validation let through; an invalid one sees nothing.
+        let (lens, lens_k) = match pose.fisheye() {
+            Ok(None) => ([0.0; 4], [0.0; 4]),
+            Ok(Some(camera)) => {
+                let rim = camera.max_theta() * (1.0 + RIM_TOLERANCE);
+                let k = match camera.model() {
+                    FisheyeModel::Equidistant { .. } => [0.0; 4],
+                    FisheyeModel::KannalaBrandt { k, .. } => k.map(|k| k as f32),
+                };
+                ([1.0, rim as f32, 0.0, 0.0], k)
+            }
+            Err(_) => ([1.0, -1.0, 0.0, 0.0], [0.0; 4]),
+        };
         let mut cards = [CardGpu::default(); MAX_CAPTURES];
         for (slot, capture) in cards.iter_mut().zip(captures) {
             *slot = CardGpu::new(capture);
@@ -103,6 +121,8 @@ impl CaptureParams {
             camera_y: row(1),
             camera_z: row(2),
             intrinsics: [k.fx, k.fy, k.cx, k.cy],
+            lens,
+            k: lens_k,
             size: [width, height],
             pitch,
             count: captures.len().min(MAX_CAPTURES) as u32,

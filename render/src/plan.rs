@@ -298,10 +298,10 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
     let keyed = inputs.camera && inputs.keyer && caps.key;
     // Imposters matter only where meshes are drawn over a keyed frame: there a person's card
     // may put them behind a virtual surface. Captures need only the keyed frame.
+    // A warped view captures through its lens, but draws no cards: they are rasterised
+    // through a pinhole.
     let people = match (keyed && caps.people, render, inputs.imposters) {
-        // Silhouettes are captured and cards drawn through a pinhole, which a warped view
-        // has not.
-        (false, _, _) | (_, Render::Warped(_), _) => People::None,
+        (false, _, _) => People::None,
         (true, Render::Scene(_), true) => People::CaptureAndDraw,
         (true, _, _) => People::Capture,
     };
@@ -741,7 +741,8 @@ mod tests {
             (Region::None, Outside::Nothing)
         );
         // The fisheye camera's own view: keyed and matched over its faces' render, with
-        // their phantoms, but no people (captured and drawn through a pinhole only).
+        // their phantoms; the silhouettes it sees best are captured through the lens, but no
+        // cards are drawn (they are rasterised through a pinhole).
         let warped = ViewInputs {
             source: Source::Warped(Some(RECT)),
             transfer: Some((ColorTransferMode::RenderToVideo, 1)),
@@ -752,7 +753,7 @@ mod tests {
         assert_eq!(plan.render, Render::Warped(RECT));
         assert_eq!(plan.render.drawn(), None);
         assert_eq!(plan.keying, Keying::Key { writes_plain: true });
-        assert_eq!(plan.people, People::None);
+        assert_eq!(plan.people, People::Capture);
         assert_eq!(plan.phantoms, Phantoms::Drawn);
         assert!(matches!(plan.transfer, Transfer::RenderToVideo(_)));
         assert!(!plan.matches_objects());
@@ -766,6 +767,11 @@ mod tests {
             &KEYED,
         );
         assert_eq!((plan.render, plan.composite), (Render::None, Region::None));
+        assert_eq!(
+            plan.people,
+            People::Capture,
+            "the matte is there to capture from"
+        );
     }
 
     #[test]

@@ -16,7 +16,7 @@ use super::{Renderer, TransferReport, TransferRequest};
 use mrdome_model::chroma_key::{KeyParams, Keyer};
 use mrdome_model::codec::JpegCodec;
 use mrdome_model::color::decode_srgb8;
-use mrdome_model::color_transfer::synthetic::{KeyedRoom, paint_real};
+use mrdome_model::color_transfer::synthetic::{KeyedRoom, Person, paint_real};
 use mrdome_model::color_transfer::{self, Composited, Frame, RegionInputs, SurfaceQuad};
 use mrdome_model::scene::Scene;
 
@@ -230,6 +230,53 @@ fn the_reference_region_and_its_hard_cases_match_the_f64_reference() {
         assert_eq!(report.reference_kind, Some(kind), "{name}");
         assert_agree(name, &report, &f64_frame);
         assert_within_one_level(&out, &f64_frame.rgba, &keyed);
+    }
+}
+
+/// A fisheye camera looks for the table through its lens: a keyed frame of the table and a
+/// person beside it, through equidistant and Kannala–Brandt lenses, takes the table's pixels
+/// as its reference (not the person's), as the f64 reference finds them along the lens's rays.
+#[test]
+fn a_fisheye_camera_finds_the_table_through_its_lens() {
+    crate::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let scene = table_scene();
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
+    let (w, h) = (240, 200);
+    let pinhole = KeyedRoom::table_scene(w, h);
+    let person = Person {
+        x: 0.22,
+        top: 0.3,
+        half_width: 0.08,
+    };
+    for (name, k) in [
+        ("equidistant", None),
+        ("Kannala-Brandt", Some([0.04, -0.008, 0.001, -0.0002])),
+    ] {
+        let room = KeyedRoom {
+            pose: crate::fisheye::tests::with_lens(pinhole.pose, w, h, 100.0, k),
+            ..pinhole
+        };
+        let (frame, people) = room.frame([0.9, 0.85, 0.8], Some(person), 11);
+        let on_person = people.iter().filter(|p| **p).count();
+        let camera = opaque(&frame);
+        let settings = ColorTransferSettings::default();
+        let (out, report, f64_frame, keyed) =
+            frame_both(&mut renderer, &scene, &room, &camera, &settings);
+        assert_eq!(
+            report.reference_kind,
+            Some(ReferenceKind::Surfaces),
+            "{name}"
+        );
+        assert_agree(name, &report, &f64_frame);
+        assert_within_one_level(&out, &f64_frame.rgba, &keyed);
+        // The table is a part of the real pixels: the person's are left out.
+        let real = keyed.chunks_exact(4).filter(|p| p[3] >= 128).count();
+        let table = report.surfaces.count as usize;
+        assert!(
+            table > 1000 && on_person > 1000 && table + on_person <= real + 16,
+            "{name}: {table} table samples, {on_person} on the person, {real} real"
+        );
     }
 }
 

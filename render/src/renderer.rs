@@ -421,8 +421,9 @@ impl Renderer {
     ///
     /// A pose with a fisheye lens is drawn as the cube faces about the camera that its field
     /// of view needs, resampled through the lens (`fisheye`, `warp_pass`), then keyed,
-    /// matched and composited as a pinhole frame is; its people are neither captured nor
-    /// drawn, since silhouettes and cards go through a pinhole. The faces and the lens's taps
+    /// matched and composited as a pinhole frame is. The silhouettes it sees best are
+    /// captured through the lens; its people's cards are not drawn (they are rasterised
+    /// through a pinhole), so real people stay in front there. The faces and the lens's taps
     /// are made on the first frame of a lens and size, and kept in `targets`.
     ///
     /// # Errors
@@ -774,11 +775,8 @@ impl Renderer {
         };
         let mut plan = plan::view(&inputs, &caps);
         // The reference region: people where this view draws them, the scene's phantoms where
-        // the region looks for them.
+        // the region looks for them (through the pose's lens).
         let surface_count = match transfer.reference.region {
-            // The phantoms' region is found through a pinhole's rays: a warped view, seen
-            // through a lens, takes its reference from the whole room.
-            _ if matches!(plan.render, Render::Warped(_)) => 0,
             ReferenceRegion::Auto => self.color.surface_count,
             ReferenceRegion::Room => 0,
         };

@@ -12,7 +12,9 @@
 // imposter (this view's `real_depth` > 0, when it holds people) is left out, and those whose
 // camera ray meets one of the scene's phantoms (horizontal rectangles, tested analytically,
 // as `mrdome_model::color_transfer::SurfaceQuad::hit` does) also go into `surfaces`, with the
-// count of every sample outside people on a phantom, real or not.
+// count of every sample outside people on a phantom, real or not. A fisheye camera's ray is
+// its lens's (`Pose::pixel_ray`): θ_d from the pixel, θ from θ_d by Newton's method (no steps
+// for an equidistant lens, whose θ is θ_d), and no ray outside the image circle.
 //
 // The camera frame comes from one of two appended parts, which declare binding 1 and
 // `camera_quad` / `camera_word`: `color_stats_buffer.wgsl` reads a user's frame where the
@@ -59,6 +61,15 @@ struct Params {
     ray_base: vec4<f32>,
     ray_x: vec4<f32>,
     ray_y: vec4<f32>,
+    // A fisheye lens: xyz its optical axis in the world, w 1 (0 for a pinhole, whose ray is
+    // the one above).
+    lens_axis: vec4<f32>,
+    // Its fx, fy, cx, cy.
+    lens_intrinsics: vec4<f32>,
+    // Its k1..k4.
+    lens_k: vec4<f32>,
+    // x: the largest θ_d inside the image circle; y: the largest θ; z: Newton steps.
+    lens_limits: vec4<f32>,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -126,6 +137,31 @@ struct Region {
     base: vec3<f32>,
     dx: vec3<f32>,
     dy: vec3<f32>,
+    // 1 through a fisheye lens (`Params`), else 0.
+    lens: u32,
+    axis: vec3<f32>,
+    intrinsics: vec4<f32>,
+    k: vec4<f32>,
+    limits: vec4<f32>,
+}
+
+// The fisheye ray through pixel centre (x, y), from `pinhole`, the pinhole ray there:
+// R (mx, my, -1), so that R (mx, my, 0) = pinhole - axis. w: 1 inside the image circle.
+fn lens_ray(region: Region, pinhole: vec3<f32>, x: u32, y: u32) -> vec4<f32> {
+    let c = region.intrinsics;
+    let m = vec2<f32>((f32(x) + 0.5 - c.z) / c.x, (c.w - f32(y) - 0.5) / c.y);
+    let theta_d = length(m);
+    let k = region.k;
+    var theta = min(theta_d, region.limits.y);
+    for (var i = 0u; i < u32(region.limits.z); i++) {
+        let t2 = theta * theta;
+        let f = theta * (1.0 + t2 * (k.x + t2 * (k.y + t2 * (k.z + t2 * k.w)))) - theta_d;
+        let slope = 1.0 + t2 * (3.0 * k.x + t2 * (5.0 * k.y + t2 * (7.0 * k.z + t2 * 9.0 * k.w)));
+        theta = clamp(theta - f / slope, 0.0, region.limits.y);
+    }
+    let s = select(0.0, sin(theta) / theta_d, theta_d > 0.0);
+    let dir = s * (pinhole - region.axis) + cos(theta) * region.axis;
+    return vec4<f32>(dir, select(0.0, 1.0, theta_d <= region.limits.x));
 }
 
 // Whether the ray from `origin` along `dir` meets the phantom at `centre`, `half` its extent.
@@ -141,9 +177,15 @@ fn place(region: Region, x: u32, y: u32) -> Place {
     for (var once = 0u; once < region.people; once++) {
         person = textureLoad(real_depth, vec2<i32>(i32(x), i32(y)), 0) > 0.0;
     }
-    let dir = region.base + (f32(x) + 0.5) * region.dx + (f32(y) + 0.5) * region.dy;
+    var dir = region.base + (f32(x) + 0.5) * region.dx + (f32(y) + 0.5) * region.dy;
+    var surfaces_seen = region.surface_count;
+    for (var once = 0u; once < region.lens; once++) {
+        let ray = lens_ray(region, dir, x, y);
+        dir = ray.xyz;
+        surfaces_seen = select(0u, surfaces_seen, ray.w > 0.5);
+    }
     var hit = false;
-    for (var i = 0u; i < region.surface_count; i++) {
+    for (var i = 0u; i < surfaces_seen; i++) {
         hit = hit || meets(region.origin, dir, surfaces[2u * i].xyz, surfaces[2u * i + 1u].xy);
     }
     return Place(person, hit && !person);
@@ -182,7 +224,8 @@ fn cs_main(
     var rendered = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
     var on_surfaces = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
     let region = Region(params.people, params.surface_count, params.ray_origin.xyz,
-        params.ray_base.xyz, params.ray_x.xyz, params.ray_y.xyz);
+        params.ray_base.xyz, params.ray_x.xyz, params.ray_y.xyz, u32(params.lens_axis.w),
+        params.lens_axis.xyz, params.lens_intrinsics, params.lens_k, params.lens_limits);
     // Loops of no iterations where the view has no people, no phantoms or no objects: a CPU
     // rasteriser skips them, where it would run an `if` under a mask.
     let by_place = select(0u, 1u, REGION && (region.people != 0u || region.surface_count != 0u));

@@ -2,7 +2,12 @@
 // camera sees best, each texel centre of the card is projected into this camera and the
 // keyed frame's matte (byte 3 of `keyed`, 255 = real) is sampled bilinearly there, pixel
 // centres at +0.5, neighbours past the image edge repeating the edge pixel; points outside the
-// image or behind the camera give 0. The result goes to the card's layer of the atlas.
+// image, behind a pinhole camera or outside a fisheye's field of view give 0. The result goes
+// to the card's layer of the atlas.
+//
+// A fisheye camera projects as `FisheyeCamera::project` does: θ off the optical axis becomes
+// θ_d = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸) (k = 0 for an equidistant lens), at
+// (cx + fx θ_d x / ρ, cy - fy θ_d y / ρ).
 
 struct Card {
     // Top-left corner (w: the atlas layer), and the world vectors across and down the card.
@@ -21,6 +26,10 @@ struct Params {
     camera_z: vec4<f32>,
     // fx, fy, cx, cy in pixels of the frame.
     intrinsics: vec4<f32>,
+    // x: 1 for a fisheye lens, 0 for a pinhole; y: the largest θ imaged, radians.
+    lens: vec4<f32>,
+    // k1..k4 of a fisheye lens.
+    k: vec4<f32>,
     size: vec2<u32>,
     // Pixels per row of `keyed`.
     pitch: u32,
@@ -50,10 +59,24 @@ fn cs_capture(@builtin(global_invocation_id) id: vec3<u32>) {
     let c = vec3<f32>(dot(params.camera_x, world), dot(params.camera_y, world),
         dot(params.camera_z, world));
     var value = 0.0;
-    if (c.z < 0.0) {
-        let k = params.intrinsics;
-        let px = k.z + k.x * c.x / -c.z;
-        let py = k.w - k.y * c.y / -c.z;
+    let k = params.intrinsics;
+    // Through a pinhole, or through the lens (where `seen`).
+    var px = k.z + k.x * c.x / -c.z;
+    var py = k.w - k.y * c.y / -c.z;
+    var seen = c.z < 0.0;
+    if (params.lens.x > 0.5) {
+        let rho = length(c.xy);
+        let theta = atan2(rho, -c.z);
+        let t2 = theta * theta;
+        let d = params.k;
+        let theta_d = theta * (1.0 + t2 * (d.x + t2 * (d.y + t2 * (d.z + t2 * d.w))));
+        // On the axis, the principal point.
+        let s = select(0.0, theta_d / rho, rho > 0.0);
+        px = k.z + k.x * s * c.x;
+        py = k.w - k.y * s * c.y;
+        seen = theta <= params.lens.y;
+    }
+    if (seen) {
         let w = f32(params.size.x);
         let h = f32(params.size.y);
         if (px >= 0.0 && px < w && py >= 0.0 && py < h) {
