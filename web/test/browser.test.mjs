@@ -2,8 +2,8 @@
 // whatever Vulkan device is present: lavapipe in CI), with a fake camera that plays a real
 // green-screen frame. Every page load fails the test if it asks anything of another origin.
 //
-// Needs Debian's `chromium` and `target/release/mrdome` (both made by the README's test
-// command). Where either is missing the tests skip with the reason, except under CI=true.
+// Needs Debian's `chromium` and the `mrdome` binary (`MRDOME_BIN`, else
+// `target/release/mrdome`; the README's test command makes both). Where either is missing the tests skip with the reason, except under CI=true.
 // MRDOME_SCREENSHOTS=DIR also saves a screenshot of each page there.
 
 import { test, before, after, afterEach } from 'node:test';

@@ -5,12 +5,13 @@
 import { spawn, execFileSync } from 'node:child_process';
 import { existsSync, writeFileSync } from 'node:fs';
 import { createServer } from 'node:net';
-import { join } from 'node:path';
+import { join, resolve } from 'node:path';
 import { fileURLToPath } from 'node:url';
 
 export const root = fileURLToPath(new URL('../../', import.meta.url));
 export const CHROMIUM = process.env.MRDOME_CHROMIUM ?? '/usr/bin/chromium';
-export const BINARY = process.env.MRDOME_BIN ?? join(root, 'target/release/mrdome');
+// A relative MRDOME_BIN is taken from the repository's root, as the README's command gives it.
+export const BINARY = resolve(root, process.env.MRDOME_BIN ?? 'target/release/mrdome');
 export const GREENSCREEN = join(root, '../shared/data/greenscreen/greenscreen.jpg');
 export const OPERATOR = 'operator-secret';
 export const DISPLAY = 'display-secret';
@@ -24,7 +25,7 @@ export const VISITOR = 'visitor-secret';
 export async function missing() {
   const lacking = [
     [CHROMIUM, 'Chromium (Debian package chromium; deploy/install-deps.sh installs it)'],
-    [BINARY, 'the release binary (cargo build --release -p mrdome)'],
+    [BINARY, `the mrdome binary ${BINARY} (cargo build --release -p mrdome, or MRDOME_BIN)`],
     [GREENSCREEN, 'the green-screen frame in ../shared/data'],
   ].filter(([path]) => !existsSync(path)).map(([, what]) => what);
   try {
