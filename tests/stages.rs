@@ -1,6 +1,7 @@
 //! An operator's stage edits on the GPU: a session switched to another scene, or given other
 //! phantoms, draws every pixel as a server serving that scene alone does; a stopped show sends
-//! each camera frame back as it came, and a restarted one draws the scene again.
+//! each camera frame back as it came, and a restarted one draws the scene again; a moved
+//! vehicle draws the surround's sphere as a scene with the sphere moved the other way does.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -11,7 +12,7 @@ use mrdome_protocol::{Hello, KeyColor, OutputFormat, Pose};
 use mrdome_server::clock::ManualClock;
 use mrdome_server::config::{Config, FileConfig, SessionConfig};
 use mrdome_server::server::RunningServer;
-use mrdome_server::store::{SharedState, Show};
+use mrdome_server::store::{SharedState, Show, Vehicle};
 use mrdome_server::world::{SceneChoice, Scenes};
 use mrdome_tests::{rendered, repo_root, start_server_on};
 
@@ -158,5 +159,50 @@ async fn a_switched_scene_and_edited_phantoms_draw_as_served_alone_and_a_stopped
         let frame = rendered(&mut ann, sequence, pose, (W, H), &video).await;
         assert!(frame == *want, "{what}");
     }
+    server.stop().await.expect("server stops");
+}
+
+/// The cathedral scene with its surround on a sphere of 8 m about `centre`.
+fn on_a_sphere(centre: [f64; 3]) -> Arc<Scene> {
+    let path = repo_root().join("scenes/surround.json");
+    let mut file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("reads")).expect("JSON");
+    file["surround"]["radius_m"] = serde_json::json!(8.0);
+    file["surround"]["centre"] = serde_json::json!(centre);
+    let scene = Scene::from_json_str(&file.to_string(), &repo_root().join("scenes"));
+    Arc::new(scene.expect("the cathedral on a sphere"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_moved_vehicle_draws_the_surround_as_the_sphere_moved_the_other_way_does() {
+    mrdome_tests::skip_without_gpu!();
+    let scene = on_a_sphere([0.0, 1.0, 0.0]);
+    let pose = scene.default_pose(W, H);
+    // The vehicle 2 m to the right and 3 m ahead: the sphere is as far behind and to the left.
+    let want = alone(on_a_sphere([-2.0, 1.0, 3.0]), pose).await;
+    let server = start_server_on(config(), scene, Arc::new(ManualClock::new())).await;
+    let mut ann = join(&server).await;
+    let video = video();
+    let start = rendered(&mut ann, 0, pose, (W, H), &video).await;
+    assert!(start != want, "the sphere's surround shows parallax");
+    let vehicle = Vehicle {
+        position: [2.0, 0.0, -3.0],
+    };
+    edit(&server, move |now| SharedState { vehicle, ..now }).await;
+    let moved = rendered(&mut ann, 1, pose, (W, H), &video).await;
+    assert!(
+        moved == want,
+        "the moved vehicle differs from the sphere moved the other way"
+    );
+    edit(&server, |now| SharedState {
+        vehicle: Vehicle::default(),
+        ..now
+    })
+    .await;
+    let back = rendered(&mut ann, 2, pose, (W, H), &video).await;
+    assert!(
+        back == start,
+        "back at its start, the vehicle sees what it did"
+    );
     server.stop().await.expect("server stops");
 }

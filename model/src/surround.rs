@@ -3,9 +3,12 @@
 //! cloth of keyed frames, behind everything virtual where there is no camera frame, and so on
 //! the dome output. By default it stands infinitely far away: a view sees it along its pixels'
 //! directions, from any position, turned about +y by the scene's `heading_degrees`. Given a
-//! `radius_m`, it is painted on a sphere of that radius about `centre` (the vehicle's place,
-//! which navigation moves), so that moving past it shows parallax: a pixel then sees it where
-//! its ray leaves the sphere.
+//! `radius_m`, it is painted on a sphere of that radius about `centre` (world metres, with the
+//! vehicle at its start), so that moving past it shows parallax: a pixel then sees it where its
+//! ray leaves the sphere. The vehicle (the room, with everyone in it) travels through the
+//! virtual world while the sphere stands still there: with the vehicle at `position`, the room
+//! sees the sphere about `centre - position` ([`Surround::with_vehicle_at`]). An infinitely far
+//! surround looks the same from anywhere.
 //!
 //! The map follows DESIGN's equirectangular convention (`sh::envmap`): row 0 looks straight up,
 //! the image centre along -z, u = 0.75 along +x. A cube map (six square images, +x, -x, +y, -y,
@@ -128,6 +131,15 @@ impl Surround {
     /// The sphere's centre, world metres.
     pub fn centre(&self) -> [f64; 3] {
         self.centre
+    }
+
+    /// The surround as the room sees it with the vehicle at `position` (world metres from its
+    /// start): the sphere about `centre - position`. An infinitely far surround is unchanged.
+    pub fn with_vehicle_at(&self, position: [f64; 3]) -> Surround {
+        Surround {
+            centre: [0, 1, 2].map(|i| self.centre[i] - position[i]),
+            ..self.clone()
+        }
     }
 
     /// The sphere's radius, metres; `None` when infinitely far.
@@ -495,6 +507,38 @@ mod tests {
         assert!(far.clone().placed([f64::NAN, 0.0, 0.0], None).is_err());
         assert!(far.clone().placed([0.0; 3], Some(0.0)).is_err());
         assert!(far.placed([0.0; 3], Some(f64::INFINITY)).is_err());
+    }
+
+    /// The vehicle travels and the sphere stays put in the virtual world: from the room, a
+    /// ray seen with the vehicle at `p` is the ray from `o + p` before it moved; the infinitely
+    /// far surround looks the same from anywhere.
+    #[test]
+    fn the_vehicle_moves_the_room_past_the_sphere_and_not_past_infinity() {
+        let far = Surround::new(ramp(), 25.0, 1.0).expect("surround");
+        let near = far
+            .clone()
+            .placed([0.5, 1.0, -2.0], Some(10.0))
+            .expect("placed");
+        let p = [3.0, -0.5, -4.0];
+        let moved = near.with_vehicle_at(p);
+        assert_eq!(moved.centre(), [-2.5, 1.5, 2.0]);
+        for (o, dir) in [
+            ([0.0, 1.5, 0.0], [0.3, 0.2, -1.0]),
+            ([1.0, 1.0, 1.0], [-0.7, 0.1, 0.4]),
+            ([-2.0, 0.4, 0.5], [0.0, -1.0, 0.0]),
+        ] {
+            let travelled = [0, 1, 2].map(|i| o[i] + p[i]);
+            let got = moved.radiance_at(o, dir);
+            let want = near.radiance_at(travelled, dir);
+            for c in 0..3 {
+                assert!((got[c] - want[c]).abs() < 1e-12, "{got:?} {want:?}");
+            }
+            assert_eq!(
+                far.with_vehicle_at(p).radiance_at(o, dir),
+                far.radiance(dir)
+            );
+        }
+        assert_eq!(near.with_vehicle_at([0.0; 3]), near);
     }
 
     /// Six faces of one colour each, the +x face's top-left quarter marked: each axis sees

@@ -240,6 +240,16 @@ impl Renderer {
         self.apply_lights()
     }
 
+    /// Puts the session's vehicle at `position` (world metres from its start) from the next
+    /// frame on: the surround's sphere stays put in the virtual world as the room travels
+    /// ([`Surround::with_vehicle_at`](mrdome_model::surround::Surround::with_vehicle_at)).
+    /// Nothing else moves with it yet, and a scene without a surround has nothing to move.
+    pub fn set_vehicle(&mut self, position: [f64; 3]) {
+        if let Some(pass) = &mut self.surround {
+            pass.set_vehicle(position);
+        }
+    }
+
     /// Replaces the lights users control (added, moved, re-aimed, removed by control
     /// messages) from the next frame on. The same number of lights with the same shadow maps
     /// is an upload; another number rebuilds the lighting pipelines (a shader compile).

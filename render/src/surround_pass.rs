@@ -43,7 +43,10 @@ pub(super) struct SurroundPass {
     sampler: wgpu::Sampler,
     heading_degrees: f64,
     exposure: f64,
-    /// The sphere's centre and radius (0: infinitely far).
+    /// The scene's surround, with the vehicle at its start.
+    surround: Surround,
+    /// The sphere's centre as the room sees it (the vehicle's travel taken off), and its
+    /// radius (0: infinitely far).
     sphere: [f32; 4],
 }
 
@@ -124,11 +127,15 @@ impl SurroundPass {
             sampler,
             heading_degrees: surround.heading_degrees(),
             exposure: surround.exposure(),
-            sphere: {
-                let [x, y, z] = surround.centre().map(|c| c as f32);
-                [x, y, z, surround.radius().unwrap_or(0.0) as f32]
-            },
+            sphere: sphere(surround),
+            surround: surround.clone(),
         }
+    }
+
+    /// Puts the vehicle at `position` (world metres from its start): every view from now on
+    /// sees the surround as [`Surround::with_vehicle_at`] does.
+    pub fn set_vehicle(&mut self, position: [f64; 3]) {
+        self.sphere = sphere(&self.surround.with_vehicle_at(position));
     }
 
     /// A view's params: the rays of `pose` (a pinhole) over `size`.
@@ -212,4 +219,10 @@ impl Pass for SurroundPass {
             1,
         );
     }
+}
+
+/// `SurroundParams::sphere` of `surround`.
+fn sphere(surround: &Surround) -> [f32; 4] {
+    let [x, y, z] = surround.centre().map(|c| c as f32);
+    [x, y, z, surround.radius().unwrap_or(0.0) as f32]
 }

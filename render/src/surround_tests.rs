@@ -5,6 +5,7 @@
 use mrdome_model::chroma_key::{KeyParams, Keyer};
 use mrdome_model::color::encode_srgb8;
 use mrdome_model::scene::Scene;
+use mrdome_model::surround::Surround;
 use mrdome_protocol::{Intrinsics, KeyColor, Pose};
 
 use super::frame::{Frame, People};
@@ -90,13 +91,12 @@ fn render(
 /// The levels by which the uncovered cloth pixels of `out` differ from the surround along each
 /// pixel's ray: (pixels compared, within 1 level, the largest difference).
 fn against_reference(
-    scene: &Scene,
+    surround: &Surround,
     pose: &Pose,
     out: &[u8],
     covered: &[bool],
     real: &[bool],
 ) -> (usize, usize, u8) {
-    let surround = scene.surround.as_ref().expect("a surround");
     let (mut compared, mut within, mut worst) = (0, 0, 0u8);
     for y in 0..H {
         for x in 0..W {
@@ -147,6 +147,7 @@ fn the_surround_shows_on_the_cloth_and_without_a_camera_as_its_f64_twin_does() {
 /// One scene's frames: pinhole poses with and without a camera frame, and a fisheye.
 fn surround_case(gpu: &super::Gpu, scene: &Scene, placed: bool) {
     let mut renderer = Renderer::new(gpu, scene).expect("renderer");
+    let twin = scene.surround.as_ref().expect("a surround");
     // Looking ahead and up, across the map's seam behind (+z) too with the second pose.
     let k = Intrinsics::from_vertical_fov(W, H, 70.0);
     let ahead = Pose::look_at([0.0, 1.5, 0.0], [0.1, 1.8, -1.0], k).expect("pose");
@@ -163,7 +164,7 @@ fn surround_case(gpu: &super::Gpu, scene: &Scene, placed: bool) {
                 vec![false; real.len()]
             };
             let (out, covered) = render(&mut renderer, &pose, video, &patch);
-            let (compared, within, worst) = against_reference(scene, &pose, &out, &covered, &patch);
+            let (compared, within, worst) = against_reference(twin, &pose, &out, &covered, &patch);
             eprintln!(
                 "{name} (on a sphere: {placed}), video {video}: {within} of {compared} within 1 level, worst {worst}"
             );
@@ -197,7 +198,7 @@ fn surround_case(gpu: &super::Gpu, scene: &Scene, placed: bool) {
     let lens = super::fisheye::tests::with_lens(ahead, W, H, 180.0, None);
     let no_patch = vec![false; real.len()];
     let (out, covered) = render(&mut renderer, &lens, true, &no_patch);
-    let (compared, within, worst) = against_reference(scene, &lens, &out, &covered, &no_patch);
+    let (compared, within, worst) = against_reference(twin, &lens, &out, &covered, &no_patch);
     eprintln!(
         "fisheye (on a sphere: {placed}): {within} of {compared} within 1 level, worst {worst}"
     );
@@ -209,4 +210,29 @@ fn surround_case(gpu: &super::Gpu, scene: &Scene, placed: bool) {
         within as f64 >= 0.98 * compared as f64 && worst <= 4,
         "fisheye: {within} of {compared} within 1 level, worst {worst}"
     );
+    // The vehicle travels 2.5 m: the sphere's surround moves past the room as its twin says
+    // (and, infinitely far, stays as it was), through a pinhole and a lens.
+    let travelled = [1.5, 0.3, -2.0];
+    renderer.set_vehicle(travelled);
+    let moved = twin.with_vehicle_at(travelled);
+    let mut changed = 0;
+    for (name, pose, share) in [("pinhole", ahead, 0.995), ("fisheye", lens, 0.98)] {
+        let (out, covered) = render(&mut renderer, &pose, false, &no_patch);
+        let (compared, within, worst) = against_reference(&moved, &pose, &out, &covered, &no_patch);
+        let (_, unmoved, _) = against_reference(twin, &pose, &out, &covered, &no_patch);
+        eprintln!(
+            "{name}, travelled (on a sphere: {placed}): {within} of {compared} within 1 level of the moved twin, worst {worst}; {unmoved} of the unmoved"
+        );
+        assert!(
+            within as f64 >= share * compared as f64 && worst <= 4,
+            "{name}, travelled: {within} of {compared} within 1 level, worst {worst}"
+        );
+        changed += compared - unmoved;
+    }
+    assert_eq!(
+        changed > 0,
+        placed,
+        "only a surround on a sphere moves with the vehicle"
+    );
+    renderer.set_vehicle([0.0; 3]);
 }

@@ -21,7 +21,7 @@ use utoipa_axum::routes;
 use crate::config::constant_time_eq;
 use crate::frame_slot::UserId;
 use crate::state::ServerState;
-use crate::store::{SharedState, Show};
+use crate::store::{SharedState, Show, Vehicle};
 use crate::tokens::{DEFAULT_TTL, MAX_TTL};
 use crate::world::{EditError, Edited, Exported, World, not_a_flashlight};
 use mrdome_model::scene::PhantomSpec;
@@ -86,6 +86,7 @@ fn api() -> OpenApiRouter<Arc<ServerState>> {
         .routes(routes!(get_phantoms))
         .routes(routes!(set_phantom, remove_phantom))
         .routes(routes!(get_show, set_show))
+        .routes(routes!(get_vehicle, set_vehicle))
         .routes(routes!(mint_token))
         .routes(routes!(openapi_json))
 }
@@ -554,7 +555,7 @@ async fn remove_light(
 
 /// A session's shared state: what a restart restores, and what an import sets. A field left
 /// out of an import takes its default: the session's first scene, the scene's own phantoms,
-/// the show running.
+/// the show running, the vehicle at its start.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SessionState {
@@ -575,6 +576,10 @@ pub struct SessionState {
     #[serde(default, skip_serializing_if = "Show::is_running")]
     #[schema(value_type = String)]
     pub show: Show,
+    /// `{"position": [x, y, z]}`, world metres from its start (left out: at its start).
+    #[serde(default, skip_serializing_if = "Vehicle::is_at_start")]
+    #[schema(value_type = Object)]
+    pub vehicle: Vehicle,
 }
 
 impl From<Exported> for SessionState {
@@ -584,6 +589,7 @@ impl From<Exported> for SessionState {
             lights,
             phantoms,
             show,
+            vehicle,
         } = exported.state;
         Self {
             revision: Some(exported.revision),
@@ -591,6 +597,7 @@ impl From<Exported> for SessionState {
             lights,
             phantoms,
             show,
+            vehicle,
         }
     }
 }
@@ -657,11 +664,13 @@ async fn import_state(
     for light in &imported.lights {
         check_light(light)?;
     }
+    check_vehicle(&imported.vehicle)?;
     let wanted = SharedState {
         scene: imported.scene,
         lights: imported.lights,
         phantoms: imported.phantoms,
         show: imported.show,
+        vehicle: imported.vehicle,
     };
     let edited = edit_state(&state, &world, imported.revision, move |_| Ok(wanted)).await?;
     tracing::info!(
@@ -1041,6 +1050,103 @@ async fn set_show(
     Ok(Json(ShowNow {
         revision: edited.revision,
         show: edited.state.show,
+    }))
+}
+
+/// Where the session's vehicle is.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct VehicleNow {
+    /// The revision of the session's shared state.
+    pub revision: u64,
+    /// World metres from its start.
+    pub position: [f32; 3],
+}
+
+/// Reads where the session's vehicle is.
+#[utoipa::path(
+    get,
+    path = "/api/v1/sessions/{session}/vehicle",
+    params(("session" = String, Path, description = "The session's name")),
+    responses(
+        (status = 200, description = "The vehicle now", body = VehicleNow),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn get_vehicle(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path(session): Path<String>,
+) -> Result<Json<VehicleNow>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let exported = world.exported().await;
+    Ok(Json(VehicleNow {
+        revision: exported.revision,
+        position: exported.state.vehicle.position,
+    }))
+}
+
+/// A place to move the vehicle to.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleMove {
+    /// World metres from its start, each within 100 km.
+    pub position: [f32; 3],
+    /// The revision this edit was made on; refused with `conflict` if the session has moved on.
+    pub base_revision: Option<u64>,
+}
+
+/// `vehicle` refused in the API's words where it is out of bounds.
+fn check_vehicle(vehicle: &Vehicle) -> Result<(), ApiError> {
+    vehicle
+        .validate()
+        .map_err(|reason| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", reason))
+}
+
+/// Moves the session's vehicle: the room, with everyone in it, travels through the virtual
+/// world, and the surround's sphere (a scene's `surround.radius_m`) stays put there, so that
+/// it moves past every view from the next frame on. Durable when answered.
+#[utoipa::path(
+    put,
+    path = "/api/v1/sessions/{session}/vehicle",
+    params(("session" = String, Path, description = "The session's name")),
+    request_body = VehicleMove,
+    responses(
+        (status = 200, description = "The vehicle now, and the new revision", body = VehicleNow),
+        (status = 400, description = "Not a place to move to", body = ApiError),
+        (status = 401, description = "Not this session's operator token", body = ApiError),
+        (status = 404, description = "No such session", body = ApiError),
+        (status = 409, description = "The base revision is stale", body = ApiError),
+        (status = 422, description = "A coordinate not finite, or past 100 km", body = ApiError),
+    ),
+    security(("operator_token" = []))
+)]
+async fn set_vehicle(
+    State(state): State<Arc<ServerState>>,
+    headers: HeaderMap,
+    Path(session): Path<String>,
+    change: Result<Json<VehicleMove>, JsonRejection>,
+) -> Result<Json<VehicleNow>, ApiError> {
+    let world = authorised(&state, &headers, &session)?;
+    let change = body(change)?;
+    let vehicle = Vehicle {
+        position: change.position,
+    };
+    check_vehicle(&vehicle)?;
+    let edited = edit_state(&state, &world, change.base_revision, move |now| {
+        Ok(SharedState { vehicle, ..now })
+    })
+    .await?;
+    tracing::info!(
+        session,
+        position = ?vehicle.position,
+        revision = edited.revision,
+        "vehicle moved through the API"
+    );
+    Ok(Json(VehicleNow {
+        revision: edited.revision,
+        position: edited.state.vehicle.position,
     }))
 }
 

@@ -1248,6 +1248,8 @@ impl RenderLoop {
         {
             tracing::error!(cause = %err, "cannot update the scene's lights");
         }
+        let vehicle = world.world.vehicle().position.map(f64::from);
+        world.renderer.set_vehicle(vehicle);
         let show_time = now.saturating_duration_since(show.since.unwrap_or(started));
         if let Err(err) = world.renderer.advance_fire(show_time.as_secs_f64()) {
             tracing::error!(cause = %err, "cannot move the fire");

@@ -1731,12 +1731,14 @@ async fn the_openapi_document_lists_every_route_and_every_route_is_served() {
         "GET /api/v1/sessions/{session}/show",
         "GET /api/v1/sessions/{session}/state",
         "GET /api/v1/sessions/{session}/users",
+        "GET /api/v1/sessions/{session}/vehicle",
         "POST /api/v1/sessions/{session}/tokens",
         "PUT /api/v1/sessions/{session}/lights/{id}",
         "PUT /api/v1/sessions/{session}/phantoms/{id}",
         "PUT /api/v1/sessions/{session}/scene",
         "PUT /api/v1/sessions/{session}/show",
         "PUT /api/v1/sessions/{session}/state",
+        "PUT /api/v1/sessions/{session}/vehicle",
     ];
     assert_eq!(listed, expected);
     assert!(json["components"]["securitySchemes"]["operator_token"].is_object());

@@ -24,7 +24,7 @@ use std::time::Duration;
 
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
-pub use document::{SharedState, Show};
+pub use document::{SharedState, Show, Vehicle};
 
 /// The database's file name in the data directory.
 pub const FILE_NAME: &str = "mrdome.sqlite3";

@@ -22,7 +22,7 @@ use mrdome_protocol::{ColorTransferSettings, KeyColor, LightSpec, Picked, Pose, 
 use crate::config::{Config, SessionConfig};
 use crate::frame_slot::UserId;
 use crate::recording::SessionRecorder;
-use crate::store::{SharedState, Show};
+use crate::store::{SharedState, Show, Vehicle};
 
 pub use edits::{EditError, Edited, Exported};
 pub use stage::{SceneChoice, Scenes, ScenesError, Stage};
@@ -190,6 +190,8 @@ pub struct World {
     /// The lights this world's users control.
     pub lights: Arc<SceneLights>,
     show: Mutex<ShowNow>,
+    /// Where the session's vehicle is.
+    vehicle: Mutex<Vehicle>,
     /// Held by an operator's edit from the change to its commit to the store, so that the
     /// session's edits reach the store one at a time, in the order they were made.
     editing: tokio::sync::Mutex<()>,
@@ -292,6 +294,7 @@ impl World {
                 show: Show::Running,
                 since: None,
             }),
+            vehicle: Mutex::new(Vehicle::default()),
             editing: tokio::sync::Mutex::new(()),
             revision: AtomicU64::new(0),
             users: Mutex::new(BTreeMap::new()),
@@ -502,6 +505,11 @@ impl World {
         *self.show.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
+    /// Where the session's vehicle is now.
+    pub fn vehicle(&self) -> Vehicle {
+        *self.vehicle.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
     /// Marks the world as no longer served: no one joins it, and the render thread frees it.
     pub fn retire(&self) {
         self.retired.store(true, Ordering::Release);
@@ -519,6 +527,7 @@ impl World {
             lights: operator_lights(&self.lights.current()),
             phantoms: stage.phantoms.clone(),
             show: self.show().show,
+            vehicle: self.vehicle(),
         }
     }
 
@@ -543,7 +552,7 @@ impl World {
     }
 
     /// Takes `state`, checked to fit: the new `stage` where there is one, the operator's
-    /// lights (users' flashlights after them where they still fit), the show.
+    /// lights (users' flashlights after them where they still fit), the show, the vehicle.
     fn take_state(&self, state: &SharedState, stage: Option<Stage>, now: Instant) {
         // The lights change under the stage's lock: the render thread, which reads the stage
         // before the lights, never draws a new stage with the old stage's lights.
@@ -557,6 +566,7 @@ impl World {
             is_flashlight,
         );
         drop(current);
+        *self.vehicle.lock().unwrap_or_else(PoisonError::into_inner) = state.vehicle;
         let mut show = self.show.lock().unwrap_or_else(PoisonError::into_inner);
         if show.show != state.show {
             *show = ShowNow {

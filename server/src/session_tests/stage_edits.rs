@@ -241,6 +241,77 @@ async fn stopping_the_show_is_stored_and_starting_it_restarts_its_clock() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn a_moved_vehicle_is_stored_kept_by_a_scene_switch_and_out_of_bounds_refused() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let dome = Dome::staged(tmp.path());
+    let world = dome.world("demo");
+    assert!(world.vehicle().is_at_start());
+    let (status, vehicle) = dome
+        .operate("PUT", "vehicle", r#"{"position":[1.5,0,-20]}"#)
+        .await;
+    assert_eq!(status, 200, "{vehicle}");
+    assert_eq!(vehicle["revision"], 1);
+    assert_eq!(vehicle["position"], serde_json::json!([1.5, 0.0, -20.0]));
+    assert_eq!(world.vehicle().position, [1.5, 0.0, -20.0]);
+    // Past 100 km, the wrong shape, past f32, an unknown field, not JSON, a stale revision:
+    // refused, unchanged.
+    for (body, refusal) in [
+        (r#"{"position":[2e5,0,0]}"#, (422, "invalid")),
+        (r#"{"position":[0,-1e6,0]}"#, (422, "invalid")),
+        (r#"{"position":[0,0]}"#, (422, "invalid")),
+        (r#"{"position":[0,0,1e39]}"#, (422, "invalid")),
+        (r#"{"position":[0,0,0],"heading":90}"#, (422, "invalid")),
+        (r#"{"position":"#, (400, "bad_request")),
+        (
+            r#"{"position":[0,0,0],"base_revision":0}"#,
+            (409, "conflict"),
+        ),
+    ] {
+        let answer = dome.operate("PUT", "vehicle", body).await;
+        assert_eq!(api_error(&answer), refusal, "{body}");
+    }
+    assert_eq!(world.vehicle().position, [1.5, 0.0, -20.0]);
+    // A switch of scene keeps it; the export carries it, and an import of a state without
+    // one puts it back at its start.
+    dome.operate("PUT", "scene", r#"{"scene":"table-room"}"#)
+        .await;
+    assert_eq!(world.vehicle().position, [1.5, 0.0, -20.0]);
+    let (_, exported) = dome.operate("GET", "state", "").await;
+    assert_eq!(
+        exported["vehicle"],
+        serde_json::json!({"position": [1.5, 0.0, -20.0]})
+    );
+    assert_eq!(
+        stored_vehicle(&dome),
+        [1.5, 0.0, -20.0],
+        "the store keeps it"
+    );
+
+    drop((dome, world));
+    let dome = Dome::staged(tmp.path());
+    let world = dome.world("demo");
+    assert_eq!(
+        world.vehicle().position,
+        [1.5, 0.0, -20.0],
+        "a restart keeps the vehicle where it was"
+    );
+    let (_, vehicle) = dome.operate("GET", "vehicle", "").await;
+    assert_eq!(vehicle["revision"], 2);
+    let (status, _) = dome
+        .operate("PUT", "state", r#"{"scene":"lamp-room","lights":[]}"#)
+        .await;
+    assert_eq!(status, 200);
+    assert!(world.vehicle().is_at_start());
+    let (_, exported) = dome.operate("GET", "state", "").await;
+    assert!(exported.get("vehicle").is_none(), "at its start, left out");
+}
+
+/// Where the store keeps the demo session's vehicle.
+fn stored_vehicle(dome: &Dome) -> [f32; 3] {
+    dome.stored_state().state.vehicle.position
+}
+
+#[tokio::test(start_paused = true)]
 async fn an_export_imported_elsewhere_is_the_same_state() {
     let tmp = tempfile::tempdir().expect("a temporary directory");
     let dome = Dome::staged(tmp.path());

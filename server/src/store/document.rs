@@ -1,5 +1,6 @@
 //! A session's shared state as the store keeps it: one JSON document,
-//! `{"scene": ..., "lights": [...], "phantoms": [...], "show": ...}`, in a canonical form.
+//! `{"scene": ..., "lights": [...], "phantoms": [...], "show": ..., "vehicle": ...}`, in a
+//! canonical form.
 //! Fields come in their declared order, numbers in their shortest round-trip form and never as
 //! negative zero, so equal states are equal bytes. A field at its default is left out: the
 //! documents of schema version 1, lights alone, read as they were written.
@@ -24,6 +25,46 @@ pub struct SharedState {
     /// Whether the show is running or stopped (`running` is left out).
     #[serde(default, skip_serializing_if = "Show::is_running")]
     pub show: Show,
+    /// Where the vehicle is (left out at its start).
+    #[serde(default, skip_serializing_if = "Vehicle::is_at_start")]
+    pub vehicle: Vehicle,
+}
+
+/// Where a session's vehicle (the room, with everyone in it) has travelled in the virtual
+/// world: the surround's sphere stays put there as it moves.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Vehicle {
+    /// World metres from its start, each within [`Vehicle::MAX_TRAVEL_M`].
+    pub position: [f32; 3],
+}
+
+impl Vehicle {
+    /// How far the vehicle may travel along each axis, metres: as far as a surround's centre
+    /// may be.
+    pub const MAX_TRAVEL_M: f32 = 1e5;
+
+    pub fn is_at_start(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Why the vehicle cannot be where it says, in words.
+    ///
+    /// # Errors
+    /// A coordinate not finite, or farther than [`Vehicle::MAX_TRAVEL_M`].
+    pub fn validate(&self) -> Result<(), String> {
+        match self
+            .position
+            .iter()
+            .find(|c| !(c.is_finite() && c.abs() <= Self::MAX_TRAVEL_M))
+        {
+            Some(c) => Err(format!(
+                "the vehicle's position {c} is not a finite number of metres within {}",
+                Self::MAX_TRAVEL_M
+            )),
+            None => Ok(()),
+        }
+    }
 }
 
 /// Whether a session's show is on: stopped, each user's camera frames come back as they came,
@@ -56,6 +97,9 @@ impl SharedState {
                 .as_ref()
                 .map(|p| p.iter().map(canonical_phantom).collect()),
             show: self.show,
+            vehicle: Vehicle {
+                position: self.vehicle.position.map(|v| v + 0.0),
+            },
         };
         serde_json::to_string(&canonical)
     }
@@ -63,9 +107,11 @@ impl SharedState {
     /// The state a document describes, every light checked as `set_light` checks it.
     ///
     /// # Errors
-    /// What is wrong: not JSON of this shape, an invalid light, two lights with one id.
+    /// What is wrong: not JSON of this shape, an invalid light, two lights with one id, a
+    /// vehicle out of bounds.
     pub fn from_json(text: &str) -> Result<Self, String> {
         let state: Self = serde_json::from_str(text).map_err(|err| err.to_string())?;
+        state.vehicle.validate()?;
         for light in &state.lights {
             light.validate().map_err(|err| err.to_string())?;
         }

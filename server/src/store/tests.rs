@@ -8,7 +8,7 @@ use rusqlite::Connection;
 
 use mrdome_model::scene::PhantomSpec;
 
-use super::{FILE_NAME, SharedState, Show, Store, StoreError, Stored, schema};
+use super::{FILE_NAME, SharedState, Show, Store, StoreError, Stored, Vehicle, schema};
 
 fn light(json: &str) -> LightSpec {
     serde_json::from_str(json).expect("a light")
@@ -361,6 +361,9 @@ fn a_whole_state_round_trips_and_defaults_are_left_out() {
         lights: vec![lamp(1.5)],
         phantoms: Some(vec![phantom]),
         show: Show::Stopped,
+        vehicle: Vehicle {
+            position: [-0.0, 2.5, -40.0],
+        },
     };
     let json = whole.to_json().expect("writes");
     assert!(
@@ -371,7 +374,10 @@ fn a_whole_state_round_trips_and_defaults_are_left_out() {
         json.contains(r#""center":[0.0,0.75,0.0]"#),
         "no negative zero: {json}"
     );
-    assert!(json.ends_with(r#""show":"stopped"}"#), "{json}");
+    assert!(
+        json.ends_with(r#""show":"stopped","vehicle":{"position":[0.0,2.5,-40.0]}}"#),
+        "{json}"
+    );
     assert_eq!(SharedState::from_json(&json).expect("reads"), whole);
     assert_eq!(
         SharedState::from_json(&json)
@@ -387,4 +393,7 @@ fn a_whole_state_round_trips_and_defaults_are_left_out() {
     );
     let err = SharedState::from_json(r#"{"lights":[],"show":"paused"}"#).expect_err("no such show");
     assert!(err.contains("paused"), "{err}");
+    let err = SharedState::from_json(r#"{"lights":[],"vehicle":{"position":[0,3e5,0]}}"#)
+        .expect_err("too far");
+    assert!(err.contains("300000"), "{err}");
 }

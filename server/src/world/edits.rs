@@ -334,13 +334,14 @@ impl World {
 }
 
 /// `state` switched to the scene `name` (which is `scene`): the scene's own lights and
-/// phantoms, the show as it was.
+/// phantoms, the show and the vehicle as they were.
 fn switched(state: &SharedState, name: String, scene: &Scene) -> SharedState {
     SharedState {
         scene: Some(name),
         lights: scene.light_specs.clone(),
         phantoms: None,
         show: state.show,
+        vehicle: state.vehicle,
     }
 }
 
