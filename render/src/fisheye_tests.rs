@@ -404,3 +404,133 @@ fn a_phantoms_shadow_through_a_lens_is_the_pinholes() {
     assert!(shadowed > 10, "{shadowed} of them in the bunny's shadow");
     assert!(worst <= 3, "{worst} levels from the pinhole's shading");
 }
+
+/// A person's card stands between two boxes before a fisheye camera whose frame is all real:
+/// the near box covers the person where it is in front of their silhouette, the far box is
+/// hidden behind them, and the rest is the video (real things in front of the virtual ones),
+/// each where the f64 model puts it but for pixels on an outline.
+#[test]
+fn a_person_seen_through_a_fisheye_lens_is_behind_the_near_box_and_before_the_far_one() {
+    use mrdome_model::imposter::{Card, TEXTURE_HEIGHT, TEXTURE_WIDTH, body_silhouette};
+    crate::skip_without_gpu!();
+    const SIZE: (u32, u32) = (240, 200);
+    let json = serde_json::json!({
+        "name": "a person between boxes",
+        "backdrop_srgb": "#000000",
+        "ambient": [0.4, 0.4, 0.4],
+        "lights": [{"kind": "directional", "id": "sun", "direction": [0.3, -1.0, -0.5],
+                    "color": [1.0, 1.0, 1.0], "intensity": 1.5, "shadows": false}],
+        "meshes": [
+            {"id": "near", "obj": "cube.obj", "albedo": [0.9, 0.9, 0.2],
+             "translation": [0.2, 1.3, -1.8], "scale": 0.35},
+            {"id": "far", "obj": "cube.obj", "albedo": [0.9, 0.9, 0.2],
+             "translation": [-0.2, 0.9, -4.5], "scale": 0.8}
+        ],
+        "color_transfer": {"enabled": false}
+    });
+    let scene = Scene::from_json_str(&json.to_string(), &scenes_dir()).expect("scene");
+    let reference = Reference::new(&scene).expect("reference");
+    let mut renderer = Renderer::new(crate::test_gpu::gpu(), &scene).expect("renderer");
+    let (w, h) = SIZE;
+    let mut targets = renderer.targets(w, h).expect("targets");
+    let ahead = Pose::look_at(
+        [0.0, 1.5, 0.0],
+        [0.0, 1.3, -1.0],
+        Intrinsics::from_vertical_fov(8, 8, 60.0),
+    )
+    .expect("pose");
+    let video: Vec<u8> = (0..w * h).flat_map(|_| [200, 60, 180, 255]).collect();
+    let keyer = Keyer::new(KeyColor::new(0, 255, 0), KeyParams::default()).expect("keyer");
+    let card = Card::facing([0.0, 1.6, -3.0], 0.0, [0.0, 1.5, 0.0]);
+    let person = [super::Imposter {
+        card,
+        layer: super::imposter_pass::BODY_LAYER,
+    }];
+    let body = body_silhouette();
+    for (name, k) in [
+        ("equidistant", None),
+        ("Kannala-Brandt", Some([0.03, -0.01, 0.0, 0.0])),
+    ] {
+        let pose = super::fisheye::tests::with_lens(ahead, w, h, 120.0, k);
+        let frame = Frame {
+            camera_rgba: Some(&video),
+            pose: &pose,
+            keyer: Some(&keyer),
+            people: People {
+                imposters: &person,
+                ..People::default()
+            },
+            transfer: &TransferRequest::OFF,
+        };
+        let mut out = Vec::new();
+        renderer
+            .render_user_frame(&mut targets, &frame, &mut out)
+            .expect("a keyed fisheye frame");
+        // Where the f64 model puts the near box in front of the person's silhouette.
+        let origin = pose.position.map(f64::from);
+        let on_person = |dir: [f64; 3]| {
+            let [tl, tr, _, bl] = card.corners();
+            let (across, down) = (
+                [0, 1, 2].map(|i| tr[i] - tl[i]),
+                [0, 1, 2].map(|i| bl[i] - tl[i]),
+            );
+            let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+            let normal = card.normal();
+            let t = dot(normal, [0, 1, 2].map(|i| tl[i] - origin[i])) / dot(normal, dir);
+            let offset = [0, 1, 2].map(|i| origin[i] + t * dir[i] - tl[i]);
+            let (u, v) = (
+                dot(offset, across) / dot(across, across),
+                dot(offset, down) / dot(down, down),
+            );
+            let texel = |s: f64, n: u32| ((s * f64::from(n)) as u32).min(n - 1);
+            t > 0.0
+                && (0.0..=1.0).contains(&u)
+                && (0.0..=1.0).contains(&v)
+                && body
+                    [(texel(v, TEXTURE_HEIGHT) * TEXTURE_WIDTH + texel(u, TEXTURE_WIDTH)) as usize]
+                    >= 0.5
+        };
+        let want: Vec<bool> = (0..w * h)
+            .map(|i| {
+                let pixel = [f64::from(i % w) + 0.5, f64::from(i / w) + 0.5];
+                pose.pixel_ray(pixel).is_some_and(|dir| {
+                    reference.ray(origin, dir).is_some_and(|s| s.mesh == 0) && on_person(dir)
+                })
+            })
+            .collect();
+        let shown = |i: usize| (0..4).any(|c| out[4 * i + c].abs_diff(video[4 * i + c]) > 12);
+        let (mut agree, mut outline) = (0, 0);
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let i = (y * i64::from(w) + x) as usize;
+                if shown(i) == want[i] {
+                    agree += usize::from(want[i]);
+                    continue;
+                }
+                let near_outline = (-1..=1).any(|dy| {
+                    (-1..=1).any(|dx| {
+                        let (nx, ny) = (x + dx, y + dy);
+                        (0..i64::from(w)).contains(&nx)
+                            && (0..i64::from(h)).contains(&ny)
+                            && want[(ny * i64::from(w) + nx) as usize] != want[i]
+                    })
+                });
+                assert!(
+                    near_outline,
+                    "{name}: pixel ({x}, {y}) shows {} where the model has {}",
+                    if shown(i) { "the box" } else { "the video" },
+                    if want[i] { "the box" } else { "the video" }
+                );
+                outline += 1;
+            }
+        }
+        let inside = want.iter().filter(|v| **v).count();
+        eprintln!(
+            "{name}: the near box over the person on {agree} of {inside} pixels, {outline} differ on outlines"
+        );
+        assert!(
+            inside > 100 && agree as f64 >= 0.8 * inside as f64,
+            "{name}: {agree} of {inside}"
+        );
+    }
+}

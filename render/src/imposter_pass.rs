@@ -42,10 +42,10 @@ const _: () = assert!(ATLAS_LAYERS <= 64);
 /// The default body's layer.
 pub const BODY_LAYER: u32 = 0;
 
-/// `Card` of both shaders.
+/// `Card` of the shaders that draw or ray-cast cards.
 #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
-struct CardGpu {
+pub(super) struct CardGpu {
     /// Top-left corner; w = layer.
     corner: [f32; 4],
     across: [f32; 4],
@@ -53,7 +53,7 @@ struct CardGpu {
 }
 
 impl CardGpu {
-    fn new(imposter: &Imposter) -> Self {
+    pub(super) fn new(imposter: &Imposter) -> Self {
         let c = &imposter.card;
         let [tl, tr, _, bl] = c.corners();
         let v = |a: [f64; 3], w: f32| [a[0] as f32, a[1] as f32, a[2] as f32, w];
@@ -566,6 +566,11 @@ impl ImposterPass {
             height,
             pitch,
         })
+    }
+
+    /// The atlas, as the draws sample it.
+    pub(super) fn atlas(&self) -> &wgpu::TextureView {
+        &self.sampled
     }
 
     /// Whether [`record_draw`](Self::record_draw) draws any of `imposters`.

@@ -71,6 +71,7 @@ mod transfer;
 #[cfg(test)]
 mod view_tests;
 mod warp_pass;
+mod warp_people;
 mod wgpu_util;
 
 pub use device::{AdapterSummary, Gpu, LossHandle, adapters};

@@ -298,11 +298,11 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
     let keyed = inputs.camera && inputs.keyer && caps.key;
     // Imposters matter only where meshes are drawn over a keyed frame: there a person's card
     // may put them behind a virtual surface. Captures need only the keyed frame.
-    // A warped view captures through its lens, but draws no cards: they are rasterised
-    // through a pinhole.
+    // A warped view captures through its lens, and its people's cards are ray-cast through
+    // it (`warp_people`).
     let people = match (keyed && caps.people, render, inputs.imposters) {
         (false, _, _) => People::None,
-        (true, Render::Scene(_), true) => People::CaptureAndDraw,
+        (true, Render::Scene(_) | Render::Warped(_), true) => People::CaptureAndDraw,
         (true, _, _) => People::Capture,
     };
     // Colour transfer needs a camera frame to match and a render in view.
@@ -741,8 +741,7 @@ mod tests {
             (Region::None, Outside::Nothing)
         );
         // The fisheye camera's own view: keyed and matched over its faces' render, with
-        // their phantoms; the silhouettes it sees best are captured through the lens, but no
-        // cards are drawn (they are rasterised through a pinhole).
+        // their phantoms and its people, captured and drawn through the lens.
         let warped = ViewInputs {
             source: Source::Warped(Some(RECT)),
             transfer: Some((ColorTransferMode::RenderToVideo, 1)),
@@ -753,7 +752,7 @@ mod tests {
         assert_eq!(plan.render, Render::Warped(RECT));
         assert_eq!(plan.render.drawn(), None);
         assert_eq!(plan.keying, Keying::Key { writes_plain: true });
-        assert_eq!(plan.people, People::Capture);
+        assert_eq!(plan.people, People::CaptureAndDraw);
         assert_eq!(plan.phantoms, Phantoms::Drawn);
         assert!(matches!(plan.transfer, Transfer::RenderToVideo(_)));
         assert!(!plan.matches_objects());

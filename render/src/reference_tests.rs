@@ -577,13 +577,28 @@ fn objects_matched_one_by_one_match_the_reference_and_keep_their_contrast() {
 #[test]
 fn people_on_their_imposters_are_left_out_of_the_reference() {
     crate::skip_without_gpu!();
+    let pinhole = KeyedRoom::table_scene(320, 180);
+    people_left_out("pinhole", pinhole);
+    // Through a lens the cards are ray-cast into the real depth that the region reads.
+    let lens = crate::fisheye::tests::with_lens(pinhole.pose, 320, 180, 100.0, None);
+    people_left_out(
+        "fisheye",
+        KeyedRoom {
+            pose: lens,
+            ..pinhole
+        },
+    );
+}
+
+/// [`people_on_their_imposters_are_left_out_of_the_reference`] seen from `room`'s camera.
+fn people_left_out(name: &str, room: KeyedRoom) {
     use crate::{Frame as GpuFrame, Imposter, People};
     use mrdome_model::imposter::Card;
 
+    eprintln!("{name}:");
     let gpu = crate::test_gpu::gpu();
     let scene = table_scene();
     let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
-    let room = KeyedRoom::table_scene(320, 180);
     let (w, h) = (room.width, room.height);
     let (table, _) = room.frame([0.9, 0.85, 0.8], None, 5);
     let table = opaque(&table);

@@ -25,8 +25,8 @@ use super::color_targets::{TIMER_BYTES, timer_ms};
 use super::composite::{self, CompositeParams, CompositePass};
 use super::fire_pass::FirePass;
 use super::fisheye::{self, FisheyeLayout};
-use super::frame::People;
 use super::frame::{Frame, FrameReport, RenderSource, RenderTimings, ViewReport};
+use super::frame::{Imposter, People};
 use super::imposter_pass::{ImposterPass, ImposterView};
 use super::key_pass::{KeyPass, KeyView};
 use super::pass::Pass;
@@ -42,6 +42,7 @@ use super::targets::{
     SCENE_FRAME_OFFSET, SURROUND_PARAMS_OFFSET, UNIFORM_BYTES,
 };
 use super::warp_pass::{WarpOutputs, WarpPass, WarpTargets};
+use super::warp_people::{WarpPeoplePass, WarpPeopleTargets, WarpPeopleView};
 use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderError};
 use mrdome_model::chroma_key::Keyer;
 use mrdome_model::color_transfer::{SurfaceQuad, TransferReport, TransferRequest};
@@ -85,6 +86,8 @@ pub struct Renderer {
     fire_lights: Vec<mrdome_model::lights::DirectLight>,
     /// The fisheye warp, when the scene has meshes to draw through a lens.
     warp: Option<WarpPass>,
+    /// A fisheye camera's people's depths, with the warp where the scene has people.
+    warp_people: Option<WarpPeoplePass>,
     /// The scene's 360-degree surround, when it has one.
     surround: Option<SurroundPass>,
 }
@@ -132,6 +135,8 @@ impl Renderer {
         };
         let warp = matches!(scene_pass, Ok(Some(_)))
             .then(|| WarpPass::new(&device, phantom_shadows, surround.is_some()));
+        let warp_people =
+            (warp.is_some() && imposters.is_some()).then(|| WarpPeoplePass::new(&device));
         scopes.pop().map_err(|source| GpuError::Wgpu {
             context: "building pipelines and scene buffers",
             source,
@@ -197,6 +202,7 @@ impl Renderer {
             // `advance_fire(0.0)` below places them.
             fire_lights: Vec::new(),
             warp,
+            warp_people,
             surround,
         };
         if let Err(err) = renderer.advance_fire(0.0) {
@@ -432,8 +438,8 @@ impl Renderer {
     /// A pose with a fisheye lens is drawn as the cube faces about the camera that its field
     /// of view needs, resampled through the lens (`fisheye`, `warp_pass`), then keyed,
     /// matched and composited as a pinhole frame is. The silhouettes it sees best are
-    /// captured through the lens; its people's cards are not drawn (they are rasterised
-    /// through a pinhole), so real people stay in front there. The faces and the lens's taps
+    /// captured through the lens, and its people's cards ray-cast through it (`warp_people`),
+    /// so that a virtual surface nearer than a person covers them. The faces and the lens's taps
     /// are made on the first frame of a lens and size, and kept in `targets`.
     ///
     /// # Errors
@@ -484,6 +490,17 @@ impl Renderer {
             .bounds()
             .filter(|_| drawn != 0 || self.surround.is_some());
         fisheye.warp.set_drawn(&self.queue, drawn);
+        // Cards are drawn through the lens only where its people draws are there.
+        let own = Frame {
+            people: People {
+                imposters: match fisheye.people {
+                    Some(_) => frame.people.imposters,
+                    None => &[],
+                },
+                ..frame.people
+            },
+            ..*frame
+        };
         let faces_off = TransferRequest::OFF;
         let mut frames: Vec<Frame<'_>> = poses
             .iter()
@@ -495,7 +512,7 @@ impl Renderer {
                 transfer: &faces_off,
             })
             .collect();
-        frames.push(*frame);
+        frames.push(own);
         let mut sources = vec![RenderSource::Face; count];
         sources.push(RenderSource::Warped(bounds));
         let mut faces = std::mem::take(&mut fisheye.faces);
@@ -510,7 +527,7 @@ impl Renderer {
                 &mut views,
                 &frames,
                 &mut outs,
-                Some(&fisheye.warp),
+                Some((&fisheye.warp, fisheye.people.as_ref())),
             )
         };
         fisheye.faces = faces;
@@ -554,6 +571,17 @@ impl Renderer {
             backdrop: camera.backdrop.as_ref().map(|b| &b.view),
         };
         let warp = WarpTargets::new(&self.device, &self.queue, pass, layout, outputs);
+        let people = match (&self.warp_people, &self.imposters, camera.people_depths()) {
+            (Some(pass), Some(imposters), Some(_)) => Some(pass.targets(
+                &self.device,
+                warp.taps(),
+                imposters.atlas(),
+                (width, height),
+                side,
+                warp.layout.face_count(),
+            )),
+            _ => None,
+        };
         scopes.pop().map_err(|source| GpuError::Wgpu {
             context: "allocating a fisheye camera's faces",
             source,
@@ -561,6 +589,7 @@ impl Renderer {
         Ok(FisheyeTargets {
             warp,
             faces: faces?,
+            people,
         })
     }
 
@@ -584,9 +613,9 @@ impl Renderer {
             .face_passes()
             .layout(&self.device.limits(), side, side, false)
             .map_or(0, |layout| layout.bytes());
-        // The colour, shadow, light and backdrop layers (f16 RGBA), and two words of taps a
-        // pixel.
-        let layers = 4 * 8 * u64::from(side) * u64::from(side);
+        // The colour, shadow, light and backdrop layers (f16 RGBA) and the people draws' depth
+        // layer (f32), and two words of taps a pixel.
+        let layers = (4 * 8 + 4) * u64::from(side) * u64::from(side);
         own + faces * (face + layers) + 8 * u64::from(width) * u64::from(height)
     }
 
@@ -645,7 +674,7 @@ impl Renderer {
         targets: &mut [&mut FrameTargets],
         frames: &[Frame<'_>],
         outs: &mut [&mut Vec<u8>],
-        fisheye: Option<&WarpTargets>,
+        fisheye: Option<(&WarpTargets, Option<&WarpPeopleTargets>)>,
     ) -> Result<ViewReport, RenderError> {
         let poses = validated_poses(sources, targets, frames, outs.len())?;
         let cameras = frames.len();
@@ -687,14 +716,27 @@ impl Renderer {
                 Step::Record(i) => {
                     if let Some(view) = plan.view(i) {
                         // A warped view's faces are the views before it, recorded already.
-                        if let (Some(pass), Some(fisheye), Render::Warped(_)) =
+                        if let (Some(pass), Some((warp, people)), Render::Warped(_)) =
                             (&self.warp, fisheye, view.render)
                         {
                             let faces: Vec<_> = targets[..i]
                                 .iter()
                                 .filter_map(|t| t.face_textures())
                                 .collect();
-                            pass.record(&mut encoder, view, fisheye, &faces);
+                            pass.record(&mut encoder, view, warp, &faces);
+                            if let (Some(pass), Some(people), plan::People::CaptureAndDraw) =
+                                (&self.warp_people, people, view.people)
+                            {
+                                self.record_warped_people(
+                                    &mut encoder,
+                                    pass,
+                                    people,
+                                    warp,
+                                    &targets[..=i],
+                                    &poses[..=i],
+                                    frames[i].people.imposters,
+                                );
+                            }
                         }
                         timed[i] = self.record_view(&mut encoder, view, targets[i], &frame(i));
                     }
@@ -739,6 +781,41 @@ impl Renderer {
             transfers,
             shadow_layers_drawn,
         })
+    }
+
+    /// A warped view's people draws (`warp_people`): `targets` and `poses` are its faces', in
+    /// slot order, then its own.
+    #[allow(clippy::too_many_arguments)]
+    fn record_warped_people(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        pass: &WarpPeoplePass,
+        people: &WarpPeopleTargets,
+        warp: &WarpTargets,
+        targets: &[&mut FrameTargets],
+        poses: &[Pose],
+        imposters: &[Imposter],
+    ) {
+        let Some(((own, faces), (pose, face_poses))) = targets.split_last().zip(poses.split_last())
+        else {
+            return;
+        };
+        let Some((scene_depth, real_depth)) = own.people_depths() else {
+            return;
+        };
+        let face_depths: Vec<&wgpu::Texture> =
+            faces.iter().filter_map(|t| t.face_depth()).collect();
+        let view = WarpPeopleView {
+            targets: people,
+            pose,
+            faces: face_poses,
+            face_depths: &face_depths,
+            drawn: warp.drawn(),
+            imposters,
+            scene_depth,
+            real_depth,
+        };
+        pass.record(encoder, &self.queue, &view);
     }
 
     /// What one camera's frame does, from its inputs and what the scene and its targets hold.

@@ -25,6 +25,7 @@ use super::scene_pass::{self, ScenePass, SceneTargets};
 use super::staging::StagingBuffer;
 use super::surround_pass::{BACKDROP_FORMAT, SurroundPass};
 use super::warp_pass::{FaceTextures, WarpTargets};
+use super::warp_people::WarpPeopleTargets;
 use super::wgpu_util::{Target, TextureLayout};
 use mrdome_model::chroma_key::{KeyParams, Keyer};
 
@@ -225,11 +226,15 @@ impl TargetLayout {
 pub(super) struct FisheyeTargets {
     pub warp: WarpTargets,
     pub faces: Vec<FrameTargets>,
+    /// Its people's depths, where the scene keys and has people to draw.
+    pub people: Option<WarpPeopleTargets>,
 }
 
 impl FisheyeTargets {
     fn gpu_bytes(&self) -> u64 {
-        self.warp.gpu_bytes() + self.faces.iter().map(FrameTargets::gpu_bytes).sum::<u64>()
+        self.warp.gpu_bytes()
+            + self.faces.iter().map(FrameTargets::gpu_bytes).sum::<u64>()
+            + self.people.as_ref().map_or(0, WarpPeopleTargets::gpu_bytes)
     }
 }
 
@@ -247,6 +252,19 @@ impl FrameTargets {
                 .zip(self.phantom_light.as_ref())
                 .map(|(s, l)| (&s.texture, &l.texture)),
         })
+    }
+
+    /// The mesh pass's depth, which a fisheye camera's face gives its people draws.
+    pub(super) fn face_depth(&self) -> Option<&wgpu::Texture> {
+        self.scene.as_ref().map(|s| &s.depth.texture)
+    }
+
+    /// The scene depth and the people's real depth a fisheye camera's people draws write.
+    pub(super) fn people_depths(&self) -> Option<(&wgpu::TextureView, &wgpu::TextureView)> {
+        Some((
+            &self.scene.as_ref()?.depth.view,
+            &self.people.as_ref()?.real_depth.view,
+        ))
     }
 
     /// Whether these targets hold what a frame from `pose` needs beyond their size: always
@@ -374,10 +392,13 @@ impl FrameTargets {
                     | wgpu::TextureUsages::COPY_DST
                     | wgpu::TextureUsages::STORAGE_BINDING,
             ),
+            // COPY_SRC: a fisheye camera's people draws copy its faces' depths out.
             depth: target(
                 "scene depth",
                 l.depth,
-                wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+                wgpu::TextureUsages::RENDER_ATTACHMENT
+                    | wgpu::TextureUsages::TEXTURE_BINDING
+                    | wgpu::TextureUsages::COPY_SRC,
             ),
             // COPY_SRC: tests read the objects back.
             objects: target(

@@ -201,6 +201,8 @@ pub(super) struct WarpOutputs<'a> {
 pub struct WarpTargets {
     pub(super) layout: FisheyeLayout,
     params: wgpu::Buffer,
+    /// The lens's taps, which `warp_people` reads too.
+    taps: wgpu::Buffer,
     colour: wgpu::Texture,
     /// The phantoms' shadow and light layers, where the scene has phantoms.
     phantoms: Option<(wgpu::Texture, wgpu::Texture)>,
@@ -332,6 +334,7 @@ impl WarpTargets {
         Self {
             layout,
             params,
+            taps,
             colour,
             phantoms,
             backdrops,
@@ -351,6 +354,16 @@ impl WarpTargets {
         self.drawn = drawn;
         let offset = std::mem::offset_of!(Params, drawn) as u64;
         queue.write_buffer(&self.params, offset, bytemuck::bytes_of(&drawn));
+    }
+
+    /// The lens's taps.
+    pub(super) fn taps(&self) -> &wgpu::Buffer {
+        &self.taps
+    }
+
+    /// The face slots drawn this frame.
+    pub(super) fn drawn(&self) -> u32 {
+        self.drawn
     }
 
     /// Bytes of GPU memory it holds: its taps, its params and the faces' layers.

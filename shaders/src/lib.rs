@@ -101,6 +101,11 @@ pub const COLOR_PARTIALS: &str = include_str!("color_partials.wgsl");
 /// phantom-light targets. Entry point `cs_main`, workgroup 8x8.
 pub const WARP: &str = include_str!("warp.wgsl");
 
+/// People in a fisheye camera's frame: the meshes' depth from its faces and its people's
+/// cards ray-cast through the lens, as distances along each pixel's ray, depth only. Entry
+/// points `vs_main`, `fs_meshes`, `fs_cards`.
+pub const WARP_PEOPLE: &str = include_str!("warp_people.wgsl");
+
 /// The 360-degree surround: the equirectangular map along each pixel's ray of a pinhole view,
 /// into the view's backdrop target. Entry point `cs_main`, workgroup 8x8.
 pub const SURROUND: &str = include_str!("surround.wgsl");
@@ -135,5 +140,6 @@ pub const ALL: &[(&str, &str)] = &[
     ("shadow.wgsl", SHADOW),
     ("fire.wgsl", FIRE),
     ("warp.wgsl", WARP),
+    ("warp_people.wgsl", WARP_PEOPLE),
     ("surround.wgsl", SURROUND),
 ];

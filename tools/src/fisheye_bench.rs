@@ -1,19 +1,25 @@
 //! `mrdome bench fisheye`: a fisheye camera's frame (its cube faces, the warp through the lens
 //! and the composite) timed beside a pinhole frame of the same size and scene in the same run,
 //! each against the f64 ray cast of the same pixels through the same lens
-//! (`Pose::pixel_ray`, `mrdome_model::raytrace::Reference`), in 8-bit sRGB levels.
+//! (`Pose::pixel_ray`, `mrdome_model::raytrace::Reference`), in 8-bit sRGB levels; then, where
+//! the scene keys, a keyed fisheye frame of a real room timed without people and with one
+//! person's card in view (their depth drawn through the lens).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use serde::Serialize;
 
+use mrdome_model::chroma_key::{KeyParams, Keyer};
 use mrdome_model::color::encode_srgb8;
+use mrdome_model::imposter::Card;
 use mrdome_model::raytrace::Reference;
 use mrdome_model::scene::Scene;
+use mrdome_protocol::KeyColor;
 use mrdome_protocol::{Intrinsics, Lens, Pose};
 use mrdome_render::fisheye::{FisheyeLayout, circle_across_height};
-use mrdome_render::{Gpu, Renderer};
+use mrdome_render::imposter_pass::BODY_LAYER;
+use mrdome_render::{Frame, Gpu, Imposter, People, Renderer, TransferRequest};
 
 use crate::dome_cmd::{LevelError, compare, sample_pixels};
 
@@ -49,6 +55,15 @@ pub struct FisheyeRow {
     pub error: LevelError,
 }
 
+/// A keyed fisheye frame, with or without people in view.
+#[derive(Debug, Clone, Serialize)]
+pub struct PeopleRow {
+    pub case: String,
+    pub frame_ms: f64,
+    /// `frame_ms` over the frame without people's, measured in the same run.
+    pub against_alone: f64,
+}
+
 /// The whole run.
 #[derive(Debug, Clone, Serialize)]
 pub struct FisheyeBenchReport {
@@ -57,6 +72,8 @@ pub struct FisheyeBenchReport {
     pub width: u32,
     pub height: u32,
     pub rows: Vec<FisheyeRow>,
+    /// Empty where the scene does not key.
+    pub people: Vec<PeopleRow>,
 }
 
 /// The lenses timed, from the scene's viewpoint: a 60-degree pinhole, then fisheyes whose
@@ -140,13 +157,94 @@ pub fn measure(args: &FisheyeBenchArgs) -> anyhow::Result<FisheyeBenchReport> {
             error: compare(&out, width, &pixels, &truth),
         });
     }
+    let people = if scene.keying.enabled {
+        people_rows(&mut renderer, &scene, args)?
+    } else {
+        Vec::new()
+    };
     Ok(FisheyeBenchReport {
         adapter: gpu.adapter_info().name.clone(),
         scene: scene.name.clone(),
         width,
         height,
         rows,
+        people,
     })
+}
+
+/// A keyed 180-degree equidistant frame of a room that is all real, without people and with
+/// one person standing 2 m ahead (the stock body's card, drawn through the lens), timed frame
+/// by frame in turn.
+fn people_rows(
+    renderer: &mut Renderer,
+    scene: &Scene,
+    args: &FisheyeBenchArgs,
+) -> anyhow::Result<Vec<PeopleRow>> {
+    let (width, height) = args.size;
+    let (_, pose) = cameras(scene, args.size)
+        .into_iter()
+        .nth(1)
+        .ok_or_else(|| anyhow::anyhow!("no fisheye camera"))?;
+    let eye = pose.position.map(f64::from);
+    let ahead = pose.rotate_to_world([0.0, 0.0, -2.0]);
+    let eyes = [eye[0] + ahead[0], eye[1], eye[2] + ahead[2]];
+    let card = Card::facing(eyes, eyes[1] - 1.6, eye);
+    let person = [Imposter {
+        card,
+        layer: BODY_LAYER,
+    }];
+    let keyer = Keyer::new(KeyColor::new(0, 200, 60), KeyParams::default())
+        .map_err(|e| anyhow::anyhow!("the keyer: {e}"))?;
+    let video: Vec<u8> = (0..width * height)
+        .flat_map(|_| [150, 110, 90, 255])
+        .collect();
+    let cases = [
+        ("keyed, equidistant 180 degrees, no one", &[][..]),
+        ("the same, one person 2 m ahead", &person[..]),
+    ];
+    let frames: Vec<Frame<'_>> = cases
+        .iter()
+        .map(|(_, imposters)| Frame {
+            camera_rgba: Some(&video),
+            pose: &pose,
+            keyer: Some(&keyer),
+            people: People {
+                imposters,
+                ..People::default()
+            },
+            transfer: &TransferRequest::OFF,
+        })
+        .collect();
+    let mut targets = Vec::new();
+    let mut out = Vec::new();
+    for frame in &frames {
+        let mut t = renderer.targets(width, height)?;
+        renderer.render_user_frame(&mut t, frame, &mut out)?;
+        targets.push(t);
+    }
+    // Frame by frame in turn, so that the machine's drift falls on both alike.
+    let mut times = vec![Vec::new(); cases.len()];
+    for _ in 0..args.frames.max(1) {
+        for (i, frame) in frames.iter().enumerate() {
+            let started = Instant::now();
+            renderer.render_user_frame(&mut targets[i], frame, &mut out)?;
+            times[i].push(started.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let medians: Vec<f64> = times
+        .into_iter()
+        .map(|t| crate::bench::median(t).unwrap_or(f64::NAN))
+        .collect();
+    let rows = cases
+        .iter()
+        .zip(&medians)
+        .map(|((case, _), &frame_ms)| PeopleRow {
+            case: (*case).into(),
+            frame_ms,
+            against_alone: frame_ms / medians[0],
+        })
+        .collect();
+    Ok(rows)
 }
 
 impl FisheyeBenchReport {
@@ -172,6 +270,18 @@ impl FisheyeBenchReport {
                 r.error.max,
                 r.error.psnr_db
             ));
+        }
+        if !self.people.is_empty() {
+            out.push_str(
+                "\nA keyed frame of a room that is all real, every pixel composited\n\n\
+                 | frame | frame ms | x no one |\n|---|---:|---:|\n",
+            );
+            for r in &self.people {
+                out.push_str(&format!(
+                    "| {} | {:.1} | {:.2} |\n",
+                    r.case, r.frame_ms, r.against_alone
+                ));
+            }
         }
         out
     }
