@@ -202,6 +202,11 @@ impl Plan {
         self.params.surface_count
     }
 
+    /// Whether the region's rays are a fisheye lens's (and so its pipeline the lens's).
+    pub(super) fn through_lens(&self) -> bool {
+        self.params.lens.axis[3] != 0.0
+    }
+
     /// Whether stage 1 looks for people or phantoms (and so runs the region's pipeline).
     pub(super) fn has_region(&self) -> bool {
         self.params.people != 0 || self.params.surface_count != 0
@@ -337,6 +342,8 @@ pub(super) struct ColorStatsPass {
     pub(super) stats_region: wgpu::ComputePipeline,
     /// The same, counting the render's pixels object by object too (`OBJECTS`).
     pub(super) stats_objects: wgpu::ComputePipeline,
+    /// The reference region along a fisheye lens's rays.
+    pub(super) stats_lens: wgpu::ComputePipeline,
     pub(super) stats_layout: wgpu::BindGroupLayout,
     pub(super) stats_texture: wgpu::ComputePipeline,
     pub(super) stats_texture_layout: wgpu::BindGroupLayout,
@@ -468,6 +475,17 @@ impl ColorStatsPass {
                 &[
                     constants.clone(),
                     vec![("REGION".to_owned(), 1.0), ("OBJECTS".to_owned(), 1.0)],
+                ]
+                .concat(),
+            ),
+            stats_lens: pipeline(
+                device,
+                "color_stats.wgsl, reference region through a lens",
+                mrdome_shaders::COLOR_STATS,
+                &stats_layout,
+                &[
+                    constants.clone(),
+                    vec![("REGION".to_owned(), 1.0), ("LENS".to_owned(), 1.0)],
                 ]
                 .concat(),
             ),

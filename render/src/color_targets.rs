@@ -266,6 +266,7 @@ impl ColorStatsTargets {
         cpass.set_pipeline(match (self.textured, plan.objects(), plan.has_region()) {
             (true, _, _) => &pass.stats_texture,
             (false, true, _) => &pass.stats_objects,
+            (false, false, true) if plan.through_lens() => &pass.stats_lens,
             (false, false, true) => &pass.stats_region,
             (false, false, false) => &pass.stats,
         });

@@ -142,7 +142,10 @@ pub(super) struct ImposterPass {
     storage: wgpu::TextureView,
     draw: wgpu::RenderPipeline,
     draw_layout: wgpu::BindGroupLayout,
+    /// The capture through a pinhole and through a fisheye lens (`cs_capture`,
+    /// `cs_capture_lens`).
     capture: wgpu::ComputePipeline,
+    capture_lens: wgpu::ComputePipeline,
     capture_layout: wgpu::BindGroupLayout,
     /// The cards as shadow casters: the pipeline (standard depth, into a shadow-map layer),
     /// one card list per layer (dynamic offset) and its bind group.
@@ -430,14 +433,18 @@ impl ImposterPass {
         });
         let module = super::shader_module(device, "silhouette.wgsl", mrdome_shaders::SILHOUETTE);
         let layout = super::pipeline_layout(device, "silhouette capture", &[&capture_layout]);
-        let capture = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("silhouette capture"),
-            layout: Some(&layout),
-            module: &module,
-            entry_point: Some("cs_capture"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
+        let capture_through = |label, entry_point| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(label),
+                layout: Some(&layout),
+                module: &module,
+                entry_point: Some(entry_point),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        let capture = capture_through("silhouette capture", "cs_capture");
+        let capture_lens = capture_through("silhouette capture, fisheye", "cs_capture_lens");
         Self {
             queue: queue.clone(),
             atlas,
@@ -446,6 +453,7 @@ impl ImposterPass {
             draw,
             draw_layout,
             capture,
+            capture_lens,
             capture_layout,
             caster,
             caster_cards,
@@ -612,7 +620,11 @@ impl ImposterPass {
             label: Some("silhouette capture"),
             timestamp_writes: None,
         });
-        pass.set_pipeline(&self.capture);
+        pass.set_pipeline(if pose.lens.is_pinhole() {
+            &self.capture
+        } else {
+            &self.capture_lens
+        });
         pass.set_bind_group(0, &targets.capture, &[]);
         pass.dispatch_workgroups(
             TEXTURE_WIDTH.div_ceil(8),

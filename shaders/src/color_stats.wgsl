@@ -82,6 +82,11 @@ struct Params {
 // Whether this pipeline looks for people and phantoms at all: a pipeline constant, so that the
 // statistics of a view with neither compile the region's code out and cost what they did.
 override REGION: bool = false;
+// Whether the rays are a fisheye lens's (`lens_ray`): a pipeline of its own, so that a pinhole's
+// compiles none of it. With the lens's code in every region pipeline, lavapipe served four
+// pinhole users at a quarter of the rate while its memory grew by 3.5 MB a second, as though
+// it compiled the shaders again frame after frame (`tests/soak.rs` holds the memory flat).
+override LENS: bool = false;
 // Whether this pipeline counts the render's pixels object by object (`objects`, per-object
 // colour matching), again compiled out where it does not.
 override OBJECTS: bool = false;
@@ -224,7 +229,8 @@ fn cs_main(
     var rendered = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
     var on_surfaces = Moments(vec3<f32>(0.0), 0.0, vec3<f32>(0.0), 0.0);
     let region = Region(params.people, params.surface_count, params.ray_origin.xyz,
-        params.ray_base.xyz, params.ray_x.xyz, params.ray_y.xyz, u32(params.lens_axis.w),
+        params.ray_base.xyz, params.ray_x.xyz, params.ray_y.xyz,
+        select(0u, u32(params.lens_axis.w), LENS),
         params.lens_axis.xyz, params.lens_intrinsics, params.lens_k, params.lens_limits);
     // Loops of no iterations where the view has no people, no phantoms or no objects: a CPU
     // rasteriser skips them, where it would run an `if` under a mask.

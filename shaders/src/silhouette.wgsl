@@ -26,7 +26,7 @@ struct Params {
     camera_z: vec4<f32>,
     // fx, fy, cx, cy in pixels of the frame.
     intrinsics: vec4<f32>,
-    // x: 1 for a fisheye lens, 0 for a pinhole; y: the largest θ imaged, radians.
+    // y: the largest θ a fisheye lens images, radians (`cs_capture_lens`).
     lens: vec4<f32>,
     // k1..k4 of a fisheye lens.
     k: vec4<f32>,
@@ -47,50 +47,83 @@ fn matte_at(x: i32, y: i32) -> f32 {
     return f32(keyed[cy * params.pitch + cx] >> 24u) / 255.0;
 }
 
-@compute @workgroup_size(8, 8, 1)
-fn cs_capture(@builtin(global_invocation_id) id: vec3<u32>) {
+// The matte at pixel position (px, py), bilinear between the four nearest pixel centres; 0
+// outside the image.
+fn matte_bilinear(px: f32, py: f32) -> f32 {
+    let w = f32(params.size.x);
+    let h = f32(params.size.y);
+    if (!(px >= 0.0 && px < w && py >= 0.0 && py < h)) {
+        return 0.0;
+    }
+    let sx = px - 0.5;
+    let sy = py - 0.5;
+    let x0 = i32(floor(sx));
+    let y0 = i32(floor(sy));
+    let fx = sx - floor(sx);
+    let fy = sy - floor(sy);
+    let top = mix(matte_at(x0, y0), matte_at(x0 + 1, y0), fx);
+    let bottom = mix(matte_at(x0, y0 + 1), matte_at(x0 + 1, y0 + 1), fx);
+    return mix(top, bottom, fy);
+}
+
+// Invocation `id`'s card texel in this camera's frame, or `false` past the atlas or the cards.
+struct Texel {
+    inside: bool,
+    // The texel's card point in camera coordinates.
+    camera: vec3<f32>,
+    layer: i32,
+}
+
+fn texel_of(id: vec3<u32>) -> Texel {
     let dims = textureDimensions(atlas);
     if (id.x >= dims.x || id.y >= dims.y || id.z >= params.count) {
-        return;
+        return Texel(false, vec3<f32>(0.0), 0);
     }
     let card = params.cards[id.z];
     let uv = (vec2<f32>(id.xy) + 0.5) / vec2<f32>(dims);
     let world = vec4<f32>(card.corner.xyz + uv.x * card.across.xyz + uv.y * card.down.xyz, 1.0);
     let c = vec3<f32>(dot(params.camera_x, world), dot(params.camera_y, world),
         dot(params.camera_z, world));
-    var value = 0.0;
+    return Texel(true, c, i32(card.corner.w));
+}
+
+// Through a pinhole. Two entry points rather than a branch: each pipeline compiles only its
+// own projection, as the colour statistics compile theirs apart for lavapipe's sake
+// (`color_stats.wgsl`'s `LENS`).
+@compute @workgroup_size(8, 8, 1)
+fn cs_capture(@builtin(global_invocation_id) id: vec3<u32>) {
+    let texel = texel_of(id);
+    if (!texel.inside) {
+        return;
+    }
+    let c = texel.camera;
     let k = params.intrinsics;
-    // Through a pinhole, or through the lens (where `seen`).
-    var px = k.z + k.x * c.x / -c.z;
-    var py = k.w - k.y * c.y / -c.z;
-    var seen = c.z < 0.0;
-    if (params.lens.x > 0.5) {
-        let rho = length(c.xy);
-        let theta = atan2(rho, -c.z);
-        let t2 = theta * theta;
-        let d = params.k;
-        let theta_d = theta * (1.0 + t2 * (d.x + t2 * (d.y + t2 * (d.z + t2 * d.w))));
-        // On the axis, the principal point.
-        let s = select(0.0, theta_d / rho, rho > 0.0);
-        px = k.z + k.x * s * c.x;
-        py = k.w - k.y * s * c.y;
-        seen = theta <= params.lens.y;
+    var value = 0.0;
+    if (c.z < 0.0) {
+        value = matte_bilinear(k.z + k.x * c.x / -c.z, k.w - k.y * c.y / -c.z);
     }
-    if (seen) {
-        let w = f32(params.size.x);
-        let h = f32(params.size.y);
-        if (px >= 0.0 && px < w && py >= 0.0 && py < h) {
-            // Bilinear between the four nearest pixel centres.
-            let sx = px - 0.5;
-            let sy = py - 0.5;
-            let x0 = i32(floor(sx));
-            let y0 = i32(floor(sy));
-            let fx = sx - floor(sx);
-            let fy = sy - floor(sy);
-            let top = mix(matte_at(x0, y0), matte_at(x0 + 1, y0), fx);
-            let bottom = mix(matte_at(x0, y0 + 1), matte_at(x0 + 1, y0 + 1), fx);
-            value = mix(top, bottom, fy);
-        }
+    textureStore(atlas, vec2<i32>(id.xy), texel.layer, vec4<f32>(value, 0.0, 0.0, 1.0));
+}
+
+// Through a fisheye lens.
+@compute @workgroup_size(8, 8, 1)
+fn cs_capture_lens(@builtin(global_invocation_id) id: vec3<u32>) {
+    let texel = texel_of(id);
+    if (!texel.inside) {
+        return;
     }
-    textureStore(atlas, vec2<i32>(id.xy), i32(card.corner.w), vec4<f32>(value, 0.0, 0.0, 1.0));
+    let c = texel.camera;
+    let k = params.intrinsics;
+    let rho = length(c.xy);
+    let theta = atan2(rho, -c.z);
+    let t2 = theta * theta;
+    let d = params.k;
+    let theta_d = theta * (1.0 + t2 * (d.x + t2 * (d.y + t2 * (d.z + t2 * d.w))));
+    // On the axis, the principal point.
+    let s = select(0.0, theta_d / rho, rho > 0.0);
+    var value = 0.0;
+    if (theta <= params.lens.y) {
+        value = matte_bilinear(k.z + k.x * s * c.x, k.w - k.y * s * c.y);
+    }
+    textureStore(atlas, vec2<i32>(id.xy), texel.layer, vec4<f32>(value, 0.0, 0.0, 1.0));
 }
