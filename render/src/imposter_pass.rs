@@ -431,17 +431,15 @@ impl ImposterPass {
                 },
             ],
         });
-        let module = super::shader_module(device, "silhouette.wgsl", mrdome_shaders::SILHOUETTE);
-        let layout = super::pipeline_layout(device, "silhouette capture", &[&capture_layout]);
         let capture_through = |label, entry_point| {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(label),
-                layout: Some(&layout),
-                module: &module,
-                entry_point: Some(entry_point),
-                compilation_options: Default::default(),
-                cache: None,
-            })
+            super::wgpu_util::compute_pipeline_at(
+                device,
+                label,
+                mrdome_shaders::SILHOUETTE,
+                entry_point,
+                &capture_layout,
+                &[],
+            )
         };
         let capture = capture_through("silhouette capture", "cs_capture");
         let capture_lens = capture_through("silhouette capture, fisheye", "cs_capture_lens");

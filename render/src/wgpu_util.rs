@@ -61,13 +61,26 @@ pub(crate) fn compute_pipeline(
     layout: &wgpu::BindGroupLayout,
     constants: &[(&str, f64)],
 ) -> wgpu::ComputePipeline {
+    compute_pipeline_at(device, label, source, "cs_main", layout, constants)
+}
+
+/// The same, of the entry point `entry_point` (a shader with one per variant, each compiled
+/// into its own pipeline).
+pub(crate) fn compute_pipeline_at(
+    device: &wgpu::Device,
+    label: &str,
+    source: &'static str,
+    entry_point: &str,
+    layout: &wgpu::BindGroupLayout,
+    constants: &[(&str, f64)],
+) -> wgpu::ComputePipeline {
     let module = shader_module(device, label, source);
     let pipeline_layout = pipeline_layout(device, label, &[layout]);
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(label),
         layout: Some(&pipeline_layout),
         module: &module,
-        entry_point: Some("cs_main"),
+        entry_point: Some(entry_point),
         compilation_options: wgpu::PipelineCompilationOptions {
             constants,
             ..Default::default()
