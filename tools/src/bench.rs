@@ -53,6 +53,11 @@ pub struct PipelineBenchArgs {
     /// Other people standing in the dome, drawn as imposters in every frame.
     #[arg(long, default_value_t = 0)]
     pub people: usize,
+    /// Also time the colour-statistics pass on the GPU, with two timestamps a frame (where the
+    /// device has them; served frames write none, so the other stages are then not quite a
+    /// served frame's).
+    #[arg(long)]
+    pub time_statistics: bool,
 }
 
 /// Median and 99th percentile of one stage.
@@ -123,6 +128,10 @@ pub struct PipelineReport {
     pub busy_cores: f64,
     /// The share of the cores' time over the timed frames the process left idle.
     pub idle_fraction: f64,
+    /// With `--time-statistics`, the colour-statistics pass's GPU time over the timed frames
+    /// that ran it (absent where the device has no timestamps or no frame ran it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub statistics_gpu: Option<StageStats>,
 }
 
 impl PipelineReport {
@@ -143,7 +152,13 @@ impl PipelineReport {
             "median ms",
             "p99 ms"
         );
-        for s in self.stages.iter().chain([&self.total, &self.codec_floor]) {
+        let statistics = self.statistics_gpu.iter();
+        for s in self
+            .stages
+            .iter()
+            .chain([&self.total, &self.codec_floor])
+            .chain(statistics)
+        {
             text.push_str(&format!(
                 "{:<12} {:>10.3} {:>10.3}\n",
                 s.stage, s.median_ms, s.p99_ms
@@ -223,6 +238,10 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
     let gpu = Gpu::new_headless()?;
     let mut renderer = Renderer::new(&gpu, &scene)?;
     let mut targets = renderer.targets(width, height)?;
+    let timed = args.time_statistics && renderer.time_statistics(&mut targets);
+    if args.time_statistics && !timed {
+        eprintln!("bench pipeline: this device has no timestamps; the statistics are not timed");
+    }
     let keyer = match args.key_color.as_str() {
         "none" => None,
         text => {
@@ -263,6 +282,7 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
     let (mut decoded, mut rendered, mut encoded) = (Vec::new(), Vec::new(), Vec::new());
     let n = args.frames;
     let mut samples: [Vec<Duration>; 6] = std::array::from_fn(|_| Vec::with_capacity(n));
+    let mut statistics = Vec::new();
     let mut timed_from = None;
     for i in 0..WARM_UP_FRAMES + n {
         if i == WARM_UP_FRAMES {
@@ -296,9 +316,8 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
             },
             transfer: &TransferRequest::from_settings(&scene.color_transfer),
         };
-        let t = renderer
-            .render_user_frame(&mut targets, &frame, &mut rendered)?
-            .timings;
+        let report = renderer.render_user_frame(&mut targets, &frame, &mut rendered)?;
+        let t = report.timings;
         let started = Instant::now();
         codec.encode_rgba(&rendered, width, height, args.quality, &mut encoded)?;
         let encode = started.elapsed();
@@ -308,6 +327,8 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
                 samples[k].push(*d);
             }
             samples[5].push(stages.iter().sum());
+            let gpu_ms = report.transfer.and_then(|t| t.statistics_gpu_ms);
+            statistics.extend(gpu_ms.map(|ms| Duration::from_secs_f64(ms / 1e3)));
             progress(i + 1 - WARM_UP_FRAMES, n, "frame");
         }
     }
@@ -354,6 +375,8 @@ pub fn measure(args: &PipelineBenchArgs) -> anyhow::Result<PipelineReport> {
         stages,
         total,
         codec_floor,
+        statistics_gpu: (!statistics.is_empty())
+            .then(|| StageStats::of("stats (GPU)", &mut statistics)),
     })
 }
 
@@ -430,6 +453,48 @@ mod tests {
         assert_eq!(percentile(&samples, 0.99), Duration::from_millis(198));
         assert_eq!(percentile(&samples[..1], 0.99), Duration::from_millis(1));
         assert_eq!(percentile(&[], 0.5), Duration::ZERO);
+    }
+
+    #[test]
+    fn a_short_run_times_every_stage_and_the_statistics_when_asked() {
+        mrdome_render::skip_without_gpu!();
+        let scene =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo-dome.json");
+        let args = |time_statistics| PipelineBenchArgs {
+            size: (96, 64),
+            frames: 3,
+            json: true,
+            scene: scene.clone(),
+            quality: 85,
+            key_color: "#00c83c".to_owned(),
+            people: 1,
+            time_statistics,
+        };
+        let plain = measure(&args(false)).expect("bench");
+        assert_eq!(plain.stages.len(), 5);
+        assert!(plain.total.median_ms > 0.0 && plain.codec_floor.median_ms > 0.0);
+        assert_eq!(plain.statistics_gpu, None);
+        let json = serde_json::to_value(&plain).expect("json");
+        assert!(
+            json.get("statistics_gpu").is_none(),
+            "absent, not null: {json}"
+        );
+        let timed = measure(&args(true)).expect("bench");
+        let has_timestamps = mrdome_render::test_gpu::gpu()
+            .device()
+            .features()
+            .contains(wgpu::Features::TIMESTAMP_QUERY);
+        match &timed.statistics_gpu {
+            Some(s) => {
+                assert!(has_timestamps);
+                assert!(s.median_ms > 0.0 && s.p99_ms >= s.median_ms, "{s:?}");
+                assert!(timed.table().contains("stats (GPU)"));
+            }
+            None => assert!(
+                !has_timestamps,
+                "the device has timestamps, the report none"
+            ),
+        }
     }
 
     #[test]
