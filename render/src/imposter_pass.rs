@@ -431,18 +431,17 @@ impl ImposterPass {
                 },
             ],
         });
-        let capture_through = |label, entry_point| {
-            super::wgpu_util::compute_pipeline_at(
-                device,
-                label,
-                mrdome_shaders::SILHOUETTE,
-                entry_point,
-                &capture_layout,
-                &[],
-            )
-        };
-        let capture = capture_through("silhouette capture", "cs_capture");
-        let capture_lens = capture_through("silhouette capture, fisheye", "cs_capture_lens");
+        let [capture, capture_lens] = super::wgpu_util::compute_pipelines(
+            device,
+            "silhouette.wgsl",
+            mrdome_shaders::SILHOUETTE,
+            [
+                ("silhouette capture", "cs_capture"),
+                ("silhouette capture, fisheye", "cs_capture_lens"),
+            ],
+            &capture_layout,
+            &[],
+        );
         Self {
             queue: queue.clone(),
             atlas,

@@ -61,31 +61,41 @@ pub(crate) fn compute_pipeline(
     layout: &wgpu::BindGroupLayout,
     constants: &[(&str, f64)],
 ) -> wgpu::ComputePipeline {
-    compute_pipeline_at(device, label, source, "cs_main", layout, constants)
+    let [pipeline] = compute_pipelines(
+        device,
+        label,
+        source,
+        [(label, "cs_main")],
+        layout,
+        constants,
+    );
+    pipeline
 }
 
-/// The same, of the entry point `entry_point` (a shader with one per variant, each compiled
-/// into its own pipeline).
-pub(crate) fn compute_pipeline_at(
+/// The same for each of `entries` (its label and entry point: a shader with one entry point per
+/// variant, each compiled into its own pipeline), from one shader module and pipeline layout.
+pub(crate) fn compute_pipelines<const N: usize>(
     device: &wgpu::Device,
     label: &str,
     source: &'static str,
-    entry_point: &str,
+    entries: [(&str, &str); N],
     layout: &wgpu::BindGroupLayout,
     constants: &[(&str, f64)],
-) -> wgpu::ComputePipeline {
+) -> [wgpu::ComputePipeline; N] {
     let module = shader_module(device, label, source);
     let pipeline_layout = pipeline_layout(device, label, &[layout]);
-    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some(label),
-        layout: Some(&pipeline_layout),
-        module: &module,
-        entry_point: Some(entry_point),
-        compilation_options: wgpu::PipelineCompilationOptions {
-            constants,
-            ..Default::default()
-        },
-        cache: None,
+    entries.map(|(label, entry_point)| {
+        device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(label),
+            layout: Some(&pipeline_layout),
+            module: &module,
+            entry_point: Some(entry_point),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                ..Default::default()
+            },
+            cache: None,
+        })
     })
 }
 
