@@ -21,7 +21,8 @@
 
 // The keyer's settings, a struct of their own in `Params` so that each invocation can copy
 // them at once (`keyer` below). The key's normalised chroma, and the unit vector of its hue
-// in the chroma plane; then the thresholds.
+// in the chroma plane; then the thresholds; then the dark guard's ramp, `0.7 dark` and
+// `1 / (0.3 dark)`.
 struct Keyer {
     key_chroma: vec2<f32>,
     hue: vec2<f32>,
@@ -30,6 +31,8 @@ struct Keyer {
     bright: f32,
     inv_bright_ramp: f32,
     despill: f32,
+    real_below: f32,
+    inv_dark_range: f32,
 }
 
 struct Params {
@@ -44,15 +47,22 @@ struct Params {
     // Packed sRGB RGBA8 backdrop for FLAG_PLAIN: what the cloth shows where nothing is drawn.
     backdrop: u32,
     _pad: u32,
-    // The dark guard by brightest channel: dark_guard[c / 4][c % 4] is the weight the chroma
-    // test gets at max(R, G, B) = c / 255 (0 = too dark, real), computed in f64 from the
-    // exposure `((c / 255 + 0.055) / (max(key) + 0.055))^2.4` against KeyParams::dark: a
-    // gather instead of a `pow` per pixel.
-    dark_guard: array<vec4<f32>, 64>,
+    // The exposure by brightest channel: exposure[c / 4][c % 4] is the linear light of
+    // max(R, G, B) = c / 255 relative to the key's, `((c / 255 + 0.055) / (max(key) +
+    // 0.055))^2.4`, computed in f64: a gather instead of a `pow` per pixel.
+    exposure: array<vec4<f32>, 64>,
     // For FLAG_PLAIN: the backdrop in linear light, and the exact sRGB decode of every 8-bit
     // code, srgb_to_linear[c / 4][c % 4], as in `composite.wgsl`.
     backdrop_linear: vec4<f32>,
     srgb_to_linear: array<vec4<f32>, 64>,
+    // The cloth's light across the frame relative to the key's (ClothLevels): a grid of
+    // level_grid.x x level_grid.y cells, row-major, levels[i / 4][i % 4], bilinear between
+    // cell centres; level_scale is cells per pixel each way. Cells are at least 32 pixels
+    // wide, so a run spans at most two of the grid's intervals. A grid of one cell at 1 is the
+    // key's light everywhere.
+    level_grid: vec2<u32>,
+    level_scale: vec2<f32>,
+    levels: array<vec4<f32>, 48>,
 }
 
 const FLAG_SPECKS: u32 = 1u;
@@ -110,8 +120,40 @@ fn plain_word(word: u32) -> u32 {
 // first lane is active, and lane by lane, as a gather, anywhere else (for every pixel here).
 var<private> keyer: Keyer;
 
-// Alpha and despilled colour of one packed sRGB pixel, packed as the output word.
-fn key_pixel(packed: u32) -> vec4<f32> {
+fn level(i: u32, j: u32) -> f32 {
+    let at = j * params.level_grid.x + i;
+    return params.levels[at >> 2u][at & 3u];
+}
+
+// The grid coordinate of pixel `p`'s centre along an axis of `cells` cells, clamped to the
+// outer centres, and the first of the two cells it lies between.
+fn grid_at(p: u32, scale: f32, cells: u32) -> vec2<f32> {
+    let c = clamp((f32(p) + 0.5) * scale - 0.5, 0.0, f32(cells - 1u));
+    return vec2<f32>(c, f32(min(u32(floor(c)), max(cells, 2u) - 2u)));
+}
+
+// The cloth's light along row `y` at column centre `i` of the grid.
+fn row_level(i: u32, y: u32) -> f32 {
+    let cells = params.level_grid;
+    let g = grid_at(y, params.level_scale.y, cells.y);
+    let j = u32(g.y);
+    let ii = min(i, cells.x - 1u);
+    return mix(level(ii, j), level(ii, min(j + 1u, cells.y - 1u)), g.x - g.y);
+}
+
+// 1 / the cloth's light at pixel `x` of a run whose first pixel lies in the grid's interval
+// `i0`, with `knots` the row's light at column centres i0, i0 + 1 and i0 + 2.
+fn inv_level(x: u32, i0: u32, knots: vec3<f32>) -> f32 {
+    let g = grid_at(x, params.level_scale.x, params.level_grid.x);
+    let second = u32(g.y) > i0;
+    let a = select(knots.x, knots.y, second);
+    let b = select(knots.y, knots.z, second);
+    return 1.0 / mix(a, b, g.x - g.y);
+}
+
+// Alpha and despilled colour of one packed sRGB pixel, packed as the output word, where the
+// cloth's light is 1 / `inv_level` of the key's.
+fn key_pixel(packed: u32, inv_level: f32) -> vec4<f32> {
     let e = vec3<f32>(
         f32(packed & 0xffu),
         f32((packed >> 8u) & 0xffu),
@@ -124,7 +166,8 @@ fn key_pixel(packed: u32) -> vec4<f32> {
     let d = length(q - keyer.key_chroma);
     let m = clamp((d - keyer.similarity) * keyer.inv_softness, 0.0, 1.0);
     let hi_code = max(packed & 0xffu, max((packed >> 8u) & 0xffu, (packed >> 16u) & 0xffu));
-    let t_dark = params.dark_guard[hi_code >> 2u][hi_code & 3u];
+    let exposure = params.exposure[hi_code >> 2u][hi_code & 3u] * inv_level;
+    let t_dark = clamp((exposure - keyer.real_below) * keyer.inv_dark_range, 0.0, 1.0);
     let t_bright = clamp((keyer.bright - lo) * keyer.inv_bright_ramp, 0.0, 1.0);
     let alpha = 1.0 - t_dark * t_bright * (1.0 - m);
 
@@ -164,11 +207,14 @@ fn cs_matte(@builtin(global_invocation_id) id: vec3<u32>) {
     let singles = select(n, 0u, aligned);
     let first = (row + x0) >> 2u;
     let keyed_first = (keyed_row + x0) >> 2u;
+    // The cloth's light along this run, from the grid's columns around it.
+    let i0 = u32(grid_at(x0, params.level_scale.x, params.level_grid.x).y);
+    let knots = vec3<f32>(row_level(i0, y), row_level(i0 + 1u, y), row_level(i0 + 2u, y));
     for (var g = 0u; g < groups; g++) {
         let px = camera[first + g];
         var words = vec4<u32>(0u);
         for (var k = 0u; k < 4u; k++) {
-            let out = key_pixel(px[k]);
+            let out = key_pixel(px[k], inv_level(x0 + 4u * g + k, i0, knots));
             // pack4x8unorm rounds to nearest: floor(0.5 + 255 * clamp(x, 0, 1)).
             words[k] = pack4x8unorm(out);
             bits |= select(0u, 1u << (4u * g + k), out.a >= 0.5);
@@ -181,7 +227,7 @@ fn cs_matte(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     for (var i = 0u; i < singles; i++) {
         let at = row + x0 + i;
-        let out = key_pixel(camera[at >> 2u][at & 3u]);
+        let out = key_pixel(camera[at >> 2u][at & 3u], inv_level(x0 + i, i0, knots));
         let word = pack4x8unorm(out);
         let to = keyed_row + x0 + i;
         keyed[to >> 2u][to & 3u] = word;

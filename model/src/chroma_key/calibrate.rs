@@ -65,7 +65,7 @@ impl Calibration {
 }
 
 /// Nearest-rank quantile of sorted values (`p` in [0, 1]); the values are not empty.
-fn quantile(sorted: &[f64], p: f64) -> f64 {
+pub(super) fn quantile(sorted: &[f64], p: f64) -> f64 {
     let rank = (p * sorted.len() as f64).ceil() as usize;
     sorted[rank.clamp(1, sorted.len()) - 1]
 }
@@ -73,6 +73,25 @@ fn quantile(sorted: &[f64], p: f64) -> f64 {
 fn median_u8(values: &mut [u8]) -> u8 {
     values.sort_unstable();
     values[values.len() / 2]
+}
+
+/// The settings for cloth of the key colour `key` (the settings in `key` do not matter) whose
+/// chroma wanders `spread_p99` from the key (99th percentile) and whose darkest 0.5 % has
+/// `exposure_p0_5` of the key's light: `base` with `similarity` widened (never below `base`'s)
+/// and `dark` estimated, as the module documentation says.
+pub fn settings(key: &Keyer, spread_p99: f64, exposure_p0_5: f64, base: &KeyParams) -> KeyParams {
+    let k = key.key_chroma();
+    let chroma = k[0].hypot(k[1]);
+    // Keep grey fully real: similarity + softness must stay below the key's chroma.
+    let similarity = (SIMILARITY_PER_SPREAD * spread_p99)
+        .clamp(base.similarity, SIMILARITY_MAX.max(base.similarity))
+        .min(0.9 * chroma - base.softness)
+        .max(0.0);
+    KeyParams {
+        similarity,
+        dark: (0.9 * exposure_p0_5).clamp(DARK_MIN, DARK_MAX),
+        ..*base
+    }
 }
 
 /// Estimates the key colour and settings from a tightly packed RGBA8 frame of bare cloth. With
@@ -140,17 +159,7 @@ pub fn calibrate(
     exposure.sort_by(f64::total_cmp);
     let spread_p99 = quantile(&spread, 0.99);
     let exposure_p0_5 = quantile(&exposure, 0.005);
-    let chroma = k[0].hypot(k[1]);
-    // Keep grey fully real: similarity + softness must stay below the key's chroma.
-    let similarity = (SIMILARITY_PER_SPREAD * spread_p99)
-        .clamp(defaults.similarity, SIMILARITY_MAX)
-        .min(0.9 * chroma - defaults.softness)
-        .max(0.0);
-    let params = KeyParams {
-        similarity,
-        dark: (0.9 * exposure_p0_5).clamp(DARK_MIN, DARK_MAX),
-        ..defaults
-    };
+    let params = settings(&probe, spread_p99, exposure_p0_5, &defaults);
     Keyer::new(key, params)?;
     Ok(Calibration {
         key,

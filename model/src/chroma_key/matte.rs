@@ -23,7 +23,11 @@
 //!   than any cloth is something dark standing in front of it (hair, black clothes, the rim
 //!   of a dark object mixed with the cloth, whose chroma is still the key's): real, and a
 //!   false "real" is the safer mistake. Relative to the key because the user's own light sets
-//!   the cloth's brightness, not an absolute level;
+//!   the cloth's brightness, not an absolute level. Where the cloth's light across the frame
+//!   is known ([`ClothLevels`], learned by [`online`](super::online)), the exposure is taken
+//!   relative to the cloth's local light `l(x, y)` instead, `x / l`: the headset light's
+//!   fall-off toward the frame's edge then no longer reads as darkness, and `dark` can be the
+//!   depth of the creases alone;
 //! - *bright*: `t_bright = clamp((bright - min(e)) / GUARD_RAMP, 0, 1)`: near-white pixels are
 //!   highlights and clipped sensor values, whose chroma is the light's, not the surface's; the
 //!   key has chroma by construction, so near-white is not the key.
@@ -76,8 +80,122 @@ fn clamp01(x: f64) -> f64 {
     x.clamp(0.0, 1.0)
 }
 
+/// The cloth's light across a frame relative to the key colour's: one value per cell of a
+/// `columns` x `rows` grid over the frame, bilinear between cell centres and constant beyond
+/// the outer ones. [`ClothLevels::flat`] (every value 1) is the key's light everywhere, which
+/// keys exactly as the frame-wide guard. A [`Keyer`] carries them
+/// ([`Keyer::with_levels`]) for frames of the size whose [`grid`](Self::grid) they have.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClothLevels {
+    columns: u32,
+    rows: u32,
+    /// Row-major, row 0 at the top, the first `columns * rows`; each finite and in
+    /// [`MIN_LEVEL`, `MAX_LEVEL`].
+    values: [f64; MAX_LEVEL_CELLS],
+}
+
+/// The dimmest and brightest the cloth's local light may be relative to the key's.
+pub const MIN_LEVEL: f64 = 0.1;
+pub const MAX_LEVEL: f64 = 4.0;
+/// The largest grid: 16 x 12 cells (the key pass's uniform holds that many).
+pub const MAX_LEVEL_COLUMNS: u32 = 16;
+pub const MAX_LEVEL_ROWS: u32 = 12;
+pub const MAX_LEVEL_CELLS: usize = (MAX_LEVEL_COLUMNS * MAX_LEVEL_ROWS) as usize;
+/// A cell is at least this many pixels wide, so that a 32-pixel run of a row (the key pass's
+/// unit of work) spans at most two of the grid's intervals.
+pub const MIN_LEVEL_CELL: u32 = 32;
+
+impl ClothLevels {
+    /// The grid for `width` x `height` frames: as many cells as fit [`MAX_LEVEL_COLUMNS`] x
+    /// [`MAX_LEVEL_ROWS`] and [`MIN_LEVEL_CELL`] pixels a cell, at least one.
+    pub fn grid(width: u32, height: u32) -> (u32, u32) {
+        (
+            (width / MIN_LEVEL_CELL).clamp(1, MAX_LEVEL_COLUMNS),
+            (height / MIN_LEVEL_CELL).clamp(1, MAX_LEVEL_ROWS),
+        )
+    }
+
+    /// The key's light everywhere, on the grid of `width` x `height` frames.
+    pub fn flat(width: u32, height: u32) -> Self {
+        let (columns, rows) = Self::grid(width, height);
+        Self {
+            columns,
+            rows,
+            values: [1.0; MAX_LEVEL_CELLS],
+        }
+    }
+
+    /// A grid of `columns` x `rows` values, each clamped into [`MIN_LEVEL`, `MAX_LEVEL`] (a
+    /// value that is not finite becomes 1). `None` when the counts do not match or exceed the
+    /// largest grid.
+    pub fn new(columns: u32, rows: u32, values: Vec<f64>) -> Option<Self> {
+        let fits =
+            (1..=MAX_LEVEL_COLUMNS).contains(&columns) && (1..=MAX_LEVEL_ROWS).contains(&rows);
+        if !fits || values.len() != (columns * rows) as usize {
+            return None;
+        }
+        let mut cells = [1.0; MAX_LEVEL_CELLS];
+        for (cell, v) in cells.iter_mut().zip(values) {
+            *cell = if v.is_finite() {
+                v.clamp(MIN_LEVEL, MAX_LEVEL)
+            } else {
+                1.0
+            };
+        }
+        Some(Self {
+            values: cells,
+            columns,
+            rows,
+        })
+    }
+
+    pub fn columns(&self) -> u32 {
+        self.columns
+    }
+
+    pub fn rows(&self) -> u32 {
+        self.rows
+    }
+
+    /// The values, row-major from the top.
+    pub fn values(&self) -> &[f64] {
+        &self.values[..(self.columns * self.rows) as usize]
+    }
+
+    /// Whether these are the levels of `width` x `height` frames (their grid is that size's).
+    pub fn fits(&self, width: u32, height: u32) -> bool {
+        (self.columns, self.rows) == Self::grid(width, height)
+    }
+
+    /// The cloth's light at the centre of pixel (`x`, `y`) of a `width` x `height` frame.
+    pub fn at(&self, x: u32, y: u32, width: u32, height: u32) -> f64 {
+        // Grid coordinates of the pixel's centre: cell centres at whole numbers.
+        let along = |p: u32, size: u32, cells: u32| {
+            let c = (f64::from(p) + 0.5) * f64::from(cells) / f64::from(size) - 0.5;
+            let c = c.clamp(0.0, f64::from(cells - 1));
+            let i = (c.floor() as u32).min(cells.saturating_sub(2));
+            (i, c - f64::from(i))
+        };
+        let (i, s) = along(x, width, self.columns);
+        let (j, t) = along(y, height, self.rows);
+        let value = |i: u32, j: u32| {
+            let (i, j) = (i.min(self.columns - 1), j.min(self.rows - 1));
+            self.values[(j * self.columns + i) as usize]
+        };
+        let top = value(i, j) * (1.0 - s) + value(i + 1, j) * s;
+        let bottom = value(i, j + 1) * (1.0 - s) + value(i + 1, j + 1) * s;
+        top * (1.0 - t) + bottom * t
+    }
+}
+
 /// Alpha of one pixel (encoded sRGB in [0, 1]) before speck clean-up.
 pub fn pixel_alpha(keyer: &Keyer, rgb: [f64; 3]) -> f64 {
+    pixel_alpha_lit(keyer, rgb, 1.0)
+}
+
+/// Alpha of one pixel where the cloth's local light is `level` of the key's (see
+/// [`ClothLevels`]): the dark guard measures the pixel against that light.
+pub fn pixel_alpha_lit(keyer: &Keyer, rgb: [f64; 3], level: f64) -> f64 {
     let params = keyer.params();
     let q = normalised_chroma(rgb);
     let k = keyer.key_chroma();
@@ -85,7 +203,7 @@ pub fn pixel_alpha(keyer: &Keyer, rgb: [f64; 3]) -> f64 {
     let m = clamp01((d - params.similarity) / params.softness);
     let max = rgb[0].max(rgb[1]).max(rgb[2]);
     let min = rgb[0].min(rgb[1]).min(rgb[2]);
-    let exposure = ((max + SRGB_OFFSET) / keyer.key_level()).powf(2.4);
+    let exposure = ((max + SRGB_OFFSET) / keyer.key_level()).powf(2.4) / level;
     let real_below = DARK_REAL_FRACTION * params.dark;
     let t_dark = clamp01((exposure - real_below) / (params.dark - real_below));
     let t_bright = clamp01((params.bright - min) / GUARD_RAMP);
@@ -196,7 +314,8 @@ pub fn check_frame(rgba: &[u8], width: u32, height: u32) -> Result<(), KeyError>
     Ok(())
 }
 
-/// Keys a tightly packed sRGB RGBA8 frame (alpha ignored) on the CPU in f64.
+/// Keys a tightly packed sRGB RGBA8 frame (alpha ignored) on the CPU in f64, the dark guard
+/// measured against the cloth's local light where the keyer carries levels for this size.
 ///
 /// # Errors
 /// [`KeyError::EmptyFrame`] or [`KeyError::FrameLength`] for a buffer that is not such a frame.
@@ -207,9 +326,15 @@ pub fn key_frame(
     height: u32,
 ) -> Result<KeyedFrame, KeyError> {
     check_frame(rgba, width, height)?;
-    let pixels = rgba.chunks_exact(4).map(|px| {
+    let levels = keyer.levels_for(width, height);
+    let pixels = rgba.chunks_exact(4).enumerate().map(|(i, px)| {
         let rgb = [px[0], px[1], px[2]].map(|c| f64::from(c) / 255.0);
-        (pixel_alpha(keyer, rgb), despill(keyer, rgb).map(to_u8))
+        let (x, y) = ((i % width as usize) as u32, (i / width as usize) as u32);
+        let level = levels.map_or(1.0, |l| l.at(x, y, width, height));
+        (
+            pixel_alpha_lit(keyer, rgb, level),
+            despill(keyer, rgb).map(to_u8),
+        )
     });
     let (mut matte, despilled): (Vec<f64>, Vec<[u8; 3]>) = pixels.unzip();
     let specks_removed = if keyer.params().clean_specks {

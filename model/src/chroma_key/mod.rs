@@ -6,13 +6,15 @@
 //! message can be shown to the user. [`matte`] is the f64 reference and documents every
 //! formula (normalised chroma, dark and bright guards, spill suppression, speck clean-up);
 //! `mrdome_render::key_pass` is its GPU twin, tested against it. [`calibrate::calibrate`] estimates a
-//! user's key colour and settings from one frame of bare cloth. [`synth`] generates frames with
+//! user's key colour and settings from one frame of bare cloth; [`online`] learns them, and how
+//! the cloth's light varies across the frame ([`matte::ClothLevels`]), from a session's own frames. [`synth`] generates frames with
 //! exact ground truth, [`data`] reads the real green-screen frame, [`quality`] scores mattes.
 //! `mrdome key` and `mrdome bench key` (beside FFmpeg) are the tools crate's.
 
 pub mod calibrate;
 pub mod data;
 pub mod matte;
+pub mod online;
 pub mod palette;
 pub mod params;
 pub mod quality;
@@ -20,6 +22,6 @@ pub mod synth;
 #[cfg(test)]
 mod tests;
 
-pub use matte::{KeyedFrame, key_frame};
+pub use matte::{ClothLevels, KeyedFrame, key_frame};
 pub use params::{KeyError, KeyParams, Keyer};
 pub use quality::MatteQuality;

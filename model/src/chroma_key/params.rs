@@ -160,6 +160,8 @@ pub struct Keyer {
     hue: [f64; 2],
     /// The key's brightest channel plus the sRGB offset: exposures are measured against it.
     key_level: f64,
+    /// The cloth's light across frames of one size, where it is known.
+    levels: Option<matte::ClothLevels>,
 }
 
 impl Keyer {
@@ -198,7 +200,25 @@ impl Keyer {
             key_chroma,
             hue: [key_chroma[0] / chroma, key_chroma[1] / chroma],
             key_level: value + matte::SRGB_OFFSET,
+            levels: None,
         })
+    }
+
+    /// This keyer measuring the dark guard against `levels`, the cloth's light across frames
+    /// of their size (`None`: against the key's light everywhere).
+    pub fn with_levels(mut self, levels: Option<matte::ClothLevels>) -> Self {
+        self.levels = levels;
+        self
+    }
+
+    /// The levels this keyer carries, for frames of whichever size they fit.
+    pub fn levels(&self) -> Option<&matte::ClothLevels> {
+        self.levels.as_ref()
+    }
+
+    /// The levels this keyer carries, when they are those of `width` x `height` frames.
+    pub fn levels_for(&self, width: u32, height: u32) -> Option<&matte::ClothLevels> {
+        self.levels.as_ref().filter(|l| l.fits(width, height))
     }
 
     pub fn color(&self) -> KeyColor {

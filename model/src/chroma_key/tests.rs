@@ -6,7 +6,8 @@
 use mrdome_protocol::KeyColor;
 
 use super::calibrate::calibrate;
-use super::synth::{self, Content, SynthSpec, Texture};
+use super::online::{self, ClothModel};
+use super::synth::{self, ClothLook, Content, SynthSpec, Texture};
 use super::{KeyError, KeyParams, Keyer, MatteQuality, data, key_frame, matte};
 use crate::codec::JpegCodec;
 
@@ -75,6 +76,7 @@ fn calibration_from_bare_cloth_finds_the_key_and_keys_the_scene() {
             key: *key,
             seed: 900 + i as u64,
             content: Content::BareCloth,
+            look: ClothLook::default(),
         };
         let bare = generate(&spec, &texture);
         assert!(bare.truth.iter().all(|&t| t == 0.0));
@@ -141,6 +143,7 @@ fn a_frame_of_nothing_but_cloth_gives_an_empty_matte() {
             key: *key,
             seed: 300 + i as u64,
             content: Content::BareCloth,
+            look: ClothLook::default(),
         };
         let bare = generate(&spec, &texture);
         let keyed = key_frame(&keyer(*key), &bare.rgba, 320, 240).expect("key");
@@ -191,6 +194,7 @@ fn clothes_near_the_key_degrade_the_matte_without_inverting_or_filling_it() {
             key,
             seed: 77,
             content: Content::NearKeyPerson { hue_degrees: 30.0 },
+            look: ClothLook::default(),
         };
         let frame = generate(&spec, &texture);
         let keyed = key_frame(&keyer(key), &frame.rgba, 640, 480).expect("key");
@@ -216,6 +220,7 @@ fn clothes_near_the_key_degrade_the_matte_without_inverting_or_filling_it() {
             key: synth::KEYS[0].1,
             seed: 78,
             content: Content::NearKeyPerson { hue_degrees: 15.0 },
+            look: ClothLook::default(),
         },
         &texture,
     );
@@ -282,6 +287,7 @@ fn tiny_and_odd_frames_key_like_any_other() {
             key: synth::KEYS[3].1,
             seed: 5,
             content: Content::Scene,
+            look: ClothLook::default(),
         },
         &texture(),
     );
@@ -306,5 +312,169 @@ fn key_colours_without_chroma_are_refused_through_every_entry_point() {
         let err = Keyer::new(color, KeyParams::default()).expect_err("refused");
         assert!(matches!(err, KeyError::NoChroma { .. }), "{grey}: {err}");
         assert!(err.to_string().contains(grey), "{err}");
+    }
+}
+
+/// One session of the creased set: `frames` frames of one cloth, keyed by the online model
+/// (learning from each frame after keying it, as the server does), and the same frames keyed
+/// with the defaults; both scored from the model's `WARM_UP_FRAMES`-th frame on.
+fn creased_session(
+    texture: &Texture,
+    split: synth::Split,
+    key_index: usize,
+    frames: u64,
+    size: (u32, u32),
+) -> (Vec<MatteQuality>, Vec<MatteQuality>) {
+    let mut codec = JpegCodec::new().expect("codec");
+    let defaults = keyer(synth::KEYS[key_index].1);
+    let mut model = ClothModel::new(defaults);
+    let (mut learned, mut fixed) = (Vec::new(), Vec::new());
+    for i in 0..frames {
+        let spec = synth::creased_spec(split, key_index, 0, i, size);
+        let frame = synth::generate(&spec, texture, &mut codec).expect("frame");
+        if i >= u64::from(online::WARM_UP_FRAMES) {
+            let score = |k: &Keyer| {
+                let keyed = key_frame(k, &frame.rgba, size.0, size.1).expect("key");
+                MatteQuality::of(&keyed.matte, &frame.truth)
+            };
+            learned.push(score(model.keyer()));
+            fixed.push(score(&defaults));
+        }
+        model.learn(&frame.rgba, size.0, size.1).expect("learn");
+    }
+    (learned, fixed)
+}
+
+#[test]
+fn the_online_model_keys_creased_cloth_better_than_the_defaults_on_both_halves() {
+    let texture = texture();
+    for split in [synth::Split::Tuning, synth::Split::HeldOut] {
+        let (mut learned, mut fixed) = (Vec::new(), Vec::new());
+        for key_index in 0..synth::KEYS.len() {
+            // An odd size for half the sessions: a grid whose cells do not divide the frame.
+            let size = if key_index % 2 == 0 {
+                (320, 240)
+            } else {
+                (323, 241)
+            };
+            let (l, f) = creased_session(&texture, split, key_index, 12, size);
+            let (ml, mf) = (
+                MatteQuality::mean(&l).expect("l"),
+                MatteQuality::mean(&f).expect("f"),
+            );
+            assert!(
+                ml.iou >= mf.iou - 0.002,
+                "{split:?} key {key_index}: {ml:?} against {mf:?}"
+            );
+            learned.extend(l);
+            fixed.extend(f);
+        }
+        let (ml, mf) = (
+            MatteQuality::mean(&learned).expect("l"),
+            MatteQuality::mean(&fixed).expect("f"),
+        );
+        let min = learned.iter().map(|q| q.iou).fold(1.0, f64::min);
+        assert!(
+            ml.iou >= 0.95 && min >= 0.92,
+            "{split:?}: mean {ml:?}, min {min}"
+        );
+        assert!(
+            ml.iou >= mf.iou + 0.005,
+            "{split:?}: {ml:?} against the defaults' {mf:?}"
+        );
+    }
+}
+
+/// Frame `i` of a session of one creased cloth (tuning half, green) whose light is scaled
+/// by `exposure`, and its content.
+fn lit_frame(
+    texture: &Texture,
+    codec: &mut JpegCodec,
+    i: u64,
+    exposure: f64,
+    content: Content,
+) -> synth::SynthFrame {
+    let mut spec = synth::creased_spec(synth::Split::Tuning, 0, 1, i, (320, 240));
+    spec.look.exposure = exposure;
+    spec.content = content;
+    synth::generate(&spec, texture, codec).expect("frame")
+}
+
+#[test]
+fn the_online_model_follows_a_30_percent_change_of_light_within_2_s_of_frames() {
+    let texture = texture();
+    let mut codec = JpegCodec::new().expect("codec");
+    let seed = keyer(synth::KEYS[0].1);
+    let (mut model, mut dimmed_from_the_start) = (ClothModel::new(seed), ClothModel::new(seed));
+    for i in 0..u64::from(online::WARM_UP_FRAMES) {
+        let bright = lit_frame(&texture, &mut codec, i, 1.0, Content::Scene);
+        model.learn(&bright.rgba, 320, 240).expect("learn");
+        let dim = lit_frame(&texture, &mut codec, i, 0.7, Content::Scene);
+        dimmed_from_the_start
+            .learn(&dim.rgba, 320, 240)
+            .expect("learn");
+    }
+    // The lamp dims by 30 %: 30 frames, 2 s at 15 fps.
+    for i in 10..40 {
+        let dim = lit_frame(&texture, &mut codec, i, 0.7, Content::Scene);
+        model.learn(&dim.rgba, 320, 240).expect("learn");
+    }
+    let (a, b) = (model.keyer(), dimmed_from_the_start.keyer());
+    let moved = (0..3)
+        .map(|c| a.color().0[c].abs_diff(b.color().0[c]))
+        .max();
+    assert!(moved <= Some(3), "{} against {}", a.color(), b.color());
+    let next = lit_frame(&texture, &mut codec, 40, 0.7, Content::Scene);
+    let score = |k: &Keyer| {
+        MatteQuality::of(
+            &key_frame(k, &next.rgba, 320, 240).expect("key").matte,
+            &next.truth,
+        )
+        .iou
+    };
+    assert!(
+        (score(a) - score(b)).abs() <= 0.01,
+        "{} against {}",
+        score(a),
+        score(b)
+    );
+}
+
+#[test]
+fn a_person_standing_still_for_60_s_of_frames_does_not_drift_the_model() {
+    let texture = texture();
+    let mut codec = JpegCodec::new().expect("codec");
+    let seed = keyer(synth::KEYS[0].1);
+    // Clothes 30 degrees from the key's hue, and dark clothes: what the model must not learn.
+    for content in [
+        Content::NearKeyPerson { hue_degrees: 30.0 },
+        Content::DarkPerson,
+    ] {
+        let mut model = ClothModel::new(seed);
+        let still = lit_frame(&texture, &mut codec, 3, 1.0, content);
+        let iou = |model: &ClothModel| {
+            MatteQuality::of(
+                &key_frame(model.keyer(), &still.rgba, 320, 240)
+                    .expect("key")
+                    .matte,
+                &still.truth,
+            )
+            .iou
+        };
+        // People come and go in front of the cloth; then one stands still.
+        for i in 0..u64::from(online::WARM_UP_FRAMES) {
+            let moving = lit_frame(&texture, &mut codec, 100 + i, 1.0, Content::Scene);
+            model.learn(&moving.rgba, 320, 240).expect("learn");
+        }
+        let settled = iou(&model);
+        // 60 s at 15 fps.
+        for _ in 0..900 {
+            model.learn(&still.rgba, 320, 240).expect("learn");
+        }
+        let after = iou(&model);
+        assert!(
+            (after - settled).abs() <= 0.01,
+            "{content:?}: {settled} then {after}"
+        );
     }
 }

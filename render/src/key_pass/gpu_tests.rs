@@ -10,8 +10,9 @@
 use mrdome_protocol::KeyColor;
 
 use crate::key_pass::KeyPass;
-use mrdome_model::chroma_key::synth::{self, Content, SynthSpec, Texture};
-use mrdome_model::chroma_key::{KeyParams, Keyer, data, matte};
+use mrdome_model::chroma_key::online::{self, ClothModel};
+use mrdome_model::chroma_key::synth::{self, ClothLook, Content, SynthSpec, Texture};
+use mrdome_model::chroma_key::{ClothLevels, KeyParams, Keyer, data, matte};
 use mrdome_model::codec::JpegCodec;
 
 const AMBIGUOUS: f64 = 1e-4;
@@ -31,11 +32,17 @@ fn assert_gpu_matches_reference(
         .expect("GPU key");
     assert_eq!(out.len(), rgba.len());
     let reference = matte::key_frame(keyer, rgba, width, height).expect("reference");
+    let (w, h) = (width as usize, height as usize);
+    let levels = keyer.levels_for(width, height);
     let raw: Vec<f64> = rgba
         .chunks_exact(4)
-        .map(|px| matte::pixel_alpha(keyer, [px[0], px[1], px[2]].map(|c| f64::from(c) / 255.0)))
+        .enumerate()
+        .map(|(i, px)| {
+            let level = levels.map_or(1.0, |l| l.at((i % w) as u32, (i / w) as u32, width, height));
+            let rgb = [px[0], px[1], px[2]].map(|c| f64::from(c) / 255.0);
+            matte::pixel_alpha_lit(keyer, rgb, level)
+        })
         .collect();
-    let (w, h) = (width as usize, height as usize);
     let near_threshold = |x: usize, y: usize| {
         (y.saturating_sub(1)..=(y + 1).min(h - 1)).any(|ny| {
             (x.saturating_sub(1)..=(x + 1).min(w - 1))
@@ -101,6 +108,7 @@ fn gpu_key_matches_the_f64_reference_on_real_generated_random_and_tiny_frames() 
             key: *key,
             seed: 40 + i as u64,
             content: Content::Scene,
+            look: ClothLook::default(),
         };
         let frame = synth::generate(&spec, &texture, &mut codec).expect("generated frame");
         let params = KeyParams {
@@ -120,6 +128,60 @@ fn gpu_key_matches_the_f64_reference_on_real_generated_random_and_tiny_frames() 
     for (w, h) in [(1, 1), (1, 5), (5, 1), (2, 2), (33, 3)] {
         let rgba = random_frame(u64::from(w * 100 + h), w, h);
         assert_gpu_matches_reference(&pass, &green, &rgba, w, h);
+    }
+}
+
+#[test]
+fn gpu_key_measures_the_dark_guard_against_the_cloths_light_as_the_reference_does() {
+    crate::skip_without_gpu!();
+    let gpu = crate::test_gpu::gpu();
+    let pass = KeyPass::new(gpu).expect("key pipelines");
+    let texture = Texture::from_shared_data(&data::shared_data_for_tests()).expect("texture");
+    let mut codec = JpegCodec::new().expect("codec");
+    // Creased cloth, odd sizes (a grid whose cells do not divide the frame), keyed by the
+    // online model after its warm-up.
+    for (key_index, size) in [(0usize, (641u32, 359u32)), (3, (320, 240))] {
+        let first = synth::creased_spec(synth::Split::Tuning, key_index, 7, 0, size);
+        let seed = Keyer::new(first.key, KeyParams::default()).expect("keyer");
+        let mut model = ClothModel::new(seed);
+        let mut last = None;
+        for i in 0..online::WARM_UP_FRAMES {
+            let spec = synth::creased_spec(synth::Split::Tuning, key_index, 7, u64::from(i), size);
+            let frame = synth::generate(&spec, &texture, &mut codec).expect("frame");
+            model.learn(&frame.rgba, size.0, size.1).expect("learn");
+            last = Some(frame);
+        }
+        let keyer = *model.keyer();
+        assert!(
+            keyer.levels_for(size.0, size.1).is_some(),
+            "{size:?}: no levels learned"
+        );
+        let frame = last.expect("frames");
+        let excused = assert_gpu_matches_reference(&pass, &keyer, &frame.rgba, size.0, size.1);
+        assert!(excused <= 5, "{size:?}: {excused} ambiguous pixels");
+    }
+    // Noise under a grid of levels from a fifth to twice the key's light: every pixel of a run
+    // interpolated between the right pair of cells, grids of one cell and of several.
+    let green = Keyer::new(KeyColor::new(0x3a, 0xd2, 0x41), KeyParams::default()).expect("keyer");
+    let mut rng = mrdome_model::rng::SplitMix64::new(5);
+    for (w, h) in [(67u32, 13u32), (130, 70), (517, 389)] {
+        let (columns, rows) = ClothLevels::grid(w, h);
+        let values = (0..columns * rows).map(|_| rng.range(0.2, 2.0)).collect();
+        let levels = ClothLevels::new(columns, rows, values).expect("levels");
+        let keyer = green.with_levels(Some(levels));
+        // Cloth at every light, so that the guard's ramp is crossed everywhere.
+        let rgba: Vec<u8> = (0..w * h)
+            .flat_map(|_| {
+                let k = rng.range(0.1, 1.5);
+                let px = [0x3a_u8, 0xd2, 0x41].map(|c| {
+                    let lit = k * mrdome_model::color::decode_srgb8(c);
+                    mrdome_model::color::encode_srgb8(lit.min(1.0))
+                });
+                [px[0], px[1], px[2], 255]
+            })
+            .collect();
+        let excused = assert_gpu_matches_reference(&pass, &keyer, &rgba, w, h);
+        assert_eq!(excused, 0, "{w}x{h}");
     }
 }
 

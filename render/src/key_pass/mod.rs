@@ -49,10 +49,13 @@ struct KeyUniforms {
     keyed_pitch: u32,
     backdrop: u32,
     _pad: [u32; 2],
-    /// `dark_guard` of `key.wgsl`: the dark guard's weight by brightest-channel code.
-    dark_guard: [[f32; 4]; 64],
+    /// `exposure` of `key.wgsl`: the light of each brightest-channel code relative to the key's.
+    exposure: [[f32; 4]; 64],
     backdrop_linear: [f32; 4],
     srgb_to_linear: [[f32; 4]; 64],
+    level_grid: [u32; 2],
+    level_scale: [f32; 2],
+    levels: [[f32; 4]; 48],
 }
 
 /// `Keyer` of `key.wgsl`: a struct member of a uniform takes a multiple of 16 bytes.
@@ -66,23 +69,43 @@ struct KeyerUniforms {
     bright: f32,
     inv_bright_ramp: f32,
     despill: f32,
-    _pad: [u32; 3],
+    real_below: f32,
+    inv_dark_range: f32,
+    _pad: u32,
 }
 const _: () = assert!(size_of::<KeyerUniforms>() == 48);
+const _: () = assert!(48 * 4 == matte::MAX_LEVEL_CELLS);
 
-/// The dark guard of [`matte::pixel_alpha`] by the code of a pixel's brightest channel, in f64,
-/// rounded once: `t_dark` for every `max(R, G, B)` an 8-bit pixel can have.
-fn dark_guard(keyer: &Keyer) -> [[f32; 4]; 64] {
-    let p = keyer.params();
-    let real_below = matte::DARK_REAL_FRACTION * p.dark;
+/// The exposure of [`matte::pixel_alpha_lit`] by the code of a pixel's brightest channel, in
+/// f64, rounded once: for every `max(R, G, B)` an 8-bit pixel can have, its linear light
+/// relative to the key's.
+fn exposure(keyer: &Keyer) -> [[f32; 4]; 64] {
     let mut table = [[0.0f32; 4]; 64];
     for code in 0..256usize {
         let hi = code as f64 / 255.0;
         let exposure = ((hi + matte::SRGB_OFFSET) / keyer.key_level()).powf(2.4);
-        let t = ((exposure - real_below) / (p.dark - real_below)).clamp(0.0, 1.0);
-        table[code / 4][code % 4] = t as f32;
+        table[code / 4][code % 4] = exposure as f32;
     }
     table
+}
+
+/// The keyer's levels for `width` x `height` frames as `key.wgsl` takes them: the grid, cells
+/// per pixel each way, and the values; one cell at 1 where it has none for this size.
+fn levels(keyer: &Keyer, width: u32, height: u32) -> ([u32; 2], [f32; 2], [[f32; 4]; 48]) {
+    let mut values = [[0.0f32; 4]; 48];
+    let Some(levels) = keyer.levels_for(width, height) else {
+        values[0][0] = 1.0;
+        return ([1, 1], [1.0 / width as f32, 1.0 / height as f32], values);
+    };
+    for (i, v) in levels.values().iter().enumerate() {
+        values[i / 4][i % 4] = *v as f32;
+    }
+    let grid = [levels.columns(), levels.rows()];
+    let scale = [
+        (f64::from(grid[0]) / f64::from(width)) as f32,
+        (f64::from(grid[1]) / f64::from(height)) as f32,
+    ];
+    (grid, scale, values)
 }
 
 /// Bytes of a buffer of `width` x `height` pixels that the key pass binds: whole vec4s (the
@@ -146,6 +169,8 @@ impl KeyUniforms {
     fn new(keyer: &Keyer, width: u32, height: u32) -> Self {
         let p = keyer.params();
         let specks = p.clean_specks && width >= 2 && height >= 2;
+        let real_below = matte::DARK_REAL_FRACTION * p.dark;
+        let (level_grid, level_scale, levels) = levels(keyer, width, height);
         Self {
             size: [width, height],
             words_per_row: width.div_ceil(RUN),
@@ -158,14 +183,19 @@ impl KeyUniforms {
                 bright: p.bright as f32,
                 inv_bright_ramp: (1.0 / matte::GUARD_RAMP) as f32,
                 despill: p.despill as f32,
-                _pad: [0; 3],
+                real_below: real_below as f32,
+                inv_dark_range: (1.0 / (p.dark - real_below)) as f32,
+                _pad: 0,
             },
             keyed_pitch: keyed_pitch(width),
             backdrop: 0,
             _pad: [0; 2],
-            dark_guard: dark_guard(keyer),
+            exposure: exposure(keyer),
             backdrop_linear: [0.0; 4],
             srgb_to_linear: srgb_to_linear(),
+            level_grid,
+            level_scale,
+            levels,
         }
     }
 

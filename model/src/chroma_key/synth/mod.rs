@@ -15,6 +15,15 @@
 //! and passed through the server's own JPEG encoder and decoder ([`JpegCodec`], quality 85,
 //! 4:2:0). The truth is the coverage, untouched by any of that.
 //!
+//! [`ClothLook`] changes the cloth: sharp periodic creases ([`Creases`]: periods of 5 to 25
+//! pixels at any angle, troughs at 35 to 60 % of the light between them, a fall-off of up to
+//! 45 % toward the frame's far corner, hue drift up to 5 degrees), an exposure, the JPEG
+//! quality, and a seed of the cloth's own. [`creased_spec`] draws the creased set from it in
+//! two halves that share no seed: [`Split::Tuning`], which settings may be chosen on, and
+//! [`Split::HeldOut`], which nothing is tuned on; its sessions show one cloth with people
+//! coming and going, every fourth frame a person in dark clothes ([`Content::DarkPerson`]),
+//! at JPEG quality 60 to 90.
+//!
 //! Everything random comes from [`SplitMix64`] streams seeded by [`SynthSpec::seed`]: lighting,
 //! shapes and noise each have their own, so a [`Content::BareCloth`] frame of a seed shows the
 //! same cloth, lit the same way, as the scene of that seed, as a calibration frame would.
@@ -51,6 +60,9 @@ pub enum Content {
     /// One person dressed in the key's colour turned by `hue_degrees` around the grey axis, at
     /// 80 % of its saturation: the hard case of clothes close to the key.
     NearKeyPerson { hue_degrees: f64 },
+    /// One person dressed in near-black (a seventh of the texture's light): dark, whatever
+    /// their hue, and under the headset light's cast of the key.
+    DarkPerson,
 }
 
 /// Everything that decides a generated frame.
@@ -61,6 +73,62 @@ pub struct SynthSpec {
     pub key: KeyColor,
     pub seed: u64,
     pub content: Content,
+    /// How the cloth is lit and how the frame is sent.
+    pub look: ClothLook,
+}
+
+/// The cloth's light and the frame's encoding: [`ClothLook::default`] is the standard set's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClothLook {
+    /// Sharp periodic creases in place of the standard set's three to five soft folds.
+    pub creases: Option<Creases>,
+    /// Scales all the light (on the cloth and on everything in front of it): a lamp dimmed or
+    /// a door opened.
+    pub exposure: f64,
+    /// JPEG quality, 4:2:0.
+    pub jpeg_quality: u8,
+    /// Seeds the cloth's light instead of [`SynthSpec::seed`]: frames of one cloth with
+    /// different people in front of it, as a session sees them.
+    pub cloth_seed: Option<u64>,
+}
+
+impl Default for ClothLook {
+    fn default() -> Self {
+        Self {
+            creases: None,
+            exposure: 1.0,
+            jpeg_quality: JPEG_QUALITY,
+            cloth_seed: None,
+        }
+    }
+}
+
+/// Creased cloth under a headset light: parallel creases `period` pixels apart (each wavy,
+/// as cloth hangs) at `angle_degrees`, their troughs at `trough` of the light between them;
+/// the headset light falling off by `falloff` from the frame's hot spot to its farthest
+/// corner; the hue drifting by up to `hue_drift_degrees` across the cloth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Creases {
+    pub period: f64,
+    pub angle_degrees: f64,
+    pub trough: f64,
+    pub falloff: f64,
+    pub hue_drift_degrees: f64,
+}
+
+impl Creases {
+    /// Creases drawn from `rng` over the whole range the keyer must hold up on: periods of 5
+    /// to 25 pixels at any angle, troughs at 35 to 60 %, fall-off of 20 to 45 %, hue drift of
+    /// 2 to 5 degrees.
+    pub fn draw(rng: &mut SplitMix64) -> Self {
+        Self {
+            period: rng.range(5.0, 25.0),
+            angle_degrees: rng.range(0.0, 180.0),
+            trough: rng.range(0.35, 0.6),
+            falloff: rng.range(0.2, 0.45),
+            hue_drift_degrees: rng.range(2.0, 5.0),
+        }
+    }
 }
 
 /// A generated frame: decoded RGBA8 as a client would send it, and its exact matte.
@@ -94,12 +162,16 @@ struct ClothLight {
     sat_amp: f64,
     drift_freq: [f64; 2],
     drift_phase: [f64; 2],
+    /// Sharp periodic creases and their fall-off, in place of `folds` and `falloff`.
+    creases: Option<Creases>,
+    /// Distance from the hot spot to the farthest corner.
+    reach: f64,
     /// Divides the raw brightness so that its median over the frame is 1.
     median: f64,
 }
 
 impl ClothLight {
-    fn new(rng: &mut SplitMix64, w: f64, h: f64) -> Self {
+    fn new(rng: &mut SplitMix64, w: f64, h: f64, creases: Option<Creases>) -> Self {
         let folds = (0..3 + (rng.next_u64() % 3))
             .map(|_| {
                 let angle = rng.range(0.0, std::f64::consts::PI);
@@ -128,8 +200,15 @@ impl ClothLight {
                 rng.range(0.0, std::f64::consts::TAU),
                 rng.range(0.0, std::f64::consts::TAU),
             ],
+            creases,
+            reach: 1.0,
             median: 1.0,
         };
+        if let Some(c) = creases {
+            light.hue_amp = c.hue_drift_degrees.to_radians();
+        }
+        let [hx, hy] = light.hot_spot;
+        light.reach = hx.max(w - hx).hypot(hy.max(h - hy));
         // The median over a coarse grid is the median of the frame to well under a percent.
         let mut samples: Vec<f64> = (0..32)
             .flat_map(|j| (0..32).map(move |i| (i, j)))
@@ -146,6 +225,9 @@ impl ClothLight {
     }
 
     fn raw(&self, p: [f64; 2]) -> f64 {
+        if let Some(c) = &self.creases {
+            return self.creased(c, p);
+        }
         let r2 = ((p[0] - self.hot_spot[0]).powi(2) + (p[1] - self.hot_spot[1]).powi(2))
             / (self.radius * self.radius);
         let mut b = 1.0 - self.falloff * r2.min(1.2) + 0.2 * self.falloff;
@@ -156,6 +238,20 @@ impl ClothLight {
             b *= 1.0 - f.depth * (-((across - f.offset) / f.width).powi(2)).exp();
         }
         b
+    }
+
+    /// Light of sharp creases: a fall-off quadratic in the distance from the hot spot, and
+    /// troughs a fifth of a period wide along lines that wave by a tenth of a period.
+    fn creased(&self, c: &Creases, p: [f64; 2]) -> f64 {
+        let r = (p[0] - self.hot_spot[0]).hypot(p[1] - self.hot_spot[1]) / self.reach;
+        let fall = 1.0 - c.falloff * r * r;
+        let (s, cos) = c.angle_degrees.to_radians().sin_cos();
+        let along = -p[0] * s + p[1] * cos;
+        let wave = 0.1 * c.period * (along * std::f64::consts::TAU / (7.3 * c.period)).sin();
+        let phase = ((p[0] * cos + p[1] * s + wave) / c.period).rem_euclid(1.0);
+        let from_trough = (phase - 0.5).abs() * c.period;
+        let width = 0.2 * c.period;
+        fall * (1.0 - (1.0 - c.trough) * (-(from_trough / width).powi(2)).exp())
     }
 
     /// Linear-light cloth colour at `p` for the linear key colour `key`. The drift of hue and
@@ -243,6 +339,12 @@ fn actors(spec: &SynthSpec, texture: &Texture, rng: &mut SplitMix64, key: [f64; 
     };
     match spec.content {
         Content::BareCloth => Vec::new(),
+        Content::DarkPerson => {
+            let x = w * rng.range(0.4, 0.6);
+            let mut dark = person(rng, x, None);
+            dark.tint = [1.0 / 7.0; 3];
+            vec![dark]
+        }
         Content::NearKeyPerson { hue_degrees } => {
             let colour = rotate_hue(key, hue_degrees.to_radians(), 0.8);
             let x = w * rng.range(0.4, 0.6);
@@ -287,7 +389,13 @@ pub fn generate(
 ) -> Result<SynthFrame, CodecError> {
     let (w, h) = (spec.width, spec.height);
     let key = spec.key.0.map(decode_srgb8);
-    let light = ClothLight::new(&mut SplitMix64::new(spec.seed), f64::from(w), f64::from(h));
+    let look = &spec.look;
+    let light = ClothLight::new(
+        &mut SplitMix64::new(look.cloth_seed.unwrap_or(spec.seed)),
+        f64::from(w),
+        f64::from(h),
+        look.creases,
+    );
     let mut shape_rng = SplitMix64::new(spec.seed ^ 0x5a5a_0000_0000_0001);
     let actors = actors(spec, texture, &mut shape_rng, key);
     let mut noise = SplitMix64::new(spec.seed ^ 0xa5a5_0000_0000_0002);
@@ -317,7 +425,7 @@ pub fn generate(
             }
             truth.push(1.0 - uncovered);
             for c in colour {
-                let e = linear_to_srgb(c.clamp(0.0, 1.0));
+                let e = linear_to_srgb((c * look.exposure).clamp(0.0, 1.0));
                 let sigma = (0.8 + 2.0 * e.sqrt()) / 255.0;
                 let noisy = (e + sigma * noise.normal()).clamp(0.0, 1.0);
                 rgba.push((noisy * 255.0 + 0.5).floor() as u8);
@@ -326,7 +434,7 @@ pub fn generate(
         }
     }
     let mut jpeg = Vec::new();
-    codec.encode_rgba(&rgba, w, h, JPEG_QUALITY, &mut jpeg)?;
+    codec.encode_rgba(&rgba, w, h, look.jpeg_quality, &mut jpeg)?;
     codec.decode_rgba(&jpeg, w, h, &mut rgba)?;
     Ok(SynthFrame {
         spec: *spec,
@@ -355,9 +463,58 @@ pub fn standard_set(
                 key: *key,
                 seed: 0x6b65_7900_0000_0000 + (k as u64) * 1000 + i as u64,
                 content: Content::Scene,
+                look: ClothLook::default(),
             };
             frames.push(generate(&spec, texture, &mut codec)?);
         }
     }
     Ok(frames)
+}
+
+/// Which half of the creased set: settings may be chosen on the tuning half; nothing reads the
+/// held-out half but the tests and the benchmark that report it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Split {
+    Tuning,
+    HeldOut,
+}
+
+/// Frame `i` of the creased set for key `key_index` of [`KEYS`], `width` x `height`: sharp
+/// creases drawn by [`Creases::draw`], JPEG at quality 60 to 90, and in front of the cloth
+/// people and tables, every fourth frame a person in dark clothes. The halves draw from
+/// seeds that never meet. Frames of one (key, size, `cloth`) share their cloth, as a
+/// session's frames do.
+pub fn creased_spec(
+    split: Split,
+    key_index: usize,
+    cloth: u64,
+    i: u64,
+    (width, height): (u32, u32),
+) -> SynthSpec {
+    let base = match split {
+        Split::Tuning => 0x6372_6561_0000_0000,
+        Split::HeldOut => 0x686f_6c64_0000_0000,
+    };
+    let cloth_seed = base + (key_index as u64) * 1_000_000 + cloth * 1000;
+    let mut rng = SplitMix64::new(cloth_seed);
+    let creases = Creases::draw(&mut rng);
+    let mut frame_rng = SplitMix64::new(cloth_seed + i + 1);
+    let jpeg_quality = 60 + (frame_rng.next_u64() % 31) as u8;
+    SynthSpec {
+        width,
+        height,
+        key: KEYS[key_index % KEYS.len()].1,
+        seed: cloth_seed + i + 1,
+        content: if i % 4 == 3 {
+            Content::DarkPerson
+        } else {
+            Content::Scene
+        },
+        look: ClothLook {
+            creases: Some(creases),
+            exposure: 1.0,
+            jpeg_quality,
+            cloth_seed: Some(cloth_seed),
+        },
+    }
 }

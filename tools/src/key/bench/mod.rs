@@ -10,6 +10,11 @@
 //! the f64 CPU reference (one thread), and FFmpeg with its best overall setting: RGBA in and
 //! out of one process over many frames, both as wall time per frame (start-up included) and as
 //! the marginal cost of a frame (start-up excluded). Medians, milliseconds.
+//!
+//! The creased set ([`creased`]): sessions of creased, unevenly lit cloth in both halves, the
+//! tuning half (which settings may be chosen on) and the held-out half (which nothing is tuned
+//! on), keyed with the defaults, by the online cloth model after its warm-up, calibrated on
+//! bare cloth, and by FFmpeg with the setting best on the tuning half.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -17,6 +22,7 @@ use std::time::Duration;
 use anyhow::Context;
 use serde::Serialize;
 
+mod creased;
 mod sweep;
 mod timing;
 
@@ -36,6 +42,10 @@ pub struct KeyBenchArgs {
     /// Generated 640x480 frames per key colour for the quality figures.
     #[arg(long, default_value_t = 6)]
     pub frames_per_key: usize,
+    /// Sessions of creased cloth per key colour in each half of the creased set (each its
+    /// own cloth, 14 frames of which the last 4 are scored).
+    #[arg(long, default_value_t = 2)]
+    pub creased_sessions: usize,
     /// Timed runs of each GPU measurement (after 5 warm-up runs).
     #[arg(long, default_value_t = 50)]
     pub runs: usize,
@@ -47,10 +57,14 @@ pub struct KeyBenchArgs {
 /// Quality of one method on one key colour (or "all").
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct QualityRow {
+    /// `generated` (the standard set), `creased (tuning)`, `creased (held out)`, or `real`.
+    pub set: String,
     pub method: String,
     pub key: String,
     pub frames: usize,
     pub iou: f64,
+    /// The lowest IoU of any frame.
+    pub min_iou: f64,
     pub sad_per_kpx: f64,
     pub mse: f64,
     /// FFmpeg's setting, for FFmpeg rows.
@@ -92,10 +106,16 @@ fn row(method: &str, key: &str, scores: &[MatteQuality], setting: Option<Setting
         mse: f64::NAN,
     });
     QualityRow {
+        set: "generated".to_owned(),
         method: method.to_owned(),
         key: key.to_owned(),
         frames: scores.len(),
         iou: mean.iou,
+        min_iou: scores
+            .iter()
+            .map(|q| q.iou)
+            .reduce(f64::min)
+            .unwrap_or(f64::NAN),
         sad_per_kpx: mean.sad_per_kpx,
         mse: mean.mse,
         setting,
@@ -151,7 +171,7 @@ fn real_frame_rows(pass: &KeyPass, data_dir: &std::path::Path) -> anyhow::Result
         .collect();
     let found = calibrate::calibrate(&strip, columns as u32, f.height, None)?;
     let label = "greenscreen.jpg";
-    let mut out = Vec::new();
+    let mut out: Vec<QualityRow> = Vec::new();
     let one = |keyer: &Keyer| -> anyhow::Result<Vec<MatteQuality>> {
         let mut frame = pass.standalone(f.width, f.height, keyer)?;
         let mut keyed = Vec::new();
@@ -178,6 +198,9 @@ fn real_frame_rows(pass: &KeyPass, data_dir: &std::path::Path) -> anyhow::Result
     if let Some((setting, scores)) = best(&sweep, |_| true, by_iou) {
         out.push(row("ffmpeg best (IoU)", label, &scores, Some(*setting)));
     }
+    for r in &mut out {
+        r.set = "real".to_owned();
+    }
     Ok(out)
 }
 
@@ -191,6 +214,10 @@ pub fn measure(args: &KeyBenchArgs) -> anyhow::Result<KeyBenchReport> {
         "--frames-per-key must be at least 1"
     );
     anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
+    anyhow::ensure!(
+        args.creased_sessions > 0,
+        "--creased-sessions must be at least 1"
+    );
     let ffmpeg_version = ffmpeg::version()?;
     let texture = Texture::from_shared_data(&args.data).with_context(|| {
         format!(
@@ -263,6 +290,13 @@ pub fn measure(args: &KeyBenchArgs) -> anyhow::Result<KeyBenchReport> {
     }
 
     quality.extend(real_frame_rows(&pass, &args.data)?);
+    quality.extend(creased::rows_of(
+        &pass,
+        &texture,
+        args.creased_sessions,
+        (640, 480),
+        true,
+    )?);
 
     let mut timing = Vec::new();
     for (w, h) in [(640u32, 480u32), (1280, 720)] {
@@ -284,14 +318,16 @@ impl KeyBenchReport {
     /// The report as aligned text tables.
     pub fn table(&self) -> String {
         let mut text = format!(
-            "mrdome bench key\nadapter: {}\nffmpeg: {}\ndefaults: {:?}\n\nmatte quality: generated 640x480 frames per key colour, and the real frame (IoU at alpha 0.5, SAD per 1000 px, MSE)\n{:<36} {:<16} {:>6} {:>8} {:>8} {:>9}  setting\n",
+            "mrdome bench key\nadapter: {}\nffmpeg: {}\ndefaults: {:?}\n\nmatte quality: generated 640x480 frames per key colour, the real frame, and both halves of the creased set (mean and lowest IoU at alpha 0.5, SAD per 1000 px, MSE)\n{:<20} {:<40} {:<16} {:>6} {:>8} {:>8} {:>8} {:>9}  setting\n",
             self.adapter,
             self.ffmpeg,
             self.params,
+            "set",
             "method",
             "key",
             "frames",
             "IoU",
+            "min IoU",
             "SAD/kpx",
             "MSE"
         );
@@ -303,17 +339,17 @@ impl KeyBenchReport {
                 )
             });
             text.push_str(&format!(
-                "{:<36} {:<16} {:>6} {:>8.4} {:>8.2} {:>9.5}  {setting}\n",
-                r.method, r.key, r.frames, r.iou, r.sad_per_kpx, r.mse
+                "{:<20} {:<40} {:<16} {:>6} {:>8.4} {:>8.4} {:>8.2} {:>9.5}  {setting}\n",
+                r.set, r.method, r.key, r.frames, r.iou, r.min_iou, r.sad_per_kpx, r.mse
             ));
         }
         text.push_str(&format!(
-            "\ntime per frame (median ms)\n{:<28} {:>10} {:>10}  includes\n",
+            "\ntime per frame (median ms)\n{:<32} {:>10} {:>10}  includes\n",
             "method", "size", "ms"
         ));
         for t in &self.timing {
             text.push_str(&format!(
-                "{:<28} {:>10} {:>10.3}  {}\n",
+                "{:<32} {:>10} {:>10.3}  {}\n",
                 t.method,
                 format!("{}x{}", t.width, t.height),
                 t.median_ms,
