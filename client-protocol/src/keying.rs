@@ -20,7 +20,8 @@ pub const MIN_KEY_SOFTNESS: f32 = 0.005;
 /// The key in force for a user.
 ///
 /// JSON: `{"key_color":"#00ff40","similarity":0.22,"softness":0.12,"despill":1.0,
-/// "calibrated":false}`.
+/// "calibrated":false,"model":{"phase":"tracking","frames":42,"dark":0.48,"light_min":0.7,
+/// "light_max":1.2}}`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct KeySettings {
@@ -34,6 +35,40 @@ pub struct KeySettings {
     pub despill: f32,
     /// True when these came from `calibrate_key`.
     pub calibrated: bool,
+    /// What the server has learned of the user's cloth from their frames; absent where the
+    /// scene does not learn it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<KeyModel>,
+}
+
+/// The server's model of a user's cloth, learned from their frames (`mrdome_model::chroma_key::
+/// online`): where it stands, and what it has made of the cloth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeyModel {
+    pub phase: KeyModelPhase,
+    /// Frames the model has learned from since the hello, `set_key` or `calibrate_key` (which
+    /// start it afresh; calibration counts as a warm-up).
+    pub frames: u64,
+    /// The dark guard in force: cloth darker than 70 % of this, relative to the cloth's local
+    /// light, is taken for something dark in front of it.
+    pub dark: f32,
+    /// The cloth's light across the frame relative to the key colour's, in its dimmest and
+    /// brightest part (both 1 before the model has measured it).
+    pub light_min: f32,
+    pub light_max: f32,
+}
+
+/// Where a user's cloth model stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KeyModelPhase {
+    /// No frame has shown enough bare cloth yet: the key colour and settings as given.
+    Seeded,
+    /// Learning from its first frames.
+    WarmingUp,
+    /// Following the cloth slowly as the light changes.
+    Tracking,
 }
 
 /// The `set_key` message's fields: each one given replaces the user's current value.
@@ -84,6 +119,14 @@ fn check(field: &str, value: f32, min: f32) -> Result<(), ProtocolError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_key_message_without_a_model_reads_as_one_with_none() {
+        let old = r##"{"key_color":"#00ff40","similarity":0.22,"softness":0.12,"despill":1.0,"calibrated":false}"##;
+        let key: KeySettings = serde_json::from_str(old).expect("a key without its model");
+        assert_eq!(key.model, None);
+        assert_eq!(serde_json::to_string(&key).expect("json"), old);
+    }
 
     #[test]
     fn ranges_are_checked_field_by_field() {

@@ -73,7 +73,7 @@ pub use frame::{
     FrameError, MAX_ENVIRONMENT_TEXELS, PixelFormat, RenderedFrame, RenderedFrameHeader, STAGES,
     Stage,
 };
-pub use keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
+pub use keying::{KeyModel, KeyModelPhase, KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 pub use lights::{DEFAULT_SPOT_SOFTNESS, Flashlight, LightSpec, MAX_LIGHT_ID_BYTES, Picked};
 pub use messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, KeyColorError, Limits, OutputFormat, Role,

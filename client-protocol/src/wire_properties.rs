@@ -12,7 +12,7 @@ use crate::frame::{
     CameraFrame, CameraFrameHeader, EnvironmentFrame, MAX_ENVIRONMENT_TEXELS, PixelFormat,
     RenderedFrame, RenderedFrameHeader,
 };
-use crate::keying::{KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
+use crate::keying::{KeyModel, KeyModelPhase, KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 use crate::messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, Role, ServerMessage,
     Welcome, WelcomeLimits,
@@ -306,9 +306,27 @@ fn arb_server_message() -> impl Strategy<Value = ServerMessage> {
             0.0f32..=1.0,
             MIN_KEY_SOFTNESS..=1.0f32,
             0.0f32..=1.0,
-            any::<bool>()
+            any::<bool>(),
+            proptest::option::of((
+                0u8..3,
+                any::<u64>(),
+                0.05f32..=1.0,
+                0.1f32..=4.0,
+                0.1f32..=4.0
+            )),
         )
-            .prop_map(|(rgb, similarity, softness, despill, calibrated)| {
+            .prop_map(|(rgb, similarity, softness, despill, calibrated, model)| {
+                let model = model.map(|(phase, frames, dark, light_min, light_max)| KeyModel {
+                    phase: [
+                        KeyModelPhase::Seeded,
+                        KeyModelPhase::WarmingUp,
+                        KeyModelPhase::Tracking,
+                    ][usize::from(phase)],
+                    frames,
+                    dark,
+                    light_min,
+                    light_max,
+                });
                 ServerMessage::Key {
                     key: KeySettings {
                         key_color: KeyColor(rgb),
@@ -316,6 +334,7 @@ fn arb_server_message() -> impl Strategy<Value = ServerMessage> {
                         softness,
                         despill,
                         calibrated,
+                        model,
                     },
                 }
             }),

@@ -8,7 +8,7 @@ use crate::color_transfer::{
 };
 use crate::error::ErrorCode;
 use crate::frame::{CAMERA_LENS_HEADER_LEN, CameraFrameHeader, PixelFormat, RenderedFrameHeader};
-use crate::keying::{KeySettings, KeyUpdate};
+use crate::keying::{KeyModel, KeyModelPhase, KeySettings, KeyUpdate};
 use crate::messages::{
     ClientMessage, ErrorMessage, Hello, KeyColor, Limits, OutputFormat, Role, ServerMessage,
     Welcome, WelcomeLimits,
@@ -190,6 +190,13 @@ fn snapshot_server_messages() {
             softness: 0.125,
             despill: 1.0,
             calibrated: true,
+            model: Some(KeyModel {
+                phase: KeyModelPhase::Tracking,
+                frames: 42,
+                dark: 0.5,
+                light_min: 0.75,
+                light_max: 1.25,
+            }),
         },
     };
     insta::assert_snapshot!("server_key", key.to_json());

@@ -535,11 +535,14 @@ impl Environment {
 }
 
 /// The scene's chroma keying: whether camera frames are keyed at all (a scene without cloth
-/// turns it off and every camera pixel is real), and the settings each user starts with.
+/// turns it off and every camera pixel is real), the settings each user starts with, and
+/// whether each user's cloth is learned from their frames as the session runs
+/// (`chroma_key::online`; on unless the file says `"learn": false`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Keying {
     pub enabled: bool,
     pub params: KeyParams,
+    pub learn: bool,
 }
 
 impl Scene {

@@ -7,7 +7,8 @@ use std::fmt::Debug;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Instant;
 
-use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings, ErrorCode, KeyColor};
+use mrdome_model::chroma_key::online;
+use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings, ErrorCode, KeyColor, PixelFormat};
 use tokio::sync::mpsc::error::TrySendError;
 
 use crate::frame_slot::{
@@ -127,6 +128,22 @@ impl FakeBackend {
     }
 
     fn answer(&self, user: &UserFrames, frame: PendingFrame, answer: &FakeAnswer) {
+        // What the frame shows of the cloth, as the render thread's decode observes it (raw
+        // frames at their own size; the fake decodes nothing).
+        let cloth = (frame.learn_cloth
+            && frame.header.format == PixelFormat::Rgba8
+            && frame.render_size == (frame.header.width, frame.header.height))
+            .then(|| {
+                online::observe(
+                    &frame.keyer,
+                    &frame.payload,
+                    frame.header.width,
+                    frame.header.height,
+                )
+                .ok()
+                .flatten()
+            })
+            .flatten();
         let PendingFrame {
             header,
             received_at,
@@ -147,6 +164,7 @@ impl FakeBackend {
                     stages: StageTimes::default(),
                     reference: None,
                     stats_stride: 0,
+                    cloth,
                     received_at,
                     taken_at: received_at,
                     rendered_at: received_at,

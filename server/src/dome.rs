@@ -800,6 +800,7 @@ impl Output {
                 received_at: state.clock.now(),
                 color_transfer,
                 keyer,
+                learn_cloth: false,
                 render_size: (face, face),
             };
             // An older face still waiting (one given up on) is replaced: nothing to count.

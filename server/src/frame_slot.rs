@@ -17,6 +17,7 @@ use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings, ErrorCode, Refer
 use tokio::sync::mpsc;
 
 use mrdome_model::chroma_key::Keyer;
+use mrdome_model::chroma_key::online::ClothObservation;
 
 pub type UserId = u64;
 
@@ -83,6 +84,8 @@ pub struct RenderedRgba {
     /// The stride its colour statistics sampled at (0: none ran): coarser than asked while the
     /// render thread was behind (`under_load`).
     pub stats_stride: u32,
+    /// What the camera frame showed of the user's cloth, where their session learns it.
+    pub cloth: Option<ClothObservation>,
     pub received_at: Instant,
     /// When it was taken from the user's slot: from then on, a newer frame waits instead of
     /// replacing it.
@@ -116,6 +119,8 @@ pub struct PendingFrame {
     pub color_transfer: ColorTransferSettings,
     /// The user's key colour and settings when the frame arrived.
     pub keyer: Keyer,
+    /// Whether the decode observes the user's cloth (`chroma_key::online`) for their session.
+    pub learn_cloth: bool,
     /// The size it is drawn at: the header's, or smaller within the session's
     /// `max_render_pixels` (`mrdome_model::resample::render_size`).
     pub render_size: (u32, u32),
@@ -419,6 +424,7 @@ pub(crate) mod tests {
                 mrdome_model::chroma_key::KeyParams::default(),
             )
             .expect("green keys"),
+            learn_cloth: false,
             render_size: (4, 4),
         }
     }

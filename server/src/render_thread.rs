@@ -41,6 +41,7 @@ use crate::placement::{LoadMeter, Placements};
 use crate::store::Show;
 use crate::under_load::{self, UnderLoad};
 use crate::world::{World, WorldId, Worlds};
+use mrdome_model::chroma_key::online::{self, ClothObservation};
 use mrdome_model::codec::JpegCodec;
 use mrdome_model::color_transfer::smoothing::{FrameTime, Smoothing};
 use mrdome_model::resample::{Downscaler, scaled_pose};
@@ -466,17 +467,39 @@ impl Camera {
     }
 }
 
+/// What `rgba`, `frame`'s pixels at its render size, shows of the user's cloth, where their
+/// session asks (`chroma_key::online::observe`, with the keyer the frame is keyed by); part of
+/// the frame's decode, so off the render thread.
+fn observe_cloth(frame: &PendingFrame, rgba: &[u8]) -> Option<ClothObservation> {
+    if !frame.learn_cloth {
+        return None;
+    }
+    let (width, height) = frame.render_size;
+    match online::observe(&frame.keyer, rgba, width, height) {
+        Ok(seen) => seen,
+        Err(err) => {
+            tracing::error!(cause = %err, "cannot observe a decoded frame's cloth");
+            None
+        }
+    }
+}
+
 /// A frame the decode thread has made ready, with the time its decode took.
 struct DecodedFrame {
     user: Arc<UserFrames>,
     frame: PendingFrame,
     camera: Camera,
+    /// What the frame shows of the user's cloth, where their session learns it.
+    cloth: Option<ClothObservation>,
     decode: Duration,
     /// When it was taken from the user's slot (the decode began).
     taken_at: Instant,
 }
 
 /// What the decode thread hands the render thread, in the order of the queue.
+// One a frame, moved through a channel: boxing the frame (its keyer carries the cloth's light,
+// about 1.5 KB) would allocate for each.
+#[allow(clippy::large_enum_variant)]
 enum Staged {
     Frame(DecodedFrame),
     /// The frame could not be decoded: the render thread delivers this in its turn, so a user's
@@ -633,8 +656,10 @@ impl DecodeLoop {
         let size = (header.width, header.height);
         let scaled = frame.render_size != size;
         if header.format == PixelFormat::Rgba8 && !scaled {
+            let camera = Camera::Raw(frame.payload.clone());
             return Ok(DecodedFrame {
-                camera: Camera::Raw(frame.payload.clone()),
+                cloth: observe_cloth(&frame, camera.rgba()),
+                camera,
                 user: Arc::clone(user),
                 frame,
                 decode: self.clock.since(started),
@@ -656,6 +681,7 @@ impl DecodeLoop {
         let camera = Camera::Decoded(pixels);
         Ok(DecodedFrame {
             user: Arc::clone(user),
+            cloth: observe_cloth(&frame, camera.rgba()),
             frame,
             camera,
             decode: self.clock.since(started),
@@ -976,6 +1002,7 @@ impl RenderLoop {
                         user,
                         frame,
                         camera,
+                        cloth,
                         decode,
                         taken_at,
                     } = decoded;
@@ -984,7 +1011,7 @@ impl RenderLoop {
                     // A bug in one frame's path must not take the device away from every user:
                     // catch it, report it to that user, and forget their GPU state.
                     self.could_coarsen = false;
-                    let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                    let mut outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
                         self.process(&user, frame, camera.rgba(), (taken_at, decode))
                     }))
                     .unwrap_or_else(|_| {
@@ -996,6 +1023,9 @@ impl RenderLoop {
                             message: "the server failed to render this frame".into(),
                         }
                     });
+                    if let RenderOutcome::Frame(rendered) = &mut outcome {
+                        rendered.cloth = cloth;
+                    }
                     self.heartbeat.rendered();
                     self.device_metrics.frames_rendered.inc();
                     let took = self.clock.since(started);
@@ -1103,6 +1133,7 @@ impl RenderLoop {
             received_at,
             color_transfer,
             keyer,
+            learn_cloth: _,
             render_size,
         } = frame;
         // Drawn at its render size: the camera's pixels were scaled to it, and its pose's
@@ -1155,6 +1186,7 @@ impl RenderLoop {
                 stages,
                 reference: None,
                 stats_stride: 0,
+                cloth: None,
                 received_at,
                 taken_at,
                 rendered_at: now,
@@ -1313,6 +1345,7 @@ impl RenderLoop {
             stages,
             reference,
             stats_stride,
+            cloth: None,
             received_at,
             taken_at,
             rendered_at: now,
@@ -1362,6 +1395,7 @@ mod tests {
             received_at: clock.now(),
             color_transfer: ColorTransferSettings::default(),
             keyer: Keyer::new(KeyColor::new(0, 255, 0), KeyParams::default()).expect("keys"),
+            learn_cloth: false,
             render_size: (SIZE, SIZE),
         }
     }

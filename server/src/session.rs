@@ -15,8 +15,9 @@ use std::time::{Duration, Instant};
 use axum::body::Bytes;
 use mrdome_protocol::{
     CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, EnvironmentFrame,
-    ErrorCode, ErrorMessage, Flashlight, Hello, KeySettings, OutputFormat, Phase, PixelFormat,
-    Pose, ReferenceUsed, RenderedFrameHeader, Role, ServerMessage, Welcome, WelcomeLimits,
+    ErrorCode, ErrorMessage, Flashlight, Hello, KeyModel, KeyModelPhase, KeySettings, KeyUpdate,
+    OutputFormat, Phase, PixelFormat, Pose, ReferenceUsed, RenderedFrameHeader, Role,
+    ServerMessage, Welcome, WelcomeLimits,
 };
 use tokio::sync::mpsc;
 use tracing::Instrument;
@@ -37,7 +38,9 @@ use crate::world::{
     DomeFrame, DomeShot, EditError, FLASHLIGHT_ID_PREFIX, JoinRefused, UserInfo, UserStats, World,
     not_a_flashlight,
 };
-use mrdome_model::chroma_key::{self, KeyError, KeyParams, Keyer};
+use mrdome_model::chroma_key::calibrate::Calibration;
+use mrdome_model::chroma_key::online::{ClothModel, ClothObservation, ModelPhase};
+use mrdome_model::chroma_key::{self, ClothLevels, KeyError, KeyParams, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::lights::SceneLights;
 use mrdome_model::resample::render_size;
@@ -118,6 +121,30 @@ impl fmt::Display for Ended {
 
 /// Why a change to the lights was not made (an operator's edit, or a flashlight's).
 type LightsError = EditError;
+
+/// The model that learns a user's cloth, where their scene keys and learns and they send a
+/// camera, seeded by their key.
+fn cloth_model(world: &World, role: Role, keyer: Keyer) -> Option<ClothModel> {
+    let keying = world.keying();
+    (keying.enabled && keying.learn && role.sends_camera()).then(|| ClothModel::new(keyer))
+}
+
+/// The `key` message's report of a cloth model.
+fn key_model(model: &ClothModel) -> KeyModel {
+    let keyer = model.keyer();
+    let light = keyer.levels().map_or(&[1.0][..], ClothLevels::values);
+    KeyModel {
+        phase: match model.phase() {
+            ModelPhase::Seeded => KeyModelPhase::Seeded,
+            ModelPhase::WarmingUp => KeyModelPhase::WarmingUp,
+            ModelPhase::Tracking => KeyModelPhase::Tracking,
+        },
+        frames: model.observed(),
+        dark: keyer.params().dark as f32,
+        light_min: light.iter().copied().fold(f64::INFINITY, f64::min) as f32,
+        light_max: light.iter().copied().fold(f64::NEG_INFINITY, f64::max) as f32,
+    }
+}
 
 /// Why a frame of bare cloth did not calibrate the key (the messages are the client's).
 #[derive(Debug, thiserror::Error)]
@@ -285,6 +312,7 @@ where
         jpeg: Vec::new(),
         color_transfer: world.color_transfer(),
         last_reference: None,
+        cloth: cloth_model(&world, role, keyer),
         keyer,
         calibrated: false,
         calibrate_next: false,
@@ -481,6 +509,9 @@ struct Session<T: Transport, B: ?Sized> {
     /// This user's key colour and settings; every frame carries the keyer in force when it
     /// arrived.
     keyer: Keyer,
+    /// What has been learned of the user's cloth from their frames, where the scene learns it
+    /// and the user sends a camera; `keyer` follows it.
+    cloth: Option<ClothModel>,
     /// Whether `keyer` came from `calibrate_key`.
     calibrated: bool,
     /// Set by `calibrate_key`: the next camera frame is bare cloth to calibrate from.
@@ -738,6 +769,7 @@ where
             received_at,
             color_transfer: self.color_transfer,
             keyer: self.keyer,
+            learn_cloth: self.cloth.is_some(),
         };
         if let Some(replaced) = self.backend.submit(&self.frames, frame) {
             self.state.metrics.dropped(DropReason::Replaced);
@@ -781,6 +813,10 @@ where
                 )
                 .await?;
             }
+            ClientMessage::SetKey(update) if update == KeyUpdate::default() => {
+                // Nothing to change: the key in force and what has been learned of the cloth.
+                self.send_key().await?;
+            }
             ClientMessage::SetKey(update) => {
                 // Ranges were checked by the parse; whether the colour can be keyed is checked
                 // here, and a refused update changes nothing.
@@ -807,6 +843,8 @@ where
                         }
                         self.keyer = keyer;
                         self.calibrated = false;
+                        // The cloth is learned afresh from the key given.
+                        self.cloth = self.cloth.as_ref().map(|_| ClothModel::new(keyer));
                         self.send_key().await?;
                     }
                     Err(err) => {
@@ -1049,6 +1087,28 @@ where
         }
     }
 
+    /// Folds what a frame showed of the cloth into the user's model; the frames that arrive
+    /// from now on are keyed by what it has made of it. A key colour the model has moved into
+    /// another user's reach is not taken: the last one that was not stays.
+    fn learn_cloth(&mut self, seen: &ClothObservation) {
+        let Some(model) = &mut self.cloth else {
+            return;
+        };
+        if !model.update(seen) {
+            return;
+        }
+        let learned = *model.keyer();
+        if (learned.color(), learned.params()) != (self.keyer.color(), self.keyer.params())
+            && let Err(conflict) = self
+                .world
+                .set_key(self.id, learned.color(), *learned.params())
+        {
+            tracing::debug!(key = %learned.color(), %conflict, "a learned key colour is kept out");
+            return;
+        }
+        self.keyer = learned;
+    }
+
     /// Tells the client the key now in force (the world already has it).
     async fn send_key(&mut self) -> Result<(), SessionError> {
         let p = self.keyer.params();
@@ -1058,6 +1118,7 @@ where
             softness: p.softness as f32,
             despill: p.despill as f32,
             calibrated: self.calibrated,
+            model: self.cloth.as_ref().map(key_model),
         };
         send_json(&mut self.socket, &ServerMessage::Key { key }).await
     }
@@ -1073,30 +1134,32 @@ where
         let (width, height, format) = (header.width, header.height, header.format);
         let base = *self.keyer.params();
         let sequence = header.sequence;
-        let joined = tokio::task::spawn_blocking(move || -> Result<Keyer, CalibrationError> {
-            let decoded;
-            let rgba: &[u8] = match format {
-                PixelFormat::Rgba8 => &payload,
-                PixelFormat::Jpeg => {
-                    let mut codec = JpegCodec::new()?;
-                    let mut out = Vec::new();
-                    codec.decode_rgba(&payload, width, height, &mut out)?;
-                    decoded = out;
-                    &decoded
-                }
-            };
-            let found = chroma_key::calibrate::calibrate(rgba, width, height, None)?;
-            // Calibration estimates the colour and the similarity; the user's other settings stay.
-            let params = KeyParams {
-                similarity: found.params.similarity,
-                dark: found.params.dark,
-                ..base
-            };
-            Ok(Keyer::new(found.key, params)?)
-        })
+        let joined = tokio::task::spawn_blocking(
+            move || -> Result<(Keyer, Calibration), CalibrationError> {
+                let decoded;
+                let rgba: &[u8] = match format {
+                    PixelFormat::Rgba8 => &payload,
+                    PixelFormat::Jpeg => {
+                        let mut codec = JpegCodec::new()?;
+                        let mut out = Vec::new();
+                        codec.decode_rgba(&payload, width, height, &mut out)?;
+                        decoded = out;
+                        &decoded
+                    }
+                };
+                let found = chroma_key::calibrate::calibrate(rgba, width, height, None)?;
+                // Calibration estimates the colour and the similarity; the user's other settings stay.
+                let params = KeyParams {
+                    similarity: found.params.similarity,
+                    dark: found.params.dark,
+                    ..base
+                };
+                Ok((Keyer::new(found.key, params)?, found))
+            },
+        )
         .await;
         match joined {
-            Ok(Ok(keyer)) => {
+            Ok(Ok((keyer, found))) => {
                 if let Err(conflict) = self.world.set_key(self.id, keyer.color(), *keyer.params()) {
                     let message = format!("calibration found a key too near another's: {conflict}");
                     let error =
@@ -1106,6 +1169,10 @@ where
                 tracing::info!(key = %keyer.color(), "key calibrated");
                 self.keyer = keyer;
                 self.calibrated = true;
+                // The model goes on from the calibration, as after its warm-up.
+                if self.cloth.is_some() {
+                    self.cloth = Some(ClothModel::calibrated(keyer, &found));
+                }
                 self.send_key().await
             }
             Ok(Err(reason)) => {
@@ -1131,7 +1198,10 @@ where
                 self.send_error(ErrorMessage::recoverable(code, message, Some(sequence)))
                     .await
             }
-            RenderOutcome::Frame(frame) => {
+            RenderOutcome::Frame(mut frame) => {
+                if let Some(seen) = frame.cloth.take() {
+                    self.learn_cloth(&seen);
+                }
                 // Sent by the writer, which times it; newest wins.
                 let message = self.encode(frame).await?;
                 self.frames_out += 1;
@@ -1186,6 +1256,7 @@ where
             mut stages,
             reference,
             stats_stride,
+            cloth: _,
             received_at,
             taken_at,
             rendered_at,

@@ -12,9 +12,9 @@ use mrdome_model::sh::Window;
 use mrdome_model::sh::live::Projection;
 use mrdome_protocol::{
     CameraFrameHeader, ClientMessage, ColorTransferUpdate, EnvironmentFrameHeader, ErrorCode,
-    ErrorMessage, Flashlight, Hello, Intrinsics, KeyColor, KeyUpdate, Lens, LightSpec,
-    OutputFormat, PROTOCOL_VERSION, PixelFormat, Pose, RenderedFrame, RenderedFrameHeader, Role,
-    ServerMessage, Welcome, close,
+    ErrorMessage, Flashlight, Hello, Intrinsics, KeyColor, KeyModelPhase, KeyUpdate, Lens,
+    LightSpec, OutputFormat, PROTOCOL_VERSION, PixelFormat, Pose, RenderedFrame,
+    RenderedFrameHeader, Role, ServerMessage, Welcome, close,
 };
 use tokio::task::JoinHandle;
 
@@ -677,7 +677,63 @@ async fn calibrate_key_takes_the_next_frame_as_bare_cloth() {
         error.message
     );
     assert_eq!(client.frame().await.0.sequence, 2);
-    assert_eq!(dome.fake.submitted()[1].key_color, key.key_color);
+    // Keyed by what the model has learned since: the calibrated key, moved by the cloth of
+    // frame 1 at most a little.
+    let learned = dome.fake.submitted()[1].key_color;
+    let moved = (0..3)
+        .map(|c| learned.0[c].abs_diff(key.key_color.0[c]))
+        .max();
+    assert!(moved <= Some(2), "{learned} after {}", key.key_color);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_user_who_never_calibrates_is_keyed_by_what_their_frames_show_of_the_cloth() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    let ask = |client: &mut Client| client.send(&ClientMessage::SetKey(KeyUpdate::default()));
+    ask(&mut client);
+    let seeded = match client.message().await {
+        ServerMessage::Key { key } => key,
+        other => panic!("expected the key, got {other:?}"),
+    };
+    assert_eq!(seeded.key_color, GREEN, "an empty set_key changes nothing");
+    let model = seeded.model.expect("the default scene learns the cloth");
+    assert_eq!((model.phase, model.frames), (KeyModelPhase::Seeded, 0));
+    // The cloth is dimmer and a little bluer than the hello said: 10 frames of it.
+    let cloth = [0u8, 150, 70, 255].repeat((W * H) as usize);
+    for sequence in 1..=10 {
+        client.send_binary(header(sequence, pose()).encode_message(&cloth));
+        assert_eq!(client.frame().await.0.sequence, sequence);
+    }
+    ask(&mut client);
+    let learned = match client.message().await {
+        ServerMessage::Key { key } => key,
+        other => panic!("expected the key, got {other:?}"),
+    };
+    let model = learned.model.expect("model");
+    assert_eq!((model.phase, model.frames), (KeyModelPhase::Tracking, 10));
+    assert_eq!(learned.key_color, KeyColor::new(0, 150, 70));
+    assert!(!learned.calibrated);
+    // Frames after the first were keyed by what the ones before showed, and the world knows
+    // the key in force.
+    let submitted = dome.fake.submitted();
+    assert_eq!(submitted[0].key_color, GREEN);
+    assert_eq!(submitted[9].key_color, KeyColor::new(0, 150, 70));
+    assert_eq!(dome.state.users()[0].1.key_color, KeyColor::new(0, 150, 70));
+
+    // set_key starts the model afresh from the key it gives.
+    client.send(&ClientMessage::SetKey(KeyUpdate {
+        similarity: Some(0.25),
+        ..KeyUpdate::default()
+    }));
+    match client.message().await {
+        ServerMessage::Key { key } => {
+            let model = key.model.expect("model");
+            assert_eq!((model.phase, model.frames), (KeyModelPhase::Seeded, 0));
+            assert_eq!(key.key_color, KeyColor::new(0, 150, 70));
+        }
+        other => panic!("expected the key, got {other:?}"),
+    }
 }
 
 #[tokio::test(start_paused = true)]

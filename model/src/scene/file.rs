@@ -169,7 +169,7 @@ struct EnvironmentFile {
     bright_fraction: Option<f64>,
 }
 
-/// Every field optional; the defaults are [`KeyParams::default`]'s, keying on.
+/// Every field optional; the defaults are [`KeyParams::default`]'s, keying and learning on.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct KeyingFile {
@@ -187,6 +187,8 @@ struct KeyingFile {
     bright: Option<f64>,
     #[serde(default)]
     clean_specks: Option<bool>,
+    #[serde(default)]
+    learn: Option<bool>,
 }
 
 /// Every field optional; the defaults are [`ColorTransferSettings::default`]'s.
@@ -496,6 +498,7 @@ impl Checker<'_> {
             return Ok(Keying {
                 enabled: true,
                 params: d,
+                learn: true,
             });
         };
         let params = KeyParams {
@@ -510,6 +513,7 @@ impl Checker<'_> {
             Ok(()) => Ok(Keying {
                 enabled: f.enabled.unwrap_or(true),
                 params,
+                learn: f.learn.unwrap_or(true),
             }),
             Err(e) => self.fail("keying", e.to_string()),
         }
