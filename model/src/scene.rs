@@ -70,7 +70,8 @@
 //!                 "subdivisions": 32}, "albedo": [0.5, 0.5, 0.5]}]   real horizontal surfaces
 //!                                           that take shadows and virtual light ([])
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
-//!              "dark": 0.5, "bright": 0.92, "clean_specks": false}      (each field as shown)
+//!              "dark": 0.5, "bright": 0.92, "clean_specks": false,
+//!              "learn": true}                                        (each field as shown)
 //!   "under_load": {"max_stride": 4}         while the server is behind, the colour statistics
 //!                                           may sample as coarsely as this (1: never) (4)
 //! }
@@ -92,7 +93,9 @@
 //! (`crate::color_transfer`); users may override all but `mode` with `set_color_transfer`.
 //! `keying` is the chroma key of every user's camera frames (`crate::chroma_key`); the key
 //! colour is each user's own (hello, `set_key`, `calibrate_key`), and a user may change
-//! similarity, softness and despill with `set_key`.
+//! similarity, softness and despill with `set_key`. With `learn` the server learns each
+//! user's cloth from their frames (`crate::chroma_key::online`): the key colour in force, the
+//! cloth's light across the frame and `dark` follow it.
 
 use std::path::{Path, PathBuf};
 

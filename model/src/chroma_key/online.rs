@@ -433,6 +433,49 @@ mod tests {
     }
 
     #[test]
+    fn frames_of_any_size_and_content_teach_a_model_that_keys_them() {
+        let seed = Keyer::new(KeyColor::new(50, 190, 80), KeyParams::default()).expect("keyer");
+        let mut rng = crate::rng::SplitMix64::new(17);
+        let mut model = ClothModel::new(seed);
+        for _ in 0..200 {
+            let (w, h) = (
+                1 + (rng.next_u64() % 90) as u32,
+                1 + (rng.next_u64() % 70) as u32,
+            );
+            // Cloth at any light, with noise of every colour where the draw says so.
+            let noise = rng.next_f64();
+            let rgba: Vec<u8> = (0..w * h)
+                .flat_map(|_| {
+                    let v = rng.next_u64();
+                    if rng.next_f64() < noise {
+                        [v as u8, (v >> 8) as u8, (v >> 16) as u8, 255]
+                    } else {
+                        let k = rng.range(0.05, 1.3);
+                        let c = [50u8, 190, 80].map(|c| (f64::from(c) * k).min(255.0) as u8);
+                        [c[0], c[1], c[2], 255]
+                    }
+                })
+                .collect();
+            model.learn(&rgba, w, h).expect("a whole frame");
+            let keyed = matte::key_frame(model.keyer(), &rgba, w, h).expect("keyed");
+            assert!(
+                keyed.matte.iter().all(|a| (0.0..=1.0).contains(a)),
+                "{w}x{h}"
+            );
+            assert!(model.keyer().params().validate().is_ok());
+            if let Some(levels) = model.keyer().levels() {
+                assert!(
+                    levels
+                        .values()
+                        .iter()
+                        .all(|v| v.is_finite() && *v >= matte::MIN_LEVEL)
+                );
+            }
+        }
+        assert!(model.observed() > 0, "no frame taught anything");
+    }
+
+    #[test]
     fn a_model_without_frames_is_its_seed_and_a_grey_frame_teaches_nothing() {
         let keyer = Keyer::new(KeyColor::new(50, 190, 80), KeyParams::default()).expect("keyer");
         let mut model = ClothModel::new(keyer);

@@ -317,6 +317,20 @@ fn color_transfer_block_takes_partial_fields_and_checks_ranges() {
 }
 
 #[test]
+fn keying_learns_the_cloth_unless_the_scene_says_not_to() {
+    let parse = |json: &str| Scene::from_json_str(json, Path::new("."));
+    let keying = |json: &str| parse(json).expect("scene").keying;
+    assert!(keying(r#"{"name": "e"}"#).learn);
+    assert!(keying(r#"{"name": "e", "keying": {"similarity": 0.3}}"#).learn);
+    let off = keying(r#"{"name": "e", "keying": {"learn": false}}"#);
+    assert!(off.enabled && !off.learn);
+    assert!(matches!(
+        parse(r#"{"name": "e", "keying": {"learn": "no"}}"#),
+        Err(SceneError::Parse { .. })
+    ));
+}
+
+#[test]
 fn under_load_limits_default_to_stride_4_and_are_checked() {
     let parse = |json: &str| Scene::from_json_str(json, Path::new("."));
     let scene = parse(r#"{"name": "e"}"#).expect("defaults");
