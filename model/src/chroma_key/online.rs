@@ -4,7 +4,7 @@
 //! is followed.
 //!
 //! **What it learns.** The cloth's typical colour (per-channel medians, encoded sRGB: its
-//! chroma at its median brightness, as [`calibrate`](super::calibrate)'s key colour), the
+//! chroma at its median brightness, as [`calibrate`]'s key colour), the
 //! cloth's light cell by cell over the frame ([`ClothLevels`]: the median exposure of the
 //! cloth in each cell relative to the typical colour's; this is the headset light's fall-off),
 //! and the darkest the cloth gets relative to that local light (the 0.5th percentile: the

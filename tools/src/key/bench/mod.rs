@@ -11,7 +11,7 @@
 //! out of one process over many frames, both as wall time per frame (start-up included) and as
 //! the marginal cost of a frame (start-up excluded). Medians, milliseconds.
 //!
-//! The creased set ([`creased`]): sessions of creased, unevenly lit cloth in both halves, the
+//! The creased set (`creased`): sessions of creased, unevenly lit cloth in both halves, the
 //! tuning half (which settings may be chosen on) and the held-out half (which nothing is tuned
 //! on), keyed with the defaults, by the online cloth model after its warm-up, calibrated on
 //! bare cloth, and by FFmpeg with the setting best on the tuning half.
