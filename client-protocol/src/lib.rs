@@ -69,9 +69,9 @@ pub use color_transfer::{
 };
 pub use error::{ErrorCode, Phase, ProtocolError, close};
 pub use frame::{
-    CameraFrame, CameraFrameHeader, EnvironmentFormat, EnvironmentFrame, EnvironmentFrameHeader,
-    FrameError, MAX_ENVIRONMENT_TEXELS, PixelFormat, RenderedFrame, RenderedFrameHeader, STAGES,
-    Stage,
+    AMBIGUITY_NOT_MEASURED, CameraFrame, CameraFrameHeader, EnvironmentFormat, EnvironmentFrame,
+    EnvironmentFrameHeader, FrameError, MAX_ENVIRONMENT_TEXELS, PixelFormat, RenderedFrame,
+    RenderedFrameHeader, STAGES, Stage,
 };
 pub use keying::{KeyModel, KeyModelPhase, KeySettings, KeyUpdate, MIN_KEY_SOFTNESS};
 pub use lights::{DEFAULT_SPOT_SOFTNESS, Flashlight, LightSpec, MAX_LIGHT_ID_BYTES, Picked};

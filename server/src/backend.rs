@@ -136,12 +136,12 @@ impl FakeBackend {
             .then(|| {
                 online::observe(
                     &frame.keyer,
+                    frame.cloth_spread,
                     &frame.payload,
                     frame.header.width,
                     frame.header.height,
                 )
                 .ok()
-                .flatten()
             })
             .flatten();
         let PendingFrame {

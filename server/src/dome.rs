@@ -679,7 +679,7 @@ impl Output {
         let built = encoded.and_then(|()| {
             let jpeg = &canvas.jpeg;
             let mut stage_us = stages.to_wire();
-            stage_us.extend(report_wire(None, 0));
+            stage_us.extend(report_wire(None, 0, None));
             let header = RenderedFrameHeader {
                 sequence,
                 capture_time_us,
@@ -801,6 +801,7 @@ impl Output {
                 color_transfer,
                 keyer,
                 learn_cloth: false,
+                cloth_spread: None,
                 render_size: (face, face),
             };
             // An older face still waiting (one given up on) is replaced: nothing to count.

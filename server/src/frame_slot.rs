@@ -17,7 +17,7 @@ use mrdome_protocol::{CameraFrameHeader, ColorTransferSettings, ErrorCode, Refer
 use tokio::sync::mpsc;
 
 use mrdome_model::chroma_key::Keyer;
-use mrdome_model::chroma_key::online::ClothObservation;
+use mrdome_model::chroma_key::online::Observation;
 
 pub type UserId = u64;
 
@@ -42,17 +42,27 @@ pub struct StageTimes {
     pub encode: Duration,
 }
 
-/// The header's values after the timings (`reference`, `reference_pixels`, `stats_stride` in
-/// `mrdome_protocol::STAGES`): the reference's code (0: no transfer) and its pixels, saturating,
-/// and the stride the colour statistics sampled at (0: none ran).
-pub fn report_wire(reference: Option<ReferenceUsed>, stats_stride: u32) -> [u32; 3] {
+/// The header's values after the timings (`reference`, `reference_pixels`, `stats_stride`,
+/// `ambiguous_ppm` in `mrdome_protocol::STAGES`): the reference's code (0: no transfer) and its
+/// pixels, saturating; the stride the colour statistics sampled at (0: none ran); and the
+/// fraction of the camera frame the key found ambiguous, in parts per million
+/// (`mrdome_protocol::AMBIGUITY_NOT_MEASURED` where nothing measured it).
+pub fn report_wire(
+    reference: Option<ReferenceUsed>,
+    stats_stride: u32,
+    ambiguous: Option<f64>,
+) -> [u32; 4] {
+    let ppm = ambiguous.map_or(mrdome_protocol::AMBIGUITY_NOT_MEASURED, |a| {
+        (a.clamp(0.0, 1.0) * 1e6).round() as u32
+    });
     match reference {
         Some(r) => [
             r.kind.code(),
             u32::try_from(r.pixels).unwrap_or(u32::MAX),
             stats_stride,
+            ppm,
         ],
-        None => [0, 0, stats_stride],
+        None => [0, 0, stats_stride, ppm],
     }
 }
 
@@ -84,8 +94,9 @@ pub struct RenderedRgba {
     /// The stride its colour statistics sampled at (0: none ran): coarser than asked while the
     /// render thread was behind (`under_load`).
     pub stats_stride: u32,
-    /// What the camera frame showed of the user's cloth, where their session learns it.
-    pub cloth: Option<ClothObservation>,
+    /// What the camera frame showed of the user's cloth and of ambiguous colours, where their
+    /// session learns the cloth.
+    pub cloth: Option<Observation>,
     pub received_at: Instant,
     /// When it was taken from the user's slot: from then on, a newer frame waits instead of
     /// replacing it.
@@ -121,6 +132,9 @@ pub struct PendingFrame {
     pub keyer: Keyer,
     /// Whether the decode observes the user's cloth (`chroma_key::online`) for their session.
     pub learn_cloth: bool,
+    /// The cloth's chroma spread as the user's model knows it, which the decode measures the
+    /// frame's ambiguity against (`None`: not yet known).
+    pub cloth_spread: Option<f64>,
     /// The size it is drawn at: the header's, or smaller within the session's
     /// `max_render_pixels` (`mrdome_model::resample::render_size`).
     pub render_size: (u32, u32),
@@ -425,6 +439,7 @@ pub(crate) mod tests {
             )
             .expect("green keys"),
             learn_cloth: false,
+            cloth_spread: None,
             render_size: (4, 4),
         }
     }

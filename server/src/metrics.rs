@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use prometheus::core::Collector;
 use prometheus::{
-    Encoder, GaugeVec, HistogramOpts, HistogramVec, IntCounter, IntCounterVec, IntGauge,
+    Encoder, GaugeVec, Histogram, HistogramOpts, HistogramVec, IntCounter, IntCounterVec, IntGauge,
     IntGaugeVec, Opts, Registry, TextEncoder,
 };
 
@@ -90,6 +90,9 @@ pub struct Metrics {
     /// Dome MJPEG streams served now, every session's.
     pub mjpeg_readers: IntGauge,
     stage_seconds: HistogramVec,
+    /// Per camera frame whose ambiguity was measured, the fraction the key found ambiguous
+    /// (`chroma_key::online`).
+    key_ambiguous: Histogram,
     /// The render devices' series, labelled by device and adapter.
     devices: DeviceFamilies,
     /// Each render device's series, by index, as [`Metrics::device`] made them.
@@ -255,6 +258,16 @@ impl Metrics {
             &["stage"],
         )
         .expect("valid metric");
+        // A fraction of the frame: a thousandth is a few stray samples, a tenth a whole jacket.
+        let key_ambiguous = Histogram::with_opts(
+            HistogramOpts::new(
+                "key_ambiguous_fraction",
+                "Per camera frame, the fraction the chroma key found ambiguous: colours it keys as cloth that the user's cloth does not have (clothes that match their light)",
+            )
+            .buckets(vec![0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0]),
+        )
+        .expect("valid metric");
+        let key_ambiguous = registered(&registry, key_ambiguous);
         for c in [&frames_received, &frames_sent] {
             registry
                 .register(Box::new(c.clone()))
@@ -303,6 +316,7 @@ impl Metrics {
             users_connected,
             mjpeg_readers,
             stage_seconds,
+            key_ambiguous,
             devices,
             opened: Arc::default(),
         }
@@ -387,6 +401,11 @@ impl Metrics {
         self.stage_seconds
             .with_label_values(&[stage])
             .observe(took.as_secs_f64());
+    }
+
+    /// A camera frame's ambiguous fraction, as its decode measured it.
+    pub fn key_ambiguous(&self, fraction: f64) {
+        self.key_ambiguous.observe(fraction);
     }
 
     /// The Prometheus text exposition of every metric.

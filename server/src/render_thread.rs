@@ -41,7 +41,7 @@ use crate::placement::{LoadMeter, Placements};
 use crate::store::Show;
 use crate::under_load::{self, UnderLoad};
 use crate::world::{World, WorldId, Worlds};
-use mrdome_model::chroma_key::online::{self, ClothObservation};
+use mrdome_model::chroma_key::online::{self, Observation};
 use mrdome_model::codec::JpegCodec;
 use mrdome_model::color_transfer::smoothing::{FrameTime, Smoothing};
 use mrdome_model::resample::{Downscaler, scaled_pose};
@@ -470,13 +470,13 @@ impl Camera {
 /// What `rgba`, `frame`'s pixels at its render size, shows of the user's cloth, where their
 /// session asks (`chroma_key::online::observe`, with the keyer the frame is keyed by); part of
 /// the frame's decode, so off the render thread.
-fn observe_cloth(frame: &PendingFrame, rgba: &[u8]) -> Option<ClothObservation> {
+fn observe_cloth(frame: &PendingFrame, rgba: &[u8]) -> Option<Observation> {
     if !frame.learn_cloth {
         return None;
     }
     let (width, height) = frame.render_size;
-    match online::observe(&frame.keyer, rgba, width, height) {
-        Ok(seen) => seen,
+    match online::observe(&frame.keyer, frame.cloth_spread, rgba, width, height) {
+        Ok(seen) => Some(seen),
         Err(err) => {
             tracing::error!(cause = %err, "cannot observe a decoded frame's cloth");
             None
@@ -489,8 +489,9 @@ struct DecodedFrame {
     user: Arc<UserFrames>,
     frame: PendingFrame,
     camera: Camera,
-    /// What the frame shows of the user's cloth, where their session learns it.
-    cloth: Option<ClothObservation>,
+    /// What the frame shows of the user's cloth and of ambiguous colours, where their session
+    /// learns the cloth.
+    cloth: Option<Observation>,
     decode: Duration,
     /// When it was taken from the user's slot (the decode began).
     taken_at: Instant,
@@ -1134,6 +1135,7 @@ impl RenderLoop {
             color_transfer,
             keyer,
             learn_cloth: _,
+            cloth_spread: _,
             render_size,
         } = frame;
         // Drawn at its render size: the camera's pixels were scaled to it, and its pose's
@@ -1396,6 +1398,7 @@ mod tests {
             color_transfer: ColorTransferSettings::default(),
             keyer: Keyer::new(KeyColor::new(0, 255, 0), KeyParams::default()).expect("keys"),
             learn_cloth: false,
+            cloth_spread: None,
             render_size: (SIZE, SIZE),
         }
     }

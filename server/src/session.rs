@@ -39,7 +39,7 @@ use crate::world::{
     not_a_flashlight,
 };
 use mrdome_model::chroma_key::calibrate::Calibration;
-use mrdome_model::chroma_key::online::{ClothModel, ClothObservation, ModelPhase};
+use mrdome_model::chroma_key::online::{ClothModel, ClothObservation, ModelPhase, Observation};
 use mrdome_model::chroma_key::{self, ClothLevels, KeyError, KeyParams, Keyer};
 use mrdome_model::codec::{CodecError, JpegCodec};
 use mrdome_model::lights::SceneLights;
@@ -770,6 +770,7 @@ where
             color_transfer: self.color_transfer,
             keyer: self.keyer,
             learn_cloth: self.cloth.is_some(),
+            cloth_spread: self.cloth.as_ref().and_then(ClothModel::known_spread),
         };
         if let Some(replaced) = self.backend.submit(&self.frames, frame) {
             self.state.metrics.dropped(DropReason::Replaced);
@@ -1199,11 +1200,9 @@ where
                     .await
             }
             RenderOutcome::Frame(mut frame) => {
-                if let Some(seen) = frame.cloth.take() {
-                    self.learn_cloth(&seen);
-                }
+                let ambiguous = frame.cloth.take().and_then(|seen| self.observed(seen));
                 // Sent by the writer, which times it; newest wins.
-                let message = self.encode(frame).await?;
+                let message = self.encode(frame, ambiguous).await?;
                 self.frames_out += 1;
                 if let Some(record) = &mut self.record {
                     let payload = message.bytes.slice(message.payload_at..);
@@ -1247,9 +1246,26 @@ where
         });
     }
 
+    /// Takes in what a camera frame's decode observed: the cloth into the user's model, the
+    /// ambiguous fraction into the metrics. Returns that fraction, for the frame's header.
+    fn observed(&mut self, seen: Observation) -> Option<f64> {
+        if let Some(cloth) = &seen.cloth {
+            self.learn_cloth(cloth);
+        }
+        if let Some(fraction) = seen.ambiguous {
+            self.state.metrics.key_ambiguous(fraction);
+        }
+        seen.ambiguous
+    }
+
     /// Encodes a rendered frame in the user's output format, off the async runtime, and frames
-    /// it with its header.
-    async fn encode(&mut self, frame: RenderedRgba) -> Result<EncodedFrame, SessionError> {
+    /// it with its header, which reports `ambiguous` (the fraction of the camera frame the key
+    /// found ambiguous, where it was measured).
+    async fn encode(
+        &mut self,
+        frame: RenderedRgba,
+        ambiguous: Option<f64>,
+    ) -> Result<EncodedFrame, SessionError> {
         let RenderedRgba {
             header,
             rgba,
@@ -1297,7 +1313,7 @@ where
         stages.encode = self.state.clock.since(started);
         self.state.metrics.stage("encode", stages.encode);
         let mut stage_us = stages.to_wire();
-        stage_us.extend(report_wire(reference, stats_stride));
+        stage_us.extend(report_wire(reference, stats_stride, ambiguous));
         let reply = RenderedFrameHeader {
             sequence: header.sequence,
             capture_time_us: header.capture_time_us,

@@ -11,10 +11,10 @@ use mrdome_model::scene::Scene;
 use mrdome_model::sh::Window;
 use mrdome_model::sh::live::Projection;
 use mrdome_protocol::{
-    CameraFrameHeader, ClientMessage, ColorTransferUpdate, EnvironmentFrameHeader, ErrorCode,
-    ErrorMessage, Flashlight, Hello, Intrinsics, KeyColor, KeyModelPhase, KeyUpdate, Lens,
-    LightSpec, OutputFormat, PROTOCOL_VERSION, PixelFormat, Pose, RenderedFrame,
-    RenderedFrameHeader, Role, ServerMessage, Welcome, close,
+    AMBIGUITY_NOT_MEASURED, CameraFrameHeader, ClientMessage, ColorTransferUpdate,
+    EnvironmentFrameHeader, ErrorCode, ErrorMessage, Flashlight, Hello, Intrinsics, KeyColor,
+    KeyModelPhase, KeyUpdate, Lens, LightSpec, OutputFormat, PROTOCOL_VERSION, PixelFormat, Pose,
+    RenderedFrame, RenderedFrameHeader, Role, ServerMessage, Stage, Welcome, close,
 };
 use tokio::task::JoinHandle;
 
@@ -734,6 +734,41 @@ async fn a_user_who_never_calibrates_is_keyed_by_what_their_frames_show_of_the_c
         }
         other => panic!("expected the key, got {other:?}"),
     }
+}
+
+#[tokio::test(start_paused = true)]
+async fn each_frame_reports_how_much_of_it_the_key_found_ambiguous() {
+    let dome = Dome::new();
+    let (mut client, _) = dome.join("ann").await;
+    let ambiguous = |header: &RenderedFrameHeader| header.stage(Stage::AmbiguousPpm);
+    // Before any frame has shown the cloth, nothing says what is unlike it.
+    let cloth = [0u8, 150, 70, 255].repeat((W * H) as usize);
+    client.send_binary(header(1, pose()).encode_message(&cloth));
+    assert_eq!(
+        ambiguous(&client.frame().await.0),
+        Some(AMBIGUITY_NOT_MEASURED)
+    );
+    client.send_binary(header(2, pose()).encode_message(&cloth));
+    assert_eq!(ambiguous(&client.frame().await.0), Some(0), "bare cloth");
+    // A jacket of a green near the cloth's, which the key takes for cloth, over pixels 8..24
+    // x 6..18: 4 x 3 of the frame's 8 x 6 samples, of which all but the corners have most of
+    // their neighbours in it. 8 of 48.
+    let mut jacket = cloth.clone();
+    for y in 6..18 {
+        for x in 8..24 {
+            let i = ((y * W + x) * 4) as usize;
+            jacket[i..i + 3].copy_from_slice(&[0, 150, 40]);
+        }
+    }
+    client.send_binary(header(3, pose()).encode_message(&jacket));
+    assert_eq!(ambiguous(&client.frame().await.0), Some(166_667));
+    // Measured frames go to the metrics; the one before the cloth was seen does not.
+    let metrics = dome.state.metrics.render();
+    assert!(
+        metrics.contains("mrdome_key_ambiguous_fraction_count 2"),
+        "{metrics}"
+    );
+    assert!(metrics.contains("mrdome_key_ambiguous_fraction_bucket{le=\"0.001\"} 1"));
 }
 
 #[tokio::test(start_paused = true)]

@@ -16,7 +16,7 @@ export const PixelFormat = Object.freeze({ JPEG: 1, RGBA8: 2 });
 /** The rendered header's stage timings, in order; later servers may append more. */
 export const STAGES = Object.freeze([
   'queue', 'decode', 'upload', 'render', 'readback', 'encode', 'reference', 'reference_pixels',
-  'stats_stride',
+  'stats_stride', 'ambiguous_ppm',
 ]);
 
 /** The colour transfer's reference (stage 6), by its number. */

@@ -114,16 +114,19 @@ test('PROTOCOL.md\'s rendered frame decodes to its annotations, and every check 
 
 test('a longer header and more stages than this client knows are read, not refused', () => {
   const header = example('rendered-header-example');
-  const message = new Uint8Array(64 + 4 * 3 + 8 + 4);
+  // Two stages more than this client knows, and 8 bytes after them.
+  const count = STAGES.length + 2;
+  const headerLength = 40 + 4 * count + 8;
+  const message = new Uint8Array(headerLength + 4);
   message.set(header.subarray(0, 40));
   const view = new DataView(message.buffer);
-  view.setUint16(6, 64 + 12 + 8, true);
-  message[25] = 9;
+  view.setUint16(6, headerLength, true);
+  message[25] = count;
   view.setUint32(36, 4, true);
-  for (let i = 0; i < 9; i += 1) view.setUint32(40 + 4 * i, i + 1, true);
-  message.set([0xff, 0xd8, 0xff, 0xd9], 84);
+  for (let i = 0; i < count; i += 1) view.setUint32(40 + 4 * i, i + 1, true);
+  message.set([0xff, 0xd8, 0xff, 0xd9], headerLength);
   const frame = decodeRenderedFrame(message);
-  assert.equal(frame.timings.length, 9);
+  assert.equal(frame.timings.length, count);
   assert.equal(Object.keys(frame.stages).length, STAGES.length);
   assert.equal(frame.stages.reference_pixels, 8);
   assert.equal(frame.payload.length, 4);

@@ -17,8 +17,8 @@ pub use environment::{
     EnvironmentFrame, EnvironmentFrameHeader, MAX_ENVIRONMENT_TEXELS,
 };
 pub use rendered::{
-    RENDERED_HEADER_BASE_LEN, RENDERED_HEADER_VERSION, RENDERED_MAGIC, RenderedFrame,
-    RenderedFrameHeader, STAGES, Stage,
+    AMBIGUITY_NOT_MEASURED, RENDERED_HEADER_BASE_LEN, RENDERED_HEADER_VERSION, RENDERED_MAGIC,
+    RenderedFrame, RenderedFrameHeader, STAGES, Stage,
 };
 
 use crate::error::ErrorCode;

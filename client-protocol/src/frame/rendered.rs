@@ -16,8 +16,12 @@ pub const RENDERED_HEADER_BASE_LEN: usize = 40;
 /// transfer's report: `reference` is the [`ReferenceKind`](crate::ReferenceKind) code of the
 /// statistics the render moved toward (0: no transfer), `reference_pixels` how many of the
 /// frame's pixels they stood for, and `stats_stride` the stride the colour statistics sampled
-/// at (0: none ran), coarser than asked while the server was behind.
-pub const STAGES: [&str; 9] = [
+/// at (0: none ran), coarser than asked while the server was behind. `ambiguous_ppm` is the
+/// fraction of the camera frame the chroma key found ambiguous, in parts per million: colours
+/// it keys as cloth that the user's cloth does not have, such as clothes that match their
+/// light ([`AMBIGUITY_NOT_MEASURED`]: not measured, the user's key learning nothing or not yet having
+/// seen the cloth).
+pub const STAGES: [&str; 10] = [
     "queue",
     "decode",
     "upload",
@@ -27,7 +31,11 @@ pub const STAGES: [&str; 9] = [
     "reference",
     "reference_pixels",
     "stats_stride",
+    "ambiguous_ppm",
 ];
+
+/// The `ambiguous_ppm` of a frame whose ambiguity nobody measured.
+pub const AMBIGUITY_NOT_MEASURED: u32 = u32::MAX;
 
 /// A stage timing's position in [`RenderedFrameHeader::stage_us`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -41,10 +49,11 @@ pub enum Stage {
     Reference,
     ReferencePixels,
     StatsStride,
+    AmbiguousPpm,
 }
 
 impl Stage {
-    pub const ALL: [Stage; 9] = [
+    pub const ALL: [Stage; 10] = [
         Self::Queue,
         Self::Decode,
         Self::Upload,
@@ -54,6 +63,7 @@ impl Stage {
         Self::Reference,
         Self::ReferencePixels,
         Self::StatsStride,
+        Self::AmbiguousPpm,
     ];
 
     pub fn index(self) -> usize {

@@ -34,9 +34,21 @@
 //! frames (2 s at 15 fps) and no one frame moves it more than a tenth of the way. A person
 //! standing still teaches it nothing: their pixels, and those around them, never count.
 //!
+//! **Ambiguity.** Where a person wears the key's colour, colour alone cannot tell their clothes
+//! from the cloth, and the matte loses them. The model makes that visible: once it has seen the
+//! cloth, it knows how far the cloth's own chroma wanders from the key (its [spread](ClothModel::spread)).
+//! A sample the key takes for cloth (cloth-like, as above) whose chroma is farther from the
+//! key than [`AMBIGUITY_MARGIN`] times that spread (and at least [`AMBIGUITY_FLOOR`]) is a
+//! colour the cloth does not have, keyed because it is near the key: a jacket that matches the
+//! user's light. It counts when most of the samples around it are such too
+//! ([`AMBIGUITY_AROUND`] of the 3 x 3), so that the mixed pixels along every edge, a pixel or
+//! two wide, do not.
+//! [`Observation::ambiguous`] is the fraction of the frame's samples that count, which the
+//! server reports with each frame and in its metrics.
+//!
 //! [`ClothModel`] is the state; [`observe`] is a pure function of a frame and the model's
-//! keyer and levels, so the server computes it where the frame is decoded and folds it into
-//! the user's model afterwards.
+//! keyer, levels and spread, so the server computes it where the frame is decoded and folds it
+//! into the user's model afterwards.
 
 use mrdome_protocol::KeyColor;
 use serde::Serialize;
@@ -61,6 +73,25 @@ pub const MIN_COUNTED_FRACTION: f64 = 0.02;
 pub const DARKEST_CLOTH: f64 = 0.2;
 /// Counted samples a cell needs for its light to be measured.
 pub const MIN_CELL_SAMPLES: usize = 8;
+/// A sample is ambiguous when its chroma is farther from the key than this many times the
+/// cloth's spread ...
+pub const AMBIGUITY_MARGIN: f64 = 1.25;
+/// ... and than this (normalised chroma): JPEG's chroma noise on a cloth of one flat colour.
+pub const AMBIGUITY_FLOOR: f64 = 0.06;
+/// An ambiguous sample counts when at least this many of the 3 x 3 samples around it (itself
+/// included, the frame's edge clipping the window) are ambiguous.
+pub const AMBIGUITY_AROUND: usize = 5;
+
+/// What one frame shows: of the cloth, and of colours the key takes for it that the cloth does
+/// not have.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Observation {
+    /// `None` when too few samples count as cloth.
+    pub cloth: Option<ClothObservation>,
+    /// The fraction of the frame's samples that are ambiguous (see the module documentation);
+    /// `None` when the cloth's spread is not yet known.
+    pub ambiguous: Option<f64>,
+}
 
 /// What one frame shows of the cloth.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -102,18 +133,20 @@ pub fn sample_step(width: u32) -> u32 {
     SAMPLE_STEP.max(width.div_ceil(MAX_SAMPLES_ACROSS))
 }
 
-/// The samples of `rgba` that count as cloth, given the keyer in force and the cloth's light
-/// it carries for this size (see the module documentation). `None` when too few do.
+/// What `rgba` shows of the cloth and of ambiguous colours, given the keyer in force, the
+/// cloth's light it carries for this size, and the cloth's `spread` where the model knows it
+/// ([`ClothModel::known_spread`]); see the module documentation.
 ///
 /// # Errors
 /// [`KeyError::EmptyFrame`] or [`KeyError::FrameLength`] for a buffer that is not a tightly
 /// packed `width` x `height` RGBA8 frame.
 pub fn observe(
     keyer: &Keyer,
+    spread: Option<f64>,
     rgba: &[u8],
     width: u32,
     height: u32,
-) -> Result<Option<ClothObservation>, KeyError> {
+) -> Result<Observation, KeyError> {
     check_frame(rgba, width, height)?;
     let flat = ClothLevels::flat(width, height);
     let levels = keyer.levels_for(width, height).unwrap_or(&flat);
@@ -134,27 +167,55 @@ pub fn observe(
         (x, y, [rgba[i], rgba[i + 1], rgba[i + 2]])
     };
     let grid = || (0..sh).flat_map(|sy| (0..sw).map(move |sx| (sx, sy)));
-    let cloth_like: Vec<bool> = grid()
+    // Beyond this distance from the key a cloth-like sample is ambiguous.
+    let beyond = spread.map(|s| (AMBIGUITY_MARGIN * s).max(AMBIGUITY_FLOOR));
+    // Whether each sample is cloth-like, and whether it is ambiguous.
+    let (cloth_like, far): (Vec<bool>, Vec<bool>) = grid()
         .map(|(sx, sy)| {
             let (x, y, px) = pixel(sx, sy);
             let max = px[0].max(px[1]).max(px[2]);
             if max < min_code || f64::from(px[0].min(px[1]).min(px[2])) / 255.0 >= bright {
-                return false;
+                return (false, false);
             }
             let q = matte::normalised_chroma(px.map(|c| f64::from(c) / 255.0));
-            (q[0] - key[0]).hypot(q[1] - key[1]) < reach
-                && to_key[usize::from(max)] >= DARKEST_CLOTH * levels.at(x, y, width, height)
+            let d = (q[0] - key[0]).hypot(q[1] - key[1]);
+            let like = d < reach
+                && to_key[usize::from(max)] >= DARKEST_CLOTH * levels.at(x, y, width, height);
+            (like, like && beyond.is_some_and(|b| d > b))
         })
-        .collect();
+        .unzip();
+    let samples = sw * sh;
+    let ambiguous = beyond.map(|_| {
+        let counted = most_around(&far, sw, sh).iter().filter(|&&a| a).count();
+        counted as f64 / samples as f64
+    });
+    Ok(Observation {
+        cloth: cloth(&cloth_like, (sw, sh), step, &pixel, width, height),
+        ambiguous,
+    })
+}
+
+/// What the cloth-like samples (`cloth_like`, `sw` x `sh` of them, `step` pixels apart; `pixel`
+/// gives each one's position and colour) clear of everything else show of the cloth; `None`
+/// when too few are.
+fn cloth(
+    cloth_like: &[bool],
+    (sw, sh): (usize, usize),
+    step: u32,
+    pixel: &dyn Fn(usize, usize) -> (u32, u32, [u8; 3]),
+    width: u32,
+    height: u32,
+) -> Option<ClothObservation> {
+    let grid = || (0..sh).flat_map(|sy| (0..sw).map(move |sx| (sx, sy)));
     let radius = CLEAR_PIXELS.div_ceil(step) as usize;
-    let clear = clear_of_others(&cloth_like, sw, sh, radius);
+    let clear = clear_of_others(cloth_like, sw, sh, radius);
     let counted: Vec<(u32, u32, [u8; 3])> = grid()
         .filter(|&(sx, sy)| clear[sy * sw + sx])
         .map(|(sx, sy)| pixel(sx, sy))
         .collect();
     let samples = sw * sh;
     if counted.is_empty() || (counted.len() as f64) < MIN_COUNTED_FRACTION * samples as f64 {
-        return Ok(None);
+        return None;
     }
     // Per-channel medians by counting: the values are 8-bit codes.
     let colour: [f64; 3] = std::array::from_fn(|c| {
@@ -194,17 +255,14 @@ pub fn observe(
         .collect();
     // The darkest cloth relative to the light this frame shows around it, cells it did not
     // measure taking their nearest measured neighbour's.
-    let Some(local) = ClothLevels::new(columns, rows, fill_nearest(&measured, columns, rows))
-    else {
-        return Ok(None);
-    };
+    let local = ClothLevels::new(columns, rows, fill_nearest(&measured, columns, rows))?;
     let mut relative: Vec<f64> = counted
         .iter()
         .map(|&(x, y, px)| {
             to_typical[usize::from(px[0].max(px[1]).max(px[2]))] / local.at(x, y, width, height)
         })
         .collect();
-    Ok(Some(ClothObservation {
+    Some(ClothObservation {
         colour,
         spread_p99: select_quantile(&mut spread, 0.99),
         levels: measured,
@@ -213,7 +271,7 @@ pub fn observe(
         darkest: select_quantile(&mut relative, 0.005),
         counted: counted.len(),
         samples,
-    }))
+    })
 }
 
 /// Every cell's value, those without one taking the nearest cell's that has one (grid
@@ -235,6 +293,25 @@ fn fill_nearest(cells: &[Option<f64>], columns: u32, rows: u32) -> Vec<f64> {
                 .map_or(1.0, |&(_, _, v)| v)
         })
         .collect()
+}
+
+/// Which cells of a `w` x `h` grid are set and have at least [`AMBIGUITY_AROUND`] set among
+/// the 3 x 3 cells around them (themselves included, clipped at the grid's edges).
+fn most_around(set: &[bool], w: usize, h: usize) -> Vec<bool> {
+    let mut out = vec![false; set.len()];
+    for y in 0..h {
+        for x in 0..w {
+            if !set[y * w + x] {
+                continue;
+            }
+            let around: usize = (y.saturating_sub(1)..(y + 2).min(h))
+                .flat_map(|ny| (x.saturating_sub(1)..(x + 2).min(w)).map(move |nx| (nx, ny)))
+                .map(|(nx, ny)| usize::from(set[ny * w + nx]))
+                .sum();
+            out[y * w + x] = around >= AMBIGUITY_AROUND;
+        }
+    }
+    out
 }
 
 /// Which cells of a `w` x `h` grid are set and have every cell within `radius` (a square,
@@ -356,16 +433,26 @@ impl ClothModel {
         self.spread_p99
     }
 
-    /// Observes a frame with the model's own keyer and levels and folds what it shows in;
-    /// returns whether the keyer or the levels changed.
+    /// The spread once a frame (or a calibration) has shown the cloth: what [`observe`] measures
+    /// ambiguity against.
+    pub fn known_spread(&self) -> Option<f64> {
+        (self.observed > 0).then_some(self.spread_p99)
+    }
+
+    /// Observes a frame with the model's own keyer, levels and spread and folds what it shows of
+    /// the cloth in; returns the observation and whether the keyer or the levels changed.
     ///
     /// # Errors
     /// As [`observe`].
-    pub fn learn(&mut self, rgba: &[u8], width: u32, height: u32) -> Result<bool, KeyError> {
-        Ok(match observe(&self.keyer, rgba, width, height)? {
-            Some(seen) => self.update(&seen),
-            None => false,
-        })
+    pub fn learn(
+        &mut self,
+        rgba: &[u8],
+        width: u32,
+        height: u32,
+    ) -> Result<(Observation, bool), KeyError> {
+        let seen = observe(&self.keyer, self.known_spread(), rgba, width, height)?;
+        let changed = seen.cloth.as_ref().is_some_and(|cloth| self.update(cloth));
+        Ok((seen, changed))
     }
 
     /// Folds one observation in (see the module documentation); returns whether the keyer or
@@ -416,6 +503,25 @@ impl ClothModel {
 mod tests {
     use super::*;
     use crate::chroma_key::KeyParams;
+
+    #[test]
+    fn an_ambiguous_sample_counts_where_most_of_its_window_is_ambiguous() {
+        // 6 x 4: a 3 x 3 block at the top left, and a line one sample wide down column 5.
+        let mut set = vec![false; 24];
+        for (x, y) in (0..3).flat_map(|x| (0..3).map(move |y| (x, y))) {
+            set[y * 6 + x] = true;
+        }
+        for y in 0..4 {
+            set[y * 6 + 5] = true;
+        }
+        let most = most_around(&set, 6, 4);
+        let counted: Vec<usize> = (0..24).filter(|&i| most[i]).collect();
+        // In the block, the samples with 5 or more of their window set: the middle (9), the
+        // middles of its sides (6, or 6 clipped by the frame: 0 + 1, 6 + 0, 6 + 2, 12 + 1);
+        // the corners have 4; the line never more than 3.
+        assert_eq!(counted, vec![1, 6, 7, 8, 13]);
+        assert!(most_around(&[true; 1], 1, 1).iter().all(|&m| !m));
+    }
 
     #[test]
     fn erosion_keeps_only_cells_whose_whole_window_is_set() {
@@ -482,16 +588,24 @@ mod tests {
         assert_eq!(model.keyer(), &keyer);
         assert_eq!(model.phase(), ModelPhase::Seeded);
         let grey = [128u8, 128, 128, 255].repeat(64 * 48);
-        assert_eq!(observe(&keyer, &grey, 64, 48).expect("frame"), None);
+        assert_eq!(
+            observe(&keyer, None, &grey, 64, 48).expect("frame"),
+            Observation {
+                cloth: None,
+                ambiguous: None
+            }
+        );
         assert!(matches!(
-            observe(&keyer, &grey, 64, 47),
+            observe(&keyer, None, &grey, 64, 47),
             Err(KeyError::FrameLength { .. })
         ));
-        assert!(!model.learn(&grey, 64, 48).expect("frame"));
+        assert!(!model.learn(&grey, 64, 48).expect("frame").1);
+        assert_eq!(model.known_spread(), None);
         // A frame of cloth: the warm-up takes it whole.
         let cloth = [60u8, 180, 90, 255].repeat(64 * 48);
-        let seen = observe(&keyer, &cloth, 64, 48)
+        let seen = observe(&keyer, None, &cloth, 64, 48)
             .expect("frame")
+            .cloth
             .expect("cloth");
         assert_eq!(seen.counted, seen.samples);
         assert!(model.update(&seen));
@@ -499,5 +613,9 @@ mod tests {
         assert!(model.keyer().levels_for(640, 480).is_none());
         assert_eq!(model.keyer().color(), KeyColor::new(60, 180, 90));
         assert_eq!(model.phase(), ModelPhase::WarmingUp);
+        // The cloth's own colour, now that its spread is known, is not ambiguous.
+        assert_eq!(model.known_spread(), Some(0.0));
+        let (again, _) = model.learn(&cloth, 64, 48).expect("frame");
+        assert_eq!(again.ambiguous, Some(0.0));
     }
 }

@@ -478,3 +478,55 @@ fn a_person_standing_still_for_60_s_of_frames_does_not_drift_the_model() {
         );
     }
 }
+
+#[test]
+fn clothes_that_match_the_light_are_reported_as_ambiguous_and_people_in_others_are_not() {
+    // Creased cloth of every key colour, one session of each half: 6 frames for the model,
+    // then its scenes, under 1 % ambiguous (measured: at most 0.46 % on the tuning half); and
+    // one person dressed 20 or 15 degrees from the key's hue, whom the key loses in part or
+    // whole.
+    let texture = texture();
+    let mut codec = JpegCodec::new().expect("codec");
+    let size = (320, 240);
+    for split in [synth::Split::Tuning, synth::Split::HeldOut] {
+        for (k, (name, key)) in synth::KEYS.iter().enumerate() {
+            let mut model = ClothModel::new(keyer(*key));
+            for i in 0..10 {
+                let spec = synth::creased_spec(split, k, 0, i, size);
+                let frame = synth::generate(&spec, &texture, &mut codec).expect("frame");
+                let (seen, _) = model.learn(&frame.rgba, size.0, size.1).expect("learn");
+                if i >= 6 {
+                    let ambiguous = seen.ambiguous.expect("the spread is known");
+                    assert!(ambiguous < 0.01, "{split:?} {name} {i}: {ambiguous}");
+                }
+            }
+            for hue in [-20.0, 15.0] {
+                let mut spec = synth::creased_spec(split, k, 0, 30, size);
+                spec.content = Content::NearKeyPerson { hue_degrees: hue };
+                let frame = synth::generate(&spec, &texture, &mut codec).expect("frame");
+                let spread = model.known_spread();
+                let seen = online::observe(model.keyer(), spread, &frame.rgba, size.0, size.1)
+                    .expect("observe");
+                let matte = key_frame(model.keyer(), &frame.rgba, size.0, size.1)
+                    .expect("key")
+                    .matte;
+                let pixels = frame.truth.len() as f64;
+                let lost = matte
+                    .iter()
+                    .zip(&frame.truth)
+                    .filter(|(a, t)| **a < 0.5 && **t >= 0.5)
+                    .count() as f64
+                    / pixels;
+                let person = frame.truth.iter().filter(|&&t| t >= 0.5).count() as f64 / pixels;
+                let ambiguous = seen.ambiguous.expect("the spread is known");
+                // Where the matte lost a third of the person or more, at least half of what it
+                // lost; never more than the person.
+                let context = format!("{split:?} {name} {hue}: {ambiguous} for {lost} lost");
+                if lost > person / 3.0 {
+                    assert!(ambiguous >= 0.5 * lost, "{context}");
+                }
+                assert!(ambiguous <= person + 0.005, "{context} of {person}");
+            }
+        }
+    }
+}

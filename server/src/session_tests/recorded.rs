@@ -219,8 +219,10 @@ impl Recorder {
             (format, sequence),
             "{name}"
         );
+        // The timings; the values after them report on the frame (its ambiguity is measured
+        // from the second camera frame of a user on).
         assert!(
-            frame.header.stage_us.iter().all(|&us| us == 0),
+            frame.header.stage_us[..6].iter().all(|&us| us == 0),
             "{name}: the fake backend and the manual clock time nothing: {:?}",
             frame.header.stage_us
         );
