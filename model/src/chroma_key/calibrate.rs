@@ -151,7 +151,7 @@ pub fn calibrate(
             let max = rgb[0].max(rgb[1]).max(rgb[2]);
             (
                 (q[0] - k[0]).hypot(q[1] - k[1]),
-                ((max + matte::SRGB_OFFSET) / probe.key_level()).powf(2.4),
+                matte::exposure(max, probe.key_level()),
             )
         })
         .unzip();

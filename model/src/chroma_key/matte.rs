@@ -188,6 +188,14 @@ impl ClothLevels {
     }
 }
 
+/// The linear light of a pixel whose brightest channel is `max` (encoded sRGB) relative to a
+/// colour whose brightest channel is `level - 0.055`: `((max + 0.055) / level)^2.4`, exact
+/// above the sRGB curve's linear toe (see the module documentation). `level` is
+/// [`Keyer::key_level`] for the exposure relative to the key's.
+pub fn exposure(max: f64, level: f64) -> f64 {
+    ((max + SRGB_OFFSET) / level).powf(2.4)
+}
+
 /// Alpha of one pixel (encoded sRGB in [0, 1]) before speck clean-up.
 pub fn pixel_alpha(keyer: &Keyer, rgb: [f64; 3]) -> f64 {
     pixel_alpha_lit(keyer, rgb, 1.0)
@@ -203,7 +211,7 @@ pub fn pixel_alpha_lit(keyer: &Keyer, rgb: [f64; 3], level: f64) -> f64 {
     let m = clamp01((d - params.similarity) / params.softness);
     let max = rgb[0].max(rgb[1]).max(rgb[2]);
     let min = rgb[0].min(rgb[1]).min(rgb[2]);
-    let exposure = ((max + SRGB_OFFSET) / keyer.key_level()).powf(2.4) / level;
+    let exposure = exposure(max, keyer.key_level()) / level;
     let real_below = DARK_REAL_FRACTION * params.dark;
     let t_dark = clamp01((exposure - real_below) / (params.dark - real_below));
     let t_bright = clamp01((params.bright - min) / GUARD_RAMP);

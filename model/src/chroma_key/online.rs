@@ -8,7 +8,7 @@
 //! cloth's light cell by cell over the frame ([`ClothLevels`]: the median exposure of the
 //! cloth in each cell relative to the typical colour's; this is the headset light's fall-off),
 //! and the darkest the cloth gets relative to that local light (the 0.5th percentile: the
-//! depth of its creases). The dark guard is made from the last: `dark` is 90 % of it, within
+//! depth of its creases). The dark guard is made from the last: `dark` is [`DARK_MARGIN`] of it, within
 //! [`calibrate::DARK_MIN`] and [`calibrate::DARK_MAX`], measured against the local light, so a
 //! crease's trough at the frame's dim edge is keyed while a dark jacket, darker than any crease,
 //! stays real. The similarity, softness, despill and bright guard are the user's; the chroma's
@@ -71,6 +71,10 @@ pub const RATE: f64 = 0.1;
 pub const MIN_COUNTED_FRACTION: f64 = 0.02;
 /// Nothing with less than this of the cloth's local light is taken for cloth.
 pub const DARKEST_CLOTH: f64 = 0.2;
+/// `dark` is this fraction of the darkest cloth seen, relative to its local light: a margin
+/// below the creases' deepest troughs (chosen on the creased set's tuning half, over 0.8 and
+/// 1.0).
+pub const DARK_MARGIN: f64 = 0.9;
 /// Counted samples a cell needs for its light to be measured.
 pub const MIN_CELL_SAMPLES: usize = 8;
 /// A sample is ambiguous when its chroma is farther from the key than this many times the
@@ -116,7 +120,7 @@ pub struct ClothObservation {
 /// The exposure of every 8-bit brightest-channel code relative to a level `max + 0.055`
 /// (encoded): `((code / 255 + 0.055) / level)^2.4`, the ratio of their linear light.
 fn exposures(level: f64) -> [f64; 256] {
-    std::array::from_fn(|code| ((code as f64 / 255.0 + SRGB_OFFSET) / level).powf(2.4))
+    std::array::from_fn(|code| matte::exposure(code as f64 / 255.0, level))
 }
 
 /// Nearest-rank quantile of unsorted values (`p` in [0, 1]), reordering them; the values are
@@ -381,7 +385,7 @@ impl ClothModel {
             seed: keyer,
             colour: keyer.color().0.map(|c| f64::from(c) / 255.0),
             spread_p99: 0.0,
-            darkest: keyer.params().dark / 0.9,
+            darkest: keyer.params().dark / DARK_MARGIN,
             levels: Vec::new(),
             measured: Vec::new(),
             columns: 0,
@@ -485,7 +489,7 @@ impl ClothModel {
         self.observed += 1;
         let key = KeyColor(self.colour.map(matte::to_u8));
         let params = super::params::KeyParams {
-            dark: (0.9 * self.darkest).clamp(calibrate::DARK_MIN, calibrate::DARK_MAX),
+            dark: (DARK_MARGIN * self.darkest).clamp(calibrate::DARK_MIN, calibrate::DARK_MAX),
             ..*self.seed.params()
         };
         let lit = ClothLevels::new(self.columns, self.rows, self.levels.clone());

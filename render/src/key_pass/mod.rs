@@ -83,8 +83,7 @@ fn exposure(keyer: &Keyer) -> [[f32; 4]; 64] {
     let mut table = [[0.0f32; 4]; 64];
     for code in 0..256usize {
         let hi = code as f64 / 255.0;
-        let exposure = ((hi + matte::SRGB_OFFSET) / keyer.key_level()).powf(2.4);
-        table[code / 4][code % 4] = exposure as f32;
+        table[code / 4][code % 4] = matte::exposure(hi, keyer.key_level()) as f32;
     }
     table
 }
