@@ -44,7 +44,10 @@
 //! ([`AMBIGUITY_AROUND`] of the 3 x 3), so that the mixed pixels along every edge, a pixel or
 //! two wide, do not.
 //! [`Observation::ambiguous`] is the fraction of the frame's samples that count, which the
-//! server reports with each frame and in its metrics.
+//! server reports with each frame and in its metrics. Those samples are not learned from
+//! either, so that a visitor in such a jacket does not teach the model their colour; unless
+//! they are most of the cloth-like samples, which is the cloth's own colour moving (a change
+//! of light), and is followed.
 //!
 //! [`ClothModel`] is the state; [`observe`] is a pure function of a frame and the model's
 //! keyer, levels and spread, so the server computes it where the frame is decoded and folds it
@@ -189,13 +192,23 @@ pub fn observe(
         })
         .unzip();
     let samples = sw * sh;
-    let ambiguous = beyond.map(|_| {
-        let counted = most_around(&far, sw, sh).iter().filter(|&&a| a).count();
-        counted as f64 / samples as f64
-    });
+    let patches = most_around(&far, sw, sh);
+    let in_patches = patches.iter().filter(|&&a| a).count();
+    // Ambiguous patches are not learned from, unless they are most of what looks like cloth:
+    // then it is the cloth's colour that has moved.
+    let like = cloth_like.iter().filter(|&&c| c).count();
+    let learn_from: Vec<bool> = if 2 * in_patches < like {
+        cloth_like
+            .iter()
+            .zip(&patches)
+            .map(|(&c, &a)| c && !a)
+            .collect()
+    } else {
+        cloth_like
+    };
     Ok(Observation {
-        cloth: cloth(&cloth_like, (sw, sh), step, &pixel, width, height),
-        ambiguous,
+        cloth: cloth(&learn_from, (sw, sh), step, &pixel, width, height),
+        ambiguous: beyond.map(|_| in_patches as f64 / samples as f64),
     })
 }
 

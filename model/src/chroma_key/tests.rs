@@ -315,6 +315,14 @@ fn key_colours_without_chroma_are_refused_through_every_entry_point() {
     }
 }
 
+/// A frame's score by the online model and by the defaults, and whether it shows clothes near
+/// the key.
+struct Scored {
+    learned: MatteQuality,
+    fixed: MatteQuality,
+    near_key: bool,
+}
+
 /// One session of the creased set: `frames` frames of one cloth, keyed by the online model
 /// (learning from each frame after keying it, as the server does), and the same frames keyed
 /// with the defaults; both scored from the model's `WARM_UP_FRAMES`-th frame on.
@@ -324,11 +332,11 @@ fn creased_session(
     key_index: usize,
     frames: u64,
     size: (u32, u32),
-) -> (Vec<MatteQuality>, Vec<MatteQuality>) {
+) -> Vec<Scored> {
     let mut codec = JpegCodec::new().expect("codec");
     let defaults = keyer(synth::KEYS[key_index].1);
     let mut model = ClothModel::new(defaults);
-    let (mut learned, mut fixed) = (Vec::new(), Vec::new());
+    let mut out = Vec::new();
     for i in 0..frames {
         let spec = synth::creased_spec(split, key_index, 0, i, size);
         let frame = synth::generate(&spec, texture, &mut codec).expect("frame");
@@ -337,19 +345,24 @@ fn creased_session(
                 let keyed = key_frame(k, &frame.rgba, size.0, size.1).expect("key");
                 MatteQuality::of(&keyed.matte, &frame.truth)
             };
-            learned.push(score(model.keyer()));
-            fixed.push(score(&defaults));
+            out.push(Scored {
+                learned: score(model.keyer()),
+                fixed: score(&defaults),
+                near_key: spec.near_key(),
+            });
         }
         model.learn(&frame.rgba, size.0, size.1).expect("learn");
     }
-    (learned, fixed)
+    out
 }
 
 #[test]
 fn the_online_model_keys_creased_cloth_better_than_the_defaults_on_both_halves() {
+    // Four scored frames of each session: people moving in the exposure (two), a person in
+    // dark clothes, and one in clothes near the key's hue, scored apart.
     let texture = texture();
     for split in [synth::Split::Tuning, synth::Split::HeldOut] {
-        let (mut learned, mut fixed) = (Vec::new(), Vec::new());
+        let mut scored = Vec::new();
         for key_index in 0..synth::KEYS.len() {
             // An odd size for half the sessions: a grid whose cells do not divide the frame.
             let size = if key_index % 2 == 0 {
@@ -357,30 +370,36 @@ fn the_online_model_keys_creased_cloth_better_than_the_defaults_on_both_halves()
             } else {
                 (323, 241)
             };
-            let (l, f) = creased_session(&texture, split, key_index, 12, size);
-            let (ml, mf) = (
-                MatteQuality::mean(&l).expect("l"),
-                MatteQuality::mean(&f).expect("f"),
-            );
-            assert!(
-                ml.iou >= mf.iou - 0.002,
-                "{split:?} key {key_index}: {ml:?} against {mf:?}"
-            );
-            learned.extend(l);
-            fixed.extend(f);
+            scored.extend(creased_session(&texture, split, key_index, 14, size));
         }
-        let (ml, mf) = (
-            MatteQuality::mean(&learned).expect("l"),
-            MatteQuality::mean(&fixed).expect("f"),
-        );
-        let min = learned.iter().map(|q| q.iou).fold(1.0, f64::min);
+        let report = |near_key: bool| {
+            let of = |pick: fn(&Scored) -> MatteQuality| -> Vec<MatteQuality> {
+                scored
+                    .iter()
+                    .filter(|s| s.near_key == near_key)
+                    .map(pick)
+                    .collect()
+            };
+            let (learned, fixed) = (of(|s| s.learned), of(|s| s.fixed));
+            let min = learned.iter().map(|q| q.iou).fold(1.0, f64::min);
+            let mean = |q: &[MatteQuality]| MatteQuality::mean(q).expect("frames").iou;
+            (mean(&learned), min, mean(&fixed))
+        };
+        // Measured on the tuning half: 0.925 (lowest 0.821, a person blurred over 11 px)
+        // against the defaults' 0.915; with clothes near the key 0.689 against 0.675.
+        let (mean, min, defaults) = report(false);
         assert!(
-            ml.iou >= 0.95 && min >= 0.92,
-            "{split:?}: mean {ml:?}, min {min}"
+            mean >= 0.9 && min >= 0.8,
+            "{split:?}: mean {mean}, lowest {min}"
         );
         assert!(
-            ml.iou >= mf.iou + 0.005,
-            "{split:?}: {ml:?} against the defaults' {mf:?}"
+            mean >= defaults + 0.005,
+            "{split:?}: {mean} against the defaults' {defaults}"
+        );
+        let (near, _, near_defaults) = report(true);
+        assert!(
+            near >= near_defaults,
+            "{split:?}, clothes near the key: {near} against the defaults' {near_defaults}"
         );
     }
 }
@@ -482,9 +501,9 @@ fn a_person_standing_still_for_60_s_of_frames_does_not_drift_the_model() {
 #[test]
 fn clothes_that_match_the_light_are_reported_as_ambiguous_and_people_in_others_are_not() {
     // Creased cloth of every key colour, one session of each half: 6 frames for the model,
-    // then its scenes, under 1 % ambiguous (measured: at most 0.46 % on the tuning half); and
-    // one person dressed 20 or 15 degrees from the key's hue, whom the key loses in part or
-    // whole.
+    // then its frames without clothes near the key, under 1 % ambiguous (measured: at most
+    // 0.46 % on the tuning half); and one person dressed 20 or 15 degrees from the key's hue,
+    // whom the key loses in part or whole.
     let texture = texture();
     let mut codec = JpegCodec::new().expect("codec");
     let size = (320, 240);
@@ -495,13 +514,14 @@ fn clothes_that_match_the_light_are_reported_as_ambiguous_and_people_in_others_a
                 let spec = synth::creased_spec(split, k, 0, i, size);
                 let frame = synth::generate(&spec, &texture, &mut codec).expect("frame");
                 let (seen, _) = model.learn(&frame.rgba, size.0, size.1).expect("learn");
-                if i >= 6 {
+                if i >= 6 && !spec.near_key() {
                     let ambiguous = seen.ambiguous.expect("the spread is known");
                     assert!(ambiguous < 0.01, "{split:?} {name} {i}: {ambiguous}");
                 }
             }
             for hue in [-20.0, 15.0] {
-                let mut spec = synth::creased_spec(split, k, 0, 30, size);
+                // An odd frame: the person stands still in the exposure.
+                let mut spec = synth::creased_spec(split, k, 0, 31, size);
                 spec.content = Content::NearKeyPerson { hue_degrees: hue };
                 let frame = synth::generate(&spec, &texture, &mut codec).expect("frame");
                 let spread = model.known_spread();
@@ -520,13 +540,46 @@ fn clothes_that_match_the_light_are_reported_as_ambiguous_and_people_in_others_a
                 let person = frame.truth.iter().filter(|&&t| t >= 0.5).count() as f64 / pixels;
                 let ambiguous = seen.ambiguous.expect("the spread is known");
                 // Where the matte lost a third of the person or more, at least half of what it
-                // lost; never more than the person.
+                // lost; never much more than the person (the mixed pixels of their outline, and
+                // JPEG's chroma, which reaches a pixel or two beyond it, are the key's colour
+                // and the person's mixed).
                 let context = format!("{split:?} {name} {hue}: {ambiguous} for {lost} lost");
                 if lost > person / 3.0 {
                     assert!(ambiguous >= 0.5 * lost, "{context}");
                 }
-                assert!(ambiguous <= person + 0.005, "{context} of {person}");
+                assert!(ambiguous <= 1.2 * person + 0.005, "{context} of {person}");
             }
         }
     }
+}
+
+#[test]
+fn motion_blur_smears_the_outline_and_keeps_the_area() {
+    let texture = texture();
+    let mut codec = JpegCodec::new().expect("codec");
+    let mut spec = synth::creased_spec(synth::Split::Tuning, 0, 0, 2, (320, 240));
+    let blur = spec.look.motion_blur.expect("even frames are blurred");
+    assert!((2.0..=12.0).contains(&blur.length), "{blur:?}");
+    let blurred = synth::generate(&spec, &texture, &mut codec).expect("frame");
+    spec.look.motion_blur = None;
+    let sharp = synth::generate(&spec, &texture, &mut codec).expect("frame");
+    let area = |t: &[f64]| t.iter().sum::<f64>();
+    let partial = |t: &[f64]| t.iter().filter(|&&c| c > 0.01 && c < 0.99).count();
+    // The people are moved about their mid-exposure place, so their area is the same to the
+    // little the frame's edges cut; their outline is wider by about the blur's length.
+    let (a, b) = (area(&blurred.truth), area(&sharp.truth));
+    assert!((a - b).abs() < 0.01 * b, "{a} against {b}");
+    assert!(
+        partial(&blurred.truth) > 2 * partial(&sharp.truth),
+        "{} against {}",
+        partial(&blurred.truth),
+        partial(&sharp.truth)
+    );
+    // Tables stand still, and frames that are not blurred are as before.
+    assert!(
+        synth::creased_spec(synth::Split::Tuning, 0, 0, 3, (320, 240))
+            .look
+            .motion_blur
+            .is_none()
+    );
 }

@@ -18,11 +18,14 @@
 //! [`ClothLook`] changes the cloth: sharp periodic creases ([`Creases`]: periods of 5 to 25
 //! pixels at any angle, troughs at 35 to 60 % of the light between them, a fall-off of up to
 //! 45 % toward the frame's far corner, hue drift up to 5 degrees), an exposure, the JPEG
-//! quality, and a seed of the cloth's own. [`creased_spec`] draws the creased set from it in
-//! two halves that share no seed: [`Split::Tuning`], which settings may be chosen on, and
+//! quality, a seed of the cloth's own, and [`MotionBlur`]: people moving while the frame is
+//! exposed, their edges smeared. [`creased_spec`] draws the creased set from it in two halves
+//! that share no seed: [`Split::Tuning`], which settings may be chosen on, and
 //! [`Split::HeldOut`], which nothing is tuned on; its sessions show one cloth with people
-//! coming and going, every fourth frame a person in dark clothes ([`Content::DarkPerson`]),
-//! at JPEG quality 60 to 90.
+//! coming and going, at JPEG quality 60 to 90: of every four frames one shows a person in dark
+//! clothes ([`Content::DarkPerson`]), one a person in clothes 20 to 40 degrees of hue from the
+//! key ([`Content::NearKeyPerson`], [`SynthSpec::near_key`]: the frames the key may lose in
+//! part), and every other one people moving.
 //!
 //! Everything random comes from [`SplitMix64`] streams seeded by [`SynthSpec::seed`]: lighting,
 //! shapes and noise each have their own, so a [`Content::BareCloth`] frame of a seed shows the
@@ -34,7 +37,7 @@ pub mod texture;
 use crate::rng::SplitMix64;
 use mrdome_protocol::KeyColor;
 
-use self::shapes::Shape;
+use self::shapes::{Shape, ShapeKind};
 pub use self::texture::Texture;
 use crate::codec::{CodecError, JpegCodec};
 use crate::color::{decode_srgb8, linear_to_srgb, srgb_to_linear};
@@ -90,6 +93,33 @@ pub struct ClothLook {
     /// Seeds the cloth's light instead of [`SynthSpec::seed`]: frames of one cloth with
     /// different people in front of it, as a session sees them.
     pub cloth_seed: Option<u64>,
+    /// The people move while the frame is exposed.
+    pub motion_blur: Option<MotionBlur>,
+}
+
+/// People moving `length` pixels at `angle_degrees` (0: to the right, 90: down) while the frame
+/// is exposed: their coverage is its mean over [`MotionBlur::STEPS`] positions along the way,
+/// so their edges fade over `length` pixels, and that mean is the truth. (Their colour is
+/// taken where they are at mid-exposure: the smear of their texture is left out, that of
+/// their outline is what a key meets.) Tables stand still.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionBlur {
+    pub length: f64,
+    pub angle_degrees: f64,
+}
+
+impl MotionBlur {
+    /// Positions the coverage is averaged over.
+    pub const STEPS: u32 = 8;
+
+    /// The shifts, in pixels, of the positions, centred on mid-exposure.
+    fn shifts(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
+        let (s, c) = self.angle_degrees.to_radians().sin_cos();
+        (0..Self::STEPS).map(move |k| {
+            let t = (f64::from(k) + 0.5) / f64::from(Self::STEPS) - 0.5;
+            [t * self.length * c, t * self.length * s]
+        })
+    }
 }
 
 impl Default for ClothLook {
@@ -99,6 +129,7 @@ impl Default for ClothLook {
             exposure: 1.0,
             jpeg_quality: JPEG_QUALITY,
             cloth_seed: None,
+            motion_blur: None,
         }
     }
 }
@@ -128,6 +159,14 @@ impl Creases {
             falloff: rng.range(0.2, 0.45),
             hue_drift_degrees: rng.range(2.0, 5.0),
         }
+    }
+}
+
+impl SynthSpec {
+    /// Whether the frame shows clothes near the key's hue ([`Content::NearKeyPerson`]): the
+    /// frames a key may lose people in.
+    pub fn near_key(&self) -> bool {
+        matches!(self.content, Content::NearKeyPerson { .. })
     }
 }
 
@@ -410,7 +449,17 @@ pub fn generate(
             let mut uncovered = 1.0;
             // Later actors stand in front of earlier ones.
             for actor in &actors {
-                let (coverage, distance) = actor.shape.coverage(x, y);
+                let (coverage, distance) = match look.motion_blur {
+                    Some(blur) if actor.shape.kind == ShapeKind::Person => {
+                        let mut sum = 0.0;
+                        for by in blur.shifts() {
+                            sum += actor.shape.coverage_moved(x, y, by).0;
+                        }
+                        let centre = actor.shape.coverage(x, y).1;
+                        (sum / f64::from(MotionBlur::STEPS), centre)
+                    }
+                    _ => actor.shape.coverage(x, y),
+                };
                 if coverage <= 0.0 {
                     continue;
                 }
@@ -481,9 +530,11 @@ pub enum Split {
 
 /// Frame `i` of the creased set for key `key_index` of [`KEYS`], `width` x `height`: sharp
 /// creases drawn by [`Creases::draw`], JPEG at quality 60 to 90, and in front of the cloth
-/// people and tables, every fourth frame a person in dark clothes. The halves draw from
-/// seeds that never meet. Frames of one (key, size, `cloth`) share their cloth, as a
-/// session's frames do.
+/// people and tables; of every four frames the second a person in clothes 20 to 40 degrees
+/// of hue either side of the key's, the fourth a person in dark clothes; the even frames'
+/// people moving 2 to 12 pixels in the exposure, at any angle. The halves draw from seeds
+/// that never meet. Frames of one (key, size, `cloth`) share their cloth, as a session's
+/// frames do.
 pub fn creased_spec(
     split: Split,
     key_index: usize,
@@ -500,21 +551,34 @@ pub fn creased_spec(
     let creases = Creases::draw(&mut rng);
     let mut frame_rng = SplitMix64::new(cloth_seed + i + 1);
     let jpeg_quality = 60 + (frame_rng.next_u64() % 31) as u8;
+    let hue = frame_rng.range(20.0, 40.0);
+    let side = if frame_rng.next_f64() < 0.5 {
+        -1.0
+    } else {
+        1.0
+    };
+    let motion_blur = MotionBlur {
+        length: frame_rng.range(2.0, 12.0),
+        angle_degrees: frame_rng.range(0.0, 360.0),
+    };
     SynthSpec {
         width,
         height,
         key: KEYS[key_index % KEYS.len()].1,
         seed: cloth_seed + i + 1,
-        content: if i % 4 == 3 {
-            Content::DarkPerson
-        } else {
-            Content::Scene
+        content: match i % 4 {
+            1 => Content::NearKeyPerson {
+                hue_degrees: side * hue,
+            },
+            3 => Content::DarkPerson,
+            _ => Content::Scene,
         },
         look: ClothLook {
             creases: Some(creases),
             exposure: 1.0,
             jpeg_quality,
             cloth_seed: Some(cloth_seed),
+            motion_blur: i.is_multiple_of(2).then_some(motion_blur),
         },
     }
 }

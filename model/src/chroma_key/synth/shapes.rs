@@ -81,7 +81,13 @@ impl Shape {
     /// Coverage of the pixel whose top-left corner is `(x, y)`, and the signed distance of
     /// its centre.
     pub fn coverage(&self, x: u32, y: u32) -> (f64, f64) {
-        let centre = [f64::from(x) + 0.5, f64::from(y) + 0.5];
+        self.coverage_moved(x, y, [0.0; 2])
+    }
+
+    /// [`coverage`](Self::coverage) of the shape moved by `by` pixels.
+    pub fn coverage_moved(&self, x: u32, y: u32, by: [f64; 2]) -> (f64, f64) {
+        let (x0, y0) = (f64::from(x) - by[0], f64::from(y) - by[1]);
+        let centre = [x0 + 0.5, y0 + 0.5];
         let d = self.distance(centre);
         if d > 0.75 {
             return (0.0, d);
@@ -94,8 +100,8 @@ impl Shape {
         for sy in 0..N {
             for sx in 0..N {
                 let p = [
-                    f64::from(x) + (f64::from(sx) + 0.5) / f64::from(N),
-                    f64::from(y) + (f64::from(sy) + 0.5) / f64::from(N),
+                    x0 + (f64::from(sx) + 0.5) / f64::from(N),
+                    y0 + (f64::from(sy) + 0.5) / f64::from(N),
                 ];
                 inside += u32::from(self.distance(p) < 0.0);
             }

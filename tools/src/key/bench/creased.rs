@@ -1,7 +1,8 @@
 //! The creased set's quality rows: sessions of creased, unevenly lit cloth
 //! ([`synth::creased_spec`]), each [`SESSION_FRAMES`] frames of one cloth with people coming
 //! and going, in the tuning half and the held-out half. Scored from the online model's
-//! [`WARM_UP_FRAMES`]-th frame on, on the GPU pass:
+//! [`WARM_UP_FRAMES`]-th frame on, on the GPU pass, the frames with clothes near the key
+//! ([`synth::SynthSpec::near_key`]) apart (`near key (...)`), the others as `creased (...)`:
 //!
 //! - the defaults with the generated key colour;
 //! - the online cloth model, learning on the CPU from every frame after it is keyed, as the
@@ -12,22 +13,25 @@
 //!   constants were.
 
 use super::sweep::{Case, best, by_iou, ffmpeg_sweep};
-use super::{QualityRow, rows};
+use super::{QualityRow, rows_by_key};
 use mrdome_model::chroma_key::online::{ClothModel, WARM_UP_FRAMES};
 use mrdome_model::chroma_key::synth::{self, Content, Split, SynthFrame, Texture};
 use mrdome_model::chroma_key::{KeyParams, Keyer, MatteQuality, calibrate, matte};
 use mrdome_model::codec::JpegCodec;
+use mrdome_protocol::KeyColor;
 use mrdome_render::key_pass::KeyPass;
 
 /// Frames of one session; the first [`WARM_UP_FRAMES`] are not scored.
 pub(super) const SESSION_FRAMES: u64 = 14;
 
-/// The scored frames of one half, with the keyer of each method for each frame.
+/// The scored frames of one half, with the keyer of each method for each frame, and the
+/// fraction of each the online model found ambiguous.
 struct Half {
     frames: Vec<SynthFrame>,
     defaults: Vec<Keyer>,
     learned: Vec<Keyer>,
     calibrated: Vec<Keyer>,
+    ambiguous: Vec<Option<f64>>,
 }
 
 fn half(
@@ -42,6 +46,7 @@ fn half(
         defaults: Vec::new(),
         learned: Vec::new(),
         calibrated: Vec::new(),
+        ambiguous: Vec::new(),
     };
     for key_index in 0..synth::KEYS.len() {
         for cloth in 0..sessions as u64 {
@@ -62,12 +67,13 @@ fn half(
                 let spec = synth::creased_spec(split, key_index, cloth, i, size);
                 let frame = synth::generate(&spec, texture, &mut codec)?;
                 let keyer = *model.keyer();
-                model.learn(&frame.rgba, size.0, size.1)?;
+                let (seen, _) = model.learn(&frame.rgba, size.0, size.1)?;
                 if i >= u64::from(WARM_UP_FRAMES) {
                     out.frames.push(frame);
                     out.defaults.push(defaults);
                     out.learned.push(keyer);
                     out.calibrated.push(calibrated);
+                    out.ambiguous.push(seen.ambiguous);
                 }
             }
         }
@@ -116,11 +122,11 @@ pub(super) fn rows_of(
 ) -> anyhow::Result<Vec<QualityRow>> {
     let halves = [
         (
-            "creased (tuning)",
+            ["creased (tuning)", "near key (tuning)"],
             half(texture, Split::Tuning, sessions, size)?,
         ),
         (
-            "creased (held out)",
+            ["creased (held out)", "near key (held out)"],
             half(texture, Split::HeldOut, sessions, size)?,
         ),
     ];
@@ -131,7 +137,7 @@ pub(super) fn rows_of(
         None
     };
     let mut out = Vec::new();
-    for (set, half) in &halves {
+    for (sets, half) in &halves {
         let mut methods = vec![
             (
                 "mrdome (defaults)",
@@ -153,16 +159,44 @@ pub(super) fn rows_of(
             }
         }
         for (method, scores) in methods {
-            for mut r in rows(method, &half.frames, &scores) {
-                r.set = (*set).to_owned();
-                if method.starts_with("ffmpeg") {
-                    r.setting = tuned;
+            for (set, near_key) in sets.iter().zip([false, true]) {
+                let picked: Vec<usize> = (0..half.frames.len())
+                    .filter(|&i| half.frames[i].spec.near_key() == near_key)
+                    .collect();
+                let keys: Vec<KeyColor> = picked.iter().map(|&i| half.frames[i].spec.key).collect();
+                let scores: Vec<MatteQuality> = picked.iter().map(|&i| scores[i]).collect();
+                let ambiguous: Vec<Option<f64>> =
+                    picked.iter().map(|&i| half.ambiguous[i]).collect();
+                for mut r in rows_by_key(method, &keys, &scores) {
+                    r.set = (*set).to_owned();
+                    if method.starts_with("ffmpeg") {
+                        r.setting = tuned;
+                    }
+                    if method.starts_with("mrdome (online") {
+                        r.ambiguous = mean_ambiguous(&keys, &ambiguous, &r.key);
+                    }
+                    out.push(r);
                 }
-                out.push(r);
             }
         }
     }
     Ok(out)
+}
+
+/// The mean of the measured ambiguous fractions of the frames of key colour `key` (a name of
+/// [`synth::KEYS`], or `all`).
+fn mean_ambiguous(keys: &[KeyColor], ambiguous: &[Option<f64>], key: &str) -> Option<f64> {
+    let wanted = synth::KEYS
+        .iter()
+        .find(|(name, _)| *name == key)
+        .map(|k| k.1);
+    let measured: Vec<f64> = keys
+        .iter()
+        .zip(ambiguous)
+        .filter(|(k, _)| wanted.is_none_or(|w| **k == w))
+        .filter_map(|(_, a)| *a)
+        .collect();
+    (!measured.is_empty()).then(|| measured.iter().sum::<f64>() / measured.len() as f64)
 }
 
 #[cfg(test)]
@@ -178,30 +212,40 @@ mod tests {
         let pass = KeyPass::new(&gpu).expect("key pass");
         let texture = Texture::from_shared_data(&data::shared_data_for_tests()).expect("texture");
         let rows = rows_of(&pass, &texture, 1, (320, 240), false).expect("rows");
-        // Two halves, three methods, four keys and all.
-        assert_eq!(rows.len(), 2 * 3 * 5);
-        for set in ["creased (tuning)", "creased (held out)"] {
-            let all = |method: &str| {
-                rows.iter()
-                    .find(|r| r.set == set && r.method == method && r.key == "all")
-                    .expect("an 'all' row")
-            };
+        // Two halves of two sets, three methods, four keys and all.
+        assert_eq!(rows.len(), 2 * 2 * 3 * 5);
+        let all = |set: &str, method: &str| {
+            rows.iter()
+                .find(|r| r.set == set && r.method == method && r.key == "all")
+                .expect("an 'all' row")
+        };
+        let scored = 4 * (SESSION_FRAMES - u64::from(WARM_UP_FRAMES)) as usize;
+        for (creased, near_key) in [
+            ("creased (tuning)", "near key (tuning)"),
+            ("creased (held out)", "near key (held out)"),
+        ] {
             let (defaults, learned) = (
-                all("mrdome (defaults)"),
-                all("mrdome (online model after 10 frames)"),
+                all(creased, "mrdome (defaults)"),
+                all(creased, "mrdome (online model after 10 frames)"),
             );
-            assert_eq!(
-                learned.frames,
-                4 * (SESSION_FRAMES - u64::from(WARM_UP_FRAMES)) as usize
-            );
+            // One frame in four shows clothes near the key.
+            let near = all(near_key, "mrdome (online model after 10 frames)");
+            assert_eq!((learned.frames, near.frames), (scored * 3 / 4, scored / 4));
             assert!(
                 learned.min_iou <= learned.iou && learned.iou <= 1.0,
                 "{learned:?}"
             );
             assert!(
                 learned.iou > defaults.iou,
-                "{set}: {learned:?} against {defaults:?}"
+                "{creased}: {learned:?} against {defaults:?}"
             );
+            // The model says where it is unsure: far more on the frames with such clothes.
+            let (clear, unsure) = (
+                learned.ambiguous.expect("measured"),
+                near.ambiguous.expect("measured"),
+            );
+            assert!(clear < 0.01 && unsure > 3.0 * clear, "{clear} and {unsure}");
+            assert!(defaults.ambiguous.is_none());
         }
     }
 }

@@ -14,7 +14,9 @@
 //! The creased set (`creased`): sessions of creased, unevenly lit cloth in both halves, the
 //! tuning half (which settings may be chosen on) and the held-out half (which nothing is tuned
 //! on), keyed with the defaults, by the online cloth model after its warm-up, calibrated on
-//! bare cloth, and by FFmpeg with the setting best on the tuning half.
+//! bare cloth, and by FFmpeg with the setting best on the tuning half; the frames with clothes
+//! near the key's hue in sets of their own (`near key`), and the online model's rows with the
+//! fraction of the frames it found ambiguous.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -31,6 +33,7 @@ use crate::key::ffmpeg::{self, Setting};
 use mrdome_model::chroma_key::synth::{self, Content, SynthFrame, SynthSpec, Texture};
 use mrdome_model::chroma_key::{KeyParams, Keyer, MatteQuality, calibrate, data, matte};
 use mrdome_model::codec::JpegCodec;
+use mrdome_protocol::KeyColor;
 use mrdome_render::Gpu;
 use mrdome_render::key_pass::KeyPass;
 
@@ -69,6 +72,9 @@ pub struct QualityRow {
     pub mse: f64,
     /// FFmpeg's setting, for FFmpeg rows.
     pub setting: Option<Setting>,
+    /// The mean fraction of the frames the online model found ambiguous
+    /// (`chroma_key::online`), for its rows.
+    pub ambiguous: Option<f64>,
 }
 
 /// Median time per frame of one method at one size.
@@ -119,18 +125,25 @@ fn row(method: &str, key: &str, scores: &[MatteQuality], setting: Option<Setting
         sad_per_kpx: mean.sad_per_kpx,
         mse: mean.mse,
         setting,
+        ambiguous: None,
     }
 }
 
 /// Rows per key colour and for all, of per-frame scores listed in the order of `set`.
 fn rows(method: &str, set: &[SynthFrame], scores: &[MatteQuality]) -> Vec<QualityRow> {
+    let keys: Vec<KeyColor> = set.iter().map(|f| f.spec.key).collect();
+    rows_by_key(method, &keys, scores)
+}
+
+/// Rows per key colour and for all, of per-frame scores of frames with key colours `keys`.
+fn rows_by_key(method: &str, keys: &[KeyColor], scores: &[MatteQuality]) -> Vec<QualityRow> {
     let mut out: Vec<QualityRow> = synth::KEYS
         .iter()
         .map(|(name, key)| {
-            let mine: Vec<MatteQuality> = set
+            let mine: Vec<MatteQuality> = keys
                 .iter()
                 .zip(scores)
-                .filter(|(f, _)| f.spec.key == *key)
+                .filter(|(k, _)| *k == key)
                 .map(|(_, q)| *q)
                 .collect();
             row(method, name, &mine, None)
@@ -332,12 +345,14 @@ impl KeyBenchReport {
             "MSE"
         );
         for r in &self.quality {
-            let setting = r.setting.map_or(String::new(), |s| {
-                format!(
+            let setting = match (r.setting, r.ambiguous) {
+                (Some(s), _) => format!(
                     "similarity {} blend {} range {:?}",
                     s.similarity, s.blend, s.range
-                )
-            });
+                ),
+                (None, Some(a)) => format!("ambiguous {:.2} %", 100.0 * a),
+                (None, None) => String::new(),
+            };
             text.push_str(&format!(
                 "{:<20} {:<40} {:<16} {:>6} {:>8.4} {:>8.4} {:>8.2} {:>9.5}  {setting}\n",
                 r.set, r.method, r.key, r.frames, r.iou, r.min_iou, r.sad_per_kpx, r.mse
