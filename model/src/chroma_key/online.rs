@@ -8,12 +8,13 @@
 //! cloth's light cell by cell over the frame ([`ClothLevels`]: the median exposure of the
 //! cloth in each cell relative to the typical colour's; this is the headset light's fall-off),
 //! and the darkest the cloth gets relative to that local light (the 0.5th percentile: the
-//! depth of its creases). The dark guard is made from the last: `dark` is [`DARK_MARGIN`] of it, within
-//! [`calibrate::DARK_MIN`] and [`calibrate::DARK_MAX`], measured against the local light, so a
-//! crease's trough at the frame's dim edge is keyed while a dark jacket, darker than any crease,
-//! stays real. The similarity, softness, despill and bright guard are the user's; the chroma's
-//! spread is reported, not used: widening the similarity costs people's edges more than it
-//! gains on the cloth (`BENCHMARKS.md`, "Chroma key").
+//! depth of its creases). The dark guard is made from the last: `dark` is [`DARK_MARGIN`] of
+//! it, within [`calibrate::DARK_MIN`] and [`calibrate::DARK_MAX`], measured against the local
+//! light, so a crease's trough at the frame's dim edge is keyed while a dark jacket, darker than
+//! any crease, stays real. The similarity, softness, despill and bright guard are the user's.
+//! The chroma's spread measures ambiguity (below) but does not set the similarity: widening it
+//! costs people's edges more than it gains on the cloth, and tightening it, which wins back
+//! clothes near the key, costs motion-blurred edges (`BENCHMARKS.md`, "Chroma key").
 //!
 //! **From which pixels.** [`observe`] looks at every [`sample_step`]-th pixel of every
 //! [`sample_step`]-th row (every 4th, or about [`MAX_SAMPLES_ACROSS`] across wider frames). A
