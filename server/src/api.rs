@@ -301,6 +301,10 @@ pub struct UserSummary {
     pub latency_ms: f64,
     /// Rendered frames sent in all.
     pub frames: u64,
+    /// The fraction of their latest camera frame the chroma key could not tell from their
+    /// cloth by colour (clothes that match their light, which the key loses); null until
+    /// measured, and for users whose key learns nothing.
+    pub ambiguous: Option<f64>,
 }
 
 /// Lists a session's connected users.
@@ -333,6 +337,7 @@ async fn list_users(
             fps: u.stats.fps_at(now),
             latency_ms: u.stats.latency_ms,
             frames: u.stats.frames,
+            ambiguous: u.stats.ambiguous,
         })
         .collect();
     Ok(Json(users))

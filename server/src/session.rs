@@ -1247,13 +1247,15 @@ where
     }
 
     /// Takes in what a camera frame's decode observed: the cloth into the user's model, the
-    /// ambiguous fraction into the metrics. Returns that fraction, for the frame's header.
+    /// ambiguous fraction into the metrics and the operator's list of users. Returns that
+    /// fraction, for the frame's header.
     fn observed(&mut self, seen: Observation) -> Option<f64> {
         if let Some(cloth) = &seen.cloth {
             self.learn_cloth(cloth);
         }
         if let Some(fraction) = seen.ambiguous {
             self.state.metrics.key_ambiguous(fraction);
+            self.world.record_ambiguous(self.id, fraction);
         }
         seen.ambiguous
     }

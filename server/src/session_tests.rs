@@ -762,6 +762,9 @@ async fn each_frame_reports_how_much_of_it_the_key_found_ambiguous() {
     }
     client.send_binary(header(3, pose()).encode_message(&jacket));
     assert_eq!(ambiguous(&client.frame().await.0), Some(166_667));
+    // The operator's list of users has the latest.
+    let latest = dome.state.users()[0].1.stats.ambiguous;
+    assert_eq!(latest, Some(8.0 / 48.0));
     // Measured frames go to the metrics; the one before the cloth was seen does not.
     let metrics = dome.state.metrics.render();
     assert!(

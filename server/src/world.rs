@@ -88,6 +88,9 @@ pub struct UserStats {
     pub latency_ms: f64,
     /// Rendered frames sent in all.
     pub frames: u64,
+    /// The fraction of the user's latest camera frame whose ambiguity was measured that the
+    /// key found ambiguous (`chroma_key::online`): clothes that match their light.
+    pub ambiguous: Option<f64>,
     last_sent: Option<Instant>,
 }
 
@@ -704,6 +707,13 @@ impl World {
     pub fn record_sent(&self, id: UserId, now: Instant, latency: Duration) {
         if let Some(u) = self.users().get_mut(&id) {
             u.stats.record(now, latency);
+        }
+    }
+
+    /// Keeps the fraction of user `id`'s latest camera frame the key found ambiguous.
+    pub fn record_ambiguous(&self, id: UserId, fraction: f64) {
+        if let Some(u) = self.users().get_mut(&id) {
+            u.stats.ambiguous = Some(fraction);
         }
     }
 

@@ -120,7 +120,9 @@ async function refreshUsers() {
     const swatch = document.createElement('span');
     swatch.className = 'swatch';
     swatch.style.background = u.key_color;
-    const cells = [String(u.id), u.name, u.role, swatch, u.fps.toFixed(1), `${u.latency_ms.toFixed(0)} ms`, String(u.frames)];
+    // How much of their frame the key cannot tell from the cloth: a jacket that matches their light.
+    const ambiguous = u.ambiguous == null ? '–' : `${(100 * u.ambiguous).toFixed(1)} %`;
+    const cells = [String(u.id), u.name, u.role, swatch, u.fps.toFixed(1), `${u.latency_ms.toFixed(0)} ms`, String(u.frames), ambiguous];
     for (const c of cells) {
       const td = document.createElement('td');
       if (typeof c === 'string') td.textContent = c;
