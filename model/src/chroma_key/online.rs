@@ -37,18 +37,17 @@
 //!
 //! **Ambiguity.** Where a person wears the key's colour, colour alone cannot tell their clothes
 //! from the cloth, and the matte loses them. The model makes that visible: once it has seen the
-//! cloth, it knows how far the cloth's own chroma wanders from the key (its [spread](ClothModel::spread)).
-//! A sample the key takes for cloth (cloth-like, as above) whose chroma is farther from the
-//! key than [`AMBIGUITY_MARGIN`] times that spread (and at least [`AMBIGUITY_FLOOR`]) is a
-//! colour the cloth does not have, keyed because it is near the key: a jacket that matches the
-//! user's light. It counts when most of the samples around it are such too
-//! ([`AMBIGUITY_AROUND`] of the 3 x 3), so that the mixed pixels along every edge, a pixel or
-//! two wide, do not.
-//! [`Observation::ambiguous`] is the fraction of the frame's samples that count, which the
-//! server reports with each frame and in its metrics. Those samples are not learned from
-//! either, so that a visitor in such a jacket does not teach the model their colour; unless
-//! they are most of the cloth-like samples, which is the cloth's own colour moving (a change
-//! of light), and is followed.
+//! cloth, it knows how far the cloth's own chroma wanders from the key (its
+//! [spread](ClothModel::spread)). A sample the key takes for cloth (cloth-like, as above) whose
+//! chroma is farther from the key than [`AMBIGUITY_MARGIN`] times that spread (and at least
+//! [`AMBIGUITY_FLOOR`]) is a colour the cloth does not have, keyed because it is near the key:
+//! a jacket that matches the user's light. It counts when most of the samples around it are
+//! such too ([`AMBIGUITY_AROUND`] of the 3 x 3), so that the mixed pixels along every edge, a
+//! pixel or two wide, do not. [`Observation::ambiguous`] is the fraction of the frame's samples
+//! that count, which the server reports with each frame and in its metrics. Those samples are
+//! not learned from either, so that a visitor in such a jacket does not teach the model their
+//! colour; unless they are most of the cloth-like samples, which is the cloth's own colour
+//! moving (a change of light), and is followed.
 //!
 //! [`ClothModel`] is the state; [`observe`] is a pure function of a frame and the model's
 //! keyer, levels and spread, so the server computes it where the frame is decoded and folds it
@@ -539,6 +538,43 @@ mod tests {
         // the corners have 4; the line never more than 3.
         assert_eq!(counted, vec![1, 6, 7, 8, 13]);
         assert!(most_around(&[true; 1], 1, 1).iter().all(|&m| !m));
+    }
+
+    #[test]
+    fn an_ambiguous_patch_is_not_learned_from_and_the_cloth_moving_is_followed() {
+        let keyer = Keyer::new(KeyColor::new(0, 150, 70), KeyParams::default()).expect("keyer");
+        let mut model = ClothModel::new(keyer);
+        let (w, h) = (64u32, 48u32);
+        let cloth = [0u8, 150, 70, 255].repeat((w * h) as usize);
+        for _ in 0..WARM_UP_FRAMES {
+            model.learn(&cloth, w, h).expect("frame");
+        }
+        assert_eq!(model.known_spread(), Some(0.0));
+        // A jacket of a green near the cloth's over two fifths of the frame, for 2 s of frames:
+        // its interior is as clear of anything else as the cloth, but it is ambiguous, so the
+        // cloth's spread stays the cloth's (learned from it, the jacket's distance from the key
+        // would be the spread: more than 1 % of the samples).
+        let mut jacket = cloth.clone();
+        for y in 0..h {
+            for x in 0..(w * 2 / 5) {
+                let i = ((y * w + x) * 4) as usize;
+                jacket[i..i + 3].copy_from_slice(&[0, 150, 40]);
+            }
+        }
+        for _ in 0..30 {
+            let (seen, _) = model.learn(&jacket, w, h).expect("frame");
+            assert!(seen.ambiguous.expect("measured") > 0.3, "{seen:?}");
+        }
+        assert!(model.spread() < 0.01, "{}", model.spread());
+        assert_eq!(model.keyer().color(), KeyColor::new(0, 150, 70));
+        // The whole cloth turning that colour (the light on it changed) is most of what looks
+        // like cloth: followed.
+        let turned = [0u8, 150, 40, 255].repeat((w * h) as usize);
+        for _ in 0..30 {
+            model.learn(&turned, w, h).expect("frame");
+        }
+        let blue = model.keyer().color().0[2];
+        assert!(blue <= 42, "{}", model.keyer().color());
     }
 
     #[test]

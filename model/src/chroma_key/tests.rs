@@ -45,7 +45,7 @@ fn generated_set_keys_at_iou_0_98_with_the_default_settings() {
 }
 
 #[test]
-fn real_green_screen_frame_keys_at_iou_0_98_against_its_reference_silhouette() {
+fn real_green_screen_frame_keys_at_iou_0_98_against_its_reference_silhouette_and_0_99_learned() {
     let real = data::greenscreen(&data::shared_data_for_tests()).expect("shared test data");
     let f = &real.frame;
     let keyed = key_frame(&keyer(REAL_SCREEN), &f.rgba, f.width, f.height).expect("key");
@@ -63,6 +63,19 @@ fn real_green_screen_frame_keys_at_iou_0_98_against_its_reference_silhouette() {
     let keyed = key_frame(&found.keyer().expect("keyer"), &f.rgba, f.width, f.height).expect("key");
     let q = MatteQuality::of(&keyed.matte, &real.truth);
     assert!(q.iou >= 0.98, "calibrated {found:?}: {q:?}");
+
+    // The online model, seeded by the key colour as a hello gives it and shown the frame 10
+    // times, as a still camera would: at least 0.99 (measured 0.9920), and nothing ambiguous
+    // on a screen of one flat colour.
+    let mut model = ClothModel::new(keyer(REAL_SCREEN));
+    for _ in 0..online::WARM_UP_FRAMES {
+        model.learn(&f.rgba, f.width, f.height).expect("learn");
+    }
+    let keyed = key_frame(model.keyer(), &f.rgba, f.width, f.height).expect("key");
+    let q = MatteQuality::of(&keyed.matte, &real.truth);
+    assert!(q.iou >= 0.99, "online model: {q:?}");
+    let (seen, _) = model.learn(&f.rgba, f.width, f.height).expect("learn");
+    assert!(seen.ambiguous.expect("measured") < 0.001, "{seen:?}");
 }
 
 #[test]
