@@ -108,7 +108,7 @@ export class MrdomeClient extends EventTarget {
   /** Leaves the session: a bye where joined, and no reconnection. */
   close() {
     const socket = this.socket;
-    if (socket && this.state === 'joined') socket.send(JSON.stringify(messages.bye()));
+    if (this.writable()) socket.send(JSON.stringify(messages.bye()));
     else if (socket) socket.close(1000);
     this.stop('left');
   }
@@ -224,16 +224,25 @@ export class MrdomeClient extends EventTarget {
     this.dispatchEvent(Object.assign(new Event('servererror'), { error, words: describeError(error) }));
   }
 
+  /**
+   * Whether messages may go: joined, on a socket still open. One the server has begun to close
+   * (a restart's 1001) is not, though its close event has not come yet: a send on it is lost,
+   * and the browser warns.
+   */
+  writable() {
+    return this.state === 'joined' && this.socket?.readyState === 1;
+  }
+
   /** Sends a control message (see `protocol.messages`); false when not joined. */
   send(message) {
-    if (this.state !== 'joined' || !this.socket) return false;
+    if (!this.writable()) return false;
     this.socket.send(JSON.stringify(message));
     return true;
   }
 
   /** Whether a camera frame may go now: joined, and the last one answered or given up on. */
   canSendFrame() {
-    if (this.state !== 'joined' || !this.socket) return false;
+    if (!this.writable()) return false;
     if (this.inFlight && this.clock() - this.inFlight.sentAt > this.inFlightTimeoutMs) {
       this.inFlight = null;
       this.stats.unanswered += 1;

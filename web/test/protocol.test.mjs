@@ -292,6 +292,14 @@ test('the client says hello on open, sends one frame at a time, and times the an
   assert.ok(client.canSendFrame(), 'a frame the server dropped without reply is given up on');
   assert.equal(client.stats.unanswered, 1);
   assert.deepEqual(states, ['connecting', 'joined']);
+  // The server begins to close (a restart): nothing more is sent, though the close event has
+  // not come yet.
+  socket().readyState = 2;
+  const before = socket().sent.length;
+  assert.ok(!client.canSendFrame());
+  assert.equal(client.sendFrame({ pose: examplePose, width: 2, height: 2, payload: jpegOf(8) }), null);
+  assert.equal(client.send({ type: 'set_key' }), false);
+  assert.equal(socket().sent.length, before);
 });
 
 test('an error about the frame in flight frees the slot, and a broken server frame is reported, not thrown', () => {
