@@ -515,8 +515,9 @@ fn a_person_standing_still_for_60_s_of_frames_does_not_drift_the_model() {
 fn clothes_that_match_the_light_are_reported_as_ambiguous_and_people_in_others_are_not() {
     // Creased cloth of every key colour, one session of each half: 6 frames for the model,
     // then its frames without clothes near the key, under 1 % ambiguous (measured: at most
-    // 0.46 % on the tuning half); and one person dressed 20 or 15 degrees from the key's hue,
-    // whom the key loses in part or whole.
+    // 0.29 % on the tuning half, 0.38 % on the held-out); and one person dressed 20 or 15
+    // degrees from the key's hue, whom the key loses in part or whole (where it lost a third or
+    // more, at least 0.79 of the loss read ambiguous on the tuning half, 0.56 on the held-out).
     let texture = texture();
     let mut codec = JpegCodec::new().expect("codec");
     let size = (320, 240);
