@@ -757,9 +757,10 @@ async fn answer(
 async fn frame_targets_over_the_gpu_budget_are_refused_before_they_are_made() {
     mrdome_tests::skip_without_gpu!();
     let mut config = config();
-    // 640x480 targets of the demo scene take 11.6 MiB, 320x240 about 2.9 MiB.
-    config.render.user_target_bytes = 4 << 20;
-    config.render.target_bytes = 5 << 20;
+    // 640x480 targets of the demo scene take about 16 MiB, 320x240 about 4.1 MiB (with the
+    // targets that carry phantoms' and people's virtual light).
+    config.render.user_target_bytes = 6 << 20;
+    config.render.target_bytes = 7 << 20;
     let server = start_server(config).await;
     let gauge = || server.state.metrics.gpu_target_bytes();
     let (mut a, _) = Client::connect(&server.ws_url(), hello("a"))
@@ -773,7 +774,7 @@ async fn frame_targets_over_the_gpu_budget_are_refused_before_they_are_made() {
     assert_eq!(refused.code, ErrorCode::FrameTooLarge);
     assert!(!refused.fatal);
     assert!(
-        refused.message.contains("a user may have 4 MiB") && refused.message.contains("pixels"),
+        refused.message.contains("a user may have 6 MiB") && refused.message.contains("pixels"),
         "{}",
         refused.message
     );
@@ -784,7 +785,7 @@ async fn frame_targets_over_the_gpu_budget_are_refused_before_they_are_made() {
         (320, 240)
     );
     let held = gauge();
-    assert!((2 << 20..4 << 20).contains(&held), "{held} bytes held");
+    assert!((3 << 20..6 << 20).contains(&held), "{held} bytes held");
 
     // A second user's would take everyone's over 5 MiB: refused while the first holds theirs.
     let other = Hello {

@@ -125,6 +125,108 @@ impl Card {
     }
 }
 
+/// People in virtual light: the f64 reference of what a virtual light (a flashlight, a fire, a
+/// virtual spot) does to a real person's pixel inside their card's silhouette.
+///
+/// The video shows the person under the room's real light, so their albedo is estimated from
+/// it: `albedo = min(video * pi / E_real, 1)` per channel, with `E_real` (the room's
+/// irradiance at the card, [`room_irradiance`]) floored at [`REAL_IRRADIANCE_FLOOR`]. The
+/// virtual lights then add `albedo * E_virtual / pi`, `E_virtual` being their irradiance at
+/// the card's point with the card's normal, shadowed by the virtual scene. Real lights add
+/// nothing: their light is in the video already. All of it is linear light.
+pub fn relit_person(
+    video: [f64; 3],
+    real_irradiance: [f64; 3],
+    virtual_irradiance: [f64; 3],
+) -> [f64; 3] {
+    let albedo = person_albedo(video, real_irradiance);
+    std::array::from_fn(|c| video[c] + albedo[c] * virtual_irradiance[c] / std::f64::consts::PI)
+}
+
+/// The albedo the video shows under the room's light `real_irradiance`: `video * pi / E_real`,
+/// `E_real` floored at [`REAL_IRRADIANCE_FLOOR`], at most 1 (a surface reflects no more than it
+/// receives; a room darker than its scene says lights the person as if white).
+pub fn person_albedo(video: [f64; 3], real_irradiance: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|c| {
+        (video[c].max(0.0) * std::f64::consts::PI / real_irradiance[c].max(REAL_IRRADIANCE_FLOOR))
+            .min(1.0)
+    })
+}
+
+/// The smallest room irradiance an albedo is estimated against (linear, W/m^2 in the scene's
+/// units): a scene that describes no real light at all still gives a finite albedo.
+pub const REAL_IRRADIANCE_FLOOR: f64 = 1e-3;
+
+/// The room's real irradiance at a point of a card with normal `n`, as the scene describes the
+/// room's light to the virtual things: its ambient radiance (from every direction: `pi *
+/// ambient`), its environment's irradiance E(n) (`environment`, already evaluated at `n`,
+/// negative lobes clamped to 0), and the direct lights the room really has, unshadowed (their
+/// shadows are in the video), each given as its irradiance at the point.
+pub fn room_irradiance(
+    ambient: [f64; 3],
+    environment: [f64; 3],
+    real_lights: impl IntoIterator<Item = [f64; 3]>,
+) -> [f64; 3] {
+    let mut e: [f64; 3] =
+        std::array::from_fn(|c| std::f64::consts::PI * ambient[c] + environment[c].max(0.0));
+    for light in real_lights {
+        for c in 0..3 {
+            e[c] += light[c];
+        }
+    }
+    e
+}
+
+/// The room's light on a person apart from its direct lights, as the scene describes it to the
+/// virtual things: its ambient radiance and its environment (the probe, or the latest live
+/// capture). [`RoomLight::at`] is the first two terms of [`room_irradiance`] for a normal.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoomLight {
+    ambient: [f64; 3],
+    /// The environment's irradiance coefficients A_l L_lm, when the scene has one.
+    irradiance: Option<crate::sh::ShCoefficients>,
+}
+
+impl RoomLight {
+    /// The light of `scene`: its ambient and its environment's probe.
+    pub fn new(scene: &crate::scene::Scene) -> Self {
+        let mut light = Self {
+            ambient: scene.ambient.map(f64::from),
+            irradiance: None,
+        };
+        if let Some(env) = &scene.environment {
+            light.set_radiance(env.order, &env.radiance);
+        }
+        light
+    }
+
+    /// Follows a live capture: the environment's radiance coefficients (DESIGN's order) of
+    /// `order`; coefficients of another count leave no environment term.
+    pub fn set_radiance(&mut self, order: usize, radiance: &[[f64; 3]]) {
+        self.irradiance = crate::sh::ShCoefficients::new(order, radiance.to_vec())
+            .ok()
+            .map(|r| crate::sh::irradiance::irradiance_coefficients(&r));
+    }
+
+    /// pi * ambient + E_environment(n) (negative lobes clamped to 0) at the unit normal `n`.
+    pub fn at(&self, n: [f64; 3]) -> [f64; 3] {
+        let environment = self.irradiance.as_ref().map_or([0.0; 3], |e| e.evaluate(n));
+        room_irradiance(self.ambient, environment, [])
+    }
+}
+
+/// How far toward a light a point of a card is moved before its shadow is looked up: half the
+/// card's width and [`SHADOW_LIFT_MARGIN_M`]. The person's own card casts shadows in virtual
+/// light, turned toward the light, through the same centre line: a point of the card facing the
+/// viewer lies up to half a width behind it, and would otherwise be shadowed by its own body.
+/// A virtual object nearer the person than this does not shadow them.
+pub fn shadow_lift(card: &Card) -> f64 {
+    0.5 * card.width + SHADOW_LIFT_MARGIN_M
+}
+
+/// Beyond half a card, how much further a card's point is moved toward a light for its shadow.
+pub const SHADOW_LIFT_MARGIN_M: f64 = 0.05;
+
 /// One candidate viewing camera: a user's latest camera pose and the age of that frame.
 #[derive(Debug, Clone, Copy)]
 pub struct View<Id> {
@@ -646,5 +748,51 @@ mod tests {
             (0.12..=0.28).contains(&head_fraction),
             "head {head_fraction}"
         );
+    }
+
+    #[test]
+    fn a_person_takes_virtual_light_by_the_albedo_the_video_shows() {
+        use std::f64::consts::PI;
+        let room = [1.2, 1.2, 1.2];
+        // Video 0.1 under 1.2 W/m^2: albedo 0.1 pi / 1.2; the spot's 2 W/m^2 add albedo 2 / pi.
+        let lit = relit_person([0.1, 0.2, 0.0], room, [2.0, 2.0, 2.0]);
+        let albedo = 0.1 * PI / 1.2;
+        assert!((lit[0] - (0.1 + albedo * 2.0 / PI)).abs() < 1e-12);
+        // Twice the video, twice the albedo, twice the light added.
+        assert!((lit[1] - 0.2 - 2.0 * (lit[0] - 0.1)).abs() < 1e-12);
+        // Black stays black: nothing to reflect.
+        assert_eq!(lit[2], 0.0);
+        // No virtual light, no change.
+        assert_eq!(relit_person([0.3; 3], room, [0.0; 3]), [0.3; 3]);
+        // A room darker than the video says (or no real light described at all): the albedo
+        // is capped at 1, and the irradiance floored, so nothing is infinite.
+        let dark = relit_person([0.5; 3], [0.0; 3], [PI; 3]);
+        assert_eq!(dark, [1.5; 3]);
+        assert_eq!(
+            person_albedo([1e-6; 3], [0.0; 3]),
+            [1e-6 * PI / REAL_IRRADIANCE_FLOOR; 3]
+        );
+        // Negative video (never from a decode, but a transfer may undershoot) reflects nothing.
+        assert_eq!(person_albedo([-0.1; 3], room), [0.0; 3]);
+    }
+
+    #[test]
+    fn the_room_light_is_ambient_environment_and_real_lights() {
+        use std::f64::consts::PI;
+        let e = room_irradiance(
+            [0.1, 0.2, 0.0],
+            [0.5, -0.3, 0.0],
+            [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]],
+        );
+        assert!((e[0] - (0.1 * PI + 0.5 + 1.0)).abs() < 1e-12);
+        // A negative lobe of the environment's SH clamps to nothing.
+        assert!((e[1] - (0.2 * PI + 2.0)).abs() < 1e-12);
+        assert_eq!(e[2], 0.0);
+    }
+
+    #[test]
+    fn a_cards_shadow_lookup_starts_past_half_its_width() {
+        let card = Card::facing([0.0, 1.6, 0.0], 0.0, [0.0, 1.6, 3.0]);
+        assert!((shadow_lift(&card) - (0.5 * CARD_WIDTH_M + SHADOW_LIFT_MARGIN_M)).abs() < 1e-12);
     }
 }

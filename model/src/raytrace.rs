@@ -191,6 +191,56 @@ impl Reference {
             .collect()
     }
 
+    /// The virtual lights' irradiance at the point `p` of a person's card with unit normal `n`
+    /// (toward the camera), each shadowed by a ray toward it from `p` moved `lift` metres toward
+    /// it ([`crate::imposter::shadow_lift`]); and the real lights' irradiance there, unshadowed
+    /// (their shadows are in the video). People's own shadows are not modelled here.
+    pub fn person_irradiance(&self, p: [f64; 3], n: [f64; 3], lift: f64) -> PersonIrradiance {
+        let mut virtual_light = DVec3::ZERO;
+        let mut real = DVec3::ZERO;
+        for light in &self.lights {
+            let e = DVec3::from(light.irradiance(p, n));
+            if light.real {
+                real += e;
+                continue;
+            }
+            if e == DVec3::ZERO {
+                continue;
+            }
+            let toward = match light.emitter {
+                Emitter::Directional { toward } => DVec3::from(toward),
+                Emitter::Point { position, .. } | Emitter::Spot { position, .. } => {
+                    (DVec3::from(position) - DVec3::from(p)).normalize_or_zero()
+                }
+            };
+            if light.shadows && self.blocked(light, DVec3::from(p) + toward * lift) {
+                continue;
+            }
+            virtual_light += e;
+        }
+        PersonIrradiance {
+            virtual_light: virtual_light.to_array(),
+            real: real.to_array(),
+        }
+    }
+
+    /// A real person's pixel at the point `p` of their card (unit normal `n` toward the camera)
+    /// whose video is `video` (linear), in the room's ambient and environment light `room`
+    /// ([`crate::imposter::RoomLight::at`]): [`crate::imposter::relit_person`] with
+    /// [`Self::person_irradiance`]. The f64 reference of people in virtual light.
+    pub fn person(
+        &self,
+        p: [f64; 3],
+        n: [f64; 3],
+        lift: f64,
+        video: [f64; 3],
+        room: [f64; 3],
+    ) -> [f64; 3] {
+        let e = self.person_irradiance(p, n, lift);
+        let real = crate::imposter::room_irradiance([0.0; 3], room, [e.real]);
+        crate::imposter::relit_person(video, real, e.virtual_light)
+    }
+
     /// Whether a mesh stands between `p` and `light`.
     fn blocked(&self, light: &DirectLight, p: DVec3) -> bool {
         match light.emitter {
@@ -204,6 +254,15 @@ impl Reference {
             }
         }
     }
+}
+
+/// The direct light at a point of a person's card ([`Reference::person_irradiance`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PersonIrradiance {
+    /// The virtual lights', shadowed by the virtual meshes.
+    pub virtual_light: [f64; 3],
+    /// The real lights', unshadowed.
+    pub real: [f64; 3],
 }
 
 /// How far a GPU render is from the reference over the pixels both cover with the same mesh.

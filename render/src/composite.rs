@@ -58,7 +58,7 @@ pub(super) fn flags(plan: &ViewPlan) -> u32 {
     if plan.people == super::plan::People::CaptureAndDraw {
         flags |= FLAG_PEOPLE;
     }
-    if plan.phantoms == Phantoms::Drawn {
+    if plan.phantoms == Phantoms::Drawn || plan.lights_people {
         flags |= FLAG_SHADOW;
     }
     if plan.backdrop != Backdrop::Flat {

@@ -73,6 +73,22 @@ struct CardsUniform {
     cards: [CardGpu; MAX_CARDS],
 }
 
+/// `LitCard` of `phantom.wgsl`: a card in view and the room's light on it (rgb: pi * ambient
+/// plus the environment's irradiance at the card's front; w: its shadow lift, metres).
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+pub(super) struct LitCardGpu {
+    card: CardGpu,
+    room: [f32; 4],
+}
+
+/// `LitCards` of `phantom.wgsl`.
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+struct LitCardsUniform {
+    cards: [LitCardGpu; MAX_CARDS],
+}
+
 /// `Params` of `silhouette.wgsl`.
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
@@ -142,6 +158,7 @@ pub(super) struct ImposterPass {
     storage: wgpu::TextureView,
     draw: wgpu::RenderPipeline,
     draw_layout: wgpu::BindGroupLayout,
+    lit_layout: wgpu::BindGroupLayout,
     /// The capture through a pinhole and through a fisheye lens (`cs_capture`,
     /// `cs_capture_lens`).
     capture: wgpu::ComputePipeline,
@@ -164,6 +181,9 @@ pub(super) struct ImposterTargets {
     pub real_depth: Target,
     cards: wgpu::Buffer,
     draw: wgpu::BindGroup,
+    /// The cards the phantom pass lights people on, far to near, with the room's light.
+    lit_cards: wgpu::Buffer,
+    pub lit: wgpu::BindGroup,
     params: wgpu::Buffer,
     capture: wgpu::BindGroup,
     width: u32,
@@ -174,7 +194,7 @@ pub(super) struct ImposterTargets {
 impl ImposterTargets {
     /// Bytes of GPU memory these targets hold, measured from their texture and buffers.
     pub fn gpu_bytes(&self) -> u64 {
-        self.real_depth.gpu_bytes() + self.cards.size() + self.params.size()
+        self.real_depth.gpu_bytes() + self.cards.size() + self.lit_cards.size() + self.params.size()
     }
 }
 
@@ -184,6 +204,7 @@ impl ImposterTargets {
 pub(super) struct ImposterLayout {
     real_depth: TextureLayout,
     cards: u64,
+    lit_cards: u64,
     params: u64,
 }
 
@@ -197,13 +218,14 @@ impl ImposterLayout {
                 height,
             },
             cards: size_of::<CardsUniform>() as u64,
+            lit_cards: size_of::<LitCardsUniform>() as u64,
             params: size_of::<CaptureParams>() as u64,
         }
     }
 
     /// Bytes of all of them.
     pub fn bytes(&self) -> u64 {
-        self.real_depth.bytes() + self.cards + self.params
+        self.real_depth.bytes() + self.cards + self.lit_cards + self.params
     }
 }
 
@@ -241,18 +263,37 @@ fn cards_layout(device: &wgpu::Device, dynamic: bool) -> wgpu::BindGroupLayout {
     }
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("imposter cards"),
+        entries: &[cards, atlas_entry(1)],
+    })
+}
+
+/// The atlas as a card draw's fragment stage reads it.
+fn atlas_entry(binding: u32) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::FRAGMENT,
+        ty: wgpu::BindingType::Texture {
+            sample_type: wgpu::TextureSampleType::Float { filterable: false },
+            view_dimension: wgpu::TextureViewDimension::D2Array,
+            multisampled: false,
+        },
+        count: None,
+    }
+}
+
+/// Group 2 of the phantom pass's people draw (`phantom.wgsl`): the lit cards in view (binding
+/// 0) and the atlas (binding 1). Every user's bind group is made with an identical layout,
+/// which any rebuilt phantom pass's pipeline accepts (WebGPU compares layouts by entries).
+pub(super) fn lit_cards_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("lit cards"),
         entries: &[
-            cards,
-            wgpu::BindGroupLayoutEntry {
-                binding: 1,
-                visibility: wgpu::ShaderStages::FRAGMENT,
-                ty: wgpu::BindingType::Texture {
-                    sample_type: wgpu::TextureSampleType::Float { filterable: false },
-                    view_dimension: wgpu::TextureViewDimension::D2Array,
-                    multisampled: false,
-                },
-                count: None,
-            },
+            uniform(
+                0,
+                wgpu::ShaderStages::VERTEX | wgpu::ShaderStages::FRAGMENT,
+                size_of::<LitCardsUniform>(),
+            ),
+            atlas_entry(1),
         ],
     })
 }
@@ -449,6 +490,7 @@ impl ImposterPass {
             storage,
             draw,
             draw_layout,
+            lit_layout: lit_cards_layout(device),
             capture,
             capture_lens,
             capture_layout,
@@ -524,7 +566,22 @@ impl ImposterPass {
             })
         };
         let cards = buffer("imposter cards", layout.cards);
+        let lit_cards = buffer("lit cards", layout.lit_cards);
         let params = buffer("silhouette capture", layout.params);
+        let lit = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("lit cards"),
+            layout: &self.lit_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: lit_cards.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::TextureView(&self.sampled),
+                },
+            ],
+        });
         let draw = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("imposter cards"),
             layout: &self.draw_layout,
@@ -565,6 +622,8 @@ impl ImposterPass {
             real_depth,
             cards,
             draw,
+            lit_cards,
+            lit,
             params,
             capture,
             width,
@@ -628,6 +687,48 @@ impl ImposterPass {
             TEXTURE_HEIGHT.div_ceil(8),
             captures.len() as u32,
         );
+    }
+
+    /// Writes the cards the phantom pass lights people on into `targets` (those
+    /// [`record_draw`](Self::record_draw) draws, far to near from `camera` so that the nearest
+    /// person's light is the one left), each with the room's light `room(front)` on the front
+    /// it turns toward the camera (pi * ambient plus the environment's E(n)). Returns how many.
+    pub fn write_lit_cards(
+        &self,
+        targets: &ImposterTargets,
+        camera: [f64; 3],
+        imposters: &[Imposter],
+        room: impl Fn([f64; 3]) -> [f64; 3],
+    ) -> u32 {
+        let mut drawn: Vec<&Imposter> = imposters
+            .iter()
+            .filter(|c| c.layer < ATLAS_LAYERS)
+            .take(MAX_CARDS)
+            .collect();
+        let distance2 = |c: &Imposter| {
+            let b = c.card.bottom_center;
+            (0..3).map(|i| (b[i] - camera[i]).powi(2)).sum::<f64>()
+        };
+        drawn.sort_by(|a, b| distance2(b).total_cmp(&distance2(a)));
+        let mut uniform = LitCardsUniform {
+            cards: [LitCardGpu::default(); MAX_CARDS],
+        };
+        for (slot, imposter) in uniform.cards.iter_mut().zip(&drawn) {
+            let card = &imposter.card;
+            let n = card.normal();
+            let c = card.bottom_center;
+            let toward: f64 = (0..3).map(|i| n[i] * (camera[i] - c[i])).sum();
+            let front = if toward < 0.0 { n.map(|v| -v) } else { n };
+            let [r, g, b] = room(front);
+            let lift = mrdome_model::imposter::shadow_lift(card);
+            *slot = LitCardGpu {
+                card: CardGpu::new(imposter),
+                room: [r as f32, g as f32, b as f32, lift as f32],
+            };
+        }
+        self.queue
+            .write_buffer(&targets.lit_cards, 0, bytemuck::bytes_of(&uniform));
+        drawn.len() as u32
     }
 
     /// Records the depth-only draw of `imposters` into `targets.real_depth` (cleared to 0,

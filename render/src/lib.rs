@@ -47,6 +47,8 @@ mod imposter_tests;
 pub mod key_pass;
 pub mod lights;
 mod pass;
+#[cfg(test)]
+mod people_light_tests;
 mod phantom_pass;
 mod plan;
 mod preloaded;

@@ -336,6 +336,12 @@ impl LightsGpu {
         !self.lights.is_empty()
     }
 
+    /// Whether any of the lights is virtual: only those light real people (a real light's
+    /// light is in the video already).
+    pub fn any_virtual(&self) -> bool {
+        self.lights.iter().any(|l| !l.real)
+    }
+
     /// Replaces the lights (the same number of them, the same ones shadowed: the pipelines
     /// are built for it); the next frame redraws the shadow maps of those that moved.
     ///

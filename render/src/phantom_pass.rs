@@ -5,6 +5,11 @@
 //! and follows the room's light. The transfer vectors come from the scene
 //! ([`PhantomShadow`](mrdome_model::scene::PhantomShadow)); this pass is made once per scene, only
 //! when it has phantoms and precomputed transfer.
+//!
+//! In a scene that keys, the same pass lights real people: after the phantoms it draws the
+//! other people's cards (alpha-tested against the imposter atlas, far to near) into the same
+//! targets, with the two factors of `imposter::relit_person` that the composite turns into
+//! the person's albedo from the video times the virtual light on them (`phantom.wgsl`).
 
 use std::num::NonZeroU64;
 
@@ -33,9 +38,26 @@ pub(super) struct PhantomPass {
     shading: wgpu::BindGroup,
     /// `Shading`, whose radiance a live environment capture rewrites.
     shading_buffer: wgpu::Buffer,
+    /// The phantoms' triangles, when the scene has phantoms.
+    mesh: Option<PhantomMesh>,
+    /// The people's draw, in a scene that keys.
+    people: Option<wgpu::RenderPipeline>,
+}
+
+#[derive(Debug)]
+struct PhantomMesh {
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
     index_count: u32,
+}
+
+/// The people a view lights: the bind group of its lit cards
+/// ([`ImposterPass::write_lit_cards`](super::imposter_pass::ImposterPass::write_lit_cards)) and
+/// how many there are.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct LitPeople<'v> {
+    pub group: &'v wgpu::BindGroup,
+    pub count: u32,
 }
 
 fn storage_init(device: &wgpu::Device, label: &str, data: &[f32]) -> wgpu::Buffer {
@@ -46,25 +68,72 @@ fn storage_init(device: &wgpu::Device, label: &str, data: &[f32]) -> wgpu::Buffe
     })
 }
 
+/// What both of the pass's draws share: the module, its constants and the two targets.
+struct DrawStages<'a> {
+    module: &'a wgpu::ShaderModule,
+    options: &'a wgpu::PipelineCompilationOptions<'a>,
+    targets: &'a [Option<wgpu::ColorTargetState>],
+}
+
+impl DrawStages<'_> {
+    /// A draw into both targets with no depth test (the video under a virtual surface is
+    /// hidden by it anyway) and no culling (phantoms are seen from above or below alike, cards
+    /// from either side), through the entry points `(vertex, fragment)`.
+    fn pipeline(
+        &self,
+        device: &wgpu::Device,
+        label: &str,
+        layout: &wgpu::PipelineLayout,
+        (vertex, fragment): (&str, &str),
+        buffers: &[Option<wgpu::VertexBufferLayout<'_>>],
+    ) -> wgpu::RenderPipeline {
+        device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some(label),
+            layout: Some(layout),
+            vertex: wgpu::VertexState {
+                module: self.module,
+                entry_point: Some(vertex),
+                compilation_options: self.options.clone(),
+                buffers,
+            },
+            primitive: wgpu::PrimitiveState {
+                topology: wgpu::PrimitiveTopology::TriangleList,
+                cull_mode: None,
+                ..Default::default()
+            },
+            depth_stencil: None,
+            multisample: Default::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: self.module,
+                entry_point: Some(fragment),
+                compilation_options: self.options.clone(),
+                targets: self.targets,
+            }),
+            multiview_mask: None,
+            cache: None,
+        })
+    }
+}
+
 impl PhantomPass {
-    /// The pass for `scene`'s phantoms; `None` when nothing shadows or lights them (no
-    /// environment shadows from precomputed transfer, and no direct light).
-    /// `frame_layout` is the mesh pass's camera layout, which the draw shares; `lights` the
-    /// mesh pass's direct lights and shadow maps.
+    /// The pass for `scene`'s phantoms and, with `people`, for real people in virtual light;
+    /// `None` when nothing shadows or lights either (no environment shadows from precomputed
+    /// transfer, and no direct light). `frame_layout` is the mesh pass's camera layout, which
+    /// the draws share; `lights` the mesh pass's direct lights and shadow maps.
     pub fn new(
         device: &wgpu::Device,
         scene: &Scene,
         frame_layout: &wgpu::BindGroupLayout,
         lights: &LightsGpu,
+        people: bool,
     ) -> Option<Self> {
-        if scene.phantoms.is_empty() {
-            return None;
-        }
         let env_shadows = scene
             .environment
             .as_ref()
             .filter(|env| env.phantom_shadows.len() == scene.phantoms.len());
-        if env_shadows.is_none() && !lights.any() {
+        let phantoms = !scene.phantoms.is_empty() && (env_shadows.is_some() || lights.any());
+        let people = people && lights.any();
+        if !phantoms && !people {
             return None;
         }
         // Per vertex: position, then the phantom's albedo.
@@ -171,66 +240,63 @@ impl PhantomPass {
             ..Default::default()
         };
         let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
-        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("phantom"),
-            layout: Some(&pipeline_layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_main"),
-                compilation_options: options.clone(),
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: 24,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &attributes,
-                })],
-            },
-            primitive: wgpu::PrimitiveState {
-                topology: wgpu::PrimitiveTopology::TriangleList,
-                // Seen from above or below alike.
-                cull_mode: None,
-                ..Default::default()
-            },
-            // The video under a virtual surface is hidden by it anyway: no depth test.
-            depth_stencil: None,
-            multisample: Default::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs_main"),
-                compilation_options: options,
-                targets: &[
-                    Some(wgpu::ColorTargetState {
-                        format: SHADOW_FORMAT,
-                        blend: None,
-                        write_mask: wgpu::ColorWrites::ALL,
-                    }),
-                    Some(wgpu::ColorTargetState {
-                        format: SHADOW_FORMAT,
-                        blend: None,
-                        write_mask: wgpu::ColorWrites::ALL,
-                    }),
-                ],
+        let target = Some(wgpu::ColorTargetState {
+            format: SHADOW_FORMAT,
+            blend: None,
+            write_mask: wgpu::ColorWrites::ALL,
+        });
+        let targets = [target.clone(), target];
+        let vertex_layout = [Some(wgpu::VertexBufferLayout {
+            array_stride: 24,
+            step_mode: wgpu::VertexStepMode::Vertex,
+            attributes: &attributes,
+        })];
+        let draw = DrawStages {
+            module: &module,
+            options: &options,
+            targets: &targets,
+        };
+        let pipeline = draw.pipeline(
+            device,
+            "phantom",
+            &pipeline_layout,
+            ("vs_main", "fs_main"),
+            &vertex_layout,
+        );
+        let mesh = (!indices.is_empty()).then(|| PhantomMesh {
+            vertices: device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("phantom vertices"),
+                contents: bytemuck::cast_slice(&vertices),
+                usage: wgpu::BufferUsages::VERTEX,
             }),
-            multiview_mask: None,
-            cache: None,
+            indices: device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("phantom indices"),
+                contents: bytemuck::cast_slice(&indices),
+                usage: wgpu::BufferUsages::INDEX,
+            }),
+            index_count: indices.len() as u32,
         });
-        let vertices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("phantom vertices"),
-            contents: bytemuck::cast_slice(&vertices),
-            usage: wgpu::BufferUsages::VERTEX,
-        });
-        let index_count = indices.len() as u32;
-        let indices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("phantom indices"),
-            contents: bytemuck::cast_slice(&indices),
-            usage: wgpu::BufferUsages::INDEX,
+        let people = people.then(|| {
+            let lit_layout = super::imposter_pass::lit_cards_layout(device);
+            let layout = super::pipeline_layout(
+                device,
+                "people in virtual light",
+                &[frame_layout, &layout, &lit_layout],
+            );
+            draw.pipeline(
+                device,
+                "people in virtual light",
+                &layout,
+                ("vs_person", "fs_person"),
+                &[],
+            )
         });
         Some(Self {
             pipeline,
             shading,
             shading_buffer: uniform_buffer,
-            vertices,
-            indices,
-            index_count,
+            mesh,
+            people,
         })
     }
 
@@ -241,9 +307,15 @@ impl PhantomPass {
         queue.write_buffer(&self.shading_buffer, offset, bytemuck::bytes_of(&radiance));
     }
 
+    /// Whether this pass was built to light people too.
+    pub fn lights_people(&self) -> bool {
+        self.people.is_some()
+    }
+
     /// Records the draw into `target` (the shadow ratio, cleared to "no phantom, no shadow"
     /// first) and `light` (the virtual lights' light, cleared to none), rasterising only inside
-    /// `scissor`; `frame` is the user's mesh-pass camera bind group.
+    /// `scissor`: the phantoms, then `people`'s cards over them; `frame` is the user's
+    /// mesh-pass camera bind group.
     fn draw(
         &self,
         encoder: &mut wgpu::CommandEncoder,
@@ -251,6 +323,7 @@ impl PhantomPass {
         light: &wgpu::TextureView,
         frame: &wgpu::BindGroup,
         scissor: PixelRect,
+        people: Option<LitPeople<'_>>,
     ) {
         let attachment = |view, clear| {
             Some(wgpu::RenderPassColorAttachment {
@@ -281,12 +354,19 @@ impl PhantomPass {
             multiview_mask: None,
         });
         pass.set_scissor_rect(scissor.x, scissor.y, scissor.width, scissor.height);
-        pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, frame, &[]);
         pass.set_bind_group(1, &self.shading, &[]);
-        pass.set_vertex_buffer(0, self.vertices.slice(..));
-        pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
-        pass.draw_indexed(0..self.index_count, 0, 0..1);
+        if let Some(mesh) = &self.mesh {
+            pass.set_pipeline(&self.pipeline);
+            pass.set_vertex_buffer(0, mesh.vertices.slice(..));
+            pass.set_index_buffer(mesh.indices.slice(..), wgpu::IndexFormat::Uint32);
+            pass.draw_indexed(0..mesh.index_count, 0, 0..1);
+        }
+        if let (Some(pipeline), Some(people)) = (&self.people, people) {
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(2, people.group, &[]);
+            pass.draw(0..6, 0..people.count);
+        }
     }
 }
 
@@ -298,6 +378,8 @@ pub(super) struct PhantomView<'v> {
     /// The virtual lights' light on them.
     pub light: &'v Target,
     pub frame: &'v wgpu::BindGroup,
+    /// The people this view lights, when its plan lights them.
+    pub people: Option<LitPeople<'v>>,
 }
 
 impl Pass for PhantomPass {
@@ -309,13 +391,18 @@ impl Pass for PhantomPass {
         plan: &ViewPlan,
         view: PhantomView<'_>,
     ) {
-        if let (Phantoms::Drawn, Some(rect)) = (plan.phantoms, plan.render.drawn()) {
+        let people = view.people.filter(|_| plan.lights_people);
+        if let (true, Some(rect)) = (
+            plan.phantoms == Phantoms::Drawn || people.is_some(),
+            plan.render.drawn(),
+        ) {
             self.draw(
                 encoder,
                 &view.shadow.view,
                 &view.light.view,
                 view.frame,
                 rect,
+                people,
             );
         }
     }

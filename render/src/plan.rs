@@ -226,6 +226,9 @@ pub(super) struct Capabilities {
     pub render_target: bool,
     /// The scene's phantoms take shadows and the targets hold their shadow and light.
     pub phantoms: bool,
+    /// The phantom pass lights real people (the scene keys, some light is virtual) and the
+    /// targets hold the phantoms' shadow and light, which carry it.
+    pub people_light: bool,
     /// The scene has a surround and the targets a backdrop target for it.
     pub surround: bool,
 }
@@ -240,6 +243,9 @@ pub(super) struct ViewPlan {
     pub render: Render,
     pub people: People,
     pub phantoms: Phantoms,
+    /// The phantom pass lights the people whose cards this view draws (pinhole views only: a
+    /// fisheye camera's faces draw no people).
+    pub lights_people: bool,
     pub backdrop: Backdrop,
     pub transfer: Transfer,
     /// Where the composite runs.
@@ -279,6 +285,7 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
             render,
             people: People::None,
             phantoms,
+            lights_people: false,
             // The camera's view may show the surround anywhere its faces see.
             backdrop: if caps.surround {
                 Backdrop::Surround
@@ -305,6 +312,8 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
         (true, Render::Scene(_) | Render::Warped(_), true) => People::CaptureAndDraw,
         (true, _, _) => People::Capture,
     };
+    let lights_people =
+        caps.people_light && people == People::CaptureAndDraw && matches!(render, Render::Scene(_));
     // Colour transfer needs a camera frame to match and a render in view.
     let transfer = match (inputs.transfer, render.rect()) {
         (Some((mode, stride)), Some(rect)) if inputs.camera => {
@@ -354,6 +363,7 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
         render,
         people,
         phantoms,
+        lights_people,
         backdrop,
         transfer,
         composite,
@@ -479,6 +489,7 @@ mod tests {
         people: true,
         render_target: true,
         phantoms: true,
+        people_light: true,
         surround: false,
     };
     /// A scene with meshes that keys nothing.
@@ -488,6 +499,7 @@ mod tests {
         people: false,
         render_target: true,
         phantoms: false,
+        people_light: false,
         surround: false,
     };
     /// A scene with nothing to draw.
@@ -497,6 +509,7 @@ mod tests {
         people: false,
         render_target: false,
         phantoms: false,
+        people_light: false,
         surround: false,
     };
 
@@ -618,6 +631,7 @@ mod tests {
             people: false,
             meshes: false,
             phantoms: false,
+            people_light: false,
             ..KEYED
         };
         let plan = view(&with_people, &no_people);
@@ -694,6 +708,7 @@ mod tests {
             people: false,
             render_target: true,
             phantoms: false,
+            people_light: false,
             surround: false,
         };
         let mut input = ViewInputs {
@@ -888,6 +903,7 @@ mod tests {
         camera_copy: bool,
         video_to_output: bool,
         phantoms: bool,
+        lights_people: bool,
     }
 
     fn flags(input: &ViewInputs, caps: &Capabilities) -> Flags {
@@ -932,6 +948,7 @@ mod tests {
             camera_copy: input.camera && !unkeyed_copy,
             video_to_output: input.camera && region != Some(full) && !keyed,
             phantoms: draw_scene && caps.phantoms,
+            lights_people: draws_people && caps.people_light,
         }
     }
 
@@ -951,6 +968,7 @@ mod tests {
             camera_copy: plan.uploads_camera(),
             video_to_output: plan.outside == Outside::Video,
             phantoms: plan.phantoms == Phantoms::Drawn,
+            lights_people: plan.lights_people,
         }
     }
 
@@ -964,10 +982,10 @@ mod tests {
         ];
         let bits = [false, true];
         let mut cases = 0;
-        for mask in 0..32u32 {
+        for mask in 0..64u32 {
             let bit = |i: u32| mask & (1 << i) != 0;
-            let (meshes, key, people, render_target, phantoms) =
-                (bit(0), bit(1), bit(2), bit(3), bit(4));
+            let (meshes, key, people, render_target, phantoms, people_light) =
+                (bit(0), bit(1), bit(2), bit(3), bit(4), bit(5));
             // Imposter targets come only with a key's and a mesh pass's.
             if people && !(key && meshes) {
                 continue;
@@ -978,6 +996,7 @@ mod tests {
                 people,
                 render_target,
                 phantoms,
+                people_light,
                 surround: false,
             };
             let sources = [None, Some(RECT), Some(FULL)]
@@ -1009,7 +1028,7 @@ mod tests {
                 }
             }
         }
-        assert_eq!(cases, 20 * 6 * 2 * 2 * 4 * 2);
+        assert_eq!(cases, 2 * 20 * 6 * 2 * 2 * 4 * 2);
     }
 
     #[test]

@@ -30,7 +30,7 @@ use super::frame::{Imposter, People};
 use super::imposter_pass::{ImposterPass, ImposterView};
 use super::key_pass::{KeyPass, KeyView};
 use super::pass::Pass;
-use super::phantom_pass::{PhantomPass, PhantomView};
+use super::phantom_pass::{LitPeople, PhantomPass, PhantomView};
 use super::plan::{
     self, Capabilities, FramePlan, MAX_VIEWS, Outside, Purpose, Render, Step, ViewInputs, ViewPlan,
 };
@@ -47,6 +47,7 @@ use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderEr
 use mrdome_model::chroma_key::Keyer;
 use mrdome_model::color_transfer::{SurfaceQuad, TransferReport, TransferRequest};
 use mrdome_model::fire::Fire;
+use mrdome_model::imposter::RoomLight;
 use mrdome_model::scene::{Aabb, Scene};
 
 /// Draws the shared scene for any number of users; one per device.
@@ -81,6 +82,11 @@ pub struct Renderer {
     scene: Scene,
     /// Whether the composite and the targets carry phantom shadows.
     phantom_shadows: bool,
+    /// Whether the composite and the targets carry real people's virtual light (the scene keys
+    /// and has meshes).
+    people_light: bool,
+    /// The room's ambient and environment light, which people's albedo is estimated under.
+    room_light: RoomLight,
     /// The scene's fire, its flames' pass, and its lights at the last time it was advanced to.
     fire: Option<(Fire, FirePass)>,
     fire_lights: Vec<mrdome_model::lights::DirectLight>,
@@ -109,13 +115,22 @@ impl Renderer {
             .collect();
         let color = ColorStatsPass::new(&device, &surfaces);
         let key = scene.keying.enabled.then(|| KeyPass::new(gpu)).transpose();
+        // Real people take virtual light in a scene that keys and draws meshes (where they have
+        // imposters).
+        let people_light = scene.keying.enabled && matches!(scene_pass, Ok(Some(_)));
         let phantoms = match &scene_pass {
-            Ok(Some(pass)) => PhantomPass::new(&device, scene, pass.frame_layout(), pass.lights()),
+            Ok(Some(pass)) => PhantomPass::new(
+                &device,
+                scene,
+                pass.frame_layout(),
+                pass.lights(),
+                people_light,
+            ),
             _ => None,
         };
         // Phantoms take shadows when lights or the environment give them any; the composite
-        // and every user's targets are ready for that from the start, since lights can be
-        // added at run time.
+        // and every user's targets are ready for that (and for people in virtual light) from
+        // the start, since lights can be added at run time.
         let phantom_shadows = !scene.phantoms.is_empty() && matches!(scene_pass, Ok(Some(_)));
         let surround = scene
             .surround
@@ -124,7 +139,7 @@ impl Renderer {
         let composite = CompositePass::new(
             &device,
             super::scene_pass::COLOR_FORMAT,
-            phantom_shadows,
+            phantom_shadows || people_light,
             surround.is_some(),
         );
         let imposters = match (&scene_pass, &key) {
@@ -190,6 +205,8 @@ impl Renderer {
                 .chain(fire_bounds)
                 .collect(),
             phantom_shadows,
+            people_light,
+            room_light: RoomLight::new(scene),
             phantoms,
             backdrop: u32::from_le_bytes([r, g, b, 255]),
             scene_transfer: TransferRequest::from_settings(&scene.color_transfer),
@@ -281,11 +298,16 @@ impl Renderer {
         };
         let scopes = ErrorScopes::push(&self.device);
         let rebuilt = pass.replace_lights(&self.device, &all);
-        if rebuilt && self.phantom_shadows {
+        if rebuilt && (self.phantom_shadows || self.people_light) {
             let mut scene = self.scene.clone();
             scene.lights = all;
-            self.phantoms =
-                PhantomPass::new(&self.device, &scene, pass.frame_layout(), pass.lights());
+            self.phantoms = PhantomPass::new(
+                &self.device,
+                &scene,
+                pass.frame_layout(),
+                pass.lights(),
+                self.people_light,
+            );
             if let (Some(phantoms), Some(radiance)) = (&self.phantoms, &self.live_radiance) {
                 phantoms.set_radiance(&self.queue, radiance);
             }
@@ -320,8 +342,21 @@ impl Renderer {
         if let Some(phantoms) = &self.phantoms {
             phantoms.set_radiance(&self.queue, radiance);
         }
+        self.room_light.set_radiance(order, radiance);
         self.live_radiance = Some(radiance.to_vec());
         Ok(())
+    }
+
+    /// Whether the frames' phantom pass lights real people now: it was built for them and some
+    /// light is virtual.
+    fn lights_people(&self) -> bool {
+        self.phantoms
+            .as_ref()
+            .is_some_and(PhantomPass::lights_people)
+            && self
+                .scene_pass
+                .as_ref()
+                .is_some_and(|pass| pass.lights().any_virtual())
     }
 
     /// Whether frames run the mesh pass (the scene has meshes).
@@ -370,6 +405,7 @@ impl Renderer {
         Passes {
             key: None,
             imposters: None,
+            phantoms: self.phantom_shadows,
             ..self.passes()
         }
     }
@@ -382,7 +418,7 @@ impl Renderer {
             color: &self.color,
             key: self.key.as_ref(),
             imposters: self.imposters.as_ref(),
-            phantoms: self.phantom_shadows,
+            phantoms: self.phantom_shadows || self.people_light,
             surround: self.surround.as_ref(),
         }
     }
@@ -830,11 +866,34 @@ impl Renderer {
             RenderSource::Face => Purpose::Face,
             _ => Purpose::Frame,
         };
+        // People are lit only in keyed frames, where their pixels are known to be real.
+        let people_light = self.lights_people()
+            && targets.has_phantom_targets()
+            && frame.camera_rgba.is_some()
+            && frame.keyer.is_some();
         let source = match source {
-            // Where the meshes can land; nothing outside it is drawn or composited.
+            // Where the meshes can land, and the people virtual light may fall on; nothing
+            // outside it is drawn or composited.
             RenderSource::Scene | RenderSource::Face => plan::Source::Scene {
                 in_view: self.scene_pass.as_ref().and_then(|_| {
-                    projection::screen_bounds(frame.pose, width, height, &self.mesh_bounds)
+                    let cards: Vec<Aabb> = match (people_light, purpose) {
+                        (true, Purpose::Frame) => frame
+                            .people
+                            .imposters
+                            .iter()
+                            .map(|c| {
+                                let (min, max) = c.card.reach_bounds();
+                                Aabb { min, max }
+                            })
+                            .collect(),
+                        _ => Vec::new(),
+                    };
+                    projection::screen_bounds(
+                        frame.pose,
+                        width,
+                        height,
+                        self.mesh_bounds.iter().chain(&cards),
+                    )
                 }),
             },
             RenderSource::Preloaded(rect) => plan::Source::Preloaded(rect),
@@ -855,9 +914,10 @@ impl Renderer {
             key: self.key.is_some() && targets.key.is_some(),
             people: self.imposters.is_some() && targets.people.is_some(),
             render_target: targets.has_render(),
-            phantoms: self.phantoms.is_some()
-                && targets.shadow.is_some()
-                && targets.phantom_light.is_some(),
+            phantoms: self.phantom_shadows
+                && self.phantoms.is_some()
+                && targets.has_phantom_targets(),
+            people_light,
             surround: self.surround.is_some() && targets.surround.is_some(),
         };
         let mut plan = plan::view(&inputs, &caps);
@@ -968,10 +1028,23 @@ impl Renderer {
             if let (Some(phantoms), Some(shadow), Some(light)) =
                 (&mut self.phantoms, &targets.shadow, &targets.phantom_light)
             {
+                let people = match (&self.imposters, &targets.people, plan.lights_people) {
+                    (Some(imposters), Some(people), true) => Some(LitPeople {
+                        group: &people.lit,
+                        count: imposters.write_lit_cards(
+                            people,
+                            frame.pose.position.map(f64::from),
+                            frame.people.imposters,
+                            |n| self.room_light.at(n),
+                        ),
+                    }),
+                    _ => None,
+                };
                 let view = PhantomView {
                     shadow,
                     light,
                     frame: &scene.frame,
+                    people,
                 };
                 phantoms.record(encoder, plan, view);
             }

@@ -24,14 +24,14 @@ fn renderer_at_size(scene: &Scene) -> (Renderer, super::FrameTargets) {
 
 /// A box of half-size `half` centred at `centre`.
 #[derive(Clone, Copy)]
-struct Box3 {
-    centre: [f64; 3],
-    half: f64,
+pub(super) struct Box3 {
+    pub centre: [f64; 3],
+    pub half: f64,
 }
 
 impl Box3 {
     /// Whether the ray from `origin` along `dir` hits the box before `limit` (slab test).
-    fn hit(&self, origin: DVec3, dir: DVec3, limit: f64) -> bool {
+    pub(super) fn hit(&self, origin: DVec3, dir: DVec3, limit: f64) -> bool {
         let (mut t0, mut t1) = (0.0f64, limit);
         for i in 0..3 {
             let lo = self.centre[i] - self.half;
@@ -51,7 +51,7 @@ impl Box3 {
 }
 
 /// The floor quad and the unit cube, into the scene folder `dir`.
-fn write_meshes(dir: &std::path::Path) {
+pub(super) fn write_meshes(dir: &std::path::Path) {
     std::fs::write(
         dir.join("floor.obj"),
         super::tests::quad_obj([0.0, 1.0, 0.0]),

@@ -254,6 +254,12 @@ impl FrameTargets {
         })
     }
 
+    /// Whether these targets hold the phantoms' shadow and light (which also carry real
+    /// people's virtual light).
+    pub(super) fn has_phantom_targets(&self) -> bool {
+        self.shadow.is_some() && self.phantom_light.is_some()
+    }
+
     /// The mesh pass's depth, which a fisheye camera's face gives its people draws.
     pub(super) fn face_depth(&self) -> Option<&wgpu::Texture> {
         self.scene.as_ref().map(|s| &s.depth.texture)

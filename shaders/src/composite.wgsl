@@ -34,7 +34,7 @@ const FLAG_CAMERA: u32 = 2u;
 const FLAG_KEYED: u32 = 4u;
 // Set when `real_depth` holds this frame's imposters (and `scene_depth` its meshes).
 const FLAG_PEOPLE: u32 = 8u;
-// Set when `shadow` holds this frame's phantom shadows.
+// Set when `shadow` holds this frame's phantom shadows (or its people's virtual light).
 const FLAG_SHADOW: u32 = 16u;
 // Set when `backdrop_map` holds this frame's surround (targets without one, such as a caller's
 // preloaded render, show the flat backdrop even in a scene with a surround).
@@ -97,7 +97,9 @@ struct Transfer {
 @group(0) @binding(7) var real_depth: texture_depth_2d;
 // Phantoms: rgb = the fraction of the room's real light the virtual meshes leave a real
 // surface, a = 1 where a phantom is; and the light the virtual lights add to it (linear). The
-// video becomes `video * shadow + light` there (`phantom.wgsl`).
+// video becomes `video * shadow + light` there (`phantom.wgsl`). Where a person's card is,
+// a = 2: rgb is then the albedo per unit of video, and the video becomes
+// `video + min(video * shadow, 1) * light` (`imposter::relit_person`).
 @group(0) @binding(8) var shadow: texture_2d<f32>;
 @group(0) @binding(9) var phantom_light: texture_2d<f32>;
 // Which object each render pixel shows (0: none), when the render is matched object by object.
@@ -218,16 +220,16 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
     // loop that runs once or not at all: a CPU rasteriser skips a loop that no lane of a SIMD
     // chunk enters, where it would run both sides of an `if` (or the code after a `return`)
     // under a mask. Most of a keyed frame is hard matte with nothing rendered over it.
-    // (Phantom relighting will also have to leave the real pixels alone.)
     let cloth = keyed && matte_code == 0u;
     let shadowed = PHANTOMS && has_camera && (params.flags & FLAG_SHADOW) != 0u;
     // Compiled out (a loop of no iterations) in scenes without phantoms.
     var shadow_px = vec4<f32>(1.0, 1.0, 1.0, 0.0);
     var light_px = vec4<f32>(0.0);
-    for (var once = 0u; once < select(0u, 1u, PHANTOMS); once++) {
-        let phantom_texel = vec2<i32>(select(vec2<u32>(0u), pixel, shadowed));
-        shadow_px = textureLoad(shadow, phantom_texel, 0);
-        light_px = textureLoad(phantom_light, phantom_texel, 0);
+    // The loop runs only in frames that drew phantoms or lit people (a flag of the whole
+    // dispatch), so a keyed frame without them loads nothing.
+    for (var once = 0u; once < select(0u, 1u, shadowed); once++) {
+        shadow_px = textureLoad(shadow, vec2<i32>(pixel), 0);
+        light_px = textureLoad(phantom_light, vec2<i32>(pixel), 0);
     }
     let in_shadow = shadowed && shadow_px.a > 0.0 && !cloth;
     // With a surround, the backdrop differs from pixel to pixel: wherever it shows (the
@@ -248,9 +250,14 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
         // virtual meshes take away from it); the virtual lights add theirs.
         let camera_video = decode_video(video_packed);
         let raw_video = select(camera_video, backdrop, surround_on && !has_camera);
-        let decoded = raw_video * select(vec3<f32>(1.0),
-            clamp(shadow_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)), in_shadow)
-            + select(vec3<f32>(0.0), max(light_px.rgb, vec3<f32>(0.0)), in_shadow);
+        // A person's pixel: their albedo from the video, times the virtual light on them.
+        let person = shadow_px.a > 1.5;
+        let ratio = select(clamp(shadow_px.rgb, vec3<f32>(0.0), vec3<f32>(1.0)), vec3<f32>(1.0),
+            person);
+        let albedo = select(vec3<f32>(1.0), min(raw_video * max(shadow_px.rgb, vec3<f32>(0.0)),
+            vec3<f32>(1.0)), person);
+        let decoded = raw_video * select(vec3<f32>(1.0), ratio, in_shadow)
+            + select(vec3<f32>(0.0), albedo * max(light_px.rgb, vec3<f32>(0.0)), in_shadow);
         // `select`s, not `if`s, around the transfer: lavapipe (Mesa 22.3) crashes compiling
         // the `if` form of this shader, and a masked `if` would cost the same there anyway.
         let video = select(decoded, transfer_colour(decoded), adjust_video);

@@ -97,6 +97,13 @@ struct DirectSum {
 }
 
 fn direct_irradiance(world: vec3<f32>, n: vec3<f32>) -> DirectSum {
+    return direct_irradiance_lifted(world, n, 0.0);
+}
+
+// The same, with each shadow lookup's point moved `lift` metres toward its light: a person's
+// card is looked up in front of their own card turned toward the light, which casts in virtual
+// light (`mrdome_model::imposter::shadow_lift`).
+fn direct_irradiance_lifted(world: vec3<f32>, n: vec3<f32>, lift: f32) -> DirectSum {
     var sum = DirectSum(vec3<f32>(0.0), vec3<f32>(0.0), vec3<f32>(0.0), vec3<f32>(0.0));
     let min_distance2 = lights.counts.z;
     for (var i = 0u; i < LIGHT_COUNT; i++) {
@@ -116,7 +123,7 @@ fn direct_irradiance(world: vec3<f32>, n: vec3<f32>) -> DirectSum {
         for (var once = 0u; once < select(0u, 1u, shadowed); once++) {
             let layer = cube_face(i32(light.shadow.x), light.shadow.w, -to_light);
             let offset = light.shadow.y + light.cone.y * sqrt(distance2) * light.vector.w;
-            visibility = shadow_visibility(max(layer, 0), world + n * offset,
+            visibility = shadow_visibility(max(layer, 0), world + n * offset + l * lift,
                 SHADOW_GRID * SHADOW_GRID);
         }
         let e = light.radiance.rgb * (falloff * cosine);

@@ -18,9 +18,21 @@
 // (1, 1, 1, 0)); target 1: rgb = light (cleared to 0). Phantoms are horizontal quads: their
 // normal is +y.
 //
+// People are drawn into the same targets after the phantoms (`vs_person`, `fs_person`): the
+// other people's cards, alpha-tested against their silhouettes, far to near, so that the
+// virtual lights light real people as `mrdome_model::imposter::relit_person` says. Their
+// albedo comes from the video, which only the composite has, so a person's texels carry the
+// two factors of that estimate instead: target 0: rgb = pi / E_real (the albedo per unit of
+// video, E_real floored at `REAL_IRRADIANCE_FLOOR`), a = 2 (a person, not a phantom); target 1:
+// rgb = E_virtual_shadowed / pi (the light per unit of albedo). The composite makes that
+// `video + min(video * pi / E_real, 1) * E_virtual / pi`. E_real is the room's light as the
+// scene describes it: ambient and environment (per card, from the CPU) and the real direct
+// lights, unshadowed.
+//
 // group 0: the viewer's camera (the mesh pass's frame uniforms and layout),
 // group 1: the environment's radiance coefficients and both transfer sets; the direct lights
-//          and shadow maps at bindings 3 to 5.
+//          and shadow maps at bindings 3 to 5,
+// group 2 (people only): the cards in view, far to near, and the imposter atlas.
 
 struct Frame {
     clip_from_world: mat4x4<f32>,
@@ -88,4 +100,69 @@ fn fs_main(in: VertexOut) -> PhantomOut {
     let ratio = select(vec3<f32>(1.0), clamp(lit / free, vec3<f32>(0.0), vec3<f32>(1.0)),
         free > vec3<f32>(1e-6));
     return PhantomOut(vec4<f32>(ratio, 1.0), vec4<f32>(in.albedo * direct.virtual_lit / PI, 1.0));
+}
+
+// One card as the people's draw sees it: `Card` of `imposter.wgsl` (w of `corner` its atlas
+// layer), and the room's light on it: rgb = pi * ambient + E_environment(n), w = how far its
+// shadow lookups move toward each light (`imposter::shadow_lift`).
+struct LitCard {
+    corner: vec4<f32>,
+    across: vec4<f32>,
+    down: vec4<f32>,
+    room: vec4<f32>,
+}
+
+// Must match `imposter_pass::MAX_CARDS`.
+const MAX_CARDS: u32 = 16u;
+// Must match `mrdome_model::imposter::REAL_IRRADIANCE_FLOOR`.
+const REAL_IRRADIANCE_FLOOR: f32 = 1e-3;
+
+struct LitCards {
+    cards: array<LitCard, MAX_CARDS>,
+}
+
+@group(2) @binding(0) var<uniform> lit: LitCards;
+@group(2) @binding(1) var atlas: texture_2d_array<f32>;
+
+struct PersonOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) uv: vec2<f32>,
+    @location(1) world: vec3<f32>,
+    @location(2) @interpolate(flat) card: u32,
+}
+
+@vertex
+fn vs_person(@builtin(vertex_index) vertex: u32, @builtin(instance_index) instance: u32)
+    -> PersonOut {
+    // Two triangles: (0,0) (1,0) (0,1) and (0,1) (1,0) (1,1), as `imposter.wgsl` draws them.
+    var corners = array<vec2<f32>, 6>(
+        vec2<f32>(0.0, 0.0), vec2<f32>(1.0, 0.0), vec2<f32>(0.0, 1.0),
+        vec2<f32>(0.0, 1.0), vec2<f32>(1.0, 0.0), vec2<f32>(1.0, 1.0),
+    );
+    let uv = corners[vertex % 6u];
+    let index = min(instance, MAX_CARDS - 1u);
+    let card = lit.cards[index];
+    let world = card.corner.xyz + uv.x * card.across.xyz + uv.y * card.down.xyz;
+    var out: PersonOut;
+    out.clip = frame.clip_from_world * vec4<f32>(world, 1.0);
+    out.uv = uv;
+    out.world = world;
+    out.card = index;
+    return out;
+}
+
+@fragment
+fn fs_person(in: PersonOut) -> PhantomOut {
+    let card = lit.cards[in.card];
+    let size = vec2<i32>(textureDimensions(atlas));
+    let texel = clamp(vec2<i32>(in.uv * vec2<f32>(size)), vec2<i32>(0), size - 1);
+    if (textureLoad(atlas, texel, i32(card.corner.w), 0).r < 0.5) {
+        discard;
+    }
+    // The card's front (right x up = down x across), turned toward the viewer.
+    var n = normalize(cross(card.down.xyz, card.across.xyz));
+    n = select(n, -n, dot(n, frame.camera_position.xyz - in.world) < 0.0);
+    let direct = direct_irradiance_lifted(in.world, n, card.room.w);
+    let real = max(card.room.rgb + direct.real_free, vec3<f32>(REAL_IRRADIANCE_FLOOR));
+    return PhantomOut(vec4<f32>(PI / real, 2.0), vec4<f32>(direct.virtual_lit / PI, 1.0));
 }
