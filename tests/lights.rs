@@ -1,7 +1,7 @@
 //! Lights under users' control: one user's `set_light` and `remove_light` change the shared
 //! scene, and both users' next frames show it; bad requests are refused with the reason and
 //! change nothing. A user's flashlight and wand; a person standing between a virtual light and
-//! a virtual box shadows it.
+//! a virtual box shadows it, and a flashlight pointed at a person brightens them.
 
 use std::sync::Arc;
 
@@ -298,4 +298,74 @@ async fn a_person_between_a_virtual_light_and_a_virtual_box_darkens_it() {
     box_top_over(&mut bob, 4, bob_between, &bob_cloth).await;
     let real_light = box_top_over(&mut ann, 4, ann_pose, &cloth).await;
     assert!(real_light.abs_diff(lit) <= 1, "{real_light} against {lit}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flashlight_pointed_at_a_person_brightens_them_and_nothing_else() {
+    mrdome_tests::skip_without_gpu!();
+    // Keyed, in a room lit evenly (ambient 0.1): Bob's albedo is estimated under it.
+    let json = r##"{
+        "name": "a person by flashlight",
+        "backdrop_srgb": "#000000",
+        "ambient": [0.1, 0.1, 0.1],
+        "meshes": [
+            {"id": "floor", "obj": "cube.obj", "albedo": [0.5, 0.5, 0.5],
+             "translation": [0.0, -0.01, 0.0], "scale": [4.0, 0.02, 4.0]}
+        ],
+        "color_transfer": {"enabled": false}
+    }"##;
+    let scene = Arc::new(Scene::from_json_str(json, &repo_root().join("scenes")).expect("scene"));
+    let server = start_server_with(Config::default(), scene).await;
+    let chest = [0.0, 1.2, 0.0];
+    let look = |from: [f32; 3], at: [f32; 3]| {
+        Pose::look_at(from, at, Intrinsics::from_vertical_fov(W, H, 60.0)).expect("pose")
+    };
+    let ann_pose = look([0.0, 1.5, 2.2], chest);
+    let bob_pose = look([0.0, 1.6, 0.0], [0.0, 1.6, -2.0]);
+    // Ann's camera sees only real things (a grey room, and Bob); Bob's sees his cloth.
+    let grey = 90u8;
+    let room = [grey, grey, grey, 255].repeat((W * H) as usize);
+    let bob_cloth = [BOB_KEY[0], BOB_KEY[1], BOB_KEY[2], 255].repeat((W * H) as usize);
+    let mut ann = join(&server, "ann", KEY).await;
+    let mut bob = join(&server, "bob", BOB_KEY).await;
+    let [x, y] = ann_pose.project([0.0, 1.2, 0.0]).expect("Bob in view");
+    let at = |frame: &[u8], x: f64, y: f64| frame[((y as u32 * W + x as u32) * 4 + 1) as usize];
+    let mut sequence = 0;
+    let mut ann_frame = async |ann: &mut Client, bob: &mut Client| {
+        sequence += 1;
+        rendered(bob, sequence, bob_pose, (W, H), &bob_cloth).await;
+        rendered(ann, sequence, ann_pose, (W, H), &room).await
+    };
+    let before = ann_frame(&mut ann, &mut bob).await;
+    assert_eq!(
+        at(&before, x, y),
+        grey,
+        "no virtual light: Bob as the video shows him"
+    );
+
+    // Ann points her flashlight at Bob: he is brighter, the room beside him is not.
+    let on = ClientMessage::SetFlashlight(
+        serde_json::from_str(r#"{"on":true,"intensity":3.0,"beam_degrees":30.0}"#).expect("json"),
+    );
+    assert!(matches!(
+        answer(&mut ann, on).await,
+        ServerMessage::Lights { .. }
+    ));
+    let lit = ann_frame(&mut ann, &mut bob).await;
+    assert!(
+        at(&lit, x, y) > grey + 20,
+        "Bob in Ann's flashlight: {} (video {grey})",
+        at(&lit, x, y)
+    );
+    assert_eq!(
+        at(&lit, 2.0, 2.0),
+        grey,
+        "the real room beside Bob is not lit"
+    );
+
+    // Off: Bob is as the video shows him again.
+    let off = ClientMessage::SetFlashlight(serde_json::from_str(r#"{"on":false}"#).expect("json"));
+    answer(&mut ann, off).await;
+    let after = ann_frame(&mut ann, &mut bob).await;
+    assert_eq!(at(&after, x, y), grey);
 }
