@@ -19,6 +19,40 @@ export const STAGES = Object.freeze([
   'stats_stride', 'ambiguous_ppm',
 ]);
 
+/** Stage `ambiguous_ppm` when the key's model has not seen the cloth yet. */
+export const AMBIGUITY_NOT_MEASURED = 0xffffffff;
+
+/**
+ * Whether a visitor should be told that part of what their camera sees matches their light's
+ * colour (clothes near the key: the virtual world may show through them). Fed each frame's
+ * `ambiguous_ppm`; the warning starts after `frames` frames in a row over `over` parts per
+ * million and ends after as many under `under` (so one noisy frame neither starts nor ends
+ * it); frames not measured change nothing. The default 0.5 % is above every frame without
+ * near-key clothes in `mrdome bench key` (at most 0.38 %) and below those with them.
+ */
+export class AmbiguityWatch {
+  constructor({ over = 5000, under = 2500, frames = 5 } = {}) {
+    this.over = over;
+    this.under = under;
+    this.frames = frames;
+    this.warning = false;
+    this.fraction = null;
+    this.run = 0;
+  }
+
+  /** Takes one frame's `ambiguous_ppm`; returns whether the warning started or ended. */
+  observe(ppm) {
+    if (ppm === undefined || ppm === AMBIGUITY_NOT_MEASURED) return false;
+    this.fraction = ppm / 1e6;
+    const against = this.warning ? ppm < this.under : ppm > this.over;
+    this.run = against ? this.run + 1 : 0;
+    if (this.run < this.frames) return false;
+    this.warning = !this.warning;
+    this.run = 0;
+    return true;
+  }
+}
+
 /** The colour transfer's reference (stage 6), by its number. */
 export const REFERENCES = Object.freeze(['none', 'surfaces', 'room', 'fallback', 'render']);
 

@@ -9,7 +9,7 @@ import { readFileSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
 
 import {
-  CLOSE_CODES, ERROR_CODES, PALETTE, PixelFormat, ProtocolError, STAGES, decodeCameraHeader, decodeRenderedFrame,
+  AMBIGUITY_NOT_MEASURED, AmbiguityWatch, CLOSE_CODES, ERROR_CODES, PALETTE, PixelFormat, ProtocolError, STAGES, decodeCameraHeader, decodeRenderedFrame,
   describeClose, describeError, encodeCameraFrame, hello, isJpeg, messages, output, parseServerMessage, poseProblem,
 } from '../lib/protocol.js';
 import { BACKOFF, MrdomeClient, backoffMs } from '../lib/client.js';
@@ -480,4 +480,27 @@ test('intrinsics, fields of view, stations and viewer poses', () => {
   assert.throws(() => station(new URLSearchParams('station=1,2')), /station/);
   const viewer = fromViewerPose({ position: { x: 0, y: 0, z: -1 }, orientation: { x: 0, y: 0, z: 0, w: 1 } }, place);
   assert.ok(Math.abs(viewer.position[0] - 0) < 1e-12 && Math.abs(viewer.position[2] + 2) < 1e-12, `a step ahead, turned west: ${viewer.position}`);
+});
+
+test('the ambiguity warning starts after five frames over 0.5 %, ends after five under 0.25 %, and ignores frames not measured', () => {
+  const watch = new AmbiguityWatch();
+  const feed = (ppm, n) => Array.from({ length: n }, () => watch.observe(ppm));
+  // A visitor whose jacket matches their light: four frames are not yet enough.
+  assert.deepEqual(feed(20000, 4), [false, false, false, false]);
+  assert.equal(watch.warning, false);
+  // A noisy frame under the threshold starts the count again.
+  assert.equal(watch.observe(1000), false);
+  assert.deepEqual(feed(20000, 5), [false, false, false, false, true]);
+  assert.equal(watch.warning, true);
+  assert.equal(watch.fraction, 0.02);
+  // Not measured (the model has not seen the cloth): nothing changes, the last figure stays.
+  assert.equal(watch.observe(AMBIGUITY_NOT_MEASURED), false);
+  assert.equal(watch.observe(undefined), false);
+  assert.equal(watch.fraction, 0.02);
+  // Between the thresholds the warning holds; under 0.25 % for five frames it ends.
+  assert.deepEqual(feed(4000, 10).filter(Boolean), []);
+  assert.equal(watch.warning, true);
+  assert.deepEqual(feed(100, 5), [false, false, false, false, true]);
+  assert.equal(watch.warning, false);
+  assert.equal(watch.fraction, 0.0001);
 });

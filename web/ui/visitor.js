@@ -6,7 +6,7 @@
 // (vertical, degrees), quality, station (x,y,z m), heading (degrees), fps (most frames a second).
 
 import { MrdomeClient } from '../lib/client.js';
-import { PALETTE, PixelFormat, decodeCameraHeader, isJpeg, messages, output } from '../lib/protocol.js';
+import { AmbiguityWatch, PALETTE, PixelFormat, decodeCameraHeader, isJpeg, messages, output } from '../lib/protocol.js';
 import { fromDeviceOrientation, fromViewerPose, intrinsics, station } from '../lib/pose.js';
 import { FramePainter, say, socketUrl } from './common.js';
 
@@ -16,6 +16,7 @@ const video = $('camera');
 const statusLine = $('status');
 const notice = $('notice');
 const keyAnswer = $('key-answer');
+const ambiguityLine = $('ambiguity');
 const form = $('settings');
 
 const params = new URLSearchParams(location.search);
@@ -46,6 +47,8 @@ const mrdome = {
   sentPose: null,
   lastFrame: null,
   lastKey: null,
+  /** Whether (and how much of) the camera's view the key finds close to the light's colour. */
+  ambiguity: new AmbiguityWatch(),
   lastError: null,
   lastClose: null,
   /** Every close code, in order. */
@@ -165,6 +168,12 @@ function connect() {
       stages: e.frame.stages,
       latencyMs: e.latencyMs,
     };
+    if (mrdome.ambiguity.observe(e.frame.stages.ambiguous_ppm)) {
+      const percent = (100 * mrdome.ambiguity.fraction).toFixed(1);
+      say(ambiguityLine, mrdome.ambiguity.warning
+        ? `${percent} % of what the camera sees is close to the colour of your light: clothes of that colour may let the virtual world show through them.`
+        : '');
+    }
     painter.paint(e.frame).catch((err) => warn(`a rendered frame did not decode: ${err.message}`));
     $('fps').textContent = client.stats.fps.toFixed(1);
     $('latency').textContent = client.stats.latencyMs.toFixed(0);
