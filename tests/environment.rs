@@ -66,8 +66,7 @@ async fn a_capture_client_relights_the_bunny_and_its_shadow_for_every_viewer() {
     let mut viewer = join(&server, "viewer", KEY).await;
     let mut camera = join_as(&server, "ladybug", KEY, CAPTURE_TOKEN).await;
 
-    // Real things are in front of virtual ones (the table's phantom gives no depth), so the
-    // camera sees cloth where the bunny is and the grey table everywhere else: the bunny's
+    // The camera sees cloth where the bunny is and the grey table everywhere else: the bunny's
     // pixels are found over bare cloth first.
     let cloth: Vec<u8> = (0..W * H)
         .flat_map(|_| [KEY[0], KEY[1], KEY[2], 255])

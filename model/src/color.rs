@@ -63,8 +63,8 @@ pub fn composite_pixel(video_srgb: [u8; 4], render_linear: [f64; 4]) -> [u8; 4] 
     out
 }
 
-/// One pixel of a keyed frame's composite, as `composite.wgsl` computes it with no imposter
-/// in front: three layers, the real thing in front (weight the matte, byte 3 of `keyed_srgb`),
+/// One pixel of a keyed frame's composite, as `composite.wgsl` computes it where no virtual
+/// surface is nearer than the real thing: three layers, the real thing in front (weight the matte, byte 3 of `keyed_srgb`),
 /// then the render (`render_linear`, already clamped or colour-transferred, coverage in
 /// `[3]`), then the backdrop on the cloth:
 /// `m * video + (1 - m) * (a * render + (1 - a) * backdrop)`, sRGB-encoded, opaque.
@@ -95,9 +95,67 @@ pub fn keyed_composite_pixel(
     out
 }
 
+/// One pixel of a keyed frame's composite where a virtual surface is nearer than the real thing
+/// there (an imposter's card or a phantom gives it a depth, and the render's is nearer): the
+/// render in front, then the real thing and the cloth's backdrop behind it:
+/// `a * render + (1 - a) * (m * video + (1 - m) * backdrop)`, sRGB-encoded, opaque. Where
+/// nothing is rendered it is [`keyed_composite_pixel`].
+pub fn keyed_composite_pixel_behind(
+    keyed_srgb: [u8; 4],
+    video_linear: [f64; 3],
+    render_linear: [f64; 4],
+    backdrop_srgb: [u8; 3],
+) -> [u8; 4] {
+    let coverage = render_linear[3];
+    if coverage.is_nan() || coverage <= 0.0 {
+        return keyed_composite_pixel(keyed_srgb, video_linear, render_linear, backdrop_srgb);
+    }
+    let a = coverage.min(1.0);
+    let m = f64::from(keyed_srgb[3]) / 255.0;
+    let mut out = [0u8, 0, 0, 255];
+    for c in 0..3 {
+        let real = m * video_linear[c] + (1.0 - m) * decode_srgb8(backdrop_srgb[c]);
+        out[c] = encode_srgb8(a * render_linear[c] + (1.0 - a) * real);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_virtual_surface_nearer_than_the_real_thing_covers_it_by_its_coverage() {
+        let grey = decode_srgb8(100);
+        let render = [0.5, 0.25, 0.0, 0.75];
+        let backdrop = [10, 20, 30];
+        // Real (matte 255): the render covers three quarters of the video.
+        let real = keyed_composite_pixel_behind([100, 100, 100, 255], [grey; 3], render, backdrop);
+        let want = [0.5, 0.25, 0.0].map(|r| encode_srgb8(0.75 * r + 0.25 * grey));
+        assert_eq!(real, [want[0], want[1], want[2], 255]);
+        // Where real is in front the same render is hidden.
+        assert_eq!(
+            keyed_composite_pixel([100, 100, 100, 255], [grey; 3], render, backdrop),
+            [100, 100, 100, 255]
+        );
+        // A soft edge of the matte: the real layer is the video over the backdrop, behind the
+        // render.
+        let m = 128.0 / 255.0;
+        let edge = keyed_composite_pixel_behind([100, 100, 100, 128], [grey; 3], render, backdrop);
+        for c in 0..3 {
+            let behind = m * grey + (1.0 - m) * decode_srgb8(backdrop[c]);
+            assert_eq!(
+                edge[c],
+                encode_srgb8(0.75 * [0.5, 0.25, 0.0][c] + 0.25 * behind)
+            );
+        }
+        // Nothing rendered: the pixel as if real were in front, byte for byte.
+        let bare = [0.5, 0.25, 0.0, 0.0];
+        assert_eq!(
+            keyed_composite_pixel_behind([100, 100, 100, 255], [grey; 3], bare, backdrop),
+            [100, 100, 100, 255]
+        );
+    }
 
     #[test]
     fn transfer_functions_invert_each_other_and_meet_at_the_knee() {

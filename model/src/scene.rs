@@ -68,7 +68,9 @@
 //!                                           in place of `backdrop_srgb`      (none)
 //!   "phantoms": [{"id": "table", "quad": {"center": [x, y, z], "size": [sx, sz],
 //!                 "subdivisions": 32}, "albedo": [0.5, 0.5, 0.5]}]   real horizontal surfaces
-//!                                           that take shadows and virtual light ([])
+//!                                           that take shadows and virtual light and,
+//!                                           in keyed frames, give the real thing
+//!                                           there its depth ([])
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
 //!              "dark": 0.5, "bright": 0.92, "clean_specks": false,
 //!              "learn": true}                                        (each field as shown)

@@ -256,6 +256,7 @@ fn saturated_colours_leave_the_gamut_clamped_not_wrapped() {
         keyed: None,
         region: color_transfer::RegionInputs::NONE,
         objects: None,
+        nearer: None,
     };
     // The same map per pixel in f64: saturated colours sit where the inverse matrices cancel,
     // so the f32 statistics' last digits would move channels near 0 by more than a level.

@@ -73,6 +73,7 @@ pub(super) fn check_against_reference(
         keyed: None,
         region: RegionInputs::NONE,
         objects: None,
+        nearer: None,
     };
     let reference = color_transfer::composite(&frame, settings, None);
     assert_within_one_level(&out, &reference.rgba, video);
@@ -259,6 +260,7 @@ fn the_mesh_pass_render_matches_the_reference() {
         keyed: None,
         region: RegionInputs::NONE,
         objects: None,
+        nearer: None,
     };
     let reference = color_transfer::composite(&frame, &settings, None);
     assert!(reference.render.count > 500, "the bunny is in view");
@@ -295,6 +297,7 @@ fn smoothing_blends_the_reference_statistics_on_the_gpu() {
         keyed: None,
         region: RegionInputs::NONE,
         objects: None,
+        nearer: None,
     };
     let current = color_transfer::statistics(&frame, 1).video;
     let old = ChannelStats {
@@ -348,6 +351,7 @@ fn zero_blends_leave_the_render_as_it_was() {
         keyed: None,
         region: RegionInputs::NONE,
         objects: None,
+        nearer: None,
     };
     assert_within_one_level(
         &reference.rgba,
@@ -476,6 +480,7 @@ fn keyed_frames_match_the_reference_with_statistics_over_real_pixels_only() {
         keyed: Some(scene.backdrop_srgb),
         region: RegionInputs::NONE,
         objects: None,
+        nearer: None,
     };
     let reference = color_transfer::composite(&frame, &settings, None);
     let real = keyed.chunks_exact(4).filter(|p| p[3] >= 128).count();

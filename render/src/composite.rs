@@ -22,13 +22,16 @@ pub(super) const FLAG_RENDER: u32 = 1;
 pub(super) const FLAG_CAMERA: u32 = 2;
 /// `Params::flags` bit: the chroma key ran, so byte 3 of each camera pixel is its matte.
 pub(super) const FLAG_KEYED: u32 = 4;
-/// `Params::flags` bit: the real-depth target holds this frame's imposters and the scene
-/// depth this frame's meshes, so real pixels behind a virtual surface show it.
+/// `Params::flags` bit: the real-depth target holds this frame's imposters and the scene depth
+/// this frame's meshes, so real pixels behind a virtual surface show it.
 pub(super) const FLAG_PEOPLE: u32 = 8;
 /// `Params::flags` bit: the shadow target holds this frame's phantom shadows.
 pub(super) const FLAG_SHADOW: u32 = 16;
 /// `Params::flags` bit: the backdrop target holds this frame's surround.
 pub(super) const FLAG_SURROUND: u32 = 32;
+/// `Params::flags` bit: the phantom-depth target holds this frame's phantoms, which give the
+/// real surfaces they stand for a depth the meshes' is compared with.
+pub(super) const FLAG_PHANTOM_DEPTH: u32 = 64;
 
 /// Which colour transfer a composite applies; each is its own pipeline (the shader's
 /// `TRANSFER` constant), so frames without a transfer run none of its per-pixel code.
@@ -57,6 +60,9 @@ pub(super) fn flags(plan: &ViewPlan) -> u32 {
     }
     if plan.people == super::plan::People::CaptureAndDraw {
         flags |= FLAG_PEOPLE;
+    }
+    if plan.phantom_depth {
+        flags |= FLAG_PHANTOM_DEPTH;
     }
     if plan.phantoms == Phantoms::Drawn || plan.lights_people {
         flags |= FLAG_SHADOW;
@@ -109,9 +115,11 @@ pub(super) struct CompositeInputs<'a> {
     pub output: &'a wgpu::Buffer,
     /// The user's colour-transfer block.
     pub transfer: &'a wgpu::Buffer,
-    /// The mesh pass's depth and the imposters' (or [`CompositePass::no_depth`]).
+    /// The mesh pass's depth, the imposters' and the phantoms' (each or
+    /// [`CompositePass::no_depth`]).
     pub scene_depth: &'a wgpu::TextureView,
     pub real_depth: &'a wgpu::TextureView,
+    pub phantom_depth: &'a wgpu::TextureView,
     /// The phantoms' shadow (or [`CompositePass::no_render`]).
     pub shadow: &'a wgpu::TextureView,
     /// The virtual lights' light on the phantoms (or [`CompositePass::no_render`]).
@@ -225,6 +233,7 @@ impl CompositePass {
                 float_entry(9),
                 texture_entry(10, wgpu::TextureSampleType::Uint),
                 float_entry(11),
+                depth_entry(12),
             ],
         });
         let module = super::shader_module(device, "composite.wgsl", mrdome_shaders::COMPOSITE);
@@ -315,6 +324,7 @@ impl CompositePass {
             transfer,
             scene_depth,
             real_depth,
+            phantom_depth,
             shadow,
             phantom_light,
             objects,
@@ -375,6 +385,10 @@ impl CompositePass {
                 wgpu::BindGroupEntry {
                     binding: 11,
                     resource: wgpu::BindingResource::TextureView(backdrop),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 12,
+                    resource: wgpu::BindingResource::TextureView(phantom_depth),
                 },
             ],
         })

@@ -47,12 +47,12 @@ mod imposter_tests;
 pub mod key_pass;
 pub mod lights;
 mod pass;
-#[cfg(test)]
-mod people_light_tests;
 mod phantom_pass;
 mod plan;
 mod preloaded;
 pub mod projection;
+#[cfg(test)]
+mod real_tests;
 #[cfg(test)]
 mod reference_tests;
 mod renderer;

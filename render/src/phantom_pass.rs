@@ -6,10 +6,14 @@
 //! ([`PhantomShadow`](mrdome_model::scene::PhantomShadow)); this pass is made once per scene, only
 //! when it has phantoms and precomputed transfer.
 //!
-//! In a scene that keys, the same pass lights real people: after the phantoms it draws the
-//! other people's cards (alpha-tested against the imposter atlas, far to near) into the same
-//! targets, with the two factors of `imposter::relit_person` that the composite turns into
-//! the person's albedo from the video times the virtual light on them (`phantom.wgsl`).
+//! In a scene that keys, phantoms also give real things depth: drawn into the user's
+//! phantom-depth target (nearest wins), which the composite takes with the people's real depth,
+//! so that a virtual object in front of a real table is drawn over the video and one behind it
+//! is hidden. And the same pass lights real people: after the phantoms it draws the other
+//! people's cards (alpha-tested against the imposter atlas, far to near, and tested against the
+//! phantoms' depth so that a table in front of a person keeps its own light) into the same
+//! targets, with the two factors of `imposter::relit_person` that the composite turns into the
+//! person's albedo from the video times the virtual light on them (`phantom.wgsl`).
 
 use std::num::NonZeroU64;
 
@@ -19,6 +23,7 @@ use super::lights::LightsGpu;
 use super::pass::Pass;
 use super::plan::{Phantoms, ViewPlan};
 use super::projection::PixelRect;
+use super::scene_pass::DEPTH_FORMAT;
 use super::wgpu_util::Target;
 use mrdome_model::scene::Scene;
 
@@ -38,10 +43,14 @@ pub(super) struct PhantomPass {
     shading: wgpu::BindGroup,
     /// `Shading`, whose radiance a live environment capture rewrites.
     shading_buffer: wgpu::Buffer,
+    /// The phantoms' draw into their depth too, in a scene that keys.
+    with_depth: Option<wgpu::RenderPipeline>,
     /// The phantoms' triangles, when the scene has phantoms.
     mesh: Option<PhantomMesh>,
-    /// The people's draw, in a scene that keys.
+    /// The people's draw, in a scene that keys and has lights: without the phantoms' depth,
+    /// and (where the scene has phantoms) tested against it.
     people: Option<wgpu::RenderPipeline>,
+    people_with_depth: Option<wgpu::RenderPipeline>,
 }
 
 #[derive(Debug)]
@@ -68,6 +77,29 @@ fn storage_init(device: &wgpu::Device, label: &str, data: &[f32]) -> wgpu::Buffe
     })
 }
 
+/// The phantoms' depth as they write it: reversed Z, nearest wins.
+fn depth_written() -> wgpu::DepthStencilState {
+    wgpu::DepthStencilState {
+        format: DEPTH_FORMAT,
+        depth_write_enabled: Some(true),
+        depth_compare: Some(wgpu::CompareFunction::Greater),
+        stencil: Default::default(),
+        bias: Default::default(),
+    }
+}
+
+/// The phantoms' depth as the people's lit cards test it: a card's fragment passes where no
+/// phantom is nearer.
+fn depth_tested() -> wgpu::DepthStencilState {
+    wgpu::DepthStencilState {
+        format: DEPTH_FORMAT,
+        depth_write_enabled: Some(false),
+        depth_compare: Some(wgpu::CompareFunction::GreaterEqual),
+        stencil: Default::default(),
+        bias: Default::default(),
+    }
+}
+
 /// What both of the pass's draws share: the module, its constants and the two targets.
 struct DrawStages<'a> {
     module: &'a wgpu::ShaderModule,
@@ -76,9 +108,10 @@ struct DrawStages<'a> {
 }
 
 impl DrawStages<'_> {
-    /// A draw into both targets with no depth test (the video under a virtual surface is
-    /// hidden by it anyway) and no culling (phantoms are seen from above or below alike, cards
-    /// from either side), through the entry points `(vertex, fragment)`.
+    /// A draw into both targets, with `depth` against the phantoms' depth or without a depth
+    /// test (the video under a virtual surface is hidden by it anyway), and no culling (phantoms are seen from
+    /// above or below alike, cards from either side), through the entry points
+    /// `(vertex, fragment)`.
     fn pipeline(
         &self,
         device: &wgpu::Device,
@@ -86,6 +119,7 @@ impl DrawStages<'_> {
         layout: &wgpu::PipelineLayout,
         (vertex, fragment): (&str, &str),
         buffers: &[Option<wgpu::VertexBufferLayout<'_>>],
+        depth: Option<wgpu::DepthStencilState>,
     ) -> wgpu::RenderPipeline {
         device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some(label),
@@ -101,7 +135,7 @@ impl DrawStages<'_> {
                 cull_mode: None,
                 ..Default::default()
             },
-            depth_stencil: None,
+            depth_stencil: depth,
             multisample: Default::default(),
             fragment: Some(wgpu::FragmentState {
                 module: self.module,
@@ -116,23 +150,25 @@ impl DrawStages<'_> {
 }
 
 impl PhantomPass {
-    /// The pass for `scene`'s phantoms and, with `people`, for real people in virtual light;
-    /// `None` when nothing shadows or lights either (no environment shadows from precomputed
-    /// transfer, and no direct light). `frame_layout` is the mesh pass's camera layout, which
-    /// the draws share; `lights` the mesh pass's direct lights and shadow maps.
+    /// The pass for `scene`'s phantoms and, where the scene keys (`keyed`: its users have
+    /// real-depth targets), for their depth and for real people in virtual light; `None` when
+    /// none of that has anything to do (no phantoms to give depth, shadow or light, and no
+    /// direct light for people). `frame_layout` is the mesh pass's camera layout, which the
+    /// draws share; `lights` the mesh pass's direct lights and shadow maps.
     pub fn new(
         device: &wgpu::Device,
         scene: &Scene,
         frame_layout: &wgpu::BindGroupLayout,
         lights: &LightsGpu,
-        people: bool,
+        keyed: bool,
     ) -> Option<Self> {
         let env_shadows = scene
             .environment
             .as_ref()
             .filter(|env| env.phantom_shadows.len() == scene.phantoms.len());
-        let phantoms = !scene.phantoms.is_empty() && (env_shadows.is_some() || lights.any());
-        let people = people && lights.any();
+        let phantoms =
+            !scene.phantoms.is_empty() && (env_shadows.is_some() || lights.any() || keyed);
+        let people = keyed && lights.any();
         if !phantoms && !people {
             return None;
         }
@@ -262,7 +298,18 @@ impl PhantomPass {
             &pipeline_layout,
             ("vs_main", "fs_main"),
             &vertex_layout,
+            None,
         );
+        let with_depth = (keyed && phantoms).then(|| {
+            draw.pipeline(
+                device,
+                "phantom with depth",
+                &pipeline_layout,
+                ("vs_main", "fs_main"),
+                &vertex_layout,
+                Some(depth_written()),
+            )
+        });
         let mesh = (!indices.is_empty()).then(|| PhantomMesh {
             vertices: device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("phantom vertices"),
@@ -276,27 +323,37 @@ impl PhantomPass {
             }),
             index_count: indices.len() as u32,
         });
-        let people = people.then(|| {
-            let lit_layout = super::imposter_pass::lit_cards_layout(device);
-            let layout = super::pipeline_layout(
-                device,
-                "people in virtual light",
-                &[frame_layout, &layout, &lit_layout],
-            );
+        let lit_layout = super::imposter_pass::lit_cards_layout(device);
+        let people_layout = super::pipeline_layout(
+            device,
+            "people in virtual light",
+            &[frame_layout, &layout, &lit_layout],
+        );
+        let people_draw = |label, depth| {
             draw.pipeline(
                 device,
-                "people in virtual light",
-                &layout,
+                label,
+                &people_layout,
                 ("vs_person", "fs_person"),
                 &[],
+                depth,
+            )
+        };
+        let people_with_depth = (people && with_depth.is_some()).then(|| {
+            people_draw(
+                "people in virtual light, behind phantoms",
+                Some(depth_tested()),
             )
         });
+        let people = people.then(|| people_draw("people in virtual light", None));
         Some(Self {
             pipeline,
             shading,
             shading_buffer: uniform_buffer,
+            with_depth,
             mesh,
             people,
+            people_with_depth,
         })
     }
 
@@ -314,16 +371,16 @@ impl PhantomPass {
 
     /// Records the draw into `target` (the shadow ratio, cleared to "no phantom, no shadow"
     /// first) and `light` (the virtual lights' light, cleared to none), rasterising only inside
-    /// `scissor`: the phantoms, then `people`'s cards over them; `frame` is the user's
-    /// mesh-pass camera bind group.
+    /// `scissor`: the phantoms (into `depth` too, when given), then `people`'s cards over them
+    /// (tested against `depth`, when given); `frame` is the user's mesh-pass camera bind group.
     fn draw(
         &self,
         encoder: &mut wgpu::CommandEncoder,
-        target: &wgpu::TextureView,
-        light: &wgpu::TextureView,
+        (target, light): (&wgpu::TextureView, &wgpu::TextureView),
         frame: &wgpu::BindGroup,
         scissor: PixelRect,
         people: Option<LitPeople<'_>>,
+        depth: Option<&wgpu::TextureView>,
     ) {
         let attachment = |view, clear| {
             Some(wgpu::RenderPassColorAttachment {
@@ -348,7 +405,15 @@ impl PhantomPass {
                 attachment(target, no_shadow),
                 attachment(light, wgpu::Color::TRANSPARENT),
             ],
-            depth_stencil_attachment: None,
+            depth_stencil_attachment: depth.map(|view| wgpu::RenderPassDepthStencilAttachment {
+                view,
+                depth_ops: Some(wgpu::Operations {
+                    // Reversed Z: 0 is "no phantom here".
+                    load: wgpu::LoadOp::Clear(0.0),
+                    store: wgpu::StoreOp::Store,
+                }),
+                stencil_ops: None,
+            }),
             timestamp_writes: None,
             occlusion_query_set: None,
             multiview_mask: None,
@@ -356,13 +421,17 @@ impl PhantomPass {
         pass.set_scissor_rect(scissor.x, scissor.y, scissor.width, scissor.height);
         pass.set_bind_group(0, frame, &[]);
         pass.set_bind_group(1, &self.shading, &[]);
-        if let Some(mesh) = &self.mesh {
-            pass.set_pipeline(&self.pipeline);
+        let (phantoms, lit) = match depth {
+            Some(_) => (self.with_depth.as_ref(), self.people_with_depth.as_ref()),
+            None => (Some(&self.pipeline), self.people.as_ref()),
+        };
+        if let (Some(mesh), Some(pipeline)) = (&self.mesh, phantoms) {
+            pass.set_pipeline(pipeline);
             pass.set_vertex_buffer(0, mesh.vertices.slice(..));
             pass.set_index_buffer(mesh.indices.slice(..), wgpu::IndexFormat::Uint32);
             pass.draw_indexed(0..mesh.index_count, 0, 0..1);
         }
-        if let (Some(pipeline), Some(people)) = (&self.people, people) {
+        if let (Some(pipeline), Some(people)) = (lit, people) {
             pass.set_pipeline(pipeline);
             pass.set_bind_group(2, people.group, &[]);
             pass.draw(0..6, 0..people.count);
@@ -380,6 +449,8 @@ pub(super) struct PhantomView<'v> {
     pub frame: &'v wgpu::BindGroup,
     /// The people this view lights, when its plan lights them.
     pub people: Option<LitPeople<'v>>,
+    /// The view's phantom depth, where the scene has phantoms and keys.
+    pub depth: Option<&'v wgpu::TextureView>,
 }
 
 impl Pass for PhantomPass {
@@ -392,17 +463,18 @@ impl Pass for PhantomPass {
         view: PhantomView<'_>,
     ) {
         let people = view.people.filter(|_| plan.lights_people);
+        let depth = view.depth.filter(|_| plan.phantom_depth);
         if let (true, Some(rect)) = (
             plan.phantoms == Phantoms::Drawn || people.is_some(),
             plan.render.drawn(),
         ) {
             self.draw(
                 encoder,
-                &view.shadow.view,
-                &view.light.view,
+                (&view.shadow.view, &view.light.view),
                 view.frame,
                 rect,
                 people,
+                depth,
             );
         }
     }

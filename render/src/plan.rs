@@ -246,6 +246,9 @@ pub(super) struct ViewPlan {
     /// The phantom pass lights the people whose cards this view draws (pinhole views only: a
     /// fisheye camera's faces draw no people).
     pub lights_people: bool,
+    /// The phantoms give the real things depth in this keyed view (beside the people's cards),
+    /// which the composite compares with the meshes' (pinhole views only).
+    pub phantom_depth: bool,
     pub backdrop: Backdrop,
     pub transfer: Transfer,
     /// Where the composite runs.
@@ -286,6 +289,7 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
             people: People::None,
             phantoms,
             lights_people: false,
+            phantom_depth: false,
             // The camera's view may show the surround anywhere its faces see.
             backdrop: if caps.surround {
                 Backdrop::Surround
@@ -314,6 +318,8 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
     };
     let lights_people =
         caps.people_light && people == People::CaptureAndDraw && matches!(render, Render::Scene(_));
+    let phantom_depth =
+        keyed && caps.people && phantoms == Phantoms::Drawn && matches!(render, Render::Scene(_));
     // Colour transfer needs a camera frame to match and a render in view.
     let transfer = match (inputs.transfer, render.rect()) {
         (Some((mode, stride)), Some(rect)) if inputs.camera => {
@@ -364,6 +370,7 @@ pub(super) fn view(inputs: &ViewInputs, caps: &Capabilities) -> ViewPlan {
         people,
         phantoms,
         lights_people,
+        phantom_depth,
         backdrop,
         transfer,
         composite,
@@ -904,6 +911,7 @@ mod tests {
         video_to_output: bool,
         phantoms: bool,
         lights_people: bool,
+        phantom_depth: bool,
     }
 
     fn flags(input: &ViewInputs, caps: &Capabilities) -> Flags {
@@ -949,6 +957,7 @@ mod tests {
             video_to_output: input.camera && region != Some(full) && !keyed,
             phantoms: draw_scene && caps.phantoms,
             lights_people: draws_people && caps.people_light,
+            phantom_depth: keys_frame && draw_scene && caps.people && caps.phantoms,
         }
     }
 
@@ -969,6 +978,7 @@ mod tests {
             video_to_output: plan.outside == Outside::Video,
             phantoms: plan.phantoms == Phantoms::Drawn,
             lights_people: plan.lights_people,
+            phantom_depth: plan.phantom_depth,
         }
     }
 

@@ -91,6 +91,7 @@ impl Renderer {
                 key: None,
                 imposters: None,
                 phantoms: false,
+                phantom_depth: false,
                 surround: None,
             },
             width,

@@ -84,6 +84,7 @@ fn frame_both(
         .expect("frame");
     let keyed = key_alone(&keyer, camera, (w, h));
     let render = widen(&renderer.read_render(&targets).expect("render readback"));
+    let nearer = read_nearer(renderer, &targets);
     let quads = surface_quads(scene);
     let frame = Frame {
         width: w,
@@ -97,6 +98,7 @@ fn frame_both(
             people: None,
         },
         objects: None,
+        nearer: Some(&nearer),
     };
     let reference = color_transfer::composite(&frame, settings, None);
     (
@@ -385,6 +387,45 @@ fn read_people(renderer: &Renderer, targets: &super::FrameTargets) -> Vec<bool> 
         .collect()
 }
 
+/// A depth target's values, read back row-major (0 for a target the view does not have).
+fn read_depth(renderer: &Renderer, texture: Option<&wgpu::Texture>, size: (u32, u32)) -> Vec<f32> {
+    match texture {
+        Some(t) => read_texture(renderer, t, size, 4)
+            .chunks_exact(4)
+            .map(|d| f32::from_le_bytes([d[0], d[1], d[2], d[3]]))
+            .collect(),
+        None => vec![0.0; (size.0 * size.1) as usize],
+    }
+}
+
+/// Per pixel, whether the view's meshes are nearer than the real thing there, as its depths
+/// say (reversed Z): the people's real depth and the phantoms' depth, the nearer of them, and
+/// the mesh pass's. The composite's depth inputs, for the f64 composite.
+fn read_nearer(renderer: &Renderer, targets: &super::FrameTargets) -> Vec<bool> {
+    let size = targets.size();
+    let scene = read_depth(
+        renderer,
+        targets.scene.as_ref().map(|s| &s.depth.texture),
+        size,
+    );
+    let people = read_depth(
+        renderer,
+        targets.people.as_ref().map(|p| &p.real_depth.texture),
+        size,
+    );
+    let phantoms = read_depth(
+        renderer,
+        targets.phantom_depth.as_ref().map(|d| &d.texture),
+        size,
+    );
+    (0..scene.len())
+        .map(|i| {
+            let real = people[i].max(phantoms[i]);
+            real > 0.0 && scene[i] > real
+        })
+        .collect()
+}
+
 /// A texture's texels of `texel` bytes, read back row-major.
 fn read_texture(
     renderer: &Renderer,
@@ -526,6 +567,7 @@ fn objects_matched_one_by_one_match_the_reference_and_keep_their_contrast() {
             read_objects(&renderer, &t)
         };
         let keyed = key_alone(&keyer, &camera, (room.width, room.height));
+        let nearer = read_nearer(&renderer, &targets);
         let frame = Frame {
             width: room.width,
             height: room.height,
@@ -538,6 +580,7 @@ fn objects_matched_one_by_one_match_the_reference_and_keep_their_contrast() {
                 people: None,
             },
             objects: Some(&objects),
+            nearer: Some(&nearer),
         };
         let reference = color_transfer::composite(&frame, &settings, None);
         assert_agree("objects", &report, &reference);
@@ -630,14 +673,15 @@ fn people_left_out(name: &str, room: KeyedRoom) {
             .expect("frame");
         let people = read_people(renderer, &targets);
         let render = widen(&renderer.read_render(&targets).expect("render"));
+        let nearer = read_nearer(renderer, &targets);
         (
             out,
             report.transfer.expect("statistics ran"),
-            people,
+            (people, nearer),
             render,
         )
     };
-    let (_, alone, people, _) = run(&mut renderer, &table);
+    let (_, alone, (people, _), _) = run(&mut renderer, &table);
     let covered = people.iter().filter(|&&p| p).count();
     assert!(covered > 500, "the card covers {covered} pixels");
     // The same person in dark clothes, exactly on their card's silhouette.
@@ -652,7 +696,7 @@ fn people_left_out(name: &str, room: KeyedRoom) {
             }
         })
         .collect();
-    let (out, report, people_after, render) = run(&mut renderer, &dressed);
+    let (out, report, (people_after, nearer), render) = run(&mut renderer, &dressed);
     assert_eq!(people, people_after, "the card stays where it was");
     let keyed = key_alone(&keyer, &dressed, (w, h));
     let quads = surface_quads(&scene);
@@ -668,6 +712,7 @@ fn people_left_out(name: &str, room: KeyedRoom) {
             people: Some(&people),
         },
         objects: None,
+        nearer: Some(&nearer),
     };
     let reference = color_transfer::composite(&frame, &settings, None);
     assert_agree("a person in front", &report, &reference);

@@ -406,6 +406,7 @@ impl Renderer {
             key: None,
             imposters: None,
             phantoms: self.phantom_shadows,
+            phantom_depth: false,
             ..self.passes()
         }
     }
@@ -419,6 +420,7 @@ impl Renderer {
             key: self.key.as_ref(),
             imposters: self.imposters.as_ref(),
             phantoms: self.phantom_shadows || self.people_light,
+            phantom_depth: self.phantom_shadows && self.imposters.is_some(),
             surround: self.surround.as_ref(),
         }
     }
@@ -1000,9 +1002,47 @@ impl Renderer {
         })
     }
 
+    /// The phantoms' shadow, light and depth, and the people's virtual light, in a view whose
+    /// mesh pass ran.
+    fn record_phantoms(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        plan: &ViewPlan,
+        targets: &FrameTargets,
+        frame: &Frame<'_>,
+    ) {
+        let Some(scene) = &targets.scene else {
+            return;
+        };
+        if let (Some(phantoms), Some(shadow), Some(light)) =
+            (&mut self.phantoms, &targets.shadow, &targets.phantom_light)
+        {
+            let people = match (&self.imposters, &targets.people, plan.lights_people) {
+                (Some(imposters), Some(people), true) => Some(LitPeople {
+                    group: &people.lit,
+                    count: imposters.write_lit_cards(
+                        people,
+                        frame.pose.position.map(f64::from),
+                        frame.people.imposters,
+                        |n| self.room_light.at(n),
+                    ),
+                }),
+                _ => None,
+            };
+            let view = PhantomView {
+                shadow,
+                light,
+                frame: &scene.frame,
+                people,
+                depth: targets.phantom_depth.as_ref().map(|d| &d.view),
+            };
+            phantoms.record(encoder, plan, view);
+        }
+    }
+
     /// A view's steps after the shadow maps: the video where nothing is composited, the mesh
-    /// pass, the fire, the phantoms and the imposters, the statistics, the composite, and the
-    /// copies into the readback buffer. Returns whether the statistics' timestamps follow.
+    /// pass, the fire, the imposters, the phantoms (and the people they light), the statistics,
+    /// the composite, and the copies into the readback buffer. Returns whether the statistics' timestamps follow.
     fn record_view(
         &mut self,
         encoder: &mut wgpu::CommandEncoder,
@@ -1025,33 +1065,11 @@ impl Renderer {
             if let Some((_, fire)) = &mut self.fire {
                 fire.record(encoder, plan, scene);
             }
-            if let (Some(phantoms), Some(shadow), Some(light)) =
-                (&mut self.phantoms, &targets.shadow, &targets.phantom_light)
-            {
-                let people = match (&self.imposters, &targets.people, plan.lights_people) {
-                    (Some(imposters), Some(people), true) => Some(LitPeople {
-                        group: &people.lit,
-                        count: imposters.write_lit_cards(
-                            people,
-                            frame.pose.position.map(f64::from),
-                            frame.people.imposters,
-                            |n| self.room_light.at(n),
-                        ),
-                    }),
-                    _ => None,
-                };
-                let view = PhantomView {
-                    shadow,
-                    light,
-                    frame: &scene.frame,
-                    people,
-                };
-                phantoms.record(encoder, plan, view);
-            }
             if let (Some(pass), Some(view)) = (&mut self.imposters, imposter_view(targets, frame)) {
                 pass.record(encoder, plan, view);
             }
         }
+        self.record_phantoms(encoder, plan, targets, frame);
         if let (Some(pass), Some(group)) = (&mut self.surround, &targets.surround) {
             pass.record(encoder, plan, group);
         }

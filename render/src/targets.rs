@@ -69,6 +69,8 @@ pub struct FrameTargets {
     pub(super) shadow: Option<Target>,
     /// What the virtual lights add to the phantoms' real surfaces, beside `shadow`.
     pub(super) phantom_light: Option<Target>,
+    /// The phantoms' depth in this user's keyed frames, when the scene has phantoms and keys.
+    pub(super) phantom_depth: Option<Target>,
     /// A fisheye camera's faces and warp, made on its first fisheye frame.
     pub(super) fisheye: Option<Box<FisheyeTargets>>,
     /// What the view shows behind everything virtual, where the scene has a surround
@@ -85,8 +87,11 @@ pub(super) struct Passes<'a> {
     pub color: &'a ColorStatsPass,
     pub key: Option<&'a KeyPass>,
     pub imposters: Option<&'a ImposterPass>,
-    /// Whether the scene's phantoms may take shadows (a shadow target per user).
+    /// Whether the scene's phantoms may take shadows, or its people virtual light (a shadow
+    /// and a light target per user).
     pub phantoms: bool,
+    /// Whether the scene's phantoms give keyed frames depth (a phantom-depth target per user).
+    pub phantom_depth: bool,
     pub surround: Option<&'a SurroundPass>,
 }
 
@@ -111,6 +116,7 @@ impl Passes<'_> {
             key: self.key.is_some(),
             imposters: self.imposters.is_some(),
             phantoms: self.phantoms,
+            phantom_depth: self.phantom_depth,
             surround: self.surround.is_some(),
         };
         Ok(TargetLayout::of(contents, width, height))
@@ -126,6 +132,7 @@ pub(super) struct Contents {
     pub key: bool,
     pub imposters: bool,
     pub phantoms: bool,
+    pub phantom_depth: bool,
     pub surround: bool,
 }
 
@@ -146,6 +153,7 @@ pub(super) struct TargetLayout {
     pub people: Option<ImposterLayout>,
     pub shadow: Option<TextureLayout>,
     pub phantom_light: Option<TextureLayout>,
+    pub phantom_depth: Option<TextureLayout>,
     pub backdrop: Option<TextureLayout>,
 }
 
@@ -187,6 +195,12 @@ impl TargetLayout {
                 .then(|| ImposterLayout::of(width, height)),
             shadow: phantoms.then(|| texture(SHADOW_FORMAT)),
             phantom_light: phantoms.then(|| texture(SHADOW_FORMAT)),
+            // The phantoms' depth, where the frames are keyed (beside the people's).
+            phantom_depth: (contents.phantom_depth
+                && contents.scene
+                && contents.key
+                && contents.imposters)
+                .then(|| texture(scene_pass::DEPTH_FORMAT)),
             backdrop: contents.surround.then(|| texture(BACKDROP_FORMAT)),
         }
     }
@@ -201,6 +215,7 @@ impl TargetLayout {
             self.preloaded,
             self.shadow,
             self.phantom_light,
+            self.phantom_depth,
             self.backdrop,
         ]
         .into_iter()
@@ -318,6 +333,7 @@ impl FrameTargets {
             &self.preloaded,
             &self.shadow,
             &self.phantom_light,
+            &self.phantom_depth,
             &self.backdrop,
         ]
         .into_iter()
@@ -354,6 +370,7 @@ impl FrameTargets {
             key: key_pass,
             imposters: imposter_pass,
             phantoms: _,
+            phantom_depth: _,
             surround: surround_pass,
         } = passes;
         let buffer = |label, size, usage| {
@@ -492,6 +509,13 @@ impl FrameTargets {
         let phantom_light = layout
             .phantom_light
             .map(|l| target("phantom light", l, shadow_usage));
+        // COPY_SRC: tests read the phantoms' depth back.
+        let phantom_depth = layout.phantom_depth.map(|l| {
+            let usage = wgpu::TextureUsages::RENDER_ATTACHMENT
+                | wgpu::TextureUsages::TEXTURE_BINDING
+                | wgpu::TextureUsages::COPY_SRC;
+            target("phantom depth", l, usage)
+        });
         // The surround pass (or a fisheye camera's warp) writes it; a face's is copied out.
         let backdrop = layout.backdrop.map(|l| {
             let usage = wgpu::TextureUsages::STORAGE_BINDING
@@ -518,6 +542,9 @@ impl FrameTargets {
                 real_depth: people
                     .as_ref()
                     .map_or(composite.no_depth(), |p| &p.real_depth.view),
+                phantom_depth: phantom_depth
+                    .as_ref()
+                    .map_or(composite.no_depth(), |d| &d.view),
                 shadow: shadow.as_ref().map_or(composite.no_render(), |s| &s.view),
                 phantom_light: phantom_light
                     .as_ref()
@@ -545,6 +572,7 @@ impl FrameTargets {
             people,
             shadow,
             phantom_light,
+            phantom_depth,
             fisheye: None,
             backdrop,
             surround,
@@ -623,11 +651,12 @@ mod tests {
             key: true,
             imposters: true,
             phantoms: true,
+            phantom_depth: true,
             surround: true,
         };
         let bytes = |contents, (w, h)| TargetLayout::of(contents, w, h).bytes();
         let sizes = [(1, 1), (7, 5), (641, 479), (1280, 720), (1921, 1081)];
-        for bits in 0..64u32 {
+        for bits in 0..128u32 {
             let contents = Contents {
                 scene: bits & 1 != 0,
                 preloaded: bits & 2 != 0,
@@ -635,6 +664,7 @@ mod tests {
                 imposters: bits & 8 != 0,
                 phantoms: bits & 16 != 0,
                 surround: bits & 32 != 0,
+                phantom_depth: bits & 64 != 0,
             };
             for pair in sizes.windows(2) {
                 assert!(
@@ -659,6 +689,12 @@ mod tests {
                 ..all
             });
             assert_eq!(phantoms, 16 * pixels);
+            // A Depth32Float phantom depth.
+            let phantom_depth = without(Contents {
+                phantom_depth: false,
+                ..all
+            });
+            assert_eq!(phantom_depth, 4 * pixels);
             // An Rgba16Float backdrop.
             let surround = without(Contents {
                 surround: false,
@@ -671,14 +707,14 @@ mod tests {
                 imposters: false,
                 ..all
             });
-            assert_eq!(imposters, people);
+            assert_eq!(imposters, people + phantom_depth);
             assert!(people > 4 * pixels);
             // The mesh pass's colour, depth and objects, and what needs a scene.
             let scene = without(Contents {
                 scene: false,
                 ..all
             });
-            assert_eq!(scene, 13 * pixels + phantoms + people);
+            assert_eq!(scene, 13 * pixels + phantoms + people + phantom_depth);
         }
     }
 

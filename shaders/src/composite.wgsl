@@ -39,6 +39,8 @@ const FLAG_SHADOW: u32 = 16u;
 // Set when `backdrop_map` holds this frame's surround (targets without one, such as a caller's
 // preloaded render, show the flat backdrop even in a scene with a surround).
 const FLAG_SURROUND: u32 = 32u;
+// Set when `phantom_depth` holds this frame's phantoms (and `scene_depth` its meshes).
+const FLAG_PHANTOM_DEPTH: u32 = 64u;
 
 // Which colour transfer this pipeline applies: 0 none, 1 the render moves toward the video's
 // statistics, 2 the video's real pixels move toward the render's. A pipeline constant, not a
@@ -91,8 +93,8 @@ struct Transfer {
 @group(0) @binding(4) var<uniform> srgb_to_linear: array<vec4<f32>, 64>;
 // Written as storage by `color_reduce.wgsl`, read here as a uniform for the reason above.
 @group(0) @binding(5) var<uniform> transfer: Transfer;
-// Reversed-Z depth (1 near, 0 far or nothing) of the meshes, and of the nearest imposter card:
-// a real pixel with a card behind a virtual surface shows the surface.
+// Reversed-Z depth (1 near, 0 far or nothing) of the meshes, of the nearest imposter card and of
+// the nearest phantom: a real pixel behind a virtual surface shows the surface.
 @group(0) @binding(6) var scene_depth: texture_depth_2d;
 @group(0) @binding(7) var real_depth: texture_depth_2d;
 // Phantoms: rgb = the fraction of the room's real light the virtual meshes leave a real
@@ -106,6 +108,7 @@ struct Transfer {
 @group(0) @binding(10) var objects: texture_2d<u32>;
 // What the view shows behind everything virtual (linear rgb), where the scene has a surround.
 @group(0) @binding(11) var backdrop_map: texture_2d<f32>;
+@group(0) @binding(12) var phantom_depth: texture_depth_2d;
 
 // Exact IEC 61966-2-1 encode of a linear value already clamped to [0, 1].
 fn linear_to_srgb(c: vec3<f32>) -> vec3<f32> {
@@ -153,6 +156,12 @@ fn object_map(pixel: vec2<u32>) -> ObjectMap {
 fn select_matrix(a: mat3x3<f32>, b: mat3x3<f32>, take_b: bool) -> mat3x3<f32> {
     return mat3x3<f32>(select(a[0], b[0], take_b), select(a[1], b[1], take_b),
         select(a[2], b[2], take_b));
+}
+
+// `pixel` where a texture holds this frame's values (`on`), else texel 0: a 1x1 stand-in may be
+// bound in its place.
+fn texel_if(pixel: vec2<u32>, on: bool) -> vec2<i32> {
+    return vec2<i32>(select(vec2<u32>(0u), pixel, on));
 }
 
 fn decode_code(code: u32) -> f32 {
@@ -276,12 +285,16 @@ fn composite_at(pixel: vec2<u32>) -> u32 {
         // video (or, with no camera frame, the backdrop it stands in for).
         let behind = select(video, backdrop, keyed);
         let world = coverage * rendered + (1.0 - coverage) * behind;
-        // Real things are in front of virtual ones, except where an imposter gives the real
-        // thing a depth and a virtual surface is nearer: there the render covers the video too.
+        // Real things are in front of virtual ones, except where an imposter or a phantom gives
+        // the real thing a depth and a virtual surface is nearer: there the render covers the
+        // video too.
         let people = keyed && (params.flags & FLAG_PEOPLE) != 0u;
-        let texel = vec2<i32>(select(vec2<u32>(0u), pixel, people));
-        let card = textureLoad(real_depth, texel, 0);
-        let virtual_in_front = people && card > 0.0 && textureLoad(scene_depth, texel, 0) > card;
+        let phantom_deep = keyed && (params.flags & FLAG_PHANTOM_DEPTH) != 0u;
+        let card = max(select(0.0, textureLoad(real_depth, texel_if(pixel, people), 0), people),
+            select(0.0, textureLoad(phantom_depth, texel_if(pixel, phantom_deep), 0),
+                phantom_deep));
+        let virtual_in_front = card > 0.0
+            && textureLoad(scene_depth, texel_if(pixel, people || phantom_deep), 0) > card;
         let real_layer = matte * video + (1.0 - matte) * backdrop;
         let rgb = clamp(
             select(matte * video + (1.0 - matte) * world,

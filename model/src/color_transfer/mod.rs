@@ -37,7 +37,10 @@ use serde::Serialize;
 
 pub use request::{History, TransferReport, TransferRequest};
 
-use crate::color::{composite_pixel, decode_srgb8, encode_srgb8, keyed_composite_pixel};
+use crate::color::{
+    composite_pixel, decode_srgb8, encode_srgb8, keyed_composite_pixel,
+    keyed_composite_pixel_behind,
+};
 
 /// A 3x3 matrix, row-major: `m[row][column]`.
 pub type Mat3 = [[f64; 3]; 3];
@@ -327,6 +330,10 @@ pub struct Frame<'a> {
     pub region: RegionInputs<'a>,
     /// Per render pixel, the object it shows (0: none known), for per-object statistics.
     pub objects: Option<&'a [u8]>,
+    /// Per pixel of a keyed frame, whether a virtual surface is nearer than the real thing
+    /// there (an imposter's card or a phantom gives it a depth): the render is then in front of
+    /// the video (`None`: real things are in front everywhere).
+    pub nearer: Option<&'a [bool]>,
 }
 
 /// Whether a camera pixel is real (not the key colour) and so belongs to the video's
@@ -608,6 +615,10 @@ pub fn composite_with_objects(
         let adjust_object = |rgb: [f64; 3]| moved(own.or(transfer), rgb);
         let v: [u8; 4] = [v[0], v[1], v[2], v[3]];
         let linear = [0, 1, 2].map(|c| decode_srgb8(v[c]));
+        let keyed = match frame.nearer.is_some_and(|n| n[i]) {
+            true => keyed_composite_pixel_behind,
+            false => keyed_composite_pixel,
+        };
         let rendered = |r: &[f64; 4], adjust_render: bool| {
             let rgb = if r[3] > 0.0 {
                 if adjust_render {
@@ -623,7 +634,7 @@ pub fn composite_with_objects(
         let px = match (mode, frame.keyed) {
             (ColorTransferMode::RenderToVideo, None) => composite_pixel(v, rendered(r, true)),
             (ColorTransferMode::RenderToVideo, Some(backdrop)) => {
-                keyed_composite_pixel(v, linear, rendered(r, true), backdrop)
+                keyed(v, linear, rendered(r, true), backdrop)
             }
             (ColorTransferMode::VideoToRender, Some(backdrop)) => {
                 let video = if transfer.is_some() && is_real_pixel(&v, frame.keyed) {
@@ -631,7 +642,7 @@ pub fn composite_with_objects(
                 } else {
                     linear
                 };
-                keyed_composite_pixel(v, video, rendered(r, false), backdrop)
+                keyed(v, video, rendered(r, false), backdrop)
             }
             (ColorTransferMode::VideoToRender, None) if transfer.is_some() => {
                 blend_over_linear_video(adjust(linear), v[3], r)

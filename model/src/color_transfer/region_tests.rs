@@ -85,6 +85,7 @@ fn room_frame<'a>(
             people,
         },
         objects: None,
+        nearer: None,
     }
 }
 

@@ -147,6 +147,7 @@ fn composites_without_a_transfer_are_the_plain_composite() {
         keyed: None,
         region: RegionInputs::NONE,
         objects: None,
+        nearer: None,
     };
     let plain: Vec<u8> = video
         .chunks_exact(4)

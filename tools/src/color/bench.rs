@@ -222,6 +222,7 @@ pub fn measure(args: &ColorBenchArgs) -> anyhow::Result<ColorBenchReport> {
             keyed: None,
             region: RegionInputs::NONE,
             objects: None,
+            nearer: None,
         };
         let started = Instant::now();
         let exact: Composited = composite(&frame, &ColorTransferSettings::default(), None);

@@ -149,6 +149,7 @@ pub fn transfer(args: &ColorTransferArgs) -> anyhow::Result<ToolReport> {
             keyed: None,
             region: RegionInputs::NONE,
             objects: None,
+            nearer: None,
         };
         let started = Instant::now();
         let result = composite(&frame, &settings, None);

@@ -1,8 +1,10 @@
-//! Real people in virtual light on the real device: a virtual spot on a person brightens their
-//! pixels inside their card's silhouette as the f64 model says (`raytrace::Reference::person`:
-//! their albedo from the video under the room's light, times the spot's irradiance), a virtual
-//! box between the spot and the person takes that light away where the ray tracer says, and a
-//! real light adds nothing.
+//! Real things among virtual ones on the real device. Phantoms give real things depth: in a
+//! keyed frame a virtual box standing on a real table is drawn over it and one under it is
+//! hidden, pixel for pixel where geometry puts them. Real people in virtual light: a virtual
+//! spot on a person brightens their pixels inside their card's silhouette as the f64 model
+//! says (`raytrace::Reference::person`: their albedo from the video under the room's light,
+//! times the spot's irradiance), a virtual box between the spot and the person takes that light
+//! away where the ray tracer says, and a real light adds nothing.
 
 use glam::DVec3;
 use mrdome_protocol::{Intrinsics, KeyColor, Pose};
@@ -86,14 +88,18 @@ fn video() -> Vec<u8> {
 
 /// Renders one keyed frame of `scene` with `people` in the dome.
 fn render(scene: &Scene, people: &[Imposter]) -> Vec<u8> {
+    render_from(scene, &pose(), people)
+}
+
+/// Renders one keyed frame of `scene` from `pose` with `people` in the dome.
+fn render_from(scene: &Scene, pose: &Pose, people: &[Imposter]) -> Vec<u8> {
     let mut renderer = Renderer::new(crate::test_gpu::gpu(), scene).expect("renderer");
     let mut targets = renderer.targets(SIZE, SIZE).expect("targets");
     let keyer = Keyer::new(KeyColor(KEY), KeyParams::default()).expect("keyer");
     let video = video();
-    let pose = pose();
     let frame = Frame {
         camera_rgba: Some(&video),
-        pose: &pose,
+        pose,
         keyer: Some(&keyer),
         people: People {
             imposters: people,
@@ -302,5 +308,99 @@ fn a_real_light_adds_nothing_to_a_person() {
     let scene = scene(&dir, spot(true), None);
     // The video already shows the room's light on them.
     assert!(render(&scene, &[person()]) == video());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A keyed scene with a real table (a phantom 0.75 m up, 1.6 x 1.0 m) when `table`, a virtual
+/// box standing on it and one under it.
+fn table_scene(dir: &std::path::Path, table: bool, on: Box3, under: Box3) -> Scene {
+    write_meshes(dir);
+    let mesh = |id: &str, b: Box3| {
+        serde_json::json!({"id": id, "obj": "cube.obj", "albedo": [0.5, 0.5, 0.5],
+            "translation": b.centre, "scale": 2.0 * b.half})
+    };
+    let phantoms = if table {
+        serde_json::json!([{"id": "table", "quad": {"center": [0.0, 0.75, 0.0], "size": [1.6, 1.0]}}])
+    } else {
+        serde_json::json!([])
+    };
+    let json = serde_json::json!({
+        "name": "boxes on and under a real table",
+        "ambient": [0.5, 0.5, 0.5],
+        "meshes": [mesh("on", on), mesh("under", under)],
+        "phantoms": phantoms,
+        "keying": {"enabled": true},
+        "color_transfer": {"enabled": false}
+    });
+    Scene::from_json_str(&json.to_string(), dir).expect("scene")
+}
+
+#[test]
+fn a_phantom_gives_the_real_table_depth_a_box_on_it_shows_and_one_under_it_hides() {
+    crate::skip_without_gpu!();
+    let dir = temp_dir("table-depth");
+    let on = Box3 {
+        centre: [-0.3, 0.9, 0.1],
+        half: 0.15,
+    };
+    let under = Box3 {
+        centre: [0.35, 0.35, 0.1],
+        half: 0.15,
+    };
+    let k = Intrinsics::from_vertical_fov(SIZE, SIZE, 50.0);
+    let pose = Pose::look_at([0.0, 2.2, 1.8], [0.0, 0.75, 0.0], k).expect("pose");
+    let origin = DVec3::from(pose.position.map(f64::from));
+    // Where the camera ray through (x, y) meets the table top, if it does.
+    let table_t = |dir: DVec3| {
+        let t = (0.75 - origin.y) / dir.y;
+        let p = origin + dir * t;
+        (t > 0.0 && p.x.abs() < 0.8 && p.z.abs() < 0.5).then_some(t)
+    };
+    // Per pixel: whether a box shows: it is nearer than the table there. Where no table is,
+    // the real room has no depth and stays in front.
+    let shows = |x: f64, y: f64| {
+        let dir = DVec3::from(pose.pixel_ray([x, y]).expect("a pinhole ray"));
+        table_t(dir)
+            .is_some_and(|limit| on.hit(origin, dir, limit) || under.hit(origin, dir, limit))
+    };
+    let video = video();
+    let frame_of = |scene: &Scene| render_from(scene, &pose, &[]);
+    let got = frame_of(&table_scene(&dir, true, on, under));
+    let (mut drawn, mut hidden, mut wrong) = (0usize, 0usize, 0usize);
+    for i in 0..(SIZE * SIZE) as usize {
+        let (x, y) = (
+            f64::from(i as u32 % SIZE) + 0.5,
+            f64::from(i as u32 / SIZE) + 0.5,
+        );
+        let here = shows(x, y);
+        let steps = [-1.5, 0.0, 1.5];
+        if steps
+            .iter()
+            .any(|dy| steps.iter().any(|dx| shows(x + dx, y + dy) != here))
+        {
+            continue;
+        }
+        let is_video = got[i * 4..i * 4 + 3] == video[i * 4..i * 4 + 3];
+        wrong += usize::from(is_video == here);
+
+        drawn += usize::from(here);
+        // A box behind the table, in view: hidden by the real table.
+        let dir = DVec3::from(pose.pixel_ray([x, y]).expect("ray"));
+        hidden += usize::from(!here && under.hit(origin, dir, f64::INFINITY));
+    }
+    assert!(
+        drawn > 2000 && hidden > 500,
+        "{drawn} pixels of the box on the table, {hidden} of the one under it behind the table"
+    );
+    assert_eq!(
+        wrong, 0,
+        "pixels where the render and the geometry disagree"
+    );
+    // Without the phantom nothing gives the real room depth: real stays in front everywhere.
+    let bare = frame_of(&table_scene(&dir, false, on, under));
+    assert!(
+        bare == video,
+        "a box drawn over the real room without a phantom"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
