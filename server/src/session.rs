@@ -51,8 +51,10 @@ use mrdome_model::sh::{EnvironmentMap, ShError};
 /// `backlog`): one being encoded, one ready.
 pub const OUTCOME_CAPACITY: usize = 2;
 
-/// How long a leaving user's writer may take to send what is queued (the close) before the
-/// connection is dropped.
+/// How long a leaving connection lingers for its writer to send what is queued (the close) and
+/// for the peer to answer the close, before it is dropped. A peer closed for reading too slowly
+/// has the configured peer timeout instead: the close waits behind what the socket's buffers
+/// already hold, which such a peer takes seconds to read.
 const CLOSE_FLUSH: Duration = Duration::from_secs(1);
 
 /// Environment captures per second one user may send; more are dropped (`rate_limited`).
@@ -341,14 +343,27 @@ where
     world.remove_user(id);
     state.count_user(false);
     drop(permit);
-    // What is queued (the close, at least) goes out, unless the peer takes none of it.
-    drop(session);
+    // The user is gone; the connection lingers so that what is queued (the close, at least)
+    // goes out and the peer's answer is read. Reading on until then also keeps the peer's own
+    // frames from sitting unread when the socket closes, which would reset the connection and
+    // lose the close on the peer's side.
+    let linger = match ended {
+        Ended::TooSlow => state.config.connections.peer_timeout.max(CLOSE_FLUSH),
+        _ => CLOSE_FLUSH,
+    };
+    let mut reader = {
+        let session = session;
+        session.socket
+    };
     outbox.shut();
-    if tokio::time::timeout(CLOSE_FLUSH, &mut writing)
-        .await
-        .is_err()
-    {
-        tracing::debug!("the peer took nothing for {CLOSE_FLUSH:?}: its connection is dropped");
+    let flushed = async {
+        let (written, ()) = tokio::join!(&mut writing, await_close_answer(&mut reader));
+        written
+    };
+    if tokio::time::timeout(linger, flushed).await.is_err() {
+        tracing::debug!(
+            "the peer did not take the close within {linger:?}: its connection is dropped"
+        );
         writing.abort();
     }
 }
@@ -555,7 +570,7 @@ where
             "closing a peer that reads slower than its frames come"
         );
         self.state.metrics.refused(Refusal::SlowClient);
-        close(
+        send_close(
             &mut self.socket,
             mrdome_protocol::close::TOO_SLOW,
             "reading too slowly",
@@ -602,7 +617,7 @@ where
                     if heard.elapsed() >= peer_timeout {
                         tracing::info!(silent = ?heard.elapsed(), "closing a peer that answers nothing");
                         self.state.metrics.refused(Refusal::PeerTimeout);
-                        close(&mut self.socket, mrdome_protocol::close::PEER_TIMEOUT, "no answer to pings").await;
+                        send_close(&mut self.socket, mrdome_protocol::close::PEER_TIMEOUT, "no answer to pings").await;
                         return Ended::TimedOut;
                     }
                     if let Some(ended) = self.too_slow().await {
@@ -623,7 +638,7 @@ where
                     }
                 }
                 () = self.state.stop.cancelled() => {
-                    close(&mut self.socket, mrdome_protocol::close::GOING_AWAY, "server shutting down").await;
+                    send_close(&mut self.socket, mrdome_protocol::close::GOING_AWAY, "server shutting down").await;
                     return Ended::ShuttingDown;
                 }
                 () = removal.notified() => {
@@ -636,7 +651,7 @@ where
                     let error = ErrorMessage::fatal(code, reason);
                     self.state.metrics.error(code);
                     if send_json(&mut self.socket, &ServerMessage::Error(error)).await.is_ok() {
-                        close(&mut self.socket, mrdome_protocol::close::REMOVED, "removed").await;
+                        send_close(&mut self.socket, mrdome_protocol::close::REMOVED, "removed").await;
                     }
                     return Ended::Removed;
                 }
@@ -911,7 +926,7 @@ where
                 send_json(&mut self.socket, &ServerMessage::Pong { nonce }).await?
             }
             ClientMessage::Bye {} => {
-                close(&mut self.socket, mrdome_protocol::close::NORMAL, "bye").await;
+                send_close(&mut self.socket, mrdome_protocol::close::NORMAL, "bye").await;
                 return Ok(Step::Leave);
             }
             ClientMessage::Hello(_) => {
@@ -1412,7 +1427,9 @@ async fn next_message<T: Transport>(socket: &mut T) -> Option<Message> {
             Some(Ok(Message::Ping(_) | Message::Pong(_))) => {}
             Some(Ok(m)) => return Some(m),
             Some(Err(err)) => {
-                read_failed(socket, &err).await;
+                if read_failed(socket, &err).await {
+                    answered_within(socket, CLOSE_FLUSH).await;
+                }
                 return None;
             }
             None => return None,
@@ -1420,16 +1437,21 @@ async fn next_message<T: Transport>(socket: &mut T) -> Option<Message> {
     }
 }
 
-/// A failed read: the peer's breach of the protocol is answered with its close; any other
-/// failure means the connection has gone.
-async fn read_failed<T: Transport>(socket: &mut T, err: &T::Failure) {
+/// A failed read: the peer's breach of the protocol is answered with its close (then `true`:
+/// the caller awaits the peer's answer, or a joined session's connection lingers for it); any
+/// other failure means the connection has gone.
+async fn read_failed<T: Transport>(socket: &mut T, err: &T::Failure) -> bool {
     match err.violation() {
         Some(violation) => {
             let (code, reason) = violation.close();
             tracing::info!(code, cause = %err, "closing a connection that broke the protocol");
-            close(socket, code, reason).await;
+            send_close(socket, code, reason).await;
+            true
         }
-        None => tracing::debug!(cause = %err, "read failed"),
+        None => {
+            tracing::debug!(cause = %err, "read failed");
+            false
+        }
     }
 }
 
@@ -1458,7 +1480,26 @@ async fn refuse<T: Transport>(socket: &mut T, code: ErrorCode, message: &str) {
     }
 }
 
+/// Closes a connection the session does not own a writer for (before it has joined): sends the
+/// close and gives the peer a moment to answer it, so that the TCP connection ends cleanly.
 async fn close<T: Transport>(socket: &mut T, code: u16, reason: &str) {
+    send_close(socket, code, reason).await;
+    answered_within(socket, CLOSE_FLUSH).await;
+}
+
+/// Awaits the peer's answer to a close for at most `within`.
+async fn answered_within<T: Transport>(socket: &mut T, within: Duration) {
+    if tokio::time::timeout(within, await_close_answer(socket))
+        .await
+        .is_err()
+    {
+        tracing::debug!("peer did not answer the close");
+    }
+}
+
+/// Sends the close; a joined session's connection then lingers for the answer once its user has
+/// left ([`serve_user`]'s end), so that the user is not held while a slow peer reads.
+async fn send_close<T: Transport>(socket: &mut T, code: u16, reason: &str) {
     let frame = CloseFrame {
         code,
         reason: reason.into(),
@@ -1467,19 +1508,14 @@ async fn close<T: Transport>(socket: &mut T, code: u16, reason: &str) {
     if socket.send(Message::Close(Some(frame))).await.is_err() {
         tracing::debug!("close frame not delivered");
     }
-    // Give the peer a moment to answer the close so the TCP connection ends cleanly.
-    let drain = async {
-        while let Some(Ok(m)) = socket.recv().await {
-            if matches!(m, Message::Close(_)) {
-                break;
-            }
+}
+
+/// Reads (and drops) what the peer sends until it answers the close or goes.
+async fn await_close_answer<T: Transport>(socket: &mut T) {
+    while let Some(Ok(m)) = socket.recv().await {
+        if matches!(m, Message::Close(_)) {
+            break;
         }
-    };
-    if tokio::time::timeout(Duration::from_secs(1), drain)
-        .await
-        .is_err()
-    {
-        tracing::debug!("peer did not answer the close");
     }
 }
 

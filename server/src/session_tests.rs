@@ -1341,6 +1341,8 @@ async fn a_peer_whose_pong_waits_behind_its_unread_frames_is_closed_as_slow() {
     // A ping goes out within 0.5 s; unanswered with frames after it for 2 s, it is too slow.
     assert!((20..=30).contains(&sequence), "closed at frame {sequence}");
     assert_eq!(dome.state.metrics.refused_count(Refusal::SlowClient), 1);
+    // The connection lingers until the peer answers the close (it reads, only slowly).
+    late.peer.to_session.send(Ok(Message::Close(None))).ok();
     late.ended().await;
     prompt.sync(1).await;
     assert_eq!(dome.state.users().len(), 1);

@@ -261,7 +261,11 @@ async fn connection(ctx: &RunContext, client: &Arc<ClientParts>, until: Instant)
                 if finished {
                     break;
                 }
-                if let Some(pause) = read_pause {
+                // A slow reader reads slowly while the run lasts; after it, what is left is
+                // read at once, to find what the server said behind the frames (its close).
+                if let Some(pause) = read_pause
+                    && now < until
+                {
                     tokio::time::sleep(pause).await;
                 }
             }
