@@ -4,7 +4,8 @@
 //! Owns: colour maths ([`color`]), the chroma key ([`chroma_key`]), Reinhard colour transfer
 //! ([`color_transfer`]), spherical harmonics and precomputed transfer ([`sh`]), lights
 //! ([`lights`]) and the ray-traced light reference ([`raytrace`]), the imposter model
-//! ([`imposter`]), the fire ([`fire`]), the scene model and its file ([`scene`]), and the
+//! ([`imposter`]), the fire ([`fire`]), traced outlines of real surfaces ([`outline`]), the
+//! scene model and its file ([`scene`]), and the
 //! image codecs ([`codec`]), the projectors' mesh warp ([`mesh_warp`]), and the one seeded
 //! random stream ([`rng`]).
 //!
@@ -19,6 +20,7 @@ pub mod fire;
 pub mod imposter;
 pub mod lights;
 pub mod mesh_warp;
+pub mod outline;
 pub mod raytrace;
 pub mod resample;
 pub mod rng;

@@ -10,6 +10,7 @@ pub mod bench;
 pub mod capacity_bench;
 #[allow(clippy::disallowed_methods)] // the capture client paces its captures by wall time
 pub mod capture;
+pub mod capture_plane;
 #[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time
 pub mod color;
 #[allow(clippy::disallowed_methods)] // the command and its benchmark report wall time

@@ -42,6 +42,9 @@ enum Command {
     Load(load::LoadArgs),
     /// Stream an HDR probe to a server as live environment light, turning as it goes.
     Capture(mrdome::capture::CaptureArgs),
+    /// A real surface's polygon from an outline traced on a camera frame and its plane:
+    /// lifted, cleaned and triangulated, printed as the surface's record (JSON).
+    CapturePlane(mrdome::capture_plane::CapturePlaneArgs),
     /// Chroma key one frame to an 8-bit grey matte (255 = real), as the server keys.
     Key(mrdome::key::cli::KeyArgs),
     /// Spherical harmonics of an environment probe: coefficients, irradiance, error.
@@ -140,6 +143,7 @@ fn main() -> ExitCode {
         Command::Render(args) => render_cmd::run(&args),
         Command::Load(args) => runtime().and_then(|rt| rt.block_on(load::run(args))),
         Command::Capture(args) => runtime().and_then(|rt| rt.block_on(mrdome::capture::run(&args))),
+        Command::CapturePlane(args) => mrdome::capture_plane::run(&args),
         Command::Key(args) => mrdome::key::cli::run(&args),
         Command::Bench {
             which: BenchCommand::Key(args),
