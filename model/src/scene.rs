@@ -66,11 +66,18 @@
 //!                "radius_m": 50.0, "centre": [0, 0, 0]}  (none: infinitely far) the 360-degree virtual world
 //!                                           shown on the cloth and behind everything virtual
 //!                                           in place of `backdrop_srgb`      (none)
-//!   "phantoms": [{"id": "table", "quad": {"center": [x, y, z], "size": [sx, sz],
-//!                 "subdivisions": 32}, "albedo": [0.5, 0.5, 0.5]}]   real horizontal surfaces
-//!                                           that take shadows and virtual light and,
-//!                                           in keyed frames, give the real thing
-//!                                           there its depth ([])
+//!   "phantoms": [{"id": "table", "kind": "floor" or "table" or "wall" or "prop" (prop),
+//!                 one shape of:
+//!                 "quad": {"center": [x, y, z], "size": [sx, sz], "subdivisions": 32}
+//!                         (a horizontal rectangle),
+//!                 "polygon": {"pose": {"position": [x, y, z], "orientation": [x, y, z, w]},
+//!                             "points": [[x, 0, z], ...]}  (a planar polygon in any
+//!                         orientation, +y of its pose the normal: a captured surface's record),
+//!                 "box": {"center": [x, y, z], "size": [sx, sy, sz], "yaw_degrees": 0},
+//!                 "albedo": [0.5, 0.5, 0.5]}]   real surfaces that take shadows and virtual
+//!                                           light on every face, cast shadows in virtual
+//!                                           light and, in keyed frames, give the real
+//!                                           thing there its depth ([])
 //!   "keying": {"enabled": true, "similarity": 0.22, "softness": 0.12, "despill": 1.0,
 //!              "dark": 0.5, "bright": 0.92, "clean_specks": false,
 //!              "learn": true}                                        (each field as shown)
@@ -108,8 +115,14 @@ use crate::chroma_key::KeyParams;
 use crate::lights::{DirectLight, Emitter, ShadowSettings};
 use crate::sh::{ShError, TransferMesh};
 
+pub use phantom::{
+    BoxSpec, PHANTOM_CELL_M, Phantom, PhantomHit, PhantomMesh, PhantomShape, PhantomSpec,
+    PolygonSpec, QuadSpec, ray_triangle,
+};
+
 mod file;
 mod obj;
+mod phantom;
 #[cfg(test)]
 mod tests;
 
@@ -373,123 +386,6 @@ impl Default for UnderLoad {
     }
 }
 
-/// A phantom as a scene file gives it, and as an operator edits it: the quad and, optionally,
-/// the cells along each side (32) and the albedo (a mid grey).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PhantomSpec {
-    pub id: String,
-    pub quad: QuadSpec,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub albedo: Option<[f32; 3]>,
-}
-
-impl PhantomSpec {
-    /// The same phantom with every default spelled out (32 cells a side, a mid-grey albedo):
-    /// two specs that describe one phantom are then equal.
-    pub fn with_defaults(&self) -> Self {
-        Self {
-            id: self.id.clone(),
-            quad: QuadSpec {
-                subdivisions: Some(
-                    self.quad
-                        .subdivisions
-                        .unwrap_or(file::DEFAULT_PHANTOM_SUBDIVISIONS),
-                ),
-                ..self.quad.clone()
-            },
-            albedo: Some(self.albedo.unwrap_or([file::DEFAULT_PHANTOM_ALBEDO; 3])),
-        }
-    }
-}
-
-/// A phantom's rectangle: its centre, its extent along x and z (metres), its cells per side.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct QuadSpec {
-    pub center: [f32; 3],
-    pub size: [f32; 2],
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub subdivisions: Option<u32>,
-}
-
-/// A real horizontal surface (a table top, the floor) as a rectangle facing +y, tessellated into
-/// `subdivisions` x `subdivisions` cells so that a soft shadow interpolates across it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Phantom {
-    pub id: String,
-    pub center: [f32; 3],
-    /// Extent along x and z, metres.
-    pub size: [f32; 2],
-    pub subdivisions: u32,
-    /// Estimated linear albedo of the real surface: how much of a virtual light's light it
-    /// sends back.
-    pub albedo: [f32; 3],
-}
-
-impl Phantom {
-    /// The phantom as a scene file would give it, every default spelled out.
-    pub fn spec(&self) -> PhantomSpec {
-        PhantomSpec {
-            id: self.id.clone(),
-            quad: QuadSpec {
-                center: self.center,
-                size: self.size,
-                subdivisions: Some(self.subdivisions),
-            },
-            albedo: Some(self.albedo),
-        }
-    }
-
-    /// The grid's vertices, row by row from -z to +z, x increasing along each row.
-    pub fn positions(&self) -> Vec<[f32; 3]> {
-        let n = self.subdivisions;
-        let [cx, cy, cz] = self.center;
-        (0..=n)
-            .flat_map(|j| {
-                (0..=n).map(move |i| {
-                    let u = f64::from(i) / f64::from(n) - 0.5;
-                    let v = f64::from(j) / f64::from(n) - 0.5;
-                    [
-                        (f64::from(cx) + u * f64::from(self.size[0])) as f32,
-                        cy,
-                        (f64::from(cz) + v * f64::from(self.size[1])) as f32,
-                    ]
-                })
-            })
-            .collect()
-    }
-
-    /// Two triangles per cell.
-    pub fn indices(&self) -> Vec<u32> {
-        let n = self.subdivisions;
-        let at = |i: u32, j: u32| j * (n + 1) + i;
-        (0..n)
-            .flat_map(|j| {
-                (0..n).flat_map(move |i| {
-                    [
-                        at(i, j),
-                        at(i, j + 1),
-                        at(i + 1, j),
-                        at(i + 1, j),
-                        at(i, j + 1),
-                        at(i + 1, j + 1),
-                    ]
-                })
-            })
-            .collect()
-    }
-
-    pub fn world_bounds(&self) -> Aabb {
-        let half = [f64::from(self.size[0]) / 2.0, f64::from(self.size[1]) / 2.0];
-        let c = self.center.map(f64::from);
-        Aabb {
-            min: [c[0] - half[0], c[1], c[2] - half[1]],
-            max: [c[0] + half[0], c[1], c[2] + half[1]],
-        }
-    }
-}
-
 /// The shadow a phantom receives from the virtual meshes in the environment light, per vertex:
 /// the transfer of its points with every mesh as occluder and without any. A frame's shadow is
 /// `sum L_i occluded_i / sum L_i free_i`, per colour channel.
@@ -577,7 +473,7 @@ impl Scene {
     /// loading computes them, so the result equals the scene loaded with those phantoms.
     ///
     /// # Errors
-    /// A [`SceneError`] naming the phantom and field at fault (`phantoms[1].quad.size`).
+    /// A [`SceneError`] naming the phantom and field at fault (`phantoms[1].box.size`).
     pub fn with_phantoms(&self, specs: &[PhantomSpec]) -> Result<Scene, SceneError> {
         file::with_phantoms(self, specs, Path::new("phantoms"))
     }

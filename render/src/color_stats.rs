@@ -21,7 +21,7 @@ use wgpu::util::DeviceExt;
 
 use super::camera_texture;
 use super::projection::PixelRect;
-use mrdome_model::color_transfer::{LMS_FLOOR, MAX_OBJECTS, Mat3, Matrices, SurfaceQuad};
+use mrdome_model::color_transfer::{LMS_FLOOR, MAX_OBJECTS, Mat3, Matrices, SurfaceTriangle};
 
 /// Invocations per stage-1 workgroup, along the grid's columns.
 const STATS_WORKGROUP: u32 = 64;
@@ -41,11 +41,12 @@ const MOMENTS_BYTES: u64 = 32;
 /// Bytes bound for each params block (at most this; each lives at its own 256-byte-aligned
 /// uniform offset).
 pub(super) const PARAMS_BYTES: u64 = 192;
-/// Phantoms the statistics look for at most (`surfaces` in `color_stats.wgsl`); a scene's
-/// later ones are left out of its reference region.
-pub const MAX_SURFACES: usize = 16;
-/// Bytes of the surfaces uniform: two vec4 a phantom.
-const SURFACES_BYTES: u64 = MAX_SURFACES as u64 * 32;
+/// Phantom triangles the statistics look for at most (`surfaces` in `color_stats.wgsl`: a
+/// quad has two, a box twelve, a polygon of n points n - 2); a scene's later ones are left out
+/// of its reference region.
+pub const MAX_SURFACES: usize = 64;
+/// Bytes of the surfaces uniform: three vec4 a triangle.
+const SURFACES_BYTES: u64 = MAX_SURFACES as u64 * 48;
 
 /// `Params` of `color_stats.wgsl`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -66,7 +67,7 @@ pub(super) struct StatsParams {
     pitch: u32,
     /// 1 when the view's real depth holds its people's imposters.
     people: u32,
-    /// Phantoms to look for in the surfaces uniform.
+    /// Phantom triangles to look for in the surfaces uniform.
     surface_count: u32,
     /// 1: the render's pixels are also counted object by object (the view's object target).
     objects: u32,
@@ -303,13 +304,16 @@ pub(super) fn pixel_rays(pose: &Pose) -> [[f32; 4]; 4] {
     ]
 }
 
-/// The surfaces uniform of `color_stats.wgsl` for `quads` (the first [`MAX_SURFACES`]).
-pub(super) fn surfaces_uniform(quads: &[SurfaceQuad]) -> [[f32; 4]; 2 * MAX_SURFACES] {
-    let mut out = [[0.0; 4]; 2 * MAX_SURFACES];
-    for (i, q) in quads.iter().take(MAX_SURFACES).enumerate() {
-        let c = q.center.map(|x| x as f32);
-        out[2 * i] = [c[0], c[1], c[2], 0.0];
-        out[2 * i + 1] = [q.half_size[0] as f32, q.half_size[1] as f32, 0.0, 0.0];
+/// The surfaces uniform of `color_stats.wgsl` for `triangles` (the first [`MAX_SURFACES`]):
+/// per triangle its first corner and its two edges from it.
+pub(super) fn surfaces_uniform(triangles: &[SurfaceTriangle]) -> [[f32; 4]; 3 * MAX_SURFACES] {
+    let mut out = [[0.0; 4]; 3 * MAX_SURFACES];
+    for (i, t) in triangles.iter().take(MAX_SURFACES).enumerate() {
+        let [a, b, c] = t.corners;
+        let f = |v: [f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32, 0.0];
+        out[3 * i] = f(a);
+        out[3 * i + 1] = f([b[0] - a[0], b[1] - a[1], b[2] - a[2]]);
+        out[3 * i + 2] = f([c[0] - a[0], c[1] - a[1], c[2] - a[2]]);
     }
     out
 }
@@ -385,7 +389,7 @@ fn pipeline(
 
 impl ColorStatsPass {
     /// The pipelines, looking for the phantoms `surfaces` in the reference region.
-    pub fn new(device: &wgpu::Device, surfaces: &[SurfaceQuad]) -> Self {
+    pub fn new(device: &wgpu::Device, surfaces: &[SurfaceTriangle]) -> Self {
         let uniform = wgpu::BufferBindingType::Uniform;
         // Binding 1, the camera frame, is a storage buffer or a texture; the rest is shared.
         let stats_layout_with = |label, camera: wgpu::BindingType| {

@@ -10,8 +10,9 @@
 //! perspective map and point lights a cube of six. The meshes are drawn from `shadow.wgsl`;
 //! for a virtual light the people's imposter cards are drawn too, each turned toward that
 //! light and alpha-tested against its silhouette (`imposter.wgsl`), so a real person blocks
-//! virtual light. A real light's maps hold the meshes only: a real person's shadow in real
-//! light is already in the video. Both draws use the same slope-scaled depth bias; the
+//! virtual light, and so are the phantoms' own triangles, so a real table blocks it too. A real
+//! light's maps hold the meshes only: a real person's or a real table's shadow in real light is
+//! already in the video. Both draws use the same slope-scaled depth bias; the
 //! receivers add a normal offset of one and a half texels (`lights.wgsl`).
 
 use std::num::NonZeroU64;
@@ -114,6 +115,18 @@ pub struct OtherShape {
 pub(super) struct LayerContent {
     pub matrix: [[f32; 4]; 4],
     pub cards: Vec<Imposter>,
+    /// Whether the phantoms cast into it: the layer is a virtual light's (a real light's
+    /// shadows of real things are in the video already).
+    pub phantoms: bool,
+}
+
+/// What a shadow-map layer's pass draws: the meshes, the phantoms (virtual lights' layers), and
+/// the people's cards (virtual lights' layers that hold any).
+#[derive(Debug)]
+pub struct Casters<M, P, C> {
+    pub meshes: M,
+    pub phantoms: P,
+    pub cards: C,
 }
 
 /// The matrix that maps `bounds` into the orthographic clip volume of a light shining from
@@ -403,16 +416,19 @@ impl LightsGpu {
 
     /// When the lights or the people changed: uploads the lights and draws into `encoder`
     /// every shadow-map layer whose content changed (all of them at the first frame). Each
-    /// layer is a depth-only pass with group 0 (the layer) set: `draw_meshes` draws the meshes
-    /// (setting group 1 itself), `draw_cards` the layer's cards (its layer index, the cards
-    /// turned toward its light; never called without cards). Returns the number of layers
-    /// drawn.
+    /// layer is a depth-only pass with group 0 (the layer) set: `draw.meshes` draws the meshes
+    /// (setting group 1 itself), `draw.phantoms` the phantoms (in a virtual light's layers
+    /// only), `draw.cards` the layer's cards (its layer index, the cards turned toward its
+    /// light; never called without cards). Returns the number of layers drawn.
     pub fn record_if_stale(
         &mut self,
         queue: &wgpu::Queue,
         encoder: &mut wgpu::CommandEncoder,
-        draw_meshes: impl Fn(&mut wgpu::RenderPass<'_>),
-        draw_cards: impl Fn(&mut wgpu::RenderPass<'_>, usize, &[Imposter]),
+        draw: Casters<
+            impl Fn(&mut wgpu::RenderPass<'_>),
+            impl Fn(&mut wgpu::RenderPass<'_>),
+            impl Fn(&mut wgpu::RenderPass<'_>, usize, &[Imposter]),
+        >,
     ) -> usize {
         if !std::mem::take(&mut self.stale) {
             return 0;
@@ -461,9 +477,12 @@ impl LightsGpu {
                 &self.layer_group,
                 &[(LAYER_STRIDE * layer as u64) as u32],
             );
-            draw_meshes(&mut pass);
+            (draw.meshes)(&mut pass);
+            if content.phantoms {
+                (draw.phantoms)(&mut pass);
+            }
             if !content.cards.is_empty() {
-                draw_cards(&mut pass, layer, &content.cards);
+                (draw.cards)(&mut pass, layer, &content.cards);
             }
             drop(pass);
             *last = Some(content);
@@ -503,6 +522,7 @@ impl LightsGpu {
         };
         let mut matrices: Vec<DMat4> = Vec::new();
         let mut cards: Vec<Vec<Imposter>> = Vec::new();
+        let mut phantoms: Vec<bool> = Vec::new();
         for (slot, light) in uniform.lights.iter_mut().zip(lights) {
             // Real people block virtual light only; real light's shadows of them are in the
             // video already.
@@ -542,6 +562,7 @@ impl LightsGpu {
                             })
                             .collect();
                         cards.push(in_view(&turned, &m));
+                        phantoms.push(!light.real);
                         matrices.push(m);
                     }
                     continue;
@@ -609,6 +630,7 @@ impl LightsGpu {
             slot.cone[1] = (NORMAL_OFFSET_TEXELS * 2.0 * (fov / 2.0).tan() * texel) as f32;
             // Each face or map holds the cards in its view only.
             cards.extend(layers.iter().map(|m| in_view(&casting, m)));
+            phantoms.extend(layers.iter().map(|_| !light.real));
             matrices.extend(layers);
         }
         for (slot, m) in uniform.shadow_from_world.iter_mut().zip(&matrices) {
@@ -617,9 +639,11 @@ impl LightsGpu {
         let layers = matrices
             .iter()
             .zip(cards)
-            .map(|(m, cards)| LayerContent {
+            .zip(phantoms)
+            .map(|((m, cards), phantoms)| LayerContent {
                 matrix: m.as_mat4().to_cols_array_2d(),
                 cards,
+                phantoms,
             })
             .collect();
         (uniform, layers)

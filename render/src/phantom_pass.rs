@@ -172,19 +172,22 @@ impl PhantomPass {
         if !phantoms && !people {
             return None;
         }
-        // Per vertex: position, then the phantom's albedo.
-        let mut vertices: Vec<[f32; 6]> = Vec::new();
+        // Per vertex: position, the phantom's albedo, the face's normal, and 1 where the shape
+        // is closed (a box, whose faces are seen only from outside).
+        let mut vertices: Vec<[f32; 10]> = Vec::new();
         let mut indices: Vec<u32> = Vec::new();
         for phantom in &scene.phantoms {
             let base = vertices.len() as u32;
             let a = phantom.albedo;
+            let closed = if phantom.is_closed() { 1.0 } else { 0.0 };
+            let mesh = phantom.mesh();
             vertices.extend(
-                phantom
-                    .positions()
+                mesh.positions
                     .iter()
-                    .map(|p| [p[0], p[1], p[2], a[0], a[1], a[2]]),
+                    .zip(&mesh.normals)
+                    .map(|(p, n)| [p[0], p[1], p[2], a[0], a[1], a[2], n[0], n[1], n[2], closed]),
             );
-            indices.extend(phantom.indices().iter().map(|i| base + i));
+            indices.extend(mesh.indices.iter().map(|i| base + i));
         }
         // Bindings cannot be empty: one unused word without environment shadows.
         let (mut occluded, mut free) = (Vec::new(), Vec::new());
@@ -275,7 +278,8 @@ impl PhantomPass {
             constants: &constants,
             ..Default::default()
         };
-        let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
+        let attributes =
+            wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x3, 3 => Float32];
         let target = Some(wgpu::ColorTargetState {
             format: SHADOW_FORMAT,
             blend: None,
@@ -283,7 +287,7 @@ impl PhantomPass {
         });
         let targets = [target.clone(), target];
         let vertex_layout = [Some(wgpu::VertexBufferLayout {
-            array_stride: 24,
+            array_stride: 40,
             step_mode: wgpu::VertexStepMode::Vertex,
             attributes: &attributes,
         })];

@@ -17,7 +17,7 @@ use mrdome_model::chroma_key::{KeyParams, Keyer};
 use mrdome_model::codec::JpegCodec;
 use mrdome_model::color::decode_srgb8;
 use mrdome_model::color_transfer::synthetic::{KeyedRoom, Person, paint_real};
-use mrdome_model::color_transfer::{self, Composited, Frame, RegionInputs, SurfaceQuad};
+use mrdome_model::color_transfer::{self, Composited, Frame, RegionInputs, SurfaceTriangle};
 use mrdome_model::scene::Scene;
 
 fn repo() -> PathBuf {
@@ -41,12 +41,8 @@ fn table_scene() -> Scene {
 }
 
 /// The scene's phantoms as the reference region looks for them.
-fn surface_quads(scene: &Scene) -> Vec<SurfaceQuad> {
-    scene
-        .phantoms
-        .iter()
-        .map(|p| SurfaceQuad::new(p.center, p.size))
-        .collect()
+fn surface_quads(scene: &Scene) -> Vec<SurfaceTriangle> {
+    SurfaceTriangle::of_phantoms(&scene.phantoms)
 }
 
 /// `camera` through the key pass alone: the keyed frame the composite reads.

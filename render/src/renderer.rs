@@ -45,7 +45,7 @@ use super::warp_pass::{WarpOutputs, WarpPass, WarpTargets};
 use super::warp_people::{WarpPeoplePass, WarpPeopleTargets, WarpPeopleView};
 use super::{ErrorScopes, FrameTargets, GPU_WAIT_TIMEOUT, Gpu, GpuError, RenderError};
 use mrdome_model::chroma_key::Keyer;
-use mrdome_model::color_transfer::{SurfaceQuad, TransferReport, TransferRequest};
+use mrdome_model::color_transfer::{SurfaceTriangle, TransferReport, TransferRequest};
 use mrdome_model::fire::Fire;
 use mrdome_model::imposter::RoomLight;
 use mrdome_model::scene::{Aabb, Scene};
@@ -108,11 +108,7 @@ impl Renderer {
         let scopes = ErrorScopes::push(&device);
         let scene_pass = ScenePass::new(&device, scene);
 
-        let surfaces: Vec<SurfaceQuad> = scene
-            .phantoms
-            .iter()
-            .map(|p| SurfaceQuad::new(p.center, p.size))
-            .collect();
+        let surfaces = SurfaceTriangle::of_phantoms(&scene.phantoms);
         let color = ColorStatsPass::new(&device, &surfaces);
         let key = scene.keying.enabled.then(|| KeyPass::new(gpu)).transpose();
         // Real people take virtual light in a scene that keys and draws meshes (where they have

@@ -15,7 +15,7 @@ use mrdome_protocol::Pose;
 use wgpu::util::DeviceExt;
 
 use super::frame::Imposter;
-use super::lights::LightsGpu;
+use super::lights::{Casters, LightsGpu};
 use super::pass::Pass;
 use super::plan::ViewPlan;
 use super::projection::PixelRect;
@@ -177,6 +177,9 @@ pub(super) struct ScenePass {
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
     draws: Vec<Draw>,
+    /// The phantoms' own triangles in the same buffers, with an identity transform: drawn into
+    /// virtual lights' shadow maps only, never into a view.
+    phantom_casters: Option<Draw>,
     /// The direct lights and their shadow maps, which the phantoms read too.
     lights: LightsGpu,
 }
@@ -241,8 +244,12 @@ impl ScenePass {
             "scene meshes",
             uniform_entry(0, stages, size_of::<MeshUniforms>(), true),
         );
-        let casters: Vec<mrdome_model::scene::Aabb> =
-            scene.meshes.iter().map(|m| m.world_bounds).collect();
+        let casters: Vec<mrdome_model::scene::Aabb> = scene
+            .meshes
+            .iter()
+            .map(|m| m.world_bounds)
+            .chain(scene.phantoms.iter().map(|p| p.world_bounds()))
+            .collect();
         let lights = LightsGpu::new(
             device,
             &scene.lights,
@@ -290,7 +297,8 @@ impl ScenePass {
             .next_multiple_of(device.limits().min_uniform_buffer_offset_alignment);
         let mut vertices: Vec<Vertex> = Vec::new();
         let mut indices: Vec<u32> = Vec::new();
-        let mut uniforms = vec![0u8; stride as usize * scene.meshes.len()];
+        let slots = scene.meshes.len() + usize::from(!scene.phantoms.is_empty());
+        let mut uniforms = vec![0u8; stride as usize * slots];
         let mut draws = Vec::with_capacity(scene.meshes.len());
         for (i, mesh) in scene.meshes.iter().enumerate() {
             let too_large = || {
@@ -329,6 +337,49 @@ impl ScenePass {
             uniforms[offset as usize..offset as usize + size_of::<MeshUniforms>()]
                 .copy_from_slice(bytemuck::bytes_of(&block));
         }
+        let phantom_casters = (!scene.phantoms.is_empty())
+            .then(|| {
+                let too_large = || GpuError::SceneTooLarge("phantoms past 2^31 vertices".into());
+                let base_vertex = i32::try_from(vertices.len()).map_err(|_| too_large())?;
+                let first = u32::try_from(indices.len()).map_err(|_| too_large())?;
+                for (k, corners) in scene
+                    .phantoms
+                    .iter()
+                    .flat_map(|p| p.triangles())
+                    .enumerate()
+                {
+                    let normal = (corners[1] - corners[0])
+                        .cross(corners[2] - corners[0])
+                        .normalize_or_zero()
+                        .as_vec3()
+                        .to_array();
+                    vertices.extend(corners.map(|c| Vertex {
+                        position: c.as_vec3().to_array(),
+                        normal,
+                    }));
+                    let k = u32::try_from(3 * k).map_err(|_| too_large())?;
+                    indices.extend([k, k + 1, k + 2]);
+                }
+                let last = u32::try_from(indices.len()).map_err(|_| too_large())?;
+                let offset = stride * scene.meshes.len() as u32;
+                let identity = MeshUniforms {
+                    world_from_model: glam::Mat4::IDENTITY.to_cols_array_2d(),
+                    normal_from_model: [
+                        [1.0, 0.0, 0.0, 0.0],
+                        [0.0, 1.0, 0.0, 0.0],
+                        [0.0, 0.0, 1.0, 0.0],
+                    ],
+                    albedo: [0.0; 4],
+                };
+                uniforms[offset as usize..offset as usize + size_of::<MeshUniforms>()]
+                    .copy_from_slice(bytemuck::bytes_of(&identity));
+                Ok::<_, GpuError>(Draw {
+                    indices: first..last,
+                    base_vertex,
+                    uniform_offset: offset,
+                })
+            })
+            .transpose()?;
         let init = |label, contents, usage| {
             device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
@@ -387,6 +438,7 @@ impl ScenePass {
             vertices: vertex_buffer,
             indices: index_buffer,
             draws,
+            phantom_casters,
             lights,
         }))
     }
@@ -578,8 +630,19 @@ impl ScenePass {
                 pass.draw_indexed(draw.indices.clone(), draw.base_vertex, 0..1);
             }
         };
-        self.lights
-            .record_if_stale(queue, encoder, draw_meshes, draw_cards)
+        let phantoms = self.phantom_casters.as_ref();
+        let draw_phantoms = |pass: &mut wgpu::RenderPass<'_>| {
+            if let Some(draw) = phantoms {
+                pass.set_bind_group(1, meshes, &[draw.uniform_offset]);
+                pass.draw_indexed(draw.indices.clone(), draw.base_vertex, 0..1);
+            }
+        };
+        let casters = Casters {
+            meshes: draw_meshes,
+            phantoms: draw_phantoms,
+            cards: draw_cards,
+        };
+        self.lights.record_if_stale(queue, encoder, casters)
     }
 
     /// The layout of group 0 (one user's camera), which the imposter draw shares.

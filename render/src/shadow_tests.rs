@@ -734,12 +734,16 @@ fn a_virtual_spot_adds_its_light_to_the_real_floor_except_in_the_box_shadow() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `scenes/fire.json`: a virtual fire on a real floor beside a real box.
+fn fire_scene() -> Scene {
+    Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/fire.json"))
+        .expect("fire scene")
+}
+
 #[test]
 fn the_fire_lights_the_real_floor_flickers_and_is_the_same_fire_at_the_same_moment() {
     crate::skip_without_gpu!();
-    let scene =
-        Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/fire.json"))
-            .expect("fire scene");
+    let scene = fire_scene();
     let settings = scene.fire.expect("a fire");
     // Its light is `groups` virtual point lights, after the scene's own.
     assert_eq!(scene.lights.len(), settings.groups);
@@ -788,6 +792,154 @@ fn the_fire_lights_the_real_floor_flickers_and_is_the_same_fire_at_the_same_mome
     let mut twin = Renderer::new(gpu, &scene).expect("renderer");
     let again = frame(&mut twin, 0.0);
     assert!(again == first, "the same fire at the same moment");
+}
+
+/// A real table (a phantom polygon, concave, as a capture gives it) in a virtual light casts
+/// its shadow on the virtual floor under it, where the f64 ray from each floor point to the
+/// light says it meets the table; the same light as a real one casts none (the real table's
+/// shadow in real light is in the video, and the virtual floor is not real).
+#[test]
+fn a_real_table_shadows_a_virtual_floor_in_virtual_light_only() {
+    crate::skip_without_gpu!();
+    let dir = std::env::temp_dir().join(format!("mrdome-table-caster-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    write_meshes(&dir);
+    let travel = [0.3, -1.0, 0.2];
+    let scene_of = |real: bool| {
+        let json = serde_json::json!({
+            "name": "table caster",
+            "ambient": [0.0, 0.0, 0.0],
+            "lights": [{"kind": "directional", "id": "sun", "direction": travel,
+                        "color": [1.0, 1.0, 1.0], "intensity": INTENSITY, "shadows": true,
+                        "real": real}],
+            "meshes": [{"id": "floor", "obj": "floor.obj", "albedo": [ALBEDO, ALBEDO, ALBEDO],
+                        "scale": 2.0}],
+            "phantoms": [{"id": "table", "kind": "table", "polygon": {
+                "pose": {"position": [0.2, 0.75, 0.0], "orientation": [0.0, 0.0, 0.0, 1.0]},
+                "points": [[-0.6, 0.0, 0.4], [0.6, 0.0, 0.4], [0.6, 0.0, -0.4], [0.0, 0.0, 0.0],
+                           [-0.6, 0.0, -0.4]]}}],
+            "shadows": {"size": 2048, "pcf_grid": 1},
+            "keying": {"enabled": false},
+            "color_transfer": {"enabled": false}
+        });
+        Scene::from_json_str(&json.to_string(), &dir).expect("scene")
+    };
+    let scene = scene_of(false);
+    let table = scene.phantoms[0].clone();
+    let view = pose();
+    let origin = DVec3::from(view.position.map(f64::from));
+    let toward = -DVec3::from(travel).normalize();
+    let in_shadow = |p: DVec3| table.hit(p, toward).is_some();
+    let floor_point = |x: f64, y: f64| -> Option<DVec3> {
+        let dir = DVec3::from(view.pixel_ray([x, y])?);
+        let t = -origin.y / dir.y;
+        (t > 0.0).then(|| origin + dir * t)
+    };
+    let margin = 2.0;
+    let want: Vec<Option<bool>> = (0..SIZE * SIZE)
+        .map(|i| {
+            let (x, y) = (f64::from(i % SIZE) + 0.5, f64::from(i / SIZE) + 0.5);
+            let p = floor_point(x, y)?;
+            if p.x.abs() > 1.9 || p.z.abs() > 1.9 {
+                return None;
+            }
+            let lit = !in_shadow(p);
+            let steps = [-margin, 0.0, margin];
+            for dy in steps {
+                for dx in steps {
+                    if in_shadow(floor_point(x + dx, y + dy)?) == lit {
+                        return None;
+                    }
+                }
+            }
+            Some(lit)
+        })
+        .collect();
+    let lit = lit_level(travel);
+    let shadowed = check(&scene, Some(GREY), &want, lit, 0, "virtual light");
+    assert!(shadowed > 2000, "{shadowed} pixels of the table's shadow");
+    let all_lit: Vec<Option<bool>> = want.iter().map(|w| w.map(|_| true)).collect();
+    check(&scene_of(true), Some(GREY), &all_lit, lit, 0, "real light");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The paper's fire lights "box sides": in `scenes/fire.json` a real box (a phantom box, turned
+/// 20 degrees) beside the fire takes its light on every face it turns to the camera, each as the
+/// f64 light of the fire's point lights at that face's normal says, within 2 levels.
+#[test]
+fn the_fire_lights_the_sides_of_a_real_box_as_the_f64_light_says() {
+    crate::skip_without_gpu!();
+    use mrdome_model::color::decode_srgb8;
+    let scene = fire_scene();
+    let crate_box = scene
+        .phantoms
+        .iter()
+        .find(|p| p.is_closed())
+        .expect("a phantom box");
+    let gpu = crate::test_gpu::gpu();
+    let mut renderer = Renderer::new(gpu, &scene).expect("renderer");
+    let (w, h) = (320, 180);
+    let mut targets = renderer.targets(w, h).expect("targets");
+    let view = scene.default_pose(w, h);
+    let dark = 45u8;
+    let video = [dark, dark, dark, 255].repeat((w * h) as usize);
+    let mut out = Vec::new();
+    renderer
+        .render(&mut targets, Some(&video), &view, &mut out)
+        .expect("render");
+    let render = renderer.read_render(&targets).expect("render readback");
+    let origin = DVec3::from(view.position.map(f64::from));
+    // The face a pixel's ray meets, where it meets the box before anything else does.
+    let face = |x: f64, y: f64| {
+        let dir = DVec3::from(view.pixel_ray([x, y])?);
+        let hit = crate_box.hit(origin, dir)?;
+        Some((origin + dir * hit.t, hit.normal))
+    };
+    let fire = DVec3::from(scene.fire.expect("a fire").position);
+    let (mut sides, mut worst) = (0, 0u8);
+    // The sides checked, and those lit by more than 10 levels.
+    let (mut checked, mut lit): (Vec<DVec3>, Vec<DVec3>) = (Vec::new(), Vec::new());
+    for i in 0..(w * h) as usize {
+        let (x, y) = (f64::from(i as u32 % w) + 0.5, f64::from(i as u32 / w) + 0.5);
+        let Some((p, n)) = face(x, y) else {
+            continue;
+        };
+        // Away from the face's edges (a pixel each way), and from anything virtual.
+        let inside = [(-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0)]
+            .iter()
+            .all(|(dx, dy)| face(x + dx, y + dy).is_some_and(|(_, m)| m == n));
+        if !inside || render[i][3] > 0.0 || render[i][0] > 0.0 {
+            continue;
+        }
+        let e: [f64; 3] = scene
+            .lights
+            .iter()
+            .map(|l| l.irradiance(p.to_array(), n.to_array()))
+            .fold([0.0; 3], |a, b| [a[0] + b[0], a[1] + b[1], a[2] + b[2]]);
+        for c in 0..3 {
+            let light = f64::from(crate_box.albedo[c]) * e[c] / std::f64::consts::PI;
+            let want = encode_srgb8(decode_srgb8(dark) + light);
+            worst = worst.max(out[i * 4 + c].abs_diff(want));
+        }
+        if n.y.abs() < 0.5 {
+            sides += 1;
+            if !checked.contains(&n) {
+                checked.push(n);
+            }
+            if out[i * 4] > dark + 10 && !lit.contains(&n) {
+                lit.push(n);
+            }
+        }
+    }
+    assert!(worst <= 2, "{worst} levels off video + albedo E / pi");
+    assert!(sides > 300, "{sides} pixels of the box's sides");
+    assert!(checked.len() >= 2, "two sides seen: {checked:?}");
+    // The side turned toward the fire is lit; one seen edge-on to it barely.
+    let centre = DVec3::new(0.9, 0.225, -0.3);
+    assert!(
+        lit.iter().any(|n| n.dot((fire - centre).normalize()) > 0.8),
+        "the side facing the fire is lit: {lit:?} of {checked:?}"
+    );
 }
 
 /// Floor, the unit cube's folder, and `lights`, keyed (imposters exist only in keyed scenes),

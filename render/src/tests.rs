@@ -578,7 +578,8 @@ fn the_bunny_shadows_the_real_table_by_the_transfer_ratio() {
     let lum = |c: [f64; 3]| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
     let count = mrdome_model::sh::basis::coefficient_count(env.order);
     let visible: Vec<(f64, [f64; 3], [u32; 2])> = scene.phantoms[0]
-        .positions()
+        .mesh()
+        .positions
         .iter()
         .enumerate()
         .filter_map(|(i, p)| {

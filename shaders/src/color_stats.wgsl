@@ -10,8 +10,8 @@
 //
 // The video's samples are the reference region's candidates: a real pixel on a person's
 // imposter (this view's `real_depth` > 0, when it holds people) is left out, and those whose
-// camera ray meets one of the scene's phantoms (horizontal rectangles, tested analytically,
-// as `mrdome_model::color_transfer::SurfaceQuad::hit` does) also go into `surfaces`, with the
+// camera ray meets one of the scene's phantoms (their own triangles, tested analytically, as
+// `mrdome_model::color_transfer::SurfaceTriangle::hit` does) also go into `surfaces`, with the
 // count of every sample outside people on a phantom, real or not. A fisheye camera's ray is
 // its lens's (`Pose::pixel_ray`): θ_d from the pixel, θ from θ_d by Newton's method (no steps
 // for an equidistant lens, whose θ is θ_d), and no ray outside the image circle.
@@ -91,8 +91,9 @@ override LENS: bool = false;
 // colour matching), again compiled out where it does not.
 override OBJECTS: bool = false;
 
-// Phantom i: surfaces[2i] = its centre, surfaces[2i + 1].xy = half its extent along x and z.
-@group(0) @binding(5) var<uniform> surfaces: array<vec4<f32>, 32>;
+// Phantom triangle i: surfaces[3i] = its first corner, surfaces[3i + 1] and surfaces[3i + 2]
+// its two edges from it (must match `color_stats::MAX_SURFACES`, 64 triangles).
+@group(0) @binding(5) var<uniform> surfaces: array<vec4<f32>, 192>;
 @group(0) @binding(6) var real_depth: texture_depth_2d;
 // The render's objects (0: none), and each invocation's moments of each object, at
 // `partial * MAX_OBJECTS + object - 1`.
@@ -169,12 +170,20 @@ fn lens_ray(region: Region, pinhole: vec3<f32>, x: u32, y: u32) -> vec4<f32> {
     return vec4<f32>(dir, select(0.0, 1.0, theta_d <= region.limits.x));
 }
 
-// Whether the ray from `origin` along `dir` meets the phantom at `centre`, `half` its extent.
-fn meets(origin: vec3<f32>, dir: vec3<f32>, centre: vec3<f32>, half: vec2<f32>) -> bool {
-    // Parallel rays give an infinite or NaN t, and every comparison below false.
-    let t = (centre.y - origin.y) / dir.y;
-    let p = abs(origin.xz + t * dir.xz - centre.xz);
-    return t > 0.0 && p.x <= half.x && p.y <= half.y;
+// Whether the ray from `origin` along `dir` meets the triangle at `a` with edges `e1`, `e2` in
+// front of the origin, edges included (Moller-Trumbore, as
+// `mrdome_model::scene::ray_triangle`).
+fn meets(origin: vec3<f32>, dir: vec3<f32>, a: vec3<f32>, e1: vec3<f32>, e2: vec3<f32>) -> bool {
+    let p = cross(dir, e2);
+    // A ray in the triangle's plane gives an infinite or NaN quotient, and every comparison
+    // below false.
+    let inv = 1.0 / dot(e1, p);
+    let s = origin - a;
+    let u = dot(s, p) * inv;
+    let q = cross(s, e1);
+    let v = dot(dir, q) * inv;
+    let t = dot(e2, q) * inv;
+    return u >= 0.0 && v >= 0.0 && u + v <= 1.0 && t > 0.0;
 }
 
 fn place(region: Region, x: u32, y: u32) -> Place {
@@ -191,7 +200,8 @@ fn place(region: Region, x: u32, y: u32) -> Place {
     }
     var hit = false;
     for (var i = 0u; i < surfaces_seen; i++) {
-        hit = hit || meets(region.origin, dir, surfaces[2u * i].xyz, surfaces[2u * i + 1u].xy);
+        hit = hit || meets(region.origin, dir, surfaces[3u * i].xyz, surfaces[3u * i + 1u].xyz,
+            surfaces[3u * i + 2u].xyz);
     }
     return Place(person, hit && !person);
 }

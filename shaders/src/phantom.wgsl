@@ -15,8 +15,9 @@
 // scene loads) is per vertex, interpolated across the tessellated surface; the direct lights'
 // part (`lights.wgsl`, with their shadow maps) is per fragment, so a sun's shadow is sharp.
 // Target 0: rgb = ratio (clamped to [0, 1]), a = 1 where a phantom is (cleared to
-// (1, 1, 1, 0)); target 1: rgb = light (cleared to 0). Phantoms are horizontal quads: their
-// normal is +y.
+// (1, 1, 1, 0)); target 1: rgb = light (cleared to 0). Each vertex carries its face's normal:
+// an open surface (a quad, a polygon) is lit on the side the camera sees, a closed one (a box)
+// is drawn only where its faces look toward the camera.
 //
 // People are drawn into the same targets after the phantoms (`vs_person`, `fs_person`): the
 // other people's cards, alpha-tested against their silhouettes, far to near, so that the
@@ -58,6 +59,8 @@ struct VertexOut {
     @location(1) without: vec3<f32>,
     @location(2) world: vec3<f32>,
     @location(3) albedo: vec3<f32>,
+    @location(4) normal: vec3<f32>,
+    @location(5) @interpolate(flat) closed: f32,
 }
 
 struct PhantomOut {
@@ -66,12 +69,13 @@ struct PhantomOut {
 }
 
 const PI: f32 = 3.14159265358979;
-const UP: vec3<f32> = vec3<f32>(0.0, 1.0, 0.0);
 
 @vertex
 fn vs_main(
     @location(0) position: vec3<f32>,
     @location(1) albedo: vec3<f32>,
+    @location(2) normal: vec3<f32>,
+    @location(3) closed: f32,
     @builtin(vertex_index) vertex: u32,
 ) -> VertexOut {
     let count = TRANSFER_COUNT;
@@ -88,12 +92,20 @@ fn vs_main(
     out.without = without;
     out.world = position;
     out.albedo = albedo;
+    out.normal = normal;
+    out.closed = closed;
     return out;
 }
 
 @fragment
-fn fs_main(in: VertexOut) -> PhantomOut {
-    let direct = direct_irradiance(in.world, UP);
+fn fs_main(in: VertexOut, @builtin(front_facing) front: bool) -> PhantomOut {
+    // The inside of a closed shape is never seen; an open surface seen from behind is lit on
+    // that side.
+    if in.closed > 0.5 && !front {
+        discard;
+    }
+    let normal = select(-in.normal, in.normal, front);
+    let direct = direct_irradiance(in.world, normal);
     let lit = in.with_meshes + direct.real_lit / PI;
     let free = in.without + direct.real_free / PI;
     // Where nothing real gives (next to) any light, there is no shadow to see.

@@ -327,8 +327,25 @@ test('the console lists two users, moves a light that changes a visitor\'s frame
   await until(console, () => document.querySelectorAll('#users tbody tr').length === 1, null, 'one user left');
 
   // A kiosk link for the locked session: a QR code, and a link that joins once.
+  // A real box and a captured polygon in the kiosk session, through the API: the console lists
+  // each and draws its outline on the top view.
+  for (const phantom of [
+    { id: 'crate', kind: 'prop', box: { center: [1, 0.25, -1], size: [0.5, 0.5, 0.5], yaw_degrees: 30 } },
+    { id: 'bench', kind: 'table', polygon: { pose: { position: [-1, 0.45, 0.5], orientation: [0, 0, 0, 1] }, points: [[0, 0, 0], [1, 0, 0], [1, 0, -0.4], [0, 0, -0.4]] } },
+  ]) {
+    const answer = await fetch(`${origin}/api/v1/sessions/kiosk/phantoms/${phantom.id}`, {
+      method: 'PUT',
+      headers: { authorization: `Bearer ${OPERATOR}`, 'content-type': 'application/json' },
+      body: JSON.stringify({ phantom }),
+    });
+    assert.equal(answer.status, 200, await answer.text());
+  }
   await console.selectOption('#session', 'kiosk');
   await until(console, () => window.mrdome.session === 'kiosk' && document.querySelectorAll('#users tbody tr').length === 0, null, 'the kiosk session, empty');
+  await until(console, () => document.querySelector('#top polygon[data-phantom="crate"]') && document.querySelector('#top polygon[data-phantom="bench"]'), null, 'the box and the polygon on the top view');
+  const listed = await console.$$eval('#phantoms li', (items) => items.map((i) => i.textContent));
+  assert.ok(listed.includes('crate: box 0.5 x 0.5 x 0.5 m at (1, 0.25, -1)'), listed.join('; '));
+  assert.ok(listed.includes('bench: table of 4 points at (-1.00, 0.45, 0.50)'), listed.join('; '));
   await console.fill('#kiosk input[name=station]', '0,1.3,2.6');
   await console.click('#kiosk button');
   await until(console, () => !document.getElementById('qr').hidden, null, 'the QR code');

@@ -202,13 +202,49 @@ async function refreshLights() {
 /** Users' flashlights are theirs: listed, never edited here. */
 const isFlashlight = (light) => light.id.startsWith('flashlight-');
 
+/** `v` turned by the unit quaternion `q` ([x, y, z, w]). */
+function rotate([qx, qy, qz, w], [vx, vy, vz]) {
+  const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+  const q = [qx, qy, qz];
+  const t = cross(q, [vx, vy, vz]).map((c) => 2 * c);
+  const qt = cross(q, t);
+  return [vx + w * t[0] + qt[0], vy + w * t[1] + qt[1], vz + w * t[2] + qt[2]];
+}
+
+/** A phantom's outline seen from above, as world [x, z] points, and a line describing it. */
+function footprint(p) {
+  if (p.quad) {
+    const [x, y, z] = p.quad.center;
+    const [sx, sz] = p.quad.size;
+    const corners = [[-1, -1], [1, -1], [1, 1], [-1, 1]].map(([a, b]) => [x + (a * sx) / 2, z + (b * sz) / 2]);
+    return { corners, text: `${p.id}: ${sx} x ${sz} m at (${x}, ${y}, ${z})` };
+  }
+  if (p.box) {
+    const [x, y, z] = p.box.center;
+    const [sx, sy, sz] = p.box.size;
+    const yaw = ((p.box.yaw_degrees ?? 0) * Math.PI) / 180;
+    // Turned about +y: x' = x cos + z sin, z' = -x sin + z cos.
+    const corners = [[-1, -1], [1, -1], [1, 1], [-1, 1]].map(([a, b]) => {
+      const [u, v] = [(a * sx) / 2, (b * sz) / 2];
+      return [x + u * Math.cos(yaw) + v * Math.sin(yaw), z - u * Math.sin(yaw) + v * Math.cos(yaw)];
+    });
+    return { corners, text: `${p.id}: box ${sx} x ${sy} x ${sz} m at (${x}, ${y}, ${z})` };
+  }
+  const { pose, points } = p.polygon;
+  const corners = points.map((q) => {
+    const w = rotate(pose.orientation, q);
+    return [pose.position[0] + w[0], pose.position[2] + w[2]];
+  });
+  const at = pose.position.map((v) => v.toFixed(2)).join(', ');
+  return { corners, text: `${p.id}: ${p.kind ?? 'polygon'} of ${points.length} points at (${at})` };
+}
+
 async function refreshPhantoms() {
   const answer = await api('GET', `${sessionPath()}/phantoms`);
   mrdome.phantoms = answer.phantoms;
   $('phantoms').replaceChildren(...answer.phantoms.map((p) => {
     const li = document.createElement('li');
-    const [x, y, z] = p.quad.center;
-    li.textContent = `${p.id}: ${p.quad.size?.join(' x ') ?? ''} m at (${x}, ${y}, ${z})`;
+    li.textContent = footprint(p).text;
     return li;
   }));
   drawTop();
@@ -232,7 +268,9 @@ function metres(event) {
 function drawTop() {
   let extent = 3;
   for (const l of mrdome.lights) if (l.position) extent = Math.max(extent, Math.abs(l.position[0]) + 1, Math.abs(l.position[2]) + 1);
-  for (const p of mrdome.phantoms) extent = Math.max(extent, Math.abs(p.quad.center[0]) + 1, Math.abs(p.quad.center[2]) + 1);
+  for (const p of mrdome.phantoms) {
+    for (const [x, z] of footprint(p).corners) extent = Math.max(extent, Math.abs(x) + 1, Math.abs(z) + 1);
+  }
   top.setAttribute('viewBox', `${-extent} ${-extent} ${2 * extent} ${2 * extent}`);
   const items = [svg('circle', { cx: 0, cy: 0, r: extent * 0.95, class: 'dome' })];
   for (let m = -Math.floor(extent); m <= extent; m += 1) {
@@ -240,9 +278,8 @@ function drawTop() {
     items.push(svg('line', { x1: -extent, y1: m, x2: extent, y2: m, class: 'grid' }));
   }
   for (const p of mrdome.phantoms) {
-    const [x, , z] = p.quad.center;
-    const [sx, sz] = p.quad.size ?? [1, 1];
-    items.push(svg('rect', { x: x - sx / 2, y: z - sz / 2, width: sx, height: sz, class: 'phantom', 'data-phantom': p.id }));
+    const points = footprint(p).corners.map(([x, z]) => `${x},${z}`).join(' ');
+    items.push(svg('polygon', { points, class: 'phantom', 'data-phantom': p.id }));
   }
   for (const l of mrdome.lights) {
     if (!l.position || isFlashlight(l)) continue;

@@ -246,34 +246,54 @@ impl Transfer {
     }
 }
 
-/// A phantom as the reference region sees it: a horizontal rectangle facing +y.
+/// One of a phantom's own triangles ([`crate::scene::Phantom::triangles`]), as the reference
+/// region sees it: the pixels whose camera ray meets it see the real surface.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SurfaceQuad {
-    pub center: [f64; 3],
-    /// Half its extent along x and z.
-    pub half_size: [f64; 2],
+pub struct SurfaceTriangle {
+    pub corners: [[f64; 3]; 3],
 }
 
-impl SurfaceQuad {
-    /// The rectangle centred at `center`, `size` metres along x and z (a scene phantom's).
-    pub fn new(center: [f32; 3], size: [f32; 2]) -> Self {
-        Self {
-            center: center.map(f64::from),
-            half_size: size.map(|s| 0.5 * f64::from(s)),
-        }
+impl SurfaceTriangle {
+    /// Every phantom's triangles, in the scene's order.
+    pub fn of_phantoms(phantoms: &[crate::scene::Phantom]) -> Vec<Self> {
+        phantoms
+            .iter()
+            .flat_map(|p| p.triangles())
+            .map(|t| Self {
+                corners: t.map(|c| c.to_array()),
+            })
+            .collect()
     }
 
-    /// Whether the ray from `origin` along `dir` meets the rectangle in front of the origin
+    /// The two triangles of a horizontal rectangle centred at `center`, `size` metres along
+    /// x and z (a scene's phantom quad, as [`crate::scene::Phantom::triangles`] makes it).
+    pub fn quad(center: [f32; 3], size: [f32; 2]) -> [Self; 2] {
+        let phantom = crate::scene::Phantom {
+            id: String::new(),
+            kind: crate::outline::PhantomKind::Table,
+            shape: crate::scene::PhantomShape::Quad {
+                center,
+                size,
+                subdivisions: 1,
+            },
+            albedo: [0.5; 3],
+        };
+        let [a, b] = [0, 1].map(|i| Self {
+            corners: phantom.triangles()[i].map(|c| c.to_array()),
+        });
+        [a, b]
+    }
+
+    /// Whether the ray from `origin` along `dir` meets the triangle in front of the origin
     /// (edges included).
     pub fn hit(&self, origin: [f64; 3], dir: [f64; 3]) -> bool {
-        let t = (self.center[1] - origin[1]) / dir[1];
-        // A ray parallel to the plane gives an infinite or NaN t: no hit.
-        if !(t > 0.0 && t.is_finite()) {
-            return false;
-        }
-        let x = origin[0] + t * dir[0] - self.center[0];
-        let z = origin[2] + t * dir[2] - self.center[2];
-        x.abs() <= self.half_size[0] && z.abs() <= self.half_size[1]
+        let c = self.corners.map(glam::DVec3::from_array);
+        crate::scene::ray_triangle(
+            glam::DVec3::from_array(origin),
+            glam::DVec3::from_array(dir),
+            c,
+        )
+        .is_some()
     }
 }
 
@@ -282,8 +302,8 @@ impl SurfaceQuad {
 pub struct RegionInputs<'a> {
     /// The camera's pose, to find the pixels that see a phantom (`None`: none do).
     pub pose: Option<&'a Pose>,
-    /// The scene's phantoms.
-    pub surfaces: &'a [SurfaceQuad],
+    /// The scene's phantoms' triangles.
+    pub surfaces: &'a [SurfaceTriangle],
     /// Per pixel, whether a person's imposter silhouette covers it (`None`: nobody does).
     pub people: Option<&'a [bool]>,
 }

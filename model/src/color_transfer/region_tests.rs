@@ -81,7 +81,7 @@ fn room_frame<'a>(
         keyed: Some([58, 63, 74]),
         region: RegionInputs {
             pose: Some(&room.pose),
-            surfaces: std::slice::from_ref(&room.table),
+            surfaces: &room.table,
             people,
         },
         objects: None,

@@ -4,7 +4,7 @@
 
 use mrdome_protocol::{Intrinsics, Pose};
 
-use super::SurfaceQuad;
+use super::SurfaceTriangle;
 use crate::rng::SplitMix64;
 
 /// A camera-like sRGB RGBA8 frame: gradients, stripes and noise.
@@ -60,7 +60,7 @@ pub struct KeyedRoom {
     pub width: u32,
     pub height: u32,
     pub pose: Pose,
-    pub table: SurfaceQuad,
+    pub table: [SurfaceTriangle; 2],
     pub key: [u8; 3],
 }
 
@@ -83,7 +83,7 @@ impl KeyedRoom {
             width,
             height,
             pose,
-            table: SurfaceQuad::new([0.0, 0.75, 0.0], [1.6, 1.0]),
+            table: SurfaceTriangle::quad([0.0, 0.75, 0.0], [1.6, 1.0]),
             key: [61, 209, 61],
         }
     }
@@ -120,7 +120,7 @@ impl KeyedRoom {
                 } else {
                     self.pose
                         .pixel_ray([f64::from(x) + 0.5, f64::from(y) + 0.5])
-                        .filter(|dir| self.table.hit(origin, *dir))
+                        .filter(|dir| self.table.iter().any(|t| t.hit(origin, *dir)))
                         .map(|_| [0.55, 0.42, 0.3].map(|a| a * grain))
                         .map(|albedo| std::array::from_fn(|c| albedo[c] * light[c]))
                 };

@@ -11,7 +11,7 @@ use serde::Deserialize;
 
 use super::{
     Aabb, Environment, Keying, Light, MAX_FRAME_DIMENSION, Mesh, Phantom, PhantomShadow,
-    PhantomSpec, Scene, SceneError, Transform, Viewpoint, obj,
+    PhantomShape, PhantomSpec, Scene, SceneError, Transform, Viewpoint, obj,
 };
 use crate::chroma_key::KeyParams;
 use crate::lights::{MAX_LIGHTS, MAX_SHADOW_LAYERS, MAX_SHADOWED_LIGHTS, ShadowSettings};
@@ -117,14 +117,6 @@ struct ShadowsFile {
     #[serde(default)]
     people_hz: Option<f64>,
 }
-
-/// A real surface's albedo unless the scene estimates it: a mid grey.
-pub(super) const DEFAULT_PHANTOM_ALBEDO: f32 = 0.5;
-/// Cells along each side of a phantom quad unless the scene says otherwise.
-pub(super) const DEFAULT_PHANTOM_SUBDIVISIONS: u32 = 32;
-
-/// Cells along each side of a phantom quad at most.
-const MAX_PHANTOM_SUBDIVISIONS: u32 = 256;
 
 /// Visibility rays per vertex of the precomputed transfer unless the scene says otherwise
 /// (about 2 % RMS error on the bunny, half a second once, then cached on disk).
@@ -520,34 +512,105 @@ impl Checker<'_> {
     }
 
     fn phantom(&self, index: usize, file: &PhantomSpec) -> Result<Phantom, SceneError> {
+        use super::phantom::{
+            DEFAULT_PHANTOM_ALBEDO, DEFAULT_PHANTOM_SUBDIVISIONS, MAX_PHANTOM_EXTENT_M,
+            MAX_PHANTOM_SUBDIVISIONS, polygon_outline,
+        };
         let field = |name: &str| format!("phantoms[{index}].{name}");
-        let center = self.finite(&field("quad.center"), file.quad.center)?;
-        let size = file.quad.size;
-        if !size.iter().all(|s| s.is_finite() && *s > 0.0) {
-            return self.fail(
-                field("quad.size"),
-                format!("must be positive, got {size:?}"),
-            );
-        }
-        let subdivisions = file
-            .quad
-            .subdivisions
-            .unwrap_or(DEFAULT_PHANTOM_SUBDIVISIONS);
-        if !(1..=MAX_PHANTOM_SUBDIVISIONS).contains(&subdivisions) {
-            return self.fail(
-                field("quad.subdivisions"),
-                format!("must be 1 to {MAX_PHANTOM_SUBDIVISIONS}, got {subdivisions}"),
-            );
-        }
+        let positive = |name: &str, size: &[f32]| {
+            if size
+                .iter()
+                .all(|s| s.is_finite() && *s > 0.0 && *s <= MAX_PHANTOM_EXTENT_M)
+            {
+                Ok(())
+            } else {
+                self.fail(
+                    field(name),
+                    format!("must be positive, at most {MAX_PHANTOM_EXTENT_M} m, got {size:?}"),
+                )
+            }
+        };
+        let shape = match (&file.quad, &file.polygon, &file.cuboid) {
+            (Some(quad), None, None) => {
+                let center = self.finite(&field("quad.center"), quad.center)?;
+                positive("quad.size", &quad.size)?;
+                let subdivisions = quad.subdivisions.unwrap_or(DEFAULT_PHANTOM_SUBDIVISIONS);
+                if !(1..=MAX_PHANTOM_SUBDIVISIONS).contains(&subdivisions) {
+                    return self.fail(
+                        field("quad.subdivisions"),
+                        format!("must be 1 to {MAX_PHANTOM_SUBDIVISIONS}, got {subdivisions}"),
+                    );
+                }
+                PhantomShape::Quad {
+                    center,
+                    size: quad.size,
+                    subdivisions,
+                }
+            }
+            (None, Some(polygon), None) => {
+                let pose = polygon.pose;
+                if !pose.position.iter().all(|v| v.is_finite()) {
+                    return self.fail(
+                        field("polygon.pose.position"),
+                        format!(
+                            "every component must be a finite number, got {:?}",
+                            pose.position
+                        ),
+                    );
+                }
+                let q = glam::DQuat::from_array(pose.orientation);
+                if !q.is_finite() || (q.length() - 1.0).abs() > 1e-3 {
+                    return self.fail(
+                        field("polygon.pose.orientation"),
+                        format!(
+                            "must be a unit quaternion [x, y, z, w], got {:?}",
+                            pose.orientation
+                        ),
+                    );
+                }
+                let outline = polygon_outline(&polygon.points)
+                    .map_err(|reason| self.error(field("polygon.points"), reason))?;
+                let triangles = outline.triangulate();
+                PhantomShape::Polygon {
+                    pose: crate::outline::PlanePose {
+                        position: pose.position,
+                        orientation: q.normalize().to_array(),
+                    },
+                    points: outline.points,
+                    triangles,
+                }
+            }
+            (None, None, Some(cuboid)) => {
+                let center = self.finite(&field("box.center"), cuboid.center)?;
+                positive("box.size", &cuboid.size)?;
+                let yaw_degrees = cuboid.yaw_degrees.unwrap_or(0.0);
+                if !yaw_degrees.is_finite() {
+                    return self.fail(
+                        field("box.yaw_degrees"),
+                        format!("must be a finite number, got {yaw_degrees}"),
+                    );
+                }
+                PhantomShape::Box {
+                    center,
+                    size: cuboid.size,
+                    yaw_degrees,
+                }
+            }
+            _ => {
+                return self.fail(
+                    field("quad"),
+                    "a phantom has exactly one shape: quad, polygon or box",
+                );
+            }
+        };
         let albedo = file.albedo.unwrap_or([DEFAULT_PHANTOM_ALBEDO; 3]);
         if !albedo.iter().all(|a| (0.0..=1.0).contains(a)) {
             return self.fail(field("albedo"), format!("must be 0 to 1, got {albedo:?}"));
         }
         Ok(Phantom {
             id: file.id.clone(),
-            center,
-            size,
-            subdivisions,
+            kind: file.kind.unwrap_or(crate::outline::PhantomKind::Prop),
+            shape,
             albedo,
         })
     }
@@ -875,9 +938,11 @@ impl Checker<'_> {
         phantoms
             .iter()
             .map(|p| {
+                let mesh = p.mesh();
                 let points: Vec<[f64; 3]> =
-                    p.positions().iter().map(|q| q.map(f64::from)).collect();
-                let normals = vec![[0.0, 1.0, 0.0]; points.len()];
+                    mesh.positions.iter().map(|q| q.map(f64::from)).collect();
+                let normals: Vec<[f64; 3]> =
+                    mesh.normals.iter().map(|n| n.map(f64::from)).collect();
                 let offset = transfer::ray_offset(&points).max(transfer::ray_offset(&positions));
                 Ok(PhantomShadow {
                     occluded: transfer::Transfer::compute_at(

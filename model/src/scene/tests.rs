@@ -405,9 +405,9 @@ fn phantoms_are_checked_and_tessellated() {
         "quad": {"center": [0, 0.75, 0], "size": [1.6, 1.0], "subdivisions": 4}}]}"#;
     let scene = Scene::from_json_str(json, &scenes_dir()).expect("phantom");
     let table = &scene.phantoms[0];
-    assert_eq!(table.positions().len(), 25);
-    assert_eq!(table.indices().len(), 4 * 4 * 6);
-    assert!(table.positions().iter().all(|p| p[1] == 0.75));
+    assert_eq!(table.mesh().positions.len(), 25);
+    assert_eq!(table.mesh().indices.len(), 4 * 4 * 6);
+    assert!(table.mesh().positions.iter().all(|p| p[1] == 0.75));
     let b = table.world_bounds();
     let half = f64::from(1.6f32) / 2.0;
     assert_eq!(
@@ -485,7 +485,7 @@ fn phantoms_edited_equal_the_scene_loaded_with_them() {
         other => panic!("expected a field error, got {other:?}"),
     }
     let mut flat = specs[1].clone();
-    flat.quad.size = [f32::NAN, 1.0];
+    flat.quad.as_mut().expect("a quad").size = [f32::NAN, 1.0];
     match base.with_phantoms(&[flat]) {
         Err(SceneError::Invalid { field, .. }) => assert_eq!(field, "phantoms[0].quad.size"),
         other => panic!("expected a field error, got {other:?}"),

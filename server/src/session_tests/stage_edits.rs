@@ -359,7 +359,13 @@ async fn an_export_imported_elsewhere_is_the_same_state() {
         v
     };
     assert_eq!(strip(again), strip(exported));
-    assert_eq!(other.world("demo").scene().phantoms[0].size, [2.0, 1.0]);
+    assert!(matches!(
+        other.world("demo").scene().phantoms[0].shape,
+        mrdome_model::scene::PhantomShape::Quad {
+            size: [2.0, 1.0],
+            ..
+        }
+    ));
 }
 
 /// The sessions of [`config`] after a reload: `demo` with a new operator token, `locked`

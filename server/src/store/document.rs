@@ -5,7 +5,8 @@
 //! negative zero, so equal states are equal bytes. A field at its default is left out: the
 //! documents of schema version 1, lights alone, read as they were written.
 
-use mrdome_model::scene::{PhantomSpec, QuadSpec};
+use mrdome_model::outline::PlanePose;
+use mrdome_model::scene::{BoxSpec, PhantomSpec, PolygonSpec, QuadSpec};
 use mrdome_protocol::LightSpec;
 use serde::{Deserialize, Serialize};
 
@@ -127,13 +128,27 @@ impl SharedState {
 /// `phantom` with every negative zero made positive.
 fn canonical_phantom(phantom: &PhantomSpec) -> PhantomSpec {
     let n = |v: f32| v + 0.0;
+    let d = |v: f64| v + 0.0;
     PhantomSpec {
         id: phantom.id.clone(),
-        quad: QuadSpec {
-            center: phantom.quad.center.map(n),
-            size: phantom.quad.size.map(n),
-            subdivisions: phantom.quad.subdivisions,
-        },
+        kind: phantom.kind,
+        quad: phantom.quad.as_ref().map(|quad| QuadSpec {
+            center: quad.center.map(n),
+            size: quad.size.map(n),
+            subdivisions: quad.subdivisions,
+        }),
+        polygon: phantom.polygon.as_ref().map(|polygon| PolygonSpec {
+            pose: PlanePose {
+                position: polygon.pose.position.map(d),
+                orientation: polygon.pose.orientation.map(d),
+            },
+            points: polygon.points.iter().map(|p| p.map(d)).collect(),
+        }),
+        cuboid: phantom.cuboid.as_ref().map(|cuboid| BoxSpec {
+            center: cuboid.center.map(n),
+            size: cuboid.size.map(n),
+            yaw_degrees: cuboid.yaw_degrees.map(n),
+        }),
         albedo: phantom.albedo.map(|a| a.map(n)),
     }
 }
