@@ -49,6 +49,7 @@ mod limits;
 pub mod messages;
 mod output;
 pub mod pose;
+pub mod surfaces;
 pub mod synthetic;
 pub mod version;
 
@@ -80,5 +81,6 @@ pub use messages::{
     ServerMessage, Welcome, WelcomeLimits,
 };
 pub use pose::{Intrinsics, Lens, Pose, PoseError};
+pub use surfaces::{SurfaceRecord, TracedSurface};
 pub use synthetic::{SyntheticCamera, SyntheticPath};
 pub use version::PROTOCOL_VERSION;

@@ -15,6 +15,7 @@ use crate::frame::{CameraFrame, FrameError};
 use crate::keying::{KeySettings, KeyUpdate};
 use crate::lights::{Flashlight, LightSpec, Picked};
 use crate::pose::Pose;
+use crate::surfaces::{SurfaceRecord, TracedSurface};
 use crate::version::check_hello_version;
 
 pub use crate::hello::{Hello, MAX_NAME_BYTES, MAX_TOKEN_BYTES};
@@ -70,6 +71,10 @@ pub enum ClientMessage {
         #[serde(default)]
         pixel: Option<[f32; 2]>,
     },
+    /// Capture a real surface from an outline traced on a camera frame (operator or capture
+    /// role): the session's phantom with its id becomes the surface, for every user. Answered
+    /// by [`ServerMessage::Surface`].
+    TraceSurface(TracedSurface),
     /// Answered by [`ServerMessage::Pong`] with the same nonce, so a client can measure the
     /// round trip through the server's message handling.
     Ping {
@@ -114,6 +119,11 @@ impl Role {
     /// Whether this role may change the session's shared lights.
     pub fn edits_shared_state(self) -> bool {
         self == Self::Operator
+    }
+
+    /// Whether this role may capture real surfaces (`trace_surface`).
+    pub fn captures_surfaces(self) -> bool {
+        matches!(self, Self::Capture | Self::Operator)
     }
 
     /// Whether this role may send live environment captures.
@@ -218,9 +228,13 @@ pub enum ServerMessage {
     Picked {
         hit: Option<Picked>,
     },
+    /// The surface `trace_surface` captured, as the session now holds it.
+    Surface {
+        surface: SurfaceRecord,
+    },
 }
 
-const CLIENT_TYPES: [&str; 13] = [
+const CLIENT_TYPES: [&str; 14] = [
     "hello",
     "pose",
     "set_output",
@@ -232,10 +246,11 @@ const CLIENT_TYPES: [&str; 13] = [
     "get_lights",
     "set_flashlight",
     "pick",
+    "trace_surface",
     "ping",
     "bye",
 ];
-const SERVER_TYPES: [&str; 9] = [
+const SERVER_TYPES: [&str; 10] = [
     "welcome",
     "error",
     "pong",
@@ -245,6 +260,7 @@ const SERVER_TYPES: [&str; 9] = [
     "environment",
     "lights",
     "picked",
+    "surface",
 ];
 
 impl Hello {
@@ -336,6 +352,7 @@ impl ClientMessage {
                 )),
                 _ => Ok(self),
             },
+            Self::TraceSurface(ref traced) => traced.validate().map(|()| self),
             Self::CalibrateKey {}
             | Self::RemoveLight { .. }
             | Self::GetLights {}
@@ -362,6 +379,7 @@ impl ClientMessage {
             Self::GetLights {} => "get_lights",
             Self::SetFlashlight(_) => "set_flashlight",
             Self::Pick { .. } => "pick",
+            Self::TraceSurface(_) => "trace_surface",
             Self::Ping { .. } => "ping",
             Self::Bye {} => "bye",
         }

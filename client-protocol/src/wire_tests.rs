@@ -117,6 +117,49 @@ fn snapshot_client_messages() {
         "server_picked",
         ServerMessage::Picked { hit: Some(picked) }.to_json()
     );
+    let traced = crate::surfaces::TracedSurface {
+        id: "table".into(),
+        kind: Some(crate::surfaces::PhantomKind::Table),
+        pose: example_pose(),
+        points: vec![
+            [120.0, 300.0],
+            [520.0, 300.0],
+            [560.0, 420.0],
+            [80.0, 420.0],
+        ],
+        plane: crate::surfaces::TracedPlane {
+            marker: None,
+            point: Some([0.0, 0.75, 0.0]),
+            normal: Some([0.0, 1.0, 0.0]),
+        },
+    };
+    insta::assert_snapshot!(
+        "client_trace_surface",
+        ClientMessage::TraceSurface(traced).to_json()
+    );
+    let surface = crate::surfaces::SurfaceRecord {
+        id: "table".into(),
+        kind: crate::surfaces::PhantomKind::Table,
+        orientation: crate::surfaces::PlaneOrientation::Horizontal,
+        pose: crate::surfaces::PlanePose {
+            position: [-0.8, 0.75, 0.5],
+            orientation: [0.0, 0.0, 0.0, 1.0],
+        },
+        polygon: vec![
+            [0.0, 0.0, 0.0],
+            [1.6, 0.0, 0.0],
+            [1.6, 0.0, -1.0],
+            [0.0, 0.0, -1.0],
+        ],
+        triangles: vec![[1, 3, 0], [1, 2, 3]],
+        area: 1.6,
+        metres_per_pixel: 0.0125,
+        revision: 4,
+    };
+    insta::assert_snapshot!(
+        "server_surface",
+        ServerMessage::Surface { surface }.to_json()
+    );
     insta::assert_snapshot!("client_ping", ClientMessage::Ping { nonce: 42 }.to_json());
     insta::assert_snapshot!("client_bye", ClientMessage::Bye {}.to_json());
 }
@@ -386,4 +429,51 @@ fn protocol_md_json_examples_parse() {
         seen += 1;
     }
     assert!(seen >= 13, "only {seen} JSON examples found");
+}
+
+#[test]
+fn a_traced_surface_is_checked_before_the_server_sees_it() {
+    let traced = |points: &str, plane: &str| {
+        format!(
+            r#"{{"type":"trace_surface","id":"table","pose":{},"points":{points},"plane":{plane}}}"#,
+            serde_json::to_string(&example_pose()).expect("json")
+        )
+    };
+    let explicit = r#"{"point":[0,0.75,0],"normal":[0,1,0]}"#;
+    let square = "[[1,2],[3,4],[5,6]]";
+    assert!(ClientMessage::from_json(&traced(square, explicit)).is_ok());
+    assert!(ClientMessage::from_json(&traced(square, r#"{"marker":3}"#)).is_ok());
+    let many = format!(
+        "[{}]",
+        vec!["[1,2]"; crate::surfaces::MAX_OUTLINE_POINTS + 1].join(",")
+    );
+    for (points, plane, want) in [
+        (many.as_str(), explicit, "at most 4096 points"),
+        (
+            square,
+            r#"{"marker":3,"point":[0,0,0],"normal":[0,1,0]}"#,
+            "a marker id alone",
+        ),
+        (square, r#"{"point":[0,0,0]}"#, "a marker id alone"),
+        (
+            square,
+            r#"{"point":[0,0,0],"normal":[0,0,0]}"#,
+            "the normal not zero",
+        ),
+        // JSON has no NaN nor infinity: a number past f64 is refused as it is read.
+        (
+            square,
+            r#"{"point":[0,1e999,0],"normal":[0,1,0]}"#,
+            "out of range",
+        ),
+        ("[[1,2],[3,null]]", explicit, "invalid"),
+    ] {
+        let err = ClientMessage::from_json(&traced(points, plane)).expect_err(want);
+        assert_eq!(err.code(), ErrorCode::BadMessage, "{want}");
+        assert!(err.message().contains(want), "{want}: {}", err.message());
+    }
+    let no_pose =
+        r#"{"type":"trace_surface","id":"t","points":[[1,2],[3,4],[5,6]],"plane":{"marker":1}}"#;
+    let err = ClientMessage::from_json(no_pose).expect_err("no pose");
+    assert!(err.message().contains("pose"), "{}", err.message());
 }

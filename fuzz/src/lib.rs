@@ -4,7 +4,7 @@
 //!
 //! Owns: the targets ([`targets`]) and their table ([`TARGETS`]), one per decoder: the binary
 //! frame headers ([`frames`]), the JSON messages ([`messages`]), the image decoders
-//! ([`images`]) and the scene file ([`scene`]); the seeds of each target's corpus, made with
+//! ([`images`]), the scene file ([`scene`]) and traced outlines ([`outline`]); the seeds of each target's corpus, made with
 //! the real encoders ([`seeds`]). libFuzzer drives these functions from `fuzz/libfuzzer/`
 //! (`deploy/fuzz.sh`); `cargo test` replays every input under `fuzz/corpus/` and
 //! `fuzz/regressions/` through them.
@@ -14,6 +14,7 @@
 pub mod frames;
 pub mod images;
 pub mod messages;
+pub mod outline;
 pub mod scene;
 pub mod seeds;
 pub mod targets;

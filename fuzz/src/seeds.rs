@@ -216,6 +216,49 @@ fn scenes() -> Vec<Seed> {
         .collect()
 }
 
+/// Outlines a hand traces: a table's rectangle with a collinear run and its first point
+/// repeated, an L, and a star.
+fn outlines() -> Vec<Seed> {
+    let star: Vec<[f64; 2]> = (0..14)
+        .map(|i| {
+            let a = f64::from(i) * std::f64::consts::PI / 7.0;
+            let r = if i % 2 == 0 { 1.0 } else { 0.4 };
+            [r * a.cos(), r * a.sin()]
+        })
+        .collect();
+    [
+        (
+            "table",
+            vec![
+                [-0.8, 0.5],
+                [0.0, 0.5],
+                [0.8, 0.5],
+                [0.8, -0.5],
+                [-0.8, -0.5],
+                [-0.8, 0.5],
+            ],
+        ),
+        (
+            "l",
+            vec![
+                [0.0, 0.0],
+                [0.0, -2.0],
+                [1.0, -2.0],
+                [1.0, -1.0],
+                [2.0, -1.0],
+                [2.0, 0.0],
+            ],
+        ),
+        ("star", star),
+    ]
+    .into_iter()
+    .map(|(name, points)| {
+        let json = serde_json::to_vec(&points).unwrap_or_default();
+        seed("outline", name, json)
+    })
+    .collect()
+}
+
 /// Every target's seeds.
 pub fn all() -> Vec<Seed> {
     [
@@ -225,6 +268,7 @@ pub fn all() -> Vec<Seed> {
         messages(),
         images(),
         scenes(),
+        outlines(),
     ]
     .concat()
 }

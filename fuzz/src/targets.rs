@@ -51,6 +51,10 @@ pub const TARGETS: &[Target] = &[
         name: "scene",
         run: crate::scene::scene,
     },
+    Target {
+        name: "outline",
+        run: crate::outline::outline,
+    },
 ];
 
 /// The target of this name.

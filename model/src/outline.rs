@@ -23,8 +23,6 @@
 use glam::{DMat3, DQuat, DVec2, DVec3};
 use mrdome_protocol::Pose;
 
-/// The most points an outline may have.
-pub const MAX_OUTLINE_POINTS: usize = 4096;
 /// The largest area a captured polygon may cover, square metres: a room's floor, not a stadium.
 pub const MAX_POLYGON_AREA_M2: f64 = 100.0;
 /// The largest angle between a traced point's ray and the plane's normal. At 75 degrees one
@@ -65,6 +63,11 @@ pub enum OutlineError {
     SelfIntersecting { first: usize, second: usize },
     #[error("the outline covers {area_m2:.1} square metres, more than {MAX_POLYGON_AREA_M2}")]
     TooLarge { area_m2: f64 },
+    #[error(
+        "the outline could not be cut into triangles: they cover {covered} of its {area} square \
+         metres (it is too thin somewhere)"
+    )]
+    NotTriangulated { covered: f64, area: f64 },
 }
 
 /// A plane and its own space: `origin` on it, unit `x` and `z` along it, unit `y` its normal,
@@ -282,10 +285,15 @@ impl Outline {
 
     /// Triangles of the outline (indices into `points`), counter-clockwise seen from +y as the
     /// outline is, none of zero area, their areas adding up to the outline's.
-    pub fn triangulate(&self) -> Vec<[u32; 3]> {
+    ///
+    /// # Errors
+    /// [`OutlineError::NotTriangulated`] where ear clipping leaves part of the outline
+    /// uncovered or makes a triangle of no area (an outline so thin somewhere that f64 cannot
+    /// tell its sides apart).
+    pub fn triangulate(&self) -> Result<Vec<[u32; 3]>, OutlineError> {
         let mut indices: Vec<u32> = Vec::new();
         earcut::Earcut::new().earcut(self.points.iter().map(|p| [p.x, p.y]), &[], &mut indices);
-        indices
+        let triangles: Vec<[u32; 3]> = indices
             .chunks_exact(3)
             .map(|t| {
                 let [a, b, c] = [t[0], t[1], t[2]];
@@ -296,7 +304,16 @@ impl Outline {
                     [a, b, c]
                 }
             })
-            .collect()
+            .collect();
+        let areas: Vec<f64> = triangles
+            .iter()
+            .map(|t| twice_area(&t.map(|i| self.points[i as usize])) / 2.0)
+            .collect();
+        let (area, covered) = (self.area(), areas.iter().sum::<f64>());
+        if areas.iter().any(|a| *a <= 0.0) || (covered - area).abs() > 1e-9 * area {
+            return Err(OutlineError::NotTriangulated { covered, area });
+        }
+        Ok(triangles)
     }
 }
 
@@ -376,78 +393,21 @@ fn segments_meet(a: DVec2, b: DVec2, c: DVec2, d: DVec2) -> bool {
         || (d4 == 0.0 && on(a, b, d))
 }
 
-/// What a real surface is, for the people who edit the scene and for what may stand on it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PhantomKind {
-    Floor,
-    Table,
-    Wall,
-    Prop,
-}
+pub use mrdome_protocol::surfaces::{
+    MAX_OUTLINE_POINTS, PhantomKind, PlaneOrientation, PlanePose, SurfaceRecord as PlaneRecord,
+};
 
-/// How a plane lies, as WebXR's `XRPlane.orientation` says it (and "other" for a slope).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PlaneOrientation {
-    Horizontal,
-    Vertical,
-    Other,
-}
-
-impl PlaneOrientation {
-    /// Within 10 degrees of up or down: horizontal; within 10 degrees of level: vertical.
-    pub fn of(normal: DVec3) -> Self {
-        let up = normal.normalize().dot(DVec3::Y).abs();
-        if up >= 10f64.to_radians().cos() {
-            Self::Horizontal
-        } else if up <= 10f64.to_radians().sin() {
-            Self::Vertical
-        } else {
-            Self::Other
-        }
-    }
-}
-
-/// A plane's pose: its space's origin and rotation `[x, y, z, w]` (its +y the normal).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct PlanePose {
-    pub position: [f64; 3],
-    pub orientation: [f64; 4],
-}
-
-/// A captured surface, shaped like WebXR's `XRPlane` and ARCore's `Plane`: the pose of its
-/// plane space, and its polygon in that space (`[x, 0, z]` per point, counter-clockwise seen
-/// from +y, as WebXR gives `polygon`), with the polygon's triangles. `revision` counts its
-/// edits, as the session's other edits do.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PlaneRecord {
-    pub id: String,
-    pub kind: PhantomKind,
-    pub orientation: PlaneOrientation,
-    pub pose: PlanePose,
-    pub polygon: Vec<[f64; 3]>,
-    pub triangles: Vec<[u32; 3]>,
-    /// Square metres.
-    pub area: f64,
-    /// The largest error on the plane, metres, that one pixel of tracing error gives any of its
-    /// points (`Lifted::metres_per_pixel`).
-    pub metres_per_pixel: f64,
-    pub revision: u64,
-}
-
-impl PlaneRecord {
-    /// The polygon's points in the world.
-    pub fn world_polygon(&self) -> Vec<[f64; 3]> {
-        let [x, y, z, w] = self.pose.orientation;
-        let rotation = DQuat::from_xyzw(x, y, z, w);
-        let origin = DVec3::from_array(self.pose.position);
-        self.polygon
-            .iter()
-            .map(|p| (origin + rotation * DVec3::from_array(*p)).to_array())
-            .collect()
-    }
+/// A record's polygon in the world: each point of its plane space turned and moved by its
+/// pose.
+pub fn world_polygon(record: &PlaneRecord) -> Vec<[f64; 3]> {
+    let [x, y, z, w] = record.pose.orientation;
+    let rotation = DQuat::from_xyzw(x, y, z, w);
+    let origin = DVec3::from_array(record.pose.position);
+    record
+        .polygon
+        .iter()
+        .map(|p| (origin + rotation * DVec3::from_array(*p)).to_array())
+        .collect()
 }
 
 /// What names a captured surface: its id, kind and revision.
@@ -492,13 +452,13 @@ pub fn capture(
     Ok(PlaneRecord {
         id: naming.id,
         kind: naming.kind,
-        orientation: PlaneOrientation::of(plane.y),
+        orientation: PlaneOrientation::of(plane.y.to_array()),
         pose: PlanePose {
             position: origin.to_array(),
             orientation: frame.orientation(),
         },
         polygon,
-        triangles: outline.triangulate(),
+        triangles: outline.triangulate()?,
         area: outline.area(),
         metres_per_pixel: outline
             .source

@@ -17,6 +17,7 @@ use mrdome_model::color::{decode_srgb8, encode_srgb8};
 use mrdome_model::imposter::{
     Card, RoomLight, TEXTURE_HEIGHT, TEXTURE_WIDTH, body_silhouette, shadow_lift,
 };
+use mrdome_model::outline;
 use mrdome_model::raytrace::Reference;
 use mrdome_model::scene::Scene;
 
@@ -311,19 +312,20 @@ fn a_real_light_adds_nothing_to_a_person() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// A keyed scene with a real table (a phantom 0.75 m up, 1.6 x 1.0 m) when `table`, a virtual
-/// box standing on it and one under it.
-fn table_scene(dir: &std::path::Path, table: bool, on: Box3, under: Box3) -> Scene {
+/// A keyed scene with the real table `table` (a phantom's JSON, or none), a virtual box
+/// standing on it and one under it.
+fn table_scene(
+    dir: &std::path::Path,
+    table: Option<serde_json::Value>,
+    on: Box3,
+    under: Box3,
+) -> Scene {
     write_meshes(dir);
     let mesh = |id: &str, b: Box3| {
         serde_json::json!({"id": id, "obj": "cube.obj", "albedo": [0.5, 0.5, 0.5],
             "translation": b.centre, "scale": 2.0 * b.half})
     };
-    let phantoms = if table {
-        serde_json::json!([{"id": "table", "quad": {"center": [0.0, 0.75, 0.0], "size": [1.6, 1.0]}}])
-    } else {
-        serde_json::json!([])
-    };
+    let phantoms: Vec<serde_json::Value> = table.into_iter().collect();
     let json = serde_json::json!({
         "name": "boxes on and under a real table",
         "ambient": [0.5, 0.5, 0.5],
@@ -365,39 +367,57 @@ fn a_phantom_gives_the_real_table_depth_a_box_on_it_shows_and_one_under_it_hides
     };
     let video = video();
     let frame_of = |scene: &Scene| render_from(scene, &pose, &[]);
-    let got = frame_of(&table_scene(&dir, true, on, under));
-    let (mut drawn, mut hidden, mut wrong) = (0usize, 0usize, 0usize);
-    for i in 0..(SIZE * SIZE) as usize {
-        let (x, y) = (
-            f64::from(i as u32 % SIZE) + 0.5,
-            f64::from(i as u32 / SIZE) + 0.5,
-        );
-        let here = shows(x, y);
-        let steps = [-1.5, 0.0, 1.5];
-        if steps
-            .iter()
-            .any(|dy| steps.iter().any(|dx| shows(x + dx, y + dy) != here))
-        {
-            continue;
-        }
-        let is_video = got[i * 4..i * 4 + 3] == video[i * 4..i * 4 + 3];
-        wrong += usize::from(is_video == here);
+    // The table 0.75 m up, 1.6 x 1.0 m: as a scene's quad, and as the polygon an operator's
+    // outline of its corners in this camera's frame captures.
+    let quad = serde_json::json!({"id": "table", "quad": {"center": [0.0, 0.75, 0.0], "size": [1.6, 1.0]}});
+    let corners: Vec<[f64; 2]> = [[-0.8, 0.5], [0.8, 0.5], [0.8, -0.5], [-0.8, -0.5]]
+        .iter()
+        .map(|&[x, z]| pose.project([x, 0.75, z]).expect("in view"))
+        .collect();
+    let plane = outline::PlaneFrame::new([0.0, 0.75, 0.0], [0.0, 1.0, 0.0]).expect("a plane");
+    let naming = outline::Naming {
+        id: "table".into(),
+        kind: outline::PhantomKind::Table,
+        revision: 1,
+    };
+    let record = outline::capture(naming, &pose, &corners, &plane).expect("captured");
+    let captured = serde_json::json!({"id": "table", "kind": "table",
+        "polygon": {"pose": record.pose, "points": record.polygon}});
+    for table in [quad, captured] {
+        let got = frame_of(&table_scene(&dir, Some(table.clone()), on, under));
+        let (mut drawn, mut hidden, mut wrong) = (0usize, 0usize, 0usize);
+        for i in 0..(SIZE * SIZE) as usize {
+            let (x, y) = (
+                f64::from(i as u32 % SIZE) + 0.5,
+                f64::from(i as u32 / SIZE) + 0.5,
+            );
+            let here = shows(x, y);
+            let steps = [-1.5, 0.0, 1.5];
+            if steps
+                .iter()
+                .any(|dy| steps.iter().any(|dx| shows(x + dx, y + dy) != here))
+            {
+                continue;
+            }
+            let is_video = got[i * 4..i * 4 + 3] == video[i * 4..i * 4 + 3];
+            wrong += usize::from(is_video == here);
 
-        drawn += usize::from(here);
-        // A box behind the table, in view: hidden by the real table.
-        let dir = DVec3::from(pose.pixel_ray([x, y]).expect("ray"));
-        hidden += usize::from(!here && under.hit(origin, dir, f64::INFINITY));
+            drawn += usize::from(here);
+            // A box behind the table, in view: hidden by the real table.
+            let dir = DVec3::from(pose.pixel_ray([x, y]).expect("ray"));
+            hidden += usize::from(!here && under.hit(origin, dir, f64::INFINITY));
+        }
+        assert!(
+            drawn > 2000 && hidden > 500,
+            "{drawn} pixels of the box on the table, {hidden} of the one under it behind the table"
+        );
+        assert_eq!(
+            wrong, 0,
+            "pixels where the render and the geometry disagree, with the table {table}"
+        );
     }
-    assert!(
-        drawn > 2000 && hidden > 500,
-        "{drawn} pixels of the box on the table, {hidden} of the one under it behind the table"
-    );
-    assert_eq!(
-        wrong, 0,
-        "pixels where the render and the geometry disagree"
-    );
     // Without the phantom nothing gives the real room depth: real stays in front everywhere.
-    let bare = frame_of(&table_scene(&dir, false, on, under));
+    let bare = frame_of(&table_scene(&dir, None, on, under));
     assert!(
         bare == video,
         "a box drawn over the real room without a phantom"

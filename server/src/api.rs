@@ -895,13 +895,8 @@ async fn set_phantom(
     let editing = Arc::clone(&world);
     let phantom = edit.phantom;
     let edited = edit_state(&state, &world, edit.base_revision, move |now| {
-        let mut phantoms = editing.stage().phantom_specs();
-        match phantoms.iter_mut().find(|p| p.id == phantom.id) {
-            Some(slot) => *slot = phantom,
-            None => phantoms.push(phantom),
-        }
         Ok(SharedState {
-            phantoms: Some(phantoms),
+            phantoms: Some(editing.stage().phantom_specs_with(phantom)),
             ..now
         })
     })

@@ -12,6 +12,8 @@ use std::fmt;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crate::store::SharedState;
+
 use axum::body::Bytes;
 use mrdome_protocol::{
     CameraFrame, CameraFrameHeader, ClientMessage, ColorTransferSettings, EnvironmentFrame,
@@ -922,6 +924,7 @@ where
                     send_json(&mut self.socket, &ServerMessage::Picked { hit }).await?;
                 }
             }
+            ClientMessage::TraceSurface(traced) => self.trace_surface(traced).await?,
             ClientMessage::Ping { nonce } => {
                 send_json(&mut self.socket, &ServerMessage::Pong { nonce }).await?
             }
@@ -1100,6 +1103,98 @@ where
                 let error = ErrorMessage::recoverable(ErrorCode::BadMessage, message, None);
                 self.send_error(error).await
             }
+        }
+    }
+
+    /// Captures the surface an operator traced: lifted to its plane, cleaned and triangulated
+    /// (`mrdome_model::outline::capture`), then the session's phantom with its id (added, or
+    /// replaced) for every user, saved as the session's other edits are. Answered with its
+    /// record; any refusal is `bad_message` with the reason, and changes nothing.
+    async fn trace_surface(
+        &mut self,
+        traced: mrdome_protocol::TracedSurface,
+    ) -> Result<(), SessionError> {
+        use mrdome_model::outline::{self, Naming, PhantomKind, PlaneFrame};
+        use mrdome_model::scene::{PhantomSpec, PolygonSpec};
+        let refuse = |reason: String| {
+            let message = format!("the surface is not captured: {reason}");
+            ErrorMessage::recoverable(ErrorCode::BadMessage, message, None)
+        };
+        let plane = match (traced.plane.marker, traced.plane.point, traced.plane.normal) {
+            (None, Some(point), Some(normal)) => PlaneFrame::new(point, normal),
+            (marker, ..) => {
+                // Markers name a plane once they are found in camera frames; none has been.
+                let reason = format!(
+                    "marker {} is unknown: no marker has been seen (give the plane as a point and a normal)",
+                    marker.map_or_else(|| "?".to_owned(), |m| m.to_string())
+                );
+                return self.send_error(refuse(reason)).await;
+            }
+        };
+        let kind = traced.kind.unwrap_or(PhantomKind::Prop);
+        let naming = Naming {
+            id: traced.id.clone(),
+            kind,
+            revision: 0,
+        };
+        // The crossing check is quadratic in the points (16 million pairs at 4,096): off the
+        // session's task.
+        let (pose, points) = (traced.pose, traced.points);
+        let captured = tokio::task::spawn_blocking(move || {
+            plane.and_then(|p| outline::capture(naming, &pose, &points, &p))
+        })
+        .await;
+        let record = match captured {
+            Ok(Ok(record)) => record,
+            Ok(Err(err)) => return self.send_error(refuse(err.to_string())).await,
+            Err(err) => {
+                let message = format!("the surface is not captured: {err}");
+                let error = ErrorMessage::recoverable(ErrorCode::Internal, message, None);
+                return self.send_error(error).await;
+            }
+        };
+        let spec = PhantomSpec {
+            id: record.id.clone(),
+            kind: Some(kind),
+            quad: None,
+            polygon: Some(PolygonSpec {
+                pose: record.pose,
+                points: record.polygon.clone(),
+            }),
+            cuboid: None,
+            albedo: None,
+        };
+        let editing = Arc::clone(&self.world);
+        let store = self.state.store().cloned();
+        let edited = self
+            .world
+            .edit_state(store, None, self.state.clock.now(), move |now| {
+                Ok(SharedState {
+                    phantoms: Some(editing.stage().phantom_specs_with(spec)),
+                    ..now
+                })
+            })
+            .await;
+        match edited {
+            Ok(exported) => {
+                tracing::info!(
+                    surface = record.id,
+                    area = record.area,
+                    revision = exported.revision,
+                    "surface captured"
+                );
+                let surface = mrdome_protocol::SurfaceRecord {
+                    revision: exported.revision,
+                    ..record
+                };
+                send_json(&mut self.socket, &ServerMessage::Surface { surface }).await
+            }
+            Err(err @ (EditError::NotSaved | EditError::Failed(_))) => {
+                let message = format!("the surface is not captured: {err}");
+                let error = ErrorMessage::recoverable(ErrorCode::Internal, message, None);
+                self.send_error(error).await
+            }
+            Err(err) => self.send_error(refuse(err.to_string())).await,
         }
     }
 
@@ -1368,6 +1463,7 @@ where
             ClientMessage::SetLight { .. } | ClientMessage::RemoveLight { .. } => {
                 role.edits_shared_state()
             }
+            ClientMessage::TraceSurface(_) => role.captures_surfaces(),
             ClientMessage::Pose { .. }
             | ClientMessage::SetFlashlight(_)
             | ClientMessage::Pick { .. }
@@ -1378,6 +1474,9 @@ where
             let what = match message {
                 ClientMessage::SetLight { .. } | ClientMessage::RemoveLight { .. } => {
                     "the session's lights are the operator's to change"
+                }
+                ClientMessage::TraceSurface(_) => {
+                    "surfaces are captured by the session's operator or its capture client"
                 }
                 _ => "this role sends no camera, so has no pose, flashlight or key to calibrate",
             };

@@ -178,9 +178,10 @@ export function hello({ session, userName, keyColor, token, output: out }) {
   return message;
 }
 
+const finite = (v) => typeof v === 'number' && Number.isFinite(v);
+
 /** Why `pose` is not valid as the server judges poses, or null when it is. */
 export function poseProblem(pose) {
-  const finite = (v) => typeof v === 'number' && Number.isFinite(v);
   const { position, orientation, intrinsics } = pose ?? {};
   if (!Array.isArray(position) || position.length !== 3 || !position.every((c) => finite(c) && Math.abs(c) <= 100000)) {
     return 'position must be three finite numbers within 100 km';
@@ -200,6 +201,9 @@ function checkPose(pose) {
   const problem = poseProblem(pose);
   if (problem) throw new ProtocolError('bad_pose', problem);
 }
+
+/** The most points a traced outline may have (`trace_surface`). */
+export const MAX_OUTLINE_POINTS = 4096;
 
 /** Control messages, each checked before it is sent. */
 export const messages = Object.freeze({
@@ -228,6 +232,22 @@ export const messages = Object.freeze({
   getLights() {
     return { type: 'get_lights' };
   },
+  /**
+   * A real surface traced on a camera frame (operator or capture role): `points` in that
+   * frame's pixels, `plane` `{ marker }` or `{ point, normal }`; the server answers `surface`.
+   */
+  traceSurface({ id, kind, pose, points, plane }) {
+    checkPose(pose);
+    if (!Array.isArray(points) || points.length > MAX_OUTLINE_POINTS || !points.every((p) => Array.isArray(p) && p.length === 2 && p.every(finite))) {
+      throw new ProtocolError('bad_message', `trace_surface: at most ${MAX_OUTLINE_POINTS} points of two finite numbers each`);
+    }
+    const explicit = plane && plane.marker === undefined && [plane.point, plane.normal].every((v) => Array.isArray(v) && v.length === 3 && v.every(finite));
+    const marker = plane && Number.isInteger(plane.marker) && plane.point === undefined && plane.normal === undefined;
+    if (!explicit && !marker) {
+      throw new ProtocolError('bad_message', 'trace_surface: the plane is a marker id alone, or a point and a normal');
+    }
+    return { type: 'trace_surface', id, ...(kind ? { kind } : {}), pose, points, plane };
+  },
   ping(nonce) {
     return { type: 'ping', nonce };
   },
@@ -236,7 +256,7 @@ export const messages = Object.freeze({
   },
 });
 
-const SERVER_TYPES = new Set(['welcome', 'error', 'pong', 'output', 'color_transfer', 'key', 'environment', 'lights', 'picked']);
+const SERVER_TYPES = new Set(['welcome', 'error', 'pong', 'output', 'color_transfer', 'key', 'environment', 'lights', 'picked', 'surface']);
 
 /**
  * A server text message as an object. Unknown fields are kept (a client ignores them); an

@@ -192,6 +192,12 @@ test('a hello and control messages are checked as the server checks them', () =>
   assert.throws(() => parseServerMessage('[1]'), (e) => e.code === 'bad_message');
   assert.throws(() => parseServerMessage('{"type":"error"}'), (e) => e.code === 'bad_message');
   assert.equal(parseServerMessage('{"type":"news","x":1}').known, false);
+  const table = { id: 'table', kind: 'table', pose: examplePose, points: [[1, 2], [3, 4], [5, 6]], plane: { point: [0, 0.75, 0], normal: [0, 1, 0] } };
+  assert.equal(messages.traceSurface(table).type, 'trace_surface');
+  assert.equal(messages.traceSurface({ ...table, plane: { marker: 3 } }).plane.marker, 3);
+  assert.throws(() => messages.traceSurface({ ...table, plane: { marker: 3, point: [0, 0, 0] } }), (e) => e.code === 'bad_message');
+  assert.throws(() => messages.traceSurface({ ...table, points: [[1, NaN]] }), (e) => e.code === 'bad_message');
+  assert.notEqual(parseServerMessage('{"type":"surface","surface":{}}').known, false);
 });
 
 // --- the client against a scripted socket ---

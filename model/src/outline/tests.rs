@@ -55,7 +55,7 @@ fn triangle_area(points: &[DVec2], t: [u32; 3]) -> f64 {
 /// Triangles that tile `outline`: each wound as the outline, none of zero area, and their areas
 /// the outline's to 1e-9 relative.
 fn assert_tiles(name: &str, outline: &Outline) {
-    let triangles = outline.triangulate();
+    let triangles = outline.triangulate().expect("triangulated");
     assert_eq!(
         triangles.len(),
         outline.points.len() - 2,
@@ -269,7 +269,7 @@ fn a_bow_tie_is_refused_naming_its_crossing_segments() {
 #[test]
 fn three_points_make_one_triangle_and_fewer_or_a_line_make_none() {
     let outline = Outline::clean(&[[0.0, 0.0], [1.0, 0.0], [0.0, -1.0]]).expect("clean");
-    assert_eq!(outline.triangulate().len(), 1);
+    assert_eq!(outline.triangulate().expect("triangulated").len(), 1);
     assert_tiles("triangle", &outline);
     for given in [
         vec![[0.0, 0.0], [1.0, 0.0]],
@@ -343,7 +343,7 @@ fn a_table_top_traced_in_a_camera_frame_becomes_its_plane_record() {
     assert_eq!(record.triangles.len(), 2);
     assert!(record.polygon.iter().all(|p| p[1] == 0.0));
     // Its points in the world are the table's corners, to the f32 pose's precision.
-    for p in record.world_polygon() {
+    for p in world_polygon(&record) {
         assert!(
             corners.iter().any(|&[x, z]| DVec3::new(x, TABLE_HEIGHT, z)
                 .distance(DVec3::from_array(p))
@@ -381,15 +381,15 @@ fn a_wall_is_vertical_and_its_frame_is_right_handed() {
         assert!((frame.to_plane(frame.to_world(p)) - p).length() < 1e-12);
     }
     assert_eq!(
-        PlaneOrientation::of(DVec3::new(1.0, 0.0, 0.0)),
+        PlaneOrientation::of([1.0, 0.0, 0.0]),
         PlaneOrientation::Vertical
     );
     assert_eq!(
-        PlaneOrientation::of(DVec3::new(0.0, -1.0, 0.0)),
+        PlaneOrientation::of([0.0, -1.0, 0.0]),
         PlaneOrientation::Horizontal
     );
     assert_eq!(
-        PlaneOrientation::of(DVec3::new(0.3, 0.9, 0.1)),
+        PlaneOrientation::of([0.3, 0.9, 0.1]),
         PlaneOrientation::Other
     );
 }

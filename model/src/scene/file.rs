@@ -570,7 +570,9 @@ impl Checker<'_> {
                 }
                 let outline = polygon_outline(&polygon.points)
                     .map_err(|reason| self.error(field("polygon.points"), reason))?;
-                let triangles = outline.triangulate();
+                let triangles = outline
+                    .triangulate()
+                    .map_err(|e| self.error(field("polygon.points"), e.to_string()))?;
                 PhantomShape::Polygon {
                     pose: crate::outline::PlanePose {
                         position: pose.position,

@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use super::*;
 use crate::store::Show;
 use crate::world::SceneChoice;
+use mrdome_protocol::surfaces::{PhantomKind, TracedPlane, TracedSurface};
 
 /// A room with one lamp and a table the virtual things stand on.
 fn table_room() -> Scene {
@@ -200,6 +201,136 @@ async fn phantoms_are_read_edited_and_removed_and_a_bad_one_changes_nothing() {
     let world = again.world("demo");
     assert_eq!(world.stage().scene_name, "table-room");
     assert!(world.scene().phantoms.is_empty());
+}
+
+/// A traced outline message: the surface `id` with these screen points of `pose`, on the
+/// plane through `point` with normal `normal`.
+fn traced(id: &str, pose: Pose, points: Vec<[f64; 2]>, plane: TracedPlane) -> ClientMessage {
+    ClientMessage::TraceSurface(TracedSurface {
+        id: id.into(),
+        kind: Some(PhantomKind::Table),
+        pose,
+        points,
+        plane,
+    })
+}
+
+fn table_plane() -> TracedPlane {
+    TracedPlane {
+        marker: None,
+        point: Some([0.0, 0.75, 0.0]),
+        normal: Some([0.0, 1.0, 0.0]),
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_operator_traces_a_table_top_that_every_user_gets_and_a_restart_keeps() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let dome = Dome::staged(tmp.path());
+    let world = dome.world("demo");
+    let (mut ann, _) = dome.join_as("ann", OPERATOR).await;
+    let pose = Pose::look_at(
+        [0.0, 2.5, 2.0],
+        [0.0, 0.75, 0.0],
+        Intrinsics::from_vertical_fov(640, 480, 60.0),
+    )
+    .expect("a pose");
+    let on_screen = |points: &[[f64; 3]]| -> Vec<[f64; 2]> {
+        points
+            .iter()
+            .map(|p| pose.project(*p).expect("in view"))
+            .collect()
+    };
+    let corners = on_screen(&[
+        [-0.8, 0.75, -0.5],
+        [0.8, 0.75, -0.5],
+        [0.8, 0.75, 0.5],
+        [-0.8, 0.75, 0.5],
+    ]);
+    ann.send(&traced("table", pose, corners.clone(), table_plane()));
+    let surface = match ann.message().await {
+        ServerMessage::Surface { surface } => surface,
+        other => panic!("expected the surface, got {other:?}"),
+    };
+    assert_eq!(
+        (surface.id.as_str(), surface.kind),
+        ("table", PhantomKind::Table)
+    );
+    assert!((surface.area - 1.6).abs() < 1e-4, "{}", surface.area);
+    assert_eq!(surface.revision, world.revision());
+    assert!(matches!(
+        world.scene().phantoms[0].shape,
+        mrdome_model::scene::PhantomShape::Polygon { .. }
+    ));
+    let version = world.stage().version;
+
+    // Refused with the reason, and nothing changes.
+    let high = Pose::look_at(
+        [0.0, 10.0, 0.01],
+        [0.0, 0.0, 0.0],
+        Intrinsics::from_vertical_fov(640, 480, 60.0),
+    )
+    .expect("a pose");
+    let wide: Vec<[f64; 2]> = [[-5.5, -5.5], [5.5, -5.5], [5.5, 5.5], [-5.5, 5.5]]
+        .iter()
+        .map(|&[x, z]| high.project([x, 0.0, z]).expect("in view"))
+        .collect();
+    let floor = TracedPlane {
+        marker: None,
+        point: Some([0.0, 0.0, 0.0]),
+        normal: Some([0.0, 1.0, 0.0]),
+    };
+    let marker = TracedPlane {
+        marker: Some(7),
+        point: None,
+        normal: None,
+    };
+    let bow_tie = vec![corners[0], corners[2], corners[1], corners[3]];
+    for (message, want) in [
+        (
+            traced("t", pose, corners.clone(), marker),
+            "marker 7 is unknown",
+        ),
+        (traced("t", pose, bow_tie, table_plane()), "crosses itself"),
+        (traced("t", high, wide, floor), "square metres"),
+        (
+            traced(
+                "t",
+                pose,
+                vec![[10.0, 10.0], [600.0, 10.0], [300.0, 200.0]],
+                table_plane(),
+            ),
+            "too grazing",
+        ),
+    ] {
+        ann.send(&message);
+        let error = ann.error().await;
+        assert_eq!(error.code, ErrorCode::BadMessage, "{want}");
+        assert!(
+            error.message.starts_with("the surface is not captured")
+                && error.message.contains(want),
+            "{want}: {}",
+            error.message
+        );
+    }
+    // A visitor captures nothing.
+    let (mut bob, _) = dome.join("bob").await;
+    bob.send(&traced("t", pose, corners, table_plane()));
+    assert_eq!(bob.error().await.code, ErrorCode::Forbidden);
+    assert_eq!(world.stage().version, version);
+    assert_eq!(world.scene().phantoms.len(), 1);
+
+    // The surface is the session's phantom after a restart.
+    drop((ann, bob, dome, world));
+    let again = Dome::staged(tmp.path());
+    let world = again.world("demo");
+    let spec = &again.world("demo").stage().phantom_specs()[0];
+    assert_eq!(
+        (spec.id.as_str(), spec.kind),
+        ("table", Some(PhantomKind::Table))
+    );
+    assert!(spec.polygon.is_some());
+    assert_eq!(world.scene().phantoms.len(), 1);
 }
 
 #[tokio::test(start_paused = true)]

@@ -172,6 +172,16 @@ impl Stage {
         self.scene.phantoms.iter().map(|p| p.spec()).collect()
     }
 
+    /// The phantoms now with `phantom` in place of the one with its id, or after them.
+    pub fn phantom_specs_with(&self, phantom: PhantomSpec) -> Vec<PhantomSpec> {
+        let mut phantoms = self.phantom_specs();
+        match phantoms.iter_mut().find(|p| p.id == phantom.id) {
+            Some(slot) => *slot = phantom,
+            None => phantoms.push(phantom),
+        }
+        phantoms
+    }
+
     /// How many point basis lights the scene's environment adds to its lights.
     pub fn environment_lights(&self) -> usize {
         self.scene

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use super::*;
-use crate::outline::{Naming, PlaneFrame, PlaneRecord};
+use crate::outline::{Naming, PlaneFrame, PlaneRecord, world_polygon};
 use crate::scene::{Scene, SceneError};
 
 fn triangle_area([a, b, c]: [DVec3; 3]) -> f64 {
@@ -135,7 +135,7 @@ fn a_captured_polygon_is_a_phantom_in_its_own_plane_that_keeps_its_area() {
         assert!((DVec3::from_array(n.map(f64::from)) - normal).length() < 1e-6);
     }
     // Its points in the world are the record's.
-    let world = record.world_polygon();
+    let world = world_polygon(&record);
     for t in phantom.triangles() {
         for c in t {
             assert!(
