@@ -46,12 +46,10 @@ pub fn decode_srgb8(code: u8) -> f64 {
 /// `a * render + (1 - a) * video`, and encoded to sRGB rounded to nearest; alpha is
 /// `a + (1 - a) * video_alpha`. Where the coverage is 0 (or NaN) the video comes back as it was.
 pub fn composite_pixel(video_srgb: [u8; 4], render_linear: [f64; 4]) -> [u8; 4] {
-    let coverage = render_linear[3];
-    // NaN coverage leaves the video alone, as the shader's `!(coverage > 0.0)` does.
-    if coverage.is_nan() || coverage <= 0.0 {
+    let a = coverage_of(render_linear);
+    if a == 0.0 {
         return video_srgb;
     }
-    let a = coverage.min(1.0);
     let clamp01 = |x: f64| if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
     let mut out = [0u8; 4];
     for c in 0..3 {
@@ -76,12 +74,7 @@ pub fn keyed_composite_pixel(
     render_linear: [f64; 4],
     backdrop_srgb: [u8; 3],
 ) -> [u8; 4] {
-    let coverage = render_linear[3];
-    let a = if coverage.is_nan() || coverage <= 0.0 {
-        0.0
-    } else {
-        coverage.min(1.0)
-    };
+    let a = coverage_of(render_linear);
     let m = f64::from(keyed_srgb[3]) / 255.0;
     let unmoved = (0..3).all(|c| video_linear[c] == decode_srgb8(keyed_srgb[c]));
     if a == 0.0 && keyed_srgb[3] == 255 && unmoved {
@@ -95,6 +88,17 @@ pub fn keyed_composite_pixel(
     out
 }
 
+/// A render pixel's coverage as the composite takes it: clamped to at most 1, and 0 where it is
+/// NaN or not positive (NaN leaves the video alone, as the shader's `!(coverage > 0.0)` does).
+fn coverage_of(render_linear: [f64; 4]) -> f64 {
+    let coverage = render_linear[3];
+    if coverage.is_nan() || coverage <= 0.0 {
+        0.0
+    } else {
+        coverage.min(1.0)
+    }
+}
+
 /// One pixel of a keyed frame's composite where a virtual surface is nearer than the real thing
 /// there (an imposter's card or a phantom gives it a depth, and the render's is nearer): the
 /// render in front, then the real thing and the cloth's backdrop behind it:
@@ -106,11 +110,10 @@ pub fn keyed_composite_pixel_behind(
     render_linear: [f64; 4],
     backdrop_srgb: [u8; 3],
 ) -> [u8; 4] {
-    let coverage = render_linear[3];
-    if coverage.is_nan() || coverage <= 0.0 {
+    let a = coverage_of(render_linear);
+    if a == 0.0 {
         return keyed_composite_pixel(keyed_srgb, video_linear, render_linear, backdrop_srgb);
     }
-    let a = coverage.min(1.0);
     let m = f64::from(keyed_srgb[3]) / 255.0;
     let mut out = [0u8, 0, 0, 255];
     for c in 0..3 {

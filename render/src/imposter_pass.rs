@@ -400,14 +400,8 @@ impl ImposterPass {
             &module,
             frame_layout,
             &draw_layout,
-            wgpu::DepthStencilState {
-                format: DEPTH_FORMAT,
-                depth_write_enabled: Some(true),
-                // Reversed Z, as in the mesh pass: the nearest card wins.
-                depth_compare: Some(wgpu::CompareFunction::Greater),
-                stencil: Default::default(),
-                bias: Default::default(),
-            },
+            // Reversed Z, as in the mesh pass: the nearest card wins.
+            super::scene_pass::nearest_wins(),
         );
         let caster_layout = cards_layout(device, true);
         // Group 0 is the shadow pass's layer group, which `LightsGpu` binds before the cards

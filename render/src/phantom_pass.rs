@@ -77,17 +77,6 @@ fn storage_init(device: &wgpu::Device, label: &str, data: &[f32]) -> wgpu::Buffe
     })
 }
 
-/// The phantoms' depth as they write it: reversed Z, nearest wins.
-fn depth_written() -> wgpu::DepthStencilState {
-    wgpu::DepthStencilState {
-        format: DEPTH_FORMAT,
-        depth_write_enabled: Some(true),
-        depth_compare: Some(wgpu::CompareFunction::Greater),
-        stencil: Default::default(),
-        bias: Default::default(),
-    }
-}
-
 /// The phantoms' depth as the people's lit cards test it: a card's fragment passes where no
 /// phantom is nearer.
 fn depth_tested() -> wgpu::DepthStencilState {
@@ -311,7 +300,7 @@ impl PhantomPass {
                 &pipeline_layout,
                 ("vs_main", "fs_main"),
                 &vertex_layout,
-                Some(depth_written()),
+                Some(super::scene_pass::nearest_wins()),
             )
         });
         let mesh = (!indices.is_empty()).then(|| PhantomMesh {

@@ -28,6 +28,18 @@ use mrdome_model::scene::{Scene, Vertex};
 pub(super) const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba16Float;
 pub(super) const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 
+/// The depth every view draw writes: reversed Z (near 1, infinity 0), the nearest wins. The
+/// meshes, the people's cards into the real depth and the phantoms into theirs all draw so.
+pub(super) fn nearest_wins() -> wgpu::DepthStencilState {
+    wgpu::DepthStencilState {
+        format: DEPTH_FORMAT,
+        depth_write_enabled: Some(true),
+        depth_compare: Some(wgpu::CompareFunction::Greater),
+        stencil: Default::default(),
+        bias: Default::default(),
+    }
+}
+
 /// Group 0 of `scene.wgsl`: one user's camera for one frame.
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
@@ -484,14 +496,7 @@ impl ScenePass {
                 cull_mode: None,
                 ..Default::default()
             },
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: DEPTH_FORMAT,
-                depth_write_enabled: Some(true),
-                // Reversed-Z: near is 1, infinity 0.
-                depth_compare: Some(wgpu::CompareFunction::Greater),
-                stencil: Default::default(),
-                bias: Default::default(),
-            }),
+            depth_stencil: Some(nearest_wins()),
             multisample: Default::default(),
             fragment: Some(wgpu::FragmentState {
                 module: &module,
